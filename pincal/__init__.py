@@ -1,0 +1,1 @@
+"""pincal: Pinocchio-based kinematic calibration."""

@@ -1,0 +1,108 @@
+"""Batched SO(3)/SE(3) helpers on numpy arrays (one pose per leading index).
+
+Pinocchio's ``log3`` / ``Jlog3`` act on one rotation at a time; calibration evaluates them on
+every pose of a set at every iteration, so the batched forms here are used on the hot path and
+checked against Pinocchio in the tests. Conventions as ``docs/notation.md``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+_NEAR_PI = 1e-6
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """``[w]x`` for ``w`` of shape ``(..., 3)``."""
+    S = np.zeros(w.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2] = -w[..., 2], w[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = w[..., 2], -w[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -w[..., 1], w[..., 0]
+    return S
+
+
+def log3(R: np.ndarray) -> np.ndarray:
+    """Rotation vectors [rad] of rotations ``R`` of shape ``(m, 3, 3)``."""
+    tr = np.trace(R, axis1=1, axis2=2)
+    cos = np.clip((tr - 1.0) / 2.0, -1.0, 1.0)
+    theta = np.arccos(cos)
+    vee = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], 1)
+    sin = np.sin(theta)
+    small = theta < 1e-4
+    factor = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * np.where(small, 1.0, sin)))
+    out = factor[:, None] * vee
+    for i in np.flatnonzero(np.pi - theta < _NEAR_PI * 1e3):
+        out[i] = pin.log3(np.ascontiguousarray(R[i]))
+    return out
+
+
+def jlog3(R: np.ndarray) -> np.ndarray:
+    """Right Jacobian of log3: ``log3(R exp3(d)) = log3(R) + jlog3(R) d`` to first order."""
+    w = log3(R)
+    theta = np.linalg.norm(w, axis=1)
+    S = skew(w)
+    small = theta < 1e-4
+    th = np.where(small, 1.0, theta)
+    coef = np.where(
+        small,
+        1.0 / 12.0 + theta**2 / 720.0,
+        1.0 / th**2 - (1.0 + np.cos(th)) / (2.0 * th * np.sin(th)),
+    )
+    J = np.eye(3)[None] + 0.5 * S + coef[:, None, None] * (S @ S)
+    for i in np.flatnonzero(np.pi - theta < _NEAR_PI * 1e3):
+        J[i] = pin.Jlog3(np.ascontiguousarray(R[i]))
+    return J
+
+
+def adjoint(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Action matrices ``Ad(T)`` (twists ``[v; omega]``) of poses ``(R, p)``, shape ``(m, 6, 6)``."""
+    m = R.shape[0]
+    A = np.zeros((m, 6, 6))
+    A[:, :3, :3] = R
+    A[:, 3:, 3:] = R
+    A[:, :3, 3:] = skew(p) @ R
+    return A
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices from unit quaternions ``(qx, qy, qz, qw)`` of shape ``(m, 4)``."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    R = np.empty((q.shape[0], 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - z * w)
+    R[:, 0, 2] = 2 * (x * z + y * w)
+    R[:, 1, 0] = 2 * (x * y + z * w)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - x * w)
+    R[:, 2, 0] = 2 * (x * z - y * w)
+    R[:, 2, 1] = 2 * (y * z + x * w)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(qx, qy, qz, qw)``, ``qw >= 0``, from rotations ``(m, 3, 3)``."""
+    out = np.empty((R.shape[0], 4))
+    for i in range(R.shape[0]):
+        c = pin.Quaternion(np.ascontiguousarray(R[i])).coeffs()
+        out[i] = c if c[3] >= 0 else -c
+    return out
+
+
+def se3_mean(Rs: np.ndarray, ps: np.ndarray, iterations: int = 20) -> pin.SE3:
+    """Intrinsic (Karcher) mean of poses on SE(3), not an average of Euler angles.
+
+    Iterates ``T <- T exp6(mean_i log6(T^-1 T_i))`` from the first pose until the update is
+    below 1e-12.
+    """
+    T = pin.SE3(np.ascontiguousarray(Rs[0]), np.array(ps[0], dtype=float))
+    for _ in range(iterations):
+        xi = np.zeros(6)
+        for R, p in zip(Rs, ps, strict=True):
+            xi += pin.log6(T.actInv(pin.SE3(np.ascontiguousarray(R), np.asarray(p, float)))).vector
+        xi /= len(Rs)
+        T = T * pin.exp6(xi)
+        if np.linalg.norm(xi) < 1e-12:
+            break
+    return T

@@ -1,0 +1,1 @@
+"""Measurement pipeline: encoders, marker tools, tracker exports, synchronisation."""

@@ -1,0 +1,217 @@
+"""Pose sets: joint readings with measured poses (or points), and their CSV form.
+
+CSV contract (``DESIGN.md``): ``pose,<independent joints in model order>,x,y,z,qx,qy,qz,qw`` --
+joints [rad or m] after joint-level calibration; the measured pose ``T_ref_ee`` of the tool
+frame in the measurement reference frame, position [m], unit quaternion scalar-last. A
+position-only pose set has ``x,y,z`` and no quaternion columns.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pincal.exceptions import DataError
+from pincal.io_utils import atomic_write
+
+POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
+#: Quaternions whose norm is off by more than this are rejected; less, renormalised.
+QUAT_NORM_TOL = 1e-2
+
+
+@dataclass(frozen=True, eq=False)
+class PoseSet:
+    """Measured poses.
+
+    Attributes:
+        joint_names: Joint column names, in model order.
+        labels: One label per pose (the ``pose`` column).
+        q: Joint readings, shape ``(m, n_joints)`` [rad or m].
+        position: Measured positions ``p_ref_ee``, shape ``(m, 3)`` [m].
+        quaternion: Measured orientations ``(qx, qy, qz, qw)``, shape ``(m, 4)``, or ``None``
+            for a position-only set.
+        source: File the set was read from, if any.
+    """
+
+    joint_names: tuple[str, ...]
+    labels: tuple[str, ...]
+    q: np.ndarray
+    position: np.ndarray
+    quaternion: np.ndarray | None = None
+    source: str | None = None
+
+    def __post_init__(self) -> None:
+        m = len(self.labels)
+        q = np.array(self.q, dtype=float).reshape(m, len(self.joint_names))
+        p = np.array(self.position, dtype=float).reshape(m, 3)
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "position", p)
+        q.setflags(write=False)
+        p.setflags(write=False)
+        if self.quaternion is not None:
+            quat = np.array(self.quaternion, dtype=float).reshape(m, 4)
+            norms = np.linalg.norm(quat, axis=1)
+            if np.any(np.abs(norms - 1.0) > 1e-9):
+                quat = quat / norms[:, None]
+            quat.setflags(write=False)
+            object.__setattr__(self, "quaternion", quat)
+        for name, arr in (("joint", q), ("position", p)):
+            bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1))
+            if bad.size:
+                raise DataError(
+                    f"non-finite {name} values in poses {', '.join(self.labels[i] for i in bad[:10])}",
+                    self.source,
+                )
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    @property
+    def position_only(self) -> bool:
+        """True when the set has no orientations."""
+        return self.quaternion is None
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """Measured rotations ``R_ref_ee``, shape ``(m, 3, 3)``."""
+        from pincal.lie import quat_to_matrix  # noqa: PLC0415
+
+        if self.quaternion is None:
+            raise DataError("this pose set is position-only: it has no orientations", self.source)
+        return quat_to_matrix(self.quaternion)
+
+    def subset(self, indices: Sequence[int] | np.ndarray) -> PoseSet:
+        """The poses at ``indices``."""
+        idx = np.asarray(indices, dtype=int)
+        return PoseSet(
+            self.joint_names,
+            tuple(self.labels[i] for i in idx),
+            self.q[idx],
+            self.position[idx],
+            None if self.quaternion is None else self.quaternion[idx],
+            self.source,
+        )
+
+
+def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) -> PoseSet:
+    """Read a pose-set CSV.
+
+    Args:
+        path: CSV file.
+        joint_names: Expected joint columns in model order; when given, the file must have
+            exactly these (in any order) and the result is in this order.
+
+    Raises:
+        DataError: Missing file, missing or unknown columns, non-numeric, NaN or infinite
+            values, quaternions far from unit norm (each names the file, row and column).
+    """
+    path = Path(path)
+    src = str(path)
+    if not path.is_file():
+        raise DataError("pose set not found", src)
+    with path.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    rows = [r for r in rows if r and any(c.strip() for c in r)]
+    if not rows:
+        raise DataError("empty file: expected a header 'pose,<joints>,x,y,z[,qx,qy,qz,qw]'", src)
+    header = [c.strip() for c in rows[0]]
+    if not header or header[0] != "pose":
+        raise DataError(f"first column must be 'pose', got {header[0] if header else ''!r}", src)
+    dup = sorted({c for c in header if header.count(c) > 1})
+    if dup:
+        raise DataError(f"duplicated columns {', '.join(dup)}", src)
+    has_quat = all(c in header for c in POSE_COLUMNS[3:])
+    if any(c in header for c in POSE_COLUMNS[3:]) and not has_quat:
+        missing = [c for c in POSE_COLUMNS[3:] if c not in header]
+        raise DataError(f"incomplete quaternion: missing columns {', '.join(missing)}", src)
+    pose_cols = POSE_COLUMNS if has_quat else POSE_COLUMNS[:3]
+    missing = [c for c in pose_cols[:3] if c not in header]
+    if missing:
+        raise DataError(f"missing columns {', '.join(missing)}", src)
+    file_joints = [c for c in header[1:] if c not in pose_cols]
+    if joint_names is not None:
+        expected = list(joint_names)
+        if sorted(file_joints) != sorted(expected):
+            raise DataError(
+                f"joint columns {', '.join(file_joints) or '(none)'} do not match the robot's "
+                f"independent joints {', '.join(expected)}",
+                src,
+            )
+        file_joints = expected
+    if not file_joints:
+        raise DataError("no joint columns", src)
+    col = {c: i for i, c in enumerate(header)}
+    body = rows[1:]
+    if not body:
+        raise DataError("no poses: the file has a header only", src)
+    labels, values = [], np.empty((len(body), len(file_joints) + len(pose_cols)))
+    names = file_joints + list(pose_cols)
+    for r, row in enumerate(body):
+        line = r + 2
+        if len(row) != len(header):
+            raise DataError(f"row {line} has {len(row)} fields, the header has {len(header)}", src)
+        labels.append(row[0].strip() or str(r + 1))
+        for k, name in enumerate(names):
+            text = row[col[name]].strip()
+            try:
+                v = float(text)
+            except ValueError:
+                raise DataError(f"row {line}, column {name}: {text!r} is not a number", src) from None
+            if not math.isfinite(v):
+                raise DataError(f"row {line}, column {name}: value {text} is not finite", src)
+            values[r, k] = v
+    dup_labels = sorted({x for x in labels if labels.count(x) > 1})
+    if dup_labels:
+        raise DataError(f"duplicated pose labels {', '.join(dup_labels[:10])}", src)
+    nj = len(file_joints)
+    quat = None
+    if has_quat:
+        quat = values[:, nj + 3 :]
+        norms = np.linalg.norm(quat, axis=1)
+        far = np.flatnonzero(np.abs(norms - 1.0) > QUAT_NORM_TOL)
+        if far.size:
+            i = far[0]
+            raise DataError(
+                f"row {i + 2}: quaternion norm {norms[i]:.6f} is far from 1 "
+                f"({far.size} row(s) off by more than {QUAT_NORM_TOL})",
+                src,
+            )
+        off = np.flatnonzero(np.abs(norms - 1.0) > 1e-6)
+        if off.size:
+            warnings.warn(
+                f"{src}: {off.size} quaternion(s) slightly off unit norm renormalised "
+                f"(largest deviation {np.abs(norms - 1).max():.2e}, row {off[0] + 2})",
+                stacklevel=2,
+            )
+    return PoseSet(tuple(file_joints), tuple(labels), values[:, :nj], values[:, nj : nj + 3], quat, src)
+
+
+def write_pose_set(path: str | Path, poses: PoseSet, inputs: tuple[Path, ...] = ()) -> None:
+    """Write a pose-set CSV atomically (full precision)."""
+    cols = POSE_COLUMNS if poses.quaternion is not None else POSE_COLUMNS[:3]
+    with atomic_write(path, "w", inputs) as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["pose", *poses.joint_names, *cols])
+        for i, label in enumerate(poses.labels):
+            vals = list(poses.q[i]) + list(poses.position[i])
+            if poses.quaternion is not None:
+                vals += list(poses.quaternion[i])
+            w.writerow([label, *(repr(float(v)) for v in vals)])
+
+
+def find_duplicates(poses: PoseSet, tol: float = 1e-12) -> list[tuple[str, str]]:
+    """Pairs of poses whose joint readings and measurement are identical (to ``tol``)."""
+    data = [poses.q, poses.position] + ([poses.quaternion] if poses.quaternion is not None else [])
+    X = np.hstack(data)
+    order = np.lexsort(X.T[::-1])
+    out = []
+    for a, b in zip(order[:-1], order[1:], strict=True):
+        if np.all(np.abs(X[a] - X[b]) <= tol):
+            out.append((poses.labels[a], poses.labels[b]))
+    return out
