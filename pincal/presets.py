@@ -21,6 +21,7 @@ from pathlib import Path
 import pinocchio as pin
 
 from pincal.exceptions import ParameterError, UsageError
+from pincal.paper_data import PAPER_BASE
 from pincal.parameters import Coupling, Kind, Parameter, ParameterSet, Prior
 from pincal.robot import Robot
 
@@ -29,25 +30,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-MM = 1e-3
 PRESETS = ("paper", "offsets", "placements", "registration")
-
-#: Table 4 "Nominal" values of the base frame X Y Z [m], Rx Ry Rz [rad] (eq. (13)).
-PAPER_BASE = {"X": 1.095231, "Y": 0.212571, "Z": -0.293864, "Rx": -1.564, "Ry": 0.950, "Rz": 1.596}
-
-#: Table 4 "Updated" values (with DESIGN's corrections) [m, rad].
-PAPER_UPDATED = {
-    "X": 1.081263, "Y": 0.231071, "Z": -0.294556, "Rx": -1.534, "Ry": 0.938, "Rz": 1.621,
-    "dtheta1": 0.077, "dtheta2": -0.019, "a2": 0.5979, "d3": -0.103621, "a3": -0.009647,
-    "d3p": 0.010, "dtheta4": -0.086, "a4": 0.49275, "alpha4": -0.005, "beta4": 0.006,
-    "dtheta5": -0.030, "a5": 0.119421, "alpha5": -0.001, "beta5": 0.017,
-}  # fmt: skip
-
-#: Table 3 and Table 5 of the paper [m, rad].
-PAPER_RMS = {
-    "identification": {"before": (14.204 * MM, 0.035), "after": (5.635 * MM, 0.022), "poses": 60},
-    "verification": {"before": (16.217 * MM, 0.033), "after": (10.155 * MM, 0.021), "poses": 49},
-}
 
 _BASE_SLOTS = (("X", "tx"), ("Y", "ty"), ("Z", "tz"), ("Rz", "rz"), ("Ry", "ry"), ("Rx", "rx"))
 _REPORT_ORDER_6D = ("x", "y", "z", "rx", "ry", "rz")
@@ -175,7 +158,7 @@ def paper_preset(robot: Robot, base: Mapping[str, float] | None = None) -> Param
             f"the 'paper' preset needs the linkage (joints j1..j5, frame ee); robot "
             f"{robot.name} has joints {', '.join(robot.twin_joint_names)}"
         )
-    t, r = 10 * MM, 0.1
+    t, r = 10e-3, 0.1
     deg90 = math.pi / 2
     a2, d3, a4, a5, d1 = 0.6079, -0.10485, 0.48275, 0.1186, 0.10485
 
@@ -210,7 +193,7 @@ def paper_preset(robot: Robot, base: Mapping[str, float] | None = None) -> Param
         P("dtheta3", D, "joint:j4", 0, "rz", 0.0, False, "j3"),
         P("alpha3", D, "joint:j4", 3, "rx", -deg90, False, "j3"),
     ]
-    base_params = _base_parameters(base or PAPER_BASE, 20 * MM, 0.2)
+    base_params = _base_parameters(base or PAPER_BASE, 20e-3, 0.2)
     couplings = (Coupling("dtheta2", "joint:j4", 0, "rz", -1.0),)
     return ParameterSet(tuple(base_params + free + fixed), couplings, name="paper")
 

@@ -1,0 +1,354 @@
+"""Calibration: identifiability check, solve, uncertainty and error statistics (sections 3, 5, 6).
+
+:func:`calibrate` runs the identification of section 5 on one pose set and scores the result
+on an optional verification set (section 6):
+
+1. residuals and the exact Jacobian at the nominal values;
+2. identifiability of the free parameters (:mod:`pincal.identifiability`); a rank-deficient
+   set is never solved silently: a minimal set of parameters is fixed with a warning naming
+   each one and its dependent group, or, with ``strict``, the solve is refused;
+3. least squares (:mod:`pincal.solvers`) on the identifiable parameters, with the Gaussian
+   priors as extra residual rows ``sigma_noise * (theta - mean) / std``;
+4. standard deviations and correlations (:mod:`pincal.uncertainty`), bound hits, RMS errors
+   before and after (DESIGN's metrics).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel, Evaluation
+from pincal.exceptions import DataError, IdentifiabilityError
+from pincal.identifiability import DEFAULT_RTOL, Identifiability, analyse, scale_columns
+from pincal.parameters import Kind, ParameterSet
+from pincal.poses import PoseSet, find_duplicates
+from pincal.presets import base_to_rpy
+from pincal.solvers import SolverResult, solve
+from pincal.uncertainty import Uncertainty, estimate
+
+log = logging.getLogger("pincal")
+
+#: Noise level turning priors into residual rows [m] (Polaris marker RMS).
+DEFAULT_PRIOR_NOISE = 0.35e-3
+
+
+@dataclass(frozen=True)
+class ErrorStats:
+    """Per-pose errors and their RMS (DESIGN's metrics).
+
+    Attributes:
+        translation: ``|p_meas - p_pred|`` per pose [m].
+        rotation: ``|log3(R_pred^T R_meas)|`` per pose [rad], or None (position-only).
+    """
+
+    translation: np.ndarray
+    rotation: np.ndarray | None
+
+    @property
+    def rms_translation(self) -> float:
+        """RMS translation error [m]."""
+        return float(np.sqrt(np.mean(self.translation**2)))
+
+    @property
+    def rms_rotation(self) -> float | None:
+        """RMS rotation error [rad], None for position-only data."""
+        if self.rotation is None:
+            return None
+        return float(np.sqrt(np.mean(self.rotation**2)))
+
+    @property
+    def poses(self) -> int:
+        """Number of poses."""
+        return int(self.translation.size)
+
+    @classmethod
+    def of(cls, ev: Evaluation) -> ErrorStats:
+        """Statistics of an evaluation."""
+        rot = None if ev.rotation_error is None else np.linalg.norm(ev.rotation_error, axis=1)
+        return cls(np.linalg.norm(ev.position_error, axis=1), rot)
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """Everything a calibration produced.
+
+    Attributes:
+        model: The calibration model (robot + parameter set).
+        nominal: Starting values (the parameter set's nominal values) [m, rad].
+        values: Identified values [m, rad].
+        std: Standard deviation per parameter name (identifiable, not at a bound) [m, rad].
+        at_bound: Names of free parameters that ended at a bound.
+        identifiability: The analysis before solving.
+        uncertainty: Covariance of the identifiable parameters not at a bound.
+        solver: Solver outcome.
+        identification: Errors ``(before, after)`` on the identification poses.
+        verification: Errors ``(before, after)`` on the verification poses, or None.
+        warnings: Messages emitted on the way.
+    """
+
+    model: CalibrationModel
+    nominal: np.ndarray
+    values: np.ndarray
+    std: dict[str, float]
+    at_bound: tuple[str, ...]
+    identifiability: Identifiability
+    uncertainty: Uncertainty
+    solver: SolverResult
+    identification: tuple[ErrorStats, ErrorStats]
+    verification: tuple[ErrorStats, ErrorStats] | None
+    warnings: tuple[str, ...] = field(default=())
+
+    @property
+    def parameters(self) -> ParameterSet:
+        """The parameter set (nominal values = starting point)."""
+        return self.model.parameters
+
+    def value(self, name: str) -> float:
+        """Identified value of ``name`` [m or rad]."""
+        return float(self.values[self.parameters.index(name)])
+
+    def calibrated_model(self) -> pin.Model:
+        """Twin model with the identified placements."""
+        return self.model.apply(self.values)
+
+    def base_pose(self) -> pin.SE3:
+        """Identified ``T_base_ref``."""
+        return self.model.base_pose(self.values)
+
+
+def errors(model: CalibrationModel, theta: np.ndarray, poses: PoseSet) -> ErrorStats:
+    """Per-pose errors of ``poses`` under ``theta``."""
+    return ErrorStats.of(model.evaluate(theta, poses, jacobian=False))
+
+
+def register_base(model: CalibrationModel, theta: np.ndarray, poses: PoseSet) -> dict[str, float]:
+    """Closed-form ``T_base_ref`` that best fits ``poses`` under the kinematics of ``theta``.
+
+    Points: ``p_base = T_base_ref p_ref`` by least-squares registration (Kabsch/Umeyama with
+    the reflection guard) of the measured points onto the predicted ones; full poses use the
+    same registration of the measured frame origins, refined by LM later. Returns
+    ``X Y Z Rx Ry Rz``.
+    """
+    from pincal.measurement.registration import kabsch  # noqa: PLC0415
+
+    R_bf, p_bf, _ = model.forward(theta, poses)
+    del R_bf
+    ps = model.parameters
+    # tool offset of theta is already inside p_bf (frame placement); register points.
+    T, _ = kabsch(poses.position, p_bf)  # maps ref coordinates into base
+    vals = base_to_rpy(T)
+    for name in vals:
+        ps.index(name)
+    return vals
+
+
+def _check_inputs(model: CalibrationModel, poses: PoseSet, n_free: int) -> None:
+    model.check_poses(poses)
+    dups = find_duplicates(poses)
+    if dups:
+        shown = ", ".join(f"{a}={b}" for a, b in dups[:5])
+        raise DataError(f"duplicated poses (same joints and measurement): {shown}", poses.source)
+    rows = len(poses) * (3 if poses.position_only else 6)
+    if rows < n_free:
+        raise DataError(
+            f"{len(poses)} poses give {rows} residuals, fewer than the {n_free} free parameters",
+            poses.source,
+        )
+
+
+def calibrate(
+    model: CalibrationModel,
+    poses: PoseSet,
+    verify: PoseSet | None = None,
+    method: str = "auto",
+    loss: str = "linear",
+    f_scale: float = 1e-3,
+    strict: bool = False,
+    rtol: float = DEFAULT_RTOL,
+    max_iterations: int = 200,
+    prior_noise: float = DEFAULT_PRIOR_NOISE,
+) -> CalibrationResult:
+    """Identify the free parameters of ``model`` from ``poses``.
+
+    Args:
+        model: Robot + parameter set (nominal values are the starting point).
+        poses: Identification poses.
+        verify: Optional verification poses (scored, never fitted).
+        method: ``auto``, ``lm`` or ``trf``.
+        loss: ``linear`` or a robust loss (``huber``, ``soft_l1``, ``cauchy``; needs ``trf``).
+        f_scale: Residual scale of the robust loss [m].
+        strict: Refuse a rank-deficient free set instead of fixing a minimal subset.
+        rtol: Relative rank threshold of the identifiability analysis.
+        max_iterations: Iteration (LM) or evaluation (trf) cap.
+        prior_noise: Measurement noise giving priors their weight [m].
+
+    Raises:
+        DataError: Pose sets of another robot, duplicated poses, too few residuals.
+        IdentifiabilityError: ``strict`` and the free set is rank deficient.
+    """
+    ps = model.parameters
+    free = np.flatnonzero(ps.free_mask)
+    _check_inputs(model, poses, free.size)
+    if verify is not None:
+        model.check_poses(verify)
+    notes: list[str] = []
+    theta0 = ps.nominal
+
+    priors = [(ps.index(p.name), p.prior) for p in ps if p.free and p.prior is not None]
+
+    def prior_rows(theta: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r = np.array([prior_noise * (theta[i] - pr.mean) / pr.std for i, pr in priors])
+        J = np.zeros((len(priors), cols.size))
+        for k, (i, pr) in enumerate(priors):
+            where = np.flatnonzero(cols == i)
+            if where.size:
+                J[k, where[0]] = prior_noise / pr.std
+        return r, J
+
+    ev0 = model.evaluate(theta0, poses)
+    assert ev0.jacobian is not None
+    J0 = ev0.jacobian[:, free]
+    if priors:
+        J0 = np.vstack([J0, prior_rows(theta0, free)[1]])
+    ident = analyse(J0, ps, model.length, len(poses), rtol, tuple(ps.names[i] for i in free))
+    if ident.deficient:
+        if strict:
+            groups = "; ".join(", ".join(g) for g in ident.groups)
+            raise IdentifiabilityError(
+                f"{len(ident.fixed)} of {len(free)} free parameters cannot be identified from "
+                f"this data (dependent groups: {groups}); fix some or drop --strict"
+            )
+        for g in ident.groups:
+            msg = f"fixed {g[0]} at its nominal value: not identifiable (dependent group: {', '.join(g)})"
+            notes.append(msg)
+            warnings.warn(msg, stacklevel=2)
+    keep = np.array([ps.index(n) for n in ident.identifiable], dtype=int)
+
+    def fun(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        theta = theta0.copy()
+        theta[keep] = x
+        ev = model.evaluate(theta, poses, jacobian=jac)
+        r = ev.residual
+        J = None if ev.jacobian is None else ev.jacobian[:, keep]
+        if priors:
+            pr, pJ = prior_rows(theta, keep)
+            r = np.concatenate([r, pr])
+            J = None if J is None else np.vstack([J, pJ])
+        return r, J
+
+    scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in keep), model.length)
+    sol = solve(fun, theta0[keep], scale, ps.lower[keep], ps.upper[keep], method, loss, f_scale,
+                max_iterations)  # fmt: skip
+    if not sol.converged:
+        msg = f"solver did not converge ({sol.status} after {sol.iterations} iterations)"
+        notes.append(msg)
+        warnings.warn(msg, stacklevel=2)
+    theta = theta0.copy()
+    theta[keep] = sol.x
+
+    lo, hi = ps.lower[keep], ps.upper[keep]
+    width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    hit = (np.isfinite(lo) & (sol.x - lo <= 1e-6 * width)) | (np.isfinite(hi) & (hi - sol.x <= 1e-6 * width))
+    at_bound = tuple(ps.names[i] for i in keep[hit])
+    for name in at_bound:
+        notes.append(f"{name} ended at a bound: the estimate is bound-limited")
+
+    r, J = fun(sol.x, True)
+    assert J is not None
+    inner = ~hit
+    unc = estimate(J[:, inner], r, tuple(ps.names[i] for i in keep[inner]))
+    std = {n: float(s) for n, s in zip(unc.names, unc.std, strict=True)}
+
+    ident_stats = (ErrorStats.of(ev0), errors(model, theta, poses))
+    verif = None
+    if verify is not None:
+        verif = (errors(model, theta0, verify), errors(model, theta, verify))
+    theta0.setflags(write=False)
+    theta.setflags(write=False)
+    return CalibrationResult(model, theta0, theta, std, at_bound, ident, unc, sol, ident_stats,
+                             verif, tuple(notes))  # fmt: skip
+
+
+def _finite(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def result_to_dict(result: CalibrationResult, robot_spec: str | None = None) -> dict:
+    """The result JSON of DESIGN (plus extra fields that do not break it)."""
+    ps = result.parameters
+    ident = result.identifiability
+    params = {}
+    for i, p in enumerate(ps):
+        params[p.name] = {
+            "nominal": float(result.nominal[i]),
+            "value": float(result.values[i]),
+            "std": _finite(result.std.get(p.name)),
+            "unit": p.unit,
+            "free": p.free,
+            "identifiable": p.name in ident.identifiable,
+            "at_bound": p.name in result.at_bound,
+            "kind": p.kind.value,
+            "owner": p.owner,
+            "lower": _finite(p.lower),
+            "upper": _finite(p.upper),
+        }
+
+    def stats(pair: tuple[ErrorStats, ErrorStats]) -> dict:
+        b, a = pair
+        return {
+            "before": {"translation_m": b.rms_translation, "rotation_rad": b.rms_rotation},
+            "after": {"translation_m": a.rms_translation, "rotation_rad": a.rms_rotation},
+            "poses": a.poses,
+        }
+
+    rms = {"identification": stats(result.identification)}
+    if result.verification is not None:
+        rms["verification"] = stats(result.verification)
+    sol = result.solver
+    unc = result.uncertainty
+    return {
+        "robot": robot_spec or result.model.robot.name,
+        "preset": ps.name,
+        "frame": result.model.robot.frame,
+        "parameters": params,
+        "rms": rms,
+        "identifiability": {
+            "n_free": len(ident.names),
+            "rank": ident.rank,
+            "condition_number": _finite(ident.condition_number),
+            "dependent_groups": [list(g) for g in ident.groups],
+            "fixed": list(ident.fixed),
+            "singular_values": [float(s) for s in ident.singular_values],
+            "observability": {"O1": ident.O1, "O3": ident.O3, "O4": ident.O4},
+            "rtol": ident.rtol,
+        },
+        "uncertainty": {
+            "sigma_m": _finite(unc.sigma),
+            "dof": unc.dof,
+            "names": list(unc.names),
+            "correlation": [[_finite(float(c)) for c in row] for row in unc.correlation],
+            "high_correlations": [[a, b, c] for a, b, c in unc.high_pairs],
+        },
+        "solver": {
+            "method": sol.method,
+            "iterations": sol.iterations,
+            "evaluations": sol.evaluations,
+            "converged": sol.converged,
+            "status": sol.status,
+            "seconds": sol.seconds,
+        },
+        "length_m_per_rad": result.model.length,
+        "base": {k: float(v) for k, v in base_to_rpy(result.base_pose()).items()},
+        "warnings": list(result.warnings),
+    }
+
+
+def kinds_of(ps: ParameterSet) -> set[Kind]:
+    """Kinds present in a parameter set."""
+    return {p.kind for p in ps}

@@ -1,0 +1,191 @@
+"""The ``pincal`` command line.
+
+Errors are one line on stderr: exit code 2 for usage errors, 1 for data errors; ``--debug``
+shows the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import traceback
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+from pincal.exceptions import PincalError, UsageError
+
+log = logging.getLogger("pincal")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def _fmt(prog: str) -> argparse.HelpFormatter:
+    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true", help="print only errors and results")
+    g.add_argument("-v", "--verbose", action="store_true", help="print progress details")
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+
+
+def _robot_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default="linkage",
+                   help="linkage (default), ur5, panda or the path of a .urdf file")  # fmt: skip
+    p.add_argument("--frame", default=None, help="measured frame (default: the robot's end frame)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every command."""
+    parser = _Parser(prog="pincal", description="Pinocchio-based kinematic calibration.",
+                     formatter_class=_fmt)  # fmt: skip
+    _add_common(parser)
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
+
+    p = sub.add_parser("demo", help="the paper's experiment end to end on the virtual testbed",
+                       formatter_class=_fmt, epilog="example:\n  pincal demo --out pincal-demo")  # fmt: skip
+    p.add_argument("--out", type=Path, default=Path("pincal-demo"), help="output folder")
+    p.add_argument("--seed", type=int, default=2008, help="random seed of the testbed")
+    p.add_argument("--poses", type=int, default=60, help="identification poses")
+    p.add_argument("--verify", type=int, default=49, help="verification poses")
+    _add_common(p)
+
+    p = sub.add_parser(
+        "calibrate", help="identify kinematic parameters from a pose set", formatter_class=_fmt,
+        epilog="examples:\n  pincal calibrate poses.csv --verify verify.csv --json result.json\n"
+        "  pincal calibrate ur5.csv --robot ur5 --preset placements",
+    )  # fmt: skip
+    p.add_argument("poses", type=Path, help="pose-set CSV (pose,<joints>,x,y,z[,qx,qy,qz,qw])")
+    p.add_argument("--verify", type=Path, help="verification pose-set CSV (scored, not fitted)")
+    _robot_args(p)
+    p.add_argument("--preset", default=None,
+                   help="paper (linkage default), offsets, placements, registration or a .toml file")  # fmt: skip
+    p.add_argument("--base", default=None,
+                   help="nominal base frame: 'paper' (eq. 13; linkage default), 'auto' (registered "
+                   "from the data; default elsewhere) or X,Y,Z,Rx,Ry,Rz in m and rad")  # fmt: skip
+    p.add_argument("--method", default="auto", choices=("auto", "lm", "trf"), help="solver")
+    p.add_argument("--loss", default="linear", choices=("linear", "huber", "soft_l1", "cauchy"),
+                   help="robust loss (trf)")  # fmt: skip
+    p.add_argument("--f-scale", type=float, default=1e-3, help="robust loss scale [m]")
+    p.add_argument("--length", type=float, default=None,
+                   help="characteristic length weighting rotation errors [m/rad] (default 0.1)")  # fmt: skip
+    p.add_argument("--strict", action="store_true",
+                   help="refuse rank-deficient parameter sets instead of fixing a minimal subset")  # fmt: skip
+    p.add_argument("--json", type=Path, help="write the result JSON here")
+    p.add_argument("--show-fixed", action="store_true", help="list fixed parameters in Table 4")
+    _add_common(p)
+    return parser
+
+
+def _setup_logging(args: argparse.Namespace) -> None:
+    level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
+    logging.basicConfig(level=level, format="%(message)s", stream=sys.stderr, force=True)
+
+
+def _parse_base(text: str | None, robot_name: str, preset: str) -> dict[str, float] | str:
+    from pincal.presets import PAPER_BASE  # noqa: PLC0415
+
+    if text is None:
+        return dict(PAPER_BASE) if preset == "paper" else "auto"
+    if text == "paper":
+        return dict(PAPER_BASE)
+    if text == "auto":
+        return "auto"
+    parts = text.split(",")
+    try:
+        values = [float(x) for x in parts]
+    except ValueError:
+        values = []
+    if len(values) != 6:
+        raise UsageError(f"--base {text!r}: expected paper, auto or six numbers X,Y,Z,Rx,Ry,Rz")
+    return dict(zip(("X", "Y", "Z", "Rx", "Ry", "Rz"), values, strict=True))
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """``pincal calibrate``."""
+    from pincal.calibrate import calibrate, register_base, result_to_dict  # noqa: PLC0415
+    from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel  # noqa: PLC0415
+    from pincal.io_utils import write_text  # noqa: PLC0415
+    from pincal.poses import read_pose_set  # noqa: PLC0415
+    from pincal.presets import make_preset  # noqa: PLC0415
+    from pincal.robot import load_robot  # noqa: PLC0415
+    from pincal.tables import all_tables  # noqa: PLC0415
+
+    robot = load_robot(args.robot, args.frame)
+    poses = read_pose_set(args.poses, robot.joint_names)
+    verify = read_pose_set(args.verify, robot.joint_names) if args.verify else None
+    if verify is not None and verify.position_only != poses.position_only:
+        raise UsageError("--verify must have the same kind of measurement (poses or points)")
+    preset = args.preset or ("paper" if robot.name == "linkage" else "offsets")
+    base = _parse_base(args.base, robot.name, preset)
+    ps = make_preset(preset, robot, poses.position_only, None if base == "auto" else base)
+    model = CalibrationModel(robot, ps, args.length or DEFAULT_LENGTH)
+    if base == "auto":
+        ps = ps.with_nominal(register_base(model, ps.nominal, poses), recenter_bounds=True)
+        model = CalibrationModel(robot, ps, model.length)
+    elif base is not None and preset != "paper":
+        ps = ps.with_nominal(base, recenter_bounds=True)
+        model = CalibrationModel(robot, ps, model.length)
+    log.info("calibrating %s (%s preset, %d free parameters) on %d poses", robot.name, ps.name,
+             len(ps.free_names), len(poses))  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = calibrate(model, poses, verify, method=args.method, loss=args.loss,
+                           f_scale=args.f_scale, strict=args.strict)  # fmt: skip
+    for note in result.warnings:
+        log.warning("warning: %s", note)
+    paper = robot.name == "linkage" and ps.name == "paper"
+    print(all_tables(result, paper=paper))
+    if args.json:
+        inputs = tuple(p for p in (args.poses, args.verify) if p)
+        write_text(args.json, json.dumps(result_to_dict(result, args.robot), indent=2) + "\n", inputs)
+        log.info("wrote %s", args.json)
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """``pincal demo``."""
+    from pincal.demo import run_demo  # noqa: PLC0415
+
+    return run_demo(args.out, seed=args.seed, n_poses=args.poses, n_verify=args.verify)
+
+
+COMMANDS = {"calibrate": cmd_calibrate, "demo": cmd_demo}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``pincal`` command."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return 2
+        _setup_logging(args)
+        return COMMANDS[args.command](args)
+    except UsageError as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"pincal: error: {exc}", file=sys.stderr)
+        return 2
+    except PincalError as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"pincal: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("pincal: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

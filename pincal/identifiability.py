@@ -1,0 +1,153 @@
+"""Identifiability of the free parameters, on the data's own Jacobian, before solving.
+
+Columns are scaled so that metres and radians compare: a radian parameter is measured in
+``L * rad`` (the characteristic length of the residual weighting), i.e. its column is divided
+by ``L``. On that scaled Jacobian ``J~`` (rows = residuals, columns = free parameters):
+
+* singular values ``s_1 >= ... >= s_n``, numerical rank ``r = #{s_i > rtol * s_1}``;
+* condition number ``s_1 / s_r`` of the identifiable subset;
+* observability indices (Borm and Menq 1991; Nahvi and Hollerbach 1996), on the identifiable
+  subset, with ``m`` poses: ``O1 = (s_1 ... s_r)^(1/r) / sqrt(m)``, ``O3 = s_r`` (minimum
+  singular value), ``O4 = s_r^2 / s_1`` (noise amplification index);
+* for a rank-deficient set, a deterministic minimal set of parameters to fix: QR with column
+  pivoting on ``J~`` with each bounded column further weighted by its bound half-width (in the
+  same scaled units), so that wide-bound parameters are kept and can absorb the fixed ones
+  within their bounds; ties go to the earlier parameter.
+* for every fixed parameter, its *dependent group*: the kept parameters whose columns combine
+  into its column (the direction the data cannot see).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+
+from pincal.parameters import ParameterSet
+
+#: Relative singular-value threshold of the numerical rank.
+DEFAULT_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class Identifiability:
+    """Result of the identifiability analysis.
+
+    Attributes:
+        names: Free parameter names analysed (in parameter-set order).
+        singular_values: Of the scaled Jacobian of all free parameters, descending.
+        rank: Numerical rank.
+        identifiable: Names of the parameters kept free.
+        fixed: Names of the parameters fixed to remove the rank deficiency.
+        groups: For each fixed parameter, ``[fixed, partner, ...]``.
+        condition_number: ``s_1 / s_r`` on the identifiable subset.
+        O1, O3, O4: Observability indices on the identifiable subset.
+        rtol: Rank threshold used.
+    """
+
+    names: tuple[str, ...]
+    singular_values: np.ndarray
+    rank: int
+    identifiable: tuple[str, ...]
+    fixed: tuple[str, ...]
+    groups: tuple[tuple[str, ...], ...]
+    condition_number: float
+    O1: float
+    O3: float
+    O4: float
+    rtol: float = DEFAULT_RTOL
+    subset_singular_values: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def deficient(self) -> bool:
+        """True when some free parameters cannot be identified."""
+        return bool(self.fixed)
+
+    def group_of(self, name: str) -> tuple[str, ...]:
+        """The dependent group a fixed parameter belongs to."""
+        for g in self.groups:
+            if g[0] == name:
+                return g
+        return (name,)
+
+    def summary(self) -> str:
+        """Human-readable summary (a few lines)."""
+        lines = [
+            f"free parameters {len(self.names)}, rank {self.rank}, condition number "
+            f"{self.condition_number:.3g}, O1 {self.O1:.3g}, O3 {self.O3:.3g}, O4 {self.O4:.3g}"
+        ]
+        for g in self.groups:
+            lines.append(f"  fixed {g[0]} (dependent group: {', '.join(g)})")
+        return "\n".join(lines)
+
+
+def scale_columns(parameters: ParameterSet, names: tuple[str, ...], length: float) -> np.ndarray:
+    """Column scale making metres and radians compare: 1 for m, ``1/L`` for rad."""
+    return np.array([1.0 if parameters[n].unit == "m" else 1.0 / length for n in names])
+
+
+def analyse(
+    J: np.ndarray,
+    parameters: ParameterSet,
+    length: float,
+    n_poses: int,
+    rtol: float = DEFAULT_RTOL,
+    names: tuple[str, ...] | None = None,
+) -> Identifiability:
+    """Identifiability of the free parameters from the Jacobian of their columns.
+
+    Args:
+        J: Jacobian of the residuals with respect to the free parameters, shape ``(rows, n)``.
+        parameters: The parameter set (for units and bounds).
+        length: Characteristic length ``L`` [m/rad].
+        n_poses: Number of poses (for O1).
+        rtol: Relative rank threshold.
+        names: Names of the columns of ``J``; default the free parameters.
+    """
+    names = tuple(names if names is not None else parameters.free_names)
+    n = len(names)
+    scale = scale_columns(parameters, names, length)
+    Js = J * scale[None, :]
+    s = np.linalg.svd(Js, compute_uv=False) if n else np.zeros(0)
+    smax = s[0] if s.size else 0.0
+    rank = int(np.sum(s > rtol * smax)) if smax > 0 else 0
+
+    # Bound-aware pivoting: weight each column by its bound half-width in scaled units.
+    width = np.full(n, np.nan)
+    for k, name in enumerate(names):
+        p = parameters[name]
+        if np.isfinite(p.lower) and np.isfinite(p.upper):
+            width[k] = 0.5 * (p.upper - p.lower) / scale[k]
+    bounded = np.isfinite(width)
+    # Unbounded parameters can absorb anything: weigh them above every bounded one.
+    width[~bounded] = 10.0 * width[bounded].max() if bounded.any() else 1.0
+    width = width / width.max() if n else width
+    _, _, piv = scipy.linalg.qr(Js * width[None, :], mode="economic", pivoting=True)
+    keep = np.sort(piv[:rank])
+    drop = np.sort(piv[rank:])
+    identifiable = tuple(names[k] for k in keep)
+    fixed = tuple(names[k] for k in drop)
+
+    groups = []
+    if drop.size:
+        Jk = Js[:, keep]
+        for k in drop:
+            coef, *_ = np.linalg.lstsq(Jk, Js[:, k], rcond=None)
+            contrib = np.abs(coef) * np.linalg.norm(Jk, axis=0)
+            ref = max(np.linalg.norm(Js[:, k]), 1e-300)
+            partners = [names[keep[i]] for i in np.flatnonzero(contrib > 1e-6 * ref)]
+            groups.append((names[k], *partners))
+
+    sk = np.linalg.svd(Js[:, keep], compute_uv=False) if keep.size else np.zeros(0)
+    if sk.size and sk[-1] > 0:
+        cond = float(sk[0] / sk[-1])
+        O1 = float(np.exp(np.mean(np.log(sk))) / np.sqrt(max(n_poses, 1)))
+        O3 = float(sk[-1])
+        O4 = float(sk[-1] ** 2 / sk[0])
+    else:
+        cond, O1, O3, O4 = float("inf"), 0.0, 0.0, 0.0
+    s.setflags(write=False)
+    sk.setflags(write=False)
+    return Identifiability(names, s, rank, identifiable, fixed, tuple(groups), cond, O1, O3, O4,
+                           rtol, sk)  # fmt: skip

@@ -1,0 +1,66 @@
+"""Parameter uncertainty from the residual variance and the inverse normal matrix.
+
+On the identifiable parameters that are not at a bound (an active bound fixes a parameter),
+with ``J`` the Jacobian at the solution, ``r`` the residual, ``m`` residual rows and ``p``
+parameters::
+
+    sigma^2 = |r|^2 / (m - p),     Cov = sigma^2 (J^T J)^-1,
+
+computed through the SVD of ``J`` for numerical safety. ``std = sqrt(diag(Cov))``, the
+correlation is ``Cov_ij / (std_i std_j)``, and pairs with ``|corr| > 0.9`` are listed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+CORRELATION_LIMIT = 0.9
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """Standard deviations and correlations.
+
+    Attributes:
+        names: Parameters covered.
+        std: Standard deviations [m or rad].
+        covariance: Covariance matrix.
+        correlation: Correlation matrix.
+        sigma: Residual standard deviation [m].
+        dof: Degrees of freedom ``m - p``.
+        high_pairs: ``(a, b, corr)`` with ``|corr| > 0.9``.
+    """
+
+    names: tuple[str, ...]
+    std: np.ndarray
+    covariance: np.ndarray
+    correlation: np.ndarray
+    sigma: float
+    dof: int
+    high_pairs: tuple[tuple[str, str, float], ...]
+
+
+def estimate(J: np.ndarray, r: np.ndarray, names: tuple[str, ...]) -> Uncertainty:
+    """Covariance of the parameters whose Jacobian columns are ``J``."""
+    m, p = J.shape
+    dof = m - p
+    sigma2 = float(r @ r) / dof if dof > 0 else float("nan")
+    if p == 0:
+        empty = np.zeros((0, 0))
+        return Uncertainty(names, np.zeros(0), empty, empty, float(np.sqrt(sigma2)), dof, ())
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    inv = np.where(s > s[0] * 1e-14, 1.0 / np.where(s > 0, s, 1.0) ** 2, 0.0)
+    cov = sigma2 * (Vt.T * inv) @ Vt
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        corr = cov / np.outer(std, std)
+    pairs = []
+    for i in range(p):
+        for j in range(i + 1, p):
+            if abs(corr[i, j]) > CORRELATION_LIMIT:
+                pairs.append((names[i], names[j], float(corr[i, j])))
+    for a in (std, cov, corr):
+        a.setflags(write=False)
+    return Uncertainty(names, std, cov, corr, float(np.sqrt(sigma2)), dof, tuple(pairs))
