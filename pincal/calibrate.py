@@ -211,7 +211,7 @@ def calibrate(
                 J[k, where[0]] = prior_noise / pr.std
         return r, J
 
-    ev0 = model.evaluate(theta0, poses)
+    ev0 = model.evaluate(theta0, poses, kinematic=True)
     assert ev0.jacobian is not None
     J0 = ev0.jacobian[:, free]
     if priors:

@@ -131,7 +131,9 @@ class CalibrationModel:
                         f"{robot.frame!r} can carry tool parameters"
                     )
                 placed = pin.SE3(robot.twin.frames[index].placement)
-            N = placed * chain_placement(motions, S @ nominal).inverse()
+            # The base chain *is* T_base_ref (X Y Z Rx Ry Rz); joint and frame chains are
+            # corrections of the URDF placement, so N makes nominal values reproduce the URDF.
+            N = placed if key == "base" else placed * chain_placement(motions, S @ nominal).inverse()
             S.setflags(write=False)
             targets.append(_Target(key, index, motions, S, N))
         return targets
@@ -200,8 +202,15 @@ class CalibrationModel:
         B = self.base_pose(np.asarray(theta, dtype=float)).inverse()
         return B.rotation @ R_bf, p_bf @ B.rotation.T + B.translation
 
-    def evaluate(self, theta: np.ndarray, poses: PoseSet, jacobian: bool = True) -> Evaluation:
-        """Residuals and (optionally) the exact Jacobian at ``theta`` for all parameters."""
+    def evaluate(
+        self, theta: np.ndarray, poses: PoseSet, jacobian: bool = True, kinematic: bool = False
+    ) -> Evaluation:
+        """Residuals and (optionally) the exact Jacobian at ``theta`` for all parameters.
+
+        With ``kinematic=True`` the rotation rows of the Jacobian are those of the prediction
+        alone (``-L w``, as if ``R_e = I``): independent of the measurements, which is what the
+        identifiability analysis should see.
+        """
         self.check_poses(poses)
         theta = np.asarray(theta, dtype=float)
         R_bf, p_bf, K = self.forward(theta, poses, regressor=jacobian)
@@ -224,7 +233,10 @@ class CalibrationModel:
         if poses.position_only:
             J = dp.reshape(3 * m, -1)
         else:
-            dr = -self.length * (jlog3(R_e) @ np.transpose(R_e, (0, 2, 1))) @ G[:, 3:, :]
+            if kinematic:
+                dr = -self.length * G[:, 3:, :]
+            else:
+                dr = -self.length * (jlog3(R_e) @ np.transpose(R_e, (0, 2, 1))) @ G[:, 3:, :]
             J = np.concatenate([dp, dr], axis=1).reshape(6 * m, -1)
         return Evaluation(residual, J, e_p, e_r)
 

@@ -10,7 +10,7 @@ by ``L``. On that scaled Jacobian ``J~`` (rows = residuals, columns = free param
   subset, with ``m`` poses: ``O1 = (s_1 ... s_r)^(1/r) / sqrt(m)``, ``O3 = s_r`` (minimum
   singular value), ``O4 = s_r^2 / s_1`` (noise amplification index);
 * for a rank-deficient set, a deterministic minimal set of parameters to fix: QR with column
-  pivoting on ``J~`` with each bounded column further weighted by its bound half-width (in the
+  pivoting (:func:`pivoted_columns`, stable tie-break) on ``J~`` with each bounded column further weighted by its bound half-width (in the
   same scaled units), so that wide-bound parameters are kept and can absorb the fixed ones
   within their bounds; ties go to the earlier parameter.
 * for every fixed parameter, its *dependent group*: the kept parameters whose columns combine
@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 
 from pincal.parameters import ParameterSet
 
@@ -87,6 +86,30 @@ def scale_columns(parameters: ParameterSet, names: tuple[str, ...], length: floa
     return np.array([1.0 if parameters[n].unit == "m" else 1.0 / length for n in names])
 
 
+def pivoted_columns(A: np.ndarray, rank: int, tie: float = 1e-2) -> np.ndarray:
+    """Column order of a QR with column pivoting, with a stable tie-break.
+
+    Greedy Gram-Schmidt (with re-orthogonalisation): at each step the column with the largest
+    norm orthogonal to those already chosen wins; columns within ``tie`` (relative) of that
+    norm count as tied and the earliest one is taken, so that tiny differences between data
+    sets do not flip the choice among equally good parameters.
+    """
+    n = A.shape[1]
+    Rm = np.array(A, dtype=float)
+    order: list[int] = []
+    left = list(range(n))
+    for _ in range(min(rank, n)):
+        norms = np.linalg.norm(Rm[:, left], axis=0)
+        best = norms.max()
+        k = left[int(np.flatnonzero(norms >= (1.0 - tie) * best)[0])]
+        q = Rm[:, k] / np.linalg.norm(Rm[:, k])
+        for _ in range(2):
+            Rm -= np.outer(q, q @ Rm)
+        order.append(k)
+        left.remove(k)
+    return np.array(order + left, dtype=int)
+
+
 def analyse(
     J: np.ndarray,
     parameters: ParameterSet,
@@ -123,7 +146,7 @@ def analyse(
     # Unbounded parameters can absorb anything: weigh them above every bounded one.
     width[~bounded] = 10.0 * width[bounded].max() if bounded.any() else 1.0
     width = width / width.max() if n else width
-    _, _, piv = scipy.linalg.qr(Js * width[None, :], mode="economic", pivoting=True)
+    piv = pivoted_columns(Js * width[None, :], rank)
     keep = np.sort(piv[:rank])
     drop = np.sort(piv[rank:])
     identifiable = tuple(names[k] for k in keep)

@@ -1,0 +1,136 @@
+"""Residuals and the analytic identification Jacobian."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from conftest import assert_close
+from pincal.calibration_model import CalibrationModel
+from pincal.chain import chain_jacobian, chain_placement
+from pincal.lie import jlog3, log3, matrix_to_quat
+from pincal.poses import PoseSet
+from pincal.presets import make_preset
+from pincal.synthetic import sample_configurations
+
+CASES = [
+    ("linkage", "paper", False),
+    ("linkage", "offsets", False),
+    ("linkage", "placements", False),
+    ("linkage", "registration", True),
+    ("ur5", "offsets", False),
+    ("ur5", "offsets", True),
+    ("ur5", "placements", False),
+    ("ur5", "placements", True),
+    ("panda", "placements", False),
+]
+
+
+def _noisy_poses(model, theta, rng, n=8, position_only=False):
+    q = sample_configurations(model, n, rng)
+    labels = tuple(f"p{i}" for i in range(n))
+    dummy = PoseSet(model.robot.joint_names, labels, q, np.zeros((n, 3)), np.tile([0, 0, 0, 1.0], (n, 1)))
+    R, p = model.predict(theta, dummy)
+    p = p + rng.normal(scale=0.01, size=p.shape)
+    R = R @ np.array([pin.exp3(v) for v in rng.normal(scale=0.05, size=(n, 3))])
+    return PoseSet(model.robot.joint_names, labels, q, p, None if position_only else matrix_to_quat(R))
+
+
+@pytest.mark.parametrize("robot_name,preset,position_only", CASES)
+def test_jacobian_central_differences(robot_name, preset, position_only, request):
+    """The analytic Jacobian equals central differences (1e-6 relative) for every kind."""
+    robot = request.getfixturevalue(robot_name)
+    ps = make_preset(preset, robot, position_only)
+    model = CalibrationModel(robot, ps)
+    rng = np.random.default_rng(5)
+    theta = ps.nominal + rng.normal(scale=0.01, size=len(ps))
+    poses = _noisy_poses(model, theta, rng, position_only=position_only)
+    J = model.evaluate(theta, poses).jacobian
+    h = 1e-6
+    Jn = np.empty_like(J)
+    for k in range(len(ps)):
+        tp, tm = theta.copy(), theta.copy()
+        tp[k] += h
+        tm[k] -= h
+        Jn[:, k] = (model.evaluate(tp, poses, False).residual - model.evaluate(tm, poses, False).residual) / (2 * h)
+    scale = np.abs(Jn).max()
+    assert np.all(np.isfinite(J))
+    assert np.abs(J - Jn).max() <= 1e-6 * scale, f"max rel error {np.abs(J - Jn).max() / scale:.2e}"
+
+
+def test_nominal_reproduces_urdf(linkage, ur5):
+    """At nominal values the calibration model reproduces the URDF's FK exactly."""
+    for robot, preset in ((linkage, "paper"), (ur5, "placements")):
+        ps = make_preset(preset, robot)
+        model = CalibrationModel(robot, ps.with_nominal({"X": 0, "Y": 0, "Z": 0, "Rx": 0, "Ry": 0, "Rz": 0}, recenter_bounds=True))
+        rng = np.random.default_rng(0)
+        q = sample_configurations(model, 10, rng)
+        poses = PoseSet(robot.joint_names, tuple(map(str, range(10))), q, np.zeros((10, 3)))
+        R, p = model.predict(model.parameters.nominal, poses)
+        for i in range(10):
+            T = robot.fk(q[i])
+            assert_close(p[i], T.translation, atol=1e-12)
+            assert_close(R[i], T.rotation, atol=1e-12)
+
+
+def test_apply_never_mutates_the_robot(linkage):
+    """Applying values returns a new model; the robot's twin keeps its placements."""
+    ps = make_preset("paper", linkage)
+    model = CalibrationModel(linkage, ps)
+    before = [pin.SE3(M) for M in linkage.twin.jointPlacements]
+    theta = ps.values({"a2": 0.6, "dtheta4": 0.05})
+    new = model.apply(theta)
+    model.evaluate(theta, PoseSet(linkage.joint_names, ("a",), np.zeros((1, 4)), np.ones((1, 3)), [[0, 0, 0, 1.0]]))
+    for M0, M in zip(before, linkage.twin.jointPlacements):
+        assert M0.isApprox(M, 0.0)
+    assert not pin.SE3(new.jointPlacements[3]).isApprox(before[3], 1e-6)
+
+
+def test_mimic_coupling_between_true_angles(linkage):
+    """dtheta2 turns the crank but the coupler stays parallel: theta3 = -(theta2 + dtheta2)."""
+    ps = make_preset("paper", linkage)
+    model = CalibrationModel(linkage, ps)
+    new = model.apply(ps.values({"dtheta2": 0.05}))
+    data = new.createData()
+    pin.framesForwardKinematics(new, data, linkage.expand([0.1, 0.3, 0.0, 0.0]))
+    R3 = data.oMf[new.getFrameId("link4")].rotation
+    assert_close(R3, pin.rpy.rpyToMatrix(0, 0, 0.1), atol=1e-12, what="coupler orientation")
+
+
+angles = st.floats(-3.0, 3.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["tx", "ty", "tz", "rx", "ry", "rz"]), angles), min_size=1, max_size=7))
+def test_chain_jacobian_property(chain):
+    """Chain body Jacobians match central differences for arbitrary elementary chains."""
+    kinds = [k for k, _ in chain]
+    v = np.array([x for _, x in chain])
+    G = chain_jacobian(kinds, v)
+    P = chain_placement(kinds, v)
+    h = 1e-6
+    for k in range(len(kinds)):
+        dv = np.zeros(len(kinds))
+        dv[k] = h
+        fd = (pin.log6(P.actInv(chain_placement(kinds, v + dv))).vector
+              - pin.log6(P.actInv(chain_placement(kinds, v - dv))).vector) / (2 * h)
+        assert_close(G[:, k], fd, atol=1e-8)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)),
+       st.sampled_from([1e-9, 1e-7, 1e-3, 0.5, 2.0, np.pi - 1e-3, np.pi - 1e-7]))
+def test_batched_log3_matches_pinocchio(axis, angle):
+    """Batched log3 / Jlog3 equal Pinocchio's, near identity and near pi included."""
+    a = np.array(axis)
+    if np.linalg.norm(a) < 1e-3:
+        a = np.array([1.0, 0, 0])
+    R = pin.exp3(a / np.linalg.norm(a) * angle)[None]
+    w = log3(R)[0]
+    assert_close(pin.exp3(w), R[0], atol=1e-9, what="exp(log(R)) = R")
+    if angle < np.pi - 1e-6:
+        assert_close(w, pin.log3(R[0]), atol=1e-9)
+        assert_close(jlog3(R)[0], pin.Jlog3(R[0]), atol=1e-6)

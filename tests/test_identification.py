@@ -1,0 +1,182 @@
+"""Identification: recovery, identifiability handling, uncertainty, solvers."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from conftest import assert_close
+from pincal.calibrate import calibrate, result_to_dict
+from pincal.calibration_model import CalibrationModel
+from pincal.exceptions import IdentifiabilityError, UsageError
+from pincal.identifiability import analyse
+from pincal.paper_data import PAPER_UPDATED
+from pincal.presets import make_preset, paper_preset
+from pincal.synthetic import sample_configurations, simulate_pose_set
+
+
+def _quiet_calibrate(*args, **kwargs):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return calibrate(*args, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def paper_model(linkage):
+    return CalibrationModel(linkage, paper_preset(linkage))
+
+
+@pytest.mark.parametrize("method", ["lm", "trf"])
+def test_paper_noise_free_recovery(paper_model, method):
+    """Noise-free data from Table 4's Updated values: identifiable parameters to 1e-8, residual < 1e-9 m."""
+    rng = np.random.default_rng(1)
+    ps = paper_model.parameters
+    q = sample_configurations(paper_model, 60, rng)
+    ident = analyse(paper_model.evaluate(ps.nominal, simulate_pose_set(paper_model, ps.nominal, q),
+                                         kinematic=True).jacobian[:, ps.free_mask], ps, paper_model.length, 60)
+    # The dependent parameters (one of dtheta1 ~ base rotation about z0, and d3p ~ Z) stay at
+    # nominal in the truth, so that the identifiable ones have a unique true value.
+    truth = ps.values({k: v for k, v in PAPER_UPDATED.items() if k not in ident.fixed})
+    poses = simulate_pose_set(paper_model, truth, q)
+    res = _quiet_calibrate(paper_model, poses, method=method)
+    assert res.solver.converged
+    assert len(res.identifiability.fixed) == 2 and "d3p" in res.identifiability.fixed
+    assert set(res.identifiability.fixed) == set(ident.fixed)
+    # trf is an interior method: with a2 and a4 exactly on their bounds in the truth it stops
+    # a few nm short; the default (LM with an active set) reaches 1e-9 m and 1e-8.
+    tol_r, tol_p = (1e-9, 1e-8) if method == "lm" else (2e-8, 2e-7)
+    assert res.identification[1].rms_translation < tol_r
+    for name in res.identifiability.identifiable:
+        assert abs(res.value(name) - truth[ps.index(name)]) < tol_p, name
+    # a2 and a4 moved by exactly their 10 mm bound in the paper: flagged
+    assert set(res.at_bound) == {"a2", "a4"}
+
+
+def test_paper_fits_updated_values_to_noise_floor(paper_model):
+    """With the paper's own Updated values (dtheta1, d3p included) and bounds, the fit reaches the noise floor."""
+    rng = np.random.default_rng(2)
+    truth = paper_model.parameters.values(PAPER_UPDATED)
+    q = sample_configurations(paper_model, 60, rng)
+    exact = _quiet_calibrate(paper_model, simulate_pose_set(paper_model, truth, q))
+    assert exact.identification[1].rms_translation < 1e-9  # reachable despite the fixed ones
+    sigma = 0.35e-3
+    noisy = simulate_pose_set(paper_model, truth, q, rng, sigma, 0.0)
+    res = _quiet_calibrate(paper_model, noisy)
+    floor = sigma * np.sqrt(3 * (1 - 18 / 360))  # E|e|^2 after fitting 18 of 360 rows
+    assert res.identification[1].rms_translation < 1.15 * floor
+    assert res.identification[1].rms_translation > 0.85 * floor
+
+
+def test_ur5_placements_noise_free_recovery(ur5):
+    """ur5 with full 6-D placements: identifiable parameters to 1e-8, residual < 1e-9 m."""
+    ps = make_preset("placements", ur5)
+    model = CalibrationModel(ur5, ps)
+    rng = np.random.default_rng(4)
+    q = sample_configurations(model, 40, rng)
+    ev = model.evaluate(ps.nominal, simulate_pose_set(model, ps.nominal, q), kinematic=True)
+    ident = analyse(ev.jacobian, ps, model.length, 40)
+    assert ident.rank < len(ps)  # placements are heavily redundant
+    truth = ps.nominal.copy()
+    for name in ident.identifiable:
+        truth[ps.index(name)] += rng.normal(scale=0.005)
+    poses = simulate_pose_set(model, truth, q)
+    res = _quiet_calibrate(model, poses)
+    assert res.solver.converged
+    assert set(res.identifiability.fixed) == set(ident.fixed)
+    assert res.identification[1].rms_translation < 1e-9
+    err = max(abs(res.value(n) - truth[ps.index(n)]) for n in ident.identifiable)
+    assert err < 1e-8
+
+
+def test_predictions_invariant_to_choice_of_fixed(paper_model, linkage):
+    """Fixing another member of each dependent group changes the parameters, not the predictions."""
+    rng = np.random.default_rng(8)
+    ps = paper_model.parameters
+    wide = ps.with_bounds(1.0, 3.0, {p.kind for p in ps})
+    truth = ps.values(PAPER_UPDATED)
+    poses = simulate_pose_set(paper_model, truth, sample_configurations(paper_model, 40, rng), rng, 0.3e-3, 3e-3)
+    verify = simulate_pose_set(paper_model, truth, sample_configurations(paper_model, 20, rng))
+    a = _quiet_calibrate(CalibrationModel(linkage, wide), poses)
+    groups = a.identifiability.groups
+    assert len(groups) == 2
+    alternative = [g[-1] for g in groups]  # another member of each group
+    assert not set(alternative) & set(a.identifiability.fixed)
+    b = _quiet_calibrate(CalibrationModel(linkage, wide.with_free(alternative, False)), poses)
+    assert not b.identifiability.deficient
+    assert max(abs(a.value(n) - b.value(n)) for n in alternative) > 1e-4  # parameters differ
+    Ra, pa = a.model.predict(a.values, verify)
+    Rb, pb = b.model.predict(b.values, verify)
+    assert_close(pa, pb, atol=1e-9, what="predictions with different fixed parameters")
+    assert_close(Ra, Rb, atol=1e-9)
+
+
+def test_uncertainty_coverage(paper_model, linkage):
+    """Identified parameters lie within 3 reported std of the truth in >= 95 % of seeded trials."""
+    ps = paper_model.parameters.with_bounds(1.0, 3.0, {p.kind for p in paper_model.parameters})
+    model = CalibrationModel(linkage, ps)
+    truth = ps.values(PAPER_UPDATED)
+    truth[ps.index("Y")] = ps["Y"].nominal  # the members fixed by the analysis stay nominal
+    truth[ps.index("d3p")] = 0.0
+    inside = total = 0
+    for seed in range(20):
+        rng = np.random.default_rng(100 + seed)
+        q = sample_configurations(model, 60, rng)
+        poses = simulate_pose_set(model, truth, q, rng, 0.35e-3, 3.5e-3)
+        res = _quiet_calibrate(model, poses)
+        for name, std in res.std.items():
+            total += 1
+            inside += abs(res.value(name) - truth[ps.index(name)]) <= 3 * std
+    assert total == 20 * 18
+    assert inside / total >= 0.95, inside / total
+
+
+def test_strict_refuses_rank_deficiency(paper_model):
+    """--strict refuses a rank-deficient set and names the groups."""
+    rng = np.random.default_rng(3)
+    poses = simulate_pose_set(paper_model, paper_model.parameters.nominal, sample_configurations(paper_model, 30, rng))
+    with pytest.raises(IdentifiabilityError, match="d3p, Z"):
+        calibrate(paper_model, poses, strict=True)
+
+
+def test_rank_deficiency_warns_with_names(paper_model):
+    """The default fixes a minimal set and warns, naming each parameter and its group."""
+    rng = np.random.default_rng(3)
+    poses = simulate_pose_set(paper_model, paper_model.parameters.nominal, sample_configurations(paper_model, 30, rng))
+    with pytest.warns(UserWarning, match=r"fixed d3p .*dependent group: d3p, Z\)"):
+        res = calibrate(paper_model, poses)
+    d = result_to_dict(res)
+    assert d["parameters"]["d3p"]["identifiable"] is False
+    assert d["parameters"]["d3p"]["std"] is None
+    assert ["d3p", "Z"] in d["identifiability"]["dependent_groups"]
+
+
+def test_robust_loss_resists_outliers(paper_model):
+    """A soft-L1 loss keeps the fit on the inliers when a few poses are gross outliers."""
+    rng = np.random.default_rng(9)
+    truth = paper_model.parameters.values(PAPER_UPDATED)
+    q = sample_configurations(paper_model, 60, rng)
+    poses = simulate_pose_set(paper_model, truth, q, rng, 0.2e-3, 2e-3)
+    pos = np.array(poses.position)
+    pos[:4] += 0.05  # 50 mm outliers
+    from pincal.poses import PoseSet
+
+    bad = PoseSet(poses.joint_names, poses.labels, poses.q, pos, poses.quaternion)
+    clean = simulate_pose_set(paper_model, truth, sample_configurations(paper_model, 30, rng))
+    plain = _quiet_calibrate(paper_model, bad, clean)
+    robust = _quiet_calibrate(paper_model, bad, clean, loss="soft_l1", f_scale=1e-3)
+    assert robust.verification[1].rms_translation < 0.5 * plain.verification[1].rms_translation
+    with pytest.raises(UsageError, match="needs method 'trf'"):
+        calibrate(paper_model, bad, method="lm", loss="huber")
+
+
+def test_iteration_cap_is_not_convergence(paper_model):
+    """A solve stopped by its iteration cap reports converged = False."""
+    rng = np.random.default_rng(10)
+    truth = paper_model.parameters.values(PAPER_UPDATED)
+    poses = simulate_pose_set(paper_model, truth, sample_configurations(paper_model, 30, rng), rng, 1e-3, 1e-2)
+    for method in ("lm", "trf"):
+        res = _quiet_calibrate(paper_model, poses, method=method, max_iterations=2)
+        assert not res.solver.converged
+        assert any("did not converge" in w for w in res.warnings)
