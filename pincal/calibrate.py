@@ -211,9 +211,9 @@ def calibrate(
                 J[k, where[0]] = prior_noise / pr.std
         return r, J
 
-    ev0 = model.evaluate(theta0, poses, kinematic=True)
+    ev0 = model.evaluate(theta0, poses, kinematic=True, columns=free)
     assert ev0.jacobian is not None
-    J0 = ev0.jacobian[:, free]
+    J0 = ev0.jacobian
     if priors:
         J0 = np.vstack([J0, prior_rows(theta0, free)[1]])
     ident = analyse(J0, ps, model.length, len(poses), rtol, tuple(ps.names[i] for i in free))
@@ -233,9 +233,9 @@ def calibrate(
     def fun(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
         theta = theta0.copy()
         theta[keep] = x
-        ev = model.evaluate(theta, poses, jacobian=jac)
+        ev = model.evaluate(theta, poses, jacobian=jac, columns=keep)
         r = ev.residual
-        J = None if ev.jacobian is None else ev.jacobian[:, keep]
+        J = ev.jacobian
         if priors:
             pr, pJ = prior_rows(theta, keep)
             r = np.concatenate([r, pr])

@@ -177,16 +177,18 @@ class CalibrationModel:
             )
 
     def forward(self, theta: np.ndarray, poses: PoseSet, regressor: bool = False):  # type: ignore[no-untyped-def]
-        """FK of the measured frame at every pose: ``(R_base_ee, p_base_ee, K or None)``."""
+        """FK of the measured frame at every pose: ``(R_base_ee, p_base_ee, K or None)``.
+
+        ``K`` is Pinocchio's frame kinematic regressor (LOCAL) per pose. The arrays are
+        buffers of this model, valid until its next evaluation: copy them to keep them.
+        """
         theta = np.asarray(theta, dtype=float)
         self._write(self._model, theta)
         model, data, fid = self._model, self._data, self._fid
         E, c = self.robot.expansion_matrix, self.robot._expansion[1]
         Q = poses.q @ E.T + c
         m = len(poses)
-        R = np.empty((m, 3, 3))
-        p = np.empty((m, 3))
-        K = np.empty((m, 6, 6 * (model.njoints - 1))) if regressor else None
+        R, p, K = self._buffers(m, regressor)
         for i in range(m):
             pin.forwardKinematics(model, data, Q[i])
             M = pin.updateFramePlacement(model, data, fid)
@@ -196,6 +198,17 @@ class CalibrationModel:
                 K[i] = pin.computeFrameKinematicRegressor(model, data, fid, pin.LOCAL)
         return R, p, K
 
+    def _buffers(self, m: int, regressor: bool):  # type: ignore[no-untyped-def]
+        # Reused between evaluations of the same size: allocating (and first touching) the
+        # regressor stack of 60,000 poses (86 MB) each iteration costs more than filling it.
+        key = (m, regressor)
+        if getattr(self, "_buffer_key", None) != key:
+            nK = 6 * (self._model.njoints - 1)
+            self._buffer = (np.empty((m, 3, 3)), np.empty((m, 3)),
+                            np.empty((m, 6, nK)) if regressor else None)  # fmt: skip
+            self._buffer_key = key
+        return self._buffer
+
     def predict(self, theta: np.ndarray, poses: PoseSet) -> tuple[np.ndarray, np.ndarray]:
         """Predicted ``(R_ref_ee, p_ref_ee)`` at every pose, shapes ``(m,3,3)`` and ``(m,3)``."""
         R_bf, p_bf, _ = self.forward(theta, poses)
@@ -203,13 +216,19 @@ class CalibrationModel:
         return B.rotation @ R_bf, p_bf @ B.rotation.T + B.translation
 
     def evaluate(
-        self, theta: np.ndarray, poses: PoseSet, jacobian: bool = True, kinematic: bool = False
+        self,
+        theta: np.ndarray,
+        poses: PoseSet,
+        jacobian: bool = True,
+        kinematic: bool = False,
+        columns: np.ndarray | None = None,
     ) -> Evaluation:
         """Residuals and (optionally) the exact Jacobian at ``theta`` for all parameters.
 
         With ``kinematic=True`` the rotation rows of the Jacobian are those of the prediction
         alone (``-L w``, as if ``R_e = I``): independent of the measurements, which is what the
-        identifiability analysis should see.
+        identifiability analysis should see. ``columns`` restricts the Jacobian to those
+        parameter indices (default: all).
         """
         self.check_poses(poses)
         theta = np.asarray(theta, dtype=float)
@@ -228,34 +247,41 @@ class CalibrationModel:
             residual = e_p.ravel()
         if not jacobian:
             return Evaluation(residual, None, e_p, e_r)
-        G = self._twists(theta, K, R_pred, p_pred)  # (m, 6, n)
-        dp = -R_pred @ G[:, :3, :]
-        if poses.position_only:
-            J = dp.reshape(3 * m, -1)
-        else:
+        cols = np.arange(len(self.parameters)) if columns is None else np.asarray(columns, dtype=int)
+        G = self._twists(theta, K, R_pred, p_pred, cols)  # (m, 6, n_cols)
+        k = 3 if poses.position_only else 6
+        J = np.empty((m, k, cols.size))
+        np.einsum("mij,mjn->min", -R_pred, G[:, :3, :], out=J[:, :3, :])
+        if not poses.position_only:
             if kinematic:
-                dr = -self.length * G[:, 3:, :]
+                J[:, 3:, :] = -self.length * G[:, 3:, :]
             else:
-                dr = -self.length * (jlog3(R_e) @ np.transpose(R_e, (0, 2, 1))) @ G[:, 3:, :]
-            J = np.concatenate([dp, dr], axis=1).reshape(6 * m, -1)
+                A = -self.length * (jlog3(R_e) @ np.transpose(R_e, (0, 2, 1)))
+                np.einsum("mij,mjn->min", A, G[:, 3:, :], out=J[:, 3:, :])
+        J = J.reshape(k * m, cols.size)
         return Evaluation(residual, J, e_p, e_r)
 
-    def _twists(self, theta, K, R_pred, p_pred):  # type: ignore[no-untyped-def]
-        """Body twists of ``T_pred`` per parameter, shape ``(m, 6, n)``."""
-        m, n = R_pred.shape[0], len(self.parameters)
+    def _twists(self, theta, K, R_pred, p_pred, cols):  # type: ignore[no-untyped-def]
+        """Body twists of ``T_pred`` per parameter in ``cols``, shape ``(m, 6, n_cols)``."""
+        m = R_pred.shape[0]
         nj = self._model.njoints - 1
-        B = np.zeros((6 * nj, n))
-        tool = np.zeros((6, n))
+        B = np.zeros((6 * nj, cols.size))
+        tool = np.zeros((6, cols.size))
         base = None
         for t in self._targets:
-            Gam = chain_jacobian(t.motions, t.S @ theta) @ t.S  # (6, n)
+            S = t.S[:, cols]
+            if not S.any():
+                continue
+            Gam = chain_jacobian(t.motions, t.S @ theta) @ S  # (6, n_cols)
             if t.key.startswith("joint:"):
                 B[6 * (t.index - 1) : 6 * t.index] += Gam
             elif t.key == "base":
                 base = Gam
             else:
                 tool += Gam
-        G = K @ B + tool[None]
+        # One GEMM over all poses: (m*6, 6 nj) @ (6 nj, n_cols).
+        G = (K.reshape(m * 6, 6 * nj) @ B).reshape(m, 6, cols.size)
+        G += tool[None]
         if base is not None:
             Rt = np.transpose(R_pred, (0, 2, 1))
             Ad_inv = adjoint(Rt, -np.einsum("mij,mj->mi", Rt, p_pred))

@@ -132,6 +132,10 @@ def analyse(
     n = len(names)
     scale = scale_columns(parameters, names, length)
     Js = J * scale[None, :]
+    if Js.shape[0] > n:
+        # Column norms, orthogonality and singular values are those of the triangular factor
+        # of Js = Q Rf (Q orthonormal): work on the n x n factor, not on 6 m rows.
+        Js = np.linalg.qr(Js, mode="r")
     s = np.linalg.svd(Js, compute_uv=False) if n else np.zeros(0)
     smax = s[0] if s.size else 0.0
     rank = int(np.sum(s > rtol * smax)) if smax > 0 else 0

@@ -205,13 +205,11 @@ def write_pose_set(path: str | Path, poses: PoseSet, inputs: tuple[Path, ...] = 
             w.writerow([label, *(repr(float(v)) for v in vals)])
 
 
-def find_duplicates(poses: PoseSet, tol: float = 1e-12) -> list[tuple[str, str]]:
-    """Pairs of poses whose joint readings and measurement are identical (to ``tol``)."""
+def find_duplicates(poses: PoseSet) -> list[tuple[str, str]]:
+    """Pairs of poses whose joint readings and measurement are identical."""
     data = [poses.q, poses.position] + ([poses.quaternion] if poses.quaternion is not None else [])
-    X = np.hstack(data)
-    order = np.lexsort(X.T[::-1])
-    out = []
-    for a, b in zip(order[:-1], order[1:], strict=True):
-        if np.all(np.abs(X[a] - X[b]) <= tol):
-            out.append((poses.labels[a], poses.labels[b]))
-    return out
+    X = np.ascontiguousarray(np.hstack(data))
+    rows = X.view(np.dtype((np.void, X.dtype.itemsize * X.shape[1]))).ravel()
+    _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+    dup = np.flatnonzero(first[inverse] != np.arange(len(rows)))
+    return [(poses.labels[first[inverse[i]]], poses.labels[i]) for i in dup]

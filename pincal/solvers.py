@@ -71,7 +71,7 @@ def levenberg_marquardt(
     max_iterations: int = 100,
     gtol: float = 1e-12,
     xtol: float = 1e-12,
-    ftol: float = 1e-14,
+    ftol: float = 1e-10,
 ) -> SolverResult:
     """Levenberg-Marquardt as in eq. (7), damping schedule in the module docstring."""
     t0 = time.perf_counter()
@@ -106,7 +106,9 @@ def levenberg_marquardt(
         if np.linalg.norm(v) <= xtol * (np.linalg.norm(z) + xtol):
             status, converged = "step", True
             break
-        r_new, _ = fun(z_new * scale, False)
+        # The Jacobian comes with the trial residual: one kinematics pass per trial, reused if
+        # the step is accepted (steps are rarely rejected).
+        r_new, J_new = fun(z_new * scale, True)
         evals += 1
         F_new = 0.5 * float(r_new @ r_new)
         lin = r + Jz @ v
@@ -114,9 +116,7 @@ def levenberg_marquardt(
         rho = (F - F_new) / predicted if predicted > 0 else -1.0
         if rho > 0:
             small = F - F_new <= ftol * F
-            z = z_new
-            r, J = fun(z * scale, True)
-            evals += 1
+            z, r, J = z_new, r_new, J_new
             assert J is not None
             Jz = J * scale[None, :]
             F = 0.5 * float(r @ r)

@@ -180,3 +180,53 @@ def test_iteration_cap_is_not_convergence(paper_model):
         res = _quiet_calibrate(paper_model, poses, method=method, max_iterations=2)
         assert not res.solver.converged
         assert any("did not converge" in w for w in res.warnings)
+
+
+def test_toml_parameter_set_with_priors(tmp_path, ur5):
+    """A TOML file frees a subset, sets bounds and priors; priors pull unobservable values."""
+    from pincal.presets import load_toml
+
+    path = tmp_path / "set.toml"
+    path.write_text(
+        'preset = "offsets"\n'
+        'fixed = ["tool.rz"]\n'
+        "[bounds]\n"
+        '"shoulder_lift_joint.offset" = [-0.05, 0.05]\n'
+        "[priors]\n"
+        '"elbow_joint.offset" = { mean = 0.01, std = 0.001 }\n'
+    )
+    ps = load_toml(path, ur5)
+    assert not ps["tool.rz"].free and ps["shoulder_lift_joint.offset"].upper == 0.05
+    assert ps["elbow_joint.offset"].prior.mean == 0.01
+    model = CalibrationModel(ur5, ps)
+    rng = np.random.default_rng(12)
+    q = sample_configurations(model, 30, rng)
+    truth = ps.values({"elbow_joint.offset": 0.01, "shoulder_lift_joint.offset": 0.02})
+    res = _quiet_calibrate(model, simulate_pose_set(model, truth, q))
+    assert abs(res.value("elbow_joint.offset") - 0.01) < 1e-6
+    assert abs(res.value("shoulder_lift_joint.offset") - 0.02) < 1e-6
+    path.write_text('preset = "offsets"\nfree = ["nope"]\n')
+    from pincal.exceptions import ParameterError
+
+    with pytest.raises(ParameterError, match="unknown parameter 'nope'; parameters are: shoulder_pan_joint.offset"):
+        load_toml(path, ur5)
+    path.write_text('preset = "offsets"\ncolour = 1\n')
+    with pytest.raises(ParameterError, match=r"unknown keys \['colour'\]"):
+        load_toml(path, ur5)
+
+
+def test_prior_only_direction_becomes_identifiable(linkage):
+    """A prior on a parameter the data cannot see makes it identifiable (pulled to the prior mean)."""
+    from dataclasses import replace
+
+    from pincal.parameters import Prior, ParameterSet
+
+    ps = paper_preset(linkage)
+    params = [replace(p, prior=Prior(0.002, 0.001)) if p.name == "d3p" else p for p in ps]
+    ps = ParameterSet(tuple(params), ps.couplings, "paper+prior")
+    model = CalibrationModel(linkage, ps)
+    rng = np.random.default_rng(13)
+    poses = simulate_pose_set(model, ps.nominal, sample_configurations(model, 40, rng))
+    res = _quiet_calibrate(model, poses)
+    assert "d3p" in res.identifiability.identifiable
+    assert abs(res.value("d3p") - 0.002) < 1e-6
