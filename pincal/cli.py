@@ -81,7 +81,89 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", type=Path, help="write the result JSON here")
     p.add_argument("--show-fixed", action="store_true", help="list fixed parameters in Table 4")
     _add_common(p)
+
+    p = sub.add_parser(
+        "simulate", help="write the raw logs of a simulated experiment (virtual testbed)",
+        formatter_class=_fmt, epilog="example:\n  pincal simulate --out sim --seed 1 --poses 60 --verify 49",
+    )  # fmt: skip
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--poses", type=int, default=60, help="identification poses")
+    p.add_argument("--verify", type=int, default=49, help="verification poses")
+    _add_common(p)
+
+    p = sub.add_parser(
+        "prepare", help="raw encoder and tracker logs -> pose set", formatter_class=_fmt,
+        epilog="example:\n  pincal prepare --encoders sim/identification/encoders.csv \\\n"
+        "      --tracker sim/identification/tracker.csv --config sim/config.toml -o poses.csv",
+    )  # fmt: skip
+    p.add_argument("--encoders", type=Path, required=True, help="encoder log CSV (time_s,<joints>)")
+    p.add_argument("--tracker", type=Path, required=True, help="tracker CSV (NDI layout)")
+    p.add_argument("--config", type=Path, default=None, help="encoders/tools TOML (default robot/linkage.toml)")
+    p.add_argument("--lag", type=float, default=None, help="known lag t_tracker - t_daq [s] (default: estimated)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="pose-set CSV to write")
+    _add_common(p)
+
+    p = sub.add_parser(
+        "base-frame", help="nominal base frame A_0,F200 from the known poses of Table 2 (eq. 12)",
+        formatter_class=_fmt, epilog="example:\n  pincal base-frame base_poses.csv",
+    )  # fmt: skip
+    p.add_argument("poses", type=Path, help="pose set of the known poses")
+    _add_common(p)
     return parser
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """``pincal simulate``."""
+    from pincal.testbed import simulate  # noqa: PLC0415
+
+    if args.poses < 1 or args.verify < 0:
+        raise UsageError("--poses must be >= 1 and --verify >= 0")
+    rec = simulate(args.out, seed=args.seed, n_poses=args.poses, n_verify=args.verify)
+    for run, r in rec["runs"].items():
+        log.info("%s: %d static poses, %.0f s, lag %.3f s", run, len(r["targets_q"]), r["duration_s"], r["lag_s"])
+    print(f"wrote {args.out}/config.toml, truth.json and identification/, verification/, base/ logs")
+    return 0
+
+
+def cmd_prepare(args: argparse.Namespace) -> int:
+    """``pincal prepare``."""
+    from pincal.measurement.config import load_config  # noqa: PLC0415
+    from pincal.measurement.encoders import read_encoder_csv  # noqa: PLC0415
+    from pincal.measurement.sync import prepare  # noqa: PLC0415
+    from pincal.measurement.tracker import read_tracker_csv  # noqa: PLC0415
+    from pincal.poses import write_pose_set  # noqa: PLC0415
+    from pincal.robot import load_linkage  # noqa: PLC0415
+
+    config = load_config(args.config)
+    joints = tuple(config.encoders)
+    robot = load_linkage()
+    if set(joints) == set(robot.joint_names):
+        joints = robot.joint_names
+    enc = read_encoder_csv(args.encoders, joints)
+    trk = read_tracker_csv(args.tracker)
+    result = prepare(enc, trk, config, joints, lag=args.lag)
+    write_pose_set(args.output, result.poses, inputs=(args.encoders, args.tracker))
+    print(result.summary())
+    print(f"wrote {len(result.poses)} poses to {args.output}")
+    return 0
+
+
+def cmd_base_frame(args: argparse.Namespace) -> int:
+    """``pincal base-frame``."""
+    from pincal.calibration_model import CalibrationModel  # noqa: PLC0415
+    from pincal.measurement.base_frame import estimate_base_frame  # noqa: PLC0415
+    from pincal.poses import read_pose_set  # noqa: PLC0415
+    from pincal.presets import base_to_rpy, paper_preset  # noqa: PLC0415
+    from pincal.robot import load_linkage  # noqa: PLC0415
+
+    robot = load_linkage()
+    poses = read_pose_set(args.poses, robot.joint_names)
+    est = estimate_base_frame(CalibrationModel(robot, paper_preset(robot)), poses)
+    print(est.summary())
+    v = base_to_rpy(est.fit)
+    print("use with: pincal calibrate ... --base " + ",".join(f"{v[k]:.6f}" for k in ("X", "Y", "Z", "Rx", "Ry", "Rz")))
+    return 0
 
 
 def _setup_logging(args: argparse.Namespace) -> None:
@@ -157,7 +239,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args.out, seed=args.seed, n_poses=args.poses, n_verify=args.verify)
 
 
-COMMANDS = {"calibrate": cmd_calibrate, "demo": cmd_demo}
+COMMANDS = {
+    "calibrate": cmd_calibrate,
+    "demo": cmd_demo,
+    "simulate": cmd_simulate,
+    "prepare": cmd_prepare,
+    "base-frame": cmd_base_frame,
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

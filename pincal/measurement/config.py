@@ -1,0 +1,182 @@
+"""Measurement configuration: encoders (joint-level calibration), marker tools, prepare settings.
+
+Read from a TOML file (``robot/linkage.toml`` for the linkage); see that file for the layout.
+Joint-level calibration, eqs. (8)-(11) with DESIGN's corrections::
+
+    theta = sign * 2 pi (eta - zero) / (quadrature * lines * gear_internal * gear_external)
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pincal.exceptions import DataError
+from pincal.measurement.tools import MarkerTool
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """One incremental encoder.
+
+    Attributes:
+        joint: Joint it reads.
+        lines: Lines (cycles) per revolution of the encoder shaft.
+        quadrature: Counts per line after quadrature decoding (4 for the Q8 board).
+        gear_internal: Motor-internal reduction (134 for j1, j2).
+        gear_external: External transmission (4 for j1, j2; 1.6 for j4; 0.997 for j5).
+        sign: +1 or -1 (eqs. (9) and (11) are negative).
+        zero: Count that reads as zero angle.
+    """
+
+    joint: str
+    lines: float
+    quadrature: float = 4.0
+    gear_internal: float = 1.0
+    gear_external: float = 1.0
+    sign: int = 1
+    zero: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("lines", "quadrature", "gear_internal", "gear_external"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise DataError(f"encoder {self.joint}: {name} must be a positive number, got {v!r}")
+        if self.sign not in (1, -1):
+            raise DataError(f"encoder {self.joint}: sign must be 1 or -1, got {self.sign!r}")
+
+    @property
+    def pulses_per_rev(self) -> float:
+        """Pulses per joint revolution before quadrature (268,000 for j1, j2)."""
+        return self.lines * self.gear_internal * self.gear_external
+
+    @property
+    def counts_per_rev(self) -> float:
+        """Counts per joint revolution after quadrature (1,072,000; 6,400; 797.6)."""
+        return self.quadrature * self.pulses_per_rev
+
+    def to_radians(self, counts: np.ndarray | float) -> np.ndarray:
+        """Joint angle [rad] from raw counts (eqs. (8)-(11))."""
+        return self.sign * 2.0 * np.pi * (np.asarray(counts, dtype=float) - self.zero) / self.counts_per_rev
+
+    def to_counts(self, angle: np.ndarray | float) -> np.ndarray:
+        """Counts (rounded to integers, as the board reports them) of a joint angle [rad]."""
+        return np.rint(self.sign * np.asarray(angle, dtype=float) * self.counts_per_rev / (2 * np.pi)
+                       + self.zero).astype(np.int64)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PrepareSettings:
+    """Settings of static-pose detection and averaging (``pincal prepare``).
+
+    Attributes:
+        max_lag_s: The tracker clock is within this of the DAQ clock [s].
+        static_speed_rad_s: Joint speed below which the robot is static [rad/s].
+        min_dwell_s: Shortest static window kept [s].
+        trim_s: Margin dropped at both ends of a window [s].
+        min_frames: Fewest tracker frames (both tools seen) per window.
+        max_drift_m: Platform drift within a window above which it counts as moving [m].
+    """
+
+    max_lag_s: float = 10.0
+    static_speed_rad_s: float = 0.01
+    min_dwell_s: float = 1.0
+    trim_s: float = 0.3
+    min_frames: int = 8
+    max_drift_m: float = 0.001
+
+
+@dataclass(frozen=True)
+class MeasurementConfig:
+    """Encoders, tools and prepare settings of one experiment.
+
+    Attributes:
+        encoders: Encoder per joint name, in model joint order.
+        tools: Marker tools by name (``platform`` and ``reference`` for the linkage).
+        prepare: Static-window settings.
+        source: File it was read from.
+    """
+
+    encoders: dict[str, EncoderConfig]
+    tools: dict[str, MarkerTool]
+    prepare: PrepareSettings = field(default_factory=PrepareSettings)
+    source: str | None = None
+
+    def tool(self, name: str) -> MarkerTool:
+        """Tool ``name``; DataError listing the tools if absent."""
+        if name not in self.tools:
+            raise DataError(f"no tool {name!r} in the configuration; tools: {', '.join(self.tools)}",
+                            self.source)  # fmt: skip
+        return self.tools[name]
+
+
+def default_config_path() -> Path:
+    """``robot/linkage.toml``."""
+    from pincal.robot import robot_data_dir  # noqa: PLC0415
+
+    return robot_data_dir() / "linkage.toml"
+
+
+def load_config(path: str | Path | None = None) -> MeasurementConfig:
+    """Read a measurement configuration TOML (default: the linkage's).
+
+    Raises:
+        DataError: Missing file, bad TOML, missing keys, a tool that breaks the NDI rules.
+    """
+    path = Path(path) if path is not None else default_config_path()
+    src = str(path)
+    if not path.is_file():
+        raise DataError("configuration file not found", src)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise DataError(f"not valid TOML ({exc})", src) from None
+    if "encoders" not in doc or "tools" not in doc:
+        raise DataError("needs [encoders.<joint>] and [tools.<name>] sections", src)
+    encoders = {}
+    allowed = {"lines", "quadrature", "gear_internal", "gear_external", "sign", "zero"}
+    for joint, e in doc["encoders"].items():
+        unknown = set(e) - allowed
+        if unknown:
+            raise DataError(f"encoders.{joint}: unknown keys {sorted(unknown)}; allowed {sorted(allowed)}", src)
+        if "lines" not in e:
+            raise DataError(f"encoders.{joint}: 'lines' is required", src)
+        encoders[joint] = EncoderConfig(joint, **{k: e[k] for k in e})
+    tools = {}
+    for name, t in doc["tools"].items():
+        markers = t.get("markers")
+        if not isinstance(markers, dict) or not markers:
+            raise DataError(f"tools.{name}: 'markers' must map marker names to [x, y, z] in m", src)
+        try:
+            coords = np.array([markers[k] for k in markers], dtype=float)
+        except (TypeError, ValueError):
+            raise DataError(f"tools.{name}: marker coordinates must be [x, y, z] numbers", src) from None
+        tool = MarkerTool(name, tuple(markers), coords, str(t.get("frame", name)))
+        tool.validate()
+        tools[name] = tool
+    settings = PrepareSettings(**doc.get("prepare", {}))
+    return MeasurementConfig(encoders, tools, settings, src)
+
+
+def config_to_toml(config: MeasurementConfig) -> str:
+    """TOML text of a configuration (written beside simulated logs)."""
+    lines = ["# Measurement configuration written by pincal (m, rad, s)."]
+    for joint, e in config.encoders.items():
+        lines += [f"[encoders.{joint}]", f"lines = {e.lines!r}", f"quadrature = {e.quadrature!r}",
+                  f"gear_internal = {float(e.gear_internal)!r}", f"gear_external = {float(e.gear_external)!r}",
+                  f"sign = {e.sign}", f"zero = {e.zero!r}", ""]  # fmt: skip
+    for name, t in config.tools.items():
+        markers = ", ".join(f"{m} = [{', '.join(repr(float(v)) for v in c)}]" for m, c in zip(t.marker_names, t.markers, strict=True))
+        lines += [f"[tools.{name}]", f'frame = "{t.frame}"', f"markers = {{ {markers} }}", ""]
+    p = config.prepare
+    lines += ["[prepare]"] + [f"{k} = {getattr(p, k)!r}" for k in p.__dataclass_fields__]
+    return "\n".join(lines) + "\n"
