@@ -230,7 +230,8 @@ def prepare(encoders: EncoderLog, tracker: TrackerLog, config: MeasurementConfig
         # what the frame noise explains (a plain spread would reject every noisy window).
         third = max(1, frames.size // 3)
         drift = float(np.linalg.norm(p[-third:].mean(axis=0) - p[:third].mean(axis=0)))
-        sigma = float(np.sqrt(np.mean(np.sum((p - p.mean(axis=0)) ** 2, axis=1))))
+        # frame noise from successive differences: blind to a slow drift, unlike the spread
+        sigma = float(np.sqrt(0.5 * np.mean(np.sum(np.diff(p, axis=0) ** 2, axis=1))))
         limit = max(s.max_drift_m, 5.0 * sigma * np.sqrt(2.0 / third))
         if drift > limit:
             windows.append(Window(start, end, int(frames.size), False,

@@ -294,3 +294,24 @@ def pose_of(track: ToolTrack, i: int) -> pin.SE3:
     from pincal.lie import quat_to_matrix  # noqa: PLC0415
 
     return pin.SE3(quat_to_matrix(track.quaternion[i : i + 1])[0], track.position[i])
+
+
+def recompute_from_markers(track: ToolTrack, tool) -> ToolTrack:  # type: ignore[no-untyped-def]
+    """The track with each pose recomputed by registering ``tool``'s markers to the observed ones.
+
+    Frames where any marker is unseen become invalid; ``error`` is the registration RMS [m].
+    """
+    n = len(track.time)
+    quat = np.full((n, 4), np.nan)
+    pos = np.full((n, 3), np.nan)
+    err = np.full(n, np.nan)
+    valid = np.zeros(n, dtype=bool)
+    from pincal.lie import matrix_to_quat  # noqa: PLC0415
+
+    for i in range(n):
+        obs = track.markers[i, : tool.markers.shape[0]]
+        if np.all(np.isfinite(obs)):
+            T, rms = tool.pose_from_markers(obs)
+            quat[i] = matrix_to_quat(T.rotation[None])[0]
+            pos[i], err[i], valid[i] = T.translation, rms, True
+    return ToolTrack(track.name, track.frame, track.time, valid, quat, pos, err, track.markers)
