@@ -90,6 +90,8 @@ class CalibrationResult:
         identification: Errors ``(before, after)`` on the identification poses.
         verification: Errors ``(before, after)`` on the verification poses, or None.
         warnings: Messages emitted on the way.
+        released: Fixed members of dependent groups released again because a partner hit a
+            bound (solved by minimum-norm steps; no individual std).
     """
 
     model: CalibrationModel
@@ -103,6 +105,7 @@ class CalibrationResult:
     identification: tuple[ErrorStats, ErrorStats]
     verification: tuple[ErrorStats, ErrorStats] | None
     warnings: tuple[str, ...] = field(default=())
+    released: tuple[str, ...] = field(default=())
 
     @property
     def parameters(self) -> ParameterSet:
@@ -230,38 +233,68 @@ def calibrate(
             warnings.warn(msg, stacklevel=2)
     keep = np.array([ps.index(n) for n in ident.identifiable], dtype=int)
 
-    def fun(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        theta = theta0.copy()
-        theta[keep] = x
-        ev = model.evaluate(theta, poses, jacobian=jac, columns=keep)
-        r = ev.residual
-        J = ev.jacobian
-        if priors:
-            pr, pJ = prior_rows(theta, keep)
-            r = np.concatenate([r, pr])
-            J = None if J is None else np.vstack([J, pJ])
-        return r, J
+    def make_fun(cols: np.ndarray):  # type: ignore[no-untyped-def]
+        def fun(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+            theta = theta0.copy()
+            theta[cols] = x
+            ev = model.evaluate(theta, poses, jacobian=jac, columns=cols)
+            r, J = ev.residual, ev.jacobian
+            if priors:
+                pr, pJ = prior_rows(theta, cols)
+                r = np.concatenate([r, pr])
+                J = None if J is None else np.vstack([J, pJ])
+            return r, J
 
-    scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in keep), model.length)
-    sol = solve(fun, theta0[keep], scale, ps.lower[keep], ps.upper[keep], method, loss, f_scale,
-                max_iterations)  # fmt: skip
+        return fun
+
+    def run(cols: np.ndarray, start: np.ndarray) -> SolverResult:
+        scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in cols), model.length)
+        return solve(make_fun(cols), start[cols], scale, ps.lower[cols], ps.upper[cols], method, loss,
+                     f_scale, max_iterations)  # fmt: skip
+
+    def bound_hits(cols: np.ndarray, x: np.ndarray) -> np.ndarray:
+        lo, hi = ps.lower[cols], ps.upper[cols]
+        width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+        return (np.isfinite(lo) & (x - lo <= 1e-6 * width)) | (np.isfinite(hi) & (hi - x <= 1e-6 * width))
+
+    sol = run(keep, theta0)
+    theta = theta0.copy()
+    theta[keep] = sol.x
+    released: tuple[str, ...] = ()
+    # Fixing a member of a dependent group must not shrink what the bounded model can fit: if
+    # a partner ended at a bound, release the fixed members of those groups and solve again;
+    # the damped steps (LM's mu I, trf's exact trust region) resolve the rank deficiency with
+    # minimum-norm moves along the unseen directions, inside the bounds.
+    hit_names = {ps.names[i] for i in keep[bound_hits(keep, sol.x)]}
+    stuck = [g for g in ident.groups if hit_names & set(g[1:])]
+    if stuck:
+        cols = np.array(sorted(set(keep) | {ps.index(g[0]) for g in stuck}), dtype=int)
+        sol2 = run(cols, theta)
+        if sol2.converged and sol2.cost < sol.cost * (1.0 - 1e-9):
+            sol = sol2
+            keep = cols
+            theta = theta0.copy()
+            theta[keep] = sol.x
+            released = tuple(g[0] for g in stuck)
+            msg = (f"released {', '.join(released)}: with it fixed, {', '.join(sorted(hit_names & set().union(*(g[1:] for g in stuck))))} "
+                   "hit a bound; the dependent group is resolved within the bounds by minimum-norm steps "
+                   "(its members have no individual std)")  # fmt: skip
+            notes.append(msg)
+            warnings.warn(msg, stacklevel=2)
     if not sol.converged:
         msg = f"solver did not converge ({sol.status} after {sol.iterations} iterations)"
         notes.append(msg)
         warnings.warn(msg, stacklevel=2)
-    theta = theta0.copy()
-    theta[keep] = sol.x
 
-    lo, hi = ps.lower[keep], ps.upper[keep]
-    width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
-    hit = (np.isfinite(lo) & (sol.x - lo <= 1e-6 * width)) | (np.isfinite(hi) & (hi - sol.x <= 1e-6 * width))
+    hit = bound_hits(keep, sol.x)
     at_bound = tuple(ps.names[i] for i in keep[hit])
     for name in at_bound:
         notes.append(f"{name} ended at a bound: the estimate is bound-limited")
 
-    r, J = fun(sol.x, True)
+    r, J = make_fun(keep)(sol.x, True)
     assert J is not None
-    inner = ~hit
+    dependent = set().union(*(set(g) for g in ident.groups if g[0] in released)) if released else set()
+    inner = ~hit & np.array([ps.names[i] not in dependent for i in keep], dtype=bool)
     unc = estimate(J[:, inner], r, tuple(ps.names[i] for i in keep[inner]))
     std = {n: float(s) for n, s in zip(unc.names, unc.std, strict=True)}
 
@@ -272,14 +305,15 @@ def calibrate(
     theta0.setflags(write=False)
     theta.setflags(write=False)
     return CalibrationResult(model, theta0, theta, std, at_bound, ident, unc, sol, ident_stats,
-                             verif, tuple(notes))  # fmt: skip
+                             verif, tuple(notes), released)  # fmt: skip
 
 
 def _finite(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
-def result_to_dict(result: CalibrationResult, robot_spec: str | None = None) -> dict:
+def result_to_dict(result: CalibrationResult, robot_spec: str | None = None, preset_spec: str | None = None,
+                   position_only: bool = False) -> dict:
     """The result JSON of DESIGN (plus extra fields that do not break it)."""
     ps = result.parameters
     ident = result.identifiability
@@ -315,6 +349,8 @@ def result_to_dict(result: CalibrationResult, robot_spec: str | None = None) -> 
     return {
         "robot": robot_spec or result.model.robot.name,
         "preset": ps.name,
+        "preset_source": preset_spec or ps.name,
+        "position_only": position_only,
         "frame": result.model.robot.frame,
         "parameters": params,
         "rms": rms,
@@ -323,7 +359,8 @@ def result_to_dict(result: CalibrationResult, robot_spec: str | None = None) -> 
             "rank": ident.rank,
             "condition_number": _finite(ident.condition_number),
             "dependent_groups": [list(g) for g in ident.groups],
-            "fixed": list(ident.fixed),
+            "fixed": [n for n in ident.fixed if n not in result.released],
+            "released": list(result.released),
             "singular_values": [float(s) for s in ident.singular_values],
             "observability": {"O1": ident.O1, "O3": ident.O3, "O4": ident.O4},
             "rtol": ident.rtol,

@@ -79,7 +79,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--strict", action="store_true",
                    help="refuse rank-deficient parameter sets instead of fixing a minimal subset")  # fmt: skip
     p.add_argument("--json", type=Path, help="write the result JSON here")
+    p.add_argument("--urdf", type=Path, help="write the calibrated URDF here")
+    p.add_argument("--csv", type=Path, help="write the parameters as CSV here")
+    p.add_argument("--report", type=Path, help="write report.md, report.html and plots/ into this folder")
     p.add_argument("--show-fixed", action="store_true", help="list fixed parameters in Table 4")
+    _add_common(p)
+
+    p = sub.add_parser(
+        "view", help="meshcat view: calibrated robot beside the nominal ghost, measured frames",
+        formatter_class=_fmt,
+        epilog="examples:\n  pincal view result.json --poses verify.csv --html view.html\n"
+        "  pincal view result.json            # serves on 127.0.0.1 and prints the URL",
+    )  # fmt: skip
+    p.add_argument("result", type=Path, help="result JSON of pincal calibrate")
+    p.add_argument("--poses", type=Path, help="pose set to show (measured frames and errors)")
+    p.add_argument("--html", type=Path, help="write an offline page instead of serving")
     _add_common(p)
 
     p = sub.add_parser(
@@ -225,10 +239,68 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         log.warning("warning: %s", note)
     paper = robot.name == "linkage" and ps.name == "paper"
     print(all_tables(result, paper=paper))
+    inputs = tuple(p for p in (args.poses, args.verify, robot.urdf_path) if p)
     if args.json:
-        inputs = tuple(p for p in (args.poses, args.verify) if p)
-        write_text(args.json, json.dumps(result_to_dict(result, args.robot), indent=2) + "\n", inputs)
+        doc = result_to_dict(result, args.robot, preset, poses.position_only)
+        write_text(args.json, json.dumps(doc, indent=2) + "\n", inputs)
         log.info("wrote %s", args.json)
+    if args.csv:
+        from pincal.report import parameters_csv  # noqa: PLC0415
+
+        write_text(args.csv, parameters_csv(result), inputs)
+        log.info("wrote %s", args.csv)
+    if args.urdf:
+        from pincal.urdf_export import export_urdf  # noqa: PLC0415
+
+        export_urdf(result, args.urdf)
+        log.info("wrote %s", args.urdf)
+    if args.report:
+        from pincal.report import write_report  # noqa: PLC0415
+
+        paths = write_report(result, args.report, paper=paper)
+        log.info("wrote %s", paths["html"])
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """``pincal view``."""
+    import numpy as np  # noqa: PLC0415
+    import pinocchio as pin  # noqa: PLC0415
+
+    from pincal.poses import read_pose_set  # noqa: PLC0415
+    from pincal.result_io import load_result  # noqa: PLC0415
+    from pincal.viewer import build_scene, linkage_view, meshcat_visualizer, write_static_html  # noqa: PLC0415
+
+    loaded = load_result(args.result)
+    model = loaded.model
+    robot = model.robot
+    measured = None
+    if args.poses:
+        poses = read_pose_set(args.poses, robot.joint_names)
+        q = poses.q
+        if not poses.position_only:
+            B = model.base_pose(loaded.values)
+            R = poses.rotation
+            measured = [B * pin.SE3(R[i], poses.position[i]) for i in range(len(poses))]
+    else:
+        q = np.array([robot.random_configuration(np.random.default_rng(k), 0.1) for k in range(8)])
+    scene = dict(robot=robot, nominal=model.apply(loaded.nominal), calibrated=model.apply(loaded.values),
+                 T_base_ref=model.base_pose(loaded.values), q=q, measured=measured,
+                 view=linkage_view() if robot.name == "linkage" else None)  # fmt: skip
+    if args.html:
+        write_static_html(args.html, **scene)
+        print(f"wrote {args.html} (offline page, {len(q)} poses)")
+        return 0
+    import time  # noqa: PLC0415
+
+    with meshcat_visualizer() as vis:
+        build_scene(vis, **scene)
+        print(f"viewer at {vis.url()} (loopback only); Ctrl-C to stop")
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
     return 0
 
 
@@ -245,6 +317,7 @@ COMMANDS = {
     "simulate": cmd_simulate,
     "prepare": cmd_prepare,
     "base-frame": cmd_base_frame,
+    "view": cmd_view,
 }
 
 

@@ -1,8 +1,13 @@
-"""``pincal demo``: the paper's experiment, end to end, on simulated data.
+"""``pincal demo``: the paper's experiment end to end on the virtual testbed.
 
-The true robot is the nominal linkage moved to Table 4's "Updated" values; 60 identification
-and 49 verification poses are drawn uniformly in the workspace and measured with
-Polaris-like noise; the paper preset is identified on the first set and scored on the second.
+1. simulate the raw logs (encoders, tracker) of the identification, verification and
+   base-frame runs (:mod:`pincal.testbed`);
+2. prepare the pose sets (joint-level calibration, synchronisation, static windows);
+3. find the nominal base frame A_0,F200 from the seven Table 2 poses (eq. (12));
+4. identify the paper's 20 parameters on the identification poses, with the paper's bounds;
+5. verify on the verification poses;
+6. write the report (first in the output folder), the result JSON, the parameters CSV, the
+   calibrated URDF and the viewer page.
 """
 
 from __future__ import annotations
@@ -18,58 +23,119 @@ import numpy as np
 from pincal.calibrate import calibrate, result_to_dict
 from pincal.calibration_model import CalibrationModel
 from pincal.io_utils import write_text
-from pincal.paper_data import PAPER_UPDATED, TABLE2
+from pincal.measurement.base_frame import estimate_base_frame
+from pincal.measurement.config import load_config
+from pincal.measurement.encoders import read_encoder_csv
+from pincal.measurement.sync import prepare
+from pincal.measurement.tracker import read_tracker_csv
 from pincal.poses import write_pose_set
-from pincal.presets import paper_preset
+from pincal.presets import base_to_rpy, paper_preset
+from pincal.report import parameters_csv, write_report
 from pincal.robot import load_linkage
-from pincal.synthetic import sample_configurations, simulate_pose_set
 from pincal.tables import all_tables
+from pincal.testbed import RUNS, simulate
+from pincal.urdf_export import export_urdf
 
 log = logging.getLogger("pincal")
 
-#: Measurement noise of the simulated pose sets: 0.35 mm per axis, 3.5 mrad per axis.
-SIGMA_T, SIGMA_R = 0.35e-3, 3.5e-3
+
+class _Steps:
+    """Progress lines: ``[k/n] what ... done (t s)``."""
+
+    def __init__(self, n: int):
+        self.n, self.k = n, 0
+
+    def __call__(self, what: str):  # type: ignore[no-untyped-def]
+        self.k += 1
+        return _Step(f"[{self.k}/{self.n}] {what}")
 
 
-def nominal_summary() -> str:
-    """The nominal linkage and its FK at the Table 2 poses."""
-    robot = load_linkage()
-    lines = [
-        f"robot linkage: independent joints {', '.join(robot.joint_names)}; twin joints "
-        f"{', '.join(robot.twin_joint_names)}; measured frame {robot.frame}",
-        "FK of ee at the Table 2 poses (nominal model, d1 and d3 included) [mm]:",
-    ]
-    for k, (q, _, p_paper) in enumerate(TABLE2, start=1):
-        p = robot.fk(np.array(q)).translation * 1e3
-        lines.append(
-            f"  pose {k}: ({p[0]:9.3f}, {p[1]:9.3f}, {p[2]:9.3f})  "
-            f"paper planar ({p_paper[0] * 1e3:9.3f}, {p_paper[1] * 1e3:9.3f}, {p_paper[2] * 1e3:9.3f})"
-        )
-    return "\n".join(lines)
+class _Step:
+    def __init__(self, text: str):
+        self.text = text
+
+    def __enter__(self) -> _Step:
+        self.t0 = time.perf_counter()
+        log.info("%s ...", self.text)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if exc[0] is None:
+            log.info("      done (%.1f s)", time.perf_counter() - self.t0)
 
 
-def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49) -> int:
-    """Run the demo, print the tables, write the pose sets and result JSON under ``out``."""
+def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49, viewer: bool = True) -> int:
+    """Run the demo into ``out``; prints the tables beside the paper's values."""
     t0 = time.perf_counter()
-    rng = np.random.default_rng(seed)
-    print(nominal_summary())
+    steps = _Steps(7 if viewer else 6)
+    out = Path(out)
+    raw = out / "raw"
+    with steps(f"simulating the experiment's raw logs (seed {seed}, {n_poses} + {n_verify} + 7 poses)"):
+        truth = simulate(raw, seed=seed, n_poses=n_poses, n_verify=n_verify)
     robot = load_linkage()
-    model = CalibrationModel(robot, paper_preset(robot))
-    truth = model.parameters.values(PAPER_UPDATED)
-    q_id = sample_configurations(model, n_poses, rng)
-    q_ver = sample_configurations(model, n_verify, rng)
-    poses = simulate_pose_set(model, truth, q_id, rng, SIGMA_T, SIGMA_R, prefix="id")
-    verify = simulate_pose_set(model, truth, q_ver, rng, SIGMA_T, SIGMA_R, prefix="ver")
-    out.mkdir(parents=True, exist_ok=True)
-    write_pose_set(out / "identification_poses.csv", poses)
-    write_pose_set(out / "verification_poses.csv", verify)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        result = calibrate(model, poses, verify)
-    for note in result.warnings:
-        log.warning("warning: %s", note)
+    config = load_config(raw / "config.toml")
+    prepared = {}
+    with steps("preparing pose sets (joint-level calibration, sync, static windows)"):
+        for run in RUNS:
+            enc = read_encoder_csv(raw / run / "encoders.csv", robot.joint_names)
+            prepared[run] = prepare(enc, read_tracker_csv(raw / run / "tracker.csv"), config, robot.joint_names)
+            write_pose_set(out / "poses" / f"{run}.csv", prepared[run].poses)
+            p = prepared[run]
+            kept = sum(w.kept for w in p.windows)
+            log.info("    %s: lag %.3f s (true %.3f), %d of %d windows kept", run, p.lag,
+                     truth["runs"][run]["lag_s"], kept, len(p.windows))  # fmt: skip
+    model0 = CalibrationModel(robot, paper_preset(robot))
+    with steps("nominal base frame from the 7 Table 2 poses (eq. 12)"):
+        base = estimate_base_frame(model0, prepared["base"].poses)
+    base_rpy = base_to_rpy(base.fit)
+    model = CalibrationModel(robot, paper_preset(robot, base_rpy))
+    with steps("identifying the paper's 20 parameters (bounded LM)"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            result = calibrate(model, prepared["identification"].poses, prepared["verification"].poses)
+    print(base.summary())
     print()
     print(all_tables(result, paper=True))
-    write_text(out / "result.json", json.dumps(result_to_dict(result, "linkage"), indent=2) + "\n")
-    print(f"\nwrote {out}/result.json and the pose sets in {time.perf_counter() - t0:.1f} s")
+    for note in result.warnings:
+        log.warning("warning: %s", note)
+    with steps("writing the result JSON, parameters CSV and calibrated URDF"):
+        write_text(out / "result.json", json.dumps(result_to_dict(result, "linkage", "paper"), indent=2) + "\n")
+        write_text(out / "parameters.csv", parameters_csv(result))
+        export_urdf(result, out / "calibrated_linkage.urdf")
+    true_vals = model.parameters.values(truth["parameters"])
+    _, p_true = model.predict(true_vals, prepared["verification"].poses)
+    _, p_cal = model.predict(result.values, prepared["verification"].poses)
+    gap = float(np.sqrt(np.mean(np.sum((p_true - p_cal) ** 2, axis=1))))
+    true_lags = ", ".join(f"{truth['runs'][r]['lag_s']:.3f}" for r in RUNS)
+    est_lags = ", ".join(f"{prepared[r].lag:.3f}" for r in RUNS)
+    extra = (
+        "Data: the virtual testbed (`pincal simulate`, seed "
+        f"{seed}): true robot = Table 4 Updated values, 0.35 mm marker noise, encoder quantisation, "
+        f"clock lags {true_lags} s (estimated {est_lags} s). Nominal base frame from the 7 "
+        f"Table 2 poses: X {base_rpy['X'] * 1e3:.3f} Y {base_rpy['Y'] * 1e3:.3f} Z {base_rpy['Z'] * 1e3:.3f} mm, "
+        f"Rx {base_rpy['Rx']:.4f} Ry {base_rpy['Ry']:.4f} Rz {base_rpy['Rz']:.4f} rad. RMS distance between "
+        f"the calibrated and the true platform positions at the verification poses: {gap * 1e3:.3f} mm."
+    )
+    with steps("writing the report (report.html, report.md, plots/)"):
+        write_report(result, out, paper=True, extra=extra)
+    if viewer:
+        from pincal.viewer import linkage_view, write_static_html  # noqa: PLC0415
+
+        with steps("writing the viewer page (viewer.html, offline)"):
+            poses = prepared["verification"].poses
+            T_base_ref = result.base_pose()
+            measured = [T_base_ref * T for T in _se3_list(poses)]
+            write_static_html(out / "viewer.html", robot=robot, nominal=model.apply(result.nominal),
+                              calibrated=result.calibrated_model(), T_base_ref=T_base_ref, q=poses.q,
+                              measured=measured, view=linkage_view())  # fmt: skip
+    print(f"\nopen {out / 'report.html'} first; also in {out}/: report.md, result.json, parameters.csv, "
+          f"calibrated_linkage.urdf{', viewer.html' if viewer else ''}, poses/, raw/ "
+          f"({time.perf_counter() - t0:.1f} s)")
     return 0
+
+
+def _se3_list(poses):  # type: ignore[no-untyped-def]
+    import pinocchio as pin  # noqa: PLC0415
+
+    R = poses.rotation
+    return [pin.SE3(R[i], poses.position[i]) for i in range(len(poses))]

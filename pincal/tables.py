@@ -67,6 +67,8 @@ def flags(result: CalibrationResult, name: str) -> str:
     out = []
     if not p.free:
         out.append("fixed")
+    elif name in result.released:
+        out.append("dependent")
     elif name not in result.identifiability.identifiable:
         out.append("not-identifiable")
     if name in result.at_bound:
@@ -108,7 +110,11 @@ def identifiability_summary(result: CalibrationResult) -> str:
         f"{ident.condition_number:.4g}, O1 {ident.O1:.4g}, O3 {ident.O3:.4g}, O4 {ident.O4:.4g}"
     )
     for g in ident.groups:
-        lines.append(f"  fixed {g[0]}: not identifiable, dependent group {{{', '.join(g)}}}")
+        if g[0] in result.released:
+            lines.append(f"  released {g[0]} (a partner hit a bound): dependent group {{{', '.join(g)}}}, "
+                         "solved by minimum-norm steps")  # fmt: skip
+        else:
+            lines.append(f"  fixed {g[0]}: not identifiable, dependent group {{{', '.join(g)}}}")
     if result.at_bound:
         lines.append(f"  at a bound (bound-limited estimates): {', '.join(result.at_bound)}")
     for a, b, c in result.uncertainty.high_pairs[:12]:

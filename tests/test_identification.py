@@ -230,3 +230,33 @@ def test_prior_only_direction_becomes_identifiable(linkage):
     res = _quiet_calibrate(model, poses)
     assert "d3p" in res.identifiability.identifiable
     assert abs(res.value("d3p") - 0.002) < 1e-6
+
+
+def test_fixing_dependent_parameters_never_shrinks_the_fit(linkage):
+    """With a base estimate 40 mm off, fixing a group member would push a partner onto its bound;
+    pincal releases it and reaches the optimum of the all-free bounded problem."""
+    from pincal.identifiability import scale_columns
+    from pincal.solvers import levenberg_marquardt
+
+    base = {"X": 1.122, "Y": 0.204, "Z": -0.292, "Rx": -1.586, "Ry": 0.935, "Rz": 1.558}
+    model = CalibrationModel(linkage, paper_preset(linkage, base))
+    ps = model.parameters
+    truth = ps.values(PAPER_UPDATED)
+    rng = np.random.default_rng(21)
+    poses = simulate_pose_set(model, truth, sample_configurations(model, 60, rng), rng, 0.3e-3, 3e-3)
+    res = _quiet_calibrate(model, poses)
+    free = np.flatnonzero(ps.free_mask)
+
+    def fun(x, jac):
+        th = ps.nominal.copy()
+        th[free] = x
+        ev = model.evaluate(th, poses, jac, columns=free)
+        return ev.residual, ev.jacobian
+
+    scale = 1 / scale_columns(ps, tuple(ps.names[i] for i in free), model.length)
+    best = levenberg_marquardt(fun, ps.nominal[free], scale, ps.lower[free], ps.upper[free], 300)
+    assert best.converged
+    assert res.solver.cost <= best.cost * (1 + 1e-6)
+    assert res.released and any("released" in w for w in res.warnings)
+    for name in res.released:
+        assert name not in res.std
