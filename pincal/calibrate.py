@@ -151,6 +151,24 @@ def register_base(model: CalibrationModel, theta: np.ndarray, poses: PoseSet) ->
     return vals
 
 
+def register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:
+    """Base and tool values registering the nominal kinematics onto ``poses``.
+
+    The base is first found in closed form (:func:`register_base`), then base and tool are
+    refined together by least squares with every other parameter at its nominal value. Starting
+    the calibration from this registered nominal keeps the identifiability analysis away from
+    the degenerate point "tool at the flange origin", where wrist offsets have zero columns.
+    """
+    ps = model.parameters
+    names = [p.name for p in ps if p.kind in (Kind.BASE, Kind.TOOL)]
+    ps0 = ps.with_nominal(register_base(model, ps.nominal, poses), recenter_bounds=True)
+    reg = ps0.with_free(ps0.names, False).with_free(names, True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = calibrate(CalibrationModel(model.robot, reg, model.length), poses)
+    return {n: res.value(n) for n in names}
+
+
 def _check_inputs(model: CalibrationModel, poses: PoseSet, n_free: int) -> None:
     model.check_poses(poses)
     dups = find_duplicates(poses)

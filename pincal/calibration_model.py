@@ -104,7 +104,7 @@ class CalibrationModel:
             slots.setdefault(p.target, {})[p.slot] = p.motion
         for c in ps.couplings:
             slots.setdefault(c.target, {}).setdefault(c.slot, c.motion)
-        nominal = ps.nominal
+        reference = np.array([p.urdf_value for p in ps])
         targets = []
         for key in ps.targets():
             order = sorted(slots[key])
@@ -132,8 +132,8 @@ class CalibrationModel:
                     )
                 placed = pin.SE3(robot.twin.frames[index].placement)
             # The base chain *is* T_base_ref (X Y Z Rx Ry Rz); joint and frame chains are
-            # corrections of the URDF placement, so N makes nominal values reproduce the URDF.
-            N = placed if key == "base" else placed * chain_placement(motions, S @ nominal).inverse()
+            # corrections of the URDF placement: N makes the reference values reproduce it.
+            N = placed if key == "base" else placed * chain_placement(motions, S @ reference).inverse()
             S.setflags(write=False)
             targets.append(_Target(key, index, motions, S, N))
         return targets

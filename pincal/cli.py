@@ -119,6 +119,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
 
     p = sub.add_parser(
+        "import-mocap", help="motion-capture postures (FIGAROH TIAGo layout) -> pose set",
+        formatter_class=_fmt,
+        epilog="examples:\n  pincal import-mocap qualisys.csv -o points.csv            # point 1 only\n"
+        "  pincal import-mocap qualisys.csv -o poses.csv --points 1,2,3,4  # full hand pose",
+    )  # fmt: skip
+    p.add_argument("csv", type=Path, help="mocap CSV (x1,y1,z1,...,<joints>,...)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="pose-set CSV to write")
+    p.add_argument("--points", default="1", help="'1' (position-only) or '1,2,3,4' (full pose)")
+    _add_common(p)
+
+    p = sub.add_parser(
         "base-frame", help="nominal base frame A_0,F200 from the known poses of Table 2 (eq. 12)",
         formatter_class=_fmt, epilog="example:\n  pincal base-frame base_poses.csv",
     )  # fmt: skip
@@ -163,6 +174,24 @@ def cmd_prepare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_import_mocap(args: argparse.Namespace) -> int:
+    """``pincal import-mocap``."""
+    from pincal.measurement.mocap import check_rigid, read_mocap_csv, to_pose_set  # noqa: PLC0415
+    from pincal.poses import write_pose_set  # noqa: PLC0415
+
+    try:
+        points = tuple(int(p) for p in args.points.split(","))
+    except ValueError:
+        raise UsageError(f"--points {args.points!r}: expected point numbers like 1 or 1,2,3,4") from None
+    postures = read_mocap_csv(args.csv)
+    check_rigid(postures)
+    poses = to_pose_set(postures, points)
+    write_pose_set(args.output, poses, inputs=(args.csv,))
+    kind = "position-only" if poses.position_only else "full-pose"
+    print(f"wrote {len(poses)} {kind} poses with joints {', '.join(poses.joint_names)} to {args.output}")
+    return 0
+
+
 def cmd_base_frame(args: argparse.Namespace) -> int:
     """``pincal base-frame``."""
     from pincal.calibration_model import CalibrationModel  # noqa: PLC0415
@@ -204,9 +233,28 @@ def _parse_base(text: str | None, robot_name: str, preset: str) -> dict[str, flo
     return dict(zip(("X", "Y", "Z", "Rx", "Ry", "Rz"), values, strict=True))
 
 
+def _robot_for(robot, path: Path):  # type: ignore[no-untyped-def]
+    """The robot with the joints a pose set lacks held at their neutral value."""
+    from pincal.exceptions import DataError  # noqa: PLC0415
+    from pincal.poses import joint_columns  # noqa: PLC0415
+
+    cols = joint_columns(path)
+    unknown = [j for j in cols if j not in robot.joint_names]
+    if unknown:
+        raise DataError(f"joint columns {', '.join(unknown)} are not independent joints of robot {robot.name}; "
+                        f"the file has {', '.join(cols)}, the robot has {', '.join(robot.joint_names)}",
+                        str(path))  # fmt: skip
+    rest = tuple(j for j in robot.joint_names if j not in cols)
+    if rest:
+        log.info("holding %d joints the pose set lacks at their neutral value (%s%s)", len(rest),
+                 ", ".join(rest[:5]), ", ..." if len(rest) > 5 else "")  # fmt: skip
+        robot = robot.with_locked(rest)
+    return robot
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """``pincal calibrate``."""
-    from pincal.calibrate import calibrate, register_base, result_to_dict  # noqa: PLC0415
+    from pincal.calibrate import calibrate, register, result_to_dict  # noqa: PLC0415
     from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel  # noqa: PLC0415
     from pincal.io_utils import write_text  # noqa: PLC0415
     from pincal.poses import read_pose_set  # noqa: PLC0415
@@ -215,6 +263,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from pincal.tables import all_tables  # noqa: PLC0415
 
     robot = load_robot(args.robot, args.frame)
+    robot = _robot_for(robot, args.poses)
     poses = read_pose_set(args.poses, robot.joint_names)
     verify = read_pose_set(args.verify, robot.joint_names) if args.verify else None
     if verify is not None and verify.position_only != poses.position_only:
@@ -224,8 +273,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     ps = make_preset(preset, robot, poses.position_only, None if base == "auto" else base)
     model = CalibrationModel(robot, ps, args.length or DEFAULT_LENGTH)
     if base == "auto":
-        ps = ps.with_nominal(register_base(model, ps.nominal, poses), recenter_bounds=True)
+        ps = ps.with_nominal(register(model, poses), recenter_bounds=True)
         model = CalibrationModel(robot, ps, model.length)
+        log.info("nominal base and tool registered onto the data (%s)", ", ".join(
+            f"{n}={ps[n].nominal:.4g}" for n in ("X", "Y", "Z", "Rx", "Ry", "Rz") if n in ps.names))  # fmt: skip
     elif base is not None and preset != "paper":
         ps = ps.with_nominal(base, recenter_bounds=True)
         model = CalibrationModel(robot, ps, model.length)
@@ -318,6 +369,7 @@ COMMANDS = {
     "prepare": cmd_prepare,
     "base-frame": cmd_base_frame,
     "view": cmd_view,
+    "import-mocap": cmd_import_mocap,
 }
 
 
@@ -346,6 +398,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("pincal: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 -- a bug, still one line unless --debug
+        if debug:
+            traceback.print_exc()
+        print(f"pincal: internal error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)",
+              file=sys.stderr)  # fmt: skip
+        return 1
 
 
 if __name__ == "__main__":

@@ -72,7 +72,15 @@ class Parameter:
         upper: Upper bound [m or rad] (``inf`` for none).
         prior: Optional Gaussian prior.
         owner: The joint or frame of the robot it describes (for reports).
+        reference: The value at which the target's chain reproduces the URDF placement
+            (None: the nominal value). Changing the nominal value of a joint or tool parameter
+            away from its reference moves the model away from the URDF.
     """
+
+    @property
+    def urdf_value(self) -> float:
+        """Value reproducing the URDF placement [m or rad]."""
+        return self.nominal if self.reference is None else self.reference
 
     name: str
     kind: Kind
@@ -85,6 +93,7 @@ class Parameter:
     upper: float = math.inf
     prior: Prior | None = None
     owner: str = ""
+    reference: float | None = None
 
     def __post_init__(self) -> None:
         if self.motion not in MOTIONS:
@@ -243,16 +252,21 @@ class ParameterSet:
         )
 
     def with_nominal(self, values: Mapping[str, float], recenter_bounds: bool = False) -> ParameterSet:
-        """A copy with new nominal values (optionally moving the bounds with them)."""
+        """A copy with new nominal values (optionally moving the bounds with them).
+
+        The URDF reference of each parameter is kept, so new nominal values describe a robot
+        that differs from the URDF by the change (e.g. a registered tool point).
+        """
         out = []
         for p in self.parameters:
             if p.name in values:
                 v = float(values[p.name])
+                ref = p.urdf_value
                 if recenter_bounds:
                     shift = v - p.nominal
-                    p = replace(p, nominal=v, lower=p.lower + shift, upper=p.upper + shift)
+                    p = replace(p, nominal=v, lower=p.lower + shift, upper=p.upper + shift, reference=ref)
                 else:
-                    p = replace(p, nominal=v)
+                    p = replace(p, nominal=v, reference=ref)
             out.append(p)
         for name in values:
             self.index(name)

@@ -99,6 +99,22 @@ class PoseSet:
         )
 
 
+def joint_columns(path: str | Path) -> tuple[str, ...]:
+    """Joint column names of a pose-set CSV (its header without ``pose`` and ``x..qw``).
+
+    Raises:
+        DataError: Missing or empty file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError("pose set not found", str(path))
+    with path.open(newline="") as fh:
+        header = next(csv.reader(fh), [])
+    if not header:
+        raise DataError("empty file: expected a header 'pose,<joints>,x,y,z[,qx,qy,qz,qw]'", str(path))
+    return tuple(c.strip() for c in header[1:] if c.strip() not in POSE_COLUMNS)
+
+
 def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) -> PoseSet:
     """Read a pose-set CSV.
 

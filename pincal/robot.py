@@ -97,7 +97,7 @@ def _read_urdf_xml(path: Path) -> ET.Element:
 
 def _mimic_couplings(root: ET.Element) -> list[MimicCoupling]:
     couplings = []
-    for joint in root.iter("joint"):
+    for joint in root.findall("joint"):  # not <transmission><joint>
         mimic = joint.find("mimic")
         if mimic is None:
             continue
@@ -329,16 +329,21 @@ class Robot:
         for j in joints:
             if j not in self.joint_names:
                 raise JointNotFound(j, self.joint_names)
-        couplings = tuple(c for c in self.couplings if c.mimicked not in joints)
-        dependents = tuple(c.joint for c in self.couplings if c.mimicked in joints)
+        dependents = tuple(c.joint for c in self.couplings if c.mimicked in joints and c.joint not in joints)
+        locked = joints + dependents
+        couplings = tuple(c for c in self.couplings if c.mimicked not in locked and c.joint not in locked)
+        twin = _lock(self.twin, locked)
+        # Pinocchio cannot reduce a mimic model around a locked directing joint: when no
+        # coupling survives, the reduced twin is the model; otherwise reduce the mimic model.
+        model = twin.copy() if not couplings else _lock(self.model, tuple(j for j in locked if j in self.joint_names))
         return Robot(
             name=self.name,
-            model=_lock(self.model, joints),
-            twin=_lock(self.twin, joints + dependents),
+            model=model,
+            twin=twin,
             couplings=couplings,
             frame=self.frame,
             urdf_path=self.urdf_path,
-            locked=self.locked + joints + dependents,
+            locked=self.locked + locked,
         )
 
 

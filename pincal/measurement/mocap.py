@@ -1,0 +1,152 @@
+"""Motion-capture exports of static postures (FIGAROH's TIAGo layout) -> pose sets.
+
+Input columns: ``x1,y1,z1 ... xK,yK,zK`` -- K points of one rigid body [m] in a mocap frame
+fixed to the robot's base -- then joint columns named as in the URDF (``torso_lift_joint`` [m],
+``arm_1_joint`` ... [rad]); other columns (timing, ``marker_std_mm``, ``shipped_row``) are
+ignored.
+
+* One point (``points=(1,)``): a position-only pose set, the point's position.
+* All points: the full pose of the body. Its frame has its origin at point 1 and the mocap
+  axes of the first posture; the body's point coordinates are the generalised Procrustes mean
+  over all postures (each posture registered onto the current mean by Kabsch, three passes),
+  and each posture's pose is the registration of that mean onto its points. Position stays
+  point 1, so point-1 errors remain comparable.
+
+Postures whose inter-point distances depart from the median body by more than ``rigid_tol``
+are reported by row: the points do not form a rigid body there.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pincal.exceptions import DataError
+from pincal.lie import matrix_to_quat
+from pincal.measurement.registration import kabsch
+from pincal.poses import PoseSet
+
+IGNORED = {"t_start_robot", "t_end_robot", "marker_std_mm", "shipped_row", "pose", "time_s"}
+RIGID_TOL = 0.005  # [m]
+
+
+@dataclass(frozen=True, eq=False)
+class MocapPostures:
+    """Static postures from a mocap export.
+
+    Attributes:
+        points: Point positions, shape ``(n, K, 3)`` [m].
+        joints: Joint column names.
+        q: Joint values, shape ``(n, n_joints)``.
+        source: File read.
+    """
+
+    points: np.ndarray
+    joints: tuple[str, ...]
+    q: np.ndarray
+    source: str | None = None
+
+
+def read_mocap_csv(path: str | Path) -> MocapPostures:
+    """Read a mocap export.
+
+    Raises:
+        DataError: Missing file, no point columns, incomplete x/y/z triples, NaN values (row
+            and column named).
+    """
+    path = Path(path)
+    src = str(path)
+    if not path.is_file():
+        raise DataError("mocap file not found", src)
+    with path.open(newline="") as fh:
+        rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+    if len(rows) < 2:
+        raise DataError("expected a header and at least one posture", src)
+    header = [c.strip() for c in rows[0]]
+    idx = {c: i for i, c in enumerate(header)}
+    ks = sorted({int(m.group(1)) for c in header if (m := re.fullmatch(r"[xyz](\d+)", c))})
+    if not ks:
+        raise DataError("no point columns x1,y1,z1,...", src)
+    for k in ks:
+        missing = [f"{a}{k}" for a in "xyz" if f"{a}{k}" not in idx]
+        if missing:
+            raise DataError(f"point {k} lacks columns {', '.join(missing)}", src)
+    point_cols = [f"{a}{k}" for k in ks for a in "xyz"]
+    joints = [c for c in header if c not in point_cols and c not in IGNORED]
+    if not joints:
+        raise DataError("no joint columns", src)
+    values = np.empty((len(rows) - 1, len(point_cols) + len(joints)))
+    for r, row in enumerate(rows[1:]):
+        for j, c in enumerate(point_cols + joints):
+            text = row[idx[c]].strip() if idx[c] < len(row) else ""
+            try:
+                v = float(text)
+            except ValueError:
+                raise DataError(f"row {r + 2}, column {c}: {text!r} is not a number", src) from None
+            if not math.isfinite(v):
+                raise DataError(f"row {r + 2}, column {c}: value {text} is not finite", src)
+            values[r, j] = v
+    pts = values[:, : len(point_cols)].reshape(-1, len(ks), 3)
+    return MocapPostures(pts, tuple(joints), values[:, len(point_cols) :], src)
+
+
+def check_rigid(m: MocapPostures, tol: float = RIGID_TOL) -> None:
+    """Raise DataError naming the rows whose inter-point distances break rigidity by > ``tol``."""
+    K = m.points.shape[1]
+    if K < 2:
+        return
+    iu = np.triu_indices(K, 1)
+    d = np.linalg.norm(m.points[:, :, None, :] - m.points[:, None, :, :], axis=3)[:, iu[0], iu[1]]
+    dev = np.abs(d - np.median(d, axis=0)).max(axis=1)
+    bad = np.flatnonzero(dev > tol)
+    if bad.size:
+        rows = ", ".join(f"{i + 2} ({dev[i] * 1e3:.1f} mm)" for i in bad[:10])
+        raise DataError(f"the points do not form a rigid body in rows {rows}"
+                        f"{' ...' if bad.size > 10 else ''}: inter-point distances differ from the "
+                        f"median body by more than {tol * 1e3:.1f} mm", m.source)  # fmt: skip
+
+
+def body_template(points: np.ndarray, passes: int = 3) -> np.ndarray:
+    """Point coordinates in the body frame (origin point 1, axes of the first posture)."""
+    template = points[0] - points[0, 0]
+    for _ in range(passes):
+        local = []
+        for P in points:
+            T, _ = kabsch(template, P)
+            local.append((P - T.translation) @ T.rotation)
+        template = np.mean(local, axis=0)
+        T0, _ = kabsch(template, points[0] - points[0, 0])  # keep the first posture's axes
+        template = template @ T0.rotation.T + T0.translation
+        template = template - template[0]
+    return template
+
+
+def to_pose_set(m: MocapPostures, points: tuple[int, ...] = (1,), prefix: str = "m") -> PoseSet:
+    """Pose set (position-only for one point, full pose for all points); see the module doc.
+
+    Raises:
+        DataError: Unknown point numbers, or 2 points (a pose needs 1 or at least 3).
+    """
+    K = m.points.shape[1]
+    if any(p < 1 or p > K for p in points):
+        raise DataError(f"points {points} not in 1..{K}", m.source)
+    labels = tuple(f"{prefix}{i + 1:03d}" for i in range(len(m.q)))
+    if len(points) == 1:
+        return PoseSet(m.joints, labels, m.q, m.points[:, points[0] - 1], None, m.source)
+    if len(points) < 3:
+        raise DataError("a full pose needs at least 3 points (or use one point)", m.source)
+    sel = m.points[:, [p - 1 for p in points]]
+    if points[0] != 1:
+        raise DataError("the body frame's origin is point 1: list it first", m.source)
+    template = body_template(sel)
+    P, Q = [], []
+    for X in sel:
+        T, _ = kabsch(template, X)
+        P.append(T.translation)
+        Q.append(matrix_to_quat(T.rotation[None])[0])
+    return PoseSet(m.joints, labels, m.q, np.array(P), np.array(Q), m.source)
