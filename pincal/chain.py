@@ -13,7 +13,9 @@ Hayati rows (eq. (2): ``rz tx rx ry``), joint offsets (``rz``) and 6-D correctio
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from functools import lru_cache
 
 import numpy as np
 import pinocchio as pin
@@ -28,34 +30,52 @@ _TWISTS = {
 }
 
 
+def _motion_rt(kind: str, value: float) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation of an elementary motion."""
+    R = np.eye(3)
+    p = np.zeros(3)
+    axis = "xyz".index(kind[1])
+    if kind[0] == "t":
+        p[axis] = value
+    else:
+        c, s = math.cos(value), math.sin(value)
+        i, j = (axis + 1) % 3, (axis + 2) % 3
+        R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+    return R, p
+
+
 def motion(kind: str, value: float) -> pin.SE3:
     """Elementary motion ``exp6(xi_kind * value)`` [value in m or rad]."""
-    if kind[0] == "t":
-        p = np.zeros(3)
-        p["xyz".index(kind[1])] = value
-        return pin.SE3(np.eye(3), p)
-    axis = "xyz".index(kind[1])
-    c, s = np.cos(value), np.sin(value)
-    R = np.eye(3)
-    i, j = (axis + 1) % 3, (axis + 2) % 3
-    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
-    return pin.SE3(R, np.zeros(3))
+    R, p = _motion_rt(kind, float(value))
+    return pin.SE3(R, p)
+
+
+@lru_cache(maxsize=4096)
+def _chain(kinds: tuple[str, ...], values: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # Placement (R, p) and body Jacobian of a chain; cached because most targets keep their
+    # values between the evaluations of a solve (fixed parameters, the nominal start).
+    n = len(kinds)
+    G = np.zeros((6, n))
+    Rt, pt = np.eye(3), np.zeros(3)  # tail M_{k+1} ... M_n
+    for k in range(n - 1, -1, -1):
+        # Ad(tail^-1) xi = [Rt^T (v + w x pt) ; Rt^T w]  (tail^-1 = (Rt^T, -Rt^T pt))
+        xi = _TWISTS[kinds[k]]
+        v, w = xi[:3], xi[3:]
+        G[:3, k] = Rt.T @ (v + np.cross(w, pt))
+        G[3:, k] = Rt.T @ w
+        Rk, pk = _motion_rt(kinds[k], values[k])
+        Rt, pt = Rk @ Rt, Rk @ pt + pk
+    for a in (Rt, pt, G):
+        a.setflags(write=False)
+    return Rt, pt, G
 
 
 def chain_placement(kinds: Sequence[str], values: Sequence[float]) -> pin.SE3:
     """Product of the elementary motions of a chain."""
-    P = pin.SE3.Identity()
-    for kind, value in zip(kinds, values, strict=True):
-        P = P * motion(kind, float(value))
-    return P
+    R, p, _ = _chain(tuple(kinds), tuple(float(v) for v in values))
+    return pin.SE3(R, p)
 
 
 def chain_jacobian(kinds: Sequence[str], values: Sequence[float]) -> np.ndarray:
     """Body Jacobian ``Gamma`` of a chain, shape ``(6, n)``: ``P(v+dv) = P(v) exp6(Gamma dv)``."""
-    n = len(kinds)
-    G = np.zeros((6, n))
-    tail = pin.SE3.Identity()  # M_{k+1} ... M_n
-    for k in range(n - 1, -1, -1):
-        G[:, k] = tail.toActionMatrixInverse() @ _TWISTS[kinds[k]]
-        tail = motion(kinds[k], float(values[k])) * tail
-    return G
+    return _chain(tuple(kinds), tuple(float(v) for v in values))[2]

@@ -1,0 +1,235 @@
+"""Side-by-side benchmark: pincal and FIGAROH on the same calibration problems, in one run.
+
+Problems (position-only, point 1 of the hand body / the tool point):
+
+* the TIAGo motion-capture data of FIGAROH's examples (``../shared/data/tiago``): training
+  2021-11-30 (37 postures), validation 2021-11-26 (62 postures), with each model class:
+  ``registration`` (base frame 6-D + tool point 3-D), ``offsets`` (+ joint offsets) and
+  ``placements`` (+ full 6-D joint placement errors, reduced to identifiable parameters);
+* a simulated ur5 (example-robot-data): a true robot with joint offsets and small placement
+  errors, 0.1 mm point noise, 60 training and 60 validation configurations.
+
+For each: RMS of the point-1 position error (training, validation) [mm] and the median wall time
+of the whole fit (model setup excluded for both: pincal's register + calibrate, FIGAROH's
+initialize + solve). FIGAROH is a benchmark-only dependency (``pip install figaroh``); without it
+only pincal's side is printed. FIGAROH loads URDF meshes; the URDFs are copied without their
+visual and collision elements into a temporary folder for it (kinematics are unchanged).
+
+Usage::
+
+    python scripts/compare_figaroh.py [--repeats 5] [--seed 0] [--data ../shared/data/tiago]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import os
+import platform
+import re
+import statistics
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from pincal.calibrate import calibrate, errors, register
+from pincal.calibration_model import CalibrationModel
+from pincal.measurement.mocap import read_mocap_csv, to_pose_set
+from pincal.poses import PoseSet
+from pincal.presets import make_preset
+from pincal.robot import Robot, example_robot_urdf, load_robot, load_urdf
+from pincal.synthetic import sample_configurations, simulate_pose_set
+
+ROOT = Path(__file__).resolve().parents[1]
+TIAGO_JOINTS = ["torso_lift_joint"] + [f"arm_{i}_joint" for i in range(1, 8)]
+CLASSES = ("registration", "offsets", "placements")
+FIGAROH_LEVEL = {"registration": "joint_offset", "offsets": "joint_offset", "placements": "full_params"}
+
+
+def _median_time(fn, repeats: int):  # type: ignore[no-untyped-def]
+    times, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+# -- pincal ----------------------------------------------------------------------------------
+
+
+def pincal_fit(robot: Robot, preset: str, train: PoseSet, valid: PoseSet) -> tuple[float, float]:
+    """Register, then calibrate; RMS point error (training, validation) [m]."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ps = make_preset(preset, robot, True)
+        model = CalibrationModel(robot, ps)
+        ps = ps.with_nominal(register(model, train), recenter_bounds=True)
+        model = CalibrationModel(robot, ps)
+        res = calibrate(model, train)
+    return res.identification[1].rms_translation, errors(model, res.values, valid).rms_translation
+
+
+# -- FIGAROH ---------------------------------------------------------------------------------
+
+
+def _strip_meshes(urdf: Path, folder: Path) -> Path:
+    text = urdf.read_text()
+    text = re.sub(r"<visual\b.*?</visual>|<collision\b.*?</collision>", "", text, flags=re.S)
+    out = folder / (urdf.stem + "_kinematics.urdf")
+    out.write_text(text)
+    return out
+
+
+def _figaroh_config(folder: Path, joints: list[str], tool_frame: str, train: Path, valid: Path) -> Path:
+    lines = [
+        "_metadata:", '  schema_version: "2.0"', '  config_type: "robot_configuration"',
+        "robot:", '  name: "bench"', "  properties:", "    joints:",
+        f"      active_joints: [{', '.join(repr(j) for j in joints)}]",
+        "tasks:", "  calibration:", "    enabled: true", "    parameters:",
+        '      calibration_level: "joint_offset"', "      include_non_geometric: false",
+        "    kinematics:", '      base_frame: "universe"', f'      tool_frame: "{tool_frame}"',
+        "    measurements:", "      markers:", '        - name: "point"',
+        f'          reference_joint: "{joints[-1]}"',
+        "          measurable_dof: [true, true, true, false, false, false]",
+        "      poses:", "        base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
+        "        tool_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
+        "    data:", f'      source_file: "{train}"', f'      validation_data_file: "{valid}"',
+    ]  # fmt: skip
+    path = folder / "figaroh_config.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def figaroh_fit(urdf: Path, config: Path, model_class: str):  # type: ignore[no-untyped-def]
+    """FIGAROH's fit of one model class; returns a callable timing initialize + solve."""
+    from figaroh.calibration.base_calibration import BaseCalibration  # noqa: PLC0415
+    from figaroh.calibration.calibration_tools import calc_updated_fkm, drop_calibration_parameters  # noqa: PLC0415
+    from figaroh.tools.robot import load_robot as fig_load_robot  # noqa: PLC0415
+
+    class PointCalibration(BaseCalibration):
+        def cost_function(self, var):  # type: ignore[no-untyped-def]
+            return self.PEE_measured - calc_updated_fkm(self.model, self.data, var, self.q_measured, self.calib_config)
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        robot = fig_load_robot(str(urdf), load_by_urdf=True)
+
+    def run():  # type: ignore[no-untyped-def]
+        with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            calib = PointCalibration(robot, str(config))
+            calib.calib_config["calib_model"] = FIGAROH_LEVEL[model_class]
+            calib.calib_config["known_baseframe"] = False
+            calib.calib_config["known_tipframe"] = False
+            calib.initialize()
+            if model_class == "registration":
+                joints = [n for n in calib.calib_config["param_name"] if not (n.startswith("base_") or "EE" in n)]
+                drop_calibration_parameters(calib.calib_config, joints)
+            calib.solve(plotting=False, enable_logging=False, html_report=False)
+            val = calib._compute_validation_metrics()  # noqa: SLF001
+        err = np.stack([np.asarray(v) for v in val["error_fitted_per_dof"].values()], axis=1) * 1e-3
+        return float(calib.evaluation_metrics["rmse"]), float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+
+    return run
+
+
+def _write_point_csv(path: Path, poses: PoseSet) -> None:
+    with path.open("w") as fh:
+        fh.write(",".join(["x1", "y1", "z1", *poses.joint_names]) + "\n")
+        for p, q in zip(poses.position, poses.q, strict=True):
+            fh.write(",".join(repr(float(v)) for v in (*p, *q)) + "\n")
+
+
+# -- problems --------------------------------------------------------------------------------
+
+
+def tiago_problem(data: Path) -> tuple[Robot, PoseSet, PoseSet, Path, Path, Path]:
+    """Robot (joints absent from the data locked), training and validation point sets."""
+    robot = load_urdf(data / "tiago_48_schunk.urdf", frame="arm_7_link", name="tiago")
+    robot = robot.with_locked(tuple(j for j in robot.joint_names if j not in TIAGO_JOINTS))
+    train_csv = data / "qualisys_2021-11-30_static_postures.csv"
+    valid_csv = data / "qualisys_2021-11-26_static_postures.csv"
+    train = to_pose_set(read_mocap_csv(train_csv))
+    valid = to_pose_set(read_mocap_csv(valid_csv))
+    order = list(robot.joint_names)
+    reorder = [train.joint_names.index(j) for j in order]
+    train = PoseSet(tuple(order), train.labels, train.q[:, reorder], train.position)
+    valid = PoseSet(tuple(order), valid.labels, valid.q[:, reorder], valid.position)
+    return robot, train, valid, data / "tiago_48_schunk.urdf", train_csv, valid_csv
+
+
+def ur5_problem(seed: int, folder: Path) -> tuple[Robot, PoseSet, PoseSet, Path, Path, Path]:
+    """Simulated ur5: offsets and small placement errors, 0.1 mm noise."""
+    robot = load_robot("ur5")
+    rng = np.random.default_rng(seed)
+    model = CalibrationModel(robot, make_preset("placements", robot, True))
+    ps = model.parameters
+    truth = ps.nominal.copy()
+    for i, p in enumerate(ps):
+        truth[i] += rng.normal(scale=1e-3 if p.unit == "m" else 2e-3)
+        if p.name.endswith(".rz"):
+            truth[i] += rng.normal(scale=0.01)  # joint-offset-like errors dominate
+    truth[[ps.index(n) for n in ("tool.x", "tool.y", "tool.z")]] = (0.01, 0.02, 0.10)
+    train = simulate_pose_set(model, truth, sample_configurations(model, 60, rng), rng, 1e-4, 0.0, True)
+    valid = simulate_pose_set(model, truth, sample_configurations(model, 60, rng), rng, 1e-4, 0.0, True)
+    train_csv, valid_csv = folder / "ur5_train.csv", folder / "ur5_valid.csv"
+    _write_point_csv(train_csv, train)
+    _write_point_csv(valid_csv, valid)
+    return robot, train, valid, example_robot_urdf("ur5"), train_csv, valid_csv
+
+
+def main() -> int:
+    """Run both toolboxes on every problem and print a Markdown table."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--repeats", type=int, default=5, help="timing repeats (median)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated ur5")
+    parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "tiago")
+    parser.add_argument("--no-figaroh", action="store_true", help="run pincal only")
+    args = parser.parse_args()
+    try:
+        import figaroh  # noqa: F401, PLC0415
+
+        have_figaroh = not args.no_figaroh
+    except ImportError:
+        have_figaroh = False
+        print("figaroh is not installed (pip install figaroh): pincal only")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
+    print("\n| problem | model | pincal train [mm] | pincal valid [mm] | pincal time [s] "
+          "| FIGAROH train [mm] | FIGAROH valid [mm] | FIGAROH time [s] | speed-up |")  # fmt: skip
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        problems = []
+        if args.data.is_dir():
+            # FIGAROH's own TIAGo setup measures from wrist_ft_tool_link (a fixed offset from
+            # arm_7_link, which pincal uses: the tool point absorbs the difference)
+            problems.append(("TIAGo mocap",) + tiago_problem(args.data) + ("wrist_ft_tool_link",))
+        else:
+            print(f"(TIAGo data not found at {args.data}: skipped)")
+        problems.append(("ur5 simulated",) + ur5_problem(args.seed, folder) + ("tool0",))
+        for name, robot, train, valid, urdf, train_csv, valid_csv, fig_tool in problems:
+            classes = CLASSES if name.startswith("TIAGo") else ("offsets", "placements")
+            fig_urdf = _strip_meshes(urdf, folder) if have_figaroh else None
+            joints = list(robot.joint_names)
+            config = _figaroh_config(folder, joints, fig_tool, train_csv, valid_csv) if have_figaroh else None
+            for cls in classes:
+                t_p, (tr_p, va_p) = _median_time(lambda c=cls: pincal_fit(robot, c, train, valid), args.repeats)
+                row = f"| {name} | {cls} | {tr_p * 1e3:.3f} | {va_p * 1e3:.3f} | {t_p:.4f} |"
+                if have_figaroh:
+                    run = figaroh_fit(fig_urdf, config, cls)
+                    t_f, (tr_f, va_f) = _median_time(run, args.repeats)
+                    row += f" {tr_f * 1e3:.3f} | {va_f * 1e3:.3f} | {t_f:.4f} | {t_f / t_p:.0f}x |"
+                else:
+                    row += " - | - | - | - |"
+                print(row)
+                sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
