@@ -232,7 +232,10 @@ class CalibrationModel:
         """
         self.check_poses(poses)
         theta = np.asarray(theta, dtype=float)
-        R_bf, p_bf, K = self.forward(theta, poses, regressor=jacobian)
+        cols = np.arange(len(self.parameters)) if columns is None else np.asarray(columns, dtype=int)
+        # the regressor is only needed when a joint placement moves with the asked columns
+        need_K = jacobian and any(t.key.startswith("joint:") and t.S[:, cols].any() for t in self._targets)
+        R_bf, p_bf, K = self.forward(theta, poses, regressor=need_K)
         B = self.base_pose(theta).inverse()
         R_pred = B.rotation @ R_bf
         p_pred = p_bf @ B.rotation.T + B.translation
@@ -247,7 +250,6 @@ class CalibrationModel:
             residual = e_p.ravel()
         if not jacobian:
             return Evaluation(residual, None, e_p, e_r)
-        cols = np.arange(len(self.parameters)) if columns is None else np.asarray(columns, dtype=int)
         G = self._twists(theta, K, R_pred, p_pred, cols)  # (m, 6, n_cols)
         k = 3 if poses.position_only else 6
         J = np.empty((m, k, cols.size))
@@ -279,9 +281,12 @@ class CalibrationModel:
                 base = Gam
             else:
                 tool += Gam
-        # One GEMM over all poses: (m*6, 6 nj) @ (6 nj, n_cols).
-        G = (K.reshape(m * 6, 6 * nj) @ B).reshape(m, 6, cols.size)
-        G += tool[None]
+        if K is None:
+            G = np.broadcast_to(tool, (m, 6, cols.size)).copy()
+        else:
+            # One GEMM over all poses: (m*6, 6 nj) @ (6 nj, n_cols).
+            G = (K.reshape(m * 6, 6 * nj) @ B).reshape(m, 6, cols.size)
+            G += tool[None]
         if base is not None:
             Rt = np.transpose(R_pred, (0, 2, 1))
             Ad_inv = adjoint(Rt, -np.einsum("mij,mj->mi", Rt, p_pred))

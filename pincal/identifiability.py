@@ -159,9 +159,10 @@ def analyse(
     groups = []
     if drop.size:
         Jk = Js[:, keep]
-        for k in drop:
-            coef, *_ = np.linalg.lstsq(Jk, Js[:, k], rcond=None)
-            contrib = np.abs(coef) * np.linalg.norm(Jk, axis=0)
+        coefs, *_ = np.linalg.lstsq(Jk, Js[:, drop], rcond=None)  # one solve, all dropped columns
+        col_norms = np.linalg.norm(Jk, axis=0)
+        for j, k in enumerate(drop):
+            contrib = np.abs(coefs[:, j]) * col_norms
             ref = max(np.linalg.norm(Js[:, k]), 1e-300)
             partners = [names[keep[i]] for i in np.flatnonzero(contrib > 1e-6 * ref)]
             groups.append((names[k], *partners))

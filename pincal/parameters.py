@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from enum import Enum
 
 import numpy as np
@@ -180,10 +181,14 @@ class ParameterSet:
 
     # -- lookup ------------------------------------------------------------------------------
 
-    @property
+    @cached_property
     def names(self) -> tuple[str, ...]:
         """All parameter names, in order."""
         return tuple(p.name for p in self.parameters)
+
+    @cached_property
+    def _index(self) -> dict[str, int]:
+        return {p.name: i for i, p in enumerate(self.parameters)}
 
     @property
     def free_names(self) -> tuple[str, ...]:
@@ -202,9 +207,9 @@ class ParameterSet:
         Raises:
             ParameterError: No such parameter (the message lists the valid names).
         """
-        for i, p in enumerate(self.parameters):
-            if p.name == name:
-                return i
+        i = self._index.get(name)
+        if i is not None:
+            return i
         raise ParameterError(f"unknown parameter {name!r}; parameters are: {', '.join(self.names)}")
 
     def __getitem__(self, name: str) -> Parameter:

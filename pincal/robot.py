@@ -112,15 +112,29 @@ def _mimic_couplings(root: ET.Element) -> list[MimicCoupling]:
     return couplings
 
 
+def resolve_mesh(filename: str, urdf: Path) -> Path | None:
+    """File of a URDF mesh reference: relative paths from the URDF's folder, ``file://``, and
+    ``package://PKG/...`` searched as a folder ``PKG`` (or ``share/PKG``) above the URDF."""
+    if filename.startswith("file://"):
+        return Path(filename[7:])
+    if filename.startswith("package://"):
+        package, _, rest = filename[10:].partition("/")
+        for parent in [urdf.parent, *urdf.parents]:
+            for cand in (parent / package, parent / "share" / package):
+                if (cand / rest).is_file():
+                    return cand / rest
+        return None
+    return (urdf.parent / filename).resolve()
+
+
 def _missing_meshes(root: ET.Element, path: Path) -> list[str]:
     missing = []
     for mesh in root.iter("mesh"):
         name = mesh.get("filename", "")
-        if name.startswith("package://") or name.startswith("file://"):
-            continue  # resolved through package paths; not checked here
-        if not (path.parent / name).is_file():
+        found = resolve_mesh(name, path)
+        if found is None or not found.is_file():
             missing.append(name)
-    return missing
+    return sorted(set(missing))
 
 
 def _build(path: Path, mimic: bool) -> pin.Model:
@@ -371,7 +385,7 @@ def load_urdf(
     if missing:
         warnings.warn(
             f"{path}: {len(missing)} mesh file(s) not found (e.g. {missing[0]}); "
-            "kinematics load, visuals will be missing",
+            "the kinematics load, the visuals will be missing",
             stacklevel=2,
         )
     couplings = _mimic_couplings(root)

@@ -28,6 +28,7 @@ import pinocchio as pin
 
 from pincal.exceptions import RobotFileError
 from pincal.io_utils import write_text
+from pincal.robot import resolve_mesh
 
 
 @dataclass(frozen=True)
@@ -40,19 +41,6 @@ class Visual:
     size: tuple[float, ...]
     origin: np.ndarray
     rgba: tuple[float, float, float, float]
-
-
-def _resolve(filename: str, urdf: Path) -> Path | None:
-    if filename.startswith("file://"):
-        return Path(filename[7:])
-    if filename.startswith("package://"):
-        package, _, rest = filename[10:].partition("/")
-        for parent in [urdf.parent, *urdf.parents]:
-            for cand in (parent / package, parent / "share" / package):
-                if (cand / rest).is_file():
-                    return cand / rest
-        return None
-    return (urdf.parent / filename).resolve()
 
 
 def link_visuals(urdf_path: Path) -> list[Visual]:
@@ -77,7 +65,7 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
             if mat is not None and mat.color is not None:
                 rgba = tuple(float(c) for c in mat.color.rgba)  # type: ignore[assignment]
             if g.mesh is not None:
-                path = _resolve(g.mesh.filename, urdf_path)
+                path = resolve_mesh(g.mesh.filename, urdf_path)
                 if path is None or not path.is_file():
                     missing.append(g.mesh.filename)
                     continue

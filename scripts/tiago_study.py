@@ -1,0 +1,105 @@
+"""What each model choice gives on FIGAROH's TIAGo motion-capture data (training vs. validation).
+
+For every variant: RMS of the point-1 error on the training postures (fit), a 6-fold
+cross-validation RMS computed on the training postures alone (the only admissible basis for
+choosing a variant), and the RMS on the validation postures (scoring only). Variants:
+
+* model class: registration, offsets, placements;
+* measurement: point 1 (position-only) or all four points (full pose of the hand);
+* for placements: Gaussian priors (ridge) on the placement corrections, and a stricter rank
+  threshold (an identifiable subset).
+
+Usage::
+
+    python scripts/tiago_study.py [--data ../shared/data/tiago] [--folds 6] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from pincal.calibrate import calibrate, errors, register
+from pincal.calibration_model import CalibrationModel
+from pincal.measurement.mocap import read_mocap_csv, to_pose_set
+from pincal.parameters import Kind, ParameterSet, Prior
+from pincal.poses import PoseSet
+from pincal.presets import make_preset
+from pincal.robot import Robot, load_urdf
+
+ROOT = Path(__file__).resolve().parents[1]
+JOINTS = ["torso_lift_joint"] + [f"arm_{i}_joint" for i in range(1, 8)]
+
+
+def _ordered(robot: Robot, poses: PoseSet) -> PoseSet:
+    idx = [poses.joint_names.index(j) for j in robot.joint_names]
+    return PoseSet(robot.joint_names, poses.labels, poses.q[:, idx], poses.position, poses.quaternion)
+
+
+def fit(robot: Robot, preset: str, train: PoseSet, prior: tuple[float, float] | None = None,
+        rtol: float = 1e-9):  # type: ignore[no-untyped-def]  # fmt: skip
+    """Register, then calibrate ``preset`` (with optional priors on placements)."""
+    ps = make_preset(preset, robot, train.position_only)
+    model = CalibrationModel(robot, ps)
+    ps = ps.with_nominal(register(model, train), recenter_bounds=True)
+    if prior is not None:
+        st, sr = prior
+        ps = ParameterSet(tuple(replace(p, prior=Prior(p.nominal, st if p.unit == "m" else sr))
+                                if p.kind == Kind.PLACEMENT else p for p in ps), ps.couplings, ps.name)  # fmt: skip
+    model = CalibrationModel(robot, ps)
+    return model, calibrate(model, train, rtol=rtol, prior_noise=1e-3)
+
+
+def cross_validation(robot: Robot, preset: str, train: PoseSet, folds: int, seed: int, **kw) -> float:  # type: ignore[no-untyped-def]
+    """K-fold RMS of the point-1 error, on the training postures only [m]."""
+    idx = np.arange(len(train))
+    parts = np.array_split(np.random.default_rng(seed).permutation(idx), folds)
+    err = []
+    for part in parts:
+        model, res = fit(robot, preset, train.subset(np.setdiff1d(idx, part)), **kw)
+        err.append(errors(model, res.values, train.subset(part)).translation)
+    return float(np.sqrt(np.mean(np.concatenate(err) ** 2)))
+
+
+def main() -> int:
+    """Print the study as a Markdown table."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "tiago")
+    parser.add_argument("--folds", type=int, default=6)
+    parser.add_argument("--seed", type=int, default=0, help="fold assignment")
+    args = parser.parse_args()
+    if not args.data.is_dir():
+        print(f"TIAGo data not found at {args.data}")
+        return 1
+    warnings.simplefilter("ignore")
+    robot = load_urdf(args.data / "tiago_48_schunk.urdf", frame="arm_7_link", name="tiago")
+    robot = robot.with_locked(tuple(j for j in robot.joint_names if j not in JOINTS))
+    tr_m = read_mocap_csv(args.data / "qualisys_2021-11-30_static_postures.csv")
+    va_m = read_mocap_csv(args.data / "qualisys_2021-11-26_static_postures.csv")
+    sets = {"point 1": (1,), "4 points": (1, 2, 3, 4)}
+    variants = [("registration", {}), ("offsets", {}), ("placements", {})]
+    variants += [("placements", {"prior": (st, sr)}) for st in (1e-3, 2e-3, 5e-3) for sr in (5e-3, 2e-2)]
+    variants += [("placements", {"rtol": rt}) for rt in (3e-3, 1e-2)]
+    print("| data | model | variant | free/rank | train [mm] | 6-fold CV on train [mm] | validation [mm] |")
+    print("|---|---|---|---:|---:|---:|---:|")
+    for label, points in sets.items():
+        train = _ordered(robot, to_pose_set(tr_m, points))
+        valid = _ordered(robot, to_pose_set(va_m, points))
+        for preset, kw in variants:
+            model, res = fit(robot, preset, train, **kw)
+            cv = cross_validation(robot, preset, train, args.folds, args.seed, **kw)
+            val = errors(model, res.values, valid).rms_translation
+            desc = ", ".join(f"{k} {v}" for k, v in kw.items()) or "-"
+            print(f"| {label} | {preset} | {desc} | {len(res.identifiability.names)}/{res.identifiability.rank} | "
+                  f"{res.identification[1].rms_translation * 1e3:.3f} | {cv * 1e3:.3f} | {val * 1e3:.3f} |")  # fmt: skip
+            sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
