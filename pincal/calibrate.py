@@ -206,13 +206,20 @@ def register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:
     "tool at the flange origin", where wrist offsets have zero columns.
     """
     ps = model.parameters
-    names = [p.name for p in ps if p.kind in (Kind.BASE, Kind.TOOL)]
-    ps0 = ps.with_nominal(register_frames(model, poses), recenter_bounds=True)
-    reg = ps0.with_free(ps0.names, False).with_free(names, True)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = calibrate(CalibrationModel(model.robot, reg, model.length), poses)
-    return {n: res.value(n) for n in names}
+    start = register_frames(model, poses)
+    cols = np.array([ps.index(n) for n in ps.names if ps[n].kind in (Kind.BASE, Kind.TOOL)], dtype=int)
+    theta = ps.values(start)
+
+    def fun(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        th = theta.copy()
+        th[cols] = x
+        ev = model.evaluate(th, poses, jacobian=jac, columns=cols)
+        return ev.residual, ev.jacobian
+
+    # base + tool are identifiable from any non-degenerate data: a plain LM polish suffices
+    scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in cols), model.length)
+    sol = solve(fun, theta[cols], scale, np.full(cols.size, -np.inf), np.full(cols.size, np.inf), "lm")
+    return {ps.names[i]: float(v) for i, v in zip(cols, sol.x, strict=True)}
 
 
 def _check_inputs(model: CalibrationModel, poses: PoseSet, n_free: int) -> None:
@@ -355,14 +362,18 @@ def calibrate(
     for name in at_bound:
         notes.append(f"{name} ended at a bound: the estimate is bound-limited")
 
-    r, J = make_fun(keep)(sol.x, True)
+    ev_final = model.evaluate(theta, poses, jacobian=True, columns=keep)
+    r, J = ev_final.residual, ev_final.jacobian
     assert J is not None
+    if priors:
+        pr, pJ = prior_rows(theta, keep)
+        r, J = np.concatenate([r, pr]), np.vstack([J, pJ])
     dependent = set().union(*(set(g) for g in ident.groups if g[0] in released)) if released else set()
     inner = ~hit & np.array([ps.names[i] not in dependent for i in keep], dtype=bool)
     unc = estimate(J[:, inner], r, tuple(ps.names[i] for i in keep[inner]))
     std = {n: float(s) for n, s in zip(unc.names, unc.std, strict=True)}
 
-    ident_stats = (ErrorStats.of(ev0), errors(model, theta, poses))
+    ident_stats = (ErrorStats.of(ev0), ErrorStats.of(ev_final))
     verif = None
     if verify is not None:
         verif = (errors(model, theta0, verify), errors(model, theta, verify))
