@@ -188,15 +188,15 @@ class CalibrationModel:
         E, c = self.robot.expansion_matrix, self.robot._expansion[1]
         Q = poses.q @ E.T + c
         m = len(poses)
-        R, p, K = self._buffers(m, regressor)
-        for i in range(m):
-            pin.forwardKinematics(model, data, Q[i])
-            M = pin.updateFramePlacement(model, data, fid)
-            R[i] = M.rotation
-            p[i] = M.translation
+        H, K = self._buffers(m, regressor)
+        fk, frame, reg, local = (pin.forwardKinematics, pin.updateFramePlacement,
+                                 pin.computeFrameKinematicRegressor, pin.LOCAL)  # fmt: skip
+        for i in range(m):  # the hot loop: local names, one homogeneous copy per pose
+            fk(model, data, Q[i])
+            H[i] = frame(model, data, fid).homogeneous
             if K is not None:
-                K[i] = pin.computeFrameKinematicRegressor(model, data, fid, pin.LOCAL)
-        return R, p, K
+                K[i] = reg(model, data, fid, local)
+        return H[:, :3, :3], H[:, :3, 3], K
 
     def _buffers(self, m: int, regressor: bool):  # type: ignore[no-untyped-def]
         # Reused between evaluations of the same size: allocating (and first touching) the
@@ -204,8 +204,7 @@ class CalibrationModel:
         key = (m, regressor)
         if getattr(self, "_buffer_key", None) != key:
             nK = 6 * (self._model.njoints - 1)
-            self._buffer = (np.empty((m, 3, 3)), np.empty((m, 3)),
-                            np.empty((m, 6, nK)) if regressor else None)  # fmt: skip
+            self._buffer = (np.empty((m, 4, 4)), np.empty((m, 6, nK)) if regressor else None)
             self._buffer_key = key
         return self._buffer
 

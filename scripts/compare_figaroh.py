@@ -10,8 +10,9 @@ Problems (position-only, point 1 of the hand body / the tool point):
   errors, 0.1 mm point noise, 60 training and 60 validation configurations.
 
 For each: RMS of the point-1 position error (training, validation) [mm] and the median wall time
-of the whole fit (model setup excluded for both: pincal's register + calibrate, FIGAROH's
-initialize + solve). FIGAROH is a benchmark-only dependency (``pip install figaroh``); without it
+of the whole fit, data already in memory for both: pincal's preset + register + calibrate,
+FIGAROH's initialize (reads its CSV, selects identifiable parameters) + solve; FIGAROH's
+constructor (YAML parsing) is not timed. FIGAROH is a benchmark-only dependency (``pip install figaroh``); without it
 only pincal's side is printed. FIGAROH loads URDF meshes; the URDFs are copied without their
 visual and collision elements into a temporary folder for it (kinematics are unchanged).
 
@@ -122,18 +123,20 @@ def figaroh_fit(urdf: Path, config: Path, model_class: str):  # type: ignore[no-
     def run():  # type: ignore[no-untyped-def]
         with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            calib = PointCalibration(robot, str(config))
+            calib = PointCalibration(robot, str(config))  # parses the YAML: not timed
             calib.calib_config["calib_model"] = FIGAROH_LEVEL[model_class]
             calib.calib_config["known_baseframe"] = False
             calib.calib_config["known_tipframe"] = False
+            t0 = time.perf_counter()
             calib.initialize()
             if model_class == "registration":
                 joints = [n for n in calib.calib_config["param_name"] if not (n.startswith("base_") or "EE" in n)]
                 drop_calibration_parameters(calib.calib_config, joints)
             calib.solve(plotting=False, enable_logging=False, html_report=False)
+            seconds = time.perf_counter() - t0
             val = calib._compute_validation_metrics()  # noqa: SLF001
         err = np.stack([np.asarray(v) for v in val["error_fitted_per_dof"].values()], axis=1) * 1e-3
-        return float(calib.evaluation_metrics["rmse"]), float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+        return seconds, (float(calib.evaluation_metrics["rmse"]), float(np.sqrt(np.mean(np.sum(err**2, axis=1)))))
 
     return run
 
@@ -222,7 +225,9 @@ def main() -> int:
                 row = f"| {name} | {cls} | {tr_p * 1e3:.3f} | {va_p * 1e3:.3f} | {t_p:.4f} |"
                 if have_figaroh:
                     run = figaroh_fit(fig_urdf, config, cls)
-                    t_f, (tr_f, va_f) = _median_time(run, args.repeats)
+                    timed = [run() for _ in range(args.repeats)]
+                    t_f = statistics.median(t for t, _ in timed)
+                    tr_f, va_f = timed[-1][1]
                     row += f" {tr_f * 1e3:.3f} | {va_f * 1e3:.3f} | {t_f:.4f} | {t_f / t_p:.0f}x |"
                 else:
                     row += " - | - | - | - |"
