@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel, Evaluation
+from pincal.calibration_model import CalibrationModel, Evaluation
 from pincal.exceptions import DataError, IdentifiabilityError
 from pincal.identifiability import DEFAULT_RTOL, Identifiability, analyse, scale_columns
 from pincal.parameters import Kind, ParameterSet
@@ -320,8 +320,9 @@ def calibrate(
 
     def run(cols: np.ndarray, start: np.ndarray) -> SolverResult:
         scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in cols), model.length)
-        return solve(make_fun(cols), start[cols], scale, ps.lower[cols], ps.upper[cols], method, loss,
-                     f_scale, max_iterations)  # fmt: skip
+        return solve(
+            make_fun(cols), start[cols], scale, ps.lower[cols], ps.upper[cols], method, loss, f_scale, max_iterations
+        )
 
     def bound_hits(cols: np.ndarray, x: np.ndarray) -> np.ndarray:
         lo, hi = ps.lower[cols], ps.upper[cols]
@@ -347,9 +348,12 @@ def calibrate(
             theta = theta0.copy()
             theta[keep] = sol.x
             released = tuple(g[0] for g in stuck)
-            msg = (f"released {', '.join(released)}: with it fixed, {', '.join(sorted(hit_names & set().union(*(g[1:] for g in stuck))))} "
-                   "hit a bound; the dependent group is resolved within the bounds by minimum-norm steps "
-                   "(its members have no individual std)")  # fmt: skip
+            partners_hit = sorted(hit_names & set().union(*(g[1:] for g in stuck)))
+            msg = (
+                f"released {', '.join(released)}: with it fixed, {', '.join(partners_hit)} "
+                "hit a bound; the dependent group is resolved within the bounds by minimum-norm steps "
+                "(its members have no individual std)"
+            )
             notes.append(msg)
             warnings.warn(msg, stacklevel=2)
     if not sol.converged:
@@ -379,16 +383,21 @@ def calibrate(
         verif = (errors(model, theta0, verify), errors(model, theta, verify))
     theta0.setflags(write=False)
     theta.setflags(write=False)
-    return CalibrationResult(model, theta0, theta, std, at_bound, ident, unc, sol, ident_stats,
-                             verif, tuple(notes), released)  # fmt: skip
+    return CalibrationResult(
+        model, theta0, theta, std, at_bound, ident, unc, sol, ident_stats, verif, tuple(notes), released
+    )
 
 
 def _finite(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
-def result_to_dict(result: CalibrationResult, robot_spec: str | None = None, preset_spec: str | None = None,
-                   position_only: bool = False) -> dict:
+def result_to_dict(
+    result: CalibrationResult,
+    robot_spec: str | None = None,
+    preset_spec: str | None = None,
+    position_only: bool = False,
+) -> dict:
     """The result JSON of DESIGN (plus extra fields that do not break it)."""
     ps = result.parameters
     ident = result.identifiability

@@ -189,8 +189,12 @@ class CalibrationModel:
         Q = poses.q @ E.T + c
         m = len(poses)
         H, K = self._buffers(m, regressor)
-        fk, frame, reg, local = (pin.forwardKinematics, pin.updateFramePlacement,
-                                 pin.computeFrameKinematicRegressor, pin.LOCAL)  # fmt: skip
+        fk, frame, reg, local = (
+            pin.forwardKinematics,
+            pin.updateFramePlacement,
+            pin.computeFrameKinematicRegressor,
+            pin.LOCAL,
+        )
         for i in range(m):  # the hot loop: local names, one homogeneous copy per pose
             fk(model, data, Q[i])
             H[i] = frame(model, data, fid).homogeneous

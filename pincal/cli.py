@@ -37,20 +37,22 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 
 
 def _robot_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robot", default="linkage",
-                   help="linkage (default), ur5, panda or the path of a .urdf file")  # fmt: skip
+    p.add_argument("--robot", default="linkage", help="linkage (default), ur5, panda or the path of a .urdf file")
     p.add_argument("--frame", default=None, help="measured frame (default: the robot's end frame)")
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every command."""
-    parser = _Parser(prog="pincal", description="Pinocchio-based kinematic calibration.",
-                     formatter_class=_fmt)  # fmt: skip
+    parser = _Parser(prog="pincal", description="Pinocchio-based kinematic calibration.", formatter_class=_fmt)
     _add_common(parser)
     sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
 
-    p = sub.add_parser("demo", help="the paper's experiment end to end on the virtual testbed",
-                       formatter_class=_fmt, epilog="example:\n  pincal demo --out pincal-demo")  # fmt: skip
+    p = sub.add_parser(
+        "demo",
+        help="the paper's experiment end to end on the virtual testbed",
+        formatter_class=_fmt,
+        epilog="example:\n  pincal demo --out pincal-demo",
+    )
     p.add_argument("--out", type=Path, default=Path("pincal-demo"), help="output folder")
     p.add_argument("--seed", type=int, default=2008, help="random seed of the testbed")
     p.add_argument("--poses", type=int, default=60, help="identification poses")
@@ -58,26 +60,38 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
 
     p = sub.add_parser(
-        "calibrate", help="identify kinematic parameters from a pose set", formatter_class=_fmt,
+        "calibrate",
+        help="identify kinematic parameters from a pose set",
+        formatter_class=_fmt,
         epilog="examples:\n  pincal calibrate poses.csv --verify verify.csv --json result.json\n"
         "  pincal calibrate ur5.csv --robot ur5 --preset placements",
-    )  # fmt: skip
+    )
     p.add_argument("poses", type=Path, help="pose-set CSV (pose,<joints>,x,y,z[,qx,qy,qz,qw])")
     p.add_argument("--verify", type=Path, help="verification pose-set CSV (scored, not fitted)")
     _robot_args(p)
-    p.add_argument("--preset", default=None,
-                   help="paper (linkage default), offsets, placements, registration or a .toml file")  # fmt: skip
-    p.add_argument("--base", default=None,
-                   help="nominal base frame: 'paper' (eq. 13; linkage default), 'auto' (registered "
-                   "from the data; default elsewhere) or X,Y,Z,Rx,Ry,Rz in m and rad")  # fmt: skip
+    p.add_argument(
+        "--preset", default=None, help="paper (linkage default), offsets, placements, registration or a .toml file"
+    )
+    p.add_argument(
+        "--base",
+        default=None,
+        help="nominal base frame: 'paper' (eq. 13; linkage default), 'auto' (registered "
+        "from the data; default elsewhere) or X,Y,Z,Rx,Ry,Rz in m and rad",
+    )
     p.add_argument("--method", default="auto", choices=("auto", "lm", "trf"), help="solver")
-    p.add_argument("--loss", default="linear", choices=("linear", "huber", "soft_l1", "cauchy"),
-                   help="robust loss (trf)")  # fmt: skip
+    p.add_argument(
+        "--loss", default="linear", choices=("linear", "huber", "soft_l1", "cauchy"), help="robust loss (trf)"
+    )
     p.add_argument("--f-scale", type=float, default=1e-3, help="robust loss scale [m]")
-    p.add_argument("--length", type=float, default=None,
-                   help="characteristic length weighting rotation errors [m/rad] (default 0.1)")  # fmt: skip
-    p.add_argument("--strict", action="store_true",
-                   help="refuse rank-deficient parameter sets instead of fixing a minimal subset")  # fmt: skip
+    p.add_argument(
+        "--length",
+        type=float,
+        default=None,
+        help="characteristic length weighting rotation errors [m/rad] (default 0.1)",
+    )
+    p.add_argument(
+        "--strict", action="store_true", help="refuse rank-deficient parameter sets instead of fixing a minimal subset"
+    )
     p.add_argument("--json", type=Path, help="write the result JSON here")
     p.add_argument("--urdf", type=Path, help="write the calibrated URDF here")
     p.add_argument("--csv", type=Path, help="write the parameters as CSV here")
@@ -86,20 +100,23 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
 
     p = sub.add_parser(
-        "view", help="meshcat view: calibrated robot beside the nominal ghost, measured frames",
+        "view",
+        help="meshcat view: calibrated robot beside the nominal ghost, measured frames",
         formatter_class=_fmt,
         epilog="examples:\n  pincal view result.json --poses verify.csv --html view.html\n"
         "  pincal view result.json            # serves on 127.0.0.1 and prints the URL",
-    )  # fmt: skip
+    )
     p.add_argument("result", type=Path, help="result JSON of pincal calibrate")
     p.add_argument("--poses", type=Path, help="pose set to show (measured frames and errors)")
     p.add_argument("--html", type=Path, help="write an offline page instead of serving")
     _add_common(p)
 
     p = sub.add_parser(
-        "simulate", help="write the raw logs of a simulated experiment (virtual testbed)",
-        formatter_class=_fmt, epilog="example:\n  pincal simulate --out sim --seed 1 --poses 60 --verify 49",
-    )  # fmt: skip
+        "simulate",
+        help="write the raw logs of a simulated experiment (virtual testbed)",
+        formatter_class=_fmt,
+        epilog="example:\n  pincal simulate --out sim --seed 1 --poses 60 --verify 49",
+    )
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--poses", type=int, default=60, help="identification poses")
@@ -107,10 +124,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
 
     p = sub.add_parser(
-        "prepare", help="raw encoder and tracker logs -> pose set", formatter_class=_fmt,
+        "prepare",
+        help="raw encoder and tracker logs -> pose set",
+        formatter_class=_fmt,
         epilog="example:\n  pincal prepare --encoders sim/identification/encoders.csv \\\n"
         "      --tracker sim/identification/tracker.csv --config sim/config.toml -o poses.csv",
-    )  # fmt: skip
+    )
     p.add_argument("--encoders", type=Path, required=True, help="encoder log CSV (time_s,<joints>)")
     p.add_argument("--tracker", type=Path, required=True, help="tracker CSV (NDI layout)")
     p.add_argument("--config", type=Path, default=None, help="encoders/tools TOML (default robot/linkage.toml)")
@@ -119,20 +138,23 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
 
     p = sub.add_parser(
-        "import-mocap", help="motion-capture postures (FIGAROH TIAGo layout) -> pose set",
+        "import-mocap",
+        help="motion-capture postures (FIGAROH TIAGo layout) -> pose set",
         formatter_class=_fmt,
         epilog="examples:\n  pincal import-mocap qualisys.csv -o points.csv            # point 1 only\n"
         "  pincal import-mocap qualisys.csv -o poses.csv --points 1,2,3,4  # full hand pose",
-    )  # fmt: skip
+    )
     p.add_argument("csv", type=Path, help="mocap CSV (x1,y1,z1,...,<joints>,...)")
     p.add_argument("-o", "--output", type=Path, required=True, help="pose-set CSV to write")
     p.add_argument("--points", default="1", help="'1' (position-only) or '1,2,3,4' (full pose)")
     _add_common(p)
 
     p = sub.add_parser(
-        "base-frame", help="nominal base frame A_0,F200 from the known poses of Table 2 (eq. 12)",
-        formatter_class=_fmt, epilog="example:\n  pincal base-frame base_poses.csv",
-    )  # fmt: skip
+        "base-frame",
+        help="nominal base frame A_0,F200 from the known poses of Table 2 (eq. 12)",
+        formatter_class=_fmt,
+        epilog="example:\n  pincal base-frame base_poses.csv",
+    )
     p.add_argument("poses", type=Path, help="pose set of the known poses")
     _add_common(p)
     return parser
@@ -241,13 +263,19 @@ def _robot_for(robot, path: Path):  # type: ignore[no-untyped-def]
     cols = joint_columns(path)
     unknown = [j for j in cols if j not in robot.joint_names]
     if unknown:
-        raise DataError(f"joint columns {', '.join(unknown)} are not independent joints of robot {robot.name}; "
-                        f"the file has {', '.join(cols)}, the robot has {', '.join(robot.joint_names)}",
-                        str(path))  # fmt: skip
+        raise DataError(
+            f"joint columns {', '.join(unknown)} are not independent joints of robot {robot.name}; "
+            f"the file has {', '.join(cols)}, the robot has {', '.join(robot.joint_names)}",
+            str(path),
+        )
     rest = tuple(j for j in robot.joint_names if j not in cols)
     if rest:
-        log.info("holding %d joints the pose set lacks at their neutral value (%s%s)", len(rest),
-                 ", ".join(rest[:5]), ", ..." if len(rest) > 5 else "")  # fmt: skip
+        log.info(
+            "holding %d joints the pose set lacks at their neutral value (%s%s)",
+            len(rest),
+            ", ".join(rest[:5]),
+            ", ..." if len(rest) > 5 else "",
+        )
         robot = robot.with_locked(rest)
     return robot
 
@@ -275,17 +303,25 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if base == "auto":
         ps = ps.with_nominal(register(model, poses), recenter_bounds=True)
         model = CalibrationModel(robot, ps, model.length)
-        log.info("nominal base and tool registered onto the data (%s)", ", ".join(
-            f"{n}={ps[n].nominal:.4g}" for n in ("X", "Y", "Z", "Rx", "Ry", "Rz") if n in ps.names))  # fmt: skip
+        log.info(
+            "nominal base and tool registered onto the data (%s)",
+            ", ".join(f"{n}={ps[n].nominal:.4g}" for n in ("X", "Y", "Z", "Rx", "Ry", "Rz") if n in ps.names),
+        )
     elif base is not None and preset != "paper":
         ps = ps.with_nominal(base, recenter_bounds=True)
         model = CalibrationModel(robot, ps, model.length)
-    log.info("calibrating %s (%s preset, %d free parameters) on %d poses", robot.name, ps.name,
-             len(ps.free_names), len(poses))  # fmt: skip
+    log.info(
+        "calibrating %s (%s preset, %d free parameters) on %d poses",
+        robot.name,
+        ps.name,
+        len(ps.free_names),
+        len(poses),
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = calibrate(model, poses, verify, method=args.method, loss=args.loss,
-                           f_scale=args.f_scale, strict=args.strict)  # fmt: skip
+        result = calibrate(
+            model, poses, verify, method=args.method, loss=args.loss, f_scale=args.f_scale, strict=args.strict
+        )
     for note in result.warnings:
         log.warning("warning: %s", note)
     paper = robot.name == "linkage" and ps.name == "paper"
@@ -335,9 +371,15 @@ def cmd_view(args: argparse.Namespace) -> int:
             measured = [B * pin.SE3(R[i], poses.position[i]) for i in range(len(poses))]
     else:
         q = np.array([robot.random_configuration(np.random.default_rng(k), 0.1) for k in range(8)])
-    scene = dict(robot=robot, nominal=model.apply(loaded.nominal), calibrated=model.apply(loaded.values),
-                 T_base_ref=model.base_pose(loaded.values), q=q, measured=measured,
-                 view=linkage_view() if robot.name == "linkage" else None)  # fmt: skip
+    scene = dict(
+        robot=robot,
+        nominal=model.apply(loaded.nominal),
+        calibrated=model.apply(loaded.values),
+        T_base_ref=model.base_pose(loaded.values),
+        q=q,
+        measured=measured,
+        view=linkage_view() if robot.name == "linkage" else None,
+    )
     if args.html:
         write_static_html(args.html, **scene)
         print(f"wrote {args.html} (offline page, {len(q)} poses)")
@@ -401,8 +443,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 -- a bug, still one line unless --debug
         if debug:
             traceback.print_exc()
-        print(f"pincal: internal error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"pincal: internal error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)",
+            file=sys.stderr,
+        )
         return 1
 
 

@@ -82,8 +82,14 @@ def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49,
             write_pose_set(out / "poses" / f"{run}.csv", prepared[run].poses)
             p = prepared[run]
             kept = sum(w.kept for w in p.windows)
-            log.info("    %s: lag %.3f s (true %.3f), %d of %d windows kept", run, p.lag,
-                     truth["runs"][run]["lag_s"], kept, len(p.windows))  # fmt: skip
+            log.info(
+                "    %s: lag %.3f s (true %.3f), %d of %d windows kept",
+                run,
+                p.lag,
+                truth["runs"][run]["lag_s"],
+                kept,
+                len(p.windows),
+            )
     model0 = CalibrationModel(robot, paper_preset(robot))
     with steps("nominal base frame from the 7 Table 2 poses (eq. 12)"):
         base = estimate_base_frame(model0, prepared["base"].poses)
@@ -125,12 +131,21 @@ def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49,
             poses = prepared["verification"].poses
             T_base_ref = result.base_pose()
             measured = [T_base_ref * T for T in _se3_list(poses)]
-            write_static_html(out / "viewer.html", robot=robot, nominal=model.apply(result.nominal),
-                              calibrated=result.calibrated_model(), T_base_ref=T_base_ref, q=poses.q,
-                              measured=measured, view=linkage_view())  # fmt: skip
-    print(f"\nopen {out / 'report.html'} first; also in {out}/: report.md, result.json, parameters.csv, "
-          f"calibrated_linkage.urdf{', viewer.html' if viewer else ''}, poses/, raw/ "
-          f"({time.perf_counter() - t0:.1f} s)")
+            write_static_html(
+                out / "viewer.html",
+                robot=robot,
+                nominal=model.apply(result.nominal),
+                calibrated=result.calibrated_model(),
+                T_base_ref=T_base_ref,
+                q=poses.q,
+                measured=measured,
+                view=linkage_view(),
+            )
+    print(
+        f"\nopen {out / 'report.html'} first; also in {out}/: report.md, result.json, parameters.csv, "
+        f"calibrated_linkage.urdf{', viewer.html' if viewer else ''}, poses/, raw/ "
+        f"({time.perf_counter() - t0:.1f} s)"
+    )
     return 0
 
 

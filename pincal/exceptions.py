@@ -45,9 +45,7 @@ class UnknownRobotError(UsageError):
     def __init__(self, name: str, known: Sequence[str]):
         self.name = name
         self.known = tuple(known)
-        super().__init__(
-            f"unknown robot {name!r}: expected one of {_names(known)} or the path of a .urdf file"
-        )
+        super().__init__(f"unknown robot {name!r}: expected one of {_names(known)} or the path of a .urdf file")
 
 
 class FrameNotFound(PincalError):

@@ -10,9 +10,10 @@ by ``L``. On that scaled Jacobian ``J~`` (rows = residuals, columns = free param
   subset, with ``m`` poses: ``O1 = (s_1 ... s_r)^(1/r) / sqrt(m)``, ``O3 = s_r`` (minimum
   singular value), ``O4 = s_r^2 / s_1`` (noise amplification index);
 * for a rank-deficient set, a deterministic minimal set of parameters to fix: QR with column
-  pivoting (:func:`pivoted_columns`, stable tie-break) on ``J~`` with each bounded column further weighted by its bound half-width (in the
-  same scaled units), so that wide-bound parameters are kept and can absorb the fixed ones
-  within their bounds; ties go to the earlier parameter.
+  pivoting (:func:`pivoted_columns`, stable tie-break) on ``J~`` with each bounded column
+  further weighted by its bound half-width (in the same scaled units), so that wide-bound
+  parameters are kept and can absorb the fixed ones within their bounds; ties go to the
+  earlier parameter.
 * for every fixed parameter, its *dependent group*: the kept parameters whose columns combine
   into its column (the direction the data cannot see).
 """
@@ -177,5 +178,4 @@ def analyse(
         cond, O1, O3, O4 = float("inf"), 0.0, 0.0, 0.0
     s.setflags(write=False)
     sk.setflags(write=False)
-    return Identifiability(names, s, rank, identifiable, fixed, tuple(groups), cond, O1, O3, O4,
-                           rtol, sk)  # fmt: skip
+    return Identifiability(names, s, rank, identifiable, fixed, tuple(groups), cond, O1, O3, O4, rtol, sk)

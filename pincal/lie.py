@@ -38,7 +38,7 @@ def log3(R: np.ndarray) -> np.ndarray:
 
 
 def jlog3(R: np.ndarray) -> np.ndarray:
-    """Right Jacobian of log3: ``log3(R exp3(d)) = log3(R) + jlog3(R) d`` to first order."""
+    """Right Jacobian of the SO(3) log: ``log3(R exp3(d)) = log3(R) + J d`` to first order."""
     w = log3(R)
     theta = np.linalg.norm(w, axis=1)
     S = skew(w)

@@ -36,11 +36,27 @@ EQ13 = (
 
 #: Table 4 "Updated" values [m, rad] (X's change is 13.968 mm, not 13.268).
 PAPER_UPDATED = {
-    "X": 1.081263, "Y": 0.231071, "Z": -0.294556, "Rx": -1.534, "Ry": 0.938, "Rz": 1.621,
-    "dtheta1": 0.077, "dtheta2": -0.019, "a2": 0.5979, "d3": -0.103621, "a3": -0.009647,
-    "d3p": 0.010, "dtheta4": -0.086, "a4": 0.49275, "alpha4": -0.005, "beta4": 0.006,
-    "dtheta5": -0.030, "a5": 0.119421, "alpha5": -0.001, "beta5": 0.017,
-}  # fmt: skip
+    "X": 1.081263,
+    "Y": 0.231071,
+    "Z": -0.294556,
+    "Rx": -1.534,
+    "Ry": 0.938,
+    "Rz": 1.621,
+    "dtheta1": 0.077,
+    "dtheta2": -0.019,
+    "a2": 0.5979,
+    "d3": -0.103621,
+    "a3": -0.009647,
+    "d3p": 0.010,
+    "dtheta4": -0.086,
+    "a4": 0.49275,
+    "alpha4": -0.005,
+    "beta4": 0.006,
+    "dtheta5": -0.030,
+    "a5": 0.119421,
+    "alpha5": -0.001,
+    "beta5": 0.017,
+}
 
 #: Table 3 and Table 5: RMS (translation [m], rotation [rad]) before and after.
 PAPER_RMS = {

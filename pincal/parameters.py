@@ -19,8 +19,8 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from functools import cached_property
 from enum import Enum
+from functools import cached_property
 
 import numpy as np
 
@@ -101,8 +101,7 @@ class Parameter:
             raise ParameterError(f"parameter {self.name}: motion {self.motion!r} not in {MOTIONS}")
         if not (self.target == "base" or self.target.startswith(("joint:", "frame:"))):
             raise ParameterError(
-                f"parameter {self.name}: target {self.target!r} must be 'base', "
-                "'joint:<name>' or 'frame:<name>'"
+                f"parameter {self.name}: target {self.target!r} must be 'base', 'joint:<name>' or 'frame:<name>'"
             )
         if not math.isfinite(self.nominal):
             raise ParameterError(f"parameter {self.name}: nominal value must be finite")
@@ -165,9 +164,7 @@ class ParameterSet:
             seen[p.name] = p
             key = (p.target, p.slot)
             if key in slots:
-                raise ParameterError(
-                    f"parameters {slots[key].name!r} and {p.name!r} share slot {p.slot} of {p.target}"
-                )
+                raise ParameterError(f"parameters {slots[key].name!r} and {p.name!r} share slot {p.slot} of {p.target}")
             slots[key] = p
         for c in self.couplings:
             if c.source not in seen:
@@ -252,9 +249,7 @@ class ParameterSet:
     def with_free(self, names: Sequence[str], free: bool) -> ParameterSet:
         """A copy with the named parameters freed or fixed."""
         idx = {self.index(n) for n in names}
-        return self._replace_params(
-            replace(p, free=free) if i in idx else p for i, p in enumerate(self.parameters)
-        )
+        return self._replace_params(replace(p, free=free) if i in idx else p for i, p in enumerate(self.parameters))
 
     def with_nominal(self, values: Mapping[str, float], recenter_bounds: bool = False) -> ParameterSet:
         """A copy with new nominal values (optionally moving the bounds with them).

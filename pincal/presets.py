@@ -41,9 +41,7 @@ def _base_parameters(nominal: Mapping[str, float], half_t: float, half_r: float)
     for slot, (name, mot) in enumerate(_BASE_SLOTS):
         v = float(nominal.get(name, 0.0))
         half = half_t if mot[0] == "t" else half_r
-        params[name] = Parameter(
-            name, Kind.BASE, "base", slot, mot, v, True, v - half, v + half, owner="base"
-        )
+        params[name] = Parameter(name, Kind.BASE, "base", slot, mot, v, True, v - half, v + half, owner="base")
     return [params[n] for n in ("X", "Y", "Z", "Rx", "Ry", "Rz")]
 
 
@@ -52,8 +50,7 @@ def _six_d(prefix: str, kind: Kind, target: str, owner: str, first_slot: int = 0
     for k, (suffix, mot) in enumerate(
         (("x", "tx"), ("y", "ty"), ("z", "tz"), ("rz", "rz"), ("ry", "ry"), ("rx", "rx"))
     ):
-        by_motion[suffix] = Parameter(f"{prefix}.{suffix}", kind, target, first_slot + k, mot, 0.0,
-                                      owner=owner)  # fmt: skip
+        by_motion[suffix] = Parameter(f"{prefix}.{suffix}", kind, target, first_slot + k, mot, 0.0, owner=owner)
     return [by_motion[s] for s in _REPORT_ORDER_6D]
 
 
@@ -61,8 +58,7 @@ def _tool_parameters(robot: Robot, position_only: bool) -> list[Parameter]:
     target = f"frame:{robot.frame}"
     if position_only:
         return [
-            Parameter(f"tool.{a}", Kind.TOOL, target, k, f"t{a}", 0.0, owner=robot.frame)
-            for k, a in enumerate("xyz")
+            Parameter(f"tool.{a}", Kind.TOOL, target, k, f"t{a}", 0.0, owner=robot.frame) for k, a in enumerate("xyz")
         ]
     return _six_d("tool", Kind.TOOL, target, robot.frame)
 
@@ -70,8 +66,7 @@ def _tool_parameters(robot: Robot, position_only: bool) -> list[Parameter]:
 def _axis_motion(robot: Robot, joint: str) -> str:
     jm = robot.twin.joints[robot.twin_joint_id(joint)]
     short = jm.shortname()
-    for suffix, mot in (("RX", "rx"), ("RY", "ry"), ("RZ", "rz"), ("PX", "tx"), ("PY", "ty"),
-                        ("PZ", "tz")):  # fmt: skip
+    for suffix, mot in (("RX", "rx"), ("RY", "ry"), ("RZ", "rz"), ("PX", "tx"), ("PY", "ty"), ("PZ", "tz")):
         if short.endswith(suffix):
             return mot
     raise ParameterError(
@@ -99,10 +94,7 @@ def _mimic_couplings(robot: Robot, params: list[Parameter]) -> list[Coupling]:
             continue
         for c in robot.couplings:
             if c.mimicked == p.owner:
-                couplings.append(
-                    Coupling(p.name, f"joint:{c.joint}", 0, _axis_motion(robot, c.joint),
-                             c.multiplier)  # fmt: skip
-                )
+                couplings.append(Coupling(p.name, f"joint:{c.joint}", 0, _axis_motion(robot, c.joint), c.multiplier))
     return couplings
 
 
@@ -289,5 +281,4 @@ def base_to_rpy(T: pin.SE3) -> dict[str, float]:
     """``X Y Z Rx Ry Rz`` [m, rad] of ``T_base_ref``."""
     rx, ry, rz = pin.rpy.matrixToRpy(T.rotation)
     x, y, z = T.translation
-    return {"X": float(x), "Y": float(y), "Z": float(z), "Rx": float(rx), "Ry": float(ry),
-            "Rz": float(rz)}  # fmt: skip
+    return {"X": float(x), "Y": float(y), "Z": float(z), "Rx": float(rx), "Ry": float(ry), "Rz": float(rz)}

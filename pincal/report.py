@@ -99,8 +99,9 @@ def plot_parameters(result: CalibrationResult) -> bytes:
         if p.free:
             groups[p.unit].append(i)
     panels = [(u, idx) for u, idx in groups.items() if idx]
-    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 0.3 * max(len(i) for _, i in panels) + 1.5),
-                             squeeze=False)  # fmt: skip
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(6 * len(panels), 0.3 * max(len(i) for _, i in panels) + 1.5), squeeze=False
+    )
     for c, (unit, idx) in enumerate(panels):
         ax = axes[0, c]
         k = MM
@@ -108,8 +109,9 @@ def plot_parameters(result: CalibrationResult) -> bytes:
         change = (result.values[idx] - result.nominal[idx]) * k
         std = np.array([result.std.get(n, np.nan) for n in names]) * k
         y = np.arange(len(idx))
-        colors = ["tab:orange" if n in result.at_bound else "tab:gray" if n not in result.std else "tab:blue"
-                  for n in names]  # fmt: skip
+        colors = [
+            "tab:orange" if n in result.at_bound else "tab:gray" if n not in result.std else "tab:blue" for n in names
+        ]
         ax.barh(y, change, color=colors, alpha=0.7)
         ok = np.isfinite(std)
         ax.errorbar(change[ok], y[ok], xerr=2 * std[ok], fmt="none", ecolor="black", capsize=3)
@@ -166,11 +168,15 @@ def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bo
     robot = result.model.robot
     n_id = result.identification[1].poses
     lines = [f"# Calibration report: {robot.name}, preset {ps.name}", ""]
-    lines.append(f"Measured frame `{robot.frame}`; {n_id} identification poses"
-                 + (f", {result.verification[1].poses} verification poses." if result.verification else "."))  # fmt: skip
-    lines.append(f"Solver {result.solver.method}: {'converged' if result.solver.converged else 'NOT converged'} "
-                 f"({result.solver.status}) in {result.solver.iterations} iterations, "
-                 f"{result.solver.seconds * 1e3:.1f} ms. Rotation errors weigh {result.model.length} m/rad.")  # fmt: skip
+    lines.append(
+        f"Measured frame `{robot.frame}`; {n_id} identification poses"
+        + (f", {result.verification[1].poses} verification poses." if result.verification else ".")
+    )
+    lines.append(
+        f"Solver {result.solver.method}: {'converged' if result.solver.converged else 'NOT converged'} "
+        f"({result.solver.status}) in {result.solver.iterations} iterations, "
+        f"{result.solver.seconds * 1e3:.1f} ms. Rotation errors weigh {result.model.length} m/rad."
+    )
     if extra:
         lines += ["", extra]
     lines += ["", f"## Table 3 - identification poses ({n_id})", ""]
@@ -178,9 +184,14 @@ def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bo
     if result.verification is not None:
         lines += ["", f"## Table 5 - verification poses ({result.verification[1].poses})", ""]
         lines += _rms_table(result.verification, "verification" if paper else None, ("nominal", "calibrated"))
-    lines += ["", "## Table 4 - parameters", "",
-              "Change is nominal - updated, as in the paper. Std: one standard deviation "
-              "(identifiable parameters not at a bound).", ""]  # fmt: skip
+    lines += [
+        "",
+        "## Table 4 - parameters",
+        "",
+        "Change is nominal - updated, as in the paper. Std: one standard deviation "
+        "(identifiable parameters not at a bound).",
+        "",
+    ]
     head = "| parameter | unit | nominal | updated | change | std | flags |" + (" paper updated |" if paper else "")
     lines += [head, "|---|---|---:|---:|---:|---:|---|" + ("---:|" if paper else "")]
     for i, p in enumerate(ps):
@@ -188,21 +199,29 @@ def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bo
             continue
         k, unit = (MM, "mm") if p.unit == "m" else (1.0, "rad")
         std = result.std.get(p.name)
-        row = (f"| {p.name} | {unit} | {result.nominal[i] * k:.3f} | {result.values[i] * k:.3f} | "
-               f"{(result.nominal[i] - result.values[i]) * k:.3f} | "
-               f"{'-' if std is None else f'{std * k:.3g}'} | {flags(result, p.name)} |")  # fmt: skip
+        row = (
+            f"| {p.name} | {unit} | {result.nominal[i] * k:.3f} | {result.values[i] * k:.3f} | "
+            f"{(result.nominal[i] - result.values[i]) * k:.3f} | "
+            f"{'-' if std is None else f'{std * k:.3g}'} | {flags(result, p.name)} |"
+        )
         if paper:
             row += f" {PAPER_UPDATED[p.name] * k:.3f} |" if p.name in PAPER_UPDATED else " |"
         lines.append(row)
-    lines += ["", "## Identifiability", "",
-              f"- free parameters {len(ident.names)}, rank {ident.rank}, condition number "
-              f"{ident.condition_number:.4g} (identifiable subset, scaled columns)",
-              f"- observability indices: O1 {ident.O1:.4g}, O3 {ident.O3:.4g}, O4 {ident.O4:.4g}"]  # fmt: skip
+    lines += [
+        "",
+        "## Identifiability",
+        "",
+        f"- free parameters {len(ident.names)}, rank {ident.rank}, condition number "
+        f"{ident.condition_number:.4g} (identifiable subset, scaled columns)",
+        f"- observability indices: O1 {ident.O1:.4g}, O3 {ident.O3:.4g}, O4 {ident.O4:.4g}",
+    ]
     for g in ident.groups:
         members = ", ".join(f"`{n}`" for n in g)
         if g[0] in result.released:
-            lines.append(f"- released `{g[0]}` (fixing it made a partner hit a bound); dependent group: {members}, "
-                         "solved by minimum-norm steps within the bounds")  # fmt: skip
+            lines.append(
+                f"- released `{g[0]}` (fixing it made a partner hit a bound); dependent group: {members}, "
+                "solved by minimum-norm steps within the bounds"
+            )
         else:
             lines.append(f"- fixed `{g[0]}` (not identifiable); dependent group: {members}")
     if result.at_bound:
@@ -211,8 +230,12 @@ def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bo
         lines.append(f"- high correlation `{a}` ~ `{b}`: {c:+.3f}")
     if result.warnings:
         lines += ["", "## Warnings", ""] + [f"- {w}" for w in result.warnings]
-    titles = {"errors": "Error per pose", "histograms": "Error histograms",
-              "parameters": "Parameter changes (+-2 sigma)", "spectrum": "Singular-value spectrum"}  # fmt: skip
+    titles = {
+        "errors": "Error per pose",
+        "histograms": "Error histograms",
+        "parameters": "Parameter changes (+-2 sigma)",
+        "spectrum": "Singular-value spectrum",
+    }
     lines += ["", "## Plots", ""]
     for key, title in titles.items():
         if key in images:
@@ -262,20 +285,29 @@ def _md_to_html(md: str, images: dict[str, bytes], names: dict[str, str]) -> str
         elif line.strip():
             out.append(f"<p>{fmt(line)}</p>")
         i += 1
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
-             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px}"
-             "td{text-align:right}td:first-child{text-align:left}img{max-width:100%}code{background:#f3f3f3}")  # fmt: skip
-    return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>pincal report</title>"
-            f"<style>{style}</style></head><body>" + "\n".join(out) + "</body></html>\n")  # fmt: skip
+    style = (
+        "body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px}"
+        "td{text-align:right}td:first-child{text-align:left}img{max-width:100%}code{background:#f3f3f3}"
+    )
+    return (
+        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>pincal report</title>"
+        f"<style>{style}</style></head><body>" + "\n".join(out) + "</body></html>\n"
+    )
 
 
-def write_report(result: CalibrationResult, folder: str | Path, paper: bool = False, extra: str = "",
-                 plots: str = "plots") -> dict[str, Path]:  # fmt: skip
+def write_report(
+    result: CalibrationResult, folder: str | Path, paper: bool = False, extra: str = "", plots: str = "plots"
+) -> dict[str, Path]:
     """Write ``report.md``, ``report.html`` (self-contained) and the plot PNGs (in ``plots/``)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    images = {"errors": plot_errors(result), "histograms": plot_histograms(result),
-              "parameters": plot_parameters(result), "spectrum": plot_spectrum(result)}  # fmt: skip
+    images = {
+        "errors": plot_errors(result),
+        "histograms": plot_histograms(result),
+        "parameters": plot_parameters(result),
+        "spectrum": plot_spectrum(result),
+    }
     names = {k: f"{plots}/{k}.png" for k in images}
     paths = {}
     for k, data in images.items():
@@ -294,10 +326,22 @@ def parameters_csv(result: CalibrationResult) -> str:
     rows = ["name,kind,owner,unit,nominal,value,std,free,identifiable,at_bound,lower,upper"]
     for i, p in enumerate(result.parameters):
         std = result.std.get(p.name)
-        rows.append(",".join([
-            p.name, p.kind.value, p.owner, p.unit, repr(float(result.nominal[i])), repr(float(result.values[i])),
-            "" if std is None else repr(std), str(p.free).lower(),
-            str(p.name in result.identifiability.identifiable).lower(), str(p.name in result.at_bound).lower(),
-            repr(p.lower), repr(p.upper),
-        ]))  # fmt: skip
+        rows.append(
+            ",".join(
+                [
+                    p.name,
+                    p.kind.value,
+                    p.owner,
+                    p.unit,
+                    repr(float(result.nominal[i])),
+                    repr(float(result.values[i])),
+                    "" if std is None else repr(std),
+                    str(p.free).lower(),
+                    str(p.name in result.identifiability.identifiable).lower(),
+                    str(p.name in result.at_bound).lower(),
+                    repr(p.lower),
+                    repr(p.upper),
+                ]
+            )
+        )
     return "\n".join(rows) + "\n"

@@ -53,8 +53,9 @@ def load_result(path: str | Path) -> LoadedResult:
     ps = make_preset(data.get("preset_source", data["preset"]), robot, bool(data.get("position_only")), base or None)
     missing = [n for n in ps.names if n not in params]
     if missing:
-        raise DataError(f"parameters {', '.join(missing[:8])} of preset {data['preset']} are not in the result",
-                        str(path))  # fmt: skip
+        raise DataError(
+            f"parameters {', '.join(missing[:8])} of preset {data['preset']} are not in the result", str(path)
+        )
     ps = ps.with_nominal({n: params[n]["nominal"] for n in ps.names}, recenter_bounds=True)
     model = CalibrationModel(robot, ps, float(data.get("length_m_per_rad", DEFAULT_LENGTH)))
     values = np.array([params[n]["value"] for n in ps.names], dtype=float)

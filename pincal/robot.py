@@ -113,8 +113,11 @@ def _mimic_couplings(root: ET.Element) -> list[MimicCoupling]:
 
 
 def resolve_mesh(filename: str, urdf: Path) -> Path | None:
-    """File of a URDF mesh reference: relative paths from the URDF's folder, ``file://``, and
-    ``package://PKG/...`` searched as a folder ``PKG`` (or ``share/PKG``) above the URDF."""
+    """File of a URDF mesh reference, or None when it cannot be found.
+
+    Relative paths start at the URDF's folder; ``file://`` is absolute; ``package://PKG/...``
+    is searched as a folder ``PKG`` (or ``share/PKG``) above the URDF.
+    """
     if filename.startswith("file://"):
         return Path(filename[7:])
     if filename.startswith("package://"):
@@ -186,9 +189,7 @@ class Robot:
     @cached_property
     def joint_names(self) -> tuple[str, ...]:
         """Independent joints, in configuration order."""
-        return tuple(
-            self.model.names[i] for i in range(1, self.model.njoints) if self.model.joints[i].nq > 0
-        )
+        return tuple(self.model.names[i] for i in range(1, self.model.njoints) if self.model.joints[i].nq > 0)
 
     @cached_property
     def twin_joint_names(self) -> tuple[str, ...]:
@@ -249,8 +250,7 @@ class Robot:
             raise ConfigurationError(f"configuration {q!r} is not a vector of numbers") from None
         if arr.ndim != 1 or arr.shape[0] != self.nq:
             raise ConfigurationError(
-                f"configuration has shape {arr.shape}, expected ({self.nq},) "
-                f"for joints {', '.join(self.joint_names)}"
+                f"configuration has shape {arr.shape}, expected ({self.nq},) for joints {', '.join(self.joint_names)}"
             )
         bad = [self.joint_names[i] for i in np.flatnonzero(~np.isfinite(arr))]
         if bad:

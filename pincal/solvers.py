@@ -89,7 +89,7 @@ def levenberg_marquardt(
     nu = 2.0
     evals, status, converged = 1, "max_iterations", False
     it = 0
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007 -- the count is reported
         pg = z - np.clip(z - g, lo, hi)  # projected gradient (= g without active bounds)
         if np.max(np.abs(pg), initial=0.0) <= gtol * max(1.0, F):
             status, converged = "gradient", True
@@ -166,17 +166,37 @@ def trust_region(
 
     x0 = np.clip(x0, lower, upper)
     sol = scipy.optimize.least_squares(
-        res, x0, jac=jac, bounds=(lower, upper), method="trf", x_scale=scale, loss=loss,
-        f_scale=f_scale, max_nfev=max_iterations, xtol=tol, ftol=tol, gtol=tol,
-    )  # fmt: skip
+        res,
+        x0,
+        jac=jac,
+        bounds=(lower, upper),
+        method="trf",
+        x_scale=scale,
+        loss=loss,
+        f_scale=f_scale,
+        max_nfev=max_iterations,
+        xtol=tol,
+        ftol=tol,
+        gtol=tol,
+    )
     reasons = {
-        -1: "improper input", 0: "max_iterations", 1: "gradient", 2: "cost", 3: "step",
+        -1: "improper input",
+        0: "max_iterations",
+        1: "gradient",
+        2: "cost",
+        3: "step",
         4: "cost and step",
-    }  # fmt: skip
+    }
     return SolverResult(
-        sol.x, float(sol.cost), int(sol.njev or 0), counts["f"], sol.status > 0,
-        reasons.get(sol.status, str(sol.status)), time.perf_counter() - t0, "trf",
-    )  # fmt: skip
+        sol.x,
+        float(sol.cost),
+        int(sol.njev or 0),
+        counts["f"],
+        sol.status > 0,
+        reasons.get(sol.status, str(sol.status)),
+        time.perf_counter() - t0,
+        "trf",
+    )
 
 
 def solve(

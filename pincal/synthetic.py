@@ -16,8 +16,9 @@ from pincal.lie import matrix_to_quat
 from pincal.poses import PoseSet
 
 
-def sample_configurations(model: CalibrationModel, n: int, rng: np.random.Generator,
-                          margin: float = 0.05) -> np.ndarray:  # fmt: skip
+def sample_configurations(
+    model: CalibrationModel, n: int, rng: np.random.Generator, margin: float = 0.05
+) -> np.ndarray:
     """``n`` configurations uniform in the joint limits shrunk by ``margin`` of each range."""
     return np.array([model.robot.random_configuration(rng, margin) for _ in range(n)])
 
@@ -47,8 +48,9 @@ def simulate_pose_set(
     q = np.atleast_2d(np.asarray(q, dtype=float))
     m = q.shape[0]
     labels = tuple(f"{prefix}{i + 1:03d}" for i in range(m))
-    dummy = PoseSet(model.robot.joint_names, labels, q, np.zeros((m, 3)),
-                    None if position_only else np.tile([0.0, 0, 0, 1], (m, 1)))  # fmt: skip
+    dummy = PoseSet(
+        model.robot.joint_names, labels, q, np.zeros((m, 3)), None if position_only else np.tile([0.0, 0, 0, 1], (m, 1))
+    )
     R, p = model.predict(theta, dummy)
     if sigma_t > 0 or sigma_r > 0:
         if rng is None:

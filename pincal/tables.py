@@ -45,8 +45,7 @@ def table3(result: CalibrationResult, paper: bool = False) -> str:
     """Table 3: RMS errors on the identification poses."""
     n = result.identification[1].poses
     lines = [f"Table 3  Root-mean-square errors of the platform pose ({n} identification poses)"]
-    lines += _rms_rows(result.identification, PAPER_RMS["identification"] if paper else None,
-                       ("Initial", "Final"))  # fmt: skip
+    lines += _rms_rows(result.identification, PAPER_RMS["identification"] if paper else None, ("Initial", "Final"))
     return "\n".join(lines)
 
 
@@ -56,8 +55,7 @@ def table5(result: CalibrationResult, paper: bool = False) -> str:
         return "Table 5  (no verification poses given: use --verify)"
     n = result.verification[1].poses
     lines = [f"Table 5  Root-mean-square errors of the platform pose ({n} verification poses)"]
-    lines += _rms_rows(result.verification, PAPER_RMS["verification"] if paper else None,
-                       ("Nominal", "Calibrated"))  # fmt: skip
+    lines += _rms_rows(result.verification, PAPER_RMS["verification"] if paper else None, ("Nominal", "Calibrated"))
     return "\n".join(lines)
 
 
@@ -93,8 +91,10 @@ def table4(result: CalibrationResult, paper: bool = False, show_fixed: bool = Fa
         std = result.std.get(p.name)
         std_s = f"{std * k:10.3g}" if std is not None else f"{'-':>10s}"
         digits = 3
-        row = (f"{p.name + ' (' + unit + ')':18s}{nom:12.{digits}f}{val:12.{digits}f}"
-               f"{nom - val:11.{digits}f}{std_s}  {flags(result, p.name):18s}")  # fmt: skip
+        row = (
+            f"{p.name + ' (' + unit + ')':18s}{nom:12.{digits}f}{val:12.{digits}f}"
+            f"{nom - val:11.{digits}f}{std_s}  {flags(result, p.name):18s}"
+        )
         if paper and p.name in PAPER_UPDATED:
             row += f"{PAPER_UPDATED[p.name] * k:11.3f}"
         lines.append(row)
@@ -111,8 +111,10 @@ def identifiability_summary(result: CalibrationResult) -> str:
     )
     for g in ident.groups:
         if g[0] in result.released:
-            lines.append(f"  released {g[0]} (a partner hit a bound): dependent group {{{', '.join(g)}}}, "
-                         "solved by minimum-norm steps")  # fmt: skip
+            lines.append(
+                f"  released {g[0]} (a partner hit a bound): dependent group {{{', '.join(g)}}}, "
+                "solved by minimum-norm steps"
+            )
         else:
             lines.append(f"  fixed {g[0]}: not identifiable, dependent group {{{', '.join(g)}}}")
     if result.at_bound:
@@ -131,5 +133,6 @@ def identifiability_summary(result: CalibrationResult) -> str:
 
 def all_tables(result: CalibrationResult, paper: bool = False) -> str:
     """Tables 3, 4, 5 and the identifiability summary."""
-    return "\n\n".join([table3(result, paper), table4(result, paper), table5(result, paper),
-                        identifiability_summary(result)])  # fmt: skip
+    return "\n\n".join(
+        [table3(result, paper), table4(result, paper), table5(result, paper), identifiability_summary(result)]
+    )

@@ -99,8 +99,15 @@ def _path(targets: np.ndarray, rng: np.random.Generator, s: TestbedSettings):  #
     return t, q_of, statics
 
 
-def _track(name: str, markers_tool: np.ndarray, T_trk_tool: list[pin.SE3], times: np.ndarray,
-           rng: np.random.Generator, s: TestbedSettings, tool) -> ToolTrack:  # type: ignore[no-untyped-def]  # fmt: skip
+def _track(
+    name: str,
+    markers_tool: np.ndarray,
+    T_trk_tool: list[pin.SE3],
+    times: np.ndarray,
+    rng: np.random.Generator,
+    s: TestbedSettings,
+    tool,
+) -> ToolTrack:  # type: ignore[no-untyped-def]
     n, k = len(times), markers_tool.shape[0]
     sigma = s.marker_noise / math.sqrt(3.0)
     markers = np.empty((n, k, 3))
@@ -119,8 +126,15 @@ def _track(name: str, markers_tool: np.ndarray, T_trk_tool: list[pin.SE3], times
     return ToolTrack(name, np.arange(n), times, valid, quat, pos, err, markers)
 
 
-def simulate_run(model: CalibrationModel, truth: np.ndarray, targets: np.ndarray, config: MeasurementConfig,
-                 rng: np.random.Generator, s: TestbedSettings, folder: Path) -> dict:  # fmt: skip
+def simulate_run(
+    model: CalibrationModel,
+    truth: np.ndarray,
+    targets: np.ndarray,
+    config: MeasurementConfig,
+    rng: np.random.Generator,
+    s: TestbedSettings,
+    folder: Path,
+) -> dict:
     """Simulate one run into ``folder``; returns its truth record."""
     robot = model.robot
     duration, q_of, statics = _path(targets, rng, s)
@@ -158,8 +172,9 @@ def simulate_run(model: CalibrationModel, truth: np.ndarray, targets: np.ndarray
         "tripod_T_trk_ref": tripod.homogeneous.tolist(),
         "static_windows_s": statics,
         "targets_q": targets.tolist(),
-        "targets_T_ref_ee": [{"p": p.tolist(), "q_xyzw": matrix_to_quat(R[None])[0].tolist()}
-                             for R, p in zip(ev_R, ev_p, strict=True)],  # fmt: skip
+        "targets_T_ref_ee": [
+            {"p": p.tolist(), "q_xyzw": matrix_to_quat(R[None])[0].tolist()} for R, p in zip(ev_R, ev_p, strict=True)
+        ],
     }
 
 
@@ -170,8 +185,14 @@ def _dummy(joints, q):  # type: ignore[no-untyped-def]
     return PoseSet(tuple(joints), tuple(str(i) for i in range(n)), q, np.zeros((n, 3)), np.tile([0, 0, 0, 1.0], (n, 1)))
 
 
-def simulate(out: Path, seed: int = 0, n_poses: int = 60, n_verify: int = 49,
-             settings: TestbedSettings | None = None, truth_values: dict | None = None) -> dict:  # fmt: skip
+def simulate(
+    out: Path,
+    seed: int = 0,
+    n_poses: int = 60,
+    n_verify: int = 49,
+    settings: TestbedSettings | None = None,
+    truth_values: dict | None = None,
+) -> dict:
     """Write the raw logs of the whole experiment under ``out``; returns the truth record."""
     s = settings or TestbedSettings()
     rng = np.random.default_rng(seed)

@@ -27,8 +27,13 @@ from pincal.io_utils import write_text
 
 def _load(path: Path) -> yourdfpy.URDF:
     try:
-        return yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False,
-                                  build_collision_scene_graph=False, load_collision_meshes=False)  # fmt: skip
+        return yourdfpy.URDF.load(
+            str(path),
+            build_scene_graph=False,
+            load_meshes=False,
+            build_collision_scene_graph=False,
+            load_collision_meshes=False,
+        )
     except Exception as exc:  # yourdfpy raises assorted errors on bad files
         raise RobotFileError(str(path), f"yourdfpy could not read it ({exc})") from exc
 
@@ -56,8 +61,11 @@ def calibrated_urdf_text(result: CalibrationResult, output: Path) -> str:
         if key.startswith("joint:"):
             joint = joints[key[6:]]
             parent_fixed = by_child.get(joint.parent)
-            if np.allclose(_origin(joint), np.eye(4), atol=1e-15) and parent_fixed is not None \
-                    and parent_fixed.type == "fixed":  # fmt: skip
+            if (
+                np.allclose(_origin(joint), np.eye(4), atol=1e-15)
+                and parent_fixed is not None
+                and parent_fixed.type == "fixed"
+            ):
                 parent_fixed.origin = _origin(parent_fixed) @ D
             else:
                 joint.origin = _origin(joint) @ D
@@ -65,8 +73,11 @@ def calibrated_urdf_text(result: CalibrationResult, output: Path) -> str:
             frame = key[6:]
             holder = by_child.get(frame)
             if holder is None or holder.type != "fixed":
-                raise RobotFileError(str(src), f"the measured frame {frame!r} is not the child of a fixed "
-                                     "joint: its calibrated placement cannot be written into the URDF")  # fmt: skip
+                raise RobotFileError(
+                    str(src),
+                    f"the measured frame {frame!r} is not the child of a fixed "
+                    "joint: its calibrated placement cannot be written into the URDF",
+                )
             holder.origin = _origin(holder) @ D
     out_dir = output.resolve().parent
     for link in urdf.robot.links:

@@ -48,8 +48,13 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
     import yourdfpy  # noqa: PLC0415
 
     try:
-        urdf = yourdfpy.URDF.load(str(urdf_path), build_scene_graph=False, load_meshes=False,
-                                  build_collision_scene_graph=False, load_collision_meshes=False)  # fmt: skip
+        urdf = yourdfpy.URDF.load(
+            str(urdf_path),
+            build_scene_graph=False,
+            load_meshes=False,
+            build_collision_scene_graph=False,
+            load_collision_meshes=False,
+        )
     except Exception as exc:
         raise RobotFileError(str(urdf_path), f"yourdfpy could not read it ({exc})") from exc
     out, missing = [], []
@@ -74,7 +79,9 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
                     missing.append(g.mesh.filename)
                     continue
                 scale = tuple(g.mesh.scale) if g.mesh.scale is not None else (1.0, 1.0, 1.0)
-                out.append(Visual(link.name, kind, path, tuple(float(s) for s in np.broadcast_to(scale, 3)), origin, rgba))
+                out.append(
+                    Visual(link.name, kind, path, tuple(float(s) for s in np.broadcast_to(scale, 3)), origin, rgba)
+                )
             elif g.box is not None:
                 out.append(Visual(link.name, "box", None, tuple(g.box.size), origin, rgba))
             elif g.cylinder is not None:
@@ -82,8 +89,11 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
             elif g.sphere is not None:
                 out.append(Visual(link.name, "sphere", None, (g.sphere.radius,), origin, rgba))
     if missing:
-        warnings.warn(f"{urdf_path}: {len(missing)} visual mesh(es) not found or not displayable "
-                      f"(e.g. {missing[0]}); they are left out of the view", stacklevel=2)  # fmt: skip
+        warnings.warn(
+            f"{urdf_path}: {len(missing)} visual mesh(es) not found or not displayable "
+            f"(e.g. {missing[0]}); they are left out of the view",
+            stacklevel=2,
+        )
     return out
 
 
@@ -140,9 +150,17 @@ def meshcat_visualizer() -> Iterator:
                 proc.kill()
 
 
-def build_scene(vis, robot, nominal: pin.Model, calibrated: pin.Model, T_base_ref: pin.SE3,  # type: ignore[no-untyped-def]
-                q: np.ndarray, measured: list[pin.SE3] | None = None, view: np.ndarray | None = None,
-                fps: int = 30) -> None:  # fmt: skip
+def build_scene(
+    vis,
+    robot,
+    nominal: pin.Model,
+    calibrated: pin.Model,
+    T_base_ref: pin.SE3,  # type: ignore[no-untyped-def]
+    q: np.ndarray,
+    measured: list[pin.SE3] | None = None,
+    view: np.ndarray | None = None,
+    fps: int = 30,
+) -> None:
     """Fill ``vis`` with the nominal ghost, the calibrated robot, measurements and an animation."""
     import meshcat.animation as ma  # noqa: PLC0415
     import meshcat.geometry as mg  # noqa: PLC0415
@@ -157,8 +175,9 @@ def build_scene(vis, robot, nominal: pin.Model, calibrated: pin.Model, T_base_re
         geom = _geometry(v)
         for layer, opacity in (("calibrated", 1.0), ("nominal", 0.25)):
             node = root[layer][v.link][f"v{k}"]
-            node.set_object(geom, mg.MeshLambertMaterial(color=_color(v.rgba), opacity=opacity,
-                                                         transparent=opacity < 1.0))  # fmt: skip
+            node.set_object(
+                geom, mg.MeshLambertMaterial(color=_color(v.rgba), opacity=opacity, transparent=opacity < 1.0)
+            )
             M = v.origin.copy()
             if v.kind in ("stl", "dae", "obj"):
                 M = M @ np.diag([*v.size, 1.0])
@@ -180,13 +199,14 @@ def build_scene(vis, robot, nominal: pin.Model, calibrated: pin.Model, T_base_re
             node.set_object(mg.triad(0.05))
             node.set_transform(T.homogeneous)
         meas = np.array([T.translation for T in measured])
-        for layer, model, color in (("calibrated", calibrated, 0x1f77b4), ("nominal", nominal, 0xd62728)):
+        for layer, model, color in (("calibrated", calibrated, 0x1F77B4), ("nominal", nominal, 0xD62728)):
             pred = tool_positions(model)
             seg = np.empty((3, 2 * len(meas)))
             seg[:, 0::2] = pred.T
             seg[:, 1::2] = meas.T
-            root["errors"][layer].set_object(mg.LineSegments(mg.PointsGeometry(seg),
-                                                             mg.LineBasicMaterial(color=color, linewidth=3)))  # fmt: skip
+            root["errors"][layer].set_object(
+                mg.LineSegments(mg.PointsGeometry(seg), mg.LineBasicMaterial(color=color, linewidth=3))
+            )
     # first pose as the static state, then one pose per second in the animation
     for layer, model in (("calibrated", calibrated), ("nominal", nominal)):
         for link, M in _link_poses(model, qt[0], links).items():

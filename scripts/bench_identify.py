@@ -33,6 +33,8 @@ class FiniteDifferenceModel(CalibrationModel):
     """The same model with a central-difference Jacobian (2 n residual evaluations)."""
 
     def evaluate(self, theta, poses, jacobian=True, kinematic=False, columns=None):  # type: ignore[override]
+        """Residuals, with the Jacobian by central differences."""
+        """Residuals, with the Jacobian by central differences."""
         base = super().evaluate(theta, poses, jacobian=False)
         if not jacobian:
             return base
@@ -43,8 +45,9 @@ class FiniteDifferenceModel(CalibrationModel):
             tp, tm = np.array(theta, dtype=float), np.array(theta, dtype=float)
             tp[k] += h
             tm[k] -= h
-            J[:, j] = (super().evaluate(tp, poses, False).residual
-                       - super().evaluate(tm, poses, False).residual) / (2 * h)  # fmt: skip
+            J[:, j] = (super().evaluate(tp, poses, False).residual - super().evaluate(tm, poses, False).residual) / (
+                2 * h
+            )
         return Evaluation(base.residual, J, base.position_error, base.rotation_error)
 
 
@@ -74,8 +77,10 @@ def main() -> int:
     fd_model = FiniteDifferenceModel(robot, paper_preset(robot))
     truth = model.parameters.values(PAPER_UPDATED)
     rng = np.random.default_rng(args.seed)
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-          f"{platform.platform()}")  # fmt: skip
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+        f"{platform.platform()}"
+    )
     print("calibrate() wall time (identifiability + solve + uncertainty), median of repeats\n")
     print("| poses | analytic [s] | iterations | RMS after [mm] | finite differences [s] | FD / analytic |")
     print("|---:|---:|---:|---:|---:|---:|")

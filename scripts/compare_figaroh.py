@@ -89,19 +89,35 @@ def _strip_meshes(urdf: Path, folder: Path) -> Path:
 
 def _figaroh_config(folder: Path, joints: list[str], tool_frame: str, train: Path, valid: Path) -> Path:
     lines = [
-        "_metadata:", '  schema_version: "2.0"', '  config_type: "robot_configuration"',
-        "robot:", '  name: "bench"', "  properties:", "    joints:",
+        "_metadata:",
+        '  schema_version: "2.0"',
+        '  config_type: "robot_configuration"',
+        "robot:",
+        '  name: "bench"',
+        "  properties:",
+        "    joints:",
         f"      active_joints: [{', '.join(repr(j) for j in joints)}]",
-        "tasks:", "  calibration:", "    enabled: true", "    parameters:",
-        '      calibration_level: "joint_offset"', "      include_non_geometric: false",
-        "    kinematics:", '      base_frame: "universe"', f'      tool_frame: "{tool_frame}"',
-        "    measurements:", "      markers:", '        - name: "point"',
+        "tasks:",
+        "  calibration:",
+        "    enabled: true",
+        "    parameters:",
+        '      calibration_level: "joint_offset"',
+        "      include_non_geometric: false",
+        "    kinematics:",
+        '      base_frame: "universe"',
+        f'      tool_frame: "{tool_frame}"',
+        "    measurements:",
+        "      markers:",
+        '        - name: "point"',
         f'          reference_joint: "{joints[-1]}"',
         "          measurable_dof: [true, true, true, false, false, false]",
-        "      poses:", "        base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
+        "      poses:",
+        "        base_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
         "        tool_pose: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
-        "    data:", f'      source_file: "{train}"', f'      validation_data_file: "{valid}"',
-    ]  # fmt: skip
+        "    data:",
+        f'      source_file: "{train}"',
+        f'      validation_data_file: "{valid}"',
+    ]
     path = folder / "figaroh_config.yaml"
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -202,8 +218,10 @@ def main() -> int:
         have_figaroh = False
         print("figaroh is not installed (pip install figaroh): pincal only")
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
-    print("\n| problem | model | pincal train [mm] | pincal valid [mm] | pincal time [s] "
-          "| FIGAROH train [mm] | FIGAROH valid [mm] | FIGAROH time [s] | speed-up |")  # fmt: skip
+    print(
+        "\n| problem | model | pincal train [mm] | pincal valid [mm] | pincal time [s] "
+        "| FIGAROH train [mm] | FIGAROH valid [mm] | FIGAROH time [s] | speed-up |"
+    )
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -221,7 +239,9 @@ def main() -> int:
             joints = list(robot.joint_names)
             config = _figaroh_config(folder, joints, fig_tool, train_csv, valid_csv) if have_figaroh else None
             for cls in classes:
-                t_p, (tr_p, va_p) = _median_time(lambda c=cls: pincal_fit(robot, c, train, valid), args.repeats)
+                t_p, (tr_p, va_p) = _median_time(
+                    lambda c=cls, r=robot, t=train, v=valid: pincal_fit(r, c, t, v), args.repeats
+                )
                 row = f"| {name} | {cls} | {tr_p * 1e3:.3f} | {va_p * 1e3:.3f} | {t_p:.4f} |"
                 if have_figaroh:
                     run = figaroh_fit(fig_urdf, config, cls)

@@ -193,8 +193,21 @@ def make_urdf(p: dict[str, float]) -> str:
         '<robot name="linkage">',
     ]
     visuals = {link: (mesh, T, rgba) for link, mesh, T, rgba in VISUALS}
-    links = ["base_link", "link1", "frame1", "link2", "frame2", "link3", "frame3p", "frame3",
-             "link4", "frame4", "link5", "ee", *MARKERS]
+    links = [
+        "base_link",
+        "link1",
+        "frame1",
+        "link2",
+        "frame2",
+        "link3",
+        "frame3p",
+        "frame3",
+        "link4",
+        "frame4",
+        "link5",
+        "ee",
+        *MARKERS,
+    ]
     for link in links:
         if link in visuals:
             mesh, T, rgba = visuals[link]

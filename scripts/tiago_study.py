@@ -41,16 +41,21 @@ def _ordered(robot: Robot, poses: PoseSet) -> PoseSet:
     return PoseSet(robot.joint_names, poses.labels, poses.q[:, idx], poses.position, poses.quaternion)
 
 
-def fit(robot: Robot, preset: str, train: PoseSet, prior: tuple[float, float] | None = None,
-        rtol: float = 1e-9):  # type: ignore[no-untyped-def]  # fmt: skip
+def fit(robot: Robot, preset: str, train: PoseSet, prior: tuple[float, float] | None = None, rtol: float = 1e-9):  # type: ignore[no-untyped-def]
     """Register, then calibrate ``preset`` (with optional priors on placements)."""
     ps = make_preset(preset, robot, train.position_only)
     model = CalibrationModel(robot, ps)
     ps = ps.with_nominal(register(model, train), recenter_bounds=True)
     if prior is not None:
         st, sr = prior
-        ps = ParameterSet(tuple(replace(p, prior=Prior(p.nominal, st if p.unit == "m" else sr))
-                                if p.kind == Kind.PLACEMENT else p for p in ps), ps.couplings, ps.name)  # fmt: skip
+        ps = ParameterSet(
+            tuple(
+                replace(p, prior=Prior(p.nominal, st if p.unit == "m" else sr)) if p.kind == Kind.PLACEMENT else p
+                for p in ps
+            ),
+            ps.couplings,
+            ps.name,
+        )
     model = CalibrationModel(robot, ps)
     return model, calibrate(model, train, rtol=rtol, prior_noise=1e-3)
 
@@ -95,8 +100,10 @@ def main() -> int:
             cv = cross_validation(robot, preset, train, args.folds, args.seed, **kw)
             val = errors(model, res.values, valid).rms_translation
             desc = ", ".join(f"{k} {v}" for k, v in kw.items()) or "-"
-            print(f"| {label} | {preset} | {desc} | {len(res.identifiability.names)}/{res.identifiability.rank} | "
-                  f"{res.identification[1].rms_translation * 1e3:.3f} | {cv * 1e3:.3f} | {val * 1e3:.3f} |")  # fmt: skip
+            print(
+                f"| {label} | {preset} | {desc} | {len(res.identifiability.names)}/{res.identifiability.rank} | "
+                f"{res.identification[1].rms_translation * 1e3:.3f} | {cv * 1e3:.3f} | {val * 1e3:.3f} |"
+            )
             sys.stdout.flush()
     return 0
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import assert_close
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import assert_close
 from pincal.calibration_model import CalibrationModel
 from pincal.chain import chain_jacobian, chain_placement
 from pincal.lie import jlog3, log3, matrix_to_quat
@@ -65,7 +65,9 @@ def test_nominal_reproduces_urdf(linkage, ur5):
     """At nominal values the calibration model reproduces the URDF's FK exactly."""
     for robot, preset in ((linkage, "paper"), (ur5, "placements")):
         ps = make_preset(preset, robot)
-        model = CalibrationModel(robot, ps.with_nominal({"X": 0, "Y": 0, "Z": 0, "Rx": 0, "Ry": 0, "Rz": 0}, recenter_bounds=True))
+        model = CalibrationModel(
+            robot, ps.with_nominal({"X": 0, "Y": 0, "Z": 0, "Rx": 0, "Ry": 0, "Rz": 0}, recenter_bounds=True)
+        )
         rng = np.random.default_rng(0)
         q = sample_configurations(model, 10, rng)
         poses = PoseSet(robot.joint_names, tuple(map(str, range(10))), q, np.zeros((10, 3)))
@@ -84,7 +86,7 @@ def test_apply_never_mutates_the_robot(linkage):
     theta = ps.values({"a2": 0.6, "dtheta4": 0.05})
     new = model.apply(theta)
     model.evaluate(theta, PoseSet(linkage.joint_names, ("a",), np.zeros((1, 4)), np.ones((1, 3)), [[0, 0, 0, 1.0]]))
-    for M0, M in zip(before, linkage.twin.jointPlacements):
+    for M0, M in zip(before, linkage.twin.jointPlacements, strict=True):
         assert M0.isApprox(M, 0.0)
     assert not pin.SE3(new.jointPlacements[3]).isApprox(before[3], 1e-6)
 
@@ -115,14 +117,18 @@ def test_chain_jacobian_property(chain):
     for k in range(len(kinds)):
         dv = np.zeros(len(kinds))
         dv[k] = h
-        fd = (pin.log6(P.actInv(chain_placement(kinds, v + dv))).vector
-              - pin.log6(P.actInv(chain_placement(kinds, v - dv))).vector) / (2 * h)
+        fd = (
+            pin.log6(P.actInv(chain_placement(kinds, v + dv))).vector
+            - pin.log6(P.actInv(chain_placement(kinds, v - dv))).vector
+        ) / (2 * h)
         assert_close(G[:, k], fd, atol=1e-8)
 
 
 @settings(max_examples=80, deadline=None)
-@given(st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)),
-       st.sampled_from([1e-9, 1e-7, 1e-3, 0.5, 2.0, np.pi - 1e-3, np.pi - 1e-7]))
+@given(
+    st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)),
+    st.sampled_from([1e-9, 1e-7, 1e-3, 0.5, 2.0, np.pi - 1e-3, np.pi - 1e-7]),
+)
 def test_batched_log3_matches_pinocchio(axis, angle):
     """Batched log3 / Jlog3 equal Pinocchio's, near identity and near pi included."""
     a = np.array(axis)

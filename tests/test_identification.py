@@ -6,8 +6,8 @@ import warnings
 
 import numpy as np
 import pytest
-
 from conftest import assert_close
+
 from pincal.calibrate import calibrate, result_to_dict
 from pincal.calibration_model import CalibrationModel
 from pincal.exceptions import IdentifiabilityError, UsageError
@@ -34,8 +34,14 @@ def test_paper_noise_free_recovery(paper_model, method):
     rng = np.random.default_rng(1)
     ps = paper_model.parameters
     q = sample_configurations(paper_model, 60, rng)
-    ident = analyse(paper_model.evaluate(ps.nominal, simulate_pose_set(paper_model, ps.nominal, q),
-                                         kinematic=True).jacobian[:, ps.free_mask], ps, paper_model.length, 60)
+    ident = analyse(
+        paper_model.evaluate(ps.nominal, simulate_pose_set(paper_model, ps.nominal, q), kinematic=True).jacobian[
+            :, ps.free_mask
+        ],
+        ps,
+        paper_model.length,
+        60,
+    )
     # The dependent parameters (one of dtheta1 ~ base rotation about z0, and d3p ~ Z) stay at
     # nominal in the truth, so that the identifiable ones have a unique true value.
     truth = ps.values({k: v for k, v in PAPER_UPDATED.items() if k not in ident.fixed})
@@ -219,7 +225,7 @@ def test_prior_only_direction_becomes_identifiable(linkage):
     """A prior on a parameter the data cannot see makes it identifiable (pulled to the prior mean)."""
     from dataclasses import replace
 
-    from pincal.parameters import Prior, ParameterSet
+    from pincal.parameters import ParameterSet, Prior
 
     ps = paper_preset(linkage)
     params = [replace(p, prior=Prior(0.002, 0.001)) if p.name == "d3p" else p for p in ps]
@@ -233,8 +239,11 @@ def test_prior_only_direction_becomes_identifiable(linkage):
 
 
 def test_fixing_dependent_parameters_never_shrinks_the_fit(linkage):
-    """With a base estimate 40 mm off, fixing a group member would push a partner onto its bound;
-    pincal releases it and reaches the optimum of the all-free bounded problem."""
+    """Fixing a dependent parameter never shrinks the bounded fit.
+
+    With a base estimate 40 mm off, fixing a group member would push a partner onto its bound;
+    pincal releases it and reaches the optimum of the all-free bounded problem.
+    """
     from pincal.identifiability import scale_columns
     from pincal.solvers import levenberg_marquardt
 

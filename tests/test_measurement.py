@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-import warnings
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
-
 from conftest import assert_close
-from pincal.calibrate import calibrate
+
 from pincal.calibration_model import CalibrationModel
 from pincal.cli import main
 from pincal.exceptions import DataError
@@ -30,11 +27,10 @@ from pincal.measurement.tracker import (
     relative_poses,
     write_tracker_csv,
 )
-from pincal.paper_data import PAPER_BASE, TABLE2
+from pincal.paper_data import TABLE2
 from pincal.presets import paper_preset, rpy_to_base
 from pincal.synthetic import simulate_pose_set
-from pincal.testbed import TestbedSettings, simulate
-
+from pincal.testbed import simulate
 
 # -- joint-level calibration -----------------------------------------------------------------
 
@@ -69,10 +65,10 @@ def test_counts_round_trip():
 def test_config_errors(tmp_path):
     """Bad configurations name the joint and the key."""
     p = tmp_path / "c.toml"
-    p.write_text('[encoders.j1]\nquadrature = 4\n[tools.t]\nmarkers = { A = [0, 0, 0] }\n')
+    p.write_text("[encoders.j1]\nquadrature = 4\n[tools.t]\nmarkers = { A = [0, 0, 0] }\n")
     with pytest.raises(DataError, match="encoders.j1: 'lines' is required"):
         load_config(p)
-    p.write_text('[encoders.j1]\nlines = 500\nsign = 2\n[tools.t]\nmarkers = { A = [0, 0, 0] }\n')
+    p.write_text("[encoders.j1]\nlines = 500\nsign = 2\n[tools.t]\nmarkers = { A = [0, 0, 0] }\n")
     with pytest.raises(DataError, match="encoder j1: sign must be 1 or -1"):
         load_config(p)
     with pytest.raises(DataError, match="configuration file not found"):
@@ -131,13 +127,18 @@ def _tracks(n=30, seed=0, tripod=None):
     tripod = tripod or pin.SE3(pin.exp3(rng.normal(size=3)), np.array([0.1, 0.2, -1.5]))
     t = 100.0 + np.arange(n) / 20.0
     out = []
-    for tool, T_ref_tool in ((PLATFORM_TOOL, pin.SE3(pin.exp3(np.array([0.1, 0.2, 0.3])), np.array([0.9, 0.1, 0.2]))),
-                             (REFERENCE_TOOL, pin.SE3.Identity())):
+    for tool, T_ref_tool in (
+        (PLATFORM_TOOL, pin.SE3(pin.exp3(np.array([0.1, 0.2, 0.3])), np.array([0.9, 0.1, 0.2]))),
+        (REFERENCE_TOOL, pin.SE3.Identity()),
+    ):
         T = tripod * T_ref_tool
         markers = np.array([tool.markers @ T.rotation.T + T.translation] * n)
         q = np.tile(matrix_to_quat(T.rotation[None])[0], (n, 1))
-        out.append(ToolTrack(tool.name, np.arange(n), t, np.ones(n, bool), q, np.tile(T.translation, (n, 1)),
-                             np.zeros(n), markers))
+        out.append(
+            ToolTrack(
+                tool.name, np.arange(n), t, np.ones(n, bool), q, np.tile(T.translation, (n, 1)), np.zeros(n), markers
+            )
+        )
     return out
 
 
@@ -312,15 +313,38 @@ def test_prepared_poses_at_the_noise_floor(sim, linkage):
 
 
 def test_simulate_prepare_calibrate_loop(sim, linkage, tmp_path):
-    """simulate -> prepare -> calibrate through the command line improves the verification error."""
+    """Simulate -> prepare -> calibrate through the command line improves the verification error."""
     out, _ = sim
     for run in ("identification", "verification", "base"):
-        code = main(["prepare", "--encoders", str(out / run / "encoders.csv"), "--tracker",
-                     str(out / run / "tracker.csv"), "--config", str(out / "config.toml"),
-                     "-o", str(tmp_path / f"{run}.csv"), "-q"])
+        code = main(
+            [
+                "prepare",
+                "--encoders",
+                str(out / run / "encoders.csv"),
+                "--tracker",
+                str(out / run / "tracker.csv"),
+                "--config",
+                str(out / "config.toml"),
+                "-o",
+                str(tmp_path / f"{run}.csv"),
+                "-q",
+            ]
+        )
         assert code == 0
-    assert main(["calibrate", str(tmp_path / "identification.csv"), "--verify",
-                 str(tmp_path / "verification.csv"), "--json", str(tmp_path / "r.json"), "-q"]) == 0
+    assert (
+        main(
+            [
+                "calibrate",
+                str(tmp_path / "identification.csv"),
+                "--verify",
+                str(tmp_path / "verification.csv"),
+                "--json",
+                str(tmp_path / "r.json"),
+                "-q",
+            ]
+        )
+        == 0
+    )
     d = json.loads((tmp_path / "r.json").read_text())
     ver = d["rms"]["verification"]
     assert ver["after"]["translation_m"] < 0.5 * ver["before"]["translation_m"]
@@ -356,15 +380,37 @@ def test_prepare_bad_input_leaves_no_output(sim, tmp_path, linkage, capsys):
     shifted = EncoderLog(enc.joints, enc.time + 1000.0, enc.counts)
     write_encoder_csv(tmp_path / "late.csv", shifted)
     target = tmp_path / "poses.csv"
-    code = main(["prepare", "--encoders", str(tmp_path / "late.csv"), "--tracker",
-                 str(out / "identification" / "tracker.csv"), "--config", str(out / "config.toml"),
-                 "-o", str(target)])
+    code = main(
+        [
+            "prepare",
+            "--encoders",
+            str(tmp_path / "late.csv"),
+            "--tracker",
+            str(out / "identification" / "tracker.csv"),
+            "--config",
+            str(out / "config.toml"),
+            "-o",
+            str(target),
+        ]
+    )
     assert code == 1
     err = capsys.readouterr().err
     assert "do not overlap in time" in err and "late.csv" in err
     assert not target.exists()
     (tmp_path / "empty.csv").write_text("")
-    assert main(["prepare", "--encoders", str(tmp_path / "empty.csv"), "--tracker",
-                 str(out / "identification" / "tracker.csv"), "-o", str(target)]) == 1
+    assert (
+        main(
+            [
+                "prepare",
+                "--encoders",
+                str(tmp_path / "empty.csv"),
+                "--tracker",
+                str(out / "identification" / "tracker.csv"),
+                "-o",
+                str(target),
+            ]
+        )
+        == 1
+    )
     assert "empty.csv: empty file" in capsys.readouterr().err
     assert not target.exists()

@@ -27,8 +27,15 @@ from pincal.urdf_export import export_urdf
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-CHROME_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                "--disable-component-update", "--no-first-run", "--disable-sync"]
+CHROME_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+    "--disable-sync",
+]
 
 
 @pytest.fixture(scope="module")
@@ -40,10 +47,23 @@ def demo(tmp_path_factory):
 
 def test_demo_outputs_consistent(demo):
     """The demo writes every promised output, consistent with its result JSON."""
-    for name in ("report.html", "report.md", "result.json", "parameters.csv", "calibrated_linkage.urdf",
-                 "viewer.html", "plots/errors.png", "plots/histograms.png", "plots/parameters.png",
-                 "plots/spectrum.png", "poses/identification.csv", "poses/verification.csv",
-                 "poses/base.csv", "raw/truth.json", "raw/config.toml"):
+    for name in (
+        "report.html",
+        "report.md",
+        "result.json",
+        "parameters.csv",
+        "calibrated_linkage.urdf",
+        "viewer.html",
+        "plots/errors.png",
+        "plots/histograms.png",
+        "plots/parameters.png",
+        "plots/spectrum.png",
+        "poses/identification.csv",
+        "poses/verification.csv",
+        "poses/base.csv",
+        "raw/truth.json",
+        "raw/config.toml",
+    ):
         assert (demo / name).is_file(), name
     d = json.loads((demo / "result.json").read_text())
     assert d["rms"]["identification"]["poses"] == 14 and d["rms"]["verification"]["poses"] == 8
@@ -60,8 +80,9 @@ def test_demo_outputs_consistent(demo):
     assert model.nq == 4
 
 
-@pytest.mark.parametrize("robot_name,preset", [("linkage", "paper"), ("linkage", "placements"),
-                                               ("ur5", "placements"), ("ur5", "offsets")])
+@pytest.mark.parametrize(
+    "robot_name,preset", [("linkage", "paper"), ("linkage", "placements"), ("ur5", "placements"), ("ur5", "offsets")]
+)
 def test_urdf_round_trip(robot_name, preset, request, tmp_path):
     """Pinocchio loading the exported URDF reproduces the calibrated FK to 1e-9 m."""
     robot = request.getfixturevalue(robot_name)
@@ -109,17 +130,41 @@ def _nonblank(png: Path) -> tuple[float, int]:
 
 
 @pytest.mark.browser
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (Debian package 'chromium'); "
-                    ".ci/run installs it")
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="chromium is not installed (Debian package 'chromium'); .ci/run installs it"
+)
 def test_viewer_page_renders_in_headless_chromium(demo, tmp_path):
-    """pincal view --html writes an offline page that headless Chromium renders with the robot."""
+    """Pincal view --html writes an offline page that headless Chromium renders with the robot."""
     page = tmp_path / "view.html"
-    assert main(["view", str(demo / "result.json"), "--poses", str(demo / "poses" / "verification.csv"),
-                 "--html", str(page), "-q"]) == 0
+    assert (
+        main(
+            [
+                "view",
+                str(demo / "result.json"),
+                "--poses",
+                str(demo / "poses" / "verification.csv"),
+                "--html",
+                str(page),
+                "-q",
+            ]
+        )
+        == 0
+    )
     shot = tmp_path / "shot.png"
-    subprocess.run([CHROMIUM, *CHROME_FLAGS, f"--user-data-dir={tmp_path / 'profile'}",
-                    "--window-size=900,700", "--virtual-time-budget=8000", f"--screenshot={shot}",
-                    page.as_uri()], check=True, capture_output=True, timeout=120)
+    subprocess.run(
+        [
+            CHROMIUM,
+            *CHROME_FLAGS,
+            f"--user-data-dir={tmp_path / 'profile'}",
+            "--window-size=900,700",
+            "--virtual-time-budget=8000",
+            f"--screenshot={shot}",
+            page.as_uri(),
+        ],
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
     std, red = _nonblank(shot)
     assert std > 10.0, "screenshot is blank"
     assert red > 50, "the robot's red link is not visible"
@@ -127,8 +172,12 @@ def test_viewer_page_renders_in_headless_chromium(demo, tmp_path):
 
 def test_view_serves_on_loopback(demo):
     """Without --html the viewer serves on 127.0.0.1 and prints its URL."""
-    proc = subprocess.Popen([sys.executable, "-m", "pincal.cli", "view", str(demo / "result.json")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pincal.cli", "view", str(demo / "result.json")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         line = proc.stdout.readline()
         assert "viewer at http://127.0.0.1:" in line, line + proc.stderr.read() if proc.poll() is not None else line
@@ -170,19 +219,38 @@ def test_cli_exit_codes_and_debug(capsys, tmp_path):
 
 
 def test_calibrate_report_and_urdf_flags(demo, tmp_path):
-    """pincal calibrate --report --urdf --csv writes the same kinds of outputs for any calibration."""
-    code = main(["calibrate", str(demo / "poses" / "identification.csv"), "--verify",
-                 str(demo / "poses" / "verification.csv"), "--report", str(tmp_path / "rep"),
-                 "--urdf", str(tmp_path / "c.urdf"), "--csv", str(tmp_path / "p.csv"), "-q"])
+    """Pincal calibrate --report --urdf --csv writes the same kinds of outputs for any calibration."""
+    code = main(
+        [
+            "calibrate",
+            str(demo / "poses" / "identification.csv"),
+            "--verify",
+            str(demo / "poses" / "verification.csv"),
+            "--report",
+            str(tmp_path / "rep"),
+            "--urdf",
+            str(tmp_path / "c.urdf"),
+            "--csv",
+            str(tmp_path / "p.csv"),
+            "-q",
+        ]
+    )
     assert code == 0
     assert (tmp_path / "rep" / "report.html").is_file() and (tmp_path / "rep" / "plots" / "spectrum.png").is_file()
     assert (tmp_path / "c.urdf").is_file() and (tmp_path / "p.csv").read_text().startswith("name,kind")
 
 
-@pytest.mark.parametrize("script,args", [("make_linkage.py", ["--check"]),
-                                         ("bench_identify.py", ["--sizes", "60", "--repeats", "1", "--fd-max", "60"])])
+@pytest.mark.parametrize(
+    "script,args",
+    [("make_linkage.py", ["--check"]), ("bench_identify.py", ["--sizes", "60", "--repeats", "1", "--fd-max", "60"])],
+)
 def test_scripts_run(script, args):
     """Every script runs (with small arguments)."""
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], capture_output=True,
-                         text=True, timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / script), *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "MPLBACKEND": "Agg"},
+    )
     assert out.returncode == 0, out.stderr

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import json
-import warnings
 
 import numpy as np
-import pinocchio as pin
 import pytest
-
 from conftest import assert_close
+
 from pincal.calibrate import calibrate
 from pincal.calibration_model import CalibrationModel
 from pincal.cli import main
@@ -118,14 +116,16 @@ def test_verify_for_another_robot(tmp_path, pose_file, ur5):
 
 
 def test_cli_calibrate_json(tmp_path, linkage, capsys):
-    """pincal calibrate writes the result JSON with DESIGN's fields and prints the tables."""
+    """Pincal calibrate writes the result JSON with DESIGN's fields and prints the tables."""
     model = CalibrationModel(linkage, paper_preset(linkage))
     rng = np.random.default_rng(4)
     from pincal.paper_data import PAPER_UPDATED
 
     truth = model.parameters.values(PAPER_UPDATED)
     for name, n in (("id.csv", 60), ("ver.csv", 49)):
-        write_pose_set(tmp_path / name, simulate_pose_set(model, truth, sample_configurations(model, n, rng), rng, 3e-4, 3e-3))
+        write_pose_set(
+            tmp_path / name, simulate_pose_set(model, truth, sample_configurations(model, n, rng), rng, 3e-4, 3e-3)
+        )
     out = tmp_path / "r.json"
     assert main(["calibrate", str(tmp_path / "id.csv"), "--verify", str(tmp_path / "ver.csv"), "--json", str(out)]) == 0
     text = capsys.readouterr().out

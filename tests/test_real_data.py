@@ -83,12 +83,29 @@ def test_missing_meshes_warn_once():
 @needs_data
 @pytest.mark.parametrize("preset,train_mm,valid_mm", [("registration", 3.37, 4.87), ("offsets", 2.88, 4.23)])
 def test_figaroh_published_numbers(tmp_path, preset, train_mm, valid_mm):
-    """pincal reproduces FIGAROH's published RMS of point 1 to 0.01 mm (same least-squares problem)."""
+    """Pincal reproduces FIGAROH's published RMS of point 1 to 0.01 mm (same least-squares problem)."""
     for name, src in (("train", TRAIN), ("valid", VALID)):
         assert main(["import-mocap", str(src), "-o", str(tmp_path / f"{name}.csv"), "-q"]) == 0
-    assert main(["calibrate", str(tmp_path / "train.csv"), "--verify", str(tmp_path / "valid.csv"),
-                 "--robot", str(URDF), "--frame", "arm_7_link", "--preset", preset,
-                 "--json", str(tmp_path / "r.json"), "-q"]) == 0
+    assert (
+        main(
+            [
+                "calibrate",
+                str(tmp_path / "train.csv"),
+                "--verify",
+                str(tmp_path / "valid.csv"),
+                "--robot",
+                str(URDF),
+                "--frame",
+                "arm_7_link",
+                "--preset",
+                preset,
+                "--json",
+                str(tmp_path / "r.json"),
+                "-q",
+            ]
+        )
+        == 0
+    )
     rms = json.loads((tmp_path / "r.json").read_text())["rms"]
     assert abs(rms["identification"]["after"]["translation_m"] * 1e3 - train_mm) < 0.01
     assert abs(rms["verification"]["after"]["translation_m"] * 1e3 - valid_mm) < 0.01
@@ -107,9 +124,11 @@ def test_serial_robot_recovery(robot_name, preset, position_only, request):
     start = ps.nominal.copy()
     tool = [ps.index(n) for n in ("tool.x", "tool.y", "tool.z")]
     start[tool] = (0.02, -0.01, 0.08)  # a tool point off the flange axis
-    ps = ps.with_nominal(dict(zip(ps.names, start)))
+    ps = ps.with_nominal(dict(zip(ps.names, start, strict=True)))
     model = CalibrationModel(robot, ps)
-    ev = model.evaluate(ps.nominal, simulate_pose_set(model, ps.nominal, q, position_only=position_only), kinematic=True)
+    ev = model.evaluate(
+        ps.nominal, simulate_pose_set(model, ps.nominal, q, position_only=position_only), kinematic=True
+    )
     ident = analyse(ev.jacobian, ps, model.length, len(q))
     truth = ps.nominal.copy()
     for name in ident.identifiable:

@@ -11,8 +11,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import yourdfpy
-
 from conftest import assert_close
+
 from pincal.exceptions import (
     ConfigurationError,
     FrameNotFound,
@@ -170,9 +170,7 @@ def test_urdf_loads_everywhere():
     path = linkage_urdf_path()
     model = pin.buildModelFromUrdf(str(path), mimic=True)
     assert model.nq == 4
-    assert [model.names[i] for i in range(1, model.njoints) if model.joints[i].nq] == [
-        "j1", "j2", "j4", "j5"
-    ]
+    assert [model.names[i] for i in range(1, model.njoints) if model.joints[i].nq] == ["j1", "j2", "j4", "j5"]
     urdf = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False)
     assert urdf.actuated_joint_names == ["j1", "j2", "j4", "j5"]
     assert urdf.joint_map["j3"].mimic.joint == "j2" and urdf.joint_map["j3"].mimic.multiplier == -1
@@ -182,8 +180,18 @@ def test_urdf_loads_everywhere():
         assert (path.parent / name).is_file(), name
         assert (path.parent / name).stat().st_size < 20_000
     frames = {f.name for f in model.frames}
-    assert {"base_link", "frame1", "frame2", "frame3p", "frame3", "frame4", "ee",
-            "marker_a", "marker_b", "marker_c"} <= frames
+    assert {
+        "base_link",
+        "frame1",
+        "frame2",
+        "frame3p",
+        "frame3",
+        "frame4",
+        "ee",
+        "marker_a",
+        "marker_b",
+        "marker_c",
+    } <= frames
 
 
 def test_marker_frames(linkage):
@@ -195,8 +203,9 @@ def test_marker_frames(linkage):
 
 def test_generator_is_current():
     """robot/ is what scripts/make_linkage.py generates."""
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "make_linkage.py"), "--check"],
-                         capture_output=True, text=True)
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "make_linkage.py"), "--check"], capture_output=True, text=True
+    )
     assert out.returncode == 0, out.stdout + out.stderr
 
 
@@ -216,8 +225,9 @@ def test_error_malformed_urdf(tmp_path):
     bad.write_text("<html/>")
     with pytest.raises(RobotFileError, match="needs <robot>"):
         load_urdf(bad)
-    bad.write_text("<robot name='x'><joint name='j' type='revolute'><parent link='nope'/>"
-                   "<child link='b'/></joint></robot>")
+    bad.write_text(
+        "<robot name='x'><joint name='j' type='revolute'><parent link='nope'/><child link='b'/></joint></robot>"
+    )
     with pytest.raises(RobotFileError, match="not a valid URDF"):
         load_urdf(bad)
 

@@ -22,8 +22,8 @@ import pinocchio as pin
 from pincal.calibrate import calibrate
 from pincal.calibration_model import CalibrationModel
 from pincal.lie import se3_mean
-from pincal.parameters import Kind, ParameterSet
 from pincal.paper_data import EQ13
+from pincal.parameters import Kind, ParameterSet
 from pincal.poses import PoseSet
 from pincal.presets import base_to_rpy, rpy_to_base
 
@@ -51,8 +51,10 @@ class BaseFrameEstimate:
         lines = [f"nominal base frame A_0,F200 from {self.poses} known poses (eq. 12)"]
         for name, T in (("SE(3) mean", self.mean), ("RMS fit", self.fit)):
             v = base_to_rpy(T)
-            lines.append(f"  {name:10s}: X {v['X'] * 1e3:9.3f} Y {v['Y'] * 1e3:9.3f} Z {v['Z'] * 1e3:9.3f} mm, "
-                         f"Rx {v['Rx']:7.4f} Ry {v['Ry']:7.4f} Rz {v['Rz']:7.4f} rad")  # fmt: skip
+            lines.append(
+                f"  {name:10s}: X {v['X'] * 1e3:9.3f} Y {v['Y'] * 1e3:9.3f} Z {v['Z'] * 1e3:9.3f} mm, "
+                f"Rx {v['Rx']:7.4f} Ry {v['Ry']:7.4f} Rz {v['Rz']:7.4f} rad"
+            )
         lines.append(f"  fit residual RMS: {self.rms_translation_m * 1e3:.3f} mm, {self.rms_rotation_rad:.4f} rad")
         return "\n".join(lines)
 

@@ -70,8 +70,9 @@ class EncoderConfig:
 
     def to_counts(self, angle: np.ndarray | float) -> np.ndarray:
         """Counts (rounded to integers, as the board reports them) of a joint angle [rad]."""
-        return np.rint(self.sign * np.asarray(angle, dtype=float) * self.counts_per_rev / (2 * np.pi)
-                       + self.zero).astype(np.int64)  # fmt: skip
+        return np.rint(
+            self.sign * np.asarray(angle, dtype=float) * self.counts_per_rev / (2 * np.pi) + self.zero
+        ).astype(np.int64)
 
 
 @dataclass(frozen=True)
@@ -114,8 +115,7 @@ class MeasurementConfig:
     def tool(self, name: str) -> MarkerTool:
         """Tool ``name``; DataError listing the tools if absent."""
         if name not in self.tools:
-            raise DataError(f"no tool {name!r} in the configuration; tools: {', '.join(self.tools)}",
-                            self.source)  # fmt: skip
+            raise DataError(f"no tool {name!r} in the configuration; tools: {', '.join(self.tools)}", self.source)
         return self.tools[name]
 
 
@@ -171,11 +171,20 @@ def config_to_toml(config: MeasurementConfig) -> str:
     """TOML text of a configuration (written beside simulated logs)."""
     lines = ["# Measurement configuration written by pincal (m, rad, s)."]
     for joint, e in config.encoders.items():
-        lines += [f"[encoders.{joint}]", f"lines = {e.lines!r}", f"quadrature = {e.quadrature!r}",
-                  f"gear_internal = {float(e.gear_internal)!r}", f"gear_external = {float(e.gear_external)!r}",
-                  f"sign = {e.sign}", f"zero = {e.zero!r}", ""]  # fmt: skip
+        lines += [
+            f"[encoders.{joint}]",
+            f"lines = {e.lines!r}",
+            f"quadrature = {e.quadrature!r}",
+            f"gear_internal = {float(e.gear_internal)!r}",
+            f"gear_external = {float(e.gear_external)!r}",
+            f"sign = {e.sign}",
+            f"zero = {e.zero!r}",
+            "",
+        ]
     for name, t in config.tools.items():
-        markers = ", ".join(f"{m} = [{', '.join(repr(float(v)) for v in c)}]" for m, c in zip(t.marker_names, t.markers, strict=True))
+        markers = ", ".join(
+            f"{m} = [{', '.join(repr(float(v)) for v in c)}]" for m, c in zip(t.marker_names, t.markers, strict=True)
+        )
         lines += [f"[tools.{name}]", f'frame = "{t.frame}"', f"markers = {{ {markers} }}", ""]
     p = config.prepare
     lines += ["[prepare]"] + [f"{k} = {getattr(p, k)!r}" for k in p.__dataclass_fields__]

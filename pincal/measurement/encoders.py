@@ -35,8 +35,10 @@ class EncoderLog:
         """Joint angles [rad] after joint-level calibration (eqs. (8)-(11)), shape ``(n, nj)``."""
         missing = [j for j in self.joints if j not in encoders]
         if missing:
-            raise DataError(f"no encoder configuration for joints {', '.join(missing)}; configured: "
-                            f"{', '.join(encoders)}", self.source)  # fmt: skip
+            raise DataError(
+                f"no encoder configuration for joints {', '.join(missing)}; configured: {', '.join(encoders)}",
+                self.source,
+            )
         return np.stack([encoders[j].to_radians(self.counts[:, k]) for k, j in enumerate(self.joints)], 1)
 
 
@@ -65,8 +67,9 @@ def read_encoder_csv(path: str | Path, joints: Sequence[str] | None = None) -> E
     cols = header[1:]
     if joints is not None:
         if sorted(cols) != sorted(joints):
-            raise DataError(f"joint columns {', '.join(cols) or '(none)'} do not match the expected "
-                            f"{', '.join(joints)}", src)  # fmt: skip
+            raise DataError(
+                f"joint columns {', '.join(cols) or '(none)'} do not match the expected {', '.join(joints)}", src
+            )
         order = [cols.index(j) for j in joints]
         cols = list(joints)
     else:

@@ -106,9 +106,12 @@ def check_rigid(m: MocapPostures, tol: float = RIGID_TOL) -> None:
     bad = np.flatnonzero(dev > tol)
     if bad.size:
         rows = ", ".join(f"{i + 2} ({dev[i] * 1e3:.1f} mm)" for i in bad[:10])
-        raise DataError(f"the points do not form a rigid body in rows {rows}"
-                        f"{' ...' if bad.size > 10 else ''}: inter-point distances differ from the "
-                        f"median body by more than {tol * 1e3:.1f} mm", m.source)  # fmt: skip
+        raise DataError(
+            f"the points do not form a rigid body in rows {rows}"
+            f"{' ...' if bad.size > 10 else ''}: inter-point distances differ from the "
+            f"median body by more than {tol * 1e3:.1f} mm",
+            m.source,
+        )
 
 
 def body_template(points: np.ndarray, passes: int = 3) -> np.ndarray:

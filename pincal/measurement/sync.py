@@ -160,8 +160,9 @@ def estimate_lag(
     return lag, corr
 
 
-def static_windows(t: np.ndarray, q: np.ndarray, speed_limit: float, min_dwell: float,
-                   trim: float) -> list[tuple[float, float]]:  # fmt: skip
+def static_windows(
+    t: np.ndarray, q: np.ndarray, speed_limit: float, min_dwell: float, trim: float
+) -> list[tuple[float, float]]:
     """Static windows ``(start, end)`` [s] of a joint trajectory, trimmed at both ends."""
     grid = np.arange(t[0], t[-1], GRID_DT)
     if grid.size < 3:
@@ -183,8 +184,13 @@ def static_windows(t: np.ndarray, q: np.ndarray, speed_limit: float, min_dwell: 
     return out
 
 
-def prepare(encoders: EncoderLog, tracker: TrackerLog, config: MeasurementConfig,
-            joint_names: tuple[str, ...], lag: float | None = None) -> Prepared:  # fmt: skip
+def prepare(
+    encoders: EncoderLog,
+    tracker: TrackerLog,
+    config: MeasurementConfig,
+    joint_names: tuple[str, ...],
+    lag: float | None = None,
+) -> Prepared:
     """Pose set from raw logs (see the module docstring).
 
     Args:
@@ -199,16 +205,17 @@ def prepare(encoders: EncoderLog, tracker: TrackerLog, config: MeasurementConfig
     """
     s = config.prepare
     if tuple(sorted(encoders.joints)) != tuple(sorted(joint_names)):
-        raise DataError(f"encoder joints {', '.join(encoders.joints)} do not match the robot's "
-                        f"{', '.join(joint_names)}", encoders.source)  # fmt: skip
+        raise DataError(
+            f"encoder joints {', '.join(encoders.joints)} do not match the robot's {', '.join(joint_names)}",
+            encoders.source,
+        )
     order = [encoders.joints.index(j) for j in joint_names]
     q = encoders.angles(config.encoders)[:, order]
     counts = encoders.counts[:, order]
     rel = relative_poses(tracker, "platform", "reference")
     corr = float("nan")
     if lag is None:
-        lag, corr = estimate_lag(encoders.time, q, rel, s.max_lag_s,
-                                 (str(encoders.source), str(tracker.source)))  # fmt: skip
+        lag, corr = estimate_lag(encoders.time, q, rel, s.max_lag_s, (str(encoders.source), str(tracker.source)))
     t_daq = rel.time - lag
     windows: list[Window] = []
     labels, Q, P, quats = [], [], [], []
@@ -222,8 +229,15 @@ def prepare(encoders: EncoderLog, tracker: TrackerLog, config: MeasurementConfig
             continue
         frames = np.flatnonzero((t_daq >= start) & (t_daq <= end))
         if frames.size < s.min_frames:
-            windows.append(Window(start, end, int(frames.size), False,
-                                  f"too few tracker frames with both tools ({frames.size} < {s.min_frames})"))  # fmt: skip
+            windows.append(
+                Window(
+                    start,
+                    end,
+                    int(frames.size),
+                    False,
+                    f"too few tracker frames with both tools ({frames.size} < {s.min_frames})",
+                )
+            )
             continue
         p = rel.position[frames]
         # Motion shows as a drift between the first and last thirds of the window, beyond
@@ -234,15 +248,30 @@ def prepare(encoders: EncoderLog, tracker: TrackerLog, config: MeasurementConfig
         sigma = float(np.sqrt(0.5 * np.mean(np.sum(np.diff(p, axis=0) ** 2, axis=1))))
         limit = max(s.max_drift_m, 5.0 * sigma * np.sqrt(2.0 / third))
         if drift > limit:
-            windows.append(Window(start, end, int(frames.size), False,
-                                  f"platform moved during the window (drift {drift * 1e3:.2f} mm > "
-                                  f"{limit * 1e3:.2f} mm)"))  # fmt: skip
+            windows.append(
+                Window(
+                    start,
+                    end,
+                    int(frames.size),
+                    False,
+                    f"platform moved during the window (drift {drift * 1e3:.2f} mm > {limit * 1e3:.2f} mm)",
+                )
+            )
             continue
         T = se3_mean(rel.rotation[frames], p)
         dev_t = np.linalg.norm(p - T.translation, axis=1)
         dev_r = np.linalg.norm(log3(np.einsum("ji,njk->nik", T.rotation, rel.rotation[frames])), axis=1)
-        windows.append(Window(start, end, int(frames.size), True, "",
-                              float(np.sqrt(np.mean(dev_t**2))), float(np.sqrt(np.mean(dev_r**2)))))  # fmt: skip
+        windows.append(
+            Window(
+                start,
+                end,
+                int(frames.size),
+                True,
+                "",
+                float(np.sqrt(np.mean(dev_t**2))),
+                float(np.sqrt(np.mean(dev_r**2))),
+            )
+        )
         labels.append(f"w{len(labels) + 1:03d}")
         Q.append(np.median(q[inside], axis=0))
         P.append(T.translation)

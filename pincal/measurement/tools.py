@@ -55,8 +55,10 @@ class MarkerTool:
         n = self.marker_names
         for (a, b), d in dist.items():
             if d < MIN_PAIR_DISTANCE:
-                out.append(f"tool {self.name}: markers {n[a]}-{n[b]} are {d * 1e3:.1f} mm apart; "
-                           f"every pair must be at least {MIN_PAIR_DISTANCE * 1e3:.0f} mm apart")  # fmt: skip
+                out.append(
+                    f"tool {self.name}: markers {n[a]}-{n[b]} are {d * 1e3:.1f} mm apart; "
+                    f"every pair must be at least {MIN_PAIR_DISTANCE * 1e3:.0f} mm apart"
+                )
         for (p, dp), (r, dr) in itertools.combinations(dist.items(), 2):
             if abs(dp - dr) < MIN_DISTANCE_DIFFERENCE:
                 out.append(
@@ -77,16 +79,22 @@ class MarkerTool:
         """``T_trk_tool`` from observed marker positions ``(k, 3)`` [m] and the fit RMS [m]."""
         observed = np.asarray(observed, dtype=float)
         if observed.shape != self.markers.shape:
-            raise DataError(f"tool {self.name}: expected {self.markers.shape[0]} observed markers, "
-                            f"got array of shape {observed.shape}")  # fmt: skip
+            raise DataError(
+                f"tool {self.name}: expected {self.markers.shape[0]} observed markers, "
+                f"got array of shape {observed.shape}"
+            )
         return kabsch(self.markers, observed)
 
 
 PLATFORM_TOOL = MarkerTool(
-    "platform", ("A", "B", "C"),
-    np.array([[0.0, -24.5, 0.0], [-34.231, -24.5, -84.272], [-118.570, -24.5, 118.569]]) * 1e-3, "ee",
-)  # fmt: skip
+    "platform",
+    ("A", "B", "C"),
+    np.array([[0.0, -24.5, 0.0], [-34.231, -24.5, -84.272], [-118.570, -24.5, 118.569]]) * 1e-3,
+    "ee",
+)
 REFERENCE_TOOL = MarkerTool(
-    "reference", ("D", "E", "F"),
-    np.array([[60.255, 104.691, 0.0], [0.0, 0.0, 0.0], [87.893, 0.0, 0.0]]) * 1e-3, "ref",
-)  # fmt: skip
+    "reference",
+    ("D", "E", "F"),
+    np.array([[60.255, 104.691, 0.0], [0.0, 0.0, 0.0], [87.893, 0.0, 0.0]]) * 1e-3,
+    "ref",
+)

@@ -22,8 +22,24 @@ import pinocchio as pin
 from pincal.exceptions import DataError
 from pincal.io_utils import atomic_write
 
-BLOCK = ("ToolInfo", "Frame#", "PortHandle", "Face#", "timespec_s", "timespec_ns",
-         "TransformStatus", "Q0", "Qx", "Qy", "Qz", "Tx", "Ty", "Tz", "Error", "#Markers")  # fmt: skip
+BLOCK = (
+    "ToolInfo",
+    "Frame#",
+    "PortHandle",
+    "Face#",
+    "timespec_s",
+    "timespec_ns",
+    "TransformStatus",
+    "Q0",
+    "Qx",
+    "Qy",
+    "Qz",
+    "Tx",
+    "Ty",
+    "Tz",
+    "Error",
+    "#Markers",
+)
 MARKER = ("Status", "Tx", "Ty", "Tz")
 QUAT_RENORM_TOL = 1e-3  # |norm - 1| above this (and below the next) is renormalised, counted
 QUAT_REJECT_TOL = 0.05  # above this the block is treated as missing, counted
@@ -78,8 +94,7 @@ class TrackerLog:
     def track(self, name: str) -> ToolTrack:
         """Track of tool ``name``; DataError listing the tools if absent."""
         if name not in self.tools:
-            raise DataError(f"tool {name!r} does not appear; tools in the log: {', '.join(self.tools)}",
-                            self.source)  # fmt: skip
+            raise DataError(f"tool {name!r} does not appear; tools in the log: {', '.join(self.tools)}", self.source)
         return self.tools[name]
 
 
@@ -113,8 +128,10 @@ def read_tracker_csv(path: str | Path) -> TrackerLog:
         raise DataError(f"first column must be '#Tools', got {header[0]!r}", src)
     if tuple(header[1 : 1 + len(BLOCK)]) != BLOCK:
         got = header[1 : 1 + len(BLOCK)]
-        bad = next((f"{e!r} expected, {g!r} found" for e, g in zip(BLOCK, got, strict=False) if e != g),
-                   f"header has {len(got)} block columns, {len(BLOCK)} expected")  # fmt: skip
+        bad = next(
+            (f"{e!r} expected, {g!r} found" for e, g in zip(BLOCK, got, strict=False) if e != g),
+            f"header has {len(got)} block columns, {len(BLOCK)} expected",
+        )
         raise DataError(f"header is not the NDI Combined API layout: {bad}", src)
     if len(rows) < 2:
         raise DataError("no tracker frames: the file has a header only", src)
@@ -158,8 +175,9 @@ def read_tracker_csv(path: str | Path) -> TrackerLog:
             for k in range(nmark):
                 st = marks[4 * k].strip()
                 if st == "OK":
-                    mk.append([_float(marks[4 * k + 1 + j], r, f"Marker{k}.{MARKER[1 + j]}", src) * 1e-3
-                               for j in range(3)])  # fmt: skip
+                    mk.append(
+                        [_float(marks[4 * k + 1 + j], r, f"Marker{k}.{MARKER[1 + j]}", src) * 1e-3 for j in range(3)]
+                    )
                 else:
                     mk.append([math.nan] * 3)
             a["m"].append(mk)
@@ -170,8 +188,10 @@ def read_tracker_csv(path: str | Path) -> TrackerLog:
         if np.any(dt <= 0):
             i = int(np.flatnonzero(dt <= 0)[0])
             kind = "duplicated" if dt[i] == 0 else "unsorted"
-            raise DataError(f"row {a['row'][i + 1]}: {kind} timestamp for tool {name} "
-                            f"({time[i + 1]:.9f} s after {time[i]:.9f} s)", src)  # fmt: skip
+            raise DataError(
+                f"row {a['row'][i + 1]}: {kind} timestamp for tool {name} ({time[i + 1]:.9f} s after {time[i]:.9f} s)",
+                src,
+            )
         qwxyz = np.array(a["q"], dtype=float)
         valid = np.array([s == "Enabled" for s in a["status"]])
         norms = np.linalg.norm(qwxyz, axis=1)
@@ -187,8 +207,18 @@ def read_tracker_csv(path: str | Path) -> TrackerLog:
         for i, mk in enumerate(a["m"]):
             if mk:
                 markers[i, : len(mk)] = mk
-        tools[name] = ToolTrack(name, np.array(a["frame"]), time, valid, quat, pos, np.array(a["err"]),
-                                markers, int(np.sum(off & ~rejected)), int(np.sum(rejected)))  # fmt: skip
+        tools[name] = ToolTrack(
+            name,
+            np.array(a["frame"]),
+            time,
+            valid,
+            quat,
+            pos,
+            np.array(a["err"]),
+            markers,
+            int(np.sum(off & ~rejected)),
+            int(np.sum(rejected)),
+        )
     return TrackerLog(tools, src)
 
 
@@ -217,8 +247,16 @@ def write_tracker_csv(path: str | Path, tracks: list[ToolTrack], statuses: list[
                 if t.valid[i]:
                     qx, qy, qz, qw = t.quaternion[i]
                     p = t.position[i] * 1e3
-                    nums = [f"{qw:.6f}", f"{qx:.6f}", f"{qy:.6f}", f"{qz:.6f}",
-                            f"{p[0]:.4f}", f"{p[1]:.4f}", f"{p[2]:.4f}", f"{t.error[i] * 1e3:.4f}"]  # fmt: skip
+                    nums = [
+                        f"{qw:.6f}",
+                        f"{qx:.6f}",
+                        f"{qy:.6f}",
+                        f"{qz:.6f}",
+                        f"{p[0]:.4f}",
+                        f"{p[1]:.4f}",
+                        f"{p[2]:.4f}",
+                        f"{t.error[i] * 1e3:.4f}",
+                    ]
                     status = "Enabled"
                 else:
                     nums = [""] * 8
@@ -283,9 +321,14 @@ def relative_poses(log: TrackerLog, tool: str = "platform", reference: str = "re
     RbT = np.transpose(Rb, (0, 2, 1))
     R = RbT @ Ra
     p = np.einsum("nij,nj->ni", RbT, pa - pb)
-    counts = {"frames": len(a.time), "both": len(ia), f"missing_{tool}": a.missing,
-              f"missing_{reference}": b.missing,
-              "renormalised": a.renormalised + b.renormalised, "rejected": a.rejected + b.rejected}  # fmt: skip
+    counts = {
+        "frames": len(a.time),
+        "both": len(ia),
+        f"missing_{tool}": a.missing,
+        f"missing_{reference}": b.missing,
+        "renormalised": a.renormalised + b.renormalised,
+        "rejected": a.rejected + b.rejected,
+    }
     return RelativePoses(a.time[ia], R, p, counts)
 
 
