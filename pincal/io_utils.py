@@ -12,6 +12,12 @@ from typing import IO
 from pincal.exceptions import UsageError
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_write(path: str | Path, mode: str = "w", inputs: tuple[Path, ...] = ()) -> Iterator[IO]:
     """Open a temporary file beside ``path`` and move it onto ``path`` only on success.
@@ -27,6 +33,8 @@ def atomic_write(path: str | Path, mode: str = "w", inputs: tuple[Path, ...] = (
             raise UsageError(f"refusing to overwrite the input file {src} with an output")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    # mkstemp creates 0600; an output file gets the usual permissions (0666 less the umask)
+    os.chmod(tmp, 0o666 & ~_umask())
     try:
         with os.fdopen(fd, mode) as fh:
             yield fh

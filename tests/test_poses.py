@@ -172,5 +172,6 @@ def test_atomic_write_leaves_nothing(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json"]
     write_text(target, "new")
     assert target.read_text() == "new"
+    assert target.stat().st_mode & 0o644 == 0o644  # readable like any file, not mkstemp's 0600
     with pytest.raises(UsageError):
         write_text(target, "x", inputs=(target,))
