@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import contextlib
+import csv
+import math
 import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
-from pincal.exceptions import UsageError
+from pincal.exceptions import DataError, UsageError
 
 
 def _umask() -> int:
@@ -57,3 +59,36 @@ def write_bytes(path: str | Path, data: bytes, inputs: tuple[Path, ...] = ()) ->
     """Write ``data`` to ``path`` atomically."""
     with atomic_write(path, "wb", inputs) as fh:
         fh.write(data)
+
+
+def read_csv_rows(path: str | Path, what: str, expected: str) -> list[list[str]]:
+    """Non-blank rows of a CSV file (header first).
+
+    Args:
+        path: The file.
+        what: What it is, for messages ("pose set", "tracker file", ...).
+        expected: What its header should look like, for the empty-file message.
+
+    Raises:
+        DataError: Missing or empty file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{what} not found", str(path))
+    with path.open(newline="") as fh:
+        rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+    if not rows:
+        raise DataError(f"empty file: expected {expected}", str(path))
+    return rows
+
+
+def parse_number(text: str, row: int, column: str, source: str | None) -> float:
+    """A finite number from a CSV field; DataError naming the file, row and column otherwise."""
+    text = text.strip()
+    try:
+        v = float(text)
+    except ValueError:
+        raise DataError(f"row {row}, column {column}: {text!r} is not a number", source) from None
+    if not math.isfinite(v):
+        raise DataError(f"row {row}, column {column}: value {text} is not finite", source)
+    return v

@@ -9,7 +9,6 @@ position-only pose set has ``x,y,z`` and no quaternion columns.
 from __future__ import annotations
 
 import csv
-import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -18,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
-from pincal.io_utils import atomic_write
+from pincal.io_utils import atomic_write, parse_number, read_csv_rows
 
 POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 #: Quaternions whose norm is off by more than this are rejected; less, renormalised.
@@ -127,15 +126,8 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
         DataError: Missing file, missing or unknown columns, non-numeric, NaN or infinite
             values, quaternions far from unit norm (each names the file, row and column).
     """
-    path = Path(path)
     src = str(path)
-    if not path.is_file():
-        raise DataError("pose set not found", src)
-    with path.open(newline="") as fh:
-        rows = list(csv.reader(fh))
-    rows = [r for r in rows if r and any(c.strip() for c in r)]
-    if not rows:
-        raise DataError("empty file: expected a header 'pose,<joints>,x,y,z[,qx,qy,qz,qw]'", src)
+    rows = read_csv_rows(path, "pose set", "a header 'pose,<joints>,x,y,z[,qx,qy,qz,qw]'")
     header = [c.strip() for c in rows[0]]
     if not header or header[0] != "pose":
         raise DataError(f"first column must be 'pose', got {header[0] if header else ''!r}", src)
@@ -174,14 +166,7 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
             raise DataError(f"row {line} has {len(row)} fields, the header has {len(header)}", src)
         labels.append(row[0].strip() or str(r + 1))
         for k, name in enumerate(names):
-            text = row[col[name]].strip()
-            try:
-                v = float(text)
-            except ValueError:
-                raise DataError(f"row {line}, column {name}: {text!r} is not a number", src) from None
-            if not math.isfinite(v):
-                raise DataError(f"row {line}, column {name}: value {text} is not finite", src)
-            values[r, k] = v
+            values[r, k] = parse_number(row[col[name]], line, name, src)
     dup_labels = sorted({x for x in labels if labels.count(x) > 1})
     if dup_labels:
         raise DataError(f"duplicated pose labels {', '.join(dup_labels[:10])}", src)

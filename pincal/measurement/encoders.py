@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
-from pincal.io_utils import atomic_write
+from pincal.io_utils import atomic_write, parse_number, read_csv_rows
 from pincal.measurement.config import EncoderConfig
 
 
@@ -53,14 +53,8 @@ def read_encoder_csv(path: str | Path, joints: Sequence[str] | None = None) -> E
         DataError: Missing or empty file, wrong columns, non-integer or NaN counts, unsorted or
             duplicated timestamps (file, row and column named).
     """
-    path = Path(path)
     src = str(path)
-    if not path.is_file():
-        raise DataError("encoder log not found", src)
-    with path.open(newline="") as fh:
-        rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
-    if not rows:
-        raise DataError("empty file: expected a header 'time_s,<joints>'", src)
+    rows = read_csv_rows(path, "encoder log", "a header 'time_s,<joints>'")
     header = [c.strip() for c in rows[0]]
     if header[0] != "time_s":
         raise DataError(f"first column must be 'time_s', got {header[0]!r}", src)
@@ -83,13 +77,7 @@ def read_encoder_csv(path: str | Path, joints: Sequence[str] | None = None) -> E
         line = i + 2
         if len(row) != len(header):
             raise DataError(f"row {line} has {len(row)} fields, the header has {len(header)}", src)
-        try:
-            t = float(row[0])
-        except ValueError:
-            raise DataError(f"row {line}, column time_s: {row[0]!r} is not a number", src) from None
-        if not math.isfinite(t):
-            raise DataError(f"row {line}, column time_s: value {row[0]} is not finite", src)
-        time[i] = t
+        time[i] = parse_number(row[0], line, "time_s", src)
         for k, c in enumerate(order):
             text = row[1 + c].strip()
             try:

@@ -18,8 +18,6 @@ are reported by row: the points do not form a rigid body there.
 
 from __future__ import annotations
 
-import csv
-import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
+from pincal.io_utils import parse_number, read_csv_rows
 from pincal.lie import matrix_to_quat
 from pincal.measurement.registration import kabsch
 from pincal.poses import PoseSet
@@ -59,12 +58,8 @@ def read_mocap_csv(path: str | Path) -> MocapPostures:
         DataError: Missing file, no point columns, incomplete x/y/z triples, NaN values (row
             and column named).
     """
-    path = Path(path)
     src = str(path)
-    if not path.is_file():
-        raise DataError("mocap file not found", src)
-    with path.open(newline="") as fh:
-        rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+    rows = read_csv_rows(path, "mocap file", "a header x1,y1,z1,...,<joints>")
     if len(rows) < 2:
         raise DataError("expected a header and at least one posture", src)
     header = [c.strip() for c in rows[0]]
@@ -83,14 +78,8 @@ def read_mocap_csv(path: str | Path) -> MocapPostures:
     values = np.empty((len(rows) - 1, len(point_cols) + len(joints)))
     for r, row in enumerate(rows[1:]):
         for j, c in enumerate(point_cols + joints):
-            text = row[idx[c]].strip() if idx[c] < len(row) else ""
-            try:
-                v = float(text)
-            except ValueError:
-                raise DataError(f"row {r + 2}, column {c}: {text!r} is not a number", src) from None
-            if not math.isfinite(v):
-                raise DataError(f"row {r + 2}, column {c}: value {text} is not finite", src)
-            values[r, j] = v
+            text = row[idx[c]] if idx[c] < len(row) else ""
+            values[r, j] = parse_number(text, r + 2, c, src)
     pts = values[:, : len(point_cols)].reshape(-1, len(ks), 3)
     return MocapPostures(pts, tuple(joints), values[:, len(point_cols) :], src)
 

@@ -20,7 +20,7 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.exceptions import DataError
-from pincal.io_utils import atomic_write
+from pincal.io_utils import atomic_write, parse_number, read_csv_rows
 
 BLOCK = (
     "ToolInfo",
@@ -98,16 +98,6 @@ class TrackerLog:
         return self.tools[name]
 
 
-def _float(text: str, row: int, col: str, src: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise DataError(f"row {row}, column {col}: {text!r} is not a number", src) from None
-    if not math.isfinite(v):
-        raise DataError(f"row {row}, column {col}: value {text} is not finite", src)
-    return v
-
-
 def read_tracker_csv(path: str | Path) -> TrackerLog:
     """Read a tracker export.
 
@@ -115,14 +105,8 @@ def read_tracker_csv(path: str | Path) -> TrackerLog:
         DataError: Missing or empty file, a wrong header, malformed rows, non-numeric or NaN
             values in an Enabled block, unsorted or duplicated timestamps (file, row, column).
     """
-    path = Path(path)
     src = str(path)
-    if not path.is_file():
-        raise DataError("tracker file not found", src)
-    with path.open(newline="") as fh:
-        rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
-    if not rows:
-        raise DataError("empty file: expected a header starting with '#Tools'", src)
+    rows = read_csv_rows(path, "tracker file", "a header starting with '#Tools'")
     header = [c.strip() for c in rows[0]]
     if header[0] != "#Tools":
         raise DataError(f"first column must be '#Tools', got {header[0]!r}", src)
@@ -156,16 +140,16 @@ def read_tracker_csv(path: str | Path) -> TrackerLog:
                 raise DataError(f"row {r}: tool {name} announces {nmark} markers, the row is shorter", src)
             pos += len(BLOCK) + 4 * nmark
             a = acc.setdefault(name, {k: [] for k in ("frame", "time", "status", "q", "p", "err", "m", "row")})
-            t = _float(block[4], r, "timespec_s", src) + 1e-9 * _float(block[5], r, "timespec_ns", src)
+            t = parse_number(block[4], r, "timespec_s", src) + 1e-9 * parse_number(block[5], r, "timespec_ns", src)
             status = block[6].strip()
-            a["frame"].append(int(_float(block[1], r, "Frame#", src)))
+            a["frame"].append(int(parse_number(block[1], r, "Frame#", src)))
             a["time"].append(t)
             a["row"].append(r)
             a["status"].append(status)
             if status == "Enabled":
-                q = [_float(block[7 + k], r, BLOCK[7 + k], src) for k in range(4)]
-                p = [_float(block[11 + k], r, BLOCK[11 + k], src) * 1e-3 for k in range(3)]
-                e = _float(block[14], r, "Error", src) * 1e-3
+                q = [parse_number(block[7 + k], r, BLOCK[7 + k], src) for k in range(4)]
+                p = [parse_number(block[11 + k], r, BLOCK[11 + k], src) * 1e-3 for k in range(3)]
+                e = parse_number(block[14], r, "Error", src) * 1e-3
             else:
                 q, p, e = [math.nan] * 4, [math.nan] * 3, math.nan
             a["q"].append(q)
@@ -176,7 +160,10 @@ def read_tracker_csv(path: str | Path) -> TrackerLog:
                 st = marks[4 * k].strip()
                 if st == "OK":
                     mk.append(
-                        [_float(marks[4 * k + 1 + j], r, f"Marker{k}.{MARKER[1 + j]}", src) * 1e-3 for j in range(3)]
+                        [
+                            parse_number(marks[4 * k + 1 + j], r, f"Marker{k}.{MARKER[1 + j]}", src) * 1e-3
+                            for j in range(3)
+                        ]
                     )
                 else:
                     mk.append([math.nan] * 3)
