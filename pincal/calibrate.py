@@ -304,7 +304,7 @@ def calibrate(
             warnings.warn(msg, stacklevel=2)
     keep = np.array([ps.index(n) for n in ident.identifiable], dtype=int)
 
-    def make_fun(cols: np.ndarray):  # type: ignore[no-untyped-def]
+    def make_fun(cols: np.ndarray):
         def fun(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
             theta = theta0.copy()
             theta[cols] = x

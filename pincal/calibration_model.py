@@ -176,7 +176,7 @@ class CalibrationModel:
                 poses.source,
             )
 
-    def forward(self, theta: np.ndarray, poses: PoseSet, regressor: bool = False):  # type: ignore[no-untyped-def]
+    def forward(self, theta: np.ndarray, poses: PoseSet, regressor: bool = False):
         """FK of the measured frame at every pose: ``(R_base_ee, p_base_ee, K or None)``.
 
         ``K`` is Pinocchio's frame kinematic regressor (LOCAL) per pose. The arrays are
@@ -202,7 +202,7 @@ class CalibrationModel:
                 K[i] = reg(model, data, fid, local)
         return H[:, :3, :3], H[:, :3, 3], K
 
-    def _buffers(self, m: int, regressor: bool):  # type: ignore[no-untyped-def]
+    def _buffers(self, m: int, regressor: bool):
         # Reused between evaluations of the same size: allocating (and first touching) the
         # regressor stack of 60,000 poses (86 MB) each iteration costs more than filling it.
         key = (m, regressor)
@@ -263,10 +263,9 @@ class CalibrationModel:
             else:
                 A = -self.length * (jlog3(R_e) @ np.transpose(R_e, (0, 2, 1)))
                 np.einsum("mij,mjn->min", A, G[:, 3:, :], out=J[:, 3:, :])
-        J = J.reshape(k * m, cols.size)
-        return Evaluation(residual, J, e_p, e_r)
+        return Evaluation(residual, J.reshape(k * m, cols.size), e_p, e_r)
 
-    def _twists(self, theta, K, R_pred, p_pred, cols):  # type: ignore[no-untyped-def]
+    def _twists(self, theta, K, R_pred, p_pred, cols):
         """Body twists of ``T_pred`` per parameter in ``cols``, shape ``(m, 6, n_cols)``."""
         m = R_pred.shape[0]
         nj = self._model.njoints - 1

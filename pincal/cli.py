@@ -255,7 +255,7 @@ def _parse_base(text: str | None, robot_name: str, preset: str) -> dict[str, flo
     return dict(zip(("X", "Y", "Z", "Rx", "Ry", "Rz"), values, strict=True))
 
 
-def _robot_for(robot, path: Path):  # type: ignore[no-untyped-def]
+def _robot_for(robot, path: Path):
     """The robot with the joints a pose set lacks held at their neutral value."""
     from pincal.exceptions import DataError  # noqa: PLC0415
     from pincal.poses import joint_columns  # noqa: PLC0415
@@ -298,7 +298,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         raise UsageError("--verify must have the same kind of measurement (poses or points)")
     preset = args.preset or ("paper" if robot.name == "linkage" else "offsets")
     base = _parse_base(args.base, robot.name, preset)
-    ps = make_preset(preset, robot, poses.position_only, None if base == "auto" else base)
+    given = None if isinstance(base, str) else base
+    ps = make_preset(preset, robot, poses.position_only, given)
     model = CalibrationModel(robot, ps, args.length or DEFAULT_LENGTH)
     if base == "auto":
         ps = ps.with_nominal(register(model, poses), recenter_bounds=True)
@@ -307,8 +308,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             "nominal base and tool registered onto the data (%s)",
             ", ".join(f"{n}={ps[n].nominal:.4g}" for n in ("X", "Y", "Z", "Rx", "Ry", "Rz") if n in ps.names),
         )
-    elif base is not None and preset != "paper":
-        ps = ps.with_nominal(base, recenter_bounds=True)
+    elif given is not None and preset != "paper":
+        ps = ps.with_nominal(given, recenter_bounds=True)
         model = CalibrationModel(robot, ps, model.length)
     log.info(
         "calibrating %s (%s preset, %d free parameters) on %d poses",

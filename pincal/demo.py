@@ -45,7 +45,7 @@ class _Steps:
     def __init__(self, n: int):
         self.n, self.k = n, 0
 
-    def __call__(self, what: str):  # type: ignore[no-untyped-def]
+    def __call__(self, what: str):
         self.k += 1
         return _Step(f"[{self.k}/{self.n}] {what}")
 
@@ -149,7 +149,7 @@ def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49,
     return 0
 
 
-def _se3_list(poses):  # type: ignore[no-untyped-def]
+def _se3_list(poses):
     import pinocchio as pin  # noqa: PLC0415
 
     R = poses.rotation

@@ -164,7 +164,7 @@ def analyse(
         col_norms = np.linalg.norm(Jk, axis=0)
         for j, k in enumerate(drop):
             contrib = np.abs(coefs[:, j]) * col_norms
-            ref = max(np.linalg.norm(Js[:, k]), 1e-300)
+            ref = max(float(np.linalg.norm(Js[:, k])), 1e-300)
             partners = [names[keep[i]] for i in np.flatnonzero(contrib > 1e-6 * ref)]
             groups.append((names[k], *partners))
 

@@ -6,6 +6,7 @@ SI units (m, rad). Misprints corrected here are noted where they are fixed.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 MM = 1e-3
 DEG = math.pi / 180.0
@@ -59,7 +60,7 @@ PAPER_UPDATED = {
 }
 
 #: Table 3 and Table 5: RMS (translation [m], rotation [rad]) before and after.
-PAPER_RMS = {
+PAPER_RMS: dict[str, dict[str, Any]] = {
     "identification": {"before": (14.204 * MM, 0.035), "after": (5.635 * MM, 0.022), "poses": 60},
     "verification": {"before": (16.217 * MM, 0.033), "after": (10.155 * MM, 0.021), "poses": 49},
 }

@@ -154,7 +154,7 @@ def paper_preset(robot: Robot, base: Mapping[str, float] | None = None) -> Param
     deg90 = math.pi / 2
     a2, d3, a4, a5, d1 = 0.6079, -0.10485, 0.48275, 0.1186, 0.10485
 
-    def P(name, kind, target, slot, mot, nominal, free=True, owner=""):  # type: ignore[no-untyped-def]
+    def P(name, kind, target, slot, mot, nominal, free=True, owner=""):
         half = t if mot[0] == "t" else r
         lo, hi = (nominal - half, nominal + half) if free else (-math.inf, math.inf)
         return Parameter(name, kind, target, slot, mot, nominal, free, lo, hi, owner=owner)

@@ -23,7 +23,7 @@ from pincal.tables import flags
 MM = 1e3
 
 
-def _plt():  # type: ignore[no-untyped-def]
+def _plt():
     import matplotlib  # noqa: PLC0415
 
     matplotlib.use("Agg")
@@ -32,7 +32,7 @@ def _plt():  # type: ignore[no-untyped-def]
     return plt
 
 
-def _png(fig) -> bytes:  # type: ignore[no-untyped-def]
+def _png(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     _plt().close(fig)
@@ -57,7 +57,7 @@ def plot_errors(result: CalibrationResult) -> bytes:
         ax.set_ylabel("|p_meas - p_pred| [mm]")
         ax.legend()
         ax.grid(alpha=0.3)
-        if rot:
+        if rot and before.rotation is not None and after.rotation is not None:
             ax = axes[1, c]
             ax.plot(x, before.rotation * MM, "o-", ms=3, label="nominal", color="tab:red")
             ax.plot(x, after.rotation * MM, "o-", ms=3, label="calibrated", color="tab:blue")
@@ -94,7 +94,7 @@ def plot_parameters(result: CalibrationResult) -> bytes:
     """Identified change (value - nominal) of each free parameter with +-2 sigma bars."""
     plt = _plt()
     ps = result.parameters
-    groups = {"m": [], "rad": []}
+    groups: dict[str, list[int]] = {"m": [], "rad": []}
     for i, p in enumerate(ps):
         if p.free:
             groups[p.unit].append(i)
@@ -144,7 +144,7 @@ def plot_spectrum(result: CalibrationResult) -> bytes:
     return _png(fig)
 
 
-def _rms_table(pair, paper_key: str | None, heads: tuple[str, str]) -> list[str]:  # type: ignore[no-untyped-def]
+def _rms_table(pair, paper_key: str | None, heads: tuple[str, str]) -> list[str]:
     before, after = pair
     paper = PAPER_RMS.get(paper_key) if paper_key else None
     cols = f"| | {heads[0]} | {heads[1]} |" + (" paper " + heads[0] + " | paper " + heads[1] + " |" if paper else "")

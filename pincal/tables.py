@@ -18,7 +18,7 @@ def _scale(unit: str) -> tuple[float, str]:
     return (MM, "mm") if unit == "m" else (1.0, "rad")
 
 
-def _rms_rows(pair: tuple[ErrorStats, ErrorStats], paper: tuple | None, cols: tuple[str, str]) -> list[str]:
+def _rms_rows(pair: tuple[ErrorStats, ErrorStats], paper: dict | None, cols: tuple[str, str]) -> list[str]:
     before, after = pair
     head = f"{'':32s}{cols[0]:>12s}{cols[1]:>12s}"
     if paper:

@@ -22,6 +22,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -70,7 +71,7 @@ def _random_tripod(rng: np.random.Generator) -> pin.SE3:
     return pin.SE3(R, np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-1.8, -1.3)]))
 
 
-def _path(targets: np.ndarray, rng: np.random.Generator, s: TestbedSettings):  # type: ignore[no-untyped-def]
+def _path(targets: np.ndarray, rng: np.random.Generator, s: TestbedSettings):
     """Piecewise trajectory: dwell, cosine move, dwell, ... Returns (knots, function q(t), windows)."""
     segments = []  # (t0, t1, q_from, q_to) ; q_from == q_to for dwells
     t = 0.0
@@ -107,7 +108,7 @@ def _track(
     rng: np.random.Generator,
     s: TestbedSettings,
     tool,
-) -> ToolTrack:  # type: ignore[no-untyped-def]
+) -> ToolTrack:
     n, k = len(times), markers_tool.shape[0]
     sigma = s.marker_noise / math.sqrt(3.0)
     markers = np.empty((n, k, 3))
@@ -178,7 +179,7 @@ def simulate_run(
     }
 
 
-def _dummy(joints, q):  # type: ignore[no-untyped-def]
+def _dummy(joints, q):
     from pincal.poses import PoseSet  # noqa: PLC0415
 
     n = len(q)
@@ -211,7 +212,7 @@ def simulate(
         "verification": rng.uniform(lo + s.margin * span, hi - s.margin * span, size=(n_verify, robot.nq)),
         "base": np.array([q for q, _, _ in TABLE2]),
     }
-    record = {
+    record: dict[str, Any] = {
         "seed": seed,
         "robot": "linkage",
         "parameters": {n: float(v) for n, v in zip(ps.names, truth, strict=True)},

@@ -38,7 +38,7 @@ def _load(path: Path) -> yourdfpy.URDF:
         raise RobotFileError(str(path), f"yourdfpy could not read it ({exc})") from exc
 
 
-def _origin(joint) -> np.ndarray:  # type: ignore[no-untyped-def]
+def _origin(joint) -> np.ndarray:
     return np.eye(4) if joint.origin is None else np.array(joint.origin, dtype=float)
 
 

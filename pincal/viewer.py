@@ -97,7 +97,7 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
     return out
 
 
-def _geometry(v: Visual):  # type: ignore[no-untyped-def]
+def _geometry(v: Visual):
     import meshcat.geometry as mg  # noqa: PLC0415
 
     if v.kind == "stl":
@@ -155,7 +155,7 @@ def build_scene(
     robot,
     nominal: pin.Model,
     calibrated: pin.Model,
-    T_base_ref: pin.SE3,  # type: ignore[no-untyped-def]
+    T_base_ref: pin.SE3,
     q: np.ndarray,
     measured: list[pin.SE3] | None = None,
     view: np.ndarray | None = None,
@@ -221,7 +221,7 @@ def build_scene(
         vis.set_animation(anim, play=False)
 
 
-def write_static_html(path: Path, **scene) -> Path:  # type: ignore[no-untyped-def]
+def write_static_html(path: Path, **scene) -> Path:
     """Build the scene in a private meshcat server and write its offline page atomically."""
     with meshcat_visualizer() as vis:
         build_scene(vis, **scene)
@@ -234,6 +234,6 @@ def linkage_view() -> np.ndarray:
     """Scene placement of the linkage: x0 ("fully extended downward") along -Z, base 1.5 m up."""
     c, s = math.cos(math.pi / 2), math.sin(math.pi / 2)
     T = np.eye(4)
-    T[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    T[:3, :3] = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
     T[2, 3] = 1.5
     return T

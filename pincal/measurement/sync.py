@@ -218,7 +218,8 @@ def prepare(
         lag, corr = estimate_lag(encoders.time, q, rel, s.max_lag_s, (str(encoders.source), str(tracker.source)))
     t_daq = rel.time - lag
     windows: list[Window] = []
-    labels, Q, P, quats = [], [], [], []
+    labels: list[str] = []
+    Q, P, quats = [], [], []
     for start, end in static_windows(encoders.time, q, s.static_speed_rad_s, s.min_dwell_s, s.trim_s):
         inside = (encoders.time >= start) & (encoders.time <= end)
         c = counts[inside]

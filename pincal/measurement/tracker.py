@@ -187,8 +187,8 @@ def read_tracker_csv(path: str | Path) -> TrackerLog:
         valid = valid & ~rejected
         quat = np.full((len(time), 4), np.nan)
         quat[valid] = qwxyz[valid][:, [1, 2, 3, 0]] / norms[valid][:, None]
-        pos = np.array(a["p"], dtype=float)
-        pos[~valid] = np.nan
+        positions = np.array(a["p"], dtype=float)
+        positions[~valid] = np.nan
         nmax = max(len(m) for m in a["m"])
         markers = np.full((len(time), nmax, 3), np.nan)
         for i, mk in enumerate(a["m"]):
@@ -200,7 +200,7 @@ def read_tracker_csv(path: str | Path) -> TrackerLog:
             time,
             valid,
             quat,
-            pos,
+            positions,
             np.array(a["err"]),
             markers,
             int(np.sum(off & ~rejected)),
@@ -326,7 +326,7 @@ def pose_of(track: ToolTrack, i: int) -> pin.SE3:
     return pin.SE3(quat_to_matrix(track.quaternion[i : i + 1])[0], track.position[i])
 
 
-def recompute_from_markers(track: ToolTrack, tool) -> ToolTrack:  # type: ignore[no-untyped-def]
+def recompute_from_markers(track: ToolTrack, tool) -> ToolTrack:
     """The track with each pose recomputed by registering ``tool``'s markers to the observed ones.
 
     Frames where any marker is unseen become invalid; ``error`` is the registration RMS [m].
