@@ -119,7 +119,7 @@ def plot_parameters(result: CalibrationResult) -> bytes:
         ax.invert_yaxis()
         ax.axvline(0, color="black", lw=0.8)
         ax.set_xlabel("change [mm]" if unit == "m" else "change [mrad]")
-        ax.set_title("identified - nominal, +-2 sigma (orange: at a bound, grey: fixed)")
+        ax.set_title("identified - nominal, +-2 sigma (orange: at a bound, grey: no std, fixed or dependent)")
         ax.grid(alpha=0.3, axis="x")
     fig.tight_layout()
     return _png(fig)
