@@ -7,6 +7,8 @@ import warnings
 import numpy as np
 import pytest
 from conftest import assert_close
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pincal.calibrate import calibrate, result_to_dict
 from pincal.calibration_model import CalibrationModel
@@ -269,3 +271,46 @@ def test_fixing_dependent_parameters_never_shrinks_the_fit(linkage):
     assert res.released and any("released" in w for w in res.warnings)
     for name in res.released:
         assert name not in res.std
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6))
+def test_world_frame_invariance(w):
+    """Measuring in another reference frame changes only the base frame, not the fit."""
+    import pinocchio as pin
+
+    from pincal.calibrate import register
+    from pincal.lie import matrix_to_quat
+    from pincal.poses import PoseSet
+    from pincal.robot import load_robot
+
+    robot = load_robot("ur5")
+    ps = make_preset("offsets", robot)
+    model = CalibrationModel(robot, ps)
+    rng = np.random.default_rng(17)
+    truth = ps.nominal + np.r_[rng.normal(scale=0.01, size=6), np.zeros(12)]
+    poses = simulate_pose_set(model, truth, sample_configurations(model, 30, rng), rng, 1e-4, 1e-3)
+    W = pin.SE3(pin.exp3(np.array(w[:3]) * 2.0), np.array(w[3:]))  # T_new_ref
+    R = np.einsum("ij,njk->nik", W.rotation, poses.rotation)
+    moved = PoseSet(
+        poses.joint_names, poses.labels, poses.q, poses.position @ W.rotation.T + W.translation, matrix_to_quat(R)
+    )
+    fits = []
+    for data in (poses, moved):
+        p = ps.with_nominal(register(model, data), recenter_bounds=True)
+        m = CalibrationModel(robot, p)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            fits.append(calibrate(m, data))
+    a, b = fits
+    assert abs(a.identification[1].rms_translation - b.identification[1].rms_translation) < 1e-9
+    # parameters outside every dependent group are gauge-free: the same in both frames
+    grouped = {n for g in a.identifiability.groups + b.identifiability.groups for n in g}
+    free_of_gauge = [n for n in a.identifiability.identifiable if n.endswith(".offset") and n not in grouped]
+    assert free_of_gauge
+    for name in free_of_gauge:
+        assert abs(a.value(name) - b.value(name)) < 1e-7, name
+    # and the predictions agree once mapped into the same frame
+    Ra, pa = a.model.predict(a.values, poses)
+    Rb, pb = b.model.predict(b.values, poses)
+    assert np.abs(pa @ W.rotation.T + W.translation - pb).max() < 1e-8
