@@ -135,6 +135,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, default=None, help="encoders/tools TOML (default robot/linkage.toml)")
     p.add_argument("--lag", type=float, default=None, help="known lag t_tracker - t_daq [s] (default: estimated)")
     p.add_argument("-o", "--output", type=Path, required=True, help="pose-set CSV to write")
+    p.add_argument(
+        "--from-markers",
+        action="store_true",
+        help="recompute each tool pose from its marker positions (tool definitions of --config)",
+    )
     _add_common(p)
 
     p = sub.add_parser(
@@ -189,7 +194,7 @@ def cmd_prepare(args: argparse.Namespace) -> int:
         joints = robot.joint_names
     enc = read_encoder_csv(args.encoders, joints)
     trk = read_tracker_csv(args.tracker)
-    result = prepare(enc, trk, config, joints, lag=args.lag)
+    result = prepare(enc, trk, config, joints, lag=args.lag, from_markers=args.from_markers)
     write_pose_set(args.output, result.poses, inputs=(args.encoders, args.tracker))
     print(result.summary())
     print(f"wrote {len(result.poses)} poses to {args.output}")

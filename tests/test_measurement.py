@@ -350,6 +350,19 @@ def test_simulate_prepare_calibrate_loop(sim, linkage, tmp_path):
     assert ver["after"]["translation_m"] < 0.5 * ver["before"]["translation_m"]
 
 
+def test_prepare_from_markers_matches_reported_poses(sim, linkage):
+    """Recomputing the tool poses from the markers gives the same pose set (to the file's rounding)."""
+    out, _ = sim
+    cfg = load_config(out / "config.toml")
+    enc = read_encoder_csv(out / "identification" / "encoders.csv", linkage.joint_names)
+    log = read_tracker_csv(out / "identification" / "tracker.csv")
+    a = prepare(enc, log, cfg, linkage.joint_names)
+    b = prepare(enc, log, cfg, linkage.joint_names, from_markers=True)
+    assert len(a.poses) == len(b.poses)
+    assert np.abs(a.poses.position - b.poses.position).max() < 1e-5
+    assert np.array_equal(a.poses.q, b.poses.q)
+
+
 def test_prepare_rejects_moving_and_sparse_windows(sim, linkage, tmp_path):
     """A window in which the platform drifts, or with too few frames, is rejected with the reason."""
     out, rec = sim

@@ -27,7 +27,7 @@ from pincal.exceptions import DataError
 from pincal.lie import log3, matrix_to_quat, se3_mean
 from pincal.measurement.config import MeasurementConfig
 from pincal.measurement.encoders import EncoderLog
-from pincal.measurement.tracker import RelativePoses, TrackerLog, relative_poses
+from pincal.measurement.tracker import RelativePoses, TrackerLog, recompute_from_markers, relative_poses
 from pincal.poses import PoseSet
 
 GRID_DT = 0.01  # [s]
@@ -190,6 +190,7 @@ def prepare(
     config: MeasurementConfig,
     joint_names: tuple[str, ...],
     lag: float | None = None,
+    from_markers: bool = False,
 ) -> Prepared:
     """Pose set from raw logs (see the module docstring).
 
@@ -199,6 +200,8 @@ def prepare(
         config: Encoders, tools and settings.
         joint_names: Joint columns of the pose set, in model order.
         lag: Known lag ``t_trk - t_daq`` [s]; estimated when None.
+        from_markers: Recompute each tool's pose from its marker positions and the tool
+            definition of ``config`` instead of using the poses the tracker reported.
 
     Raises:
         DataError: Logs that do not overlap, tools never seen, no usable static window.
@@ -212,6 +215,11 @@ def prepare(
     order = [encoders.joints.index(j) for j in joint_names]
     q = encoders.angles(config.encoders)[:, order]
     counts = encoders.counts[:, order]
+    if from_markers:
+        tracker = TrackerLog(
+            {name: recompute_from_markers(track, config.tool(name)) for name, track in tracker.tools.items()},
+            tracker.source,
+        )
     rel = relative_poses(tracker, "platform", "reference")
     corr = float("nan")
     if lag is None:
