@@ -77,6 +77,7 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "tiago")
     parser.add_argument("--folds", type=int, default=6)
     parser.add_argument("--seed", type=int, default=0, help="fold assignment")
+    parser.add_argument("--quick", action="store_true", help="plain model classes on point 1 only (a smoke run)")
     args = parser.parse_args()
     if not args.data.is_dir():
         print(f"TIAGo data not found at {args.data}")
@@ -86,10 +87,11 @@ def main() -> int:
     robot = robot.with_locked(tuple(j for j in robot.joint_names if j not in JOINTS))
     tr_m = read_mocap_csv(args.data / "qualisys_2021-11-30_static_postures.csv")
     va_m = read_mocap_csv(args.data / "qualisys_2021-11-26_static_postures.csv")
-    sets = {"point 1": (1,), "4 points": (1, 2, 3, 4)}
-    variants = [("registration", {}), ("offsets", {}), ("placements", {})]
-    variants += [("placements", {"prior": (st, sr)}) for st in (1e-3, 2e-3, 5e-3) for sr in (5e-3, 2e-2)]
-    variants += [("placements", {"rtol": rt}) for rt in (3e-3, 1e-2)]
+    sets = {"point 1": (1,)} if args.quick else {"point 1": (1,), "4 points": (1, 2, 3, 4)}
+    variants: list[tuple[str, dict]] = [("registration", {}), ("offsets", {}), ("placements", {})]
+    if not args.quick:
+        variants += [("placements", {"prior": (st, sr)}) for st in (1e-3, 2e-3, 5e-3) for sr in (5e-3, 2e-2)]
+        variants += [("placements", {"rtol": rt}) for rt in (3e-3, 1e-2)]
     print("| data | model | variant | free/rank | train [mm] | 6-fold CV on train [mm] | validation [mm] |")
     print("|---|---|---|---:|---:|---:|---:|")
     for label, points in sets.items():

@@ -240,6 +240,26 @@ def test_calibrate_report_and_urdf_flags(demo, tmp_path):
     assert (tmp_path / "c.urdf").is_file() and (tmp_path / "p.csv").read_text().startswith("name,kind")
 
 
+DATA = ROOT.parent / "shared" / "data" / "tiago"
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason=f"TIAGo data not found in {DATA} (shared/ absent)")
+@pytest.mark.parametrize(
+    "script,args,expect",
+    [
+        ("tiago_study.py", ["--quick", "--folds", "3"], "| point 1 | offsets | - | 17/14 | 2.876 |"),
+        ("compare_figaroh.py", ["--no-figaroh", "--repeats", "1"], "| TIAGo mocap | offsets | 2.876 | 4.229 |"),
+    ],
+)
+def test_benchmark_scripts_run(script, args, expect):
+    """The real-data scripts run and print the reproduced figures."""
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / script), *args], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    assert expect in out.stdout, out.stdout
+
+
 @pytest.mark.parametrize(
     "script,args",
     [("make_linkage.py", ["--check"]), ("bench_identify.py", ["--sizes", "60", "--repeats", "1", "--fd-max", "60"])],
