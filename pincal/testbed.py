@@ -11,9 +11,9 @@ fraction of the tool blocks. Output folder::
 
     config.toml        encoders and tools used (what `pincal prepare` needs)
     truth.json         true parameters, lags, tripod poses, static targets, noise levels
-    identification/    encoders.csv, tracker.csv
-    verification/      encoders.csv, tracker.csv
-    base/              encoders.csv, tracker.csv   (the 7 poses of Table 2)
+    identification/    encoders.csv, tracker.csv, config.toml
+    verification/      encoders.csv, tracker.csv, config.toml
+    base/              encoders.csv, tracker.csv, config.toml   (the 7 poses of Table 2)
 """
 
 from __future__ import annotations
@@ -226,6 +226,7 @@ def simulate(
     for run in RUNS:
         folder = out / run
         folder.mkdir(parents=True, exist_ok=True)
+        write_text(folder / "config.toml", config_to_toml(config))  # each run is self-contained
         record["runs"][run] = simulate_run(model, truth, targets[run], config, rng, s, folder)
     write_text(out / "truth.json", json.dumps(record, indent=1) + "\n")
     return record
