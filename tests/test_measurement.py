@@ -324,7 +324,7 @@ def test_simulate_prepare_calibrate_loop(sim, linkage, tmp_path):
                 "--tracker",
                 str(out / run / "tracker.csv"),
                 "--config",
-                str(out / "config.toml"),
+                str(out / run / "config.toml"),
                 "-o",
                 str(tmp_path / f"{run}.csv"),
                 "-q",
