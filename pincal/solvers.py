@@ -7,7 +7,9 @@ metres and radians alike.
 Levenberg-Marquardt (``method="lm"``), eq. (7): at iteration k solve
 ``(J_k^T J_k + mu_k I) v_k = -J_k^T r_k`` (the paper's ``J^T e = (J^T J + mu I) v`` with
 ``e = -r``). Damping schedule (Nielsen 1999; Madsen, Nielsen and Tingleff 2004, Alg. 3.16):
-``mu_0 = 1e-3 * max diag(J^T J)``; gain ratio ``rho = (F(x) - F(x+v)) / (L(0) - L(v))`` with
+``mu_0 = 1e-5 * max diag(J^T J)`` (close to Gauss-Newton: a calibration starts near its optimum,
+and the schedule raises mu at once if it does not); gain ratio
+``rho = (F(x) - F(x+v)) / (L(0) - L(v))`` with
 the linear model ``L``; if ``rho > 0`` the step is taken and ``mu <- mu * max(1/3, 1 -
 (2 rho - 1)^3)``, ``nu <- 2``, else ``mu <- mu * nu``, ``nu <- 2 nu``. Bounds, if any, are
 honoured with an active set: variables on a bound whose descent direction leaves the box are
@@ -35,6 +37,7 @@ from pincal.exceptions import UsageError
 Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
 LOSSES = ("linear", "huber", "soft_l1", "cauchy")
 METHODS = ("lm", "trf")
+_TAU = 1e-5  # initial damping relative to max diag(J^T J)
 
 
 @dataclass(frozen=True)
@@ -85,7 +88,7 @@ def levenberg_marquardt(
     F = 0.5 * float(r @ r)
     A = Jz.T @ Jz
     g = Jz.T @ r
-    mu = 1e-3 * max(float(np.max(np.diag(A))) if n else 1.0, 1e-300)
+    mu = _TAU * max(float(np.max(np.diag(A))) if n else 1.0, 1e-300)
     nu = 2.0
     evals, status, converged = 1, "max_iterations", False
     it = 0

@@ -63,6 +63,16 @@ def _time_solve(model: CalibrationModel, poses, repeats: int) -> tuple[float, fl
     return statistics.median(times), rms, iters
 
 
+def _time_jacobian(model: CalibrationModel, poses, cols: np.ndarray, repeats: int) -> float:  # type: ignore[no-untyped-def]
+    theta = model.parameters.nominal
+    times = []
+    for _ in range(max(3, repeats)):
+        t0 = time.perf_counter()
+        model.evaluate(theta, poses, jacobian=True, columns=cols)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
 def main() -> int:
     """Run the benchmark and print a Markdown table."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -82,18 +92,24 @@ def main() -> int:
         f"{platform.platform()}"
     )
     print("calibrate() wall time (identifiability + solve + uncertainty), median of repeats\n")
-    print("| poses | analytic [s] | iterations | RMS after [mm] | finite differences [s] | FD / analytic |")
-    print("|---:|---:|---:|---:|---:|---:|")
+    print(
+        "| poses | solve, analytic [s] | iterations | RMS after [mm] | solve, finite differences [s] | ratio "
+        "| one Jacobian, analytic [ms] | one Jacobian, FD [ms] | ratio |"
+    )
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n in args.sizes:
         q = sample_configurations(model, n, rng)
         poses = simulate_pose_set(model, truth, q, rng, 0.35e-3, 3.5e-3)
         reps = args.repeats if n <= 6000 else max(1, args.repeats // 2)
         t_a, rms, it = _time_solve(model, poses, reps)
+        cols = np.flatnonzero(model.parameters.free_mask)
+        j_a = _time_jacobian(model, poses, cols, reps)
         if n <= args.fd_max:
             t_f, _, _ = _time_solve(fd_model, poses, max(1, reps // 2))
-            fd = f"{t_f:.4f} | {t_f / t_a:.1f}x"
+            j_f = _time_jacobian(fd_model, poses, cols, max(1, reps // 2))
+            fd = f"{t_f:.4f} | {t_f / t_a:.1f}x | {j_a * 1e3:.2f} | {j_f * 1e3:.2f} | {j_f / j_a:.1f}x"
         else:
-            fd = "- | -"
+            fd = f"- | - | {j_a * 1e3:.2f} | - | -"
         print(f"| {n} | {t_a:.4f} | {it} | {rms * 1e3:.3f} | {fd} |")
         sys.stdout.flush()
     return 0
