@@ -4,7 +4,7 @@ Data flow (DESIGN.md): raw logs -> measurements -> pose set -> identification ->
 report / URDF / viewer. The public names below cover each stage.
 """
 
-from pincal.calibrate import CalibrationResult, ErrorStats, calibrate, register_base, result_to_dict
+from pincal.calibrate import CalibrationResult, ErrorStats, calibrate
 from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel, Evaluation
 from pincal.exceptions import (
     ConfigurationError,
@@ -22,6 +22,8 @@ from pincal.identifiability import Identifiability, analyse
 from pincal.parameters import Coupling, Kind, Parameter, ParameterSet, Prior
 from pincal.poses import PoseSet, read_pose_set, write_pose_set
 from pincal.presets import make_preset, offsets_preset, paper_preset, placements_preset
+from pincal.register import register, register_base, register_frames
+from pincal.result_io import load_result, result_to_dict
 from pincal.robot import Robot, load_linkage, load_robot, load_urdf
 from pincal.synthetic import simulate_pose_set
 
@@ -52,6 +54,7 @@ __all__ = [
     "analyse",
     "calibrate",
     "load_linkage",
+    "load_result",
     "load_robot",
     "load_urdf",
     "make_preset",
@@ -59,7 +62,9 @@ __all__ = [
     "paper_preset",
     "placements_preset",
     "read_pose_set",
+    "register",
     "register_base",
+    "register_frames",
     "result_to_dict",
     "simulate_pose_set",
     "write_pose_set",

@@ -16,7 +16,6 @@ on an optional verification set (section 6):
 from __future__ import annotations
 
 import logging
-import math
 import warnings
 from dataclasses import dataclass, field
 
@@ -26,9 +25,8 @@ import pinocchio as pin
 from pincal.calibration_model import CalibrationModel, Evaluation
 from pincal.exceptions import DataError, IdentifiabilityError
 from pincal.identifiability import DEFAULT_RTOL, Identifiability, analyse, scale_columns
-from pincal.parameters import Kind, ParameterSet
+from pincal.parameters import ParameterSet
 from pincal.poses import PoseSet, find_duplicates
-from pincal.presets import base_to_rpy
 from pincal.solvers import SolverResult, solve
 from pincal.uncertainty import Uncertainty, estimate
 
@@ -128,98 +126,6 @@ class CalibrationResult:
 def errors(model: CalibrationModel, theta: np.ndarray, poses: PoseSet) -> ErrorStats:
     """Per-pose errors of ``poses`` under ``theta``."""
     return ErrorStats.of(model.evaluate(theta, poses, jacobian=False))
-
-
-def register_base(model: CalibrationModel, theta: np.ndarray, poses: PoseSet) -> dict[str, float]:
-    """Closed-form ``T_base_ref`` that best fits ``poses`` under the kinematics of ``theta``.
-
-    Points: ``p_base = T_base_ref p_ref`` by least-squares registration (Kabsch/Umeyama with
-    the reflection guard) of the measured points onto the predicted ones; full poses use the
-    same registration of the measured frame origins, refined by LM later. Returns
-    ``X Y Z Rx Ry Rz``.
-    """
-    from pincal.measurement.registration import kabsch  # noqa: PLC0415
-
-    R_bf, p_bf, _ = model.forward(theta, poses)
-    del R_bf
-    ps = model.parameters
-    # tool offset of theta is already inside p_bf (frame placement); register points.
-    T, _ = kabsch(poses.position, p_bf)  # maps ref coordinates into base
-    vals = base_to_rpy(T)
-    for name in vals:
-        ps.index(name)
-    return vals
-
-
-def register_frames(model: CalibrationModel, poses: PoseSet, iterations: int = 8) -> dict[str, float]:
-    """Closed-form base frame and tool (point or frame) for the kinematics of the nominal values.
-
-    Alternates (i) the rotation of ``T_base_ref`` by Kabsch registration of the measured points
-    onto the predicted tool points and (ii) the tool point ``t`` (in the measured frame) and the
-    base translation by linear least squares of ``R_b p_meas + p_b = p_f + R_f t``. For full
-    poses the tool rotation is the SO(3) (chordal) mean of ``R_f^T R_b R_meas``. Returns values
-    of the base (``X .. Rz``) and tool (``tool.*``) parameters present in the set.
-    """
-    from pincal.measurement.registration import kabsch  # noqa: PLC0415
-
-    ps = model.parameters
-    tool = [p for p in ps if p.kind == Kind.TOOL]
-    theta = ps.nominal.copy()
-    for p in tool:
-        theta[ps.index(p.name)] = p.urdf_value
-    R_f, p_f, _ = model.forward(theta, poses)
-    R_f, p_f = R_f.copy(), p_f.copy()
-    m = len(poses)
-    t = np.zeros(3)
-    A = np.zeros((3 * m, 6))
-    A[:, :3] = R_f.reshape(3 * m, 3)
-    A[:, 3:] = -np.tile(np.eye(3), (m, 1))
-    for _ in range(iterations):
-        T, _ = kabsch(poses.position, p_f + np.einsum("nij,j->ni", R_f, t))
-        if not tool:
-            break
-        rhs = (poses.position @ T.rotation.T - p_f).ravel()
-        sol, *_ = np.linalg.lstsq(A, rhs, rcond=None)
-        t = sol[:3]
-    T, _ = kabsch(poses.position, p_f + np.einsum("nij,j->ni", R_f, t))
-    values = base_to_rpy(T)
-    by_motion = {p.motion: p for p in tool}
-    for k, axis in enumerate("xyz"):
-        if f"t{axis}" in by_motion:
-            values[by_motion[f"t{axis}"].name] = by_motion[f"t{axis}"].urdf_value + float(t[k])
-    if "rx" in by_motion and not poses.position_only:
-        M = np.sum(np.transpose(R_f, (0, 2, 1)) @ T.rotation @ poses.rotation, axis=0)
-        U, _, Vt = np.linalg.svd(M)
-        R_tool = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0]) @ Vt
-        rx, ry, rz = pin.rpy.matrixToRpy(R_tool)
-        for mot, v in (("rx", rx), ("ry", ry), ("rz", rz)):
-            values[by_motion[mot].name] = by_motion[mot].urdf_value + float(v)
-    return {k: v for k, v in values.items() if k in ps.names}
-
-
-def register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:
-    """Base and tool values registering the nominal kinematics onto ``poses``.
-
-    A closed-form start (:func:`register_frames`) refined by least squares over the base and
-    tool parameters, every other parameter at its nominal value. Starting the calibration from
-    this registered nominal keeps the identifiability analysis away from the degenerate point
-    "tool at the flange origin", where wrist offsets have zero columns.
-    """
-    ps = model.parameters
-    start = register_frames(model, poses)
-    cols = np.array([ps.index(n) for n in ps.names if ps[n].kind in (Kind.BASE, Kind.TOOL)], dtype=int)
-    theta = ps.values(start)
-
-    def fun(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        th = theta.copy()
-        th[cols] = x
-        ev = model.evaluate(th, poses, jacobian=jac, columns=cols)
-        return ev.residual, ev.jacobian
-
-    # base + tool are identifiable from any non-degenerate data: a plain LM polish suffices
-    scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in cols), model.length)
-    sol = solve(fun, theta[cols], scale, np.full(cols.size, -np.inf), np.full(cols.size, np.inf), "lm")
-    return {ps.names[i]: float(v) for i, v in zip(cols, sol.x, strict=True)}
 
 
 def _check_inputs(model: CalibrationModel, poses: PoseSet, n_free: int) -> None:
@@ -386,90 +292,3 @@ def calibrate(
     return CalibrationResult(
         model, theta0, theta, std, at_bound, ident, unc, sol, ident_stats, verif, tuple(notes), released
     )
-
-
-def _finite(x: float | None) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(x)
-
-
-def result_to_dict(
-    result: CalibrationResult,
-    robot_spec: str | None = None,
-    preset_spec: str | None = None,
-    position_only: bool = False,
-) -> dict:
-    """The result JSON of DESIGN (plus extra fields that do not break it)."""
-    ps = result.parameters
-    ident = result.identifiability
-    params = {}
-    for i, p in enumerate(ps):
-        params[p.name] = {
-            "nominal": float(result.nominal[i]),
-            "value": float(result.values[i]),
-            "std": _finite(result.std.get(p.name)),
-            "unit": p.unit,
-            "free": p.free,
-            "identifiable": p.name in ident.identifiable,
-            "at_bound": p.name in result.at_bound,
-            "kind": p.kind.value,
-            "owner": p.owner,
-            "lower": _finite(p.lower),
-            "upper": _finite(p.upper),
-        }
-
-    def stats(pair: tuple[ErrorStats, ErrorStats]) -> dict:
-        b, a = pair
-        return {
-            "before": {"translation_m": b.rms_translation, "rotation_rad": b.rms_rotation},
-            "after": {"translation_m": a.rms_translation, "rotation_rad": a.rms_rotation},
-            "poses": a.poses,
-        }
-
-    rms = {"identification": stats(result.identification)}
-    if result.verification is not None:
-        rms["verification"] = stats(result.verification)
-    sol = result.solver
-    unc = result.uncertainty
-    return {
-        "robot": robot_spec or result.model.robot.name,
-        "preset": ps.name,
-        "preset_source": preset_spec or ps.name,
-        "position_only": position_only,
-        "frame": result.model.robot.frame,
-        "parameters": params,
-        "rms": rms,
-        "identifiability": {
-            "n_free": len(ident.names),
-            "rank": ident.rank,
-            "condition_number": _finite(ident.condition_number),
-            "dependent_groups": [list(g) for g in ident.groups],
-            "fixed": [n for n in ident.fixed if n not in result.released],
-            "released": list(result.released),
-            "singular_values": [float(s) for s in ident.singular_values],
-            "observability": {"O1": ident.O1, "O3": ident.O3, "O4": ident.O4},
-            "rtol": ident.rtol,
-        },
-        "uncertainty": {
-            "sigma_m": _finite(unc.sigma),
-            "dof": unc.dof,
-            "names": list(unc.names),
-            "correlation": [[_finite(float(c)) for c in row] for row in unc.correlation],
-            "high_correlations": [[a, b, c] for a, b, c in unc.high_pairs],
-        },
-        "solver": {
-            "method": sol.method,
-            "iterations": sol.iterations,
-            "evaluations": sol.evaluations,
-            "converged": sol.converged,
-            "status": sol.status,
-            "seconds": sol.seconds,
-        },
-        "length_m_per_rad": result.model.length,
-        "base": {k: float(v) for k, v in base_to_rpy(result.base_pose()).items()},
-        "warnings": list(result.warnings),
-    }
-
-
-def kinds_of(ps: ParameterSet) -> set[Kind]:
-    """Kinds present in a parameter set."""
-    return {p.kind for p in ps}

@@ -287,11 +287,13 @@ def _robot_for(robot, path: Path):
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """``pincal calibrate``."""
-    from pincal.calibrate import calibrate, register, result_to_dict  # noqa: PLC0415
+    from pincal.calibrate import calibrate  # noqa: PLC0415
     from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel  # noqa: PLC0415
     from pincal.io_utils import write_text  # noqa: PLC0415
     from pincal.poses import read_pose_set  # noqa: PLC0415
     from pincal.presets import make_preset  # noqa: PLC0415
+    from pincal.register import register  # noqa: PLC0415
+    from pincal.result_io import result_to_dict  # noqa: PLC0415
     from pincal.robot import load_robot  # noqa: PLC0415
     from pincal.tables import all_tables  # noqa: PLC0415
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pincal.calibrate import calibrate, result_to_dict
+from pincal.calibrate import calibrate
 from pincal.calibration_model import CalibrationModel
 from pincal.io_utils import write_text
 from pincal.measurement.base_frame import estimate_base_frame
@@ -31,6 +31,7 @@ from pincal.measurement.tracker import read_tracker_csv
 from pincal.poses import write_pose_set
 from pincal.presets import base_to_rpy, paper_preset
 from pincal.report import parameters_csv, write_report
+from pincal.result_io import result_to_dict
 from pincal.robot import load_linkage
 from pincal.tables import all_tables
 from pincal.testbed import RUNS, simulate

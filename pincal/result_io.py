@@ -1,16 +1,18 @@
-"""Reading a result JSON back into a calibration model (for the viewer and exports)."""
+"""The result JSON: writing it (DESIGN's contract) and reading it back into a calibration model."""
 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from pincal.calibrate import CalibrationResult, ErrorStats
 from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel
 from pincal.exceptions import DataError
-from pincal.presets import make_preset
+from pincal.presets import base_to_rpy, make_preset
 from pincal.robot import load_robot
 
 
@@ -60,3 +62,85 @@ def load_result(path: str | Path) -> LoadedResult:
     model = CalibrationModel(robot, ps, float(data.get("length_m_per_rad", DEFAULT_LENGTH)))
     values = np.array([params[n]["value"] for n in ps.names], dtype=float)
     return LoadedResult(model, ps.nominal, values, data)
+
+
+def _finite(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def result_to_dict(
+    result: CalibrationResult,
+    robot_spec: str | None = None,
+    preset_spec: str | None = None,
+    position_only: bool = False,
+) -> dict:
+    """The result JSON of DESIGN (plus extra fields that do not break it)."""
+    ps = result.parameters
+    ident = result.identifiability
+    params = {}
+    for i, p in enumerate(ps):
+        params[p.name] = {
+            "nominal": float(result.nominal[i]),
+            "value": float(result.values[i]),
+            "std": _finite(result.std.get(p.name)),
+            "unit": p.unit,
+            "free": p.free,
+            "identifiable": p.name in ident.identifiable,
+            "at_bound": p.name in result.at_bound,
+            "kind": p.kind.value,
+            "owner": p.owner,
+            "lower": _finite(p.lower),
+            "upper": _finite(p.upper),
+        }
+
+    def stats(pair: tuple[ErrorStats, ErrorStats]) -> dict:
+        b, a = pair
+        return {
+            "before": {"translation_m": b.rms_translation, "rotation_rad": b.rms_rotation},
+            "after": {"translation_m": a.rms_translation, "rotation_rad": a.rms_rotation},
+            "poses": a.poses,
+        }
+
+    rms = {"identification": stats(result.identification)}
+    if result.verification is not None:
+        rms["verification"] = stats(result.verification)
+    sol = result.solver
+    unc = result.uncertainty
+    return {
+        "robot": robot_spec or result.model.robot.name,
+        "preset": ps.name,
+        "preset_source": preset_spec or ps.name,
+        "position_only": position_only,
+        "frame": result.model.robot.frame,
+        "parameters": params,
+        "rms": rms,
+        "identifiability": {
+            "n_free": len(ident.names),
+            "rank": ident.rank,
+            "condition_number": _finite(ident.condition_number),
+            "dependent_groups": [list(g) for g in ident.groups],
+            "fixed": [n for n in ident.fixed if n not in result.released],
+            "released": list(result.released),
+            "singular_values": [float(s) for s in ident.singular_values],
+            "observability": {"O1": ident.O1, "O3": ident.O3, "O4": ident.O4},
+            "rtol": ident.rtol,
+        },
+        "uncertainty": {
+            "sigma_m": _finite(unc.sigma),
+            "dof": unc.dof,
+            "names": list(unc.names),
+            "correlation": [[_finite(float(c)) for c in row] for row in unc.correlation],
+            "high_correlations": [[a, b, c] for a, b, c in unc.high_pairs],
+        },
+        "solver": {
+            "method": sol.method,
+            "iterations": sol.iterations,
+            "evaluations": sol.evaluations,
+            "converged": sol.converged,
+            "status": sol.status,
+            "seconds": sol.seconds,
+        },
+        "length_m_per_rad": result.model.length,
+        "base": {k: float(v) for k, v in base_to_rpy(result.base_pose()).items()},
+        "warnings": list(result.warnings),
+    }

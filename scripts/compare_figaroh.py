@@ -38,11 +38,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pincal.calibrate import calibrate, errors, register
+from pincal.calibrate import calibrate, errors
 from pincal.calibration_model import CalibrationModel
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
 from pincal.poses import PoseSet
 from pincal.presets import make_preset
+from pincal.register import register
 from pincal.robot import Robot, example_robot_urdf, load_robot, load_urdf
 from pincal.synthetic import sample_configurations, simulate_pose_set
 

@@ -24,12 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from pincal.calibrate import calibrate, errors, register
+from pincal.calibrate import calibrate, errors
 from pincal.calibration_model import CalibrationModel
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
 from pincal.parameters import Kind, ParameterSet, Prior
 from pincal.poses import PoseSet
 from pincal.presets import make_preset
+from pincal.register import register
 from pincal.robot import Robot, load_urdf
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,12 +10,13 @@ from conftest import assert_close
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pincal.calibrate import calibrate, result_to_dict
+from pincal.calibrate import calibrate
 from pincal.calibration_model import CalibrationModel
 from pincal.exceptions import IdentifiabilityError, UsageError
 from pincal.identifiability import analyse
 from pincal.paper_data import PAPER_UPDATED
 from pincal.presets import make_preset, paper_preset
+from pincal.result_io import result_to_dict
 from pincal.synthetic import sample_configurations, simulate_pose_set
 
 
@@ -279,9 +280,9 @@ def test_world_frame_invariance(w):
     """Measuring in another reference frame changes only the base frame, not the fit."""
     import pinocchio as pin
 
-    from pincal.calibrate import register
     from pincal.lie import matrix_to_quat
     from pincal.poses import PoseSet
+    from pincal.register import register
     from pincal.robot import load_robot
 
     robot = load_robot("ur5")
