@@ -18,7 +18,7 @@ import numpy as np
 from pincal.calibrate import CalibrationResult
 from pincal.io_utils import write_bytes, write_text
 from pincal.paper_data import PAPER_RMS, PAPER_UPDATED
-from pincal.tables import flags
+from pincal.tables import flags, rms_rows
 
 MM = 1e3
 
@@ -145,19 +145,13 @@ def plot_spectrum(result: CalibrationResult) -> bytes:
 
 
 def _rms_table(pair, paper_key: str | None, heads: tuple[str, str]) -> list[str]:
-    before, after = pair
     paper = PAPER_RMS.get(paper_key) if paper_key else None
-    cols = f"| | {heads[0]} | {heads[1]} |" + (" paper " + heads[0] + " | paper " + heads[1] + " |" if paper else "")
-    lines = [cols, "|---|---:|---:|" + ("---:|---:|" if paper else "")]
-    row = f"| RMS translation (mm) | {before.rms_translation * MM:.3f} | {after.rms_translation * MM:.3f} |"
-    if paper:
-        row += f" {paper['before'][0] * MM:.3f} | {paper['after'][0] * MM:.3f} |"
-    lines.append(row)
-    if after.rms_rotation is not None and before.rms_rotation is not None:
-        row = f"| RMS orientation (rad) | {before.rms_rotation:.4f} | {after.rms_rotation:.4f} |"
-        if paper:
-            row += f" {paper['before'][1]:.3f} | {paper['after'][1]:.3f} |"
-        lines.append(row)
+    cols = list(heads) + ([f"paper {heads[0]}", f"paper {heads[1]}"] if paper else [])
+    lines = ["| | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
+    for label, cells in rms_rows(pair, paper):
+        unit = "mm" if "mm" in label else "rad"
+        name = "RMS translation" if unit == "mm" else "RMS orientation"
+        lines.append(f"| {name} ({unit}) | " + " | ".join(cells) + " |")
     return lines
 
 

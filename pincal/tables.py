@@ -18,21 +18,31 @@ def _scale(unit: str) -> tuple[float, str]:
     return (MM, "mm") if unit == "m" else (1.0, "rad")
 
 
+def rms_rows(pair: tuple[ErrorStats, ErrorStats], paper: dict | None) -> list[tuple[str, list[str]]]:
+    """Label and formatted cells (before, after[, paper before, paper after]) of each RMS row.
+
+    Shared by the console tables and the report, which only lay the cells out differently.
+    """
+    before, after = pair
+    cells = [f"{before.rms_translation * MM:.3f}", f"{after.rms_translation * MM:.3f}"]
+    if paper:
+        cells += [f"{paper['before'][0] * MM:.3f}", f"{paper['after'][0] * MM:.3f}"]
+    rows = [("RMS Error - Translation (mm)", cells)]
+    if after.rms_rotation is not None and before.rms_rotation is not None:
+        cells = [f"{before.rms_rotation:.4f}", f"{after.rms_rotation:.4f}"]
+        if paper:
+            cells += [f"{paper['before'][1]:.3f}", f"{paper['after'][1]:.3f}"]
+        rows.append(("RMS Error - Orientation (rad)", cells))
+    return rows
+
+
 def _rms_rows(pair: tuple[ErrorStats, ErrorStats], paper: dict | None, cols: tuple[str, str]) -> list[str]:
     before, after = pair
-    head = f"{'':32s}{cols[0]:>12s}{cols[1]:>12s}"
-    if paper:
-        head += f"{'paper ' + cols[0]:>20s}{'paper ' + cols[1]:>18s}"
-    lines = [head]
-    t = f"{'RMS Error - Translation (mm)':32s}{before.rms_translation * MM:12.3f}{after.rms_translation * MM:12.3f}"
-    if paper:
-        t += f"{paper['before'][0] * MM:20.3f}{paper['after'][0] * MM:18.3f}"
-    lines.append(t)
-    if after.rms_rotation is not None and before.rms_rotation is not None:
-        r = f"{'RMS Error - Orientation (rad)':32s}{before.rms_rotation:12.4f}{after.rms_rotation:12.4f}"
-        if paper:
-            r += f"{paper['before'][1]:20.3f}{paper['after'][1]:18.3f}"
-        lines.append(r)
+    widths = (12, 12, 20, 18)
+    heads = [cols[0], cols[1]] + ([f"paper {cols[0]}", f"paper {cols[1]}"] if paper else [])
+    lines = [f"{'':32s}" + "".join(f"{h:>{w}s}" for h, w in zip(heads, widths, strict=False))]
+    for label, cells in rms_rows(pair, paper):
+        lines.append(f"{label:32s}" + "".join(f"{c:>{w}s}" for c, w in zip(cells, widths, strict=False)))
     t_gain = 100 * (1 - after.rms_translation / before.rms_translation) if before.rms_translation else 0
     gain = f"improvement: translation {t_gain:.1f} %"
     if after.rms_rotation is not None and before.rms_rotation:
