@@ -17,23 +17,27 @@ from __future__ import annotations
 
 import logging
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pinocchio as pin
 
 from pincal.calibration_model import CalibrationModel, Evaluation
-from pincal.exceptions import DataError, IdentifiabilityError
+from pincal.exceptions import DataError, IdentifiabilityError, ParameterError
 from pincal.identifiability import DEFAULT_RTOL, Identifiability, analyse, scale_columns
 from pincal.parameters import ParameterSet
 from pincal.poses import PoseSet, find_duplicates
 from pincal.solvers import SolverResult, solve
 from pincal.uncertainty import Uncertainty, estimate
+from pincal.workspace import DEFAULT_SAMPLES, DEFAULT_SEED, WorkspacePrior, workspace_prior
 
 log = logging.getLogger("pincal")
 
 #: Noise level turning priors into residual rows [m] (Polaris marker RMS).
 DEFAULT_PRIOR_NOISE = 0.35e-3
+
+#: Regularisations :func:`calibrate` offers.
+REGULARIZATIONS = ("none", "workspace")
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,7 @@ class CalibrationResult:
         warnings: Messages emitted on the way.
         released: Fixed members of dependent groups released again because a partner hit a
             bound (solved by minimum-norm steps; no individual std).
+        workspace_prior: The workspace prior applied (``regularize="workspace"``), or None.
     """
 
     model: CalibrationModel
@@ -104,6 +109,7 @@ class CalibrationResult:
     verification: tuple[ErrorStats, ErrorStats] | None
     warnings: tuple[str, ...] = field(default=())
     released: tuple[str, ...] = field(default=())
+    workspace_prior: WorkspacePrior | None = None
 
     @property
     def parameters(self) -> ParameterSet:
@@ -153,6 +159,9 @@ def calibrate(
     rtol: float = DEFAULT_RTOL,
     max_iterations: int = 200,
     prior_noise: float = DEFAULT_PRIOR_NOISE,
+    regularize: str = "none",
+    workspace_samples: int = DEFAULT_SAMPLES,
+    workspace_seed: int = DEFAULT_SEED,
 ) -> CalibrationResult:
     """Identify the free parameters of ``model`` from ``poses``.
 
@@ -167,11 +176,19 @@ def calibrate(
         rtol: Relative rank threshold of the identifiability analysis.
         max_iterations: Iteration (LM) or evaluation (trf) cap.
         prior_noise: Measurement noise giving priors their weight [m].
+        regularize: ``none``, or ``workspace``: after the least-squares fit, shrink the
+            directions the poses barely excite by the empirical-Bayes workspace prior
+            (:mod:`pincal.workspace`) and solve again.
+        workspace_samples: Configurations drawn in the joint limits for ``workspace``.
+        workspace_seed: Their seed.
 
     Raises:
         DataError: Pose sets of another robot, duplicated poses, too few residuals.
         IdentifiabilityError: ``strict`` and the free set is rank deficient.
+        ParameterError: An unknown ``regularize``.
     """
+    if regularize not in REGULARIZATIONS:
+        raise ParameterError(f"unknown regularization {regularize!r}; valid: {', '.join(REGULARIZATIONS)}")
     ps = model.parameters
     free = np.flatnonzero(ps.free_mask)
     _check_inputs(model, poses, free.size)
@@ -182,6 +199,9 @@ def calibrate(
 
     priors = [(ps.index(p.name), p.prior) for p in ps if p.free and p.prior is not None]
 
+    wprior: WorkspacePrior | None = None
+    wcols = np.zeros(0, dtype=int)
+
     def prior_rows(theta: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r = np.array([prior_noise * (theta[i] - pr.mean) / pr.std for i, pr in priors])
         J = np.zeros((len(priors), cols.size))
@@ -189,6 +209,16 @@ def calibrate(
             where = np.flatnonzero(cols == i)
             if where.size:
                 J[k, where[0]] = prior_noise / pr.std
+        if wprior is not None:
+            # workspace rows R @ dz over wcols, dz = (theta - nominal) / scale
+            R = wprior.rows / wprior.scale[None, :]
+            r = np.concatenate([r, R @ (theta[wcols] - theta0[wcols])])
+            Jw = np.zeros((R.shape[0], cols.size))
+            pos = {c: k for k, c in enumerate(cols)}
+            for k, c in enumerate(wcols):
+                if c in pos:
+                    Jw[:, pos[c]] = R[:, k]
+            J = np.vstack([J, Jw])
         return r, J
 
     ev0 = model.evaluate(theta0, poses, kinematic=True, columns=free)
@@ -216,7 +246,7 @@ def calibrate(
             theta[cols] = x
             ev = model.evaluate(theta, poses, jacobian=jac, columns=cols)
             r, J = ev.residual, ev.jacobian
-            if priors:
+            if priors or wprior is not None:
                 pr, pJ = prior_rows(theta, cols)
                 r = np.concatenate([r, pr])
                 J = None if J is None else np.vstack([J, pJ])
@@ -262,6 +292,18 @@ def calibrate(
             )
             notes.append(msg)
             warnings.warn(msg, stacklevel=2)
+    if regularize == "workspace":
+        info = prior_rows(theta, keep)[1] if priors else None
+        wscale = scale_columns(ps, tuple(ps.names[i] for i in keep), model.length)
+        wprior = workspace_prior(model, theta, theta0, keep, wscale, poses, info, workspace_samples, workspace_seed)
+        wcols = keep
+        start = theta.copy()
+        start[keep] = np.clip(wprior.linear_estimate, ps.lower[keep], ps.upper[keep])
+        sol_w = run(keep, start)
+        sol = replace(sol_w, seconds=sol.seconds + sol_w.seconds, iterations=sol.iterations + sol_w.iterations)
+        theta = theta0.copy()
+        theta[keep] = sol.x
+        log.info(wprior.summary())
     if not sol.converged:
         msg = f"solver did not converge ({sol.status} after {sol.iterations} iterations)"
         notes.append(msg)
@@ -275,7 +317,7 @@ def calibrate(
     ev_final = model.evaluate(theta, poses, jacobian=True, columns=keep)
     r, J = ev_final.residual, ev_final.jacobian
     assert J is not None
-    if priors:
+    if priors or wprior is not None:
         pr, pJ = prior_rows(theta, keep)
         r, J = np.concatenate([r, pr]), np.vstack([J, pJ])
     dependent = set().union(*(set(g) for g in ident.groups if g[0] in released)) if released else set()
@@ -290,5 +332,5 @@ def calibrate(
     theta0.setflags(write=False)
     theta.setflags(write=False)
     return CalibrationResult(
-        model, theta0, theta, std, at_bound, ident, unc, sol, ident_stats, verif, tuple(notes), released
+        model, theta0, theta, std, at_bound, ident, unc, sol, ident_stats, verif, tuple(notes), released, wprior
     )

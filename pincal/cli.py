@@ -64,7 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="identify kinematic parameters from a pose set",
         formatter_class=_fmt,
         epilog="examples:\n  pincal calibrate poses.csv --verify verify.csv --json result.json\n"
-        "  pincal calibrate ur5.csv --robot ur5 --preset placements",
+        "  pincal calibrate ur5.csv --robot ur5 --preset placements\n"
+        "  pincal calibrate train.csv --verify valid.csv --robot tiago.urdf --frame arm_7_link \\\n"
+        "      --preset placements --regularize workspace",
     )
     p.add_argument("poses", type=Path, help="pose-set CSV (pose,<joints>,x,y,z[,qx,qy,qz,qw])")
     p.add_argument("--verify", type=Path, help="verification pose-set CSV (scored, not fitted)")
@@ -91,6 +93,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--strict", action="store_true", help="refuse rank-deficient parameter sets instead of fixing a minimal subset"
+    )
+    p.add_argument(
+        "--regularize",
+        default="none",
+        choices=("none", "workspace"),
+        help="'workspace': shrink the directions the poses barely excite but the workspace does "
+        "(empirical-Bayes prior, strength from the data; see pincal.workspace)",
     )
     p.add_argument("--json", type=Path, help="write the result JSON here")
     p.add_argument("--urdf", type=Path, help="write the calibrated URDF here")
@@ -328,12 +337,21 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         result = calibrate(
-            model, poses, verify, method=args.method, loss=args.loss, f_scale=args.f_scale, strict=args.strict
+            model,
+            poses,
+            verify,
+            method=args.method,
+            loss=args.loss,
+            f_scale=args.f_scale,
+            strict=args.strict,
+            regularize=args.regularize,
         )
     for note in result.warnings:
         log.warning("warning: %s", note)
     paper = robot.name == "linkage" and ps.name == "paper"
     print(all_tables(result, paper=paper))
+    if result.workspace_prior is not None:
+        print(result.workspace_prior.summary())
     inputs = tuple(p for p in (args.poses, args.verify, robot.urdf_path) if p)
     if args.json:
         doc = result_to_dict(result, args.robot, preset, poses.position_only)

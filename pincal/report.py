@@ -222,6 +222,8 @@ def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bo
         lines.append(f"- ended at a bound (bound-limited estimates): {', '.join(f'`{n}`' for n in result.at_bound)}")
     for a, b, c in result.uncertainty.high_pairs:
         lines.append(f"- high correlation `{a}` ~ `{b}`: {c:+.3f}")
+    if result.workspace_prior is not None:
+        lines += ["", "## Regularisation", "", f"- {result.workspace_prior.summary()}."]
     if result.warnings:
         lines += ["", "## Warnings", ""] + [f"- {w}" for w in result.warnings]
     titles = {

@@ -68,6 +68,23 @@ def _finite(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
+def _regularization(result: CalibrationResult) -> dict:
+    w = result.workspace_prior
+    if w is None:
+        return {"kind": "none"}
+    return {
+        "kind": "workspace",
+        "kappa_m2": w.kappa,
+        "sigma_m": w.sigma,
+        "prior_rms_m": w.prior_rms,
+        "effective_parameters": w.effective_parameters,
+        "parameters": list(w.names),
+        "excitation_ratio": [float(x) for x in w.excitation],
+        "samples": w.samples,
+        "seed": w.seed,
+    }
+
+
 def result_to_dict(
     result: CalibrationResult,
     robot_spec: str | None = None,
@@ -140,6 +157,7 @@ def result_to_dict(
             "status": sol.status,
             "seconds": sol.seconds,
         },
+        "regularization": _regularization(result),
         "length_m_per_rad": result.model.length,
         "base": {k: float(v) for k, v in base_to_rpy(result.base_pose()).items()},
         "warnings": list(result.warnings),

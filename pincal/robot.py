@@ -323,19 +323,26 @@ class Robot:
         J = pin.computeFrameJacobian(self.twin, data, self.expand(q), fid, reference)
         return np.asarray(J) @ self.expansion_matrix
 
-    def random_configuration(self, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
+    def random_configuration(
+        self, rng: np.random.Generator, margin: float = 0.0, size: int | None = None
+    ) -> np.ndarray:
         """Configuration drawn uniformly inside the joint limits shrunk by ``margin``.
+
+        Unbounded (continuous) joints are drawn in [-pi, pi].
 
         Args:
             rng: Random generator.
             margin: Fraction of each joint range kept free at both ends [-].
+            size: Draw ``size`` configurations at once, shape ``(size, nq)`` (the same
+                numbers as ``size`` successive calls).
         """
         lo = np.array(self.model.lowerPositionLimit, dtype=float)
         hi = np.array(self.model.upperPositionLimit, dtype=float)
         lo = np.where(np.isfinite(lo) & (np.abs(lo) < 1e6), lo, -math.pi)
         hi = np.where(np.isfinite(hi) & (np.abs(hi) < 1e6), hi, math.pi)
         span = hi - lo
-        return rng.uniform(lo + margin * span, hi - margin * span)
+        shape = None if size is None else (size, lo.size)
+        return rng.uniform(lo + margin * span, hi - margin * span, size=shape)
 
     def with_locked(self, joints: tuple[str, ...]) -> Robot:
         """A copy with more joints locked at their neutral value (e.g. joints a data set lacks)."""

@@ -1,0 +1,196 @@
+"""Workspace prior: shrink the corrections the identification poses barely see (empirical Bayes).
+
+Identification poses rarely cover the whole workspace. A direction of the parameters that
+they excite weakly, but that moves the measured frame a lot elsewhere, is estimated with a
+large variance and then *extrapolated* wherever the robot is used. The identifiability
+analysis keeps such directions (they are not rank deficient); this prior tempers them, with
+a strength chosen from the identification data alone.
+
+Notation (identifiable columns only, scaled by :func:`pincal.identifiability.scale_columns`
+so that metres and radians compare):
+
+* ``dz``: the scaled correction ``(theta - theta_nominal) / scale``;
+* ``A = J^T J``: information of the identification rows (plus any Gaussian priors' rows);
+* ``B = mean_q J_w(q)^T J_w(q)``: the mean squared effect of ``dz`` on the measured frame
+  over configurations ``q`` drawn uniformly in the joint limits (the same rows as the data:
+  position, or position and ``L``-weighted rotation).
+
+Prior: ``dz ~ N(0, kappa B^-1)``, i.e. corrections are expected to move the measured frame by
+``sqrt(kappa p)`` RMS over the workspace (``p`` identifiable parameters), and directions that
+move it more are less likely a priori. In the generalised eigenbasis ``V`` (``V^T A V = I``,
+``V^T B V = diag(lambda)``) the least-squares estimate has coordinates ``c = V^T A dz`` and,
+marginally, ``c_j ~ N(0, sigma^2 + kappa / lambda_j)``. ``sigma^2`` is the residual variance
+of the unregularised fit; ``kappa`` maximises that marginal likelihood (type-II maximum
+likelihood). The posterior shrinks ``c_j`` by ``1 / (1 + lambda_j sigma^2 / kappa)``; the
+nonlinear problem is then solved with the prior as residual rows
+``(sigma / sqrt(kappa)) B^(1/2) dz``.
+
+``lambda_j * n_poses`` is the *excitation ratio* of direction ``j``: how many times more an
+average workspace configuration moves the measured frame along it than an average
+identification pose does. Ratios far above 1 flag directions the data extrapolates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from pincal.calibration_model import CalibrationModel
+from pincal.parameters import Kind
+from pincal.poses import PoseSet
+
+#: Default number of workspace configurations and their seed.
+DEFAULT_SAMPLES = 1000
+DEFAULT_SEED = 0
+
+
+@dataclass(frozen=True)
+class WorkspacePrior:
+    """The empirical-Bayes workspace prior of one calibration.
+
+    Attributes:
+        names: Parameters it acts on (the identifiable ones; without base and tool with
+            ``flat_nuisance``), in order.
+        kappa: Prior scale ``kappa`` [m^2].
+        sigma: Residual standard deviation of the unregularised fit [m].
+        prior_rms: ``sqrt(kappa p)``: expected RMS effect of the corrections on the measured
+            frame over the workspace [m].
+        effective_parameters: Sum of the shrink factors (``p`` = no shrinkage).
+        excitation: Excitation ratio of each direction, descending [-].
+        rows: Prior residual rows ``R`` (``R @ dz``) over all identifiable columns, shape
+            ``(len(names), n_cols)`` [m].
+        scale: Column scale of ``dz`` (``dz = (theta - nominal) / scale``), all columns.
+        samples: Workspace configurations drawn.
+        seed: Their seed.
+        linear_estimate: Linearised posterior mean of the identifiable parameters (the
+            start of the regularised solve) [m, rad].
+    """
+
+    names: tuple[str, ...]
+    kappa: float
+    sigma: float
+    prior_rms: float
+    effective_parameters: float
+    excitation: np.ndarray
+    rows: np.ndarray
+    scale: np.ndarray
+    samples: int
+    seed: int
+    linear_estimate: np.ndarray
+
+    def summary(self) -> str:
+        """One line for people."""
+        return (
+            f"workspace prior (empirical Bayes over {self.samples} configurations in the joint limits): "
+            f"corrections expected to move the measured frame by {self.prior_rms * 1e3:.2f} mm RMS; "
+            f"{self.effective_parameters:.1f} effective of {len(self.names)} parameters; the identification "
+            f"poses excite the weakest direction {self.excitation[0]:.0f}x less than an average configuration"
+        )
+
+
+def workspace_poses(model: CalibrationModel, like: PoseSet, samples: int, seed: int) -> PoseSet:
+    """``samples`` configurations uniform in the joint limits, measured like ``like``."""
+    rng = np.random.default_rng(seed)
+    q = model.robot.random_configuration(rng, size=samples)
+    quat = None if like.position_only else np.tile([0.0, 0.0, 0.0, 1.0], (samples, 1))
+    return PoseSet(like.joint_names, tuple(f"w{i}" for i in range(samples)), q, np.zeros((samples, 3)), quat)
+
+
+def type2_kappa(c: np.ndarray, lam: np.ndarray, sigma2: float) -> float:
+    """``kappa`` maximising the marginal likelihood of ``c_j ~ N(0, sigma2 + kappa / lam_j)``."""
+    lam = np.maximum(lam, 1e-300)
+
+    def nll(log_kappa: float) -> float:
+        v = sigma2 + np.exp(log_kappa) / lam
+        return float(0.5 * np.sum(np.log(v) + c**2 / v))
+
+    lo = np.log(sigma2 * lam.min() * 1e-8)
+    hi = np.log(sigma2 * lam.max() * 1e8)
+    return float(np.exp(minimize_scalar(nll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6}).x))
+
+
+def workspace_prior(
+    model: CalibrationModel,
+    theta: np.ndarray,
+    nominal: np.ndarray,
+    cols: np.ndarray,
+    scale: np.ndarray,
+    poses: PoseSet,
+    info_rows: np.ndarray | None = None,
+    samples: int = DEFAULT_SAMPLES,
+    seed: int = DEFAULT_SEED,
+    flat_nuisance: bool = False,
+) -> WorkspacePrior:
+    """The workspace prior at the unregularised solution ``theta``.
+
+    Args:
+        model: Calibration model.
+        theta: Unregularised least-squares solution (all parameters).
+        nominal: Prior mean (the nominal values, all parameters).
+        cols: Identifiable parameter indices.
+        scale: Their column scale (:func:`pincal.identifiability.scale_columns`).
+        poses: Identification poses.
+        info_rows: Extra rows of the objective over ``cols`` (Gaussian priors), unscaled.
+        samples: Workspace configurations.
+        seed: Their seed.
+        flat_nuisance: Leave base and tool parameters out of the prior (flat prior, profiled out).
+    """
+    ps = model.parameters
+    ev = model.evaluate(theta, poses, kinematic=True, columns=cols)
+    assert ev.jacobian is not None
+    Jt = ev.jacobian * scale[None, :]
+    dof = ev.residual.size - cols.size
+    sigma2 = float(ev.residual @ ev.residual) / max(dof, 1)
+    A = Jt.T @ Jt
+    if info_rows is not None and info_rows.size:
+        Ps = info_rows * scale[None, :]
+        A = A + Ps.T @ Ps
+    # With flat_nuisance, base and tool parameters get a flat prior and are profiled out
+    # (Schur complement). Not the default: on FIGAROH's TIAGo data the training-only
+    # cross-validation prefers the prior on every identifiable parameter (docs/benchmarks.md).
+    kinds = [ps[ps.names[i]].kind for i in cols]
+    s_ = np.array([not (flat_nuisance and k in (Kind.BASE, Kind.TOOL)) for k in kinds], dtype=bool)
+    f_ = ~s_
+    A_ss = A[np.ix_(s_, s_)]
+    if f_.any():
+        A_sf, A_ff = A[np.ix_(s_, f_)], A[np.ix_(f_, f_)]
+        A_ss = A_ss - A_sf @ np.linalg.lstsq(A_ff, A_sf.T, rcond=None)[0]
+    work = workspace_poses(model, poses, samples, seed)
+    Jw = model.evaluate(theta, work, kinematic=True, columns=cols[s_]).jacobian
+    assert Jw is not None
+    Jw = Jw * scale[s_][None, :]
+    B = Jw.T @ Jw / samples
+    # Generalised eigenproblem B v = lambda A v on the range of A (PD on identifiable columns).
+    a, U = np.linalg.eigh(A_ss)
+    ok = a > a.max() * 1e-14
+    Wh = U[:, ok] / np.sqrt(a[ok])[None, :]
+    lam, Q = np.linalg.eigh(Wh.T @ B @ Wh)
+    V = Wh @ Q
+    dz = (theta[cols[s_]] - nominal[cols[s_]]) / scale[s_]
+    c = V.T @ A_ss @ dz
+    kappa = type2_kappa(c, lam, sigma2)
+    shrink = 1.0 / (1.0 + np.maximum(lam, 0.0) * sigma2 / kappa)
+    linear = np.array(theta[cols], dtype=float)
+    linear[s_] = nominal[cols[s_]] + scale[s_] * (V @ (shrink * c))
+    b, Ub = np.linalg.eigh(B)
+    rows = np.zeros((int(s_.sum()), cols.size))
+    rows[:, s_] = np.sqrt(sigma2 / kappa) * (np.sqrt(np.clip(b, 0.0, None))[:, None] * Ub.T)
+    excitation = np.sort(np.maximum(lam, 0.0) * len(poses))[::-1]
+    names = tuple(ps.names[i] for i in cols[s_])
+    excitation.setflags(write=False)
+    rows.setflags(write=False)
+    return WorkspacePrior(
+        names,
+        kappa,
+        float(np.sqrt(sigma2)),
+        float(np.sqrt(kappa * len(names))),
+        float(shrink.sum()),
+        excitation,
+        rows,
+        np.array(scale, dtype=float),
+        samples,
+        seed,
+        linear,
+    )
