@@ -140,3 +140,22 @@ def test_serial_robot_recovery(robot_name, preset, position_only, request):
     assert res.solver.converged
     assert res.identification[1].rms_translation < 1e-9
     assert max(abs(res.value(n) - truth[ps.index(n)]) for n in ident.identifiable) < 1e-8
+
+
+@needs_data
+def test_workspace_prior_beats_figaroh_placements(tmp_path):
+    """Full placements on TIAGo point 1: plain least squares validates worse than FIGAROH's
+    published 3.22 mm; with the workspace prior (strength from the training data alone) pincal
+    validates below it."""
+    for name, src in (("train", TRAIN), ("valid", VALID)):
+        assert main(["import-mocap", str(src), "-o", str(tmp_path / f"{name}.csv"), "-q"]) == 0
+    valid_mm = {}
+    for reg in ("none", "workspace"):
+        out = tmp_path / f"{reg}.json"
+        args = ["calibrate", str(tmp_path / "train.csv"), "--verify", str(tmp_path / "valid.csv")]
+        args += ["--robot", str(URDF), "--frame", "arm_7_link", "--preset", "placements"]
+        assert main([*args, "--regularize", reg, "--json", str(out), "-q"]) == 0
+        doc = json.loads(out.read_text())
+        valid_mm[reg] = doc["rms"]["verification"]["after"]["translation_m"] * 1e3
+        assert doc["regularization"]["kind"] == reg
+    assert valid_mm["none"] > 3.22 > valid_mm["workspace"]

@@ -1,0 +1,126 @@
+"""Workspace prior (empirical Bayes): the marginal-likelihood scale, the prior rows, the linear
+posterior, extrapolation from poses that cover a small part of the workspace, bad input."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from pincal.calibrate import calibrate, errors
+from pincal.calibration_model import CalibrationModel
+from pincal.exceptions import ParameterError
+from pincal.identifiability import scale_columns
+from pincal.presets import make_preset
+from pincal.result_io import result_to_dict
+from pincal.synthetic import simulate_pose_set
+from pincal.workspace import type2_kappa, workspace_poses, workspace_prior
+
+from conftest import assert_close
+
+
+def test_type2_kappa_recovers_the_prior_scale():
+    """c_j ~ N(0, sigma^2 + kappa / lambda_j): the marginal-likelihood kappa is the true one."""
+    rng = np.random.default_rng(4)
+    lam = np.logspace(-2, 3, 4000)
+    sigma2 = 1e-6
+    for kappa in (1e-7, 1e-6, 1e-5):
+        c = rng.normal(size=lam.size) * np.sqrt(sigma2 + kappa / lam)
+        est = type2_kappa(c, lam, sigma2)
+        assert abs(est / kappa - 1.0) < 0.15, (kappa, est)
+    # pure noise: the estimated prior variance is negligible against the noise in every direction
+    c = rng.normal(size=lam.size) * np.sqrt(sigma2)
+    assert type2_kappa(c, lam, sigma2) / lam.min() < 0.05 * sigma2
+
+
+def _ur5_problem(ur5, seed, narrow=True):
+    ps = make_preset("placements", ur5, True)
+    start = ps.nominal.copy()
+    for n, v in zip(("tool.x", "tool.y", "tool.z"), (0.02, -0.01, 0.08), strict=True):
+        start[ps.index(n)] = v
+    ps = ps.with_nominal(dict(zip(ps.names, start, strict=True)))
+    model = CalibrationModel(ur5, ps)
+    rng = np.random.default_rng(seed)
+    if narrow:  # 30 poses within +-0.35 rad of one configuration
+        q = ur5.random_configuration(rng, 0.3) + rng.uniform(-0.35, 0.35, (30, ur5.nq))
+    else:
+        q = ur5.random_configuration(rng, 0.05, size=30)
+    truth = ps.nominal.copy()
+    for i, p in enumerate(ps):
+        if p.free:
+            truth[i] += rng.normal(scale=1e-3 if p.unit == "m" else 2e-3)
+    train = simulate_pose_set(model, truth, q, rng, sigma_t=0.5e-3, position_only=True)
+    test = simulate_pose_set(model, truth, ur5.random_configuration(rng, 0.05, size=300), position_only=True, prefix="t")
+    return model, train, test
+
+
+def test_prior_rows_excitation_and_linear_posterior(ur5):
+    """R^T R = sigma^2/kappa B; excitation = generalised eigenvalues x n; the linear posterior
+    solves the ridge normal equations (A + R^T R) dz = A dz_hat."""
+    model, train, _ = _ur5_problem(ur5, 0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = calibrate(model, train)
+    ps = model.parameters
+    cols = np.array([ps.index(n) for n in res.identifiability.identifiable])
+    scale = scale_columns(ps, res.identifiability.identifiable, model.length)
+    wp = workspace_prior(model, res.values, ps.nominal, cols, scale, train, samples=500, seed=3)
+    assert wp.names == res.identifiability.identifiable  # no base parameters in this preset; tool included
+    # independent pieces
+    J = model.evaluate(res.values, train, kinematic=True, columns=cols).jacobian * scale
+    Jw = model.evaluate(res.values, workspace_poses(model, train, 500, 3), kinematic=True, columns=cols).jacobian * scale
+    A, B = J.T @ J, Jw.T @ Jw / 500
+    assert_close(wp.rows.T @ wp.rows, wp.sigma**2 / wp.kappa * B, atol=1e-9 * np.abs(B).max() * wp.sigma**2 / wp.kappa)
+    lam = scipy.linalg.eigh(B, A, eigvals_only=True)
+    assert_close(wp.excitation, np.sort(lam)[::-1] * len(train), rtol=1e-6, what="excitation")
+    dz_hat = (res.values[cols] - ps.nominal[cols]) / scale
+    dz = np.linalg.solve(A + wp.rows.T @ wp.rows, A @ dz_hat)
+    assert_close((wp.linear_estimate - ps.nominal[cols]) / scale, dz, atol=1e-8 * np.abs(dz).max(), what="posterior")
+    assert 0 < wp.effective_parameters < len(cols)
+    assert wp.prior_rms == pytest.approx(np.sqrt(wp.kappa * len(cols)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_workspace_prior_tames_extrapolation(ur5, seed):
+    """Poses in a small region: unregularised placements extrapolate worse than the nominal
+    model; with the workspace prior the prediction over the workspace beats both."""
+    model, train, test = _ur5_problem(ur5, seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain = calibrate(model, train)
+        reg = calibrate(model, train, regularize="workspace")
+    e_nom = errors(model, model.parameters.nominal, test).rms_translation
+    e_plain = errors(model, plain.values, test).rms_translation
+    e_reg = errors(model, reg.values, test).rms_translation
+    assert e_plain > e_nom  # the failure the prior addresses
+    assert e_reg < 0.8 * e_nom and e_reg < 0.5 * e_plain
+    assert reg.workspace_prior is not None and reg.workspace_prior.excitation[0] > 100
+    assert reg.solver.converged
+
+
+def test_workspace_prior_costs_little_when_poses_cover_the_workspace(ur5):
+    """Poses spread over the joint limits: the prior hardly shrinks and the error stays close."""
+    model, train, test = _ur5_problem(ur5, 0, narrow=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain = calibrate(model, train)
+        reg = calibrate(model, train, regularize="workspace")
+    e_plain = errors(model, plain.values, test).rms_translation
+    e_reg = errors(model, reg.values, test).rms_translation
+    assert e_reg < 1.1 * e_plain
+    assert reg.workspace_prior.effective_parameters > 0.8 * len(reg.workspace_prior.names)
+
+
+def test_result_json_and_bad_regularization(ur5):
+    model, train, _ = _ur5_problem(ur5, 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        doc = result_to_dict(calibrate(model, train, regularize="workspace"), "ur5", "placements", True)
+        assert result_to_dict(calibrate(model, train), "ur5", "placements", True)["regularization"] == {"kind": "none"}
+    reg = doc["regularization"]
+    assert reg["kind"] == "workspace" and reg["samples"] == 1000 and reg["kappa_m2"] > 0
+    assert len(reg["excitation_ratio"]) == len(reg["parameters"])
+    with pytest.raises(ParameterError, match="unknown regularization 'ridge'; valid: none, workspace"):
+        calibrate(model, train, regularize="ridge")
