@@ -7,8 +7,11 @@ metres and radians alike.
 Levenberg-Marquardt (``method="lm"``), eq. (7): at iteration k solve
 ``(J_k^T J_k + mu_k I) v_k = -J_k^T r_k`` (the paper's ``J^T e = (J^T J + mu I) v`` with
 ``e = -r``). Damping schedule (Nielsen 1999; Madsen, Nielsen and Tingleff 2004, Alg. 3.16):
-``mu_0 = 1e-5 * max diag(J^T J)`` (close to Gauss-Newton: a calibration starts near its optimum,
-and the schedule raises mu at once if it does not); gain ratio
+``mu_0 = 1e-9 * max diag(J^T J)`` (Gauss-Newton in practice: a calibration starts near its
+optimum, and the schedule raises mu at once if it does not; a larger mu_0 lets the damping
+dominate the weakest identifiable directions, whose curvature is 1e-6 of the largest on real
+data, and convergence along them crawls: 12 instead of 5 iterations on FIGAROH's TIAGo
+placements, 7 instead of 5 on the paper problem); gain ratio
 ``rho = (F(x) - F(x+v)) / (L(0) - L(v))`` with
 the linear model ``L``; if ``rho > 0`` the step is taken and ``mu <- mu * max(1/3, 1 -
 (2 rho - 1)^3)``, ``nu <- 2``, else ``mu <- mu * nu``, ``nu <- 2 nu``. Bounds, if any, are
@@ -37,7 +40,7 @@ from pincal.exceptions import UsageError
 Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
 LOSSES = ("linear", "huber", "soft_l1", "cauchy")
 METHODS = ("lm", "trf")
-_TAU = 1e-5  # initial damping relative to max diag(J^T J)
+_TAU = 1e-9  # initial damping relative to max diag(J^T J)
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,9 @@ Problems (position-only, point 1 of the hand body / the tool point):
 * the TIAGo motion-capture data of FIGAROH's examples (``../shared/data/tiago``): training
   2021-11-30 (37 postures), validation 2021-11-26 (62 postures), with each model class:
   ``registration`` (base frame 6-D + tool point 3-D), ``offsets`` (+ joint offsets) and
-  ``placements`` (+ full 6-D joint placement errors, reduced to identifiable parameters);
+  ``placements`` (+ full 6-D joint placement errors, reduced to identifiable parameters) and
+  ``placements + workspace prior`` (pincal's empirical-Bayes regularisation,
+  ``--regularize workspace``; FIGAROH's column is its plain ``full_params`` fit again);
 * a simulated ur5 (example-robot-data): a true robot with joint offsets and small placement
   errors, 0.1 mm point noise, 60 training and 60 validation configurations.
 
@@ -49,8 +51,13 @@ from pincal.synthetic import sample_configurations, simulate_pose_set
 
 ROOT = Path(__file__).resolve().parents[1]
 TIAGO_JOINTS = ["torso_lift_joint"] + [f"arm_{i}_joint" for i in range(1, 8)]
-CLASSES = ("registration", "offsets", "placements")
-FIGAROH_LEVEL = {"registration": "joint_offset", "offsets": "joint_offset", "placements": "full_params"}
+CLASSES = ("registration", "offsets", "placements", "placements + workspace prior")
+FIGAROH_LEVEL = {
+    "registration": "joint_offset",
+    "offsets": "joint_offset",
+    "placements": "full_params",
+    "placements + workspace prior": "full_params",  # pincal's regularised fit vs FIGAROH's same model class
+}
 
 
 def _median_time(fn, repeats: int):  # type: ignore[no-untyped-def]
@@ -65,15 +72,17 @@ def _median_time(fn, repeats: int):  # type: ignore[no-untyped-def]
 # -- pincal ----------------------------------------------------------------------------------
 
 
-def pincal_fit(robot: Robot, preset: str, train: PoseSet, valid: PoseSet) -> tuple[float, float]:
+def pincal_fit(robot: Robot, model_class: str, train: PoseSet, valid: PoseSet) -> tuple[float, float]:
     """Register, then calibrate; RMS point error (training, validation) [m]."""
+    preset, _, extra = model_class.partition(" + ")
+    regularize = "workspace" if extra == "workspace prior" else "none"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         ps = make_preset(preset, robot, True)
         model = CalibrationModel(robot, ps)
         ps = ps.with_nominal(register(model, train), recenter_bounds=True)
         model = CalibrationModel(robot, ps)
-        res = calibrate(model, train)
+        res = calibrate(model, train, regularize=regularize)
     return res.identification[1].rms_translation, errors(model, res.values, valid).rms_translation
 
 
@@ -235,7 +244,7 @@ def main() -> int:
             print(f"(TIAGo data not found at {args.data}: skipped)")
         problems.append(("ur5 simulated",) + ur5_problem(args.seed, folder) + ("tool0",))
         for name, robot, train, valid, urdf, train_csv, valid_csv, fig_tool in problems:
-            classes = CLASSES if name.startswith("TIAGo") else ("offsets", "placements")
+            classes = CLASSES if name.startswith("TIAGo") else CLASSES[1:]
             fig_urdf = _strip_meshes(urdf, folder) if have_figaroh else None
             joints = list(robot.joint_names)
             config = _figaroh_config(folder, joints, fig_tool, train_csv, valid_csv) if have_figaroh else None

@@ -6,12 +6,13 @@ choosing a variant), and the RMS on the validation postures (scoring only). Vari
 
 * model class: registration, offsets, placements;
 * measurement: point 1 (position-only) or all four points (full pose of the hand);
-* for placements: Gaussian priors (ridge) on the placement corrections, and a stricter rank
-  threshold (an identifiable subset).
+* for placements: Gaussian priors (ridge) on the placement corrections, a stricter rank
+  threshold (an identifiable subset), and the workspace prior (``regularize="workspace"``,
+  :mod:`pincal.workspace`), also in its variant with a flat prior on base and tool.
 
 Usage::
 
-    python scripts/tiago_study.py [--data ../shared/data/tiago] [--folds 6] [--seed 0]
+    python scripts/tiago_study.py [--data ../shared/data/tiago] [--folds 6] [--seeds 0,1,2]
 """
 
 from __future__ import annotations
@@ -42,8 +43,15 @@ def _ordered(robot: Robot, poses: PoseSet) -> PoseSet:
     return PoseSet(robot.joint_names, poses.labels, poses.q[:, idx], poses.position, poses.quaternion)
 
 
-def fit(robot: Robot, preset: str, train: PoseSet, prior: tuple[float, float] | None = None, rtol: float = 1e-9):  # type: ignore[no-untyped-def]
-    """Register, then calibrate ``preset`` (with optional priors on placements)."""
+def fit(  # type: ignore[no-untyped-def]
+    robot: Robot,
+    preset: str,
+    train: PoseSet,
+    prior: tuple[float, float] | None = None,
+    rtol: float = 1e-9,
+    workspace: str | None = None,
+):
+    """Register, then calibrate ``preset`` (optional priors on placements, workspace prior)."""
     ps = make_preset(preset, robot, train.position_only)
     model = CalibrationModel(robot, ps)
     ps = ps.with_nominal(register(model, train), recenter_bounds=True)
@@ -58,17 +66,26 @@ def fit(robot: Robot, preset: str, train: PoseSet, prior: tuple[float, float] | 
             ps.name,
         )
     model = CalibrationModel(robot, ps)
-    return model, calibrate(model, train, rtol=rtol, prior_noise=1e-3)
+    if workspace is None:
+        return model, calibrate(model, train, rtol=rtol, prior_noise=1e-3)
+    flat = workspace == "flat base/tool"
+    module = sys.modules["pincal.calibrate"]
+    original = module.workspace_prior  # type: ignore[attr-defined]
+    module.workspace_prior = lambda *a, **k: original(*a, **k, flat_nuisance=flat)  # type: ignore[attr-defined]
+    try:
+        return model, calibrate(model, train, rtol=rtol, prior_noise=1e-3, regularize="workspace")
+    finally:
+        module.workspace_prior = original  # type: ignore[attr-defined]
 
 
-def cross_validation(robot: Robot, preset: str, train: PoseSet, folds: int, seed: int, **kw) -> float:  # type: ignore[no-untyped-def]
-    """K-fold RMS of the point-1 error, on the training postures only [m]."""
+def cross_validation(robot: Robot, preset: str, train: PoseSet, folds: int, seeds: list[int], **kw) -> float:  # type: ignore[no-untyped-def]
+    """K-fold RMS of the point-1 error, on the training postures only, pooled over fold seeds [m]."""
     idx = np.arange(len(train))
-    parts = np.array_split(np.random.default_rng(seed).permutation(idx), folds)
     err = []
-    for part in parts:
-        model, res = fit(robot, preset, train.subset(np.setdiff1d(idx, part)), **kw)
-        err.append(errors(model, res.values, train.subset(part)).translation)
+    for seed in seeds:
+        for part in np.array_split(np.random.default_rng(seed).permutation(idx), folds):
+            model, res = fit(robot, preset, train.subset(np.setdiff1d(idx, part)), **kw)
+            err.append(errors(model, res.values, train.subset(part)).translation)
     return float(np.sqrt(np.mean(np.concatenate(err) ** 2)))
 
 
@@ -77,9 +94,10 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "tiago")
     parser.add_argument("--folds", type=int, default=6)
-    parser.add_argument("--seed", type=int, default=0, help="fold assignment")
+    parser.add_argument("--seeds", default="0,1,2", help="fold assignments (pooled)")
     parser.add_argument("--quick", action="store_true", help="plain model classes on point 1 only (a smoke run)")
     args = parser.parse_args()
+    seeds = [int(x) for x in args.seeds.split(",")]
     if not args.data.is_dir():
         print(f"TIAGo data not found at {args.data}")
         return 1
@@ -93,14 +111,16 @@ def main() -> int:
     if not args.quick:
         variants += [("placements", {"prior": (st, sr)}) for st in (1e-3, 2e-3, 5e-3) for sr in (5e-3, 2e-2)]
         variants += [("placements", {"rtol": rt}) for rt in (3e-3, 1e-2)]
-    print("| data | model | variant | free/rank | train [mm] | 6-fold CV on train [mm] | validation [mm] |")
+        variants += [("offsets", {"workspace": "all"})]
+        variants += [("placements", {"workspace": w}) for w in ("all", "flat base/tool")]
+    print(f"| data | model | variant | free/rank | train [mm] | {args.folds}-fold CV on train [mm] | validation [mm] |")
     print("|---|---|---|---:|---:|---:|---:|")
     for label, points in sets.items():
         train = _ordered(robot, to_pose_set(tr_m, points))
         valid = _ordered(robot, to_pose_set(va_m, points))
         for preset, kw in variants:
             model, res = fit(robot, preset, train, **kw)
-            cv = cross_validation(robot, preset, train, args.folds, args.seed, **kw)
+            cv = cross_validation(robot, preset, train, args.folds, seeds, **kw)
             val = errors(model, res.values, valid).rms_translation
             desc = ", ".join(f"{k} {v}" for k, v in kw.items()) or "-"
             print(
