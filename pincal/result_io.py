@@ -78,6 +78,7 @@ def _regularization(result: CalibrationResult) -> dict:
         "sigma_m": w.sigma,
         "prior_rms_m": w.prior_rms,
         "effective_parameters": w.effective_parameters,
+        "log_evidence": w.log_evidence,
         "parameters": list(w.names),
         "excitation_ratio": [float(x) for x in w.excitation],
         "samples": w.samples,

@@ -66,6 +66,8 @@ class WorkspacePrior:
         seed: Their seed.
         linear_estimate: Linearised posterior mean of the identifiable parameters (the
             start of the regularised solve) [m, rad].
+        log_evidence: Linearised log marginal likelihood of the prior (:func:`log_evidence`)
+            at the chosen ``kappa``: compare it with other priors on the same columns.
     """
 
     names: tuple[str, ...]
@@ -79,6 +81,7 @@ class WorkspacePrior:
     samples: int
     seed: int
     linear_estimate: np.ndarray
+    log_evidence: float
 
     def summary(self) -> str:
         """One line for people."""
@@ -96,6 +99,21 @@ def workspace_poses(model: CalibrationModel, like: PoseSet, samples: int, seed: 
     q = model.robot.random_configuration(rng, size=samples)
     quat = None if like.position_only else np.tile([0.0, 0.0, 0.0, 1.0], (samples, 1))
     return PoseSet(like.joint_names, tuple(f"w{i}" for i in range(samples)), q, np.zeros((samples, 3)), quat)
+
+
+def log_evidence(dz: np.ndarray, sigma2: float, A: np.ndarray, P: np.ndarray) -> float:
+    """Linearised log marginal likelihood of a Gaussian prior ``N(0, P)`` on the scaled corrections.
+
+    Near the least-squares estimate ``dz`` (information ``A``, residual variance ``sigma2``),
+    ``dz ~ N(dz_true, sigma2 A^-1)``; with ``dz_true ~ N(0, P)``: ``dz ~ N(0, sigma2 A^-1 + P)``.
+    Priors compared on the same ``dz`` (same data, same columns): the larger, the better the
+    prior explains the training data (Bayesian model selection, no held-out data).
+    """
+    S = sigma2 * np.linalg.inv(A) + P
+    sign, logdet = np.linalg.slogdet(S)
+    if sign <= 0:
+        return float("-inf")
+    return float(-0.5 * (dz.size * np.log(2.0 * np.pi) + logdet + dz @ np.linalg.solve(S, dz)))
 
 
 def type2_kappa(c: np.ndarray, lam: np.ndarray, sigma2: float) -> float:
@@ -172,6 +190,11 @@ def workspace_prior(
     c = V.T @ A_ss @ dz
     kappa = type2_kappa(c, lam, sigma2)
     shrink = 1.0 / (1.0 + np.maximum(lam, 0.0) * sigma2 / kappa)
+    var = sigma2 + kappa / np.maximum(lam, 1e-300)
+    # log N(dz) = log N(c; 0, diag(var)) + log |det(V^T A)|, and det(V)^2 det(A) = 1
+    evidence = float(
+        -0.5 * np.sum(np.log(2.0 * np.pi * var) + c**2 / var) + 0.5 * np.linalg.slogdet(A_ss)[1]
+    )
     linear = np.array(theta[cols], dtype=float)
     linear[s_] = nominal[cols[s_]] + scale[s_] * (V @ (shrink * c))
     b, Ub = np.linalg.eigh(B)
@@ -193,4 +216,5 @@ def workspace_prior(
         samples,
         seed,
         linear,
+        evidence,
     )

@@ -10,6 +10,9 @@ choosing a variant), and the RMS on the validation postures (scoring only). Vari
   threshold (an identifiable subset), and the workspace prior (``regularize="workspace"``,
   :mod:`pincal.workspace`), also in its variant with a flat prior on base and tool.
 
+A second table compares the priors on the identifiable placements by their linearised evidence
+(log marginal likelihood of the training data), hyper-parameters fitted by maximum evidence.
+
 Usage::
 
     python scripts/tiago_study.py [--data ../shared/data/tiago] [--folds 6] [--seeds 0,1,2]
@@ -24,15 +27,18 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import minimize, minimize_scalar
 
 from pincal.calibrate import calibrate, errors
 from pincal.calibration_model import CalibrationModel
+from pincal.identifiability import scale_columns
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
 from pincal.parameters import Kind, ParameterSet, Prior
 from pincal.poses import PoseSet
 from pincal.presets import make_preset
 from pincal.register import register
 from pincal.robot import Robot, load_urdf
+from pincal.workspace import log_evidence
 
 ROOT = Path(__file__).resolve().parents[1]
 JOINTS = ["torso_lift_joint"] + [f"arm_{i}_joint" for i in range(1, 8)]
@@ -89,6 +95,68 @@ def cross_validation(robot: Robot, preset: str, train: PoseSet, folds: int, seed
     return float(np.sqrt(np.mean(np.concatenate(err) ** 2)))
 
 
+def evidence_rows(robot: Robot, train: PoseSet, valid: PoseSet) -> list[tuple[str, str, float, float]]:
+    """Priors on the identifiable placements compared by their (linearised) evidence.
+
+    All priors act on the same scaled corrections ``dz`` of the identifiable parameters of the
+    unregularised placements fit; hyper-parameters are fitted by marginal likelihood on the
+    training data. Returns ``(prior, hyper-parameters, log evidence, validation RMS [m])``.
+    """
+    model, res = fit(robot, "placements", train)
+    ps = model.parameters
+    names = res.identifiability.identifiable
+    cols = np.array([ps.index(n) for n in names])
+    scale = scale_columns(ps, names, model.length)
+    theta = np.array(res.values)
+    ev = model.evaluate(theta, train, kinematic=True, columns=cols)
+    J = ev.jacobian * scale  # type: ignore[operator]
+    sigma2 = float(ev.residual @ ev.residual) / (ev.residual.size - cols.size)
+    A = J.T @ J
+    dz = (theta[cols] - ps.nominal[cols]) / scale
+    rot = np.array([ps[n].unit != "m" for n in names])
+    rows = []
+    _, wres = fit(robot, "placements", train, workspace="all")
+    wp = wres.workspace_prior
+    rows.append(
+        ("workspace", f"kappa {wp.kappa:.3g} m^2", wp.log_evidence, errors(model, wres.values, valid).rms_translation)
+    )
+
+    def diagonal(st: float, sr: float) -> np.ndarray:
+        return np.diag(np.where(rot, (sr * model.length) ** 2, st**2))
+
+    opt = minimize(
+        lambda x: -log_evidence(dz, sigma2, A, diagonal(*np.exp(x))), np.log([2e-3, 5e-3]), method="Nelder-Mead"
+    )
+    st, sr = np.exp(opt.x)
+    grid = [(st, sr, "diagonal (max. evidence)")] + [
+        (a, b, "diagonal") for a, b in ((1e-3, 5e-3), (2e-3, 5e-3), (2e-3, 2e-2), (5e-3, 5e-3))
+    ]
+    fixed = ps.with_free([n for n in ps.free_names if n not in names], False)
+    for a, b, label in grid:
+        pr = ParameterSet(
+            tuple(
+                replace(p, prior=Prior(p.nominal, a if p.unit == "m" else b)) if p.name in names else p for p in fixed
+            ),
+            fixed.couplings,
+            fixed.name,
+        )
+        m = CalibrationModel(robot, pr)
+        r = calibrate(m, train, prior_noise=float(np.sqrt(sigma2)))
+        rows.append(
+            (
+                label,
+                f"{a * 1e3:.2f} mm, {b * 1e3:.2f} mrad",
+                log_evidence(dz, sigma2, A, diagonal(a, b)),
+                errors(m, r.values, valid).rms_translation,
+            )
+        )
+    iso = minimize_scalar(
+        lambda x: -log_evidence(dz, sigma2, A, np.exp(x) * np.eye(dz.size)), bounds=(-30, 0), method="bounded"
+    )
+    rows.append(("isotropic (max. evidence)", f"{np.exp(0.5 * iso.x) * 1e3:.2f} mm (scaled)", -iso.fun, float("nan")))
+    return rows
+
+
 def main() -> int:
     """Print the study as a Markdown table."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -128,6 +196,18 @@ def main() -> int:
                 f"{res.identification[1].rms_translation * 1e3:.3f} | {cv * 1e3:.3f} | {val * 1e3:.3f} |"
             )
             sys.stdout.flush()
+    if args.quick:
+        return 0
+    print("\nPriors on the identifiable placements, compared by their evidence (training data only)\n")
+    print("| data | prior | hyper-parameters | log evidence | vs workspace | validation [mm] |")
+    print("|---|---|---|---:|---:|---:|")
+    for label, points in sets.items():
+        train = _ordered(robot, to_pose_set(tr_m, points))
+        valid = _ordered(robot, to_pose_set(va_m, points))
+        rows = evidence_rows(robot, train, valid)
+        for prior, hyper, lev, val in rows:
+            vtxt = "-" if not np.isfinite(val) else f"{val * 1e3:.3f}"
+            print(f"| {label} | {prior} | {hyper} | {lev:.2f} | {lev - rows[0][2]:+.2f} | {vtxt} |")
     return 0
 
 

@@ -124,3 +124,30 @@ def test_result_json_and_bad_regularization(ur5):
     assert len(reg["excitation_ratio"]) == len(reg["parameters"])
     with pytest.raises(ParameterError, match="unknown regularization 'ridge'; valid: none, workspace"):
         calibrate(model, train, regularize="ridge")
+
+
+def test_log_evidence_is_the_gaussian_marginal_and_kappa_maximises_it(ur5):
+    """The evidence equals scipy's multivariate normal log-density of dz under sigma^2 A^-1 +
+    kappa B^-1, and the marginal-likelihood kappa is its maximum."""
+    from scipy.stats import multivariate_normal
+
+    from pincal.workspace import log_evidence
+
+    model, train, _ = _ur5_problem(ur5, 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = calibrate(model, train)
+    ps = model.parameters
+    cols = np.array([ps.index(n) for n in res.identifiability.identifiable])
+    scale = scale_columns(ps, res.identifiability.identifiable, model.length)
+    wp = workspace_prior(model, res.values, ps.nominal, cols, scale, train, samples=400, seed=1)
+    J = model.evaluate(res.values, train, kinematic=True, columns=cols).jacobian * scale
+    Jw = model.evaluate(res.values, workspace_poses(model, train, 400, 1), kinematic=True, columns=cols).jacobian * scale
+    A, B = J.T @ J, Jw.T @ Jw / 400
+    dz = (res.values[cols] - ps.nominal[cols]) / scale
+    cov = wp.sigma**2 * np.linalg.inv(A) + wp.kappa * np.linalg.inv(B)
+    expected = multivariate_normal(mean=np.zeros(dz.size), cov=cov).logpdf(dz)
+    assert wp.log_evidence == pytest.approx(expected, abs=1e-6 * abs(expected))
+    assert log_evidence(dz, wp.sigma**2, A, wp.kappa * np.linalg.inv(B)) == pytest.approx(expected, rel=1e-9)
+    for f in (0.8, 1.25):
+        assert log_evidence(dz, wp.sigma**2, A, f * wp.kappa * np.linalg.inv(B)) < wp.log_evidence
