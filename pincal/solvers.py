@@ -68,6 +68,35 @@ class SolverResult:
     method: str
 
 
+def _bounded_step(
+    A: np.ndarray, g: np.ndarray, mu: float, z: np.ndarray, lo: np.ndarray, hi: np.ndarray, active: np.ndarray
+) -> np.ndarray:
+    """Damped step ``(A + mu I) v = -g`` with the ``active`` variables held and the box kept.
+
+    A variable the step would carry across its bound is stopped on it, and the step is solved
+    again for the others with that move fixed (until no variable crosses): clipping the full
+    step instead can turn it uphill, and LM then rejects step after step, raising mu, until the
+    step is too short to reach the bound (measured: 24 instead of 5 iterations on 60,000 poses).
+    """
+    n = z.size
+    v = np.zeros(n)
+    held = active.copy()
+    for _ in range(n + 1):
+        free = ~held
+        if not free.any():
+            break
+        Af = A[np.ix_(free, free)]
+        rhs = -g[free] - A[np.ix_(free, held)] @ v[held]
+        v[free] = scipy.linalg.solve(Af + mu * np.eye(Af.shape[0]), rhs, assume_a="pos")
+        t = z + v
+        cross = free & ((t < lo) | (t > hi))
+        if not cross.any():
+            break
+        v[cross] = np.where(t[cross] < lo[cross], lo[cross], hi[cross]) - z[cross]
+        held |= cross
+    return v
+
+
 def levenberg_marquardt(
     fun: Fun,
     x0: np.ndarray,
@@ -103,10 +132,7 @@ def levenberg_marquardt(
         # Active set: variables on a bound whose descent direction leaves the box do not move;
         # the step is solved for the others (a plain projection of the full step stalls).
         active = ((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0))
-        inactive = ~active
-        v = np.zeros(n)
-        Ai = A[np.ix_(inactive, inactive)]
-        v[inactive] = scipy.linalg.solve(Ai + mu * np.eye(Ai.shape[0]), -g[inactive], assume_a="pos")
+        v = _bounded_step(A, g, mu, z, lo, hi, active)
         z_new = np.clip(z + v, lo, hi)
         v = z_new - z
         if np.linalg.norm(v) <= xtol * (np.linalg.norm(z) + xtol):

@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from conftest import assert_close
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from pincal.calibration_model import CalibrationModel
@@ -129,6 +129,7 @@ def test_chain_jacobian_property(chain):
     st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(-1, 1)),
     st.sampled_from([1e-9, 1e-7, 1e-3, 0.5, 2.0, np.pi - 1e-3, np.pi - 1e-7]),
 )
+@example(axis=(0.0, 5.960464477539063e-08, 0.8984375), angle=np.pi - 1e-3)  # arccos lost 1e-9 here
 def test_batched_log3_matches_pinocchio(axis, angle):
     """Batched log3 / Jlog3 equal Pinocchio's, near identity and near pi included."""
     a = np.array(axis)
