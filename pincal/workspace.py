@@ -192,9 +192,7 @@ def workspace_prior(
     shrink = 1.0 / (1.0 + np.maximum(lam, 0.0) * sigma2 / kappa)
     var = sigma2 + kappa / np.maximum(lam, 1e-300)
     # log N(dz) = log N(c; 0, diag(var)) + log |det(V^T A)|, and det(V)^2 det(A) = 1
-    evidence = float(
-        -0.5 * np.sum(np.log(2.0 * np.pi * var) + c**2 / var) + 0.5 * np.linalg.slogdet(A_ss)[1]
-    )
+    evidence = float(-0.5 * np.sum(np.log(2.0 * np.pi * var) + c**2 / var) + 0.5 * np.linalg.slogdet(A_ss)[1])
     linear = np.array(theta[cols], dtype=float)
     linear[s_] = nominal[cols[s_]] + scale[s_] * (V @ (shrink * c))
     b, Ub = np.linalg.eigh(B)

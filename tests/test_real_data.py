@@ -144,9 +144,11 @@ def test_serial_robot_recovery(robot_name, preset, position_only, request):
 
 @needs_data
 def test_workspace_prior_beats_figaroh_placements(tmp_path):
-    """Full placements on TIAGo point 1: plain least squares validates worse than FIGAROH's
-    published 3.22 mm; with the workspace prior (strength from the training data alone) pincal
-    validates below it."""
+    """Full placements on TIAGo point 1: the workspace prior validates below FIGAROH's 3.22 mm.
+
+    Plain least squares validates worse than FIGAROH's published 3.22 mm; with the workspace
+    prior (its strength from the training data alone) pincal validates below it.
+    """
     for name, src in (("train", TRAIN), ("valid", VALID)):
         assert main(["import-mocap", str(src), "-o", str(tmp_path / f"{name}.csv"), "-q"]) == 0
     valid_mm = {}

@@ -1,5 +1,8 @@
-"""Workspace prior (empirical Bayes): the marginal-likelihood scale, the prior rows, the linear
-posterior, extrapolation from poses that cover a small part of the workspace, bad input."""
+"""Workspace prior (empirical Bayes).
+
+The marginal-likelihood scale, the prior rows, the linear posterior, extrapolation from poses
+that cover a small part of the workspace, the evidence, bad input.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +11,7 @@ import warnings
 import numpy as np
 import pytest
 import scipy.linalg
+from conftest import assert_close
 
 from pincal.calibrate import calibrate, errors
 from pincal.calibration_model import CalibrationModel
@@ -17,8 +21,6 @@ from pincal.presets import make_preset
 from pincal.result_io import result_to_dict
 from pincal.synthetic import simulate_pose_set
 from pincal.workspace import type2_kappa, workspace_poses, workspace_prior
-
-from conftest import assert_close
 
 
 def test_type2_kappa_recovers_the_prior_scale():
@@ -52,13 +54,17 @@ def _ur5_problem(ur5, seed, narrow=True):
         if p.free:
             truth[i] += rng.normal(scale=1e-3 if p.unit == "m" else 2e-3)
     train = simulate_pose_set(model, truth, q, rng, sigma_t=0.5e-3, position_only=True)
-    test = simulate_pose_set(model, truth, ur5.random_configuration(rng, 0.05, size=300), position_only=True, prefix="t")
+    q_test = ur5.random_configuration(rng, 0.05, size=300)
+    test = simulate_pose_set(model, truth, q_test, position_only=True, prefix="t")
     return model, train, test
 
 
 def test_prior_rows_excitation_and_linear_posterior(ur5):
-    """R^T R = sigma^2/kappa B; excitation = generalised eigenvalues x n; the linear posterior
-    solves the ridge normal equations (A + R^T R) dz = A dz_hat."""
+    """Prior rows, excitation ratios and the linear posterior against independent formulas.
+
+    R^T R = sigma^2/kappa B; excitation = generalised eigenvalues x n; the linear posterior
+    solves the ridge normal equations (A + R^T R) dz = A dz_hat.
+    """
     model, train, _ = _ur5_problem(ur5, 0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -70,7 +76,8 @@ def test_prior_rows_excitation_and_linear_posterior(ur5):
     assert wp.names == res.identifiability.identifiable  # no base parameters in this preset; tool included
     # independent pieces
     J = model.evaluate(res.values, train, kinematic=True, columns=cols).jacobian * scale
-    Jw = model.evaluate(res.values, workspace_poses(model, train, 500, 3), kinematic=True, columns=cols).jacobian * scale
+    work = workspace_poses(model, train, 500, 3)
+    Jw = model.evaluate(res.values, work, kinematic=True, columns=cols).jacobian * scale
     A, B = J.T @ J, Jw.T @ Jw / 500
     assert_close(wp.rows.T @ wp.rows, wp.sigma**2 / wp.kappa * B, atol=1e-9 * np.abs(B).max() * wp.sigma**2 / wp.kappa)
     lam = scipy.linalg.eigh(B, A, eigvals_only=True)
@@ -84,8 +91,10 @@ def test_prior_rows_excitation_and_linear_posterior(ur5):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_workspace_prior_tames_extrapolation(ur5, seed):
-    """Poses in a small region: unregularised placements extrapolate worse than the nominal
-    model; with the workspace prior the prediction over the workspace beats both."""
+    """Poses in a small region: the workspace prior beats both plain least squares and nominal.
+
+    Unregularised placements extrapolate worse than the nominal model there.
+    """
     model, train, test = _ur5_problem(ur5, seed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -127,8 +136,10 @@ def test_result_json_and_bad_regularization(ur5):
 
 
 def test_log_evidence_is_the_gaussian_marginal_and_kappa_maximises_it(ur5):
-    """The evidence equals scipy's multivariate normal log-density of dz under sigma^2 A^-1 +
-    kappa B^-1, and the marginal-likelihood kappa is its maximum."""
+    """The evidence is the Gaussian marginal of dz, and the marginal-likelihood kappa maximises it.
+
+    scipy's multivariate normal log-density of dz under sigma^2 A^-1 + kappa B^-1.
+    """
     from scipy.stats import multivariate_normal
 
     from pincal.workspace import log_evidence
@@ -142,7 +153,8 @@ def test_log_evidence_is_the_gaussian_marginal_and_kappa_maximises_it(ur5):
     scale = scale_columns(ps, res.identifiability.identifiable, model.length)
     wp = workspace_prior(model, res.values, ps.nominal, cols, scale, train, samples=400, seed=1)
     J = model.evaluate(res.values, train, kinematic=True, columns=cols).jacobian * scale
-    Jw = model.evaluate(res.values, workspace_poses(model, train, 400, 1), kinematic=True, columns=cols).jacobian * scale
+    work = workspace_poses(model, train, 400, 1)
+    Jw = model.evaluate(res.values, work, kinematic=True, columns=cols).jacobian * scale
     A, B = J.T @ J, Jw.T @ Jw / 400
     dz = (res.values[cols] - ps.nominal[cols]) / scale
     cov = wp.sigma**2 * np.linalg.inv(A) + wp.kappa * np.linalg.inv(B)
