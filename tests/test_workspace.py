@@ -130,6 +130,7 @@ def test_result_json_and_bad_regularization(ur5):
         assert result_to_dict(calibrate(model, train), "ur5", "placements", True)["regularization"] == {"kind": "none"}
     reg = doc["regularization"]
     assert reg["kind"] == "workspace" and reg["samples"] == 1000 and reg["kappa_m2"] > 0
+    assert reg["prior_rms_m"] == pytest.approx(np.sqrt(reg["kappa_m2"] * len(reg["parameters"])))
     assert len(reg["excitation_ratio"]) == len(reg["parameters"])
     with pytest.raises(ParameterError, match="unknown regularization 'ridge'; valid: none, workspace"):
         calibrate(model, train, regularize="ridge")
@@ -163,3 +164,17 @@ def test_log_evidence_is_the_gaussian_marginal_and_kappa_maximises_it(ur5):
     assert log_evidence(dz, wp.sigma**2, A, wp.kappa * np.linalg.inv(B)) == pytest.approx(expected, rel=1e-9)
     for f in (0.8, 1.25):
         assert log_evidence(dz, wp.sigma**2, A, f * wp.kappa * np.linalg.inv(B)) < wp.log_evidence
+
+
+def test_report_states_the_prior(ur5, tmp_path):
+    """The report says the fit was regularised, with the prior's figures."""
+    from pincal.report import report_markdown
+
+    model, train, _ = _ur5_problem(ur5, 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reg = calibrate(model, train, regularize="workspace")
+        plain = calibrate(model, train)
+    md = report_markdown(reg, {}, paper=False)
+    assert "## Regularisation" in md and f"{reg.workspace_prior.prior_rms * 1e3:.2f} mm RMS" in md
+    assert "## Regularisation" not in report_markdown(plain, {}, paper=False)
