@@ -13,6 +13,7 @@ import pinocchio as pin
 
 from pincal.calibration_model import CalibrationModel
 from pincal.lie import matrix_to_quat
+from pincal.parameters import ParameterSet
 from pincal.poses import PoseSet
 
 
@@ -21,6 +22,17 @@ def sample_configurations(
 ) -> np.ndarray:
     """``n`` configurations uniform in the joint limits shrunk by ``margin`` of each range."""
     return np.array([model.robot.random_configuration(rng, margin) for _ in range(n)])
+
+
+def perturb_parameters(
+    parameters: ParameterSet, rng: np.random.Generator, translation_std: float, rotation_std: float
+) -> np.ndarray:
+    """A "true robot": the nominal values plus Gaussian errors on the free parameters [m, rad]."""
+    truth = parameters.nominal.copy()
+    for i, p in enumerate(parameters):
+        if p.free:
+            truth[i] += rng.normal(scale=translation_std if p.unit == "m" else rotation_std)
+    return truth
 
 
 def simulate_pose_set(

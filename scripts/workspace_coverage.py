@@ -24,7 +24,7 @@ from pincal.calibrate import calibrate, errors
 from pincal.calibration_model import CalibrationModel
 from pincal.presets import make_preset
 from pincal.robot import load_robot
-from pincal.synthetic import simulate_pose_set
+from pincal.synthetic import perturb_parameters, simulate_pose_set
 
 
 def main() -> int:
@@ -52,10 +52,7 @@ def main() -> int:
                 q = robot.random_configuration(rng, 0.3) + rng.uniform(-0.35, 0.35, (30, robot.nq))
             else:
                 q = robot.random_configuration(rng, 0.05, size=30)
-            truth = ps.nominal.copy()
-            for i, p in enumerate(ps):
-                if p.free:
-                    truth[i] += rng.normal(scale=1e-3 if p.unit == "m" else 2e-3)
+            truth = perturb_parameters(ps, rng, 1e-3, 2e-3)
             train = simulate_pose_set(model, truth, q, rng, sigma_t=0.5e-3, position_only=True)
             test = simulate_pose_set(
                 model, truth, robot.random_configuration(rng, 0.05, size=300), position_only=True, prefix="t"

@@ -19,7 +19,7 @@ from pincal.exceptions import ParameterError
 from pincal.identifiability import scale_columns
 from pincal.presets import make_preset
 from pincal.result_io import result_to_dict
-from pincal.synthetic import simulate_pose_set
+from pincal.synthetic import perturb_parameters, simulate_pose_set
 from pincal.workspace import type2_kappa, workspace_poses, workspace_prior
 
 
@@ -49,14 +49,27 @@ def _ur5_problem(ur5, seed, narrow=True):
         q = ur5.random_configuration(rng, 0.3) + rng.uniform(-0.35, 0.35, (30, ur5.nq))
     else:
         q = ur5.random_configuration(rng, 0.05, size=30)
-    truth = ps.nominal.copy()
-    for i, p in enumerate(ps):
-        if p.free:
-            truth[i] += rng.normal(scale=1e-3 if p.unit == "m" else 2e-3)
+    truth = perturb_parameters(ps, rng, 1e-3, 2e-3)
     train = simulate_pose_set(model, truth, q, rng, sigma_t=0.5e-3, position_only=True)
     q_test = ur5.random_configuration(rng, 0.05, size=300)
     test = simulate_pose_set(model, truth, q_test, position_only=True, prefix="t")
     return model, train, test
+
+
+def _prior_and_pieces(model, train, samples, seed):
+    """The workspace prior at the plain fit, and its pieces computed independently: A, B, dz."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = calibrate(model, train)
+    ps = model.parameters
+    cols = np.array([ps.index(n) for n in res.identifiability.identifiable])
+    scale = scale_columns(ps, res.identifiability.identifiable, model.length)
+    wp = workspace_prior(model, res.values, ps.nominal, cols, scale, train, samples=samples, seed=seed)
+    J = model.evaluate(res.values, train, kinematic=True, columns=cols).jacobian * scale
+    work = workspace_poses(model, train, samples, seed)
+    Jw = model.evaluate(res.values, work, kinematic=True, columns=cols).jacobian * scale
+    dz = (res.values[cols] - ps.nominal[cols]) / scale
+    return res, wp, J.T @ J, Jw.T @ Jw / samples, dz
 
 
 def test_prior_rows_excitation_and_linear_posterior(ur5):
@@ -66,25 +79,15 @@ def test_prior_rows_excitation_and_linear_posterior(ur5):
     solves the ridge normal equations (A + R^T R) dz = A dz_hat.
     """
     model, train, _ = _ur5_problem(ur5, 0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = calibrate(model, train)
-    ps = model.parameters
-    cols = np.array([ps.index(n) for n in res.identifiability.identifiable])
-    scale = scale_columns(ps, res.identifiability.identifiable, model.length)
-    wp = workspace_prior(model, res.values, ps.nominal, cols, scale, train, samples=500, seed=3)
+    res, wp, A, B, dz = _prior_and_pieces(model, train, 500, 3)
     assert wp.names == res.identifiability.identifiable  # no base parameters in this preset; tool included
-    # independent pieces
-    J = model.evaluate(res.values, train, kinematic=True, columns=cols).jacobian * scale
-    work = workspace_poses(model, train, 500, 3)
-    Jw = model.evaluate(res.values, work, kinematic=True, columns=cols).jacobian * scale
-    A, B = J.T @ J, Jw.T @ Jw / 500
     assert_close(wp.rows.T @ wp.rows, wp.sigma**2 / wp.kappa * B, atol=1e-9 * np.abs(B).max() * wp.sigma**2 / wp.kappa)
     lam = scipy.linalg.eigh(B, A, eigvals_only=True)
     assert_close(wp.excitation, np.sort(lam)[::-1] * len(train), rtol=1e-6, what="excitation")
-    dz_hat = (res.values[cols] - ps.nominal[cols]) / scale
-    dz = np.linalg.solve(A + wp.rows.T @ wp.rows, A @ dz_hat)
-    assert_close((wp.linear_estimate - ps.nominal[cols]) / scale, dz, atol=1e-8 * np.abs(dz).max(), what="posterior")
+    ps, cols = model.parameters, np.array([model.parameters.index(n) for n in wp.names])
+    post = np.linalg.solve(A + wp.rows.T @ wp.rows, A @ dz)
+    got = (wp.linear_estimate - ps.nominal[cols]) / wp.scale
+    assert_close(got, post, atol=1e-8 * np.abs(post).max(), what="posterior")
     assert 0 < wp.effective_parameters < len(cols)
     assert wp.prior_rms == pytest.approx(np.sqrt(wp.kappa * len(cols)))
 
@@ -146,18 +149,7 @@ def test_log_evidence_is_the_gaussian_marginal_and_kappa_maximises_it(ur5):
     from pincal.workspace import log_evidence
 
     model, train, _ = _ur5_problem(ur5, 2)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = calibrate(model, train)
-    ps = model.parameters
-    cols = np.array([ps.index(n) for n in res.identifiability.identifiable])
-    scale = scale_columns(ps, res.identifiability.identifiable, model.length)
-    wp = workspace_prior(model, res.values, ps.nominal, cols, scale, train, samples=400, seed=1)
-    J = model.evaluate(res.values, train, kinematic=True, columns=cols).jacobian * scale
-    work = workspace_poses(model, train, 400, 1)
-    Jw = model.evaluate(res.values, work, kinematic=True, columns=cols).jacobian * scale
-    A, B = J.T @ J, Jw.T @ Jw / 400
-    dz = (res.values[cols] - ps.nominal[cols]) / scale
+    _, wp, A, B, dz = _prior_and_pieces(model, train, 400, 1)
     cov = wp.sigma**2 * np.linalg.inv(A) + wp.kappa * np.linalg.inv(B)
     expected = multivariate_normal(mean=np.zeros(dz.size), cov=cov).logpdf(dz)
     assert wp.log_evidence == pytest.approx(expected, abs=1e-6 * abs(expected))
@@ -178,3 +170,14 @@ def test_report_states_the_prior(ur5, tmp_path):
     md = report_markdown(reg, {}, paper=False)
     assert "## Regularisation" in md and f"{reg.workspace_prior.prior_rms * 1e3:.2f} mm RMS" in md
     assert "## Regularisation" not in report_markdown(plain, {}, paper=False)
+
+
+def test_perturb_parameters_moves_only_free_ones(ur5):
+    """The simulated true robot differs from nominal on free parameters only, at the given std."""
+    ps = make_preset("offsets", ur5, True)
+    truth = perturb_parameters(ps, np.random.default_rng(0), 1e-3, 2e-3)
+    d = truth - ps.nominal
+    free = ps.free_mask
+    assert np.all(d[~free] == 0) and np.all(d[free] != 0)
+    rad = np.array([p.unit == "rad" for p in ps]) & free
+    assert 0.5e-3 < np.sqrt(np.mean(d[rad] ** 2)) < 4e-3
