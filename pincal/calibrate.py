@@ -178,7 +178,8 @@ def calibrate(
         prior_noise: Measurement noise giving priors their weight [m].
         regularize: ``none``, or ``workspace``: after the least-squares fit, shrink the
             directions the poses barely excite by the empirical-Bayes workspace prior
-            (:mod:`pincal.workspace`) and solve again.
+            (:mod:`pincal.workspace`) and solve again. The reported standard deviations are
+            then posterior ones.
         workspace_samples: Configurations drawn in the joint limits for ``workspace``.
         workspace_seed: Their seed.
 
@@ -292,7 +293,7 @@ def calibrate(
             )
             notes.append(msg)
             warnings.warn(msg, stacklevel=2)
-    if regularize == "workspace":
+    if regularize == "workspace" and keep.size:
         info = prior_rows(theta, keep)[1] if priors else None
         wscale = scale_columns(ps, tuple(ps.names[i] for i in keep), model.length)
         wprior = workspace_prior(model, theta, theta0, keep, wscale, poses, info, workspace_samples, workspace_seed)
