@@ -9,7 +9,9 @@ on an optional verification set (section 6):
    each one and its dependent group, or, with ``strict``, the solve is refused;
 3. least squares (:mod:`pincal.solvers`) on the identifiable parameters, with the Gaussian
    priors as extra residual rows ``sigma_noise * (theta - mean) / std``;
-4. standard deviations and correlations (:mod:`pincal.uncertainty`), bound hits, RMS errors
+4. optionally (``regularize="workspace"``), the empirical-Bayes workspace prior
+   (:mod:`pincal.workspace`) and a second solve with its rows;
+5. standard deviations and correlations (:mod:`pincal.uncertainty`), bound hits, RMS errors
    before and after (DESIGN's metrics).
 """
 
