@@ -31,7 +31,7 @@ from pincal.parameters import ParameterSet
 from pincal.poses import PoseSet, find_duplicates
 from pincal.solvers import SolverResult, solve
 from pincal.uncertainty import Uncertainty, estimate
-from pincal.workspace import DEFAULT_SAMPLES, DEFAULT_SEED, WorkspacePrior, workspace_prior
+from pincal.workspace import DEFAULT_SAMPLES, DEFAULT_SEED, WorkspacePrior, check_configurations, workspace_prior
 
 log = logging.getLogger("pincal")
 
@@ -164,6 +164,7 @@ def calibrate(
     regularize: str = "none",
     workspace_samples: int = DEFAULT_SAMPLES,
     workspace_seed: int = DEFAULT_SEED,
+    workspace: np.ndarray | None = None,
 ) -> CalibrationResult:
     """Identify the free parameters of ``model`` from ``poses``.
 
@@ -184,6 +185,8 @@ def calibrate(
             then posterior ones.
         workspace_samples: Configurations drawn in the joint limits for ``workspace``.
         workspace_seed: Their seed.
+        workspace: The workspace as configurations ``(n, nq)`` (where the robot will be used)
+            instead of samples drawn in the joint limits.
 
     Raises:
         DataError: Pose sets of another robot, duplicated poses, too few residuals.
@@ -192,6 +195,10 @@ def calibrate(
     """
     if regularize not in REGULARIZATIONS:
         raise ParameterError(f"unknown regularization {regularize!r}; valid: {', '.join(REGULARIZATIONS)}")
+    if workspace is not None:
+        if regularize != "workspace":
+            raise ParameterError("workspace configurations are used by regularize='workspace' only")
+        workspace = check_configurations(workspace, model.robot.joint_names)
     ps = model.parameters
     free = np.flatnonzero(ps.free_mask)
     _check_inputs(model, poses, free.size)
@@ -298,7 +305,9 @@ def calibrate(
     if regularize == "workspace" and keep.size:
         info = prior_rows(theta, keep)[1] if priors else None
         wscale = scale_columns(ps, tuple(ps.names[i] for i in keep), model.length)
-        wprior = workspace_prior(model, theta, theta0, keep, wscale, poses, info, workspace_samples, workspace_seed)
+        wprior = workspace_prior(
+            model, theta, theta0, keep, wscale, poses, info, workspace_samples, workspace_seed, configurations=workspace
+        )
         wcols = keep
         start = theta.copy()
         start[keep] = np.clip(wprior.linear_estimate, ps.lower[keep], ps.upper[keep])

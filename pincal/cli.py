@@ -101,6 +101,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="'workspace': shrink the directions the poses barely excite but the workspace does "
         "(empirical-Bayes prior, strength from the data; see pincal.workspace)",
     )
+    p.add_argument(
+        "--workspace",
+        type=Path,
+        default=None,
+        help="with --regularize workspace: CSV of the configurations where the robot will work "
+        "(one column per joint, e.g. a pose set; default: 1000 samples in the joint limits)",
+    )
     p.add_argument("--json", type=Path, help="write the result JSON here")
     p.add_argument("--urdf", type=Path, help="write the calibrated URDF here")
     p.add_argument("--csv", type=Path, help="write the parameters as CSV here")
@@ -312,6 +319,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     verify = read_pose_set(args.verify, robot.joint_names) if args.verify else None
     if verify is not None and verify.position_only != poses.position_only:
         raise UsageError("--verify must have the same kind of measurement (poses or points)")
+    workspace = None
+    if args.workspace is not None:
+        if args.regularize != "workspace":
+            raise UsageError("--workspace needs --regularize workspace")
+        from pincal.workspace import read_configurations  # noqa: PLC0415
+
+        workspace = read_configurations(args.workspace, robot.joint_names)
     preset = args.preset or ("paper" if robot.name == "linkage" else "offsets")
     base = _parse_base(args.base, robot.name, preset)
     given = None if isinstance(base, str) else base
@@ -345,6 +359,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             f_scale=args.f_scale,
             strict=args.strict,
             regularize=args.regularize,
+            workspace=workspace,
         )
     for note in result.warnings:
         log.warning("warning: %s", note)

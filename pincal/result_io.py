@@ -82,7 +82,8 @@ def _regularization(result: CalibrationResult) -> dict:
         "parameters": list(w.names),
         "excitation_ratio": [float(x) for x in w.excitation],
         "samples": w.samples,
-        "seed": w.seed,
+        "source": w.source,
+        "seed": w.seed if w.source == "joint limits" else None,
     }
 
 

@@ -12,8 +12,9 @@ so that metres and radians compare):
 * ``dz``: the scaled correction ``(theta - theta_nominal) / scale``;
 * ``A = J^T J``: information of the identification rows (plus any Gaussian priors' rows);
 * ``B = mean_q J_w(q)^T J_w(q)``: the mean squared effect of ``dz`` on the measured frame
-  over configurations ``q`` drawn uniformly in the joint limits (the same rows as the data:
-  position, or position and ``L``-weighted rotation).
+  over the workspace configurations ``q``: drawn uniformly in the joint limits, or given (where
+  the robot will work); the same rows as the data (position, or position and ``L``-weighted
+  rotation).
 
 Prior: ``dz ~ N(0, kappa B^-1)``, i.e. corrections are expected to move the measured frame by
 ``sqrt(kappa p)`` RMS over the workspace (``p`` identifiable parameters), and directions that
@@ -32,12 +33,16 @@ identification pose does. Ratios far above 1 flag directions the data extrapolat
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
 from pincal.calibration_model import CalibrationModel
+from pincal.exceptions import DataError
+from pincal.io_utils import parse_number, read_csv_rows
 from pincal.parameters import Kind
 from pincal.poses import PoseSet
 
@@ -62,12 +67,13 @@ class WorkspacePrior:
         rows: Prior residual rows ``R`` (``R @ dz``) over all identifiable columns, shape
             ``(len(names), n_cols)`` [m].
         scale: Column scale of ``dz`` (``dz = (theta - nominal) / scale``), all columns.
-        samples: Workspace configurations drawn.
-        seed: Their seed.
+        samples: Workspace configurations used.
+        seed: Their seed (for samples drawn in the joint limits).
         linear_estimate: Linearised posterior mean of the identifiable parameters (the
             start of the regularised solve) [m, rad].
         log_evidence: Linearised log marginal likelihood of the prior (:func:`log_evidence`)
             at the chosen ``kappa``: compare it with other priors on the same columns.
+        source: ``joint limits`` (uniform samples) or ``given configurations``.
     """
 
     names: tuple[str, ...]
@@ -82,23 +88,82 @@ class WorkspacePrior:
     seed: int
     linear_estimate: np.ndarray
     log_evidence: float
+    source: str = "joint limits"
+
+    @property
+    def where(self) -> str:
+        """Where the workspace configurations come from, for people."""
+        return "uniform in the joint limits" if self.source == "joint limits" else "given"
 
     def summary(self) -> str:
         """One line for people."""
         return (
-            f"workspace prior (empirical Bayes over {self.samples} configurations in the joint limits): "
+            f"workspace prior (empirical Bayes over {self.samples} configurations, {self.where}): "
             f"corrections expected to move the measured frame by {self.prior_rms * 1e3:.2f} mm RMS; "
             f"{self.effective_parameters:.1f} effective of {len(self.names)} parameters; the identification "
             f"poses excite the weakest direction {self.excitation[0]:.0f}x less than an average configuration"
         )
 
 
-def workspace_poses(model: CalibrationModel, like: PoseSet, samples: int, seed: int) -> PoseSet:
-    """``samples`` configurations uniform in the joint limits, measured like ``like``."""
-    rng = np.random.default_rng(seed)
-    q = model.robot.random_configuration(rng, size=samples)
-    quat = None if like.position_only else np.tile([0.0, 0.0, 0.0, 1.0], (samples, 1))
-    return PoseSet(like.joint_names, tuple(f"w{i}" for i in range(samples)), q, np.zeros((samples, 3)), quat)
+def read_configurations(path: str | Path, joint_names: Sequence[str]) -> np.ndarray:
+    """Configurations from a CSV with one column per joint (other columns are ignored).
+
+    A pose-set CSV works as it is. Values in SI units (rad, m).
+
+    Raises:
+        DataError: Missing file, missing joint columns (listed with what the file has),
+            non-numeric or non-finite values (row and column named), no rows.
+    """
+    src = str(path)
+    rows = read_csv_rows(path, "workspace file", "a header with the joint names " + ",".join(joint_names))
+    header = [c.strip() for c in rows[0]]
+    missing = [j for j in joint_names if j not in header]
+    if missing:
+        raise DataError(f"missing joint columns {', '.join(missing)}; the file has {', '.join(header)}", src)
+    if len(rows) < 2:
+        raise DataError("no configurations after the header", src)
+    idx = [header.index(j) for j in joint_names]
+    q = np.empty((len(rows) - 1, len(joint_names)))
+    for r, row in enumerate(rows[1:]):
+        if len(row) < len(header):
+            raise DataError(f"row {r + 2}: {len(row)} fields, the header has {len(header)}", src)
+        for k, (i, j) in enumerate(zip(idx, joint_names, strict=True)):
+            q[r, k] = parse_number(row[i], r + 2, j, src)
+    return q
+
+
+def check_configurations(configurations: np.ndarray, joint_names: Sequence[str]) -> np.ndarray:
+    """``configurations`` as a float array of shape ``(n > 0, len(joint_names))``, finite.
+
+    Raises:
+        DataError: Another shape, or non-finite values.
+    """
+    q = np.asarray(configurations, dtype=float)
+    if q.ndim != 2 or q.shape[1] != len(joint_names) or q.shape[0] == 0:
+        raise DataError(
+            f"workspace configurations must have shape (n > 0, {len(joint_names)}) for joints "
+            f"{', '.join(joint_names)}; got {q.shape}"
+        )
+    if not np.isfinite(q).all():
+        raise DataError(f"workspace configuration {int(np.flatnonzero(~np.isfinite(q).all(axis=1))[0])} is not finite")
+    return q
+
+
+def workspace_poses(
+    model: CalibrationModel, like: PoseSet, samples: int, seed: int, configurations: np.ndarray | None = None
+) -> PoseSet:
+    """Workspace configurations measured like ``like`` (position-only or full pose).
+
+    ``configurations`` (shape ``(n, nq)``) if given, else ``samples`` drawn uniformly in the
+    joint limits with ``seed``.
+    """
+    if configurations is None:
+        q = model.robot.random_configuration(np.random.default_rng(seed), size=samples)
+    else:
+        q = check_configurations(configurations, like.joint_names)
+    n = q.shape[0]
+    quat = None if like.position_only else np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+    return PoseSet(like.joint_names, tuple(f"w{i}" for i in range(n)), q, np.zeros((n, 3)), quat)
 
 
 def log_evidence(dz: np.ndarray, sigma2: float, A: np.ndarray, P: np.ndarray) -> float:
@@ -140,6 +205,7 @@ def workspace_prior(
     samples: int = DEFAULT_SAMPLES,
     seed: int = DEFAULT_SEED,
     flat_nuisance: bool = False,
+    configurations: np.ndarray | None = None,
 ) -> WorkspacePrior:
     """The workspace prior at the unregularised solution ``theta``.
 
@@ -154,6 +220,8 @@ def workspace_prior(
         samples: Workspace configurations.
         seed: Their seed.
         flat_nuisance: Leave base and tool parameters out of the prior (flat prior, profiled out).
+        configurations: The workspace as given configurations ``(n, nq)`` (where the robot
+            will be used) instead of ``samples`` drawn in the joint limits.
     """
     ps = model.parameters
     ev = model.evaluate(theta, poses, kinematic=True, columns=cols)
@@ -175,11 +243,11 @@ def workspace_prior(
     if f_.any():
         A_sf, A_ff = A[np.ix_(s_, f_)], A[np.ix_(f_, f_)]
         A_ss = A_ss - A_sf @ np.linalg.lstsq(A_ff, A_sf.T, rcond=None)[0]
-    work = workspace_poses(model, poses, samples, seed)
+    work = workspace_poses(model, poses, samples, seed, configurations)
     Jw = model.evaluate(theta, work, kinematic=True, columns=cols[s_]).jacobian
     assert Jw is not None
     Jw = Jw * scale[s_][None, :]
-    B = Jw.T @ Jw / samples
+    B = Jw.T @ Jw / len(work)
     # Generalised eigenproblem B v = lambda A v on the range of A (PD on identifiable columns).
     a, U = np.linalg.eigh(A_ss)
     ok = a > a.max() * 1e-14
@@ -211,8 +279,9 @@ def workspace_prior(
         excitation,
         rows,
         np.array(scale, dtype=float),
-        samples,
+        len(work),
         seed,
         linear,
         evidence,
+        "joint limits" if configurations is None else "given configurations",
     )

@@ -6,6 +6,7 @@ that cover a small part of the workspace, the evidence, bad input.
 
 from __future__ import annotations
 
+import json
 import warnings
 
 import numpy as np
@@ -15,8 +16,10 @@ from conftest import assert_close
 
 from pincal.calibrate import calibrate, errors
 from pincal.calibration_model import CalibrationModel
-from pincal.exceptions import ParameterError
+from pincal.cli import main
+from pincal.exceptions import DataError, ParameterError
 from pincal.identifiability import scale_columns
+from pincal.poses import write_pose_set
 from pincal.presets import make_preset
 from pincal.result_io import result_to_dict
 from pincal.synthetic import perturb_parameters, simulate_pose_set
@@ -181,3 +184,46 @@ def test_perturb_parameters_moves_only_free_ones(ur5):
     assert np.all(d[~free] == 0) and np.all(d[free] != 0)
     rad = np.array([p.unit == "rad" for p in ps]) & free
     assert 0.5e-3 < np.sqrt(np.mean(d[rad] ** 2)) < 4e-3
+
+
+def test_given_workspace_equal_to_the_poses_has_unit_excitation(ur5):
+    """With the identification configurations as the workspace, B = A / n: every ratio is 1."""
+    model, train, _ = _ur5_problem(ur5, 0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = calibrate(model, train, regularize="workspace", workspace=train.q)
+    wp = res.workspace_prior
+    assert wp.source == "given configurations" and wp.samples == len(train)
+    assert_close(wp.excitation, np.ones(len(wp.names)), rtol=1e-6, what="excitation")
+    with pytest.raises(ParameterError, match="regularize='workspace' only"):
+        calibrate(model, train, workspace=train.q)
+    with pytest.raises(DataError, match=r"shape \(n > 0, 6\)"):
+        calibrate(model, train, regularize="workspace", workspace=train.q[:, :3])
+    bad = train.q.copy()
+    bad[4, 2] = np.nan
+    with pytest.raises(DataError, match="workspace configuration 4 is not finite"):
+        calibrate(model, train, regularize="workspace", workspace=bad)
+
+
+def test_workspace_file_on_the_command_line(ur5, tmp_path, capsys):
+    """`--workspace CSV` reads one column per joint (a pose set works); errors name what is wrong."""
+    model, train, _ = _ur5_problem(ur5, 1)
+    poses = tmp_path / "train.csv"
+    write_pose_set(poses, train)
+    out = tmp_path / "r.json"
+    args = ["calibrate", str(poses), "--robot", "ur5", "--preset", "placements", "--base", "auto", "-q"]
+    assert main([*args, "--regularize", "workspace", "--workspace", str(poses), "--json", str(out)]) == 0
+    reg = json.loads(out.read_text())["regularization"]
+    assert reg["source"] == "given configurations" and reg["samples"] == len(train) and reg["seed"] is None
+    assert main([*args, "--workspace", str(poses)]) == 2
+    assert "--workspace needs --regularize workspace" in capsys.readouterr().err
+    bad = tmp_path / "bad.csv"
+    joints = ",".join(ur5.joint_names)
+    bad.write_text(f"{joints}\n" + ",".join(["0.1"] * 5) + ",oops\n")
+    assert main([*args, "--regularize", "workspace", "--workspace", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert "row 2, column " + ur5.joint_names[-1] in err and "oops" in err and "bad.csv" in err
+    bad.write_text("a,b\n1,2\n")
+    assert main([*args, "--regularize", "workspace", "--workspace", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert "missing joint columns " + ur5.joint_names[0] in err and "the file has a, b" in err
