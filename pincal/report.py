@@ -144,6 +144,29 @@ def plot_spectrum(result: CalibrationResult) -> bytes:
     return _png(fig)
 
 
+def plot_excitation(result: CalibrationResult) -> bytes:
+    """Workspace prior: excitation ratio and shrink factor of each direction."""
+    plt = _plt()
+    w = result.workspace_prior
+    assert w is not None
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    x = np.arange(1, w.excitation.size + 1)
+    ax.semilogy(x, np.maximum(w.excitation, 1e-6), "o-", label="excitation ratio")
+    ax.axhline(1.0, color="0.5", lw=0.8)
+    ax.set_xlabel("direction (weakest first)")
+    ax.set_ylabel("workspace / identification excitation")
+    ax2 = ax.twinx()
+    ax2.plot(x, w.shrink, "s--", color="tab:orange", label="shrink factor")
+    ax2.set_ylim(-0.05, 1.05)
+    ax2.set_ylabel("shrink factor")
+    ax.set_title(f"workspace prior: {w.effective_parameters:.1f} effective of {len(w.names)} parameters")
+    lines = ax.get_legend_handles_labels()[0] + ax2.get_legend_handles_labels()[0]
+    ax.legend(lines, [h.get_label() for h in lines], loc="center right")
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    return _png(fig)
+
+
 def _rms_table(pair, paper_key: str | None, heads: tuple[str, str]) -> list[str]:
     paper = PAPER_RMS.get(paper_key) if paper_key else None
     cols = list(heads) + ([f"paper {heads[0]}", f"paper {heads[1]}"] if paper else [])
@@ -231,6 +254,7 @@ def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bo
         "histograms": "Error histograms",
         "parameters": "Parameter changes (+-2 sigma)",
         "spectrum": "Singular-value spectrum",
+        "excitation": "Workspace prior: excitation and shrinkage",
     }
     lines += ["", "## Plots", ""]
     for key, title in titles.items():
@@ -304,6 +328,8 @@ def write_report(
         "parameters": plot_parameters(result),
         "spectrum": plot_spectrum(result),
     }
+    if result.workspace_prior is not None:
+        images["excitation"] = plot_excitation(result)
     names = {k: f"{plots}/{k}.png" for k in images}
     paths = {}
     for k, data in images.items():

@@ -81,6 +81,7 @@ def _regularization(result: CalibrationResult) -> dict:
         "log_evidence": w.log_evidence,
         "parameters": list(w.names),
         "excitation_ratio": [float(x) for x in w.excitation],
+        "shrink_factor": [float(x) for x in w.shrink],
         "samples": w.samples,
         "source": w.source,
         "seed": w.seed if w.source == "joint limits" else None,

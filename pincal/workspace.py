@@ -34,7 +34,7 @@ identification pose does. Ratios far above 1 flag directions the data extrapolat
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -74,6 +74,8 @@ class WorkspacePrior:
         log_evidence: Linearised log marginal likelihood of the prior (:func:`log_evidence`)
             at the chosen ``kappa``: compare it with other priors on the same columns.
         source: ``joint limits`` (uniform samples) or ``given configurations``.
+        shrink: Shrink factor of each direction, in the order of ``excitation``
+            (1: kept as estimated, 0: back to nominal).
     """
 
     names: tuple[str, ...]
@@ -89,6 +91,7 @@ class WorkspacePrior:
     linear_estimate: np.ndarray
     log_evidence: float
     source: str = "joint limits"
+    shrink: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def where(self) -> str:
@@ -266,7 +269,10 @@ def workspace_prior(
     b, Ub = np.linalg.eigh(B)
     rows = np.zeros((int(s_.sum()), cols.size))
     rows[:, s_] = np.sqrt(sigma2 / kappa) * (np.sqrt(np.clip(b, 0.0, None))[:, None] * Ub.T)
-    excitation = np.sort(np.maximum(lam, 0.0) * len(poses))[::-1]
+    order = np.argsort(-lam)
+    excitation = np.maximum(lam[order], 0.0) * len(poses)
+    shrink_sorted = np.array(shrink[order])
+    shrink_sorted.setflags(write=False)
     names = tuple(ps.names[i] for i in cols[s_])
     excitation.setflags(write=False)
     rows.setflags(write=False)
@@ -284,4 +290,5 @@ def workspace_prior(
         linear,
         evidence,
         "joint limits" if configurations is None else "given configurations",
+        shrink_sorted,
     )

@@ -163,7 +163,7 @@ def test_log_evidence_is_the_gaussian_marginal_and_kappa_maximises_it(ur5):
 
 def test_report_states_the_prior(ur5, tmp_path):
     """The report says the fit was regularised, with the prior's figures."""
-    from pincal.report import report_markdown
+    from pincal.report import report_markdown, write_report
 
     model, train, _ = _ur5_problem(ur5, 1)
     with warnings.catch_warnings():
@@ -173,6 +173,13 @@ def test_report_states_the_prior(ur5, tmp_path):
     md = report_markdown(reg, {}, paper=False)
     assert "## Regularisation" in md and f"{reg.workspace_prior.prior_rms * 1e3:.2f} mm RMS" in md
     assert "## Regularisation" not in report_markdown(plain, {}, paper=False)
+    paths = write_report(reg, tmp_path / "rep")
+    assert paths["excitation"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "plots/excitation.png" in paths["markdown"].read_text()
+    assert "excitation" not in write_report(plain, tmp_path / "plain")
+    # the shrink factors follow the excitation: the more a direction extrapolates, the more it shrinks
+    w = reg.workspace_prior
+    assert np.all(np.diff(w.shrink) >= -1e-12) and w.effective_parameters == pytest.approx(w.shrink.sum())
 
 
 def test_perturb_parameters_moves_only_free_ones(ur5):
