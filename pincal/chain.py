@@ -20,22 +20,18 @@ from functools import lru_cache
 import numpy as np
 import pinocchio as pin
 
-_TWISTS = {
-    "tx": np.array([1.0, 0, 0, 0, 0, 0]),
-    "ty": np.array([0, 1.0, 0, 0, 0, 0]),
-    "tz": np.array([0, 0, 1.0, 0, 0, 0]),
-    "rx": np.array([0, 0, 0, 1.0, 0, 0]),
-    "ry": np.array([0, 0, 0, 0, 1.0, 0]),
-    "rz": np.array([0, 0, 0, 0, 0, 1.0]),
-}
+from pincal.parameters import Motion
+
+# unit twists [v; omega] of the elementary motions
+_TWISTS = {m: np.eye(6)[(0 if m.is_translation else 3) + m.axis] for m in Motion}
 
 
-def _motion_rt(kind: str, value: float) -> tuple[np.ndarray, np.ndarray]:
+def _motion_rt(kind: Motion, value: float) -> tuple[np.ndarray, np.ndarray]:
     """Rotation and translation of an elementary motion."""
     R = np.eye(3)
     p = np.zeros(3)
-    axis = "xyz".index(kind[1])
-    if kind[0] == "t":
+    axis = kind.axis
+    if kind.is_translation:
         p[axis] = value
     else:
         c, s = math.cos(value), math.sin(value)
@@ -44,14 +40,14 @@ def _motion_rt(kind: str, value: float) -> tuple[np.ndarray, np.ndarray]:
     return R, p
 
 
-def motion(kind: str, value: float) -> pin.SE3:
+def motion(kind: Motion | str, value: float) -> pin.SE3:
     """Elementary motion ``exp6(xi_kind * value)`` [value in m or rad]."""
-    R, p = _motion_rt(kind, float(value))
+    R, p = _motion_rt(Motion(kind), float(value))
     return pin.SE3(R, p)
 
 
 @lru_cache(maxsize=4096)
-def _chain(kinds: tuple[str, ...], values: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _chain(kinds: tuple[Motion, ...], values: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     # Placement (R, p) and body Jacobian of a chain; cached because most targets keep their
     # values between the evaluations of a solve (fixed parameters, the nominal start).
     n = len(kinds)
@@ -70,12 +66,12 @@ def _chain(kinds: tuple[str, ...], values: tuple[float, ...]) -> tuple[np.ndarra
     return Rt, pt, G
 
 
-def chain_placement(kinds: Sequence[str], values: Sequence[float]) -> pin.SE3:
+def chain_placement(kinds: Sequence[Motion], values: Sequence[float]) -> pin.SE3:
     """Product of the elementary motions of a chain."""
-    R, p, _ = _chain(tuple(kinds), tuple(float(v) for v in values))
+    R, p, _ = _chain(tuple(Motion(k) for k in kinds), tuple(float(v) for v in values))
     return pin.SE3(R, p)
 
 
-def chain_jacobian(kinds: Sequence[str], values: Sequence[float]) -> np.ndarray:
+def chain_jacobian(kinds: Sequence[Motion], values: Sequence[float]) -> np.ndarray:
     """Body Jacobian ``Gamma`` of a chain, shape ``(6, n)``: ``P(v+dv) = P(v) exp6(Gamma dv)``."""
-    return _chain(tuple(kinds), tuple(float(v) for v in values))[2]
+    return _chain(tuple(Motion(k) for k in kinds), tuple(float(v) for v in values))[2]

@@ -15,21 +15,22 @@ from __future__ import annotations
 import json
 import logging
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
 from pincal.calibrate import calibrate
 from pincal.calibration_model import CalibrationModel
+from pincal.frames import estimate_base_frame
 from pincal.io_utils import write_text
-from pincal.measurement.base_frame import estimate_base_frame
 from pincal.measurement.config import load_config
 from pincal.measurement.encoders import read_encoder_csv
 from pincal.measurement.sync import prepare
 from pincal.measurement.tracker import read_tracker_csv
-from pincal.poses import write_pose_set
-from pincal.presets import base_to_rpy, paper_preset
+from pincal.parameters import base_values
+from pincal.poses import PoseSet, write_pose_set
+from pincal.presets import paper_preset
 from pincal.report import parameters_csv, write_report
 from pincal.result_io import result_to_dict
 from pincal.robot import load_linkage
@@ -94,24 +95,20 @@ def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49,
     model0 = CalibrationModel(robot, paper_preset(robot))
     with steps("nominal base frame from the 7 Table 2 poses (eq. 12)"):
         base = estimate_base_frame(model0, prepared["base"].poses)
-    base_rpy = base_to_rpy(base.fit)
+    base_rpy = base_values(base.fit)
     model = CalibrationModel(robot, paper_preset(robot, base_rpy))
     with steps("identifying the paper's 20 parameters (bounded LM)"):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            result = calibrate(model, prepared["identification"].poses, prepared["verification"].poses)
+        result = calibrate(model, prepared["identification"].poses, prepared["verification"].poses)
     print(base.summary())
     print()
     print(all_tables(result, paper=True))
-    for note in result.warnings:
-        log.warning("warning: %s", note)
     with steps("writing the result JSON, parameters CSV and calibrated URDF"):
         write_text(out / "result.json", json.dumps(result_to_dict(result, "linkage", "paper"), indent=2) + "\n")
         write_text(out / "parameters.csv", parameters_csv(result))
         export_urdf(result, out / "calibrated_linkage.urdf")
     true_vals = model.parameters.values(truth["parameters"])
-    _, p_true = model.predict(true_vals, prepared["verification"].poses)
-    _, p_cal = model.predict(result.values, prepared["verification"].poses)
+    _, p_true = model.predict(true_vals, prepared["verification"].poses.q)
+    _, p_cal = model.predict(result.values, prepared["verification"].poses.q)
     gap = float(np.sqrt(np.mean(np.sum((p_true - p_cal) ** 2, axis=1))))
     true_lags = ", ".join(f"{truth['runs'][r]['lag_s']:.3f}" for r in RUNS)
     est_lags = ", ".join(f"{prepared[r].lag:.3f}" for r in RUNS)
@@ -137,7 +134,6 @@ def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49,
                 robot=robot,
                 nominal=model.apply(result.nominal),
                 calibrated=result.calibrated_model(),
-                T_base_ref=T_base_ref,
                 q=poses.q,
                 measured=measured,
                 view=linkage_view(),
@@ -150,8 +146,6 @@ def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49,
     return 0
 
 
-def _se3_list(poses):
-    import pinocchio as pin  # noqa: PLC0415
-
+def _se3_list(poses: PoseSet) -> list[pin.SE3]:
     R = poses.rotation
     return [pin.SE3(R[i], poses.position[i]) for i in range(len(poses))]

@@ -64,13 +64,6 @@ class Identifiability:
         """True when some free parameters cannot be identified."""
         return bool(self.fixed)
 
-    def group_of(self, name: str) -> tuple[str, ...]:
-        """The dependent group a fixed parameter belongs to."""
-        for g in self.groups:
-            if g[0] == name:
-                return g
-        return (name,)
-
     def summary(self) -> str:
         """Human-readable summary (a few lines)."""
         lines = [

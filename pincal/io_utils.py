@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import math
 import os
 import tempfile
@@ -61,8 +62,47 @@ def write_bytes(path: str | Path, data: bytes, inputs: tuple[Path, ...] = ()) ->
         fh.write(data)
 
 
-def read_csv_rows(path: str | Path, what: str, expected: str) -> list[list[str]]:
-    """Non-blank rows of a CSV file (header first).
+def read_text(path: str | Path, what: str) -> str:
+    """The text of a file: UTF-8, with or without a byte-order mark; any line endings.
+
+    Every reader of pincal goes through here, so that a file in another encoding, or binary
+    data, is one line naming the file instead of a bare ``UnicodeDecodeError``.
+
+    Args:
+        path: The file.
+        what: What it is, for messages ("pose set", "tracker file", ...).
+
+    Raises:
+        DataError: Missing file, a folder, unreadable, not UTF-8 text.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"{what} not found", str(path))
+    if path.is_dir():
+        raise DataError(f"{what} is a folder, not a file", str(path))
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise DataError(f"cannot read the {what} ({exc.strerror or exc})", str(path)) from None
+    nul = data.find(b"\x00")
+    if nul >= 0:
+        raise DataError(f"binary data, not a text {what} (NUL byte at offset {nul})", str(path))
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise DataError(
+            f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}); save the {what} as UTF-8",
+            str(path),
+        ) from None
+    return text.replace("\r\n", "\n").replace("\r", "\n")
+
+
+#: Longest CSV field accepted [characters]: longer is not a number or a name but a broken file.
+MAX_FIELD = 10_000
+
+
+def read_csv_rows(path: str | Path, what: str, expected: str) -> list[tuple[int, list[str]]]:
+    """Non-blank rows of a CSV file (header first), each with its line number in the file.
 
     Args:
         path: The file.
@@ -70,15 +110,22 @@ def read_csv_rows(path: str | Path, what: str, expected: str) -> list[list[str]]
         expected: What its header should look like, for the empty-file message.
 
     Raises:
-        DataError: Missing or empty file.
+        DataError: Missing, empty or non-text file, a malformed or oversized field.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{what} not found", str(path))
-    with path.open(newline="") as fh:
-        rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+    src = str(path)
+    text = read_text(path, what)
+    reader = csv.reader(io.StringIO(text, newline=""))
+    rows = []
+    try:
+        for row in reader:
+            if row and any(c.strip() for c in row):
+                if any(len(c) > MAX_FIELD for c in row):
+                    raise DataError(f"row {reader.line_num}: a field longer than {MAX_FIELD} characters", src)
+                rows.append((reader.line_num, row))
+    except csv.Error as exc:
+        raise DataError(f"row {reader.line_num}: malformed CSV ({exc})", src) from None
     if not rows:
-        raise DataError(f"empty file: expected {expected}", str(path))
+        raise DataError(f"empty file: expected {expected}", src)
     return rows
 
 

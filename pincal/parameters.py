@@ -17,16 +17,119 @@ frames are all the same kind of object, and one chain rule serves them all.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import Enum
 from functools import cached_property
+from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from pincal.exceptions import ParameterError
+from pincal.rigid import se3_to_xyzrpy, xyzrpy_to_se3
 
-MOTIONS = ("tx", "ty", "tz", "rx", "ry", "rz")
+#: The base parameters: ``T_base_ref`` as ``X Y Z`` [m] and ``Rx Ry Rz`` [rad] (``R = Rz Ry Rx``).
+BASE_NAMES = ("X", "Y", "Z", "Rx", "Ry", "Rz")
+
+
+def base_values(T_base_ref: pin.SE3) -> dict[str, float]:
+    """The six base parameters (:data:`BASE_NAMES`) of ``T_base_ref`` [m, rad]."""
+    return {n: float(v) for n, v in zip(BASE_NAMES, se3_to_xyzrpy(T_base_ref), strict=True)}
+
+
+def base_pose(values: Mapping[str, float]) -> pin.SE3:
+    """``T_base_ref`` from the six base parameters (missing ones are 0) [m, rad]."""
+    return xyzrpy_to_se3([float(values.get(n, 0.0)) for n in BASE_NAMES])
+
+
+class Motion(str, Enum):
+    """An elementary motion: a translation along or a rotation about a coordinate axis."""
+
+    TX = "tx"
+    TY = "ty"
+    TZ = "tz"
+    RX = "rx"
+    RY = "ry"
+    RZ = "rz"
+
+    @property
+    def axis(self) -> int:
+        """Axis index: 0 for x, 1 for y, 2 for z."""
+        return "xyz".index(self.value[1])
+
+    @property
+    def is_translation(self) -> bool:
+        """True for ``tx ty tz``."""
+        return self.value[0] == "t"
+
+    @property
+    def unit(self) -> str:
+        """``m`` for translations, ``rad`` for rotations."""
+        return "m" if self.is_translation else "rad"
+
+
+#: The motions in their conventional order.
+MOTIONS = tuple(Motion)
+
+
+class TargetKind(str, Enum):
+    """What a target's placement is."""
+
+    JOINT = "joint"  # T_parent_joint of a twin joint (model.jointPlacements)
+    FRAME = "frame"  # the placement of a frame in its parent joint (the tool frame)
+    BASE = "base"  # T_base_ref, the measurement reference frame in the robot's base
+
+
+@dataclass(frozen=True)
+class Target:
+    """A placement that parameters perturb: a twin joint, a frame or the base.
+
+    Written ``joint:<name>``, ``frame:<name>`` or ``base`` in files (:meth:`parse`, ``str()``).
+
+    Attributes:
+        kind: Joint, frame or base.
+        name: The joint or frame name (empty for the base).
+    """
+
+    kind: TargetKind
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", TargetKind(self.kind))
+        if (self.kind == TargetKind.BASE) != (self.name == ""):
+            raise ParameterError(f"target {self.kind.value!r} with name {self.name!r}: only the base has no name")
+
+    @classmethod
+    def joint(cls, name: str) -> Target:
+        """The placement of twin joint ``name``."""
+        return cls(TargetKind.JOINT, name)
+
+    @classmethod
+    def frame(cls, name: str) -> Target:
+        """The placement of frame ``name`` in its parent joint."""
+        return cls(TargetKind.FRAME, name)
+
+    @classmethod
+    def parse(cls, text: str) -> Target:
+        """A target from ``joint:<name>``, ``frame:<name>`` or ``base``.
+
+        Raises:
+            ParameterError: Any other text.
+        """
+        if text == "base":
+            return BASE
+        kind, sep, name = str(text).partition(":")
+        if sep and name and kind in ("joint", "frame"):
+            return cls(TargetKind(kind), name)
+        raise ParameterError(f"target {text!r} must be 'base', 'joint:<name>' or 'frame:<name>'")
+
+    def __str__(self) -> str:
+        return "base" if self.kind == TargetKind.BASE else f"{self.kind.value}:{self.name}"
+
+
+#: The base target (``T_base_ref``).
+BASE = Target(TargetKind.BASE)
 
 
 class Kind(str, Enum):
@@ -53,8 +156,18 @@ class Prior:
     std: float
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.mean) and math.isfinite(self.std) and self.std > 0):
-            raise ParameterError(f"prior needs a finite mean and a std > 0, got {self}")
+        for what in ("mean", "std"):
+            v = getattr(self, what)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ParameterError(f"prior {what} must be a finite number, got {v!r}")
+        if not self.std > 0:
+            raise ParameterError(f"prior std must be > 0, got {self.std!r}")
+
+
+def _number(value: object, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ParameterError(f"{what} must be a number, got {value!r}")
+    return float(value)
 
 
 @dataclass(frozen=True)
@@ -64,30 +177,26 @@ class Parameter:
     Attributes:
         name: Unique name (``a2``, ``X``, ``shoulder_pan_joint.offset``).
         kind: What it belongs to (:class:`Kind`).
-        target: ``joint:<twin joint>``, ``frame:<frame>`` or ``base``.
+        target: The placement it perturbs (:class:`Target`; ``"joint:j2"``-style text is accepted).
         slot: Position of its elementary motion in the target's chain.
-        motion: One of ``tx ty tz rx ry rz``.
+        motion: Its elementary motion (:class:`Motion`; ``"tx"``-style text is accepted).
         nominal: Nominal value [m or rad].
         free: Whether it is estimated.
         lower: Lower bound [m or rad] (``-inf`` for none).
         upper: Upper bound [m or rad] (``inf`` for none).
         prior: Optional Gaussian prior.
-        owner: The joint or frame of the robot it describes (for reports).
+        owner: The joint or frame of the robot it describes (for reports; a joint's zero offset
+            is found through it, :meth:`ParameterSet.joint_offset`).
         reference: The value at which the target's chain reproduces the URDF placement
             (None: the nominal value). Changing the nominal value of a joint or tool parameter
             away from its reference moves the model away from the URDF.
     """
 
-    @property
-    def urdf_value(self) -> float:
-        """Value reproducing the URDF placement [m or rad]."""
-        return self.nominal if self.reference is None else self.reference
-
     name: str
     kind: Kind
-    target: str
+    target: Target
     slot: int
-    motion: str
+    motion: Motion
     nominal: float
     free: bool = True
     lower: float = -math.inf
@@ -97,29 +206,106 @@ class Parameter:
     reference: float | None = None
 
     def __post_init__(self) -> None:
-        if self.motion not in MOTIONS:
-            raise ParameterError(f"parameter {self.name}: motion {self.motion!r} not in {MOTIONS}")
-        if not (self.target == "base" or self.target.startswith(("joint:", "frame:"))):
+        if not isinstance(self.name, str) or not self.name:
+            raise ParameterError(f"a parameter name must be a non-empty string, got {self.name!r}")
+        try:
+            object.__setattr__(self, "motion", Motion(self.motion))
+        except ValueError:
             raise ParameterError(
-                f"parameter {self.name}: target {self.target!r} must be 'base', 'joint:<name>' or 'frame:<name>'"
-            )
-        if not math.isfinite(self.nominal):
-            raise ParameterError(f"parameter {self.name}: nominal value must be finite")
-        if not self.lower <= self.nominal <= self.upper:
+                f"parameter {self.name}: motion {self.motion!r} not in {', '.join(m.value for m in MOTIONS)}"
+            ) from None
+        try:
+            object.__setattr__(self, "kind", Kind(self.kind))
+        except ValueError:
             raise ParameterError(
-                f"parameter {self.name}: bounds [{self.lower}, {self.upper}] do not contain "
-                f"the nominal value {self.nominal}"
+                f"parameter {self.name}: kind {self.kind!r} not in {', '.join(k.value for k in Kind)}"
+            ) from None
+        if not isinstance(self.target, Target):
+            try:
+                object.__setattr__(self, "target", Target.parse(self.target))
+            except ParameterError as exc:
+                raise ParameterError(f"parameter {self.name}: {exc}") from None
+        nominal = _number(self.nominal, f"parameter {self.name}: the nominal value")
+        lower = _number(self.lower, f"parameter {self.name}: the lower bound")
+        upper = _number(self.upper, f"parameter {self.name}: the upper bound")
+        object.__setattr__(self, "nominal", nominal)
+        object.__setattr__(self, "lower", lower)
+        object.__setattr__(self, "upper", upper)
+        if not math.isfinite(nominal):
+            raise ParameterError(f"parameter {self.name}: nominal value must be finite, got {nominal}")
+        if math.isnan(lower) or math.isnan(upper):
+            raise ParameterError(f"parameter {self.name}: bounds must be numbers or +-inf, got [{lower}, {upper}]")
+        if lower > upper:
+            raise ParameterError(f"parameter {self.name}: bounds [{lower}, {upper}] are inverted (lower > upper)")
+        if not lower <= nominal <= upper:
+            raise ParameterError(
+                f"parameter {self.name}: bounds [{lower}, {upper}] do not contain the nominal value {nominal}"
             )
+
+    @property
+    def urdf_value(self) -> float:
+        """Value reproducing the URDF placement [m or rad]."""
+        return self.nominal if self.reference is None else self.reference
 
     @property
     def unit(self) -> str:
         """``m`` for translations, ``rad`` for rotations."""
-        return "m" if self.motion[0] == "t" else "rad"
+        return self.motion.unit
 
     @property
     def bounded(self) -> bool:
         """Whether a finite bound applies."""
         return math.isfinite(self.lower) or math.isfinite(self.upper)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The parameter as JSON-ready data (infinite bounds as None)."""
+        return {
+            "name": self.name,
+            "kind": self.kind.value,
+            "target": str(self.target),
+            "slot": self.slot,
+            "motion": self.motion.value,
+            "nominal": self.nominal,
+            "free": self.free,
+            "lower": self.lower if math.isfinite(self.lower) else None,
+            "upper": self.upper if math.isfinite(self.upper) else None,
+            "prior": None if self.prior is None else {"mean": self.prior.mean, "std": self.prior.std},
+            "owner": self.owner,
+            "reference": self.reference,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Parameter:
+        """Inverse of :meth:`to_dict`.
+
+        Raises:
+            ParameterError: Missing or malformed fields (named).
+        """
+        if not isinstance(data, Mapping):
+            raise ParameterError(f"a parameter must be an object, got {data!r}")
+        name = data.get("name", "?")
+        try:
+            prior = data.get("prior")
+            lower, upper = data.get("lower"), data.get("upper")
+            slot = data["slot"]
+            if isinstance(slot, bool) or not isinstance(slot, int):
+                raise ParameterError(f"parameter {name}: slot must be an integer, got {slot!r}")
+            return cls(
+                name=data["name"],
+                kind=data["kind"],
+                target=data["target"],
+                slot=slot,
+                motion=data["motion"],
+                nominal=data["nominal"],
+                free=bool(data.get("free", True)),
+                lower=-math.inf if lower is None else lower,
+                upper=math.inf if upper is None else upper,
+                prior=None if prior is None else Prior(prior["mean"], prior["std"]),
+                owner=str(data.get("owner", "")),
+                reference=None if data.get("reference") is None else _number(data["reference"], f"{name}: reference"),
+            )
+        except (KeyError, TypeError) as exc:
+            raise ParameterError(f"parameter {name}: missing or malformed field {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -135,10 +321,26 @@ class Coupling:
     """
 
     source: str
-    target: str
+    target: Target
     slot: int
-    motion: str
+    motion: Motion
     multiplier: float
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.target, Target):
+            object.__setattr__(self, "target", Target.parse(self.target))
+        object.__setattr__(self, "motion", Motion(self.motion))
+        object.__setattr__(self, "multiplier", _number(self.multiplier, f"coupling {self.source}: multiplier"))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The coupling as JSON-ready data."""
+        return {
+            "source": self.source,
+            "target": str(self.target),
+            "slot": self.slot,
+            "motion": self.motion.value,
+            "multiplier": self.multiplier,
+        }
 
 
 @dataclass(frozen=True)
@@ -157,7 +359,7 @@ class ParameterSet:
 
     def __post_init__(self) -> None:
         seen: dict[str, Parameter] = {}
-        slots: dict[tuple[str, int], Parameter] = {}
+        slots: dict[tuple[Target, int], Parameter] = {}
         for p in self.parameters:
             if p.name in seen:
                 raise ParameterError(f"parameter name {p.name!r} appears twice")
@@ -195,7 +397,7 @@ class ParameterSet:
     def __len__(self) -> int:
         return len(self.parameters)
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[Parameter]:
         return iter(self.parameters)
 
     def index(self, name: str) -> int:
@@ -283,11 +485,54 @@ class ParameterSet:
             out.append(p)
         return self._replace_params(out)
 
-    def targets(self) -> list[str]:
+    def targets(self) -> list[Target]:
         """Targets in first-appearance order."""
-        seen: dict[str, None] = {}
+        seen: dict[Target, None] = {}
         for p in self.parameters:
             seen.setdefault(p.target, None)
         for c in self.couplings:
             seen.setdefault(c.target, None)
         return list(seen)
+
+    def joint_offset(self, joint: str) -> Parameter | None:
+        """The zero offset of ``joint``: the rotation at slot 0 of a chain it owns, or None.
+
+        DH and Hayati rows start with ``Rz(dtheta)`` about the joint's axis, and ``offsets``
+        parameters are that one rotation: all are found through the parameter's owner.
+        """
+        for p in self.parameters:
+            if p.owner == joint and p.slot == 0 and not p.motion.is_translation and p.kind in _OFFSET_KINDS:
+                return p
+        return None
+
+    # -- data ----------------------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """The set as JSON-ready data: enough to rebuild it with :meth:`from_dict`."""
+        return {
+            "name": self.name,
+            "parameters": [p.to_dict() for p in self.parameters],
+            "couplings": [c.to_dict() for c in self.couplings],
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ParameterSet:
+        """Inverse of :meth:`to_dict`.
+
+        Raises:
+            ParameterError: Malformed data (the field is named).
+        """
+        if not isinstance(data, Mapping) or not isinstance(data.get("parameters"), list):
+            raise ParameterError("a parameter set needs a list 'parameters'")
+        couplings = data.get("couplings", [])
+        if not isinstance(couplings, list):
+            raise ParameterError("'couplings' must be a list")
+        try:
+            cs = tuple(Coupling(c["source"], c["target"], c["slot"], c["motion"], c["multiplier"]) for c in couplings)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ParameterError(f"malformed coupling ({exc})") from None
+        params = tuple(Parameter.from_dict(p) for p in data["parameters"])
+        return cls(params, cs, name=str(data.get("name", "custom")))
+
+
+_OFFSET_KINDS = (Kind.DH, Kind.HAYATI, Kind.OFFSET)

@@ -9,15 +9,19 @@ position-only pose set has ``x,y,z`` and no quaternion columns.
 from __future__ import annotations
 
 import csv
-import warnings
+import logging
+from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from pincal.exceptions import DataError
 from pincal.io_utils import atomic_write, parse_number, read_csv_rows
+from pincal.rigid import quat_to_matrix
+
+log = logging.getLogger(__name__)
 
 POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 #: Quaternions whose norm is off by more than this are rejected; less, renormalised.
@@ -46,21 +50,30 @@ class PoseSet:
     source: str | None = None
 
     def __post_init__(self) -> None:
-        m = len(self.labels)
-        q = np.array(self.q, dtype=float).reshape(m, len(self.joint_names))
-        p = np.array(self.position, dtype=float).reshape(m, 3)
+        object.__setattr__(self, "joint_names", tuple(self.joint_names))
+        object.__setattr__(self, "labels", tuple(str(x) for x in self.labels))
+        m, nj = len(self.labels), len(self.joint_names)
+        q = _array(self.q, (m, nj), "joint readings", self.source)
+        p = _array(self.position, (m, 3), "positions", self.source)
         object.__setattr__(self, "q", q)
         object.__setattr__(self, "position", p)
-        q.setflags(write=False)
-        p.setflags(write=False)
+        checks = [("joint", q), ("position", p)]
         if self.quaternion is not None:
-            quat = np.array(self.quaternion, dtype=float).reshape(m, 4)
+            quat = _array(self.quaternion, (m, 4), "quaternions", self.source)
+            checks.append(("quaternion", quat))
             norms = np.linalg.norm(quat, axis=1)
+            zero = np.flatnonzero(np.isfinite(norms) & (norms < 0.5))
+            if zero.size:
+                raise DataError(
+                    f"quaternions of norm {norms[zero[0]]:.3g} (not rotations) in poses "
+                    f"{', '.join(self.labels[i] for i in zero[:10])}",
+                    self.source,
+                )
             if np.any(np.abs(norms - 1.0) > 1e-9):
                 quat = quat / norms[:, None]
             quat.setflags(write=False)
             object.__setattr__(self, "quaternion", quat)
-        for name, arr in (("joint", q), ("position", p)):
+        for name, arr in checks:
             bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1))
             if bad.size:
                 raise DataError(
@@ -79,8 +92,6 @@ class PoseSet:
     @property
     def rotation(self) -> np.ndarray:
         """Measured rotations ``R_ref_ee``, shape ``(m, 3, 3)``."""
-        from pincal.lie import quat_to_matrix  # noqa: PLC0415
-
         if self.quaternion is None:
             raise DataError("this pose set is position-only: it has no orientations", self.source)
         return quat_to_matrix(self.quaternion)
@@ -97,21 +108,31 @@ class PoseSet:
             self.source,
         )
 
+    def reordered(self, joint_names: Sequence[str]) -> PoseSet:
+        """The same poses with the joint columns in the order ``joint_names`` (a permutation).
 
-def joint_columns(path: str | Path) -> tuple[str, ...]:
-    """Joint column names of a pose-set CSV (its header without ``pose`` and ``x..qw``).
+        Raises:
+            DataError: ``joint_names`` is not a permutation of this set's joints.
+        """
+        names = tuple(joint_names)
+        if sorted(names) != sorted(self.joint_names):
+            raise DataError(
+                f"joint columns {', '.join(self.joint_names)} do not match the joints {', '.join(names)}",
+                self.source,
+            )
+        idx = [self.joint_names.index(j) for j in names]
+        return replace(self, joint_names=names, q=self.q[:, idx])
 
-    Raises:
-        DataError: Missing or empty file.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise DataError("pose set not found", str(path))
-    with path.open(newline="") as fh:
-        header = next(csv.reader(fh), [])
-    if not header:
-        raise DataError("empty file: expected a header 'pose,<joints>,x,y,z[,qx,qy,qz,qw]'", str(path))
-    return tuple(c.strip() for c in header[1:] if c.strip() not in POSE_COLUMNS)
+
+def _array(value: object, shape: tuple[int, int], what: str, source: str | None) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise DataError(f"{what} are not numbers", source) from None
+    if arr.shape != shape:
+        raise DataError(f"{what} have shape {arr.shape}, expected {shape}", source)
+    arr.setflags(write=False)
+    return arr
 
 
 def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) -> PoseSet:
@@ -124,14 +145,15 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
 
     Raises:
         DataError: Missing file, missing or unknown columns, non-numeric, NaN or infinite
-            values, quaternions far from unit norm (each names the file, row and column).
+            values, quaternions far from unit norm (each names the file, row and column; rows
+            are the file's line numbers).
     """
     src = str(path)
     rows = read_csv_rows(path, "pose set", "a header 'pose,<joints>,x,y,z[,qx,qy,qz,qw]'")
-    header = [c.strip() for c in rows[0]]
+    header = [c.strip() for c in rows[0][1]]
     if not header or header[0] != "pose":
         raise DataError(f"first column must be 'pose', got {header[0] if header else ''!r}", src)
-    dup = sorted({c for c in header if header.count(c) > 1})
+    dup = sorted(c for c, n in Counter(header).items() if n > 1)
     if dup:
         raise DataError(f"duplicated columns {', '.join(dup)}", src)
     has_quat = all(c in header for c in POSE_COLUMNS[3:])
@@ -160,14 +182,14 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
         raise DataError("no poses: the file has a header only", src)
     labels, values = [], np.empty((len(body), len(file_joints) + len(pose_cols)))
     names = file_joints + list(pose_cols)
-    for r, row in enumerate(body):
-        line = r + 2
+    lines = np.array([line for line, _ in body])
+    for r, (line, row) in enumerate(body):
         if len(row) != len(header):
             raise DataError(f"row {line} has {len(row)} fields, the header has {len(header)}", src)
         labels.append(row[0].strip() or str(r + 1))
         for k, name in enumerate(names):
             values[r, k] = parse_number(row[col[name]], line, name, src)
-    dup_labels = sorted({x for x in labels if labels.count(x) > 1})
+    dup_labels = sorted(x for x, n in Counter(labels).items() if n > 1)
     if dup_labels:
         raise DataError(f"duplicated pose labels {', '.join(dup_labels[:10])}", src)
     nj = len(file_joints)
@@ -179,16 +201,18 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
         if far.size:
             i = far[0]
             raise DataError(
-                f"row {i + 2}: quaternion norm {norms[i]:.6f} is far from 1 "
+                f"row {lines[i]}: quaternion norm {norms[i]:.6f} is far from 1 "
                 f"({far.size} row(s) off by more than {QUAT_NORM_TOL})",
                 src,
             )
         off = np.flatnonzero(np.abs(norms - 1.0) > 1e-6)
         if off.size:
-            warnings.warn(
-                f"{src}: {off.size} quaternion(s) slightly off unit norm renormalised "
-                f"(largest deviation {np.abs(norms - 1).max():.2e}, row {off[0] + 2})",
-                stacklevel=2,
+            log.warning(
+                "%s: %d quaternion(s) slightly off unit norm renormalised (largest deviation %.2e, row %d)",
+                src,
+                off.size,
+                np.abs(norms - 1).max(),
+                lines[off[0]],
             )
     return PoseSet(tuple(file_joints), tuple(labels), values[:, :nj], values[:, nj : nj + 3], quat, src)
 

@@ -18,11 +18,10 @@ from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 
-import pinocchio as pin
-
 from pincal.exceptions import ParameterError, UsageError
+from pincal.io_utils import read_text
 from pincal.paper_data import PAPER_BASE
-from pincal.parameters import Coupling, Kind, Parameter, ParameterSet, Prior
+from pincal.parameters import BASE, BASE_NAMES, Coupling, Kind, Motion, Parameter, ParameterSet, Prior, Target
 from pincal.robot import Robot
 
 if sys.version_info >= (3, 11):
@@ -32,43 +31,47 @@ else:  # pragma: no cover
 
 PRESETS = ("paper", "offsets", "placements", "registration")
 
-_BASE_SLOTS = (("X", "tx"), ("Y", "ty"), ("Z", "tz"), ("Rz", "rz"), ("Ry", "ry"), ("Rx", "rx"))
-_REPORT_ORDER_6D = ("x", "y", "z", "rx", "ry", "rz")
+# A 6-D placement is the chain Trans(x, y, z) * Rz Ry Rx (slot order) = xyz + roll-pitch-yaw.
+_SLOTS_6D = (Motion.TX, Motion.TY, Motion.TZ, Motion.RZ, Motion.RY, Motion.RX)
+_SUFFIX = {Motion.TX: "x", Motion.TY: "y", Motion.TZ: "z", Motion.RX: "rx", Motion.RY: "ry", Motion.RZ: "rz"}
+_REPORT_ORDER_6D = (Motion.TX, Motion.TY, Motion.TZ, Motion.RX, Motion.RY, Motion.RZ)
+_BASE_NAME = dict(zip(_REPORT_ORDER_6D, BASE_NAMES, strict=True))
 
 
 def _base_parameters(nominal: Mapping[str, float], half_t: float, half_r: float) -> list[Parameter]:
     params = {}
-    for slot, (name, mot) in enumerate(_BASE_SLOTS):
+    for slot, mot in enumerate(_SLOTS_6D):
+        name = _BASE_NAME[mot]
         v = float(nominal.get(name, 0.0))
-        half = half_t if mot[0] == "t" else half_r
-        params[name] = Parameter(name, Kind.BASE, "base", slot, mot, v, True, v - half, v + half, owner="base")
-    return [params[n] for n in ("X", "Y", "Z", "Rx", "Ry", "Rz")]
+        half = half_t if mot.is_translation else half_r
+        params[name] = Parameter(name, Kind.BASE, BASE, slot, mot, v, True, v - half, v + half, owner="base")
+    return [params[n] for n in BASE_NAMES]
 
 
-def _six_d(prefix: str, kind: Kind, target: str, owner: str, first_slot: int = 0) -> list[Parameter]:
-    by_motion = {}
-    for k, (suffix, mot) in enumerate(
-        (("x", "tx"), ("y", "ty"), ("z", "tz"), ("rz", "rz"), ("ry", "ry"), ("rx", "rx"))
-    ):
-        by_motion[suffix] = Parameter(f"{prefix}.{suffix}", kind, target, first_slot + k, mot, 0.0, owner=owner)
-    return [by_motion[s] for s in _REPORT_ORDER_6D]
+def _six_d(prefix: str, kind: Kind, target: Target, owner: str) -> list[Parameter]:
+    by_motion = {
+        mot: Parameter(f"{prefix}.{_SUFFIX[mot]}", kind, target, k, mot, 0.0, owner=owner)
+        for k, mot in enumerate(_SLOTS_6D)
+    }
+    return [by_motion[m] for m in _REPORT_ORDER_6D]
 
 
 def _tool_parameters(robot: Robot, position_only: bool) -> list[Parameter]:
-    target = f"frame:{robot.frame}"
+    target = Target.frame(robot.frame)
     if position_only:
         return [
-            Parameter(f"tool.{a}", Kind.TOOL, target, k, f"t{a}", 0.0, owner=robot.frame) for k, a in enumerate("xyz")
+            Parameter(f"tool.{_SUFFIX[m]}", Kind.TOOL, target, k, m, 0.0, owner=robot.frame)
+            for k, m in enumerate(_SLOTS_6D[:3])
         ]
     return _six_d("tool", Kind.TOOL, target, robot.frame)
 
 
-def _axis_motion(robot: Robot, joint: str) -> str:
+def _axis_motion(robot: Robot, joint: str) -> Motion:
     jm = robot.twin.joints[robot.twin_joint_id(joint)]
     short = jm.shortname()
     for suffix, mot in (("RX", "rx"), ("RY", "ry"), ("RZ", "rz"), ("PX", "tx"), ("PY", "ty"), ("PZ", "tz")):
         if short.endswith(suffix):
-            return mot
+            return Motion(mot)
     raise ParameterError(
         f"joint {joint} ({short}) has no axis along x, y or z of its frame; a zero offset needs "
         "one (use the 'placements' preset instead)"
@@ -94,7 +97,7 @@ def _mimic_couplings(robot: Robot, params: list[Parameter]) -> list[Coupling]:
             continue
         for c in robot.couplings:
             if c.mimicked == p.owner:
-                couplings.append(Coupling(p.name, f"joint:{c.joint}", 0, _axis_motion(robot, c.joint), c.multiplier))
+                couplings.append(Coupling(p.name, Target.joint(c.joint), 0, _axis_motion(robot, c.joint), c.multiplier))
     return couplings
 
 
@@ -102,7 +105,7 @@ def offsets_preset(robot: Robot, position_only: bool = False) -> ParameterSet:
     """Zero offset of every independent joint on the chain + base + tool."""
     on_chain = set(chain_joints(robot))
     params = [
-        Parameter(f"{j}.offset", Kind.OFFSET, f"joint:{j}", 0, _axis_motion(robot, j), 0.0, owner=j)
+        Parameter(f"{j}.offset", Kind.OFFSET, Target.joint(j), 0, _axis_motion(robot, j), 0.0, owner=j)
         for j in robot.joint_names
         if j in on_chain
     ]
@@ -115,7 +118,7 @@ def placements_preset(robot: Robot, position_only: bool = False) -> ParameterSet
     """Full 6-D correction of every joint placement on the chain + base + tool."""
     params = []
     for j in chain_joints(robot):
-        params += _six_d(j, Kind.PLACEMENT, f"joint:{j}", j)
+        params += _six_d(j, Kind.PLACEMENT, Target.joint(j), j)
     params += _base_parameters({}, math.inf, math.inf) + _tool_parameters(robot, position_only)
     return ParameterSet(tuple(_unbounded(p) for p in params), name="placements")
 
@@ -154,10 +157,10 @@ def paper_preset(robot: Robot, base: Mapping[str, float] | None = None) -> Param
     deg90 = math.pi / 2
     a2, d3, a4, a5, d1 = 0.6079, -0.10485, 0.48275, 0.1186, 0.10485
 
-    def P(name, kind, target, slot, mot, nominal, free=True, owner=""):
+    def P(name: str, kind: Kind, target: str, slot: int, mot: str, nominal: float, free=True, owner=""):
         half = t if mot[0] == "t" else r
         lo, hi = (nominal - half, nominal + half) if free else (-math.inf, math.inf)
-        return Parameter(name, kind, target, slot, mot, nominal, free, lo, hi, owner=owner)
+        return Parameter(name, kind, Target.parse(target), slot, Motion(mot), nominal, free, lo, hi, owner=owner)
 
     H, D = Kind.HAYATI, Kind.DH
     free = [
@@ -186,7 +189,7 @@ def paper_preset(robot: Robot, base: Mapping[str, float] | None = None) -> Param
         P("alpha3", D, "joint:j4", 3, "rx", -deg90, False, "j3"),
     ]
     base_params = _base_parameters(base or PAPER_BASE, 20e-3, 0.2)
-    couplings = (Coupling("dtheta2", "joint:j4", 0, "rz", -1.0),)
+    couplings = (Coupling("dtheta2", Target.joint("j4"), 0, Motion.RZ, -1.0),)
     return ParameterSet(tuple(base_params + free + fixed), couplings, name="paper")
 
 
@@ -231,54 +234,71 @@ def load_toml(
         "shoulder_pan_joint.offset" = { mean = 0.0, std = 0.01 }
 
     Raises:
-        ParameterError: Unknown keys or parameter names (named in the message).
+        UsageError: The file does not exist.
+        ParameterError: Unknown keys or parameter names, values of the wrong type (each named
+            with the file).
     """
     if not path.is_file():
         raise UsageError(f"{path}: parameter file not found")
     try:
-        doc = tomllib.loads(path.read_text())
+        doc = tomllib.loads(read_text(path, "parameter file"))
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{path}: not valid TOML ({exc})") from None
+    try:
+        return _from_toml(doc, robot, position_only, base, path.stem)
+    except ParameterError as exc:
+        raise ParameterError(f"{path}: {exc}") from None
+
+
+def _names_list(doc: Mapping, key: str) -> list[str]:
+    value = doc[key]
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise ParameterError(f'{key!r} must be a list of parameter names, e.g. {key} = ["a2"], got {value!r}')
+    return value
+
+
+def _table(doc: Mapping, key: str) -> Mapping:
+    value = doc.get(key, {})
+    if not isinstance(value, Mapping):
+        raise ParameterError(f"[{key}] must be a table of parameter names, got {value!r}")
+    return value
+
+
+def _from_toml(
+    doc: Mapping, robot: Robot, position_only: bool, base: Mapping[str, float] | None, name: str
+) -> ParameterSet:
     allowed = {"preset", "free", "fixed", "nominal", "bounds", "priors"}
     unknown = set(doc) - allowed
     if unknown:
-        raise ParameterError(f"{path}: unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}")
+        raise ParameterError(f"unknown keys {sorted(unknown)}; allowed: {sorted(allowed)}")
     start = doc.get("preset")
     if start not in PRESETS:
-        raise ParameterError(f"{path}: 'preset' must be one of {', '.join(PRESETS)}, got {start!r}")
+        raise ParameterError(f"'preset' must be one of {', '.join(PRESETS)}, got {start!r}")
     ps = make_preset(start, robot, position_only, base)
-    try:
-        if "nominal" in doc:
-            ps = ps.with_nominal({k: float(v) for k, v in doc["nominal"].items()}, recenter_bounds=True)
-        if "free" in doc:
-            ps = ps.with_free(ps.names, False).with_free(list(doc["free"]), True)
-        if "fixed" in doc:
-            ps = ps.with_free(list(doc["fixed"]), False)
-        params = list(ps.parameters)
-        for name, bounds in doc.get("bounds", {}).items():
-            i = ps.index(name)
-            if not (isinstance(bounds, list) and len(bounds) == 2):
-                raise ParameterError(f"bounds of {name} must be [lower, upper]")
-            params[i] = replace(params[i], lower=float(bounds[0]), upper=float(bounds[1]))
-        for name, prior in doc.get("priors", {}).items():
-            i = ps.index(name)
-            params[i] = replace(params[i], prior=Prior(float(prior["mean"]), float(prior["std"])))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ParameterError(f"{path}: {exc}") from None
-    except ParameterError as exc:
-        raise ParameterError(f"{path}: {exc}") from None
-    return ParameterSet(tuple(params), ps.couplings, name=path.stem)
-
-
-def rpy_to_base(X: float, Y: float, Z: float, Rx: float, Ry: float, Rz: float) -> pin.SE3:
-    """``T_base_ref`` from ``X Y Z`` [m] and ``Rx Ry Rz`` [rad] (``R = Rz Ry Rx``)."""
-    import numpy as np  # noqa: PLC0415
-
-    return pin.SE3(pin.rpy.rpyToMatrix(Rx, Ry, Rz), np.array([X, Y, Z]))
-
-
-def base_to_rpy(T: pin.SE3) -> dict[str, float]:
-    """``X Y Z Rx Ry Rz`` [m, rad] of ``T_base_ref``."""
-    rx, ry, rz = pin.rpy.matrixToRpy(T.rotation)
-    x, y, z = T.translation
-    return {"X": float(x), "Y": float(y), "Z": float(z), "Rx": float(rx), "Ry": float(ry), "Rz": float(rz)}
+    nominal = {}
+    for key, value in _table(doc, "nominal").items():
+        ps.index(key)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f"nominal value of {key} must be a number, got {value!r}")
+        nominal[key] = float(value)
+    if nominal:
+        ps = ps.with_nominal(nominal, recenter_bounds=True)
+    if "free" in doc:
+        ps = ps.with_free(ps.names, False).with_free(_names_list(doc, "free"), True)
+    if "fixed" in doc:
+        ps = ps.with_free(_names_list(doc, "fixed"), False)
+    params = list(ps.parameters)
+    for key, bounds in _table(doc, "bounds").items():
+        i = ps.index(key)
+        if not (isinstance(bounds, list) and len(bounds) == 2):
+            raise ParameterError(f"bounds of {key} must be [lower, upper], got {bounds!r}")
+        params[i] = replace(params[i], lower=bounds[0], upper=bounds[1])
+    for key, prior in _table(doc, "priors").items():
+        i = ps.index(key)
+        if not isinstance(prior, Mapping) or "mean" not in prior or "std" not in prior:
+            raise ParameterError(f"prior of {key} needs a mean and a std, e.g. {{ mean = 0.0, std = 0.01 }}")
+        try:
+            params[i] = replace(params[i], prior=Prior(prior["mean"], prior["std"]))
+        except ParameterError as exc:
+            raise ParameterError(f"prior of {key}: {exc}") from None
+    return ParameterSet(tuple(params), ps.couplings, name=name)

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pincal.calibrate import CalibrationResult
 from pincal.io_utils import write_bytes, write_text
 from pincal.paper_data import PAPER_RMS, PAPER_UPDATED
+from pincal.results import CalibrationResult
 from pincal.tables import flags, rms_rows
 
 MM = 1e3

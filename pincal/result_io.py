@@ -9,10 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pincal.calibrate import CalibrationResult, ErrorStats
 from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel
 from pincal.exceptions import DataError
-from pincal.presets import base_to_rpy, make_preset
+from pincal.io_utils import read_text
+from pincal.parameters import BASE_NAMES, base_values
+from pincal.presets import make_preset
+from pincal.results import CalibrationResult, ErrorStats
 from pincal.robot import load_robot
 
 
@@ -43,7 +45,7 @@ def load_result(path: str | Path) -> LoadedResult:
     if not path.is_file():
         raise DataError("result file not found", str(path))
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(read_text(path, "result file"))
     except json.JSONDecodeError as exc:
         raise DataError(f"not valid JSON ({exc})", str(path)) from None
     for key in ("robot", "preset", "parameters"):
@@ -51,7 +53,7 @@ def load_result(path: str | Path) -> LoadedResult:
             raise DataError(f"not a pincal result: no {key!r} field", str(path))
     robot = load_robot(data["robot"], data.get("frame"))
     params = data["parameters"]
-    base = {k: params[k]["nominal"] for k in ("X", "Y", "Z", "Rx", "Ry", "Rz") if k in params}
+    base = {k: params[k]["nominal"] for k in BASE_NAMES if k in params}
     ps = make_preset(data.get("preset_source", data["preset"]), robot, bool(data.get("position_only")), base or None)
     missing = [n for n in ps.names if n not in params]
     if missing:
@@ -162,6 +164,6 @@ def result_to_dict(
         },
         "regularization": _regularization(result),
         "length_m_per_rad": result.model.length,
-        "base": {k: float(v) for k, v in base_to_rpy(result.base_pose()).items()},
+        "base": base_values(result.base_pose()),
         "warnings": list(result.warnings),
     }

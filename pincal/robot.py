@@ -14,8 +14,8 @@ Poses follow ``docs/notation.md``: ``T_a_b`` maps b coordinates into a.
 
 from __future__ import annotations
 
+import logging
 import math
-import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -31,6 +31,8 @@ from pincal.exceptions import (
     RobotFileError,
     UnknownRobotError,
 )
+
+log = logging.getLogger(__name__)
 
 #: Robots known by name, with the frame that is measured by default.
 EXAMPLE_ROBOTS = {
@@ -258,8 +260,11 @@ class Robot:
         return arr
 
     @cached_property
-    def _expansion(self) -> tuple[np.ndarray, np.ndarray]:
-        """Affine map ``q_twin = E q + c`` (revolute/prismatic joints, nq == nv)."""
+    def expansion(self) -> tuple[np.ndarray, np.ndarray]:
+        """The affine map ``q_twin = E q + c`` as ``(E, c)`` (revolute/prismatic joints, nq == nv).
+
+        ``E = d q_twin / d q`` [-], shape ``(twin.nq, nq)``; ``c`` the mimic offsets [rad or m].
+        """
         E = np.zeros((self.twin.nq, self.model.nq))
         c = np.zeros(self.twin.nq)
         index = {}
@@ -285,13 +290,18 @@ class Robot:
     @property
     def expansion_matrix(self) -> np.ndarray:
         """``d q_twin / d q`` [-], shape ``(twin.nq, nq)``."""
-        return self._expansion[0]
+        return self.expansion[0]
 
     def expand(self, q: object) -> np.ndarray:
         """Twin configuration (dependent joints filled in) from an independent one."""
         arr = self.check_configuration(q)
-        E, c = self._expansion
+        E, c = self.expansion
         return E @ arr + c
+
+    def expand_many(self, q: np.ndarray) -> np.ndarray:
+        """Twin configurations of independent ones, shape ``(m, nq)`` -> ``(m, twin.nq)``."""
+        E, c = self.expansion
+        return np.asarray(q, dtype=float) @ E.T + c
 
     # -- kinematics --------------------------------------------------------------------------
 
@@ -390,10 +400,11 @@ def load_urdf(
     root = _read_urdf_xml(path)
     missing = _missing_meshes(root, path)
     if missing:
-        warnings.warn(
-            f"{path}: {len(missing)} mesh file(s) not found (e.g. {missing[0]}); "
-            "the kinematics load, the visuals will be missing",
-            stacklevel=2,
+        log.warning(
+            "%s: %d mesh file(s) not found (e.g. %s); the kinematics load, the visuals will be missing",
+            path,
+            len(missing),
+            missing[0],
         )
     couplings = _mimic_couplings(root)
     twin = _build(path, mimic=False)

@@ -12,9 +12,10 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.calibration_model import CalibrationModel
-from pincal.lie import matrix_to_quat
+from pincal.exceptions import UsageError
 from pincal.parameters import ParameterSet
 from pincal.poses import PoseSet
+from pincal.rigid import matrix_to_quat
 
 
 def sample_configurations(
@@ -60,13 +61,10 @@ def simulate_pose_set(
     q = np.atleast_2d(np.asarray(q, dtype=float))
     m = q.shape[0]
     labels = tuple(f"{prefix}{i + 1:03d}" for i in range(m))
-    dummy = PoseSet(
-        model.robot.joint_names, labels, q, np.zeros((m, 3)), None if position_only else np.tile([0.0, 0, 0, 1], (m, 1))
-    )
-    R, p = model.predict(theta, dummy)
+    R, p = model.predict(theta, q)
     if sigma_t > 0 or sigma_r > 0:
         if rng is None:
-            raise ValueError("a random generator is needed for noisy measurements")
+            raise UsageError("a random generator is needed for noisy measurements")
         p = p + rng.normal(scale=sigma_t, size=p.shape)
         if sigma_r > 0 and not position_only:
             R = R @ np.array([pin.exp3(v) for v in rng.normal(scale=sigma_r, size=(m, 3))])

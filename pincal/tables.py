@@ -8,8 +8,8 @@ poses. The paper's "Change" column is ``nominal - updated`` (X: 1095.231 -> 1081
 
 from __future__ import annotations
 
-from pincal.calibrate import CalibrationResult, ErrorStats
 from pincal.paper_data import PAPER_RMS, PAPER_UPDATED
+from pincal.results import CalibrationResult, ErrorStats
 
 MM = 1e3
 

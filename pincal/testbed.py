@@ -28,13 +28,15 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.calibration_model import CalibrationModel
+from pincal.exceptions import ParameterError
 from pincal.io_utils import write_text
-from pincal.lie import matrix_to_quat
 from pincal.measurement.config import MeasurementConfig, config_to_toml, load_config
 from pincal.measurement.encoders import EncoderLog, write_encoder_csv
 from pincal.measurement.tracker import ToolTrack, write_tracker_csv
 from pincal.paper_data import PAPER_UPDATED, TABLE2
+from pincal.parameters import ParameterSet
 from pincal.presets import paper_preset
+from pincal.rigid import matrix_to_quat
 from pincal.robot import load_linkage
 
 RUNS = ("identification", "verification", "base")
@@ -153,10 +155,9 @@ def simulate_run(
     model_true = model.apply(truth)
     data = model_true.createData()
     fid = model_true.getFrameId(robot.frame)
-    E, c = robot.expansion_matrix, robot._expansion[1]
     T_trk_ee, T_trk_ref = [], []
-    for q in q_trk:
-        pin.framesForwardKinematics(model_true, data, E @ q + c)
+    for q in robot.expand_many(q_trk):
+        pin.framesForwardKinematics(model_true, data, q)
         T_trk_ee.append(tripod * T_base_ref.inverse() * data.oMf[fid])
         T_trk_ref.append(tripod)
     plat, ref = config.tool("platform"), config.tool("reference")
@@ -166,7 +167,7 @@ def simulate_run(
     ]
     write_tracker_csv(folder / "tracker.csv", tracks)
     # Truth at the static targets
-    ev_R, ev_p = model.predict(truth, _dummy(robot.joint_names, targets))
+    ev_R, ev_p = model.predict(truth, targets)
     return {
         "lag_s": lag,
         "duration_s": duration,
@@ -179,11 +180,15 @@ def simulate_run(
     }
 
 
-def _dummy(joints, q):
-    from pincal.poses import PoseSet  # noqa: PLC0415
-
-    n = len(q)
-    return PoseSet(tuple(joints), tuple(str(i) for i in range(n)), q, np.zeros((n, 3)), np.tile([0, 0, 0, 1.0], (n, 1)))
+def _zero_errors(ps: ParameterSet, truth: np.ndarray, joints: tuple[str, ...]) -> dict[str, float]:
+    """Each encoder's zero error [rad]: the true value of its joint's zero offset parameter."""
+    out = {}
+    for j in joints:
+        p = ps.joint_offset(j)
+        if p is None:
+            raise ParameterError(f"the parameter set has no zero offset for joint {j}")
+        out[j] = float(truth[ps.index(p.name)])
+    return out
 
 
 def simulate(
@@ -216,7 +221,7 @@ def simulate(
         "seed": seed,
         "robot": "linkage",
         "parameters": {n: float(v) for n, v in zip(ps.names, truth, strict=True)},
-        "encoder_zero_errors_rad": {j: float(truth[ps.index(f"dtheta{j[1]}")]) for j in robot.joint_names},
+        "encoder_zero_errors_rad": _zero_errors(ps, truth, robot.joint_names),
         "marker_noise_m": s.marker_noise,
         "missing_rate": s.missing_rate,
         "daq_rate_hz": s.daq_rate,

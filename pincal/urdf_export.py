@@ -20,9 +20,10 @@ import pinocchio as pin
 import yourdfpy
 from lxml import etree
 
-from pincal.calibrate import CalibrationResult
 from pincal.exceptions import RobotFileError
 from pincal.io_utils import write_text
+from pincal.parameters import TargetKind
+from pincal.results import CalibrationResult
 
 
 def _load(path: Path) -> yourdfpy.URDF:
@@ -51,15 +52,15 @@ def calibrated_urdf_text(result: CalibrationResult, output: Path) -> str:
     by_child = {j.child: j for j in urdf.robot.joints}
     nominal = result.model.placements(result.nominal)
     calibrated = result.model.placements(result.values)
-    for key, M_new in calibrated.items():
-        if key == "base":
+    for target, M_new in calibrated.items():
+        if target.kind == TargetKind.BASE:
             continue
-        M_nom = nominal[key]
+        M_nom = nominal[target]
         D = (M_nom.inverse() * M_new).homogeneous
         if np.allclose(D, np.eye(4), atol=1e-15):
             continue
-        if key.startswith("joint:"):
-            joint = joints[key[6:]]
+        if target.kind == TargetKind.JOINT:
+            joint = joints[target.name]
             parent_fixed = by_child.get(joint.parent)
             if (
                 np.allclose(_origin(joint), np.eye(4), atol=1e-15)
@@ -70,7 +71,7 @@ def calibrated_urdf_text(result: CalibrationResult, output: Path) -> str:
             else:
                 joint.origin = _origin(joint) @ D
         else:
-            frame = key[6:]
+            frame = target.name
             holder = by_child.get(frame)
             if holder is None or holder.type != "fixed":
                 raise RobotFileError(

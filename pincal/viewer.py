@@ -16,8 +16,8 @@ the viewer serves on loopback and prints its URL.
 
 from __future__ import annotations
 
+import logging
 import math
-import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -29,6 +29,8 @@ import pinocchio as pin
 from pincal.exceptions import RobotFileError
 from pincal.io_utils import write_text
 from pincal.robot import resolve_mesh
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -89,10 +91,11 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
             elif g.sphere is not None:
                 out.append(Visual(link.name, "sphere", None, (g.sphere.radius,), origin, rgba))
     if missing:
-        warnings.warn(
-            f"{urdf_path}: {len(missing)} visual mesh(es) not found or not displayable "
-            f"(e.g. {missing[0]}); they are left out of the view",
-            stacklevel=2,
+        log.warning(
+            "%s: %d visual mesh(es) not found or not displayable (e.g. %s); they are left out of the view",
+            urdf_path,
+            len(missing),
+            missing[0],
         )
     return out
 
@@ -155,7 +158,6 @@ def build_scene(
     robot,
     nominal: pin.Model,
     calibrated: pin.Model,
-    T_base_ref: pin.SE3,
     q: np.ndarray,
     measured: list[pin.SE3] | None = None,
     view: np.ndarray | None = None,

@@ -43,12 +43,10 @@ from scipy.optimize import minimize_scalar
 from pincal.calibration_model import CalibrationModel
 from pincal.exceptions import DataError
 from pincal.io_utils import parse_number, read_csv_rows
+from pincal.options import DEFAULT_SAMPLES, DEFAULT_SEED
 from pincal.parameters import Kind
 from pincal.poses import PoseSet
-
-#: Default number of workspace configurations and their seed.
-DEFAULT_SAMPLES = 1000
-DEFAULT_SEED = 0
+from pincal.residuals.pose import evaluate_poses
 
 
 @dataclass(frozen=True)
@@ -119,7 +117,7 @@ def read_configurations(path: str | Path, joint_names: Sequence[str]) -> np.ndar
     """
     src = str(path)
     rows = read_csv_rows(path, "workspace file", "a header with the joint names " + ",".join(joint_names))
-    header = [c.strip() for c in rows[0]]
+    header = [c.strip() for c in rows[0][1]]
     missing = [j for j in joint_names if j not in header]
     if missing:
         raise DataError(f"missing joint columns {', '.join(missing)}; the file has {', '.join(header)}", src)
@@ -127,11 +125,11 @@ def read_configurations(path: str | Path, joint_names: Sequence[str]) -> np.ndar
         raise DataError("no configurations after the header", src)
     idx = [header.index(j) for j in joint_names]
     q = np.empty((len(rows) - 1, len(joint_names)))
-    for r, row in enumerate(rows[1:]):
+    for r, (line, row) in enumerate(rows[1:]):
         if len(row) < len(header):
-            raise DataError(f"row {r + 2}: {len(row)} fields, the header has {len(header)}", src)
+            raise DataError(f"row {line}: {len(row)} fields, the header has {len(header)}", src)
         for k, (i, j) in enumerate(zip(idx, joint_names, strict=True)):
-            q[r, k] = parse_number(row[i], r + 2, j, src)
+            q[r, k] = parse_number(row[i], line, j, src)
     return q
 
 
@@ -227,7 +225,7 @@ def workspace_prior(
             will be used) instead of ``samples`` drawn in the joint limits.
     """
     ps = model.parameters
-    ev = model.evaluate(theta, poses, kinematic=True, columns=cols)
+    ev = evaluate_poses(model, theta, poses, kinematic=True, columns=cols)
     assert ev.jacobian is not None
     Jt = ev.jacobian * scale[None, :]
     dof = ev.residual.size - cols.size
@@ -247,7 +245,7 @@ def workspace_prior(
         A_sf, A_ff = A[np.ix_(s_, f_)], A[np.ix_(f_, f_)]
         A_ss = A_ss - A_sf @ np.linalg.lstsq(A_ff, A_sf.T, rcond=None)[0]
     work = workspace_poses(model, poses, samples, seed, configurations)
-    Jw = model.evaluate(theta, work, kinematic=True, columns=cols[s_]).jacobian
+    Jw = evaluate_poses(model, theta, work, kinematic=True, columns=cols[s_]).jacobian
     assert Jw is not None
     Jw = Jw * scale[s_][None, :]
     B = Jw.T @ Jw / len(work)

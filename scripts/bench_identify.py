@@ -17,25 +17,24 @@ import platform
 import statistics
 import sys
 import time
-import warnings
 
 import numpy as np
 
 from pincal.calibrate import calibrate
-from pincal.calibration_model import CalibrationModel, Evaluation
+from pincal.calibration_model import CalibrationModel
 from pincal.paper_data import PAPER_UPDATED
 from pincal.presets import paper_preset
+from pincal.residuals import Evaluation, PoseBlock
 from pincal.robot import load_linkage
 from pincal.synthetic import sample_configurations, simulate_pose_set
 
 
-class FiniteDifferenceModel(CalibrationModel):
-    """The same model with a central-difference Jacobian (2 n residual evaluations)."""
+class FiniteDifferenceBlock(PoseBlock):
+    """The same pose rows with a central-difference Jacobian (2 n residual evaluations)."""
 
-    def evaluate(self, theta, poses, jacobian=True, kinematic=False, columns=None):  # type: ignore[override]
+    def evaluation(self, theta, columns=None, jacobian=True, kinematic=False):  # type: ignore[no-untyped-def]
         """Residuals, with the Jacobian by central differences."""
-        """Residuals, with the Jacobian by central differences."""
-        base = super().evaluate(theta, poses, jacobian=False)
+        base = super().evaluation(theta, jacobian=False)
         if not jacobian:
             return base
         h = 1e-7
@@ -45,30 +44,27 @@ class FiniteDifferenceModel(CalibrationModel):
             tp, tm = np.array(theta, dtype=float), np.array(theta, dtype=float)
             tp[k] += h
             tm[k] -= h
-            J[:, j] = (super().evaluate(tp, poses, False).residual - super().evaluate(tm, poses, False).residual) / (
-                2 * h
-            )
+            rp = super().evaluation(tp, jacobian=False).residual
+            J[:, j] = (rp - super().evaluation(tm, jacobian=False).residual) / (2 * h)
         return Evaluation(base.residual, J, base.position_error, base.rotation_error)
 
 
-def _time_solve(model: CalibrationModel, poses, repeats: int) -> tuple[float, float, int]:
+def _time_solve(model: CalibrationModel, block: PoseBlock, repeats: int) -> tuple[float, float, int]:
     times, rms, iters = [], 0.0, 0
     for _ in range(repeats):
         t0 = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            res = calibrate(model, poses)
+        res = calibrate(model, block)
         times.append(time.perf_counter() - t0)
         rms, iters = res.identification[1].rms_translation, res.solver.iterations
     return statistics.median(times), rms, iters
 
 
-def _time_jacobian(model: CalibrationModel, poses, cols: np.ndarray, repeats: int) -> float:  # type: ignore[no-untyped-def]
-    theta = model.parameters.nominal
+def _time_jacobian(block: PoseBlock, cols: np.ndarray, repeats: int) -> float:
+    theta = block.model.parameters.nominal
     times = []
     for _ in range(max(3, repeats)):
         t0 = time.perf_counter()
-        model.evaluate(theta, poses, jacobian=True, columns=cols)
+        block.evaluation(theta, cols, jacobian=True)
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
 
@@ -84,7 +80,6 @@ def main() -> int:
 
     robot = load_linkage()
     model = CalibrationModel(robot, paper_preset(robot))
-    fd_model = FiniteDifferenceModel(robot, paper_preset(robot))
     truth = model.parameters.values(PAPER_UPDATED)
     rng = np.random.default_rng(args.seed)
     print(
@@ -101,12 +96,13 @@ def main() -> int:
         q = sample_configurations(model, n, rng)
         poses = simulate_pose_set(model, truth, q, rng, 0.35e-3, 3.5e-3)
         reps = args.repeats if n <= 6000 else max(1, args.repeats // 2)
-        t_a, rms, it = _time_solve(model, poses, reps)
+        exact, fd_block = PoseBlock(model, poses), FiniteDifferenceBlock(model, poses)
+        t_a, rms, it = _time_solve(model, exact, reps)
         cols = np.flatnonzero(model.parameters.free_mask)
-        j_a = _time_jacobian(model, poses, cols, reps)
+        j_a = _time_jacobian(exact, cols, reps)
         if n <= args.fd_max:
-            t_f, _, _ = _time_solve(fd_model, poses, max(1, reps // 2))
-            j_f = _time_jacobian(fd_model, poses, cols, max(1, reps // 2))
+            t_f, _, _ = _time_solve(model, fd_block, max(1, reps // 2))
+            j_f = _time_jacobian(fd_block, cols, max(1, reps // 2))
             fd = f"{t_f:.4f} | {t_f / t_a:.1f}x | {j_a * 1e3:.2f} | {j_f * 1e3:.2f} | {j_f / j_a:.1f}x"
         else:
             fd = f"- | - | {j_a * 1e3:.2f} | - | -"

@@ -40,12 +40,13 @@ from pathlib import Path
 
 import numpy as np
 
-from pincal.calibrate import calibrate, errors
+from pincal.calibrate import errors
 from pincal.calibration_model import CalibrationModel
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
+from pincal.options import WorkspaceOptions
+from pincal.pipeline import robot_for_joints, run_calibration
 from pincal.poses import PoseSet
 from pincal.presets import make_preset
-from pincal.register import register
 from pincal.robot import Robot, example_robot_urdf, load_robot, load_urdf
 from pincal.synthetic import sample_configurations, simulate_pose_set
 
@@ -75,15 +76,10 @@ def _median_time(fn, repeats: int):  # type: ignore[no-untyped-def]
 def pincal_fit(robot: Robot, model_class: str, train: PoseSet, valid: PoseSet) -> tuple[float, float]:
     """Register, then calibrate; RMS point error (training, validation) [m]."""
     preset, _, extra = model_class.partition(" + ")
-    regularize = "workspace" if extra == "workspace prior" else "none"
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        ps = make_preset(preset, robot, True)
-        model = CalibrationModel(robot, ps)
-        ps = ps.with_nominal(register(model, train), recenter_bounds=True)
-        model = CalibrationModel(robot, ps)
-        res = calibrate(model, train, regularize=regularize)
-    return res.identification[1].rms_translation, errors(model, res.values, valid).rms_translation
+    workspace = WorkspaceOptions() if extra == "workspace prior" else None
+    run = run_calibration(train, robot=robot, preset=preset, workspace=workspace)
+    res = run.result
+    return res.identification[1].rms_translation, errors(run.model, res.values, valid).rms_translation
 
 
 # -- FIGAROH ---------------------------------------------------------------------------------
@@ -148,7 +144,6 @@ def figaroh_fit(urdf: Path, config: Path, model_class: str):  # type: ignore[no-
 
     def run():  # type: ignore[no-untyped-def]
         with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
-            warnings.simplefilter("ignore")
             calib = PointCalibration(robot, str(config))  # parses the YAML: not timed
             calib.calib_config["calib_model"] = FIGAROH_LEVEL[model_class]
             calib.calib_config["known_baseframe"] = False
@@ -180,15 +175,11 @@ def _write_point_csv(path: Path, poses: PoseSet) -> None:
 def tiago_problem(data: Path) -> tuple[Robot, PoseSet, PoseSet, Path, Path, Path]:
     """Robot (joints absent from the data locked), training and validation point sets."""
     robot = load_urdf(data / "tiago_48_schunk.urdf", frame="arm_7_link", name="tiago")
-    robot = robot.with_locked(tuple(j for j in robot.joint_names if j not in TIAGO_JOINTS))
+    robot = robot_for_joints(robot, tuple(TIAGO_JOINTS))
     train_csv = data / "qualisys_2021-11-30_static_postures.csv"
     valid_csv = data / "qualisys_2021-11-26_static_postures.csv"
-    train = to_pose_set(read_mocap_csv(train_csv))
-    valid = to_pose_set(read_mocap_csv(valid_csv))
-    order = list(robot.joint_names)
-    reorder = [train.joint_names.index(j) for j in order]
-    train = PoseSet(tuple(order), train.labels, train.q[:, reorder], train.position)
-    valid = PoseSet(tuple(order), valid.labels, valid.q[:, reorder], valid.position)
+    train = to_pose_set(read_mocap_csv(train_csv)).reordered(robot.joint_names)
+    valid = to_pose_set(read_mocap_csv(valid_csv)).reordered(robot.joint_names)
     return robot, train, valid, data / "tiago_48_schunk.urdf", train_csv, valid_csv
 
 

@@ -7,7 +7,7 @@ choosing a variant), and the RMS on the validation postures (scoring only). Vari
 * model class: registration, offsets, placements;
 * measurement: point 1 (position-only) or all four points (full pose of the hand);
 * for placements: Gaussian priors (ridge) on the placement corrections, a stricter rank
-  threshold (an identifiable subset), and the workspace prior (``regularize="workspace"``,
+  threshold (an identifiable subset), and the workspace prior (``workspace=WorkspaceOptions()``,
   :mod:`pincal.workspace`), also in its variant with a flat prior on base and tool.
 
 A second table compares the priors on the identifiable placements by their linearised evidence
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -33,20 +32,17 @@ from pincal.calibrate import calibrate, errors
 from pincal.calibration_model import CalibrationModel
 from pincal.identifiability import scale_columns
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
+from pincal.options import AnalysisOptions, PriorOptions, WorkspaceOptions
 from pincal.parameters import Kind, ParameterSet, Prior
+from pincal.pipeline import robot_for_joints, run_calibration
 from pincal.poses import PoseSet
 from pincal.presets import make_preset
-from pincal.register import register
+from pincal.residuals import evaluate_poses
 from pincal.robot import Robot, load_urdf
 from pincal.workspace import log_evidence
 
 ROOT = Path(__file__).resolve().parents[1]
 JOINTS = ["torso_lift_joint"] + [f"arm_{i}_joint" for i in range(1, 8)]
-
-
-def _ordered(robot: Robot, poses: PoseSet) -> PoseSet:
-    idx = [poses.joint_names.index(j) for j in robot.joint_names]
-    return PoseSet(robot.joint_names, poses.labels, poses.q[:, idx], poses.position, poses.quaternion)
 
 
 def fit(  # type: ignore[no-untyped-def]
@@ -59,8 +55,6 @@ def fit(  # type: ignore[no-untyped-def]
 ):
     """Register, then calibrate ``preset`` (optional priors on placements, workspace prior)."""
     ps = make_preset(preset, robot, train.position_only)
-    model = CalibrationModel(robot, ps)
-    ps = ps.with_nominal(register(model, train), recenter_bounds=True)
     if prior is not None:
         st, sr = prior
         ps = ParameterSet(
@@ -71,17 +65,16 @@ def fit(  # type: ignore[no-untyped-def]
             ps.couplings,
             ps.name,
         )
-    model = CalibrationModel(robot, ps)
-    if workspace is None:
-        return model, calibrate(model, train, rtol=rtol, prior_noise=1e-3)
-    flat = workspace == "flat base/tool"
-    module = sys.modules["pincal.calibrate"]
-    original = module.workspace_prior  # type: ignore[attr-defined]
-    module.workspace_prior = lambda *a, **k: original(*a, **k, flat_nuisance=flat)  # type: ignore[attr-defined]
-    try:
-        return model, calibrate(model, train, rtol=rtol, prior_noise=1e-3, regularize="workspace")
-    finally:
-        module.workspace_prior = original  # type: ignore[attr-defined]
+    options = None if workspace is None else WorkspaceOptions(flat_nuisance=workspace == "flat base/tool")
+    run = run_calibration(
+        train,
+        robot=robot,
+        preset=ps,
+        analysis=AnalysisOptions(rtol=rtol),
+        priors=PriorOptions(1e-3),
+        workspace=options,
+    )
+    return run.model, run.result
 
 
 def cross_validation(robot: Robot, preset: str, train: PoseSet, folds: int, seeds: list[int], **kw) -> float:  # type: ignore[no-untyped-def]
@@ -108,7 +101,7 @@ def evidence_rows(robot: Robot, train: PoseSet, valid: PoseSet) -> list[tuple[st
     cols = np.array([ps.index(n) for n in names])
     scale = scale_columns(ps, names, model.length)
     theta = np.array(res.values)
-    ev = model.evaluate(theta, train, kinematic=True, columns=cols)
+    ev = evaluate_poses(model, theta, train, kinematic=True, columns=cols)
     J = ev.jacobian * scale  # type: ignore[operator]
     sigma2 = float(ev.residual @ ev.residual) / (ev.residual.size - cols.size)
     A = J.T @ J
@@ -141,7 +134,7 @@ def evidence_rows(robot: Robot, train: PoseSet, valid: PoseSet) -> list[tuple[st
             fixed.name,
         )
         m = CalibrationModel(robot, pr)
-        r = calibrate(m, train, prior_noise=float(np.sqrt(sigma2)))
+        r = calibrate(m, train, priors=PriorOptions(float(np.sqrt(sigma2))))
         rows.append(
             (
                 label,
@@ -169,9 +162,8 @@ def main() -> int:
     if not args.data.is_dir():
         print(f"TIAGo data not found at {args.data}")
         return 1
-    warnings.simplefilter("ignore")
     robot = load_urdf(args.data / "tiago_48_schunk.urdf", frame="arm_7_link", name="tiago")
-    robot = robot.with_locked(tuple(j for j in robot.joint_names if j not in JOINTS))
+    robot = robot_for_joints(robot, tuple(JOINTS))
     tr_m = read_mocap_csv(args.data / "qualisys_2021-11-30_static_postures.csv")
     va_m = read_mocap_csv(args.data / "qualisys_2021-11-26_static_postures.csv")
     sets = {"point 1": (1,)} if args.quick else {"point 1": (1,), "4 points": (1, 2, 3, 4)}
@@ -184,8 +176,8 @@ def main() -> int:
     print(f"| data | model | variant | free/rank | train [mm] | {args.folds}-fold CV on train [mm] | validation [mm] |")
     print("|---|---|---|---:|---:|---:|---:|")
     for label, points in sets.items():
-        train = _ordered(robot, to_pose_set(tr_m, points))
-        valid = _ordered(robot, to_pose_set(va_m, points))
+        train = to_pose_set(tr_m, points).reordered(robot.joint_names)
+        valid = to_pose_set(va_m, points).reordered(robot.joint_names)
         for preset, kw in variants:
             model, res = fit(robot, preset, train, **kw)
             cv = cross_validation(robot, preset, train, args.folds, seeds, **kw)
@@ -202,8 +194,8 @@ def main() -> int:
     print("| data | prior | hyper-parameters | log evidence | vs workspace | validation [mm] |")
     print("|---|---|---|---:|---:|---:|")
     for label, points in sets.items():
-        train = _ordered(robot, to_pose_set(tr_m, points))
-        valid = _ordered(robot, to_pose_set(va_m, points))
+        train = to_pose_set(tr_m, points).reordered(robot.joint_names)
+        valid = to_pose_set(va_m, points).reordered(robot.joint_names)
         rows = evidence_rows(robot, train, valid)
         for prior, hyper, lev, val in rows:
             vtxt = "-" if not np.isfinite(val) else f"{val * 1e3:.3f}"

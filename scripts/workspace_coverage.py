@@ -5,7 +5,7 @@ Simulated ur5 (example-robot-data), ``placements`` preset, position-only tool po
 poses with 0.5 mm noise, and 300 test configurations uniform in the joint limits (5 % margin).
 Coverage ``narrow``: the identification poses lie within +-0.35 rad of one configuration;
 ``full``: uniform in the joint limits. Prints the RMS point error on the test configurations
-[mm] of the nominal model, the plain fit and the fit with ``regularize="workspace"``.
+[mm] of the nominal model, the plain fit and the fit with ``workspace=WorkspaceOptions()``.
 
 Usage::
 
@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import warnings
 
 import numpy as np
 
 from pincal.calibrate import calibrate, errors
 from pincal.calibration_model import CalibrationModel
+from pincal.options import WorkspaceOptions
 from pincal.presets import make_preset
 from pincal.robot import load_robot
 from pincal.synthetic import perturb_parameters, simulate_pose_set
@@ -32,7 +32,6 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=8)
     args = parser.parse_args()
-    warnings.simplefilter("ignore")
     robot = load_robot("ur5")
     ps = make_preset("placements", robot, True)
     start = dict(zip(ps.names, ps.nominal, strict=True))
@@ -58,7 +57,7 @@ def main() -> int:
                 model, truth, robot.random_configuration(rng, 0.05, size=300), position_only=True, prefix="t"
             )
             plain = calibrate(model, train)
-            reg = calibrate(model, train, regularize="workspace")
+            reg = calibrate(model, train, workspace=WorkspaceOptions())
             wp = reg.workspace_prior
             assert wp is not None
             e = [errors(model, th, test).rms_translation * 1e3 for th in (ps.nominal, plain.values, reg.values)]

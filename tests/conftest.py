@@ -2,10 +2,29 @@
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from pincal.calibration_model import CalibrationModel
+from pincal.poses import write_pose_set
+from pincal.presets import paper_preset
 from pincal.robot import Robot, load_robot
+from pincal.synthetic import sample_configurations, simulate_pose_set
+
+ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROME_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+    "--disable-sync",
+]
 
 
 def assert_close(actual, expected, atol=0.0, rtol=0.0, what=""):
@@ -32,3 +51,25 @@ def ur5() -> Robot:
 @pytest.fixture(scope="session")
 def panda() -> Robot:
     return load_robot("panda")
+
+
+@pytest.fixture(scope="session")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    assert (
+        __import__("pincal.cli").cli.main(
+            ["demo", "--out", str(out), "--poses", "14", "--verify", "8", "--seed", "3", "-q"]
+        )
+        == 0
+    )
+    return out
+
+
+@pytest.fixture()
+def pose_file(tmp_path, linkage):
+    model = CalibrationModel(linkage, paper_preset(linkage))
+    rng = np.random.default_rng(0)
+    poses = simulate_pose_set(model, model.parameters.nominal, sample_configurations(model, 12, rng), rng, 1e-4, 1e-3)
+    path = tmp_path / "poses.csv"
+    write_pose_set(path, poses)
+    return path

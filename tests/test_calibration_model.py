@@ -11,9 +11,10 @@ from hypothesis import strategies as st
 
 from pincal.calibration_model import CalibrationModel
 from pincal.chain import chain_jacobian, chain_placement
-from pincal.lie import jlog3, log3, matrix_to_quat
 from pincal.poses import PoseSet
 from pincal.presets import make_preset
+from pincal.residuals import evaluate_poses
+from pincal.rigid import jlog3, log3, matrix_to_quat
 from pincal.synthetic import sample_configurations
 
 CASES = [
@@ -33,7 +34,7 @@ def _noisy_poses(model, theta, rng, n=8, position_only=False):
     q = sample_configurations(model, n, rng)
     labels = tuple(f"p{i}" for i in range(n))
     dummy = PoseSet(model.robot.joint_names, labels, q, np.zeros((n, 3)), np.tile([0, 0, 0, 1.0], (n, 1)))
-    R, p = model.predict(theta, dummy)
+    R, p = model.predict(theta, dummy.q)
     p = p + rng.normal(scale=0.01, size=p.shape)
     R = R @ np.array([pin.exp3(v) for v in rng.normal(scale=0.05, size=(n, 3))])
     return PoseSet(model.robot.joint_names, labels, q, p, None if position_only else matrix_to_quat(R))
@@ -48,14 +49,16 @@ def test_jacobian_central_differences(robot_name, preset, position_only, request
     rng = np.random.default_rng(5)
     theta = ps.nominal + rng.normal(scale=0.01, size=len(ps))
     poses = _noisy_poses(model, theta, rng, position_only=position_only)
-    J = model.evaluate(theta, poses).jacobian
+    J = evaluate_poses(model, theta, poses).jacobian
     h = 1e-6
     Jn = np.empty_like(J)
     for k in range(len(ps)):
         tp, tm = theta.copy(), theta.copy()
         tp[k] += h
         tm[k] -= h
-        Jn[:, k] = (model.evaluate(tp, poses, False).residual - model.evaluate(tm, poses, False).residual) / (2 * h)
+        Jn[:, k] = (
+            evaluate_poses(model, tp, poses, False).residual - evaluate_poses(model, tm, poses, False).residual
+        ) / (2 * h)
     scale = np.abs(Jn).max()
     assert np.all(np.isfinite(J))
     assert np.abs(J - Jn).max() <= 1e-6 * scale, f"max rel error {np.abs(J - Jn).max() / scale:.2e}"
@@ -71,7 +74,7 @@ def test_nominal_reproduces_urdf(linkage, ur5):
         rng = np.random.default_rng(0)
         q = sample_configurations(model, 10, rng)
         poses = PoseSet(robot.joint_names, tuple(map(str, range(10))), q, np.zeros((10, 3)))
-        R, p = model.predict(model.parameters.nominal, poses)
+        R, p = model.predict(model.parameters.nominal, poses.q)
         for i in range(10):
             T = robot.fk(q[i])
             assert_close(p[i], T.translation, atol=1e-12)
@@ -85,7 +88,9 @@ def test_apply_never_mutates_the_robot(linkage):
     before = [pin.SE3(M) for M in linkage.twin.jointPlacements]
     theta = ps.values({"a2": 0.6, "dtheta4": 0.05})
     new = model.apply(theta)
-    model.evaluate(theta, PoseSet(linkage.joint_names, ("a",), np.zeros((1, 4)), np.ones((1, 3)), [[0, 0, 0, 1.0]]))
+    evaluate_poses(
+        model, theta, PoseSet(linkage.joint_names, ("a",), np.zeros((1, 4)), np.ones((1, 3)), [[0, 0, 0, 1.0]])
+    )
     for M0, M in zip(before, linkage.twin.jointPlacements, strict=True):
         assert M0.isApprox(M, 0.0)
     assert not pin.SE3(new.jointPlacements[3]).isApprox(before[3], 1e-6)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-import warnings
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +16,7 @@ from pincal.exceptions import DataError
 from pincal.identifiability import analyse
 from pincal.measurement.mocap import check_rigid, read_mocap_csv, to_pose_set
 from pincal.presets import make_preset
+from pincal.residuals import evaluate_poses
 from pincal.robot import load_urdf
 from pincal.synthetic import sample_configurations, simulate_pose_set
 
@@ -70,12 +71,11 @@ def test_joint_names_must_match(tmp_path, capsys):
 
 
 @needs_data
-def test_missing_meshes_warn_once():
+def test_missing_meshes_warn_once(caplog):
     """The TIAGo URDF (no meshes here) loads its kinematics with a single warning."""
-    with warnings.catch_warnings(record=True) as w:
-        warnings.simplefilter("always")
+    with caplog.at_level(logging.WARNING, logger="pincal"):
         robot = load_urdf(URDF, frame="arm_7_link")
-    mesh_warnings = [x for x in w if "mesh file(s) not found" in str(x.message)]
+    mesh_warnings = [r for r in caplog.records if "mesh file(s) not found" in r.getMessage()]
     assert len(mesh_warnings) == 1
     assert "torso_lift_joint" in robot.joint_names
 
@@ -126,17 +126,15 @@ def test_serial_robot_recovery(robot_name, preset, position_only, request):
     start[tool] = (0.02, -0.01, 0.08)  # a tool point off the flange axis
     ps = ps.with_nominal(dict(zip(ps.names, start, strict=True)))
     model = CalibrationModel(robot, ps)
-    ev = model.evaluate(
-        ps.nominal, simulate_pose_set(model, ps.nominal, q, position_only=position_only), kinematic=True
+    ev = evaluate_poses(
+        model, ps.nominal, simulate_pose_set(model, ps.nominal, q, position_only=position_only), kinematic=True
     )
     ident = analyse(ev.jacobian, ps, model.length, len(q))
     truth = ps.nominal.copy()
     for name in ident.identifiable:
         p = ps[name]
         truth[ps.index(name)] += rng.normal(scale=2e-3 if p.unit == "m" else 5e-3)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = calibrate(model, simulate_pose_set(model, truth, q, position_only=position_only))
+    res = calibrate(model, simulate_pose_set(model, truth, q, position_only=position_only))
     assert res.solver.converged
     assert res.identification[1].rms_translation < 1e-9
     assert max(abs(res.value(n) - truth[ps.index(n)]) for n in ident.identifiable) < 1e-8

@@ -7,7 +7,6 @@ that cover a small part of the workspace, the evidence, bad input.
 from __future__ import annotations
 
 import json
-import warnings
 
 import numpy as np
 import pytest
@@ -17,10 +16,12 @@ from conftest import assert_close
 from pincal.calibrate import calibrate, errors
 from pincal.calibration_model import CalibrationModel
 from pincal.cli import main
-from pincal.exceptions import DataError, ParameterError
+from pincal.exceptions import DataError, UsageError
 from pincal.identifiability import scale_columns
+from pincal.options import WorkspaceOptions
 from pincal.poses import write_pose_set
 from pincal.presets import make_preset
+from pincal.residuals import evaluate_poses
 from pincal.result_io import result_to_dict
 from pincal.synthetic import perturb_parameters, simulate_pose_set
 from pincal.workspace import type2_kappa, workspace_poses, workspace_prior
@@ -61,16 +62,14 @@ def _ur5_problem(ur5, seed, narrow=True):
 
 def _prior_and_pieces(model, train, samples, seed):
     """The workspace prior at the plain fit, and its pieces computed independently: A, B, dz."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = calibrate(model, train)
+    res = calibrate(model, train)
     ps = model.parameters
     cols = np.array([ps.index(n) for n in res.identifiability.identifiable])
     scale = scale_columns(ps, res.identifiability.identifiable, model.length)
     wp = workspace_prior(model, res.values, ps.nominal, cols, scale, train, samples=samples, seed=seed)
-    J = model.evaluate(res.values, train, kinematic=True, columns=cols).jacobian * scale
+    J = evaluate_poses(model, res.values, train, kinematic=True, columns=cols).jacobian * scale
     work = workspace_poses(model, train, samples, seed)
-    Jw = model.evaluate(res.values, work, kinematic=True, columns=cols).jacobian * scale
+    Jw = evaluate_poses(model, res.values, work, kinematic=True, columns=cols).jacobian * scale
     dz = (res.values[cols] - ps.nominal[cols]) / scale
     return res, wp, J.T @ J, Jw.T @ Jw / samples, dz
 
@@ -102,10 +101,8 @@ def test_workspace_prior_tames_extrapolation(ur5, seed):
     Unregularised placements extrapolate worse than the nominal model there.
     """
     model, train, test = _ur5_problem(ur5, seed)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        plain = calibrate(model, train)
-        reg = calibrate(model, train, regularize="workspace")
+    plain = calibrate(model, train)
+    reg = calibrate(model, train, workspace=WorkspaceOptions())
     e_nom = errors(model, model.parameters.nominal, test).rms_translation
     e_plain = errors(model, plain.values, test).rms_translation
     e_reg = errors(model, reg.values, test).rms_translation
@@ -118,10 +115,8 @@ def test_workspace_prior_tames_extrapolation(ur5, seed):
 def test_workspace_prior_costs_little_when_poses_cover_the_workspace(ur5):
     """Poses spread over the joint limits: the prior hardly shrinks and the error stays close."""
     model, train, test = _ur5_problem(ur5, 0, narrow=False)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        plain = calibrate(model, train)
-        reg = calibrate(model, train, regularize="workspace")
+    plain = calibrate(model, train)
+    reg = calibrate(model, train, workspace=WorkspaceOptions())
     e_plain = errors(model, plain.values, test).rms_translation
     e_reg = errors(model, reg.values, test).rms_translation
     assert e_reg < 1.1 * e_plain
@@ -129,17 +124,18 @@ def test_workspace_prior_costs_little_when_poses_cover_the_workspace(ur5):
 
 
 def test_result_json_and_bad_regularization(ur5):
+    """The JSON states the workspace prior; bad workspace options are usage errors."""
     model, train, _ = _ur5_problem(ur5, 1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        doc = result_to_dict(calibrate(model, train, regularize="workspace"), "ur5", "placements", True)
-        assert result_to_dict(calibrate(model, train), "ur5", "placements", True)["regularization"] == {"kind": "none"}
+    doc = result_to_dict(calibrate(model, train, workspace=WorkspaceOptions()), "ur5", "placements", True)
+    assert result_to_dict(calibrate(model, train), "ur5", "placements", True)["regularization"] == {"kind": "none"}
     reg = doc["regularization"]
     assert reg["kind"] == "workspace" and reg["samples"] == 1000 and reg["kappa_m2"] > 0
     assert reg["prior_rms_m"] == pytest.approx(np.sqrt(reg["kappa_m2"] * len(reg["parameters"])))
     assert len(reg["excitation_ratio"]) == len(reg["parameters"])
-    with pytest.raises(ParameterError, match="unknown regularization 'ridge'; valid: none, workspace"):
-        calibrate(model, train, regularize="ridge")
+    with pytest.raises(UsageError, match="number of workspace samples must be a whole number > 0, got 0"):
+        WorkspaceOptions(samples=0)
+    with pytest.raises(UsageError, match="workspace seed must be a whole number >= 0, got -1"):
+        WorkspaceOptions(seed=-1)
 
 
 def test_log_evidence_is_the_gaussian_marginal_and_kappa_maximises_it(ur5):
@@ -166,10 +162,8 @@ def test_report_states_the_prior(ur5, tmp_path):
     from pincal.report import report_markdown, write_report
 
     model, train, _ = _ur5_problem(ur5, 1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        reg = calibrate(model, train, regularize="workspace")
-        plain = calibrate(model, train)
+    reg = calibrate(model, train, workspace=WorkspaceOptions())
+    plain = calibrate(model, train)
     md = report_markdown(reg, {}, paper=False)
     assert "## Regularisation" in md and f"{reg.workspace_prior.prior_rms * 1e3:.2f} mm RMS" in md
     assert "## Regularisation" not in report_markdown(plain, {}, paper=False)
@@ -196,20 +190,16 @@ def test_perturb_parameters_moves_only_free_ones(ur5):
 def test_given_workspace_equal_to_the_poses_has_unit_excitation(ur5):
     """With the identification configurations as the workspace, B = A / n: every ratio is 1."""
     model, train, _ = _ur5_problem(ur5, 0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = calibrate(model, train, regularize="workspace", workspace=train.q)
+    res = calibrate(model, train, workspace=WorkspaceOptions(configurations=train.q))
     wp = res.workspace_prior
     assert wp.source == "given configurations" and wp.samples == len(train)
     assert_close(wp.excitation, np.ones(len(wp.names)), rtol=1e-6, what="excitation")
-    with pytest.raises(ParameterError, match="regularize='workspace' only"):
-        calibrate(model, train, workspace=train.q)
     with pytest.raises(DataError, match=r"shape \(n > 0, 6\)"):
-        calibrate(model, train, regularize="workspace", workspace=train.q[:, :3])
+        calibrate(model, train, workspace=WorkspaceOptions(configurations=train.q[:, :3]))
     bad = train.q.copy()
     bad[4, 2] = np.nan
     with pytest.raises(DataError, match="workspace configuration 4 is not finite"):
-        calibrate(model, train, regularize="workspace", workspace=bad)
+        calibrate(model, train, workspace=WorkspaceOptions(configurations=bad))
 
 
 def test_workspace_file_on_the_command_line(ur5, tmp_path, capsys):

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
+from pincal.io_utils import read_text
 from pincal.measurement.tools import MarkerTool
 
 if sys.version_info >= (3, 11):
@@ -134,10 +135,8 @@ def load_config(path: str | Path | None = None) -> MeasurementConfig:
     """
     path = Path(path) if path is not None else default_config_path()
     src = str(path)
-    if not path.is_file():
-        raise DataError("configuration file not found", src)
     try:
-        doc = tomllib.loads(path.read_text())
+        doc = tomllib.loads(read_text(path, "configuration file"))
     except tomllib.TOMLDecodeError as exc:
         raise DataError(f"not valid TOML ({exc})", src) from None
     if "encoders" not in doc or "tools" not in doc:

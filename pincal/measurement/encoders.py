@@ -55,7 +55,7 @@ def read_encoder_csv(path: str | Path, joints: Sequence[str] | None = None) -> E
     """
     src = str(path)
     rows = read_csv_rows(path, "encoder log", "a header 'time_s,<joints>'")
-    header = [c.strip() for c in rows[0]]
+    header = [c.strip() for c in rows[0][1]]
     if header[0] != "time_s":
         raise DataError(f"first column must be 'time_s', got {header[0]!r}", src)
     cols = header[1:]
@@ -73,8 +73,8 @@ def read_encoder_csv(path: str | Path, joints: Sequence[str] | None = None) -> E
     n = len(rows) - 1
     time = np.empty(n)
     counts = np.empty((n, len(cols)), dtype=np.int64)
-    for i, row in enumerate(rows[1:]):
-        line = i + 2
+    lines = [line for line, _ in rows[1:]]
+    for i, (line, row) in enumerate(rows[1:]):
         if len(row) != len(header):
             raise DataError(f"row {line} has {len(row)} fields, the header has {len(header)}", src)
         time[i] = parse_number(row[0], line, "time_s", src)
@@ -91,7 +91,7 @@ def read_encoder_csv(path: str | Path, joints: Sequence[str] | None = None) -> E
     if np.any(dt <= 0):
         i = int(np.flatnonzero(dt <= 0)[0])
         kind = "duplicated" if dt[i] == 0 else "unsorted"
-        raise DataError(f"row {i + 3}, column time_s: {kind} timestamp ({time[i + 1]} after {time[i]})", src)
+        raise DataError(f"row {lines[i + 1]}, column time_s: {kind} timestamp ({time[i + 1]} after {time[i]})", src)
     return EncoderLog(tuple(cols), time, counts, src)
 
 

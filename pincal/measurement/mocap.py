@@ -26,9 +26,8 @@ import numpy as np
 
 from pincal.exceptions import DataError
 from pincal.io_utils import parse_number, read_csv_rows
-from pincal.lie import matrix_to_quat
-from pincal.measurement.registration import kabsch
 from pincal.poses import PoseSet
+from pincal.rigid import kabsch, matrix_to_quat
 
 IGNORED = {"t_start_robot", "t_end_robot", "marker_std_mm", "shipped_row", "pose", "time_s"}
 RIGID_TOL = 0.005  # [m]
@@ -43,12 +42,22 @@ class MocapPostures:
         joints: Joint column names.
         q: Joint values, shape ``(n, n_joints)``.
         source: File read.
+        lines: The file's line number of each posture (for messages).
     """
 
     points: np.ndarray
     joints: tuple[str, ...]
     q: np.ndarray
     source: str | None = None
+    lines: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        for name in ("points", "q"):
+            arr = np.array(getattr(self, name), dtype=float)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        if not self.lines:
+            object.__setattr__(self, "lines", tuple(range(2, 2 + len(self.q))))
 
 
 def read_mocap_csv(path: str | Path) -> MocapPostures:
@@ -62,7 +71,7 @@ def read_mocap_csv(path: str | Path) -> MocapPostures:
     rows = read_csv_rows(path, "mocap file", "a header x1,y1,z1,...,<joints>")
     if len(rows) < 2:
         raise DataError("expected a header and at least one posture", src)
-    header = [c.strip() for c in rows[0]]
+    header = [c.strip() for c in rows[0][1]]
     idx = {c: i for i, c in enumerate(header)}
     ks = sorted({int(m.group(1)) for c in header if (m := re.fullmatch(r"[xyz](\d+)", c))})
     if not ks:
@@ -76,12 +85,12 @@ def read_mocap_csv(path: str | Path) -> MocapPostures:
     if not joints:
         raise DataError("no joint columns", src)
     values = np.empty((len(rows) - 1, len(point_cols) + len(joints)))
-    for r, row in enumerate(rows[1:]):
+    for r, (line, row) in enumerate(rows[1:]):
         for j, c in enumerate(point_cols + joints):
             text = row[idx[c]] if idx[c] < len(row) else ""
-            values[r, j] = parse_number(text, r + 2, c, src)
+            values[r, j] = parse_number(text, line, c, src)
     pts = values[:, : len(point_cols)].reshape(-1, len(ks), 3)
-    return MocapPostures(pts, tuple(joints), values[:, len(point_cols) :], src)
+    return MocapPostures(pts, tuple(joints), values[:, len(point_cols) :], src, tuple(line for line, _ in rows[1:]))
 
 
 def check_rigid(m: MocapPostures, tol: float = RIGID_TOL) -> None:
@@ -94,7 +103,7 @@ def check_rigid(m: MocapPostures, tol: float = RIGID_TOL) -> None:
     dev = np.abs(d - np.median(d, axis=0)).max(axis=1)
     bad = np.flatnonzero(dev > tol)
     if bad.size:
-        rows = ", ".join(f"{i + 2} ({dev[i] * 1e3:.1f} mm)" for i in bad[:10])
+        rows = ", ".join(f"{m.lines[i]} ({dev[i] * 1e3:.1f} mm)" for i in bad[:10])
         raise DataError(
             f"the points do not form a rigid body in rows {rows}"
             f"{' ...' if bad.size > 10 else ''}: inter-point distances differ from the "

@@ -24,11 +24,11 @@ import numpy as np
 import scipy.signal
 
 from pincal.exceptions import DataError
-from pincal.lie import log3, matrix_to_quat, se3_mean
 from pincal.measurement.config import MeasurementConfig
 from pincal.measurement.encoders import EncoderLog
 from pincal.measurement.tracker import RelativePoses, TrackerLog, recompute_from_markers, relative_poses
 from pincal.poses import PoseSet
+from pincal.rigid import log3, matrix_to_quat, se3_mean
 
 GRID_DT = 0.01  # [s]
 

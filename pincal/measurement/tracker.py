@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 from pincal.exceptions import DataError
 from pincal.io_utils import atomic_write, parse_number, read_csv_rows
+from pincal.rigid import matrix_to_quat, quat_to_matrix
 
 BLOCK = (
     "ToolInfo",
@@ -107,7 +107,7 @@ def read_tracker_csv(path: str | Path) -> TrackerLog:
     """
     src = str(path)
     rows = read_csv_rows(path, "tracker file", "a header starting with '#Tools'")
-    header = [c.strip() for c in rows[0]]
+    header = [c.strip() for c in rows[0][1]]
     if header[0] != "#Tools":
         raise DataError(f"first column must be '#Tools', got {header[0]!r}", src)
     if tuple(header[1 : 1 + len(BLOCK)]) != BLOCK:
@@ -120,7 +120,7 @@ def read_tracker_csv(path: str | Path) -> TrackerLog:
     if len(rows) < 2:
         raise DataError("no tracker frames: the file has a header only", src)
     acc: dict[str, dict[str, list]] = {}
-    for r, row in enumerate(rows[1:], start=2):
+    for r, row in rows[1:]:
         try:
             ntools = int(row[0])
         except ValueError:
@@ -209,7 +209,7 @@ def read_tracker_csv(path: str | Path) -> TrackerLog:
     return TrackerLog(tools, src)
 
 
-def write_tracker_csv(path: str | Path, tracks: list[ToolTrack], statuses: list[list[str]] | None = None) -> None:
+def write_tracker_csv(path: str | Path, tracks: list[ToolTrack]) -> None:
     """Write tracks (same frames for every tool) in the NDI layout, atomically.
 
     Invalid blocks are written with status ``Missing`` and empty numbers.
@@ -258,14 +258,6 @@ def write_tracker_csv(path: str | Path, tracks: list[ToolTrack], statuses: list[
             w.writerow(row)
 
 
-def tool_poses(track: ToolTrack) -> tuple[np.ndarray, np.ndarray]:
-    """Rotations ``(n, 3, 3)`` and positions ``(n, 3)`` of the valid frames of a track."""
-    from pincal.lie import quat_to_matrix  # noqa: PLC0415
-
-    v = track.valid
-    return quat_to_matrix(track.quaternion[v]), track.position[v]
-
-
 @dataclass(frozen=True, eq=False)
 class RelativePoses:
     """``T_ref_tool`` in every frame where both tools are seen.
@@ -292,8 +284,6 @@ def relative_poses(log: TrackerLog, tool: str = "platform", reference: str = "re
     Raises:
         DataError: A tool absent from the log, or never seen (Missing throughout).
     """
-    from pincal.lie import quat_to_matrix  # noqa: PLC0415
-
     a, b = log.track(tool), log.track(reference)
     for t in (a, b):
         if not t.valid.any():
@@ -319,13 +309,6 @@ def relative_poses(log: TrackerLog, tool: str = "platform", reference: str = "re
     return RelativePoses(a.time[ia], R, p, counts)
 
 
-def pose_of(track: ToolTrack, i: int) -> pin.SE3:
-    """``T_trk_tool`` of frame ``i``."""
-    from pincal.lie import quat_to_matrix  # noqa: PLC0415
-
-    return pin.SE3(quat_to_matrix(track.quaternion[i : i + 1])[0], track.position[i])
-
-
 def recompute_from_markers(track: ToolTrack, tool) -> ToolTrack:
     """The track with each pose recomputed by registering ``tool``'s markers to the observed ones.
 
@@ -336,8 +319,6 @@ def recompute_from_markers(track: ToolTrack, tool) -> ToolTrack:
     pos = np.full((n, 3), np.nan)
     err = np.full(n, np.nan)
     valid = np.zeros(n, dtype=bool)
-    from pincal.lie import matrix_to_quat  # noqa: PLC0415
-
     for i in range(n):
         obs = track.markers[i, : tool.markers.shape[0]]
         if np.all(np.isfinite(obs)):

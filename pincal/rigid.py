@@ -1,14 +1,22 @@
-"""Batched SO(3)/SE(3) helpers on numpy arrays (one pose per leading index).
+"""Rigid-body helpers: batched SO(3)/SE(3) maps, quaternions, RPY, SE(3) means, registration.
+
+Point registration is least-squares Kabsch / Umeyama. The lowest module of pincal: it imports
+only numpy, Pinocchio and the exceptions, and every stage (measurement, identification,
+outputs) uses it. Conventions as ``docs/notation.md``.
 
 Pinocchio's ``log3`` / ``Jlog3`` act on one rotation at a time; calibration evaluates them on
 every pose of a set at every iteration, so the batched forms here are used on the hot path and
-checked against Pinocchio in the tests. Conventions as ``docs/notation.md``.
+checked against Pinocchio in the tests.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pinocchio as pin
+
+from pincal.exceptions import DataError
 
 _NEAR_PI = 1e-6
 
@@ -112,3 +120,51 @@ def se3_mean(Rs: np.ndarray, ps: np.ndarray, iterations: int = 20) -> pin.SE3:
         if np.linalg.norm(xi) < 1e-12:
             break
     return T
+
+
+def xyzrpy_to_se3(xyzrpy: Sequence[float]) -> pin.SE3:
+    """``T`` from ``(x, y, z)`` [m] and roll-pitch-yaw ``(rx, ry, rz)`` [rad], ``R = Rz Ry Rx``."""
+    x, y, z, rx, ry, rz = (float(v) for v in xyzrpy)
+    return pin.SE3(pin.rpy.rpyToMatrix(rx, ry, rz), np.array([x, y, z]))
+
+
+def se3_to_xyzrpy(T: pin.SE3) -> np.ndarray:
+    """``(x, y, z, rx, ry, rz)`` [m, rad] of ``T`` (inverse of :func:`xyzrpy_to_se3`)."""
+    return np.concatenate([np.asarray(T.translation, dtype=float), pin.rpy.matrixToRpy(T.rotation)])
+
+
+def kabsch(a: np.ndarray, b: np.ndarray) -> tuple[pin.SE3, float]:
+    """Least-squares rigid registration ``T_b_a`` of point sets, and the fit RMS.
+
+    Given points ``a_i`` (in frame A) and ``b_i`` (the same points in frame B), find ``T_b_a``
+    minimising ``sum |b_i - T_b_a a_i|^2``: with centroids ``ca``, ``cb`` and
+    ``H = sum (a_i - ca)(b_i - cb)^T = U S V^T``, ``R = V diag(1, 1, d) U^T`` where
+    ``d = sign(det(V U^T))`` guards against a reflection (Umeyama 1991), and ``p = cb - R ca``.
+
+    Args:
+        a: Points in frame A, shape ``(n, 3)``, n >= 3 not collinear.
+        b: The same points in frame B, shape ``(n, 3)``.
+
+    Returns:
+        ``T_b_a`` and the RMS of the residuals [same unit as the points].
+
+    Raises:
+        DataError: Fewer than 3 points, or collinear points (rotation undetermined).
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.shape != b.shape or a.ndim != 2 or a.shape[1] != 3:
+        raise DataError(f"registration needs two (n, 3) point arrays, got {a.shape} and {b.shape}")
+    if a.shape[0] < 3:
+        raise DataError(f"registration needs at least 3 points, got {a.shape[0]}")
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    H = (a - ca).T @ (b - cb)
+    U, S, Vt = np.linalg.svd(H)
+    if S[1] <= 1e-12 * max(S[0], 1e-300):
+        raise DataError("registration points are collinear: the rotation is undetermined")
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    p = cb - R @ ca
+    resid = b - (a @ R.T + p)
+    rms = float(np.sqrt(np.mean(np.sum(resid**2, axis=1))))
+    return pin.SE3(R, p), rms

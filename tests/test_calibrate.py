@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-import warnings
+import logging
+import re
 
 import numpy as np
 import pytest
@@ -12,18 +13,15 @@ from hypothesis import strategies as st
 
 from pincal.calibrate import calibrate
 from pincal.calibration_model import CalibrationModel
-from pincal.exceptions import IdentifiabilityError, UsageError
+from pincal.exceptions import DataError, IdentifiabilityError, UsageError
 from pincal.identifiability import analyse
+from pincal.options import AnalysisOptions, SolverOptions
 from pincal.paper_data import PAPER_UPDATED
+from pincal.poses import read_pose_set
 from pincal.presets import make_preset, paper_preset
+from pincal.residuals import evaluate_poses
 from pincal.result_io import result_to_dict
 from pincal.synthetic import sample_configurations, simulate_pose_set
-
-
-def _quiet_calibrate(*args, **kwargs):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return calibrate(*args, **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +36,7 @@ def test_paper_noise_free_recovery(paper_model, method):
     ps = paper_model.parameters
     q = sample_configurations(paper_model, 60, rng)
     ident = analyse(
-        paper_model.evaluate(ps.nominal, simulate_pose_set(paper_model, ps.nominal, q), kinematic=True).jacobian[
+        evaluate_poses(paper_model, ps.nominal, simulate_pose_set(paper_model, ps.nominal, q), kinematic=True).jacobian[
             :, ps.free_mask
         ],
         ps,
@@ -49,7 +47,7 @@ def test_paper_noise_free_recovery(paper_model, method):
     # nominal in the truth, so that the identifiable ones have a unique true value.
     truth = ps.values({k: v for k, v in PAPER_UPDATED.items() if k not in ident.fixed})
     poses = simulate_pose_set(paper_model, truth, q)
-    res = _quiet_calibrate(paper_model, poses, method=method)
+    res = calibrate(paper_model, poses, solver=SolverOptions(method=method))
     assert res.solver.converged
     assert len(res.identifiability.fixed) == 2 and "d3p" in res.identifiability.fixed
     assert set(res.identifiability.fixed) == set(ident.fixed)
@@ -68,11 +66,11 @@ def test_paper_fits_updated_values_to_noise_floor(paper_model):
     rng = np.random.default_rng(2)
     truth = paper_model.parameters.values(PAPER_UPDATED)
     q = sample_configurations(paper_model, 60, rng)
-    exact = _quiet_calibrate(paper_model, simulate_pose_set(paper_model, truth, q))
+    exact = calibrate(paper_model, simulate_pose_set(paper_model, truth, q))
     assert exact.identification[1].rms_translation < 1e-9  # reachable despite the fixed ones
     sigma = 0.35e-3
     noisy = simulate_pose_set(paper_model, truth, q, rng, sigma, 0.0)
-    res = _quiet_calibrate(paper_model, noisy)
+    res = calibrate(paper_model, noisy)
     floor = sigma * np.sqrt(3 * (1 - 18 / 360))  # E|e|^2 after fitting 18 of 360 rows
     assert res.identification[1].rms_translation < 1.15 * floor
     assert res.identification[1].rms_translation > 0.85 * floor
@@ -84,14 +82,14 @@ def test_ur5_placements_noise_free_recovery(ur5):
     model = CalibrationModel(ur5, ps)
     rng = np.random.default_rng(4)
     q = sample_configurations(model, 40, rng)
-    ev = model.evaluate(ps.nominal, simulate_pose_set(model, ps.nominal, q), kinematic=True)
+    ev = evaluate_poses(model, ps.nominal, simulate_pose_set(model, ps.nominal, q), kinematic=True)
     ident = analyse(ev.jacobian, ps, model.length, 40)
     assert ident.rank < len(ps)  # placements are heavily redundant
     truth = ps.nominal.copy()
     for name in ident.identifiable:
         truth[ps.index(name)] += rng.normal(scale=0.005)
     poses = simulate_pose_set(model, truth, q)
-    res = _quiet_calibrate(model, poses)
+    res = calibrate(model, poses)
     assert res.solver.converged
     assert set(res.identifiability.fixed) == set(ident.fixed)
     assert res.identification[1].rms_translation < 1e-9
@@ -107,16 +105,16 @@ def test_predictions_invariant_to_choice_of_fixed(paper_model, linkage):
     truth = ps.values(PAPER_UPDATED)
     poses = simulate_pose_set(paper_model, truth, sample_configurations(paper_model, 40, rng), rng, 0.3e-3, 3e-3)
     verify = simulate_pose_set(paper_model, truth, sample_configurations(paper_model, 20, rng))
-    a = _quiet_calibrate(CalibrationModel(linkage, wide), poses)
+    a = calibrate(CalibrationModel(linkage, wide), poses)
     groups = a.identifiability.groups
     assert len(groups) == 2
     alternative = [g[-1] for g in groups]  # another member of each group
     assert not set(alternative) & set(a.identifiability.fixed)
-    b = _quiet_calibrate(CalibrationModel(linkage, wide.with_free(alternative, False)), poses)
+    b = calibrate(CalibrationModel(linkage, wide.with_free(alternative, False)), poses)
     assert not b.identifiability.deficient
     assert max(abs(a.value(n) - b.value(n)) for n in alternative) > 1e-4  # parameters differ
-    Ra, pa = a.model.predict(a.values, verify)
-    Rb, pb = b.model.predict(b.values, verify)
+    Ra, pa = a.model.predict(a.values, verify.q)
+    Rb, pb = b.model.predict(b.values, verify.q)
     assert_close(pa, pb, atol=1e-9, what="predictions with different fixed parameters")
     assert_close(Ra, Rb, atol=1e-9)
 
@@ -133,7 +131,7 @@ def test_uncertainty_coverage(paper_model, linkage):
         rng = np.random.default_rng(100 + seed)
         q = sample_configurations(model, 60, rng)
         poses = simulate_pose_set(model, truth, q, rng, 0.35e-3, 3.5e-3)
-        res = _quiet_calibrate(model, poses)
+        res = calibrate(model, poses)
         for name, std in res.std.items():
             total += 1
             inside += abs(res.value(name) - truth[ps.index(name)]) <= 3 * std
@@ -146,15 +144,17 @@ def test_strict_refuses_rank_deficiency(paper_model):
     rng = np.random.default_rng(3)
     poses = simulate_pose_set(paper_model, paper_model.parameters.nominal, sample_configurations(paper_model, 30, rng))
     with pytest.raises(IdentifiabilityError, match="d3p, Z"):
-        calibrate(paper_model, poses, strict=True)
+        calibrate(paper_model, poses, analysis=AnalysisOptions(strict=True))
 
 
-def test_rank_deficiency_warns_with_names(paper_model):
+def test_rank_deficiency_warns_with_names(paper_model, caplog):
     """The default fixes a minimal set and warns, naming each parameter and its group."""
     rng = np.random.default_rng(3)
     poses = simulate_pose_set(paper_model, paper_model.parameters.nominal, sample_configurations(paper_model, 30, rng))
-    with pytest.warns(UserWarning, match=r"fixed d3p .*dependent group: d3p, Z\)"):
+    with caplog.at_level(logging.WARNING, logger="pincal"):
         res = calibrate(paper_model, poses)
+    assert re.search(r"fixed d3p .*dependent group: d3p, Z\)", caplog.text)
+    assert sum("fixed d3p" in w for w in res.warnings) == 1
     d = result_to_dict(res)
     assert d["parameters"]["d3p"]["identifiable"] is False
     assert d["parameters"]["d3p"]["std"] is None
@@ -173,11 +173,11 @@ def test_robust_loss_resists_outliers(paper_model):
 
     bad = PoseSet(poses.joint_names, poses.labels, poses.q, pos, poses.quaternion)
     clean = simulate_pose_set(paper_model, truth, sample_configurations(paper_model, 30, rng))
-    plain = _quiet_calibrate(paper_model, bad, clean)
-    robust = _quiet_calibrate(paper_model, bad, clean, loss="soft_l1", f_scale=1e-3)
+    plain = calibrate(paper_model, bad, clean)
+    robust = calibrate(paper_model, bad, clean, solver=SolverOptions(loss="soft_l1", f_scale=1e-3))
     assert robust.verification[1].rms_translation < 0.5 * plain.verification[1].rms_translation
     with pytest.raises(UsageError, match="needs method 'trf'"):
-        calibrate(paper_model, bad, method="lm", loss="huber")
+        calibrate(paper_model, bad, solver=SolverOptions(method="lm", loss="huber"))
 
 
 def test_iteration_cap_is_not_convergence(paper_model):
@@ -186,7 +186,7 @@ def test_iteration_cap_is_not_convergence(paper_model):
     truth = paper_model.parameters.values(PAPER_UPDATED)
     poses = simulate_pose_set(paper_model, truth, sample_configurations(paper_model, 30, rng), rng, 1e-3, 1e-2)
     for method in ("lm", "trf"):
-        res = _quiet_calibrate(paper_model, poses, method=method, max_iterations=2)
+        res = calibrate(paper_model, poses, solver=SolverOptions(method=method, max_iterations=2))
         assert not res.solver.converged
         assert any("did not converge" in w for w in res.warnings)
 
@@ -211,7 +211,7 @@ def test_toml_parameter_set_with_priors(tmp_path, ur5):
     rng = np.random.default_rng(12)
     q = sample_configurations(model, 30, rng)
     truth = ps.values({"elbow_joint.offset": 0.01, "shoulder_lift_joint.offset": 0.02})
-    res = _quiet_calibrate(model, simulate_pose_set(model, truth, q))
+    res = calibrate(model, simulate_pose_set(model, truth, q))
     assert abs(res.value("elbow_joint.offset") - 0.01) < 1e-6
     assert abs(res.value("shoulder_lift_joint.offset") - 0.02) < 1e-6
     path.write_text('preset = "offsets"\nfree = ["nope"]\n')
@@ -236,7 +236,7 @@ def test_prior_only_direction_becomes_identifiable(linkage):
     model = CalibrationModel(linkage, ps)
     rng = np.random.default_rng(13)
     poses = simulate_pose_set(model, ps.nominal, sample_configurations(model, 40, rng))
-    res = _quiet_calibrate(model, poses)
+    res = calibrate(model, poses)
     assert "d3p" in res.identifiability.identifiable
     assert abs(res.value("d3p") - 0.002) < 1e-6
 
@@ -256,13 +256,13 @@ def test_fixing_dependent_parameters_never_shrinks_the_fit(linkage):
     truth = ps.values(PAPER_UPDATED)
     rng = np.random.default_rng(21)
     poses = simulate_pose_set(model, truth, sample_configurations(model, 60, rng), rng, 0.3e-3, 3e-3)
-    res = _quiet_calibrate(model, poses)
+    res = calibrate(model, poses)
     free = np.flatnonzero(ps.free_mask)
 
     def fun(x, jac):
         th = ps.nominal.copy()
         th[free] = x
-        ev = model.evaluate(th, poses, jac, columns=free)
+        ev = evaluate_poses(model, th, poses, jac, columns=free)
         return ev.residual, ev.jacobian
 
     scale = 1 / scale_columns(ps, tuple(ps.names[i] for i in free), model.length)
@@ -280,9 +280,9 @@ def test_world_frame_invariance(w):
     """Measuring in another reference frame changes only the base frame, not the fit."""
     import pinocchio as pin
 
-    from pincal.lie import matrix_to_quat
+    from pincal.frames import register
     from pincal.poses import PoseSet
-    from pincal.register import register
+    from pincal.rigid import matrix_to_quat
     from pincal.robot import load_robot
 
     robot = load_robot("ur5")
@@ -300,9 +300,7 @@ def test_world_frame_invariance(w):
     for data in (poses, moved):
         p = ps.with_nominal(register(model, data), recenter_bounds=True)
         m = CalibrationModel(robot, p)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            fits.append(calibrate(m, data))
+        fits.append(calibrate(m, data))
     a, b = fits
     assert abs(a.identification[1].rms_translation - b.identification[1].rms_translation) < 1e-9
     # parameters outside every dependent group are gauge-free: the same in both frames
@@ -312,6 +310,18 @@ def test_world_frame_invariance(w):
     for name in free_of_gauge:
         assert abs(a.value(name) - b.value(name)) < 1e-7, name
     # and the predictions agree once mapped into the same frame
-    Ra, pa = a.model.predict(a.values, poses)
-    Rb, pb = b.model.predict(b.values, poses)
+    Ra, pa = a.model.predict(a.values, poses.q)
+    Rb, pb = b.model.predict(b.values, poses.q)
     assert np.abs(pa @ W.rotation.T + W.translation - pb).max() < 1e-8
+
+
+def test_duplicated_and_too_few(pose_file, linkage):
+    """Duplicated poses and fewer residuals than free parameters are refused."""
+    model = CalibrationModel(linkage, paper_preset(linkage))
+    ps = read_pose_set(pose_file, linkage.joint_names)
+    dup = ps.subset([0, 1, 2, 3, 4, 0])
+    dup = type(ps)(ps.joint_names, ("a", "b", "c", "d", "e", "f"), dup.q, dup.position, dup.quaternion)
+    with pytest.raises(DataError, match="duplicated poses .*a=f"):
+        calibrate(model, dup)
+    with pytest.raises(DataError, match="3 poses give 18 residuals, fewer than the 20 free parameters"):
+        calibrate(model, ps.subset([0, 1, 2]))

@@ -1,0 +1,5 @@
+"""``python -m pincal.cli``."""
+
+from pincal.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,169 @@
+"""``pincal calibrate``: identify kinematic parameters from a pose set."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from pincal.cli.common import add_common, add_robot, formatter, positive
+from pincal.exceptions import UsageError
+
+log = logging.getLogger("pincal")
+
+EPILOG = """examples:
+  pincal calibrate poses.csv --verify verify.csv --json result.json
+  pincal calibrate ur5.csv --robot ur5 --preset placements
+  pincal calibrate train.csv --verify valid.csv --robot tiago.urdf --frame arm_7_link \\
+      --preset placements --regularize workspace"""
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the command."""
+    p = sub.add_parser(
+        "calibrate", help="identify kinematic parameters from a pose set", formatter_class=formatter, epilog=EPILOG
+    )
+    p.add_argument("poses", type=Path, help="pose-set CSV (pose,<joints>,x,y,z[,qx,qy,qz,qw])")
+    p.add_argument("--verify", type=Path, help="verification pose-set CSV (scored, not fitted)")
+    add_robot(p)
+    p.add_argument(
+        "--preset", default=None, help="paper (linkage default), offsets, placements, registration or a .toml file"
+    )
+    p.add_argument(
+        "--base",
+        default=None,
+        help="nominal base frame: 'paper' (eq. 13; linkage default), 'auto' (registered "
+        "from the data; default elsewhere) or X,Y,Z,Rx,Ry,Rz in m and rad",
+    )
+    p.add_argument("--method", default="auto", choices=("auto", "lm", "trf"), help="solver")
+    p.add_argument(
+        "--loss", default="linear", choices=("linear", "huber", "soft_l1", "cauchy"), help="robust loss (trf)"
+    )
+    p.add_argument("--f-scale", type=positive, default=1e-3, help="robust loss scale [m], > 0")
+    p.add_argument(
+        "--length",
+        type=positive,
+        default=None,
+        help="characteristic length weighting rotation errors [m/rad], > 0 (default 0.1)",
+    )
+    p.add_argument(
+        "--strict", action="store_true", help="refuse rank-deficient parameter sets instead of fixing a minimal subset"
+    )
+    p.add_argument(
+        "--regularize",
+        default="none",
+        choices=("none", "workspace"),
+        help="'workspace': shrink the directions the poses barely excite but the workspace does "
+        "(empirical-Bayes prior, strength from the data; see pincal.workspace)",
+    )
+    p.add_argument(
+        "--workspace",
+        type=Path,
+        default=None,
+        help="with --regularize workspace: CSV of the configurations where the robot will work "
+        "(one column per joint, e.g. a pose set; default: 1000 samples in the joint limits)",
+    )
+    p.add_argument("--json", type=Path, help="write the result JSON here")
+    p.add_argument("--urdf", type=Path, help="write the calibrated URDF here")
+    p.add_argument("--csv", type=Path, help="write the parameters as CSV here")
+    p.add_argument("--report", type=Path, help="write report.md, report.html and plots/ into this folder")
+    p.add_argument("--show-fixed", action="store_true", help="list fixed parameters in Table 4")
+    add_common(p)
+
+
+def parse_base(text: str | None) -> str | dict[str, float] | None:
+    """``--base``: None (the preset's default), ``paper``, ``auto`` or six numbers.
+
+    Raises:
+        UsageError: Anything else.
+    """
+    from pincal.parameters import BASE_NAMES  # noqa: PLC0415
+
+    if text is None or text in ("paper", "auto"):
+        return text
+    try:
+        values = [float(x) for x in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 6 or not all(v == v and abs(v) != float("inf") for v in values):
+        raise UsageError(f"--base {text!r}: expected paper, auto or six finite numbers X,Y,Z,Rx,Ry,Rz")
+    return dict(zip(BASE_NAMES, values, strict=True))
+
+
+def _options(args: argparse.Namespace, joint_names: tuple[str, ...]):  # noqa: ANN202
+    from pincal.options import AnalysisOptions, SolverOptions, WorkspaceOptions  # noqa: PLC0415
+
+    workspace = None
+    if args.workspace is not None and args.regularize != "workspace":
+        raise UsageError("--workspace needs --regularize workspace")
+    if args.regularize == "workspace":
+        q = None
+        if args.workspace is not None:
+            from pincal.workspace import read_configurations  # noqa: PLC0415
+
+            q = read_configurations(args.workspace, joint_names)
+        workspace = WorkspaceOptions(configurations=q)
+    solver = SolverOptions(method=args.method, loss=args.loss, f_scale=args.f_scale)
+    return solver, AnalysisOptions(strict=args.strict), workspace
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command."""
+    from pincal.calibration_model import DEFAULT_LENGTH  # noqa: PLC0415
+    from pincal.pipeline import robot_for_joints, run_calibration  # noqa: PLC0415
+    from pincal.poses import read_pose_set  # noqa: PLC0415
+    from pincal.robot import load_robot  # noqa: PLC0415
+    from pincal.tables import all_tables  # noqa: PLC0415
+
+    base = parse_base(args.base)
+    robot = load_robot(args.robot, args.frame)
+    poses = read_pose_set(args.poses)
+    robot = robot_for_joints(robot, poses.joint_names, poses.source)
+    verify = read_pose_set(args.verify) if args.verify else None
+    solver, analysis, workspace = _options(args, robot.joint_names)
+    run = run_calibration(
+        poses,
+        verify,
+        robot=robot,
+        preset=args.preset,
+        base=base,
+        length=args.length or DEFAULT_LENGTH,
+        solver=solver,
+        analysis=analysis,
+        workspace=workspace,
+    )
+    result = run.result
+    paper = robot.name == "linkage" and result.parameters.name == "paper"
+    print(all_tables(result, paper=paper))
+    if result.workspace_prior is not None:
+        print(result.workspace_prior.summary())
+    _write_outputs(args, run, paper)
+    return 0
+
+
+def _write_outputs(args: argparse.Namespace, run, paper: bool) -> None:  # noqa: ANN001
+    from pincal.io_utils import write_text  # noqa: PLC0415
+    from pincal.result_io import result_to_dict  # noqa: PLC0415
+
+    result = run.result
+    inputs = tuple(p for p in (args.poses, args.verify, result.model.robot.urdf_path) if p)
+    if args.json:
+        doc = result_to_dict(result, run.setup.robot, run.setup.preset, run.setup.position_only)
+        write_text(args.json, json.dumps(doc, indent=2) + "\n", inputs)
+        log.info("wrote %s", args.json)
+    if args.csv:
+        from pincal.report import parameters_csv  # noqa: PLC0415
+
+        write_text(args.csv, parameters_csv(result), inputs)
+        log.info("wrote %s", args.csv)
+    if args.urdf:
+        from pincal.urdf_export import export_urdf  # noqa: PLC0415
+
+        export_urdf(result, args.urdf)
+        log.info("wrote %s", args.urdf)
+    if args.report:
+        from pincal.report import write_report  # noqa: PLC0415
+
+        paths = write_report(result, args.report, paper=paper)
+        log.info("wrote %s", paths["html"])

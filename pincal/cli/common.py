@@ -1,0 +1,66 @@
+"""Pieces shared by the commands: the parser class, common flags, checked argument types."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from pincal.exceptions import UsageError
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are :class:`UsageError` (one line, exit status 2)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        """Raise instead of printing the usage and exiting."""
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def formatter(prog: str) -> argparse.HelpFormatter:
+    """Help layout: descriptions and examples as written."""
+    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    """``-q``, ``-v`` and ``--debug``."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true", help="print only errors and results")
+    g.add_argument("-v", "--verbose", action="store_true", help="print progress details")
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+
+
+def add_robot(p: argparse.ArgumentParser) -> None:
+    """``--robot`` and ``--frame``."""
+    p.add_argument("--robot", default="linkage", help="linkage (default), ur5, panda or the path of a .urdf file")
+    p.add_argument("--frame", default=None, help="measured frame (default: the robot's end frame)")
+
+
+def _number(text: str, integer: bool) -> float:
+    try:
+        value = int(text) if integer else float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not {'a whole number' if integer else 'a number'}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def at_least(minimum: int):  # noqa: ANN201 -- an argparse type
+    """An argparse type: a whole number >= ``minimum``."""
+
+    def check(text: str) -> int:
+        value = int(_number(text, True))
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} is below the minimum {minimum}")
+        return value
+
+    check.__name__ = f"whole number >= {minimum}"
+    return check
+
+
+def positive(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    value = _number(text, False)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text} must be > 0")
+    return value

@@ -1,0 +1,31 @@
+"""``pincal demo``: the paper's experiment end to end on the virtual testbed."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pincal.cli.common import add_common, at_least, formatter
+from pincal.cli.measure import MIN_POSES
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the command."""
+    p = sub.add_parser(
+        "demo",
+        help="the paper's experiment end to end on the virtual testbed",
+        formatter_class=formatter,
+        epilog="example:\n  pincal demo --out pincal-demo",
+    )
+    p.add_argument("--out", type=Path, default=Path("pincal-demo"), help="output folder")
+    p.add_argument("--seed", type=at_least(0), default=2008, help="random seed of the testbed (>= 0)")
+    p.add_argument("--poses", type=at_least(MIN_POSES), default=60, help=f"identification poses (>= {MIN_POSES})")
+    p.add_argument("--verify", type=at_least(1), default=49, help="verification poses (>= 1)")
+    add_common(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command."""
+    from pincal.demo import run_demo  # noqa: PLC0415
+
+    return run_demo(args.out, seed=args.seed, n_poses=args.poses, n_verify=args.verify)

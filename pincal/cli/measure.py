@@ -1,0 +1,140 @@
+"""The measurement commands: ``simulate``, ``prepare``, ``import-mocap`` and ``base-frame``."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from pincal.cli.common import add_common, at_least, formatter
+from pincal.exceptions import UsageError
+
+log = logging.getLogger("pincal")
+
+#: Fewest identification poses of a simulated experiment: 20 paper parameters need 4 poses of 6 rows.
+MIN_POSES = 4
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """Register the commands."""
+    p = sub.add_parser(
+        "simulate",
+        help="write the raw logs of a simulated experiment (virtual testbed)",
+        formatter_class=formatter,
+        epilog="example:\n  pincal simulate --out sim --seed 1 --poses 60 --verify 49",
+    )
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--seed", type=at_least(0), default=0, help="random seed (>= 0)")
+    p.add_argument("--poses", type=at_least(MIN_POSES), default=60, help=f"identification poses (>= {MIN_POSES})")
+    p.add_argument("--verify", type=at_least(1), default=49, help="verification poses (>= 1)")
+    add_common(p)
+
+    p = sub.add_parser(
+        "prepare",
+        help="raw encoder and tracker logs -> pose set",
+        formatter_class=formatter,
+        epilog="example:\n  pincal prepare --encoders sim/identification/encoders.csv \\\n"
+        "      --tracker sim/identification/tracker.csv --config sim/config.toml -o poses.csv",
+    )
+    p.add_argument("--encoders", type=Path, required=True, help="encoder log CSV (time_s,<joints>)")
+    p.add_argument("--tracker", type=Path, required=True, help="tracker CSV (NDI layout)")
+    p.add_argument("--config", type=Path, default=None, help="encoders/tools TOML (default robot/linkage.toml)")
+    p.add_argument("--lag", type=float, default=None, help="known lag t_tracker - t_daq [s] (default: estimated)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="pose-set CSV to write")
+    p.add_argument(
+        "--from-markers",
+        action="store_true",
+        help="recompute each tool pose from its marker positions (tool definitions of --config)",
+    )
+    add_common(p)
+
+    p = sub.add_parser(
+        "import-mocap",
+        help="motion-capture postures (FIGAROH TIAGo layout) -> pose set",
+        formatter_class=formatter,
+        epilog="examples:\n  pincal import-mocap qualisys.csv -o points.csv            # point 1 only\n"
+        "  pincal import-mocap qualisys.csv -o poses.csv --points 1,2,3,4  # full hand pose",
+    )
+    p.add_argument("csv", type=Path, help="mocap CSV (x1,y1,z1,...,<joints>,...)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="pose-set CSV to write")
+    p.add_argument("--points", default="1", help="'1' (position-only) or '1,2,3,4' (full pose)")
+    add_common(p)
+
+    p = sub.add_parser(
+        "base-frame",
+        help="nominal base frame A_0,F200 from the known poses of Table 2 (eq. 12)",
+        formatter_class=formatter,
+        epilog="example:\n  pincal base-frame base_poses.csv",
+    )
+    p.add_argument("poses", type=Path, help="pose set of the known poses")
+    add_common(p)
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    """``pincal simulate``."""
+    from pincal.testbed import simulate  # noqa: PLC0415
+
+    rec = simulate(args.out, seed=args.seed, n_poses=args.poses, n_verify=args.verify)
+    for run, r in rec["runs"].items():
+        log.info("%s: %d static poses, %.0f s, lag %.3f s", run, len(r["targets_q"]), r["duration_s"], r["lag_s"])
+    print(f"wrote {args.out}/config.toml, truth.json and identification/, verification/, base/ logs")
+    return 0
+
+
+def run_prepare(args: argparse.Namespace) -> int:
+    """``pincal prepare``."""
+    from pincal.measurement.config import load_config  # noqa: PLC0415
+    from pincal.measurement.encoders import read_encoder_csv  # noqa: PLC0415
+    from pincal.measurement.sync import prepare  # noqa: PLC0415
+    from pincal.measurement.tracker import read_tracker_csv  # noqa: PLC0415
+    from pincal.poses import write_pose_set  # noqa: PLC0415
+    from pincal.robot import load_linkage  # noqa: PLC0415
+
+    config = load_config(args.config)
+    joints = tuple(config.encoders)
+    robot = load_linkage()
+    if set(joints) == set(robot.joint_names):
+        joints = robot.joint_names
+    enc = read_encoder_csv(args.encoders, joints)
+    trk = read_tracker_csv(args.tracker)
+    result = prepare(enc, trk, config, joints, lag=args.lag, from_markers=args.from_markers)
+    write_pose_set(args.output, result.poses, inputs=(args.encoders, args.tracker))
+    print(result.summary())
+    print(f"wrote {len(result.poses)} poses to {args.output}")
+    return 0
+
+
+def run_import_mocap(args: argparse.Namespace) -> int:
+    """``pincal import-mocap``."""
+    from pincal.measurement.mocap import check_rigid, read_mocap_csv, to_pose_set  # noqa: PLC0415
+    from pincal.poses import write_pose_set  # noqa: PLC0415
+
+    try:
+        points = tuple(int(p) for p in args.points.split(","))
+    except ValueError:
+        raise UsageError(f"--points {args.points!r}: expected point numbers like 1 or 1,2,3,4") from None
+    postures = read_mocap_csv(args.csv)
+    check_rigid(postures)
+    poses = to_pose_set(postures, points)
+    write_pose_set(args.output, poses, inputs=(args.csv,))
+    kind = "position-only" if poses.position_only else "full-pose"
+    print(f"wrote {len(poses)} {kind} poses with joints {', '.join(poses.joint_names)} to {args.output}")
+    return 0
+
+
+def run_base_frame(args: argparse.Namespace) -> int:
+    """``pincal base-frame``."""
+    from pincal.calibration_model import CalibrationModel  # noqa: PLC0415
+    from pincal.frames import estimate_base_frame  # noqa: PLC0415
+    from pincal.parameters import BASE_NAMES, base_values  # noqa: PLC0415
+    from pincal.poses import read_pose_set  # noqa: PLC0415
+    from pincal.presets import paper_preset  # noqa: PLC0415
+    from pincal.robot import load_linkage  # noqa: PLC0415
+
+    robot = load_linkage()
+    poses = read_pose_set(args.poses, robot.joint_names)
+    est = estimate_base_frame(CalibrationModel(robot, paper_preset(robot)), poses)
+    print(est.summary())
+    v = base_values(est.fit)
+    print("use with: pincal calibrate ... --base " + ",".join(f"{v[k]:.6f}" for k in BASE_NAMES))
+    return 0

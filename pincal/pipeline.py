@@ -1,0 +1,266 @@
+"""One library call for the whole calibration of a pose set: what the CLI, scripts and tests share.
+
+:func:`run_calibration` does, in order:
+
+1. load the robot (``linkage``, ``ur5``, ``panda`` or a URDF) with its measured frame;
+2. hold the joints the pose set lacks at their neutral value (:func:`robot_for_joints`);
+3. build the preset for the data (full poses or points) and the calibration model;
+4. register the base frame and the tool onto the data (``base="auto"``), or take the paper's
+   base (eq. (13)) or given values, and rebuild the model from them (:func:`build_model`);
+5. calibrate (:func:`pincal.calibrate`).
+
+It returns a :class:`Calibration`, whose :class:`Setup` records everything needed to rebuild
+the model later (robot source, locked joints, measured frame, preset, position-only, the
+characteristic length and the base values used).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pincal.calibrate import calibrate
+from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel
+from pincal.exceptions import DataError, UsageError
+from pincal.frames import register
+from pincal.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
+from pincal.paper_data import PAPER_BASE
+from pincal.parameters import BASE_NAMES, ParameterSet
+from pincal.poses import PoseSet
+from pincal.presets import PRESETS, make_preset
+from pincal.results import CalibrationResult
+from pincal.robot import KNOWN_ROBOTS, Robot, load_robot
+
+log = logging.getLogger(__name__)
+
+#: How the nominal base frame is chosen: the paper's eq. (13), or registered from the data.
+BASE_MODES = ("paper", "auto")
+
+
+@dataclass(frozen=True)
+class Setup:
+    """Everything needed to rebuild a calibration model.
+
+    Attributes:
+        robot: ``linkage``, ``ur5``, ``panda`` or the resolved path of a URDF.
+        frame: The measured frame.
+        locked: Joints held at their neutral value (the data lack them).
+        preset: Preset name, or the resolved path of a preset TOML.
+        position_only: Whether the data are points (no orientations).
+        length: Characteristic length weighting rotation residuals [m/rad].
+        base: ``paper``, ``auto`` (registered from the data) or ``given``.
+        nominal: The nominal values that the preset's were replaced by (base and tool values
+            registered or given) [m, rad].
+    """
+
+    robot: str
+    frame: str
+    locked: tuple[str, ...]
+    preset: str
+    position_only: bool
+    length: float = DEFAULT_LENGTH
+    base: str = "auto"
+    nominal: dict[str, float] = field(default_factory=dict)
+
+    def robot_model(self) -> Robot:
+        """The robot, with the locked joints held."""
+        robot = load_robot(self.robot, self.frame)
+        return robot.with_locked(self.locked) if self.locked else robot
+
+    def model(self) -> CalibrationModel:
+        """The calibration model this setup describes."""
+        robot = self.robot_model()
+        base = dict(PAPER_BASE) if self.base == "paper" else None
+        ps = make_preset(self.preset, robot, self.position_only, base)
+        if self.nominal:
+            ps = ps.with_nominal(self.nominal, recenter_bounds=True)
+        return CalibrationModel(robot, ps, self.length)
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """A pipeline run.
+
+    Attributes:
+        setup: How the model was built.
+        model: The calibration model (nominal values = the starting point).
+        result: The calibration result.
+        poses: Identification poses (joint columns in the robot's order).
+        verify: Verification poses, or None.
+    """
+
+    setup: Setup
+    model: CalibrationModel
+    result: CalibrationResult
+    poses: PoseSet
+    verify: PoseSet | None = None
+
+
+def robot_source(spec: str | Path) -> str:
+    """A robot name as is, a URDF path resolved (so that a result opens from any folder)."""
+    text = str(spec)
+    return text if text in KNOWN_ROBOTS else str(Path(text).resolve())
+
+
+def robot_for_joints(robot: Robot, joint_names: tuple[str, ...], source: str | None = None) -> Robot:
+    """The robot with the joints that ``joint_names`` lacks held at their neutral value.
+
+    Raises:
+        DataError: A name that is not an independent joint of the robot (both lists named).
+    """
+    unknown = [j for j in joint_names if j not in robot.joint_names]
+    if unknown:
+        raise DataError(
+            f"joint columns {', '.join(unknown)} are not independent joints of robot {robot.name}; "
+            f"the file has {', '.join(joint_names)}, the robot has {', '.join(robot.joint_names)}",
+            source,
+        )
+    rest = tuple(j for j in robot.joint_names if j not in joint_names)
+    if not rest:
+        return robot
+    log.info(
+        "holding %d joints the pose set lacks at their neutral value (%s%s)",
+        len(rest),
+        ", ".join(rest[:5]),
+        ", ..." if len(rest) > 5 else "",
+    )
+    return robot.with_locked(rest)
+
+
+def default_preset(robot: Robot) -> str:
+    """``paper`` for the linkage, ``offsets`` otherwise."""
+    return "paper" if robot.name == "linkage" else "offsets"
+
+
+def _base_mode(base: str | Mapping[str, float] | None, preset: str) -> tuple[str, dict[str, float] | None]:
+    if base is None:
+        base = "paper" if preset == "paper" else "auto"
+    if isinstance(base, str):
+        if base not in BASE_MODES:
+            raise UsageError(f"base {base!r}: expected one of {', '.join(BASE_MODES)} or six values X..Rz")
+        return base, (dict(PAPER_BASE) if base == "paper" else None)
+    values = {k: float(v) for k, v in base.items()}
+    unknown = sorted(set(values) - set(BASE_NAMES))
+    if unknown:
+        raise UsageError(f"base values {', '.join(unknown)}: expected {', '.join(BASE_NAMES)}")
+    return "given", values
+
+
+def build_model(
+    robot: Robot,
+    preset: str | ParameterSet,
+    poses: PoseSet,
+    base: str | Mapping[str, float] | None = None,
+    length: float = DEFAULT_LENGTH,
+) -> tuple[CalibrationModel, str, dict[str, float]]:
+    """The calibration model for ``poses``: preset, then the nominal base (and tool).
+
+    Args:
+        robot: The robot (joints the data lack already held).
+        preset: A preset name, a TOML path, or a parameter set.
+        poses: The identification poses (their kind chooses the tool parameters).
+        base: ``paper`` (eq. (13); the paper preset's default), ``auto`` (registered from
+            ``poses``; the default elsewhere) or ``{X, Y, Z, Rx, Ry, Rz}`` [m, rad].
+        length: Characteristic length [m/rad].
+
+    Returns:
+        The model, the base mode (``paper``, ``auto``, ``given``) and the nominal values that
+        replaced the preset's (registered or given).
+    """
+    name = preset.name if isinstance(preset, ParameterSet) else str(preset)
+    mode, given = _base_mode(base, name)
+    if isinstance(preset, ParameterSet):
+        ps = preset
+    else:
+        ps = make_preset(str(preset), robot, poses.position_only, given)
+    nominal: dict[str, float] = {}
+    if mode == "auto":
+        nominal = register(CalibrationModel(robot, ps, length), poses)
+        log.info(
+            "nominal base and tool registered onto the data (%s)",
+            ", ".join(f"{n}={nominal[n]:.4g}" for n in BASE_NAMES if n in nominal),
+        )
+    elif given is not None and name != "paper":
+        nominal = {k: v for k, v in given.items() if k in ps.names}
+    if nominal:
+        ps = ps.with_nominal(nominal, recenter_bounds=True)
+    return CalibrationModel(robot, ps, length), mode, nominal
+
+
+def _preset_source(preset: str | ParameterSet) -> str:
+    if isinstance(preset, ParameterSet):
+        return preset.name
+    return preset if preset in PRESETS else str(Path(preset).resolve())
+
+
+def run_calibration(
+    poses: PoseSet,
+    verify: PoseSet | None = None,
+    *,
+    robot: str | Path | Robot = "linkage",
+    frame: str | None = None,
+    preset: str | ParameterSet | None = None,
+    base: str | Mapping[str, float] | None = None,
+    length: float = DEFAULT_LENGTH,
+    solver: SolverOptions | None = None,
+    analysis: AnalysisOptions | None = None,
+    priors: PriorOptions | None = None,
+    workspace: WorkspaceOptions | None = None,
+) -> Calibration:
+    """Calibrate ``robot`` from ``poses`` (see the module docstring for the steps).
+
+    Args:
+        poses: Identification poses (any joint column order; joints they lack are held).
+        verify: Verification poses with the same joint columns and kind.
+        robot: ``linkage``, ``ur5``, ``panda``, a URDF path or a loaded :class:`Robot`.
+        frame: Measured frame (default: the robot's end frame).
+        preset: Preset name, TOML path or parameter set (default: ``paper`` for the linkage,
+            ``offsets`` otherwise).
+        base: See :func:`build_model`.
+        length: Characteristic length [m/rad].
+        solver: Solver options.
+        analysis: Identifiability options.
+        priors: Gaussian-prior weight.
+        workspace: Workspace-prior options (None: no workspace prior).
+
+    Raises:
+        UsageError: ``verify`` of another kind than ``poses``.
+        DataError: Joint columns that are not the robot's, or that differ between the sets.
+    """
+    if isinstance(robot, Robot):
+        if frame is not None and frame != robot.frame:
+            raise UsageError(f"frame {frame!r}: load the robot with it (the robot given measures {robot.frame!r})")
+        loaded = robot
+        source = robot.name if robot.name in KNOWN_ROBOTS else str(robot.urdf_path)
+    else:
+        loaded, source = load_robot(robot, frame), robot_source(robot)
+    loaded = robot_for_joints(loaded, poses.joint_names, poses.source)
+    poses = poses.reordered(loaded.joint_names)
+    if verify is not None:
+        if verify.position_only != poses.position_only:
+            raise UsageError("the verification poses must have the same kind of measurement (poses or points)")
+        verify = verify.reordered(loaded.joint_names)
+    chosen = preset if preset is not None else default_preset(loaded)
+    model, mode, nominal = build_model(loaded, chosen, poses, base, length)
+    ps = model.parameters
+    log.info(
+        "calibrating %s (%s preset, %d free parameters) on %d poses",
+        loaded.name,
+        ps.name,
+        len(ps.free_names),
+        len(poses),
+    )
+    result = calibrate(model, poses, verify, solver=solver, analysis=analysis, priors=priors, workspace=workspace)
+    setup = Setup(
+        robot=source,
+        frame=loaded.frame,
+        locked=loaded.locked,
+        preset=_preset_source(chosen),
+        position_only=poses.position_only,
+        length=model.length,
+        base=mode,
+        nominal=nominal,
+    )
+    return Calibration(setup, model, result, poses, verify)

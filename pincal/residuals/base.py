@@ -1,0 +1,95 @@
+"""The residual-block protocol and the stacked least-squares problem."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from pincal.parameters import ParameterSet
+
+
+@dataclass(frozen=True)
+class Rows:
+    """Residual rows of a block and their Jacobian.
+
+    Attributes:
+        residual: Rows, shape ``(k,)`` [m, or noise-weighted units].
+        jacobian: ``d residual / d theta[columns]``, shape ``(k, n_columns)``, or None.
+    """
+
+    residual: np.ndarray
+    jacobian: np.ndarray | None
+
+
+class ResidualBlock(Protocol):
+    """A group of residual rows with their exact Jacobian.
+
+    Attributes:
+        name: What the rows are, for people (``poses``, ``priors``, ...).
+        measurement: True for rows of measured data (scored and used for the residual variance),
+            False for priors.
+    """
+
+    name: str
+    measurement: bool
+
+    def evaluate(self, theta: np.ndarray, columns: np.ndarray, jacobian: bool = True, kinematic: bool = False) -> Rows:
+        """Rows at ``theta`` and (with ``jacobian``) their Jacobian over ``columns``.
+
+        ``kinematic=True`` asks for the Jacobian of the prediction alone, independent of the
+        measured values (what the identifiability analysis should see); blocks for which the
+        distinction does not exist ignore it.
+        """
+        ...
+
+
+Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
+
+
+class Problem:
+    """The least-squares problem: residual blocks stacked over one parameter vector.
+
+    Args:
+        parameters: The parameter set (the vector's layout).
+        blocks: Residual blocks, stacked in this order.
+        length: Characteristic length ``L`` [m/rad]: radian parameters are scaled by it so
+            that metres and radians compare (solver scaling, identifiability).
+    """
+
+    def __init__(self, parameters: ParameterSet, blocks: Sequence[ResidualBlock], length: float):
+        self.parameters = parameters
+        self.blocks = tuple(blocks)
+        self.length = float(length)
+
+    def __repr__(self) -> str:
+        return f"Problem({', '.join(b.name for b in self.blocks)}; {len(self.parameters)} parameters)"
+
+    def with_block(self, block: ResidualBlock) -> Problem:
+        """The same problem with one more block."""
+        return Problem(self.parameters, (*self.blocks, block), self.length)
+
+    def evaluate(self, theta: np.ndarray, columns: np.ndarray, jacobian: bool = True, kinematic: bool = False) -> Rows:
+        """Stacked rows of every block (and their Jacobian over ``columns``)."""
+        parts = [b.evaluate(theta, columns, jacobian, kinematic) for b in self.blocks]
+        r = np.concatenate([p.residual for p in parts]) if len(parts) > 1 else parts[0].residual
+        if not jacobian:
+            return Rows(r, None)
+        Js = [p.jacobian for p in parts]
+        assert all(J is not None for J in Js)
+        J = np.vstack(Js) if len(Js) > 1 else Js[0]  # type: ignore[arg-type]
+        return Rows(r, J)
+
+    def function(self, columns: np.ndarray, theta: np.ndarray) -> Fun:
+        """``x -> (r, J)`` for a solver: ``theta`` with ``theta[columns] = x``."""
+        base = np.array(theta, dtype=float)
+
+        def fun(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+            th = base.copy()
+            th[columns] = x
+            rows = self.evaluate(th, columns, jac)
+            return rows.residual, rows.jacobian
+
+        return fun

@@ -1,0 +1,126 @@
+"""The measurement block of a pose set: full poses or points of the measured frame.
+
+Residual of pose ``i`` (eq. (3), ``e_j = r_j - r_c(q_j, a)``)::
+
+    e_i = [ p_meas - p_pred                      ]   [m]
+          [ L * log3(R_pred^T R_meas)            ]   [m]  (rotation weighted by L)
+
+and ``e_i = p_meas - p_pred`` for position-only data. With the body twists ``xi = [v; w] = G
+dtheta`` of the predicted frame (:meth:`pincal.calibration_model.CalibrationModel.predict_frames`)
+and ``R_e = R_pred^T R_meas``::
+
+    d(p_meas - p_pred) = -R_pred v
+    d log3(R_e)        = -Jlog3(R_e) R_e^T w
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pincal.calibration_model import CalibrationModel
+from pincal.poses import PoseSet
+from pincal.residuals.base import Rows
+from pincal.rigid import jlog3, log3
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Residuals (and optionally the Jacobian) of a pose set at one parameter vector.
+
+    Attributes:
+        residual: Stacked residuals, shape ``(m * k,)`` with ``k`` = 6 (poses) or 3 (points) [m].
+        jacobian: ``d residual / d theta[columns]``, shape ``(m * k, n_columns)``, or None.
+        position_error: Per-pose ``p_meas - p_pred``, shape ``(m, 3)`` [m].
+        rotation_error: Per-pose ``log3(R_pred^T R_meas)``, shape ``(m, 3)`` [rad], or None.
+    """
+
+    residual: np.ndarray
+    jacobian: np.ndarray | None
+    position_error: np.ndarray
+    rotation_error: np.ndarray | None
+
+
+class PoseBlock:
+    """Rows of a pose set (poses or points of the measured frame) under a calibration model.
+
+    Args:
+        model: The calibration model.
+        poses: The measured poses (of the model's robot).
+        name: What the rows are (``poses``, ``verification``, ...).
+
+    Raises:
+        DataError: ``poses`` belongs to another robot.
+    """
+
+    measurement = True
+
+    def __init__(self, model: CalibrationModel, poses: PoseSet, name: str = "poses"):
+        model.check_poses(poses)
+        self.model = model
+        self.poses = poses
+        self.name = name
+
+    def __repr__(self) -> str:
+        kind = "points" if self.poses.position_only else "poses"
+        return f"PoseBlock({len(self.poses)} {kind}, source={self.poses.source!r})"
+
+    @property
+    def rows_per_pose(self) -> int:
+        """3 for points, 6 for full poses."""
+        return 3 if self.poses.position_only else 6
+
+    def evaluate(self, theta: np.ndarray, columns: np.ndarray, jacobian: bool = True, kinematic: bool = False) -> Rows:
+        """Rows (see the module docstring) and their Jacobian over ``columns``."""
+        ev = self.evaluation(theta, columns, jacobian, kinematic)
+        return Rows(ev.residual, ev.jacobian)
+
+    def evaluation(
+        self, theta: np.ndarray, columns: np.ndarray | None = None, jacobian: bool = True, kinematic: bool = False
+    ) -> Evaluation:
+        """Residuals, per-pose errors and (optionally) the exact Jacobian at ``theta``.
+
+        With ``kinematic=True`` the rotation rows of the Jacobian are those of the prediction
+        alone (``-L w``, as if ``R_e = I``): independent of the measurements, which is what the
+        identifiability analysis should see. ``columns`` restricts the Jacobian to those
+        parameter indices (default: all).
+        """
+        model, poses = self.model, self.poses
+        cols = np.arange(len(model.parameters)) if columns is None else np.asarray(columns, dtype=int)
+        pred = model.predict_frames(theta, poses.q, cols, twists=jacobian)
+        e_p = poses.position - pred.position
+        m = len(poses)
+        e_r = None
+        if not poses.position_only:
+            R_e = np.transpose(pred.rotation, (0, 2, 1)) @ poses.rotation
+            e_r = log3(R_e)
+            residual = np.hstack([e_p, model.length * e_r]).ravel()
+        else:
+            residual = e_p.ravel()
+        if not jacobian:
+            return Evaluation(residual, None, e_p, e_r)
+        G = pred.twists
+        assert G is not None
+        k = self.rows_per_pose
+        J = np.empty((m, k, cols.size))
+        np.einsum("mij,mjn->min", -pred.rotation, G[:, :3, :], out=J[:, :3, :])
+        if not poses.position_only:
+            if kinematic:
+                J[:, 3:, :] = -model.length * G[:, 3:, :]
+            else:
+                A = -model.length * (jlog3(R_e) @ np.transpose(R_e, (0, 2, 1)))
+                np.einsum("mij,mjn->min", A, G[:, 3:, :], out=J[:, 3:, :])
+        return Evaluation(residual, J.reshape(k * m, cols.size), e_p, e_r)
+
+
+def evaluate_poses(
+    model: CalibrationModel,
+    theta: np.ndarray,
+    poses: PoseSet,
+    jacobian: bool = True,
+    kinematic: bool = False,
+    columns: np.ndarray | None = None,
+) -> Evaluation:
+    """Residuals and (optionally) the exact Jacobian of ``poses`` at ``theta`` (see :class:`PoseBlock`)."""
+    return PoseBlock(model, poses).evaluation(theta, columns, jacobian, kinematic)

@@ -1,0 +1,96 @@
+"""Prior blocks: Gaussian priors on single parameters, and the workspace prior.
+
+* :class:`GaussianPriorBlock`: a row ``sigma_noise * (theta_i - mean_i) / std_i`` per free
+  parameter with a prior (a prior is worth ``(sigma_noise / std_i)^2`` of information).
+* :class:`WorkspacePriorBlock`: the rows ``R dz`` of the empirical-Bayes workspace prior
+  (:mod:`pincal.workspace`), ``dz = (theta - nominal) / scale`` over its columns.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pincal.parameters import ParameterSet
+from pincal.residuals.base import Rows
+
+#: Noise level turning priors into residual rows [m] (Polaris marker RMS).
+DEFAULT_PRIOR_NOISE = 0.35e-3
+
+
+def _scatter(values: np.ndarray, at: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """Columns ``at`` of ``values`` (rows x len(at)) placed into a (rows x len(columns)) matrix."""
+    J = np.zeros((values.shape[0], columns.size))
+    pos = {int(c): k for k, c in enumerate(columns)}
+    for k, c in enumerate(at):
+        if int(c) in pos:
+            J[:, pos[int(c)]] = values[:, k]
+    return J
+
+
+class GaussianPriorBlock:
+    """Gaussian priors of the free parameters of a set, as residual rows.
+
+    Args:
+        parameters: The parameter set (priors of free parameters are used).
+        noise: Measurement noise giving the priors their weight [m], > 0.
+    """
+
+    name = "priors"
+    measurement = False
+
+    def __init__(self, parameters: ParameterSet, noise: float = DEFAULT_PRIOR_NOISE):
+        self.noise = float(noise)
+        self.index = np.array([parameters.index(p.name) for p in parameters if p.free and p.prior], dtype=int)
+        priors = [parameters.parameters[i].prior for i in self.index]
+        self.mean = np.array([p.mean for p in priors if p is not None])
+        self.std = np.array([p.std for p in priors if p is not None])
+
+    def __len__(self) -> int:
+        return int(self.index.size)
+
+    def __repr__(self) -> str:
+        return f"GaussianPriorBlock({len(self)} priors, noise={self.noise} m)"
+
+    def evaluate(
+        self,
+        theta: np.ndarray,
+        columns: np.ndarray,
+        jacobian: bool = True,
+        kinematic: bool = False,  # noqa: ARG002 -- the protocol's; priors do not depend on data
+    ) -> Rows:
+        """Rows ``noise * (theta - mean) / std`` and their (diagonal) Jacobian."""
+        r = self.noise * (np.asarray(theta)[self.index] - self.mean) / self.std
+        return Rows(r, _scatter(np.diag(self.noise / self.std), self.index, columns) if jacobian else None)
+
+
+class WorkspacePriorBlock:
+    """The workspace prior's rows ``R dz`` over its columns.
+
+    Args:
+        rows: ``R``, shape ``(k, len(columns))`` [m].
+        columns: Parameter indices of ``dz``.
+        nominal: Prior mean of every parameter (the nominal values) [m, rad].
+        scale: Column scale of ``dz`` (:func:`pincal.identifiability.scale_columns`).
+    """
+
+    name = "workspace prior"
+    measurement = False
+
+    def __init__(self, rows: np.ndarray, columns: np.ndarray, nominal: np.ndarray, scale: np.ndarray):
+        self.columns = np.asarray(columns, dtype=int)
+        self.R = np.asarray(rows) / np.asarray(scale)[None, :]
+        self.nominal = np.asarray(nominal, dtype=float)[self.columns]
+
+    def __repr__(self) -> str:
+        return f"WorkspacePriorBlock({self.R.shape[0]} rows over {self.columns.size} parameters)"
+
+    def evaluate(
+        self,
+        theta: np.ndarray,
+        columns: np.ndarray,
+        jacobian: bool = True,
+        kinematic: bool = False,  # noqa: ARG002 -- the protocol's; priors do not depend on data
+    ) -> Rows:
+        """Rows ``R (theta - nominal) / scale`` and their Jacobian."""
+        r = self.R @ (np.asarray(theta)[self.columns] - self.nominal)
+        return Rows(r, _scatter(self.R, self.columns, columns) if jacobian else None)

@@ -1,0 +1,19 @@
+"""Parameter presets and TOML parameter files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pincal.calibration_model import CalibrationModel
+from pincal.paper_data import PAPER_BASE
+from pincal.parameters import base_pose
+from pincal.presets import paper_preset
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_base_nominal_is_eq13(linkage):
+    """The paper preset's nominal base frame is eq. (13) (X Y Z Rx Ry Rz of Table 4)."""
+    model = CalibrationModel(linkage, paper_preset(linkage))
+    T = model.base_pose(model.parameters.nominal)
+    assert T.isApprox(base_pose(PAPER_BASE), 1e-12)

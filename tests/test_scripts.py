@@ -1,0 +1,46 @@
+"""Every script in scripts/ runs on a small input."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data" / "tiago"
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason=f"TIAGo data not found in {DATA} (shared/ absent)")
+@pytest.mark.parametrize(
+    "script,args,expect",
+    [
+        ("tiago_study.py", ["--quick", "--folds", "3"], "| point 1 | offsets | - | 17/14 | 2.876 |"),
+        ("compare_figaroh.py", ["--no-figaroh", "--repeats", "1"], "| TIAGo mocap | offsets | 2.876 | 4.229 |"),
+    ],
+)
+def test_benchmark_scripts_run(script, args, expect):
+    """The real-data scripts run and print the reproduced figures."""
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / script), *args], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    assert expect in out.stdout, out.stdout
+
+
+@pytest.mark.parametrize(
+    "script,args",
+    [("make_linkage.py", ["--check"]), ("bench_identify.py", ["--sizes", "60", "--repeats", "1", "--fd-max", "60"])],
+)
+def test_scripts_run(script, args):
+    """Every script runs (with small arguments)."""
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / script), *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "MPLBACKEND": "Agg"},
+    )
+    assert out.returncode == 0, out.stderr
