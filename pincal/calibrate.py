@@ -194,7 +194,8 @@ def workspace_resolve(
     """Add the workspace prior at the unregularised fit and solve again (step 4)."""
     ps, model, keep = problem.parameters, measurement.model, fit.columns
     priors = [b for b in problem.blocks if isinstance(b, GaussianPriorBlock) and len(b)]
-    info = np.vstack([b.evaluate(fit.theta, keep).jacobian for b in priors]) if priors else None
+    rows = [b.evaluate(fit.theta, keep).jacobian for b in priors]
+    info = np.vstack([J for J in rows if J is not None]) if priors else None
     configurations = None
     if options.configurations is not None:
         configurations = check_configurations(options.configurations, model.robot.joint_names)

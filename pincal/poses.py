@@ -135,22 +135,8 @@ def _array(value: object, shape: tuple[int, int], what: str, source: str | None)
     return arr
 
 
-def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) -> PoseSet:
-    """Read a pose-set CSV.
-
-    Args:
-        path: CSV file.
-        joint_names: Expected joint columns in model order; when given, the file must have
-            exactly these (in any order) and the result is in this order.
-
-    Raises:
-        DataError: Missing file, missing or unknown columns, non-numeric, NaN or infinite
-            values, quaternions far from unit norm (each names the file, row and column; rows
-            are the file's line numbers).
-    """
-    src = str(path)
-    rows = read_csv_rows(path, "pose set", "a header 'pose,<joints>,x,y,z[,qx,qy,qz,qw]'")
-    header = [c.strip() for c in rows[0][1]]
+def _columns(header: list[str], joint_names: Sequence[str] | None, src: str) -> tuple[list[str], tuple[str, ...]]:
+    """Joint columns (in model order when ``joint_names`` is given) and pose columns of a header."""
     if not header or header[0] != "pose":
         raise DataError(f"first column must be 'pose', got {header[0] if header else ''!r}", src)
     dup = sorted(c for c, n in Counter(header).items() if n > 1)
@@ -176,6 +162,27 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
         file_joints = expected
     if not file_joints:
         raise DataError("no joint columns", src)
+    return file_joints, pose_cols
+
+
+def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) -> PoseSet:
+    """Read a pose-set CSV.
+
+    Args:
+        path: CSV file.
+        joint_names: Expected joint columns in model order; when given, the file must have
+            exactly these (in any order) and the result is in this order.
+
+    Raises:
+        DataError: Missing file, missing or unknown columns, non-numeric, NaN or infinite
+            values, quaternions far from unit norm (each names the file, row and column; rows
+            are the file's line numbers).
+    """
+    src = str(path)
+    rows = read_csv_rows(path, "pose set", "a header 'pose,<joints>,x,y,z[,qx,qy,qz,qw]'")
+    header = [c.strip() for c in rows[0][1]]
+    file_joints, pose_cols = _columns(header, joint_names, src)
+    has_quat = len(pose_cols) == len(POSE_COLUMNS)
     col = {c: i for i, c in enumerate(header)}
     body = rows[1:]
     if not body:

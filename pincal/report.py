@@ -12,6 +12,7 @@ import base64
 import html
 import io
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,33 +21,36 @@ from pincal.paper_data import PAPER_RMS, PAPER_UPDATED
 from pincal.results import CalibrationResult
 from pincal.tables import flags, rms_rows
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 MM = 1e3
 
 
-def _plt():
-    import matplotlib  # noqa: PLC0415
+def _figure(figsize: tuple[float, float]) -> Figure:
+    """A figure on its own Agg canvas: no pyplot, no global backend (a notebook keeps its own)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
+    from matplotlib.figure import Figure  # noqa: PLC0415
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
 
-    return plt
 
-
-def _png(fig) -> bytes:
+def _png(fig: Figure) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    _plt().close(fig)
     return buf.getvalue()
 
 
 def plot_errors(result: CalibrationResult) -> bytes:
     """Translation and rotation error per pose, before and after, for each pose set."""
-    plt = _plt()
     sets = [("identification", result.identification)]
     if result.verification is not None:
         sets.append(("verification", result.verification))
     rot = result.identification[0].rotation is not None
-    fig, axes = plt.subplots(2 if rot else 1, len(sets), figsize=(6 * len(sets), 6 if rot else 3.2), squeeze=False)
+    fig = _figure((6 * len(sets), 6 if rot else 3.2))
+    axes = fig.subplots(2 if rot else 1, len(sets), squeeze=False)
     for c, (name, (before, after)) in enumerate(sets):
         x = np.arange(1, before.poses + 1)
         ax = axes[0, c]
@@ -71,11 +75,11 @@ def plot_errors(result: CalibrationResult) -> bytes:
 
 def plot_histograms(result: CalibrationResult) -> bytes:
     """Histograms of the translation errors after calibration (and before, translucent)."""
-    plt = _plt()
     sets = [("identification", result.identification)]
     if result.verification is not None:
         sets.append(("verification", result.verification))
-    fig, axes = plt.subplots(1, len(sets), figsize=(5 * len(sets), 3.2), squeeze=False)
+    fig = _figure((5 * len(sets), 3.2))
+    axes = fig.subplots(1, len(sets), squeeze=False)
     for c, (name, (before, after)) in enumerate(sets):
         ax = axes[0, c]
         top = max(before.translation.max(), after.translation.max()) * MM
@@ -92,16 +96,14 @@ def plot_histograms(result: CalibrationResult) -> bytes:
 
 def plot_parameters(result: CalibrationResult) -> bytes:
     """Identified change (value - nominal) of each free parameter with +-2 sigma bars."""
-    plt = _plt()
     ps = result.parameters
     groups: dict[str, list[int]] = {"m": [], "rad": []}
     for i, p in enumerate(ps):
         if p.free:
             groups[p.unit].append(i)
     panels = [(u, idx) for u, idx in groups.items() if idx]
-    fig, axes = plt.subplots(
-        1, len(panels), figsize=(6 * len(panels), 0.3 * max(len(i) for _, i in panels) + 1.5), squeeze=False
-    )
+    fig = _figure((6 * len(panels), 0.3 * max(len(i) for _, i in panels) + 1.5))
+    axes = fig.subplots(1, len(panels), squeeze=False)
     for c, (unit, idx) in enumerate(panels):
         ax = axes[0, c]
         k = MM
@@ -127,10 +129,10 @@ def plot_parameters(result: CalibrationResult) -> bytes:
 
 def plot_spectrum(result: CalibrationResult) -> bytes:
     """Singular values of the scaled identification Jacobian (log scale) and the rank threshold."""
-    plt = _plt()
     ident = result.identifiability
     s = np.asarray(ident.singular_values)
-    fig, ax = plt.subplots(figsize=(6, 3.2))
+    fig = _figure((6, 3.2))
+    ax = fig.subplots()
     x = np.arange(1, s.size + 1)
     ax.semilogy(x, np.maximum(s, 1e-18), "o-")
     if s.size:
@@ -146,10 +148,10 @@ def plot_spectrum(result: CalibrationResult) -> bytes:
 
 def plot_excitation(result: CalibrationResult) -> bytes:
     """Workspace prior: excitation ratio and shrink factor of each direction."""
-    plt = _plt()
     w = result.workspace_prior
     assert w is not None
-    fig, ax = plt.subplots(figsize=(6, 3.2))
+    fig = _figure((6, 3.2))
+    ax = fig.subplots()
     x = np.arange(1, w.excitation.size + 1)
     ax.semilogy(x, np.maximum(w.excitation, 1e-6), "o-", label="excitation ratio")
     ax.axhline(1.0, color="0.5", lw=0.8)
@@ -160,8 +162,9 @@ def plot_excitation(result: CalibrationResult) -> bytes:
     ax2.set_ylim(-0.05, 1.05)
     ax2.set_ylabel("shrink factor")
     ax.set_title(f"workspace prior: {w.effective_parameters:.1f} effective of {len(w.names)} parameters")
-    lines = ax.get_legend_handles_labels()[0] + ax2.get_legend_handles_labels()[0]
-    ax.legend(lines, [h.get_label() for h in lines], loc="center right")
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="center right")
     ax.grid(alpha=0.3, which="both")
     fig.tight_layout()
     return _png(fig)
@@ -178,13 +181,10 @@ def _rms_table(pair, paper_key: str | None, heads: tuple[str, str]) -> list[str]
     return lines
 
 
-def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bool, extra: str = "") -> str:
-    """The report as Markdown; ``images`` maps plot keys to file names."""
-    ps = result.parameters
-    ident = result.identifiability
+def _header(result: CalibrationResult, extra: str) -> list[str]:
     robot = result.model.robot
     n_id = result.identification[1].poses
-    lines = [f"# Calibration report: {robot.name}, preset {ps.name}", ""]
+    lines = [f"# Calibration report: {robot.name}, preset {result.parameters.name}", ""]
     lines.append(
         f"Measured frame `{robot.frame}`; {n_id} identification poses"
         + (f", {result.verification[1].poses} verification poses." if result.verification else ".")
@@ -194,14 +194,20 @@ def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bo
         f"({result.solver.status}) in {result.solver.iterations} iterations, "
         f"{result.solver.seconds * 1e3:.1f} ms. Rotation errors weigh {result.model.length} m/rad."
     )
-    if extra:
-        lines += ["", extra]
-    lines += ["", f"## Table 3 - identification poses ({n_id})", ""]
+    return lines + (["", extra] if extra else [])
+
+
+def _rms_sections(result: CalibrationResult, paper: bool) -> list[str]:
+    lines = ["", f"## Table 3 - identification poses ({result.identification[1].poses})", ""]
     lines += _rms_table(result.identification, "identification" if paper else None, ("initial", "final"))
     if result.verification is not None:
         lines += ["", f"## Table 5 - verification poses ({result.verification[1].poses})", ""]
         lines += _rms_table(result.verification, "verification" if paper else None, ("nominal", "calibrated"))
-    lines += [
+    return lines
+
+
+def _parameter_section(result: CalibrationResult, paper: bool) -> list[str]:
+    lines = [
         "",
         "## Table 4 - parameters",
         "",
@@ -211,7 +217,7 @@ def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bo
     ]
     head = "| parameter | unit | nominal | updated | change | std | flags |" + (" paper updated |" if paper else "")
     lines += [head, "|---|---|---:|---:|---:|---:|---|" + ("---:|" if paper else "")]
-    for i, p in enumerate(ps):
+    for i, p in enumerate(result.parameters):
         if not p.free:
             continue
         k, unit = (MM, "mm") if p.unit == "m" else (1.0, "rad")
@@ -224,7 +230,12 @@ def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bo
         if paper:
             row += f" {PAPER_UPDATED[p.name] * k:.3f} |" if p.name in PAPER_UPDATED else " |"
         lines.append(row)
-    lines += [
+    return lines
+
+
+def _identifiability_section(result: CalibrationResult) -> list[str]:
+    ident = result.identifiability
+    lines = [
         "",
         "## Identifiability",
         "",
@@ -245,19 +256,28 @@ def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bo
         lines.append(f"- ended at a bound (bound-limited estimates): {', '.join(f'`{n}`' for n in result.at_bound)}")
     for a, b, c in result.uncertainty.high_pairs:
         lines.append(f"- high correlation `{a}` ~ `{b}`: {c:+.3f}")
+    return lines
+
+
+PLOT_TITLES = {
+    "errors": "Error per pose",
+    "histograms": "Error histograms",
+    "parameters": "Parameter changes (+-2 sigma)",
+    "spectrum": "Singular-value spectrum",
+    "excitation": "Workspace prior: excitation and shrinkage",
+}
+
+
+def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bool, extra: str = "") -> str:
+    """The report as Markdown; ``images`` maps plot keys to file names."""
+    lines = _header(result, extra) + _rms_sections(result, paper) + _parameter_section(result, paper)
+    lines += _identifiability_section(result)
     if result.workspace_prior is not None:
         lines += ["", "## Regularisation", "", f"- {result.workspace_prior.summary()}."]
     if result.warnings:
         lines += ["", "## Warnings", ""] + [f"- {w}" for w in result.warnings]
-    titles = {
-        "errors": "Error per pose",
-        "histograms": "Error histograms",
-        "parameters": "Parameter changes (+-2 sigma)",
-        "spectrum": "Singular-value spectrum",
-        "excitation": "Workspace prior: excitation and shrinkage",
-    }
     lines += ["", "## Plots", ""]
-    for key, title in titles.items():
+    for key, title in PLOT_TITLES.items():
         if key in images:
             lines += [f"### {title}", "", f"![{title}]({images[key]})", ""]
     return "\n".join(lines) + "\n"

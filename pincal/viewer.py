@@ -153,7 +153,7 @@ def meshcat_visualizer() -> Iterator:
                 proc.kill()
 
 
-def build_scene(
+def build_scene(  # noqa: C901 -- rewritten with the viewer of issue 17
     vis,
     robot,
     nominal: pin.Model,

@@ -225,6 +225,67 @@ def workspace_prior(
             will be used) instead of ``samples`` drawn in the joint limits.
     """
     ps = model.parameters
+    A, sigma2, s_ = _information(model, theta, cols, scale, poses, info_rows, flat_nuisance)
+    work = workspace_poses(model, poses, samples, seed, configurations)
+    Jw = evaluate_poses(model, theta, work, kinematic=True, columns=cols[s_]).jacobian
+    assert Jw is not None
+    Jw = Jw * scale[s_][None, :]
+    B = Jw.T @ Jw / len(work)
+    lam, V = _generalised_eigen(B, A)
+    dz = (theta[cols[s_]] - nominal[cols[s_]]) / scale[s_]
+    c = V.T @ A @ dz
+    kappa = type2_kappa(c, lam, sigma2)
+    shrink = 1.0 / (1.0 + np.maximum(lam, 0.0) * sigma2 / kappa)
+    var = sigma2 + kappa / np.maximum(lam, 1e-300)
+    # log N(dz) = log N(c; 0, diag(var)) + log |det(V^T A)|, and det(V)^2 det(A) = 1
+    evidence = float(-0.5 * np.sum(np.log(2.0 * np.pi * var) + c**2 / var) + 0.5 * np.linalg.slogdet(A)[1])
+    linear = np.array(theta[cols], dtype=float)
+    linear[s_] = nominal[cols[s_]] + scale[s_] * (V @ (shrink * c))
+    b, Ub = np.linalg.eigh(B)
+    rows = np.zeros((int(s_.sum()), cols.size))
+    rows[:, s_] = np.sqrt(sigma2 / kappa) * (np.sqrt(np.clip(b, 0.0, None))[:, None] * Ub.T)
+    order = np.argsort(-lam)
+    names = tuple(ps.names[i] for i in cols[s_])
+    return WorkspacePrior(
+        names=names,
+        kappa=kappa,
+        sigma=float(np.sqrt(sigma2)),
+        prior_rms=float(np.sqrt(kappa * len(names))),
+        effective_parameters=float(shrink.sum()),
+        excitation=_frozen(np.maximum(lam[order], 0.0) * len(poses)),
+        rows=_frozen(rows),
+        scale=_frozen(scale),
+        samples=len(work),
+        seed=seed,
+        linear_estimate=_frozen(linear),
+        log_evidence=evidence,
+        source="joint limits" if configurations is None else "given configurations",
+        shrink=_frozen(shrink[order]),
+    )
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    out = np.array(a, dtype=float)
+    out.setflags(write=False)
+    return out
+
+
+def _information(
+    model: CalibrationModel,
+    theta: np.ndarray,
+    cols: np.ndarray,
+    scale: np.ndarray,
+    poses: PoseSet,
+    info_rows: np.ndarray | None,
+    flat_nuisance: bool,
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """Information ``A`` of the prior's columns, the residual variance, and which columns those are.
+
+    With ``flat_nuisance``, base and tool parameters get a flat prior and are profiled out
+    (Schur complement). Not the default: on FIGAROH's TIAGo data the training-only
+    cross-validation prefers the prior on every identifiable parameter (docs/benchmarks.md).
+    """
+    ps = model.parameters
     ev = evaluate_poses(model, theta, poses, kinematic=True, columns=cols)
     assert ev.jacobian is not None
     Jt = ev.jacobian * scale[None, :]
@@ -234,9 +295,6 @@ def workspace_prior(
     if info_rows is not None and info_rows.size:
         Ps = info_rows * scale[None, :]
         A = A + Ps.T @ Ps
-    # With flat_nuisance, base and tool parameters get a flat prior and are profiled out
-    # (Schur complement). Not the default: on FIGAROH's TIAGo data the training-only
-    # cross-validation prefers the prior on every identifiable parameter (docs/benchmarks.md).
     kinds = [ps[ps.names[i]].kind for i in cols]
     s_ = np.array([not (flat_nuisance and k in (Kind.BASE, Kind.TOOL)) for k in kinds], dtype=bool)
     f_ = ~s_
@@ -244,49 +302,13 @@ def workspace_prior(
     if f_.any():
         A_sf, A_ff = A[np.ix_(s_, f_)], A[np.ix_(f_, f_)]
         A_ss = A_ss - A_sf @ np.linalg.lstsq(A_ff, A_sf.T, rcond=None)[0]
-    work = workspace_poses(model, poses, samples, seed, configurations)
-    Jw = evaluate_poses(model, theta, work, kinematic=True, columns=cols[s_]).jacobian
-    assert Jw is not None
-    Jw = Jw * scale[s_][None, :]
-    B = Jw.T @ Jw / len(work)
-    # Generalised eigenproblem B v = lambda A v on the range of A (PD on identifiable columns).
-    a, U = np.linalg.eigh(A_ss)
+    return A_ss, sigma2, s_
+
+
+def _generalised_eigen(B: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``B v = lambda A v`` on the range of ``A`` (PD on identifiable columns): ``(lambda, V)``, ``V^T A V = I``."""
+    a, U = np.linalg.eigh(A)
     ok = a > a.max() * 1e-14
     Wh = U[:, ok] / np.sqrt(a[ok])[None, :]
     lam, Q = np.linalg.eigh(Wh.T @ B @ Wh)
-    V = Wh @ Q
-    dz = (theta[cols[s_]] - nominal[cols[s_]]) / scale[s_]
-    c = V.T @ A_ss @ dz
-    kappa = type2_kappa(c, lam, sigma2)
-    shrink = 1.0 / (1.0 + np.maximum(lam, 0.0) * sigma2 / kappa)
-    var = sigma2 + kappa / np.maximum(lam, 1e-300)
-    # log N(dz) = log N(c; 0, diag(var)) + log |det(V^T A)|, and det(V)^2 det(A) = 1
-    evidence = float(-0.5 * np.sum(np.log(2.0 * np.pi * var) + c**2 / var) + 0.5 * np.linalg.slogdet(A_ss)[1])
-    linear = np.array(theta[cols], dtype=float)
-    linear[s_] = nominal[cols[s_]] + scale[s_] * (V @ (shrink * c))
-    b, Ub = np.linalg.eigh(B)
-    rows = np.zeros((int(s_.sum()), cols.size))
-    rows[:, s_] = np.sqrt(sigma2 / kappa) * (np.sqrt(np.clip(b, 0.0, None))[:, None] * Ub.T)
-    order = np.argsort(-lam)
-    excitation = np.maximum(lam[order], 0.0) * len(poses)
-    shrink_sorted = np.array(shrink[order])
-    shrink_sorted.setflags(write=False)
-    names = tuple(ps.names[i] for i in cols[s_])
-    excitation.setflags(write=False)
-    rows.setflags(write=False)
-    return WorkspacePrior(
-        names,
-        kappa,
-        float(np.sqrt(sigma2)),
-        float(np.sqrt(kappa * len(names))),
-        float(shrink.sum()),
-        excitation,
-        rows,
-        np.array(scale, dtype=float),
-        len(work),
-        seed,
-        linear,
-        evidence,
-        "joint limits" if configurations is None else "given configurations",
-        shrink_sorted,
-    )
+    return lam, Wh @ Q

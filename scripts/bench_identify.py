@@ -32,8 +32,8 @@ from pincal.synthetic import sample_configurations, simulate_pose_set
 class FiniteDifferenceBlock(PoseBlock):
     """The same pose rows with a central-difference Jacobian (2 n residual evaluations)."""
 
-    def evaluation(self, theta, columns=None, jacobian=True, kinematic=False):  # type: ignore[no-untyped-def]
-        """Residuals, with the Jacobian by central differences."""
+    def evaluation(self, theta, columns=None, jacobian=True, kinematic=False):  # type: ignore[no-untyped-def]  # noqa: ARG002
+        """Residuals, with the Jacobian by central differences (of the data: ``kinematic`` is ignored)."""
         base = super().evaluation(theta, jacobian=False)
         if not jacobian:
             return base

@@ -21,10 +21,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 import scipy.signal
 
 from pincal.exceptions import DataError
-from pincal.measurement.config import MeasurementConfig
+from pincal.measurement.config import MeasurementConfig, PrepareSettings
 from pincal.measurement.encoders import EncoderLog
 from pincal.measurement.tracker import RelativePoses, TrackerLog, recompute_from_markers, relative_poses
 from pincal.poses import PoseSet
@@ -184,6 +185,33 @@ def static_windows(
     return out
 
 
+def _window(
+    start: float, end: float, counts: np.ndarray, frames: np.ndarray, rel: RelativePoses, s: PrepareSettings
+) -> tuple[Window, pin.SE3 | None]:
+    """What becomes of one static window: kept with its mean pose, or rejected with the reason."""
+    if np.any(counts.max(axis=0) - counts.min(axis=0) > 1):
+        return Window(start, end, 0, False, "joints moved during the window"), None
+    if frames.size < s.min_frames:
+        reason = f"too few tracker frames with both tools ({frames.size} < {s.min_frames})"
+        return Window(start, end, int(frames.size), False, reason), None
+    p = rel.position[frames]
+    # Motion shows as a drift between the first and last thirds of the window, beyond
+    # what the frame noise explains (a plain spread would reject every noisy window).
+    third = max(1, frames.size // 3)
+    drift = float(np.linalg.norm(p[-third:].mean(axis=0) - p[:third].mean(axis=0)))
+    # frame noise from successive differences: blind to a slow drift, unlike the spread
+    sigma = float(np.sqrt(0.5 * np.mean(np.sum(np.diff(p, axis=0) ** 2, axis=1))))
+    limit = max(s.max_drift_m, 5.0 * sigma * np.sqrt(2.0 / third))
+    if drift > limit:
+        reason = f"platform moved during the window (drift {drift * 1e3:.2f} mm > {limit * 1e3:.2f} mm)"
+        return Window(start, end, int(frames.size), False, reason), None
+    T = se3_mean(rel.rotation[frames], p)
+    dev_t = np.linalg.norm(p - T.translation, axis=1)
+    dev_r = np.linalg.norm(log3(np.einsum("ji,njk->nik", T.rotation, rel.rotation[frames])), axis=1)
+    noise_t, noise_r = float(np.sqrt(np.mean(dev_t**2))), float(np.sqrt(np.mean(dev_r**2)))
+    return Window(start, end, int(frames.size), True, "", noise_t, noise_r), T
+
+
 def prepare(
     encoders: EncoderLog,
     tracker: TrackerLog,
@@ -230,57 +258,13 @@ def prepare(
     Q, P, quats = [], [], []
     for start, end in static_windows(encoders.time, q, s.static_speed_rad_s, s.min_dwell_s, s.trim_s):
         inside = (encoders.time >= start) & (encoders.time <= end)
-        c = counts[inside]
-        if c.shape[0] == 0:
-            continue
-        if np.any(c.max(axis=0) - c.min(axis=0) > 1):
-            windows.append(Window(start, end, 0, False, "joints moved during the window"))
+        if not inside.any():
             continue
         frames = np.flatnonzero((t_daq >= start) & (t_daq <= end))
-        if frames.size < s.min_frames:
-            windows.append(
-                Window(
-                    start,
-                    end,
-                    int(frames.size),
-                    False,
-                    f"too few tracker frames with both tools ({frames.size} < {s.min_frames})",
-                )
-            )
+        window, T = _window(start, end, counts[inside], frames, rel, s)
+        windows.append(window)
+        if T is None:
             continue
-        p = rel.position[frames]
-        # Motion shows as a drift between the first and last thirds of the window, beyond
-        # what the frame noise explains (a plain spread would reject every noisy window).
-        third = max(1, frames.size // 3)
-        drift = float(np.linalg.norm(p[-third:].mean(axis=0) - p[:third].mean(axis=0)))
-        # frame noise from successive differences: blind to a slow drift, unlike the spread
-        sigma = float(np.sqrt(0.5 * np.mean(np.sum(np.diff(p, axis=0) ** 2, axis=1))))
-        limit = max(s.max_drift_m, 5.0 * sigma * np.sqrt(2.0 / third))
-        if drift > limit:
-            windows.append(
-                Window(
-                    start,
-                    end,
-                    int(frames.size),
-                    False,
-                    f"platform moved during the window (drift {drift * 1e3:.2f} mm > {limit * 1e3:.2f} mm)",
-                )
-            )
-            continue
-        T = se3_mean(rel.rotation[frames], p)
-        dev_t = np.linalg.norm(p - T.translation, axis=1)
-        dev_r = np.linalg.norm(log3(np.einsum("ji,njk->nik", T.rotation, rel.rotation[frames])), axis=1)
-        windows.append(
-            Window(
-                start,
-                end,
-                int(frames.size),
-                True,
-                "",
-                float(np.sqrt(np.mean(dev_t**2))),
-                float(np.sqrt(np.mean(dev_r**2))),
-            )
-        )
         labels.append(f"w{len(labels) + 1:03d}")
         Q.append(np.median(q[inside], axis=0))
         P.append(T.translation)

@@ -98,16 +98,7 @@ class TrackerLog:
         return self.tools[name]
 
 
-def read_tracker_csv(path: str | Path) -> TrackerLog:
-    """Read a tracker export.
-
-    Raises:
-        DataError: Missing or empty file, a wrong header, malformed rows, non-numeric or NaN
-            values in an Enabled block, unsorted or duplicated timestamps (file, row, column).
-    """
-    src = str(path)
-    rows = read_csv_rows(path, "tracker file", "a header starting with '#Tools'")
-    header = [c.strip() for c in rows[0][1]]
+def _check_header(header: list[str], src: str) -> None:
     if header[0] != "#Tools":
         raise DataError(f"first column must be '#Tools', got {header[0]!r}", src)
     if tuple(header[1 : 1 + len(BLOCK)]) != BLOCK:
@@ -117,96 +108,118 @@ def read_tracker_csv(path: str | Path) -> TrackerLog:
             f"header has {len(got)} block columns, {len(BLOCK)} expected",
         )
         raise DataError(f"header is not the NDI Combined API layout: {bad}", src)
+
+
+def _integer(text: str, r: int, column: str, src: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise DataError(f"row {r}, column {column}: {text!r} is not an integer", src) from None
+
+
+def _markers(marks: list[str], r: int, src: str) -> list[list[float]]:
+    out = []
+    for k in range(len(marks) // 4):
+        if marks[4 * k].strip() == "OK":
+            out.append(
+                [parse_number(marks[4 * k + 1 + j], r, f"Marker{k}.{MARKER[1 + j]}", src) * 1e-3 for j in range(3)]
+            )
+        else:
+            out.append([math.nan] * 3)
+    return out
+
+
+def _block(row: list[str], pos: int, r: int, src: str) -> tuple[str, dict, int]:
+    """One tool block of row ``r`` starting at column ``pos``: its name, values and the next column."""
+    block = row[pos : pos + len(BLOCK)]
+    if len(block) < len(BLOCK):
+        raise DataError(f"row {r}: truncated tool block at column {pos + 1}", src)
+    name = block[0].strip()
+    nmark = _integer(block[15], r, "#Markers", src)
+    marks = row[pos + len(BLOCK) : pos + len(BLOCK) + 4 * nmark]
+    if len(marks) < 4 * nmark:
+        raise DataError(f"row {r}: tool {name} announces {nmark} markers, the row is shorter", src)
+    status = block[6].strip()
+    if status == "Enabled":
+        q = [parse_number(block[7 + k], r, BLOCK[7 + k], src) for k in range(4)]
+        p = [parse_number(block[11 + k], r, BLOCK[11 + k], src) * 1e-3 for k in range(3)]
+        e = parse_number(block[14], r, "Error", src) * 1e-3
+    else:
+        q, p, e = [math.nan] * 4, [math.nan] * 3, math.nan
+    values = {
+        "frame": int(parse_number(block[1], r, "Frame#", src)),
+        "time": parse_number(block[4], r, "timespec_s", src) + 1e-9 * parse_number(block[5], r, "timespec_ns", src),
+        "status": status,
+        "row": r,
+        "q": q,
+        "p": p,
+        "err": e,
+        "m": _markers(marks, r, src),
+    }
+    return name, values, pos + len(BLOCK) + 4 * nmark
+
+
+def _track(name: str, a: dict[str, list], src: str) -> ToolTrack:
+    """The track of one tool from its accumulated block values."""
+    time = np.array(a["time"])
+    dt = np.diff(time)
+    if np.any(dt <= 0):
+        i = int(np.flatnonzero(dt <= 0)[0])
+        kind = "duplicated" if dt[i] == 0 else "unsorted"
+        raise DataError(
+            f"row {a['row'][i + 1]}: {kind} timestamp for tool {name} ({time[i + 1]:.9f} s after {time[i]:.9f} s)",
+            src,
+        )
+    qwxyz = np.array(a["q"], dtype=float)
+    valid = np.array([s == "Enabled" for s in a["status"]])
+    norms = np.linalg.norm(qwxyz, axis=1)
+    off = valid & (np.abs(norms - 1) > QUAT_RENORM_TOL)
+    rejected = valid & (np.abs(norms - 1) > QUAT_REJECT_TOL)
+    valid = valid & ~rejected
+    quat = np.full((len(time), 4), np.nan)
+    quat[valid] = qwxyz[valid][:, [1, 2, 3, 0]] / norms[valid][:, None]
+    positions = np.array(a["p"], dtype=float)
+    positions[~valid] = np.nan
+    nmax = max(len(m) for m in a["m"])
+    markers = np.full((len(time), nmax, 3), np.nan)
+    for i, mk in enumerate(a["m"]):
+        if mk:
+            markers[i, : len(mk)] = mk
+    return ToolTrack(
+        name,
+        np.array(a["frame"]),
+        time,
+        valid,
+        quat,
+        positions,
+        np.array(a["err"]),
+        markers,
+        int(np.sum(off & ~rejected)),
+        int(np.sum(rejected)),
+    )
+
+
+def read_tracker_csv(path: str | Path) -> TrackerLog:
+    """Read a tracker export.
+
+    Raises:
+        DataError: Missing or empty file, a wrong header, malformed rows, non-numeric or NaN
+            values in an Enabled block, unsorted or duplicated timestamps (file, row, column).
+    """
+    src = str(path)
+    rows = read_csv_rows(path, "tracker file", "a header starting with '#Tools'")
+    _check_header([c.strip() for c in rows[0][1]], src)
     if len(rows) < 2:
         raise DataError("no tracker frames: the file has a header only", src)
     acc: dict[str, dict[str, list]] = {}
     for r, row in rows[1:]:
-        try:
-            ntools = int(row[0])
-        except ValueError:
-            raise DataError(f"row {r}, column #Tools: {row[0]!r} is not an integer", src) from None
         pos = 1
-        for _ in range(ntools):
-            block = row[pos : pos + len(BLOCK)]
-            if len(block) < len(BLOCK):
-                raise DataError(f"row {r}: truncated tool block at column {pos + 1}", src)
-            name = block[0].strip()
-            try:
-                nmark = int(block[15])
-            except ValueError:
-                raise DataError(f"row {r}, column #Markers: {block[15]!r} is not an integer", src) from None
-            marks = row[pos + len(BLOCK) : pos + len(BLOCK) + 4 * nmark]
-            if len(marks) < 4 * nmark:
-                raise DataError(f"row {r}: tool {name} announces {nmark} markers, the row is shorter", src)
-            pos += len(BLOCK) + 4 * nmark
-            a = acc.setdefault(name, {k: [] for k in ("frame", "time", "status", "q", "p", "err", "m", "row")})
-            t = parse_number(block[4], r, "timespec_s", src) + 1e-9 * parse_number(block[5], r, "timespec_ns", src)
-            status = block[6].strip()
-            a["frame"].append(int(parse_number(block[1], r, "Frame#", src)))
-            a["time"].append(t)
-            a["row"].append(r)
-            a["status"].append(status)
-            if status == "Enabled":
-                q = [parse_number(block[7 + k], r, BLOCK[7 + k], src) for k in range(4)]
-                p = [parse_number(block[11 + k], r, BLOCK[11 + k], src) * 1e-3 for k in range(3)]
-                e = parse_number(block[14], r, "Error", src) * 1e-3
-            else:
-                q, p, e = [math.nan] * 4, [math.nan] * 3, math.nan
-            a["q"].append(q)
-            a["p"].append(p)
-            a["err"].append(e)
-            mk = []
-            for k in range(nmark):
-                st = marks[4 * k].strip()
-                if st == "OK":
-                    mk.append(
-                        [
-                            parse_number(marks[4 * k + 1 + j], r, f"Marker{k}.{MARKER[1 + j]}", src) * 1e-3
-                            for j in range(3)
-                        ]
-                    )
-                else:
-                    mk.append([math.nan] * 3)
-            a["m"].append(mk)
-    tools = {}
-    for name, a in acc.items():
-        time = np.array(a["time"])
-        dt = np.diff(time)
-        if np.any(dt <= 0):
-            i = int(np.flatnonzero(dt <= 0)[0])
-            kind = "duplicated" if dt[i] == 0 else "unsorted"
-            raise DataError(
-                f"row {a['row'][i + 1]}: {kind} timestamp for tool {name} ({time[i + 1]:.9f} s after {time[i]:.9f} s)",
-                src,
-            )
-        qwxyz = np.array(a["q"], dtype=float)
-        valid = np.array([s == "Enabled" for s in a["status"]])
-        norms = np.linalg.norm(qwxyz, axis=1)
-        off = valid & (np.abs(norms - 1) > QUAT_RENORM_TOL)
-        rejected = valid & (np.abs(norms - 1) > QUAT_REJECT_TOL)
-        valid = valid & ~rejected
-        quat = np.full((len(time), 4), np.nan)
-        quat[valid] = qwxyz[valid][:, [1, 2, 3, 0]] / norms[valid][:, None]
-        positions = np.array(a["p"], dtype=float)
-        positions[~valid] = np.nan
-        nmax = max(len(m) for m in a["m"])
-        markers = np.full((len(time), nmax, 3), np.nan)
-        for i, mk in enumerate(a["m"]):
-            if mk:
-                markers[i, : len(mk)] = mk
-        tools[name] = ToolTrack(
-            name,
-            np.array(a["frame"]),
-            time,
-            valid,
-            quat,
-            positions,
-            np.array(a["err"]),
-            markers,
-            int(np.sum(off & ~rejected)),
-            int(np.sum(rejected)),
-        )
-    return TrackerLog(tools, src)
+        for _ in range(_integer(row[0], r, "#Tools", src)):
+            name, values, pos = _block(row, pos, r, src)
+            a = acc.setdefault(name, {k: [] for k in values})
+            for k, v in values.items():
+                a[k].append(v)
+    return TrackerLog({name: _track(name, a, src) for name, a in acc.items()}, src)
 
 
 def write_tracker_csv(path: str | Path, tracks: list[ToolTrack]) -> None:
