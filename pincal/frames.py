@@ -37,8 +37,9 @@ def register_frames(model: CalibrationModel, poses: PoseSet, iterations: int = 8
 
     Alternates (i) the rotation of ``T_base_ref`` by Kabsch registration of the measured points
     onto the predicted tool points and (ii) the tool point ``t`` (in the measured frame) and the
-    base translation by linear least squares of ``R_b p_meas + p_b = p_f + R_f t``. For full
-    poses the tool rotation is the SO(3) (chordal) mean of ``R_f^T R_b R_meas``. Returns values
+    base translation by linear least squares of ``R_base_ref p_meas + p_base_ref = p_base_ee +
+    R_base_ee t``. For full poses the tool rotation is the SO(3) (chordal) mean of
+    ``R_base_ee^T R_base_ref R_meas``. Returns values
     of the base (``X .. Rz``) and tool (``tool.*``) parameters present in the set.
     """
     ps = model.parameters

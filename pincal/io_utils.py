@@ -12,6 +12,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
+import numpy as np
+
 from pincal.exceptions import DataError, UsageError
 
 
@@ -139,3 +141,13 @@ def parse_number(text: str, row: int, column: str, source: str | None) -> float:
     if not math.isfinite(v):
         raise DataError(f"row {row}, column {column}: value {text} is not finite", source)
     return v
+
+
+def freeze_field(obj: object, name: str) -> None:
+    """Make the array field ``name`` of a frozen dataclass a read-only copy (data objects never change)."""
+    value = getattr(obj, name)
+    if value is None:
+        return
+    arr = np.array(value)
+    arr.setflags(write=False)
+    object.__setattr__(obj, name, arr)

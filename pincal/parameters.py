@@ -43,7 +43,17 @@ def base_pose(values: Mapping[str, float]) -> pin.SE3:
     return xyzrpy_to_se3([float(values.get(n, 0.0)) for n in BASE_NAMES])
 
 
-class Motion(str, Enum):
+class _Text(str, Enum):
+    """An enum of strings that prints as its value (``tx``, not ``Motion.TX``)."""
+
+    def __str__(self) -> str:
+        return str(self.value)
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self.value), spec)
+
+
+class Motion(_Text):
     """An elementary motion: a translation along or a rotation about a coordinate axis."""
 
     TX = "tx"
@@ -73,7 +83,7 @@ class Motion(str, Enum):
 MOTIONS = tuple(Motion)
 
 
-class TargetKind(str, Enum):
+class TargetKind(_Text):
     """What a target's placement is."""
 
     JOINT = "joint"  # T_parent_joint of a twin joint (model.jointPlacements)
@@ -132,7 +142,7 @@ class Target:
 BASE = Target(TargetKind.BASE)
 
 
-class Kind(str, Enum):
+class Kind(_Text):
     """What a parameter belongs to."""
 
     DH = "dh"

@@ -67,6 +67,11 @@ class SolverResult:
     seconds: float
     method: str
 
+    def __post_init__(self) -> None:
+        x = np.array(self.x, dtype=float)
+        x.setflags(write=False)
+        object.__setattr__(self, "x", x)
+
 
 def _bounded_step(
     A: np.ndarray, g: np.ndarray, mu: float, z: np.ndarray, lo: np.ndarray, hi: np.ndarray, active: np.ndarray

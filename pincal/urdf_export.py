@@ -16,7 +16,6 @@ import os
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 import yourdfpy
 from lxml import etree
 
@@ -107,19 +106,3 @@ def export_urdf(result: CalibrationResult, output: str | Path) -> Path:
     text = calibrated_urdf_text(result, output)
     write_text(output, text, inputs=(result.model.robot.urdf_path,))
     return output
-
-
-def check_round_trip(result: CalibrationResult, path: Path, q: np.ndarray) -> float:
-    """Largest FK position difference [m] between the exported URDF and the calibrated model."""
-    robot = result.model.robot
-    exported = pin.buildModelFromUrdf(str(path))
-    calib = result.calibrated_model()
-    de, dc = exported.createData(), calib.createData()
-    fe, fc = exported.getFrameId(robot.frame), calib.getFrameId(robot.frame)
-    worst = 0.0
-    for qi in q:
-        qt = robot.expand(qi)
-        pin.framesForwardKinematics(exported, de, qt)
-        pin.framesForwardKinematics(calib, dc, qt)
-        worst = max(worst, float(np.linalg.norm(de.oMf[fe].translation - dc.oMf[fc].translation)))
-    return worst

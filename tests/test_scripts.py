@@ -32,7 +32,11 @@ def test_benchmark_scripts_run(script, args, expect):
 
 @pytest.mark.parametrize(
     "script,args",
-    [("make_linkage.py", ["--check"]), ("bench_identify.py", ["--sizes", "60", "--repeats", "1", "--fd-max", "60"])],
+    [
+        ("make_linkage.py", ["--check"]),
+        ("bench_identify.py", ["--sizes", "60", "--repeats", "1", "--fd-max", "60"]),
+        ("workspace_coverage.py", ["--seeds", "1"]),
+    ],
 )
 def test_scripts_run(script, args):
     """Every script runs (with small arguments)."""
@@ -44,3 +48,10 @@ def test_scripts_run(script, args):
         env={**os.environ, "MPLBACKEND": "Agg"},
     )
     assert out.returncode == 0, out.stderr
+
+
+def test_every_script_is_run_by_a_test():
+    """Each script in scripts/ appears in one of the tests above."""
+    text = Path(__file__).read_text()
+    missing = [p.name for p in (ROOT / "scripts").glob("*.py") if f'"{p.name}"' not in text]
+    assert not missing, f"scripts without a test: {missing}"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -56,7 +58,9 @@ def test_tracker_round_trip_and_tripod_invariance(tmp_path):
 def test_tracker_missing_and_quaternions(tmp_path):
     """Missing blocks and off-norm quaternions are counted, never used as numbers."""
     tracks = _tracks()
-    tracks[0].valid[3] = False
+    valid = tracks[0].valid.copy()
+    valid[3] = False
+    tracks[0] = replace(tracks[0], valid=valid)
     path = tmp_path / "t.csv"
     write_tracker_csv(path, tracks)
     lines = path.read_text().splitlines()

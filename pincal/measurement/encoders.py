@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
-from pincal.io_utils import atomic_write, parse_number, read_csv_rows
+from pincal.io_utils import atomic_write, freeze_field, parse_number, read_csv_rows
 from pincal.measurement.config import EncoderConfig
 
 
@@ -30,6 +30,10 @@ class EncoderLog:
     time: np.ndarray
     counts: np.ndarray
     source: str | None = None
+
+    def __post_init__(self) -> None:
+        for name in ('time', 'counts'):
+            freeze_field(self, name)
 
     def angles(self, encoders: dict[str, EncoderConfig]) -> np.ndarray:
         """Joint angles [rad] after joint-level calibration (eqs. (8)-(11)), shape ``(n, nj)``."""

@@ -118,11 +118,11 @@ def body_template(points: np.ndarray, passes: int = 3) -> np.ndarray:
     for _ in range(passes):
         local = []
         for P in points:
-            T, _ = kabsch(template, P)
-            local.append((P - T.translation) @ T.rotation)
+            T_mocap_body, _ = kabsch(template, P)
+            local.append((P - T_mocap_body.translation) @ T_mocap_body.rotation)
         template = np.mean(local, axis=0)
-        T0, _ = kabsch(template, points[0] - points[0, 0])  # keep the first posture's axes
-        template = template @ T0.rotation.T + T0.translation
+        T_first_body, _ = kabsch(template, points[0] - points[0, 0])  # keep the first posture's axes
+        template = template @ T_first_body.rotation.T + T_first_body.translation
         template = template - template[0]
     return template
 
@@ -147,7 +147,7 @@ def to_pose_set(m: MocapPostures, points: tuple[int, ...] = (1,), prefix: str = 
     template = body_template(sel)
     P, Q = [], []
     for X in sel:
-        T, _ = kabsch(template, X)
-        P.append(T.translation)
-        Q.append(matrix_to_quat(T.rotation[None])[0])
+        T_mocap_body, _ = kabsch(template, X)
+        P.append(T_mocap_body.translation)
+        Q.append(matrix_to_quat(T_mocap_body.rotation[None])[0])
     return PoseSet(m.joints, labels, m.q, np.array(P), np.array(Q), m.source)

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
-from pincal.io_utils import atomic_write, parse_number, read_csv_rows
+from pincal.io_utils import atomic_write, freeze_field, parse_number, read_csv_rows
 from pincal.rigid import matrix_to_quat, quat_to_matrix
 
 BLOCK = (
@@ -72,6 +72,10 @@ class ToolTrack:
     markers: np.ndarray
     renormalised: int = 0
     rejected: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ('frame', 'time', 'valid', 'quaternion', 'position', 'error', 'markers'):
+            freeze_field(self, name)
 
     @property
     def missing(self) -> int:
@@ -287,6 +291,10 @@ class RelativePoses:
     position: np.ndarray
     counts: dict[str, int] = field(default_factory=dict)
 
+
+    def __post_init__(self) -> None:
+        for name in ('time', 'rotation', 'position'):
+            freeze_field(self, name)
 
 def relative_poses(log: TrackerLog, tool: str = "platform", reference: str = "reference") -> RelativePoses:
     """Pose of ``tool`` in ``reference`` for each frame in which both are seen.

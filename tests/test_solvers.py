@@ -1,0 +1,90 @@
+"""The least-squares solvers: one suite run against Levenberg-Marquardt and the trust region."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import lsq_linear
+
+from pincal.exceptions import UsageError
+from pincal.solvers import solve
+
+METHODS = ["lm", "trf"]
+
+
+def _linear(A, b):
+    def fun(x, jac):
+        return A @ x - b, (A if jac else None)
+
+    return fun
+
+
+def _rosenbrock(x, jac):
+    r = np.array([10.0 * (x[1] - x[0] ** 2), 1.0 - x[0]])
+    J = np.array([[-20.0 * x[0], 10.0], [-1.0, 0.0]]) if jac else None
+    return r, J
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_linear_problem_reaches_the_least_squares_solution(method):
+    """A linear, well-posed problem: the solver returns numpy's least-squares solution."""
+    rng = np.random.default_rng(0)
+    A, b = rng.normal(size=(30, 5)), rng.normal(size=30)
+    inf = np.full(5, np.inf)
+    sol = solve(_linear(A, b), np.zeros(5), np.ones(5), -inf, inf, method)
+    expected = np.linalg.lstsq(A, b, rcond=None)[0]
+    assert sol.converged
+    assert np.abs(sol.x - expected).max() < 1e-8
+    assert sol.cost == pytest.approx(0.5 * np.sum((A @ expected - b) ** 2), rel=1e-10)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_nonlinear_problem_converges_to_its_minimum(method):
+    """Rosenbrock's residuals from (-1.2, 1): the minimum (1, 1) at zero cost."""
+    inf = np.full(2, np.inf)
+    sol = solve(_rosenbrock, np.array([-1.2, 1.0]), np.ones(2), -inf, inf, method)
+    assert sol.converged and np.abs(sol.x - 1.0).max() < 1e-7 and sol.cost < 1e-14
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_bounds_are_honoured_at_the_constrained_optimum(method):
+    """With active bounds the solver returns scipy's bounded linear least-squares solution."""
+    rng = np.random.default_rng(1)
+    A, b = rng.normal(size=(40, 6)), rng.normal(size=40) * 3
+    lo, hi = np.full(6, -0.2), np.full(6, 0.2)
+    expected = lsq_linear(A, b, bounds=(lo, hi), tol=1e-14).x
+    assert np.any(np.isclose(np.abs(expected), 0.2))  # some bounds are active
+    sol = solve(_linear(A, b), np.zeros(6), np.ones(6), lo, hi, method)
+    assert np.all(sol.x >= lo - 1e-15) and np.all(sol.x <= hi + 1e-15)
+    tol = 1e-9 if method == "lm" else 1e-6  # trf is an interior method: it stops short of a bound
+    assert np.abs(sol.x - expected).max() < tol
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_iteration_cap_is_reported_as_not_converged(method):
+    """Stopping at the cap is never called convergence."""
+    inf = np.full(2, np.inf)
+    sol = solve(_rosenbrock, np.array([-1.2, 1.0]), np.ones(2), -inf, inf, method, max_iterations=2)
+    assert not sol.converged and sol.method == method
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_scaling_does_not_change_the_optimum(method):
+    """Scaled variables (metres vs radians) change the path, not the solution."""
+    rng = np.random.default_rng(2)
+    A, b = rng.normal(size=(20, 4)), rng.normal(size=20)
+    inf = np.full(4, np.inf)
+    a = solve(_linear(A, b), np.zeros(4), np.ones(4), -inf, inf, method)
+    c = solve(_linear(A, b), np.zeros(4), np.array([1.0, 10.0, 0.1, 3.0]), -inf, inf, method)
+    assert np.abs(a.x - c.x).max() < 1e-8
+
+
+def test_robust_loss_needs_trf_and_unknown_names_are_refused():
+    """A robust loss with LM, or an unknown method or loss, is a usage error naming the valid ones."""
+    inf = np.full(2, np.inf)
+    with pytest.raises(UsageError, match="loss 'huber' needs method 'trf'"):
+        solve(_rosenbrock, np.zeros(2), np.ones(2), -inf, inf, "lm", "huber")
+    with pytest.raises(UsageError, match="unknown method 'newton': expected auto, lm, trf"):
+        solve(_rosenbrock, np.zeros(2), np.ones(2), -inf, inf, "newton")
+    with pytest.raises(UsageError, match="unknown loss 'l0'"):
+        solve(_rosenbrock, np.zeros(2), np.ones(2), -inf, inf, "trf", "l0")
