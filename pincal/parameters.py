@@ -174,6 +174,13 @@ class Prior:
             raise ParameterError(f"prior std must be > 0, got {self.std!r}")
 
 
+def _member(enum: type[_Text], value: object, what: str):  # noqa: ANN202 -- a member of ``enum``
+    try:
+        return enum(value)
+    except ValueError:
+        raise ParameterError(f"{what} {value!r} not in {', '.join(m.value for m in enum)}") from None
+
+
 def _number(value: object, what: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise ParameterError(f"{what} must be a number, got {value!r}")
@@ -218,18 +225,8 @@ class Parameter:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ParameterError(f"a parameter name must be a non-empty string, got {self.name!r}")
-        try:
-            object.__setattr__(self, "motion", Motion(self.motion))
-        except ValueError:
-            raise ParameterError(
-                f"parameter {self.name}: motion {self.motion!r} not in {', '.join(m.value for m in MOTIONS)}"
-            ) from None
-        try:
-            object.__setattr__(self, "kind", Kind(self.kind))
-        except ValueError:
-            raise ParameterError(
-                f"parameter {self.name}: kind {self.kind!r} not in {', '.join(k.value for k in Kind)}"
-            ) from None
+        object.__setattr__(self, "motion", _member(Motion, self.motion, f"parameter {self.name}: motion"))
+        object.__setattr__(self, "kind", _member(Kind, self.kind, f"parameter {self.name}: kind"))
         if not isinstance(self.target, Target):
             try:
                 object.__setattr__(self, "target", Target.parse(self.target))

@@ -19,6 +19,12 @@ def _linear(A, b):
     return fun
 
 
+def _solve_linear(A, b, method, scale=None):
+    n = A.shape[1]
+    inf = np.full(n, np.inf)
+    return solve(_linear(A, b), np.zeros(n), np.ones(n) if scale is None else scale, -inf, inf, method)
+
+
 def _rosenbrock(x, jac):
     r = np.array([10.0 * (x[1] - x[0] ** 2), 1.0 - x[0]])
     J = np.array([[-20.0 * x[0], 10.0], [-1.0, 0.0]]) if jac else None
@@ -30,8 +36,7 @@ def test_linear_problem_reaches_the_least_squares_solution(method):
     """A linear, well-posed problem: the solver returns numpy's least-squares solution."""
     rng = np.random.default_rng(0)
     A, b = rng.normal(size=(30, 5)), rng.normal(size=30)
-    inf = np.full(5, np.inf)
-    sol = solve(_linear(A, b), np.zeros(5), np.ones(5), -inf, inf, method)
+    sol = _solve_linear(A, b, method)
     expected = np.linalg.lstsq(A, b, rcond=None)[0]
     assert sol.converged
     assert np.abs(sol.x - expected).max() < 1e-8
@@ -73,9 +78,8 @@ def test_scaling_does_not_change_the_optimum(method):
     """Scaled variables (metres vs radians) change the path, not the solution."""
     rng = np.random.default_rng(2)
     A, b = rng.normal(size=(20, 4)), rng.normal(size=20)
-    inf = np.full(4, np.inf)
-    a = solve(_linear(A, b), np.zeros(4), np.ones(4), -inf, inf, method)
-    c = solve(_linear(A, b), np.zeros(4), np.array([1.0, 10.0, 0.1, 3.0]), -inf, inf, method)
+    a = _solve_linear(A, b, method)
+    c = _solve_linear(A, b, method, scale=np.array([1.0, 10.0, 0.1, 3.0]))
     assert np.abs(a.x - c.x).max() < 1e-8
 
 

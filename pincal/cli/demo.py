@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pincal.cli.common import add_common, at_least, formatter
-from pincal.cli.measure import MIN_POSES
+from pincal.cli.common import add_common, formatter
+from pincal.cli.measure import add_experiment
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -18,9 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         epilog="example:\n  pincal demo --out pincal-demo",
     )
     p.add_argument("--out", type=Path, default=Path("pincal-demo"), help="output folder")
-    p.add_argument("--seed", type=at_least(0), default=2008, help="random seed of the testbed (>= 0)")
-    p.add_argument("--poses", type=at_least(MIN_POSES), default=60, help=f"identification poses (>= {MIN_POSES})")
-    p.add_argument("--verify", type=at_least(1), default=49, help="verification poses (>= 1)")
+    add_experiment(p, seed=2008)
     add_common(p)
 
 

@@ -15,6 +15,13 @@ log = logging.getLogger("pincal")
 MIN_POSES = 4
 
 
+def add_experiment(p: argparse.ArgumentParser, seed: int) -> None:
+    """``--seed``, ``--poses`` and ``--verify`` of a simulated experiment."""
+    p.add_argument("--seed", type=at_least(0), default=seed, help=f"random seed of the testbed (>= 0, default {seed})")
+    p.add_argument("--poses", type=at_least(MIN_POSES), default=60, help=f"identification poses (>= {MIN_POSES})")
+    p.add_argument("--verify", type=at_least(1), default=49, help="verification poses (>= 1)")
+
+
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Register the commands."""
     p = sub.add_parser(
@@ -24,9 +31,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         epilog="example:\n  pincal simulate --out sim --seed 1 --poses 60 --verify 49",
     )
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--seed", type=at_least(0), default=0, help="random seed (>= 0)")
-    p.add_argument("--poses", type=at_least(MIN_POSES), default=60, help=f"identification poses (>= {MIN_POSES})")
-    p.add_argument("--verify", type=at_least(1), default=49, help="verification poses (>= 1)")
+    add_experiment(p, seed=0)
     add_common(p)
 
     p = sub.add_parser(

@@ -32,7 +32,7 @@ class EncoderLog:
     source: str | None = None
 
     def __post_init__(self) -> None:
-        for name in ('time', 'counts'):
+        for name in ("time", "counts"):
             freeze_field(self, name)
 
     def angles(self, encoders: dict[str, EncoderConfig]) -> np.ndarray:

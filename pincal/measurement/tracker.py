@@ -74,7 +74,7 @@ class ToolTrack:
     rejected: int = 0
 
     def __post_init__(self) -> None:
-        for name in ('frame', 'time', 'valid', 'quaternion', 'position', 'error', 'markers'):
+        for name in ("frame", "time", "valid", "quaternion", "position", "error", "markers"):
             freeze_field(self, name)
 
     @property
@@ -291,10 +291,10 @@ class RelativePoses:
     position: np.ndarray
     counts: dict[str, int] = field(default_factory=dict)
 
-
     def __post_init__(self) -> None:
-        for name in ('time', 'rotation', 'position'):
+        for name in ("time", "rotation", "position"):
             freeze_field(self, name)
+
 
 def relative_poses(log: TrackerLog, tool: str = "platform", reference: str = "reference") -> RelativePoses:
     """Pose of ``tool`` in ``reference`` for each frame in which both are seen.

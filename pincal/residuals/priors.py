@@ -27,29 +27,14 @@ def _scatter(values: np.ndarray, at: np.ndarray, columns: np.ndarray) -> np.ndar
     return J
 
 
-class GaussianPriorBlock:
-    """Gaussian priors of the free parameters of a set, as residual rows.
+class _PriorBlock:
+    """Rows ``W (theta[index] - mean)`` of a prior: linear, data-independent, Jacobian ``W``."""
 
-    Args:
-        parameters: The parameter set (priors of free parameters are used).
-        noise: Measurement noise giving the priors their weight [m], > 0.
-    """
-
-    name = "priors"
+    name = "prior"
     measurement = False
-
-    def __init__(self, parameters: ParameterSet, noise: float = DEFAULT_PRIOR_NOISE):
-        self.noise = float(noise)
-        self.index = np.array([parameters.index(p.name) for p in parameters if p.free and p.prior], dtype=int)
-        priors = [parameters.parameters[i].prior for i in self.index]
-        self.mean = np.array([p.mean for p in priors if p is not None])
-        self.std = np.array([p.std for p in priors if p is not None])
-
-    def __len__(self) -> int:
-        return int(self.index.size)
-
-    def __repr__(self) -> str:
-        return f"GaussianPriorBlock({len(self)} priors, noise={self.noise} m)"
+    index: np.ndarray
+    mean: np.ndarray
+    weights: np.ndarray  # (rows, len(index))
 
     def evaluate(
         self,
@@ -58,12 +43,44 @@ class GaussianPriorBlock:
         jacobian: bool = True,
         kinematic: bool = False,  # noqa: ARG002 -- the protocol's; priors do not depend on data
     ) -> Rows:
-        """Rows ``noise * (theta - mean) / std`` and their (diagonal) Jacobian."""
-        r = self.noise * (np.asarray(theta)[self.index] - self.mean) / self.std
-        return Rows(r, _scatter(np.diag(self.noise / self.std), self.index, columns) if jacobian else None)
+        """The prior's rows and their Jacobian over ``columns``."""
+        r = self._rows(np.asarray(theta)[self.index] - self.mean)
+        return Rows(r, _scatter(self.weights, self.index, columns) if jacobian else None)
+
+    def _rows(self, d: np.ndarray) -> np.ndarray:
+        return self.weights @ d
 
 
-class WorkspacePriorBlock:
+class GaussianPriorBlock(_PriorBlock):
+    """Gaussian priors of the free parameters of a set, as residual rows.
+
+    Args:
+        parameters: The parameter set (priors of free parameters are used).
+        noise: Measurement noise giving the priors their weight [m], > 0.
+    """
+
+    name = "priors"
+
+    def __init__(self, parameters: ParameterSet, noise: float = DEFAULT_PRIOR_NOISE):
+        self.noise = float(noise)
+        self.index = np.array([parameters.index(p.name) for p in parameters if p.free and p.prior], dtype=int)
+        priors = [parameters.parameters[i].prior for i in self.index]
+        self.mean = np.array([p.mean for p in priors if p is not None])
+        self.std = np.array([p.std for p in priors if p is not None])
+        self.weights = np.diag(self.noise / self.std)
+
+    def __len__(self) -> int:
+        return int(self.index.size)
+
+    def __repr__(self) -> str:
+        return f"GaussianPriorBlock({len(self)} priors, noise={self.noise} m)"
+
+    def _rows(self, d: np.ndarray) -> np.ndarray:
+        # noise * (theta - mean) / std, in that order (bit-identical to the rows before blocks)
+        return self.noise * d / self.std
+
+
+class WorkspacePriorBlock(_PriorBlock):
     """The workspace prior's rows ``R dz`` over its columns.
 
     Args:
@@ -74,23 +91,11 @@ class WorkspacePriorBlock:
     """
 
     name = "workspace prior"
-    measurement = False
 
     def __init__(self, rows: np.ndarray, columns: np.ndarray, nominal: np.ndarray, scale: np.ndarray):
-        self.columns = np.asarray(columns, dtype=int)
-        self.R = np.asarray(rows) / np.asarray(scale)[None, :]
-        self.nominal = np.asarray(nominal, dtype=float)[self.columns]
+        self.index = np.asarray(columns, dtype=int)
+        self.weights = np.asarray(rows) / np.asarray(scale)[None, :]
+        self.mean = np.asarray(nominal, dtype=float)[self.index]
 
     def __repr__(self) -> str:
-        return f"WorkspacePriorBlock({self.R.shape[0]} rows over {self.columns.size} parameters)"
-
-    def evaluate(
-        self,
-        theta: np.ndarray,
-        columns: np.ndarray,
-        jacobian: bool = True,
-        kinematic: bool = False,  # noqa: ARG002 -- the protocol's; priors do not depend on data
-    ) -> Rows:
-        """Rows ``R (theta - nominal) / scale`` and their Jacobian."""
-        r = self.R @ (np.asarray(theta)[self.columns] - self.nominal)
-        return Rows(r, _scatter(self.R, self.columns, columns) if jacobian else None)
+        return f"WorkspacePriorBlock({self.weights.shape[0]} rows over {self.index.size} parameters)"
