@@ -123,7 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
         "  pincal view result.json            # serves on 127.0.0.1 and prints the URL",
     )
     p.add_argument("result", type=Path, help="result JSON of pincal calibrate")
-    p.add_argument("--poses", type=Path, help="pose set to show (measured frames and errors)")
+    p.add_argument("--poses", type=Path, nargs="+", action="extend", help="pose sets to show (measured frames, errors)")
     p.add_argument("--html", type=Path, help="write an offline page instead of serving")
     _add_common(p)
 
@@ -392,50 +392,19 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 def cmd_view(args: argparse.Namespace) -> int:
     """``pincal view``."""
-    import numpy as np  # noqa: PLC0415
-    import pinocchio as pin  # noqa: PLC0415
-
     from pincal.poses import read_pose_set  # noqa: PLC0415
     from pincal.result_io import load_result  # noqa: PLC0415
-    from pincal.viewer import build_scene, linkage_view, meshcat_visualizer, write_static_html  # noqa: PLC0415
+    from pincal.viewer import ViewerScene, serve, write_viewer_page  # noqa: PLC0415
 
     loaded = load_result(args.result)
-    model = loaded.model
-    robot = model.robot
-    measured = None
-    if args.poses:
-        poses = read_pose_set(args.poses, robot.joint_names)
-        q = poses.q
-        if not poses.position_only:
-            B = model.base_pose(loaded.values)
-            R = poses.rotation
-            measured = [B * pin.SE3(R[i], poses.position[i]) for i in range(len(poses))]
-    else:
-        q = np.array([robot.random_configuration(np.random.default_rng(k), 0.1) for k in range(8)])
-    scene = dict(
-        robot=robot,
-        nominal=model.apply(loaded.nominal),
-        calibrated=model.apply(loaded.values),
-        T_base_ref=model.base_pose(loaded.values),
-        q=q,
-        measured=measured,
-        view=linkage_view() if robot.name == "linkage" else None,
-    )
+    names = loaded.model.robot.joint_names
+    sets = {p.stem: read_pose_set(p, names) for p in args.poses or ()}
+    scene = ViewerScene.from_model(loaded.model, loaded.nominal, loaded.values, sets)
     if args.html:
-        write_static_html(args.html, **scene)
-        print(f"wrote {args.html} (offline page, {len(q)} poses)")
+        write_viewer_page(args.html, scene)
+        print(f"wrote {args.html} (offline page, {scene.n_poses} poses)")
         return 0
-    import time  # noqa: PLC0415
-
-    with meshcat_visualizer() as vis:
-        build_scene(vis, **scene)
-        print(f"viewer at {vis.url()} (loopback only); Ctrl-C to stop")
-        try:
-            while True:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
-            pass
-    return 0
+    return serve(scene)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

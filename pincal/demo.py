@@ -126,22 +126,11 @@ def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49,
     with steps("writing the report (report.html, report.md, plots/)"):
         write_report(result, out, paper=True, extra=extra)
     if viewer:
-        from pincal.viewer import linkage_view, write_static_html  # noqa: PLC0415
+        from pincal.viewer import ViewerScene, write_viewer_page  # noqa: PLC0415
 
         with steps("writing the viewer page (viewer.html, offline)"):
-            poses = prepared["verification"].poses
-            T_base_ref = result.base_pose()
-            measured = [T_base_ref * T for T in _se3_list(poses)]
-            write_static_html(
-                out / "viewer.html",
-                robot=robot,
-                nominal=model.apply(result.nominal),
-                calibrated=result.calibrated_model(),
-                T_base_ref=T_base_ref,
-                q=poses.q,
-                measured=measured,
-                view=linkage_view(),
-            )
+            sets = {run: prepared[run].poses for run in ("identification", "verification")}
+            write_viewer_page(out / "viewer.html", ViewerScene.from_model(result.model, result.nominal, result.values, sets))
     print(
         f"\nopen {out / 'report.html'} first; also in {out}/: report.md, result.json, parameters.csv, "
         f"calibrated_linkage.urdf{', viewer.html' if viewer else ''}, poses/, raw/ "
@@ -149,9 +138,3 @@ def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49,
     )
     return 0
 
-
-def _se3_list(poses):
-    import pinocchio as pin  # noqa: PLC0415
-
-    R = poses.rotation
-    return [pin.SE3(R[i], poses.position[i]) for i in range(len(poses))]

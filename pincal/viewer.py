@@ -1,233 +1,260 @@
-"""Meshcat viewer: the calibrated robot beside a translucent nominal ghost, measured frames, errors.
+"""The before/after viewer: what the calibration changed, shown on the robot.
 
-The scene (under ``/pincal``):
+A :class:`ViewerScene` holds the robot with its nominal and calibrated placements and the pose
+sets to show; :func:`write_viewer_page` writes it as one self-contained HTML page (meshcat's
+three.js bundle, the meshes embedded once each, plain-DOM controls; it works from ``file://``)
+and :func:`serve` serves the same page on loopback. The page shows:
 
-* ``calibrated/<link>`` -- the link meshes of the URDF placed by the calibrated model;
-* ``nominal/<link>`` -- the same meshes, translucent, placed by the nominal model;
-* ``measured/<pose>`` -- a triad at each measured tool frame ``T_base_ref T_ref_ee,meas``;
-* ``errors/calibrated``, ``errors/nominal`` -- segments from each predicted tool position to
-  the measured one (lengths true to scale);
-* an animation stepping through the poses, one per second.
+* the calibrated robot (link meshes, or a stick figure of its joints where meshes are missing),
+  and a translucent nominal ghost;
+* at each pose the measured frame (a triad; a point for position-only sets) and the error
+  segments from the calibrated and the nominal predictions to it, coloured by magnitude;
+* an exaggeration ``k`` (x1 to x1000) applied to every deviation from the calibrated robot, so
+  that millimetre errors show at robot scale (:func:`exaggerated_model`): every placement of the
+  ghost is ``M_cal * exp(k * log(M_cal^-1 * M_nom))`` and every measurement is drawn at
+  ``p_pred + k * (p_meas - p_pred)`` with rotation ``R_pred * exp(k * log(R_pred^T R_meas))``;
+* a pose selector per set with that pose's errors, play-through, and a toggle per layer.
 
-With ``html`` the page is written offline (meshcat's ``static_html``, which asks its server for
-the scene; the server is a subprocess on loopback and is terminated afterwards). Without it,
-the viewer serves on loopback and prints its URL.
+Scene coordinates are the calibrated robot's base frame (placed by ``view`` in the page). The
+measurement frame ``ref`` is mapped into it by the calibrated ``T_base_ref``; the ghost stands on
+``T_base_ref,cal * T_base_ref,nom^-1``, so that its measured frame lands where the nominal model
+predicts the measurement (the base is the first placement of the chain).
 """
 
 from __future__ import annotations
 
 import math
-import warnings
-from collections.abc import Iterator
-from contextlib import contextmanager
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
-from pincal.exceptions import RobotFileError
+from pincal.calibration_model import CalibrationModel
+from pincal.exceptions import ConfigurationError, UsageError
 from pincal.io_utils import write_text
-from pincal.robot import resolve_mesh
+from pincal.poses import PoseSet
+from pincal.robot import Robot
+
+#: Exaggeration factors offered by the page.
+LEVELS = (1, 10, 100, 1000)
+#: Kinds of measurement glyphs the page can draw.
+GLYPH_KINDS = ("point", "plane", "sphere", "frustum")
 
 
-@dataclass(frozen=True)
-class Visual:
-    """One visual of a link: geometry file or primitive, placement in the link, colour."""
+@dataclass(frozen=True, eq=False)
+class Glyph:
+    """A measurement other than a pose, drawn in the measured layer.
 
-    link: str
-    kind: str  # "stl", "dae", "obj", "box", "cylinder", "sphere"
-    path: Path | None
-    size: tuple[float, ...]
-    origin: np.ndarray
-    rgba: tuple[float, float, float, float]
+    Attributes:
+        kind: ``point`` (a dot), ``plane`` (a square patch with its normal, the frame's z),
+            ``sphere`` (wire sphere of radius ``size``) or ``frustum`` (a camera looking along
+            its z, depth ``size``).
+        T_base_glyph: Pose of the glyph in the robot base frame [m], 4x4.
+        size: Size of the glyph [m] (patch edge, radius, frustum depth; dot diameter).
+        label: Text shown in the page.
+    """
+
+    kind: str
+    T_base_glyph: np.ndarray
+    size: float = 0.05
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        if self.kind not in GLYPH_KINDS:
+            raise UsageError(f"unknown glyph kind {self.kind!r}; valid kinds: {', '.join(GLYPH_KINDS)}")
+        T = np.array(self.T_base_glyph, dtype=float).reshape(4, 4)
+        T.setflags(write=False)
+        object.__setattr__(self, "T_base_glyph", T)
+        if not (math.isfinite(self.size) and self.size > 0):
+            raise UsageError(f"glyph size must be a positive length [m], got {self.size}")
 
 
-def link_visuals(urdf_path: Path) -> list[Visual]:
-    """Visuals of every link of a URDF (meshes resolved; unresolvable ones skipped, one warning)."""
-    import yourdfpy  # noqa: PLC0415
+@dataclass(frozen=True, eq=False)
+class ViewerSet:
+    """One set of configurations to step through, with its measurements if any.
 
-    try:
-        urdf = yourdfpy.URDF.load(
-            str(urdf_path),
-            build_scene_graph=False,
-            load_meshes=False,
-            build_collision_scene_graph=False,
-            load_collision_meshes=False,
-        )
-    except Exception as exc:
-        raise RobotFileError(str(urdf_path), f"yourdfpy could not read it ({exc})") from exc
-    out, missing = [], []
-    materials = {m.name: m for m in urdf.robot.materials}
-    for link in urdf.robot.links:
-        for v in link.visuals:
-            g = v.geometry
-            origin = np.eye(4) if v.origin is None else np.array(v.origin, dtype=float)
-            rgba = (0.7, 0.7, 0.7, 1.0)
-            mat = v.material
-            if mat is not None and mat.color is None and mat.name in materials:
-                mat = materials[mat.name]
-            if mat is not None and mat.color is not None:
-                rgba = tuple(float(c) for c in mat.color.rgba)  # type: ignore[assignment]
-            if g.mesh is not None:
-                path = resolve_mesh(g.mesh.filename, urdf_path)
-                if path is None or not path.is_file():
-                    missing.append(g.mesh.filename)
-                    continue
-                kind = path.suffix.lower().lstrip(".")
-                if kind not in ("stl", "dae", "obj"):
-                    missing.append(g.mesh.filename)
-                    continue
-                scale = tuple(g.mesh.scale) if g.mesh.scale is not None else (1.0, 1.0, 1.0)
-                out.append(
-                    Visual(link.name, kind, path, tuple(float(s) for s in np.broadcast_to(scale, 3)), origin, rgba)
+    Attributes:
+        name: Name shown in the page (``identification``, ``verification``, a file stem).
+        labels: One label per configuration.
+        q: Independent joint values, shape ``(m, nq)`` [rad or m].
+        position: Measured ``p_ref_ee``, shape ``(m, 3)`` [m], or ``None`` (no measurements).
+        rotation: Measured ``R_ref_ee``, shape ``(m, 3, 3)``, or ``None`` (position-only).
+    """
+
+    name: str
+    labels: tuple[str, ...]
+    q: np.ndarray
+    position: np.ndarray | None = None
+    rotation: np.ndarray | None = None
+
+    @classmethod
+    def of(cls, name: str, poses: PoseSet | np.ndarray) -> ViewerSet:
+        """A set from a :class:`PoseSet` (measurements shown) or bare configurations ``(m, nq)``."""
+        if isinstance(poses, PoseSet):
+            rotation = None if poses.position_only else poses.rotation
+            return cls(name, tuple(poses.labels), poses.q, poses.position, rotation)
+        q = np.atleast_2d(np.asarray(poses, dtype=float))
+        return cls(name, tuple(str(k + 1) for k in range(len(q))), q)
+
+
+@dataclass(frozen=True, eq=False)
+class ViewerScene:
+    """Everything the viewer page shows.
+
+    Attributes:
+        robot: The robot (meshes from its URDF; its twin's structure).
+        nominal: Twin model with the nominal placements (``CalibrationModel.apply(nominal)``).
+        calibrated: Twin model with the calibrated placements.
+        T_base_ref: Calibrated pose of the measurement frame in the base frame.
+        sets: The sets to show (at least one).
+        T_base_ref_nominal: Nominal ``T_base_ref`` (default: the calibrated one).
+        title: Title line (robot and preset).
+        notes: Further lines under the title.
+        view: Placement of the base frame in the page [m], 4x4 (e.g. :func:`linkage_view`).
+        glyphs: Measurements other than poses.
+    """
+
+    robot: Robot
+    nominal: pin.Model
+    calibrated: pin.Model
+    T_base_ref: pin.SE3
+    sets: tuple[ViewerSet, ...]
+    T_base_ref_nominal: pin.SE3 | None = None
+    title: str = ""
+    notes: tuple[str, ...] = ()
+    view: np.ndarray | None = None
+    glyphs: tuple[Glyph, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        twin = self.robot.twin
+        for name, m in (("nominal", self.nominal), ("calibrated", self.calibrated)):
+            if m.njoints != twin.njoints or m.nframes != twin.nframes or m.nq != twin.nq:
+                raise UsageError(f"the {name} model is not a twin of robot {self.robot.name}")
+        sets = tuple(self.sets)
+        if not sets:
+            raise UsageError("a viewer scene needs at least one set of configurations")
+        names = [s.name for s in sets]
+        if len(set(names)) != len(names) or not all(names):
+            raise UsageError(f"set names must be unique and non-empty, got {names}")
+        for s in sets:
+            if s.q.ndim != 2 or s.q.shape[1] != self.robot.nq or len(s.q) == 0 or len(s.labels) != len(s.q):
+                raise ConfigurationError(
+                    f"set {s.name!r}: configurations of shape {s.q.shape}, expected (m > 0, {self.robot.nq}) "
+                    f"for joints {', '.join(self.robot.joint_names)}"
                 )
-            elif g.box is not None:
-                out.append(Visual(link.name, "box", None, tuple(g.box.size), origin, rgba))
-            elif g.cylinder is not None:
-                out.append(Visual(link.name, "cylinder", None, (g.cylinder.radius, g.cylinder.length), origin, rgba))
-            elif g.sphere is not None:
-                out.append(Visual(link.name, "sphere", None, (g.sphere.radius,), origin, rgba))
-    if missing:
-        warnings.warn(
-            f"{urdf_path}: {len(missing)} visual mesh(es) not found or not displayable "
-            f"(e.g. {missing[0]}); they are left out of the view",
-            stacklevel=2,
+        object.__setattr__(self, "sets", sets)
+        object.__setattr__(self, "glyphs", tuple(self.glyphs))
+        if self.T_base_ref_nominal is None:
+            object.__setattr__(self, "T_base_ref_nominal", pin.SE3(self.T_base_ref))
+        if self.view is not None:
+            v = np.array(self.view, dtype=float).reshape(4, 4)
+            v.setflags(write=False)
+            object.__setattr__(self, "view", v)
+
+    @classmethod
+    def from_model(
+        cls,
+        model: CalibrationModel,
+        nominal: np.ndarray,
+        values: np.ndarray,
+        sets: Mapping[str, PoseSet | np.ndarray] | None = None,
+        **options,
+    ) -> ViewerScene:
+        """The scene of a calibration (a ``CalibrationResult`` or a loaded result JSON).
+
+        Args:
+            model: Calibration model.
+            nominal: Nominal parameter values [m, rad].
+            values: Calibrated parameter values [m, rad].
+            sets: Name -> pose set (measurements shown) or configurations ``(m, nq)``; default
+                8 random configurations within 10 % of the joint ranges (seeds 0..7).
+            **options: ``title``, ``notes``, ``view``, ``glyphs`` (see the class); the title
+                defaults to robot and preset, the view to :func:`linkage_view` for the linkage.
+        """
+        robot = model.robot
+        if not sets:
+            q = np.array([robot.random_configuration(np.random.default_rng(k), 0.1) for k in range(8)])
+            sets = {"configurations": q}
+        options.setdefault("title", f"{robot.name} · preset {model.parameters.name}")
+        options.setdefault("view", linkage_view() if robot.name == "linkage" else None)
+        return cls(
+            robot=robot,
+            nominal=model.apply(np.asarray(nominal, dtype=float)),
+            calibrated=model.apply(np.asarray(values, dtype=float)),
+            T_base_ref=model.base_pose(np.asarray(values, dtype=float)),
+            T_base_ref_nominal=model.base_pose(np.asarray(nominal, dtype=float)),
+            sets=tuple(ViewerSet.of(n, p) for n, p in sets.items()),
+            **options,
         )
-    return out
+
+    @property
+    def n_poses(self) -> int:
+        """Number of configurations over all sets."""
+        return sum(len(s.q) for s in self.sets)
+
+    @property
+    def T_ghost(self) -> pin.SE3:
+        """Pose of the nominal ghost's base in scene coordinates: ``T_base_ref,cal T_base_ref,nom^-1``."""
+        return self.T_base_ref * self.T_base_ref_nominal.inverse()
 
 
-def _geometry(v: Visual):
-    import meshcat.geometry as mg  # noqa: PLC0415
+def exaggerate(M_cal: pin.SE3, M_nom: pin.SE3, k: float) -> pin.SE3:
+    """``M_cal * exp6(k * log6(M_cal^-1 M_nom))``: the deviation ``M_cal -> M_nom`` scaled by ``k``.
 
-    if v.kind == "stl":
-        return mg.StlMeshGeometry.from_file(str(v.path))
-    if v.kind == "dae":
-        return mg.DaeMeshGeometry.from_file(str(v.path))
-    if v.kind == "obj":
-        return mg.ObjMeshGeometry.from_file(str(v.path))
-    if v.kind == "box":
-        return mg.Box(list(v.size))
-    if v.kind == "cylinder":
-        return mg.Cylinder(v.size[1], v.size[0])
-    return mg.Sphere(v.size[0])
+    ``k = 0`` gives ``M_cal``, ``k = 1`` gives ``M_nom``; the deviation is scaled in the Lie
+    algebra, so that rotation and translation grow together along the same screw.
+    """
+    return M_cal * pin.exp6(k * pin.log6(M_cal.actInv(M_nom)))
 
 
-def _color(rgba: tuple[float, ...]) -> int:
-    r, g, b = (int(round(255 * max(0.0, min(1.0, c)))) for c in rgba[:3])
-    return (r << 16) + (g << 8) + b
+def exaggerated_model(scene: ViewerScene, k: float) -> tuple[pin.Model, pin.SE3]:
+    """The ghost at exaggeration ``k``: a twin model and the pose of its base in the scene.
+
+    Every joint and frame placement is :func:`exaggerate`-d from the calibrated to the nominal one,
+    and so is the base (``T_ghost``, from the identity). ``k = 1`` is the nominal model on
+    ``T_ghost``, ``k = 0`` the calibrated model on the identity.
+    """
+    model = scene.calibrated.copy()
+    for j in range(1, model.njoints):
+        model.jointPlacements[j] = exaggerate(scene.calibrated.jointPlacements[j], scene.nominal.jointPlacements[j], k)
+    for f in range(model.nframes):
+        model.frames[f].placement = exaggerate(
+            scene.calibrated.frames[f].placement, scene.nominal.frames[f].placement, k
+        )
+    return model, exaggerate(pin.SE3.Identity(), scene.T_ghost, k)
 
 
-def _link_poses(model: pin.Model, q_twin: np.ndarray, links: set[str]) -> dict[str, np.ndarray]:
+def frame_poses(model: pin.Model, base: pin.SE3, q_twin: np.ndarray, frames: Sequence[int]) -> np.ndarray:
+    """Poses ``base * T_0_f(q)`` of ``frames`` in scene coordinates, shape ``(len(frames), 4, 4)``."""
     data = model.createData()
     pin.framesForwardKinematics(model, data, q_twin)
-    out = {}
-    for name in links:
-        if model.existFrame(name):
-            out[name] = data.oMf[model.getFrameId(name)].homogeneous
-    return out
+    return np.array([(base * data.oMf[f]).homogeneous for f in frames])
 
 
-@contextmanager
-def meshcat_visualizer() -> Iterator:
-    """A meshcat Visualizer whose server subprocess (loopback) is terminated on exit."""
-    import contextlib  # noqa: PLC0415
-    import io  # noqa: PLC0415
+def write_viewer_page(path: str | Path, scene: ViewerScene) -> Path:
+    """Write the self-contained viewer page of ``scene`` to ``path`` (atomically).
 
-    import meshcat  # noqa: PLC0415
+    Returns:
+        ``path``.
+    """
+    from pincal.viewer_page import viewer_html  # noqa: PLC0415
 
-    with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its URL; callers decide
-        vis = meshcat.Visualizer()
-    try:
-        yield vis
-    finally:
-        proc = getattr(vis.window, "server_proc", None)
-        if proc is not None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=5)
-            except Exception:  # noqa: BLE001 -- last resort
-                proc.kill()
-
-
-def build_scene(
-    vis,
-    robot,
-    nominal: pin.Model,
-    calibrated: pin.Model,
-    T_base_ref: pin.SE3,
-    q: np.ndarray,
-    measured: list[pin.SE3] | None = None,
-    view: np.ndarray | None = None,
-    fps: int = 30,
-) -> None:
-    """Fill ``vis`` with the nominal ghost, the calibrated robot, measurements and an animation."""
-    import meshcat.animation as ma  # noqa: PLC0415
-    import meshcat.geometry as mg  # noqa: PLC0415
-
-    root = vis["pincal"]
-    root.delete()
-    if view is not None:
-        root.set_transform(view)
-    visuals = link_visuals(robot.urdf_path)
-    links = {v.link for v in visuals}
-    for k, v in enumerate(visuals):
-        geom = _geometry(v)
-        for layer, opacity in (("calibrated", 1.0), ("nominal", 0.25)):
-            node = root[layer][v.link][f"v{k}"]
-            node.set_object(
-                geom, mg.MeshLambertMaterial(color=_color(v.rgba), opacity=opacity, transparent=opacity < 1.0)
-            )
-            M = v.origin.copy()
-            if v.kind in ("stl", "dae", "obj"):
-                M = M @ np.diag([*v.size, 1.0])
-            node.set_transform(M)
-    qt = [robot.expand(qi) for qi in q]
-    fid = robot.frame_id(robot.frame)
-
-    def tool_positions(model: pin.Model) -> np.ndarray:
-        data = model.createData()
-        out = []
-        for x in qt:
-            pin.framesForwardKinematics(model, data, x)
-            out.append(data.oMf[fid].translation.copy())
-        return np.array(out)
-
-    if measured:
-        for k, T in enumerate(measured):
-            node = root["measured"][f"p{k + 1:03d}"]
-            node.set_object(mg.triad(0.05))
-            node.set_transform(T.homogeneous)
-        meas = np.array([T.translation for T in measured])
-        for layer, model, color in (("calibrated", calibrated, 0x1F77B4), ("nominal", nominal, 0xD62728)):
-            pred = tool_positions(model)
-            seg = np.empty((3, 2 * len(meas)))
-            seg[:, 0::2] = pred.T
-            seg[:, 1::2] = meas.T
-            root["errors"][layer].set_object(
-                mg.LineSegments(mg.PointsGeometry(seg), mg.LineBasicMaterial(color=color, linewidth=3))
-            )
-    # first pose as the static state, then one pose per second in the animation
-    for layer, model in (("calibrated", calibrated), ("nominal", nominal)):
-        for link, M in _link_poses(model, qt[0], links).items():
-            root[layer][link].set_transform(M)
-    if len(qt) > 1:
-        anim = ma.Animation(default_framerate=fps)
-        for k, x in enumerate(qt):
-            with anim.at_frame(vis, k * fps) as frame:
-                for layer, model in (("calibrated", calibrated), ("nominal", nominal)):
-                    for link, M in _link_poses(model, x, links).items():
-                        frame["pincal"][layer][link].set_transform(M)
-        vis.set_animation(anim, play=False)
-
-
-def write_static_html(path: Path, **scene) -> Path:
-    """Build the scene in a private meshcat server and write its offline page atomically."""
-    with meshcat_visualizer() as vis:
-        build_scene(vis, **scene)
-        html = vis.static_html()
-    write_text(path, html)
+    path = Path(path)
+    write_text(path, viewer_html(scene))
     return path
+
+
+def serve(scene: ViewerScene, port: int = 0, announce=print) -> int:
+    """Serve the viewer page on ``127.0.0.1:port`` (0: a free port) until SIGINT or SIGTERM.
+
+    ``announce`` gets the line ``viewer at http://127.0.0.1:PORT/ (loopback only); Ctrl-C to
+    stop`` once the server listens. Returns 0 (stopping is the normal end).
+    """
+    from pincal.viewer_page import serve_page, viewer_html  # noqa: PLC0415
+
+    return serve_page(viewer_html(scene).encode("utf-8"), port, announce)
 
 
 def linkage_view() -> np.ndarray:

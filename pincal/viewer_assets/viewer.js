@@ -1,0 +1,425 @@
+// pincal viewer page: builds the scene of the embedded JSON (pincal/viewer_page.py) with meshcat's
+// three.js and drives the controls. Scene coordinates are the calibrated robot's base frame
+// (Z up, metres); everything hangs under one root placed by the scene's `view`.
+(function () {
+  "use strict";
+  const THREE = MeshCat.THREE;
+  const D = JSON.parse(document.getElementById("pincal-data").textContent);
+  const viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
+  // a light background (the CSS gradient of the pane, behind a transparent canvas): meshcat's
+  // own one is a 1x2 RGB texture that some WebGL implementations read misaligned
+  viewer.set_property(["Background"], "visible", false);
+
+  // -- rigid transforms: 12 numbers = rows of [R | t] --------------------------------------
+  function m12(a, o) {
+    o = o || 0;
+    return new THREE.Matrix4().set(
+      a[o], a[o + 1], a[o + 2], a[o + 3], a[o + 4], a[o + 5], a[o + 6], a[o + 7],
+      a[o + 8], a[o + 9], a[o + 10], a[o + 11], 0, 0, 0, 1);
+  }
+  const PLACE = D.placements.map((level) => level.map((p) => m12(p)));
+  const BASES = D.bases.map((b) => m12(b));
+  const FRAME_PLACE = D.frames.map((f) => f.placements.map((p) => m12(p)));
+  const AXES = D.joints.map((j) => new THREE.Vector3().fromArray(j.axis));
+
+  // T_0_j = T_0_parent * M_j(level) * X_j(q), level 0 = calibrated, l = D.levels[l - 1]
+  function kinematics(level, values) {
+    const joints = [BASES[level].clone()];
+    const X = new THREE.Matrix4();
+    D.joints.forEach((j, i) => {
+      if (j.kind === "R") X.makeRotationAxis(AXES[i], values[j.offset]);
+      else if (j.kind === "P") X.makeTranslation(AXES[i].x * values[j.offset], AXES[i].y * values[j.offset],
+        AXES[i].z * values[j.offset]);
+      else X.copy(m12(values, j.offset));
+      joints.push(joints[j.parent].clone().multiply(PLACE[level][i]).multiply(X));
+    });
+    const frames = D.frames.map((f, i) => joints[f.parent].clone().multiply(FRAME_PLACE[i][level]));
+    return { joints: joints, frames: frames };
+  }
+
+  // -- scene graph ---------------------------------------------------------------------------
+  const root = new THREE.Group();
+  root.name = "pincal";
+  viewer.scene_tree.find(["pincal"]).set_object(root);
+  if (D.view) { root.matrixAutoUpdate = false; root.matrix.copy(m12(D.view)); }
+  const R = D.camera.radius;
+  const unitCylinder = new THREE.CylinderGeometry(1, 1, 1, 12);
+  const unitSphere = new THREE.SphereGeometry(1, 16, 12);
+  const materials = {};
+  function material(colour, opacity, kind) {
+    const key = colour + "/" + opacity + "/" + (kind || "");
+    if (!materials[key]) {
+      const options = { color: new THREE.Color(colour) };
+      if (opacity < 1) Object.assign(options, { transparent: true, opacity: opacity, depthWrite: false });
+      materials[key] = kind === "basic" ? new THREE.MeshBasicMaterial(options) : new THREE.MeshLambertMaterial(options);
+      if (kind === "wire") materials[key].wireframe = true;
+    }
+    return materials[key];
+  }
+  function group(parent, name) {
+    const g = new THREE.Group();
+    g.name = name;
+    parent.add(g);
+    return g;
+  }
+  // a cylinder from a to b (THREE.Vector3), radius r
+  const Y = new THREE.Vector3(0, 1, 0);
+  function placeTube(mesh, a, b, r) {
+    const d = new THREE.Vector3().subVectors(b, a);
+    const len = d.length();
+    mesh.visible = len > 1e-9;
+    if (!mesh.visible) return;
+    mesh.position.addVectors(a, b).multiplyScalar(0.5);
+    mesh.quaternion.setFromUnitVectors(Y, d.divideScalar(len));
+    mesh.scale.set(r, len, r);
+  }
+  function tube(parent, colour, opacity) {
+    const m = new THREE.Mesh(unitCylinder, material(colour, opacity));
+    parent.add(m);
+    return m;
+  }
+  const TRIAD = ["#e41a1c", "#2ca02c", "#1f4ed8"];
+  function triad(parent, size, opacity) {
+    const g = group(parent, "triad");
+    const o = new THREE.Vector3();
+    [[1, 0, 0], [0, 1, 0], [0, 0, 1]].forEach((e, i) => {
+      placeTube(tube(g, TRIAD[i], opacity), o, new THREE.Vector3().fromArray(e).multiplyScalar(size), size * 0.06);
+    });
+    return g;
+  }
+
+  // meshes: decoded once, shared by both robots
+  function bytes(b64) {
+    const s = atob(b64);
+    const u = new Uint8Array(s.length);
+    for (let i = 0; i < s.length; i++) u[i] = s.charCodeAt(i);
+    return u.buffer;
+  }
+  const GEOMETRIES = D.meshes.map((m) => {
+    const g = new THREE.BufferGeometry();
+    g.setAttribute("position", new THREE.BufferAttribute(new Float32Array(bytes(m.positions)), 3));
+    const index = m.index_type === "u16" ? new Uint16Array(bytes(m.index)) : new Uint32Array(bytes(m.index));
+    g.setIndex(new THREE.BufferAttribute(index, 1));
+    m.groups.forEach((grp, k) => g.addGroup(grp[0], grp[1], k));
+    g.computeVertexNormals();
+    return g;
+  });
+  const PRIMITIVES = {
+    box: (s) => new THREE.BoxGeometry(s[0], s[1], s[2]),
+    cylinder: (s) => new THREE.CylinderGeometry(s[0], s[0], s[1], 24).rotateX(Math.PI / 2),
+    sphere: (s) => new THREE.SphereGeometry(s[0], 24, 16),
+  };
+
+  function robot(name, ghost) {
+    const g = group(root, name);
+    const frames = D.frames.map((f) => {
+      const fg = group(g, f.name);
+      fg.matrixAutoUpdate = false;
+      return fg;
+    });
+    D.visuals.forEach((v) => {
+      let mesh;
+      if (v.mesh !== undefined) {
+        const colours = D.meshes[v.mesh].groups.map((grp) => v.colour || grp[2] || "#b3b3b3");
+        const mats = colours.map((c) => (ghost ? material(D.colours.ghost, 0.3) : material(c, 1)));
+        mesh = new THREE.Mesh(GEOMETRIES[v.mesh], mats);
+      } else {
+        mesh = new THREE.Mesh(PRIMITIVES[v.primitive](v.size),
+          ghost ? material(D.colours.ghost, 0.3) : material(v.colour || "#b3b3b3", 1));
+      }
+      mesh.matrixAutoUpdate = false;
+      mesh.matrix.copy(m12(v.origin));
+      if (v.scale) mesh.matrix.scale(new THREE.Vector3().fromArray(v.scale));
+      if (ghost) mesh.renderOrder = 2;
+      frames[v.frame].add(mesh);
+    });
+    const tool = triad(frames[D.tool], 0.08 * R, ghost ? 0.5 : 1);
+    const skeleton = group(g, "skeleton");
+    const colour = ghost ? D.colours.ghost : D.colours.skeleton;
+    const links = D.joints.map(() => tube(skeleton, colour, ghost ? 0.5 : 1));
+    links.push(tube(skeleton, colour, ghost ? 0.5 : 1)); // to the measured frame
+    const knots = D.joints.map(() => {
+      const s = new THREE.Mesh(unitSphere, material(colour, ghost ? 0.5 : 1));
+      s.scale.setScalar(0.012 * R);
+      skeleton.add(s);
+      return s;
+    });
+    return { group: g, frames: frames, tool: tool, skeleton: skeleton, links: links, knots: knots };
+  }
+  const calibrated = robot("calibrated", false);
+  const ghost = robot("nominal", true);
+
+  function pose(robot, kin) {
+    kin.frames.forEach((M, i) => { robot.frames[i].matrix.copy(M); robot.frames[i].matrixWorldNeedsUpdate = true; });
+    const p = kin.joints.map((M) => new THREE.Vector3().setFromMatrixPosition(M));
+    D.joints.forEach((j, i) => {
+      placeTube(robot.links[i], p[j.parent], p[i + 1], 0.006 * R);
+      robot.knots[i].position.copy(p[i + 1]);
+    });
+    const t = new THREE.Vector3().setFromMatrixPosition(kin.frames[D.tool]);
+    placeTube(robot.links[D.joints.length], p[D.frames[D.tool].parent], t, 0.006 * R);
+  }
+
+  // -- measurements and errors -----------------------------------------------------------------
+  const STOPS = D.colour_scale.map((c) => new THREE.Color(c));
+  function colourOf(mm) {
+    const x = Math.max(0, Math.min(1, mm / D.scale_mm)) * (STOPS.length - 1);
+    const i = Math.min(Math.floor(x), STOPS.length - 2);
+    return "#" + STOPS[i].clone().lerp(STOPS[i + 1], x - i).getHexString();
+  }
+  function rotationExp(w) { // exp3 of a rotation vector, as a Matrix4
+    const a = w.length();
+    return a < 1e-15 ? new THREE.Matrix4() : new THREE.Matrix4().makeRotationAxis(w.clone().divideScalar(a), a);
+  }
+  function rotationLog(M) { // log3 of the rotation part of M, a Vector3
+    const q = new THREE.Quaternion().setFromRotationMatrix(M);
+    if (q.w < 0) q.set(-q.x, -q.y, -q.z, -q.w);
+    const s = Math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z);
+    if (s < 1e-15) return new THREE.Vector3(2 * q.x, 2 * q.y, 2 * q.z);
+    const angle = 2 * Math.atan2(s, q.w);
+    return new THREE.Vector3(q.x, q.y, q.z).multiplyScalar(angle / s);
+  }
+  const measuredLayer = group(root, "measured");
+  const afterLayer = group(root, "errors after");
+  const beforeLayer = group(root, "errors before");
+  const SETS = D.sets.map((s) => {
+    const n = s.labels.length;
+    const cal = [], nom = [];
+    for (let i = 0; i < n; i++) {
+      cal.push(kinematics(0, s.motions[i]).frames[D.tool]);
+      nom.push(D.levels.map((_, l) => kinematics(l + 1, s.motions[i]).frames[D.tool]));
+    }
+    const set = { data: s, cal: cal, nom: nom, visible: true, items: [] };
+    if (!s.measured) return set;
+    const m = group(measuredLayer, s.name), a = group(afterLayer, s.name), b = group(beforeLayer, s.name);
+    for (let i = 0; i < n; i++) {
+      const glyph = s.measured.R ? triad(m, 0.05 * R, 1)
+        : new THREE.Mesh(unitSphere, material(D.colours.measured, 1));
+      if (!s.measured.R) { glyph.scale.setScalar(0.008 * R); m.add(glyph); }
+      glyph.matrixAutoUpdate = false;
+      set.items.push({
+        glyph: glyph,
+        after: tube(a, colourOf(s.errors.after_mm[i]), 1),
+        before: tube(b, colourOf(s.errors.before_mm[i]), 0.55),
+      });
+    }
+    return set;
+  });
+
+  // the measured frame at exaggeration k: p_pred + k (p_meas - p_pred), R_pred exp(k log(R_pred^T R_meas))
+  function exaggeratedMeasurement(s, i, k) {
+    const P = s.cal[i];
+    const pc = new THREE.Vector3().setFromMatrixPosition(P);
+    const pm = new THREE.Vector3().fromArray(s.data.measured.p[i]);
+    const p = pc.clone().add(pm.sub(pc).multiplyScalar(k));
+    const M = new THREE.Matrix4();
+    if (s.data.measured.R) {
+      const r = s.data.measured.R[i];
+      const Rm = new THREE.Matrix4().set(r[0], r[1], r[2], 0, r[3], r[4], r[5], 0, r[6], r[7], r[8], 0, 0, 0, 0, 1);
+      const Rc = new THREE.Matrix4().extractRotation(P);
+      const w = rotationLog(Rc.clone().transpose().multiply(Rm)).multiplyScalar(k);
+      M.copy(Rc).multiply(rotationExp(w));
+    }
+    M.setPosition(p);
+    return M;
+  }
+
+  // -- state -------------------------------------------------------------------------------------
+  const state = { level: D.default_level, set: 0, pose: 0, all: true, playing: false, layers: {} };
+  const levelIndex = () => D.levels.indexOf(state.level) + 1;
+  const r0 = 0.0035 * R;
+
+  function updateMeasurements() {
+    const k = state.level, l = levelIndex() - 1;
+    SETS.forEach((s, si) => {
+      s.items.forEach((it, i) => {
+        const selected = si === state.set && i === state.pose;
+        const shown = s.visible && (state.all || selected);
+        const M = exaggeratedMeasurement(s, i, k);
+        it.glyph.matrix.copy(M);
+        if (!s.data.measured.R) it.glyph.matrix.scale(new THREE.Vector3().setScalar((selected ? 2 : 1) * 0.008 * R));
+        else if (selected) it.glyph.matrix.scale(new THREE.Vector3().setScalar(1.6));
+        it.glyph.matrixWorldNeedsUpdate = true;
+        const end = new THREE.Vector3().setFromMatrixPosition(M);
+        placeTube(it.after, new THREE.Vector3().setFromMatrixPosition(s.cal[i]), end, (selected ? 2.2 : 1) * r0);
+        placeTube(it.before, new THREE.Vector3().setFromMatrixPosition(s.nom[i][l]), end, (selected ? 1.4 : 0.6) * r0);
+        it.after.visible = it.after.visible && shown;
+        it.before.visible = it.before.visible && shown;
+        it.glyph.visible = shown;
+      });
+    });
+  }
+  function updateRobots() {
+    const s = D.sets[state.set];
+    calibrated.values = s.motions[state.pose];
+    pose(calibrated, kinematics(0, s.motions[state.pose]));
+    pose(ghost, kinematics(levelIndex(), s.motions[state.pose]));
+  }
+  const fmt = (x, d) => (x === null || x === undefined ? "–" : x.toFixed(d));
+  function updateReadout() {
+    const s = D.sets[state.set], i = state.pose, e = s.errors;
+    let h = `<div class="pose-title">${s.name} pose ${escapeHtml(s.labels[i])} (${i + 1} of ${s.labels.length})</div>`;
+    if (e) {
+      h += "<table><tr><th></th><th>before</th><th>after</th></tr>";
+      h += `<tr><td>|Δp| mm</td><td>${fmt(e.before_mm[i], 3)}</td><td>${fmt(e.after_mm[i], 3)}</td></tr>`;
+      if (e.after_mrad) h += `<tr><td>|Δθ| mrad</td><td>${fmt(e.before_mrad[i], 2)}</td><td>${fmt(e.after_mrad[i], 2)}</td></tr>`;
+      ["x", "y", "z"].forEach((c, k) => {
+        h += `<tr><td>Δ${c} mm</td><td>${fmt(e.before_xyz_mm[i][k], 3)}</td><td>${fmt(e.after_xyz_mm[i][k], 3)}</td></tr>`;
+      });
+      h += "</table><div class='hint'>Δ = measured − predicted, in the measurement frame.</div>";
+    } else {
+      h += "<div class='hint'>no measurement for this configuration</div>";
+    }
+    h += "<div class='joints'>" + D.joint_names.map((n, k) => `${escapeHtml(n)} ${fmt(s.q[i][k], 2)}`).join(" · ") + "</div>";
+    document.getElementById("pc-readout").innerHTML = h;
+  }
+  function escapeHtml(t) {
+    return String(t).replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" }[c]));
+  }
+  function refresh() {
+    updateRobots();
+    updateMeasurements();
+    updateReadout();
+    applyLayers();
+    document.getElementById("pc-pose").value = state.pose;
+    document.querySelectorAll("#pc-levels button").forEach((b) => b.classList.toggle("active", +b.dataset.level === state.level));
+    viewer.set_dirty();
+  }
+
+  // -- layers --------------------------------------------------------------------------------------
+  const LAYERS = {
+    // the calibrated robot's meshes; the triad of its predicted frame stays
+    calibrated: (on) => { calibrated.frames.forEach((f) => f.children.forEach((c) => { c.visible = on || c.name === "triad"; })); },
+    ghost: (on) => { ghost.group.visible = on; },
+    skeleton: (on) => { calibrated.skeleton.visible = on; ghost.skeleton.visible = on; },
+    measured: (on) => { measuredLayer.visible = on; },
+    after: (on) => { afterLayer.visible = on; },
+    before: (on) => { beforeLayer.visible = on; },
+    grid: (on) => { viewer.scene_tree.find(["Grid"]).object.visible = on; },
+  };
+  function applyLayers() {
+    Object.keys(LAYERS).forEach((k) => LAYERS[k](state.layers[k] !== false));
+    glyphGroups.forEach((g, kind) => { g.visible = state.layers["glyph-" + kind] !== false; });
+  }
+  document.querySelectorAll("input[data-layer]").forEach((box) => {
+    if (box.dataset.layer === "skeleton" && !D.skeleton) box.checked = false;
+    state.layers[box.dataset.layer] = box.checked;
+    box.addEventListener("change", () => { state.layers[box.dataset.layer] = box.checked; refresh(); });
+  });
+  document.querySelectorAll("input[data-set]").forEach((box) => {
+    box.addEventListener("change", () => {
+      SETS.filter((s) => s.data.name === box.dataset.set).forEach((s) => { s.visible = box.checked; });
+      refresh();
+    });
+  });
+  document.getElementById("pc-all").addEventListener("change", (ev) => { state.all = ev.target.checked; refresh(); });
+
+  // other measurement kinds
+  const glyphGroups = new Map();
+  D.glyphs.forEach((g) => {
+    if (!glyphGroups.has(g.kind)) glyphGroups.set(g.kind, group(root, "glyphs " + g.kind));
+    const parent = group(glyphGroups.get(g.kind), g.label || g.kind);
+    parent.matrixAutoUpdate = false;
+    parent.matrix.copy(m12(g.T));
+    const s = g.size, c = D.colours.measured;
+    if (g.kind === "point") {
+      const m = new THREE.Mesh(unitSphere, material(c, 1));
+      m.scale.setScalar(s / 2);
+      parent.add(m);
+    } else if (g.kind === "plane") {
+      parent.add(new THREE.Mesh(new THREE.PlaneGeometry(s, s), material("#7f8ea3", 0.35)));
+      placeTube(tube(parent, c, 1), new THREE.Vector3(), new THREE.Vector3(0, 0, 0.3 * s), 0.01 * s);
+    } else if (g.kind === "sphere") {
+      const m = new THREE.Mesh(unitSphere, material("#7f8ea3", 1, "wire"));
+      m.scale.setScalar(s);
+      parent.add(m);
+    } else if (g.kind === "frustum") {
+      const h = 0.4 * s, o = new THREE.Vector3();
+      const corners = [[h, h], [-h, h], [-h, -h], [h, -h]].map((xy) => new THREE.Vector3(xy[0], xy[1], s));
+      corners.forEach((p, i) => {
+        placeTube(tube(parent, c, 1), o, p, 0.01 * s);
+        placeTube(tube(parent, c, 1), p, corners[(i + 1) % 4], 0.01 * s);
+      });
+    }
+  });
+
+  // -- controls -------------------------------------------------------------------------------------
+  const setSelect = document.getElementById("pc-set");
+  const slider = document.getElementById("pc-pose");
+  D.sets.forEach((s, i) => { setSelect.add(new Option(`${s.name} (${s.labels.length})`, String(i))); });
+  function selectSet(i) {
+    state.set = i;
+    state.pose = Math.min(state.pose, D.sets[i].labels.length - 1);
+    slider.max = String(D.sets[i].labels.length - 1);
+    setSelect.value = String(i);
+  }
+  function selectPose(i) {
+    const n = D.sets[state.set].labels.length;
+    state.pose = ((i % n) + n) % n;
+    refresh();
+  }
+  setSelect.addEventListener("change", () => { selectSet(+setSelect.value); refresh(); });
+  slider.addEventListener("input", () => selectPose(+slider.value));
+  document.getElementById("pc-prev").addEventListener("click", () => selectPose(state.pose - 1));
+  document.getElementById("pc-next").addEventListener("click", () => selectPose(state.pose + 1));
+  const playButton = document.getElementById("pc-play");
+  let timer = null;
+  function play(on) {
+    state.playing = on;
+    playButton.textContent = on ? "Pause" : "Play";
+    if (timer) clearInterval(timer);
+    timer = on ? setInterval(() => selectPose(state.pose + 1), 1000) : null;
+  }
+  playButton.addEventListener("click", () => play(!state.playing));
+  document.querySelectorAll("#pc-levels button").forEach((b) => {
+    b.addEventListener("click", () => { state.level = +b.dataset.level; refresh(); });
+  });
+  document.addEventListener("keydown", (ev) => {
+    if (ev.target.tagName === "SELECT" || ev.target.tagName === "INPUT") return;
+    if (ev.key === "ArrowRight") selectPose(state.pose + 1);
+    else if (ev.key === "ArrowLeft") selectPose(state.pose - 1);
+    else if (ev.key === " ") { play(!state.playing); ev.preventDefault(); }
+  });
+
+  // -- camera: frame the robot and the measurements -----------------------------------------------------
+  function frameCamera() {
+    const c = D.camera.centre, d = D.camera.direction;
+    const cam = viewer.camera;
+    cam.fov = 40;
+    const aspect = Math.max(cam.aspect || 1, 0.2);
+    const half = Math.atan(Math.tan((cam.fov * Math.PI) / 360) * Math.min(1, aspect));
+    const dist = (1.05 * R) / Math.sin(half);
+    // three.js world = meshcat scene rotated -90 deg about x: (x, y, z) -> (x, z, -y)
+    const target = new THREE.Vector3(c[0], c[2], -c[1]);
+    cam.position.set(c[0] + dist * d[0], c[2] + dist * d[2], -(c[1] + dist * d[1]));
+    cam.near = dist / 100;
+    cam.far = dist * 100;
+    cam.updateProjectionMatrix();
+    viewer.controls.target.copy(target);
+    viewer.controls.update();
+    viewer.set_dirty();
+  }
+  window.addEventListener("resize", () => requestAnimationFrame(frameCamera));
+
+  selectSet(0);
+  refresh();
+  requestAnimationFrame(() => {
+    viewer.set_3d_pane_size();
+    frameCamera();
+    requestAnimationFrame(() => requestAnimationFrame(() => { window.pincal.ready = true; }));
+  });
+
+  // for scripts and tests: the state, and where the page put each frame (scene coordinates, 4x4 rows)
+  window.pincal = {
+    ready: false,
+    state: () => JSON.parse(JSON.stringify(state)),
+    frame: (layer, name) => {
+      const r = layer === "nominal" ? ghost : calibrated;
+      const i = D.frames.findIndex((f) => f.name === name);
+      return i < 0 ? null : r.frames[i].matrix.clone().transpose().toArray();
+    },
+    measurement: (set, i) => exaggeratedMeasurement(SETS[set], i, state.level).clone().transpose().toArray(),
+    selectPose: selectPose,
+    viewer: viewer,
+  };
+})();
