@@ -397,8 +397,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     from pincal.viewer import ViewerScene, serve, write_viewer_page  # noqa: PLC0415
 
     loaded = load_result(args.result)
-    names = loaded.model.robot.joint_names
-    sets = {p.stem: read_pose_set(p, names) for p in args.poses or ()}
+    sets = {p.stem: read_pose_set(p) for p in args.poses or ()}
     scene = ViewerScene.from_model(loaded.model, loaded.nominal, loaded.values, sets)
     if args.html:
         write_viewer_page(args.html, scene)

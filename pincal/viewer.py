@@ -78,7 +78,10 @@ class ViewerSet:
     Attributes:
         name: Name shown in the page (``identification``, ``verification``, a file stem).
         labels: One label per configuration.
-        q: Independent joint values, shape ``(m, nq)`` [rad or m].
+        q: Joint values, shape ``(m, len(joint_names))`` [rad or m].
+        joint_names: The joints of ``q``'s columns; ``None`` means the robot's independent joints
+            in order. Joints of the robot not listed are held at their neutral value (as
+            ``pincal calibrate`` does with joints a pose set lacks).
         position: Measured ``p_ref_ee``, shape ``(m, 3)`` [m], or ``None`` (no measurements).
         rotation: Measured ``R_ref_ee``, shape ``(m, 3, 3)``, or ``None`` (position-only).
     """
@@ -86,6 +89,7 @@ class ViewerSet:
     name: str
     labels: tuple[str, ...]
     q: np.ndarray
+    joint_names: tuple[str, ...] | None = None
     position: np.ndarray | None = None
     rotation: np.ndarray | None = None
 
@@ -94,7 +98,7 @@ class ViewerSet:
         """A set from a :class:`PoseSet` (measurements shown) or bare configurations ``(m, nq)``."""
         if isinstance(poses, PoseSet):
             rotation = None if poses.position_only else poses.rotation
-            return cls(name, tuple(poses.labels), poses.q, poses.position, rotation)
+            return cls(name, tuple(poses.labels), poses.q, tuple(poses.joint_names), poses.position, rotation)
         q = np.atleast_2d(np.asarray(poses, dtype=float))
         return cls(name, tuple(str(k + 1) for k in range(len(q))), q)
 
@@ -138,12 +142,7 @@ class ViewerScene:
         names = [s.name for s in sets]
         if len(set(names)) != len(names) or not all(names):
             raise UsageError(f"set names must be unique and non-empty, got {names}")
-        for s in sets:
-            if s.q.ndim != 2 or s.q.shape[1] != self.robot.nq or len(s.q) == 0 or len(s.labels) != len(s.q):
-                raise ConfigurationError(
-                    f"set {s.name!r}: configurations of shape {s.q.shape}, expected (m > 0, {self.robot.nq}) "
-                    f"for joints {', '.join(self.robot.joint_names)}"
-                )
+        object.__setattr__(self, "_twin_q", {s.name: self._expand(s) for s in sets})
         object.__setattr__(self, "sets", sets)
         object.__setattr__(self, "glyphs", tuple(self.glyphs))
         if self.T_base_ref_nominal is None:
@@ -188,6 +187,39 @@ class ViewerScene:
             sets=tuple(ViewerSet.of(n, p) for n, p in sets.items()),
             **options,
         )
+
+    def _expand(self, s: ViewerSet) -> np.ndarray:
+        robot = self.robot
+        names = robot.joint_names if s.joint_names is None else tuple(s.joint_names)
+        unknown = [j for j in names if j not in robot.joint_names]
+        if unknown:
+            raise ConfigurationError(
+                f"set {s.name!r}: joints {', '.join(unknown)} are not independent joints of robot "
+                f"{robot.name}, which has {', '.join(robot.joint_names)}"
+            )
+        if s.q.ndim != 2 or s.q.shape[1] != len(names) or len(s.q) == 0 or len(s.labels) != len(s.q):
+            raise ConfigurationError(
+                f"set {s.name!r}: configurations of shape {s.q.shape} with {len(s.labels)} labels, "
+                f"expected (m > 0, {len(names)}) for joints {', '.join(names)}"
+            )
+        if names == robot.joint_names:
+            return np.array([robot.expand(q) for q in s.q])
+        # the robot with the joints the set lacks held at neutral; its twin's joints are a subset
+        # of the full twin's, so copy its configuration over by joint name
+        sub = robot.with_locked(tuple(j for j in robot.joint_names if j not in names))
+        order = [names.index(j) for j in sub.joint_names]
+        full, part = robot.twin, sub.twin
+        out = np.tile(pin.neutral(full), (len(s.q), 1))
+        for row, q in zip(out, s.q, strict=True):
+            x = sub.expand(q[order])
+            for j in range(1, part.njoints):
+                src, dst = part.joints[j], full.joints[full.getJointId(part.names[j])]
+                row[dst.idx_q : dst.idx_q + dst.nq] = x[src.idx_q : src.idx_q + src.nq]
+        return out
+
+    def twin_configurations(self, name: str) -> np.ndarray:
+        """Configurations of the twin for set ``name``, shape ``(m, twin.nq)`` (dependent joints filled)."""
+        return self._twin_q[name]  # type: ignore[attr-defined]
 
     @property
     def n_poses(self) -> int:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import base64
 import html
+import importlib.util
 import json
 import math
 import signal
@@ -33,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from pincal.exceptions import RobotFileError
+from pincal.exceptions import RobotFileError, UsageError
 from pincal.robot import resolve_mesh
 from pincal.viewer import LEVELS, ViewerScene, exaggerated_model, frame_poses
 
@@ -214,19 +215,18 @@ def _set_data(scene: ViewerScene, s, motions, tool: int, ghost1) -> tuple[dict, 
     """A set's page data, its points for the camera, and its before-error magnitudes [m]."""
     robot = scene.robot
     B = scene.T_base_ref
-    q_twin = [robot.expand(q) for q in s.q]
+    q_twin = scene.twin_configurations(s.name)
     pred = np.array([frame_poses(scene.calibrated, pin.SE3.Identity(), x, [tool])[0] for x in q_twin])
     pred_nom = np.array([frame_poses(ghost1[0], ghost1[1], x, [tool])[0] for x in q_twin])
-    units = [
-        "mm" if robot.model.joints[robot.model.getJointId(n)].shortname().startswith("JointModelP") else "deg"
-        for n in robot.joint_names
-    ]
-    q_shown = [[v * (1e3 if u == "mm" else 180.0 / math.pi) for v, u in zip(q, units, strict=True)] for q in s.q]
+    names = robot.joint_names if s.joint_names is None else s.joint_names
+    prismatic = [robot.model.joints[robot.model.getJointId(n)].shortname().startswith("JointModelP") for n in names]
+    q_shown = s.q * np.where(prismatic, 1e3, 180.0 / math.pi)  # mm and degrees
     d: dict = {
         "name": s.name,
         "labels": list(s.labels),
         "motions": [_motion_values(scene, motions, x) for x in q_twin],
-        "q": np.round(np.array(q_shown), 4).tolist(),
+        "q": np.round(q_shown, 4).tolist(),
+        "joint_names": list(names),
         "measured": None,
     }
     points = [pred[:, :3, 3], pred_nom[:, :3, 3]]
@@ -333,19 +333,18 @@ def page_data(scene: ViewerScene) -> dict:
         before += b
     for m, base in models[:2]:  # the robot itself, calibrated and nominal, at every pose
         for s in scene.sets:
-            for q in s.q:
-                points.append(frame_poses(m, base, robot.expand(q), range(twin.nframes))[:, :3, 3])
+            for x in scene.twin_configurations(s.name):
+                points.append(frame_poses(m, base, x, range(twin.nframes))[:, :3, 3])
     points.append(np.array([g.T_base_glyph[:3, 3] for g in scene.glyphs]).reshape(-1, 3))
     all_points = np.concatenate(points)
     camera = _camera(all_points, scene.view)
     # default exaggeration: the largest that keeps the RMS error before within 25 % of the scene
     if not before:  # no measurements: scale by how far the ghost's measured frame is off
-        before = [
-            float(np.linalg.norm(pose[0, :3, 3] - frame_poses(twin, pin.SE3.Identity(), x, [tool])[0, :3, 3]))
-            for s in scene.sets
-            for x in (robot.expand(q) for q in s.q)
-            for pose in [frame_poses(models[1][0], models[1][1], x, [tool])]
-        ]
+        for s in scene.sets:
+            for x in scene.twin_configurations(s.name):
+                p_nom = frame_poses(models[1][0], models[1][1], x, [tool])[0, :3, 3]
+                p_cal = frame_poses(twin, pin.SE3.Identity(), x, [tool])[0, :3, 3]
+                before.append(float(np.linalg.norm(p_nom - p_cal)))
     rms = float(np.sqrt(np.mean(np.square(before)))) if before else 0.0
     default = next((k for k in reversed(LEVELS) if k * rms <= 0.25 * camera["radius"]), LEVELS[0])
     errors = [e for d in sets if d.get("errors") for k in ("before_mm", "after_mm") for e in d["errors"][k]]
@@ -377,7 +376,6 @@ def page_data(scene: ViewerScene) -> dict:
         "scale_mm": _nice(max(errors)) if errors else 1.0,
         "colours": COLOURS,
         "colour_scale": list(COLOUR_SCALE),
-        "joint_names": list(robot.joint_names),
     }
 
 
@@ -386,9 +384,12 @@ def _asset(name: str) -> str:
 
 
 def _meshcat_js() -> str:
-    import meshcat  # noqa: PLC0415
-
-    return (Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js").read_text(encoding="utf-8")
+    """meshcat's bundle (three.js and its viewer), found without importing meshcat (and zmq)."""
+    spec = importlib.util.find_spec("meshcat")
+    if spec is None or not spec.submodule_search_locations:
+        raise UsageError("the viewer needs the meshcat package (pip install meshcat)")
+    folder = Path(next(iter(spec.submodule_search_locations)))
+    return (folder / "viewer" / "dist" / "main.min.js").read_text(encoding="utf-8")
 
 
 def _legend(data: dict) -> str:
@@ -400,7 +401,7 @@ def _legend(data: dict) -> str:
     rows = [
         ("calibrated", '<span class="sw solid"></span>', "calibrated robot (after)"),
         ("ghost", f'<span class="sw ghost" style="background:{c["ghost"]}"></span>', "nominal ghost (before)"),
-        ("skeleton", f'<span class="sw line" style="background:{c["skeleton"]}"></span>', "joint axes chain"),
+        ("skeleton", f'<span class="sw line" style="background:{c["skeleton"]}"></span>', "joint chain (joint origins)"),
     ]
     if "frame" in kinds:
         rows.append(("measured", '<span class="sw triad"></span>', "measured frame (x y z = red green blue)"))
@@ -434,13 +435,14 @@ def _summary(data: dict) -> str:
         n = len(s["labels"])
         if s.get("rms"):
             r = s["rms"]
-            text = f"{s['name']} ({n} poses): RMS {r['before_mm']:.3f} → {r['after_mm']:.3f} mm"
+            text = f"{s['name']}, {n} poses: {r['before_mm']:.3f} → {r['after_mm']:.3f} mm"
             if r["after_mrad"] is not None:
                 text += f", {r['before_mrad']:.2f} → {r['after_mrad']:.2f} mrad"
         else:
             text = f"{s['name']}: {n} configurations (no measurements)"
         lines.append(f"<li>{html.escape(text)}</li>")
-    return f'<ul id="pc-rms" class="rms">{"".join(lines)}</ul>'
+    caption = "<p class='note'>RMS error before → after calibration</p>" if any(s.get("rms") for s in data["sets"]) else ""
+    return f'{caption}<ul id="pc-rms" class="rms">{"".join(lines)}</ul>'
 
 
 def viewer_html(scene: ViewerScene) -> str:
@@ -457,11 +459,13 @@ def viewer_html(scene: ViewerScene) -> str:
     )
     panel = f"""
 <aside id="pc-panel">
-  <h1 id="pc-title">{e(scene.title or scene.robot.name)}</h1>
-  {notes}{_summary(data)}
-  <section><h2>Exaggeration of every deviation</h2><div id="pc-levels" class="buttons">{levels}</div>
-  <p class="hint">The ghost's placements and the measured frames are drawn k times farther from the calibrated
-  robot than they are.</p></section>
+  <header><h1 id="pc-title">{e(scene.title or scene.robot.name)}</h1>{notes}{_summary(data)}</header>
+  <section><h2 title="The ghost's placements and the measured frames are drawn k times farther from the
+calibrated robot than they are">Exaggeration of every deviation</h2>
+  <div id="pc-levels" class="buttons">{levels}</div></section>
+  <section><h2>Legend and layers</h2>{_legend(data)}
+  <div class="row sets">{sets}<label><input type="checkbox" id="pc-all" checked> all poses</label>
+  <label><input type="checkbox" data-layer="grid" checked> grid</label></div></section>
   <section><h2>Pose</h2>
   <div class="row"><select id="pc-set" aria-label="pose set"></select>
   <button type="button" id="pc-prev" aria-label="previous pose">◀</button>
@@ -469,10 +473,7 @@ def viewer_html(scene: ViewerScene) -> str:
   <button type="button" id="pc-next" aria-label="next pose">▶</button></div>
   <input type="range" id="pc-pose" min="0" max="0" value="0" aria-label="pose">
   <div id="pc-readout" class="readout"></div></section>
-  <section><h2>Layers</h2>{_legend(data)}
-  <div class="row sets">{sets}<label><input type="checkbox" id="pc-all" checked> all poses</label>
-  <label><input type="checkbox" data-layer="grid" checked> grid</label></div></section>
-  <p class="hint">Drag to orbit, right-drag to pan, wheel to zoom; ← → step, space plays.</p>
+  <p class="hint">Drag to orbit, right-drag to pan, wheel to zoom; ← → step through the poses, space plays.</p>
 </aside>"""
     payload = json.dumps(data, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
     return (

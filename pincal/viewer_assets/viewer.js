@@ -9,6 +9,9 @@
   // a light background (the CSS gradient of the pane, behind a transparent canvas): meshcat's
   // own one is a 1x2 RGB texture that some WebGL implementations read misaligned
   viewer.set_property(["Background"], "visible", false);
+  const grid = viewer.scene_tree.find(["Grid", "<object>"]).object;
+  grid.material.transparent = true;
+  grid.material.opacity = 0.3;
 
   // -- rigid transforms: 12 numbers = rows of [R | t] --------------------------------------
   function m12(a, o) {
@@ -227,7 +230,7 @@
   // -- state -------------------------------------------------------------------------------------
   const state = { level: D.default_level, set: 0, pose: 0, all: true, playing: false, layers: {} };
   const levelIndex = () => D.levels.indexOf(state.level) + 1;
-  const r0 = 0.0035 * R;
+  const r0 = 0.005 * R;
 
   function updateMeasurements() {
     const k = state.level, l = levelIndex() - 1;
@@ -245,6 +248,11 @@
         placeTube(it.before, new THREE.Vector3().setFromMatrixPosition(s.nom[i][l]), end, (selected ? 1.4 : 0.6) * r0);
         it.after.visible = it.after.visible && shown;
         it.before.visible = it.before.visible && shown;
+        it.after.material = material(colourOf(s.data.errors.after_mm[i]), selected || !state.all ? 1 : 0.75);
+        it.before.material = material(colourOf(s.data.errors.before_mm[i]), selected ? 0.8 : 0.4);
+        if (s.data.measured.R) {
+          it.glyph.children.forEach((c, a) => { c.material = material(TRIAD[a], selected ? 1 : 0.45); });
+        }
         it.glyph.visible = shown;
       });
     });
@@ -270,7 +278,7 @@
     } else {
       h += "<div class='hint'>no measurement for this configuration</div>";
     }
-    h += "<div class='joints'>" + D.joint_names.map((n, k) => `${escapeHtml(n)} ${fmt(s.q[i][k], 2)}`).join(" · ") + "</div>";
+    h += "<div class='joints'>" + s.joint_names.map((n, k) => `${escapeHtml(n)} ${fmt(s.q[i][k], 2)}`).join(" · ") + "</div>";
     document.getElementById("pc-readout").innerHTML = h;
   }
   function escapeHtml(t) {
