@@ -130,11 +130,11 @@ def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49,
 
         with steps("writing the viewer page (viewer.html, offline)"):
             sets = {run: prepared[run].poses for run in ("identification", "verification")}
-            write_viewer_page(out / "viewer.html", ViewerScene.from_model(result.model, result.nominal, result.values, sets))
+            scene = ViewerScene.from_model(result.model, result.nominal, result.values, sets)
+            write_viewer_page(out / "viewer.html", scene)
     print(
         f"\nopen {out / 'report.html'} first; also in {out}/: report.md, result.json, parameters.csv, "
         f"calibrated_linkage.urdf{', viewer.html' if viewer else ''}, poses/, raw/ "
         f"({time.perf_counter() - t0:.1f} s)"
     )
     return 0
-

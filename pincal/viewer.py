@@ -229,7 +229,8 @@ class ViewerScene:
     @property
     def T_ghost(self) -> pin.SE3:
         """Pose of the nominal ghost's base in scene coordinates: ``T_base_ref,cal T_base_ref,nom^-1``."""
-        return self.T_base_ref * self.T_base_ref_nominal.inverse()
+        nominal = self.T_base_ref if self.T_base_ref_nominal is None else self.T_base_ref_nominal
+        return self.T_base_ref * nominal.inverse()
 
 
 def exaggerate(M_cal: pin.SE3, M_nom: pin.SE3, k: float) -> pin.SE3:

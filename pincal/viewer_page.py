@@ -30,6 +30,7 @@ from functools import lru_cache
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -62,7 +63,7 @@ class Visual:
     path: Path | None
     size: tuple[float, ...]
     origin: np.ndarray
-    rgba: tuple[float, float, float, float] | None
+    rgba: tuple[float, ...] | None
 
 
 def link_visuals(urdf_path: Path) -> list[Visual]:
@@ -85,7 +86,7 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
         for v in link.visuals:
             g = v.geometry
             origin = np.eye(4) if v.origin is None else np.array(v.origin, dtype=float)
-            rgba = None
+            rgba: tuple[float, ...] | None = None
             mat = v.material
             if mat is not None and mat.color is None and mat.name in materials:
                 mat = materials[mat.name]
@@ -130,7 +131,7 @@ def _encoded_mesh(path: Path) -> dict | None:
     import trimesh  # noqa: PLC0415
 
     try:
-        loaded = trimesh.load(str(path), force="scene", process=False)
+        loaded: Any = trimesh.load(str(path), force="scene", process=False)
     except Exception as exc:  # noqa: BLE001 -- any reader failure means: leave the mesh out
         warnings.warn(f"{path}: could not read the mesh ({exc}); it is left out of the view", stacklevel=3)
         return None
@@ -142,7 +143,7 @@ def _encoded_mesh(path: Path) -> dict | None:
             continue
         v = np.asarray(m.vertices, dtype=float) @ T[:3, :3].T + T[:3, 3]
         colour = None
-        visual = m.visual
+        visual: Any = m.visual
         if visual.kind == "texture" and getattr(visual, "material", None) is not None:
             colour = _hex(visual.material.main_color)
         elif visual.kind in ("face", "vertex"):
@@ -248,9 +249,7 @@ def _set_data(scene: ViewerScene, s, motions, tool: int, ghost1) -> tuple[dict, 
         if s.rotation is not None:
             R_meas = np.einsum("ij,mjk->mik", B.rotation, s.rotation)
             for key, P in (("after_mrad", pred), ("before_mrad", pred_nom)):
-                err[key] = [
-                    float(np.linalg.norm(pin.log3(P[i, :3, :3].T @ R_meas[i])) * 1e3) for i in range(len(s.q))
-                ]
+                err[key] = [float(np.linalg.norm(pin.log3(P[i, :3, :3].T @ R_meas[i])) * 1e3) for i in range(len(s.q))]
         d["measured"] = {
             "p": p_meas.tolist(),
             "R": None if R_meas is None else R_meas.reshape(len(s.q), 9).tolist(),
@@ -302,12 +301,11 @@ def page_data(scene: ViewerScene) -> dict:
     models = [(scene.calibrated, pin.SE3.Identity())] + [exaggerated_model(scene, k) for k in LEVELS]
     motions = _motions(scene)
     visuals = link_visuals(robot.urdf_path)
-    frames = sorted(
-        {twin.getFrameId(v.link, pin.BODY) for v in visuals if twin.existFrame(v.link, pin.BODY)} | {tool}
-    )
+    frames = sorted({twin.getFrameId(v.link, pin.BODY) for v in visuals if twin.existFrame(v.link, pin.BODY)} | {tool})
     frame_index = {f: i for i, f in enumerate(frames)}
     meshes: dict[str, int] = {}
-    mesh_data, vis = [], []
+    mesh_data: list[dict] = []
+    vis: list[dict] = []
     for v in visuals:
         if not twin.existFrame(v.link, pin.BODY):
             continue
@@ -370,9 +368,7 @@ def page_data(scene: ViewerScene) -> dict:
         "visuals": vis,
         "skeleton": len({v["frame"] for v in vis}) < max(1, (twin.njoints - 1)) / 2,
         "sets": sets,
-        "glyphs": [
-            {"kind": g.kind, "T": _m12(g.T_base_glyph), "size": g.size, "label": g.label} for g in scene.glyphs
-        ],
+        "glyphs": [{"kind": g.kind, "T": _m12(g.T_base_glyph), "size": g.size, "label": g.label} for g in scene.glyphs],
         "scale_mm": _nice(max(errors)) if errors else 1.0,
         "colours": COLOURS,
         "colour_scale": list(COLOUR_SCALE),
@@ -380,11 +376,11 @@ def page_data(scene: ViewerScene) -> dict:
 
 
 def _asset(name: str) -> str:
-    return resources.files("pincal").joinpath("viewer_assets", name).read_text(encoding="utf-8")
+    return resources.files("pincal").joinpath("viewer_assets").joinpath(name).read_text(encoding="utf-8")
 
 
 def _meshcat_js() -> str:
-    """meshcat's bundle (three.js and its viewer), found without importing meshcat (and zmq)."""
+    """The meshcat bundle (three.js and its viewer), found without importing meshcat (and zmq)."""
     spec = importlib.util.find_spec("meshcat")
     if spec is None or not spec.submodule_search_locations:
         raise UsageError("the viewer needs the meshcat package (pip install meshcat)")
@@ -401,7 +397,7 @@ def _legend(data: dict) -> str:
     rows = [
         ("calibrated", '<span class="sw solid"></span>', "calibrated robot (after)"),
         ("ghost", f'<span class="sw ghost" style="background:{c["ghost"]}"></span>', "nominal ghost (before)"),
-        ("skeleton", f'<span class="sw line" style="background:{c["skeleton"]}"></span>', "joint chain (joint origins)"),
+        ("skeleton", f'<span class="sw line" style="background:{c["skeleton"]}"></span>', "joint chain (origins)"),
     ]
     if "frame" in kinds:
         rows.append(("measured", '<span class="sw triad"></span>', "measured frame (x y z = red green blue)"))
@@ -441,7 +437,8 @@ def _summary(data: dict) -> str:
         else:
             text = f"{s['name']}: {n} configurations (no measurements)"
         lines.append(f"<li>{html.escape(text)}</li>")
-    caption = "<p class='note'>RMS error before → after calibration</p>" if any(s.get("rms") for s in data["sets"]) else ""
+    measured = any(s.get("rms") for s in data["sets"])
+    caption = "<p class='note'>RMS error before → after calibration</p>" if measured else ""
     return f'{caption}<ul id="pc-rms" class="rms">{"".join(lines)}</ul>'
 
 

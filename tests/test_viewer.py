@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
-
 from conftest import assert_close
+
 from pincal.calibrate import calibrate, errors
 from pincal.calibration_model import CalibrationModel
 from pincal.cli import main
@@ -144,8 +144,12 @@ def _chain_by_hand(scene: ViewerScene, k: int, q_twin: np.ndarray, frame: int) -
 
 @pytest.mark.parametrize("robot_name", ["linkage", "ur5"])
 def test_exaggerated_ghost_against_independent_chain(robot_name, linkage_cal, ur5_cal):
-    """The ghost at k is the calibrated robot at k = 0, the nominal one (on its base) at k = 1, and
-    the chain of every placement deviation raised to the k-th power (repeated products) at k = 10."""
+    """The ghost is the calibrated robot at k = 0, the nominal one at k = 1, the chain of powers at k = 10.
+
+    At k = 1 it stands on ``T_ghost`` and its measured frame is the nominal model's prediction; at
+    k = 10 every placement deviation is raised to the 10th power by repeated products (no log or exp)
+    and composed joint by joint.
+    """
     cal = {"linkage": linkage_cal, "ur5": ur5_cal}[robot_name]
     scene = _scene(cal)
     result, ident, _ = cal
@@ -321,6 +325,7 @@ class Chromium:
             self.call(f"{domain}.enable")
 
     def call(self, method: str, **params):
+        """Send one DevTools command and return its result (events received meanwhile are kept)."""
         self.next_id += 1
         self.ws.send(json.dumps({"id": self.next_id, "method": method, "params": params}))
         while True:
@@ -332,12 +337,14 @@ class Chromium:
             self.events.append(msg)
 
     def eval(self, expression: str, await_promise: bool = False):
+        """The value of a JavaScript expression in the page."""
         r = self.call("Runtime.evaluate", expression=expression, returnByValue=True, awaitPromise=await_promise)
         if "exceptionDetails" in r:
             raise RuntimeError(f"{expression}: {r['exceptionDetails']}")
         return r["result"].get("value")
 
     def open(self, url: str, timeout: float = 90) -> None:
+        """Navigate to ``url`` and wait until the page says it is ready."""
         self.events.clear()
         self.call("Page.navigate", url=url)
         deadline = time.monotonic() + timeout
@@ -347,13 +354,15 @@ class Chromium:
             time.sleep(0.1)
 
     def settle(self, frames: int = 4) -> None:
+        """Wait for ``frames`` animation frames (the page renders on the next one)."""
         self.eval(
-            "new Promise(r => { let n = %d; const f = () => (--n > 0 ? requestAnimationFrame(f) : r(1));"
-            " requestAnimationFrame(f); })" % frames,
+            f"new Promise(r => {{ let n = {frames}; const f = () => (--n > 0 ? requestAnimationFrame(f) : r(1));"
+            " requestAnimationFrame(f); })",
             True,
         )
 
     def screenshot(self) -> np.ndarray:
+        """The rendered page as an RGB array."""
         from PIL import Image
 
         self.settle()
@@ -367,7 +376,8 @@ class Chromium:
         for m in self.events:
             method, p = m.get("method"), m.get("params", {})
             if method == "Runtime.consoleAPICalled" and p["type"] in ("warning", "error", "assert"):
-                out.append(f"console.{p['type']}: " + " ".join(str(a.get("value", a.get("description"))) for a in p["args"]))
+                args = " ".join(str(a.get("value", a.get("description"))) for a in p["args"])
+                out.append(f"console.{p['type']}: {args}")
             elif method == "Log.entryAdded" and p["entry"]["level"] in ("warning", "error"):
                 out.append(f"log {p['entry']['level']}: {p['entry']['text']}")
             elif method == "Runtime.exceptionThrown":
@@ -377,15 +387,19 @@ class Chromium:
         return out
 
     def requests(self) -> list[str]:
+        """URLs the page requested."""
         return [m["params"]["request"]["url"] for m in self.events if m.get("method") == "Network.requestWillBeSent"]
 
     def frame(self, layer: str, name: str) -> np.ndarray:
+        """Pose of frame ``name`` of the ``calibrated`` or ``nominal`` robot in the page (scene coordinates)."""
         return np.array(self.eval(f"pincal.frame({json.dumps(layer)}, {json.dumps(name)})")).reshape(4, 4)
 
     def click(self, selector: str) -> None:
+        """Click the element of ``selector``."""
         self.eval(f"document.querySelector({json.dumps(selector)}).click()")
 
     def close(self) -> None:
+        """Stop the browser and remove its profile."""
         if getattr(self, "ws", None) is not None:
             self.ws.close()
         self.proc.terminate()
@@ -412,8 +426,11 @@ def _page(pages, name):
 @browser_test
 @pytest.mark.parametrize("name", ["linkage", "ur5", "tiago"])
 def test_page_loads_offline_silently_with_title_and_legend(name, pages, chromium):
-    """The page loads from file:// with no request elsewhere and no console message of level warning or
-    above; the title (robot, preset, RMS before -> after), the legend and the mm scale are in the DOM."""
+    """The page loads offline and silently, with title, RMS before -> after, legend and scale in the DOM.
+
+    Offline: no request other than file: and data: URLs. Silent: no console message of level warning
+    or above, no uncaught exception, no failed load.
+    """
     chromium.open(_page(pages, name))
     assert chromium.messages() == []
     assert all(u.startswith(("file:", "data:")) for u in chromium.requests()), chromium.requests()
@@ -436,8 +453,11 @@ def _levels(chromium, k: int) -> None:
 
 @browser_test
 def test_exaggeration_changes_the_image_and_is_exact(pages, chromium, linkage_cal):
-    """Switching x1 -> x100 changes the rendered image; the ghost's frames and the measured frames the
-    page draws are the exaggerated model's (Python) and p_pred + k (p_meas - p_pred), to 1e-9 m."""
+    """Switching x1 -> x100 changes the image; what the page draws at k is exact.
+
+    The ghost's frames are the exaggerated model's (Python FK) and the measured frame is drawn at
+    p_pred + k (p_meas - p_pred), R_pred exp(k log(R_pred^T R_meas)), to 1e-9 m.
+    """
     scene = _scene(linkage_cal)
     chromium.open(_page(pages, "linkage"))
     _levels(chromium, 1)
@@ -466,8 +486,7 @@ def test_exaggeration_changes_the_image_and_is_exact(pages, chromium, linkage_ca
 
 @browser_test
 def test_selecting_a_pose_moves_the_robot_and_shows_its_errors(pages, chromium, linkage_cal):
-    """Choosing the verification set and a pose moves both robots (their frames change, to that pose's
-    FK) and the readout shows that pose's label and errors; play steps through the poses."""
+    """Choosing a set and a pose moves the robot to that pose's FK and shows its errors; play steps on."""
     scene = _scene(linkage_cal)
     data = page_data(scene)
     chromium.open(_page(pages, "linkage"))
