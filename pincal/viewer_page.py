@@ -470,9 +470,11 @@ calibrated robot than they are">Exaggeration of every deviation</h2>
   <button type="button" id="pc-next" aria-label="next pose">▶</button></div>
   <input type="range" id="pc-pose" min="0" max="0" value="0" aria-label="pose">
   <div id="pc-readout" class="readout"></div></section>
-  <p class="hint">Drag to orbit, right-drag to pan, wheel to zoom; ← → step through the poses, space plays.</p>
+  <p class="hint"><button type="button" id="pc-frame">reset view</button> Drag to orbit, right-drag to pan,
+  wheel to zoom; ← → step through the poses, space plays.</p>
 </aside>"""
-    payload = json.dumps(data, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
+    # no "<" at all inside the script element (no "</script>", no "<!--"): JSON allows \u003c
+    payload = json.dumps(data, separators=(",", ":"), allow_nan=False).replace("<", "\\u003c")
     return (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
         f"<title>{e(scene.title or scene.robot.name)} · pincal viewer</title>"

@@ -250,6 +250,10 @@ def test_scene_checks_and_partial_sets(linkage_cal, ur5_cal):
     assert data["sets"][0]["measured"] is None and len(data["sets"][0]["labels"]) == 8
     assert data["view"] == [float(x) for x in linkage_view()[:3].ravel()]
     assert "measured planes" in viewer_html(bare)
+    # names from files cannot break out of the page's script or markup
+    odd = replace(bare, sets=(ViewerSet("a</script><!--<b>", ("<i>",), np.zeros((1, 4))),))
+    page = viewer_html(odd)
+    assert "a</script>" not in page and "<b>" not in page and "<i>" not in page
 
 
 def test_serve_is_the_html_page_and_stops_on_sigterm(linkage_cal, tmp_path):

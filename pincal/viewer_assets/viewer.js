@@ -257,16 +257,36 @@
       });
     });
   }
-  function updateRobots() {
-    const s = D.sets[state.set];
-    calibrated.values = s.motions[state.pose];
-    pose(calibrated, kinematics(0, s.motions[state.pose]));
-    pose(ghost, kinematics(levelIndex(), s.motions[state.pose]));
+  let shown = null; // the joint motions the robots are drawn at
+  let glide = 0; // id of the running transition
+  function drawRobots(values) {
+    shown = values;
+    pose(calibrated, kinematics(0, values));
+    pose(ghost, kinematics(levelIndex(), values));
+    viewer.set_dirty();
+  }
+  // while playing, glide from the drawn motions to the pose's in 0.5 s (axis values linearly;
+  // full transforms jump at the end)
+  function updateRobots(animate) {
+    const target = D.sets[state.set].motions[state.pose];
+    const from = shown;
+    const id = ++glide;
+    if (!animate || !from || from.length !== target.length) { drawRobots(target); return; }
+    const t0 = performance.now();
+    const mixable = new Array(target.length).fill(false);
+    D.joints.forEach((j) => { if (j.kind !== "M") mixable[j.offset] = true; });
+    const step = (now) => {
+      if (id !== glide) return;
+      const t = Math.min(1, (now - t0) / 500), e = t * t * (3 - 2 * t);
+      drawRobots(t < 1 ? target.map((v, i) => (mixable[i] ? from[i] + e * (v - from[i]) : from[i])) : target);
+      if (t < 1) requestAnimationFrame(step);
+    };
+    requestAnimationFrame(step);
   }
   const fmt = (x, d) => (x === null || x === undefined ? "–" : x.toFixed(d));
   function updateReadout() {
     const s = D.sets[state.set], i = state.pose, e = s.errors;
-    let h = `<div class="pose-title">${s.name} pose ${escapeHtml(s.labels[i])} (${i + 1} of ${s.labels.length})</div>`;
+    let h = `<div class="pose-title">${escapeHtml(s.name)} pose ${escapeHtml(s.labels[i])} (${i + 1} of ${s.labels.length})</div>`;
     if (e) {
       h += "<table><tr><th></th><th>before</th><th>after</th></tr>";
       h += `<tr><td>|Δp| mm</td><td>${fmt(e.before_mm[i], 3)}</td><td>${fmt(e.after_mm[i], 3)}</td></tr>`;
@@ -284,8 +304,8 @@
   function escapeHtml(t) {
     return String(t).replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" }[c]));
   }
-  function refresh() {
-    updateRobots();
+  function refresh(animate) {
+    updateRobots(animate);
     updateMeasurements();
     updateReadout();
     applyLayers();
@@ -361,10 +381,10 @@
     slider.max = String(D.sets[i].labels.length - 1);
     setSelect.value = String(i);
   }
-  function selectPose(i) {
+  function selectPose(i, animate) {
     const n = D.sets[state.set].labels.length;
     state.pose = ((i % n) + n) % n;
-    refresh();
+    refresh(animate);
   }
   setSelect.addEventListener("change", () => { selectSet(+setSelect.value); refresh(); });
   slider.addEventListener("input", () => selectPose(+slider.value));
@@ -376,7 +396,7 @@
     state.playing = on;
     playButton.textContent = on ? "Pause" : "Play";
     if (timer) clearInterval(timer);
-    timer = on ? setInterval(() => selectPose(state.pose + 1), 1000) : null;
+    timer = on ? setInterval(() => selectPose(state.pose + 1, true), 1200) : null;
   }
   playButton.addEventListener("click", () => play(!state.playing));
   document.querySelectorAll("#pc-levels button").forEach((b) => {
@@ -407,7 +427,7 @@
     viewer.controls.update();
     viewer.set_dirty();
   }
-  window.addEventListener("resize", () => requestAnimationFrame(frameCamera));
+  document.getElementById("pc-frame").addEventListener("click", frameCamera);
 
   selectSet(0);
   refresh();
