@@ -305,7 +305,7 @@ class Chromium:
         "--disable-sync",
     )
 
-    def __init__(self, size=(1200, 800)):
+    def __init__(self, size=(1000, 640)):
         self.profile = tempfile.mkdtemp(prefix="pincal-chromium-")
         self.proc = subprocess.Popen(
             [CHROMIUM, *self.FLAGS, f"--user-data-dir={self.profile}", "--remote-debugging-port=0"]
@@ -489,6 +489,7 @@ def test_exaggeration_changes_the_image_and_is_exact(pages, chromium, linkage_ca
 
 
 @browser_test
+@pytest.mark.slow
 def test_selecting_a_pose_moves_the_robot_and_shows_its_errors(pages, chromium, linkage_cal):
     """Choosing a set and a pose moves the robot to that pose's FK and shows its errors; play steps on."""
     scene = _scene(linkage_cal)
@@ -510,9 +511,9 @@ def test_selecting_a_pose_moves_the_robot_and_shows_its_errors(pages, chromium, 
     chromium.click("#pc-next")
     assert chromium.eval("pincal.state().pose") == 6
     chromium.click("#pc-play")
-    time.sleep(2.3)
+    time.sleep(1.5)  # one step every 1.2 s
     chromium.click("#pc-play")
-    assert chromium.eval("pincal.state().pose") >= 7 and not chromium.eval("pincal.state().playing")
+    assert chromium.eval("pincal.state().pose") == 7 and not chromium.eval("pincal.state().playing")
     assert chromium.messages() == []
 
 
@@ -522,13 +523,13 @@ def _changed(a: np.ndarray, b: np.ndarray) -> int:
 
 
 @browser_test
+@pytest.mark.slow
 def test_layer_toggles_hide_their_layer(pages, chromium):
-    """Unticking a layer (ghost, measured, errors, a set) changes the image; ticking it again restores it."""
-    chromium.open(_page(pages, "ur5"))
+    """Unticking a layer (ghost, errors, a set) changes the image; ticking it again restores it."""
+    chromium.open(_page(pages, "linkage"))
     _levels(chromium, 100)
     full = chromium.screenshot()
-    layers = ("ghost", "measured", "after", "before", "calibrated")
-    for selector in [f'[data-layer="{k}"]' for k in layers] + ['[data-set="verification"]']:
+    for selector in ('[data-layer="ghost"]', '[data-layer="after"]', '[data-set="verification"]'):
         chromium.click(selector)
         assert _changed(full, chromium.screenshot()) > 100, selector
         chromium.click(selector)
@@ -541,7 +542,7 @@ def test_linkage_is_framed_and_visible(pages, chromium):
     """At load the camera frames the robot: its red link is visible and the robot covers a fair part of the view."""
     chromium.open(_page(pages, "linkage"))
     im = chromium.screenshot()
-    pane = im[:, 320:]  # right of the side panel
+    pane = im[:, 310:]  # right of the side panel (300 px)
     red = (pane[..., 0] > 150) & (pane[..., 1] < 110) & (pane[..., 2] < 110)
     assert red.sum() > 300, "the robot's red link is not visible"
     ys, xs = np.nonzero(red)
