@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 from pincal.calibrate import calibrate
 from pincal.calibration_model import CalibrationModel
@@ -29,7 +28,7 @@ from pincal.measurement.encoders import read_encoder_csv
 from pincal.measurement.sync import prepare
 from pincal.measurement.tracker import read_tracker_csv
 from pincal.parameters import base_values
-from pincal.poses import PoseSet, write_pose_set
+from pincal.poses import write_pose_set
 from pincal.presets import paper_preset
 from pincal.report import parameters_csv, write_report
 from pincal.result_io import result_to_dict
@@ -123,29 +122,16 @@ def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49,
     with steps("writing the report (report.html, report.md, plots/)"):
         write_report(result, out, paper=True, extra=extra)
     if viewer:
-        from pincal.viewer import linkage_view, write_static_html  # noqa: PLC0415
+        from pincal.viewer import ViewerScene  # noqa: PLC0415
+        from pincal.viewer_page import write_viewer_page  # noqa: PLC0415
 
         with steps("writing the viewer page (viewer.html, offline)"):
-            poses = prepared["verification"].poses
-            T_base_ref = result.base_pose()
-            measured = [T_base_ref * T for T in _se3_list(poses)]
-            write_static_html(
-                out / "viewer.html",
-                robot=robot,
-                nominal=model.apply(result.nominal),
-                calibrated=result.calibrated_model(),
-                q=poses.q,
-                measured=measured,
-                view=linkage_view(),
-            )
+            sets = {run: prepared[run].poses for run in ("identification", "verification")}
+            scene = ViewerScene.from_model(result.model, result.nominal, result.values, sets)
+            write_viewer_page(out / "viewer.html", scene)
     print(
         f"\nopen {out / 'report.html'} first; also in {out}/: report.md, result.json, parameters.csv, "
         f"calibrated_linkage.urdf{', viewer.html' if viewer else ''}, poses/, raw/ "
         f"({time.perf_counter() - t0:.1f} s)"
     )
     return 0
-
-
-def _se3_list(poses: PoseSet) -> list[pin.SE3]:
-    R = poses.rotation
-    return [pin.SE3(R[i], poses.position[i]) for i in range(len(poses))]

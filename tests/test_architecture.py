@@ -33,7 +33,14 @@ LAYERS = {
         "pincal.pipeline",
         "pincal.synthetic",
     },  # and pincal.residuals.*
-    "outputs": {"pincal.tables", "pincal.report", "pincal.urdf_export", "pincal.viewer", "pincal.result_io"},
+    "outputs": {
+        "pincal.tables",
+        "pincal.report",
+        "pincal.urdf_export",
+        "pincal.viewer",
+        "pincal.viewer_page",
+        "pincal.result_io",
+    },
     "applications": {"pincal.demo", "pincal.testbed"},  # and pincal.cli.*
 }
 ORDER = list(LAYERS)
