@@ -25,14 +25,14 @@ from pincal.frames import estimate_base_frame
 from pincal.io_utils import write_text
 from pincal.measurement.config import load_config
 from pincal.measurement.encoders import read_encoder_csv
-from pincal.measurement.sync import prepare
+from pincal.measurement.sync import Prepared, prepare
 from pincal.measurement.tracker import read_tracker_csv
 from pincal.parameters import base_values
 from pincal.poses import write_pose_set
 from pincal.presets import paper_preset
 from pincal.report import parameters_csv, write_report
 from pincal.result_io import result_to_dict
-from pincal.robot import load_linkage
+from pincal.robot import Robot, load_linkage
 from pincal.tables import all_tables
 from pincal.testbed import RUNS, simulate
 from pincal.urdf_export import export_urdf
@@ -65,8 +65,41 @@ class _Step:
             log.info("      done (%.1f s)", time.perf_counter() - self.t0)
 
 
-def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49, viewer: bool = True) -> int:
-    """Run the demo into ``out``; prints the tables beside the paper's values."""
+def _prepare_runs(out: Path, robot: Robot, truth: dict) -> dict[str, Prepared]:
+    """Pose sets of every simulated run, written to ``out/poses/``."""
+    raw = out / "raw"
+    config = load_config(raw / "config.toml")
+    prepared = {}
+    for run in RUNS:
+        enc = read_encoder_csv(raw / run / "encoders.csv", robot.joint_names)
+        p = prepare(enc, read_tracker_csv(raw / run / "tracker.csv"), config, robot.joint_names)
+        write_pose_set(out / "poses" / f"{run}.csv", p.poses)
+        kept = sum(w.kept for w in p.windows)
+        log.info(
+            "    %s: lag %.3f s (true %.3f), %d of %d windows kept",
+            run,
+            p.lag,
+            truth["runs"][run]["lag_s"],
+            kept,
+            len(p.windows),
+        )
+        prepared[run] = p
+    return prepared
+
+
+def run_demo(
+    out: Path,
+    seed: int = 2008,
+    n_poses: int = 60,
+    n_verify: int = 49,
+    viewer: bool = True,
+    shown_as: Path | None = None,
+) -> int:
+    """Run the demo into ``out``; prints the tables beside the paper's values.
+
+    ``shown_as`` is the folder named in the messages when ``out`` is a staging folder that
+    will be moved there.
+    """
     t0 = time.perf_counter()
     steps = _Steps(7 if viewer else 6)
     out = Path(out)
@@ -74,23 +107,8 @@ def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49,
     with steps(f"simulating the experiment's raw logs (seed {seed}, {n_poses} + {n_verify} + 7 poses)"):
         truth = simulate(raw, seed=seed, n_poses=n_poses, n_verify=n_verify)
     robot = load_linkage()
-    config = load_config(raw / "config.toml")
-    prepared = {}
     with steps("preparing pose sets (joint-level calibration, sync, static windows)"):
-        for run in RUNS:
-            enc = read_encoder_csv(raw / run / "encoders.csv", robot.joint_names)
-            prepared[run] = prepare(enc, read_tracker_csv(raw / run / "tracker.csv"), config, robot.joint_names)
-            write_pose_set(out / "poses" / f"{run}.csv", prepared[run].poses)
-            p = prepared[run]
-            kept = sum(w.kept for w in p.windows)
-            log.info(
-                "    %s: lag %.3f s (true %.3f), %d of %d windows kept",
-                run,
-                p.lag,
-                truth["runs"][run]["lag_s"],
-                kept,
-                len(p.windows),
-            )
+        prepared = _prepare_runs(out, robot, truth)
     model0 = CalibrationModel(robot, paper_preset(robot))
     with steps("nominal base frame from the 7 Table 2 poses (eq. 12)"):
         base = estimate_base_frame(model0, prepared["base"].poses)
@@ -122,15 +140,16 @@ def run_demo(out: Path, seed: int = 2008, n_poses: int = 60, n_verify: int = 49,
     with steps("writing the report (report.html, report.md, plots/)"):
         write_report(result, out, paper=True, extra=extra)
     if viewer:
-        from pincal.viewer import ViewerScene  # noqa: PLC0415
-        from pincal.viewer_page import write_viewer_page  # noqa: PLC0415
+        from pincal.viewer import ViewerScene
+        from pincal.viewer_page import write_viewer_page
 
         with steps("writing the viewer page (viewer.html, offline)"):
             sets = {run: prepared[run].poses for run in ("identification", "verification")}
             scene = ViewerScene.from_model(result.model, result.nominal, result.values, sets)
             write_viewer_page(out / "viewer.html", scene)
+    shown = shown_as or out
     print(
-        f"\nopen {out / 'report.html'} first; also in {out}/: report.md, result.json, parameters.csv, "
+        f"\nopen {shown / 'report.html'} first; also in {shown}/: report.md, result.json, parameters.csv, "
         f"calibrated_linkage.urdf{', viewer.html' if viewer else ''}, poses/, raw/ "
         f"({time.perf_counter() - t0:.1f} s)"
     )

@@ -35,7 +35,7 @@ def atomic_write(path: str | Path, mode: str = "w", inputs: tuple[Path, ...] = (
     path = Path(path)
     for src in inputs:
         if src.exists() and path.exists() and os.path.samefile(src, path):
-            raise UsageError(f"refusing to overwrite the input file {src} with an output")
+            raise UsageError(f"refusing to overwrite input {src}")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     # mkstemp creates 0600; an output file gets the usual permissions (0666 less the umask)

@@ -9,6 +9,7 @@ position-only pose set has ``x,y,z`` and no quaternion columns.
 from __future__ import annotations
 
 import csv
+import io
 import logging
 from collections import Counter
 from collections.abc import Sequence
@@ -224,17 +225,24 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
     return PoseSet(tuple(file_joints), tuple(labels), values[:, :nj], values[:, nj : nj + 3], quat, src)
 
 
-def write_pose_set(path: str | Path, poses: PoseSet, inputs: tuple[Path, ...] = ()) -> None:
-    """Write a pose-set CSV atomically (full precision)."""
+def pose_set_csv(poses: PoseSet) -> str:
+    """The CSV text of a pose set (full precision)."""
     cols = POSE_COLUMNS if poses.quaternion is not None else POSE_COLUMNS[:3]
+    fh = io.StringIO()
+    w = csv.writer(fh, lineterminator="\n")
+    w.writerow(["pose", *poses.joint_names, *cols])
+    for i, label in enumerate(poses.labels):
+        vals = list(poses.q[i]) + list(poses.position[i])
+        if poses.quaternion is not None:
+            vals += list(poses.quaternion[i])
+        w.writerow([label, *(repr(float(v)) for v in vals)])
+    return fh.getvalue()
+
+
+def write_pose_set(path: str | Path, poses: PoseSet, inputs: tuple[Path, ...] = ()) -> None:
+    """Write a pose-set CSV atomically (full precision), never over one of ``inputs``."""
     with atomic_write(path, "w", inputs) as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(["pose", *poses.joint_names, *cols])
-        for i, label in enumerate(poses.labels):
-            vals = list(poses.q[i]) + list(poses.position[i])
-            if poses.quaternion is not None:
-                vals += list(poses.quaternion[i])
-            w.writerow([label, *(repr(float(v)) for v in vals)])
+        fh.write(pose_set_csv(poses))
 
 
 def find_duplicates(poses: PoseSet) -> list[tuple[str, str]]:

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pincal.io_utils import write_bytes, write_text
+from pincal.io_utils import write_bytes
 from pincal.paper_data import PAPER_RMS, PAPER_UPDATED
 from pincal.results import CalibrationResult
 from pincal.tables import flags, rms_rows
@@ -29,8 +29,8 @@ MM = 1e3
 
 def _figure(figsize: tuple[float, float]) -> Figure:
     """A figure on its own Agg canvas: no pyplot, no global backend (a notebook keeps its own)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
-    from matplotlib.figure import Figure  # noqa: PLC0415
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     fig = Figure(figsize=figsize)
     FigureCanvasAgg(fig)
@@ -291,7 +291,7 @@ def _md_to_html(md: str, images: dict[str, bytes], names: dict[str, str]) -> str
     inline = {names[k]: base64.b64encode(v).decode() for k, v in images.items()}
 
     def fmt(text: str) -> str:
-        import re  # noqa: PLC0415
+        import re
 
         t = html.escape(text)
         return re.sub(r"`([^`]+)`", r"<code>\1</code>", t)
@@ -336,12 +336,18 @@ def _md_to_html(md: str, images: dict[str, bytes], names: dict[str, str]) -> str
     )
 
 
-def write_report(
-    result: CalibrationResult, folder: str | Path, paper: bool = False, extra: str = "", plots: str = "plots"
-) -> dict[str, Path]:
-    """Write ``report.md``, ``report.html`` (self-contained) and the plot PNGs (in ``plots/``)."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+#: The files a report folder holds (relative paths), the excitation plot only with a workspace prior.
+REPORT_FILES = ("report.md", "report.html", *(f"plots/{k}.png" for k in PLOT_TITLES))
+
+
+def render_report(
+    result: CalibrationResult, paper: bool = False, extra: str = "", plots: str = "plots"
+) -> dict[str, bytes]:
+    """The report's files: ``report.md``, ``report.html`` (self-contained) and the plot PNGs.
+
+    Returns:
+        Relative path -> content, to be written into the report folder.
+    """
     images = {
         "errors": plot_errors(result),
         "histograms": plot_histograms(result),
@@ -351,15 +357,28 @@ def write_report(
     if result.workspace_prior is not None:
         images["excitation"] = plot_excitation(result)
     names = {k: f"{plots}/{k}.png" for k in images}
-    paths = {}
-    for k, data in images.items():
-        paths[k] = folder / names[k]
-        write_bytes(paths[k], data)
+    files = {names[k]: data for k, data in images.items()}
     md = report_markdown(result, names, paper, extra)
-    paths["markdown"] = folder / "report.md"
-    write_text(paths["markdown"], md)
-    paths["html"] = folder / "report.html"
-    write_text(paths["html"], _md_to_html(md, images, names))
+    files["report.md"] = md.encode("utf-8")
+    files["report.html"] = _md_to_html(md, images, names).encode("utf-8")
+    return files
+
+
+def write_report(
+    result: CalibrationResult, folder: str | Path, paper: bool = False, extra: str = "", plots: str = "plots"
+) -> dict[str, Path]:
+    """Write the report (:func:`render_report`) into ``folder``, each file atomically.
+
+    Returns:
+        Plot key (``errors``, ...), ``markdown`` and ``html`` -> the path written.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for rel, data in render_report(result, paper, extra, plots).items():
+        write_bytes(folder / rel, data)
+        key = {"report.md": "markdown", "report.html": "html"}.get(rel, Path(rel).stem)
+        paths[key] = folder / rel
     return paths
 
 

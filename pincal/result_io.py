@@ -66,6 +66,24 @@ def load_result(path: str | Path) -> LoadedResult:
     return LoadedResult(model, ps.nominal, values, data)
 
 
+def strict(value: object) -> object:
+    """``value`` with every non-finite float replaced by None (strict JSON has no NaN or Infinity)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict(v) for v in value]
+    if isinstance(value, np.generic):
+        return strict(value.item())
+    return value
+
+
+def result_json(result: CalibrationResult, **kw: object) -> str:
+    """The result JSON text (:func:`result_to_dict`), strict: ``null`` where a number is undefined."""
+    return json.dumps(strict(result_to_dict(result, **kw)), indent=2, allow_nan=False) + "\n"  # type: ignore[arg-type]
+
+
 def _finite(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 

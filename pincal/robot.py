@@ -56,7 +56,7 @@ def robot_data_dir() -> Path:
     source = here.parent / "robot"
     if (source / "linkage.urdf").is_file():
         return source
-    import pincal.robot_data  # noqa: PLC0415 -- only needed for installed wheels
+    import pincal.robot_data
 
     return Path(pincal.robot_data.__path__[0])
 
@@ -442,13 +442,23 @@ def example_robot_urdf(name: str) -> Path:
     """URDF path of an example-robot-data robot (``ur5``, ``panda``)."""
     if name not in EXAMPLE_ROBOTS:
         raise UnknownRobotError(name, KNOWN_ROBOTS)
-    from os.path import join  # noqa: PLC0415
+    from os.path import join
 
-    import example_robot_data.robots_loader as loaders  # noqa: PLC0415 -- slow import
+    import example_robot_data.robots_loader as loaders
 
     loader = getattr(loaders, str(EXAMPLE_ROBOTS[name]["loader"]))
     rel = join(loader.path, loader.urdf_subpath, loader.urdf_filename)
     return Path(loaders.getModelPath(rel)) / rel
+
+
+def robot_file(spec: str | Path) -> Path | None:
+    """The URDF file a robot spec reads (None for an unknown name: loading it will say why)."""
+    text = str(spec)
+    if text == "linkage":
+        return linkage_urdf_path()
+    if text in EXAMPLE_ROBOTS:
+        return example_robot_urdf(text)
+    return Path(text) if Path(text).exists() else None
 
 
 def load_robot(spec: str | Path = "linkage", frame: str | None = None) -> Robot:

@@ -69,7 +69,7 @@ class Visual:
 
 def link_visuals(urdf_path: Path) -> list[Visual]:
     """Visuals of every link of a URDF (meshes resolved; unresolvable ones skipped, one warning)."""
-    import yourdfpy  # noqa: PLC0415
+    import yourdfpy
 
     try:
         urdf = yourdfpy.URDF.load(
@@ -129,7 +129,7 @@ def _b64(a: np.ndarray) -> str:
 @lru_cache(maxsize=64)
 def _encoded_mesh(path: Path) -> dict | None:
     """A mesh file as ``{positions, index, index_type, groups: [[start, count, colour]]}``."""
-    import trimesh  # noqa: PLC0415
+    import trimesh
 
     try:
         loaded: Any = trimesh.load(str(path), force="scene", process=False)

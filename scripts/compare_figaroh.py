@@ -131,9 +131,9 @@ def _figaroh_config(folder: Path, joints: list[str], tool_frame: str, train: Pat
 
 def figaroh_fit(urdf: Path, config: Path, model_class: str):  # type: ignore[no-untyped-def]
     """FIGAROH's fit of one model class; returns a callable timing initialize + solve."""
-    from figaroh.calibration.base_calibration import BaseCalibration  # noqa: PLC0415
-    from figaroh.calibration.calibration_tools import calc_updated_fkm, drop_calibration_parameters  # noqa: PLC0415
-    from figaroh.tools.robot import load_robot as fig_load_robot  # noqa: PLC0415
+    from figaroh.calibration.base_calibration import BaseCalibration
+    from figaroh.calibration.calibration_tools import calc_updated_fkm, drop_calibration_parameters
+    from figaroh.tools.robot import load_robot as fig_load_robot
 
     class PointCalibration(BaseCalibration):
         def cost_function(self, var):  # type: ignore[no-untyped-def]

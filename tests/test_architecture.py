@@ -15,7 +15,14 @@ PACKAGE = Path(pincal.__file__).resolve().parent
 
 #: The layers, lowest first. A module may import from its own layer and the layers below.
 LAYERS = {
-    "foundation": {"pincal.exceptions", "pincal.io_utils", "pincal.rigid", "pincal.paper_data", "pincal.robot_data"},
+    "foundation": {
+        "pincal.exceptions",
+        "pincal.io_utils",
+        "pincal.outputs",
+        "pincal.rigid",
+        "pincal.paper_data",
+        "pincal.robot_data",
+    },
     "data": {"pincal.poses", "pincal.robot"},  # and pincal.measurement.*
     "identification": {
         "pincal.parameters",

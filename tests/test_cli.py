@@ -109,4 +109,4 @@ def test_cli_errors(tmp_path, pose_file, capsys):
     assert "pose set not found" in capsys.readouterr().err
     assert main(["calibrate"]) == 2
     assert main(["calibrate", str(pose_file), "--json", str(pose_file)]) == 2
-    assert "refusing to overwrite the input" in capsys.readouterr().err
+    assert f"refusing to overwrite input {pose_file}" in capsys.readouterr().err

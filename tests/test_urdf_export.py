@@ -52,5 +52,5 @@ def test_urdf_round_trip(robot_name, preset, request, tmp_path):
         for v in link.visuals:
             if v.geometry.mesh is not None and not v.geometry.mesh.filename.startswith("package://"):
                 assert (out.parent / v.geometry.mesh.filename).is_file()
-    with pytest.raises(UsageError, match="refusing to overwrite the input"):
+    with pytest.raises(UsageError, match="refusing to overwrite input"):
         export_urdf(res, robot.urdf_path)

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
+import sys
 from pathlib import Path
 
 from pincal.cli.common import add_common, add_robot, formatter, positive
@@ -78,7 +78,7 @@ def parse_base(text: str | None) -> str | dict[str, float] | None:
     Raises:
         UsageError: Anything else.
     """
-    from pincal.parameters import BASE_NAMES  # noqa: PLC0415
+    from pincal.parameters import BASE_NAMES
 
     if text is None or text in ("paper", "auto"):
         return text
@@ -92,7 +92,7 @@ def parse_base(text: str | None) -> str | dict[str, float] | None:
 
 
 def _options(args: argparse.Namespace, joint_names: tuple[str, ...]):  # noqa: ANN202
-    from pincal.options import AnalysisOptions, SolverOptions, WorkspaceOptions  # noqa: PLC0415
+    from pincal.options import AnalysisOptions, SolverOptions, WorkspaceOptions
 
     workspace = None
     if args.workspace is not None and args.regularize != "workspace":
@@ -100,7 +100,7 @@ def _options(args: argparse.Namespace, joint_names: tuple[str, ...]):  # noqa: A
     if args.regularize == "workspace":
         q = None
         if args.workspace is not None:
-            from pincal.workspace import read_configurations  # noqa: PLC0415
+            from pincal.workspace import read_configurations
 
             q = read_configurations(args.workspace, joint_names)
         workspace = WorkspaceOptions(configurations=q)
@@ -108,15 +108,32 @@ def _options(args: argparse.Namespace, joint_names: tuple[str, ...]):  # noqa: A
     return solver, AnalysisOptions(strict=args.strict), workspace
 
 
+def plan_outputs(args: argparse.Namespace):  # noqa: ANN201 -- an Outputs
+    """Every input and output of the command, checked before any work."""
+    from pincal.outputs import Outputs
+    from pincal.report import REPORT_FILES
+    from pincal.robot import robot_file
+
+    preset = Path(args.preset) if args.preset and Path(args.preset).is_file() else None
+    outputs = Outputs((args.poses, args.verify, args.workspace, preset, robot_file(args.robot)))
+    outputs.file(args.json)
+    outputs.file(args.urdf)
+    outputs.file(args.csv)
+    if args.report:
+        outputs.folder(args.report, REPORT_FILES)
+    return outputs
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
-    from pincal.calibration_model import DEFAULT_LENGTH  # noqa: PLC0415
-    from pincal.pipeline import robot_for_joints, run_calibration  # noqa: PLC0415
-    from pincal.poses import read_pose_set  # noqa: PLC0415
-    from pincal.robot import load_robot  # noqa: PLC0415
-    from pincal.tables import all_tables  # noqa: PLC0415
+    from pincal.calibration_model import DEFAULT_LENGTH
+    from pincal.pipeline import robot_for_joints, run_calibration
+    from pincal.poses import read_pose_set
+    from pincal.robot import load_robot
+    from pincal.tables import all_tables
 
     base = parse_base(args.base)
+    outputs = plan_outputs(args)
     robot = load_robot(args.robot, args.frame)
     poses = read_pose_set(args.poses)
     robot = robot_for_joints(robot, poses.joint_names, poses.source)
@@ -135,35 +152,38 @@ def run(args: argparse.Namespace) -> int:
     )
     result = run.result
     paper = robot.name == "linkage" and result.parameters.name == "paper"
-    print(all_tables(result, paper=paper))
+    console = sys.stderr if outputs.stdout_taken else sys.stdout
+    print(all_tables(result, paper=paper), file=console)
     if result.workspace_prior is not None:
-        print(result.workspace_prior.summary())
-    _write_outputs(args, run, paper)
+        print(result.workspace_prior.summary(), file=console)
+    _write_outputs(args, run, paper, outputs)
     return 0
 
 
-def _write_outputs(args: argparse.Namespace, run, paper: bool) -> None:  # noqa: ANN001
-    from pincal.io_utils import write_text  # noqa: PLC0415
-    from pincal.result_io import result_to_dict  # noqa: PLC0415
+def _write_outputs(args: argparse.Namespace, run, paper: bool, outputs) -> None:  # noqa: ANN001
+    """Compute every output first, then write them all in one transaction."""
+    from pincal.report import parameters_csv, render_report
+    from pincal.result_io import result_json
+    from pincal.urdf_export import calibrated_urdf_text
 
-    result = run.result
-    inputs = tuple(p for p in (args.poses, args.verify, result.model.robot.urdf_path) if p)
+    result, setup = run.result, run.setup
+    files: dict[Path, bytes] = {}
     if args.json:
-        doc = result_to_dict(result, run.setup.robot, run.setup.preset, run.setup.position_only)
-        write_text(args.json, json.dumps(doc, indent=2) + "\n", inputs)
-        log.info("wrote %s", args.json)
+        files[args.json] = result_json(
+            result, robot_spec=setup.robot, preset_spec=setup.preset, position_only=setup.position_only
+        ).encode("utf-8")
     if args.csv:
-        from pincal.report import parameters_csv  # noqa: PLC0415
-
-        write_text(args.csv, parameters_csv(result), inputs)
-        log.info("wrote %s", args.csv)
+        files[args.csv] = parameters_csv(result).encode("utf-8")
     if args.urdf:
-        from pincal.urdf_export import export_urdf  # noqa: PLC0415
-
-        export_urdf(result, args.urdf)
-        log.info("wrote %s", args.urdf)
+        files[args.urdf] = calibrated_urdf_text(result, args.urdf).encode("utf-8")
     if args.report:
-        from pincal.report import write_report  # noqa: PLC0415
-
-        paths = write_report(result, args.report, paper=paper)
-        log.info("wrote %s", paths["html"])
+        for rel, data in render_report(result, paper=paper).items():
+            files[args.report / rel] = data
+    with outputs.transaction():
+        for path, data in files.items():
+            outputs.write_bytes(path, data)
+    for path in (args.json, args.csv, args.urdf):
+        if path is not None and str(path) != "-":
+            log.info("wrote %s", path)
+    if args.report:
+        log.info("wrote %s", args.report / "report.html")

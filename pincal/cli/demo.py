@@ -24,6 +24,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
-    from pincal.demo import run_demo  # noqa: PLC0415
+    from pincal.demo import run_demo
+    from pincal.outputs import Outputs
 
-    return run_demo(args.out, seed=args.seed, n_poses=args.poses, n_verify=args.verify)
+    outputs = Outputs()
+    outputs.folder(args.out)
+    with outputs.transaction():
+        stage = outputs.staging_folder(args.out)
+        return run_demo(stage, seed=args.seed, n_poses=args.poses, n_verify=args.verify, shown_as=args.out)

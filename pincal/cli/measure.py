@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 from pathlib import Path
 
 from pincal.cli.common import add_common, at_least, formatter
@@ -77,9 +78,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 def run_simulate(args: argparse.Namespace) -> int:
     """``pincal simulate``."""
-    from pincal.testbed import simulate  # noqa: PLC0415
+    from pincal.outputs import Outputs
+    from pincal.testbed import simulate
 
-    rec = simulate(args.out, seed=args.seed, n_poses=args.poses, n_verify=args.verify)
+    outputs = Outputs()
+    outputs.folder(args.out)
+    with outputs.transaction():
+        rec = simulate(outputs.staging_folder(args.out), seed=args.seed, n_poses=args.poses, n_verify=args.verify)
     for run, r in rec["runs"].items():
         log.info("%s: %d static poses, %.0f s, lag %.3f s", run, len(r["targets_q"]), r["duration_s"], r["lag_s"])
     print(f"wrote {args.out}/config.toml, truth.json and identification/, verification/, base/ logs")
@@ -88,13 +93,16 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 def run_prepare(args: argparse.Namespace) -> int:
     """``pincal prepare``."""
-    from pincal.measurement.config import load_config  # noqa: PLC0415
-    from pincal.measurement.encoders import read_encoder_csv  # noqa: PLC0415
-    from pincal.measurement.sync import prepare  # noqa: PLC0415
-    from pincal.measurement.tracker import read_tracker_csv  # noqa: PLC0415
-    from pincal.poses import write_pose_set  # noqa: PLC0415
-    from pincal.robot import load_linkage  # noqa: PLC0415
+    from pincal.measurement.config import default_config_path, load_config
+    from pincal.measurement.encoders import read_encoder_csv
+    from pincal.measurement.sync import prepare
+    from pincal.measurement.tracker import read_tracker_csv
+    from pincal.outputs import Outputs
+    from pincal.poses import pose_set_csv
+    from pincal.robot import load_linkage
 
+    outputs = Outputs((args.encoders, args.tracker, args.config or default_config_path()))
+    outputs.file(args.output)
     config = load_config(args.config)
     joints = tuple(config.encoders)
     robot = load_linkage()
@@ -103,17 +111,21 @@ def run_prepare(args: argparse.Namespace) -> int:
     enc = read_encoder_csv(args.encoders, joints)
     trk = read_tracker_csv(args.tracker)
     result = prepare(enc, trk, config, joints, lag=args.lag, from_markers=args.from_markers)
-    write_pose_set(args.output, result.poses, inputs=(args.encoders, args.tracker))
-    print(result.summary())
-    print(f"wrote {len(result.poses)} poses to {args.output}")
+    with outputs.transaction():
+        outputs.write_text(args.output, pose_set_csv(result.poses))
+    print(result.summary(), file=sys.stderr if outputs.stdout_taken else sys.stdout)
+    log.info("wrote %d poses to %s", len(result.poses), args.output)
     return 0
 
 
 def run_import_mocap(args: argparse.Namespace) -> int:
     """``pincal import-mocap``."""
-    from pincal.measurement.mocap import check_rigid, read_mocap_csv, to_pose_set  # noqa: PLC0415
-    from pincal.poses import write_pose_set  # noqa: PLC0415
+    from pincal.measurement.mocap import check_rigid, read_mocap_csv, to_pose_set
+    from pincal.outputs import Outputs
+    from pincal.poses import pose_set_csv
 
+    outputs = Outputs((args.csv,))
+    outputs.file(args.output)
     try:
         points = tuple(int(p) for p in args.points.split(","))
     except ValueError:
@@ -121,20 +133,21 @@ def run_import_mocap(args: argparse.Namespace) -> int:
     postures = read_mocap_csv(args.csv)
     check_rigid(postures)
     poses = to_pose_set(postures, points)
-    write_pose_set(args.output, poses, inputs=(args.csv,))
+    with outputs.transaction():
+        outputs.write_text(args.output, pose_set_csv(poses))
     kind = "position-only" if poses.position_only else "full-pose"
-    print(f"wrote {len(poses)} {kind} poses with joints {', '.join(poses.joint_names)} to {args.output}")
+    log.info("wrote %d %s poses with joints %s to %s", len(poses), kind, ", ".join(poses.joint_names), args.output)
     return 0
 
 
 def run_base_frame(args: argparse.Namespace) -> int:
     """``pincal base-frame``."""
-    from pincal.calibration_model import CalibrationModel  # noqa: PLC0415
-    from pincal.frames import estimate_base_frame  # noqa: PLC0415
-    from pincal.parameters import BASE_NAMES, base_values  # noqa: PLC0415
-    from pincal.poses import read_pose_set  # noqa: PLC0415
-    from pincal.presets import paper_preset  # noqa: PLC0415
-    from pincal.robot import load_linkage  # noqa: PLC0415
+    from pincal.calibration_model import CalibrationModel
+    from pincal.frames import estimate_base_frame
+    from pincal.parameters import BASE_NAMES, base_values
+    from pincal.poses import read_pose_set
+    from pincal.presets import paper_preset
+    from pincal.robot import load_linkage
 
     robot = load_linkage()
     poses = read_pose_set(args.poses, robot.joint_names)

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import logging
 from pathlib import Path
 
 from pincal.cli.common import add_common, formatter
+
+log = logging.getLogger("pincal")
 
 EPILOG = """examples:
   pincal view result.json --poses verify.csv --html view.html
@@ -28,16 +31,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
-    from pincal.poses import read_pose_set  # noqa: PLC0415
-    from pincal.result_io import load_result  # noqa: PLC0415
-    from pincal.viewer import ViewerScene  # noqa: PLC0415
-    from pincal.viewer_page import serve, write_viewer_page  # noqa: PLC0415
+    from pincal.outputs import Outputs
+    from pincal.poses import read_pose_set
+    from pincal.result_io import load_result
+    from pincal.viewer import ViewerScene
+    from pincal.viewer_page import serve, viewer_html
 
+    outputs = Outputs((args.result, *(args.poses or ())))
+    outputs.file(args.html)
     loaded = load_result(args.result)
+    outputs = Outputs((args.result, *(args.poses or ()), loaded.model.robot.urdf_path))
+    outputs.file(args.html)
     sets = {p.stem: read_pose_set(p) for p in args.poses or ()}
     scene = ViewerScene.from_model(loaded.model, loaded.nominal, loaded.values, sets)
     if args.html:
-        write_viewer_page(args.html, scene)
-        print(f"wrote {args.html} (offline page, {scene.n_poses} poses)")
+        with outputs.transaction():
+            outputs.write_text(args.html, viewer_html(scene))
+        log.info("wrote %s (offline page, %d poses)", args.html, scene.n_poses)
         return 0
     return serve(scene)

@@ -122,7 +122,7 @@ class MeasurementConfig:
 
 def default_config_path() -> Path:
     """``robot/linkage.toml``."""
-    from pincal.robot import robot_data_dir  # noqa: PLC0415
+    from pincal.robot import robot_data_dir
 
     return robot_data_dir() / "linkage.toml"
 
