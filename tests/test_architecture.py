@@ -23,7 +23,7 @@ LAYERS = {
         "pincal.paper_data",
         "pincal.robot_data",
     },
-    "data": {"pincal.poses", "pincal.robot"},  # and pincal.measurement.*
+    "data": {"pincal.poses", "pincal.robot", "pincal.configurations"},  # and pincal.measurement.*
     "identification": {
         "pincal.parameters",
         "pincal.chain",

@@ -1,0 +1,110 @@
+"""Configurations: the CSV contract, joint limits, self-collision and floor checks, valid draws."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from pincal.configurations import (
+    CollisionChecker,
+    ConfigurationSet,
+    configurations_csv,
+    draw_configurations,
+    read_configurations,
+    within_limits,
+)
+from pincal.exceptions import DataError, UsageError
+from pincal.poses import write_pose_set
+
+
+@pytest.fixture(scope="module")
+def ur5_checker(ur5):
+    return CollisionChecker(ur5, floor=0.0)
+
+
+def test_csv_round_trip_and_pose_sets_are_accepted(tmp_path, linkage, pose_file):
+    """A written configurations CSV reads back exactly; a pose set reads as its configurations."""
+    q = linkage.random_configuration(np.random.default_rng(0), size=7)
+    cs = ConfigurationSet.of(linkage.joint_names, q)
+    path = tmp_path / "c.csv"
+    path.write_text(configurations_csv(cs))
+    again = read_configurations(path, linkage.joint_names)
+    assert again.labels == cs.labels and np.array_equal(again.q, q)
+    assert path.read_text().splitlines()[0] == "config,j1,j2,j4,j5"
+    from_poses = read_configurations(pose_file)
+    assert from_poses.joint_names == ("j1", "j2", "j4", "j5") and len(from_poses) == 12
+    reordered = read_configurations(path, ("j5", "j1"))
+    assert np.array_equal(reordered.q, q[:, [3, 0]])
+
+
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("q,j1\n", "first column must be 'config'"),
+        ("config,j1,j2,j4\nc1,0,0,0\n", "missing joint columns j5; the file has config, j1, j2, j4"),
+        ("config,j1,j2,j4,j5\n", "no configurations after the header"),
+        ("config,j1,j2,j4,j5\n\nc1,0,0,x,0\n", "row 3, column j4: 'x' is not a number"),
+        ("config,j1,j2,j4,j5\nc1,0,0,0\n", "row 2 has 4 fields, the header has 5"),
+        ("config,j1,j2,j4,j5\nc1,0,0,0,0\nc1,1,0,0,0\n", "duplicated configuration label 'c1'"),
+    ],
+)
+def test_bad_configuration_files(tmp_path, linkage, text, message):
+    """Bad configuration files name the file, row and column."""
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(DataError, match=message) as exc:
+        read_configurations(path, linkage.joint_names)
+    assert "bad.csv" in str(exc.value)
+
+
+def test_floor_collisions_agree_with_the_link_heights(ur5, ur5_checker):
+    """A configuration whose wrist is 10 cm under the floor collides with it; high ones do not."""
+    rng = np.random.default_rng(3)
+    data = ur5.twin.createData()
+    wrist = ur5.twin.getFrameId("wrist_2_link")
+    low = high = 0
+    for q in ur5.random_configuration(rng, size=300):
+        pin.framesForwardKinematics(ur5.twin, data, ur5.expand(q))
+        z = data.oMf[wrist].translation[2]
+        what = ur5_checker.collision(q)
+        if z < -0.1:
+            low += 1
+            assert what is not None
+        if what is None:
+            high += 1
+    assert low > 10 and high > 10
+
+
+def test_self_collision_of_a_folded_arm(ur5, ur5_checker):
+    """The UR5 folded onto itself (elbow at pi) collides with itself, lifted clear of the floor."""
+    q = np.array([0.0, -np.pi / 2, np.pi, 0.0, 0.0, 0.0])
+    what = ur5_checker.collision(q)
+    assert what is not None and "floor" not in what
+    assert ur5_checker.collision(np.array([0.0, -np.pi / 2, 0.0, -np.pi / 2, 0.0, 0.0])) is None  # upright
+
+
+def test_drawn_configurations_are_valid(ur5, panda, ur5_checker):
+    """Drawn configurations are inside the joint limits and free of collisions; the draw is seeded."""
+    for robot, checker in ((ur5, ur5_checker), (panda, CollisionChecker(panda))):
+        q = draw_configurations(robot, 40, np.random.default_rng(1), margin=0.05, checker=checker)
+        assert q.shape == (40, robot.nq) and within_limits(robot, q).all() and checker.valid(q).all()
+        assert np.array_equal(q, draw_configurations(robot, 40, np.random.default_rng(1), margin=0.05, checker=checker))
+
+
+def test_impossible_draws_and_robots_without_geometry(linkage, ur5):
+    """A floor above the robot makes every draw collide: a clear error; no geometry: no checks."""
+    with pytest.raises(UsageError, match="only 0 of 5 configurations free of collisions"):
+        draw_configurations(ur5, 5, np.random.default_rng(0), checker=CollisionChecker(ur5, floor=2.0), max_draws=50)
+    checker = CollisionChecker(linkage, floor=None)
+    assert not checker.available and checker.collision(linkage.neutral()) is None
+
+
+def test_pose_set_writer_and_reader_share_the_label_contract(tmp_path, pose_file, linkage):
+    """A configurations file written from a pose set keeps its labels and order."""
+    from pincal.poses import read_pose_set
+
+    poses = read_pose_set(pose_file, linkage.joint_names)
+    write_pose_set(tmp_path / "p.csv", poses)
+    cs = read_configurations(tmp_path / "p.csv", linkage.joint_names)
+    assert cs.labels == poses.labels and np.array_equal(cs.q, poses.q)
