@@ -9,7 +9,10 @@ position-only pose set has ``x,y,z`` and no quaternion columns.
 from __future__ import annotations
 
 import csv
+import logging
+import time
 import warnings
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,9 +22,13 @@ import numpy as np
 from pincal.exceptions import DataError
 from pincal.io_utils import atomic_write, parse_number, read_csv_rows
 
+log = logging.getLogger("pincal")
+
 POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 #: Quaternions whose norm is off by more than this are rejected; less, renormalised.
 QUAT_NORM_TOL = 1e-2
+#: Pose sets at least this large report reading progress at INFO (smaller ones at DEBUG).
+PROGRESS_POSES = 20_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,6 +121,18 @@ def joint_columns(path: str | Path) -> tuple[str, ...]:
     return tuple(c.strip() for c in header[1:] if c.strip() not in POSE_COLUMNS)
 
 
+def _parse_fast(body: list[list[str]], columns: list[int], width: int) -> np.ndarray | None:
+    """The numbers of ``columns`` of every row in one numpy conversion, or None if any is bad."""
+    if any(len(row) != width for row in body):
+        return None
+    try:
+        # one flat list converts faster than a nested one
+        values = np.array([row[i] for row in body for i in columns], dtype=float).reshape(len(body), len(columns))
+    except ValueError:
+        return None
+    return values if np.isfinite(values).all() else None
+
+
 def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) -> PoseSet:
     """Read a pose-set CSV.
 
@@ -127,11 +146,14 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
             values, quaternions far from unit norm (each names the file, row and column).
     """
     src = str(path)
+    t0 = time.perf_counter()
     rows = read_csv_rows(path, "pose set", "a header 'pose,<joints>,x,y,z[,qx,qy,qz,qw]'")
+    level = logging.INFO if len(rows) > PROGRESS_POSES else logging.DEBUG
+    log.log(level, "reading %d poses from %s ...", len(rows) - 1, src)
     header = [c.strip() for c in rows[0]]
     if not header or header[0] != "pose":
         raise DataError(f"first column must be 'pose', got {header[0] if header else ''!r}", src)
-    dup = sorted({c for c in header if header.count(c) > 1})
+    dup = sorted(c for c, k in Counter(header).items() if k > 1)
     if dup:
         raise DataError(f"duplicated columns {', '.join(dup)}", src)
     has_quat = all(c in header for c in POSE_COLUMNS[3:])
@@ -158,16 +180,20 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
     body = rows[1:]
     if not body:
         raise DataError("no poses: the file has a header only", src)
-    labels, values = [], np.empty((len(body), len(file_joints) + len(pose_cols)))
     names = file_joints + list(pose_cols)
-    for r, row in enumerate(body):
-        line = r + 2
-        if len(row) != len(header):
-            raise DataError(f"row {line} has {len(row)} fields, the header has {len(header)}", src)
-        labels.append(row[0].strip() or str(r + 1))
-        for k, name in enumerate(names):
-            values[r, k] = parse_number(row[col[name]], line, name, src)
-    dup_labels = sorted({x for x in labels if labels.count(x) > 1})
+    values = _parse_fast(body, [col[name] for name in names], len(header))
+    if values is None:
+        # the cell-by-cell parse finds the first bad row and column and says what is wrong
+        values = np.empty((len(body), len(names)))
+        for r, row in enumerate(body):
+            line = r + 2
+            if len(row) != len(header):
+                raise DataError(f"row {line} has {len(row)} fields, the header has {len(header)}", src)
+            for k, name in enumerate(names):
+                values[r, k] = parse_number(row[col[name]], line, name, src)
+    labels = [row[0].strip() or str(r + 1) for r, row in enumerate(body)]
+    # Counter, not labels.count: the latter made reading 200k poses take ten minutes
+    dup_labels = sorted(x for x, k in Counter(labels).items() if k > 1)
     if dup_labels:
         raise DataError(f"duplicated pose labels {', '.join(dup_labels[:10])}", src)
     nj = len(file_joints)
@@ -190,7 +216,9 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
                 f"(largest deviation {np.abs(norms - 1).max():.2e}, row {off[0] + 2})",
                 stacklevel=2,
             )
-    return PoseSet(tuple(file_joints), tuple(labels), values[:, :nj], values[:, nj : nj + 3], quat, src)
+    poses = PoseSet(tuple(file_joints), tuple(labels), values[:, :nj], values[:, nj : nj + 3], quat, src)
+    log.log(level, "      read %d poses in %.1f s", len(poses), time.perf_counter() - t0)
+    return poses
 
 
 def write_pose_set(path: str | Path, poses: PoseSet, inputs: tuple[Path, ...] = ()) -> None:
