@@ -10,6 +10,7 @@ import argparse
 import json
 import logging
 import sys
+import time
 import traceback
 import warnings
 from collections.abc import Sequence
@@ -348,6 +349,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         len(ps.free_names),
         len(poses),
     )
+    t_cal = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         result = calibrate(
@@ -361,6 +363,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             regularize=args.regularize,
             workspace=workspace,
         )
+    log.info("      calibrated in %.1f s (solver %.1f s)", time.perf_counter() - t_cal, result.solver.seconds)
     for note in result.warnings:
         log.warning("warning: %s", note)
     paper = robot.name == "linkage" and ps.name == "paper"
