@@ -53,6 +53,10 @@ class TestbedSettings:
         max_speed: Joint speed of the point-to-point moves [rad/s].
         lag_range: Tracker clock lag range [s].
         margin: Fraction of each joint range left out when drawing poses.
+        clock_offset: Added to the tracker clock on top of the lag [s] (an NDI epoch clock
+            reads ~1.7e9 s); the recorded ``lag_s`` includes it.
+        tracker_late: The tracker starts this long after the DAQ [s].
+        tracker_early: The tracker stops this long before the DAQ [s].
     """
 
     daq_rate: float = 100.0
@@ -63,6 +67,9 @@ class TestbedSettings:
     max_speed: float = 0.6
     lag_range: tuple[float, float] = (0.2, 2.0)
     margin: float = 0.1
+    clock_offset: float = 0.0
+    tracker_late: float = 0.05
+    tracker_early: float = 0.05
 
 
 def _random_tripod(rng: np.random.Generator) -> pin.SE3:
@@ -148,8 +155,10 @@ def simulate_run(
     counts = np.stack([config.encoders[j].to_counts(q_daq[:, k]) for k, j in enumerate(robot.joint_names)], 1)
     write_encoder_csv(folder / "encoders.csv", EncoderLog(robot.joint_names, t_daq, counts))
     # Tracker: its clock reads t_daq + lag; it starts a little after the DAQ and stops before
-    t_trk = np.arange(lag + 0.05, lag + duration - 0.05, 1.0 / s.tracker_rate) + rng.uniform(0, 0.01)
-    q_trk = q_of(t_trk - lag)
+    t_rel = np.arange(s.tracker_late, duration - s.tracker_early, 1.0 / s.tracker_rate) + rng.uniform(0, 0.01)
+    q_trk = q_of(t_rel)
+    lag += s.clock_offset
+    t_trk = t_rel + lag
     model_true = model.apply(truth)
     data = model_true.createData()
     fid = model_true.getFrameId(robot.frame)

@@ -387,12 +387,15 @@ def test_prepare_rejects_moving_and_sparse_windows(sim, linkage, tmp_path):
 
 
 def test_prepare_bad_input_leaves_no_output(sim, tmp_path, linkage, capsys):
-    """Logs that do not overlap in time give one clear error and no output file."""
+    """Logs that do not overlap in time (within an optional max_lag_s bound) give one clear error and no output file."""
     out, _ = sim
     enc = read_encoder_csv(out / "identification" / "encoders.csv", linkage.joint_names)
     shifted = EncoderLog(enc.joints, enc.time + 1000.0, enc.counts)
     write_encoder_csv(tmp_path / "late.csv", shifted)
     target = tmp_path / "poses.csv"
+    # the default searches every lag (a 1000 s offset is just another clock): bound it
+    bounded = tmp_path / "bounded.toml"
+    bounded.write_text((out / "config.toml").read_text().replace("max_lag_s = inf", "max_lag_s = 10.0"))
     code = main(
         [
             "prepare",
@@ -401,7 +404,7 @@ def test_prepare_bad_input_leaves_no_output(sim, tmp_path, linkage, capsys):
             "--tracker",
             str(out / "identification" / "tracker.csv"),
             "--config",
-            str(out / "config.toml"),
+            str(bounded),
             "-o",
             str(target),
         ]

@@ -80,7 +80,9 @@ class PrepareSettings:
     """Settings of static-pose detection and averaging (``pincal prepare``).
 
     Attributes:
-        max_lag_s: The tracker clock is within this of the DAQ clock [s].
+        max_lag_s: Optional bound on the clock lag ``|t_trk - t_daq|`` searched [s]; the
+            default, ``inf``, searches every lag at which the logs overlap (a tracker's epoch
+            clock reads ~1.7e9 s while a DAQ log starts near 0).
         static_speed_rad_s: Joint speed below which the robot is static [rad/s].
         min_dwell_s: Shortest static window kept [s].
         trim_s: Margin dropped at both ends of a window [s].
@@ -88,7 +90,7 @@ class PrepareSettings:
         max_drift_m: Platform drift within a window above which it counts as moving [m].
     """
 
-    max_lag_s: float = 10.0
+    max_lag_s: float = math.inf
     static_speed_rad_s: float = 0.01
     min_dwell_s: float = 1.0
     trim_s: float = 0.3

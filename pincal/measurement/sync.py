@@ -1,16 +1,19 @@
 """Synchronisation and static poses: from an encoder log and a tracker log to a pose set.
 
 The DAQ logs the encoders continuously; the tracker reports the tools at its own rate on its
-own clock, shifted by an unknown lag (section 5). :func:`prepare`:
+own clock (NDI's ``timespec`` is epoch time, ~1.7e9 s, while a DAQ log usually starts near 0),
+shifted by an unknown lag ``t_trk = t_daq + lag`` (section 5). :func:`prepare`:
 
-1. joint angles from counts (joint-level calibration), joint speed on a 100 Hz grid;
-2. the platform pose in the reference tool (``T_ref_ee``) per tracker frame, its speed;
-3. the lag ``t_trk = t_daq + lag`` maximising the cross-correlation of the two normalised speed
-   profiles (FFT over the admissible range ``|lag| <= max_lag_s``), refined by a parabola
-   through the peak;
-4. static windows: runs of the encoder log slower than ``static_speed_rad_s`` lasting at least
+1. joint angles from counts (joint-level calibration); the platform pose in the reference tool
+   (``T_ref_ee``) per tracker frame;
+2. the lag (:func:`estimate_lag`), searched over every offset at which the logs overlap: the
+   cross-correlation of the joint and tool motion profiles, each on a 10 ms grid from its own
+   first sample, gives candidate peaks; the first one at which the static windows of both logs
+   agree is the lag, refused when a second one agrees nearly as well (ambiguous) or when too
+   few windows overlap to confirm it; a given lag is checked the same way and reported;
+3. static windows: runs of the encoder log slower than ``static_speed_rad_s`` lasting at least
    ``min_dwell_s``, trimmed by ``trim_s`` at both ends;
-5. per window: the joint readings (constant counts, else rejected), the tracker frames inside
+4. per window: the joint readings (constant counts, else rejected), the tracker frames inside
    it (at least ``min_frames``, else rejected), their drift between the first and last thirds
    of the window (above ``max_drift_m`` and 5 sigma of the frame noise: rejected as moving),
    and the SE(3) mean of the relative poses.
@@ -18,19 +21,49 @@ own clock, shifted by an unknown lag (section 5). :func:`prepare`:
 
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.ndimage
 import scipy.signal
 
 from pincal.exceptions import DataError
 from pincal.lie import log3, matrix_to_quat, se3_mean
-from pincal.measurement.config import MeasurementConfig
+from pincal.measurement.config import MeasurementConfig, PrepareSettings
 from pincal.measurement.encoders import EncoderLog
 from pincal.measurement.tracker import RelativePoses, TrackerLog, recompute_from_markers, relative_poses
 from pincal.poses import PoseSet
 
 GRID_DT = 0.01  # [s]
+#: Baseline of the motion profiles and of the tracker's static test [s].
+MOTION_BASELINE_S = 0.5
+#: Weight of rotation speed in the tool speed profile [m/rad].
+ROTATION_LENGTH = 0.1
+#: Activity = tanh(speed / (ACTIVITY_SCALE * 95th percentile of speed)): about 0 at rest, 1 moving.
+ACTIVITY_SCALE = 0.1
+#: Tracker frames MOTION_BASELINE_S apart are static when they differ by less than this many sigma.
+STATIC_SIGMA = 5.0
+#: Tracker static windows are shrunk by this at both ends before the joints are checked in them:
+#: the tracker notices a move ~0.1-0.2 s after the encoders do (it needs 5 sigma of motion).
+TRACKER_MARGIN_S = 0.2
+#: Span of the running noise estimate of the tracker frames [s].
+NOISE_WINDOW_S = 2.0
+#: Offsets searched: the logs overlap over at least this fraction of the shorter one.
+MIN_OVERLAP_FRACTION = 0.5
+#: Correlation peaks closer than this are one peak [s].
+PEAK_SEPARATION_S = 1.0
+#: Distinct correlation peaks checked against the static windows.
+N_CANDIDATES = 8
+#: Fewest static windows (both logs together) that must overlap to confirm a lag.
+MIN_CHECKED = 3
+#: Fraction of the overlapping static windows of each log that must agree at the lag.
+MIN_MATCHED = 0.9
+#: A second peak agreeing with the windows and within this ratio of the best makes it ambiguous.
+MIN_PEAK_RATIO = 1.25
+#: Below this correlation the lag is refused [-].
+MIN_CORRELATION = 0.5
 
 
 @dataclass(frozen=True)
@@ -62,10 +95,11 @@ class Prepared:
 
     Attributes:
         poses: The pose set.
-        lag: Estimated lag ``t_trk - t_daq`` [s].
-        correlation: Normalised cross-correlation at the lag [-].
+        lag: Lag ``t_trk - t_daq`` used [s], estimated or given.
+        correlation: Correlation of the joint and tool motion at the lag [-] (NaN if unknown).
         windows: Every static window found, kept or not.
         counts: Tracker frame statistics (frames, both tools, missing, renormalised).
+        sync: How the lag was found and the agreement figures (:class:`LagEstimate`).
     """
 
     poses: PoseSet
@@ -73,16 +107,26 @@ class Prepared:
     correlation: float
     windows: tuple[Window, ...]
     counts: dict[str, int] = field(default_factory=dict)
+    sync: LagEstimate | None = None
+
+    @property
+    def lag_given(self) -> bool:
+        """True when the lag was given rather than estimated."""
+        return self.sync is not None and self.sync.given
 
     def summary(self) -> str:
         """What a person reads after ``pincal prepare``."""
         kept = [w for w in self.windows if w.kept]
         rej = [w for w in self.windows if not w.kept]
         c = self.counts
+        if self.sync is not None:
+            lag_lines = [self.sync.describe()] + [f"  warning: {n}" for n in self.sync.notes]
+        else:
+            lag_lines = [f"lag (tracker - DAQ clock) {self.lag:+.4f} s (correlation {self.correlation:.3f})"]
         lines = [
             f"tracker frames {c.get('frames', 0)}, with both tools {c.get('both', 0)}, "
             + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in c.items() if k not in ("frames", "both")),
-            f"estimated lag (tracker - DAQ clock) {self.lag:+.4f} s (correlation {self.correlation:.3f})",
+            *lag_lines,
             f"static windows found {len(self.windows)}, kept {len(kept)}, rejected {len(rej)}",
         ]
         for w in rej:
@@ -99,65 +143,493 @@ class Prepared:
         return "\n".join(lines)
 
 
-def _grid_speed(t: np.ndarray, x: np.ndarray, t0: float, t1: float, smooth: float = 0.2) -> np.ndarray:
-    """Speed |dx/dt| on a uniform grid ``t0 .. t1`` (linear interpolation, moving-average smoothing)."""
-    grid = np.arange(t0, t1, GRID_DT)
-    xi = np.stack([np.interp(grid, t, x[:, k]) for k in range(x.shape[1])], 1)
-    v = np.linalg.norm(np.gradient(xi, GRID_DT, axis=0), axis=1)
-    n = max(1, int(round(smooth / GRID_DT)))
-    return np.convolve(v, np.ones(n) / n, mode="same")
+def _pearson_all(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pearson correlation of ``x[n]`` with ``y[n + l]`` over their overlap, for every shift ``l``.
+
+    Returns the shifts, the overlap length at each and the correlation (0 where either part is
+    constant). One FFT for the cross products; the overlap sums come from cumulative sums.
+    """
+    c = scipy.signal.correlate(y, x, mode="full", method="fft")
+    shifts = scipy.signal.correlation_lags(len(y), len(x), mode="full")
+    lo = np.maximum(0, -shifts)
+    hi = np.minimum(len(x), len(y) - shifts)
+    n = (hi - lo).astype(float)
+    cx, cx2 = np.concatenate([[0.0], np.cumsum(x)]), np.concatenate([[0.0], np.cumsum(x * x)])
+    cy, cy2 = np.concatenate([[0.0], np.cumsum(y)]), np.concatenate([[0.0], np.cumsum(y * y)])
+    sx, sxx = cx[hi] - cx[lo], cx2[hi] - cx2[lo]
+    sy, syy = cy[hi + shifts] - cy[lo + shifts], cy2[hi + shifts] - cy2[lo + shifts]
+    vx, vy = n * sxx - sx * sx, n * syy - sy * sy
+    ok = (vx > 1e-9 * n * n) & (vy > 1e-9 * n * n)
+    r = np.zeros(len(c))
+    r[ok] = (n[ok] * c[ok] - sx[ok] * sy[ok]) / np.sqrt(vx[ok] * vy[ok])
+    return shifts, n, r
+
+
+@dataclass(frozen=True, eq=False)
+class _Motion:
+    """Motion profile of one log on a uniform grid from its own first sample.
+
+    Attributes:
+        t0: Time of grid sample 0 on the log's clock [s].
+        activity: Saturated speed, about 0 at rest and 1 in motion.
+    """
+
+    t0: float
+    activity: np.ndarray
+
+
+def _profile(t0: float, v: np.ndarray) -> _Motion:
+    """Activity ``tanh(v / (ACTIVITY_SCALE v_95))`` of a speed ``v`` sampled every GRID_DT from ``t0``.
+
+    Saturating makes the profile nearly a motion/rest indicator whose edges (motion onsets and
+    stops) carry the timing, whatever the units and the lever arms: the joint and tool speeds
+    of one move differ in shape, which biased the peak of their raw correlation by ~20 ms.
+    """
+    ref = float(np.percentile(v, 95)) if v.size else 0.0
+    if not ref > 0:
+        return _Motion(t0, np.zeros_like(v))
+    return _Motion(t0, np.tanh(v / (ACTIVITY_SCALE * ref)))
+
+
+def _encoder_motion(t: np.ndarray, q: np.ndarray) -> _Motion:
+    """Joint speed |q(t + W/2) - q(t - W/2)| / W [rad/s] on the DAQ's own grid."""
+    grid = np.arange(0.0, t[-1] - t[0], GRID_DT)
+    qi = np.stack([np.interp(grid, t - t[0], q[:, k]) for k in range(q.shape[1])], 1)
+    h = max(1, int(round(0.5 * MOTION_BASELINE_S / GRID_DT)))
+    v = np.zeros(len(grid))
+    if len(grid) > 2 * h:
+        v[h:-h] = np.linalg.norm(qi[2 * h :] - qi[: -2 * h], axis=1) / (2 * h * GRID_DT)
+    return _profile(float(t[0]), v)
+
+
+def _second_differences(rel: RelativePoses) -> tuple[np.ndarray, np.ndarray]:
+    """``|p[i+1] - 2 p[i] + p[i-1]|^2`` and the same of the rotation increments, per frame.
+
+    At rest both are noise only, with mean ``6 tr(Sigma)`` for frame noise of covariance
+    Sigma; the platform's acceleration barely moves them (a few mm/s^2 x 2.5e-3 s^2 per frame
+    at 20 Hz), so they measure the noise during motion too.
+    """
+    n = len(rel.time)
+    d2p, d2r = np.zeros(n), np.zeros(n)
+    if n >= 4:
+        step = log3(np.einsum("nji,njk->nik", rel.rotation[:-1], rel.rotation[1:]))
+        d2p[1:-1] = np.sum(np.diff(rel.position, 2, axis=0) ** 2, axis=1)
+        d2r[1:-1] = np.sum(np.diff(step, axis=0) ** 2, axis=1)
+        d2p[0], d2p[-1], d2r[0], d2r[-1] = d2p[1], d2p[-2], d2r[1], d2r[-2]
+    return d2p, d2r
+
+
+@dataclass(frozen=True, eq=False)
+class _TrackerMotion:
+    """The tracker's own view of the motion of ``T_ref_tool``.
+
+    Attributes:
+        motion: Speed profiles on the tracker's own grid (``|dp| + L |dtheta|`` per second).
+        d2p: Squared second differences of the positions, per frame [m^2].
+        d2r: Squared second differences of the rotation increments, per frame [rad^2].
+        windows: Static windows ``(start, end)`` on the tracker clock [s], trimmed.
+    """
+
+    motion: _Motion
+    d2p: np.ndarray
+    d2r: np.ndarray
+    windows: tuple[tuple[float, float], ...]
+
+
+def _tracker_motion(rel: RelativePoses, min_dwell: float, trim: float) -> _TrackerMotion:
+    """Pose changes over ``MOTION_BASELINE_S`` between frames, and the tracker's static windows.
+
+    The noise of ``T_ref_tool`` varies with the pose (the reference tool's orientation noise
+    times the lever arm between the tools: 1 to 6 mm per frame on the testbed), so it is
+    estimated locally: ``tr(Sigma)`` from the running median of the squared second
+    differences over ``NOISE_WINDOW_S`` (x 1.27, the mean/median ratio of chi^2(3), / 6). A pair
+    of frames ``W`` apart is static when ``|dp|^2 < STATIC_SIGMA^2 2 tr(Sigma_p)`` and the same
+    for the rotation: 5 sigma even if all the noise is along one axis.
+    """
+    t = rel.time - rel.time[0]  # the tracker's own origin: its clock may read 1.7e9 s
+    p, R = rel.position, rel.rotation
+    d2p, d2r = _second_differences(rel)
+    period = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    size = max(3, int(round(NOISE_WINDOW_S / period)) | 1)
+    tr_p = np.maximum(1.27 / 6.0 * scipy.ndimage.median_filter(d2p, size=size, mode="nearest"), 1e-12)
+    tr_r = np.maximum(1.27 / 6.0 * scipy.ndimage.median_filter(d2r, size=size, mode="nearest"), 1e-12)
+    i = np.arange(len(t))
+    j = np.searchsorted(t, t + MOTION_BASELINE_S)
+    ok = (j < len(t)) & (t[np.minimum(j, len(t) - 1)] - t <= 1.5 * MOTION_BASELINE_S)
+    i, j = i[ok], j[ok]
+    if i.size == 0:
+        return _TrackerMotion(_profile(float(rel.time[0]), np.zeros(1)), d2p, d2r, ())
+    dt = t[j] - t[i]
+    dp2 = np.sum((p[j] - p[i]) ** 2, axis=1)
+    dr2 = np.sum(log3(np.einsum("nji,njk->nik", R[i], R[j])) ** 2, axis=1)
+    mid = 0.5 * (t[i] + t[j])
+    grid = np.arange(0.0, t[-1], GRID_DT)
+    speed = (np.sqrt(dp2) + ROTATION_LENGTH * np.sqrt(dr2)) / dt
+    motion = _profile(float(rel.time[0]), np.interp(grid, mid, speed))
+    lim = STATIC_SIGMA**2 * 2.0
+    static = (dp2 < lim * 0.5 * (tr_p[i] + tr_p[j])) & (dr2 < lim * 0.5 * (tr_r[i] + tr_r[j]))
+    # runs of static pairs whose mid-times follow each other without a gap in the frames
+    gap = np.concatenate([[False], np.diff(mid) > 1.5 * MOTION_BASELINE_S])
+    run_id = np.cumsum(~static | gap)
+    windows: list[tuple[float, float]] = []
+    for rid in np.unique(run_id[static]):
+        members = np.flatnonzero(static & (run_id == rid))
+        start, end = mid[members[0]] + trim, mid[members[-1]] - trim
+        if end - start >= min_dwell - 2 * trim:
+            windows.append((float(start + rel.time[0]), float(end + rel.time[0])))
+    return _TrackerMotion(motion, d2p, d2r, tuple(windows))
+
+
+@dataclass(frozen=True)
+class LagEstimate:
+    """The clock lag ``t_trk - t_daq`` and how well the two logs agree at it.
+
+    Attributes:
+        lag: The lag [s].
+        given: True when the user gave it, False when it was estimated.
+        correlation: Pearson correlation of the joint and tool motion profiles over the
+            overlap of the logs at ``lag`` [-].
+        second_correlation: The same at the second-best distinct peak of the correlation [-].
+        second_lag: Lag of that peak [s].
+        overlap_s: Time both logs cover at ``lag`` [s].
+        overlap_fraction: ``overlap_s`` over the duration of the shorter log [-].
+        encoder_windows: ``(matched, checked)``: encoder static windows inside the tracker log
+            whose tracker frames are static too.
+        tracker_windows: ``(matched, checked)``: tracker static windows inside the encoder log
+            in which the joint readings stay constant.
+        notes: Warnings about the lag (also issued as ``UserWarning``).
+    """
+
+    lag: float
+    given: bool
+    correlation: float = float("nan")
+    second_correlation: float = float("nan")
+    second_lag: float = float("nan")
+    overlap_s: float = float("nan")
+    overlap_fraction: float = float("nan")
+    encoder_windows: tuple[int, int] = (0, 0)
+    tracker_windows: tuple[int, int] = (0, 0)
+    notes: tuple[str, ...] = ()
+
+    @property
+    def peak_ratio(self) -> float:
+        """``correlation / second_correlation`` (inf without a positive second peak) [-]."""
+        if not np.isfinite(self.second_correlation) or self.second_correlation <= 0:
+            return float("inf")
+        return self.correlation / self.second_correlation
+
+    def describe(self) -> str:
+        """One line: the lag, given or estimated, and the agreement figures."""
+        how = "given" if self.given else "estimated"
+        parts = []
+        if np.isfinite(self.correlation):
+            parts.append(f"correlation {self.correlation:.3f}")
+        if not self.given and np.isfinite(self.second_lag):
+            parts.append(
+                f"next peak {self.second_correlation:.3f} at {self.second_lag:+.3f} s (ratio {self.peak_ratio:.2f})"
+            )
+        if np.isfinite(self.overlap_s):
+            parts.append(f"overlap {self.overlap_s:.1f} s = {100 * self.overlap_fraction:.0f} % of the shorter log")
+        (ma, ca), (mb, cb) = self.encoder_windows, self.tracker_windows
+        parts.append(f"static windows matched: encoder {ma}/{ca}, tracker {mb}/{cb}")
+        return f"lag (tracker - DAQ clock) {self.lag:+.4f} s ({how}; {'; '.join(parts)})"
+
+
+@dataclass(frozen=True)
+class _Check:
+    """Agreement of the two logs' static windows at one lag."""
+
+    lag: float
+    correlation: float
+    encoder: tuple[int, int]
+    tracker: tuple[int, int]
+    bad: tuple[str, ...]
+
+    @property
+    def agrees(self) -> bool:
+        """At least MIN_MATCHED of the overlapping windows of each log agree."""
+        (ma, ca), (mb, cb) = self.encoder, self.tracker
+        return ma >= MIN_MATCHED * ca and mb >= MIN_MATCHED * cb
+
+    @property
+    def confirmed(self) -> bool:
+        """It agrees on at least MIN_CHECKED windows."""
+        return self.agrees and self.encoder[1] + self.tracker[1] >= MIN_CHECKED
+
+    @property
+    def score(self) -> int:
+        """Static windows of both logs that agree at this lag."""
+        return self.encoder[0] + self.tracker[0]
+
+    def matched(self) -> str:
+        """``a/b encoder and c/d tracker windows``."""
+        return f"{self.encoder[0]}/{self.encoder[1]} encoder and {self.tracker[0]}/{self.tracker[1]} tracker windows"
+
+    def rivals(self, other: _Check) -> bool:
+        """Whether ``other`` (also confirmed) makes this lag ambiguous.
+
+        It does when it explains nearly as many windows (all but one) with a correlation within
+        MIN_PEAK_RATIO, or when it correlates better while explaining fewer: evidence that
+        points two ways.
+        """
+        close = other.score >= self.score - 1 and other.correlation * MIN_PEAK_RATIO >= self.correlation
+        return close or other.correlation > self.correlation
+
+
+def _check_lag(
+    lag: float,
+    correlation: float,
+    t_enc: np.ndarray,
+    counts: np.ndarray,
+    enc_windows: list[tuple[float, float]],
+    rel: RelativePoses,
+    trk: _TrackerMotion,
+    s: PrepareSettings,
+) -> _Check:
+    """Whether the static windows of both logs agree at ``lag``.
+
+    Every encoder static window that the tracker log covers must map onto tracker frames
+    that are static (position and rotation drift between the first and last thirds within
+    5 sigma of the window's frame noise, or below ``max_drift_m`` and ``max_drift_m / L``); every
+    tracker static window that the encoder log covers must map onto constant joint readings
+    (at most one count of jitter). A wrong lag that pairs the dwells of one log with another
+    pose's dwell, or with motion, fails one of the two.
+    """
+    t_daq = rel.time - lag
+    bad: list[str] = []
+    ma = ca = 0
+    for start, end in enc_windows:
+        a, b = np.searchsorted(t_daq, [start, end + 1e-9])
+        if b - a < s.min_frames:
+            continue  # outside the tracker log, or occluded: nothing to check
+        ca += 1
+        third = max(1, (b - a) // 3)
+        p, R = rel.position[a:b], rel.rotation[a:b]
+        w = log3(np.einsum("ji,njk->nik", R[0], R))
+        dp = float(np.linalg.norm(p[-third:].mean(axis=0) - p[:third].mean(axis=0)))
+        dr = float(np.linalg.norm(w[-third:].mean(axis=0) - w[:third].mean(axis=0)))
+        # the window's own noise, sqrt(tr Sigma), from second differences (blind to a drift)
+        k = STATIC_SIGMA * np.sqrt(2.0 / third)
+        sig_p = float(np.sqrt(np.mean(trk.d2p[a:b]) / 6.0))
+        sig_r = float(np.sqrt(np.mean(trk.d2r[a:b]) / 6.0))
+        if dp <= max(s.max_drift_m, k * sig_p) and dr <= max(s.max_drift_m / ROTATION_LENGTH, k * sig_r):
+            ma += 1
+        else:
+            bad.append(f"the tracker saw motion in encoder window {start:.2f}-{end:.2f} s")
+    mb = cb = 0
+    for start, end in trk.windows:
+        start, end = start + TRACKER_MARGIN_S, end - TRACKER_MARGIN_S
+        a, b = np.searchsorted(t_enc, [start - lag, end - lag + 1e-9])
+        if start - lag < t_enc[0] or end - lag > t_enc[-1] or b - a < 2:
+            continue
+        cb += 1
+        c = counts[a:b]
+        if np.all(c.max(axis=0) - c.min(axis=0) <= 1):
+            mb += 1
+        else:
+            bad.append(f"the joints moved in tracker window {start - lag:.2f}-{end - lag:.2f} s (DAQ clock)")
+    return _Check(lag, correlation, (ma, ca), (mb, cb), tuple(bad))
+
+
+@dataclass(frozen=True, eq=False)
+class _Search:
+    """Both logs' motion, their correlation at every grid shift, and the encoder's static windows."""
+
+    t_enc: np.ndarray
+    counts: np.ndarray
+    rel: RelativePoses
+    settings: PrepareSettings
+    trk: _TrackerMotion
+    enc_windows: list[tuple[float, float]]
+    offsets: np.ndarray  # lag of each grid shift [s]
+    overlap: np.ndarray  # overlap at each shift [samples]
+    shorter: int  # samples of the shorter log
+    r: np.ndarray  # correlation of the activity profiles
+
+    def index(self, lag: float) -> int:
+        """Grid shift nearest ``lag``."""
+        return int(np.clip(round((lag - self.offsets[0]) / GRID_DT), 0, len(self.offsets) - 1))
+
+    def check(self, lag: float) -> _Check:
+        """Agreement of the static windows at ``lag``."""
+        k = self.index(lag)
+        corr = float(self.r[k]) if self.overlap[k] > 0 else float("nan")
+        return _check_lag(lag, corr, self.t_enc, self.counts, self.enc_windows, self.rel, self.trk, self.settings)
+
+    def estimate(self, lag: float, given: bool, check: _Check, second: _Check | None, notes: list[str]) -> LagEstimate:
+        """The report of ``lag``."""
+        k = self.index(lag)
+        return LagEstimate(
+            lag,
+            given,
+            check.correlation,
+            second.correlation if second else float("nan"),
+            second.lag if second else float("nan"),
+            float(self.overlap[k] * GRID_DT),
+            float(self.overlap[k] / self.shorter),
+            check.encoder,
+            check.tracker,
+            tuple(notes),
+        )
+
+
+def _search(
+    t_enc: np.ndarray,
+    q: np.ndarray,
+    counts: np.ndarray,
+    rel: RelativePoses,
+    s: PrepareSettings,
+    what: str,
+    need_motion: bool = True,
+) -> _Search:
+    """Motion profiles of both logs and their correlation at every shift."""
+    enc = _encoder_motion(t_enc, q)
+    trk = _tracker_motion(rel, s.min_dwell_s, s.trim_s)
+    for name, m in (("joints", enc), ("tool", trk.motion)):
+        if need_motion and not np.any(m.activity > 0.5):
+            raise DataError(f"{what}: the {name} never move, so the motion cannot align the clocks")
+    shifts, n, r = _pearson_all(enc.activity, trk.motion.activity)
+    offsets = (trk.motion.t0 - enc.t0) + shifts * GRID_DT
+    shorter = min(len(enc.activity), len(trk.motion.activity))
+    windows = static_windows(t_enc, q, s.static_speed_rad_s, s.min_dwell_s, s.trim_s)
+    return _Search(t_enc, counts, rel, s, trk, windows, offsets, n, shorter, r)
+
+
+def _peaks(r: np.ndarray, admissible: np.ndarray) -> list[int]:
+    """Distinct local maxima of ``r`` where admissible, best first, at most N_CANDIDATES."""
+    rr = np.where(admissible, r, -np.inf)
+    left = np.concatenate([[-np.inf], rr[:-1]])
+    right = np.concatenate([rr[1:], [-np.inf]])
+    peak = np.flatnonzero(admissible & (rr >= left) & (rr >= right))
+    peak = peak[np.argsort(-rr[peak], kind="stable")]
+    sep = int(round(PEAK_SEPARATION_S / GRID_DT))
+    chosen: list[int] = []
+    for k in peak:
+        if all(abs(int(k) - c) >= sep for c in chosen):
+            chosen.append(int(k))
+            if len(chosen) == N_CANDIDATES:
+                break
+    return chosen
+
+
+def _refine(search: _Search, k: int) -> float:
+    """Lag of peak ``k``, refined by a parabola through it and its neighbours."""
+    r, frac = search.r, 0.0
+    if 0 < k < len(r) - 1:
+        a, b, d = r[k - 1], r[k], r[k + 1]
+        den = a - 2 * b + d
+        frac = float(np.clip(0.5 * (a - d) / den, -0.5, 0.5)) if den < 0 else 0.0
+    return float(search.offsets[k] + frac * GRID_DT)
 
 
 def estimate_lag(
-    t_enc: np.ndarray, q: np.ndarray, rel: RelativePoses, max_lag: float, sources: tuple[str, str] = ("", "")
-) -> tuple[float, float]:
-    """Lag ``t_trk - t_daq`` [s] and the normalised correlation at it.
+    t_enc: np.ndarray,
+    q: np.ndarray,
+    counts: np.ndarray,
+    rel: RelativePoses,
+    settings: PrepareSettings,
+    sources: tuple[str, str] = ("", ""),
+    lag: float | None = None,
+) -> LagEstimate:
+    """Lag ``t_trk - t_daq`` [s] from the motion both logs record, checked on the static windows.
+
+    Each log is put on a 10 ms grid from its own first sample (a tracker clock reading 1.7e9 s
+    is never gridded as such); grid shift ``l`` stands for the lag ``(t0_trk - t0_daq) + l dt``.
+    The Pearson correlation of the saturated joint and tool speed profiles over their overlap
+    is computed for every shift at once (one FFT), over every lag at which the overlap is at
+    least ``MIN_OVERLAP_FRACTION`` of the shorter log (and ``|lag| <= settings.max_lag_s``).
+    Its distinct peaks, best first, are refined by a parabola through the best 10 ms shift and
+    checked against the static windows of both logs (:func:`_check_lag`); the first one that
+    agrees with them is the lag. Dwell/move sequences that repeat give several similar peaks:
+    the window check, not the correlation, tells them apart; when a second peak agrees with
+    the windows too and its correlation is within ``MIN_PEAK_RATIO`` of the best, the lag is
+    refused as ambiguous (a short log with a few dwells can fit several places of a long one).
+
+    Args:
+        t_enc: DAQ time of the encoder samples [s].
+        q: Joint angles [rad], shape ``(n, nj)``.
+        counts: Raw counts, shape ``(n, nj)`` (the window check allows one count of jitter).
+        rel: Relative tool poses on the tracker clock.
+        settings: Static-window settings and the optional bound ``max_lag_s``.
+        sources: Encoder and tracker file names, for messages.
+        lag: A known lag: not searched, only checked and reported (``given``).
 
     Raises:
-        DataError: The logs cannot overlap within ``max_lag``, or no clear correlation peak.
+        DataError: Logs that cannot overlap within ``max_lag_s``; no motion in a log; no peak
+            consistent with the static windows; a second consistent peak nearly as good
+            (ambiguous); too few static windows in the overlap to confirm the lag; a
+            correlation below ``MIN_CORRELATION``. The message names both files and the figures.
     """
+    s = settings
+    src_enc, src_trk = sources
     te0, te1 = float(t_enc[0]), float(t_enc[-1])
     tt0, tt1 = float(rel.time[0]), float(rel.time[-1])
+    what = f"could not synchronise {src_enc} with {src_trk}"
+    if lag is not None:
+        search = _search(t_enc, q, counts, rel, s, what, need_motion=False)
+        check = search.check(lag)
+        notes = [f"given lag {lag:+.3f} s: {b}" for b in check.bad]
+        for note in notes:
+            warnings.warn(f"{src_enc}, {src_trk}: {note}", stacklevel=2)
+        return search.estimate(lag, True, check, None, notes)
+    max_lag = math.inf if s.max_lag_s is None else float(s.max_lag_s)
     if tt0 - max_lag > te1 or tt1 + max_lag < te0:
         raise DataError(
-            f"the encoder log ({sources[0]}: {te0:.3f}-{te1:.3f} s) and the tracker log "
-            f"({sources[1]}: {tt0:.3f}-{tt1:.3f} s) do not overlap in time, even allowing a "
+            f"the encoder log ({src_enc}: {te0:.3f}-{te1:.3f} s) and the tracker log "
+            f"({src_trk}: {tt0:.3f}-{tt1:.3f} s) do not overlap in time, even allowing a "
             f"clock lag of +-{max_lag} s"
         )
-    x = _grid_speed(t_enc, q, te0, te1)
-    y = _grid_speed(rel.time, rel.position, tt0, tt1)
-    x = (x - x.mean()) / (x.std() or 1.0)
-    y = (y - y.mean()) / (y.std() or 1.0)
-    c = scipy.signal.correlate(y, x, mode="full", method="fft")
-    lags_idx = scipy.signal.correlation_lags(len(y), len(x), mode="full")
-    lags = tt0 - te0 + lags_idx * GRID_DT
-    ok = np.abs(lags) <= max_lag
-    if not ok.any():
-        raise DataError(f"no admissible lag within +-{max_lag} s between {sources[0]} and {sources[1]}")
-    # normalise by the number of overlapping samples so that partial overlaps compare
-    overlap = np.minimum(len(x), len(y) - lags_idx) - np.maximum(0, -lags_idx)
-    cn = np.where(ok & (overlap > 0), c / np.maximum(overlap, 1), -np.inf)
-    k = int(np.argmax(cn))
-    frac = 0.0
-    if 0 < k < len(c) - 1 and np.isfinite(cn[k - 1]) and np.isfinite(cn[k + 1]):
-        a, b, d = cn[k - 1], cn[k], cn[k + 1]
-        den = a - 2 * b + d
-        frac = 0.5 * (a - d) / den if den != 0 else 0.0
-    lag = float(lags[k] + frac * GRID_DT)
-    # Pearson correlation of the overlapping parts at the chosen lag
-    shift = int(round((lag - (tt0 - te0)) / GRID_DT))
-    if shift >= 0:
-        xs, ys = x[: max(0, min(len(x), len(y) - shift))], y[shift : shift + len(x)]
-    else:
-        xs, ys = x[-shift : -shift + len(y)], y[: max(0, min(len(y), len(x) + shift))]
-    m = min(len(xs), len(ys))
-    corr = float(np.corrcoef(xs[:m], ys[:m])[0, 1]) if m > 10 else 0.0
-    if not np.isfinite(corr) or corr < 0.3:
+    search = _search(t_enc, q, counts, rel, s, what)
+    admissible = (search.overlap >= MIN_OVERLAP_FRACTION * search.shorter) & (np.abs(search.offsets) <= max_lag)
+    if not admissible.any():
+        raise DataError(f"{what}: at no lag within +-{max_lag} s do the logs overlap over half the shorter one")
+    checks = []
+    for k in _peaks(search.r, admissible):
+        c = search.check(_refine(search, k))
+        checks.append(_Check(c.lag, float(search.r[k]), c.encoder, c.tracker, c.bad))
+    good = [c for c in checks if c.confirmed]
+    top = checks[0]
+    if not good and top.agrees:
         raise DataError(
-            f"could not synchronise {sources[0]} with {sources[1]}: best correlation of joint and "
-            f"tool speed {corr:.2f} (< 0.3); do the logs record the same motion?"
+            f"{what}: only {top.encoder[1]} encoder and {top.tracker[1]} tracker static windows overlap at the "
+            f"best lag {top.lag:+.3f} s (correlation {top.correlation:.2f}), fewer than the {MIN_CHECKED} needed "
+            "to confirm it (give --lag if it is known)"
         )
-    return lag, corr
+    if not good:
+        raise DataError(
+            f"{what}: no clock lag makes the static windows of both logs agree; the best correlation "
+            f"{top.correlation:.2f} at lag {top.lag:+.3f} s matches {top.matched()}"
+            + (f" ({top.bad[0]})" if top.bad else "")
+            + "; do the logs record the same motion? (give --lag if it is known)"
+        )
+    # the lag that explains the most windows (a wrong one overlaps less, or fails some), then
+    # the best correlation
+    best = max(good, key=lambda c: (c.score, c.correlation))
+    rivals = [c for c in good if c is not best and best.rivals(c)]
+    if rivals:
+        raise DataError(
+            f"{what}: ambiguous clock lag: {best.lag:+.3f} s (correlation {best.correlation:.2f}) and "
+            f"{rivals[0].lag:+.3f} s (correlation {rivals[0].correlation:.2f}) both match the static windows "
+            f"({best.matched()}; {rivals[0].matched()}); the logs are too short or too regular to tell "
+            "(give --lag if it is known)"
+        )
+    if best.correlation < MIN_CORRELATION:
+        raise DataError(
+            f"{what}: weak correlation of joint and tool motion {best.correlation:.2f} (< {MIN_CORRELATION}) "
+            f"at lag {best.lag:+.3f} s; do the logs record the same motion?"
+        )
+    notes = []
+    if best is not top:
+        notes.append(
+            f"the highest correlation peak ({top.correlation:.2f} at lag {top.lag:+.3f} s) contradicts the "
+            f"static windows ({top.matched()}); lag {best.lag:+.3f} s agrees with them"
+        )
+    notes += [f"lag {best.lag:+.3f} s: {b}" for b in best.bad]
+    for note in notes:
+        warnings.warn(f"{src_enc}, {src_trk}: {note}", stacklevel=2)
+    others = [c for c in checks if c is not best]
+    second = max(others, key=lambda c: c.correlation) if others else None
+    return search.estimate(best.lag, False, best, second, notes)
 
 
 def static_windows(
@@ -199,12 +671,14 @@ def prepare(
         tracker: Tracker log (tracker clock) with the ``platform`` and ``reference`` tools.
         config: Encoders, tools and settings.
         joint_names: Joint columns of the pose set, in model order.
-        lag: Known lag ``t_trk - t_daq`` [s]; estimated when None.
+        lag: Known lag ``t_trk - t_daq`` [s] (checked against the static windows, reported as
+            given); estimated when None (:func:`estimate_lag`).
         from_markers: Recompute each tool's pose from its marker positions and the tool
             definition of ``config`` instead of using the poses the tracker reported.
 
     Raises:
-        DataError: Logs that do not overlap, tools never seen, no usable static window.
+        DataError: Logs that cannot be synchronised (see :func:`estimate_lag`), tools never
+            seen, no usable static window.
     """
     s = config.prepare
     if tuple(sorted(encoders.joints)) != tuple(sorted(joint_names)):
@@ -221,9 +695,8 @@ def prepare(
             tracker.source,
         )
     rel = relative_poses(tracker, "platform", "reference")
-    corr = float("nan")
-    if lag is None:
-        lag, corr = estimate_lag(encoders.time, q, rel, s.max_lag_s, (str(encoders.source), str(tracker.source)))
+    sync = estimate_lag(encoders.time, q, counts, rel, s, (str(encoders.source), str(tracker.source)), lag)
+    lag = sync.lag
     t_daq = rel.time - lag
     windows: list[Window] = []
     labels: list[str] = []
@@ -289,4 +762,4 @@ def prepare(
         reasons = "; ".join(sorted({w.reason for w in windows})) or "no static window found"
         raise DataError(f"no usable static pose ({len(windows)} windows: {reasons})", encoders.source)
     poses = PoseSet(tuple(joint_names), tuple(labels), np.array(Q), np.array(P), np.array(quats))
-    return Prepared(poses, float(lag), corr, tuple(windows), rel.counts)
+    return Prepared(poses, float(lag), sync.correlation, tuple(windows), rel.counts, sync)
