@@ -48,6 +48,8 @@ STATIC_SIGMA = 5.0
 #: Tracker static windows are shrunk by this at both ends before the joints are checked in them:
 #: the tracker notices a move ~0.1-0.2 s after the encoders do (it needs 5 sigma of motion).
 TRACKER_MARGIN_S = 0.2
+#: Half-width of the lags searched around a correlation peak by the window refinement [s].
+TIGHTEN_S = 0.3
 #: Span of the running noise estimate of the tracker frames [s].
 NOISE_WINDOW_S = 2.0
 #: Offsets searched: the logs overlap over at least this fraction of the shorter one.
@@ -224,7 +226,7 @@ class _TrackerMotion:
     """The tracker's own view of the motion of ``T_ref_tool``.
 
     Attributes:
-        motion: Speed profiles on the tracker's own grid (``|dp| + L |dtheta|`` per second).
+        motion: Activity of ``(|dp| + L |dtheta|) / W`` on the tracker's own grid.
         d2p: Squared second differences of the positions, per frame [m^2].
         d2r: Squared second differences of the rotation increments, per frame [rad^2].
         windows: Static windows ``(start, end)`` on the tracker clock [s], trimmed.
@@ -254,7 +256,9 @@ def _tracker_motion(rel: RelativePoses, min_dwell: float, trim: float) -> _Track
     tr_p = np.maximum(1.27 / 6.0 * scipy.ndimage.median_filter(d2p, size=size, mode="nearest"), 1e-12)
     tr_r = np.maximum(1.27 / 6.0 * scipy.ndimage.median_filter(d2r, size=size, mode="nearest"), 1e-12)
     i = np.arange(len(t))
-    j = np.searchsorted(t, t + MOTION_BASELINE_S)
+    # half a frame of slack: with periodic frames t + W falls on a frame, and rounding (a
+    # 1.7e9 s clock resolves 2.4e-7 s) must not decide between it and the next one
+    j = np.searchsorted(t, t + MOTION_BASELINE_S - 0.5 * period)
     ok = (j < len(t)) & (t[np.minimum(j, len(t) - 1)] - t <= 1.5 * MOTION_BASELINE_S)
     i, j = i[ok], j[ok]
     if i.size == 0:
@@ -269,12 +273,12 @@ def _tracker_motion(rel: RelativePoses, min_dwell: float, trim: float) -> _Track
     lim = STATIC_SIGMA**2 * 2.0
     static = (dp2 < lim * 0.5 * (tr_p[i] + tr_p[j])) & (dr2 < lim * 0.5 * (tr_r[i] + tr_r[j]))
     # runs of static pairs whose mid-times follow each other without a gap in the frames
-    gap = np.concatenate([[False], np.diff(mid) > 1.5 * MOTION_BASELINE_S])
-    run_id = np.cumsum(~static | gap)
+    gap = np.diff(mid) > 1.5 * MOTION_BASELINE_S
+    first = static & ~(np.concatenate([[False], static[:-1] & ~gap]))
+    last = static & ~(np.concatenate([static[1:] & ~gap, [False]]))
     windows: list[tuple[float, float]] = []
-    for rid in np.unique(run_id[static]):
-        members = np.flatnonzero(static & (run_id == rid))
-        start, end = mid[members[0]] + trim, mid[members[-1]] - trim
+    for a, b in zip(np.flatnonzero(first), np.flatnonzero(last), strict=True):
+        start, end = mid[a] + trim, mid[b] - trim
         if end - start >= min_dwell - 2 * trim:
             windows.append((float(start + rel.time[0]), float(end + rel.time[0])))
     return _TrackerMotion(motion, d2p, d2r, tuple(windows))
@@ -522,6 +526,49 @@ def _refine(search: _Search, k: int) -> float:
     return float(search.offsets[k] + frac * GRID_DT)
 
 
+def _warn(notes: list[str], src_enc: str, src_trk: str) -> None:
+    """One UserWarning with the first notes."""
+    if notes:
+        more = f" (and {len(notes) - 3} more)" if len(notes) > 3 else ""
+        warnings.warn(f"{src_enc}, {src_trk}: {'; '.join(notes[:3])}{more}", stacklevel=3)
+
+
+def _tighten(search: _Search, lag: float) -> float:
+    """``lag`` moved to the middle of the lags at which the joints stay still in every tracker window.
+
+    The correlation of a short log (a few moves) can be off by a tenth of a second. Tracker
+    static windows (trimmed by ``trim_s``, no extra margin) map onto constant joint readings
+    for lags within about ``trim_s`` minus the tracker's detection delay of the true one, on
+    both sides alike: when ``lag`` lies outside that interval it moves to its middle.
+    """
+    t_enc, counts = search.t_enc, search.counts
+    windows = []
+    for start, end in search.trk.windows:
+        if start - lag - TIGHTEN_S >= t_enc[0] and end - lag + TIGHTEN_S <= t_enc[-1]:
+            windows.append((start, end))
+    if not windows:
+        return lag
+    grid = lag + np.arange(-TIGHTEN_S, TIGHTEN_S + 0.5 * GRID_DT, GRID_DT)
+    ok = np.ones(len(grid), dtype=bool)
+    for start, end in windows:
+        for i, g in enumerate(grid):
+            if ok[i]:
+                a, b = np.searchsorted(t_enc, [start - g, end - g + 1e-9])
+                c = counts[a:b]
+                ok[i] = b - a < 2 or bool(np.all(c.max(axis=0) - c.min(axis=0) <= 1))
+    mid = len(grid) // 2
+    if ok[mid] or not ok.any():
+        return lag
+    good = np.flatnonzero(ok)
+    k = good[np.argmin(np.abs(good - mid))]  # the passing run nearest the estimate
+    lo, hi = k, k
+    while lo > 0 and ok[lo - 1]:
+        lo -= 1
+    while hi < len(ok) - 1 and ok[hi + 1]:
+        hi += 1
+    return float(0.5 * (grid[lo] + grid[hi]))
+
+
 def estimate_lag(
     t_enc: np.ndarray,
     q: np.ndarray,
@@ -569,8 +616,7 @@ def estimate_lag(
         search = _search(t_enc, q, counts, rel, s, what, need_motion=False)
         check = search.check(lag)
         notes = [f"given lag {lag:+.3f} s: {b}" for b in check.bad]
-        for note in notes:
-            warnings.warn(f"{src_enc}, {src_trk}: {note}", stacklevel=2)
+        _warn(notes, src_enc, src_trk)
         return search.estimate(lag, True, check, None, notes)
     max_lag = math.inf if s.max_lag_s is None else float(s.max_lag_s)
     if tt0 - max_lag > te1 or tt1 + max_lag < te0:
@@ -585,7 +631,7 @@ def estimate_lag(
         raise DataError(f"{what}: at no lag within +-{max_lag} s do the logs overlap over half the shorter one")
     checks = []
     for k in _peaks(search.r, admissible):
-        c = search.check(_refine(search, k))
+        c = search.check(_tighten(search, _refine(search, k)))
         checks.append(_Check(c.lag, float(search.r[k]), c.encoder, c.tracker, c.bad))
     good = [c for c in checks if c.confirmed]
     top = checks[0]
@@ -625,8 +671,7 @@ def estimate_lag(
             f"static windows ({top.matched()}); lag {best.lag:+.3f} s agrees with them"
         )
     notes += [f"lag {best.lag:+.3f} s: {b}" for b in best.bad]
-    for note in notes:
-        warnings.warn(f"{src_enc}, {src_trk}: {note}", stacklevel=2)
+    _warn(notes, src_enc, src_trk)
     others = [c for c in checks if c is not best]
     second = max(others, key=lambda c: c.correlation) if others else None
     return search.estimate(best.lag, False, best, second, notes)
