@@ -7,13 +7,15 @@ shows the traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import sys
+import threading
 import time
 import traceback
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from pincal.exceptions import PincalError, UsageError
@@ -258,6 +260,25 @@ def _setup_logging(args: argparse.Namespace) -> None:
     logging.basicConfig(level=level, format="%(message)s", stream=sys.stderr, force=True)
 
 
+@contextlib.contextmanager
+def _heartbeat(what: str, every: float = 5.0) -> Iterator[None]:
+    """Log ``still <what> (N s)`` every ``every`` seconds while the block runs: no step is silent for long."""
+    done = threading.Event()
+    t0 = time.perf_counter()
+
+    def beat() -> None:
+        while not done.wait(every):
+            log.info("      still %s (%.0f s)", what, time.perf_counter() - t0)
+
+    thread = threading.Thread(target=beat, name="pincal-heartbeat", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join()
+
+
 def _parse_base(text: str | None, robot_name: str, preset: str) -> dict[str, float] | str:
     from pincal.presets import PAPER_BASE  # noqa: PLC0415
 
@@ -350,7 +371,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         len(poses),
     )
     t_cal = time.perf_counter()
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _heartbeat("calibrating"):
         warnings.simplefilter("ignore")
         result = calibrate(
             model,

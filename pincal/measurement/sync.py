@@ -8,8 +8,8 @@ shifted by an unknown lag ``t_trk = t_daq + lag`` (section 5). :func:`prepare`:
    (``T_ref_ee``) per tracker frame;
 2. the lag (:func:`estimate_lag`), searched over every offset at which the logs overlap: the
    cross-correlation of the joint and tool motion profiles, each on a 10 ms grid from its own
-   first sample, gives candidate peaks; the first one at which the static windows of both logs
-   agree is the lag, refused when a second one agrees nearly as well (ambiguous) or when too
+   first sample, gives candidate peaks; the one at which the static windows of both logs agree
+   best is the lag, refused when a second one agrees nearly as well (ambiguous) or when too
    few windows overlap to confirm it; a given lag is checked the same way and reported;
 3. static windows: runs of the encoder log slower than ``static_speed_rad_s`` lasting at least
    ``min_dwell_s``, trimmed by ``trim_s`` at both ends;
@@ -585,12 +585,14 @@ def estimate_lag(
     The Pearson correlation of the saturated joint and tool speed profiles over their overlap
     is computed for every shift at once (one FFT), over every lag at which the overlap is at
     least ``MIN_OVERLAP_FRACTION`` of the shorter log (and ``|lag| <= settings.max_lag_s``).
-    Its distinct peaks, best first, are refined by a parabola through the best 10 ms shift and
-    checked against the static windows of both logs (:func:`_check_lag`); the first one that
-    agrees with them is the lag. Dwell/move sequences that repeat give several similar peaks:
-    the window check, not the correlation, tells them apart; when a second peak agrees with
-    the windows too and its correlation is within ``MIN_PEAK_RATIO`` of the best, the lag is
-    refused as ambiguous (a short log with a few dwells can fit several places of a long one).
+    Its ``N_CANDIDATES`` best distinct peaks are refined (a parabola through the best 10 ms
+    shift, then :func:`_tighten`) and checked against the static windows of both logs
+    (:func:`_check_lag`). Dwell/move sequences that repeat give several similar peaks: the
+    window check, not the correlation, tells them apart. The lag is the peak that agrees with
+    the windows and explains the most of them (a wrong one overlaps less, or fails some), then
+    the best correlation. It is refused as ambiguous when another agreeing peak explains all
+    but one as many windows with a correlation within ``MIN_PEAK_RATIO``, or correlates better
+    (a short log with a few dwells can fit several places of a long one).
 
     Args:
         t_enc: DAQ time of the encoder samples [s].
