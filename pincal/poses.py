@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import io
 import logging
+import time
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -24,9 +25,13 @@ from pincal.rigid import quat_to_matrix
 
 log = logging.getLogger(__name__)
 
+log = logging.getLogger("pincal")
+
 POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 #: Quaternions whose norm is off by more than this are rejected; less, renormalised.
 QUAT_NORM_TOL = 1e-2
+#: Pose sets at least this large report reading progress at INFO (smaller ones at DEBUG).
+PROGRESS_POSES = 20_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,6 +141,18 @@ def _array(value: object, shape: tuple[int, int], what: str, source: str | None)
     return arr
 
 
+def _parse_fast(body: list[list[str]], columns: list[int], width: int) -> np.ndarray | None:
+    """The numbers of ``columns`` of every row in one numpy conversion, or None if any is bad."""
+    if any(len(row) != width for row in body):
+        return None
+    try:
+        # one flat list converts faster than a nested one
+        values = np.array([row[i] for row in body for i in columns], dtype=float).reshape(len(body), len(columns))
+    except ValueError:
+        return None
+    return values if np.isfinite(values).all() else None
+
+
 def _columns(header: list[str], joint_names: Sequence[str] | None, src: str) -> tuple[list[str], tuple[str, ...]]:
     """Joint columns (in model order when ``joint_names`` is given) and pose columns of a header."""
     if not header or header[0] != "pose":
@@ -180,7 +197,10 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
             are the file's line numbers).
     """
     src = str(path)
+    t0 = time.perf_counter()
     rows = read_csv_rows(path, "pose set", "a header 'pose,<joints>,x,y,z[,qx,qy,qz,qw]'")
+    level = logging.INFO if len(rows) > PROGRESS_POSES else logging.DEBUG
+    log.log(level, "reading %d poses from %s ...", len(rows) - 1, src)
     header = [c.strip() for c in rows[0][1]]
     file_joints, pose_cols = _columns(header, joint_names, src)
     has_quat = len(pose_cols) == len(POSE_COLUMNS)
@@ -188,16 +208,20 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
     body = rows[1:]
     if not body:
         raise DataError("no poses: the file has a header only", src)
-    labels, values = [], np.empty((len(body), len(file_joints) + len(pose_cols)))
     names = file_joints + list(pose_cols)
     lines = np.array([line for line, _ in body])
-    for r, (line, row) in enumerate(body):
-        if len(row) != len(header):
-            raise DataError(f"row {line} has {len(row)} fields, the header has {len(header)}", src)
-        labels.append(row[0].strip() or str(r + 1))
-        for k, name in enumerate(names):
-            values[r, k] = parse_number(row[col[name]], line, name, src)
-    dup_labels = sorted(x for x, n in Counter(labels).items() if n > 1)
+    values = _parse_fast([row for _, row in body], [col[name] for name in names], len(header))
+    if values is None:
+        # the cell-by-cell parse finds the first bad row and column and says what is wrong
+        values = np.empty((len(body), len(names)))
+        for r, (line, row) in enumerate(body):
+            if len(row) != len(header):
+                raise DataError(f"row {line} has {len(row)} fields, the header has {len(header)}", src)
+            for k, name in enumerate(names):
+                values[r, k] = parse_number(row[col[name]], line, name, src)
+    labels = [row[0].strip() or str(r + 1) for r, (_, row) in enumerate(body)]
+    # Counter, not labels.count: the latter made reading 200k poses take ten minutes
+    dup_labels = sorted(x for x, k in Counter(labels).items() if k > 1)
     if dup_labels:
         raise DataError(f"duplicated pose labels {', '.join(dup_labels[:10])}", src)
     nj = len(file_joints)
@@ -222,7 +246,9 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
                 np.abs(norms - 1).max(),
                 lines[off[0]],
             )
-    return PoseSet(tuple(file_joints), tuple(labels), values[:, :nj], values[:, nj : nj + 3], quat, src)
+    poses = PoseSet(tuple(file_joints), tuple(labels), values[:, :nj], values[:, nj : nj + 3], quat, src)
+    log.log(level, "      read %d poses in %.1f s", len(poses), time.perf_counter() - t0)
+    return poses
 
 
 def pose_set_csv(poses: PoseSet) -> str:

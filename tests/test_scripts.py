@@ -51,7 +51,7 @@ def test_scripts_run(script, args):
 
 
 def test_every_script_is_run_by_a_test():
-    """Each script in scripts/ appears in one of the tests above."""
-    text = Path(__file__).read_text()
-    missing = [p.name for p in (ROOT / "scripts").glob("*.py") if f'"{p.name}"' not in text]
+    """Each script in scripts/ is run by a test (here or in its module's test file)."""
+    text = "".join(f.read_text() for f in Path(__file__).parent.glob("test_*.py"))
+    missing = [p.name for p in (ROOT / "scripts").glob("*.py") if p.name not in text]
     assert not missing, f"scripts without a test: {missing}"

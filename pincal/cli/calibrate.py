@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 from pathlib import Path
 
-from pincal.cli.common import add_common, add_robot, formatter, positive
+from pincal.cli.common import add_common, add_robot, formatter, heartbeat, positive
 from pincal.exceptions import UsageError
 
 log = logging.getLogger("pincal")
@@ -139,18 +140,21 @@ def run(args: argparse.Namespace) -> int:
     robot = robot_for_joints(robot, poses.joint_names, poses.source)
     verify = read_pose_set(args.verify) if args.verify else None
     solver, analysis, workspace = _options(args, robot.joint_names)
-    run = run_calibration(
-        poses,
-        verify,
-        robot=robot,
-        preset=args.preset,
-        base=base,
-        length=args.length or DEFAULT_LENGTH,
-        solver=solver,
-        analysis=analysis,
-        workspace=workspace,
-    )
+    t0 = time.perf_counter()
+    with heartbeat("calibrating"):
+        run = run_calibration(
+            poses,
+            verify,
+            robot=robot,
+            preset=args.preset,
+            base=base,
+            length=args.length or DEFAULT_LENGTH,
+            solver=solver,
+            analysis=analysis,
+            workspace=workspace,
+        )
     result = run.result
+    log.info("      calibrated in %.1f s (solver %.1f s)", time.perf_counter() - t0, result.solver.seconds)
     paper = robot.name == "linkage" and result.parameters.name == "paper"
     console = sys.stderr if outputs.stdout_taken else sys.stdout
     print(all_tables(result, paper=paper), file=console)

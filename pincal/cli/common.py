@@ -3,9 +3,35 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
 import math
+import threading
+import time
+from collections.abc import Iterator
 
 from pincal.exceptions import UsageError
+
+log = logging.getLogger("pincal")
+
+
+@contextlib.contextmanager
+def heartbeat(what: str, every: float = 5.0) -> Iterator[None]:
+    """Log ``still <what> (N s)`` every ``every`` seconds while the block runs: no step is silent for long."""
+    done = threading.Event()
+    t0 = time.perf_counter()
+
+    def beat() -> None:
+        while not done.wait(every):
+            log.info("      still %s (%.0f s)", what, time.perf_counter() - t0)
+
+    thread = threading.Thread(target=beat, name="pincal-heartbeat", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join()
 
 
 class Parser(argparse.ArgumentParser):

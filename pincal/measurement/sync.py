@@ -1,16 +1,16 @@
 """Synchronisation and static poses: from an encoder log and a tracker log to a pose set.
 
 The DAQ logs the encoders continuously; the tracker reports the tools at its own rate on its
-own clock, shifted by an unknown lag (section 5). :func:`prepare`:
+own clock (NDI's ``timespec`` is epoch time, ~1.7e9 s, while a DAQ log usually starts near 0),
+shifted by an unknown lag ``t_trk = t_daq + lag`` (section 5). :func:`prepare`:
 
-1. joint angles from counts (joint-level calibration), joint speed on a 100 Hz grid;
-2. the platform pose in the reference tool (``T_ref_ee``) per tracker frame, its speed;
-3. the lag ``t_trk = t_daq + lag`` maximising the cross-correlation of the two normalised speed
-   profiles (FFT over the admissible range ``|lag| <= max_lag_s``), refined by a parabola
-   through the peak;
-4. static windows: runs of the encoder log slower than ``static_speed_rad_s`` lasting at least
+1. joint angles from counts (joint-level calibration); the platform pose in the reference tool
+   (``T_ref_ee``) per tracker frame;
+2. the lag (:func:`pincal.measurement.clock.estimate_lag`), searched over every offset at
+   which the logs overlap and checked on the static windows of both logs;
+3. static windows: runs of the encoder log slower than ``static_speed_rad_s`` lasting at least
    ``min_dwell_s``, trimmed by ``trim_s`` at both ends;
-5. per window: the joint readings (constant counts, else rejected), the tracker frames inside
+4. per window: the joint readings (constant counts, else rejected), the tracker frames inside
    it (at least ``min_frames``, else rejected), their drift between the first and last thirds
    of the window (above ``max_drift_m`` and 5 sigma of the frame noise: rejected as moving),
    and the SE(3) mean of the relative poses.
@@ -18,20 +18,21 @@ own clock, shifted by an unknown lag (section 5). :func:`prepare`:
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
-import scipy.signal
 
 from pincal.exceptions import DataError
+from pincal.measurement.clock import LagEstimate, estimate_lag, static_windows
 from pincal.measurement.config import MeasurementConfig, PrepareSettings
 from pincal.measurement.encoders import EncoderLog
 from pincal.measurement.tracker import RelativePoses, TrackerLog, recompute_from_markers, relative_poses
 from pincal.poses import PoseSet
 from pincal.rigid import log3, matrix_to_quat, se3_mean
 
-GRID_DT = 0.01  # [s]
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -63,10 +64,11 @@ class Prepared:
 
     Attributes:
         poses: The pose set.
-        lag: Estimated lag ``t_trk - t_daq`` [s].
-        correlation: Normalised cross-correlation at the lag [-].
+        lag: Lag ``t_trk - t_daq`` used [s], estimated or given.
+        correlation: Correlation of the joint and tool motion at the lag [-] (NaN if unknown).
         windows: Every static window found, kept or not.
         counts: Tracker frame statistics (frames, both tools, missing, renormalised).
+        sync: How the lag was found and the agreement figures (:class:`LagEstimate`).
     """
 
     poses: PoseSet
@@ -74,16 +76,26 @@ class Prepared:
     correlation: float
     windows: tuple[Window, ...]
     counts: dict[str, int] = field(default_factory=dict)
+    sync: LagEstimate | None = None
+
+    @property
+    def lag_given(self) -> bool:
+        """True when the lag was given rather than estimated."""
+        return self.sync is not None and self.sync.given
 
     def summary(self) -> str:
         """What a person reads after ``pincal prepare``."""
         kept = [w for w in self.windows if w.kept]
         rej = [w for w in self.windows if not w.kept]
         c = self.counts
+        if self.sync is not None:
+            lag_lines = [self.sync.describe()] + [f"  warning: {n}" for n in self.sync.notes]
+        else:
+            lag_lines = [f"lag (tracker - DAQ clock) {self.lag:+.4f} s (correlation {self.correlation:.3f})"]
         lines = [
             f"tracker frames {c.get('frames', 0)}, with both tools {c.get('both', 0)}, "
             + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in c.items() if k not in ("frames", "both")),
-            f"estimated lag (tracker - DAQ clock) {self.lag:+.4f} s (correlation {self.correlation:.3f})",
+            *lag_lines,
             f"static windows found {len(self.windows)}, kept {len(kept)}, rejected {len(rej)}",
         ]
         for w in rej:
@@ -98,91 +110,6 @@ class Prepared:
                 f"frames per window {fr.min()}-{fr.max()}"
             )
         return "\n".join(lines)
-
-
-def _grid_speed(t: np.ndarray, x: np.ndarray, t0: float, t1: float, smooth: float = 0.2) -> np.ndarray:
-    """Speed |dx/dt| on a uniform grid ``t0 .. t1`` (linear interpolation, moving-average smoothing)."""
-    grid = np.arange(t0, t1, GRID_DT)
-    xi = np.stack([np.interp(grid, t, x[:, k]) for k in range(x.shape[1])], 1)
-    v = np.linalg.norm(np.gradient(xi, GRID_DT, axis=0), axis=1)
-    n = max(1, int(round(smooth / GRID_DT)))
-    return np.convolve(v, np.ones(n) / n, mode="same")
-
-
-def estimate_lag(
-    t_enc: np.ndarray, q: np.ndarray, rel: RelativePoses, max_lag: float, sources: tuple[str, str] = ("", "")
-) -> tuple[float, float]:
-    """Lag ``t_trk - t_daq`` [s] and the normalised correlation at it.
-
-    Raises:
-        DataError: The logs cannot overlap within ``max_lag``, or no clear correlation peak.
-    """
-    te0, te1 = float(t_enc[0]), float(t_enc[-1])
-    tt0, tt1 = float(rel.time[0]), float(rel.time[-1])
-    if tt0 - max_lag > te1 or tt1 + max_lag < te0:
-        raise DataError(
-            f"the encoder log ({sources[0]}: {te0:.3f}-{te1:.3f} s) and the tracker log "
-            f"({sources[1]}: {tt0:.3f}-{tt1:.3f} s) do not overlap in time, even allowing a "
-            f"clock lag of +-{max_lag} s"
-        )
-    x = _grid_speed(t_enc, q, te0, te1)
-    y = _grid_speed(rel.time, rel.position, tt0, tt1)
-    x = (x - x.mean()) / (x.std() or 1.0)
-    y = (y - y.mean()) / (y.std() or 1.0)
-    c = scipy.signal.correlate(y, x, mode="full", method="fft")
-    lags_idx = scipy.signal.correlation_lags(len(y), len(x), mode="full")
-    lags = tt0 - te0 + lags_idx * GRID_DT
-    ok = np.abs(lags) <= max_lag
-    if not ok.any():
-        raise DataError(f"no admissible lag within +-{max_lag} s between {sources[0]} and {sources[1]}")
-    # normalise by the number of overlapping samples so that partial overlaps compare
-    overlap = np.minimum(len(x), len(y) - lags_idx) - np.maximum(0, -lags_idx)
-    cn = np.where(ok & (overlap > 0), c / np.maximum(overlap, 1), -np.inf)
-    k = int(np.argmax(cn))
-    frac = 0.0
-    if 0 < k < len(c) - 1 and np.isfinite(cn[k - 1]) and np.isfinite(cn[k + 1]):
-        a, b, d = cn[k - 1], cn[k], cn[k + 1]
-        den = a - 2 * b + d
-        frac = 0.5 * (a - d) / den if den != 0 else 0.0
-    lag = float(lags[k] + frac * GRID_DT)
-    # Pearson correlation of the overlapping parts at the chosen lag
-    shift = int(round((lag - (tt0 - te0)) / GRID_DT))
-    if shift >= 0:
-        xs, ys = x[: max(0, min(len(x), len(y) - shift))], y[shift : shift + len(x)]
-    else:
-        xs, ys = x[-shift : -shift + len(y)], y[: max(0, min(len(y), len(x) + shift))]
-    m = min(len(xs), len(ys))
-    corr = float(np.corrcoef(xs[:m], ys[:m])[0, 1]) if m > 10 else 0.0
-    if not np.isfinite(corr) or corr < 0.3:
-        raise DataError(
-            f"could not synchronise {sources[0]} with {sources[1]}: best correlation of joint and "
-            f"tool speed {corr:.2f} (< 0.3); do the logs record the same motion?"
-        )
-    return lag, corr
-
-
-def static_windows(
-    t: np.ndarray, q: np.ndarray, speed_limit: float, min_dwell: float, trim: float
-) -> list[tuple[float, float]]:
-    """Static windows ``(start, end)`` [s] of a joint trajectory, trimmed at both ends."""
-    grid = np.arange(t[0], t[-1], GRID_DT)
-    if grid.size < 3:
-        return []
-    qi = np.stack([np.interp(grid, t, q[:, k]) for k in range(q.shape[1])], 1)
-    # speed over a 0.2 s baseline so that single encoder counts do not read as motion
-    n = max(1, int(round(0.2 / GRID_DT)))
-    d = np.zeros(len(grid))
-    d[n:] = np.max(np.abs(qi[n:] - qi[:-n]), axis=1) / (n * GRID_DT)
-    d[:n] = d[n] if len(d) > n else 0.0
-    static = d < speed_limit
-    out = []
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], static.astype(int), [0]])))
-    for a, b in zip(edges[::2], edges[1::2], strict=True):
-        start, end = grid[a] + trim, grid[b - 1] - trim
-        # the speed baseline looks back 0.2 s: the window really starts when motion stopped
-        if end - start >= min_dwell - 2 * trim:
-            out.append((float(start), float(end)))
-    return out
 
 
 def _window(
@@ -227,12 +154,14 @@ def prepare(
         tracker: Tracker log (tracker clock) with the ``platform`` and ``reference`` tools.
         config: Encoders, tools and settings.
         joint_names: Joint columns of the pose set, in model order.
-        lag: Known lag ``t_trk - t_daq`` [s]; estimated when None.
+        lag: Known lag ``t_trk - t_daq`` [s] (checked against the static windows, reported as
+            given); estimated when None (:func:`estimate_lag`).
         from_markers: Recompute each tool's pose from its marker positions and the tool
             definition of ``config`` instead of using the poses the tracker reported.
 
     Raises:
-        DataError: Logs that do not overlap, tools never seen, no usable static window.
+        DataError: Logs that cannot be synchronised (see :func:`estimate_lag`), tools never
+            seen, no usable static window.
     """
     s = config.prepare
     if tuple(sorted(encoders.joints)) != tuple(sorted(joint_names)):
@@ -249,9 +178,8 @@ def prepare(
             tracker.source,
         )
     rel = relative_poses(tracker, "platform", "reference")
-    corr = float("nan")
-    if lag is None:
-        lag, corr = estimate_lag(encoders.time, q, rel, s.max_lag_s, (str(encoders.source), str(tracker.source)))
+    sync = estimate_lag(encoders.time, q, counts, rel, s, (str(encoders.source), str(tracker.source)), lag)
+    lag = sync.lag
     t_daq = rel.time - lag
     windows: list[Window] = []
     labels: list[str] = []
@@ -273,4 +201,4 @@ def prepare(
         reasons = "; ".join(sorted({w.reason for w in windows})) or "no static window found"
         raise DataError(f"no usable static pose ({len(windows)} windows: {reasons})", encoders.source)
     poses = PoseSet(tuple(joint_names), tuple(labels), np.array(Q), np.array(P), np.array(quats))
-    return Prepared(poses, float(lag), corr, tuple(windows), rel.counts)
+    return Prepared(poses, float(lag), sync.correlation, tuple(windows), rel.counts, sync)
