@@ -1,39 +1,59 @@
 """pincal: Pinocchio-based kinematic calibration.
 
 Data flow (DESIGN.md): raw logs -> measurements -> pose set -> identification -> result ->
-report / URDF / viewer. The public names below cover each stage.
+report / URDF / viewer. The public names below cover each stage. They are imported on first
+use (PEP 562), so that ``import pincal`` and ``pincal --help`` do not pay for scipy,
+matplotlib or meshcat, and Ctrl-C at start-up reaches the command line's handler.
 
 Notes of a calibration (fixed or released parameters, bound hits, no convergence) are logged
 on the ``pincal`` logger at WARNING and kept in :attr:`CalibrationResult.warnings`;
 ``logging.getLogger("pincal").setLevel(logging.ERROR)`` silences them.
 """
 
-from pincal.calibrate import calibrate, errors
-from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel, FramePrediction
-from pincal.exceptions import (
-    ConfigurationError,
-    DataError,
-    FrameNotFound,
-    IdentifiabilityError,
-    JointNotFound,
-    ParameterError,
-    PincalError,
-    RobotFileError,
-    UnknownRobotError,
-    UsageError,
-)
-from pincal.frames import BaseFrameEstimate, estimate_base_frame, register, register_frames
-from pincal.identifiability import Identifiability, analyse
-from pincal.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
-from pincal.parameters import BASE_NAMES, Coupling, Kind, Motion, Parameter, ParameterSet, Prior, Target
-from pincal.pipeline import Calibration, Setup, run_calibration
-from pincal.poses import PoseSet, read_pose_set, write_pose_set
-from pincal.presets import make_preset, offsets_preset, paper_preset, placements_preset, registration_preset
-from pincal.residuals import Evaluation, GaussianPriorBlock, PoseBlock, Problem, WorkspacePriorBlock, evaluate_poses
-from pincal.result_io import load_result, result_to_dict
-from pincal.results import CalibrationResult, ErrorStats
-from pincal.robot import Robot, load_linkage, load_robot, load_urdf
-from pincal.synthetic import simulate_pose_set
+from __future__ import annotations
+
+import importlib
+import sys
+import types
+from typing import TYPE_CHECKING, Any
+
+#: Where each public name lives (module -> names).
+_WHERE: dict[str, tuple[str, ...]] = {
+    "pincal.calibrate": ("calibrate", "errors"),
+    "pincal.calibration_model": ("DEFAULT_LENGTH", "CalibrationModel", "FramePrediction"),
+    "pincal.exceptions": (
+        "ConfigurationError",
+        "DataError",
+        "FrameNotFound",
+        "IdentifiabilityError",
+        "JointNotFound",
+        "ParameterError",
+        "PincalError",
+        "RobotFileError",
+        "UnknownRobotError",
+        "UsageError",
+    ),
+    "pincal.frames": ("BaseFrameEstimate", "estimate_base_frame", "register", "register_frames"),
+    "pincal.identifiability": ("Identifiability", "analyse"),
+    "pincal.options": ("AnalysisOptions", "PriorOptions", "SolverOptions", "WorkspaceOptions"),
+    "pincal.parameters": ("BASE_NAMES", "Coupling", "Kind", "Motion", "Parameter", "ParameterSet", "Prior", "Target"),
+    "pincal.pipeline": ("Calibration", "Setup", "run_calibration"),
+    "pincal.poses": ("PoseSet", "read_pose_set", "write_pose_set"),
+    "pincal.presets": ("make_preset", "offsets_preset", "paper_preset", "placements_preset", "registration_preset"),
+    "pincal.residuals": (
+        "Evaluation",
+        "GaussianPriorBlock",
+        "PoseBlock",
+        "Problem",
+        "WorkspacePriorBlock",
+        "evaluate_poses",
+    ),
+    "pincal.result_io": ("load_result", "result_to_dict"),
+    "pincal.results": ("CalibrationResult", "ErrorStats"),
+    "pincal.robot": ("Robot", "load_linkage", "load_robot", "load_urdf"),
+    "pincal.synthetic": ("simulate_pose_set",),
+}
+_MODULE_OF = {name: module for module, names in _WHERE.items() for name in names}
 
 __all__ = [
     "AnalysisOptions",
@@ -96,3 +116,62 @@ __all__ = [
     "simulate_pose_set",
     "write_pose_set",
 ]
+
+
+class _Package(types.ModuleType):
+    """The package module: a public function keeps its name when its module of the same name loads.
+
+    ``pincal.calibrate`` is the function ``calibrate``, as with eager imports; importing the
+    submodule ``pincal.calibrate`` (which the import system binds on the package) must not
+    replace it.
+    """
+
+    def __setattr__(self, name: str, value: object) -> None:
+        if isinstance(value, types.ModuleType) and _MODULE_OF.get(name) == f"{__name__}.{name}":
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package
+
+
+def __getattr__(name: str) -> Any:
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module 'pincal' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later lookups skip __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:  # the same names, for type checkers and editors
+    from pincal.calibrate import calibrate, errors
+    from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel, FramePrediction
+    from pincal.exceptions import (
+        ConfigurationError,
+        DataError,
+        FrameNotFound,
+        IdentifiabilityError,
+        JointNotFound,
+        ParameterError,
+        PincalError,
+        RobotFileError,
+        UnknownRobotError,
+        UsageError,
+    )
+    from pincal.frames import BaseFrameEstimate, estimate_base_frame, register, register_frames
+    from pincal.identifiability import Identifiability, analyse
+    from pincal.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
+    from pincal.parameters import BASE_NAMES, Coupling, Kind, Motion, Parameter, ParameterSet, Prior, Target
+    from pincal.pipeline import Calibration, Setup, run_calibration
+    from pincal.poses import PoseSet, read_pose_set, write_pose_set
+    from pincal.presets import make_preset, offsets_preset, paper_preset, placements_preset, registration_preset
+    from pincal.residuals import Evaluation, GaussianPriorBlock, PoseBlock, Problem, WorkspacePriorBlock, evaluate_poses
+    from pincal.result_io import load_result, result_to_dict
+    from pincal.results import CalibrationResult, ErrorStats
+    from pincal.robot import Robot, load_linkage, load_robot, load_urdf
+    from pincal.synthetic import simulate_pose_set

@@ -48,7 +48,7 @@ LAYERS = {
         "pincal.viewer_page",
         "pincal.result_io",
     },
-    "applications": {"pincal.demo", "pincal.testbed"},  # and pincal.cli.*
+    "applications": {"pincal.demo", "pincal.testbed", "pincal._command"},  # and pincal.cli.*
 }
 ORDER = list(LAYERS)
 

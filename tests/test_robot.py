@@ -273,9 +273,26 @@ def test_example_robots(ur5, panda):
 
 
 def test_public_names_resolve():
-    """Every name in pincal.__all__ resolves, and the list is sorted."""
+    """Every name in pincal.__all__ resolves lazily to its module's object; the lists agree and are sorted."""
+    import ast
+
     import pincal
 
-    for name in pincal.__all__:
-        assert getattr(pincal, name) is not None
     assert pincal.__all__ == sorted(pincal.__all__)
+    assert set(pincal.__all__) == set(pincal._MODULE_OF)  # noqa: SLF001
+    for name in pincal.__all__:
+        module = __import__(pincal._MODULE_OF[name], fromlist=[name])  # noqa: SLF001
+        assert getattr(pincal, name) is getattr(module, name)
+    tree = ast.parse(Path(pincal.__file__).read_text())
+    typed = {a.asname or a.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) for a in node.names}
+    assert set(pincal.__all__) <= typed, "the TYPE_CHECKING imports lack names of __all__"
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        pincal.nope  # noqa: B018
+
+
+def test_import_pincal_is_light():
+    """Importing pincal (or its command line) loads neither scipy, matplotlib, meshcat nor Pinocchio."""
+    heavy = "('scipy', 'matplotlib', 'meshcat', 'pinocchio', 'yourdfpy')"
+    code = f"import sys, pincal, pincal.cli; print(sorted(m for m in {heavy} if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout

@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import signal
 import sys
+import threading
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 
@@ -67,18 +69,41 @@ def _logging_to_stderr(args: argparse.Namespace) -> Iterator[None]:
         logger.propagate = saved[1]
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that staged outputs are discarded on the way out."""
+
+
+def _terminated(*_: object) -> None:
+    raise Terminated
+
+
+@contextlib.contextmanager
+def _signals() -> Iterator[None]:
+    """Ctrl-C and SIGTERM raise inside the command (outputs are discarded), then are restored."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler), signal.signal(signal.SIGTERM, _terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous[0])
+        signal.signal(signal.SIGTERM, previous[1])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``pincal`` command."""
+    """Entry point of the ``pincal`` command (exit statuses in ``pincal --help``)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
-    parser = build_parser()
     try:
-        args = parser.parse_args(argv)
-        if args.command is None:
-            parser.print_help()
-            return 2
-        with _logging_to_stderr(args):
-            return COMMANDS[args.command](args)
+        with _signals():
+            return _run(argv)
+    except Terminated:
+        print("pincal: terminated", file=sys.stderr)
+        return 143
+    except KeyboardInterrupt:
+        print("pincal: interrupted", file=sys.stderr)
+        return 130
     except UsageError as exc:
         if debug:
             traceback.print_exc()
@@ -89,9 +114,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             traceback.print_exc()
         print(f"pincal: error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("pincal: interrupted", file=sys.stderr)
-        return 130
     except Exception as exc:  # noqa: BLE001 -- a bug, still one line unless --debug
         if debug:
             traceback.print_exc()
@@ -100,3 +122,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 1
+
+
+def _run(argv: list[str]) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    with _logging_to_stderr(args):
+        return COMMANDS[args.command](args)
