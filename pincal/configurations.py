@@ -19,7 +19,7 @@ from __future__ import annotations
 import csv
 import io
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -243,6 +243,61 @@ def within_limits(robot: Robot, q: np.ndarray, tolerance: float = 0.0) -> np.nda
     lo = np.array(robot.model.lowerPositionLimit, dtype=float)
     hi = np.array(robot.model.upperPositionLimit, dtype=float)
     return np.all((q >= lo - tolerance) & (q <= hi + tolerance), axis=1)
+
+
+#: Slack of the joint-limit check, as a fraction of each joint's range: encoders read slightly
+#: past a URDF's limits (TIAGo's torso reads 0.35018 m against a 0.35 m limit) and a calibration
+#: may move a joint's zero; a reading further out (degrees for radians, a wrong column) is an error.
+LIMIT_TOLERANCE = 0.01
+
+
+def check_limits(
+    robot: Robot,
+    q: np.ndarray,
+    where: Callable[[int], str],
+    source: str | None = None,
+    allow: bool = False,
+) -> int:
+    """Refuse (or, with ``allow``, log) joint readings outside the robot's joint limits.
+
+    A reading less than :data:`LIMIT_TOLERANCE` of the joint's range past a limit is accepted.
+
+    Args:
+        robot: The robot (its independent joints, in the order of ``q``'s columns).
+        q: Configurations, shape ``(n, nq)``.
+        where: Names configuration ``i`` for messages (``pose 'p017' (row 19)``).
+        source: The file, for messages.
+        allow: Log a warning instead of refusing.
+
+    Returns:
+        How many configurations are outside the limits.
+
+    Raises:
+        DataError: A reading outside the limits (row, joint, value and limits named; a hint
+            when it looks like degrees), unless ``allow``.
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    lo = np.array(robot.model.lowerPositionLimit, dtype=float)
+    hi = np.array(robot.model.upperPositionLimit, dtype=float)
+    slack = np.where(np.isfinite(hi - lo), LIMIT_TOLERANCE * (hi - lo), 0.0)
+    outside = (q < lo - slack) | (q > hi + slack)
+    rows = np.flatnonzero(outside.any(axis=1))
+    if not rows.size:
+        return 0
+    i = int(rows[0])
+    k = int(np.flatnonzero(outside[i])[0])
+    joint, value = robot.joint_names[k], q[i, k]
+    hint = ""
+    if robot.model.joints[robot.model.getJointId(joint)].shortname().startswith("JointModelR") and abs(value) > 6.3:
+        hint = "; it looks like degrees: pose sets are in metres and radians"
+    message = (
+        f"{where(i)}, joint {joint}: {value:.6g} is outside the joint limits [{lo[k]:.6g}, {hi[k]:.6g}]"
+        f"{hint} ({rows.size} configuration(s) outside the limits)"
+    )
+    if not allow:
+        raise DataError(message + "; --allow-outside-limits accepts them", source)
+    log.warning("%s%s (allowed)", f"{source}: " if source else "", message)
+    return int(rows.size)
 
 
 def draw_configurations(

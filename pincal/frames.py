@@ -83,9 +83,13 @@ def register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:
     tool parameters, every other parameter at its nominal value. Starting the calibration from
     this registered nominal keeps the identifiability analysis away from the degenerate point
     "tool at the flange origin", where wrist offsets have zero columns.
+
+    A nominal value the user gave (``ParameterSet.given``, a TOML ``[nominal]`` table) is the
+    start of its parameter instead of the closed form: the polish moves it only as far as the
+    data ask.
     """
     ps = model.parameters
-    start = register_frames(model, poses)
+    start = {k: v for k, v in register_frames(model, poses).items() if k not in ps.given}
     cols = np.array([ps.index(n) for n in ps.names if ps[n].kind in (Kind.BASE, Kind.TOOL)], dtype=int)
     theta = ps.values(start)
     problem = Problem(ps, [PoseBlock(model, poses)], model.length)

@@ -210,6 +210,17 @@ class Outputs:
         self._folders.clear()
 
     def _commit(self) -> None:
+        # Direct writes (standard output, devices, FIFOs) cannot be undone: they go first, so
+        # that if one fails every staged file is still discarded and no target has changed.
+        for s in self._staged:
+            if s.temp is None and s.data is not None:
+                if str(s.target) == STDOUT:
+                    sys.stdout.flush()
+                    sys.stdout.buffer.write(s.data)
+                    sys.stdout.flush()
+                else:
+                    with open(s.target, "wb") as fh:
+                        fh.write(s.data)
         for tmp, folder in self._folders:
             folder.mkdir(exist_ok=True)
             for src in sorted(tmp.rglob("*")):
@@ -222,15 +233,6 @@ class Outputs:
         for s in self._staged:
             if s.temp is not None:
                 os.replace(s.temp, s.target)
-        for s in self._staged:
-            if s.temp is None and s.data is not None:
-                if str(s.target) == STDOUT:
-                    sys.stdout.flush()
-                    sys.stdout.buffer.write(s.data)
-                    sys.stdout.flush()
-                else:
-                    with open(s.target, "wb") as fh:
-                        fh.write(s.data)
         self._staged.clear()
         self._folders.clear()
 

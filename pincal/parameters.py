@@ -358,11 +358,14 @@ class ParameterSet:
         parameters: The parameters, in reporting order.
         couplings: Extra contributions of parameters to other slots.
         name: Preset name.
+        given: Parameters whose nominal value the user gave (a TOML ``[nominal]`` table): a
+            registration starts from them instead of replacing them.
     """
 
     parameters: tuple[Parameter, ...]
     couplings: tuple[Coupling, ...] = field(default=())
     name: str = "custom"
+    given: tuple[str, ...] = field(default=())
 
     def __post_init__(self) -> None:
         seen: dict[str, Parameter] = {}
@@ -520,6 +523,7 @@ class ParameterSet:
             "name": self.name,
             "parameters": [p.to_dict() for p in self.parameters],
             "couplings": [c.to_dict() for c in self.couplings],
+            "given": list(self.given),
         }
 
     @classmethod
@@ -539,7 +543,10 @@ class ParameterSet:
         except (KeyError, TypeError, ValueError) as exc:
             raise ParameterError(f"malformed coupling ({exc})") from None
         params = tuple(Parameter.from_dict(p) for p in data["parameters"])
-        return cls(params, cs, name=str(data.get("name", "custom")))
+        given = data.get("given", [])
+        if not isinstance(given, list) or not all(isinstance(g, str) for g in given):
+            raise ParameterError("'given' must be a list of parameter names")
+        return cls(params, cs, name=str(data.get("name", "custom")), given=tuple(given))
 
 
 _OFFSET_KINDS = (Kind.DH, Kind.HAYATI, Kind.OFFSET)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 from pincal.calibrate import calibrate
 from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel
+from pincal.configurations import check_limits
 from pincal.exceptions import DataError, UsageError
 from pincal.frames import register
 from pincal.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
@@ -182,6 +183,7 @@ def build_model(
             "nominal base and tool registered onto the data (%s)",
             ", ".join(f"{n}={nominal[n]:.4g}" for n in BASE_NAMES if n in nominal),
         )
+        _log_moved(ps, nominal)
     elif given is not None and name != "paper":
         nominal = {k: v for k, v in given.items() if k in ps.names}
     if nominal:
@@ -189,10 +191,48 @@ def build_model(
     return CalibrationModel(robot, ps, length), mode, nominal
 
 
+def _log_moved(ps: ParameterSet, registered: Mapping[str, float]) -> None:
+    """Say how far the registration moved the nominal values the user gave."""
+    moved = []
+    for name in ps.given:
+        if name in registered:
+            p = ps[name]
+            d = registered[name] - p.nominal
+            moved.append(
+                f"{name} {p.nominal:.6g} -> {registered[name]:.6g} ({d * 1e3:+.3f} {'mm' if p.unit == 'm' else 'mrad'})"
+            )
+    if moved:
+        log.info("the registration started from the given nominal values and moved %s", "; ".join(moved))
+
+
 def _preset_source(preset: str | ParameterSet) -> str:
     if isinstance(preset, ParameterSet):
         return preset.name
     return preset if preset in PRESETS else str(Path(preset).resolve())
+
+
+def _aligned(
+    robot: Robot, poses: PoseSet, verify: PoseSet | None, allow_outside_limits: bool
+) -> tuple[Robot, PoseSet, PoseSet | None]:
+    """The robot with the joints the data lack held, the sets in its joint order, limits checked."""
+    if verify is not None:
+        if verify.position_only != poses.position_only:
+            raise UsageError("the verification poses must have the same kind of measurement (poses or points)")
+        if sorted(verify.joint_names) != sorted(poses.joint_names):
+            raise DataError(
+                f"joint columns {', '.join(verify.joint_names)} differ from the identification poses' "
+                f"{', '.join(poses.joint_names)}",
+                verify.source,
+            )
+    robot = robot_for_joints(robot, poses.joint_names, poses.source)
+    sets = []
+    for s in (poses, verify):
+        if s is not None:
+            s = s.reordered(robot.joint_names)
+            check_limits(robot, s.q, s.where, s.source, allow_outside_limits)
+        sets.append(s)
+    assert sets[0] is not None
+    return robot, sets[0], sets[1]
 
 
 def run_calibration(
@@ -208,6 +248,7 @@ def run_calibration(
     analysis: AnalysisOptions | None = None,
     priors: PriorOptions | None = None,
     workspace: WorkspaceOptions | None = None,
+    allow_outside_limits: bool = False,
 ) -> Calibration:
     """Calibrate ``robot`` from ``poses`` (see the module docstring for the steps).
 
@@ -224,10 +265,12 @@ def run_calibration(
         analysis: Identifiability options.
         priors: Gaussian-prior weight.
         workspace: Workspace-prior options (None: no workspace prior).
+        allow_outside_limits: Accept joint readings outside the joint limits (logged).
 
     Raises:
         UsageError: ``verify`` of another kind than ``poses``.
-        DataError: Joint columns that are not the robot's, or that differ between the sets.
+        DataError: Joint columns that are not the robot's, or that differ between the sets;
+            joint readings outside the joint limits (unless ``allow_outside_limits``).
     """
     if isinstance(robot, Robot):
         if frame is not None and frame != robot.frame:
@@ -236,12 +279,7 @@ def run_calibration(
         source = robot.name if robot.name in KNOWN_ROBOTS else str(robot.urdf_path)
     else:
         loaded, source = load_robot(robot, frame), robot_source(robot)
-    loaded = robot_for_joints(loaded, poses.joint_names, poses.source)
-    poses = poses.reordered(loaded.joint_names)
-    if verify is not None:
-        if verify.position_only != poses.position_only:
-            raise UsageError("the verification poses must have the same kind of measurement (poses or points)")
-        verify = verify.reordered(loaded.joint_names)
+    loaded, poses, verify = _aligned(loaded, poses, verify, allow_outside_limits)
     chosen = preset if preset is not None else default_preset(loaded)
     model, mode, nominal = build_model(loaded, chosen, poses, base, length)
     ps = model.parameters

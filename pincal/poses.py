@@ -46,6 +46,7 @@ class PoseSet:
         quaternion: Measured orientations ``(qx, qy, qz, qw)``, shape ``(m, 4)``, or ``None``
             for a position-only set.
         source: File the set was read from, if any.
+        lines: The file's line number of each pose (empty when not read from a file).
     """
 
     joint_names: tuple[str, ...]
@@ -54,10 +55,14 @@ class PoseSet:
     position: np.ndarray
     quaternion: np.ndarray | None = None
     source: str | None = None
+    lines: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "joint_names", tuple(self.joint_names))
         object.__setattr__(self, "labels", tuple(str(x) for x in self.labels))
+        object.__setattr__(self, "lines", tuple(int(x) for x in self.lines))
+        if self.lines and len(self.lines) != len(self.labels):
+            raise DataError(f"{len(self.lines)} line numbers for {len(self.labels)} poses", self.source)
         m, nj = len(self.labels), len(self.joint_names)
         q = _array(self.q, (m, nj), "joint readings", self.source)
         p = _array(self.position, (m, 3), "positions", self.source)
@@ -102,6 +107,11 @@ class PoseSet:
             raise DataError("this pose set is position-only: it has no orientations", self.source)
         return quat_to_matrix(self.quaternion)
 
+    def where(self, i: int) -> str:
+        """Pose ``i`` for messages: its label and, when read from a file, its row."""
+        row = f" (row {self.lines[i]})" if self.lines else ""
+        return f"pose {self.labels[i]!r}{row}"
+
     def subset(self, indices: Sequence[int] | np.ndarray) -> PoseSet:
         """The poses at ``indices``."""
         idx = np.asarray(indices, dtype=int)
@@ -112,6 +122,7 @@ class PoseSet:
             self.position[idx],
             None if self.quaternion is None else self.quaternion[idx],
             self.source,
+            tuple(self.lines[i] for i in idx) if self.lines else (),
         )
 
     def reordered(self, joint_names: Sequence[str]) -> PoseSet:
@@ -246,9 +257,39 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
                 np.abs(norms - 1).max(),
                 lines[off[0]],
             )
-    poses = PoseSet(tuple(file_joints), tuple(labels), values[:, :nj], values[:, nj : nj + 3], quat, src)
+    _check_plausible(values[:, :nj], values[:, nj : nj + 3], file_joints, lines, src)
+    poses = PoseSet(
+        tuple(file_joints), tuple(labels), values[:, :nj], values[:, nj : nj + 3], quat, src, tuple(lines.tolist())
+    )
     log.log(level, "      read %d poses in %.1f s", len(poses), time.perf_counter() - t0)
     return poses
+
+
+#: Positions and joint values beyond these are not measurements but broken data [m, rad].
+MAX_POSITION_M = 1e3
+MAX_JOINT = 1e3
+#: A median distance from the measurement frame beyond this means millimetres, not metres [m].
+MM_SUSPECT_M = 50.0
+
+
+def _check_plausible(q: np.ndarray, p: np.ndarray, joints: list[str], lines: np.ndarray, src: str) -> None:
+    """Refuse absurd numbers and data that look like the wrong units (naming row and column)."""
+    for values, names, limit, unit in ((p, ["x", "y", "z"], MAX_POSITION_M, "m"), (q, joints, MAX_JOINT, "rad or m")):
+        bad = np.argwhere(np.abs(values) > limit)
+        if bad.size:
+            r, c = bad[0]
+            raise DataError(
+                f"row {lines[r]}, column {names[c]}: {values[r, c]:g} is beyond {limit:g} {unit}, not a "
+                "measurement; pose sets are in metres and radians",
+                src,
+            )
+    distance = float(np.median(np.linalg.norm(p, axis=1)))
+    if distance > MM_SUSPECT_M:
+        raise DataError(
+            f"the positions look like millimetres: the median pose is {distance:.1f} m from the measurement "
+            f"frame (more than {MM_SUSPECT_M:g} m); pose sets are in metres and radians",
+            src,
+        )
 
 
 def pose_set_csv(poses: PoseSet) -> str:

@@ -301,4 +301,4 @@ def _from_toml(
             params[i] = replace(params[i], prior=Prior(prior["mean"], prior["std"]))
         except ParameterError as exc:
             raise ParameterError(f"prior of {key}: {exc}") from None
-    return ParameterSet(tuple(params), ps.couplings, name=name)
+    return ParameterSet(tuple(params), ps.couplings, name=name, given=tuple(nominal))

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel
-from pincal.exceptions import DataError
+from pincal.exceptions import DataError, PincalError
 from pincal.io_utils import read_text
 from pincal.parameters import BASE_NAMES, base_values
 from pincal.presets import make_preset
@@ -45,24 +45,50 @@ def load_result(path: str | Path) -> LoadedResult:
     if not path.is_file():
         raise DataError("result file not found", str(path))
     try:
-        data = json.loads(read_text(path, "result file"))
-    except json.JSONDecodeError as exc:
+        data = json.loads(read_text(path, "result file"), parse_constant=_no_constant)
+    except (json.JSONDecodeError, ValueError) as exc:
         raise DataError(f"not valid JSON ({exc})", str(path)) from None
+    if not isinstance(data, dict):
+        raise DataError(f"not a pincal result: the JSON is a {type(data).__name__}, not an object", str(path))
     for key in ("robot", "preset", "parameters"):
         if key not in data:
             raise DataError(f"not a pincal result: no {key!r} field", str(path))
-    robot = load_robot(data["robot"], data.get("frame"))
+    try:
+        return _rebuild(data)
+    except PincalError as exc:
+        raise DataError(f"the result does not rebuild: {exc}", str(path)) from None
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise DataError(f"not a pincal result: a field of the wrong type or shape ({exc!r})", str(path)) from None
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} is not strict JSON")
+
+
+def _number(value: object, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise DataError(f"{what} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _rebuild(data: dict) -> LoadedResult:
     params = data["parameters"]
+    if not isinstance(params, dict) or not all(isinstance(v, dict) for v in params.values()):
+        raise DataError("'parameters' must map names to objects with 'nominal' and 'value'")
+    for name, p in params.items():
+        for key in ("nominal", "value"):
+            _number(p.get(key), f"parameter {name}: {key!r}")
+    robot = load_robot(data["robot"], data.get("frame"))
     base = {k: params[k]["nominal"] for k in BASE_NAMES if k in params}
     ps = make_preset(data.get("preset_source", data["preset"]), robot, bool(data.get("position_only")), base or None)
     missing = [n for n in ps.names if n not in params]
     if missing:
-        raise DataError(
-            f"parameters {', '.join(missing[:8])} of preset {data['preset']} are not in the result", str(path)
-        )
+        raise DataError(f"parameters {', '.join(missing[:8])} of preset {data['preset']} are not in the result")
     ps = ps.with_nominal({n: params[n]["nominal"] for n in ps.names}, recenter_bounds=True)
     model = CalibrationModel(robot, ps, float(data.get("length_m_per_rad", DEFAULT_LENGTH)))
     values = np.array([params[n]["value"] for n in ps.names], dtype=float)
+    if not np.isfinite(values).all():
+        raise DataError("parameter values must be finite numbers")
     return LoadedResult(model, ps.nominal, values, data)
 
 

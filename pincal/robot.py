@@ -97,20 +97,23 @@ def _read_urdf_xml(path: Path) -> ET.Element:
     return root
 
 
-def _mimic_couplings(root: ET.Element) -> list[MimicCoupling]:
+def _mimic_couplings(root: ET.Element, path: Path) -> list[MimicCoupling]:
     couplings = []
     for joint in root.findall("joint"):  # not <transmission><joint>
         mimic = joint.find("mimic")
         if mimic is None:
             continue
-        couplings.append(
-            MimicCoupling(
-                joint=joint.get("name", ""),
-                mimicked=mimic.get("joint", ""),
-                multiplier=float(mimic.get("multiplier", "1")),
-                offset=float(mimic.get("offset", "0")),
-            )
-        )
+        name = joint.get("name", "")
+        numbers = {}
+        for key, default in (("multiplier", "1"), ("offset", "0")):
+            text = mimic.get(key, default)
+            try:
+                numbers[key] = float(text)
+            except ValueError:
+                raise RobotFileError(str(path), f"joint {name}: mimic {key} {text!r} is not a number") from None
+            if not math.isfinite(numbers[key]):
+                raise RobotFileError(str(path), f"joint {name}: mimic {key} {text!r} is not finite")
+        couplings.append(MimicCoupling(name, mimic.get("joint", ""), numbers["multiplier"], numbers["offset"]))
     return couplings
 
 
@@ -406,8 +409,10 @@ def load_urdf(
             len(missing),
             missing[0],
         )
-    couplings = _mimic_couplings(root)
+    couplings = _mimic_couplings(root, path)
     twin = _build(path, mimic=False)
+    if twin.nq == 0:
+        raise RobotFileError(str(path), "the URDF has no movable joint: there is nothing to calibrate")
     model = _build(path, mimic=True) if couplings else twin.copy()
     if lock:
         locked_couplings = [c for c in couplings if c.joint in lock or c.mimicked in lock]

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from pincal.cli.common import add_common, add_robot, formatter, heartbeat, positive
-from pincal.exceptions import UsageError
+from pincal.exceptions import DataError, UsageError
 
 log = logging.getLogger("pincal")
 
@@ -65,7 +65,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="with --regularize workspace: CSV of the configurations where the robot will work "
         "(one column per joint, e.g. a pose set; default: 1000 samples in the joint limits)",
     )
-    p.add_argument("--json", type=Path, help="write the result JSON here")
+    p.add_argument(
+        "--allow-outside-limits",
+        action="store_true",
+        help="accept joint readings outside the URDF's joint limits (refused by default)",
+    )
+    p.add_argument("--json", type=Path, help="write the result JSON here ('-': standard output)")
     p.add_argument("--urdf", type=Path, help="write the calibrated URDF here")
     p.add_argument("--csv", type=Path, help="write the parameters as CSV here")
     p.add_argument("--report", type=Path, help="write report.md, report.html and plots/ into this folder")
@@ -137,8 +142,13 @@ def run(args: argparse.Namespace) -> int:
     outputs = plan_outputs(args)
     robot = load_robot(args.robot, args.frame)
     poses = read_pose_set(args.poses)
-    robot = robot_for_joints(robot, poses.joint_names, poses.source)
     verify = read_pose_set(args.verify) if args.verify else None
+    if verify is not None and sorted(verify.joint_names) != sorted(poses.joint_names):
+        raise DataError(
+            f"joint columns {', '.join(verify.joint_names)} differ from {args.poses}'s {', '.join(poses.joint_names)}",
+            verify.source,
+        )
+    robot = robot_for_joints(robot, poses.joint_names, poses.source)
     solver, analysis, workspace = _options(args, robot.joint_names)
     t0 = time.perf_counter()
     with heartbeat("calibrating"):
@@ -152,6 +162,7 @@ def run(args: argparse.Namespace) -> int:
             solver=solver,
             analysis=analysis,
             workspace=workspace,
+            allow_outside_limits=args.allow_outside_limits,
         )
     result = run.result
     log.info("      calibrated in %.1f s (solver %.1f s)", time.perf_counter() - t0, result.solver.seconds)

@@ -84,6 +84,11 @@ def at_least(minimum: int):  # noqa: ANN201 -- an argparse type
     return check
 
 
+def finite(text: str) -> float:
+    """An argparse type: a finite number."""
+    return _number(text, False)
+
+
 def positive(text: str) -> float:
     """An argparse type: a finite number > 0."""
     value = _number(text, False)

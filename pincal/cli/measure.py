@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from pincal.cli.common import add_common, at_least, formatter
+from pincal.cli.common import add_common, at_least, finite, formatter
 from pincal.exceptions import UsageError
 
 log = logging.getLogger("pincal")
@@ -45,7 +45,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--encoders", type=Path, required=True, help="encoder log CSV (time_s,<joints>)")
     p.add_argument("--tracker", type=Path, required=True, help="tracker CSV (NDI layout)")
     p.add_argument("--config", type=Path, default=None, help="encoders/tools TOML (default robot/linkage.toml)")
-    p.add_argument("--lag", type=float, default=None, help="known lag t_tracker - t_daq [s] (default: estimated)")
+    p.add_argument("--lag", type=finite, default=None, help="known lag t_tracker - t_daq [s] (default: estimated)")
     p.add_argument("-o", "--output", type=Path, required=True, help="pose-set CSV to write")
     p.add_argument(
         "--from-markers",

@@ -98,6 +98,16 @@ class PrepareSettings:
     min_frames: int = 8
     max_drift_m: float = 0.001
 
+    def __post_init__(self) -> None:
+        for name in ("max_lag_s", "static_speed_rad_s", "min_dwell_s", "max_drift_m", "min_frames"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v) or not v > 0:
+                raise DataError(f"prepare.{name} must be a number > 0, got {v!r}")
+        if isinstance(self.trim_s, bool) or not isinstance(self.trim_s, (int, float)) or not self.trim_s >= 0:
+            raise DataError(f"prepare.trim_s must be a number >= 0, got {self.trim_s!r}")
+        if not isinstance(self.min_frames, int):
+            raise DataError(f"prepare.min_frames must be a whole number, got {self.min_frames!r}")
+
 
 @dataclass(frozen=True)
 class MeasurementConfig:
@@ -151,7 +161,10 @@ def load_config(path: str | Path | None = None) -> MeasurementConfig:
             raise DataError(f"encoders.{joint}: unknown keys {sorted(unknown)}; allowed {sorted(allowed)}", src)
         if "lines" not in e:
             raise DataError(f"encoders.{joint}: 'lines' is required", src)
-        encoders[joint] = EncoderConfig(joint, **{k: e[k] for k in e})
+        try:
+            encoders[joint] = EncoderConfig(joint, **{k: e[k] for k in e})
+        except DataError as exc:
+            raise DataError(str(exc), src) from None
     tools = {}
     for name, t in doc["tools"].items():
         markers = t.get("markers")
@@ -161,11 +174,26 @@ def load_config(path: str | Path | None = None) -> MeasurementConfig:
             coords = np.array([markers[k] for k in markers], dtype=float)
         except (TypeError, ValueError):
             raise DataError(f"tools.{name}: marker coordinates must be [x, y, z] numbers", src) from None
-        tool = MarkerTool(name, tuple(markers), coords, str(t.get("frame", name)))
-        tool.validate()
+        try:
+            tool = MarkerTool(name, tuple(markers), coords, str(t.get("frame", name)))
+            tool.validate()
+        except DataError as exc:
+            raise DataError(str(exc), src) from None
         tools[name] = tool
-    settings = PrepareSettings(**doc.get("prepare", {}))
-    return MeasurementConfig(encoders, tools, settings, src)
+    return MeasurementConfig(encoders, tools, _prepare_settings(doc.get("prepare", {}), src), src)
+
+
+def _prepare_settings(table: object, src: str) -> PrepareSettings:
+    allowed = set(PrepareSettings.__dataclass_fields__)
+    if not isinstance(table, dict):
+        raise DataError(f"[prepare] must be a table of settings, got {table!r}", src)
+    unknown = set(table) - allowed
+    if unknown:
+        raise DataError(f"[prepare]: unknown keys {sorted(unknown)}; allowed {sorted(allowed)}", src)
+    try:
+        return PrepareSettings(**table)
+    except DataError as exc:
+        raise DataError(str(exc), src) from None
 
 
 def config_to_toml(config: MeasurementConfig) -> str:

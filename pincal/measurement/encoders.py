@@ -14,6 +14,9 @@ from pincal.exceptions import DataError
 from pincal.io_utils import atomic_write, freeze_field, parse_number, read_csv_rows
 from pincal.measurement.config import EncoderConfig
 
+#: Largest count magnitude that a float64 (and the angle conversion) represents exactly.
+MAX_COUNT = 2**53
+
 
 @dataclass(frozen=True, eq=False)
 class EncoderLog:
@@ -90,6 +93,10 @@ def read_encoder_csv(path: str | Path, joints: Sequence[str] | None = None) -> E
                 raise DataError(f"row {line}, column {cols[k]}: {text!r} is not a count", src) from None
             if not math.isfinite(v) or v != int(v):
                 raise DataError(f"row {line}, column {cols[k]}: {text} is not an integer count", src)
+            if abs(v) > MAX_COUNT:
+                raise DataError(
+                    f"row {line}, column {cols[k]}: count {text} overflows (more than 2^53 in magnitude)", src
+                )
             counts[i, k] = int(v)
     dt = np.diff(time)
     if np.any(dt <= 0):
