@@ -266,8 +266,8 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
 
 
 #: Positions and joint values beyond these are not measurements but broken data [m, rad].
-MAX_POSITION_M = 1e3
-MAX_JOINT = 1e3
+MAX_POSITION_M = 1e6
+MAX_JOINT = 1e6
 #: A median distance from the measurement frame beyond this means millimetres, not metres [m].
 MM_SUSPECT_M = 50.0
 

@@ -1,0 +1,76 @@
+"""Ctrl-C and SIGTERM: at any moment, one line, the documented status, no traceback, nothing left."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+COMMAND = [sys.executable, "-c", "from pincal._command import run; raise SystemExit(run())"]
+
+
+def _wait_for_pincal(pid: int, timeout: float = 60.0) -> None:
+    """Wait until the process runs pincal's code: its SIGTERM handler shows in /proc.
+
+    The interpreter's own start-up, before any line of pincal, is outside any program's reach.
+    """
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        status = Path(f"/proc/{pid}/status").read_text()
+        caught = int(next(line.split()[1] for line in status.splitlines() if line.startswith("SigCgt")), 16)
+        if caught & (1 << (signal.SIGTERM - 1)):
+            return
+        time.sleep(0.001)
+    raise AssertionError("pincal did not start")
+
+
+def _interrupt(args: list[str], after: float, folder: Path, sig: int = signal.SIGINT) -> tuple[int, str]:
+    proc = subprocess.Popen([*COMMAND, *args], cwd=folder, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    _wait_for_pincal(proc.pid)
+    time.sleep(after)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    return proc.returncode, err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("after", [0.0, 0.01, 0.05, 0.2, 0.5, 1.0, 2.0, 3.5])
+def test_ctrl_c_at_any_moment_of_the_demo(tmp_path, after):
+    """Ctrl-C during start-up, imports or the work: 'pincal: interrupted', status 130, no output left.
+
+    The delays count from the moment pincal's first line runs, so that imports are covered.
+    """
+    code, err = _interrupt(["demo", "--out", "out"], after, tmp_path)
+    if code == 0:  # the demo can finish before a late signal; then its outputs are complete
+        assert (tmp_path / "out" / "report.html").is_file()
+        return
+    assert code == 130, err
+    assert err.strip().splitlines()[-1] == "pincal: interrupted" and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+    assert not list(tmp_path.glob(".*pincal-tmp*"))
+
+
+def test_sigterm_discards_the_outputs(tmp_path):
+    """SIGTERM during a command ends it with 'pincal: terminated' (143) and leaves no file behind."""
+    code, err = _interrupt(["demo", "--out", "out"], 1.5, tmp_path, signal.SIGTERM)
+    assert code == 143, err
+    assert err.strip().splitlines()[-1] == "pincal: terminated" and "Traceback" not in err
+    assert os.listdir(tmp_path) == []
+
+
+def test_view_leaves_no_server_process(demo, tmp_path):
+    """The viewer, serving or writing a page, starts no server process that could outlive it."""
+    proc = subprocess.Popen([*COMMAND, "view", str(demo / "result.json")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert "viewer at http://127.0.0.1:" in proc.stdout.readline()
+        children = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        assert children == []
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=20)
+    assert proc.returncode == 0
