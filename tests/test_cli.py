@@ -110,3 +110,11 @@ def test_cli_errors(tmp_path, pose_file, capsys):
     assert main(["calibrate"]) == 2
     assert main(["calibrate", str(pose_file), "--json", str(pose_file)]) == 2
     assert f"refusing to overwrite input {pose_file}" in capsys.readouterr().err
+
+
+def test_json_to_standard_output_is_the_only_stdout(pose_file, capsys):
+    """--json - writes the strict result JSON to stdout; the tables go to stderr instead."""
+    assert main(["calibrate", str(pose_file), "--json", "-", "-q"]) == 0
+    out, err = capsys.readouterr()
+    doc = json.loads(out)
+    assert doc["preset"] == "paper" and "Table 3" in err and "Table 3" not in out

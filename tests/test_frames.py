@@ -27,3 +27,28 @@ def test_base_frame_exact_without_noise(linkage):
     T = base_pose({"X": 1.1, "Y": 0.2, "Z": -0.3, "Rx": -1.5, "Ry": 0.9, "Rz": 1.6})
     assert est.mean.isApprox(T, 1e-10) and est.fit.isApprox(T, 1e-10)
     assert est.rms_translation_m < 1e-10
+
+
+def test_registration_starts_from_a_given_nominal_base(tmp_path, ur5, caplog):
+    """A preset's [nominal] base is the registration's start, not replaced: the log says what moved."""
+    import logging
+
+    from pincal.parameters import BASE_NAMES
+    from pincal.pipeline import build_model
+    from pincal.presets import make_preset
+    from pincal.synthetic import sample_configurations
+
+    ps = make_preset("offsets", ur5, True)
+    model = CalibrationModel(ur5, ps)
+    truth = ps.values({"X": 0.5, "Y": -0.2, "Z": 0.1, "Rz": 0.3, "tool.z": 0.1})
+    poses = simulate_pose_set(
+        model, truth, sample_configurations(model, 30, np.random.default_rng(0)), position_only=True
+    )
+    toml = tmp_path / "set.toml"
+    toml.write_text('preset = "offsets"\n[nominal]\nX = 0.49\nY = -0.21\nZ = 0.1\nRx = 0.0\nRy = 0.0\nRz = 0.29\n')
+    with caplog.at_level(logging.INFO, logger="pincal"):
+        fitted, mode, nominal = build_model(ur5, str(toml), poses)
+    assert mode == "auto" and set(BASE_NAMES) <= set(nominal)
+    assert "started from the given nominal values and moved X 0.49 -> 0.5" in caplog.text
+    for name in ("X", "Y", "Rz"):
+        assert abs(nominal[name] - truth[ps.index(name)]) < 1e-9  # the data decide, from the given start
