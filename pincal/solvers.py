@@ -21,26 +21,41 @@ held, the step is solved for the others and projected onto the box. Robust losse
 Trust region (``method="trf"``): :func:`scipy.optimize.least_squares` with the exact Jacobian,
 bounds, ``x_scale = s`` and an optional robust loss (``huber``, ``soft_l1``, ``cauchy``).
 
+Stopping (LM), each a documented tolerance, so that no evaluation is spent in rounding noise
+and the iteration count does not depend on the order of floating-point sums (BLAS threads):
+
+* ``gradient``: the projected gradient is below ``gtol * max(1, F)``;
+* ``step``: the step is below ``xtol * (|z| + xtol)``;
+* ``cost``: an accepted step lowered ``F`` by less than ``ftol * F``, or the next
+  Gauss-Newton-like step (no rejection streak) *predicts* a decrease below
+  ``ftol_rounding * F`` (1e-13: what rounding lets one measure of a cost summed over
+  thousands of rows) -- it is not evaluated. The predicted decrease ``L(0) - L(v)`` is computed
+  as ``-g.v - v.A.v / 2``, not as a difference of two costs, which cancels to noise near the
+  optimum (measured: 8 of 12 evaluations rejected in noise on 60,000 poses before this test).
+
 A solve is ``converged`` only when a tolerance test ended it; hitting the iteration cap or a
 stall (no acceptable step with a huge damping) is reported as not converged.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-import scipy.optimize
 
 from pincal.exceptions import UsageError
+
+log = logging.getLogger(__name__)
 
 Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
 LOSSES = ("linear", "huber", "soft_l1", "cauchy")
 METHODS = ("lm", "trf")
 _TAU = 1e-9  # initial damping relative to max diag(J^T J)
+#: Relative cost decrease below which a step is rounding noise: ~500 times the double epsilon.
+FTOL_ROUNDING = 1e-13
 
 
 @dataclass(frozen=True)
@@ -83,6 +98,8 @@ def _bounded_step(
     step instead can turn it uphill, and LM then rejects step after step, raising mu, until the
     step is too short to reach the bound (measured: 24 instead of 5 iterations on 60,000 poses).
     """
+    import scipy.linalg  # here, not at import time: `import pincal` stays light
+
     n = z.size
     v = np.zeros(n)
     held = active.copy()
@@ -112,53 +129,63 @@ def levenberg_marquardt(
     gtol: float = 1e-12,
     xtol: float = 1e-12,
     ftol: float = 1e-10,
+    ftol_rounding: float = FTOL_ROUNDING,
 ) -> SolverResult:
-    """Levenberg-Marquardt as in eq. (7), damping schedule in the module docstring."""
+    """Levenberg-Marquardt as in eq. (7), damping schedule and stopping tests in the module docstring.
+
+    Args:
+        fun: ``x -> (r, J)``.
+        x0: Start [m, rad].
+        scale: Variable scale ``s`` (``z = x / s``).
+        lower: Lower bounds, or None.
+        upper: Upper bounds, or None.
+        max_iterations: Iteration cap.
+        gtol: Projected gradient below ``gtol * max(1, F)``: converged ("gradient").
+        xtol: Step below ``xtol * (|z| + xtol)``: converged ("step").
+        ftol: An accepted step lowering the cost by less than ``ftol * F``: converged ("cost").
+        ftol_rounding: A Gauss-Newton-like step whose predicted decrease is below
+            ``ftol_rounding * F``, what rounding lets one measure: converged ("cost"), not
+            evaluated.
+    """
     t0 = time.perf_counter()
     n = x0.size
     lo = np.full(n, -np.inf) if lower is None else lower / scale
     hi = np.full(n, np.inf) if upper is None else upper / scale
-    z = np.clip(x0 / scale, lo, hi)
-    r, J = fun(z * scale, True)
-    assert J is not None
-    Jz = J * scale[None, :]
-    F = 0.5 * float(r @ r)
-    A = Jz.T @ Jz
-    g = Jz.T @ r
-    mu = _TAU * max(float(np.max(np.diag(A))) if n else 1.0, 1e-300)
+    here = _Linear.at(fun, np.clip(x0 / scale, lo, hi), scale)
+    mu = _TAU * max(float(np.max(np.diag(here.A))) if n else 1.0, 1e-300)
     nu = 2.0
     evals, status, converged = 1, "max_iterations", False
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007 -- the count is reported
+        z, g, A = here.z, here.g, here.A
         pg = z - np.clip(z - g, lo, hi)  # projected gradient (= g without active bounds)
-        if np.max(np.abs(pg), initial=0.0) <= gtol * max(1.0, F):
+        if np.max(np.abs(pg), initial=0.0) <= gtol * max(1.0, here.F):
             status, converged = "gradient", True
             break
         # Active set: variables on a bound whose descent direction leaves the box do not move;
         # the step is solved for the others (a plain projection of the full step stalls).
         active = ((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0))
-        v = _bounded_step(A, g, mu, z, lo, hi, active)
-        z_new = np.clip(z + v, lo, hi)
+        z_new = np.clip(z + _bounded_step(A, g, mu, z, lo, hi, active), lo, hi)
         v = z_new - z
         if np.linalg.norm(v) <= xtol * (np.linalg.norm(z) + xtol):
             status, converged = "step", True
             break
-        # The Jacobian comes with the trial residual: one kinematics pass per trial, reused if
-        # the step is accepted (steps are rarely rejected).
-        r_new, J_new = fun(z_new * scale, True)
+        # Decrease the linear model predicts, L(0) - L(v) = -g.v - v.A.v / 2: from g and A, not
+        # as a difference of two costs (which cancels to rounding noise near the optimum).
+        predicted = float(-(g @ v) - 0.5 * (v @ A @ v))
+        if nu == 2.0 and predicted <= ftol_rounding * here.F:  # below rounding: done, not evaluated
+            status, converged = "cost", True
+            break
+        # the Jacobian comes with the trial residual (one kinematics pass), reused if accepted
+        trial = _Linear.at(fun, z_new, scale)
         evals += 1
-        F_new = 0.5 * float(r_new @ r_new)
-        lin = r + Jz @ v
-        predicted = F - 0.5 * float(lin @ lin)
-        rho = (F - F_new) / predicted if predicted > 0 else -1.0
+        rho = (here.F - trial.F) / predicted if predicted > 0 else -1.0
+        log.debug(
+            "LM %d: cost %.17e -> %.17e, predicted %.3e, rho %.3g, mu %.3g", it, here.F, trial.F, predicted, rho, mu
+        )
         if rho > 0:
-            small = F - F_new <= ftol * F
-            z, r, J = z_new, r_new, J_new
-            assert J is not None
-            Jz = J * scale[None, :]
-            F = 0.5 * float(r @ r)
-            A = Jz.T @ Jz
-            g = Jz.T @ r
+            small = here.F - trial.F <= ftol * here.F
+            here = trial
             mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
             nu = 2.0
             if small:
@@ -170,7 +197,24 @@ def levenberg_marquardt(
             if mu > 1e20 * max(1.0, float(np.max(np.diag(A)))):
                 status = "stalled"
                 break
-    return SolverResult(z * scale, F, it, evals, converged, status, time.perf_counter() - t0, "lm")
+    return SolverResult(here.z * scale, here.F, it, evals, converged, status, time.perf_counter() - t0, "lm")
+
+
+@dataclass(frozen=True)
+class _Linear:
+    """The residual's linearisation at ``z`` (scaled variables): cost, normal matrix, gradient."""
+
+    z: np.ndarray
+    F: float
+    A: np.ndarray
+    g: np.ndarray
+
+    @classmethod
+    def at(cls, fun: Fun, z: np.ndarray, scale: np.ndarray) -> _Linear:
+        r, J = fun(z * scale, True)
+        assert J is not None
+        Jz = J * scale[None, :]
+        return cls(z, 0.5 * float(r @ r), Jz.T @ Jz, Jz.T @ r)
 
 
 def trust_region(
@@ -185,6 +229,8 @@ def trust_region(
     tol: float = 1e-15,
 ) -> SolverResult:
     """Bounded trust-region reflective solve (scipy ``least_squares(method="trf")``)."""
+    import scipy.optimize
+
     t0 = time.perf_counter()
     cache: dict[str, np.ndarray] = {}
     counts = {"f": 0}

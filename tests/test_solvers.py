@@ -92,3 +92,34 @@ def test_robust_loss_needs_trf_and_unknown_names_are_refused():
         solve(_rosenbrock, np.zeros(2), np.ones(2), -inf, inf, "newton")
     with pytest.raises(UsageError, match="unknown loss 'l0'"):
         solve(_rosenbrock, np.zeros(2), np.ones(2), -inf, inf, "trf", "l0")
+
+
+def test_lm_stops_when_rounding_is_all_that_is_left(linkage):
+    """On a noisy paper problem LM stops as soon as a step can only gain rounding noise.
+
+    The optimum is the one LM reaches without the test (same cost to 1e-12 relative), in fewer
+    evaluations, none of which is a rejected step.
+    """
+    from pincal.calibration_model import CalibrationModel
+    from pincal.paper_data import PAPER_UPDATED
+    from pincal.presets import paper_preset
+    from pincal.residuals import PoseBlock, Problem
+    from pincal.solvers import levenberg_marquardt
+    from pincal.synthetic import sample_configurations, simulate_pose_set
+
+    model = CalibrationModel(linkage, paper_preset(linkage).with_bounds(1.0, 3.0, {"dh", "hayati", "base"}))
+    ps = model.parameters
+    rng = np.random.default_rng(0)
+    poses = simulate_pose_set(
+        model, ps.values(PAPER_UPDATED), sample_configurations(model, 3000, rng), rng, 3.5e-4, 3.5e-3
+    )
+    cols = np.array([ps.index(n) for n in ps.names if ps[n].free and n not in ("Y", "d3p")])
+    fun = Problem(ps, [PoseBlock(model, poses)], model.length).function(cols, ps.nominal)
+    scale = np.array([1.0 if ps.parameters[i].unit == "m" else 1.0 / model.length for i in cols])
+    args = (fun, ps.nominal[cols], scale, ps.lower[cols], ps.upper[cols], 50)
+    stop = levenberg_marquardt(*args)
+    grind = levenberg_marquardt(*args, ftol_rounding=0.0, ftol=0.0)
+    assert stop.converged and stop.status == "cost"
+    assert stop.evaluations <= stop.iterations < grind.iterations
+    assert abs(stop.cost - grind.cost) <= 1e-12 * grind.cost
+    assert np.abs(stop.x - grind.x).max() < 1e-9
