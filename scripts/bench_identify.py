@@ -17,6 +17,7 @@ import platform
 import statistics
 import sys
 import time
+from functools import partial
 
 import numpy as np
 
@@ -49,24 +50,27 @@ class FiniteDifferenceBlock(PoseBlock):
         return Evaluation(base.residual, J, base.position_error, base.rotation_error)
 
 
-def _time_solve(model: CalibrationModel, block: PoseBlock, repeats: int) -> tuple[float, float, int]:
-    times, rms, iters = [], 0.0, 0
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        res = calibrate(model, block)
-        times.append(time.perf_counter() - t0)
-        rms, iters = res.identification[1].rms_translation, res.solver.iterations
-    return statistics.median(times), rms, iters
+def _solve_time(model: CalibrationModel, block: PoseBlock) -> tuple[float, float, int]:
+    t0 = time.perf_counter()
+    res = calibrate(model, block)
+    return time.perf_counter() - t0, res.identification[1].rms_translation, res.solver.iterations
 
 
-def _time_jacobian(block: PoseBlock, cols: np.ndarray, repeats: int) -> float:
-    theta = block.model.parameters.nominal
-    times = []
-    for _ in range(max(3, repeats)):
-        t0 = time.perf_counter()
-        block.evaluation(theta, cols, jacobian=True)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+def _solve(model: CalibrationModel, block: PoseBlock) -> float:
+    return _solve_time(model, block)[0]
+
+
+def _jacobian_time(block: PoseBlock, cols: np.ndarray) -> float:
+    t0 = time.perf_counter()
+    block.evaluation(block.model.parameters.nominal, cols, jacobian=True)
+    return time.perf_counter() - t0
+
+
+def _paired(a, b, repeats: int) -> tuple[float, float, float]:  # type: ignore[no-untyped-def]
+    """Medians of ``a()`` and ``b()`` run interleaved, and the median of the per-pair ratios b/a."""
+    pairs = [(a(), b()) for _ in range(repeats)]
+    ta, tb = [x for x, _ in pairs], [y for _, y in pairs]
+    return statistics.median(ta), statistics.median(tb), statistics.median(y / x for x, y in pairs)
 
 
 def main() -> int:
@@ -86,7 +90,10 @@ def main() -> int:
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
         f"{platform.platform()}"
     )
-    print("calibrate() wall time (identifiability + solve + uncertainty), median of repeats\n")
+    print(
+        "calibrate() wall time (identifiability + solve + uncertainty), median of repeats;\n"
+        "analytic and FD run interleaved, ratios are medians of per-pair ratios\n"
+    )
     print(
         "| poses | solve, analytic [s] | iterations | RMS after [mm] | solve, finite differences [s] | ratio "
         "| one Jacobian, analytic [ms] | one Jacobian, FD [ms] | ratio |"
@@ -97,14 +104,17 @@ def main() -> int:
         poses = simulate_pose_set(model, truth, q, rng, 0.35e-3, 3.5e-3)
         reps = args.repeats if n <= 6000 else max(1, args.repeats // 2)
         exact, fd_block = PoseBlock(model, poses), FiniteDifferenceBlock(model, poses)
-        t_a, rms, it = _time_solve(model, exact, reps)
         cols = np.flatnonzero(model.parameters.free_mask)
-        j_a = _time_jacobian(exact, cols, reps)
+        _, rms, it = _solve_time(model, exact)
         if n <= args.fd_max:
-            t_f, _, _ = _time_solve(model, fd_block, max(1, reps // 2))
-            j_f = _time_jacobian(fd_block, cols, max(1, reps // 2))
-            fd = f"{t_f:.4f} | {t_f / t_a:.1f}x | {j_a * 1e3:.2f} | {j_f * 1e3:.2f} | {j_f / j_a:.1f}x"
+            t_a, t_f, ratio = _paired(partial(_solve, model, exact), partial(_solve, model, fd_block), reps)
+            j_a, j_f, j_ratio = _paired(
+                partial(_jacobian_time, exact, cols), partial(_jacobian_time, fd_block, cols), reps
+            )
+            fd = f"{t_f:.4f} | {ratio:.1f}x | {j_a * 1e3:.2f} | {j_f * 1e3:.2f} | {j_ratio:.1f}x"
         else:
+            t_a = statistics.median(_solve_time(model, exact)[0] for _ in range(reps))
+            j_a = statistics.median(_jacobian_time(exact, cols) for _ in range(max(3, reps)))
             fd = f"- | - | {j_a * 1e3:.2f} | - | -"
         print(f"| {n} | {t_a:.4f} | {it} | {rms * 1e3:.3f} | {fd} |")
         sys.stdout.flush()

@@ -12,7 +12,9 @@ Problems (position-only, point 1 of the hand body / the tool point):
   errors, 0.1 mm point noise, 60 training and 60 validation configurations.
 
 For each: RMS of the point-1 position error (training, validation) [mm] and the median wall time
-of the whole fit, data already in memory for both: pincal's preset + register + calibrate,
+of the whole fit, data already in memory for both; the two toolboxes run interleaved, pair by
+pair, and the speed-up is the median of the per-pair ratios (timing all of one side and then
+all of the other inflates the ratio when the machine's speed drifts): pincal's preset + register + calibrate,
 FIGAROH's initialize (reads its CSV, selects identifiable parameters) + solve; FIGAROH's
 constructor (YAML parsing) is not timed. FIGAROH is a benchmark-only dependency (``pip install figaroh``); without it
 only pincal's side is printed. FIGAROH loads URDF meshes; the URDFs are copied without their
@@ -61,13 +63,15 @@ FIGAROH_LEVEL = {
 }
 
 
-def _median_time(fn, repeats: int):  # type: ignore[no-untyped-def]
-    times, out = [], None
-    for _ in range(repeats):
+def _timed(fn):  # type: ignore[no-untyped-def]
+    """``fn`` returning ``(seconds, fn())``."""
+
+    def run():  # type: ignore[no-untyped-def]
         t0 = time.perf_counter()
         out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
+        return time.perf_counter() - t0, out
+
+    return run
 
 
 # -- pincal ----------------------------------------------------------------------------------
@@ -240,16 +244,18 @@ def main() -> int:
             joints = list(robot.joint_names)
             config = _figaroh_config(folder, joints, fig_tool, train_csv, valid_csv) if have_figaroh else None
             for cls in classes:
-                t_p, (tr_p, va_p) = _median_time(
-                    lambda c=cls, r=robot, t=train, v=valid: pincal_fit(r, c, t, v), args.repeats
-                )
+                ours = _timed(lambda c=cls, r=robot, t=train, v=valid: pincal_fit(r, c, t, v))
+                theirs = figaroh_fit(fig_urdf, config, cls) if have_figaroh else None
+                # interleaved, pair by pair: the machine's speed drifts, a ratio within a pair does not
+                pairs = [(ours(), theirs() if theirs else None) for _ in range(args.repeats)]
+                t_p = statistics.median(a[0] for a, _ in pairs)
+                tr_p, va_p = pairs[-1][0][1]
                 row = f"| {name} | {cls} | {tr_p * 1e3:.3f} | {va_p * 1e3:.3f} | {t_p:.4f} |"
-                if have_figaroh:
-                    run = figaroh_fit(fig_urdf, config, cls)
-                    timed = [run() for _ in range(args.repeats)]
-                    t_f = statistics.median(t for t, _ in timed)
-                    tr_f, va_f = timed[-1][1]
-                    row += f" {tr_f * 1e3:.3f} | {va_f * 1e3:.3f} | {t_f:.4f} | {t_f / t_p:.0f}x |"
+                if theirs is not None:
+                    t_f = statistics.median(b[0] for _, b in pairs if b is not None)
+                    ratio = statistics.median(b[0] / a[0] for a, b in pairs if b is not None)
+                    tr_f, va_f = pairs[-1][1][1]  # type: ignore[index]
+                    row += f" {tr_f * 1e3:.3f} | {va_f * 1e3:.3f} | {t_f:.4f} | {ratio:.0f}x |"
                 else:
                     row += " - | - | - | - |"
                 print(row)
