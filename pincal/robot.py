@@ -83,13 +83,45 @@ class MimicCoupling:
     offset: float
 
 
-def _read_urdf_xml(path: Path) -> ET.Element:
+def is_xacro(path: str | Path) -> bool:
+    """Whether ``path`` names a xacro file (``.xacro``, e.g. ``robot.urdf.xacro``)."""
+    return str(path).endswith(".xacro")
+
+
+def urdf_text(path: str | Path) -> str:
+    """The URDF XML of ``path``: the file as it is, or a ``.xacro`` file expanded by ``xacro``.
+
+    Raises:
+        RobotFileError: Missing file, or a xacro file that ``xacro`` cannot expand (e.g. a
+            ``$(find pkg)`` outside a ROS workspace: expand it there, ``xacro FILE > robot.urdf``).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise RobotFileError(str(path), "file not found")
+    if not path.is_file():
+        raise RobotFileError(str(path), "is not a file")
+    if not is_xacro(path):
+        return path.read_bytes().decode("utf-8-sig", errors="replace")
+    try:
+        import xacro
+    except ImportError:  # pragma: no cover - a dependency of pincal
+        raise RobotFileError(str(path), "reading .xacro files needs the 'xacro' package (pip install xacro)") from None
+    try:
+        return str(xacro.process_file(str(path)).toxml())
+    except Exception as exc:  # xacro raises assorted errors (XacroException, substitution errors, XML)
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise RobotFileError(
+            str(path), f"xacro could not expand it ({first}); expand it with ROS's xacro into a .urdf"
+        ) from None
+
+
+def _read_urdf_xml(path: Path, text: str | None = None) -> ET.Element:
     if not path.exists():
         raise RobotFileError(str(path), "file not found")
     if not path.is_file():
         raise RobotFileError(str(path), "is not a file")
     try:
-        root = ET.parse(path).getroot()
+        root = ET.parse(path).getroot() if text is None else ET.fromstring(text)
     except ET.ParseError as exc:
         raise RobotFileError(str(path), f"malformed XML ({exc})") from None
     if root.tag != "robot":
@@ -142,8 +174,10 @@ def _missing_meshes(root: ET.Element, path: Path) -> list[str]:
     return sorted(set(missing))
 
 
-def _build(path: Path, mimic: bool) -> pin.Model:
+def _build(path: Path, mimic: bool, text: str | None = None) -> pin.Model:
     try:
+        if text is not None and is_xacro(path):
+            return pin.buildModelFromXML(text, mimic=mimic)
         return pin.buildModelFromUrdf(str(path), mimic=mimic)
     except (ValueError, RuntimeError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
@@ -185,6 +219,11 @@ class Robot:
     def __post_init__(self) -> None:
         if not self.twin.existFrame(self.frame):
             raise FrameNotFound(self.frame, self.frame_names)
+
+    def __repr__(self) -> str:
+        joints = ", ".join(self.joint_names[:8]) + (", ..." if len(self.joint_names) > 8 else "")
+        locked = f", {len(self.locked)} held" if self.locked else ""
+        return f"Robot({self.name!r}, frame={self.frame!r}, {self.nq} joints [{joints}]{locked}, urdf={str(self.urdf_path)!r})"
 
     # -- names -------------------------------------------------------------------------------
 
@@ -384,10 +423,10 @@ def load_urdf(
     name: str | None = None,
     lock: tuple[str, ...] = (),
 ) -> Robot:
-    """Load any URDF as a :class:`Robot`.
+    """Load any URDF (or ``.urdf.xacro``, expanded with the ``xacro`` package) as a :class:`Robot`.
 
     Args:
-        path: URDF file.
+        path: URDF or xacro file.
         frame: Measured frame; default: the last frame of the tree.
         name: Short name; default: the file stem.
         lock: Joints locked at their neutral value (e.g. gripper fingers).
@@ -397,7 +436,8 @@ def load_urdf(
         FrameNotFound: ``frame`` is not a frame of the model.
     """
     path = Path(path)
-    root = _read_urdf_xml(path)
+    text = urdf_text(path) if is_xacro(path) else None
+    root = _read_urdf_xml(path, text)
     missing = _missing_meshes(root, path)
     if missing:
         log.warning(
@@ -407,8 +447,8 @@ def load_urdf(
             missing[0],
         )
     couplings = _mimic_couplings(root)
-    twin = _build(path, mimic=False)
-    model = _build(path, mimic=True) if couplings else twin.copy()
+    twin = _build(path, mimic=False, text=text)
+    model = _build(path, mimic=True, text=text) if couplings else twin.copy()
     if lock:
         locked_couplings = [c for c in couplings if c.joint in lock or c.mimicked in lock]
         if locked_couplings:
@@ -417,7 +457,7 @@ def load_urdf(
             lock = tuple(dict.fromkeys(lock + tuple(c.joint for c in locked_couplings)))
             couplings = [c for c in couplings if c not in locked_couplings]
             twin = _lock(twin, lock)
-            model = twin.copy() if not couplings else _lock(_build(path, mimic=True), lock)
+            model = twin.copy() if not couplings else _lock(_build(path, mimic=True, text=text), lock)
         else:
             twin = _lock(twin, lock)
             model = _lock(model, lock)
@@ -465,7 +505,7 @@ def load_robot(spec: str | Path = "linkage", frame: str | None = None) -> Robot:
     """Load a robot by name (``linkage``, ``ur5``, ``panda``) or URDF path.
 
     Args:
-        spec: Robot name or path of a ``.urdf`` file.
+        spec: Robot name or path of a ``.urdf`` or ``.urdf.xacro`` file.
         frame: Measured frame; default the robot's usual end frame.
 
     Raises:
@@ -483,6 +523,6 @@ def load_robot(spec: str | Path = "linkage", frame: str | None = None) -> Robot:
             name=text,
             lock=tuple(info["lock"]),
         )
-    if text.endswith(".urdf") or Path(text).exists():
+    if text.endswith((".urdf", ".xacro")) or Path(text).exists():
         return load_urdf(text, frame=frame)
     raise UnknownRobotError(text, KNOWN_ROBOTS)
