@@ -223,7 +223,8 @@ class Robot:
     def __repr__(self) -> str:
         joints = ", ".join(self.joint_names[:8]) + (", ..." if len(self.joint_names) > 8 else "")
         locked = f", {len(self.locked)} held" if self.locked else ""
-        return f"Robot({self.name!r}, frame={self.frame!r}, {self.nq} joints [{joints}]{locked}, urdf={str(self.urdf_path)!r})"
+        urdf = str(self.urdf_path)
+        return f"Robot({self.name!r}, frame={self.frame!r}, {self.nq} joints [{joints}]{locked}, urdf={urdf!r})"
 
     # -- names -------------------------------------------------------------------------------
 

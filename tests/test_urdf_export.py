@@ -185,7 +185,8 @@ def test_delta_applied_in_a_xacro_is_the_calibrated_urdf(ur5, tmp_path):
     exported = calibrated_urdf(run.result)
     (tmp_path / "delta.yaml").write_text(exported.delta_yaml("ur5", "test"))
     doc = yaml.safe_load((tmp_path / "delta.yaml").read_text())
-    assert doc["measured_frame"] == TOOL_LINK and set(doc["joints"]) == {c.joint for c in exported.changes if not c.added}
+    assert doc["measured_frame"] == TOOL_LINK
+    assert set(doc["joints"]) == {c.joint for c in exported.changes if not c.added}
     xacro_file = tmp_path / "ur5.urdf.xacro"
     xacro_file.write_text(_xacro_of(ur5.urdf_path.read_text(), str(tmp_path / "delta.yaml"), exported.changes))
     # a .urdf.xacro is a robot wherever a URDF is: load_robot expands it
