@@ -1,41 +1,51 @@
-"""``pincal demo``: the paper's experiment end to end on the virtual testbed.
+"""``pincal demo``: the paper's experiment end to end on the virtual testbed, and why its numbers are what they are.
 
 1. simulate the raw logs (encoders, tracker) of the identification, verification and
    base-frame runs (:mod:`pincal.testbed`);
 2. prepare the pose sets (joint-level calibration, synchronisation, static windows);
 3. find the nominal base frame A_0,F200 from the seven Table 2 poses (eq. (12));
-4. identify the paper's 20 parameters on the identification poses, with the paper's bounds;
-5. verify on the verification poses;
-6. write the report (first in the output folder), the result JSON, the parameters CSV, the
-   calibrated URDF and the viewer page.
+4. identify the paper's 20 parameters on the identification poses, with the paper's bounds
+   (the paper's protocol);
+5. identify them again on the same poses with the base frame registered from the data
+   (``--base auto``): the paper's protocol is bound-limited (the Table 2 base is off by more
+   than the bounds let the identification absorb), the registered start is not;
+6. verify both on the verification poses; the console and the report show them side by side
+   with the paper's values, and say which parameters hit their bounds;
+7. write the report (first in the output folder), the result JSON (the paper's protocol), the
+   parameters CSV, the calibrated URDF (with its meshes) and its delta, and the viewer page.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import shutil
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from pincal.calibrate import calibrate
 from pincal.calibration_model import CalibrationModel
-from pincal.frames import estimate_base_frame
+from pincal.frames import BaseFrameEstimate, estimate_base_frame
 from pincal.io_utils import write_text
 from pincal.measurement.config import load_config
 from pincal.measurement.encoders import read_encoder_csv
 from pincal.measurement.sync import Prepared, prepare
 from pincal.measurement.tracker import read_tracker_csv
-from pincal.parameters import base_values
+from pincal.paper_data import PAPER_RMS
+from pincal.parameters import BASE_NAMES, base_values
+from pincal.pipeline import Calibration, Setup, build_model
 from pincal.poses import write_pose_set
 from pincal.presets import paper_preset
 from pincal.report import parameters_csv, write_report
-from pincal.result_io import result_to_dict
-from pincal.robot import Robot, load_linkage
+from pincal.result_io import file_inputs, pincal_version, result_json
+from pincal.results import CalibrationResult
+from pincal.robot import Robot, load_linkage, robot_data_dir
 from pincal.tables import all_tables
 from pincal.testbed import RUNS, simulate
-from pincal.urdf_export import export_urdf
+from pincal.urdf_export import calibrated_urdf
 
 log = logging.getLogger("pincal")
 
@@ -87,6 +97,122 @@ def _prepare_runs(out: Path, robot: Robot, truth: dict) -> dict[str, Prepared]:
     return prepared
 
 
+@dataclass(frozen=True, eq=False)
+class Protocols:
+    """The paper's protocol and the same poses with the base registered from the data.
+
+    Attributes:
+        paper: Calibration from the Table 2 base frame (the paper's protocol).
+        registered: Calibration from the base registered onto the identification poses.
+        base: The Table 2 base-frame estimate (its fit residual).
+        registered_base: The registered nominal base ``X .. Rz`` [m, rad].
+        truth_gap: RMS distance between the calibrated and the true platform positions on the
+            verification poses, per protocol (``paper``, ``registered``) [m].
+    """
+
+    paper: CalibrationResult
+    registered: CalibrationResult
+    base: BaseFrameEstimate
+    registered_base: dict[str, float]
+    truth_gap: dict[str, float]
+
+    def _cells(self, key: str, rotation: bool) -> list[str]:
+        cells = []
+        for res in (self.paper, self.registered):
+            pair = res.identification if key == "identification" else res.verification
+            assert pair is not None
+            b, a = pair
+            cells.append(
+                f"{(b.rms_rotation or 0) * 1e3:.3f} -> {(a.rms_rotation or 0) * 1e3:.3f}"
+                if rotation
+                else f"{b.rms_translation * 1e3:.3f} -> {a.rms_translation * 1e3:.3f}"
+            )
+        paper = PAPER_RMS[key]
+        k = 1 if rotation else 0
+        cells.append(f"{paper['before'][k] * 1e3:.3f} -> {paper['after'][k] * 1e3:.3f}")
+        return cells
+
+    def rows(self) -> list[tuple[str, list[str]]]:
+        """Rows (label, [paper's protocol, base registered, the paper]) of the comparison."""
+        rows = []
+        for key in ("identification", "verification"):
+            rows.append((f"{key} RMS translation (mm)", self._cells(key, False)))
+            rows.append((f"{key} RMS orientation (mrad)", self._cells(key, True)))
+        bound = [", ".join(r.at_bound) or "none" for r in (self.paper, self.registered)]
+        rows.append(("parameters at a bound", [*bound, "a2, d3p, a4 (by 10 mm)"]))
+        gap = [f"{self.truth_gap[k] * 1e3:.3f}" for k in ("paper", "registered")]
+        rows.append(("distance to the true robot, verification (mm)", [*gap, "-"]))
+        return rows
+
+    def explanation(self) -> str:
+        """Why the paper's protocol is bound-limited, in numbers."""
+        fit = base_values(self.base.fit)
+        dt = np.linalg.norm([fit[n] - self.registered_base[n] for n in BASE_NAMES[:3]])
+        dr = np.linalg.norm([fit[n] - self.registered_base[n] for n in BASE_NAMES[3:]])
+        hit = ", ".join(self.paper.at_bound) or "no parameter"
+        return (
+            f"The paper's protocol starts from the base frame fitted to the {self.base.poses} Table 2 poses under "
+            f"the nominal model. That fit leaves {self.base.rms_translation_m * 1e3:.2f} mm / "
+            f"{self.base.rms_rotation_rad * 1e3:.1f} mrad RMS: the nominal model's errors go into the base, which "
+            f"is {dt * 1e3:.1f} mm / {dr * 1e3:.1f} mrad away from the base registered onto the identification "
+            "poses. The identification then has to absorb that offset within the paper's bounds (10 mm / 0.1 rad "
+            f"on the linkage, 20 mm / 0.2 rad on the base): {hit} end on a bound, so the estimate is bound-limited "
+            f"and verifies at {self.paper.verification[1].rms_translation * 1e3:.2f} mm. "  # type: ignore[index]
+            "Registering the base from the data first (closed form, then least squares: `--base auto`) starts "
+            "inside the bounds: "
+            f"{', '.join(self.registered.at_bound) or 'no parameter'} at a bound, "
+            f"{self.registered.verification[1].rms_translation * 1e3:.2f} mm on verification "  # type: ignore[index]
+            "(the measurement noise floor)."
+        )
+
+    def console(self) -> str:
+        """The comparison as console lines."""
+        heads = ("paper's protocol", "base registered", "the paper")
+        lines = ["Paper's protocol (base from Table 2) vs base registered from the data, same poses; before -> after"]
+        lines.append(f"{'':47s}" + "".join(f"{h:>24s}" for h in heads))
+        lines += [f"{label:47s}" + "".join(f"{c:>24s}" for c in cells) for label, cells in self.rows()]
+        return "\n".join(lines) + "\n" + self.explanation()
+
+    def markdown(self) -> str:
+        """The comparison as a report section."""
+        lines = ["## Why 3.8 mm and not 0.5 mm: the paper's protocol and a registered base", ""]
+        lines += ["| | paper's protocol (base from Table 2) | base registered from the data | the paper |"]
+        lines += ["|---|---:|---:|---:|"] + [f"| {label} | " + " | ".join(c) + " |" for label, c in self.rows()]
+        return "\n".join([*lines, "", self.explanation()])
+
+
+def _protocols(robot: Robot, prepared: dict[str, Prepared], truth: dict, base: BaseFrameEstimate) -> Protocols:
+    ident, verify = prepared["identification"].poses, prepared["verification"].poses
+    paper_model = CalibrationModel(robot, paper_preset(robot, base_values(base.fit)))
+    paper = calibrate(paper_model, ident, verify)
+    registered_model, _, nominal = build_model(robot, "paper", ident, base="auto")
+    registered = calibrate(registered_model, ident, verify)
+    gaps = {}
+    for key, res in (("paper", paper), ("registered", registered)):
+        true_vals = res.model.parameters.values(truth["parameters"])
+        _, p_true = res.model.predict(true_vals, verify.q)
+        _, p_cal = res.model.predict(res.values, verify.q)
+        gaps[key] = float(np.sqrt(np.mean(np.sum((p_true - p_cal) ** 2, axis=1))))
+    return Protocols(paper, registered, base, {n: nominal[n] for n in BASE_NAMES}, gaps)
+
+
+def _write_results(out: Path, shown: Path, calibration: Calibration) -> None:
+    """result.json (with its inputs as they will be named), parameters.csv, the URDF with its meshes, the delta."""
+    inputs = file_inputs({run: out / "poses" / f"{run}.csv" for run in RUNS})
+    for item in inputs:
+        item["path"] = str((shown / Path(item["path"]).relative_to(out.resolve())).resolve())
+    result = calibration.result
+    write_text(out / "result.json", result_json(result, calibration=calibration, inputs=inputs))
+    write_text(out / "parameters.csv", parameters_csv(result))
+    exported = calibrated_urdf(result)
+    write_text(out / "calibrated_linkage.urdf", exported.text)
+    write_text(out / "calibrated_linkage_delta.yaml", exported.delta_yaml("linkage", pincal_version()))
+    meshes = robot_data_dir() / "meshes"
+    (out / "meshes").mkdir(exist_ok=True)
+    for mesh in sorted(meshes.glob("*.stl")):  # the URDF's relative mesh references resolve beside it
+        shutil.copyfile(mesh, out / "meshes" / mesh.name)
+
+
 def run_demo(
     out: Path,
     seed: int = 2008,
@@ -102,43 +228,27 @@ def run_demo(
     """
     t0 = time.perf_counter()
     steps = _Steps(7 if viewer else 6)
-    out = Path(out)
-    raw = out / "raw"
+    out, shown = Path(out), Path(shown_as or out)
     with steps(f"simulating the experiment's raw logs (seed {seed}, {n_poses} + {n_verify} + 7 poses)"):
-        truth = simulate(raw, seed=seed, n_poses=n_poses, n_verify=n_verify)
+        truth = simulate(out / "raw", seed=seed, n_poses=n_poses, n_verify=n_verify)
     robot = load_linkage()
     with steps("preparing pose sets (joint-level calibration, sync, static windows)"):
         prepared = _prepare_runs(out, robot, truth)
-    model0 = CalibrationModel(robot, paper_preset(robot))
     with steps("nominal base frame from the 7 Table 2 poses (eq. 12)"):
-        base = estimate_base_frame(model0, prepared["base"].poses)
-    base_rpy = base_values(base.fit)
-    model = CalibrationModel(robot, paper_preset(robot, base_rpy))
-    with steps("identifying the paper's 20 parameters (bounded LM)"):
-        result = calibrate(model, prepared["identification"].poses, prepared["verification"].poses)
-    print(base.summary())
-    print()
-    print(all_tables(result, paper=True))
-    with steps("writing the result JSON, parameters CSV and calibrated URDF"):
-        write_text(out / "result.json", json.dumps(result_to_dict(result, "linkage", "paper"), indent=2) + "\n")
-        write_text(out / "parameters.csv", parameters_csv(result))
-        export_urdf(result, out / "calibrated_linkage.urdf")
-    true_vals = model.parameters.values(truth["parameters"])
-    _, p_true = model.predict(true_vals, prepared["verification"].poses.q)
-    _, p_cal = model.predict(result.values, prepared["verification"].poses.q)
-    gap = float(np.sqrt(np.mean(np.sum((p_true - p_cal) ** 2, axis=1))))
-    true_lags = ", ".join(f"{truth['runs'][r]['lag_s']:.3f}" for r in RUNS)
-    est_lags = ", ".join(f"{prepared[r].lag:.3f}" for r in RUNS)
-    extra = (
-        "Data: the virtual testbed (`pincal simulate`, seed "
-        f"{seed}): true robot = Table 4 Updated values, 0.35 mm marker noise, encoder quantisation, "
-        f"clock lags {true_lags} s (estimated {est_lags} s). Nominal base frame from the 7 "
-        f"Table 2 poses: X {base_rpy['X'] * 1e3:.3f} Y {base_rpy['Y'] * 1e3:.3f} Z {base_rpy['Z'] * 1e3:.3f} mm, "
-        f"Rx {base_rpy['Rx']:.4f} Ry {base_rpy['Ry']:.4f} Rz {base_rpy['Rz']:.4f} rad. RMS distance between "
-        f"the calibrated and the true platform positions at the verification poses: {gap * 1e3:.3f} mm."
-    )
+        base = estimate_base_frame(CalibrationModel(robot, paper_preset(robot)), prepared["base"].poses)
+    with steps("identifying the paper's 20 parameters (bounded LM), then again with the base registered"):
+        protocols = _protocols(robot, prepared, truth, base)
+    result = protocols.paper
+    print(base.summary(), all_tables(result, paper=True), protocols.console(), sep="\n\n")
+    setup = Setup("linkage", robot.frame, (), "paper", False, result.model.length, "given", base_values(base.fit))
+    ident, verify = prepared["identification"].poses, prepared["verification"].poses
+    calibration = Calibration(setup, result.model, result, ident, verify)
+    with steps("writing the result JSON, parameters CSV, calibrated URDF and its delta"):
+        _write_results(out, shown, calibration)
+    extra = _data_note(seed, truth, prepared, base) + "\n\n" + protocols.markdown()
     with steps("writing the report (report.html, report.md, plots/)"):
-        write_report(result, out, paper=True, extra=extra)
+        document = json.loads((out / "result.json").read_text())
+        write_report(result, out, paper=True, extra=extra, document=document, viewer="viewer.html" if viewer else None)
     if viewer:
         from pincal.viewer import ViewerScene
         from pincal.viewer_page import write_viewer_page
@@ -147,10 +257,22 @@ def run_demo(
             sets = {run: prepared[run].poses for run in ("identification", "verification")}
             scene = ViewerScene.from_model(result.model, result.nominal, result.values, sets)
             write_viewer_page(out / "viewer.html", scene)
-    shown = shown_as or out
     print(
         f"\nopen {shown / 'report.html'} first; also in {shown}/: report.md, result.json, parameters.csv, "
-        f"calibrated_linkage.urdf{', viewer.html' if viewer else ''}, poses/, raw/ "
-        f"({time.perf_counter() - t0:.1f} s)"
+        f"calibrated_linkage.urdf (+ meshes/, calibrated_linkage_delta.yaml){', viewer.html' if viewer else ''}, "
+        f"poses/, raw/ ({time.perf_counter() - t0:.1f} s)"
     )
     return 0
+
+
+def _data_note(seed: int, truth: dict, prepared: dict[str, Prepared], base: BaseFrameEstimate) -> str:
+    true_lags = ", ".join(f"{truth['runs'][r]['lag_s']:.3f}" for r in RUNS)
+    est_lags = ", ".join(f"{prepared[r].lag:.3f}" for r in RUNS)
+    v = base_values(base.fit)
+    return (
+        "Data: the virtual testbed (`pincal simulate`, seed "
+        f"{seed}): true robot = Table 4 Updated values, 0.35 mm marker noise, encoder quantisation, "
+        f"clock lags {true_lags} s (estimated {est_lags} s). Nominal base frame from the 7 "
+        f"Table 2 poses: X {v['X'] * 1e3:.3f} Y {v['Y'] * 1e3:.3f} Z {v['Z'] * 1e3:.3f} mm, "
+        f"Rx {v['Rx'] * 1e3:.2f} Ry {v['Ry'] * 1e3:.2f} Rz {v['Rz'] * 1e3:.2f} mrad."
+    )

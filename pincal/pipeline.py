@@ -4,7 +4,9 @@
 
 1. load the robot (``linkage``, ``ur5``, ``panda`` or a URDF) with its measured frame;
 2. hold the joints the pose set lacks at their neutral value (:func:`robot_for_joints`);
-3. build the preset for the data (full poses or points) and the calibration model;
+3. build the preset for the data (full poses or points) and the calibration model; with
+   ``preset="auto"`` (the default for robots other than the linkage) the model is chosen by
+   cross-validation on the identification poses (:mod:`pincal.selection`);
 4. register the base frame and the tool onto the data (``base="auto"``), or take the paper's
    base (eq. (13)) or given values, and rebuild the model from them (:func:`build_model`);
 5. calibrate (:func:`pincal.calibrate`).
@@ -32,6 +34,7 @@ from pincal.poses import PoseSet
 from pincal.presets import PRESETS, make_preset
 from pincal.results import CalibrationResult
 from pincal.robot import KNOWN_ROBOTS, Robot, load_robot
+from pincal.selection import PresetChoice, choose_preset
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +92,7 @@ class Calibration:
         result: The calibration result.
         poses: Identification poses (joint columns in the robot's order).
         verify: Verification poses, or None.
+        choice: The comparison behind ``preset="auto"``, or None.
     """
 
     setup: Setup
@@ -96,6 +100,10 @@ class Calibration:
     result: CalibrationResult
     poses: PoseSet
     verify: PoseSet | None = None
+    choice: PresetChoice | None = None
+
+    def __repr__(self) -> str:
+        return f"Calibration({self.result!r})"
 
 
 def robot_source(spec: str | Path) -> str:
@@ -130,8 +138,8 @@ def robot_for_joints(robot: Robot, joint_names: tuple[str, ...], source: str | N
 
 
 def default_preset(robot: Robot) -> str:
-    """``paper`` for the linkage, ``offsets`` otherwise."""
-    return "paper" if robot.name == "linkage" else "offsets"
+    """``paper`` for the linkage, ``auto`` (chosen by the data) otherwise."""
+    return "paper" if robot.name == "linkage" else "auto"
 
 
 def _base_mode(base: str | Mapping[str, float] | None, preset: str) -> tuple[str, dict[str, float] | None]:
@@ -216,8 +224,10 @@ def run_calibration(
         verify: Verification poses with the same joint columns and kind.
         robot: ``linkage``, ``ur5``, ``panda``, a URDF path or a loaded :class:`Robot`.
         frame: Measured frame (default: the robot's end frame).
-        preset: Preset name, TOML path or parameter set (default: ``paper`` for the linkage,
-            ``offsets`` otherwise).
+        preset: Preset name, TOML path, parameter set or ``auto`` (default: ``paper`` for the
+            linkage, ``auto`` otherwise: :mod:`pincal.selection` compares registration, offsets
+            and placements with the workspace prior by cross-validation on ``poses`` and
+            calibrates with the one chosen; ``workspace`` then configures that prior).
         base: See :func:`build_model`.
         length: Characteristic length [m/rad].
         solver: Solver options.
@@ -243,6 +253,12 @@ def run_calibration(
             raise UsageError("the verification poses must have the same kind of measurement (poses or points)")
         verify = verify.reordered(loaded.joint_names)
     chosen = preset if preset is not None else default_preset(loaded)
+    choice = None
+    if isinstance(chosen, str) and chosen == "auto":
+        choice = choose_preset(lambda name: build_model(loaded, name, poses, base, length)[0], poses, workspace, solver)
+        log.debug("%s", choice.summary())
+        chosen = choice.chosen
+        workspace = (workspace or WorkspaceOptions()) if choice.regularize == "workspace" else None
     model, mode, nominal = build_model(loaded, chosen, poses, base, length)
     ps = model.parameters
     log.info(
@@ -263,4 +279,4 @@ def run_calibration(
         base=mode,
         nominal=nominal,
     )
-    return Calibration(setup, model, result, poses, verify)
+    return Calibration(setup, model, result, poses, verify, choice)

@@ -1,173 +1,35 @@
 """Calibration reports: Markdown and a self-contained HTML page with matplotlib plots.
 
-The report holds the paper's three tables, the identifiability summary (rank, condition
-number, dependent groups, fixed parameters, bound hits, high correlations) and four plots:
-error per pose before/after, error histograms, parameter changes with +-2 sigma bars, and the
-singular-value spectrum of the scaled identification Jacobian. Units for people: mm, mrad.
+The report says first whether the calibration helped (a loud warning when the solver did not
+converge or the calibrated model is worse than nominal on the verification poses), then: the
+RMS tables (the paper's Tables 3 and 5 for the linkage's paper preset, generic names
+otherwise), the errors per axis with the 95th percentile and the maximum, the parameters
+(change = updated - nominal, every empty std saying why), the identifiability summary, the
+model choice of ``--preset auto``, the workspace prior, the provenance (inputs with sha256,
+version, date) and the plots of :mod:`pincal.plots`. Units for people: mm, mrad. When a viewer
+page sits beside the report, the report links to it.
 """
 
 from __future__ import annotations
 
 import base64
 import html
-import io
+import re
 from pathlib import Path
-from typing import TYPE_CHECKING
-
-import numpy as np
 
 from pincal.io_utils import write_bytes
 from pincal.paper_data import PAPER_RMS, PAPER_UPDATED
+from pincal.plots import (
+    plot_correlation,
+    plot_errors,
+    plot_excitation,
+    plot_histograms,
+    plot_parameters,
+    plot_spectrum,
+)
 from pincal.results import CalibrationResult
-from pincal.tables import flags, rms_rows
-
-if TYPE_CHECKING:
-    from matplotlib.figure import Figure
-
-MM = 1e3
-
-
-def _figure(figsize: tuple[float, float]) -> Figure:
-    """A figure on its own Agg canvas: no pyplot, no global backend (a notebook keeps its own)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=figsize)
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _png(fig: Figure) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    return buf.getvalue()
-
-
-def plot_errors(result: CalibrationResult) -> bytes:
-    """Translation and rotation error per pose, before and after, for each pose set."""
-    sets = [("identification", result.identification)]
-    if result.verification is not None:
-        sets.append(("verification", result.verification))
-    rot = result.identification[0].rotation is not None
-    fig = _figure((6 * len(sets), 6 if rot else 3.2))
-    axes = fig.subplots(2 if rot else 1, len(sets), squeeze=False)
-    for c, (name, (before, after)) in enumerate(sets):
-        x = np.arange(1, before.poses + 1)
-        ax = axes[0, c]
-        ax.plot(x, before.translation * MM, "o-", ms=3, label="nominal", color="tab:red")
-        ax.plot(x, after.translation * MM, "o-", ms=3, label="calibrated", color="tab:blue")
-        ax.set_title(f"{name}: translation error per pose")
-        ax.set_xlabel("pose")
-        ax.set_ylabel("|p_meas - p_pred| [mm]")
-        ax.legend()
-        ax.grid(alpha=0.3)
-        if rot and before.rotation is not None and after.rotation is not None:
-            ax = axes[1, c]
-            ax.plot(x, before.rotation * MM, "o-", ms=3, label="nominal", color="tab:red")
-            ax.plot(x, after.rotation * MM, "o-", ms=3, label="calibrated", color="tab:blue")
-            ax.set_title(f"{name}: rotation error per pose")
-            ax.set_xlabel("pose")
-            ax.set_ylabel("|log3(R_pred^T R_meas)| [mrad]")
-            ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return _png(fig)
-
-
-def plot_histograms(result: CalibrationResult) -> bytes:
-    """Histograms of the translation errors after calibration (and before, translucent)."""
-    sets = [("identification", result.identification)]
-    if result.verification is not None:
-        sets.append(("verification", result.verification))
-    fig = _figure((5 * len(sets), 3.2))
-    axes = fig.subplots(1, len(sets), squeeze=False)
-    for c, (name, (before, after)) in enumerate(sets):
-        ax = axes[0, c]
-        top = max(before.translation.max(), after.translation.max()) * MM
-        bins = np.linspace(0, top, 25)
-        ax.hist(before.translation * MM, bins=bins, alpha=0.4, color="tab:red", label="nominal")
-        ax.hist(after.translation * MM, bins=bins, alpha=0.8, color="tab:blue", label="calibrated")
-        ax.set_title(f"{name}: translation error")
-        ax.set_xlabel("[mm]")
-        ax.set_ylabel("poses")
-        ax.legend()
-    fig.tight_layout()
-    return _png(fig)
-
-
-def plot_parameters(result: CalibrationResult) -> bytes:
-    """Identified change (value - nominal) of each free parameter with +-2 sigma bars."""
-    ps = result.parameters
-    groups: dict[str, list[int]] = {"m": [], "rad": []}
-    for i, p in enumerate(ps):
-        if p.free:
-            groups[p.unit].append(i)
-    panels = [(u, idx) for u, idx in groups.items() if idx]
-    fig = _figure((6 * len(panels), 0.3 * max(len(i) for _, i in panels) + 1.5))
-    axes = fig.subplots(1, len(panels), squeeze=False)
-    for c, (unit, idx) in enumerate(panels):
-        ax = axes[0, c]
-        k = MM
-        names = [ps.parameters[i].name for i in idx]
-        change = (result.values[idx] - result.nominal[idx]) * k
-        std = np.array([result.std.get(n, np.nan) for n in names]) * k
-        y = np.arange(len(idx))
-        colors = [
-            "tab:orange" if n in result.at_bound else "tab:gray" if n not in result.std else "tab:blue" for n in names
-        ]
-        ax.barh(y, change, color=colors, alpha=0.7)
-        ok = np.isfinite(std)
-        ax.errorbar(change[ok], y[ok], xerr=2 * std[ok], fmt="none", ecolor="black", capsize=3)
-        ax.set_yticks(y, names)
-        ax.invert_yaxis()
-        ax.axvline(0, color="black", lw=0.8)
-        ax.set_xlabel("change [mm]" if unit == "m" else "change [mrad]")
-        ax.set_title("identified - nominal, +-2 sigma (orange: at a bound, grey: no std, fixed or dependent)")
-        ax.grid(alpha=0.3, axis="x")
-    fig.tight_layout()
-    return _png(fig)
-
-
-def plot_spectrum(result: CalibrationResult) -> bytes:
-    """Singular values of the scaled identification Jacobian (log scale) and the rank threshold."""
-    ident = result.identifiability
-    s = np.asarray(ident.singular_values)
-    fig = _figure((6, 3.2))
-    ax = fig.subplots()
-    x = np.arange(1, s.size + 1)
-    ax.semilogy(x, np.maximum(s, 1e-18), "o-")
-    if s.size:
-        ax.axhline(ident.rtol * s[0], color="tab:red", ls="--", label=f"rank threshold (rtol {ident.rtol:g})")
-    ax.set_title(f"singular values: rank {ident.rank} of {s.size}, condition number {ident.condition_number:.3g}")
-    ax.set_xlabel("index")
-    ax.set_ylabel("singular value (scaled)")
-    ax.legend()
-    ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    return _png(fig)
-
-
-def plot_excitation(result: CalibrationResult) -> bytes:
-    """Workspace prior: excitation ratio and shrink factor of each direction."""
-    w = result.workspace_prior
-    assert w is not None
-    fig = _figure((6, 3.2))
-    ax = fig.subplots()
-    x = np.arange(1, w.excitation.size + 1)
-    ax.semilogy(x, np.maximum(w.excitation, 1e-6), "o-", label="excitation ratio")
-    ax.axhline(1.0, color="0.5", lw=0.8)
-    ax.set_xlabel("direction (weakest first)")
-    ax.set_ylabel("workspace / identification excitation")
-    ax2 = ax.twinx()
-    ax2.plot(x, w.shrink, "s--", color="tab:orange", label="shrink factor")
-    ax2.set_ylim(-0.05, 1.05)
-    ax2.set_ylabel("shrink factor")
-    ax.set_title(f"workspace prior: {w.effective_parameters:.1f} effective of {len(w.names)} parameters")
-    h1, l1 = ax.get_legend_handles_labels()
-    h2, l2 = ax2.get_legend_handles_labels()
-    ax.legend(h1 + h2, l1 + l2, loc="center right")
-    ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    return _png(fig)
+from pincal.selection import PresetChoice
+from pincal.tables import error_rows, flags, improvement, rms_rows, scale
 
 
 def _rms_table(pair, paper_key: str | None, heads: tuple[str, str]) -> list[str]:
@@ -175,16 +37,16 @@ def _rms_table(pair, paper_key: str | None, heads: tuple[str, str]) -> list[str]
     cols = list(heads) + ([f"paper {heads[0]}", f"paper {heads[1]}"] if paper else [])
     lines = ["| | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
     for label, cells in rms_rows(pair, paper):
-        unit = "mm" if "mm" in label else "rad"
-        name = "RMS translation" if unit == "mm" else "RMS orientation"
-        lines.append(f"| {name} ({unit}) | " + " | ".join(cells) + " |")
-    return lines
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines + ["", improvement(pair) + "."]
 
 
-def _header(result: CalibrationResult, extra: str) -> list[str]:
+def _header(result: CalibrationResult, extra: str, viewer: str | None) -> list[str]:
     robot = result.model.robot
     n_id = result.identification[1].poses
     lines = [f"# Calibration report: {robot.name}, preset {result.parameters.name}", ""]
+    for concern in result.concerns():
+        lines += [f"> **Warning: the calibration did not help.** {concern}", ""]
     lines.append(
         f"Measured frame `{robot.frame}`; {n_id} identification poses"
         + (f", {result.verification[1].poses} verification poses." if result.verification else ".")
@@ -194,25 +56,50 @@ def _header(result: CalibrationResult, extra: str) -> list[str]:
         f"({result.solver.status}) in {result.solver.iterations} iterations, "
         f"{result.solver.seconds * 1e3:.1f} ms. Rotation errors weigh {result.model.length} m/rad."
     )
+    if viewer:
+        lines += ["", f"[Open the 3-D before/after view]({viewer}) (the page beside this report, offline)."]
     return lines + (["", extra] if extra else [])
 
 
 def _rms_sections(result: CalibrationResult, paper: bool) -> list[str]:
-    lines = ["", f"## Table 3 - identification poses ({result.identification[1].poses})", ""]
+    n = result.identification[1].poses
+    title = f"Table 3 - identification poses ({n})" if paper else f"Identification poses ({n})"
+    lines = ["", f"## {title}", ""]
     lines += _rms_table(result.identification, "identification" if paper else None, ("initial", "final"))
     if result.verification is not None:
-        lines += ["", f"## Table 5 - verification poses ({result.verification[1].poses})", ""]
+        n = result.verification[1].poses
+        title = f"Table 5 - verification poses ({n})" if paper else f"Verification poses ({n})"
+        lines += ["", f"## {title}", ""]
         lines += _rms_table(result.verification, "verification" if paper else None, ("nominal", "calibrated"))
+    return lines
+
+
+def _errors_section(result: CalibrationResult) -> list[str]:
+    sets = [("identification", result.identification)]
+    if result.verification is not None:
+        sets.append(("verification", result.verification))
+    heads = [f"{name} {c}" for name, _ in sets for c in ("nominal", "calibrated")]
+    rows: dict[str, list[str]] = {}
+    for _, pair in sets:
+        for label, cells in error_rows(pair):
+            rows.setdefault(label, []).extend(cells)
+    lines = ["", "## Errors per axis", ""]
+    lines.append(
+        "Norms of the position and rotation errors (RMS, 95th percentile, maximum) and the RMS of each "
+        "component: x y z in the measurement frame, rx ry rz in the predicted measured frame."
+    )
+    lines += ["", "| | " + " | ".join(heads) + " |", "|---|" + "---:|" * len(heads)]
+    lines += [f"| {label} | " + " | ".join(cells) + " |" for label, cells in rows.items()]
     return lines
 
 
 def _parameter_section(result: CalibrationResult, paper: bool) -> list[str]:
     lines = [
         "",
-        "## Table 4 - parameters",
+        "## Table 4 - parameters" if paper else "## Parameters",
         "",
-        "Change is nominal - updated, as in the paper. Std: one standard deviation "
-        "(identifiable parameters not at a bound).",
+        "Change = updated - nominal (the correction applied; the paper's Table 4 prints the opposite "
+        "sign). Std: one standard deviation; an empty one says why.",
         "",
     ]
     head = "| parameter | unit | nominal | updated | change | std | flags |" + (" paper updated |" if paper else "")
@@ -220,12 +107,12 @@ def _parameter_section(result: CalibrationResult, paper: bool) -> list[str]:
     for i, p in enumerate(result.parameters):
         if not p.free:
             continue
-        k, unit = (MM, "mm") if p.unit == "m" else (1.0, "rad")
+        k, unit = scale(p.unit)
         std = result.std.get(p.name)
+        cell = f"{std * k:.3g}" if std is not None else f"- ({result.std_note(p.name)})"
         row = (
             f"| {p.name} | {unit} | {result.nominal[i] * k:.3f} | {result.values[i] * k:.3f} | "
-            f"{(result.nominal[i] - result.values[i]) * k:.3f} | "
-            f"{'-' if std is None else f'{std * k:.3g}'} | {flags(result, p.name)} |"
+            f"{(result.values[i] - result.nominal[i]) * k:.3f} | {cell} | {flags(result, p.name)} |"
         )
         if paper:
             row += f" {PAPER_UPDATED[p.name] * k:.3f} |" if p.name in PAPER_UPDATED else " |"
@@ -259,23 +146,78 @@ def _identifiability_section(result: CalibrationResult) -> list[str]:
     return lines
 
 
+def _choice_section(choice: PresetChoice) -> list[str]:
+    lines = [
+        "",
+        "## Model choice (--preset auto)",
+        "",
+        f"{choice.folds}-fold cross-validation on the {choice.poses} identification poses (the verification poses "
+        "are not used): held-out RMS errors; the simplest model within one standard error (paired) of the best "
+        f"is chosen: **{choice.chosen}**" + (" with the workspace prior." if choice.regularize == "workspace" else "."),
+        "",
+        "| model | free | held-out translation (mm) | held-out rotation (mrad) | weighted (mm) | chosen |",
+        "|---|---:|---:|---:|---:|---|",
+    ]
+    for c in choice.candidates:
+        if c.error:
+            lines.append(f"| {c.label} | {c.free} | not scored: {c.error} | | | |")
+            continue
+        rot = "-" if c.cv_rotation is None else f"{c.cv_rotation * 1e3:.3f}"
+        mark = "yes" if (c.preset, c.regularize) == (choice.chosen, choice.regularize) else ""
+        lines.append(f"| {c.label} | {c.free} | {c.cv_translation * 1e3:.3f} | {rot} | {c.cv_rms * 1e3:.3f} | {mark} |")
+    return lines
+
+
+def _provenance_section(document: dict) -> list[str]:
+    locked = document.get("locked_joints") or {}
+    lines = [
+        "",
+        "## Provenance",
+        "",
+        f"- pincal {document.get('pincal_version', '?')}, {document.get('created', '?')}",
+        f"- robot `{document.get('robot_source', document.get('robot'))}`, measured frame `{document.get('frame')}`",
+        f"- preset `{document.get('preset_source', document.get('preset'))}`; "
+        f"{'positions only' if document.get('position_only') else 'full poses'}; "
+        + (f"joints held at 0: {', '.join(f'`{j}`' for j in locked)}" if locked else "no joint held"),
+    ]
+    inputs = document.get("inputs") or []
+    if inputs:
+        lines += ["", "| input | file | sha256 |", "|---|---|---|"]
+        lines += [f"| {i['role']} | `{i['path']}` | `{i['sha256'][:16]}` |" for i in inputs]
+    return lines
+
+
 PLOT_TITLES = {
     "errors": "Error per pose",
     "histograms": "Error histograms",
-    "parameters": "Parameter changes (+-2 sigma)",
+    "parameters": "Parameter changes (updated - nominal, +-2 sigma)",
+    "correlation": "Correlations",
     "spectrum": "Singular-value spectrum",
     "excitation": "Workspace prior: excitation and shrinkage",
 }
 
 
-def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bool, extra: str = "") -> str:
-    """The report as Markdown; ``images`` maps plot keys to file names."""
-    lines = _header(result, extra) + _rms_sections(result, paper) + _parameter_section(result, paper)
-    lines += _identifiability_section(result)
+def report_markdown(
+    result: CalibrationResult,
+    images: dict[str, str],
+    paper: bool,
+    extra: str = "",
+    *,
+    document: dict | None = None,
+    choice: PresetChoice | None = None,
+    viewer: str | None = None,
+) -> str:
+    """The report as Markdown; ``images`` maps plot keys to file names (see :func:`render_report`)."""
+    lines = _header(result, extra, viewer) + _rms_sections(result, paper) + _errors_section(result)
+    lines += _parameter_section(result, paper) + _identifiability_section(result)
+    if choice is not None:
+        lines += _choice_section(choice)
     if result.workspace_prior is not None:
         lines += ["", "## Regularisation", "", f"- {result.workspace_prior.summary()}."]
     if result.warnings:
-        lines += ["", "## Warnings", ""] + [f"- {w}" for w in result.warnings]
+        lines += ["", "## Notes of the calibration", ""] + [f"- {w}" for w in result.warnings]
+    if document is not None:
+        lines += _provenance_section(document)
     lines += ["", "## Plots", ""]
     for key, title in PLOT_TITLES.items():
         if key in images:
@@ -283,56 +225,62 @@ def report_markdown(result: CalibrationResult, images: dict[str, str], paper: bo
     return "\n".join(lines) + "\n"
 
 
+def _inline(text: str) -> str:
+    t = html.escape(text, quote=False)
+    t = re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", t)
+    t = re.sub(r"\[([^\]]+)\]\(([^)\s]+)\)", lambda m: f'<a href="{html.escape(m[2])}">{m[1]}</a>', t)
+    return re.sub(r"`([^`]+)`", r"<code>\1</code>", t)
+
+
+def _html_block(lines: list[str], i: int, inline: dict[str, str]) -> tuple[str, int]:
+    """The HTML of the block starting at ``lines[i]`` and the index after it."""
+    line = lines[i]
+    if line.startswith("#"):
+        level = len(line) - len(line.lstrip("#"))
+        return f"<h{level}>{_inline(line[level:].strip())}</h{level}>", i + 1
+    if line.startswith("|"):
+        rows = []
+        while i < len(lines) and lines[i].startswith("|"):
+            rows.append([c.strip() for c in lines[i].strip().strip("|").split("|")])
+            i += 1
+        out = ["<table><tr>" + "".join(f"<th>{_inline(c)}</th>" for c in rows[0]) + "</tr>"]
+        out += ["<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>" for r in rows[2:]]
+        return "\n".join(out) + "</table>", i
+    if line.startswith("- "):
+        items = []
+        while i < len(lines) and lines[i].startswith("- "):
+            items.append(f"<li>{_inline(lines[i][2:])}</li>")
+            i += 1
+        return "<ul>" + "".join(items) + "</ul>", i
+    if line.startswith("> "):
+        return f'<div class="warning">{_inline(line[2:])}</div>', i + 1
+    if line.startswith("!["):
+        alt, src = line[2:].split("](")
+        src = src.rstrip(")")
+        return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{inline[src]}">', i + 1
+    return (f"<p>{_inline(line)}</p>" if line.strip() else ""), i + 1
+
+
+STYLE = (
+    "body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222;padding:0 1em}"
+    "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px}"
+    "td{text-align:right}td:first-child{text-align:left}img{max-width:100%}code{background:#f3f3f3}"
+    ".warning{background:#fde8e8;border-left:6px solid #c0392b;padding:.6em 1em;margin:1em 0;font-size:1.1em}"
+)
+
+
 def _md_to_html(md: str, images: dict[str, bytes], names: dict[str, str]) -> str:
-    """A small Markdown subset (headings, tables, lists, images, paragraphs) to HTML."""
-    out = []
-    lines = md.splitlines()
-    i = 0
+    """A small Markdown subset (headings, tables, lists, warnings, links, images, paragraphs) to HTML."""
     inline = {names[k]: base64.b64encode(v).decode() for k, v in images.items()}
-
-    def fmt(text: str) -> str:
-        import re
-
-        t = html.escape(text)
-        return re.sub(r"`([^`]+)`", r"<code>\1</code>", t)
-
+    lines = md.splitlines()
+    out, i = [], 0
     while i < len(lines):
-        line = lines[i]
-        if line.startswith("#"):
-            level = len(line) - len(line.lstrip("#"))
-            out.append(f"<h{level}>{fmt(line[level:].strip())}</h{level}>")
-        elif line.startswith("|"):
-            rows = []
-            while i < len(lines) and lines[i].startswith("|"):
-                rows.append([c.strip() for c in lines[i].strip("|").split("|")])
-                i += 1
-            out.append("<table><tr>" + "".join(f"<th>{fmt(c)}</th>" for c in rows[0]) + "</tr>")
-            for r in rows[2:]:
-                out.append("<tr>" + "".join(f"<td>{fmt(c)}</td>" for c in r) + "</tr>")
-            out.append("</table>")
-            continue
-        elif line.startswith("- "):
-            out.append("<ul>")
-            while i < len(lines) and lines[i].startswith("- "):
-                out.append(f"<li>{fmt(lines[i][2:])}</li>")
-                i += 1
-            out.append("</ul>")
-            continue
-        elif line.startswith("!["):
-            alt, src = line[2:].split("](")
-            src = src.rstrip(")")
-            out.append(f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{inline[src]}">')
-        elif line.strip():
-            out.append(f"<p>{fmt(line)}</p>")
-        i += 1
-    style = (
-        "body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
-        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px}"
-        "td{text-align:right}td:first-child{text-align:left}img{max-width:100%}code{background:#f3f3f3}"
-    )
+        block, i = _html_block(lines, i, inline)
+        if block:
+            out.append(block)
     return (
         "<!DOCTYPE html><html><head><meta charset='utf-8'><title>pincal report</title>"
-        f"<style>{style}</style></head><body>" + "\n".join(out) + "</body></html>\n"
+        f"<style>{STYLE}</style></head><body>" + "\n".join(out) + "</body></html>\n"
     )
 
 
@@ -341,9 +289,25 @@ REPORT_FILES = ("report.md", "report.html", *(f"plots/{k}.png" for k in PLOT_TIT
 
 
 def render_report(
-    result: CalibrationResult, paper: bool = False, extra: str = "", plots: str = "plots"
+    result: CalibrationResult,
+    paper: bool = False,
+    extra: str = "",
+    plots: str = "plots",
+    *,
+    document: dict | None = None,
+    choice: PresetChoice | None = None,
+    viewer: str | None = None,
 ) -> dict[str, bytes]:
     """The report's files: ``report.md``, ``report.html`` (self-contained) and the plot PNGs.
+
+    Args:
+        result: The calibration result.
+        paper: Name the tables as the paper does and show its values (the linkage, paper preset).
+        extra: Markdown inserted after the header (the demo's protocol comparison).
+        plots: Folder of the plot files, relative to the report.
+        document: The result JSON (its provenance section: inputs, version, date).
+        choice: The comparison of ``--preset auto``.
+        viewer: Relative link to a viewer page beside the report.
 
     Returns:
         Relative path -> content, to be written into the report folder.
@@ -352,22 +316,28 @@ def render_report(
         "errors": plot_errors(result),
         "histograms": plot_histograms(result),
         "parameters": plot_parameters(result),
+        "correlation": plot_correlation(result),
         "spectrum": plot_spectrum(result),
     }
     if result.workspace_prior is not None:
         images["excitation"] = plot_excitation(result)
     names = {k: f"{plots}/{k}.png" for k in images}
     files = {names[k]: data for k, data in images.items()}
-    md = report_markdown(result, names, paper, extra)
+    md = report_markdown(result, names, paper, extra, document=document, choice=choice, viewer=viewer)
     files["report.md"] = md.encode("utf-8")
     files["report.html"] = _md_to_html(md, images, names).encode("utf-8")
     return files
 
 
 def write_report(
-    result: CalibrationResult, folder: str | Path, paper: bool = False, extra: str = "", plots: str = "plots"
+    result: CalibrationResult,
+    folder: str | Path,
+    paper: bool = False,
+    extra: str = "",
+    plots: str = "plots",
+    **options: object,
 ) -> dict[str, Path]:
-    """Write the report (:func:`render_report`) into ``folder``, each file atomically.
+    """Write the report (:func:`render_report`, ``options`` passed on) into ``folder``, each file atomically.
 
     Returns:
         Plot key (``errors``, ...), ``markdown`` and ``html`` -> the path written.
@@ -375,7 +345,7 @@ def write_report(
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     paths = {}
-    for rel, data in render_report(result, paper, extra, plots).items():
+    for rel, data in render_report(result, paper, extra, plots, **options).items():  # type: ignore[arg-type]
         write_bytes(folder / rel, data)
         key = {"report.md": "markdown", "report.html": "html"}.get(rel, Path(rel).stem)
         paths[key] = folder / rel

@@ -1,21 +1,66 @@
-"""The result JSON: writing it (DESIGN's contract) and reading it back into a calibration model."""
+"""The result JSON: writing it (DESIGN's contract, with provenance) and rebuilding the model from it.
+
+A result JSON is self-describing: besides the parameters and errors of
+:meth:`CalibrationResult.to_dict` it records the pincal version, the date, every input file
+(role, resolved path, sha256), the robot source (resolved path or example-robot-data name), the
+measured frame, the locked joints, position-only or not, the parameter set as data
+(``preset_spec``: :meth:`ParameterSet.to_dict`, with the registered nominal values), the
+pipeline's :class:`pincal.pipeline.Setup`, the per-pose residuals per axis and, for
+``--preset auto``, the comparison of the candidate models. :func:`load_result` rebuilds the
+exact calibration model from the file alone, from any working directory.
+"""
 
 from __future__ import annotations
 
+import datetime
+import hashlib
 import json
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 
 from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel
-from pincal.exceptions import DataError
-from pincal.io_utils import read_text
-from pincal.parameters import BASE_NAMES, base_values
+from pincal.exceptions import DataError, PincalError
+from pincal.io_utils import read_text, write_text
+from pincal.parameters import BASE_NAMES, ParameterSet
+from pincal.pipeline import Calibration
 from pincal.presets import make_preset
-from pincal.results import CalibrationResult, ErrorStats
-from pincal.robot import load_robot
+from pincal.results import CalibrationResult
+from pincal.robot import KNOWN_ROBOTS, Robot, load_robot
+
+
+def pincal_version() -> str:
+    """The installed pincal version (``0+unknown`` when run from an uninstalled tree)."""
+    try:
+        return metadata.version("pincal")
+    except metadata.PackageNotFoundError:  # pragma: no cover - always installed in practice
+        return "0+unknown"
+
+
+def sha256(path: str | Path) -> str:
+    """SHA-256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def file_inputs(files: Mapping[str, str | Path | None]) -> list[dict]:
+    """``[{role, path, sha256}]`` of the files read (role -> path; None entries are skipped).
+
+    Paths are resolved, so that a result names its inputs from any folder.
+    """
+    out = []
+    for role, path in files.items():
+        if path is None or str(path) == "-" or not Path(path).is_file():
+            continue
+        out.append({"role": role, "path": str(Path(path).resolve()), "sha256": sha256(path)})
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,34 +80,82 @@ class LoadedResult:
     data: dict
 
 
-def load_result(path: str | Path) -> LoadedResult:
-    """Rebuild the model of a result JSON written by ``pincal calibrate --json``.
-
-    Raises:
-        DataError: Missing file, not a pincal result, parameters that do not match the preset.
-    """
-    path = Path(path)
+def _document(path: Path) -> dict:
     if not path.is_file():
         raise DataError("result file not found", str(path))
     try:
         data = json.loads(read_text(path, "result file"))
     except json.JSONDecodeError as exc:
         raise DataError(f"not valid JSON ({exc})", str(path)) from None
+    if not isinstance(data, dict):
+        raise DataError("not a pincal result: the JSON is not an object", str(path))
     for key in ("robot", "preset", "parameters"):
         if key not in data:
             raise DataError(f"not a pincal result: no {key!r} field", str(path))
-    robot = load_robot(data["robot"], data.get("frame"))
+    if not isinstance(data["parameters"], dict):
+        raise DataError("not a pincal result: 'parameters' is not an object", str(path))
+    return data
+
+
+def _robot(data: dict, path: Path) -> Robot:
+    robot = load_robot(data.get("robot_source") or data["robot"], data.get("frame"))
+    locked = data.get("locked_joints") or {}
+    if not isinstance(locked, dict):
+        raise DataError("'locked_joints' must be an object {joint: value}", str(path))
+    moved = {k: v for k, v in locked.items() if not (isinstance(v, (int, float)) and v == 0)}
+    if moved:
+        name = next(iter(moved))
+        raise DataError(f"locked joint {name} at {moved[name]!r}: pincal holds joints at 0 (neutral)", str(path))
+    unknown = [j for j in locked if j not in robot.joint_names and j not in robot.twin_joint_names]
+    if unknown:
+        raise DataError(f"locked joint {unknown[0]} is not a joint of robot {robot.name}", str(path))
+    # mimic joints follow the joints they mimic: hold the independent ones, the rest follows
+    extra = tuple(j for j in locked if j not in robot.locked and j in robot.joint_names)
+    return robot.with_locked(extra) if extra else robot
+
+
+def _parameter_set(data: dict, robot: Robot, path: Path) -> ParameterSet:
     params = data["parameters"]
+    spec = data.get("preset_spec")
+    if isinstance(spec, dict):  # the preset as data: no rebuilding from names, no registration
+        try:
+            return ParameterSet.from_dict(spec)
+        except PincalError as exc:
+            raise DataError(f"preset_spec: {exc}", str(path)) from None
+    # results written before preset_spec: rebuild the preset from its name and the nominal values
     base = {k: params[k]["nominal"] for k in BASE_NAMES if k in params}
-    ps = make_preset(data.get("preset_source", data["preset"]), robot, bool(data.get("position_only")), base or None)
+    source = data.get("preset_source", data["preset"])
+    ps = make_preset(source, robot, bool(data.get("position_only")), base or None)
     missing = [n for n in ps.names if n not in params]
     if missing:
         raise DataError(
             f"parameters {', '.join(missing[:8])} of preset {data['preset']} are not in the result", str(path)
         )
-    ps = ps.with_nominal({n: params[n]["nominal"] for n in ps.names}, recenter_bounds=True)
-    model = CalibrationModel(robot, ps, float(data.get("length_m_per_rad", DEFAULT_LENGTH)))
-    values = np.array([params[n]["value"] for n in ps.names], dtype=float)
+    return ps.with_nominal({n: params[n]["nominal"] for n in ps.names}, recenter_bounds=True)
+
+
+def load_result(path: str | Path) -> LoadedResult:
+    """Rebuild the model of a result JSON written by ``pincal calibrate --json``.
+
+    Raises:
+        DataError: Missing file, not a pincal result, parameters that do not match the preset.
+        RobotFileError: The robot source (recorded as a resolved path) cannot be read.
+    """
+    path = Path(path)
+    data = _document(path)
+    robot = _robot(data, path)
+    ps = _parameter_set(data, robot, path)
+    params = data["parameters"]
+    missing = [n for n in ps.names if not isinstance(params.get(n), dict) or "value" not in params[n]]
+    if missing:
+        raise DataError(f"parameters {', '.join(missing[:8])} have no identified value in the result", str(path))
+    try:
+        model = CalibrationModel(robot, ps, float(data.get("length_m_per_rad", DEFAULT_LENGTH)))
+        values = np.array([params[n]["value"] for n in ps.names], dtype=float)
+    except (TypeError, ValueError, PincalError) as exc:
+        raise DataError(f"the result does not describe a model of {robot.name} ({exc})", str(path)) from None
+    if not np.all(np.isfinite(values)):
+        raise DataError("identified values must be finite numbers", str(path))
     return LoadedResult(model, ps.nominal, values, data)
 
 
@@ -84,28 +177,26 @@ def result_json(result: CalibrationResult, **kw: object) -> str:
     return json.dumps(strict(result_to_dict(result, **kw)), indent=2, allow_nan=False) + "\n"  # type: ignore[arg-type]
 
 
-def _finite(x: float | None) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(x)
-
-
-def _regularization(result: CalibrationResult) -> dict:
-    w = result.workspace_prior
-    if w is None:
-        return {"kind": "none"}
-    return {
-        "kind": "workspace",
-        "kappa_m2": w.kappa,
-        "sigma_m": w.sigma,
-        "prior_rms_m": w.prior_rms,
-        "effective_parameters": w.effective_parameters,
-        "log_evidence": w.log_evidence,
-        "parameters": list(w.names),
-        "excitation_ratio": [float(x) for x in w.excitation],
-        "shrink_factor": [float(x) for x in w.shrink],
-        "samples": w.samples,
-        "source": w.source,
-        "seed": w.seed if w.source == "joint limits" else None,
+def _provenance(calibration: Calibration, inputs: list[dict] | None, created: str | None) -> dict:
+    setup = calibration.setup
+    labels = {"identification": calibration.poses.labels}
+    if calibration.verify is not None:
+        labels["verification"] = calibration.verify.labels
+    out = {
+        "pincal_version": pincal_version(),
+        "created": created or datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "inputs": list(inputs or []),
+        "robot_source": setup.robot,
+        "frame": setup.frame,
+        "locked_joints": dict.fromkeys(setup.locked, 0.0),
+        "position_only": setup.position_only,
+        "preset_spec": calibration.model.parameters.to_dict(),
+        "setup": asdict(setup),
+        "per_pose": calibration.result.per_pose(labels),
     }
+    if calibration.choice is not None:
+        out["preset_choice"] = calibration.choice.to_dict()
+    return out
 
 
 def result_to_dict(
@@ -113,75 +204,42 @@ def result_to_dict(
     robot_spec: str | None = None,
     preset_spec: str | None = None,
     position_only: bool = False,
+    *,
+    calibration: Calibration | None = None,
+    inputs: list[dict] | None = None,
+    created: str | None = None,
 ) -> dict:
-    """The result JSON of DESIGN (plus extra fields that do not break it)."""
-    ps = result.parameters
-    ident = result.identifiability
-    params = {}
-    for i, p in enumerate(ps):
-        params[p.name] = {
-            "nominal": float(result.nominal[i]),
-            "value": float(result.values[i]),
-            "std": _finite(result.std.get(p.name)),
-            "unit": p.unit,
-            "free": p.free,
-            "identifiable": p.name in ident.identifiable,
-            "at_bound": p.name in result.at_bound,
-            "kind": p.kind.value,
-            "owner": p.owner,
-            "lower": _finite(p.lower),
-            "upper": _finite(p.upper),
-        }
+    """The result JSON of DESIGN, with the provenance fields when ``calibration`` is given.
 
-    def stats(pair: tuple[ErrorStats, ErrorStats]) -> dict:
-        b, a = pair
-        return {
-            "before": {"translation_m": b.rms_translation, "rotation_rad": b.rms_rotation},
-            "after": {"translation_m": a.rms_translation, "rotation_rad": a.rms_rotation},
-            "poses": a.poses,
-        }
+    Args:
+        result: The calibration result.
+        robot_spec: Robot source (default: the calibration's, else the robot's name).
+        preset_spec: Preset name or resolved TOML path (``preset_source``).
+        position_only: Whether the data are points (default: the calibration's).
+        calibration: The pipeline run (:func:`pincal.run_calibration`): setup, pose labels.
+        inputs: The files read (:func:`file_inputs`).
+        created: ISO 8601 UTC time stamp (default: now).
+    """
+    out = result.to_dict()
+    loaded = result.model.robot
+    robot = robot_spec or (calibration.setup.robot if calibration else None)
+    out["robot"] = robot or (loaded.name if loaded.name in KNOWN_ROBOTS else str(loaded.urdf_path))
+    out["preset_source"] = preset_spec or (calibration.setup.preset if calibration else None) or result.parameters.name
+    out["position_only"] = calibration.setup.position_only if calibration else position_only
+    if calibration is not None:
+        out.update(_provenance(calibration, inputs, created))
+    else:
+        out.setdefault("pincal_version", pincal_version())
+        out["per_pose"] = result.per_pose()
+        out["preset_spec"] = result.parameters.to_dict()
+        out["locked_joints"] = dict.fromkeys(result.model.robot.locked, 0.0)
+        out["robot_source"] = out["robot"]
+    return out
 
-    rms = {"identification": stats(result.identification)}
-    if result.verification is not None:
-        rms["verification"] = stats(result.verification)
-    sol = result.solver
-    unc = result.uncertainty
-    return {
-        "robot": robot_spec or result.model.robot.name,
-        "preset": ps.name,
-        "preset_source": preset_spec or ps.name,
-        "position_only": position_only,
-        "frame": result.model.robot.frame,
-        "parameters": params,
-        "rms": rms,
-        "identifiability": {
-            "n_free": len(ident.names),
-            "rank": ident.rank,
-            "condition_number": _finite(ident.condition_number),
-            "dependent_groups": [list(g) for g in ident.groups],
-            "fixed": [n for n in ident.fixed if n not in result.released],
-            "released": list(result.released),
-            "singular_values": [float(s) for s in ident.singular_values],
-            "observability": {"O1": ident.O1, "O3": ident.O3, "O4": ident.O4},
-            "rtol": ident.rtol,
-        },
-        "uncertainty": {
-            "sigma_m": _finite(unc.sigma),
-            "dof": unc.dof,
-            "names": list(unc.names),
-            "correlation": [[_finite(float(c)) for c in row] for row in unc.correlation],
-            "high_correlations": [[a, b, c] for a, b, c in unc.high_pairs],
-        },
-        "solver": {
-            "method": sol.method,
-            "iterations": sol.iterations,
-            "evaluations": sol.evaluations,
-            "converged": sol.converged,
-            "status": sol.status,
-            "seconds": sol.seconds,
-        },
-        "regularization": _regularization(result),
-        "length_m_per_rad": result.model.length,
-        "base": base_values(result.base_pose()),
-        "warnings": list(result.warnings),
-    }
+
+def write_result(calibration: Calibration, path: str | Path, inputs: list[dict] | None = None) -> Path:
+    """Write the result JSON of a pipeline run atomically (never over one of ``inputs``)."""
+    path = Path(path)
+    text = result_json(calibration.result, calibration=calibration, inputs=inputs)
+    write_text(path, text, inputs=tuple(Path(i["path"]) for i in inputs or ()))
+    return path

@@ -1,7 +1,14 @@
-"""What a calibration produced: error statistics and the calibration result."""
+"""What a calibration produced: error statistics and the calibration result.
+
+:meth:`CalibrationResult.to_dict` is the body of the result JSON (DESIGN's contract; the
+provenance fields are added by :mod:`pincal.result_io`), :meth:`CalibrationResult.summary` the
+console lines, :meth:`CalibrationResult.concerns` what says the calibration did not help.
+"""
 
 from __future__ import annotations
 
+import html
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -9,7 +16,7 @@ import pinocchio as pin
 
 from pincal.calibration_model import CalibrationModel
 from pincal.identifiability import Identifiability
-from pincal.parameters import ParameterSet
+from pincal.parameters import ParameterSet, base_values
 from pincal.residuals.pose import Evaluation
 from pincal.solvers import SolverResult
 from pincal.uncertainty import Uncertainty
@@ -57,6 +64,45 @@ class ErrorStats:
     def poses(self) -> int:
         """Number of poses."""
         return int(self.translation.size)
+
+    def percentile(self, q: float, rotation: bool = False) -> float | None:
+        """``q``-th percentile of the translation (or rotation) errors [m or rad]."""
+        errors = self.rotation if rotation else self.translation
+        return None if errors is None else float(np.percentile(errors, q))
+
+    def maximum(self, rotation: bool = False) -> float | None:
+        """Largest translation (or rotation) error [m or rad]."""
+        errors = self.rotation if rotation else self.translation
+        return None if errors is None else float(np.max(errors))
+
+    def axis_rms(self) -> dict[str, float]:
+        """RMS of each component: ``x y z`` [m] (in ``ref``) and ``rx ry rz`` [rad] (in the predicted frame)."""
+        out: dict[str, float] = {}
+        for names, a in (("xyz", self.position_error), (("rx", "ry", "rz"), self.rotation_error)):
+            if a is not None:
+                out.update({n: float(v) for n, v in zip(names, np.sqrt(np.mean(a**2, axis=0)), strict=True)})
+        return out
+
+    def to_dict(self) -> dict:
+        """RMS, 95th percentile and maximum of the norms and the RMS per axis [m, rad]."""
+        return {
+            "rms_translation_m": self.rms_translation,
+            "p95_translation_m": self.percentile(95),
+            "max_translation_m": self.maximum(),
+            "rms_rotation_rad": self.rms_rotation,
+            "p95_rotation_rad": self.percentile(95, rotation=True),
+            "max_rotation_rad": self.maximum(rotation=True),
+            "rms_per_axis": self.axis_rms(),
+        }
+
+    def per_pose(self) -> dict:
+        """Per-pose residuals per axis: ``position_m`` ``(m, 3)`` and ``rotation_rad`` ``(m, 3)`` or None."""
+        pos = self.position_error
+        rot = self.rotation_error
+        return {
+            "position_m": None if pos is None else pos.tolist(),
+            "rotation_rad": None if rot is None else rot.tolist(),
+        }
 
     @classmethod
     def of(cls, ev: Evaluation) -> ErrorStats:
@@ -122,3 +168,231 @@ class CalibrationResult:
     def base_pose(self) -> pin.SE3:
         """Identified ``T_base_ref``."""
         return self.model.base_pose(self.values)
+
+    # -- for people and programs -------------------------------------------------------------
+
+    def __repr__(self) -> str:
+        ident = self.identifiability
+        b, a = self.identification
+        text = (
+            f"CalibrationResult(robot={self.model.robot.name!r}, preset={self.parameters.name!r}, "
+            f"{len(ident.names)} free / {len(ident.identifiable)} identified, "
+            f"identification {a.poses} poses {b.rms_translation * 1e3:.3f} -> {a.rms_translation * 1e3:.3f} mm"
+        )
+        if self.verification is not None:
+            vb, va = self.verification
+            text += f", verification {va.poses} poses {vb.rms_translation * 1e3:.3f} -> "
+            text += f"{va.rms_translation * 1e3:.3f} mm"
+        return text + f", {'converged' if self.solver.converged else 'NOT converged'})"
+
+    def concerns(self) -> tuple[str, ...]:
+        """Why the calibration may not have helped: no convergence, worse than nominal on verification.
+
+        Empty when neither applies. ``pincal calibrate --check`` exits with status 3 on any.
+        """
+        out = []
+        sol = self.solver
+        if not sol.converged:
+            out.append(
+                f"the solver did not converge ({sol.status} after {sol.iterations} iterations): "
+                "the identified values are not a least-squares minimum"
+            )
+        if self.verification is not None:
+            before, after = self.verification
+            worse = []
+            if after.rms_translation > before.rms_translation:
+                worse.append(f"translation {before.rms_translation * 1e3:.3f} -> {after.rms_translation * 1e3:.3f} mm")
+            if before.rms_rotation is not None and after.rms_rotation is not None:
+                if after.rms_rotation > before.rms_rotation:
+                    worse.append(f"rotation {before.rms_rotation * 1e3:.3f} -> {after.rms_rotation * 1e3:.3f} mrad")
+            if worse:
+                out.append(
+                    f"the calibrated model is worse than the nominal one on the {after.poses} verification poses "
+                    f"(RMS {', '.join(worse)}): do not use it; try another preset (--preset auto) or more poses"
+                )
+        return tuple(out)
+
+    def summary(self) -> str:
+        """A few lines for people: robot, model, RMS before -> after (mm, mrad), solver, concerns."""
+        ident = self.identifiability
+        lines = [
+            f"{self.model.robot.name}, measured frame {self.model.robot.frame}, preset {self.parameters.name}: "
+            f"{len(ident.names)} free parameters, {len(ident.identifiable)} identified"
+            + (f", {len(self.at_bound)} at a bound" if self.at_bound else "")
+        ]
+        sets = [("identification", self.identification)]
+        if self.verification is not None:
+            sets.append(("verification", self.verification))
+        for name, (b, a) in sets:
+            line = f"  {name} ({a.poses} poses): RMS {b.rms_translation * 1e3:.3f} -> {a.rms_translation * 1e3:.3f} mm"
+            if b.rms_rotation is not None and a.rms_rotation is not None:
+                line += f", {b.rms_rotation * 1e3:.3f} -> {a.rms_rotation * 1e3:.3f} mrad"
+            lines.append(line)
+        sol = self.solver
+        lines.append(
+            f"  solver {sol.method}: {'converged' if sol.converged else 'NOT converged'} ({sol.status}), "
+            f"{sol.iterations} iterations"
+        )
+        lines += [f"  WARNING: {c}" for c in self.concerns()]
+        return "\n".join(lines)
+
+    def _repr_html_(self) -> str:
+        """The summary and the free parameters as an HTML table (Jupyter)."""
+        rows = []
+        for i, p in enumerate(self.parameters):
+            if not p.free:
+                continue
+            k, unit = (1e3, "mm") if p.unit == "m" else (1e3, "mrad")
+            std = self.std.get(p.name)
+            cells = (
+                p.name,
+                unit,
+                f"{self.nominal[i] * k:.4f}",
+                f"{self.values[i] * k:.4f}",
+                f"{(self.values[i] - self.nominal[i]) * k:+.4f}",
+                "" if std is None else f"{std * k:.3g}",
+            )
+            rows.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")
+        head = "".join(f"<th>{h}</th>" for h in ("parameter", "unit", "nominal", "identified", "change", "std"))
+        shown = rows[:60] + ([f"<tr><td colspan=6>... {len(rows) - 60} more</td></tr>"] if len(rows) > 60 else [])
+        return f"<pre>{html.escape(self.summary())}</pre><table><tr>{head}</tr>" + "".join(shown) + "</table>"
+
+    def to_dict(self) -> dict:
+        """The result JSON's body (DESIGN): parameters, RMS, statistics, identifiability, solver, ...
+
+        Numbers in SI units (m, rad); undefined numbers are NaN here and ``null`` in the file
+        (:func:`pincal.result_io.result_json`).
+        """
+        ident = self.identifiability
+        return {
+            "robot": self.model.robot.name,
+            "preset": self.parameters.name,
+            "frame": self.model.robot.frame,
+            "parameters": self._parameters_dict(),
+            "rms": self._rms_dict(),
+            "statistics": self._statistics_dict(),
+            "identifiability": {
+                "n_free": len(ident.names),
+                "rank": ident.rank,
+                "condition_number": _finite(ident.condition_number),
+                "dependent_groups": [list(g) for g in ident.groups],
+                "fixed": [n for n in ident.fixed if n not in self.released],
+                "released": list(self.released),
+                "singular_values": [float(s) for s in ident.singular_values],
+                "observability": {"O1": ident.O1, "O3": ident.O3, "O4": ident.O4},
+                "rtol": ident.rtol,
+            },
+            "uncertainty": self._uncertainty_dict(),
+            "solver": {
+                "method": self.solver.method,
+                "iterations": self.solver.iterations,
+                "evaluations": self.solver.evaluations,
+                "converged": self.solver.converged,
+                "status": self.solver.status,
+                "seconds": self.solver.seconds,
+            },
+            "regularization": self._regularization_dict(),
+            "length_m_per_rad": self.model.length,
+            "base": base_values(self.base_pose()),
+            "warnings": list(self.warnings),
+            "concerns": list(self.concerns()),
+        }
+
+    def std_note(self, name: str) -> str:
+        """Why parameter ``name`` has no standard deviation ('' when it has one)."""
+        p = self.parameters[name]
+        if name in self.std:
+            return ""
+        if not p.free:
+            return "fixed"
+        if name in self.released:
+            return "released (dependent group)"
+        if name not in self.identifiability.identifiable:
+            return "not identifiable (dependent group)"
+        if name in self.at_bound:
+            return "at a bound"
+        groups = [g for g in self.identifiability.groups if g[0] in self.released and name in g]
+        return "dependent group member" if groups else "no std"
+
+    def _parameters_dict(self) -> dict:
+        ident = self.identifiability
+        out = {}
+        for i, p in enumerate(self.parameters):
+            out[p.name] = {
+                "nominal": float(self.nominal[i]),
+                "value": float(self.values[i]),
+                "std": _finite(self.std.get(p.name)),
+                "unit": p.unit,
+                "free": p.free,
+                "identifiable": p.name in ident.identifiable,
+                "at_bound": p.name in self.at_bound,
+                "kind": p.kind.value,
+                "owner": p.owner,
+                "lower": _finite(p.lower),
+                "upper": _finite(p.upper),
+                "std_note": self.std_note(p.name),
+            }
+        return out
+
+    def _sets(self) -> list[tuple[str, tuple[ErrorStats, ErrorStats]]]:
+        sets = [("identification", self.identification)]
+        if self.verification is not None:
+            sets.append(("verification", self.verification))
+        return sets
+
+    def _rms_dict(self) -> dict:
+        return {
+            name: {
+                "before": {"translation_m": b.rms_translation, "rotation_rad": b.rms_rotation},
+                "after": {"translation_m": a.rms_translation, "rotation_rad": a.rms_rotation},
+                "poses": a.poses,
+            }
+            for name, (b, a) in self._sets()
+        }
+
+    def _statistics_dict(self) -> dict:
+        return {name: {"before": b.to_dict(), "after": a.to_dict()} for name, (b, a) in self._sets()}
+
+    def per_pose(self, labels: dict[str, tuple[str, ...]] | None = None) -> dict:
+        """Per-pose residuals per axis of each set, before and after (``labels``: set name -> pose labels)."""
+        out = {}
+        for name, (b, a) in self._sets():
+            out[name] = {
+                "labels": list((labels or {}).get(name, ())) or None,
+                "before": b.per_pose(),
+                "after": a.per_pose(),
+            }
+        return out
+
+    def _uncertainty_dict(self) -> dict:
+        unc = self.uncertainty
+        return {
+            "sigma_m": _finite(unc.sigma),
+            "dof": unc.dof,
+            "names": list(unc.names),
+            "correlation": [[_finite(float(c)) for c in row] for row in unc.correlation],
+            "high_correlations": [[a, b, c] for a, b, c in unc.high_pairs],
+        }
+
+    def _regularization_dict(self) -> dict:
+        w = self.workspace_prior
+        if w is None:
+            return {"kind": "none"}
+        return {
+            "kind": "workspace",
+            "kappa_m2": w.kappa,
+            "sigma_m": w.sigma,
+            "prior_rms_m": w.prior_rms,
+            "effective_parameters": w.effective_parameters,
+            "log_evidence": w.log_evidence,
+            "parameters": list(w.names),
+            "excitation_ratio": [float(x) for x in w.excitation],
+            "shrink_factor": [float(x) for x in w.shrink],
+            "samples": w.samples,
+            "source": w.source,
+            "seed": w.seed if w.source == "joint limits" else None,
+        }
+
+
+def _finite(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)

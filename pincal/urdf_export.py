@@ -345,12 +345,15 @@ def check_exported(exported: CalibratedUrdf, result: CalibrationResult, n: int =
 def calibrated_urdf_text(result: CalibrationResult, output: Path | None = None) -> str:
     """Text of :func:`calibrated_urdf`; notes when relative mesh references will not resolve from ``output``."""
     exported = calibrated_urdf(result)
-    if output is not None and str(output) != "-":
-        _note_meshes(exported, Path(output))
+    if output is not None:
+        note_meshes(exported, Path(output))
     return exported.text
 
 
-def _note_meshes(exported: CalibratedUrdf, output: Path) -> None:
+def note_meshes(exported: CalibratedUrdf, output: Path) -> None:
+    """Log a note when relative mesh references of the source will not resolve from ``output``."""
+    if str(output) == "-":
+        return
     src_dir = exported.source.resolve().parent
     if output.resolve().parent == src_dir:
         return

@@ -38,10 +38,12 @@ LAYERS = {
         "pincal.calibrate",
         "pincal.frames",
         "pincal.pipeline",
+        "pincal.selection",
         "pincal.synthetic",
     },  # and pincal.residuals.*
     "outputs": {
         "pincal.tables",
+        "pincal.plots",
         "pincal.report",
         "pincal.urdf_export",
         "pincal.viewer",

@@ -25,6 +25,9 @@ def test_demo_outputs_consistent(demo):
         "plots/histograms.png",
         "plots/parameters.png",
         "plots/spectrum.png",
+        "plots/correlation.png",
+        "calibrated_linkage_delta.yaml",
+        "meshes/base.stl",
         "poses/identification.csv",
         "poses/verification.csv",
         "poses/base.csv",
@@ -42,6 +45,35 @@ def test_demo_outputs_consistent(demo):
     for name, p in d["parameters"].items():
         assert float(rows[name]["value"]) == pytest.approx(p["value"], abs=1e-15)
     html = (demo / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 4 and "<table>" in html
+    assert html.count("data:image/png;base64,") == 5 and "<table>" in html
     model = pin.buildModelFromUrdf(str(demo / "calibrated_linkage.urdf"), mimic=True)
     assert model.nq == 4
+
+
+def test_demo_explains_its_numbers(demo):
+    """Both protocols side by side with the paper's values, the bound hits named, the viewer linked."""
+    md = (demo / "report.md").read_text()
+    assert "paper's protocol (base from Table 2)" in md and "base registered from the data" in md
+    d = json.loads((demo / "result.json").read_text())
+    ver = d["rms"]["verification"]["after"]["translation_m"] * 1e3
+    assert f"-> {ver:.3f}" in md  # the paper's protocol column is the result JSON's calibration
+    assert "Table 2 poses under the nominal model" in md and "end on a bound" in md
+    assert "[Open the 3-D before/after view](viewer.html)" in md
+    assert '<a href="viewer.html">' in (demo / "report.html").read_text()
+
+
+def test_demo_result_is_self_describing(demo):
+    """The demo's JSON names its inputs by their final paths, with sha256, version and date."""
+    import hashlib
+
+    d = json.loads((demo / "result.json").read_text())
+    assert d["pincal_version"] and d["created"].endswith("+00:00")
+    roles = {i["role"]: i for i in d["inputs"]}
+    assert set(roles) == {"identification", "verification", "base"}
+    ident = Path(roles["identification"]["path"])
+    assert ident == (demo / "poses" / "identification.csv").resolve()
+    assert roles["identification"]["sha256"] == hashlib.sha256(ident.read_bytes()).hexdigest()
+    assert "## Provenance" in (demo / "report.md").read_text()
+    # the exported URDF's relative mesh references resolve beside it
+    for mesh in __import__("re").findall(r'filename="([^"]+)"', (demo / "calibrated_linkage.urdf").read_text()):
+        assert (demo / mesh).is_file(), mesh

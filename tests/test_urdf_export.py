@@ -126,6 +126,7 @@ def test_source_kept_as_it_was(ur5, tmp_path, caplog):
     assert all(m.startswith("package://") for m in meshes)
     for tag in ("transmission", "gazebo", "link"):
         assert len(new.findall(tag)) == len(src.findall(tag)) + (2 if tag == "link" else 0)
+
     def without_origin(joint):
         joint = etree.fromstring(etree.tostring(joint))
         for o in joint.findall("origin"):
@@ -166,7 +167,7 @@ def _xacro_of(source_text: str, delta_name: str, changes) -> str:
     extra = f'<xacro:property name="cal" value="${{xacro.load_yaml(\'{delta_name}\')}}"/>'
     for role in ("tool", "reference"):
         extra += (
-            f'<joint name="${{cal[\'{role}\'][\'joint\']}}" type="fixed">'
+            f"<joint name=\"${{cal['{role}']['joint']}}\" type=\"fixed\">"
             f"<parent link=\"${{cal['{role}']['parent']}}\"/><child link=\"${{cal['{role}']['child']}}\"/>"
             f"<origin xyz=\"${{cal['{role}']['xyz']}}\" rpy=\"${{cal['{role}']['rpy']}}\"/></joint>"
             f"<link name=\"${{cal['{role}']['child']}}\"/>"

@@ -1,7 +1,9 @@
 """The ``pincal`` command line: argument parsing, then one library call per command.
 
-Errors are one line on stderr: exit code 2 for usage errors, 1 for data errors, 130 when
-interrupted; ``--debug`` shows the traceback.
+Errors are one line on stderr; ``--debug`` shows the traceback. Exit statuses (every
+command, :data:`EXIT_STATUSES`): 0 success; 1 bad data; 2 usage error; 3 only with
+``calibrate --check``: the calibration did not converge or is worse than nominal on the
+verification poses; 130 interrupted.
 """
 
 from __future__ import annotations
@@ -17,6 +19,18 @@ from pincal.cli import calibrate, demo, measure, view
 from pincal.cli.common import Parser, add_common, formatter
 from pincal.exceptions import PincalError, UsageError
 
+#: Exit statuses of every command (DESIGN's contract), shown by ``pincal --help``.
+EXIT_STATUSES = """exit statuses (every command):
+  0    success
+  1    bad data: a file, row, column or parameter is named with what would be valid
+  2    usage error: a flag, value or path on the command line
+  3    only with 'calibrate --check': the solver did not converge, or the calibrated model
+       is worse than the nominal one on the verification poses
+  130  interrupted (Ctrl-C); no output is left half-written
+
+units: SI in every file (m, rad, s), quaternions scalar-last (qx, qy, qz, qw); tables and
+reports show mm and mrad."""
+
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "calibrate": calibrate.run,
     "demo": demo.run,
@@ -30,7 +44,15 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every command."""
-    parser = Parser(prog="pincal", description="Pinocchio-based kinematic calibration.", formatter_class=formatter)
+    from pincal.result_io import pincal_version
+
+    parser = Parser(
+        prog="pincal",
+        description="Pinocchio-based kinematic calibration.",
+        formatter_class=formatter,
+        epilog=EXIT_STATUSES,
+    )
+    parser.add_argument("--version", action="version", version=f"pincal {pincal_version()}")
     add_common(parser)
     sub = parser.add_subparsers(dest="command", parser_class=Parser, metavar="COMMAND")
     demo.add_parser(sub)

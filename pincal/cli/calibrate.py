@@ -12,9 +12,15 @@ from pincal.exceptions import UsageError
 
 log = logging.getLogger("pincal")
 
-EPILOG = """examples:
+EPILOG = """units: pose sets in m and rad, quaternions scalar-last (qx,qy,qz,qw); tables in mm and mrad.
+
+exit statuses: 0 success; 1 bad data (file, row, column named); 2 usage error;
+  3 only with --check: the solver did not converge or the calibrated model is worse than
+  the nominal one on the verification poses; 130 interrupted.
+
+examples:
   pincal calibrate poses.csv --verify verify.csv --json result.json
-  pincal calibrate ur5.csv --robot ur5 --preset placements
+  pincal calibrate ur5.csv --verify ur5_check.csv --robot ur5 --urdf ur5_cal.urdf --delta ur5_cal.yaml --check
   pincal calibrate train.csv --verify valid.csv --robot tiago.urdf --frame arm_7_link \\
       --preset placements --regularize workspace"""
 
@@ -28,7 +34,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--verify", type=Path, help="verification pose-set CSV (scored, not fitted)")
     add_robot(p)
     p.add_argument(
-        "--preset", default=None, help="paper (linkage default), offsets, placements, registration or a .toml file"
+        "--preset",
+        default=None,
+        help="paper (linkage default), auto (default elsewhere: chosen by cross-validation on the "
+        "identification poses), offsets, placements, registration or a .toml file",
     )
     p.add_argument(
         "--base",
@@ -65,10 +74,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "(one column per joint, e.g. a pose set; default: 1000 samples in the joint limits)",
     )
     p.add_argument("--json", type=Path, help="write the result JSON here")
-    p.add_argument("--urdf", type=Path, help="write the calibrated URDF here")
+    p.add_argument(
+        "--urdf",
+        type=Path,
+        help="write the calibrated URDF here (source kept as it was; the measured frame pincal_tool, "
+        "the measurement frame pincal_reference)",
+    )
+    p.add_argument("--delta", type=Path, help="write the calibration as a YAML delta on the source (docs/ros.md) here")
     p.add_argument("--csv", type=Path, help="write the parameters as CSV here")
     p.add_argument("--report", type=Path, help="write report.md, report.html and plots/ into this folder")
-    p.add_argument("--show-fixed", action="store_true", help="list fixed parameters in Table 4")
+    p.add_argument("--show-fixed", action="store_true", help="list fixed parameters in the parameter table")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="exit with status 3 when the solver did not converge or the calibrated model is worse "
+        "than the nominal one on the verification poses (for scripts and CI)",
+    )
     add_common(p)
 
 
@@ -118,10 +139,26 @@ def plan_outputs(args: argparse.Namespace):  # noqa: ANN201 -- an Outputs
     outputs = Outputs((args.poses, args.verify, args.workspace, preset, robot_file(args.robot)))
     outputs.file(args.json)
     outputs.file(args.urdf)
+    outputs.file(args.delta)
     outputs.file(args.csv)
     if args.report:
         outputs.folder(args.report, REPORT_FILES)
     return outputs
+
+
+def _inputs(args: argparse.Namespace, robot_path: Path) -> list[dict]:
+    from pincal.result_io import file_inputs
+
+    preset = Path(args.preset) if args.preset and Path(args.preset).is_file() else None
+    return file_inputs(
+        {
+            "poses": args.poses,
+            "verify": args.verify,
+            "robot": robot_path,
+            "preset": preset,
+            "workspace": args.workspace,
+        }
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -139,6 +176,7 @@ def run(args: argparse.Namespace) -> int:
     robot = robot_for_joints(robot, poses.joint_names, poses.source)
     verify = read_pose_set(args.verify) if args.verify else None
     solver, analysis, workspace = _options(args, robot.joint_names)
+    inputs = _inputs(args, robot.urdf_path)
     run = run_calibration(
         poses,
         verify,
@@ -153,36 +191,47 @@ def run(args: argparse.Namespace) -> int:
     result = run.result
     paper = robot.name == "linkage" and result.parameters.name == "paper"
     console = sys.stderr if outputs.stdout_taken else sys.stdout
-    print(all_tables(result, paper=paper), file=console)
+    if run.choice is not None:
+        print(run.choice.summary() + "\n", file=console)
+    print(all_tables(result, paper=paper, show_fixed=args.show_fixed), file=console)
     if result.workspace_prior is not None:
         print(result.workspace_prior.summary(), file=console)
-    _write_outputs(args, run, paper, outputs)
-    return 0
+    _write_outputs(args, run, paper, outputs, inputs)
+    concerns = result.concerns()
+    for text in concerns:
+        log.warning("CALIBRATION DID NOT HELP: %s", text)
+    return 3 if concerns and args.check else 0
 
 
-def _write_outputs(args: argparse.Namespace, run, paper: bool, outputs) -> None:  # noqa: ANN001
+def _write_outputs(args: argparse.Namespace, run, paper: bool, outputs, inputs: list[dict]) -> None:  # noqa: ANN001
     """Compute every output first, then write them all in one transaction."""
     from pincal.report import parameters_csv, render_report
-    from pincal.result_io import result_json
-    from pincal.urdf_export import calibrated_urdf_text
+    from pincal.result_io import pincal_version, result_json
+    from pincal.urdf_export import calibrated_urdf, note_meshes
 
-    result, setup = run.result, run.setup
+    result = run.result
+    document = result_json(result, calibration=run, inputs=inputs)
     files: dict[Path, bytes] = {}
     if args.json:
-        files[args.json] = result_json(
-            result, robot_spec=setup.robot, preset_spec=setup.preset, position_only=setup.position_only
-        ).encode("utf-8")
+        files[args.json] = document.encode("utf-8")
     if args.csv:
         files[args.csv] = parameters_csv(result).encode("utf-8")
-    if args.urdf:
-        files[args.urdf] = calibrated_urdf_text(result, args.urdf).encode("utf-8")
+    if args.urdf or args.delta:
+        exported = calibrated_urdf(result)
+        if args.urdf:
+            note_meshes(exported, args.urdf)
+            files[args.urdf] = exported.text.encode("utf-8")
+        if args.delta:
+            files[args.delta] = exported.delta_yaml(run.setup.robot, pincal_version()).encode("utf-8")
     if args.report:
-        for rel, data in render_report(result, paper=paper).items():
+        import json
+
+        for rel, data in render_report(result, paper=paper, document=json.loads(document), choice=run.choice).items():
             files[args.report / rel] = data
     with outputs.transaction():
         for path, data in files.items():
             outputs.write_bytes(path, data)
-    for path in (args.json, args.csv, args.urdf):
+    for path in (args.json, args.csv, args.urdf, args.delta):
         if path is not None and str(path) != "-":
             log.info("wrote %s", path)
     if args.report:
