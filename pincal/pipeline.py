@@ -255,7 +255,9 @@ def run_calibration(
     chosen = preset if preset is not None else default_preset(loaded)
     choice = None
     if isinstance(chosen, str) and chosen == "auto":
-        choice = choose_preset(lambda name: build_model(loaded, name, poses, base, length)[0], poses, workspace, solver)
+        choice = choose_preset(
+            lambda name, data: build_model(loaded, name, data, base, length)[0], poses, workspace, solver
+        )
         log.debug("%s", choice.summary())
         chosen = choice.chosen
         workspace = (workspace or WorkspaceOptions()) if choice.regularize == "workspace" else None

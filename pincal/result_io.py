@@ -106,7 +106,8 @@ def _robot(data: dict, path: Path) -> Robot:
     if moved:
         name = next(iter(moved))
         raise DataError(f"locked joint {name} at {moved[name]!r}: pincal holds joints at 0 (neutral)", str(path))
-    unknown = [j for j in locked if j not in robot.joint_names and j not in robot.twin_joint_names]
+    known = set(robot.joint_names) | set(robot.twin_joint_names) | set(robot.locked)
+    unknown = [j for j in locked if j not in known]
     if unknown:
         raise DataError(f"locked joint {unknown[0]} is not a joint of robot {robot.name}", str(path))
     # mimic joints follow the joints they mimic: hold the independent ones, the rest follows

@@ -161,20 +161,25 @@ def fold_indices(n: int, folds: int, seed: int = 0) -> list[np.ndarray]:
 
 
 def held_out_scores(
-    model: CalibrationModel,
+    build: Callable[[PoseSet], CalibrationModel],
     poses: PoseSet,
     workspace: WorkspaceOptions | None,
     solver: SolverOptions | None,
     folds: int = FOLDS,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Per pose, held out: weighted squared residual [m^2], translation [m] and rotation [rad] errors."""
+    """Per pose, held out: weighted squared residual [m^2], translation [m] and rotation [rad] errors.
+
+    ``build`` makes the model from the training folds alone: the nominal base and tool are
+    registered on them, so that a prior centred on the nominal values never sees a held-out pose.
+    """
     n = len(poses)
     score, trans = np.zeros(n), np.zeros(n)
     rot = None if poses.position_only else np.zeros(n)
     with _quiet_calibrations():
         for test in fold_indices(n, folds):
-            train = np.setdiff1d(np.arange(n), test)
-            fit = calibrate(model, poses.subset(train), solver=solver, workspace=workspace)
+            train = poses.subset(np.setdiff1d(np.arange(n), test))
+            model = build(train)
+            fit = calibrate(model, train, solver=solver, workspace=workspace)
             e = errors(model, fit.values, poses.subset(test))
             trans[test] = e.translation
             score[test] = e.translation**2
@@ -189,7 +194,7 @@ def _rms(a: np.ndarray) -> float:
 
 
 def choose_preset(
-    build: Callable[[str], CalibrationModel],
+    build: Callable[[str, PoseSet], CalibrationModel],
     poses: PoseSet,
     workspace: WorkspaceOptions | None = None,
     solver: SolverOptions | None = None,
@@ -198,7 +203,8 @@ def choose_preset(
     """Compare :data:`CANDIDATES` by cross-validation on ``poses`` and choose one (module docstring).
 
     Args:
-        build: Preset name -> its calibration model (nominal base and tool registered).
+        build: ``(preset name, poses) ->`` its calibration model, nominal base and tool registered
+            on those poses.
         poses: Identification poses.
         workspace: Options of the placements candidate's workspace prior (default options).
         solver: Solver options.
@@ -207,13 +213,13 @@ def choose_preset(
     scored: list[tuple[Candidate, np.ndarray | None]] = []
     for preset, prior in CANDIDATES:
         regularize = "workspace" if prior else "none"
+        options = (workspace or WorkspaceOptions()) if prior else None
         try:
-            model = build(preset)
-            s, t, r = held_out_scores(model, poses, (workspace or WorkspaceOptions()) if prior else None, solver, folds)
+            free = len(build(preset, poses).parameters.free_names)
+            s, t, r = held_out_scores(lambda train, name=preset: build(name, train), poses, options, solver, folds)
         except PincalError as exc:
             scored.append((Candidate(preset, regularize, 0, math.nan, math.nan, None, error=str(exc)), None))
             continue
-        free = len(model.parameters.free_names)
         cand = Candidate(preset, regularize, free, float(np.sqrt(s.mean())), _rms(t), None if r is None else _rms(r))
         scored.append((cand, s))
     valid: list[tuple[Candidate, np.ndarray]] = [(c, sc) for c, sc in scored if sc is not None]

@@ -1,0 +1,137 @@
+"""The pipeline: --preset auto chosen by the data, the setup that rebuilds the model, --check exit statuses."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pincal.calibrate import calibrate
+from pincal.calibration_model import CalibrationModel
+from pincal.cli import main
+from pincal.options import SolverOptions
+from pincal.pipeline import default_preset, run_calibration
+from pincal.poses import write_pose_set
+from pincal.presets import make_preset
+from pincal.selection import CANDIDATES, fold_indices
+from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+
+
+def _ur5_poses(ur5, kind: str, n: int, seed: int, n_verify: int = 0):
+    """ur5 poses, and verification poses of the same robot.
+
+    ``placements``: joint placement errors; ``registration``: only base and tool differ from the
+    nominal robot (the same base and tool as ``placements`` with the same seed).
+    """
+    model = CalibrationModel(ur5, make_preset("placements", ur5))
+    ps = model.parameters
+    rng = np.random.default_rng(seed)
+    truth = perturb_parameters(ps, rng, 1e-3, 2e-3)
+    if kind == "registration":
+        moved = {i for i, p in enumerate(ps) if p.kind.value in ("base", "tool")}
+        truth = np.array([truth[i] if i in moved else ps.nominal[i] for i in range(len(ps))])
+    sets = [
+        simulate_pose_set(model, truth, sample_configurations(model, m, rng), rng, 1e-4, 1e-3)
+        for m in (n, n_verify)
+        if m
+    ]
+    return (sets[0], sets[1]) if n_verify else sets[0]
+
+
+def test_fold_indices_partition():
+    """The folds are disjoint, cover every pose, and are the same for the same seed."""
+    folds = fold_indices(23, 5)
+    assert sorted(np.concatenate(folds).tolist()) == list(range(23)) and len(folds) == 5
+    assert all(np.array_equal(a, b) for a, b in zip(folds, fold_indices(23, 5), strict=True))
+
+
+def test_auto_is_the_default_and_follows_the_data(ur5):
+    """Auto picks placements for placement errors, registration when only base and tool differ.
+
+    With placement errors it verifies better than offsets; the verification poses play no part
+    in the choice.
+    """
+    assert default_preset(ur5) == "auto"
+    poses, verify = _ur5_poses(ur5, "placements", 50, 1, 40)
+    run = run_calibration(poses, verify, robot=ur5)
+    assert run.choice is not None and run.choice.chosen == "placements" and run.choice.regularize == "workspace"
+    assert run.setup.preset == "placements" and run.result.workspace_prior is not None
+    assert [(c.preset, c.regularize == "workspace") for c in run.choice.candidates] == list(CANDIDATES)
+    offsets = run_calibration(poses, verify, robot=ur5, preset="offsets").result
+    assert run.result.verification[1].rms_rotation < offsets.verification[1].rms_rotation
+    assert run.result.verification[1].rms_translation < offsets.verification[1].rms_translation
+    # the same identification poses with other verification poses: the same choice and scores
+    again = run_calibration(poses, _ur5_poses(ur5, "registration", 10, 9), robot=ur5)
+    assert again.result.verification is not None
+    assert again.choice == run.choice
+    exact = run_calibration(_ur5_poses(ur5, "registration", 40, 3), robot=ur5)
+    assert exact.choice.chosen == "registration"
+
+
+def test_setup_rebuilds_the_model(ur5):
+    """Setup.model() is the calibration model of the run (same predictions at the nominal and identified values)."""
+    run = run_calibration(_ur5_poses(ur5, "placements", 30, 4), robot=ur5, preset="offsets")
+    rebuilt = run.setup.model()
+    q = run.poses.q
+    for theta in (run.result.nominal, run.result.values):
+        assert np.abs(rebuilt.predict(theta, q)[1] - run.model.predict(theta, q)[1]).max() < 1e-12
+
+
+def test_concerns_no_convergence(ur5):
+    """A solve stopped after one iteration is a concern (not converged), named with its status."""
+    model = CalibrationModel(ur5, make_preset("offsets", ur5))
+    res = calibrate(model, _ur5_poses(ur5, "placements", 30, 5), solver=SolverOptions(max_iterations=1))
+    assert not res.solver.converged
+    assert any("did not converge" in c for c in res.concerns())
+    assert "WARNING: the solver did not converge" in res.summary()
+
+
+@pytest.fixture()
+def worse_files(tmp_path, ur5):
+    """Identification poses of a robot with placement errors, and two verification sets.
+
+    ``good.csv``: the same robot; ``nominal.csv``: the robot without those errors, with the same
+    base and tool (calibrating makes the prediction worse there).
+    """
+    ident, good = _ur5_poses(ur5, "placements", 30, 6, 15)
+    write_pose_set(tmp_path / "id.csv", ident)
+    write_pose_set(tmp_path / "nominal.csv", _ur5_poses(ur5, "registration", 15, 6))
+    write_pose_set(tmp_path / "good.csv", good)
+    return tmp_path
+
+
+def test_check_exit_statuses(worse_files, capsys):
+    """--check: 3 when worse than nominal on verification (a loud warning either way), 0 when it helped.
+
+    Offsets on a robot with placement errors also make the orientation worse on good verification
+    poses (the issue's 6.4 -> 16.1 mrad): that too is flagged.
+    """
+    base = ["calibrate", str(worse_files / "id.csv"), "--robot", "ur5", "-q"]
+    bad = [*base, "--preset", "offsets", "--verify", str(worse_files / "nominal.csv")]
+    assert main([*bad, "--json", str(worse_files / "bad.json")]) == 0
+    err = capsys.readouterr().err
+    assert "CALIBRATION DID NOT HELP" in err and "worse than the nominal one on the 15 verification poses" in err
+    assert main([*bad, "--check"]) == 3
+    d = json.loads((worse_files / "bad.json").read_text())
+    assert d["concerns"] and "worse than the nominal" in d["concerns"][0]
+    rotation = [*base, "--preset", "offsets", "--verify", str(worse_files / "good.csv"), "--check"]
+    assert main(rotation) == 3
+    assert "rotation" in capsys.readouterr().err
+    good = [*base, "--preset", "placements", "--verify", str(worse_files / "good.csv"), "--check"]
+    assert main(good) == 0
+    assert "CALIBRATION DID NOT HELP" not in capsys.readouterr().err
+    assert main([*good, "--method", "nope"]) == 2
+
+
+def test_help_documents_exit_statuses_and_units(capsys):
+    """``pincal --help`` and ``calibrate --help`` list the exit statuses and the units."""
+    for argv in (["--help"], ["calibrate", "--help"]):
+        with pytest.raises(SystemExit):
+            main(argv)
+        out = capsys.readouterr().out
+        assert "exit statuses" in out and "130" in out and "--check" in out
+        assert "scalar-last" in out
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0 and capsys.readouterr().out.startswith("pincal ")

@@ -1,0 +1,161 @@
+"""The result JSON: strict, self-describing, and enough to rebuild the exact model from any folder."""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pincal.calibration_model import CalibrationModel
+from pincal.cli import main
+from pincal.exceptions import DataError
+from pincal.measurement.mocap import read_mocap_csv, to_pose_set
+from pincal.paper_data import PAPER_UPDATED
+from pincal.pipeline import run_calibration
+from pincal.poses import PoseSet, write_pose_set
+from pincal.presets import make_preset
+from pincal.result_io import file_inputs, load_result, pincal_version, result_json, write_result
+from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+
+TIAGO = Path(__file__).resolve().parents[2] / "shared" / "data" / "tiago"
+needs_tiago = pytest.mark.skipif(not (TIAGO / "tiago_48_schunk.urdf").is_file(), reason=f"TIAGo data not in {TIAGO}")
+
+
+def _poses(robot, n, seed, position_only=False):
+    preset = "paper" if robot.name == "linkage" else "placements"
+    model = CalibrationModel(robot, make_preset(preset, robot, position_only))
+    rng = np.random.default_rng(seed)
+    ps = model.parameters
+    truth = ps.values(PAPER_UPDATED) if preset == "paper" else perturb_parameters(ps, rng, 1e-3, 2e-3)
+    return simulate_pose_set(model, truth, sample_configurations(model, n, rng), rng, 1e-4, 1e-3, position_only)
+
+
+def _strict_load(text: str) -> dict:
+    def refuse(name):
+        raise AssertionError(f"non-strict JSON constant {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def _tiago_without_torso() -> PoseSet:
+    """FIGAROH's TIAGo points with the torso column dropped (the model then holds the torso at 0)."""
+    full = to_pose_set(read_mocap_csv(TIAGO / "qualisys_2021-11-30_static_postures.csv"))
+    keep = [i for i, j in enumerate(full.joint_names) if j != "torso_lift_joint"]
+    return PoseSet(tuple(full.joint_names[i] for i in keep), full.labels, full.q[:, keep], full.position)
+
+
+@pytest.mark.parametrize(
+    "case", ["linkage", "ur5-auto", "panda-points", pytest.param("tiago-no-torso", marks=needs_tiago)]
+)
+def test_round_trip_rebuilds_the_same_predictions(case, request, tmp_path):
+    """Write, read, rebuild: the same predictions to 1e-12 on every pose, from the JSON alone."""
+    if case == "tiago-no-torso":
+        run = run_calibration(_tiago_without_torso(), robot=TIAGO / "tiago_48_schunk.urdf", frame="arm_7_link")
+    else:
+        name = case.split("-")[0]
+        robot = request.getfixturevalue(name)
+        run = run_calibration(_poses(robot, 30, 1, case.endswith("points")), robot=robot)
+    path = write_result(run, tmp_path / "result.json")
+    loaded = load_result(path)
+    assert loaded.model.parameters.names == run.model.parameters.names
+    assert np.array_equal(loaded.values, run.result.values)
+    R0, p0 = run.result.model.predict(run.result.values, run.poses.q)
+    R1, p1 = loaded.model.predict(loaded.values, run.poses.q)
+    assert np.abs(p1 - p0).max() < 1e-12 and np.abs(R1 - R0).max() < 1e-12
+    # the nominal model too (the registered base and tool are in preset_spec, not re-registered)
+    _, q0 = run.result.model.predict(run.result.nominal, run.poses.q)
+    _, q1 = loaded.model.predict(loaded.nominal, run.poses.q)
+    assert np.abs(q1 - q0).max() < 1e-12
+    assert loaded.model.robot.locked == run.model.robot.locked
+
+
+def test_provenance_fields(ur5, tmp_path):
+    """Version, UTC date, inputs with their sha256, robot source, frame, locks, kind, preset as data."""
+    poses, verify = _poses(ur5, 24, 2), _poses(ur5, 12, 3)
+    write_pose_set(tmp_path / "p.csv", poses)
+    run = run_calibration(poses, verify, robot=ur5, preset="offsets")
+    inputs = file_inputs({"poses": tmp_path / "p.csv", "verify": None})
+    d = _strict_load(result_json(run.result, calibration=run, inputs=inputs))
+    assert d["pincal_version"] == pincal_version()
+    created = datetime.datetime.fromisoformat(d["created"])
+    assert created.utcoffset() == datetime.timedelta(0)
+    assert d["inputs"] == [
+        {
+            "role": "poses",
+            "path": str((tmp_path / "p.csv").resolve()),
+            "sha256": hashlib.sha256((tmp_path / "p.csv").read_bytes()).hexdigest(),
+        }
+    ]
+    assert d["robot_source"] == "ur5" and d["frame"] == "tool0" and d["position_only"] is False
+    assert d["locked_joints"] == {} and d["setup"]["preset"] == "offsets" and d["setup"]["base"] == "auto"
+    assert [p["name"] for p in d["preset_spec"]["parameters"]] == list(run.model.parameters.names)
+    assert d["preset_spec"]["parameters"][0]["nominal"] == pytest.approx(run.model.parameters.nominal[0], abs=0)
+
+
+def test_per_pose_residuals_are_the_measurement_errors(ur5, tmp_path):
+    """per_pose holds p_meas - p_pred and log3(R_pred^T R_meas) per axis, computed here independently."""
+    import pinocchio as pin
+
+    poses, verify = _poses(ur5, 20, 4), _poses(ur5, 10, 5)
+    run = run_calibration(poses, verify, robot=ur5, preset="offsets")
+    d = _strict_load(result_json(run.result, calibration=run))
+    for name, ps in (("identification", poses), ("verification", verify)):
+        block = d["per_pose"][name]
+        assert block["labels"] == list(ps.labels)
+        R, p = run.result.model.predict(run.result.values, ps.q)
+        assert np.abs(np.array(block["after"]["position_m"]) - (ps.position - p)).max() < 1e-12
+        rot = np.array([pin.log3(R[k].T @ ps.rotation[k]) for k in range(len(ps))])
+        assert np.abs(np.array(block["after"]["rotation_rad"]) - rot).max() < 1e-12
+    stats = d["statistics"]["verification"]["after"]
+    t = np.linalg.norm(np.array(d["per_pose"]["verification"]["after"]["position_m"]), axis=1)
+    assert stats["max_translation_m"] == pytest.approx(t.max(), rel=1e-12)
+    assert stats["p95_translation_m"] == pytest.approx(np.percentile(t, 95), rel=1e-12)
+
+
+def _calibrate_here(args: list[str]) -> None:
+    assert main(["calibrate", *args, "-q"]) == 0
+
+
+@pytest.mark.parametrize("robot", ["linkage", "ur5", pytest.param("tiago", marks=needs_tiago)])
+def test_view_from_another_folder(robot, request, tmp_path, monkeypatch):
+    """A result written with relative paths (robot included) opens in ``pincal view`` from any folder."""
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    if robot == "tiago":
+        poses = _tiago_without_torso()
+        robot_arg = ["--robot", os.path.relpath(TIAGO / "tiago_48_schunk.urdf", work), "--frame", "arm_7_link"]
+    else:
+        r = request.getfixturevalue(robot)
+        poses = _poses(r, 20, 6)
+        robot_arg = ["--robot", robot] if robot != "ur5" else ["--robot", os.path.relpath(r.urdf_path, work)]
+    write_pose_set(work / "poses.csv", poses)
+    _calibrate_here(["poses.csv", *robot_arg, "--json", "result.json"])
+    d = json.loads((work / "result.json").read_text())
+    assert d["robot_source"] == "linkage" or Path(d["robot_source"]).is_absolute()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    assert main(["view", "../work/result.json", "--poses", "../work/poses.csv", "--html", "v.html", "-q"]) == 0
+    assert (elsewhere / "v.html").stat().st_size > 10_000
+
+
+def test_bad_documents_are_named(tmp_path, linkage):
+    """A result whose preset_spec or locks are malformed is refused with the file and the field named."""
+    run = run_calibration(_poses(linkage, 14, 7), robot=linkage)
+    d = json.loads(result_json(run.result, calibration=run))
+    bad = dict(d, preset_spec={"parameters": [{"name": "a2"}]})
+    (tmp_path / "a.json").write_text(json.dumps(bad))
+    with pytest.raises(DataError, match=r"a\.json.*preset_spec: parameter a2: missing or malformed field"):
+        load_result(tmp_path / "a.json")
+    (tmp_path / "b.json").write_text(json.dumps(dict(d, locked_joints={"j1": 0.5})))
+    with pytest.raises(DataError, match=r"locked joint j1 at 0\.5"):
+        load_result(tmp_path / "b.json")
+    (tmp_path / "c.json").write_text(json.dumps(dict(d, locked_joints={"nope": 0.0})))
+    with pytest.raises(DataError, match="locked joint nope is not a joint of robot linkage"):
+        load_result(tmp_path / "c.json")
