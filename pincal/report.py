@@ -98,8 +98,9 @@ def _parameter_section(result: CalibrationResult, paper: bool) -> list[str]:
         "",
         "## Table 4 - parameters" if paper else "## Parameters",
         "",
-        "Change = updated - nominal (the correction applied; the paper's Table 4 prints the opposite "
-        "sign). Std: one standard deviation; an empty one says why.",
+        "Change = updated - nominal (the correction applied"
+        + ("; the paper's Table 4 prints the opposite sign" if paper else "")
+        + "). Std: one standard deviation; an empty one says why.",
         "",
     ]
     head = "| parameter | unit | nominal | updated | change | std | flags |" + (" paper updated |" if paper else "")
