@@ -19,3 +19,25 @@ def test_quickstart_is_two_commands_run_by_ci():
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     for command in commands:
         assert command in ci, f"{command!r} is not run by .ci/run"
+
+
+def test_python_example_runs_as_written(tmp_path, monkeypatch, capsys):
+    """The README's Python example runs as written (in a fresh folder) and says what it promises."""
+    readme = (ROOT / "README.md").read_text()
+    block = re.search(r"## Python.*?```python\n(.*?)```", readme, re.S)
+    assert block, "README has no Python example"
+    monkeypatch.chdir(tmp_path)
+    exec(compile(block.group(1), "README.md", "exec"), {"__name__": "readme"})  # noqa: S102 -- the point
+    out = capsys.readouterr().out
+    assert "--preset auto" in out and "verification (30 poses)" in out and "CalibrationResult(robot='linkage'" in out
+    for name in ("ur5_result.json", "ur5_calibrated.urdf", "ur5_report/report.html"):
+        assert (tmp_path / name).is_file(), name
+
+
+def test_readme_documents_exit_statuses_and_units():
+    """The README's command-line section lists every exit status and the units."""
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Command line")[1].split("\n## ")[0]
+    for status in ("| 0 |", "| 1 |", "| 2 |", "| 3 |", "| 130 |"):
+        assert status in section, status
+    assert "--check" in section and "scalar-last" in section and "m, rad" in section
