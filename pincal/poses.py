@@ -85,6 +85,11 @@ class PoseSet:
     def __len__(self) -> int:
         return len(self.labels)
 
+    def __repr__(self) -> str:
+        joints = ", ".join(self.joint_names[:8]) + (", ..." if len(self.joint_names) > 8 else "")
+        kind = "points" if self.quaternion is None else "poses"
+        return f"PoseSet({len(self)} {kind}, joints [{joints}], source={self.source!r})"
+
     @property
     def position_only(self) -> bool:
         """True when the set has no orientations."""

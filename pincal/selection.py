@@ -22,6 +22,7 @@ The verification poses are never looked at. The comparison is reported (console,
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 from collections.abc import Callable, Iterator
@@ -216,7 +217,7 @@ def choose_preset(
         options = (workspace or WorkspaceOptions()) if prior else None
         try:
             free = len(build(preset, poses).parameters.free_names)
-            s, t, r = held_out_scores(lambda train, name=preset: build(name, train), poses, options, solver, folds)
+            s, t, r = held_out_scores(functools.partial(build, preset), poses, options, solver, folds)
         except PincalError as exc:
             scored.append((Candidate(preset, regularize, 0, math.nan, math.nan, None, error=str(exc)), None))
             continue

@@ -20,6 +20,7 @@ from __future__ import annotations
 import base64
 import html
 import importlib.util
+import io
 import json
 import math
 import signal
@@ -37,7 +38,7 @@ import pinocchio as pin
 
 from pincal.exceptions import RobotFileError, UsageError
 from pincal.io_utils import write_text
-from pincal.robot import resolve_mesh
+from pincal.robot import is_xacro, resolve_mesh, urdf_text
 from pincal.viewer import LEVELS, ViewerScene, exaggerated_model, frame_poses
 
 #: Colours of the page's layers (CSS), shared by the legend and the JavaScript.
@@ -71,9 +72,10 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
     """Visuals of every link of a URDF (meshes resolved; unresolvable ones skipped, one warning)."""
     import yourdfpy
 
+    source = io.StringIO(urdf_text(urdf_path)) if is_xacro(urdf_path) else str(urdf_path)  # .urdf.xacro robots
     try:
         urdf = yourdfpy.URDF.load(
-            str(urdf_path),
+            source,
             build_scene_graph=False,
             load_meshes=False,
             build_collision_scene_graph=False,

@@ -135,3 +135,22 @@ def test_help_documents_exit_statuses_and_units(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--version"])
     assert exc.value.code == 0 and capsys.readouterr().out.startswith("pincal ")
+
+
+def test_python_objects_are_short_and_complete(ur5):
+    """Short reprs, a summary, an HTML table for notebooks, to_dict, and the public names resolve."""
+    import pincal
+
+    poses, verify = _ur5_poses(ur5, "placements", 24, 8, 12)
+    run = run_calibration(poses, verify, robot=ur5, preset="placements")
+    for obj, most in ((run.result, 300), (run, 320), (poses, 250), (ur5, 400)):
+        text = repr(obj)
+        assert len(text) < most and "\n" not in text, text
+    assert "verification (12 poses): RMS" in run.result.summary()
+    html = run.result._repr_html_()
+    assert html.count("<tr>") == 1 + len(run.model.parameters.free_names) and "wrist_3_joint.rz" in html
+    d = run.result.to_dict()
+    assert d["rms"]["verification"]["poses"] == 12 and set(d["parameters"]) == set(run.model.parameters.names)
+    assert pincal.__all__ == sorted(pincal.__all__)
+    for name in ("export_urdf", "write_report", "render_report", "prepare", "simulate", "write_result", "__version__"):
+        assert name in pincal.__all__ and getattr(pincal, name) is not None

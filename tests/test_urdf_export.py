@@ -201,3 +201,24 @@ def test_delta_applied_in_a_xacro_is_the_calibrated_urdf(ur5, tmp_path):
         T = data.oMf[ref].actInv(data.oMf[fid])
         assert np.linalg.norm(T.translation - p[k]) < TOL and np.linalg.norm(pin.log3(R[k].T @ T.rotation)) < TOL
     assert from_xacro.nq == ur5.nq
+
+
+def test_xacro_robot_through_the_command_line(ur5, tmp_path):
+    """A .urdf.xacro robot works wherever a URDF does: calibrate (--urdf, --json) and view."""
+    from pincal.cli import main
+    from pincal.poses import write_pose_set
+
+    text = ur5.urdf_path.read_text()
+    if "xmlns:xacro" not in text[: text.index(">", text.index("<robot")) + 1]:
+        text = text.replace("<robot", '<robot xmlns:xacro="http://www.ros.org/wiki/xacro"', 1)
+    text = text.replace('xyz="0.0 0.0 0.089159"', 'xyz="0.0 0.0 ${shoulder_height}"', 1)
+    assert "${shoulder_height}" in text
+    head = text.index(">", text.index("<robot")) + 1
+    text = text[:head] + '<xacro:property name="shoulder_height" value="0.089159"/>' + text[head:]
+    xacro_file = tmp_path / "ur5.urdf.xacro"
+    xacro_file.write_text(text)
+    write_pose_set(tmp_path / "p.csv", _simulated(ur5, n=20))
+    args = ["calibrate", str(tmp_path / "p.csv"), "--robot", str(xacro_file), "--frame", "tool0", "--preset", "offsets"]
+    assert main([*args, "--urdf", str(tmp_path / "c.urdf"), "--json", str(tmp_path / "r.json"), "-q"]) == 0
+    assert "${" not in (tmp_path / "c.urdf").read_text()
+    assert main(["view", str(tmp_path / "r.json"), "--html", str(tmp_path / "v.html"), "-q"]) == 0
