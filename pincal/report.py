@@ -159,14 +159,7 @@ def _choice_section(choice: PresetChoice) -> list[str]:
         "| model | free | held-out translation (mm) | held-out rotation (mrad) | weighted (mm) | chosen |",
         "|---|---:|---:|---:|---:|---|",
     ]
-    for c in choice.candidates:
-        if c.error:
-            lines.append(f"| {c.label} | {c.free} | not scored: {c.error} | | | |")
-            continue
-        rot = "-" if c.cv_rotation is None else f"{c.cv_rotation * 1e3:.3f}"
-        mark = "yes" if (c.preset, c.regularize) == (choice.chosen, choice.regularize) else ""
-        lines.append(f"| {c.label} | {c.free} | {c.cv_translation * 1e3:.3f} | {rot} | {c.cv_rms * 1e3:.3f} | {mark} |")
-    return lines
+    return lines + ["| " + " | ".join(cells) + " |" for cells in choice.rows()]
 
 
 def _provenance_section(document: dict) -> list[str]:

@@ -94,6 +94,18 @@ class PresetChoice:
     folds: int
     poses: int
 
+    def rows(self) -> list[list[str]]:
+        """Cells of the comparison: model, free, held-out translation [mm], rotation [mrad], weighted [mm], chosen."""
+        out = []
+        for c in self.candidates:
+            chosen = "yes" if (c.preset, c.regularize) == (self.chosen, self.regularize) else ""
+            if c.error:
+                out.append([c.label, str(c.free), f"not scored: {c.error}", "", "", ""])
+                continue
+            rot = "-" if c.cv_rotation is None else f"{c.cv_rotation * 1e3:.3f}"
+            out.append([c.label, str(c.free), f"{c.cv_translation * 1e3:.3f}", rot, f"{c.cv_rms * 1e3:.3f}", chosen])
+        return out
+
     def summary(self) -> str:
         """The comparison as a small table (mm, mrad)."""
         lines = [
@@ -101,15 +113,9 @@ class PresetChoice:
             "(held-out RMS; the simplest model within one standard error of the best is chosen)"
         ]
         lines.append(f"  {'model':34s}{'free':>6s}{'CV [mm]':>10s}{'CV [mrad]':>11s}{'weighted [mm]':>15s}")
-        for c in self.candidates:
-            if c.error:
-                lines.append(f"  {c.label:34s}{c.free:6d}  not scored: {c.error}")
-                continue
-            rot = "-" if c.cv_rotation is None else f"{c.cv_rotation * 1e3:.3f}"
-            mark = "  <- chosen" if (c.preset, c.regularize) == (self.chosen, self.regularize) else ""
-            lines.append(
-                f"  {c.label:34s}{c.free:6d}{c.cv_translation * 1e3:10.3f}{rot:>11s}{c.cv_rms * 1e3:15.3f}{mark}"
-            )
+        for label, free, trans, rot, weighted, chosen in self.rows():
+            mark = "  <- chosen" if chosen else ""
+            lines.append(f"  {label:34s}{free:>6s}{trans:>10s}{rot:>11s}{weighted:>15s}{mark}")
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
@@ -145,14 +151,16 @@ class _Quiet(logging.Filter):
 
 @contextlib.contextmanager
 def _quiet_calibrations() -> Iterator[None]:
-    """The fold fits' notes (fixed parameters, bound hits) are not the user's: hold them back."""
-    logger = logging.getLogger("pincal.calibrate")
+    """The candidates' and folds' notes (registration, fixed parameters, bound hits) are not the user's."""
+    loggers = [logging.getLogger(name) for name in ("pincal.calibrate", "pincal.pipeline", "pincal.frames")]
     quiet = _Quiet()
-    logger.addFilter(quiet)
+    for logger in loggers:
+        logger.addFilter(quiet)
     try:
         yield
     finally:
-        logger.removeFilter(quiet)
+        for logger in loggers:
+            logger.removeFilter(quiet)
 
 
 def fold_indices(n: int, folds: int, seed: int = 0) -> list[np.ndarray]:
@@ -216,7 +224,8 @@ def choose_preset(
         regularize = "workspace" if prior else "none"
         options = (workspace or WorkspaceOptions()) if prior else None
         try:
-            free = len(build(preset, poses).parameters.free_names)
+            with _quiet_calibrations():
+                free = len(build(preset, poses).parameters.free_names)
             s, t, r = held_out_scores(functools.partial(build, preset), poses, options, solver, folds)
         except PincalError as exc:
             scored.append((Candidate(preset, regularize, 0, math.nan, math.nan, None, error=str(exc)), None))
