@@ -12,7 +12,7 @@ chose (from the identification poses alone) and its wall time.
 
 Usage::
 
-    python scripts/bench_auto.py [--seeds 5] [--robots ur5,panda,tiago]
+    python scripts/bench_auto.py [--seeds 5] [--robots ur5,panda,tiago] [--kinds placements,base-and-tool]
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def _simulated(name: str, seed: int, kind: str) -> tuple[PoseSet, PoseSet]:
     return sets[0], sets[1]
 
 
-def _problems(robots: list[str], seeds: int):
+def _problems(robots: list[str], seeds: int, kinds: list[str]):
     for name in robots:
         if name == "tiago":
             if not TIAGO.is_dir():
@@ -65,7 +65,7 @@ def _problems(robots: list[str], seeds: int):
                 robot = load_robot(TIAGO / "tiago_48_schunk.urdf", "arm_7_link")
                 yield f"TIAGo, {'point 1' if len(points) == 1 else '4 points'}", robot, days[0], days[1]
         else:
-            for kind in ("placements", "base and tool"):
+            for kind in kinds:
                 for seed in range(seeds):
                     yield f"{name}, {kind} errors, seed {seed}", name, *_simulated(name, seed, kind)
 
@@ -81,6 +81,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--robots", default="ur5,panda,tiago")
+    parser.add_argument("--kinds", default="placements,base-and-tool", help="true errors of the simulated robots")
     args = parser.parse_args()
     logging.getLogger("pincal").setLevel(logging.ERROR)
     print(f"machine: {platform.machine()}, Python {platform.python_version()}")
@@ -88,7 +89,8 @@ def main() -> int:
     print("verification RMS [mm / mrad] of each candidate; auto = the one chosen on the identification poses")
     print("| problem | nominal | " + " | ".join(labels) + " | auto chose | auto [s] | best on verification |")
     print("|---|---:|" + "---:|" * len(labels) + "---|---:|---|")
-    for name, robot, ident, verify in _problems(args.robots.split(","), args.seeds):
+    kinds = args.kinds.replace("-", " ").split(",")
+    for name, robot, ident, verify in _problems(args.robots.split(","), args.seeds, kinds):
         t0 = time.perf_counter()
         auto = run_calibration(ident, verify, robot=robot)
         seconds = time.perf_counter() - t0

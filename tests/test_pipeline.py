@@ -46,6 +46,7 @@ def test_fold_indices_partition():
     assert all(np.array_equal(a, b) for a, b in zip(folds, fold_indices(23, 5), strict=True))
 
 
+@pytest.mark.slow
 def test_auto_is_the_default_and_follows_the_data(ur5):
     """Auto picks placements for placement errors, registration when only base and tool differ.
 

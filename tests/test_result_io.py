@@ -55,7 +55,8 @@ def _tiago_without_torso() -> PoseSet:
 def test_round_trip_rebuilds_the_same_predictions(case, request, tmp_path):
     """Write, read, rebuild: the same predictions to 1e-12 on every pose, from the JSON alone."""
     if case == "tiago-no-torso":
-        run = run_calibration(_tiago_without_torso(), robot=TIAGO / "tiago_48_schunk.urdf", frame="arm_7_link")
+        tiago = TIAGO / "tiago_48_schunk.urdf"
+        run = run_calibration(_tiago_without_torso(), robot=tiago, frame="arm_7_link", preset="offsets")
     else:
         name = case.split("-")[0]
         robot = request.getfixturevalue(name)
@@ -129,7 +130,8 @@ def test_view_from_another_folder(robot, request, tmp_path, monkeypatch):
     monkeypatch.chdir(work)
     if robot == "tiago":
         poses = _tiago_without_torso()
-        robot_arg = ["--robot", os.path.relpath(TIAGO / "tiago_48_schunk.urdf", work), "--frame", "arm_7_link"]
+        tiago = os.path.relpath(TIAGO / "tiago_48_schunk.urdf", work)
+        robot_arg = ["--robot", tiago, "--frame", "arm_7_link", "--preset", "offsets"]
     else:
         r = request.getfixturevalue(robot)
         poses = _poses(r, 20, 6)
