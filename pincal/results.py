@@ -306,13 +306,13 @@ class CalibrationResult:
         if not p.free:
             return "fixed"
         if name in self.released:
-            return "released (dependent group)"
+            return "released: dependent group, no individual std"
         if name not in self.identifiability.identifiable:
-            return "not identifiable (dependent group)"
+            return "not identifiable: dependent group"
         if name in self.at_bound:
             return "at a bound"
         groups = [g for g in self.identifiability.groups if g[0] in self.released and name in g]
-        return "dependent group member" if groups else "no std"
+        return "member of a released dependent group" if groups else "no std"
 
     def _parameters_dict(self) -> dict:
         ident = self.identifiability

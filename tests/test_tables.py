@@ -74,7 +74,7 @@ def test_every_missing_std_says_why(ur5_run, linkage_run):
             if line.split()[5] == "-":
                 assert re.search(r"not-identifiable|AT-BOUND|dependent|no std: ", line), line
     notes = {ur5_run.result.std_note(n) for n in ur5_run.result.parameters.free_names}
-    assert "not identifiable (dependent group)" in notes and "" in notes
+    assert "not identifiable: dependent group" in notes and "" in notes
 
 
 def test_error_rows_are_the_statistics(ur5_run):
