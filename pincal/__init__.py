@@ -8,6 +8,9 @@ matplotlib or meshcat, and Ctrl-C at start-up reaches the command line's handler
 Notes of a calibration (fixed or released parameters, bound hits, no convergence) are logged
 on the ``pincal`` logger at WARNING and kept in :attr:`CalibrationResult.warnings`;
 ``logging.getLogger("pincal").setLevel(logging.ERROR)`` silences them.
+
+Units: SI everywhere (m, rad, s), quaternions scalar-last ``(qx, qy, qz, qw)``; only reports and
+tables show mm and mrad.
 """
 
 from __future__ import annotations
@@ -35,11 +38,13 @@ _WHERE: dict[str, tuple[str, ...]] = {
     ),
     "pincal.frames": ("BaseFrameEstimate", "estimate_base_frame", "register", "register_frames"),
     "pincal.identifiability": ("Identifiability", "analyse"),
+    "pincal.measurement.sync": ("Prepared", "prepare"),
     "pincal.options": ("AnalysisOptions", "PriorOptions", "SolverOptions", "WorkspaceOptions"),
     "pincal.parameters": ("BASE_NAMES", "Coupling", "Kind", "Motion", "Parameter", "ParameterSet", "Prior", "Target"),
     "pincal.pipeline": ("Calibration", "Setup", "run_calibration"),
     "pincal.poses": ("PoseSet", "read_pose_set", "write_pose_set"),
     "pincal.presets": ("make_preset", "offsets_preset", "paper_preset", "placements_preset", "registration_preset"),
+    "pincal.report": ("parameters_csv", "render_report", "write_report"),
     "pincal.residuals": (
         "Evaluation",
         "GaussianPriorBlock",
@@ -48,10 +53,19 @@ _WHERE: dict[str, tuple[str, ...]] = {
         "WorkspacePriorBlock",
         "evaluate_poses",
     ),
-    "pincal.result_io": ("load_result", "result_to_dict"),
+    "pincal.result_io": (
+        "file_inputs",
+        "load_result",
+        "result_json",
+        "result_to_dict",
+        "write_result",
+    ),
     "pincal.results": ("CalibrationResult", "ErrorStats"),
     "pincal.robot": ("Robot", "load_linkage", "load_robot", "load_urdf"),
-    "pincal.synthetic": ("simulate_pose_set",),
+    "pincal.selection": ("PresetChoice", "choose_preset"),
+    "pincal.synthetic": ("perturb_parameters", "sample_configurations", "simulate_pose_set"),
+    "pincal.testbed": ("simulate",),
+    "pincal.urdf_export": ("CalibratedUrdf", "calibrated_urdf", "export_urdf"),
 }
 _MODULE_OF = {name: module for module, names in _WHERE.items() for name in names}
 
@@ -59,6 +73,7 @@ __all__ = [
     "AnalysisOptions",
     "BASE_NAMES",
     "BaseFrameEstimate",
+    "CalibratedUrdf",
     "Calibration",
     "CalibrationModel",
     "CalibrationResult",
@@ -82,6 +97,8 @@ __all__ = [
     "PincalError",
     "PoseBlock",
     "PoseSet",
+    "Prepared",
+    "PresetChoice",
     "Prior",
     "PriorOptions",
     "Problem",
@@ -94,11 +111,16 @@ __all__ = [
     "UsageError",
     "WorkspaceOptions",
     "WorkspacePriorBlock",
+    "__version__",
     "analyse",
     "calibrate",
+    "calibrated_urdf",
+    "choose_preset",
     "errors",
     "estimate_base_frame",
     "evaluate_poses",
+    "export_urdf",
+    "file_inputs",
     "load_linkage",
     "load_result",
     "load_robot",
@@ -106,15 +128,24 @@ __all__ = [
     "make_preset",
     "offsets_preset",
     "paper_preset",
+    "parameters_csv",
+    "perturb_parameters",
     "placements_preset",
+    "prepare",
     "read_pose_set",
     "register",
     "register_frames",
     "registration_preset",
+    "render_report",
+    "result_json",
     "result_to_dict",
     "run_calibration",
+    "sample_configurations",
+    "simulate",
     "simulate_pose_set",
     "write_pose_set",
+    "write_report",
+    "write_result",
 ]
 
 
@@ -136,6 +167,15 @@ sys.modules[__name__].__class__ = _Package
 
 
 def __getattr__(name: str) -> Any:
+    if name == "__version__":
+        from importlib import metadata
+
+        try:
+            version = metadata.version("pincal")
+        except metadata.PackageNotFoundError:  # an uninstalled tree
+            version = "0+unknown"
+        globals()["__version__"] = version
+        return version
     module = _MODULE_OF.get(name)
     if module is None:
         raise AttributeError(f"module 'pincal' has no attribute {name!r}")
@@ -165,13 +205,20 @@ if TYPE_CHECKING:  # the same names, for type checkers and editors
     )
     from pincal.frames import BaseFrameEstimate, estimate_base_frame, register, register_frames
     from pincal.identifiability import Identifiability, analyse
+    from pincal.measurement.sync import Prepared, prepare
     from pincal.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
     from pincal.parameters import BASE_NAMES, Coupling, Kind, Motion, Parameter, ParameterSet, Prior, Target
     from pincal.pipeline import Calibration, Setup, run_calibration
     from pincal.poses import PoseSet, read_pose_set, write_pose_set
     from pincal.presets import make_preset, offsets_preset, paper_preset, placements_preset, registration_preset
+    from pincal.report import parameters_csv, render_report, write_report
     from pincal.residuals import Evaluation, GaussianPriorBlock, PoseBlock, Problem, WorkspacePriorBlock, evaluate_poses
-    from pincal.result_io import load_result, result_to_dict
+    from pincal.result_io import file_inputs, load_result, result_json, result_to_dict, write_result
     from pincal.results import CalibrationResult, ErrorStats
     from pincal.robot import Robot, load_linkage, load_robot, load_urdf
-    from pincal.synthetic import simulate_pose_set
+    from pincal.selection import PresetChoice, choose_preset
+    from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+    from pincal.testbed import simulate
+    from pincal.urdf_export import CalibratedUrdf, calibrated_urdf, export_urdf
+
+    __version__: str

@@ -20,11 +20,12 @@ from __future__ import annotations
 import base64
 import html
 import importlib.util
+import io
 import json
+import logging
 import math
 import signal
 import sys
-import warnings
 from dataclasses import dataclass
 from functools import lru_cache
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -37,8 +38,10 @@ import pinocchio as pin
 
 from pincal.exceptions import RobotFileError, UsageError
 from pincal.io_utils import write_text
-from pincal.robot import resolve_mesh
+from pincal.robot import is_xacro, resolve_mesh, urdf_text
 from pincal.viewer import LEVELS, ViewerScene, exaggerated_model, frame_poses
+
+log = logging.getLogger(__name__)
 
 #: Colours of the page's layers (CSS), shared by the legend and the JavaScript.
 COLOURS = {"ghost": "#e69500", "skeleton": "#3a3f47", "measured": "#111111"}
@@ -71,9 +74,10 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
     """Visuals of every link of a URDF (meshes resolved; unresolvable ones skipped, one warning)."""
     import yourdfpy
 
+    source = io.StringIO(urdf_text(urdf_path)) if is_xacro(urdf_path) else str(urdf_path)  # .urdf.xacro robots
     try:
         urdf = yourdfpy.URDF.load(
-            str(urdf_path),
+            source,
             build_scene_graph=False,
             load_meshes=False,
             build_collision_scene_graph=False,
@@ -109,10 +113,12 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
             elif g.sphere is not None:
                 out.append(Visual(link.name, "sphere", None, (float(g.sphere.radius),), origin, rgba))
     if missing:
-        warnings.warn(
-            f"{urdf_path}: {len(missing)} visual mesh(es) not found or not displayable "
-            f"(e.g. {missing[0]}); they are left out of the view (the page draws the joints instead)",
-            stacklevel=2,
+        log.warning(
+            "%s: %d visual mesh(es) not found or not displayable (e.g. %s); they are left out of the view "
+            "(the page draws the joints instead)",
+            urdf_path,
+            len(missing),
+            missing[0],
         )
     return out
 
@@ -134,7 +140,7 @@ def _encoded_mesh(path: Path) -> dict | None:
     try:
         loaded: Any = trimesh.load(str(path), force="scene", process=False)
     except Exception as exc:  # noqa: BLE001 -- any reader failure means: leave the mesh out
-        warnings.warn(f"{path}: could not read the mesh ({exc}); it is left out of the view", stacklevel=3)
+        log.warning("%s: could not read the mesh (%s); it is left out of the view", path, exc)
         return None
     positions, faces, groups, n_vert, n_index = [], [], [], 0, 0
     for node in loaded.graph.nodes_geometry:

@@ -125,7 +125,7 @@ CASES = [
     # view
     (2, ["view", "result.json", "--html", "result.json"], "refusing to overwrite input result.json"),
     (2, ["view", "result.json", "--poses", "verification.csv", "--html", "verification.csv"], "refusing"),
-    (1, ["view", "number.json"], "number.json: not a pincal result: the JSON is a int"),
+    (1, ["view", "number.json"], "number.json: not a pincal result: the JSON is not an object"),
     (1, ["view", "nan.json"], "nan.json: not valid JSON"),
     (1, ["view", "strings.json"], "strings.json: .*must be a finite number, got '0.6'"),
     (1, ["view", "missing.json"], "result file not found"),

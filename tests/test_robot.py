@@ -279,8 +279,9 @@ def test_public_names_resolve():
     import pincal
 
     assert pincal.__all__ == sorted(pincal.__all__)
-    assert set(pincal.__all__) == set(pincal._MODULE_OF)  # noqa: SLF001
-    for name in pincal.__all__:
+    assert set(pincal.__all__) - {"__version__"} == set(pincal._MODULE_OF)  # noqa: SLF001
+    assert pincal.__version__ and isinstance(pincal.__version__, str)
+    for name in pincal._MODULE_OF:  # noqa: SLF001
         module = __import__(pincal._MODULE_OF[name], fromlist=[name])  # noqa: SLF001
         assert getattr(pincal, name) is getattr(module, name)
     tree = ast.parse(Path(pincal.__file__).read_text())
