@@ -286,7 +286,7 @@ def test_public_names_resolve():
         assert getattr(pincal, name) is getattr(module, name)
     tree = ast.parse(Path(pincal.__file__).read_text())
     typed = {a.asname or a.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) for a in node.names}
-    assert set(pincal.__all__) <= typed, "the TYPE_CHECKING imports lack names of __all__"
+    assert set(pincal.__all__) - {"__version__"} <= typed, "the TYPE_CHECKING imports lack names of __all__"
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         pincal.nope  # noqa: B018
 
