@@ -6,11 +6,13 @@ fixed to the robot's base -- then joint columns named as in the URDF (``torso_li
 ignored.
 
 * One point (``points=(1,)``): a position-only pose set, the point's position.
-* All points: the full pose of the body. Its frame has its origin at point 1 and the mocap
-  axes of the first posture; the body's point coordinates are the generalised Procrustes mean
-  over all postures (each posture registered onto the current mean by Kabsch, three passes),
-  and each posture's pose is the registration of that mean onto its points. Position stays
-  point 1, so point-1 errors remain comparable.
+* All points: the full pose of the body. The body's point coordinates are the generalised
+  Procrustes mean over all postures (each posture registered onto the current mean by Kabsch,
+  three passes); its frame is defined by the points alone -- origin at the first point, x
+  towards the second, z normal to the plane of the first three (right-handed) -- so that two
+  exports of the same body (two days, two sessions) give the same frame, up to the markers'
+  noise. Each posture's pose is the registration of that mean onto its points. Position stays
+  the first point, so point errors remain comparable.
 
 Postures whose inter-point distances depart from the median body by more than ``rigid_tol``
 are reported by row: the points do not form a rigid body there.
@@ -113,7 +115,11 @@ def check_rigid(m: MocapPostures, tol: float = RIGID_TOL) -> None:
 
 
 def body_template(points: np.ndarray, passes: int = 3) -> np.ndarray:
-    """Point coordinates in the body frame (origin point 1, axes of the first posture)."""
+    """Point coordinates in the body frame (see the module docstring), shape ``(K, 3)`` [m].
+
+    Raises:
+        DataError: The first three points are (nearly) collinear: they define no frame.
+    """
     template = points[0] - points[0, 0]
     for _ in range(passes):
         local = []
@@ -121,10 +127,19 @@ def body_template(points: np.ndarray, passes: int = 3) -> np.ndarray:
             T_mocap_body, _ = kabsch(template, P)
             local.append((P - T_mocap_body.translation) @ T_mocap_body.rotation)
         template = np.mean(local, axis=0)
-        T_first_body, _ = kabsch(template, points[0] - points[0, 0])  # keep the first posture's axes
-        template = template @ T_first_body.rotation.T + T_first_body.translation
-        template = template - template[0]
-    return template
+    return _canonical(template)
+
+
+def _canonical(template: np.ndarray) -> np.ndarray:
+    """``template`` in the frame of its points: origin p1, x to p2, z normal to (p1, p2, p3)."""
+    d = template - template[0]
+    x = d[1] / np.linalg.norm(d[1])
+    z = np.cross(x, d[2])
+    if np.linalg.norm(z) < 1e-6 * np.linalg.norm(d[2]) or np.linalg.norm(d[2]) == 0:
+        raise DataError("the first three points are collinear: they define no body frame")
+    z /= np.linalg.norm(z)
+    R_body_template = np.stack([x, np.cross(z, x), z])  # rows: the body axes in template coordinates
+    return d @ R_body_template.T
 
 
 def to_pose_set(m: MocapPostures, points: tuple[int, ...] = (1,), prefix: str = "m") -> PoseSet:
