@@ -29,6 +29,7 @@ EXIT_STATUSES = """exit statuses (every command):
   3    only with 'calibrate --check': the solver did not converge, or the calibrated model
        is worse than the nominal one on the verification poses
   130  interrupted (Ctrl-C); no output is left half-written
+  143  terminated (SIGTERM); likewise
 
 units: SI in every file (m, rad, s), quaternions scalar-last (qx, qy, qz, qw); tables and
 reports show mm and mrad."""
