@@ -16,7 +16,13 @@ on an optional verification set (section 6), in named steps:
    (:mod:`pincal.workspace`) as one more block, and a second solve;
 5. :func:`uncertainty_of` -- standard deviations and correlations (:mod:`pincal.uncertainty`)
    and bound hits;
-6. :func:`statistics` -- RMS errors before and after (DESIGN's metrics).
+6. :func:`statistics` -- RMS errors before and after (DESIGN's metrics), and with several
+   measurement kinds :func:`block_statistics`, each block's RMS in its own unit (m or px).
+
+Measurements are one pose set (as in the paper) or a list of measurement blocks, one per kind
+(:mod:`pincal.residuals`: poses, points, planes, spheres, pixels), each with its rows whitened
+by its noise; the identifiability analysis runs on the stacked Jacobian, nuisance parameters
+(planes, markers, cameras) included, so it says what the devices together cannot see.
 
 Notes (fixed or released parameters, bound hits, no convergence) are logged once on the
 ``pincal`` logger at WARNING and kept in :attr:`CalibrationResult.warnings`.
@@ -25,16 +31,19 @@ Notes (fixed or released parameters, bound hits, no convergence) are logged once
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from pincal.calibration_model import CalibrationModel
-from pincal.exceptions import DataError, IdentifiabilityError
-from pincal.identifiability import Identifiability, analyse, scale_columns
+from pincal.exceptions import DataError, IdentifiabilityError, UsageError
+from pincal.identifiability import Identifiability, analyse, describe_group, scale_columns
 from pincal.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
 from pincal.poses import PoseSet, find_duplicates
 from pincal.residuals import Evaluation, GaussianPriorBlock, PoseBlock, Problem, WorkspacePriorBlock, evaluate_poses
+from pincal.residuals.base import BlockStats, ResidualBlock
+from pincal.residuals.nuisance import KindBlock, WeightedBlock
 from pincal.results import CalibrationResult, ErrorStats
 from pincal.solvers import SolverResult, solve
 from pincal.uncertainty import Uncertainty, estimate
@@ -71,20 +80,43 @@ def errors(model: CalibrationModel, theta: np.ndarray, poses: PoseSet) -> ErrorS
     return ErrorStats.of(evaluate_poses(model, theta, poses, jacobian=False))
 
 
-def _check_inputs(block: PoseBlock, verify: PoseSet | None, n_free: int) -> None:
-    poses = block.poses
-    dups = find_duplicates(poses)
-    if dups:
-        shown = ", ".join(f"{a}={b}" for a, b in dups[:5])
-        raise DataError(f"duplicated poses (same joints and measurement): {shown}", poses.source)
-    rows = len(poses) * block.rows_per_pose
+def _pose_block(block: object) -> PoseBlock | None:
+    """The pose block behind ``block`` (itself, or weighted), or None."""
+    inner = block.block if isinstance(block, WeightedBlock) else block
+    return inner if isinstance(inner, PoseBlock) else None
+
+
+def _rows_of(block: object) -> int:
+    pose = _pose_block(block)
+    if pose is not None:
+        return len(pose.poses) * pose.rows_per_pose
+    return int(getattr(block, "rows", 0))
+
+
+def _observations_of(block: object) -> int:
+    pose = _pose_block(block)
+    return len(pose.poses) if pose is not None else len(block)  # type: ignore[arg-type]
+
+
+def _check_inputs(measurements: Sequence[ResidualBlock], verify: PoseSet | None, n_free: int, model) -> None:  # noqa: ANN001
+    for block in measurements:
+        pose = _pose_block(block)
+        if pose is None:
+            continue
+        dups = find_duplicates(pose.poses)
+        if dups:
+            shown = ", ".join(f"{a}={b}" for a, b in dups[:5])
+            raise DataError(f"duplicated poses (same joints and measurement): {shown}", pose.poses.source)
+    rows = sum(_rows_of(b) for b in measurements)
     if rows < n_free:
+        first = _pose_block(measurements[0])
+        what = f"{len(first.poses)} poses" if first is not None and len(measurements) == 1 else "the measurements"
         raise DataError(
-            f"{len(poses)} poses give {rows} residuals, fewer than the {n_free} free parameters",
-            poses.source,
+            f"{what} give {rows} residuals, fewer than the {n_free} free parameters",
+            first.poses.source if first is not None else None,
         )
     if verify is not None:
-        block.model.check_poses(verify)
+        model.check_poses(verify)
 
 
 def _scale(model: CalibrationModel, columns: np.ndarray) -> np.ndarray:
@@ -93,23 +125,31 @@ def _scale(model: CalibrationModel, columns: np.ndarray) -> np.ndarray:
 
 
 def analyse_problem(
-    problem: Problem, measurement: PoseBlock, theta0: np.ndarray, options: AnalysisOptions, notes: _Notes
-) -> tuple[Evaluation, Identifiability]:
-    """Identifiability of the free parameters at ``theta0`` (step 1).
+    problem: Problem, measurement: PoseBlock | None, theta0: np.ndarray, options: AnalysisOptions, notes: _Notes
+) -> tuple[Evaluation | None, Identifiability]:
+    """Identifiability of the free parameters at ``theta0`` on the stacked Jacobian (step 1).
+
+    Args:
+        problem: The stacked problem (every measurement block, nuisance parameters included).
+        measurement: The pose block whose errors are reported (None: no pose set).
+        theta0: Nominal values.
+        options: Rank threshold, strict.
+        notes: Where the notes go.
 
     Returns:
-        The measurement's evaluation at ``theta0`` and the analysis.
+        The pose block's evaluation at ``theta0`` (None without one) and the analysis.
 
     Raises:
         IdentifiabilityError: ``options.strict`` and the free set is rank deficient.
     """
     ps = problem.parameters
     free = np.flatnonzero(ps.free_mask)
-    ev0 = measurement.evaluation(theta0, free, jacobian=True, kinematic=True)
+    ev0 = None if measurement is None else measurement.evaluation(theta0, free, jacobian=True, kinematic=True)
     J0 = problem.evaluate(theta0, free, jacobian=True, kinematic=True).jacobian
     assert J0 is not None
     names = tuple(ps.names[i] for i in free)
-    ident = analyse(J0, ps, measurement.model.length, len(measurement.poses), options.rtol, names)
+    n_obs = sum(_observations_of(b) for b in problem.blocks if b.measurement)
+    ident = analyse(J0, ps, problem.length, n_obs, options.rtol, names)
     if ident.deficient:
         if options.strict:
             groups = "; ".join(", ".join(g) for g in ident.groups)
@@ -118,7 +158,7 @@ def analyse_problem(
                 f"this data (dependent groups: {groups}); fix some or drop --strict"
             )
         for g in ident.groups:
-            notes.add(f"fixed {g[0]} at its nominal value: not identifiable (dependent group: {', '.join(g)})")
+            notes.add(f"fixed {g[0]} at its nominal value: not identifiable ({describe_group(g, ps)})")
     return ev0, ident
 
 
@@ -249,20 +289,68 @@ def uncertainty_of(
 
 
 def statistics(
-    measurement: PoseBlock, ev0: Evaluation, theta0: np.ndarray, theta: np.ndarray, verify: PoseSet | None
+    measurement: PoseBlock | None,
+    ev0: Evaluation | None,
+    theta0: np.ndarray,
+    theta: np.ndarray,
+    verify: PoseSet | None,
+    blocks: Sequence[ResidualBlock] = (),
 ) -> tuple[tuple[ErrorStats, ErrorStats], tuple[ErrorStats, ErrorStats] | None]:
-    """Errors before and after on the identification and the verification poses (step 6)."""
-    model = measurement.model
-    after = measurement.evaluation(theta, jacobian=False)
-    ident = (ErrorStats.of(ev0), ErrorStats.of(after))
+    """Errors before and after on the identification and the verification poses (step 6).
+
+    Without a pose block, the identification errors are those of the other kinds'
+    observations in metres (:meth:`pincal.residuals.nuisance.KindBlock.metric_errors`).
+    """
+    if measurement is not None and ev0 is not None:
+        model = measurement.model
+        after = measurement.evaluation(theta, jacobian=False)
+        ident = (ErrorStats.of(ev0), ErrorStats.of(after))
+    else:
+        kinds = [b for b in blocks if isinstance(b, KindBlock)]
+        model = kinds[0].model
+        ident = tuple(ErrorStats(np.concatenate([b.metric_errors(t) for b in kinds]), None) for t in (theta0, theta))  # type: ignore[assignment]
     if verify is None:
-        return ident, None
-    return ident, (errors(model, theta0, verify), errors(model, theta, verify))
+        return ident, None  # type: ignore[return-value]
+    return ident, (errors(model, theta0, verify), errors(model, theta, verify))  # type: ignore[return-value]
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2))) if x.size else float("nan")
+
+
+def block_statistics(blocks: Sequence[ResidualBlock], theta0: np.ndarray, theta: np.ndarray) -> tuple[BlockStats, ...]:
+    """RMS of each measurement block's own residual (m or px) before and after."""
+    out = []
+    for block in blocks:
+        if not block.measurement:
+            continue
+        pose = _pose_block(block)
+        sigma = getattr(block, "sigma", None)
+        if pose is not None:
+            kind = "point" if pose.poses.position_only else "pose"
+            norms = [np.linalg.norm(pose.evaluation(t, jacobian=False).position_error, axis=1) for t in (theta0, theta)]
+            out.append(BlockStats(block.name, kind, "m", len(pose.poses), sigma, _rms(norms[0]), _rms(norms[1])))
+        elif isinstance(block, KindBlock):
+            norms = [np.linalg.norm(block.errors(t), axis=1) for t in (theta0, theta)]
+            out.append(
+                BlockStats(block.name, block.kind, block.unit, len(block), sigma, _rms(norms[0]), _rms(norms[1]))
+            )
+    return tuple(out)
+
+
+def _measurements(model: CalibrationModel, poses: object) -> tuple[ResidualBlock, ...]:
+    if isinstance(poses, PoseSet):
+        return (PoseBlock(model, poses),)
+    if isinstance(poses, (list, tuple)):
+        if not poses:
+            raise UsageError("no measurements: give a pose set or at least one measurement block")
+        return tuple(PoseBlock(model, b) if isinstance(b, PoseSet) else b for b in poses)
+    return (poses,)  # type: ignore[return-value]
 
 
 def calibrate(
     model: CalibrationModel,
-    poses: PoseSet | PoseBlock,
+    poses: PoseSet | PoseBlock | Sequence[ResidualBlock | PoseSet],
     verify: PoseSet | None = None,
     *,
     solver: SolverOptions | None = None,
@@ -270,44 +358,56 @@ def calibrate(
     priors: PriorOptions | None = None,
     workspace: WorkspaceOptions | None = None,
 ) -> CalibrationResult:
-    """Identify the free parameters of ``model`` from ``poses``.
+    """Identify the free parameters of ``model`` from ``poses`` (or several measurement blocks).
 
     Args:
-        model: Robot + parameter set (nominal values are the starting point).
+        model: Robot + parameter set (nominal values are the starting point); with measurement
+            kinds, the set holds their nuisance parameters (:mod:`pincal.measurements`).
         poses: Identification poses, or their measurement block (e.g. a :class:`PoseBlock`
-            subclass with another Jacobian, as the finite-difference benchmark uses).
+            subclass with another Jacobian, as the finite-difference benchmark uses), or a
+            list of measurement blocks (pose sets, :mod:`pincal.residuals` kinds), stacked:
+            each block's rows are weighted by its own noise (1/sigma).
         verify: Optional verification poses (scored, never fitted).
         solver: Method, loss and iteration cap (:class:`pincal.options.SolverOptions`).
         analysis: Rank threshold and ``strict`` (:class:`pincal.options.AnalysisOptions`).
-        priors: Weight of the parameter set's Gaussian priors (:class:`pincal.options.PriorOptions`).
+        priors: Weight of the parameter set's Gaussian priors (:class:`pincal.options.PriorOptions`);
+            when every measurement row is whitened (several kinds), priors weigh as one noise
+            standard deviation (noise 1).
         workspace: When given, after the least-squares fit, shrink the directions the poses
             barely excite by the empirical-Bayes workspace prior (:mod:`pincal.workspace`)
-            and solve again; the reported standard deviations are then posterior ones.
+            and solve again; the reported standard deviations are then posterior ones. Needs
+            a single pose set.
 
     Raises:
         DataError: Pose sets of another robot, duplicated poses, too few residuals.
         IdentifiabilityError: ``analysis.strict`` and the free set is rank deficient.
+        UsageError: No measurements; a workspace prior without a single pose set.
     """
     solver = solver or SolverOptions()
     analysis = analysis or AnalysisOptions()
     ps = model.parameters
-    measurement = poses if isinstance(poses, PoseBlock) else PoseBlock(model, poses)
-    _check_inputs(measurement, verify, int(ps.free_mask.sum()))
-    gaussian = GaussianPriorBlock(ps, (priors or PriorOptions()).noise)
-    problem = Problem(ps, [measurement, gaussian] if len(gaussian) else [measurement], model.length)
+    measurements = _measurements(model, poses)
+    _check_inputs(measurements, verify, int(ps.free_mask.sum()), model)
+    primary = next((p for p in map(_pose_block, measurements) if p is not None), None)
+    whitened = not any(isinstance(b, PoseBlock) for b in measurements)
+    noise = (priors or PriorOptions()).noise if not whitened else 1.0
+    gaussian = GaussianPriorBlock(ps, noise)
+    problem = Problem(ps, [*measurements, gaussian] if len(gaussian) else measurements, model.length)
     notes = _Notes()
     theta0 = ps.nominal
-    ev0, ident = analyse_problem(problem, measurement, theta0, analysis, notes)
+    ev0, ident = analyse_problem(problem, primary, theta0, analysis, notes)
     keep = np.array([ps.index(n) for n in ident.identifiable], dtype=int)
     fit = solve_problem(problem, keep, theta0, solver)
     fit, released = release_stuck_groups(problem, ident, fit, theta0, solver, notes)
     prior = None
     if workspace is not None and fit.columns.size:
-        problem, fit, prior = workspace_resolve(problem, measurement, fit, theta0, workspace, solver)
+        if primary is None or len(measurements) != 1:
+            raise UsageError("the workspace prior needs a single pose set (not several measurement kinds)")
+        problem, fit, prior = workspace_resolve(problem, primary, fit, theta0, workspace, solver)
     if not fit.solver.converged:
         notes.add(f"solver did not converge ({fit.solver.status} after {fit.solver.iterations} iterations)")
     at_bound, unc = uncertainty_of(problem, fit, ident, released, notes)
-    identification, verification = statistics(measurement, ev0, theta0, fit.theta, verify)
+    identification, verification = statistics(primary, ev0, theta0, fit.theta, verify, measurements)
     return CalibrationResult(
         model=model,
         nominal=theta0,
@@ -322,4 +422,5 @@ def calibrate(
         warnings=tuple(notes),
         released=released,
         workspace_prior=prior,
+        blocks=block_statistics(measurements, theta0, fit.theta) if not isinstance(poses, (PoseSet, PoseBlock)) else (),
     )

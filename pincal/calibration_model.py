@@ -15,7 +15,8 @@ Jacobian (exact). Write every parameter's effect as a body twist ``xi`` of ``T_r
 Couplings (the mimic theta3 = -(theta2 + dtheta2)) enter through the slot matrix ``S``:
 slot values ``s = S theta``, so every column is chained through ``S``. What a measurement does
 with the predicted frame and its twists (a pose, a point, a plane contact, ...) is a residual
-block's business (:mod:`pincal.residuals`).
+block's business (:mod:`pincal.residuals`). Nuisance parameters (target ``nuisance:<name>``:
+planes, markers, cameras) are ignored here: their twists are zero.
 """
 
 from __future__ import annotations
@@ -128,6 +129,8 @@ class CalibrationModel:
         reference = np.array([p.urdf_value for p in ps])
         out = []
         for target in ps.targets():
+            if target.kind == TargetKind.NUISANCE:
+                continue  # measured objects, not the robot: their blocks read them
             order = sorted(slots[target])
             motions = tuple(slots[target][k] for k in order)
             S = self._slot_matrix(target, order)

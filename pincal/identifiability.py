@@ -75,6 +75,33 @@ class Identifiability:
         return "\n".join(lines)
 
 
+def describe_group(group: tuple[str, ...], parameters: ParameterSet) -> str:
+    """A dependent group in the terms of what its parameters describe.
+
+    ``dependent group: X, Y (base frame); plane.p1.d (plane p1)`` -- members are named with their
+    owner (the base frame, the tool, a joint, a plane, a camera, ...); a group of one is a
+    parameter the data do not see at all.
+    """
+    if len(group) == 1:
+        p = parameters[group[0]]
+        return f"the data do not see it at all ({_owner(p.owner, p.kind.value)})"
+    parts: dict[str, list[str]] = {}
+    for name in group:
+        p = parameters[name]
+        parts.setdefault(_owner(p.owner, p.kind.value), []).append(name)
+    return "dependent group: " + "; ".join(f"{', '.join(names)} ({owner})" for owner, names in parts.items())
+
+
+def _owner(owner: str, kind: str) -> str:
+    if kind == "base":
+        return "base frame"
+    if kind == "tool":
+        return f"tool in {owner}" if owner else "tool"
+    if kind == "nuisance":
+        return owner or "measured object"
+    return f"joint {owner}" if owner else kind
+
+
 def scale_columns(parameters: ParameterSet, names: tuple[str, ...], length: float) -> np.ndarray:
     """Column scale making metres and radians compare: 1 for m, ``1/L`` for rad."""
     return np.array([1.0 if parameters[n].unit == "m" else 1.0 / length for n in names])

@@ -89,13 +89,19 @@ class TargetKind(_Text):
     JOINT = "joint"  # T_parent_joint of a twin joint (model.jointPlacements)
     FRAME = "frame"  # the placement of a frame in its parent joint (the tool frame)
     BASE = "base"  # T_base_ref, the measurement reference frame in the robot's base
+    # Something measured, not the robot (a plane, a marker, a camera): the kinematics ignore it,
+    # the measurement block that owns it reads its chain (pincal.residuals.nuisance).
+    NUISANCE = "nuisance"
 
 
 @dataclass(frozen=True)
 class Target:
-    """A placement that parameters perturb: a twin joint, a frame or the base.
+    """A placement that parameters perturb: a twin joint, a frame, the base or a nuisance object.
 
-    Written ``joint:<name>``, ``frame:<name>`` or ``base`` in files (:meth:`parse`, ``str()``).
+    Written ``joint:<name>``, ``frame:<name>``, ``nuisance:<name>`` or ``base`` in files
+    (:meth:`parse`, ``str()``). A nuisance target is the placement (or point) of something the
+    measurement sees but the robot's kinematics do not contain: a plane, a marker on the tool, a
+    camera; its parameters are identified and reported like the robot's.
 
     Attributes:
         kind: Joint, frame or base.
@@ -121,8 +127,13 @@ class Target:
         return cls(TargetKind.FRAME, name)
 
     @classmethod
+    def nuisance(cls, name: str) -> Target:
+        """The placement of nuisance object ``name`` (``plane p1``, ``marker m1``, ...)."""
+        return cls(TargetKind.NUISANCE, name)
+
+    @classmethod
     def parse(cls, text: str) -> Target:
-        """A target from ``joint:<name>``, ``frame:<name>`` or ``base``.
+        """A target from ``joint:<name>``, ``frame:<name>``, ``nuisance:<name>`` or ``base``.
 
         Raises:
             ParameterError: Any other text.
@@ -130,9 +141,9 @@ class Target:
         if text == "base":
             return BASE
         kind, sep, name = str(text).partition(":")
-        if sep and name and kind in ("joint", "frame"):
+        if sep and name and kind in ("joint", "frame", "nuisance"):
             return cls(TargetKind(kind), name)
-        raise ParameterError(f"target {text!r} must be 'base', 'joint:<name>' or 'frame:<name>'")
+        raise ParameterError(f"target {text!r} must be 'base', 'joint:<name>', 'frame:<name>' or 'nuisance:<name>'")
 
     def __str__(self) -> str:
         return "base" if self.kind == TargetKind.BASE else f"{self.kind.value}:{self.name}"
@@ -151,6 +162,7 @@ class Kind(_Text):
     PLACEMENT = "placement"
     BASE = "base"
     TOOL = "tool"
+    NUISANCE = "nuisance"  # a measured object's parameter (plane, marker, camera, ...)
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ import pinocchio as pin
 from pincal.calibration_model import CalibrationModel
 from pincal.identifiability import Identifiability
 from pincal.parameters import ParameterSet
+from pincal.residuals.base import BlockStats
 from pincal.residuals.pose import Evaluation
 from pincal.solvers import SolverResult
 from pincal.uncertainty import Uncertainty
@@ -84,6 +85,8 @@ class CalibrationResult:
         released: Fixed members of dependent groups released again because a partner hit a
             bound (solved by minimum-norm steps; no individual std).
         workspace_prior: The workspace prior applied, or None.
+        blocks: With a list of measurement blocks (several kinds), each block's RMS in its own
+            unit (m or px) before and after; empty for a single pose set.
     """
 
     model: CalibrationModel
@@ -99,6 +102,7 @@ class CalibrationResult:
     warnings: tuple[str, ...] = field(default=())
     released: tuple[str, ...] = field(default=())
     workspace_prior: WorkspacePrior | None = None
+    blocks: tuple[BlockStats, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("nominal", "values"):

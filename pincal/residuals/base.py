@@ -12,6 +12,29 @@ from pincal.parameters import ParameterSet
 
 
 @dataclass(frozen=True)
+class BlockStats:
+    """RMS of one measurement block's own residual before and after a calibration.
+
+    Attributes:
+        name: The block's name (``poses``, ``plane``, ...).
+        kind: Its measurement kind (``pose``, ``point``, ``points``, ``plane``, ``sphere``, ``pixels``).
+        unit: Unit of its residual (``m`` or ``px``).
+        observations: Observations (poses, sightings, contacts).
+        sigma: Its noise scale [unit] (None: rows not weighted, a pose set alone).
+        before: RMS over observations of the residual's norm at the nominal values [unit].
+        after: The same at the identified values [unit].
+    """
+
+    name: str
+    kind: str
+    unit: str
+    observations: int
+    sigma: float | None
+    before: float
+    after: float
+
+
+@dataclass(frozen=True)
 class Rows:
     """Residual rows of a block and their Jacobian.
 
