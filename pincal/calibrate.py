@@ -158,7 +158,10 @@ def analyse_problem(
                 f"this data (dependent groups: {groups}); fix some or drop --strict"
             )
         for g in ident.groups:
-            notes.add(f"fixed {g[0]} at its nominal value: not identifiable ({describe_group(g, ps)})")
+            notes.add(
+                f"fixed {g[0]} at its nominal value: not identifiable (dependent group: {', '.join(g)}): "
+                f"{describe_group(g, ps)}"
+            )
     return ev0, ident
 
 
@@ -362,7 +365,7 @@ def calibrate(
 
     Args:
         model: Robot + parameter set (nominal values are the starting point); with measurement
-            kinds, the set holds their nuisance parameters (:mod:`pincal.measurements`).
+            kinds, the set holds their nuisance parameters (:mod:`pincal.kinds`).
         poses: Identification poses, or their measurement block (e.g. a :class:`PoseBlock`
             subclass with another Jacobian, as the finite-difference benchmark uses), or a
             list of measurement blocks (pose sets, :mod:`pincal.residuals` kinds), stacked:

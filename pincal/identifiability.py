@@ -78,18 +78,20 @@ class Identifiability:
 def describe_group(group: tuple[str, ...], parameters: ParameterSet) -> str:
     """A dependent group in the terms of what its parameters describe.
 
-    ``dependent group: X, Y (base frame); plane.p1.d (plane p1)`` -- members are named with their
+    ``X, Y (base frame) trade off with plane.p1.d (plane p1)``: members are named with their
     owner (the base frame, the tool, a joint, a plane, a camera, ...); a group of one is a
-    parameter the data do not see at all.
+    parameter the data do not see at all (its column is zero).
     """
-    if len(group) == 1:
-        p = parameters[group[0]]
-        return f"the data do not see it at all ({_owner(p.owner, p.kind.value)})"
     parts: dict[str, list[str]] = {}
     for name in group:
         p = parameters[name]
         parts.setdefault(_owner(p.owner, p.kind.value), []).append(name)
-    return "dependent group: " + "; ".join(f"{', '.join(names)} ({owner})" for owner, names in parts.items())
+    if len(group) == 1:
+        return f"the data do not see {group[0]} ({next(iter(parts))}) at all"
+    text = [f"{', '.join(names)} ({owner})" for owner, names in parts.items()]
+    if len(text) == 1:
+        return f"{text[0]} trade off among themselves"
+    return f"{text[0]} trade off with {'; '.join(text[1:])}"
 
 
 def _owner(owner: str, kind: str) -> str:

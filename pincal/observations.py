@@ -498,3 +498,18 @@ def settings_toml(settings: KindSettings) -> str:
         lines += ["", "[target]", f'mount = "{t.mount}"', f"pose = {_toml_list(t.pose)}", "", "[target.points]"]
         lines += [f'"{i}" = {_toml_list(p)}' for i, p in zip(t.ids, t.points, strict=True)]
     return "\n".join(lines) + "\n"
+
+
+def read_measurement(path: str | Path, joint_names: Sequence[str] | None = None):  # noqa: ANN201 -- PoseSet | Observations
+    """A pose set or a kind's observations, told apart by the header (:func:`detect_kind`).
+
+    Raises:
+        DataError: A header that is neither (the expected shapes are listed).
+    """
+    from pincal.poses import read_pose_set
+
+    rows = read_csv_rows(path, "measurement file", "a header 'pose,...' or 'config,<joints>,<kind columns>'")
+    kind = detect_kind(rows[0][1])
+    if kind in ("pose", "point"):
+        return read_pose_set(path, joint_names)
+    return read_observations(path, None, joint_names)

@@ -53,7 +53,7 @@ from pincal.observations import (
 )
 from pincal.parameters import Kind
 from pincal.poses import PoseSet, pose_set_csv
-from pincal.presets import make_preset, placements_preset
+from pincal.presets import make_preset
 from pincal.robot import Robot
 from pincal.synthetic import simulate_pose_set
 
@@ -160,18 +160,23 @@ class TrueKinematics:
 
 
 def true_parameters(model: CalibrationModel, rng: np.random.Generator, opts: SimulationOptions) -> np.ndarray:
-    """The true values of a ``placements`` model: placement errors and joint offsets (module docstring)."""
+    """True values: every robot parameter moved (module docstring); base parameters untouched.
+
+    Translations get ``N(0, translation)``, rotations ``N(0, rotation)``, and a joint's zero
+    offset (an ``offset`` parameter, or the slot of a placement about the joint's own axis)
+    ``N(0, offset)``.
+    """
     ps = model.parameters
     theta = ps.nominal.copy()
     robot = model.robot
+    axis_slots = {f"{j}.{_axis_of(robot, j)}" for j in robot.joint_names}
     for i, p in enumerate(ps):
-        if p.kind in (Kind.PLACEMENT, Kind.TOOL):
+        if p.kind in (Kind.BASE, Kind.NUISANCE) or not p.free:
+            continue
+        if p.kind == Kind.OFFSET or p.name in axis_slots:
+            theta[i] += rng.normal(scale=opts.offset)
+        else:
             theta[i] += rng.normal(scale=opts.translation if p.unit == "m" else opts.rotation)
-    for j in robot.joint_names:
-        axis = _axis_of(robot, j)
-        name = f"{j}.{axis}"
-        if axis and name in ps.names:
-            theta[ps.index(name)] += rng.normal(scale=opts.offset)
     return theta
 
 
@@ -412,10 +417,21 @@ def _measure(
     return Observations(kind, robot.joint_names, labels, q, config, ids, values, settings)
 
 
-def simulate_experiment(robot: Robot, opts: SimulationOptions, rng: np.random.Generator) -> Experiment:
-    """A true robot and world, then identification and verification measurements (module docstring)."""
-    ps = placements_preset(robot, position_only=opts.kind in ("point", "plane", "sphere"))
-    ps = ps.with_nominal({k: v for k, v in _base_values(TRACKER).items()}, recenter_bounds=True)
+def simulate_experiment(
+    robot: Robot, opts: SimulationOptions, rng: np.random.Generator, preset: str = "placements"
+) -> Experiment:
+    """A true robot and world, then identification and verification measurements (module docstring).
+
+    Args:
+        robot: The robot (any URDF).
+        opts: What to simulate.
+        rng: Random generator.
+        preset: The preset whose parameters carry the true errors (with a full tool frame).
+    """
+    ps = make_preset(preset, robot, position_only=False)
+    if not all(n in ps.names for n in ("X", "Y", "Z", "Rx", "Ry", "Rz")):
+        raise UsageError(f"preset {preset!r} has no base frame X..Rz: the simulator places the tracker with it")
+    ps = ps.with_nominal(_base_values(TRACKER), recenter_bounds=True)
     model = CalibrationModel(robot, ps)
     theta = true_parameters(model, rng, opts)
     if opts.kind in ("plane", "sphere", "pixels"):
@@ -446,7 +462,7 @@ def simulate_experiment(robot: Robot, opts: SimulationOptions, rng: np.random.Ge
         "frame": robot.frame,
         "kind": opts.kind,
         "noise": opts.noise(),
-        "preset": "placements",
+        "preset": preset,
         "parameters": {n: float(v) for n, v in zip(ps.names, theta, strict=True)},
         "tracker": _pose(TRACKER),
         "objects": _objects_json(world),

@@ -23,7 +23,8 @@ LAYERS = {
         "pincal.paper_data",
         "pincal.robot_data",
     },
-    "data": {"pincal.poses", "pincal.robot", "pincal.configurations"},  # and pincal.measurement.*
+    # and pincal.measurement.*
+    "data": {"pincal.poses", "pincal.robot", "pincal.configurations", "pincal.observations"},
     "identification": {
         "pincal.parameters",
         "pincal.chain",
@@ -39,6 +40,7 @@ LAYERS = {
         "pincal.frames",
         "pincal.pipeline",
         "pincal.synthetic",
+        "pincal.kinds",
     },  # and pincal.residuals.*
     "outputs": {
         "pincal.tables",
@@ -48,7 +50,7 @@ LAYERS = {
         "pincal.viewer_page",
         "pincal.result_io",
     },
-    "applications": {"pincal.demo", "pincal.testbed"},  # and pincal.cli.*
+    "applications": {"pincal.demo", "pincal.testbed", "pincal.simulation"},  # and pincal.cli.*
 }
 ORDER = list(LAYERS)
 

@@ -25,8 +25,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "calibrate", help="identify kinematic parameters from a pose set", formatter_class=formatter, epilog=EPILOG
     )
-    p.add_argument("poses", type=Path, help="pose-set CSV (pose,<joints>,x,y,z[,qx,qy,qz,qw])")
-    p.add_argument("--verify", type=Path, help="verification pose-set CSV (scored, not fitted)")
+    p.add_argument(
+        "poses", type=Path, nargs="?", help="pose-set CSV (pose,<joints>,x,y,z[,qx,qy,qz,qw]) or a measurement-kind CSV"
+    )
+    p.add_argument(
+        "--verify", type=Path, help="verification pose-set CSV (scored, not fitted), or a measurement-kind CSV"
+    )
+    p.add_argument(
+        "--measurements",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="FILE",
+        help="measurement CSVs of any kind (pose, point, points, plane, sphere, pixels; docs/formats.md), "
+        "each with its TOML beside it, calibrated together",
+    )
     add_robot(p)
     p.add_argument(
         "--preset", default=None, help="paper (linkage default), offsets, placements, registration or a .toml file"
@@ -109,14 +122,14 @@ def _options(args: argparse.Namespace, joint_names: tuple[str, ...]):  # noqa: A
     return solver, AnalysisOptions(strict=args.strict), workspace
 
 
-def plan_outputs(args: argparse.Namespace):  # noqa: ANN201 -- an Outputs
-    """Every input and output of the command, checked before any work."""
+def plan_outputs(args: argparse.Namespace, extra_inputs: tuple | list = ()):  # noqa: ANN201 -- an Outputs
+    """Every input and output of the command, checked before any work (``extra_inputs``: more files read)."""
     from pincal.outputs import Outputs
     from pincal.report import REPORT_FILES
     from pincal.robot import robot_file
 
     preset = Path(args.preset) if args.preset and Path(args.preset).is_file() else None
-    outputs = Outputs((args.poses, args.verify, args.workspace, preset, robot_file(args.robot)))
+    outputs = Outputs((args.poses, args.verify, args.workspace, preset, robot_file(args.robot), *extra_inputs))
     outputs.file(args.json)
     outputs.file(args.urdf)
     outputs.file(args.csv)
@@ -128,11 +141,16 @@ def plan_outputs(args: argparse.Namespace):  # noqa: ANN201 -- an Outputs
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
     from pincal.calibration_model import DEFAULT_LENGTH
+    from pincal.cli import kinds
     from pincal.pipeline import robot_for_joints, run_calibration
     from pincal.poses import read_pose_set
     from pincal.robot import load_robot
     from pincal.tables import all_tables
 
+    if kinds.wanted(args):
+        return kinds.run(args, plan_outputs, _options, _write_outputs)
+    if args.poses is None:
+        raise UsageError("give the pose-set CSV (or --measurements FILE ...)")
     base = parse_base(args.base)
     outputs = plan_outputs(args)
     robot = load_robot(args.robot, args.frame)

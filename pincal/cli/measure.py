@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from pincal.cli.common import add_common, at_least, formatter
+from pincal.cli.common import add_common, at_least, formatter, positive
 from pincal.exceptions import UsageError
 
 log = logging.getLogger("pincal")
@@ -29,10 +29,30 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "simulate",
         help="write the raw logs of a simulated experiment (virtual testbed)",
         formatter_class=formatter,
-        epilog="example:\n  pincal simulate --out sim --seed 1 --poses 60 --verify 49",
+        epilog="examples:\n  pincal simulate --out sim --seed 1 --poses 60 --verify 49      # the linkage's raw logs\n"
+        "  pincal simulate --robot ur5 --kind plane --seed 1 --out planes   # any robot, any kind",
     )
     p.add_argument("--out", type=Path, required=True, help="output folder")
     add_experiment(p, seed=0)
+    p.add_argument(
+        "--robot",
+        default=None,
+        help="any robot: ur5, panda, linkage or a .urdf (default: the paper's raw-log testbed of the linkage)",
+    )
+    p.add_argument("--frame", default=None, help="measured frame (default: the robot's end frame)")
+    p.add_argument(
+        "--preset", default="placements", help="preset whose parameters carry the true errors (default placements)"
+    )
+    p.add_argument(
+        "--kind",
+        default=None,
+        choices=("pose", "point", "points", "plane", "sphere", "pixels"),
+        help="measurement kind (with --robot; default pose)",
+    )
+    p.add_argument(
+        "--eye", default="to-hand", choices=("to-hand", "in-hand"), help="pixels: camera fixed or on the flange"
+    )
+    p.add_argument("--sigma", type=positive, default=None, help="noise [m, or px for pixels] (default: the kind's)")
     add_common(p)
 
     p = sub.add_parser(
@@ -77,9 +97,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
-    """``pincal simulate``."""
+    """``pincal simulate``: the linkage's raw-log testbed, or any robot and kind (``--robot``/``--kind``)."""
     from pincal.outputs import Outputs
     from pincal.testbed import simulate
+
+    if args.robot is not None or args.kind is not None:
+        return _simulate_kind(args)
 
     outputs = Outputs()
     outputs.folder(args.out)
@@ -88,6 +111,33 @@ def run_simulate(args: argparse.Namespace) -> int:
     for run, r in rec["runs"].items():
         log.info("%s: %d static poses, %.0f s, lag %.3f s", run, len(r["targets_q"]), r["duration_s"], r["lag_s"])
     print(f"wrote {args.out}/config.toml, truth.json and identification/, verification/, base/ logs")
+    return 0
+
+
+def _simulate_kind(args: argparse.Namespace) -> int:
+    """``pincal simulate --robot R --kind K``: :func:`pincal.simulation.simulate_experiment`."""
+    import numpy as np
+
+    from pincal.outputs import Outputs
+    from pincal.robot import load_robot, robot_file
+    from pincal.simulation import SimulationOptions, experiment_files, simulate_experiment
+
+    outputs = Outputs((robot_file(args.robot or "linkage"),))
+    outputs.folder(args.out)
+    robot = load_robot(args.robot or "linkage", args.frame)
+    opts = SimulationOptions(args.kind or "pose", args.poses, args.verify, args.sigma, args.eye)
+    exp = simulate_experiment(robot, opts, np.random.default_rng(args.seed), args.preset)
+    files = experiment_files(exp)
+    with outputs.transaction():
+        for name, text in files.items():
+            outputs.write_text(args.out / name, text)
+    log.info(
+        "%s: %d identification and %d verification measurements",
+        exp.kind,
+        len(exp.identification),
+        len(exp.verification),
+    )
+    print(f"wrote {args.out}/" + ", ".join(files))
     return 0
 
 

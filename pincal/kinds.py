@@ -22,19 +22,21 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pinocchio as pin
 
+from pincal.calibrate import block_statistics, calibrate
 from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel
-from pincal.exceptions import DataError, UsageError
+from pincal.exceptions import DataError, ParameterError, UsageError
 from pincal.frames import register
 from pincal.identifiability import scale_columns
 from pincal.observations import Observations
 from pincal.parameters import Kind, Parameter, ParameterSet, base_values
 from pincal.poses import PoseSet
-from pincal.residuals import PoseBlock, Problem
+from pincal.presets import registration_preset
+from pincal.residuals import PoseBlock, Problem, evaluate_poses
 from pincal.residuals.nuisance import (
     KindBlock,
     WeightedBlock,
@@ -48,6 +50,7 @@ from pincal.residuals.pixels import PixelsBlock
 from pincal.residuals.plane import PlaneBlock
 from pincal.residuals.points import PointsBlock
 from pincal.residuals.sphere import SphereBlock, radius_name
+from pincal.results import CalibrationResult, ErrorStats
 from pincal.rigid import kabsch, xyzrpy_to_se3
 from pincal.robot import Robot
 from pincal.solvers import solve
@@ -292,3 +295,75 @@ def measurement_setup(
 def pose_of(T: pin.SE3) -> tuple[float, ...]:
     """``x y z rx ry rz`` of ``T`` [m, rad] (``Rz Ry Rx``), the settings' pose format."""
     return (*map(float, T.translation), *map(float, pin.rpy.matrixToRpy(T.rotation)))
+
+
+def verification_blocks(model: CalibrationModel, measurements: Sequence[Observations]) -> list:
+    """Blocks of verification observations on the objects of the identification (same planes, markers, ...).
+
+    Raises:
+        DataError: An object the identification did not see (its parameters are unknown).
+    """
+    out = []
+    for m in measurements:
+        try:
+            block = BLOCKS[m.kind](model, m.reordered(model.robot.joint_names), name=f"verification {m.kind}")
+        except ParameterError as exc:
+            raise DataError(f"{exc}: a verification set must see the objects of the identification", m.source) from None
+        out.append(block)
+    return out
+
+
+def registered_errors(model: CalibrationModel, theta: np.ndarray, poses: PoseSet) -> ErrorStats:
+    """Errors of ``poses`` under ``theta`` after registering the base frame and tool onto them.
+
+    The robot's joints stay at ``theta``; only ``T_base_ref`` and the tool (point or frame) are
+    fitted (:func:`pincal.frames.register`): the accuracy of the kinematics whatever the frames
+    the measurements were in (a plane or camera calibration has no tracker frame).
+    """
+    robot = replace(model.robot, twin=model.apply(theta))
+    reg = CalibrationModel(robot, registration_preset(robot, poses.position_only), model.length)
+    values = register(reg, poses.reordered(robot.joint_names))
+    return ErrorStats.of(evaluate_poses(reg, reg.parameters.values(values), poses.reordered(robot.joint_names), False))
+
+
+def calibrate_measurements(
+    robot: Robot,
+    parameters: ParameterSet,
+    measurements: Sequence[Measurement],
+    verify: Sequence[Measurement] = (),
+    length: float = DEFAULT_LENGTH,
+    **options: object,
+) -> tuple[MeasurementSetup, CalibrationResult]:
+    """One call: the kinds' setup, the calibration, and the verification sets scored.
+
+    A verification pose set is scored as :func:`pincal.calibrate` does when the calibration has
+    a base frame, else after registering the base frame and tool (:func:`registered_errors`);
+    verification observations are scored on the identified objects (per-block RMS in
+    :attr:`CalibrationResult.blocks`).
+
+    Args:
+        robot: The robot (joints the data lack already held).
+        parameters: The preset.
+        measurements: Identification pose sets and observations.
+        verify: Verification pose sets and observations.
+        length: Characteristic length [m/rad].
+        **options: ``solver``, ``analysis``, ``priors`` of :func:`pincal.calibrate`.
+    """
+    setup = measurement_setup(robot, parameters, measurements, length)
+    model = setup.model
+    poses = [v.reordered(robot.joint_names) for v in verify if isinstance(v, PoseSet)]
+    has_base = any(p.kind == Kind.BASE for p in model.parameters)
+    direct = poses[0] if poses and has_base else None
+    result = calibrate(model, list(setup.blocks), direct, **options)  # type: ignore[arg-type]
+    others = verification_blocks(model, [v for v in verify if isinstance(v, Observations)])
+    stats = block_statistics(others, result.nominal, result.values)
+    verification = result.verification
+    if poses and not has_base:
+        verification = (
+            registered_errors(model, result.nominal, poses[0]),
+            registered_errors(model, result.values, poses[0]),
+        )
+        result = replace(
+            result, warnings=(*result.warnings, "verification poses scored after registering base and tool")
+        )
+    return setup, replace(result, verification=verification, blocks=result.blocks + stats)
