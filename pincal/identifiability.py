@@ -15,7 +15,9 @@ by ``L``. On that scaled Jacobian ``J~`` (rows = residuals, columns = free param
   parameters are kept and can absorb the fixed ones within their bounds; ties go to the
   earlier parameter.
 * for every fixed parameter, its *dependent group*: the kept parameters whose columns combine
-  into its column (the direction the data cannot see).
+  into its column (the direction the data cannot see); a column below ``rtol * s_1`` is a
+  parameter the data do not see at all, a group of one (:func:`describe_group` names groups
+  by what their members describe: base frame, tool, joint, plane, camera).
 """
 
 from __future__ import annotations
@@ -186,8 +188,11 @@ def analyse(
         col_norms = np.linalg.norm(Jk, axis=0)
         for j, k in enumerate(drop):
             contrib = np.abs(coefs[:, j]) * col_norms
-            ref = max(float(np.linalg.norm(Js[:, k])), 1e-300)
-            partners = [names[keep[i]] for i in np.flatnonzero(contrib > 1e-6 * ref)]
+            norm = float(np.linalg.norm(Js[:, k]))
+            if norm <= rtol * smax:  # a column the data do not see at all: no partners, only round-off
+                groups.append((names[k],))
+                continue
+            partners = [names[keep[i]] for i in np.flatnonzero(contrib > 1e-6 * norm)]
             groups.append((names[k], *partners))
 
     sk = np.linalg.svd(Js[:, keep], compute_uv=False) if keep.size else np.zeros(0)

@@ -385,10 +385,38 @@ class _World:
     objects: dict = field(default_factory=dict)
 
 
-def _measure(
-    robot: Robot, model: CalibrationModel, theta: np.ndarray, world: _World, n: int, rng, checker, opts, prefix: str
-):  # noqa: ANN001, ANN201
-    """One set of measurements of ``world.kind`` (identification or verification)."""
+def make_world(model: CalibrationModel, theta: np.ndarray, opts: SimulationOptions, rng: np.random.Generator) -> _World:
+    """The true world of ``opts.kind`` (objects are placed when first measured; the camera now)."""
+    world = _World(opts.kind)
+    if opts.kind == "pixels":
+        scene = pixel_scene(model, theta, opts.eye, rng)
+        cam = replace(CAMERA, mount=scene["mount"], pose=_rough(scene["camera"], rng))
+        world.objects["pixels"] = (scene, cam)
+        world.truth.update(
+            camera=_pose(scene["camera"]),
+            target=_pose(scene["target"]),
+            target_mount="flange" if scene["mount"] == "fixed" else "fixed",
+            target_rough=_rough(scene["target"], rng),
+        )
+    return world
+
+
+def measure(
+    model: CalibrationModel,
+    theta: np.ndarray,
+    world: _World,
+    n: int,
+    rng: np.random.Generator,
+    checker: CollisionChecker,
+    opts: SimulationOptions,
+    prefix: str,
+) -> PoseSet | Observations:
+    """One set of measurements of ``world.kind`` by the true robot ``(model, theta)``.
+
+    For pose, point and points kinds ``theta`` holds the tracker's base frame; for the others
+    the base is the identity (``ref`` is the robot's base).
+    """
+    robot = model.robot
     kind, sigma = world.kind, opts.noise()
     if kind in ("pose", "point"):
         q = _draw(robot, n, rng, checker)
@@ -438,19 +466,9 @@ def simulate_experiment(
         # no tracker: ref is the robot's base
         theta[[ps.index(n) for n in ("X", "Y", "Z", "Rx", "Ry", "Rz")]] = 0.0
     checker = CollisionChecker(robot)
-    world = _World(opts.kind)
-    if opts.kind == "pixels":
-        scene = pixel_scene(model, theta, opts.eye, rng)
-        cam = replace(CAMERA, mount=scene["mount"], pose=_rough(scene["camera"], rng))
-        world.objects["pixels"] = (scene, cam)
-        world.truth.update(
-            camera=_pose(scene["camera"]),
-            target=_pose(scene["target"]),
-            target_mount="flange" if scene["mount"] == "fixed" else "fixed",
-            target_rough=_rough(scene["target"], rng),
-        )
-    ident = _measure(robot, model, theta, world, opts.poses, rng, checker, opts, "c")
-    verify = _measure(robot, model, theta, world, opts.verify, rng, checker, opts, "v")
+    world = make_world(model, theta, opts, rng)
+    ident = measure(model, theta, world, opts.poses, rng, checker, opts, "c")
+    verify = measure(model, theta, world, opts.verify, rng, checker, opts, "v")
     q_held = _draw(robot, opts.verify, rng, checker)
     tracker = ps.values(_base_values(TRACKER))
     theta_trk = theta.copy()

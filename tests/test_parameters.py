@@ -37,7 +37,10 @@ BAD_PARAMETERS = [
     (dict(name=""), "a parameter name must be a non-empty string"),
     (dict(motion="tw"), "parameter a: motion 'tw' not in tx, ty, tz, rx, ry, rz"),
     (dict(kind="spline"), "parameter a: kind 'spline' not in dh, hayati"),
-    (dict(target="link:j2"), "parameter a: target 'link:j2' must be 'base', 'joint:<name>' or 'frame:<name>'"),
+    (
+        dict(target="link:j2"),
+        "parameter a: target 'link:j2' must be 'base', 'joint:<name>', 'frame:<name>' or 'nuisance:<name>'",
+    ),
     (dict(nominal="0.6"), "parameter a: the nominal value must be a number, got '0.6'"),
     (dict(nominal=True), "parameter a: the nominal value must be a number, got True"),
     (dict(nominal=math.inf), "parameter a: nominal value must be finite, got inf"),

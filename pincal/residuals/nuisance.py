@@ -77,8 +77,6 @@ def plane_parameters(name: str, normal: np.ndarray, offset: float, owner: str) -
     """The chain ``r_i r_j t_k`` of the plane ``{x : n . x = offset}`` (see the module docstring)."""
     n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
     k = int(np.argmax(np.abs(n)))
-    if n[k] < 0:
-        n, offset = -n, -offset
     i, j = (k + 1) % 3, (k + 2) % 3
     # (k, i, j) is cyclic: R_i(a) R_j(b) e_k = sin(b) e_i - cos(b) sin(a) e_j + cos(b) cos(a) e_k
     b = float(np.arcsin(np.clip(n[i], -1.0, 1.0)))
