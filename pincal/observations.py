@@ -372,9 +372,9 @@ def _configurations(body: list[tuple[int, list[str]]], joint_idx: list[int], joi
     return tuple(index), np.array(qs), config
 
 
-def _check_rows(kind: str, ids: tuple[tuple[str, ...], ...], values: np.ndarray, lines, settings, src) -> None:  # noqa: ANN001
+def _check_rows(kind: str, ids: tuple[tuple[str, ...], ...], values: np.ndarray, lines, settings, src, minimum) -> None:  # noqa: ANN001
     id_cols = COLUMNS[kind][0]
-    if kind in MIN_PER_OBJECT:
+    if kind in MIN_PER_OBJECT and minimum:
         need = MIN_PER_OBJECT[kind]
         for obj in dict.fromkeys(ids[0]):
             rows = [lines[i] for i, x in enumerate(ids[0]) if x == obj]
@@ -412,7 +412,10 @@ def _check_rows(kind: str, ids: tuple[tuple[str, ...], ...], values: np.ndarray,
 
 
 def read_observations(
-    path: str | Path, settings: KindSettings | str | Path | None = None, joint_names: Sequence[str] | None = None
+    path: str | Path,
+    settings: KindSettings | str | Path | None = None,
+    joint_names: Sequence[str] | None = None,
+    minimum: bool = True,
 ) -> Observations:
     """Read a kind's CSV (and its TOML: given, or beside the CSV).
 
@@ -420,6 +423,8 @@ def read_observations(
         path: The CSV.
         settings: Its settings, or the TOML's path; default :func:`settings_path`.
         joint_names: The joints wanted, in this order (default: every other column).
+        minimum: Require enough observations of each plane and sphere to identify it (off for
+            a verification set, whose objects the identification knows).
 
     Raises:
         DataError: An unknown header, missing ids, a configuration whose joints differ between
@@ -461,7 +466,7 @@ def read_observations(
         [[parse_number(row[header.index(c)], line, c, src) for c in value_cols] for line, row in body]
     ).reshape(len(body), len(value_cols))
     lines = tuple(line for line, _ in body)
-    _check_rows(kind, tuple(ids), values, lines, settings, src)
+    _check_rows(kind, tuple(ids), values, lines, settings, src, minimum)
     return Observations(kind, tuple(joints), labels, q, config, tuple(ids), values, settings, src, lines)
 
 
@@ -500,8 +505,8 @@ def settings_toml(settings: KindSettings) -> str:
     return "\n".join(lines) + "\n"
 
 
-def read_measurement(path: str | Path, joint_names: Sequence[str] | None = None):  # noqa: ANN201 -- PoseSet | Observations
-    """A pose set or a kind's observations, told apart by the header (:func:`detect_kind`).
+def read_measurement(path: str | Path, joint_names: Sequence[str] | None = None, minimum: bool = True):  # noqa: ANN201
+    """A pose set or a kind's observations (:func:`read_observations`), told apart by the header (:func:`detect_kind`).
 
     Raises:
         DataError: A header that is neither (the expected shapes are listed).
@@ -512,4 +517,4 @@ def read_measurement(path: str | Path, joint_names: Sequence[str] | None = None)
     kind = detect_kind(rows[0][1])
     if kind in ("pose", "point"):
         return read_pose_set(path, joint_names)
-    return read_observations(path, None, joint_names)
+    return read_observations(path, None, joint_names, minimum)

@@ -357,7 +357,8 @@ def _pixels(model, theta, q, scene, cam, rng, sigma, min_points=6):  # noqa: ANN
         M = C.inverse() * T * B if cam.mount == "fixed" else C.inverse() * T.inverse() * B
         x_c = BOARD[seen[c]] @ M.rotation.T + M.translation
         uv = project(cam, x_c, False)[0] + rng.normal(scale=sigma, size=(len(seen[c]), 2))
-        rows += [(k, str(t), uv[i]) for i, t in enumerate(seen[c])]
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+        rows += [(k, str(t), uv[i]) for i, t in enumerate(seen[c]) if inside[i]]  # a detector reports no others
     config = np.array([r[0] for r in rows], dtype=int)
     ids = (tuple(cam.name for _ in rows), tuple(r[1] for r in rows))
     return np.asarray(q)[keep], config, ids, np.array([r[2] for r in rows]).reshape(-1, 2)
@@ -441,6 +442,8 @@ def measure(
         ids_board = tuple(str(k) for k in range(len(BOARD)))
         geometry = TargetGeometry(ids_board, BOARD, world.truth["target_mount"], world.truth["target_rough"])
         settings = KindSettings(kind, sigma, cameras=(cam,), target=geometry)
+    used = np.unique(config)  # configurations where nothing was seen are not in the file
+    q, config = np.asarray(q)[used], np.searchsorted(used, config)
     labels = tuple(f"{prefix}{i + 1:03d}" for i in range(len(q)))
     return Observations(kind, robot.joint_names, labels, q, config, ids, values, settings)
 

@@ -88,7 +88,7 @@ def run(args: argparse.Namespace, plan: Callable, options: Callable, write: Call
     robot = load_robot(args.robot, args.frame)
     measurements = [read_measurement(f) for f in files]
     robot = robot_for_joints(robot, measurements[0].joint_names, str(files[0]))
-    verify = [read_measurement(args.verify, robot.joint_names)] if args.verify else []
+    verify = [read_measurement(args.verify, robot.joint_names, minimum=False)] if args.verify else []
     kinds = [kind_of(m) for m in measurements]
     preset = args.preset or default_preset(robot)
     tool = max(FRAMES[k][1] for k in kinds)
