@@ -311,10 +311,13 @@ def statistics(
     else:
         kinds = [b for b in blocks if isinstance(b, KindBlock)]
         model = kinds[0].model
-        ident = tuple(ErrorStats(np.concatenate([b.metric_errors(t) for b in kinds]), None) for t in (theta0, theta))  # type: ignore[assignment]
+        before, after_ = (
+            ErrorStats(np.concatenate([b.metric_errors(t) for b in kinds]), None) for t in (theta0, theta)
+        )
+        ident = (before, after_)
     if verify is None:
-        return ident, None  # type: ignore[return-value]
-    return ident, (errors(model, theta0, verify), errors(model, theta, verify))  # type: ignore[return-value]
+        return ident, None
+    return ident, (errors(model, theta0, verify), errors(model, theta, verify))
 
 
 def _rms(x: np.ndarray) -> float:

@@ -202,7 +202,7 @@ def nuisance_start(
 def measurement_blocks(model: CalibrationModel, measurements: Sequence[Measurement]) -> list:
     """One block per measurement; a pose set among other kinds is weighted by its noise."""
     alone = len(measurements) == 1
-    blocks = []
+    blocks: list = []
     for i, m in enumerate(measurements):
         if isinstance(m, PoseSet):
             block = PoseBlock(model, m, name=f"poses{i + 1}" if not alone else "poses")

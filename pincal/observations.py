@@ -235,11 +235,10 @@ def _num(doc: Mapping[str, Any], key: str, where: str, default: float | None = N
 
 
 def _vector(value: object, n: int, what: str) -> tuple[float, ...]:
-    ok = isinstance(value, list) and len(value) == n
-    ok = ok and all(not isinstance(x, bool) and isinstance(x, (int, float)) for x in value)  # type: ignore[union-attr]
-    if not ok:
+    items = list(value) if isinstance(value, list) else []
+    if len(items) != n or not all(not isinstance(x, bool) and isinstance(x, (int, float)) for x in items):
         raise DataError(f"{what} must be a list of {n} numbers, got {value!r}")
-    return tuple(float(x) for x in value)  # type: ignore[union-attr]
+    return tuple(float(x) for x in items)
 
 
 def _mount(doc: Mapping[str, Any], where: str, default: str) -> str:
@@ -307,7 +306,8 @@ def parse_settings(doc: Mapping[str, Any], kind: str, source: str | None = None)
     if not isinstance(radius, Mapping):
         raise DataError(f"{where}: [radius] must be a table of sphere id = radius [m]")
     radii = {str(k): _num(radius, k, f"{where}: radius") for k in radius}
-    cameras, target = (), None
+    cameras: tuple[Camera, ...] = ()
+    target: TargetGeometry | None = None
     if kind == "pixels":
         cams = doc.get("camera")
         if not isinstance(cams, Mapping) or not cams:

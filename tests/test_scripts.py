@@ -36,6 +36,7 @@ def test_benchmark_scripts_run(script, args, expect):
         ("make_linkage.py", ["--check"]),
         ("bench_identify.py", ["--sizes", "60", "--repeats", "1", "--fd-max", "60"]),
         ("workspace_coverage.py", ["--seeds", "1"]),
+        ("kinds_study.py", ["--quick", "--seeds", "1", "--robots", "ur5"]),
     ],
 )
 def test_scripts_run(script, args):

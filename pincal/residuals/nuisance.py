@@ -47,7 +47,7 @@ _REPORT_6D = (Motion.TX, Motion.TY, Motion.TZ, Motion.RX, Motion.RY, Motion.RZ)
 # -- building nuisance parameters --------------------------------------------------------------
 
 
-def point_parameters(name: str, xyz: Sequence[float], owner: str) -> list[Parameter]:
+def point_parameters(name: str, xyz: Sequence[float] | np.ndarray, owner: str) -> list[Parameter]:
     """``name.x name.y name.z`` of a point [m] (target ``nuisance:<name>``)."""
     target = Target.nuisance(name)
     return [
@@ -131,11 +131,11 @@ class NuisanceChain:
 
     def placement(self, theta: np.ndarray) -> pin.SE3:
         """The object's placement in its frame (``ref``, or ``ee`` for objects on the tool)."""
-        return chain_placement(self.motions, self.values(theta))
+        return chain_placement(self.motions, tuple(self.values(theta)))
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
         """Body Jacobian ``Gamma``, shape ``(6, n_slots)``."""
-        return chain_jacobian(self.motions, self.values(theta))
+        return chain_jacobian(self.motions, tuple(self.values(theta)))
 
 
 def positions(columns: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

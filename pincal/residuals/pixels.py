@@ -138,11 +138,11 @@ class PixelsBlock(KindBlock):
             at, slot = positions(columns, chain.index)
             if at.size:
                 Gam = chain.jacobian(theta)[:, slot]
-                J[np.ix_(rows, [0, 1], at)] -= D @ _twist_of_inverse(x_c) @ Gam
+                J[np.ix_(rows, np.arange(2), at)] -= D @ _twist_of_inverse(x_c) @ Gam
             if tgt_at.size:
                 Gam = self.target.jacobian(theta)[:, tgt_slot]
                 dX = point_twist(np.broadcast_to(B.rotation, (len(rows), 3, 3)), X)  # d(B X) / xi_B
-                J[np.ix_(rows, [0, 1], tgt_at)] -= D @ lever @ dX @ Gam
+                J[np.ix_(rows, np.arange(2), tgt_at)] -= D @ lever @ dX @ Gam
         return e, J
 
     def metric_errors(self, theta: np.ndarray) -> np.ndarray:

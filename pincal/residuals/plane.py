@@ -63,5 +63,5 @@ class PlaneBlock(KindBlock):
                 u = (p[rows] - o) @ P.rotation  # R_P^T (p - o), per contact
                 ek = np.eye(3)[k]
                 d = np.cross(ek, u) @ Gam[3:, slot] - (ek @ Gam[:3, slot])[None, :]
-                J[np.ix_(rows, [0], at)] = d[:, None, :]
+                J[np.ix_(rows, np.arange(1), at)] = d[:, None, :]
         return e, J

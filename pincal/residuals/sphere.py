@@ -67,8 +67,8 @@ class SphereBlock(KindBlock):
             J[rows, 0, :] = np.einsum("ni,nij,njc->nc", u, R[rows], G[rows, :3, :])
             at, slot = positions(columns, centre.index)
             if at.size:
-                J[np.ix_(rows, [0], at)] = -u[:, None, slot]
+                J[np.ix_(rows, np.arange(1), at)] = -u[:, None, slot]
             if not isinstance(rad, float):
                 at, _ = positions(columns, rad.index)
-                J[np.ix_(rows, [0], at)] = -1.0
+                J[np.ix_(rows, np.arange(1), at)] = -1.0
         return e, J
