@@ -103,17 +103,16 @@ def kind_parameters(ps: ParameterSet, kinds: Sequence[str]) -> ParameterSet:
 # -- nuisance starts ---------------------------------------------------------------------------
 
 
-def _tool_points(model: CalibrationModel, theta: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    R, p = model.predict(theta, q)
-    return R.copy(), p.copy()
+def _tool_points(model: CalibrationModel, theta: np.ndarray, obs: Observations, column: str):  # noqa: ANN202
+    """``(id, predicted tool points of its observations)`` for each object of ``column``."""
+    _, p = model.predict(theta, obs.q)
+    ids = np.array(obs.column(column))
+    return [(k, p[obs.config[ids == k]].copy()) for k in obs.objects(column)]
 
 
 def _plane_start(model: CalibrationModel, theta: np.ndarray, obs: Observations) -> list[Parameter]:
-    _, p = _tool_points(model, theta, obs.q)
     out = []
-    planes = np.array(obs.column("plane"))
-    for j in obs.objects("plane"):
-        pts = p[obs.config[planes == j]]
+    for j, pts in _tool_points(model, theta, obs, "plane"):
         centre = pts.mean(axis=0)
         _, s, Vt = np.linalg.svd(pts - centre)
         if s.size < 3 or s[1] < 1e-6 * max(s[0], 1e-12):
@@ -127,11 +126,8 @@ def _plane_start(model: CalibrationModel, theta: np.ndarray, obs: Observations) 
 
 
 def _sphere_start(model: CalibrationModel, theta: np.ndarray, obs: Observations) -> list[Parameter]:
-    _, p = _tool_points(model, theta, obs.q)
     out = []
-    spheres = np.array(obs.column("sphere"))
-    for s in obs.objects("sphere"):
-        pts = p[obs.config[spheres == s]]
+    for s, pts in _tool_points(model, theta, obs, "sphere"):
         # |x|^2 = 2 c . x + (rho^2 - |c|^2): linear in (c, k)
         A = np.hstack([2 * pts, np.ones((len(pts), 1))])
         sol, *_ = np.linalg.lstsq(A, np.sum(pts**2, axis=1), rcond=None)

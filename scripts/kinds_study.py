@@ -22,6 +22,7 @@ import numpy as np
 
 from pincal.calibrate import calibrate
 from pincal.kinds import measurement_setup, registered_errors
+from pincal.parameters import Kind
 from pincal.presets import make_preset
 from pincal.robot import load_robot
 from pincal.simulation import SimulationOptions, simulate_experiment
@@ -48,10 +49,14 @@ def _experiment(robot, kind: str, n: int, seed: int):  # noqa: ANN001, ANN202
     return simulate_experiment(robot, opts, np.random.default_rng(seed))
 
 
-def run_one(robot, kinds: tuple[str, ...], experiments: dict, held, preset: str) -> dict:  # noqa: ANN001
+def run_one(robot, kinds: tuple[str, ...], experiments: dict, held, preset: str, bounds=None) -> dict:  # noqa: ANN001
     """Calibrate from ``kinds`` and score on the held-out poses."""
     sets = [experiments[k].identification for k in kinds]
     ps = make_preset(preset, robot, position_only="pose" not in kinds)
+    if bounds:
+        # link lengths are known to millimetres: without bounds, kinds that do not fix the scale
+        # (planes) let the solver shrink the arm until every contact fits (a far, degenerate basin)
+        ps = ps.with_bounds(bounds[0], bounds[1], {Kind.PLACEMENT, Kind.OFFSET, Kind.DH, Kind.HAYATI})
     setup = measurement_setup(robot, ps, sets)
     t0 = time.perf_counter()
     res = calibrate(setup.model, list(setup.blocks))
@@ -70,16 +75,18 @@ def run_one(robot, kinds: tuple[str, ...], experiments: dict, held, preset: str)
     }
 
 
-def study(robot_name: str, seeds: int, n: int, names: tuple[str, ...], preset: str) -> dict[str, list[dict]]:
+def study(
+    robot_name: str, seeds: int, n: int, names: tuple[str, ...], preset: str, bounds=None, first: int = 0
+) -> dict[str, list[dict]]:
     """Every study of ``names`` on ``robot_name`` for each seed."""
     robot = load_robot(robot_name)
     out: dict[str, list[dict]] = {name: [] for name in names}
-    for seed in range(seeds):
+    for seed in range(first, first + seeds):
         needed = sorted({k for name in names for k in STUDIES[name]} | {"pose"})
         experiments = {k: _experiment(robot, k, n, seed) for k in needed}
         held = experiments["pose"].verification_poses  # the same held-out configurations for all
         for name in names:
-            out[name].append(run_one(robot, STUDIES[name], experiments, held, preset))
+            out[name].append(run_one(robot, STUDIES[name], experiments, held, preset, bounds))
     return out
 
 
@@ -135,15 +142,22 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0, help="first seed (the others follow)")
     parser.add_argument("--configurations", type=int, default=120, help="configurations per kind (default 120)")
     parser.add_argument("--preset", default="placements", help="identified preset (default placements)")
+    parser.add_argument(
+        "--bounds",
+        default="5e-3,0.05",
+        help="bounds of the robot's parameters around nominal, translation [m],rotation [rad] "
+        "(default 5e-3,0.05; 'none' for unbounded)",
+    )
     parser.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}, on 60 configurations")
     parser.add_argument("--plot", default=None, help="write the figure here (PNG)")
     args = parser.parse_args()
     logging.getLogger("pincal").setLevel(logging.ERROR)
     names = QUICK if args.quick else tuple(STUDIES)
+    bounds = None if args.bounds == "none" else tuple(float(x) for x in args.bounds.split(","))
     n = 60 if args.quick else args.configurations
     results = {}
     for robot in args.robots.split(","):
-        runs = study(robot, args.seeds, n, names, args.preset)
+        runs = study(robot, args.seeds, n, names, args.preset, bounds, args.seed)
         results[robot] = {k: v for k, v in runs.items()}
     print(table(results))
     if args.plot:

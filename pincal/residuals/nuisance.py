@@ -190,6 +190,12 @@ class KindBlock:
     def __len__(self) -> int:
         return len(self.observations)
 
+    def objects(self, column: str, prefix: str) -> tuple[dict[str, NuisanceChain], list[np.ndarray]]:
+        """The chain ``<prefix>.<id>`` of each object of id column ``column``, and each one's rows."""
+        ids = np.array(self.observations.column(column))
+        chains = {k: NuisanceChain.of(self.model.parameters, f"{prefix}.{k}") for k in dict.fromkeys(ids.tolist())}
+        return chains, [np.flatnonzero(ids == k) for k in chains]
+
     @property
     def rows(self) -> int:
         """Number of residual rows."""

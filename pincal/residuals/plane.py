@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pincal.residuals.nuisance import KindBlock, NuisanceChain, positions
+from pincal.residuals.nuisance import KindBlock, positions
 
 
 class PlaneBlock(KindBlock):
@@ -37,9 +37,7 @@ class PlaneBlock(KindBlock):
 
     def __init__(self, model, observations, name: str | None = None):  # noqa: ANN001
         super().__init__(model, observations, name)
-        planes = np.array(self.observations.column("plane"))
-        self.planes = {j: NuisanceChain.of(model.parameters, f"plane.{j}") for j in dict.fromkeys(planes)}
-        self.which = [np.flatnonzero(planes == j) for j in self.planes]
+        self.planes, self.which = self.objects("plane", "plane")
         self.radius = float(self.observations.settings.probe_radius)
 
     def residuals(self, theta: np.ndarray, columns: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pincal.residuals.nuisance import KindBlock, NuisanceChain, point_twist, positions
+from pincal.residuals.nuisance import KindBlock, point_twist, positions
 
 
 class PointsBlock(KindBlock):
@@ -33,9 +33,7 @@ class PointsBlock(KindBlock):
 
     def __init__(self, model, observations, name: str | None = None):  # noqa: ANN001
         super().__init__(model, observations, name)
-        markers = self.observations.column("marker")
-        self.markers = {m: NuisanceChain.of(model.parameters, f"marker.{m}") for m in dict.fromkeys(markers)}
-        self.which = [np.flatnonzero(np.array(markers) == m) for m in self.markers]
+        self.markers, self.which = self.objects("marker", "marker")
 
     @property
     def width(self) -> int:

@@ -41,13 +41,11 @@ class SphereBlock(KindBlock):
     def __init__(self, model, observations, name: str | None = None):  # noqa: ANN001
         super().__init__(model, observations, name)
         ps: ParameterSet = model.parameters
-        spheres = np.array(self.observations.column("sphere"))
         radii = self.observations.settings.radii
-        self.centres = {s: NuisanceChain.of(ps, f"sphere.{s}") for s in dict.fromkeys(spheres)}
+        self.centres, self.which = self.objects("sphere", "sphere")
         self.radius: dict[str, float | NuisanceChain] = {
             s: float(radii[s]) if s in radii else NuisanceChain.of(ps, radius_name(s)) for s in self.centres
         }
-        self.which = [np.flatnonzero(spheres == s) for s in self.centres]
 
     def residuals(self, theta: np.ndarray, columns: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """Distances to the spheres ``(n, 1)`` [m] and their Jacobian (module docstring)."""
