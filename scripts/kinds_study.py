@@ -4,9 +4,10 @@ For each robot (ur5, panda) and seed: a true robot with placement errors (1 mm, 
 joint offsets 0.01 rad; :mod:`pincal.simulation`), then each kind alone and some combinations,
 at realistic noise (tracker 0.05 mm and 0.5 mrad, mocap 0.3 mm, probe 0.02 mm, camera 0.3 px),
 identified with the ``placements`` preset (the analysis fixes what the kind cannot see). The
-yardstick is the same for every kind: held-out configurations measured as poses by the tracker,
-scored after registering the base frame and tool onto them (:func:`pincal.kinds.registered_errors`),
-so that kinds without a tracker frame compare with the pose tracker on the same configurations.
+yardstick is the same for every kind: 30 held-out configurations measured as poses by a perfect
+tracker (the true poses: a 0.05 mm tracker would put a 0.087 mm floor under every kind), scored
+after registering the base frame and tool onto them (:func:`pincal.kinds.registered_errors`), so
+that kinds without a tracker frame compare with the pose tracker on the same configurations.
 Medians over seeds.
 
     python scripts/kinds_study.py --seeds 5 --plot docs/measurement-kinds.png
@@ -21,11 +22,13 @@ import time
 import numpy as np
 
 from pincal.calibrate import calibrate
+from pincal.calibration_model import CalibrationModel
 from pincal.kinds import measurement_setup, registered_errors
-from pincal.parameters import Kind
+from pincal.parameters import Kind, base_values
 from pincal.presets import make_preset
 from pincal.robot import load_robot
-from pincal.simulation import SimulationOptions, simulate_experiment
+from pincal.simulation import TRACKER, SimulationOptions, simulate_experiment
+from pincal.synthetic import simulate_pose_set
 
 #: What is calibrated together: a name and the kinds (pixels-in = eye-in-hand).
 STUDIES = {
@@ -45,8 +48,16 @@ QUICK = ("pose (tracker)", "plane (probe)", "plane + pixels")
 
 def _experiment(robot, kind: str, n: int, seed: int):  # noqa: ANN001, ANN202
     eye = "in-hand" if kind == "pixels-in" else "to-hand"
-    opts = SimulationOptions(kind="pixels" if kind == "pixels-in" else kind, poses=n, verify=3, eye=eye)
+    opts = SimulationOptions(kind="pixels" if kind == "pixels-in" else kind, poses=n, verify=30, eye=eye)
     return simulate_experiment(robot, opts, np.random.default_rng(seed))
+
+
+def true_poses(robot, experiment):  # noqa: ANN001, ANN201 -- a PoseSet
+    """The held-out configurations' true poses (a perfect tracker): the yardstick is the robot, not the noise."""
+    truth = experiment.truth
+    ps = make_preset(truth["preset"], robot, position_only=False).with_nominal(base_values(TRACKER))
+    theta = np.array([truth["parameters"][n] for n in ps.names])
+    return simulate_pose_set(CalibrationModel(robot, ps), theta, experiment.verification_poses.q, prefix="h")
 
 
 def run_one(robot, kinds: tuple[str, ...], experiments: dict, held, preset: str, bounds=None) -> dict:  # noqa: ANN001
@@ -84,7 +95,7 @@ def study(
     for seed in range(first, first + seeds):
         needed = sorted({k for name in names for k in STUDIES[name]} | {"pose"})
         experiments = {k: _experiment(robot, k, n, seed) for k in needed}
-        held = experiments["pose"].verification_poses  # the same held-out configurations for all
+        held = true_poses(robot, experiments["pose"])  # the same held-out configurations for all
         for name in names:
             out[name].append(run_one(robot, STUDIES[name], experiments, held, preset, bounds))
     return out

@@ -26,8 +26,8 @@ def test_jacobian_matches_central_differences(request, robot_name, kind, eye):
     Checked away from the truth (every parameter moved by ~1e-3), so that no residual vanishes.
     """
     robot = request.getfixturevalue(robot_name)
-    if robot_name == "linkage" and kind == "pixels":
-        pytest.skip("the linkage's platform does not face a camera often enough for a board")
+    if robot_name == "linkage" and eye == "in-hand":
+        pytest.skip("the linkage's platform keeps its z axis fixed: a flange camera never looks at a table board")
     _, _, obs, _ = observations(robot, kind, n=12, sigma=1e-4 if kind != "pixels" else 0.3, seed=5, eye=eye)
     setup = setup_for(robot, kind, obs)
     theta = setup.model.parameters.nominal + np.random.default_rng(1).normal(
