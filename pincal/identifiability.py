@@ -15,7 +15,9 @@ by ``L``. On that scaled Jacobian ``J~`` (rows = residuals, columns = free param
   parameters are kept and can absorb the fixed ones within their bounds; ties go to the
   earlier parameter.
 * for every fixed parameter, its *dependent group*: the kept parameters whose columns combine
-  into its column (the direction the data cannot see).
+  into its column (the direction the data cannot see); a column below ``rtol * s_1`` is a
+  parameter the data do not see at all, a group of one (:func:`describe_group` names groups
+  by what their members describe: base frame, tool, joint, plane, camera).
 """
 
 from __future__ import annotations
@@ -73,6 +75,35 @@ class Identifiability:
         for g in self.groups:
             lines.append(f"  fixed {g[0]} (dependent group: {', '.join(g)})")
         return "\n".join(lines)
+
+
+def describe_group(group: tuple[str, ...], parameters: ParameterSet) -> str:
+    """A dependent group in the terms of what its parameters describe.
+
+    ``X, Y (base frame) trade off with plane.p1.d (plane p1)``: members are named with their
+    owner (the base frame, the tool, a joint, a plane, a camera, ...); a group of one is a
+    parameter the data do not see at all (its column is zero).
+    """
+    parts: dict[str, list[str]] = {}
+    for name in group:
+        p = parameters[name]
+        parts.setdefault(_owner(p.owner, p.kind.value), []).append(name)
+    if len(group) == 1:
+        return f"the data do not see {group[0]} ({next(iter(parts))}) at all"
+    text = [f"{', '.join(names)} ({owner})" for owner, names in parts.items()]
+    if len(text) == 1:
+        return f"{text[0]} trade off among themselves"
+    return f"{text[0]} trade off with {'; '.join(text[1:])}"
+
+
+def _owner(owner: str, kind: str) -> str:
+    if kind == "base":
+        return "base frame"
+    if kind == "tool":
+        return f"tool in {owner}" if owner else "tool"
+    if kind == "nuisance":
+        return owner or "measured object"
+    return f"joint {owner}" if owner else kind
 
 
 def scale_columns(parameters: ParameterSet, names: tuple[str, ...], length: float) -> np.ndarray:
@@ -157,8 +188,11 @@ def analyse(
         col_norms = np.linalg.norm(Jk, axis=0)
         for j, k in enumerate(drop):
             contrib = np.abs(coefs[:, j]) * col_norms
-            ref = max(float(np.linalg.norm(Js[:, k])), 1e-300)
-            partners = [names[keep[i]] for i in np.flatnonzero(contrib > 1e-6 * ref)]
+            norm = float(np.linalg.norm(Js[:, k]))
+            if norm <= rtol * smax:  # a column the data do not see at all: no partners, only round-off
+                groups.append((names[k],))
+                continue
+            partners = [names[keep[i]] for i in np.flatnonzero(contrib > 1e-6 * norm)]
             groups.append((names[k], *partners))
 
     sk = np.linalg.svd(Js[:, keep], compute_uv=False) if keep.size else np.zeros(0)

@@ -205,7 +205,9 @@ def result_json(result: CalibrationResult, **kw: object) -> str:
 
 def _provenance(calibration: Calibration, inputs: list[dict] | None, created: str | None) -> dict:
     setup = calibration.setup
-    labels = {"identification": calibration.poses.labels}
+    labels = {}
+    if calibration.poses is not None:  # None for measurement kinds other than poses and points
+        labels["identification"] = calibration.poses.labels
     if calibration.verify is not None:
         labels["verification"] = calibration.verify.labels
     out = {
