@@ -10,6 +10,7 @@ on the ``pincal`` logger at WARNING and kept in :attr:`CalibrationResult.warning
 
 from pincal.calibrate import calibrate, errors
 from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel, FramePrediction
+from pincal.compensate import compensate
 from pincal.exceptions import (
     ConfigurationError,
     DataError,
@@ -76,6 +77,7 @@ __all__ = [
     "WorkspacePriorBlock",
     "analyse",
     "calibrate",
+    "compensate",
     "errors",
     "estimate_base_frame",
     "evaluate_poses",

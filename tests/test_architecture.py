@@ -23,7 +23,7 @@ LAYERS = {
         "pincal.paper_data",
         "pincal.robot_data",
     },
-    "data": {"pincal.poses", "pincal.robot", "pincal.configurations"},  # and pincal.measurement.*
+    "data": {"pincal.poses", "pincal.robot", "pincal.configurations", "pincal.targets"},  # and pincal.measurement.*
     "identification": {
         "pincal.parameters",
         "pincal.chain",
@@ -39,6 +39,7 @@ LAYERS = {
         "pincal.frames",
         "pincal.pipeline",
         "pincal.synthetic",
+        "pincal.inverse_kinematics",
     },  # and pincal.residuals.*
     "outputs": {
         "pincal.tables",
@@ -47,6 +48,7 @@ LAYERS = {
         "pincal.viewer",
         "pincal.viewer_page",
         "pincal.result_io",
+        "pincal.compensate",
     },
     "applications": {"pincal.demo", "pincal.testbed"},  # and pincal.cli.*
 }

@@ -13,7 +13,7 @@ import sys
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 
-from pincal.cli import calibrate, demo, measure, view
+from pincal.cli import calibrate, compensate, demo, measure, view
 from pincal.cli.common import Parser, add_common, formatter
 from pincal.exceptions import PincalError, UsageError
 
@@ -24,6 +24,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "prepare": measure.run_prepare,
     "base-frame": measure.run_base_frame,
     "view": view.run,
+    "compensate": compensate.run,
     "import-mocap": measure.run_import_mocap,
 }
 
@@ -36,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_parser(sub)
     calibrate.add_parser(sub)
     view.add_parser(sub)
+    compensate.add_parser(sub)
     measure.add_parsers(sub)
     return parser
 

@@ -1,0 +1,100 @@
+"""``pincal compensate``: corrected commands for a controller that keeps its nominal kinematics."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from pincal.cli.common import add_common, at_least, formatter, positive
+from pincal.compensate import POSITION_TOLERANCE, ROTATION_TOLERANCE
+
+log = logging.getLogger("pincal")
+
+EPILOG = """Each target's status: ok (reached within the tolerances), not_reached (the closest pose the
+robot can take is farther), at_limit (farther, with a joint on its limit), outside_limits (the
+given configuration is outside the joint limits). Targets not reached are named on stderr and
+stay in the output with their status; --check makes them exit with status 3.
+
+examples:
+  pincal compensate result.json --joints program.csv -o corrected.csv
+  pincal compensate result.json --poses targets.csv -o filtered.csv --check
+  pincal compensate result.json --joints program.csv --position-only -o corrected.csv"""
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the command."""
+    p = sub.add_parser(
+        "compensate",
+        help="corrected commands for a controller with the nominal kinematics",
+        formatter_class=formatter,
+        epilog=EPILOG,
+    )
+    p.add_argument("result", type=Path, help="result JSON of pincal calibrate")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument(
+        "--joints",
+        type=Path,
+        metavar="CONFIGURATIONS.csv",
+        help="configurations commanded with the nominal model (config,<joints>): each is corrected so that "
+        "the calibrated robot puts the measured frame where the nominal model said",
+    )
+    g.add_argument(
+        "--poses",
+        type=Path,
+        metavar="TARGETS.csv",
+        help="Cartesian targets of the measured frame in the measurement frame (config,x,y,z[,qx,qy,qz,qw] "
+        "in m, scalar-last; optional joint columns: where to look for each)",
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        required=True,
+        help="output configurations CSV with errors and status ('-': stdout)",
+    )
+    p.add_argument("--position-only", action="store_true", help="match the position only (ignore orientations)")
+    p.add_argument(
+        "--position-tolerance",
+        type=positive,
+        default=POSITION_TOLERANCE,
+        help=f"reached within this position error [m] ({POSITION_TOLERANCE:g})",
+    )
+    p.add_argument(
+        "--rotation-tolerance",
+        type=positive,
+        default=ROTATION_TOLERANCE,
+        help=f"... and this rotation error [rad] ({ROTATION_TOLERANCE:g})",
+    )
+    p.add_argument("--max-iterations", type=at_least(1), default=100, help="solver iterations per target (100)")
+    p.add_argument("--check", action="store_true", help="exit with status 3 if any target is not reached")
+    add_common(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command."""
+    from pincal.compensate import compensate, compensation_csv
+    from pincal.outputs import Outputs
+    from pincal.result_io import load_result
+
+    inputs = (args.result, args.joints, args.poses)
+    Outputs(inputs).file(args.output)  # refused before any work
+    loaded = load_result(args.result)
+    outputs = Outputs((*inputs, loaded.model.robot.urdf_path))
+    outputs.file(args.output)
+    comp = compensate(
+        loaded,
+        configurations=args.joints,
+        poses=args.poses,
+        position_only=args.position_only,
+        position_tolerance=args.position_tolerance,
+        rotation_tolerance=args.rotation_tolerance,
+        max_iterations=args.max_iterations,
+    )
+    print(comp.summary(), file=sys.stderr if outputs.stdout_taken else sys.stdout)
+    with outputs.transaction():
+        outputs.write_text(args.output, compensation_csv(comp))
+    if str(args.output) != "-":
+        log.info("wrote %s", args.output)
+    return 3 if args.check and comp.failed else 0
