@@ -42,7 +42,7 @@ from typing import Protocol
 import numpy as np
 
 from pincal.calibration_model import CalibrationModel
-from pincal.configurations import ConfigurationSet, read_configurations
+from pincal.configurations import COMPENSATION_COLUMNS, ConfigurationSet, read_configurations
 from pincal.exceptions import DataError, UsageError
 from pincal.inverse_kinematics import IKSolution, InverseKinematics
 from pincal.rigid import matrix_to_quat
@@ -66,8 +66,8 @@ ROTATION_TOLERANCE = 1e-3
 RESTARTS = 8
 #: Failed targets named one by one in the log (the rest are counted).
 LOGGED_FAILURES = 10
-#: Extra columns of the output after the joints (DESIGN, "Compensation").
-ERROR_COLUMNS = ("position_error_m", "rotation_error_rad", "iterations", "status")
+#: Extra columns of the output after the joints (DESIGN, "Compensation"), then the filtered target.
+ERROR_COLUMNS, FILTERED_COLUMNS = COMPENSATION_COLUMNS[:4], COMPENSATION_COLUMNS[4:]
 
 
 class Calibrated(Protocol):
@@ -387,9 +387,9 @@ def compensation_csv(comp: Compensation) -> str:
     header = ["config", *comp.joint_names, *ERROR_COLUMNS]
     quat = None
     if comp.filtered_position is not None:
-        header += ["fx", "fy", "fz"]
+        header += FILTERED_COLUMNS[:3]
         if comp.filtered_rotation is not None:
-            header += ["fqx", "fqy", "fqz", "fqw"]
+            header += FILTERED_COLUMNS[3:]
             quat = matrix_to_quat(comp.filtered_rotation)
     w.writerow(header)
     for i, label in enumerate(comp.labels):

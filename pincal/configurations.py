@@ -2,7 +2,8 @@
 
 Configurations CSV (DESIGN): ``config,<joint names>`` [rad or m], one row per configuration, in
 the order to measure them. Readers also accept a pose set (its ``pose`` column is the label,
-its measurement columns are ignored), so the configurations of a measured set can be reused.
+its measurement columns are ignored), so the configurations of a measured set can be reused,
+and the output of ``pincal compensate`` (its error, status and filtered-target columns are ignored).
 
 A configuration is *valid* when it is inside the joint limits and, where the URDF has collision
 geometry, the robot touches neither itself nor the floor (Pinocchio's collision model, coal's
@@ -34,6 +35,20 @@ log = logging.getLogger(__name__)
 
 #: Label columns a configurations reader accepts: its own, and a pose set's.
 LABEL_COLUMNS = ("config", "pose")
+#: Columns that ``pincal compensate`` appends to a configurations CSV (not joints; readers skip them).
+COMPENSATION_COLUMNS = (
+    "position_error_m",
+    "rotation_error_rad",
+    "iterations",
+    "status",
+    "fx",
+    "fy",
+    "fz",
+    "fqx",
+    "fqy",
+    "fqz",
+    "fqw",
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,7 +117,7 @@ def read_configurations(path: str | Path, joint_names: Sequence[str] | None = No
     header = [c.strip() for c in rows[0][1]]
     if not header or header[0] not in LABEL_COLUMNS:
         raise DataError(f"first column must be 'config' (or a pose set's 'pose'), got {header[0]!r}", src)
-    measured = {"x", "y", "z", "qx", "qy", "qz", "qw"}
+    measured = {"x", "y", "z", "qx", "qy", "qz", "qw", *COMPENSATION_COLUMNS}
     columns = [c for c in header[1:] if c not in measured] if joint_names is None else list(joint_names)
     missing = [j for j in columns if j not in header]
     if missing:

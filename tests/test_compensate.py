@@ -1,0 +1,367 @@
+"""Compensation: inverse kinematics on the calibrated model, corrected commands, targets and the CLI."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from conftest import assert_close
+
+import pincal
+import pincal.configurations
+import pincal.workspace
+from pincal.calibrate import calibrate
+from pincal.calibration_model import CalibrationModel
+from pincal.cli import main
+from pincal.compensate import STATUSES, compensate, compensation_csv
+from pincal.exceptions import DataError, UsageError
+from pincal.inverse_kinematics import InverseKinematics
+from pincal.paper_data import PAPER_UPDATED
+from pincal.presets import offsets_preset, paper_preset
+from pincal.result_io import load_result, result_json
+from pincal.results import CalibrationResult
+from pincal.rigid import log3, matrix_to_quat
+from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+from pincal.targets import TargetSet, read_targets, targets_csv
+
+ROBOTS = ("linkage", "ur5", "panda")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A simulated true robot, its calibration from noisy poses and held-out configurations."""
+
+    model: CalibrationModel
+    truth: np.ndarray
+    result: CalibrationResult
+    held_out: np.ndarray
+
+
+def _scenario(robot) -> Scenario:
+    """Linkage: the paper's Table 4 truth; ur5/panda: 1 mm, 10 mrad errors of the offsets preset."""
+    ps = paper_preset(robot) if robot.name == "linkage" else offsets_preset(robot)
+    model = CalibrationModel(robot, ps)
+    rng = np.random.default_rng(1)
+    truth = ps.values(PAPER_UPDATED) if robot.name == "linkage" else perturb_parameters(ps, rng, 1e-3, 1e-2)
+    noise = {"sigma_t": 5e-5, "sigma_r": 5e-4}
+    poses = simulate_pose_set(model, truth, sample_configurations(model, 40, rng), rng, **noise)
+    verify = simulate_pose_set(model, truth, sample_configurations(model, 30, rng), rng, prefix="v", **noise)
+    result = calibrate(model, poses, verify)
+    return Scenario(model, truth, result, sample_configurations(model, 20, rng, margin=0.15))
+
+
+@pytest.fixture(scope="module")
+def scenarios(linkage, ur5, panda):
+    logging.getLogger("pincal").setLevel(logging.ERROR)  # bound hits of the paper preset are expected
+    try:
+        return {r.name: _scenario(r) for r in (linkage, ur5, panda)}
+    finally:
+        logging.getLogger("pincal").setLevel(logging.NOTSET)
+
+
+def _errors(model, theta, q, R_t, p_t):
+    """Position [m] and rotation [rad] errors of the frame at ``q`` under ``theta`` from the targets."""
+    R, p = model.predict(theta, q)
+    rot = None if R_t is None else np.linalg.norm(log3(np.transpose(R, (0, 2, 1)) @ R_t), axis=1)
+    return np.linalg.norm(p - p_t, axis=1), rot
+
+
+def _rms(x):
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+# -- the inverse kinematics ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("position_only", [False, True])
+def test_ik_jacobian_matches_central_differences(scenarios, name, position_only):
+    """dr/dq of the IK residual (mimic expansion, base frame, L-weighted log3) equals central differences."""
+    s = scenarios[name]
+    ik = InverseKinematics(s.model, s.result.values)
+    rng = np.random.default_rng(3)
+    for q in s.held_out[:4]:
+        R_t, p_t = s.model.predict(s.truth, (q + rng.normal(scale=0.05, size=q.size))[None])
+        R = None if position_only else R_t[0]
+        r, J = ik.residual(q, p_t[0], R)
+        assert J is not None and J.shape == (3 if position_only else 6, q.size)
+        h = 1e-6
+        fd = np.column_stack(
+            [
+                (ik.residual(q + h * e, p_t[0], R, False)[0] - ik.residual(q - h * e, p_t[0], R, False)[0]) / (2 * h)
+                for e in np.eye(q.size)
+            ]
+        )
+        assert_close(J, fd, atol=1e-8, what=f"{name} IK Jacobian")
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_ik_frame_is_the_calibration_models_prediction(scenarios, name):
+    """The IK's frame at ``q`` is ``CalibrationModel.predict(theta, q)`` (twin, mimic joints, base)."""
+    s = scenarios[name]
+    ik = InverseKinematics(s.model, s.truth)
+    R, p = ik.poses(s.held_out)
+    R_ref, p_ref = s.model.predict(s.truth, s.held_out)
+    assert_close(p, p_ref, atol=1e-12, what="position")
+    assert_close(R, R_ref, atol=1e-12, what="rotation")
+
+
+# -- corrected commands ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_identity_calibration_returns_the_input_unchanged(scenarios, name):
+    """Nominal = calibrated: every configuration comes back bit for bit, ok, in 0 iterations."""
+    s = scenarios[name]
+    identity = SimpleNamespace(model=s.model, nominal=s.result.nominal, values=s.result.nominal)
+    comp = compensate(identity, configurations=s.held_out)
+    assert np.array_equal(comp.q, s.held_out)
+    assert set(comp.status) == {"ok"} and not comp.iterations.any() and not comp.position_error.any()
+    R, p = s.model.predict(s.result.nominal, s.held_out)
+    targets = TargetSet(comp.labels, p, matrix_to_quat(R), s.model.robot.joint_names, s.held_out)
+    comp = compensate(identity, poses=targets)
+    assert np.array_equal(comp.q, comp.start) and not comp.iterations.any()
+    assert_close(comp.filtered_position, p, atol=1e-9, what="filtered = target")
+
+
+@pytest.mark.parametrize("name", ("ur5", "panda"))
+def test_compensated_configurations_reach_nominal_poses_to_the_calibration_accuracy(scenarios, name):
+    """Under the truth, compensated commands land within the verification RMS; nominal ones are far off."""
+    s = scenarios[name]
+    comp = compensate(s.result, configurations=s.held_out)
+    R_t, p_t = s.model.predict(s.result.nominal, s.held_out)
+    assert_close(comp.target_position, p_t, atol=1e-12, what="the nominal pose is what the user meant")
+    assert comp.status.count("ok") >= 18, comp.summary()
+    ok = np.array(comp.status) == "ok"
+    e_nom = _errors(s.model, s.truth, s.held_out, R_t, p_t)
+    e_comp = _errors(s.model, s.truth, comp.q, R_t, p_t)
+    after = s.result.verification[1]
+    assert _rms(e_comp[0][ok]) < after.rms_translation < 0.1 * _rms(e_nom[0])
+    assert _rms(e_comp[1][ok]) < after.rms_rotation < 0.1 * _rms(e_nom[1])
+
+
+def test_linkage_compensation_reaches_its_positions_and_poses_it_can_take(scenarios):
+    """Linkage (4 joints): nominal positions are reached where the true robot can, and full poses it takes.
+
+    Positions within ~10 mm of the nominal reach lie outside the true robot's (Table 4 shortens
+    a2 and adds a3): those are reported, and no other start reaches them closer.
+    """
+    s = scenarios["linkage"]
+    after = s.result.verification[1]
+    comp = compensate(s.result, configurations=s.held_out, position_only=True)
+    _, p_t = s.model.predict(s.result.nominal, s.held_out)
+    ok = np.array(comp.status) == "ok"
+    assert ok.sum() >= 15 and comp.rotation_error is None
+    e_nom, _ = _errors(s.model, s.truth, s.held_out, None, p_t)
+    e_comp, _ = _errors(s.model, s.truth, comp.q, None, p_t)
+    assert _rms(e_comp[ok]) < after.rms_translation < 0.01 * _rms(e_nom)
+    ik = InverseKinematics(s.model, s.result.values)
+    starts = np.random.default_rng(0).uniform(ik.lower, ik.upper, size=(20, 4))
+    for i in np.flatnonzero(~ok):
+        closest = min(ik.solve(q0, p_t[i]).position_error for q0 in starts)
+        assert closest > comp.position_error[i] - 1e-9 > comp.position_tolerance
+    R, p = s.model.predict(s.truth, s.held_out)  # poses the true robot takes, with their branch
+    targets = TargetSet(comp.labels, p, matrix_to_quat(R), s.model.robot.joint_names, s.held_out)
+    comp = compensate(s.result, poses=targets)
+    e_nom = _errors(s.model, s.truth, comp.start, R, p)
+    e_comp = _errors(s.model, s.truth, comp.q, R, p)
+    assert _rms(e_comp[0]) < after.rms_translation < 0.01 * _rms(e_nom[0])
+    assert _rms(e_comp[1]) < after.rms_rotation < 0.1 * _rms(e_nom[1])
+
+
+def test_linkage_full_poses_it_cannot_take_are_reported(scenarios):
+    """A 4-joint robot cannot take the nominal orientations under the truth: closest pose, not_reached."""
+    s = scenarios["linkage"]
+    comp = compensate(s.result, configurations=s.held_out)
+    assert "not_reached" in comp.status and comp.rotation_error is not None
+    bad = np.array(comp.status) == "not_reached"
+    assert np.all(
+        (comp.position_error[bad] > comp.position_tolerance) | (comp.rotation_error[bad] > comp.rotation_tolerance)
+    )
+    # the least-squares closest pose: the gradient of |r|^2 vanishes (no joint is on a limit)
+    ik = InverseKinematics(s.model, s.result.values)
+    for i in np.flatnonzero(bad)[:3]:
+        r, J = ik.residual(comp.q[i], comp.target_position[i], comp.target_rotation[i])
+        assert np.linalg.norm(J.T @ r) < 1e-5 * np.linalg.norm(J) * np.linalg.norm(r)
+
+
+def test_filtered_targets_map_back_to_the_corrected_configurations(scenarios):
+    """The controller's nominal IK of a filtered target, from the corrected configuration, returns it."""
+    s = scenarios["ur5"]
+    R, p = s.model.predict(s.truth, s.held_out[:6])
+    comp = compensate(s.result, poses=TargetSet(tuple("abcdef"), p, matrix_to_quat(R)))
+    nominal = InverseKinematics(s.model, s.result.nominal)
+    for i in range(6):
+        sol = nominal.solve(comp.q[i], comp.filtered_position[i], comp.filtered_rotation[i])
+        assert sol.iterations == 0 or np.abs(sol.q - comp.q[i]).max() < 1e-9
+        assert sol.position_error < 1e-12
+
+
+def test_unreachable_targets_are_reported_by_row(scenarios, caplog):
+    """A target 5 m away and one inside the workspace: the first fails by name, the second is ok."""
+    s = scenarios["ur5"]
+    R, p = s.model.predict(s.truth, s.held_out[:2])
+    p = p.copy()
+    p[0] += [5.0, 0.0, 0.0]
+    with caplog.at_level(logging.WARNING, logger="pincal"):
+        comp = compensate(s.result, poses=TargetSet(("far", "near"), p, matrix_to_quat(R)))
+    assert comp.status == ("not_reached", "ok") and comp.failed == ("far",)
+    assert comp.position_error[0] > 3.0
+    assert "target 1 (far): not_reached" in caplog.text and "near" not in caplog.text
+
+
+def test_targets_outside_the_joint_limits_are_reported(linkage):
+    """Linkage j2 in [-0.8, 0.8]: a configuration at j2 = 1 is outside_limits, its pose at_limit."""
+    model = CalibrationModel(linkage, paper_preset(linkage))
+    identity = SimpleNamespace(model=model, nominal=model.parameters.nominal, values=model.parameters.nominal)
+    q = np.array([[0.1, 1.0, 0.2, 0.3], [0.1, 0.5, 0.2, 0.3]])
+    comp = compensate(identity, configurations=q)
+    assert comp.status == ("outside_limits", "ok")
+    assert "j2 = 1 above its upper limit 0.8" in comp.notes[0]
+    assert comp.q[0, 1] == 0.8  # the command written stays inside the limits
+    _, p = model.predict(model.parameters.nominal, q)
+    seeds = np.array([[0.1, 0.7, 0.2, 0.3], [0.1, 0.5, 0.2, 0.3]])
+    comp = compensate(identity, poses=TargetSet(("beyond", "inside"), p, None, linkage.joint_names, seeds))
+    assert comp.status == ("at_limit", "ok") and "j2 = 0.8 at its upper limit 0.8" in comp.notes[0]
+
+
+def test_compensate_rejects_bad_calls(scenarios):
+    """Neither or both inputs, a tolerance <= 0, configurations of another robot: one-line errors."""
+    s = scenarios["ur5"]
+    with pytest.raises(UsageError, match="either configurations"):
+        compensate(s.result)
+    with pytest.raises(UsageError, match="either configurations"):
+        compensate(s.result, configurations=s.held_out, poses=TargetSet(("a",), np.zeros((1, 3))))
+    with pytest.raises(UsageError, match="position tolerance must be a finite number > 0"):
+        compensate(s.result, configurations=s.held_out, position_tolerance=0.0)
+    with pytest.raises(DataError, match=r"expected \(n, 6\)"):
+        compensate(s.result, configurations=np.zeros((2, 4)))
+    with pytest.raises(UsageError, match="without .values"):
+        compensate(SimpleNamespace(model=s.model, nominal=s.result.nominal), configurations=s.held_out)
+
+
+# -- files -----------------------------------------------------------------------------------------
+
+
+def test_targets_round_trip_and_pose_sets_are_targets(tmp_path, pose_file):
+    """targets_csv -> read_targets gives the same targets; a pose set reads as targets with starts."""
+    rng = np.random.default_rng(0)
+    quat = rng.normal(size=(3, 4))
+    quat /= np.linalg.norm(quat, axis=1)[:, None]
+    t = TargetSet(("a", "b", "c"), rng.normal(size=(3, 3)), quat, ("j1", "j2"), rng.normal(size=(3, 2)))
+    path = tmp_path / "t.csv"
+    path.write_text(targets_csv(t))
+    back = read_targets(path)
+    assert back.labels == t.labels and back.joint_names == t.joint_names
+    assert np.array_equal(back.position, t.position) and np.array_equal(back.seeds, t.seeds)
+    assert_close(back.quaternion, t.quaternion, atol=1e-15)
+    poses = read_targets(pose_file)
+    assert poses.joint_names == ("j1", "j2", "j4", "j5") and not poses.position_only
+
+
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("label,x,y,z\na,1,2,3\n", "first column must be 'config'"),
+        ("config,x,y\na,1,2\n", "missing columns z"),
+        ("config,x,y,z,qx,qy,qw\na,1,2,3,0,0,1\n", "incomplete quaternion: missing columns qz"),
+        ("config,x,y,z\na,1,2,3\nb,1,two,3\n", "row 3, column y: 'two' is not a number"),
+        ("config,x,y,z\na,1,2,3\na,1,2,3\n", "duplicated target labels a"),
+        ("config,x,y,z,qx,qy,qz,qw\na,1,2,3,0,0,0,2\n", "row 2: quaternion norm 2.000000 is far from 1"),
+        ("config,x,y,z\na,1,2\n", "row 2 has 3 fields, the header has 4"),
+        ("config,x,y,z\n", "no targets after the header"),
+    ],
+)
+def test_targets_reader_errors(tmp_path, text, message):
+    """Each bad targets file is one DataError naming the file, the row and the column."""
+    path = tmp_path / "t.csv"
+    path.write_text(text)
+    with pytest.raises(DataError) as exc:
+        read_targets(path)
+    assert message in str(exc.value) and str(path) in str(exc.value)
+
+
+@pytest.fixture(scope="module")
+def result_file(scenarios, tmp_path_factory):
+    path = tmp_path_factory.mktemp("compensate") / "ur5.json"
+    path.write_text(result_json(scenarios["ur5"].result, robot_spec="ur5", preset_spec="offsets"))
+    return path
+
+
+def test_loaded_result_and_calibration_result_give_the_same_commands(scenarios, result_file):
+    """pincal.compensate takes a CalibrationResult, load_result's result or the JSON path alike."""
+    s = scenarios["ur5"]
+    a = pincal.compensate(s.result, configurations=s.held_out[:5])
+    b = pincal.compensate(load_result(result_file), configurations=s.held_out[:5])
+    c = pincal.compensate(str(result_file), configurations=s.held_out[:5])
+    assert_close(b.q, a.q, atol=1e-12, what="loaded")
+    assert np.array_equal(b.q, c.q)
+
+
+def test_cli_output_follows_the_contract_and_round_trips(scenarios, result_file, tmp_path, capsys):
+    """The output is the configurations CSV plus the DESIGN columns; both configuration readers read it back."""
+    s = scenarios["ur5"]
+    joints = s.model.robot.joint_names
+    program = tmp_path / "program.csv"
+    program.write_text(
+        pincal.configurations.configurations_csv(pincal.configurations.ConfigurationSet.of(joints, s.held_out))
+    )
+    out = tmp_path / "corrected.csv"
+    assert main(["compensate", str(result_file), "--joints", str(program), "-o", str(out), "--check"]) == 0
+    assert "compensated 20 configurations: 20 ok" in capsys.readouterr().out
+    header = out.read_text().splitlines()[0].split(",")
+    assert header == ["config", *joints, "position_error_m", "rotation_error_rad", "iterations", "status"]
+    expected = pincal.compensate(load_result(result_file), configurations=s.held_out)
+    for read in (
+        pincal.configurations.read_configurations(out, joints),
+        pincal.configurations.read_configurations(out),
+    ):
+        assert read.labels == expected.labels and read.joint_names == joints
+        assert np.array_equal(read.q, expected.q)
+    assert np.array_equal(pincal.workspace.read_configurations(out, joints), expected.q)
+    R, p = s.model.predict(s.truth, s.held_out[:3])
+    targets = tmp_path / "targets.csv"
+    targets.write_text(targets_csv(TargetSet(("t1", "t2", "t3"), p, matrix_to_quat(R))))
+    assert main(["compensate", str(result_file), "--poses", str(targets), "-o", str(out), "-q"]) == 0
+    text = out.read_text()
+    assert text.splitlines()[0].endswith("iterations,status,fx,fy,fz,fqx,fqy,fqz,fqw")
+    assert pincal.configurations.read_configurations(out).labels == ("t1", "t2", "t3")
+    assert text == compensation_csv(pincal.compensate(load_result(result_file), poses=targets))
+
+
+def test_cli_check_exit_status_and_errors(scenarios, result_file, tmp_path, capsys):
+    """--check exits 3 on a target not reached (named on stderr); usage errors 2, data errors 1."""
+    s = scenarios["ur5"]
+    _, p = s.model.predict(s.truth, s.held_out[:2])
+    p = p + [[4.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+    targets = tmp_path / "targets.csv"
+    targets.write_text(targets_csv(TargetSet(("far", "near"), p)))
+    out = tmp_path / "out.csv"
+    args = ["compensate", str(result_file), "--poses", str(targets), "-o", str(out)]
+    assert main(args) == 0
+    assert main([*args, "--check"]) == 3
+    err = capsys.readouterr().err
+    assert "target 1 (far): not_reached" in err
+    lines = out.read_text().splitlines()
+    assert lines[1].split(",")[10] == "not_reached" and lines[2].split(",")[10] == "ok"
+    assert ",fqx" not in lines[0]  # position-only targets: position-only filtered targets
+    assert main(["compensate", str(result_file), "-o", str(out)]) == 2
+    assert "one of the arguments --joints --poses is required" in capsys.readouterr().err
+    assert main(["compensate", str(result_file), "--poses", str(targets), "-o", str(targets)]) == 2
+    assert "refusing to overwrite input" in capsys.readouterr().err
+    bad = tmp_path / "bad.csv"
+    bad.write_text("config,shoulder_pan_joint\na,0.1\n")
+    assert main(["compensate", str(result_file), "--joints", str(bad), "-o", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "missing joint columns shoulder_lift_joint" in err and str(bad) in err
+
+
+def test_statuses_are_documented():
+    """Every status the code can write has a meaning in STATUSES and in the CLI's help."""
+    from pincal.cli.compensate import EPILOG
+
+    assert set(STATUSES) == {"ok", "not_reached", "at_limit", "outside_limits"}
+    assert all(s in EPILOG for s in STATUSES)
