@@ -269,14 +269,19 @@ def _nominal_solutions(
     return out
 
 
-def _status(sol: IKSolution, outside: tuple[str, ...], tol: tuple[float, float]) -> tuple[str, str]:
+def _status(sol: IKSolution, outside: tuple[str, ...], tol: tuple[float, float], deficit: str = "") -> tuple[str, str]:
+    """Status and note of one corrected command (see :data:`STATUSES`); ``deficit`` explains a closest pose."""
     if outside:
         return "outside_limits", "; ".join(outside)
     if sol.within(*tol):
         return "ok", ""
     if sol.at_limit:
         return "at_limit", "; ".join(sol.at_limit)
-    return "not_reached", "" if sol.converged else "the solver did not converge"
+    if not sol.converged:
+        return "not_reached", "the solver did not converge"
+    if sol.singular:
+        return "not_reached", "near-singular configuration: the target is at or beyond the edge of the reachable poses"
+    return "not_reached", deficit
 
 
 def _log_failures(comp: Compensation) -> None:
@@ -351,7 +356,8 @@ def compensate(
         outside = [() for _ in labels]
     aim = None if position_only else R_t
     sols = [calibrated.solve(start[i], p_t[i], None if aim is None else aim[i]) for i in range(len(labels))]
-    status, notes = zip(*(_status(s, o, tol) for s, o in zip(sols, outside, strict=True)), strict=True)
+    deficit = "" if aim is None or robot.nq >= 6 else f"closest pose: {robot.nq} joints cannot set a 6-D pose"
+    status, notes = zip(*(_status(s, o, tol, deficit) for s, o in zip(sols, outside, strict=True)), strict=True)
     filtered = None if configurations is not None else nominal.poses(np.array([s.q for s in sols]))
     comp = Compensation(
         mode="joints" if configurations is not None else "poses",

@@ -38,6 +38,11 @@ from pincal.solvers import levenberg_marquardt
 
 #: Joint limits at least this large [rad or m] are no limits (URDFs write 1e308 for "none").
 UNLIMITED = 1e6
+#: A solution is (near) singular when the residual Jacobian's smallest singular value (of the
+#: ``min(rows, nq)``) is below this fraction of its largest. Measured on ur5 targets: 1e-9 to
+#: 3e-5 where the solver stops at the edge of the reachable poses (it approaches a stretched
+#: elbow only asymptotically), 7e-3 and more at 28 reachable targets.
+SINGULAR = 1e-3
 
 
 @dataclass(frozen=True)
@@ -51,6 +56,8 @@ class IKSolution:
         iterations: Damped least-squares steps tried (0: the start already solved it).
         converged: Whether a tolerance test of the solver ended the solve (not the iteration cap).
         at_limit: Joints that end on one of their limits, e.g. ``("j2 = -0.8 at its lower limit -0.8",)``.
+        singular: Whether the residual Jacobian (nearly) loses rank at ``q`` (:data:`SINGULAR`): a
+            target not reached there lies at or beyond the edge of the poses the robot can take.
     """
 
     q: np.ndarray
@@ -59,6 +66,7 @@ class IKSolution:
     iterations: int
     converged: bool
     at_limit: tuple[str, ...]
+    singular: bool = False
 
     def __post_init__(self) -> None:
         q = np.array(self.q, dtype=float)
@@ -162,10 +170,18 @@ class InverseKinematics:
         res = levenberg_marquardt(
             fun, start, np.ones(start.size), self.lower, self.upper, max_iterations=self.max_iterations
         )
-        r, _ = self.residual(res.x, position, rotation, jacobian=False)
+        r, J = self.residual(res.x, position, rotation)
+        assert J is not None
+        sv = np.linalg.svd(J, compute_uv=False)
         rot = None if rotation is None else float(np.linalg.norm(r[3:])) / self.length
         return IKSolution(
-            res.x, float(np.linalg.norm(r[:3])), rot, res.evaluations - 1, res.converged, self.limits(res.x)
+            res.x,
+            float(np.linalg.norm(r[:3])),
+            rot,
+            res.evaluations - 1,
+            res.converged,
+            self.limits(res.x),
+            bool(sv[-1] <= SINGULAR * sv[0]),
         )
 
     def limits(self, q: np.ndarray, outside: bool = False) -> tuple[str, ...]:

@@ -178,6 +178,7 @@ def test_linkage_full_poses_it_cannot_take_are_reported(scenarios):
     comp = compensate(s.result, configurations=s.held_out)
     assert "not_reached" in comp.status and comp.rotation_error is not None
     bad = np.array(comp.status) == "not_reached"
+    assert "closest pose: 4 joints cannot set a 6-D pose" in {comp.notes[i] for i in np.flatnonzero(bad)}
     assert np.all(
         (comp.position_error[bad] > comp.position_tolerance) | (comp.rotation_error[bad] > comp.rotation_tolerance)
     )
@@ -207,10 +208,10 @@ def test_unreachable_targets_are_reported_by_row(scenarios, caplog):
     p = p.copy()
     p[0] += [5.0, 0.0, 0.0]
     with caplog.at_level(logging.WARNING, logger="pincal"):
-        comp = compensate(s.result, poses=TargetSet(("far", "near"), p, matrix_to_quat(R)))
+        comp = compensate(s.result, poses=TargetSet(("far", "inside"), p, matrix_to_quat(R)))
     assert comp.status == ("not_reached", "ok") and comp.failed == ("far",)
-    assert comp.position_error[0] > 3.0
-    assert "target 1 (far): not_reached" in caplog.text and "near" not in caplog.text
+    assert comp.position_error[0] > 3.0 and "near-singular configuration" in comp.notes[0]
+    assert "target 1 (far): not_reached" in caplog.text and "inside" not in caplog.text
 
 
 def test_targets_outside_the_joint_limits_are_reported(linkage):

@@ -36,6 +36,10 @@ def test_benchmark_scripts_run(script, args, expect):
         ("make_linkage.py", ["--check"]),
         ("bench_identify.py", ["--sizes", "60", "--repeats", "1", "--fd-max", "60"]),
         ("workspace_coverage.py", ["--seeds", "1"]),
+        (
+            "compensation_study.py",
+            ["--seeds", "1", "--targets", "4", "--poses", "20", "--verify", "10", "--robots", "linkage", "ur5"],
+        ),
     ],
 )
 def test_scripts_run(script, args):
