@@ -247,8 +247,8 @@ def _nominal_solutions(
 
     Each solve starts from the target's given configuration, else from the previous target's
     solution (a program moves on), the first from the middle of the joint limits; without a
-    given start, a solve that misses the tolerances is restarted from ``RESTARTS`` seeded
-    configurations inside the limits and the closest solution is kept.
+    given start, a solve that misses the tolerances is restarted from up to ``RESTARTS`` seeded
+    configurations inside the limits: the first within the tolerances, else the closest, is kept.
     """
     seeds = _seeds(targets, ik.robot)
     rng = np.random.default_rng(0)
@@ -265,6 +265,8 @@ def _nominal_solutions(
                 sol = ik.solve(q0, targets.position[i], R)
                 if _cost(sol, ik.length) < _cost(best, ik.length):
                     best = sol
+                if best.within(*tol):
+                    break
         out[i] = previous = best.q
     return out
 

@@ -20,10 +20,13 @@ chained through the expansion), a joint step ``dq`` moves the frame by the body 
 
 The configuration minimising ``|r(q)|^2`` inside the joint limits is found by the project's
 bounded Levenberg-Marquardt (:func:`pincal.solvers.levenberg_marquardt`: damped least squares,
-``(J^T J + mu I) dq = -J^T r``, with an active set on the limits), started from a given
-configuration. A robot with fewer degrees of freedom than the target's rows (the linkage: 4
-joints for a 6-D pose) gets the least-squares closest pose in this metric; a redundant one (the
-panda: 7 joints) the solution the damped steps reach from the start, which stays near it.
+``(D^T D + mu I) dq = -D^T r`` with ``D = dr/dq``, an active set on the limits), started from a
+given configuration. A redundant robot (the panda: 7 joints for a 6-D pose; the linkage for a
+position) has a singular ``D^T D``: the damping is kept above :data:`MIN_DAMPING` of its first
+scale, so the damped system stays well above rounding and the steps, whose component along the
+self-motion is only rounding divided by ``mu``, do not drift from the start. A robot with fewer
+degrees of freedom than the target's rows (the linkage: 4 joints for a 6-D pose) gets the
+least-squares closest pose in this metric.
 """
 
 from __future__ import annotations
@@ -43,6 +46,8 @@ UNLIMITED = 1e6
 #: 3e-5 where the solver stops at the edge of the reachable poses (it approaches a stretched
 #: elbow only asymptotically), 7e-3 and more at 28 reachable targets.
 SINGULAR = 1e-3
+#: Floor of the solver's damping, relative to its first value's scale ``max diag(D^T D)``.
+MIN_DAMPING = 1e-12
 
 
 @dataclass(frozen=True)
@@ -162,13 +167,19 @@ class InverseKinematics:
             rotation: Target rotation ``R_ref_ee``, or None for a position-only target.
         """
         position = np.asarray(position, dtype=float)
+        start = np.asarray(start, dtype=float)
 
         def fun(q: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
             return self.residual(q, position, rotation, jac)
 
-        start = np.asarray(start, dtype=float)
         res = levenberg_marquardt(
-            fun, start, np.ones(start.size), self.lower, self.upper, max_iterations=self.max_iterations
+            fun,
+            start,
+            np.ones(start.size),
+            self.lower,
+            self.upper,
+            max_iterations=self.max_iterations,
+            min_damping=MIN_DAMPING,
         )
         r, J = self.residual(res.x, position, rotation)
         assert J is not None

@@ -112,8 +112,14 @@ def levenberg_marquardt(
     gtol: float = 1e-12,
     xtol: float = 1e-12,
     ftol: float = 1e-10,
+    min_damping: float = 0.0,
 ) -> SolverResult:
-    """Levenberg-Marquardt as in eq. (7), damping schedule in the module docstring."""
+    """Levenberg-Marquardt as in eq. (7), damping schedule in the module docstring.
+
+    ``min_damping`` keeps ``mu >= min_damping * max diag(J_0^T J_0)``: for problems whose
+    ``J^T J`` is singular by construction (redundant inverse kinematics), so that the damped
+    system stays well above rounding however long the solve.
+    """
     t0 = time.perf_counter()
     n = x0.size
     lo = np.full(n, -np.inf) if lower is None else lower / scale
@@ -126,6 +132,7 @@ def levenberg_marquardt(
     A = Jz.T @ Jz
     g = Jz.T @ r
     mu = _TAU * max(float(np.max(np.diag(A))) if n else 1.0, 1e-300)
+    mu_min = min_damping * mu / _TAU
     nu = 2.0
     evals, status, converged = 1, "max_iterations", False
     it = 0
@@ -159,7 +166,7 @@ def levenberg_marquardt(
             F = 0.5 * float(r @ r)
             A = Jz.T @ Jz
             g = Jz.T @ r
-            mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            mu = max(mu * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), mu_min)
             nu = 2.0
             if small:
                 status, converged = "cost", True

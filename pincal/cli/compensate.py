@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from pincal.cli.common import add_common, at_least, formatter, positive
+from pincal.cli.common import add_common, at_least, formatter, heartbeat, positive
 from pincal.compensate import POSITION_TOLERANCE, ROTATION_TOLERANCE
 
 log = logging.getLogger("pincal")
@@ -83,15 +83,16 @@ def run(args: argparse.Namespace) -> int:
     loaded = load_result(args.result)
     outputs = Outputs((*inputs, loaded.model.robot.urdf_path))
     outputs.file(args.output)
-    comp = compensate(
-        loaded,
-        configurations=args.joints,
-        poses=args.poses,
-        position_only=args.position_only,
-        position_tolerance=args.position_tolerance,
-        rotation_tolerance=args.rotation_tolerance,
-        max_iterations=args.max_iterations,
-    )
+    with heartbeat("compensating"):
+        comp = compensate(
+            loaded,
+            configurations=args.joints,
+            poses=args.poses,
+            position_only=args.position_only,
+            position_tolerance=args.position_tolerance,
+            rotation_tolerance=args.rotation_tolerance,
+            max_iterations=args.max_iterations,
+        )
     print(comp.summary(), file=sys.stderr if outputs.stdout_taken else sys.stdout)
     with outputs.transaction():
         outputs.write_text(args.output, compensation_csv(comp))
