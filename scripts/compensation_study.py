@@ -197,7 +197,10 @@ def _plot(first: dict[tuple[str, str], dict[str, np.ndarray]], folder: Path) -> 
                 order = np.argsort(r[f"nom_{key}"])
                 x = np.arange(order.size)
                 ax.semilogy(x, r[f"nom_{key}"][order] * 1e3, marker, ms=3, mfc="none", color="0.6")
-                ax.semilogy(x, np.maximum(r[f"com_{key}"][order] * 1e3, 1e-4), marker, ms=3, label=mode)
+                com = np.maximum(r[f"com_{key}"][order] * 1e3, 1e-4)
+                ax.semilogy(x, com, marker, ms=3, label=mode)
+                bad = ~r["ok"][order]
+                ax.semilogy(x[bad], com[bad], "x", ms=4, mew=0.7, color="k")
             ver = first[(robot, "joints")]["ver"][0][0 if key == "p" else 1] * 1e3
             ax.axhline(ver, color="k", ls="--", lw=0.8, label="verification RMS after")
             ax.set_title(robot if row == 0 else "")
@@ -205,7 +208,10 @@ def _plot(first: dict[tuple[str, str], dict[str, np.ndarray]], folder: Path) -> 
             ax.set_xlabel("target (sorted by its nominal error)" if row == 1 else "")
             if row == 0:
                 ax.legend(fontsize=7, loc="lower right")
-    fig.suptitle("Error under the true robot: nominal commands (grey, hollow) vs compensated (coloured)", fontsize=10)
+    fig.suptitle(
+        "Error under the true robot: nominal commands (grey, hollow) vs compensated (coloured; x: status not ok)",
+        fontsize=10,
+    )
     fig.tight_layout()
     path = folder / "compensation.png"
     fig.savefig(path, dpi=80)
