@@ -44,7 +44,7 @@ import numpy as np
 from pincal.calibration_model import CalibrationModel
 from pincal.configurations import COMPENSATION_COLUMNS, ConfigurationSet, read_configurations
 from pincal.exceptions import DataError, UsageError
-from pincal.inverse_kinematics import IKSolution, InverseKinematics
+from pincal.inverse_kinematics import MAX_ITERATIONS, IKSolution, InverseKinematics
 from pincal.rigid import matrix_to_quat
 from pincal.robot import Robot
 from pincal.targets import TargetSet, read_targets
@@ -312,7 +312,7 @@ def compensate(
     position_only: bool = False,
     position_tolerance: float = POSITION_TOLERANCE,
     rotation_tolerance: float = ROTATION_TOLERANCE,
-    max_iterations: int = 100,
+    max_iterations: int = MAX_ITERATIONS,
 ) -> Compensation:
     """Corrected commands for a controller with the nominal kinematics (see the module docstring).
 

@@ -46,6 +46,8 @@ UNLIMITED = 1e6
 #: 3e-5 where the solver stops at the edge of the reachable poses (it approaches a stretched
 #: elbow only asymptotically), 7e-3 and more at 28 reachable targets.
 SINGULAR = 1e-3
+#: Solver iterations per target: near a singular configuration a reachable panda target took 240.
+MAX_ITERATIONS = 500
 #: Floor of the solver's damping, relative to its first value's scale ``max diag(D^T D)``.
 MIN_DAMPING = 1e-12
 
@@ -96,7 +98,7 @@ class InverseKinematics:
     A workspace object: it holds its own twin model and Pinocchio data (not thread-safe).
     """
 
-    def __init__(self, model: CalibrationModel, theta: np.ndarray, max_iterations: int = 100):
+    def __init__(self, model: CalibrationModel, theta: np.ndarray, max_iterations: int = MAX_ITERATIONS):
         robot = model.robot
         self.robot = robot
         self.length = model.length

@@ -230,7 +230,7 @@ def test_targets_outside_the_joint_limits_are_reported(linkage):
 
 
 def test_compensate_rejects_bad_calls(scenarios):
-    """Neither or both inputs, a tolerance <= 0, configurations of another robot: one-line errors."""
+    """Neither or both inputs, a tolerance <= 0, joints of another robot, no result: one-line errors."""
     s = scenarios["ur5"]
     with pytest.raises(UsageError, match="either configurations"):
         compensate(s.result)
@@ -240,6 +240,9 @@ def test_compensate_rejects_bad_calls(scenarios):
         compensate(s.result, configurations=s.held_out, position_tolerance=0.0)
     with pytest.raises(DataError, match=r"expected \(n, 6\)"):
         compensate(s.result, configurations=np.zeros((2, 4)))
+    bad_starts = TargetSet(("a",), np.zeros((1, 3)), None, ("j1", "j2"), np.zeros((1, 2)))
+    with pytest.raises(DataError, match="target columns j1, j2 are not the joints of robot ur5"):
+        compensate(s.result, poses=bad_starts)
     with pytest.raises(UsageError, match="without .values"):
         compensate(SimpleNamespace(model=s.model, nominal=s.result.nominal), configurations=s.held_out)
 

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from pincal.cli.common import add_common, at_least, formatter, heartbeat, positive
-from pincal.compensate import POSITION_TOLERANCE, ROTATION_TOLERANCE
+from pincal.compensate import MAX_ITERATIONS, POSITION_TOLERANCE, ROTATION_TOLERANCE
 
 log = logging.getLogger("pincal")
 
@@ -67,7 +67,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=ROTATION_TOLERANCE,
         help=f"... and this rotation error [rad] ({ROTATION_TOLERANCE:g})",
     )
-    p.add_argument("--max-iterations", type=at_least(1), default=100, help="solver iterations per target (100)")
+    p.add_argument(
+        "--max-iterations",
+        type=at_least(1),
+        default=MAX_ITERATIONS,
+        help=f"solver iterations per target ({MAX_ITERATIONS})",
+    )
     p.add_argument("--check", action="store_true", help="exit with status 3 if any target is not reached")
     add_common(p)
 
