@@ -282,7 +282,10 @@ def _status(sol: IKSolution, outside: tuple[str, ...], tol: tuple[float, float],
     if not sol.converged:
         return "not_reached", "the solver did not converge"
     if sol.singular:
-        return "not_reached", "near-singular configuration: the target is at or beyond the edge of the reachable poses"
+        return (
+            "not_reached",
+            "near-singular configuration: not reachable near this command (workspace edge or a singularity)",
+        )
     return "not_reached", deficit
 
 

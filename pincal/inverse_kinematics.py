@@ -43,8 +43,8 @@ from pincal.solvers import levenberg_marquardt
 UNLIMITED = 1e6
 #: A solution is (near) singular when the residual Jacobian's smallest singular value (of the
 #: ``min(rows, nq)``) is below this fraction of its largest. Measured on ur5 targets: 1e-9 to
-#: 3e-5 where the solver stops at the edge of the reachable poses (it approaches a stretched
-#: elbow only asymptotically), 7e-3 and more at 28 reachable targets.
+#: 3e-5 where the solver stops on a target it cannot reach near a singularity (it approaches a
+#: stretched elbow only asymptotically), 7e-3 and more at 28 reachable targets.
 SINGULAR = 1e-3
 #: Solver iterations per target: near a singular configuration a reachable panda target took 240.
 MAX_ITERATIONS = 500
@@ -64,7 +64,8 @@ class IKSolution:
         converged: Whether a tolerance test of the solver ended the solve (not the iteration cap).
         at_limit: Joints that end on one of their limits, e.g. ``("j2 = -0.8 at its lower limit -0.8",)``.
         singular: Whether the residual Jacobian (nearly) loses rank at ``q`` (:data:`SINGULAR`): a
-            target not reached there lies at or beyond the edge of the poses the robot can take.
+            target not reached there is beyond the edge of the workspace, or on the other side
+            of a singularity that no small correction crosses.
     """
 
     q: np.ndarray
