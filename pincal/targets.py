@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from pincal.configurations import read_configurations
 from pincal.exceptions import DataError
-from pincal.io_utils import freeze_field, parse_number, read_csv_rows
+from pincal.io_utils import freeze_field, read_csv_rows
 from pincal.poses import POSE_COLUMNS, QUAT_NORM_TOL
 from pincal.rigid import quat_to_matrix
 
@@ -99,52 +100,48 @@ def _target_columns(header: list[str], src: str) -> tuple[tuple[str, ...], list[
     """Pose columns and joint columns of a targets header."""
     if not header or header[0] not in TARGET_LABELS:
         raise DataError(f"first column must be 'config' (or a pose set's 'pose'), got {header[0]!r}", src)
-    dup = sorted(c for c, k in Counter(header).items() if k > 1)
-    if dup:
-        raise DataError(f"duplicated columns {', '.join(dup)}", src)
-    quat = [c for c in POSE_COLUMNS[3:] if c in header]
-    if quat and len(quat) < 4:
-        missing = [c for c in POSE_COLUMNS[3:] if c not in header]
-        raise DataError(f"incomplete quaternion: missing columns {', '.join(missing)} (or give none)", src)
-    pose_columns = POSE_COLUMNS if quat else POSE_COLUMNS[:3]
-    missing = [c for c in POSE_COLUMNS[:3] if c not in header]
+    oriented = any(c in header for c in POSE_COLUMNS[3:])
+    wanted = POSE_COLUMNS if oriented else POSE_COLUMNS[:3]
+    missing = [c for c in wanted if c not in header]
     if missing:
-        raise DataError(f"missing columns {', '.join(missing)}; expected config,x,y,z[,qx,qy,qz,qw]", src)
-    return pose_columns, [c for c in header[1:] if c not in pose_columns]
+        raise DataError(
+            f"missing columns {', '.join(missing)}: expected config,x,y,z (positions) or config,x,y,z,qx,qy,qz,qw", src
+        )
+    return wanted, [c for c in header[1:] if c not in wanted]
 
 
 def read_targets(path: str | Path) -> TargetSet:
     """Read a targets CSV (or a pose set).
 
+    The rows are read by :func:`pincal.configurations.read_configurations` (labels, numbers,
+    field counts), with the pose columns first and the joint columns after them.
+
     Raises:
-        DataError: Missing or empty file, no label column, missing or incomplete pose columns,
-            duplicated columns or labels, non-numeric or non-finite values (row and column
-            named), quaternions far from unit norm.
+        DataError: Missing or empty file, no label column, missing pose columns (an incomplete
+            quaternion included), duplicated columns or labels, non-numeric or non-finite values
+            (row and column named), quaternions far from unit norm.
     """
     src = str(path)
     rows = read_csv_rows(path, "targets file", "a header 'config,x,y,z[,qx,qy,qz,qw]'")
     header = [c.strip() for c in rows[0][1]]
     pose_columns, joints = _target_columns(header, src)
+    dup = sorted(c for c, k in Counter(header).items() if k > 1)
+    if dup:
+        raise DataError(f"duplicated columns {', '.join(dup)}", src)
     if len(rows) < 2:
         raise DataError("no targets after the header", src)
-    names = [*pose_columns, *joints]
-    index = [header.index(c) for c in names]
-    labels, values = [], np.empty((len(rows) - 1, len(names)))
-    for r, (line, row) in enumerate(rows[1:]):
-        if len(row) != len(header):
-            raise DataError(f"row {line} has {len(row)} fields, the header has {len(header)}", src)
-        labels.append(row[0].strip() or str(r + 1))
-        values[r] = [parse_number(row[i], line, c, src) for i, c in zip(index, names, strict=True)]
-        if len(pose_columns) == 7:
-            norm = float(np.linalg.norm(values[r, 3:7]))
-            if abs(norm - 1.0) > QUAT_NORM_TOL:
-                raise DataError(f"row {line}: quaternion norm {norm:.6f} is far from 1 (a unit quaternion is)", src)
-    dup_labels = sorted(x for x, k in Counter(labels).items() if k > 1)
-    if dup_labels:
-        raise DataError(f"duplicated target labels {', '.join(dup_labels[:10])}", src)
-    k = len(pose_columns)
+    table = read_configurations(path, [*pose_columns, *joints])
+    values, k = table.q, len(pose_columns)
+    if k == 7:
+        norms = np.linalg.norm(values[:, 3:7], axis=1)
+        far = np.flatnonzero(np.abs(norms - 1.0) > QUAT_NORM_TOL)
+        if far.size:
+            raise DataError(
+                f"row {rows[1 + far[0]][0]}: quaternion norm {norms[far[0]]:.6f} is far from 1 (a unit quaternion is)",
+                src,
+            )
     return TargetSet(
-        tuple(labels),
+        table.labels,
         values[:, :3],
         values[:, 3:7] if k == 7 else None,
         tuple(joints),

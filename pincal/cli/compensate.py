@@ -12,6 +12,12 @@ from pincal.compensate import MAX_ITERATIONS, POSITION_TOLERANCE, ROTATION_TOLER
 
 log = logging.getLogger("pincal")
 
+HELP = "corrected commands for a controller with the nominal kinematics"
+DESCRIPTION = """Corrected commands for a controller that keeps its nominal kinematics (docs/compensation.md).
+--joints: each configuration is corrected so that the calibrated robot puts the measured frame
+where the nominal model put it. --poses: each target is solved on the calibrated model, and the
+filtered target (the pose the nominal model maps to the corrected configuration) is written too."""
+
 EPILOG = """Each target's status: ok (reached within the tolerances), not_reached (the closest pose the
 robot can take is farther), at_limit (farther, with a joint on its limit), outside_limits (the
 given configuration is outside the joint limits). Targets not reached are named on stderr and
@@ -25,13 +31,8 @@ examples:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the command."""
-    p = sub.add_parser(
-        "compensate",
-        help="corrected commands for a controller with the nominal kinematics",
-        formatter_class=formatter,
-        epilog=EPILOG,
-    )
-    p.add_argument("result", type=Path, help="result JSON of pincal calibrate")
+    p = sub.add_parser("compensate", help=HELP, description=DESCRIPTION, formatter_class=formatter, epilog=EPILOG)
+    p.add_argument("result", type=Path, help="result JSON of pincal calibrate (--json)")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument(
         "--joints",
@@ -52,24 +53,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--output",
         type=Path,
         required=True,
+        metavar="OUT.csv",
         help="output configurations CSV with errors and status ('-': stdout)",
     )
     p.add_argument("--position-only", action="store_true", help="match the position only (ignore orientations)")
     p.add_argument(
         "--position-tolerance",
         type=positive,
+        metavar="M",
         default=POSITION_TOLERANCE,
         help=f"reached within this position error [m] ({POSITION_TOLERANCE:g})",
     )
     p.add_argument(
         "--rotation-tolerance",
         type=positive,
+        metavar="RAD",
         default=ROTATION_TOLERANCE,
         help=f"... and this rotation error [rad] ({ROTATION_TOLERANCE:g})",
     )
     p.add_argument(
         "--max-iterations",
         type=at_least(1),
+        metavar="N",
         default=MAX_ITERATIONS,
         help=f"solver iterations per target ({MAX_ITERATIONS})",
     )
