@@ -45,6 +45,7 @@ from pincal.calibration_model import CalibrationModel
 from pincal.configurations import COMPENSATION_COLUMNS, ConfigurationSet, read_configurations
 from pincal.exceptions import DataError, UsageError
 from pincal.inverse_kinematics import MAX_ITERATIONS, IKSolution, InverseKinematics
+from pincal.poses import PoseSet
 from pincal.rigid import matrix_to_quat
 from pincal.robot import Robot
 from pincal.targets import TargetSet, read_targets
@@ -221,6 +222,16 @@ def _configurations(configurations: ConfigurationSet | np.ndarray | str | Path, 
     return ConfigurationSet(robot.joint_names, configurations.labels, configurations.q[:, idx], configurations.source)
 
 
+def _targets(poses: object) -> TargetSet:
+    if isinstance(poses, (str, Path)):
+        return read_targets(poses)
+    if isinstance(poses, PoseSet):
+        return TargetSet.from_pose_set(poses)
+    if not isinstance(poses, TargetSet):
+        raise UsageError(f"poses must be a TargetSet, a PoseSet or a targets CSV path; got {type(poses).__name__}")
+    return poses
+
+
 def _seeds(targets: TargetSet, robot: Robot) -> np.ndarray | None:
     """The targets' starting configurations in the robot's joint order, or None."""
     if targets.seeds is None:
@@ -310,7 +321,7 @@ def _log_failures(comp: Compensation) -> None:
 def compensate(
     result: Calibrated | str | Path,
     configurations: ConfigurationSet | np.ndarray | str | Path | None = None,
-    poses: TargetSet | str | Path | None = None,
+    poses: TargetSet | PoseSet | str | Path | None = None,
     *,
     position_only: bool = False,
     position_tolerance: float = POSITION_TOLERANCE,
@@ -324,7 +335,8 @@ def compensate(
             (:func:`pincal.result_io.load_result`) or the path of a result JSON.
         configurations: Joint configurations commanded with the nominal model: a configuration
             set, an array ``(n, nq)`` in the robot's joint order, or a configurations CSV.
-        poses: Cartesian targets of the measured frame in ``ref``: a target set or a targets CSV.
+        poses: Cartesian targets of the measured frame in ``ref``: a target set, a pose set (its
+            measurements are the targets, its joint readings their starts) or a targets CSV.
         position_only: Match the position of the measured frame only (orientations ignored).
         position_tolerance: A target is reached when the remaining position error is at most
             this [m] ...
@@ -354,8 +366,7 @@ def compensate(
         R_t, p_t = nominal.poses(start)
         outside = [nominal.limits(q, outside=True) for q in start]
     else:
-        targets = read_targets(poses) if isinstance(poses, (str, Path)) else poses
-        assert targets is not None
+        targets = _targets(poses)
         labels, p_t, R_t = targets.labels, np.array(targets.position), targets.rotation
         start = _nominal_solutions(nominal, targets, None if position_only else R_t, tol)
         outside = [() for _ in labels]

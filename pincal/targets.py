@@ -22,7 +22,7 @@ import numpy as np
 from pincal.configurations import read_configurations
 from pincal.exceptions import DataError
 from pincal.io_utils import freeze_field, read_csv_rows
-from pincal.poses import POSE_COLUMNS, QUAT_NORM_TOL
+from pincal.poses import POSE_COLUMNS, QUAT_NORM_TOL, PoseSet
 from pincal.rigid import quat_to_matrix
 
 #: Label columns a targets reader accepts: its own, and a pose set's.
@@ -84,6 +84,11 @@ class TargetSet:
     def __repr__(self) -> str:
         kind = "positions" if self.position_only else "poses"
         return f"TargetSet({len(self)} target {kind}, source={self.source!r})"
+
+    @classmethod
+    def from_pose_set(cls, poses: PoseSet) -> TargetSet:
+        """The measured poses of a pose set as targets, its joint readings as their starts."""
+        return cls(poses.labels, poses.position, poses.quaternion, poses.joint_names, poses.q, poses.source)
 
     @property
     def position_only(self) -> bool:

@@ -243,6 +243,8 @@ def test_compensate_rejects_bad_calls(scenarios):
     bad_starts = TargetSet(("a",), np.zeros((1, 3)), None, ("j1", "j2"), np.zeros((1, 2)))
     with pytest.raises(DataError, match="target columns j1, j2 are not the joints of robot ur5"):
         compensate(s.result, poses=bad_starts)
+    with pytest.raises(UsageError, match="poses must be a TargetSet, a PoseSet or a targets CSV path"):
+        compensate(s.result, poses=np.zeros((2, 3)))
     with pytest.raises(UsageError, match="without .values"):
         compensate(SimpleNamespace(model=s.model, nominal=s.result.nominal), configurations=s.held_out)
 
@@ -264,6 +266,9 @@ def test_targets_round_trip_and_pose_sets_are_targets(tmp_path, pose_file):
     assert_close(back.quaternion, t.quaternion, atol=1e-15)
     poses = read_targets(pose_file)
     assert poses.joint_names == ("j1", "j2", "j4", "j5") and not poses.position_only
+    same = TargetSet.from_pose_set(pincal.read_pose_set(pose_file))
+    assert same.labels == poses.labels and np.array_equal(same.seeds, poses.seeds)
+    assert_close(same.quaternion, poses.quaternion, atol=1e-15)
 
 
 @pytest.mark.parametrize(
