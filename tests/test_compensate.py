@@ -312,7 +312,7 @@ def test_loaded_result_and_calibration_result_give_the_same_commands(scenarios, 
 
 
 def test_cli_output_follows_the_contract_and_round_trips(scenarios, result_file, tmp_path, capsys):
-    """The output is the configurations CSV plus the DESIGN columns; both configuration readers read it back."""
+    """The output is the configurations CSV plus the DESIGN columns, read back by both readers; '-' is stdout."""
     s = scenarios["ur5"]
     joints = s.model.robot.joint_names
     program = tmp_path / "program.csv"
@@ -340,6 +340,10 @@ def test_cli_output_follows_the_contract_and_round_trips(scenarios, result_file,
     assert text.splitlines()[0].endswith("iterations,status,fx,fy,fz,fqx,fqy,fqz,fqw")
     assert pincal.configurations.read_configurations(out).labels == ("t1", "t2", "t3")
     assert text == compensation_csv(pincal.compensate(load_result(result_file), poses=targets))
+    capsys.readouterr()
+    assert main(["compensate", str(result_file), "--poses", str(targets), "-o", "-"]) == 0
+    captured = capsys.readouterr()
+    assert captured.out == text and "compensated 3 Cartesian targets: 3 ok" in captured.err
 
 
 def test_cli_check_exit_status_and_errors(scenarios, result_file, tmp_path, capsys):
