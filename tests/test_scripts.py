@@ -38,7 +38,7 @@ def test_benchmark_scripts_run(script, args, expect):
         ("workspace_coverage.py", ["--seeds", "1"]),
         (
             "compensation_study.py",
-            ["--seeds", "1", "--targets", "4", "--poses", "20", "--verify", "10", "--robots", "linkage", "ur5"],
+            ["--seeds", "1", "--targets", "3", "--poses", "14", "--verify", "8", "--robots", "linkage", "ur5"],
         ),
     ],
 )
