@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import warnings
 from dataclasses import dataclass
 from types import SimpleNamespace
 
@@ -379,3 +380,32 @@ def test_statuses_are_documented():
 
     assert set(STATUSES) == {"ok", "not_reached", "at_limit", "outside_limits"}
     assert all(s in EPILOG for s in STATUSES)
+
+
+@pytest.mark.parametrize("name,index,position_only", [("panda", 162, True), ("ur5", 279, False)])
+def test_long_solves_stay_well_conditioned(scenarios, name, index, position_only):
+    """Far-start solves that drove the damping to 1e-17 of J^T J raise no ill-conditioning warning.
+
+    J^T J is singular for the panda's 7 joints and a position; the damping floor keeps it invertible.
+    """
+    s = scenarios[name]
+    rng = np.random.default_rng(11)
+    q = sample_configurations(s.model, 600, rng, 0.0)
+    starts = sample_configurations(s.model, 600, rng, 0.0)
+    R, p = s.model.predict(s.truth, q[index : index + 1])
+    ik = InverseKinematics(s.model, s.result.nominal)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # scipy's LinAlgWarning
+        sol = ik.solve(starts[index], p[0], None if position_only else R[0])
+    assert np.isfinite(sol.q).all()
+
+
+@pytest.mark.parametrize("name,position_only", [("linkage", True), ("panda", False)])
+def test_redundant_targets_stay_near_their_start(scenarios, name, position_only):
+    """More joints than target rows: the corrected command is a reachable one near the nominal one."""
+    s = scenarios[name]
+    q = sample_configurations(s.model, 60, np.random.default_rng(7), margin=0.05)
+    comp = compensate(s.result, configurations=q, position_only=position_only)
+    ok = np.array(comp.status) == "ok"
+    assert ok.sum() >= 50
+    assert np.median(np.abs(comp.q - q)[ok]) < 0.05  # no drift along the self-motion
