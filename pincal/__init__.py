@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 _WHERE: dict[str, tuple[str, ...]] = {
     "pincal.calibrate": ("calibrate", "errors"),
     "pincal.calibration_model": ("DEFAULT_LENGTH", "CalibrationModel", "FramePrediction"),
+    "pincal.compensate": ("compensate",),
     "pincal.exceptions": (
         "ConfigurationError",
         "DataError",
@@ -116,6 +117,7 @@ __all__ = [
     "calibrate",
     "calibrated_urdf",
     "choose_preset",
+    "compensate",
     "errors",
     "estimate_base_frame",
     "evaluate_poses",
@@ -191,6 +193,7 @@ def __dir__() -> list[str]:
 if TYPE_CHECKING:  # the same names, for type checkers and editors
     from pincal.calibrate import calibrate, errors
     from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel, FramePrediction
+    from pincal.compensate import compensate
     from pincal.exceptions import (
         ConfigurationError,
         DataError,

@@ -130,6 +130,7 @@ def levenberg_marquardt(
     xtol: float = 1e-12,
     ftol: float = 1e-10,
     ftol_rounding: float = FTOL_ROUNDING,
+    min_damping: float = 0.0,
 ) -> SolverResult:
     """Levenberg-Marquardt as in eq. (7), damping schedule and stopping tests in the module docstring.
 
@@ -140,12 +141,12 @@ def levenberg_marquardt(
         lower: Lower bounds, or None.
         upper: Upper bounds, or None.
         max_iterations: Iteration cap.
-        gtol: Projected gradient below ``gtol * max(1, F)``: converged ("gradient").
-        xtol: Step below ``xtol * (|z| + xtol)``: converged ("step").
-        ftol: An accepted step lowering the cost by less than ``ftol * F``: converged ("cost").
-        ftol_rounding: A Gauss-Newton-like step whose predicted decrease is below
-            ``ftol_rounding * F``, what rounding lets one measure: converged ("cost"), not
-            evaluated.
+        gtol: Projected-gradient tolerance ("gradient").
+        xtol: Step tolerance ("step").
+        ftol: Relative decrease of an accepted step ("cost").
+        ftol_rounding: Relative predicted decrease that rounding cannot resolve ("cost").
+        min_damping: Keep ``mu >= min_damping * max diag(J_0^T J_0)``, for ``J^T J`` singular by
+            construction (redundant inverse kinematics): the damped system stays above rounding.
     """
     t0 = time.perf_counter()
     n = x0.size
@@ -153,51 +154,57 @@ def levenberg_marquardt(
     hi = np.full(n, np.inf) if upper is None else upper / scale
     here = _Linear.at(fun, np.clip(x0 / scale, lo, hi), scale)
     mu = _TAU * max(float(np.max(np.diag(here.A))) if n else 1.0, 1e-300)
+    mu_min = min_damping * mu / _TAU
     nu = 2.0
     evals, status, converged = 1, "max_iterations", False
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007 -- the count is reported
-        z, g, A = here.z, here.g, here.A
-        pg = z - np.clip(z - g, lo, hi)  # projected gradient (= g without active bounds)
+        pg = here.z - np.clip(here.z - here.g, lo, hi)  # projected gradient (= g without active bounds)
         if np.max(np.abs(pg), initial=0.0) <= gtol * max(1.0, here.F):
             status, converged = "gradient", True
             break
-        # Active set: variables on a bound whose descent direction leaves the box do not move;
-        # the step is solved for the others (a plain projection of the full step stalls).
-        active = ((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0))
-        z_new = np.clip(z + _bounded_step(A, g, mu, z, lo, hi, active), lo, hi)
-        v = z_new - z
-        if np.linalg.norm(v) <= xtol * (np.linalg.norm(z) + xtol):
+        z_new, predicted = _trial_step(here, mu, lo, hi)
+        if np.linalg.norm(z_new - here.z) <= xtol * (np.linalg.norm(here.z) + xtol):
             status, converged = "step", True
             break
-        # Decrease the linear model predicts, L(0) - L(v) = -g.v - v.A.v / 2: from g and A, not
-        # as a difference of two costs (which cancels to rounding noise near the optimum).
-        predicted = float(-(g @ v) - 0.5 * (v @ A @ v))
-        if nu == 2.0 and predicted <= ftol_rounding * here.F:  # below rounding: done, not evaluated
+        if nu == 2.0 and abs(predicted) <= ftol_rounding * here.F:  # below rounding: done, not evaluated
             status, converged = "cost", True
             break
-        # the Jacobian comes with the trial residual (one kinematics pass), reused if accepted
-        trial = _Linear.at(fun, z_new, scale)
-        evals += 1
-        rho = (here.F - trial.F) / predicted if predicted > 0 else -1.0
+        trial, rho = here, -1.0  # a step the model itself says goes uphill (bounds cut it): not evaluated
+        if predicted > 0:  # the Jacobian comes with the trial residual (one kinematics pass)
+            trial, evals = _Linear.at(fun, z_new, scale), evals + 1
+            rho = (here.F - trial.F) / predicted
         log.debug(
             "LM %d: cost %.17e -> %.17e, predicted %.3e, rho %.3g, mu %.3g", it, here.F, trial.F, predicted, rho, mu
         )
         if rho > 0:
             small = here.F - trial.F <= ftol * here.F
             here = trial
-            mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
-            nu = 2.0
+            mu, nu = max(mu * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), mu_min), 2.0
             if small:
                 status, converged = "cost", True
                 break
         else:
-            mu *= nu
-            nu *= 2.0
-            if mu > 1e20 * max(1.0, float(np.max(np.diag(A)))):
+            mu, nu = mu * nu, 2.0 * nu
+            if mu > 1e20 * max(1.0, float(np.max(np.diag(here.A)))):
                 status = "stalled"
                 break
     return SolverResult(here.z * scale, here.F, it, evals, converged, status, time.perf_counter() - t0, "lm")
+
+
+def _trial_step(here: _Linear, mu: float, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, float]:
+    """The damped step from ``here`` inside the box, and the decrease its linear model predicts.
+
+    Active set: variables on a bound whose descent direction leaves the box do not move; the
+    step is solved for the others (a plain projection of the full step stalls). The predicted
+    decrease ``L(0) - L(v) = -g.v - v.A.v / 2`` comes from g and A, not as a difference of two
+    costs (which cancels to rounding noise near the optimum).
+    """
+    z, g, A = here.z, here.g, here.A
+    active = ((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0))
+    z_new = np.clip(z + _bounded_step(A, g, mu, z, lo, hi, active), lo, hi)
+    v = z_new - z
+    return z_new, float(-(g @ v) - 0.5 * (v @ A @ v))
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ LAYERS = {
         "pincal.robot_data",
     },
     # and pincal.measurement.*
-    "data": {"pincal.poses", "pincal.robot", "pincal.configurations", "pincal.observations"},
+    "data": {"pincal.poses", "pincal.robot", "pincal.configurations", "pincal.observations", "pincal.targets"},
     "identification": {
         "pincal.parameters",
         "pincal.chain",
@@ -42,6 +42,7 @@ LAYERS = {
         "pincal.selection",
         "pincal.synthetic",
         "pincal.kinds",
+        "pincal.inverse_kinematics",
     },  # and pincal.residuals.*
     "outputs": {
         "pincal.tables",
@@ -51,6 +52,7 @@ LAYERS = {
         "pincal.viewer",
         "pincal.viewer_page",
         "pincal.result_io",
+        "pincal.compensate",
     },
     "applications": {"pincal.demo", "pincal.testbed", "pincal._command", "pincal.simulation"},  # and pincal.cli.*
 }

@@ -38,6 +38,10 @@ def test_benchmark_scripts_run(script, args, expect):
         ("workspace_coverage.py", ["--seeds", "1"]),
         ("bench_auto.py", ["--seeds", "1", "--robots", "ur5", "--kinds", "placements"]),
         ("kinds_study.py", ["--quick", "--seeds", "1", "--robots", "ur5"]),
+        (
+            "compensation_study.py",
+            ["--seeds", "1", "--targets", "3", "--poses", "14", "--verify", "8", "--robots", "linkage", "ur5"],
+        ),
     ],
 )
 def test_scripts_run(script, args):
