@@ -39,6 +39,7 @@ LAYERS = {
         "pincal.frames",
         "pincal.pipeline",
         "pincal.synthetic",
+        "pincal.design",
     },  # and pincal.residuals.*
     "outputs": {
         "pincal.tables",

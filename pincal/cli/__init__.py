@@ -13,7 +13,7 @@ import sys
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 
-from pincal.cli import calibrate, demo, measure, view
+from pincal.cli import calibrate, demo, design, measure, view
 from pincal.cli.common import Parser, add_common, formatter
 from pincal.exceptions import PincalError, UsageError
 
@@ -25,6 +25,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "base-frame": measure.run_base_frame,
     "view": view.run,
     "import-mocap": measure.run_import_mocap,
+    "design": design.run,
 }
 
 
@@ -37,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_parser(sub)
     view.add_parser(sub)
     measure.add_parsers(sub)
+    design.add_parser(sub)
     return parser
 
 

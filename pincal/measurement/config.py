@@ -1,4 +1,7 @@
-"""Measurement configuration: encoders (joint-level calibration), marker tools, prepare settings.
+"""Measurement configuration: encoders, marker tools, prepare settings, tracker pose and volume.
+
+The tracker's planned pose and measurement volume (``[tracker]``, optional) serve experiment
+design (:mod:`pincal.design`): configurations whose markers it cannot see are not proposed.
 
 Read from a TOML file (``robot/linkage.toml`` for the linkage); see that file for the layout.
 Joint-level calibration, eqs. (8)-(11) with DESIGN's corrections::
@@ -14,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
 from pincal.exceptions import DataError
 from pincal.io_utils import read_text
@@ -99,6 +103,72 @@ class PrepareSettings:
     max_drift_m: float = 0.001
 
 
+@dataclass(frozen=True, eq=False)
+class TrackerVolume:
+    """Where the tracker stands and what it can see: a pyramid frustum along its ``-z`` axis.
+
+    A point ``p_trk`` (tracker frame) is inside when ``near <= d <= far`` with ``d = -z`` and
+    ``|x| <= d tan(half_width)``, ``|y| <= d tan(half_height)``. NDI's position sensors report
+    in such a frame, their volume in front of the sensor along ``-z``.
+
+    Attributes:
+        T_ref_trk: Planned pose of the tracker in the measurement reference frame (``ref``).
+        near: Nearest distance measured [m].
+        far: Farthest distance measured [m].
+        half_width: Half opening angle about the tracker's ``y`` axis (in ``x``) [rad].
+        half_height: Half opening angle about the tracker's ``x`` axis (in ``y``) [rad].
+    """
+
+    T_ref_trk: pin.SE3
+    near: float
+    far: float
+    half_width: float
+    half_height: float
+
+    def __post_init__(self) -> None:
+        values = (self.near, self.far, self.half_width, self.half_height)
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+            raise DataError(f"tracker volume: near, far and half angles must be finite numbers, got {values}")
+        if not 0 <= self.near < self.far:
+            raise DataError(f"tracker volume: needs 0 <= near < far [m], got near {self.near}, far {self.far}")
+        if not (0 < self.half_width < math.pi / 2 and 0 < self.half_height < math.pi / 2):
+            raise DataError("tracker volume: half angles must be in (0, pi/2) rad")
+
+    def contains(self, p_ref: np.ndarray) -> np.ndarray:
+        """Which points ``p_ref`` (shape ``(..., 3)``, in ``ref`` [m]) are inside the volume."""
+        T = self.T_ref_trk.inverse()
+        p = np.asarray(p_ref, dtype=float) @ T.rotation.T + T.translation
+        d = -p[..., 2]
+        return (
+            (d >= self.near)
+            & (d <= self.far)
+            & (np.abs(p[..., 0]) <= d * math.tan(self.half_width))
+            & (np.abs(p[..., 1]) <= d * math.tan(self.half_height))
+        )
+
+
+def _tracker(doc: dict, src: str) -> TrackerVolume | None:
+    t = doc.get("tracker")
+    if t is None:
+        return None
+    allowed = {"position", "rpy", "near", "far", "half_width", "half_height"}
+    unknown = set(t) - allowed
+    missing = allowed - set(t)
+    if unknown or missing:
+        raise DataError(
+            f"[tracker]: needs exactly the keys {sorted(allowed)}; "
+            f"unknown {sorted(unknown)}, missing {sorted(missing)}",
+            src,
+        )
+    try:
+        position = np.array(t["position"], dtype=float).reshape(3)
+        rpy = np.array(t["rpy"], dtype=float).reshape(3)
+        numbers = [float(t[k]) for k in ("near", "far", "half_width", "half_height")]
+    except (TypeError, ValueError):
+        raise DataError("[tracker]: position and rpy are [x, y, z] numbers, the others numbers", src) from None
+    return TrackerVolume(pin.SE3(pin.rpy.rpyToMatrix(rpy), position), *numbers)
+
+
 @dataclass(frozen=True)
 class MeasurementConfig:
     """Encoders, tools and prepare settings of one experiment.
@@ -108,12 +178,14 @@ class MeasurementConfig:
         tools: Marker tools by name (``platform`` and ``reference`` for the linkage).
         prepare: Static-window settings.
         source: File it was read from.
+        tracker: Planned tracker pose and measurement volume (``[tracker]``), if given.
     """
 
     encoders: dict[str, EncoderConfig]
     tools: dict[str, MarkerTool]
     prepare: PrepareSettings = field(default_factory=PrepareSettings)
     source: str | None = None
+    tracker: TrackerVolume | None = None
 
     def tool(self, name: str) -> MarkerTool:
         """Tool ``name``; DataError listing the tools if absent."""
@@ -165,7 +237,7 @@ def load_config(path: str | Path | None = None) -> MeasurementConfig:
         tool.validate()
         tools[name] = tool
     settings = PrepareSettings(**doc.get("prepare", {}))
-    return MeasurementConfig(encoders, tools, settings, src)
+    return MeasurementConfig(encoders, tools, settings, src, _tracker(doc, src))
 
 
 def config_to_toml(config: MeasurementConfig) -> str:
@@ -189,4 +261,10 @@ def config_to_toml(config: MeasurementConfig) -> str:
         lines += [f"[tools.{name}]", f'frame = "{t.frame}"', f"markers = {{ {markers} }}", ""]
     p = config.prepare
     lines += ["[prepare]"] + [f"{k} = {getattr(p, k)!r}" for k in p.__dataclass_fields__]
+    if config.tracker is not None:
+        v = config.tracker
+        xyz = ", ".join(repr(float(x)) for x in v.T_ref_trk.translation)
+        rpy = ", ".join(repr(float(x)) for x in pin.rpy.matrixToRpy(v.T_ref_trk.rotation))
+        lines += ["", "[tracker]", f"position = [{xyz}]", f"rpy = [{rpy}]"]
+        lines += [f"{k} = {float(getattr(v, k))!r}" for k in ("near", "far", "half_width", "half_height")]
     return "\n".join(lines) + "\n"
