@@ -36,6 +36,10 @@ def test_benchmark_scripts_run(script, args, expect):
         ("make_linkage.py", ["--check"]),
         ("bench_identify.py", ["--sizes", "60", "--repeats", "1", "--fd-max", "60"]),
         ("workspace_coverage.py", ["--seeds", "1"]),
+        (
+            "design_study.py",
+            ["--seeds", "1", "--ks", "10", "--problems", "linkage-pose", "--candidates", "100", "--heldout", "20"],
+        ),
     ],
 )
 def test_scripts_run(script, args):

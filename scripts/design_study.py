@@ -1,0 +1,350 @@
+"""Does experiment design pay on held-out configurations? Designed against uniform sets, K = 10 ... 60.
+
+For each problem (robot, preset, measurement kind) and seed: a true robot, 1,000 valid candidate
+configurations (inside the joint limits, free of self-collision and of the floor, and for the
+linkage with both tools inside the tracker's volume of ``robot/linkage.toml``) and 300 held-out
+configurations drawn the same way. For each K, ``pincal.design`` chooses K candidates (criterion
+D, and I over 1,000 valid workspace samples); the uniform set is K candidates at random. Each set
+is measured by ``pincal.synthetic.simulate_pose_set`` (the truth plus Gaussian noise), calibrated
+by ``pincal.calibrate`` (plain least squares, from nominal) and scored on the held-out
+configurations against the true robot (noise-free: the error is the calibration's, not the
+tracker's): RMS position error of the measured frame [mm].
+
+Problems:
+
+* ``linkage`` -- the paper preset (20 parameters), full poses, truth = Table 4 "Updated",
+  0.35 mm / 3.5 mrad per axis (the benchmark noise of docs/benchmarks.md section 1; the pose sets
+  are simulated directly, not through the testbed's raw logs);
+* ``ur5``, ``panda`` -- the ``placements`` preset, points (0.1 mm) and full poses (0.1 mm / 1 mrad);
+  truth = nominal + 1 mm / 2 mrad on every placement parameter, + 10 mrad on the joint angles.
+
+``--figaroh`` adds, on ur5 points, FIGAROH's optimal configuration selection on the same
+candidates (its SOCP relaxation ranked to the K best weights, and its DetMax exchange), scored
+the same way, with both toolboxes' D criteria. Needs ``pip install figaroh picos cvxopt``.
+
+Usage::
+
+    python scripts/design_study.py [--seeds 10] [--ks 10,15,20,30,60] [--out DIR] [--figaroh]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import logging
+import os
+import platform
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pincal import design as dz
+from pincal.calibrate import calibrate, errors
+from pincal.calibration_model import CalibrationModel
+from pincal.configurations import CollisionChecker
+from pincal.measurement.config import load_config
+from pincal.paper_data import PAPER_UPDATED
+from pincal.robot import load_robot
+from pincal.synthetic import simulate_pose_set
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One robot, preset and kind, with its noise [m, rad]."""
+
+    robot: str
+    preset: str
+    kind: str
+    sigma_t: float
+    sigma_r: float
+
+    @property
+    def label(self) -> str:
+        """``robot preset kind``."""
+        return f"{self.robot} {self.preset} {self.kind}"
+
+
+PROBLEMS = {
+    "linkage-pose": Problem("linkage", "paper", "pose", 0.35e-3, 3.5e-3),
+    "ur5-point": Problem("ur5", "placements", "point", 1e-4, 0.0),
+    "ur5-pose": Problem("ur5", "placements", "pose", 1e-4, 1e-3),
+    "panda-point": Problem("panda", "placements", "point", 1e-4, 0.0),
+    "panda-pose": Problem("panda", "placements", "pose", 1e-4, 1e-3),
+}
+
+
+def truth_of(model: CalibrationModel, problem: Problem, rng: np.random.Generator) -> np.ndarray:
+    """The true parameters of one seed [m, rad]."""
+    ps = model.parameters
+    if problem.robot == "linkage":
+        return ps.values(PAPER_UPDATED)
+    truth = ps.nominal.copy()
+    for i, p in enumerate(ps):
+        if p.free:
+            truth[i] += rng.normal(scale=1e-3 if p.unit == "m" else 2e-3)
+            if p.name.endswith(".rz") and not p.name.startswith(("tool", "base")):
+                truth[i] += rng.normal(scale=0.01)
+    return truth
+
+
+def setup(problem: Problem, seed: int, n_candidates: int, n_heldout: int):  # type: ignore[no-untyped-def]
+    """Model, truth, design space (candidates) and held-out configurations of one seed."""
+    robot = load_robot(problem.robot)
+    kind = dz.measurement_kind(problem.kind)
+    model = dz.design_model(robot, problem.preset, kind)
+    rng = np.random.default_rng(seed)
+    checker = None if problem.robot == "linkage" else CollisionChecker(robot)
+    visible = dz.tracker_visibility(model, load_config()) if problem.robot == "linkage" else None
+    validity = dz.Validity(robot, checker, visible)
+    candidates = dz.draw_candidates(validity, n_candidates, rng)
+    heldout = dz.draw_candidates(validity, n_heldout, rng).q
+    workspace = dz.draw_candidates(dz.Validity(robot, checker), 1000, rng).q
+    space = dz.design_space(model, kind, candidates, workspace, noise=problem.sigma_t)
+    return model, truth_of(model, problem, rng), space, heldout, rng
+
+
+def score(model: CalibrationModel, truth: np.ndarray, q: np.ndarray, heldout: np.ndarray, problem: Problem, rng):  # type: ignore[no-untyped-def]
+    """Calibrate on noisy measurements at ``q``; RMS position error on ``heldout`` against the truth [m]."""
+    position_only = problem.kind == "point"
+    poses = simulate_pose_set(model, truth, q, rng, problem.sigma_t, problem.sigma_r, position_only)
+    result = calibrate(model, poses)
+    exact = simulate_pose_set(model, truth, heldout, position_only=position_only)
+    return errors(model, result.values, exact).rms_translation
+
+
+def run_problem(problem: Problem, args: argparse.Namespace, writer) -> None:  # type: ignore[no-untyped-def]
+    """Every seed and K of one problem; one CSV row per calibration."""
+    for seed in range(args.seeds):
+        t0 = time.perf_counter()
+        model, truth, space, heldout, rng = setup(problem, args.seed + seed, args.candidates, args.heldout)
+        order = rng.permutation(len(space.candidates))
+        figaroh = (
+            _figaroh_ranking(problem, space, seed) if args.figaroh and problem.label == "ur5 placements point" else None
+        )
+        n_free = int(model.parameters.free_mask.sum())
+        for k in args.ks:
+            if k * space.rows < n_free:  # pincal.calibrate needs as many rows as free parameters
+                continue
+            sets = {"uniform": order[:k]}
+            for c in args.criteria:
+                sets[f"designed {c}"] = dz.select(space, k, c).indices
+            if figaroh is not None:
+                sets.update(figaroh(k))
+            for method, idx in sets.items():
+                q = space.candidates.q[idx]
+                rms = score(model, truth, q, heldout, problem, rng)
+                qual = dz.quality(space, idx)
+                writer.writerow(
+                    [
+                        problem.label,
+                        seed,
+                        k,
+                        method,
+                        f"{rms:.6e}",
+                        f"{qual.objective['D']:.6f}",
+                        f"{qual.workspace_rms:.6e}",
+                    ]
+                )
+        print(f"  {problem.label} seed {seed}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+
+
+# -- FIGAROH ---------------------------------------------------------------------------------
+
+
+def _figaroh_ranking(problem: Problem, space: dz.DesignSpace, seed: int):  # type: ignore[no-untyped-def]
+    """FIGAROH's optimal configuration selection on the same candidates: ``k -> {method: indices}``.
+
+    FIGAROH 1.0.2 (``figaroh.optimal.base_optimal_calibration``): its kinematic regressor of
+    the ``full_params`` model (point measured, base and tool frames unknown) on the candidates,
+    one information matrix per candidate, then ``SOCPOptimizer``: the D-optimal relaxation
+    ``max det(sum w_i X_i)^(1/n), sum w <= 1`` (picos + cvxopt). Its own rule keeps every weight
+    above 1e-5; at a given K the K largest weights are its choice (the ranking its ``iroc``
+    rule and its plot use). Its ``Detmax`` exchange keeps its final set in a local variable
+    (``main_algo`` returns only the criterion history), so it cannot be scored.
+    """
+    import contextlib
+    import io
+    import tempfile
+    import warnings
+
+    from compare_figaroh import _figaroh_config, _strip_meshes  # same folder
+    from figaroh.optimal.base_optimal_calibration import BaseOptimalCalibration, SOCPOptimizer
+    from figaroh.tools.robot import load_robot as fig_load_robot
+
+    from pincal.robot import example_robot_urdf
+
+    robot = load_robot(problem.robot)
+    with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        folder = Path(tmp)
+        urdf = _strip_meshes(example_robot_urdf(problem.robot), folder)
+        dummy = folder / "dummy.csv"
+        dummy.write_text("x\n")
+        config = _figaroh_config(folder, list(robot.joint_names), robot.frame, dummy, dummy)
+        fig_robot = fig_load_robot(str(urdf), load_by_urdf=True)
+        opt = BaseOptimalCalibration(fig_robot, str(config))
+        opt.calib_config["calib_model"] = "full_params"
+        opt.calib_config["known_baseframe"] = False
+        opt.calib_config["known_tipframe"] = False
+        q = np.zeros((len(space.candidates), fig_robot.model.nq))
+        for k, name in enumerate(robot.joint_names):
+            q[:, fig_robot.model.joints[fig_robot.model.getJointId(name)].idx_q] = space.candidates.q[:, k]
+        opt.q_measured = q
+        opt.calib_config["NbSample"] = q.shape[0]
+        t0 = time.perf_counter()
+        opt.calculate_regressor()
+        _, ranked = SOCPOptimizer(opt._subX_dict, opt.calib_config).solve()  # noqa: SLF001
+        seconds = time.perf_counter() - t0
+    order = np.array([int(i) for i in ranked], dtype=int)
+    kept = sum(1 for v in ranked.values() if v > 1e-5)
+    print(
+        f"  FIGAROH seed {seed}: {len(opt.calib_config['param_name'])} base parameters, SOCP {seconds:.1f} s, "
+        f"{kept} weights > 1e-5",
+        file=sys.stderr,
+        flush=True,
+    )
+
+    def figaroh_detroot(idx: np.ndarray) -> float:
+        M = sum(opt._subX_dict[int(i)] for i in idx)  # noqa: SLF001
+        sign, logdet = np.linalg.slogdet(M)
+        return float(logdet) if sign > 0 else float("-inf")
+
+    def select(k: int) -> dict[str, np.ndarray]:
+        return {"FIGAROH SOCP": order[:k]}
+
+    select.figaroh_logdet = figaroh_detroot  # type: ignore[attr-defined]
+    return select
+
+
+# -- report ----------------------------------------------------------------------------------
+
+
+def read_rows(path: Path) -> list[dict]:
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def table(rows: list[dict]) -> str:
+    """Median [25 %, 75 %] held-out RMS per problem, K and method [mm]."""
+    fig = any(r.get("figaroh_logdet") for r in rows)
+    out = [
+        "| problem | K | method | held-out RMS median [mm] | 25-75 % [mm] | seeds | predicted workspace RMS [mm] "
+        "| pincal log det M |" + (" FIGAROH log det M |" if fig else "")
+    ]
+    out.append("|---|---:|---|---:|---:|---:|---:|---:|" + ("---:|" if fig else ""))
+    keys = sorted({(r["problem"], int(r["k"]), r["method"]) for r in rows}, key=lambda x: (x[0], x[1], x[2]))
+    for prob, k, method in keys:
+        sel = [r for r in rows if (r["problem"], int(r["k"]), r["method"]) == (prob, k, method)]
+        e = np.array([float(r["heldout_rms_m"]) for r in sel]) * 1e3
+        w = np.array([float(r["predicted_rms_m"]) for r in sel]) * 1e3
+        lo, hi = np.percentile(e, [25, 75])
+        out.append(
+            f"| {prob} | {k} | {method} | {np.median(e):.3f} | {lo:.3f}-{hi:.3f} | {e.size} | {np.median(w):.3f} |"
+        )
+    return "\n".join(out)
+
+
+def _median_of(rows: list[dict], method: str, k: int) -> float:
+    e = [float(r["heldout_rms_m"]) for r in rows if r["method"] == method and int(r["k"]) == k]
+    return float(np.median(e)) if e else float("nan")
+
+
+def reach(rows: list[dict]) -> str:
+    """Smallest K at which each method's median reaches the uniform set's median at the largest K."""
+    out = ["| problem | uniform K=max median [mm] | method | smallest K reaching it |", "|---|---:|---|---:|"]
+    for prob in sorted({r["problem"] for r in rows}):
+        sel = [r for r in rows if r["problem"] == prob]
+        kmax = max(int(r["k"]) for r in sel)
+        target = _median_of(sel, "uniform", kmax)
+        for method in sorted({r["method"] for r in sel}):
+            ks = sorted({int(r["k"]) for r in sel if r["method"] == method})
+            hit = next((k for k in ks if _median_of(sel, method, k) <= target), None)
+            out.append(f"| {prob} | {target * 1e3:.3f} | {method} | {hit if hit is not None else '> ' + str(kmax)} |")
+    return "\n".join(out)
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    """Held-out RMS against K (median and 25-75 % band), one panel per problem."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    problems = sorted({r["problem"] for r in rows})
+    fig, axes = plt.subplots(1, len(problems), figsize=(3.2 * len(problems), 3.0), squeeze=False)
+    for ax, prob in zip(axes[0], problems, strict=True):
+        sel = [r for r in rows if r["problem"] == prob]
+        for method in sorted({r["method"] for r in sel}):
+            ks = sorted({int(r["k"]) for r in sel if r["method"] == method})
+            e = [
+                np.array([float(r["heldout_rms_m"]) * 1e3 for r in sel if r["method"] == method and int(r["k"]) == k])
+                for k in ks
+            ]
+            med = [np.median(x) for x in e]
+            ax.plot(ks, med, marker="o", ms=3, label=method)
+            ax.fill_between(ks, [np.percentile(x, 25) for x in e], [np.percentile(x, 75) for x in e], alpha=0.2)
+        ax.set_title(prob, fontsize=9)
+        ax.set_xlabel("configurations K")
+        ax.set_yscale("log")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("held-out RMS [mm]")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def run_all(args: argparse.Namespace, path: Path) -> list[dict]:
+    """Run every problem into the CSV ``path``; returns its rows."""
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(
+            ["problem", "seed", "k", "method", "heldout_rms_m", "criterion_D", "predicted_rms_m", "figaroh_logdet"]
+        )
+        for name in args.problems.split(","):
+            run_problem(PROBLEMS[name], args, writer)
+            fh.flush()
+    return read_rows(path)
+
+
+def main() -> int:
+    """Run the study (or only report on a previous run's CSV) and print Markdown tables."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--seeds", type=int, default=10, help="seeds per problem (default 10)")
+    parser.add_argument("--seed", type=int, default=0, help="first seed")
+    parser.add_argument("--ks", default="10,15,20,30,60", help="set sizes K")
+    parser.add_argument("--problems", default=",".join(PROBLEMS), help=f"some of {', '.join(PROBLEMS)}")
+    parser.add_argument("--criteria", default="D,I", help="design criteria (default D,I)")
+    parser.add_argument("--candidates", type=int, default=1000, help="candidates per seed")
+    parser.add_argument("--heldout", type=int, default=300, help="held-out configurations per seed")
+    parser.add_argument("--figaroh", action="store_true", help="add FIGAROH's selections on ur5 points")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="folder for results.csv and design_study.png (default: none kept)"
+    )
+    parser.add_argument("--report", type=Path, default=None, help="only report on this results.csv")
+    args = parser.parse_args()
+    args.ks = [int(k) for k in args.ks.split(",")]
+    args.criteria = [c for c in args.criteria.split(",") if c]
+    logging.getLogger("pincal").setLevel(logging.ERROR)
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
+    if args.report is not None:
+        rows = read_rows(args.report)
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = args.out or Path(tmp)
+            out.mkdir(parents=True, exist_ok=True)
+            rows = run_all(args, out / "results.csv")
+            if args.out is not None:
+                plot(rows, out / "design_study.png")
+    print(table(rows))
+    print()
+    print(reach(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
