@@ -915,7 +915,7 @@ def design_problem(
         loaded = robot_for_joints(loaded, tuple(joints))
     model = design_model(loaded, preset, kind)
     names = loaded.joint_names
-    checker = CollisionChecker(loaded, floor) if floor is not None or loaded.name != "linkage" else None
+    checker: CollisionChecker | None = CollisionChecker(loaded, floor)
     if checker is not None and not checker.available:
         checker = None
     if config_file is None and loaded.name == "linkage":

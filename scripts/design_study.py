@@ -220,6 +220,133 @@ def _figaroh_ranking(problem: Problem, space: dz.DesignSpace, seed: int):  # typ
     return select
 
 
+# -- TIAGo ---------------------------------------------------------------------------------
+
+TIAGO_JOINTS = ("torso_lift_joint", *(f"arm_{i}_joint" for i in range(1, 8)))
+
+
+def _tiago_robot(data: Path):  # type: ignore[no-untyped-def]
+    from pincal.pipeline import robot_for_joints
+    from pincal.robot import load_urdf
+
+    robot = load_urdf(data / "tiago_48_schunk.urdf", frame="arm_7_link", name="tiago")
+    return robot_for_joints(robot, TIAGO_JOINTS)
+
+
+def _tiago_days(data: Path, robot):  # type: ignore[no-untyped-def]
+    from pincal.measurement.mocap import read_mocap_csv, to_pose_set
+
+    train = to_pose_set(read_mocap_csv(data / "qualisys_2021-11-30_static_postures.csv")).reordered(robot.joint_names)
+    valid = to_pose_set(read_mocap_csv(data / "qualisys_2021-11-26_static_postures.csv")).reordered(robot.joint_names)
+    return train, valid
+
+
+def tiago(data: Path, ks: list[int], samples: int, seed: int, criteria: list[str]) -> None:
+    """Which configurations design adds to TIAGo's training day (validation measurements never used).
+
+    Candidates: the 37 training configurations (kept, so never proposed) and ``samples`` uniform
+    draws inside the arm's joint limits (the URDF in shared/ has no meshes: no collision checks).
+    Workspace of I: 1,000 further draws in the joint limits. The validation configurations (not
+    their measurements) only score: predicted RMS there and the joint ranges covered.
+    """
+    from pincal.configurations import ConfigurationSet
+
+    robot = _tiago_robot(data)
+    train, valid = _tiago_days(data, robot)
+    kind = dz.KINDS["point"]
+    model = dz.design_model(robot, "placements", kind)
+    rng = np.random.default_rng(seed)
+    keep = ConfigurationSet(robot.joint_names, train.labels, train.q)
+    drawn = ConfigurationSet.of(robot.joint_names, robot.random_configuration(rng, size=samples), prefix="s")
+    work = robot.random_configuration(rng, size=1000)
+    space = dz.design_space(model, kind, dz.exclude_kept(drawn, keep), work, keep, noise=1e-3)
+    check = dz.design_space(model, kind, drawn, valid.q, keep, noise=1e-3)  # the validation configurations score
+    base = dz.quality(check, [])
+    print(f"\nTIAGo, placements, point 1: {space.p} identifiable parameters, noise 1 mm (predictions scale with it)")
+    print("| added | criterion | predicted RMS, joint-limit workspace [mm] | predicted RMS, validation configs [mm] |")
+    print("|---:|---|---:|---:|")
+    print(f"| 0 | - | {dz.quality(space, []).workspace_rms * 1e3:.2f} | {base.workspace_rms * 1e3:.2f} |")
+    chosen = {}
+    for k in ks:
+        for c in criteria:
+            idx = dz.select(space, k, c).indices
+            chosen[(k, c)] = space.candidates.q[idx]
+            q_idx = [drawn.labels.index(space.candidates.labels[i]) for i in idx]
+            rms = (dz.quality(space, idx).workspace_rms * 1e3, dz.quality(check, q_idx).workspace_rms * 1e3)
+            print(f"| {k} | {c} | {rms[0]:.2f} | {rms[1]:.2f} |")
+    k, c = ks[0], criteria[0]
+    print(f"\njoint ranges [rad, torso m]: training day, training + {k} designed ({c}), validation day")
+    print("| joint | training | + designed | validation |")
+    print("|---|---|---|---|")
+    both = np.vstack([train.q, chosen[(k, c)]])
+    for j, name in enumerate(robot.joint_names):
+        cells = [f"{a[:, j].min():+.2f} .. {a[:, j].max():+.2f}" for a in (train.q, both, valid.q)]
+        print(f"| {name} | " + " | ".join(cells) + " |")
+    print(f"\nthe {k} configurations design ({c}) adds [rad, torso m]:")
+    print("| config | " + " | ".join(robot.joint_names) + " |")
+    print("|---|" + "---:|" * robot.nq)
+    order = dz.order_path(chosen[(k, c)], train.q[-1])
+    for i, q in enumerate(chosen[(k, c)][order]):
+        print(f"| a{i + 1:02d} | " + " | ".join(f"{v:+.2f}" for v in q) + " |")
+
+
+def tiago_retrospective(data: Path, ks: list[int], seed: int, splits: int = 5, draws: int = 20) -> None:
+    """Real-data check: add K validation-day postures, chosen by design or at random, to the training day.
+
+    Each split halves the validation day at random: a pool of 31 postures (their configurations
+    are the candidates; the design never sees their measurements) and 31 test postures. Design
+    (criterion I, workspace uniform in the joint limits, training day kept) or a uniform draw
+    picks K from the pool; ``run_calibration`` (placements, point 1, base and tool registered)
+    fits the training day plus those K measured postures; the score is the RMS point error on
+    the test half [mm]. Median over splits (and over ``draws`` random picks).
+    """
+    from pincal.configurations import ConfigurationSet
+    from pincal.pipeline import run_calibration
+    from pincal.poses import PoseSet
+
+    robot = _tiago_robot(data)
+    train, valid = _tiago_days(data, robot)
+    kind = dz.KINDS["point"]
+    model = dz.design_model(robot, "placements", kind)
+    rng = np.random.default_rng(seed)
+    work = robot.random_configuration(rng, size=1000)
+    keep = ConfigurationSet(robot.joint_names, train.labels, train.q)
+
+    def fit(extra: PoseSet | None, test: PoseSet) -> float:
+        poses = train if extra is None else _join(train, extra)
+        run = run_calibration(poses, robot=robot, preset="placements")
+        return errors(run.model, run.result.values, test).rms_translation
+
+    results: dict[tuple[int, str], list[float]] = {}
+    for s in range(splits):
+        perm = rng.permutation(len(valid))
+        pool, test = valid.subset(perm[:31]), valid.subset(perm[31:])
+        results.setdefault((0, "training day only"), []).append(fit(None, test))
+        space = dz.design_space(model, kind, ConfigurationSet(robot.joint_names, pool.labels, pool.q), work, keep)
+        for k in ks:
+            idx = dz.select(space, k, "I").indices
+            results.setdefault((k, "designed I"), []).append(fit(pool.subset(idx), test))
+            rand = [fit(pool.subset(rng.choice(31, size=k, replace=False)), test) for _ in range(draws)]
+            results.setdefault((k, "uniform"), []).append(float(np.median(rand)))
+        print(f"  TIAGo split {s}", file=sys.stderr, flush=True)
+    print(f"\nTIAGo real data: training day + K validation postures, scored on the other half ({splits} splits)")
+    print("| K added | method | test RMS median over splits [mm] | min-max [mm] | splits where designed < uniform |")
+    print("|---:|---|---:|---:|---:|")
+    for (k, method), v in sorted(results.items()):
+        e = np.array(v) * 1e3
+        wins = ""
+        if method == "designed I":
+            wins = f"{int(np.sum(np.array(v) < np.array(results[(k, 'uniform')])))} of {len(v)}"
+        print(f"| {k} | {method} | {np.median(e):.3f} | {e.min():.3f}-{e.max():.3f} | {wins} |")
+
+
+def _join(a, b):  # type: ignore[no-untyped-def]
+    from pincal.poses import PoseSet
+
+    labels = tuple(a.labels) + tuple(f"v_{x}" for x in b.labels)
+    return PoseSet(a.joint_names, labels, np.vstack([a.q, b.q]), np.vstack([a.position, b.position]), None, None)
+
+
 # -- report ----------------------------------------------------------------------------------
 
 
@@ -326,11 +453,17 @@ def main() -> int:
         "--out", type=Path, default=None, help="folder for results.csv and design_study.png (default: none kept)"
     )
     parser.add_argument("--report", type=Path, default=None, help="only report on this results.csv")
+    parser.add_argument("--tiago", type=Path, default=None, help="folder of the TIAGo data: the TIAGo part only")
+    parser.add_argument("--splits", type=int, default=5, help="TIAGo: random halvings of the validation day")
     args = parser.parse_args()
     args.ks = [int(k) for k in args.ks.split(",")]
     args.criteria = [c for c in args.criteria.split(",") if c]
     logging.getLogger("pincal").setLevel(logging.ERROR)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
+    if args.tiago is not None:
+        tiago(args.tiago, args.ks, args.candidates, args.seed, args.criteria)
+        tiago_retrospective(args.tiago, [k for k in args.ks if k <= 31], args.seed, args.splits)
+        return 0
     if args.report is not None:
         rows = read_rows(args.report)
     else:
