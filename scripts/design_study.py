@@ -241,7 +241,35 @@ def _tiago_days(data: Path, robot):  # type: ignore[no-untyped-def]
     return train, valid
 
 
-def tiago(data: Path, ks: list[int], samples: int, seed: int, criteria: list[str]) -> None:
+def _plot_ranges(names, train, added, valid, path: Path, k: int, c: str) -> None:  # type: ignore[no-untyped-def]
+    """Each joint's values: training day, the designed additions, validation day."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 3.0))
+    for j in range(len(names)):
+        for dx, (q, colour, label) in zip(
+            (-0.22, 0.0, 0.22),
+            (
+                (train, "tab:blue", "training day"),
+                (added, "tab:red", f"+{k} designed ({c})"),
+                (valid, "tab:green", "validation day"),
+            ),
+            strict=True,
+        ):
+            ax.plot(np.full(len(q), j + dx), q[:, j], ".", color=colour, ms=4, label=label if j == 0 else None)
+    ax.set_xticks(range(len(names)), [n.replace("_joint", "") for n in names], fontsize=8)
+    ax.set_ylabel("joint value [rad; torso m]")
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def tiago(data: Path, ks: list[int], samples: int, seed: int, criteria: list[str], out: Path | None = None) -> None:
     """Which configurations design adds to TIAGo's training day (validation measurements never used).
 
     Candidates: the 37 training configurations (kept, so never proposed) and ``samples`` uniform
@@ -282,6 +310,8 @@ def tiago(data: Path, ks: list[int], samples: int, seed: int, criteria: list[str
     for j, name in enumerate(robot.joint_names):
         cells = [f"{a[:, j].min():+.2f} .. {a[:, j].max():+.2f}" for a in (train.q, both, valid.q)]
         print(f"| {name} | " + " | ".join(cells) + " |")
+    if out is not None:
+        _plot_ranges(robot.joint_names, train.q, chosen[(k, c)], valid.q, out / "design_tiago.png", k, c)
     print(f"\nthe {k} configurations design ({c}) adds [rad, torso m]:")
     print("| config | " + " | ".join(robot.joint_names) + " |")
     print("|---|" + "---:|" * robot.nq)
@@ -461,7 +491,7 @@ def main() -> int:
     logging.getLogger("pincal").setLevel(logging.ERROR)
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
     if args.tiago is not None:
-        tiago(args.tiago, args.ks, args.candidates, args.seed, args.criteria)
+        tiago(args.tiago, args.ks, args.candidates, args.seed, args.criteria, args.out)
         tiago_retrospective(args.tiago, [k for k in args.ks if k <= 31], args.seed, args.splits)
         return 0
     if args.report is not None:

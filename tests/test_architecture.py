@@ -40,6 +40,12 @@ LAYERS = {
         "pincal.pipeline",
         "pincal.synthetic",
         "pincal.design",
+        "pincal.design.kinds",
+        "pincal.design.candidates",
+        "pincal.design.criteria",
+        "pincal.design.search",
+        "pincal.design.path",
+        "pincal.design.plan",
     },  # and pincal.residuals.*
     "outputs": {
         "pincal.tables",

@@ -42,7 +42,7 @@ def test_gains_are_the_criterion_of_the_updated_information(linkage_space, crite
     M = s.information(np.arange(8)) + 1e-6 * np.eye(s.p)
     J = s.jacobians[10:20]
     direct = [dz.objective(criterion, M + Ji.T @ Ji, s) for Ji in J]
-    assert_close(dz._gains(criterion, M, J, s), direct, rtol=1e-8, atol=1e-10, what=criterion)  # noqa: SLF001
+    assert_close(dz.gains(criterion, M, J, s), direct, rtol=1e-8, atol=1e-10, what=criterion)
 
 
 @pytest.mark.parametrize("criterion", dz.CRITERIA)
@@ -52,7 +52,7 @@ def test_the_criterion_never_decreases_through_the_exchange(linkage_space, ur5_s
         sel = dz.select(space, k, criterion)
         assert len(sel.indices) == k == len(set(sel.indices.tolist()))
         assert np.all(np.diff(sel.history) >= 0), sel.history
-        ridge = dz._ridge(space) * np.eye(space.p)  # noqa: SLF001
+        ridge = dz.search_ridge(space) * np.eye(space.p)
         assert_close(sel.history[-1], dz.objective(criterion, space.information(sel.indices) + ridge, space), rtol=1e-9)
 
 
