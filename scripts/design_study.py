@@ -4,7 +4,8 @@ For each problem (robot, preset, measurement kind) and seed: a true robot, 1,000
 configurations (inside the joint limits, free of self-collision and of the floor, and for the
 linkage with both tools inside the tracker's volume of ``robot/linkage.toml``) and 300 held-out
 configurations drawn the same way. For each K, ``pincal.design`` chooses K candidates (criterion
-D, and I over 1,000 valid workspace samples); the uniform set is K candidates at random. Each set
+D, and I over 1,000 more configurations drawn the same way: the workspace is where the held-out
+configurations come from); the uniform set is K candidates at random. Each set
 is measured by ``pincal.synthetic.simulate_pose_set`` (the truth plus Gaussian noise), calibrated
 by ``pincal.calibrate`` (plain least squares, from nominal) and scored on the held-out
 configurations against the true robot (noise-free: the error is the calibration's, not the
@@ -102,7 +103,7 @@ def setup(problem: Problem, seed: int, n_candidates: int, n_heldout: int):  # ty
     validity = dz.Validity(robot, checker, visible)
     candidates = dz.draw_candidates(validity, n_candidates, rng)
     heldout = dz.draw_candidates(validity, n_heldout, rng).q
-    workspace = dz.draw_candidates(dz.Validity(robot, checker), 1000, rng).q
+    workspace = dz.draw_candidates(validity, 1000, rng).q  # where the held-out configurations come from
     space = dz.design_space(model, kind, candidates, workspace, noise=problem.sigma_t)
     return model, truth_of(model, problem, rng), space, heldout, rng
 
@@ -398,29 +399,41 @@ def table(rows: list[dict]) -> str:
         sel = [r for r in rows if (r["problem"], int(r["k"]), r["method"]) == (prob, k, method)]
         e = np.array([float(r["heldout_rms_m"]) for r in sel]) * 1e3
         w = np.array([float(r["predicted_rms_m"]) for r in sel]) * 1e3
+        d = np.median([float(r["criterion_D"]) for r in sel])
         lo, hi = np.percentile(e, [25, 75])
-        out.append(
-            f"| {prob} | {k} | {method} | {np.median(e):.3f} | {lo:.3f}-{hi:.3f} | {e.size} | {np.median(w):.3f} |"
-        )
+        line = f"| {prob} | {k} | {method} | {np.median(e):.3f} | {lo:.3f}-{hi:.3f} | {e.size} | {np.median(w):.3f}"
+        line += f" | {d:.2f} |"
+        if fig:
+            line += f" {np.median([float(r['figaroh_logdet']) for r in sel]):.2f} |"
+        out.append(line)
     return "\n".join(out)
 
 
-def _median_of(rows: list[dict], method: str, k: int) -> float:
-    e = [float(r["heldout_rms_m"]) for r in rows if r["method"] == method and int(r["k"]) == k]
+def _median_of(rows: list[dict], method: str, k: int, column: str = "heldout_rms_m") -> float:
+    e = [float(r[column]) for r in rows if r["method"] == method and int(r["k"]) == k]
     return float(np.median(e)) if e else float("nan")
 
 
 def reach(rows: list[dict]) -> str:
-    """Smallest K at which each method's median reaches the uniform set's median at the largest K."""
-    out = ["| problem | uniform K=max median [mm] | method | smallest K reaching it |", "|---|---:|---|---:|"]
+    """Smallest K at which each method's median reaches the uniform set's at the largest K (held-out and predicted)."""
+    out = [
+        "| problem | method | smallest K reaching uniform K=max, held-out | the same, predicted |",
+        "|---|---|---:|---:|",
+    ]
     for prob in sorted({r["problem"] for r in rows}):
         sel = [r for r in rows if r["problem"] == prob]
         kmax = max(int(r["k"]) for r in sel)
-        target = _median_of(sel, "uniform", kmax)
-        for method in sorted({r["method"] for r in sel}):
-            ks = sorted({int(r["k"]) for r in sel if r["method"] == method})
-            hit = next((k for k in ks if _median_of(sel, method, k) <= target), None)
-            out.append(f"| {prob} | {target * 1e3:.3f} | {method} | {hit if hit is not None else '> ' + str(kmax)} |")
+        cells = {}
+        for column in ("heldout_rms_m", "predicted_rms_m"):
+            target = _median_of(sel, "uniform", kmax, column)
+            for method in sorted({r["method"] for r in sel}):
+                ks = sorted({int(r["k"]) for r in sel if r["method"] == method})
+                hit = next((k for k in ks if _median_of(sel, method, k, column) <= target), None)
+                cells.setdefault(method, []).append(str(hit) if hit is not None else f"> {kmax}")
+            cells.setdefault("target", []).append(f"{target * 1e3:.3f} mm")
+        out.append(f"| {prob} | (uniform K={kmax}) | {cells['target'][0]} | {cells['target'][1]} |")
+        for method in sorted(m for m in cells if m != "target"):
+            out.append(f"| {prob} | {method} | {cells[method][0]} | {cells[method][1]} |")
     return "\n".join(out)
 
 
@@ -482,7 +495,7 @@ def main() -> int:
     parser.add_argument(
         "--out", type=Path, default=None, help="folder for results.csv and design_study.png (default: none kept)"
     )
-    parser.add_argument("--report", type=Path, default=None, help="only report on this results.csv")
+    parser.add_argument("--report", type=Path, nargs="+", default=None, help="only report on these results.csv files")
     parser.add_argument("--tiago", type=Path, default=None, help="folder of the TIAGo data: the TIAGo part only")
     parser.add_argument("--splits", type=int, default=5, help="TIAGo: random halvings of the validation day")
     args = parser.parse_args()
@@ -495,7 +508,9 @@ def main() -> int:
         tiago_retrospective(args.tiago, [k for k in args.ks if k <= 31], args.seed, args.splits)
         return 0
     if args.report is not None:
-        rows = read_rows(args.report)
+        rows = [r for path in args.report for r in read_rows(path)]
+        if args.out is not None:
+            plot(rows, args.out / "design_study.png")
     else:
         with tempfile.TemporaryDirectory() as tmp:
             out = args.out or Path(tmp)

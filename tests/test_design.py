@@ -140,6 +140,7 @@ def test_tracker_volume_geometry(tmp_path):
     assert load_config().tracker is not None
 
 
+@pytest.mark.slow
 def test_invalid_candidates_are_never_chosen(tmp_path, linkage, ur5, capsys):
     """Candidates outside the joint limits, unseen by the tracker or in collision are dropped, never chosen."""
     model = dz.design_model(linkage, "paper", dz.KINDS["pose"])
