@@ -443,6 +443,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FormatStrFormatter
 
     problems = sorted({r["problem"] for r in rows})
     fig, axes = plt.subplots(1, len(problems), figsize=(3.2 * len(problems), 3.0), squeeze=False)
@@ -460,6 +461,9 @@ def plot(rows: list[dict], path: Path) -> None:
         ax.set_title(prob, fontsize=9)
         ax.set_xlabel("configurations K")
         ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(FormatStrFormatter("%.2f"))
+        ax.yaxis.set_minor_formatter(FormatStrFormatter("%.2f"))
+        ax.tick_params(axis="y", which="both", labelsize=6)
         ax.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("held-out RMS [mm]")
     axes[0][-1].legend(fontsize=7)
