@@ -139,17 +139,9 @@ def run_problem(problem: Problem, args: argparse.Namespace, writer) -> None:  # 
                 q = space.candidates.q[idx]
                 rms = score(model, truth, q, heldout, problem, rng)
                 qual = dz.quality(space, idx)
-                writer.writerow(
-                    [
-                        problem.label,
-                        seed,
-                        k,
-                        method,
-                        f"{rms:.6e}",
-                        f"{qual.objective['D']:.6f}",
-                        f"{qual.workspace_rms:.6e}",
-                    ]
-                )
+                fig_d = f"{figaroh.figaroh_logdet(idx):.6f}" if figaroh is not None else ""
+                row = [problem.label, seed, k, method, f"{rms:.6e}", f"{qual.objective['D']:.6f}"]
+                writer.writerow([*row, f"{qual.workspace_rms:.6e}", fig_d])
         print(f"  {problem.label} seed {seed}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
 
 
