@@ -401,31 +401,55 @@ def table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def pivot(rows: list[dict]) -> str:
+    """One line per problem and K: each method's median held-out RMS (predicted) [mm]."""
+    methods = sorted({r["method"] for r in rows}, key=lambda m: (m != "uniform", m))
+    out = ["| problem | K | " + " | ".join(methods) + " |", "|---|---:|" + "---:|" * len(methods)]
+    for prob in sorted({r["problem"] for r in rows}):
+        sel = [r for r in rows if r["problem"] == prob]
+        for k in sorted({int(r["k"]) for r in sel}):
+            cells = []
+            for m in methods:
+                e, w = _median_of(sel, m, k), _median_of(sel, m, k, "predicted_rms_m")
+                cells.append(f"{e * 1e3:.3f} ({w * 1e3:.3f})" if np.isfinite(e) else "-")
+            out.append(f"| {prob} | {k} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
 def _median_of(rows: list[dict], method: str, k: int, column: str = "heldout_rms_m") -> float:
     e = [float(r[column]) for r in rows if r["method"] == method and int(r["k"]) == k]
     return float(np.median(e)) if e else float("nan")
 
 
+def _equivalent(ks: list[int], uniform: list[float], error: float) -> float:
+    """The K at which the uniform sets' median error equals ``error``.
+
+    Log-log interpolation of the uniform curve, extrapolated along its end segments.
+    """
+    lk, le = np.log(ks), np.log(uniform)
+    for i in range(len(ks) - 1):
+        if le[i] >= np.log(error) >= le[i + 1]:
+            t = (np.log(error) - le[i]) / (le[i + 1] - le[i]) if le[i + 1] != le[i] else 0.0
+            return float(np.exp(lk[i] + t * (lk[i + 1] - lk[i])))
+    i = 0 if np.log(error) > le[0] else len(ks) - 2
+    slope = (le[i + 1] - le[i]) / (lk[i + 1] - lk[i])
+    return float(np.exp(lk[i] + (np.log(error) - le[i]) / slope)) if slope < 0 else float("nan")
+
+
 def reach(rows: list[dict]) -> str:
-    """Smallest K at which each method's median reaches the uniform set's at the largest K (held-out and predicted)."""
+    """For each designed K: the uniform K of the same median error (held-out, and predicted)."""
     out = [
-        "| problem | method | smallest K reaching uniform K=max, held-out | the same, predicted |",
-        "|---|---|---:|---:|",
+        "| problem | method | K | uniform K of the same held-out error | the same, predicted error |",
+        "|---|---|---:|---:|---:|",
     ]
     for prob in sorted({r["problem"] for r in rows}):
         sel = [r for r in rows if r["problem"] == prob]
-        kmax = max(int(r["k"]) for r in sel)
-        cells = {}
-        for column in ("heldout_rms_m", "predicted_rms_m"):
-            target = _median_of(sel, "uniform", kmax, column)
-            for method in sorted({r["method"] for r in sel}):
-                ks = sorted({int(r["k"]) for r in sel if r["method"] == method})
-                hit = next((k for k in ks if _median_of(sel, method, k, column) <= target), None)
-                cells.setdefault(method, []).append(str(hit) if hit is not None else f"> {kmax}")
-            cells.setdefault("target", []).append(f"{target * 1e3:.3f} mm")
-        out.append(f"| {prob} | (uniform K={kmax}) | {cells['target'][0]} | {cells['target'][1]} |")
-        for method in sorted(m for m in cells if m != "target"):
-            out.append(f"| {prob} | {method} | {cells[method][0]} | {cells[method][1]} |")
+        ks = sorted({int(r["k"]) for r in sel if r["method"] == "uniform"})
+        curves = {c: [_median_of(sel, "uniform", k, c) for k in ks] for c in ("heldout_rms_m", "predicted_rms_m")}
+        for method in sorted({r["method"] for r in sel} - {"uniform"}):
+            for k in ks:
+                eq = [_equivalent(ks, curves[c], _median_of(sel, method, k, c)) for c in curves]
+                out.append(f"| {prob} | {method} | {k} | {eq[0]:.0f} | {eq[1]:.0f} |")
     return "\n".join(out)
 
 
@@ -515,6 +539,8 @@ def main() -> int:
             if args.out is not None:
                 plot(rows, out / "design_study.png")
     print(table(rows))
+    print()
+    print(pivot(rows))
     print()
     print(reach(rows))
     return 0
