@@ -426,6 +426,8 @@ def _equivalent(ks: list[int], uniform: list[float], error: float) -> float:
 
     Log-log interpolation of the uniform curve, extrapolated along its end segments.
     """
+    if len(ks) < 2 or not np.isfinite(error):
+        return float("nan")
     lk, le = np.log(ks), np.log(uniform)
     for i in range(len(ks) - 1):
         if le[i] >= np.log(error) >= le[i + 1]:

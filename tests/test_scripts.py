@@ -19,6 +19,11 @@ DATA = ROOT.parent / "shared" / "data" / "tiago"
     [
         ("tiago_study.py", ["--quick", "--folds", "3"], "| point 1 | offsets | - | 17/14 | 2.876 |"),
         ("compare_figaroh.py", ["--no-figaroh", "--repeats", "1"], "| TIAGo mocap | offsets | 2.876 | 4.229 |"),
+        (
+            "design_study.py",
+            ["--tiago", str(DATA), "--ks", "5", "--criteria", "I", "--splits", "1", "--candidates", "300"],
+            "| 0 | training day only |",
+        ),
     ],
 )
 def test_benchmark_scripts_run(script, args, expect):
