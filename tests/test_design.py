@@ -95,6 +95,15 @@ def test_sizes_that_cannot_work_are_refused(linkage_space, ur5_space):
         dz.measurement_kind("laser")
 
 
+def test_too_few_rows_for_the_free_parameters_is_a_warning(ur5_space, caplog):
+    """Enough rows for the identifiable parameters but not for calibrate's free ones: a warning with the count."""
+    with caplog.at_level("WARNING", logger="pincal"):
+        design = dz.plan(ur5_space, 9, draws=2)
+    assert len(design.configurations) == 9
+    assert "27 rows are fewer than the 45 free parameters of the preset" in caplog.text
+    assert "select at least 15 configurations" in caplog.text
+
+
 def test_kept_configurations_count_and_are_never_returned(linkage):
     """With kept configurations, fewer new ones suffice, and a candidate equal to a kept one is not offered."""
     model = dz.design_model(linkage, "paper", dz.KINDS["pose"])

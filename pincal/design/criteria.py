@@ -53,6 +53,7 @@ class DesignSpace:
         position: Scaled rows of the measured frame's position there, ``(n_w, 3, p)``.
         noise: Noise of one row [m].
         kind: The measurement kind's name.
+        free: Number of free parameters of the preset (``pincal.calibrate`` needs as many rows).
     """
 
     names: tuple[str, ...]
@@ -67,6 +68,7 @@ class DesignSpace:
     position: np.ndarray
     noise: float
     kind: str
+    free: int = 0
     _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -151,6 +153,7 @@ def design_space(
         position=Jp,
         noise=float(noise),
         kind=kind.name,
+        free=int(free.size),
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,6 +17,8 @@ from pincal.design.path import order_path, path_length
 from pincal.design.search import Selection, random_sets, select
 from pincal.exceptions import UsageError
 from pincal.robot import Robot
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,6 +153,16 @@ def plan(
         UsageError: Unknown criterion, too many or too few configurations.
     """
     sel = select(space, k, criterion)
+    rows = space.kept_rows + k * space.rows
+    if rows < space.free:
+        need = -(-(space.free - space.kept_rows) // space.rows)
+        log.warning(
+            "%d rows are fewer than the %d free parameters of the preset: pincal calibrate will refuse them; "
+            "select at least %d configurations or fix parameters",
+            rows,
+            space.free,
+            need,
+        )
     q = space.candidates.q[sel.indices]
     order = order_path(q, start)
     rng = rng if rng is not None else np.random.default_rng(0)
