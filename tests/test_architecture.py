@@ -43,6 +43,13 @@ LAYERS = {
         "pincal.synthetic",
         "pincal.kinds",
         "pincal.inverse_kinematics",
+        "pincal.design",
+        "pincal.design.kinds",
+        "pincal.design.candidates",
+        "pincal.design.criteria",
+        "pincal.design.search",
+        "pincal.design.path",
+        "pincal.design.plan",
     },  # and pincal.residuals.*
     "outputs": {
         "pincal.tables",

@@ -19,6 +19,11 @@ DATA = ROOT.parent / "shared" / "data" / "tiago"
     [
         ("tiago_study.py", ["--quick", "--folds", "3"], "| point 1 | offsets | - | 17/14 | 2.876 |"),
         ("compare_figaroh.py", ["--no-figaroh", "--repeats", "1"], "| TIAGo mocap | offsets | 2.876 | 4.229 |"),
+        (
+            "design_study.py",
+            ["--tiago", str(DATA), "--ks", "5", "--criteria", "I", "--splits", "1", "--candidates", "300"],
+            "| 0 | training day only |",
+        ),
     ],
 )
 def test_benchmark_scripts_run(script, args, expect):
@@ -41,6 +46,10 @@ def test_benchmark_scripts_run(script, args, expect):
         (
             "compensation_study.py",
             ["--seeds", "1", "--targets", "3", "--poses", "14", "--verify", "8", "--robots", "linkage", "ur5"],
+        ),
+        (
+            "design_study.py",
+            ["--seeds", "1", "--ks", "10", "--problems", "linkage-pose", "--candidates", "100", "--heldout", "20"],
         ),
     ],
 )

@@ -17,7 +17,7 @@ import threading
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 
-from pincal.cli import calibrate, compensate, demo, measure, view
+from pincal.cli import calibrate, compensate, demo, design, measure, view
 from pincal.cli.common import Parser, add_common, formatter
 from pincal.exceptions import PincalError, UsageError
 
@@ -43,6 +43,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "view": view.run,
     "compensate": compensate.run,
     "import-mocap": measure.run_import_mocap,
+    "design": design.run,
 }
 
 
@@ -64,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_parser(sub)
     compensate.add_parser(sub)
     measure.add_parsers(sub)
+    design.add_parser(sub)
     return parser
 
 
