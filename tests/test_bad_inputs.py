@@ -122,6 +122,18 @@ CASES = [
     # base-frame
     (1, ["base-frame", "missing.csv"], "pose set not found"),
     (1, ["base-frame", "binary.csv"], "binary data"),
+    # design
+    (2, ["design", "--from", "base.csv", "--select", "5", "-o", "base.csv"], "refusing to overwrite input base.csv"),
+    (2, ["design", "--select", "0", "-o", "plan.csv"], "below the minimum|must be"),
+    (2, ["design", "--from", "base.csv", "--select", "50", "-o", "plan.csv"], "only 7 valid candidates"),
+    (1, ["design", "--from", "missing.csv", "--select", "5", "-o", "plan.csv"], "not found"),
+    (2, ["design", "--select", "5", "-o", "nowhere/plan.csv"], "cannot write nowhere/plan.csv"),
+    # compensate
+    (2, ["compensate", "result.json", "--joints", "base.csv", "-o", "base.csv"], "refusing to overwrite input base.csv"),
+    (2, ["compensate", "result.json", "--joints", "base.csv", "-o", "result.json"], "refusing to overwrite input"),
+    (2, ["compensate", "result.json", "--joints", "base.csv", "--poses", "x.csv", "-o", "c.csv"], "not allowed with"),
+    (1, ["compensate", "number.json", "--joints", "base.csv", "-o", "c.csv"], "not a pincal result"),
+    (1, ["compensate", "result.json", "--joints", "binary.csv", "-o", "c.csv"], "binary data"),
     # view
     (2, ["view", "result.json", "--html", "result.json"], "refusing to overwrite input result.json"),
     (2, ["view", "result.json", "--poses", "verification.csv", "--html", "verification.csv"], "refusing"),

@@ -123,7 +123,15 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(
             f"--select {args.select}: only {len(problem.space.candidates)} valid candidates; draw or give more"
         )
-    log.info("choosing %d of %d candidates (criterion %s)", args.select, len(problem.space.candidates), args.criterion)
+    space = problem.space
+    if space.unseen:
+        log.info(
+            "design on the %d identifiable of %d free parameters (%s not identifiable from these candidates)",
+            len(space.names),
+            space.free,
+            ", ".join(space.unseen),
+        )
+    log.info("choosing %d of %d candidates (criterion %s)", args.select, len(space.candidates), args.criterion)
     design = plan(
         problem.space,
         args.select,

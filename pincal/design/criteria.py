@@ -54,6 +54,7 @@ class DesignSpace:
         noise: Noise of one row [m].
         kind: The measurement kind's name.
         free: Number of free parameters of the preset (``pincal.calibrate`` needs as many rows).
+        unseen: Free parameters not identifiable from the candidates (left out of the design).
     """
 
     names: tuple[str, ...]
@@ -69,6 +70,7 @@ class DesignSpace:
     noise: float
     kind: str
     free: int = 0
+    unseen: tuple[str, ...] = ()
     _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -121,13 +123,6 @@ def design_space(
     q_all = candidates.q if keep is None else np.vstack([candidates.q, keep.q])
     J_all = kind_jacobian(model, kind, q_all, free)
     ident = analyse(J_all.reshape(-1, free.size), ps, model.length, q_all.shape[0])
-    if ident.deficient:
-        log.info(
-            "design on the %d identifiable of %d free parameters (%s not identifiable from these candidates)",
-            len(ident.identifiable),
-            free.size,
-            ", ".join(ident.fixed),
-        )
     names = ident.identifiable
     pick = np.array([list(ps.free_names).index(n) for n in names], dtype=int)
     scale = scale_columns(ps, names, model.length)
@@ -154,6 +149,7 @@ def design_space(
         noise=float(noise),
         kind=kind.name,
         free=int(free.size),
+        unseen=tuple(ident.fixed),
     )
 
 
