@@ -143,11 +143,11 @@ def parse_number(text: str, row: int, column: str, source: str | None) -> float:
     return v
 
 
-def freeze_field(obj: object, name: str) -> None:
+def freeze_field(obj: object, name: str, dtype: type | None = None) -> None:
     """Make the array field ``name`` of a frozen dataclass a read-only copy (data objects never change)."""
     value = getattr(obj, name)
     if value is None:
         return
-    arr = np.array(value)
+    arr = np.array(value, dtype=dtype)
     arr.setflags(write=False)
     object.__setattr__(obj, name, arr)

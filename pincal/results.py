@@ -16,6 +16,7 @@ import pinocchio as pin
 
 from pincal.calibration_model import CalibrationModel
 from pincal.identifiability import Identifiability
+from pincal.io_utils import freeze_field
 from pincal.parameters import ParameterSet, base_values
 from pincal.residuals.base import BlockStats
 from pincal.residuals.pose import Evaluation
@@ -151,10 +152,8 @@ class CalibrationResult:
     blocks: tuple[BlockStats, ...] = ()
 
     def __post_init__(self) -> None:
-        for name in ("nominal", "values"):
-            a = np.array(getattr(self, name), dtype=float)
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
+        freeze_field(self, "nominal", float)
+        freeze_field(self, "values", float)
 
     @property
     def parameters(self) -> ParameterSet:

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
-from pincal.io_utils import parse_number, read_csv_rows
+from pincal.io_utils import freeze_field, parse_number, read_csv_rows
 from pincal.poses import PoseSet
 from pincal.rigid import kabsch, matrix_to_quat
 
@@ -54,10 +54,8 @@ class MocapPostures:
     lines: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
-        for name in ("points", "q"):
-            arr = np.array(getattr(self, name), dtype=float)
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
+        freeze_field(self, "points", float)
+        freeze_field(self, "q", float)
         if not self.lines:
             object.__setattr__(self, "lines", tuple(range(2, 2 + len(self.q))))
 
