@@ -1,0 +1,97 @@
+"""One residual + Jacobian evaluation against its floor: the bare loop over Pinocchio's kinematics.
+
+The paper preset (20 free columns) on the linkage, poses uniform in the joint limits. Three
+timings, interleaved pair by pair (the machine's speed drifts; a ratio within a pair does not):
+
+* ``pincal``: :meth:`pincal.residuals.PoseBlock.evaluation` with the Jacobian (residuals, the
+  exact identification Jacobian of the free columns);
+* ``floor``: the bare Python loop over Pinocchio's ``forwardKinematics`` +
+  ``updateFramePlacement`` + ``computeFrameKinematicRegressor`` on the same twin and
+  configurations (what any evaluation needs at least);
+* ``fk only``: the same loop without the regressor (the residual alone).
+
+Usage::
+
+    python scripts/bench_evaluation.py [--sizes 60 6000 60000] [--repeats 7] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+import pinocchio as pin
+
+from pincal.calibration_model import CalibrationModel
+from pincal.paper_data import PAPER_UPDATED
+from pincal.presets import paper_preset
+from pincal.residuals import PoseBlock
+from pincal.robot import load_linkage
+from pincal.synthetic import sample_configurations, simulate_pose_set
+
+
+def floor_loop(model: pin.Model, q_twin: np.ndarray, frame: int, regressor: bool) -> float:
+    """Seconds of the bare loop over the configurations."""
+    data = model.createData()
+    fk, place, reg, local = (
+        pin.forwardKinematics,
+        pin.updateFramePlacement,
+        pin.computeFrameKinematicRegressor,
+        pin.LOCAL,
+    )
+    t0 = time.perf_counter()
+    for q in q_twin:
+        fk(model, data, q)
+        place(model, data, frame)
+        if regressor:
+            reg(model, data, frame, local)
+    return time.perf_counter() - t0
+
+
+def main() -> int:
+    """Print one Markdown row per size."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[60, 6000, 60000])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    robot = load_linkage()
+    model = CalibrationModel(robot, paper_preset(robot))
+    ps = model.parameters
+    cols = np.flatnonzero(ps.free_mask)
+    rng = np.random.default_rng(args.seed)
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+        f"Pinocchio {pin.__version__}, numpy {np.__version__}"
+    )
+    print("\n| poses | pincal [ms] | floor: FK + regressor [ms] | ratio | FK only [ms] |")
+    print("|---:|---:|---:|---:|---:|")
+    for n in args.sizes:
+        poses = simulate_pose_set(model, ps.values(PAPER_UPDATED), sample_configurations(model, n, rng), rng, 3.5e-4)
+        block = PoseBlock(model, poses)
+        twin = model.apply(ps.nominal)
+        frame = twin.getFrameId(robot.frame)
+        q_twin = robot.expand_many(poses.q)
+        block.evaluation(ps.nominal, cols)  # warm the buffers
+        reps = args.repeats if n <= 6000 else max(3, args.repeats // 2)
+        ours, floor, fk = [], [], []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            block.evaluation(ps.nominal, cols)
+            ours.append(time.perf_counter() - t0)
+            floor.append(floor_loop(twin, q_twin, frame, True))
+            fk.append(floor_loop(twin, q_twin, frame, False))
+        ratio = statistics.median(a / b for a, b in zip(ours, floor, strict=True))
+        print(
+            f"| {n} | {statistics.median(ours) * 1e3:.3f} | {statistics.median(floor) * 1e3:.3f} | {ratio:.2f}x "
+            f"| {statistics.median(fk) * 1e3:.3f} |"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
