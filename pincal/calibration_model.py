@@ -37,6 +37,13 @@ from pincal.robot import Robot
 DEFAULT_LENGTH = 0.1
 
 
+def _index(columns: list[int]) -> slice | list[int]:
+    """A slice when ``columns`` (sorted, unique) are consecutive: slices index without copies."""
+    if columns[-1] - columns[0] + 1 == len(columns):
+        return slice(columns[0], columns[-1] + 1)
+    return columns
+
+
 @dataclass(frozen=True)
 class _Placement:
     """A compiled target: its chain and where its placement goes in the twin."""
@@ -110,6 +117,7 @@ class CalibrationModel:
         self._fid = robot.frame_id(robot.frame)
         self._placements = self._compile()
         self._scratch = _Scratch(6 * (self._model.njoints - 1))
+        self._plans: dict[bytes, list[tuple[_Placement, np.ndarray, np.ndarray]]] = {}
 
     def __repr__(self) -> str:
         return (
@@ -224,17 +232,25 @@ class CalibrationModel:
         model, data, fid = self._model, self._data, self._fid
         Q = self.robot.expand_many(q)
         H, K = self._scratch.get(Q.shape[0], regressor)
-        fk, frame, reg, local = (
+        fk, frame, reg, local, oMf = (
             pin.forwardKinematics,
             pin.updateFramePlacement,
             pin.computeFrameKinematicRegressor,
             pin.LOCAL,
+            data.oMf,
         )
-        for i in range(Q.shape[0]):  # the hot loop: local names, one homogeneous copy per pose
-            fk(model, data, Q[i])
-            H[i] = frame(model, data, fid).homogeneous
-            if K is not None:
+        # The hot loop: local names, one copy of each result per pose. The regressor updates
+        # data.oMf[fid] itself (it needs the frame's placement), so with it no separate
+        # updateFramePlacement is needed.
+        if K is None:
+            for i in range(Q.shape[0]):
+                fk(model, data, Q[i])
+                H[i] = frame(model, data, fid).homogeneous
+        else:
+            for i in range(Q.shape[0]):
+                fk(model, data, Q[i])
                 K[i] = reg(model, data, fid, local)
+                H[i] = oMf[fid].homogeneous
         return H[:, :3, :3], H[:, :3, 3], K
 
     def predict(self, theta: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -264,34 +280,57 @@ class CalibrationModel:
         G = self._twists(theta, K, R_ref_ee, p_ref_ee, cols) if twists else None
         return FramePrediction(R_ref_ee, p_ref_ee, G)
 
+    def _twist_plan(self, cols: np.ndarray) -> list[tuple[_Placement, np.ndarray, np.ndarray]]:
+        """Per target moved by ``cols``: ``(target, S restricted, the columns it moves)``."""
+        key = cols.tobytes()
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = []
+            for t in self._placements:
+                S = t.S[:, cols]
+                moved = np.flatnonzero(S.any(axis=0))
+                if moved.size:
+                    plan.append((t, np.ascontiguousarray(S[:, moved]), moved))
+            self._plans[key] = plan
+        return plan
+
     def _twists(
         self, theta: np.ndarray, K: np.ndarray | None, R_ref_ee: np.ndarray, p_ref_ee: np.ndarray, cols: np.ndarray
     ) -> np.ndarray:
-        """Body twists of ``T_ref_ee`` per parameter in ``cols``, shape ``(m, 6, n_cols)``."""
-        m = R_ref_ee.shape[0]
+        """Body twists of ``T_ref_ee`` per parameter in ``cols``, shape ``(m, 6, n_cols)``.
+
+        Each group of columns is computed where it is nonzero: the joint placements' through one
+        GEMM over all poses on their columns only, the tool's as a constant, the base's through
+        the adjoint on its columns only.
+        """
+        m, n = R_ref_ee.shape[0], cols.size
         nj = self._model.njoints - 1
-        Gj = np.zeros((6 * nj, cols.size))  # joint-placement twists, stacked per twin joint
-        tool = np.zeros((6, cols.size))
-        base = None
-        for t in self._placements:
-            S = t.S[:, cols]
-            if not S.any():
-                continue
-            Gam = chain_jacobian(t.motions, t.S @ theta) @ S  # (6, n_cols)
+        joint: dict[int, np.ndarray] = {}  # column -> its (6 nj,) stacked joint twists
+        tool = np.zeros((6, n))
+        base: dict[int, np.ndarray] = {}
+        for t, S, moved in self._twist_plan(cols):
+            Gam = chain_jacobian(t.motions, t.S @ theta) @ S  # (6, len(moved))
             if t.target.kind == TargetKind.JOINT:
-                Gj[6 * (t.index - 1) : 6 * t.index] += Gam
+                for c, g in zip(moved.tolist(), Gam.T, strict=True):
+                    joint.setdefault(c, np.zeros(6 * nj))[6 * (t.index - 1) : 6 * t.index] += g
             elif t.target.kind == TargetKind.BASE:
-                base = Gam
+                for c, g in zip(moved.tolist(), Gam.T, strict=True):
+                    base[c] = base.get(c, 0.0) + g
             else:
-                tool += Gam
-        if K is None:
-            G = np.broadcast_to(tool, (m, 6, cols.size)).copy()
-        else:
-            # One GEMM over all poses: (m*6, 6 nj) @ (6 nj, n_cols).
-            G = (K.reshape(m * 6, 6 * nj) @ Gj).reshape(m, 6, cols.size)
-            G += tool[None]
-        if base is not None:
+                tool[:, moved] += Gam
+        G = np.zeros((m, 6, n))
+        if joint and K is not None:
+            jc = sorted(joint)
+            Gj = np.stack([joint[c] for c in jc], axis=1)  # (6 nj, len(jc))
+            # One GEMM over all poses: (m*6, 6 nj) @ (6 nj, columns the joints move).
+            G[:, :, _index(jc)] += (K.reshape(m * 6, 6 * nj) @ Gj).reshape(m, 6, len(jc))
+        tc = np.flatnonzero(tool.any(axis=0)).tolist()
+        if tc:
+            G[:, :, _index(tc)] += tool[:, tc]
+        if base:
+            bc = sorted(base)
+            B = np.stack([base[c] for c in bc], axis=1)  # (6, len(bc))
             R_ee_ref = np.transpose(R_ref_ee, (0, 2, 1))
             Ad_ee_ref = adjoint(R_ee_ref, -np.einsum("mij,mj->mi", R_ee_ref, p_ref_ee))
-            G -= Ad_ee_ref @ base
+            G[:, :, _index(bc)] -= Ad_ee_ref @ B
         return G

@@ -66,12 +66,20 @@ def _chain(kinds: tuple[Motion, ...], values: tuple[float, ...]) -> tuple[np.nda
     return Rt, pt, G
 
 
+def _key(kinds: Sequence[Motion], values: Sequence[float]) -> tuple[tuple[Motion, ...], tuple[float, ...]]:
+    # the cache key; Motion(k) costs a microsecond, so motions already typed are kept as they are
+    motions = tuple(k if type(k) is Motion else Motion(k) for k in kinds)
+    if isinstance(values, np.ndarray):
+        return motions, tuple(values.astype(float).tolist())
+    return motions, tuple(float(v) for v in values)
+
+
 def chain_placement(kinds: Sequence[Motion], values: Sequence[float]) -> pin.SE3:
     """Product of the elementary motions of a chain."""
-    R, p, _ = _chain(tuple(Motion(k) for k in kinds), tuple(float(v) for v in values))
+    R, p, _ = _chain(*_key(kinds, values))
     return pin.SE3(R, p)
 
 
 def chain_jacobian(kinds: Sequence[Motion], values: Sequence[float]) -> np.ndarray:
     """Body Jacobian ``Gamma`` of a chain, shape ``(6, n)``: ``P(v+dv) = P(v) exp6(Gamma dv)``."""
-    return _chain(tuple(Motion(k) for k in kinds), tuple(float(v) for v in values))[2]
+    return _chain(*_key(kinds, values))[2]

@@ -51,9 +51,13 @@ def log3(R: np.ndarray) -> np.ndarray:
     return out
 
 
-def jlog3(R: np.ndarray) -> np.ndarray:
-    """Right Jacobian of the SO(3) log: ``log3(R exp3(d)) = log3(R) + J d`` to first order."""
-    w = log3(R)
+def jlog3(R: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """Right Jacobian of the SO(3) log: ``log3(R exp3(d)) = log3(R) + J d`` to first order.
+
+    ``w``: ``log3(R)`` when the caller has it already (it is not recomputed).
+    """
+    if w is None:
+        w = log3(R)
     theta = np.linalg.norm(w, axis=1)
     S = skew(w)
     small = theta < 1e-4

@@ -129,7 +129,11 @@ CASES = [
     (1, ["design", "--from", "missing.csv", "--select", "5", "-o", "plan.csv"], "not found"),
     (2, ["design", "--select", "5", "-o", "nowhere/plan.csv"], "cannot write nowhere/plan.csv"),
     # compensate
-    (2, ["compensate", "result.json", "--joints", "base.csv", "-o", "base.csv"], "refusing to overwrite input base.csv"),
+    (
+        2,
+        ["compensate", "result.json", "--joints", "base.csv", "-o", "base.csv"],
+        "refusing to overwrite input base.csv",
+    ),
     (2, ["compensate", "result.json", "--joints", "base.csv", "-o", "result.json"], "refusing to overwrite input"),
     (2, ["compensate", "result.json", "--joints", "base.csv", "--poses", "x.csv", "-o", "c.csv"], "not allowed with"),
     (1, ["compensate", "number.json", "--joints", "base.csv", "-o", "c.csv"], "not a pincal result"),

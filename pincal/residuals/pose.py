@@ -61,6 +61,8 @@ class PoseBlock:
         self.model = model
         self.poses = poses
         self.name = name
+        # measured rotations, converted from the quaternions once (every evaluation reads them)
+        self._rotation = None if poses.position_only else poses.rotation
 
     def __repr__(self) -> str:
         kind = "points" if self.poses.position_only else "poses"
@@ -93,7 +95,7 @@ class PoseBlock:
         m = len(poses)
         e_r = None
         if not poses.position_only:
-            R_e = np.transpose(pred.rotation, (0, 2, 1)) @ poses.rotation
+            R_e = np.transpose(pred.rotation, (0, 2, 1)) @ self._rotation
             e_r = log3(R_e)
             residual = np.hstack([e_p, model.length * e_r]).ravel()
         else:
@@ -104,13 +106,13 @@ class PoseBlock:
         assert G is not None
         k = self.rows_per_pose
         J = np.empty((m, k, cols.size))
-        np.einsum("mij,mjn->min", -pred.rotation, G[:, :3, :], out=J[:, :3, :])
+        np.matmul(-pred.rotation, G[:, :3, :], out=J[:, :3, :])
         if not poses.position_only:
             if kinematic:
                 J[:, 3:, :] = -model.length * G[:, 3:, :]
             else:
-                A = -model.length * (jlog3(R_e) @ np.transpose(R_e, (0, 2, 1)))
-                np.einsum("mij,mjn->min", A, G[:, 3:, :], out=J[:, 3:, :])
+                A = -model.length * (jlog3(R_e, e_r) @ np.transpose(R_e, (0, 2, 1)))
+                np.matmul(A, G[:, 3:, :], out=J[:, 3:, :])
         return Evaluation(residual, J.reshape(k * m, cols.size), e_p, e_r)
 
 
