@@ -59,6 +59,19 @@ class _Placement:
 
 
 @dataclass(frozen=True)
+class _TwistPlan:
+    """The theta-independent part of the twists of some columns.
+
+    ``entries``: per target moved, ``(target, S on the columns it moves, its kind, its rows in
+    the kind's block, the positions of those columns among the kind's)``; ``columns``: per kind,
+    how many columns it moves and where they are among ``cols`` (a slice when consecutive).
+    """
+
+    entries: list[tuple[_Placement, np.ndarray, TargetKind, slice, list[int]]]
+    columns: dict[TargetKind, tuple[int, slice | list[int]]]
+
+
+@dataclass(frozen=True)
 class FramePrediction:
     """Predicted measured frames ``T_ref_ee`` and (optionally) their body twists.
 
@@ -117,7 +130,7 @@ class CalibrationModel:
         self._fid = robot.frame_id(robot.frame)
         self._placements = self._compile()
         self._scratch = _Scratch(6 * (self._model.njoints - 1))
-        self._plans: dict[bytes, list[tuple[_Placement, np.ndarray, np.ndarray]]] = {}
+        self._plans: dict[bytes, _TwistPlan] = {}
 
     def __repr__(self) -> str:
         return (
@@ -280,18 +293,30 @@ class CalibrationModel:
         G = self._twists(theta, K, R_ref_ee, p_ref_ee, cols) if twists else None
         return FramePrediction(R_ref_ee, p_ref_ee, G)
 
-    def _twist_plan(self, cols: np.ndarray) -> list[tuple[_Placement, np.ndarray, np.ndarray]]:
-        """Per target moved by ``cols``: ``(target, S restricted, the columns it moves)``."""
+    def _twist_plan(self, cols: np.ndarray) -> _TwistPlan:
+        """What ``_twists`` needs of ``cols`` that does not depend on theta (cached per ``cols``)."""
         key = cols.tobytes()
         plan = self._plans.get(key)
-        if plan is None:
-            plan = []
-            for t in self._placements:
-                S = t.S[:, cols]
-                moved = np.flatnonzero(S.any(axis=0))
-                if moved.size:
-                    plan.append((t, np.ascontiguousarray(S[:, moved]), moved))
-            self._plans[key] = plan
+        if plan is not None:
+            return plan
+        moved = []
+        for t in self._placements:
+            S = t.S[:, cols]
+            columns = np.flatnonzero(S.any(axis=0))
+            if columns.size:
+                moved.append((t, np.ascontiguousarray(S[:, columns]), columns.tolist()))
+        groups: dict[TargetKind, list[int]] = {}
+        for t, _, columns in moved:
+            groups.setdefault(t.target.kind, []).extend(columns)
+        order = {kind: sorted(set(c)) for kind, c in groups.items()}
+        entries = []
+        for t, S, columns in moved:
+            kind = t.target.kind
+            position = [order[kind].index(c) for c in columns]  # within the kind's columns
+            rows = slice(6 * (t.index - 1), 6 * t.index) if kind == TargetKind.JOINT else slice(0, 6)
+            entries.append((t, S, kind, rows, position))
+        plan = _TwistPlan(entries, {kind: (len(c), _index(c)) for kind, c in order.items()})
+        self._plans[key] = plan
         return plan
 
     def _twists(
@@ -303,34 +328,24 @@ class CalibrationModel:
         GEMM over all poses on their columns only, the tool's as a constant, the base's through
         the adjoint on its columns only.
         """
-        m, n = R_ref_ee.shape[0], cols.size
+        m = R_ref_ee.shape[0]
         nj = self._model.njoints - 1
-        joint: dict[int, np.ndarray] = {}  # column -> its (6 nj,) stacked joint twists
-        tool = np.zeros((6, n))
-        base: dict[int, np.ndarray] = {}
-        for t, S, moved in self._twist_plan(cols):
-            Gam = chain_jacobian(t.motions, t.S @ theta) @ S  # (6, len(moved))
-            if t.target.kind == TargetKind.JOINT:
-                for c, g in zip(moved.tolist(), Gam.T, strict=True):
-                    joint.setdefault(c, np.zeros(6 * nj))[6 * (t.index - 1) : 6 * t.index] += g
-            elif t.target.kind == TargetKind.BASE:
-                for c, g in zip(moved.tolist(), Gam.T, strict=True):
-                    base[c] = base.get(c, 0.0) + g
-            else:
-                tool[:, moved] += Gam
-        G = np.zeros((m, 6, n))
-        if joint and K is not None:
-            jc = sorted(joint)
-            Gj = np.stack([joint[c] for c in jc], axis=1)  # (6 nj, len(jc))
+        plan = self._twist_plan(cols)
+        # per kind, the twists of its columns: joints stacked per twin joint (6 nj rows)
+        blocks = {
+            kind: np.zeros((6 * nj if kind == TargetKind.JOINT else 6, n)) for kind, (n, _) in plan.columns.items()
+        }
+        for t, S, kind, rows, position in plan.entries:
+            blocks[kind][rows, position] += chain_jacobian(t.motions, t.S @ theta) @ S
+        G = np.zeros((m, 6, cols.size))
+        if TargetKind.JOINT in blocks and K is not None:
+            n, where = plan.columns[TargetKind.JOINT]
             # One GEMM over all poses: (m*6, 6 nj) @ (6 nj, columns the joints move).
-            G[:, :, _index(jc)] += (K.reshape(m * 6, 6 * nj) @ Gj).reshape(m, 6, len(jc))
-        tc = np.flatnonzero(tool.any(axis=0)).tolist()
-        if tc:
-            G[:, :, _index(tc)] += tool[:, tc]
-        if base:
-            bc = sorted(base)
-            B = np.stack([base[c] for c in bc], axis=1)  # (6, len(bc))
+            G[:, :, where] += (K.reshape(m * 6, 6 * nj) @ blocks[TargetKind.JOINT]).reshape(m, 6, n)
+        if TargetKind.FRAME in blocks:
+            G[:, :, plan.columns[TargetKind.FRAME][1]] += blocks[TargetKind.FRAME]
+        if TargetKind.BASE in blocks:
             R_ee_ref = np.transpose(R_ref_ee, (0, 2, 1))
             Ad_ee_ref = adjoint(R_ee_ref, -np.einsum("mij,mj->mi", R_ee_ref, p_ref_ee))
-            G[:, :, _index(bc)] -= Ad_ee_ref @ B
+            G[:, :, plan.columns[TargetKind.BASE][1]] -= Ad_ee_ref @ blocks[TargetKind.BASE]
         return G
