@@ -42,7 +42,7 @@ from pincal.identifiability import Identifiability, analyse, describe_group, sca
 from pincal.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
 from pincal.poses import PoseSet, find_duplicates
 from pincal.residuals import Evaluation, GaussianPriorBlock, PoseBlock, Problem, WorkspacePriorBlock, evaluate_poses
-from pincal.residuals.base import BlockStats, ResidualBlock
+from pincal.residuals.base import BlockStats, ResidualBlock, Rows
 from pincal.residuals.nuisance import KindBlock, WeightedBlock
 from pincal.results import CalibrationResult, ErrorStats
 from pincal.solvers import SolverResult, solve
@@ -145,7 +145,8 @@ def analyse_problem(
     ps = problem.parameters
     free = np.flatnonzero(ps.free_mask)
     ev0 = None if measurement is None else measurement.evaluation(theta0, free, jacobian=True, kinematic=True)
-    J0 = problem.evaluate(theta0, free, jacobian=True, kinematic=True).jacobian
+    known = None if ev0 is None or measurement is None else (measurement, Rows(ev0.residual, ev0.jacobian))
+    J0 = problem.evaluate(theta0, free, jacobian=True, kinematic=True, known=known).jacobian
     assert J0 is not None
     names = tuple(ps.names[i] for i in free)
     n_obs = sum(_observations_of(b) for b in problem.blocks if b.measurement)

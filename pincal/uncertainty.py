@@ -50,7 +50,8 @@ def estimate(J: np.ndarray, r: np.ndarray, names: tuple[str, ...]) -> Uncertaint
     if p == 0:
         empty = np.zeros((0, 0))
         return Uncertainty(names, np.zeros(0), empty, empty, float(np.sqrt(sigma2)), dof, ())
-    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    # s and V of J are those of its triangular factor (J = Q R): no m x p U is formed.
+    _, s, Vt = np.linalg.svd(np.linalg.qr(J, mode="r") if m > p else J, full_matrices=False)
     inv = np.where(s > s[0] * 1e-14, 1.0 / np.where(s > 0, s, 1.0) ** 2, 0.0)
     cov = sigma2 * (Vt.T * inv) @ Vt
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))

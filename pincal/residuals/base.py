@@ -94,9 +94,23 @@ class Problem:
         """The same problem with one more block."""
         return Problem(self.parameters, (*self.blocks, block), self.length)
 
-    def evaluate(self, theta: np.ndarray, columns: np.ndarray, jacobian: bool = True, kinematic: bool = False) -> Rows:
-        """Stacked rows of every block (and their Jacobian over ``columns``)."""
-        parts = [b.evaluate(theta, columns, jacobian, kinematic) for b in self.blocks]
+    def evaluate(
+        self,
+        theta: np.ndarray,
+        columns: np.ndarray,
+        jacobian: bool = True,
+        kinematic: bool = False,
+        known: tuple[ResidualBlock, Rows] | None = None,
+    ) -> Rows:
+        """Stacked rows of every block (and their Jacobian over ``columns``).
+
+        ``known``: one block and its rows at these very arguments, which the caller has
+        already evaluated (they are used, not recomputed).
+        """
+        parts = [
+            known[1] if known is not None and b is known[0] else b.evaluate(theta, columns, jacobian, kinematic)
+            for b in self.blocks
+        ]
         r = np.concatenate([p.residual for p in parts]) if len(parts) > 1 else parts[0].residual
         if not jacobian:
             return Rows(r, None)
