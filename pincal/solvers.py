@@ -98,8 +98,6 @@ def _bounded_step(
     step instead can turn it uphill, and LM then rejects step after step, raising mu, until the
     step is too short to reach the bound (measured: 24 instead of 5 iterations on 60,000 poses).
     """
-    import scipy.linalg  # here, not at import time: `import pincal` stays light
-
     n = z.size
     v = np.zeros(n)
     held = active.copy()
@@ -109,7 +107,9 @@ def _bounded_step(
             break
         Af = A[np.ix_(free, free)]
         rhs = -g[free] - A[np.ix_(free, held)] @ v[held]
-        v[free] = scipy.linalg.solve(Af + mu * np.eye(Af.shape[0]), rhs, assume_a="pos")
+        # numpy's LU, not scipy's Cholesky: the n x n system is tiny, and importing scipy.linalg
+        # would cost a short command more than all its solves
+        v[free] = np.linalg.solve(Af + mu * np.eye(Af.shape[0]), rhs)
         t = z + v
         cross = free & ((t < lo) | (t > hi))
         if not cross.any():

@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from pincal.calibration_model import CalibrationModel
 from pincal.exceptions import DataError
@@ -192,6 +191,8 @@ def type2_kappa(c: np.ndarray, lam: np.ndarray, sigma2: float) -> float:
 
     lo = np.log(sigma2 * lam.min() * 1e-8)
     hi = np.log(sigma2 * lam.max() * 1e8)
+    from scipy.optimize import minimize_scalar  # here: a plain calibration does not import scipy
+
     return float(np.exp(minimize_scalar(nll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6}).x))
 
 

@@ -292,8 +292,12 @@ def test_public_names_resolve():
 
 
 def test_import_pincal_is_light():
-    """Importing pincal (or its command line) loads neither scipy, matplotlib, meshcat nor Pinocchio."""
+    """Importing pincal, its command line and building its parser (``pincal --help``) load neither
+    scipy, matplotlib, meshcat, yourdfpy nor Pinocchio."""
     heavy = "('scipy', 'matplotlib', 'meshcat', 'pinocchio', 'yourdfpy')"
-    code = f"import sys, pincal, pincal.cli; print(sorted(m for m in {heavy} if m in sys.modules))"
+    code = (
+        "import sys, pincal, pincal.cli; pincal.cli.build_parser(); "
+        f"print(sorted(m for m in {heavy} if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout

@@ -18,7 +18,7 @@ import traceback
 from collections.abc import Callable, Iterator, Sequence
 
 from pincal.cli import calibrate, compensate, demo, design, measure, view
-from pincal.cli.common import Parser, add_common, formatter
+from pincal.cli.common import Parser, VersionAction, add_common, formatter
 from pincal.exceptions import PincalError, UsageError
 
 #: Exit statuses of every command (DESIGN's contract), shown by ``pincal --help``.
@@ -48,16 +48,14 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of every command."""
-    from pincal.result_io import pincal_version
-
+    """The argument parser of every command (light: no kinematics or scipy import)."""
     parser = Parser(
         prog="pincal",
         description="Pinocchio-based kinematic calibration.",
         formatter_class=formatter,
         epilog=EXIT_STATUSES,
     )
-    parser.add_argument("--version", action="version", version=f"pincal {pincal_version()}")
+    parser.add_argument("--version", action=VersionAction)
     add_common(parser)
     sub = parser.add_subparsers(dest="command", parser_class=Parser, metavar="COMMAND")
     demo.add_parser(sub)

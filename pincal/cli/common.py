@@ -42,6 +42,22 @@ class Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message}")
 
 
+class VersionAction(argparse.Action):
+    """``--version``, looked up only when asked.
+
+    The lookup reads the package metadata: ~30 ms that every other command would pay.
+    """
+
+    def __init__(self, option_strings: list[str], dest: str = argparse.SUPPRESS, **_: object):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help="show the version and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: object) -> None:
+        """Print ``pincal VERSION`` and exit 0."""
+        import pincal
+
+        parser.exit(message=f"pincal {pincal.__version__}\n")
+
+
 def formatter(prog: str) -> argparse.HelpFormatter:
     """Help layout: descriptions and examples as written."""
     return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
