@@ -55,7 +55,8 @@ class VersionAction(argparse.Action):
         """Print ``pincal VERSION`` and exit 0."""
         import pincal
 
-        parser.exit(message=f"pincal {pincal.__version__}\n")
+        print(f"pincal {pincal.__version__}")  # on stdout, as argparse's own version action
+        parser.exit()
 
 
 def formatter(prog: str) -> argparse.HelpFormatter:
