@@ -292,8 +292,10 @@ def test_public_names_resolve():
 
 
 def test_import_pincal_is_light():
-    """Importing pincal, its command line and building its parser (``pincal --help``) load neither
-    scipy, matplotlib, meshcat, yourdfpy nor Pinocchio."""
+    """Importing pincal and building its command-line parser (``pincal --help``) stay light.
+
+    Neither scipy, matplotlib, meshcat, yourdfpy nor Pinocchio is loaded.
+    """
     heavy = "('scipy', 'matplotlib', 'meshcat', 'pinocchio', 'yourdfpy')"
     code = (
         "import sys, pincal, pincal.cli; pincal.cli.build_parser(); "
