@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -68,11 +68,14 @@ class Fit:
         theta: All parameter values [m, rad] (the solved columns from the solver).
         columns: Indices of the solved parameters.
         solver: The solver's outcome.
+        rows: The problem's rows and Jacobian over ``columns`` at exactly ``theta`` when the
+            solver's last evaluation was there (the uncertainty then needs no new one), or None.
     """
 
     theta: np.ndarray
     columns: np.ndarray
     solver: SolverResult
+    rows: Rows | None = field(default=None, repr=False, compare=False)
 
 
 def errors(model: CalibrationModel, theta: np.ndarray, poses: PoseSet) -> ErrorStats:
@@ -170,8 +173,17 @@ def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, opti
     """Least squares over ``columns`` from ``start``, the other parameters held (step 2)."""
     ps = problem.parameters
     scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in columns), problem.length)
+    fun = problem.function(columns, start)
+    last: list[tuple[np.ndarray, Rows]] = []  # the last evaluation with a Jacobian
+
+    def remembered(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        r, J = fun(x, jac)
+        if J is not None:
+            last[:] = [(np.array(x, dtype=float), Rows(r, J))]
+        return r, J
+
     sol = solve(
-        problem.function(columns, start),
+        remembered,
         start[columns],
         scale,
         ps.lower[columns],
@@ -183,7 +195,8 @@ def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, opti
     )
     theta = np.array(start, dtype=float)
     theta[columns] = sol.x
-    return Fit(theta, columns, sol)
+    rows = last[0][1] if last and np.array_equal(last[0][0], sol.x) else None
+    return Fit(theta, columns, sol, rows)
 
 
 def _bound_hits(problem: Problem, fit: Fit) -> np.ndarray:
@@ -224,7 +237,7 @@ def release_stuck_groups(
         f"released {', '.join(released)}: with it fixed, {', '.join(partners_hit)} hit a bound; the dependent "
         "group is resolved within the bounds by minimum-norm steps (its members have no individual std)"
     )
-    return Fit(theta, cols, again.solver), released
+    return Fit(theta, cols, again.solver, again.rows if np.array_equal(theta, again.theta) else None), released
 
 
 def workspace_resolve(
@@ -284,7 +297,7 @@ def uncertainty_of(
     at_bound = tuple(ps.names[i] for i in keep[hit])
     for name in at_bound:
         notes.add(f"{name} ended at a bound: the estimate is bound-limited")
-    rows = problem.evaluate(fit.theta, keep, jacobian=True)
+    rows = fit.rows if fit.rows is not None else problem.evaluate(fit.theta, keep, jacobian=True)
     assert rows.jacobian is not None
     dependent = set().union(*(set(g) for g in ident.groups if g[0] in released)) if released else set()
     inner = ~hit & np.array([ps.names[i] not in dependent for i in keep], dtype=bool)

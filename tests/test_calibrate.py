@@ -325,3 +325,25 @@ def test_duplicated_and_too_few(pose_file, linkage):
         calibrate(model, dup)
     with pytest.raises(DataError, match="3 poses give 18 residuals, fewer than the 20 free parameters"):
         calibrate(model, ps.subset([0, 1, 2]))
+
+
+@pytest.mark.parametrize("method", ["lm", "trf"])
+def test_fit_keeps_the_solvers_last_jacobian_only_at_its_solution(paper_model, method):
+    """The uncertainty reuses the solver's last Jacobian: it must be the problem's own at the fit."""
+    from pincal.calibrate import solve_problem
+    from pincal.residuals import PoseBlock, Problem
+
+    ps = paper_model.parameters
+    rng = np.random.default_rng(3)
+    poses = simulate_pose_set(
+        paper_model, ps.values(PAPER_UPDATED), sample_configurations(paper_model, 40, rng), rng, 3e-4
+    )
+    problem = Problem(ps, [PoseBlock(paper_model, poses)], paper_model.length)
+    cols = np.flatnonzero(ps.free_mask)[[0, 2, 3, 4, 5, 6, 7, 8, 9, 10, 12, 13, 14, 15, 16, 17, 18, 19]]
+    fit = solve_problem(problem, cols, ps.nominal, SolverOptions(method=method))
+    fresh = problem.evaluate(fit.theta, cols, jacobian=True)
+    # None would be allowed (a solver that ends away from its last Jacobian), never a wrong one;
+    # on this problem both end where they last evaluated it
+    assert fit.rows is not None
+    np.testing.assert_array_equal(fit.rows.residual, fresh.residual)
+    np.testing.assert_array_equal(fit.rows.jacobian, fresh.jacobian)
