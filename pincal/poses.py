@@ -15,6 +15,7 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -105,12 +106,17 @@ class PoseSet:
         """True when the set has no orientations."""
         return self.quaternion is None
 
-    @property
+    @cached_property
     def rotation(self) -> np.ndarray:
-        """Measured rotations ``R_ref_ee``, shape ``(m, 3, 3)``."""
+        """Measured rotations ``R_ref_ee``, shape ``(m, 3, 3)`` (read-only).
+
+        Converted from the quaternions once: every evaluation of a calibration reads them.
+        """
         if self.quaternion is None:
             raise DataError("this pose set is position-only: it has no orientations", self.source)
-        return quat_to_matrix(self.quaternion)
+        R = quat_to_matrix(self.quaternion)
+        R.setflags(write=False)
+        return R
 
     def where(self, i: int) -> str:
         """Pose ``i`` for messages: its label and, when read from a file, its row."""

@@ -68,3 +68,17 @@ def test_empty_and_header_only(tmp_path, linkage):
         read_pose_set(_write(tmp_path, HEADER), linkage.joint_names)
     with pytest.raises(DataError, match="missing columns y"):
         read_pose_set(_write(tmp_path, "pose,j1,j2,j4,j5,x,z\na,0,0,0,0,1,1\n"), linkage.joint_names)
+
+
+def test_rotations_are_pinocchios_computed_once_and_read_only(pose_file, linkage):
+    """``PoseSet.rotation`` is each quaternion's matrix as Pinocchio makes it, cached and frozen."""
+    import pinocchio as pin
+
+    ps = read_pose_set(pose_file, linkage.joint_names)
+    R = ps.rotation
+    for q, Ri in zip(ps.quaternion, R, strict=True):
+        x, y, z, w = q
+        assert_close(Ri, pin.Quaternion(w, x, y, z).normalized().toRotationMatrix(), atol=1e-12)
+    assert ps.rotation is R
+    with pytest.raises(ValueError, match="read-only"):
+        R[0, 0, 0] = 2.0

@@ -61,8 +61,6 @@ class PoseBlock:
         self.model = model
         self.poses = poses
         self.name = name
-        # measured rotations, converted from the quaternions once (every evaluation reads them)
-        self._rotation = None if poses.position_only else poses.rotation
 
     def __repr__(self) -> str:
         kind = "points" if self.poses.position_only else "poses"
@@ -95,7 +93,7 @@ class PoseBlock:
         m = len(poses)
         e_r = None
         if not poses.position_only:
-            R_e = np.transpose(pred.rotation, (0, 2, 1)) @ self._rotation
+            R_e = np.transpose(pred.rotation, (0, 2, 1)) @ poses.rotation
             e_r = log3(R_e)
             residual = np.hstack([e_p, model.length * e_r]).ravel()
         else:
