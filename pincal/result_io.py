@@ -18,7 +18,6 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -35,10 +34,9 @@ from pincal.robot import KNOWN_ROBOTS, Robot, load_robot
 
 def pincal_version() -> str:
     """The installed pincal version (``0+unknown`` when run from an uninstalled tree)."""
-    try:
-        return metadata.version("pincal")
-    except metadata.PackageNotFoundError:  # pragma: no cover - always installed in practice
-        return "0+unknown"
+    import pincal  # one lookup, pincal.__version__'s (cached there)
+
+    return pincal.__version__
 
 
 def sha256(path: str | Path) -> str:
