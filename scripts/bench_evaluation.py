@@ -18,20 +18,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import time
 
 import numpy as np
 import pinocchio as pin
+from _paper_bench import PaperProblem, machine
 
-from pincal.calibration_model import CalibrationModel
-from pincal.paper_data import PAPER_UPDATED
-from pincal.presets import paper_preset
 from pincal.residuals import PoseBlock
-from pincal.robot import load_linkage
-from pincal.synthetic import sample_configurations, simulate_pose_set
 
 
 def floor_loop(model: pin.Model, q_twin: np.ndarray, frame: int, regressor: bool) -> float:
@@ -59,19 +53,15 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    robot = load_linkage()
-    model = CalibrationModel(robot, paper_preset(robot))
+    problem = PaperProblem(args.seed)
+    robot, model = problem.robot, problem.model
     ps = model.parameters
     cols = np.flatnonzero(ps.free_mask)
-    rng = np.random.default_rng(args.seed)
-    print(
-        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-        f"Pinocchio {pin.__version__}, numpy {np.__version__}"
-    )
+    print(machine())
     print("\n| poses | pincal [ms] | floor: FK + regressor [ms] | ratio | FK only [ms] |")
     print("|---:|---:|---:|---:|---:|")
     for n in args.sizes:
-        poses = simulate_pose_set(model, ps.values(PAPER_UPDATED), sample_configurations(model, n, rng), rng, 3.5e-4)
+        poses = problem.poses(n)
         block = PoseBlock(model, poses)
         twin = model.apply(ps.nominal)
         frame = twin.getFrameId(robot.frame)

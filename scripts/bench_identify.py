@@ -12,22 +12,17 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import sys
 import time
 from functools import partial
 
 import numpy as np
+from _paper_bench import PaperProblem, machine
 
 from pincal.calibrate import calibrate
 from pincal.calibration_model import CalibrationModel
-from pincal.paper_data import PAPER_UPDATED
-from pincal.presets import paper_preset
 from pincal.residuals import Evaluation, PoseBlock
-from pincal.robot import load_linkage
-from pincal.synthetic import sample_configurations, simulate_pose_set
 
 
 class FiniteDifferenceBlock(PoseBlock):
@@ -82,14 +77,9 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
-    robot = load_linkage()
-    model = CalibrationModel(robot, paper_preset(robot))
-    truth = model.parameters.values(PAPER_UPDATED)
-    rng = np.random.default_rng(args.seed)
-    print(
-        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-        f"{platform.platform()}"
-    )
+    problem = PaperProblem(args.seed)
+    model = problem.model
+    print(machine())
     print(
         "calibrate() wall time (identifiability + solve + uncertainty), median of repeats;\n"
         "analytic and FD run interleaved, ratios are medians of per-pair ratios\n"
@@ -100,8 +90,7 @@ def main() -> int:
     )
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n in args.sizes:
-        q = sample_configurations(model, n, rng)
-        poses = simulate_pose_set(model, truth, q, rng, 0.35e-3, 3.5e-3)
+        poses = problem.poses(n)
         reps = args.repeats if n <= 6000 else max(1, args.repeats // 2)
         exact, fd_block = PoseBlock(model, poses), FiniteDifferenceBlock(model, poses)
         cols = np.flatnonzero(model.parameters.free_mask)

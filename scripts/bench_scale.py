@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import shutil
 import statistics
 import subprocess
@@ -28,14 +27,11 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from _paper_bench import PaperProblem, machine
 
 from pincal.calibrate import calibrate
 from pincal.calibration_model import CalibrationModel
-from pincal.paper_data import PAPER_UPDATED
 from pincal.poses import find_duplicates, read_pose_set, write_pose_set
-from pincal.presets import paper_preset
-from pincal.robot import load_linkage
-from pincal.synthetic import sample_configurations, simulate_pose_set
 
 
 def _pincal() -> list[str]:
@@ -102,14 +98,9 @@ def main() -> int:
     if args.repeats < 1 or min(args.sizes) < 20:
         parser.error("--repeats must be >= 1 and every size >= 20 (the paper preset has 20 free parameters)")
 
-    robot = load_linkage()
-    model = CalibrationModel(robot, paper_preset(robot))
-    truth = model.parameters.values(PAPER_UPDATED)
-    rng = np.random.default_rng(args.seed)
-    print(
-        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-        f"numpy {np.__version__}, {platform.platform()}"
-    )
+    problem = PaperProblem(args.seed)
+    model = problem.model
+    print(machine())
     print(f"pincal calibrate FILE -q (paper preset), median of {args.repeats} runs; seed {args.seed}\n")
     print(
         "| poses | file [MB] | wall [s] | peak RSS [MiB] | longest silence [s] | stderr lines "
@@ -119,9 +110,8 @@ def main() -> int:
     folder = Path(tempfile.mkdtemp(prefix="pincal-bench-scale-"))
     try:
         for n in args.sizes:
-            q = sample_configurations(model, n, rng)
             path = folder / f"poses_{n}.csv"
-            write_pose_set(path, simulate_pose_set(model, truth, q, rng, 0.35e-3, 3.5e-3))
+            write_pose_set(path, problem.poses(n))
             runs = [_run_quiet(path) for _ in range(args.repeats)]
             wall = statistics.median(r[0] for r in runs)
             rss = statistics.median(r[1] for r in runs)

@@ -17,28 +17,24 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
+from pathlib import Path
+
+from _paper_bench import machine
 
 _RUN = """
 import json, logging, sys, time
-import numpy as np
+sys.path.insert(0, sys.argv[3])  # this script's folder: _paper_bench
 import pincal
-from pincal.calibration_model import CalibrationModel
-from pincal.paper_data import PAPER_UPDATED
-from pincal.presets import paper_preset
+from _paper_bench import PaperProblem
 from pincal.residuals import PoseBlock
-from pincal.robot import load_linkage
-from pincal.synthetic import sample_configurations, simulate_pose_set
 
 logging.getLogger("pincal").setLevel(logging.ERROR)
 n, seed = int(sys.argv[1]), int(sys.argv[2])
-robot = load_linkage()
-model = CalibrationModel(robot, paper_preset(robot))
-rng = np.random.default_rng(seed)
-truth = model.parameters.values(PAPER_UPDATED)
-poses = simulate_pose_set(model, truth, sample_configurations(model, n, rng), rng, 0.35e-3, 3.5e-3)
+problem = PaperProblem(seed)
+model = problem.model
+poses = problem.poses(n)
 t0 = time.perf_counter()
 res = pincal.calibrate(model, PoseBlock(model, poses))
 wall = time.perf_counter() - t0
@@ -54,7 +50,11 @@ def run(poses: int, seed: int, threads: int) -> dict:
     for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         env[name] = str(threads)
     out = subprocess.run(
-        [sys.executable, "-c", _RUN, str(poses), str(seed)], capture_output=True, text=True, env=env, check=True
+        [sys.executable, "-c", _RUN, str(poses), str(seed), str(Path(__file__).resolve().parent)],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
     )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -66,7 +66,7 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     args = parser.parse_args()
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
+    print(machine())
     print(f"paper problem, {args.poses} poses; per BLAS thread setting: iterations / evaluations / status\n")
     head = " | ".join(f"{t} thread{'s' if t > 1 else ''}" for t in args.threads)
     print(f"| seed | {head} | cost spread [relative] | solve [s] (first setting) |")

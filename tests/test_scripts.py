@@ -72,3 +72,22 @@ def test_every_script_is_run_by_a_test():
     text = "".join(f.read_text() for f in Path(__file__).parent.glob("test_*.py"))
     missing = [p.name for p in (ROOT / "scripts").glob("*.py") if p.name not in text]
     assert not missing, f"scripts without a test: {missing}"
+
+
+def test_paper_bench_problem_has_the_documented_noise(monkeypatch):
+    """scripts/_paper_bench.py: the benchmarks' problem is the paper preset with 0.35 mm / 3.5 mrad noise."""
+    import numpy as np
+
+    monkeypatch.syspath_prepend(str(ROOT / "scripts"))
+    from _paper_bench import PaperProblem, machine
+
+    from pincal.residuals import PoseBlock
+
+    problem = PaperProblem(0)
+    poses = problem.poses(2000)
+    ev = PoseBlock(problem.model, poses).evaluation(problem.truth, jacobian=False)
+    per_axis = np.sqrt(np.mean(ev.position_error**2, axis=0))  # at the truth: the noise alone
+    assert np.allclose(per_axis, 0.35e-3, rtol=0.1), per_axis
+    assert np.allclose(np.sqrt(np.mean(ev.rotation_error**2, axis=0)), 3.5e-3, rtol=0.1)
+    assert len(problem.model.parameters.free_names) == 20
+    assert " cores, Python " in machine()
