@@ -22,16 +22,20 @@ planes, markers, cameras) are ignored here: their twists are zero.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
-from pincal.chain import chain_jacobian, chain_placement
+from pincal.chain import chain_jacobian, chain_placement, chain_transform
 from pincal.exceptions import DataError, ParameterError
+from pincal.kernel import Kernel, Twists, placement_rows
 from pincal.parameters import Motion, ParameterSet, Target, TargetKind
 from pincal.poses import PoseSet
 from pincal.rigid import adjoint
 from pincal.robot import Robot
+
+_IDENTITY_ROW = placement_rows(pin.SE3.Identity())
 
 #: Default characteristic length weighting rotation errors [m per rad] (docs/notation.md).
 DEFAULT_LENGTH = 0.1
@@ -69,6 +73,9 @@ class _TwistPlan:
 
     entries: list[tuple[_Placement, np.ndarray, TargetKind, slice, list[int]]]
     columns: dict[TargetKind, tuple[int, slice | list[int]]]
+    # the same entries by target position, and per kind its columns as an index array (kernel)
+    entries_by_index: list[tuple[int, np.ndarray, TargetKind, slice, list[int]]]
+    where: dict[TargetKind, np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -131,6 +138,17 @@ class CalibrationModel:
         self._placements = self._compile()
         self._scratch = _Scratch(6 * (self._model.njoints - 1))
         self._plans: dict[bytes, _TwistPlan] = {}
+        # the compiled kernel (pincal.kernel), or None: the Python loop below
+        self._kernel = Kernel.of(self._model)
+        self._frame_joint = int(robot.twin.frames[self._fid].parentJoint)
+        self._joint_rows = np.array([placement_rows(M) for M in list(robot.twin.jointPlacements)[1:]])
+        self._frame_row = placement_rows(robot.twin.frames[self._fid].placement)
+        self._N = [(t.N.rotation.copy(), t.N.translation.copy()) for t in self._placements]
+
+    @property
+    def compiled(self) -> bool:
+        """True when evaluations run in the compiled kernel (:mod:`pincal.kernel`)."""
+        return self._kernel is not None
 
     def __repr__(self) -> str:
         return (
@@ -241,9 +259,13 @@ class CalibrationModel:
         The arrays are buffers of this model, valid until its next evaluation: copy them to
         keep them.
         """
-        self._write(self._model, np.asarray(theta, dtype=float))
-        model, data, fid = self._model, self._data, self._fid
+        theta = np.asarray(theta, dtype=float)
         Q = self.robot.expand_many(q)
+        if self._kernel is not None and not regressor:
+            out = self._run_kernel(theta, Q, base=False)
+            return out["R"], out["p"], None
+        self._write(self._model, theta)
+        model, data, fid = self._model, self._data, self._fid
         H, K = self._scratch.get(Q.shape[0], regressor)
         fk, frame, reg, local, oMf = (
             pin.forwardKinematics,
@@ -284,6 +306,9 @@ class CalibrationModel:
         """
         theta = np.asarray(theta, dtype=float)
         cols = np.arange(len(self.parameters)) if columns is None else np.asarray(columns, dtype=int)
+        if self._kernel is not None:
+            out = self._run_kernel(theta, self.robot.expand_many(q), cols if twists else None)
+            return FramePrediction(out["R"], out["p"], out.get("G"))
         # the regressor is only needed when a joint placement moves with the asked columns
         need_K = twists and any(t.target.kind == TargetKind.JOINT and t.S[:, cols].any() for t in self._placements)
         R_base_ee, p_base_ee, K = self.forward(theta, q, regressor=need_K)
@@ -315,9 +340,104 @@ class CalibrationModel:
             position = [order[kind].index(c) for c in columns]  # within the kind's columns
             rows = slice(6 * (t.index - 1), 6 * t.index) if kind == TargetKind.JOINT else slice(0, 6)
             entries.append((t, S, kind, rows, position))
-        plan = _TwistPlan(entries, {kind: (len(c), _index(c)) for kind, c in order.items()})
+        position_of = {id(t): i for i, t in enumerate(self._placements)}
+        plan = _TwistPlan(
+            entries,
+            {kind: (len(c), _index(c)) for kind, c in order.items()},
+            [(position_of[id(e[0])], *e[1:]) for e in entries],
+            {kind: np.asarray(c, dtype=np.intc) for kind, c in order.items()},
+        )
         self._plans[key] = plan
         return plan
+
+    def _twist_blocks(self, theta: np.ndarray, cols: np.ndarray) -> tuple[_TwistPlan, dict[TargetKind, np.ndarray]]:
+        """The pose-independent twists per kind of target: joints stacked per twin joint (6 nj rows)."""
+        nj = self._model.njoints - 1
+        plan = self._twist_plan(cols)
+        blocks = {
+            kind: np.zeros((6 * nj if kind == TargetKind.JOINT else 6, n)) for kind, (n, _) in plan.columns.items()
+        }
+        for t, S, kind, rows, position in plan.entries:
+            blocks[kind][rows, position] += chain_jacobian(t.motions, t.S @ theta) @ S
+        return plan, blocks
+
+    def _run_kernel(
+        self,
+        theta: np.ndarray,
+        Q: np.ndarray,
+        cols: np.ndarray | None = None,
+        base: bool = True,
+        **measured: Any,
+    ) -> dict[str, np.ndarray]:
+        """One pass of the compiled kernel at ``theta``; with ``cols``, the twists of those columns.
+
+        One loop over the targets gives both what the kernel needs of them: each chain's
+        placement (joint placements, the tool's, ``T_ref_base``) and its body Jacobian (the
+        pose-independent part of the twists, as in :meth:`_twists`).
+        """
+        kernel = self._kernel
+        assert kernel is not None
+        rows = self._joint_rows.copy()
+        frame = self._frame_row
+        ref_base = _IDENTITY_ROW
+        jac: dict[int, np.ndarray] = {}
+        for i, t in enumerate(self._placements):
+            R, p, Gc = chain_transform(t.motions, t.S @ theta)
+            jac[i] = Gc
+            kind = t.target.kind
+            if kind == TargetKind.BASE:
+                if base:  # T_ref_base = T_base_ref^-1 (N is the identity for the base)
+                    ref_base = np.concatenate([R.T.ravel(), -(R.T @ p)])
+                continue
+            NR, Nt = self._N[i]
+            row = np.concatenate([(NR @ R).ravel(), NR @ p + Nt])
+            if kind == TargetKind.JOINT:
+                rows[t.index - 1] = row
+            else:
+                frame = row
+        kernel.set_placements(rows)
+        twists = None
+        if cols is not None:
+            nj = self._model.njoints - 1
+            plan = self._twist_plan(cols)
+            twists = Twists(cols.size)
+            blocks = {
+                kind: np.zeros((6 * nj if kind == TargetKind.JOINT else 6, n)) for kind, (n, _) in plan.columns.items()
+            }
+            for i, S, kind, rows_, position in plan.entries_by_index:
+                blocks[kind][rows_, position] += jac[i] @ S
+            for kind, block in blocks.items():
+                twists.blocks[kind.value] = (block, plan.where[kind])
+        return kernel.evaluate(self._frame_joint, frame, ref_base, Q, twists, **measured)
+
+    def evaluate_measured(
+        self,
+        theta: np.ndarray,
+        q: np.ndarray,
+        position: np.ndarray,
+        rotation: np.ndarray | None,
+        columns: np.ndarray,
+        jacobian: bool,
+        kinematic: bool,
+    ) -> dict[str, np.ndarray] | None:
+        """Residuals of measured poses (or points) in one compiled pass; None without the kernel.
+
+        The rows of :class:`pincal.residuals.PoseBlock`: ``residual``, ``J`` (with ``jacobian``),
+        ``e_p`` and ``e_r`` (with ``rotation``).
+        """
+        if self._kernel is None:
+            return None
+        theta = np.asarray(theta, dtype=float)
+        return self._run_kernel(
+            theta,
+            self.robot.expand_many(q),
+            np.asarray(columns, dtype=int) if jacobian else None,
+            frames=False,
+            measured=(position, rotation),
+            length=self.length,
+            jacobian=jacobian,
+            kinematic=kinematic,
+        )
 
     def _twists(
         self, theta: np.ndarray, K: np.ndarray | None, R_ref_ee: np.ndarray, p_ref_ee: np.ndarray, cols: np.ndarray
@@ -330,13 +450,7 @@ class CalibrationModel:
         """
         m = R_ref_ee.shape[0]
         nj = self._model.njoints - 1
-        plan = self._twist_plan(cols)
-        # per kind, the twists of its columns: joints stacked per twin joint (6 nj rows)
-        blocks = {
-            kind: np.zeros((6 * nj if kind == TargetKind.JOINT else 6, n)) for kind, (n, _) in plan.columns.items()
-        }
-        for t, S, kind, rows, position in plan.entries:
-            blocks[kind][rows, position] += chain_jacobian(t.motions, t.S @ theta) @ S
+        plan, blocks = self._twist_blocks(theta, cols)
         G = np.zeros((m, 6, cols.size))
         if TargetKind.JOINT in blocks and K is not None:
             n, where = plan.columns[TargetKind.JOINT]

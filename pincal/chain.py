@@ -80,6 +80,11 @@ def chain_placement(kinds: Sequence[Motion], values: Sequence[float]) -> pin.SE3
     return pin.SE3(R, p)
 
 
+def chain_transform(kinds: Sequence[Motion], values: Sequence[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(R, p, Gamma)`` of a chain at once (read-only arrays): placement and body Jacobian."""
+    return _chain(*_key(kinds, values))
+
+
 def chain_jacobian(kinds: Sequence[Motion], values: Sequence[float]) -> np.ndarray:
     """Body Jacobian ``Gamma`` of a chain, shape ``(6, n)``: ``P(v+dv) = P(v) exp6(Gamma dv)``."""
     return _chain(*_key(kinds, values))[2]

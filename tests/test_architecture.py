@@ -20,6 +20,7 @@ LAYERS = {
         "pincal.io_utils",
         "pincal.outputs",
         "pincal.rigid",
+        "pincal.kernel",
         "pincal.paper_data",
         "pincal.robot_data",
     },

@@ -88,6 +88,10 @@ class PoseBlock:
         """
         model, poses = self.model, self.poses
         cols = np.arange(len(model.parameters)) if columns is None else np.asarray(columns, dtype=int)
+        rotation = None if poses.position_only else poses.rotation
+        out = model.evaluate_measured(theta, poses.q, poses.position, rotation, cols, jacobian, kinematic)
+        if out is not None:  # the compiled kernel: the same rows in one pass
+            return Evaluation(out["residual"], out.get("J"), out["e_p"], out.get("e_r"))
         pred = model.predict_frames(theta, poses.q, cols, twists=jacobian)
         e_p = poses.position - pred.position
         m = len(poses)

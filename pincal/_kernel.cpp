@@ -1,0 +1,286 @@
+// pincal's compiled evaluation: the per-pose loop of pincal.calibration_model in one C++ pass.
+//
+// Header-only use of the Pinocchio, Eigen and Boost headers shipped in the `libpinocchio`,
+// `cmeel-eigen` and `cmeel-boost` wheels (build requirements of pincal): the kernel builds its
+// own pinocchio::Model from a description of the twin (joint types, parents, axes) and shares
+// no C++ object with the Python bindings, so no ABI has to match the installed `pin`.
+//
+// What it computes per configuration (same formulas as the pure-Python path, see
+// pincal/calibration_model.py and pincal/residuals/pose.py):
+//   T_base_ee = oMi[frame_joint] * T_joint_frame                 (Pinocchio forwardKinematics)
+//   T_ref_ee  = T_ref_base * T_base_ee
+//   K         = computeJointKinematicRegressor(LOCAL, T_joint_frame)   (6 x 6 nj)
+//   G         = K * B_joint (columns w_joint) + B_frame (w_frame) - Ad(T_ref_ee^-1) B_base (w_base)
+// and, for a measured pose set, residual [p_meas - p; L log3(R^T R_meas)] and its Jacobian
+// [-R G_v; -L Jlog3(R_e) R_e^T G_w] (or -L G_w with `kinematic`).
+//
+// Every pose writes its own rows only, so splitting the poses across threads gives bitwise
+// the same results as one thread.
+//
+// C interface (loaded with ctypes by pincal/kernel.py): row-major doubles, 3x4 placements as
+// [R (9, row-major), t (3)].
+
+#if __has_include(<pinocchio/multibody.hpp>)
+#include <pinocchio/multibody.hpp>
+#else
+#include <pinocchio/multibody/data.hpp>
+#include <pinocchio/multibody/model.hpp>
+#endif
+#include <pinocchio/algorithm/kinematics.hpp>
+#include <pinocchio/algorithm/regressor.hpp>
+#if __has_include(<pinocchio/spatial/explog.hpp>)
+#include <pinocchio/spatial/explog.hpp>
+#else
+#include <pinocchio/spatial.hpp>
+#endif
+
+#include <algorithm>
+#include <cmath>
+#include <exception>
+#include <thread>
+#include <vector>
+
+namespace {
+
+using pinocchio::SE3;
+using Mat3 = Eigen::Matrix3d;
+using Vec3 = Eigen::Vector3d;
+using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using CRowMap = Eigen::Map<const RowMat>;
+
+constexpr double kNearPi = 1e-6 * 1e3;  // pincal.rigid: Pinocchio's log3 within 1e-3 rad of pi
+constexpr double kSmall = 1e-4;         // pincal.rigid: series below this angle
+
+struct Kernel {
+  pinocchio::Model model;
+};
+
+SE3 placement_of(const double* a) {
+  Mat3 R;
+  R << a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8];
+  return SE3(R, Vec3(a[9], a[10], a[11]));
+}
+
+Mat3 skew(const Vec3& v) {
+  Mat3 S;
+  S << 0.0, -v[2], v[1], v[2], 0.0, -v[0], -v[1], v[0], 0.0;
+  return S;
+}
+
+// pincal.rigid.log3: atan2 angle, series near 0, Pinocchio near pi.
+Vec3 log3(const Mat3& R, double* angle) {
+  const double tr = R.trace();
+  const Vec3 vee(R(2, 1) - R(1, 2), R(0, 2) - R(2, 0), R(1, 0) - R(0, 1));
+  const double s = 0.5 * vee.norm();
+  const double theta = std::atan2(s, 0.5 * (tr - 1.0));
+  *angle = theta;
+  if (M_PI - theta < kNearPi) {
+    return pinocchio::log3(R);
+  }
+  const double factor = theta < kSmall ? 0.5 + theta * theta / 12.0 : theta / (2.0 * s);
+  return factor * vee;
+}
+
+// pincal.rigid.jlog3 with w = log3(R) given.
+Mat3 jlog3(const Mat3& R, const Vec3& w) {
+  const double theta = w.norm();
+  if (M_PI - theta < kNearPi) {
+    Mat3 J;
+    pinocchio::Jlog3(R, J);
+    return J;
+  }
+  const Mat3 S = skew(w);
+  const double coef = theta < kSmall ? 1.0 / 12.0 + theta * theta / 720.0
+                                     : 1.0 / (theta * theta) - (1.0 + std::cos(theta)) / (2.0 * theta * std::sin(theta));
+  return Mat3::Identity() + 0.5 * S + coef * (S * S);
+}
+
+struct Call {
+  const Kernel* kernel;
+  int frame_joint;
+  SE3 frame_placement;
+  SE3 ref_base;
+  int m, nc;
+  const double* Q;
+  // twist blocks (pose-independent): rows x n, row-major, and where their columns go
+  int nJ, nF, nB;
+  const double *BJ, *BF, *BB;
+  const int *wJ, *wF, *wB;
+  // outputs of the frame prediction (any may be null)
+  double *R_out, *p_out, *G_out;
+  // measured poses (p_meas null: no residual)
+  const double *p_meas, *R_meas;
+  double length;
+  int kinematic;
+  double *residual, *J, *e_p, *e_r;
+};
+
+void run_range(const Call& c, int begin, int end) {
+  const pinocchio::Model& model = c.kernel->model;
+  pinocchio::Data data(model);
+  const int nv6 = 6 * (model.njoints - 1);
+  const bool need_G = c.G_out != nullptr || (c.p_meas != nullptr && c.J != nullptr);
+  const bool need_K = need_G && c.nJ > 0;
+  pinocchio::Data::Matrix6x K = pinocchio::Data::Matrix6x::Zero(6, nv6);
+  RowMat G(6, std::max(c.nc, 1));
+  const int k = (c.p_meas != nullptr && c.R_meas != nullptr) ? 6 : 3;
+  const CRowMap BJ(c.BJ, c.nJ > 0 ? nv6 : 0, c.nJ);
+  const CRowMap BF(c.BF, c.nF > 0 ? 6 : 0, c.nF);
+  const CRowMap BB(c.BB, c.nB > 0 ? 6 : 0, c.nB);
+  RowMat GJ(6, std::max(c.nJ, 1)), GB(6, std::max(c.nB, 1));
+  for (int i = begin; i < end; ++i) {
+    const Eigen::Map<const Eigen::VectorXd> q(c.Q + static_cast<std::ptrdiff_t>(i) * model.nq, model.nq);
+    pinocchio::forwardKinematics(model, data, q);
+    const SE3 oMf = data.oMi[c.frame_joint] * c.frame_placement;
+    const Mat3 R = c.ref_base.rotation() * oMf.rotation();
+    const Vec3 p = c.ref_base.rotation() * oMf.translation() + c.ref_base.translation();
+    if (c.R_out != nullptr) Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(c.R_out + 9L * i) = R;
+    if (c.p_out != nullptr) Eigen::Map<Vec3>(c.p_out + 3L * i) = p;
+    if (need_G) {
+      G.setZero();
+      if (need_K) {
+        pinocchio::computeJointKinematicRegressor(model, data, c.frame_joint, pinocchio::LOCAL, c.frame_placement, K);
+        GJ.noalias() = K * BJ;
+        for (int j = 0; j < c.nJ; ++j) G.col(c.wJ[j]) += GJ.col(j);
+      }
+      for (int j = 0; j < c.nF; ++j) G.col(c.wF[j]) += BF.col(j);
+      if (c.nB > 0) {
+        // Ad(T_ee_ref) with T_ee_ref = (R, p)^-1 = (R^T, -R^T p): [[Rt, skew(t) Rt], [0, Rt]]
+        const Mat3 Rt = R.transpose();
+        const Vec3 t = -(Rt * p);
+        Eigen::Matrix<double, 6, 6> Ad = Eigen::Matrix<double, 6, 6>::Zero();
+        Ad.topLeftCorner<3, 3>() = Rt;
+        Ad.bottomRightCorner<3, 3>() = Rt;
+        Ad.topRightCorner<3, 3>() = skew(t) * Rt;
+        GB.noalias() = Ad * BB;
+        for (int j = 0; j < c.nB; ++j) G.col(c.wB[j]) -= GB.col(j);
+      }
+      if (c.G_out != nullptr) Eigen::Map<RowMat>(c.G_out + 6L * c.nc * i, 6, c.nc) = G.leftCols(c.nc);
+    }
+    if (c.p_meas == nullptr) continue;
+    const Vec3 ep = Eigen::Map<const Vec3>(c.p_meas + 3L * i) - p;
+    Eigen::Map<Vec3>(c.e_p + 3L * i) = ep;
+    double* r = c.residual + static_cast<std::ptrdiff_t>(k) * i;
+    r[0] = ep[0];
+    r[1] = ep[1];
+    r[2] = ep[2];
+    Mat3 Re;
+    Vec3 er;
+    if (k == 6) {
+      const Mat3 Rm = Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(c.R_meas + 9L * i);
+      Re = R.transpose() * Rm;
+      double angle;
+      er = log3(Re, &angle);
+      Eigen::Map<Vec3>(c.e_r + 3L * i) = er;
+      r[3] = c.length * er[0];
+      r[4] = c.length * er[1];
+      r[5] = c.length * er[2];
+    }
+    if (c.J == nullptr) continue;
+    Eigen::Map<RowMat> Ji(c.J + static_cast<std::ptrdiff_t>(k) * c.nc * i, k, c.nc);
+    Ji.topRows(3).noalias() = -R * G.topRows(3).leftCols(c.nc);
+    if (k == 6) {
+      if (c.kinematic) {
+        Ji.bottomRows(3) = -c.length * G.bottomRows(3).leftCols(c.nc);
+      } else {
+        const Mat3 A = -c.length * (jlog3(Re, er) * Re.transpose());
+        Ji.bottomRows(3).noalias() = A * G.bottomRows(3).leftCols(c.nc);
+      }
+    }
+  }
+}
+
+}  // namespace
+
+#define PINCAL_API __attribute__((visibility("default")))
+
+extern "C" {
+
+// A model of nj joints after the universe. types: 0-2 revolute X/Y/Z, 3 revolute about `axis`,
+// 4-6 prismatic X/Y/Z, 7 prismatic along `axis`, 8-10 unbounded revolute X/Y/Z, 11 unbounded
+// revolute about `axis`. parents[j] is the parent of joint j + 1 (0 = universe). Null on a bad
+// description.
+PINCAL_API void* pincal_kernel_new(int nj, const int* types, const int* parents, const double* axes) {
+  try {
+    auto* k = new Kernel();
+    pinocchio::Model& model = k->model;
+    for (int j = 0; j < nj; ++j) {
+      const Vec3 axis(axes[3 * j], axes[3 * j + 1], axes[3 * j + 2]);
+      const int parent = parents[j];
+      if (parent < 0 || parent > j) {
+        delete k;
+        return nullptr;
+      }
+      const std::string name = "j" + std::to_string(j + 1);
+      const SE3 I = SE3::Identity();
+      switch (types[j]) {
+        case 0: model.addJoint(parent, pinocchio::JointModelRX(), I, name); break;
+        case 1: model.addJoint(parent, pinocchio::JointModelRY(), I, name); break;
+        case 2: model.addJoint(parent, pinocchio::JointModelRZ(), I, name); break;
+        case 3: model.addJoint(parent, pinocchio::JointModelRevoluteUnaligned(axis), I, name); break;
+        case 4: model.addJoint(parent, pinocchio::JointModelPX(), I, name); break;
+        case 5: model.addJoint(parent, pinocchio::JointModelPY(), I, name); break;
+        case 6: model.addJoint(parent, pinocchio::JointModelPZ(), I, name); break;
+        case 7: model.addJoint(parent, pinocchio::JointModelPrismaticUnaligned(axis), I, name); break;
+        case 8: model.addJoint(parent, pinocchio::JointModelRUBX(), I, name); break;
+        case 9: model.addJoint(parent, pinocchio::JointModelRUBY(), I, name); break;
+        case 10: model.addJoint(parent, pinocchio::JointModelRUBZ(), I, name); break;
+        case 11: model.addJoint(parent, pinocchio::JointModelRevoluteUnboundedUnaligned(axis), I, name); break;
+        default: delete k; return nullptr;
+      }
+    }
+    return k;
+  } catch (const std::exception&) {
+    return nullptr;
+  }
+}
+
+PINCAL_API void pincal_kernel_free(void* kernel) { delete static_cast<Kernel*>(kernel); }
+
+PINCAL_API int pincal_kernel_nq(const void* kernel) { return static_cast<const Kernel*>(kernel)->model.nq; }
+
+// Joint placements T_parent_joint of joints 1..nj (nj x 12) written into the model.
+PINCAL_API void pincal_kernel_set_placements(void* kernel, const double* placements) {
+  pinocchio::Model& model = static_cast<Kernel*>(kernel)->model;
+  for (int j = 1; j < model.njoints; ++j) model.jointPlacements[j] = placement_of(placements + 12L * (j - 1));
+}
+
+// Returns 0 on success, 1 on a bad argument, 2 on a C++ exception.
+PINCAL_API int pincal_kernel_evaluate(const void* kernel, int frame_joint, const double* frame_placement,
+                           const double* ref_base, int m, const double* Q, int nc, int nJ, const double* BJ,
+                           const int* wJ, int nF, const double* BF, const int* wF, int nB, const double* BB,
+                           const int* wB, double* R_out, double* p_out, double* G_out, const double* p_meas,
+                           const double* R_meas, double length, int kinematic, double* residual, double* J,
+                           double* e_p, double* e_r, int threads) {
+  const auto* k = static_cast<const Kernel*>(kernel);
+  if (k == nullptr || frame_joint < 0 || frame_joint >= k->model.njoints || m < 0 || nc < 0) return 1;
+  Call c{k,  frame_joint, placement_of(frame_placement), placement_of(ref_base), m, nc, Q, nJ, nF, nB, BJ, BF,
+         BB, wJ, wF,      wB, R_out, p_out, G_out, p_meas, R_meas, length, kinematic, residual, J, e_p, e_r};
+  try {
+    const int n = std::max(1, std::min(threads, m / 1000));  // a thread is worth it from ~1000 poses
+    if (n == 1) {
+      run_range(c, 0, m);
+      return 0;
+    }
+    std::vector<std::thread> pool;
+    std::vector<std::exception_ptr> errors(n);
+    for (int t = 0; t < n; ++t) {
+      const int b = static_cast<int>(static_cast<long>(m) * t / n), e = static_cast<int>(static_cast<long>(m) * (t + 1) / n);
+      pool.emplace_back([&c, &errors, t, b, e] {
+        try {
+          run_range(c, b, e);
+        } catch (...) {
+          errors[t] = std::current_exception();
+        }
+      });
+    }
+    for (auto& th : pool) th.join();
+    for (auto& err : errors)
+      if (err) return 2;
+    return 0;
+  } catch (const std::exception&) {
+    return 2;
+  }
+}
+
+}  // extern "C"

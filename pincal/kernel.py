@@ -1,0 +1,270 @@
+"""The compiled evaluation kernel (``pincal/_kernel.cpp``), when it was built, and the switch.
+
+One call runs the whole per-pose loop of an evaluation in C++ over Pinocchio's own
+``forwardKinematics`` and ``computeJointKinematicRegressor`` (header-only, on a model the
+kernel builds from the twin's joint types, parents and axes): the predicted frames, their body
+twists and, for a pose set, the residuals and the Jacobian. It computes what the pure-Python
+path computes, formula for formula (``tests/test_kernel.py``: both agree to 1e-12).
+
+The kernel is optional. It is used when
+
+* the extension was built at install time (``available()``; no C++ compiler: no kernel);
+* every twin joint is a revolute, prismatic or unbounded-revolute joint (otherwise a model
+  stays on the Python path);
+* it is not switched off: ``PINCAL_KERNEL=python`` in the environment, or :func:`use`.
+
+Threads: ``PINCAL_THREADS`` (default: all cores) threads share the poses of a large evaluation
+(from 1,000 poses a thread); each pose writes only its own rows, so the result does not depend
+on the thread count.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import importlib.util
+import os
+from collections.abc import Iterator
+from functools import cache
+
+import numpy as np
+import pinocchio as pin
+
+_TYPES = {
+    "JointModelRX": 0,
+    "JointModelRY": 1,
+    "JointModelRZ": 2,
+    "JointModelRevoluteUnaligned": 3,
+    "JointModelPX": 4,
+    "JointModelPY": 5,
+    "JointModelPZ": 6,
+    "JointModelPrismaticUnaligned": 7,
+    "JointModelRUBX": 8,
+    "JointModelRUBY": 9,
+    "JointModelRUBZ": 10,
+    "JointModelRevoluteUnboundedUnaligned": 11,
+}
+
+_enabled = os.environ.get("PINCAL_KERNEL", "").strip().lower() not in ("python", "0", "off", "no")
+
+# pointers go over as addresses (``ndarray.ctypes.data``): half the cost of ``data_as``
+_D = _I = ctypes.c_void_p
+_CORES = os.cpu_count() or 1
+
+
+@cache
+def _library() -> ctypes.CDLL | None:
+    spec = importlib.util.find_spec("pincal._kernel")
+    if spec is None or spec.origin is None:
+        return None
+    try:
+        lib = ctypes.CDLL(spec.origin)
+    except OSError:
+        return None
+    lib.pincal_kernel_new.restype = ctypes.c_void_p
+    lib.pincal_kernel_new.argtypes = [ctypes.c_int, _I, _I, _D]
+    lib.pincal_kernel_free.restype = None
+    lib.pincal_kernel_free.argtypes = [ctypes.c_void_p]
+    lib.pincal_kernel_nq.restype = ctypes.c_int
+    lib.pincal_kernel_nq.argtypes = [ctypes.c_void_p]
+    lib.pincal_kernel_set_placements.restype = None
+    lib.pincal_kernel_set_placements.argtypes = [ctypes.c_void_p, _D]
+    lib.pincal_kernel_evaluate.restype = ctypes.c_int
+    lib.pincal_kernel_evaluate.argtypes = [
+        ctypes.c_void_p, ctypes.c_int, _D, _D, ctypes.c_int, _D, ctypes.c_int,
+        ctypes.c_int, _D, _I, ctypes.c_int, _D, _I, ctypes.c_int, _D, _I,
+        _D, _D, _D, _D, _D, ctypes.c_double, ctypes.c_int, _D, _D, _D, _D, ctypes.c_int,
+    ]  # fmt: skip
+    return lib
+
+
+def available() -> bool:
+    """True when the compiled kernel was built and loads."""
+    return _library() is not None
+
+
+def enabled() -> bool:
+    """True when models use the kernel (built and not switched off)."""
+    return _enabled and available()
+
+
+@contextlib.contextmanager
+def use(on: bool) -> Iterator[None]:
+    """Switch the kernel on or off for models created inside the ``with`` block."""
+    global _enabled
+    before = _enabled
+    _enabled = bool(on)
+    try:
+        yield
+    finally:
+        _enabled = before
+
+
+def threads() -> int:
+    """Threads of a large evaluation: ``PINCAL_THREADS`` or every core."""
+    value = os.environ.get("PINCAL_THREADS", "")
+    try:
+        n = int(value) if value.strip() else _CORES
+    except ValueError:
+        n = _CORES
+    return max(1, n)
+
+
+def _ptr(a: np.ndarray | None) -> int | None:
+    return None if a is None else a.ctypes.data
+
+
+def placement_rows(M: pin.SE3) -> np.ndarray:
+    """``[R (row-major), t]`` of a placement, shape ``(12,)``: how the kernel reads placements."""
+    return np.concatenate([M.rotation.ravel(), M.translation])
+
+
+class Twists:
+    """Pose-independent parts of the body twists, per kind of target, and where their columns go.
+
+    ``joint``: ``(6 nj, nJ)``, stacked per twin joint (the regressor's columns); ``frame`` and
+    ``base``: ``(6, n)``; each with the positions of its columns among the evaluated ones.
+    """
+
+    def __init__(self, n_columns: int):
+        self.n_columns = n_columns
+        self.blocks: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def set(self, kind: str, block: np.ndarray, where: np.ndarray | list[int] | slice) -> None:
+        """The twists of kind ``kind`` (``joint``, ``frame``, ``base``) and their column positions."""
+        cols = np.arange(self.n_columns)[where] if isinstance(where, slice) else np.asarray(where)
+        self.blocks[kind] = (np.ascontiguousarray(block, dtype=float), np.ascontiguousarray(cols, dtype=np.intc))
+
+    def get(self, kind: str) -> tuple[int, np.ndarray | None, np.ndarray | None]:
+        """``(n, block, where)`` of a kind, ``(0, None, None)`` when it moves no column."""
+        if kind not in self.blocks:
+            return 0, None, None
+        block, where = self.blocks[kind]
+        return where.size, block, where
+
+
+class Kernel:
+    """The compiled kernel on one twin model (see the module docstring).
+
+    Use :meth:`of` (None when the model has a joint the kernel does not know).
+    """
+
+    def __init__(self, handle: int, model: pin.Model, lib: ctypes.CDLL):
+        self._handle: int | None = handle
+        self._lib = lib
+        self.njoints = model.njoints - 1
+        self.nq = model.nq
+
+    @classmethod
+    def of(cls, model: pin.Model) -> Kernel | None:
+        """The kernel of ``model``'s tree, or None (not built, switched off, unknown joint)."""
+        lib = _library() if _enabled else None
+        if lib is None:
+            return None
+        nj = model.njoints - 1
+        types = np.empty(nj, dtype=np.intc)
+        parents = np.empty(nj, dtype=np.intc)
+        axes = np.zeros((nj, 3))
+        for j in range(1, model.njoints):
+            joint = model.joints[j]
+            code = _TYPES.get(joint.shortname())
+            if code is None:
+                return None
+            types[j - 1] = code
+            parents[j - 1] = model.parents[j]
+            if code in (3, 7, 11):
+                axes[j - 1] = joint.extract().axis
+        handle = lib.pincal_kernel_new(nj, _ptr(types), _ptr(parents), _ptr(axes))
+        if not handle:
+            return None
+        kernel = cls(handle, model, lib)
+        if lib.pincal_kernel_nq(handle) != model.nq:
+            return None
+        return kernel
+
+    def __del__(self) -> None:
+        handle, self._handle = getattr(self, "_handle", None), None
+        if handle:
+            self._lib.pincal_kernel_free(handle)
+
+    def set_placements(self, placements: np.ndarray) -> None:
+        """Joint placements ``T_parent_joint`` of joints 1..nj, shape ``(nj, 12)`` (:func:`placement_rows`)."""
+        placements = np.ascontiguousarray(placements, dtype=float)
+        if placements.shape != (self.njoints, 12):
+            raise ValueError(f"placements must have shape ({self.njoints}, 12), got {placements.shape}")
+        self._lib.pincal_kernel_set_placements(self._handle, _ptr(placements))
+
+    def _check(self, twists: Twists) -> None:
+        for kind, (block, where) in twists.blocks.items():
+            rows = 6 * self.njoints if kind == "joint" else 6
+            if kind not in ("joint", "frame", "base") or block.shape != (rows, where.size):
+                raise ValueError(f"{kind} twists must have shape ({rows}, {where.size}), got {block.shape}")
+            if block.dtype != np.float64 or not block.flags.c_contiguous or where.dtype != np.intc:
+                raise ValueError(f"{kind} twists must be C-contiguous float64 with intc columns")
+            if where.size and (where.min() < 0 or where.max() >= twists.n_columns):
+                raise ValueError(f"{kind} twist columns must lie in 0..{twists.n_columns - 1}")
+
+    def evaluate(
+        self,
+        frame_joint: int,
+        frame_placement: np.ndarray,
+        ref_base: np.ndarray,
+        Q: np.ndarray,
+        twists: Twists | None,
+        frames: bool = True,
+        measured: tuple[np.ndarray, np.ndarray | None] | None = None,
+        length: float = 1.0,
+        jacobian: bool = True,
+        kinematic: bool = False,
+    ) -> dict[str, np.ndarray]:
+        """One pass over the configurations ``Q`` (twin, ``(m, nq)``).
+
+        Returns ``R`` ``(m, 3, 3)`` and ``p`` ``(m, 3)`` of ``T_ref_ee`` (with ``frames``), ``G``
+        ``(m, 6, n)`` (with ``twists`` and ``frames``) and, with ``measured = (p, R or None)``,
+        ``residual``, ``J`` (with ``jacobian``), ``e_p`` and ``e_r`` (full poses).
+        """
+        Q = np.ascontiguousarray(Q, dtype=float)
+        if Q.ndim != 2 or Q.shape[1] != self.nq:
+            raise ValueError(f"configurations must have shape (m, {self.nq}), got {Q.shape}")
+        m = Q.shape[0]
+        nc = twists.n_columns if twists is not None else 0
+        if twists is not None:
+            self._check(twists)
+        out: dict[str, np.ndarray] = {}
+        if frames:
+            out["R"] = np.empty((m, 3, 3))
+            out["p"] = np.empty((m, 3))
+            if twists is not None:
+                out["G"] = np.empty((m, 6, nc))
+        p_meas = R_meas = None
+        if measured is not None:
+            p_meas = np.ascontiguousarray(measured[0], dtype=float)
+            R_meas = None if measured[1] is None else np.ascontiguousarray(measured[1], dtype=float)
+            k = 3 if R_meas is None else 6
+            if p_meas.shape != (m, 3) or (R_meas is not None and R_meas.shape != (m, 3, 3)):
+                raise ValueError(f"measured positions (m, 3) and rotations (m, 3, 3) expected for m = {m}")
+            out["residual"] = np.empty(m * k)
+            out["e_p"] = np.empty((m, 3))
+            if R_meas is not None:
+                out["e_r"] = np.empty((m, 3))
+            if jacobian and twists is not None:
+                out["J"] = np.empty((m * k, nc))
+        if twists is None:
+            twists = Twists(0)
+        nJ, BJ, wJ = twists.get("joint")
+        nF, BF, wF = twists.get("frame")
+        nB, BB, wB = twists.get("base")
+        fp = np.ascontiguousarray(frame_placement, dtype=float)
+        rb = np.ascontiguousarray(ref_base, dtype=float)
+        if fp.shape != (12,) or rb.shape != (12,):
+            raise ValueError("placements must be 12 numbers: R (row-major) and t")
+        status = self._lib.pincal_kernel_evaluate(
+            self._handle, int(frame_joint), _ptr(fp), _ptr(rb), m, _ptr(Q), nc,
+            nJ, _ptr(BJ), _ptr(wJ), nF, _ptr(BF), _ptr(wF), nB, _ptr(BB), _ptr(wB),
+            _ptr(out.get("R")), _ptr(out.get("p")), _ptr(out.get("G")), _ptr(p_meas), _ptr(R_meas),
+            float(length), int(kinematic), _ptr(out.get("residual")), _ptr(out.get("J")),
+            _ptr(out.get("e_p")), _ptr(out.get("e_r")), threads(),
+        )  # fmt: skip
+        if status != 0:
+            raise RuntimeError(f"pincal kernel failed (status {status})")
+        return out

@@ -1,0 +1,184 @@
+"""The compiled kernel (pincal/_kernel.cpp) against the pure-Python path it replaces."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_calibration_model import CASES, _noisy_poses
+
+from pincal import kernel
+from pincal.calibration_model import CalibrationModel
+from pincal.presets import make_preset
+from pincal.residuals import PoseBlock
+
+needs_kernel = pytest.mark.skipif(not kernel.available(), reason="the compiled kernel was not built")
+
+
+def test_kernel_is_built():
+    """The install built the kernel (set PINCAL_ALLOW_NO_KERNEL=1 where no C++ compiler is expected)."""
+    if os.environ.get("PINCAL_ALLOW_NO_KERNEL") == "1":
+        pytest.skip("PINCAL_ALLOW_NO_KERNEL=1")
+    assert kernel.available(), "pincal._kernel did not build: see the build log of `pip install .`"
+
+
+def _pair(robot, preset, position_only):
+    ps = make_preset(preset, robot, position_only)
+    with kernel.use(True):
+        fast = CalibrationModel(robot, ps)
+    with kernel.use(False):
+        slow = CalibrationModel(robot, ps)
+    assert fast.compiled and not slow.compiled
+    return ps, fast, slow
+
+
+def _close(a, b, tol=1e-12):
+    assert a.shape == b.shape
+    scale = max(1.0, float(np.max(np.abs(b))) if b.size else 1.0)
+    assert float(np.max(np.abs(a - b))) <= tol * scale if a.size else True
+
+
+@needs_kernel
+@pytest.mark.parametrize("robot_name,preset,position_only", CASES)
+@pytest.mark.parametrize("kinematic", [False, True])
+def test_pose_rows_agree(robot_name, preset, position_only, kinematic, request):
+    """Residuals, per-pose errors and the Jacobian equal the Python path's to 1e-12."""
+    robot = request.getfixturevalue(robot_name)
+    ps, fast, slow = _pair(robot, preset, position_only)
+    rng = np.random.default_rng(11)
+    theta = ps.nominal + rng.normal(scale=0.02, size=len(ps))
+    poses = _noisy_poses(slow, theta, rng, n=25, position_only=position_only)
+    for cols in (np.arange(len(ps)), np.flatnonzero(ps.free_mask), np.arange(len(ps))[::3]):
+        a = PoseBlock(fast, poses).evaluation(theta, cols, kinematic=kinematic)
+        b = PoseBlock(slow, poses).evaluation(theta, cols, kinematic=kinematic)
+        _close(a.residual, b.residual)
+        _close(a.jacobian, b.jacobian)
+        _close(a.position_error, b.position_error)
+        if not position_only:
+            _close(a.rotation_error, b.rotation_error)
+        r = PoseBlock(fast, poses).evaluation(theta, cols, jacobian=False)
+        assert r.jacobian is None
+        _close(r.residual, b.residual)
+
+
+@needs_kernel
+@pytest.mark.parametrize("robot_name,preset", [("linkage", "paper"), ("ur5", "placements"), ("panda", "offsets")])
+def test_frames_and_twists_agree(robot_name, preset, request):
+    """predict_frames (what the points, planes, spheres and pixels blocks read) and forward agree."""
+    robot = request.getfixturevalue(robot_name)
+    ps, fast, slow = _pair(robot, preset, False)
+    rng = np.random.default_rng(3)
+    theta = ps.nominal + rng.normal(scale=0.02, size=len(ps))
+    q = np.array([robot.random_configuration(rng) for _ in range(17)])
+    cols = np.flatnonzero(ps.free_mask)
+    a = fast.predict_frames(theta, q, cols, twists=True)
+    b = slow.predict_frames(theta, q, cols, twists=True)
+    _close(a.rotation, b.rotation)
+    _close(a.position, b.position)
+    _close(a.twists, b.twists)
+    Ra, pa, _ = fast.forward(theta, q)
+    Rb, pb, _ = slow.forward(theta, q)
+    _close(Ra, Rb)
+    _close(pa, pb)
+
+
+@needs_kernel
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), scale=st.sampled_from([1e-4, 1e-2, 0.3, 2.0]))
+def test_agreement_fuzz(seed, scale):
+    """Random parameter values, large ones too, and random configurations: still 1e-12."""
+    from pincal.robot import load_robot
+
+    robot = _fuzz_robot(load_robot)
+    ps, fast, slow = _pair(robot, "placements", False)
+    rng = np.random.default_rng(seed)
+    theta = ps.nominal + rng.normal(scale=scale, size=len(ps))
+    poses = _noisy_poses(slow, theta, rng, n=5)
+    a = PoseBlock(fast, poses).evaluation(theta)
+    b = PoseBlock(slow, poses).evaluation(theta)
+    _close(a.residual, b.residual, 1e-11)
+    _close(a.jacobian, b.jacobian, 1e-11)
+
+
+_ROBOTS: dict[str, object] = {}
+
+
+def _fuzz_robot(load_robot):
+    if "ur5" not in _ROBOTS:
+        _ROBOTS["ur5"] = load_robot("ur5")
+    return _ROBOTS["ur5"]
+
+
+@needs_kernel
+def test_threads_give_the_same_bits(linkage, monkeypatch):
+    """Splitting a large evaluation across threads changes no bit of the result."""
+    ps = make_preset("paper", linkage)
+    model = CalibrationModel(linkage, ps)
+    rng = np.random.default_rng(0)
+    poses = _noisy_poses(model, ps.nominal, rng, n=4000)
+    results = []
+    for n in ("1", "2", "3"):
+        monkeypatch.setenv("PINCAL_THREADS", n)
+        ev = PoseBlock(model, poses).evaluation(ps.nominal, np.flatnonzero(ps.free_mask))
+        results.append(ev)
+    for ev in results[1:]:
+        assert np.array_equal(ev.residual, results[0].residual)
+        assert np.array_equal(ev.jacobian, results[0].jacobian)
+
+
+@needs_kernel
+def test_unknown_joint_stays_on_python():
+    """A tree with a joint the kernel does not know (spherical) gets no kernel, and no error."""
+    model = pin.Model()
+    model.addJoint(0, pin.JointModelSpherical(), pin.SE3.Identity(), "ball")
+    assert kernel.Kernel.of(model) is None
+    model = pin.Model()
+    j = model.addJoint(0, pin.JointModelRevoluteUnaligned(np.array([0.0, 0.6, 0.8])), pin.SE3.Random(), "a")
+    model.addJoint(j, pin.JointModelPZ(), pin.SE3.Random(), "b")
+    k = kernel.Kernel.of(model)
+    assert k is not None and k.nq == 2
+
+
+@needs_kernel
+def test_kernel_matches_pinocchio_directly():
+    """Unaligned and prismatic joints: the kernel's frames and regressor-chained twists vs Pinocchio."""
+    model = pin.Model()
+    rng = np.random.default_rng(2)
+    j1 = model.addJoint(0, pin.JointModelRevoluteUnaligned(np.array([0.0, 0.6, 0.8])), pin.SE3.Random(), "a")
+    j2 = model.addJoint(j1, pin.JointModelPrismaticUnaligned(np.array([0.6, 0.0, 0.8])), pin.SE3.Random(), "b")
+    j3 = model.addJoint(j2, pin.JointModelRUBY(), pin.SE3.Random(), "c")
+    fp = pin.SE3.Random()
+    model.addFrame(pin.Frame("tool", j3, fp, pin.FrameType.OP_FRAME))
+    fid = model.getFrameId("tool")
+    k = kernel.Kernel.of(model)
+    assert k is not None
+    k.set_placements(np.array([kernel.placement_rows(M) for M in list(model.jointPlacements)[1:]]))
+    data = model.createData()
+    Q = np.array([pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq)) for _ in range(6)])
+    B = rng.normal(size=(6 * 3, 4))
+    tw = kernel.Twists(4)
+    tw.set("joint", B, [0, 1, 2, 3])
+    out = k.evaluate(j3, kernel.placement_rows(fp), kernel.placement_rows(pin.SE3.Identity()), Q, tw)
+    for i, q in enumerate(Q):
+        pin.forwardKinematics(model, data, q)
+        K = pin.computeFrameKinematicRegressor(model, data, fid, pin.LOCAL)
+        oMf = data.oMf[fid]
+        np.testing.assert_allclose(out["R"][i], oMf.rotation, atol=1e-13)
+        np.testing.assert_allclose(out["p"][i], oMf.translation, atol=1e-13)
+        np.testing.assert_allclose(out["G"][i], K @ B, atol=1e-12)
+
+
+@needs_kernel
+def test_bad_shapes_are_refused():
+    """Wrong array shapes are a clear error, never a read past an array."""
+    model = pin.Model()
+    model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "a")
+    k = kernel.Kernel.of(model)
+    with pytest.raises(ValueError, match="placements must have shape"):
+        k.set_placements(np.zeros((2, 12)))
+    with pytest.raises(ValueError, match="configurations must have shape"):
+        k.evaluate(1, np.zeros(12), np.zeros(12), np.zeros((3, 2)), None)
