@@ -150,6 +150,11 @@ class CalibrationModel:
         """True when evaluations run in the compiled kernel (:mod:`pincal.kernel`)."""
         return self._kernel is not None
 
+    @property
+    def kernel(self) -> Kernel | None:
+        """The compiled kernel evaluations run in, or None (the pure-Python path)."""
+        return self._kernel
+
     def __repr__(self) -> str:
         return (
             f"CalibrationModel(robot={self.robot.name!r}, frame={self.robot.frame!r}, "

@@ -24,6 +24,7 @@ import contextlib
 import ctypes
 import importlib.util
 import os
+import time
 from collections.abc import Iterator
 from functools import cache
 
@@ -154,6 +155,8 @@ class Kernel:
         self._lib = lib
         self.njoints = model.njoints - 1
         self.nq = model.nq
+        #: Wall time of the last pass in C++ [s] (the ctypes call alone; for benchmarks).
+        self.last_seconds = float("nan")
 
     @classmethod
     def of(cls, model: pin.Model) -> Kernel | None:
@@ -258,6 +261,7 @@ class Kernel:
         rb = np.ascontiguousarray(ref_base, dtype=float)
         if fp.shape != (12,) or rb.shape != (12,):
             raise ValueError("placements must be 12 numbers: R (row-major) and t")
+        t0 = time.perf_counter()
         status = self._lib.pincal_kernel_evaluate(
             self._handle, int(frame_joint), _ptr(fp), _ptr(rb), m, _ptr(Q), nc,
             nJ, _ptr(BJ), _ptr(wJ), nF, _ptr(BF), _ptr(wF), nB, _ptr(BB), _ptr(wB),
@@ -265,6 +269,7 @@ class Kernel:
             float(length), int(kinematic), _ptr(out.get("residual")), _ptr(out.get("J")),
             _ptr(out.get("e_p")), _ptr(out.get("e_r")), threads(),
         )  # fmt: skip
+        self.last_seconds = time.perf_counter() - t0
         if status != 0:
             raise RuntimeError(f"pincal kernel failed (status {status})")
         return out

@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import assert_close
 
 from pincal import design as dz
 from pincal.cli import main
 from pincal.configurations import CollisionChecker, ConfigurationSet, configurations_csv, read_configurations
 from pincal.exceptions import DataError, UsageError
 from pincal.measurement.config import TrackerVolume, load_config
-from tests.conftest import assert_close
 
 
 def _space(robot, preset, kind, n=200, seed=0, keep=None, checker=None):

@@ -23,7 +23,10 @@ def test_kernel_is_built():
     """The install built the kernel (set PINCAL_ALLOW_NO_KERNEL=1 where no C++ compiler is expected)."""
     if os.environ.get("PINCAL_ALLOW_NO_KERNEL") == "1":
         pytest.skip("PINCAL_ALLOW_NO_KERNEL=1")
-    assert kernel.available(), "pincal._kernel did not build: see the build log of `pip install .`"
+    assert kernel.available(), (
+        f"pincal imported from {os.path.dirname(kernel.__file__)} has no compiled kernel: see the build log of "
+        "`pip install -v .`; from a source checkout run `pytest` (the installed package), not `python -m pytest`"
+    )
 
 
 def _pair(robot, preset, position_only):
