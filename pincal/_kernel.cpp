@@ -36,6 +36,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <memory>
 #include <exception>
 #include <thread>
 #include <vector>
@@ -46,13 +47,14 @@ using pinocchio::SE3;
 using Mat3 = Eigen::Matrix3d;
 using Vec3 = Eigen::Vector3d;
 using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-using CRowMap = Eigen::Map<const RowMat>;
 
 constexpr double kNearPi = 1e-6 * 1e3;  // pincal.rigid: Pinocchio's log3 within 1e-3 rad of pi
 constexpr double kSmall = 1e-4;         // pincal.rigid: series below this angle
 
 struct Kernel {
   pinocchio::Model model;
+  // one Data per thread, kept between calls (building one costs more than a small pass)
+  mutable std::vector<std::unique_ptr<pinocchio::Data>> datas;
 };
 
 SE3 placement_of(const double* a) {
@@ -95,6 +97,29 @@ Mat3 jlog3(const Mat3& R, const Vec3& w) {
   return Mat3::Identity() + 0.5 * S + coef * (S * S);
 }
 
+using Mat6 = Eigen::Matrix<double, 6, 6>;
+using Vec6 = Eigen::Matrix<double, 6, 1>;
+
+// A nonzero column of a twist block: the regressor block it goes through (joints), where it goes.
+struct Column {
+  int block;
+  int out;
+  Vec6 v;
+};
+
+// The nonzero columns of a (rows x n) row-major block; rows = 6 * blocks.
+std::vector<Column> columns_of(const double* B, int blocks, int n, const int* where) {
+  std::vector<Column> out;
+  for (int b = 0; b < blocks; ++b) {
+    for (int j = 0; j < n; ++j) {
+      Vec6 v;
+      for (int r = 0; r < 6; ++r) v[r] = B[static_cast<long>(6 * b + r) * n + j];
+      if (!v.isZero(0.0)) out.push_back(Column{b, where[j], v});
+    }
+  }
+  return out;
+}
+
 struct Call {
   const Kernel* kernel;
   int frame_joint;
@@ -113,21 +138,18 @@ struct Call {
   double length;
   int kinematic;
   double *residual, *J, *e_p, *e_r;
+  std::vector<Column> joint_cols, frame_cols, base_cols;
 };
 
-void run_range(const Call& c, int begin, int end) {
+void run_range(const Call& c, pinocchio::Data& data, int begin, int end) {
   const pinocchio::Model& model = c.kernel->model;
-  pinocchio::Data data(model);
   const int nv6 = 6 * (model.njoints - 1);
   const bool need_G = c.G_out != nullptr || (c.p_meas != nullptr && c.J != nullptr);
-  const bool need_K = need_G && c.nJ > 0;
+  const bool need_K = need_G && !c.joint_cols.empty();
   pinocchio::Data::Matrix6x K = pinocchio::Data::Matrix6x::Zero(6, nv6);
-  RowMat G(6, std::max(c.nc, 1));
+  Eigen::Matrix<double, 6, Eigen::Dynamic> G(6, c.nc);  // column-major: a parameter's twist is contiguous
+  Mat6 Kb;
   const int k = (c.p_meas != nullptr && c.R_meas != nullptr) ? 6 : 3;
-  const CRowMap BJ(c.BJ, c.nJ > 0 ? nv6 : 0, c.nJ);
-  const CRowMap BF(c.BF, c.nF > 0 ? 6 : 0, c.nF);
-  const CRowMap BB(c.BB, c.nB > 0 ? 6 : 0, c.nB);
-  RowMat GJ(6, std::max(c.nJ, 1)), GB(6, std::max(c.nB, 1));
   for (int i = begin; i < end; ++i) {
     const Eigen::Map<const Eigen::VectorXd> q(c.Q + static_cast<std::ptrdiff_t>(i) * model.nq, model.nq);
     pinocchio::forwardKinematics(model, data, q);
@@ -140,22 +162,28 @@ void run_range(const Call& c, int begin, int end) {
       G.setZero();
       if (need_K) {
         pinocchio::computeJointKinematicRegressor(model, data, c.frame_joint, pinocchio::LOCAL, c.frame_placement, K);
-        GJ.noalias() = K * BJ;
-        for (int j = 0; j < c.nJ; ++j) G.col(c.wJ[j]) += GJ.col(j);
+        // the nonzero columns of B_joint only, each through the 6x6 regressor block of its joint
+        int block = -1;
+        for (const Column& jc : c.joint_cols) {
+          if (jc.block != block) {
+            block = jc.block;
+            Kb = K.middleCols<6>(6 * block);
+          }
+          G.col(jc.out).noalias() += Kb * jc.v;
+        }
       }
-      for (int j = 0; j < c.nF; ++j) G.col(c.wF[j]) += BF.col(j);
-      if (c.nB > 0) {
+      for (const Column& fc : c.frame_cols) G.col(fc.out) += fc.v;
+      if (!c.base_cols.empty()) {
         // Ad(T_ee_ref) with T_ee_ref = (R, p)^-1 = (R^T, -R^T p): [[Rt, skew(t) Rt], [0, Rt]]
         const Mat3 Rt = R.transpose();
         const Vec3 t = -(Rt * p);
-        Eigen::Matrix<double, 6, 6> Ad = Eigen::Matrix<double, 6, 6>::Zero();
+        Mat6 Ad = Mat6::Zero();
         Ad.topLeftCorner<3, 3>() = Rt;
         Ad.bottomRightCorner<3, 3>() = Rt;
         Ad.topRightCorner<3, 3>() = skew(t) * Rt;
-        GB.noalias() = Ad * BB;
-        for (int j = 0; j < c.nB; ++j) G.col(c.wB[j]) -= GB.col(j);
+        for (const Column& bc : c.base_cols) G.col(bc.out).noalias() -= Ad * bc.v;
       }
-      if (c.G_out != nullptr) Eigen::Map<RowMat>(c.G_out + 6L * c.nc * i, 6, c.nc) = G.leftCols(c.nc);
+      if (c.G_out != nullptr) Eigen::Map<RowMat>(c.G_out + 6L * c.nc * i, 6, c.nc) = G;
     }
     if (c.p_meas == nullptr) continue;
     const Vec3 ep = Eigen::Map<const Vec3>(c.p_meas + 3L * i) - p;
@@ -164,7 +192,7 @@ void run_range(const Call& c, int begin, int end) {
     r[0] = ep[0];
     r[1] = ep[1];
     r[2] = ep[2];
-    Mat3 Re;
+    Mat3 Re, A;
     Vec3 er;
     if (k == 6) {
       const Mat3 Rm = Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(c.R_meas + 9L * i);
@@ -178,13 +206,18 @@ void run_range(const Call& c, int begin, int end) {
     }
     if (c.J == nullptr) continue;
     Eigen::Map<RowMat> Ji(c.J + static_cast<std::ptrdiff_t>(k) * c.nc * i, k, c.nc);
-    Ji.topRows(3).noalias() = -R * G.topRows(3).leftCols(c.nc);
-    if (k == 6) {
-      if (c.kinematic) {
-        Ji.bottomRows(3) = -c.length * G.bottomRows(3).leftCols(c.nc);
-      } else {
-        const Mat3 A = -c.length * (jlog3(Re, er) * Re.transpose());
-        Ji.bottomRows(3).noalias() = A * G.bottomRows(3).leftCols(c.nc);
+    const Mat3 mR = -R;
+    if (k == 6) A = c.kinematic ? Mat3(-c.length * Mat3::Identity()) : Mat3(-c.length * (jlog3(Re, er) * Re.transpose()));
+    for (int j = 0; j < c.nc; ++j) {
+      const Vec3 v = mR * G.col(j).head<3>();
+      Ji(0, j) = v[0];
+      Ji(1, j) = v[1];
+      Ji(2, j) = v[2];
+      if (k == 6) {
+        const Vec3 w = A * G.col(j).tail<3>();
+        Ji(3, j) = w[0];
+        Ji(4, j) = w[1];
+        Ji(5, j) = w[2];
       }
     }
   }
@@ -245,30 +278,37 @@ PINCAL_API void pincal_kernel_set_placements(void* kernel, const double* placeme
   for (int j = 1; j < model.njoints; ++j) model.jointPlacements[j] = placement_of(placements + 12L * (j - 1));
 }
 
+// One pass (placements, when not null, are set first as by pincal_kernel_set_placements).
 // Returns 0 on success, 1 on a bad argument, 2 on a C++ exception.
-PINCAL_API int pincal_kernel_evaluate(const void* kernel, int frame_joint, const double* frame_placement,
+PINCAL_API int pincal_kernel_evaluate(void* kernel, const double* placements, int frame_joint, const double* frame_placement,
                            const double* ref_base, int m, const double* Q, int nc, int nJ, const double* BJ,
                            const int* wJ, int nF, const double* BF, const int* wF, int nB, const double* BB,
                            const int* wB, double* R_out, double* p_out, double* G_out, const double* p_meas,
                            const double* R_meas, double length, int kinematic, double* residual, double* J,
                            double* e_p, double* e_r, int threads) {
+  if (kernel != nullptr && placements != nullptr) pincal_kernel_set_placements(kernel, placements);
   const auto* k = static_cast<const Kernel*>(kernel);
   if (k == nullptr || frame_joint < 0 || frame_joint >= k->model.njoints || m < 0 || nc < 0) return 1;
   Call c{k,  frame_joint, placement_of(frame_placement), placement_of(ref_base), m, nc, Q, nJ, nF, nB, BJ, BF,
-         BB, wJ, wF,      wB, R_out, p_out, G_out, p_meas, R_meas, length, kinematic, residual, J, e_p, e_r};
+         BB, wJ, wF,      wB, R_out, p_out, G_out, p_meas, R_meas, length, kinematic, residual, J, e_p, e_r, {}, {}, {}};
+  if (nJ > 0) c.joint_cols = columns_of(BJ, k->model.njoints - 1, nJ, wJ);
+  if (nF > 0) c.frame_cols = columns_of(BF, 1, nF, wF);
+  if (nB > 0) c.base_cols = columns_of(BB, 1, nB, wB);
   try {
     const int n = std::max(1, std::min(threads, m / 1000));  // a thread is worth it from ~1000 poses
+    while (static_cast<int>(k->datas.size()) < n) k->datas.emplace_back(new pinocchio::Data(k->model));
     if (n == 1) {
-      run_range(c, 0, m);
+      run_range(c, *k->datas[0], 0, m);
       return 0;
     }
     std::vector<std::thread> pool;
     std::vector<std::exception_ptr> errors(n);
     for (int t = 0; t < n; ++t) {
       const int b = static_cast<int>(static_cast<long>(m) * t / n), e = static_cast<int>(static_cast<long>(m) * (t + 1) / n);
-      pool.emplace_back([&c, &errors, t, b, e] {
+      pinocchio::Data& data = *k->datas[t];
+      pool.emplace_back([&c, &errors, &data, t, b, e] {
         try {
-          run_range(c, b, e);
+          run_range(c, data, b, e);
         } catch (...) {
           errors[t] = std::current_exception();
         }

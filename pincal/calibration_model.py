@@ -144,6 +144,7 @@ class CalibrationModel:
         self._joint_rows = np.array([placement_rows(M) for M in list(robot.twin.jointPlacements)[1:]])
         self._frame_row = placement_rows(robot.twin.frames[self._fid].placement)
         self._N = [(t.N.rotation.copy(), t.N.translation.copy()) for t in self._placements]
+        self._kernel_setup()
 
     @property
     def compiled(self) -> bool:
@@ -366,6 +367,44 @@ class CalibrationModel:
             blocks[kind][rows, position] += chain_jacobian(t.motions, t.S @ theta) @ S
         return plan, blocks
 
+    def _kernel_setup(self) -> None:
+        """Theta-independent arrays of :meth:`_run_kernel`: all slot maps stacked, the Ns."""
+        ps = self._placements
+        self._S_all = np.vstack([t.S for t in ps]) if ps else np.zeros((0, len(self.parameters)))
+        ends = np.cumsum([t.S.shape[0] for t in ps]).tolist()
+        self._slots = [(a, b) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+        joints = [i for i, t in enumerate(ps) if t.target.kind == TargetKind.JOINT]
+        self._joint_targets = joints
+        self._joint_rowidx = np.array([ps[i].index - 1 for i in joints], dtype=int)
+        self._NR = np.array([ps[i].N.rotation for i in joints]).reshape(-1, 3, 3)
+        self._Nt = np.array([ps[i].N.translation for i in joints]).reshape(-1, 3)
+        # per joint slot: its twin joint (row block) and its position among all slots
+        self._joint_slot_joint = np.array([ps[i].index - 1 for i in joints for _ in range(*self._slots[i])], dtype=int)
+        self._joint_slot = np.array([k for i in joints for k in range(*self._slots[i])], dtype=int)
+        self._frame_target = next((i for i, t in enumerate(ps) if t.target.kind == TargetKind.FRAME), None)
+        self._base_target = next((i for i, t in enumerate(ps) if t.target.kind == TargetKind.BASE), None)
+        self._kernel_plans: dict[bytes, list[tuple[str, np.ndarray, np.ndarray]]] = {}
+
+    def _kernel_plan(self, cols: np.ndarray) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """Per kind moved by ``cols``: ``(kind, S_k, where)`` with twists ``B_k = Gamma_all @ S_k``.
+
+        ``Gamma_all`` holds every target's chain Jacobian side by side (joints: scattered into
+        their twin joint's rows); ``S_k`` maps all slots to the kind's columns.
+        """
+        key = cols.tobytes()
+        plan = self._kernel_plans.get(key)
+        if plan is not None:
+            return plan
+        twist_plan = self._twist_plan(cols)
+        total = self._S_all.shape[0]
+        S_k = {kind: np.zeros((total, n)) for kind, (n, _) in twist_plan.columns.items()}
+        for i, S, kind, _, position in twist_plan.entries_by_index:
+            a, b = self._slots[i]
+            S_k[kind][a:b, position] += S
+        plan = [(kind.value, S_k[kind], twist_plan.where[kind]) for kind in S_k]
+        self._kernel_plans[key] = plan
+        return plan
+
     def _run_kernel(
         self,
         theta: np.ndarray,
@@ -376,44 +415,45 @@ class CalibrationModel:
     ) -> dict[str, np.ndarray]:
         """One pass of the compiled kernel at ``theta``; with ``cols``, the twists of those columns.
 
-        One loop over the targets gives both what the kernel needs of them: each chain's
+        One pass over the targets gives both what the kernel needs of them: each chain's
         placement (joint placements, the tool's, ``T_ref_base``) and its body Jacobian (the
-        pose-independent part of the twists, as in :meth:`_twists`).
+        pose-independent part of the twists, as in :meth:`_twists`), in a few array operations.
         """
         kernel = self._kernel
         assert kernel is not None
-        rows = self._joint_rows.copy()
+        ps = self._placements
+        values = (self._S_all @ theta).tolist()
+        chains = [chain_transform(t.motions, tuple(values[a:b])) for t, (a, b) in zip(ps, self._slots, strict=True)]
+        rows = self._joint_rows
+        if self._joint_targets:
+            rows = rows.copy()
+            R = np.matmul(self._NR, np.array([chains[i][0] for i in self._joint_targets]))
+            p = np.matmul(self._NR, np.array([chains[i][1] for i in self._joint_targets])[..., None])[..., 0]
+            rows[self._joint_rowidx, :9] = R.reshape(-1, 9)
+            rows[self._joint_rowidx, 9:] = p + self._Nt
         frame = self._frame_row
+        if self._frame_target is not None:
+            Rc, pc, _ = chains[self._frame_target]
+            NR, Nt = self._N[self._frame_target]
+            frame = np.concatenate([(NR @ Rc).ravel(), NR @ pc + Nt])
         ref_base = _IDENTITY_ROW
-        jac: dict[int, np.ndarray] = {}
-        for i, t in enumerate(self._placements):
-            R, p, Gc = chain_transform(t.motions, t.S @ theta)
-            jac[i] = Gc
-            kind = t.target.kind
-            if kind == TargetKind.BASE:
-                if base:  # T_ref_base = T_base_ref^-1 (N is the identity for the base)
-                    ref_base = np.concatenate([R.T.ravel(), -(R.T @ p)])
-                continue
-            NR, Nt = self._N[i]
-            row = np.concatenate([(NR @ R).ravel(), NR @ p + Nt])
-            if kind == TargetKind.JOINT:
-                rows[t.index - 1] = row
-            else:
-                frame = row
-        kernel.set_placements(rows)
+        if base and self._base_target is not None:  # T_ref_base = T_base_ref^-1 (N = identity for the base)
+            Rc, pc, _ = chains[self._base_target]
+            ref_base = np.concatenate([Rc.T.ravel(), -(Rc.T @ pc)])
         twists = None
         if cols is not None:
-            nj = self._model.njoints - 1
-            plan = self._twist_plan(cols)
             twists = Twists(cols.size)
-            blocks = {
-                kind: np.zeros((6 * nj if kind == TargetKind.JOINT else 6, n)) for kind, (n, _) in plan.columns.items()
-            }
-            for i, S, kind, rows_, position in plan.entries_by_index:
-                blocks[kind][rows_, position] += jac[i] @ S
-            for kind, block in blocks.items():
-                twists.blocks[kind.value] = (block, plan.where[kind])
-        return kernel.evaluate(self._frame_joint, frame, ref_base, Q, twists, **measured)
+            gamma = np.hstack([c[2] for c in chains]) if chains else np.zeros((6, 0))
+            for kind, S_k, where in self._kernel_plan(cols):
+                if kind == TargetKind.JOINT.value:
+                    nj = self._model.njoints - 1
+                    scattered = np.zeros((nj, 6, gamma.shape[1]))
+                    scattered[self._joint_slot_joint, :, self._joint_slot] = gamma[:, self._joint_slot].T
+                    block = scattered.reshape(6 * nj, -1) @ S_k
+                else:
+                    block = gamma @ S_k
+                twists.blocks[kind] = (block, where)
+        return kernel.evaluate(self._frame_joint, frame, ref_base, Q, twists, placements=rows, **measured)
 
     def evaluate_measured(
         self,

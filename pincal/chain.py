@@ -80,9 +80,13 @@ def chain_placement(kinds: Sequence[Motion], values: Sequence[float]) -> pin.SE3
     return pin.SE3(R, p)
 
 
-def chain_transform(kinds: Sequence[Motion], values: Sequence[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(R, p, Gamma)`` of a chain at once (read-only arrays): placement and body Jacobian."""
-    return _chain(*_key(kinds, values))
+def chain_transform(kinds: tuple[Motion, ...], values: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(R, p, Gamma)`` of a chain at once (read-only arrays): placement and body Jacobian.
+
+    ``kinds`` must be a tuple of :class:`Motion` and ``values`` a tuple of floats (the cache
+    key as it is: no conversion, for the hot path).
+    """
+    return _chain(kinds, values)
 
 
 def chain_jacobian(kinds: Sequence[Motion], values: Sequence[float]) -> np.ndarray:

@@ -72,7 +72,7 @@ def _library() -> ctypes.CDLL | None:
     lib.pincal_kernel_set_placements.argtypes = [ctypes.c_void_p, _D]
     lib.pincal_kernel_evaluate.restype = ctypes.c_int
     lib.pincal_kernel_evaluate.argtypes = [
-        ctypes.c_void_p, ctypes.c_int, _D, _D, ctypes.c_int, _D, ctypes.c_int,
+        ctypes.c_void_p, _D, ctypes.c_int, _D, _D, ctypes.c_int, _D, ctypes.c_int,
         ctypes.c_int, _D, _I, ctypes.c_int, _D, _I, ctypes.c_int, _D, _I,
         _D, _D, _D, _D, _D, ctypes.c_double, ctypes.c_int, _D, _D, _D, _D, ctypes.c_int,
     ]  # fmt: skip
@@ -219,13 +219,19 @@ class Kernel:
         length: float = 1.0,
         jacobian: bool = True,
         kinematic: bool = False,
+        placements: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:
         """One pass over the configurations ``Q`` (twin, ``(m, nq)``).
 
         Returns ``R`` ``(m, 3, 3)`` and ``p`` ``(m, 3)`` of ``T_ref_ee`` (with ``frames``), ``G``
         ``(m, 6, n)`` (with ``twists`` and ``frames``) and, with ``measured = (p, R or None)``,
-        ``residual``, ``J`` (with ``jacobian``), ``e_p`` and ``e_r`` (full poses).
+        ``residual``, ``J`` (with ``jacobian``), ``e_p`` and ``e_r`` (full poses). ``placements``:
+        set first, as by :meth:`set_placements`.
         """
+        if placements is not None:
+            placements = np.ascontiguousarray(placements, dtype=float)
+            if placements.shape != (self.njoints, 12):
+                raise ValueError(f"placements must have shape ({self.njoints}, 12), got {placements.shape}")
         Q = np.ascontiguousarray(Q, dtype=float)
         if Q.ndim != 2 or Q.shape[1] != self.nq:
             raise ValueError(f"configurations must have shape (m, {self.nq}), got {Q.shape}")
@@ -263,7 +269,7 @@ class Kernel:
             raise ValueError("placements must be 12 numbers: R (row-major) and t")
         t0 = time.perf_counter()
         status = self._lib.pincal_kernel_evaluate(
-            self._handle, int(frame_joint), _ptr(fp), _ptr(rb), m, _ptr(Q), nc,
+            self._handle, _ptr(placements), int(frame_joint), _ptr(fp), _ptr(rb), m, _ptr(Q), nc,
             nJ, _ptr(BJ), _ptr(wJ), nF, _ptr(BF), _ptr(wF), nB, _ptr(BB), _ptr(wB),
             _ptr(out.get("R")), _ptr(out.get("p")), _ptr(out.get("G")), _ptr(p_meas), _ptr(R_meas),
             float(length), int(kinematic), _ptr(out.get("residual")), _ptr(out.get("J")),
