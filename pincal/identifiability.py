@@ -124,12 +124,13 @@ def pivoted_columns(A: np.ndarray, rank: int, tie: float = 1e-2) -> np.ndarray:
     order: list[int] = []
     left = list(range(n))
     for _ in range(min(rank, n)):
-        norms = np.linalg.norm(Rm[:, left], axis=0)
+        # column norms as np.linalg.norm(axis=0) computes them, on every column at once
+        norms = np.sqrt(np.add.reduce(Rm * Rm, axis=0))[left]
         best = norms.max()
         k = left[int(np.flatnonzero(norms >= (1.0 - tie) * best)[0])]
         q = Rm[:, k] / np.linalg.norm(Rm[:, k])
         for _ in range(2):
-            Rm -= np.outer(q, q @ Rm)
+            Rm -= q[:, None] * (q @ Rm)  # np.outer's arithmetic without its conversions
         order.append(k)
         left.remove(k)
     return np.array(order + left, dtype=int)
