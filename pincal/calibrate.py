@@ -30,6 +30,7 @@ Notes (fixed or released parameters, bound hits, no convergence) are logged once
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -166,7 +167,8 @@ def analyse_problem(
                 f"fixed {g[0]} at its nominal value: not identifiable (dependent group: {', '.join(g)}): "
                 f"{describe_group(g, ps)}"
             )
-    return ev0, ident
+    # the errors are reported later; the Jacobian (the largest array there is) is not kept
+    return (None if ev0 is None else dataclasses.replace(ev0, jacobian=None)), ident
 
 
 def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, options: SolverOptions) -> Fit:
@@ -177,6 +179,8 @@ def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, opti
     last: list[tuple[np.ndarray, Rows]] = []  # the last evaluation with a Jacobian
 
     def remembered(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        if jac:
+            last.clear()  # one Jacobian alive at a time (the reuse needs only the newest)
         r, J = fun(x, jac)
         if J is not None:
             last[:] = [(np.array(x, dtype=float), Rows(r, J))]
@@ -301,7 +305,7 @@ def uncertainty_of(
     assert rows.jacobian is not None
     dependent = set().union(*(set(g) for g in ident.groups if g[0] in released)) if released else set()
     inner = ~hit & np.array([ps.names[i] not in dependent for i in keep], dtype=bool)
-    unc = estimate(rows.jacobian[:, inner], rows.residual, tuple(ps.names[i] for i in keep[inner]))
+    unc = estimate(rows.jacobian, rows.residual, tuple(ps.names[i] for i in keep[inner]), columns=np.flatnonzero(inner))
     return at_bound, unc
 
 

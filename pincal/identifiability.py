@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pincal.linalg import triangular_factor
 from pincal.parameters import ParameterSet
 
 #: Relative singular-value threshold of the numerical rank.
@@ -157,11 +158,13 @@ def analyse(
     names = tuple(names if names is not None else parameters.free_names)
     n = len(names)
     scale = scale_columns(parameters, names, length)
-    Js = J * scale[None, :]
-    if Js.shape[0] > n:
+    if J.shape[0] > n:
         # Column norms, orthogonality and singular values are those of the triangular factor
-        # of Js = Q Rf (Q orthonormal): work on the n x n factor, not on 6 m rows.
-        Js = np.linalg.qr(Js, mode="r")
+        # of Js = J diag(scale) = Q Rf (Q orthonormal): work on the n x n factor, not on 6 m
+        # rows, and build it chunk by chunk (no scaled copy of J).
+        Js = triangular_factor(J, scale)
+    else:
+        Js = J * scale[None, :]
     s = np.linalg.svd(Js, compute_uv=False) if n else np.zeros(0)
     smax = s[0] if s.size else 0.0
     rank = int(np.sum(s > rtol * smax)) if smax > 0 else 0

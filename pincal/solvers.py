@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pincal.exceptions import UsageError
+from pincal.linalg import gram
 
 log = logging.getLogger(__name__)
 
@@ -220,8 +221,8 @@ class _Linear:
     def at(cls, fun: Fun, z: np.ndarray, scale: np.ndarray) -> _Linear:
         r, J = fun(z * scale, True)
         assert J is not None
-        Jz = J * scale[None, :]
-        return cls(z, 0.5 * float(r @ r), Jz.T @ Jz, Jz.T @ r)
+        A, g = gram(J, r, scale)  # of J diag(scale), without that scaled copy of J
+        return cls(z, 0.5 * float(r @ r), A, g)
 
 
 def trust_region(

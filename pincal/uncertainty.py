@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pincal.linalg import triangular_factor
+
 CORRELATION_LIMIT = 0.9
 
 
@@ -42,16 +44,19 @@ class Uncertainty:
     high_pairs: tuple[tuple[str, str, float], ...]
 
 
-def estimate(J: np.ndarray, r: np.ndarray, names: tuple[str, ...]) -> Uncertainty:
-    """Covariance of the parameters whose Jacobian columns are ``J``."""
-    m, p = J.shape
+def estimate(J: np.ndarray, r: np.ndarray, names: tuple[str, ...], columns: np.ndarray | None = None) -> Uncertainty:
+    """Covariance of the parameters whose Jacobian columns are ``J`` (or ``J[:, columns]``)."""
+    m = J.shape[0]
+    p = J.shape[1] if columns is None else int(np.count_nonzero(columns) if columns.dtype == bool else columns.size)
     dof = m - p
     sigma2 = float(r @ r) / dof if dof > 0 else float("nan")
     if p == 0:
         empty = np.zeros((0, 0))
         return Uncertainty(names, np.zeros(0), empty, empty, float(np.sqrt(sigma2)), dof, ())
     # s and V of J are those of its triangular factor (J = Q R): no m x p U is formed.
-    _, s, Vt = np.linalg.svd(np.linalg.qr(J, mode="r") if m > p else J, full_matrices=False)
+    # (built chunk by chunk, without a copy of the selected columns)
+    R = triangular_factor(J, columns=columns) if m > p else (J if columns is None else J[:, columns])
+    _, s, Vt = np.linalg.svd(R, full_matrices=False)
     inv = np.where(s > s[0] * 1e-14, 1.0 / np.where(s > 0, s, 1.0) ** 2, 0.0)
     cov = sigma2 * (Vt.T * inv) @ Vt
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))

@@ -21,6 +21,7 @@ LAYERS = {
         "pincal.outputs",
         "pincal.rigid",
         "pincal.kernel",
+        "pincal.linalg",
         "pincal.paper_data",
         "pincal.robot_data",
     },

@@ -1,0 +1,44 @@
+"""Dense linear algebra of tall Jacobians, in row chunks so memory does not grow with them.
+
+A Jacobian of 1,000,000 poses and 20 columns is 960 MB; a scaled copy and LAPACK's own copy
+for a QR would triple it. Here the tall matrix is only ever read, one chunk of rows at a time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Rows per chunk: 10 MB of a 20-column Jacobian.
+CHUNK_ROWS = 65536
+
+
+def triangular_factor(
+    A: np.ndarray, scale: np.ndarray | None = None, columns: np.ndarray | None = None, rows: int = CHUNK_ROWS
+) -> np.ndarray:
+    """The ``n x n`` (or ``m x n`` when ``m < n``) triangular factor ``R`` of ``B = Q R``.
+
+    ``B = A[:, columns] * scale`` (each optional) is never formed: ``R`` is updated chunk by
+    chunk, ``R <- qr([R; B_chunk])``, which gives the factor of the whole ``B`` up to the signs
+    of its rows (column norms, inner products, singular values and ``R^T R = B^T B`` are those
+    of ``B``; they agree with a one-piece QR to rounding).
+    """
+    m = A.shape[0]
+    R: np.ndarray | None = None
+    for start in range(0, max(m, 1), rows):
+        chunk = A[start : start + rows]
+        if columns is not None:
+            chunk = chunk[:, columns]
+        if scale is not None:
+            chunk = chunk * scale[None, :]
+        R = np.asarray(np.linalg.qr(chunk if R is None else np.vstack([R, chunk]), mode="r"))
+    assert R is not None
+    return R
+
+
+def gram(A: np.ndarray, r: np.ndarray, scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(B^T B, B^T r)`` of ``B = A * scale`` without forming ``B`` (one product each)."""
+    AtA = A.T @ A
+    Atr = A.T @ r
+    if scale is None:
+        return AtA, Atr
+    return AtA * np.outer(scale, scale), Atr * scale
