@@ -15,18 +15,32 @@ import sysconfig
 from pathlib import Path
 
 from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext
 
 
 def _cmeel_includes() -> list[str]:
+    """For each of Pinocchio, Eigen and Boost, the first ``cmeel.prefix`` include folder with it.
+
+    The build environment comes first on ``sys.path``; taking only the first folder of each
+    library keeps headers of another installed version out of the build.
+    """
     roots = [*sys.path, *site.getsitepackages(), sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]
-    found: list[str] = []
+    found: dict[str, str] = {}
     for root in roots:
         include = Path(root) / "cmeel.prefix" / "include"
-        for candidate in (include, include / "eigen3"):
-            if (candidate / "pinocchio").is_dir() or (candidate / "Eigen").is_dir() or (candidate / "boost").is_dir():
-                if str(candidate) not in found:
-                    found.append(str(candidate))
-    return found
+        for library, candidate in (("pinocchio", include), ("boost", include), ("Eigen", include / "eigen3")):
+            if library not in found and (candidate / library).is_dir():
+                found[library] = str(candidate)
+    return list(dict.fromkeys(found.values()))
+
+
+class BuildExt(build_ext):
+    """Always compile (a failed compile must not hide behind a stale kernel in ``build/``)."""
+
+    def initialize_options(self) -> None:
+        """Set ``force``: an object left in ``build/`` by an earlier install is never reused."""
+        super().initialize_options()
+        self.force = True
 
 
 kernel = Extension(
@@ -47,4 +61,4 @@ kernel = Extension(
     optional=True,
 )
 
-setup(ext_modules=[kernel])
+setup(ext_modules=[kernel], cmdclass={"build_ext": BuildExt})

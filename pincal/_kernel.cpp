@@ -37,6 +37,8 @@
 #include <algorithm>
 #include <cmath>
 #include <memory>
+#include <mutex>
+#include <utility>
 #include <exception>
 #include <thread>
 #include <vector>
@@ -55,6 +57,8 @@ struct Kernel {
   pinocchio::Model model;
   // one Data per thread, kept between calls (building one costs more than a small pass)
   mutable std::vector<std::unique_ptr<pinocchio::Data>> datas;
+  // calls on one kernel from several Python threads (ctypes releases the GIL) take turns
+  mutable std::mutex mutex;
 };
 
 SE3 placement_of(const double* a) {
@@ -273,9 +277,15 @@ PINCAL_API void pincal_kernel_free(void* kernel) { delete static_cast<Kernel*>(k
 PINCAL_API int pincal_kernel_nq(const void* kernel) { return static_cast<const Kernel*>(kernel)->model.nq; }
 
 // Joint placements T_parent_joint of joints 1..nj (nj x 12) written into the model.
-PINCAL_API void pincal_kernel_set_placements(void* kernel, const double* placements) {
-  pinocchio::Model& model = static_cast<Kernel*>(kernel)->model;
+static void set_placements(Kernel* kernel, const double* placements) {
+  pinocchio::Model& model = kernel->model;
   for (int j = 1; j < model.njoints; ++j) model.jointPlacements[j] = placement_of(placements + 12L * (j - 1));
+}
+
+PINCAL_API void pincal_kernel_set_placements(void* kernel, const double* placements) {
+  auto* k = static_cast<Kernel*>(kernel);
+  std::lock_guard<std::mutex> lock(k->mutex);
+  set_placements(k, placements);
 }
 
 // One pass (placements, when not null, are set first as by pincal_kernel_set_placements).
@@ -286,11 +296,17 @@ PINCAL_API int pincal_kernel_evaluate(void* kernel, const double* placements, in
                            const int* wB, double* R_out, double* p_out, double* G_out, const double* p_meas,
                            const double* R_meas, double length, int kinematic, double* residual, double* J,
                            double* e_p, double* e_r, int threads) {
-  if (kernel != nullptr && placements != nullptr) pincal_kernel_set_placements(kernel, placements);
+  if (kernel == nullptr) return 1;
+  std::lock_guard<std::mutex> lock(static_cast<Kernel*>(kernel)->mutex);
+  if (placements != nullptr) set_placements(static_cast<Kernel*>(kernel), placements);
   const auto* k = static_cast<const Kernel*>(kernel);
   if (k == nullptr || frame_joint < 0 || frame_joint >= k->model.njoints || m < 0 || nc < 0) return 1;
   Call c{k,  frame_joint, placement_of(frame_placement), placement_of(ref_base), m, nc, Q, nJ, nF, nB, BJ, BF,
          BB, wJ, wF,      wB, R_out, p_out, G_out, p_meas, R_meas, length, kinematic, residual, J, e_p, e_r, {}, {}, {}};
+  // every column position must lie among the nc columns (the blocks come from Python)
+  for (const auto& [n, w] : {std::pair<int, const int*>{nJ, wJ}, {nF, wF}, {nB, wB}})
+    for (int j = 0; j < n; ++j)
+      if (w == nullptr || w[j] < 0 || w[j] >= nc) return 1;
   if (nJ > 0) c.joint_cols = columns_of(BJ, k->model.njoints - 1, nJ, wJ);
   if (nF > 0) c.frame_cols = columns_of(BF, 1, nF, wF);
   if (nB > 0) c.base_cols = columns_of(BB, 1, nB, wB);

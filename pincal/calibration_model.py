@@ -21,6 +21,7 @@ planes, markers, cameras) are ignored here: their twists are zero.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -124,6 +125,8 @@ class CalibrationModel:
         length: Characteristic length ``L`` weighting rotation residuals [m/rad].
 
     The robot is never mutated: placements are written into a private copy of the twin.
+    Evaluations may run from several threads at once (the compiled kernel serialises its calls
+    on one model, the Python path holds a lock); copies and pickles rebuild the kernel.
     """
 
     def __init__(self, robot: Robot, parameters: ParameterSet, length: float = DEFAULT_LENGTH):
@@ -140,11 +143,24 @@ class CalibrationModel:
         self._plans: dict[bytes, _TwistPlan] = {}
         # the compiled kernel (pincal.kernel), or None: the Python loop below
         self._kernel = Kernel.of(self._model)
+        self._lock = threading.RLock()
         self._frame_joint = int(robot.twin.frames[self._fid].parentJoint)
         self._joint_rows = np.array([placement_rows(M) for M in list(robot.twin.jointPlacements)[1:]])
         self._frame_row = placement_rows(robot.twin.frames[self._fid].placement)
         self._N = [(t.N.rotation.copy(), t.N.translation.copy()) for t in self._placements]
         self._kernel_setup()
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_kernel"] = self._kernel is not None  # rebuilt where it is unpickled, if it can be
+        del state["_lock"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        compiled = state.pop("_kernel")
+        self.__dict__.update(state)
+        self._kernel = Kernel.of(self._model) if compiled else None
+        self._lock = threading.RLock()
 
     @property
     def compiled(self) -> bool:
@@ -262,14 +278,22 @@ class CalibrationModel:
             q: Independent configurations, shape ``(m, nq)`` [rad or m].
             regressor: Also return Pinocchio's frame kinematic regressor (LOCAL) per pose.
 
-        The arrays are buffers of this model, valid until its next evaluation: copy them to
-        keep them.
+        ``R`` and ``p`` are new arrays; ``K`` is a buffer of this model, valid until its next
+        evaluation (copy it to keep it; with threads, see :class:`CalibrationModel`).
         """
         theta = np.asarray(theta, dtype=float)
         Q = self.robot.expand_many(q)
         if self._kernel is not None and not regressor:
             out = self._run_kernel(theta, Q, base=False)
             return out["R"], out["p"], None
+        with self._lock:
+            R, p, K = self._python_forward(theta, Q, regressor)
+            return R.copy(), p.copy(), K
+
+    def _python_forward(
+        self, theta: np.ndarray, Q: np.ndarray, regressor: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        # the pure-Python path of forward(): buffers of this model (the caller holds the lock)
         self._write(self._model, theta)
         model, data, fid = self._model, self._data, self._fid
         H, K = self._scratch.get(Q.shape[0], regressor)
@@ -317,11 +341,12 @@ class CalibrationModel:
             return FramePrediction(out["R"], out["p"], out.get("G"))
         # the regressor is only needed when a joint placement moves with the asked columns
         need_K = twists and any(t.target.kind == TargetKind.JOINT and t.S[:, cols].any() for t in self._placements)
-        R_base_ee, p_base_ee, K = self.forward(theta, q, regressor=need_K)
-        T_ref_base = self.base_pose(theta).inverse()
-        R_ref_ee = T_ref_base.rotation @ R_base_ee
-        p_ref_ee = p_base_ee @ T_ref_base.rotation.T + T_ref_base.translation
-        G = self._twists(theta, K, R_ref_ee, p_ref_ee, cols) if twists else None
+        with self._lock:  # the buffers are read until the twists are made
+            R_base_ee, p_base_ee, K = self._python_forward(theta, self.robot.expand_many(q), need_K)
+            T_ref_base = self.base_pose(theta).inverse()
+            R_ref_ee = T_ref_base.rotation @ R_base_ee
+            p_ref_ee = p_base_ee @ T_ref_base.rotation.T + T_ref_base.translation
+            G = self._twists(theta, K, R_ref_ee, p_ref_ee, cols) if twists else None
         return FramePrediction(R_ref_ee, p_ref_ee, G)
 
     def _twist_plan(self, cols: np.ndarray) -> _TwistPlan:

@@ -23,13 +23,20 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import importlib.util
+import logging
+import operator
 import os
 import time
 from collections.abc import Iterator
 from functools import cache
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pinocchio as pin
+
+if TYPE_CHECKING:
+    import pinocchio as pin
+
+log = logging.getLogger("pincal")
 
 _TYPES = {
     "JointModelRX": 0,
@@ -104,11 +111,21 @@ def use(on: bool) -> Iterator[None]:
 def threads() -> int:
     """Threads of a large evaluation: ``PINCAL_THREADS`` or every core."""
     value = os.environ.get("PINCAL_THREADS", "")
+    if not value.strip():
+        return _CORES
     try:
-        n = int(value) if value.strip() else _CORES
+        n = int(value)
     except ValueError:
-        n = _CORES
-    return max(1, n)
+        n = 0
+    if n < 1:
+        _warn_threads(value)
+        return _CORES
+    return n
+
+
+@cache
+def _warn_threads(value: str) -> None:
+    log.warning("PINCAL_THREADS=%r is not a whole number >= 1: using %d threads (every core)", value, _CORES)
 
 
 def _ptr(a: np.ndarray | None) -> int | None:
@@ -132,8 +149,18 @@ class Twists:
         self.blocks: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
     def set(self, kind: str, block: np.ndarray, where: np.ndarray | list[int] | slice) -> None:
-        """The twists of kind ``kind`` (``joint``, ``frame``, ``base``) and their column positions."""
+        """The twists of kind ``kind`` (``joint``, ``frame``, ``base``) and their column positions.
+
+        Raises:
+            ValueError: ``where`` is not a slice or a sequence of integers (a boolean mask or
+                floats would silently become other columns).
+        """
         cols = np.arange(self.n_columns)[where] if isinstance(where, slice) else np.asarray(where)
+        if cols.size and not np.issubdtype(cols.dtype, np.integer):
+            raise ValueError(f"{kind} twist columns must be integers (positions), got dtype {cols.dtype}")
+        block = np.asarray(block)
+        if not np.issubdtype(block.dtype, np.floating) and not np.issubdtype(block.dtype, np.integer):
+            raise ValueError(f"{kind} twists must be real numbers, got dtype {block.dtype}")
         self.blocks[kind] = (np.ascontiguousarray(block, dtype=float), np.ascontiguousarray(cols, dtype=np.intc))
 
     def get(self, kind: str) -> tuple[int, np.ndarray | None, np.ndarray | None]:
@@ -150,13 +177,18 @@ class Kernel:
     Use :meth:`of` (None when the model has a joint the kernel does not know).
     """
 
-    def __init__(self, handle: int, model: pin.Model, lib: ctypes.CDLL):
+    def __init__(self, handle: int, description: tuple[np.ndarray, np.ndarray, np.ndarray], nq: int, lib: ctypes.CDLL):
         self._handle: int | None = handle
         self._lib = lib
-        self.njoints = model.njoints - 1
-        self.nq = model.nq
+        self._description = description  # (types, parents, axes): what a copy is rebuilt from
+        self.njoints = int(description[0].size)
+        self.nq = nq
         #: Wall time of the last pass in C++ [s] (the ctypes call alone; for benchmarks).
         self.last_seconds = float("nan")
+
+    def __reduce__(self) -> tuple[object, tuple[object, ...]]:
+        # a copy (copy, deepcopy, pickle) is a new C++ kernel of the same tree, never the same handle
+        return (_rebuild, (*self._description, self.nq))
 
     @classmethod
     def of(cls, model: pin.Model) -> Kernel | None:
@@ -177,11 +209,17 @@ class Kernel:
             parents[j - 1] = model.parents[j]
             if code in (3, 7, 11):
                 axes[j - 1] = joint.extract().axis
-        handle = lib.pincal_kernel_new(nj, _ptr(types), _ptr(parents), _ptr(axes))
+        return cls._build(lib, types, parents, axes, model.nq)
+
+    @classmethod
+    def _build(
+        cls, lib: ctypes.CDLL, types: np.ndarray, parents: np.ndarray, axes: np.ndarray, nq: int
+    ) -> Kernel | None:
+        handle = lib.pincal_kernel_new(types.size, _ptr(types), _ptr(parents), _ptr(axes))
         if not handle:
             return None
-        kernel = cls(handle, model, lib)
-        if lib.pincal_kernel_nq(handle) != model.nq:
+        kernel = cls(handle, (types, parents, axes), nq, lib)
+        if lib.pincal_kernel_nq(handle) != nq:
             return None
         return kernel
 
@@ -204,8 +242,28 @@ class Kernel:
                 raise ValueError(f"{kind} twists must have shape ({rows}, {where.size}), got {block.shape}")
             if block.dtype != np.float64 or not block.flags.c_contiguous or where.dtype != np.intc:
                 raise ValueError(f"{kind} twists must be C-contiguous float64 with intc columns")
-            if where.size and (where.min() < 0 or where.max() >= twists.n_columns):
-                raise ValueError(f"{kind} twist columns must lie in 0..{twists.n_columns - 1}")
+        # (the kernel itself refuses column positions outside 0..n_columns-1: status 1)
+
+    def _inputs(
+        self, frame_joint: object, Q: np.ndarray, placements: np.ndarray | None
+    ) -> tuple[int, np.ndarray, np.ndarray | None]:
+        """The frame joint as an int in range, ``Q`` and ``placements`` as checked float64 arrays."""
+        if placements is not None:
+            placements = np.ascontiguousarray(placements, dtype=float)
+            if placements.shape != (self.njoints, 12):
+                raise ValueError(f"placements must have shape ({self.njoints}, 12), got {placements.shape}")
+        try:
+            joint = operator.index(frame_joint)  # type: ignore[arg-type]
+        except TypeError:
+            raise ValueError(f"frame joint must be an integer in 0..{self.njoints}, got {frame_joint!r}") from None
+        if not 0 <= joint <= self.njoints:
+            raise ValueError(f"frame joint must be an integer in 0..{self.njoints}, got {joint}")
+        if np.iscomplexobj(Q):
+            raise ValueError("configurations must be real numbers")
+        Q = np.ascontiguousarray(Q, dtype=float)
+        if Q.ndim != 2 or Q.shape[1] != self.nq:
+            raise ValueError(f"configurations must have shape (m, {self.nq}), got {Q.shape}")
+        return joint, Q, placements
 
     def evaluate(
         self,
@@ -228,13 +286,7 @@ class Kernel:
         ``residual``, ``J`` (with ``jacobian``), ``e_p`` and ``e_r`` (full poses). ``placements``:
         set first, as by :meth:`set_placements`.
         """
-        if placements is not None:
-            placements = np.ascontiguousarray(placements, dtype=float)
-            if placements.shape != (self.njoints, 12):
-                raise ValueError(f"placements must have shape ({self.njoints}, 12), got {placements.shape}")
-        Q = np.ascontiguousarray(Q, dtype=float)
-        if Q.ndim != 2 or Q.shape[1] != self.nq:
-            raise ValueError(f"configurations must have shape (m, {self.nq}), got {Q.shape}")
+        frame_joint, Q, placements = self._inputs(frame_joint, Q, placements)
         m = Q.shape[0]
         nc = twists.n_columns if twists is not None else 0
         if twists is not None:
@@ -269,13 +321,26 @@ class Kernel:
             raise ValueError("placements must be 12 numbers: R (row-major) and t")
         t0 = time.perf_counter()
         status = self._lib.pincal_kernel_evaluate(
-            self._handle, _ptr(placements), int(frame_joint), _ptr(fp), _ptr(rb), m, _ptr(Q), nc,
+            self._handle, _ptr(placements), frame_joint, _ptr(fp), _ptr(rb), m, _ptr(Q), nc,
             nJ, _ptr(BJ), _ptr(wJ), nF, _ptr(BF), _ptr(wF), nB, _ptr(BB), _ptr(wB),
             _ptr(out.get("R")), _ptr(out.get("p")), _ptr(out.get("G")), _ptr(p_meas), _ptr(R_meas),
             float(length), int(kinematic), _ptr(out.get("residual")), _ptr(out.get("J")),
             _ptr(out.get("e_p")), _ptr(out.get("e_r")), threads(),
         )  # fmt: skip
         self.last_seconds = time.perf_counter() - t0
+        if status == 1:
+            raise ValueError(
+                f"kernel arguments refused: frame joint {frame_joint} (0..{self.njoints}) or twist "
+                f"column positions outside 0..{nc - 1}"
+            )
         if status != 0:
             raise RuntimeError(f"pincal kernel failed (status {status})")
         return out
+
+
+def _rebuild(types: np.ndarray, parents: np.ndarray, axes: np.ndarray, nq: int) -> Kernel:
+    lib = _library()
+    kernel = None if lib is None else Kernel._build(lib, types, parents, axes, nq)
+    if kernel is None:
+        raise RuntimeError("the compiled kernel is not available in this process: it cannot be copied here")
+    return kernel

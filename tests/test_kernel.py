@@ -185,3 +185,92 @@ def test_bad_shapes_are_refused():
         k.set_placements(np.zeros((2, 12)))
     with pytest.raises(ValueError, match="configurations must have shape"):
         k.evaluate(1, np.zeros(12), np.zeros(12), np.zeros((3, 2)), None)
+    eye = kernel.placement_rows(pin.SE3.Identity())
+    tw = kernel.Twists(2)
+    tw.set("frame", np.ones((6, 1)), [5])  # column position 5 of 2
+    with pytest.raises(ValueError, match="column positions outside 0..1"):
+        k.evaluate(1, eye, eye, np.zeros((3, 1)), tw)
+    with pytest.raises(ValueError, match="frame joint must be an integer in 0..1, got 7"):
+        k.evaluate(7, eye, eye, np.zeros((3, 1)), None)
+    tw = kernel.Twists(2)
+    tw.set("joint", np.ones((5, 1)), [0])
+    with pytest.raises(ValueError, match="joint twists must have shape"):
+        k.evaluate(1, eye, eye, np.zeros((3, 1)), tw)
+
+
+@needs_kernel
+def test_copies_and_pickles_rebuild_the_kernel(linkage):
+    """copy, deepcopy and pickle of a kernel or a model give a new C++ kernel (no shared handle)."""
+    import copy
+    import gc
+    import pickle
+
+    ps = make_preset("paper", linkage)
+    model = CalibrationModel(linkage, ps)
+    rng = np.random.default_rng(4)
+    poses = _noisy_poses(model, ps.nominal, rng, n=10)
+    ref = PoseBlock(model, poses).evaluation(ps.nominal)
+    k2 = copy.copy(model.kernel)
+    assert k2 is not None and k2._handle != model.kernel._handle
+    del k2
+    gc.collect()  # freeing the copy must not free the model's kernel
+    for other in (copy.deepcopy(model), pickle.loads(pickle.dumps(model))):
+        assert other.compiled and other.kernel._handle != model.kernel._handle
+        ev = PoseBlock(other, poses).evaluation(ps.nominal)
+        assert np.array_equal(ev.residual, ref.residual) and np.array_equal(ev.jacobian, ref.jacobian)
+    again = PoseBlock(model, poses).evaluation(ps.nominal)
+    assert np.array_equal(again.jacobian, ref.jacobian)
+    with kernel.use(False):  # unpickled where the kernel is switched off: the Python path
+        assert not pickle.loads(pickle.dumps(model)).compiled
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_one_model_from_several_threads(linkage, compiled):
+    """Evaluations of one model from several Python threads equal the serial ones."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    if compiled and not kernel.available():
+        pytest.skip("the compiled kernel was not built")
+    ps = make_preset("paper", linkage)
+    with kernel.use(compiled):
+        model = CalibrationModel(linkage, ps)
+    rng = np.random.default_rng(6)
+    poses = _noisy_poses(model, ps.nominal, rng, n=1500)
+    thetas = [ps.nominal + rng.normal(scale=0.01, size=len(ps)) for _ in range(6)]
+    cols = np.flatnonzero(ps.free_mask)
+    serial = [PoseBlock(model, poses).evaluation(t, cols) for t in thetas]
+    with ThreadPoolExecutor(4) as pool:
+        parallel = list(pool.map(lambda t: PoseBlock(model, poses).evaluation(t, cols), thetas * 2))
+    for a, b in zip(parallel, serial * 2, strict=True):
+        assert np.array_equal(a.residual, b.residual) and np.array_equal(a.jacobian, b.jacobian)
+
+
+@needs_kernel
+def test_arguments_that_would_narrow_are_refused():
+    """A frame joint that is not an int in range, boolean or float column positions, complex Q."""
+    model = pin.Model()
+    model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "a")
+    k = kernel.Kernel.of(model)
+    eye = kernel.placement_rows(pin.SE3.Identity())
+    for bad in (2**32 + 1, 2**64, 1.7, -1, 2):
+        with pytest.raises(ValueError, match="frame joint must be an integer in 0..1"):
+            k.evaluate(bad, eye, eye, np.zeros((3, 1)), None)
+    tw = kernel.Twists(4)
+    with pytest.raises(ValueError, match="must be integers"):
+        tw.set("frame", np.ones((6, 4)), np.ones(4, dtype=bool))
+    with pytest.raises(ValueError, match="must be integers"):
+        tw.set("frame", np.ones((6, 2)), [0.9, 2.9])
+    with pytest.raises(ValueError, match="real numbers"):
+        k.evaluate(1, eye, eye, np.zeros((3, 1), dtype=complex), None)
+
+
+def test_bad_thread_counts_fall_back_with_a_warning(monkeypatch, caplog):
+    """PINCAL_THREADS that is not a whole number >= 1 uses every core and says so."""
+    for value in ("abc", "0", "-3"):
+        kernel._warn_threads.cache_clear()
+        monkeypatch.setenv("PINCAL_THREADS", value)
+        with caplog.at_level("WARNING", logger="pincal"):
+            assert kernel.threads() == (os.cpu_count() or 1)
+        assert f"PINCAL_THREADS={value!r}" in caplog.text
+    monkeypatch.setenv("PINCAL_THREADS", "3")
+    assert kernel.threads() == 3

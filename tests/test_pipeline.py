@@ -135,7 +135,11 @@ def test_help_documents_exit_statuses_and_units(capsys):
         assert "scalar-last" in out
     with pytest.raises(SystemExit) as exc:
         main(["--version"])
-    assert exc.value.code == 0 and capsys.readouterr().out.startswith("pincal ")
+    out = capsys.readouterr().out
+    assert exc.value.code == 0 and out.startswith("pincal ")
+    from pincal import kernel
+
+    assert ("compiled kernel: yes" in out) == kernel.enabled()
 
 
 def test_python_objects_are_short_and_complete(ur5):

@@ -52,10 +52,12 @@ class VersionAction(argparse.Action):
         super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help="show the version and exit")
 
     def __call__(self, parser: argparse.ArgumentParser, *_: object) -> None:
-        """Print ``pincal VERSION`` and exit 0."""
+        """Print ``pincal VERSION (compiled kernel: yes|no)`` and exit 0."""
         import pincal
+        from pincal import kernel
 
-        print(f"pincal {pincal.__version__}")  # on stdout, as argparse's own version action
+        state = "yes" if kernel.enabled() else ("off (PINCAL_KERNEL)" if kernel.available() else "no")
+        print(f"pincal {pincal.__version__} (compiled kernel: {state})")  # on stdout, as argparse's own
         parser.exit()
 
 
