@@ -248,12 +248,14 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_outputs(args: argparse.Namespace, run, paper: bool, outputs, inputs: list[dict]) -> None:  # noqa: ANN001
     """Compute every output first, then write them all in one transaction."""
+    if not (args.json or args.csv or args.urdf or args.delta or args.report):
+        return  # tables only: no document, and none of the output modules imported
     from pincal.report import parameters_csv, render_report
     from pincal.result_io import pincal_version, result_json
     from pincal.urdf_export import calibrated_urdf, note_meshes
 
     result = run.result
-    document = result_json(result, calibration=run, inputs=inputs)
+    document = result_json(result, calibration=run, inputs=inputs) if args.json or args.report else ""
     files: dict[Path, bytes] = {}
     if args.json:
         files[args.json] = document.encode("utf-8")

@@ -23,7 +23,6 @@ log = logging.getLogger("pincal")
 def is_kind_file(path: Path | None) -> bool:
     """True for a CSV whose header is a measurement kind's (not a pose set)."""
     from pincal.io_utils import read_csv_rows
-    from pincal.observations import KINDS, detect_kind
 
     if path is None or not Path(path).is_file():
         return False
@@ -31,6 +30,10 @@ def is_kind_file(path: Path | None) -> bool:
         header = read_csv_rows(path, "measurement file", "a header")[0][1]
     except Exception:  # noqa: BLE001 -- unreadable: the ordinary reader will say why
         return False
+    if header and header[0].strip() == "pose":
+        return False  # a pose set (detect_kind's first test), without importing the kinds
+    from pincal.observations import KINDS, detect_kind
+
     return detect_kind(header) in KINDS
 
 

@@ -10,14 +10,55 @@ of the parameters; the :class:`Problem` stacks them. A new measurement kind or p
 block, not a change to :func:`pincal.calibrate`.
 """
 
-from pincal.residuals.base import BlockStats, Problem, ResidualBlock, Rows
-from pincal.residuals.nuisance import KindBlock, WeightedBlock
-from pincal.residuals.pixels import PixelsBlock, project
-from pincal.residuals.plane import PlaneBlock
-from pincal.residuals.points import PointsBlock
-from pincal.residuals.pose import Evaluation, PoseBlock, evaluate_poses
-from pincal.residuals.priors import GaussianPriorBlock, WorkspacePriorBlock
-from pincal.residuals.sphere import SphereBlock
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+# Names load on first use (PEP 562): a calibration from poses does not import the camera,
+# plane and ball-bar blocks (nor what they import).
+_MODULE_OF = {
+    "BlockStats": "base",
+    "Problem": "base",
+    "ResidualBlock": "base",
+    "Rows": "base",
+    "KindBlock": "nuisance",
+    "WeightedBlock": "nuisance",
+    "PixelsBlock": "pixels",
+    "project": "pixels",
+    "PlaneBlock": "plane",
+    "PointsBlock": "points",
+    "Evaluation": "pose",
+    "PoseBlock": "pose",
+    "evaluate_poses": "pose",
+    "GaussianPriorBlock": "priors",
+    "WorkspacePriorBlock": "priors",
+    "SphereBlock": "sphere",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module 'pincal.residuals' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"pincal.residuals.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:
+    from pincal.residuals.base import BlockStats, Problem, ResidualBlock, Rows
+    from pincal.residuals.nuisance import KindBlock, WeightedBlock
+    from pincal.residuals.pixels import PixelsBlock, project
+    from pincal.residuals.plane import PlaneBlock
+    from pincal.residuals.points import PointsBlock
+    from pincal.residuals.pose import Evaluation, PoseBlock, evaluate_poses
+    from pincal.residuals.priors import GaussianPriorBlock, WorkspacePriorBlock
+    from pincal.residuals.sphere import SphereBlock
 
 __all__ = [
     "BlockStats",
