@@ -100,6 +100,11 @@ def _bounded_step(
     step is too short to reach the bound (measured: 24 instead of 5 iterations on 60,000 poses).
     """
     n = z.size
+    if not active.any():  # the common case: no bound active, one plain solve (the loop's first pass)
+        v = np.linalg.solve(A + mu * np.eye(n), -g)
+        t = z + v
+        if not ((t < lo) | (t > hi)).any():
+            return v
     v = np.zeros(n)
     held = active.copy()
     for _ in range(n + 1):
