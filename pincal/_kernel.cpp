@@ -149,7 +149,8 @@ void run_range(const Call& c, pinocchio::Data& data, int begin, int end) {
   const pinocchio::Model& model = c.kernel->model;
   const int nv6 = 6 * (model.njoints - 1);
   const bool need_G = c.G_out != nullptr || (c.p_meas != nullptr && c.J != nullptr);
-  const bool need_K = need_G && !c.joint_cols.empty();
+  // a frame on the universe (joint 0) is moved by no joint: its joint twists are zero
+  const bool need_K = need_G && !c.joint_cols.empty() && c.frame_joint > 0;
   pinocchio::Data::Matrix6x K = pinocchio::Data::Matrix6x::Zero(6, nv6);
   Eigen::Matrix<double, 6, Eigen::Dynamic> G(6, c.nc);  // column-major: a parameter's twist is contiguous
   Mat6 Kb;
@@ -230,6 +231,7 @@ void run_range(const Call& c, pinocchio::Data& data, int begin, int end) {
 }  // namespace
 
 #define PINCAL_API __attribute__((visibility("default")))
+#define PINCAL_KERNEL_ABI 2
 
 extern "C" {
 
@@ -239,15 +241,12 @@ extern "C" {
 // description.
 PINCAL_API void* pincal_kernel_new(int nj, const int* types, const int* parents, const double* axes) {
   try {
-    auto* k = new Kernel();
+    std::unique_ptr<Kernel> k(new Kernel());
     pinocchio::Model& model = k->model;
     for (int j = 0; j < nj; ++j) {
       const Vec3 axis(axes[3 * j], axes[3 * j + 1], axes[3 * j + 2]);
       const int parent = parents[j];
-      if (parent < 0 || parent > j) {
-        delete k;
-        return nullptr;
-      }
+      if (parent < 0 || parent > j) return nullptr;
       const std::string name = "j" + std::to_string(j + 1);
       const SE3 I = SE3::Identity();
       switch (types[j]) {
@@ -263,11 +262,11 @@ PINCAL_API void* pincal_kernel_new(int nj, const int* types, const int* parents,
         case 9: model.addJoint(parent, pinocchio::JointModelRUBY(), I, name); break;
         case 10: model.addJoint(parent, pinocchio::JointModelRUBZ(), I, name); break;
         case 11: model.addJoint(parent, pinocchio::JointModelRevoluteUnboundedUnaligned(axis), I, name); break;
-        default: delete k; return nullptr;
+        default: return nullptr;
       }
     }
-    return k;
-  } catch (const std::exception&) {
+    return k.release();
+  } catch (...) {
     return nullptr;
   }
 }
@@ -307,11 +306,11 @@ PINCAL_API int pincal_kernel_evaluate(void* kernel, const double* placements, in
   for (const auto& [n, w] : {std::pair<int, const int*>{nJ, wJ}, {nF, wF}, {nB, wB}})
     for (int j = 0; j < n; ++j)
       if (w == nullptr || w[j] < 0 || w[j] >= nc) return 1;
-  if (nJ > 0) c.joint_cols = columns_of(BJ, k->model.njoints - 1, nJ, wJ);
-  if (nF > 0) c.frame_cols = columns_of(BF, 1, nF, wF);
-  if (nB > 0) c.base_cols = columns_of(BB, 1, nB, wB);
   try {
-    const int n = std::max(1, std::min(threads, m / 1000));  // a thread is worth it from ~1000 poses
+    if (nJ > 0) c.joint_cols = columns_of(BJ, k->model.njoints - 1, nJ, wJ);
+    if (nF > 0) c.frame_cols = columns_of(BF, 1, nF, wF);
+    if (nB > 0) c.base_cols = columns_of(BB, 1, nB, wB);
+    const int n = std::max(1, std::min(threads, m / 1000));  // one thread per 1000 poses at most
     while (static_cast<int>(k->datas.size()) < n) k->datas.emplace_back(new pinocchio::Data(k->model));
     if (n == 1) {
       run_range(c, *k->datas[0], 0, m);
@@ -319,24 +318,33 @@ PINCAL_API int pincal_kernel_evaluate(void* kernel, const double* placements, in
     }
     std::vector<std::thread> pool;
     std::vector<std::exception_ptr> errors(n);
+    pool.reserve(n);
     for (int t = 0; t < n; ++t) {
       const int b = static_cast<int>(static_cast<long>(m) * t / n), e = static_cast<int>(static_cast<long>(m) * (t + 1) / n);
       pinocchio::Data& data = *k->datas[t];
-      pool.emplace_back([&c, &errors, &data, t, b, e] {
-        try {
-          run_range(c, data, b, e);
-        } catch (...) {
-          errors[t] = std::current_exception();
-        }
-      });
+      try {
+        pool.emplace_back([&c, &errors, &data, t, b, e] {
+          try {
+            run_range(c, data, b, e);
+          } catch (...) {
+            errors[t] = std::current_exception();
+          }
+        });
+      } catch (...) {  // no thread could be started: finish the started ones, then fail
+        for (auto& th : pool) th.join();
+        return 2;
+      }
     }
     for (auto& th : pool) th.join();
     for (auto& err : errors)
       if (err) return 2;
     return 0;
-  } catch (const std::exception&) {
+  } catch (...) {
     return 2;
   }
 }
+
+// The C interface's version: pincal/kernel.py loads a library only when it matches its own.
+PINCAL_API int pincal_kernel_abi() { return PINCAL_KERNEL_ABI; }
 
 }  // extern "C"

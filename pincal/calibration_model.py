@@ -150,6 +150,13 @@ class CalibrationModel:
         self._N = [(t.N.rotation.copy(), t.N.translation.copy()) for t in self._placements]
         self._kernel_setup()
 
+    def __copy__(self) -> CalibrationModel:
+        # a shallow copy shares the twin, its data and buffers: it must share their lock and
+        # kernel too (the default would rebuild both through __getstate__ and race on the rest)
+        other = object.__new__(CalibrationModel)
+        other.__dict__.update(self.__dict__)
+        return other
+
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_kernel"] = self._kernel is not None  # rebuilt where it is unpickled, if it can be

@@ -53,6 +53,9 @@ _TYPES = {
     "JointModelRevoluteUnboundedUnaligned": 11,
 }
 
+#: The C interface this module calls (``PINCAL_KERNEL_ABI`` in ``_kernel.cpp``).
+_ABI = 2
+
 _enabled = os.environ.get("PINCAL_KERNEL", "").strip().lower() not in ("python", "0", "off", "no")
 
 # pointers go over as addresses (``ndarray.ctypes.data``): half the cost of ``data_as``
@@ -67,7 +70,13 @@ def _library() -> ctypes.CDLL | None:
         return None
     try:
         lib = ctypes.CDLL(spec.origin)
-    except OSError:
+        lib.pincal_kernel_abi.restype = ctypes.c_int
+        lib.pincal_kernel_abi.argtypes = []
+        abi = lib.pincal_kernel_abi()
+    except (OSError, AttributeError):
+        return None
+    if abi != _ABI:  # a library built from another pincal/_kernel.cpp: its arguments differ
+        log.warning("%s is a kernel of interface %d, not %d: not used (reinstall pincal)", spec.origin, abi, _ABI)
         return None
     lib.pincal_kernel_new.restype = ctypes.c_void_p
     lib.pincal_kernel_new.argtypes = [ctypes.c_int, _I, _I, _D]
@@ -235,14 +244,17 @@ class Kernel:
             raise ValueError(f"placements must have shape ({self.njoints}, 12), got {placements.shape}")
         self._lib.pincal_kernel_set_placements(self._handle, _ptr(placements))
 
-    def _check(self, twists: Twists) -> None:
-        for kind, (block, where) in twists.blocks.items():
+    def _check(self, twists: Twists) -> Twists:
+        """A snapshot of ``twists`` (what is checked is what is passed), shapes and types checked."""
+        snapshot = Twists(twists.n_columns)
+        snapshot.blocks = dict(twists.blocks)
+        for kind, (block, where) in snapshot.blocks.items():
             rows = 6 * self.njoints if kind == "joint" else 6
             if kind not in ("joint", "frame", "base") or block.shape != (rows, where.size):
                 raise ValueError(f"{kind} twists must have shape ({rows}, {where.size}), got {block.shape}")
             if block.dtype != np.float64 or not block.flags.c_contiguous or where.dtype != np.intc:
                 raise ValueError(f"{kind} twists must be C-contiguous float64 with intc columns")
-        # (the kernel itself refuses column positions outside 0..n_columns-1: status 1)
+        return snapshot  # (the kernel itself refuses column positions outside 0..n_columns-1)
 
     def _inputs(
         self, frame_joint: object, Q: np.ndarray, placements: np.ndarray | None
@@ -290,7 +302,7 @@ class Kernel:
         m = Q.shape[0]
         nc = twists.n_columns if twists is not None else 0
         if twists is not None:
-            self._check(twists)
+            twists = self._check(twists)
         out: dict[str, np.ndarray] = {}
         if frames:
             out["R"] = np.empty((m, 3, 3))

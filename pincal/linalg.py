@@ -1,7 +1,8 @@
-"""Dense linear algebra of tall Jacobians, in row chunks so memory does not grow with them.
+"""Dense linear algebra of tall Jacobians without copies of them.
 
 A Jacobian of 1,000,000 poses and 20 columns is 960 MB; a scaled copy and LAPACK's own copy
-for a QR would triple it. Here the tall matrix is only ever read, one chunk of rows at a time.
+for a QR would triple it. Here the tall matrix is only ever read: the triangular factor one
+chunk of rows at a time, the normal equations by two products with the scale applied after.
 """
 
 from __future__ import annotations

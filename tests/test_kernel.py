@@ -274,3 +274,49 @@ def test_bad_thread_counts_fall_back_with_a_warning(monkeypatch, caplog):
         assert f"PINCAL_THREADS={value!r}" in caplog.text
     monkeypatch.setenv("PINCAL_THREADS", "3")
     assert kernel.threads() == 3
+
+
+@needs_kernel
+def test_frame_on_the_universe_has_no_joint_twists():
+    """A frame on joint 0 (the universe): zero joint twists, as on the Python path, not an error."""
+    model = pin.Model()
+    model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "a")
+    k = kernel.Kernel.of(model)
+    eye = kernel.placement_rows(pin.SE3.Identity())
+    tw = kernel.Twists(2)
+    tw.set("joint", np.ones((6, 1)), [0])
+    tw.set("frame", np.arange(6.0)[:, None], [1])
+    out = k.evaluate(0, eye, eye, np.zeros((3, 1)), tw)
+    assert np.array_equal(out["G"][:, :, 0], np.zeros((3, 6)))
+    assert np.array_equal(out["G"][:, :, 1], np.tile(np.arange(6.0), (3, 1)))
+
+
+@needs_kernel
+def test_results_deep_copy_and_pickle(linkage):
+    """A calibration result survives deepcopy and pickle with a working kernel behind it."""
+    import copy
+    import pickle
+
+    from pincal.calibrate import calibrate
+
+    ps = make_preset("paper", linkage)
+    model = CalibrationModel(linkage, ps)
+    poses = _noisy_poses(model, ps.nominal, np.random.default_rng(8), n=30)
+    result = calibrate(model, poses)
+    for other in (copy.deepcopy(result), pickle.loads(pickle.dumps(result))):
+        assert other.model.compiled and other.model.kernel._handle != model.kernel._handle
+        again = PoseBlock(other.model, poses).evaluation(result.values)
+        assert np.array_equal(again.residual, PoseBlock(model, poses).evaluation(result.values).residual)
+    shallow = copy.copy(model)
+    assert shallow.kernel is model.kernel and shallow._lock is model._lock
+
+
+def test_kernel_of_another_interface_is_not_loaded():
+    """The wrapper's interface number is the library's (a stale build would be refused)."""
+    import re
+    from pathlib import Path
+
+    source = (Path(kernel.__file__).parent / "_kernel.cpp").read_text()
+    assert int(re.search(r"#define PINCAL_KERNEL_ABI (\d+)", source).group(1)) == kernel._ABI
+    if kernel.available():
+        assert kernel._library().pincal_kernel_abi() == kernel._ABI
