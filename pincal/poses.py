@@ -73,7 +73,8 @@ class PoseSet:
         if self.quaternion is not None:
             quat = _array(self.quaternion, (m, 4), "quaternions", self.source)
             checks.append(("quaternion", quat))
-            norms = np.linalg.norm(quat, axis=1)
+            with np.errstate(over="ignore"):  # absurd values: an inf norm, refused below
+                norms = np.linalg.norm(quat, axis=1)
             zero = np.flatnonzero(np.isfinite(norms) & (norms < 0.5))
             if zero.size:
                 raise DataError(
@@ -250,7 +251,8 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
     quat = None
     if has_quat:
         quat = values[:, nj + 3 :]
-        norms = np.linalg.norm(quat, axis=1)
+        with np.errstate(over="ignore"):  # absurd values: an inf norm, refused as far from 1
+            norms = np.linalg.norm(quat, axis=1)
         far = np.flatnonzero(np.abs(norms - 1.0) > QUAT_NORM_TOL)
         if far.size:
             i = far[0]
