@@ -320,3 +320,27 @@ def test_kernel_of_another_interface_is_not_loaded():
     assert int(re.search(r"#define PINCAL_KERNEL_ABI (\d+)", source).group(1)) == kernel._ABI
     if kernel.available():
         assert kernel._library().pincal_kernel_abi() == kernel._ABI
+
+
+@needs_kernel
+@pytest.mark.parametrize("angle", [0.0, 1e-7, 5e-5, 2e-4, 1.0, np.pi - 1e-2, np.pi - 5e-4, np.pi - 1e-7])
+def test_log_branches_agree(linkage, angle):
+    """Rotation errors at zero, in the small-angle series, near pi (Pinocchio's branch) and between."""
+    from pincal.poses import PoseSet
+    from pincal.rigid import matrix_to_quat
+
+    ps = make_preset("paper", linkage)
+    _, fast, slow = _pair(linkage, "paper", False)
+    rng = np.random.default_rng(9)
+    theta = ps.nominal + rng.normal(scale=0.01, size=len(ps))
+    q = np.array([linkage.random_configuration(rng) for _ in range(12)])
+    R, p = slow.predict(theta, q)
+    axes = rng.normal(size=(12, 3))
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    R_meas = R @ np.array([pin.exp3(angle * a) for a in axes])
+    poses = PoseSet(linkage.joint_names, tuple(f"p{i}" for i in range(12)), q, p, matrix_to_quat(R_meas))
+    a = PoseBlock(fast, poses).evaluation(theta)
+    b = PoseBlock(slow, poses).evaluation(theta)
+    _close(a.rotation_error, b.rotation_error)
+    _close(a.residual, b.residual)
+    _close(a.jacobian, b.jacobian)
