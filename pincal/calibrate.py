@@ -34,6 +34,7 @@ import dataclasses
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -48,7 +49,9 @@ from pincal.residuals.nuisance import KindBlock, WeightedBlock
 from pincal.results import CalibrationResult, ErrorStats
 from pincal.solvers import SolverResult, solve
 from pincal.uncertainty import Uncertainty, estimate
-from pincal.workspace import WorkspacePrior, check_configurations, workspace_prior
+
+if TYPE_CHECKING:
+    from pincal.workspace import WorkspacePrior
 
 log = logging.getLogger(__name__)
 
@@ -253,6 +256,8 @@ def workspace_resolve(
     solver: SolverOptions,
 ) -> tuple[Problem, Fit, WorkspacePrior]:
     """Add the workspace prior at the unregularised fit and solve again (step 4)."""
+    from pincal.workspace import check_configurations, workspace_prior  # only where a prior is asked
+
     ps, model, keep = problem.parameters, measurement.model, fit.columns
     priors = [b for b in problem.blocks if isinstance(b, GaussianPriorBlock) and len(b)]
     rows = [b.evaluate(fit.theta, keep).jacobian for b in priors]

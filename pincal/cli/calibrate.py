@@ -161,7 +161,6 @@ def _options(args: argparse.Namespace, joint_names: tuple[str, ...]):  # noqa: A
 def plan_outputs(args: argparse.Namespace, extra_inputs: tuple | list = ()):  # noqa: ANN201 -- an Outputs
     """Every input and output of the command, checked before any work (``extra_inputs``: more files read)."""
     from pincal.outputs import Outputs
-    from pincal.report import REPORT_FILES
     from pincal.robot import robot_file
 
     preset = Path(args.preset) if args.preset and Path(args.preset).is_file() else None
@@ -171,6 +170,8 @@ def plan_outputs(args: argparse.Namespace, extra_inputs: tuple | list = ()):  # 
     outputs.file(args.delta)
     outputs.file(args.csv)
     if args.report:
+        from pincal.report import REPORT_FILES
+
         outputs.folder(args.report, REPORT_FILES)
     return outputs
 
@@ -215,7 +216,8 @@ def run(args: argparse.Namespace) -> int:
         )
     robot = robot_for_joints(robot, poses.joint_names, poses.source)
     solver, analysis, workspace = _options(args, robot.joint_names)
-    inputs = _inputs(args, robot.urdf_path)
+    # the inputs' checksums (provenance of the written files), taken before the work
+    inputs = _inputs(args, robot.urdf_path) if _writes_files(args) else []
     t0 = time.perf_counter()
     with heartbeat("calibrating"):
         run = run_calibration(
@@ -246,9 +248,14 @@ def run(args: argparse.Namespace) -> int:
     return 3 if concerns and args.check else 0
 
 
+def _writes_files(args: argparse.Namespace) -> bool:
+    """Whether any output file (JSON, CSV, URDF, delta, report) is asked."""
+    return bool(args.json or args.csv or args.urdf or args.delta or args.report)
+
+
 def _write_outputs(args: argparse.Namespace, run, paper: bool, outputs, inputs: list[dict]) -> None:  # noqa: ANN001
     """Compute every output first, then write them all in one transaction."""
-    if not (args.json or args.csv or args.urdf or args.delta or args.report):
+    if not _writes_files(args):
         return  # tables only: no document, and none of the output modules imported
     from pincal.report import parameters_csv, render_report
     from pincal.result_io import pincal_version, result_json
