@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from pincal.chain import chain_jacobian, chain_placement, chain_transform
+from pincal.chain import chain_placement, chain_transform
 from pincal.exceptions import DataError, ParameterError
 from pincal.kernel import Kernel, Twists, placement_rows
 from pincal.parameters import Motion, ParameterSet, Target, TargetKind
@@ -67,16 +67,15 @@ class _Placement:
 class _TwistPlan:
     """The theta-independent part of the twists of some columns.
 
-    ``entries``: per target moved, ``(target, S on the columns it moves, its kind, its rows in
-    the kind's block, the positions of those columns among the kind's)``; ``columns``: per kind,
-    how many columns it moves and where they are among ``cols`` (a slice when consecutive).
+    Per kind of target moved by the columns: ``columns``, how many it moves and where they are
+    among ``cols`` (a slice when consecutive); ``where``, the same positions as an index array
+    (the kernel's); ``maps``, ``S_k`` (all slots x the kind's columns) with the kind's twists
+    ``B_k = Gamma_all S_k`` (:meth:`CalibrationModel._twist_blocks`).
     """
 
-    entries: list[tuple[_Placement, np.ndarray, TargetKind, slice, list[int]]]
     columns: dict[TargetKind, tuple[int, slice | list[int]]]
-    # the same entries by target position, and per kind its columns as an index array (kernel)
-    entries_by_index: list[tuple[int, np.ndarray, TargetKind, slice, list[int]]]
     where: dict[TargetKind, np.ndarray]
+    maps: dict[TargetKind, np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -148,7 +147,7 @@ class CalibrationModel:
         self._joint_rows = np.array([placement_rows(M) for M in list(robot.twin.jointPlacements)[1:]])
         self._frame_row = placement_rows(robot.twin.frames[self._fid].placement)
         self._N = [(t.N.rotation.copy(), t.N.translation.copy()) for t in self._placements]
-        self._kernel_setup()
+        self._stack_slots()
 
     def __copy__(self) -> CalibrationModel:
         # a shallow copy shares the twin, its data and buffers: it must share their lock and
@@ -357,50 +356,65 @@ class CalibrationModel:
         return FramePrediction(R_ref_ee, p_ref_ee, G)
 
     def _twist_plan(self, cols: np.ndarray) -> _TwistPlan:
-        """What ``_twists`` needs of ``cols`` that does not depend on theta (cached per ``cols``)."""
+        """What the twists of ``cols`` need that does not depend on theta (cached per ``cols``)."""
         key = cols.tobytes()
         plan = self._plans.get(key)
         if plan is not None:
             return plan
         moved = []
-        for t in self._placements:
+        for i, t in enumerate(self._placements):
             S = t.S[:, cols]
             columns = np.flatnonzero(S.any(axis=0))
             if columns.size:
-                moved.append((t, np.ascontiguousarray(S[:, columns]), columns.tolist()))
+                moved.append((i, t, np.ascontiguousarray(S[:, columns]), columns.tolist()))
         groups: dict[TargetKind, list[int]] = {}
-        for t, _, columns in moved:
+        for _, t, _, columns in moved:
             groups.setdefault(t.target.kind, []).extend(columns)
         order = {kind: sorted(set(c)) for kind, c in groups.items()}
-        entries = []
-        for t, S, columns in moved:
+        maps = {kind: np.zeros((self._S_all.shape[0], len(c))) for kind, c in order.items()}
+        for i, t, S, columns in moved:
             kind = t.target.kind
             position = [order[kind].index(c) for c in columns]  # within the kind's columns
-            rows = slice(6 * (t.index - 1), 6 * t.index) if kind == TargetKind.JOINT else slice(0, 6)
-            entries.append((t, S, kind, rows, position))
-        position_of = {id(t): i for i, t in enumerate(self._placements)}
+            a, b = self._slots[i]
+            maps[kind][a:b, position] += S
         plan = _TwistPlan(
-            entries,
             {kind: (len(c), _index(c)) for kind, c in order.items()},
-            [(position_of[id(e[0])], *e[1:]) for e in entries],
             {kind: np.asarray(c, dtype=np.intc) for kind, c in order.items()},
+            maps,
         )
         self._plans[key] = plan
         return plan
 
-    def _twist_blocks(self, theta: np.ndarray, cols: np.ndarray) -> tuple[_TwistPlan, dict[TargetKind, np.ndarray]]:
-        """The pose-independent twists per kind of target: joints stacked per twin joint (6 nj rows)."""
-        nj = self._model.njoints - 1
+    def _chains(self, theta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """``(R, p, Gamma)`` of every target's chain at ``theta`` (:func:`pincal.chain.chain_transform`)."""
+        values = (self._S_all @ theta).tolist()
+        slots = zip(self._placements, self._slots, strict=True)
+        return [chain_transform(t.motions, tuple(values[a:b])) for t, (a, b) in slots]
+
+    def _twist_blocks(
+        self, chains: list[tuple[np.ndarray, np.ndarray, np.ndarray]], cols: np.ndarray
+    ) -> tuple[_TwistPlan, dict[TargetKind, np.ndarray]]:
+        """The pose-independent twists per kind of target moved by ``cols`` (both paths use them).
+
+        Joints: ``(6 nj, n)``, stacked per twin joint (the regressor's columns); tool and base:
+        ``(6, n)``. Every chain Jacobian side by side is ``Gamma_all`` (joints' scattered into
+        their twin joint's rows); ``B_k = Gamma_all S_k`` with the plan's slot maps.
+        """
         plan = self._twist_plan(cols)
-        blocks = {
-            kind: np.zeros((6 * nj if kind == TargetKind.JOINT else 6, n)) for kind, (n, _) in plan.columns.items()
-        }
-        for t, S, kind, rows, position in plan.entries:
-            blocks[kind][rows, position] += chain_jacobian(t.motions, t.S @ theta) @ S
+        gamma = np.hstack([c[2] for c in chains]) if chains else np.zeros((6, 0))
+        blocks: dict[TargetKind, np.ndarray] = {}
+        for kind, S_k in plan.maps.items():
+            if kind == TargetKind.JOINT:
+                nj = self._model.njoints - 1
+                scattered = np.zeros((nj, 6, gamma.shape[1]))
+                scattered[self._joint_slot_joint, :, self._joint_slot] = gamma[:, self._joint_slot].T
+                blocks[kind] = scattered.reshape(6 * nj, -1) @ S_k
+            else:
+                blocks[kind] = gamma @ S_k
         return plan, blocks
 
-    def _kernel_setup(self) -> None:
-        """Theta-independent arrays of :meth:`_run_kernel`: all slot maps stacked, the Ns."""
+    def _stack_slots(self) -> None:
+        """Theta-independent arrays: every target's slot map stacked, where its slots are, the Ns."""
         ps = self._placements
         self._S_all = np.vstack([t.S for t in ps]) if ps else np.zeros((0, len(self.parameters)))
         ends = np.cumsum([t.S.shape[0] for t in ps]).tolist()
@@ -415,27 +429,6 @@ class CalibrationModel:
         self._joint_slot = np.array([k for i in joints for k in range(*self._slots[i])], dtype=int)
         self._frame_target = next((i for i, t in enumerate(ps) if t.target.kind == TargetKind.FRAME), None)
         self._base_target = next((i for i, t in enumerate(ps) if t.target.kind == TargetKind.BASE), None)
-        self._kernel_plans: dict[bytes, list[tuple[str, np.ndarray, np.ndarray]]] = {}
-
-    def _kernel_plan(self, cols: np.ndarray) -> list[tuple[str, np.ndarray, np.ndarray]]:
-        """Per kind moved by ``cols``: ``(kind, S_k, where)`` with twists ``B_k = Gamma_all @ S_k``.
-
-        ``Gamma_all`` holds every target's chain Jacobian side by side (joints: scattered into
-        their twin joint's rows); ``S_k`` maps all slots to the kind's columns.
-        """
-        key = cols.tobytes()
-        plan = self._kernel_plans.get(key)
-        if plan is not None:
-            return plan
-        twist_plan = self._twist_plan(cols)
-        total = self._S_all.shape[0]
-        S_k = {kind: np.zeros((total, n)) for kind, (n, _) in twist_plan.columns.items()}
-        for i, S, kind, _, position in twist_plan.entries_by_index:
-            a, b = self._slots[i]
-            S_k[kind][a:b, position] += S
-        plan = [(kind.value, S_k[kind], twist_plan.where[kind]) for kind in S_k]
-        self._kernel_plans[key] = plan
-        return plan
 
     def _run_kernel(
         self,
@@ -453,9 +446,7 @@ class CalibrationModel:
         """
         kernel = self._kernel
         assert kernel is not None
-        ps = self._placements
-        values = (self._S_all @ theta).tolist()
-        chains = [chain_transform(t.motions, tuple(values[a:b])) for t, (a, b) in zip(ps, self._slots, strict=True)]
+        chains = self._chains(theta)
         rows = self._joint_rows
         if self._joint_targets:
             rows = rows.copy()
@@ -475,16 +466,9 @@ class CalibrationModel:
         twists = None
         if cols is not None:
             twists = Twists(cols.size)
-            gamma = np.hstack([c[2] for c in chains]) if chains else np.zeros((6, 0))
-            for kind, S_k, where in self._kernel_plan(cols):
-                if kind == TargetKind.JOINT.value:
-                    nj = self._model.njoints - 1
-                    scattered = np.zeros((nj, 6, gamma.shape[1]))
-                    scattered[self._joint_slot_joint, :, self._joint_slot] = gamma[:, self._joint_slot].T
-                    block = scattered.reshape(6 * nj, -1) @ S_k
-                else:
-                    block = gamma @ S_k
-                twists.blocks[kind] = (block, where)
+            plan, blocks = self._twist_blocks(chains, cols)
+            for kind, block in blocks.items():
+                twists.blocks[kind.value] = (block, plan.where[kind])
         return kernel.evaluate(self._frame_joint, frame, ref_base, Q, twists, placements=rows, **measured)
 
     def evaluate_measured(
@@ -527,7 +511,7 @@ class CalibrationModel:
         """
         m = R_ref_ee.shape[0]
         nj = self._model.njoints - 1
-        plan, blocks = self._twist_blocks(theta, cols)
+        plan, blocks = self._twist_blocks(self._chains(theta), cols)
         G = np.zeros((m, 6, cols.size))
         if TargetKind.JOINT in blocks and K is not None:
             n, where = plan.columns[TargetKind.JOINT]
