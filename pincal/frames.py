@@ -28,16 +28,8 @@ from pincal.paper_data import EQ13
 from pincal.parameters import Kind, Motion, ParameterSet, base_values
 from pincal.poses import PoseSet
 from pincal.residuals import PoseBlock, Problem
-from pincal.rigid import kabsch, se3_mean
+from pincal.rigid import kabsch, kabsch_rotation, se3_mean
 from pincal.solvers import solve
-
-
-def _rotation_onto(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The rotation of :func:`pincal.rigid.kabsch` (``b ~ R a + p``), without its checks and pose."""
-    H = (a - a.mean(axis=0)).T @ (b - b.mean(axis=0))
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    return Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
 
 
 def register_frames(model: CalibrationModel, poses: PoseSet, iterations: int = 8) -> dict[str, float]:
@@ -66,7 +58,7 @@ def register_frames(model: CalibrationModel, poses: PoseSet, iterations: int = 8
         kabsch(poses.position, p_base_ee)  # the checks (>= 3 points, not collinear), once
         A_pinv = np.linalg.pinv(A)  # the same least-squares solution at every iteration
     for _ in range(iterations if tool else 0):
-        R = _rotation_onto(poses.position, p_base_ee + R_base_ee @ t)
+        R = kabsch_rotation(poses.position, p_base_ee + R_base_ee @ t)
         t = (A_pinv @ (poses.position @ R.T - p_base_ee).ravel())[:3]
     T_base_ref, _ = kabsch(poses.position, p_base_ee + np.einsum("nij,j->ni", R_base_ee, t))
     values = base_values(T_base_ref)

@@ -137,6 +137,18 @@ def se3_to_xyzrpy(T: pin.SE3) -> np.ndarray:
     return np.concatenate([np.asarray(T.translation, dtype=float), pin.rpy.matrixToRpy(T.rotation)])
 
 
+def _kabsch_rotation(a0: np.ndarray, b0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # the rotation of centred point sets (b0 ~ R a0) and the singular values of their H
+    U, S, Vt = np.linalg.svd(a0.T @ b0)
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    return Vt.T @ np.diag([1.0, 1.0, d]) @ U.T, S
+
+
+def kabsch_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rotation of :func:`kabsch` (``b ~ R a + p``) alone, without its checks (loops check once)."""
+    return _kabsch_rotation(a - a.mean(axis=0), b - b.mean(axis=0))[0]
+
+
 def kabsch(a: np.ndarray, b: np.ndarray) -> tuple[pin.SE3, float]:
     """Least-squares rigid registration ``T_b_a`` of point sets, and the fit RMS.
 
@@ -162,12 +174,9 @@ def kabsch(a: np.ndarray, b: np.ndarray) -> tuple[pin.SE3, float]:
     if a.shape[0] < 3:
         raise DataError(f"registration needs at least 3 points, got {a.shape[0]}")
     ca, cb = a.mean(axis=0), b.mean(axis=0)
-    H = (a - ca).T @ (b - cb)
-    U, S, Vt = np.linalg.svd(H)
+    R, S = _kabsch_rotation(a - ca, b - cb)
     if S[1] <= 1e-12 * max(S[0], 1e-300):
         raise DataError("registration points are collinear: the rotation is undetermined")
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
     p = cb - R @ ca
     resid = b - (a @ R.T + p)
     rms = float(np.sqrt(np.mean(np.sum(resid**2, axis=1))))

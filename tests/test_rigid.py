@@ -35,3 +35,18 @@ def test_se3_mean_is_not_euler_average():
     Rs = np.array([pin.rpy.rpyToMatrix(0, 0, math.pi - 0.1), pin.rpy.rpyToMatrix(0, 0, -math.pi + 0.1)])
     T = se3_mean(Rs, np.zeros((2, 3)))
     assert abs(abs(pin.rpy.matrixToRpy(T.rotation)[2]) - math.pi) < 1e-9
+
+
+def test_kabsch_rotation_recovers_a_known_rotation():
+    """kabsch_rotation (the registration loop's) finds the rotation that made the points, as kabsch does."""
+    import pinocchio as pin
+
+    from pincal.rigid import kabsch, kabsch_rotation
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        T = pin.SE3.Random()
+        a = rng.normal(size=(12, 3))
+        b = a @ T.rotation.T + T.translation
+        np.testing.assert_allclose(kabsch_rotation(a, b), T.rotation, atol=1e-12)
+        np.testing.assert_allclose(kabsch_rotation(a, b), kabsch(a, b)[0].rotation, atol=1e-14)
