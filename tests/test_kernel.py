@@ -39,6 +39,13 @@ def _pair(robot, preset, position_only):
     return ps, fast, slow
 
 
+def _one_joint_kernel():
+    """The kernel of a one-revolute-joint tree and the identity placement as the kernel reads it."""
+    model = pin.Model()
+    model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "a")
+    return kernel.Kernel.of(model), kernel.placement_rows(pin.SE3.Identity())
+
+
 def _close(a, b, tol=1e-12):
     assert a.shape == b.shape
     scale = max(1.0, float(np.max(np.abs(b))) if b.size else 1.0)
@@ -178,14 +185,11 @@ def test_kernel_matches_pinocchio_directly():
 @needs_kernel
 def test_bad_shapes_are_refused():
     """Wrong array shapes are a clear error, never a read past an array."""
-    model = pin.Model()
-    model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "a")
-    k = kernel.Kernel.of(model)
+    k, eye = _one_joint_kernel()
     with pytest.raises(ValueError, match="placements must have shape"):
         k.set_placements(np.zeros((2, 12)))
     with pytest.raises(ValueError, match="configurations must have shape"):
         k.evaluate(1, np.zeros(12), np.zeros(12), np.zeros((3, 2)), None)
-    eye = kernel.placement_rows(pin.SE3.Identity())
     tw = kernel.Twists(2)
     tw.set("frame", np.ones((6, 1)), [5])  # column position 5 of 2
     with pytest.raises(ValueError, match="column positions outside 0..1"):
@@ -248,10 +252,7 @@ def test_one_model_from_several_threads(linkage, compiled):
 @needs_kernel
 def test_arguments_that_would_narrow_are_refused():
     """A frame joint that is not an int in range, boolean or float column positions, complex Q."""
-    model = pin.Model()
-    model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "a")
-    k = kernel.Kernel.of(model)
-    eye = kernel.placement_rows(pin.SE3.Identity())
+    k, eye = _one_joint_kernel()
     for bad in (2**32 + 1, 2**64, 1.7, -1, 2):
         with pytest.raises(ValueError, match="frame joint must be an integer in 0..1"):
             k.evaluate(bad, eye, eye, np.zeros((3, 1)), None)
@@ -279,10 +280,7 @@ def test_bad_thread_counts_fall_back_with_a_warning(monkeypatch, caplog):
 @needs_kernel
 def test_frame_on_the_universe_has_no_joint_twists():
     """A frame on joint 0 (the universe): zero joint twists, as on the Python path, not an error."""
-    model = pin.Model()
-    model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "a")
-    k = kernel.Kernel.of(model)
-    eye = kernel.placement_rows(pin.SE3.Identity())
+    k, eye = _one_joint_kernel()
     tw = kernel.Twists(2)
     tw.set("joint", np.ones((6, 1)), [0])
     tw.set("frame", np.arange(6.0)[:, None], [1])
