@@ -84,6 +84,10 @@ class ParameterError(PincalError):
     """A calibration parameter set that is inconsistent (unknown name, bad bounds, ...)."""
 
 
+class OutputError(PincalError):
+    """An output could not be written (disk full, closed pipe, ...): nothing staged has landed."""
+
+
 class DataError(PincalError):
     """Input data (a pose set, a log, a tracker export) that cannot be used.
 

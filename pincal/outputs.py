@@ -28,7 +28,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pincal.exceptions import UsageError
+from pincal.exceptions import OutputError, UsageError
 
 #: The path that means standard output.
 STDOUT = "-"
@@ -214,13 +214,15 @@ class Outputs:
         # that if one fails every staged file is still discarded and no target has changed.
         for s in self._staged:
             if s.temp is None and s.data is not None:
-                if str(s.target) == STDOUT:
-                    sys.stdout.flush()
-                    sys.stdout.buffer.write(s.data)
-                    sys.stdout.flush()
-                else:
-                    with open(s.target, "wb") as fh:
-                        fh.write(s.data)
+                try:
+                    if str(s.target) == STDOUT:
+                        _write_stdout(s.data)
+                    else:
+                        with open(s.target, "wb", buffering=0) as fh:
+                            _write_all(fh.fileno(), s.data)
+                except OSError as exc:
+                    where = "standard output" if str(s.target) == STDOUT else str(s.target)
+                    raise OutputError(f"cannot write {where}: {exc.strerror or exc}") from exc
         for tmp, folder in self._folders:
             folder.mkdir(exist_ok=True)
             for src in sorted(tmp.rglob("*")):
@@ -240,7 +242,8 @@ class Outputs:
     def transaction(self) -> Iterator[Outputs]:
         """Write inside this block; everything lands at its end, or nothing does.
 
-        Ctrl-C during the commit itself is held until the commit is done (then raised).
+        Ctrl-C (SIGINT) and SIGTERM during the commit itself are held until the commit is done,
+        then delivered to the handlers that were in place.
         """
         try:
             yield self
@@ -248,19 +251,39 @@ class Outputs:
             self._discard()
             raise
         held: list[int] = []
-        previous = None
+        previous = {}
         if _main_thread():
-            previous = signal.signal(signal.SIGINT, lambda signum, _frame: held.append(signum))
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                previous[sig] = signal.signal(sig, lambda signum, _frame: held.append(signum))
         try:
             self._commit()
         except BaseException:
             self._discard()
             raise
         finally:
-            if previous is not None:
-                signal.signal(signal.SIGINT, previous)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         if held:
-            raise KeyboardInterrupt
+            signal.raise_signal(held[0])
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    """All of ``data`` onto ``fd``: a short write (a pipe, a device) is continued, never dropped."""
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
+def _write_stdout(data: bytes) -> None:
+    """``data`` on standard output: through its descriptor when it has one, all of it."""
+    sys.stdout.flush()
+    try:
+        fd = sys.stdout.fileno()
+    except (OSError, ValueError, AttributeError):  # a stream without a descriptor (captured)
+        sys.stdout.buffer.write(data)
+        sys.stdout.flush()
+        return
+    _write_all(fd, data)
 
 
 def _main_thread() -> bool:

@@ -132,3 +132,54 @@ def test_the_same_output_twice_is_refused(tmp_path):
     outputs.file(tmp_path / "r.json")
     with pytest.raises(UsageError, match="is given for two outputs"):
         outputs.file(tmp_path / "." / "r.json")
+
+
+def test_short_writes_are_continued(tmp_path):
+    """A pipe takes a large output in pieces: every byte arrives (the commit does not drop the rest)."""
+    from pincal.outputs import _write_all
+
+    r, w = os.pipe()
+    data = os.urandom(1 << 20)  # 16x a Linux pipe buffer: os.write returns short counts
+    got = bytearray()
+
+    def read():
+        while chunk := os.read(r, 4096):
+            got.extend(chunk)
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    _write_all(w, data)
+    os.close(w)
+    reader.join()
+    os.close(r)
+    assert bytes(got) == data
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="no /dev/full")
+def test_a_full_disk_is_an_error_line_not_a_bug(pose_file, tmp_path, capsys):
+    """--json onto a full device: exit 1, one line naming it, no other output file landed."""
+    from pincal.cli import main
+
+    csv = tmp_path / "params.csv"
+    status = main(["calibrate", str(pose_file), "-q", "--json", "/dev/full", "--csv", str(csv)])
+    err = capsys.readouterr().err
+    assert status == 1
+    assert "pincal: error: cannot write /dev/full: No space left on device" in err
+    assert "internal error" not in err and "Traceback" not in err
+    assert not csv.exists() and _files(tmp_path) == ["poses.csv"]
+
+
+def test_a_closed_pipe_is_an_error_and_a_failure(pose_file):
+    """--json - into a pipe whose reader has gone: exit 1 and the reason, never a silent exit 0."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pincal.cli", "calibrate", str(pose_file), "-q", "--json", "-"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    proc.stdout.close()  # the reader goes away before anything is written
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 1, err
+    assert "cannot write standard output: Broken pipe" in err and "Traceback" not in err

@@ -3,7 +3,7 @@
 Errors are one line on stderr; ``--debug`` shows the traceback. Exit statuses (every
 command, :data:`EXIT_STATUSES`): 0 success; 1 bad data; 2 usage error; 3 only with
 ``calibrate --check``: the calibration did not converge or is worse than nominal on the
-verification poses; 130 interrupted.
+verification poses; 130 interrupted; 143 terminated.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import os
 import signal
 import sys
 import threading
@@ -24,7 +25,8 @@ from pincal.exceptions import PincalError, UsageError
 #: Exit statuses of every command (DESIGN's contract), shown by ``pincal --help``.
 EXIT_STATUSES = """exit statuses (every command):
   0    success
-  1    bad data: a file, row, column or parameter is named with what would be valid
+  1    bad data: a file, row, column or parameter is named with what would be valid; or an
+       output could not be written (full disk, closed pipe), and none was
   2    usage error: a flag, value or path on the command line
   3    only with 'calibrate --check': the solver did not converge, or the calibrated model
        is worse than the nominal one on the verification poses
@@ -139,6 +141,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             traceback.print_exc()
         print(f"pincal: error: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:  # printing the tables onto a full disk or a closed pipe, an unreadable file
+        if debug:
+            traceback.print_exc()
+        _quiet_stdout()
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"pincal: error:{where} {exc.strerror or exc}", file=sys.stderr)
+        return 1
     except Exception as exc:  # noqa: BLE001 -- a bug, still one line unless --debug
         if debug:
             traceback.print_exc()
@@ -147,6 +156,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 1
+
+
+def _quiet_stdout() -> None:
+    # after a failed write to standard output, the interpreter's own flush at exit would fail
+    # again (a second message): point the descriptor at /dev/null
+    try:
+        sys.stdout.flush()
+    except OSError:
+        pass
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
 
 
 def _run(argv: list[str]) -> int:

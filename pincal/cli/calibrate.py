@@ -17,7 +17,7 @@ EPILOG = """units: pose sets in m and rad, quaternions scalar-last (qx,qy,qz,qw)
 
 exit statuses: 0 success; 1 bad data (file, row, column named); 2 usage error;
   3 only with --check: the solver did not converge or the calibrated model is worse than
-  the nominal one on the verification poses; 130 interrupted.
+  the nominal one on the verification poses; 130 interrupted; 143 terminated (SIGTERM).
 
 examples:
   pincal calibrate poses.csv --verify verify.csv --json result.json
