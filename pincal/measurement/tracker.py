@@ -176,7 +176,8 @@ def _track(name: str, a: dict[str, list], src: str) -> ToolTrack:
         )
     qwxyz = np.array(a["q"], dtype=float)
     valid = np.array([s == "Enabled" for s in a["status"]])
-    norms = np.linalg.norm(qwxyz, axis=1)
+    with np.errstate(over="ignore"):  # absurd values: an inf norm, rejected below
+        norms = np.linalg.norm(qwxyz, axis=1)
     off = valid & (np.abs(norms - 1) > QUAT_RENORM_TOL)
     rejected = valid & (np.abs(norms - 1) > QUAT_REJECT_TOL)
     valid = valid & ~rejected
