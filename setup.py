@@ -56,7 +56,7 @@ kernel = Extension(
         ("BOOST_FUSION_INVOKE_MAX_ARITY", "12"),
         ("NDEBUG", None),
     ],
-    extra_compile_args=["-std=c++17", "-O2", "-g0", "-fvisibility=hidden", "-Wno-deprecated-declarations"],
+    extra_compile_args=["-std=c++17", "-O3", "-g0", "-fvisibility=hidden", "-Wno-deprecated-declarations"],
     extra_link_args=["-pthread"],
     optional=True,
 )

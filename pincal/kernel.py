@@ -24,9 +24,11 @@ import contextlib
 import ctypes
 import importlib.util
 import logging
+import math
 import operator
 import os
 import time
+import weakref
 from collections.abc import Iterator
 from functools import cache
 from typing import TYPE_CHECKING
@@ -139,6 +141,44 @@ def _warn_threads(value: str) -> None:
 
 def _ptr(a: np.ndarray | None) -> int | None:
     return None if a is None else a.ctypes.data
+
+
+# ``ndarray.ctypes.data`` costs ~2 us (a Python object per call), a fifth of a small pass:
+# the addresses of arrays passed again and again (a pose set's, a plan's columns) are kept,
+# each with a weak reference that tells a live array from a new one of the same ``id``.
+_addresses: dict[int, tuple[weakref.ref[np.ndarray], int]] = {}
+
+
+def _address(a: np.ndarray | None) -> int | None:
+    """``a.ctypes.data``, remembered while ``a`` lives (the data of a live array never moves)."""
+    if a is None:
+        return None
+    hit = _addresses.get(id(a))
+    if hit is not None and hit[0]() is a:
+        return hit[1]
+    address = a.ctypes.data
+    if len(_addresses) >= 64:  # dead entries go at once; the live ones are found again
+        _addresses.clear()
+    _addresses[id(a)] = (weakref.ref(a), address)
+    return address
+
+
+def _packed(arrays: list[np.ndarray | None]) -> tuple[np.ndarray, list[int | None]]:
+    """The arrays one after the other in one float64 buffer, and the address of each (None for None).
+
+    One address lookup instead of one per array (the per-call inputs are small).
+    """
+    present = [a for a in arrays if a is not None]
+    buffer = np.concatenate([a.ravel() for a in present]) if present else np.zeros(1)
+    base, offset = buffer.ctypes.data, 0
+    out: list[int | None] = []
+    for a in arrays:
+        if a is None:
+            out.append(None)
+            continue
+        out.append(base + 8 * offset)
+        offset += a.size
+    return buffer, out
 
 
 def placement_rows(M: pin.SE3) -> np.ndarray:
@@ -304,24 +344,31 @@ class Kernel:
         if twists is not None:
             twists = self._check(twists)
         out: dict[str, np.ndarray] = {}
-        if frames:
-            out["R"] = np.empty((m, 3, 3))
-            out["p"] = np.empty((m, 3))
-            if twists is not None:
-                out["G"] = np.empty((m, 6, nc))
         p_meas = R_meas = None
+        k = 0
         if measured is not None:
             p_meas = np.ascontiguousarray(measured[0], dtype=float)
             R_meas = None if measured[1] is None else np.ascontiguousarray(measured[1], dtype=float)
             k = 3 if R_meas is None else 6
             if p_meas.shape != (m, 3) or (R_meas is not None and R_meas.shape != (m, 3, 3)):
                 raise ValueError(f"measured positions (m, 3) and rotations (m, 3, 3) expected for m = {m}")
-            out["residual"] = np.empty(m * k)
-            out["e_p"] = np.empty((m, 3))
-            if R_meas is not None:
-                out["e_r"] = np.empty((m, 3))
-            if jacobian and twists is not None:
-                out["J"] = np.empty((m * k, nc))
+        # the small outputs share one buffer; G and J (the large ones) have their own, so that
+        # dropping the Jacobian frees it
+        small = [("R", (m, 3, 3)), ("p", (m, 3))] if frames else []
+        if measured is not None:
+            small += [("residual", (m * k,)), ("e_p", (m, 3))] + ([("e_r", (m, 3))] if R_meas is not None else [])
+        buffer = np.empty(sum(math.prod(shape) for _, shape in small))
+        base, offset = buffer.ctypes.data, 0
+        addr: dict[str, int] = {}
+        for name, shape in small:
+            size = math.prod(shape)
+            out[name] = buffer[offset : offset + size].reshape(shape)
+            addr[name] = base + 8 * offset
+            offset += size
+        if frames and twists is not None:
+            out["G"] = np.empty((m, 6, nc))
+        if measured is not None and jacobian and twists is not None:
+            out["J"] = np.empty((m * k, nc))
         if twists is None:
             twists = Twists(0)
         nJ, BJ, wJ = twists.get("joint")
@@ -331,14 +378,16 @@ class Kernel:
         rb = np.ascontiguousarray(ref_base, dtype=float)
         if fp.shape != (12,) or rb.shape != (12,):
             raise ValueError("placements must be 12 numbers: R (row-major) and t")
+        inputs, (a_pl, a_fp, a_rb, a_BJ, a_BF, a_BB) = _packed([placements, fp, rb, BJ, BF, BB])
         t0 = time.perf_counter()
         status = self._lib.pincal_kernel_evaluate(
-            self._handle, _ptr(placements), frame_joint, _ptr(fp), _ptr(rb), m, _ptr(Q), nc,
-            nJ, _ptr(BJ), _ptr(wJ), nF, _ptr(BF), _ptr(wF), nB, _ptr(BB), _ptr(wB),
-            _ptr(out.get("R")), _ptr(out.get("p")), _ptr(out.get("G")), _ptr(p_meas), _ptr(R_meas),
-            float(length), int(kinematic), _ptr(out.get("residual")), _ptr(out.get("J")),
-            _ptr(out.get("e_p")), _ptr(out.get("e_r")), threads(),
+            self._handle, a_pl, frame_joint, a_fp, a_rb, m, _address(Q), nc,
+            nJ, a_BJ, _address(wJ), nF, a_BF, _address(wF), nB, a_BB, _address(wB),
+            addr.get("R"), addr.get("p"), _ptr(out.get("G")), _address(p_meas), _address(R_meas),
+            float(length), int(kinematic), addr.get("residual"), _ptr(out.get("J")),
+            addr.get("e_p"), addr.get("e_r"), threads(),
         )  # fmt: skip
+        del inputs  # (read by the call only)
         self.last_seconds = time.perf_counter() - t0
         if status == 1:
             raise ValueError(

@@ -342,3 +342,33 @@ def test_log_branches_agree(linkage, angle):
     _close(a.rotation_error, b.rotation_error)
     _close(a.residual, b.residual)
     _close(a.jacobian, b.jacobian)
+
+
+@needs_kernel
+def test_remembered_addresses_follow_the_arrays(linkage):
+    """A remembered address is never used for another array (a new array of a dead one's id)."""
+    ps = make_preset("paper", linkage)
+    model = CalibrationModel(linkage, ps)
+    rng = np.random.default_rng(3)
+    cols = np.flatnonzero(ps.free_mask)
+    for _ in range(80):  # more arrays than the cache holds; ids of dead arrays are reused
+        poses = _noisy_poses(model, ps.nominal, rng, n=int(rng.integers(1, 8)))
+        fast = PoseBlock(model, poses).evaluation(ps.nominal, cols)
+        with kernel.use(False):
+            slow = PoseBlock(CalibrationModel(linkage, ps), poses).evaluation(ps.nominal, cols)
+        _close(fast.residual, slow.residual)
+        _close(fast.jacobian, slow.jacobian)
+        if rng.random() < 0.1:
+            kernel._addresses.clear()
+
+
+@needs_kernel
+def test_the_jacobian_has_its_own_buffer(linkage):
+    """Dropping the Jacobian frees it: the small outputs do not share its memory."""
+    ps = make_preset("paper", linkage)
+    model = CalibrationModel(linkage, ps)
+    poses = _noisy_poses(model, ps.nominal, np.random.default_rng(4), n=50)
+    ev = PoseBlock(model, poses).evaluation(ps.nominal, np.flatnonzero(ps.free_mask))
+    for small in (ev.residual, ev.position_error, ev.rotation_error):
+        assert not np.shares_memory(small, ev.jacobian)
+    assert ev.jacobian.base is None or ev.jacobian.base.size == ev.jacobian.size
