@@ -231,7 +231,7 @@ void run_range(const Call& c, pinocchio::Data& data, int begin, int end) {
 }  // namespace
 
 #define PINCAL_API __attribute__((visibility("default")))
-#define PINCAL_KERNEL_ABI 2
+#define PINCAL_KERNEL_ABI 3
 
 extern "C" {
 
@@ -341,6 +341,44 @@ PINCAL_API int pincal_kernel_evaluate(void* kernel, const double* placements, in
     return 0;
   } catch (...) {
     return 2;
+  }
+}
+
+// pincal.identifiability.pivoted_columns: greedy Gram-Schmidt with re-orthogonalisation, the
+// column of largest remaining norm first, ties (within `tie`, relative) to the earliest column.
+// A (m x n, row-major) is not changed; order receives the n column positions. Returns 0, or 1
+// when a step finds no usable column (NaN, or a zero column chosen): the caller falls back to
+// the Python version, which reports what it reports.
+PINCAL_API int pincal_pivoted_columns(int m, int n, const double* A, int rank, double tie, int* order) {
+  try {
+    Eigen::MatrixXd Rm = Eigen::Map<const RowMat>(A, m, n);  // column-major: columns are contiguous
+    std::vector<int> left(n);
+    for (int j = 0; j < n; ++j) left[j] = j;
+    Eigen::VectorXd norms(n), coef(n);
+    int count = 0;
+    for (int step = 0; step < std::min(rank, n); ++step) {
+      double best = 0.0;
+      for (int j : left) {
+        norms[j] = std::sqrt(Rm.col(j).squaredNorm());
+        if (std::isnan(norms[j])) return 1;
+        best = std::max(best, norms[j]);
+      }
+      if (!(best > 0.0) || !std::isfinite(best)) return 1;
+      auto it = std::find_if(left.begin(), left.end(), [&](int j) { return norms[j] >= (1.0 - tie) * best; });
+      if (it == left.end()) return 1;
+      const int k = *it;
+      const Eigen::VectorXd q = Rm.col(k) / Rm.col(k).norm();
+      for (int pass = 0; pass < 2; ++pass) {
+        coef.noalias() = Rm.transpose() * q;
+        Rm.noalias() -= q * coef.transpose();
+      }
+      order[count++] = k;
+      left.erase(it);
+    }
+    for (int j : left) order[count++] = j;
+    return 0;
+  } catch (...) {
+    return 1;
   }
 }
 

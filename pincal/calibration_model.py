@@ -22,6 +22,7 @@ planes, markers, cameras) are ignored here: their twists are zero.
 from __future__ import annotations
 
 import threading
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
@@ -148,6 +149,7 @@ class CalibrationModel:
         self._frame_row = placement_rows(robot.twin.frames[self._fid].placement)
         self._N = [(t.N.rotation.copy(), t.N.translation.copy()) for t in self._placements]
         self._stack_slots()
+        self._expanded: tuple[weakref.ref[np.ndarray], np.ndarray] | None = None
 
     def __copy__(self) -> CalibrationModel:
         # a shallow copy shares the twin, its data and buffers: it must share their lock and
@@ -160,6 +162,7 @@ class CalibrationModel:
         state = dict(self.__dict__)
         state["_kernel"] = self._kernel is not None  # rebuilt where it is unpickled, if it can be
         del state["_lock"]
+        state["_expanded"] = None  # (a weak reference does not pickle)
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -167,6 +170,21 @@ class CalibrationModel:
         self.__dict__.update(state)
         self._kernel = Kernel.of(self._model) if compiled else None
         self._lock = threading.RLock()
+
+    def _twin_configurations(self, q: np.ndarray) -> np.ndarray:
+        """``robot.expand_many(q)``, remembered for a read-only array that owns its data.
+
+        A pose set's configurations are such an array, evaluated again and again by a solve.
+        """
+        if isinstance(q, np.ndarray) and not q.flags.writeable and q.flags.owndata:
+            hit = self._expanded
+            if hit is not None and hit[0]() is q:
+                return hit[1]
+            Q = self.robot.expand_many(q)
+            Q.setflags(write=False)
+            self._expanded = (weakref.ref(q), Q)
+            return Q
+        return self.robot.expand_many(q)
 
     @property
     def compiled(self) -> bool:
@@ -288,7 +306,7 @@ class CalibrationModel:
         evaluation (copy it to keep it; with threads, see :class:`CalibrationModel`).
         """
         theta = np.asarray(theta, dtype=float)
-        Q = self.robot.expand_many(q)
+        Q = self._twin_configurations(q)
         if self._kernel is not None and not regressor:
             out = self._run_kernel(theta, Q, base=False)
             return out["R"], out["p"], None
@@ -343,12 +361,12 @@ class CalibrationModel:
         theta = np.asarray(theta, dtype=float)
         cols = np.arange(len(self.parameters)) if columns is None else np.asarray(columns, dtype=int)
         if self._kernel is not None:
-            out = self._run_kernel(theta, self.robot.expand_many(q), cols if twists else None)
+            out = self._run_kernel(theta, self._twin_configurations(q), cols if twists else None)
             return FramePrediction(out["R"], out["p"], out.get("G"))
         # the regressor is only needed when a joint placement moves with the asked columns
         need_K = twists and any(t.target.kind == TargetKind.JOINT and t.S[:, cols].any() for t in self._placements)
         with self._lock:  # the buffers are read until the twists are made
-            R_base_ee, p_base_ee, K = self._python_forward(theta, self.robot.expand_many(q), need_K)
+            R_base_ee, p_base_ee, K = self._python_forward(theta, self._twin_configurations(q), need_K)
             T_ref_base = self.base_pose(theta).inverse()
             R_ref_ee = T_ref_base.rotation @ R_base_ee
             p_ref_ee = p_base_ee @ T_ref_base.rotation.T + T_ref_base.translation
@@ -491,7 +509,7 @@ class CalibrationModel:
         theta = np.asarray(theta, dtype=float)
         return self._run_kernel(
             theta,
-            self.robot.expand_many(q),
+            self._twin_configurations(q),
             np.asarray(columns, dtype=int) if jacobian else None,
             frames=False,
             measured=(position, rotation),

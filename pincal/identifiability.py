@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pincal import kernel
 from pincal.linalg import triangular_factor
 from pincal.parameters import ParameterSet
 
@@ -109,7 +110,8 @@ def _owner(owner: str, kind: str) -> str:
 
 def scale_columns(parameters: ParameterSet, names: tuple[str, ...], length: float) -> np.ndarray:
     """Column scale making metres and radians compare: 1 for m, ``1/L`` for rad."""
-    return np.array([1.0 if parameters[n].unit == "m" else 1.0 / length for n in names])
+    metres = parameters.metres[[parameters.index(n) for n in names]]
+    return np.where(metres, 1.0, 1.0 / length)
 
 
 def pivoted_columns(A: np.ndarray, rank: int, tie: float = 1e-2) -> np.ndarray:
@@ -118,8 +120,14 @@ def pivoted_columns(A: np.ndarray, rank: int, tie: float = 1e-2) -> np.ndarray:
     Greedy Gram-Schmidt (with re-orthogonalisation): at each step the column with the largest
     norm orthogonal to those already chosen wins; columns within ``tie`` (relative) of that
     norm count as tied and the earliest one is taken, so that tiny differences between data
-    sets do not flip the choice among equally good parameters.
+    sets do not flip the choice among equally good parameters. The compiled kernel, when
+    there is one, runs the same steps (``tests/test_kernel.py``: the same order).
     """
+    order = kernel.pivoted_columns(A, rank, tie)
+    return order if order is not None else _pivoted_columns_python(A, rank, tie)
+
+
+def _pivoted_columns_python(A: np.ndarray, rank: int, tie: float) -> np.ndarray:
     n = A.shape[1]
     Rm = np.array(A, dtype=float)
     order: list[int] = []
@@ -170,12 +178,11 @@ def analyse(
     rank = int(np.sum(s > rtol * smax)) if smax > 0 else 0
 
     # Bound-aware pivoting: weight each column by its bound half-width in scaled units.
-    width = np.full(n, np.nan)
-    for k, name in enumerate(names):
-        p = parameters[name]
-        if np.isfinite(p.lower) and np.isfinite(p.upper):
-            width[k] = 0.5 * (p.upper - p.lower) / scale[k]
-    bounded = np.isfinite(width)
+    at = [parameters.index(name) for name in names]
+    lower, upper = parameters.lower[at], parameters.upper[at]
+    bounded = np.isfinite(lower) & np.isfinite(upper)
+    with np.errstate(invalid="ignore"):  # (inf - inf of an unbounded one is replaced below)
+        width = np.where(bounded, 0.5 * (upper - lower) / scale, np.nan)
     # Unbounded parameters can absorb anything: weigh them above every bounded one.
     width[~bounded] = 10.0 * width[bounded].max() if bounded.any() else 1.0
     width = width / width.max() if n else width

@@ -56,7 +56,7 @@ _TYPES = {
 }
 
 #: The C interface this module calls (``PINCAL_KERNEL_ABI`` in ``_kernel.cpp``).
-_ABI = 2
+_ABI = 3
 
 _enabled = os.environ.get("PINCAL_KERNEL", "").strip().lower() not in ("python", "0", "off", "no")
 
@@ -94,7 +94,22 @@ def _library() -> ctypes.CDLL | None:
         ctypes.c_int, _D, _I, ctypes.c_int, _D, _I, ctypes.c_int, _D, _I,
         _D, _D, _D, _D, _D, ctypes.c_double, ctypes.c_int, _D, _D, _D, _D, ctypes.c_int,
     ]  # fmt: skip
+    lib.pincal_pivoted_columns.restype = ctypes.c_int
+    lib.pincal_pivoted_columns.argtypes = [ctypes.c_int, ctypes.c_int, _D, ctypes.c_int, ctypes.c_double, _I]
     return lib
+
+
+def pivoted_columns(A: np.ndarray, rank: int, tie: float) -> np.ndarray | None:
+    """:func:`pincal.identifiability.pivoted_columns` in C++, or None (no kernel, or a step it leaves to Python)."""
+    lib = _library() if _enabled else None
+    A = np.asarray(A)
+    if lib is None or A.ndim != 2 or not np.isrealobj(A):
+        return None
+    A = np.ascontiguousarray(A, dtype=float)
+    order = np.empty(A.shape[1], dtype=np.intc)
+    if lib.pincal_pivoted_columns(A.shape[0], A.shape[1], _ptr(A), int(rank), float(tie), _ptr(order)) != 0:
+        return None
+    return order.astype(int)
 
 
 def available() -> bool:

@@ -438,25 +438,42 @@ class ParameterSet:
 
     # -- vectors -----------------------------------------------------------------------------
 
+    @cached_property
+    def _vectors(self) -> dict[str, np.ndarray]:
+        # built once (a set is frozen); the properties hand out copies, which callers may change
+        ps = self.parameters
+        return {
+            "nominal": np.array([p.nominal for p in ps], dtype=float),
+            "free": np.array([p.free for p in ps], dtype=bool),
+            "lower": np.array([p.lower for p in ps], dtype=float),
+            "upper": np.array([p.upper for p in ps], dtype=float),
+            "metres": np.array([p.unit == "m" for p in ps], dtype=bool),
+        }
+
     @property
     def nominal(self) -> np.ndarray:
         """Nominal values, shape ``(n,)``."""
-        return np.array([p.nominal for p in self.parameters])
+        return self._vectors["nominal"].copy()
 
     @property
     def free_mask(self) -> np.ndarray:
         """Boolean mask of the free parameters."""
-        return np.array([p.free for p in self.parameters], dtype=bool)
+        return self._vectors["free"].copy()
 
     @property
     def lower(self) -> np.ndarray:
         """Lower bounds, shape ``(n,)``."""
-        return np.array([p.lower for p in self.parameters])
+        return self._vectors["lower"].copy()
 
     @property
     def upper(self) -> np.ndarray:
         """Upper bounds, shape ``(n,)``."""
-        return np.array([p.upper for p in self.parameters])
+        return self._vectors["upper"].copy()
+
+    @property
+    def metres(self) -> np.ndarray:
+        """Boolean mask of the parameters in metres (the others are in radians)."""
+        return self._vectors["metres"].copy()
 
     def values(self, overrides: Mapping[str, float] | None = None) -> np.ndarray:
         """Nominal values with some replaced by name."""

@@ -62,11 +62,9 @@ def estimate(J: np.ndarray, r: np.ndarray, names: tuple[str, ...], columns: np.n
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     with np.errstate(divide="ignore", invalid="ignore"):
         corr = cov / np.outer(std, std)
-    pairs = []
-    for i in range(p):
-        for j in range(i + 1, p):
-            if abs(corr[i, j]) > CORRELATION_LIMIT:
-                pairs.append((names[i], names[j], float(corr[i, j])))
+    upper_i, upper_j = np.triu_indices(p, 1)  # (i, j), i < j, row by row
+    high = np.flatnonzero(np.abs(corr[upper_i, upper_j]) > CORRELATION_LIMIT)
+    pairs = [(names[upper_i[k]], names[upper_j[k]], float(corr[upper_i[k], upper_j[k]])) for k in high]
     for a in (std, cov, corr):
         a.setflags(write=False)
     return Uncertainty(names, std, cov, corr, float(np.sqrt(sigma2)), dof, tuple(pairs))

@@ -372,3 +372,38 @@ def test_the_jacobian_has_its_own_buffer(linkage):
     for small in (ev.residual, ev.position_error, ev.rotation_error):
         assert not np.shares_memory(small, ev.jacobian)
     assert ev.jacobian.base is None or ev.jacobian.base.size == ev.jacobian.size
+
+
+@needs_kernel
+@settings(max_examples=200, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    m=st.integers(1, 40),
+    n=st.integers(1, 25),
+    duplicates=st.integers(0, 4),
+    spread=st.sampled_from([0.0, 1.0, 6.0]),
+)
+def test_pivoted_columns_agree(seed, m, n, duplicates, spread):
+    """The compiled pivoting picks the columns the Python one picks (ties, rank deficiency, scales)."""
+    from pincal.identifiability import _pivoted_columns_python, pivoted_columns
+
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((m, n)) * 10.0 ** rng.uniform(-spread, spread, n)
+    for _ in range(min(duplicates, n - 1)):  # exact copies (a tie) and combinations (a deficiency)
+        i, j = rng.choice(n, 2, replace=False)
+        A[:, j] = A[:, i] if rng.random() < 0.5 else A[:, i] + rng.standard_normal() * A[:, (i + 1) % n]
+    s = np.linalg.svd(A, compute_uv=False)
+    rank = int(np.sum(s > 1e-9 * s[0])) if s[0] > 0 else 0
+    expected = _pivoted_columns_python(A, rank, 1e-2)
+    got = pivoted_columns(A, rank)
+    assert got.dtype == expected.dtype and np.array_equal(got, expected)
+    with kernel.use(False):
+        assert np.array_equal(pivoted_columns(A, rank), expected)
+
+
+@needs_kernel
+def test_pivoted_columns_leave_nan_to_python():
+    """A NaN (or an all-zero step) is not decided in C++: the Python version runs and says what it says."""
+    assert kernel.pivoted_columns(np.array([[np.nan, 1.0], [0.0, 1.0]]), 2, 1e-2) is None
+    assert kernel.pivoted_columns(np.zeros((3, 2)), 1, 1e-2) is None
+    assert np.array_equal(kernel.pivoted_columns(np.eye(3)[:, ::-1], 3, 1e-2), [0, 1, 2])

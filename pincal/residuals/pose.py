@@ -61,6 +61,7 @@ class PoseBlock:
         self.model = model
         self.poses = poses
         self.name = name
+        self._recent: dict[bytes, Evaluation] = {}  # residuals of the last parameter vectors
 
     def __repr__(self) -> str:
         kind = "points" if self.poses.position_only else "poses"
@@ -87,11 +88,17 @@ class PoseBlock:
         parameter indices (default: all).
         """
         model, poses = self.model, self.poses
+        theta = np.asarray(theta, dtype=float)
+        key = theta.tobytes()
+        if not jacobian:
+            known = self._recent.get(key)
+            if known is not None:
+                return known
         cols = np.arange(len(model.parameters)) if columns is None else np.asarray(columns, dtype=int)
         rotation = None if poses.position_only else poses.rotation
         out = model.evaluate_measured(theta, poses.q, poses.position, rotation, cols, jacobian, kinematic)
         if out is not None:  # the compiled kernel: the same rows in one pass
-            return Evaluation(out["residual"], out.get("J"), out["e_p"], out.get("e_r"))
+            return self._remember(key, Evaluation(out["residual"], out.get("J"), out["e_p"], out.get("e_r")))
         pred = model.predict_frames(theta, poses.q, cols, twists=jacobian)
         e_p = poses.position - pred.position
         m = len(poses)
@@ -103,7 +110,7 @@ class PoseBlock:
         else:
             residual = e_p.ravel()
         if not jacobian:
-            return Evaluation(residual, None, e_p, e_r)
+            return self._remember(key, Evaluation(residual, None, e_p, e_r))
         G = pred.twists
         assert G is not None
         k = self.rows_per_pose
@@ -115,7 +122,25 @@ class PoseBlock:
             else:
                 A = -model.length * (jlog3(R_e, e_r) @ np.transpose(R_e, (0, 2, 1)))
                 np.matmul(A, G[:, 3:, :], out=J[:, 3:, :])
-        return Evaluation(residual, J.reshape(k * m, cols.size), e_p, e_r)
+        return self._remember(key, Evaluation(residual, J.reshape(k * m, cols.size), e_p, e_r))
+
+    def _remember(self, key: bytes, ev: Evaluation) -> Evaluation:
+        """Keep the residuals of the last two parameter vectors (not the Jacobian), and return ``ev``.
+
+        The statistics ask for the residuals at the start and at the solution, which the
+        analysis and the solve have just evaluated; the residuals do not depend on whether the
+        Jacobian was computed with them (the same arithmetic).
+        """
+        for a in (ev.residual, ev.position_error, ev.rotation_error):
+            if a is not None:
+                a.setflags(write=False)
+        recent = dict(self._recent)  # (replaced whole: readers in other threads see one or the other)
+        recent.pop(key, None)
+        recent[key] = Evaluation(ev.residual, None, ev.position_error, ev.rotation_error)
+        while len(recent) > 2:
+            del recent[next(iter(recent))]
+        self._recent = recent
+        return ev
 
 
 def evaluate_poses(
