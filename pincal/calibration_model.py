@@ -21,6 +21,7 @@ planes, markers, cameras) are ignored here: their twists are zero.
 
 from __future__ import annotations
 
+import copy
 import threading
 import weakref
 from dataclasses import dataclass
@@ -116,6 +117,11 @@ class _Scratch:
         return self.H, self.K
 
 
+def _structure(ps: ParameterSet) -> tuple[object, ...]:
+    """What :meth:`CalibrationModel._compile` reads of a parameter set (values excepted)."""
+    return (tuple((p.name, p.target, p.slot, p.motion, p.urdf_value) for p in ps), ps.couplings)
+
+
 class CalibrationModel:
     """Predictions and the identification Jacobian of a parameterised robot.
 
@@ -185,6 +191,20 @@ class CalibrationModel:
             self._expanded = (weakref.ref(q), Q)
             return Q
         return self.robot.expand_many(q)
+
+    def with_parameters(self, parameters: ParameterSet) -> CalibrationModel:
+        """The model with another parameter set of the same structure, without compiling it again.
+
+        The structure is what the placement chains are made of: each parameter's name, target,
+        slot, motion and URDF value, and the couplings; nominal values, bounds and free flags
+        may differ (a registered nominal, recentred bounds). Another structure gives a new
+        model. The two models share their twin, kernel and lock, as copies do.
+        """
+        if _structure(parameters) != _structure(self.parameters):
+            return CalibrationModel(self.robot, parameters, self.length)
+        other = copy.copy(self)
+        other.parameters = parameters
+        return other
 
     @property
     def compiled(self) -> bool:

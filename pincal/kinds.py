@@ -271,13 +271,13 @@ def measurement_setup(
         extra += new
         nominal.update(values)
         if values:
-            model = CalibrationModel(robot, ps.with_nominal(nominal, recenter_bounds=True), length)
+            model = model.with_parameters(ps.with_nominal(nominal, recenter_bounds=True))
     full = with_parameters(ps.with_nominal(nominal, recenter_bounds=True) if nominal else ps, extra)
-    model = CalibrationModel(robot, full, length)
+    model = model.with_parameters(full)  # (nuisance parameters added: a new structure, compiled)
     blocks = measurement_blocks(model, measurements)
     if polish:
         values = polish_nuisance(model, blocks, full.nominal)
-        model = CalibrationModel(robot, full.with_nominal(values, recenter_bounds=True), length)
+        model = model.with_parameters(full.with_nominal(values, recenter_bounds=True))
         blocks = measurement_blocks(model, measurements)
     log.info(
         "%d measurement blocks (%s), %d nuisance parameters",

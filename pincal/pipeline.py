@@ -185,8 +185,9 @@ def build_model(
     else:
         ps = make_preset(str(preset), robot, poses.position_only, given)
     nominal: dict[str, float] = {}
+    model = CalibrationModel(robot, ps, length)
     if mode == "auto":
-        nominal = register(CalibrationModel(robot, ps, length), poses)
+        nominal = register(model, poses)
         log.info(
             "nominal base and tool registered onto the data (%s)",
             ", ".join(f"{n}={nominal[n]:.4g}" for n in BASE_NAMES if n in nominal),
@@ -195,8 +196,8 @@ def build_model(
     elif given is not None and name != "paper":
         nominal = {k: v for k, v in given.items() if k in ps.names}
     if nominal:
-        ps = ps.with_nominal(nominal, recenter_bounds=True)
-    return CalibrationModel(robot, ps, length), mode, nominal
+        model = model.with_parameters(ps.with_nominal(nominal, recenter_bounds=True))
+    return model, mode, nominal
 
 
 def _log_moved(ps: ParameterSet, registered: Mapping[str, float]) -> None:

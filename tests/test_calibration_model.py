@@ -146,3 +146,29 @@ def test_batched_log3_matches_pinocchio(axis, angle):
     if angle < np.pi - 1e-6:
         assert_close(w, pin.log3(R[0]), atol=1e-9)
         assert_close(jlog3(R)[0], pin.Jlog3(R[0]), atol=1e-6)
+
+
+def test_with_parameters_shares_the_structure_only_when_it_is_the_same(linkage):
+    """A new nominal (and bounds) reuses the compiled model; another structure is compiled anew.
+
+    Either way the model evaluates exactly as one built from scratch with the new set.
+    """
+    from pincal.presets import make_preset
+    from pincal.residuals import PoseBlock
+
+    ps = make_preset("paper", linkage)
+    model = CalibrationModel(linkage, ps)
+    rng = np.random.default_rng(5)
+    poses = _noisy_poses(model, ps.nominal, rng, n=12)
+    moved = ps.with_nominal({"X": ps["X"].nominal + 0.01, "d1": ps["d1"].nominal - 0.002}, recenter_bounds=True)
+    other = make_preset("placements", linkage)
+    for new in (moved, other):
+        reused, fresh = model.with_parameters(new), CalibrationModel(linkage, new)
+        assert reused.parameters is new
+        assert (reused._placements is model._placements) == (new is moved)
+        theta = new.nominal + rng.normal(scale=1e-3, size=len(new))
+        cols = np.flatnonzero(new.free_mask)
+        a = PoseBlock(reused, poses).evaluation(theta, cols)
+        b = PoseBlock(fresh, poses).evaluation(theta, cols)
+        assert np.array_equal(a.residual, b.residual) and np.array_equal(a.jacobian, b.jacobian)
+    assert model.parameters is ps  # the original is untouched
