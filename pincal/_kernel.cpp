@@ -53,8 +53,27 @@ using RowMat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowM
 constexpr double kNearPi = 1e-6 * 1e3;  // pincal.rigid: Pinocchio's log3 within 1e-3 rad of pi
 constexpr double kSmall = 1e-4;         // pincal.rigid: series below this angle
 
+// A placement chain of the calibration model (pincal.calibration_model._Placement): slots
+// [start, end) of the stacked slot values, placement N * chain (joints: T_parent_joint; the
+// frame: T_joint_frame) or, for the base, T_base_ref = chain (the kernel uses its inverse).
+struct Target {
+  int kind;   // 0 joint, 1 measured frame, 2 base
+  int joint;  // joints: twin joint index (1..nj)
+  int start, end;
+  SE3 N;
+};
+
 struct Kernel {
   pinocchio::Model model;
+  // the calibration model's chains (pincal_kernel_set_targets), for pincal_kernel_evaluate_theta
+  std::vector<Target> targets;
+  std::vector<int> motions;   // per slot: 0-2 translation along x/y/z, 3-5 rotation about x/y/z
+  int nparams = 0;
+  std::vector<double> S_all;  // slots x parameters, row-major: slot values = S_all theta
+  std::vector<SE3> joint_default;  // T_parent_joint of joints 1..nj without a target
+  SE3 frame_default = SE3::Identity();
+  int frame_joint = 0;
+  bool has_targets = false;
   // one Data per thread, kept between calls (building one costs more than a small pass)
   mutable std::vector<std::unique_ptr<pinocchio::Data>> datas;
   // calls on one kernel from several Python threads (ctypes releases the GIL) take turns
@@ -122,6 +141,43 @@ std::vector<Column> columns_of(const double* B, int blocks, int n, const int* wh
     }
   }
   return out;
+}
+
+// pincal.chain._chain: placement (R, p) of M_1(v_1) ... M_n(v_n) and its body Jacobian, column
+// k = Ad[(M_{k+1} ... M_n)^-1] xi_k, written to G (6 x n, column-major).
+void chain(const int* motions, const double* values, int n, Mat3& R, Vec3& p, double* G) {
+  Mat3 Rt = Mat3::Identity();
+  Vec3 pt = Vec3::Zero();
+  for (int k = n - 1; k >= 0; --k) {
+    const int axis = motions[k] % 3;
+    const bool translation = motions[k] < 3;
+    Eigen::Map<Vec6> g(G + 6L * k);
+    Vec3 e = Vec3::Zero();
+    e[axis] = 1.0;
+    if (translation) {
+      g.head<3>() = Rt.transpose() * e;
+      g.tail<3>().setZero();
+    } else {
+      g.head<3>() = Rt.transpose() * e.cross(pt);
+      g.tail<3>() = Rt.transpose() * e;
+    }
+    Mat3 Rk = Mat3::Identity();
+    Vec3 pk = Vec3::Zero();
+    if (translation) {
+      pk[axis] = values[k];
+    } else {
+      const double c = std::cos(values[k]), s = std::sin(values[k]);
+      const int i = (axis + 1) % 3, j = (axis + 2) % 3;
+      Rk(i, i) = c;
+      Rk(i, j) = -s;
+      Rk(j, i) = s;
+      Rk(j, j) = c;
+    }
+    pt = Rk * pt + pk;
+    Rt = Rk * Rt;
+  }
+  R = Rt;
+  p = pt;
 }
 
 struct Call {
@@ -228,10 +284,44 @@ void run_range(const Call& c, pinocchio::Data& data, int begin, int end) {
   }
 }
 
+// The poses of a call, split over at most `threads` threads (one per 1000 poses).
+int run(const Call& c, const Kernel* k, int threads) {
+  const int m = c.m;
+  const int n = std::max(1, std::min(threads, m / 1000));
+  while (static_cast<int>(k->datas.size()) < n) k->datas.emplace_back(new pinocchio::Data(k->model));
+  if (n == 1) {
+    run_range(c, *k->datas[0], 0, m);
+    return 0;
+  }
+  std::vector<std::thread> pool;
+  std::vector<std::exception_ptr> errors(n);
+  pool.reserve(n);
+  for (int t = 0; t < n; ++t) {
+    const int b = static_cast<int>(static_cast<long>(m) * t / n), e = static_cast<int>(static_cast<long>(m) * (t + 1) / n);
+    pinocchio::Data& data = *k->datas[t];
+    try {
+      pool.emplace_back([&c, &errors, &data, t, b, e] {
+        try {
+          run_range(c, data, b, e);
+        } catch (...) {
+          errors[t] = std::current_exception();
+        }
+      });
+    } catch (...) {  // no thread could be started: finish the started ones, then fail
+      for (auto& th : pool) th.join();
+      return 2;
+    }
+  }
+  for (auto& th : pool) th.join();
+  for (auto& err : errors)
+    if (err) return 2;
+  return 0;
+}
+
 }  // namespace
 
 #define PINCAL_API __attribute__((visibility("default")))
-#define PINCAL_KERNEL_ABI 3
+#define PINCAL_KERNEL_ABI 4
 
 extern "C" {
 
@@ -310,35 +400,116 @@ PINCAL_API int pincal_kernel_evaluate(void* kernel, const double* placements, in
     if (nJ > 0) c.joint_cols = columns_of(BJ, k->model.njoints - 1, nJ, wJ);
     if (nF > 0) c.frame_cols = columns_of(BF, 1, nF, wF);
     if (nB > 0) c.base_cols = columns_of(BB, 1, nB, wB);
-    const int n = std::max(1, std::min(threads, m / 1000));  // one thread per 1000 poses at most
-    while (static_cast<int>(k->datas.size()) < n) k->datas.emplace_back(new pinocchio::Data(k->model));
-    if (n == 1) {
-      run_range(c, *k->datas[0], 0, m);
-      return 0;
+    return run(c, k, threads);
+  } catch (...) {
+    return 2;
+  }
+}
+
+PINCAL_API int pincal_kernel_set_targets(void* kernel, int nt, const int* kinds, const int* joints, const int* starts,
+                                         const int* motions, const double* N, int nparams, const double* S_all,
+                                         const double* joint_rows, int frame_joint, const double* frame_row) {
+  auto* k = static_cast<Kernel*>(kernel);
+  if (k == nullptr || nt < 0 || nparams < 0) return 1;
+  std::lock_guard<std::mutex> lock(k->mutex);
+  try {
+    const int nj = k->model.njoints - 1;
+    if (frame_joint < 0 || frame_joint > nj) return 1;
+    std::vector<Target> targets;
+    int slots = 0;
+    for (int t = 0; t < nt; ++t) {
+      if (kinds[t] < 0 || kinds[t] > 2 || starts[t] != slots || starts[t + 1] < starts[t]) return 1;
+      if (kinds[t] == 0 && (joints[t] < 1 || joints[t] > nj)) return 1;
+      targets.push_back(Target{kinds[t], joints[t], starts[t], starts[t + 1], placement_of(N + 12L * t)});
+      slots = starts[t + 1];
     }
-    std::vector<std::thread> pool;
-    std::vector<std::exception_ptr> errors(n);
-    pool.reserve(n);
-    for (int t = 0; t < n; ++t) {
-      const int b = static_cast<int>(static_cast<long>(m) * t / n), e = static_cast<int>(static_cast<long>(m) * (t + 1) / n);
-      pinocchio::Data& data = *k->datas[t];
-      try {
-        pool.emplace_back([&c, &errors, &data, t, b, e] {
-          try {
-            run_range(c, data, b, e);
-          } catch (...) {
-            errors[t] = std::current_exception();
-          }
-        });
-      } catch (...) {  // no thread could be started: finish the started ones, then fail
-        for (auto& th : pool) th.join();
-        return 2;
+    for (int s = 0; s < slots; ++s)
+      if (motions[s] < 0 || motions[s] > 5) return 1;
+    k->targets = std::move(targets);
+    k->motions.assign(motions, motions + slots);
+    k->nparams = nparams;
+    k->S_all.assign(S_all, S_all + static_cast<std::ptrdiff_t>(slots) * nparams);
+    k->joint_default.clear();
+    for (int j = 0; j < nj; ++j) k->joint_default.push_back(placement_of(joint_rows + 12L * j));
+    k->frame_joint = frame_joint;
+    k->frame_default = placement_of(frame_row);
+    k->has_targets = true;
+    return 0;
+  } catch (...) {
+    return 2;
+  }
+}
+
+// One pass at parameter values theta: the chains of pincal_kernel_set_targets give the joint
+// placements, the frame's, T_ref_base (with use_base) and, per kind of target, the twists of
+// the evaluated columns (B_k = Gamma S_k, S_k: slots x the kind's columns, row-major; w_k:
+// where they go); then as pincal_kernel_evaluate. Returns 0, 1 (bad argument), 2 (exception).
+PINCAL_API int pincal_kernel_evaluate_theta(void* kernel, const double* theta, int use_base, int m, const double* Q,
+                                            int nc, int nJ, const double* SJ, const int* wJ, int nF, const double* SF,
+                                            const int* wF, int nB, const double* SB, const int* wB, double* R_out,
+                                            double* p_out, double* G_out, const double* p_meas, const double* R_meas,
+                                            double length, int kinematic, double* residual, double* J, double* e_p,
+                                            double* e_r, int threads) {
+  auto* k = static_cast<Kernel*>(kernel);
+  if (k == nullptr || !k->has_targets || m < 0 || nc < 0) return 1;
+  std::lock_guard<std::mutex> lock(k->mutex);
+  for (const auto& [n, w] : {std::pair<int, const int*>{nJ, wJ}, {nF, wF}, {nB, wB}})
+    for (int j = 0; j < n; ++j)
+      if (w == nullptr || w[j] < 0 || w[j] >= nc) return 1;
+  try {
+    pinocchio::Model& model = k->model;
+    const int nj = model.njoints - 1;
+    const int slots = static_cast<int>(k->motions.size());
+    std::vector<double> values(slots, 0.0);
+    for (int s = 0; s < slots; ++s) {
+      const double* row = k->S_all.data() + static_cast<std::ptrdiff_t>(s) * k->nparams;
+      double v = 0.0;
+      for (int i = 0; i < k->nparams; ++i) v += row[i] * theta[i];
+      values[s] = v;
+    }
+    std::vector<double> gamma(6L * std::max(slots, 1));
+    for (int j = 1; j <= nj; ++j) model.jointPlacements[j] = k->joint_default[j - 1];
+    SE3 frame = k->frame_default, ref_base = SE3::Identity();
+    for (const Target& t : k->targets) {
+      Mat3 R;
+      Vec3 p;
+      chain(k->motions.data() + t.start, values.data() + t.start, t.end - t.start, R, p, gamma.data() + 6L * t.start);
+      if (t.kind == 0) {
+        model.jointPlacements[t.joint] = SE3(t.N.rotation() * R, t.N.rotation() * p + t.N.translation());
+      } else if (t.kind == 1) {
+        frame = SE3(t.N.rotation() * R, t.N.rotation() * p + t.N.translation());
+      } else if (use_base) {
+        ref_base = SE3(R.transpose(), -(R.transpose() * p));
       }
     }
-    for (auto& th : pool) th.join();
-    for (auto& err : errors)
-      if (err) return 2;
-    return 0;
+    Call c{k,  k->frame_joint, frame, ref_base, m,     nc,       Q,        0,         0,        0,      nullptr, nullptr,
+           nullptr, nullptr, nullptr, nullptr, R_out, p_out, G_out, p_meas, R_meas, length, kinematic, residual, J,
+           e_p,     e_r,     {},      {},      {}};
+    // twists: per kind, the columns with a nonzero twist, each from the slots of its targets
+    const struct {
+      int kind, n;
+      const double* S;
+      const int* w;
+      std::vector<Column>* out;
+    } kinds[3] = {{0, nJ, SJ, wJ, &c.joint_cols}, {1, nF, SF, wF, &c.frame_cols}, {2, nB, SB, wB, &c.base_cols}};
+    for (const auto& kind : kinds) {
+      if (kind.n <= 0) continue;
+      const int blocks = kind.kind == 0 ? nj : 1;
+      for (int b = 0; b < blocks; ++b) {
+        for (int col = 0; col < kind.n; ++col) {
+          Vec6 v = Vec6::Zero();
+          for (const Target& t : k->targets) {
+            if (t.kind != kind.kind || (kind.kind == 0 && t.joint != b + 1)) continue;
+            for (int s = t.start; s < t.end; ++s) {
+              const double a = kind.S[static_cast<std::ptrdiff_t>(s) * kind.n + col];
+              if (a != 0.0) v += a * Eigen::Map<const Vec6>(gamma.data() + 6L * s);
+            }
+          }
+          if (!v.isZero(0.0)) kind.out->push_back(Column{b, kind.w[col], v});
+        }
+      }
+    }
+    return run(c, k, threads);
   } catch (...) {
     return 2;
   }

@@ -25,6 +25,7 @@ import copy
 import threading
 import weakref
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -32,13 +33,11 @@ import pinocchio as pin
 
 from pincal.chain import chain_placement, chain_transform
 from pincal.exceptions import DataError, ParameterError
-from pincal.kernel import Kernel, Twists, placement_rows
+from pincal.kernel import MOTIONS, TARGET_KINDS, Kernel, Targets, placement_rows
 from pincal.parameters import Motion, ParameterSet, Target, TargetKind
 from pincal.poses import PoseSet
 from pincal.rigid import adjoint
 from pincal.robot import Robot
-
-_IDENTITY_ROW = placement_rows(pin.SE3.Identity())
 
 #: Default characteristic length weighting rotation errors [m per rad] (docs/notation.md).
 DEFAULT_LENGTH = 0.1
@@ -78,6 +77,11 @@ class _TwistPlan:
     columns: dict[TargetKind, tuple[int, slice | list[int]]]
     where: dict[TargetKind, np.ndarray]
     maps: dict[TargetKind, np.ndarray]
+
+    @cached_property
+    def kernel_maps(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """``{kind: (S_k, where_k)}`` as :meth:`pincal.kernel.Kernel.evaluate_theta` reads them."""
+        return {kind.value: (self.maps[kind], self.where[kind]) for kind in self.maps}
 
 
 @dataclass(frozen=True)
@@ -147,14 +151,14 @@ class CalibrationModel:
         self._placements = self._compile()
         self._scratch = _Scratch(6 * (self._model.njoints - 1))
         self._plans: dict[bytes, _TwistPlan] = {}
-        # the compiled kernel (pincal.kernel), or None: the Python loop below
-        self._kernel = Kernel.of(self._model)
         self._lock = threading.RLock()
         self._frame_joint = int(robot.twin.frames[self._fid].parentJoint)
         self._joint_rows = np.array([placement_rows(M) for M in list(robot.twin.jointPlacements)[1:]])
         self._frame_row = placement_rows(robot.twin.frames[self._fid].placement)
         self._N = [(t.N.rotation.copy(), t.N.translation.copy()) for t in self._placements]
         self._stack_slots()
+        # the compiled kernel (pincal.kernel), or None: the Python loop below
+        self._kernel = self._make_kernel()
         self._expanded: tuple[weakref.ref[np.ndarray], np.ndarray] | None = None
 
     def __copy__(self) -> CalibrationModel:
@@ -174,8 +178,29 @@ class CalibrationModel:
     def __setstate__(self, state: dict[str, Any]) -> None:
         compiled = state.pop("_kernel")
         self.__dict__.update(state)
-        self._kernel = Kernel.of(self._model) if compiled else None
+        self._kernel = self._make_kernel() if compiled else None
         self._lock = threading.RLock()
+
+    def _make_kernel(self) -> Kernel | None:
+        """The kernel of the twin, given this model's chains (None: the Python path)."""
+        kernel = Kernel.of(self._model)
+        if kernel is None:
+            return None
+        ps = self._placements
+        kernel.set_targets(
+            Targets(
+                kinds=np.array([TARGET_KINDS[t.target.kind.value] for t in ps], dtype=np.intc),
+                joints=np.array([t.index if t.target.kind == TargetKind.JOINT else 0 for t in ps], dtype=np.intc),
+                starts=np.array([0] + [b for _, b in self._slots], dtype=np.intc),
+                motions=np.array([MOTIONS[m.value] for t in ps for m in t.motions], dtype=np.intc),
+                N=np.array([placement_rows(t.N) for t in ps]).reshape(-1, 12),
+                S_all=np.ascontiguousarray(self._S_all, dtype=float),
+                joint_rows=np.ascontiguousarray(self._joint_rows, dtype=float).reshape(-1, 12),
+                frame_joint=self._frame_joint,
+                frame_row=np.ascontiguousarray(self._frame_row, dtype=float),
+            )
+        )
+        return kernel
 
     def _twin_configurations(self, q: np.ndarray) -> np.ndarray:
         """``robot.expand_many(q)``, remembered for a read-only array that owns its data.
@@ -478,36 +503,15 @@ class CalibrationModel:
     ) -> dict[str, np.ndarray]:
         """One pass of the compiled kernel at ``theta``; with ``cols``, the twists of those columns.
 
-        One pass over the targets gives both what the kernel needs of them: each chain's
-        placement (joint placements, the tool's, ``T_ref_base``) and its body Jacobian (the
-        pose-independent part of the twists, as in :meth:`_twists`), in a few array operations.
+        The kernel evaluates the chains itself (the placements and body Jacobians
+        :meth:`_chains` and :meth:`_twist_blocks` give the Python path); what it needs of
+        ``cols`` is the plan's slot maps, made once per column set.
         """
         kernel = self._kernel
         assert kernel is not None
-        chains = self._chains(theta)
-        rows = self._joint_rows
-        if self._joint_targets:
-            rows = rows.copy()
-            R = np.matmul(self._NR, np.array([chains[i][0] for i in self._joint_targets]))
-            p = np.matmul(self._NR, np.array([chains[i][1] for i in self._joint_targets])[..., None])[..., 0]
-            rows[self._joint_rowidx, :9] = R.reshape(-1, 9)
-            rows[self._joint_rowidx, 9:] = p + self._Nt
-        frame = self._frame_row
-        if self._frame_target is not None:
-            Rc, pc, _ = chains[self._frame_target]
-            NR, Nt = self._N[self._frame_target]
-            frame = np.concatenate([(NR @ Rc).ravel(), NR @ pc + Nt])
-        ref_base = _IDENTITY_ROW
-        if base and self._base_target is not None:  # T_ref_base = T_base_ref^-1 (N = identity for the base)
-            Rc, pc, _ = chains[self._base_target]
-            ref_base = np.concatenate([Rc.T.ravel(), -(Rc.T @ pc)])
-        twists = None
-        if cols is not None:
-            twists = Twists(cols.size)
-            plan, blocks = self._twist_blocks(chains, cols)
-            for kind, block in blocks.items():
-                twists.blocks[kind.value] = (block, plan.where[kind])
-        return kernel.evaluate(self._frame_joint, frame, ref_base, Q, twists, placements=rows, **measured)
+        maps = self._twist_plan(cols).kernel_maps if cols is not None else None
+        n = cols.size if cols is not None else 0
+        return kernel.evaluate_theta(theta, Q, maps, n, base=base, **measured)
 
     def evaluate_measured(
         self,

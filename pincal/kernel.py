@@ -30,6 +30,7 @@ import os
 import time
 import weakref
 from collections.abc import Iterator
+from dataclasses import dataclass
 from functools import cache
 from typing import TYPE_CHECKING
 
@@ -56,7 +57,7 @@ _TYPES = {
 }
 
 #: The C interface this module calls (``PINCAL_KERNEL_ABI`` in ``_kernel.cpp``).
-_ABI = 3
+_ABI = 4
 
 _enabled = os.environ.get("PINCAL_KERNEL", "").strip().lower() not in ("python", "0", "off", "no")
 
@@ -91,6 +92,16 @@ def _library() -> ctypes.CDLL | None:
     lib.pincal_kernel_evaluate.restype = ctypes.c_int
     lib.pincal_kernel_evaluate.argtypes = [
         ctypes.c_void_p, _D, ctypes.c_int, _D, _D, ctypes.c_int, _D, ctypes.c_int,
+        ctypes.c_int, _D, _I, ctypes.c_int, _D, _I, ctypes.c_int, _D, _I,
+        _D, _D, _D, _D, _D, ctypes.c_double, ctypes.c_int, _D, _D, _D, _D, ctypes.c_int,
+    ]  # fmt: skip
+    lib.pincal_kernel_set_targets.restype = ctypes.c_int
+    lib.pincal_kernel_set_targets.argtypes = [
+        ctypes.c_void_p, ctypes.c_int, _I, _I, _I, _I, _D, ctypes.c_int, _D, _D, ctypes.c_int, _D,
+    ]  # fmt: skip
+    lib.pincal_kernel_evaluate_theta.restype = ctypes.c_int
+    lib.pincal_kernel_evaluate_theta.argtypes = [
+        ctypes.c_void_p, _D, ctypes.c_int, ctypes.c_int, _D, ctypes.c_int,
         ctypes.c_int, _D, _I, ctypes.c_int, _D, _I, ctypes.c_int, _D, _I,
         _D, _D, _D, _D, _D, ctypes.c_double, ctypes.c_int, _D, _D, _D, _D, ctypes.c_int,
     ]  # fmt: skip
@@ -235,6 +246,33 @@ class Twists:
         return where.size, block, where
 
 
+#: Codes of the elementary motions of a chain, as the kernel reads them.
+MOTIONS = {"tx": 0, "ty": 1, "tz": 2, "rx": 3, "ry": 4, "rz": 5}
+#: Codes of the kinds of chain target.
+TARGET_KINDS = {"joint": 0, "frame": 1, "base": 2}
+
+
+@dataclass(frozen=True)
+class Targets:
+    """The placement chains of a calibration model, as :meth:`Kernel.set_targets` passes them.
+
+    Chain ``t`` owns slots ``starts[t]:starts[t + 1]`` of the slot values ``S_all @ theta``; its
+    placement is ``N_t * chain`` (a joint's ``T_parent_joint``, the frame's ``T_joint_frame``)
+    or, for the base, ``T_base_ref = chain``. Joints without a chain keep ``joint_rows``, the
+    frame without one ``frame_row`` (:func:`placement_rows` layout).
+    """
+
+    kinds: np.ndarray  # (nt,) intc: TARGET_KINDS
+    joints: np.ndarray  # (nt,) intc: twin joint index of a joint chain (else 0)
+    starts: np.ndarray  # (nt + 1,) intc
+    motions: np.ndarray  # (n_slots,) intc: MOTIONS
+    N: np.ndarray  # (nt, 12)
+    S_all: np.ndarray  # (n_slots, n_parameters)
+    joint_rows: np.ndarray  # (nj, 12)
+    frame_joint: int
+    frame_row: np.ndarray  # (12,)
+
+
 class Kernel:
     """The compiled kernel on one twin model (see the module docstring).
 
@@ -249,10 +287,13 @@ class Kernel:
         self.nq = nq
         #: Wall time of the last pass in C++ [s] (the ctypes call alone; for benchmarks).
         self.last_seconds = float("nan")
+        self._targets: Targets | None = None
+        self.n_parameters = 0
 
     def __reduce__(self) -> tuple[object, tuple[object, ...]]:
-        # a copy (copy, deepcopy, pickle) is a new C++ kernel of the same tree, never the same handle
-        return (_rebuild, (*self._description, self.nq))
+        # a copy (copy, deepcopy, pickle) is a new C++ kernel of the same tree (and chains),
+        # never the same handle
+        return (_rebuild, (*self._description, self.nq, self._targets))
 
     @classmethod
     def of(cls, model: pin.Model) -> Kernel | None:
@@ -298,6 +339,142 @@ class Kernel:
         if placements.shape != (self.njoints, 12):
             raise ValueError(f"placements must have shape ({self.njoints}, 12), got {placements.shape}")
         self._lib.pincal_kernel_set_placements(self._handle, _ptr(placements))
+
+    def set_targets(self, targets: Targets) -> None:
+        """The chains :meth:`evaluate_theta` evaluates (a model's, once).
+
+        Raises:
+            ValueError: Arrays of the wrong shape or type, or a description the kernel refuses.
+        """
+        nt, nj = targets.kinds.size, self.njoints
+        arrays = {
+            "kinds": (targets.kinds, (nt,), np.intc),
+            "joints": (targets.joints, (nt,), np.intc),
+            "starts": (targets.starts, (nt + 1,), np.intc),
+            "motions": (targets.motions, (int(targets.starts[-1]) if nt else 0,), np.intc),
+            "N": (targets.N, (nt, 12), np.float64),
+            "joint_rows": (targets.joint_rows, (nj, 12), np.float64),
+            "frame_row": (targets.frame_row, (12,), np.float64),
+        }
+        for name, (a, shape, dtype) in arrays.items():
+            if a.shape != shape or a.dtype != dtype or not a.flags.c_contiguous:
+                raise ValueError(f"targets: {name} must be C-contiguous {np.dtype(dtype).name} of shape {shape}")
+        S = targets.S_all
+        if S.ndim != 2 or S.shape[0] != targets.motions.size or S.dtype != np.float64 or not S.flags.c_contiguous:
+            raise ValueError("targets: S_all must be C-contiguous float64 of shape (slots, parameters)")
+        status = self._lib.pincal_kernel_set_targets(
+            self._handle, nt, _ptr(targets.kinds), _ptr(targets.joints), _ptr(targets.starts),
+            _ptr(targets.motions), _ptr(targets.N), S.shape[1], _ptr(S), _ptr(targets.joint_rows),
+            int(targets.frame_joint), _ptr(targets.frame_row),
+        )  # fmt: skip
+        if status != 0:
+            raise ValueError(f"the kernel refused the chain description (status {status})")
+        self._targets = targets
+        self.n_parameters = S.shape[1]
+
+    def evaluate_theta(
+        self,
+        theta: np.ndarray,
+        Q: np.ndarray,
+        maps: dict[str, tuple[np.ndarray, np.ndarray]] | None,
+        n_columns: int = 0,
+        base: bool = True,
+        frames: bool = True,
+        measured: tuple[np.ndarray, np.ndarray | None] | None = None,
+        length: float = 1.0,
+        jacobian: bool = True,
+        kinematic: bool = False,
+    ) -> dict[str, np.ndarray]:
+        """One pass at parameter values ``theta`` over the chains of :meth:`set_targets`.
+
+        ``maps``: per kind of target (``joint``, ``frame``, ``base``), ``(S_k, where_k)``: the
+        kind's slot map of the evaluated columns (slots x its columns) and their positions
+        among the ``n_columns``; None for no twists. ``base=False``: ``T_ref_base`` = identity
+        (frames in the base frame). Outputs as :meth:`evaluate`.
+
+        Raises:
+            ValueError: No chains set, arguments of the wrong shape or type.
+        """
+        if self._targets is None:
+            raise ValueError("no chains: call set_targets first")
+        theta = np.ascontiguousarray(theta, dtype=float)
+        if theta.shape != (self.n_parameters,):
+            raise ValueError(f"theta must have shape ({self.n_parameters},), got {theta.shape}")
+        _, Q, _ = self._inputs(0, Q, None)
+        m = Q.shape[0]
+        twist = maps is not None
+        slots = self._targets.motions.size
+        blocks: dict[str, tuple[int, np.ndarray | None, np.ndarray | None]] = {}
+        for kind in ("joint", "frame", "base"):
+            S_k, w_k = (maps or {}).get(kind, (None, None))
+            if S_k is None or w_k is None:
+                blocks[kind] = (0, None, None)
+                continue
+            if (
+                S_k.dtype != np.float64
+                or not S_k.flags.c_contiguous
+                or w_k.dtype != np.intc
+                or S_k.shape != (slots, w_k.size)
+            ):
+                raise ValueError(f"{kind} map must be C-contiguous float64 ({slots}, {w_k.size}) with intc columns")
+            blocks[kind] = (w_k.size, S_k, w_k)
+        nc = int(n_columns) if twist else 0
+        out, addr, p_meas, R_meas = self._outputs(m, nc, twist, frames, measured, jacobian)
+        (nJ, SJ, wJ), (nF, SF, wF), (nB, SB, wB) = blocks["joint"], blocks["frame"], blocks["base"]
+        t0 = time.perf_counter()
+        status = self._lib.pincal_kernel_evaluate_theta(
+            self._handle, _ptr(theta), int(bool(base)), m, _address(Q), nc,
+            nJ, _address(SJ), _address(wJ), nF, _address(SF), _address(wF), nB, _address(SB), _address(wB),
+            addr.get("R"), addr.get("p"), _ptr(out.get("G")), _address(p_meas), _address(R_meas),
+            float(length), int(kinematic), addr.get("residual"), _ptr(out.get("J")),
+            addr.get("e_p"), addr.get("e_r"), threads(),
+        )  # fmt: skip
+        self.last_seconds = time.perf_counter() - t0
+        if status == 1:
+            raise ValueError(f"kernel arguments refused: column positions outside 0..{nc - 1}")
+        if status != 0:
+            raise RuntimeError(f"pincal kernel failed (status {status})")
+        return out
+
+    def _outputs(
+        self,
+        m: int,
+        nc: int,
+        twists: bool,
+        frames: bool,
+        measured: tuple[np.ndarray, np.ndarray | None] | None,
+        jacobian: bool,
+    ) -> tuple[dict[str, np.ndarray], dict[str, int], np.ndarray | None, np.ndarray | None]:
+        """The output arrays of a pass, their addresses, and the measured poses checked.
+
+        The small outputs share one buffer; ``G`` and ``J`` (the large ones) have their own,
+        so that dropping the Jacobian frees it.
+        """
+        p_meas = R_meas = None
+        k = 0
+        if measured is not None:
+            p_meas = np.ascontiguousarray(measured[0], dtype=float)
+            R_meas = None if measured[1] is None else np.ascontiguousarray(measured[1], dtype=float)
+            k = 3 if R_meas is None else 6
+            if p_meas.shape != (m, 3) or (R_meas is not None and R_meas.shape != (m, 3, 3)):
+                raise ValueError(f"measured positions (m, 3) and rotations (m, 3, 3) expected for m = {m}")
+        small = [("R", (m, 3, 3)), ("p", (m, 3))] if frames else []
+        if measured is not None:
+            small += [("residual", (m * k,)), ("e_p", (m, 3))] + ([("e_r", (m, 3))] if R_meas is not None else [])
+        buffer = np.empty(sum(math.prod(shape) for _, shape in small))
+        base, offset = buffer.ctypes.data, 0
+        out: dict[str, np.ndarray] = {}
+        addr: dict[str, int] = {}
+        for name, shape in small:
+            size = math.prod(shape)
+            out[name] = buffer[offset : offset + size].reshape(shape)
+            addr[name] = base + 8 * offset
+            offset += size
+        if frames and twists:
+            out["G"] = np.empty((m, 6, nc))
+        if measured is not None and jacobian and twists:
+            out["J"] = np.empty((m * k, nc))
+        return out, addr, p_meas, R_meas
 
     def _check(self, twists: Twists) -> Twists:
         """A snapshot of ``twists`` (what is checked is what is passed), shapes and types checked."""
@@ -358,32 +535,7 @@ class Kernel:
         nc = twists.n_columns if twists is not None else 0
         if twists is not None:
             twists = self._check(twists)
-        out: dict[str, np.ndarray] = {}
-        p_meas = R_meas = None
-        k = 0
-        if measured is not None:
-            p_meas = np.ascontiguousarray(measured[0], dtype=float)
-            R_meas = None if measured[1] is None else np.ascontiguousarray(measured[1], dtype=float)
-            k = 3 if R_meas is None else 6
-            if p_meas.shape != (m, 3) or (R_meas is not None and R_meas.shape != (m, 3, 3)):
-                raise ValueError(f"measured positions (m, 3) and rotations (m, 3, 3) expected for m = {m}")
-        # the small outputs share one buffer; G and J (the large ones) have their own, so that
-        # dropping the Jacobian frees it
-        small = [("R", (m, 3, 3)), ("p", (m, 3))] if frames else []
-        if measured is not None:
-            small += [("residual", (m * k,)), ("e_p", (m, 3))] + ([("e_r", (m, 3))] if R_meas is not None else [])
-        buffer = np.empty(sum(math.prod(shape) for _, shape in small))
-        base, offset = buffer.ctypes.data, 0
-        addr: dict[str, int] = {}
-        for name, shape in small:
-            size = math.prod(shape)
-            out[name] = buffer[offset : offset + size].reshape(shape)
-            addr[name] = base + 8 * offset
-            offset += size
-        if frames and twists is not None:
-            out["G"] = np.empty((m, 6, nc))
-        if measured is not None and jacobian and twists is not None:
-            out["J"] = np.empty((m * k, nc))
+        out, addr, p_meas, R_meas = self._outputs(m, nc, twists is not None, frames, measured, jacobian)
         if twists is None:
             twists = Twists(0)
         nJ, BJ, wJ = twists.get("joint")
@@ -414,9 +566,13 @@ class Kernel:
         return out
 
 
-def _rebuild(types: np.ndarray, parents: np.ndarray, axes: np.ndarray, nq: int) -> Kernel:
+def _rebuild(
+    types: np.ndarray, parents: np.ndarray, axes: np.ndarray, nq: int, targets: Targets | None = None
+) -> Kernel:
     lib = _library()
     kernel = None if lib is None else Kernel._build(lib, types, parents, axes, nq)
     if kernel is None:
         raise RuntimeError("the compiled kernel is not available in this process: it cannot be copied here")
+    if targets is not None:
+        kernel.set_targets(targets)
     return kernel
