@@ -119,6 +119,11 @@ class PoseSet:
         R.setflags(write=False)
         return R
 
+    @cached_property
+    def _duplicates(self) -> tuple[tuple[str, str], ...]:
+        # found once: a set is checked by every calibration that uses it (its arrays are read-only)
+        return _find_duplicates(self)
+
     def where(self, i: int) -> str:
         """Pose ``i`` for messages: its label and, when read from a file, its row."""
         row = f" (row {self.lines[i]})" if self.lines else ""
@@ -285,6 +290,18 @@ MAX_JOINT = 1e6
 MM_SUSPECT_M = 50.0
 
 
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a 1-D array (NaN if any is NaN or none is there), without its import of numpy.ma.
+
+    (numpy imports its masked arrays on the first median: 7 ms of a short command.)
+    """
+    n = x.size
+    if n == 0 or np.isnan(x).any():
+        return float("nan")
+    s = np.partition(x, [(n - 1) // 2, n // 2])
+    return float((s[(n - 1) // 2] + s[n // 2]) / 2.0)
+
+
 def _check_plausible(q: np.ndarray, p: np.ndarray, joints: list[str], lines: np.ndarray, src: str) -> None:
     """Refuse absurd numbers and data that look like the wrong units (naming row and column)."""
     for values, names, limit, unit in ((p, ["x", "y", "z"], MAX_POSITION_M, "m"), (q, joints, MAX_JOINT, "rad or m")):
@@ -296,7 +313,7 @@ def _check_plausible(q: np.ndarray, p: np.ndarray, joints: list[str], lines: np.
                 "measurement; pose sets are in metres and radians",
                 src,
             )
-    distance = float(np.median(np.linalg.norm(p, axis=1)))
+    distance = _median(np.linalg.norm(p, axis=1))
     if distance > MM_SUSPECT_M:
         raise DataError(
             f"the positions look like millimetres: the median pose is {distance:.1f} m from the measurement "
@@ -327,9 +344,13 @@ def write_pose_set(path: str | Path, poses: PoseSet, inputs: tuple[Path, ...] = 
 
 def find_duplicates(poses: PoseSet) -> list[tuple[str, str]]:
     """Pairs of poses whose joint readings and measurement are identical."""
+    return list(poses._duplicates)
+
+
+def _find_duplicates(poses: PoseSet) -> tuple[tuple[str, str], ...]:
     data = [poses.q, poses.position] + ([poses.quaternion] if poses.quaternion is not None else [])
     X = np.ascontiguousarray(np.hstack(data))
     rows = X.view(np.dtype((np.void, X.dtype.itemsize * X.shape[1]))).ravel()
     _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
     dup = np.flatnonzero(first[inverse] != np.arange(len(rows)))
-    return [(poses.labels[first[inverse[i]]], poses.labels[i]) for i in dup]
+    return tuple((poses.labels[first[inverse[i]]], poses.labels[i]) for i in dup)

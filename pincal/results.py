@@ -25,6 +25,27 @@ from pincal.uncertainty import Uncertainty
 from pincal.workspace import WorkspacePrior
 
 
+def percentile(x: np.ndarray, q: float) -> float:
+    """``np.percentile(x, q)`` (its default ``linear`` method, the same arithmetic) of a 1-D array.
+
+    numpy's own imports its masked arrays on the first call: 7 ms of a short command.
+    """
+    x = np.asarray(x, dtype=float).ravel()
+    n = x.size
+    if n == 0 or not 0.0 <= q <= 100.0:
+        return float(np.percentile(x, q))  # (numpy's own error)
+    if np.isnan(x).any():
+        return float("nan")
+    s = np.sort(x)
+    v = (n - 1) * (float(q) / 100.0)
+    if v >= n - 1:
+        return float(s[-1])
+    lo = math.floor(v)
+    a, b, t = float(s[lo]), float(s[lo + 1]), v - lo
+    d = b - a
+    return b - d * (1.0 - t) if t >= 0.5 else a + d * t
+
+
 @dataclass(frozen=True)
 class ErrorStats:
     """Per-pose errors and their RMS (DESIGN's metrics).
@@ -70,7 +91,7 @@ class ErrorStats:
     def percentile(self, q: float, rotation: bool = False) -> float | None:
         """``q``-th percentile of the translation (or rotation) errors [m or rad]."""
         errors = self.rotation if rotation else self.translation
-        return None if errors is None else float(np.percentile(errors, q))
+        return None if errors is None else percentile(errors, q)
 
     def maximum(self, rotation: bool = False) -> float | None:
         """Largest translation (or rotation) error [m or rad]."""

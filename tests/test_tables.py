@@ -6,6 +6,8 @@ import re
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pincal.calibration_model import CalibrationModel
 from pincal.paper_data import PAPER_UPDATED
@@ -88,3 +90,16 @@ def test_error_rows_are_the_statistics(ur5_run):
     assert float(rows["RMS rz (mrad)"][1]) == pytest.approx(np.sqrt(np.mean(rz**2)), abs=5e-4)
     x = before.position_error[:, 0] * 1e3
     assert float(rows["RMS x (mm)"][0]) == pytest.approx(np.sqrt(np.mean(x**2)), abs=5e-4)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(st.floats(0.0, 1e3), min_size=1, max_size=60),
+    st.one_of(st.sampled_from([0.0, 50.0, 95.0, 100.0]), st.floats(0.0, 100.0)),
+)
+def test_percentile_is_numpys(values, q):
+    """The tables' percentile gives np.percentile's number, bit for bit."""
+    from pincal.results import percentile
+
+    x = np.array(values)
+    assert percentile(x, q) == float(np.percentile(x, q))
