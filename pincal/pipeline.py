@@ -22,6 +22,7 @@ import logging
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pincal.calibrate import calibrate
 from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel
@@ -35,7 +36,9 @@ from pincal.poses import PoseSet
 from pincal.presets import PRESETS, make_preset
 from pincal.results import CalibrationResult
 from pincal.robot import KNOWN_ROBOTS, Robot, load_robot
-from pincal.selection import PresetChoice, choose_preset
+
+if TYPE_CHECKING:
+    from pincal.selection import PresetChoice
 
 log = logging.getLogger(__name__)
 
@@ -294,6 +297,8 @@ def run_calibration(
     chosen = preset if preset is not None else default_preset(loaded)
     choice = None
     if isinstance(chosen, str) and chosen == "auto":
+        from pincal.selection import choose_preset  # (--preset auto only)
+
         choice = choose_preset(
             lambda name, data: build_model(loaded, name, data, base, length)[0], poses, workspace, solver
         )

@@ -10,6 +10,7 @@ from __future__ import annotations
 import html
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -22,7 +23,9 @@ from pincal.residuals.base import BlockStats
 from pincal.residuals.pose import Evaluation
 from pincal.solvers import SolverResult
 from pincal.uncertainty import Uncertainty
-from pincal.workspace import WorkspacePrior
+
+if TYPE_CHECKING:
+    from pincal.workspace import WorkspacePrior  # (a field's type: the module loads when a prior is asked)
 
 
 def percentile(x: np.ndarray, q: float) -> float:
