@@ -79,7 +79,12 @@ def main() -> int:
         commands = {
             '`python -c "import pincal"`': [sys.executable, "-c", "import pincal"],
             "`pincal --help`": [*_pincal(), "--help"],
-            "`pincal calibrate poses.csv -q` (60 linkage poses, paper preset)": [*_pincal(), "calibrate", str(path), "-q"],
+            "`pincal calibrate poses.csv -q` (60 linkage poses, paper preset)": [
+                *_pincal(),
+                "calibrate",
+                str(path),
+                "-q",
+            ],
         }
         print(setup.stdout.strip())
         if not _compiled():
@@ -94,7 +99,7 @@ def main() -> int:
             ratio = statistics.median(a[0] / b[0] for a, b in pairs)
             rss = statistics.median(a[1] for a, _ in pairs)
             rows.append(f"| {name} | {statistics.median(walls):.3f} | {rss:.0f} | {ratio:.2f}x |")
-        print(f"yardstick `python -c \"import numpy, pinocchio\"`: {statistics.median(base_walls):.3f} s median")
+        print(f'yardstick `python -c "import numpy, pinocchio"`: {statistics.median(base_walls):.3f} s median')
         print("| command | wall [s] | peak RSS [MiB] | against `import numpy, pinocchio` |")
         print("|---|---:|---:|---:|")
         print("\n".join(rows))
