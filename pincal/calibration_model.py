@@ -424,27 +424,20 @@ class CalibrationModel:
         plan = self._plans.get(key)
         if plan is not None:
             return plan
-        moved = []
-        for i, t in enumerate(self._placements):
-            S = t.S[:, cols]
-            columns = np.flatnonzero(S.any(axis=0))
-            if columns.size:
-                moved.append((i, t, np.ascontiguousarray(S[:, columns]), columns.tolist()))
-        groups: dict[TargetKind, list[int]] = {}
-        for _, t, _, columns in moved:
-            groups.setdefault(t.target.kind, []).extend(columns)
-        order = {kind: sorted(set(c)) for kind, c in groups.items()}
-        maps = {kind: np.zeros((self._S_all.shape[0], len(c))) for kind, c in order.items()}
-        for i, t, S, columns in moved:
-            kind = t.target.kind
-            position = [order[kind].index(c) for c in columns]  # within the kind's columns
-            a, b = self._slots[i]
-            maps[kind][a:b, position] += S
-        plan = _TwistPlan(
-            {kind: (len(c), _index(c)) for kind, c in order.items()},
-            {kind: np.asarray(c, dtype=np.intc) for kind, c in order.items()},
-            maps,
-        )
+        S = self._S_all[:, cols]
+        columns: dict[TargetKind, tuple[int, slice | list[int]]] = {}
+        where: dict[TargetKind, np.ndarray] = {}
+        maps: dict[TargetKind, np.ndarray] = {}
+        for kind, rows in self._kind_rows.items():  # the slots of each kind's targets
+            sub = S[rows]
+            moved = np.flatnonzero(sub.any(axis=0))
+            if not moved.size:
+                continue
+            maps[kind] = np.zeros((S.shape[0], moved.size))
+            maps[kind][rows] = sub[:, moved]
+            c = moved.tolist()
+            columns[kind], where[kind] = (len(c), _index(c)), np.asarray(c, dtype=np.intc)
+        plan = _TwistPlan(columns, where, maps)
         self._plans[key] = plan
         return plan
 
@@ -490,6 +483,10 @@ class CalibrationModel:
         # per joint slot: its twin joint (row block) and its position among all slots
         self._joint_slot_joint = np.array([ps[i].index - 1 for i in joints for _ in range(*self._slots[i])], dtype=int)
         self._joint_slot = np.array([k for i in joints for k in range(*self._slots[i])], dtype=int)
+        kinds: dict[TargetKind, list[int]] = {}
+        for t, (a, b) in zip(ps, self._slots, strict=True):
+            kinds.setdefault(t.target.kind, []).extend(range(a, b))
+        self._kind_rows = {kind: np.array(rows, dtype=int) for kind, rows in kinds.items()}
         self._frame_target = next((i for i, t in enumerate(ps) if t.target.kind == TargetKind.FRAME), None)
         self._base_target = next((i for i, t in enumerate(ps) if t.target.kind == TargetKind.BASE), None)
 

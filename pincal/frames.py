@@ -57,8 +57,9 @@ def register_frames(model: CalibrationModel, poses: PoseSet, iterations: int = 8
     if tool:
         kabsch(poses.position, p_base_ee)  # the checks (>= 3 points, not collinear), once
         A_pinv = np.linalg.pinv(A)  # the same least-squares solution at every iteration
+    centred = poses.position - poses.position.mean(axis=0)
     for _ in range(iterations if tool else 0):
-        R = kabsch_rotation(poses.position, p_base_ee + R_base_ee @ t)
+        R = kabsch_rotation(poses.position, p_base_ee + R_base_ee @ t, centred)
         t = (A_pinv @ (poses.position @ R.T - p_base_ee).ravel())[:3]
     T_base_ref, _ = kabsch(poses.position, p_base_ee + np.einsum("nij,j->ni", R_base_ee, t))
     values = base_values(T_base_ref)

@@ -130,6 +130,8 @@ def registration_preset(robot: Robot, position_only: bool = False) -> ParameterS
 
 
 def _unbounded(p: Parameter) -> Parameter:
+    if p.lower == -math.inf and p.upper == math.inf:
+        return p  # (a replace builds and checks the parameter again)
     return replace(p, lower=-math.inf, upper=math.inf)
 
 

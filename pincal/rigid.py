@@ -140,13 +140,20 @@ def se3_to_xyzrpy(T: pin.SE3) -> np.ndarray:
 def _kabsch_rotation(a0: np.ndarray, b0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     # the rotation of centred point sets (b0 ~ R a0) and the singular values of their H
     U, S, Vt = np.linalg.svd(a0.T @ b0)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    return Vt.T @ np.diag([1.0, 1.0, d]) @ U.T, S
+    V, Ut = Vt.T, U.T
+    # det(V U^T) is +-1 to rounding: its sign from the cofactor expansion (numpy's det is an LU)
+    (a, b, c), (d_, e, f), (g, h, i) = (V @ Ut).tolist()
+    det = a * (e * i - f * h) - b * (d_ * i - f * g) + c * (d_ * h - e * g)
+    return V @ np.diag([1.0, 1.0, -1.0 if det < 0.0 else 1.0]) @ Ut, S
 
 
-def kabsch_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The rotation of :func:`kabsch` (``b ~ R a + p``) alone, without its checks (loops check once)."""
-    return _kabsch_rotation(a - a.mean(axis=0), b - b.mean(axis=0))[0]
+def kabsch_rotation(a: np.ndarray, b: np.ndarray, a_centred: np.ndarray | None = None) -> np.ndarray:
+    """The rotation of :func:`kabsch` (``b ~ R a + p``) alone, without its checks (loops check once).
+
+    ``a_centred``: ``a - a.mean(axis=0)``, when a loop registers the same ``a`` again and again.
+    """
+    a0 = a - a.mean(axis=0) if a_centred is None else a_centred
+    return _kabsch_rotation(a0, b - b.mean(axis=0))[0]
 
 
 def kabsch(a: np.ndarray, b: np.ndarray) -> tuple[pin.SE3, float]:
