@@ -450,7 +450,7 @@ class CalibrationModel:
     def _twist_blocks(
         self, chains: list[tuple[np.ndarray, np.ndarray, np.ndarray]], cols: np.ndarray
     ) -> tuple[_TwistPlan, dict[TargetKind, np.ndarray]]:
-        """The pose-independent twists per kind of target moved by ``cols`` (both paths use them).
+        """The pose-independent twists per kind of target moved by ``cols`` (the Python path's).
 
         Joints: ``(6 nj, n)``, stacked per twin joint (the regressor's columns); tool and base:
         ``(6, n)``. Every chain Jacobian side by side is ``Gamma_all`` (joints' scattered into

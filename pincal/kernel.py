@@ -3,8 +3,15 @@
 One call runs the whole per-pose loop of an evaluation in C++ over Pinocchio's own
 ``forwardKinematics`` and ``computeJointKinematicRegressor`` (header-only, on a model the
 kernel builds from the twin's joint types, parents and axes): the predicted frames, their body
-twists and, for a pose set, the residuals and the Jacobian. It computes what the pure-Python
-path computes, formula for formula (``tests/test_kernel.py``: both agree to 1e-12).
+twists and, for a pose set, the residuals and the Jacobian. A calibration model hands the
+kernel its placement chains once (:meth:`Kernel.set_targets`); an evaluation then passes the
+parameter values and the slot maps of the evaluated columns (:meth:`Kernel.evaluate_theta`),
+and the kernel evaluates the chains too. :meth:`Kernel.evaluate` takes the placements and
+twist blocks themselves (the tests' direct route). It computes what the pure-Python path
+computes, formula for formula (``tests/test_kernel.py``: both agree to 1e-12; the sums are
+not in the same order, so the last bits may differ).
+
+Also :func:`pivoted_columns`, the identifiability analysis's column pivoting.
 
 The kernel is optional. It is used when
 

@@ -347,3 +347,29 @@ def test_fit_keeps_the_solvers_last_jacobian_only_at_its_solution(paper_model, m
     assert fit.rows is not None
     np.testing.assert_array_equal(fit.rows.residual, fresh.residual)
     np.testing.assert_array_equal(fit.rows.jacobian, fresh.jacobian)
+
+
+def test_pose_block_remembers_the_residuals_of_small_sets_only(linkage, monkeypatch):
+    """A residual-only evaluation at a vector just evaluated is the same numbers; large sets are not kept."""
+    import pincal.residuals.pose as pose_module
+    from pincal.calibration_model import CalibrationModel
+    from pincal.presets import make_preset
+    from pincal.residuals import PoseBlock
+    from pincal.synthetic import sample_configurations, simulate_pose_set
+
+    model = CalibrationModel(linkage, make_preset("paper", linkage))
+    rng = np.random.default_rng(2)
+    theta = model.parameters.nominal
+    poses = simulate_pose_set(model, theta, sample_configurations(model, 30, rng), rng, 1e-4, 1e-3)
+    block = PoseBlock(model, poses)
+    full = block.evaluation(theta, jacobian=True)
+    again = block.evaluation(theta, jacobian=False)
+    assert again.residual is full.residual and again.jacobian is None
+    assert not again.residual.flags.writeable  # shared: nobody may change them
+    fresh = PoseBlock(model, poses).evaluation(theta, jacobian=False)
+    assert np.array_equal(fresh.residual, full.residual)  # with or without the Jacobian: the same numbers
+    monkeypatch.setattr(pose_module, "REMEMBER_ROWS", 10)
+    big = PoseBlock(model, poses)
+    first = big.evaluation(theta, jacobian=True)
+    assert big.evaluation(theta, jacobian=False).residual is not first.residual
+    assert first.residual.flags.writeable

@@ -24,6 +24,9 @@ from pincal.poses import PoseSet
 from pincal.residuals.base import Rows
 from pincal.rigid import jlog3, log3
 
+#: Largest residual (rows) a pose block remembers (:meth:`PoseBlock._remember`): 100,000 poses of 6 rows.
+REMEMBER_ROWS = 600_000
+
 
 @dataclass(frozen=True)
 class Evaluation:
@@ -129,8 +132,12 @@ class PoseBlock:
 
         The statistics ask for the residuals at the start and at the solution, which the
         analysis and the solve have just evaluated; the residuals do not depend on whether the
-        Jacobian was computed with them (the same arithmetic).
+        Jacobian was computed with them (the same arithmetic). Large sets are not remembered
+        (above ``REMEMBER_ROWS`` rows two entries would hold ~200 MB at 1,000,000 poses; one
+        more evaluation costs little beside their solve).
         """
+        if ev.residual.size > REMEMBER_ROWS:
+            return ev
         for a in (ev.residual, ev.position_error, ev.rotation_error):
             if a is not None:
                 a.setflags(write=False)
