@@ -121,7 +121,9 @@ def pivoted_columns(A: np.ndarray, rank: int, tie: float = 1e-2) -> np.ndarray:
     norm orthogonal to those already chosen wins; columns within ``tie`` (relative) of that
     norm count as tied and the earliest one is taken, so that tiny differences between data
     sets do not flip the choice among equally good parameters. The compiled kernel, when
-    there is one, runs the same steps (``tests/test_kernel.py``: the same order).
+    there is one, runs the same steps (``tests/test_kernel.py``: the same order on random,
+    duplicated and dependent columns); its sums are in another order, so a column whose norm
+    lies within a few ulp of the tie threshold may be ranked otherwise.
     """
     order = kernel.pivoted_columns(A, rank, tie)
     return order if order is not None else _pivoted_columns_python(A, rank, tie)

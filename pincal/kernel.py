@@ -353,7 +353,17 @@ class Kernel:
         Raises:
             ValueError: Arrays of the wrong shape or type, or a description the kernel refuses.
         """
+        fields = ("kinds", "joints", "starts", "motions", "N", "S_all", "joint_rows", "frame_row")
+        for name in fields:
+            if not isinstance(getattr(targets, name), np.ndarray):
+                raise ValueError(f"targets: {name} must be a numpy array, got {type(getattr(targets, name)).__name__}")
         nt, nj = targets.kinds.size, self.njoints
+        try:
+            frame_joint = operator.index(targets.frame_joint)  # type: ignore[arg-type]
+        except TypeError:
+            raise ValueError(f"targets: frame_joint must be an integer, got {targets.frame_joint!r}") from None
+        if not 0 <= frame_joint <= nj:
+            raise ValueError(f"targets: frame_joint must be in 0..{nj}, got {frame_joint}")
         arrays = {
             "kinds": (targets.kinds, (nt,), np.intc),
             "joints": (targets.joints, (nt,), np.intc),
@@ -372,7 +382,7 @@ class Kernel:
         status = self._lib.pincal_kernel_set_targets(
             self._handle, nt, _ptr(targets.kinds), _ptr(targets.joints), _ptr(targets.starts),
             _ptr(targets.motions), _ptr(targets.N), S.shape[1], _ptr(S), _ptr(targets.joint_rows),
-            int(targets.frame_joint), _ptr(targets.frame_row),
+            frame_joint, _ptr(targets.frame_row),
         )  # fmt: skip
         if status != 0:
             raise ValueError(f"the kernel refused the chain description (status {status})")
@@ -404,6 +414,8 @@ class Kernel:
         """
         if self._targets is None:
             raise ValueError("no chains: call set_targets first")
+        if np.iscomplexobj(theta):
+            raise ValueError("theta must be real numbers")
         theta = np.ascontiguousarray(theta, dtype=float)
         if theta.shape != (self.n_parameters,):
             raise ValueError(f"theta must have shape ({self.n_parameters},), got {theta.shape}")
@@ -411,21 +423,36 @@ class Kernel:
         m = Q.shape[0]
         twist = maps is not None
         slots = self._targets.motions.size
+        unknown = sorted(set(maps or {}) - set(TARGET_KINDS))
+        if unknown:
+            raise ValueError(f"unknown kinds of target in the maps: {', '.join(unknown)} (expected joint, frame, base)")
+        try:
+            nc = operator.index(n_columns) if twist else 0  # type: ignore[arg-type]
+        except TypeError:
+            raise ValueError(f"n_columns must be an integer, got {n_columns!r}") from None
+        if nc < 0:
+            raise ValueError(f"n_columns must be >= 0, got {nc}")
         blocks: dict[str, tuple[int, np.ndarray | None, np.ndarray | None]] = {}
-        for kind in ("joint", "frame", "base"):
+        for kind in TARGET_KINDS:
             S_k, w_k = (maps or {}).get(kind, (None, None))
             if S_k is None or w_k is None:
                 blocks[kind] = (0, None, None)
                 continue
             if (
-                S_k.dtype != np.float64
+                not isinstance(S_k, np.ndarray)
+                or not isinstance(w_k, np.ndarray)
+                or S_k.dtype != np.float64
                 or not S_k.flags.c_contiguous
                 or w_k.dtype != np.intc
+                or not w_k.flags.c_contiguous
+                or w_k.ndim != 1
                 or S_k.shape != (slots, w_k.size)
             ):
-                raise ValueError(f"{kind} map must be C-contiguous float64 ({slots}, {w_k.size}) with intc columns")
+                raise ValueError(
+                    f"{kind} map must be a C-contiguous float64 array ({slots}, n) with a C-contiguous intc "
+                    "array of its n column positions"
+                )
             blocks[kind] = (w_k.size, S_k, w_k)
-        nc = int(n_columns) if twist else 0
         out, addr, p_meas, R_meas = self._outputs(m, nc, twist, frames, measured, jacobian)
         (nJ, SJ, wJ), (nF, SF, wF), (nB, SB, wB) = blocks["joint"], blocks["frame"], blocks["base"]
         t0 = time.perf_counter()
@@ -491,8 +518,13 @@ class Kernel:
             rows = 6 * self.njoints if kind == "joint" else 6
             if kind not in ("joint", "frame", "base") or block.shape != (rows, where.size):
                 raise ValueError(f"{kind} twists must have shape ({rows}, {where.size}), got {block.shape}")
-            if block.dtype != np.float64 or not block.flags.c_contiguous or where.dtype != np.intc:
-                raise ValueError(f"{kind} twists must be C-contiguous float64 with intc columns")
+            if (
+                block.dtype != np.float64
+                or not block.flags.c_contiguous
+                or where.dtype != np.intc
+                or not where.flags.c_contiguous
+            ):
+                raise ValueError(f"{kind} twists must be C-contiguous float64 with C-contiguous intc columns")
         return snapshot  # (the kernel itself refuses column positions outside 0..n_columns-1)
 
     def _inputs(
@@ -535,7 +567,8 @@ class Kernel:
         Returns ``R`` ``(m, 3, 3)`` and ``p`` ``(m, 3)`` of ``T_ref_ee`` (with ``frames``), ``G``
         ``(m, 6, n)`` (with ``twists`` and ``frames``) and, with ``measured = (p, R or None)``,
         ``residual``, ``J`` (with ``jacobian``), ``e_p`` and ``e_r`` (full poses). ``placements``:
-        set first, as by :meth:`set_placements`.
+        set first, as by :meth:`set_placements`; None: the kernel's current joint placements,
+        which :meth:`evaluate_theta` sets too (the last call's, whichever it was).
         """
         frame_joint, Q, placements = self._inputs(frame_joint, Q, placements)
         m = Q.shape[0]

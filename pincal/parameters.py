@@ -380,6 +380,9 @@ class ParameterSet:
     given: tuple[str, ...] = field(default=())
 
     def __post_init__(self) -> None:
+        # a set is immutable: a list given for either tuple is copied into one
+        object.__setattr__(self, "parameters", tuple(self.parameters))
+        object.__setattr__(self, "couplings", tuple(self.couplings))
         seen: dict[str, Parameter] = {}
         slots: dict[tuple[Target, int], Parameter] = {}
         for p in self.parameters:

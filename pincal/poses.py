@@ -295,11 +295,14 @@ def _median(x: np.ndarray) -> float:
 
     (numpy imports its masked arrays on the first median: 7 ms of a short command.)
     """
+    x = np.asarray(x, dtype=float).ravel()
     n = x.size
     if n == 0 or np.isnan(x).any():
         return float("nan")
     s = np.partition(x, [(n - 1) // 2, n // 2])
-    return float((s[(n - 1) // 2] + s[n // 2]) / 2.0)
+    if n % 2:
+        return float(s[n // 2])  # (numpy: the mean of one value)
+    return float((s[n // 2 - 1] + s[n // 2]) / 2.0)
 
 
 def _check_plausible(q: np.ndarray, p: np.ndarray, joints: list[str], lines: np.ndarray, src: str) -> None:

@@ -29,7 +29,9 @@ if TYPE_CHECKING:
 
 
 def percentile(x: np.ndarray, q: float) -> float:
-    """``np.percentile(x, q)`` (its default ``linear`` method, the same arithmetic) of a 1-D array.
+    """``np.percentile(x, q)`` (its default ``linear`` method, the same arithmetic) of real data.
+
+    Computed in float64 (numpy keeps float32 data in float32).
 
     numpy's own imports its masked arrays on the first call: 7 ms of a short command.
     """
@@ -41,10 +43,11 @@ def percentile(x: np.ndarray, q: float) -> float:
         return float("nan")
     s = np.sort(x)
     v = (n - 1) * (float(q) / 100.0)
-    if v >= n - 1:
-        return float(s[-1])
-    lo = math.floor(v)
-    a, b, t = float(s[lo]), float(s[lo + 1]), v - lo
+    if v >= n - 1:  # numpy's index -1 for both neighbours, weight v + 1: inf - inf gives its nan too
+        a, b, t = float(s[-1]), float(s[-1]), v + 1.0
+    else:
+        lo = math.floor(v)
+        a, b, t = float(s[lo]), float(s[lo + 1]), v - lo
     d = b - a
     return b - d * (1.0 - t) if t >= 0.5 else a + d * t
 

@@ -372,4 +372,8 @@ def test_pose_block_remembers_the_residuals_of_small_sets_only(linkage, monkeypa
     big = PoseBlock(model, poses)
     first = big.evaluation(theta, jacobian=True)
     assert big.evaluation(theta, jacobian=False).residual is not first.residual
-    assert first.residual.flags.writeable
+    assert not first.residual.flags.writeable  # (read-only whatever the size)
+    other = PoseBlock(model, poses)
+    other.evaluation(theta, jacobian=True)
+    other.model = CalibrationModel(linkage, make_preset("paper", linkage), length=1.0)
+    assert not np.array_equal(other.evaluation(theta, jacobian=False).residual, full.residual)  # not the old model's

@@ -407,3 +407,39 @@ def test_pivoted_columns_leave_nan_to_python():
     assert kernel.pivoted_columns(np.array([[np.nan, 1.0], [0.0, 1.0]]), 2, 1e-2) is None
     assert kernel.pivoted_columns(np.zeros((3, 2)), 1, 1e-2) is None
     assert np.array_equal(kernel.pivoted_columns(np.eye(3)[:, ::-1], 3, 1e-2), [0, 1, 2])
+
+
+@needs_kernel
+def test_evaluate_theta_refuses_what_it_cannot_read(linkage):
+    """Bad chain arguments are clear ValueErrors, never other columns or another joint.
+
+    Strided column positions, unknown kinds, bad column counts, complex theta, a frame joint
+    that would wrap.
+    """
+    import dataclasses
+
+    ps = make_preset("paper", linkage)
+    model = CalibrationModel(linkage, ps)
+    k = model.kernel
+    cols = np.flatnonzero(ps.free_mask)
+    maps = model._twist_plan(cols).kernel_maps
+    Q = linkage.expand_many(np.zeros((3, linkage.nq)))
+    S, w = maps["joint"]
+    bad = [
+        ({**maps, "joint": (S, np.repeat(w, 2)[::2])}, cols.size, ps.nominal),  # equal values, strided
+        ({**maps, "joints": (S, w)}, cols.size, ps.nominal),
+        ({**maps, "joint": (S.tolist(), w)}, cols.size, ps.nominal),
+        (maps, -1, ps.nominal),
+        (maps, 2.5, ps.nominal),
+        (maps, cols.size, ps.nominal + 0j),
+    ]
+    for m, n, theta in bad:
+        with pytest.raises(ValueError):
+            k.evaluate_theta(theta, Q, m, n)
+    for frame_joint in (2**32 + 1, -(2**32) + 1, 1.5, k.njoints + 1, -1):
+        with pytest.raises(ValueError):
+            k.set_targets(dataclasses.replace(k._targets, frame_joint=frame_joint))
+    good = k.evaluate_theta(ps.nominal, Q, maps, cols.size)  # the kernel is intact after the refusals
+    with kernel.use(False):
+        slow = CalibrationModel(linkage, ps).predict_frames(ps.nominal, np.zeros((3, linkage.nq)), cols, twists=True)
+    _close(good["G"], slow.twists)

@@ -87,12 +87,13 @@ def test_rotations_are_pinocchios_computed_once_and_read_only(pose_file, linkage
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.floats(-1e6, 1e6), min_size=0, max_size=40), st.booleans())
+@given(st.lists(st.floats(allow_nan=False), min_size=0, max_size=40), st.booleans())
 def test_median_is_numpys(values, with_nan):
     """The pose check's median is np.median's value (NaN for an empty set or a NaN in it)."""
     from pincal.poses import _median
 
     x = np.array(values + ([np.nan] if with_nan else []), dtype=float)
-    expected = float(np.median(x)) if x.size else float("nan")
+    with np.errstate(invalid="ignore", over="ignore"):  # (inf - inf, 1e308 + 1e308: numpy's too)
+        expected = float(np.median(x)) if x.size else float("nan")
     got = _median(x)
     assert (np.isnan(got) and np.isnan(expected)) or got == expected

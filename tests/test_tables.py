@@ -94,7 +94,7 @@ def test_error_rows_are_the_statistics(ur5_run):
 
 @settings(max_examples=300, deadline=None)
 @given(
-    st.lists(st.floats(0.0, 1e3), min_size=1, max_size=60),
+    st.lists(st.one_of(st.floats(0.0, 1e3), st.floats(0.0, 1e308), st.just(np.inf)), min_size=1, max_size=60),
     st.one_of(st.sampled_from([0.0, 50.0, 95.0, 100.0]), st.floats(0.0, 100.0)),
 )
 def test_percentile_is_numpys(values, q):
@@ -102,4 +102,7 @@ def test_percentile_is_numpys(values, q):
     from pincal.results import percentile
 
     x = np.array(values)
-    assert percentile(x, q) == float(np.percentile(x, q))
+    with np.errstate(invalid="ignore"):  # (numpy's inf - inf)
+        expected = float(np.percentile(x, q))
+    got = percentile(x, q)
+    assert got == expected or (np.isnan(got) and np.isnan(expected))

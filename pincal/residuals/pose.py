@@ -64,7 +64,8 @@ class PoseBlock:
         self.model = model
         self.poses = poses
         self.name = name
-        self._recent: dict[bytes, Evaluation] = {}  # residuals of the last parameter vectors
+        # residuals of the last parameter vectors, with the model and poses they were made with
+        self._recent: dict[bytes, tuple[CalibrationModel, PoseSet, Evaluation]] = {}
 
     def __repr__(self) -> str:
         kind = "points" if self.poses.position_only else "poses"
@@ -95,8 +96,8 @@ class PoseBlock:
         key = theta.tobytes()
         if not jacobian:
             known = self._recent.get(key)
-            if known is not None:
-                return known
+            if known is not None and known[0] is model and known[1] is poses:
+                return known[2]
         cols = np.arange(len(model.parameters)) if columns is None else np.asarray(columns, dtype=int)
         rotation = None if poses.position_only else poses.rotation
         out = model.evaluate_measured(theta, poses.q, poses.position, rotation, cols, jacobian, kinematic)
@@ -130,20 +131,24 @@ class PoseBlock:
     def _remember(self, key: bytes, ev: Evaluation) -> Evaluation:
         """Keep the residuals of the last two parameter vectors (not the Jacobian), and return ``ev``.
 
+        The residuals and errors are made read-only (they may be handed out again). A pose set
+        is immutable (its arrays are read-only): one changed in place after making them
+        writable again is not seen by this memory (nor by the model's configuration cache).
+
         The statistics ask for the residuals at the start and at the solution, which the
         analysis and the solve have just evaluated; the residuals do not depend on whether the
         Jacobian was computed with them (the same arithmetic). Large sets are not remembered
         (above ``REMEMBER_ROWS`` rows two entries would hold ~200 MB at 1,000,000 poses; one
         more evaluation costs little beside their solve).
         """
-        if ev.residual.size > REMEMBER_ROWS:
-            return ev
-        for a in (ev.residual, ev.position_error, ev.rotation_error):
+        for a in (ev.residual, ev.position_error, ev.rotation_error):  # (read-only at every size)
             if a is not None:
                 a.setflags(write=False)
+        if ev.residual.size > REMEMBER_ROWS:
+            return ev
         recent = dict(self._recent)  # (replaced whole: readers in other threads see one or the other)
         recent.pop(key, None)
-        recent[key] = Evaluation(ev.residual, None, ev.position_error, ev.rotation_error)
+        recent[key] = (self.model, self.poses, Evaluation(ev.residual, None, ev.position_error, ev.rotation_error))
         while len(recent) > 2:
             del recent[next(iter(recent))]
         self._recent = recent
