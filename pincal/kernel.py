@@ -359,7 +359,7 @@ class Kernel:
                 raise ValueError(f"targets: {name} must be a numpy array, got {type(getattr(targets, name)).__name__}")
         nt, nj = targets.kinds.size, self.njoints
         try:
-            frame_joint = operator.index(targets.frame_joint)  # type: ignore[arg-type]
+            frame_joint = operator.index(targets.frame_joint)
         except TypeError:
             raise ValueError(f"targets: frame_joint must be an integer, got {targets.frame_joint!r}") from None
         if not 0 <= frame_joint <= nj:
@@ -427,7 +427,7 @@ class Kernel:
         if unknown:
             raise ValueError(f"unknown kinds of target in the maps: {', '.join(unknown)} (expected joint, frame, base)")
         try:
-            nc = operator.index(n_columns) if twist else 0  # type: ignore[arg-type]
+            nc = operator.index(n_columns) if twist else 0
         except TypeError:
             raise ValueError(f"n_columns must be an integer, got {n_columns!r}") from None
         if nc < 0:

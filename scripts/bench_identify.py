@@ -2,7 +2,9 @@
 
 Solves the paper problem (20 free parameters, Table 4 "Updated" truth, Polaris-like noise) at
 60, 600, 6,000 and 60,000 poses with the analytic Jacobian, and with a central
-finite-difference Jacobian for comparison; prints medians over repeats and the ratio.
+finite-difference Jacobian for comparison; prints medians over repeats and the ratio. The
+analytic and FD solves alternate (each analytic solve follows an FD one); "solve alone" repeats
+the analytic solve back to back for about ``--alone-seconds`` (warm caches).
 
 Usage::
 
@@ -75,6 +77,9 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--fd-max", type=int, default=6000, help="largest size also run with FD")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--alone-seconds", type=float, default=0.5, help="time spent on the back-to-back solves of each size"
+    )
     args = parser.parse_args()
 
     problem = PaperProblem(args.seed)
@@ -86,9 +91,9 @@ def main() -> int:
     )
     print(
         "| poses | solve, analytic [s] | iterations | RMS after [mm] | solve, finite differences [s] | ratio "
-        "| one Jacobian, analytic [ms] | one Jacobian, FD [ms] | ratio |"
+        "| one Jacobian, analytic [ms] | one Jacobian, FD [ms] | ratio | solve alone [s] |"
     )
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for n in args.sizes:
         poses = problem.poses(n)
         reps = args.repeats if n <= 6000 else max(1, args.repeats // 2)
@@ -105,7 +110,10 @@ def main() -> int:
             t_a = statistics.median(_solve_time(model, exact)[0] for _ in range(reps))
             j_a = statistics.median(_jacobian_time(exact, cols) for _ in range(max(3, reps)))
             fd = f"- | - | {j_a * 1e3:.2f} | - | -"
-        print(f"| {n} | {t_a:.4f} | {it} | {rms * 1e3:.3f} | {fd} |")
+        # the same solve repeated back to back (warm caches), for about --alone-seconds
+        count = max(reps, min(1000, int(args.alone_seconds / max(t_a, 1e-6))))
+        alone = statistics.median(_solve(model, exact) for _ in range(count))
+        print(f"| {n} | {t_a:.4f} | {it} | {rms * 1e3:.3f} | {fd} | {alone:.4f} |")
         sys.stdout.flush()
     return 0
 
