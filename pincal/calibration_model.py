@@ -252,8 +252,10 @@ class CalibrationModel:
     def _compile(self) -> list[_Placement]:
         ps = self.parameters
         slots: dict[Target, dict[int, Motion]] = {}
-        for p in ps:
+        entries: dict[Target, list[tuple[int, int]]] = {}  # (slot, parameter) of each target
+        for i, p in enumerate(ps):
             slots.setdefault(p.target, {})[p.slot] = p.motion
+            entries.setdefault(p.target, []).append((p.slot, i))
         for c in ps.couplings:
             slots.setdefault(c.target, {}).setdefault(c.slot, c.motion)
         reference = np.array([p.urdf_value for p in ps])
@@ -263,7 +265,7 @@ class CalibrationModel:
                 continue  # measured objects, not the robot: their blocks read them
             order = sorted(slots[target])
             motions = tuple(slots[target][k] for k in order)
-            S = self._slot_matrix(target, order)
+            S = self._slot_matrix(target, order, entries.get(target, []))
             index, placed = self._locate(target)
             # The base chain *is* T_base_ref (X Y Z Rx Ry Rz); joint and frame chains are
             # corrections of the URDF placement: N makes the reference values reproduce it.
@@ -272,13 +274,13 @@ class CalibrationModel:
             out.append(_Placement(target, index, motions, S, N))
         return out
 
-    def _slot_matrix(self, target: Target, order: list[int]) -> np.ndarray:
+    def _slot_matrix(self, target: Target, order: list[int], entries: list[tuple[int, int]]) -> np.ndarray:
+        """``S`` of one target: its parameters' slots (``entries``), then the couplings into it."""
         ps = self.parameters
         row = {k: r for r, k in enumerate(order)}
         S = np.zeros((len(order), len(ps)))
-        for i, p in enumerate(ps):
-            if p.target == target:
-                S[row[p.slot], i] = 1.0
+        for slot, i in entries:
+            S[row[slot], i] = 1.0
         for c in ps.couplings:
             if c.target == target:
                 S[row[c.slot], ps.index(c.source)] += c.multiplier

@@ -187,6 +187,8 @@ class Prior:
 
 
 def _member(enum: type[_Text], value: object, what: str):  # noqa: ANN202 -- a member of ``enum``
+    if type(value) is enum:
+        return value
     try:
         return enum(value)
     except ValueError:

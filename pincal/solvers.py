@@ -159,6 +159,7 @@ def levenberg_marquardt(
     lo = np.full(n, -np.inf) if lower is None else lower / scale
     hi = np.full(n, np.inf) if upper is None else upper / scale
     here = _Linear.at(fun, np.clip(x0 / scale, lo, hi), scale)
+    bounded = bool(np.isfinite(lo).any() or np.isfinite(hi).any())
     mu = _TAU * max(float(np.max(np.diag(here.A))) if n else 1.0, 1e-300)
     mu_min = min_damping * mu / _TAU
     nu = 2.0
@@ -169,7 +170,7 @@ def levenberg_marquardt(
         if np.max(np.abs(pg), initial=0.0) <= gtol * max(1.0, here.F):
             status, converged = "gradient", True
             break
-        z_new, predicted = _trial_step(here, mu, lo, hi)
+        z_new, predicted = _trial_step(here, mu, lo, hi, bounded)
         if np.linalg.norm(z_new - here.z) <= xtol * (np.linalg.norm(here.z) + xtol):
             status, converged = "step", True
             break
@@ -198,7 +199,9 @@ def levenberg_marquardt(
     return SolverResult(here.z * scale, here.F, it, evals, converged, status, time.perf_counter() - t0, "lm")
 
 
-def _trial_step(here: _Linear, mu: float, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, float]:
+def _trial_step(
+    here: _Linear, mu: float, lo: np.ndarray, hi: np.ndarray, bounded: bool = True
+) -> tuple[np.ndarray, float]:
     """The damped step from ``here`` inside the box, and the decrease its linear model predicts.
 
     Active set: variables on a bound whose descent direction leaves the box do not move; the
@@ -207,6 +210,10 @@ def _trial_step(here: _Linear, mu: float, lo: np.ndarray, hi: np.ndarray) -> tup
     costs (which cancels to rounding noise near the optimum).
     """
     z, g, A = here.z, here.g, here.A
+    if not bounded:  # no finite bound: no active set, no crossing, no clipping (the same numbers)
+        z_new = z + np.linalg.solve(A + mu * np.eye(z.size), -g)
+        v = z_new - z
+        return z_new, float(-(g @ v) - 0.5 * (v @ A @ v))
     active = ((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0))
     z_new = np.clip(z + _bounded_step(A, g, mu, z, lo, hi, active), lo, hi)
     v = z_new - z
