@@ -28,6 +28,8 @@
 #endif
 #include <pinocchio/algorithm/kinematics.hpp>
 #include <pinocchio/algorithm/regressor.hpp>
+#include <Eigen/LU>
+#include <Eigen/SVD>
 #if __has_include(<pinocchio/spatial/explog.hpp>)
 #include <pinocchio/spatial/explog.hpp>
 #else
@@ -321,7 +323,7 @@ int run(const Call& c, const Kernel* k, int threads) {
 }  // namespace
 
 #define PINCAL_API __attribute__((visibility("default")))
-#define PINCAL_KERNEL_ABI 4
+#define PINCAL_KERNEL_ABI 5
 
 extern "C" {
 
@@ -547,6 +549,131 @@ PINCAL_API int pincal_pivoted_columns(int m, int n, const double* A, int rank, d
       left.erase(it);
     }
     for (int j : left) order[count++] = j;
+    return 0;
+  } catch (...) {
+    return 1;
+  }
+}
+
+// pincal.solvers._trial_step: LM's damped step (A + mu I) v = -g from z inside the box [lo, hi]
+// with the active set of _bounded_step (variables on a bound whose descent leaves the box are
+// held; a variable the step would carry across its bound is stopped on it and the others
+// solved again), then z_new = clip(z + v) and the decrease its linear model predicts,
+// -g.v - v.A.v / 2 with v = z_new - z. A is n x n row-major (symmetric). Returns 0, or 1 when a
+// system could not be solved (the caller runs the Python version).
+// Packed: in = [A (n*n), g, z, lo, hi], out = [z_new (n), predicted].
+PINCAL_API int pincal_lm_step(int n, const double* in, double mu, int bounded, double* out) {
+  const double *A_ = in, *g_ = in + static_cast<std::ptrdiff_t>(n) * n, *z_ = g_ + n, *lo_ = z_ + n, *hi_ = lo_ + n;
+  double *z_new = out, *predicted = out + n;
+  try {
+    using Mat = Eigen::MatrixXd;
+    using Vec = Eigen::VectorXd;
+    const Mat A = Eigen::Map<const RowMat>(A_, n, n);
+    const Eigen::Map<const Vec> g(g_, n), z(z_, n), lo(lo_, n), hi(hi_, n);
+    auto damped_solve = [&](const Mat& M, const Vec& rhs, Vec& out) {
+      Mat D = M;
+      D.diagonal().array() += mu;
+      Eigen::PartialPivLU<Mat> lu(D);
+      out = lu.solve(rhs);
+      return out.allFinite();
+    };
+    Vec step(n);
+    if (!bounded) {
+      if (!damped_solve(A, -g, step)) return 1;
+    } else {
+      std::vector<char> held(n);
+      bool any_active = false;
+      for (int i = 0; i < n; ++i) {
+        held[i] = (z[i] <= lo[i] && g[i] > 0.0) || (z[i] >= hi[i] && g[i] < 0.0);
+        any_active = any_active || held[i];
+      }
+      bool done = false;
+      if (!any_active) {
+        if (!damped_solve(A, -g, step)) return 1;
+        done = true;
+        for (int i = 0; i < n; ++i) {
+          const double t = z[i] + step[i];
+          if (t < lo[i] || t > hi[i]) done = false;
+        }
+      }
+      if (!done) {
+        step.setZero();
+        for (int pass = 0; pass <= n; ++pass) {
+          std::vector<int> free_, fixed;
+          for (int i = 0; i < n; ++i) (held[i] ? fixed : free_).push_back(i);
+          if (free_.empty()) break;
+          const int nf = static_cast<int>(free_.size());
+          Mat Af(nf, nf);
+          Vec rhs(nf), vf(nf);
+          for (int a = 0; a < nf; ++a) {
+            double r = -g[free_[a]];
+            for (int j : fixed) r -= A(free_[a], j) * step[j];
+            rhs[a] = r;
+            for (int b = 0; b < nf; ++b) Af(a, b) = A(free_[a], free_[b]);
+          }
+          if (!damped_solve(Af, rhs, vf)) return 1;
+          for (int a = 0; a < nf; ++a) step[free_[a]] = vf[a];
+          bool crossed = false;
+          for (int i : free_) {
+            const double t = z[i] + step[i];
+            if (t < lo[i] || t > hi[i]) {
+              step[i] = (t < lo[i] ? lo[i] : hi[i]) - z[i];
+              held[i] = 1;
+              crossed = true;
+            }
+          }
+          if (!crossed) break;
+        }
+      }
+    }
+    Vec v(n);
+    for (int i = 0; i < n; ++i) {
+      double t = z[i] + step[i];
+      if (bounded) t = std::min(std::max(t, lo[i]), hi[i]);
+      z_new[i] = t;
+      v[i] = t - z[i];
+    }
+    *predicted = -g.dot(v) - 0.5 * v.dot(A * v);
+    return 0;
+  } catch (...) {
+    return 1;
+  }
+}
+
+// pincal.frames.register_frames' alternation: `iterations` times, the rotation R of the Kabsch
+// registration of the measured points P (m x 3; P0 = P centred) onto pb + Rb t, then the tool
+// point t = (A_pinv vec(P R^T - pb))[:3] (A_pinv: 6 x 3m, row-major). t (3) is read and written.
+PINCAL_API int pincal_register_loop(int m, const double* P_, const double* P0_, const double* pb_, const double* Rb_,
+                                    const double* A_pinv_, int iterations, double* t_) {
+  try {
+    using RowN3 = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>;
+    const Eigen::Map<const RowN3> P(P_, m, 3), P0(P0_, m, 3), pb(pb_, m, 3);
+    const Eigen::Map<const RowMat> A_pinv(A_pinv_, 6, 3L * m);
+    Vec3 t(t_[0], t_[1], t_[2]);
+    RowN3 b(m, 3);
+    Eigen::VectorXd y(3L * m);
+    for (int it = 0; it < iterations; ++it) {
+      for (int i = 0; i < m; ++i) {
+        const Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> Rb(Rb_ + 9L * i);
+        b.row(i) = (pb.row(i).transpose() + Rb * t).transpose();
+      }
+      const Eigen::RowVector3d cb = b.colwise().mean();
+      const Mat3 H = P0.transpose() * (b.rowwise() - cb);
+      Eigen::JacobiSVD<Mat3> svd(H, Eigen::ComputeFullU | Eigen::ComputeFullV);
+      const Mat3 U = svd.matrixU(), V = svd.matrixV();
+      Mat3 D = Mat3::Identity();
+      if ((V * U.transpose()).determinant() < 0.0) D(2, 2) = -1.0;
+      const Mat3 R = V * D * U.transpose();
+      for (int i = 0; i < m; ++i) {
+        const Vec3 q = R * P.row(i).transpose() - pb.row(i).transpose();
+        y.segment<3>(3L * i) = q;
+      }
+      t = (A_pinv.topRows<3>() * y);
+      if (!t.allFinite()) return 1;
+    }
+    t_[0] = t[0];
+    t_[1] = t[1];
+    t_[2] = t[2];
     return 0;
   } catch (...) {
     return 1;

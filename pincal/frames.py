@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from pincal import kernel
 from pincal.calibrate import calibrate
 from pincal.calibration_model import CalibrationModel
 from pincal.identifiability import scale_columns
@@ -58,9 +59,14 @@ def register_frames(model: CalibrationModel, poses: PoseSet, iterations: int = 8
         kabsch(poses.position, p_base_ee)  # the checks (>= 3 points, not collinear), once
         A_pinv = np.linalg.pinv(A)  # the same least-squares solution at every iteration
     centred = poses.position - poses.position.mean(axis=0)
-    for _ in range(iterations if tool else 0):
+    looped = (
+        kernel.register_loop(poses.position, centred, p_base_ee, R_base_ee, A_pinv, iterations, t) if tool else None
+    )
+    for _ in range(iterations if tool and looped is None else 0):  # (the loop in C++ when the kernel is built)
         R = kabsch_rotation(poses.position, p_base_ee + R_base_ee @ t, centred)
         t = (A_pinv @ (poses.position @ R.T - p_base_ee).ravel())[:3]
+    if looped is not None:
+        t = looped
     T_base_ref, _ = kabsch(poses.position, p_base_ee + np.einsum("nij,j->ni", R_base_ee, t))
     values = base_values(T_base_ref)
     by_motion = {p.motion: p for p in tool}

@@ -64,7 +64,7 @@ _TYPES = {
 }
 
 #: The C interface this module calls (``PINCAL_KERNEL_ABI`` in ``_kernel.cpp``).
-_ABI = 4
+_ABI = 5
 
 _enabled = os.environ.get("PINCAL_KERNEL", "").strip().lower() not in ("python", "0", "off", "no")
 
@@ -112,9 +112,56 @@ def _library() -> ctypes.CDLL | None:
         ctypes.c_int, _D, _I, ctypes.c_int, _D, _I, ctypes.c_int, _D, _I,
         _D, _D, _D, _D, _D, ctypes.c_double, ctypes.c_int, _D, _D, _D, _D, ctypes.c_int,
     ]  # fmt: skip
+    lib.pincal_lm_step.restype = ctypes.c_int
+    lib.pincal_lm_step.argtypes = [ctypes.c_int, _D, ctypes.c_double, ctypes.c_int, _D]
+    lib.pincal_register_loop.restype = ctypes.c_int
+    lib.pincal_register_loop.argtypes = [ctypes.c_int, _D, _D, _D, _D, _D, ctypes.c_int, _D]
     lib.pincal_pivoted_columns.restype = ctypes.c_int
     lib.pincal_pivoted_columns.argtypes = [ctypes.c_int, ctypes.c_int, _D, ctypes.c_int, ctypes.c_double, _I]
     return lib
+
+
+def _float64(*arrays: np.ndarray) -> list[np.ndarray]:
+    return [np.ascontiguousarray(a, dtype=np.float64) for a in arrays]
+
+
+def lm_step(
+    A: np.ndarray, g: np.ndarray, mu: float, z: np.ndarray, lo: np.ndarray, hi: np.ndarray, bounded: bool
+) -> tuple[np.ndarray, float] | None:
+    """:func:`pincal.solvers._trial_step` in C++: ``(z_new, predicted)``, or None (no kernel, a failed solve).
+
+    The same steps (active set, stops on the bounds, clipping, predicted decrease); the LU
+    solves are Eigen's, so the last bits differ from numpy's.
+    """
+    lib = _library() if _enabled else None
+    if lib is None:
+        return None
+    n = z.size
+    if A.shape != (n, n) or not g.shape == lo.shape == hi.shape == z.shape == (n,):
+        return None
+    packed = np.concatenate([A.ravel(), g, z, lo, hi]).astype(np.float64, copy=False)  # one address, not five
+    out = np.empty(n + 1)
+    if lib.pincal_lm_step(n, packed.ctypes.data, float(mu), int(bool(bounded)), out.ctypes.data) != 0:
+        return None
+    return out[:n], float(out[n])
+
+
+def register_loop(
+    P: np.ndarray, P0: np.ndarray, pb: np.ndarray, Rb: np.ndarray, A_pinv: np.ndarray, iterations: int, t: np.ndarray
+) -> np.ndarray | None:
+    """The alternation of :func:`pincal.frames.register_frames` in C++: the tool point, or None (no kernel)."""
+    lib = _library() if _enabled else None
+    if lib is None:
+        return None
+    P, P0, pb, Rb, A_pinv, t = _float64(P, P0, pb, Rb, A_pinv, t)
+    m = P.shape[0]
+    if P.shape != (m, 3) or P0.shape != (m, 3) or pb.shape != (m, 3) or Rb.shape != (m, 3, 3):
+        return None
+    if A_pinv.shape != (6, 3 * m) or t.shape != (3,):
+        return None
+    t = t.copy()
+    status = lib.pincal_register_loop(m, _ptr(P), _ptr(P0), _ptr(pb), _ptr(Rb), _ptr(A_pinv), int(iterations), _ptr(t))
+    return None if status != 0 else t
 
 
 def pivoted_columns(A: np.ndarray, rank: int, tie: float) -> np.ndarray | None:

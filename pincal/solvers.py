@@ -46,6 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pincal import kernel
 from pincal.exceptions import UsageError
 from pincal.linalg import gram
 
@@ -210,6 +211,9 @@ def _trial_step(
     costs (which cancels to rounding noise near the optimum).
     """
     z, g, A = here.z, here.g, here.A
+    compiled = kernel.lm_step(A, g, mu, z, lo, hi, bounded)  # the same steps in C++, when built
+    if compiled is not None:
+        return compiled
     if not bounded:  # no finite bound: no active set, no crossing, no clipping (the same numbers)
         z_new = z + np.linalg.solve(A + mu * np.eye(z.size), -g)
         v = z_new - z

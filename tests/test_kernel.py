@@ -443,3 +443,73 @@ def test_evaluate_theta_refuses_what_it_cannot_read(linkage):
     with kernel.use(False):
         slow = CalibrationModel(linkage, ps).predict_frames(ps.nominal, np.zeros((3, linkage.nq)), cols, twists=True)
     _close(good["G"], slow.twists)
+
+
+@needs_kernel
+@settings(max_examples=150, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(1, 25),
+    bounds=st.sampled_from(["none", "wide", "tight", "active"]),
+    mu=st.sampled_from([1e-12, 1e-6, 1.0, 1e3]),
+)
+def test_lm_step_agrees_with_python(seed, n, bounds, mu):
+    """LM's damped step in C++ is the Python step (active set, stops on bounds, clipping, prediction)."""
+    from pincal import solvers
+
+    rng = np.random.default_rng(seed)
+    B = rng.standard_normal((n + 3, n))
+    A = B.T @ B
+    g = rng.standard_normal(n)
+    z = rng.standard_normal(n)
+    if bounds == "none":
+        lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+    else:
+        half = {"wide": 10.0, "tight": 0.05, "active": 0.3}[bounds]
+        lo, hi = z - half * rng.uniform(0.1, 1.0, n), z + half * rng.uniform(0.1, 1.0, n)
+        if bounds == "active":  # some variables on a bound
+            on = rng.random(n) < 0.4
+            z = np.where(on & (rng.random(n) < 0.5), lo, np.where(on, hi, z))
+    here = solvers._Linear(z, 1.0, A, g)
+    bounded = bounds != "none"
+    compiled = kernel.lm_step(A, g, mu, z, lo, hi, bounded)
+    assert compiled is not None
+    with kernel.use(False):
+        assert kernel.lm_step(A, g, mu, z, lo, hi, bounded) is None
+        z_py, pred_py = solvers._trial_step(here, mu, lo, hi, bounded)
+    z_c, pred_c = compiled
+    scale = max(1.0, float(np.max(np.abs(z_py))))
+    assert np.max(np.abs(z_c - z_py)) <= 1e-8 * scale
+    assert abs(pred_c - pred_py) <= 1e-8 * max(1.0, abs(pred_py))
+    assert np.all(z_c >= lo) and np.all(z_c <= hi)
+
+
+@needs_kernel
+def test_register_loop_agrees_with_python(linkage, monkeypatch):
+    """The registration's alternation in C++ gives the Python loop's base and tool (ur5 and the linkage)."""
+    from pincal.frames import register_frames
+    from pincal.robot import load_robot
+    from pincal.synthetic import sample_configurations, simulate_pose_set
+
+    results = []
+    original = kernel.register_loop
+
+    def counted(*args):  # noqa: ANN002, ANN202
+        results.append(original(*args))
+        return results[-1]
+
+    monkeypatch.setattr(kernel, "register_loop", counted)
+    for robot, preset in ((load_robot("ur5"), "offsets"), (linkage, "registration")):
+        for position_only in (True, False):
+            model = CalibrationModel(robot, make_preset(preset, robot, position_only))
+            rng = np.random.default_rng(7)
+            truth = model.parameters.nominal + rng.normal(scale=1e-2, size=len(model.parameters))
+            q = sample_configurations(model, 25, rng)
+            poses = simulate_pose_set(model, truth, q, rng, 1e-4, 1e-3, position_only)
+            fast = register_frames(model, poses)
+            with kernel.use(False):
+                slow = register_frames(CalibrationModel(robot, model.parameters), poses)
+            assert fast.keys() == slow.keys()
+            for name in fast:
+                assert abs(fast[name] - slow[name]) <= 1e-10 * max(1.0, abs(slow[name])), name
+    assert results and all(r is not None for r in results[::2])  # the C++ loop ran (the Python one: None)
