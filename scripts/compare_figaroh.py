@@ -14,10 +14,11 @@ Problems (position-only, point 1 of the hand body / the tool point):
 For each: RMS of the point-1 position error (training, validation) [mm] and the median wall time
 of the whole fit, data already in memory for both; the two toolboxes run interleaved, pair by
 pair, and the speed-up is the median of the per-pair ratios (timing all of one side and then
-all of the other inflates the ratio when the machine's speed drifts): pincal's preset + register + calibrate,
-FIGAROH's initialize (reads its CSV, selects identifiable parameters) + solve; FIGAROH's
-constructor (YAML parsing) is not timed. FIGAROH is a benchmark-only dependency (``pip install figaroh``); without it
-only pincal's side is printed. FIGAROH loads URDF meshes; the URDFs are copied without their
+all of the other inflates the ratio when the machine's speed drifts): pincal's preset +
+register + calibrate, FIGAROH's initialize (reads its CSV, selects identifiable parameters) +
+solve; FIGAROH's constructor (YAML parsing) and both sides' validation errors are not timed.
+FIGAROH is a benchmark-only dependency (``pip install figaroh``); without it only pincal's side
+is printed. FIGAROH loads URDF meshes; the URDFs are copied without their
 visual and collision elements into a temporary folder for it (kinematics are unchanged).
 
 Usage::
@@ -63,27 +64,26 @@ FIGAROH_LEVEL = {
 }
 
 
-def _timed(fn):  # type: ignore[no-untyped-def]
-    """``fn`` returning ``(seconds, fn())``."""
-
-    def run():  # type: ignore[no-untyped-def]
-        t0 = time.perf_counter()
-        out = fn()
-        return time.perf_counter() - t0, out
-
-    return run
-
-
 # -- pincal ----------------------------------------------------------------------------------
 
 
-def pincal_fit(robot: Robot, model_class: str, train: PoseSet, valid: PoseSet) -> tuple[float, float]:
-    """Register, then calibrate; RMS point error (training, validation) [m]."""
+def pincal_fit(robot: Robot, model_class: str, train: PoseSet, valid: PoseSet):  # type: ignore[no-untyped-def]
+    """A callable timing the fit (preset, registration, calibration); it returns ``(seconds, (train, valid))``.
+
+    The RMS point errors [m] on the training and the validation poses are computed after the
+    timing, as FIGAROH's validation is.
+    """
     preset, _, extra = model_class.partition(" + ")
-    workspace = WorkspaceOptions() if extra == "workspace prior" else None
-    run = run_calibration(train, robot=robot, preset=preset, workspace=workspace)
-    res = run.result
-    return res.identification[1].rms_translation, errors(run.model, res.values, valid).rms_translation
+
+    def run():  # type: ignore[no-untyped-def]
+        workspace = WorkspaceOptions() if extra == "workspace prior" else None
+        t0 = time.perf_counter()
+        fit = run_calibration(train, robot=robot, preset=preset, workspace=workspace)
+        seconds = time.perf_counter() - t0
+        res = fit.result
+        return seconds, (res.identification[1].rms_translation, errors(fit.model, res.values, valid).rms_translation)
+
+    return run
 
 
 # -- FIGAROH ---------------------------------------------------------------------------------
@@ -244,7 +244,7 @@ def main() -> int:
             joints = list(robot.joint_names)
             config = _figaroh_config(folder, joints, fig_tool, train_csv, valid_csv) if have_figaroh else None
             for cls in classes:
-                ours = _timed(lambda c=cls, r=robot, t=train, v=valid: pincal_fit(r, c, t, v))
+                ours = pincal_fit(robot, cls, train, valid)
                 theirs = figaroh_fit(fig_urdf, config, cls) if have_figaroh else None
                 # interleaved, pair by pair: the machine's speed drifts, a ratio within a pair does not
                 pairs = [(ours(), theirs() if theirs else None) for _ in range(args.repeats)]
