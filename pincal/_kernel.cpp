@@ -132,19 +132,6 @@ struct Column {
   Vec6 v;
 };
 
-// The nonzero columns of a (rows x n) row-major block; rows = 6 * blocks.
-std::vector<Column> columns_of(const double* B, int blocks, int n, const int* where) {
-  std::vector<Column> out;
-  for (int b = 0; b < blocks; ++b) {
-    for (int j = 0; j < n; ++j) {
-      Vec6 v;
-      for (int r = 0; r < 6; ++r) v[r] = B[static_cast<long>(6 * b + r) * n + j];
-      if (!v.isZero(0.0)) out.push_back(Column{b, where[j], v});
-    }
-  }
-  return out;
-}
-
 // pincal.chain._chain: placement (R, p) of M_1(v_1) ... M_n(v_n) and its body Jacobian, column
 // k = Ad[(M_{k+1} ... M_n)^-1] xi_k, written to G (6 x n, column-major).
 void chain(const int* motions, const double* values, int n, Mat3& R, Vec3& p, double* G) {
@@ -189,10 +176,6 @@ struct Call {
   SE3 ref_base;
   int m, nc;
   const double* Q;
-  // twist blocks (pose-independent): rows x n, row-major, and where their columns go
-  int nJ, nF, nB;
-  const double *BJ, *BF, *BB;
-  const int *wJ, *wF, *wB;
   // outputs of the frame prediction (any may be null)
   double *R_out, *p_out, *G_out;
   // measured poses (p_meas null: no residual)
@@ -200,6 +183,7 @@ struct Call {
   double length;
   int kinematic;
   double *residual, *J, *e_p, *e_r;
+  // the nonzero columns of the pose-independent twist blocks, per kind (pincal_kernel_evaluate_theta)
   std::vector<Column> joint_cols, frame_cols, base_cols;
 };
 
@@ -323,7 +307,7 @@ int run(const Call& c, const Kernel* k, int threads) {
 }  // namespace
 
 #define PINCAL_API __attribute__((visibility("default")))
-#define PINCAL_KERNEL_ABI 5
+#define PINCAL_KERNEL_ABI 6
 
 extern "C" {
 
@@ -367,47 +351,6 @@ PINCAL_API void pincal_kernel_free(void* kernel) { delete static_cast<Kernel*>(k
 
 PINCAL_API int pincal_kernel_nq(const void* kernel) { return static_cast<const Kernel*>(kernel)->model.nq; }
 
-// Joint placements T_parent_joint of joints 1..nj (nj x 12) written into the model.
-static void set_placements(Kernel* kernel, const double* placements) {
-  pinocchio::Model& model = kernel->model;
-  for (int j = 1; j < model.njoints; ++j) model.jointPlacements[j] = placement_of(placements + 12L * (j - 1));
-}
-
-PINCAL_API void pincal_kernel_set_placements(void* kernel, const double* placements) {
-  auto* k = static_cast<Kernel*>(kernel);
-  std::lock_guard<std::mutex> lock(k->mutex);
-  set_placements(k, placements);
-}
-
-// One pass (placements, when not null, are set first as by pincal_kernel_set_placements).
-// Returns 0 on success, 1 on a bad argument, 2 on a C++ exception.
-PINCAL_API int pincal_kernel_evaluate(void* kernel, const double* placements, int frame_joint, const double* frame_placement,
-                           const double* ref_base, int m, const double* Q, int nc, int nJ, const double* BJ,
-                           const int* wJ, int nF, const double* BF, const int* wF, int nB, const double* BB,
-                           const int* wB, double* R_out, double* p_out, double* G_out, const double* p_meas,
-                           const double* R_meas, double length, int kinematic, double* residual, double* J,
-                           double* e_p, double* e_r, int threads) {
-  if (kernel == nullptr) return 1;
-  std::lock_guard<std::mutex> lock(static_cast<Kernel*>(kernel)->mutex);
-  if (placements != nullptr) set_placements(static_cast<Kernel*>(kernel), placements);
-  const auto* k = static_cast<const Kernel*>(kernel);
-  if (k == nullptr || frame_joint < 0 || frame_joint >= k->model.njoints || m < 0 || nc < 0) return 1;
-  Call c{k,  frame_joint, placement_of(frame_placement), placement_of(ref_base), m, nc, Q, nJ, nF, nB, BJ, BF,
-         BB, wJ, wF,      wB, R_out, p_out, G_out, p_meas, R_meas, length, kinematic, residual, J, e_p, e_r, {}, {}, {}};
-  // every column position must lie among the nc columns (the blocks come from Python)
-  for (const auto& [n, w] : {std::pair<int, const int*>{nJ, wJ}, {nF, wF}, {nB, wB}})
-    for (int j = 0; j < n; ++j)
-      if (w == nullptr || w[j] < 0 || w[j] >= nc) return 1;
-  try {
-    if (nJ > 0) c.joint_cols = columns_of(BJ, k->model.njoints - 1, nJ, wJ);
-    if (nF > 0) c.frame_cols = columns_of(BF, 1, nF, wF);
-    if (nB > 0) c.base_cols = columns_of(BB, 1, nB, wB);
-    return run(c, k, threads);
-  } catch (...) {
-    return 2;
-  }
-}
-
 PINCAL_API int pincal_kernel_set_targets(void* kernel, int nt, const int* kinds, const int* joints, const int* starts,
                                          const int* motions, const double* N, int nparams, const double* S_all,
                                          const double* joint_rows, int frame_joint, const double* frame_row) {
@@ -445,7 +388,7 @@ PINCAL_API int pincal_kernel_set_targets(void* kernel, int nt, const int* kinds,
 // One pass at parameter values theta: the chains of pincal_kernel_set_targets give the joint
 // placements, the frame's, T_ref_base (with use_base) and, per kind of target, the twists of
 // the evaluated columns (B_k = Gamma S_k, S_k: slots x the kind's columns, row-major; w_k:
-// where they go); then as pincal_kernel_evaluate. Returns 0, 1 (bad argument), 2 (exception).
+// where they go); then the per-pose pass. Returns 0, 1 (bad argument), 2 (exception).
 PINCAL_API int pincal_kernel_evaluate_theta(void* kernel, const double* theta, int use_base, int m, const double* Q,
                                             int nc, int nJ, const double* SJ, const int* wJ, int nF, const double* SF,
                                             const int* wF, int nB, const double* SB, const int* wB, double* R_out,
@@ -484,9 +427,8 @@ PINCAL_API int pincal_kernel_evaluate_theta(void* kernel, const double* theta, i
         ref_base = SE3(R.transpose(), -(R.transpose() * p));
       }
     }
-    Call c{k,  k->frame_joint, frame, ref_base, m,     nc,       Q,        0,         0,        0,      nullptr, nullptr,
-           nullptr, nullptr, nullptr, nullptr, R_out, p_out, G_out, p_meas, R_meas, length, kinematic, residual, J,
-           e_p,     e_r,     {},      {},      {}};
+    Call c{k,      k->frame_joint, frame,     ref_base, m, nc, Q, R_out, p_out, G_out, p_meas, R_meas, length,
+           kinematic, residual,       J,         e_p,      e_r, {}, {}, {}};
     // twists: per kind, the columns with a nonzero twist, each from the slots of its targets
     const struct {
       int kind, n;

@@ -155,7 +155,6 @@ class CalibrationModel:
         self._frame_joint = int(robot.twin.frames[self._fid].parentJoint)
         self._joint_rows = np.array([placement_rows(M) for M in list(robot.twin.jointPlacements)[1:]])
         self._frame_row = placement_rows(robot.twin.frames[self._fid].placement)
-        self._N = [(t.N.rotation.copy(), t.N.translation.copy()) for t in self._placements]
         self._stack_slots()
         # the compiled kernel (pincal.kernel), or None: the Python loop below
         self._kernel = self._make_kernel()
@@ -472,16 +471,12 @@ class CalibrationModel:
         return plan, blocks
 
     def _stack_slots(self) -> None:
-        """Theta-independent arrays: every target's slot map stacked, where its slots are, the Ns."""
+        """Theta-independent arrays: every target's slot map stacked, where its slots are, per kind."""
         ps = self._placements
         self._S_all = np.vstack([t.S for t in ps]) if ps else np.zeros((0, len(self.parameters)))
         ends = np.cumsum([t.S.shape[0] for t in ps]).tolist()
         self._slots = [(a, b) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
         joints = [i for i, t in enumerate(ps) if t.target.kind == TargetKind.JOINT]
-        self._joint_targets = joints
-        self._joint_rowidx = np.array([ps[i].index - 1 for i in joints], dtype=int)
-        self._NR = np.array([ps[i].N.rotation for i in joints]).reshape(-1, 3, 3)
-        self._Nt = np.array([ps[i].N.translation for i in joints]).reshape(-1, 3)
         # per joint slot: its twin joint (row block) and its position among all slots
         self._joint_slot_joint = np.array([ps[i].index - 1 for i in joints for _ in range(*self._slots[i])], dtype=int)
         self._joint_slot = np.array([k for i in joints for k in range(*self._slots[i])], dtype=int)
@@ -489,8 +484,6 @@ class CalibrationModel:
         for t, (a, b) in zip(ps, self._slots, strict=True):
             kinds.setdefault(t.target.kind, []).extend(range(a, b))
         self._kind_rows = {kind: np.array(rows, dtype=int) for kind, rows in kinds.items()}
-        self._frame_target = next((i for i, t in enumerate(ps) if t.target.kind == TargetKind.FRAME), None)
-        self._base_target = next((i for i, t in enumerate(ps) if t.target.kind == TargetKind.BASE), None)
 
     def _run_kernel(
         self,

@@ -50,23 +50,7 @@ def register_frames(model: CalibrationModel, poses: PoseSet, iterations: int = 8
         theta[ps.index(p.name)] = p.urdf_value
     R_base_ee, p_base_ee, _ = model.forward(theta, poses.q)
     R_base_ee, p_base_ee = R_base_ee.copy(), p_base_ee.copy()
-    m = len(poses)
-    t = np.zeros(3)
-    A = np.zeros((3 * m, 6))
-    A[:, :3] = R_base_ee.reshape(3 * m, 3)
-    A[:, 3:] = -np.tile(np.eye(3), (m, 1))
-    if tool:
-        kabsch(poses.position, p_base_ee)  # the checks (>= 3 points, not collinear), once
-        A_pinv = np.linalg.pinv(A)  # the same least-squares solution at every iteration
-    centred = poses.position - poses.position.mean(axis=0)
-    looped = (
-        kernel.register_loop(poses.position, centred, p_base_ee, R_base_ee, A_pinv, iterations, t) if tool else None
-    )
-    for _ in range(iterations if tool and looped is None else 0):  # (the loop in C++ when the kernel is built)
-        R = kabsch_rotation(poses.position, p_base_ee + R_base_ee @ t, centred)
-        t = (A_pinv @ (poses.position @ R.T - p_base_ee).ravel())[:3]
-    if looped is not None:
-        t = looped
+    t = _tool_point(poses.position, p_base_ee, R_base_ee, iterations) if tool else np.zeros(3)
     T_base_ref, _ = kabsch(poses.position, p_base_ee + np.einsum("nij,j->ni", R_base_ee, t))
     values = base_values(T_base_ref)
     by_motion = {p.motion: p for p in tool}
@@ -80,6 +64,28 @@ def register_frames(model: CalibrationModel, poses: PoseSet, iterations: int = 8
         for mot, v in zip((Motion.RX, Motion.RY, Motion.RZ), pin.rpy.matrixToRpy(R_tool), strict=True):
             values[by_motion[mot].name] = by_motion[mot].urdf_value + float(v)
     return {k: v for k, v in values.items() if k in ps.names}
+
+
+def _tool_point(P: np.ndarray, p_base_ee: np.ndarray, R_base_ee: np.ndarray, iterations: int) -> np.ndarray:
+    """The alternation of :func:`register_frames` from ``t = 0``: the tool point ``t``.
+
+    In C++ when the kernel is built (:func:`pincal.kernel.register_loop`, the same steps).
+    """
+    m = len(P)
+    A = np.zeros((3 * m, 6))  # [R_base_ee, -I] (t, p_base_ref) = R_base_ref p_meas - p_base_ee
+    A[:, :3] = R_base_ee.reshape(3 * m, 3)
+    A[:, 3:] = -np.tile(np.eye(3), (m, 1))
+    kabsch(P, p_base_ee)  # the checks (>= 3 points, not collinear), once
+    A_pinv = np.linalg.pinv(A)  # the same least-squares solution at every iteration
+    centred = P - P.mean(axis=0)
+    t = np.zeros(3)
+    compiled = kernel.register_loop(P, centred, p_base_ee, R_base_ee, A_pinv, iterations, t)
+    if compiled is not None:
+        return compiled
+    for _ in range(iterations):
+        R = kabsch_rotation(P, p_base_ee + R_base_ee @ t, centred)
+        t = (A_pinv @ (P @ R.T - p_base_ee).ravel())[:3]
+    return t
 
 
 def register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:

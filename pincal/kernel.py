@@ -6,12 +6,12 @@ kernel builds from the twin's joint types, parents and axes): the predicted fram
 twists and, for a pose set, the residuals and the Jacobian. A calibration model hands the
 kernel its placement chains once (:meth:`Kernel.set_targets`); an evaluation then passes the
 parameter values and the slot maps of the evaluated columns (:meth:`Kernel.evaluate_theta`),
-and the kernel evaluates the chains too. :meth:`Kernel.evaluate` takes the placements and
-twist blocks themselves (the tests' direct route). It computes what the pure-Python path
-computes, formula for formula (``tests/test_kernel.py``: both agree to 1e-12; the sums are
-not in the same order, so the last bits may differ).
+and the kernel evaluates the chains too. It computes what the pure-Python path computes,
+formula for formula (``tests/test_kernel.py``: both agree to 1e-12; the sums are not in the
+same order, so the last bits may differ).
 
-Also :func:`pivoted_columns`, the identifiability analysis's column pivoting.
+Also :func:`pivoted_columns` (the identifiability analysis's column pivoting), :func:`lm_step`
+(Levenberg-Marquardt's damped step) and :func:`register_loop` (the registration's Kabsch loop).
 
 The kernel is optional. It is used when
 
@@ -64,7 +64,7 @@ _TYPES = {
 }
 
 #: The C interface this module calls (``PINCAL_KERNEL_ABI`` in ``_kernel.cpp``).
-_ABI = 5
+_ABI = 6
 
 _enabled = os.environ.get("PINCAL_KERNEL", "").strip().lower() not in ("python", "0", "off", "no")
 
@@ -94,14 +94,6 @@ def _library() -> ctypes.CDLL | None:
     lib.pincal_kernel_free.argtypes = [ctypes.c_void_p]
     lib.pincal_kernel_nq.restype = ctypes.c_int
     lib.pincal_kernel_nq.argtypes = [ctypes.c_void_p]
-    lib.pincal_kernel_set_placements.restype = None
-    lib.pincal_kernel_set_placements.argtypes = [ctypes.c_void_p, _D]
-    lib.pincal_kernel_evaluate.restype = ctypes.c_int
-    lib.pincal_kernel_evaluate.argtypes = [
-        ctypes.c_void_p, _D, ctypes.c_int, _D, _D, ctypes.c_int, _D, ctypes.c_int,
-        ctypes.c_int, _D, _I, ctypes.c_int, _D, _I, ctypes.c_int, _D, _I,
-        _D, _D, _D, _D, _D, ctypes.c_double, ctypes.c_int, _D, _D, _D, _D, ctypes.c_int,
-    ]  # fmt: skip
     lib.pincal_kernel_set_targets.restype = ctypes.c_int
     lib.pincal_kernel_set_targets.argtypes = [
         ctypes.c_void_p, ctypes.c_int, _I, _I, _I, _I, _D, ctypes.c_int, _D, _D, ctypes.c_int, _D,
@@ -243,61 +235,9 @@ def _address(a: np.ndarray | None) -> int | None:
     return address
 
 
-def _packed(arrays: list[np.ndarray | None]) -> tuple[np.ndarray, list[int | None]]:
-    """The arrays one after the other in one float64 buffer, and the address of each (None for None).
-
-    One address lookup instead of one per array (the per-call inputs are small).
-    """
-    present = [a for a in arrays if a is not None]
-    buffer = np.concatenate([a.ravel() for a in present]) if present else np.zeros(1)
-    base, offset = buffer.ctypes.data, 0
-    out: list[int | None] = []
-    for a in arrays:
-        if a is None:
-            out.append(None)
-            continue
-        out.append(base + 8 * offset)
-        offset += a.size
-    return buffer, out
-
-
 def placement_rows(M: pin.SE3) -> np.ndarray:
     """``[R (row-major), t]`` of a placement, shape ``(12,)``: how the kernel reads placements."""
     return np.concatenate([M.rotation.ravel(), M.translation])
-
-
-class Twists:
-    """Pose-independent parts of the body twists, per kind of target, and where their columns go.
-
-    ``joint``: ``(6 nj, nJ)``, stacked per twin joint (the regressor's columns); ``frame`` and
-    ``base``: ``(6, n)``; each with the positions of its columns among the evaluated ones.
-    """
-
-    def __init__(self, n_columns: int):
-        self.n_columns = n_columns
-        self.blocks: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-
-    def set(self, kind: str, block: np.ndarray, where: np.ndarray | list[int] | slice) -> None:
-        """The twists of kind ``kind`` (``joint``, ``frame``, ``base``) and their column positions.
-
-        Raises:
-            ValueError: ``where`` is not a slice or a sequence of integers (a boolean mask or
-                floats would silently become other columns).
-        """
-        cols = np.arange(self.n_columns)[where] if isinstance(where, slice) else np.asarray(where)
-        if cols.size and not np.issubdtype(cols.dtype, np.integer):
-            raise ValueError(f"{kind} twist columns must be integers (positions), got dtype {cols.dtype}")
-        block = np.asarray(block)
-        if not np.issubdtype(block.dtype, np.floating) and not np.issubdtype(block.dtype, np.integer):
-            raise ValueError(f"{kind} twists must be real numbers, got dtype {block.dtype}")
-        self.blocks[kind] = (np.ascontiguousarray(block, dtype=float), np.ascontiguousarray(cols, dtype=np.intc))
-
-    def get(self, kind: str) -> tuple[int, np.ndarray | None, np.ndarray | None]:
-        """``(n, block, where)`` of a kind, ``(0, None, None)`` when it moves no column."""
-        if kind not in self.blocks:
-            return 0, None, None
-        block, where = self.blocks[kind]
-        return where.size, block, where
 
 
 #: Codes of the elementary motions of a chain, as the kernel reads them.
@@ -387,13 +327,6 @@ class Kernel:
         if handle:
             self._lib.pincal_kernel_free(handle)
 
-    def set_placements(self, placements: np.ndarray) -> None:
-        """Joint placements ``T_parent_joint`` of joints 1..nj, shape ``(nj, 12)`` (:func:`placement_rows`)."""
-        placements = np.ascontiguousarray(placements, dtype=float)
-        if placements.shape != (self.njoints, 12):
-            raise ValueError(f"placements must have shape ({self.njoints}, 12), got {placements.shape}")
-        self._lib.pincal_kernel_set_placements(self._handle, _ptr(placements))
-
     def set_targets(self, targets: Targets) -> None:
         """The chains :meth:`evaluate_theta` evaluates (a model's, once).
 
@@ -454,7 +387,11 @@ class Kernel:
         ``maps``: per kind of target (``joint``, ``frame``, ``base``), ``(S_k, where_k)``: the
         kind's slot map of the evaluated columns (slots x its columns) and their positions
         among the ``n_columns``; None for no twists. ``base=False``: ``T_ref_base`` = identity
-        (frames in the base frame). Outputs as :meth:`evaluate`.
+        (frames in the base frame).
+
+        Returns ``R`` ``(m, 3, 3)`` and ``p`` ``(m, 3)`` of ``T_ref_ee`` (with ``frames``), ``G``
+        ``(m, 6, n)`` (with ``maps`` and ``frames``) and, with ``measured = (p, R or None)``,
+        ``residual``, ``J`` (with ``jacobian``), ``e_p`` and ``e_r`` (full poses).
 
         Raises:
             ValueError: No chains set, arguments of the wrong shape or type.
@@ -466,15 +403,38 @@ class Kernel:
         theta = np.ascontiguousarray(theta, dtype=float)
         if theta.shape != (self.n_parameters,):
             raise ValueError(f"theta must have shape ({self.n_parameters},), got {theta.shape}")
-        _, Q, _ = self._inputs(0, Q, None)
+        Q = self._configurations(Q)
         m = Q.shape[0]
         twist = maps is not None
+        nc, blocks = self._maps(maps, n_columns)
+        out, addr, p_meas, R_meas = self._outputs(m, nc, twist, frames, measured, jacobian)
+        (nJ, SJ, wJ), (nF, SF, wF), (nB, SB, wB) = blocks["joint"], blocks["frame"], blocks["base"]
+        t0 = time.perf_counter()
+        status = self._lib.pincal_kernel_evaluate_theta(
+            self._handle, _ptr(theta), int(bool(base)), m, _address(Q), nc,
+            nJ, _address(SJ), _address(wJ), nF, _address(SF), _address(wF), nB, _address(SB), _address(wB),
+            addr.get("R"), addr.get("p"), _ptr(out.get("G")), _address(p_meas), _address(R_meas),
+            float(length), int(kinematic), addr.get("residual"), _ptr(out.get("J")),
+            addr.get("e_p"), addr.get("e_r"), threads(),
+        )  # fmt: skip
+        self.last_seconds = time.perf_counter() - t0
+        if status == 1:
+            raise ValueError(f"kernel arguments refused: column positions outside 0..{nc - 1}")
+        if status != 0:
+            raise RuntimeError(f"pincal kernel failed (status {status})")
+        return out
+
+    def _maps(
+        self, maps: dict[str, tuple[np.ndarray, np.ndarray]] | None, n_columns: object
+    ) -> tuple[int, dict[str, tuple[int, np.ndarray | None, np.ndarray | None]]]:
+        """The column count and, per kind, ``(n, S_k, where_k)`` of :meth:`evaluate_theta`'s maps, checked."""
+        assert self._targets is not None
         slots = self._targets.motions.size
         unknown = sorted(set(maps or {}) - set(TARGET_KINDS))
         if unknown:
             raise ValueError(f"unknown kinds of target in the maps: {', '.join(unknown)} (expected joint, frame, base)")
         try:
-            nc = operator.index(n_columns) if twist else 0
+            nc = operator.index(n_columns) if maps is not None else 0  # type: ignore[arg-type]
         except TypeError:
             raise ValueError(f"n_columns must be an integer, got {n_columns!r}") from None
         if nc < 0:
@@ -500,22 +460,7 @@ class Kernel:
                     "array of its n column positions"
                 )
             blocks[kind] = (w_k.size, S_k, w_k)
-        out, addr, p_meas, R_meas = self._outputs(m, nc, twist, frames, measured, jacobian)
-        (nJ, SJ, wJ), (nF, SF, wF), (nB, SB, wB) = blocks["joint"], blocks["frame"], blocks["base"]
-        t0 = time.perf_counter()
-        status = self._lib.pincal_kernel_evaluate_theta(
-            self._handle, _ptr(theta), int(bool(base)), m, _address(Q), nc,
-            nJ, _address(SJ), _address(wJ), nF, _address(SF), _address(wF), nB, _address(SB), _address(wB),
-            addr.get("R"), addr.get("p"), _ptr(out.get("G")), _address(p_meas), _address(R_meas),
-            float(length), int(kinematic), addr.get("residual"), _ptr(out.get("J")),
-            addr.get("e_p"), addr.get("e_r"), threads(),
-        )  # fmt: skip
-        self.last_seconds = time.perf_counter() - t0
-        if status == 1:
-            raise ValueError(f"kernel arguments refused: column positions outside 0..{nc - 1}")
-        if status != 0:
-            raise RuntimeError(f"pincal kernel failed (status {status})")
-        return out
+        return nc, blocks
 
     def _outputs(
         self,
@@ -557,100 +502,14 @@ class Kernel:
             out["J"] = np.empty((m * k, nc))
         return out, addr, p_meas, R_meas
 
-    def _check(self, twists: Twists) -> Twists:
-        """A snapshot of ``twists`` (what is checked is what is passed), shapes and types checked."""
-        snapshot = Twists(twists.n_columns)
-        snapshot.blocks = dict(twists.blocks)
-        for kind, (block, where) in snapshot.blocks.items():
-            rows = 6 * self.njoints if kind == "joint" else 6
-            if kind not in ("joint", "frame", "base") or block.shape != (rows, where.size):
-                raise ValueError(f"{kind} twists must have shape ({rows}, {where.size}), got {block.shape}")
-            if (
-                block.dtype != np.float64
-                or not block.flags.c_contiguous
-                or where.dtype != np.intc
-                or not where.flags.c_contiguous
-            ):
-                raise ValueError(f"{kind} twists must be C-contiguous float64 with C-contiguous intc columns")
-        return snapshot  # (the kernel itself refuses column positions outside 0..n_columns-1)
-
-    def _inputs(
-        self, frame_joint: object, Q: np.ndarray, placements: np.ndarray | None
-    ) -> tuple[int, np.ndarray, np.ndarray | None]:
-        """The frame joint as an int in range, ``Q`` and ``placements`` as checked float64 arrays."""
-        if placements is not None:
-            placements = np.ascontiguousarray(placements, dtype=float)
-            if placements.shape != (self.njoints, 12):
-                raise ValueError(f"placements must have shape ({self.njoints}, 12), got {placements.shape}")
-        try:
-            joint = operator.index(frame_joint)  # type: ignore[arg-type]
-        except TypeError:
-            raise ValueError(f"frame joint must be an integer in 0..{self.njoints}, got {frame_joint!r}") from None
-        if not 0 <= joint <= self.njoints:
-            raise ValueError(f"frame joint must be an integer in 0..{self.njoints}, got {joint}")
+    def _configurations(self, Q: np.ndarray) -> np.ndarray:
+        """``Q`` as a checked float64 array of shape ``(m, nq)``."""
         if np.iscomplexobj(Q):
             raise ValueError("configurations must be real numbers")
         Q = np.ascontiguousarray(Q, dtype=float)
         if Q.ndim != 2 or Q.shape[1] != self.nq:
             raise ValueError(f"configurations must have shape (m, {self.nq}), got {Q.shape}")
-        return joint, Q, placements
-
-    def evaluate(
-        self,
-        frame_joint: int,
-        frame_placement: np.ndarray,
-        ref_base: np.ndarray,
-        Q: np.ndarray,
-        twists: Twists | None,
-        frames: bool = True,
-        measured: tuple[np.ndarray, np.ndarray | None] | None = None,
-        length: float = 1.0,
-        jacobian: bool = True,
-        kinematic: bool = False,
-        placements: np.ndarray | None = None,
-    ) -> dict[str, np.ndarray]:
-        """One pass over the configurations ``Q`` (twin, ``(m, nq)``).
-
-        Returns ``R`` ``(m, 3, 3)`` and ``p`` ``(m, 3)`` of ``T_ref_ee`` (with ``frames``), ``G``
-        ``(m, 6, n)`` (with ``twists`` and ``frames``) and, with ``measured = (p, R or None)``,
-        ``residual``, ``J`` (with ``jacobian``), ``e_p`` and ``e_r`` (full poses). ``placements``:
-        set first, as by :meth:`set_placements`; None: the kernel's current joint placements,
-        which :meth:`evaluate_theta` sets too (the last call's, whichever it was).
-        """
-        frame_joint, Q, placements = self._inputs(frame_joint, Q, placements)
-        m = Q.shape[0]
-        nc = twists.n_columns if twists is not None else 0
-        if twists is not None:
-            twists = self._check(twists)
-        out, addr, p_meas, R_meas = self._outputs(m, nc, twists is not None, frames, measured, jacobian)
-        if twists is None:
-            twists = Twists(0)
-        nJ, BJ, wJ = twists.get("joint")
-        nF, BF, wF = twists.get("frame")
-        nB, BB, wB = twists.get("base")
-        fp = np.ascontiguousarray(frame_placement, dtype=float)
-        rb = np.ascontiguousarray(ref_base, dtype=float)
-        if fp.shape != (12,) or rb.shape != (12,):
-            raise ValueError("placements must be 12 numbers: R (row-major) and t")
-        inputs, (a_pl, a_fp, a_rb, a_BJ, a_BF, a_BB) = _packed([placements, fp, rb, BJ, BF, BB])
-        t0 = time.perf_counter()
-        status = self._lib.pincal_kernel_evaluate(
-            self._handle, a_pl, frame_joint, a_fp, a_rb, m, _address(Q), nc,
-            nJ, a_BJ, _address(wJ), nF, a_BF, _address(wF), nB, a_BB, _address(wB),
-            addr.get("R"), addr.get("p"), _ptr(out.get("G")), _address(p_meas), _address(R_meas),
-            float(length), int(kinematic), addr.get("residual"), _ptr(out.get("J")),
-            addr.get("e_p"), addr.get("e_r"), threads(),
-        )  # fmt: skip
-        del inputs  # (read by the call only)
-        self.last_seconds = time.perf_counter() - t0
-        if status == 1:
-            raise ValueError(
-                f"kernel arguments refused: frame joint {frame_joint} (0..{self.njoints}) or twist "
-                f"column positions outside 0..{nc - 1}"
-            )
-        if status != 0:
-            raise RuntimeError(f"pincal kernel failed (status {status})")
-        return out
+        return Q
 
 
 def _rebuild(

@@ -211,13 +211,11 @@ def _trial_step(
     costs (which cancels to rounding noise near the optimum).
     """
     z, g, A = here.z, here.g, here.A
-    compiled = kernel.lm_step(A, g, mu, z, lo, hi, bounded)  # the same steps in C++, when built
+    # the same steps in C++ when the kernel is built (``bounded``: whether any bound is finite,
+    # which lets it skip the active set and the clipping)
+    compiled = kernel.lm_step(A, g, mu, z, lo, hi, bounded)
     if compiled is not None:
         return compiled
-    if not bounded:  # no finite bound: no active set, no crossing, no clipping (the same numbers)
-        z_new = z + np.linalg.solve(A + mu * np.eye(z.size), -g)
-        v = z_new - z
-        return z_new, float(-(g @ v) - 0.5 * (v @ A @ v))
     active = ((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0))
     z_new = np.clip(z + _bounded_step(A, g, mu, z, lo, hi, active), lo, hi)
     v = z_new - z

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import numpy as np
@@ -39,11 +40,40 @@ def _pair(robot, preset, position_only):
     return ps, fast, slow
 
 
-def _one_joint_kernel():
-    """The kernel of a one-revolute-joint tree and the identity placement as the kernel reads it."""
-    model = pin.Model()
-    model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "a")
-    return kernel.Kernel.of(model), kernel.placement_rows(pin.SE3.Identity())
+def _direct_kernel(model, frame_joint, frame_placement):
+    """The kernel of ``model`` with a 6-D correction chain (tx ty tz rz ry rx) on every joint.
+
+    The parameters are the slot values themselves (``S = I``); at theta = 0 every chain is the
+    identity, so the joint placements are ``model``'s own and the twist of parameter ``6 j + k``
+    is the regressor's column block of joint ``j + 1`` times the chain's body Jacobian column
+    ``k`` (:func:`pincal.chain.chain_jacobian`). Returns the kernel, the column maps and ``B``
+    (``6 nj x 6 nj``: the twists are ``K @ B``).
+    """
+    from pincal.chain import chain_jacobian
+    from pincal.parameters import Motion
+
+    nj = model.njoints - 1
+    motions = [Motion.TX, Motion.TY, Motion.TZ, Motion.RZ, Motion.RY, Motion.RX]
+    k = kernel.Kernel.of(model)
+    rows = np.array([kernel.placement_rows(M) for M in list(model.jointPlacements)[1:]])
+    n = 6 * nj
+    k.set_targets(
+        kernel.Targets(
+            kinds=np.zeros(nj, dtype=np.intc),
+            joints=np.arange(1, nj + 1, dtype=np.intc),
+            starts=np.arange(0, n + 1, 6, dtype=np.intc),
+            motions=np.array([kernel.MOTIONS[m.value] for _ in range(nj) for m in motions], dtype=np.intc),
+            N=rows.copy(),
+            S_all=np.eye(n),
+            joint_rows=rows,
+            frame_joint=frame_joint,
+            frame_row=kernel.placement_rows(frame_placement),
+        )
+    )
+    maps = {"joint": (np.eye(n), np.arange(n, dtype=np.intc))}
+    gamma = chain_jacobian(motions, np.zeros(6))
+    B = np.kron(np.eye(nj), gamma)
+    return k, maps, B
 
 
 def _close(a, b, tol=1e-12):
@@ -157,22 +187,16 @@ def test_unknown_joint_stays_on_python():
 def test_kernel_matches_pinocchio_directly():
     """Unaligned and prismatic joints: the kernel's frames and regressor-chained twists vs Pinocchio."""
     model = pin.Model()
-    rng = np.random.default_rng(2)
     j1 = model.addJoint(0, pin.JointModelRevoluteUnaligned(np.array([0.0, 0.6, 0.8])), pin.SE3.Random(), "a")
     j2 = model.addJoint(j1, pin.JointModelPrismaticUnaligned(np.array([0.6, 0.0, 0.8])), pin.SE3.Random(), "b")
     j3 = model.addJoint(j2, pin.JointModelRUBY(), pin.SE3.Random(), "c")
     fp = pin.SE3.Random()
     model.addFrame(pin.Frame("tool", j3, fp, pin.FrameType.OP_FRAME))
     fid = model.getFrameId("tool")
-    k = kernel.Kernel.of(model)
-    assert k is not None
-    k.set_placements(np.array([kernel.placement_rows(M) for M in list(model.jointPlacements)[1:]]))
+    k, maps, B = _direct_kernel(model, j3, fp)
     data = model.createData()
     Q = np.array([pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq)) for _ in range(6)])
-    B = rng.normal(size=(6 * 3, 4))
-    tw = kernel.Twists(4)
-    tw.set("joint", B, [0, 1, 2, 3])
-    out = k.evaluate(j3, kernel.placement_rows(fp), kernel.placement_rows(pin.SE3.Identity()), Q, tw)
+    out = k.evaluate_theta(np.zeros(B.shape[1]), Q, maps, B.shape[1])
     for i, q in enumerate(Q):
         pin.forwardKinematics(model, data, q)
         K = pin.computeFrameKinematicRegressor(model, data, fid, pin.LOCAL)
@@ -185,21 +209,22 @@ def test_kernel_matches_pinocchio_directly():
 @needs_kernel
 def test_bad_shapes_are_refused():
     """Wrong array shapes are a clear error, never a read past an array."""
-    k, eye = _one_joint_kernel()
-    with pytest.raises(ValueError, match="placements must have shape"):
-        k.set_placements(np.zeros((2, 12)))
+    model = pin.Model()
+    model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "a")
+    k, maps, B = _direct_kernel(model, 1, pin.SE3.Identity())
+    theta = np.zeros(6)
+    with pytest.raises(ValueError, match="targets: joint_rows must be"):
+        k.set_targets(dataclasses.replace(k._targets, joint_rows=np.zeros((2, 12))))
     with pytest.raises(ValueError, match="configurations must have shape"):
-        k.evaluate(1, np.zeros(12), np.zeros(12), np.zeros((3, 2)), None)
-    tw = kernel.Twists(2)
-    tw.set("frame", np.ones((6, 1)), [5])  # column position 5 of 2
-    with pytest.raises(ValueError, match="column positions outside 0..1"):
-        k.evaluate(1, eye, eye, np.zeros((3, 1)), tw)
-    with pytest.raises(ValueError, match="frame joint must be an integer in 0..1, got 7"):
-        k.evaluate(7, eye, eye, np.zeros((3, 1)), None)
-    tw = kernel.Twists(2)
-    tw.set("joint", np.ones((5, 1)), [0])
-    with pytest.raises(ValueError, match="joint twists must have shape"):
-        k.evaluate(1, eye, eye, np.zeros((3, 1)), tw)
+        k.evaluate_theta(theta, np.zeros((3, 2)), maps, 6)
+    with pytest.raises(ValueError, match="theta must have shape"):
+        k.evaluate_theta(np.zeros(5), np.zeros((3, 1)), maps, 6)
+    with pytest.raises(ValueError, match="column positions outside 0..5"):  # position 7 of 6
+        k.evaluate_theta(theta, np.zeros((3, 1)), {"joint": (maps["joint"][0], np.arange(2, 8, dtype=np.intc))}, 6)
+    with pytest.raises(ValueError, match="joint map must be"):
+        k.evaluate_theta(theta, np.zeros((3, 1)), {"joint": (np.eye(5), np.arange(5, dtype=np.intc))}, 6)
+    with pytest.raises(ValueError, match="configurations must be real"):
+        k.evaluate_theta(theta, np.zeros((3, 1), dtype=complex), maps, 6)
 
 
 @needs_kernel
@@ -251,20 +276,22 @@ def test_one_model_from_several_threads(linkage, compiled):
 
 @needs_kernel
 def test_arguments_that_would_narrow_are_refused():
-    """A frame joint that is not an int in range, boolean or float column positions, complex Q."""
-    k, eye = _one_joint_kernel()
+    """Frame joints that are not an int in range, boolean or float column positions, complex Q."""
+    model = pin.Model()
+    model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "a")
+    k, maps, _ = _direct_kernel(model, 1, pin.SE3.Identity())
     for bad in (2**32 + 1, 2**64, 1.7, -1, 2):
-        with pytest.raises(ValueError, match="frame joint must be an integer in 0..1"):
-            k.evaluate(bad, eye, eye, np.zeros((3, 1)), None)
-    tw = kernel.Twists(4)
-    with pytest.raises(ValueError, match="must be integers"):
-        tw.set("frame", np.ones((6, 4)), np.ones(4, dtype=bool))
-    with pytest.raises(ValueError, match="must be integers"):
-        tw.set("frame", np.ones((6, 2)), [0.9, 2.9])
+        with pytest.raises(ValueError, match="frame_joint must be"):
+            k.set_targets(dataclasses.replace(k._targets, frame_joint=bad))
+    S = maps["joint"][0]
+    for where in (np.ones(6, dtype=bool), np.arange(6.0)):
+        with pytest.raises(ValueError, match="joint map must be"):
+            k.evaluate_theta(np.zeros(6), np.zeros((3, 1)), {"joint": (S, where)}, 6)
     with pytest.raises(ValueError, match="real numbers"):
-        k.evaluate(1, eye, eye, np.zeros((3, 1), dtype=complex), None)
+        k.evaluate_theta(np.zeros(6), np.zeros((3, 1), dtype=complex), maps, 6)
 
 
+@needs_kernel
 def test_bad_thread_counts_fall_back_with_a_warning(monkeypatch, caplog):
     """PINCAL_THREADS that is not a whole number >= 1 uses every core and says so."""
     for value in ("abc", "0", "-3"):
@@ -280,13 +307,15 @@ def test_bad_thread_counts_fall_back_with_a_warning(monkeypatch, caplog):
 @needs_kernel
 def test_frame_on_the_universe_has_no_joint_twists():
     """A frame on joint 0 (the universe): zero joint twists, as on the Python path, not an error."""
-    k, eye = _one_joint_kernel()
-    tw = kernel.Twists(2)
-    tw.set("joint", np.ones((6, 1)), [0])
-    tw.set("frame", np.arange(6.0)[:, None], [1])
-    out = k.evaluate(0, eye, eye, np.zeros((3, 1)), tw)
-    assert np.array_equal(out["G"][:, :, 0], np.zeros((3, 6)))
-    assert np.array_equal(out["G"][:, :, 1], np.tile(np.arange(6.0), (3, 1)))
+    model = pin.Model()
+    model.addJoint(0, pin.JointModelRZ(), pin.SE3.Random(), "a")
+    fp = pin.SE3.Random()
+    k, maps, _ = _direct_kernel(model, 0, fp)
+    out = k.evaluate_theta(np.zeros(6), np.array([[0.3], [1.0], [-2.0]]), maps, 6)
+    assert np.array_equal(out["G"], np.zeros((3, 6, 6)))
+    for i in range(3):  # the universe does not move: every configuration sees the frame's own placement
+        np.testing.assert_allclose(out["p"][i], fp.translation, atol=1e-15)
+        np.testing.assert_allclose(out["R"][i], fp.rotation, atol=1e-15)
 
 
 @needs_kernel
