@@ -66,7 +66,27 @@ _TYPES = {
 #: The C interface this module calls (``PINCAL_KERNEL_ABI`` in ``_kernel.cpp``).
 _ABI = 6
 
-_enabled = os.environ.get("PINCAL_KERNEL", "").strip().lower() not in ("python", "0", "off", "no")
+#: ``PINCAL_KERNEL`` values that switch the kernel off, and those that keep it on.
+KERNEL_OFF = ("python", "0", "off", "no", "false")
+KERNEL_ON = ("", "1", "on", "yes", "true", "kernel")
+
+
+def _kernel_switch(value: str) -> bool:
+    """Whether ``PINCAL_KERNEL=value`` leaves the kernel on; an unknown value says so (and keeps it on)."""
+    v = value.strip().lower()
+    if v in KERNEL_OFF:
+        return False
+    if v not in KERNEL_ON:
+        log.warning(
+            "PINCAL_KERNEL=%r is not one of %s (off) or %s (on): the kernel stays on",
+            value,
+            "/".join(KERNEL_OFF),
+            "/".join(x for x in KERNEL_ON if x),
+        )
+    return True
+
+
+_enabled = _kernel_switch(os.environ.get("PINCAL_KERNEL", ""))
 
 # pointers go over as addresses (``ndarray.ctypes.data``): half the cost of ``data_as``
 _D = _I = ctypes.c_void_p

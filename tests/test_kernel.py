@@ -542,3 +542,15 @@ def test_register_loop_agrees_with_python(linkage, monkeypatch):
             for name in fast:
                 assert abs(fast[name] - slow[name]) <= 1e-10 * max(1.0, abs(slow[name])), name
     assert results and all(r is not None for r in results[::2])  # the C++ loop ran (the Python one: None)
+
+
+def test_kernel_switch_values(caplog):
+    """PINCAL_KERNEL: the off values switch it off, the on values keep it on, anything else warns."""
+    for value in ("python", "0", "OFF", " no ", "false"):
+        assert not kernel._kernel_switch(value)
+    for value in ("", "1", "on", "Yes", "true", "kernel"):
+        assert kernel._kernel_switch(value)
+    assert not caplog.records
+    with caplog.at_level("WARNING", logger="pincal"):
+        assert kernel._kernel_switch("pyhton")
+    assert "PINCAL_KERNEL='pyhton'" in caplog.text and "stays on" in caplog.text
