@@ -33,7 +33,7 @@ import pinocchio as pin
 
 from pincal.chain import chain_placement, chain_transform
 from pincal.exceptions import DataError, ParameterError
-from pincal.kernel import MOTIONS, TARGET_KINDS, Kernel, Targets, placement_rows
+from pincal.kernel import MOTIONS, TARGET_KINDS, Kernel, Pass, Targets, placement_rows
 from pincal.parameters import Motion, ParameterSet, Target, TargetKind
 from pincal.poses import PoseSet
 from pincal.rigid import adjoint
@@ -493,7 +493,11 @@ class CalibrationModel:
         base: bool = True,
         **measured: Any,
     ) -> dict[str, np.ndarray]:
-        """One pass of the compiled kernel at ``theta``; with ``cols``, the twists of those columns.
+        """One pass of the compiled kernel at ``theta``; with ``cols``, the twists of those columns."""
+        return self._kernel_pass(Q, cols, base, **measured)(theta)
+
+    def _kernel_pass(self, Q: np.ndarray, cols: np.ndarray | None = None, base: bool = True, **measured: Any) -> Pass:
+        """The kernel's pass over configurations ``Q`` (twists of ``cols``), to call with theta.
 
         The kernel evaluates the chains itself (the placements and body Jacobians
         :meth:`_chains` and :meth:`_twist_blocks` give the Python path); what it needs of
@@ -503,7 +507,29 @@ class CalibrationModel:
         assert kernel is not None
         maps = self._twist_plan(cols).kernel_maps if cols is not None else None
         n = cols.size if cols is not None else 0
-        return kernel.evaluate_theta(theta, Q, maps, n, base=base, **measured)
+        return kernel.prepare(Q, maps, n, base=base, **measured)
+
+    def measured_pass(
+        self,
+        q: np.ndarray,
+        position: np.ndarray,
+        rotation: np.ndarray | None,
+        columns: np.ndarray,
+        jacobian: bool,
+        kinematic: bool,
+    ) -> Pass | None:
+        """:meth:`evaluate_measured` prepared once, to call with theta again and again; None without the kernel."""
+        if self._kernel is None:
+            return None
+        return self._kernel_pass(
+            self._twin_configurations(q),
+            np.asarray(columns, dtype=int) if jacobian else None,
+            frames=False,
+            measured=(position, rotation),
+            length=self.length,
+            jacobian=jacobian,
+            kinematic=kinematic,
+        )
 
     def evaluate_measured(
         self,
@@ -520,19 +546,8 @@ class CalibrationModel:
         The rows of :class:`pincal.residuals.PoseBlock`: ``residual``, ``J`` (with ``jacobian``),
         ``e_p`` and ``e_r`` (with ``rotation``).
         """
-        if self._kernel is None:
-            return None
-        theta = np.asarray(theta, dtype=float)
-        return self._run_kernel(
-            theta,
-            self._twin_configurations(q),
-            np.asarray(columns, dtype=int) if jacobian else None,
-            frames=False,
-            measured=(position, rotation),
-            length=self.length,
-            jacobian=jacobian,
-            kinematic=kinematic,
-        )
+        run = self.measured_pass(q, position, rotation, columns, jacobian, kinematic)
+        return None if run is None else run(np.asarray(theta, dtype=float))
 
     def _twists(
         self, theta: np.ndarray, K: np.ndarray | None, R_ref_ee: np.ndarray, p_ref_ee: np.ndarray, cols: np.ndarray

@@ -416,33 +416,33 @@ class Kernel:
         Raises:
             ValueError: No chains set, arguments of the wrong shape or type.
         """
+        return self.prepare(Q, maps, n_columns, base, frames, measured, length, jacobian, kinematic)(theta)
+
+    def prepare(
+        self,
+        Q: np.ndarray,
+        maps: dict[str, tuple[np.ndarray, np.ndarray]] | None,
+        n_columns: int = 0,
+        base: bool = True,
+        frames: bool = True,
+        measured: tuple[np.ndarray, np.ndarray | None] | None = None,
+        length: float = 1.0,
+        jacobian: bool = True,
+        kinematic: bool = False,
+    ) -> Pass:
+        """:meth:`evaluate_theta` with everything but ``theta`` checked and laid out once.
+
+        The returned pass is called with theta again and again (a solve's evaluations): the
+        checks, the output layout and the arguments of the C call are made here, not per call.
+
+        Raises:
+            ValueError: No chains set, arguments of the wrong shape or type.
+        """
         if self._targets is None:
             raise ValueError("no chains: call set_targets first")
-        if np.iscomplexobj(theta):
-            raise ValueError("theta must be real numbers")
-        theta = np.ascontiguousarray(theta, dtype=float)
-        if theta.shape != (self.n_parameters,):
-            raise ValueError(f"theta must have shape ({self.n_parameters},), got {theta.shape}")
         Q = self._configurations(Q)
-        m = Q.shape[0]
-        twist = maps is not None
         nc, blocks = self._maps(maps, n_columns)
-        out, addr, p_meas, R_meas = self._outputs(m, nc, twist, frames, measured, jacobian)
-        (nJ, SJ, wJ), (nF, SF, wF), (nB, SB, wB) = blocks["joint"], blocks["frame"], blocks["base"]
-        t0 = time.perf_counter()
-        status = self._lib.pincal_kernel_evaluate_theta(
-            self._handle, _ptr(theta), int(bool(base)), m, _address(Q), nc,
-            nJ, _address(SJ), _address(wJ), nF, _address(SF), _address(wF), nB, _address(SB), _address(wB),
-            addr.get("R"), addr.get("p"), _ptr(out.get("G")), _address(p_meas), _address(R_meas),
-            float(length), int(kinematic), addr.get("residual"), _ptr(out.get("J")),
-            addr.get("e_p"), addr.get("e_r"), threads(),
-        )  # fmt: skip
-        self.last_seconds = time.perf_counter() - t0
-        if status == 1:
-            raise ValueError(f"kernel arguments refused: column positions outside 0..{nc - 1}")
-        if status != 0:
-            raise RuntimeError(f"pincal kernel failed (status {status})")
-        return out
+        return Pass(self, Q, nc, blocks, maps is not None, base, frames, measured, length, jacobian, kinematic)
 
     def _maps(
         self, maps: dict[str, tuple[np.ndarray, np.ndarray]] | None, n_columns: object
@@ -482,46 +482,6 @@ class Kernel:
             blocks[kind] = (w_k.size, S_k, w_k)
         return nc, blocks
 
-    def _outputs(
-        self,
-        m: int,
-        nc: int,
-        twists: bool,
-        frames: bool,
-        measured: tuple[np.ndarray, np.ndarray | None] | None,
-        jacobian: bool,
-    ) -> tuple[dict[str, np.ndarray], dict[str, int], np.ndarray | None, np.ndarray | None]:
-        """The output arrays of a pass, their addresses, and the measured poses checked.
-
-        The small outputs share one buffer; ``G`` and ``J`` (the large ones) have their own,
-        so that dropping the Jacobian frees it.
-        """
-        p_meas = R_meas = None
-        k = 0
-        if measured is not None:
-            p_meas = np.ascontiguousarray(measured[0], dtype=float)
-            R_meas = None if measured[1] is None else np.ascontiguousarray(measured[1], dtype=float)
-            k = 3 if R_meas is None else 6
-            if p_meas.shape != (m, 3) or (R_meas is not None and R_meas.shape != (m, 3, 3)):
-                raise ValueError(f"measured positions (m, 3) and rotations (m, 3, 3) expected for m = {m}")
-        small = [("R", (m, 3, 3)), ("p", (m, 3))] if frames else []
-        if measured is not None:
-            small += [("residual", (m * k,)), ("e_p", (m, 3))] + ([("e_r", (m, 3))] if R_meas is not None else [])
-        buffer = np.empty(sum(math.prod(shape) for _, shape in small))
-        base, offset = buffer.ctypes.data, 0
-        out: dict[str, np.ndarray] = {}
-        addr: dict[str, int] = {}
-        for name, shape in small:
-            size = math.prod(shape)
-            out[name] = buffer[offset : offset + size].reshape(shape)
-            addr[name] = base + 8 * offset
-            offset += size
-        if frames and twists:
-            out["G"] = np.empty((m, 6, nc))
-        if measured is not None and jacobian and twists:
-            out["J"] = np.empty((m * k, nc))
-        return out, addr, p_meas, R_meas
-
     def _configurations(self, Q: np.ndarray) -> np.ndarray:
         """``Q`` as a checked float64 array of shape ``(m, nq)``."""
         if np.iscomplexobj(Q):
@@ -530,6 +490,101 @@ class Kernel:
         if Q.ndim != 2 or Q.shape[1] != self.nq:
             raise ValueError(f"configurations must have shape (m, {self.nq}), got {Q.shape}")
         return Q
+
+
+class Pass:
+    """One kind of kernel evaluation, prepared (:meth:`Kernel.prepare`): call it with theta.
+
+    Holds the checked inputs (configurations, maps, measured poses) and the arguments of the C
+    call; each call makes fresh outputs (the small ones share one buffer, theta's copy at its
+    head; ``G`` and ``J`` have their own, so that dropping the Jacobian frees it).
+    """
+
+    def __init__(
+        self,
+        kernel: Kernel,
+        Q: np.ndarray,
+        nc: int,
+        blocks: dict[str, tuple[int, np.ndarray | None, np.ndarray | None]],
+        twists: bool,
+        base: bool,
+        frames: bool,
+        measured: tuple[np.ndarray, np.ndarray | None] | None,
+        length: float,
+        jacobian: bool,
+        kinematic: bool,
+    ):
+        m = Q.shape[0]
+        p_meas = R_meas = None
+        k = 0
+        if measured is not None:
+            p_meas = np.ascontiguousarray(measured[0], dtype=float)
+            R_meas = None if measured[1] is None else np.ascontiguousarray(measured[1], dtype=float)
+            k = 3 if R_meas is None else 6
+            if p_meas.shape != (m, 3) or (R_meas is not None and R_meas.shape != (m, 3, 3)):
+                raise ValueError(f"measured positions (m, 3) and rotations (m, 3, 3) expected for m = {m}")
+        for _, _, w in blocks.values():
+            if w is not None and w.size and (int(w.min()) < 0 or int(w.max()) >= nc):
+                raise ValueError(f"kernel arguments refused: column positions outside 0..{nc - 1}")
+        self.kernel = kernel
+        self.n_parameters = kernel.n_parameters
+        self._keep = (Q, blocks, p_meas, R_meas)  # the arrays whose addresses the call passes
+        n = self.n_parameters
+        small = [("R", (m, 3, 3)), ("p", (m, 3))] if frames else []
+        if measured is not None:
+            small += [("residual", (m * k,)), ("e_p", (m, 3))] + ([("e_r", (m, 3))] if R_meas is not None else [])
+        layout, offset = [], n  # theta's copy first
+        for name, shape in small:
+            size = math.prod(shape)
+            layout.append((name, offset, offset + size, shape))
+            offset += size
+        self._layout = tuple(layout)
+        self._size = offset
+        self._offsets = {name: 8 * a for name, a, _, _ in layout}
+        self._G = (m, 6, nc) if frames and twists else None
+        self._J = (m * k, nc) if measured is not None and jacobian and twists else None
+        (nJ, SJ, wJ), (nF, SF, wF), (nB, SB, wB) = blocks["joint"], blocks["frame"], blocks["base"]
+        # (remembered addresses: a model evaluating a pose set again and again prepares again and again)
+        self._head = (int(bool(base)), m, _address(Q), nc, nJ, _address(SJ), _address(wJ), nF, _address(SF))
+        self._head += (_address(wF), nB, _address(SB), _address(wB))
+        self._meas = (_address(p_meas), _address(R_meas), float(length), int(bool(kinematic)))
+        self._threads = threads()
+
+    def __call__(self, theta: np.ndarray) -> dict[str, np.ndarray]:
+        """The outputs at ``theta`` (see :meth:`Kernel.evaluate_theta`).
+
+        Raises:
+            ValueError: Complex theta, or not of the kernel's parameter count.
+        """
+        if np.iscomplexobj(theta):
+            raise ValueError("theta must be real numbers")
+        n = self.n_parameters
+        if np.shape(theta) != (n,):
+            raise ValueError(f"theta must have shape ({n},), got {np.shape(theta)}")
+        buffer = np.empty(self._size)
+        buffer[:n] = theta
+        at = buffer.ctypes.data
+        o = self._offsets
+        out = {name: buffer[a:b].reshape(shape) for name, a, b, shape in self._layout}
+        G = J = None
+        if self._G is not None:
+            out["G"] = G = np.empty(self._G)
+        if self._J is not None:
+            out["J"] = J = np.empty(self._J)
+        kernel = self.kernel
+        t0 = time.perf_counter()
+        status = kernel._lib.pincal_kernel_evaluate_theta(
+            kernel._handle, at, *self._head,
+            at + o["R"] if "R" in o else None, at + o["p"] if "p" in o else None, _ptr(G), *self._meas,
+            at + o["residual"] if "residual" in o else None, _ptr(J),
+            at + o["e_p"] if "e_p" in o else None, at + o["e_r"] if "e_r" in o else None, self._threads,
+        )  # fmt: skip
+        kernel.last_seconds = time.perf_counter() - t0
+        if status == 1:
+            raise ValueError(f"kernel arguments refused: column positions outside 0..{self._head[3] - 1}")
+        if status != 0:
+            raise RuntimeError(f"pincal kernel failed (status {status})")
+        return out
 
 
 def _rebuild(

@@ -377,3 +377,25 @@ def test_pose_block_remembers_the_residuals_of_small_sets_only(linkage, monkeypa
     other.evaluation(theta, jacobian=True)
     other.model = CalibrationModel(linkage, make_preset("paper", linkage), length=1.0)
     assert not np.array_equal(other.evaluation(theta, jacobian=False).residual, full.residual)  # not the old model's
+
+
+def test_a_pose_block_subclass_keeps_its_own_evaluation_in_the_solve(linkage):
+    """The solve's prepared evaluations honour a subclass's ``evaluation`` (another Jacobian)."""
+    from pincal.calibration_model import CalibrationModel
+    from pincal.residuals import PoseBlock
+
+    model = CalibrationModel(linkage, make_preset("paper", linkage))
+    rng = np.random.default_rng(4)
+    truth = model.parameters.values(dict(PAPER_UPDATED))
+    poses = simulate_pose_set(model, truth, sample_configurations(model, 40, rng), rng, 1e-4, 1e-3)
+    calls = []
+
+    class Counted(PoseBlock):
+        def evaluation(self, theta, columns=None, jacobian=True, kinematic=False):  # noqa: D102
+            calls.append(jacobian)
+            return super().evaluation(theta, columns, jacobian, kinematic)
+
+    counted = calibrate(model, Counted(model, poses))
+    plain = calibrate(model, PoseBlock(model, poses))
+    assert sum(calls) >= counted.solver.evaluations + 1  # the analysis and every solver evaluation
+    np.testing.assert_array_equal(counted.values, plain.values)  # the same numbers either way

@@ -554,3 +554,33 @@ def test_kernel_switch_values(caplog):
     with caplog.at_level("WARNING", logger="pincal"):
         assert kernel._kernel_switch("pyhton")
     assert "PINCAL_KERNEL='pyhton'" in caplog.text and "stays on" in caplog.text
+
+
+@needs_kernel
+def test_a_prepared_pass_is_evaluate_theta(linkage):
+    """A pass prepared once gives evaluate_theta's numbers at every theta, in fresh arrays each call."""
+    ps = make_preset("paper", linkage)
+    model = CalibrationModel(linkage, ps)
+    k = model.kernel
+    cols = np.flatnonzero(ps.free_mask)
+    maps = model._twist_plan(cols).kernel_maps
+    rng = np.random.default_rng(5)
+    Q = linkage.expand_many(rng.uniform(-0.5, 0.5, (7, linkage.nq)))
+    measured = (rng.normal(size=(7, 3)), np.array([pin.exp3(rng.normal(size=3)) for _ in range(7)]))
+    run = k.prepare(Q, maps, cols.size, measured=measured, length=0.3)
+    first = run(ps.nominal)
+    kept = {name: a.copy() for name, a in first.items()}
+    for theta in (ps.nominal, ps.nominal + rng.normal(scale=1e-2, size=ps.nominal.size)):
+        got = run(theta)
+        want = k.evaluate_theta(theta, Q, maps, cols.size, measured=measured, length=0.3)
+        assert set(got) == set(want) == {"R", "p", "G", "residual", "J", "e_p", "e_r"}
+        for name in want:
+            np.testing.assert_array_equal(got[name], want[name])
+    for name, a in first.items():  # later calls wrote into arrays of their own
+        np.testing.assert_array_equal(a, kept[name])
+    with pytest.raises(ValueError, match="theta must have shape"):
+        run(ps.nominal[:-1])
+    with pytest.raises(ValueError, match="theta must be real"):
+        run(ps.nominal + 0j)
+    with pytest.raises(ValueError, match="measured positions"):
+        k.prepare(Q, maps, cols.size, measured=(measured[0][:3], None))

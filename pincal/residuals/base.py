@@ -111,22 +111,41 @@ class Problem:
             known[1] if known is not None and b is known[0] else b.evaluate(theta, columns, jacobian, kinematic)
             for b in self.blocks
         ]
-        r = np.concatenate([p.residual for p in parts]) if len(parts) > 1 else parts[0].residual
-        if not jacobian:
-            return Rows(r, None)
-        Js = [p.jacobian for p in parts]
-        assert all(J is not None for J in Js)
-        J = np.vstack(Js) if len(Js) > 1 else Js[0]  # type: ignore[arg-type]
-        return Rows(r, J)
+        return _stacked(parts, jacobian)
 
     def function(self, columns: np.ndarray, theta: np.ndarray) -> Fun:
-        """``x -> (r, J)`` for a solver: ``theta`` with ``theta[columns] = x``."""
+        """``x -> (r, J)`` for a solver: ``theta`` with ``theta[columns] = x``.
+
+        A block with a ``rows_function(columns, jacobian)`` method (a pose block) is prepared
+        once for the solve's evaluations; the others are asked through :meth:`ResidualBlock.evaluate`.
+        """
         base = np.array(theta, dtype=float)
+        prepared: dict[bool, list[Callable[[np.ndarray], Rows]]] = {}
+
+        def rows_of(block: ResidualBlock, jac: bool) -> Callable[[np.ndarray], Rows]:
+            rows_function = getattr(block, "rows_function", None)
+            if rows_function is not None:
+                return rows_function(columns, jac)  # type: ignore[no-any-return]
+            return lambda th: block.evaluate(th, columns, jac)
 
         def fun(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
             th = base.copy()
             th[columns] = x
-            rows = self.evaluate(th, columns, jac)
+            runs = prepared.get(jac)
+            if runs is None:
+                runs = prepared[jac] = [rows_of(b, jac) for b in self.blocks]
+            rows = _stacked([run(th) for run in runs], jac)
             return rows.residual, rows.jacobian
 
         return fun
+
+
+def _stacked(parts: list[Rows], jacobian: bool) -> Rows:
+    """The rows of several blocks, one below the other."""
+    r = np.concatenate([p.residual for p in parts]) if len(parts) > 1 else parts[0].residual
+    if not jacobian:
+        return Rows(r, None)
+    Js = [p.jacobian for p in parts]
+    assert all(J is not None for J in Js)
+    J = np.vstack(Js) if len(Js) > 1 else Js[0]  # type: ignore[arg-type]
+    return Rows(r, J)

@@ -15,6 +15,7 @@ and ``R_e = R_pred^T R_meas``::
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,6 +82,34 @@ class PoseBlock:
         ev = self.evaluation(theta, columns, jacobian, kinematic)
         return Rows(ev.residual, ev.jacobian)
 
+    def rows_function(
+        self, columns: np.ndarray, jacobian: bool = True, kinematic: bool = False
+    ) -> Callable[[np.ndarray], Rows]:
+        """:meth:`evaluate` with the columns and flags fixed, prepared once: ``theta -> Rows``.
+
+        What :meth:`pincal.residuals.Problem.function` calls again and again (see :meth:`evaluator`).
+        """
+        run = self.evaluator(columns, jacobian, kinematic)
+
+        def rows(theta: np.ndarray) -> Rows:
+            ev = run(theta)
+            return Rows(ev.residual, ev.jacobian)
+
+        return rows
+
+    def evaluator(
+        self, columns: np.ndarray | None = None, jacobian: bool = True, kinematic: bool = False
+    ) -> Callable[[np.ndarray], Evaluation]:
+        """:meth:`evaluation` with the columns and flags fixed, prepared once: ``theta -> Evaluation``.
+
+        The compiled kernel's pass (its checks, the output layout, the C call's arguments) is
+        made here, once for a solve's evaluations. A subclass that overrides :meth:`evaluation`
+        (another Jacobian) has its own method called.
+        """
+        if type(self).evaluation is not PoseBlock.evaluation:
+            return lambda theta: self.evaluation(theta, columns, jacobian, kinematic)
+        return self._evaluator(columns, jacobian, kinematic)
+
     def evaluation(
         self, theta: np.ndarray, columns: np.ndarray | None = None, jacobian: bool = True, kinematic: bool = False
     ) -> Evaluation:
@@ -91,44 +120,42 @@ class PoseBlock:
         identifiability analysis should see. ``columns`` restricts the Jacobian to those
         parameter indices (default: all).
         """
-        model, poses = self.model, self.poses
         theta = np.asarray(theta, dtype=float)
-        key = theta.tobytes()
         if not jacobian:
-            known = self._recent.get(key)
-            if known is not None and known[0] is model and known[1] is poses:
-                return known[2]
+            known = self._known(theta.tobytes())
+            if known is not None:
+                return known
+        return self._evaluator(columns, jacobian, kinematic)(theta)
+
+    def _known(self, key: bytes) -> Evaluation | None:
+        known = self._recent.get(key)
+        return known[2] if known is not None and known[0] is self.model and known[1] is self.poses else None
+
+    def _evaluator(
+        self, columns: np.ndarray | None, jacobian: bool, kinematic: bool
+    ) -> Callable[[np.ndarray], Evaluation]:
+        model, poses = self.model, self.poses
         cols = np.arange(len(model.parameters)) if columns is None else np.asarray(columns, dtype=int)
         rotation = None if poses.position_only else poses.rotation
-        out = model.evaluate_measured(theta, poses.q, poses.position, rotation, cols, jacobian, kinematic)
-        if out is not None:  # the compiled kernel: the same rows in one pass
-            return self._remember(key, Evaluation(out["residual"], out.get("J"), out["e_p"], out.get("e_r")))
-        pred = model.predict_frames(theta, poses.q, cols, twists=jacobian)
-        e_p = poses.position - pred.position
-        m = len(poses)
-        e_r = None
-        if not poses.position_only:
-            R_e = np.transpose(pred.rotation, (0, 2, 1)) @ poses.rotation
-            e_r = log3(R_e)
-            residual = np.hstack([e_p, model.length * e_r]).ravel()
-        else:
-            residual = e_p.ravel()
-        if not jacobian:
-            return self._remember(key, Evaluation(residual, None, e_p, e_r))
-        G = pred.twists
-        assert G is not None
-        k = self.rows_per_pose
-        J = np.empty((m, k, cols.size))
-        np.matmul(-pred.rotation, G[:, :3, :], out=J[:, :3, :])
-        if not poses.position_only:
-            if kinematic:
-                J[:, 3:, :] = -model.length * G[:, 3:, :]
-            else:
-                A = -model.length * (jlog3(R_e, e_r) @ np.transpose(R_e, (0, 2, 1)))
-                np.matmul(A, G[:, 3:, :], out=J[:, 3:, :])
-        return self._remember(key, Evaluation(residual, J.reshape(k * m, cols.size), e_p, e_r))
+        compiled = model.measured_pass(poses.q, poses.position, rotation, cols, jacobian, kinematic)
 
-    def _remember(self, key: bytes, ev: Evaluation) -> Evaluation:
+        def run(theta: np.ndarray) -> Evaluation:
+            theta = np.asarray(theta, dtype=float)
+            key = theta.tobytes()
+            if not jacobian:
+                known = self._known(key)
+                if known is not None:
+                    return known
+            if compiled is not None:  # the compiled kernel: the same rows in one pass
+                out = compiled(theta)
+                ev = Evaluation(out["residual"], out.get("J"), out["e_p"], out.get("e_r"))
+            else:
+                ev = _python_evaluation(model, poses, theta, cols, jacobian, kinematic)
+            return self._remember(key, ev, model, poses)
+
+        return run
+
+    def _remember(self, key: bytes, ev: Evaluation, model: CalibrationModel, poses: PoseSet) -> Evaluation:
         """Keep the residuals of the last two parameter vectors (not the Jacobian), and return ``ev``.
 
         The residuals and errors are made read-only (they may be handed out again). A pose set
@@ -148,11 +175,41 @@ class PoseBlock:
             return ev
         recent = dict(self._recent)  # (replaced whole: readers in other threads see one or the other)
         recent.pop(key, None)
-        recent[key] = (self.model, self.poses, Evaluation(ev.residual, None, ev.position_error, ev.rotation_error))
+        recent[key] = (model, poses, Evaluation(ev.residual, None, ev.position_error, ev.rotation_error))
         while len(recent) > 2:
             del recent[next(iter(recent))]
         self._recent = recent
         return ev
+
+
+def _python_evaluation(
+    model: CalibrationModel, poses: PoseSet, theta: np.ndarray, cols: np.ndarray, jacobian: bool, kinematic: bool
+) -> Evaluation:
+    """:meth:`PoseBlock.evaluation` on the pure-Python path (no kernel)."""
+    pred = model.predict_frames(theta, poses.q, cols, twists=jacobian)
+    e_p = poses.position - pred.position
+    m = len(poses)
+    e_r = None
+    if not poses.position_only:
+        R_e = np.transpose(pred.rotation, (0, 2, 1)) @ poses.rotation
+        e_r = log3(R_e)
+        residual = np.hstack([e_p, model.length * e_r]).ravel()
+    else:
+        residual = e_p.ravel()
+    if not jacobian:
+        return Evaluation(residual, None, e_p, e_r)
+    G = pred.twists
+    assert G is not None
+    k = 3 if poses.position_only else 6
+    J = np.empty((m, k, cols.size))
+    np.matmul(-pred.rotation, G[:, :3, :], out=J[:, :3, :])
+    if not poses.position_only:
+        if kinematic:
+            J[:, 3:, :] = -model.length * G[:, 3:, :]
+        else:
+            A = -model.length * (jlog3(R_e, e_r) @ np.transpose(R_e, (0, 2, 1)))
+            np.matmul(A, G[:, 3:, :], out=J[:, 3:, :])
+    return Evaluation(residual, J.reshape(k * m, cols.size), e_p, e_r)
 
 
 def evaluate_poses(
