@@ -528,6 +528,7 @@ class Pass:
                 raise ValueError(f"kernel arguments refused: column positions outside 0..{nc - 1}")
         self.kernel = kernel
         self.n_parameters = kernel.n_parameters
+        self._nc = nc
         self._keep = (Q, blocks, p_meas, R_meas)  # the arrays whose addresses the call passes
         n = self.n_parameters
         small = [("R", (m, 3, 3)), ("p", (m, 3))] if frames else []
@@ -545,8 +546,8 @@ class Pass:
         self._J = (m * k, nc) if measured is not None and jacobian and twists else None
         (nJ, SJ, wJ), (nF, SF, wF), (nB, SB, wB) = blocks["joint"], blocks["frame"], blocks["base"]
         # (remembered addresses: a model evaluating a pose set again and again prepares again and again)
-        self._head = (int(bool(base)), m, _address(Q), nc, nJ, _address(SJ), _address(wJ), nF, _address(SF))
-        self._head += (_address(wF), nB, _address(SB), _address(wB))
+        self._head: tuple[int | None, ...] = (int(bool(base)), m, _address(Q), nc, nJ, _address(SJ), _address(wJ))
+        self._head += (nF, _address(SF), _address(wF), nB, _address(SB), _address(wB))
         self._meas = (_address(p_meas), _address(R_meas), float(length), int(bool(kinematic)))
         self._threads = threads()
 
@@ -565,7 +566,7 @@ class Pass:
         buffer[:n] = theta
         at = buffer.ctypes.data
         o = self._offsets
-        out = {name: buffer[a:b].reshape(shape) for name, a, b, shape in self._layout}
+        out: dict[str, np.ndarray] = {name: buffer[a:b].reshape(shape) for name, a, b, shape in self._layout}
         G = J = None
         if self._G is not None:
             out["G"] = G = np.empty(self._G)
@@ -581,7 +582,7 @@ class Pass:
         )  # fmt: skip
         kernel.last_seconds = time.perf_counter() - t0
         if status == 1:
-            raise ValueError(f"kernel arguments refused: column positions outside 0..{self._head[3] - 1}")
+            raise ValueError(f"kernel arguments refused: column positions outside 0..{self._nc - 1}")
         if status != 0:
             raise RuntimeError(f"pincal kernel failed (status {status})")
         return out

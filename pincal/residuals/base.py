@@ -125,7 +125,7 @@ class Problem:
         def rows_of(block: ResidualBlock, jac: bool) -> Callable[[np.ndarray], Rows]:
             rows_function = getattr(block, "rows_function", None)
             if rows_function is not None:
-                return rows_function(columns, jac)  # type: ignore[no-any-return]
+                return rows_function(columns, jac)
             return lambda th: block.evaluate(th, columns, jac)
 
         def fun(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
