@@ -40,6 +40,7 @@
 #include <cmath>
 #include <memory>
 #include <mutex>
+#include <stdexcept>
 #include <utility>
 #include <exception>
 #include <thread>
@@ -304,10 +305,283 @@ int run(const Call& c, const Kernel* k, int threads) {
   return 0;
 }
 
+// The evaluated columns' slot maps, per kind of target (joint, frame, base): n columns, S
+// (slots x n, row-major), w (where they go among the nc columns).
+struct Maps {
+  int n[3];
+  const double* S[3];
+  const int* w[3];
+};
+
+// pincal_kernel_evaluate_theta's pass (the caller holds the kernel's lock and checked the maps).
+int evaluate(Kernel* k, const double* theta, int use_base, int m, const double* Q, int nc, const Maps& maps,
+             double* R_out, double* p_out, double* G_out, const double* p_meas, const double* R_meas, double length,
+             int kinematic, double* residual, double* J, double* e_p, double* e_r, int threads) {
+  const int nJ = maps.n[0], nF = maps.n[1], nB = maps.n[2];
+  const double *SJ = maps.S[0], *SF = maps.S[1], *SB = maps.S[2];
+  const int *wJ = maps.w[0], *wF = maps.w[1], *wB = maps.w[2];
+  pinocchio::Model& model = k->model;
+  const int nj = model.njoints - 1;
+  const int slots = static_cast<int>(k->motions.size());
+  std::vector<double> values(slots, 0.0);
+  for (int s = 0; s < slots; ++s) {
+    const double* row = k->S_all.data() + static_cast<std::ptrdiff_t>(s) * k->nparams;
+    double v = 0.0;
+    for (int i = 0; i < k->nparams; ++i) v += row[i] * theta[i];
+    values[s] = v;
+  }
+  std::vector<double> gamma(6L * std::max(slots, 1));
+  for (int j = 1; j <= nj; ++j) model.jointPlacements[j] = k->joint_default[j - 1];
+  SE3 frame = k->frame_default, ref_base = SE3::Identity();
+  for (const Target& t : k->targets) {
+    Mat3 R;
+    Vec3 p;
+    chain(k->motions.data() + t.start, values.data() + t.start, t.end - t.start, R, p, gamma.data() + 6L * t.start);
+    if (t.kind == 0) {
+      model.jointPlacements[t.joint] = SE3(t.N.rotation() * R, t.N.rotation() * p + t.N.translation());
+    } else if (t.kind == 1) {
+      frame = SE3(t.N.rotation() * R, t.N.rotation() * p + t.N.translation());
+    } else if (use_base) {
+      ref_base = SE3(R.transpose(), -(R.transpose() * p));
+    }
+  }
+  Call c{k,      k->frame_joint, frame,     ref_base, m, nc, Q, R_out, p_out, G_out, p_meas, R_meas, length,
+         kinematic, residual,       J,         e_p,      e_r, {}, {}, {}};
+  // twists: per kind, the columns with a nonzero twist, each from the slots of its targets
+  const struct {
+    int kind, n;
+    const double* S;
+    const int* w;
+    std::vector<Column>* out;
+  } kinds[3] = {{0, nJ, SJ, wJ, &c.joint_cols}, {1, nF, SF, wF, &c.frame_cols}, {2, nB, SB, wB, &c.base_cols}};
+  for (const auto& kind : kinds) {
+    if (kind.n <= 0) continue;
+    const int blocks = kind.kind == 0 ? nj : 1;
+    for (int b = 0; b < blocks; ++b) {
+      for (int col = 0; col < kind.n; ++col) {
+        Vec6 v = Vec6::Zero();
+        for (const Target& t : k->targets) {
+          if (t.kind != kind.kind || (kind.kind == 0 && t.joint != b + 1)) continue;
+          for (int s = t.start; s < t.end; ++s) {
+            const double a = kind.S[static_cast<std::ptrdiff_t>(s) * kind.n + col];
+            if (a != 0.0) v += a * Eigen::Map<const Vec6>(gamma.data() + 6L * s);
+          }
+        }
+        if (!v.isZero(0.0)) kind.out->push_back(Column{b, kind.w[col], v});
+      }
+    }
+  }
+  return run(c, k, threads);
+}
+
+// The columns' positions are within 0..nc-1.
+bool maps_ok(const Maps& maps, int nc) {
+  for (int kind = 0; kind < 3; ++kind)
+    for (int j = 0; j < maps.n[kind]; ++j)
+      if (maps.w[kind] == nullptr || maps.w[kind][j] < 0 || maps.w[kind][j] >= nc) return false;
+  return true;
+}
+
+using Mat = Eigen::MatrixXd;
+using Vec = Eigen::VectorXd;
+
+// pincal.solvers._trial_step: the damped step (A + mu I) v = -g from z inside the box [lo, hi]
+// (active set, stops on the bounds, clipping; `bounded`: whether any bound is finite), z_new
+// and the predicted decrease -g.v - v.A.v / 2. Returns 0, or 1 when a damped system could not
+// be solved. A is n x n, row-major (symmetric).
+int damped_step(int n, const double* A_, const double* g_, const double* z_, const double* lo_, const double* hi_,
+                double mu, int bounded, double* z_new, double* predicted) {
+  const Mat A = Eigen::Map<const RowMat>(A_, n, n);
+  const Eigen::Map<const Vec> g(g_, n), z(z_, n), lo(lo_, n), hi(hi_, n);
+  auto damped_solve = [&](const Mat& M, const Vec& rhs, Vec& out) {
+    Mat D = M;
+    D.diagonal().array() += mu;
+    Eigen::PartialPivLU<Mat> lu(D);
+    out = lu.solve(rhs);
+    return out.allFinite();
+  };
+  Vec step(n);
+  if (!bounded) {
+    if (!damped_solve(A, -g, step)) return 1;
+  } else {
+    std::vector<char> held(n);
+    bool any_active = false;
+    for (int i = 0; i < n; ++i) {
+      held[i] = (z[i] <= lo[i] && g[i] > 0.0) || (z[i] >= hi[i] && g[i] < 0.0);
+      any_active = any_active || held[i];
+    }
+    bool done = false;
+    if (!any_active) {
+      if (!damped_solve(A, -g, step)) return 1;
+      done = true;
+      for (int i = 0; i < n; ++i) {
+        const double t = z[i] + step[i];
+        if (t < lo[i] || t > hi[i]) done = false;
+      }
+    }
+    if (!done) {
+      step.setZero();
+      for (int pass = 0; pass <= n; ++pass) {
+        std::vector<int> free_, fixed;
+        for (int i = 0; i < n; ++i) (held[i] ? fixed : free_).push_back(i);
+        if (free_.empty()) break;
+        const int nf = static_cast<int>(free_.size());
+        Mat Af(nf, nf);
+        Vec rhs(nf), vf(nf);
+        for (int a = 0; a < nf; ++a) {
+          double r = -g[free_[a]];
+          for (int j : fixed) r -= A(free_[a], j) * step[j];
+          rhs[a] = r;
+          for (int b = 0; b < nf; ++b) Af(a, b) = A(free_[a], free_[b]);
+        }
+        if (!damped_solve(Af, rhs, vf)) return 1;
+        for (int a = 0; a < nf; ++a) step[free_[a]] = vf[a];
+        bool crossed = false;
+        for (int i : free_) {
+          const double t = z[i] + step[i];
+          if (t < lo[i] || t > hi[i]) {
+            step[i] = (t < lo[i] ? lo[i] : hi[i]) - z[i];
+            held[i] = 1;
+            crossed = true;
+          }
+        }
+        if (!crossed) break;
+      }
+    }
+  }
+  Vec v(n);
+  for (int i = 0; i < n; ++i) {
+    double t = z[i] + step[i];
+    if (bounded) t = std::min(std::max(t, lo[i]), hi[i]);
+    z_new[i] = t;
+    v[i] = t - z[i];
+  }
+  *predicted = -g.dot(v) - 0.5 * v.dot(A * v);
+  return 0;
+}
+
+// pincal.solvers.levenberg_marquardt's loop over a pose set's pass (the caller holds the lock).
+// Scaled variables z = x / s; x goes into theta at `columns` (theta_base elsewhere). Every
+// evaluation writes its rows into residual, J, e_p, e_r (the last evaluated point's stay).
+// options = [max_iterations, gtol, xtol, ftol, ftol_rounding, min_damping, tau];
+// result = [z (nc), F, iterations, evaluations, status (0 gradient, 1 step, 2 cost, 3 stalled,
+// 4 max_iterations), whether the buffers hold the final point]; trace: per iteration that
+// reaches pincal.solvers' debug line, [F, F_trial, predicted, rho, mu] (NaN F: none).
+// Returns 0, or 3 when a damped system could not be solved (the caller runs the Python loop).
+int levenberg_marquardt(Kernel* k, const double* theta_base, const int* columns, int use_base, int m, const double* Q,
+                        int nc, const Maps& maps, const double* p_meas, const double* R_meas, double length,
+                        const double* z0, const double* scale, const double* lo, const double* hi, int bounded,
+                        const double* options, double* residual, double* J, double* e_p, double* e_r, double* result,
+                        double* trace, int threads) {
+  const int max_iterations = static_cast<int>(options[0]);
+  const double gtol = options[1], xtol = options[2], ftol = options[3], ftol_rounding = options[4];
+  const double min_damping = options[5], tau = options[6];
+  const int n = nc;
+  const int k_rows = R_meas != nullptr ? 6 : 3;
+  const std::ptrdiff_t rows = static_cast<std::ptrdiff_t>(k_rows) * m;
+  std::vector<double> theta(theta_base, theta_base + k->nparams);
+  const Eigen::Map<const Vec> s(scale, n);
+  struct Linear {
+    Vec z;
+    double F;
+    Mat A;
+    Vec g;
+  };
+  // the residual's linearisation at z: F, A = (J^T J) .* (s s^T), g = (J^T r) .* s
+  auto at = [&](const Vec& z, Linear& out) {
+    for (int i = 0; i < n; ++i) theta[columns[i]] = z[i] * scale[i];
+    const int status = evaluate(k, theta.data(), use_base, m, Q, nc, maps, nullptr, nullptr, nullptr, p_meas, R_meas,
+                                length, 0, residual, J, e_p, e_r, threads);
+    if (status != 0) throw std::runtime_error("evaluation failed");
+    const Eigen::Map<const RowMat> Jm(J, rows, n);
+    const Eigen::Map<const Vec> r(residual, rows);
+    Mat AtA = Mat::Zero(n, n);
+    AtA.selfadjointView<Eigen::Lower>().rankUpdate(Jm.transpose());
+    AtA.triangularView<Eigen::StrictlyUpper>() = AtA.transpose();
+    out.A = AtA.array() * (s * s.transpose()).array();
+    out.g = (Jm.transpose() * r).cwiseProduct(s);
+    out.F = 0.5 * r.squaredNorm();
+    out.z = z;
+  };
+  auto max_diag = [&](const Mat& A) { return n ? A.diagonal().maxCoeff() : 1.0; };
+  Linear here, trial;
+  at(Eigen::Map<const Vec>(z0, n), here);
+  bool final_in_buffers = true;
+  double mu = tau * std::max(max_diag(here.A), 1e-300);
+  const double mu_min = min_damping * mu / tau;
+  double nu = 2.0;
+  int evals = 1, status = 4, it = 0;
+  for (int t = 0; t < max_iterations; ++t) trace[5 * t] = std::nan("");
+  Vec z_new(n);
+  for (it = 1; it <= max_iterations; ++it) {
+    double pg = 0.0;  // the projected gradient's largest entry
+    for (int i = 0; i < n; ++i) {
+      const double c = std::min(std::max(here.z[i] - here.g[i], lo[i]), hi[i]);
+      pg = std::max(pg, std::abs(here.z[i] - c));
+    }
+    if (pg <= gtol * std::max(1.0, here.F)) {
+      status = 0;
+      break;
+    }
+    double predicted = 0.0;
+    // (A is symmetric to the bit: its column-major storage is its row-major one)
+    if (damped_step(n, here.A.data(), here.g.data(), here.z.data(), lo, hi, mu, bounded, z_new.data(), &predicted) != 0)
+      return 3;
+    if ((z_new - here.z).norm() <= xtol * (here.z.norm() + xtol)) {
+      status = 1;
+      break;
+    }
+    if (nu == 2.0 && std::abs(predicted) <= ftol_rounding * here.F) {  // below rounding: not evaluated
+      status = 2;
+      break;
+    }
+    double rho = -1.0, F_trial = here.F;
+    if (predicted > 0) {
+      at(z_new, trial);
+      ++evals;
+      final_in_buffers = false;
+      F_trial = trial.F;
+      rho = (here.F - trial.F) / predicted;
+    }
+    double* row = trace + 5L * (it - 1);
+    row[0] = here.F;
+    row[1] = F_trial;
+    row[2] = predicted;
+    row[3] = rho;
+    row[4] = mu;
+    if (rho > 0) {
+      const bool small = here.F - trial.F <= ftol * here.F;
+      std::swap(here, trial);
+      final_in_buffers = true;
+      mu = std::max(mu * std::max(1.0 / 3.0, 1.0 - std::pow(2.0 * rho - 1.0, 3.0)), mu_min);
+      nu = 2.0;
+      if (small) {
+        status = 2;
+        break;
+      }
+    } else {
+      mu = mu * nu;
+      nu = 2.0 * nu;
+      if (mu > 1e20 * std::max(1.0, max_diag(here.A))) {
+        status = 3;
+        break;
+      }
+    }
+  }
+  if (it > max_iterations) it = max_iterations;
+  for (int i = 0; i < n; ++i) result[i] = here.z[i];
+  result[n] = here.F;
+  result[n + 1] = it;
+  result[n + 2] = evals;
+  result[n + 3] = status;
+  result[n + 4] = final_in_buffers ? 1.0 : 0.0;
+  return 0;
+}
+
 }  // namespace
 
 #define PINCAL_API __attribute__((visibility("default")))
-#define PINCAL_KERNEL_ABI 6
+#define PINCAL_KERNEL_ABI 7
 
 extern "C" {
 
@@ -398,62 +672,11 @@ PINCAL_API int pincal_kernel_evaluate_theta(void* kernel, const double* theta, i
   auto* k = static_cast<Kernel*>(kernel);
   if (k == nullptr || !k->has_targets || m < 0 || nc < 0) return 1;
   std::lock_guard<std::mutex> lock(k->mutex);
-  for (const auto& [n, w] : {std::pair<int, const int*>{nJ, wJ}, {nF, wF}, {nB, wB}})
-    for (int j = 0; j < n; ++j)
-      if (w == nullptr || w[j] < 0 || w[j] >= nc) return 1;
+  const Maps maps{{nJ, nF, nB}, {SJ, SF, SB}, {wJ, wF, wB}};
+  if (!maps_ok(maps, nc)) return 1;
   try {
-    pinocchio::Model& model = k->model;
-    const int nj = model.njoints - 1;
-    const int slots = static_cast<int>(k->motions.size());
-    std::vector<double> values(slots, 0.0);
-    for (int s = 0; s < slots; ++s) {
-      const double* row = k->S_all.data() + static_cast<std::ptrdiff_t>(s) * k->nparams;
-      double v = 0.0;
-      for (int i = 0; i < k->nparams; ++i) v += row[i] * theta[i];
-      values[s] = v;
-    }
-    std::vector<double> gamma(6L * std::max(slots, 1));
-    for (int j = 1; j <= nj; ++j) model.jointPlacements[j] = k->joint_default[j - 1];
-    SE3 frame = k->frame_default, ref_base = SE3::Identity();
-    for (const Target& t : k->targets) {
-      Mat3 R;
-      Vec3 p;
-      chain(k->motions.data() + t.start, values.data() + t.start, t.end - t.start, R, p, gamma.data() + 6L * t.start);
-      if (t.kind == 0) {
-        model.jointPlacements[t.joint] = SE3(t.N.rotation() * R, t.N.rotation() * p + t.N.translation());
-      } else if (t.kind == 1) {
-        frame = SE3(t.N.rotation() * R, t.N.rotation() * p + t.N.translation());
-      } else if (use_base) {
-        ref_base = SE3(R.transpose(), -(R.transpose() * p));
-      }
-    }
-    Call c{k,      k->frame_joint, frame,     ref_base, m, nc, Q, R_out, p_out, G_out, p_meas, R_meas, length,
-           kinematic, residual,       J,         e_p,      e_r, {}, {}, {}};
-    // twists: per kind, the columns with a nonzero twist, each from the slots of its targets
-    const struct {
-      int kind, n;
-      const double* S;
-      const int* w;
-      std::vector<Column>* out;
-    } kinds[3] = {{0, nJ, SJ, wJ, &c.joint_cols}, {1, nF, SF, wF, &c.frame_cols}, {2, nB, SB, wB, &c.base_cols}};
-    for (const auto& kind : kinds) {
-      if (kind.n <= 0) continue;
-      const int blocks = kind.kind == 0 ? nj : 1;
-      for (int b = 0; b < blocks; ++b) {
-        for (int col = 0; col < kind.n; ++col) {
-          Vec6 v = Vec6::Zero();
-          for (const Target& t : k->targets) {
-            if (t.kind != kind.kind || (kind.kind == 0 && t.joint != b + 1)) continue;
-            for (int s = t.start; s < t.end; ++s) {
-              const double a = kind.S[static_cast<std::ptrdiff_t>(s) * kind.n + col];
-              if (a != 0.0) v += a * Eigen::Map<const Vec6>(gamma.data() + 6L * s);
-            }
-          }
-          if (!v.isZero(0.0)) kind.out->push_back(Column{b, kind.w[col], v});
-        }
-      }
-    }
-    return run(c, k, threads);
+    return evaluate(k, theta, use_base, m, Q, nc, maps, R_out, p_out, G_out, p_meas, R_meas, length, kinematic,
+                    residual, J, e_p, e_r, threads);
   } catch (...) {
     return 2;
   }
@@ -497,86 +720,37 @@ PINCAL_API int pincal_pivoted_columns(int m, int n, const double* A, int rank, d
   }
 }
 
-// pincal.solvers._trial_step: LM's damped step (A + mu I) v = -g from z inside the box [lo, hi]
-// with the active set of _bounded_step (variables on a bound whose descent leaves the box are
-// held; a variable the step would carry across its bound is stopped on it and the others
-// solved again), then z_new = clip(z + v) and the decrease its linear model predicts,
-// -g.v - v.A.v / 2 with v = z_new - z. A is n x n row-major (symmetric). Returns 0, or 1 when a
-// system could not be solved (the caller runs the Python version).
+// pincal.solvers.levenberg_marquardt on a pose set's residual (levenberg_marquardt above).
+// Packed: in = [z0, scale, lo, hi] (4 nc, scaled bounds). Returns 0, 1 (bad argument), 2
+// (exception), 3 (a damped system not solved: run the Python loop).
+PINCAL_API int pincal_kernel_lm(void* kernel, const double* theta_base, const int* columns, int use_base, int m,
+                                const double* Q, int nc, int nJ, const double* SJ, const int* wJ, int nF,
+                                const double* SF, const int* wF, int nB, const double* SB, const int* wB,
+                                const double* p_meas, const double* R_meas, double length, const double* in,
+                                int bounded, const double* options, double* residual, double* J, double* e_p,
+                                double* e_r, double* result, double* trace, int threads) {
+  auto* k = static_cast<Kernel*>(kernel);
+  if (k == nullptr || !k->has_targets || m < 0 || nc < 1 || p_meas == nullptr || options[0] < 1) return 1;
+  std::lock_guard<std::mutex> lock(k->mutex);
+  const Maps maps{{nJ, nF, nB}, {SJ, SF, SB}, {wJ, wF, wB}};
+  if (!maps_ok(maps, nc)) return 1;
+  for (int i = 0; i < nc; ++i)
+    if (columns[i] < 0 || columns[i] >= k->nparams) return 1;
+  try {
+    return levenberg_marquardt(k, theta_base, columns, use_base, m, Q, nc, maps, p_meas, R_meas, length, in, in + nc,
+                               in + 2 * nc, in + 3 * nc, bounded, options, residual, J, e_p, e_r, result, trace,
+                               threads);
+  } catch (...) {
+    return 2;
+  }
+}
+
+// pincal.solvers._trial_step (damped_step), for the Python loop.
 // Packed: in = [A (n*n), g, z, lo, hi], out = [z_new (n), predicted].
 PINCAL_API int pincal_lm_step(int n, const double* in, double mu, int bounded, double* out) {
-  const double *A_ = in, *g_ = in + static_cast<std::ptrdiff_t>(n) * n, *z_ = g_ + n, *lo_ = z_ + n, *hi_ = lo_ + n;
-  double *z_new = out, *predicted = out + n;
+  const double *A = in, *g = in + static_cast<std::ptrdiff_t>(n) * n, *z = g + n, *lo = z + n, *hi = lo + n;
   try {
-    using Mat = Eigen::MatrixXd;
-    using Vec = Eigen::VectorXd;
-    const Mat A = Eigen::Map<const RowMat>(A_, n, n);
-    const Eigen::Map<const Vec> g(g_, n), z(z_, n), lo(lo_, n), hi(hi_, n);
-    auto damped_solve = [&](const Mat& M, const Vec& rhs, Vec& out) {
-      Mat D = M;
-      D.diagonal().array() += mu;
-      Eigen::PartialPivLU<Mat> lu(D);
-      out = lu.solve(rhs);
-      return out.allFinite();
-    };
-    Vec step(n);
-    if (!bounded) {
-      if (!damped_solve(A, -g, step)) return 1;
-    } else {
-      std::vector<char> held(n);
-      bool any_active = false;
-      for (int i = 0; i < n; ++i) {
-        held[i] = (z[i] <= lo[i] && g[i] > 0.0) || (z[i] >= hi[i] && g[i] < 0.0);
-        any_active = any_active || held[i];
-      }
-      bool done = false;
-      if (!any_active) {
-        if (!damped_solve(A, -g, step)) return 1;
-        done = true;
-        for (int i = 0; i < n; ++i) {
-          const double t = z[i] + step[i];
-          if (t < lo[i] || t > hi[i]) done = false;
-        }
-      }
-      if (!done) {
-        step.setZero();
-        for (int pass = 0; pass <= n; ++pass) {
-          std::vector<int> free_, fixed;
-          for (int i = 0; i < n; ++i) (held[i] ? fixed : free_).push_back(i);
-          if (free_.empty()) break;
-          const int nf = static_cast<int>(free_.size());
-          Mat Af(nf, nf);
-          Vec rhs(nf), vf(nf);
-          for (int a = 0; a < nf; ++a) {
-            double r = -g[free_[a]];
-            for (int j : fixed) r -= A(free_[a], j) * step[j];
-            rhs[a] = r;
-            for (int b = 0; b < nf; ++b) Af(a, b) = A(free_[a], free_[b]);
-          }
-          if (!damped_solve(Af, rhs, vf)) return 1;
-          for (int a = 0; a < nf; ++a) step[free_[a]] = vf[a];
-          bool crossed = false;
-          for (int i : free_) {
-            const double t = z[i] + step[i];
-            if (t < lo[i] || t > hi[i]) {
-              step[i] = (t < lo[i] ? lo[i] : hi[i]) - z[i];
-              held[i] = 1;
-              crossed = true;
-            }
-          }
-          if (!crossed) break;
-        }
-      }
-    }
-    Vec v(n);
-    for (int i = 0; i < n; ++i) {
-      double t = z[i] + step[i];
-      if (bounded) t = std::min(std::max(t, lo[i]), hi[i]);
-      z_new[i] = t;
-      v[i] = t - z[i];
-    }
-    *predicted = -g.dot(v) - 0.5 * v.dot(A * v);
-    return 0;
+    return damped_step(n, A, g, z, lo, hi, mu, bounded, out, out + n);
   } catch (...) {
     return 1;
   }

@@ -189,6 +189,9 @@ def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, opti
             last[:] = [(np.array(x, dtype=float), Rows(r, J))]
         return r, J
 
+    # a pose set alone: Levenberg-Marquardt's loop in C++ (when the kernel is there)
+    lm = options.loss == "linear" and options.method in ("auto", "lm") and columns.size > 0
+    compiled = problem.compiled_loop(columns, start) if lm else None
     sol = solve(
         remembered,
         start[columns],
@@ -199,10 +202,13 @@ def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, opti
         options.loss,
         options.f_scale,
         options.max_iterations,
+        compiled=compiled,
     )
     theta = np.array(start, dtype=float)
     theta[columns] = sol.x
     rows = last[0][1] if last and np.array_equal(last[0][0], sol.x) else None
+    if compiled is not None and getattr(compiled, "rows", None) is not None:
+        rows = compiled.rows  # type: ignore[attr-defined]
     return Fit(theta, columns, sol, rows)
 
 

@@ -167,7 +167,8 @@ def analyse(
     """
     names = tuple(names if names is not None else parameters.free_names)
     n = len(names)
-    scale = scale_columns(parameters, names, length)
+    at = [parameters.index(name) for name in names]
+    scale = np.where(parameters.metres[at], 1.0, 1.0 / length)  # (scale_columns)
     if J.shape[0] > n:
         # Column norms, orthogonality and singular values are those of the triangular factor
         # of Js = J diag(scale) = Q Rf (Q orthonormal): work on the n x n factor, not on 6 m
@@ -177,10 +178,9 @@ def analyse(
         Js = J * scale[None, :]
     s = np.linalg.svd(Js, compute_uv=False) if n else np.zeros(0)
     smax = s[0] if s.size else 0.0
-    rank = int(np.sum(s > rtol * smax)) if smax > 0 else 0
+    rank = int(np.count_nonzero(s > rtol * smax)) if smax > 0 else 0
 
     # Bound-aware pivoting: weight each column by its bound half-width in scaled units.
-    at = [parameters.index(name) for name in names]
     lower, upper = parameters.lower[at], parameters.upper[at]
     bounded = np.isfinite(lower) & np.isfinite(upper)
     with np.errstate(invalid="ignore"):  # (inf - inf of an unbounded one is replaced below)
@@ -211,7 +211,7 @@ def analyse(
     sk = np.linalg.svd(Js[:, keep], compute_uv=False) if keep.size else np.zeros(0)
     if sk.size and sk[-1] > 0:
         cond = float(sk[0] / sk[-1])
-        O1 = float(np.exp(np.mean(np.log(sk))) / np.sqrt(max(n_poses, 1)))
+        O1 = float(np.exp(np.add.reduce(np.log(sk)) / sk.size) / np.sqrt(max(n_poses, 1)))  # (np.mean's arithmetic)
         O3 = float(sk[-1])
         O4 = float(sk[-1] ** 2 / sk[0])
     else:

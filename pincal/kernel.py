@@ -64,7 +64,7 @@ _TYPES = {
 }
 
 #: The C interface this module calls (``PINCAL_KERNEL_ABI`` in ``_kernel.cpp``).
-_ABI = 6
+_ABI = 7
 
 #: ``PINCAL_KERNEL`` values that switch the kernel off, and those that keep it on.
 KERNEL_OFF = ("python", "0", "off", "no", "false")
@@ -123,6 +123,12 @@ def _library() -> ctypes.CDLL | None:
         ctypes.c_void_p, _D, ctypes.c_int, ctypes.c_int, _D, ctypes.c_int,
         ctypes.c_int, _D, _I, ctypes.c_int, _D, _I, ctypes.c_int, _D, _I,
         _D, _D, _D, _D, _D, ctypes.c_double, ctypes.c_int, _D, _D, _D, _D, ctypes.c_int,
+    ]  # fmt: skip
+    lib.pincal_kernel_lm.restype = ctypes.c_int
+    lib.pincal_kernel_lm.argtypes = [
+        ctypes.c_void_p, _D, _I, ctypes.c_int, ctypes.c_int, _D, ctypes.c_int, ctypes.c_int, _D, _I, ctypes.c_int,
+        _D, _I, ctypes.c_int, _D, _I, _D, _D, ctypes.c_double, _D, ctypes.c_int, _D, _D, _D, _D, _D, _D, _D,
+        ctypes.c_int,
     ]  # fmt: skip
     lib.pincal_lm_step.restype = ctypes.c_int
     lib.pincal_lm_step.argtypes = [ctypes.c_int, _D, ctypes.c_double, ctypes.c_int, _D]
@@ -585,6 +591,66 @@ class Pass:
             raise ValueError(f"kernel arguments refused: column positions outside 0..{self._nc - 1}")
         if status != 0:
             raise RuntimeError(f"pincal kernel failed (status {status})")
+        return out
+
+    def levenberg_marquardt(
+        self,
+        theta: np.ndarray,
+        columns: np.ndarray,
+        z0: np.ndarray,
+        scale: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        bounded: bool,
+        options: tuple[float, ...],
+    ) -> dict[str, object] | None:
+        """:func:`pincal.solvers.levenberg_marquardt`'s loop in C++ on this pass's residual.
+
+        ``theta`` holds the other parameters; ``columns`` (this pass's columns) take ``z * scale``;
+        ``lo``, ``hi`` are the scaled bounds; ``options`` = ``(max_iterations, gtol, xtol, ftol,
+        ftol_rounding, min_damping, tau)``. Returns ``z``, ``F``, ``iterations``, ``evaluations``,
+        ``status`` (0 gradient, 1 step, 2 cost, 3 stalled, 4 max_iterations), ``trace`` (per
+        iteration ``[F, F_trial, predicted, rho, mu]``, NaN F where the iteration stopped
+        before) and, when the loop's last evaluation was at the solution (``final``), its
+        ``residual``, ``J``, ``e_p`` and ``e_r``; None when the C++ loop cannot run it (a pass
+        without a measured Jacobian, a damped system it could not solve): run the Python loop.
+        """
+        n = self._nc
+        if self._J is None or n < 1 or np.shape(columns) != (n,) or int(options[0]) < 1:
+            return None
+        theta = np.ascontiguousarray(theta, dtype=float)
+        if theta.shape != (self.n_parameters,):
+            raise ValueError(f"theta must have shape ({self.n_parameters},), got {theta.shape}")
+        cols = np.ascontiguousarray(columns, dtype=np.intc)
+        packed = np.concatenate([z0, scale, lo, hi]).astype(np.float64, copy=False)
+        opts = np.array(options, dtype=float)
+        iterations = int(options[0])
+        buffer = np.empty(self._size + n + 5 + 5 * iterations)
+        at = buffer.ctypes.data
+        o = self._offsets
+        J = np.empty(self._J)
+        kernel = self.kernel
+        status = kernel._lib.pincal_kernel_lm(
+            kernel._handle, _ptr(theta), _ptr(cols), *self._head, *self._meas[:3], _ptr(packed), int(bool(bounded)),
+            _ptr(opts), at + o["residual"], _ptr(J), at + o["e_p"], at + o["e_r"] if "e_r" in o else None,
+            at + 8 * self._size, at + 8 * (self._size + n + 5), self._threads,
+        )  # fmt: skip
+        if status == 3:
+            return None
+        if status != 0:
+            raise RuntimeError(f"pincal kernel failed (status {status})")
+        result = buffer[self._size : self._size + n + 5]
+        out: dict[str, object] = {
+            "z": result[:n].copy(),
+            "F": float(result[n]),
+            "iterations": int(result[n + 1]),
+            "evaluations": int(result[n + 2]),
+            "status": int(result[n + 3]),
+            "final": bool(result[n + 4]),
+            "trace": buffer[self._size + n + 5 :].reshape(iterations, 5),
+        }
+        if out["final"]:
+            out.update({name: buffer[a:b].reshape(shape) for name, a, b, shape in self._layout}, J=J)
         return out
 
 

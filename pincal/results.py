@@ -52,6 +52,11 @@ def percentile(x: np.ndarray, q: float) -> float:
     return b - d * (1.0 - t) if t >= 0.5 else a + d * t
 
 
+def _row_norms(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(a, axis=1)`` of real data (its arithmetic, without its checks)."""
+    return np.sqrt(np.add.reduce(a * a, axis=1))
+
+
 @dataclass(frozen=True)
 class ErrorStats:
     """Per-pose errors and their RMS (DESIGN's metrics).
@@ -136,8 +141,8 @@ class ErrorStats:
     @classmethod
     def of(cls, ev: Evaluation) -> ErrorStats:
         """Statistics of an evaluation."""
-        rot = None if ev.rotation_error is None else np.linalg.norm(ev.rotation_error, axis=1)
-        return cls(np.linalg.norm(ev.position_error, axis=1), rot, ev.position_error, ev.rotation_error)
+        rot = None if ev.rotation_error is None else _row_norms(ev.rotation_error)
+        return cls(_row_norms(ev.position_error), rot, ev.position_error, ev.rotation_error)
 
 
 @dataclass(frozen=True)

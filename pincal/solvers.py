@@ -53,6 +53,15 @@ from pincal.linalg import gram
 log = logging.getLogger(__name__)
 
 Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
+#: Levenberg-Marquardt's loop run elsewhere (the compiled kernel, :class:`pincal.residuals.pose.CompiledLoop`):
+#: ``(z0, scale, lo, hi, bounded, options) -> (z, F, iterations, evaluations, status code, trace)``
+#: or None (then the Python loop runs). ``options`` and the codes: :func:`levenberg_marquardt`.
+CompiledLoop = Callable[
+    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, tuple[float, ...]],
+    tuple[np.ndarray, float, int, int, int, np.ndarray] | None,
+]
+#: The status of a compiled loop's code.
+_STATUS = ("gradient", "step", "cost", "stalled", "max_iterations")
 LOSSES = ("linear", "huber", "soft_l1", "cauchy")
 METHODS = ("lm", "trf")
 _TAU = 1e-9  # initial damping relative to max diag(J^T J)
@@ -138,6 +147,7 @@ def levenberg_marquardt(
     ftol: float = 1e-10,
     ftol_rounding: float = FTOL_ROUNDING,
     min_damping: float = 0.0,
+    compiled: CompiledLoop | None = None,
 ) -> SolverResult:
     """Levenberg-Marquardt as in eq. (7), damping schedule and stopping tests in the module docstring.
 
@@ -154,13 +164,22 @@ def levenberg_marquardt(
         ftol_rounding: Relative predicted decrease that rounding cannot resolve ("cost").
         min_damping: Keep ``mu >= min_damping * max diag(J_0^T J_0)``, for ``J^T J`` singular by
             construction (redundant inverse kinematics): the damped system stays above rounding.
+        compiled: The same loop in C++ over ``fun``'s residual (a pose set's, on the kernel),
+            tried first: the same steps and tests; its sums (``J^T J``, norms) are Eigen's, so
+            the last bits differ from this loop's (``tests/test_solvers.py``).
     """
     t0 = time.perf_counter()
     n = x0.size
     lo = np.full(n, -np.inf) if lower is None else lower / scale
     hi = np.full(n, np.inf) if upper is None else upper / scale
-    here = _Linear.at(fun, np.clip(x0 / scale, lo, hi), scale)
+    z0 = np.clip(x0 / scale, lo, hi)
     bounded = bool(np.isfinite(lo).any() or np.isfinite(hi).any())
+    if compiled is not None and n and max_iterations >= 1:
+        options = (max_iterations, gtol, xtol, ftol, ftol_rounding, min_damping, _TAU)
+        result = _compiled_loop(compiled, z0, scale, lo, hi, bounded, options, t0)
+        if result is not None:
+            return result
+    here = _Linear.at(fun, z0, scale)
     mu = _TAU * max(float(np.max(np.diag(here.A))) if n else 1.0, 1e-300)
     mu_min = min_damping * mu / _TAU
     nu = 2.0
@@ -182,9 +201,7 @@ def levenberg_marquardt(
         if predicted > 0:  # the Jacobian comes with the trial residual (one kinematics pass)
             trial, evals = _Linear.at(fun, z_new, scale), evals + 1
             rho = (here.F - trial.F) / predicted
-        log.debug(
-            "LM %d: cost %.17e -> %.17e, predicted %.3e, rho %.3g, mu %.3g", it, here.F, trial.F, predicted, rho, mu
-        )
+        log.debug(_TRACE, it, here.F, trial.F, predicted, rho, mu)
         if rho > 0:
             small = here.F - trial.F <= ftol * here.F
             here = trial
@@ -198,6 +215,31 @@ def levenberg_marquardt(
                 status = "stalled"
                 break
     return SolverResult(here.z * scale, here.F, it, evals, converged, status, time.perf_counter() - t0, "lm")
+
+
+_TRACE = "LM %d: cost %.17e -> %.17e, predicted %.3e, rho %.3g, mu %.3g"
+
+
+def _compiled_loop(
+    compiled: CompiledLoop,
+    z0: np.ndarray,
+    scale: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    bounded: bool,
+    options: tuple[float, ...],
+    t0: float,
+) -> SolverResult | None:
+    """:func:`levenberg_marquardt` by its compiled loop (its debug lines logged after), or None."""
+    done = compiled(z0, scale, lo, hi, bounded, options)
+    if done is None:
+        return None
+    z, F, it, evals, code, trace = done
+    if log.isEnabledFor(logging.DEBUG):
+        for i, (F0, F1, predicted, rho, mu) in enumerate(trace[:it].tolist(), start=1):
+            if F0 == F0:  # (NaN: the iteration stopped before its step was tried)
+                log.debug(_TRACE, i, F0, F1, predicted, rho, mu)
+    return SolverResult(z * scale, F, it, evals, code < 3, _STATUS[code], time.perf_counter() - t0, "lm")
 
 
 def _trial_step(
@@ -314,12 +356,15 @@ def solve(
     loss: str = "linear",
     f_scale: float = 1e-3,
     max_iterations: int = 100,
+    compiled: CompiledLoop | None = None,
 ) -> SolverResult:
     """Solve with ``method``.
 
     ``auto`` is Levenberg-Marquardt (with the active-set bounds, if any) for the plain loss, and
     the trust-region solve for a robust loss: on bound-limited problems LM reaches the
     noise-free optimum to ~1e-13 m where trf stalls near 1e-9 m (measured on the paper preset).
+    ``compiled``: Levenberg-Marquardt's loop in C++ over ``fun``'s residual, tried first by ``lm``
+    (:func:`levenberg_marquardt`).
 
     Raises:
         UsageError: Unknown method or loss, or a robust loss with ``lm``.
@@ -331,7 +376,7 @@ def solve(
     if method == "lm":
         if loss != "linear":
             raise UsageError(f"loss {loss!r} needs method 'trf'; 'lm' minimises plain squares")
-        return levenberg_marquardt(fun, x0, scale, lower, upper, max_iterations)
+        return levenberg_marquardt(fun, x0, scale, lower, upper, max_iterations, compiled=compiled)
     if method == "trf":
         return trust_region(fun, x0, scale, lower, upper, loss, f_scale, max_iterations)
     raise UsageError(f"unknown method {method!r}: expected auto, {', '.join(METHODS)}")

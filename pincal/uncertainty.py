@@ -13,6 +13,7 @@ correlation is ``Cov_ij / (std_i std_j)``, and pairs with ``|corr| > 0.9`` are l
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 
@@ -62,9 +63,18 @@ def estimate(J: np.ndarray, r: np.ndarray, names: tuple[str, ...], columns: np.n
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     with np.errstate(divide="ignore", invalid="ignore"):
         corr = cov / np.outer(std, std)
-    upper_i, upper_j = np.triu_indices(p, 1)  # (i, j), i < j, row by row
+    upper_i, upper_j = _upper_pairs(p)  # (i, j), i < j, row by row
     high = np.flatnonzero(np.abs(corr[upper_i, upper_j]) > CORRELATION_LIMIT)
     pairs = [(names[upper_i[k]], names[upper_j[k]], float(corr[upper_i[k], upper_j[k]])) for k in high]
     for a in (std, cov, corr):
         a.setflags(write=False)
     return Uncertainty(names, std, cov, corr, float(np.sqrt(sigma2)), dof, tuple(pairs))
+
+
+@cache
+def _upper_pairs(p: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(p, 1)``, read-only (made once per size)."""
+    i, j = np.triu_indices(p, 1)
+    i.setflags(write=False)
+    j.setflags(write=False)
+    return i, j

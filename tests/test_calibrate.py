@@ -398,4 +398,9 @@ def test_a_pose_block_subclass_keeps_its_own_evaluation_in_the_solve(linkage):
     counted = calibrate(model, Counted(model, poses))
     plain = calibrate(model, PoseBlock(model, poses))
     assert sum(calls) >= counted.solver.evaluations + 1  # the analysis and every solver evaluation
-    np.testing.assert_array_equal(counted.values, plain.values)  # the same numbers either way
+    # the subclass runs the Python loop, the plain block the compiled one: the same steps
+    assert (counted.solver.iterations, counted.solver.evaluations) == (
+        plain.solver.iterations,
+        plain.solver.evaluations,
+    )
+    np.testing.assert_allclose(counted.values, plain.values, rtol=1e-10, atol=1e-13)

@@ -123,3 +123,105 @@ def test_lm_stops_when_rounding_is_all_that_is_left(linkage):
     assert stop.evaluations <= stop.iterations < grind.iterations
     assert abs(stop.cost - grind.cost) <= 1e-12 * grind.cost
     assert np.abs(stop.x - grind.x).max() < 1e-9
+
+
+def _compiled_case(robot, preset, n, position_only=False, bounds=None, seed=0):
+    from pincal import kernel
+    from pincal.calibration_model import CalibrationModel
+    from pincal.identifiability import analyse
+    from pincal.presets import make_preset
+    from pincal.residuals import PoseBlock, Problem
+    from pincal.synthetic import sample_configurations, simulate_pose_set
+
+    if not kernel.available():
+        pytest.skip("the compiled kernel was not built")
+    ps = make_preset(preset, robot, position_only)
+    if bounds is not None:
+        ps = ps.with_bounds(*bounds)
+    model = CalibrationModel(robot, ps)
+    rng = np.random.default_rng(seed)
+    truth = np.clip(ps.nominal + np.where(ps.free_mask, rng.normal(scale=2e-3, size=len(ps)), 0.0), ps.lower, ps.upper)
+    poses = simulate_pose_set(model, truth, sample_configurations(model, n, rng), rng, 1e-4, 1e-3)
+    block = PoseBlock(model, poses)
+    free = np.flatnonzero(ps.free_mask)
+    J0 = block.evaluation(ps.nominal, free, kinematic=True).jacobian
+    ident = analyse(J0, ps, model.length, n)  # the identifiable columns, as calibrate() solves for
+    cols = np.array([ps.index(name) for name in ident.identifiable])
+    fun = Problem(ps, [block], model.length).function(cols, ps.nominal)
+    scale = np.array([1.0 if ps.parameters[i].unit == "m" else 1.0 / model.length for i in cols])
+    return block, cols, fun, scale, ps
+
+
+@pytest.mark.parametrize(
+    ("preset", "n", "bounds", "cap"),
+    [("paper", 60, None, 100), ("paper", 200, (5e-4, 5e-4, {"dh", "hayati", "base"}), 100),
+     ("placements", 40, None, 100), ("paper", 60, None, 2), ("offsets", 30, None, 100)],
+)  # fmt: skip
+def test_the_compiled_loop_takes_the_python_loops_steps(linkage, ur5, preset, n, bounds, cap):
+    """The C++ loop and the Python loop: the same iterations, evaluations and stop, the optimum to rounding.
+
+    Covers an unbounded problem, bounds tight enough to be active (the active set), the
+    iteration cap and another robot.
+    """
+    from pincal.solvers import levenberg_marquardt
+
+    robot = ur5 if preset in ("placements", "offsets") else linkage
+    block, cols, fun, scale, ps = _compiled_case(robot, preset, n, bounds=bounds)
+    args = (fun, ps.nominal[cols], scale, ps.lower[cols], ps.upper[cols], cap)
+    loop = block.compiled_loop(cols, ps.nominal)
+    assert loop is not None
+    fast = levenberg_marquardt(*args, compiled=loop)
+    slow = levenberg_marquardt(*args)
+    assert (fast.iterations, fast.evaluations, fast.status, fast.converged) == (
+        slow.iterations,
+        slow.evaluations,
+        slow.status,
+        slow.converged,
+    )
+    assert abs(fast.cost - slow.cost) <= 1e-12 * slow.cost
+    np.testing.assert_allclose(fast.x, slow.x, rtol=1e-9, atol=1e-12)
+    if bounds is not None:  # the case does reach its bounds
+        lo, hi = ps.lower[cols], ps.upper[cols]
+        assert np.any((fast.x <= lo + 1e-12) | (fast.x >= hi - 1e-12))
+    if loop.rows is not None:  # the rows it hands back are those at its solution
+        theta = ps.nominal.copy()
+        theta[cols] = fast.x
+        fresh = block.evaluation(theta + 0.0, cols, jacobian=True)
+        np.testing.assert_allclose(loop.rows.jacobian, fresh.jacobian, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(loop.rows.residual, fresh.residual, rtol=0, atol=1e-14)
+
+
+def test_the_compiled_loop_logs_the_python_loops_lines(linkage, caplog):
+    """With debug logging, the C++ loop's iterations are logged as the Python loop logs them."""
+    import logging
+
+    from pincal.solvers import levenberg_marquardt
+
+    block, cols, fun, scale, ps = _compiled_case(linkage, "paper", 60)
+    args = (fun, ps.nominal[cols], scale, ps.lower[cols], ps.upper[cols], 100)
+    with caplog.at_level(logging.DEBUG, logger="pincal.solvers"):
+        levenberg_marquardt(*args, compiled=block.compiled_loop(cols, ps.nominal))
+        fast = [r.getMessage() for r in caplog.records if r.getMessage().startswith("LM ")]
+        caplog.clear()
+        levenberg_marquardt(*args)
+        slow = [r.getMessage() for r in caplog.records if r.getMessage().startswith("LM ")]
+    assert len(fast) == len(slow) >= 2
+    assert [m.split(":")[0] for m in fast] == [m.split(":")[0] for m in slow]
+
+
+def test_large_sets_and_overridden_evaluations_keep_the_python_loop(linkage, monkeypatch):
+    """Above COMPILED_LOOP_ROWS, or for a subclass with its own evaluation, there is no compiled loop."""
+    import pincal.residuals.pose as pose_module
+    from pincal.residuals import PoseBlock
+
+    block, cols, _, _, ps = _compiled_case(linkage, "paper", 60)
+    monkeypatch.setattr(pose_module, "COMPILED_LOOP_ROWS", 359)
+    assert block.compiled_loop(cols, ps.nominal) is None
+    monkeypatch.setattr(pose_module, "COMPILED_LOOP_ROWS", 360)
+    assert block.compiled_loop(cols, ps.nominal) is not None
+
+    class Other(PoseBlock):
+        def evaluation(self, theta, columns=None, jacobian=True, kinematic=False):  # noqa: D102
+            return super().evaluation(theta, columns, jacobian, kinematic)
+
+    assert Other(block.model, block.poses).compiled_loop(cols, ps.nominal) is None

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from pincal.parameters import ParameterSet
+
+if TYPE_CHECKING:
+    from pincal.solvers import CompiledLoop
 
 
 @dataclass(frozen=True)
@@ -112,6 +115,13 @@ class Problem:
             for b in self.blocks
         ]
         return _stacked(parts, jacobian)
+
+    def compiled_loop(self, columns: np.ndarray, theta: np.ndarray) -> CompiledLoop | None:
+        """Levenberg-Marquardt's loop in C++ for a problem of one pose block (its ``compiled_loop``), or None."""
+        if len(self.blocks) != 1:
+            return None
+        make = getattr(self.blocks[0], "compiled_loop", None)
+        return None if make is None else make(columns, theta)
 
     def function(self, columns: np.ndarray, theta: np.ndarray) -> Fun:
         """``x -> (r, J)`` for a solver: ``theta`` with ``theta[columns] = x``.

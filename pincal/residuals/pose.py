@@ -17,16 +17,25 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pincal.calibration_model import CalibrationModel
+from pincal.kernel import Pass
 from pincal.poses import PoseSet
 from pincal.residuals.base import Rows
 from pincal.rigid import jlog3, log3
 
+if TYPE_CHECKING:
+    from pincal.solvers import CompiledLoop as CompiledLoopType
+
 #: Largest residual (rows) a pose block remembers (:meth:`PoseBlock._remember`): 100,000 poses of 6 rows.
 REMEMBER_ROWS = 600_000
+#: Largest residual (rows) whose Levenberg-Marquardt loop runs in C++ (:meth:`PoseBlock.compiled_loop`):
+#: there the Python bookkeeping of each iteration is the cost; above, numpy's BLAS makes ``J^T J``
+#: faster than the kernel's Eigen would.
+COMPILED_LOOP_ROWS = 6_000
 
 
 @dataclass(frozen=True)
@@ -110,6 +119,22 @@ class PoseBlock:
             return lambda theta: self.evaluation(theta, columns, jacobian, kinematic)
         return self._evaluator(columns, jacobian, kinematic)
 
+    def compiled_loop(self, columns: np.ndarray, theta: np.ndarray) -> CompiledLoopType | None:
+        """Levenberg-Marquardt's loop in C++ over these rows (``theta[columns]`` the variables), or None.
+
+        None without the kernel, for a subclass that overrides :meth:`evaluation`, and above
+        ``COMPILED_LOOP_ROWS`` rows (see :func:`pincal.solvers.levenberg_marquardt`).
+        """
+        if (
+            type(self).evaluation is not PoseBlock.evaluation
+            or len(self.poses) * self.rows_per_pose > COMPILED_LOOP_ROWS
+        ):
+            return None
+        cols = np.asarray(columns, dtype=int)
+        rotation = None if self.poses.position_only else self.poses.rotation
+        run = self.model.measured_pass(self.poses.q, self.poses.position, rotation, cols, True, False)
+        return None if run is None else CompiledLoop(self, run, theta, cols)
+
     def evaluation(
         self, theta: np.ndarray, columns: np.ndarray | None = None, jacobian: bool = True, kinematic: bool = False
     ) -> Evaluation:
@@ -180,6 +205,46 @@ class PoseBlock:
             del recent[next(iter(recent))]
         self._recent = recent
         return ev
+
+
+class CompiledLoop:
+    """Levenberg-Marquardt's loop in C++ over a pose block (:meth:`PoseBlock.compiled_loop`).
+
+    Called as :data:`pincal.solvers.CompiledLoop`. After a solve, ``rows`` holds the residual and
+    Jacobian at the solution when the loop's last evaluation was there (else None), and the
+    block remembers the residuals there (:meth:`PoseBlock._remember`).
+    """
+
+    def __init__(self, block: PoseBlock, run: Pass, theta: np.ndarray, columns: np.ndarray):
+        self._block, self._model, self._poses = block, block.model, block.poses
+        self._run = run
+        self._theta = np.array(theta, dtype=float)
+        self._columns = columns
+        self.rows: Rows | None = None
+
+    def __call__(
+        self,
+        z0: np.ndarray,
+        scale: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        bounded: bool,
+        options: tuple[float, ...],
+    ) -> tuple[np.ndarray, float, int, int, int, np.ndarray] | None:
+        """The loop from ``z0`` (see :data:`pincal.solvers.CompiledLoop`)."""
+        out = self._run.levenberg_marquardt(self._theta, self._columns, z0, scale, lo, hi, bounded, options)
+        self.rows = None
+        if out is None:
+            return None
+        z = out["z"]
+        assert isinstance(z, np.ndarray)
+        if out["final"]:
+            theta = self._theta.copy()
+            theta[self._columns] = z * scale  # (as the Python loop's x = z * scale goes in)
+            ev = Evaluation(out["residual"], out["J"], out["e_p"], out.get("e_r"))  # type: ignore[arg-type]
+            self._block._remember(theta.tobytes(), ev, self._model, self._poses)
+            self.rows = Rows(ev.residual, ev.jacobian)
+        return z, out["F"], out["iterations"], out["evaluations"], out["status"], out["trace"]  # type: ignore[return-value]
 
 
 def _python_evaluation(

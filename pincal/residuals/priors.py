@@ -63,7 +63,7 @@ class GaussianPriorBlock(_PriorBlock):
 
     def __init__(self, parameters: ParameterSet, noise: float = DEFAULT_PRIOR_NOISE):
         self.noise = float(noise)
-        self.index = np.array([parameters.index(p.name) for p in parameters if p.free and p.prior], dtype=int)
+        self.index = np.array([i for i, p in enumerate(parameters.parameters) if p.free and p.prior], dtype=int)
         priors = [parameters.parameters[i].prior for i in self.index]
         self.mean = np.array([p.mean for p in priors if p is not None])
         self.std = np.array([p.std for p in priors if p is not None])
