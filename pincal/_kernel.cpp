@@ -184,9 +184,27 @@ struct Call {
   double length;
   int kinematic;
   double *residual, *J, *e_p, *e_r;
+  double* J_other;  // (or null) the other Jacobian: the measured one with `kinematic`, else the kinematic one
   // the nonzero columns of the pose-independent twist blocks, per kind (pincal_kernel_evaluate_theta)
   std::vector<Column> joint_cols, frame_cols, base_cols;
 };
+
+// A pose's Jacobian rows: [-R G_v; A G_w] (k = 6) or -R G_v (k = 3).
+template <class Rows, class Twists>
+void write_jacobian(Rows& Ji, const Mat3& mR, const Mat3& A, const Twists& G, int nc, int k) {
+  for (int j = 0; j < nc; ++j) {
+    const Vec3 v = mR * G.col(j).template head<3>();
+    Ji(0, j) = v[0];
+    Ji(1, j) = v[1];
+    Ji(2, j) = v[2];
+    if (k == 6) {
+      const Vec3 w = A * G.col(j).template tail<3>();
+      Ji(3, j) = w[0];
+      Ji(4, j) = w[1];
+      Ji(5, j) = w[2];
+    }
+  }
+}
 
 void run_range(const Call& c, pinocchio::Data& data, int begin, int end) {
   const pinocchio::Model& model = c.kernel->model;
@@ -255,18 +273,17 @@ void run_range(const Call& c, pinocchio::Data& data, int begin, int end) {
     if (c.J == nullptr) continue;
     Eigen::Map<RowMat> Ji(c.J + static_cast<std::ptrdiff_t>(k) * c.nc * i, k, c.nc);
     const Mat3 mR = -R;
-    if (k == 6) A = c.kinematic ? Mat3(-c.length * Mat3::Identity()) : Mat3(-c.length * (jlog3(Re, er) * Re.transpose()));
-    for (int j = 0; j < c.nc; ++j) {
-      const Vec3 v = mR * G.col(j).head<3>();
-      Ji(0, j) = v[0];
-      Ji(1, j) = v[1];
-      Ji(2, j) = v[2];
-      if (k == 6) {
-        const Vec3 w = A * G.col(j).tail<3>();
-        Ji(3, j) = w[0];
-        Ji(4, j) = w[1];
-        Ji(5, j) = w[2];
-      }
+    Mat3 A_other;
+    if (k == 6) {
+      const Mat3 A_kin = -c.length * Mat3::Identity();
+      const Mat3 A_meas = c.kinematic && c.J_other == nullptr ? A_kin : Mat3(-c.length * (jlog3(Re, er) * Re.transpose()));
+      A = c.kinematic ? A_kin : A_meas;
+      A_other = c.kinematic ? A_meas : A_kin;
+    }
+    write_jacobian(Ji, mR, A, G, c.nc, k);
+    if (c.J_other != nullptr) {
+      Eigen::Map<RowMat> Jo(c.J_other + static_cast<std::ptrdiff_t>(k) * c.nc * i, k, c.nc);
+      write_jacobian(Jo, mR, A_other, G, c.nc, k);
     }
   }
 }
@@ -316,7 +333,8 @@ struct Maps {
 // pincal_kernel_evaluate_theta's pass (the caller holds the kernel's lock and checked the maps).
 int evaluate(Kernel* k, const double* theta, int use_base, int m, const double* Q, int nc, const Maps& maps,
              double* R_out, double* p_out, double* G_out, const double* p_meas, const double* R_meas, double length,
-             int kinematic, double* residual, double* J, double* e_p, double* e_r, int threads) {
+             int kinematic, double* residual, double* J, double* e_p, double* e_r, int threads,
+             double* J_other = nullptr) {
   const int nJ = maps.n[0], nF = maps.n[1], nB = maps.n[2];
   const double *SJ = maps.S[0], *SF = maps.S[1], *SB = maps.S[2];
   const int *wJ = maps.w[0], *wF = maps.w[1], *wB = maps.w[2];
@@ -346,7 +364,7 @@ int evaluate(Kernel* k, const double* theta, int use_base, int m, const double* 
     }
   }
   Call c{k,      k->frame_joint, frame,     ref_base, m, nc, Q, R_out, p_out, G_out, p_meas, R_meas, length,
-         kinematic, residual,       J,         e_p,      e_r, {}, {}, {}};
+         kinematic, residual,       J,         e_p,      e_r, J_other, {}, {}, {}};
   // twists: per kind, the columns with a nonzero twist, each from the slots of its targets
   const struct {
     int kind, n;
@@ -461,8 +479,9 @@ int damped_step(int n, const double* A_, const double* g_, const double* z_, con
 }
 
 // pincal.solvers.levenberg_marquardt's loop over a pose set's pass (the caller holds the lock).
-// Scaled variables z = x / s; x goes into theta at `columns` (theta_base elsewhere). Every
-// evaluation writes its rows into residual, J, e_p, e_r (the last evaluated point's stay).
+// Scaled variables z = x / s; x goes into theta at `columns` (theta_base elsewhere): x_start
+// at the start (z0 = x_start / s), z s after. Every evaluation writes its rows into residual,
+// J, e_p, e_r (the last evaluated point's stay).
 // options = [max_iterations, gtol, xtol, ftol, ftol_rounding, min_damping, tau];
 // result = [z (nc), F, iterations, evaluations, status (0 gradient, 1 step, 2 cost, 3 stalled,
 // 4 max_iterations), whether the buffers hold the final point]; trace: per iteration that
@@ -470,9 +489,10 @@ int damped_step(int n, const double* A_, const double* g_, const double* z_, con
 // Returns 0, or 3 when a damped system could not be solved (the caller runs the Python loop).
 int levenberg_marquardt(Kernel* k, const double* theta_base, const int* columns, int use_base, int m, const double* Q,
                         int nc, const Maps& maps, const double* p_meas, const double* R_meas, double length,
-                        const double* z0, const double* scale, const double* lo, const double* hi, int bounded,
-                        const double* options, double* residual, double* J, double* e_p, double* e_r, double* result,
-                        double* trace, int threads) {
+                        const double* z0, const double* scale, const double* lo, const double* hi,
+                        const double* x_start, const double* r0, const double* J0, int bounded, const double* options,
+                        double* residual, double* J, double* e_p, double* e_r, double* result, double* trace,
+                        int threads) {
   const int max_iterations = static_cast<int>(options[0]);
   const double gtol = options[1], xtol = options[2], ftol = options[3], ftol_rounding = options[4];
   const double min_damping = options[5], tau = options[6];
@@ -487,14 +507,18 @@ int levenberg_marquardt(Kernel* k, const double* theta_base, const int* columns,
     Mat A;
     Vec g;
   };
-  // the residual's linearisation at z: F, A = (J^T J) .* (s s^T), g = (J^T r) .* s
-  auto at = [&](const Vec& z, Linear& out) {
-    for (int i = 0; i < n; ++i) theta[columns[i]] = z[i] * scale[i];
-    const int status = evaluate(k, theta.data(), use_base, m, Q, nc, maps, nullptr, nullptr, nullptr, p_meas, R_meas,
-                                length, 0, residual, J, e_p, e_r, threads);
-    if (status != 0) throw std::runtime_error("evaluation failed");
-    const Eigen::Map<const RowMat> Jm(J, rows, n);
-    const Eigen::Map<const Vec> r(residual, rows);
+  // the residual's linearisation at z (x = z s, or the start x_start): F, A = (J^T J) .* (s s^T),
+  // g = (J^T r) .* s; at the start, the rows r0, J0 when given (already evaluated there)
+  auto at = [&](const Vec& z, Linear& out, bool start) {
+    const bool known = start && r0 != nullptr && J0 != nullptr;
+    if (!known) {
+      for (int i = 0; i < n; ++i) theta[columns[i]] = start ? x_start[i] : z[i] * scale[i];
+      const int status = evaluate(k, theta.data(), use_base, m, Q, nc, maps, nullptr, nullptr, nullptr, p_meas,
+                                  R_meas, length, 0, residual, J, e_p, e_r, threads);
+      if (status != 0) throw std::runtime_error("evaluation failed");
+    }
+    const Eigen::Map<const RowMat> Jm(known ? J0 : J, rows, n);
+    const Eigen::Map<const Vec> r(known ? r0 : residual, rows);
     Mat AtA = Mat::Zero(n, n);
     AtA.selfadjointView<Eigen::Lower>().rankUpdate(Jm.transpose());
     AtA.triangularView<Eigen::StrictlyUpper>() = AtA.transpose();
@@ -505,8 +529,8 @@ int levenberg_marquardt(Kernel* k, const double* theta_base, const int* columns,
   };
   auto max_diag = [&](const Mat& A) { return n ? A.diagonal().maxCoeff() : 1.0; };
   Linear here, trial;
-  at(Eigen::Map<const Vec>(z0, n), here);
-  bool final_in_buffers = true;
+  at(Eigen::Map<const Vec>(z0, n), here, true);
+  bool final_in_buffers = r0 == nullptr || J0 == nullptr;  // (given rows are not copied into the buffers)
   double mu = tau * std::max(max_diag(here.A), 1e-300);
   const double mu_min = min_damping * mu / tau;
   double nu = 2.0;
@@ -537,7 +561,7 @@ int levenberg_marquardt(Kernel* k, const double* theta_base, const int* columns,
     }
     double rho = -1.0, F_trial = here.F;
     if (predicted > 0) {
-      at(z_new, trial);
+      at(z_new, trial, false);
       ++evals;
       final_in_buffers = false;
       F_trial = trial.F;
@@ -668,7 +692,7 @@ PINCAL_API int pincal_kernel_evaluate_theta(void* kernel, const double* theta, i
                                             const int* wF, int nB, const double* SB, const int* wB, double* R_out,
                                             double* p_out, double* G_out, const double* p_meas, const double* R_meas,
                                             double length, int kinematic, double* residual, double* J, double* e_p,
-                                            double* e_r, int threads) {
+                                            double* e_r, int threads, double* J_other) {
   auto* k = static_cast<Kernel*>(kernel);
   if (k == nullptr || !k->has_targets || m < 0 || nc < 0) return 1;
   std::lock_guard<std::mutex> lock(k->mutex);
@@ -676,7 +700,7 @@ PINCAL_API int pincal_kernel_evaluate_theta(void* kernel, const double* theta, i
   if (!maps_ok(maps, nc)) return 1;
   try {
     return evaluate(k, theta, use_base, m, Q, nc, maps, R_out, p_out, G_out, p_meas, R_meas, length, kinematic,
-                    residual, J, e_p, e_r, threads);
+                    residual, J, e_p, e_r, threads, J != nullptr ? J_other : nullptr);
   } catch (...) {
     return 2;
   }
@@ -721,14 +745,16 @@ PINCAL_API int pincal_pivoted_columns(int m, int n, const double* A, int rank, d
 }
 
 // pincal.solvers.levenberg_marquardt on a pose set's residual (levenberg_marquardt above).
-// Packed: in = [z0, scale, lo, hi] (4 nc, scaled bounds). Returns 0, 1 (bad argument), 2
+// Packed: in = [z0, scale, lo, hi, x_start] (5 nc; scaled bounds, the start unscaled); r0, J0
+// (or null): the rows at the start, already evaluated. Returns 0, 1 (bad argument), 2
 // (exception), 3 (a damped system not solved: run the Python loop).
 PINCAL_API int pincal_kernel_lm(void* kernel, const double* theta_base, const int* columns, int use_base, int m,
                                 const double* Q, int nc, int nJ, const double* SJ, const int* wJ, int nF,
                                 const double* SF, const int* wF, int nB, const double* SB, const int* wB,
                                 const double* p_meas, const double* R_meas, double length, const double* in,
-                                int bounded, const double* options, double* residual, double* J, double* e_p,
-                                double* e_r, double* result, double* trace, int threads) {
+                                const double* r0, const double* J0, int bounded, const double* options,
+                                double* residual, double* J, double* e_p, double* e_r, double* result, double* trace,
+                                int threads) {
   auto* k = static_cast<Kernel*>(kernel);
   if (k == nullptr || !k->has_targets || m < 0 || nc < 1 || p_meas == nullptr || options[0] < 1) return 1;
   std::lock_guard<std::mutex> lock(k->mutex);
@@ -738,8 +764,8 @@ PINCAL_API int pincal_kernel_lm(void* kernel, const double* theta_base, const in
     if (columns[i] < 0 || columns[i] >= k->nparams) return 1;
   try {
     return levenberg_marquardt(k, theta_base, columns, use_base, m, Q, nc, maps, p_meas, R_meas, length, in, in + nc,
-                               in + 2 * nc, in + 3 * nc, bounded, options, residual, J, e_p, e_r, result, trace,
-                               threads);
+                               in + 2 * nc, in + 3 * nc, in + 4 * nc, r0, J0, bounded, options, residual, J, e_p, e_r,
+                               result, trace, threads);
   } catch (...) {
     return 2;
   }

@@ -517,6 +517,7 @@ class CalibrationModel:
         columns: np.ndarray,
         jacobian: bool,
         kinematic: bool,
+        both: bool = False,
     ) -> Pass | None:
         """:meth:`evaluate_measured` prepared once, to call with theta again and again; None without the kernel."""
         if self._kernel is None:
@@ -529,6 +530,7 @@ class CalibrationModel:
             length=self.length,
             jacobian=jacobian,
             kinematic=kinematic,
+            both=both,
         )
 
     def evaluate_measured(

@@ -108,7 +108,8 @@ def register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:
     # base + tool are identifiable from any non-degenerate data: a plain LM polish suffices
     scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in cols), model.length)
     unbounded = np.full(cols.size, np.inf)
-    sol = solve(problem.function(cols, theta), theta[cols], scale, -unbounded, unbounded, "lm")
+    fun, compiled = problem.function(cols, theta), problem.compiled_loop(cols, theta)
+    sol = solve(fun, theta[cols], scale, -unbounded, unbounded, "lm", compiled=compiled)
     return {ps.names[i]: float(v) for i, v in zip(cols, sol.x, strict=True)}
 
 

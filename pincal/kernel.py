@@ -122,13 +122,13 @@ def _library() -> ctypes.CDLL | None:
     lib.pincal_kernel_evaluate_theta.argtypes = [
         ctypes.c_void_p, _D, ctypes.c_int, ctypes.c_int, _D, ctypes.c_int,
         ctypes.c_int, _D, _I, ctypes.c_int, _D, _I, ctypes.c_int, _D, _I,
-        _D, _D, _D, _D, _D, ctypes.c_double, ctypes.c_int, _D, _D, _D, _D, ctypes.c_int,
+        _D, _D, _D, _D, _D, ctypes.c_double, ctypes.c_int, _D, _D, _D, _D, ctypes.c_int, _D,
     ]  # fmt: skip
     lib.pincal_kernel_lm.restype = ctypes.c_int
     lib.pincal_kernel_lm.argtypes = [
         ctypes.c_void_p, _D, _I, ctypes.c_int, ctypes.c_int, _D, ctypes.c_int, ctypes.c_int, _D, _I, ctypes.c_int,
-        _D, _I, ctypes.c_int, _D, _I, _D, _D, ctypes.c_double, _D, ctypes.c_int, _D, _D, _D, _D, _D, _D, _D,
-        ctypes.c_int,
+        _D, _I, ctypes.c_int, _D, _I, _D, _D, ctypes.c_double, _D, _D, _D, ctypes.c_int, _D, _D, _D, _D, _D, _D,
+        _D, ctypes.c_int,
     ]  # fmt: skip
     lib.pincal_lm_step.restype = ctypes.c_int
     lib.pincal_lm_step.argtypes = [ctypes.c_int, _D, ctypes.c_double, ctypes.c_int, _D]
@@ -407,6 +407,7 @@ class Kernel:
         length: float = 1.0,
         jacobian: bool = True,
         kinematic: bool = False,
+        both: bool = False,
     ) -> dict[str, np.ndarray]:
         """One pass at parameter values ``theta`` over the chains of :meth:`set_targets`.
 
@@ -417,12 +418,13 @@ class Kernel:
 
         Returns ``R`` ``(m, 3, 3)`` and ``p`` ``(m, 3)`` of ``T_ref_ee`` (with ``frames``), ``G``
         ``(m, 6, n)`` (with ``maps`` and ``frames``) and, with ``measured = (p, R or None)``,
-        ``residual``, ``J`` (with ``jacobian``), ``e_p`` and ``e_r`` (full poses).
+        ``residual``, ``J`` (with ``jacobian``), ``e_p`` and ``e_r`` (full poses); with ``both``, also
+        ``J_other``: the other Jacobian of the same pass (the measured one with ``kinematic``).
 
         Raises:
             ValueError: No chains set, arguments of the wrong shape or type.
         """
-        return self.prepare(Q, maps, n_columns, base, frames, measured, length, jacobian, kinematic)(theta)
+        return self.prepare(Q, maps, n_columns, base, frames, measured, length, jacobian, kinematic, both)(theta)
 
     def prepare(
         self,
@@ -435,6 +437,7 @@ class Kernel:
         length: float = 1.0,
         jacobian: bool = True,
         kinematic: bool = False,
+        both: bool = False,
     ) -> Pass:
         """:meth:`evaluate_theta` with everything but ``theta`` checked and laid out once.
 
@@ -448,7 +451,7 @@ class Kernel:
             raise ValueError("no chains: call set_targets first")
         Q = self._configurations(Q)
         nc, blocks = self._maps(maps, n_columns)
-        return Pass(self, Q, nc, blocks, maps is not None, base, frames, measured, length, jacobian, kinematic)
+        return Pass(self, Q, nc, blocks, maps is not None, base, frames, measured, length, jacobian, kinematic, both)
 
     def _maps(
         self, maps: dict[str, tuple[np.ndarray, np.ndarray]] | None, n_columns: object
@@ -519,6 +522,7 @@ class Pass:
         length: float,
         jacobian: bool,
         kinematic: bool,
+        both: bool = False,
     ):
         m = Q.shape[0]
         p_meas = R_meas = None
@@ -550,6 +554,7 @@ class Pass:
         self._offsets = {name: 8 * a for name, a, _, _ in layout}
         self._G = (m, 6, nc) if frames and twists else None
         self._J = (m * k, nc) if measured is not None and jacobian and twists else None
+        self._both = both and self._J is not None
         (nJ, SJ, wJ), (nF, SF, wF), (nB, SB, wB) = blocks["joint"], blocks["frame"], blocks["base"]
         # (remembered addresses: a model evaluating a pose set again and again prepares again and again)
         self._head: tuple[int | None, ...] = (int(bool(base)), m, _address(Q), nc, nJ, _address(SJ), _address(wJ))
@@ -576,8 +581,11 @@ class Pass:
         G = J = None
         if self._G is not None:
             out["G"] = G = np.empty(self._G)
+        J_other = None
         if self._J is not None:
             out["J"] = J = np.empty(self._J)
+            if self._both:
+                out["J_other"] = J_other = np.empty(self._J)
         kernel = self.kernel
         t0 = time.perf_counter()
         status = kernel._lib.pincal_kernel_evaluate_theta(
@@ -585,6 +593,7 @@ class Pass:
             at + o["R"] if "R" in o else None, at + o["p"] if "p" in o else None, _ptr(G), *self._meas,
             at + o["residual"] if "residual" in o else None, _ptr(J),
             at + o["e_p"] if "e_p" in o else None, at + o["e_r"] if "e_r" in o else None, self._threads,
+            _ptr(J_other),
         )  # fmt: skip
         kernel.last_seconds = time.perf_counter() - t0
         if status == 1:
@@ -603,12 +612,16 @@ class Pass:
         hi: np.ndarray,
         bounded: bool,
         options: tuple[float, ...],
+        x_start: np.ndarray,
+        start: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> dict[str, object] | None:
         """:func:`pincal.solvers.levenberg_marquardt`'s loop in C++ on this pass's residual.
 
-        ``theta`` holds the other parameters; ``columns`` (this pass's columns) take ``z * scale``;
-        ``lo``, ``hi`` are the scaled bounds; ``options`` = ``(max_iterations, gtol, xtol, ftol,
-        ftol_rounding, min_damping, tau)``. Returns ``z``, ``F``, ``iterations``, ``evaluations``,
+        ``theta`` holds the other parameters; ``columns`` (this pass's columns) take ``x_start``
+        first (``z0 = x_start / scale``), then ``z * scale``; ``start``: the residual and Jacobian
+        at ``x_start`` when already evaluated (not evaluated again); ``lo``, ``hi`` are the
+        scaled bounds; ``options`` = ``(max_iterations, gtol, xtol, ftol, ftol_rounding,
+        min_damping, tau)``. Returns ``z``, ``F``, ``iterations``, ``evaluations``,
         ``status`` (0 gradient, 1 step, 2 cost, 3 stalled, 4 max_iterations), ``trace`` (per
         iteration ``[F, F_trial, predicted, rho, mu]``, NaN F where the iteration stopped
         before) and, when the loop's last evaluation was at the solution (``final``), its
@@ -622,7 +635,13 @@ class Pass:
         if theta.shape != (self.n_parameters,):
             raise ValueError(f"theta must have shape ({self.n_parameters},), got {theta.shape}")
         cols = np.ascontiguousarray(columns, dtype=np.intc)
-        packed = np.concatenate([z0, scale, lo, hi]).astype(np.float64, copy=False)
+        packed = np.concatenate([z0, scale, lo, hi, x_start]).astype(np.float64, copy=False)
+        r0 = J0 = None
+        if start is not None:
+            r0 = np.ascontiguousarray(start[0], dtype=float)
+            J0 = np.ascontiguousarray(start[1], dtype=float)
+            if r0.shape != (self._J[0],) or J0.shape != self._J:
+                raise ValueError(f"start rows must have shapes ({self._J[0]},) and {self._J}")
         opts = np.array(options, dtype=float)
         iterations = int(options[0])
         buffer = np.empty(self._size + n + 5 + 5 * iterations)
@@ -631,7 +650,8 @@ class Pass:
         J = np.empty(self._J)
         kernel = self.kernel
         status = kernel._lib.pincal_kernel_lm(
-            kernel._handle, _ptr(theta), _ptr(cols), *self._head, *self._meas[:3], _ptr(packed), int(bool(bounded)),
+            kernel._handle, _ptr(theta), _ptr(cols), *self._head, *self._meas[:3], _ptr(packed), _ptr(r0), _ptr(J0),
+            int(bool(bounded)),
             _ptr(opts), at + o["residual"], _ptr(J), at + o["e_p"], at + o["e_r"] if "e_r" in o else None,
             at + 8 * self._size, at + 8 * (self._size + n + 5), self._threads,
         )  # fmt: skip

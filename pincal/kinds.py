@@ -217,7 +217,8 @@ def polish_nuisance(model: CalibrationModel, blocks: Sequence, theta: np.ndarray
     problem = Problem(ps, blocks, model.length)
     scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in cols), model.length)
     inf = np.full(cols.size, np.inf)
-    sol = solve(problem.function(cols, theta), theta[cols], scale, -inf, inf, "lm", max_iterations=100)
+    fun, compiled = problem.function(cols, theta), problem.compiled_loop(cols, theta)
+    sol = solve(fun, theta[cols], scale, -inf, inf, "lm", max_iterations=100, compiled=compiled)
     return {ps.names[i]: float(v) for i, v in zip(cols, sol.x, strict=True)}
 
 

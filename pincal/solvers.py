@@ -54,10 +54,10 @@ log = logging.getLogger(__name__)
 
 Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
 #: Levenberg-Marquardt's loop run elsewhere (the compiled kernel, :class:`pincal.residuals.pose.CompiledLoop`):
-#: ``(z0, scale, lo, hi, bounded, options) -> (z, F, iterations, evaluations, status code, trace)``
-#: or None (then the Python loop runs). ``options`` and the codes: :func:`levenberg_marquardt`.
+#: ``(z0, x_start, scale, lo, hi, bounded, options) -> (z, F, iterations, evaluations, status code,
+#: trace)`` or None (then the Python loop runs). ``options`` and the codes: :func:`levenberg_marquardt`.
 CompiledLoop = Callable[
-    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, tuple[float, ...]],
+    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, tuple[float, ...]],
     tuple[np.ndarray, float, int, int, int, np.ndarray] | None,
 ]
 #: The status of a compiled loop's code.
@@ -172,14 +172,14 @@ def levenberg_marquardt(
     n = x0.size
     lo = np.full(n, -np.inf) if lower is None else lower / scale
     hi = np.full(n, np.inf) if upper is None else upper / scale
-    z0 = np.clip(x0 / scale, lo, hi)
+    # the start, evaluated where it is (in the box), not at its round trip (x0 / s) s
+    x_start = np.clip(x0, -np.inf if lower is None else lower, np.inf if upper is None else upper)
+    z0 = x_start / scale
     bounded = bool(np.isfinite(lo).any() or np.isfinite(hi).any())
-    if compiled is not None and n and max_iterations >= 1:
-        options = (max_iterations, gtol, xtol, ftol, ftol_rounding, min_damping, _TAU)
-        result = _compiled_loop(compiled, z0, scale, lo, hi, bounded, options, t0)
-        if result is not None:
-            return result
-    here = _Linear.at(fun, z0, scale)
+    options = (max_iterations, gtol, xtol, ftol, ftol_rounding, min_damping, _TAU)
+    if (done := _compiled_loop(compiled, z0, x_start, scale, lo, hi, bounded, options, t0) if n else None) is not None:
+        return done
+    here = _Linear.at(fun, z0, scale, x_start)
     mu = _TAU * max(float(np.max(np.diag(here.A))) if n else 1.0, 1e-300)
     mu_min = min_damping * mu / _TAU
     nu = 2.0
@@ -221,8 +221,9 @@ _TRACE = "LM %d: cost %.17e -> %.17e, predicted %.3e, rho %.3g, mu %.3g"
 
 
 def _compiled_loop(
-    compiled: CompiledLoop,
+    compiled: CompiledLoop | None,
     z0: np.ndarray,
+    x_start: np.ndarray,
     scale: np.ndarray,
     lo: np.ndarray,
     hi: np.ndarray,
@@ -231,7 +232,9 @@ def _compiled_loop(
     t0: float,
 ) -> SolverResult | None:
     """:func:`levenberg_marquardt` by its compiled loop (its debug lines logged after), or None."""
-    done = compiled(z0, scale, lo, hi, bounded, options)
+    if compiled is None or options[0] < 1:
+        return None
+    done = compiled(z0, x_start, scale, lo, hi, bounded, options)
     if done is None:
         return None
     z, F, it, evals, code, trace = done
@@ -274,8 +277,8 @@ class _Linear:
     g: np.ndarray
 
     @classmethod
-    def at(cls, fun: Fun, z: np.ndarray, scale: np.ndarray) -> _Linear:
-        r, J = fun(z * scale, True)
+    def at(cls, fun: Fun, z: np.ndarray, scale: np.ndarray, x: np.ndarray | None = None) -> _Linear:
+        r, J = fun(z * scale if x is None else x, True)
         assert J is not None
         A, g = gram(J, r, scale)  # of J diag(scale), without that scaled copy of J
         return cls(z, 0.5 * float(r @ r), A, g)

@@ -584,3 +584,24 @@ def test_a_prepared_pass_is_evaluate_theta(linkage):
         run(ps.nominal + 0j)
     with pytest.raises(ValueError, match="measured positions"):
         k.prepare(Q, maps, cols.size, measured=(measured[0][:3], None))
+
+
+@needs_kernel
+@pytest.mark.parametrize("kinematic", [False, True])
+def test_both_jacobians_of_one_pass_are_those_of_two(linkage, kinematic):
+    """``both``: the other Jacobian of the same pass is, to the bit, the one of a pass of its own."""
+    ps = make_preset("paper", linkage)
+    model = CalibrationModel(linkage, ps)
+    k = model.kernel
+    cols = np.flatnonzero(ps.free_mask)
+    maps = model._twist_plan(cols).kernel_maps
+    rng = np.random.default_rng(6)
+    Q = linkage.expand_many(rng.uniform(-0.5, 0.5, (9, linkage.nq)))
+    measured = (rng.normal(size=(9, 3)), np.array([pin.exp3(rng.normal(size=3)) for _ in range(9)]))
+    args = (ps.nominal, Q, maps, cols.size)
+    both = k.evaluate_theta(*args, measured=measured, length=0.3, kinematic=kinematic, both=True)
+    this = k.evaluate_theta(*args, measured=measured, length=0.3, kinematic=kinematic)
+    other = k.evaluate_theta(*args, measured=measured, length=0.3, kinematic=not kinematic)
+    np.testing.assert_array_equal(both["J"], this["J"])
+    np.testing.assert_array_equal(both["J_other"], other["J"])
+    assert not np.array_equal(this["J"], other["J"])  # (the two differ: the rotation rows)

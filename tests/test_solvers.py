@@ -225,3 +225,26 @@ def test_large_sets_and_overridden_evaluations_keep_the_python_loop(linkage, mon
             return super().evaluation(theta, columns, jacobian, kinematic)
 
     assert Other(block.model, block.poses).compiled_loop(cols, ps.nominal) is None
+
+
+def test_the_compiled_loop_from_given_start_rows_is_the_same_solve(linkage):
+    """Rows already evaluated at the start (the analysis's pass) replace the loop's first evaluation, bit for bit."""
+    from pincal.solvers import levenberg_marquardt
+
+    block, cols, fun, scale, ps = _compiled_case(linkage, "paper", 60)
+    args = (fun, ps.nominal[cols], scale, ps.lower[cols], ps.upper[cols], 100)
+    plain = levenberg_marquardt(*args, compiled=block.compiled_loop(cols, ps.nominal))
+    free = np.flatnonzero(ps.free_mask)
+    ev, J_measured = block.analysis_evaluation(ps.nominal, free)
+    assert J_measured is not None
+    loop = block.compiled_loop(cols, ps.nominal)
+    loop.start = (ev.residual, J_measured[:, np.searchsorted(free, cols)])
+    started = levenberg_marquardt(*args, compiled=loop)
+    np.testing.assert_array_equal(started.x, plain.x)
+    assert (started.cost, started.iterations, started.evaluations) == (plain.cost, plain.iterations, plain.evaluations)
+    assert loop.start is None  # used once
+    moved = block.compiled_loop(cols, ps.nominal)  # rows of another point are not used
+    moved.start = (ev.residual + 1.0, J_measured[:, np.searchsorted(free, cols)])
+    shifted = levenberg_marquardt(fun, ps.nominal[cols] + 1e-6, *args[2:], compiled=moved)
+    fresh = levenberg_marquardt(fun, ps.nominal[cols] + 1e-6, *args[2:], compiled=block.compiled_loop(cols, ps.nominal))
+    np.testing.assert_array_equal(shifted.x, fresh.x)

@@ -125,15 +125,37 @@ class PoseBlock:
         None without the kernel, for a subclass that overrides :meth:`evaluation`, and above
         ``COMPILED_LOOP_ROWS`` rows (see :func:`pincal.solvers.levenberg_marquardt`).
         """
-        if (
-            type(self).evaluation is not PoseBlock.evaluation
-            or len(self.poses) * self.rows_per_pose > COMPILED_LOOP_ROWS
-        ):
+        if not self.has_compiled_loop():
             return None
         cols = np.asarray(columns, dtype=int)
         rotation = None if self.poses.position_only else self.poses.rotation
         run = self.model.measured_pass(self.poses.q, self.poses.position, rotation, cols, True, False)
         return None if run is None else CompiledLoop(self, run, theta, cols)
+
+    def analysis_evaluation(self, theta: np.ndarray, columns: np.ndarray) -> tuple[Evaluation, np.ndarray | None]:
+        """The identifiability analysis's evaluation (kinematic Jacobian) and the measured Jacobian.
+
+        The measured one comes from the same compiled pass, for a set small enough for the
+        compiled loop (:meth:`compiled_loop`), whose start it is; else None (a large set keeps
+        one Jacobian alive at a time; without the kernel, or for a subclass, it is not made).
+        """
+        cols = np.asarray(columns, dtype=int)
+        if not self.has_compiled_loop():
+            return self.evaluation(theta, cols, jacobian=True, kinematic=True), None
+        theta = np.asarray(theta, dtype=float)
+        poses = self.poses
+        rotation = None if poses.position_only else poses.rotation
+        run = self.model.measured_pass(poses.q, poses.position, rotation, cols, True, True, both=True)
+        assert run is not None
+        out = run(theta)
+        ev = Evaluation(out["residual"], out["J"], out["e_p"], out.get("e_r"))
+        return self._remember(theta.tobytes(), ev, self.model, self.poses), out["J_other"]
+
+    def has_compiled_loop(self) -> bool:
+        """Whether :meth:`compiled_loop` runs for this block (kernel, size, no overridden evaluation)."""
+        overridden = type(self).evaluation is not PoseBlock.evaluation
+        small = len(self.poses) * self.rows_per_pose <= COMPILED_LOOP_ROWS
+        return not overridden and small and self.model.compiled
 
     def evaluation(
         self, theta: np.ndarray, columns: np.ndarray | None = None, jacobian: bool = True, kinematic: bool = False
@@ -221,10 +243,14 @@ class CompiledLoop:
         self._theta = np.array(theta, dtype=float)
         self._columns = columns
         self.rows: Rows | None = None
+        #: The residual and Jacobian at the start, when already evaluated (the identifiability
+        #: analysis's pass): the loop does not evaluate them again.
+        self.start: tuple[np.ndarray, np.ndarray] | None = None
 
     def __call__(
         self,
         z0: np.ndarray,
+        x_start: np.ndarray,
         scale: np.ndarray,
         lo: np.ndarray,
         hi: np.ndarray,
@@ -232,7 +258,12 @@ class CompiledLoop:
         options: tuple[float, ...],
     ) -> tuple[np.ndarray, float, int, int, int, np.ndarray] | None:
         """The loop from ``z0`` (see :data:`pincal.solvers.CompiledLoop`)."""
-        out = self._run.levenberg_marquardt(self._theta, self._columns, z0, scale, lo, hi, bounded, options)
+        start, self.start = self.start, None  # (used once, and only where it was evaluated)
+        if start is not None and not np.array_equal(x_start, self._theta[self._columns]):
+            start = None
+        out = self._run.levenberg_marquardt(
+            self._theta, self._columns, z0, scale, lo, hi, bounded, options, x_start, start
+        )
         self.rows = None
         if out is None:
             return None
