@@ -533,9 +533,7 @@ class Pass:
             k = 3 if R_meas is None else 6
             if p_meas.shape != (m, 3) or (R_meas is not None and R_meas.shape != (m, 3, 3)):
                 raise ValueError(f"measured positions (m, 3) and rotations (m, 3, 3) expected for m = {m}")
-        for _, _, w in blocks.values():
-            if w is not None and w.size and (int(w.min()) < 0 or int(w.max()) >= nc):
-                raise ValueError(f"kernel arguments refused: column positions outside 0..{nc - 1}")
+        # (column positions outside 0..nc-1 are refused by the C call itself, at every call)
         self.kernel = kernel
         self.n_parameters = kernel.n_parameters
         self._nc = nc
@@ -657,6 +655,8 @@ class Pass:
         )  # fmt: skip
         if status == 3:
             return None
+        if status == 1:
+            raise ValueError(f"kernel arguments refused: column positions outside 0..{n - 1} or not in theta")
         if status != 0:
             raise RuntimeError(f"pincal kernel failed (status {status})")
         result = buffer[self._size : self._size + n + 5]
