@@ -11,7 +11,11 @@ formula for formula (``tests/test_kernel.py``: both agree to 1e-12; the sums are
 same order, so the last bits may differ).
 
 Also :func:`pivoted_columns` (the identifiability analysis's column pivoting), :func:`lm_step`
-(Levenberg-Marquardt's damped step) and :func:`register_loop` (the registration's Kabsch loop).
+(Levenberg-Marquardt's damped step), :meth:`Pass.levenberg_marquardt` (Levenberg-Marquardt's
+whole loop over one pose set's pass: :func:`pincal.solvers.levenberg_marquardt`'s steps, tests
+and damping schedule, with the normal equations in Eigen; used up to
+``pincal.residuals.pose.COMPILED_LOOP_ROWS`` rows, where the Python loop's bookkeeping, not the
+evaluations, was the cost) and :func:`register_loop` (the registration's Kabsch loop).
 
 The kernel is optional. It is used when
 

@@ -35,6 +35,11 @@ and the iteration count does not depend on the order of floating-point sums (BLA
 
 A solve is ``converged`` only when a tolerance test ended it; hitting the iteration cap or a
 stall (no acceptable step with a huge damping) is reported as not converged.
+
+For a pose set of up to ``pincal.residuals.pose.COMPILED_LOOP_ROWS`` rows the same loop runs in
+the compiled kernel (``compiled=``, :meth:`pincal.kernel.Pass.levenberg_marquardt`): the same
+steps, tests and schedule; its ``J^T J`` and norms are Eigen's sums, so results differ from this
+loop's in the last bits (``tests/test_solvers.py``: the same iterations, evaluations and stop).
 """
 
 from __future__ import annotations
