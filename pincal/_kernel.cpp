@@ -482,11 +482,12 @@ int damped_step(int n, const double* A_, const double* g_, const double* z_, con
 // Scaled variables z = x / s; x goes into theta at `columns` (theta_base elsewhere): x_start
 // at the start (z0 = x_start / s), z s after. Every evaluation writes its rows into residual,
 // J, e_p, e_r (the last evaluated point's stay).
-// options = [max_iterations, gtol, xtol, ftol, ftol_rounding, min_damping, tau];
-// result = [z (nc), F, iterations, evaluations, status (0 gradient, 1 step, 2 cost, 3 stalled,
-// 4 max_iterations), whether the buffers hold the final point]; trace: per iteration that
-// reaches pincal.solvers' debug line, [F, F_trial, predicted, rho, mu] (NaN F: none).
-// Returns 0, or 3 when a damped system could not be solved (the caller runs the Python loop).
+// options = [max_iterations, gtol, xtol, ftol, ftol_rounding, min_damping, tau, trace rows];
+// result = [x (nc, the point evaluated last accepted), F, iterations, evaluations, status (0
+// gradient, 1 step, 2 cost, 3 stalled, 4 max_iterations), whether the buffers hold the final
+// point]; trace: per iteration (up to its rows) that reaches pincal.solvers' debug line, [F,
+// F_trial, predicted, rho, mu] (NaN F: none). Returns 0, or 3 when a damped system could not be
+// solved or a cost, gradient or normal matrix is not finite (the caller runs the Python loop).
 int levenberg_marquardt(Kernel* k, const double* theta_base, const int* columns, int use_base, int m, const double* Q,
                         int nc, const Maps& maps, const double* p_meas, const double* R_meas, double length,
                         const double* z0, const double* scale, const double* lo, const double* hi,
@@ -496,23 +497,27 @@ int levenberg_marquardt(Kernel* k, const double* theta_base, const int* columns,
   const int max_iterations = static_cast<int>(options[0]);
   const double gtol = options[1], xtol = options[2], ftol = options[3], ftol_rounding = options[4];
   const double min_damping = options[5], tau = options[6];
+  const int traced = static_cast<int>(options[7]);  // rows of `trace`
   const int n = nc;
   const int k_rows = R_meas != nullptr ? 6 : 3;
   const std::ptrdiff_t rows = static_cast<std::ptrdiff_t>(k_rows) * m;
   std::vector<double> theta(theta_base, theta_base + k->nparams);
   const Eigen::Map<const Vec> s(scale, n);
   struct Linear {
-    Vec z;
+    Vec z, x;  // the scaled variables and the point evaluated (x_start, or z s)
     double F;
     Mat A;
     Vec g;
+    bool finite() const { return std::isfinite(F) && A.allFinite() && g.allFinite(); }
   };
   // the residual's linearisation at z (x = z s, or the start x_start): F, A = (J^T J) .* (s s^T),
   // g = (J^T r) .* s; at the start, the rows r0, J0 when given (already evaluated there)
   auto at = [&](const Vec& z, Linear& out, bool start) {
     const bool known = start && r0 != nullptr && J0 != nullptr;
+    out.x.resize(n);
+    for (int i = 0; i < n; ++i) out.x[i] = start ? x_start[i] : z[i] * scale[i];
     if (!known) {
-      for (int i = 0; i < n; ++i) theta[columns[i]] = start ? x_start[i] : z[i] * scale[i];
+      for (int i = 0; i < n; ++i) theta[columns[i]] = out.x[i];
       const int status = evaluate(k, theta.data(), use_base, m, Q, nc, maps, nullptr, nullptr, nullptr, p_meas,
                                   R_meas, length, 0, residual, J, e_p, e_r, threads);
       if (status != 0) throw std::runtime_error("evaluation failed");
@@ -530,12 +535,13 @@ int levenberg_marquardt(Kernel* k, const double* theta_base, const int* columns,
   auto max_diag = [&](const Mat& A) { return n ? A.diagonal().maxCoeff() : 1.0; };
   Linear here, trial;
   at(Eigen::Map<const Vec>(z0, n), here, true);
+  if (!here.finite()) return 3;  // NaN or inf: the Python loop reports what it reports
   bool final_in_buffers = r0 == nullptr || J0 == nullptr;  // (given rows are not copied into the buffers)
   double mu = tau * std::max(max_diag(here.A), 1e-300);
   const double mu_min = min_damping * mu / tau;
   double nu = 2.0;
   int evals = 1, status = 4, it = 0;
-  for (int t = 0; t < max_iterations; ++t) trace[5 * t] = std::nan("");
+  for (int t = 0; t < traced; ++t) trace[5 * t] = std::nan("");
   Vec z_new(n);
   for (it = 1; it <= max_iterations; ++it) {
     double pg = 0.0;  // the projected gradient's largest entry
@@ -543,7 +549,7 @@ int levenberg_marquardt(Kernel* k, const double* theta_base, const int* columns,
       const double c = std::min(std::max(here.z[i] - here.g[i], lo[i]), hi[i]);
       pg = std::max(pg, std::abs(here.z[i] - c));
     }
-    if (pg <= gtol * std::max(1.0, here.F)) {
+    if (pg <= gtol * std::max(1.0, here.F)) {  // (F is finite here: a loop that is not falls back)
       status = 0;
       break;
     }
@@ -567,13 +573,16 @@ int levenberg_marquardt(Kernel* k, const double* theta_base, const int* columns,
       F_trial = trial.F;
       rho = (here.F - trial.F) / predicted;
     }
-    double* row = trace + 5L * (it - 1);
-    row[0] = here.F;
-    row[1] = F_trial;
-    row[2] = predicted;
-    row[3] = rho;
-    row[4] = mu;
+    if (it <= traced) {
+      double* row = trace + 5L * (it - 1);
+      row[0] = here.F;
+      row[1] = F_trial;
+      row[2] = predicted;
+      row[3] = rho;
+      row[4] = mu;
+    }
     if (rho > 0) {
+      if (!trial.finite()) return 3;  // (a finite decrease, but a NaN in J: as above)
       const bool small = here.F - trial.F <= ftol * here.F;
       std::swap(here, trial);
       final_in_buffers = true;
@@ -593,7 +602,7 @@ int levenberg_marquardt(Kernel* k, const double* theta_base, const int* columns,
     }
   }
   if (it > max_iterations) it = max_iterations;
-  for (int i = 0; i < n; ++i) result[i] = here.z[i];
+  for (int i = 0; i < n; ++i) result[i] = here.x[i];
   result[n] = here.F;
   result[n + 1] = it;
   result[n + 2] = evals;
@@ -756,7 +765,8 @@ PINCAL_API int pincal_kernel_lm(void* kernel, const double* theta_base, const in
                                 double* residual, double* J, double* e_p, double* e_r, double* result, double* trace,
                                 int threads) {
   auto* k = static_cast<Kernel*>(kernel);
-  if (k == nullptr || !k->has_targets || m < 0 || nc < 1 || p_meas == nullptr || options[0] < 1) return 1;
+  if (k == nullptr || !k->has_targets || m < 0 || nc < 1 || p_meas == nullptr || options[0] < 1 || options[7] < 0)
+    return 1;
   std::lock_guard<std::mutex> lock(k->mutex);
   const Maps maps{{nJ, nF, nB}, {SJ, SF, SB}, {wJ, wF, wB}};
   if (!maps_ok(maps, nc)) return 1;

@@ -623,16 +623,20 @@ class Pass:
         first (``z0 = x_start / scale``), then ``z * scale``; ``start``: the residual and Jacobian
         at ``x_start`` when already evaluated (not evaluated again); ``lo``, ``hi`` are the
         scaled bounds; ``options`` = ``(max_iterations, gtol, xtol, ftol, ftol_rounding,
-        min_damping, tau)``. Returns ``z``, ``F``, ``iterations``, ``evaluations``,
-        ``status`` (0 gradient, 1 step, 2 cost, 3 stalled, 4 max_iterations), ``trace`` (per
-        iteration ``[F, F_trial, predicted, rho, mu]``, NaN F where the iteration stopped
-        before) and, when the loop's last evaluation was at the solution (``final``), its
-        ``residual``, ``J``, ``e_p`` and ``e_r``; None when the C++ loop cannot run it (a pass
-        without a measured Jacobian, a damped system it could not solve): run the Python loop.
+        min_damping, tau, traced)``. Returns ``x`` (the last accepted point, as evaluated),
+        ``F``, ``iterations``, ``evaluations``, ``status`` (0 gradient, 1 step, 2 cost, 3
+        stalled, 4 max_iterations), ``trace`` (per iteration up to ``traced``: ``[F, F_trial,
+        predicted, rho, mu]``, NaN F where the iteration stopped before) and, when the loop's
+        last evaluation was at the solution (``final``), its ``residual``, ``J``, ``e_p`` and
+        ``e_r``; None when the C++ loop cannot run it (a pass without a measured Jacobian, a
+        damped system it could not solve, a cost or gradient that is not finite): run the
+        Python loop.
         """
         n = self._nc
-        if self._J is None or n < 1 or np.shape(columns) != (n,) or int(options[0]) < 1:
+        if self._J is None or n < 1 or np.shape(columns) != (n,) or int(options[0]) < 1 or len(options) != 8:
             return None
+        if not np.shape(z0) == np.shape(scale) == np.shape(lo) == np.shape(hi) == np.shape(x_start) == (n,):
+            raise ValueError(f"z0, scale, lo, hi and x_start must have shape ({n},)")
         theta = np.ascontiguousarray(theta, dtype=float)
         if theta.shape != (self.n_parameters,):
             raise ValueError(f"theta must have shape ({self.n_parameters},), got {theta.shape}")
@@ -645,8 +649,8 @@ class Pass:
             if r0.shape != (self._J[0],) or J0.shape != self._J:
                 raise ValueError(f"start rows must have shapes ({self._J[0]},) and {self._J}")
         opts = np.array(options, dtype=float)
-        iterations = int(options[0])
-        buffer = np.empty(self._size + n + 5 + 5 * iterations)
+        traced = int(options[7])
+        buffer = np.empty(self._size + n + 5 + 5 * traced)
         at = buffer.ctypes.data
         o = self._offsets
         J = np.empty(self._J)
@@ -665,13 +669,13 @@ class Pass:
             raise RuntimeError(f"pincal kernel failed (status {status})")
         result = buffer[self._size : self._size + n + 5]
         out: dict[str, object] = {
-            "z": result[:n].copy(),
+            "x": result[:n].copy(),
             "F": float(result[n]),
             "iterations": int(result[n + 1]),
             "evaluations": int(result[n + 2]),
             "status": int(result[n + 3]),
             "final": bool(result[n + 4]),
-            "trace": buffer[self._size + n + 5 :].reshape(iterations, 5),
+            "trace": buffer[self._size + n + 5 :].reshape(traced, 5),
         }
         if out["final"]:
             out.update({name: buffer[a:b].reshape(shape) for name, a, b, shape in self._layout}, J=J)

@@ -59,7 +59,7 @@ log = logging.getLogger(__name__)
 
 Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
 #: Levenberg-Marquardt's loop run elsewhere (the compiled kernel, :class:`pincal.residuals.pose.CompiledLoop`):
-#: ``(z0, x_start, scale, lo, hi, bounded, options) -> (z, F, iterations, evaluations, status code,
+#: ``(z0, x_start, scale, lo, hi, bounded, options) -> (x, F, iterations, evaluations, status code,
 #: trace)`` or None (then the Python loop runs). ``options`` and the codes: :func:`levenberg_marquardt`.
 CompiledLoop = Callable[
     [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, tuple[float, ...]],
@@ -67,6 +67,8 @@ CompiledLoop = Callable[
 ]
 #: The status of a compiled loop's code.
 _STATUS = ("gradient", "step", "cost", "stalled", "max_iterations")
+#: Iterations of a compiled loop whose debug line is kept (its trace is allocated up front).
+TRACED_ITERATIONS = 1000
 LOSSES = ("linear", "huber", "soft_l1", "cauchy")
 METHODS = ("lm", "trf")
 _TAU = 1e-9  # initial damping relative to max diag(J^T J)
@@ -175,13 +177,8 @@ def levenberg_marquardt(
     """
     t0 = time.perf_counter()
     n = x0.size
-    lo = np.full(n, -np.inf) if lower is None else lower / scale
-    hi = np.full(n, np.inf) if upper is None else upper / scale
-    # the start, evaluated where it is (in the box), not at its round trip (x0 / s) s
-    x_start = np.clip(x0, -np.inf if lower is None else lower, np.inf if upper is None else upper)
-    z0 = x_start / scale
-    bounded = bool(np.isfinite(lo).any() or np.isfinite(hi).any())
-    options = (max_iterations, gtol, xtol, ftol, ftol_rounding, min_damping, _TAU)
+    lo, hi, x_start, z0, bounded = _box(x0, scale, lower, upper)
+    options = (max_iterations, gtol, xtol, ftol, ftol_rounding, min_damping)  # (+ tau, traced: below)
     if (done := _compiled_loop(compiled, z0, x_start, scale, lo, hi, bounded, options, t0) if n else None) is not None:
         return done
     here = _Linear.at(fun, z0, scale, x_start)
@@ -192,7 +189,7 @@ def levenberg_marquardt(
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007 -- the count is reported
         pg = here.z - np.clip(here.z - here.g, lo, hi)  # projected gradient (= g without active bounds)
-        if np.max(np.abs(pg), initial=0.0) <= gtol * max(1.0, here.F):
+        if np.max(np.abs(pg), initial=0.0) <= gtol * max(1.0, here.F) and np.isfinite(here.F):  # (inf: not done)
             status, converged = "gradient", True
             break
         z_new, predicted = _trial_step(here, mu, lo, hi, bounded)
@@ -219,10 +216,24 @@ def levenberg_marquardt(
             if mu > 1e20 * max(1.0, float(np.max(np.diag(here.A)))):
                 status = "stalled"
                 break
-    return SolverResult(here.z * scale, here.F, it, evals, converged, status, time.perf_counter() - t0, "lm")
+    return SolverResult(here.x, here.F, it, evals, converged, status, time.perf_counter() - t0, "lm")
 
 
 _TRACE = "LM %d: cost %.17e -> %.17e, predicted %.3e, rho %.3g, mu %.3g"
+
+
+def _box(
+    x0: np.ndarray, scale: np.ndarray, lower: np.ndarray | None, upper: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Scaled bounds ``lo``, ``hi``, the start in the box and scaled, and whether any bound is finite.
+
+    The start is evaluated where it is (clipped to the box), not at its round trip ``(x0 / s) s``.
+    """
+    n = x0.size
+    lo = np.full(n, -np.inf) if lower is None else lower / scale
+    hi = np.full(n, np.inf) if upper is None else upper / scale
+    x_start = np.clip(x0, -np.inf if lower is None else lower, np.inf if upper is None else upper)
+    return lo, hi, x_start, x_start / scale, bool(np.isfinite(lo).any() or np.isfinite(hi).any())
 
 
 def _compiled_loop(
@@ -239,15 +250,18 @@ def _compiled_loop(
     """:func:`levenberg_marquardt` by its compiled loop (its debug lines logged after), or None."""
     if compiled is None or options[0] < 1:
         return None
-    done = compiled(z0, x_start, scale, lo, hi, bounded, options)
+    options = (*options, _TAU, min(options[0], TRACED_ITERATIONS))
+    done = compiled(z0, x_start, np.broadcast_to(scale, z0.shape).astype(float), lo, hi, bounded, options)
     if done is None:
         return None
-    z, F, it, evals, code, trace = done
+    x, F, it, evals, code, trace = done
     if log.isEnabledFor(logging.DEBUG):
         for i, (F0, F1, predicted, rho, mu) in enumerate(trace[:it].tolist(), start=1):
             if F0 == F0:  # (NaN: the iteration stopped before its step was tried)
                 log.debug(_TRACE, i, F0, F1, predicted, rho, mu)
-    return SolverResult(z * scale, F, it, evals, code < 3, _STATUS[code], time.perf_counter() - t0, "lm")
+        if it > len(trace):
+            log.debug("LM: iterations %d-%d not traced", len(trace) + 1, it)
+    return SolverResult(x, F, it, evals, code < 3, _STATUS[code], time.perf_counter() - t0, "lm")
 
 
 def _trial_step(
@@ -277,16 +291,18 @@ class _Linear:
     """The residual's linearisation at ``z`` (scaled variables): cost, normal matrix, gradient."""
 
     z: np.ndarray
+    x: np.ndarray  # the point evaluated (the start, or z * scale)
     F: float
     A: np.ndarray
     g: np.ndarray
 
     @classmethod
     def at(cls, fun: Fun, z: np.ndarray, scale: np.ndarray, x: np.ndarray | None = None) -> _Linear:
-        r, J = fun(z * scale if x is None else x, True)
+        x = z * scale if x is None else x
+        r, J = fun(x, True)
         assert J is not None
         A, g = gram(J, r, scale)  # of J diag(scale), without that scaled copy of J
-        return cls(z, 0.5 * float(r @ r), A, g)
+        return cls(z, x, 0.5 * float(r @ r), A, g)
 
 
 def trust_region(

@@ -499,7 +499,7 @@ def test_lm_step_agrees_with_python(seed, n, bounds, mu):
         if bounds == "active":  # some variables on a bound
             on = rng.random(n) < 0.4
             z = np.where(on & (rng.random(n) < 0.5), lo, np.where(on, hi, z))
-    here = solvers._Linear(z, 1.0, A, g)
+    here = solvers._Linear(z, z, 1.0, A, g)
     bounded = bounds != "none"
     compiled = kernel.lm_step(A, g, mu, z, lo, hi, bounded)
     assert compiled is not None

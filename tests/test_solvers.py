@@ -248,3 +248,80 @@ def test_the_compiled_loop_from_given_start_rows_is_the_same_solve(linkage):
     shifted = levenberg_marquardt(fun, ps.nominal[cols] + 1e-6, *args[2:], compiled=moved)
     fresh = levenberg_marquardt(fun, ps.nominal[cols] + 1e-6, *args[2:], compiled=block.compiled_loop(cols, ps.nominal))
     np.testing.assert_array_equal(shifted.x, fresh.x)
+
+
+def test_a_subclass_with_its_own_rows_is_solved_on_them(linkage):
+    """A pose block whose ``evaluate`` weighs its rows otherwise is solved on those rows, not the plain ones."""
+    from pincal.calibrate import calibrate
+    from pincal.residuals import PoseBlock, Rows
+
+    block, cols, _, _, ps = _compiled_case(linkage, "paper", 60)
+    calls = []
+
+    class Weighted(PoseBlock):
+        def evaluate(self, theta, columns, jacobian=True, kinematic=False):  # noqa: D102
+            calls.append(jacobian)
+            rows = super().evaluate(theta, columns, jacobian, kinematic)
+            w = np.ones(rows.residual.size)
+            w[:30] = 100.0  # the first five poses weigh 100 times more
+            return Rows(rows.residual * w, None if rows.jacobian is None else rows.jacobian * w[:, None])
+
+    weighted = calibrate(block.model, Weighted(block.model, block.poses))
+    plain = calibrate(block.model, block)
+    assert calls and weighted.solver.evaluations <= sum(calls)
+    assert np.abs(weighted.values - plain.values).max() > 1e-5  # another optimum: its own rows were solved
+    assert Weighted(block.model, block.poses).compiled_loop(cols, ps.nominal) is None
+
+
+@pytest.mark.filterwarnings("ignore:overflow:RuntimeWarning", "ignore:invalid value:RuntimeWarning")
+def test_the_compiled_loop_leaves_what_is_not_finite_to_the_python_loop(linkage):
+    """A start whose cost is not finite gets the Python loop's answer (never 'converged' at inf or NaN)."""
+    from pincal.solvers import levenberg_marquardt
+
+    block, cols, fun, scale, ps = _compiled_case(linkage, "paper", 60)
+    for bad in (np.nan, 1e155):
+        x0 = ps.nominal[cols].copy()
+        x0[0] = bad
+        args = (fun, x0, scale, None, None, 20)
+        fast = levenberg_marquardt(*args, compiled=block.compiled_loop(cols, ps.nominal))
+        slow = levenberg_marquardt(*args)
+        assert not fast.converged and not slow.converged
+        assert (fast.status, fast.iterations, fast.evaluations) == (slow.status, slow.iterations, slow.evaluations)
+
+
+def test_the_compiled_loop_takes_any_iteration_cap_and_a_scalar_scale(linkage):
+    """A cap of 10**9 costs no memory up front; a scalar scale is the same as a full one."""
+    from pincal.solvers import levenberg_marquardt
+
+    block, cols, fun, scale, ps = _compiled_case(linkage, "paper", 60)
+
+    def lm(scale, cap):
+        loop = block.compiled_loop(cols, ps.nominal)
+        return levenberg_marquardt(fun, ps.nominal[cols], scale, None, None, cap, compiled=loop)
+
+    np.testing.assert_array_equal(lm(scale, 10**9).x, lm(scale, 100).x)
+    scalar, full = lm(1.0, 100), lm(np.ones(cols.size), 100)
+    np.testing.assert_array_equal(scalar.x, full.x)
+
+
+def test_a_loop_that_ends_at_its_start_reports_the_point_it_evaluated(linkage):
+    """Stopped at the start, the solution is the start itself, and the rows handed back are those there.
+
+    Not the start's round trip through the scale; the rows bit for bit.
+    """
+    from pincal.solvers import levenberg_marquardt
+
+    block, cols, fun, scale, ps = _compiled_case(linkage, "paper", 60)
+    x0 = ps.nominal[cols]
+    scale = scale * 3.0  # (x0 / s) s is not x0 in some entries
+    assert not np.array_equal((x0 / scale) * scale, x0)
+    for compiled in (block.compiled_loop(cols, ps.nominal), None):
+        sol = levenberg_marquardt(fun, x0, scale, None, None, 100, gtol=1e30, compiled=compiled)
+        assert sol.status == "gradient" and sol.iterations == 1
+        np.testing.assert_array_equal(sol.x, x0)
+        if compiled is not None:
+            theta = ps.nominal.copy()
+            theta[cols] = sol.x
+            fresh = block.evaluation(theta + 0.0, cols)
+            np.testing.assert_array_equal(compiled.rows.residual, fresh.residual)
+            np.testing.assert_array_equal(compiled.rows.jacobian, fresh.jacobian)

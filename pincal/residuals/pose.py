@@ -98,6 +98,8 @@ class PoseBlock:
 
         What :meth:`pincal.residuals.Problem.function` calls again and again (see :meth:`evaluator`).
         """
+        if type(self).evaluate is not PoseBlock.evaluate:  # a subclass's own rows
+            return lambda theta: self.evaluate(theta, columns, jacobian, kinematic)
         run = self.evaluator(columns, jacobian, kinematic)
 
         def rows(theta: np.ndarray) -> Rows:
@@ -151,10 +153,14 @@ class PoseBlock:
         ev = Evaluation(out["residual"], out["J"], out["e_p"], out.get("e_r"))
         return self._remember(theta.tobytes(), ev, self.model, self.poses), out["J_other"]
 
+    def _overridden(self) -> bool:
+        """Whether a subclass gives its own rows (:meth:`evaluate` or :meth:`evaluation`)."""
+        return type(self).evaluate is not PoseBlock.evaluate or type(self).evaluation is not PoseBlock.evaluation
+
     def has_compiled_loop(self) -> bool:
         """Whether :meth:`compiled_loop` runs for this block (kernel, size, no overridden evaluation)."""
-        overridden = type(self).evaluation is not PoseBlock.evaluation
         small = len(self.poses) * self.rows_per_pose <= COMPILED_LOOP_ROWS
+        overridden = self._overridden()
         return not overridden and small and self.model.compiled
 
     def evaluation(
@@ -267,15 +273,15 @@ class CompiledLoop:
         self.rows = None
         if out is None:
             return None
-        z = out["z"]
-        assert isinstance(z, np.ndarray)
+        x = out["x"]
+        assert isinstance(x, np.ndarray)
         if out["final"]:
             theta = self._theta.copy()
-            theta[self._columns] = z * scale  # (as the Python loop's x = z * scale goes in)
+            theta[self._columns] = x  # (the point the loop evaluated last)
             ev = Evaluation(out["residual"], out["J"], out["e_p"], out.get("e_r"))  # type: ignore[arg-type]
             self._block._remember(theta.tobytes(), ev, self._model, self._poses)
             self.rows = Rows(ev.residual, ev.jacobian)
-        return z, out["F"], out["iterations"], out["evaluations"], out["status"], out["trace"]  # type: ignore[return-value]
+        return x, out["F"], out["iterations"], out["evaluations"], out["status"], out["trace"]  # type: ignore[return-value]
 
 
 def _python_evaluation(
