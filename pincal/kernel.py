@@ -14,8 +14,8 @@ Also :func:`pivoted_columns` (the identifiability analysis's column pivoting), :
 (Levenberg-Marquardt's damped step), :meth:`Pass.levenberg_marquardt` (Levenberg-Marquardt's
 whole loop over one pose set's pass: :func:`pincal.solvers.levenberg_marquardt`'s steps, tests
 and damping schedule, with the normal equations in Eigen; used up to
-``pincal.residuals.pose.COMPILED_LOOP_ROWS`` rows, where the Python loop's bookkeeping, not the
-evaluations, was the cost) and :func:`register_loop` (the registration's Kabsch loop).
+``pincal.residuals.pose.COMPILED_LOOP_ROWS`` rows, where it was measured faster than the Python
+loop: no bookkeeping in Python, one Jacobian buffer reused) and :func:`register_loop` (the registration's Kabsch loop).
 
 The kernel is optional. It is used when
 

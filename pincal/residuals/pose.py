@@ -33,9 +33,11 @@ if TYPE_CHECKING:
 #: Largest residual (rows) a pose block remembers (:meth:`PoseBlock._remember`): 100,000 poses of 6 rows.
 REMEMBER_ROWS = 600_000
 #: Largest residual (rows) whose Levenberg-Marquardt loop runs in C++ (:meth:`PoseBlock.compiled_loop`):
-#: there the Python bookkeeping of each iteration is the cost; above, numpy's BLAS makes ``J^T J``
-#: faster than the kernel's Eigen would.
-COMPILED_LOOP_ROWS = 6_000
+#: 100,000 poses. Measured (``scripts/bench_loop.py``): 0.76-0.97 of the Python loop's time from 60
+#: to 100,000 poses (the loop reuses one Jacobian buffer; ``J^T J`` is Eigen's, one thread). Larger
+#: sets keep the Python loop (numpy's BLAS for ``J^T J``); up to this size the identifiability
+#: analysis's pass also makes the loop's start rows (a second Jacobian alive beside its own).
+COMPILED_LOOP_ROWS = 600_000
 
 
 @dataclass(frozen=True)
