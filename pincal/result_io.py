@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel
-from pincal.exceptions import DataError, PincalError
+from pincal.exceptions import DataError, FrameNotFound, PincalError
 from pincal.io_utils import read_text, write_text
 from pincal.parameters import BASE_NAMES, ParameterSet
 from pincal.pipeline import Calibration
@@ -96,7 +96,10 @@ def _document(path: Path) -> dict:
 
 
 def _robot(data: dict, path: Path) -> Robot:
-    robot = load_robot(data.get("robot_source") or data["robot"], data.get("frame"))
+    try:
+        robot = load_robot(data.get("robot_source") or data["robot"], data.get("frame"))
+    except FrameNotFound as exc:  # (the robot is fine: the result's 'frame' field is not one of its frames)
+        raise DataError(f"'frame': {exc}", str(path)) from None
     locked = data.get("locked_joints") or {}
     if not isinstance(locked, dict):
         raise DataError("'locked_joints' must be an object {joint: value}", str(path))

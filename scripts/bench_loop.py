@@ -47,7 +47,7 @@ def main() -> int:
     args = parser.parse_args()
     if not kernel.enabled():
         print("the compiled kernel is not built or is switched off: there is no compiled loop to time")
-        return 1
+        return 0
     problem = PaperProblem(args.seed)
     model = problem.model
     print(machine())

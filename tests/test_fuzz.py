@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pincal.configurations import read_configurations
-from pincal.exceptions import PincalError
+from pincal.exceptions import DataError, PincalError
 from pincal.measurement.config import load_config
 from pincal.measurement.encoders import read_encoder_csv
 from pincal.measurement.mocap import read_mocap_csv
@@ -165,3 +165,19 @@ def test_the_unmutated_samples_parse(samples):
             reader(path)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
+
+
+def test_a_result_naming_no_frame_of_its_robot_names_the_file(demo, tmp_path):
+    """A result JSON whose ``frame`` is not a frame of its robot: a DataError naming the file and the field.
+
+    (Found by the mutation fuzz above: the robot's own FrameNotFound came out without the file.)
+    """
+    import json
+
+    data = json.loads((demo / "result.json").read_text())
+    data["frame"] = "de"
+    bad = tmp_path / "result.json"
+    bad.write_text(json.dumps(data))
+    with pytest.raises(DataError, match="'frame': frame 'de' does not exist") as err:
+        load_result(bad)
+    assert str(bad) in str(err.value)
