@@ -33,11 +33,12 @@ if TYPE_CHECKING:
 #: Largest residual (rows) a pose block remembers (:meth:`PoseBlock._remember`): 100,000 poses of 6 rows.
 REMEMBER_ROWS = 600_000
 #: Largest residual (rows) whose Levenberg-Marquardt loop runs in C++ (:meth:`PoseBlock.compiled_loop`):
-#: 100,000 poses. Measured (``scripts/bench_loop.py``): 0.76-0.97 of the Python loop's time from 60
-#: to 100,000 poses (the loop reuses one Jacobian buffer; ``J^T J`` is Eigen's, one thread). Larger
-#: sets keep the Python loop (numpy's BLAS for ``J^T J``); up to this size the identifiability
-#: analysis's pass also makes the loop's start rows (a second Jacobian alive beside its own).
-COMPILED_LOOP_ROWS = 600_000
+#: 10,000 poses. Measured (``scripts/bench_loop.py``, 1 and 2 threads): 0.78-0.95 of the Python
+#: loop's time from 60 to 6,000 poses (no bookkeeping in Python, one Jacobian buffer reused); at
+#: 60,000 poses on one thread 1.05 (its ``J^T J`` is Eigen's on one core, the Python loop's numpy's
+#: BLAS). Up to this size the identifiability analysis's pass also makes the loop's start rows (a
+#: second Jacobian beside its own, and their columns copied).
+COMPILED_LOOP_ROWS = 60_000
 
 
 @dataclass(frozen=True)
