@@ -222,8 +222,8 @@ void run_range(const Call& c, pinocchio::Data& data, int begin, int end) {
     const SE3 oMf = data.oMi[c.frame_joint] * c.frame_placement;
     const Mat3 R = c.ref_base.rotation() * oMf.rotation();
     const Vec3 p = c.ref_base.rotation() * oMf.translation() + c.ref_base.translation();
-    if (c.R_out != nullptr) Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(c.R_out + 9L * i) = R;
-    if (c.p_out != nullptr) Eigen::Map<Vec3>(c.p_out + 3L * i) = p;
+    if (c.R_out != nullptr) Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(c.R_out + 9 * static_cast<std::ptrdiff_t>(i)) = R;
+    if (c.p_out != nullptr) Eigen::Map<Vec3>(c.p_out + 3 * static_cast<std::ptrdiff_t>(i)) = p;
     if (need_G) {
       G.setZero();
       if (need_K) {
@@ -249,11 +249,11 @@ void run_range(const Call& c, pinocchio::Data& data, int begin, int end) {
         Ad.topRightCorner<3, 3>() = skew(t) * Rt;
         for (const Column& bc : c.base_cols) G.col(bc.out).noalias() -= Ad * bc.v;
       }
-      if (c.G_out != nullptr) Eigen::Map<RowMat>(c.G_out + 6L * c.nc * i, 6, c.nc) = G;
+      if (c.G_out != nullptr) Eigen::Map<RowMat>(c.G_out + 6 * static_cast<std::ptrdiff_t>(c.nc) * i, 6, c.nc) = G;
     }
     if (c.p_meas == nullptr) continue;
-    const Vec3 ep = Eigen::Map<const Vec3>(c.p_meas + 3L * i) - p;
-    Eigen::Map<Vec3>(c.e_p + 3L * i) = ep;
+    const Vec3 ep = Eigen::Map<const Vec3>(c.p_meas + 3 * static_cast<std::ptrdiff_t>(i)) - p;
+    Eigen::Map<Vec3>(c.e_p + 3 * static_cast<std::ptrdiff_t>(i)) = ep;
     double* r = c.residual + static_cast<std::ptrdiff_t>(k) * i;
     r[0] = ep[0];
     r[1] = ep[1];
@@ -261,11 +261,11 @@ void run_range(const Call& c, pinocchio::Data& data, int begin, int end) {
     Mat3 Re, A;
     Vec3 er;
     if (k == 6) {
-      const Mat3 Rm = Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(c.R_meas + 9L * i);
+      const Mat3 Rm = Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(c.R_meas + 9 * static_cast<std::ptrdiff_t>(i));
       Re = R.transpose() * Rm;
       double angle;
       er = log3(Re, &angle);
-      Eigen::Map<Vec3>(c.e_r + 3L * i) = er;
+      Eigen::Map<Vec3>(c.e_r + 3 * static_cast<std::ptrdiff_t>(i)) = er;
       r[3] = c.length * er[0];
       r[4] = c.length * er[1];
       r[5] = c.length * er[2];
@@ -756,7 +756,9 @@ PINCAL_API int pincal_pivoted_columns(int m, int n, const double* A, int rank, d
 // pincal.solvers.levenberg_marquardt on a pose set's residual (levenberg_marquardt above).
 // Packed: in = [z0, scale, lo, hi, x_start] (5 nc; scaled bounds, the start unscaled); r0, J0
 // (or null): the rows at the start, already evaluated. Returns 0, 1 (bad argument), 2
-// (exception), 3 (a damped system not solved: run the Python loop).
+// (exception), 3 (run the Python loop: a damped system not solved, or a cost, gradient or
+// normal matrix that is not finite; not the loop's "stalled" status). The kernel stays locked
+// for the whole loop: models sharing it wait for the solve.
 PINCAL_API int pincal_kernel_lm(void* kernel, const double* theta_base, const int* columns, int use_base, int m,
                                 const double* Q, int nc, int nJ, const double* SJ, const int* wJ, int nF,
                                 const double* SF, const int* wF, int nB, const double* SB, const int* wB,

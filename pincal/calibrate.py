@@ -154,8 +154,9 @@ def analyse_problem(
     ps = problem.parameters
     free = np.flatnonzero(ps.free_mask)
     ev0 = J_measured = None
+    alone = len(problem.blocks) == 1 and problem.blocks[0] is measurement  # (the compiled loop's case)
     if measurement is not None:
-        ev0, J_measured = measurement.analysis_evaluation(theta0, free)
+        ev0, J_measured = measurement.analysis_evaluation(theta0, free, both=alone)
     known = None if ev0 is None or measurement is None else (measurement, Rows(ev0.residual, ev0.jacobian))
     J0 = problem.evaluate(theta0, free, jacobian=True, kinematic=True, known=known).jacobian
     assert J0 is not None
@@ -175,7 +176,7 @@ def analyse_problem(
                 f"{describe_group(g, ps)}"
             )
     # the errors are reported later; the Jacobian (the largest array there is) is not kept
-    start = None if ev0 is None or J_measured is None or len(problem.blocks) != 1 else Rows(ev0.residual, J_measured)
+    start = None if ev0 is None or J_measured is None or not alone else Rows(ev0.residual, J_measured)
     return (None if ev0 is None else dataclasses.replace(ev0, jacobian=None)), ident, start
 
 
@@ -188,8 +189,8 @@ def solve_problem(
 ) -> Fit:
     """Least squares over ``columns`` from ``start``, the other parameters held (step 2).
 
-    ``rows``: columns and rows (residual, Jacobian) already evaluated at ``start`` over them
-    (a superset of ``columns``): the compiled loop starts from them.
+    ``rows``: columns and rows (residual, measured Jacobian) already evaluated at ``start`` over
+    them (a superset of ``columns``): the compiled loop starts from them.
     """
     ps = problem.parameters
     scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in columns), problem.length)
@@ -210,7 +211,8 @@ def solve_problem(
     if compiled is not None and rows is not None and rows[1].jacobian is not None:
         at = np.searchsorted(rows[0], columns)
         if np.array_equal(rows[0][np.minimum(at, rows[0].size - 1)], columns):
-            compiled.start = (rows[1].residual, rows[1].jacobian[:, at])  # type: ignore[attr-defined]
+            compiled.start = (rows[1].residual, rows[1].jacobian[:, at])
+    rows = None  # (the caller's Jacobian is not kept alive by this frame)
     sol = solve(
         remembered,
         start[columns],
@@ -226,8 +228,8 @@ def solve_problem(
     theta = np.array(start, dtype=float)
     theta[columns] = sol.x
     at_solution = last[0][1] if last and np.array_equal(last[0][0], sol.x) else None
-    if compiled is not None and getattr(compiled, "rows", None) is not None:
-        at_solution = compiled.rows  # type: ignore[attr-defined]
+    if compiled is not None and compiled.rows is not None:
+        at_solution = compiled.rows
     return Fit(theta, columns, sol, at_solution)
 
 
@@ -451,7 +453,10 @@ def calibrate(
     theta0 = ps.nominal
     ev0, ident, start = analyse_problem(problem, primary, theta0, analysis, notes)
     keep = np.array([ps.index(n) for n in ident.identifiable], dtype=int)
-    fit = solve_problem(problem, keep, theta0, solver, None if start is None else (np.flatnonzero(ps.free_mask), start))
+    rows = None if start is None else (np.flatnonzero(ps.free_mask), start)
+    del start  # (the start's Jacobian lives only as long as the solve needs it)
+    fit = solve_problem(problem, keep, theta0, solver, rows)
+    del rows
     fit, released = release_stuck_groups(problem, ident, fit, theta0, solver, notes)
     prior = None
     if workspace is not None and fit.columns.size:

@@ -519,7 +519,12 @@ class CalibrationModel:
         kinematic: bool,
         both: bool = False,
     ) -> Pass | None:
-        """:meth:`evaluate_measured` prepared once, to call with theta again and again; None without the kernel."""
+        """The rows of measured poses (or points) in one compiled pass, to call with theta; None without the kernel.
+
+        The rows of :class:`pincal.residuals.PoseBlock`: ``residual``, ``J`` (with ``jacobian``),
+        ``e_p`` and ``e_r`` (with ``rotation``), and with ``both`` ``J_other`` (the other
+        Jacobian: :meth:`pincal.kernel.Kernel.evaluate_theta`).
+        """
         if self._kernel is None:
             return None
         return self._kernel_pass(
@@ -532,24 +537,6 @@ class CalibrationModel:
             kinematic=kinematic,
             both=both,
         )
-
-    def evaluate_measured(
-        self,
-        theta: np.ndarray,
-        q: np.ndarray,
-        position: np.ndarray,
-        rotation: np.ndarray | None,
-        columns: np.ndarray,
-        jacobian: bool,
-        kinematic: bool,
-    ) -> dict[str, np.ndarray] | None:
-        """Residuals of measured poses (or points) in one compiled pass; None without the kernel.
-
-        The rows of :class:`pincal.residuals.PoseBlock`: ``residual``, ``J`` (with ``jacobian``),
-        ``e_p`` and ``e_r`` (with ``rotation``).
-        """
-        run = self.measured_pass(q, position, rotation, columns, jacobian, kinematic)
-        return None if run is None else run(np.asarray(theta, dtype=float))
 
     def _twists(
         self, theta: np.ndarray, K: np.ndarray | None, R_ref_ee: np.ndarray, p_ref_ee: np.ndarray, cols: np.ndarray

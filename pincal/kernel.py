@@ -14,8 +14,9 @@ Also :func:`pivoted_columns` (the identifiability analysis's column pivoting), :
 (Levenberg-Marquardt's damped step), :meth:`Pass.levenberg_marquardt` (Levenberg-Marquardt's
 whole loop over one pose set's pass: :func:`pincal.solvers.levenberg_marquardt`'s steps, tests
 and damping schedule, with the normal equations in Eigen; used up to
-``pincal.residuals.pose.COMPILED_LOOP_ROWS`` rows, where it was measured faster than the Python
-loop: no bookkeeping in Python, one Jacobian buffer reused) and :func:`register_loop` (the registration's Kabsch loop).
+``pincal.residuals.pose.COMPILED_LOOP_ROWS`` rows, below which it was measured faster than the
+Python loop: no bookkeeping in Python, one Jacobian buffer reused) and :func:`register_loop` (the
+registration's Kabsch loop).
 
 The kernel is optional. It is used when
 
@@ -628,12 +629,15 @@ class Pass:
         stalled, 4 max_iterations), ``trace`` (per iteration up to ``traced``: ``[F, F_trial,
         predicted, rho, mu]``, NaN F where the iteration stopped before) and, when the loop's
         last evaluation was at the solution (``final``), its ``residual``, ``J``, ``e_p`` and
-        ``e_r``; None when the C++ loop cannot run it (a pass without a measured Jacobian, a
-        damped system it could not solve, a cost or gradient that is not finite): run the
-        Python loop.
+        ``e_r``; None when the C++ loop cannot run it (a pass without the measured Jacobian, or
+        with frames, the kinematic Jacobian or both Jacobians; a damped system it could not
+        solve, a cost or gradient that is not finite): run the Python loop. The kernel is
+        locked for the whole loop (models sharing it wait for the solve).
         """
         n = self._nc
         if self._J is None or n < 1 or np.shape(columns) != (n,) or int(options[0]) < 1 or len(options) != 8:
+            return None
+        if self._meas[3] or "R" in self._offsets or self._both:  # (the loop writes the measured rows only)
             return None
         if not np.shape(z0) == np.shape(scale) == np.shape(lo) == np.shape(hi) == np.shape(x_start) == (n,):
             raise ValueError(f"z0, scale, lo, hi and x_start must have shape ({n},)")
@@ -678,7 +682,8 @@ class Pass:
             "trace": buffer[self._size + n + 5 :].reshape(traced, 5),
         }
         if out["final"]:
-            out.update({name: buffer[a:b].reshape(shape) for name, a, b, shape in self._layout}, J=J)
+            rows = {name: buffer[a:b].reshape(shape) for name, a, b, shape in self._layout}
+            out.update({name: rows[name] for name in ("residual", "e_p", "e_r") if name in rows}, J=J)
         return out
 
 

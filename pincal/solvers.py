@@ -39,7 +39,8 @@ stall (no acceptable step with a huge damping) is reported as not converged.
 For a pose set of up to ``pincal.residuals.pose.COMPILED_LOOP_ROWS`` rows the same loop runs in
 the compiled kernel (``compiled=``, :meth:`pincal.kernel.Pass.levenberg_marquardt`): the same
 steps, tests and schedule; its ``J^T J`` and norms are Eigen's sums, so results differ from this
-loop's in the last bits (``tests/test_solvers.py``: the same iterations, evaluations and stop).
+loop's in the last bits (``tests/test_solvers.py``: the same iterations, evaluations and stop on
+the tested problems; a step at the rounding threshold may be taken by one loop and not the other).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -55,16 +57,13 @@ from pincal import kernel
 from pincal.exceptions import UsageError
 from pincal.linalg import gram
 
+if TYPE_CHECKING:
+    from pincal.residuals.base import CompiledLoop
+
 log = logging.getLogger(__name__)
 
 Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
-#: Levenberg-Marquardt's loop run elsewhere (the compiled kernel, :class:`pincal.residuals.pose.CompiledLoop`):
-#: ``(z0, x_start, scale, lo, hi, bounded, options) -> (x, F, iterations, evaluations, status code,
-#: trace)`` or None (then the Python loop runs). ``options`` and the codes: :func:`levenberg_marquardt`.
-CompiledLoop = Callable[
-    [np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, tuple[float, ...]],
-    tuple[np.ndarray, float, int, int, int, np.ndarray] | None,
-]
+
 #: The status of a compiled loop's code.
 _STATUS = ("gradient", "step", "cost", "stalled", "max_iterations")
 #: Iterations of a compiled loop whose debug line is kept (its trace is allocated up front).

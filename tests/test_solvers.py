@@ -243,6 +243,9 @@ def test_the_compiled_loop_from_given_start_rows_is_the_same_solve(linkage):
     np.testing.assert_array_equal(started.x, plain.x)
     assert (started.cost, started.iterations, started.evaluations) == (plain.cost, plain.iterations, plain.evaluations)
     assert loop.start is None  # used once
+    wrong = block.compiled_loop(cols, ps.nominal)  # the rows are used: wrong ones at the start change the solve
+    wrong.start = (ev.residual * 1.5, J_measured[:, np.searchsorted(free, cols)])
+    assert not np.array_equal(levenberg_marquardt(*args, compiled=wrong).x, plain.x)
     moved = block.compiled_loop(cols, ps.nominal)  # rows of another point are not used
     moved.start = (ev.residual + 1.0, J_measured[:, np.searchsorted(free, cols)])
     shifted = levenberg_marquardt(fun, ps.nominal[cols] + 1e-6, *args[2:], compiled=moved)

@@ -4,14 +4,11 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import numpy as np
 
 from pincal.parameters import ParameterSet
-
-if TYPE_CHECKING:
-    from pincal.solvers import CompiledLoop
 
 
 @dataclass(frozen=True)
@@ -75,6 +72,35 @@ class ResidualBlock(Protocol):
 Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
 
 
+class CompiledLoop(Protocol):
+    """Levenberg-Marquardt's loop run elsewhere (:class:`pincal.residuals.pose.KernelLoop`, in C++).
+
+    :func:`pincal.solvers.levenberg_marquardt` runs it first when given one.
+
+    Called with ``(z0, x_start, scale, lo, hi, bounded, options)``, it returns ``(x, F,
+    iterations, evaluations, status code, trace)`` or None (then the Python loop runs); the
+    options, codes and trace are those of :meth:`pincal.kernel.Pass.levenberg_marquardt`.
+    ``start``: the residual and measured Jacobian at ``x_start``, when already evaluated (used
+    once); ``rows``: after a call, the residual and Jacobian at the returned ``x`` (or None).
+    """
+
+    start: tuple[np.ndarray, np.ndarray] | None
+    rows: Rows | None
+
+    def __call__(
+        self,
+        z0: np.ndarray,
+        x_start: np.ndarray,
+        scale: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        bounded: bool,
+        options: tuple[float, ...],
+    ) -> tuple[np.ndarray, float, int, int, int, np.ndarray] | None:
+        """The loop from ``z0`` (``x_start`` evaluated first), or None to run the Python loop."""
+        ...
+
+
 class Problem:
     """The least-squares problem: residual blocks stacked over one parameter vector.
 
@@ -117,7 +143,10 @@ class Problem:
         return _stacked(parts, jacobian)
 
     def compiled_loop(self, columns: np.ndarray, theta: np.ndarray) -> CompiledLoop | None:
-        """Levenberg-Marquardt's loop in C++ for a problem of one pose block (its ``compiled_loop``), or None."""
+        """Levenberg-Marquardt's loop in C++ for a problem of one pose block (its ``compiled_loop``), or None.
+
+        A new loop per call: its ``start`` and ``rows`` belong to one solve.
+        """
         if len(self.blocks) != 1:
             return None
         make = getattr(self.blocks[0], "compiled_loop", None)

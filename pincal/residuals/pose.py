@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,17 +26,14 @@ from pincal.poses import PoseSet
 from pincal.residuals.base import Rows
 from pincal.rigid import jlog3, log3
 
-if TYPE_CHECKING:
-    from pincal.solvers import CompiledLoop as CompiledLoopType
-
 #: Largest residual (rows) a pose block remembers (:meth:`PoseBlock._remember`): 100,000 poses of 6 rows.
 REMEMBER_ROWS = 600_000
 #: Largest residual (rows) whose Levenberg-Marquardt loop runs in C++ (:meth:`PoseBlock.compiled_loop`):
-#: 10,000 poses. Measured (``scripts/bench_loop.py``, 1 and 2 threads): 0.78-0.95 of the Python
-#: loop's time from 60 to 6,000 poses (no bookkeeping in Python, one Jacobian buffer reused); at
-#: 60,000 poses on one thread 1.05 (its ``J^T J`` is Eigen's on one core, the Python loop's numpy's
-#: BLAS). Up to this size the identifiability analysis's pass also makes the loop's start rows (a
-#: second Jacobian beside its own, and their columns copied).
+#: 10,000 poses or 20,000 points. Measured (``scripts/bench_loop.py``, 1 and 2 threads): 0.78-1.01 of
+#: the Python loop's time from 60 to 6,000 poses (no bookkeeping in Python, one Jacobian buffer
+#: reused); at 60,000 poses on one thread 1.05 (its ``J^T J`` is Eigen's on one core, the Python
+#: loop's numpy's BLAS). Up to this size the identifiability analysis's pass also makes the loop's
+#: start rows (a second Jacobian beside its own, and their columns copied).
 COMPILED_LOOP_ROWS = 60_000
 
 
@@ -99,11 +95,14 @@ class PoseBlock:
     ) -> Callable[[np.ndarray], Rows]:
         """:meth:`evaluate` with the columns and flags fixed, prepared once: ``theta -> Rows``.
 
-        What :meth:`pincal.residuals.Problem.function` calls again and again (see :meth:`evaluator`).
+        What :meth:`pincal.residuals.Problem.function` calls again and again: the compiled
+        kernel's pass (its checks, the output layout, the C call's arguments) is made here, once
+        for a solve's evaluations. A subclass with its own rows (:meth:`evaluate` or
+        :meth:`evaluation` overridden) has its own :meth:`evaluate` called.
         """
-        if type(self).evaluate is not PoseBlock.evaluate:  # a subclass's own rows
+        if self._overridden():
             return lambda theta: self.evaluate(theta, columns, jacobian, kinematic)
-        run = self.evaluator(columns, jacobian, kinematic)
+        run = self._evaluator(columns, jacobian, kinematic)
 
         def rows(theta: np.ndarray) -> Rows:
             ev = run(theta)
@@ -111,60 +110,44 @@ class PoseBlock:
 
         return rows
 
-    def evaluator(
-        self, columns: np.ndarray | None = None, jacobian: bool = True, kinematic: bool = False
-    ) -> Callable[[np.ndarray], Evaluation]:
-        """:meth:`evaluation` with the columns and flags fixed, prepared once: ``theta -> Evaluation``.
-
-        The compiled kernel's pass (its checks, the output layout, the C call's arguments) is
-        made here, once for a solve's evaluations. A subclass that overrides :meth:`evaluation`
-        (another Jacobian) has its own method called.
-        """
-        if type(self).evaluation is not PoseBlock.evaluation:
-            return lambda theta: self.evaluation(theta, columns, jacobian, kinematic)
-        return self._evaluator(columns, jacobian, kinematic)
-
-    def compiled_loop(self, columns: np.ndarray, theta: np.ndarray) -> CompiledLoopType | None:
+    def compiled_loop(self, columns: np.ndarray, theta: np.ndarray) -> KernelLoop | None:
         """Levenberg-Marquardt's loop in C++ over these rows (``theta[columns]`` the variables), or None.
 
-        None without the kernel, for a subclass that overrides :meth:`evaluation`, and above
+        None without the kernel, for a subclass with its own rows, and above
         ``COMPILED_LOOP_ROWS`` rows (see :func:`pincal.solvers.levenberg_marquardt`).
         """
         if not self.has_compiled_loop():
             return None
         cols = np.asarray(columns, dtype=int)
-        rotation = None if self.poses.position_only else self.poses.rotation
-        run = self.model.measured_pass(self.poses.q, self.poses.position, rotation, cols, True, False)
-        return None if run is None else CompiledLoop(self, run, theta, cols)
+        run = self._pass(cols, True, False)
+        return None if run is None else KernelLoop(self, run, theta, cols)
 
-    def analysis_evaluation(self, theta: np.ndarray, columns: np.ndarray) -> tuple[Evaluation, np.ndarray | None]:
+    def analysis_evaluation(
+        self, theta: np.ndarray, columns: np.ndarray, both: bool = True
+    ) -> tuple[Evaluation, np.ndarray | None]:
         """The identifiability analysis's evaluation (kinematic Jacobian) and the measured Jacobian.
 
-        The measured one comes from the same compiled pass, for a set small enough for the
-        compiled loop (:meth:`compiled_loop`), whose start it is; else None (a large set keeps
-        one Jacobian alive at a time; without the kernel, or for a subclass, it is not made).
+        The measured one comes from the same compiled pass, with ``both`` and for a set the
+        compiled loop solves (:meth:`compiled_loop`), whose start it is; else None (a large set
+        keeps one Jacobian alive at a time; without the kernel, or for a subclass, it is not made).
         """
         cols = np.asarray(columns, dtype=int)
-        if not self.has_compiled_loop():
+        if not (both and self.has_compiled_loop()):
             return self.evaluation(theta, cols, jacobian=True, kinematic=True), None
         theta = np.asarray(theta, dtype=float)
-        poses = self.poses
-        rotation = None if poses.position_only else poses.rotation
-        run = self.model.measured_pass(poses.q, poses.position, rotation, cols, True, True, both=True)
+        run = self._pass(cols, True, True, both=True)
         assert run is not None
         out = run(theta)
-        ev = Evaluation(out["residual"], out["J"], out["e_p"], out.get("e_r"))
-        return self._remember(theta.tobytes(), ev, self.model, self.poses), out["J_other"]
+        return self._remember(theta.tobytes(), _evaluation_of(out), self.model, self.poses), out["J_other"]
 
     def _overridden(self) -> bool:
         """Whether a subclass gives its own rows (:meth:`evaluate` or :meth:`evaluation`)."""
         return type(self).evaluate is not PoseBlock.evaluate or type(self).evaluation is not PoseBlock.evaluation
 
     def has_compiled_loop(self) -> bool:
-        """Whether :meth:`compiled_loop` runs for this block (kernel, size, no overridden evaluation)."""
+        """Whether :meth:`compiled_loop` runs for this block (kernel, size, no rows of a subclass's own)."""
         small = len(self.poses) * self.rows_per_pose <= COMPILED_LOOP_ROWS
-        overridden = self._overridden()
-        return not overridden and small and self.model.compiled
+        return small and not self._overridden() and self.model.compiled
 
     def evaluation(
         self, theta: np.ndarray, columns: np.ndarray | None = None, jacobian: bool = True, kinematic: bool = False
@@ -187,13 +170,20 @@ class PoseBlock:
         known = self._recent.get(key)
         return known[2] if known is not None and known[0] is self.model and known[1] is self.poses else None
 
+    def _pass(self, cols: np.ndarray | None, jacobian: bool, kinematic: bool, both: bool = False) -> Pass | None:
+        """The model's compiled pass over this pose set (None without the kernel)."""
+        poses = self.poses
+        rotation = None if poses.position_only else poses.rotation
+        if cols is None:
+            cols = np.arange(len(self.model.parameters))
+        return self.model.measured_pass(poses.q, poses.position, rotation, cols, jacobian, kinematic, both=both)
+
     def _evaluator(
         self, columns: np.ndarray | None, jacobian: bool, kinematic: bool
     ) -> Callable[[np.ndarray], Evaluation]:
         model, poses = self.model, self.poses
         cols = np.arange(len(model.parameters)) if columns is None else np.asarray(columns, dtype=int)
-        rotation = None if poses.position_only else poses.rotation
-        compiled = model.measured_pass(poses.q, poses.position, rotation, cols, jacobian, kinematic)
+        compiled = self._pass(cols, jacobian, kinematic)
 
         def run(theta: np.ndarray) -> Evaluation:
             theta = np.asarray(theta, dtype=float)
@@ -203,8 +193,7 @@ class PoseBlock:
                 if known is not None:
                     return known
             if compiled is not None:  # the compiled kernel: the same rows in one pass
-                out = compiled(theta)
-                ev = Evaluation(out["residual"], out.get("J"), out["e_p"], out.get("e_r"))
+                ev = _evaluation_of(compiled(theta))
             else:
                 ev = _python_evaluation(model, poses, theta, cols, jacobian, kinematic)
             return self._remember(key, ev, model, poses)
@@ -238,10 +227,10 @@ class PoseBlock:
         return ev
 
 
-class CompiledLoop:
+class KernelLoop:
     """Levenberg-Marquardt's loop in C++ over a pose block (:meth:`PoseBlock.compiled_loop`).
 
-    Called as :data:`pincal.solvers.CompiledLoop`. After a solve, ``rows`` holds the residual and
+    A :class:`pincal.residuals.base.CompiledLoop`, made for one solve. After a call, ``rows`` holds the residual and
     Jacobian at the solution when the loop's last evaluation was there (else None), and the
     block remembers the residuals there (:meth:`PoseBlock._remember`).
     """
@@ -266,7 +255,7 @@ class CompiledLoop:
         bounded: bool,
         options: tuple[float, ...],
     ) -> tuple[np.ndarray, float, int, int, int, np.ndarray] | None:
-        """The loop from ``z0`` (see :data:`pincal.solvers.CompiledLoop`)."""
+        """The loop from ``z0`` (see :class:`pincal.residuals.base.CompiledLoop`)."""
         start, self.start = self.start, None  # (used once, and only where it was evaluated)
         if start is not None and not np.array_equal(x_start, self._theta[self._columns]):
             start = None
@@ -281,10 +270,15 @@ class CompiledLoop:
         if out["final"]:
             theta = self._theta.copy()
             theta[self._columns] = x  # (the point the loop evaluated last)
-            ev = Evaluation(out["residual"], out["J"], out["e_p"], out.get("e_r"))  # type: ignore[arg-type]
+            ev = _evaluation_of(out)  # type: ignore[arg-type]
             self._block._remember(theta.tobytes(), ev, self._model, self._poses)
             self.rows = Rows(ev.residual, ev.jacobian)
         return x, out["F"], out["iterations"], out["evaluations"], out["status"], out["trace"]  # type: ignore[return-value]
+
+
+def _evaluation_of(out: dict[str, np.ndarray]) -> Evaluation:
+    """The evaluation in a kernel pass's outputs."""
+    return Evaluation(out["residual"], out.get("J"), out["e_p"], out.get("e_r"))
 
 
 def _python_evaluation(
