@@ -605,3 +605,25 @@ def test_both_jacobians_of_one_pass_are_those_of_two(linkage, kinematic):
     np.testing.assert_array_equal(both["J"], this["J"])
     np.testing.assert_array_equal(both["J_other"], other["J"])
     assert not np.array_equal(this["J"], other["J"])  # (the two differ: the rotation rows)
+
+
+@needs_kernel
+def test_the_loop_runs_only_on_a_pass_of_measured_rows(linkage):
+    """A pass with frames, the kinematic Jacobian or both Jacobians is not one the loop can solve: None."""
+    ps = make_preset("paper", linkage)
+    model = CalibrationModel(linkage, ps)
+    k = model.kernel
+    cols = np.flatnonzero(ps.free_mask)
+    maps = model._twist_plan(cols).kernel_maps
+    rng = np.random.default_rng(7)
+    Q = linkage.expand_many(rng.uniform(-0.5, 0.5, (9, linkage.nq)))
+    measured = (rng.normal(size=(9, 3)), np.array([pin.exp3(rng.normal(size=3)) for _ in range(9)]))
+    n = cols.size
+    args = (ps.nominal, cols, np.zeros(n), np.ones(n), np.full(n, -np.inf), np.full(n, np.inf), False)
+    options = (10, 1e-12, 1e-12, 1e-10, 1e-13, 0.0, 1e-9, 10)
+    for flags in ({"frames": True}, {"frames": False, "kinematic": True}, {"frames": False, "both": True}):
+        run = k.prepare(Q, maps, n, measured=measured, length=0.3, **flags)
+        assert run.levenberg_marquardt(*args, options, ps.nominal[cols]) is None, flags
+    run = k.prepare(Q, maps, n, measured=measured, length=0.3, frames=False)
+    out = run.levenberg_marquardt(*args, options, ps.nominal[cols])
+    assert out is not None and "R" not in out and "p" not in out
