@@ -80,7 +80,7 @@ class _TwistPlan:
 
     @cached_property
     def kernel_maps(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """``{kind: (S_k, where_k)}`` as :meth:`pincal.kernel.Kernel.evaluate_theta` reads them."""
+        """``{kind: (S_k, where_k)}`` as :meth:`pincal.kernel.Kernel.prepare` reads them."""
         return {kind.value: (self.maps[kind], self.where[kind]) for kind in self.maps}
 
 
@@ -523,7 +523,7 @@ class CalibrationModel:
 
         The rows of :class:`pincal.residuals.PoseBlock`: ``residual``, ``J`` (with ``jacobian``),
         ``e_p`` and ``e_r`` (with ``rotation``), and with ``both`` ``J_other`` (the other
-        Jacobian: :meth:`pincal.kernel.Kernel.evaluate_theta`).
+        Jacobian: :meth:`pincal.kernel.Kernel.prepare`).
         """
         if self._kernel is None:
             return None

@@ -5,7 +5,7 @@ One call runs the whole per-pose loop of an evaluation in C++ over Pinocchio's o
 kernel builds from the twin's joint types, parents and axes): the predicted frames, their body
 twists and, for a pose set, the residuals and the Jacobian. A calibration model hands the
 kernel its placement chains once (:meth:`Kernel.set_targets`); an evaluation then passes the
-parameter values and the slot maps of the evaluated columns (:meth:`Kernel.evaluate_theta`),
+parameter values and the slot maps of the evaluated columns (:meth:`Kernel.prepare`),
 and the kernel evaluates the chains too. It computes what the pure-Python path computes,
 formula for formula (``tests/test_kernel.py``: both agree to 1e-12; the sums are not in the
 same order, so the last bits may differ).
@@ -44,7 +44,7 @@ import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -359,7 +359,7 @@ class Kernel:
             self._lib.pincal_kernel_free(handle)
 
     def set_targets(self, targets: Targets) -> None:
-        """The chains :meth:`evaluate_theta` evaluates (a model's, once).
+        """The chains :meth:`prepare` evaluates (a model's, once).
 
         Raises:
             ValueError: Arrays of the wrong shape or type, or a description the kernel refuses.
@@ -400,36 +400,13 @@ class Kernel:
         self._targets = targets
         self.n_parameters = S.shape[1]
 
-    def evaluate_theta(
-        self,
-        theta: np.ndarray,
-        Q: np.ndarray,
-        maps: dict[str, tuple[np.ndarray, np.ndarray]] | None,
-        n_columns: int = 0,
-        base: bool = True,
-        frames: bool = True,
-        measured: tuple[np.ndarray, np.ndarray | None] | None = None,
-        length: float = 1.0,
-        jacobian: bool = True,
-        kinematic: bool = False,
-        both: bool = False,
-    ) -> dict[str, np.ndarray]:
-        """One pass at parameter values ``theta`` over the chains of :meth:`set_targets`.
-
-        ``maps``: per kind of target (``joint``, ``frame``, ``base``), ``(S_k, where_k)``: the
-        kind's slot map of the evaluated columns (slots x its columns) and their positions
-        among the ``n_columns``; None for no twists. ``base=False``: ``T_ref_base`` = identity
-        (frames in the base frame).
-
-        Returns ``R`` ``(m, 3, 3)`` and ``p`` ``(m, 3)`` of ``T_ref_ee`` (with ``frames``), ``G``
-        ``(m, 6, n)`` (with ``maps`` and ``frames``) and, with ``measured = (p, R or None)``,
-        ``residual``, ``J`` (with ``jacobian``), ``e_p`` and ``e_r`` (full poses); with ``both``, also
-        ``J_other``: the other Jacobian of the same pass (the measured one with ``kinematic``).
+    def evaluate_theta(self, theta: np.ndarray, *args: Any, **kwargs: Any) -> dict[str, np.ndarray]:
+        """One pass at parameter values ``theta``: ``prepare(*args, **kwargs)(theta)``.
 
         Raises:
             ValueError: No chains set, arguments of the wrong shape or type.
         """
-        return self.prepare(Q, maps, n_columns, base, frames, measured, length, jacobian, kinematic, both)(theta)
+        return self.prepare(*args, **kwargs)(theta)
 
     def prepare(
         self,
@@ -444,10 +421,22 @@ class Kernel:
         kinematic: bool = False,
         both: bool = False,
     ) -> Pass:
-        """:meth:`evaluate_theta` with everything but ``theta`` checked and laid out once.
+        """One pass over the chains of :meth:`set_targets`, everything but theta checked and laid out once.
 
-        The returned pass is called with theta again and again (a solve's evaluations): the
-        checks, the output layout and the arguments of the C call are made here, not per call.
+        The returned :class:`Pass` is called with parameter values ``theta`` again and again (a
+        solve's evaluations): the checks, the output layout and the arguments of the C call are
+        made here, not per call.
+
+        ``maps``: per kind of target (``joint``, ``frame``, ``base``), ``(S_k, where_k)``: the
+        kind's slot map of the evaluated columns (slots x its columns) and their positions
+        among the ``n_columns``; None for no twists. ``base=False``: ``T_ref_base`` = identity
+        (frames in the base frame).
+
+        A call returns ``R`` ``(m, 3, 3)`` and ``p`` ``(m, 3)`` of ``T_ref_ee`` (with ``frames``),
+        ``G`` ``(m, 6, n)`` (with ``maps`` and ``frames``) and, with ``measured = (p, R or
+        None)``, ``residual``, ``J`` (with ``jacobian``), ``e_p`` and ``e_r`` (full poses); with
+        ``both``, also ``J_other``: the other Jacobian of the same pass (the measured one with
+        ``kinematic``).
 
         Raises:
             ValueError: No chains set, arguments of the wrong shape or type.

@@ -56,6 +56,7 @@ import numpy as np
 from pincal import kernel
 from pincal.exceptions import UsageError
 from pincal.linalg import gram
+from pincal.residuals.base import Box
 
 if TYPE_CHECKING:
     from pincal.residuals.base import CompiledLoop
@@ -176,11 +177,12 @@ def levenberg_marquardt(
     """
     t0 = time.perf_counter()
     n = x0.size
-    lo, hi, x_start, z0, bounded = _box(x0, scale, lower, upper)
+    box = _box(x0, scale, lower, upper)
+    lo, hi, bounded = box.lo, box.hi, box.bounded
     options = (max_iterations, gtol, xtol, ftol, ftol_rounding, min_damping)  # (+ tau, traced: below)
-    if (done := _compiled_loop(compiled, z0, x_start, scale, lo, hi, bounded, options, t0) if n else None) is not None:
+    if (done := _compiled_loop(compiled, box, options, t0) if n else None) is not None:
         return done
-    here = _Linear.at(fun, z0, scale, x_start)
+    here = _Linear.at(fun, box.z0, scale, box.x_start)
     mu = _TAU * max(float(np.max(np.diag(here.A))) if n else 1.0, 1e-300)
     mu_min = min_damping * mu / _TAU
     nu = 2.0
@@ -221,36 +223,27 @@ def levenberg_marquardt(
 _TRACE = "LM %d: cost %.17e -> %.17e, predicted %.3e, rho %.3g, mu %.3g"
 
 
-def _box(
-    x0: np.ndarray, scale: np.ndarray, lower: np.ndarray | None, upper: np.ndarray | None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
-    """Scaled bounds ``lo``, ``hi``, the start in the box and scaled, and whether any bound is finite.
+def _box(x0: np.ndarray, scale: np.ndarray, lower: np.ndarray | None, upper: np.ndarray | None) -> Box:
+    """The solve's start and scaled bounds.
 
-    The start is evaluated where it is (clipped to the box), not at its round trip ``(x0 / s) s``.
+    The start is evaluated where it is (clipped to the bounds), not at its round trip ``(x0 / s) s``.
     """
     n = x0.size
     lo = np.full(n, -np.inf) if lower is None else lower / scale
     hi = np.full(n, np.inf) if upper is None else upper / scale
     x_start = np.clip(x0, -np.inf if lower is None else lower, np.inf if upper is None else upper)
-    return lo, hi, x_start, x_start / scale, bool(np.isfinite(lo).any() or np.isfinite(hi).any())
+    s = np.broadcast_to(scale, x_start.shape).astype(float)
+    return Box(x_start, x_start / scale, s, lo, hi, bool(np.isfinite(lo).any() or np.isfinite(hi).any()))
 
 
 def _compiled_loop(
-    compiled: CompiledLoop | None,
-    z0: np.ndarray,
-    x_start: np.ndarray,
-    scale: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    bounded: bool,
-    options: tuple[float, ...],
-    t0: float,
+    compiled: CompiledLoop | None, box: Box, options: tuple[float, ...], t0: float
 ) -> SolverResult | None:
     """:func:`levenberg_marquardt` by its compiled loop (its debug lines logged after), or None."""
     if compiled is None or options[0] < 1:
         return None
     options = (*options, _TAU, min(options[0], TRACED_ITERATIONS))
-    done = compiled(z0, x_start, np.broadcast_to(scale, z0.shape).astype(float), lo, hi, bounded, options)
+    done = compiled(box, options)
     if done is None:
         return None
     x, F, it, evals, code, trace = done

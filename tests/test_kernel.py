@@ -556,17 +556,24 @@ def test_kernel_switch_values(caplog):
     assert "PINCAL_KERNEL='pyhton'" in caplog.text and "stays on" in caplog.text
 
 
-@needs_kernel
-def test_a_prepared_pass_is_evaluate_theta(linkage):
-    """A pass prepared once gives evaluate_theta's numbers at every theta, in fresh arrays each call."""
+def _paper_pass_inputs(linkage, seed, m):
+    """What the tests of a prepared pass need: the paper preset's kernel on the linkage and more.
+
+    Its free columns and their maps, ``m`` random configurations and measured poses.
+    """
     ps = make_preset("paper", linkage)
     model = CalibrationModel(linkage, ps)
-    k = model.kernel
     cols = np.flatnonzero(ps.free_mask)
-    maps = model._twist_plan(cols).kernel_maps
-    rng = np.random.default_rng(5)
-    Q = linkage.expand_many(rng.uniform(-0.5, 0.5, (7, linkage.nq)))
-    measured = (rng.normal(size=(7, 3)), np.array([pin.exp3(rng.normal(size=3)) for _ in range(7)]))
+    rng = np.random.default_rng(seed)
+    Q = linkage.expand_many(rng.uniform(-0.5, 0.5, (m, linkage.nq)))
+    measured = (rng.normal(size=(m, 3)), np.array([pin.exp3(rng.normal(size=3)) for _ in range(m)]))
+    return ps, model.kernel, cols, model._twist_plan(cols).kernel_maps, rng, Q, measured
+
+
+@needs_kernel
+def test_a_prepared_pass_is_evaluate_theta(linkage):
+    """A pass prepared once and called again gives a fresh pass's numbers at every theta, in arrays of its own."""
+    ps, k, cols, maps, rng, Q, measured = _paper_pass_inputs(linkage, seed=5, m=7)
     run = k.prepare(Q, maps, cols.size, measured=measured, length=0.3)
     first = run(ps.nominal)
     kept = {name: a.copy() for name, a in first.items()}
@@ -590,14 +597,7 @@ def test_a_prepared_pass_is_evaluate_theta(linkage):
 @pytest.mark.parametrize("kinematic", [False, True])
 def test_both_jacobians_of_one_pass_are_those_of_two(linkage, kinematic):
     """``both``: the other Jacobian of the same pass is, to the bit, the one of a pass of its own."""
-    ps = make_preset("paper", linkage)
-    model = CalibrationModel(linkage, ps)
-    k = model.kernel
-    cols = np.flatnonzero(ps.free_mask)
-    maps = model._twist_plan(cols).kernel_maps
-    rng = np.random.default_rng(6)
-    Q = linkage.expand_many(rng.uniform(-0.5, 0.5, (9, linkage.nq)))
-    measured = (rng.normal(size=(9, 3)), np.array([pin.exp3(rng.normal(size=3)) for _ in range(9)]))
+    ps, k, cols, maps, rng, Q, measured = _paper_pass_inputs(linkage, seed=6, m=9)
     args = (ps.nominal, Q, maps, cols.size)
     both = k.evaluate_theta(*args, measured=measured, length=0.3, kinematic=kinematic, both=True)
     this = k.evaluate_theta(*args, measured=measured, length=0.3, kinematic=kinematic)
@@ -610,14 +610,7 @@ def test_both_jacobians_of_one_pass_are_those_of_two(linkage, kinematic):
 @needs_kernel
 def test_the_loop_runs_only_on_a_pass_of_measured_rows(linkage):
     """A pass with frames, the kinematic Jacobian or both Jacobians is not one the loop can solve: None."""
-    ps = make_preset("paper", linkage)
-    model = CalibrationModel(linkage, ps)
-    k = model.kernel
-    cols = np.flatnonzero(ps.free_mask)
-    maps = model._twist_plan(cols).kernel_maps
-    rng = np.random.default_rng(7)
-    Q = linkage.expand_many(rng.uniform(-0.5, 0.5, (9, linkage.nq)))
-    measured = (rng.normal(size=(9, 3)), np.array([pin.exp3(rng.normal(size=3)) for _ in range(9)]))
+    ps, k, cols, maps, rng, Q, measured = _paper_pass_inputs(linkage, seed=7, m=9)
     n = cols.size
     args = (ps.nominal, cols, np.zeros(n), np.ones(n), np.full(n, -np.inf), np.full(n, np.inf), False)
     options = (10, 1e-12, 1e-12, 1e-10, 1e-13, 0.0, 1e-9, 10)

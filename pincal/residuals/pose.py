@@ -23,7 +23,7 @@ import numpy as np
 from pincal.calibration_model import CalibrationModel
 from pincal.kernel import Pass
 from pincal.poses import PoseSet
-from pincal.residuals.base import Rows
+from pincal.residuals.base import Box, Rows
 from pincal.rigid import jlog3, log3
 
 #: Largest residual (rows) a pose block remembers (:meth:`PoseBlock._remember`): 100,000 poses of 6 rows.
@@ -246,21 +246,15 @@ class KernelLoop:
         self.start: tuple[np.ndarray, np.ndarray] | None = None
 
     def __call__(
-        self,
-        z0: np.ndarray,
-        x_start: np.ndarray,
-        scale: np.ndarray,
-        lo: np.ndarray,
-        hi: np.ndarray,
-        bounded: bool,
-        options: tuple[float, ...],
+        self, box: Box, options: tuple[float, ...]
     ) -> tuple[np.ndarray, float, int, int, int, np.ndarray] | None:
-        """The loop from ``z0`` (see :class:`pincal.residuals.base.CompiledLoop`)."""
+        """The loop from ``box.z0`` (see :class:`pincal.residuals.base.CompiledLoop`)."""
         start, self.start = self.start, None  # (used once, and only where it was evaluated)
-        if start is not None and not np.array_equal(x_start, self._theta[self._columns]):
+        if start is not None and not np.array_equal(box.x_start, self._theta[self._columns]):
             start = None
+        theta, cols = self._theta, self._columns
         out = self._run.levenberg_marquardt(
-            self._theta, self._columns, z0, scale, lo, hi, bounded, options, x_start, start
+            theta, cols, box.z0, box.scale, box.lo, box.hi, box.bounded, options, box.x_start, start
         )
         self.rows = None
         if out is None:
