@@ -133,7 +133,7 @@ def _scale(model: CalibrationModel, columns: np.ndarray) -> np.ndarray:
 
 def analyse_problem(
     problem: Problem, measurement: PoseBlock | None, theta0: np.ndarray, options: AnalysisOptions, notes: _Notes
-) -> tuple[Evaluation | None, Identifiability, Rows | None]:
+) -> tuple[Evaluation | None, Identifiability, tuple[np.ndarray, Rows] | None]:
     """Identifiability of the free parameters at ``theta0`` on the stacked Jacobian (step 1).
 
     Args:
@@ -145,8 +145,9 @@ def analyse_problem(
 
     Returns:
         The pose block's evaluation at ``theta0`` (None without one), the analysis and, from the
-        same pass when the solve runs the compiled loop, the rows with the measured Jacobian of
-        the free columns at ``theta0`` (the solve's start; else None).
+        same pass when the solve runs the compiled loop, the free columns and their rows with the
+        measured Jacobian at ``theta0`` (the solve's start, :func:`solve_problem`'s ``rows``; else
+        None).
 
     Raises:
         IdentifiabilityError: ``options.strict`` and the free set is rank deficient.
@@ -176,7 +177,7 @@ def analyse_problem(
                 f"{describe_group(g, ps)}"
             )
     # the errors are reported later; the Jacobian (the largest array there is) is not kept
-    start = None if ev0 is None or J_measured is None or not alone else Rows(ev0.residual, J_measured)
+    start = None if ev0 is None or J_measured is None or not alone else (free, Rows(ev0.residual, J_measured))
     return (None if ev0 is None else dataclasses.replace(ev0, jacobian=None)), ident, start
 
 
@@ -212,7 +213,6 @@ def solve_problem(
         at = np.searchsorted(rows[0], columns)
         if np.array_equal(rows[0][np.minimum(at, rows[0].size - 1)], columns):
             compiled.start = (rows[1].residual, rows[1].jacobian[:, at])
-    rows = None  # (the caller's Jacobian is not kept alive by this frame)
     sol = solve(
         remembered,
         start[columns],
@@ -453,10 +453,8 @@ def calibrate(
     theta0 = ps.nominal
     ev0, ident, start = analyse_problem(problem, primary, theta0, analysis, notes)
     keep = np.array([ps.index(n) for n in ident.identifiable], dtype=int)
-    rows = None if start is None else (np.flatnonzero(ps.free_mask), start)
+    fit = solve_problem(problem, keep, theta0, solver, start)
     del start  # (the start's Jacobian lives only as long as the solve needs it)
-    fit = solve_problem(problem, keep, theta0, solver, rows)
-    del rows
     fit, released = release_stuck_groups(problem, ident, fit, theta0, solver, notes)
     prior = None
     if workspace is not None and fit.columns.size:
