@@ -170,12 +170,10 @@ class PoseBlock:
         known = self._recent.get(key)
         return known[2] if known is not None and known[0] is self.model and known[1] is self.poses else None
 
-    def _pass(self, cols: np.ndarray | None, jacobian: bool, kinematic: bool, both: bool = False) -> Pass | None:
+    def _pass(self, cols: np.ndarray, jacobian: bool, kinematic: bool, both: bool = False) -> Pass | None:
         """The model's compiled pass over this pose set (None without the kernel)."""
         poses = self.poses
         rotation = None if poses.position_only else poses.rotation
-        if cols is None:
-            cols = np.arange(len(self.model.parameters))
         return self.model.measured_pass(poses.q, poses.position, rotation, cols, jacobian, kinematic, both=both)
 
     def _evaluator(
