@@ -314,6 +314,7 @@ def workspace_resolve(
         again.solver,
         seconds=fit.solver.seconds + again.solver.seconds,
         iterations=fit.solver.iterations + again.solver.iterations,
+        evaluations=fit.solver.evaluations + again.solver.evaluations,
     )
     theta = np.array(theta0, dtype=float)
     theta[keep] = again.theta[keep]

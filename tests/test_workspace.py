@@ -110,6 +110,9 @@ def test_workspace_prior_tames_extrapolation(ur5, seed):
     assert e_reg < 0.8 * e_nom and e_reg < 0.5 * e_plain
     assert reg.workspace_prior is not None and reg.workspace_prior.excitation[0] > 100
     assert reg.solver.converged
+    # both solves are counted (the first is the plain one): iterations and evaluations alike
+    assert reg.solver.iterations > plain.solver.iterations
+    assert reg.solver.evaluations > plain.solver.evaluations
 
 
 def test_workspace_prior_costs_little_when_poses_cover_the_workspace(ur5):
