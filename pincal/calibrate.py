@@ -133,7 +133,7 @@ def _scale(model: CalibrationModel, columns: np.ndarray) -> np.ndarray:
 
 def analyse_problem(
     problem: Problem, measurement: PoseBlock | None, theta0: np.ndarray, options: AnalysisOptions, notes: _Notes
-) -> tuple[Evaluation | None, Identifiability, tuple[np.ndarray, Rows] | None]:
+) -> tuple[Evaluation | None, Identifiability]:
     """Identifiability of the free parameters at ``theta0`` on the stacked Jacobian (step 1).
 
     Args:
@@ -144,20 +144,17 @@ def analyse_problem(
         notes: Where the notes go.
 
     Returns:
-        The pose block's evaluation at ``theta0`` (None without one), the analysis and, from the
-        same pass when the solve runs the compiled loop, the free columns and their rows with the
-        measured Jacobian at ``theta0`` (the solve's start, :func:`solve_problem`'s ``rows``; else
-        None).
+        The pose block's evaluation at ``theta0`` without its Jacobian (None without one) and
+        the analysis.
 
     Raises:
         IdentifiabilityError: ``options.strict`` and the free set is rank deficient.
     """
     ps = problem.parameters
     free = np.flatnonzero(ps.free_mask)
-    ev0 = J_measured = None
-    alone = len(problem.blocks) == 1 and problem.blocks[0] is measurement  # (the compiled loop's case)
+    ev0 = None
     if measurement is not None:
-        ev0, J_measured = measurement.analysis_evaluation(theta0, free, both=alone)
+        ev0 = measurement.evaluation(theta0, free, jacobian=True, kinematic=True)
     known = None if ev0 is None or measurement is None else (measurement, Rows(ev0.residual, ev0.jacobian))
     J0 = problem.evaluate(theta0, free, jacobian=True, kinematic=True, known=known).jacobian
     assert J0 is not None
@@ -177,22 +174,11 @@ def analyse_problem(
                 f"{describe_group(g, ps)}"
             )
     # the errors are reported later; the Jacobian (the largest array there is) is not kept
-    start = None if ev0 is None or J_measured is None or not alone else (free, Rows(ev0.residual, J_measured))
-    return (None if ev0 is None else dataclasses.replace(ev0, jacobian=None)), ident, start
+    return (None if ev0 is None else dataclasses.replace(ev0, jacobian=None)), ident
 
 
-def solve_problem(
-    problem: Problem,
-    columns: np.ndarray,
-    start: np.ndarray,
-    options: SolverOptions,
-    rows: tuple[np.ndarray, Rows] | None = None,
-) -> Fit:
-    """Least squares over ``columns`` from ``start``, the other parameters held (step 2).
-
-    ``rows``: columns and rows (residual, measured Jacobian) already evaluated at ``start`` over
-    them (a superset of ``columns``): the compiled loop starts from them.
-    """
+def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, options: SolverOptions) -> Fit:
+    """Least squares over ``columns`` from ``start``, the other parameters held (step 2)."""
     ps = problem.parameters
     scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in columns), problem.length)
     fun = problem.function(columns, start)
@@ -206,13 +192,6 @@ def solve_problem(
             last[:] = [(np.array(x, dtype=float), Rows(r, J))]
         return r, J
 
-    # a pose set alone: Levenberg-Marquardt's loop in C++ (when the kernel is there)
-    lm = options.loss == "linear" and options.method in ("auto", "lm") and columns.size > 0
-    compiled = problem.compiled_loop(columns, start) if lm else None
-    if compiled is not None and rows is not None and rows[1].jacobian is not None:
-        at = np.searchsorted(rows[0], columns)
-        if np.array_equal(rows[0][np.minimum(at, rows[0].size - 1)], columns):
-            compiled.start = (rows[1].residual, rows[1].jacobian[:, at])
     sol = solve(
         remembered,
         start[columns],
@@ -223,13 +202,10 @@ def solve_problem(
         options.loss,
         options.f_scale,
         options.max_iterations,
-        compiled=compiled,
     )
     theta = np.array(start, dtype=float)
     theta[columns] = sol.x
     at_solution = last[0][1] if last and np.array_equal(last[0][0], sol.x) else None
-    if compiled is not None and compiled.rows is not None:
-        at_solution = compiled.rows
     return Fit(theta, columns, sol, at_solution)
 
 
@@ -452,10 +428,9 @@ def calibrate(
     problem = Problem(ps, [*measurements, gaussian] if len(gaussian) else measurements, model.length)
     notes = _Notes()
     theta0 = ps.nominal
-    ev0, ident, start = analyse_problem(problem, primary, theta0, analysis, notes)
+    ev0, ident = analyse_problem(problem, primary, theta0, analysis, notes)
     keep = np.array([ps.index(n) for n in ident.identifiable], dtype=int)
-    fit = solve_problem(problem, keep, theta0, solver, start)
-    del start  # (the start's Jacobian lives only as long as the solve needs it)
+    fit = solve_problem(problem, keep, theta0, solver)
     fit, released = release_stuck_groups(problem, ident, fit, theta0, solver, notes)
     prior = None
     if workspace is not None and fit.columns.size:

@@ -12,28 +12,30 @@ Jacobian (exact). Write every parameter's effect as a body twist ``xi`` of ``T_r
 * base frame: ``T_base_ref <- T_base_ref exp6(eta)`` gives ``T_ref_ee <- exp6(-eta) T_ref_ee``,
   so ``xi = -Ad(T_ref_ee^-1) Gamma_b``.
 
+Pinocchio computes the kinematics: per configuration ``forwardKinematics`` and the frame
+kinematic regressor on the twin; the twists of all configurations are then one matrix product.
+
 Couplings (the mimic theta3 = -(theta2 + dtheta2)) enter through the slot matrix ``S``:
 slot values ``s = S theta``, so every column is chained through ``S``. What a measurement does
 with the predicted frame and its twists (a pose, a point, a plane contact, ...) is a residual
 block's business (:mod:`pincal.residuals`). Nuisance parameters (target ``nuisance:<name>``:
 planes, markers, cameras) are ignored here: their twists are zero.
+
+Model and workspace apart, as Pinocchio's ``Model`` and ``Data``: a :class:`CalibrationModel` is
+immutable (shared freely, between threads too); an evaluation runs in a :class:`Workspace`
+(a twin whose placements it writes, its Pinocchio data, buffers), made for one configuration
+set and column set and used by one thread (a solve makes its own).
 """
 
 from __future__ import annotations
 
-import copy
-import threading
-import weakref
 from dataclasses import dataclass
-from functools import cached_property
-from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
 from pincal.chain import chain_placement, chain_transform
 from pincal.exceptions import DataError, ParameterError
-from pincal.kernel import MOTIONS, TARGET_KINDS, Kernel, Pass, Targets, placement_rows
 from pincal.parameters import Motion, ParameterSet, Target, TargetKind
 from pincal.poses import PoseSet
 from pincal.rigid import adjoint
@@ -69,19 +71,12 @@ class _TwistPlan:
     """The theta-independent part of the twists of some columns.
 
     Per kind of target moved by the columns: ``columns``, how many it moves and where they are
-    among ``cols`` (a slice when consecutive); ``where``, the same positions as an index array
-    (the kernel's); ``maps``, ``S_k`` (all slots x the kind's columns) with the kind's twists
-    ``B_k = Gamma_all S_k`` (:meth:`CalibrationModel._twist_blocks`).
+    among ``cols`` (a slice when consecutive); ``maps``, ``S_k`` (all slots x the kind's columns)
+    with the kind's twists ``B_k = Gamma_all S_k`` (:meth:`CalibrationModel._twist_blocks`).
     """
 
     columns: dict[TargetKind, tuple[int, slice | list[int]]]
-    where: dict[TargetKind, np.ndarray]
     maps: dict[TargetKind, np.ndarray]
-
-    @cached_property
-    def kernel_maps(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """``{kind: (S_k, where_k)}`` as :meth:`pincal.kernel.Kernel.prepare` reads them."""
-        return {kind.value: (self.maps[kind], self.where[kind]) for kind in self.maps}
 
 
 @dataclass(frozen=True)
@@ -100,43 +95,22 @@ class FramePrediction:
     twists: np.ndarray | None
 
 
-class _Scratch:
-    """Buffers of one model, reused between evaluations of the same size.
-
-    Allocating (and first touching) the regressor stack of 60,000 poses (86 MB) at each
-    iteration costs more than filling it.
-    """
-
-    def __init__(self, n_regressor_columns: int):
-        self.n_cols = n_regressor_columns
-        self.key: tuple[int, bool] | None = None
-        self.H = np.empty((0, 4, 4))
-        self.K: np.ndarray | None = None
-
-    def get(self, m: int, regressor: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        if self.key != (m, regressor):
-            self.H = np.empty((m, 4, 4))
-            self.K = np.empty((m, 6, self.n_cols)) if regressor else None
-            self.key = (m, regressor)
-        return self.H, self.K
-
-
 def _structure(ps: ParameterSet) -> tuple[object, ...]:
     """What :meth:`CalibrationModel._compile` reads of a parameter set (values excepted)."""
     return (tuple((p.name, p.target, p.slot, p.motion, p.urdf_value) for p in ps), ps.couplings)
 
 
 class CalibrationModel:
-    """Predictions and the identification Jacobian of a parameterised robot.
+    """Predictions and the identification Jacobian of a parameterised robot (immutable).
 
     Args:
         robot: The robot (its twin is used for kinematics and regressors).
         parameters: The parameter set.
         length: Characteristic length ``L`` weighting rotation residuals [m/rad].
 
-    The robot is never mutated: placements are written into a private copy of the twin.
-    Evaluations may run from several threads at once (the compiled kernel serialises its calls
-    on one model, the Python path holds a lock); copies and pickles rebuild the kernel.
+    The robot is never mutated. Evaluations run in a :class:`Workspace` of their own
+    (:meth:`workspace`); the one-call methods (:meth:`predict`, :meth:`predict_frames`,
+    :meth:`forward`) make one each time, so a model may be used from several threads.
     """
 
     def __init__(self, robot: Robot, parameters: ParameterSet, length: float = DEFAULT_LENGTH):
@@ -145,76 +119,9 @@ class CalibrationModel:
         self.robot = robot
         self.parameters = parameters
         self.length = float(length)
-        self._model = robot.twin.copy()
-        self._data = self._model.createData()
         self._fid = robot.frame_id(robot.frame)
         self._placements = self._compile()
-        self._scratch = _Scratch(6 * (self._model.njoints - 1))
-        self._plans: dict[bytes, _TwistPlan] = {}
-        self._lock = threading.RLock()
-        self._frame_joint = int(robot.twin.frames[self._fid].parentJoint)
-        self._joint_rows = np.array([placement_rows(M) for M in list(robot.twin.jointPlacements)[1:]])
-        self._frame_row = placement_rows(robot.twin.frames[self._fid].placement)
         self._stack_slots()
-        # the compiled kernel (pincal.kernel), or None: the Python loop below
-        self._kernel = self._make_kernel()
-        self._expanded: tuple[weakref.ref[np.ndarray], np.ndarray] | None = None
-
-    def __copy__(self) -> CalibrationModel:
-        # a shallow copy shares the twin, its data and buffers: it must share their lock and
-        # kernel too (the default would rebuild both through __getstate__ and race on the rest)
-        other = object.__new__(CalibrationModel)
-        other.__dict__.update(self.__dict__)
-        return other
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = dict(self.__dict__)
-        state["_kernel"] = self._kernel is not None  # rebuilt where it is unpickled, if it can be
-        del state["_lock"]
-        state["_expanded"] = None  # (a weak reference does not pickle)
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        compiled = state.pop("_kernel")
-        self.__dict__.update(state)
-        self._kernel = self._make_kernel() if compiled else None
-        self._lock = threading.RLock()
-
-    def _make_kernel(self) -> Kernel | None:
-        """The kernel of the twin, given this model's chains (None: the Python path)."""
-        kernel = Kernel.of(self._model)
-        if kernel is None:
-            return None
-        ps = self._placements
-        kernel.set_targets(
-            Targets(
-                kinds=np.array([TARGET_KINDS[t.target.kind.value] for t in ps], dtype=np.intc),
-                joints=np.array([t.index if t.target.kind == TargetKind.JOINT else 0 for t in ps], dtype=np.intc),
-                starts=np.array([0] + [b for _, b in self._slots], dtype=np.intc),
-                motions=np.array([MOTIONS[m.value] for t in ps for m in t.motions], dtype=np.intc),
-                N=np.array([placement_rows(t.N) for t in ps]).reshape(-1, 12),
-                S_all=np.ascontiguousarray(self._S_all, dtype=float),
-                joint_rows=np.ascontiguousarray(self._joint_rows, dtype=float).reshape(-1, 12),
-                frame_joint=self._frame_joint,
-                frame_row=np.ascontiguousarray(self._frame_row, dtype=float),
-            )
-        )
-        return kernel
-
-    def _twin_configurations(self, q: np.ndarray) -> np.ndarray:
-        """``robot.expand_many(q)``, remembered for a read-only array that owns its data.
-
-        A pose set's configurations are such an array, evaluated again and again by a solve.
-        """
-        if isinstance(q, np.ndarray) and not q.flags.writeable and q.flags.owndata:
-            hit = self._expanded
-            if hit is not None and hit[0]() is q:
-                return hit[1]
-            Q = self.robot.expand_many(q)
-            Q.setflags(write=False)
-            self._expanded = (weakref.ref(q), Q)
-            return Q
-        return self.robot.expand_many(q)
 
     def with_parameters(self, parameters: ParameterSet) -> CalibrationModel:
         """The model with another parameter set of the same structure, without compiling it again.
@@ -222,29 +129,24 @@ class CalibrationModel:
         The structure is what the placement chains are made of: each parameter's name, target,
         slot, motion and URDF value, and the couplings; nominal values, bounds and free flags
         may differ (a registered nominal, recentred bounds). Another structure gives a new
-        model. The two models share their twin, kernel and lock, as copies do.
+        model.
         """
         if _structure(parameters) != _structure(self.parameters):
             return CalibrationModel(self.robot, parameters, self.length)
-        other = copy.copy(self)
+        other = object.__new__(CalibrationModel)
+        other.__dict__.update(self.__dict__)  # (the compiled chains are immutable: shared)
         other.parameters = parameters
         return other
-
-    @property
-    def compiled(self) -> bool:
-        """True when evaluations run in the compiled kernel (:mod:`pincal.kernel`)."""
-        return self._kernel is not None
-
-    @property
-    def kernel(self) -> Kernel | None:
-        """The compiled kernel evaluations run in, or None (the pure-Python path)."""
-        return self._kernel
 
     def __repr__(self) -> str:
         return (
             f"CalibrationModel(robot={self.robot.name!r}, frame={self.robot.frame!r}, "
             f"parameters={self.parameters.name!r} ({len(self.parameters.free_names)} free), length={self.length})"
         )
+
+    def workspace(self, q: np.ndarray, columns: np.ndarray | None = None, twists: bool = False) -> Workspace:
+        """A workspace evaluating this model at configurations ``q`` (twists of ``columns``)."""
+        return Workspace(self, q, columns, twists)
 
     # -- structure ---------------------------------------------------------------------------
 
@@ -338,55 +240,14 @@ class CalibrationModel:
                 poses.source,
             )
 
-    def forward(
-        self, theta: np.ndarray, q: np.ndarray, regressor: bool = False
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """FK of the measured frame at every configuration: ``(R_base_ee, p_base_ee, K or None)``.
+    def forward(self, theta: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """FK of the measured frame at every configuration: ``(R_base_ee, p_base_ee)``.
 
         Args:
             theta: Parameter values [m, rad].
             q: Independent configurations, shape ``(m, nq)`` [rad or m].
-            regressor: Also return Pinocchio's frame kinematic regressor (LOCAL) per pose.
-
-        ``R`` and ``p`` are new arrays; ``K`` is a buffer of this model, valid until its next
-        evaluation (copy it to keep it; with threads, see :class:`CalibrationModel`).
         """
-        theta = np.asarray(theta, dtype=float)
-        Q = self._twin_configurations(q)
-        if self._kernel is not None and not regressor:
-            out = self._run_kernel(theta, Q, base=False)
-            return out["R"], out["p"], None
-        with self._lock:
-            R, p, K = self._python_forward(theta, Q, regressor)
-            return R.copy(), p.copy(), K
-
-    def _python_forward(
-        self, theta: np.ndarray, Q: np.ndarray, regressor: bool
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        # the pure-Python path of forward(): buffers of this model (the caller holds the lock)
-        self._write(self._model, theta)
-        model, data, fid = self._model, self._data, self._fid
-        H, K = self._scratch.get(Q.shape[0], regressor)
-        fk, frame, reg, local, oMf = (
-            pin.forwardKinematics,
-            pin.updateFramePlacement,
-            pin.computeFrameKinematicRegressor,
-            pin.LOCAL,
-            data.oMf,
-        )
-        # The hot loop: local names, one copy of each result per pose. The regressor updates
-        # data.oMf[fid] itself (it needs the frame's placement), so with it no separate
-        # updateFramePlacement is needed.
-        if K is None:
-            for i in range(Q.shape[0]):
-                fk(model, data, Q[i])
-                H[i] = frame(model, data, fid).homogeneous
-        else:
-            for i in range(Q.shape[0]):
-                fk(model, data, Q[i])
-                K[i] = reg(model, data, fid, local)
-                H[i] = oMf[fid].homogeneous
-        return H[:, :3, :3], H[:, :3, 3], K
+        return self.workspace(q).forward(theta)
 
     def predict(self, theta: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Predicted ``(R_ref_ee, p_ref_ee)`` at configurations ``q``, shapes ``(m,3,3)`` and ``(m,3)``."""
@@ -404,30 +265,12 @@ class CalibrationModel:
             columns: Parameter indices of the Jacobian (default: all).
             twists: Compute ``G`` (see :class:`FramePrediction`).
         """
-        theta = np.asarray(theta, dtype=float)
-        cols = np.arange(len(self.parameters)) if columns is None else np.asarray(columns, dtype=int)
-        if self._kernel is not None:
-            out = self._run_kernel(theta, self._twin_configurations(q), cols if twists else None)
-            return FramePrediction(out["R"], out["p"], out.get("G"))
-        # the regressor is only needed when a joint placement moves with the asked columns
-        need_K = twists and any(t.target.kind == TargetKind.JOINT and t.S[:, cols].any() for t in self._placements)
-        with self._lock:  # the buffers are read until the twists are made
-            R_base_ee, p_base_ee, K = self._python_forward(theta, self._twin_configurations(q), need_K)
-            T_ref_base = self.base_pose(theta).inverse()
-            R_ref_ee = T_ref_base.rotation @ R_base_ee
-            p_ref_ee = p_base_ee @ T_ref_base.rotation.T + T_ref_base.translation
-            G = self._twists(theta, K, R_ref_ee, p_ref_ee, cols) if twists else None
-        return FramePrediction(R_ref_ee, p_ref_ee, G)
+        return self.workspace(q, columns, twists)(theta)
 
     def _twist_plan(self, cols: np.ndarray) -> _TwistPlan:
-        """What the twists of ``cols`` need that does not depend on theta (cached per ``cols``)."""
-        key = cols.tobytes()
-        plan = self._plans.get(key)
-        if plan is not None:
-            return plan
+        """What the twists of ``cols`` need that does not depend on theta."""
         S = self._S_all[:, cols]
         columns: dict[TargetKind, tuple[int, slice | list[int]]] = {}
-        where: dict[TargetKind, np.ndarray] = {}
         maps: dict[TargetKind, np.ndarray] = {}
         for kind, rows in self._kind_rows.items():  # the slots of each kind's targets
             sub = S[rows]
@@ -436,11 +279,8 @@ class CalibrationModel:
                 continue
             maps[kind] = np.zeros((S.shape[0], moved.size))
             maps[kind][rows] = sub[:, moved]
-            c = moved.tolist()
-            columns[kind], where[kind] = (len(c), _index(c)), np.asarray(c, dtype=np.intc)
-        plan = _TwistPlan(columns, where, maps)
-        self._plans[key] = plan
-        return plan
+            columns[kind] = (moved.size, _index(moved.tolist()))
+        return _TwistPlan(columns, maps)
 
     def _chains(self, theta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """``(R, p, Gamma)`` of every target's chain at ``theta`` (:func:`pincal.chain.chain_transform`)."""
@@ -449,31 +289,31 @@ class CalibrationModel:
         return [chain_transform(t.motions, tuple(values[a:b])) for t, (a, b) in slots]
 
     def _twist_blocks(
-        self, chains: list[tuple[np.ndarray, np.ndarray, np.ndarray]], cols: np.ndarray
-    ) -> tuple[_TwistPlan, dict[TargetKind, np.ndarray]]:
-        """The pose-independent twists per kind of target moved by ``cols`` (the Python path's).
+        self, chains: list[tuple[np.ndarray, np.ndarray, np.ndarray]], plan: _TwistPlan
+    ) -> dict[TargetKind, np.ndarray]:
+        """The pose-independent twists per kind of target moved by the plan's columns.
 
         Joints: ``(6 nj, n)``, stacked per twin joint (the regressor's columns); tool and base:
         ``(6, n)``. Every chain Jacobian side by side is ``Gamma_all`` (joints' scattered into
         their twin joint's rows); ``B_k = Gamma_all S_k`` with the plan's slot maps.
         """
-        plan = self._twist_plan(cols)
         gamma = np.hstack([c[2] for c in chains]) if chains else np.zeros((6, 0))
         blocks: dict[TargetKind, np.ndarray] = {}
         for kind, S_k in plan.maps.items():
             if kind == TargetKind.JOINT:
-                nj = self._model.njoints - 1
+                nj = self.robot.twin.njoints - 1
                 scattered = np.zeros((nj, 6, gamma.shape[1]))
                 scattered[self._joint_slot_joint, :, self._joint_slot] = gamma[:, self._joint_slot].T
                 blocks[kind] = scattered.reshape(6 * nj, -1) @ S_k
             else:
                 blocks[kind] = gamma @ S_k
-        return plan, blocks
+        return blocks
 
     def _stack_slots(self) -> None:
         """Theta-independent arrays: every target's slot map stacked, where its slots are, per kind."""
         ps = self._placements
         self._S_all = np.vstack([t.S for t in ps]) if ps else np.zeros((0, len(self.parameters)))
+        self._S_all.setflags(write=False)
         ends = np.cumsum([t.S.shape[0] for t in ps]).tolist()
         self._slots = [(a, b) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
         joints = [i for i, t in enumerate(ps) if t.target.kind == TargetKind.JOINT]
@@ -485,72 +325,93 @@ class CalibrationModel:
             kinds.setdefault(t.target.kind, []).extend(range(a, b))
         self._kind_rows = {kind: np.array(rows, dtype=int) for kind, rows in kinds.items()}
 
-    def _run_kernel(
-        self,
-        theta: np.ndarray,
-        Q: np.ndarray,
-        cols: np.ndarray | None = None,
-        base: bool = True,
-        **measured: Any,
-    ) -> dict[str, np.ndarray]:
-        """One pass of the compiled kernel at ``theta``; with ``cols``, the twists of those columns."""
-        return self._kernel_pass(Q, cols, base, **measured)(theta)
 
-    def _kernel_pass(self, Q: np.ndarray, cols: np.ndarray | None = None, base: bool = True, **measured: Any) -> Pass:
-        """The kernel's pass over configurations ``Q`` (twists of ``cols``), to call with theta.
+class Workspace:
+    """What evaluations of one model at one configuration set need: Pinocchio's ``Data`` for pincal.
 
-        The kernel evaluates the chains itself (the placements and body Jacobians
-        :meth:`_chains` and :meth:`_twist_blocks` give the Python path); what it needs of
-        ``cols`` is the plan's slot maps, made once per column set.
-        """
-        kernel = self._kernel
-        assert kernel is not None
-        maps = self._twist_plan(cols).kernel_maps if cols is not None else None
-        n = cols.size if cols is not None else 0
-        return kernel.prepare(Q, maps, n, base=base, **measured)
+    A copy of the twin (its placements written at each evaluation), its Pinocchio data, the
+    twin configurations, the column plan of the twists and the buffers of the kinematic pass.
+    One thread at a time; a solve makes its own (:meth:`CalibrationModel.workspace`).
 
-    def measured_pass(
-        self,
-        q: np.ndarray,
-        position: np.ndarray,
-        rotation: np.ndarray | None,
-        columns: np.ndarray,
-        jacobian: bool,
-        kinematic: bool,
-        both: bool = False,
-    ) -> Pass | None:
-        """The rows of measured poses (or points) in one compiled pass, to call with theta; None without the kernel.
+    Args:
+        model: The calibration model.
+        q: Independent configurations, shape ``(m, nq)`` [rad or m].
+        columns: Parameter indices of the twists (default: all).
+        twists: Whether evaluations compute the twists.
+    """
 
-        The rows of :class:`pincal.residuals.PoseBlock`: ``residual``, ``J`` (with ``jacobian``),
-        ``e_p`` and ``e_r`` (with ``rotation``), and with ``both`` ``J_other`` (the other
-        Jacobian: :meth:`pincal.kernel.Kernel.prepare`).
-        """
-        if self._kernel is None:
-            return None
-        return self._kernel_pass(
-            self._twin_configurations(q),
-            np.asarray(columns, dtype=int) if jacobian else None,
-            frames=False,
-            measured=(position, rotation),
-            length=self.length,
-            jacobian=jacobian,
-            kinematic=kinematic,
-            both=both,
+    def __init__(self, model: CalibrationModel, q: np.ndarray, columns: np.ndarray | None = None, twists: bool = False):
+        self.model = model
+        self._twin = model.robot.twin.copy()
+        self._data = self._twin.createData()
+        self._Q = model.robot.expand_many(q)
+        n_params = len(model.parameters)
+        self._cols = np.arange(n_params) if columns is None else np.asarray(columns, dtype=int)
+        self._twists = bool(twists)
+        self._plan = model._twist_plan(self._cols) if twists else None
+        # the regressor is needed only when a joint placement moves with the columns
+        self._need_K = self._plan is not None and TargetKind.JOINT in self._plan.maps
+        m = self._Q.shape[0]
+        self._H = np.empty((m, 4, 4))
+        self._K = np.empty((m, 6, 6 * (self._twin.njoints - 1))) if self._need_K else None
+
+    def __repr__(self) -> str:
+        return f"Workspace({self._Q.shape[0]} configurations, {self._cols.size} columns, twists={self._twists})"
+
+    def forward(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(R_base_ee, p_base_ee)`` at ``theta`` (new arrays)."""
+        H = self._pass(np.asarray(theta, dtype=float), regressor=False)
+        return H[:, :3, :3].copy(), H[:, :3, 3].copy()
+
+    def __call__(self, theta: np.ndarray) -> FramePrediction:
+        """The predicted frames at ``theta`` (new arrays) and, if asked, their twists."""
+        model = self.model
+        theta = np.asarray(theta, dtype=float)
+        H = self._pass(theta, regressor=self._need_K)
+        T_ref_base = model.base_pose(theta).inverse()
+        R_ref_ee = T_ref_base.rotation @ H[:, :3, :3]
+        p_ref_ee = H[:, :3, 3] @ T_ref_base.rotation.T + T_ref_base.translation
+        G = self._twist_stack(theta, R_ref_ee, p_ref_ee) if self._twists else None
+        return FramePrediction(R_ref_ee, p_ref_ee, G)
+
+    def _pass(self, theta: np.ndarray, regressor: bool) -> np.ndarray:
+        """Pinocchio's kinematics at every configuration: ``T_base_ee`` stacked (and the regressor in ``_K``)."""
+        self.model._write(self._twin, theta)
+        model, data, fid, Q, H, K = self._twin, self._data, self.model._fid, self._Q, self._H, self._K
+        fk, frame, reg, local, oMf = (
+            pin.forwardKinematics,
+            pin.updateFramePlacement,
+            pin.computeFrameKinematicRegressor,
+            pin.LOCAL,
+            data.oMf,
         )
+        # The hot loop: local names, one copy of each result per pose. The regressor updates
+        # data.oMf[fid] itself (it needs the frame's placement), so with it no separate
+        # updateFramePlacement is needed.
+        if not regressor or K is None:
+            for i in range(Q.shape[0]):
+                fk(model, data, Q[i])
+                H[i] = frame(model, data, fid).homogeneous
+        else:
+            for i in range(Q.shape[0]):
+                fk(model, data, Q[i])
+                K[i] = reg(model, data, fid, local)
+                H[i] = oMf[fid].homogeneous
+        return H
 
-    def _twists(
-        self, theta: np.ndarray, K: np.ndarray | None, R_ref_ee: np.ndarray, p_ref_ee: np.ndarray, cols: np.ndarray
-    ) -> np.ndarray:
-        """Body twists of ``T_ref_ee`` per parameter in ``cols``, shape ``(m, 6, n_cols)``.
+    def _twist_stack(self, theta: np.ndarray, R_ref_ee: np.ndarray, p_ref_ee: np.ndarray) -> np.ndarray:
+        """Body twists of ``T_ref_ee`` per column, shape ``(m, 6, n_cols)``.
 
         Each group of columns is computed where it is nonzero: the joint placements' through one
         GEMM over all poses on their columns only, the tool's as a constant, the base's through
         the adjoint on its columns only.
         """
+        model, plan, K = self.model, self._plan, self._K
+        assert plan is not None
         m = R_ref_ee.shape[0]
-        nj = self._model.njoints - 1
-        plan, blocks = self._twist_blocks(self._chains(theta), cols)
-        G = np.zeros((m, 6, cols.size))
+        nj = self._twin.njoints - 1
+        blocks = model._twist_blocks(model._chains(theta), plan)
+        G = np.zeros((m, 6, self._cols.size))
         if TargetKind.JOINT in blocks and K is not None:
             n, where = plan.columns[TargetKind.JOINT]
             # One GEMM over all poses: (m*6, 6 nj) @ (6 nj, columns the joints move).

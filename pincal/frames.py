@@ -21,7 +21,6 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from pincal import kernel
 from pincal.calibrate import calibrate
 from pincal.calibration_model import CalibrationModel
 from pincal.identifiability import scale_columns
@@ -48,8 +47,7 @@ def register_frames(model: CalibrationModel, poses: PoseSet, iterations: int = 8
     theta = ps.nominal.copy()
     for p in tool:
         theta[ps.index(p.name)] = p.urdf_value
-    R_base_ee, p_base_ee, _ = model.forward(theta, poses.q)
-    R_base_ee, p_base_ee = R_base_ee.copy(), p_base_ee.copy()
+    R_base_ee, p_base_ee = model.forward(theta, poses.q)
     t = _tool_point(poses.position, p_base_ee, R_base_ee, iterations) if tool else np.zeros(3)
     T_base_ref, _ = kabsch(poses.position, p_base_ee + np.einsum("nij,j->ni", R_base_ee, t))
     values = base_values(T_base_ref)
@@ -67,10 +65,7 @@ def register_frames(model: CalibrationModel, poses: PoseSet, iterations: int = 8
 
 
 def _tool_point(P: np.ndarray, p_base_ee: np.ndarray, R_base_ee: np.ndarray, iterations: int) -> np.ndarray:
-    """The alternation of :func:`register_frames` from ``t = 0``: the tool point ``t``.
-
-    In C++ when the kernel is built (:func:`pincal.kernel.register_loop`, the same steps).
-    """
+    """The alternation of :func:`register_frames` from ``t = 0``: the tool point ``t``."""
     m = len(P)
     A = np.zeros((3 * m, 6))  # [R_base_ee, -I] (t, p_base_ref) = R_base_ref p_meas - p_base_ee
     A[:, :3] = R_base_ee.reshape(3 * m, 3)
@@ -79,9 +74,6 @@ def _tool_point(P: np.ndarray, p_base_ee: np.ndarray, R_base_ee: np.ndarray, ite
     A_pinv = np.linalg.pinv(A)  # the same least-squares solution at every iteration
     centred = P - P.mean(axis=0)
     t = np.zeros(3)
-    compiled = kernel.register_loop(P, centred, p_base_ee, R_base_ee, A_pinv, iterations, t)
-    if compiled is not None:
-        return compiled
     for _ in range(iterations):
         R = kabsch_rotation(P, p_base_ee + R_base_ee @ t, centred)
         t = (A_pinv @ (P @ R.T - p_base_ee).ravel())[:3]
@@ -108,8 +100,7 @@ def register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:
     # base + tool are identifiable from any non-degenerate data: a plain LM polish suffices
     scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in cols), model.length)
     unbounded = np.full(cols.size, np.inf)
-    fun, compiled = problem.function(cols, theta), problem.compiled_loop(cols, theta)
-    sol = solve(fun, theta[cols], scale, -unbounded, unbounded, "lm", compiled=compiled)
+    sol = solve(problem.function(cols, theta), theta[cols], scale, -unbounded, unbounded, "lm")
     return {ps.names[i]: float(v) for i, v in zip(cols, sol.x, strict=True)}
 
 
@@ -161,7 +152,7 @@ def estimate_base_frame(model: CalibrationModel, poses: PoseSet, theta: np.ndarr
         theta: Kinematic parameters; the base part is ignored.
     """
     theta = model.parameters.nominal if theta is None else np.asarray(theta, dtype=float)
-    R_base_ee, p_base_ee, _ = model.forward(theta, poses.q)
+    R_base_ee, p_base_ee = model.forward(theta, poses.q)
     R_meas, p_meas = poses.rotation, poses.position
     # T_base_ref,k = T_base_ee,k * T_ref_ee,k^-1
     Rk = R_base_ee @ np.transpose(R_meas, (0, 2, 1))

@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pincal import kernel
 from pincal.linalg import triangular_factor
 from pincal.parameters import ParameterSet
 
@@ -120,16 +119,8 @@ def pivoted_columns(A: np.ndarray, rank: int, tie: float = 1e-2) -> np.ndarray:
     Greedy Gram-Schmidt (with re-orthogonalisation): at each step the column with the largest
     norm orthogonal to those already chosen wins; columns within ``tie`` (relative) of that
     norm count as tied and the earliest one is taken, so that tiny differences between data
-    sets do not flip the choice among equally good parameters. The compiled kernel, when
-    there is one, runs the same steps (``tests/test_kernel.py``: the same order on random,
-    duplicated and dependent columns); its sums are in another order, so a column whose norm
-    lies within a few ulp of the tie threshold may be ranked otherwise.
+    sets do not flip the choice among equally good parameters.
     """
-    order = kernel.pivoted_columns(A, rank, tie)
-    return order if order is not None else _pivoted_columns_python(A, rank, tie)
-
-
-def _pivoted_columns_python(A: np.ndarray, rank: int, tie: float) -> np.ndarray:
     n = A.shape[1]
     Rm = np.array(A, dtype=float)
     order: list[int] = []

@@ -143,7 +143,7 @@ def _points_start(
     model: CalibrationModel, theta: np.ndarray, obs: Observations, iterations: int = 10
 ) -> tuple[list[Parameter], dict[str, float]]:
     """Markers in ``ee`` and (when the set has base parameters) the base frame, alternately."""
-    R, p, _ = model.forward(theta, obs.q)
+    R, p = model.forward(theta, obs.q)
     R, p = R[obs.config], p[obs.config]
     markers = np.array(obs.column("marker"))
     names = obs.objects("marker")
@@ -217,8 +217,7 @@ def polish_nuisance(model: CalibrationModel, blocks: Sequence, theta: np.ndarray
     problem = Problem(ps, blocks, model.length)
     scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in cols), model.length)
     inf = np.full(cols.size, np.inf)
-    fun, compiled = problem.function(cols, theta), problem.compiled_loop(cols, theta)
-    sol = solve(fun, theta[cols], scale, -inf, inf, "lm", max_iterations=100, compiled=compiled)
+    sol = solve(problem.function(cols, theta), theta[cols], scale, -inf, inf, "lm", max_iterations=100)
     return {ps.names[i]: float(v) for i, v in zip(cols, sol.x, strict=True)}
 
 

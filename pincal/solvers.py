@@ -35,12 +35,6 @@ and the iteration count does not depend on the order of floating-point sums (BLA
 
 A solve is ``converged`` only when a tolerance test ended it; hitting the iteration cap or a
 stall (no acceptable step with a huge damping) is reported as not converged.
-
-For a pose set of up to ``pincal.residuals.pose.COMPILED_LOOP_ROWS`` rows the same loop runs in
-the compiled kernel (``compiled=``, :meth:`pincal.kernel.Pass.levenberg_marquardt`): the same
-steps, tests and schedule; its ``J^T J`` and norms are Eigen's sums, so results differ from this
-loop's in the last bits (``tests/test_solvers.py``: the same iterations, evaluations and stop on
-the tested problems; a step at the rounding threshold may be taken by one loop and not the other).
 """
 
 from __future__ import annotations
@@ -49,26 +43,16 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pincal import kernel
 from pincal.exceptions import UsageError
 from pincal.linalg import gram
-from pincal.residuals.base import Box
-
-if TYPE_CHECKING:
-    from pincal.residuals.base import CompiledLoop
 
 log = logging.getLogger(__name__)
 
 Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
 
-#: The status of a compiled loop's code.
-_STATUS = ("gradient", "step", "cost", "stalled", "max_iterations")
-#: Iterations of a compiled loop whose debug line is kept (its trace is allocated up front).
-TRACED_ITERATIONS = 1000
 LOSSES = ("linear", "huber", "soft_l1", "cauchy")
 METHODS = ("lm", "trf")
 _TAU = 1e-9  # initial damping relative to max diag(J^T J)
@@ -154,7 +138,6 @@ def levenberg_marquardt(
     ftol: float = 1e-10,
     ftol_rounding: float = FTOL_ROUNDING,
     min_damping: float = 0.0,
-    compiled: CompiledLoop | None = None,
 ) -> SolverResult:
     """Levenberg-Marquardt as in eq. (7), damping schedule and stopping tests in the module docstring.
 
@@ -171,17 +154,11 @@ def levenberg_marquardt(
         ftol_rounding: Relative predicted decrease that rounding cannot resolve ("cost").
         min_damping: Keep ``mu >= min_damping * max diag(J_0^T J_0)``, for ``J^T J`` singular by
             construction (redundant inverse kinematics): the damped system stays above rounding.
-        compiled: The same loop in C++ over ``fun``'s residual (a pose set's, on the kernel),
-            tried first: the same steps and tests; its sums (``J^T J``, norms) are Eigen's, so
-            the last bits differ from this loop's (``tests/test_solvers.py``).
     """
     t0 = time.perf_counter()
     n = x0.size
     box = _box(x0, scale, lower, upper)
     lo, hi, bounded = box.lo, box.hi, box.bounded
-    options = (max_iterations, gtol, xtol, ftol, ftol_rounding, min_damping)  # (+ tau, traced: below)
-    if (done := _compiled_loop(compiled, box, options, t0) if n else None) is not None:
-        return done
     here = _Linear.at(fun, box.z0, scale, box.x_start)
     mu = _TAU * max(float(np.max(np.diag(here.A))) if n else 1.0, 1e-300)
     mu_min = min_damping * mu / _TAU
@@ -223,7 +200,25 @@ def levenberg_marquardt(
 _TRACE = "LM %d: cost %.17e -> %.17e, predicted %.3e, rho %.3g, mu %.3g"
 
 
-def _box(x0: np.ndarray, scale: np.ndarray, lower: np.ndarray | None, upper: np.ndarray | None) -> Box:
+@dataclass(frozen=True)
+class _Box:
+    """Where a solve starts and its bounds, in scaled variables ``z = x / scale``.
+
+    Attributes:
+        x_start: The start, clipped to the bounds: evaluated as it is (not as ``z0 * scale``).
+        z0: ``x_start / scale``.
+        lo, hi: Scaled bounds (``+-inf`` where there is none).
+        bounded: Whether any bound is finite.
+    """
+
+    x_start: np.ndarray
+    z0: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    bounded: bool
+
+
+def _box(x0: np.ndarray, scale: np.ndarray, lower: np.ndarray | None, upper: np.ndarray | None) -> _Box:
     """The solve's start and scaled bounds.
 
     The start is evaluated where it is (clipped to the bounds), not at its round trip ``(x0 / s) s``.
@@ -232,28 +227,7 @@ def _box(x0: np.ndarray, scale: np.ndarray, lower: np.ndarray | None, upper: np.
     lo = np.full(n, -np.inf) if lower is None else lower / scale
     hi = np.full(n, np.inf) if upper is None else upper / scale
     x_start = np.clip(x0, -np.inf if lower is None else lower, np.inf if upper is None else upper)
-    s = np.broadcast_to(scale, x_start.shape).astype(float)
-    return Box(x_start, x_start / scale, s, lo, hi, bool(np.isfinite(lo).any() or np.isfinite(hi).any()))
-
-
-def _compiled_loop(
-    compiled: CompiledLoop | None, box: Box, options: tuple[float, ...], t0: float
-) -> SolverResult | None:
-    """:func:`levenberg_marquardt` by its compiled loop (its debug lines logged after), or None."""
-    if compiled is None or options[0] < 1:
-        return None
-    options = (*options, _TAU, min(options[0], TRACED_ITERATIONS))
-    done = compiled(box, options)
-    if done is None:
-        return None
-    x, F, it, evals, code, trace = done
-    if log.isEnabledFor(logging.DEBUG):
-        for i, (F0, F1, predicted, rho, mu) in enumerate(trace[:it].tolist(), start=1):
-            if F0 == F0:  # (NaN: the iteration stopped before its step was tried)
-                log.debug(_TRACE, i, F0, F1, predicted, rho, mu)
-        if it > len(trace):
-            log.debug("LM: iterations %d-%d not traced", len(trace) + 1, it)
-    return SolverResult(x, F, it, evals, code < 3, _STATUS[code], time.perf_counter() - t0, "lm")
+    return _Box(x_start, x_start / scale, lo, hi, bool(np.isfinite(lo).any() or np.isfinite(hi).any()))
 
 
 def _trial_step(
@@ -267,11 +241,9 @@ def _trial_step(
     costs (which cancels to rounding noise near the optimum).
     """
     z, g, A = here.z, here.g, here.A
-    # the same steps in C++ when the kernel is built (``bounded``: whether any bound is finite,
-    # which lets it skip the active set and the clipping)
-    compiled = kernel.lm_step(A, g, mu, z, lo, hi, bounded)
-    if compiled is not None:
-        return compiled
+    if not bounded:  # no finite bound: no active set, nothing to clip
+        v = np.linalg.solve(A + mu * np.eye(z.size), -g)
+        return z + v, float(-(g @ v) - 0.5 * (v @ A @ v))
     active = ((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0))
     z_new = np.clip(z + _bounded_step(A, g, mu, z, lo, hi, active), lo, hi)
     v = z_new - z
@@ -372,15 +344,12 @@ def solve(
     loss: str = "linear",
     f_scale: float = 1e-3,
     max_iterations: int = 100,
-    compiled: CompiledLoop | None = None,
 ) -> SolverResult:
     """Solve with ``method``.
 
     ``auto`` is Levenberg-Marquardt (with the active-set bounds, if any) for the plain loss, and
     the trust-region solve for a robust loss: on bound-limited problems LM reaches the
     noise-free optimum to ~1e-13 m where trf stalls near 1e-9 m (measured on the paper preset).
-    ``compiled``: Levenberg-Marquardt's loop in C++ over ``fun``'s residual, tried first by ``lm``
-    (:func:`levenberg_marquardt`).
 
     Raises:
         UsageError: Unknown method or loss, or a robust loss with ``lm``.
@@ -392,7 +361,7 @@ def solve(
     if method == "lm":
         if loss != "linear":
             raise UsageError(f"loss {loss!r} needs method 'trf'; 'lm' minimises plain squares")
-        return levenberg_marquardt(fun, x0, scale, lower, upper, max_iterations, compiled=compiled)
+        return levenberg_marquardt(fun, x0, scale, lower, upper, max_iterations)
     if method == "trf":
         return trust_region(fun, x0, scale, lower, upper, loss, f_scale, max_iterations)
     raise UsageError(f"unknown method {method!r}: expected auto, {', '.join(METHODS)}")

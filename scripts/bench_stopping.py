@@ -3,8 +3,7 @@
 The paper problem (20 free parameters, Table 4 "Updated" truth, 0.35 mm / 3.5 mrad noise) at
 ``--poses`` poses uniform in the joint limits, one problem per seed, solved by
 ``pincal.calibrate`` (method ``lm``) in a fresh process per run so that the BLAS thread count
-(``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS``, ``MKL_NUM_THREADS``) and the compiled kernel's
-(``PINCAL_THREADS``) take effect. A stopping
+(``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS``, ``MKL_NUM_THREADS``) takes effect. A stopping
 rule that does not spend evaluations in rounding noise gives the same iteration count, status
 and cost (to rounding) whatever the thread setting.
 
@@ -46,9 +45,9 @@ print(json.dumps({"iterations": s.iterations, "evaluations": s.evaluations, "sta
 
 
 def run(poses: int, seed: int, threads: int) -> dict:
-    """One solve in a fresh process with ``threads`` BLAS and kernel threads."""
+    """One solve in a fresh process with ``threads`` BLAS threads."""
     env = dict(os.environ)
-    for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "PINCAL_THREADS"):
+    for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         env[name] = str(threads)
     out = subprocess.run(
         [sys.executable, "-c", _RUN, str(poses), str(seed), str(Path(__file__).resolve().parent)],

@@ -20,7 +20,6 @@ LAYERS = {
         "pincal.io_utils",
         "pincal.outputs",
         "pincal.rigid",
-        "pincal.kernel",
         "pincal.linalg",
         "pincal.paper_data",
         "pincal.robot_data",

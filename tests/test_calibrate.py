@@ -349,9 +349,8 @@ def test_fit_keeps_the_solvers_last_jacobian_only_at_its_solution(paper_model, m
     np.testing.assert_array_equal(fit.rows.jacobian, fresh.jacobian)
 
 
-def test_pose_block_remembers_the_residuals_of_small_sets_only(linkage, monkeypatch):
-    """A residual-only evaluation at a vector just evaluated is the same numbers; large sets are not kept."""
-    import pincal.residuals.pose as pose_module
+def test_residuals_do_not_depend_on_whether_the_jacobian_is_computed(linkage):
+    """A residual-only evaluation gives the same numbers as one with the Jacobian, read-only."""
     from pincal.calibration_model import CalibrationModel
     from pincal.presets import make_preset
     from pincal.residuals import PoseBlock
@@ -364,19 +363,8 @@ def test_pose_block_remembers_the_residuals_of_small_sets_only(linkage, monkeypa
     block = PoseBlock(model, poses)
     full = block.evaluation(theta, jacobian=True)
     again = block.evaluation(theta, jacobian=False)
-    assert again.residual is full.residual and again.jacobian is None
-    assert not again.residual.flags.writeable  # shared: nobody may change them
-    fresh = PoseBlock(model, poses).evaluation(theta, jacobian=False)
-    assert np.array_equal(fresh.residual, full.residual)  # with or without the Jacobian: the same numbers
-    monkeypatch.setattr(pose_module, "REMEMBER_ROWS", 10)
-    big = PoseBlock(model, poses)
-    first = big.evaluation(theta, jacobian=True)
-    assert big.evaluation(theta, jacobian=False).residual is not first.residual
-    assert not first.residual.flags.writeable  # (read-only whatever the size)
-    other = PoseBlock(model, poses)
-    other.evaluation(theta, jacobian=True)
-    other.model = CalibrationModel(linkage, make_preset("paper", linkage), length=1.0)
-    assert not np.array_equal(other.evaluation(theta, jacobian=False).residual, full.residual)  # not the old model's
+    assert np.array_equal(again.residual, full.residual) and again.jacobian is None
+    assert not again.residual.flags.writeable
 
 
 def test_a_pose_block_subclass_keeps_its_own_evaluation_in_the_solve(linkage):

@@ -136,10 +136,7 @@ def test_help_documents_exit_statuses_and_units(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--version"])
     out = capsys.readouterr().out
-    assert exc.value.code == 0 and out.startswith("pincal ")
-    from pincal import kernel
-
-    assert ("compiled kernel: yes" in out) == kernel.enabled()
+    assert exc.value.code == 0 and out.startswith("pincal ") and "Pinocchio" in out
 
 
 def test_python_objects_are_short_and_complete(ur5):

@@ -44,7 +44,6 @@ def test_benchmark_scripts_run(script, args, expect):
         ("bench_large.py", ["--sizes", "600"]),
         ("bench_startup.py", ["--repeats", "1"]),
         ("bench_stopping.py", ["--poses", "60", "--seeds", "0", "--threads", "1"]),
-        ("bench_loop.py", ["--sizes", "60", "--pairs", "1"]),
         ("workspace_coverage.py", ["--seeds", "1"]),
         ("bench_auto.py", ["--seeds", "1", "--robots", "ur5", "--kinds", "placements"]),
         ("kinds_study.py", ["--quick", "--seeds", "1", "--robots", "ur5"]),

@@ -125,132 +125,24 @@ def test_lm_stops_when_rounding_is_all_that_is_left(linkage):
     assert np.abs(stop.x - grind.x).max() < 1e-9
 
 
-def _compiled_case(robot, preset, n, position_only=False, bounds=None, seed=0):
-    from pincal import kernel
+def _case(robot, preset, n, seed=0):
+    """A pose block of ``n`` simulated poses, its free columns, its solver function and scale."""
     from pincal.calibration_model import CalibrationModel
-    from pincal.identifiability import analyse
+    from pincal.identifiability import scale_columns
     from pincal.presets import make_preset
     from pincal.residuals import PoseBlock, Problem
-    from pincal.synthetic import sample_configurations, simulate_pose_set
+    from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
 
-    if not kernel.available():
-        pytest.skip("the compiled kernel was not built")
-    ps = make_preset(preset, robot, position_only)
-    if bounds is not None:
-        ps = ps.with_bounds(*bounds)
-    model = CalibrationModel(robot, ps)
+    model = CalibrationModel(robot, make_preset(preset, robot))
+    ps = model.parameters
     rng = np.random.default_rng(seed)
-    truth = np.clip(ps.nominal + np.where(ps.free_mask, rng.normal(scale=2e-3, size=len(ps)), 0.0), ps.lower, ps.upper)
+    truth = perturb_parameters(ps, rng, 1e-3, 2e-3)
     poses = simulate_pose_set(model, truth, sample_configurations(model, n, rng), rng, 1e-4, 1e-3)
     block = PoseBlock(model, poses)
-    free = np.flatnonzero(ps.free_mask)
-    J0 = block.evaluation(ps.nominal, free, kinematic=True).jacobian
-    ident = analyse(J0, ps, model.length, n)  # the identifiable columns, as calibrate() solves for
-    cols = np.array([ps.index(name) for name in ident.identifiable])
+    cols = np.flatnonzero(ps.free_mask)
     fun = Problem(ps, [block], model.length).function(cols, ps.nominal)
-    scale = np.array([1.0 if ps.parameters[i].unit == "m" else 1.0 / model.length for i in cols])
+    scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in cols), model.length)
     return block, cols, fun, scale, ps
-
-
-@pytest.mark.parametrize(
-    ("preset", "n", "bounds", "cap"),
-    [("paper", 60, None, 100), ("paper", 200, (5e-4, 5e-4, {"dh", "hayati", "base"}), 100),
-     ("placements", 40, None, 100), ("paper", 60, None, 2), ("offsets", 30, None, 100)],
-)  # fmt: skip
-def test_the_compiled_loop_takes_the_python_loops_steps(linkage, ur5, preset, n, bounds, cap):
-    """The C++ loop and the Python loop: the same iterations, evaluations and stop, the optimum to rounding.
-
-    Covers an unbounded problem, bounds tight enough to be active (the active set), the
-    iteration cap and another robot.
-    """
-    from pincal.solvers import levenberg_marquardt
-
-    robot = ur5 if preset in ("placements", "offsets") else linkage
-    block, cols, fun, scale, ps = _compiled_case(robot, preset, n, bounds=bounds)
-    args = (fun, ps.nominal[cols], scale, ps.lower[cols], ps.upper[cols], cap)
-    loop = block.compiled_loop(cols, ps.nominal)
-    assert loop is not None
-    fast = levenberg_marquardt(*args, compiled=loop)
-    slow = levenberg_marquardt(*args)
-    assert (fast.iterations, fast.evaluations, fast.status, fast.converged) == (
-        slow.iterations,
-        slow.evaluations,
-        slow.status,
-        slow.converged,
-    )
-    assert abs(fast.cost - slow.cost) <= 1e-12 * slow.cost
-    np.testing.assert_allclose(fast.x, slow.x, rtol=1e-9, atol=1e-12)
-    if bounds is not None:  # the case does reach its bounds
-        lo, hi = ps.lower[cols], ps.upper[cols]
-        assert np.any((fast.x <= lo + 1e-12) | (fast.x >= hi - 1e-12))
-    if loop.rows is not None:  # the rows it hands back are those at its solution
-        theta = ps.nominal.copy()
-        theta[cols] = fast.x
-        fresh = block.evaluation(theta + 0.0, cols, jacobian=True)
-        np.testing.assert_allclose(loop.rows.jacobian, fresh.jacobian, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(loop.rows.residual, fresh.residual, rtol=0, atol=1e-14)
-
-
-def test_the_compiled_loop_logs_the_python_loops_lines(linkage, caplog):
-    """With debug logging, the C++ loop's iterations are logged as the Python loop logs them."""
-    import logging
-
-    from pincal.solvers import levenberg_marquardt
-
-    block, cols, fun, scale, ps = _compiled_case(linkage, "paper", 60)
-    args = (fun, ps.nominal[cols], scale, ps.lower[cols], ps.upper[cols], 100)
-    with caplog.at_level(logging.DEBUG, logger="pincal.solvers"):
-        levenberg_marquardt(*args, compiled=block.compiled_loop(cols, ps.nominal))
-        fast = [r.getMessage() for r in caplog.records if r.getMessage().startswith("LM ")]
-        caplog.clear()
-        levenberg_marquardt(*args)
-        slow = [r.getMessage() for r in caplog.records if r.getMessage().startswith("LM ")]
-    assert len(fast) == len(slow) >= 2
-    assert [m.split(":")[0] for m in fast] == [m.split(":")[0] for m in slow]
-
-
-def test_large_sets_and_overridden_evaluations_keep_the_python_loop(linkage, monkeypatch):
-    """Above COMPILED_LOOP_ROWS, or for a subclass with its own evaluation, there is no compiled loop."""
-    import pincal.residuals.pose as pose_module
-    from pincal.residuals import PoseBlock
-
-    block, cols, _, _, ps = _compiled_case(linkage, "paper", 60)
-    monkeypatch.setattr(pose_module, "COMPILED_LOOP_ROWS", 359)
-    assert block.compiled_loop(cols, ps.nominal) is None
-    monkeypatch.setattr(pose_module, "COMPILED_LOOP_ROWS", 360)
-    assert block.compiled_loop(cols, ps.nominal) is not None
-
-    class Other(PoseBlock):
-        def evaluation(self, theta, columns=None, jacobian=True, kinematic=False):  # noqa: D102
-            return super().evaluation(theta, columns, jacobian, kinematic)
-
-    assert Other(block.model, block.poses).compiled_loop(cols, ps.nominal) is None
-
-
-def test_the_compiled_loop_from_given_start_rows_is_the_same_solve(linkage):
-    """Rows already evaluated at the start (the analysis's pass) replace the loop's first evaluation, bit for bit."""
-    from pincal.solvers import levenberg_marquardt
-
-    block, cols, fun, scale, ps = _compiled_case(linkage, "paper", 60)
-    args = (fun, ps.nominal[cols], scale, ps.lower[cols], ps.upper[cols], 100)
-    plain = levenberg_marquardt(*args, compiled=block.compiled_loop(cols, ps.nominal))
-    free = np.flatnonzero(ps.free_mask)
-    ev, J_measured = block.analysis_evaluation(ps.nominal, free)
-    assert J_measured is not None
-    loop = block.compiled_loop(cols, ps.nominal)
-    loop.start = (ev.residual, J_measured[:, np.searchsorted(free, cols)])
-    started = levenberg_marquardt(*args, compiled=loop)
-    np.testing.assert_array_equal(started.x, plain.x)
-    assert (started.cost, started.iterations, started.evaluations) == (plain.cost, plain.iterations, plain.evaluations)
-    assert loop.start is None  # used once
-    wrong = block.compiled_loop(cols, ps.nominal)  # the rows are used: wrong ones at the start change the solve
-    wrong.start = (ev.residual * 1.5, J_measured[:, np.searchsorted(free, cols)])
-    assert not np.array_equal(levenberg_marquardt(*args, compiled=wrong).x, plain.x)
-    moved = block.compiled_loop(cols, ps.nominal)  # rows of another point are not used
-    moved.start = (ev.residual + 1.0, J_measured[:, np.searchsorted(free, cols)])
-    shifted = levenberg_marquardt(fun, ps.nominal[cols] + 1e-6, *args[2:], compiled=moved)
-    fresh = levenberg_marquardt(fun, ps.nominal[cols] + 1e-6, *args[2:], compiled=block.compiled_loop(cols, ps.nominal))
-    np.testing.assert_array_equal(shifted.x, fresh.x)
 
 
 def test_a_subclass_with_its_own_rows_is_solved_on_them(linkage):
@@ -258,7 +150,7 @@ def test_a_subclass_with_its_own_rows_is_solved_on_them(linkage):
     from pincal.calibrate import calibrate
     from pincal.residuals import PoseBlock, Rows
 
-    block, cols, _, _, ps = _compiled_case(linkage, "paper", 60)
+    block, _, _, _, _ = _case(linkage, "paper", 60)
     calls = []
 
     class Weighted(PoseBlock):
@@ -273,58 +165,28 @@ def test_a_subclass_with_its_own_rows_is_solved_on_them(linkage):
     plain = calibrate(block.model, block)
     assert calls and weighted.solver.evaluations <= sum(calls)
     assert np.abs(weighted.values - plain.values).max() > 1e-5  # another optimum: its own rows were solved
-    assert Weighted(block.model, block.poses).compiled_loop(cols, ps.nominal) is None
 
 
 @pytest.mark.filterwarnings("ignore:overflow:RuntimeWarning", "ignore:invalid value:RuntimeWarning")
-def test_the_compiled_loop_leaves_what_is_not_finite_to_the_python_loop(linkage):
-    """A start whose cost is not finite gets the Python loop's answer (never 'converged' at inf or NaN)."""
+def test_a_start_that_is_not_finite_is_never_converged(linkage):
+    """A start whose cost is NaN or overflows ends without 'converged' (never at inf or NaN)."""
     from pincal.solvers import levenberg_marquardt
 
-    block, cols, fun, scale, ps = _compiled_case(linkage, "paper", 60)
+    _, cols, fun, scale, ps = _case(linkage, "paper", 60)
     for bad in (np.nan, 1e155):
         x0 = ps.nominal[cols].copy()
         x0[0] = bad
-        args = (fun, x0, scale, None, None, 20)
-        fast = levenberg_marquardt(*args, compiled=block.compiled_loop(cols, ps.nominal))
-        slow = levenberg_marquardt(*args)
-        assert not fast.converged and not slow.converged
-        assert (fast.status, fast.iterations, fast.evaluations) == (slow.status, slow.iterations, slow.evaluations)
-
-
-def test_the_compiled_loop_takes_any_iteration_cap_and_a_scalar_scale(linkage):
-    """A cap of 10**9 costs no memory up front; a scalar scale is the same as a full one."""
-    from pincal.solvers import levenberg_marquardt
-
-    block, cols, fun, scale, ps = _compiled_case(linkage, "paper", 60)
-
-    def lm(scale, cap):
-        loop = block.compiled_loop(cols, ps.nominal)
-        return levenberg_marquardt(fun, ps.nominal[cols], scale, None, None, cap, compiled=loop)
-
-    np.testing.assert_array_equal(lm(scale, 10**9).x, lm(scale, 100).x)
-    scalar, full = lm(1.0, 100), lm(np.ones(cols.size), 100)
-    np.testing.assert_array_equal(scalar.x, full.x)
+        assert not levenberg_marquardt(fun, x0, scale, None, None, 20).converged
 
 
 def test_a_loop_that_ends_at_its_start_reports_the_point_it_evaluated(linkage):
-    """Stopped at the start, the solution is the start itself, and the rows handed back are those there.
-
-    Not the start's round trip through the scale; the rows bit for bit.
-    """
+    """Stopped at the start, the solution is the start itself, not its round trip through the scale."""
     from pincal.solvers import levenberg_marquardt
 
-    block, cols, fun, scale, ps = _compiled_case(linkage, "paper", 60)
+    _, cols, fun, scale, ps = _case(linkage, "paper", 60)
     x0 = ps.nominal[cols]
     scale = scale * 3.0  # (x0 / s) s is not x0 in some entries
     assert not np.array_equal((x0 / scale) * scale, x0)
-    for compiled in (block.compiled_loop(cols, ps.nominal), None):
-        sol = levenberg_marquardt(fun, x0, scale, None, None, 100, gtol=1e30, compiled=compiled)
-        assert sol.status == "gradient" and sol.iterations == 1
-        np.testing.assert_array_equal(sol.x, x0)
-        if compiled is not None:
-            theta = ps.nominal.copy()
-            theta[cols] = sol.x
-            fresh = block.evaluation(theta + 0.0, cols)
-            np.testing.assert_array_equal(compiled.rows.residual, fresh.residual)
-            np.testing.assert_array_equal(compiled.rows.jacobian, fresh.jacobian)
+    sol = levenberg_marquardt(fun, x0, scale, None, None, 100, gtol=1e30)
+    assert sol.status == "gradient" and sol.iterations == 1
+    np.testing.assert_array_equal(sol.x, x0)

@@ -52,12 +52,13 @@ class VersionAction(argparse.Action):
         super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help="show the version and exit")
 
     def __call__(self, parser: argparse.ArgumentParser, *_: object) -> None:
-        """Print ``pincal VERSION (compiled kernel: yes|no)`` and exit 0."""
-        import pincal
-        from pincal import kernel
+        """Print ``pincal VERSION (Pinocchio VERSION)`` and exit 0."""
+        from importlib.metadata import version
 
-        state = "yes" if kernel.enabled() else ("off (PINCAL_KERNEL)" if kernel.available() else "no")
-        print(f"pincal {pincal.__version__} (compiled kernel: {state})")  # on stdout, as argparse's own
+        import pincal
+
+        # on stdout, as argparse's own
+        print(f"pincal {pincal.__version__} (Pinocchio {version('pin')}, numpy {version('numpy')})")
         parser.exit()
 
 

@@ -72,47 +72,6 @@ class ResidualBlock(Protocol):
 Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
 
 
-@dataclass(frozen=True)
-class Box:
-    """Where a Levenberg-Marquardt solve starts and its bounds, in scaled variables ``z = x / scale``.
-
-    Attributes:
-        x_start: The start, clipped to the bounds: evaluated as it is (not as ``z0 * scale``).
-        z0: ``x_start / scale``.
-        scale: Variable scale ``s``, one per variable.
-        lo, hi: Scaled bounds (``+-inf`` where there is none).
-        bounded: Whether any bound is finite.
-    """
-
-    x_start: np.ndarray
-    z0: np.ndarray
-    scale: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
-    bounded: bool
-
-
-class CompiledLoop(Protocol):
-    """Levenberg-Marquardt's loop run elsewhere (:class:`pincal.residuals.pose.KernelLoop`, in C++).
-
-    :func:`pincal.solvers.levenberg_marquardt` runs it first when given one: called with the
-    solve's :class:`Box` and options, it returns ``(x, F, iterations, evaluations, status code,
-    trace)`` or None (then the Python loop runs); the options, codes and trace are those of
-    :meth:`pincal.kernel.Pass.levenberg_marquardt`. ``start``: the residual and measured
-    Jacobian at ``x_start``, when already evaluated (used once); ``rows``: after a call, the
-    residual and Jacobian at the returned ``x`` (or None).
-    """
-
-    start: tuple[np.ndarray, np.ndarray] | None
-    rows: Rows | None
-
-    def __call__(
-        self, box: Box, options: tuple[float, ...]
-    ) -> tuple[np.ndarray, float, int, int, int, np.ndarray] | None:
-        """The loop from ``box.z0``, or None to run the Python loop."""
-        ...
-
-
 class Problem:
     """The least-squares problem: residual blocks stacked over one parameter vector.
 
@@ -153,16 +112,6 @@ class Problem:
             for b in self.blocks
         ]
         return _stacked(parts, jacobian)
-
-    def compiled_loop(self, columns: np.ndarray, theta: np.ndarray) -> CompiledLoop | None:
-        """Levenberg-Marquardt's loop in C++ for a problem of one pose block (its ``compiled_loop``), or None.
-
-        A new loop per call: its ``start`` and ``rows`` belong to one solve.
-        """
-        if len(self.blocks) != 1:
-            return None
-        make = getattr(self.blocks[0], "compiled_loop", None)
-        return None if make is None else make(columns, theta)
 
     def function(self, columns: np.ndarray, theta: np.ndarray) -> Fun:
         """``x -> (r, J)`` for a solver: ``theta`` with ``theta[columns] = x``.
