@@ -1,7 +1,7 @@
 """``pincal demo``: the paper's experiment end to end on the virtual testbed, and why its numbers are what they are.
 
 1. simulate the raw logs (encoders, tracker) of the identification, verification and
-   base-frame runs (:mod:`pincal.testbed`);
+   base-frame runs (:mod:`pincal.simulation.testbed`);
 2. prepare the pose sets (joint-level calibration, synchronisation, static windows);
 3. find the nominal base frame A_0,F200 from the seven Table 2 poses (eq. (12));
 4. identify the paper's 20 parameters on the identification poses, with the paper's bounds
@@ -26,26 +26,26 @@ from pathlib import Path
 
 import numpy as np
 
-from pincal.calibrate import calibrate
-from pincal.calibration_model import CalibrationModel
-from pincal.frames import BaseFrameEstimate, estimate_base_frame
-from pincal.io_utils import write_text
+from pincal.calibration.base_frame import BaseFrameEstimate, estimate_base_frame
+from pincal.calibration.identify import calibrate
+from pincal.calibration.pipeline import Calibration, Setup, build_model
+from pincal.calibration.result_file import file_inputs, pincal_version, result_json
+from pincal.calibration.results import CalibrationResult
+from pincal.io.text import write_text
+from pincal.kinds.pose_set import write_pose_set
 from pincal.measurement.config import load_config
 from pincal.measurement.encoders import read_encoder_csv
 from pincal.measurement.sync import Prepared, prepare
 from pincal.measurement.tracker import read_tracker_csv
-from pincal.paper_data import PAPER_RMS
-from pincal.parameters import BASE_NAMES, base_values
-from pincal.pipeline import Calibration, Setup, build_model
-from pincal.poses import write_pose_set
-from pincal.presets import paper_preset
-from pincal.report import parameters_csv, write_report
-from pincal.result_io import file_inputs, pincal_version, result_json
-from pincal.results import CalibrationResult
-from pincal.robot import Robot, load_linkage, robot_data_dir
-from pincal.tables import all_tables
-from pincal.testbed import RUNS, simulate
-from pincal.urdf_export import calibrated_urdf
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.paper_data import PAPER_RMS
+from pincal.model.parameters import BASE_NAMES, base_values
+from pincal.model.presets import paper_preset
+from pincal.model.robot import Robot, load_linkage, robot_data_dir
+from pincal.outputs.report import parameters_csv, write_report
+from pincal.outputs.tables import all_tables
+from pincal.outputs.urdf import calibrated_urdf
+from pincal.simulation.testbed import RUNS, simulate
 
 log = logging.getLogger("pincal")
 
@@ -250,8 +250,8 @@ def run_demo(
         document = json.loads((out / "result.json").read_text())
         write_report(result, out, paper=True, extra=extra, document=document, viewer="viewer.html" if viewer else None)
     if viewer:
-        from pincal.viewer import ViewerScene
-        from pincal.viewer_page import write_viewer_page
+        from pincal.outputs.viewer import ViewerScene
+        from pincal.outputs.viewer_page import write_viewer_page
 
         with steps("writing the viewer page (viewer.html, offline)"):
             sets = {run: prepared[run].poses for run in ("identification", "verification")}

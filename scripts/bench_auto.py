@@ -7,7 +7,7 @@ on every joint placement, base and tool ("placements errors"), or on the base an
 (5 % margin).
 Real TIAGo (FIGAROH's mocap data, ``shared/data/tiago``): training day 2021-11-30, validation day
 2021-11-26, point 1 (position only) and the four points (full pose). For each problem: the
-verification RMS of every candidate of ``pincal.selection.CANDIDATES``, the one ``--preset auto``
+verification RMS of every candidate of ``pincal.calibration.selection.CANDIDATES``, the one ``--preset auto``
 chose (from the identification poses alone) and its wall time.
 
 Usage::
@@ -25,15 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
-from pincal.calibration_model import CalibrationModel
+from pincal.calibration.pipeline import run_calibration
+from pincal.calibration.selection import CANDIDATES
+from pincal.estimation.options import WorkspaceOptions
+from pincal.kinds.pose_set import PoseSet
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
-from pincal.options import WorkspaceOptions
-from pincal.pipeline import run_calibration
-from pincal.poses import PoseSet
-from pincal.presets import make_preset
-from pincal.robot import load_robot
-from pincal.selection import CANDIDATES
-from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.presets import make_preset
+from pincal.model.robot import load_robot
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
 
 TIAGO = Path(__file__).resolve().parents[2] / "shared" / "data" / "tiago"
 

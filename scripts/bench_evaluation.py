@@ -3,7 +3,7 @@
 The paper preset (20 free columns) on the linkage, poses uniform in the joint limits. Timings
 interleaved pair by pair (the machine's speed drifts; a ratio within a pair does not):
 
-* ``pincal``: :meth:`pincal.residuals.PoseBlock.evaluation` with the Jacobian (residuals, the
+* ``pincal``: :meth:`pincal.kinds.PoseBlock.evaluation` with the Jacobian (residuals, the
   exact identification Jacobian of the free columns), in one workspace made beforehand (as a
   solve runs it);
 * ``floor``: the bare Python loop over Pinocchio's ``forwardKinematics`` +
@@ -27,7 +27,7 @@ import numpy as np
 import pinocchio as pin
 from _paper_bench import PaperProblem, machine
 
-from pincal.residuals import PoseBlock
+from pincal.kinds.pose import PoseBlock
 
 
 def floor_loop(model: pin.Model, q_twin: np.ndarray, frame: int, regressor: bool) -> float:

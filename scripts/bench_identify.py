@@ -22,15 +22,15 @@ from functools import partial
 import numpy as np
 from _paper_bench import PaperProblem, machine
 
-from pincal.calibrate import calibrate
-from pincal.calibration_model import CalibrationModel
-from pincal.residuals import Evaluation, PoseBlock
+from pincal.calibration.identify import calibrate
+from pincal.kinds.pose import Evaluation, PoseBlock
+from pincal.model.calibration_model import CalibrationModel
 
 
 class FiniteDifferenceBlock(PoseBlock):
     """The same pose rows with a central-difference Jacobian (2 n residual evaluations)."""
 
-    def evaluation(self, theta, columns=None, jacobian=True, kinematic=False):  # type: ignore[no-untyped-def]  # noqa: ARG002
+    def evaluation(self, theta, columns=None, jacobian=True, kinematic=False):  # type: ignore[no-untyped-def]
         """Residuals, with the Jacobian by central differences (of the data: ``kinematic`` is ignored)."""
         base = super().evaluation(theta, jacobian=False)
         if not jacobian:

@@ -29,9 +29,9 @@ import numpy as np
 logging.getLogger("pincal").setLevel(logging.ERROR)
 sys.path.insert(0, {scripts!r})
 from _paper_bench import PaperProblem
-from pincal.calibrate import calibrate
-from pincal.poses import PoseSet
-from pincal.residuals import PoseBlock
+from pincal.calibration.identify import calibrate
+from pincal.kinds.pose_set import PoseSet
+from pincal.kinds.pose import PoseBlock
 t0 = time.perf_counter()
 d = np.load({path!r})
 problem = PaperProblem(0)

@@ -29,9 +29,9 @@ from pathlib import Path
 import numpy as np
 from _paper_bench import PaperProblem, machine
 
-from pincal.calibrate import calibrate
-from pincal.calibration_model import CalibrationModel
-from pincal.poses import find_duplicates, read_pose_set, write_pose_set
+from pincal.calibration.identify import calibrate
+from pincal.kinds.pose_set import find_duplicates, read_pose_set, write_pose_set
+from pincal.model.calibration_model import CalibrationModel
 
 
 def _pincal() -> list[str]:

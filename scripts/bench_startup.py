@@ -36,7 +36,7 @@ from pathlib import Path
 _SETUP = """
 import sys
 from _paper_bench import PaperProblem, machine
-from pincal.poses import write_pose_set
+from pincal.kinds.pose_set import write_pose_set
 write_pose_set(sys.argv[1], PaperProblem(0).poses(60))
 print(machine())
 """
@@ -60,7 +60,7 @@ def _pincal() -> list[str]:
 
 def _compiled() -> bool:
     """True when pincal's modules have byte-compiled files (an installed package)."""
-    spec = importlib.util.find_spec("pincal.calibrate")
+    spec = importlib.util.find_spec("pincal.calibration.identify")
     return spec is not None and spec.cached is not None and Path(spec.cached).is_file()
 
 

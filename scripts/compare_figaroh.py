@@ -43,15 +43,15 @@ from pathlib import Path
 
 import numpy as np
 
-from pincal.calibrate import errors
-from pincal.calibration_model import CalibrationModel
+from pincal.calibration.identify import errors
+from pincal.calibration.pipeline import robot_for_joints, run_calibration
+from pincal.estimation.options import WorkspaceOptions
+from pincal.kinds.pose_set import PoseSet
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
-from pincal.options import WorkspaceOptions
-from pincal.pipeline import robot_for_joints, run_calibration
-from pincal.poses import PoseSet
-from pincal.presets import make_preset
-from pincal.robot import Robot, example_robot_urdf, load_robot, load_urdf
-from pincal.synthetic import sample_configurations, simulate_pose_set
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.presets import make_preset
+from pincal.model.robot import Robot, example_robot_urdf, load_robot, load_urdf
+from pincal.simulation.synthetic import sample_configurations, simulate_pose_set
 
 ROOT = Path(__file__).resolve().parents[1]
 TIAGO_JOINTS = ["torso_lift_joint"] + [f"arm_{i}_joint" for i in range(1, 8)]
@@ -159,7 +159,7 @@ def figaroh_fit(urdf: Path, config: Path, model_class: str):  # type: ignore[no-
                 drop_calibration_parameters(calib.calib_config, joints)
             calib.solve(plotting=False, enable_logging=False, html_report=False)
             seconds = time.perf_counter() - t0
-            val = calib._compute_validation_metrics()  # noqa: SLF001
+            val = calib._compute_validation_metrics()
         err = np.stack([np.asarray(v) for v in val["error_fitted_per_dof"].values()], axis=1) * 1e-3
         return seconds, (float(calib.evaluation_metrics["rmse"]), float(np.sqrt(np.mean(np.sum(err**2, axis=1)))))
 
@@ -216,7 +216,7 @@ def main() -> int:
     parser.add_argument("--no-figaroh", action="store_true", help="run pincal only")
     args = parser.parse_args()
     try:
-        import figaroh  # noqa: F401, PLC0415
+        import figaroh
 
         have_figaroh = not args.no_figaroh
     except ImportError:

@@ -8,7 +8,7 @@ two ways and scored under the *true* robot:
   tracker logs with 0.35 mm marker noise, prepared, base frame from Table 2, paper preset with
   its bounds); the result JSON is read back with ``load_result`` as ``pincal compensate`` does.
 * ``ur5``, ``panda``: the ``placements`` truth with 1 mm / 2 mrad placement errors and 0.01 rad
-  joint offsets (:func:`pincal.synthetic.perturb_parameters`), 60 identification and 49
+  joint offsets (:func:`pincal.simulation.synthetic.perturb_parameters`), 60 identification and 49
   verification poses with 0.1 mm / 1 mrad noise per axis, ``run_calibration(preset="placements")``
   (base and tool registered onto the data).
 
@@ -48,16 +48,16 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from pincal.calibration_model import CalibrationModel
-from pincal.compensate import compensate
+from pincal.calibration.pipeline import run_calibration
+from pincal.calibration.result_file import load_result
+from pincal.compensation.compensate import compensate
+from pincal.compensation.targets import TargetSet
 from pincal.demo import run_demo
-from pincal.pipeline import run_calibration
-from pincal.presets import placements_preset
-from pincal.result_io import load_result
-from pincal.rigid import log3, matrix_to_quat
-from pincal.robot import load_robot
-from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
-from pincal.targets import TargetSet
+from pincal.geometry.rigid import log3, matrix_to_quat
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.presets import placements_preset
+from pincal.model.robot import load_robot
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
 
 
 @dataclass(frozen=True)
@@ -139,7 +139,7 @@ def _modes(case: Case, q: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
     return out
 
 
-def _row(case: Case, nominal_q: np.ndarray, comp, R_t: np.ndarray, p_t: np.ndarray) -> dict[str, np.ndarray]:  # noqa: ANN001
+def _row(case: Case, nominal_q: np.ndarray, comp, R_t: np.ndarray, p_t: np.ndarray) -> dict[str, np.ndarray]:
     nom_p, nom_r = _errors(case, nominal_q, R_t, p_t)
     com_p, com_r = _errors(case, comp.q, R_t, p_t)
     mod_p, mod_r = _model_error(case, comp.q)

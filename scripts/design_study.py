@@ -6,7 +6,7 @@ linkage with both tools inside the tracker's volume of ``robot/linkage.toml``) a
 configurations drawn the same way. For each K, ``pincal.design`` chooses K candidates (criterion
 D, and I over 1,000 more configurations drawn the same way: the workspace is where the held-out
 configurations come from); the uniform set is K candidates at random. Each set
-is measured by ``pincal.synthetic.simulate_pose_set`` (the truth plus Gaussian noise), calibrated
+is measured by ``pincal.simulation.synthetic.simulate_pose_set`` (the truth plus Gaussian noise), calibrated
 by ``pincal.calibrate`` (plain least squares, from nominal) and scored on the held-out
 configurations against the true robot (noise-free: the error is the calibration's, not the
 tracker's): RMS position error of the measured frame [mm].
@@ -44,13 +44,13 @@ from pathlib import Path
 import numpy as np
 
 from pincal import design as dz
-from pincal.calibrate import calibrate, errors
-from pincal.calibration_model import CalibrationModel
-from pincal.configurations import CollisionChecker
+from pincal.calibration.identify import calibrate, errors
 from pincal.measurement.config import load_config
-from pincal.paper_data import PAPER_UPDATED
-from pincal.robot import load_robot
-from pincal.synthetic import simulate_pose_set
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.configurations import CollisionChecker
+from pincal.model.paper_data import PAPER_UPDATED
+from pincal.model.robot import load_robot
+from pincal.simulation.synthetic import simulate_pose_set
 
 
 @dataclass(frozen=True)
@@ -168,7 +168,7 @@ def _figaroh_ranking(problem: Problem, space: dz.DesignSpace, seed: int):  # typ
     from figaroh.optimal.base_optimal_calibration import BaseOptimalCalibration, SOCPOptimizer
     from figaroh.tools.robot import load_robot as fig_load_robot
 
-    from pincal.robot import example_robot_urdf
+    from pincal.model.robot import example_robot_urdf
 
     robot = load_robot(problem.robot)
     with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
@@ -190,7 +190,7 @@ def _figaroh_ranking(problem: Problem, space: dz.DesignSpace, seed: int):  # typ
         opt.calib_config["NbSample"] = q.shape[0]
         t0 = time.perf_counter()
         opt.calculate_regressor()
-        _, ranked = SOCPOptimizer(opt._subX_dict, opt.calib_config).solve()  # noqa: SLF001
+        _, ranked = SOCPOptimizer(opt._subX_dict, opt.calib_config).solve()
         seconds = time.perf_counter() - t0
     order = np.array([int(i) for i in ranked], dtype=int)
     kept = sum(1 for v in ranked.values() if v > 1e-5)
@@ -202,7 +202,7 @@ def _figaroh_ranking(problem: Problem, space: dz.DesignSpace, seed: int):  # typ
     )
 
     def figaroh_detroot(idx: np.ndarray) -> float:
-        M = sum(opt._subX_dict[int(i)] for i in idx)  # noqa: SLF001
+        M = sum(opt._subX_dict[int(i)] for i in idx)
         sign, logdet = np.linalg.slogdet(M)
         return float(logdet) if sign > 0 else float("-inf")
 
@@ -219,8 +219,8 @@ TIAGO_JOINTS = ("torso_lift_joint", *(f"arm_{i}_joint" for i in range(1, 8)))
 
 
 def _tiago_robot(data: Path):  # type: ignore[no-untyped-def]
-    from pincal.pipeline import robot_for_joints
-    from pincal.robot import load_urdf
+    from pincal.calibration.pipeline import robot_for_joints
+    from pincal.model.robot import load_urdf
 
     robot = load_urdf(data / "tiago_48_schunk.urdf", frame="arm_7_link", name="tiago")
     return robot_for_joints(robot, TIAGO_JOINTS)
@@ -270,7 +270,7 @@ def tiago(data: Path, ks: list[int], samples: int, seed: int, criteria: list[str
     Workspace of I: 1,000 further draws in the joint limits. The validation configurations (not
     their measurements) only score: predicted RMS there and the joint ranges covered.
     """
-    from pincal.configurations import ConfigurationSet
+    from pincal.model.configurations import ConfigurationSet
 
     robot = _tiago_robot(data)
     train, valid = _tiago_days(data, robot)
@@ -323,9 +323,9 @@ def tiago_retrospective(data: Path, ks: list[int], seed: int, splits: int = 5, d
     fits the training day plus those K measured postures; the score is the RMS point error on
     the test half [mm]. Median over splits (and over ``draws`` random picks).
     """
-    from pincal.configurations import ConfigurationSet
-    from pincal.pipeline import run_calibration
-    from pincal.poses import PoseSet
+    from pincal.calibration.pipeline import run_calibration
+    from pincal.kinds.pose_set import PoseSet
+    from pincal.model.configurations import ConfigurationSet
 
     robot = _tiago_robot(data)
     train, valid = _tiago_days(data, robot)
@@ -364,7 +364,7 @@ def tiago_retrospective(data: Path, ks: list[int], seed: int, splits: int = 5, d
 
 
 def _join(a, b):  # type: ignore[no-untyped-def]
-    from pincal.poses import PoseSet
+    from pincal.kinds.pose_set import PoseSet
 
     labels = tuple(a.labels) + tuple(f"v_{x}" for x in b.labels)
     return PoseSet(a.joint_names, labels, np.vstack([a.q, b.q]), np.vstack([a.position, b.position]), None, None)

@@ -1,12 +1,12 @@
 """What each measurement kind identifies, and how accurate the robot it calibrates is (docs/measurement-kinds.md).
 
 For each robot (ur5, panda) and seed: a true robot with placement errors (1 mm, 2 mrad per axis,
-joint offsets 0.01 rad; :mod:`pincal.simulation`), then each kind alone and some combinations,
+joint offsets 0.01 rad; :mod:`pincal.simulation.experiment`), then each kind alone and some combinations,
 at realistic noise (tracker 0.05 mm and 0.5 mrad, mocap 0.3 mm, probe 0.02 mm, camera 0.3 px),
 identified with the ``placements`` preset (the analysis fixes what the kind cannot see). The
 yardstick is the same for every kind: 30 held-out configurations measured as poses by a perfect
 tracker (the true poses: a 0.05 mm tracker would put a 0.087 mm floor under every kind), scored
-after registering the base frame and tool onto them (:func:`pincal.kinds.registered_errors`), so
+after registering the base frame and tool onto them (:func:`pincal.calibration.setup.registered_errors`), so
 that kinds without a tracker frame compare with the pose tracker on the same configurations.
 Medians over seeds.
 
@@ -21,14 +21,14 @@ import time
 
 import numpy as np
 
-from pincal.calibrate import calibrate
-from pincal.calibration_model import CalibrationModel
-from pincal.kinds import measurement_setup, registered_errors
-from pincal.parameters import Kind, base_values
-from pincal.presets import make_preset
-from pincal.robot import load_robot
-from pincal.simulation import TRACKER, SimulationOptions, simulate_experiment
-from pincal.synthetic import simulate_pose_set
+from pincal.calibration.identify import calibrate
+from pincal.calibration.setup import measurement_setup, registered_errors
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.parameters import Kind, base_values
+from pincal.model.presets import make_preset
+from pincal.model.robot import load_robot
+from pincal.simulation.experiment import TRACKER, SimulationOptions, simulate_experiment
+from pincal.simulation.synthetic import simulate_pose_set
 
 #: What is calibrated together: a name and the kinds (pixels-in = eye-in-hand).
 STUDIES = {
@@ -46,13 +46,13 @@ STUDIES = {
 QUICK = ("pose (tracker)", "plane (probe)", "plane + pixels")
 
 
-def _experiment(robot, kind: str, n: int, seed: int):  # noqa: ANN001, ANN202
+def _experiment(robot, kind: str, n: int, seed: int):
     eye = "in-hand" if kind == "pixels-in" else "to-hand"
     opts = SimulationOptions(kind="pixels" if kind == "pixels-in" else kind, poses=n, verify=30, eye=eye)
     return simulate_experiment(robot, opts, np.random.default_rng(seed))
 
 
-def true_poses(robot, experiment):  # noqa: ANN001, ANN201 -- a PoseSet
+def true_poses(robot, experiment):
     """The held-out configurations' true poses (a perfect tracker): the yardstick is the robot, not the noise."""
     truth = experiment.truth
     ps = make_preset(truth["preset"], robot, position_only=False).with_nominal(base_values(TRACKER))
@@ -60,7 +60,7 @@ def true_poses(robot, experiment):  # noqa: ANN001, ANN201 -- a PoseSet
     return simulate_pose_set(CalibrationModel(robot, ps), theta, experiment.verification_poses.q, prefix="h")
 
 
-def run_one(robot, kinds: tuple[str, ...], experiments: dict, held, preset: str, bounds=None) -> dict:  # noqa: ANN001
+def run_one(robot, kinds: tuple[str, ...], experiments: dict, held, preset: str, bounds=None) -> dict:
     """Calibrate from ``kinds`` and score on the held-out poses."""
     sets = [experiments[k].identification for k in kinds]
     ps = make_preset(preset, robot, position_only="pose" not in kinds)

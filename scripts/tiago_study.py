@@ -8,7 +8,7 @@ choosing a variant), and the RMS on the validation postures (scoring only). Vari
 * measurement: point 1 (position-only) or all four points (full pose of the hand);
 * for placements: Gaussian priors (ridge) on the placement corrections, a stricter rank
   threshold (an identifiable subset), and the workspace prior (``workspace=WorkspaceOptions()``,
-  :mod:`pincal.workspace`), also in its variant with a flat prior on base and tool.
+  :mod:`pincal.calibration.workspace_prior`), also in its variant with a flat prior on base and tool.
 
 A second table compares the priors on the identifiable placements by their linearised evidence
 (log marginal likelihood of the training data), hyper-parameters fitted by maximum evidence.
@@ -28,18 +28,18 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize, minimize_scalar
 
-from pincal.calibrate import calibrate, errors
-from pincal.calibration_model import CalibrationModel
-from pincal.identifiability import scale_columns
+from pincal.calibration.identify import calibrate, errors
+from pincal.calibration.pipeline import robot_for_joints, run_calibration
+from pincal.calibration.workspace_prior import log_evidence
+from pincal.estimation.identifiability import scale_columns
+from pincal.estimation.options import AnalysisOptions, PriorOptions, WorkspaceOptions
+from pincal.kinds.pose import evaluate_poses
+from pincal.kinds.pose_set import PoseSet
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
-from pincal.options import AnalysisOptions, PriorOptions, WorkspaceOptions
-from pincal.parameters import Kind, ParameterSet, Prior
-from pincal.pipeline import robot_for_joints, run_calibration
-from pincal.poses import PoseSet
-from pincal.presets import make_preset
-from pincal.residuals import evaluate_poses
-from pincal.robot import Robot, load_urdf
-from pincal.workspace import log_evidence
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.parameters import Kind, ParameterSet, Prior
+from pincal.model.presets import make_preset
+from pincal.model.robot import Robot, load_urdf
 
 ROOT = Path(__file__).resolve().parents[1]
 JOINTS = ["torso_lift_joint"] + [f"arm_{i}_joint" for i in range(1, 8)]

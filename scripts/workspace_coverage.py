@@ -19,12 +19,12 @@ import statistics
 
 import numpy as np
 
-from pincal.calibrate import calibrate, errors
-from pincal.calibration_model import CalibrationModel
-from pincal.options import WorkspaceOptions
-from pincal.presets import make_preset
-from pincal.robot import load_robot
-from pincal.synthetic import perturb_parameters, simulate_pose_set
+from pincal.calibration.identify import calibrate, errors
+from pincal.estimation.options import WorkspaceOptions
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.presets import make_preset
+from pincal.model.robot import load_robot
+from pincal.simulation.synthetic import perturb_parameters, simulate_pose_set
 
 
 def main() -> int:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from pincal.calibration_model import CalibrationModel
-from pincal.configurations import CollisionChecker
-from pincal.kinds import measurement_setup
-from pincal.parameters import BASE_NAMES, base_values
-from pincal.presets import make_preset
-from pincal.simulation import TRACKER, SimulationOptions, make_world, measure
+from pincal.calibration.setup import measurement_setup
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.configurations import CollisionChecker
+from pincal.model.parameters import BASE_NAMES, base_values
+from pincal.model.presets import make_preset
+from pincal.simulation.experiment import TRACKER, SimulationOptions, make_world, measure
 
 #: Offsets a kind cannot tell from its nuisance: the first joint's turns the whole world (planes,
 #: camera, tracker), the last one's spins the tool point or the markers about the flange axis.

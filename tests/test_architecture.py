@@ -1,68 +1,33 @@
-"""The package's import graph: measurement is upstream of identification, and nothing cycles.
+"""The package's import graph: the sub-packages follow the data flow, imports only go down, nothing cycles.
 
-Every import is read from the source (module level and inside functions alike), so that a
-lazy import cannot hide a dependency the layering forbids.
+The layering is stated once, here (:data:`LAYERS`); the README's table of the package is checked
+against it. Every import is read from the source (module level and inside functions alike), so
+that a lazy import cannot hide a dependency the layering forbids.
 """
 
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pincal
 
 PACKAGE = Path(pincal.__file__).resolve().parent
+README = PACKAGE.parent / "README.md"
 
-#: The layers, lowest first. A module may import from its own layer and the layers below.
-LAYERS = {
-    "foundation": {
-        "pincal.exceptions",
-        "pincal.io_utils",
-        "pincal.outputs",
-        "pincal.rigid",
-        "pincal.linalg",
-        "pincal.paper_data",
-        "pincal.robot_data",
-    },
-    # and pincal.measurement.*
-    "data": {"pincal.poses", "pincal.robot", "pincal.configurations", "pincal.observations", "pincal.targets"},
-    "identification": {
-        "pincal.parameters",
-        "pincal.chain",
-        "pincal.presets",
-        "pincal.calibration_model",
-        "pincal.identifiability",
-        "pincal.solvers",
-        "pincal.uncertainty",
-        "pincal.workspace",
-        "pincal.options",
-        "pincal.results",
-        "pincal.calibrate",
-        "pincal.frames",
-        "pincal.pipeline",
-        "pincal.selection",
-        "pincal.synthetic",
-        "pincal.kinds",
-        "pincal.inverse_kinematics",
-        "pincal.design",
-        "pincal.design.kinds",
-        "pincal.design.candidates",
-        "pincal.design.criteria",
-        "pincal.design.search",
-        "pincal.design.path",
-        "pincal.design.plan",
-    },  # and pincal.residuals.*
-    "outputs": {
-        "pincal.tables",
-        "pincal.plots",
-        "pincal.report",
-        "pincal.urdf_export",
-        "pincal.viewer",
-        "pincal.viewer_page",
-        "pincal.result_io",
-        "pincal.compensate",
-    },
-    "applications": {"pincal.demo", "pincal.testbed", "pincal._command", "pincal.simulation"},  # and pincal.cli.*
+#: The layers of the data flow, lowest first, and the packages (or modules) in each. A module may
+#: import from its own layer and the layers below.
+LAYERS: dict[str, tuple[str, ...]] = {
+    "foundation": ("pincal.exceptions", "pincal.io", "pincal.geometry", "pincal.robot_data"),
+    "model": ("pincal.model",),
+    "estimation": ("pincal.estimation",),
+    "kinds": ("pincal.kinds",),
+    "measurement": ("pincal.measurement",),
+    "calibration": ("pincal.calibration",),
+    "tasks": ("pincal.design", "pincal.compensation", "pincal.simulation"),
+    "outputs": ("pincal.outputs",),
+    "applications": ("pincal.cli", "pincal.demo", "pincal._command"),
 }
 ORDER = list(LAYERS)
 
@@ -80,15 +45,8 @@ def _modules() -> dict[str, Path]:
 
 
 def _layer(module: str) -> str:
-    for prefix, layer in (
-        ("pincal.measurement", "data"),
-        ("pincal.residuals", "identification"),
-        ("pincal.cli", "applications"),
-    ):
-        if module == prefix or module.startswith(prefix + "."):
-            return layer
     for layer, members in LAYERS.items():
-        if module in members:
+        if any(module == m or module.startswith(m + ".") for m in members):
             return layer
     raise AssertionError(f"module {module} is in no layer: add it to LAYERS in {__file__}")
 
@@ -126,17 +84,29 @@ def test_every_module_has_a_layer():
         _layer(name)
 
 
-def test_measurement_imports_nothing_downstream():
-    """pincal.measurement imports only the foundation, the data modules and itself."""
-    bad = []
-    for name, deps in _graph().items():
-        if name.startswith("pincal.measurement"):
-            bad += [f"{name} -> {d}" for d in deps if _layer(d) not in ("foundation", "data")]
-    assert not bad, "measurement must be upstream of identification and outputs: " + "; ".join(bad)
+def test_the_readme_table_is_the_layering():
+    """The README's table of the package names every package of a layer under that layer, in order."""
+    text = README.read_text()
+    table = text[text.index("| layer |") :].split("\n\n")[0]
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in table.splitlines()[2:]]
+    layer, seen = "", []
+    for cells in rows:
+        layer = cells[0] or layer
+        for path in re.findall(r"`pincal/([\w/]+?)(?:\.py)?/?`", cells[2]):
+            module = "pincal." + path.strip("/").replace("/", ".")
+            seen.append((layer, module))
+    assert seen, "the README has no table of the package"
+    for layer, module in seen:
+        assert _layer(module) == layer, f"README puts {module} under {layer}, the layering under {_layer(module)}"
+    named = {m for _, m in seen}
+    for members in LAYERS.values():
+        for m in members:
+            if m != "pincal.robot_data":
+                assert m in named, f"the README's table does not name {m}"
 
 
 def test_no_module_imports_from_a_higher_layer():
-    """Foundation < data < identification < outputs < applications: imports only go down."""
+    """Each layer imports only from itself and the layers below (:data:`LAYERS`)."""
     bad = []
     for name, deps in _graph().items():
         for d in deps:
@@ -184,8 +154,8 @@ def test_import_graph_has_no_cycle():
 def test_the_graph_sees_lazy_imports(tmp_path):
     """The walker finds imports inside functions (a lazy import cannot hide a dependency)."""
     f = tmp_path / "m.py"
-    f.write_text("def f():\n    from pincal.calibrate import calibrate\n    return calibrate\n")
-    assert _imports(f, _modules()) >= {"pincal.calibrate"}
+    f.write_text("def f():\n    from pincal.calibration.identify import calibrate\n    return calibrate\n")
+    assert _imports(f, _modules()) >= {"pincal.calibration.identify"}
 
 
 #: Longest function of the package [lines]: a longer one is several steps that want names.

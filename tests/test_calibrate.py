@@ -11,17 +11,17 @@ from conftest import assert_close
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pincal.calibrate import calibrate
-from pincal.calibration_model import CalibrationModel
+from pincal.calibration.identify import calibrate
+from pincal.calibration.result_file import result_to_dict
+from pincal.estimation.identifiability import analyse
+from pincal.estimation.options import AnalysisOptions, SolverOptions
 from pincal.exceptions import DataError, IdentifiabilityError, UsageError
-from pincal.identifiability import analyse
-from pincal.options import AnalysisOptions, SolverOptions
-from pincal.paper_data import PAPER_UPDATED
-from pincal.poses import read_pose_set
-from pincal.presets import make_preset, paper_preset
-from pincal.residuals import evaluate_poses
-from pincal.result_io import result_to_dict
-from pincal.synthetic import sample_configurations, simulate_pose_set
+from pincal.kinds.pose import evaluate_poses
+from pincal.kinds.pose_set import read_pose_set
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.paper_data import PAPER_UPDATED
+from pincal.model.presets import make_preset, paper_preset
+from pincal.simulation.synthetic import sample_configurations, simulate_pose_set
 
 
 @pytest.fixture(scope="module")
@@ -169,7 +169,7 @@ def test_robust_loss_resists_outliers(paper_model):
     poses = simulate_pose_set(paper_model, truth, q, rng, 0.2e-3, 2e-3)
     pos = np.array(poses.position)
     pos[:4] += 0.05  # 50 mm outliers
-    from pincal.poses import PoseSet
+    from pincal.kinds.pose_set import PoseSet
 
     bad = PoseSet(poses.joint_names, poses.labels, poses.q, pos, poses.quaternion)
     clean = simulate_pose_set(paper_model, truth, sample_configurations(paper_model, 30, rng))
@@ -193,7 +193,7 @@ def test_iteration_cap_is_not_convergence(paper_model):
 
 def test_toml_parameter_set_with_priors(tmp_path, ur5):
     """A TOML file frees a subset, sets bounds and priors; priors pull unobservable values."""
-    from pincal.presets import load_toml
+    from pincal.model.presets import load_toml
 
     path = tmp_path / "set.toml"
     path.write_text(
@@ -228,7 +228,7 @@ def test_prior_only_direction_becomes_identifiable(linkage):
     """A prior on a parameter the data cannot see makes it identifiable (pulled to the prior mean)."""
     from dataclasses import replace
 
-    from pincal.parameters import ParameterSet, Prior
+    from pincal.model.parameters import ParameterSet, Prior
 
     ps = paper_preset(linkage)
     params = [replace(p, prior=Prior(0.002, 0.001)) if p.name == "d3p" else p for p in ps]
@@ -247,8 +247,8 @@ def test_fixing_dependent_parameters_never_shrinks_the_fit(linkage):
     With a base estimate 40 mm off, fixing a group member would push a partner onto its bound;
     pincal releases it and reaches the optimum of the all-free bounded problem.
     """
-    from pincal.identifiability import scale_columns
-    from pincal.solvers import levenberg_marquardt
+    from pincal.estimation.identifiability import scale_columns
+    from pincal.estimation.solvers import levenberg_marquardt
 
     base = {"X": 1.122, "Y": 0.204, "Z": -0.292, "Rx": -1.586, "Ry": 0.935, "Rz": 1.558}
     model = CalibrationModel(linkage, paper_preset(linkage, base))
@@ -280,10 +280,10 @@ def test_world_frame_invariance(w):
     """Measuring in another reference frame changes only the base frame, not the fit."""
     import pinocchio as pin
 
-    from pincal.frames import register
-    from pincal.poses import PoseSet
-    from pincal.rigid import matrix_to_quat
-    from pincal.robot import load_robot
+    from pincal.geometry.rigid import matrix_to_quat
+    from pincal.kinds.pose_set import PoseSet
+    from pincal.kinds.registration import register
+    from pincal.model.robot import load_robot
 
     robot = load_robot("ur5")
     ps = make_preset("offsets", robot)
@@ -330,8 +330,9 @@ def test_duplicated_and_too_few(pose_file, linkage):
 @pytest.mark.parametrize("method", ["lm", "trf"])
 def test_fit_keeps_the_solvers_last_jacobian_only_at_its_solution(paper_model, method):
     """The uncertainty reuses the solver's last Jacobian: it must be the problem's own at the fit."""
-    from pincal.calibrate import solve_problem
-    from pincal.residuals import PoseBlock, Problem
+    from pincal.calibration.identify import solve_problem
+    from pincal.estimation.problem import Problem
+    from pincal.kinds.pose import PoseBlock
 
     ps = paper_model.parameters
     rng = np.random.default_rng(3)
@@ -351,10 +352,10 @@ def test_fit_keeps_the_solvers_last_jacobian_only_at_its_solution(paper_model, m
 
 def test_residuals_do_not_depend_on_whether_the_jacobian_is_computed(linkage):
     """A residual-only evaluation gives the same numbers as one with the Jacobian, read-only."""
-    from pincal.calibration_model import CalibrationModel
-    from pincal.presets import make_preset
-    from pincal.residuals import PoseBlock
-    from pincal.synthetic import sample_configurations, simulate_pose_set
+    from pincal.kinds.pose import PoseBlock
+    from pincal.model.calibration_model import CalibrationModel
+    from pincal.model.presets import make_preset
+    from pincal.simulation.synthetic import sample_configurations, simulate_pose_set
 
     model = CalibrationModel(linkage, make_preset("paper", linkage))
     rng = np.random.default_rng(2)
@@ -369,8 +370,8 @@ def test_residuals_do_not_depend_on_whether_the_jacobian_is_computed(linkage):
 
 def test_a_pose_block_subclass_keeps_its_own_evaluation_in_the_solve(linkage):
     """The solve's prepared evaluations honour a subclass's ``evaluation`` (another Jacobian)."""
-    from pincal.calibration_model import CalibrationModel
-    from pincal.residuals import PoseBlock
+    from pincal.kinds.pose import PoseBlock
+    from pincal.model.calibration_model import CalibrationModel
 
     model = CalibrationModel(linkage, make_preset("paper", linkage))
     rng = np.random.default_rng(4)
@@ -379,7 +380,7 @@ def test_a_pose_block_subclass_keeps_its_own_evaluation_in_the_solve(linkage):
     calls = []
 
     class Counted(PoseBlock):
-        def evaluation(self, theta, columns=None, jacobian=True, kinematic=False):  # noqa: D102
+        def evaluation(self, theta, columns=None, jacobian=True, kinematic=False):
             calls.append(jacobian)
             return super().evaluation(theta, columns, jacobian, kinematic)
 

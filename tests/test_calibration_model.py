@@ -9,13 +9,13 @@ from conftest import assert_close
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from pincal.calibration_model import CalibrationModel
-from pincal.chain import chain_jacobian, chain_placement
-from pincal.poses import PoseSet
-from pincal.presets import make_preset
-from pincal.residuals import evaluate_poses
-from pincal.rigid import jlog3, log3, matrix_to_quat
-from pincal.synthetic import sample_configurations
+from pincal.geometry.rigid import jlog3, log3, matrix_to_quat
+from pincal.kinds.pose import evaluate_poses
+from pincal.kinds.pose_set import PoseSet
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.chain import chain_jacobian, chain_placement
+from pincal.model.presets import make_preset
+from pincal.simulation.synthetic import sample_configurations
 
 CASES = [
     ("linkage", "paper", False),
@@ -153,8 +153,8 @@ def test_with_parameters_shares_the_structure_only_when_it_is_the_same(linkage):
 
     Either way the model evaluates exactly as one built from scratch with the new set.
     """
-    from pincal.presets import make_preset
-    from pincal.residuals import PoseBlock
+    from pincal.kinds.pose import PoseBlock
+    from pincal.model.presets import make_preset
 
     ps = make_preset("paper", linkage)
     model = CalibrationModel(linkage, ps)

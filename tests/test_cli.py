@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pincal.calibration_model import CalibrationModel
 from pincal.cli import build_parser, main
-from pincal.paper_data import PAPER_UPDATED
-from pincal.poses import write_pose_set
-from pincal.presets import paper_preset
-from pincal.synthetic import sample_configurations, simulate_pose_set
+from pincal.kinds.pose_set import write_pose_set
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.paper_data import PAPER_UPDATED
+from pincal.model.presets import paper_preset
+from pincal.simulation.synthetic import sample_configurations, simulate_pose_set
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_every_command_has_help_with_example(capsys):
     """--help of every command shows an example."""
     parser = build_parser()
-    commands = parser._subparsers._group_actions[0].choices  # noqa: SLF001
+    commands = parser._subparsers._group_actions[0].choices
     assert {"demo", "calibrate", "simulate", "prepare", "view", "base-frame"} <= set(commands)
     for name in commands:
         with pytest.raises(SystemExit) as exc:

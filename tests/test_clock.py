@@ -10,15 +10,15 @@ import re
 import numpy as np
 import pytest
 
-from pincal import testbed
+import pincal.simulation.testbed as testbed
 from pincal.cli import main
 from pincal.exceptions import DataError
+from pincal.kinds.pose_set import read_pose_set
 from pincal.measurement.clock import _pearson_all, _tracker_motion, estimate_lag
 from pincal.measurement.config import load_config
 from pincal.measurement.encoders import EncoderLog, read_encoder_csv
 from pincal.measurement.sync import prepare
 from pincal.measurement.tracker import RelativePoses, read_tracker_csv, relative_poses
-from pincal.poses import read_pose_set
 
 EPOCH = 1.7e9  # an NDI timespec clock: seconds since 1970
 

@@ -12,21 +12,21 @@ import pytest
 from conftest import assert_close
 
 import pincal
-import pincal.configurations
-import pincal.workspace
-from pincal.calibrate import calibrate
-from pincal.calibration_model import CalibrationModel
+import pincal.calibration.workspace_prior
+import pincal.model.configurations
+from pincal.calibration.identify import calibrate
+from pincal.calibration.result_file import load_result, result_json
+from pincal.calibration.results import CalibrationResult
 from pincal.cli import main
-from pincal.compensate import STATUSES, compensate, compensation_csv
+from pincal.compensation.compensate import STATUSES, compensate, compensation_csv
+from pincal.compensation.inverse_kinematics import InverseKinematics
+from pincal.compensation.targets import TargetSet, read_targets, targets_csv
 from pincal.exceptions import DataError, UsageError
-from pincal.inverse_kinematics import InverseKinematics
-from pincal.paper_data import PAPER_UPDATED
-from pincal.presets import offsets_preset, paper_preset
-from pincal.result_io import load_result, result_json
-from pincal.results import CalibrationResult
-from pincal.rigid import log3, matrix_to_quat
-from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
-from pincal.targets import TargetSet, read_targets, targets_csv
+from pincal.geometry.rigid import log3, matrix_to_quat
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.paper_data import PAPER_UPDATED
+from pincal.model.presets import offsets_preset, paper_preset
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
 
 ROBOTS = ("linkage", "ur5", "panda")
 
@@ -318,7 +318,9 @@ def test_cli_output_follows_the_contract_and_round_trips(scenarios, result_file,
     joints = s.model.robot.joint_names
     program = tmp_path / "program.csv"
     program.write_text(
-        pincal.configurations.configurations_csv(pincal.configurations.ConfigurationSet.of(joints, s.held_out))
+        pincal.model.configurations.configurations_csv(
+            pincal.model.configurations.ConfigurationSet.of(joints, s.held_out)
+        )
     )
     out = tmp_path / "corrected.csv"
     assert main(["compensate", str(result_file), "--joints", str(program), "-o", str(out), "--check"]) == 0
@@ -327,19 +329,19 @@ def test_cli_output_follows_the_contract_and_round_trips(scenarios, result_file,
     assert header == ["config", *joints, "position_error_m", "rotation_error_rad", "iterations", "status"]
     expected = pincal.compensate(load_result(result_file), configurations=s.held_out)
     for read in (
-        pincal.configurations.read_configurations(out, joints),
-        pincal.configurations.read_configurations(out),
+        pincal.model.configurations.read_configurations(out, joints),
+        pincal.model.configurations.read_configurations(out),
     ):
         assert read.labels == expected.labels and read.joint_names == joints
         assert np.array_equal(read.q, expected.q)
-    assert np.array_equal(pincal.workspace.read_configurations(out, joints), expected.q)
+    assert np.array_equal(pincal.calibration.workspace_prior.read_configurations(out, joints), expected.q)
     R, p = s.model.predict(s.truth, s.held_out[:3])
     targets = tmp_path / "targets.csv"
     targets.write_text(targets_csv(TargetSet(("t1", "t2", "t3"), p, matrix_to_quat(R))))
     assert main(["compensate", str(result_file), "--poses", str(targets), "-o", str(out), "-q"]) == 0
     text = out.read_text()
     assert text.splitlines()[0].endswith("iterations,status,fx,fy,fz,fqx,fqy,fqz,fqw")
-    assert pincal.configurations.read_configurations(out).labels == ("t1", "t2", "t3")
+    assert pincal.model.configurations.read_configurations(out).labels == ("t1", "t2", "t3")
     assert text == compensation_csv(pincal.compensate(load_result(result_file), poses=targets))
     capsys.readouterr()
     assert main(["compensate", str(result_file), "--poses", str(targets), "-o", "-"]) == 0
@@ -416,7 +418,7 @@ def test_command_line_defaults_are_the_librarys():
     import importlib
 
     cli = importlib.import_module("pincal.cli.compensate")
-    lib = importlib.import_module("pincal.compensate")  # the module (pincal.compensate is the function)
+    lib = importlib.import_module("pincal.compensation.compensate")  # the module (pincal.compensate is the function)
 
     assert (cli.POSITION_TOLERANCE, cli.ROTATION_TOLERANCE, cli.MAX_ITERATIONS) == (
         lib.POSITION_TOLERANCE,

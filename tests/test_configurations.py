@@ -6,7 +6,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from pincal.configurations import (
+from pincal.exceptions import DataError, UsageError
+from pincal.kinds.pose_set import write_pose_set
+from pincal.model.configurations import (
     CollisionChecker,
     ConfigurationSet,
     configurations_csv,
@@ -14,8 +16,6 @@ from pincal.configurations import (
     read_configurations,
     within_limits,
 )
-from pincal.exceptions import DataError, UsageError
-from pincal.poses import write_pose_set
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +102,7 @@ def test_impossible_draws_and_robots_without_geometry(linkage, ur5):
 
 def test_pose_set_writer_and_reader_share_the_label_contract(tmp_path, pose_file, linkage):
     """A configurations file written from a pose set keeps its labels and order."""
-    from pincal.poses import read_pose_set
+    from pincal.kinds.pose_set import read_pose_set
 
     poses = read_pose_set(pose_file, linkage.joint_names)
     write_pose_set(tmp_path / "p.csv", poses)

@@ -12,9 +12,9 @@ from conftest import assert_close
 
 from pincal import design as dz
 from pincal.cli import main
-from pincal.configurations import CollisionChecker, ConfigurationSet, configurations_csv, read_configurations
 from pincal.exceptions import DataError, UsageError
 from pincal.measurement.config import TrackerVolume, load_config
+from pincal.model.configurations import CollisionChecker, ConfigurationSet, configurations_csv, read_configurations
 
 
 def _space(robot, preset, kind, n=200, seed=0, keep=None, checker=None):
@@ -218,8 +218,9 @@ def test_cli_keep_summary_and_errors(tmp_path, linkage, capsys):
 
 def test_a_new_kind_plugs_in_without_touching_the_design(monkeypatch, ur5):
     """A kind registered in KINDS (here: two points of the tool) is designed on like the built-in ones."""
-    from pincal.poses import PoseSet
-    from pincal.residuals import PoseBlock, Rows
+    from pincal.estimation.problem import Rows
+    from pincal.kinds.pose import PoseBlock
+    from pincal.kinds.pose_set import PoseSet
 
     class TwoPoints:
         name, measurement = "two points", True

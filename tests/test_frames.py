@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from pincal.calibration_model import CalibrationModel
-from pincal.frames import eq13_rpy, estimate_base_frame
-from pincal.paper_data import TABLE2
-from pincal.parameters import base_pose
-from pincal.presets import paper_preset
-from pincal.synthetic import simulate_pose_set
+from pincal.calibration.base_frame import eq13_rpy, estimate_base_frame
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.paper_data import TABLE2
+from pincal.model.parameters import base_pose
+from pincal.model.presets import paper_preset
+from pincal.simulation.synthetic import simulate_pose_set
 
 
 def test_eq13_rpy():
@@ -33,10 +33,10 @@ def test_registration_starts_from_a_given_nominal_base(tmp_path, ur5, caplog):
     """A preset's [nominal] base is the registration's start, not replaced: the log says what moved."""
     import logging
 
-    from pincal.parameters import BASE_NAMES
-    from pincal.pipeline import build_model
-    from pincal.presets import make_preset
-    from pincal.synthetic import sample_configurations
+    from pincal.calibration.pipeline import build_model
+    from pincal.model.parameters import BASE_NAMES
+    from pincal.model.presets import make_preset
+    from pincal.simulation.synthetic import sample_configurations
 
     ps = make_preset("offsets", ur5, True)
     model = CalibrationModel(ur5, ps)

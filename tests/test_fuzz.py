@@ -19,17 +19,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pincal.configurations import read_configurations
+from pincal.calibration.result_file import load_result
+from pincal.calibration.workspace_prior import read_configurations as read_workspace
 from pincal.exceptions import DataError, PincalError
+from pincal.kinds.pose_set import read_pose_set
 from pincal.measurement.config import load_config
 from pincal.measurement.encoders import read_encoder_csv
 from pincal.measurement.mocap import read_mocap_csv
 from pincal.measurement.tracker import read_tracker_csv
-from pincal.poses import read_pose_set
-from pincal.presets import load_toml
-from pincal.result_io import load_result
-from pincal.robot import load_linkage
-from pincal.workspace import read_configurations as read_workspace
+from pincal.model.configurations import read_configurations
+from pincal.model.presets import load_toml
+from pincal.model.robot import load_linkage
 
 HOSTILE = ["", " ", "nan", "inf", "-inf", "1e309", "-", "0x10", "１", "\x00", "é", "1,2", '"', "x" * 20000, "1e300"]
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from pincal.exceptions import UsageError
-from pincal.io_utils import write_text
+from pincal.io.text import write_text
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -20,7 +20,7 @@ def test_atomic_write_leaves_nothing(tmp_path):
     class Boom(Exception):
         pass
 
-    from pincal.io_utils import atomic_write
+    from pincal.io.text import atomic_write
 
     with pytest.raises(Boom):
         with atomic_write(target) as fh:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from kinds_support import check_jacobian, observations, setup_for
 
-from pincal.parameters import ParameterSet
-from pincal.residuals.nuisance import NuisanceChain, plane_parameters
+from pincal.kinds.base import NuisanceChain, plane_parameters
+from pincal.model.parameters import ParameterSet
 
 CASES = [
     ("points", "to-hand"),

@@ -7,15 +7,15 @@ import pinocchio as pin
 import pytest
 from kinds_support import identification_preset, observations, setup_for
 
-from pincal.calibrate import calibrate
-from pincal.calibration_model import CalibrationModel
-from pincal.identifiability import analyse
-from pincal.kinds import measurement_blocks, measurement_setup
-from pincal.observations import Observations
-from pincal.parameters import Kind
-from pincal.presets import make_preset
-from pincal.residuals import Problem
-from pincal.residuals.nuisance import with_parameters
+from pincal.calibration.identify import calibrate
+from pincal.calibration.setup import measurement_blocks, measurement_setup
+from pincal.estimation.identifiability import analyse
+from pincal.estimation.problem import Problem
+from pincal.kinds.base import with_parameters
+from pincal.kinds.observations import Observations
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.parameters import Kind
+from pincal.model.presets import make_preset
 
 
 def _robot_errors(result, truth_model, theta):
@@ -74,7 +74,7 @@ def test_points_recover_markers_and_tracker(ur5):
     true_base = truth_model.base_pose(theta)
     assert np.abs(pin.log6(res.base_pose().inverse() * true_base).vector).max() < 1e-8
     # the markers are where MARKERS puts them, in the true tool frame
-    from pincal.simulation import MARKERS
+    from pincal.simulation.experiment import MARKERS
 
     T_tool = truth_model.placements(theta)[next(t for t in truth_model.parameters.targets() if t.kind == "frame")]
     nominal_tool = truth_model.placements(truth_model.parameters.nominal)[

@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pincal.linalg import gram, triangular_factor
+from pincal.geometry.linalg import gram, triangular_factor
 
 
 @settings(max_examples=40, deadline=None)

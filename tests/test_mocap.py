@@ -7,8 +7,8 @@ import pinocchio as pin
 import pytest
 
 from pincal.exceptions import DataError
+from pincal.geometry.rigid import quat_to_matrix
 from pincal.measurement.mocap import MocapPostures, body_template, to_pose_set
-from pincal.rigid import quat_to_matrix
 
 BODY = np.array([[0.0, 0.0, 0.0], [0.15, 0.01, 0.0], [0.13, 0.1, 0.01], [0.03, 0.1, -0.003]])
 

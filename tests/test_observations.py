@@ -7,14 +7,14 @@ import pytest
 from kinds_support import observations
 
 from pincal.exceptions import DataError
-from pincal.observations import (
+from pincal.kinds.observations import (
     detect_kind,
     observations_csv,
     read_measurement,
     read_observations,
     settings_toml,
 )
-from pincal.poses import PoseSet
+from pincal.kinds.pose_set import PoseSet
 
 
 @pytest.mark.parametrize("kind", ["points", "plane", "sphere", "pixels"])

@@ -9,7 +9,7 @@ import threading
 import pytest
 
 from pincal.exceptions import UsageError
-from pincal.outputs import Outputs
+from pincal.io.transaction import Outputs
 
 
 def _files(folder):
@@ -136,7 +136,7 @@ def test_the_same_output_twice_is_refused(tmp_path):
 
 def test_short_writes_are_continued(tmp_path):
     """A pipe takes a large output in pieces: every byte arrives (the commit does not drop the rest)."""
-    from pincal.outputs import _write_all
+    from pincal.io.transaction import _write_all
 
     r, w = os.pipe()
     data = os.urandom(1 << 20)  # 16x a Linux pipe buffer: os.write returns short counts

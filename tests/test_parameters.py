@@ -8,9 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pincal.calibration_model import CalibrationModel
 from pincal.exceptions import ParameterError
-from pincal.parameters import (
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.parameters import (
     BASE,
     BASE_NAMES,
     Coupling,
@@ -24,7 +24,7 @@ from pincal.parameters import (
     base_pose,
     base_values,
 )
-from pincal.presets import make_preset, paper_preset
+from pincal.model.presets import make_preset, paper_preset
 
 
 def _p(**kw):

@@ -7,15 +7,15 @@ import json
 import numpy as np
 import pytest
 
-from pincal.calibrate import calibrate
-from pincal.calibration_model import CalibrationModel
+from pincal.calibration.identify import calibrate
+from pincal.calibration.pipeline import default_preset, run_calibration
+from pincal.calibration.selection import CANDIDATES, fold_indices
 from pincal.cli import main
-from pincal.options import SolverOptions
-from pincal.pipeline import default_preset, run_calibration
-from pincal.poses import write_pose_set
-from pincal.presets import make_preset
-from pincal.selection import CANDIDATES, fold_indices
-from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+from pincal.estimation.options import SolverOptions
+from pincal.kinds.pose_set import write_pose_set
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.presets import make_preset
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
 
 
 def _ur5_poses(ur5, kind: str, n: int, seed: int, n_verify: int = 0):

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pincal.exceptions import DataError
-from pincal.poses import read_pose_set, write_pose_set
+from pincal.kinds.pose_set import read_pose_set, write_pose_set
 
 HEADER = "pose,j1,j2,j4,j5,x,y,z,qx,qy,qz,qw\n"
 
@@ -90,7 +90,7 @@ def test_rotations_are_pinocchios_computed_once_and_read_only(pose_file, linkage
 @given(st.lists(st.floats(allow_nan=False), min_size=0, max_size=40), st.booleans())
 def test_median_is_numpys(values, with_nan):
     """The pose check's median is np.median's value (NaN for an empty set or a NaN in it)."""
-    from pincal.poses import _median
+    from pincal.kinds.pose_set import _median
 
     x = np.array(values + ([np.nan] if with_nan else []), dtype=float)
     with np.errstate(invalid="ignore", over="ignore"):  # (inf - inf, 1e308 + 1e308: numpy's too)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pincal.calibration_model import CalibrationModel
-from pincal.paper_data import PAPER_BASE
-from pincal.parameters import base_pose
-from pincal.presets import paper_preset
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.paper_data import PAPER_BASE
+from pincal.model.parameters import base_pose
+from pincal.model.presets import paper_preset
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -27,7 +27,7 @@ def test_python_example_runs_as_written(tmp_path, monkeypatch, capsys):
     block = re.search(r"## Python.*?```python\n(.*?)```", readme, re.S)
     assert block, "README has no Python example"
     monkeypatch.chdir(tmp_path)
-    exec(compile(block.group(1), "README.md", "exec"), {"__name__": "readme"})  # noqa: S102 -- the point
+    exec(compile(block.group(1), "README.md", "exec"), {"__name__": "readme"})
     out = capsys.readouterr().out
     assert "--preset auto" in out and "verification (30 poses)" in out and "CalibrationResult(robot='linkage'" in out
     for name in ("ur5_result.json", "ur5_calibrated.urdf", "ur5_report/report.html"):

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from test_viewer import Chromium, browser_test
 
-from pincal.calibration_model import CalibrationModel
 from pincal.cli import main
-from pincal.poses import write_pose_set
-from pincal.presets import make_preset
-from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+from pincal.kinds.pose_set import write_pose_set
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.presets import make_preset
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
 
 
 @pytest.fixture(scope="module")

@@ -9,8 +9,8 @@ import pinocchio as pin
 import pytest
 
 from pincal.exceptions import DataError
+from pincal.geometry.rigid import kabsch, se3_mean
 from pincal.measurement.tools import PLATFORM_TOOL
-from pincal.rigid import kabsch, se3_mean
 
 
 def test_kabsch_exact_and_reflection_guard():
@@ -41,7 +41,7 @@ def test_kabsch_rotation_recovers_a_known_rotation():
     """kabsch_rotation (the registration loop's) finds the rotation that made the points, as kabsch does."""
     import pinocchio as pin
 
-    from pincal.rigid import kabsch, kabsch_rotation
+    from pincal.geometry.rigid import kabsch, kabsch_rotation
 
     rng = np.random.default_rng(3)
     for _ in range(20):

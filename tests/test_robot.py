@@ -20,8 +20,8 @@ from pincal.exceptions import (
     RobotFileError,
     UnknownRobotError,
 )
-from pincal.paper_data import TABLE2, TABLE2_MISPRINT_PX
-from pincal.robot import linkage_urdf_path, load_robot, load_urdf
+from pincal.model.paper_data import TABLE2, TABLE2_MISPRINT_PX
+from pincal.model.robot import linkage_urdf_path, load_robot, load_urdf
 
 ROOT = Path(__file__).resolve().parents[1]
 D1 = 104.85e-3
@@ -273,22 +273,24 @@ def test_example_robots(ur5, panda):
 
 
 def test_public_names_resolve():
-    """Every name in pincal.__all__ resolves lazily to its module's object; the lists agree and are sorted."""
+    """Every name of the stub resolves lazily to its module's object, once each; ``__all__`` is sorted and complete."""
     import ast
 
     import pincal
 
     assert pincal.__all__ == sorted(pincal.__all__)
-    assert set(pincal.__all__) - {"__version__"} == set(pincal._MODULE_OF)  # noqa: SLF001
+    assert set(pincal.__all__) - {"__version__"} == set(pincal._MODULE_OF)
     assert pincal.__version__ and isinstance(pincal.__version__, str)
-    for name in pincal._MODULE_OF:  # noqa: SLF001
-        module = __import__(pincal._MODULE_OF[name], fromlist=[name])  # noqa: SLF001
+    for name in pincal._MODULE_OF:
+        module = __import__(pincal._MODULE_OF[name], fromlist=[name])
         assert getattr(pincal, name) is getattr(module, name)
-    tree = ast.parse(Path(pincal.__file__).read_text())
-    typed = {a.asname or a.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) for a in node.names}
-    assert set(pincal.__all__) - {"__version__"} <= typed, "the TYPE_CHECKING imports lack names of __all__"
+    stub = Path(pincal.__file__).with_suffix(".pyi")
+    tree = ast.parse(stub.read_text())
+    typed = [a.name for node in tree.body if isinstance(node, ast.ImportFrom) for a in node.names]
+    assert len(typed) == len(set(typed)), "a name is exported twice"
+    assert all(a.asname == a.name for node in tree.body if isinstance(node, ast.ImportFrom) for a in node.names)
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
-        pincal.nope  # noqa: B018
+        pincal.nope
 
 
 def test_import_pincal_is_light():

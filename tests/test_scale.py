@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from pincal.exceptions import DataError
-from pincal.poses import PROGRESS_POSES, PoseSet, find_duplicates, read_pose_set
+from pincal.kinds.pose_set import PROGRESS_POSES, PoseSet, find_duplicates, read_pose_set
 
 ROOT = Path(__file__).resolve().parents[1]
 HEADER = "pose,j1,j2,j4,j5,x,y,z,qx,qy,qz,qw"

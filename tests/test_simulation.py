@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from pincal.cli import main
-from pincal.configurations import CollisionChecker, within_limits
 from pincal.exceptions import UsageError
-from pincal.observations import read_measurement
-from pincal.simulation import PROBE_RADIUS, SimulationOptions, simulate_experiment
+from pincal.kinds.observations import read_measurement
+from pincal.model.configurations import CollisionChecker, within_limits
+from pincal.simulation.experiment import PROBE_RADIUS, SimulationOptions, simulate_experiment
 
 
 @pytest.mark.parametrize("kind", ["pose", "point", "points", "plane", "sphere", "pixels"])
@@ -26,9 +26,9 @@ def test_configurations_are_valid(ur5, kind):
 
 def test_plane_contacts_lie_on_their_planes(ur5):
     """With the truth's kinematics, each contact is on its plane at the probe radius (to the noise)."""
-    from pincal.calibration_model import CalibrationModel
-    from pincal.presets import make_preset
-    from pincal.simulation import TrueKinematics
+    from pincal.model.calibration_model import CalibrationModel
+    from pincal.model.presets import make_preset
+    from pincal.simulation.experiment import TrueKinematics
 
     opts = SimulationOptions(kind="plane", poses=12, verify=3, sigma=1e-12)
     exp = simulate_experiment(ur5, opts, np.random.default_rng(6))

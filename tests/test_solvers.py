@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
+from pincal.estimation.solvers import solve
 from pincal.exceptions import UsageError
-from pincal.solvers import solve
 
 METHODS = ["lm", "trf"]
 
@@ -100,12 +100,13 @@ def test_lm_stops_when_rounding_is_all_that_is_left(linkage):
     The optimum is the one LM reaches without the test (same cost to 1e-12 relative), in fewer
     evaluations, none of which is a rejected step.
     """
-    from pincal.calibration_model import CalibrationModel
-    from pincal.paper_data import PAPER_UPDATED
-    from pincal.presets import paper_preset
-    from pincal.residuals import PoseBlock, Problem
-    from pincal.solvers import levenberg_marquardt
-    from pincal.synthetic import sample_configurations, simulate_pose_set
+    from pincal.estimation.problem import Problem
+    from pincal.estimation.solvers import levenberg_marquardt
+    from pincal.kinds.pose import PoseBlock
+    from pincal.model.calibration_model import CalibrationModel
+    from pincal.model.paper_data import PAPER_UPDATED
+    from pincal.model.presets import paper_preset
+    from pincal.simulation.synthetic import sample_configurations, simulate_pose_set
 
     model = CalibrationModel(linkage, paper_preset(linkage).with_bounds(1.0, 3.0, {"dh", "hayati", "base"}))
     ps = model.parameters
@@ -127,11 +128,12 @@ def test_lm_stops_when_rounding_is_all_that_is_left(linkage):
 
 def _case(robot, preset, n, seed=0):
     """A pose block of ``n`` simulated poses, its free columns, its solver function and scale."""
-    from pincal.calibration_model import CalibrationModel
-    from pincal.identifiability import scale_columns
-    from pincal.presets import make_preset
-    from pincal.residuals import PoseBlock, Problem
-    from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+    from pincal.estimation.identifiability import scale_columns
+    from pincal.estimation.problem import Problem
+    from pincal.kinds.pose import PoseBlock
+    from pincal.model.calibration_model import CalibrationModel
+    from pincal.model.presets import make_preset
+    from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
 
     model = CalibrationModel(robot, make_preset(preset, robot))
     ps = model.parameters
@@ -147,14 +149,15 @@ def _case(robot, preset, n, seed=0):
 
 def test_a_subclass_with_its_own_rows_is_solved_on_them(linkage):
     """A pose block whose ``evaluate`` weighs its rows otherwise is solved on those rows, not the plain ones."""
-    from pincal.calibrate import calibrate
-    from pincal.residuals import PoseBlock, Rows
+    from pincal.calibration.identify import calibrate
+    from pincal.estimation.problem import Rows
+    from pincal.kinds.pose import PoseBlock
 
     block, _, _, _, _ = _case(linkage, "paper", 60)
     calls = []
 
     class Weighted(PoseBlock):
-        def evaluate(self, theta, columns, jacobian=True, kinematic=False):  # noqa: D102
+        def evaluate(self, theta, columns, jacobian=True, kinematic=False):
             calls.append(jacobian)
             rows = super().evaluate(theta, columns, jacobian, kinematic)
             w = np.ones(rows.residual.size)
@@ -170,7 +173,7 @@ def test_a_subclass_with_its_own_rows_is_solved_on_them(linkage):
 @pytest.mark.filterwarnings("ignore:overflow:RuntimeWarning", "ignore:invalid value:RuntimeWarning")
 def test_a_start_that_is_not_finite_is_never_converged(linkage):
     """A start whose cost is NaN or overflows ends without 'converged' (never at inf or NaN)."""
-    from pincal.solvers import levenberg_marquardt
+    from pincal.estimation.solvers import levenberg_marquardt
 
     _, cols, fun, scale, ps = _case(linkage, "paper", 60)
     for bad in (np.nan, 1e155):
@@ -181,7 +184,7 @@ def test_a_start_that_is_not_finite_is_never_converged(linkage):
 
 def test_a_loop_that_ends_at_its_start_reports_the_point_it_evaluated(linkage):
     """Stopped at the start, the solution is the start itself, not its round trip through the scale."""
-    from pincal.solvers import levenberg_marquardt
+    from pincal.estimation.solvers import levenberg_marquardt
 
     _, cols, fun, scale, ps = _case(linkage, "paper", 60)
     x0 = ps.nominal[cols]

@@ -9,12 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pincal.calibration_model import CalibrationModel
-from pincal.paper_data import PAPER_UPDATED
-from pincal.pipeline import run_calibration
-from pincal.presets import make_preset
-from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
-from pincal.tables import all_tables, error_rows, table4
+from pincal.calibration.pipeline import run_calibration
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.paper_data import PAPER_UPDATED
+from pincal.model.presets import make_preset
+from pincal.outputs.tables import all_tables, error_rows, table4
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +99,7 @@ def test_error_rows_are_the_statistics(ur5_run):
 )
 def test_percentile_is_numpys(values, q):
     """The tables' percentile gives np.percentile's number, bit for bit."""
-    from pincal.results import percentile
+    from pincal.calibration.results import percentile
 
     x = np.array(values)
     with np.errstate(invalid="ignore"):  # (numpy's inf - inf)

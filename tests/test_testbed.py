@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from pincal.calibration_model import CalibrationModel
 from pincal.cli import main
+from pincal.kinds.pose import evaluate_poses
 from pincal.measurement.config import load_config
 from pincal.measurement.encoders import EncoderLog, read_encoder_csv, write_encoder_csv
 from pincal.measurement.sync import prepare
@@ -18,9 +18,9 @@ from pincal.measurement.tracker import (
     read_tracker_csv,
     write_tracker_csv,
 )
-from pincal.presets import paper_preset
-from pincal.residuals import evaluate_poses
-from pincal.testbed import simulate
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.presets import paper_preset
+from pincal.simulation.testbed import simulate
 
 
 @pytest.fixture(scope="module")

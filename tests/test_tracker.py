@@ -10,6 +10,7 @@ import pytest
 from conftest import assert_close
 
 from pincal.exceptions import DataError
+from pincal.geometry.rigid import matrix_to_quat
 from pincal.measurement.tools import PLATFORM_TOOL, REFERENCE_TOOL
 from pincal.measurement.tracker import (
     ToolTrack,
@@ -18,7 +19,6 @@ from pincal.measurement.tracker import (
     relative_poses,
     write_tracker_csv,
 )
-from pincal.rigid import matrix_to_quat
 
 
 def _tracks(n=30, seed=0, tripod=None):

@@ -11,15 +11,15 @@ import pytest
 import yourdfpy
 from lxml import etree
 
-from pincal.calibration_model import CalibrationModel
+from pincal.calibration.pipeline import run_calibration
 from pincal.exceptions import UsageError
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
-from pincal.paper_data import PAPER_UPDATED
-from pincal.pipeline import run_calibration
-from pincal.presets import make_preset
-from pincal.robot import load_robot
-from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
-from pincal.urdf_export import REFERENCE_LINK, TOOL_LINK, calibrated_urdf, export_urdf, exported_configuration
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.paper_data import PAPER_UPDATED
+from pincal.model.presets import make_preset
+from pincal.model.robot import load_robot
+from pincal.outputs.urdf import REFERENCE_LINK, TOOL_LINK, calibrated_urdf, export_urdf, exported_configuration
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
 
 TIAGO = Path(__file__).resolve().parents[2] / "shared" / "data" / "tiago"
 needs_tiago = pytest.mark.skipif(not (TIAGO / "tiago_48_schunk.urdf").is_file(), reason=f"TIAGo data not in {TIAGO}")
@@ -206,7 +206,7 @@ def test_delta_applied_in_a_xacro_is_the_calibrated_urdf(ur5, tmp_path):
 def test_xacro_robot_through_the_command_line(ur5, tmp_path):
     """A .urdf.xacro robot works wherever a URDF does: calibrate (--urdf, --json) and view."""
     from pincal.cli import main
-    from pincal.poses import write_pose_set
+    from pincal.kinds.pose_set import write_pose_set
 
     text = ur5.urdf_path.read_text()
     if "xmlns:xacro" not in text[: text.index(">", text.index("<robot")) + 1]:

@@ -21,14 +21,13 @@ import pinocchio as pin
 import pytest
 from conftest import CHROME_FLAGS, assert_close
 
-from pincal.calibrate import calibrate, errors
-from pincal.calibration_model import CalibrationModel
+from pincal.calibration.identify import calibrate, errors
 from pincal.cli import main
 from pincal.exceptions import ConfigurationError, UsageError
-from pincal.paper_data import PAPER_UPDATED
-from pincal.presets import make_preset
-from pincal.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
-from pincal.viewer import (
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.paper_data import PAPER_UPDATED
+from pincal.model.presets import make_preset
+from pincal.outputs.viewer import (
     LEVELS,
     Glyph,
     ViewerScene,
@@ -38,7 +37,8 @@ from pincal.viewer import (
     frame_poses,
     linkage_view,
 )
-from pincal.viewer_page import page_data, viewer_html, write_viewer_page
+from pincal.outputs.viewer_page import page_data, viewer_html, write_viewer_page
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -190,7 +190,7 @@ def test_exaggerate_is_a_one_parameter_subgroup():
 
 
 def test_page_errors_are_the_calibration_metrics(linkage_cal, ur5_cal):
-    """Per-pose errors and RMS in the page equal DESIGN's metrics from pincal.calibrate.errors."""
+    """Per-pose errors and RMS in the page equal DESIGN's metrics from pincal.calibration.identify.errors."""
     for cal in (linkage_cal, ur5_cal):
         result, ident, verify = cal
         data = page_data(_scene(cal))
@@ -259,8 +259,8 @@ def test_scene_checks_and_partial_sets(linkage_cal, ur5_cal):
 def test_serve_is_the_html_page_and_stops_on_sigterm(linkage_cal, tmp_path):
     """``pincal view`` serves on loopback exactly the page ``--html`` writes, and SIGTERM ends it cleanly."""
     result, ident, verify = linkage_cal
-    from pincal.poses import write_pose_set
-    from pincal.result_io import result_to_dict
+    from pincal.calibration.result_file import result_to_dict
+    from pincal.kinds.pose_set import write_pose_set
 
     (tmp_path / "r.json").write_text(json.dumps(result_to_dict(result, "linkage", "paper")))
     write_pose_set(tmp_path / "verification.csv", verify)

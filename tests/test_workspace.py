@@ -13,18 +13,18 @@ import pytest
 import scipy.linalg
 from conftest import assert_close
 
-from pincal.calibrate import calibrate, errors
-from pincal.calibration_model import CalibrationModel
+from pincal.calibration.identify import calibrate, errors
+from pincal.calibration.result_file import result_to_dict
+from pincal.calibration.workspace_prior import type2_kappa, workspace_poses, workspace_prior
 from pincal.cli import main
+from pincal.estimation.identifiability import scale_columns
+from pincal.estimation.options import WorkspaceOptions
 from pincal.exceptions import DataError, UsageError
-from pincal.identifiability import scale_columns
-from pincal.options import WorkspaceOptions
-from pincal.poses import write_pose_set
-from pincal.presets import make_preset
-from pincal.residuals import evaluate_poses
-from pincal.result_io import result_to_dict
-from pincal.synthetic import perturb_parameters, simulate_pose_set
-from pincal.workspace import type2_kappa, workspace_poses, workspace_prior
+from pincal.kinds.pose import evaluate_poses
+from pincal.kinds.pose_set import write_pose_set
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.presets import make_preset
+from pincal.simulation.synthetic import perturb_parameters, simulate_pose_set
 
 
 def test_type2_kappa_recovers_the_prior_scale():
@@ -148,7 +148,7 @@ def test_log_evidence_is_the_gaussian_marginal_and_kappa_maximises_it(ur5):
     """
     from scipy.stats import multivariate_normal
 
-    from pincal.workspace import log_evidence
+    from pincal.calibration.workspace_prior import log_evidence
 
     model, train, _ = _ur5_problem(ur5, 2)
     _, wp, A, B, dz = _prior_and_pieces(model, train, 400, 1)
@@ -162,7 +162,7 @@ def test_log_evidence_is_the_gaussian_marginal_and_kappa_maximises_it(ur5):
 
 def test_report_states_the_prior(ur5, tmp_path):
     """The report says the fit was regularised, with the prior's figures."""
-    from pincal.report import report_markdown, write_report
+    from pincal.outputs.report import report_markdown, write_report
 
     model, train, _ = _ur5_problem(ur5, 1)
     reg = calibrate(model, train, workspace=WorkspaceOptions())

@@ -148,7 +148,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f" {exc.filename}" if exc.filename else ""
         print(f"pincal: error:{where} {exc.strerror or exc}", file=sys.stderr)
         return 1
-    except Exception as exc:  # noqa: BLE001 -- a bug, still one line unless --debug
+    except Exception as exc:
         if debug:
             traceback.print_exc()
         print(

@@ -85,7 +85,7 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
         default="none",
         choices=("none", "workspace"),
         help="'workspace': shrink the directions the poses barely excite but the workspace does "
-        "(empirical-Bayes prior, strength from the data; see pincal.workspace)",
+        "(empirical-Bayes prior, strength from the data; see pincal.calibration.workspace_prior)",
     )
     p.add_argument(
         "--workspace",
@@ -128,7 +128,7 @@ def parse_base(text: str | None) -> str | dict[str, float] | None:
     Raises:
         UsageError: Anything else.
     """
-    from pincal.parameters import BASE_NAMES
+    from pincal.model.parameters import BASE_NAMES
 
     if text is None or text in ("paper", "auto"):
         return text
@@ -141,8 +141,8 @@ def parse_base(text: str | None) -> str | dict[str, float] | None:
     return dict(zip(BASE_NAMES, values, strict=True))
 
 
-def _options(args: argparse.Namespace, joint_names: tuple[str, ...]):  # noqa: ANN202
-    from pincal.options import AnalysisOptions, SolverOptions, WorkspaceOptions
+def _options(args: argparse.Namespace, joint_names: tuple[str, ...]):
+    from pincal.estimation.options import AnalysisOptions, SolverOptions, WorkspaceOptions
 
     workspace = None
     if args.workspace is not None and args.regularize != "workspace":
@@ -150,7 +150,7 @@ def _options(args: argparse.Namespace, joint_names: tuple[str, ...]):  # noqa: A
     if args.regularize == "workspace":
         q = None
         if args.workspace is not None:
-            from pincal.workspace import read_configurations
+            from pincal.calibration.workspace_prior import read_configurations
 
             q = read_configurations(args.workspace, joint_names)
         workspace = WorkspaceOptions(configurations=q)
@@ -158,10 +158,10 @@ def _options(args: argparse.Namespace, joint_names: tuple[str, ...]):  # noqa: A
     return solver, AnalysisOptions(strict=args.strict), workspace
 
 
-def plan_outputs(args: argparse.Namespace, extra_inputs: tuple | list = ()):  # noqa: ANN201 -- an Outputs
+def plan_outputs(args: argparse.Namespace, extra_inputs: tuple | list = ()):
     """Every input and output of the command, checked before any work (``extra_inputs``: more files read)."""
-    from pincal.outputs import Outputs
-    from pincal.robot import robot_file
+    from pincal.io.transaction import Outputs
+    from pincal.model.robot import robot_file
 
     preset = Path(args.preset) if args.preset and Path(args.preset).is_file() else None
     outputs = Outputs((args.poses, args.verify, args.workspace, preset, robot_file(args.robot), *extra_inputs))
@@ -170,14 +170,14 @@ def plan_outputs(args: argparse.Namespace, extra_inputs: tuple | list = ()):  # 
     outputs.file(args.delta)
     outputs.file(args.csv)
     if args.report:
-        from pincal.report import REPORT_FILES
+        from pincal.outputs.report import REPORT_FILES
 
         outputs.folder(args.report, REPORT_FILES)
     return outputs
 
 
 def _inputs(args: argparse.Namespace, robot_path: Path) -> list[dict]:
-    from pincal.result_io import file_inputs
+    from pincal.calibration.result_file import file_inputs
 
     preset = Path(args.preset) if args.preset and Path(args.preset).is_file() else None
     return file_inputs(
@@ -193,12 +193,12 @@ def _inputs(args: argparse.Namespace, robot_path: Path) -> list[dict]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
-    from pincal.calibration_model import DEFAULT_LENGTH
+    from pincal.calibration.pipeline import robot_for_joints, run_calibration
     from pincal.cli import kinds
-    from pincal.pipeline import robot_for_joints, run_calibration
-    from pincal.poses import read_pose_set
-    from pincal.robot import load_robot
-    from pincal.tables import all_tables
+    from pincal.kinds.pose_set import read_pose_set
+    from pincal.model.calibration_model import DEFAULT_LENGTH
+    from pincal.model.robot import load_robot
+    from pincal.outputs.tables import all_tables
 
     if kinds.wanted(args):
         return kinds.run(args, plan_outputs, _options, _write_outputs)
@@ -253,13 +253,13 @@ def _writes_files(args: argparse.Namespace) -> bool:
     return bool(args.json or args.csv or args.urdf or args.delta or args.report)
 
 
-def _write_outputs(args: argparse.Namespace, run, paper: bool, outputs, inputs: list[dict]) -> None:  # noqa: ANN001
+def _write_outputs(args: argparse.Namespace, run, paper: bool, outputs, inputs: list[dict]) -> None:
     """Compute every output first, then write them all in one transaction."""
     if not _writes_files(args):
         return  # tables only: no document, and none of the output modules imported
-    from pincal.report import parameters_csv, render_report
-    from pincal.result_io import pincal_version, result_json
-    from pincal.urdf_export import calibrated_urdf, note_meshes
+    from pincal.calibration.result_file import pincal_version, result_json
+    from pincal.outputs.report import parameters_csv, render_report
+    from pincal.outputs.urdf import calibrated_urdf, note_meshes
 
     result = run.result
     document = result_json(result, calibration=run, inputs=inputs) if args.json or args.report else ""

@@ -91,7 +91,7 @@ def _number(text: str, integer: bool) -> float:
     return value
 
 
-def at_least(minimum: int):  # noqa: ANN201 -- an argparse type
+def at_least(minimum: int):
     """An argparse type: a whole number >= ``minimum``."""
 
     def check(text: str) -> int:

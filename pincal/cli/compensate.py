@@ -89,9 +89,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
-    from pincal.compensate import compensate, compensation_csv
-    from pincal.outputs import Outputs
-    from pincal.result_io import load_result
+    from pincal.calibration.result_file import load_result
+    from pincal.compensation.compensate import compensate, compensation_csv
+    from pincal.io.transaction import Outputs
 
     inputs = (args.result, args.joints, args.poses)
     Outputs(inputs).file(args.output)  # refused before any work

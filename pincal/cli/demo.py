@@ -25,7 +25,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
     from pincal.demo import run_demo
-    from pincal.outputs import Outputs
+    from pincal.io.transaction import Outputs
 
     outputs = Outputs()
     outputs.folder(args.out)

@@ -70,7 +70,7 @@ def _floor(text: str) -> float | None:
 
 def _joints(args: argparse.Namespace) -> tuple[str, ...] | None:
     """The joint columns of the first file given (--from, --keep, --workspace), or None."""
-    from pincal.configurations import read_configurations
+    from pincal.model.configurations import read_configurations
 
     for path in (args.from_file, args.keep, args.workspace):
         if path is not None:
@@ -78,10 +78,10 @@ def _joints(args: argparse.Namespace) -> tuple[str, ...] | None:
     return None
 
 
-def plan_outputs(args: argparse.Namespace):  # noqa: ANN201 -- an Outputs
+def plan_outputs(args: argparse.Namespace):
     """Every input and output of the command, checked before any work."""
-    from pincal.outputs import Outputs
-    from pincal.robot import robot_file
+    from pincal.io.transaction import Outputs
+    from pincal.model.robot import robot_file
 
     preset = Path(args.preset) if args.preset and Path(args.preset).is_file() else None
     inputs = (args.from_file, args.keep, args.workspace, args.config, preset, robot_file(args.robot))
@@ -147,8 +147,8 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write(args: argparse.Namespace, design, outputs) -> None:  # noqa: ANN001
-    from pincal.configurations import configurations_csv
+def _write(args: argparse.Namespace, design, outputs) -> None:
+    from pincal.model.configurations import configurations_csv
 
     with outputs.transaction():
         outputs.write_text(args.output, configurations_csv(design.configurations))

@@ -22,17 +22,17 @@ log = logging.getLogger("pincal")
 
 def is_kind_file(path: Path | None) -> bool:
     """True for a CSV whose header is a measurement kind's (not a pose set)."""
-    from pincal.io_utils import read_csv_rows
+    from pincal.io.text import read_csv_rows
 
     if path is None or not Path(path).is_file():
         return False
     try:
         header = read_csv_rows(path, "measurement file", "a header")[0][1]
-    except Exception:  # noqa: BLE001 -- unreadable: the ordinary reader will say why
+    except Exception:
         return False
     if header and header[0].strip() == "pose":
         return False  # a pose set (detect_kind's first test), without importing the kinds
-    from pincal.observations import KINDS, detect_kind
+    from pincal.kinds.observations import KINDS, detect_kind
 
     return detect_kind(header) in KINDS
 
@@ -43,12 +43,12 @@ def wanted(args: argparse.Namespace) -> bool:
 
 
 def _inputs(files: list[Path]) -> list[Path]:
-    from pincal.observations import settings_path
+    from pincal.kinds.observations import settings_path
 
     return files + [settings_path(f) for f in files if settings_path(f).is_file()]
 
 
-def block_table(result) -> str:  # noqa: ANN001 -- a CalibrationResult
+def block_table(result) -> str:
     """Each measurement block's RMS before and after, in its own unit (mm or px)."""
     lines = ["Measurement blocks (RMS of each observation's residual norm)", ""]
     lines.append(f"  {'block':24s} {'kind':7s} {'obs':>6s} {'sigma':>10s} {'before':>10s} {'after':>10s}")
@@ -72,13 +72,13 @@ def run(args: argparse.Namespace, plan: Callable, options: Callable, write: Call
         options: :func:`pincal.cli.calibrate._options` (solver, analysis, workspace).
         write: :func:`pincal.cli.calibrate._write_outputs`.
     """
-    from pincal.calibration_model import DEFAULT_LENGTH
-    from pincal.kinds import FRAMES, calibrate_measurements, kind_of
-    from pincal.observations import read_measurement
-    from pincal.pipeline import Calibration, Setup, default_preset, robot_for_joints, robot_source
-    from pincal.presets import make_preset
-    from pincal.robot import load_robot
-    from pincal.tables import all_tables
+    from pincal.calibration.pipeline import Calibration, Setup, default_preset, robot_for_joints, robot_source
+    from pincal.calibration.setup import FRAMES, calibrate_measurements, kind_of
+    from pincal.kinds.observations import read_measurement
+    from pincal.model.calibration_model import DEFAULT_LENGTH
+    from pincal.model.presets import make_preset
+    from pincal.model.robot import load_robot
+    from pincal.outputs.tables import all_tables
 
     if args.base not in (None, "auto"):
         raise UsageError(
@@ -118,7 +118,7 @@ def run(args: argparse.Namespace, plan: Callable, options: Callable, write: Call
     source = robot_source(args.robot)
     pipeline_setup = Setup(source, robot.frame, robot.locked, preset, tool < 6, setup.model.length, "auto", {})
     run = Calibration(pipeline_setup, setup.model, result, measurements[0] if kinds[0] in ("pose", "point") else None)  # type: ignore[arg-type]
-    from pincal.result_io import file_inputs
+    from pincal.calibration.result_file import file_inputs
 
     roles = {f"measurements {k + 1}": f for k, f in enumerate(files)}
     inputs = file_inputs({**roles, "verify": args.verify, "robot": robot.urdf_path})

@@ -98,8 +98,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 def run_simulate(args: argparse.Namespace) -> int:
     """``pincal simulate``: the linkage's raw-log testbed, or any robot and kind (``--robot``/``--kind``)."""
-    from pincal.outputs import Outputs
-    from pincal.testbed import simulate
+    from pincal.io.transaction import Outputs
+    from pincal.simulation.testbed import simulate
 
     if args.robot is not None or args.kind is not None:
         return _simulate_kind(args)
@@ -115,12 +115,12 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 
 def _simulate_kind(args: argparse.Namespace) -> int:
-    """``pincal simulate --robot R --kind K``: :func:`pincal.simulation.simulate_experiment`."""
+    """``pincal simulate --robot R --kind K``: :func:`pincal.simulation.experiment.simulate_experiment`."""
     import numpy as np
 
-    from pincal.outputs import Outputs
-    from pincal.robot import load_robot, robot_file
-    from pincal.simulation import SimulationOptions, experiment_files, simulate_experiment
+    from pincal.io.transaction import Outputs
+    from pincal.model.robot import load_robot, robot_file
+    from pincal.simulation.experiment import SimulationOptions, experiment_files, simulate_experiment
 
     outputs = Outputs((robot_file(args.robot or "linkage"),))
     outputs.folder(args.out)
@@ -143,13 +143,13 @@ def _simulate_kind(args: argparse.Namespace) -> int:
 
 def run_prepare(args: argparse.Namespace) -> int:
     """``pincal prepare``."""
+    from pincal.io.transaction import Outputs
+    from pincal.kinds.pose_set import pose_set_csv
     from pincal.measurement.config import default_config_path, load_config
     from pincal.measurement.encoders import read_encoder_csv
     from pincal.measurement.sync import prepare
     from pincal.measurement.tracker import read_tracker_csv
-    from pincal.outputs import Outputs
-    from pincal.poses import pose_set_csv
-    from pincal.robot import load_linkage
+    from pincal.model.robot import load_linkage
 
     outputs = Outputs((args.encoders, args.tracker, args.config or default_config_path()))
     outputs.file(args.output)
@@ -170,9 +170,9 @@ def run_prepare(args: argparse.Namespace) -> int:
 
 def run_import_mocap(args: argparse.Namespace) -> int:
     """``pincal import-mocap``."""
+    from pincal.io.transaction import Outputs
+    from pincal.kinds.pose_set import pose_set_csv
     from pincal.measurement.mocap import check_rigid, read_mocap_csv, to_pose_set
-    from pincal.outputs import Outputs
-    from pincal.poses import pose_set_csv
 
     outputs = Outputs((args.csv,))
     outputs.file(args.output)
@@ -192,12 +192,12 @@ def run_import_mocap(args: argparse.Namespace) -> int:
 
 def run_base_frame(args: argparse.Namespace) -> int:
     """``pincal base-frame``."""
-    from pincal.calibration_model import CalibrationModel
-    from pincal.frames import estimate_base_frame
-    from pincal.parameters import BASE_NAMES, base_values
-    from pincal.poses import read_pose_set
-    from pincal.presets import paper_preset
-    from pincal.robot import load_linkage
+    from pincal.calibration.base_frame import estimate_base_frame
+    from pincal.kinds.pose_set import read_pose_set
+    from pincal.model.calibration_model import CalibrationModel
+    from pincal.model.parameters import BASE_NAMES, base_values
+    from pincal.model.presets import paper_preset
+    from pincal.model.robot import load_linkage
 
     robot = load_linkage()
     poses = read_pose_set(args.poses, robot.joint_names)

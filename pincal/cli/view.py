@@ -31,11 +31,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
-    from pincal.outputs import Outputs
-    from pincal.poses import read_pose_set
-    from pincal.result_io import load_result
-    from pincal.viewer import ViewerScene
-    from pincal.viewer_page import serve, viewer_html
+    from pincal.calibration.result_file import load_result
+    from pincal.io.transaction import Outputs
+    from pincal.kinds.pose_set import read_pose_set
+    from pincal.outputs.viewer import ViewerScene
+    from pincal.outputs.viewer_page import serve, viewer_html
 
     outputs = Outputs((args.result, *(args.poses or ())))
     outputs.file(args.html)

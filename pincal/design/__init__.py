@@ -9,7 +9,7 @@ and radians times ``L``). With independent noise ``sigma`` per row, the configur
     M(S) = M_0 + sum_{i in S} J_i^T J_i,        Cov(dz) ~= sigma^2 M(S)^-1
 
 Criteria, all maximised (``B = mean_w J_w^T J_w`` over workspace configurations ``w``, the
-metric of the workspace prior, :mod:`pincal.workspace`):
+metric of the workspace prior, :mod:`pincal.calibration.workspace_prior`):
 
 * ``D``: ``log det M`` (the volume of the confidence ellipsoid; the default);
 * ``A``: ``-tr M^-1`` (the mean parameter variance / sigma^2);

@@ -8,11 +8,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pincal.calibration_model import CalibrationModel
-from pincal.configurations import CollisionChecker, ConfigurationSet, draw_configurations, within_limits
 from pincal.exceptions import DataError, UsageError
 from pincal.measurement.config import MeasurementConfig
-from pincal.robot import Robot
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.configurations import CollisionChecker, ConfigurationSet, draw_configurations, within_limits
+from pincal.model.robot import Robot
 
 log = logging.getLogger(__name__)
 

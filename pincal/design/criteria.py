@@ -18,11 +18,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pincal.calibration_model import CalibrationModel
-from pincal.configurations import ConfigurationSet
 from pincal.design.kinds import KINDS, MeasurementKind, kind_jacobian
+from pincal.estimation.identifiability import analyse, scale_columns
 from pincal.exceptions import UsageError
-from pincal.identifiability import analyse, scale_columns
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.configurations import ConfigurationSet
 
 log = logging.getLogger(__name__)
 

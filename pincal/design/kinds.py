@@ -1,6 +1,6 @@
 """Measurement kinds as the design sees them: their Jacobian rows at any configurations.
 
-A kind gives a residual block (:mod:`pincal.residuals`) at configurations ``q`` without
+A kind gives a residual block (:mod:`pincal.kinds`) at configurations ``q`` without
 measurements: its kinematic Jacobian (``kinematic=True``) does not depend on measured values.
 A new kind is one more entry of :data:`KINDS`; the design code does not change.
 """
@@ -12,10 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pincal.calibration_model import CalibrationModel
+from pincal.estimation.problem import ResidualBlock
 from pincal.exceptions import DataError, UsageError
-from pincal.poses import PoseSet
-from pincal.residuals import PoseBlock, ResidualBlock
+from pincal.kinds.pose import PoseBlock
+from pincal.kinds.pose_set import PoseSet
+from pincal.model.calibration_model import CalibrationModel
 
 
 def _pose_set(model: CalibrationModel, q: np.ndarray, position_only: bool) -> PoseSet:

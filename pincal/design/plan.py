@@ -8,15 +8,15 @@ from pathlib import Path
 
 import numpy as np
 
-from pincal.calibration_model import CalibrationModel
-from pincal.configurations import CollisionChecker, ConfigurationSet
 from pincal.design.candidates import Validity, draw_candidates, exclude_kept, tracker_visibility, valid_candidates
 from pincal.design.criteria import CRITERIA, DEFAULT_NOISE, DesignSpace, Quality, design_space, quality
 from pincal.design.kinds import KINDS, MeasurementKind
 from pincal.design.path import order_path, path_length
 from pincal.design.search import Selection, random_sets, select
 from pincal.exceptions import UsageError
-from pincal.robot import Robot
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.configurations import CollisionChecker, ConfigurationSet
+from pincal.model.robot import Robot
 
 log = logging.getLogger(__name__)
 
@@ -204,9 +204,9 @@ class DesignProblem:
 
 def design_model(robot: Robot, preset: str | None, kind: MeasurementKind) -> CalibrationModel:
     """The calibration model to design on: the preset for the kind, at nominal (the paper's base for the linkage)."""
-    from pincal.paper_data import PAPER_BASE
-    from pincal.pipeline import default_preset
-    from pincal.presets import make_preset
+    from pincal.calibration.pipeline import default_preset
+    from pincal.model.paper_data import PAPER_BASE
+    from pincal.model.presets import make_preset
 
     name = preset if preset is not None else default_preset(robot)
     if name == "auto":  # chosen later by the data: design for the richest model it may choose
@@ -256,10 +256,10 @@ def design_problem(
     Raises:
         UsageError, DataError: Bad inputs (each says what would be valid).
     """
-    from pincal.configurations import read_configurations
+    from pincal.calibration.pipeline import robot_for_joints
     from pincal.measurement.config import default_config_path, load_config
-    from pincal.pipeline import robot_for_joints
-    from pincal.robot import load_robot
+    from pincal.model.configurations import read_configurations
+    from pincal.model.robot import load_robot
 
     kind = kind or KINDS["pose"]
     rng = rng if rng is not None else np.random.default_rng(0)

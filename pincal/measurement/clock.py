@@ -21,9 +21,9 @@ import scipy.ndimage
 import scipy.signal
 
 from pincal.exceptions import DataError
+from pincal.geometry.rigid import log3
 from pincal.measurement.config import PrepareSettings
 from pincal.measurement.tracker import RelativePoses
-from pincal.rigid import log3
 
 log = logging.getLogger(__name__)
 

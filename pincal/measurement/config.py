@@ -20,7 +20,7 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.exceptions import DataError
-from pincal.io_utils import read_text
+from pincal.io.text import read_text
 from pincal.measurement.tools import MarkerTool
 
 if sys.version_info >= (3, 11):
@@ -206,7 +206,7 @@ class MeasurementConfig:
 
 def default_config_path() -> Path:
     """``robot/linkage.toml``."""
-    from pincal.robot import robot_data_dir
+    from pincal.model.robot import robot_data_dir
 
     return robot_data_dir() / "linkage.toml"
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
-from pincal.io_utils import atomic_write, freeze_field, parse_number, read_csv_rows
+from pincal.io.text import atomic_write, freeze_field, parse_number, read_csv_rows
 from pincal.measurement.config import EncoderConfig
 
 #: Largest count magnitude that a float64 (and the angle conversion) represents exactly.

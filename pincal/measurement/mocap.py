@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
-from pincal.io_utils import freeze_field, parse_number, read_csv_rows
-from pincal.poses import PoseSet
-from pincal.rigid import kabsch, matrix_to_quat
+from pincal.geometry.rigid import kabsch, matrix_to_quat
+from pincal.io.text import freeze_field, parse_number, read_csv_rows
+from pincal.kinds.pose_set import PoseSet
 
 IGNORED = {"t_start_robot", "t_end_robot", "marker_std_mm", "shipped_row", "pose", "time_s"}
 RIGID_TOL = 0.005  # [m]

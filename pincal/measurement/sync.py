@@ -25,12 +25,12 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.exceptions import DataError
+from pincal.geometry.rigid import log3, matrix_to_quat, se3_mean
+from pincal.kinds.pose_set import PoseSet
 from pincal.measurement.clock import LagEstimate, estimate_lag, static_windows
 from pincal.measurement.config import MeasurementConfig, PrepareSettings
 from pincal.measurement.encoders import EncoderLog
 from pincal.measurement.tracker import RelativePoses, TrackerLog, recompute_from_markers, relative_poses
-from pincal.poses import PoseSet
-from pincal.rigid import log3, matrix_to_quat, se3_mean
 
 log = logging.getLogger(__name__)
 

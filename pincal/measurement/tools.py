@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.exceptions import DataError
-from pincal.rigid import kabsch
+from pincal.geometry.rigid import kabsch
 
 MIN_MARKERS = 3
 MIN_PAIR_DISTANCE = 0.050  # [m]

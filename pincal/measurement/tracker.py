@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
-from pincal.io_utils import atomic_write, freeze_field, parse_number, read_csv_rows
-from pincal.rigid import matrix_to_quat, quat_to_matrix
+from pincal.geometry.rigid import matrix_to_quat, quat_to_matrix
+from pincal.io.text import atomic_write, freeze_field, parse_number, read_csv_rows
 
 BLOCK = (
     "ToolInfo",

@@ -1,0 +1,84 @@
+# The public API of pincal, written once: pincal/__init__.py reads this stub to load each name on
+# first use (the lazy-loading pattern of Scientific Python's SPEC 1), and type checkers read it
+# as the package's interface. A name added here is exported; nothing else lists them.
+
+from pincal.calibration.base_frame import BaseFrameEstimate as BaseFrameEstimate
+from pincal.calibration.base_frame import estimate_base_frame as estimate_base_frame
+from pincal.calibration.identify import calibrate as calibrate
+from pincal.calibration.identify import errors as errors
+from pincal.calibration.pipeline import Calibration as Calibration
+from pincal.calibration.pipeline import Setup as Setup
+from pincal.calibration.pipeline import run_calibration as run_calibration
+from pincal.calibration.result_file import file_inputs as file_inputs
+from pincal.calibration.result_file import load_result as load_result
+from pincal.calibration.result_file import result_json as result_json
+from pincal.calibration.result_file import result_to_dict as result_to_dict
+from pincal.calibration.result_file import write_result as write_result
+from pincal.calibration.results import CalibrationResult as CalibrationResult
+from pincal.calibration.results import ErrorStats as ErrorStats
+from pincal.calibration.selection import PresetChoice as PresetChoice
+from pincal.calibration.selection import choose_preset as choose_preset
+from pincal.compensation.compensate import compensate as compensate
+from pincal.estimation.identifiability import Identifiability as Identifiability
+from pincal.estimation.identifiability import analyse as analyse
+from pincal.estimation.options import AnalysisOptions as AnalysisOptions
+from pincal.estimation.options import PriorOptions as PriorOptions
+from pincal.estimation.options import SolverOptions as SolverOptions
+from pincal.estimation.options import WorkspaceOptions as WorkspaceOptions
+from pincal.estimation.priors import GaussianPriorBlock as GaussianPriorBlock
+from pincal.estimation.priors import WorkspacePriorBlock as WorkspacePriorBlock
+from pincal.estimation.problem import Problem as Problem
+from pincal.exceptions import ConfigurationError as ConfigurationError
+from pincal.exceptions import DataError as DataError
+from pincal.exceptions import FrameNotFound as FrameNotFound
+from pincal.exceptions import IdentifiabilityError as IdentifiabilityError
+from pincal.exceptions import JointNotFound as JointNotFound
+from pincal.exceptions import ParameterError as ParameterError
+from pincal.exceptions import PincalError as PincalError
+from pincal.exceptions import RobotFileError as RobotFileError
+from pincal.exceptions import UnknownRobotError as UnknownRobotError
+from pincal.exceptions import UsageError as UsageError
+from pincal.kinds.pose import Evaluation as Evaluation
+from pincal.kinds.pose import PoseBlock as PoseBlock
+from pincal.kinds.pose import evaluate_poses as evaluate_poses
+from pincal.kinds.pose_set import PoseSet as PoseSet
+from pincal.kinds.pose_set import read_pose_set as read_pose_set
+from pincal.kinds.pose_set import write_pose_set as write_pose_set
+from pincal.kinds.registration import register as register
+from pincal.kinds.registration import register_frames as register_frames
+from pincal.measurement.sync import Prepared as Prepared
+from pincal.measurement.sync import prepare as prepare
+from pincal.model.calibration_model import DEFAULT_LENGTH as DEFAULT_LENGTH
+from pincal.model.calibration_model import CalibrationModel as CalibrationModel
+from pincal.model.calibration_model import FramePrediction as FramePrediction
+from pincal.model.calibration_model import Workspace as Workspace
+from pincal.model.parameters import BASE_NAMES as BASE_NAMES
+from pincal.model.parameters import Coupling as Coupling
+from pincal.model.parameters import Kind as Kind
+from pincal.model.parameters import Motion as Motion
+from pincal.model.parameters import Parameter as Parameter
+from pincal.model.parameters import ParameterSet as ParameterSet
+from pincal.model.parameters import Prior as Prior
+from pincal.model.parameters import Target as Target
+from pincal.model.presets import make_preset as make_preset
+from pincal.model.presets import offsets_preset as offsets_preset
+from pincal.model.presets import paper_preset as paper_preset
+from pincal.model.presets import placements_preset as placements_preset
+from pincal.model.presets import registration_preset as registration_preset
+from pincal.model.robot import Robot as Robot
+from pincal.model.robot import load_linkage as load_linkage
+from pincal.model.robot import load_robot as load_robot
+from pincal.model.robot import load_urdf as load_urdf
+from pincal.outputs.report import parameters_csv as parameters_csv
+from pincal.outputs.report import render_report as render_report
+from pincal.outputs.report import write_report as write_report
+from pincal.outputs.urdf import CalibratedUrdf as CalibratedUrdf
+from pincal.outputs.urdf import calibrated_urdf as calibrated_urdf
+from pincal.outputs.urdf import export_urdf as export_urdf
+from pincal.simulation.synthetic import perturb_parameters as perturb_parameters
+from pincal.simulation.synthetic import sample_configurations as sample_configurations
+from pincal.simulation.synthetic import simulate_pose_set as simulate_pose_set
+from pincal.simulation.testbed import simulate as simulate
+
+__version__: str
+__all__: list[str]

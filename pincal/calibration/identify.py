@@ -1,0 +1,460 @@
+"""Calibration: identifiability check, solve, uncertainty and error statistics (sections 3, 5, 6).
+
+:func:`calibrate` runs the identification of section 5 on one pose set and scores the result
+on an optional verification set (section 6), in named steps:
+
+1. :func:`analyse_problem` -- residuals and the exact Jacobian at the nominal values, and the
+   identifiability of the free parameters (:mod:`pincal.estimation.identifiability`); a rank-deficient
+   set is never solved silently: a minimal set of parameters is fixed with a note naming each
+   one and its dependent group, or, with ``strict``, the solve is refused;
+2. :func:`solve_problem` -- least squares (:mod:`pincal.estimation.solvers`) on the identifiable
+   parameters over the stacked residual blocks (:mod:`pincal.kinds`: the measurement rows
+   and the Gaussian priors' rows ``sigma_noise * (theta - mean) / std``);
+3. :func:`release_stuck_groups` -- fixed group members released when fixing them pushed a
+   partner onto a bound;
+4. :func:`workspace_resolve` -- optionally, the empirical-Bayes workspace prior
+   (:mod:`pincal.calibration.workspace_prior`) as one more block, and a second solve;
+5. :func:`uncertainty_of` -- standard deviations and correlations (:mod:`pincal.estimation.uncertainty`)
+   and bound hits;
+6. :func:`statistics` -- RMS errors before and after (DESIGN's metrics), and with several
+   measurement kinds :func:`block_statistics`, each block's RMS in its own unit (m or px).
+
+Measurements are one pose set (as in the paper) or a list of measurement blocks, one per kind
+(:mod:`pincal.kinds`: poses, points, planes, spheres, pixels), each with its rows whitened
+by its noise; the identifiability analysis runs on the stacked Jacobian, nuisance parameters
+(planes, markers, cameras) included, so it says what the devices together cannot see.
+
+Notes (fixed or released parameters, bound hits, no convergence) are logged once on the
+``pincal`` logger at WARNING and kept in :attr:`CalibrationResult.warnings`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from pincal.calibration.results import CalibrationResult, ErrorStats
+from pincal.estimation.identifiability import Identifiability, analyse, describe_group, scale_columns
+from pincal.estimation.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
+from pincal.estimation.priors import GaussianPriorBlock, WorkspacePriorBlock
+from pincal.estimation.problem import BlockStats, Problem, ResidualBlock, Rows
+from pincal.estimation.solvers import SolverResult, solve
+from pincal.estimation.uncertainty import Uncertainty, estimate
+from pincal.exceptions import DataError, IdentifiabilityError, UsageError
+from pincal.kinds.base import KindBlock, WeightedBlock
+from pincal.kinds.pose import Evaluation, PoseBlock, check_poses, evaluate_poses
+from pincal.kinds.pose_set import PoseSet, find_duplicates
+from pincal.model.calibration_model import CalibrationModel
+
+if TYPE_CHECKING:
+    from pincal.calibration.workspace_prior import WorkspacePrior
+
+log = logging.getLogger(__name__)
+
+
+class _Notes(list):
+    """Notes of one calibration: each is logged once (WARNING) and kept for the result."""
+
+    def add(self, message: str) -> None:
+        self.append(message)
+        log.warning("%s", message)
+
+
+@dataclass(frozen=True)
+class Fit:
+    """A solve of the problem on some columns.
+
+    Attributes:
+        theta: All parameter values [m, rad] (the solved columns from the solver).
+        columns: Indices of the solved parameters.
+        solver: The solver's outcome.
+        rows: The problem's rows and Jacobian over ``columns`` at exactly ``theta`` when the
+            solver's last evaluation was there (the uncertainty then needs no new one), or None.
+    """
+
+    theta: np.ndarray
+    columns: np.ndarray
+    solver: SolverResult
+    rows: Rows | None = field(default=None, repr=False, compare=False)
+
+
+def errors(model: CalibrationModel, theta: np.ndarray, poses: PoseSet) -> ErrorStats:
+    """Per-pose errors of ``poses`` under ``theta``."""
+    return ErrorStats.of(evaluate_poses(model, theta, poses, jacobian=False))
+
+
+def _pose_block(block: object) -> PoseBlock | None:
+    """The pose block behind ``block`` (itself, or weighted), or None."""
+    inner = block.block if isinstance(block, WeightedBlock) else block
+    return inner if isinstance(inner, PoseBlock) else None
+
+
+def _rows_of(block: object) -> int:
+    pose = _pose_block(block)
+    if pose is not None:
+        return len(pose.poses) * pose.rows_per_pose
+    return int(getattr(block, "rows", 0))
+
+
+def _observations_of(block: object) -> int:
+    pose = _pose_block(block)
+    return len(pose.poses) if pose is not None else len(block)  # type: ignore[arg-type]
+
+
+def _check_inputs(measurements: Sequence[ResidualBlock], verify: PoseSet | None, n_free: int, model) -> None:
+    for block in measurements:
+        pose = _pose_block(block)
+        if pose is None:
+            continue
+        dups = find_duplicates(pose.poses)
+        if dups:
+            shown = ", ".join(f"{a}={b}" for a, b in dups[:5])
+            raise DataError(f"duplicated poses (same joints and measurement): {shown}", pose.poses.source)
+    rows = sum(_rows_of(b) for b in measurements)
+    if rows < n_free:
+        first = _pose_block(measurements[0])
+        what = f"{len(first.poses)} poses" if first is not None and len(measurements) == 1 else "the measurements"
+        raise DataError(
+            f"{what} give {rows} residuals, fewer than the {n_free} free parameters",
+            first.poses.source if first is not None else None,
+        )
+    if verify is not None:
+        check_poses(model, verify)
+
+
+def _scale(model: CalibrationModel, columns: np.ndarray) -> np.ndarray:
+    ps = model.parameters
+    return scale_columns(ps, tuple(ps.names[i] for i in columns), model.length)
+
+
+def analyse_problem(
+    problem: Problem, measurement: PoseBlock | None, theta0: np.ndarray, options: AnalysisOptions, notes: _Notes
+) -> tuple[Evaluation | None, Identifiability]:
+    """Identifiability of the free parameters at ``theta0`` on the stacked Jacobian (step 1).
+
+    Args:
+        problem: The stacked problem (every measurement block, nuisance parameters included).
+        measurement: The pose block whose errors are reported (None: no pose set).
+        theta0: Nominal values.
+        options: Rank threshold, strict.
+        notes: Where the notes go.
+
+    Returns:
+        The pose block's evaluation at ``theta0`` without its Jacobian (None without one) and
+        the analysis.
+
+    Raises:
+        IdentifiabilityError: ``options.strict`` and the free set is rank deficient.
+    """
+    ps = problem.parameters
+    free = np.flatnonzero(ps.free_mask)
+    ev0 = None
+    if measurement is not None:
+        ev0 = measurement.evaluation(theta0, free, jacobian=True, kinematic=True)
+    known = None if ev0 is None or measurement is None else (measurement, Rows(ev0.residual, ev0.jacobian))
+    J0 = problem.evaluate(theta0, free, jacobian=True, kinematic=True, known=known).jacobian
+    assert J0 is not None
+    names = tuple(ps.names[i] for i in free)
+    n_obs = sum(_observations_of(b) for b in problem.blocks if b.measurement)
+    ident = analyse(J0, ps, problem.length, n_obs, options.rtol, names)
+    if ident.deficient:
+        if options.strict:
+            groups = "; ".join(", ".join(g) for g in ident.groups)
+            raise IdentifiabilityError(
+                f"{len(ident.fixed)} of {len(free)} free parameters cannot be identified from "
+                f"this data (dependent groups: {groups}); fix some or drop --strict"
+            )
+        for g in ident.groups:
+            notes.add(
+                f"fixed {g[0]} at its nominal value: not identifiable (dependent group: {', '.join(g)}): "
+                f"{describe_group(g, ps)}"
+            )
+    # the errors are reported later; the Jacobian (the largest array there is) is not kept
+    return (None if ev0 is None else dataclasses.replace(ev0, jacobian=None)), ident
+
+
+def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, options: SolverOptions) -> Fit:
+    """Least squares over ``columns`` from ``start``, the other parameters held (step 2)."""
+    ps = problem.parameters
+    scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in columns), problem.length)
+    fun = problem.function(columns, start)
+    last: list[tuple[np.ndarray, Rows]] = []  # the last evaluation with a Jacobian
+
+    def remembered(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        if jac:
+            last.clear()  # one Jacobian alive at a time (the reuse needs only the newest)
+        r, J = fun(x, jac)
+        if J is not None:
+            last[:] = [(np.array(x, dtype=float), Rows(r, J))]
+        return r, J
+
+    sol = solve(
+        remembered,
+        start[columns],
+        scale,
+        ps.lower[columns],
+        ps.upper[columns],
+        options.method,
+        options.loss,
+        options.f_scale,
+        options.max_iterations,
+    )
+    theta = np.array(start, dtype=float)
+    theta[columns] = sol.x
+    at_solution = last[0][1] if last and np.array_equal(last[0][0], sol.x) else None
+    return Fit(theta, columns, sol, at_solution)
+
+
+def _bound_hits(problem: Problem, fit: Fit) -> np.ndarray:
+    ps, cols = problem.parameters, fit.columns
+    lo, hi, x = ps.lower[cols], ps.upper[cols], fit.theta[cols]
+    width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    return (np.isfinite(lo) & (x - lo <= 1e-6 * width)) | (np.isfinite(hi) & (hi - x <= 1e-6 * width))
+
+
+def release_stuck_groups(
+    problem: Problem, ident: Identifiability, fit: Fit, theta0: np.ndarray, options: SolverOptions, notes: _Notes
+) -> tuple[Fit, tuple[str, ...]]:
+    """Release fixed group members whose partners ended at a bound, and solve again (step 3).
+
+    Fixing a member of a dependent group must not shrink what the bounded model can fit: if a
+    partner ended at a bound, the fixed members of those groups are released and the problem
+    solved again; the damped steps (LM's mu I, trf's exact trust region) resolve the rank
+    deficiency with minimum-norm moves along the unseen directions, inside the bounds. The
+    new fit is kept only if it converged and lowered the cost.
+
+    Returns:
+        The fit to keep and the names released (empty when none).
+    """
+    ps = problem.parameters
+    hit_names = {ps.names[i] for i in fit.columns[_bound_hits(problem, fit)]}
+    stuck = [g for g in ident.groups if hit_names & set(g[1:])]
+    if not stuck:
+        return fit, ()
+    cols = np.array(sorted(set(fit.columns) | {ps.index(g[0]) for g in stuck}), dtype=int)
+    again = solve_problem(problem, cols, fit.theta, options)
+    if not (again.solver.converged and again.solver.cost < fit.solver.cost * (1.0 - 1e-9)):
+        return fit, ()
+    theta = np.array(theta0, dtype=float)
+    theta[cols] = again.theta[cols]
+    released = tuple(g[0] for g in stuck)
+    partners_hit = sorted(hit_names & set().union(*(g[1:] for g in stuck)))
+    notes.add(
+        f"released {', '.join(released)}: with it fixed, {', '.join(partners_hit)} hit a bound; the dependent "
+        "group is resolved within the bounds by minimum-norm steps (its members have no individual std)"
+    )
+    return Fit(theta, cols, again.solver, again.rows if np.array_equal(theta, again.theta) else None), released
+
+
+def workspace_resolve(
+    problem: Problem,
+    measurement: PoseBlock,
+    fit: Fit,
+    theta0: np.ndarray,
+    options: WorkspaceOptions,
+    solver: SolverOptions,
+) -> tuple[Problem, Fit, WorkspacePrior]:
+    """Add the workspace prior at the unregularised fit and solve again (step 4)."""
+    from pincal.calibration.workspace_prior import check_configurations, workspace_prior  # only where a prior is asked
+
+    ps, model, keep = problem.parameters, measurement.model, fit.columns
+    priors = [b for b in problem.blocks if isinstance(b, GaussianPriorBlock) and len(b)]
+    rows = [b.evaluate(fit.theta, keep).jacobian for b in priors]
+    info = np.vstack([J for J in rows if J is not None]) if priors else None
+    configurations = None
+    if options.configurations is not None:
+        configurations = check_configurations(options.configurations, model.robot.joint_names)
+    scale = _scale(model, keep)
+    prior = workspace_prior(
+        model,
+        fit.theta,
+        theta0,
+        keep,
+        scale,
+        measurement.poses,
+        info,
+        options.samples,
+        options.seed,
+        flat_nuisance=options.flat_nuisance,
+        configurations=configurations,
+    )
+    regularised = problem.with_block(WorkspacePriorBlock(prior.rows, keep, theta0, prior.scale))
+    start = fit.theta.copy()
+    start[keep] = np.clip(prior.linear_estimate, ps.lower[keep], ps.upper[keep])
+    again = solve_problem(regularised, keep, start, solver)
+    total = replace(
+        again.solver,
+        seconds=fit.solver.seconds + again.solver.seconds,
+        iterations=fit.solver.iterations + again.solver.iterations,
+        evaluations=fit.solver.evaluations + again.solver.evaluations,
+    )
+    theta = np.array(theta0, dtype=float)
+    theta[keep] = again.theta[keep]
+    log.debug("%s", prior.summary())
+    return regularised, Fit(theta, keep, total), prior
+
+
+def uncertainty_of(
+    problem: Problem, fit: Fit, ident: Identifiability, released: tuple[str, ...], notes: _Notes
+) -> tuple[tuple[str, ...], Uncertainty]:
+    """Bound hits and the covariance of the identifiable parameters not at a bound (step 5).
+
+    Members of a released dependent group have no individual std.
+    """
+    ps, keep = problem.parameters, fit.columns
+    hit = _bound_hits(problem, fit)
+    at_bound = tuple(ps.names[i] for i in keep[hit])
+    for name in at_bound:
+        notes.add(f"{name} ended at a bound: the estimate is bound-limited")
+    rows = fit.rows if fit.rows is not None else problem.evaluate(fit.theta, keep, jacobian=True)
+    assert rows.jacobian is not None
+    dependent = set().union(*(set(g) for g in ident.groups if g[0] in released)) if released else set()
+    inner = ~hit & np.array([ps.names[i] not in dependent for i in keep], dtype=bool)
+    unc = estimate(rows.jacobian, rows.residual, tuple(ps.names[i] for i in keep[inner]), columns=np.flatnonzero(inner))
+    return at_bound, unc
+
+
+def statistics(
+    measurement: PoseBlock | None,
+    ev0: Evaluation | None,
+    theta0: np.ndarray,
+    theta: np.ndarray,
+    verify: PoseSet | None,
+    blocks: Sequence[ResidualBlock] = (),
+) -> tuple[tuple[ErrorStats, ErrorStats], tuple[ErrorStats, ErrorStats] | None]:
+    """Errors before and after on the identification and the verification poses (step 6).
+
+    Without a pose block, the identification errors are those of the other kinds'
+    observations in metres (:meth:`pincal.kinds.base.KindBlock.metric_errors`).
+    """
+    if measurement is not None and ev0 is not None:
+        model = measurement.model
+        after = measurement.evaluation(theta, jacobian=False)
+        ident = (ErrorStats.of(ev0), ErrorStats.of(after))
+    else:
+        kinds = [b for b in blocks if isinstance(b, KindBlock)]
+        model = kinds[0].model
+        before, after_ = (
+            ErrorStats(np.concatenate([b.metric_errors(t) for b in kinds]), None) for t in (theta0, theta)
+        )
+        ident = (before, after_)
+    if verify is None:
+        return ident, None
+    return ident, (errors(model, theta0, verify), errors(model, theta, verify))
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2))) if x.size else float("nan")
+
+
+def block_statistics(blocks: Sequence[ResidualBlock], theta0: np.ndarray, theta: np.ndarray) -> tuple[BlockStats, ...]:
+    """RMS of each measurement block's own residual (m or px) before and after."""
+    out = []
+    for block in blocks:
+        if not block.measurement:
+            continue
+        pose = _pose_block(block)
+        sigma = getattr(block, "sigma", None)
+        if pose is not None:
+            kind = "point" if pose.poses.position_only else "pose"
+            norms = [np.linalg.norm(pose.evaluation(t, jacobian=False).position_error, axis=1) for t in (theta0, theta)]
+            out.append(BlockStats(block.name, kind, "m", len(pose.poses), sigma, _rms(norms[0]), _rms(norms[1])))
+        elif isinstance(block, KindBlock):
+            norms = [np.linalg.norm(block.errors(t), axis=1) for t in (theta0, theta)]
+            out.append(
+                BlockStats(block.name, block.kind, block.unit, len(block), sigma, _rms(norms[0]), _rms(norms[1]))
+            )
+    return tuple(out)
+
+
+def _measurements(model: CalibrationModel, poses: object) -> tuple[ResidualBlock, ...]:
+    if isinstance(poses, PoseSet):
+        return (PoseBlock(model, poses),)
+    if isinstance(poses, (list, tuple)):
+        if not poses:
+            raise UsageError("no measurements: give a pose set or at least one measurement block")
+        return tuple(PoseBlock(model, b) if isinstance(b, PoseSet) else b for b in poses)
+    return (poses,)  # type: ignore[return-value]
+
+
+def calibrate(
+    model: CalibrationModel,
+    poses: PoseSet | PoseBlock | Sequence[ResidualBlock | PoseSet],
+    verify: PoseSet | None = None,
+    *,
+    solver: SolverOptions | None = None,
+    analysis: AnalysisOptions | None = None,
+    priors: PriorOptions | None = None,
+    workspace: WorkspaceOptions | None = None,
+) -> CalibrationResult:
+    """Identify the free parameters of ``model`` from ``poses`` (or several measurement blocks).
+
+    Args:
+        model: Robot + parameter set (nominal values are the starting point); with measurement
+            kinds, the set holds their nuisance parameters (:mod:`pincal.calibration.setup`).
+        poses: Identification poses, or their measurement block (e.g. a :class:`PoseBlock`
+            subclass with another Jacobian, as the finite-difference benchmark uses), or a
+            list of measurement blocks (pose sets, :mod:`pincal.kinds` kinds), stacked:
+            each block's rows are weighted by its own noise (1/sigma).
+        verify: Optional verification poses (scored, never fitted).
+        solver: Method, loss and iteration cap (:class:`pincal.estimation.options.SolverOptions`).
+        analysis: Rank threshold and ``strict`` (:class:`pincal.estimation.options.AnalysisOptions`).
+        priors: Weight of the parameter set's Gaussian priors (:class:`pincal.estimation.options.PriorOptions`);
+            when every measurement row is whitened (several kinds), priors weigh as one noise
+            standard deviation (noise 1).
+        workspace: When given, after the least-squares fit, shrink the directions the poses
+            barely excite by the empirical-Bayes workspace prior (:mod:`pincal.calibration.workspace_prior`)
+            and solve again; the reported standard deviations are then posterior ones. Needs
+            a single pose set.
+
+    Raises:
+        DataError: Pose sets of another robot, duplicated poses, too few residuals.
+        IdentifiabilityError: ``analysis.strict`` and the free set is rank deficient.
+        UsageError: No measurements; a workspace prior without a single pose set.
+    """
+    solver = solver or SolverOptions()
+    analysis = analysis or AnalysisOptions()
+    ps = model.parameters
+    measurements = _measurements(model, poses)
+    _check_inputs(measurements, verify, int(ps.free_mask.sum()), model)
+    primary = next((p for p in map(_pose_block, measurements) if p is not None), None)
+    whitened = not any(isinstance(b, PoseBlock) for b in measurements)
+    noise = (priors or PriorOptions()).noise if not whitened else 1.0
+    gaussian = GaussianPriorBlock(ps, noise)
+    problem = Problem(ps, [*measurements, gaussian] if len(gaussian) else measurements, model.length)
+    notes = _Notes()
+    theta0 = ps.nominal
+    ev0, ident = analyse_problem(problem, primary, theta0, analysis, notes)
+    keep = np.array([ps.index(n) for n in ident.identifiable], dtype=int)
+    fit = solve_problem(problem, keep, theta0, solver)
+    fit, released = release_stuck_groups(problem, ident, fit, theta0, solver, notes)
+    prior = None
+    if workspace is not None and fit.columns.size:
+        if primary is None or len(measurements) != 1:
+            raise UsageError("the workspace prior needs a single pose set (not several measurement kinds)")
+        problem, fit, prior = workspace_resolve(problem, primary, fit, theta0, workspace, solver)
+    if not fit.solver.converged:
+        notes.add(f"solver did not converge ({fit.solver.status} after {fit.solver.iterations} iterations)")
+    at_bound, unc = uncertainty_of(problem, fit, ident, released, notes)
+    identification, verification = statistics(primary, ev0, theta0, fit.theta, verify, measurements)
+    return CalibrationResult(
+        model=model,
+        nominal=theta0,
+        values=fit.theta,
+        std={n: float(s) for n, s in zip(unc.names, unc.std, strict=True)},
+        at_bound=at_bound,
+        identifiability=ident,
+        uncertainty=unc,
+        solver=fit.solver,
+        identification=identification,
+        verification=verification,
+        warnings=tuple(notes),
+        released=released,
+        workspace_prior=prior,
+        blocks=block_statistics(measurements, theta0, fit.theta) if not isinstance(poses, (PoseSet, PoseBlock)) else (),
+    )

@@ -1,0 +1,274 @@
+"""The result JSON: writing it (DESIGN's contract, with provenance) and rebuilding the model from it.
+
+A result JSON is self-describing: besides the parameters and errors of
+:meth:`CalibrationResult.to_dict` it records the pincal version, the date, every input file
+(role, resolved path, sha256), the robot source (resolved path or example-robot-data name), the
+measured frame, the locked joints, position-only or not, the parameter set as data
+(``preset_spec``: :meth:`ParameterSet.to_dict`, with the registered nominal values), the
+pipeline's :class:`pincal.calibration.pipeline.Setup`, the per-pose residuals per axis and, for
+``--preset auto``, the comparison of the candidate models. :func:`load_result` rebuilds the
+exact calibration model from the file alone, from any working directory.
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pincal.calibration.pipeline import Calibration
+from pincal.calibration.results import CalibrationResult
+from pincal.exceptions import DataError, FrameNotFound, PincalError
+from pincal.io.text import read_text, write_text
+from pincal.model.calibration_model import DEFAULT_LENGTH, CalibrationModel
+from pincal.model.parameters import BASE_NAMES, ParameterSet
+from pincal.model.presets import make_preset
+from pincal.model.robot import KNOWN_ROBOTS, Robot, load_robot
+
+
+def pincal_version() -> str:
+    """The installed pincal version (``0+unknown`` when run from an uninstalled tree)."""
+    import pincal  # one lookup, pincal.__version__'s (cached there)
+
+    return pincal.__version__
+
+
+def sha256(path: str | Path) -> str:
+    """SHA-256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def file_inputs(files: Mapping[str, str | Path | None]) -> list[dict]:
+    """``[{role, path, sha256}]`` of the files read (role -> path; None entries are skipped).
+
+    Paths are resolved, so that a result names its inputs from any folder.
+    """
+    out = []
+    for role, path in files.items():
+        if path is None or str(path) == "-" or not Path(path).is_file():
+            continue
+        out.append({"role": role, "path": str(Path(path).resolve()), "sha256": sha256(path)})
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class LoadedResult:
+    """A result JSON with its model rebuilt.
+
+    Attributes:
+        model: Calibration model (robot + parameter set of the result).
+        nominal: Nominal values [m, rad].
+        values: Identified values [m, rad].
+        data: The JSON document.
+    """
+
+    model: CalibrationModel
+    nominal: np.ndarray
+    values: np.ndarray
+    data: dict
+
+
+def _document(path: Path) -> dict:
+    if not path.is_file():
+        raise DataError("result file not found", str(path))
+    try:
+        data = json.loads(read_text(path, "result file"), parse_constant=_no_constant)
+    except (json.JSONDecodeError, ValueError) as exc:
+        raise DataError(f"not valid JSON ({exc})", str(path)) from None
+    if not isinstance(data, dict):
+        raise DataError("not a pincal result: the JSON is not an object", str(path))
+    for key in ("robot", "preset", "parameters"):
+        if key not in data:
+            raise DataError(f"not a pincal result: no {key!r} field", str(path))
+    if not isinstance(data["parameters"], dict):
+        raise DataError("not a pincal result: 'parameters' is not an object", str(path))
+    return data
+
+
+def _robot(data: dict, path: Path) -> Robot:
+    try:
+        robot = load_robot(data.get("robot_source") or data["robot"], data.get("frame"))
+    except FrameNotFound as exc:  # (the robot is fine: the result's 'frame' field is not one of its frames)
+        raise DataError(f"'frame': {exc}", str(path)) from None
+    locked = data.get("locked_joints") or {}
+    if not isinstance(locked, dict):
+        raise DataError("'locked_joints' must be an object {joint: value}", str(path))
+    moved = {k: v for k, v in locked.items() if not (isinstance(v, (int, float)) and v == 0)}
+    if moved:
+        name = next(iter(moved))
+        raise DataError(f"locked joint {name} at {moved[name]!r}: pincal holds joints at 0 (neutral)", str(path))
+    known = set(robot.joint_names) | set(robot.twin_joint_names) | set(robot.locked)
+    unknown = [j for j in locked if j not in known]
+    if unknown:
+        raise DataError(f"locked joint {unknown[0]} is not a joint of robot {robot.name}", str(path))
+    # mimic joints follow the joints they mimic: hold the independent ones, the rest follows
+    extra = tuple(j for j in locked if j not in robot.locked and j in robot.joint_names)
+    return robot.with_locked(extra) if extra else robot
+
+
+def _parameter_set(data: dict, robot: Robot, path: Path) -> ParameterSet:
+    params = data["parameters"]
+    spec = data.get("preset_spec")
+    if isinstance(spec, dict):  # the preset as data: no rebuilding from names, no registration
+        try:
+            return ParameterSet.from_dict(spec)
+        except PincalError as exc:
+            raise DataError(f"preset_spec: {exc}", str(path)) from None
+    # results written before preset_spec: rebuild the preset from its name and the nominal values
+    base = {k: params[k]["nominal"] for k in BASE_NAMES if k in params}
+    source = data.get("preset_source", data["preset"])
+    ps = make_preset(source, robot, bool(data.get("position_only")), base or None)
+    missing = [n for n in ps.names if n not in params]
+    if missing:
+        raise DataError(
+            f"parameters {', '.join(missing[:8])} of preset {data['preset']} are not in the result", str(path)
+        )
+    return ps.with_nominal({n: params[n]["nominal"] for n in ps.names}, recenter_bounds=True)
+
+
+def load_result(path: str | Path) -> LoadedResult:
+    """Rebuild the model of a result JSON written by ``pincal calibrate --json``.
+
+    Raises:
+        DataError: Missing file, not a pincal result, parameters that do not match the preset.
+        RobotFileError: The robot source (recorded as a resolved path) cannot be read.
+    """
+    path = Path(path)
+    data = _document(path)
+    try:
+        return _load(data, path)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise DataError(f"not a pincal result: a field of the wrong type or shape ({exc!r})", str(path)) from None
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"{name} is not strict JSON")
+
+
+def _number(value: object, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise DataError(f"{what} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _load(data: dict, path: Path) -> LoadedResult:
+    for name, p in data["parameters"].items():
+        if not isinstance(p, dict):
+            raise DataError(f"parameter {name}: expected an object with 'nominal' and 'value', got {p!r}", str(path))
+        for key in ("nominal", "value"):
+            try:
+                _number(p.get(key), f"parameter {name}: {key!r}")
+            except DataError as exc:
+                raise DataError(str(exc), str(path)) from None
+    robot = _robot(data, path)
+    ps = _parameter_set(data, robot, path)
+    params = data["parameters"]
+    missing = [n for n in ps.names if not isinstance(params.get(n), dict) or "value" not in params[n]]
+    if missing:
+        raise DataError(f"parameters {', '.join(missing[:8])} have no identified value in the result", str(path))
+    try:
+        model = CalibrationModel(robot, ps, float(data.get("length_m_per_rad", DEFAULT_LENGTH)))
+        values = np.array([params[n]["value"] for n in ps.names], dtype=float)
+    except (TypeError, ValueError, PincalError) as exc:
+        raise DataError(f"the result does not describe a model of {robot.name} ({exc})", str(path)) from None
+    if not np.all(np.isfinite(values)):
+        raise DataError("identified values must be finite numbers", str(path))
+    return LoadedResult(model, ps.nominal, values, data)
+
+
+def strict(value: object) -> object:
+    """``value`` with every non-finite float replaced by None (strict JSON has no NaN or Infinity)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict(v) for v in value]
+    if isinstance(value, np.generic):
+        return strict(value.item())
+    return value
+
+
+def result_json(result: CalibrationResult, **kw: object) -> str:
+    """The result JSON text (:func:`result_to_dict`), strict: ``null`` where a number is undefined."""
+    return json.dumps(strict(result_to_dict(result, **kw)), indent=2, allow_nan=False) + "\n"  # type: ignore[arg-type]
+
+
+def _provenance(calibration: Calibration, inputs: list[dict] | None, created: str | None) -> dict:
+    setup = calibration.setup
+    labels = {}
+    if calibration.poses is not None:  # None for measurement kinds other than poses and points
+        labels["identification"] = calibration.poses.labels
+    if calibration.verify is not None:
+        labels["verification"] = calibration.verify.labels
+    out = {
+        "pincal_version": pincal_version(),
+        "created": created or datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "inputs": list(inputs or []),
+        "robot_source": setup.robot,
+        "frame": setup.frame,
+        "locked_joints": dict.fromkeys(setup.locked, 0.0),
+        "position_only": setup.position_only,
+        "preset_spec": calibration.model.parameters.to_dict(),
+        "setup": asdict(setup),
+        "per_pose": calibration.result.per_pose(labels),
+    }
+    if calibration.choice is not None:
+        out["preset_choice"] = calibration.choice.to_dict()
+    return out
+
+
+def result_to_dict(
+    result: CalibrationResult,
+    robot_spec: str | None = None,
+    preset_spec: str | None = None,
+    position_only: bool = False,
+    *,
+    calibration: Calibration | None = None,
+    inputs: list[dict] | None = None,
+    created: str | None = None,
+) -> dict:
+    """The result JSON of DESIGN, with the provenance fields when ``calibration`` is given.
+
+    Args:
+        result: The calibration result.
+        robot_spec: Robot source (default: the calibration's, else the robot's name).
+        preset_spec: Preset name or resolved TOML path (``preset_source``).
+        position_only: Whether the data are points (default: the calibration's).
+        calibration: The pipeline run (:func:`pincal.run_calibration`): setup, pose labels.
+        inputs: The files read (:func:`file_inputs`).
+        created: ISO 8601 UTC time stamp (default: now).
+    """
+    out = result.to_dict()
+    loaded = result.model.robot
+    robot = robot_spec or (calibration.setup.robot if calibration else None)
+    out["robot"] = robot or (loaded.name if loaded.name in KNOWN_ROBOTS else str(loaded.urdf_path))
+    out["preset_source"] = preset_spec or (calibration.setup.preset if calibration else None) or result.parameters.name
+    out["position_only"] = calibration.setup.position_only if calibration else position_only
+    if calibration is not None:
+        out.update(_provenance(calibration, inputs, created))
+    else:
+        out.setdefault("pincal_version", pincal_version())
+        out["per_pose"] = result.per_pose()
+        out["preset_spec"] = result.parameters.to_dict()
+        out["locked_joints"] = dict.fromkeys(result.model.robot.locked, 0.0)
+        out["robot_source"] = out["robot"]
+    return out
+
+
+def write_result(calibration: Calibration, path: str | Path, inputs: list[dict] | None = None) -> Path:
+    """Write the result JSON of a pipeline run atomically (never over one of ``inputs``)."""
+    path = Path(path)
+    text = result_json(calibration.result, calibration=calibration, inputs=inputs)
+    write_text(path, text, inputs=tuple(Path(i["path"]) for i in inputs or ()))
+    return path

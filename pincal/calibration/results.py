@@ -1,0 +1,435 @@
+"""What a calibration produced: error statistics and the calibration result.
+
+:meth:`CalibrationResult.to_dict` is the body of the result JSON (DESIGN's contract; the
+provenance fields are added by :mod:`pincal.calibration.result_file`), :meth:`CalibrationResult.summary` the
+console lines, :meth:`CalibrationResult.concerns` what says the calibration did not help.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pinocchio as pin
+
+from pincal.estimation.identifiability import Identifiability
+from pincal.estimation.problem import BlockStats
+from pincal.estimation.solvers import SolverResult
+from pincal.estimation.uncertainty import Uncertainty
+from pincal.io.text import freeze_field
+from pincal.kinds.pose import Evaluation
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.parameters import ParameterSet, base_values
+
+if TYPE_CHECKING:
+    from pincal.calibration.workspace_prior import (
+        WorkspacePrior,  # (a field's type: the module loads when a prior is asked)
+    )
+
+
+def percentile(x: np.ndarray, q: float) -> float:
+    """``np.percentile(x, q)`` (its default ``linear`` method, the same arithmetic) of real data.
+
+    Computed in float64 (numpy keeps float32 data in float32).
+
+    numpy's own imports its masked arrays on the first call: 7 ms of a short command.
+    """
+    x = np.asarray(x, dtype=float).ravel()
+    n = x.size
+    if n == 0 or not 0.0 <= q <= 100.0:
+        return float(np.percentile(x, q))  # (numpy's own error)
+    if np.isnan(x).any():
+        return float("nan")
+    s = np.sort(x)
+    v = (n - 1) * (float(q) / 100.0)
+    if v >= n - 1:  # numpy's index -1 for both neighbours, weight v + 1: inf - inf gives its nan too
+        a, b, t = float(s[-1]), float(s[-1]), v + 1.0
+    else:
+        lo = math.floor(v)
+        a, b, t = float(s[lo]), float(s[lo + 1]), v - lo
+    d = b - a
+    return b - d * (1.0 - t) if t >= 0.5 else a + d * t
+
+
+def _row_norms(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(a, axis=1)`` of real data (its arithmetic, without its checks)."""
+    return np.sqrt(np.add.reduce(a * a, axis=1))
+
+
+@dataclass(frozen=True)
+class ErrorStats:
+    """Per-pose errors and their RMS (DESIGN's metrics).
+
+    Attributes:
+        translation: ``|p_meas - p_pred|`` per pose [m].
+        rotation: ``|log3(R_pred^T R_meas)|`` per pose [rad], or None (position-only).
+        position_error: ``p_meas - p_pred`` per pose and axis, shape ``(m, 3)`` [m] (in ``ref``).
+        rotation_error: ``log3(R_pred^T R_meas)`` per pose and axis, shape ``(m, 3)`` [rad] (in
+            the predicted frame), or None.
+    """
+
+    translation: np.ndarray
+    rotation: np.ndarray | None
+    position_error: np.ndarray | None = None
+    rotation_error: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("translation", "rotation", "position_error", "rotation_error"):
+            a = getattr(self, name)
+            if a is not None:
+                a = np.array(a, dtype=float)
+                a.setflags(write=False)
+                object.__setattr__(self, name, a)
+
+    @property
+    def rms_translation(self) -> float:
+        """RMS translation error [m]."""
+        return float(np.sqrt(np.mean(self.translation**2)))
+
+    @property
+    def rms_rotation(self) -> float | None:
+        """RMS rotation error [rad], None for position-only data."""
+        if self.rotation is None:
+            return None
+        return float(np.sqrt(np.mean(self.rotation**2)))
+
+    @property
+    def poses(self) -> int:
+        """Number of poses."""
+        return int(self.translation.size)
+
+    def percentile(self, q: float, rotation: bool = False) -> float | None:
+        """``q``-th percentile of the translation (or rotation) errors [m or rad]."""
+        errors = self.rotation if rotation else self.translation
+        return None if errors is None else percentile(errors, q)
+
+    def maximum(self, rotation: bool = False) -> float | None:
+        """Largest translation (or rotation) error [m or rad]."""
+        errors = self.rotation if rotation else self.translation
+        return None if errors is None else float(np.max(errors))
+
+    def axis_rms(self) -> dict[str, float]:
+        """RMS of each component: ``x y z`` [m] (in ``ref``) and ``rx ry rz`` [rad] (in the predicted frame)."""
+        out: dict[str, float] = {}
+        for names, a in (("xyz", self.position_error), (("rx", "ry", "rz"), self.rotation_error)):
+            if a is not None:
+                out.update({n: float(v) for n, v in zip(names, np.sqrt(np.mean(a**2, axis=0)), strict=True)})
+        return out
+
+    def to_dict(self) -> dict:
+        """RMS, 95th percentile and maximum of the norms and the RMS per axis [m, rad]."""
+        return {
+            "rms_translation_m": self.rms_translation,
+            "p95_translation_m": self.percentile(95),
+            "max_translation_m": self.maximum(),
+            "rms_rotation_rad": self.rms_rotation,
+            "p95_rotation_rad": self.percentile(95, rotation=True),
+            "max_rotation_rad": self.maximum(rotation=True),
+            "rms_per_axis": self.axis_rms(),
+        }
+
+    def per_pose(self) -> dict:
+        """Per-pose residuals per axis: ``position_m`` ``(m, 3)`` and ``rotation_rad`` ``(m, 3)`` or None."""
+        pos = self.position_error
+        rot = self.rotation_error
+        return {
+            "position_m": None if pos is None else pos.tolist(),
+            "rotation_rad": None if rot is None else rot.tolist(),
+        }
+
+    @classmethod
+    def of(cls, ev: Evaluation) -> ErrorStats:
+        """Statistics of an evaluation."""
+        rot = None if ev.rotation_error is None else _row_norms(ev.rotation_error)
+        return cls(_row_norms(ev.position_error), rot, ev.position_error, ev.rotation_error)
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """Everything a calibration produced.
+
+    Attributes:
+        model: The calibration model (robot + parameter set).
+        nominal: Starting values (the parameter set's nominal values) [m, rad].
+        values: Identified values [m, rad].
+        std: Standard deviation per parameter name (identifiable, not at a bound) [m, rad].
+        at_bound: Names of free parameters that ended at a bound.
+        identifiability: The analysis before solving.
+        uncertainty: Covariance of the identifiable parameters not at a bound.
+        solver: Solver outcome.
+        identification: Errors ``(before, after)`` on the identification poses.
+        verification: Errors ``(before, after)`` on the verification poses, or None.
+        warnings: Notes emitted on the way (also logged on the ``pincal`` logger).
+        released: Fixed members of dependent groups released again because a partner hit a
+            bound (solved by minimum-norm steps; no individual std).
+        workspace_prior: The workspace prior applied, or None.
+        blocks: With a list of measurement blocks (several kinds), each block's RMS in its own
+            unit (m or px) before and after; empty for a single pose set.
+    """
+
+    model: CalibrationModel
+    nominal: np.ndarray
+    values: np.ndarray
+    std: dict[str, float]
+    at_bound: tuple[str, ...]
+    identifiability: Identifiability
+    uncertainty: Uncertainty
+    solver: SolverResult
+    identification: tuple[ErrorStats, ErrorStats]
+    verification: tuple[ErrorStats, ErrorStats] | None
+    warnings: tuple[str, ...] = field(default=())
+    released: tuple[str, ...] = field(default=())
+    workspace_prior: WorkspacePrior | None = None
+    blocks: tuple[BlockStats, ...] = ()
+
+    def __post_init__(self) -> None:
+        freeze_field(self, "nominal", float)
+        freeze_field(self, "values", float)
+
+    @property
+    def parameters(self) -> ParameterSet:
+        """The parameter set (nominal values = starting point)."""
+        return self.model.parameters
+
+    def value(self, name: str) -> float:
+        """Identified value of ``name`` [m or rad]."""
+        return float(self.values[self.parameters.index(name)])
+
+    def calibrated_model(self) -> pin.Model:
+        """Twin model with the identified placements."""
+        return self.model.apply(self.values)
+
+    def base_pose(self) -> pin.SE3:
+        """Identified ``T_base_ref``."""
+        return self.model.base_pose(self.values)
+
+    # -- for people and programs -------------------------------------------------------------
+
+    def __repr__(self) -> str:
+        ident = self.identifiability
+        b, a = self.identification
+        text = (
+            f"CalibrationResult(robot={self.model.robot.name!r}, preset={self.parameters.name!r}, "
+            f"{len(ident.names)} free / {len(ident.identifiable)} identified, "
+            f"identification {a.poses} poses {b.rms_translation * 1e3:.3f} -> {a.rms_translation * 1e3:.3f} mm"
+        )
+        if self.verification is not None:
+            vb, va = self.verification
+            text += f", verification {va.poses} poses {vb.rms_translation * 1e3:.3f} -> "
+            text += f"{va.rms_translation * 1e3:.3f} mm"
+        return text + f", {'converged' if self.solver.converged else 'NOT converged'})"
+
+    def concerns(self) -> tuple[str, ...]:
+        """Why the calibration may not have helped: no convergence, worse than nominal on verification.
+
+        Empty when neither applies. ``pincal calibrate --check`` exits with status 3 on any.
+        """
+        out = []
+        sol = self.solver
+        if not sol.converged:
+            out.append(
+                f"the solver did not converge ({sol.status} after {sol.iterations} iterations): "
+                "the identified values are not a least-squares minimum"
+            )
+        if self.verification is not None:
+            before, after = self.verification
+            worse = []
+            if after.rms_translation > before.rms_translation:
+                worse.append(f"translation {before.rms_translation * 1e3:.3f} -> {after.rms_translation * 1e3:.3f} mm")
+            if before.rms_rotation is not None and after.rms_rotation is not None:
+                if after.rms_rotation > before.rms_rotation:
+                    worse.append(f"rotation {before.rms_rotation * 1e3:.3f} -> {after.rms_rotation * 1e3:.3f} mrad")
+            if worse:
+                out.append(
+                    f"the calibrated model is worse than the nominal one on the {after.poses} verification poses "
+                    f"(RMS {', '.join(worse)}): do not use it; try another preset (--preset auto) or more poses"
+                )
+        return tuple(out)
+
+    def summary(self) -> str:
+        """A few lines for people: robot, model, RMS before -> after (mm, mrad), solver, concerns."""
+        ident = self.identifiability
+        lines = [
+            f"{self.model.robot.name}, measured frame {self.model.robot.frame}, preset {self.parameters.name}: "
+            f"{len(ident.names)} free parameters, {len(ident.identifiable)} identified"
+            + (f", {len(self.at_bound)} at a bound" if self.at_bound else "")
+        ]
+        sets = [("identification", self.identification)]
+        if self.verification is not None:
+            sets.append(("verification", self.verification))
+        for name, (b, a) in sets:
+            line = f"  {name} ({a.poses} poses): RMS {b.rms_translation * 1e3:.3f} -> {a.rms_translation * 1e3:.3f} mm"
+            if b.rms_rotation is not None and a.rms_rotation is not None:
+                line += f", {b.rms_rotation * 1e3:.3f} -> {a.rms_rotation * 1e3:.3f} mrad"
+            lines.append(line)
+        sol = self.solver
+        lines.append(
+            f"  solver {sol.method}: {'converged' if sol.converged else 'NOT converged'} ({sol.status}), "
+            f"{sol.iterations} iterations"
+        )
+        lines += [f"  WARNING: {c}" for c in self.concerns()]
+        return "\n".join(lines)
+
+    def _repr_html_(self) -> str:
+        """The summary and the free parameters as an HTML table (Jupyter)."""
+        rows = []
+        for i, p in enumerate(self.parameters):
+            if not p.free:
+                continue
+            k, unit = (1e3, "mm") if p.unit == "m" else (1e3, "mrad")
+            std = self.std.get(p.name)
+            cells = (
+                p.name,
+                unit,
+                f"{self.nominal[i] * k:.4f}",
+                f"{self.values[i] * k:.4f}",
+                f"{(self.values[i] - self.nominal[i]) * k:+.4f}",
+                "" if std is None else f"{std * k:.3g}",
+            )
+            rows.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")
+        head = "".join(f"<th>{h}</th>" for h in ("parameter", "unit", "nominal", "identified", "change", "std"))
+        shown = rows[:60] + ([f"<tr><td colspan=6>... {len(rows) - 60} more</td></tr>"] if len(rows) > 60 else [])
+        return f"<pre>{html.escape(self.summary())}</pre><table><tr>{head}</tr>" + "".join(shown) + "</table>"
+
+    def to_dict(self) -> dict:
+        """The result JSON's body (DESIGN): parameters, RMS, statistics, identifiability, solver, ...
+
+        Numbers in SI units (m, rad); undefined numbers are NaN here and ``null`` in the file
+        (:func:`pincal.calibration.result_file.result_json`).
+        """
+        ident = self.identifiability
+        return {
+            "robot": self.model.robot.name,
+            "preset": self.parameters.name,
+            "frame": self.model.robot.frame,
+            "parameters": self._parameters_dict(),
+            "rms": self._rms_dict(),
+            "statistics": self._statistics_dict(),
+            "identifiability": {
+                "n_free": len(ident.names),
+                "rank": ident.rank,
+                "condition_number": _finite(ident.condition_number),
+                "dependent_groups": [list(g) for g in ident.groups],
+                "fixed": [n for n in ident.fixed if n not in self.released],
+                "released": list(self.released),
+                "singular_values": [float(s) for s in ident.singular_values],
+                "observability": {"O1": ident.O1, "O3": ident.O3, "O4": ident.O4},
+                "rtol": ident.rtol,
+            },
+            "uncertainty": self._uncertainty_dict(),
+            "solver": {
+                "method": self.solver.method,
+                "iterations": self.solver.iterations,
+                "evaluations": self.solver.evaluations,
+                "converged": self.solver.converged,
+                "status": self.solver.status,
+                "seconds": self.solver.seconds,
+            },
+            "regularization": self._regularization_dict(),
+            "length_m_per_rad": self.model.length,
+            "base": base_values(self.base_pose()),
+            "warnings": list(self.warnings),
+            "concerns": list(self.concerns()),
+        }
+
+    def std_note(self, name: str) -> str:
+        """Why parameter ``name`` has no standard deviation ('' when it has one)."""
+        p = self.parameters[name]
+        if name in self.std:
+            return ""
+        if not p.free:
+            return "fixed"
+        if name in self.released:
+            return "released: dependent group, no individual std"
+        if name not in self.identifiability.identifiable:
+            return "not identifiable: dependent group"
+        if name in self.at_bound:
+            return "at a bound"
+        groups = [g for g in self.identifiability.groups if g[0] in self.released and name in g]
+        return "member of a released dependent group" if groups else "no std"
+
+    def _parameters_dict(self) -> dict:
+        ident = self.identifiability
+        out = {}
+        for i, p in enumerate(self.parameters):
+            out[p.name] = {
+                "nominal": float(self.nominal[i]),
+                "value": float(self.values[i]),
+                "std": _finite(self.std.get(p.name)),
+                "unit": p.unit,
+                "free": p.free,
+                "identifiable": p.name in ident.identifiable,
+                "at_bound": p.name in self.at_bound,
+                "kind": p.kind.value,
+                "owner": p.owner,
+                "lower": _finite(p.lower),
+                "upper": _finite(p.upper),
+                "std_note": self.std_note(p.name),
+            }
+        return out
+
+    def _sets(self) -> list[tuple[str, tuple[ErrorStats, ErrorStats]]]:
+        sets = [("identification", self.identification)]
+        if self.verification is not None:
+            sets.append(("verification", self.verification))
+        return sets
+
+    def _rms_dict(self) -> dict:
+        return {
+            name: {
+                "before": {"translation_m": b.rms_translation, "rotation_rad": b.rms_rotation},
+                "after": {"translation_m": a.rms_translation, "rotation_rad": a.rms_rotation},
+                "poses": a.poses,
+            }
+            for name, (b, a) in self._sets()
+        }
+
+    def _statistics_dict(self) -> dict:
+        return {name: {"before": b.to_dict(), "after": a.to_dict()} for name, (b, a) in self._sets()}
+
+    def per_pose(self, labels: dict[str, tuple[str, ...]] | None = None) -> dict:
+        """Per-pose residuals per axis of each set, before and after (``labels``: set name -> pose labels)."""
+        out = {}
+        for name, (b, a) in self._sets():
+            out[name] = {
+                "labels": list((labels or {}).get(name, ())) or None,
+                "before": b.per_pose(),
+                "after": a.per_pose(),
+            }
+        return out
+
+    def _uncertainty_dict(self) -> dict:
+        unc = self.uncertainty
+        return {
+            "sigma_m": _finite(unc.sigma),
+            "dof": unc.dof,
+            "names": list(unc.names),
+            "correlation": [[_finite(float(c)) for c in row] for row in unc.correlation],
+            "high_correlations": [[a, b, c] for a, b, c in unc.high_pairs],
+        }
+
+    def _regularization_dict(self) -> dict:
+        w = self.workspace_prior
+        if w is None:
+            return {"kind": "none"}
+        return {
+            "kind": "workspace",
+            "kappa_m2": w.kappa,
+            "sigma_m": w.sigma,
+            "prior_rms_m": w.prior_rms,
+            "effective_parameters": w.effective_parameters,
+            "log_evidence": w.log_evidence,
+            "parameters": list(w.names),
+            "excitation_ratio": [float(x) for x in w.excitation],
+            "shrink_factor": [float(x) for x in w.shrink],
+            "samples": w.samples,
+            "source": w.source,
+            "seed": w.seed if w.source == "joint limits" else None,
+        }
+
+
+def _finite(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)

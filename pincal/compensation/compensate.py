@@ -1,0 +1,426 @@
+"""Compensation: corrected commands for a controller that keeps its nominal kinematics.
+
+Most controllers cannot load a calibrated URDF; a calibration pays off on them only if the
+commands they receive are corrected (what commercial calibration tools call "filtering" a
+program). Two kinds of program:
+
+* **joint configurations** ``q`` that the user commands with the nominal model. What the user
+  meant is the nominal pose of the measured frame in the measurement frame,
+  ``T_t = T_ref_ee(theta_nominal, q)`` (:meth:`CalibrationModel.predict`); the corrected
+  configuration ``q'`` solves ``T_ref_ee(theta_calibrated, q') = T_t`` as closely as the robot
+  allows, from ``q``.
+* **Cartesian targets** ``T_t`` of the measured frame in ``ref``. The nominal solution is the
+  configuration the controller's nominal model gives for ``T_t``; the corrected ``q'`` reaches
+  ``T_t`` under the calibrated model, from it; the *filtered* target is the pose that the
+  nominal model maps to ``q'``, ``T_ref_ee(theta_nominal, q')``: sent to a controller that only
+  accepts Cartesian targets, its own nominal inverse kinematics returns ``q'``.
+
+Both solve the inverse kinematics of :mod:`pincal.compensation.inverse_kinematics` (least squares on the
+identification's residual, rotation weighted by the calibration's characteristic length
+``L``, inside the joint limits). Because ``ref`` is the reference, a corrected base frame
+``T_base_ref`` is compensated too: the tool goes where the nominal model put it relative to
+``ref`` (the workcell), not relative to the robot's base.
+
+Status of each target (``STATUSES``): ``ok`` when the remaining error is within the
+tolerances (default 0.1 mm and 1 mrad: with ``L = 0.1 m`` the same weight in the residual) and
+the command is inside the joint limits; otherwise the target is reported, never returned as if
+reached. A robot with fewer degrees of freedom than the target (the linkage: 4 joints, a 6-D
+pose) reaches the least-squares closest pose; when that is farther than the tolerances the
+target is ``not_reached`` (``position_only`` asks for the position alone).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from pincal.compensation.inverse_kinematics import MAX_ITERATIONS, IKSolution, InverseKinematics
+from pincal.compensation.targets import TargetSet, read_targets
+from pincal.exceptions import DataError, UsageError
+from pincal.geometry.rigid import matrix_to_quat
+from pincal.kinds.pose_set import PoseSet
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.configurations import COMPENSATION_COLUMNS, ConfigurationSet, read_configurations
+from pincal.model.robot import Robot
+
+log = logging.getLogger(__name__)
+
+#: What each status means.
+STATUSES = {
+    "ok": "reached within the tolerances, inside the joint limits",
+    "not_reached": "the closest pose the robot can take is farther than the tolerances",
+    "at_limit": "farther than the tolerances with a joint on its limit: the target needs a configuration outside",
+    "outside_limits": "the given configuration is outside the joint limits (the command itself is invalid)",
+}
+#: Default tolerance on the remaining position error [m].
+POSITION_TOLERANCE = 1e-4
+#: Default tolerance on the remaining rotation error [rad].
+ROTATION_TOLERANCE = 1e-3
+#: Extra starts of the nominal inverse kinematics of a Cartesian target without a given start.
+RESTARTS = 8
+#: Failed targets named one by one in the log (the rest are counted).
+LOGGED_FAILURES = 10
+#: Extra columns of the output after the joints (DESIGN, "Compensation"), then the filtered target.
+ERROR_COLUMNS, FILTERED_COLUMNS = COMPENSATION_COLUMNS[:4], COMPENSATION_COLUMNS[4:]
+
+
+class Calibrated(Protocol):
+    """What compensation needs of a calibration (a ``CalibrationResult`` or a loaded result JSON)."""
+
+    @property
+    def model(self) -> CalibrationModel: ...
+
+    @property
+    def nominal(self) -> np.ndarray: ...
+
+    @property
+    def values(self) -> np.ndarray: ...
+
+
+@dataclass(frozen=True, eq=False)
+class Compensation:
+    """Corrected commands, one per target, in the order given.
+
+    Attributes:
+        mode: ``joints`` (configurations given) or ``poses`` (Cartesian targets given).
+        joint_names: The robot's independent joints, in column order.
+        labels: The targets' labels (the input's ``config`` column).
+        q: Corrected configurations, shape ``(n, nq)`` [rad or m].
+        start: Nominal solutions the solves started from (``joints``: the given
+            configurations), shape ``(n, nq)``.
+        position_error: Remaining ``|p_t - p(q)|`` under the calibrated model, shape ``(n,)`` [m].
+        rotation_error: Remaining ``|log3(R(q)^T R_t)|``, shape ``(n,)`` [rad], or None
+            (position only).
+        iterations: Damped least-squares steps of each corrected solve, shape ``(n,)``.
+        status: One of :data:`STATUSES` per target.
+        notes: Why a target failed (joints on or beyond a limit), ``""`` when it did not.
+        target_position: Target positions ``p_ref_ee``, shape ``(n, 3)`` [m].
+        target_rotation: Target rotations, shape ``(n, 3, 3)``, or None (position only).
+        filtered_position: ``poses``: filtered target positions, shape ``(n, 3)`` [m]; else None.
+        filtered_rotation: ``poses`` with orientations: filtered rotations ``(n, 3, 3)``; else None.
+        position_tolerance: Tolerance on the position error [m].
+        rotation_tolerance: Tolerance on the rotation error [rad].
+    """
+
+    mode: str
+    joint_names: tuple[str, ...]
+    labels: tuple[str, ...]
+    q: np.ndarray
+    start: np.ndarray
+    position_error: np.ndarray
+    rotation_error: np.ndarray | None
+    iterations: np.ndarray
+    status: tuple[str, ...]
+    notes: tuple[str, ...]
+    target_position: np.ndarray
+    target_rotation: np.ndarray | None
+    filtered_position: np.ndarray | None = None
+    filtered_rotation: np.ndarray | None = None
+    position_tolerance: float = POSITION_TOLERANCE
+    rotation_tolerance: float = ROTATION_TOLERANCE
+
+    def __post_init__(self) -> None:
+        for name in (
+            "q",
+            "start",
+            "position_error",
+            "rotation_error",
+            "iterations",
+            "target_position",
+            "target_rotation",
+            "filtered_position",
+            "filtered_rotation",
+        ):
+            value = getattr(self, name)
+            if value is not None:
+                arr = np.array(value)
+                arr.setflags(write=False)
+                object.__setattr__(self, name, arr)
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def __repr__(self) -> str:
+        return f"Compensation({len(self)} {self.mode} targets, {len(self.failed)} failed)"
+
+    @property
+    def failed(self) -> tuple[str, ...]:
+        """Labels of the targets whose status is not ``ok``."""
+        return tuple(label for label, s in zip(self.labels, self.status, strict=True) if s != "ok")
+
+    @property
+    def configurations(self) -> ConfigurationSet:
+        """The corrected configurations as a configuration set (same labels, same order)."""
+        return ConfigurationSet(self.joint_names, self.labels, self.q)
+
+    def summary(self) -> str:
+        """Counts per status and the remaining errors, in a few lines (mm, mrad)."""
+        counts = {s: self.status.count(s) for s in STATUSES if s in self.status}
+        lines = [
+            f"compensated {len(self)} {'configurations' if self.mode == 'joints' else 'Cartesian targets'}: "
+            + ", ".join(f"{k} {s}" for s, k in counts.items())
+            + f" (tolerances {self.position_tolerance * 1e3:g} mm, {self.rotation_tolerance * 1e3:g} mrad)"
+        ]
+        pe = self.position_error * 1e3
+        text = f"remaining position error median {np.median(pe):.4f} mm, max {pe.max():.4f} mm"
+        if self.rotation_error is not None:
+            re = self.rotation_error * 1e3
+            text += f"; rotation median {np.median(re):.4f} mrad, max {re.max():.4f} mrad"
+        lines.append(text + f"; at most {int(self.iterations.max())} iterations")
+        if self.failed:
+            shown = ", ".join(self.failed[:LOGGED_FAILURES])
+            more = f" and {len(self.failed) - LOGGED_FAILURES} more" if len(self.failed) > LOGGED_FAILURES else ""
+            lines.append(f"not reached: {shown}{more} (see the status column)")
+        return "\n".join(lines)
+
+
+def _check_tolerance(value: float, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 or not math.isfinite(value):
+        raise UsageError(f"{what} tolerance must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def _calibration(result: Calibrated | str | Path) -> Calibrated:
+    if isinstance(result, (str, Path)):
+        from pincal.calibration.result_file import load_result
+
+        return load_result(result)
+    for name in ("model", "nominal", "values"):
+        if not hasattr(result, name):
+            raise UsageError(
+                f"compensate needs a calibration result (pincal.calibrate, load_result or a result JSON path); "
+                f"got {type(result).__name__} without .{name}"
+            )
+    return result
+
+
+def _configurations(configurations: ConfigurationSet | np.ndarray | str | Path, robot: Robot) -> ConfigurationSet:
+    """The given configurations with the robot's joint columns, in its order."""
+    if isinstance(configurations, (str, Path)):
+        return read_configurations(configurations, robot.joint_names)
+    if not isinstance(configurations, ConfigurationSet):
+        q = np.atleast_2d(np.asarray(configurations, dtype=float))
+        if q.ndim != 2 or q.shape[1] != robot.nq:
+            joints = ", ".join(robot.joint_names)
+            raise DataError(f"configurations have shape {q.shape}, expected (n, {robot.nq}) for joints {joints}")
+        return ConfigurationSet.of(robot.joint_names, q)
+    missing = [j for j in robot.joint_names if j not in configurations.joint_names]
+    if missing:
+        raise DataError(
+            f"configurations lack the joints {', '.join(missing)} of robot {robot.name}; "
+            f"they have {', '.join(configurations.joint_names)}",
+            configurations.source,
+        )
+    idx = [configurations.joint_names.index(j) for j in robot.joint_names]
+    return ConfigurationSet(robot.joint_names, configurations.labels, configurations.q[:, idx], configurations.source)
+
+
+def _targets(poses: object) -> TargetSet:
+    if isinstance(poses, (str, Path)):
+        return read_targets(poses)
+    if isinstance(poses, PoseSet):
+        return TargetSet.from_pose_set(poses)
+    if not isinstance(poses, TargetSet):
+        raise UsageError(f"poses must be a TargetSet, a PoseSet or a targets CSV path; got {type(poses).__name__}")
+    return poses
+
+
+def _seeds(targets: TargetSet, robot: Robot) -> np.ndarray | None:
+    """The targets' starting configurations in the robot's joint order, or None."""
+    if targets.seeds is None:
+        return None
+    missing = [j for j in robot.joint_names if j not in targets.joint_names]
+    unknown = [j for j in targets.joint_names if j not in robot.joint_names]
+    if missing or unknown:
+        raise DataError(
+            f"target columns {', '.join(targets.joint_names)} are not the joints of robot {robot.name} "
+            f"({', '.join(robot.joint_names)}); give all of them, or none, beside config,x,y,z[,qx,qy,qz,qw]",
+            targets.source,
+        )
+    return targets.seeds[:, [targets.joint_names.index(j) for j in robot.joint_names]]
+
+
+def _cost(sol: IKSolution, length: float) -> float:
+    return sol.position_error**2 + (length * (sol.rotation_error or 0.0)) ** 2
+
+
+def _nominal_solutions(
+    ik: InverseKinematics, targets: TargetSet, rotation: np.ndarray | None, tol: tuple[float, float]
+) -> np.ndarray:
+    """The nominal model's configuration for each target: what the uncompensated controller commands.
+
+    Each solve starts from the target's given configuration, else from the previous target's
+    solution (a program moves on), the first from the middle of the joint limits; without a
+    given start, a solve that misses the tolerances is restarted from up to ``RESTARTS`` seeded
+    configurations inside the limits: the first within the tolerances, else the closest, is kept.
+    """
+    seeds = _seeds(targets, ik.robot)
+    rng = np.random.default_rng(0)
+    lo = np.where(np.isfinite(ik.lower), ik.lower, -math.pi)
+    hi = np.where(np.isfinite(ik.upper), ik.upper, math.pi)
+    previous = 0.5 * (lo + hi)
+    out = np.empty((len(targets), ik.robot.nq))
+    for i in range(len(targets)):
+        R = None if rotation is None else rotation[i]
+        start = previous if seeds is None else seeds[i]
+        best = ik.solve(start, targets.position[i], R)
+        if seeds is None and not best.within(*tol):
+            for q0 in rng.uniform(lo, hi, size=(RESTARTS, lo.size)):
+                sol = ik.solve(q0, targets.position[i], R)
+                if _cost(sol, ik.length) < _cost(best, ik.length):
+                    best = sol
+                if best.within(*tol):
+                    break
+        out[i] = previous = best.q
+    return out
+
+
+def _status(sol: IKSolution, outside: tuple[str, ...], tol: tuple[float, float], deficit: str = "") -> tuple[str, str]:
+    """Status and note of one corrected command (see :data:`STATUSES`); ``deficit`` explains a closest pose."""
+    if outside:
+        return "outside_limits", "; ".join(outside)
+    if sol.within(*tol):
+        return "ok", ""
+    if sol.at_limit:
+        return "at_limit", "; ".join(sol.at_limit)
+    if not sol.converged:
+        return "not_reached", "the solver did not converge"
+    if sol.singular:
+        return (
+            "not_reached",
+            "near-singular configuration: not reachable near this command (workspace edge or a singularity)",
+        )
+    return "not_reached", deficit
+
+
+def _log_failures(comp: Compensation) -> None:
+    failed = [i for i, s in enumerate(comp.status) if s != "ok"]
+    for i in failed[:LOGGED_FAILURES]:
+        rot = "" if comp.rotation_error is None else f", {comp.rotation_error[i] * 1e3:.3f} mrad"
+        note = f" ({comp.notes[i]})" if comp.notes[i] else ""
+        log.warning(
+            "target %d (%s): %s: %.4f mm%s from the target%s",
+            i + 1,
+            comp.labels[i],
+            comp.status[i],
+            comp.position_error[i] * 1e3,
+            rot,
+            note,
+        )
+    if len(failed) > LOGGED_FAILURES:
+        log.warning("... and %d more targets not reached (see the status column)", len(failed) - LOGGED_FAILURES)
+
+
+def compensate(
+    result: Calibrated | str | Path,
+    configurations: ConfigurationSet | np.ndarray | str | Path | None = None,
+    poses: TargetSet | PoseSet | str | Path | None = None,
+    *,
+    position_only: bool = False,
+    position_tolerance: float = POSITION_TOLERANCE,
+    rotation_tolerance: float = ROTATION_TOLERANCE,
+    max_iterations: int = MAX_ITERATIONS,
+) -> Compensation:
+    """Corrected commands for a controller with the nominal kinematics (see the module docstring).
+
+    Args:
+        result: The calibration: a ``CalibrationResult``, a loaded result
+            (:func:`pincal.calibration.result_file.load_result`) or the path of a result JSON.
+        configurations: Joint configurations commanded with the nominal model: a configuration
+            set, an array ``(n, nq)`` in the robot's joint order, or a configurations CSV.
+        poses: Cartesian targets of the measured frame in ``ref``: a target set, a pose set (its
+            measurements are the targets, its joint readings their starts) or a targets CSV.
+        position_only: Match the position of the measured frame only (orientations ignored).
+        position_tolerance: A target is reached when the remaining position error is at most
+            this [m] ...
+        rotation_tolerance: ... and the remaining rotation error at most this [rad].
+        max_iterations: Solver iterations per target.
+
+    Returns:
+        The corrected commands, their remaining errors and a status per target. Targets not
+        reached are also logged (at WARNING, the first ``LOGGED_FAILURES`` by name).
+
+    Raises:
+        UsageError: Neither or both of ``configurations`` and ``poses``; a tolerance <= 0.
+        DataError: Configurations or targets that do not fit the result's robot.
+    """
+    if (configurations is None) == (poses is None):
+        raise UsageError("give either configurations (joints) or poses (Cartesian targets), not both or neither")
+    tol = (_check_tolerance(position_tolerance, "position"), _check_tolerance(rotation_tolerance, "rotation"))
+    calib = _calibration(result)
+    model = calib.model
+    nominal = InverseKinematics(model, calib.nominal, max_iterations)
+    calibrated = InverseKinematics(model, calib.values, max_iterations)
+    robot = model.robot
+    R_t: np.ndarray | None
+    if configurations is not None:
+        cs = _configurations(configurations, robot)
+        labels, start = cs.labels, np.array(cs.q)
+        R_t, p_t = nominal.poses(start)
+        outside = [nominal.limits(q, outside=True) for q in start]
+    else:
+        targets = _targets(poses)
+        labels, p_t, R_t = targets.labels, np.array(targets.position), targets.rotation
+        start = _nominal_solutions(nominal, targets, None if position_only else R_t, tol)
+        outside = [() for _ in labels]
+    aim = None if position_only else R_t
+    sols = [calibrated.solve(start[i], p_t[i], None if aim is None else aim[i]) for i in range(len(labels))]
+    deficit = "" if aim is None or robot.nq >= 6 else f"closest pose: {robot.nq} joints cannot set a 6-D pose"
+    status, notes = zip(*(_status(s, o, tol, deficit) for s, o in zip(sols, outside, strict=True)), strict=True)
+    filtered = None if configurations is not None else nominal.poses(np.array([s.q for s in sols]))
+    comp = Compensation(
+        mode="joints" if configurations is not None else "poses",
+        joint_names=robot.joint_names,
+        labels=tuple(labels),
+        q=np.array([s.q for s in sols]).reshape(len(labels), robot.nq),
+        start=start,
+        position_error=np.array([s.position_error for s in sols]),
+        rotation_error=None if aim is None else np.array([s.rotation_error for s in sols]),
+        iterations=np.array([s.iterations for s in sols], dtype=int),
+        status=tuple(status),
+        notes=tuple(notes),
+        target_position=p_t,
+        target_rotation=R_t,
+        filtered_position=None if filtered is None else filtered[1],
+        filtered_rotation=None if filtered is None or R_t is None else filtered[0],
+        position_tolerance=tol[0],
+        rotation_tolerance=tol[1],
+    )
+    _log_failures(comp)
+    return comp
+
+
+def compensation_csv(comp: Compensation) -> str:
+    """The output CSV (DESIGN): the configurations CSV with the error columns (and the filtered target).
+
+    ``config,<joints>,position_error_m,rotation_error_rad,iterations,status`` then, for
+    Cartesian targets, ``fx,fy,fz`` and, when the targets have orientations, ``fqx,fqy,fqz,fqw``.
+    ``rotation_error_rad`` is empty for position-only targets. Full precision.
+    """
+    fh = io.StringIO()
+    w = csv.writer(fh, lineterminator="\n")
+    header = ["config", *comp.joint_names, *ERROR_COLUMNS]
+    quat = None
+    if comp.filtered_position is not None:
+        header += FILTERED_COLUMNS[:3]
+        if comp.filtered_rotation is not None:
+            header += FILTERED_COLUMNS[3:]
+            quat = matrix_to_quat(comp.filtered_rotation)
+    w.writerow(header)
+    for i, label in enumerate(comp.labels):
+        rot = "" if comp.rotation_error is None else repr(float(comp.rotation_error[i]))
+        row = [label, *(repr(float(v)) for v in comp.q[i]), repr(float(comp.position_error[i])), rot]
+        row += [str(int(comp.iterations[i])), comp.status[i]]
+        if comp.filtered_position is not None:
+            row += [repr(float(v)) for v in comp.filtered_position[i]]
+        if quat is not None:
+            row += [repr(float(v)) for v in quat[i]]
+        w.writerow(row)
+    return fh.getvalue()

@@ -1,0 +1,101 @@
+"""Prior blocks: Gaussian priors on single parameters, and the workspace prior.
+
+* :class:`GaussianPriorBlock`: a row ``sigma_noise * (theta_i - mean_i) / std_i`` per free
+  parameter with a prior (a prior is worth ``(sigma_noise / std_i)^2`` of information).
+* :class:`WorkspacePriorBlock`: the rows ``R dz`` of the empirical-Bayes workspace prior
+  (:mod:`pincal.calibration.workspace_prior`), ``dz = (theta - nominal) / scale`` over its columns.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pincal.estimation.problem import Rows
+from pincal.model.parameters import ParameterSet
+
+#: Noise level turning priors into residual rows [m] (Polaris marker RMS).
+DEFAULT_PRIOR_NOISE = 0.35e-3
+
+
+def _scatter(values: np.ndarray, at: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """Columns ``at`` of ``values`` (rows x len(at)) placed into a (rows x len(columns)) matrix."""
+    J = np.zeros((values.shape[0], columns.size))
+    pos = {int(c): k for k, c in enumerate(columns)}
+    for k, c in enumerate(at):
+        if int(c) in pos:
+            J[:, pos[int(c)]] = values[:, k]
+    return J
+
+
+class _PriorBlock:
+    """Rows ``W (theta[index] - mean)`` of a prior: linear, data-independent, Jacobian ``W``."""
+
+    name = "prior"
+    measurement = False
+    index: np.ndarray
+    mean: np.ndarray
+    weights: np.ndarray  # (rows, len(index))
+
+    def evaluate(
+        self,
+        theta: np.ndarray,
+        columns: np.ndarray,
+        jacobian: bool = True,
+        kinematic: bool = False,
+    ) -> Rows:
+        """The prior's rows and their Jacobian over ``columns``."""
+        r = self._rows(np.asarray(theta)[self.index] - self.mean)
+        return Rows(r, _scatter(self.weights, self.index, columns) if jacobian else None)
+
+    def _rows(self, d: np.ndarray) -> np.ndarray:
+        return self.weights @ d
+
+
+class GaussianPriorBlock(_PriorBlock):
+    """Gaussian priors of the free parameters of a set, as residual rows.
+
+    Args:
+        parameters: The parameter set (priors of free parameters are used).
+        noise: Measurement noise giving the priors their weight [m], > 0.
+    """
+
+    name = "priors"
+
+    def __init__(self, parameters: ParameterSet, noise: float = DEFAULT_PRIOR_NOISE):
+        self.noise = float(noise)
+        self.index = np.array([i for i, p in enumerate(parameters.parameters) if p.free and p.prior], dtype=int)
+        priors = [parameters.parameters[i].prior for i in self.index]
+        self.mean = np.array([p.mean for p in priors if p is not None])
+        self.std = np.array([p.std for p in priors if p is not None])
+        self.weights = np.diag(self.noise / self.std)
+
+    def __len__(self) -> int:
+        return int(self.index.size)
+
+    def __repr__(self) -> str:
+        return f"GaussianPriorBlock({len(self)} priors, noise={self.noise} m)"
+
+    def _rows(self, d: np.ndarray) -> np.ndarray:
+        # noise * (theta - mean) / std, in that order (bit-identical to the rows before blocks)
+        return self.noise * d / self.std
+
+
+class WorkspacePriorBlock(_PriorBlock):
+    """The workspace prior's rows ``R dz`` over its columns.
+
+    Args:
+        rows: ``R``, shape ``(k, len(columns))`` [m].
+        columns: Parameter indices of ``dz``.
+        nominal: Prior mean of every parameter (the nominal values) [m, rad].
+        scale: Column scale of ``dz`` (:func:`pincal.estimation.identifiability.scale_columns`).
+    """
+
+    name = "workspace prior"
+
+    def __init__(self, rows: np.ndarray, columns: np.ndarray, nominal: np.ndarray, scale: np.ndarray):
+        self.index = np.asarray(columns, dtype=int)
+        self.weights = np.asarray(rows) / np.asarray(scale)[None, :]
+        self.mean = np.asarray(nominal, dtype=float)[self.index]
+
+    def __repr__(self) -> str:
+        return f"WorkspacePriorBlock({self.weights.shape[0]} rows over {self.index.size} parameters)"

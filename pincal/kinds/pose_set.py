@@ -1,0 +1,359 @@
+"""Pose sets: joint readings with measured poses (or points), and their CSV form.
+
+CSV contract (``DESIGN.md``): ``pose,<independent joints in model order>,x,y,z,qx,qy,qz,qw`` --
+joints [rad or m] after joint-level calibration; the measured pose ``T_ref_ee`` of the tool
+frame in the measurement reference frame, position [m], unit quaternion scalar-last. A
+position-only pose set has ``x,y,z`` and no quaternion columns.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import time
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from pincal.exceptions import DataError
+from pincal.geometry.rigid import quat_to_matrix
+from pincal.io.text import atomic_write, parse_number, read_csv_rows
+
+log = logging.getLogger(__name__)
+
+log = logging.getLogger("pincal")
+
+POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
+#: Quaternions whose norm is off by more than this are rejected; less, renormalised.
+QUAT_NORM_TOL = 1e-2
+#: Pose sets at least this large report reading progress at INFO (smaller ones at DEBUG).
+PROGRESS_POSES = 20_000
+
+
+@dataclass(frozen=True, eq=False)
+class PoseSet:
+    """Measured poses.
+
+    Attributes:
+        joint_names: Joint column names, in model order.
+        labels: One label per pose (the ``pose`` column).
+        q: Joint readings, shape ``(m, n_joints)`` [rad or m].
+        position: Measured positions ``p_ref_ee``, shape ``(m, 3)`` [m].
+        quaternion: Measured orientations ``(qx, qy, qz, qw)``, shape ``(m, 4)``, or ``None``
+            for a position-only set.
+        source: File the set was read from, if any.
+        lines: The file's line number of each pose (empty when not read from a file).
+    """
+
+    joint_names: tuple[str, ...]
+    labels: tuple[str, ...]
+    q: np.ndarray
+    position: np.ndarray
+    quaternion: np.ndarray | None = None
+    source: str | None = None
+    lines: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "joint_names", tuple(self.joint_names))
+        object.__setattr__(self, "labels", tuple(str(x) for x in self.labels))
+        object.__setattr__(self, "lines", tuple(int(x) for x in self.lines))
+        if self.lines and len(self.lines) != len(self.labels):
+            raise DataError(f"{len(self.lines)} line numbers for {len(self.labels)} poses", self.source)
+        m, nj = len(self.labels), len(self.joint_names)
+        q = _array(self.q, (m, nj), "joint readings", self.source)
+        p = _array(self.position, (m, 3), "positions", self.source)
+        object.__setattr__(self, "q", q)
+        object.__setattr__(self, "position", p)
+        checks = [("joint", q), ("position", p)]
+        if self.quaternion is not None:
+            quat = _array(self.quaternion, (m, 4), "quaternions", self.source)
+            checks.append(("quaternion", quat))
+            with np.errstate(over="ignore"):  # absurd values: an inf norm, refused below
+                norms = np.linalg.norm(quat, axis=1)
+            zero = np.flatnonzero(np.isfinite(norms) & (norms < 0.5))
+            if zero.size:
+                raise DataError(
+                    f"quaternions of norm {norms[zero[0]]:.3g} (not rotations) in poses "
+                    f"{', '.join(self.labels[i] for i in zero[:10])}",
+                    self.source,
+                )
+            if np.any(np.abs(norms - 1.0) > 1e-9):
+                quat = quat / norms[:, None]
+            quat.setflags(write=False)
+            object.__setattr__(self, "quaternion", quat)
+        for name, arr in checks:
+            bad = np.flatnonzero(~np.all(np.isfinite(arr), axis=1))
+            if bad.size:
+                raise DataError(
+                    f"non-finite {name} values in poses {', '.join(self.labels[i] for i in bad[:10])}",
+                    self.source,
+                )
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def __repr__(self) -> str:
+        joints = ", ".join(self.joint_names[:8]) + (", ..." if len(self.joint_names) > 8 else "")
+        kind = "points" if self.quaternion is None else "poses"
+        return f"PoseSet({len(self)} {kind}, joints [{joints}], source={self.source!r})"
+
+    @property
+    def position_only(self) -> bool:
+        """True when the set has no orientations."""
+        return self.quaternion is None
+
+    @cached_property
+    def rotation(self) -> np.ndarray:
+        """Measured rotations ``R_ref_ee``, shape ``(m, 3, 3)`` (read-only).
+
+        Converted from the quaternions once: every evaluation of a calibration reads them.
+        """
+        if self.quaternion is None:
+            raise DataError("this pose set is position-only: it has no orientations", self.source)
+        R = quat_to_matrix(self.quaternion)
+        R.setflags(write=False)
+        return R
+
+    @cached_property
+    def _duplicates(self) -> tuple[tuple[str, str], ...]:
+        # found once: a set is checked by every calibration that uses it (its arrays are read-only)
+        return _find_duplicates(self)
+
+    def where(self, i: int) -> str:
+        """Pose ``i`` for messages: its label and, when read from a file, its row."""
+        row = f" (row {self.lines[i]})" if self.lines else ""
+        return f"pose {self.labels[i]!r}{row}"
+
+    def subset(self, indices: Sequence[int] | np.ndarray) -> PoseSet:
+        """The poses at ``indices``."""
+        idx = np.asarray(indices, dtype=int)
+        return PoseSet(
+            self.joint_names,
+            tuple(self.labels[i] for i in idx),
+            self.q[idx],
+            self.position[idx],
+            None if self.quaternion is None else self.quaternion[idx],
+            self.source,
+            tuple(self.lines[i] for i in idx) if self.lines else (),
+        )
+
+    def reordered(self, joint_names: Sequence[str]) -> PoseSet:
+        """The same poses with the joint columns in the order ``joint_names`` (a permutation).
+
+        Raises:
+            DataError: ``joint_names`` is not a permutation of this set's joints.
+        """
+        names = tuple(joint_names)
+        if sorted(names) != sorted(self.joint_names):
+            raise DataError(
+                f"joint columns {', '.join(self.joint_names)} do not match the joints {', '.join(names)}",
+                self.source,
+            )
+        idx = [self.joint_names.index(j) for j in names]
+        return replace(self, joint_names=names, q=self.q[:, idx])
+
+
+def _array(value: object, shape: tuple[int, int], what: str, source: str | None) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise DataError(f"{what} are not numbers", source) from None
+    if arr.shape != shape:
+        raise DataError(f"{what} have shape {arr.shape}, expected {shape}", source)
+    arr.setflags(write=False)
+    return arr
+
+
+def _parse_fast(body: list[list[str]], columns: list[int], width: int) -> np.ndarray | None:
+    """The numbers of ``columns`` of every row in one numpy conversion, or None if any is bad."""
+    if any(len(row) != width for row in body):
+        return None
+    try:
+        # one flat list converts faster than a nested one
+        values = np.array([row[i] for row in body for i in columns], dtype=float).reshape(len(body), len(columns))
+    except ValueError:
+        return None
+    return values if np.isfinite(values).all() else None
+
+
+def _columns(header: list[str], joint_names: Sequence[str] | None, src: str) -> tuple[list[str], tuple[str, ...]]:
+    """Joint columns (in model order when ``joint_names`` is given) and pose columns of a header."""
+    if not header or header[0] != "pose":
+        raise DataError(f"first column must be 'pose', got {header[0] if header else ''!r}", src)
+    dup = sorted(c for c, n in Counter(header).items() if n > 1)
+    if dup:
+        raise DataError(f"duplicated columns {', '.join(dup)}", src)
+    has_quat = all(c in header for c in POSE_COLUMNS[3:])
+    if any(c in header for c in POSE_COLUMNS[3:]) and not has_quat:
+        missing = [c for c in POSE_COLUMNS[3:] if c not in header]
+        raise DataError(f"incomplete quaternion: missing columns {', '.join(missing)}", src)
+    pose_cols = POSE_COLUMNS if has_quat else POSE_COLUMNS[:3]
+    missing = [c for c in pose_cols[:3] if c not in header]
+    if missing:
+        raise DataError(f"missing columns {', '.join(missing)}", src)
+    file_joints = [c for c in header[1:] if c not in pose_cols]
+    if joint_names is not None:
+        expected = list(joint_names)
+        if sorted(file_joints) != sorted(expected):
+            raise DataError(
+                f"joint columns {', '.join(file_joints) or '(none)'} do not match the robot's "
+                f"independent joints {', '.join(expected)}",
+                src,
+            )
+        file_joints = expected
+    if not file_joints:
+        raise DataError("no joint columns", src)
+    return file_joints, pose_cols
+
+
+def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) -> PoseSet:
+    """Read a pose-set CSV.
+
+    Args:
+        path: CSV file.
+        joint_names: Expected joint columns in model order; when given, the file must have
+            exactly these (in any order) and the result is in this order.
+
+    Raises:
+        DataError: Missing file, missing or unknown columns, non-numeric, NaN or infinite
+            values, quaternions far from unit norm (each names the file, row and column; rows
+            are the file's line numbers).
+    """
+    src = str(path)
+    t0 = time.perf_counter()
+    rows = read_csv_rows(path, "pose set", "a header 'pose,<joints>,x,y,z[,qx,qy,qz,qw]'")
+    level = logging.INFO if len(rows) > PROGRESS_POSES else logging.DEBUG
+    log.log(level, "reading %d poses from %s ...", len(rows) - 1, src)
+    header = [c.strip() for c in rows[0][1]]
+    file_joints, pose_cols = _columns(header, joint_names, src)
+    has_quat = len(pose_cols) == len(POSE_COLUMNS)
+    col = {c: i for i, c in enumerate(header)}
+    body = rows[1:]
+    if not body:
+        raise DataError("no poses: the file has a header only", src)
+    names = file_joints + list(pose_cols)
+    lines = np.array([line for line, _ in body])
+    values = _parse_fast([row for _, row in body], [col[name] for name in names], len(header))
+    if values is None:
+        # the cell-by-cell parse finds the first bad row and column and says what is wrong
+        values = np.empty((len(body), len(names)))
+        for r, (line, row) in enumerate(body):
+            if len(row) != len(header):
+                raise DataError(f"row {line} has {len(row)} fields, the header has {len(header)}", src)
+            for k, name in enumerate(names):
+                values[r, k] = parse_number(row[col[name]], line, name, src)
+    labels = [row[0].strip() or str(r + 1) for r, (_, row) in enumerate(body)]
+    # Counter, not labels.count: the latter made reading 200k poses take ten minutes
+    dup_labels = sorted(x for x, k in Counter(labels).items() if k > 1)
+    if dup_labels:
+        raise DataError(f"duplicated pose labels {', '.join(dup_labels[:10])}", src)
+    nj = len(file_joints)
+    quat = None
+    if has_quat:
+        quat = values[:, nj + 3 :]
+        with np.errstate(over="ignore"):  # absurd values: an inf norm, refused as far from 1
+            norms = np.linalg.norm(quat, axis=1)
+        far = np.flatnonzero(np.abs(norms - 1.0) > QUAT_NORM_TOL)
+        if far.size:
+            i = far[0]
+            raise DataError(
+                f"row {lines[i]}: quaternion norm {norms[i]:.6f} is far from 1 "
+                f"({far.size} row(s) off by more than {QUAT_NORM_TOL})",
+                src,
+            )
+        off = np.flatnonzero(np.abs(norms - 1.0) > 1e-6)
+        if off.size:
+            log.warning(
+                "%s: %d quaternion(s) slightly off unit norm renormalised (largest deviation %.2e, row %d)",
+                src,
+                off.size,
+                np.abs(norms - 1).max(),
+                lines[off[0]],
+            )
+    _check_plausible(values[:, :nj], values[:, nj : nj + 3], file_joints, lines, src)
+    poses = PoseSet(
+        tuple(file_joints), tuple(labels), values[:, :nj], values[:, nj : nj + 3], quat, src, tuple(lines.tolist())
+    )
+    log.log(level, "      read %d poses in %.1f s", len(poses), time.perf_counter() - t0)
+    return poses
+
+
+#: Positions and joint values beyond these are not measurements but broken data [m, rad].
+MAX_POSITION_M = 1e6
+MAX_JOINT = 1e6
+#: A median distance from the measurement frame beyond this means millimetres, not metres [m].
+MM_SUSPECT_M = 50.0
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a 1-D array (NaN if any is NaN or none is there), without its import of numpy.ma.
+
+    (numpy imports its masked arrays on the first median: 7 ms of a short command.)
+    """
+    x = np.asarray(x, dtype=float).ravel()
+    n = x.size
+    if n == 0 or np.isnan(x).any():
+        return float("nan")
+    s = np.partition(x, [(n - 1) // 2, n // 2])
+    if n % 2:
+        return float(s[n // 2])  # (numpy: the mean of one value)
+    return float((s[n // 2 - 1] + s[n // 2]) / 2.0)
+
+
+def _check_plausible(q: np.ndarray, p: np.ndarray, joints: list[str], lines: np.ndarray, src: str) -> None:
+    """Refuse absurd numbers and data that look like the wrong units (naming row and column)."""
+    for values, names, limit, unit in ((p, ["x", "y", "z"], MAX_POSITION_M, "m"), (q, joints, MAX_JOINT, "rad or m")):
+        bad = np.argwhere(np.abs(values) > limit)
+        if bad.size:
+            r, c = bad[0]
+            raise DataError(
+                f"row {lines[r]}, column {names[c]}: {values[r, c]:g} is beyond {limit:g} {unit}, not a "
+                "measurement; pose sets are in metres and radians",
+                src,
+            )
+    distance = _median(np.linalg.norm(p, axis=1))
+    if distance > MM_SUSPECT_M:
+        raise DataError(
+            f"the positions look like millimetres: the median pose is {distance:.1f} m from the measurement "
+            f"frame (more than {MM_SUSPECT_M:g} m); pose sets are in metres and radians",
+            src,
+        )
+
+
+def pose_set_csv(poses: PoseSet) -> str:
+    """The CSV text of a pose set (full precision)."""
+    cols = POSE_COLUMNS if poses.quaternion is not None else POSE_COLUMNS[:3]
+    fh = io.StringIO()
+    w = csv.writer(fh, lineterminator="\n")
+    w.writerow(["pose", *poses.joint_names, *cols])
+    for i, label in enumerate(poses.labels):
+        vals = list(poses.q[i]) + list(poses.position[i])
+        if poses.quaternion is not None:
+            vals += list(poses.quaternion[i])
+        w.writerow([label, *(repr(float(v)) for v in vals)])
+    return fh.getvalue()
+
+
+def write_pose_set(path: str | Path, poses: PoseSet, inputs: tuple[Path, ...] = ()) -> None:
+    """Write a pose-set CSV atomically (full precision), never over one of ``inputs``."""
+    with atomic_write(path, "w", inputs) as fh:
+        fh.write(pose_set_csv(poses))
+
+
+def find_duplicates(poses: PoseSet) -> list[tuple[str, str]]:
+    """Pairs of poses whose joint readings and measurement are identical."""
+    return list(poses._duplicates)
+
+
+def _find_duplicates(poses: PoseSet) -> tuple[tuple[str, str], ...]:
+    data = [poses.q, poses.position] + ([poses.quaternion] if poses.quaternion is not None else [])
+    X = np.ascontiguousarray(np.hstack(data))
+    rows = X.view(np.dtype((np.void, X.dtype.itemsize * X.shape[1]))).ravel()
+    _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+    dup = np.flatnonzero(first[inverse] != np.arange(len(rows)))
+    return tuple((poses.labels[first[inverse[i]]], poses.labels[i]) for i in dup)

@@ -1,0 +1,92 @@
+"""Base and tool frames from a pose set, before identification (the pose kinds' nuisance start).
+
+:func:`register` -- the base frame ``T_base_ref`` and the tool (point or frame) that best fit a
+pose set under the nominal kinematics: a closed-form start (:func:`register_frames`) polished by
+least squares over the base and tool parameters.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from pincal.estimation.identifiability import scale_columns
+from pincal.estimation.problem import Problem
+from pincal.estimation.solvers import solve
+from pincal.geometry.rigid import kabsch, kabsch_rotation
+from pincal.kinds.pose import PoseBlock
+from pincal.kinds.pose_set import PoseSet
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.parameters import Kind, Motion, base_values
+
+
+def register_frames(model: CalibrationModel, poses: PoseSet, iterations: int = 8) -> dict[str, float]:
+    """Closed-form base frame and tool (point or frame) for the kinematics of the nominal values.
+
+    Alternates (i) the rotation of ``T_base_ref`` by Kabsch registration of the measured points
+    onto the predicted tool points and (ii) the tool point ``t`` (in the measured frame) and the
+    base translation by linear least squares of ``R_base_ref p_meas + p_base_ref = p_base_ee +
+    R_base_ee t``. For full poses the tool rotation is the SO(3) (chordal) mean of
+    ``R_base_ee^T R_base_ref R_meas``. Returns values
+    of the base (``X .. Rz``) and tool (``tool.*``) parameters present in the set.
+    """
+    ps = model.parameters
+    tool = [p for p in ps if p.kind == Kind.TOOL]
+    theta = ps.nominal.copy()
+    for p in tool:
+        theta[ps.index(p.name)] = p.urdf_value
+    R_base_ee, p_base_ee = model.forward(theta, poses.q)
+    t = _tool_point(poses.position, p_base_ee, R_base_ee, iterations) if tool else np.zeros(3)
+    T_base_ref, _ = kabsch(poses.position, p_base_ee + np.einsum("nij,j->ni", R_base_ee, t))
+    values = base_values(T_base_ref)
+    by_motion = {p.motion: p for p in tool}
+    for k, mot in enumerate((Motion.TX, Motion.TY, Motion.TZ)):
+        if mot in by_motion:
+            values[by_motion[mot].name] = by_motion[mot].urdf_value + float(t[k])
+    if Motion.RX in by_motion and not poses.position_only:
+        M = np.sum(np.transpose(R_base_ee, (0, 2, 1)) @ T_base_ref.rotation @ poses.rotation, axis=0)
+        U, _, Vt = np.linalg.svd(M)
+        R_tool = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0]) @ Vt
+        for mot, v in zip((Motion.RX, Motion.RY, Motion.RZ), pin.rpy.matrixToRpy(R_tool), strict=True):
+            values[by_motion[mot].name] = by_motion[mot].urdf_value + float(v)
+    return {k: v for k, v in values.items() if k in ps.names}
+
+
+def _tool_point(P: np.ndarray, p_base_ee: np.ndarray, R_base_ee: np.ndarray, iterations: int) -> np.ndarray:
+    """The alternation of :func:`register_frames` from ``t = 0``: the tool point ``t``."""
+    m = len(P)
+    A = np.zeros((3 * m, 6))  # [R_base_ee, -I] (t, p_base_ref) = R_base_ref p_meas - p_base_ee
+    A[:, :3] = R_base_ee.reshape(3 * m, 3)
+    A[:, 3:] = -np.tile(np.eye(3), (m, 1))
+    kabsch(P, p_base_ee)  # the checks (>= 3 points, not collinear), once
+    A_pinv = np.linalg.pinv(A)  # the same least-squares solution at every iteration
+    centred = P - P.mean(axis=0)
+    t = np.zeros(3)
+    for _ in range(iterations):
+        R = kabsch_rotation(P, p_base_ee + R_base_ee @ t, centred)
+        t = (A_pinv @ (P @ R.T - p_base_ee).ravel())[:3]
+    return t
+
+
+def register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:
+    """Base and tool values registering the nominal kinematics onto ``poses``.
+
+    A closed-form start (:func:`register_frames`) refined by least squares over the base and
+    tool parameters, every other parameter at its nominal value. Starting the calibration from
+    this registered nominal keeps the identifiability analysis away from the degenerate point
+    "tool at the flange origin", where wrist offsets have zero columns.
+
+    A nominal value the user gave (``ParameterSet.given``, a TOML ``[nominal]`` table) is the
+    start of its parameter instead of the closed form: the polish moves it only as far as the
+    data ask.
+    """
+    ps = model.parameters
+    start = {k: v for k, v in register_frames(model, poses).items() if k not in ps.given}
+    cols = np.array([ps.index(n) for n in ps.names if ps[n].kind in (Kind.BASE, Kind.TOOL)], dtype=int)
+    theta = ps.values(start)
+    problem = Problem(ps, [PoseBlock(model, poses)], model.length)
+    # base + tool are identifiable from any non-degenerate data: a plain LM polish suffices
+    scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in cols), model.length)
+    unbounded = np.full(cols.size, np.inf)
+    sol = solve(problem.function(cols, theta), theta[cols], scale, -unbounded, unbounded, "lm")
+    return {ps.names[i]: float(v) for i, v in zip(cols, sol.x, strict=True)}

@@ -1,0 +1,534 @@
+"""Robot models: loading, independent joints, forward kinematics and frame Jacobians.
+
+A :class:`Robot` holds two Pinocchio models built from the same URDF:
+
+* ``model`` -- built with ``mimic=True``: its configuration holds only the independent joints
+  (for the linkage ``j1 j2 j4 j5``); a mimic joint follows ``multiplier * q + offset``.
+* ``twin`` -- the same kinematic tree with every joint independent (for the linkage ``j1 .. j5``).
+  Its forward kinematics at the *expanded* configuration :meth:`Robot.expand` is identical to
+  ``model``'s, and Pinocchio's ``computeFrameKinematicRegressor`` accepts it (it refuses mimic
+  models), so every derivative with respect to joint placements is taken on the twin.
+
+Poses follow ``docs/notation.md``: ``T_a_b`` maps b coordinates into a.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from pincal.exceptions import (
+    ConfigurationError,
+    FrameNotFound,
+    JointNotFound,
+    RobotFileError,
+    UnknownRobotError,
+)
+
+log = logging.getLogger(__name__)
+
+#: Robots known by name, with the frame that is measured by default.
+EXAMPLE_ROBOTS = {
+    "ur5": {"loader": "UR5Loader", "frame": "tool0", "lock": ()},
+    "panda": {
+        "loader": "PandaLoader",
+        "frame": "panda_hand",
+        "lock": ("panda_finger_joint1", "panda_finger_joint2"),
+    },
+}
+KNOWN_ROBOTS = ("linkage", *EXAMPLE_ROBOTS)
+
+
+def robot_data_dir() -> Path:
+    """Folder holding ``linkage.urdf``, ``linkage.toml`` and ``meshes/``.
+
+    In a source checkout this is ``robot/`` beside the package; in an installed wheel it is
+    the package ``pincal.robot_data``.
+    """
+    package = Path(__file__).resolve().parent.parent  # pincal/
+    source = package.parent / "robot"
+    if (source / "linkage.urdf").is_file():
+        return source
+    import pincal.robot_data
+
+    return Path(pincal.robot_data.__path__[0])
+
+
+def linkage_urdf_path() -> Path:
+    """Path of the constraining linkage's URDF."""
+    return robot_data_dir() / "linkage.urdf"
+
+
+@dataclass(frozen=True)
+class MimicCoupling:
+    """A dependent joint ``q[joint] = multiplier * q[mimicked] + offset``.
+
+    Attributes:
+        joint: Name of the dependent (mimic) joint.
+        mimicked: Name of the independent joint it follows.
+        multiplier: Gear ratio [-].
+        offset: Offset [rad or m].
+    """
+
+    joint: str
+    mimicked: str
+    multiplier: float
+    offset: float
+
+
+def is_xacro(path: str | Path) -> bool:
+    """Whether ``path`` names a xacro file (``.xacro``, e.g. ``robot.urdf.xacro``)."""
+    return str(path).endswith(".xacro")
+
+
+def urdf_text(path: str | Path) -> str:
+    """The URDF XML of ``path``: the file as it is, or a ``.xacro`` file expanded by ``xacro``.
+
+    Raises:
+        RobotFileError: Missing file, or a xacro file that ``xacro`` cannot expand (e.g. a
+            ``$(find pkg)`` outside a ROS workspace: expand it there, ``xacro FILE > robot.urdf``).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise RobotFileError(str(path), "file not found")
+    if not path.is_file():
+        raise RobotFileError(str(path), "is not a file")
+    if not is_xacro(path):
+        return path.read_bytes().decode("utf-8-sig", errors="replace")
+    try:
+        import xacro
+    except ImportError:  # pragma: no cover - a dependency of pincal
+        raise RobotFileError(str(path), "reading .xacro files needs the 'xacro' package (pip install xacro)") from None
+    try:
+        return str(xacro.process_file(str(path)).toxml())
+    except Exception as exc:  # xacro raises assorted errors (XacroException, substitution errors, XML)
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise RobotFileError(
+            str(path), f"xacro could not expand it ({first}); expand it with ROS's xacro into a .urdf"
+        ) from None
+
+
+def _read_urdf_xml(path: Path, text: str | None = None) -> ET.Element:
+    if not path.exists():
+        raise RobotFileError(str(path), "file not found")
+    if not path.is_file():
+        raise RobotFileError(str(path), "is not a file")
+    try:
+        root = ET.parse(path).getroot() if text is None else ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise RobotFileError(str(path), f"malformed XML ({exc})") from None
+    if root.tag != "robot":
+        raise RobotFileError(str(path), f"root element is <{root.tag}>, a URDF needs <robot>")
+    return root
+
+
+def _mimic_couplings(root: ET.Element, path: Path) -> list[MimicCoupling]:
+    couplings = []
+    for joint in root.findall("joint"):  # not <transmission><joint>
+        mimic = joint.find("mimic")
+        if mimic is None:
+            continue
+        name = joint.get("name", "")
+        numbers = {}
+        for key, default in (("multiplier", "1"), ("offset", "0")):
+            text = mimic.get(key, default)
+            try:
+                numbers[key] = float(text)
+            except ValueError:
+                raise RobotFileError(str(path), f"joint {name}: mimic {key} {text!r} is not a number") from None
+            if not math.isfinite(numbers[key]):
+                raise RobotFileError(str(path), f"joint {name}: mimic {key} {text!r} is not finite")
+        couplings.append(MimicCoupling(name, mimic.get("joint", ""), numbers["multiplier"], numbers["offset"]))
+    return couplings
+
+
+def resolve_mesh(filename: str, urdf: Path) -> Path | None:
+    """File of a URDF mesh reference, or None when it cannot be found.
+
+    Relative paths start at the URDF's folder; ``file://`` is absolute; ``package://PKG/...``
+    is searched as a folder ``PKG`` (or ``share/PKG``) above the URDF.
+    """
+    if filename.startswith("file://"):
+        return Path(filename[7:])
+    if filename.startswith("package://"):
+        package, _, rest = filename[10:].partition("/")
+        for parent in [urdf.parent, *urdf.parents]:
+            for cand in (parent / package, parent / "share" / package):
+                if (cand / rest).is_file():
+                    return cand / rest
+        return None
+    return (urdf.parent / filename).resolve()
+
+
+def _missing_meshes(root: ET.Element, path: Path) -> list[str]:
+    missing = []
+    for mesh in root.iter("mesh"):
+        name = mesh.get("filename", "")
+        found = resolve_mesh(name, path)
+        if found is None or not found.is_file():
+            missing.append(name)
+    return sorted(set(missing))
+
+
+def _build(path: Path, mimic: bool, text: str | None = None) -> pin.Model:
+    try:
+        if text is not None and is_xacro(path):
+            return pin.buildModelFromXML(text, mimic=mimic)
+        return pin.buildModelFromUrdf(str(path), mimic=mimic)
+    except (ValueError, RuntimeError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise RobotFileError(str(path), f"not a valid URDF robot ({first})") from exc
+
+
+def _lock(model: pin.Model, joints: tuple[str, ...]) -> pin.Model:
+    if not joints:
+        return model
+    ids = []
+    for name in joints:
+        if not model.existJointName(name):
+            raise JointNotFound(name, list(model.names)[1:])
+        ids.append(model.getJointId(name))
+    return pin.buildReducedModel(model, ids, pin.neutral(model))
+
+
+@dataclass(frozen=True, eq=False)
+class Robot:
+    """A robot for calibration: a mimic model, its non-mimic twin and a measured frame.
+
+    Attributes:
+        name: Short name (``linkage``, ``ur5``, a URDF stem).
+        model: Pinocchio model whose configuration holds the independent joints only.
+        twin: The same tree with every joint independent.
+        couplings: Mimic couplings ``twin joint = multiplier * independent joint + offset``.
+        frame: Default measured frame (``ee`` for the linkage).
+        urdf_path: The URDF the models were built from.
+    """
+
+    name: str
+    model: pin.Model
+    twin: pin.Model
+    couplings: tuple[MimicCoupling, ...]
+    frame: str
+    urdf_path: Path
+    locked: tuple[str, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        if not self.twin.existFrame(self.frame):
+            raise FrameNotFound(self.frame, self.frame_names)
+
+    def __repr__(self) -> str:
+        joints = ", ".join(self.joint_names[:8]) + (", ..." if len(self.joint_names) > 8 else "")
+        locked = f", {len(self.locked)} held" if self.locked else ""
+        urdf = str(self.urdf_path)
+        return f"Robot({self.name!r}, frame={self.frame!r}, {self.nq} joints [{joints}]{locked}, urdf={urdf!r})"
+
+    # -- names -------------------------------------------------------------------------------
+
+    @cached_property
+    def joint_names(self) -> tuple[str, ...]:
+        """Independent joints, in configuration order."""
+        return tuple(self.model.names[i] for i in range(1, self.model.njoints) if self.model.joints[i].nq > 0)
+
+    @cached_property
+    def twin_joint_names(self) -> tuple[str, ...]:
+        """Every joint of the twin (independent and dependent), in tree order."""
+        return tuple(self.twin.names[1:])
+
+    @cached_property
+    def frame_names(self) -> tuple[str, ...]:
+        """Names of all frames of the model."""
+        return tuple(f.name for f in self.twin.frames)
+
+    @property
+    def nq(self) -> int:
+        """Size of an independent configuration."""
+        return int(self.model.nq)
+
+    def frame_id(self, frame: str) -> int:
+        """Index of ``frame`` in the twin (and model) frame list.
+
+        Raises:
+            FrameNotFound: ``frame`` is not a frame of the model.
+        """
+        if not isinstance(frame, str) or not self.twin.existFrame(frame):
+            raise FrameNotFound(str(frame), self.frame_names)
+        return int(self.twin.getFrameId(frame))
+
+    def twin_joint_id(self, joint: str) -> int:
+        """Index of ``joint`` in the twin.
+
+        Raises:
+            JointNotFound: ``joint`` is not a joint of the twin.
+        """
+        if not self.twin.existJointName(joint):
+            raise JointNotFound(joint, self.twin_joint_names)
+        return int(self.twin.getJointId(joint))
+
+    # -- configurations ----------------------------------------------------------------------
+
+    def neutral(self) -> np.ndarray:
+        """Neutral independent configuration (all zeros for revolute joints)."""
+        return np.array(pin.neutral(self.model))
+
+    def check_configuration(self, q: object) -> np.ndarray:
+        """Validate an independent configuration.
+
+        Args:
+            q: Joint values in the order of :attr:`joint_names` [rad or m].
+
+        Returns:
+            ``q`` as a float array of shape ``(nq,)``.
+
+        Raises:
+            ConfigurationError: Wrong length or non-finite values.
+        """
+        try:
+            arr = np.asarray(q, dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigurationError(f"configuration {q!r} is not a vector of numbers") from None
+        if arr.ndim != 1 or arr.shape[0] != self.nq:
+            raise ConfigurationError(
+                f"configuration has shape {arr.shape}, expected ({self.nq},) for joints {', '.join(self.joint_names)}"
+            )
+        bad = [self.joint_names[i] for i in np.flatnonzero(~np.isfinite(arr))]
+        if bad:
+            raise ConfigurationError(f"configuration has non-finite values at joints {', '.join(bad)}")
+        return arr
+
+    @cached_property
+    def expansion(self) -> tuple[np.ndarray, np.ndarray]:
+        """The affine map ``q_twin = E q + c`` as ``(E, c)`` (revolute/prismatic joints, nq == nv).
+
+        ``E = d q_twin / d q`` [-], shape ``(twin.nq, nq)``; ``c`` the mimic offsets [rad or m].
+        """
+        E = np.zeros((self.twin.nq, self.model.nq))
+        c = np.zeros(self.twin.nq)
+        index = {}
+        for name in self.joint_names:
+            jm = self.model.joints[self.model.getJointId(name)]
+            index[name] = (jm.idx_q, jm.nq)
+        for name in self.twin_joint_names:
+            jt = self.twin.joints[self.twin.getJointId(name)]
+            if name in index:
+                iq, n = index[name]
+                E[jt.idx_q : jt.idx_q + n, iq : iq + n] = np.eye(n)
+        for cp in self.couplings:
+            if cp.joint in self.locked or cp.mimicked in self.locked:
+                continue
+            jt = self.twin.joints[self.twin.getJointId(cp.joint)]
+            iq, _ = index[cp.mimicked]
+            E[jt.idx_q, iq] = cp.multiplier
+            c[jt.idx_q] = cp.offset
+        E.setflags(write=False)
+        c.setflags(write=False)
+        return E, c
+
+    @property
+    def expansion_matrix(self) -> np.ndarray:
+        """``d q_twin / d q`` [-], shape ``(twin.nq, nq)``."""
+        return self.expansion[0]
+
+    def expand(self, q: object) -> np.ndarray:
+        """Twin configuration (dependent joints filled in) from an independent one."""
+        arr = self.check_configuration(q)
+        E, c = self.expansion
+        return E @ arr + c
+
+    def expand_many(self, q: np.ndarray) -> np.ndarray:
+        """Twin configurations of independent ones, shape ``(m, nq)`` -> ``(m, twin.nq)``."""
+        E, c = self.expansion
+        return np.asarray(q, dtype=float) @ E.T + c
+
+    # -- kinematics --------------------------------------------------------------------------
+
+    def fk(self, q: object, frame: str | None = None) -> pin.SE3:
+        """Pose ``T_base_frame`` of ``frame`` at configuration ``q``.
+
+        Args:
+            q: Independent configuration [rad or m].
+            frame: Frame name; default :attr:`frame`.
+        """
+        fid = self.frame_id(frame or self.frame)
+        data = self.twin.createData()
+        pin.framesForwardKinematics(self.twin, data, self.expand(q))
+        return pin.SE3(data.oMf[fid])
+
+    def frame_jacobian(
+        self, q: object, frame: str | None = None, reference: pin.ReferenceFrame = pin.LOCAL
+    ) -> np.ndarray:
+        """Frame Jacobian with respect to the independent joints (mimic handled).
+
+        ``J = J_twin(q_twin) @ E``, ``E = d q_twin / d q``: a twist of the frame
+        ``[v; omega]`` in ``reference`` per unit joint velocity.
+
+        Returns:
+            Array of shape ``(6, nq)``.
+        """
+        fid = self.frame_id(frame or self.frame)
+        data = self.twin.createData()
+        J = pin.computeFrameJacobian(self.twin, data, self.expand(q), fid, reference)
+        return np.asarray(J) @ self.expansion_matrix
+
+    def random_configuration(
+        self, rng: np.random.Generator, margin: float = 0.0, size: int | None = None
+    ) -> np.ndarray:
+        """Configuration drawn uniformly inside the joint limits shrunk by ``margin``.
+
+        Unbounded (continuous) joints are drawn in [-pi, pi].
+
+        Args:
+            rng: Random generator.
+            margin: Fraction of each joint range kept free at both ends [-].
+            size: Draw ``size`` configurations at once, shape ``(size, nq)`` (the same
+                numbers as ``size`` successive calls).
+        """
+        lo = np.array(self.model.lowerPositionLimit, dtype=float)
+        hi = np.array(self.model.upperPositionLimit, dtype=float)
+        lo = np.where(np.isfinite(lo) & (np.abs(lo) < 1e6), lo, -math.pi)
+        hi = np.where(np.isfinite(hi) & (np.abs(hi) < 1e6), hi, math.pi)
+        span = hi - lo
+        shape = None if size is None else (size, lo.size)
+        return rng.uniform(lo + margin * span, hi - margin * span, size=shape)
+
+    def with_locked(self, joints: tuple[str, ...]) -> Robot:
+        """A copy with more joints locked at their neutral value (e.g. joints a data set lacks)."""
+        joints = tuple(j for j in joints if j not in self.locked)
+        for j in joints:
+            if j not in self.joint_names:
+                raise JointNotFound(j, self.joint_names)
+        dependents = tuple(c.joint for c in self.couplings if c.mimicked in joints and c.joint not in joints)
+        locked = joints + dependents
+        couplings = tuple(c for c in self.couplings if c.mimicked not in locked and c.joint not in locked)
+        twin = _lock(self.twin, locked)
+        # Pinocchio cannot reduce a mimic model around a locked directing joint: when no
+        # coupling survives, the reduced twin is the model; otherwise reduce the mimic model.
+        model = twin.copy() if not couplings else _lock(self.model, tuple(j for j in locked if j in self.joint_names))
+        return Robot(
+            name=self.name,
+            model=model,
+            twin=twin,
+            couplings=couplings,
+            frame=self.frame,
+            urdf_path=self.urdf_path,
+            locked=self.locked + locked,
+        )
+
+
+def load_urdf(
+    path: str | Path,
+    frame: str | None = None,
+    name: str | None = None,
+    lock: tuple[str, ...] = (),
+) -> Robot:
+    """Load any URDF (or ``.urdf.xacro``, expanded with the ``xacro`` package) as a :class:`Robot`.
+
+    Args:
+        path: URDF or xacro file.
+        frame: Measured frame; default: the last frame of the tree.
+        name: Short name; default: the file stem.
+        lock: Joints locked at their neutral value (e.g. gripper fingers).
+
+    Raises:
+        RobotFileError: Missing or malformed file.
+        FrameNotFound: ``frame`` is not a frame of the model.
+    """
+    path = Path(path)
+    text = urdf_text(path) if is_xacro(path) else None
+    root = _read_urdf_xml(path, text)
+    missing = _missing_meshes(root, path)
+    if missing:
+        log.warning(
+            "%s: %d mesh file(s) not found (e.g. %s); the kinematics load, the visuals will be missing",
+            path,
+            len(missing),
+            missing[0],
+        )
+    couplings = _mimic_couplings(root, path)
+    twin = _build(path, mimic=False, text=text)
+    if twin.nq == 0:
+        raise RobotFileError(str(path), "the URDF has no movable joint: there is nothing to calibrate")
+    model = _build(path, mimic=True, text=text) if couplings else twin.copy()
+    if lock:
+        locked_couplings = [c for c in couplings if c.joint in lock or c.mimicked in lock]
+        if locked_couplings:
+            # Locking a mimicked joint in a mimic model is not supported by Pinocchio's
+            # reduction; with every coupled joint locked the twin reduction is the model.
+            lock = tuple(dict.fromkeys(lock + tuple(c.joint for c in locked_couplings)))
+            couplings = [c for c in couplings if c not in locked_couplings]
+            twin = _lock(twin, lock)
+            model = twin.copy() if not couplings else _lock(_build(path, mimic=True, text=text), lock)
+        else:
+            twin = _lock(twin, lock)
+            model = _lock(model, lock)
+    frame = frame or twin.frames[len(twin.frames) - 1].name
+    return Robot(
+        name=name or path.stem,
+        model=model,
+        twin=twin,
+        couplings=tuple(couplings),
+        frame=frame,
+        urdf_path=path.resolve(),
+        locked=tuple(lock),
+    )
+
+
+def load_linkage() -> Robot:
+    """The constraining linkage of the paper (``robot/linkage.urdf``), measured at ``ee``."""
+    return load_urdf(linkage_urdf_path(), frame="ee", name="linkage")
+
+
+def example_robot_urdf(name: str) -> Path:
+    """URDF path of an example-robot-data robot (``ur5``, ``panda``)."""
+    if name not in EXAMPLE_ROBOTS:
+        raise UnknownRobotError(name, KNOWN_ROBOTS)
+    from os.path import join
+
+    import example_robot_data.robots_loader as loaders
+
+    loader = getattr(loaders, str(EXAMPLE_ROBOTS[name]["loader"]))
+    rel = join(loader.path, loader.urdf_subpath, loader.urdf_filename)
+    return Path(loaders.getModelPath(rel)) / rel
+
+
+def robot_file(spec: str | Path) -> Path | None:
+    """The URDF file a robot spec reads (None for an unknown name: loading it will say why)."""
+    text = str(spec)
+    if text == "linkage":
+        return linkage_urdf_path()
+    if text in EXAMPLE_ROBOTS:
+        return example_robot_urdf(text)
+    return Path(text) if Path(text).exists() else None
+
+
+def load_robot(spec: str | Path = "linkage", frame: str | None = None) -> Robot:
+    """Load a robot by name (``linkage``, ``ur5``, ``panda``) or URDF path.
+
+    Args:
+        spec: Robot name or path of a ``.urdf`` or ``.urdf.xacro`` file.
+        frame: Measured frame; default the robot's usual end frame.
+
+    Raises:
+        UnknownRobotError: ``spec`` is neither a known name nor a URDF path.
+    """
+    text = str(spec)
+    if text == "linkage":
+        robot = load_linkage()
+        return robot if frame is None else load_urdf(robot.urdf_path, frame=frame, name="linkage")
+    if text in EXAMPLE_ROBOTS:
+        info = EXAMPLE_ROBOTS[text]
+        return load_urdf(
+            example_robot_urdf(text),
+            frame=frame or str(info["frame"]),
+            name=text,
+            lock=tuple(info["lock"]),
+        )
+    if text.endswith((".urdf", ".xacro")) or Path(text).exists():
+        return load_urdf(text, frame=frame)
+    raise UnknownRobotError(text, KNOWN_ROBOTS)

@@ -1,0 +1,556 @@
+"""The viewer page of a :class:`pincal.outputs.viewer.ViewerScene`: data, meshes, HTML, loopback server.
+
+The page is meshcat's JavaScript bundle (three.js, orbit controls, lights, grid; no websocket),
+the scene as one JSON document and ``viewer_assets/viewer.js``, which builds the three.js
+objects and runs the controls. What goes into the JSON:
+
+* per twin joint its parent, the kind of its motion (a rotation or translation along a fixed
+  axis, else a full transform per pose) and its placement for k = 0 (calibrated) and each
+  exaggeration level; per shown frame the same; per level the ghost's base pose. The page
+  composes ``T_0_j = T_0_parent * M_j(k) * X_j(q)`` itself, so that the page grows with
+  ``joints x levels``, not ``poses x links x levels``;
+* per set and pose the joint motions, the measured frame in scene coordinates and the errors
+  (DESIGN's metrics: ``|p_meas - p_pred|`` [mm], ``|log3(R_pred^T R_meas)|`` [mrad]);
+* every mesh file once, as base64 little-endian float32 vertices and uint16/uint32 triangle
+  indices with its material colours, referenced by every node that uses it.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import importlib.util
+import io
+import json
+import logging
+import math
+import signal
+import sys
+from dataclasses import dataclass
+from functools import lru_cache
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from pincal.exceptions import RobotFileError, UsageError
+from pincal.io.text import write_text
+from pincal.model.robot import is_xacro, resolve_mesh, urdf_text
+from pincal.outputs.viewer import LEVELS, ViewerScene, exaggerated_model, frame_poses
+
+log = logging.getLogger(__name__)
+
+#: Colours of the page's layers (CSS), shared by the legend and the JavaScript.
+COLOURS = {"ghost": "#e69500", "skeleton": "#3a3f47", "measured": "#111111"}
+#: Colour scale of the error magnitudes, from 0 to the scale's top.
+COLOUR_SCALE = ("#2166ac", "#4393c3", "#b2abd2", "#f4a582", "#d6604d", "#67001f")
+
+
+@dataclass(frozen=True)
+class Visual:
+    """One visual of a link: geometry file or primitive, placement in the link, colour.
+
+    Attributes:
+        link: Link name.
+        kind: ``stl``, ``dae``, ``obj`` (a mesh file) or ``box``, ``cylinder``, ``sphere``.
+        path: Mesh file, resolved.
+        size: Mesh scale [-], box size [m], cylinder (radius, length) [m] or sphere radius [m].
+        origin: Placement of the visual in the link frame, 4x4.
+        rgba: URDF material colour, or ``None`` (the mesh file's own colours).
+    """
+
+    link: str
+    kind: str
+    path: Path | None
+    size: tuple[float, ...]
+    origin: np.ndarray
+    rgba: tuple[float, ...] | None
+
+
+def link_visuals(urdf_path: Path) -> list[Visual]:
+    """Visuals of every link of a URDF (meshes resolved; unresolvable ones skipped, one warning)."""
+    import yourdfpy
+
+    source = io.StringIO(urdf_text(urdf_path)) if is_xacro(urdf_path) else str(urdf_path)  # .urdf.xacro robots
+    try:
+        urdf = yourdfpy.URDF.load(
+            source,
+            build_scene_graph=False,
+            load_meshes=False,
+            build_collision_scene_graph=False,
+            load_collision_meshes=False,
+        )
+    except Exception as exc:
+        raise RobotFileError(str(urdf_path), f"yourdfpy could not read it ({exc})") from exc
+    out, missing = [], []
+    materials = {m.name: m for m in urdf.robot.materials}
+    for link in urdf.robot.links:
+        for v in link.visuals:
+            g = v.geometry
+            origin = np.eye(4) if v.origin is None else np.array(v.origin, dtype=float)
+            rgba: tuple[float, ...] | None = None
+            mat = v.material
+            if mat is not None and mat.color is None and mat.name in materials:
+                mat = materials[mat.name]
+            if mat is not None and mat.color is not None:
+                rgba = tuple(float(c) for c in mat.color.rgba)
+            if g.mesh is not None:
+                path = resolve_mesh(g.mesh.filename, urdf_path)
+                kind = "" if path is None else path.suffix.lower().lstrip(".")
+                if path is None or not path.is_file() or kind not in ("stl", "dae", "obj"):
+                    missing.append(g.mesh.filename)
+                    continue
+                scale = np.broadcast_to(g.mesh.scale if g.mesh.scale is not None else 1.0, 3)
+                out.append(Visual(link.name, kind, path, tuple(float(s) for s in scale), origin, rgba))
+            elif g.box is not None:
+                out.append(Visual(link.name, "box", None, tuple(float(s) for s in g.box.size), origin, rgba))
+            elif g.cylinder is not None:
+                size = (float(g.cylinder.radius), float(g.cylinder.length))
+                out.append(Visual(link.name, "cylinder", None, size, origin, rgba))
+            elif g.sphere is not None:
+                out.append(Visual(link.name, "sphere", None, (float(g.sphere.radius),), origin, rgba))
+    if missing:
+        log.warning(
+            "%s: %d visual mesh(es) not found or not displayable (e.g. %s); they are left out of the view "
+            "(the page draws the joints instead)",
+            urdf_path,
+            len(missing),
+            missing[0],
+        )
+    return out
+
+
+def _hex(rgb) -> str:
+    r, g, b = (int(round(max(0.0, min(255.0, float(c))))) for c in rgb[:3])
+    return f"#{r:02x}{g:02x}{b:02x}"
+
+
+def _b64(a: np.ndarray) -> str:
+    return base64.b64encode(np.ascontiguousarray(a).tobytes()).decode("ascii")
+
+
+@lru_cache(maxsize=64)
+def _encoded_mesh(path: Path) -> dict | None:
+    """A mesh file as ``{positions, index, index_type, groups: [[start, count, colour]]}``."""
+    import trimesh
+
+    try:
+        loaded: Any = trimesh.load(str(path), force="scene", process=False)
+    except Exception as exc:
+        log.warning("%s: could not read the mesh (%s); it is left out of the view", path, exc)
+        return None
+    positions, faces, groups, n_vert, n_index = [], [], [], 0, 0
+    for node in loaded.graph.nodes_geometry:
+        T, name = loaded.graph[node]
+        m = loaded.geometry[name]
+        if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+            continue
+        v = np.asarray(m.vertices, dtype=float) @ T[:3, :3].T + T[:3, 3]
+        colour = None
+        visual: Any = m.visual
+        if visual.kind == "texture" and getattr(visual, "material", None) is not None:
+            colour = _hex(visual.material.main_color)
+        elif visual.kind in ("face", "vertex"):
+            colour = _hex(visual.main_color)
+        positions.append(v.astype("<f4"))
+        faces.append(np.asarray(m.faces, dtype=np.int64) + n_vert)
+        groups.append([n_index, 3 * len(m.faces), colour])
+        n_vert += len(v)
+        n_index += 3 * len(m.faces)
+    if not positions:
+        return None
+    index = np.concatenate(faces).ravel()
+    index_type = "u16" if n_vert < 65536 else "u32"
+    return {
+        "positions": _b64(np.concatenate(positions)),
+        "index": _b64(index.astype("<u2" if index_type == "u16" else "<u4")),
+        "index_type": index_type,
+        "groups": groups,
+    }
+
+
+def _m12(M: pin.SE3 | np.ndarray) -> list[float]:
+    """Rows of ``[R | t]`` (12 numbers, row-major), the page's rigid transform."""
+    H = M.homogeneous if isinstance(M, pin.SE3) else np.asarray(M, dtype=float)
+    return [float(x) for x in H[:3, :].ravel()]
+
+
+def _motions(scene: ViewerScene) -> list[dict]:
+    """Per twin joint: parent, kind ``R``/``P`` (fixed axis, value = the joint coordinate) or ``M``."""
+    twin = scene.calibrated
+    data = twin.createData()
+    out = []
+    for j in range(1, twin.njoints):
+        jm = twin.joints[j]
+        kind, axis = "M", [0.0, 0.0, 0.0]
+        if jm.nq == 1 and jm.nv == 1:
+            q = pin.neutral(twin)
+            q[jm.idx_q] = 1.0
+            pin.forwardKinematics(twin, data, q)
+            X = twin.jointPlacements[j].actInv(data.liMi[j])
+            w = pin.log3(X.rotation)
+            if np.linalg.norm(X.translation) < 1e-12 and abs(np.linalg.norm(w) - 1.0) < 1e-9:
+                kind, axis = "R", w.tolist()
+            elif np.linalg.norm(w) < 1e-12 and abs(np.linalg.norm(X.translation) - 1.0) < 1e-9:
+                kind, axis = "P", X.translation.tolist()
+        out.append({"parent": int(twin.parents[j]), "kind": kind, "axis": axis, "idx_q": int(jm.idx_q)})
+    offset = 0
+    for m in out:
+        m["offset"] = offset
+        offset += 12 if m["kind"] == "M" else 1
+    return out
+
+
+def _motion_values(scene: ViewerScene, motions: list[dict], q_twin: np.ndarray) -> list[float]:
+    twin = scene.calibrated
+    data = None
+    values: list[float] = []
+    for j, m in enumerate(motions, start=1):
+        if m["kind"] == "M":
+            if data is None:
+                data = twin.createData()
+                pin.forwardKinematics(twin, data, q_twin)
+            values += _m12(twin.jointPlacements[j].actInv(data.liMi[j]))
+        else:
+            values.append(float(q_twin[m["idx_q"]]))
+    return values
+
+
+def _set_data(scene: ViewerScene, s, motions, tool: int, ghost1) -> tuple[dict, np.ndarray, list[float]]:
+    """A set's page data, its points for the camera, and its before-error magnitudes [m]."""
+    robot = scene.robot
+    B = scene.T_base_ref
+    q_twin = scene.twin_configurations(s.name)
+    pred = np.array([frame_poses(scene.calibrated, pin.SE3.Identity(), x, [tool])[0] for x in q_twin])
+    pred_nom = np.array([frame_poses(ghost1[0], ghost1[1], x, [tool])[0] for x in q_twin])
+    names = robot.joint_names if s.joint_names is None else s.joint_names
+    prismatic = [robot.model.joints[robot.model.getJointId(n)].shortname().startswith("JointModelP") for n in names]
+    q_shown = s.q * np.where(prismatic, 1e3, 180.0 / math.pi)  # mm and degrees
+    d: dict = {
+        "name": s.name,
+        "labels": list(s.labels),
+        "motions": [_motion_values(scene, motions, x) for x in q_twin],
+        "q": np.round(q_shown, 4).tolist(),
+        "joint_names": list(names),
+        "measured": None,
+    }
+    points = [pred[:, :3, 3], pred_nom[:, :3, 3]]
+    before = []
+    if s.position is not None:
+        p_meas = s.position @ B.rotation.T + B.translation
+        d_after = p_meas - pred[:, :3, 3]
+        d_before = p_meas - pred_nom[:, :3, 3]
+        err = {
+            "after_mm": (np.linalg.norm(d_after, axis=1) * 1e3).tolist(),
+            "before_mm": (np.linalg.norm(d_before, axis=1) * 1e3).tolist(),
+            # position errors in ref (notation.md): p_meas - p_pred = R_base_ref^T (scene difference)
+            "after_xyz_mm": (d_after @ B.rotation * 1e3).tolist(),
+            "before_xyz_mm": (d_before @ B.rotation * 1e3).tolist(),
+            "after_mrad": None,
+            "before_mrad": None,
+        }
+        R_meas = None
+        if s.rotation is not None:
+            R_meas = np.einsum("ij,mjk->mik", B.rotation, s.rotation)
+            for key, P in (("after_mrad", pred), ("before_mrad", pred_nom)):
+                err[key] = [float(np.linalg.norm(pin.log3(P[i, :3, :3].T @ R_meas[i])) * 1e3) for i in range(len(s.q))]
+        d["measured"] = {
+            "p": p_meas.tolist(),
+            "R": None if R_meas is None else R_meas.reshape(len(s.q), 9).tolist(),
+        }
+        d["errors"] = err
+        d["rms"] = {
+            k: (None if err[k] is None else float(np.sqrt(np.mean(np.square(err[k])))))
+            for k in ("before_mm", "after_mm", "before_mrad", "after_mrad")
+        }
+        points.append(p_meas)
+        before = err["before_mm"]
+    return d, np.concatenate(points), [b * 1e-3 for b in before]
+
+
+def _camera(points: np.ndarray, view: np.ndarray | None) -> dict:
+    """Frame ``points`` (scene coordinates): centre, radius [m], viewing direction (Z up)."""
+    if view is not None:
+        points = points @ view[:3, :3].T + view[:3, 3]
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre = (lo + hi) / 2
+    radius = max(float(np.max(np.linalg.norm(points - centre, axis=1))), 0.1)
+    # look along the direction in which the points spread least (a planar mechanism is seen
+    # face-on), kept horizontal, then raised by 25 degrees
+    _, _, Vt = np.linalg.svd(points - points.mean(axis=0), full_matrices=False)
+    d = Vt[-1].copy() if len(points) >= 3 else np.array([1.0, -1.0, 0.0])
+    d[2] = 0.0
+    if np.linalg.norm(d) < 0.3:
+        d = np.array([1.0, -1.0, 0.0])
+    d /= np.linalg.norm(d)
+    if d[0] - d[1] < 0:  # a fixed side: from +x, -y
+        d = -d
+    e = math.radians(25.0)
+    direction = np.array([d[0] * math.cos(e), d[1] * math.cos(e), math.sin(e)])
+    return {"centre": centre.tolist(), "radius": radius, "direction": direction.tolist()}
+
+
+def _nice(x: float) -> float:
+    """The smallest of 1, 2, 2.5, 5 x 10^n not below ``x``."""
+    if x <= 0:
+        return 1.0
+    e = 10 ** math.floor(math.log10(x))
+    return next(m * e for m in (1, 2, 2.5, 5, 10) if m * e >= x * (1 - 1e-12))
+
+
+def page_data(scene: ViewerScene) -> dict:
+    """The JSON document the page's script reads (see the module docstring)."""
+    robot, twin = scene.robot, scene.calibrated
+    tool = robot.frame_id(robot.frame)
+    models = [(scene.calibrated, pin.SE3.Identity())] + [exaggerated_model(scene, k) for k in LEVELS]
+    motions = _motions(scene)
+    visuals = link_visuals(robot.urdf_path)
+    frames = sorted({twin.getFrameId(v.link, pin.BODY) for v in visuals if twin.existFrame(v.link, pin.BODY)} | {tool})
+    frame_index = {f: i for i, f in enumerate(frames)}
+    meshes: dict[str, int] = {}
+    mesh_data: list[dict] = []
+    vis: list[dict] = []
+    for v in visuals:
+        if not twin.existFrame(v.link, pin.BODY):
+            continue
+        entry = {"frame": frame_index[twin.getFrameId(v.link, pin.BODY)], "origin": _m12(v.origin)}
+        entry["colour"] = None if v.rgba is None else _hex([255 * c for c in v.rgba[:3]])
+        if v.path is not None:
+            key = str(v.path)
+            if key not in meshes:
+                enc = _encoded_mesh(v.path)
+                if enc is None:
+                    continue
+                meshes[key] = len(mesh_data)
+                mesh_data.append(enc)
+            entry.update(mesh=meshes[key], scale=list(v.size))
+        else:
+            entry.update(primitive=v.kind, size=list(v.size))
+        vis.append(entry)
+    sets, points, before = [], [], []
+    for s in scene.sets:
+        d, p, b = _set_data(scene, s, motions, tool, models[1])
+        sets.append(d)
+        points.append(p)
+        before += b
+    for m, base in models[:2]:  # the robot itself, calibrated and nominal, at every pose
+        for s in scene.sets:
+            for x in scene.twin_configurations(s.name):
+                points.append(frame_poses(m, base, x, range(twin.nframes))[:, :3, 3])
+    points.append(np.array([g.T_base_glyph[:3, 3] for g in scene.glyphs]).reshape(-1, 3))
+    all_points = np.concatenate(points)
+    camera = _camera(all_points, scene.view)
+    # default exaggeration: the largest that keeps the RMS error before within 25 % of the scene
+    if not before:  # no measurements: scale by how far the ghost's measured frame is off
+        for s in scene.sets:
+            for x in scene.twin_configurations(s.name):
+                p_nom = frame_poses(models[1][0], models[1][1], x, [tool])[0, :3, 3]
+                p_cal = frame_poses(twin, pin.SE3.Identity(), x, [tool])[0, :3, 3]
+                before.append(float(np.linalg.norm(p_nom - p_cal)))
+    rms = float(np.sqrt(np.mean(np.square(before)))) if before else 0.0
+    default = next((k for k in reversed(LEVELS) if k * rms <= 0.25 * camera["radius"]), LEVELS[0])
+    errors = [e for d in sets if d.get("errors") for k in ("before_mm", "after_mm") for e in d["errors"][k]]
+    return {
+        "title": scene.title,
+        "levels": list(LEVELS),
+        "default_level": default,
+        "view": None if scene.view is None else _m12(scene.view),
+        "camera": camera,
+        "joints": motions,
+        "placements": [[_m12(m.jointPlacements[j]) for j in range(1, twin.njoints)] for m, _ in models],
+        "bases": [_m12(base) for _, base in models],
+        "frames": [
+            {
+                "name": twin.frames[f].name,
+                "parent": int(twin.frames[f].parentJoint),
+                "placements": [_m12(m.frames[f].placement) for m, _ in models],
+            }
+            for f in frames
+        ],
+        "tool": frame_index[tool],
+        "meshes": mesh_data,
+        "visuals": vis,
+        "skeleton": len({v["frame"] for v in vis}) < max(1, (twin.njoints - 1)) / 2,
+        "sets": sets,
+        "glyphs": [{"kind": g.kind, "T": _m12(g.T_base_glyph), "size": g.size, "label": g.label} for g in scene.glyphs],
+        "scale_mm": _nice(max(errors)) if errors else 1.0,
+        "colours": COLOURS,
+        "colour_scale": list(COLOUR_SCALE),
+    }
+
+
+def _asset(name: str) -> str:
+    return resources.files("pincal.outputs").joinpath("viewer_assets").joinpath(name).read_text(encoding="utf-8")
+
+
+def _meshcat_js() -> str:
+    """The meshcat bundle (three.js and its viewer), found without importing meshcat (and zmq)."""
+    spec = importlib.util.find_spec("meshcat")
+    if spec is None or not spec.submodule_search_locations:
+        raise UsageError("the viewer needs the meshcat package (pip install meshcat)")
+    folder = Path(next(iter(spec.submodule_search_locations)))
+    return (folder / "viewer" / "dist" / "main.min.js").read_text(encoding="utf-8")
+
+
+def _legend(data: dict) -> str:
+    e = html.escape
+    c = data["colours"]
+    kinds = {"frame"} if any(s["measured"] and s["measured"]["R"] for s in data["sets"]) else set()
+    if any(s["measured"] and not s["measured"]["R"] for s in data["sets"]):
+        kinds.add("point")
+    rows = [
+        ("calibrated", '<span class="sw solid"></span>', "calibrated robot (after)"),
+        ("ghost", f'<span class="sw ghost" style="background:{c["ghost"]}"></span>', "nominal ghost (before)"),
+        ("skeleton", f'<span class="sw line" style="background:{c["skeleton"]}"></span>', "joint chain (origins)"),
+    ]
+    if "frame" in kinds:
+        rows.append(("measured", '<span class="sw triad"></span>', "measured frame (x y z = red green blue)"))
+    if "point" in kinds:
+        rows.append(("measured", '<span class="sw dot"></span>', "measured point"))
+    if kinds:
+        rows += [
+            ("after", '<span class="sw tube"></span>', "error after: calibrated prediction → measured"),
+            ("before", '<span class="sw tube thin"></span>', "error before: nominal prediction → measured"),
+        ]
+    for g in sorted({g["kind"] for g in data["glyphs"]}):
+        rows.append((f"glyph-{g}", '<span class="sw dot"></span>', f"measured {g}s"))
+    items = "".join(
+        f'<li><label><input type="checkbox" data-layer="{e(k)}" checked>{sw} {e(t)}</label></li>' for k, sw, t in rows
+    )
+    scale = ""
+    if kinds:
+        stops = ", ".join(data["colour_scale"])
+        top = data["scale_mm"]
+        scale = (
+            '<div class="scale"><div class="scale-title">|error| [mm] (true size; colour of the tubes)</div>'
+            f'<div class="bar" style="background:linear-gradient(to right, {stops})"></div>'
+            f'<div class="ticks"><span>0</span><span>{top / 2:g}</span><span>{top:g}</span></div></div>'
+        )
+    return f'<ul id="pc-legend" class="legend">{items}</ul>{scale}'
+
+
+def _summary(data: dict) -> str:
+    lines = []
+    for s in data["sets"]:
+        n = len(s["labels"])
+        if s.get("rms"):
+            r = s["rms"]
+            text = f"{s['name']}, {n} poses: {r['before_mm']:.3f} → {r['after_mm']:.3f} mm"
+            if r["after_mrad"] is not None:
+                text += f", {r['before_mrad']:.2f} → {r['after_mrad']:.2f} mrad"
+        else:
+            text = f"{s['name']}: {n} configurations (no measurements)"
+        lines.append(f"<li>{html.escape(text)}</li>")
+    measured = any(s.get("rms") for s in data["sets"])
+    caption = "<p class='note'>RMS error before → after calibration</p>" if measured else ""
+    return f'{caption}<ul id="pc-rms" class="rms">{"".join(lines)}</ul>'
+
+
+def viewer_html(scene: ViewerScene) -> str:
+    """The page of ``scene``: one HTML document, no external resource."""
+    data = page_data(scene)
+    e = html.escape
+    notes = "".join(f"<p class='note'>{e(n)}</p>" for n in scene.notes)
+    levels = "".join(
+        f'<button type="button" data-level="{k}"{" class=active" if k == data["default_level"] else ""}>×{k}</button>'
+        for k in data["levels"]
+    )
+    sets = "".join(
+        f'<label><input type="checkbox" data-set="{e(s["name"])}" checked> {e(s["name"])}</label>' for s in data["sets"]
+    )
+    panel = f"""
+<aside id="pc-panel">
+  <header><h1 id="pc-title">{e(scene.title or scene.robot.name)}</h1>{notes}{_summary(data)}</header>
+  <section><h2 title="The ghost's placements and the measured frames are drawn k times farther from the
+calibrated robot than they are">Exaggeration of every deviation</h2>
+  <div id="pc-levels" class="buttons">{levels}</div></section>
+  <section><h2>Legend and layers</h2>{_legend(data)}
+  <div class="row sets">{sets}<label><input type="checkbox" id="pc-all" checked> all poses</label>
+  <label><input type="checkbox" data-layer="grid" checked> grid</label></div></section>
+  <section><h2>Pose</h2>
+  <div class="row"><select id="pc-set" aria-label="pose set"></select>
+  <button type="button" id="pc-prev" aria-label="previous pose">◀</button>
+  <button type="button" id="pc-play">Play</button>
+  <button type="button" id="pc-next" aria-label="next pose">▶</button></div>
+  <input type="range" id="pc-pose" min="0" max="0" value="0" aria-label="pose">
+  <div id="pc-readout" class="readout"></div></section>
+  <p class="hint"><button type="button" id="pc-frame">reset view</button> Drag to orbit, right-drag to pan,
+  wheel to zoom; ← → step through the poses, space plays.</p>
+</aside>"""
+    # no "<" at all inside the script element (no "</script>", no "<!--"): JSON allows \u003c
+    payload = json.dumps(data, separators=(",", ":"), allow_nan=False).replace("<", "\\u003c")
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        f"<title>{e(scene.title or scene.robot.name)} · pincal viewer</title>"
+        '<link rel="icon" href="data:,">'
+        f"<style>{_asset('viewer.css')}</style></head><body>{panel}"
+        '<div id="meshcat-pane"></div>'
+        f"<script>{_meshcat_js()}</script>"
+        f'<script id="pincal-data" type="application/json">{payload}</script>'
+        f"<script>{_asset('viewer.js')}</script></body></html>\n"
+    )
+
+
+def serve_page(page: bytes, port: int = 0, announce=None) -> int:
+    """Serve ``page`` at ``http://127.0.0.1:PORT/`` until SIGINT or SIGTERM; returns 0."""
+
+    class Handler(BaseHTTPRequestHandler):
+        timeout = 30
+
+        def do_GET(self) -> None:
+            if self.path.split("?")[0] not in ("/", "/index.html", "/viewer.html"):
+                self.send_error(404)
+                return
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html; charset=utf-8")
+            self.send_header("Content-Length", str(len(page)))
+            self.send_header("Cache-Control", "no-store")
+            self.end_headers()
+            self.wfile.write(page)
+
+        def log_message(self, *args) -> None:  # quiet: the command prints one line
+            pass
+
+    def stop(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
+    server.daemon_threads = True
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        line = f"viewer at http://127.0.0.1:{server.server_address[1]}/ (loopback only); Ctrl-C to stop"
+        if announce is None:
+            print(line, flush=True)
+        else:
+            announce(line)
+            sys.stdout.flush()
+        server.serve_forever(poll_interval=0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.server_close()
+        signal.signal(signal.SIGTERM, previous)
+    return 0
+
+
+def write_viewer_page(path: str | Path, scene: ViewerScene) -> Path:
+    """Write the self-contained viewer page of ``scene`` to ``path`` (atomically).
+
+    Returns:
+        ``path``.
+    """
+    path = Path(path)
+    write_text(path, viewer_html(scene))
+    return path
+
+
+def serve(scene: ViewerScene, port: int = 0, announce=print) -> int:
+    """Serve the viewer page on ``127.0.0.1:port`` (0: a free port) until SIGINT or SIGTERM.
+
+    ``announce`` gets the line ``viewer at http://127.0.0.1:PORT/ (loopback only); Ctrl-C to
+    stop`` once the server listens. Returns 0 (stopping is the normal end).
+    """
+    return serve_page(viewer_html(scene).encode("utf-8"), port, announce)
