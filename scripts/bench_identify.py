@@ -17,6 +17,7 @@ import argparse
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from functools import partial
 
 import numpy as np
@@ -30,7 +31,13 @@ from pincal.model.calibration_model import CalibrationModel
 class FiniteDifferenceBlock(PoseBlock):
     """The same pose rows with a central-difference Jacobian (2 n residual evaluations)."""
 
-    def evaluation(self, theta, columns=None, jacobian=True, kinematic=False):  # type: ignore[no-untyped-def]
+    def evaluation(
+        self,
+        theta: np.ndarray,
+        columns: np.ndarray | None = None,
+        jacobian: bool = True,
+        kinematic: bool = False,  # noqa: ARG002 -- central differences of the data, whatever is asked
+    ) -> Evaluation:
         """Residuals, with the Jacobian by central differences (of the data: ``kinematic`` is ignored)."""
         base = super().evaluation(theta, jacobian=False)
         if not jacobian:
@@ -63,7 +70,7 @@ def _jacobian_time(block: PoseBlock, cols: np.ndarray) -> float:
     return time.perf_counter() - t0
 
 
-def _paired(a, b, repeats: int) -> tuple[float, float, float]:  # type: ignore[no-untyped-def]
+def _paired(a: Callable[[], float], b: Callable[[], float], repeats: int) -> tuple[float, float, float]:
     """Medians of ``a()`` and ``b()`` run interleaved, and the median of the per-pair ratios b/a."""
     pairs = [(a(), b()) for _ in range(repeats)]
     ta, tb = [x for x, _ in pairs], [y for _, y in pairs]

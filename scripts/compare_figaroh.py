@@ -216,7 +216,7 @@ def main() -> int:
     parser.add_argument("--no-figaroh", action="store_true", help="run pincal only")
     args = parser.parse_args()
     try:
-        import figaroh
+        import figaroh  # noqa: F401
 
         have_figaroh = not args.no_figaroh
     except ImportError:

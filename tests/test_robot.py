@@ -290,7 +290,7 @@ def test_public_names_resolve():
     assert len(typed) == len(set(typed)), "a name is exported twice"
     assert all(a.asname == a.name for node in tree.body if isinstance(node, ast.ImportFrom) for a in node.names)
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
-        pincal.nope
+        pincal.nope  # noqa: B018
 
 
 def test_import_pincal_is_light():

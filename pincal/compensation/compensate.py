@@ -75,13 +75,13 @@ class Calibrated(Protocol):
     """What compensation needs of a calibration (a ``CalibrationResult`` or a loaded result JSON)."""
 
     @property
-    def model(self) -> CalibrationModel: ...
+    def model(self) -> CalibrationModel: ...  # noqa: D102
 
     @property
-    def nominal(self) -> np.ndarray: ...
+    def nominal(self) -> np.ndarray: ...  # noqa: D102
 
     @property
-    def values(self) -> np.ndarray: ...
+    def values(self) -> np.ndarray: ...  # noqa: D102
 
 
 @dataclass(frozen=True, eq=False)

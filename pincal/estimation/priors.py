@@ -41,7 +41,7 @@ class _PriorBlock:
         theta: np.ndarray,
         columns: np.ndarray,
         jacobian: bool = True,
-        kinematic: bool = False,
+        kinematic: bool = False,  # noqa: ARG002 -- the protocol's; priors do not depend on data
     ) -> Rows:
         """The prior's rows and their Jacobian over ``columns``."""
         r = self._rows(np.asarray(theta)[self.index] - self.mean)

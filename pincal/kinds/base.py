@@ -231,7 +231,7 @@ class KindBlock:
         theta: np.ndarray,
         columns: np.ndarray,
         jacobian: bool = True,
-        kinematic: bool = False,
+        kinematic: bool = False,  # noqa: ARG002 -- these Jacobians never depend on the measured values
     ) -> Rows:
         """Whitened rows ``residual / sigma`` and their Jacobian over ``columns``."""
         cols = np.asarray(columns, dtype=int)
