@@ -15,7 +15,6 @@ from pincal.calibration.result_file import result_json as result_json
 from pincal.calibration.result_file import result_to_dict as result_to_dict
 from pincal.calibration.result_file import write_result as write_result
 from pincal.calibration.results import CalibrationResult as CalibrationResult
-from pincal.calibration.results import ErrorStats as ErrorStats
 from pincal.calibration.selection import PresetChoice as PresetChoice
 from pincal.calibration.selection import choose_preset as choose_preset
 from pincal.compensation.compensate import compensate as compensate
@@ -38,11 +37,13 @@ from pincal.exceptions import PincalError as PincalError
 from pincal.exceptions import RobotFileError as RobotFileError
 from pincal.exceptions import UnknownRobotError as UnknownRobotError
 from pincal.exceptions import UsageError as UsageError
-from pincal.kinds.pose import Evaluation as Evaluation
-from pincal.kinds.pose import PoseBlock as PoseBlock
-from pincal.kinds.pose import evaluate_poses as evaluate_poses
+from pincal.kinds.errors import ErrorStats as ErrorStats
+from pincal.kinds.pose_block import Evaluation as Evaluation
+from pincal.kinds.pose_block import PoseBlock as PoseBlock
+from pincal.kinds.pose_block import evaluate_poses as evaluate_poses
 from pincal.kinds.pose_set import PoseSet as PoseSet
 from pincal.kinds.pose_set import read_pose_set as read_pose_set
+from pincal.kinds.pose_set import simulate_pose_set as simulate_pose_set
 from pincal.kinds.pose_set import write_pose_set as write_pose_set
 from pincal.kinds.registration import register as register
 from pincal.kinds.registration import register_frames as register_frames
@@ -77,7 +78,6 @@ from pincal.outputs.urdf import calibrated_urdf as calibrated_urdf
 from pincal.outputs.urdf import export_urdf as export_urdf
 from pincal.simulation.synthetic import perturb_parameters as perturb_parameters
 from pincal.simulation.synthetic import sample_configurations as sample_configurations
-from pincal.simulation.synthetic import simulate_pose_set as simulate_pose_set
 from pincal.simulation.testbed import simulate as simulate
 
 __version__: str

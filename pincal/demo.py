@@ -42,6 +42,7 @@ from pincal.model.paper_data import PAPER_RMS
 from pincal.model.parameters import BASE_NAMES, base_values
 from pincal.model.presets import paper_preset
 from pincal.model.robot import Robot, load_linkage, robot_data_dir
+from pincal.outputs.delta import delta_yaml
 from pincal.outputs.report import parameters_csv, write_report
 from pincal.outputs.tables import all_tables
 from pincal.outputs.urdf import calibrated_urdf
@@ -206,7 +207,7 @@ def _write_results(out: Path, shown: Path, calibration: Calibration) -> None:
     write_text(out / "parameters.csv", parameters_csv(result))
     exported = calibrated_urdf(result)
     write_text(out / "calibrated_linkage.urdf", exported.text)
-    write_text(out / "calibrated_linkage_delta.yaml", exported.delta_yaml("linkage", pincal_version()))
+    write_text(out / "calibrated_linkage_delta.yaml", delta_yaml(exported, "linkage", pincal_version()))
     meshes = robot_data_dir() / "meshes"
     (out / "meshes").mkdir(exist_ok=True)
     for mesh in sorted(meshes.glob("*.stl")):  # the URDF's relative mesh references resolve beside it
@@ -242,7 +243,7 @@ def run_demo(
     print(base.summary(), all_tables(result, paper=True), protocols.console(), sep="\n\n")
     setup = Setup("linkage", robot.frame, (), "paper", False, result.model.length, "given", base_values(base.fit))
     ident, verify = prepared["identification"].poses, prepared["verification"].poses
-    calibration = Calibration(setup, result.model, result, ident, verify)
+    calibration = Calibration(setup, result.model, result, (ident,), (verify,))
     with steps("writing the result JSON, parameters CSV, calibrated URDF and its delta"):
         _write_results(out, shown, calibration)
     extra = _data_note(seed, truth, prepared, base) + "\n\n" + protocols.markdown()

@@ -14,12 +14,12 @@ import platform
 import numpy as np
 import pinocchio as pin
 
-from pincal.kinds.pose_set import PoseSet
+from pincal.kinds.pose_set import PoseSet, simulate_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.paper_data import PAPER_UPDATED
 from pincal.model.presets import paper_preset
 from pincal.model.robot import load_linkage
-from pincal.simulation.synthetic import sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import sample_configurations
 
 #: Benchmark noise per axis: position [m], rotation [rad].
 NOISE = (0.35e-3, 3.5e-3)

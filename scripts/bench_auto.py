@@ -28,12 +28,12 @@ import numpy as np
 from pincal.calibration.pipeline import run_calibration
 from pincal.calibration.selection import CANDIDATES
 from pincal.estimation.options import WorkspaceOptions
-from pincal.kinds.pose_set import PoseSet
+from pincal.kinds.pose_set import PoseSet, simulate_pose_set
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.presets import make_preset
 from pincal.model.robot import load_robot
-from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations
 
 TIAGO = Path(__file__).resolve().parents[2] / "shared" / "data" / "tiago"
 

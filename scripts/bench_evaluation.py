@@ -27,7 +27,7 @@ import numpy as np
 import pinocchio as pin
 from _paper_bench import PaperProblem, machine
 
-from pincal.kinds.pose import PoseBlock
+from pincal.kinds.pose_block import PoseBlock
 
 
 def floor_loop(model: pin.Model, q_twin: np.ndarray, frame: int, regressor: bool) -> float:

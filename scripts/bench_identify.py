@@ -24,7 +24,7 @@ import numpy as np
 from _paper_bench import PaperProblem, machine
 
 from pincal.calibration.identify import calibrate
-from pincal.kinds.pose import Evaluation, PoseBlock
+from pincal.kinds.pose_block import Evaluation, PoseBlock
 from pincal.model.calibration_model import CalibrationModel
 
 

@@ -31,7 +31,7 @@ sys.path.insert(0, {scripts!r})
 from _paper_bench import PaperProblem
 from pincal.calibration.identify import calibrate
 from pincal.kinds.pose_set import PoseSet
-from pincal.kinds.pose import PoseBlock
+from pincal.kinds.pose_block import PoseBlock
 t0 = time.perf_counter()
 d = np.load({path!r})
 problem = PaperProblem(0)

@@ -28,7 +28,7 @@ import json, logging, sys, time
 sys.path.insert(0, sys.argv[3])  # this script's folder: _paper_bench
 import pincal
 from _paper_bench import PaperProblem
-from pincal.kinds.pose import PoseBlock
+from pincal.kinds.pose_block import PoseBlock
 
 logging.getLogger("pincal").setLevel(logging.ERROR)
 n, seed = int(sys.argv[1]), int(sys.argv[2])

@@ -46,12 +46,12 @@ import numpy as np
 from pincal.calibration.identify import errors
 from pincal.calibration.pipeline import robot_for_joints, run_calibration
 from pincal.estimation.options import WorkspaceOptions
-from pincal.kinds.pose_set import PoseSet
+from pincal.kinds.pose_set import PoseSet, simulate_pose_set
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.presets import make_preset
 from pincal.model.robot import Robot, example_robot_urdf, load_robot, load_urdf
-from pincal.simulation.synthetic import sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import sample_configurations
 
 ROOT = Path(__file__).resolve().parents[1]
 TIAGO_JOINTS = ["torso_lift_joint"] + [f"arm_{i}_joint" for i in range(1, 8)]

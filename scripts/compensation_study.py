@@ -54,10 +54,11 @@ from pincal.compensation.compensate import compensate
 from pincal.compensation.targets import TargetSet
 from pincal.demo import run_demo
 from pincal.geometry.rigid import log3, matrix_to_quat
+from pincal.kinds.pose_set import simulate_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.presets import placements_preset
 from pincal.model.robot import load_robot
-from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations
 
 
 @dataclass(frozen=True)

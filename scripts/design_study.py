@@ -45,12 +45,12 @@ import numpy as np
 
 from pincal import design as dz
 from pincal.calibration.identify import calibrate, errors
+from pincal.kinds.pose_set import simulate_pose_set
 from pincal.measurement.config import load_config
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.configurations import CollisionChecker
 from pincal.model.paper_data import PAPER_UPDATED
 from pincal.model.robot import load_robot
-from pincal.simulation.synthetic import simulate_pose_set
 
 
 @dataclass(frozen=True)
@@ -274,7 +274,7 @@ def tiago(data: Path, ks: list[int], samples: int, seed: int, criteria: list[str
 
     robot = _tiago_robot(data)
     train, valid = _tiago_days(data, robot)
-    kind = dz.KINDS["point"]
+    kind = dz.measurement_kind("point")
     model = dz.design_model(robot, "placements", kind)
     rng = np.random.default_rng(seed)
     keep = ConfigurationSet(robot.joint_names, train.labels, train.q)
@@ -329,7 +329,7 @@ def tiago_retrospective(data: Path, ks: list[int], seed: int, splits: int = 5, d
 
     robot = _tiago_robot(data)
     train, valid = _tiago_days(data, robot)
-    kind = dz.KINDS["point"]
+    kind = dz.measurement_kind("point")
     model = dz.design_model(robot, "placements", kind)
     rng = np.random.default_rng(seed)
     work = robot.random_configuration(rng, size=1000)

@@ -23,12 +23,12 @@ import numpy as np
 
 from pincal.calibration.identify import calibrate
 from pincal.calibration.setup import measurement_setup, registered_errors
+from pincal.kinds.pose_set import simulate_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.parameters import Kind, base_values
 from pincal.model.presets import make_preset
 from pincal.model.robot import load_robot
 from pincal.simulation.experiment import TRACKER, SimulationOptions, simulate_experiment
-from pincal.simulation.synthetic import simulate_pose_set
 
 #: What is calibrated together: a name and the kinds (pixels-in = eye-in-hand).
 STUDIES = {

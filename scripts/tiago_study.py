@@ -33,7 +33,7 @@ from pincal.calibration.pipeline import robot_for_joints, run_calibration
 from pincal.calibration.workspace_prior import log_evidence
 from pincal.estimation.identifiability import scale_columns
 from pincal.estimation.options import AnalysisOptions, PriorOptions, WorkspaceOptions
-from pincal.kinds.pose import evaluate_poses
+from pincal.kinds.pose_block import evaluate_poses
 from pincal.kinds.pose_set import PoseSet
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
 from pincal.model.calibration_model import CalibrationModel

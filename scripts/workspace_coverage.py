@@ -21,10 +21,11 @@ import numpy as np
 
 from pincal.calibration.identify import calibrate, errors
 from pincal.estimation.options import WorkspaceOptions
+from pincal.kinds.pose_set import simulate_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.presets import make_preset
 from pincal.model.robot import load_robot
-from pincal.simulation.synthetic import perturb_parameters, simulate_pose_set
+from pincal.simulation.synthetic import perturb_parameters
 
 
 def main() -> int:

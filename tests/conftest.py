@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pincal.kinds.pose_set import write_pose_set
+from pincal.kinds.pose_set import simulate_pose_set, write_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.presets import paper_preset
 from pincal.model.robot import Robot, load_robot
-from pincal.simulation.synthetic import sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import sample_configurations
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

@@ -5,11 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 from pincal.calibration.setup import measurement_setup
+from pincal.kinds import registry
+from pincal.kinds.base import Simulation
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.configurations import CollisionChecker
 from pincal.model.parameters import BASE_NAMES, base_values
 from pincal.model.presets import make_preset
-from pincal.simulation.experiment import TRACKER, SimulationOptions, make_world, measure
+from pincal.simulation.experiment import TRACKER
 
 #: Offsets a kind cannot tell from its nuisance: the first joint's turns the whole world (planes,
 #: camera, tracker), the last one's spins the tool point or the markers about the flange axis.
@@ -19,7 +21,7 @@ _FIRST_LAST = {"points", "plane", "sphere", "pixels"}
 def truth_of(robot, kind, rng, preset="offsets"):
     """A truth model (preset with a full tool frame and the base), and its values: joint and tool errors."""
     ps = make_preset(preset, robot, position_only=False)
-    base = base_values(TRACKER) if kind in ("pose", "point", "points") else dict.fromkeys(BASE_NAMES, 0.0)
+    base = base_values(TRACKER) if registry.kind(kind).base_frame else dict.fromkeys(BASE_NAMES, 0.0)
     ps = ps.with_nominal(base, recenter_bounds=True)
     model = CalibrationModel(robot, ps)
     theta = ps.nominal.copy()
@@ -35,13 +37,15 @@ def truth_of(robot, kind, rng, preset="offsets"):
 
 
 def observations(robot, kind, n=30, sigma=1e-14, seed=3, eye="to-hand", preset="offsets"):
-    """Noise-free observations of ``kind`` by a known truth: ``(truth model, truth values, observations)``."""
+    """Noise-free observations of ``kind`` by a known truth: ``(truth model, truth values, observations, simulation)``.
+
+    The simulation's ``world`` holds the objects the kind placed (planes, a pivot, a camera).
+    """
     rng = np.random.default_rng(seed)
     model, theta = truth_of(robot, kind, rng, preset)
-    opts = SimulationOptions(kind=kind, poses=n, verify=1, sigma=sigma, eye=eye)
-    world = make_world(model, theta, opts, rng)
-    obs = measure(model, theta, world, n, rng, CollisionChecker(robot), opts, "c")
-    return model, theta, obs, world
+    sim = Simulation(model, theta, rng, CollisionChecker(robot), sigma, {"eye": eye})
+    obs = registry.kind(kind).simulate(sim, n, "c")
+    return model, theta, obs, sim
 
 
 def identification_preset(robot, kind, preset="offsets"):

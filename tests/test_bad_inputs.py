@@ -87,7 +87,7 @@ CASES = [
     (2, ["calibrate", "identification.csv", "--length", "nan"], "not a finite number"),
     (2, ["calibrate", "identification.csv", "--base", "1,2,3"], "expected paper, auto or six finite numbers"),
     (2, ["calibrate", "identification.csv", "--workspace", "base.csv"], "--workspace needs --regularize"),
-    (1, ["calibrate", "missing.csv"], "pose set not found"),
+    (1, ["calibrate", "missing.csv"], "measurement file not found"),
     (1, ["calibrate", "latin1.csv"], "latin1.csv: not UTF-8 text"),
     (1, ["calibrate", "binary.csv"], "binary.csv: binary data"),
     (1, ["calibrate", "huge.csv"], "row 2, column x: 1e\\+300 is beyond"),

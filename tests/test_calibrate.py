@@ -16,12 +16,12 @@ from pincal.calibration.result_file import result_to_dict
 from pincal.estimation.identifiability import analyse
 from pincal.estimation.options import AnalysisOptions, SolverOptions
 from pincal.exceptions import DataError, IdentifiabilityError, UsageError
-from pincal.kinds.pose import evaluate_poses
-from pincal.kinds.pose_set import read_pose_set
+from pincal.kinds.pose_block import evaluate_poses
+from pincal.kinds.pose_set import read_pose_set, simulate_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.paper_data import PAPER_UPDATED
 from pincal.model.presets import make_preset, paper_preset
-from pincal.simulation.synthetic import sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import sample_configurations
 
 
 @pytest.fixture(scope="module")
@@ -332,7 +332,7 @@ def test_fit_keeps_the_solvers_last_jacobian_only_at_its_solution(paper_model, m
     """The uncertainty reuses the solver's last Jacobian: it must be the problem's own at the fit."""
     from pincal.calibration.identify import solve_problem
     from pincal.estimation.problem import Problem
-    from pincal.kinds.pose import PoseBlock
+    from pincal.kinds.pose_block import PoseBlock
 
     ps = paper_model.parameters
     rng = np.random.default_rng(3)
@@ -352,10 +352,11 @@ def test_fit_keeps_the_solvers_last_jacobian_only_at_its_solution(paper_model, m
 
 def test_residuals_do_not_depend_on_whether_the_jacobian_is_computed(linkage):
     """A residual-only evaluation gives the same numbers as one with the Jacobian, read-only."""
-    from pincal.kinds.pose import PoseBlock
+    from pincal.kinds.pose_block import PoseBlock
+    from pincal.kinds.pose_set import simulate_pose_set
     from pincal.model.calibration_model import CalibrationModel
     from pincal.model.presets import make_preset
-    from pincal.simulation.synthetic import sample_configurations, simulate_pose_set
+    from pincal.simulation.synthetic import sample_configurations
 
     model = CalibrationModel(linkage, make_preset("paper", linkage))
     rng = np.random.default_rng(2)
@@ -370,7 +371,7 @@ def test_residuals_do_not_depend_on_whether_the_jacobian_is_computed(linkage):
 
 def test_a_pose_block_subclass_keeps_its_own_evaluation_in_the_solve(linkage):
     """The solve's prepared evaluations honour a subclass's ``evaluation`` (another Jacobian)."""
-    from pincal.kinds.pose import PoseBlock
+    from pincal.kinds.pose_block import PoseBlock
     from pincal.model.calibration_model import CalibrationModel
 
     model = CalibrationModel(linkage, make_preset("paper", linkage))

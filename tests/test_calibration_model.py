@@ -10,7 +10,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from pincal.geometry.rigid import jlog3, log3, matrix_to_quat
-from pincal.kinds.pose import evaluate_poses
+from pincal.kinds.pose_block import evaluate_poses
 from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.chain import chain_jacobian, chain_placement
@@ -153,7 +153,7 @@ def test_with_parameters_shares_the_structure_only_when_it_is_the_same(linkage):
 
     Either way the model evaluates exactly as one built from scratch with the new set.
     """
-    from pincal.kinds.pose import PoseBlock
+    from pincal.kinds.pose_block import PoseBlock
     from pincal.model.presets import make_preset
 
     ps = make_preset("paper", linkage)

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from pincal.cli import build_parser, main
-from pincal.kinds.pose_set import write_pose_set
+from pincal.kinds.pose_set import simulate_pose_set, write_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.paper_data import PAPER_UPDATED
 from pincal.model.presets import paper_preset
-from pincal.simulation.synthetic import sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import sample_configurations
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -106,7 +106,7 @@ def test_cli_errors(tmp_path, pose_file, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "unknown preset 'nope'" in err and "Traceback" not in err
     assert main(["calibrate", str(tmp_path / "missing.csv")]) == 1
-    assert "pose set not found" in capsys.readouterr().err
+    assert "measurement file not found" in capsys.readouterr().err
     assert main(["calibrate"]) == 2
     assert main(["calibrate", str(pose_file), "--json", str(pose_file)]) == 2
     assert f"refusing to overwrite input {pose_file}" in capsys.readouterr().err

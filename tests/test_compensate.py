@@ -23,10 +23,11 @@ from pincal.compensation.inverse_kinematics import InverseKinematics
 from pincal.compensation.targets import TargetSet, read_targets, targets_csv
 from pincal.exceptions import DataError, UsageError
 from pincal.geometry.rigid import log3, matrix_to_quat
+from pincal.kinds.pose_set import simulate_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.paper_data import PAPER_UPDATED
 from pincal.model.presets import offsets_preset, paper_preset
-from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations
 
 ROBOTS = ("linkage", "ur5", "panda")
 

@@ -18,11 +18,11 @@ from pincal.model.configurations import CollisionChecker, ConfigurationSet, conf
 
 
 def _space(robot, preset, kind, n=200, seed=0, keep=None, checker=None):
-    model = dz.design_model(robot, preset, dz.KINDS[kind])
+    model = dz.design_model(robot, preset, dz.measurement_kind(kind))
     rng = np.random.default_rng(seed)
     candidates = dz.draw_candidates(dz.Validity(robot, checker), n, rng)
     work = robot.random_configuration(rng, size=150)
-    return dz.design_space(model, dz.KINDS[kind], candidates, work, keep)
+    return dz.design_space(model, dz.measurement_kind(kind), candidates, work, keep)
 
 
 @pytest.fixture(scope="module")
@@ -91,8 +91,12 @@ def test_sizes_that_cannot_work_are_refused(linkage_space, ur5_space):
         dz.select(ur5_space, 8)
     with pytest.raises(UsageError, match="unknown criterion 'X': expected one of D, A, E, I, G"):
         dz.select(linkage_space, 5, "X")
-    with pytest.raises(UsageError, match="unknown measurement kind 'laser': expected one of pose, point"):
+    with pytest.raises(UsageError, match="unknown measurement kind 'laser': expected one of pose, point, points"):
         dz.measurement_kind("laser")
+    with pytest.raises(UsageError, match="did you mean plane"):
+        dz.measurement_kind("plnae")
+    with pytest.raises(UsageError, match="kind plane cannot be designed for: its rows depend on its objects"):
+        dz.measurement_kind("plane").design_block(None, np.zeros((1, 6)))
 
 
 def test_too_few_rows_for_the_free_parameters_is_a_warning(ur5_space, caplog):
@@ -106,13 +110,13 @@ def test_too_few_rows_for_the_free_parameters_is_a_warning(ur5_space, caplog):
 
 def test_kept_configurations_count_and_are_never_returned(linkage):
     """With kept configurations, fewer new ones suffice, and a candidate equal to a kept one is not offered."""
-    model = dz.design_model(linkage, "paper", dz.KINDS["pose"])
+    model = dz.design_model(linkage, "paper", dz.measurement_kind("pose"))
     rng = np.random.default_rng(3)
     pool = ConfigurationSet.of(linkage.joint_names, linkage.random_configuration(rng, size=120))
     keep = pool.subset(np.arange(0, 120, 12))  # 10 of the candidates are already measured
     left = dz.exclude_kept(pool, keep)
     assert len(left) == 110
-    space = dz.design_space(model, dz.KINDS["pose"], left, linkage.random_configuration(rng, size=100), keep)
+    space = dz.design_space(model, dz.measurement_kind("pose"), left, linkage.random_configuration(rng, size=100), keep)
     assert space.kept == 10 and space.kept_rows == 60
     sel = dz.select(space, 1, "D")  # 1 configuration + 10 kept identify everything
     chosen = space.candidates.q[sel.indices]
@@ -152,7 +156,7 @@ def test_tracker_volume_geometry(tmp_path):
 @pytest.mark.slow
 def test_invalid_candidates_are_never_chosen(tmp_path, linkage, ur5, capsys):
     """Candidates outside the joint limits, unseen by the tracker or in collision are dropped, never chosen."""
-    model = dz.design_model(linkage, "paper", dz.KINDS["pose"])
+    model = dz.design_model(linkage, "paper", dz.measurement_kind("pose"))
     visible = dz.tracker_visibility(model, load_config())
     rng = np.random.default_rng(4)
     q = linkage.random_configuration(rng, size=300)
@@ -187,7 +191,7 @@ def test_cli_keep_summary_and_errors(tmp_path, linkage, capsys):
     """--keep adds new configurations only; the summary compares with random sets; bad sizes exit 2."""
     rng = np.random.default_rng(6)
     q = linkage.random_configuration(rng, size=200)
-    model = dz.design_model(linkage, "paper", dz.KINDS["pose"])
+    model = dz.design_model(linkage, "paper", dz.measurement_kind("pose"))
     q = q[dz.tracker_visibility(model, load_config())(q)]
     cands = tmp_path / "c.csv"
     cands.write_text(configurations_csv(ConfigurationSet.of(linkage.joint_names, q)))
@@ -217,12 +221,14 @@ def test_cli_keep_summary_and_errors(tmp_path, linkage, capsys):
 
 
 def test_a_new_kind_plugs_in_without_touching_the_design(monkeypatch, ur5):
-    """A kind registered in KINDS (here: two points of the tool) is designed on like the built-in ones."""
+    """A kind in the registry (here: two points of the tool) is designed on like the built-in ones."""
     from pincal.estimation.problem import Rows
-    from pincal.kinds.pose import PoseBlock
+    from pincal.kinds import registry
+    from pincal.kinds.pose import PointKind
+    from pincal.kinds.pose_block import PoseBlock
     from pincal.kinds.pose_set import PoseSet
 
-    class TwoPoints:
+    class TwoPointsBlock:
         name, measurement = "two points", True
 
         def __init__(self, model, q):
@@ -236,7 +242,13 @@ def test_a_new_kind_plugs_in_without_touching_the_design(monkeypatch, ur5):
             J = rows.jacobian.reshape(-1, 3, len(columns))
             return Rows(np.repeat(rows.residual, 2), np.concatenate([J, 0.5 * J], axis=1).reshape(-1, len(columns)))
 
-    monkeypatch.setitem(dz.KINDS, "two", dz.MeasurementKind("two", True, TwoPoints))
+    class TwoPoints(PointKind):
+        name = "two"
+
+        def design_block(self, model, q):
+            return TwoPointsBlock(model, q)
+
+    monkeypatch.setitem(registry._registry(), "two", TwoPoints())
     space = _space(ur5, "placements", "two", n=120, seed=2)
     assert space.rows == 6 and space.kind == "two"
     sel = dz.select(space, 6, "D")

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from pincal.calibration.base_frame import eq13_rpy, estimate_base_frame
+from pincal.kinds.pose_set import simulate_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.paper_data import TABLE2
 from pincal.model.parameters import base_pose
 from pincal.model.presets import paper_preset
-from pincal.simulation.synthetic import simulate_pose_set
 
 
 def test_eq13_rpy():

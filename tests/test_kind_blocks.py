@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from kinds_support import check_jacobian, observations, setup_for
 
-from pincal.kinds.base import NuisanceChain, plane_parameters
+from pincal.kinds.nuisance import NuisanceChain, plane_parameters
 from pincal.model.parameters import ParameterSet
 
 CASES = [

@@ -11,7 +11,7 @@ from pincal.calibration.identify import calibrate
 from pincal.calibration.setup import measurement_blocks, measurement_setup
 from pincal.estimation.identifiability import analyse
 from pincal.estimation.problem import Problem
-from pincal.kinds.base import with_parameters
+from pincal.kinds.nuisance import with_parameters
 from pincal.kinds.observations import Observations
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.parameters import Kind
@@ -74,7 +74,7 @@ def test_points_recover_markers_and_tracker(ur5):
     true_base = truth_model.base_pose(theta)
     assert np.abs(pin.log6(res.base_pose().inverse() * true_base).vector).max() < 1e-8
     # the markers are where MARKERS puts them, in the true tool frame
-    from pincal.simulation.experiment import MARKERS
+    from pincal.kinds.points import MARKERS
 
     T_tool = truth_model.placements(theta)[next(t for t in truth_model.parameters.targets() if t.kind == "frame")]
     nominal_tool = truth_model.placements(truth_model.parameters.nominal)[
@@ -102,24 +102,15 @@ def _analysis(problem):
 
 
 def _one_plane(obs: Observations, plane: str) -> Observations:
-    keep = np.array([p == plane for p in obs.column("plane")])
-    return Observations(
-        obs.kind,
-        obs.joint_names,
-        obs.labels,
-        obs.q,
-        obs.config[keep],
-        tuple(tuple(np.array(c)[keep]) for c in obs.ids),
-        obs.values[keep],
-        obs.settings,
-    )
+    configs = np.unique(obs.config[np.array([p == plane for p in obs.column("plane")])])
+    return obs.of_configurations(configs)
 
 
 def test_a_single_plane_cannot_fix_the_in_plane_base_translation(ur5):
     """Contacts on one plane (normal near z): the base's X and Y (and Rz about the normal) are not identifiable."""
     _, _, obs, world = observations(ur5, "plane", n=45)
     one = _one_plane(obs, "p1")
-    n1 = world.objects["plane"]["p1"][0]
+    n1 = world.world["plane"]["p1"][0]
     assert abs(n1[2]) > 0.9
     ps = make_preset("offsets", ur5, position_only=True)  # with the base frame X..Rz
     _, problem = _plane_model(ur5, one, ps)

@@ -7,14 +7,17 @@ import pytest
 from kinds_support import observations
 
 from pincal.exceptions import DataError
-from pincal.kinds.observations import (
-    detect_kind,
-    observations_csv,
-    read_measurement,
-    read_observations,
-    settings_toml,
-)
+from pincal.kinds import registry
 from pincal.kinds.pose_set import PoseSet
+from pincal.kinds.registry import read_measurement
+
+
+def detect_kind(header):
+    found = registry.detect(header)
+    return None if found is None else found.name
+
+
+read_observations = read_measurement
 
 
 @pytest.mark.parametrize("kind", ["points", "plane", "sphere", "pixels"])
@@ -22,8 +25,8 @@ def test_round_trip(tmp_path, ur5, kind):
     """Observations written and read back (CSV + TOML beside it) are the same, to the bit."""
     _, _, obs, _ = observations(ur5, kind, n=12, sigma=1e-4 if kind != "pixels" else 0.3)
     path = tmp_path / f"{kind}.csv"
-    path.write_text(observations_csv(obs))
-    path.with_suffix(".toml").write_text(settings_toml(obs.settings))
+    for suffix, text in registry.kind(kind).files(obs).items():
+        path.with_suffix(suffix).write_text(text)
     back = read_measurement(path)
     assert back.kind == kind and back.labels == obs.labels and back.ids == obs.ids
     assert np.array_equal(back.q, obs.q) and np.array_equal(back.values, obs.values)
@@ -112,6 +115,32 @@ def _write(tmp_path, name, text, toml=None):
         ),
         ("n.csv", "config,j1,plane\nc1,abc,p1\n", None, r"n.csv: row 2, column j1: 'abc' is not a number"),
         ("h.csv", "config,j1,foo\nc1,0.1,x\n", None, r"h.csv: header config,j1,foo is no measurement kind"),
+        (
+            "d.csv",
+            "config,j1,marker,x,y,z\nc1,0.1,m1,1,2,3\nc1,0.1,m1,1,2,3\n",
+            None,
+            r"d.csv: row 3 repeats row 2 \(the same configuration, ids and values\)",
+        ),
+        (
+            "mm.csv",
+            "config,j1,marker,x,y,z\nc1,0.1,m1,1000,200,300\nc2,0.2,m1,1100,250,320\n",
+            None,
+            r"mm.csv: the x, y, z values look like millimetres \(median 310.0 m",
+        ),
+        ("big.csv", "config,j1,plane\nc1,1e9,p1\n", None, r"big.csv: row 2, column j1: 1e\+09 is beyond"),
+        (
+            "r.csv",
+            "config,j1,sphere\n" + "".join(f"c{i},0.{i},s1\n" for i in range(4)),
+            "[radius]\ns1 = -0.2\n",
+            r"r.toml: radius of sphere s1 must be > 0 \[m\], got -0.2",
+        ),
+        (
+            "pr.csv",
+            "config,j1,plane\nc1,0,p\nc2,1,p\nc3,2,p\n",
+            "probe_radius = -0.003\n",
+            r"pr.toml: probe_radius must be >= 0 \[m\], got -0.003",
+        ),
+        ("dup.csv", "config,j1,j1,plane\nc1,0,0,p\n", None, r"dup.csv: columns j1 appear twice in the header"),
         ("x.csv", "config,j1,camera,target,u,v\nc1,0.1,cam0,0,10,20\n", None, r"pixels need their settings"),
     ],
 )

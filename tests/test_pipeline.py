@@ -12,10 +12,10 @@ from pincal.calibration.pipeline import default_preset, run_calibration
 from pincal.calibration.selection import CANDIDATES, fold_indices
 from pincal.cli import main
 from pincal.estimation.options import SolverOptions
-from pincal.kinds.pose_set import write_pose_set
+from pincal.kinds.pose_set import simulate_pose_set, write_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.presets import make_preset
-from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations
 
 
 def _ur5_poses(ur5, kind: str, n: int, seed: int, n_verify: int = 0):

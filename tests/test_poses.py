@@ -7,8 +7,6 @@ import logging
 import numpy as np
 import pytest
 from conftest import assert_close
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from pincal.exceptions import DataError
 from pincal.kinds.pose_set import read_pose_set, write_pose_set
@@ -84,16 +82,3 @@ def test_rotations_are_pinocchios_computed_once_and_read_only(pose_file, linkage
     assert ps.rotation is R
     with pytest.raises(ValueError, match="read-only"):
         R[0, 0, 0] = 2.0
-
-
-@settings(max_examples=200, deadline=None)
-@given(st.lists(st.floats(allow_nan=False), min_size=0, max_size=40), st.booleans())
-def test_median_is_numpys(values, with_nan):
-    """The pose check's median is np.median's value (NaN for an empty set or a NaN in it)."""
-    from pincal.kinds.pose_set import _median
-
-    x = np.array(values + ([np.nan] if with_nan else []), dtype=float)
-    with np.errstate(invalid="ignore", over="ignore"):  # (inf - inf, 1e308 + 1e308: numpy's too)
-        expected = float(np.median(x)) if x.size else float("nan")
-    got = _median(x)
-    assert (np.isnan(got) and np.isnan(expected)) or got == expected

@@ -13,12 +13,13 @@ from pincal.calibration.identify import calibrate
 from pincal.cli import main
 from pincal.estimation.identifiability import analyse
 from pincal.exceptions import DataError
-from pincal.kinds.pose import evaluate_poses
+from pincal.kinds.pose_block import evaluate_poses
+from pincal.kinds.pose_set import simulate_pose_set
 from pincal.measurement.mocap import check_rigid, read_mocap_csv, to_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.presets import make_preset
 from pincal.model.robot import load_urdf
-from pincal.simulation.synthetic import sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import sample_configurations
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "tiago"
 TRAIN = DATA / "qualisys_2021-11-30_static_postures.csv"

@@ -11,10 +11,10 @@ import pytest
 from test_viewer import Chromium, browser_test
 
 from pincal.cli import main
-from pincal.kinds.pose_set import write_pose_set
+from pincal.kinds.pose_set import simulate_pose_set, write_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.presets import make_preset
-from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations
 
 
 @pytest.fixture(scope="module")

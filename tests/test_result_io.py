@@ -15,12 +15,12 @@ from pincal.calibration.pipeline import run_calibration
 from pincal.calibration.result_file import file_inputs, load_result, pincal_version, result_json, write_result
 from pincal.cli import main
 from pincal.exceptions import DataError
-from pincal.kinds.pose_set import PoseSet, write_pose_set
+from pincal.kinds.pose_set import PoseSet, simulate_pose_set, write_pose_set
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.paper_data import PAPER_UPDATED
 from pincal.model.presets import make_preset
-from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations
 
 TIAGO = Path(__file__).resolve().parents[2] / "shared" / "data" / "tiago"
 needs_tiago = pytest.mark.skipif(not (TIAGO / "tiago_48_schunk.urdf").is_file(), reason=f"TIAGo data not in {TIAGO}")

@@ -83,7 +83,7 @@ def test_paper_bench_problem_has_the_documented_noise(monkeypatch):
     monkeypatch.syspath_prepend(str(ROOT / "scripts"))
     from _paper_bench import PaperProblem, machine
 
-    from pincal.kinds.pose import PoseBlock
+    from pincal.kinds.pose_block import PoseBlock
 
     problem = PaperProblem(0)
     poses = problem.poses(2000)

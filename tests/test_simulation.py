@@ -9,9 +9,10 @@ import pytest
 
 from pincal.cli import main
 from pincal.exceptions import UsageError
-from pincal.kinds.observations import read_measurement
+from pincal.kinds.plane import PROBE_RADIUS
+from pincal.kinds.registry import read_measurement
 from pincal.model.configurations import CollisionChecker, within_limits
-from pincal.simulation.experiment import PROBE_RADIUS, SimulationOptions, simulate_experiment
+from pincal.simulation.experiment import SimulationOptions, simulate_experiment
 
 
 @pytest.mark.parametrize("kind", ["pose", "point", "points", "plane", "sphere", "pixels"])
@@ -26,9 +27,9 @@ def test_configurations_are_valid(ur5, kind):
 
 def test_plane_contacts_lie_on_their_planes(ur5):
     """With the truth's kinematics, each contact is on its plane at the probe radius (to the noise)."""
+    from pincal.kinds.base import TrueKinematics
     from pincal.model.calibration_model import CalibrationModel
     from pincal.model.presets import make_preset
-    from pincal.simulation.experiment import TrueKinematics
 
     opts = SimulationOptions(kind="plane", poses=12, verify=3, sigma=1e-12)
     exp = simulate_experiment(ur5, opts, np.random.default_rng(6))

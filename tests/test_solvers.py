@@ -102,11 +102,12 @@ def test_lm_stops_when_rounding_is_all_that_is_left(linkage):
     """
     from pincal.estimation.problem import Problem
     from pincal.estimation.solvers import levenberg_marquardt
-    from pincal.kinds.pose import PoseBlock
+    from pincal.kinds.pose_block import PoseBlock
+    from pincal.kinds.pose_set import simulate_pose_set
     from pincal.model.calibration_model import CalibrationModel
     from pincal.model.paper_data import PAPER_UPDATED
     from pincal.model.presets import paper_preset
-    from pincal.simulation.synthetic import sample_configurations, simulate_pose_set
+    from pincal.simulation.synthetic import sample_configurations
 
     model = CalibrationModel(linkage, paper_preset(linkage).with_bounds(1.0, 3.0, {"dh", "hayati", "base"}))
     ps = model.parameters
@@ -130,10 +131,11 @@ def _case(robot, preset, n, seed=0):
     """A pose block of ``n`` simulated poses, its free columns, its solver function and scale."""
     from pincal.estimation.identifiability import scale_columns
     from pincal.estimation.problem import Problem
-    from pincal.kinds.pose import PoseBlock
+    from pincal.kinds.pose_block import PoseBlock
+    from pincal.kinds.pose_set import simulate_pose_set
     from pincal.model.calibration_model import CalibrationModel
     from pincal.model.presets import make_preset
-    from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+    from pincal.simulation.synthetic import perturb_parameters, sample_configurations
 
     model = CalibrationModel(robot, make_preset(preset, robot))
     ps = model.parameters
@@ -151,7 +153,7 @@ def test_a_subclass_with_its_own_rows_is_solved_on_them(linkage):
     """A pose block whose ``evaluate`` weighs its rows otherwise is solved on those rows, not the plain ones."""
     from pincal.calibration.identify import calibrate
     from pincal.estimation.problem import Rows
-    from pincal.kinds.pose import PoseBlock
+    from pincal.kinds.pose_block import PoseBlock
 
     block, _, _, _, _ = _case(linkage, "paper", 60)
     calls = []

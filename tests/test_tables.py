@@ -6,15 +6,14 @@ import re
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from pincal.calibration.pipeline import run_calibration
+from pincal.kinds.pose_set import simulate_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.paper_data import PAPER_UPDATED
 from pincal.model.presets import make_preset
 from pincal.outputs.tables import all_tables, error_rows, table4
-from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations
 
 
 @pytest.fixture(scope="module")
@@ -90,19 +89,3 @@ def test_error_rows_are_the_statistics(ur5_run):
     assert float(rows["RMS rz (mrad)"][1]) == pytest.approx(np.sqrt(np.mean(rz**2)), abs=5e-4)
     x = before.position_error[:, 0] * 1e3
     assert float(rows["RMS x (mm)"][0]) == pytest.approx(np.sqrt(np.mean(x**2)), abs=5e-4)
-
-
-@settings(max_examples=300, deadline=None)
-@given(
-    st.lists(st.one_of(st.floats(0.0, 1e3), st.floats(0.0, 1e308), st.just(np.inf)), min_size=1, max_size=60),
-    st.one_of(st.sampled_from([0.0, 50.0, 95.0, 100.0]), st.floats(0.0, 100.0)),
-)
-def test_percentile_is_numpys(values, q):
-    """The tables' percentile gives np.percentile's number, bit for bit."""
-    from pincal.calibration.results import percentile
-
-    x = np.array(values)
-    with np.errstate(invalid="ignore"):  # (numpy's inf - inf)
-        expected = float(np.percentile(x, q))
-    got = percentile(x, q)
-    assert got == expected or (np.isnan(got) and np.isnan(expected))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pincal.cli import main
-from pincal.kinds.pose import evaluate_poses
+from pincal.kinds.pose_block import evaluate_poses
 from pincal.measurement.config import load_config
 from pincal.measurement.encoders import EncoderLog, read_encoder_csv, write_encoder_csv
 from pincal.measurement.sync import prepare

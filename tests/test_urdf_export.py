@@ -13,13 +13,15 @@ from lxml import etree
 
 from pincal.calibration.pipeline import run_calibration
 from pincal.exceptions import UsageError
+from pincal.kinds.pose_set import simulate_pose_set
 from pincal.measurement.mocap import read_mocap_csv, to_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.paper_data import PAPER_UPDATED
 from pincal.model.presets import make_preset
 from pincal.model.robot import load_robot
+from pincal.outputs.delta import delta_yaml
 from pincal.outputs.urdf import REFERENCE_LINK, TOOL_LINK, calibrated_urdf, export_urdf, exported_configuration
-from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations
 
 TIAGO = Path(__file__).resolve().parents[2] / "shared" / "data" / "tiago"
 needs_tiago = pytest.mark.skipif(not (TIAGO / "tiago_48_schunk.urdf").is_file(), reason=f"TIAGo data not in {TIAGO}")
@@ -184,7 +186,7 @@ def test_delta_applied_in_a_xacro_is_the_calibrated_urdf(ur5, tmp_path):
 
     run = run_calibration(_simulated(ur5), robot=ur5, preset="placements")
     exported = calibrated_urdf(run.result)
-    (tmp_path / "delta.yaml").write_text(exported.delta_yaml("ur5", "test"))
+    (tmp_path / "delta.yaml").write_text(delta_yaml(exported, "ur5", "test"))
     doc = yaml.safe_load((tmp_path / "delta.yaml").read_text())
     assert doc["measured_frame"] == TOOL_LINK
     assert set(doc["joints"]) == {c.joint for c in exported.changes if not c.added}

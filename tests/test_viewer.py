@@ -24,6 +24,7 @@ from conftest import CHROME_FLAGS, assert_close
 from pincal.calibration.identify import calibrate, errors
 from pincal.cli import main
 from pincal.exceptions import ConfigurationError, UsageError
+from pincal.kinds.pose_set import simulate_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.paper_data import PAPER_UPDATED
 from pincal.model.presets import make_preset
@@ -38,7 +39,7 @@ from pincal.outputs.viewer import (
     linkage_view,
 )
 from pincal.outputs.viewer_page import page_data, viewer_html, write_viewer_page
-from pincal.simulation.synthetic import perturb_parameters, sample_configurations, simulate_pose_set
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

@@ -20,11 +20,11 @@ from pincal.cli import main
 from pincal.estimation.identifiability import scale_columns
 from pincal.estimation.options import WorkspaceOptions
 from pincal.exceptions import DataError, UsageError
-from pincal.kinds.pose import evaluate_poses
-from pincal.kinds.pose_set import write_pose_set
+from pincal.kinds.pose_block import PoseBlock, evaluate_poses
+from pincal.kinds.pose_set import simulate_pose_set, write_pose_set
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.presets import make_preset
-from pincal.simulation.synthetic import perturb_parameters, simulate_pose_set
+from pincal.simulation.synthetic import perturb_parameters
 
 
 def test_type2_kappa_recovers_the_prior_scale():
@@ -66,9 +66,11 @@ def _prior_and_pieces(model, train, samples, seed):
     ps = model.parameters
     cols = np.array([ps.index(n) for n in res.identifiability.identifiable])
     scale = scale_columns(ps, res.identifiability.identifiable, model.length)
-    wp = workspace_prior(model, res.values, ps.nominal, cols, scale, train, samples=samples, seed=seed)
+    wp = workspace_prior(
+        model, res.values, ps.nominal, cols, scale, [PoseBlock(model, train)], samples=samples, seed=seed
+    )
     J = evaluate_poses(model, res.values, train, kinematic=True, columns=cols).jacobian * scale
-    work = workspace_poses(model, train, samples, seed)
+    work = workspace_poses(model, train.position_only, samples, seed)
     Jw = evaluate_poses(model, res.values, work, kinematic=True, columns=cols).jacobian * scale
     dz = (res.values[cols] - ps.nominal[cols]) / scale
     return res, wp, J.T @ J, Jw.T @ Jw / samples, dz

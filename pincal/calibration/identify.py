@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pincal.calibration.results import CalibrationResult, ErrorStats
+from pincal.calibration.results import CalibrationResult
 from pincal.estimation.identifiability import Identifiability, analyse, describe_group, scale_columns
 from pincal.estimation.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
 from pincal.estimation.priors import GaussianPriorBlock, WorkspacePriorBlock
@@ -46,9 +46,10 @@ from pincal.estimation.problem import BlockStats, Problem, ResidualBlock, Rows
 from pincal.estimation.solvers import SolverResult, solve
 from pincal.estimation.uncertainty import Uncertainty, estimate
 from pincal.exceptions import DataError, IdentifiabilityError, UsageError
-from pincal.kinds.base import KindBlock, WeightedBlock
-from pincal.kinds.pose import Evaluation, PoseBlock, check_poses, evaluate_poses
-from pincal.kinds.pose_set import PoseSet, find_duplicates
+from pincal.kinds.base import MeasurementBlock
+from pincal.kinds.errors import ErrorStats
+from pincal.kinds.pose_block import Evaluation, PoseBlock, check_poses, evaluate_poses
+from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import CalibrationModel
 
 if TYPE_CHECKING:
@@ -88,41 +89,17 @@ def errors(model: CalibrationModel, theta: np.ndarray, poses: PoseSet) -> ErrorS
     return ErrorStats.of(evaluate_poses(model, theta, poses, jacobian=False))
 
 
-def _pose_block(block: object) -> PoseBlock | None:
-    """The pose block behind ``block`` (itself, or weighted), or None."""
-    inner = block.block if isinstance(block, WeightedBlock) else block
-    return inner if isinstance(inner, PoseBlock) else None
-
-
-def _rows_of(block: object) -> int:
-    pose = _pose_block(block)
-    if pose is not None:
-        return len(pose.poses) * pose.rows_per_pose
-    return int(getattr(block, "rows", 0))
-
-
-def _observations_of(block: object) -> int:
-    pose = _pose_block(block)
-    return len(pose.poses) if pose is not None else len(block)  # type: ignore[arg-type]
-
-
-def _check_inputs(measurements: Sequence[ResidualBlock], verify: PoseSet | None, n_free: int, model) -> None:
+def _check_inputs(
+    measurements: Sequence[MeasurementBlock], verify: PoseSet | None, n_free: int, model: CalibrationModel
+) -> None:
     for block in measurements:
-        pose = _pose_block(block)
-        if pose is None:
-            continue
-        dups = find_duplicates(pose.poses)
-        if dups:
-            shown = ", ".join(f"{a}={b}" for a, b in dups[:5])
-            raise DataError(f"duplicated poses (same joints and measurement): {shown}", pose.poses.source)
-    rows = sum(_rows_of(b) for b in measurements)
+        block.check()
+    rows = sum(b.rows for b in measurements)
     if rows < n_free:
-        first = _pose_block(measurements[0])
-        what = f"{len(first.poses)} poses" if first is not None and len(measurements) == 1 else "the measurements"
-        raise DataError(
-            f"{what} give {rows} residuals, fewer than the {n_free} free parameters",
-            first.poses.source if first is not None else None,
-        )
+        first = measurements[0]
+        noun = "poses" if isinstance(first.data, PoseSet) else "observations"
+        what = f"{len(first)} {noun}" if len(measurements) == 1 else "the measurements"
+        raise DataError(f"{what} give {rows} residuals, fewer than the {n_free} free parameters", first.data.source)
     if verify is not None:
         check_poses(model, verify)
 
@@ -160,7 +137,7 @@ def analyse_problem(
     J0 = problem.evaluate(theta0, free, jacobian=True, kinematic=True, known=known).jacobian
     assert J0 is not None
     names = tuple(ps.names[i] for i in free)
-    n_obs = sum(_observations_of(b) for b in problem.blocks if b.measurement)
+    n_obs = sum(len(b) for b in problem.blocks if b.measurement)  # type: ignore[arg-type,misc]
     ident = analyse(J0, ps, problem.length, n_obs, options.rtol, names)
     if ident.deficient:
         if options.strict:
@@ -253,7 +230,7 @@ def release_stuck_groups(
 
 def workspace_resolve(
     problem: Problem,
-    measurement: PoseBlock,
+    measurements: Sequence[MeasurementBlock],
     fit: Fit,
     theta0: np.ndarray,
     options: WorkspaceOptions,
@@ -262,7 +239,8 @@ def workspace_resolve(
     """Add the workspace prior at the unregularised fit and solve again (step 4)."""
     from pincal.calibration.workspace_prior import check_configurations, workspace_prior  # only where a prior is asked
 
-    ps, model, keep = problem.parameters, measurement.model, fit.columns
+    ps, keep = problem.parameters, fit.columns
+    model = measurements[0].model  # type: ignore[attr-defined]
     priors = [b for b in problem.blocks if isinstance(b, GaussianPriorBlock) and len(b)]
     rows = [b.evaluate(fit.theta, keep).jacobian for b in priors]
     info = np.vstack([J for J in rows if J is not None]) if priors else None
@@ -276,7 +254,7 @@ def workspace_resolve(
         theta0,
         keep,
         scale,
-        measurement.poses,
+        measurements,
         info,
         options.samples,
         options.seed,
@@ -325,22 +303,21 @@ def statistics(
     theta0: np.ndarray,
     theta: np.ndarray,
     verify: PoseSet | None,
-    blocks: Sequence[ResidualBlock] = (),
+    blocks: Sequence[MeasurementBlock] = (),
 ) -> tuple[tuple[ErrorStats, ErrorStats], tuple[ErrorStats, ErrorStats] | None]:
     """Errors before and after on the identification and the verification poses (step 6).
 
     Without a pose block, the identification errors are those of the other kinds'
-    observations in metres (:meth:`pincal.kinds.base.KindBlock.metric_errors`).
+    observations in metres (each block's :meth:`~pincal.kinds.base.MeasurementBlock.error_stats`).
     """
     if measurement is not None and ev0 is not None:
         model = measurement.model
-        after = measurement.evaluation(theta, jacobian=False)
-        ident = (ErrorStats.of(ev0), ErrorStats.of(after))
+        ident = (ErrorStats.of(ev0), measurement.error_stats(theta))
     else:
-        kinds = [b for b in blocks if isinstance(b, KindBlock)]
-        model = kinds[0].model
+        model = blocks[0].model  # type: ignore[attr-defined]
         before, after_ = (
-            ErrorStats(np.concatenate([b.metric_errors(t) for b in kinds]), None) for t in (theta0, theta)
+            ErrorStats(np.concatenate([b.error_stats(t).translation for b in blocks]), None, what="observations")
+            for t in (theta0, theta)
         )
         ident = (before, after_)
     if verify is None:
@@ -352,27 +329,21 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x**2))) if x.size else float("nan")
 
 
-def block_statistics(blocks: Sequence[ResidualBlock], theta0: np.ndarray, theta: np.ndarray) -> tuple[BlockStats, ...]:
-    """RMS of each measurement block's own residual (m or px) before and after."""
+def block_statistics(
+    blocks: Sequence[MeasurementBlock], theta0: np.ndarray, theta: np.ndarray
+) -> tuple[BlockStats, ...]:
+    """RMS of each measurement block's own residual norm (m or px; a pose set's position error) before and after."""
     out = []
-    for block in blocks:
-        if not block.measurement:
-            continue
-        pose = _pose_block(block)
-        sigma = getattr(block, "sigma", None)
-        if pose is not None:
-            kind = "point" if pose.poses.position_only else "pose"
-            norms = [np.linalg.norm(pose.evaluation(t, jacobian=False).position_error, axis=1) for t in (theta0, theta)]
-            out.append(BlockStats(block.name, kind, "m", len(pose.poses), sigma, _rms(norms[0]), _rms(norms[1])))
-        elif isinstance(block, KindBlock):
-            norms = [np.linalg.norm(block.errors(t), axis=1) for t in (theta0, theta)]
-            out.append(
-                BlockStats(block.name, block.kind, block.unit, len(block), sigma, _rms(norms[0]), _rms(norms[1]))
-            )
+    for b in blocks:
+        norms = [np.linalg.norm(b.errors(t)[:, :3], axis=1) for t in (theta0, theta)]
+        n_configurations = b.data.configurations
+        out.append(
+            BlockStats(b.name, b.kind, b.unit, len(b), b.sigma, _rms(norms[0]), _rms(norms[1]), n_configurations)
+        )
     return tuple(out)
 
 
-def _measurements(model: CalibrationModel, poses: object) -> tuple[ResidualBlock, ...]:
+def _measurements(model: CalibrationModel, poses: object) -> tuple[MeasurementBlock, ...]:
     if isinstance(poses, PoseSet):
         return (PoseBlock(model, poses),)
     if isinstance(poses, (list, tuple)):
@@ -409,8 +380,7 @@ def calibrate(
             standard deviation (noise 1).
         workspace: When given, after the least-squares fit, shrink the directions the poses
             barely excite by the empirical-Bayes workspace prior (:mod:`pincal.calibration.workspace_prior`)
-            and solve again; the reported standard deviations are then posterior ones. Needs
-            a single pose set.
+            and solve again; the reported standard deviations are then posterior ones.
 
     Raises:
         DataError: Pose sets of another robot, duplicated poses, too few residuals.
@@ -422,8 +392,8 @@ def calibrate(
     ps = model.parameters
     measurements = _measurements(model, poses)
     _check_inputs(measurements, verify, int(ps.free_mask.sum()), model)
-    primary = next((p for p in map(_pose_block, measurements) if p is not None), None)
-    whitened = not any(isinstance(b, PoseBlock) for b in measurements)
+    primary = next((b for b in measurements if isinstance(b, PoseBlock)), None)  # (the yardstick: poses)
+    whitened = all(b.sigma is not None for b in measurements)
     noise = (priors or PriorOptions()).noise if not whitened else 1.0
     gaussian = GaussianPriorBlock(ps, noise)
     problem = Problem(ps, [*measurements, gaussian] if len(gaussian) else measurements, model.length)
@@ -435,13 +405,12 @@ def calibrate(
     fit, released = release_stuck_groups(problem, ident, fit, theta0, solver, notes)
     prior = None
     if workspace is not None and fit.columns.size:
-        if primary is None or len(measurements) != 1:
-            raise UsageError("the workspace prior needs a single pose set (not several measurement kinds)")
-        problem, fit, prior = workspace_resolve(problem, primary, fit, theta0, workspace, solver)
+        problem, fit, prior = workspace_resolve(problem, measurements, fit, theta0, workspace, solver)
     if not fit.solver.converged:
         notes.add(f"solver did not converge ({fit.solver.status} after {fit.solver.iterations} iterations)")
     at_bound, unc = uncertainty_of(problem, fit, ident, released, notes)
-    identification, verification = statistics(primary, ev0, theta0, fit.theta, verify, measurements)
+    theta = fit.theta
+    identification, verification = statistics(primary, ev0, theta0, theta, verify, measurements)
     return CalibrationResult(
         model=model,
         nominal=theta0,
@@ -456,5 +425,7 @@ def calibrate(
         warnings=tuple(notes),
         released=released,
         workspace_prior=prior,
-        blocks=block_statistics(measurements, theta0, fit.theta) if not isinstance(poses, (PoseSet, PoseBlock)) else (),
+        blocks=()
+        if primary is not None and len(measurements) == 1
+        else block_statistics(measurements, theta0, fit.theta),
     )

@@ -1,39 +1,53 @@
-"""One library call for the whole calibration of a pose set: what the CLI, scripts and tests share.
+"""One library call for the whole calibration, from measurements of any kinds: what the CLI, scripts and tests share.
 
 :func:`run_calibration` does, in order:
 
 1. load the robot (``linkage``, ``ur5``, ``panda`` or a URDF) with its measured frame;
-2. hold the joints the pose set lacks at their neutral value (:func:`robot_for_joints`);
-3. build the preset for the data (full poses or points) and the calibration model; with
-   ``preset="auto"`` (the default for robots other than the linkage) the model is chosen by
-   cross-validation on the identification poses (:mod:`pincal.calibration.selection`);
-4. register the base frame and the tool onto the data (``base="auto"``), or take the paper's
-   base (eq. (13)) or given values, and rebuild the model from them (:func:`build_model`);
-5. calibrate (:func:`pincal.calibrate`).
+2. hold the joints the measurements lack at their neutral value (:func:`robot_for_joints`) and
+   check every reading against the joint limits;
+3. build the preset for what the kinds see (a tool frame, a tool point or none) and choose it by
+   cross-validation with ``preset="auto"`` (the default for robots other than the linkage;
+   :mod:`pincal.calibration.selection`);
+4. set the calibration up (:func:`pincal.calibration.setup.measurement_setup`): the base frame
+   and tool registered onto the data (``base="auto"``), or the paper's base (eq. (13)) or given
+   values; each kind's nuisance parameters (planes, markers, cameras) started and polished;
+5. calibrate (:func:`pincal.calibrate`) and score the verification sets: pose sets directly
+   when the calibration has a base frame, else after registering the base and tool onto them;
+   other kinds on the identified objects (per-block RMS in their own unit, and in metres).
 
 It returns a :class:`Calibration`, whose :class:`Setup` records everything needed to rebuild
 the model later (robot source, locked joints, measured frame, preset, position-only, the
-characteristic length and the base values used).
+characteristic length, the base values used and the kinds).
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-from pincal.calibration.identify import calibrate
+import numpy as np
+
+from pincal.calibration.identify import block_statistics, calibrate
 from pincal.calibration.results import CalibrationResult
+from pincal.calibration.setup import (
+    MeasurementSetup,
+    frames_seen,
+    kinds_of,
+    measurement_setup,
+    registered_errors,
+    verification_blocks,
+)
 from pincal.estimation.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
 from pincal.exceptions import DataError, UsageError
+from pincal.kinds.errors import ErrorStats
 from pincal.kinds.pose_set import PoseSet
-from pincal.kinds.registration import register
 from pincal.model.calibration_model import DEFAULT_LENGTH, CalibrationModel
 from pincal.model.configurations import check_limits
 from pincal.model.paper_data import PAPER_BASE
-from pincal.model.parameters import BASE_NAMES, ParameterSet
+from pincal.model.parameters import BASE_NAMES, Kind, ParameterSet
 from pincal.model.presets import PRESETS, make_preset
 from pincal.model.robot import KNOWN_ROBOTS, Robot, load_robot
 
@@ -60,6 +74,8 @@ class Setup:
         base: ``paper``, ``auto`` (registered from the data) or ``given``.
         nominal: The nominal values that the preset's were replaced by (base and tool values
             registered or given) [m, rad].
+        kinds: The identification measurements' kinds (their nuisance parameters are in the
+            result's parameter set, not rebuilt here).
     """
 
     robot: str
@@ -70,6 +86,7 @@ class Setup:
     length: float = DEFAULT_LENGTH
     base: str = "auto"
     nominal: dict[str, float] = field(default_factory=dict)
+    kinds: tuple[str, ...] = ("pose",)
 
     def robot_model(self) -> Robot:
         """The robot, with the locked joints held."""
@@ -77,7 +94,7 @@ class Setup:
         return robot.with_locked(self.locked) if self.locked else robot
 
     def model(self) -> CalibrationModel:
-        """The calibration model this setup describes."""
+        """The calibration model this setup describes (the robot's parameters; kinds' nuisance aside)."""
         robot = self.robot_model()
         base = dict(PAPER_BASE) if self.base == "paper" else None
         ps = make_preset(self.preset, robot, self.position_only, base)
@@ -94,20 +111,37 @@ class Calibration:
         setup: How the model was built.
         model: The calibration model (nominal values = the starting point).
         result: The calibration result.
-        poses: Identification poses (joint columns in the robot's order).
-        verify: Verification poses, or None.
+        measurements: The identification measurements (joint columns in the robot's order).
+        verification: The verification measurements.
         choice: The comparison behind ``preset="auto"``, or None.
     """
 
     setup: Setup
     model: CalibrationModel
     result: CalibrationResult
-    poses: PoseSet
-    verify: PoseSet | None = None
+    measurements: tuple[Any, ...]
+    verification: tuple[Any, ...] = ()
     choice: PresetChoice | None = None
 
     def __repr__(self) -> str:
         return f"Calibration({self.result!r})"
+
+    def _repr_html_(self) -> str:
+        """The model choice (``preset="auto"``) and the result (Jupyter)."""
+        import html
+
+        head = f"<pre>{html.escape(self.choice.summary())}</pre>" if self.choice is not None else ""
+        return head + self.result._repr_html_()
+
+    @property
+    def poses(self) -> PoseSet | None:
+        """The first identification pose set, or None."""
+        return next((m for m in self.measurements if isinstance(m, PoseSet)), None)
+
+    @property
+    def verify(self) -> PoseSet | None:
+        """The first verification pose set, or None."""
+        return next((m for m in self.verification if isinstance(m, PoseSet)), None)
 
 
 def robot_source(spec: str | Path) -> str:
@@ -160,47 +194,62 @@ def _base_mode(base: str | Mapping[str, float] | None, preset: str) -> tuple[str
     return "given", values
 
 
-def build_model(
+def _tool_kind(measurements: Sequence[Any]) -> bool:
+    """Whether the kinds see a tool point at most (the preset is then built position-only)."""
+    return frames_seen(kinds_of(measurements))[1] < 6
+
+
+def build_setup(
     robot: Robot,
     preset: str | ParameterSet,
-    poses: PoseSet,
+    measurements: Sequence[Any],
     base: str | Mapping[str, float] | None = None,
     length: float = DEFAULT_LENGTH,
-) -> tuple[CalibrationModel, str, dict[str, float]]:
-    """The calibration model for ``poses``: preset, then the nominal base (and tool).
+) -> tuple[MeasurementSetup, str]:
+    """The calibration's setup for ``measurements``: preset, then the nominal base, tool and nuisance.
 
     Args:
         robot: The robot (joints the data lack already held).
         preset: A preset name, a TOML path, or a parameter set.
-        poses: The identification poses (their kind chooses the tool parameters).
-        base: ``paper`` (eq. (13); the paper preset's default), ``auto`` (registered from
-            ``poses``; the default elsewhere) or ``{X, Y, Z, Rx, Ry, Rz}`` [m, rad].
+        measurements: The identification measurements (their kinds choose the tool and base).
+        base: ``paper`` (eq. (13); the paper preset's default), ``auto`` (registered from the
+            data; the default elsewhere) or ``{X, Y, Z, Rx, Ry, Rz}`` [m, rad].
         length: Characteristic length [m/rad].
 
     Returns:
-        The model, the base mode (``paper``, ``auto``, ``given``) and the nominal values that
-        replaced the preset's (registered or given).
+        The setup (model, blocks, the robot's nominal values that replaced the preset's:
+        registered or given) and the base mode (``paper``, ``auto``, ``given``).
     """
     name = preset.name if isinstance(preset, ParameterSet) else str(preset)
     mode, given = _base_mode(base, name)
     if isinstance(preset, ParameterSet):
         ps = preset
     else:
-        ps = make_preset(str(preset), robot, poses.position_only, given)
-    nominal: dict[str, float] = {}
-    model = CalibrationModel(robot, ps, length)
-    if mode == "auto":
-        nominal = register(model, poses)
+        ps = make_preset(str(preset), robot, _tool_kind(measurements), given)
+    fixed: dict[str, float] = {}
+    if mode != "auto" and given is not None and name != "paper":
+        fixed = {k: v for k, v in given.items() if k in ps.names}
+        ps = ps.with_nominal(fixed, recenter_bounds=True)
+    setup = measurement_setup(robot, ps, measurements, length, register_frames=mode == "auto")
+    if mode == "auto" and setup.nominal:
         log.info(
             "nominal base and tool registered onto the data (%s)",
-            ", ".join(f"{n}={nominal[n]:.4g}" for n in BASE_NAMES if n in nominal),
+            ", ".join(f"{n}={setup.nominal[n]:.4g}" for n in BASE_NAMES if n in setup.nominal),
         )
-        _log_moved(ps, nominal)
-    elif given is not None and name != "paper":
-        nominal = {k: v for k, v in given.items() if k in ps.names}
-    if nominal:
-        model = model.with_parameters(ps.with_nominal(nominal, recenter_bounds=True))
-    return model, mode, nominal
+        _log_moved(ps, setup.nominal)
+    return (replace(setup, nominal=fixed) if fixed else setup), mode
+
+
+def build_model(
+    robot: Robot,
+    preset: str | ParameterSet,
+    poses: Any,
+    base: str | Mapping[str, float] | None = None,
+    length: float = DEFAULT_LENGTH,
+) -> tuple[CalibrationModel, str, dict[str, float]]:
+    """:func:`build_setup` for one measurement: ``(model, base mode, nominal values replaced)``."""
+    setup, mode = build_setup(robot, preset, [poses], base, length)
+    return setup.model, mode, setup.nominal
 
 
 def _log_moved(ps: ParameterSet, registered: Mapping[str, float]) -> None:
@@ -224,32 +273,45 @@ def _preset_source(preset: str | ParameterSet) -> str:
 
 
 def _aligned(
-    robot: Robot, poses: PoseSet, verify: PoseSet | None, allow_outside_limits: bool
-) -> tuple[Robot, PoseSet, PoseSet | None]:
-    """The robot with the joints the data lack held, the sets in its joint order, limits checked."""
-    if verify is not None:
-        if verify.position_only != poses.position_only:
-            raise UsageError("the verification poses must have the same kind of measurement (poses or points)")
-        if sorted(verify.joint_names) != sorted(poses.joint_names):
+    robot: Robot, measurements: Sequence[Any], verify: Sequence[Any], allow_outside_limits: bool
+) -> tuple[Robot, list[Any], list[Any]]:
+    """The robot with the joints the data lack held, every set in its joint order, limits checked."""
+    first = measurements[0]
+    for m in [*measurements[1:], *verify]:
+        if sorted(m.joint_names) != sorted(first.joint_names):
             raise DataError(
-                f"joint columns {', '.join(verify.joint_names)} differ from the identification poses' "
-                f"{', '.join(poses.joint_names)}",
-                verify.source,
+                f"joint columns {', '.join(m.joint_names)} differ from {first.source or 'the identification'}'s "
+                f"{', '.join(first.joint_names)}",
+                m.source,
             )
-    robot = robot_for_joints(robot, poses.joint_names, poses.source)
-    sets = []
-    for s in (poses, verify):
-        if s is not None:
-            s = s.reordered(robot.joint_names)
-            check_limits(robot, s.q, s.where, s.source, allow_outside_limits)
-        sets.append(s)
-    assert sets[0] is not None
-    return robot, sets[0], sets[1]
+    robot = robot_for_joints(robot, first.joint_names, first.source)
+    out: list[list[Any]] = [[], []]
+    for k, sets in enumerate((measurements, verify)):
+        for m in sets:
+            m = m.reordered(robot.joint_names)
+            check_limits(robot, m.q, m.where, m.source, allow_outside_limits)
+            out[k].append(m)
+    return robot, out[0], out[1]
+
+
+def _robot(robot: str | Path | Robot, frame: str | None) -> tuple[Robot, str]:
+    """The robot loaded (or as given) and its source as the result records it."""
+    if isinstance(robot, Robot):
+        if frame is not None and frame != robot.frame:
+            raise UsageError(f"frame {frame!r}: load the robot with it (the robot given measures {robot.frame!r})")
+        return robot, robot.name if robot.name in KNOWN_ROBOTS else str(robot.urdf_path)
+    return load_robot(robot, frame), robot_source(robot)
+
+
+def _as_list(data: Any) -> list[Any]:
+    if data is None:
+        return []
+    return list(data) if isinstance(data, (list, tuple)) else [data]
 
 
 def run_calibration(
-    poses: PoseSet,
-    verify: PoseSet | None = None,
+    poses: Any,
+    verify: Any = None,
     *,
     robot: str | Path | Robot = "linkage",
     frame: str | None = None,
@@ -262,18 +324,21 @@ def run_calibration(
     workspace: WorkspaceOptions | None = None,
     allow_outside_limits: bool = False,
 ) -> Calibration:
-    """Calibrate ``robot`` from ``poses`` (see the module docstring for the steps).
+    """Calibrate ``robot`` from measurements of any kinds (see the module docstring for the steps).
 
     Args:
-        poses: Identification poses (any joint column order; joints they lack are held).
-        verify: Verification poses with the same joint columns and kind.
+        poses: The identification measurements: a pose set, a kind's observations, or a list of
+            them (any joint column order; joints they lack are held).
+        verify: Verification measurements (a pose set, observations of the identification's
+            objects, or a list), with the same joint columns.
         robot: ``linkage``, ``ur5``, ``panda``, a URDF path or a loaded :class:`Robot`.
         frame: Measured frame (default: the robot's end frame).
         preset: Preset name, TOML path, parameter set or ``auto`` (default: ``paper`` for the
-            linkage, ``auto`` otherwise: :mod:`pincal.calibration.selection` compares registration, offsets
-            and placements with the workspace prior by cross-validation on ``poses`` and
-            calibrates with the one chosen; ``workspace`` then configures that prior).
-        base: See :func:`build_model`.
+            linkage, ``auto`` otherwise: :mod:`pincal.calibration.selection` compares
+            registration, offsets and placements with the workspace prior by cross-validation
+            on the identification data and calibrates with the one chosen; ``workspace`` then
+            configures that prior).
+        base: See :func:`build_setup`.
         length: Characteristic length [m/rad].
         solver: Solver options.
         analysis: Identifiability options.
@@ -282,47 +347,79 @@ def run_calibration(
         allow_outside_limits: Accept joint readings outside the joint limits (logged).
 
     Raises:
-        UsageError: ``verify`` of another kind than ``poses``.
+        UsageError: No measurements.
         DataError: Joint columns that are not the robot's, or that differ between the sets;
             joint readings outside the joint limits (unless ``allow_outside_limits``).
     """
-    if isinstance(robot, Robot):
-        if frame is not None and frame != robot.frame:
-            raise UsageError(f"frame {frame!r}: load the robot with it (the robot given measures {robot.frame!r})")
-        loaded = robot
-        source = robot.name if robot.name in KNOWN_ROBOTS else str(robot.urdf_path)
-    else:
-        loaded, source = load_robot(robot, frame), robot_source(robot)
-    loaded, poses, verify = _aligned(loaded, poses, verify, allow_outside_limits)
+    measurements = _as_list(poses)
+    if not measurements:
+        raise UsageError("no measurements: give a pose set or a measurement file of any kind")
+    loaded, source = _robot(robot, frame)
+    loaded, measurements, checks = _aligned(loaded, measurements, _as_list(verify), allow_outside_limits)
     chosen = preset if preset is not None else default_preset(loaded)
     choice = None
     if isinstance(chosen, str) and chosen == "auto":
         from pincal.calibration.selection import choose_preset  # (--preset auto only)
 
         choice = choose_preset(
-            lambda name, data: build_model(loaded, name, data, base, length)[0], poses, workspace, solver
+            lambda name, data: build_setup(loaded, name, data, base, length)[0], measurements, workspace, solver
         )
         log.debug("%s", choice.summary())
         chosen = choice.chosen
         workspace = (workspace or WorkspaceOptions()) if choice.regularize == "workspace" else None
-    model, mode, nominal = build_model(loaded, chosen, poses, base, length)
+    setup, mode = build_setup(loaded, chosen, measurements, base, length)
+    model = setup.model
     ps = model.parameters
-    log.info(
-        "calibrating %s (%s preset, %d free parameters) on %d poses",
-        loaded.name,
-        ps.name,
-        len(ps.free_names),
-        len(poses),
+    what = ", ".join(
+        f"{len(m)} {m.kind} observations" if not isinstance(m, PoseSet) else f"{len(m)} poses" for m in measurements
     )
-    result = calibrate(model, poses, verify, solver=solver, analysis=analysis, priors=priors, workspace=workspace)
-    setup = Setup(
+    log.info("calibrating %s (%s preset, %d free parameters) on %s", loaded.name, ps.name, len(ps.free_names), what)
+    result = _calibrate(setup, checks, solver, analysis, priors, workspace)
+    record = Setup(
         robot=source,
         frame=loaded.frame,
         locked=loaded.locked,
         preset=_preset_source(chosen),
-        position_only=poses.position_only,
+        position_only=_tool_kind(measurements),
         length=model.length,
         base=mode,
-        nominal=nominal,
+        nominal=setup.nominal,
+        kinds=setup.kinds,
     )
-    return Calibration(setup, model, result, poses, verify, choice)
+    return Calibration(record, model, result, tuple(measurements), tuple(checks), choice)
+
+
+def _calibrate(
+    setup: MeasurementSetup,
+    verify: Sequence[Any],
+    solver: SolverOptions | None,
+    analysis: AnalysisOptions | None,
+    priors: PriorOptions | None,
+    workspace: WorkspaceOptions | None,
+) -> CalibrationResult:
+    """:func:`pincal.calibrate` on the setup's blocks, and the verification sets scored (module docstring, 5)."""
+    model = setup.model
+    poses = [v for v in verify if isinstance(v, PoseSet)]
+    others = [v for v in verify if not isinstance(v, PoseSet)]
+    has_base = any(p.kind == Kind.BASE for p in model.parameters)
+    direct = poses[0] if poses and has_base else None
+    options = {"solver": solver, "analysis": analysis, "priors": priors, "workspace": workspace}
+    result = calibrate(model, list(setup.blocks), direct, **options)  # type: ignore[arg-type]
+    if not (others or (poses and not has_base)):
+        return result
+    checking = verification_blocks(model, others)
+    stats = block_statistics(checking, result.nominal, result.values)
+    verification = result.verification
+    if verification is None and checking:  # in metres, as the identification of such kinds
+        verification = tuple(  # type: ignore[assignment]
+            ErrorStats(np.concatenate([b.error_stats(t).translation for b in checking]), None, what="observations")
+            for t in (result.nominal, result.values)
+        )
+    notes = result.warnings
+    if poses and not has_base:
+        verification = (
+            registered_errors(model, result.nominal, poses[0]),
+            registered_errors(model, result.values, poses[0]),
+        )
+        notes = (*notes, "verification poses scored after registering base and tool")
+    return replace(result, verification=verification, blocks=result.blocks + stats, warnings=notes)

@@ -20,7 +20,7 @@ from pincal.estimation.problem import BlockStats
 from pincal.estimation.solvers import SolverResult
 from pincal.estimation.uncertainty import Uncertainty
 from pincal.io.text import freeze_field
-from pincal.kinds.pose import Evaluation
+from pincal.kinds.errors import ErrorStats
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.parameters import ParameterSet, base_values
 
@@ -28,123 +28,6 @@ if TYPE_CHECKING:
     from pincal.calibration.workspace_prior import (
         WorkspacePrior,  # (a field's type: the module loads when a prior is asked)
     )
-
-
-def percentile(x: np.ndarray, q: float) -> float:
-    """``np.percentile(x, q)`` (its default ``linear`` method, the same arithmetic) of real data.
-
-    Computed in float64 (numpy keeps float32 data in float32).
-
-    numpy's own imports its masked arrays on the first call: 7 ms of a short command.
-    """
-    x = np.asarray(x, dtype=float).ravel()
-    n = x.size
-    if n == 0 or not 0.0 <= q <= 100.0:
-        return float(np.percentile(x, q))  # (numpy's own error)
-    if np.isnan(x).any():
-        return float("nan")
-    s = np.sort(x)
-    v = (n - 1) * (float(q) / 100.0)
-    if v >= n - 1:  # numpy's index -1 for both neighbours, weight v + 1: inf - inf gives its nan too
-        a, b, t = float(s[-1]), float(s[-1]), v + 1.0
-    else:
-        lo = math.floor(v)
-        a, b, t = float(s[lo]), float(s[lo + 1]), v - lo
-    d = b - a
-    return b - d * (1.0 - t) if t >= 0.5 else a + d * t
-
-
-def _row_norms(a: np.ndarray) -> np.ndarray:
-    """``np.linalg.norm(a, axis=1)`` of real data (its arithmetic, without its checks)."""
-    return np.sqrt(np.add.reduce(a * a, axis=1))
-
-
-@dataclass(frozen=True)
-class ErrorStats:
-    """Per-pose errors and their RMS (DESIGN's metrics).
-
-    Attributes:
-        translation: ``|p_meas - p_pred|`` per pose [m].
-        rotation: ``|log3(R_pred^T R_meas)|`` per pose [rad], or None (position-only).
-        position_error: ``p_meas - p_pred`` per pose and axis, shape ``(m, 3)`` [m] (in ``ref``).
-        rotation_error: ``log3(R_pred^T R_meas)`` per pose and axis, shape ``(m, 3)`` [rad] (in
-            the predicted frame), or None.
-    """
-
-    translation: np.ndarray
-    rotation: np.ndarray | None
-    position_error: np.ndarray | None = None
-    rotation_error: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("translation", "rotation", "position_error", "rotation_error"):
-            a = getattr(self, name)
-            if a is not None:
-                a = np.array(a, dtype=float)
-                a.setflags(write=False)
-                object.__setattr__(self, name, a)
-
-    @property
-    def rms_translation(self) -> float:
-        """RMS translation error [m]."""
-        return float(np.sqrt(np.mean(self.translation**2)))
-
-    @property
-    def rms_rotation(self) -> float | None:
-        """RMS rotation error [rad], None for position-only data."""
-        if self.rotation is None:
-            return None
-        return float(np.sqrt(np.mean(self.rotation**2)))
-
-    @property
-    def poses(self) -> int:
-        """Number of poses."""
-        return int(self.translation.size)
-
-    def percentile(self, q: float, rotation: bool = False) -> float | None:
-        """``q``-th percentile of the translation (or rotation) errors [m or rad]."""
-        errors = self.rotation if rotation else self.translation
-        return None if errors is None else percentile(errors, q)
-
-    def maximum(self, rotation: bool = False) -> float | None:
-        """Largest translation (or rotation) error [m or rad]."""
-        errors = self.rotation if rotation else self.translation
-        return None if errors is None else float(np.max(errors))
-
-    def axis_rms(self) -> dict[str, float]:
-        """RMS of each component: ``x y z`` [m] (in ``ref``) and ``rx ry rz`` [rad] (in the predicted frame)."""
-        out: dict[str, float] = {}
-        for names, a in (("xyz", self.position_error), (("rx", "ry", "rz"), self.rotation_error)):
-            if a is not None:
-                out.update({n: float(v) for n, v in zip(names, np.sqrt(np.mean(a**2, axis=0)), strict=True)})
-        return out
-
-    def to_dict(self) -> dict:
-        """RMS, 95th percentile and maximum of the norms and the RMS per axis [m, rad]."""
-        return {
-            "rms_translation_m": self.rms_translation,
-            "p95_translation_m": self.percentile(95),
-            "max_translation_m": self.maximum(),
-            "rms_rotation_rad": self.rms_rotation,
-            "p95_rotation_rad": self.percentile(95, rotation=True),
-            "max_rotation_rad": self.maximum(rotation=True),
-            "rms_per_axis": self.axis_rms(),
-        }
-
-    def per_pose(self) -> dict:
-        """Per-pose residuals per axis: ``position_m`` ``(m, 3)`` and ``rotation_rad`` ``(m, 3)`` or None."""
-        pos = self.position_error
-        rot = self.rotation_error
-        return {
-            "position_m": None if pos is None else pos.tolist(),
-            "rotation_rad": None if rot is None else rot.tolist(),
-        }
-
-    @classmethod
-    def of(cls, ev: Evaluation) -> ErrorStats:
-        """Statistics of an evaluation."""
-        rot = None if ev.rotation_error is None else _row_norms(ev.rotation_error)
-        return cls(_row_norms(ev.position_error), rot, ev.position_error, ev.rotation_error)
 
 
 @dataclass(frozen=True)

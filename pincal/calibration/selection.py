@@ -5,7 +5,7 @@ Candidates, simplest first (:data:`CANDIDATES`): ``registration`` (base and tool
 correction of every joint placement, shrunk by the empirical-Bayes prior of
 :mod:`pincal.calibration.workspace_prior`).
 
-Rule (K-fold cross-validation on the identification poses, K = 5, folds seeded):
+Rule (K-fold cross-validation on the identification configurations, K = 5, folds seeded):
 
 1. each candidate is calibrated on K-1 folds and scores the held-out fold; a pose's score is
    its weighted squared residual ``e = |p_meas - p_pred|^2 + L^2 |log3(R_pred^T R_meas)|^2``
@@ -25,16 +25,17 @@ import contextlib
 import functools
 import logging
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from pincal.calibration.identify import calibrate, errors
+from pincal.calibration.setup import MeasurementSetup, verification_blocks
 from pincal.estimation.options import SolverOptions, WorkspaceOptions
 from pincal.exceptions import PincalError
 from pincal.kinds.pose_set import PoseSet
-from pincal.model.calibration_model import CalibrationModel
 
 log = logging.getLogger(__name__)
 
@@ -109,7 +110,7 @@ class PresetChoice:
     def summary(self) -> str:
         """The comparison as a small table (mm, mrad)."""
         lines = [
-            f"--preset auto: {self.folds}-fold cross-validation on the {self.poses} identification poses "
+            f"--preset auto: {self.folds}-fold cross-validation on the {self.poses} identification configurations "
             "(held-out RMS; the simplest model within one standard error of the best is chosen)"
         ]
         lines.append(f"  {'model':34s}{'free':>6s}{'CV [mm]':>10s}{'CV [mrad]':>11s}{'weighted [mm]':>15s}")
@@ -121,7 +122,7 @@ class PresetChoice:
     def to_dict(self) -> dict:
         """JSON-ready data (SI units)."""
         return {
-            "rule": "K-fold cross-validation on the identification poses; simplest candidate within one "
+            "rule": "K-fold cross-validation on the identification configurations; simplest candidate within one "
             "standard error (paired) of the best",
             "folds": self.folds,
             "poses": self.poses,
@@ -172,33 +173,61 @@ def fold_indices(n: int, folds: int, seed: int = 0) -> list[np.ndarray]:
     return [np.sort(f) for f in np.array_split(perm, min(folds, n))]
 
 
+def _observations_of(m: Any, configurations: np.ndarray) -> np.ndarray:
+    """Indices of the observations of ``configurations`` (in file order)."""
+    if isinstance(m, PoseSet):
+        return np.sort(configurations)
+    return np.flatnonzero(np.isin(m.config, configurations))
+
+
 def held_out_scores(
-    build: Callable[[PoseSet], CalibrationModel],
-    poses: PoseSet,
+    build: Callable[[list[Any]], MeasurementSetup],
+    measurements: Sequence[Any],
     workspace: WorkspaceOptions | None,
     solver: SolverOptions | None,
     folds: int = FOLDS,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Per pose, held out: weighted squared residual [m^2], translation [m] and rotation [rad] errors.
+    """Per observation, held out: weighted squared error [m^2], translation [m] and rotation [rad] errors.
 
-    ``build`` makes the model from the training folds alone: the nominal base and tool are
-    registered on them, so that a prior centred on the nominal values never sees a held-out pose.
+    Each measurement's configurations are cut into the same number of folds; fold ``k`` of every
+    measurement is held out together. ``build`` makes the setup from the training folds alone:
+    the nominal base, tool and nuisance objects are fitted on them, so that a prior centred on
+    the nominal values never sees a held-out observation. A pose is scored by its translation
+    and ``L`` times its rotation error, another kind's observation by its error in metres; the
+    arrays are the measurements' observations one after the other, in file order.
     """
-    n = len(poses)
-    score, trans = np.zeros(n), np.zeros(n)
-    rot = None if poses.position_only else np.zeros(n)
+    splits = [fold_indices(m.configurations, folds) for m in measurements]
+    n_folds = min(len(f) for f in splits)
+    score = [np.zeros(len(m)) for m in measurements]
+    trans = [np.zeros(len(m)) for m in measurements]
+    rot = [np.zeros(len(m)) if isinstance(m, PoseSet) and not m.position_only else None for m in measurements]
     with _quiet_calibrations():
-        for test in fold_indices(n, folds):
-            train = poses.subset(np.setdiff1d(np.arange(n), test))
-            model = build(train)
-            fit = calibrate(model, train, solver=solver, workspace=workspace)
-            e = errors(model, fit.values, poses.subset(test))
-            trans[test] = e.translation
-            score[test] = e.translation**2
-            if rot is not None and e.rotation is not None:
-                rot[test] = e.rotation
-                score[test] += (model.length * e.rotation) ** 2
-    return score, trans, rot
+        for k in range(n_folds):
+            every = [np.arange(m.configurations) for m in measurements]
+            train = [
+                m.of_configurations(np.setdiff1d(a, f[k])) for m, a, f in zip(measurements, every, splits, strict=True)
+            ]
+            setup = build(train)
+            data: Any = (
+                setup.blocks[0] if len(setup.blocks) == 1 and isinstance(train[0], PoseSet) else list(setup.blocks)
+            )
+            fit = calibrate(setup.model, data, solver=solver, workspace=workspace)
+            for i, (m, f) in enumerate(zip(measurements, splits, strict=True)):
+                held, rows = m.of_configurations(f[k]), _observations_of(m, f[k])
+                if isinstance(held, PoseSet):
+                    e = errors(setup.model, fit.values, held)
+                    trans[i][rows] = e.translation
+                    score[i][rows] = e.translation**2
+                    r = rot[i]
+                    if r is not None and e.rotation is not None:
+                        r[rows] = e.rotation
+                        score[i][rows] += (setup.model.length * e.rotation) ** 2
+                else:
+                    (block,) = verification_blocks(setup.model, [held])
+                    metric = block.error_stats(fit.values).translation
+                    trans[i][rows], score[i][rows] = metric, metric**2
+    rotation = None if any(r is None for r in rot) else np.concatenate([r for r in rot if r is not None])
+    return np.concatenate(score), np.concatenate(trans), rotation
 
 
 def _rms(a: np.ndarray) -> float:
@@ -206,30 +235,31 @@ def _rms(a: np.ndarray) -> float:
 
 
 def choose_preset(
-    build: Callable[[str, PoseSet], CalibrationModel],
-    poses: PoseSet,
+    build: Callable[[str, list[Any]], MeasurementSetup],
+    measurements: Any,
     workspace: WorkspaceOptions | None = None,
     solver: SolverOptions | None = None,
     folds: int = FOLDS,
 ) -> PresetChoice:
-    """Compare :data:`CANDIDATES` by cross-validation on ``poses`` and choose one (module docstring).
+    """Compare :data:`CANDIDATES` by cross-validation on the identification data and choose one (module docstring).
 
     Args:
-        build: ``(preset name, poses) ->`` its calibration model, nominal base and tool registered
-            on those poses.
-        poses: Identification poses.
+        build: ``(preset name, measurements) ->`` its calibration setup, nominal base, tool and
+            nuisance fitted on those measurements.
+        measurements: The identification measurements (a pose set, or a list of any kinds).
         workspace: Options of the placements candidate's workspace prior (default options).
         solver: Solver options.
         folds: Folds.
     """
+    data = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
     scored: list[tuple[Candidate, np.ndarray | None]] = []
     for preset, prior in CANDIDATES:
         regularize = "workspace" if prior else "none"
         options = (workspace or WorkspaceOptions()) if prior else None
         try:
             with _quiet_calibrations():
-                free = len(build(preset, poses).parameters.free_names)
-            s, t, r = held_out_scores(functools.partial(build, preset), poses, options, solver, folds)
+                free = len(build(preset, data).model.parameters.free_names)
+            s, t, r = held_out_scores(functools.partial(build, preset), data, options, solver, folds)
         except PincalError as exc:
             scored.append((Candidate(preset, regularize, 0, math.nan, math.nan, None, error=str(exc)), None))
             continue
@@ -250,4 +280,7 @@ def choose_preset(
         out.append(c)
     assert chosen is not None  # the best itself has zero excess
     log.info("preset chosen by the data: %s", chosen.label)
-    return PresetChoice(tuple(out), chosen.preset, chosen.regularize, min(folds, len(poses)), len(poses))
+    n = sum(m.configurations for m in data)
+    return PresetChoice(
+        tuple(out), chosen.preset, chosen.regularize, min(folds, min(m.configurations for m in data)), n
+    )

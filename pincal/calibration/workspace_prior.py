@@ -40,9 +40,12 @@ from pathlib import Path
 import numpy as np
 
 from pincal.estimation.options import DEFAULT_SAMPLES, DEFAULT_SEED
+from pincal.estimation.problem import Problem
 from pincal.exceptions import DataError
 from pincal.io.text import parse_number, read_csv_rows
-from pincal.kinds.pose import evaluate_poses
+from pincal.kinds import registry
+from pincal.kinds.base import MeasurementBlock
+from pincal.kinds.pose_block import evaluate_poses
 from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.parameters import Kind
@@ -150,20 +153,25 @@ def check_configurations(configurations: np.ndarray, joint_names: Sequence[str])
 
 
 def workspace_poses(
-    model: CalibrationModel, like: PoseSet, samples: int, seed: int, configurations: np.ndarray | None = None
+    model: CalibrationModel,
+    position_only: bool,
+    samples: int,
+    seed: int,
+    configurations: np.ndarray | None = None,
 ) -> PoseSet:
-    """Workspace configurations measured like ``like`` (position-only or full pose).
+    """Workspace configurations measured as poses (or points, ``position_only``) of the measured frame.
 
     ``configurations`` (shape ``(n, nq)``) if given, else ``samples`` drawn uniformly in the
     joint limits with ``seed``.
     """
+    joints = model.robot.joint_names
     if configurations is None:
         q = model.robot.random_configuration(np.random.default_rng(seed), size=samples)
     else:
-        q = check_configurations(configurations, like.joint_names)
+        q = check_configurations(configurations, joints)
     n = q.shape[0]
-    quat = None if like.position_only else np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
-    return PoseSet(like.joint_names, tuple(f"w{i}" for i in range(n)), q, np.zeros((n, 3)), quat)
+    quat = None if position_only else np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+    return PoseSet(joints, tuple(f"w{i}" for i in range(n)), q, np.zeros((n, 3)), quat)
 
 
 def log_evidence(dz: np.ndarray, sigma2: float, A: np.ndarray, P: np.ndarray) -> float:
@@ -202,7 +210,7 @@ def workspace_prior(
     nominal: np.ndarray,
     cols: np.ndarray,
     scale: np.ndarray,
-    poses: PoseSet,
+    blocks: Sequence[MeasurementBlock],
     info_rows: np.ndarray | None = None,
     samples: int = DEFAULT_SAMPLES,
     seed: int = DEFAULT_SEED,
@@ -217,7 +225,7 @@ def workspace_prior(
         nominal: Prior mean (the nominal values, all parameters).
         cols: Identifiable parameter indices.
         scale: Their column scale (:func:`pincal.estimation.identifiability.scale_columns`).
-        poses: Identification poses.
+        blocks: The identification's measurement blocks (a pose set's, or any kinds').
         info_rows: Extra rows of the objective over ``cols`` (Gaussian priors), unscaled.
         samples: Workspace configurations.
         seed: Their seed.
@@ -226,8 +234,10 @@ def workspace_prior(
             will be used) instead of ``samples`` drawn in the joint limits.
     """
     ps = model.parameters
-    A, sigma2, s_ = _information(model, theta, cols, scale, poses, info_rows, flat_nuisance)
-    work = workspace_poses(model, poses, samples, seed, configurations)
+    A, sigma2, s_ = _information(model, theta, cols, scale, blocks, info_rows, flat_nuisance)
+    poses = [b.data for b in blocks if isinstance(b.data, PoseSet)]
+    position_only = poses[0].position_only if poses else max(registry.kind(b.kind).tool for b in blocks) == 3
+    work = workspace_poses(model, position_only, samples, seed, configurations)
     Jw = evaluate_poses(model, theta, work, kinematic=True, columns=cols[s_]).jacobian
     assert Jw is not None
     Jw = Jw * scale[s_][None, :]
@@ -253,7 +263,7 @@ def workspace_prior(
         sigma=float(np.sqrt(sigma2)),
         prior_rms=float(np.sqrt(kappa * len(names))),
         effective_parameters=float(shrink.sum()),
-        excitation=_frozen(np.maximum(lam[order], 0.0) * len(poses)),
+        excitation=_frozen(np.maximum(lam[order], 0.0) * _per_configuration(blocks)),
         rows=_frozen(rows),
         scale=_frozen(scale),
         samples=len(work),
@@ -271,33 +281,51 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _per_configuration(blocks: Sequence[MeasurementBlock]) -> float:
+    """What turns ``lambda`` into the excitation ratio: the configurations measured, in the rows' unit.
+
+    The workspace's information is per configuration of pose rows [m^2]; the data's is summed
+    over its configurations, in metres for a pose set alone and whitened by ``sigma`` otherwise
+    (the first block's noise converts it back).
+    """
+    n = max(b.data.configurations for b in blocks)
+    sigma = next((b.sigma for b in blocks if b.sigma is not None and b.unit == "m"), None)
+    # whitened rows carry 1 / sigma^2 of the metres' information: lambda is sigma^2 times smaller
+    return n * (1.0 if sigma is None else 1.0 / sigma**2)
+
+
 def _information(
     model: CalibrationModel,
     theta: np.ndarray,
     cols: np.ndarray,
     scale: np.ndarray,
-    poses: PoseSet,
+    blocks: Sequence[MeasurementBlock],
     info_rows: np.ndarray | None,
     flat_nuisance: bool,
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """Information ``A`` of the prior's columns, the residual variance, and which columns those are.
 
-    With ``flat_nuisance``, base and tool parameters get a flat prior and are profiled out
-    (Schur complement). Not the default: on FIGAROH's TIAGo data the training-only
-    cross-validation prefers the prior on every identifiable parameter (docs/benchmarks.md).
+    The measured objects' parameters (planes, cameras, markers) always get a flat prior and are
+    profiled out (Schur complement); with ``flat_nuisance``, the base and tool parameters too.
+    Not the default: on FIGAROH's TIAGo data the training-only cross-validation prefers the
+    prior on every identifiable parameter (docs/benchmarks.md).
     """
     ps = model.parameters
-    ev = evaluate_poses(model, theta, poses, kinematic=True, columns=cols)
-    assert ev.jacobian is not None
-    Jt = ev.jacobian * scale[None, :]
-    dof = ev.residual.size - cols.size
-    sigma2 = float(ev.residual @ ev.residual) / max(dof, 1)
+    rows = Problem(ps, blocks, model.length).evaluate(theta, cols, jacobian=True, kinematic=True)
+    assert rows.jacobian is not None
+    Jt = rows.jacobian * scale[None, :]
+    dof = rows.residual.size - cols.size
+    sigma2 = float(rows.residual @ rows.residual) / max(dof, 1)
     A = Jt.T @ Jt
     if info_rows is not None and info_rows.size:
         Ps = info_rows * scale[None, :]
         A = A + Ps.T @ Ps
     kinds = [ps[ps.names[i]].kind for i in cols]
-    s_ = np.array([not (flat_nuisance and k in (Kind.BASE, Kind.TOOL)) for k in kinds], dtype=bool)
+    # the measured objects (planes, cameras, markers) do not move the robot: their workspace effect
+    # is zero, so their prior is flat (profiled out), as the base and tool's with flat_nuisance
+    s_ = np.array(
+        [k != Kind.NUISANCE and not (flat_nuisance and k in (Kind.BASE, Kind.TOOL)) for k in kinds], dtype=bool
+    )
     f_ = ~s_
     A_ss = A[np.ix_(s_, s_)]
     if f_.any():

@@ -7,13 +7,20 @@ import logging
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, TextIO
 
 from pincal.cli.common import add_common, add_robot, formatter, heartbeat, positive
-from pincal.exceptions import DataError, UsageError
+from pincal.exceptions import UsageError
+
+if TYPE_CHECKING:
+    from pincal.calibration.pipeline import Calibration
+    from pincal.estimation.options import AnalysisOptions, SolverOptions, WorkspaceOptions
+    from pincal.io.transaction import Outputs
 
 log = logging.getLogger("pincal")
 
-EPILOG = """units: pose sets in m and rad, quaternions scalar-last (qx,qy,qz,qw); tables in mm and mrad.
+EPILOG = """units: SI in every file (m, rad; pixels in px), quaternions scalar-last (qx,qy,qz,qw);
+  tables in mm and mrad.
 
 exit statuses: 0 success; 1 bad data (file, row, column named); 2 usage error;
   3 only with --check: the solver did not converge or the calibrated model is worse than
@@ -21,6 +28,7 @@ exit statuses: 0 success; 1 bad data (file, row, column named); 2 usage error;
 
 examples:
   pincal calibrate poses.csv --verify verify.csv --json result.json
+  pincal calibrate planes.csv camera.csv --robot ur5 --preset placements --verify check.csv
   pincal calibrate ur5.csv --verify ur5_check.csv --robot ur5 --urdf ur5_cal.urdf --delta ur5_cal.yaml --check
   pincal calibrate train.csv --verify valid.csv --robot tiago.urdf --frame arm_7_link \\
       --preset placements --regularize workspace"""
@@ -29,22 +37,36 @@ examples:
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the command."""
     p = sub.add_parser(
-        "calibrate", help="identify kinematic parameters from a pose set", formatter_class=formatter, epilog=EPILOG
+        "calibrate",
+        help="identify kinematic parameters from measurements of any kind",
+        formatter_class=formatter,
+        epilog=EPILOG,
     )
     p.add_argument(
-        "poses", type=Path, nargs="?", help="pose-set CSV (pose,<joints>,x,y,z[,qx,qy,qz,qw]) or a measurement-kind CSV"
-    )
-    p.add_argument(
-        "--verify", type=Path, help="verification pose-set CSV (scored, not fitted), or a measurement-kind CSV"
+        "files",
+        type=Path,
+        nargs="*",
+        metavar="FILE",
+        help="measurement CSVs: pose sets (pose,<joints>,x,y,z[,qx,qy,qz,qw]) or any kind's file "
+        "(config,<joints>,...: points, plane, sphere, pixels, distance; docs/formats.md), each with its "
+        "TOML beside it, calibrated together",
     )
     p.add_argument(
         "--measurements",
         type=Path,
         nargs="+",
-        default=None,
+        default=[],
         metavar="FILE",
-        help="measurement CSVs of any kind (pose, point, points, plane, sphere, pixels; docs/formats.md), "
-        "each with its TOML beside it, calibrated together",
+        help="more measurement CSVs of any kind (the same as giving them as FILE)",
+    )
+    p.add_argument(
+        "--verify",
+        type=Path,
+        nargs="+",
+        default=[],
+        metavar="FILE",
+        help="verification CSVs (scored, not fitted): pose sets, or files of the identification's kinds "
+        "seeing the same objects",
     )
     add_robot(p)
     _add_model_arguments(p)
@@ -102,23 +124,17 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _add_output_arguments(p: argparse.ArgumentParser) -> None:
-    """What the command writes, and --check."""
-    p.add_argument("--json", type=Path, help="write the result JSON here ('-': standard output)")
-    p.add_argument(
-        "--urdf",
-        type=Path,
-        help="write the calibrated URDF here (source kept as it was; the measured frame pincal_tool, "
-        "the measurement frame pincal_reference)",
-    )
-    p.add_argument("--delta", type=Path, help="write the calibration as a YAML delta on the source (docs/ros.md) here")
-    p.add_argument("--csv", type=Path, help="write the parameters as CSV here")
-    p.add_argument("--report", type=Path, help="write report.md, report.html and plots/ into this folder")
+    """What the command writes (one option per exporter), and --check."""
+    from pincal.outputs.exporters import EXPORTERS
+
+    for e in EXPORTERS:
+        p.add_argument(f"--{e.name}", type=Path, metavar=e.metavar, help=f"write {e.help}")
     p.add_argument("--show-fixed", action="store_true", help="list fixed parameters in the parameter table")
     p.add_argument(
         "--check",
         action="store_true",
         help="exit with status 3 when the solver did not converge or the calibrated model is worse "
-        "than the nominal one on the verification poses (for scripts and CI)",
+        "than the nominal one on the verification data (for scripts and CI)",
     )
 
 
@@ -141,7 +157,9 @@ def parse_base(text: str | None) -> str | dict[str, float] | None:
     return dict(zip(BASE_NAMES, values, strict=True))
 
 
-def _options(args: argparse.Namespace, joint_names: tuple[str, ...]):
+def _options(
+    args: argparse.Namespace, joint_names: tuple[str, ...]
+) -> tuple[SolverOptions, AnalysisOptions, WorkspaceOptions | None]:
     from pincal.estimation.options import AnalysisOptions, SolverOptions, WorkspaceOptions
 
     workspace = None
@@ -158,70 +176,76 @@ def _options(args: argparse.Namespace, joint_names: tuple[str, ...]):
     return solver, AnalysisOptions(strict=args.strict), workspace
 
 
-def plan_outputs(args: argparse.Namespace, extra_inputs: tuple | list = ()):
+def plan_outputs(args: argparse.Namespace, extra_inputs: tuple | list = ()) -> Outputs:
     """Every input and output of the command, checked before any work (``extra_inputs``: more files read)."""
     from pincal.io.transaction import Outputs
     from pincal.model.robot import robot_file
+    from pincal.outputs.exporters import EXPORTERS, report_files
 
     preset = Path(args.preset) if args.preset and Path(args.preset).is_file() else None
-    outputs = Outputs((args.poses, args.verify, args.workspace, preset, robot_file(args.robot), *extra_inputs))
-    outputs.file(args.json)
-    outputs.file(args.urdf)
-    outputs.file(args.delta)
-    outputs.file(args.csv)
-    if args.report:
-        from pincal.outputs.report import REPORT_FILES
-
-        outputs.folder(args.report, REPORT_FILES)
+    outputs = Outputs((*_files(args), *args.verify, args.workspace, preset, robot_file(args.robot), *extra_inputs))
+    for e in EXPORTERS:
+        target = getattr(args, e.name)
+        if target is None:
+            continue
+        if e.folder:
+            outputs.folder(target, report_files())
+        else:
+            outputs.file(target)
     return outputs
+
+
+def _files(args: argparse.Namespace) -> list[Path]:
+    """The identification files: the positional ones, then ``--measurements``."""
+    return [*args.files, *args.measurements]
+
+
+def _settings_files(files: list[Path]) -> list[Path]:
+    """The TOML beside each CSV that has one (an input too: never overwritten, hashed)."""
+    return [t for t in (f.with_suffix(".toml") for f in files) if t.is_file()]
 
 
 def _inputs(args: argparse.Namespace, robot_path: Path) -> list[dict]:
     from pincal.calibration.result_file import file_inputs
 
+    files = _files(args)
+    roles: dict[str, Path | None] = {}
+    for k, f in enumerate(files):
+        roles["poses" if len(files) == 1 else f"measurements {k + 1}"] = f
+    for k, f in enumerate(args.verify):
+        roles["verify" if len(args.verify) == 1 else f"verify {k + 1}"] = f
+    for k, f in enumerate(_settings_files([*files, *args.verify])):
+        roles[f"settings {k + 1}"] = f
     preset = Path(args.preset) if args.preset and Path(args.preset).is_file() else None
-    return file_inputs(
-        {
-            "poses": args.poses,
-            "verify": args.verify,
-            "robot": robot_path,
-            "preset": preset,
-            "workspace": args.workspace,
-        }
-    )
+    roles.update(robot=robot_path, preset=preset, workspace=args.workspace)
+    return file_inputs(roles)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the command."""
+    """Run the command: read, one library call (:func:`pincal.run_calibration`), print, one output transaction."""
     from pincal.calibration.pipeline import robot_for_joints, run_calibration
-    from pincal.cli import kinds
-    from pincal.kinds.pose_set import read_pose_set
+    from pincal.kinds.registry import read_measurement
     from pincal.model.calibration_model import DEFAULT_LENGTH
     from pincal.model.robot import load_robot
-    from pincal.outputs.tables import all_tables
 
-    if kinds.wanted(args):
-        return kinds.run(args, plan_outputs, _options, _write_outputs)
-    if args.poses is None:
-        raise UsageError("give the pose-set CSV (or --measurements FILE ...)")
+    files = _files(args)
+    if not files:
+        raise UsageError("give the measurement files (a pose set, or any kind's CSV; docs/formats.md)")
+    twice = sorted({str(f) for f in files if files.count(f) > 1 or f in args.verify})
+    if twice:
+        raise UsageError(f"{twice[0]} is given twice (identification and verification files must differ)")
     base = parse_base(args.base)
-    outputs = plan_outputs(args)
+    outputs = plan_outputs(args, extra_inputs=_settings_files([*files, *args.verify]))
     robot = load_robot(args.robot, args.frame)
-    poses = read_pose_set(args.poses)
-    verify = read_pose_set(args.verify) if args.verify else None
-    if verify is not None and sorted(verify.joint_names) != sorted(poses.joint_names):
-        raise DataError(
-            f"joint columns {', '.join(verify.joint_names)} differ from {args.poses}'s {', '.join(poses.joint_names)}",
-            verify.source,
-        )
-    robot = robot_for_joints(robot, poses.joint_names, poses.source)
+    measurements = [read_measurement(f) for f in files]
+    verify = [read_measurement(v, minimum=False) for v in args.verify]
+    robot = robot_for_joints(robot, measurements[0].joint_names, measurements[0].source)
     solver, analysis, workspace = _options(args, robot.joint_names)
-    # the inputs' checksums (provenance of the written files), taken before the work
     inputs = _inputs(args, robot.urdf_path) if _writes_files(args) else []
     t0 = time.perf_counter()
     with heartbeat("calibrating"):
         run = run_calibration(
-            poses,
+            measurements,
             verify,
             robot=robot,
             preset=args.preset,
@@ -235,12 +259,7 @@ def run(args: argparse.Namespace) -> int:
     result = run.result
     log.info("      calibrated in %.1f s (solver %.1f s)", time.perf_counter() - t0, result.solver.seconds)
     paper = robot.name == "linkage" and result.parameters.name == "paper"
-    console = sys.stderr if outputs.stdout_taken else sys.stdout
-    if run.choice is not None:
-        print(run.choice.summary() + "\n", file=console)
-    print(all_tables(result, paper=paper, show_fixed=args.show_fixed), file=console)
-    if result.workspace_prior is not None:
-        print(result.workspace_prior.summary(), file=console)
+    _print_tables(run, paper, args, sys.stderr if outputs.stdout_taken else sys.stdout)
     _write_outputs(args, run, paper, outputs, inputs)
     concerns = result.concerns()
     for text in concerns:
@@ -248,43 +267,45 @@ def run(args: argparse.Namespace) -> int:
     return 3 if concerns and args.check else 0
 
 
-def _writes_files(args: argparse.Namespace) -> bool:
-    """Whether any output file (JSON, CSV, URDF, delta, report) is asked."""
-    return bool(args.json or args.csv or args.urdf or args.delta or args.report)
-
-
-def _write_outputs(args: argparse.Namespace, run, paper: bool, outputs, inputs: list[dict]) -> None:
-    """Compute every output first, then write them all in one transaction."""
-    if not _writes_files(args):
-        return  # tables only: no document, and none of the output modules imported
-    from pincal.calibration.result_file import pincal_version, result_json
-    from pincal.outputs.report import parameters_csv, render_report
-    from pincal.outputs.urdf import calibrated_urdf, note_meshes
+def _print_tables(run: Calibration, paper: bool, args: argparse.Namespace, console: TextIO) -> None:
+    from pincal.outputs.tables import all_tables, block_table
 
     result = run.result
-    document = result_json(result, calibration=run, inputs=inputs) if args.json or args.report else ""
-    files: dict[Path, bytes] = {}
-    if args.json:
-        files[args.json] = document.encode("utf-8")
-    if args.csv:
-        files[args.csv] = parameters_csv(result).encode("utf-8")
-    if args.urdf or args.delta:
-        exported = calibrated_urdf(result)
-        if args.urdf:
-            note_meshes(exported, args.urdf)
-            files[args.urdf] = exported.text.encode("utf-8")
-        if args.delta:
-            files[args.delta] = exported.delta_yaml(run.setup.robot, pincal_version()).encode("utf-8")
-    if args.report:
-        import json
+    if run.choice is not None:
+        print(run.choice.summary() + "\n", file=console)
+    print(all_tables(result, paper=paper, show_fixed=args.show_fixed), file=console)
+    if result.blocks:
+        print(block_table(result), file=console)
+    if result.workspace_prior is not None:
+        print(result.workspace_prior.summary(), file=console)
 
-        for rel, data in render_report(result, paper=paper, document=json.loads(document), choice=run.choice).items():
-            files[args.report / rel] = data
+
+def _writes_files(args: argparse.Namespace) -> bool:
+    """Whether any output file is asked."""
+    from pincal.outputs.exporters import EXPORTERS
+
+    return any(getattr(args, e.name) is not None for e in EXPORTERS)
+
+
+def _write_outputs(
+    args: argparse.Namespace, run: Calibration, paper: bool, outputs: Outputs, inputs: list[dict]
+) -> None:
+    """Render every output asked first, then write them all in one transaction."""
+    if not _writes_files(args):
+        return  # tables only: no document, and none of the output modules imported
+    from pincal.outputs.exporters import EXPORTERS, Context
+
+    ctx = Context(run, inputs, paper)
+    files: dict[Path, bytes] = {}
+    for e in EXPORTERS:
+        target = getattr(args, e.name)
+        if target is not None:
+            for rel, data in e.render(ctx, target).items():
+                files[target / rel if rel else target] = data
     with outputs.transaction():
         for path, data in files.items():
             outputs.write_bytes(path, data)
-    for path in (args.json, args.csv, args.urdf, args.delta):
-        if path is not None and str(path) != "-":
-            log.info("wrote %s", path)
-    if args.report:
-        log.info("wrote %s", args.report / "report.html")
+    for e in EXPORTERS:
+        target = getattr(args, e.name)
+        if target is not None and str(target) != "-":
+            log.info("wrote %s", target / "report.html" if e.folder else target)

@@ -64,7 +64,7 @@ from pincal.design.criteria import (
     quality,
     search_ridge,
 )
-from pincal.design.kinds import KINDS, MeasurementKind, kind_jacobian, measurement_kind
+from pincal.design.kinds import kind_jacobian, measurement_kind, position_only
 from pincal.design.path import order_path, path_length
 from pincal.design.plan import Design, DesignProblem, design_model, design_problem, plan
 from pincal.design.search import SCREEN, Selection, check_size, random_sets, relaxation, select
@@ -73,12 +73,10 @@ __all__ = [
     "CRITERIA",
     "DEFAULT_NOISE",
     "G_SAMPLES",
-    "KINDS",
     "SCREEN",
     "Design",
     "DesignProblem",
     "DesignSpace",
-    "MeasurementKind",
     "Quality",
     "Selection",
     "Validity",
@@ -91,6 +89,7 @@ __all__ = [
     "gains",
     "kind_jacobian",
     "measurement_kind",
+    "position_only",
     "objective",
     "order_path",
     "path_length",

@@ -18,9 +18,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pincal.design.kinds import KINDS, MeasurementKind, kind_jacobian
+from pincal.design.kinds import kind_jacobian, measurement_kind
 from pincal.estimation.identifiability import analyse, scale_columns
 from pincal.exceptions import UsageError
+from pincal.kinds.base import MeasurementKind
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.configurations import ConfigurationSet
 
@@ -134,7 +135,7 @@ def design_space(
         base = Jk.T @ Jk
     cols = free[pick]
     Jw = kind_jacobian(model, kind, workspace, cols) * scale
-    Jp = kind_jacobian(model, KINDS["point"], workspace, cols) * scale
+    Jp = kind_jacobian(model, measurement_kind("point"), workspace, cols) * scale
     return DesignSpace(
         names=tuple(names),
         units=tuple(ps[x].unit for x in names),

@@ -10,10 +10,11 @@ import numpy as np
 
 from pincal.design.candidates import Validity, draw_candidates, exclude_kept, tracker_visibility, valid_candidates
 from pincal.design.criteria import CRITERIA, DEFAULT_NOISE, DesignSpace, Quality, design_space, quality
-from pincal.design.kinds import KINDS, MeasurementKind
+from pincal.design.kinds import measurement_kind, position_only
 from pincal.design.path import order_path, path_length
 from pincal.design.search import Selection, random_sets, select
 from pincal.exceptions import UsageError
+from pincal.kinds.base import MeasurementKind
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.configurations import CollisionChecker, ConfigurationSet
 from pincal.model.robot import Robot
@@ -212,7 +213,7 @@ def design_model(robot: Robot, preset: str | None, kind: MeasurementKind) -> Cal
     if name == "auto":  # chosen later by the data: design for the richest model it may choose
         name = "placements"
     base = dict(PAPER_BASE) if robot.name == "linkage" else None
-    return CalibrationModel(robot, make_preset(name, robot, kind.position_only, base))
+    return CalibrationModel(robot, make_preset(name, robot, position_only(kind), base))
 
 
 def design_problem(
@@ -261,7 +262,7 @@ def design_problem(
     from pincal.model.configurations import read_configurations
     from pincal.model.robot import load_robot
 
-    kind = kind or KINDS["pose"]
+    kind = kind or measurement_kind("pose")
     rng = rng if rng is not None else np.random.default_rng(0)
     loaded = robot if isinstance(robot, Robot) else load_robot(robot, frame)
     if joints is not None:

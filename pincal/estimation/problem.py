@@ -23,6 +23,7 @@ class BlockStats:
         sigma: Its noise scale [unit] (None: rows not weighted, a pose set alone).
         before: RMS over observations of the residual's norm at the nominal values [unit].
         after: The same at the identified values [unit].
+        configurations: Configurations the observations were made at.
     """
 
     name: str
@@ -32,6 +33,7 @@ class BlockStats:
     sigma: float | None
     before: float
     after: float
+    configurations: int = 0
 
 
 @dataclass(frozen=True)
@@ -56,8 +58,15 @@ class ResidualBlock(Protocol):
             False for priors.
     """
 
-    name: str
-    measurement: bool
+    @property
+    def name(self) -> str:
+        """What the rows are."""
+        ...
+
+    @property
+    def measurement(self) -> bool:
+        """Rows of measured data (True) or of a prior (False)."""
+        ...
 
     def evaluate(self, theta: np.ndarray, columns: np.ndarray, jacobian: bool = True, kinematic: bool = False) -> Rows:
         """Rows at ``theta`` and (with ``jacobian``) their Jacobian over ``columns``.

@@ -18,9 +18,32 @@ is rank deficient in them (the identifiability analysis names them).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 
-from pincal.kinds.base import KindBlock, positions
+from pincal.exceptions import DataError
+from pincal.kinds.base import KindBlock, Simulation, TableKind, contacts, reach
+from pincal.kinds.nuisance import plane_parameters, positions
+from pincal.kinds.observations import KindSettings, Observations, min_per_object, toml_number
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.parameters import Parameter
+
+#: The simulated probe: a ball of this radius at the tool point [m].
+PROBE_RADIUS = 3e-3
+
+
+@dataclass(frozen=True)
+class PlaneSettings(KindSettings):
+    """Plane contacts' settings.
+
+    Attributes:
+        probe_radius: Radius of the probe sphere touching the planes [m] (0: a point probe).
+    """
+
+    probe_radius: float = 0.0
 
 
 class PlaneBlock(KindBlock):
@@ -35,10 +58,13 @@ class PlaneBlock(KindBlock):
     kind = "plane"
     unit = "m"
 
-    def __init__(self, model, observations, name: str | None = None):
-        super().__init__(model, observations, name)
+    def __init__(
+        self, model: CalibrationModel, observations: Observations, name: str | None = None, sigma: float | None = None
+    ):
+        super().__init__(model, observations, name, sigma)
         self.planes, self.which = self.objects("plane", "plane")
-        self.radius = float(self.observations.settings.probe_radius)
+        settings = self.data.settings
+        self.radius = float(settings.probe_radius) if isinstance(settings, PlaneSettings) else 0.0
 
     def residuals(self, theta: np.ndarray, columns: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """Signed distances ``(n, 1)`` [m] and their Jacobian (module docstring)."""
@@ -63,3 +89,95 @@ class PlaneBlock(KindBlock):
                 d = np.cross(ek, u) @ Gam[3:, slot] - (ek @ Gam[:3, slot])[None, :]
                 J[np.ix_(rows, np.arange(1), at)] = d[:, None, :]
         return e, J
+
+
+def tool_points(model: CalibrationModel, theta: np.ndarray, obs: Observations, column: str) -> list:
+    """``(id, predicted tool points of its observations)`` for each object of id column ``column``."""
+    _, p = model.predict(theta, obs.q)
+    ids = np.array(obs.column(column))
+    return [(k, p[obs.config[ids == k]].copy()) for k in obs.objects(column)]
+
+
+class PlaneKind(TableKind):
+    """A probe on the tool touches planes: ``config,<joints>,plane`` (one row per contact)."""
+
+    name = "plane"
+    title = "probe contacts on planes"
+    base_frame = False  # the planes are expressed in the robot's base
+    tool = 3
+    sigma = 0.02e-3  # a touch probe [m]
+    id_columns = ("plane",)
+    settings_keys = frozenset({"probe_radius"})
+    blind_spots = (
+        "contacts do not see the tool's orientation",
+        "planes alone cannot fix the scale of the robot's lengths in directions they do not span",
+    )
+
+    def settings(self, doc: Mapping[str, Any], base: KindSettings, where: str) -> PlaneSettings:
+        """``probe_radius`` [m], >= 0 (default 0)."""
+        radius = toml_number(doc, "probe_radius", where, 0.0)
+        if radius < 0:
+            raise DataError(f"{where}: probe_radius must be >= 0 [m], got {radius}")
+        return PlaneSettings(base.kind, base.sigma, base.source, radius)
+
+    def settings_lines(self, settings: KindSettings) -> list[str]:
+        """The probe radius, when it is not 0."""
+        radius = getattr(settings, "probe_radius", 0.0)
+        return [f"probe_radius = {radius!r}"] if radius else []
+
+    def check(self, obs: Observations, minimum: bool) -> None:
+        """Three contacts at least per plane (with ``minimum``)."""
+        if minimum:
+            min_per_object(obs, "plane", 3)
+
+    def block(self, model: CalibrationModel, data: Observations, name: str, sigma: float | None = None) -> PlaneBlock:
+        """A :class:`PlaneBlock`."""
+        return PlaneBlock(model, data, name, sigma)
+
+    def start(
+        self, model: CalibrationModel, data: Observations, theta: np.ndarray, register: bool = True
+    ) -> tuple[list[Parameter], dict[str, float]]:
+        """Each plane fitted to its contacts' predicted tool points (SVD), its normal towards the robot."""
+        out: list[Parameter] = []
+        radius = getattr(data.settings, "probe_radius", 0.0)
+        for j, pts in tool_points(model, theta, data, "plane"):
+            centre = pts.mean(axis=0)
+            _, sv, Vt = np.linalg.svd(pts - centre)
+            if sv.size < 3 or sv[1] < 1e-6 * max(sv[0], 1e-12):
+                raise DataError(
+                    f"the contacts of plane {j} lie on one line: a plane needs them spread over it", data.source
+                )
+            n = Vt[2]
+            if n @ (np.zeros(3) - centre) < 0:  # the normal points to the robot's side of the plane
+                n = -n
+            out += plane_parameters(f"plane.{j}", n, float(n @ centre) - radius, owner=f"plane {j}")
+        return out, {}
+
+    def simulate(self, sim: Simulation, n: int, prefix: str) -> Observations:
+        """Contacts of a ball probe with three planes (a table and two walls where the robot reaches)."""
+        planes = sim.world.get("plane")
+        if planes is None:
+            points = reach(sim)
+            planes = {}
+            for j, n0 in enumerate(([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])):
+                nrm = np.array(n0) + sim.rng.normal(scale=0.1, size=3)
+                nrm /= np.linalg.norm(nrm)
+                planes[f"p{j + 1}"] = (nrm, float(np.percentile(points @ nrm, 40)))
+            sim.world["plane"] = planes
+            for k, (a, b) in planes.items():
+                sim.truth[f"plane {k}"] = {
+                    "normal": [float(x) for x in a],
+                    "offset_m": float(b),
+                    "probe_radius_m": PROBE_RADIUS,
+                }
+
+        def on(nrm: np.ndarray, d: float) -> Callable:
+            return lambda p, e: (float(nrm @ p - d - PROBE_RADIUS - e), nrm)
+
+        qs, ids = contacts(sim, {k: on(*v) for k, v in planes.items()}, n)
+        settings = PlaneSettings(self.name, sim.sigma, None, PROBE_RADIUS)
+        config, values = np.arange(len(qs)), np.zeros((len(ids), 0))
+        return sim.observations(self, np.array(qs), config, (tuple(ids),), values, settings, prefix)
+
+
+KINDS = (PlaneKind(),)

@@ -1,187 +1,86 @@
-"""The measurement block of a pose set: full poses or points of the measured frame.
+"""The pose kinds: tool poses (``pose``) or tool points (``point``) measured by a tracker.
 
-Residual of pose ``i`` (eq. (3), ``e_j = r_j - r_c(q_j, a)``)::
-
-    e_i = [ p_meas - p_pred                      ]   [m]
-          [ L * log3(R_pred^T R_meas)            ]   [m]  (rotation weighted by L)
-
-and ``e_i = p_meas - p_pred`` for position-only data. With the body twists ``xi = [v; w] = G
-dtheta`` of the predicted frame (:meth:`pincal.model.calibration_model.CalibrationModel.predict_frames`)
-and ``R_e = R_pred^T R_meas``::
-
-    d(p_meas - p_pred) = -R_pred v
-    d log3(R_e)        = -Jlog3(R_e) R_e^T w
+A pose set (:mod:`pincal.kinds.pose_set`) measures the measured frame ``T_ref_ee`` in the
+tracker's frame ``ref`` (or its origin only): these kinds see the base frame ``T_base_ref`` and
+the tool (6 or 3 parameters), registered onto the data before the calibration
+(:func:`pincal.kinds.registration.register`). Their rows are :class:`pincal.kinds.pose_block.PoseBlock`'s,
+and their errors the yardstick of every calibration (:class:`pincal.kinds.errors.ErrorStats`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Sequence
+from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
-from pincal.estimation.problem import Rows
-from pincal.exceptions import DataError
-from pincal.geometry.rigid import jlog3, log3
-from pincal.kinds.pose_set import PoseSet
-from pincal.model.calibration_model import CalibrationModel, FramePrediction
+from pincal.kinds.base import MeasurementKind, Simulation
+from pincal.kinds.pose_block import PoseBlock
+from pincal.kinds.pose_set import PoseSet, pose_set_csv, read_pose_set, simulate_pose_set
+from pincal.kinds.registration import register as register_frames
+from pincal.model.calibration_model import CalibrationModel
 
 
-@dataclass(frozen=True)
-class Evaluation:
-    """Residuals (and optionally the Jacobian) of a pose set at one parameter vector.
+class PoseKind(MeasurementKind):
+    """Tool poses measured by a tracker: ``pose,<joints>,x,y,z,qx,qy,qz,qw`` (DESIGN's pose set)."""
 
-    Attributes:
-        residual: Stacked residuals, shape ``(m * k,)`` with ``k`` = 6 (poses) or 3 (points) [m].
-        jacobian: ``d residual / d theta[columns]``, shape ``(m * k, n_columns)``, or None.
-        position_error: Per-pose ``p_meas - p_pred``, shape ``(m, 3)`` [m].
-        rotation_error: Per-pose ``log3(R_pred^T R_meas)``, shape ``(m, 3)`` [rad], or None.
-    """
+    name = "pose"
+    title = "tool poses from a tracker"
+    base_frame = True
+    tool = 6
+    #: A laser tracker's position noise [m] (its orientation noise in the simulation: 0.5 mrad).
+    sigma = 0.05e-3
+    #: Orientation noise of the simulated tracker [rad].
+    sigma_rotation = 0.5e-3
+    position_only: ClassVar[bool] = False
 
-    residual: np.ndarray
-    jacobian: np.ndarray | None
-    position_error: np.ndarray
-    rotation_error: np.ndarray | None
+    def detect(self, header: Sequence[str]) -> bool:
+        """``pose`` first; a quaternion (``qw``) for poses, none for points."""
+        cols = list(header)
+        return bool(cols) and cols[0] == "pose" and (("qw" in cols) != self.position_only)
 
+    def read(self, path: str | Path, joint_names: Sequence[str] | None = None, minimum: bool = True) -> PoseSet:
+        """:func:`pincal.kinds.pose_set.read_pose_set` (``minimum`` has nothing to require)."""
+        return read_pose_set(path, joint_names)
 
-def check_poses(model: CalibrationModel, poses: PoseSet) -> None:
-    """Raise :class:`DataError` if ``poses`` does not belong to the model's robot (the same joints, in order)."""
-    robot = model.robot
-    if tuple(poses.joint_names) != tuple(robot.joint_names):
-        raise DataError(
-            f"pose set joints {', '.join(poses.joint_names)} do not match robot "
-            f"{robot.name}'s independent joints {', '.join(robot.joint_names)}",
-            poses.source,
+    def files(self, data: PoseSet) -> dict[str, str]:
+        """The CSV."""
+        return {".csv": pose_set_csv(data)}
+
+    def block(self, model: CalibrationModel, data: PoseSet, name: str, sigma: float | None = None) -> PoseBlock:
+        """A :class:`PoseBlock` (rows in metres without ``sigma``; whitened with it)."""
+        return PoseBlock(model, data.reordered(model.robot.joint_names), name, sigma)
+
+    def start(
+        self, model: CalibrationModel, data: PoseSet, theta: np.ndarray, register: bool = True
+    ) -> tuple[list, dict[str, float]]:
+        """No nuisance parameters; the base and tool registered onto the poses (when ``register``)."""
+        return [], (register_frames(model, data) if register else {})
+
+    def simulate(self, sim: Simulation, n: int, prefix: str) -> PoseSet:
+        """Poses (or points) of ``n`` valid configurations measured by the tracker of ``sim.theta``."""
+        q = sim.draw(n)
+        return simulate_pose_set(
+            sim.model, sim.theta, q, sim.rng, sim.sigma, self.sigma_rotation, self.position_only, prefix=prefix
         )
 
-
-class PoseBlock:
-    """Rows of a pose set (poses or points of the measured frame) under a calibration model.
-
-    Args:
-        model: The calibration model.
-        poses: The measured poses (of the model's robot).
-        name: What the rows are (``poses``, ``verification``, ...).
-
-    Raises:
-        DataError: ``poses`` belongs to another robot.
-    """
-
-    measurement = True
-
-    def __init__(self, model: CalibrationModel, poses: PoseSet, name: str = "poses"):
-        check_poses(model, poses)
-        self.model = model
-        self.poses = poses
-        self.name = name
-
-    def __repr__(self) -> str:
-        kind = "points" if self.poses.position_only else "poses"
-        return f"PoseBlock({len(self.poses)} {kind}, source={self.poses.source!r})"
-
-    def __len__(self) -> int:
-        return len(self.poses)
-
-    @property
-    def rows_per_pose(self) -> int:
-        """3 for points, 6 for full poses."""
-        return 3 if self.poses.position_only else 6
-
-    @property
-    def rows(self) -> int:
-        """Number of residual rows."""
-        return len(self.poses) * self.rows_per_pose
-
-    def evaluate(self, theta: np.ndarray, columns: np.ndarray, jacobian: bool = True, kinematic: bool = False) -> Rows:
-        """Rows (see the module docstring) and their Jacobian over ``columns``."""
-        ev = self.evaluation(theta, columns, jacobian, kinematic)
-        return Rows(ev.residual, ev.jacobian)
-
-    def rows_function(
-        self, columns: np.ndarray, jacobian: bool = True, kinematic: bool = False
-    ) -> Callable[[np.ndarray], Rows]:
-        """:meth:`evaluate` with the columns and flags fixed: ``theta -> Rows``, in one workspace.
-
-        What :meth:`pincal.kinds.Problem.function` calls again and again: the workspace (the
-        twin configurations, the column plan, the buffers) is made once for a solve's
-        evaluations. A subclass with its own rows (:meth:`evaluate` or :meth:`evaluation`
-        overridden) has its own :meth:`evaluate` called.
-        """
-        if type(self).evaluate is not PoseBlock.evaluate or type(self).evaluation is not PoseBlock.evaluation:
-            return lambda theta: self.evaluate(theta, columns, jacobian, kinematic)
-        run = self._evaluator(columns, jacobian, kinematic)
-
-        def rows(theta: np.ndarray) -> Rows:
-            ev = run(theta)
-            return Rows(ev.residual, ev.jacobian)
-
-        return rows
-
-    def evaluation(
-        self, theta: np.ndarray, columns: np.ndarray | None = None, jacobian: bool = True, kinematic: bool = False
-    ) -> Evaluation:
-        """Residuals, per-pose errors and (optionally) the exact Jacobian at ``theta``.
-
-        With ``kinematic=True`` the rotation rows of the Jacobian are those of the prediction
-        alone (``-L w``, as if ``R_e = I``): independent of the measurements, which is what the
-        identifiability analysis should see. ``columns`` restricts the Jacobian to those
-        parameter indices (default: all).
-        """
-        return self._evaluator(columns, jacobian, kinematic)(np.asarray(theta, dtype=float))
-
-    def _evaluator(
-        self, columns: np.ndarray | None, jacobian: bool, kinematic: bool
-    ) -> Callable[[np.ndarray], Evaluation]:
-        model, poses = self.model, self.poses
-        cols = np.arange(len(model.parameters)) if columns is None else np.asarray(columns, dtype=int)
-        workspace = model.workspace(poses.q, cols, twists=jacobian)
-
-        def run(theta: np.ndarray) -> Evaluation:
-            theta = np.asarray(theta, dtype=float)
-            return _pose_rows(model, poses, workspace(theta), cols.size, jacobian, kinematic)
-
-        return run
+    def design_block(self, model: CalibrationModel, q: np.ndarray) -> PoseBlock:
+        """The rows of poses at ``q`` (their kinematic Jacobian does not depend on measured values)."""
+        n = q.shape[0]
+        quat = None if self.position_only else np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+        poses = PoseSet(model.robot.joint_names, tuple(f"d{i}" for i in range(n)), q, np.zeros((n, 3)), quat)
+        return PoseBlock(model, poses, "design")
 
 
-def _pose_rows(
-    model: CalibrationModel, poses: PoseSet, pred: FramePrediction, n: int, jacobian: bool, kinematic: bool
-) -> Evaluation:
-    """:class:`Evaluation` of ``poses`` from the predicted frames (and their twists)."""
-    e_p = poses.position - pred.position
-    m = len(poses)
-    e_r = None
-    if not poses.position_only:
-        R_e = np.transpose(pred.rotation, (0, 2, 1)) @ poses.rotation
-        e_r = log3(R_e)
-        residual = np.hstack([e_p, model.length * e_r]).ravel()
-    else:
-        residual = e_p.ravel()
-    for a in (residual, e_p, e_r):
-        if a is not None:
-            a.setflags(write=False)
-    if not jacobian:
-        return Evaluation(residual, None, e_p, e_r)
-    G = pred.twists
-    assert G is not None
-    k = 3 if poses.position_only else 6
-    J = np.empty((m, k, n))
-    np.matmul(-pred.rotation, G[:, :3, :], out=J[:, :3, :])
-    if not poses.position_only:
-        if kinematic:
-            J[:, 3:, :] = -model.length * G[:, 3:, :]
-        else:
-            A = -model.length * (jlog3(R_e, e_r) @ np.transpose(R_e, (0, 2, 1)))
-            np.matmul(A, G[:, 3:, :], out=J[:, 3:, :])
-    return Evaluation(residual, J.reshape(k * m, n), e_p, e_r)
+class PointKind(PoseKind):
+    """Tool points measured by a tracker: ``pose,<joints>,x,y,z`` (a pose set without orientations)."""
+
+    name = "point"
+    title = "tool points from a tracker"
+    tool = 3
+    position_only = True
+    blind_spots = ("points do not see the tool's orientation",)
 
 
-def evaluate_poses(
-    model: CalibrationModel,
-    theta: np.ndarray,
-    poses: PoseSet,
-    jacobian: bool = True,
-    kinematic: bool = False,
-    columns: np.ndarray | None = None,
-) -> Evaluation:
-    """Residuals and (optionally) the exact Jacobian of ``poses`` at ``theta`` (see :class:`PoseBlock`)."""
-    return PoseBlock(model, poses).evaluation(theta, columns, jacobian, kinematic)
+KINDS = (PoseKind(), PointKind())

@@ -19,12 +19,12 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
-from pincal.exceptions import DataError
-from pincal.geometry.rigid import quat_to_matrix
+from pincal.exceptions import DataError, UsageError
+from pincal.geometry.rigid import matrix_to_quat, quat_to_matrix
 from pincal.io.text import atomic_write, parse_number, read_csv_rows
-
-log = logging.getLogger(__name__)
+from pincal.model.calibration_model import CalibrationModel
 
 log = logging.getLogger("pincal")
 
@@ -106,6 +106,20 @@ class PoseSet:
     def position_only(self) -> bool:
         """True when the set has no orientations."""
         return self.quaternion is None
+
+    @property
+    def kind(self) -> str:
+        """``point`` for a position-only set, ``pose`` otherwise."""
+        return "point" if self.quaternion is None else "pose"
+
+    @property
+    def configurations(self) -> int:
+        """Number of configurations (one per pose)."""
+        return len(self.labels)
+
+    def of_configurations(self, keep: np.ndarray) -> PoseSet:
+        """The poses of the configurations ``keep`` (:meth:`subset`)."""
+        return self.subset(keep)
 
     @cached_property
     def rotation(self) -> np.ndarray:
@@ -290,21 +304,6 @@ MAX_JOINT = 1e6
 MM_SUSPECT_M = 50.0
 
 
-def _median(x: np.ndarray) -> float:
-    """``np.median`` of a 1-D array (NaN if any is NaN or none is there), without its import of numpy.ma.
-
-    (numpy imports its masked arrays on the first median: 7 ms of a short command.)
-    """
-    x = np.asarray(x, dtype=float).ravel()
-    n = x.size
-    if n == 0 or np.isnan(x).any():
-        return float("nan")
-    s = np.partition(x, [(n - 1) // 2, n // 2])
-    if n % 2:
-        return float(s[n // 2])  # (numpy: the mean of one value)
-    return float((s[n // 2 - 1] + s[n // 2]) / 2.0)
-
-
 def _check_plausible(q: np.ndarray, p: np.ndarray, joints: list[str], lines: np.ndarray, src: str) -> None:
     """Refuse absurd numbers and data that look like the wrong units (naming row and column)."""
     for values, names, limit, unit in ((p, ["x", "y", "z"], MAX_POSITION_M, "m"), (q, joints, MAX_JOINT, "rad or m")):
@@ -316,7 +315,7 @@ def _check_plausible(q: np.ndarray, p: np.ndarray, joints: list[str], lines: np.
                 "measurement; pose sets are in metres and radians",
                 src,
             )
-    distance = _median(np.linalg.norm(p, axis=1))
+    distance = float(np.median(np.linalg.norm(p, axis=1)))
     if distance > MM_SUSPECT_M:
         raise DataError(
             f"the positions look like millimetres: the median pose is {distance:.1f} m from the measurement "
@@ -357,3 +356,42 @@ def _find_duplicates(poses: PoseSet) -> tuple[tuple[str, str], ...]:
     _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
     dup = np.flatnonzero(first[inverse] != np.arange(len(rows)))
     return tuple((poses.labels[first[inverse[i]]], poses.labels[i]) for i in dup)
+
+
+def simulate_pose_set(
+    model: CalibrationModel,
+    theta: np.ndarray,
+    q: np.ndarray,
+    rng: np.random.Generator | None = None,
+    sigma_t: float = 0.0,
+    sigma_r: float = 0.0,
+    position_only: bool = False,
+    prefix: str = "p",
+) -> PoseSet:
+    """Measurements of the configurations ``q`` under the true parameters ``theta``.
+
+    The true predictions ``T_ref_ee`` perturbed by isotropic Gaussian noise:
+    ``p + N(0, sigma_t^2 I)`` and ``R exp3(N(0, sigma_r^2 I))``.
+
+    Args:
+        model: Calibration model (robot + parameter set).
+        theta: True parameter values [m, rad].
+        q: Configurations, shape ``(m, nq)`` [rad or m].
+        rng: Random generator (needed when a noise level is > 0).
+        sigma_t: Position noise per axis [m].
+        sigma_r: Orientation noise per axis [rad].
+        position_only: Produce a position-only pose set.
+        prefix: Pose label prefix.
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    m = q.shape[0]
+    labels = tuple(f"{prefix}{i + 1:03d}" for i in range(m))
+    R, p = model.predict(theta, q)
+    if sigma_t > 0 or sigma_r > 0:
+        if rng is None:
+            raise UsageError("a random generator is needed for noisy measurements")
+        p = p + rng.normal(scale=sigma_t, size=p.shape)
+        if sigma_r > 0 and not position_only:
+            R = R @ np.array([pin.exp3(v) for v in rng.normal(scale=sigma_r, size=(m, 3))])
+    quat = None if position_only else matrix_to_quat(R)
+    return PoseSet(model.robot.joint_names, labels, q, p, quat)

@@ -14,7 +14,7 @@ from pincal.estimation.identifiability import scale_columns
 from pincal.estimation.problem import Problem
 from pincal.estimation.solvers import solve
 from pincal.geometry.rigid import kabsch, kabsch_rotation
-from pincal.kinds.pose import PoseBlock
+from pincal.kinds.pose_block import PoseBlock
 from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.parameters import Kind, Motion, base_values

@@ -13,7 +13,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pincal.calibration.results import CalibrationResult, ErrorStats
+from pincal.calibration.results import CalibrationResult
+from pincal.kinds.errors import ErrorStats
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

@@ -14,7 +14,8 @@ Every parameter without a standard deviation says why (``fixed``, ``not identifi
 
 from __future__ import annotations
 
-from pincal.calibration.results import CalibrationResult, ErrorStats
+from pincal.calibration.results import CalibrationResult
+from pincal.kinds.errors import ErrorStats
 from pincal.model.paper_data import PAPER_RMS, PAPER_UPDATED
 
 MM = 1e3
@@ -87,12 +88,22 @@ def error_rows(pair: tuple[ErrorStats, ErrorStats]) -> list[tuple[str, list[str]
 def _set_title(result: CalibrationResult, paper: bool, verification: bool) -> str:
     pair = result.verification if verification else result.identification
     assert pair is not None
-    n = pair[1].poses
+    n, what = pair[1].poses, pair[1].what
+    role = "verification" if verification else "identification"
     if paper:
         number = 5 if verification else 3
-        what = "verification" if verification else "identification"
-        return f"Table {number}  Root-mean-square errors of the platform pose ({n} {what} poses)"
-    return f"{'Verification' if verification else 'Identification'} poses ({n}): errors of the measured frame"
+        return f"Table {number}  Root-mean-square errors of the platform pose ({n} {role} poses)"
+    if what == "observations":
+        counts = _counts(result, verification)
+        return f"{role.capitalize()} ({counts}): errors in metres"
+    return f"{role.capitalize()} {what} ({n}): errors of the measured frame"
+
+
+def _counts(result: CalibrationResult, verification: bool) -> str:
+    """``2795 plane observations at 60 configurations, ...`` of the identification's (or verification's) blocks."""
+    blocks = [b for b in result.blocks if b.name.startswith("verification") == verification]
+    parts = [f"{b.observations} {b.kind} observations at {b.configurations} configurations" for b in blocks]
+    return ", ".join(parts) or "observations"
 
 
 def table3(result: CalibrationResult, paper: bool = False) -> str:
@@ -105,7 +116,7 @@ def table3(result: CalibrationResult, paper: bool = False) -> str:
 def table5(result: CalibrationResult, paper: bool = False) -> str:
     """RMS errors on the verification poses (the paper's Table 5)."""
     if result.verification is None:
-        return ("Table 5" if paper else "Verification") + "  (no verification poses given: use --verify)"
+        return ("Table 5" if paper else "Verification") + "  (no verification data given: use --verify)"
     lines = [_set_title(result, paper, True)]
     lines += _rms_lines(result.verification, PAPER_RMS["verification"] if paper else None, ("Nominal", "Calibrated"))
     return "\n".join(lines)
@@ -117,12 +128,30 @@ def error_table(result: CalibrationResult) -> str:
     if result.verification is not None:
         sets.append(("verification", result.verification))
     head = f"{'Errors per axis':32s}" + "".join(f"{n[:5] + ' ' + c:>14s}" for n, _ in sets for c in ("before", "after"))
-    rows: dict[str, list[str]] = {}
-    for _, pair in sets:
-        for label, cells in error_rows(pair):
-            rows.setdefault(label, []).extend(cells)
-    lines = [head] + [f"{label:32s}" + "".join(f"{c:>14s}" for c in cells) for label, cells in rows.items()]
+    per_set = [dict(error_rows(pair)) for _, pair in sets]
+    labels = list(dict.fromkeys(label for rows in per_set for label in rows))
+    lines = [head]
+    for label in labels:  # a row a set lacks (an axis, a rotation) is blank in its columns
+        cells = [c for rows in per_set for c in rows.get(label, ["-", "-"])]
+        lines.append(f"{label:32s}" + "".join(f"{c:>14s}" for c in cells))
     lines.append("  x y z in the measurement frame, rx ry rz in the predicted measured frame")
+    return "\n".join(lines)
+
+
+def block_table(result: CalibrationResult) -> str:
+    """Each measurement block's RMS before and after, in its own unit (mm or px)."""
+    lines = ["Measurement blocks (RMS of each observation's residual norm)", ""]
+    lines.append(
+        f"  {'block':24s} {'kind':8s} {'obs':>6s} {'configs':>8s} {'sigma':>10s} {'before':>10s} {'after':>10s}"
+    )
+    for b in result.blocks:
+        k = 1e3 if b.unit == "m" else 1.0
+        unit = "mm" if b.unit == "m" else "px"
+        sigma = "-" if b.sigma is None else f"{b.sigma * k:.4g}"
+        lines.append(
+            f"  {b.name:24s} {b.kind:8s} {b.observations:6d} {b.configurations:8d} {sigma:>10s} "
+            f"{b.before * k:10.4f} {b.after * k:10.4f} {unit}"
+        )
     return "\n".join(lines)
 
 
@@ -144,9 +173,9 @@ def flags(result: CalibrationResult, name: str) -> str:
 def table4(result: CalibrationResult, paper: bool = False, show_fixed: bool = False) -> str:
     """Nominal and identified parameters, change = updated - nominal, std (or why none) and flags."""
     ps = result.parameters
-    n = result.identification[1].poses
+    ident = result.identification[1]
     title = "Table 4  Nominal and identified parameters" if paper else "Parameters: nominal and identified"
-    lines = [f"{title} ({n} poses); change = updated - nominal; mm and mrad"]
+    lines = [f"{title} ({ident.poses} {ident.what}); change = updated - nominal; mm and mrad"]
     head = f"{'Parameter':30s}{'Nominal':>12s}{'Updated':>12s}{'Change':>11s}{'Std':>10s}  {'Flags':18s}"
     if paper:
         head += f"{'paper upd.':>11s}"

@@ -21,13 +21,12 @@ tags, comments and mesh references (``package://...`` or relative, verbatim). Wh
 
 So ``T_ref_meas = T_root_ref^-1 T_root_tool(q)`` of the exported file is pincal's prediction
 ``CalibrationModel.predict``; :func:`calibrated_urdf` checks it (Pinocchio on the written text,
-1e-9 m / 1e-9 rad) before it returns. :meth:`CalibratedUrdf.delta_yaml` gives the same changes as
+1e-9 m / 1e-9 rad) before it returns. :func:`pincal.outputs.delta.delta_yaml` gives the same changes as
 a small YAML file to apply on top of one's own xacro (``docs/ros.md``).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -100,53 +99,15 @@ class CalibratedUrdf:
     reference_frame: str
     changes: tuple[OriginChange, ...]
 
-    def delta_yaml(self, robot: str = "", version: str = "") -> str:
-        """The calibration as a delta on the source: per joint the corrected origin, the tool and the base.
 
-        YAML (every number in m and rad; rpy as URDF's fixed-axis roll-pitch-yaw). ``xyz``/``rpy``
-        are also strings ready for ``<origin xyz="${...}" rpy="${...}"/>`` in a xacro that loads
-        the file with ``xacro.load_yaml`` (``docs/ros.md``).
-        """
-        lines = [
-            "# pincal calibration delta (docs/ros.md): corrected joint origins of the source robot",
-            "# description, the registered tool and base. SI units: m, rad (URDF rpy).",
-            f"pincal_version: {json.dumps(version)}",
-            f"robot: {json.dumps(robot)}",
-            f"source: {json.dumps(str(self.source))}",
-            f"root: {json.dumps(self.root)}",
-            f"measured_frame: {json.dumps(self.measured_frame)}",
-            f"reference_frame: {json.dumps(self.reference_frame)}",
-            "joints:" + ("" if any(c.role in ("joint", "frame") for c in self.changes) else " {}"),
-        ]
-        for c in self.changes:
-            if not c.added:
-                lines += [f"  {json.dumps(c.joint)}:", *_origin_yaml(c, "    ", nominal=True)]
-        for role in ("tool", "reference"):
-            found = [c for c in self.changes if c.role == role]
-            lines.append(f"{role}:" + ("" if found else " null"))
-            for c in found:
-                lines += [f"  joint: {json.dumps(c.joint)}", *_origin_yaml(c, "  ", nominal=False)]
-        return "\n".join(lines) + "\n"
-
-
-def _xyz_rpy(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def xyz_rpy(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Translation and URDF rpy of a homogeneous matrix [m, rad]."""
     return np.asarray(M[:3, 3], dtype=float), np.asarray(pin.rpy.matrixToRpy(np.asarray(M[:3, :3])), dtype=float)
 
 
-def _numbers(v: np.ndarray) -> str:
+def numbers_text(v: np.ndarray) -> str:
+    """Numbers at full precision, space-separated (an URDF attribute)."""
     return " ".join(repr(float(x)) for x in v)
-
-
-def _origin_yaml(c: OriginChange, pad: str, nominal: bool) -> list[str]:
-    xyz, rpy = _xyz_rpy(c.after)
-    out = [f"{pad}parent: {json.dumps(c.parent)}", f"{pad}child: {json.dumps(c.child)}"]
-    out += [f'{pad}xyz: "{_numbers(xyz)}"', f'{pad}rpy: "{_numbers(rpy)}"']
-    for name, v in zip(("x", "y", "z", "roll", "pitch", "yaw"), (*xyz, *rpy), strict=True):
-        out.append(f"{pad}{name}: {float(v)!r}")
-    if nominal:
-        xyz0, rpy0 = _xyz_rpy(c.before)
-        out += [f'{pad}nominal_xyz: "{_numbers(xyz0)}"', f'{pad}nominal_rpy: "{_numbers(rpy0)}"']
-    return out
 
 
 class _Urdf:
@@ -203,13 +164,13 @@ class _Urdf:
         if any(c.joint == name for c in self.changes):
             raise RobotFileError(str(self.path), f"joint {name!r} would take two calibrated placements")
         before = self.origin(joint)
-        xyz, rpy = _xyz_rpy(M)
+        xyz, rpy = xyz_rpy(M)
         el = joint.find("origin")
         if el is None:
             el = etree.Element("origin")
             joint.insert(0, el)
-        el.set("xyz", _numbers(xyz))
-        el.set("rpy", _numbers(rpy))
+        el.set("xyz", numbers_text(xyz))
+        el.set("rpy", numbers_text(rpy))
         self.changes.append(OriginChange(name, self.parent(joint), self.child(joint), role, before, np.array(M)))
 
     def append(self, el: etree._Element) -> None:
@@ -236,8 +197,8 @@ class _Urdf:
         el = etree.Element("joint", name=joint, type="fixed")
         etree.SubElement(el, "parent", link=parent)
         etree.SubElement(el, "child", link=link)
-        xyz, rpy = _xyz_rpy(M)
-        etree.SubElement(el, "origin", xyz=_numbers(xyz), rpy=_numbers(rpy))
+        xyz, rpy = xyz_rpy(M)
+        etree.SubElement(el, "origin", xyz=numbers_text(xyz), rpy=numbers_text(rpy))
         for item in (etree.Comment(f" pincal: {note} "), el, etree.Element("link", name=link)):
             self.append(item)
         self.links.add(link)

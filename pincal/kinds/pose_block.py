@@ -1,0 +1,200 @@
+"""The residual block of a pose set: full poses or points of the measured frame.
+
+Residual of pose ``i`` (eq. (3), ``e_j = r_j - r_c(q_j, a)``)::
+
+    e_i = [ p_meas - p_pred                      ]   [m]
+          [ L * log3(R_pred^T R_meas)            ]   [m]  (rotation weighted by L)
+
+and ``e_i = p_meas - p_pred`` for position-only data. With the body twists ``xi = [v; w] = G
+dtheta`` of the predicted frame (:meth:`pincal.model.calibration_model.CalibrationModel.predict_frames`)
+and ``R_e = R_pred^T R_meas``::
+
+    d(p_meas - p_pred) = -R_pred v
+    d log3(R_e)        = -Jlog3(R_e) R_e^T w
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from pincal.estimation.problem import Rows
+from pincal.exceptions import DataError
+from pincal.geometry.rigid import jlog3, log3
+from pincal.kinds.errors import ErrorStats, Evaluation
+from pincal.kinds.pose_set import PoseSet, find_duplicates
+from pincal.model.calibration_model import CalibrationModel, FramePrediction
+
+
+def check_poses(model: CalibrationModel, poses: PoseSet) -> None:
+    """Raise :class:`DataError` if ``poses`` does not belong to the model's robot (the same joints, in order)."""
+    robot = model.robot
+    if tuple(poses.joint_names) != tuple(robot.joint_names):
+        raise DataError(
+            f"pose set joints {', '.join(poses.joint_names)} do not match robot "
+            f"{robot.name}'s independent joints {', '.join(robot.joint_names)}",
+            poses.source,
+        )
+
+
+class PoseBlock:
+    """Rows of a pose set (poses or points of the measured frame) under a calibration model.
+
+    Args:
+        model: The calibration model.
+        poses: The measured poses (of the model's robot).
+        name: What the rows are (``poses``, ``verification``, ...).
+
+    Raises:
+        DataError: ``poses`` belongs to another robot.
+    """
+
+    measurement = True
+    unit = "m"
+
+    def __init__(self, model: CalibrationModel, poses: PoseSet, name: str = "poses", sigma: float | None = None):
+        check_poses(model, poses)
+        if sigma is not None and not sigma > 0:
+            raise DataError(f"a pose set's noise sigma must be > 0 [m], got {sigma}", poses.source)
+        self.model = model
+        self.poses = poses
+        self.name = name
+        #: The noise the rows are divided by [m] (None: rows in metres, a pose set alone).
+        self.sigma = None if sigma is None else float(sigma)
+
+    @property
+    def data(self) -> PoseSet:
+        """The poses."""
+        return self.poses
+
+    @property
+    def kind(self) -> str:
+        """``pose`` or ``point``."""
+        return self.poses.kind
+
+    def check(self) -> None:
+        """Raise :class:`DataError` for duplicated poses (the same joints and measurement twice)."""
+        dups = find_duplicates(self.poses)
+        if dups:
+            shown = ", ".join(f"{a}={b}" for a, b in dups[:5])
+            raise DataError(f"duplicated poses (same joints and measurement): {shown}", self.poses.source)
+
+    def errors(self, theta: np.ndarray) -> np.ndarray:
+        """Each pose's residual ``[p_meas - p_pred, log3(R_pred^T R_meas)]``, shape ``(m, 3 or 6)`` [m, rad]."""
+        ev = self.evaluation(theta, jacobian=False)
+        return ev.position_error if ev.rotation_error is None else np.hstack([ev.position_error, ev.rotation_error])
+
+    def error_stats(self, theta: np.ndarray) -> ErrorStats:
+        """DESIGN's metrics of the poses at ``theta``."""
+        return ErrorStats.of(self.evaluation(theta, jacobian=False))
+
+    def __repr__(self) -> str:
+        kind = "points" if self.poses.position_only else "poses"
+        return f"PoseBlock({len(self.poses)} {kind}, source={self.poses.source!r})"
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    @property
+    def rows_per_pose(self) -> int:
+        """3 for points, 6 for full poses."""
+        return 3 if self.poses.position_only else 6
+
+    @property
+    def rows(self) -> int:
+        """Number of residual rows."""
+        return len(self.poses) * self.rows_per_pose
+
+    def evaluate(self, theta: np.ndarray, columns: np.ndarray, jacobian: bool = True, kinematic: bool = False) -> Rows:
+        """Rows (see the module docstring; divided by ``sigma`` when it is set) and their Jacobian over ``columns``."""
+        return self._rows(self.evaluation(theta, columns, jacobian, kinematic))
+
+    def _rows(self, ev: Evaluation) -> Rows:
+        if self.sigma is None:
+            return Rows(ev.residual, ev.jacobian)
+        return Rows(ev.residual / self.sigma, None if ev.jacobian is None else ev.jacobian / self.sigma)
+
+    def rows_function(
+        self, columns: np.ndarray, jacobian: bool = True, kinematic: bool = False
+    ) -> Callable[[np.ndarray], Rows]:
+        """:meth:`evaluate` with the columns and flags fixed: ``theta -> Rows``, in one workspace.
+
+        What :meth:`pincal.kinds.Problem.function` calls again and again: the workspace (the
+        twin configurations, the column plan, the buffers) is made once for a solve's
+        evaluations. A subclass with its own rows (:meth:`evaluate` or :meth:`evaluation`
+        overridden) has its own :meth:`evaluate` called.
+        """
+        if type(self).evaluate is not PoseBlock.evaluate or type(self).evaluation is not PoseBlock.evaluation:
+            return lambda theta: self.evaluate(theta, columns, jacobian, kinematic)
+        run = self._evaluator(columns, jacobian, kinematic)
+        return lambda theta: self._rows(run(theta))
+
+    def evaluation(
+        self, theta: np.ndarray, columns: np.ndarray | None = None, jacobian: bool = True, kinematic: bool = False
+    ) -> Evaluation:
+        """Residuals, per-pose errors and (optionally) the exact Jacobian at ``theta``.
+
+        With ``kinematic=True`` the rotation rows of the Jacobian are those of the prediction
+        alone (``-L w``, as if ``R_e = I``): independent of the measurements, which is what the
+        identifiability analysis should see. ``columns`` restricts the Jacobian to those
+        parameter indices (default: all).
+        """
+        return self._evaluator(columns, jacobian, kinematic)(np.asarray(theta, dtype=float))
+
+    def _evaluator(
+        self, columns: np.ndarray | None, jacobian: bool, kinematic: bool
+    ) -> Callable[[np.ndarray], Evaluation]:
+        model, poses = self.model, self.poses
+        cols = np.arange(len(model.parameters)) if columns is None else np.asarray(columns, dtype=int)
+        workspace = model.workspace(poses.q, cols, twists=jacobian)
+
+        def run(theta: np.ndarray) -> Evaluation:
+            theta = np.asarray(theta, dtype=float)
+            return _pose_rows(model, poses, workspace(theta), cols.size, jacobian, kinematic)
+
+        return run
+
+
+def _pose_rows(
+    model: CalibrationModel, poses: PoseSet, pred: FramePrediction, n: int, jacobian: bool, kinematic: bool
+) -> Evaluation:
+    """:class:`Evaluation` of ``poses`` from the predicted frames (and their twists)."""
+    e_p = poses.position - pred.position
+    m = len(poses)
+    e_r = None
+    if not poses.position_only:
+        R_e = np.transpose(pred.rotation, (0, 2, 1)) @ poses.rotation
+        e_r = log3(R_e)
+        residual = np.hstack([e_p, model.length * e_r]).ravel()
+    else:
+        residual = e_p.ravel()
+    for a in (residual, e_p, e_r):
+        if a is not None:
+            a.setflags(write=False)
+    if not jacobian:
+        return Evaluation(residual, None, e_p, e_r)
+    G = pred.twists
+    assert G is not None
+    k = 3 if poses.position_only else 6
+    J = np.empty((m, k, n))
+    np.matmul(-pred.rotation, G[:, :3, :], out=J[:, :3, :])
+    if not poses.position_only:
+        if kinematic:
+            J[:, 3:, :] = -model.length * G[:, 3:, :]
+        else:
+            A = -model.length * (jlog3(R_e, e_r) @ np.transpose(R_e, (0, 2, 1)))
+            np.matmul(A, G[:, 3:, :], out=J[:, 3:, :])
+    return Evaluation(residual, J.reshape(k * m, n), e_p, e_r)
+
+
+def evaluate_poses(
+    model: CalibrationModel,
+    theta: np.ndarray,
+    poses: PoseSet,
+    jacobian: bool = True,
+    kinematic: bool = False,
+    columns: np.ndarray | None = None,
+) -> Evaluation:
+    """Residuals and (optionally) the exact Jacobian of ``poses`` at ``theta`` (see :class:`PoseBlock`)."""
+    return PoseBlock(model, poses).evaluation(theta, columns, jacobian, kinematic)
