@@ -13,9 +13,15 @@ from pincal.model.parameters import BASE_NAMES, base_values
 from pincal.model.presets import make_preset
 from pincal.simulation.experiment import TRACKER
 
-#: Offsets a kind cannot tell from its nuisance: the first joint's turns the whole world (planes,
-#: camera, tracker), the last one's spins the tool point or the markers about the flange axis.
-_FIRST_LAST = {"points", "plane", "sphere", "pixels"}
+
+def _first_last(kind):
+    """Whether ``kind`` cannot tell the first and last joint offsets from its base, tool or nuisance.
+
+    The first joint's offset turns the whole world (the tracker, planes, anchors, camera), the
+    last one's spins the tool (its frame, its point, the markers) about the flange axis: no kind
+    tells them apart from its frames and objects.
+    """
+    return registry.kind(kind) is not None
 
 
 def truth_of(robot, kind, rng, preset="offsets"):
@@ -50,9 +56,9 @@ def observations(robot, kind, n=30, sigma=1e-14, seed=3, eye="to-hand", preset="
 
 def identification_preset(robot, kind, preset="offsets"):
     """The preset a kind identifies, with the parameters it cannot see fixed (full rank)."""
-    ps = make_preset(preset, robot, position_only=kind != "pose")
+    ps = make_preset(preset, robot, position_only=registry.kind(kind).tool < 6)
     chain = [p.name for p in ps if p.kind.value == "offset"]
-    fixed = [chain[0], chain[-1]] if kind in _FIRST_LAST and chain else []
+    fixed = [chain[0], chain[-1]] if _first_last(kind) and chain else []
     return ps.with_free(fixed, False) if fixed else ps
 
 

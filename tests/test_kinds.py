@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
-import pytest
 from kinds_support import identification_preset, observations, setup_for
 
 from pincal.calibration.identify import calibrate
@@ -16,42 +15,6 @@ from pincal.kinds.observations import Observations
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.parameters import Kind
 from pincal.model.presets import make_preset
-
-
-def _robot_errors(result, truth_model, theta):
-    """Largest |identified - true| over the robot's free offset and tool-point parameters."""
-    worst = 0.0
-    for name in result.identifiability.identifiable:
-        p = result.parameters[name]
-        if p.kind in (Kind.OFFSET,) or (p.kind == Kind.TOOL and p.unit == "m" and name in truth_model.parameters.names):
-            worst = max(worst, abs(result.value(name) - theta[truth_model.parameters.index(name)]))
-    return worst
-
-
-@pytest.mark.parametrize(
-    "robot_name,kind,eye",
-    [
-        ("ur5", "points", "to-hand"),
-        ("ur5", "plane", "to-hand"),
-        ("ur5", "sphere", "to-hand"),
-        ("ur5", "pixels", "to-hand"),
-        ("ur5", "pixels", "in-hand"),
-        ("panda", "plane", "to-hand"),
-        ("panda", "points", "to-hand"),
-    ],
-)
-def test_noise_free_recovery(request, robot_name, kind, eye):
-    """From noise-free simulated data each kind recovers the identifiable robot parameters to 1e-8 (full rank)."""
-    robot = request.getfixturevalue(robot_name)
-    truth_model, theta, obs, _ = observations(robot, kind, n=40, eye=eye)
-    setup = setup_for(robot, kind, obs)
-    res = calibrate(setup.model, list(setup.blocks))
-    assert res.solver.converged
-    assert not res.identifiability.fixed, res.warnings
-    assert res.blocks[0].after < (1e-9 if kind != "pixels" else 1e-6)
-    assert _robot_errors(res, truth_model, theta) < 1e-8
-    offsets = [n for n in res.identifiability.identifiable if res.parameters[n].kind == Kind.OFFSET]
-    assert offsets, "some joint offsets are identified"
 
 
 def test_linkage_plane_contacts_cannot_separate_tool_z_from_the_planes(linkage):

@@ -417,9 +417,10 @@ def _calibrate(
         )
     notes = result.warnings
     if poses and not has_base:
-        verification = (
-            registered_errors(model, result.nominal, poses[0]),
-            registered_errors(model, result.values, poses[0]),
-        )
-        notes = (*notes, "verification poses scored after registering base and tool")
+        # the kinds see no tracker frame: base and tool registered onto the poses; with no tool
+        # frame seen (a point, markers), only the positions are scored
+        check = poses[0] if frames_seen(kinds_of(setup.blocks_data))[1] == 6 else replace(poses[0], quaternion=None)
+        verification = (registered_errors(model, result.nominal, check), registered_errors(model, result.values, check))
+        what = "poses" if check.quaternion is not None else "positions of the poses"
+        notes = (*notes, f"verification {what} scored after registering the base and tool onto them")
     return replace(result, verification=verification, blocks=result.blocks + stats, warnings=notes)

@@ -124,6 +124,11 @@ class MeasurementSetup:
     kinds: tuple[str, ...]
     nominal: dict[str, float]
 
+    @property
+    def blocks_data(self) -> tuple[Any, ...]:
+        """The measurements of the blocks."""
+        return tuple(b.data for b in self.blocks)
+
 
 def measurement_setup(
     robot: Robot,

@@ -38,7 +38,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="paper (linkage default), placements (default elsewhere: the richest model --preset auto may "
         "choose), offsets, registration or a .toml",
     )
-    p.add_argument("--kind", default="pose", help="measurement kind: pose (default) or point")
+    p.add_argument(
+        "--kind",
+        default="pose",
+        help="measurement kind whose rows are designed for (default pose; point: a tool point); kinds "
+        "whose rows need their objects (planes, cameras) cannot be designed before measuring",
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument("--candidates", type=at_least(1), default=None, help="candidates drawn (default 1000)")
     g.add_argument("--from", dest="from_file", type=Path, help="configurations CSV of the candidates")

@@ -46,8 +46,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--kind",
         default=None,
-        choices=("pose", "point", "points", "plane", "sphere", "pixels"),
-        help="measurement kind (with --robot; default pose)",
+        metavar="KIND",
+        help="measurement kind (with --robot; default pose): pose, point, points, plane, sphere, pixels or "
+        "any other kind of pincal.kinds (docs/measurement-kinds.md)",
     )
     p.add_argument(
         "--eye", default="to-hand", choices=("to-hand", "in-hand"), help="pixels: camera fixed or on the flange"

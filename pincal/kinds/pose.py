@@ -31,7 +31,8 @@ class PoseKind(MeasurementKind):
     tool = 6
     #: A laser tracker's position noise [m] (its orientation noise in the simulation: 0.5 mrad).
     sigma = 0.05e-3
-    #: Orientation noise of the simulated tracker [rad].
+    #: Orientation noise of the simulated tracker [rad]: ``sigma_rotation / sigma`` per metre of
+    #: position noise (0.5 mrad at the default 0.05 mm; noise-free with a noise-free position).
     sigma_rotation = 0.5e-3
     position_only: ClassVar[bool] = False
 
@@ -61,8 +62,9 @@ class PoseKind(MeasurementKind):
     def simulate(self, sim: Simulation, n: int, prefix: str) -> PoseSet:
         """Poses (or points) of ``n`` valid configurations measured by the tracker of ``sim.theta``."""
         q = sim.draw(n)
+        rotation = self.sigma_rotation * sim.sigma / self.sigma
         return simulate_pose_set(
-            sim.model, sim.theta, q, sim.rng, sim.sigma, self.sigma_rotation, self.position_only, prefix=prefix
+            sim.model, sim.theta, q, sim.rng, sim.sigma, rotation, self.position_only, prefix=prefix
         )
 
     def design_block(self, model: CalibrationModel, q: np.ndarray) -> PoseBlock:
