@@ -86,9 +86,10 @@ def _linkage(seed: int, poses: int, verify: int) -> Case:
         loaded = load_result(out / "result.json")
         record = json.loads((out / "raw" / "truth.json").read_text())
     model = loaded.model
-    after = loaded.data["rms"]["verification"]["after"]
+    assert loaded.verification is not None
+    after = loaded.verification[1]
     truth = model.parameters.values(record["parameters"])
-    return Case(loaded, model, truth, (after["translation_m"], after["rotation_rad"]))
+    return Case(loaded, model, truth, (after.rms_translation, after.rms_rotation))
 
 
 def _serial(name: str, seed: int, poses: int, verify: int) -> Case:

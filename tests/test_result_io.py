@@ -161,3 +161,32 @@ def test_bad_documents_are_named(tmp_path, linkage):
     (tmp_path / "c.json").write_text(json.dumps(dict(d, locked_joints={"nope": 0.0})))
     with pytest.raises(DataError, match="locked joint nope is not a joint of robot linkage"):
         load_result(tmp_path / "c.json")
+
+
+def test_a_loaded_result_is_the_calibration_result_it_was(ur5, tmp_path):
+    """load_result gives a CalibrationResult equal to the one written: values, stds, errors, solver, notes."""
+    import pincal
+    from pincal.calibration.results import CalibrationResult
+
+    rng = np.random.default_rng(5)
+    model = pincal.CalibrationModel(ur5, pincal.placements_preset(ur5))
+    truth = perturb_parameters(model.parameters, rng, 1e-3, 2e-3)
+    sets = [simulate_pose_set(model, truth, sample_configurations(model, n, rng), rng, 1e-4, 1e-3) for n in (40, 20)]
+    run = pincal.run_calibration(sets[0], sets[1], robot=ur5, preset="placements")
+    path = write_result(run, tmp_path / "r.json")
+    loaded = load_result(path)
+    res = run.result
+    assert isinstance(loaded, CalibrationResult)
+    np.testing.assert_array_equal(loaded.values, res.values)
+    np.testing.assert_array_equal(loaded.nominal, res.nominal)
+    assert loaded.std == res.std and loaded.at_bound == res.at_bound and loaded.warnings == res.warnings
+    for a, b in ((loaded.identification, res.identification), (loaded.verification, res.verification)):
+        for x, y in zip(a, b, strict=True):
+            assert x.rms_translation == y.rms_translation and x.rms_rotation == y.rms_rotation
+            np.testing.assert_array_equal(x.position_error, y.position_error)
+    assert loaded.identifiability.identifiable == res.identifiability.identifiable
+    assert loaded.solver.iterations == res.solver.iterations and loaded.solver.cost == res.solver.cost
+    np.testing.assert_allclose(loaded.uncertainty.covariance, res.uncertainty.covariance, rtol=1e-15)
+    assert loaded.summary() == res.summary() and loaded.concerns() == res.concerns()
+    again = json.loads(result_json(loaded))
+    assert again["parameters"] == json.loads(path.read_text())["parameters"]

@@ -17,13 +17,13 @@ import hashlib
 import json
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
 from pincal.calibration.pipeline import Calibration
-from pincal.calibration.results import CalibrationResult
+from pincal.calibration.results import CalibrationResult, result_from_dict
 from pincal.exceptions import DataError, FrameNotFound, PincalError
 from pincal.io.text import read_text, write_text
 from pincal.model.calibration_model import DEFAULT_LENGTH, CalibrationModel
@@ -59,23 +59,6 @@ def file_inputs(files: Mapping[str, str | Path | None]) -> list[dict]:
             continue
         out.append({"role": role, "path": str(Path(path).resolve()), "sha256": sha256(path)})
     return out
-
-
-@dataclass(frozen=True, eq=False)
-class LoadedResult:
-    """A result JSON with its model rebuilt.
-
-    Attributes:
-        model: Calibration model (robot + parameter set of the result).
-        nominal: Nominal values [m, rad].
-        values: Identified values [m, rad].
-        data: The JSON document.
-    """
-
-    model: CalibrationModel
-    nominal: np.ndarray
-    values: np.ndarray
-    data: dict
 
 
 def _document(path: Path) -> dict:
@@ -136,8 +119,11 @@ def _parameter_set(data: dict, robot: Robot, path: Path) -> ParameterSet:
     return ps.with_nominal({n: params[n]["nominal"] for n in ps.names}, recenter_bounds=True)
 
 
-def load_result(path: str | Path) -> LoadedResult:
-    """Rebuild the model of a result JSON written by ``pincal calibrate --json``.
+def load_result(path: str | Path) -> CalibrationResult:
+    """The calibration result of a result JSON written by ``pincal calibrate --json``: its model rebuilt.
+
+    The same type as :func:`pincal.calibrate` returns (:func:`pincal.calibration.results.result_from_dict`):
+    parameters, errors before and after, identifiability, uncertainty, solver, notes.
 
     Raises:
         DataError: Missing file, not a pincal result, parameters that do not match the preset.
@@ -161,7 +147,7 @@ def _number(value: object, what: str) -> float:
     return float(value)
 
 
-def _load(data: dict, path: Path) -> LoadedResult:
+def _load(data: dict, path: Path) -> CalibrationResult:
     for name, p in data["parameters"].items():
         if not isinstance(p, dict):
             raise DataError(f"parameter {name}: expected an object with 'nominal' and 'value', got {p!r}", str(path))
@@ -183,7 +169,7 @@ def _load(data: dict, path: Path) -> LoadedResult:
         raise DataError(f"the result does not describe a model of {robot.name} ({exc})", str(path)) from None
     if not np.all(np.isfinite(values)):
         raise DataError("identified values must be finite numbers", str(path))
-    return LoadedResult(model, ps.nominal, values, data)
+    return result_from_dict(data, model)
 
 
 def strict(value: object) -> object:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import html
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -201,6 +201,9 @@ class CalibrationResult:
                 "singular_values": [float(s) for s in ident.singular_values],
                 "observability": {"O1": ident.O1, "O3": ident.O3, "O4": ident.O4},
                 "rtol": ident.rtol,
+                "names": list(ident.names),
+                "identifiable": list(ident.identifiable),
+                "subset_singular_values": [float(s) for s in ident.subset_singular_values],
             },
             "uncertainty": self._uncertainty_dict(),
             "solver": {
@@ -210,12 +213,14 @@ class CalibrationResult:
                 "converged": self.solver.converged,
                 "status": self.solver.status,
                 "seconds": self.solver.seconds,
+                "cost": self.solver.cost,
             },
             "regularization": self._regularization_dict(),
             "length_m_per_rad": self.model.length,
             "base": base_values(self.base_pose()),
             "warnings": list(self.warnings),
             "concerns": list(self.concerns()),
+            "blocks": [asdict(b) for b in self.blocks],
         }
 
     def std_note(self, name: str) -> str:
@@ -292,6 +297,7 @@ class CalibrationResult:
             "names": list(unc.names),
             "correlation": [[_finite(float(c)) for c in row] for row in unc.correlation],
             "high_correlations": [[a, b, c] for a, b, c in unc.high_pairs],
+            "covariance": [[_finite(float(c)) for c in row] for row in unc.covariance],
         }
 
     def _regularization_dict(self) -> dict:
@@ -311,7 +317,124 @@ class CalibrationResult:
             "samples": w.samples,
             "source": w.source,
             "seed": w.seed if w.source == "joint limits" else None,
+            "rows": w.rows.tolist(),
+            "scale": w.scale.tolist(),
+            "linear_estimate": w.linear_estimate.tolist(),
         }
+
+
+def result_from_dict(doc: dict, model: CalibrationModel) -> CalibrationResult:
+    """The :class:`CalibrationResult` a result JSON describes, on ``model`` (rebuilt from the file).
+
+    The inverse of :meth:`CalibrationResult.to_dict`: the same parameters, statistics (from the
+    per-pose residuals), identifiability, uncertainty, solver outcome, notes, workspace prior and
+    blocks. Raises KeyError, TypeError or ValueError on a document of another shape (the reader
+    turns them into one line naming the file).
+    """
+    ps = model.parameters
+    params = doc["parameters"]
+    nominal = np.array([params[n]["nominal"] for n in ps.names], dtype=float)
+    values = np.array([params[n]["value"] for n in ps.names], dtype=float)
+    std = {n: float(params[n]["std"]) for n in ps.names if params[n].get("std") is not None}
+    at_bound = tuple(n for n in ps.names if params[n].get("at_bound"))
+    per_pose = doc.get("per_pose") or {}
+    sets = {
+        k: (ErrorStats.from_per_pose(v["before"]), ErrorStats.from_per_pose(v["after"])) for k, v in per_pose.items()
+    }
+    return CalibrationResult(
+        model=model,
+        nominal=nominal,
+        values=values,
+        std=std,
+        at_bound=at_bound,
+        identifiability=_identifiability(doc["identifiability"], ps),
+        uncertainty=_uncertainty(doc.get("uncertainty") or {}, std),
+        solver=_solver(doc["solver"], values, ps, doc["identifiability"]),
+        identification=sets["identification"],
+        verification=sets.get("verification"),
+        warnings=tuple(doc.get("warnings", ())),
+        released=tuple(doc["identifiability"].get("released", ())),
+        workspace_prior=_prior(doc.get("regularization") or {}),
+        blocks=tuple(BlockStats(**b) for b in doc.get("blocks", ())),
+    )
+
+
+def _array(values: object) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in values], dtype=float)  # type: ignore[attr-defined]
+
+
+def _identifiability(d: dict, ps: ParameterSet) -> Identifiability:
+    names = tuple(d.get("names") or ps.free_names)
+    fixed = tuple(d.get("fixed", ())) + tuple(d.get("released", ()))
+    obs = d.get("observability") or {}
+    return Identifiability(
+        names=names,
+        singular_values=_array(d.get("singular_values", ())),
+        rank=int(d["rank"]),
+        identifiable=tuple(d.get("identifiable") or [n for n in names if n not in fixed]),
+        fixed=fixed,
+        groups=tuple(tuple(g) for g in d.get("dependent_groups", ())),
+        condition_number=float("nan") if d.get("condition_number") is None else float(d["condition_number"]),
+        O1=float(obs.get("O1") or "nan"),
+        O3=float(obs.get("O3") or "nan"),
+        O4=float(obs.get("O4") or "nan"),
+        rtol=float(d.get("rtol", 1e-8)),
+        subset_singular_values=_array(d.get("subset_singular_values", ())),
+    )
+
+
+def _uncertainty(d: dict, std: dict[str, float]) -> Uncertainty:
+    names = tuple(d.get("names", ()))
+    n = len(names)
+    corr = np.array([_array(r) for r in d.get("correlation", ())]).reshape(n, n)
+    cov = np.array([_array(r) for r in d.get("covariance", ())]).reshape(-1, n) if d.get("covariance") else None
+    s = np.array([std.get(k, np.nan) for k in names])
+    return Uncertainty(
+        names=names,
+        std=s,
+        covariance=cov if cov is not None and cov.shape == (n, n) else corr * np.outer(s, s),
+        correlation=corr,
+        sigma=float("nan") if d.get("sigma_m") is None else float(d["sigma_m"]),
+        dof=int(d.get("dof", 0)),
+        high_pairs=tuple((a, b, float(c)) for a, b, c in d.get("high_correlations", ())),
+    )
+
+
+def _solver(d: dict, values: np.ndarray, ps: ParameterSet, ident: dict) -> SolverResult:
+    keep = [ps.index(n) for n in ident.get("identifiable") or ps.free_names if n in ps.names]
+    return SolverResult(
+        x=values[keep],
+        cost=float("nan") if d.get("cost") is None else float(d["cost"]),
+        iterations=int(d["iterations"]),
+        evaluations=int(d.get("evaluations", 0)),
+        converged=bool(d["converged"]),
+        status=str(d.get("status", "")),
+        seconds=float(d.get("seconds") or 0.0),
+        method=str(d.get("method", "")),
+    )
+
+
+def _prior(d: dict) -> WorkspacePrior | None:
+    if d.get("kind") != "workspace":
+        return None
+    from pincal.calibration.workspace_prior import WorkspacePrior
+
+    return WorkspacePrior(
+        names=tuple(d["parameters"]),
+        kappa=float(d["kappa_m2"]),
+        sigma=float(d["sigma_m"]),
+        prior_rms=float(d["prior_rms_m"]),
+        effective_parameters=float(d["effective_parameters"]),
+        excitation=_array(d.get("excitation_ratio", ())),
+        rows=np.array(d.get("rows", []), dtype=float),
+        scale=_array(d.get("scale", ())),
+        samples=int(d["samples"]),
+        seed=int(d.get("seed") or 0),
+        linear_estimate=_array(d.get("linear_estimate", ())),
+        log_evidence=float(d.get("log_evidence") or "nan"),
+        source=str(d.get("source", "joint limits")),
+        shrink=_array(d.get("shrink_factor", ())),
+    )
 
 
 def _finite(x: float | None) -> float | None:

@@ -109,13 +109,29 @@ class ErrorStats:
         }
 
     def per_pose(self) -> dict:
-        """Per-pose residuals per axis: ``position_m`` ``(m, 3)`` and ``rotation_rad`` ``(m, 3)`` or None."""
+        """Per-pose residuals: per axis ``position_m`` ``(m, 3)`` and ``rotation_rad`` ``(m, 3)`` (or None).
+
+        With ``translation_m`` (the norms: an observation of another kind has no axes) and ``what``.
+        """
         pos = self.position_error
         rot = self.rotation_error
         return {
             "position_m": None if pos is None else pos.tolist(),
             "rotation_rad": None if rot is None else rot.tolist(),
+            "translation_m": None if pos is not None else self.translation.tolist(),
+            "what": self.what,
         }
+
+    @classmethod
+    def from_per_pose(cls, data: dict) -> ErrorStats:
+        """The statistics :meth:`per_pose` describes (the result JSON's ``per_pose`` entries)."""
+        pos, rot = data.get("position_m"), data.get("rotation_rad")
+        what = str(data.get("what", "poses"))
+        if pos is None:
+            return cls(np.asarray(data["translation_m"], dtype=float), None, what=what)
+        p = np.asarray(pos, dtype=float).reshape(-1, 3)
+        r = None if rot is None else np.asarray(rot, dtype=float).reshape(-1, 3)
+        return cls(_row_norms(p), None if r is None else _row_norms(r), p, r, what)
 
     @classmethod
     def of(cls, ev: Evaluation) -> ErrorStats:
