@@ -28,7 +28,8 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.exceptions import DataError, UsageError
-from pincal.io_utils import atomic_write, freeze_field, parse_number, read_csv_rows
+from pincal.io_utils import freeze_field, parse_number, read_csv_rows
+from pincal.outputs import write_file
 from pincal.robot import Robot
 
 log = logging.getLogger(__name__)
@@ -154,8 +155,7 @@ def configurations_csv(configurations: ConfigurationSet) -> str:
 
 def write_configurations(path: str | Path, configurations: ConfigurationSet, inputs: tuple[Path, ...] = ()) -> None:
     """Write a configurations CSV atomically, never over one of ``inputs``."""
-    with atomic_write(path, "w", inputs) as fh:
-        fh.write(configurations_csv(configurations))
+    write_file(path, configurations_csv(configurations), inputs)
 
 
 class CollisionChecker:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,11 +28,11 @@ import numpy as np
 from pincal.calibrate import calibrate
 from pincal.calibration_model import CalibrationModel
 from pincal.frames import BaseFrameEstimate, estimate_base_frame
-from pincal.io_utils import write_text
 from pincal.measurement.config import load_config
 from pincal.measurement.encoders import read_encoder_csv
 from pincal.measurement.sync import Prepared, prepare
 from pincal.measurement.tracker import read_tracker_csv
+from pincal.outputs import write_file
 from pincal.paper_data import PAPER_RMS
 from pincal.parameters import BASE_NAMES, base_values
 from pincal.pipeline import Calibration, Setup, build_model
@@ -80,6 +79,7 @@ def _prepare_runs(out: Path, robot: Robot, truth: dict) -> dict[str, Prepared]:
     raw = out / "raw"
     config = load_config(raw / "config.toml")
     prepared = {}
+    (out / "poses").mkdir(exist_ok=True)
     for run in RUNS:
         enc = read_encoder_csv(raw / run / "encoders.csv", robot.joint_names)
         p = prepare(enc, read_tracker_csv(raw / run / "tracker.csv"), config, robot.joint_names)
@@ -202,15 +202,15 @@ def _write_results(out: Path, shown: Path, calibration: Calibration) -> None:
     for item in inputs:
         item["path"] = str((shown / Path(item["path"]).relative_to(out.resolve())).resolve())
     result = calibration.result
-    write_text(out / "result.json", result_json(result, calibration=calibration, inputs=inputs))
-    write_text(out / "parameters.csv", parameters_csv(result))
+    write_file(out / "result.json", result_json(result, calibration=calibration, inputs=inputs))
+    write_file(out / "parameters.csv", parameters_csv(result))
     exported = calibrated_urdf(result)
-    write_text(out / "calibrated_linkage.urdf", exported.text)
-    write_text(out / "calibrated_linkage_delta.yaml", exported.delta_yaml("linkage", pincal_version()))
+    write_file(out / "calibrated_linkage.urdf", exported.text)
+    write_file(out / "calibrated_linkage_delta.yaml", exported.delta_yaml("linkage", pincal_version()))
     meshes = robot_data_dir() / "meshes"
     (out / "meshes").mkdir(exist_ok=True)
     for mesh in sorted(meshes.glob("*.stl")):  # the URDF's relative mesh references resolve beside it
-        shutil.copyfile(mesh, out / "meshes" / mesh.name)
+        write_file(out / "meshes" / mesh.name, mesh.read_bytes())
 
 
 def run_demo(

@@ -1,67 +1,19 @@
-"""File helpers: atomic writes, so that no output is ever left half-written."""
+"""File helpers: the text layer (UTF-8, BOM, CRLF), CSV rows with line numbers, checked numbers.
+
+pincal writes files only through :mod:`pincal.outputs` (one transaction per command,
+:func:`pincal.outputs.write_file` for one file).
+"""
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import math
-import os
-import tempfile
-from collections.abc import Iterator
 from pathlib import Path
-from typing import IO
 
 import numpy as np
 
-from pincal.exceptions import DataError, UsageError
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-@contextlib.contextmanager
-def atomic_write(path: str | Path, mode: str = "w", inputs: tuple[Path, ...] = ()) -> Iterator[IO]:
-    """Open a temporary file beside ``path`` and move it onto ``path`` only on success.
-
-    Args:
-        path: Destination.
-        mode: ``"w"`` (text) or ``"wb"``.
-        inputs: Files that must not be overwritten (raises :class:`UsageError` if ``path`` is one).
-    """
-    path = Path(path)
-    for src in inputs:
-        if src.exists() and path.exists() and os.path.samefile(src, path):
-            raise UsageError(f"refusing to overwrite input {src}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    # mkstemp creates 0600; an output file gets the usual permissions (0666 less the umask)
-    os.chmod(tmp, 0o666 & ~_umask())
-    try:
-        with os.fdopen(fd, mode) as fh:
-            yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
-def write_text(path: str | Path, text: str, inputs: tuple[Path, ...] = ()) -> None:
-    """Write ``text`` to ``path`` atomically."""
-    with atomic_write(path, "w", inputs) as fh:
-        fh.write(text)
-
-
-def write_bytes(path: str | Path, data: bytes, inputs: tuple[Path, ...] = ()) -> None:
-    """Write ``data`` to ``path`` atomically."""
-    with atomic_write(path, "wb", inputs) as fh:
-        fh.write(data)
+from pincal.exceptions import DataError
 
 
 def read_text(path: str | Path, what: str) -> str:

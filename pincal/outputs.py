@@ -104,9 +104,23 @@ def _new_id() -> str:
     return secrets.token_hex(6)  # 12 hex digits: the scratch-name pattern of _Area.leftovers
 
 
-def cannot(path: str | Path, reason: str) -> UsageError:
+class CannotWrite(UsageError):
+    """An output refused when it is planned, before any work: ``cannot write PATH: reason``.
+
+    Attributes:
+        path: The output as the user named it.
+        reason: Why, and what would be valid.
+    """
+
+    def __init__(self, path: str | Path, reason: str):
+        self.path = str(path)
+        self.reason = reason
+        super().__init__(f"cannot write {path}: {reason}")
+
+
+def cannot(path: str | Path, reason: str) -> CannotWrite:
     """The one-line refusal ``cannot write PATH: reason`` (before any work: a usage error)."""
-    return UsageError(f"cannot write {path}: {reason}")
+    return CannotWrite(path, reason)
 
 
 class WriteError(OutputError):
@@ -986,17 +1000,16 @@ class Outputs:
                     return WriteError(
                         slot.given, f"the folder {gone} was removed during the run (pincal does not create it again)"
                     )
-        name = exc.path if isinstance(exc, WriteError) else getattr(exc, "filename", None)
+        name = exc.path if isinstance(exc, (WriteError, CannotWrite)) else getattr(exc, "filename", None)
         if name:
             for slot in self._slots:
                 if slot.kind == "folder" and slot.work is not None:
                     new = slot.work / "new"
                     if new == Path(name) or new in Path(name).parents:
                         shown = slot.given / Path(name).relative_to(new)
-                        reason = (
-                            exc.reason if isinstance(exc, WriteError) else getattr(exc, "strerror", None) or str(exc)
-                        )
-                        return WriteError(shown, reason)
+                        if isinstance(exc, (WriteError, CannotWrite)):  # its reason may name the scratch too
+                            return type(exc)(shown, exc.reason.replace(str(new), str(slot.given)))
+                        return WriteError(shown, getattr(exc, "strerror", None) or str(exc))
         elif isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG):
             folders = [s for s in self._slots if s.kind == "folder" and s.work is not None]
             if folders:

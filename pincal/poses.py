@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
-from pincal.io_utils import atomic_write, parse_number, read_csv_rows
+from pincal.io_utils import parse_number, read_csv_rows
+from pincal.outputs import write_file
 from pincal.rigid import quat_to_matrix
 
 log = logging.getLogger(__name__)
@@ -341,8 +342,7 @@ def pose_set_csv(poses: PoseSet) -> str:
 
 def write_pose_set(path: str | Path, poses: PoseSet, inputs: tuple[Path, ...] = ()) -> None:
     """Write a pose-set CSV atomically (full precision), never over one of ``inputs``."""
-    with atomic_write(path, "w", inputs) as fh:
-        fh.write(pose_set_csv(poses))
+    write_file(path, pose_set_csv(poses), inputs)
 
 
 def find_duplicates(poses: PoseSet) -> list[tuple[str, str]]:

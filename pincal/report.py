@@ -17,7 +17,6 @@ import html
 import re
 from pathlib import Path
 
-from pincal.io_utils import write_bytes
 from pincal.paper_data import PAPER_RMS, PAPER_UPDATED
 from pincal.plots import (
     plot_correlation,
@@ -331,18 +330,25 @@ def write_report(
     plots: str = "plots",
     **options: object,
 ) -> dict[str, Path]:
-    """Write the report (:func:`render_report`, ``options`` passed on) into ``folder``, each file atomically.
+    """Write the report (:func:`render_report`, ``options`` passed on) into ``folder``, all files or none.
+
+    ``folder`` is created if its parent exists.
 
     Returns:
         Plot key (``errors``, ...), ``markdown`` and ``html`` -> the path written.
     """
+    from pincal.outputs import Outputs
+
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    files = render_report(result, paper, extra, plots, **options)  # type: ignore[arg-type]
+    outputs = Outputs()
+    outputs.folder(folder, files)
     paths = {}
-    for rel, data in render_report(result, paper, extra, plots, **options).items():  # type: ignore[arg-type]
-        write_bytes(folder / rel, data)
-        key = {"report.md": "markdown", "report.html": "html"}.get(rel, Path(rel).stem)
-        paths[key] = folder / rel
+    with outputs.transaction():
+        for rel, data in files.items():
+            outputs.write_bytes(folder / rel, data)
+            key = {"report.md": "markdown", "report.html": "html"}.get(rel, Path(rel).stem)
+            paths[key] = folder / rel
     return paths
 
 

@@ -24,7 +24,8 @@ import numpy as np
 
 from pincal.calibration_model import DEFAULT_LENGTH, CalibrationModel
 from pincal.exceptions import DataError, FrameNotFound, PincalError
-from pincal.io_utils import read_text, write_text
+from pincal.io_utils import read_text
+from pincal.outputs import write_file
 from pincal.parameters import BASE_NAMES, ParameterSet
 from pincal.pipeline import Calibration
 from pincal.presets import make_preset
@@ -270,5 +271,5 @@ def write_result(calibration: Calibration, path: str | Path, inputs: list[dict] 
     """Write the result JSON of a pipeline run atomically (never over one of ``inputs``)."""
     path = Path(path)
     text = result_json(calibration.result, calibration=calibration, inputs=inputs)
-    write_text(path, text, inputs=tuple(Path(i["path"]) for i in inputs or ()))
+    write_file(path, text, inputs=[i["path"] for i in inputs or ()])
     return path

@@ -532,12 +532,16 @@ def experiment_files(exp: Experiment) -> dict[str, str]:
 
 
 def write_experiment(folder: Path, exp: Experiment) -> list[Path]:
-    """Write :func:`experiment_files` into ``folder`` (which exists)."""
-    out = []
-    for name, text in experiment_files(exp).items():
-        (folder / name).write_text(text)
-        out.append(folder / name)
-    return out
+    """Write :func:`experiment_files` into ``folder`` (created if its parent exists), all or none."""
+    from pincal.outputs import Outputs
+
+    files = experiment_files(exp)
+    outputs = Outputs()
+    outputs.folder(folder, files)
+    with outputs.transaction():
+        for name, text in files.items():
+            outputs.write_text(folder / name, text)
+    return [folder / name for name in files]
 
 
 def preset_for(robot: Robot, preset: str, kind: str):  # noqa: ANN201 -- a ParameterSet

@@ -29,10 +29,10 @@ import pinocchio as pin
 
 from pincal.calibration_model import CalibrationModel
 from pincal.exceptions import ParameterError
-from pincal.io_utils import write_text
 from pincal.measurement.config import MeasurementConfig, config_to_toml, load_config
 from pincal.measurement.encoders import EncoderLog, write_encoder_csv
 from pincal.measurement.tracker import ToolTrack, write_tracker_csv
+from pincal.outputs import write_file
 from pincal.paper_data import PAPER_UPDATED, TABLE2
 from pincal.parameters import ParameterSet
 from pincal.presets import paper_preset
@@ -216,8 +216,8 @@ def simulate(
     ps = model.parameters
     truth = ps.values(truth_values if truth_values is not None else PAPER_UPDATED)
     config = load_config()
-    out.mkdir(parents=True, exist_ok=True)
-    write_text(out / "config.toml", config_to_toml(config))
+    out.mkdir(exist_ok=True)  # an output folder: created when its parent exists
+    write_file(out / "config.toml", config_to_toml(config))
     lo = np.array(robot.model.lowerPositionLimit)
     hi = np.array(robot.model.upperPositionLimit)
     span = hi - lo
@@ -239,8 +239,8 @@ def simulate(
     }
     for run in RUNS:
         folder = out / run
-        folder.mkdir(parents=True, exist_ok=True)
-        write_text(folder / "config.toml", config_to_toml(config))  # each run is self-contained
+        folder.mkdir(exist_ok=True)
+        write_file(folder / "config.toml", config_to_toml(config))  # each run is self-contained
         record["runs"][run] = simulate_run(model, truth, targets[run], config, rng, s, folder)
-    write_text(out / "truth.json", json.dumps(record, indent=1) + "\n")
+    write_file(out / "truth.json", json.dumps(record, indent=1) + "\n")
     return record

@@ -37,7 +37,7 @@ import pinocchio as pin
 from lxml import etree
 
 from pincal.exceptions import RobotFileError
-from pincal.io_utils import write_text
+from pincal.outputs import write_file
 from pincal.parameters import Kind, Target, TargetKind
 from pincal.results import CalibrationResult
 from pincal.robot import is_xacro, urdf_text
@@ -378,5 +378,5 @@ def export_urdf(result: CalibrationResult, output: str | Path) -> Path:
     """
     output = Path(output)
     text = calibrated_urdf_text(result, output)
-    write_text(output, text, inputs=(result.model.robot.urdf_path,))
+    write_file(output, text, inputs=(result.model.robot.urdf_path,))
     return output

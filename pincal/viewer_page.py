@@ -37,7 +37,7 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.exceptions import RobotFileError, UsageError
-from pincal.io_utils import write_text
+from pincal.outputs import write_file
 from pincal.robot import is_xacro, resolve_mesh, urdf_text
 from pincal.viewer import LEVELS, ViewerScene, exaggerated_model, frame_poses
 
@@ -543,7 +543,7 @@ def write_viewer_page(path: str | Path, scene: ViewerScene) -> Path:
         ``path``.
     """
     path = Path(path)
-    write_text(path, viewer_html(scene))
+    write_file(path, viewer_html(scene))
     return path
 
 

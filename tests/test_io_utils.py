@@ -1,35 +1,70 @@
-"""File helpers: the text layer and atomic writes."""
+"""File helpers: the text layer; and one writer of files for the whole package (issue 25)."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
 
 from pincal.exceptions import UsageError
-from pincal.io_utils import write_text
+from pincal.io_utils import read_text
+from pincal.outputs import WriteError, write_file
 
 ROOT = Path(__file__).resolve().parents[1]
 
+#: Ways of writing a file that bypass pincal.outputs (its transaction is the only writer).
+OTHER_WRITERS = re.compile(
+    r"os\.replace\(|os\.rename\(|mkstemp|mkdtemp|NamedTemporaryFile|shutil\.copy|"
+    r"(?<!outputs)\.write_(?:text|bytes)\(|\bopen\([^)]*['\"][wax]b?['\"]"
+)
 
-def test_atomic_write_leaves_nothing(tmp_path):
-    """A failed write leaves neither a truncated file nor a temporary one."""
+
+def test_one_writer():
+    """No module but pincal/outputs.py writes files by itself: io_utils' atomic writer is retired."""
+    import pincal.io_utils
+
+    assert not hasattr(pincal.io_utils, "atomic_write") and not hasattr(pincal.io_utils, "write_text")
+    offenders = [
+        f"{path.relative_to(ROOT)}:{n}: {line.strip()}"
+        for path in sorted((ROOT / "pincal").rglob("*.py"))
+        if path.name != "outputs.py"
+        for n, line in enumerate(path.read_text().splitlines(), 1)
+        if OTHER_WRITERS.search(line)
+    ]
+    assert offenders == []
+
+
+def test_one_file_write_leaves_nothing(tmp_path, monkeypatch):
+    """A failed write leaves neither a truncated file nor a scratch one; the folder is never created."""
+    import errno
+
+    import pincal.outputs as outputs
+
     target = tmp_path / "out.json"
     target.write_text("old")
 
-    class Boom(Exception):
-        pass
+    def full(fd, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
 
-    from pincal.io_utils import atomic_write
-
-    with pytest.raises(Boom):
-        with atomic_write(target) as fh:
-            fh.write("half")
-            raise Boom
+    with monkeypatch.context() as m:
+        m.setattr(outputs, "_write_all", full)
+        with pytest.raises(WriteError, match=f"cannot write {target}: No space left on device"):
+            write_file(target, "half")
     assert target.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json"]
-    write_text(target, "new")
+    write_file(target, "new")
     assert target.read_text() == "new"
-    assert target.stat().st_mode & 0o644 == 0o644  # readable like any file, not mkstemp's 0600
-    with pytest.raises(UsageError):
-        write_text(target, "x", inputs=(target,))
+    assert target.stat().st_mode & 0o644 == 0o644  # readable like any file, not a scratch file's 0600
+    with pytest.raises(UsageError, match="refusing to overwrite input"):
+        write_file(target, "x", inputs=(target,))
+    with pytest.raises(UsageError, match="the folder .*missing does not exist"):
+        write_file(tmp_path / "missing" / "x.csv", "x")  # like rsync and git: no folder made up
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json"]
+
+
+def test_text_layer(tmp_path):
+    """UTF-8 with a byte-order mark and CRLF line ends reads as plain text."""
+    path = tmp_path / "a.csv"
+    path.write_bytes("\ufeffpose,j1\r\na,1\r".encode())
+    assert read_text(path, "pose set") == "pose,j1\na,1\n"

@@ -30,7 +30,8 @@ EXIT_STATUSES = """exit statuses (every command):
   2    usage error: a flag, value or path on the command line
   3    only with 'calibrate --check': the solver did not converge, or the calibrated model
        is worse than the nominal one on the verification poses
-  130  interrupted (Ctrl-C); no output is left half-written
+  130  interrupted (Ctrl-C): no output was written (a Ctrl-C during the final writing
+       lets it finish: then 0, "interrupted after writing every output")
   143  terminated (SIGTERM); likewise
 
 units: SI in every file (m, rad, s), quaternions scalar-last (qx, qy, qz, qw); tables and
@@ -120,17 +121,23 @@ def _signals() -> Iterator[None]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``pincal`` command (exit statuses in ``pincal --help``)."""
+    from pincal.outputs import landed
+
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
+    before = landed()
     try:
         with _signals():
             return _run(argv)
-    except Terminated:
-        print("pincal: terminated", file=sys.stderr)
-        return 143
-    except KeyboardInterrupt:
-        print("pincal: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        what = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        if landed() > before:
+            # the signal came during the commit (held until it was done) or after it: every
+            # output is complete, and the status says so
+            print(f"pincal: {what} after writing every output (they are complete)", file=sys.stderr)
+            return 0
+        print(f"pincal: {what}", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
     except UsageError as exc:
         if debug:
             traceback.print_exc()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -11,8 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
-from pincal.io_utils import atomic_write, freeze_field, parse_number, read_csv_rows
+from pincal.io_utils import freeze_field, parse_number, read_csv_rows
 from pincal.measurement.config import EncoderConfig
+from pincal.outputs import write_file
 
 #: Largest count magnitude that a float64 (and the angle conversion) represents exactly.
 MAX_COUNT = 2**53
@@ -108,8 +110,9 @@ def read_encoder_csv(path: str | Path, joints: Sequence[str] | None = None) -> E
 
 def write_encoder_csv(path: str | Path, log: EncoderLog) -> None:
     """Write an encoder log atomically."""
-    with atomic_write(path) as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(["time_s", *log.joints])
-        for t, c in zip(log.time, log.counts, strict=True):
-            w.writerow([f"{t:.4f}", *(str(int(v)) for v in c)])
+    fh = io.StringIO()
+    w = csv.writer(fh, lineterminator="\n")
+    w.writerow(["time_s", *log.joints])
+    for t, c in zip(log.time, log.counts, strict=True):
+        w.writerow([f"{t:.4f}", *(str(int(v)) for v in c)])
+    write_file(path, fh.getvalue())

@@ -12,6 +12,7 @@ off (counted) and rejected when far off (counted as missing).
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
-from pincal.io_utils import atomic_write, freeze_field, parse_number, read_csv_rows
+from pincal.io_utils import freeze_field, parse_number, read_csv_rows
+from pincal.outputs import write_file
 from pincal.rigid import matrix_to_quat, quat_to_matrix
 
 BLOCK = (
@@ -233,7 +235,7 @@ def write_tracker_csv(path: str | Path, tracks: list[ToolTrack]) -> None:
     Invalid blocks are written with status ``Missing`` and empty numbers.
     """
     n = len(tracks[0].time)
-    with atomic_write(path) as fh:
+    with io.StringIO() as fh:
         w = csv.writer(fh, lineterminator="\n")
         header = ["#Tools"]
         for t in tracks:
@@ -274,6 +276,7 @@ def write_tracker_csv(path: str | Path, tracks: list[ToolTrack]) -> None:
                     else:
                         row += ["Missing", "", "", ""]
             w.writerow(row)
+        write_file(path, fh.getvalue())
 
 
 @dataclass(frozen=True, eq=False)
