@@ -316,6 +316,7 @@ class _Lock:
                 os.pwrite(fd, json.dumps({"pid": os.getpid(), "journal": str(journal)}).encode(), 0)
                 os.fsync(fd)
                 self.fd, fd = fd, None
+                _step(f"locked {self.path}")
                 return Path(previous) if isinstance(previous, str) and previous else None
             finally:
                 if fd is not None:
@@ -410,16 +411,17 @@ def _backward(entries: list[dict], mkdirs: list[str]) -> list[str]:
         target, staged, backup = e["target"], e["staged"], e["backup"]
         try:
             if e["old"] is not None:
-                if backup and os.path.lexists(backup):
-                    os.rename(backup, target)
-                    if os.path.lexists(backup):  # backup and target were one file: rename did nothing
-                        os.unlink(backup)
-                elif _ident(target) != e["old"]:
-                    problems.append(e["shown"])
+                if _ident(target) != e["old"]:
+                    if backup and os.path.lexists(backup):
+                        os.rename(backup, target)
+                    elif os.path.isdir(os.path.dirname(target)):  # a removed folder has nothing to restore
+                        problems.append(e["shown"])
+                if backup and os.path.lexists(backup) and _ident(target) == e["old"]:
+                    os.unlink(backup)  # the hard link of a target that is (again) the old file
             elif _ident(target) == e["new"]:
                 os.unlink(target)
         except OSError:
-            if os.path.isdir(os.path.dirname(target)):  # a removed folder has nothing left to restore
+            if os.path.isdir(os.path.dirname(target)):
                 problems.append(e["shown"])
         with contextlib.suppress(OSError):
             if os.path.lexists(staged):
@@ -441,8 +443,11 @@ def _clean(journal: dict) -> None:
         _remove(path)
 
 
-def _recover(path: Path, held: set[Path]) -> None:
+def _recover(path: Path, held: set[Path]) -> set[str]:
     """Finish the transaction of a run that died in its commit: forward if possible, else back.
+
+    Returns:
+        The folders that transaction makes (made now, or removed again by the roll back).
 
     Raises:
         OutputError: The journal is damaged, another live run holds one of its outputs, or a
@@ -452,7 +457,7 @@ def _recover(path: Path, held: set[Path]) -> None:
         journal = json.loads(path.read_text(encoding="utf-8"))
         entries = journal["entries"]
     except FileNotFoundError:
-        return  # finished by someone else meanwhile
+        return set()  # finished by someone else meanwhile
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise OutputError(
             f"cannot recover the outputs of an interrupted run: its journal {path} is damaged ({exc}); "
@@ -486,6 +491,7 @@ def _recover(path: Path, held: set[Path]) -> None:
         os.unlink(path)
         _fsync_folder(path.parent)
         _step(f"recovered {path}")
+        return set(journal.get("mkdirs", []))
     finally:
         for lock in extra:
             lock.release()
@@ -790,48 +796,73 @@ class Outputs:
     # -- the transaction -----------------------------------------------------------------------
 
     def _begin(self, txn: _Txn, slots: list[_Slot]) -> None:
-        """Lock ``slots``, finish any transaction a dead run left on them, remove its scratch files."""
+        """Lock ``slots``, finish any transaction a dead run left on them, remove its scratch files.
+
+        An output folder's lock beside it comes first; the one inside it (kept for a parent that
+        is not writable, and against a run that planned the folder before it existed) only after
+        the recovery, which may have to remove a folder that a rolled-back commit had made.
+        """
         with _held():  # a lock file half made by an interrupted run would be a leftover
             journals: set[Path] = set()
+            inside = []
             for slot in sorted(slots, key=lambda s: str(s.real)):
-                journals |= self._lock(txn, slot)
+                areas = slot.areas()
+                if len(areas) > 1 and self._lock(txn, slot, areas[0], optional=True, found=journals):
+                    inside.append(slot)
+                else:
+                    self._lock(txn, slot, areas[-1], found=journals)
+            touched = self._recover(txn, journals)
+            for slot in inside:
+                if not slot.real.is_dir() and str(slot.real) in touched:
+                    slot.existed = False  # made by the rolled-back commit, and removed with it
+                if slot.existed:
+                    more: set[Path] = set()
+                    self._lock(txn, slot, _Area(slot.real, _FOLDER_STEM), found=more)
+                    touched |= self._recover(txn, more - journals)
             _step("locked")
-            held = {lock.path for lock in txn.locks}
-            for journal in sorted(journals):
-                if journal != txn.journal:
-                    _recover(journal, held)
             for slot in slots:
                 for area in slot.areas():
                     for path in area.leftovers():
                         if path != txn.journal:
                             _remove(path)
 
-    def _lock(self, txn: _Txn, slot: _Slot) -> set[Path]:
-        """Take the locks of ``slot``; returns the journals that runs which died on it left."""
-        journals = set()
-        areas = slot.areas()
-        for i, area in enumerate(areas):
-            lock = _Lock(area.lock)
-            txn.locks.append(lock)  # registered before the file exists
-            journal = txn.journal or area.scratch(txn.tid, "journal")
-            try:
-                previous = lock.acquire(journal)
-            except _Busy as busy:
-                pid = f" (pid {busy.pid})" if busy.pid else ""
-                raise WriteError(
-                    slot.given, f"another pincal run{pid} is writing it; run again when it has finished"
-                ) from None
-            except OSError as exc:
-                txn.locks.pop()
-                if i == 0 and len(areas) > 1 and exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
-                    continue  # the folder's parent is not ours to write: its lock inside it will do
-                raise WriteError(slot.given, _reason(exc, area.folder)) from exc
-            if txn.journal is None:
-                txn.journal, txn.journal_stem = journal, area.stem
-            if previous is not None:
-                journals.add(previous)
-            journals.update(p for p in area.leftovers() if p.suffix == ".pincal-journal")
-        return journals
+    @staticmethod
+    def _recover(txn: _Txn, journals: set[Path]) -> set[str]:
+        """Finish the ``journals`` of dead runs; returns the folders their commits make."""
+        touched: set[str] = set()
+        held = {lock.path for lock in txn.locks}
+        for journal in sorted(journals):
+            if journal != txn.journal:
+                touched |= _recover(journal, held)
+        return touched
+
+    def _lock(self, txn: _Txn, slot: _Slot, area: _Area, found: set[Path], optional: bool = False) -> bool:
+        """Take the lock of ``slot`` in ``area``; add to ``found`` the journals runs that died on it left.
+
+        Returns:
+            Whether it is taken (False only with ``optional``, for a folder that is not writable).
+        """
+        lock = _Lock(area.lock)
+        txn.locks.append(lock)  # registered before the file exists
+        journal = txn.journal or area.scratch(txn.tid, "journal")
+        try:
+            previous = lock.acquire(journal)
+        except _Busy as busy:
+            pid = f" (pid {busy.pid})" if busy.pid else ""
+            raise WriteError(
+                slot.given, f"another pincal run{pid} is writing it; run again when it has finished"
+            ) from None
+        except OSError as exc:
+            txn.locks.pop()
+            if optional and exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+                return False  # the folder's parent is not ours to write: its lock inside it will do
+            raise WriteError(slot.given, _reason(exc, area.folder)) from exc
+        if txn.journal is None:
+            txn.journal, txn.journal_stem = journal, area.stem
+        if previous is not None:
+            found.add(previous)
+        found.update(p for p in area.leftovers() if p.suffix == ".pincal-journal")
+        return True
 
     def _discard(self, txn: _Txn) -> None:
         """Remove every scratch file of ``txn`` (idempotent; none of them is a target)."""
@@ -1039,8 +1070,8 @@ class Outputs:
                 self._begin(txn, [s for s in self._slots if s.kind != "direct"])
                 yield self
             except BaseException as exc:
-                self._discard(txn)
                 explained = self._explain(exc)
+                self._discard(txn)
                 if explained is exc:
                     raise
                 raise explained from exc
