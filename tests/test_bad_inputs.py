@@ -9,6 +9,7 @@ afterwards and that no file was created.
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
 from pathlib import Path
 
@@ -33,6 +34,7 @@ def folder(demo, tmp_path):
     (tmp_path / "mocap.csv").write_text("x1,y1,z1,j1\n0.1,0.2,0.3,0.0\n0.2,0.2,0.3,0.1\n")
     (tmp_path / "report.md").write_text("my notes\n")
     (tmp_path / "plots").mkdir()
+    (tmp_path / "dangling.json").symlink_to("nowhere/r.json")
     return tmp_path
 
 
@@ -82,6 +84,9 @@ CASES = [
     (2, ["calibrate", "identification.csv", "--json", "nowhere/r.json"], "cannot write nowhere/r.json"),
     (2, ["calibrate", "identification.csv", "--json", "plots"], "cannot write plots: it is a folder"),
     (2, ["calibrate", "identification.csv", "--report", "file"], "cannot write file: it is a file"),
+    # unwritable places and links are refused before the work (issue 25)
+    (2, ["calibrate", "missing.csv", "--json", "/sys/out.json"], "cannot write /sys/out.json: the folder /sys"),
+    (2, ["calibrate", "identification.csv", "--json", "dangling.json"], "link to .*nowhere/r.json, and the folder"),
     (2, ["calibrate", "identification.csv", "--f-scale", "0"], "must be > 0"),
     (2, ["calibrate", "identification.csv", "--length", "0"], "must be > 0"),
     (2, ["calibrate", "identification.csv", "--length", "nan"], "not a finite number"),
@@ -150,7 +155,13 @@ CASES = [
 
 def _state(folder: Path) -> dict[str, str]:
     return {
-        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir"
+        str(p.relative_to(folder)): (
+            f"link to {os.readlink(p)}"
+            if p.is_symlink()
+            else hashlib.sha256(p.read_bytes()).hexdigest()
+            if p.is_file()
+            else "dir"
+        )
         for p in sorted(folder.rglob("*"))
     }
 

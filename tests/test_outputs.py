@@ -648,3 +648,109 @@ def test_an_unwritable_place_is_refused_before_any_work(tmp_path, monkeypatch):
     if os.path.isdir("/sys/kernel"):  # sysfs: even root cannot create a file there
         with pytest.raises(UsageError, match="cannot write /sys/out.json: the folder /sys is not writable"):
             Outputs().file("/sys/out.json")
+
+
+# -- issue 25: the command line ----------------------------------------------------------------
+
+
+def test_cli_json_through_a_link_to_standard_output(pose_file, tmp_path, capfd):
+    """``--json LINK`` with LINK -> /proc/self/fd/1 (what /dev/stdout is): the JSON on stdout, the link kept."""
+    import json
+
+    from pincal.cli import main
+
+    link = tmp_path / "stdout"
+    link.symlink_to("/proc/self/fd/1")
+    assert main(["calibrate", str(pose_file), "-q", "--json", str(link)]) == 0
+    out, err = capfd.readouterr()
+    assert json.loads(out)["robot"] == "linkage"  # only the JSON: the tables went to stderr
+    assert "RMS" in err or "rms" in err.lower()
+    assert link.is_symlink() and os.readlink(link) == "/proc/self/fd/1"
+
+
+def _one_line(capsys) -> str:
+    """The one error line on stderr (the calibration's warnings aside), naming no scratch file."""
+    err = capsys.readouterr().err
+    lines = [line for line in err.strip().splitlines() if not line.startswith("warning: ")]
+    assert len(lines) == 1 and "Traceback" not in err and "pincal-" not in err, err
+    return lines[0]
+
+
+def test_cli_full_disk_names_the_output_and_leaves_no_empty_report_folder(pose_file, tmp_path, monkeypatch, capsys):
+    """ENOSPC on the second of many staged files: exit 1, its path named, the JSON old, no report folder."""
+    from pincal.cli import main
+
+    old = tmp_path / "r.json"
+    old.write_text("old json")
+    real_write_all = pincal.outputs._write_all
+    calls = []
+
+    def full(fd, data):
+        calls.append(fd)
+        if len(calls) == 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_write_all(fd, data)
+
+    monkeypatch.setattr(pincal.outputs, "_write_all", full)
+    csv, rep = tmp_path / "p.csv", tmp_path / "rep"
+    args = ["calibrate", str(pose_file), "-q", "--json", str(old), "--csv", str(csv), "--report", str(rep)]
+    assert main(args) == 1
+    assert _one_line(capsys) == f"pincal: error: cannot write {csv}: No space left on device"
+    assert old.read_text() == "old json" and _files(tmp_path) == ["poses.csv", "r.json"]
+
+
+def test_cli_output_folder_removed_during_the_run(pose_file, tmp_path, monkeypatch, capsys):
+    """--report DIR removed while the calibration runs: exit 1, 'DIR was removed', DIR not made again."""
+    import pincal.pipeline
+    from pincal.cli import main
+
+    rep = tmp_path / "rep"
+    rep.mkdir()
+    real = pincal.pipeline.run_calibration
+
+    def calibrate_and_remove(*a, **k):
+        shutil.rmtree(rep)
+        return real(*a, **k)
+
+    monkeypatch.setattr(pincal.pipeline, "run_calibration", calibrate_and_remove)
+    json_ = tmp_path / "r.json"
+    assert main(["calibrate", str(pose_file), "-q", "--report", str(rep), "--json", str(json_)]) == 1
+    line = _one_line(capsys)
+    assert line.startswith(f"pincal: error: cannot write {rep}: the folder {rep} was removed during the run"), line
+    assert _files(tmp_path) == ["poses.csv"]
+
+
+def test_cli_second_run_on_the_same_outputs(pose_file, tmp_path, capsys):
+    """While another run commits r.json, ``calibrate --json r.json`` says so in one line, exit 1."""
+    from pincal.cli import main
+
+    target = tmp_path / "r.json"
+    target.write_text("the first run's")
+    ready_r, ready_w = os.pipe()
+    go_r, go_w = os.pipe()
+
+    def hold():
+        def hook(name):
+            if name.startswith("created "):
+                os.write(ready_w, b"x")
+                os.read(go_r, 1)
+
+        pincal.outputs._HOOK = hook
+        pincal.outputs.write_file(target, "the first run's, new")
+
+    pid = os.fork()
+    if pid == 0:
+        os._exit(_in_child(hold) and 1)
+    try:
+        assert select.select([ready_r], [], [], 60)[0], "the first run did not start"
+        assert main(["calibrate", str(pose_file), "-q", "--json", str(target)]) == 1
+        line = _one_line(capsys)
+    finally:
+        os.write(go_w, b"x")
+        assert os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) == 0
+    assert re.fullmatch(
+        rf"pincal: error: cannot write {re.escape(str(target))}: another pincal run \(pid \d+\) is writing it; "
+        "run again when it has finished",
+        line,
+    )
+    assert target.read_text() == "the first run's, new" and _files(tmp_path) == ["poses.csv", "r.json"]

@@ -74,3 +74,50 @@ def test_view_leaves_no_server_process(demo, tmp_path):
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=20)
     assert proc.returncode == 0
+
+
+#: pincal with a hook that sends itself SIGNAL at the first step of its outputs' transaction
+#: whose name starts with STEP: ``[*HOOKED, STEP, SIGNAL, command...]``.
+HOOKED = [
+    sys.executable,
+    "-c",
+    "import os, sys\n"
+    "import pincal.outputs as outputs\n"
+    "step, signum = sys.argv.pop(1), int(sys.argv.pop(1))\n"
+    "def hook(name):\n"
+    "    if name.startswith(step):\n"
+    "        outputs._HOOK = None\n"
+    "        os.kill(os.getpid(), signum)\n"
+    "outputs._HOOK = hook\n"
+    "from pincal._command import run\n"
+    "raise SystemExit(run())\n",
+]
+SIMULATE = ["simulate", "--robot", "linkage", "--kind", "pose", "--out", "sim", "--poses", "4", "--verify", "1", "-q"]
+SIMULATED = ["identification.csv", "truth.json", "verification.csv", "verification_poses.csv"]
+
+
+@pytest.mark.parametrize(
+    "sig,what", [(signal.SIGINT, "interrupted"), (signal.SIGTERM, "terminated")], ids=["ctrl-c", "sigterm"]
+)
+def test_a_signal_during_the_commit_lets_it_finish_and_says_so(tmp_path, sig, what):
+    """Ctrl-C or SIGTERM between two renames: every output lands, exit 0, and stderr says why."""
+    proc = subprocess.run(
+        [*HOOKED, "renamed ", str(int(sig)), *SIMULATE], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == f"pincal: {what} after writing every output (they are complete)"
+    assert sorted(os.listdir(tmp_path)) == ["sim"] and sorted(os.listdir(tmp_path / "sim")) == SIMULATED
+
+
+def test_ctrl_c_right_after_a_scratch_file_is_created_leaves_nothing(tmp_path):
+    """Ctrl-C between the creation of the first scratch file and its first byte: 130, no file at all."""
+    proc = subprocess.run(
+        [*HOOKED, "created ", str(int(signal.SIGINT)), *SIMULATE],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == "pincal: interrupted" and "Traceback" not in proc.stderr
+    assert os.listdir(tmp_path) == []
