@@ -281,8 +281,11 @@ class _Lock:
     path: Path
     fd: int | None = None
 
-    def acquire(self, journal: Path) -> Path | None:
-        """Take the lock (without waiting) and write this run's journal path into it.
+    def acquire(self) -> Path | None:
+        """Take the lock (without waiting); the journal it names stays until :meth:`mark`.
+
+        Until this run has finished that journal (if any), the file must keep naming it: if this
+        run is killed too, the next one must still find it.
 
         Returns:
             The journal named by the previous holder (a run that died), or None.
@@ -312,16 +315,26 @@ class _Lock:
                 if not same:
                     continue
                 previous = _read_lock(fd).get("journal")
-                os.ftruncate(fd, 0)
-                os.pwrite(fd, json.dumps({"pid": os.getpid(), "journal": str(journal)}).encode(), 0)
-                os.fsync(fd)
+                previous = previous if isinstance(previous, str) and previous else None
                 self.fd, fd = fd, None
+                self._write(previous, durable=False)  # this run's pid, for a second run's message
                 _step(f"locked {self.path}")
-                return Path(previous) if isinstance(previous, str) and previous else None
+                return Path(previous) if previous else None
             finally:
                 if fd is not None:
                     os.close(fd)
         raise OSError(errno.EAGAIN, f"the lock file {self.path} keeps being replaced")
+
+    def mark(self, journal: Path) -> None:
+        """Name this run's journal in the lock file, durably (before that journal is written)."""
+        self._write(str(journal), durable=True)
+
+    def _write(self, journal: str | None, durable: bool) -> None:
+        assert self.fd is not None
+        os.ftruncate(self.fd, 0)
+        os.pwrite(self.fd, json.dumps({"pid": os.getpid(), "journal": journal}).encode(), 0)
+        if durable:
+            os.fsync(self.fd)
 
     def release(self, keep: bool = False) -> None:
         """Let go; the file is removed first (unless ``keep``: it then still names the journal)."""
@@ -367,6 +380,10 @@ def _held() -> Iterator[None]:
 
 
 # -- journal ---------------------------------------------------------------------------------
+
+
+class _Unrecovered(OutputError):
+    """The journal of a dead run cannot be finished now (damaged, busy, a target not restorable)."""
 
 
 class _StepFailed(Exception):
@@ -459,7 +476,7 @@ def _recover(path: Path, held: set[Path]) -> set[str]:
     except FileNotFoundError:
         return set()  # finished by someone else meanwhile
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise OutputError(
+        raise _Unrecovered(
             f"cannot recover the outputs of an interrupted run: its journal {path} is damaged ({exc}); "
             "check the files it names, then remove it"
         ) from None
@@ -470,10 +487,10 @@ def _recover(path: Path, held: set[Path]) -> set[str]:
                 continue
             lock = _Lock(lock_path)
             try:
-                lock.acquire(path)
+                lock.acquire()
             except _Busy as busy:
                 pid = f" (pid {busy.pid})" if busy.pid else ""
-                raise OutputError(
+                raise _Unrecovered(
                     f"cannot recover the outputs of an interrupted run ({path}): another pincal run{pid} is "
                     "writing one of them; run again when it has finished"
                 ) from None
@@ -486,7 +503,7 @@ def _recover(path: Path, held: set[Path]) -> set[str]:
         except _StepFailed:
             problems = _backward(entries, journal.get("mkdirs", []))
         if problems:
-            raise OutputError(f"cannot restore {', '.join(problems)} after an interrupted run: see its journal {path}")
+            raise _Unrecovered(f"cannot restore {', '.join(problems)} after an interrupted run: see its journal {path}")
         _clean(journal)
         os.unlink(path)
         _fsync_folder(path.parent)
@@ -548,6 +565,7 @@ class _Txn:
     locks: list[_Lock] = field(default_factory=list)
     scratch: list[Path] = field(default_factory=list)  # registered before they exist
     keep: bool = False  # a rollback failed: its journal, scratch and lock files stay for the next run
+    keep_locks: bool = False  # a dead run's journal could not be finished: the lock files still name it
 
 
 @dataclass
@@ -811,14 +829,21 @@ class Outputs:
                     inside.append(slot)
                 else:
                     self._lock(txn, slot, areas[-1], found=journals)
-            touched = self._recover(txn, journals)
-            for slot in inside:
-                if not slot.real.is_dir() and str(slot.real) in touched:
-                    slot.existed = False  # made by the rolled-back commit, and removed with it
-                if slot.existed:
-                    more: set[Path] = set()
-                    self._lock(txn, slot, _Area(slot.real, _FOLDER_STEM), found=more)
-                    touched |= self._recover(txn, more - journals)
+            try:
+                touched = self._recover(txn, journals)
+                for slot in inside:
+                    if not slot.real.is_dir() and str(slot.real) in touched:
+                        slot.existed = False  # made by the rolled-back commit, and removed with it
+                    if slot.existed:
+                        more: set[Path] = set()
+                        self._lock(txn, slot, _Area(slot.real, _FOLDER_STEM), found=more)
+                        touched |= self._recover(txn, more - journals)
+            except _Unrecovered:
+                txn.keep_locks = True  # the lock files keep naming the journal that could not be finished
+                raise
+            for lock in txn.locks:
+                assert txn.journal is not None  # named when the first lock was taken
+                lock.mark(txn.journal)
             _step("locked")
             for slot in slots:
                 for area in slot.areas():
@@ -846,7 +871,7 @@ class Outputs:
         txn.locks.append(lock)  # registered before the file exists
         journal = txn.journal or area.scratch(txn.tid, "journal")
         try:
-            previous = lock.acquire(journal)
+            previous = lock.acquire()
         except _Busy as busy:
             pid = f" (pid {busy.pid})" if busy.pid else ""
             raise WriteError(
@@ -875,7 +900,7 @@ class Outputs:
 
     def _release(self, txn: _Txn) -> None:
         for lock in reversed(txn.locks):
-            lock.release(keep=txn.keep)
+            lock.release(keep=txn.keep or txn.keep_locks)
         txn.locks.clear()
 
     def _folder_entries(self, slot: _Slot, mkdirs: list[Path], direct: list[_Direct]) -> list[dict]:

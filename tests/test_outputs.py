@@ -117,7 +117,7 @@ def test_fifo_and_stdout_are_written_directly(tmp_path, capfdbinary):
     fifo = tmp_path / "pipe"
     os.mkfifo(fifo)
     got = []
-    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()))
+    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()), daemon=True)
     reader.start()
     outputs = Outputs()
     outputs.file(fifo)
@@ -269,7 +269,7 @@ def test_a_link_to_a_fifo_is_written_into(tmp_path):
     link = tmp_path / "link"
     link.symlink_to(fifo)
     got = []
-    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()))
+    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()), daemon=True)
     reader.start()
     write_file(link, "through the link")
     reader.join(timeout=10)
@@ -462,6 +462,31 @@ def test_recovery_rolls_back_when_the_commit_cannot_be_finished(tmp_path):
     first["lost"].unlink()
     _recover(root)
     assert _generation(root, old) == "old"
+
+
+def test_a_run_killed_while_it_recovers(tmp_path):
+    """A killed commit, then a run on one of its outputs killed while finishing it: the third run finishes it."""
+    root = tmp_path / "out"
+    old = _old_state(root)
+
+    def killed_at_the_first_rename(plan):
+        def work():
+            def hook(name):
+                if name.startswith("renamed "):
+                    os.kill(os.getpid(), signal.SIGKILL)
+
+            pincal.outputs._HOOK = hook
+            plan()
+
+        assert os.WIFSIGNALED(_in_child(work))
+
+    killed_at_the_first_rename(lambda: _commit(root, "new"))
+    one = Outputs()
+    one.file(root / "b" / "z.txt")  # not the output whose folder holds the journal: found through its lock
+    killed_at_the_first_rename(one.transaction().__enter__)
+    with one.transaction():
+        pass
+    assert _generation(root, old) == "new"
 
 
 def test_two_runs_on_the_same_outputs(tmp_path):
