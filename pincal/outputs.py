@@ -723,7 +723,7 @@ class Outputs:
         # written without being planned (a library call): planned and locked now
         self.file(path)
         slot = self._slots[-1]
-        if self._txn is not None:
+        if self._txn is not None and slot.kind != "direct":
             self._begin(self._txn, [slot])
         return slot, Path()
 
@@ -908,7 +908,9 @@ class Outputs:
         assert slot.work is not None
         new, root = slot.work / "new", slot.real
         if (slot.existed and not root.is_dir()) or not new.is_dir():
-            raise WriteError(slot.given, "the folder was removed during the run (pincal does not create it again)")
+            raise WriteError(
+                slot.given, f"the folder {slot.given} was removed during the run (pincal does not create it again)"
+            )
         if not root.is_dir():
             if not root.parent.is_dir():
                 raise WriteError(slot.given, _reason(FileNotFoundError(errno.ENOENT, ""), root.parent))
