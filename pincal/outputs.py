@@ -236,6 +236,17 @@ def _fsync_folder(folder: Path) -> None:
         os.close(fd)
 
 
+def _fsync_file(path: Path) -> None:
+    """Make the content of the file ``path`` durable (a link is left alone)."""
+    if path.is_symlink():
+        return
+    fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def _descriptor(path: Path) -> int | None:
     """The descriptor of this process that ``path`` names (``/dev/stdout``, ``/dev/fd/3``...), or None.
 
@@ -945,6 +956,7 @@ class Outputs:
                     raise WriteError(shown, f"it is a link to {target}, whose folder does not exist") from None
                 if other:
                     raise WriteError(shown, f"it is a link to {target}, on another file system than {slot.given}")
+            _fsync_file(src)  # the work may have written it without fsync (a power cut would empty it)
             entries.append(_entry(shown, target, src, slot.work / "old" / rel))
         return entries
 
