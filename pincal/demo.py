@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +30,7 @@ from pincal.calibration.identify import calibrate
 from pincal.calibration.pipeline import Calibration, Setup, build_model
 from pincal.calibration.result_file import file_inputs, pincal_version, result_json
 from pincal.calibration.results import CalibrationResult
-from pincal.io.text import write_text
+from pincal.io.transaction import write_file
 from pincal.kinds.pose_set import write_pose_set
 from pincal.measurement.config import load_config
 from pincal.measurement.encoders import read_encoder_csv
@@ -81,6 +80,7 @@ def _prepare_runs(out: Path, robot: Robot, truth: dict) -> dict[str, Prepared]:
     raw = out / "raw"
     config = load_config(raw / "config.toml")
     prepared = {}
+    (out / "poses").mkdir(exist_ok=True)
     for run in RUNS:
         enc = read_encoder_csv(raw / run / "encoders.csv", robot.joint_names)
         p = prepare(enc, read_tracker_csv(raw / run / "tracker.csv"), config, robot.joint_names)
@@ -203,15 +203,15 @@ def _write_results(out: Path, shown: Path, calibration: Calibration) -> None:
     for item in inputs:
         item["path"] = str((shown / Path(item["path"]).relative_to(out.resolve())).resolve())
     result = calibration.result
-    write_text(out / "result.json", result_json(result, calibration=calibration, inputs=inputs))
-    write_text(out / "parameters.csv", parameters_csv(result))
+    write_file(out / "result.json", result_json(result, calibration=calibration, inputs=inputs))
+    write_file(out / "parameters.csv", parameters_csv(result))
     exported = calibrated_urdf(result)
-    write_text(out / "calibrated_linkage.urdf", exported.text)
-    write_text(out / "calibrated_linkage_delta.yaml", delta_yaml(exported, "linkage", pincal_version()))
+    write_file(out / "calibrated_linkage.urdf", exported.text)
+    write_file(out / "calibrated_linkage_delta.yaml", delta_yaml(exported, "linkage", pincal_version()))
     meshes = robot_data_dir() / "meshes"
     (out / "meshes").mkdir(exist_ok=True)
     for mesh in sorted(meshes.glob("*.stl")):  # the URDF's relative mesh references resolve beside it
-        shutil.copyfile(mesh, out / "meshes" / mesh.name)
+        write_file(out / "meshes" / mesh.name, mesh.read_bytes())
 
 
 def run_demo(

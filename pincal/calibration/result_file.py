@@ -25,7 +25,8 @@ import numpy as np
 from pincal.calibration.pipeline import Calibration
 from pincal.calibration.results import CalibrationResult, result_from_dict
 from pincal.exceptions import DataError, FrameNotFound, PincalError
-from pincal.io.text import read_text, write_text
+from pincal.io.text import read_text
+from pincal.io.transaction import write_file
 from pincal.model.calibration_model import DEFAULT_LENGTH, CalibrationModel
 from pincal.model.parameters import BASE_NAMES, ParameterSet
 from pincal.model.presets import make_preset
@@ -256,5 +257,5 @@ def write_result(calibration: Calibration, path: str | Path, inputs: list[dict] 
     """Write the result JSON of a pipeline run atomically (never over one of ``inputs``)."""
     path = Path(path)
     text = result_json(calibration.result, calibration=calibration, inputs=inputs)
-    write_text(path, text, inputs=tuple(Path(i["path"]) for i in inputs or ()))
+    write_file(path, text, inputs=[i["path"] for i in inputs or ()])
     return path

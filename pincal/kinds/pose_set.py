@@ -23,8 +23,11 @@ import pinocchio as pin
 
 from pincal.exceptions import DataError, UsageError
 from pincal.geometry.rigid import matrix_to_quat, quat_to_matrix
-from pincal.io.text import atomic_write, parse_number, read_csv_rows
+from pincal.io.text import parse_number, read_csv_rows
+from pincal.io.transaction import write_file
 from pincal.model.calibration_model import CalibrationModel
+
+log = logging.getLogger(__name__)
 
 log = logging.getLogger("pincal")
 
@@ -340,8 +343,7 @@ def pose_set_csv(poses: PoseSet) -> str:
 
 def write_pose_set(path: str | Path, poses: PoseSet, inputs: tuple[Path, ...] = ()) -> None:
     """Write a pose-set CSV atomically (full precision), never over one of ``inputs``."""
-    with atomic_write(path, "w", inputs) as fh:
-        fh.write(pose_set_csv(poses))
+    write_file(path, pose_set_csv(poses), inputs)
 
 
 def find_duplicates(poses: PoseSet) -> list[tuple[str, str]]:

@@ -37,7 +37,7 @@ from lxml import etree
 
 from pincal.calibration.results import CalibrationResult
 from pincal.exceptions import RobotFileError
-from pincal.io.text import write_text
+from pincal.io.transaction import write_file
 from pincal.model.parameters import Kind, Target, TargetKind
 from pincal.model.robot import is_xacro, urdf_text
 
@@ -339,5 +339,5 @@ def export_urdf(result: CalibrationResult, output: str | Path) -> Path:
     """
     output = Path(output)
     text = calibrated_urdf_text(result, output)
-    write_text(output, text, inputs=(result.model.robot.urdf_path,))
+    write_file(output, text, inputs=(result.model.robot.urdf_path,))
     return output
