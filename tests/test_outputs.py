@@ -727,7 +727,6 @@ def test_cli_full_disk_names_the_output_and_leaves_no_empty_report_folder(pose_f
 def test_cli_output_folder_removed_during_the_run(pose_file, tmp_path, monkeypatch, capsys):
     """--report DIR removed while the calibration runs: exit 1, 'DIR was removed', DIR not made again."""
     import pincal.calibration.pipeline
-
     from pincal.cli import main
 
     rep = tmp_path / "rep"
