@@ -18,7 +18,7 @@ import threading
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 
-from pincal.cli import calibrate, compensate, demo, design, measure, view
+from pincal.cli import bag, calibrate, compensate, demo, design, measure, view
 from pincal.cli.common import Parser, VersionAction, add_common, formatter
 from pincal.exceptions import PincalError, UsageError
 
@@ -45,6 +45,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "view": view.run,
     "compensate": compensate.run,
     "import-mocap": measure.run_import_mocap,
+    "import-bag": bag.run,
     "design": design.run,
 }
 
@@ -65,6 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_parser(sub)
     compensate.add_parser(sub)
     measure.add_parsers(sub)
+    bag.add_parser(sub)
     design.add_parser(sub)
     return parser
 
