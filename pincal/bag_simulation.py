@@ -68,14 +68,16 @@ class BagExperiment:
     lag: float
 
 
-def _schedule(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _schedule(
+    n: int, rng: np.random.Generator, dwell: tuple[float, float], move: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray]:
     """Start and end of each dwell [s from the start]."""
     starts, ends, t = [], [], 0.0
     for _ in range(n):
         starts.append(t)
-        t += rng.uniform(1.8, 3.0)
+        t += rng.uniform(*dwell)
         ends.append(t)
-        t += rng.uniform(1.2, 2.4)
+        t += rng.uniform(*move)
     return np.array(starts), np.array(ends)
 
 
@@ -110,6 +112,8 @@ def simulate_bag_experiment(
     sigma_r: float = 2e-3,
     joint_sigma: float = 1e-5,
     drop: float = 0.03,
+    dwell: tuple[float, float] = (1.8, 3.0),
+    move: tuple[float, float] = (1.2, 2.4),
 ) -> BagExperiment:
     """A robot holding static poses and a tracker on its own clock (see the module docstring).
 
@@ -124,13 +128,15 @@ def simulate_bag_experiment(
         sigma_r: Tracker rotation noise per frame and axis [rad].
         joint_sigma: Joint reading noise [rad].
         drop: Fraction of the messages of each stream dropped at random.
+        dwell: Range of the dwell durations [s].
+        move: Range of the move durations [s].
     """
     rng = np.random.default_rng(0) if rng is None else rng
     robot = load_robot(robot) if isinstance(robot, str) else robot
     model = CalibrationModel(robot, placements_preset(robot))
     theta = perturb_parameters(model.parameters, rng, 1e-3, 2e-3)
     q = sample_configurations(model, n_poses, rng)
-    starts, ends = _schedule(n_poses, rng)
+    starts, ends = _schedule(n_poses, rng, dwell, move)
     truth = simulate_pose_set(model, theta, q, prefix="s")
     tj = np.arange(0.0, ends[-1], 1.0 / joint_rate)
     tj = tj[_drop(tj, rng, drop, (ends[1] + 0.2, ends[1] + 0.6))]  # a burst in the second move
@@ -259,6 +265,7 @@ def write_bag(
     as_: str = "pose",
     joints_topic: str = "/joint_states",
     pose_topic: str | None = None,
+    extra_joints: tuple[str, ...] = (),
 ) -> Path:
     """Write the experiment's streams as a bag (in record-time order).
 
@@ -272,13 +279,15 @@ def write_bag(
         joints_topic: Topic of the joint states.
         pose_topic: Topic of the tracker (default ``/tracker/pose``, ``/tracker/point``,
             ``/tracker/transform`` or ``/tf``).
+        extra_joints: Joints the joint states carry besides the robot's (read 0), e.g. a gripper's.
 
     Returns:
         ``path``.
     """
     path = Path(path)
     topic = pose_topic or ("/tf" if as_ == "tf" else f"/tracker/{as_}")
-    names = list(exp.model.robot.joint_names)
+    names = [*exp.model.robot.joint_names, *extra_joints]
+    extra = np.zeros(len(extra_joints))
     events = [(t + LATENCY_S, 0, i) for i, t in enumerate(exp.joint_time)]
     events += [(t - exp.lag + LATENCY_S, 1, i) for i, t in enumerate(exp.meas_time)]
     with _BagWriter(path, ros, storage) as w:
@@ -286,11 +295,130 @@ def write_bag(
         for record, which, i in sorted(events):
             if which == 0:
                 msg = message(
-                    ts, "sensor_msgs/msg/JointState", header=header(ts, exp.joint_time[i], ""), name=names,
-                    position=np.array(exp.joint_q[i], dtype=np.float64),
+                    ts,
+                    "sensor_msgs/msg/JointState",
+                    header=header(ts, exp.joint_time[i], ""),
+                    name=names,
+                    position=np.concatenate([exp.joint_q[i], extra]),
                 )
                 w.write(joints_topic, "sensor_msgs/msg/JointState", msg, record)
             else:
                 msgtype, msg = _pose_message(ts, as_, exp.meas_time[i], exp.meas_position[i], exp.meas_quaternion[i])
                 w.write(topic, msgtype, msg, record)
     return path
+
+
+@dataclass(frozen=True, eq=False)
+class CaptureExperiment:
+    """What a simulated robot_calibration capture holds, and the truth behind it.
+
+    Attributes:
+        model: Calibration model of the robot (nominal parameters).
+        theta: True parameter values.
+        q: Joint configurations, one per ``CalibrationData`` message [rad], shape ``(n, nq)``.
+        corners: Checkerboard corners in the measured (tool) frame [m], shape ``(k, 3)``.
+        points: The corners in the camera frame, as measured (with noise) [m], shape ``(n, k, 3)``.
+    """
+
+    model: CalibrationModel
+    theta: np.ndarray
+    q: np.ndarray
+    corners: np.ndarray
+    points: np.ndarray
+
+
+#: The sensors of a simulated capture (robot_calibration's checkerboard finder's names).
+CAMERA_SENSOR, CHAIN_SENSOR = "camera", "arm"
+CAMERA_FRAME, TOOL_FRAME = "camera_rgb_optical_frame", "gripper_link"
+#: Joints that a robot's joint states carry besides the arm's (not in the UR5's URDF).
+EXTRA_JOINTS = ("gripper_finger_joint",)
+
+
+def _observation(ts: Any, sensor: str, frame: str, points: np.ndarray, stamp: float, camera: bool) -> Any:
+    """One ``robot_calibration_msgs/Observation``: features in ``frame``, camera info and cloud if ``camera``."""
+    features = [
+        message(
+            ts,
+            "geometry_msgs/msg/PointStamped",
+            header=header(ts, stamp, frame),
+            point=message(ts, "geometry_msgs/msg/Point", x=p[0], y=p[1], z=p[2]),
+        )
+        for p in points
+    ]
+    fields: dict[str, Any] = {"sensor_name": sensor, "features": features}
+    if camera:
+        info = message(ts, "sensor_msgs/msg/CameraInfo", header=header(ts, stamp, frame), width=640, height=480)
+        param = message(ts, "robot_calibration_msgs/msg/CameraParameter", name="z_scaling", value=1.0)
+        fields["ext_camera_info"] = message(
+            ts, "robot_calibration_msgs/msg/ExtendedCameraInfo", camera_info=info, parameters=[param]
+        )
+        cloud = np.asarray(points, dtype=np.float32).tobytes()
+        fields["cloud"] = message(
+            ts,
+            "sensor_msgs/msg/PointCloud2",
+            header=header(ts, stamp, frame),
+            height=1,
+            width=len(points),
+            point_step=12,
+            row_step=12 * len(points),
+            data=np.frombuffer(cloud, dtype=np.uint8).copy(),
+        )
+    return message(ts, "robot_calibration_msgs/msg/Observation", **fields)
+
+
+def write_calibration_data_bag(
+    path: str | Path,
+    robot: str | Robot = "ur5",
+    n: int = 16,
+    rng: np.random.Generator | None = None,
+    ros: int = 1,
+    storage: str = "sqlite3",
+    sigma: float = 5e-4,
+) -> CaptureExperiment:
+    """robot_calibration's capture of a "true" robot seen by a fixed depth camera.
+
+    One ``CalibrationData`` message per configuration on ``/calibration_data`` (with the URDF on
+    ``/robot_description``, as robot_calibration records it): the joint states (the arm's and
+    :data:`EXTRA_JOINTS`), the camera sensor (a 4 x 3 checkerboard's corners on the tool, in the
+    camera frame, noise ``sigma`` [m] per axis; with its camera info and point cloud) and the
+    chain sensor (the same corners in the gripper frame).
+
+    Args:
+        path: A new ``.bag`` file (ROS 1) or a new folder (ROS 2).
+        robot: Robot name or loaded robot.
+        n: Configurations (messages).
+        rng: Random generator (default seeded 0).
+        ros: 1 or 2.
+        storage: ROS 2 storage plugin, ``sqlite3`` or ``mcap``.
+        sigma: Camera noise per axis [m].
+    """
+    rng = np.random.default_rng(0) if rng is None else rng
+    robot = load_robot(robot) if isinstance(robot, str) else robot
+    model = CalibrationModel(robot, placements_preset(robot))
+    theta = perturb_parameters(model.parameters, rng, 1e-3, 2e-3)
+    q = sample_configurations(model, n, rng)
+    ix, iy = np.meshgrid(np.arange(4), np.arange(3))
+    corners = np.stack([0.03 * ix.ravel(), 0.03 * iy.ravel(), np.zeros(ix.size)], axis=1) + [-0.045, -0.03, 0.05]
+    R, p = model.predict(theta, q)
+    points = np.einsum("nij,kj->nki", R, corners) + p[:, None, :] + rng.normal(0.0, sigma, (n, len(corners), 3))
+    names = [*robot.joint_names, *EXTRA_JOINTS]
+    with _BagWriter(Path(path), ros, storage) as w:
+        ts = w.ts
+        urdf = message(ts, "std_msgs/msg/String", data=robot.urdf_path.read_text())
+        w.write("/robot_description", "std_msgs/msg/String", urdf, EPOCH)
+        for i in range(n):
+            stamp = EPOCH + 10.0 * (i + 1)
+            js = message(
+                ts,
+                "sensor_msgs/msg/JointState",
+                header=header(ts, stamp, ""),
+                name=names,
+                position=np.concatenate([q[i], np.zeros(len(EXTRA_JOINTS))]),
+            )
+            obs = [
+                _observation(ts, CAMERA_SENSOR, CAMERA_FRAME, points[i], stamp, camera=True),
+                _observation(ts, CHAIN_SENSOR, TOOL_FRAME, corners, stamp, camera=False),
+            ]
+            msg = message(ts, "robot_calibration_msgs/msg/CalibrationData", joint_states=js, observations=obs)
+            w.write(DEFAULT_TOPIC, "robot_calibration_msgs/msg/CalibrationData", msg, stamp + LATENCY_S)
+    return CaptureExperiment(model, theta, q, corners, points)

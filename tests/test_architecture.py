@@ -62,8 +62,15 @@ LAYERS = {
         "pincal.viewer_page",
         "pincal.result_io",
         "pincal.compensate",
+        "pincal.robot_programs",
     },
-    "applications": {"pincal.demo", "pincal.testbed", "pincal._command", "pincal.simulation"},  # and pincal.cli.*
+    "applications": {
+        "pincal.demo",
+        "pincal.testbed",
+        "pincal._command",
+        "pincal.simulation",
+        "pincal.bag_simulation",
+    },  # and pincal.cli.*
 }
 ORDER = list(LAYERS)
 

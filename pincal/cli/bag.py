@@ -68,7 +68,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="linkage, ur5, panda or a .urdf: keep its joints (others are named and dropped; default: keep all)",
     )
-    p.add_argument("--lag", type=finite, default=None, help="known clock offset t_pose - t_joints [s] (default: estimated)")
+    p.add_argument(
+        "--lag", type=finite, default=None, help="known clock offset t_pose - t_joints [s] (default: estimated)"
+    )
     p.add_argument(
         "--max-lag",
         type=positive,
@@ -156,7 +158,9 @@ def _explain_joints(robot, found: tuple[str, ...], dropped: tuple[str, ...]) -> 
         log.warning("dropped joints %s: not independent joints of %s (mimic or held)", ", ".join(other), robot.name)
     lacking = [j for j in robot.joint_names if j not in found]
     if lacking:
-        log.warning("the bag has no readings of %s: pincal calibrate holds them at their neutral value", ", ".join(lacking))
+        log.warning(
+            "the bag has no readings of %s: pincal calibrate holds them at their neutral value", ", ".join(lacking)
+        )
 
 
 def _poses(args: argparse.Namespace, robot, outputs) -> int:  # noqa: ANN001
@@ -199,7 +203,9 @@ def _robot_calibration(args: argparse.Namespace, robot, outputs) -> int:  # noqa
     some = next(iter(sensors.values()))
     _explain_joints(robot, some.joint_names, capture.dropped)
     if len(sensors) > 1 and str(args.output) == "-":
-        raise UsageError(f"-o -: the capture has {len(sensors)} sensors ({', '.join(sensors)}); give a file or --sensor")
+        raise UsageError(
+            f"-o -: the capture has {len(sensors)} sensors ({', '.join(sensors)}); give a file or --sensor"
+        )
     files = {name: args.output if len(sensors) == 1 else _sensor_file(args.output, name) for name in sensors}
     if len(sensors) > 1:
         for path in files.values():

@@ -297,7 +297,7 @@ def _pose_values(msg: Any, msgtype: str, child: str) -> list[tuple[Any, str, tup
         p, q = msg.pose.position, msg.pose.orientation
         return [(msg.header, msg.header.frame_id, (p.x, p.y, p.z, q.x, q.y, q.z, q.w))]
     transforms = msg.transforms if msgtype == TF_MESSAGE else [msg]
-    out = []
+    out: list[tuple[Any, str, tuple[float, ...]]] = []
     for tf in transforms:
         if msgtype == TF_MESSAGE and _frame(tf.child_frame_id) != child:
             continue
@@ -346,7 +346,7 @@ def read_streams(
     flag = f"--{kind}"
     topic, child = _parse_target(target)
     with open_bag(path) as reader:
-        jtype = _check_topic(reader, joints, (JOINT_STATE,), "--joints", src)
+        _check_topic(reader, joints, (JOINT_STATE,), "--joints", src)
         ptype = _check_topic(reader, topic, POSE_TYPES if kind == "pose" else POINT_TYPES, flag, src)
         if (ptype == TF_MESSAGE) != bool(child):
             what = "needs TOPIC:CHILD (a child frame)" if ptype == TF_MESSAGE else "takes no :CHILD (not a TF topic)"

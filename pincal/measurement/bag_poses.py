@@ -25,6 +25,7 @@ import numpy as np
 
 from pincal.exceptions import DataError
 from pincal.measurement.bag import JointStream, PoseStream, ros_type, stream_rate
+from pincal.measurement.clock import static_windows
 from pincal.measurement.config import EncoderConfig, MeasurementConfig, PrepareSettings
 from pincal.measurement.encoders import EncoderLog
 from pincal.measurement.sync import Prepared, prepare
@@ -67,8 +68,6 @@ class BagPoses:
         """What a person reads after ``pincal import-bag``: the streams, then ``prepare``'s report."""
         j, m = self.joints, self.target
         lines = [_stream_line(j.topic, "sensor_msgs/JointState", j.time, f"joints {', '.join(j.names)}")]
-        if j.dropped:
-            lines.append(f"  dropped joints: {', '.join(j.dropped)}")
         for n, what in ((j.skipped, "without every kept joint"), (j.duplicates, "with a repeated stamp")):
             if n:
                 lines.append(f"  skipped {n} messages {what}")
@@ -145,8 +144,16 @@ def poses_from_streams(
     t0 = float(joints.time[0])
     enc, config = _encoder_log(joints, t0, resolution)
     config = replace(config, prepare=settings)
+    q = enc.angles(config.encoders)
+    if not static_windows(enc.time, q, settings.static_speed_rad_s, settings.min_dwell_s, settings.trim_s):
+        raise DataError(
+            f"no static window: the joints never rest (slower than {settings.static_speed_rad_s:g} rad/s for at "
+            f"least {settings.min_dwell_s:g} s) in {enc.time[-1]:.1f} s of joint states; pincal needs the robot "
+            "to hold each pose to be measured",
+            joints.where,
+        )
     prepared = prepare(enc, _tracker_log(target, t0), config, joints.names, lag=lag)
-    q = _raw_medians(joints, t0, prepared)
+    q = _raw_medians(joints, t0, prepared)  # replaces the quantised readings
     p = prepared.poses
     quat = None if target.quaternion is None else p.quaternion
     poses = PoseSet(p.joint_names, p.labels, q, p.position, quat)

@@ -117,8 +117,6 @@ class CalibrationCapture:
     def summary(self) -> str:
         """What a person reads after ``pincal import-bag --robot-calibration``."""
         lines = [f"{self.topic} (robot_calibration_msgs/CalibrationData): {self.messages} messages (configurations)"]
-        if self.dropped:
-            lines.append(f"  dropped joints: {', '.join(self.dropped)}")
         for name, obs in self.sensors.items():
             markers = len(obs.objects("marker"))
             lines.append(
@@ -136,8 +134,11 @@ def _topic(reader: Any, topic: str | None, src: str) -> str:
         if len(found) != 1:
             have = ", ".join(f"{n} ({ros_type(i.msgtype or '?')})" for n, i in sorted(topics.items()))
             what = "no topic" if not found else f"{len(found)} topics ({', '.join(found)}); name one"
-            raise DataError(f"--robot-calibration: {what} of type robot_calibration_msgs/CalibrationData; "
-                            f"the bag has {have or 'no topics'}", src)
+            raise DataError(
+                f"--robot-calibration: {what} of type robot_calibration_msgs/CalibrationData; "
+                f"the bag has {have or 'no topics'}",
+                src,
+            )
         return found[0]
     if topic not in topics or topics[topic].msgtype != CALIBRATION_DATA:
         what = "no such topic" if topic not in topics else f"the topic is {ros_type(topics[topic].msgtype or '?')}"
@@ -237,8 +238,7 @@ def _joint_names(q: list[dict[str, float]], keep: Sequence[str] | None, topic: s
     names = [n for n in keep if n in seen] if keep is not None else seen
     if not names:
         raise DataError(
-            f"--robot-calibration {topic}: the joint states carry none of the robot's joints "
-            f"({', '.join(keep or ())})",
+            f"--robot-calibration {topic}: the joint states carry none of the robot's joints ({', '.join(keep or ())})",
             src,
         )
     partial = [n for n in names if any(n not in c for c in q)]
@@ -299,4 +299,3 @@ def _constant(s: _Sensor) -> bool:
         per.setdefault(c, []).append((m, p))
     first = next(iter(per.values()))
     return len(per) > 1 and all(v == first for v in per.values())
-
