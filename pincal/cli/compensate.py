@@ -31,7 +31,9 @@ stay in the output with their status; --check makes them exit with status 3.
 examples:
   pincal compensate result.json --joints program.csv -o corrected.csv
   pincal compensate result.json --poses targets.csv -o filtered.csv --check
-  pincal compensate result.json --joints program.csv --position-only -o corrected.csv"""
+  pincal compensate result.json --joints program.csv --position-only -o corrected.csv
+  pincal compensate result.json --joints program.csv -o corrected.script   # URScript movej program
+  pincal compensate result.json --joints program.csv -o corrected.yaml     # JointTrajectory YAML"""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -59,7 +61,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=Path,
         required=True,
         metavar="OUT.csv",
-        help="output configurations CSV with errors and status ('-': stdout)",
+        help="output configurations CSV with errors and status ('-': stdout); .script/.urscript: a URScript "
+        "movej program, .yaml/.yml: a trajectory_msgs/JointTrajectory (targets not reached are left out)",
+    )
+    p.add_argument(
+        "--format",
+        choices=("csv", "urscript", "trajectory"),
+        default=None,
+        help="output format (default: by the extension of -o; CSV for any other)",
     )
     p.add_argument("--position-only", action="store_true", help="match the position only (ignore orientations)")
     p.add_argument(
@@ -89,9 +98,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
-    from pincal.compensate import compensate, compensation_csv
+    from pincal.compensate import compensate
     from pincal.outputs import Outputs
     from pincal.result_io import load_result
+    from pincal.robot_programs import output_format, program_text
+
+    fmt = output_format(args.output, args.format)
 
     inputs = (args.result, args.joints, args.poses)
     Outputs(inputs).file(args.output)  # refused before any work
@@ -110,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
         )
     print(comp.summary(), file=sys.stderr if outputs.stdout_taken else sys.stdout)
     with outputs.transaction():
-        outputs.write_text(args.output, compensation_csv(comp))
+        outputs.write_text(args.output, program_text(comp, fmt, f"pincal compensate {args.result.name}"))
     if str(args.output) != "-":
         log.info("wrote %s", args.output)
     return 3 if args.check and comp.failed else 0
