@@ -153,7 +153,7 @@ def urscript(
     return "\n".join(lines) + "\n"
 
 
-def _yaml_list(values: Sequence[float]) -> str:
+def _yaml_list(values: Sequence[float] | np.ndarray) -> str:
     return "[" + ", ".join(repr(float(v)) for v in values) + "]"
 
 
