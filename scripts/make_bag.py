@@ -40,6 +40,9 @@ def main() -> int:
     p.add_argument("--verify", type=Path, help="write 30 verification poses here")
     p.add_argument("--robot-calibration", action="store_true", help="robot_calibration's CalibrationData capture")
     args = p.parse_args()
+    for path in (args.out, args.truth, args.verify):
+        if path is not None and path.exists():
+            p.error(f"{path} exists already: not overwriting it")
 
     from pincal.bag_simulation import simulate_bag_experiment, write_bag, write_calibration_data_bag
     from pincal.poses import write_pose_set

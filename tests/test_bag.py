@@ -209,7 +209,8 @@ def test_clocks_that_do_not_overlap_are_one_line(experiment, tmp_path, capsys):
     bag = write_bag(tmp_path / "far.bag", far)
     argv = ["import-bag", str(bag), "--joints", "/joint_states", "--pose", "/tracker/pose"]
     line = _error(capsys, [*argv, "-o", str(tmp_path / "p.csv")])
-    assert "do not overlap in time, even allowing a clock lag of +-5.0 s" in line and "far.bag:/tracker/pose" in line
+    assert "far.bag: the header stamps of /joint_states" in line and "/tracker/pose (1000." in line
+    assert "do not overlap, even allowing a clock offset of +-5 s" in line and "--max-lag" in line
     assert main([*argv, "--max-lag", "2000", "-o", str(tmp_path / "p.csv")]) == 0
     assert "lag (tracker - DAQ clock) +1000.3" in capsys.readouterr().out
 
@@ -292,3 +293,11 @@ def test_make_bag_script_writes_the_walkthrough_bag(tmp_path):
     assert out.returncode == 0, out.stderr
     assert len(read_pose_set(tmp_path / "truth.csv")) == 6 and len(read_pose_set(tmp_path / "verify.csv")) == 30
     assert {t.name for t in list_topics(tmp_path / "ur5.bag")} == {"/joint_states", "/tracker/pose"}
+
+
+def test_a_known_offset_is_checked_and_reported_as_given(bags, ur5):
+    """--lag S is not searched: checked on the static windows and reported as given."""
+    joints, target = read_streams(bags["ros1-pose"], "/joint_states", "/tracker/pose", "pose", ur5.joint_names)
+    result = poses_from_streams(joints, target, lag=LAG)
+    assert result.prepared.lag_given and result.lag == LAG and len(result.poses) == 20
+    assert f"lag (tracker - DAQ clock) +{LAG:.4f} s (given" in result.summary()

@@ -142,6 +142,8 @@ def poses_from_streams(
     if not (math.isfinite(resolution) and resolution > 0):
         raise DataError(f"joint resolution must be a number > 0, got {resolution!r}")
     t0 = float(joints.time[0])
+    if lag is None:
+        _check_overlap(joints, target, t0, settings.max_lag_s)
     enc, config = _encoder_log(joints, t0, resolution)
     config = replace(config, prepare=settings)
     q = enc.angles(config.encoders)
@@ -158,6 +160,18 @@ def poses_from_streams(
     quat = None if target.quaternion is None else p.quaternion
     poses = PoseSet(p.joint_names, p.labels, q, p.position, quat)
     return BagPoses(poses, prepared, joints, target, t0)
+
+
+def _check_overlap(joints: JointStream, target: PoseStream, t0: float, max_lag: float) -> None:
+    """The streams' stamps overlap within ``max_lag`` (the test of ``estimate_lag``, said for a bag)."""
+    (a0, a1), (b0, b1) = joints.time[[0, -1]] - t0, target.time[[0, -1]] - t0
+    if b0 - max_lag > a1 or b1 + max_lag < a0:
+        raise DataError(
+            f"the header stamps of {joints.topic} ({a0:.1f}-{a1:.1f} s) and {target.topic} ({b0:.1f}-{b1:.1f} s) "
+            f"do not overlap, even allowing a clock offset of +-{max_lag:g} s: stamped on clocks "
+            f"{b0 - a0:+.0f} s apart? (--max-lag S searches larger offsets, --lag S gives a known one)",
+            joints.source,
+        )
 
 
 def _raw_medians(joints: JointStream, t0: float, prepared: Prepared) -> np.ndarray:
