@@ -175,6 +175,16 @@ def test_truncated_bag_is_one_line(which, bags, tmp_path, capsys):
     assert str(bad) in line and "cannot read the bag" in line and "truncated or damaged" in line
 
 
+def test_not_a_bag_is_one_line(bags, tmp_path, capsys):
+    """A file that is no bag is one line; a ROS 2 bag may be named by its metadata.yaml."""
+    (tmp_path / "notes.txt").write_text("not a bag")
+    line = _error(capsys, ["import-bag", str(tmp_path / "notes.txt"), "--list"])
+    assert "not a bag (a ROS 1 .bag file, a ROS 2 bag folder, or its .db3 / .mcap file)" in line
+    line = _error(capsys, ["import-bag", str(tmp_path / "missing.bag"), "--list"])
+    assert "missing.bag: bag not found" in line
+    assert {t.name for t in list_topics(bags["ros2-mcap-tf"] / "metadata.yaml")} == {"/joint_states", "/tf"}
+
+
 def test_missing_or_mistyped_topics_name_the_types_found(bags, tmp_path, capsys):
     """A missing topic, or one of the wrong type, names the topic and the types the bag has."""
     bag, out = str(bags["ros1-pose"]), str(tmp_path / "p.csv")
@@ -301,3 +311,19 @@ def test_a_known_offset_is_checked_and_reported_as_given(bags, ur5):
     result = poses_from_streams(joints, target, lag=LAG)
     assert result.prepared.lag_given and result.lag == LAG and len(result.poses) == 20
     assert f"lag (tracker - DAQ clock) +{LAG:.4f} s (given" in result.summary()
+
+
+def test_ros2_capture_without_embedded_types_reads_with_the_msg_definitions(ur5, tmp_path):
+    """A ROS 2 bag that embeds no message types (before Iron) reads with robot_calibration_msgs' .msg files."""
+    import sqlite3
+
+    from pincal.measurement.bag import default_typestore
+
+    path = tmp_path / "humble"
+    cap = write_calibration_data_bag(path, ur5, 3, np.random.default_rng(8), 2, "sqlite3")
+    with sqlite3.connect(next(path.glob("*.db3"))) as db:
+        db.execute("DELETE FROM message_definitions")
+    assert "robot_calibration_msgs/msg/CalibrationData" not in default_typestore().types
+    capture = read_calibration_data(path, keep=ur5.joint_names)
+    camera = capture.sensors["camera"]
+    assert np.abs(np.array(camera.q) - cap.q).max() < 1e-12 and len(camera) == 3 * 12

@@ -104,8 +104,10 @@ def _check(args: argparse.Namespace) -> str:
     if args.output is None:
         raise UsageError("import-bag: -o OUT.csv is required (or --list to see the topics)")
     if args.robot_calibration is not None:
-        if args.joints:
-            raise UsageError("import-bag: --robot-calibration reads the joint states of its messages; drop --joints")
+        if args.joints or args.lag is not None:
+            raise UsageError(
+                "import-bag: --robot-calibration reads the joint states of its own messages; drop --joints and --lag"
+            )
         return "robot_calibration"
     if args.sensor:
         raise UsageError("import-bag: --sensor goes with --robot-calibration")
@@ -190,6 +192,7 @@ def _sensor_file(output: Path, sensor: str) -> Path:
 
 
 def _robot_calibration(args: argparse.Namespace, robot, outputs) -> int:  # noqa: ANN001
+    from pincal.exceptions import DataError
     from pincal.measurement.robot_calibration import read_calibration_data
     from pincal.observations import observations_csv
 
@@ -198,7 +201,9 @@ def _robot_calibration(args: argparse.Namespace, robot, outputs) -> int:  # noqa
     sensors = capture.sensors
     if args.sensor is not None:
         if args.sensor not in sensors:
-            raise UsageError(f"--sensor {args.sensor}: not in the capture; its sensors: {', '.join(sensors)}")
+            raise DataError(
+                f"--sensor {args.sensor}: not in the capture; its sensors: {', '.join(sensors)}", str(args.bag)
+            )
         sensors = {args.sensor: sensors[args.sensor]}
     some = next(iter(sensors.values()))
     _explain_joints(robot, some.joint_names, capture.dropped)

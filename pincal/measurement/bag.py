@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from pincal.exceptions import DataError
+from pincal.exceptions import DataError, UsageError
 from pincal.io_utils import freeze_field
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -87,6 +87,8 @@ def open_bag(path: str | Path, typestore: Any | None = None) -> Iterator[Any]:
 
     path = Path(path)
     src = str(path)
+    if path.name == "metadata.yaml" and path.is_file():
+        path = path.parent  # a ROS 2 bag named by its metadata: the bag is the folder
     if not path.exists():
         raise DataError("bag not found (a ROS 1 .bag file, a ROS 2 bag folder, or its .db3 / .mcap file)", src)
     errors = _reader_errors()
@@ -105,8 +107,10 @@ def open_bag(path: str | Path, typestore: Any | None = None) -> Iterator[Any]:
 
 
 def _why(exc: BaseException) -> str:
-    """A damaged bag's reason, with what usually causes it."""
+    """Why a bag cannot be read, with what usually causes it."""
     text = " ".join(str(a) for a in exc.args) or type(exc).__name__
+    if text.startswith("Unrecognized storage format"):
+        return f"{text}: not a bag (a ROS 1 .bag file, a ROS 2 bag folder, or its .db3 / .mcap file)"
     return f"{text} (truncated or damaged: a recording that was not closed, or a partial copy)"
 
 
@@ -341,7 +345,7 @@ def read_streams(
             message with every joint, a damaged bag.
     """
     if kind not in ("pose", "point"):
-        raise ValueError(f"kind must be 'pose' or 'point', got {kind!r}")
+        raise UsageError(f"kind must be 'pose' or 'point', got {kind!r}")
     src = str(path)
     flag = f"--{kind}"
     topic, child = _parse_target(target)
