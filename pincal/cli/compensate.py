@@ -9,7 +9,7 @@ from pathlib import Path
 
 from pincal.cli.common import add_common, at_least, formatter, heartbeat, positive
 
-#: The library's defaults (``pincal.compensate``), written here so that ``pincal --help`` does
+#: The library's defaults (``pincal.compensation.compensate``), written here so that ``pincal --help`` does
 #: not import the kinematics; ``tests/test_compensate.py`` checks they agree.
 POSITION_TOLERANCE = 1e-4
 ROTATION_TOLERANCE = 1e-3
@@ -31,7 +31,9 @@ stay in the output with their status; --check makes them exit with status 3.
 examples:
   pincal compensate result.json --joints program.csv -o corrected.csv
   pincal compensate result.json --poses targets.csv -o filtered.csv --check
-  pincal compensate result.json --joints program.csv --position-only -o corrected.csv"""
+  pincal compensate result.json --joints program.csv --position-only -o corrected.csv
+  pincal compensate result.json --joints program.csv -o corrected.script   # URScript movej program
+  pincal compensate result.json --joints program.csv -o corrected.yaml     # JointTrajectory YAML"""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -59,7 +61,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=Path,
         required=True,
         metavar="OUT.csv",
-        help="output configurations CSV with errors and status ('-': stdout)",
+        help="output configurations CSV with errors and status ('-': stdout); .script/.urscript: a URScript "
+        "movej program, .yaml/.yml: a trajectory_msgs/JointTrajectory (targets not reached are left out)",
+    )
+    p.add_argument(
+        "--format",
+        choices=("csv", "urscript", "trajectory"),
+        default=None,
+        help="output format (default: by the extension of -o; CSV for any other)",
     )
     p.add_argument("--position-only", action="store_true", help="match the position only (ignore orientations)")
     p.add_argument(
@@ -90,8 +99,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
     from pincal.calibration.result_file import load_result
-    from pincal.compensation.compensate import compensate, compensation_csv
+    from pincal.compensation.compensate import compensate
+    from pincal.compensation.robot_programs import output_format, program_text
     from pincal.io.transaction import Outputs
+
+    fmt = output_format(args.output, args.format)
 
     inputs = (args.result, args.joints, args.poses)
     Outputs(inputs).file(args.output)  # refused before any work
@@ -110,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
         )
     print(comp.summary(), file=sys.stderr if outputs.stdout_taken else sys.stdout)
     with outputs.transaction():
-        outputs.write_text(args.output, compensation_csv(comp))
+        outputs.write_text(args.output, program_text(comp, fmt, f"pincal compensate {args.result.name}"))
     if str(args.output) != "-":
         log.info("wrote %s", args.output)
     return 3 if args.check and comp.failed else 0
