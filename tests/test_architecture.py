@@ -14,7 +14,7 @@ from pathlib import Path
 import pincal
 
 PACKAGE = Path(pincal.__file__).resolve().parent
-README = PACKAGE.parent / "README.md"
+README = Path(__file__).resolve().parents[1] / "README.md"
 
 #: The layers of the data flow, lowest first, and the packages (or modules) in each. A module may
 #: import from its own layer and the layers below.

@@ -83,6 +83,36 @@ def read_csv_rows(path: str | Path, what: str, expected: str) -> list[tuple[int,
     return rows
 
 
+#: Bytes read to find a CSV's header without reading the file (a header is far shorter).
+HEADER_BYTES = 1 << 16
+
+
+def read_header(path: str | Path, what: str, expected: str) -> list[str]:
+    """The first non-blank row of a CSV file, read without reading the whole file.
+
+    The same checks and messages as :func:`read_csv_rows` on that row; a header not complete in
+    the first :data:`HEADER_BYTES` (a file that is no table) falls back to reading the whole file.
+    """
+    path = Path(path)
+    if path.is_file():
+        try:
+            with open(path, "rb") as fh:
+                head = fh.read(HEADER_BYTES)
+        except OSError:
+            head = b""
+        cut = head.find(b"\n")
+        while 0 <= cut < len(head) and b"\x00" not in head[:cut]:
+            try:
+                text = head[: cut + 1].decode("utf-8-sig")
+            except UnicodeDecodeError:
+                break
+            rows = [r for r in csv.reader(io.StringIO(text, newline="")) if r and any(c.strip() for c in r)]
+            if rows and all(len(c) <= MAX_FIELD for c in rows[0]):
+                return rows[0]
+            cut = head.find(b"\n", cut + 1)
+    return read_csv_rows(path, what, expected)[0][1]
+
+
 def parse_number(text: str, row: int, column: str, source: str | None) -> float:
     """A finite number from a CSV field; DataError naming the file, row and column otherwise."""
     text = text.strip()

@@ -18,7 +18,7 @@ from typing import Any
 
 import pincal.kinds as package
 from pincal.exceptions import DataError, UsageError
-from pincal.io.text import read_csv_rows
+from pincal.io.text import read_header
 from pincal.kinds.base import MeasurementKind
 
 #: Kinds listed first (the pose set's two, then the others in the order people know them).
@@ -83,8 +83,7 @@ def read_measurement(path: str | Path, joint_names: Sequence[str] | None = None,
     Raises:
         DataError: A header that is no kind's (the expected shapes are listed).
     """
-    rows = read_csv_rows(path, "measurement file", "a header 'pose,...' or 'config,<joints>,<kind columns>'")
-    header = rows[0][1]
+    header = read_header(path, "measurement file", "a header 'pose,...' or 'config,<joints>,<kind columns>'")
     found = detect(header)
     if found is None:
         shapes = "; ".join(f"{k.name}: {shape(k)}" for k in kinds())
