@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import json
+import math
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from pincal.exceptions import UsageError
-from pincal.io.text import read_text
+from pincal.io.text import json_text, read_text
 from pincal.io.transaction import WriteError, write_file
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,3 +73,44 @@ def test_text_layer(tmp_path):
     path = tmp_path / "a.csv"
     path.write_bytes("\ufeffpose,j1\r\na,1\r".encode())
     assert read_text(path, "pose set") == "pose,j1\na,1\n"
+
+
+def _strict(value):
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    return value
+
+
+_json_leaves = st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=6)
+_json_values = st.recursive(
+    _json_leaves,
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=4), inner, max_size=4),
+    max_leaves=30,
+)
+
+
+@given(_json_values)
+def test_json_text_is_the_strict_json_of_the_value(value):
+    """Whatever the nesting, json_text reads back as the value with NaN and infinities as null."""
+    text = json_text(value)
+    assert json.loads(text) == _strict(value)
+
+
+def test_json_text_puts_a_matrix_a_row_a_line_and_numpy_values_as_numbers():
+    """Rows of numbers on one line each (the per-pose residuals), numpy arrays and scalars as JSON numbers."""
+    text = json_text({"m": np.arange(6.0).reshape(3, 2), "k": np.int64(3), "v": [1.0, float("nan")]})
+    assert text.splitlines() == [
+        "{",
+        '  "m": [',
+        "    [0.0, 1.0],",
+        "    [2.0, 3.0],",
+        "    [4.0, 5.0]",
+        "  ],",
+        '  "k": 3,',
+        '  "v": [1.0, null]',
+        "}",
+    ]

@@ -25,7 +25,7 @@ import numpy as np
 from pincal.calibration.pipeline import Calibration
 from pincal.calibration.results import CalibrationResult, result_from_dict
 from pincal.exceptions import DataError, FrameNotFound, PincalError
-from pincal.io.text import read_text
+from pincal.io.text import json_text, read_text
 from pincal.io.transaction import write_file
 from pincal.model.calibration_model import DEFAULT_LENGTH, CalibrationModel
 from pincal.model.parameters import BASE_NAMES, ParameterSet
@@ -173,22 +173,9 @@ def _load(data: dict, path: Path) -> CalibrationResult:
     return result_from_dict(data, model)
 
 
-def strict(value: object) -> object:
-    """``value`` with every non-finite float replaced by None (strict JSON has no NaN or Infinity)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: strict(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [strict(v) for v in value]
-    if isinstance(value, np.generic):
-        return strict(value.item())
-    return value
-
-
 def result_json(result: CalibrationResult, **kw: object) -> str:
     """The result JSON text (:func:`result_to_dict`), strict: ``null`` where a number is undefined."""
-    return json.dumps(strict(result_to_dict(result, **kw)), indent=2, allow_nan=False) + "\n"  # type: ignore[arg-type]
+    return json_text(result_to_dict(result, **kw))  # type: ignore[arg-type]
 
 
 def _provenance(calibration: Calibration, inputs: list[dict] | None, created: str | None) -> dict:

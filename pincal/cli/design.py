@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from pathlib import Path
 
 from pincal.cli.common import add_common, add_robot, at_least, formatter, positive
+from pincal.io.text import json_text
 
 log = logging.getLogger("pincal")
 
@@ -158,7 +158,7 @@ def _write(args: argparse.Namespace, design, outputs) -> None:
     with outputs.transaction():
         outputs.write_text(args.output, configurations_csv(design.configurations))
         if args.json is not None:
-            outputs.write_text(args.json, json.dumps(design.to_dict(), indent=1, allow_nan=False) + "\n")
+            outputs.write_text(args.json, json_text(design.to_dict()))
     for path in (args.output, args.json):
         if path is not None and str(path) != "-":
             log.info("wrote %s", path)

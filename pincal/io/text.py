@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 from pathlib import Path
 
@@ -133,3 +134,88 @@ def freeze_field(obj: object, name: str, dtype: type | None = None) -> None:
     arr = np.array(value, dtype=dtype)
     arr.setflags(write=False)
     object.__setattr__(obj, name, arr)
+
+
+def _is_scalar(value: object) -> bool:
+    return value is None or isinstance(value, (str, int, float, bool))
+
+
+def _scalars(value: object) -> bool:
+    """Whether ``value`` is a list of scalars (one line of JSON)."""
+    return isinstance(value, (list, tuple)) and all(_is_scalar(v) for v in value)
+
+
+def _compact(value: object) -> str:
+    """``value`` as compact strict JSON (the C encoder); NaN and infinities as ``null``."""
+    try:
+        return json.dumps(value, separators=(", ", ": "), allow_nan=False)
+    except ValueError:  # a NaN or an infinity somewhere: null, as the strict contract says
+        return json.dumps(_finite(value), separators=(", ", ": "), allow_nan=False)
+
+
+def _finite(value: object) -> object:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+def json_text(value: object, indent: int = 2) -> str:
+    """Strict, readable JSON: nested objects indented, a list of numbers on one line, a matrix a row a line.
+
+    ``json.dumps(indent=...)`` puts every number of a list on a line of its own and runs the
+    pure-Python encoder (1M numbers: seconds); here the leaves go through the C encoder. Non-finite
+    floats become ``null`` (strict JSON has no NaN); numpy scalars and arrays become numbers and
+    lists.
+
+    Args:
+        value: Dicts, lists, tuples, strings, numbers, booleans, None, numpy values.
+        indent: Spaces per level.
+    """
+    out: list[str] = []
+    _emit(_plain(value), out, 0, indent)
+    return "".join(out) + "\n"
+
+
+def _plain(value: object) -> object:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        if all(_is_scalar(v) for v in value):
+            return value
+        return [_plain(v) for v in value]
+    return value
+
+
+def _emit(value: object, out: list[str], level: int, indent: int) -> None:
+    pad, inner = " " * (indent * level), " " * (indent * (level + 1))
+    if isinstance(value, dict):
+        if not value:
+            out.append("{}")
+            return
+        out.append("{\n")
+        for i, (k, v) in enumerate(value.items()):
+            out.append(f"{inner}{json.dumps(k)}: ")
+            _emit(v, out, level + 1, indent)
+            out.append(",\n" if i < len(value) - 1 else "\n")
+        out.append(pad + "}")
+    elif isinstance(value, (list, tuple)) and value and not _scalars(value):
+        if all(_scalars(v) for v in value):  # a matrix: a row a line, each row by the C encoder
+            rows = [_compact(r) for r in value]
+            out.append("[\n" + inner + (",\n" + inner).join(rows) + "\n" + pad + "]")
+            return
+        out.append("[\n")
+        for i, v in enumerate(value):
+            out.append(inner)
+            _emit(v, out, level + 1, indent)
+            out.append(",\n" if i < len(value) - 1 else "\n")
+        out.append(pad + "]")
+    else:
+        out.append(_compact(value))

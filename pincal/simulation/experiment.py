@@ -16,7 +16,6 @@ Every experiment also writes held-out configurations measured as poses by the tr
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.exceptions import UsageError
+from pincal.io.text import json_text
 from pincal.kinds import registry
 from pincal.kinds.base import Simulation
 from pincal.kinds.pose import PoseKind
@@ -198,7 +198,7 @@ def experiment_files(exp: Experiment) -> dict[str, str]:
     for name, m in (("identification", exp.identification), ("verification", exp.verification)):
         files.update({name + suffix: text for suffix, text in kind.files(m).items()})
     files["verification_poses.csv"] = pose_set_csv(exp.verification_poses)
-    files["truth.json"] = json.dumps(exp.truth, indent=2) + "\n"
+    files["truth.json"] = json_text(exp.truth)
     return files
 
 

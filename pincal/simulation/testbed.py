@@ -18,7 +18,6 @@ fraction of the tool blocks. Output folder::
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +28,7 @@ import pinocchio as pin
 
 from pincal.exceptions import ParameterError
 from pincal.geometry.rigid import matrix_to_quat
+from pincal.io.text import json_text
 from pincal.io.transaction import write_file
 from pincal.measurement.config import MeasurementConfig, config_to_toml, load_config
 from pincal.measurement.encoders import EncoderLog, write_encoder_csv
@@ -242,5 +242,5 @@ def simulate(
         folder.mkdir(exist_ok=True)
         write_file(folder / "config.toml", config_to_toml(config))  # each run is self-contained
         record["runs"][run] = simulate_run(model, truth, targets[run], config, rng, s, folder)
-    write_file(out / "truth.json", json.dumps(record, indent=1) + "\n")
+    write_file(out / "truth.json", json_text(record))
     return record
