@@ -172,3 +172,77 @@ def test_with_parameters_shares_the_structure_only_when_it_is_the_same(linkage):
         b = PoseBlock(fresh, poses).evaluation(theta, cols)
         assert np.array_equal(a.residual, b.residual) and np.array_equal(a.jacobian, b.jacobian)
     assert model.parameters is ps  # the original is untouched
+
+
+def _frames_by_pinocchio(model, theta, q):
+    """``T_ref_ee`` by Pinocchio alone: a fresh twin with theta's placements, FK and the frame per configuration."""
+    twin = model.apply(theta)
+    data = twin.createData()
+    T_ref_base = model.base_pose(theta).inverse()
+    Q = model.robot.expand_many(q)
+    out = []
+    for x in Q:
+        pin.framesForwardKinematics(twin, data, x)
+        out.append((T_ref_base * data.oMf[model._fid]).homogeneous)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("robot_name", ["ur5", "linkage"])
+def test_kept_passes_give_pinocchios_frames_and_run_no_loop(robot_name, request):
+    """A workspace reuses a pass whose joint placements are the same (tool or base moved): same frames, no loop."""
+    robot = request.getfixturevalue(robot_name)
+    model = CalibrationModel(robot, make_preset("placements", robot))
+    ps = model.parameters
+    q = sample_configurations(model, 20, np.random.default_rng(0))
+    kin = model.kinematics(q)
+    ws = model.workspace(q, twists=True, kinematics=kin)  # with the regressor
+    ws0 = model.workspace(q, kinematics=kin)  # frames only
+    rng = np.random.default_rng(1)
+    theta = ps.nominal + rng.normal(scale=1e-2, size=len(ps))
+    tool = np.array([p.kind.value in ("tool", "base") for p in ps])
+    moved = theta + np.where(tool, rng.normal(scale=1e-2, size=len(ps)), 0.0)
+    bent = theta + np.where(tool, 0.0, 1e-3)
+    # (workspace, theta, Pinocchio loops run so far): the regressor belongs to the frame's
+    # placement (a moved tool needs it again), the frames to the joints' (kept: the last two)
+    steps = [(ws, theta, 1), (ws, theta, 1), (ws0, theta, 1), (ws0, moved, 1), (ws, moved, 2), (ws0, bent, 3)]
+    steps += [(ws0, theta, 3), (ws0, moved, 3)]
+    for w, th, passes in steps:
+        pred = w(th)
+        assert kin.passes == passes
+        H = np.zeros((len(q), 4, 4))
+        H[:, :3, :3], H[:, :3, 3], H[:, 3, 3] = pred.rotation, pred.position, 1.0
+        np.testing.assert_allclose(H, _frames_by_pinocchio(model, th, q), rtol=0, atol=1e-14)
+
+
+def test_left_products_are_those_of_the_twists_and_stale_twists_are_refused(ur5):
+    """``left(Mv, Mw)`` is ``[Mv G_v; Mw G_w]``, with the column groups apart or summed; old twists raise."""
+    model = CalibrationModel(ur5, make_preset("placements", ur5))
+    n = len(model.parameters)
+    q = sample_configurations(model, 15, np.random.default_rng(2))
+    rng = np.random.default_rng(3)
+    theta = model.parameters.nominal + rng.normal(scale=1e-2, size=n)
+    Mv, Mw = rng.normal(size=(15, 2, 3)), rng.normal(size=(15, 4, 3))
+    for cols in (np.arange(n), rng.permutation(n)[:20]):
+        ws = model.workspace(q, cols, twists=True)
+        pred = ws(theta)
+        G = pred.twists
+        expected = np.concatenate([Mv @ G[:, :3], Mw @ G[:, 3:]], axis=1)
+        np.testing.assert_allclose(pred.left(Mv, Mw), expected, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(pred.left(Mv, None), Mv @ G[:, :3], rtol=1e-12, atol=1e-15)
+        ws._apart = False  # the groups summed into zeros (columns moving two kinds of targets)
+        np.testing.assert_allclose(ws(theta).left(Mv, Mw), expected, rtol=1e-12, atol=1e-15)
+        # G against central differences of the predicted frames: T(theta + h e_c) = T exp6(G_c h)
+        h = 1e-6
+        for j, c in enumerate(cols[:6]):
+            up, down = theta.copy(), theta.copy()
+            up[c] += h
+            down[c] -= h
+            Tu = pin.SE3(ws(up).rotation[4], ws(up).position[4])
+            Td = pin.SE3(ws(down).rotation[4], ws(down).position[4])
+            xi = pin.log6(Td.inverse() * Tu).vector / (2 * h)
+            np.testing.assert_allclose(G[4, :, j], xi, atol=1e-6)
+    stale = model.workspace(q, twists=True)
+    first = stale(theta)
+    stale(theta + 1e-3)
+    with pytest.raises(RuntimeError, match="earlier evaluation"):
+        first.left(Mv, Mw)

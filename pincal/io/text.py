@@ -136,24 +136,29 @@ def freeze_field(obj: object, name: str, dtype: type | None = None) -> None:
     object.__setattr__(obj, name, arr)
 
 
-def _is_scalar(value: object) -> bool:
-    return value is None or isinstance(value, (str, int, float, bool))
+_CONTAINERS = (dict, list, tuple, np.ndarray)
 
 
-def _scalars(value: object) -> bool:
-    """Whether ``value`` is a list of scalars (one line of JSON)."""
-    return isinstance(value, (list, tuple)) and all(_is_scalar(v) for v in value)
+def _numpy(value: object) -> object:
+    """What json's encoder cannot encode itself: numpy scalars and arrays."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
 
 
 def _compact(value: object) -> str:
     """``value`` as compact strict JSON (the C encoder); NaN and infinities as ``null``."""
     try:
-        return json.dumps(value, separators=(", ", ": "), allow_nan=False)
+        return json.dumps(value, separators=(", ", ": "), allow_nan=False, default=_numpy)
     except ValueError:  # a NaN or an infinity somewhere: null, as the strict contract says
         return json.dumps(_finite(value), separators=(", ", ": "), allow_nan=False)
 
 
 def _finite(value: object) -> object:
+    if isinstance(value, np.ndarray | np.generic):
+        value = _numpy(value)
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, dict):
@@ -176,40 +181,38 @@ def json_text(value: object, indent: int = 2) -> str:
         indent: Spaces per level.
     """
     out: list[str] = []
-    _emit(_plain(value), out, 0, indent)
+    _emit(value, out, 0, indent)
     return "".join(out) + "\n"
 
 
-def _plain(value: object) -> object:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        if all(_is_scalar(v) for v in value):
-            return value
-        return [_plain(v) for v in value]
-    return value
+def _matrix(rows: list | tuple, inner: str) -> str | None:
+    """Rows of numbers a row a line, encoded at once; None unless ``rows`` is a matrix of numbers."""
+    if not all(isinstance(r, (list, tuple)) for r in rows):
+        return None
+    text = _compact(rows)
+    if '"' in text or text.count("[") != len(rows) + 1:  # a string or a deeper level: not numbers only
+        return None
+    return "[\n" + inner + text[1:-1].replace("], [", "],\n" + inner + "[")
 
 
 def _emit(value: object, out: list[str], level: int, indent: int) -> None:
     pad, inner = " " * (indent * level), " " * (indent * (level + 1))
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
     if isinstance(value, dict):
         if not value:
             out.append("{}")
             return
         out.append("{\n")
         for i, (k, v) in enumerate(value.items()):
-            out.append(f"{inner}{json.dumps(k)}: ")
+            out.append(f"{inner}{_compact(str(k))}: ")
             _emit(v, out, level + 1, indent)
             out.append(",\n" if i < len(value) - 1 else "\n")
         out.append(pad + "}")
-    elif isinstance(value, (list, tuple)) and value and not _scalars(value):
-        if all(_scalars(v) for v in value):  # a matrix: a row a line, each row by the C encoder
-            rows = [_compact(r) for r in value]
-            out.append("[\n" + inner + (",\n" + inner).join(rows) + "\n" + pad + "]")
+    elif isinstance(value, (list, tuple)) and any(isinstance(v, _CONTAINERS) for v in value):
+        matrix = _matrix(value, inner)
+        if matrix is not None:
+            out.append(matrix + "\n" + pad + "]")
             return
         out.append("[\n")
         for i, v in enumerate(value):

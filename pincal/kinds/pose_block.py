@@ -24,7 +24,7 @@ from pincal.exceptions import DataError
 from pincal.geometry.rigid import jlog3, log3
 from pincal.kinds.errors import ErrorStats, Evaluation
 from pincal.kinds.pose_set import PoseSet, find_duplicates
-from pincal.model.calibration_model import CalibrationModel, FramePrediction
+from pincal.model.calibration_model import CalibrationModel, FramePrediction, Kinematics
 
 
 def check_poses(model: CalibrationModel, poses: PoseSet) -> None:
@@ -62,6 +62,7 @@ class PoseBlock:
         self.name = name
         #: The noise the rows are divided by [m] (None: rows in metres, a pose set alone).
         self.sigma = None if sigma is None else float(sigma)
+        self._kinematics: Kinematics | None = None
 
     @property
     def data(self) -> PoseSet:
@@ -142,12 +143,18 @@ class PoseBlock:
         """
         return self._evaluator(columns, jacobian, kinematic)(np.asarray(theta, dtype=float))
 
+    def _shared_kinematics(self) -> Kinematics:
+        """Pinocchio's passes over the poses, shared by this block's workspaces (:class:`Kinematics`)."""
+        if self._kinematics is None or self._kinematics.robot is not self.model.robot:
+            self._kinematics = self.model.kinematics(self.poses.q)
+        return self._kinematics
+
     def _evaluator(
         self, columns: np.ndarray | None, jacobian: bool, kinematic: bool
     ) -> Callable[[np.ndarray], Evaluation]:
         model, poses = self.model, self.poses
         cols = np.arange(len(model.parameters)) if columns is None else np.asarray(columns, dtype=int)
-        workspace = model.workspace(poses.q, cols, twists=jacobian)
+        workspace = model.workspace(poses.q, cols, twists=jacobian, kinematics=self._shared_kinematics())
 
         def run(theta: np.ndarray) -> Evaluation:
             theta = np.asarray(theta, dtype=float)
@@ -174,17 +181,14 @@ def _pose_rows(
             a.setflags(write=False)
     if not jacobian:
         return Evaluation(residual, None, e_p, e_r)
-    G = pred.twists
-    assert G is not None
     k = 3 if poses.position_only else 6
-    J = np.empty((m, k, n))
-    np.matmul(-pred.rotation, G[:, :3, :], out=J[:, :3, :])
-    if not poses.position_only:
-        if kinematic:
-            J[:, 3:, :] = -model.length * G[:, 3:, :]
-        else:
-            A = -model.length * (jlog3(R_e, e_r) @ np.transpose(R_e, (0, 2, 1)))
-            np.matmul(A, G[:, 3:, :], out=J[:, 3:, :])
+    Mv = -pred.rotation  # d e_p = -R v
+    if poses.position_only:
+        J = pred.left(Mv, None)
+    elif kinematic:
+        J = pred.left(Mv, np.broadcast_to(-model.length * np.eye(3), (m, 3, 3)))
+    else:  # d (L e_r) = -L Jlog(R_e) R_e^T w
+        J = pred.left(Mv, -model.length * (jlog3(R_e, e_r) @ np.transpose(R_e, (0, 2, 1))))
     return Evaluation(residual, J.reshape(k * m, n), e_p, e_r)
 
 

@@ -29,16 +29,21 @@ set and column set and used by one thread (a solve makes its own).
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
 
 from pincal.exceptions import ParameterError
-from pincal.geometry.rigid import adjoint
+from pincal.geometry.linalg import one_blas_thread
 from pincal.model.chain import chain_placement, chain_transform
 from pincal.model.parameters import Motion, ParameterSet, Target, TargetKind
 from pincal.model.robot import Robot
+
+#: From how many rows a GEMM of the twists runs on one BLAS thread (below, OpenBLAS uses one anyway).
+BLAS_ROWS = 20_000
 
 #: Default characteristic length weighting rotation errors [m per rad] (docs/notation.md).
 DEFAULT_LENGTH = 0.1
@@ -78,20 +83,59 @@ class _TwistPlan:
     maps: dict[TargetKind, np.ndarray]
 
 
-@dataclass(frozen=True)
 class FramePrediction:
-    """Predicted measured frames ``T_ref_ee`` and (optionally) their body twists.
+    """Predicted measured frames ``T_ref_ee`` and (when the workspace computes them) their body twists.
 
     Attributes:
         rotation: ``R_ref_ee`` per configuration, shape ``(m, 3, 3)``.
         position: ``p_ref_ee`` per configuration, shape ``(m, 3)`` [m].
-        twists: ``G`` with ``T_ref_ee(theta + dtheta) = T_ref_ee exp6(G dtheta)``, shape
-            ``(m, 6, n_columns)`` (rows ``[v; omega]``), or None.
+
+    The twists ``G`` (``T_ref_ee(theta + dtheta) = T_ref_ee exp6(G dtheta)``, shape
+    ``(m, 6, n_columns)``, rows ``[v; omega]``) are what a residual's Jacobian is made of; most
+    residuals need only a product ``[Mv G_v; Mw G_w]`` (:meth:`left`), which is computed without
+    ``G`` (one GEMM over all configurations per group of columns). Both read the workspace's
+    buffers of this evaluation: valid until the workspace evaluates again.
     """
 
-    rotation: np.ndarray
-    position: np.ndarray
-    twists: np.ndarray | None
+    def __init__(
+        self,
+        rotation: np.ndarray,
+        position: np.ndarray,
+        left: Callable[[np.ndarray | None, np.ndarray | None], np.ndarray] | None = None,
+    ):
+        self.rotation = rotation
+        self.position = position
+        self._left = left
+        self._G: np.ndarray | None = None
+
+    def __repr__(self) -> str:
+        return f"FramePrediction({self.rotation.shape[0]} frames, twists={self._left is not None})"
+
+    @property
+    def twists(self) -> np.ndarray | None:
+        """``G``, shape ``(m, 6, n_columns)`` (None when the workspace computes no twists)."""
+        if self._left is None:
+            return None
+        if self._G is None:
+            self._G = self._left(None, None)
+        return self._G
+
+    def left(self, Mv: np.ndarray | None, Mw: np.ndarray | None) -> np.ndarray:
+        """``[Mv G_v; Mw G_w]`` per configuration, shape ``(m, kv + kw, n_columns)``.
+
+        Args:
+            Mv: ``(m, kv, 3)`` (or broadcastable) applied to the translational rows of ``G``;
+                None for none of them.
+            Mw: ``(m, kw, 3)`` applied to the rotational rows; None for none.
+
+        Raises:
+            ValueError: The workspace computes no twists, or neither factor is given.
+        """
+        if self._left is None:
+            raise ValueError("this prediction has no twists: make the workspace with twists=True")
+        if Mv is None and Mw is None:
+            raise ValueError("left(): give Mv, Mw or both")
+        return self._left(Mv, Mw)
 
 
 def _structure(ps: ParameterSet) -> tuple[object, ...]:
@@ -143,9 +187,23 @@ class CalibrationModel:
             f"parameters={self.parameters.name!r} ({len(self.parameters.free_names)} free), length={self.length})"
         )
 
-    def workspace(self, q: np.ndarray, columns: np.ndarray | None = None, twists: bool = False) -> Workspace:
-        """A workspace evaluating this model at configurations ``q`` (twists of ``columns``)."""
-        return Workspace(self, q, columns, twists)
+    def workspace(
+        self,
+        q: np.ndarray,
+        columns: np.ndarray | None = None,
+        twists: bool = False,
+        kinematics: Kinematics | None = None,
+    ) -> Workspace:
+        """A workspace evaluating this model at configurations ``q`` (twists of ``columns``).
+
+        ``kinematics`` (:meth:`kinematics` of the same ``q``) shares Pinocchio's passes with
+        other workspaces (of this model or another of the same robot).
+        """
+        return Workspace(self, q, columns, twists, kinematics)
+
+    def kinematics(self, q: np.ndarray) -> Kinematics:
+        """Pinocchio's passes over configurations ``q``, to share between workspaces (:class:`Kinematics`)."""
+        return Kinematics(self.robot, q)
 
     # -- structure ---------------------------------------------------------------------------
 
@@ -218,15 +276,19 @@ class CalibrationModel:
         self._write(model, np.asarray(theta, dtype=float))
         return model
 
-    def _write(self, model: pin.Model, theta: np.ndarray) -> None:
+    def _write(self, model: pin.Model, theta: np.ndarray) -> bytes:
+        """Write the placements of ``theta`` into ``model``; the joint placements' bytes (a cache key)."""
+        key = []
         for t in self._placements:
             if t.target.kind == TargetKind.BASE:
                 continue
             M = t.placement(theta)
             if t.target.kind == TargetKind.JOINT:
                 model.jointPlacements[t.index] = M
+                key.append(M.homogeneous.tobytes())
             else:
                 model.frames[t.index].placement = M
+        return b"".join(key)
 
     # -- evaluation --------------------------------------------------------------------------
 
@@ -316,12 +378,117 @@ class CalibrationModel:
         self._kind_rows = {kind: np.array(rows, dtype=int) for kind, rows in kinds.items()}
 
 
+_I3 = np.eye(3)
+_I3.setflags(write=False)
+
+
+def _times_constant(M: np.ndarray, X: np.ndarray, m: int) -> np.ndarray:
+    """``M_i X`` of per-pose ``M`` ``(m, k, 3)`` (or one ``(k, 3)``, or broadcast) and one ``X``: ``(m, k, c)``."""
+    M = np.asarray(M)
+    if M.ndim == 2 or (M.ndim == 3 and M.strides[0] == 0):  # one matrix for every pose
+        one = (M if M.ndim == 2 else M[0]) @ X
+        return np.broadcast_to(one, (m, *one.shape))
+    if M.flags.c_contiguous:  # one GEMM over the stacked rows
+        return (M.reshape(-1, M.shape[-1]) @ X).reshape(M.shape[0], M.shape[1], X.shape[1])
+    return M @ X
+
+
+def _times(T: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``T_i F`` of stacked ``(m, 4, 4)`` poses and one ``F``: one GEMM (new array)."""
+    return (T.reshape(-1, 4) @ F).reshape(T.shape)
+
+
+class Kinematics:
+    """Pinocchio's passes over one configuration set, kept for the next evaluation that needs them.
+
+    A pass runs ``forwardKinematics`` at every configuration and keeps the measured frame's
+    parent joint placement ``T_base_j`` (the frame is ``T_base_j F`` with ``F`` its placement in
+    the joint, one product over all configurations); a pass with the regressor keeps Pinocchio's
+    frame kinematic regressor as well. An evaluation whose joint placements are those of a kept
+    pass (the tool and the base moved, or the same point again: a solve's start after the
+    analysis, the statistics at the solution) runs no Pinocchio loop. The workspaces of one
+    residual block share one (:meth:`CalibrationModel.kinematics`); one thread at a time.
+
+    Args:
+        robot: The robot (its twin's structure; placements come with each pass).
+        q: Independent configurations, shape ``(m, nq)`` [rad or m].
+        keep: How many joint-placement passes to keep (the regressor: the last one).
+    """
+
+    def __init__(self, robot: Robot, q: np.ndarray, keep: int = 2):
+        self.robot = robot
+        self.Q = robot.expand_many(q)
+        self._data = robot.twin.createData()
+        self._keep = keep
+        self._joints: dict[bytes, np.ndarray] = {}  # joint placements -> T_base_j (m, 4, 4)
+        self._K: np.ndarray | None = None
+        self._K_key: bytes | None = None
+        self.generation = 0  # counts the regressor buffer's overwrites (a prediction's twists check it)
+        self.passes = 0  # Pinocchio loops run (for tests and benchmarks)
+
+    def __len__(self) -> int:
+        return self.Q.shape[0]
+
+    def frames(self, twin: pin.Model, fid: int, key: bytes) -> np.ndarray:
+        """``T_base_f`` at every configuration (new array), with the twin's placements (``key``: its joints')."""
+        frame = twin.frames[fid]
+        T_j = self._joints.get(key)
+        if T_j is None:
+            T_j = self._forward(twin, frame.parentJoint, key)
+        return _times(T_j, frame.placement.homogeneous)
+
+    def regressor(self, twin: pin.Model, fid: int, key: bytes) -> tuple[np.ndarray, np.ndarray]:
+        """``(T_base_f, K)``: the frame's poses and its LOCAL kinematic regressors ``(m, 6, 6 nj)``.
+
+        ``K`` is this object's buffer: valid until the next regressor pass (:attr:`generation`).
+        """
+        frame = twin.frames[fid]
+        F = frame.placement.homogeneous
+        full = key + F.tobytes()
+        if self._K_key != full or key not in self._joints:
+            m, nj = len(self), twin.njoints - 1
+            if self._K is None:
+                self._K = np.empty((m, 6, 6 * nj))
+            T_j = np.empty((m, 4, 4))
+            K, Q, data, parent = self._K, self.Q, self._data, frame.parentJoint
+            fk, reg, local, oMi = pin.forwardKinematics, pin.computeFrameKinematicRegressor, pin.LOCAL, data.oMi
+            self._K_key = None  # until the loop has finished (an exception leaves no stale key)
+            self.generation += 1
+            for i in range(m):  # the hot loop: local names, one copy of each result per configuration
+                fk(twin, data, Q[i])
+                K[i] = reg(twin, data, fid, local)
+                T_j[i] = oMi[parent].homogeneous
+            self.passes += 1
+            self._remember(key, T_j)
+            self._K_key = full
+        assert self._K is not None
+        return _times(self._joints[key], F), self._K
+
+    def _forward(self, twin: pin.Model, parent: int, key: bytes) -> np.ndarray:
+        m = len(self)
+        T_j = np.empty((m, 4, 4))
+        Q, data, fk, oMi = self.Q, self._data, pin.forwardKinematics, self._data.oMi
+        for i in range(m):
+            fk(twin, data, Q[i])
+            T_j[i] = oMi[parent].homogeneous
+        self.passes += 1
+        self._remember(key, T_j)
+        return T_j
+
+    def _remember(self, key: bytes, T_j: np.ndarray) -> None:
+        self._joints.pop(key, None)
+        self._joints[key] = T_j
+        while len(self._joints) > self._keep:
+            self._joints.pop(next(iter(self._joints)))
+
+
 class Workspace:
     """What evaluations of one model at one configuration set need: Pinocchio's ``Data`` for pincal.
 
     A copy of the twin (its placements written at each evaluation), its Pinocchio data, the
     twin configurations, the column plan of the twists and the buffers of the kinematic pass.
-    One thread at a time; a solve makes its own (:meth:`CalibrationModel.workspace`).
+    One thread at a time; a solve makes its own (:meth:`CalibrationModel.workspace`). A
+    prediction's twists read this evaluation's buffers: they are valid until the next one.
 
     Args:
         model: The calibration model.
@@ -330,86 +497,140 @@ class Workspace:
         twists: Whether evaluations compute the twists.
     """
 
-    def __init__(self, model: CalibrationModel, q: np.ndarray, columns: np.ndarray | None = None, twists: bool = False):
+    def __init__(
+        self,
+        model: CalibrationModel,
+        q: np.ndarray,
+        columns: np.ndarray | None = None,
+        twists: bool = False,
+        kinematics: Kinematics | None = None,
+    ):
         self.model = model
         self._twin = model.robot.twin.copy()
-        self._data = self._twin.createData()
-        self._Q = model.robot.expand_many(q)
+        if kinematics is not None and (kinematics.robot is not model.robot or kinematics.Q.shape[0] != len(q)):
+            raise ValueError("the kinematics passed belong to another robot or configuration set")
+        self._kinematics = kinematics if kinematics is not None else Kinematics(model.robot, q)
         n_params = len(model.parameters)
         self._cols = np.arange(n_params) if columns is None else np.asarray(columns, dtype=int)
         self._twists = bool(twists)
         self._plan = model._twist_plan(self._cols) if twists else None
         # the regressor is needed only when a joint placement moves with the columns
         self._need_K = self._plan is not None and TargetKind.JOINT in self._plan.maps
-        m = self._Q.shape[0]
-        self._H = np.empty((m, 4, 4))
-        self._K = np.empty((m, 6, 6 * (self._twin.njoints - 1))) if self._need_K else None
+        # Whether the groups of columns (joints, tool, base) are apart and cover every column:
+        # then each group's product is written in place, else they are summed into zeros.
+        self._apart = False
+        if self._plan is not None:
+            taken = [np.arange(self._cols.size)[where] for _, where in self._plan.columns.values()]
+            every = np.concatenate(taken) if taken else np.zeros(0, dtype=int)
+            self._apart = every.size == self._cols.size and np.unique(every).size == every.size
 
     def __repr__(self) -> str:
-        return f"Workspace({self._Q.shape[0]} configurations, {self._cols.size} columns, twists={self._twists})"
+        return f"Workspace({len(self._kinematics)} configurations, {self._cols.size} columns, twists={self._twists})"
 
     def forward(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(R_base_ee, p_base_ee)`` at ``theta`` (new arrays)."""
-        H = self._pass(np.asarray(theta, dtype=float), regressor=False)
+        H = self._pass(np.asarray(theta, dtype=float))
         return H[:, :3, :3].copy(), H[:, :3, 3].copy()
 
     def __call__(self, theta: np.ndarray) -> FramePrediction:
         """The predicted frames at ``theta`` (new arrays) and, if asked, their twists."""
         model = self.model
         theta = np.asarray(theta, dtype=float)
-        H = self._pass(theta, regressor=self._need_K)
+        K = None
+        if self._need_K:
+            H, K = self._kinematics.regressor(self._twin, model._fid, model._write(self._twin, theta))
+        else:
+            H = self._pass(theta)
         T_ref_base = model.base_pose(theta).inverse()
         R_ref_ee = T_ref_base.rotation @ H[:, :3, :3]
         p_ref_ee = H[:, :3, 3] @ T_ref_base.rotation.T + T_ref_base.translation
-        G = self._twist_stack(theta, R_ref_ee, p_ref_ee) if self._twists else None
-        return FramePrediction(R_ref_ee, p_ref_ee, G)
+        if not self._twists:
+            return FramePrediction(R_ref_ee, p_ref_ee)
+        assert self._plan is not None
+        blocks = model._twist_blocks(model._chains(theta), self._plan)
+        kinematics, generation = self._kinematics, self._kinematics.generation
 
-    def _pass(self, theta: np.ndarray, regressor: bool) -> np.ndarray:
-        """Pinocchio's kinematics at every configuration: ``T_base_ee`` stacked (and the regressor in ``_K``)."""
-        self.model._write(self._twin, theta)
-        model, data, fid, Q, H, K = self._twin, self._data, self.model._fid, self._Q, self._H, self._K
-        fk, frame, reg, local, oMf = (
-            pin.forwardKinematics,
-            pin.updateFramePlacement,
-            pin.computeFrameKinematicRegressor,
-            pin.LOCAL,
-            data.oMf,
-        )
-        # The hot loop: local names, one copy of each result per pose. The regressor updates
-        # data.oMf[fid] itself (it needs the frame's placement), so with it no separate
-        # updateFramePlacement is needed.
-        if not regressor or K is None:
-            for i in range(Q.shape[0]):
-                fk(model, data, Q[i])
-                H[i] = frame(model, data, fid).homogeneous
-        else:
-            for i in range(Q.shape[0]):
-                fk(model, data, Q[i])
-                K[i] = reg(model, data, fid, local)
-                H[i] = oMf[fid].homogeneous
-        return H
+        def left(Mv: np.ndarray | None, Mw: np.ndarray | None) -> np.ndarray:
+            if K is not None and generation != kinematics.generation:
+                raise RuntimeError("the twists of an earlier evaluation: the regressors have been computed again since")
+            return self._left_twists(blocks, K, R_ref_ee, p_ref_ee, Mv, Mw)
 
-    def _twist_stack(self, theta: np.ndarray, R_ref_ee: np.ndarray, p_ref_ee: np.ndarray) -> np.ndarray:
-        """Body twists of ``T_ref_ee`` per column, shape ``(m, 6, n_cols)``.
+        return FramePrediction(R_ref_ee, p_ref_ee, left)
 
-        Each group of columns is computed where it is nonzero: the joint placements' through one
-        GEMM over all poses on their columns only, the tool's as a constant, the base's through
-        the adjoint on its columns only.
+    def _pass(self, theta: np.ndarray) -> np.ndarray:
+        """``T_base_ee`` at every configuration (Pinocchio's kinematics, or a kept pass's)."""
+        return self._kinematics.frames(self._twin, self.model._fid, self.model._write(self._twin, theta))
+
+    def _left_twists(
+        self,
+        blocks: dict[TargetKind, np.ndarray],
+        K: np.ndarray | None,
+        R_ref_ee: np.ndarray,
+        p_ref_ee: np.ndarray,
+        Mv: np.ndarray | None,
+        Mw: np.ndarray | None,
+    ) -> np.ndarray:
+        """``M G`` with ``M = [Mv 0; 0 Mw]`` (identity when both are None), shape ``(m, k, n_cols)``.
+
+        ``G`` itself is never formed: per group of columns, the joint placements' is
+        ``(M K) B_J`` (``K`` the regressors, one GEMM over all poses into the group's columns),
+        the tool's ``M B_F`` and the base's ``-(M Ad(T_ref_ee^-1)) B_B`` (:meth:`CalibrationModel._twist_blocks`).
         """
-        model, plan, K = self.model, self._plan, self._K
+        plan = self._plan
         assert plan is not None
         m = R_ref_ee.shape[0]
-        nj = self._twin.njoints - 1
-        blocks = model._twist_blocks(model._chains(theta), plan)
-        G = np.zeros((m, 6, self._cols.size))
-        if TargetKind.JOINT in blocks and K is not None:
-            n, where = plan.columns[TargetKind.JOINT]
-            # One GEMM over all poses: (m*6, 6 nj) @ (6 nj, columns the joints move).
-            G[:, :, where] += (K.reshape(m * 6, 6 * nj) @ blocks[TargetKind.JOINT]).reshape(m, 6, n)
-        if TargetKind.FRAME in blocks:
-            G[:, :, plan.columns[TargetKind.FRAME][1]] += blocks[TargetKind.FRAME]
-        if TargetKind.BASE in blocks:
-            R_ee_ref = np.transpose(R_ref_ee, (0, 2, 1))
-            Ad_ee_ref = adjoint(R_ee_ref, -np.einsum("mij,mj->mi", R_ee_ref, p_ref_ee))
-            G[:, :, plan.columns[TargetKind.BASE][1]] -= Ad_ee_ref @ blocks[TargetKind.BASE]
-        return G
+        identity = Mv is None and Mw is None
+        kv = 3 if identity else (0 if Mv is None else np.shape(Mv)[-2])
+        kw = 3 if identity else (0 if Mw is None else np.shape(Mw)[-2])
+        k = kv + kw
+
+        J = (np.empty if self._apart else np.zeros)((m, k, self._cols.size))
+        J2 = J.reshape(m * k, -1)
+
+        def put(where: slice | list[int], rows: slice, term: np.ndarray) -> None:
+            if self._apart:
+                J[:, rows, where] = term
+            else:
+                J[:, rows, where] += term
+
+        v, w = slice(0, kv), slice(kv, k)
+        Mv_, Mw_ = (_I3, _I3) if identity else (Mv, Mw)
+        # tall, narrow GEMMs: two OpenBLAS threads are slower here than one
+        with one_blas_thread() if m * k >= BLAS_ROWS else contextlib.nullcontext():
+            if TargetKind.JOINT in blocks and K is not None:  # (M K) B_J
+                _, where = plan.columns[TargetKind.JOINT]
+                if identity:
+                    MK = K.reshape(m * 6, -1)
+                else:
+                    MK3 = np.empty((m, k, K.shape[2]))
+                    if Mv is not None:
+                        np.matmul(Mv, K[:, :3], out=MK3[:, v])
+                    if Mw is not None:
+                        np.matmul(Mw, K[:, 3:], out=MK3[:, w])
+                    MK = MK3.reshape(m * k, -1)
+                if self._apart and isinstance(where, slice):
+                    np.matmul(MK, blocks[TargetKind.JOINT], out=J2[:, where])
+                elif self._apart:
+                    J2[:, where] = MK @ blocks[TargetKind.JOINT]
+                else:
+                    J2[:, where] += MK @ blocks[TargetKind.JOINT]
+            if TargetKind.FRAME in blocks:  # M B_F
+                _, where = plan.columns[TargetKind.FRAME]
+                B = blocks[TargetKind.FRAME]
+                if kv:
+                    put(where, v, _times_constant(Mv_, B[:3], m))  # type: ignore[arg-type]
+                if kw:
+                    put(where, w, _times_constant(Mw_, B[3:], m))  # type: ignore[arg-type]
+            if TargetKind.BASE in blocks:
+                # -M Ad(T_ref_ee^-1) B_B with Ad(T^-1) = [R^T, -R^T [p]x; 0, R^T]:
+                # rows v: -(Mv R^T)(C - p x D), rows w: -(Mw R^T) D, for B_B = [C; D].
+                _, where = plan.columns[TargetKind.BASE]
+                B = blocks[TargetKind.BASE]
+                C, D = B[:3], B[3:]
+                Rt = np.transpose(R_ref_ee, (0, 2, 1))
+                if kv:
+                    E = C[None] - np.cross(p_ref_ee[:, None, :], D.T[None, :, :]).transpose(0, 2, 1)
+                    put(where, v, -((Rt if identity else Mv @ Rt) @ E))
+                if kw:
+                    put(where, w, -_times_constant(Rt if identity else Mw @ Rt, D, m))
+        return J
