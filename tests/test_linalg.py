@@ -47,3 +47,36 @@ def test_gram_equals_the_scaled_products():
     np.testing.assert_allclose(AtA, (A * s).T @ (A * s), rtol=1e-13)
     np.testing.assert_allclose(Atr, (A * s).T @ r, rtol=1e-13)
     np.testing.assert_allclose(gram(A, r)[0], A.T @ A, rtol=1e-13)
+
+
+def _with_singular_values(m, s, seed):
+    rng = np.random.default_rng(seed)
+    U, _ = np.linalg.qr(rng.normal(size=(m, s.size)))
+    V, _ = np.linalg.qr(rng.normal(size=(s.size, s.size)))
+    return (U * s) @ V.T
+
+
+def test_ill_conditioned_and_rank_deficient_factors_keep_their_small_singular_values():
+    """Beyond NORMAL_CONDITION the factor is a QR's: singular values down to 1e-7 relative stay exact.
+
+    The normal equations would lose them (relative error eps cond^2: 1e-2 at cond 1e7); a rank
+    deficiency stays visible at rounding level instead of failing the Cholesky or hiding in it.
+    """
+    s = np.array([1.0, 0.3, 1e-3, 1e-5, 1e-7])
+    B = _with_singular_values(3000, s, 4)
+    got = np.linalg.svd(triangular_factor(B), compute_uv=False)
+    np.testing.assert_allclose(got, s, rtol=1e-8)
+    deficient = B.copy()
+    deficient[:, 4] = deficient[:, 0] - 2 * deficient[:, 1]
+    small = np.linalg.svd(triangular_factor(deficient), compute_uv=False)[-1]
+    assert small <= 1e-13 * np.linalg.svd(deficient, compute_uv=False)[0]
+
+
+def test_well_conditioned_factor_is_the_normal_equations_cholesky():
+    """At cond <= NORMAL_CONDITION: R^T R = B^T B to rounding, singular values to eps cond^2."""
+    s = np.array([2.0, 1.0, 0.1, 1e-3])
+    B = _with_singular_values(5000, s, 5)
+    R = triangular_factor(B)
+    assert np.all(np.diag(R) > 0)  # Cholesky's signs (a QR's may be negative)
+    np.testing.assert_allclose(np.linalg.svd(R, compute_uv=False), s, rtol=1e-9)
+    np.testing.assert_allclose(R.T @ R, B.T @ B, rtol=0, atol=1e-13 * 4)
