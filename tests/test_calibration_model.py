@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from pincal.geometry.rigid import jlog3, log3, matrix_to_quat
 from pincal.kinds.pose_block import evaluate_poses
 from pincal.kinds.pose_set import PoseSet
+from pincal.model import calibration_model
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.chain import chain_jacobian, chain_placement
 from pincal.model.presets import make_preset
@@ -214,8 +215,8 @@ def test_kept_passes_give_pinocchios_frames_and_run_no_loop(robot_name, request)
         np.testing.assert_allclose(H, _frames_by_pinocchio(model, th, q), rtol=0, atol=1e-14)
 
 
-def test_left_products_are_those_of_the_twists_and_stale_twists_are_refused(ur5):
-    """``left(Mv, Mw)`` is ``[Mv G_v; Mw G_w]``, with the column groups apart or summed; old twists raise."""
+def test_left_products_are_those_of_the_twists_and_stale_twists_are_refused(ur5, monkeypatch):
+    """``left(Mv, Mw)`` is ``[Mv G_v; Mw G_w]``, with the column groups apart or summed, in chunks; old twists raise."""
     model = CalibrationModel(ur5, make_preset("placements", ur5))
     n = len(model.parameters)
     q = sample_configurations(model, 15, np.random.default_rng(2))
@@ -231,6 +232,10 @@ def test_left_products_are_those_of_the_twists_and_stale_twists_are_refused(ur5)
         np.testing.assert_allclose(pred.left(Mv, None), Mv @ G[:, :3], rtol=1e-12, atol=1e-15)
         ws._apart = False  # the groups summed into zeros (columns moving two kinds of targets)
         np.testing.assert_allclose(ws(theta).left(Mv, Mw), expected, rtol=1e-12, atol=1e-15)
+        with monkeypatch.context() as m:  # chunks of 4 configurations (the last one short)
+            m.setattr(calibration_model, "TWIST_CHUNK", 4)
+            np.testing.assert_allclose(ws(theta).left(Mv, Mw), expected, rtol=1e-12, atol=1e-15)
+            np.testing.assert_allclose(ws(theta).twists, G, rtol=1e-12, atol=1e-15)
         # G against central differences of the predicted frames: T(theta + h e_c) = T exp6(G_c h)
         h = 1e-6
         for j, c in enumerate(cols[:6]):

@@ -7,6 +7,8 @@ import logging
 import numpy as np
 import pytest
 from conftest import assert_close
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from pincal.exceptions import DataError
 from pincal.kinds.pose_set import read_pose_set, write_pose_set
@@ -82,3 +84,61 @@ def test_rotations_are_pinocchios_computed_once_and_read_only(pose_file, linkage
     assert ps.rotation is R
     with pytest.raises(ValueError, match="read-only"):
         R[0, 0, 0] = 2.0
+
+
+_CORRUPTIONS = [
+    lambda f: f,  # as written
+    lambda f: f + ",7",  # one field too many
+    lambda f: f.rsplit(",", 1)[0],  # one too few
+    lambda f: f.replace(",", ",,", 1),  # a blank field
+    lambda f: f.replace(f.split(",")[2], "nan"),  # not finite
+    lambda f: f.replace(f.split(",")[3], " 1e-3 "),  # spaces around a number
+    lambda f: f.replace(f.split(",")[3], "1_000"),  # Python's float reads it, numpy's parser does not
+    lambda f: f.replace(f.split(",")[0], '"p,1"'),  # a quoted label with a comma
+    lambda f: f.replace(f.split(",")[4], "abc"),  # not a number
+    lambda f: f + "\n",  # a blank line after it
+    lambda f: "   \n" + f,  # a whitespace line before it
+]
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    rows=st.lists(st.tuples(st.integers(0, len(_CORRUPTIONS) - 1), st.integers(0, 10**6)), min_size=1, max_size=6),
+    crlf=st.booleans(),
+    bom=st.booleans(),
+)
+def test_the_vectorised_read_is_the_precise_one(tmp_path, linkage, rows, crlf, bom, monkeypatch):
+    """Whatever the file, the one-pass reader gives the cell-by-cell reader's poses, or its very error."""
+    from pincal.kinds import pose_set
+
+    rng = np.random.default_rng(rows[0][1])
+    names = list(linkage.joint_names)
+    header = "pose," + ",".join(names) + ",x,y,z,qx,qy,qz,qw"
+    lines = [header]
+    for k, (corruption, seed) in enumerate(rows):
+        r = np.random.default_rng(seed)
+        q = r.normal(size=4)
+        q /= np.linalg.norm(q)
+        values = [*r.uniform(-1, 1, size=len(names)), *r.normal(size=3), *q]
+        lines.append(_CORRUPTIONS[corruption](f"p{k}," + ",".join(repr(float(v)) for v in values)))
+    text = ("\r\n" if crlf else "\n").join(lines) + "\n"
+    path = tmp_path / f"fuzz{rng.integers(10**9)}.csv"
+    path.write_bytes(("\ufeff" if bom else "").encode() + text.encode())
+
+    def read():
+        try:
+            return read_pose_set(path, names)
+        except DataError as exc:
+            return str(exc)
+
+    fast = read()
+    with monkeypatch.context() as m:
+        m.setattr(pose_set, "read_numeric_table", lambda *a, **k: None)
+        precise = read()
+    if isinstance(precise, str):
+        assert fast == precise
+    else:
+        assert not isinstance(fast, str), fast
+        assert fast.labels == precise.labels and fast.lines == precise.lines
+        for a, b in ((fast.q, precise.q), (fast.position, precise.position), (fast.quaternion, precise.quaternion)):
+            np.testing.assert_array_equal(a, b)

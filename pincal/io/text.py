@@ -10,6 +10,7 @@ import csv
 import io
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -82,6 +83,63 @@ def read_csv_rows(path: str | Path, what: str, expected: str) -> list[tuple[int,
     if not rows:
         raise DataError(f"empty file: expected {expected}", src)
     return rows
+
+
+@dataclass(frozen=True)
+class NumericTable:
+    """A CSV read in one vectorised pass (:func:`read_numeric_table`).
+
+    Attributes:
+        header: The header's fields (stripped).
+        lines: Each row's line number in the file, shape ``(k,)``.
+        text: Each row's first text fields (the labels), stripped.
+        values: The other fields as numbers, shape ``(k, len(header) - text columns)``.
+    """
+
+    header: list[str]
+    lines: np.ndarray
+    text: list[list[str]]
+    values: np.ndarray
+
+
+def read_numeric_table(path: str | Path, what: str, text_columns: int = 1) -> NumericTable | None:
+    """A CSV of text labels then finite numbers, read in one vectorised pass, or None.
+
+    None whenever the fast pass cannot vouch for the file (quotes, ragged or over-long rows,
+    blank, non-numeric or non-finite fields, no data rows): the caller then reads it cell by
+    cell with :func:`read_csv_rows` and :func:`parse_number`, which name the first bad row and
+    column. Numbers are parsed as Python's ``float`` parses them (correctly rounded), so both
+    paths give the same bits.
+
+    Raises:
+        DataError: What :func:`read_text` refuses (missing, binary, not UTF-8).
+    """
+    text = read_text(path, what)
+    if '"' in text:
+        return None
+    all_lines = text.split("\n")
+    numbered = [(i, line) for i, line in enumerate(all_lines, 1) if line and not line.isspace()]
+    if len(numbered) < 2 or max(len(line) for _, line in numbered) > MAX_FIELD:
+        return None
+    header = [c.strip() for c in numbered[0][1].split(",")]
+    width = len(header)
+    if width <= text_columns:
+        return None
+    fields, rest = [], []
+    for _, line in numbered[1:]:
+        parts = line.split(",", text_columns)
+        if len(parts) <= text_columns:
+            return None
+        fields.append(parts[:text_columns])
+        rest.append(parts[text_columns])
+    try:  # every row the same number of fields, every field a number: numpy's parser says
+        values = np.loadtxt(rest, delimiter=",", dtype=float, comments=None, ndmin=2, quotechar=None)
+    except ValueError:  # a ragged row, a blank or non-numeric field: the precise reader says which
+        return None
+    if values.shape != (len(rest), width - text_columns) or not np.isfinite(values).all():
+        return None
+    lines = np.array([i for i, _ in numbered[1:]])
+    return NumericTable(header, lines, [[x.strip() for x in f] for f in fields], values)
 
 
 #: Bytes read to find a CSV's header without reading the file (a header is far shorter).

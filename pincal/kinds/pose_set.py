@@ -23,7 +23,7 @@ import pinocchio as pin
 
 from pincal.exceptions import DataError, UsageError
 from pincal.geometry.rigid import matrix_to_quat, quat_to_matrix
-from pincal.io.text import parse_number, read_csv_rows
+from pincal.io.text import parse_number, read_csv_rows, read_numeric_table
 from pincal.io.transaction import write_file
 from pincal.model.calibration_model import CalibrationModel
 
@@ -228,27 +228,15 @@ def _columns(header: list[str], joint_names: Sequence[str] | None, src: str) -> 
     return file_joints, pose_cols
 
 
-def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) -> PoseSet:
-    """Read a pose-set CSV.
-
-    Args:
-        path: CSV file.
-        joint_names: Expected joint columns in model order; when given, the file must have
-            exactly these (in any order) and the result is in this order.
-
-    Raises:
-        DataError: Missing file, missing or unknown columns, non-numeric, NaN or infinite
-            values, quaternions far from unit norm (each names the file, row and column; rows
-            are the file's line numbers).
-    """
-    src = str(path)
-    t0 = time.perf_counter()
+def _read_precisely(
+    path: str | Path, joint_names: Sequence[str] | None, src: str
+) -> tuple[list[str], np.ndarray, list[str], np.ndarray, list[str], tuple[str, ...], int]:
+    """The pose set cell by cell: the first bad row and column named (``read_pose_set``'s slow path)."""
     rows = read_csv_rows(path, "pose set", "a header 'pose,<joints>,x,y,z[,qx,qy,qz,qw]'")
     level = logging.INFO if len(rows) > PROGRESS_POSES else logging.DEBUG
     log.log(level, "reading %d poses from %s ...", len(rows) - 1, src)
     header = [c.strip() for c in rows[0][1]]
     file_joints, pose_cols = _columns(header, joint_names, src)
-    has_quat = len(pose_cols) == len(POSE_COLUMNS)
     col = {c: i for i, c in enumerate(header)}
     body = rows[1:]
     if not body:
@@ -265,6 +253,38 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
             for k, name in enumerate(names):
                 values[r, k] = parse_number(row[col[name]], line, name, src)
     labels = [row[0].strip() or str(r + 1) for r, (_, row) in enumerate(body)]
+    return header, lines, labels, values, file_joints, pose_cols, level
+
+
+def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) -> PoseSet:
+    """Read a pose-set CSV.
+
+    Args:
+        path: CSV file.
+        joint_names: Expected joint columns in model order; when given, the file must have
+            exactly these (in any order) and the result is in this order.
+
+    Raises:
+        DataError: Missing file, missing or unknown columns, non-numeric, NaN or infinite
+            values, quaternions far from unit norm (each names the file, row and column; rows
+            are the file's line numbers).
+    """
+    src = str(path)
+    t0 = time.perf_counter()
+    fast = read_numeric_table(path, "pose set")
+    if fast is not None:  # one vectorised pass; the precise reader below explains a file it refuses
+        level = logging.INFO if len(fast.lines) > PROGRESS_POSES else logging.DEBUG
+        log.log(level, "reading %d poses from %s ...", len(fast.lines), src)
+        header = fast.header
+        file_joints, pose_cols = _columns(header, joint_names, src)
+        names = file_joints + list(pose_cols)
+        col = {c: i - 1 for i, c in enumerate(header)}  # the numbers start after the label
+        values = fast.values[:, [col[name] for name in names]]
+        lines = fast.lines
+        labels = [t[0] or str(r + 1) for r, t in enumerate(fast.text)]
+    else:
+        header, lines, labels, values, file_joints, pose_cols, level = _read_precisely(path, joint_names, src)
+    has_quat = len(pose_cols) == len(POSE_COLUMNS)
     # Counter, not labels.count: the latter made reading 200k poses take ten minutes
     dup_labels = sorted(x for x, k in Counter(labels).items() if k > 1)
     if dup_labels:

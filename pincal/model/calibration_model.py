@@ -45,6 +45,9 @@ from pincal.model.robot import Robot
 #: From how many rows a GEMM of the twists runs on one BLAS thread (below, OpenBLAS uses one anyway).
 BLAS_ROWS = 20_000
 
+#: Configurations per chunk of the twists' products (their temporaries fit in the cache).
+TWIST_CHUNK = 2048
+
 #: Default characteristic length weighting rotation errors [m per rad] (docs/notation.md).
 DEFAULT_LENGTH = 0.1
 
@@ -584,7 +587,47 @@ class Workspace:
         kw = 3 if identity else (0 if Mw is None else np.shape(Mw)[-2])
         k = kv + kw
 
+        if Mv is not None and np.ndim(Mv) == 2:
+            Mv = np.broadcast_to(Mv, (m, *np.shape(Mv)))
+        if Mw is not None and np.ndim(Mw) == 2:
+            Mw = np.broadcast_to(Mw, (m, *np.shape(Mw)))
         J = (np.empty if self._apart else np.zeros)((m, k, self._cols.size))
+        # Chunks of configurations: each chunk's temporaries stay in the cache (one pass over
+        # the whole set per product was memory-bound); tall, narrow GEMMs on one BLAS thread
+        # (two OpenBLAS threads are slower here than one).
+        with one_blas_thread() if m * k >= BLAS_ROWS else contextlib.nullcontext():
+            for a in range(0, m, TWIST_CHUNK):
+                c = slice(a, min(a + TWIST_CHUNK, m))
+                self._left_chunk(
+                    blocks,
+                    None if K is None else K[c],
+                    R_ref_ee[c],
+                    p_ref_ee[c],
+                    None if Mv is None else Mv[c],
+                    None if Mw is None else Mw[c],
+                    J[c],
+                    kv,
+                    identity,
+                )
+        return J
+
+    def _left_chunk(
+        self,
+        blocks: dict[TargetKind, np.ndarray],
+        K: np.ndarray | None,
+        R_ref_ee: np.ndarray,
+        p_ref_ee: np.ndarray,
+        Mv: np.ndarray | None,
+        Mw: np.ndarray | None,
+        J: np.ndarray,
+        kv: int,
+        identity: bool,
+    ) -> None:
+        """:meth:`_left_twists` on one chunk of configurations, into ``J`` (its rows of the result)."""
+        plan = self._plan
+        assert plan is not None
+        m, k = J.shape[0], J.shape[1]
+        kw = k - kv
         J2 = J.reshape(m * k, -1)
 
         def put(where: slice | list[int], rows: slice, term: np.ndarray) -> None:
@@ -595,42 +638,39 @@ class Workspace:
 
         v, w = slice(0, kv), slice(kv, k)
         Mv_, Mw_ = (_I3, _I3) if identity else (Mv, Mw)
-        # tall, narrow GEMMs: two OpenBLAS threads are slower here than one
-        with one_blas_thread() if m * k >= BLAS_ROWS else contextlib.nullcontext():
-            if TargetKind.JOINT in blocks and K is not None:  # (M K) B_J
-                _, where = plan.columns[TargetKind.JOINT]
-                if identity:
-                    MK = K.reshape(m * 6, -1)
-                else:
-                    MK3 = np.empty((m, k, K.shape[2]))
-                    if Mv is not None:
-                        np.matmul(Mv, K[:, :3], out=MK3[:, v])
-                    if Mw is not None:
-                        np.matmul(Mw, K[:, 3:], out=MK3[:, w])
-                    MK = MK3.reshape(m * k, -1)
-                if self._apart and isinstance(where, slice):
-                    np.matmul(MK, blocks[TargetKind.JOINT], out=J2[:, where])
-                elif self._apart:
-                    J2[:, where] = MK @ blocks[TargetKind.JOINT]
-                else:
-                    J2[:, where] += MK @ blocks[TargetKind.JOINT]
-            if TargetKind.FRAME in blocks:  # M B_F
-                _, where = plan.columns[TargetKind.FRAME]
-                B = blocks[TargetKind.FRAME]
-                if kv:
-                    put(where, v, _times_constant(Mv_, B[:3], m))  # type: ignore[arg-type]
-                if kw:
-                    put(where, w, _times_constant(Mw_, B[3:], m))  # type: ignore[arg-type]
-            if TargetKind.BASE in blocks:
-                # -M Ad(T_ref_ee^-1) B_B with Ad(T^-1) = [R^T, -R^T [p]x; 0, R^T]:
-                # rows v: -(Mv R^T)(C - p x D), rows w: -(Mw R^T) D, for B_B = [C; D].
-                _, where = plan.columns[TargetKind.BASE]
-                B = blocks[TargetKind.BASE]
-                C, D = B[:3], B[3:]
-                Rt = np.transpose(R_ref_ee, (0, 2, 1))
-                if kv:
-                    E = C[None] - np.cross(p_ref_ee[:, None, :], D.T[None, :, :]).transpose(0, 2, 1)
-                    put(where, v, -((Rt if identity else Mv @ Rt) @ E))
-                if kw:
-                    put(where, w, -_times_constant(Rt if identity else Mw @ Rt, D, m))
-        return J
+        if TargetKind.JOINT in blocks and K is not None:  # (M K) B_J
+            _, where = plan.columns[TargetKind.JOINT]
+            if identity:
+                MK = K.reshape(m * 6, -1)
+            else:
+                MK3 = np.empty((m, k, K.shape[2]))
+                if Mv is not None:
+                    np.matmul(Mv, K[:, :3], out=MK3[:, v])
+                if Mw is not None:
+                    np.matmul(Mw, K[:, 3:], out=MK3[:, w])
+                MK = MK3.reshape(m * k, -1)
+            if self._apart and isinstance(where, slice):
+                np.matmul(MK, blocks[TargetKind.JOINT], out=J2[:, where])
+            elif self._apart:
+                J2[:, where] = MK @ blocks[TargetKind.JOINT]
+            else:
+                J2[:, where] += MK @ blocks[TargetKind.JOINT]
+        if TargetKind.FRAME in blocks:  # M B_F
+            _, where = plan.columns[TargetKind.FRAME]
+            B = blocks[TargetKind.FRAME]
+            if kv:
+                put(where, v, _times_constant(Mv_, B[:3], m))  # type: ignore[arg-type]
+            if kw:
+                put(where, w, _times_constant(Mw_, B[3:], m))  # type: ignore[arg-type]
+        if TargetKind.BASE in blocks:
+            # -M Ad(T_ref_ee^-1) B_B with Ad(T^-1) = [R^T, -R^T [p]x; 0, R^T]:
+            # rows v: -(Mv R^T)(C - p x D), rows w: -(Mw R^T) D, for B_B = [C; D].
+            _, where = plan.columns[TargetKind.BASE]
+            B = blocks[TargetKind.BASE]
+            C, D = B[:3], B[3:]
+            Rt = np.transpose(R_ref_ee, (0, 2, 1))
+            if kv:
+                E = C[None] - np.cross(p_ref_ee[:, None, :], D.T[None, :, :]).transpose(0, 2, 1)
+                put(where, v, -((Rt if identity else Mv @ Rt) @ E))
+            if kw:
+                put(where, w, -_times_constant(Rt if identity else Mw @ Rt, D, m))
