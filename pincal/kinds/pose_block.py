@@ -143,7 +143,7 @@ class PoseBlock:
         """
         return self._evaluator(columns, jacobian, kinematic)(np.asarray(theta, dtype=float))
 
-    def _shared_kinematics(self) -> Kinematics:
+    def kinematics(self) -> Kinematics:
         """Pinocchio's passes over the poses, shared by this block's workspaces (:class:`Kinematics`)."""
         if self._kinematics is None or self._kinematics.robot is not self.model.robot:
             self._kinematics = self.model.kinematics(self.poses.q)
@@ -154,7 +154,7 @@ class PoseBlock:
     ) -> Callable[[np.ndarray], Evaluation]:
         model, poses = self.model, self.poses
         cols = np.arange(len(model.parameters)) if columns is None else np.asarray(columns, dtype=int)
-        workspace = model.workspace(poses.q, cols, twists=jacobian, kinematics=self._shared_kinematics())
+        workspace = model.workspace(poses.q, cols, twists=jacobian, kinematics=self.kinematics())
 
         def run(theta: np.ndarray) -> Evaluation:
             theta = np.asarray(theta, dtype=float)

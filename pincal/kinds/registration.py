@@ -16,11 +16,13 @@ from pincal.estimation.solvers import solve
 from pincal.geometry.rigid import kabsch, kabsch_rotation
 from pincal.kinds.pose_block import PoseBlock
 from pincal.kinds.pose_set import PoseSet
-from pincal.model.calibration_model import CalibrationModel
+from pincal.model.calibration_model import CalibrationModel, Kinematics
 from pincal.model.parameters import Kind, Motion, base_values
 
 
-def register_frames(model: CalibrationModel, poses: PoseSet, iterations: int = 8) -> dict[str, float]:
+def register_frames(
+    model: CalibrationModel, poses: PoseSet, iterations: int = 8, kinematics: Kinematics | None = None
+) -> dict[str, float]:
     """Closed-form base frame and tool (point or frame) for the kinematics of the nominal values.
 
     Alternates (i) the rotation of ``T_base_ref`` by Kabsch registration of the measured points
@@ -29,13 +31,14 @@ def register_frames(model: CalibrationModel, poses: PoseSet, iterations: int = 8
     R_base_ee t``. For full poses the tool rotation is the SO(3) (chordal) mean of
     ``R_base_ee^T R_base_ref R_meas``. Returns values
     of the base (``X .. Rz``) and tool (``tool.*``) parameters present in the set.
+    ``kinematics``: Pinocchio's passes over ``poses.q`` to share (:class:`Kinematics`).
     """
     ps = model.parameters
     tool = [p for p in ps if p.kind == Kind.TOOL]
     theta = ps.nominal.copy()
     for p in tool:
         theta[ps.index(p.name)] = p.urdf_value
-    R_base_ee, p_base_ee = model.forward(theta, poses.q)
+    R_base_ee, p_base_ee = model.workspace(poses.q, kinematics=kinematics).forward(theta)
     t = _tool_point(poses.position, p_base_ee, R_base_ee, iterations) if tool else np.zeros(3)
     T_base_ref, _ = kabsch(poses.position, p_base_ee + np.einsum("nij,j->ni", R_base_ee, t))
     values = base_values(T_base_ref)
@@ -81,10 +84,11 @@ def register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:
     data ask.
     """
     ps = model.parameters
-    start = {k: v for k, v in register_frames(model, poses).items() if k not in ps.given}
+    block = PoseBlock(model, poses)  # its kinematics serve the closed form and the polish (one Pinocchio pass)
+    start = {k: v for k, v in register_frames(model, poses, kinematics=block.kinematics()).items() if k not in ps.given}
     cols = np.array([ps.index(n) for n in ps.names if ps[n].kind in (Kind.BASE, Kind.TOOL)], dtype=int)
     theta = ps.values(start)
-    problem = Problem(ps, [PoseBlock(model, poses)], model.length)
+    problem = Problem(ps, [block], model.length)
     # base + tool are identifiable from any non-degenerate data: a plain LM polish suffices
     scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in cols), model.length)
     unbounded = np.full(cols.size, np.inf)
