@@ -463,7 +463,18 @@ class KindBlock:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Predicted ``T_ref_ee`` ``(R, p)`` at each observation's configuration and its twists over ``columns``."""
         obs = self.data
-        pred = self.model.predict_frames(theta, obs.q, columns, twists=jacobian)
+        cols = np.asarray(columns, dtype=int)
+        key = (cols.tobytes(), bool(jacobian))
+        workspaces = self.__dict__.setdefault("_workspaces", {})
+        workspace = workspaces.get(key)
+        if workspace is None or workspace.model is not self.model:  # one per columns and flag: made once
+            kinematics = self.__dict__.get("_kinematics")
+            if kinematics is None or kinematics.robot is not self.model.robot:
+                kinematics = self.__dict__["_kinematics"] = self.model.kinematics(obs.q)
+            if len(workspaces) >= 8:
+                workspaces.pop(next(iter(workspaces)))
+            workspace = workspaces[key] = self.model.workspace(obs.q, cols, jacobian, kinematics)
+        pred = workspace(theta)
         c = obs.config
         G = None if pred.twists is None else pred.twists[c]
         return pred.rotation[c], pred.position[c], G

@@ -626,51 +626,75 @@ class Workspace:
         """:meth:`_left_twists` on one chunk of configurations, into ``J`` (its rows of the result)."""
         plan = self._plan
         assert plan is not None
-        m, k = J.shape[0], J.shape[1]
-        kw = k - kv
-        J2 = J.reshape(m * k, -1)
-
-        def put(where: slice | list[int], rows: slice, term: np.ndarray) -> None:
-            if self._apart:
-                J[:, rows, where] = term
-            else:
-                J[:, rows, where] += term
-
-        v, w = slice(0, kv), slice(kv, k)
-        Mv_, Mw_ = (_I3, _I3) if identity else (Mv, Mw)
-        if TargetKind.JOINT in blocks and K is not None:  # (M K) B_J
-            _, where = plan.columns[TargetKind.JOINT]
-            if identity:
-                MK = K.reshape(m * 6, -1)
-            else:
-                MK3 = np.empty((m, k, K.shape[2]))
-                if Mv is not None:
-                    np.matmul(Mv, K[:, :3], out=MK3[:, v])
-                if Mw is not None:
-                    np.matmul(Mw, K[:, 3:], out=MK3[:, w])
-                MK = MK3.reshape(m * k, -1)
-            if self._apart and isinstance(where, slice):
-                np.matmul(MK, blocks[TargetKind.JOINT], out=J2[:, where])
-            elif self._apart:
-                J2[:, where] = MK @ blocks[TargetKind.JOINT]
-            else:
-                J2[:, where] += MK @ blocks[TargetKind.JOINT]
+        out = _Out(J, kv, identity, self._apart, (_I3, _I3) if identity else (Mv, Mw))
+        if TargetKind.JOINT in blocks and K is not None:
+            out.joints(K, blocks[TargetKind.JOINT], plan.columns[TargetKind.JOINT][1])
         if TargetKind.FRAME in blocks:  # M B_F
-            _, where = plan.columns[TargetKind.FRAME]
-            B = blocks[TargetKind.FRAME]
-            if kv:
-                put(where, v, _times_constant(Mv_, B[:3], m))  # type: ignore[arg-type]
-            if kw:
-                put(where, w, _times_constant(Mw_, B[3:], m))  # type: ignore[arg-type]
+            B, where = blocks[TargetKind.FRAME], plan.columns[TargetKind.FRAME][1]
+            if out.kv:
+                out.put(where, out.v, _times_constant(out.Mv, B[:3], out.m))
+            if out.kw:
+                out.put(where, out.w, _times_constant(out.Mw, B[3:], out.m))
         if TargetKind.BASE in blocks:
-            # -M Ad(T_ref_ee^-1) B_B with Ad(T^-1) = [R^T, -R^T [p]x; 0, R^T]:
-            # rows v: -(Mv R^T)(C - p x D), rows w: -(Mw R^T) D, for B_B = [C; D].
-            _, where = plan.columns[TargetKind.BASE]
-            B = blocks[TargetKind.BASE]
-            C, D = B[:3], B[3:]
-            Rt = np.transpose(R_ref_ee, (0, 2, 1))
-            if kv:
-                E = C[None] - np.cross(p_ref_ee[:, None, :], D.T[None, :, :]).transpose(0, 2, 1)
-                put(where, v, -((Rt if identity else Mv @ Rt) @ E))
-            if kw:
-                put(where, w, -_times_constant(Rt if identity else Mw @ Rt, D, m))
+            out.base(R_ref_ee, p_ref_ee, blocks[TargetKind.BASE], plan.columns[TargetKind.BASE][1])
+
+
+class _Out:
+    """One chunk's rows ``J`` of ``M G`` being written, group of columns by group."""
+
+    def __init__(self, J: np.ndarray, kv: int, identity: bool, apart: bool, M: tuple):
+        self.J, self.m, self.k, self.kv = J, J.shape[0], J.shape[1], kv
+        self.kw = self.k - kv
+        self.v, self.w = slice(0, kv), slice(kv, self.k)
+        self.identity, self.apart = identity, apart
+        self.Mv, self.Mw = M
+
+    def put(self, where: slice | list[int], rows: slice, term: np.ndarray) -> None:
+        if self.apart:
+            self.J[:, rows, where] = term
+        else:
+            self.J[:, rows, where] += term
+
+    def joints(self, K: np.ndarray, B: np.ndarray, where: slice | list[int]) -> None:
+        """``M K B_J``: the GEMM first when it has fewer columns than ``K`` (joint offsets), else ``(M K) B_J``."""
+        m, k = self.m, self.k
+        if B.shape[1] < K.shape[2]:
+            G = (K.reshape(m * 6, -1) @ B).reshape(m, 6, -1)
+            if self.kv:
+                self.put(where, self.v, G[:, :3] if self.identity else self.Mv @ G[:, :3])
+            if self.kw:
+                self.put(where, self.w, G[:, 3:] if self.identity else self.Mw @ G[:, 3:])
+            return
+        if self.identity:
+            MK = K.reshape(m * 6, -1)
+        else:
+            MK3 = np.empty((m, k, K.shape[2]))
+            if self.kv:
+                np.matmul(self.Mv, K[:, :3], out=MK3[:, self.v])
+            if self.kw:
+                np.matmul(self.Mw, K[:, 3:], out=MK3[:, self.w])
+            MK = MK3.reshape(m * k, -1)
+        J2 = self.J.reshape(m * k, -1)
+        if self.apart and isinstance(where, slice):
+            np.matmul(MK, B, out=J2[:, where])
+        elif self.apart:
+            J2[:, where] = MK @ B
+        else:
+            J2[:, where] += MK @ B
+
+    def base(self, R_ref_ee: np.ndarray, p_ref_ee: np.ndarray, B: np.ndarray, where: slice | list[int]) -> None:
+        """``-M Ad(T_ref_ee^-1) B_B`` with ``Ad(T^-1) = [R^T, -R^T [p]x; 0, R^T]``.
+
+        Rows v: ``-(Mv R^T)(C - p x D)``, rows w: ``-(Mw R^T) D``, for ``B_B = [C; D]``.
+        """
+        C, D = B[:3], B[3:]
+        Rt = np.transpose(R_ref_ee, (0, 2, 1))
+        if self.kv:
+            E = np.empty((self.m, 3, D.shape[1]))  # C - p x D, column by column
+            p0, p1, p2 = p_ref_ee[:, 0, None], p_ref_ee[:, 1, None], p_ref_ee[:, 2, None]
+            E[:, 0] = C[0] - (p1 * D[2] - p2 * D[1])
+            E[:, 1] = C[1] - (p2 * D[0] - p0 * D[2])
+            E[:, 2] = C[2] - (p0 * D[1] - p1 * D[0])
+            self.put(where, self.v, -((Rt if self.identity else self.Mv @ Rt) @ E))
+        if self.kw:
+            self.put(where, self.w, -_times_constant(Rt if self.identity else self.Mw @ Rt, D, self.m))

@@ -49,21 +49,36 @@ def motion(kind: Motion | str, value: float) -> pin.SE3:
 @lru_cache(maxsize=4096)
 def _chain(kinds: tuple[Motion, ...], values: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     # Placement (R, p) and body Jacobian of a chain; cached because most targets keep their
-    # values between the evaluations of a solve (fixed parameters, the nominal start).
+    # values between the evaluations of a solve (fixed parameters, the nominal start). In
+    # Python floats: 3 x 3 numpy products cost microseconds each, and a solve runs this per
+    # target per evaluation.
     n = len(kinds)
-    G = np.zeros((6, n))
-    Rt, pt = np.eye(3), np.zeros(3)  # tail M_{k+1} ... M_n
+    G = [[0.0] * n for _ in range(6)]
+    R = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]  # tail M_{k+1} ... M_n
+    p = [0.0, 0.0, 0.0]
     for k in range(n - 1, -1, -1):
-        # Ad(tail^-1) xi = [Rt^T (v + w x pt) ; Rt^T w]  (tail^-1 = (Rt^T, -Rt^T pt))
-        xi = _TWISTS[kinds[k]]
-        v, w = xi[:3], xi[3:]
-        G[:3, k] = Rt.T @ (v + np.cross(w, pt))
-        G[3:, k] = Rt.T @ w
-        Rk, pk = _motion_rt(kinds[k], values[k])
-        Rt, pt = Rk @ Rt, Rk @ pt + pk
-    for a in (Rt, pt, G):
-        a.setflags(write=False)
-    return Rt, pt, G
+        kind, a = kinds[k], kinds[k].axis
+        # Ad(tail^-1) xi = [R^T (v + w x p) ; R^T w]: columns of R^T are the rows of R
+        if kind.is_translation:  # v = e_a, w = 0
+            for r in range(3):
+                G[r][k] = R[a][r]
+            p[a] += values[k]
+        else:  # v = 0, w = e_a: w x p, then the rotation about axis a applied to the tail
+            c = [0.0, 0.0, 0.0]
+            i, j = (a + 1) % 3, (a + 2) % 3
+            c[i], c[j] = -p[j], p[i]
+            for r in range(3):
+                G[r][k] = c[0] * R[0][r] + c[1] * R[1][r] + c[2] * R[2][r]
+                G[3 + r][k] = R[a][r]
+            co, si = math.cos(values[k]), math.sin(values[k])
+            Ri, Rj = R[i], R[j]
+            R[i] = [co * x - si * y for x, y in zip(Ri, Rj, strict=True)]
+            R[j] = [si * x + co * y for x, y in zip(Ri, Rj, strict=True)]
+            p[i], p[j] = co * p[i] - si * p[j], si * p[i] + co * p[j]
+    Rt, pt, Gt = np.array(R), np.array(p), np.array(G).reshape(6, n)
+    for arr in (Rt, pt, Gt):
+        arr.setflags(write=False)
+    return Rt, pt, Gt
 
 
 def _key(kinds: Sequence[Motion], values: Sequence[float]) -> tuple[tuple[Motion, ...], tuple[float, ...]]:

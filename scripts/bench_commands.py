@@ -1,0 +1,205 @@
+"""Whole commands of two pincal installations side by side: interleaved processes, medians and ratios.
+
+Each command line runs as a fresh process with installation A's ``pincal`` and with B's, in
+turn (A B A B ..., after one warm-up pair); wall time (a monotonic clock around the child), CPU
+time and peak RSS (``os.wait4``) per run; the medians, and the median of the per-pair ratios
+A / B (pairing keeps a ratio meaningful when the shared machine's speed drifts). The commands
+read the data files this script writes first (pose sets of 60, 6,000 and 60,000 UR5 poses, a
+plane-contact set, TIAGo's motion-capture days when ``../shared/data/tiago`` is there) and write
+their outputs into a scratch folder, one per installation.
+
+Usage::
+
+    python scripts/bench_commands.py A/bin/pincal B/bin/pincal [--repeats 5] [--only 60k]
+
+Installations are compared as installed (``pip install .``: byte-compiled modules); an
+editable install compiles changed sources on its first run (the warm-up pair absorbs it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+TIAGO = Path(__file__).resolve().parents[2] / "shared" / "data" / "tiago"
+
+
+def _data(folder: Path, pincal: str) -> dict[str, Path]:
+    """The inputs, simulated with installation ``pincal`` (seeded: the same files for A and B)."""
+    files: dict[str, Path] = {}
+    folder.mkdir(parents=True, exist_ok=True)
+    for n in (60, 6000, 60000):
+        out = folder / f"ur5_{n}"
+        if not out.exists():
+            subprocess.run(
+                [
+                    pincal,
+                    "-q",
+                    "simulate",
+                    "--robot",
+                    "ur5",
+                    "--kind",
+                    "pose",
+                    "--poses",
+                    str(n),
+                    "--seed",
+                    "1",
+                    "--out",
+                    out,
+                ],
+                check=True,
+            )
+        files[f"ur5_{n}"] = out / "identification.csv"
+        files[f"ur5_{n}_verify"] = out / "verification.csv"
+    plane = folder / "ur5_plane"
+    if not plane.exists():
+        subprocess.run(
+            [
+                pincal,
+                "-q",
+                "simulate",
+                "--robot",
+                "ur5",
+                "--kind",
+                "plane",
+                "--poses",
+                "60",
+                "--seed",
+                "1",
+                "--out",
+                plane,
+            ],
+            check=True,
+        )
+    files["plane"] = plane / "identification.csv"
+    files["plane_verify"] = plane / "verification_poses.csv"
+    day = TIAGO / "qualisys_2021-11-26_static_postures.csv"
+    if day.exists():
+        files["tiago"] = folder / "tiago_train.csv"
+        if not files["tiago"].exists():
+            subprocess.run([pincal, "-q", "import-mocap", day, "-o", files["tiago"], "--points", "1,2,3,4"], check=True)
+    return files
+
+
+def _commands(files: dict[str, Path], out: str) -> dict[str, list[str]]:
+    ur5 = ["--robot", "ur5"]
+    cmds = {
+        "demo": ["demo", "--out", f"{out}/demo"],
+        "60 poses placements --json": [
+            "calibrate",
+            files["ur5_60"],
+            "--verify",
+            files["ur5_60_verify"],
+            *ur5,
+            "--preset",
+            "placements",
+            "--json",
+            f"{out}/r60.json",
+        ],
+        "60 poses auto": ["calibrate", files["ur5_60"], *ur5],
+        "6k poses placements --json": [
+            "calibrate",
+            files["ur5_6000"],
+            *ur5,
+            "--preset",
+            "placements",
+            "--json",
+            f"{out}/r6k.json",
+        ],
+        "60k poses placements": ["calibrate", files["ur5_60000"], *ur5, "--preset", "placements"],
+        "60k poses placements --json": [
+            "calibrate",
+            files["ur5_60000"],
+            *ur5,
+            "--preset",
+            "placements",
+            "--json",
+            f"{out}/r60k.json",
+        ],
+        "60k poses offsets": ["calibrate", files["ur5_60000"], *ur5, "--preset", "offsets"],
+        "plane contacts": ["calibrate", files["plane"], "--verify", files["plane_verify"], *ur5, "--preset", "offsets"],
+        "simulate 6000": ["simulate", *ur5, "--poses", "6000", "--seed", "2", "--out", f"{out}/sim"],
+        "design 2000": ["design", *ur5, "--candidates", "2000", "--select", "30", "-o", f"{out}/design.csv"],
+    }
+    if TIAGO.is_dir():
+        train = TIAGO / "tiago_train.csv"
+        if train.exists():
+            cmds["tiago auto"] = [
+                "calibrate",
+                train,
+                "--robot",
+                TIAGO / "tiago_48_schunk.urdf",
+                "--frame",
+                "arm_7_link",
+            ]
+    return {k: [str(x) for x in v] for k, v in cmds.items()}
+
+
+def _run(argv: list[str]) -> tuple[float, float, float, int]:
+    """(wall s, cpu s, peak MiB, exit status) of one process."""
+    t0 = time.monotonic()
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.monotonic() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024, proc.returncode
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("a", help="installation A's pincal executable")
+    parser.add_argument("b", help="installation B's pincal executable (the baseline)")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--only", nargs="*", help="run only the commands whose name contains one of these")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="pincal-bench-") as tmp:
+        root = Path(tmp)
+        files = _data(root / "data", args.b)
+        print(
+            f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"{platform.platform()}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"
+        )
+        for name in ("a", "b"):
+            version = subprocess.run([getattr(args, name), "--version"], capture_output=True, text=True).stdout.strip()
+            print(f"{name.upper()}: {getattr(args, name)} ({version})")
+        print(
+            f"interleaved A B pairs: {args.repeats} after one warm-up pair; medians; ratio = median of A/B per pair\n"
+        )
+        print("| command | A wall [s] | B wall [s] | A/B wall | A/B cpu | A peak [MiB] | B peak [MiB] |")
+        print("|---|---:|---:|---:|---:|---:|---:|")
+        cmds_a, cmds_b = _commands(files, str(root / "out_a")), _commands(files, str(root / "out_b"))
+        for name in cmds_a:
+            if args.only and not any(o in name for o in args.only):
+                continue
+            for sub in ("out_a", "out_b"):
+                (root / sub).mkdir(exist_ok=True)
+            a_cmd, b_cmd = [args.a, "-q", *cmds_a[name]], [args.b, "-q", *cmds_b[name]]
+            runs: list[tuple[tuple[float, float, float, int], tuple[float, float, float, int]]] = []
+            for k in range(args.repeats + 1):
+                pair = (_run(a_cmd), _run(b_cmd))
+                if k:
+                    runs.append(pair)
+            bad = {r[3] for pair in runs for r in pair} - {0}
+            med = statistics.median
+            row = [
+                name,
+                f"{med(a[0] for a, _ in runs):.3f}",
+                f"{med(b[0] for _, b in runs):.3f}",
+                f"{med(a[0] / b[0] for a, b in runs):.2f}",
+                f"{med(a[1] / b[1] for a, b in runs):.2f}",
+                f"{med(a[2] for a, _ in runs):.0f}",
+                f"{med(b[2] for _, b in runs):.0f}",
+            ]
+            print("| " + " | ".join(row) + " |" + (f"  exit {sorted(bad)}" if bad else ""), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
