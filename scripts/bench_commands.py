@@ -31,11 +31,11 @@ from pathlib import Path
 TIAGO = Path(__file__).resolve().parents[2] / "shared" / "data" / "tiago"
 
 
-def _data(folder: Path, pincal: str) -> dict[str, Path]:
+def _data(folder: Path, pincal: str, sizes: tuple[int, ...]) -> dict[str, Path]:
     """The inputs, simulated with installation ``pincal`` (seeded: the same files for A and B)."""
     files: dict[str, Path] = {}
     folder.mkdir(parents=True, exist_ok=True)
-    for n in (60, 6000, 60000):
+    for n in sizes:
         out = folder / f"ur5_{n}"
         if not out.exists():
             subprocess.run(
@@ -90,55 +90,56 @@ def _data(folder: Path, pincal: str) -> dict[str, Path]:
 
 def _commands(files: dict[str, Path], out: str) -> dict[str, list[str]]:
     ur5 = ["--robot", "ur5"]
-    cmds = {
+    cmds: dict[str, list] = {
         "demo": ["demo", "--out", f"{out}/demo"],
         "60 poses placements --json": [
             "calibrate",
-            files["ur5_60"],
+            files.get("ur5_60"),
             "--verify",
-            files["ur5_60_verify"],
+            files.get("ur5_60_verify"),
             *ur5,
             "--preset",
             "placements",
             "--json",
             f"{out}/r60.json",
         ],
-        "60 poses auto": ["calibrate", files["ur5_60"], *ur5],
+        "60 poses auto": ["calibrate", files.get("ur5_60"), *ur5],
         "6k poses placements --json": [
             "calibrate",
-            files["ur5_6000"],
+            files.get("ur5_6000"),
             *ur5,
             "--preset",
             "placements",
             "--json",
             f"{out}/r6k.json",
         ],
-        "60k poses placements": ["calibrate", files["ur5_60000"], *ur5, "--preset", "placements"],
+        "60k poses placements": ["calibrate", files.get("ur5_60000"), *ur5, "--preset", "placements"],
         "60k poses placements --json": [
             "calibrate",
-            files["ur5_60000"],
+            files.get("ur5_60000"),
             *ur5,
             "--preset",
             "placements",
             "--json",
             f"{out}/r60k.json",
         ],
-        "60k poses offsets": ["calibrate", files["ur5_60000"], *ur5, "--preset", "offsets"],
-        "plane contacts": ["calibrate", files["plane"], "--verify", files["plane_verify"], *ur5, "--preset", "offsets"],
+        "60k poses offsets": ["calibrate", files.get("ur5_60000"), *ur5, "--preset", "offsets"],
+        "plane contacts": [
+            "calibrate",
+            files.get("plane"),
+            "--verify",
+            files.get("plane_verify"),
+            *ur5,
+            "--preset",
+            "offsets",
+        ],
         "simulate 6000": ["simulate", *ur5, "--poses", "6000", "--seed", "2", "--out", f"{out}/sim"],
         "design 2000": ["design", *ur5, "--candidates", "2000", "--select", "30", "-o", f"{out}/design.csv"],
     }
-    if TIAGO.is_dir():
-        train = TIAGO / "tiago_train.csv"
-        if train.exists():
-            cmds["tiago auto"] = [
-                "calibrate",
-                train,
-                "--robot",
-                TIAGO / "tiago_48_schunk.urdf",
-                "--frame",
-                "arm_7_link",
-            ]
+    if "tiago" in files:
+        urdf = TIAGO / "tiago_48_schunk.urdf"
+        cmds["tiago auto"] = ["calibrate", files["tiago"], "--robot", urdf, "--frame", "arm_7_link"]
+    cmds = {k: v for k, v in cmds.items() if None not in v}  # inputs of sizes not made (--quick)
     return {k: [str(x) for x in v] for k, v in cmds.items()}
 
 
@@ -158,10 +159,11 @@ def main() -> int:
     parser.add_argument("b", help="installation B's pincal executable (the baseline)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--only", nargs="*", help="run only the commands whose name contains one of these")
+    parser.add_argument("--quick", action="store_true", help="60-pose inputs only (a smoke run)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="pincal-bench-") as tmp:
         root = Path(tmp)
-        files = _data(root / "data", args.b)
+        files = _data(root / "data", args.b, (60,) if args.quick else (60, 6000, 60000))
         print(
             f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
             f"{platform.platform()}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import lsq_linear
 
-from pincal.estimation.solvers import solve
+from pincal.estimation.solvers import bounded_minimum, solve
 from pincal.exceptions import UsageError
 
 METHODS = ["lm", "trf"]
@@ -195,3 +197,32 @@ def test_a_loop_that_ends_at_its_start_reports_the_point_it_evaluated(linkage):
     sol = levenberg_marquardt(fun, x0, scale, None, None, 100, gtol=1e30)
     assert sol.status == "gradient" and sol.iterations == 1
     np.testing.assert_array_equal(sol.x, x0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    centre=st.floats(-50, 50),
+    width=st.floats(1e-3, 100),
+    shape=st.sampled_from(["quadratic", "quartic", "abs", "nll", "flat", "edge"]),
+    xatol=st.sampled_from([1e-6, 1e-5, 1e-3]),
+)
+def test_bounded_minimum_is_scipys_bounded_brent_to_the_bit(centre, width, shape, xatol):
+    """bounded_minimum takes every step of scipy's minimize_scalar(method="bounded"): the same x."""
+    from scipy.optimize import minimize_scalar
+
+    lo, hi = centre - width, centre + 0.7 * width
+    c = np.linspace(-1, 1, 7)
+    lam = np.exp(np.linspace(-3, 3, 7))
+    functions = {
+        "quadratic": lambda x: (x - centre - 0.1 * width) ** 2,
+        "quartic": lambda x: (x - centre) ** 4 - (x - centre) ** 2,
+        "abs": lambda x: abs(x - centre - 0.3 * width),
+        "nll": lambda x: float(
+            0.5 * np.sum(np.log(1e-6 + np.exp(x / 10) / lam) + c**2 / (1e-6 + np.exp(x / 10) / lam))
+        ),
+        "flat": lambda x: 1.0,
+        "edge": lambda x: x,
+    }
+    f = functions[shape]
+    ref = minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": xatol}).x
+    assert bounded_minimum(f, lo, hi, xatol=xatol) == ref

@@ -41,6 +41,7 @@ import numpy as np
 
 from pincal.estimation.options import DEFAULT_SAMPLES, DEFAULT_SEED
 from pincal.estimation.problem import Problem
+from pincal.estimation.solvers import bounded_minimum
 from pincal.exceptions import DataError
 from pincal.io.text import parse_number, read_csv_rows
 from pincal.kinds import registry
@@ -199,9 +200,8 @@ def type2_kappa(c: np.ndarray, lam: np.ndarray, sigma2: float) -> float:
 
     lo = np.log(sigma2 * lam.min() * 1e-8)
     hi = np.log(sigma2 * lam.max() * 1e8)
-    from scipy.optimize import minimize_scalar  # here: a plain calibration does not import scipy
-
-    return float(np.exp(minimize_scalar(nll, bounds=(lo, hi), method="bounded", options={"xatol": 1e-6}).x))
+    # scipy's bounded Brent step for step, without importing scipy.optimize (0.4 s)
+    return float(np.exp(bounded_minimum(nll, float(lo), float(hi), xatol=1e-6)))
 
 
 def workspace_prior(

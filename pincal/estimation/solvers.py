@@ -40,6 +40,7 @@ stall (no acceptable step with a huge damping) is reported as not converged.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -365,3 +366,84 @@ def solve(
     if method == "trf":
         return trust_region(fun, x0, scale, lower, upper, loss, f_scale, max_iterations)
     raise UsageError(f"unknown method {method!r}: expected auto, {', '.join(METHODS)}")
+
+
+def bounded_minimum(
+    f: Callable[[float], float], lo: float, hi: float, xatol: float = 1e-5, maxiter: int = 500
+) -> float:
+    """The minimiser of a scalar ``f`` on ``[lo, hi]``: Brent's bounded method (``fminbound``).
+
+    Step for step the algorithm of ``scipy.optimize.minimize_scalar(method="bounded")`` (scipy,
+    BSD-3-Clause; golden-section steps and parabolic fits, the same tolerances, the same
+    arithmetic), so that its result is scipy's to the bit, without importing ``scipy.optimize``
+    (0.4 s, a tenth of a small calibration). ``tests/test_solvers.py`` checks the equality.
+    """
+    if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+        raise ValueError(f"bounded_minimum: need finite lo <= hi, got [{lo}, {hi}]")
+    sqrt_eps = math.sqrt(2.2e-16)
+    golden_mean = 0.5 * (3.0 - math.sqrt(5.0))
+    a, b = lo, hi
+    fulc = a + golden_mean * (b - a)
+    nfc, xf = fulc, fulc
+    rat = e = 0.0
+    x = xf
+    fx = f(x)
+    num = 1
+    ffulc = fnfc = fx
+    xm = 0.5 * (a + b)
+    tol1 = sqrt_eps * abs(xf) + xatol / 3.0
+    tol2 = 2.0 * tol1
+    while abs(xf - xm) > (tol2 - 0.5 * (b - a)):
+        golden = True
+        if abs(e) > tol1:  # a parabolic fit
+            golden = False
+            r = (xf - nfc) * (fx - ffulc)
+            q = (xf - fulc) * (fx - fnfc)
+            p = (xf - fulc) * q - (xf - nfc) * r
+            q = 2.0 * (q - r)
+            if q > 0.0:
+                p = -p
+            q = abs(q)
+            r = e
+            e = rat
+            if abs(p) < abs(0.5 * q * r) and p > q * (a - xf) and p < q * (b - xf):  # the parabola is acceptable
+                rat = (p + 0.0) / q
+                x = xf + rat
+                if (x - a) < tol2 or (b - x) < tol2:
+                    rat = tol1 * (_sign(xm - xf) + (xm - xf == 0))
+            else:
+                golden = True
+        if golden:  # a golden-section step
+            e = a - xf if xf >= xm else b - xf
+            rat = golden_mean * e
+        x = xf + (_sign(rat) + (rat == 0)) * max(abs(rat), tol1)
+        fu = f(x)
+        num += 1
+        if fu <= fx:
+            if x >= xf:
+                a = xf
+            else:
+                b = xf
+            fulc, ffulc = nfc, fnfc
+            nfc, fnfc = xf, fx
+            xf, fx = x, fu
+        else:
+            if x < xf:
+                a = x
+            else:
+                b = x
+            if fu <= fnfc or nfc == xf:
+                fulc, ffulc = nfc, fnfc
+                nfc, fnfc = x, fu
+            elif fu <= ffulc or fulc == xf or fulc == nfc:
+                fulc, ffulc = x, fu
+        xm = 0.5 * (a + b)
+        tol1 = sqrt_eps * abs(xf) + xatol / 3.0
+        tol2 = 2.0 * tol1
+        if num >= maxiter:
+            break
+    return xf
+
+
+def _sign(x: float) -> float:
+    return float(np.sign(x))
