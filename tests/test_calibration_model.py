@@ -230,7 +230,7 @@ def test_left_products_are_those_of_the_twists_and_stale_twists_are_refused(ur5,
         expected = np.concatenate([Mv @ G[:, :3], Mw @ G[:, 3:]], axis=1)
         np.testing.assert_allclose(pred.left(Mv, Mw), expected, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(pred.left(Mv, None), Mv @ G[:, :3], rtol=1e-12, atol=1e-15)
-        ws._apart = False  # the groups summed into zeros (columns moving two kinds of targets)
+        ws._set_groups(apart=False)  # the groups summed into zeros (columns moving two kinds of targets)
         np.testing.assert_allclose(ws(theta).left(Mv, Mw), expected, rtol=1e-12, atol=1e-15)
         with monkeypatch.context() as m:  # chunks of 4 configurations (the last one short)
             m.setattr(calibration_model, "TWIST_CHUNK", 4)

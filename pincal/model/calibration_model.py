@@ -521,11 +521,40 @@ class Workspace:
         self._need_K = self._plan is not None and TargetKind.JOINT in self._plan.maps
         # Whether the groups of columns (joints, tool, base) are apart and cover every column:
         # then each group's product is written in place, else they are summed into zeros.
-        self._apart = False
+        apart = False
         if self._plan is not None:
-            taken = [np.arange(self._cols.size)[where] for _, where in self._plan.columns.values()]
-            every = np.concatenate(taken) if taken else np.zeros(0, dtype=int)
-            self._apart = every.size == self._cols.size and np.unique(every).size == every.size
+            every = self._group_columns()
+            apart = every.size == self._cols.size and np.unique(every).size == every.size
+        self._set_groups(apart)
+
+    def _group_columns(self) -> np.ndarray:
+        """The columns' positions, group by group (joints, tool, base: the plan's order)."""
+        assert self._plan is not None
+        taken = [np.arange(self._cols.size)[where] for _, where in self._plan.columns.values()]
+        return np.concatenate(taken) if taken else np.zeros(0, dtype=int)
+
+    def _set_groups(self, apart: bool) -> None:
+        """Where each group of columns writes.
+
+        ``apart``: the groups (joints, tool, base) move different columns and cover them all;
+        each group's product is then written, not summed into zeros. Groups scattered among the
+        columns (a subset of the parameters) then write consecutive columns of a chunk in group
+        order, put in column order at once (numpy's assignment through a list of columns was the
+        slowest step).
+        """
+        self._apart = apart
+        self._grouped: dict[TargetKind, slice | list[int]] = {}
+        self._inverse: np.ndarray | None = None  # group order -> column order, when they differ
+        if self._plan is None:
+            return
+        self._grouped = {kind: where for kind, (_, where) in self._plan.columns.items()}
+        every = self._group_columns()
+        if apart and not np.array_equal(every, np.arange(every.size)):
+            start, self._grouped = 0, {}
+            for kind, (n, _) in self._plan.columns.items():
+                self._grouped[kind] = slice(start, start + n)
+                start += n
+            self._inverse = np.argsort(every)
 
     def __repr__(self) -> str:
         return f"Workspace({len(self._kinematics)} configurations, {self._cols.size} columns, twists={self._twists})"
@@ -596,8 +625,10 @@ class Workspace:
         # the whole set per product was memory-bound); tall, narrow GEMMs on one BLAS thread
         # (two OpenBLAS threads are slower here than one).
         with one_blas_thread() if m * k >= BLAS_ROWS else contextlib.nullcontext():
+            scratch = None if self._inverse is None else np.empty((min(TWIST_CHUNK, m), k, self._cols.size))
             for a in range(0, m, TWIST_CHUNK):
                 c = slice(a, min(a + TWIST_CHUNK, m))
+                out = J[c] if scratch is None else scratch[: c.stop - c.start]
                 self._left_chunk(
                     blocks,
                     None if K is None else K[c],
@@ -605,10 +636,12 @@ class Workspace:
                     p_ref_ee[c],
                     None if Mv is None else Mv[c],
                     None if Mw is None else Mw[c],
-                    J[c],
+                    out,
                     kv,
                     identity,
                 )
+                if scratch is not None:
+                    np.take(out, self._inverse, axis=2, out=J[c])  # type: ignore[arg-type]
         return J
 
     def _left_chunk(
@@ -628,15 +661,15 @@ class Workspace:
         assert plan is not None
         out = _Out(J, kv, identity, self._apart, (_I3, _I3) if identity else (Mv, Mw))
         if TargetKind.JOINT in blocks and K is not None:
-            out.joints(K, blocks[TargetKind.JOINT], plan.columns[TargetKind.JOINT][1])
+            out.joints(K, blocks[TargetKind.JOINT], self._grouped[TargetKind.JOINT])
         if TargetKind.FRAME in blocks:  # M B_F
-            B, where = blocks[TargetKind.FRAME], plan.columns[TargetKind.FRAME][1]
+            B, where = blocks[TargetKind.FRAME], self._grouped[TargetKind.FRAME]
             if out.kv:
                 out.put(where, out.v, _times_constant(out.Mv, B[:3], out.m))
             if out.kw:
                 out.put(where, out.w, _times_constant(out.Mw, B[3:], out.m))
         if TargetKind.BASE in blocks:
-            out.base(R_ref_ee, p_ref_ee, blocks[TargetKind.BASE], plan.columns[TargetKind.BASE][1])
+            out.base(R_ref_ee, p_ref_ee, blocks[TargetKind.BASE], self._grouped[TargetKind.BASE])
 
 
 class _Out:
