@@ -73,3 +73,10 @@ def pose_file(tmp_path, linkage):
     path = tmp_path / "poses.csv"
     write_pose_set(path, poses)
     return path
+
+
+def pytest_collection_modifyitems(config, items):
+    """Browser tests are slow tests too: ``pytest -m slow`` (``.ci/run``) runs them, ``pytest`` does not."""
+    for item in items:
+        if item.get_closest_marker("browser") is not None:
+            item.add_marker(pytest.mark.slow)

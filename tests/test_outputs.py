@@ -366,6 +366,7 @@ def _no_links(*_a, **_k):
     raise OSError(errno.EPERM, "Operation not permitted")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("links", [True, False], ids=["hard-link-backups", "no-hard-links"])
 def test_kill_9_at_every_step_of_a_commit(tmp_path, monkeypatch, links):
     """SIGKILL at each step of an 8-file commit over 2 folders and 2 output folders (one new).

@@ -27,6 +27,7 @@ def _write_random(path: Path, n: int, rng: np.random.Generator) -> None:
     path.write_text(HEADER + "\n" + body + "\n")
 
 
+@pytest.mark.slow
 def test_read_and_check_100k_poses_is_linear(tmp_path):
     """100,000 poses are read and checked for duplicates in seconds (the quadratic label check took minutes)."""
     path = tmp_path / "big.csv"
@@ -111,6 +112,7 @@ def test_find_duplicates_pairs_first_occurrence():
     assert find_duplicates(poses) == [("b", "e"), ("b", "f")]
 
 
+@pytest.mark.slow
 def test_bench_scale_script_runs():
     """scripts/bench_scale.py runs on a small size and prints its table row."""
     out = subprocess.run(

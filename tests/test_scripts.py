@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data" / "tiago"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not DATA.is_dir(), reason=f"TIAGo data not found in {DATA} (shared/ absent)")
 @pytest.mark.parametrize(
     "script,args,expect",
@@ -35,30 +37,37 @@ def test_benchmark_scripts_run(script, args, expect):
     assert expect in out.stdout, out.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
-    "script,args",
+    "script,args,expect",
     [
-        ("make_linkage.py", ["--check"]),
-        ("bench_identify.py", ["--sizes", "60", "--repeats", "1", "--fd-max", "60"]),
-        ("bench_evaluation.py", ["--sizes", "60", "--repeats", "1"]),
-        ("bench_large.py", ["--sizes", "600"]),
-        ("bench_startup.py", ["--repeats", "1"]),
-        ("bench_stopping.py", ["--poses", "60", "--seeds", "0", "--threads", "1"]),
-        ("workspace_coverage.py", ["--seeds", "1"]),
-        ("bench_auto.py", ["--seeds", "1", "--robots", "ur5", "--kinds", "placements"]),
-        ("kinds_study.py", ["--quick", "--seeds", "1", "--robots", "ur5"]),
+        ("make_linkage.py", ["--check"], ""),  # its check: the committed URDF and meshes are what it generates
+        ("bench_identify.py", ["--sizes", "60", "--repeats", "1", "--fd-max", "60"], "| 60 | "),
+        ("bench_evaluation.py", ["--sizes", "60", "--repeats", "1"], "| 60 | "),
+        ("bench_large.py", ["--sizes", "600"], "| 600 | "),
+        ("bench_startup.py", ["--repeats", "1"], "| `pincal --help` |"),
+        ("bench_stopping.py", ["--poses", "60", "--seeds", "0", "--threads", "1"], "| 0 | "),
+        ("workspace_coverage.py", ["--seeds", "1"], "median ratio prior / plain"),
+        (
+            "bench_auto.py",
+            ["--seeds", "1", "--robots", "ur5", "--kinds", "placements"],
+            "| ur5, placements errors, seed 0 |",
+        ),
+        ("kinds_study.py", ["--quick", "--seeds", "1", "--robots", "ur5"], "| ur5 | pose (tracker) | 30/48 |"),
         (
             "compensation_study.py",
             ["--seeds", "1", "--targets", "3", "--poses", "14", "--verify", "8", "--robots", "linkage", "ur5"],
+            "| linkage | joints | 3 |",
         ),
         (
             "design_study.py",
             ["--seeds", "1", "--ks", "10", "--problems", "linkage-pose", "--candidates", "100", "--heldout", "20"],
+            "| linkage paper pose | 10 | designed D |",
         ),
     ],
 )
-def test_scripts_run(script, args):
-    """Every script runs (with small arguments)."""
+def test_scripts_run(script, args, expect):
+    """Every script runs with small arguments and prints its table (a row of it)."""
     out = subprocess.run(
         [sys.executable, str(ROOT / "scripts" / script), *args],
         capture_output=True,
@@ -67,6 +76,33 @@ def test_scripts_run(script, args):
         env={**os.environ, "MPLBACKEND": "Agg"},
     )
     assert out.returncode == 0, out.stderr
+    assert expect in out.stdout, out.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("pincal") is None, reason="no pincal executable on PATH")
+def test_bench_commands_times_an_installation_against_itself():
+    """scripts/bench_commands.py runs both sides and prints a row per command (A against itself: both exit 0)."""
+    pincal = shutil.which("pincal")
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "bench_commands.py"),
+            pincal,
+            pincal,
+            "--quick",
+            "--repeats",
+            "1",
+            "--only",
+            "60 poses placements",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    rows = [line for line in out.stdout.splitlines() if line.startswith("| 60 poses placements --json |")]
+    assert len(rows) == 1 and "exit" not in rows[0], out.stdout
 
 
 def test_every_script_is_run_by_a_test():

@@ -55,6 +55,7 @@ def test_ctrl_c_at_any_moment_of_the_demo(tmp_path, after):
     assert not list(tmp_path.glob(".*pincal-tmp*"))
 
 
+@pytest.mark.slow
 def test_sigterm_discards_the_outputs(tmp_path):
     """SIGTERM during a command ends it with 'pincal: terminated' (143) and leaves no file behind."""
     code, err = _interrupt(["demo", "--out", "out"], 1.5, tmp_path, signal.SIGTERM)
@@ -63,6 +64,7 @@ def test_sigterm_discards_the_outputs(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
+@pytest.mark.slow
 def test_view_leaves_no_server_process(demo, tmp_path):
     """The viewer, serving or writing a page, starts no server process that could outlive it."""
     proc = subprocess.Popen([*COMMAND, "view", str(demo / "result.json")], stdout=subprocess.PIPE, text=True)

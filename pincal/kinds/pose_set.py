@@ -273,7 +273,7 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
     t0 = time.perf_counter()
     fast = read_numeric_table(path, "pose set")
     if fast is not None:  # one vectorised pass; the precise reader below explains a file it refuses
-        level = logging.INFO if len(fast.lines) > PROGRESS_POSES else logging.DEBUG
+        level = logging.INFO if len(fast.lines) >= PROGRESS_POSES else logging.DEBUG
         log.log(level, "reading %d poses from %s ...", len(fast.lines), src)
         header = fast.header
         file_joints, pose_cols = _columns(header, joint_names, src)
