@@ -18,7 +18,7 @@ from pincal.calibration.result_file import result_to_dict
 from pincal.calibration.workspace_prior import type2_kappa, workspace_poses, workspace_prior
 from pincal.cli import main
 from pincal.estimation.identifiability import scale_columns
-from pincal.estimation.options import WorkspaceOptions
+from pincal.estimation.options import AnalysisOptions, WorkspaceOptions
 from pincal.exceptions import DataError, UsageError
 from pincal.kinds.pose_block import PoseBlock, evaluate_poses
 from pincal.kinds.pose_set import simulate_pose_set, write_pose_set
@@ -100,10 +100,16 @@ def test_prior_rows_excitation_and_linear_posterior(ur5):
 def test_workspace_prior_tames_extrapolation(ur5, seed):
     """Poses in a small region: the workspace prior beats both plain least squares and nominal.
 
-    Unregularised placements extrapolate worse than the nominal model there.
+    Unregularised placements (without the nominal-tolerance prior either) extrapolate worse than
+    the nominal model there; by default the data are said to be undetermined and the tolerance
+    prior keeps the fit no worse than the nominal model.
     """
     model, train, test = _ur5_problem(ur5, seed)
-    plain = calibrate(model, train)
+    plain = calibrate(model, train, analysis=AnalysisOptions(tolerance=None))
+    default = calibrate(model, train)
+    assert default.excitation.undetermined and default.excitation.tolerance is not None
+    e_default = errors(model, default.values, test).rms_translation
+    assert e_default < errors(model, model.parameters.nominal, test).rms_translation
     reg = calibrate(model, train, workspace=WorkspaceOptions())
     e_nom = errors(model, model.parameters.nominal, test).rms_translation
     e_plain = errors(model, plain.values, test).rms_translation

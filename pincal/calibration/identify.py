@@ -7,6 +7,8 @@ on an optional verification set (section 6), in named steps:
    identifiability of the free parameters (:mod:`pincal.estimation.identifiability`); a rank-deficient
    set is never solved silently: a minimal set of parameters is fixed with a note naming each
    one and its dependent group, or, with ``strict``, the solve is refused;
+   :func:`check_data` -- joints that never move named, and data that cannot determine the
+   result said so (with a nominal-tolerance prior: :mod:`pincal.calibration.excitation`);
 2. :func:`solve_problem` -- least squares (:mod:`pincal.estimation.solvers`) on the identifiable
    parameters over the stacked residual blocks (:mod:`pincal.kinds`: the measurement rows
    and the Gaussian priors' rows ``sigma_noise * (theta - mean) / std``);
@@ -38,10 +40,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from pincal.calibration.excitation import Excitation, check_excitation
 from pincal.calibration.results import CalibrationResult
 from pincal.estimation.identifiability import Identifiability, analyse, describe_group, scale_columns
 from pincal.estimation.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
-from pincal.estimation.priors import GaussianPriorBlock, WorkspacePriorBlock
+from pincal.estimation.priors import GaussianPriorBlock, TolerancePriorBlock, WorkspacePriorBlock
 from pincal.estimation.problem import BlockStats, Problem, ResidualBlock, Rows
 from pincal.estimation.solvers import SolverResult, solve
 from pincal.estimation.uncertainty import Uncertainty, estimate
@@ -153,6 +156,32 @@ def analyse_problem(
             )
     # the errors are reported later; the Jacobian (the largest array there is) is not kept
     return (None if ev0 is None else dataclasses.replace(ev0, jacobian=None)), ident
+
+
+def check_data(
+    problem: Problem,
+    measurements: Sequence[MeasurementBlock],
+    columns: np.ndarray,
+    options: AnalysisOptions,
+    noise: float,
+    notes: _Notes,
+    workspace_prior: bool = False,
+) -> tuple[Problem, Excitation]:
+    """What the data excite, said before the solve (step 1b, :mod:`pincal.calibration.excitation`).
+
+    Joints that never move are named; when the data cannot determine the result, a note says
+    so and (unless ``options.tolerance`` is None, or the workspace prior is asked for, which
+    shrinks those directions itself) the nominal-tolerance prior joins the problem.
+    """
+    model = measurements[0].model  # type: ignore[attr-defined]
+    ps = problem.parameters
+    excitation = check_excitation(model, measurements, ps.nominal, columns, options.tolerance, workspace_prior)
+    for text in excitation.notes():
+        notes.add(text)
+    if excitation.tolerance is not None:  # directions the data cannot see stay near the nominal values
+        length, angle = excitation.tolerance
+        problem = problem.with_block(TolerancePriorBlock(ps, columns, length, angle, noise))
+    return problem, excitation
 
 
 def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, options: SolverOptions) -> Fit:
@@ -401,6 +430,7 @@ def calibrate(
     theta0 = ps.nominal
     ev0, ident = analyse_problem(problem, primary, theta0, analysis, notes)
     keep = np.array([ps.index(n) for n in ident.identifiable], dtype=int)
+    problem, excitation = check_data(problem, measurements, keep, analysis, noise, notes, workspace is not None)
     fit = solve_problem(problem, keep, theta0, solver)
     fit, released = release_stuck_groups(problem, ident, fit, theta0, solver, notes)
     prior = None
@@ -425,6 +455,7 @@ def calibrate(
         warnings=tuple(notes),
         released=released,
         workspace_prior=prior,
+        excitation=excitation,
         blocks=()
         if primary is not None and len(measurements) == 1
         else block_statistics(measurements, theta0, fit.theta),

@@ -25,6 +25,7 @@ from pincal.model.calibration_model import CalibrationModel
 from pincal.model.parameters import ParameterSet, base_values
 
 if TYPE_CHECKING:
+    from pincal.calibration.excitation import Excitation
     from pincal.calibration.workspace_prior import (
         WorkspacePrior,  # (a field's type: the module loads when a prior is asked)
     )
@@ -51,6 +52,8 @@ class CalibrationResult:
         workspace_prior: The workspace prior applied, or None.
         blocks: With a list of measurement blocks (several kinds), each block's RMS in its own
             unit (m or px) before and after; empty for a single pose set.
+        excitation: What the identification data excite (:mod:`pincal.calibration.excitation`),
+            or None (a result read from a JSON without it).
     """
 
     model: CalibrationModel
@@ -67,6 +70,7 @@ class CalibrationResult:
     released: tuple[str, ...] = field(default=())
     workspace_prior: WorkspacePrior | None = None
     blocks: tuple[BlockStats, ...] = ()
+    excitation: Excitation | None = None
 
     def __post_init__(self) -> None:
         freeze_field(self, "nominal", float)
@@ -112,6 +116,13 @@ class CalibrationResult:
         """
         out = []
         sol = self.solver
+        if self.excitation is not None and self.excitation.undetermined:
+            ex = self.excitation
+            out.append(
+                f"the identification data cannot determine the result: the weakest direction (mostly "
+                f"{', '.join(ex.weakest)}) is excited {ex.ratio:.3g} times less than by an average configuration; "
+                "measure configurations spread over the workspace"
+            )
         if not sol.converged:
             out.append(
                 f"the solver did not converge ({sol.status} after {sol.iterations} iterations): "
@@ -221,6 +232,7 @@ class CalibrationResult:
             "warnings": list(self.warnings),
             "concerns": list(self.concerns()),
             "blocks": [asdict(b) for b in self.blocks],
+            "excitation": None if self.excitation is None else self.excitation.to_dict(),
         }
 
     def std_note(self, name: str) -> str:
@@ -356,6 +368,7 @@ def result_from_dict(doc: dict, model: CalibrationModel) -> CalibrationResult:
         released=tuple(doc["identifiability"].get("released", ())),
         workspace_prior=_prior(doc.get("regularization") or {}),
         blocks=tuple(BlockStats(**b) for b in doc.get("blocks", ())),
+        excitation=_excitation(doc.get("excitation")),
     )
 
 
@@ -439,3 +452,11 @@ def _prior(d: dict) -> WorkspacePrior | None:
 
 def _finite(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _excitation(data: object) -> Excitation | None:
+    if not isinstance(data, dict):
+        return None
+    from pincal.calibration.excitation import Excitation
+
+    return Excitation.from_dict(data)

@@ -341,3 +341,36 @@ def _generalised_eigen(B: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.nda
     Wh = U[:, ok] / np.sqrt(a[ok])[None, :]
     lam, Q = np.linalg.eigh(Wh.T @ B @ Wh)
     return lam, Wh @ Q
+
+
+def excitation_ratios(
+    model: CalibrationModel,
+    theta: np.ndarray,
+    cols: np.ndarray,
+    blocks: Sequence[MeasurementBlock],
+    samples: int = DEFAULT_SAMPLES,
+    seed: int = DEFAULT_SEED,
+) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+    """How many times less the data excite each direction than an average workspace configuration.
+
+    The generalised eigenproblem of the workspace prior (module docstring) at ``theta``, without
+    a prior: ``(ratios, directions, names)`` with ratios descending, the directions as columns
+    over ``names`` (the robot's identifiable parameters; measured objects profiled out), scaled
+    as :func:`pincal.estimation.identifiability.scale_columns` scales them.
+    """
+    from pincal.estimation.identifiability import scale_columns
+
+    ps = model.parameters
+    scale = scale_columns(ps, tuple(ps.names[i] for i in cols), model.length)
+    A, _, s_ = _information(model, theta, cols, scale, blocks, None, False)
+    if not s_.any():
+        return np.zeros(0), np.zeros((0, 0)), ()
+    position_only = max(registry.kind(b.kind).tool for b in blocks) == 3
+    work = workspace_poses(model, position_only, samples, seed)
+    Jw = evaluate_poses(model, theta, work, kinematic=True, columns=cols[s_]).jacobian
+    assert Jw is not None
+    Jw = Jw * scale[s_][None, :]
+    lam, V = _generalised_eigen(Jw.T @ Jw / len(work), A)
+    order = np.argsort(-lam)
+    ratios = np.maximum(lam[order], 0.0) * _per_configuration(blocks)
+    return ratios, V[:, order], tuple(ps.names[i] for i in cols[s_])

@@ -262,8 +262,10 @@ def run(args: argparse.Namespace) -> int:
     _print_tables(run, paper, args, sys.stderr if outputs.stdout_taken else sys.stdout)
     _write_outputs(args, run, paper, outputs, inputs)
     concerns = result.concerns()
-    for text in concerns:
-        log.warning("CALIBRATION DID NOT HELP: %s", text)
+    undetermined = result.excitation is not None and result.excitation.undetermined
+    for k, text in enumerate(concerns):  # (the undetermined data come first)
+        headline = "CALIBRATION UNDETERMINED" if undetermined and k == 0 else "CALIBRATION DID NOT HELP"
+        log.warning("%s: %s", headline, text)
     return 3 if concerns and args.check else 0
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pincal.estimation.identifiability import DEFAULT_RTOL
-from pincal.estimation.priors import DEFAULT_PRIOR_NOISE
+from pincal.estimation.priors import DEFAULT_PRIOR_NOISE, DEFAULT_TOLERANCE
 from pincal.estimation.solvers import LOSSES
 from pincal.estimation.solvers import METHODS as _SOLVER_METHODS
 from pincal.exceptions import DataError, UsageError
@@ -66,13 +66,21 @@ class AnalysisOptions:
     Attributes:
         strict: Refuse a rank-deficient free set instead of fixing a minimal subset.
         rtol: Relative singular-value threshold of the numerical rank, in (0, 1).
+        tolerance: The nominal-tolerance prior ``(length [m], angle [rad])`` applied when the
+            data cannot determine the result (:mod:`pincal.calibration.excitation`); None: never.
     """
 
     strict: bool = False
     rtol: float = DEFAULT_RTOL
+    tolerance: tuple[float, float] | None = DEFAULT_TOLERANCE
 
     def __post_init__(self) -> None:
         _positive(self.rtol, "the rank threshold rtol")
+        if self.tolerance is not None:
+            if len(self.tolerance) != 2:
+                raise UsageError(f"the nominal tolerance is (length [m], angle [rad]), got {self.tolerance!r}")
+            _positive(self.tolerance[0], "the length tolerance")
+            _positive(self.tolerance[1], "the angle tolerance")
         if not self.rtol < 1:
             raise UsageError(f"the rank threshold rtol must be < 1, got {self.rtol!r}")
 

@@ -16,6 +16,10 @@ from pincal.model.parameters import ParameterSet
 #: Noise level turning priors into residual rows [m] (Polaris marker RMS).
 DEFAULT_PRIOR_NOISE = 0.35e-3
 
+#: Default nominal tolerance: the lengths [m] and angles [rad] a nominal model is known to
+#: (a machined arm's drawings: millimetres and milliradians).
+DEFAULT_TOLERANCE = (1e-3, 1e-3)
+
 
 def _scatter(values: np.ndarray, at: np.ndarray, columns: np.ndarray) -> np.ndarray:
     """Columns ``at`` of ``values`` (rows x len(at)) placed into a (rows x len(columns)) matrix."""
@@ -99,3 +103,46 @@ class WorkspacePriorBlock(_PriorBlock):
 
     def __repr__(self) -> str:
         return f"WorkspacePriorBlock({self.weights.shape[0]} rows over {self.index.size} parameters)"
+
+
+class TolerancePriorBlock(_PriorBlock):
+    """The nominal-tolerance prior: the robot's parameters known to a length and an angle.
+
+    A row ``noise * (theta_i - nominal_i) / std_i`` per parameter of ``columns`` that describes
+    the robot (not a measured object) and has no Gaussian prior of its own, ``std_i`` the length
+    tolerance for metres and the angle tolerance for radians. What keeps directions the data
+    cannot see from running away (:mod:`pincal.calibration.excitation`).
+
+    Args:
+        parameters: The parameter set (nominal values are the prior's means).
+        columns: The parameters solved for.
+        length: Length tolerance [m], > 0.
+        angle: Angle tolerance [rad], > 0.
+        noise: Measurement noise giving the rows their weight [m] (1 for whitened rows).
+    """
+
+    name = "nominal tolerance"
+
+    def __init__(
+        self,
+        parameters: ParameterSet,
+        columns: np.ndarray,
+        length: float,
+        angle: float,
+        noise: float = DEFAULT_PRIOR_NOISE,
+    ):
+        if not (length > 0 and angle > 0):
+            raise ValueError(f"tolerances must be > 0, got {length} m, {angle} rad")
+        ps = parameters.parameters
+        keep = [int(i) for i in columns if ps[int(i)].kind.value != "nuisance" and ps[int(i)].prior is None]
+        self.index = np.array(keep, dtype=int)
+        self.mean = np.array([ps[i].nominal for i in keep])
+        self.std = np.array([length if ps[i].unit == "m" else angle for i in keep])
+        self.noise = float(noise)
+        self.weights = np.diag(self.noise / self.std) if keep else np.zeros((0, 0))
+
+    def __len__(self) -> int:
+        return int(self.index.size)
+
+    def __repr__(self) -> str:
+        return f"TolerancePriorBlock({len(self)} parameters)"
