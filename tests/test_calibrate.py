@@ -162,7 +162,7 @@ def test_rank_deficiency_warns_with_names(paper_model, caplog):
 
 
 def test_robust_loss_resists_outliers(paper_model):
-    """A soft-L1 loss keeps the fit on the inliers when a few poses are gross outliers."""
+    """A soft-L1 loss keeps the fit on the inliers when a few poses are gross outliers; so does the default."""
     rng = np.random.default_rng(9)
     truth = paper_model.parameters.values(PAPER_UPDATED)
     q = sample_configurations(paper_model, 60, rng)
@@ -173,9 +173,12 @@ def test_robust_loss_resists_outliers(paper_model):
 
     bad = PoseSet(poses.joint_names, poses.labels, poses.q, pos, poses.quaternion)
     clean = simulate_pose_set(paper_model, truth, sample_configurations(paper_model, 30, rng))
-    plain = calibrate(paper_model, bad, clean)
+    plain = calibrate(paper_model, bad, clean, solver=SolverOptions(loss="linear"))
     robust = calibrate(paper_model, bad, clean, solver=SolverOptions(loss="soft_l1", f_scale=1e-3))
+    default = calibrate(paper_model, bad, clean)  # loss auto: the outliers found, the Cauchy loss at their scale
     assert robust.verification[1].rms_translation < 0.5 * plain.verification[1].rms_translation
+    assert default.verification[1].rms_translation < 0.5 * plain.verification[1].rms_translation
+    assert len(default.outliers.found) == 4 and default.outliers.robust == "cauchy"
     with pytest.raises(UsageError, match="needs method 'trf'"):
         calibrate(paper_model, bad, solver=SolverOptions(method="lm", loss="huber"))
 

@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from pincal.calibration.excitation import Excitation, check_excitation
+from pincal.calibration.outliers import ROBUST_LOSS, Outliers, find_outliers, outlier_rows
 from pincal.calibration.results import CalibrationResult
 from pincal.estimation.identifiability import Identifiability, analyse, describe_group, scale_columns
 from pincal.estimation.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
@@ -206,7 +207,7 @@ def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, opti
         ps.lower[columns],
         ps.upper[columns],
         options.method,
-        options.loss,
+        "linear" if options.loss == "auto" else options.loss,
         options.f_scale,
         options.max_iterations,
     )
@@ -214,6 +215,40 @@ def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, opti
     theta[columns] = sol.x
     at_solution = last[0][1] if last and np.array_equal(last[0][0], sol.x) else None
     return Fit(theta, columns, sol, at_solution)
+
+
+def robust_refit(
+    problem: Problem, measurements: Sequence[MeasurementBlock], fit: Fit, options: SolverOptions, notes: _Notes
+) -> tuple[Fit, SolverOptions, Outliers]:
+    """Outliers named, and with the ``auto`` loss the set solved again robustly (step 3b).
+
+    :mod:`pincal.calibration.outliers`: a clean set keeps its fit and ``options``; with outliers
+    and ``loss="auto"`` the fit is solved again with the Cauchy loss at the residuals' robust
+    scale (trf), from the least-squares fit, and the later steps use those options.
+    """
+    found, scale, n = find_outliers(measurements, fit.theta)
+    robust = options.loss if options.loss not in ("auto", "linear") else None
+    if found and options.loss == "auto" and options.method != "lm" and scale > 0:
+        options = replace(options, loss=ROBUST_LOSS, method="trf", f_scale=scale)
+        again = solve_problem(problem, fit.columns, fit.theta, options)
+        fit = Fit(
+            again.theta,
+            fit.columns,
+            replace(
+                again.solver,
+                seconds=fit.solver.seconds + again.solver.seconds,
+                iterations=fit.solver.iterations + again.solver.iterations,
+                evaluations=fit.solver.evaluations + again.solver.evaluations,
+            ),
+            again.rows,
+        )
+        found, _, n = find_outliers(measurements, fit.theta)
+        robust = ROBUST_LOSS
+    result = Outliers(found, n, robust, scale if robust == ROBUST_LOSS else None)
+    text = result.note()
+    if text is not None:
+        notes.add(text)
+    return fit, options, result
 
 
 def _bound_hits(problem: Problem, fit: Fit) -> np.ndarray:
@@ -307,11 +342,17 @@ def workspace_resolve(
 
 
 def uncertainty_of(
-    problem: Problem, fit: Fit, ident: Identifiability, released: tuple[str, ...], notes: _Notes
+    problem: Problem,
+    fit: Fit,
+    ident: Identifiability,
+    released: tuple[str, ...],
+    notes: _Notes,
+    exclude: np.ndarray | None = None,
 ) -> tuple[tuple[str, ...], Uncertainty]:
     """Bound hits and the covariance of the identifiable parameters not at a bound (step 5).
 
-    Members of a released dependent group have no individual std.
+    Members of a released dependent group have no individual std. ``exclude``: a mask over the
+    first rows (the measurements'; the outliers') left out of the covariance.
     """
     ps, keep = problem.parameters, fit.columns
     hit = _bound_hits(problem, fit)
@@ -322,7 +363,12 @@ def uncertainty_of(
     assert rows.jacobian is not None
     dependent = set().union(*(set(g) for g in ident.groups if g[0] in released)) if released else set()
     inner = ~hit & np.array([ps.names[i] not in dependent for i in keep], dtype=bool)
-    unc = estimate(rows.jacobian, rows.residual, tuple(ps.names[i] for i in keep[inner]), columns=np.flatnonzero(inner))
+    J, r = rows.jacobian, rows.residual
+    if exclude is not None and exclude.any():
+        keep_rows = np.ones(r.size, dtype=bool)
+        keep_rows[: exclude.size] = ~exclude
+        J, r = J[keep_rows], r[keep_rows]
+    unc = estimate(J, r, tuple(ps.names[i] for i in keep[inner]), columns=np.flatnonzero(inner))
     return at_bound, unc
 
 
@@ -433,12 +479,13 @@ def calibrate(
     problem, excitation = check_data(problem, measurements, keep, analysis, noise, notes, workspace is not None)
     fit = solve_problem(problem, keep, theta0, solver)
     fit, released = release_stuck_groups(problem, ident, fit, theta0, solver, notes)
+    fit, solver, outliers = robust_refit(problem, measurements, fit, solver, notes)
     prior = None
     if workspace is not None and fit.columns.size:
         problem, fit, prior = workspace_resolve(problem, measurements, fit, theta0, workspace, solver)
     if not fit.solver.converged:
         notes.add(f"solver did not converge ({fit.solver.status} after {fit.solver.iterations} iterations)")
-    at_bound, unc = uncertainty_of(problem, fit, ident, released, notes)
+    at_bound, unc = uncertainty_of(problem, fit, ident, released, notes, outlier_rows(measurements, outliers.found))
     theta = fit.theta
     identification, verification = statistics(primary, ev0, theta0, theta, verify, measurements)
     return CalibrationResult(
@@ -456,6 +503,7 @@ def calibrate(
         released=released,
         workspace_prior=prior,
         excitation=excitation,
+        outliers=outliers,
         blocks=()
         if primary is not None and len(measurements) == 1
         else block_statistics(measurements, theta0, fit.theta),

@@ -26,6 +26,7 @@ from pincal.model.parameters import ParameterSet, base_values
 
 if TYPE_CHECKING:
     from pincal.calibration.excitation import Excitation
+    from pincal.calibration.outliers import Outliers
     from pincal.calibration.workspace_prior import (
         WorkspacePrior,  # (a field's type: the module loads when a prior is asked)
     )
@@ -54,6 +55,8 @@ class CalibrationResult:
             unit (m or px) before and after; empty for a single pose set.
         excitation: What the identification data excite (:mod:`pincal.calibration.excitation`),
             or None (a result read from a JSON without it).
+        outliers: The observations the noise cannot explain and what was done about them
+            (:mod:`pincal.calibration.outliers`), or None.
     """
 
     model: CalibrationModel
@@ -71,6 +74,7 @@ class CalibrationResult:
     workspace_prior: WorkspacePrior | None = None
     blocks: tuple[BlockStats, ...] = ()
     excitation: Excitation | None = None
+    outliers: Outliers | None = None
 
     def __post_init__(self) -> None:
         freeze_field(self, "nominal", float)
@@ -233,6 +237,7 @@ class CalibrationResult:
             "concerns": list(self.concerns()),
             "blocks": [asdict(b) for b in self.blocks],
             "excitation": None if self.excitation is None else self.excitation.to_dict(),
+            "outliers": None if self.outliers is None else self.outliers.to_dict(),
         }
 
     def std_note(self, name: str) -> str:
@@ -369,6 +374,7 @@ def result_from_dict(doc: dict, model: CalibrationModel) -> CalibrationResult:
         workspace_prior=_prior(doc.get("regularization") or {}),
         blocks=tuple(BlockStats(**b) for b in doc.get("blocks", ())),
         excitation=_excitation(doc.get("excitation")),
+        outliers=_outliers(doc.get("outliers")),
     )
 
 
@@ -460,3 +466,11 @@ def _excitation(data: object) -> Excitation | None:
     from pincal.calibration.excitation import Excitation
 
     return Excitation.from_dict(data)
+
+
+def _outliers(data: object) -> Outliers | None:
+    if not isinstance(data, dict):
+        return None
+    from pincal.calibration.outliers import Outliers
+
+    return Outliers.from_dict(data)

@@ -90,7 +90,11 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--method", default="auto", choices=("auto", "lm", "trf"), help="solver")
     p.add_argument(
-        "--loss", default="linear", choices=("linear", "huber", "soft_l1", "cauchy"), help="robust loss (trf)"
+        "--loss",
+        default="auto",
+        choices=("auto", "linear", "huber", "soft_l1", "cauchy"),
+        help="auto (default): least squares, solved again with the Cauchy loss when outliers are found; "
+        "linear: plain least squares; huber, soft_l1, cauchy: that robust loss (trf) at --f-scale",
     )
     p.add_argument("--f-scale", type=positive, default=1e-3, help="robust loss scale [m], > 0")
     p.add_argument(

@@ -38,22 +38,24 @@ class SolverOptions:
 
     Attributes:
         method: ``auto`` (LM for the plain loss, trf for a robust one), ``lm`` or ``trf``.
-        loss: ``linear`` or a robust loss (``huber``, ``soft_l1``, ``cauchy``; needs ``trf``).
+        loss: ``auto`` (least squares, solved again with the Cauchy loss when the fit finds
+            outliers: :mod:`pincal.calibration.outliers`), ``linear`` (plain least squares) or
+            a robust loss (``huber``, ``soft_l1``, ``cauchy``; needs ``trf``).
         f_scale: Residual scale of the robust loss [m], > 0.
         max_iterations: Iteration (LM) or evaluation (trf) cap, >= 1.
     """
 
     method: str = "auto"
-    loss: str = "linear"
+    loss: str = "auto"
     f_scale: float = 1e-3
     max_iterations: int = 200
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise UsageError(f"unknown method {self.method!r}: expected one of {', '.join(METHODS)}")
-        if self.loss not in LOSSES:
-            raise UsageError(f"unknown loss {self.loss!r}: expected one of {', '.join(LOSSES)}")
-        if self.method == "lm" and self.loss != "linear":
+        if self.loss not in ("auto", *LOSSES):
+            raise UsageError(f"unknown loss {self.loss!r}: expected auto or one of {', '.join(LOSSES)}")
+        if self.method == "lm" and self.loss not in ("auto", "linear"):
             raise UsageError(f"loss {self.loss!r} needs method 'trf'; 'lm' minimises plain squares")
         _positive(self.f_scale, "the robust loss scale f_scale [m]")
         _positive(self.max_iterations, "max_iterations", integer=True)
