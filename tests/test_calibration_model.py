@@ -28,6 +28,9 @@ CASES = [
     ("ur5", "placements", False),
     ("ur5", "placements", True),
     ("panda", "placements", False),
+    ("ur5", "compliance", False),
+    ("panda", "compliance", True),
+    ("linkage", "compliance", False),
 ]
 
 

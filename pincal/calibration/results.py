@@ -177,7 +177,7 @@ class CalibrationResult:
         for i, p in enumerate(self.parameters):
             if not p.free:
                 continue
-            k, unit = (1e3, "mm") if p.unit == "m" else (1e3, "mrad")
+            k, unit = 1e3, {"m": "mm", "rad": "mrad", "rad/Nm": "mrad/Nm", "m/N": "mm/N"}.get(p.unit, p.unit)
             std = self.std.get(p.name)
             cells = (
                 p.name,

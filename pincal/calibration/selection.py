@@ -1,9 +1,11 @@
 """``--preset auto``: the model of a new robot chosen by the identification data alone.
 
 Candidates, simplest first (:data:`CANDIDATES`): ``registration`` (base and tool only),
-``offsets`` (plus a zero offset per joint) and ``placements`` with the workspace prior (a 6-D
+``offsets`` (plus a zero offset per joint), ``placements`` with the workspace prior (a 6-D
 correction of every joint placement, shrunk by the empirical-Bayes prior of
-:mod:`pincal.calibration.workspace_prior`).
+:mod:`pincal.calibration.workspace_prior`) and ``compliance`` with it (the placements and each
+joint's deflection under gravity; a robot whose URDF has no inertias gains nothing from it, and
+the rule below then keeps the simpler placements).
 
 Rule (K-fold cross-validation on the identification configurations, K = 5, folds seeded):
 
@@ -40,7 +42,7 @@ from pincal.kinds.pose_set import PoseSet
 log = logging.getLogger(__name__)
 
 #: The candidate models, simplest first: (preset, with the workspace prior).
-CANDIDATES = (("registration", False), ("offsets", False), ("placements", True))
+CANDIDATES = (("registration", False), ("offsets", False), ("placements", True), ("compliance", True))
 #: Folds of the cross-validation.
 FOLDS = 5
 

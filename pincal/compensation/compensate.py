@@ -198,6 +198,14 @@ def _calibration(result: Calibrated | str | Path) -> Calibrated:
                 f"compensate needs a calibration result (pincal.calibrate, load_result or a result JSON path); "
                 f"got {type(result).__name__} without .{name}"
             )
+    compliant = [
+        p.name for i, p in enumerate(result.model.parameters) if p.kind.value == "compliance" and result.values[i]
+    ]
+    if compliant:
+        raise UsageError(
+            f"compensate does not model joint compliance yet, and this calibration identified {len(compliant)} "
+            f"({', '.join(compliant[:3])}); calibrate with a preset without compliance (placements) to compensate"
+        )
     return result
 
 

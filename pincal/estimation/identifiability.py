@@ -107,10 +107,25 @@ def _owner(owner: str, kind: str) -> str:
     return f"joint {owner}" if owner else kind
 
 
+#: Gravity torque [N m] (force [N]) a compliance's column is scaled by, as if its deflection
+#: were an angle (length) parameter: a typical joint's load on a small arm.
+REFERENCE_TORQUE = 10.0
+
+
 def scale_columns(parameters: ParameterSet, names: tuple[str, ...], length: float) -> np.ndarray:
-    """Column scale making metres and radians compare: 1 for m, ``1/L`` for rad."""
-    metres = parameters.metres[[parameters.index(n) for n in names]]
-    return np.where(metres, 1.0, 1.0 / length)
+    """Column scale making metres and radians compare: 1 for m, ``1/L`` for rad.
+
+    A compliance (rad/Nm, m/N) is scaled as the angle (length) it deflects by under
+    :data:`REFERENCE_TORQUE`.
+    """
+    index = [parameters.index(n) for n in names]
+    metres = parameters.metres[index]
+    scale = np.where(metres, 1.0, 1.0 / length)
+    for k, i in enumerate(index):
+        p = parameters.parameters[i]
+        if p.kind.value == "compliance":
+            scale[k] = (1.0 if p.motion.is_translation else 1.0 / length) / REFERENCE_TORQUE
+    return scale
 
 
 def pivoted_columns(A: np.ndarray, rank: int, tie: float = 1e-2) -> np.ndarray:

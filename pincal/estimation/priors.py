@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pincal.estimation.identifiability import REFERENCE_TORQUE
 from pincal.estimation.problem import Rows
 from pincal.model.parameters import ParameterSet
 
@@ -137,7 +138,12 @@ class TolerancePriorBlock(_PriorBlock):
         keep = [int(i) for i in columns if ps[int(i)].kind.value != "nuisance" and ps[int(i)].prior is None]
         self.index = np.array(keep, dtype=int)
         self.mean = np.array([ps[i].nominal for i in keep])
-        self.std = np.array([length if ps[i].unit == "m" else angle for i in keep])
+        std = []
+        for i in keep:
+            p = ps[i]
+            t = length if p.motion.is_translation else angle
+            std.append(t / REFERENCE_TORQUE if p.kind.value == "compliance" else t)
+        self.std = np.array(std)
         self.noise = float(noise)
         self.weights = np.diag(self.noise / self.std) if keep else np.zeros((0, 0))
 

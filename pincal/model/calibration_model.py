@@ -79,11 +79,13 @@ class _TwistPlan:
 
     Per kind of target moved by the columns: ``columns``, how many it moves and where they are
     among ``cols`` (a slice when consecutive); ``maps``, ``S_k`` (all slots x the kind's columns)
-    with the kind's twists ``B_k = Gamma_all S_k`` (:meth:`CalibrationModel._twist_blocks`).
+    with the kind's twists ``B_k = Gamma_all S_k`` (:meth:`CalibrationModel._twist_blocks`);
+    for compliances, ``maps`` holds their joints' axis twists in the regressor's rows.
     """
 
     columns: dict[TargetKind, tuple[int, slice | list[int]]]
     maps: dict[TargetKind, np.ndarray]
+    compliance: np.ndarray | None = None  # which compliances (of the model's) the columns move
 
 
 class FramePrediction:
@@ -141,6 +143,53 @@ class FramePrediction:
         return self._left(Mv, Mw)
 
 
+@dataclass(frozen=True)
+class _Compliance:
+    """The compliances of a parameter set: a joint's deflection ``c_j tau_j(q)`` about its axis.
+
+    ``tau_j(q)`` is the gravity torque (force) on twin joint ``j`` at the configuration, from the
+    URDF's inertias at the nominal geometry (:meth:`Kinematics.torques`); the deflection adds to the
+    joint's coordinate, so its twist is the joint's axis twist in the frame kinematic regressor's
+    block of the joint, times ``tau_j(q)``.
+    """
+
+    index: np.ndarray  # parameter indices
+    q_index: np.ndarray  # each joint's coordinate in the twin configuration
+    v_index: np.ndarray  # and in its velocity (the gravity torque's row)
+    axes: np.ndarray  # (6 nj, n): each joint's axis twist S_j in its block of rows
+
+    def shift(self, theta: np.ndarray, torques: np.ndarray, nq: int) -> np.ndarray:
+        """The twin configurations' deflections at ``theta``, shape ``(m, nq)``."""
+        dq = np.zeros((torques.shape[0], nq))
+        dq[:, self.q_index] = torques[:, self.v_index] * np.asarray(theta)[self.index][None, :]
+        return dq
+
+
+def _compile_compliance(robot: Robot, ps: ParameterSet) -> _Compliance | None:
+    comp = [(i, p) for i, p in enumerate(ps) if p.target.kind == TargetKind.COMPLIANCE]
+    if not comp:
+        return None
+    twin = robot.twin
+    data = twin.createData()
+    pin.forwardKinematics(twin, data, pin.neutral(twin))
+    nj = twin.njoints - 1
+    axes = np.zeros((6 * nj, len(comp)))
+    q_index, v_index = [], []
+    for k, (_, p) in enumerate(comp):
+        jid = robot.twin_joint_id(p.target.name)
+        joint = twin.joints[jid]
+        if joint.nv != 1:
+            raise ParameterError(f"parameter {p.name}: a compliance needs a joint of one degree of freedom")
+        S = np.asarray(data.joints[jid].S).reshape(6, -1)[:, 0]
+        axes[6 * (jid - 1) : 6 * jid, k] = S
+        q_index.append(joint.idx_q)
+        v_index.append(joint.idx_v)
+    axes.setflags(write=False)
+    return _Compliance(
+        np.array([i for i, _ in comp], dtype=int), np.array(q_index, dtype=int), np.array(v_index, dtype=int), axes
+    )
+
+
 def _structure(ps: ParameterSet) -> tuple[object, ...]:
     """What :meth:`CalibrationModel._compile` reads of a parameter set (values excepted)."""
     return (tuple((p.name, p.target, p.slot, p.motion, p.urdf_value) for p in ps), ps.couplings)
@@ -168,6 +217,7 @@ class CalibrationModel:
         self._fid = robot.frame_id(robot.frame)
         self._placements = self._compile()
         self._stack_slots()
+        self._compliance = _compile_compliance(robot, parameters)
 
     def with_parameters(self, parameters: ParameterSet) -> CalibrationModel:
         """The model with another parameter set of the same structure, without compiling it again.
@@ -222,8 +272,8 @@ class CalibrationModel:
         reference = np.array([p.urdf_value for p in ps])
         out = []
         for target in ps.targets():
-            if target.kind == TargetKind.NUISANCE:
-                continue  # measured objects, not the robot: their blocks read them
+            if target.kind in (TargetKind.NUISANCE, TargetKind.COMPLIANCE):
+                continue  # measured objects (their blocks read them); compliances (_compile_compliance)
             order = sorted(slots[target])
             motions = tuple(slots[target][k] for k in order)
             S = self._slot_matrix(target, order, entries.get(target, []))
@@ -335,6 +385,17 @@ class CalibrationModel:
             maps[kind] = np.zeros((S.shape[0], moved.size))
             maps[kind][rows] = sub[:, moved]
             columns[kind] = (moved.size, _index(moved.tolist()))
+        comp = self._compliance
+        if comp is not None:
+            position = {int(c): k for k, c in enumerate(cols)}
+            at = [k for k, i in enumerate(comp.index) if int(i) in position]
+            if at:
+                moved = np.array([position[int(comp.index[k])] for k in at])
+                order = np.argsort(moved)
+                chosen = np.array([at[k] for k in order], dtype=int)
+                maps[TargetKind.COMPLIANCE] = comp.axes[:, chosen]
+                columns[TargetKind.COMPLIANCE] = (len(at), _index(moved[order].tolist()))
+                return _TwistPlan(columns, maps, chosen)
         return _TwistPlan(columns, maps)
 
     def _chains(self, theta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -355,7 +416,9 @@ class CalibrationModel:
         gamma = np.hstack([c[2] for c in chains]) if chains else np.zeros((6, 0))
         blocks: dict[TargetKind, np.ndarray] = {}
         for kind, S_k in plan.maps.items():
-            if kind == TargetKind.JOINT:
+            if kind == TargetKind.COMPLIANCE:  # the joints' axes: no chain
+                blocks[kind] = S_k
+            elif kind == TargetKind.JOINT:
                 nj = self.robot.twin.njoints - 1
                 scattered = np.zeros((nj, 6, gamma.shape[1]))
                 scattered[self._joint_slot_joint, :, self._joint_slot] = gamma[:, self._joint_slot].T
@@ -427,23 +490,47 @@ class Kinematics:
         self._K: np.ndarray | None = None
         self._K_key: bytes | None = None
         self.generation = 0  # counts the regressor buffer's overwrites (a prediction's twists check it)
+        self._torques: np.ndarray | None = None
         self.passes = 0  # Pinocchio loops run (for tests and benchmarks)
 
     def __len__(self) -> int:
         return self.Q.shape[0]
 
-    def frames(self, twin: pin.Model, fid: int, key: bytes) -> np.ndarray:
-        """``T_base_f`` at every configuration (new array), with the twin's placements (``key``: its joints')."""
+    def torques(self) -> np.ndarray:
+        """The gravity torques (forces) on the twin's joints at every configuration, ``(m, nv)`` [N m, N].
+
+        ``computeGeneralizedGravity`` with the URDF's inertias at the robot's nominal geometry
+        (computed once): what a joint's compliance multiplies.
+        """
+        if self._torques is None:
+            twin = self.robot.twin
+            data = twin.createData()
+            gravity = pin.computeGeneralizedGravity
+            tau = np.empty((len(self), twin.nv))
+            for i, q in enumerate(self.Q):
+                tau[i] = gravity(twin, data, q)
+            tau.setflags(write=False)
+            self._torques = tau
+        return self._torques
+
+    def frames(self, twin: pin.Model, fid: int, key: bytes, shift: np.ndarray | None = None) -> np.ndarray:
+        """``T_base_f`` at every configuration (new array), with the twin's placements (``key``: its joints').
+
+        ``shift``: deflections added to the configurations (``key`` must tell them apart).
+        """
         frame = twin.frames[fid]
         T_j = self._joints.get(key)
         if T_j is None:
-            T_j = self._forward(twin, frame.parentJoint, key)
+            T_j = self._forward(twin, frame.parentJoint, key, shift)
         return _times(T_j, frame.placement.homogeneous)
 
-    def regressor(self, twin: pin.Model, fid: int, key: bytes) -> tuple[np.ndarray, np.ndarray]:
+    def regressor(
+        self, twin: pin.Model, fid: int, key: bytes, shift: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``(T_base_f, K)``: the frame's poses and its LOCAL kinematic regressors ``(m, 6, 6 nj)``.
 
         ``K`` is this object's buffer: valid until the next regressor pass (:attr:`generation`).
+        ``shift``: deflections added to the configurations (``key`` must tell them apart).
         """
         frame = twin.frames[fid]
         F = frame.placement.homogeneous
@@ -453,7 +540,8 @@ class Kinematics:
             if self._K is None:
                 self._K = np.empty((m, 6, 6 * nj))
             T_j = np.empty((m, 4, 4))
-            K, Q, data, parent = self._K, self.Q, self._data, frame.parentJoint
+            K, data, parent = self._K, self._data, frame.parentJoint
+            Q = self.Q if shift is None else self.Q + shift
             fk, reg, local, oMi = pin.forwardKinematics, pin.computeFrameKinematicRegressor, pin.LOCAL, data.oMi
             self._K_key = None  # until the loop has finished (an exception leaves no stale key)
             self.generation += 1
@@ -467,10 +555,11 @@ class Kinematics:
         assert self._K is not None
         return _times(self._joints[key], F), self._K
 
-    def _forward(self, twin: pin.Model, parent: int, key: bytes) -> np.ndarray:
+    def _forward(self, twin: pin.Model, parent: int, key: bytes, shift: np.ndarray | None) -> np.ndarray:
         m = len(self)
         T_j = np.empty((m, 4, 4))
-        Q, data, fk, oMi = self.Q, self._data, pin.forwardKinematics, self._data.oMi
+        Q = self.Q if shift is None else self.Q + shift
+        data, fk, oMi = self._data, pin.forwardKinematics, self._data.oMi
         for i in range(m):
             fk(twin, data, Q[i])
             T_j[i] = oMi[parent].homogeneous
@@ -518,7 +607,9 @@ class Workspace:
         self._twists = bool(twists)
         self._plan = model._twist_plan(self._cols) if twists else None
         # the regressor is needed only when a joint placement moves with the columns
-        self._need_K = self._plan is not None and TargetKind.JOINT in self._plan.maps
+        self._need_K = self._plan is not None and (
+            TargetKind.JOINT in self._plan.maps or TargetKind.COMPLIANCE in self._plan.maps
+        )
         # Whether the groups of columns (joints, tool, base) are apart and cover every column:
         # then each group's product is written in place, else they are summed into zeros.
         apart = False
@@ -569,10 +660,11 @@ class Workspace:
         model = self.model
         theta = np.asarray(theta, dtype=float)
         K = None
+        key, shift = self._write(theta)
         if self._need_K:
-            H, K = self._kinematics.regressor(self._twin, model._fid, model._write(self._twin, theta))
+            H, K = self._kinematics.regressor(self._twin, model._fid, key, shift)
         else:
-            H = self._pass(theta)
+            H = self._kinematics.frames(self._twin, model._fid, key, shift)
         T_ref_base = model.base_pose(theta).inverse()
         R_ref_ee = T_ref_base.rotation @ H[:, :3, :3]
         p_ref_ee = H[:, :3, 3] @ T_ref_base.rotation.T + T_ref_base.translation
@@ -585,13 +677,29 @@ class Workspace:
         def left(Mv: np.ndarray | None, Mw: np.ndarray | None) -> np.ndarray:
             if K is not None and generation != kinematics.generation:
                 raise RuntimeError("the twists of an earlier evaluation: the regressors have been computed again since")
-            return self._left_twists(blocks, K, R_ref_ee, p_ref_ee, Mv, Mw)
+            return self._left_twists(blocks, K, R_ref_ee, p_ref_ee, Mv, Mw, torques)
 
+        torques = None
+        if self._plan.compliance is not None and model._compliance is not None:
+            torques = self._kinematics.torques()[:, model._compliance.v_index[self._plan.compliance]]
         return FramePrediction(R_ref_ee, p_ref_ee, left)
+
+    def _write(self, theta: np.ndarray) -> tuple[bytes, np.ndarray | None]:
+        """The twin's placements at ``theta`` written; the passes' key and the compliances' deflections."""
+        key = self.model._write(self._twin, theta)
+        comp = self.model._compliance
+        if comp is None:
+            return key, None
+        values = np.asarray(theta)[comp.index]
+        if not values.any():
+            return key, None  # (no deflection: the same passes as without compliances)
+        shift = comp.shift(theta, self._kinematics.torques(), self._twin.nq)
+        return key + b"compliance" + values.tobytes(), shift
 
     def _pass(self, theta: np.ndarray) -> np.ndarray:
         """``T_base_ee`` at every configuration (Pinocchio's kinematics, or a kept pass's)."""
-        return self._kinematics.frames(self._twin, self.model._fid, self.model._write(self._twin, theta))
+        key, shift = self._write(theta)
+        return self._kinematics.frames(self._twin, self.model._fid, key, shift)
 
     def _left_twists(
         self,
@@ -601,6 +709,7 @@ class Workspace:
         p_ref_ee: np.ndarray,
         Mv: np.ndarray | None,
         Mw: np.ndarray | None,
+        torques: np.ndarray | None = None,
     ) -> np.ndarray:
         """``M G`` with ``M = [Mv 0; 0 Mw]`` (identity when both are None), shape ``(m, k, n_cols)``.
 
@@ -639,6 +748,7 @@ class Workspace:
                     out,
                     kv,
                     identity,
+                    None if torques is None else torques[c],
                 )
                 if scratch is not None:
                     np.take(out, self._inverse, axis=2, out=J[c])  # type: ignore[arg-type]
@@ -655,6 +765,7 @@ class Workspace:
         J: np.ndarray,
         kv: int,
         identity: bool,
+        torques: np.ndarray | None = None,
     ) -> None:
         """:meth:`_left_twists` on one chunk of configurations, into ``J`` (its rows of the result)."""
         plan = self._plan
@@ -670,6 +781,8 @@ class Workspace:
                 out.put(where, out.w, _times_constant(out.Mw, B[3:], out.m))
         if TargetKind.BASE in blocks:
             out.base(R_ref_ee, p_ref_ee, blocks[TargetKind.BASE], self._grouped[TargetKind.BASE])
+        if TargetKind.COMPLIANCE in blocks and K is not None and torques is not None:
+            out.compliance(K, blocks[TargetKind.COMPLIANCE], torques, self._grouped[TargetKind.COMPLIANCE])
 
 
 class _Out:
@@ -714,6 +827,14 @@ class _Out:
             J2[:, where] = MK @ B
         else:
             J2[:, where] += MK @ B
+
+    def compliance(self, K: np.ndarray, axes: np.ndarray, torques: np.ndarray, where: slice | list[int]) -> None:
+        """``M (K S_j) tau_j``: each joint's axis twist at the frame, times its gravity torque here."""
+        G = (K.reshape(self.m * 6, -1) @ axes).reshape(self.m, 6, -1) * torques[:, None, :]
+        if self.kv:
+            self.put(where, self.v, G[:, :3] if self.identity else self.Mv @ G[:, :3])
+        if self.kw:
+            self.put(where, self.w, G[:, 3:] if self.identity else self.Mw @ G[:, 3:])
 
     def base(self, R_ref_ee: np.ndarray, p_ref_ee: np.ndarray, B: np.ndarray, where: slice | list[int]) -> None:
         """``-M Ad(T_ref_ee^-1) B_B`` with ``Ad(T^-1) = [R^T, -R^T [p]x; 0, R^T]``.

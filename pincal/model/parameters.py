@@ -92,6 +92,9 @@ class TargetKind(_Text):
     # Something measured, not the robot (a plane, a marker, a camera): the kinematics ignore it,
     # the measurement block that owns it reads its chain (pincal.kinds.base).
     NUISANCE = "nuisance"
+    # A joint's compliance: its deflection about (along) its axis is the parameter times the
+    # gravity torque (force) on it at each configuration (pincal.model.calibration_model).
+    COMPLIANCE = "compliance"
 
 
 @dataclass(frozen=True)
@@ -127,6 +130,11 @@ class Target:
         return cls(TargetKind.FRAME, name)
 
     @classmethod
+    def compliance(cls, joint: str) -> Target:
+        """The compliance of twin joint ``joint`` (its deflection under gravity)."""
+        return cls(TargetKind.COMPLIANCE, joint)
+
+    @classmethod
     def nuisance(cls, name: str) -> Target:
         """The placement of nuisance object ``name`` (``plane p1``, ``marker m1``, ...)."""
         return cls(TargetKind.NUISANCE, name)
@@ -141,9 +149,11 @@ class Target:
         if text == "base":
             return BASE
         kind, sep, name = str(text).partition(":")
-        if sep and name and kind in ("joint", "frame", "nuisance"):
+        if sep and name and kind in ("joint", "frame", "nuisance", "compliance"):
             return cls(TargetKind(kind), name)
-        raise ParameterError(f"target {text!r} must be 'base', 'joint:<name>', 'frame:<name>' or 'nuisance:<name>'")
+        raise ParameterError(
+            f"target {text!r} must be 'base', 'joint:<name>', 'frame:<name>', 'nuisance:<name>' or 'compliance:<joint>'"
+        )
 
     def __str__(self) -> str:
         return "base" if self.kind == TargetKind.BASE else f"{self.kind.value}:{self.name}"
@@ -163,6 +173,7 @@ class Kind(_Text):
     BASE = "base"
     TOOL = "tool"
     NUISANCE = "nuisance"  # a measured object's parameter (plane, marker, camera, ...)
+    COMPLIANCE = "compliance"  # a joint's deflection per unit of gravity torque [rad/Nm] (or force [m/N])
 
 
 @dataclass(frozen=True)
@@ -270,7 +281,9 @@ class Parameter:
 
     @property
     def unit(self) -> str:
-        """``m`` for translations, ``rad`` for rotations."""
+        """``m`` for translations, ``rad`` for rotations; ``rad/Nm`` (``m/N``) for a compliance."""
+        if self.kind == Kind.COMPLIANCE:
+            return "m/N" if self.motion.is_translation else "rad/Nm"
         return self.motion.unit
 
     @property

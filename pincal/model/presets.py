@@ -29,7 +29,10 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-PRESETS = ("paper", "offsets", "placements", "registration")
+PRESETS = ("paper", "offsets", "placements", "registration", "compliance")
+
+#: Bounds of a joint compliance [rad/Nm or m/N]: a deflection of 0.1 rad under 10 N m.
+COMPLIANCE_BOUND = 1e-2
 
 # A 6-D placement is the chain Trans(x, y, z) * Rz Ry Rx (slot order) = xyz + roll-pitch-yaw.
 _SLOTS_6D = (Motion.TX, Motion.TY, Motion.TZ, Motion.RZ, Motion.RY, Motion.RX)
@@ -123,6 +126,45 @@ def placements_preset(robot: Robot, position_only: bool = False) -> ParameterSet
     return ParameterSet(tuple(_unbounded(p) for p in params), name="placements")
 
 
+def compliance_parameters(robot: Robot) -> list[Parameter]:
+    """A compliance (``<joint>.compliance``) for every independent joint on the chain with an axis.
+
+    Its deflection about (along) the joint axis is the parameter times the gravity torque
+    (force) on the joint at each configuration (:mod:`pincal.model.calibration_model`).
+    """
+    on_chain = set(chain_joints(robot))
+    out = []
+    for j in robot.joint_names:
+        if j not in on_chain:
+            continue
+        try:
+            motion = _axis_motion(robot, j)
+        except ParameterError:
+            continue  # (an unaligned axis: no compliance parameter)
+        out.append(
+            Parameter(
+                f"{j}.compliance",
+                Kind.COMPLIANCE,
+                Target.compliance(j),
+                0,
+                motion,
+                0.0,
+                lower=-COMPLIANCE_BOUND,
+                upper=COMPLIANCE_BOUND,
+                owner=j,
+            )
+        )
+    return out
+
+
+def compliance_preset(robot: Robot, position_only: bool = False) -> ParameterSet:
+    """The placements preset plus every chain joint's compliance under gravity."""
+    params = list(placements_preset(robot, position_only).parameters)
+    chain = len(params) - len(_base_parameters({}, math.inf, math.inf)) - len(_tool_parameters(robot, position_only))
+    params[chain:chain] = compliance_parameters(robot)
+    return ParameterSet(tuple(params), name="compliance")
+
+
 def registration_preset(robot: Robot, position_only: bool = False) -> ParameterSet:
     """Base frame + tool frame only: the rigid registration of the nominal model."""
     params = _base_parameters({}, math.inf, math.inf) + _tool_parameters(robot, position_only)
@@ -213,6 +255,8 @@ def make_preset(
         return placements_preset(robot, position_only)
     if name == "registration":
         return registration_preset(robot, position_only)
+    if name == "compliance":
+        return compliance_preset(robot, position_only)
     if name.endswith(".toml") or Path(name).is_file():
         return load_toml(Path(name), robot, position_only, base)
     raise UsageError(f"unknown preset {name!r}: expected one of {', '.join(PRESETS)} or a .toml file")

@@ -23,7 +23,11 @@ MRAD = 1e3
 
 
 def scale(unit: str) -> tuple[float, str]:
-    """Factor and unit for people: m -> mm, rad -> mrad."""
+    """Factor and unit for people: m -> mm, rad -> mrad, rad/Nm -> mrad/Nm, m/N -> mm/N."""
+    if unit == "rad/Nm":
+        return MRAD, "mrad/Nm"
+    if unit == "m/N":
+        return MM, "mm/N"
     return (MM, "mm") if unit == "m" else (MRAD, "mrad")
 
 

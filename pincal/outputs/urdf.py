@@ -308,6 +308,18 @@ def calibrated_urdf_text(result: CalibrationResult, output: Path | None = None) 
     exported = calibrated_urdf(result)
     if output is not None:
         note_meshes(exported, Path(output))
+    compliances = [
+        f"{p.owner} {result.values[i] * 1e3:.3g} {'mm/N' if p.motion.is_translation else 'mrad/Nm'}"
+        for i, p in enumerate(result.parameters)
+        if p.kind.value == "compliance" and result.values[i] != 0.0
+    ]
+    if compliances:
+        log.warning(
+            "the URDF carries the calibrated geometry only: %d joint compliance(s) (%s) are in the result JSON; "
+            "a controller that wants them adds compliance * gravity torque to each joint",
+            len(compliances),
+            ", ".join(compliances),
+        )
     return exported.text
 
 

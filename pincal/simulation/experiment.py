@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from pincal.estimation.identifiability import REFERENCE_TORQUE
 from pincal.exceptions import UsageError
 from pincal.io.text import json_text
 from pincal.kinds import registry
@@ -113,7 +114,10 @@ def true_parameters(model: CalibrationModel, rng: np.random.Generator, opts: Sim
         if p.kind == Kind.OFFSET or p.name in axis_slots:
             theta[i] += rng.normal(scale=opts.offset)
         else:
-            theta[i] += rng.normal(scale=opts.translation if p.unit == "m" else opts.rotation)
+            std = opts.translation if p.motion.is_translation else opts.rotation
+            if p.kind.value == "compliance":  # the deflection under the reference torque as large
+                std /= REFERENCE_TORQUE
+            theta[i] += rng.normal(scale=std)
     return theta
 
 

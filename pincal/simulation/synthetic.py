@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pincal.estimation.identifiability import REFERENCE_TORQUE
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.parameters import ParameterSet
 
@@ -28,5 +29,8 @@ def perturb_parameters(
     truth = parameters.nominal.copy()
     for i, p in enumerate(parameters):
         if p.free:
-            truth[i] += rng.normal(scale=translation_std if p.unit == "m" else rotation_std)
+            std = translation_std if p.motion.is_translation else rotation_std
+            if p.kind.value == "compliance":  # the deflection under the reference torque as large
+                std /= REFERENCE_TORQUE
+            truth[i] += rng.normal(scale=std)
     return truth
