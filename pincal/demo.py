@@ -83,7 +83,7 @@ def _prepare_runs(out: Path, robot: Robot, truth: dict) -> dict[str, Prepared]:
     (out / "poses").mkdir(exist_ok=True)
     for run in RUNS:
         enc = read_encoder_csv(raw / run / "encoders.csv", robot.joint_names)
-        p = prepare(enc, read_tracker_csv(raw / run / "tracker.csv"), config, robot.joint_names)
+        p = prepare(enc, read_tracker_csv(raw / run / "tracker.csv"), config, robot.joint_names, robot=robot)
         write_pose_set(out / "poses" / f"{run}.csv", p.poses)
         kept = sum(w.kept for w in p.windows)
         log.info(

@@ -48,6 +48,7 @@ def test_benchmark_scripts_run(script, args, expect):
         ("bench_startup.py", ["--repeats", "1"], "| `pincal --help` |"),
         ("bench_stopping.py", ["--poses", "60", "--seeds", "0", "--threads", "1"], "| 0 | "),
         ("workspace_coverage.py", ["--seeds", "1"], "median ratio prior / plain"),
+        ("noise_study.py", ["--truths", "2"], "gls better than uniform on 2 of 2 truths"),
         (
             "bench_auto.py",
             ["--seeds", "1", "--robots", "ur5", "--kinds", "placements"],

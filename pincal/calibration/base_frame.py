@@ -79,7 +79,9 @@ def estimate_base_frame(model: CalibrationModel, poses: PoseSet, theta: np.ndarr
     pk = p_base_ee - np.einsum("nij,nj->ni", Rk, p_meas)
     mean = se3_mean(Rk, pk)
     fit_model = CalibrationModel(model.robot, _base_only(model.parameters, theta, mean), model.length)
-    res = calibrate(fit_model, poses)
+    # every pose alike, as the paper's average of eq. (12): the nominal model's errors, not the
+    # tracker's noise, dominate these residuals (a noise check would only say so)
+    res = calibrate(fit_model, poses.with_covariance(None))
     after = res.identification[1]
     return BaseFrameEstimate(mean, res.base_pose(), after.rms_translation, after.rms_rotation or 0.0, len(poses))
 

@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from pincal.calibration.excitation import Excitation, check_excitation
+from pincal.calibration.noise_check import NoiseCheck
 from pincal.calibration.outliers import ROBUST_LOSS, Outliers, find_outliers, outlier_rows
 from pincal.calibration.results import CalibrationResult
 from pincal.estimation.identifiability import Identifiability, analyse, describe_group, scale_columns
@@ -372,6 +373,50 @@ def uncertainty_of(
     return at_bound, unc
 
 
+def fit_statistics(
+    problem: Problem,
+    measurements: Sequence[MeasurementBlock],
+    fit: Fit,
+    ident: Identifiability,
+    released: tuple[str, ...],
+    outliers: Outliers,
+    notes: _Notes,
+) -> tuple[tuple[str, ...], Uncertainty, NoiseCheck]:
+    """Bound hits, the uncertainty and the noise check at the solution, the outliers' rows left out."""
+    excluded = outlier_rows(measurements, outliers.found)
+    at_bound, unc = uncertainty_of(problem, fit, ident, released, notes, excluded)
+    return at_bound, unc, check_noise(problem, measurements, fit, excluded, notes)
+
+
+def block_noise(block: MeasurementBlock) -> str:
+    """A block's noise model in words (the result's ``noise.model``)."""
+    described = getattr(block, "noise", None)
+    if isinstance(described, str):
+        return f"{block.name}: {described}"
+    if block.sigma is None:
+        return f"{block.name}: {block.unit} (unweighted)"
+    return f"{block.name}: sigma {block.sigma:.3g} {block.unit}"
+
+
+def check_noise(
+    problem: Problem, measurements: Sequence[MeasurementBlock], fit: Fit, exclude: np.ndarray | None, notes: _Notes
+) -> NoiseCheck:
+    """The normalised chi-square of the measurement rows at the solution (:mod:`pincal.calibration.noise_check`)."""
+    n_rows = sum(b.rows for b in measurements)
+    rows = fit.rows if fit.rows is not None else problem.evaluate(fit.theta, fit.columns, jacobian=False)
+    r = np.asarray(rows.residual[:n_rows], dtype=float)
+    if exclude is not None and exclude.any():
+        r = r[~exclude[:n_rows]]
+    whitened = all(b.sigma is not None for b in measurements)
+    check = NoiseCheck(
+        tuple(block_noise(b) for b in measurements), whitened, float(r @ r), int(r.size - fit.columns.size)
+    )
+    note = check.note()
+    if note:
+        notes.add(note)
+    return check
+
+
 def statistics(
     measurement: PoseBlock | None,
     ev0: Evaluation | None,
@@ -485,9 +530,8 @@ def calibrate(
         problem, fit, prior = workspace_resolve(problem, measurements, fit, theta0, workspace, solver)
     if not fit.solver.converged:
         notes.add(f"solver did not converge ({fit.solver.status} after {fit.solver.iterations} iterations)")
-    at_bound, unc = uncertainty_of(problem, fit, ident, released, notes, outlier_rows(measurements, outliers.found))
-    theta = fit.theta
-    identification, verification = statistics(primary, ev0, theta0, theta, verify, measurements)
+    at_bound, unc, noise_check = fit_statistics(problem, measurements, fit, ident, released, outliers, notes)
+    identification, verification = statistics(primary, ev0, theta0, fit.theta, verify, measurements)
     return CalibrationResult(
         model=model,
         nominal=theta0,
@@ -504,6 +548,7 @@ def calibrate(
         workspace_prior=prior,
         excitation=excitation,
         outliers=outliers,
+        noise=noise_check,
         blocks=()
         if primary is not None and len(measurements) == 1
         else block_statistics(measurements, theta0, fit.theta),

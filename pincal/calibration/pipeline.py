@@ -44,6 +44,8 @@ from pincal.estimation.options import AnalysisOptions, PriorOptions, SolverOptio
 from pincal.exceptions import DataError, UsageError
 from pincal.kinds.errors import ErrorStats
 from pincal.kinds.pose_set import PoseSet
+from pincal.measurement.config import MeasurementConfig
+from pincal.measurement.noise import encoder_variance, joint_covariance
 from pincal.model.calibration_model import DEFAULT_LENGTH, CalibrationModel
 from pincal.model.configurations import check_limits
 from pincal.model.paper_data import PAPER_BASE
@@ -173,6 +175,49 @@ def robot_for_joints(robot: Robot, joint_names: tuple[str, ...], source: str | N
         ", ..." if len(rest) > 5 else "",
     )
     return robot.with_locked(rest)
+
+
+NOISE_MODES = ("auto", "uniform")
+
+
+def apply_noise(measurements: Sequence[Any], noise: str | MeasurementConfig, robot: Robot) -> list[Any]:
+    """The measurements with the pose sets' noise model (``run_calibration``'s ``noise``).
+
+    ``auto``: a pose set's covariance columns; without them, for the linkage, its tracker's
+    marker noise through both tools and its encoders' steps (``robot/linkage.toml``'s
+    ``[noise]`` and ``[encoders]``), elsewhere every pose alike. ``uniform``: every pose alike
+    (positions, rotations times the length), the covariance columns ignored. A measurement
+    config (with ``[noise]``): its model for the pose sets without covariances.
+    """
+    if isinstance(noise, str) and noise not in NOISE_MODES:
+        raise UsageError(f"noise {noise!r}: expected one of {', '.join(NOISE_MODES)} or a measurement config")
+    if noise == "uniform":
+        return [m.with_covariance(None) if isinstance(m, PoseSet) else m for m in measurements]
+    if isinstance(noise, str):
+        if robot.name != "linkage":
+            return list(measurements)
+        from pincal.measurement.config import load_config
+
+        noise = load_config()
+    return [
+        pose_noise(m, noise, robot) if isinstance(m, PoseSet) and m.covariance is None and not m.position_only else m
+        for m in measurements
+    ]
+
+
+def pose_noise(poses: PoseSet, config: MeasurementConfig, robot: Robot) -> PoseSet:
+    """``poses`` with the covariance of ``config``'s tools and encoders (one reading per pose)."""
+    tools = config.noise
+    if tools is None:
+        raise UsageError(f"{config.source}: no [noise] marker_rms, or no tools 'reference' and 'platform'")
+    cov = tools.covariance(poses.rotation, poses.position)
+    what = tools.describe()
+    steps = config.encoder_steps
+    if any(j in steps for j in robot.joint_names) and set(poses.joint_names) == set(robot.joint_names):
+        var = encoder_variance(steps, robot.joint_names)
+        cov = cov + joint_covariance(robot, poses.reordered(robot.joint_names).q, poses.rotation, var)
+        what += ", and the encoders' steps"
+    return poses.with_covariance(cov, what)
 
 
 def default_preset(robot: Robot) -> str:
@@ -323,6 +368,7 @@ def run_calibration(
     priors: PriorOptions | None = None,
     workspace: WorkspaceOptions | None = None,
     allow_outside_limits: bool = False,
+    noise: str | MeasurementConfig = "auto",
 ) -> Calibration:
     """Calibrate ``robot`` from measurements of any kinds (see the module docstring for the steps).
 
@@ -345,6 +391,8 @@ def run_calibration(
         priors: Gaussian-prior weight.
         workspace: Workspace-prior options (None: no workspace prior).
         allow_outside_limits: Accept joint readings outside the joint limits (logged).
+        noise: The pose sets' noise model: ``auto``, ``uniform`` or a
+            :class:`~pincal.measurement.config.MeasurementConfig` (:func:`apply_noise`).
 
     Raises:
         UsageError: No measurements.
@@ -356,6 +404,7 @@ def run_calibration(
         raise UsageError("no measurements: give a pose set or a measurement file of any kind")
     loaded, source = _robot(robot, frame)
     loaded, measurements, checks = _aligned(loaded, measurements, _as_list(verify), allow_outside_limits)
+    measurements = apply_noise(measurements, noise, loaded)
     chosen = preset if preset is not None else default_preset(loaded)
     choice = None
     if isinstance(chosen, str) and chosen == "auto":
@@ -369,11 +418,7 @@ def run_calibration(
         workspace = (workspace or WorkspaceOptions()) if choice.regularize == "workspace" else None
     setup, mode = build_setup(loaded, chosen, measurements, base, length)
     model = setup.model
-    ps = model.parameters
-    what = ", ".join(
-        f"{len(m)} {m.kind} observations" if not isinstance(m, PoseSet) else f"{len(m)} poses" for m in measurements
-    )
-    log.info("calibrating %s (%s preset, %d free parameters) on %s", loaded.name, ps.name, len(ps.free_names), what)
+    _log_start(loaded, model.parameters, measurements)
     result = _calibrate(setup, checks, solver, analysis, priors, workspace)
     record = Setup(
         robot=source,
@@ -387,6 +432,13 @@ def run_calibration(
         kinds=setup.kinds,
     )
     return Calibration(record, model, result, tuple(measurements), tuple(checks), choice)
+
+
+def _log_start(robot: Robot, ps: ParameterSet, measurements: Sequence[Any]) -> None:
+    what = ", ".join(
+        f"{len(m)} {m.kind} observations" if not isinstance(m, PoseSet) else f"{len(m)} poses" for m in measurements
+    )
+    log.info("calibrating %s (%s preset, %d free parameters) on %s", robot.name, ps.name, len(ps.free_names), what)
 
 
 def _calibrate(
@@ -419,7 +471,11 @@ def _calibrate(
     if poses and not has_base:
         # the kinds see no tracker frame: base and tool registered onto the poses; with no tool
         # frame seen (a point, markers), only the positions are scored
-        check = poses[0] if frames_seen(kinds_of(setup.blocks_data))[1] == 6 else replace(poses[0], quaternion=None)
+        check = (
+            poses[0]
+            if frames_seen(kinds_of(setup.blocks_data))[1] == 6
+            else replace(poses[0], quaternion=None, covariance=None)
+        )
         verification = (registered_errors(model, result.nominal, check), registered_errors(model, result.values, check))
         what = "poses" if check.quaternion is not None else "positions of the poses"
         notes = (*notes, f"verification {what} scored after registering the base and tool onto them")

@@ -26,6 +26,7 @@ from pincal.model.parameters import ParameterSet, base_values
 
 if TYPE_CHECKING:
     from pincal.calibration.excitation import Excitation
+    from pincal.calibration.noise_check import NoiseCheck
     from pincal.calibration.outliers import Outliers
     from pincal.calibration.workspace_prior import (
         WorkspacePrior,  # (a field's type: the module loads when a prior is asked)
@@ -57,6 +58,8 @@ class CalibrationResult:
             or None (a result read from a JSON without it).
         outliers: The observations the noise cannot explain and what was done about them
             (:mod:`pincal.calibration.outliers`), or None.
+        noise: The noise model and the normalised chi-square of the residuals
+            (:mod:`pincal.calibration.noise_check`), or None.
     """
 
     model: CalibrationModel
@@ -75,6 +78,7 @@ class CalibrationResult:
     blocks: tuple[BlockStats, ...] = ()
     excitation: Excitation | None = None
     outliers: Outliers | None = None
+    noise: NoiseCheck | None = None
 
     def __post_init__(self) -> None:
         freeze_field(self, "nominal", float)
@@ -238,6 +242,7 @@ class CalibrationResult:
             "blocks": [asdict(b) for b in self.blocks],
             "excitation": None if self.excitation is None else self.excitation.to_dict(),
             "outliers": None if self.outliers is None else self.outliers.to_dict(),
+            "noise": None if self.noise is None else self.noise.to_dict(),
         }
 
     def std_note(self, name: str) -> str:
@@ -375,6 +380,7 @@ def result_from_dict(doc: dict, model: CalibrationModel) -> CalibrationResult:
         blocks=tuple(BlockStats(**b) for b in doc.get("blocks", ())),
         excitation=_excitation(doc.get("excitation")),
         outliers=_outliers(doc.get("outliers")),
+        noise=_noise(doc.get("noise")),
     )
 
 
@@ -466,6 +472,14 @@ def _excitation(data: object) -> Excitation | None:
     from pincal.calibration.excitation import Excitation
 
     return Excitation.from_dict(data)
+
+
+def _noise(data: object) -> NoiseCheck | None:
+    if not isinstance(data, dict):
+        return None
+    from pincal.calibration.noise_check import NoiseCheck
+
+    return NoiseCheck.from_dict(data)
 
 
 def _outliers(data: object) -> Outliers | None:

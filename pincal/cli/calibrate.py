@@ -16,6 +16,7 @@ if TYPE_CHECKING:
     from pincal.calibration.pipeline import Calibration
     from pincal.estimation.options import AnalysisOptions, SolverOptions, WorkspaceOptions
     from pincal.io.transaction import Outputs
+    from pincal.measurement.config import MeasurementConfig
 
 log = logging.getLogger("pincal")
 
@@ -98,6 +99,16 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--f-scale", type=positive, default=1e-3, help="robust loss scale [m], > 0")
     p.add_argument(
+        "--noise",
+        default="auto",
+        metavar="auto|uniform|CONFIG.toml",
+        help="the pose sets' noise model. auto (default): their covariance columns (pincal prepare writes "
+        "them); without them, for the linkage, its tracker's marker noise through both tools (robot/linkage.toml "
+        "[noise]); elsewhere every pose alike. uniform: every pose alike (positions and rotations times "
+        "--length), covariance columns ignored. CONFIG.toml: a measurement config whose [noise] marker_rms and "
+        "tools 'reference' and 'platform' give each pose's covariance",
+    )
+    p.add_argument(
         "--length",
         type=positive,
         default=None,
@@ -159,6 +170,23 @@ def parse_base(text: str | None) -> str | dict[str, float] | None:
     if len(values) != 6 or not all(v == v and abs(v) != float("inf") for v in values):
         raise UsageError(f"--base {text!r}: expected paper, auto or six finite numbers X,Y,Z,Rx,Ry,Rz")
     return dict(zip(BASE_NAMES, values, strict=True))
+
+
+def _noise(value: str) -> str | MeasurementConfig:
+    """``--noise``: a mode, or the noise model of a measurement config."""
+    from pincal.calibration.pipeline import NOISE_MODES
+    from pincal.measurement.config import load_config
+
+    if value in NOISE_MODES:
+        return value
+    if not value.endswith(".toml"):
+        raise UsageError(f"--noise {value!r}: expected auto, uniform or a measurement config (.toml)")
+    config = load_config(value)
+    if config.noise is None:
+        raise UsageError(
+            f"--noise {value}: the config has no [noise] marker_rms, or no tools 'reference' and 'platform'"
+        )
+    return config
 
 
 def _options(
@@ -259,6 +287,7 @@ def run(args: argparse.Namespace) -> int:
             analysis=analysis,
             workspace=workspace,
             allow_outside_limits=args.allow_outside_limits,
+            noise=_noise(args.noise),
         )
     result = run.result
     log.info("      calibrated in %.1f s (solver %.1f s)", time.perf_counter() - t0, result.solver.seconds)

@@ -161,7 +161,15 @@ def run_prepare(args: argparse.Namespace) -> int:
         joints = robot.joint_names
     enc = read_encoder_csv(args.encoders, joints)
     trk = read_tracker_csv(args.tracker)
-    result = prepare(enc, trk, config, joints, lag=args.lag, from_markers=args.from_markers)
+    result = prepare(
+        enc,
+        trk,
+        config,
+        joints,
+        lag=args.lag,
+        from_markers=args.from_markers,
+        robot=robot if joints == robot.joint_names else None,
+    )
     with outputs.transaction():
         outputs.write_text(args.output, pose_set_csv(result.poses))
     print(result.summary(), file=sys.stderr if outputs.stdout_taken else sys.stdout)

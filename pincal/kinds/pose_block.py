@@ -11,6 +11,13 @@ and ``R_e = R_pred^T R_meas``::
 
     d(p_meas - p_pred) = -R_pred v
     d log3(R_e)        = -Jlog3(R_e) R_e^T w
+
+**Whitening.** A pose set with covariances ``C_i`` of ``[p_meas - p_pred, log3(R_e)]``
+(:attr:`pincal.kinds.pose_set.PoseSet.covariance`) gives the rows ``W_i e_i`` with
+``W_i = chol(D C_i D)^-1`` and ``D = diag(1, 1, 1, L, L, L)``: generalised least squares, each
+pose weighted by its own noise, correlations between position and rotation included; the rows
+are then dimensionless (``N(0, I)`` under the noise model). Without covariances the rows are in
+metres, or divided by the block's ``sigma``.
 """
 
 from __future__ import annotations
@@ -60,7 +67,13 @@ class PoseBlock:
         self.model = model
         self.poses = poses
         self.name = name
-        #: The noise the rows are divided by [m] (None: rows in metres, a pose set alone).
+        #: The whitening of each pose's rows, ``(m, k, k)`` (the poses' covariance), or None.
+        self.whitening = _whitening(poses, model.length)
+        if self.whitening is not None:
+            assert poses.covariance is not None
+            sigma = float(np.sqrt(np.mean(np.trace(poses.covariance[:, :3, :3], axis1=1, axis2=2)) / 3))
+        #: The noise the rows are divided by [m] (None: rows in metres, a pose set alone); with
+        #: covariances, the RMS position noise per axis they imply (the rows are whitened by them).
         self.sigma = None if sigma is None else float(sigma)
         self._kinematics: Kinematics | None = None
 
@@ -111,7 +124,20 @@ class PoseBlock:
         """Rows (see the module docstring; divided by ``sigma`` when it is set) and their Jacobian over ``columns``."""
         return self._rows(self.evaluation(theta, columns, jacobian, kinematic))
 
+    @property
+    def noise(self) -> str:
+        """The block's noise model, for reports: covariances (and where they come from), ``sigma`` or metres."""
+        if self.whitening is not None:
+            return f"per-pose covariance ({self.poses.noise or 'given'})"
+        return "metres (rotation times L)" if self.sigma is None else f"isotropic {self.sigma:.3g} m"
+
     def _rows(self, ev: Evaluation) -> Rows:
+        if self.whitening is not None:
+            W = self.whitening
+            m, k = W.shape[0], W.shape[1]
+            r = (W @ ev.residual.reshape(m, k, 1)).reshape(-1)
+            J = None if ev.jacobian is None else (W @ ev.jacobian.reshape(m, k, -1)).reshape(m * k, -1)
+            return Rows(r, J)
         if self.sigma is None:
             return Rows(ev.residual, ev.jacobian)
         return Rows(ev.residual / self.sigma, None if ev.jacobian is None else ev.jacobian / self.sigma)
@@ -161,6 +187,20 @@ class PoseBlock:
             return _pose_rows(model, poses, workspace(theta), cols.size, jacobian, kinematic)
 
         return run
+
+
+def _whitening(poses: PoseSet, length: float) -> np.ndarray | None:
+    """``W_i = chol(D C_i D)^-1`` of each pose (module docstring), or None without covariances."""
+    C = poses.covariance
+    if C is None:
+        return None
+    k = C.shape[1]
+    d = np.ones(k)
+    d[3:] = length
+    Lc = np.linalg.cholesky(C * d[None, :, None] * d[None, None, :])
+    W = np.linalg.inv(Lc)
+    W.setflags(write=False)
+    return W
 
 
 def _pose_rows(

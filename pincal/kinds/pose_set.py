@@ -4,6 +4,11 @@ CSV contract (``DESIGN.md``): ``pose,<independent joints in model order>,x,y,z,q
 joints [rad or m] after joint-level calibration; the measured pose ``T_ref_ee`` of the tool
 frame in the measurement reference frame, position [m], unit quaternion scalar-last. A
 position-only pose set has ``x,y,z`` and no quaternion columns.
+
+Optional covariance columns (``docs/formats.md``): the measurement's covariance in the
+residual's own frames and SI units, the upper triangle of the 6x6 (3x3 for points) matrix
+over ``px py pz`` (position error in ``ref`` [m]) and ``rx ry rz`` (rotation error in ``ee``
+[rad]), named ``cov_<a>_<b>`` (``cov_px_px, cov_px_py, ..., cov_rz_rz``): all or none.
 """
 
 from __future__ import annotations
@@ -36,6 +41,13 @@ POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 QUAT_NORM_TOL = 1e-2
 #: Pose sets at least this large report reading progress at INFO (smaller ones at DEBUG).
 PROGRESS_POSES = 20_000
+#: The residual's components, in order: position error in ref [m], rotation error in ee [rad].
+COV_AXES = ("px", "py", "pz", "rx", "ry", "rz")
+
+
+def covariance_columns(k: int) -> tuple[str, ...]:
+    """The covariance column names of a ``k``-row residual (6: poses, 3: points), upper triangle, row by row."""
+    return tuple(f"cov_{COV_AXES[i]}_{COV_AXES[j]}" for i in range(k) for j in range(i, k))
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,6 +63,11 @@ class PoseSet:
             for a position-only set.
         source: File the set was read from, if any.
         lines: The file's line number of each pose (empty when not read from a file).
+        covariance: The covariance of each pose's residual ``[p_meas - p_pred (ref),
+            log3(R_pred^T R_meas) (ee)]``, shape ``(m, 6, 6)`` (``(m, 3, 3)`` for points)
+            [m^2, m rad, rad^2], or ``None`` (the noise model is then the calibration's).
+        noise: Where ``covariance`` comes from (a file's columns, a tracker's marker noise
+            through the tools), for reports.
     """
 
     joint_names: tuple[str, ...]
@@ -60,6 +77,8 @@ class PoseSet:
     quaternion: np.ndarray | None = None
     source: str | None = None
     lines: tuple[int, ...] = ()
+    covariance: np.ndarray | None = None
+    noise: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "joint_names", tuple(self.joint_names))
@@ -96,6 +115,8 @@ class PoseSet:
                     f"non-finite {name} values in poses {', '.join(self.labels[i] for i in bad[:10])}",
                     self.source,
                 )
+        if self.covariance is not None:
+            object.__setattr__(self, "covariance", _covariance(self.covariance, self))
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -157,7 +178,13 @@ class PoseSet:
             None if self.quaternion is None else self.quaternion[idx],
             self.source,
             tuple(self.lines[i] for i in idx) if self.lines else (),
+            None if self.covariance is None else self.covariance[idx],
+            self.noise,
         )
+
+    def with_covariance(self, covariance: np.ndarray | None, noise: str = "") -> PoseSet:
+        """The same poses with ``covariance`` (``(m, k, k)``, see the class; None: none) from ``noise``."""
+        return replace(self, covariance=covariance, noise=noise if covariance is not None else "")
 
     def reordered(self, joint_names: Sequence[str]) -> PoseSet:
         """The same poses with the joint columns in the order ``joint_names`` (a permutation).
@@ -173,6 +200,38 @@ class PoseSet:
             )
         idx = [self.joint_names.index(j) for j in names]
         return replace(self, joint_names=names, q=self.q[:, idx])
+
+
+def _covariance(value: object, poses: PoseSet) -> np.ndarray:
+    """``value`` checked as one symmetric positive-definite ``(k, k)`` matrix per pose (read-only)."""
+    m, k = len(poses.labels), 3 if poses.quaternion is None else 6
+    try:
+        C = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise DataError("covariances are not numbers", poses.source) from None
+    if C.shape != (m, k, k):
+        raise DataError(f"covariances have shape {C.shape}, expected {(m, k, k)}", poses.source)
+    bad = np.flatnonzero(~np.isfinite(C).reshape(m, -1).all(axis=1))
+    if bad.size:
+        raise DataError(f"non-finite covariance in {poses.where(int(bad[0]))}", poses.source)
+    scale = np.abs(C).reshape(m, -1).max(axis=1)
+    asym = np.abs(C - np.transpose(C, (0, 2, 1))).reshape(m, -1).max(axis=1)
+    bad = np.flatnonzero(asym > 1e-9 * np.maximum(scale, 1e-300))
+    if bad.size:
+        raise DataError(f"the covariance of {poses.where(int(bad[0]))} is not symmetric", poses.source)
+    C = 0.5 * (C + np.transpose(C, (0, 2, 1)))
+    eig = np.linalg.eigvalsh(C)
+    bad = np.flatnonzero(~(eig[:, 0] > 1e-12 * np.maximum(eig[:, -1], 1e-300)))
+    if bad.size:
+        i = int(bad[0])
+        raise DataError(
+            f"the covariance of {poses.where(i)} is not positive definite (smallest eigenvalue "
+            f"{eig[i, 0]:.3g}, largest {eig[i, -1]:.3g}); a covariance is in m^2, m rad and rad^2 "
+            "and every direction has some noise",
+            poses.source,
+        )
+    C.setflags(write=False)
+    return C
 
 
 def _array(value: object, shape: tuple[int, int], what: str, source: str | None) -> np.ndarray:
@@ -198,8 +257,10 @@ def _parse_fast(body: list[list[str]], columns: list[int], width: int) -> np.nda
     return values if np.isfinite(values).all() else None
 
 
-def _columns(header: list[str], joint_names: Sequence[str] | None, src: str) -> tuple[list[str], tuple[str, ...]]:
-    """Joint columns (in model order when ``joint_names`` is given) and pose columns of a header."""
+def _columns(
+    header: list[str], joint_names: Sequence[str] | None, src: str
+) -> tuple[list[str], tuple[str, ...], tuple[str, ...]]:
+    """Joint columns (in model order when ``joint_names`` is given), pose and covariance columns of a header."""
     if not header or header[0] != "pose":
         raise DataError(f"first column must be 'pose', got {header[0] if header else ''!r}", src)
     dup = sorted(c for c, n in Counter(header).items() if n > 1)
@@ -213,7 +274,20 @@ def _columns(header: list[str], joint_names: Sequence[str] | None, src: str) -> 
     missing = [c for c in pose_cols[:3] if c not in header]
     if missing:
         raise DataError(f"missing columns {', '.join(missing)}", src)
-    file_joints = [c for c in header[1:] if c not in pose_cols]
+    k = 6 if has_quat else 3
+    cov_given = [c for c in header[1:] if c.startswith("cov_")]
+    cov_cols = covariance_columns(k) if cov_given else ()
+    if cov_given and sorted(cov_given) != sorted(cov_cols):
+        unknown = sorted(set(cov_given) - set(cov_cols))
+        absent = [c for c in cov_cols if c not in cov_given]
+        raise DataError(
+            f"covariance columns are all or none: the {len(cov_cols)} columns of a "
+            f"{'pose' if has_quat else 'point'} set's residual ({cov_cols[0]} .. {cov_cols[-1]}, see docs/formats.md)"
+            + (f"; unknown {', '.join(unknown[:6])}" if unknown else "")
+            + (f"; missing {', '.join(absent[:6])}" + (" ..." if len(absent) > 6 else "") if absent else ""),
+            src,
+        )
+    file_joints = [c for c in header[1:] if c not in pose_cols and c not in cov_cols]
     if joint_names is not None:
         expected = list(joint_names)
         if sorted(file_joints) != sorted(expected):
@@ -225,23 +299,23 @@ def _columns(header: list[str], joint_names: Sequence[str] | None, src: str) -> 
         file_joints = expected
     if not file_joints:
         raise DataError("no joint columns", src)
-    return file_joints, pose_cols
+    return file_joints, pose_cols, cov_cols
 
 
 def _read_precisely(
     path: str | Path, joint_names: Sequence[str] | None, src: str
-) -> tuple[list[str], np.ndarray, list[str], np.ndarray, list[str], tuple[str, ...], int]:
+) -> tuple[list[str], np.ndarray, list[str], np.ndarray, list[str], tuple[str, ...], tuple[str, ...], int]:
     """The pose set cell by cell: the first bad row and column named (``read_pose_set``'s slow path)."""
     rows = read_csv_rows(path, "pose set", "a header 'pose,<joints>,x,y,z[,qx,qy,qz,qw]'")
     level = logging.INFO if len(rows) > PROGRESS_POSES else logging.DEBUG
     log.log(level, "reading %d poses from %s ...", len(rows) - 1, src)
     header = [c.strip() for c in rows[0][1]]
-    file_joints, pose_cols = _columns(header, joint_names, src)
+    file_joints, pose_cols, cov_cols = _columns(header, joint_names, src)
     col = {c: i for i, c in enumerate(header)}
     body = rows[1:]
     if not body:
         raise DataError("no poses: the file has a header only", src)
-    names = file_joints + list(pose_cols)
+    names = file_joints + list(pose_cols) + list(cov_cols)
     lines = np.array([line for line, _ in body])
     values = _parse_fast([row for _, row in body], [col[name] for name in names], len(header))
     if values is None:
@@ -253,7 +327,7 @@ def _read_precisely(
             for k, name in enumerate(names):
                 values[r, k] = parse_number(row[col[name]], line, name, src)
     labels = [row[0].strip() or str(r + 1) for r, (_, row) in enumerate(body)]
-    return header, lines, labels, values, file_joints, pose_cols, level
+    return header, lines, labels, values, file_joints, pose_cols, cov_cols, level
 
 
 def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) -> PoseSet:
@@ -276,14 +350,14 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
         level = logging.INFO if len(fast.lines) >= PROGRESS_POSES else logging.DEBUG
         log.log(level, "reading %d poses from %s ...", len(fast.lines), src)
         header = fast.header
-        file_joints, pose_cols = _columns(header, joint_names, src)
-        names = file_joints + list(pose_cols)
+        file_joints, pose_cols, cov_cols = _columns(header, joint_names, src)
+        names = file_joints + list(pose_cols) + list(cov_cols)
         col = {c: i - 1 for i, c in enumerate(header)}  # the numbers start after the label
         values = fast.values[:, [col[name] for name in names]]
         lines = fast.lines
         labels = [t[0] or str(r + 1) for r, t in enumerate(fast.text)]
     else:
-        header, lines, labels, values, file_joints, pose_cols, level = _read_precisely(path, joint_names, src)
+        header, lines, labels, values, file_joints, pose_cols, cov_cols, level = _read_precisely(path, joint_names, src)
     has_quat = len(pose_cols) == len(POSE_COLUMNS)
     # Counter, not labels.count: the latter made reading 200k poses take ten minutes
     dup_labels = sorted(x for x, k in Counter(labels).items() if k > 1)
@@ -292,7 +366,7 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
     nj = len(file_joints)
     quat = None
     if has_quat:
-        quat = values[:, nj + 3 :]
+        quat = values[:, nj + 3 : nj + 7]
         with np.errstate(over="ignore"):  # absurd values: an inf norm, refused as far from 1
             norms = np.linalg.norm(quat, axis=1)
         far = np.flatnonzero(np.abs(norms - 1.0) > QUAT_NORM_TOL)
@@ -313,8 +387,20 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
                 lines[off[0]],
             )
     _check_plausible(values[:, :nj], values[:, nj : nj + 3], file_joints, lines, src)
+    cov = None
+    if cov_cols:
+        k = 6 if has_quat else 3
+        cov = _covariance_of(values[:, nj + len(pose_cols) :], k, lines, src)
     poses = PoseSet(
-        tuple(file_joints), tuple(labels), values[:, :nj], values[:, nj : nj + 3], quat, src, tuple(lines.tolist())
+        tuple(file_joints),
+        tuple(labels),
+        values[:, :nj],
+        values[:, nj : nj + 3],
+        quat,
+        src,
+        tuple(lines.tolist()),
+        cov,
+        f"covariance columns of {Path(src).name}" if cov is not None else "",
     )
     log.log(level, "      read %d poses in %.1f s", len(poses), time.perf_counter() - t0)
     return poses
@@ -347,16 +433,50 @@ def _check_plausible(q: np.ndarray, p: np.ndarray, joints: list[str], lines: np.
         )
 
 
+def _covariance_of(values: np.ndarray, k: int, lines: np.ndarray, src: str) -> np.ndarray:
+    """The ``(m, k, k)`` covariances from their upper-triangle columns, checked (naming the row)."""
+    iu = np.triu_indices(k)
+    C = np.zeros((values.shape[0], k, k))
+    C[:, iu[0], iu[1]] = values
+    C[:, iu[1], iu[0]] = values
+    eig = np.linalg.eigvalsh(C)
+    bad = np.flatnonzero(~(eig[:, 0] > 1e-12 * np.maximum(eig[:, -1], 1e-300)))
+    if bad.size:
+        i = int(bad[0])
+        largest = float(np.sqrt(max(eig[i, -1], 0.0)))
+        hint = " (a standard deviation above 1 m or 1 rad: millimetres?)" if largest > 1.0 else ""
+        raise DataError(
+            f"row {lines[i]}: the covariance columns are not a positive-definite matrix (eigenvalues "
+            f"{eig[i, 0]:.3g} .. {eig[i, -1]:.3g}){hint}; give variances in m^2, m rad and rad^2, "
+            f"{len(bad)} row(s) affected",
+            src,
+        )
+    big = np.flatnonzero(np.sqrt(eig[:, -1]) > 1.0)
+    if big.size:
+        j = int(big[0])
+        raise DataError(
+            f"row {lines[j]}: a standard deviation of {np.sqrt(eig[j, -1]):.3g} m or rad is not a "
+            "measurement's noise (variances are in m^2, m rad and rad^2, not mm^2)",
+            src,
+        )
+    return C
+
+
 def pose_set_csv(poses: PoseSet) -> str:
-    """The CSV text of a pose set (full precision)."""
+    """The CSV text of a pose set (full precision), with its covariance columns when it has them."""
     cols = POSE_COLUMNS if poses.quaternion is not None else POSE_COLUMNS[:3]
+    k = 6 if poses.quaternion is not None else 3
+    cov_cols = covariance_columns(k) if poses.covariance is not None else ()
+    iu = np.triu_indices(k)
     fh = io.StringIO()
     w = csv.writer(fh, lineterminator="\n")
-    w.writerow(["pose", *poses.joint_names, *cols])
+    w.writerow(["pose", *poses.joint_names, *cols, *cov_cols])
     for i, label in enumerate(poses.labels):
         vals = list(poses.q[i]) + list(poses.position[i])
         if poses.quaternion is not None:
             vals += list(poses.quaternion[i])
+        if poses.covariance is not None:
+            vals += list(poses.covariance[i][iu])
         w.writerow([label, *(repr(float(v)) for v in vals)])
     return fh.getvalue()
 

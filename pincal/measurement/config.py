@@ -11,6 +11,7 @@ Joint-level calibration, eqs. (8)-(11) with DESIGN's corrections::
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 from dataclasses import dataclass, field
@@ -21,6 +22,7 @@ import pinocchio as pin
 
 from pincal.exceptions import DataError
 from pincal.io.text import read_text
+from pincal.measurement.noise import ToolNoise
 from pincal.measurement.tools import MarkerTool
 
 if sys.version_info >= (3, 11):
@@ -189,6 +191,8 @@ class MeasurementConfig:
         prepare: Static-window settings.
         source: File it was read from.
         tracker: Planned tracker pose and measurement volume (``[tracker]``), if given.
+        marker_rms: The tracker's 3-D RMS error of one marker [m] (``[noise] marker_rms``), if given.
+        noise_source: Where ``marker_rms`` comes from (``[noise] source``).
     """
 
     encoders: dict[str, EncoderConfig]
@@ -196,6 +200,20 @@ class MeasurementConfig:
     prepare: PrepareSettings = field(default_factory=PrepareSettings)
     source: str | None = None
     tracker: TrackerVolume | None = None
+    marker_rms: float | None = None
+    noise_source: str = ""
+
+    @property
+    def encoder_steps(self) -> dict[str, float]:
+        """Each encoder's step ``2 pi / counts_per_rev`` by joint [rad]."""
+        return {j: 2.0 * math.pi / e.counts_per_rev for j, e in self.encoders.items()}
+
+    @property
+    def noise(self) -> ToolNoise | None:
+        """The noise model of the relative poses of the tools ``reference`` and ``platform``, if stated."""
+        if self.marker_rms is None or "reference" not in self.tools or "platform" not in self.tools:
+            return None
+        return ToolNoise(self.marker_rms, self.tools["reference"], self.tools["platform"], self.noise_source)
 
     def tool(self, name: str) -> MarkerTool:
         """Tool ``name``; DataError listing the tools if absent."""
@@ -252,7 +270,31 @@ def load_config(path: str | Path | None = None) -> MeasurementConfig:
         except DataError as exc:
             raise DataError(str(exc), src) from None
         tools[name] = tool
-    return MeasurementConfig(encoders, tools, _prepare_settings(doc.get("prepare", {}), src), src, _tracker(doc, src))
+    marker_rms, noise_source = _noise(doc.get("noise"), src)
+    return MeasurementConfig(
+        encoders,
+        tools,
+        _prepare_settings(doc.get("prepare", {}), src),
+        src,
+        _tracker(doc, src),
+        marker_rms,
+        noise_source,
+    )
+
+
+def _noise(table: object, src: str) -> tuple[float | None, str]:
+    """``[noise]``: ``marker_rms`` [m] and its ``source``."""
+    if table is None:
+        return None, ""
+    if not isinstance(table, dict) or "marker_rms" not in table or set(table) - {"marker_rms", "source"}:
+        raise DataError("[noise]: needs marker_rms (the tracker's 3-D RMS per marker [m]) and optionally source", src)
+    v = table["marker_rms"]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0 < v < 0.05):
+        raise DataError(f"[noise] marker_rms must be a number of metres in (0, 0.05), got {v!r} (mm?)", src)
+    source = table.get("source", "")
+    if not isinstance(source, str):
+        raise DataError("[noise] source must be text", src)
+    return float(v), source
 
 
 def _prepare_settings(table: object, src: str) -> PrepareSettings:
@@ -295,4 +337,6 @@ def config_to_toml(config: MeasurementConfig) -> str:
         rpy = ", ".join(repr(float(x)) for x in pin.rpy.matrixToRpy(v.T_ref_trk.rotation))
         lines += ["", "[tracker]", f"position = [{xyz}]", f"rpy = [{rpy}]"]
         lines += [f"{k} = {float(getattr(v, k))!r}" for k in ("near", "far", "half_width", "half_height")]
+    if config.marker_rms is not None:
+        lines += ["", "[noise]", f"marker_rms = {config.marker_rms!r}", f"source = {json.dumps(config.noise_source)}"]
     return "\n".join(lines) + "\n"

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -30,7 +31,11 @@ from pincal.kinds.pose_set import PoseSet
 from pincal.measurement.clock import LagEstimate, estimate_lag, static_windows
 from pincal.measurement.config import MeasurementConfig, PrepareSettings
 from pincal.measurement.encoders import EncoderLog
+from pincal.measurement.noise import encoder_variance, joint_covariance, scatter_covariance
 from pincal.measurement.tracker import RelativePoses, TrackerLog, recompute_from_markers, relative_poses
+
+if TYPE_CHECKING:
+    from pincal.model.robot import Robot
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +52,8 @@ class Window:
         reason: Why it was rejected ("" when kept).
         noise_t: RMS position deviation of its frames from their mean [m].
         noise_r: RMS rotation deviation of its frames from their mean [rad].
+        scatter: The covariance of the window's mean pose from its frames' scatter, ``(6, 6)``
+            (:func:`pincal.measurement.noise.scatter_covariance`), when kept.
     """
 
     start: float
@@ -56,6 +63,7 @@ class Window:
     reason: str = ""
     noise_t: float = float("nan")
     noise_r: float = float("nan")
+    scatter: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,6 +117,13 @@ class Prepared:
                 f"(max {nt.max():.3f}), rotation median {np.median(nr):.3f} mrad (max {nr.max():.3f}); "
                 f"frames per window {fr.min()}-{fr.max()}"
             )
+        cov = self.poses.covariance
+        if cov is not None:
+            sd = np.sqrt(np.trace(cov[:, :3, :3], axis1=1, axis2=2)) * 1e3
+            lines.append(
+                f"noise model: {self.poses.noise} (written as covariance columns): position noise of the "
+                f"poses median {np.median(sd):.3f} mm (max {sd.max():.3f})"
+            )
         return "\n".join(lines)
 
 
@@ -136,7 +151,10 @@ def _window(
     dev_t = np.linalg.norm(p - T.translation, axis=1)
     dev_r = np.linalg.norm(log3(np.einsum("ji,njk->nik", T.rotation, rel.rotation[frames])), axis=1)
     noise_t, noise_r = float(np.sqrt(np.mean(dev_t**2))), float(np.sqrt(np.mean(dev_r**2)))
-    return Window(start, end, int(frames.size), True, "", noise_t, noise_r), T
+    # deviations in the residual's frames: position in ref, rotation in the mean's (ee) frame
+    dev = np.hstack([p - T.translation, log3(np.einsum("ji,njk->nik", T.rotation, rel.rotation[frames]))])
+    scatter = scatter_covariance(dev)
+    return Window(start, end, int(frames.size), True, "", noise_t, noise_r, scatter), T
 
 
 def prepare(
@@ -146,6 +164,7 @@ def prepare(
     joint_names: tuple[str, ...],
     lag: float | None = None,
     from_markers: bool = False,
+    robot: Robot | None = None,
 ) -> Prepared:
     """Pose set from raw logs (see the module docstring).
 
@@ -158,6 +177,8 @@ def prepare(
             given); estimated when None (:func:`estimate_lag`).
         from_markers: Recompute each tool's pose from its marker positions and the tool
             definition of ``config`` instead of using the poses the tracker reported.
+        robot: The robot (measured frame ``ee``); when given, the encoders' quantisation
+            through its Jacobian joins the poses' covariance (:func:`with_noise`).
 
     Raises:
         DataError: Logs that cannot be synchronised (see :func:`estimate_lag`), tools never
@@ -201,4 +222,49 @@ def prepare(
         reasons = "; ".join(sorted({w.reason for w in windows})) or "no static window found"
         raise DataError(f"no usable static pose ({len(windows)} windows: {reasons})", encoders.source)
     poses = PoseSet(tuple(joint_names), tuple(labels), np.array(Q), np.array(P), np.array(quats))
+    poses = with_noise(poses, [w for w in windows if w.kept], config, robot)
     return Prepared(poses, float(lag), sync.correlation, tuple(windows), rel.counts, sync)
+
+
+def with_noise(poses: PoseSet, kept: list[Window], config: MeasurementConfig, robot: Robot | None = None) -> PoseSet:
+    """``poses`` with the covariance of each window's mean (its noise model).
+
+    With the tracker's marker noise in the configuration (``[noise]``): that noise through
+    both tools and the pose's lever arm, over the window's frames (:mod:`pincal.measurement.noise`);
+    a model, so it does not scatter with the few frames of a window; with ``robot``, plus the
+    encoders' quantisation through its Jacobian (not averaged: a window reads one count).
+    Without it: each window's own scatter over its frames (needs at least 7 frames for a 6x6
+    covariance of full rank).
+    """
+    frames = np.array([w.frames for w in kept], dtype=float)
+    model = config.noise
+    if model is not None:
+        cov = model.covariance(poses.rotation, poses.position, frames)
+        what = f"{model.describe()}, mean of each window's frames"
+        scatter = [w.scatter for w in kept]
+        if all(c is not None for c in scatter):
+            ratio = [np.trace(a[:3, :3]) / np.trace(b[:3, :3]) for a, b in zip(scatter, cov, strict=True)]  # type: ignore[index]
+            log.info(
+                "the windows' position scatter is %.2f times the tracker model's variance (median over %d windows; "
+                "near 1 when the stated marker noise is right)",
+                float(np.median(ratio)),
+                len(ratio),
+            )
+        if robot is not None:
+            var = encoder_variance(config.encoder_steps, poses.joint_names)
+            cov = cov + joint_covariance(
+                robot,
+                poses.reordered(robot.joint_names).q,
+                poses.rotation,
+                var[[poses.joint_names.index(j) for j in robot.joint_names]],
+            )
+            what += ", and the encoders' steps"
+        return poses.with_covariance(cov, what)
+    scatter = [w.scatter for w in kept]
+    if any(c is None for c in scatter) or frames.min() < 7:
+        return poses
+    cov = np.array(scatter)
+    eig = np.linalg.eigvalsh(cov)
+    if not np.all(eig[:, 0] > 1e-12 * eig[:, -1]):
+        return poses  # a window whose frames do not vary in every direction (a perfect or quantised log)
+    return poses.with_covariance(cov, "each static window's scatter over its frames")

@@ -119,7 +119,11 @@ def read_configurations(path: str | Path, joint_names: Sequence[str] | None = No
     if not header or header[0] not in LABEL_COLUMNS:
         raise DataError(f"first column must be 'config' (or a pose set's 'pose'), got {header[0]!r}", src)
     measured = {"x", "y", "z", "qx", "qy", "qz", "qw", *COMPENSATION_COLUMNS}
-    columns = [c for c in header[1:] if c not in measured] if joint_names is None else list(joint_names)
+    columns = (
+        [c for c in header[1:] if c not in measured and not c.startswith("cov_")]
+        if joint_names is None
+        else list(joint_names)
+    )
     missing = [j for j in columns if j not in header]
     if missing:
         raise DataError(f"missing joint columns {', '.join(missing)}; the file has {', '.join(header)}", src)

@@ -19,7 +19,7 @@ fraction of the tool blocks. Output folder::
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -216,6 +216,8 @@ def simulate(
     ps = model.parameters
     truth = ps.values(truth_values if truth_values is not None else PAPER_UPDATED)
     config = load_config()
+    if config.marker_rms != s.marker_noise:  # the logs' config states the noise they were made with
+        config = replace(config, marker_rms=s.marker_noise, noise_source="the virtual testbed's marker noise")
     out.mkdir(exist_ok=True)  # an output folder: created when its parent exists
     write_file(out / "config.toml", config_to_toml(config))
     lo = np.array(robot.model.lowerPositionLimit)

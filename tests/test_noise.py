@@ -1,0 +1,226 @@
+"""Each measurement weighted by its own noise: the covariance model, the CSV columns, GLS, the noise check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from pincal import calibrate
+from pincal.calibration.noise_check import NoiseCheck, chi2_upper
+from pincal.calibration.pipeline import run_calibration
+from pincal.calibration.result_file import load_result, write_result
+from pincal.exceptions import DataError
+from pincal.geometry.rigid import log3
+from pincal.kinds.pose_block import PoseBlock
+from pincal.kinds.pose_set import PoseSet, covariance_columns, read_pose_set, simulate_pose_set, write_pose_set
+from pincal.measurement.config import load_config
+from pincal.measurement.noise import (
+    POLARIS_MARKER_RMS,
+    ToolNoise,
+    encoder_variance,
+    joint_covariance,
+    tool_covariance,
+)
+from pincal.measurement.tools import PLATFORM_TOOL, REFERENCE_TOOL
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.presets import make_preset
+from pincal.model.robot import load_robot
+from pincal.simulation.synthetic import perturb_parameters, sample_configurations
+
+NOISE = ToolNoise(POLARIS_MARKER_RMS, REFERENCE_TOOL, PLATFORM_TOOL, "test")
+
+
+def _kabsch(model_pts: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """An independent Kabsch fit (numpy's SVD), not pincal's."""
+    a, b = model_pts.mean(0), seen.mean(0)
+    U, _, Vt = np.linalg.svd((model_pts - a).T @ (seen - b))
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return R, b - R @ a
+
+
+def _measure(T_ref_ee: pin.SE3, rng: np.random.Generator, n: int) -> np.ndarray:
+    """``n`` residuals ``[dp, phi]`` of a relative pose measured through both tools' noisy markers."""
+    T_trk_ref = pin.SE3(pin.exp3(np.array([0.3, -0.2, 1.0])), np.array([0.1, 0.2, 1.5]))
+    T_trk_ee = T_trk_ref * T_ref_ee
+    out = np.empty((n, 6))
+    for i in range(n):
+        fits = []
+        for tool, T in ((REFERENCE_TOOL, T_trk_ref), (PLATFORM_TOOL, T_trk_ee)):
+            seen = tool.markers @ T.rotation.T + T.translation + rng.normal(scale=NOISE.sigma, size=(3, 3))
+            fits.append(_kabsch(tool.markers, seen))
+        (RA, tA), (RB, tB) = fits
+        out[i, :3] = RA.T @ (tB - tA) - T_ref_ee.translation
+        out[i, 3:] = log3((T_ref_ee.rotation.T @ RA.T @ RB)[None])[0]
+    return out
+
+
+def test_relative_pose_covariance_equals_a_monte_carlo_of_the_markers():
+    """The closed-form covariance matches 20,000 simulated Kabsch fits of both tools (each entry)."""
+    rng = np.random.default_rng(3)
+    T = pin.SE3(pin.exp3(np.array([-0.5, 0.4, 0.2])), np.array([0.5, -0.3, 0.8]))
+    E = _measure(T, rng, 20_000)
+    sample = np.cov(E.T)
+    model = NOISE.covariance(T.rotation[None], T.translation[None])[0]
+    std = np.sqrt(np.diag(model))
+    # each correlation-scaled entry within the sampling error of 20k draws (~0.7 %, 4 sigma)
+    assert np.abs((sample - model) / np.outer(std, std)).max() < 0.03
+    # the lever arm dominates: position noise far above a single tool's own
+    assert std[:3].max() > 5 * np.sqrt(np.diag(tool_covariance(PLATFORM_TOOL.markers, NOISE.sigma))[:3]).max()
+
+
+def test_tool_covariance_refuses_markers_on_a_line():
+    with pytest.raises(DataError, match="on a line"):
+        tool_covariance(np.array([[0, 0, 0], [0.1, 0, 0], [0.2, 0, 0]], dtype=float), 1e-4)
+
+
+def test_joint_covariance_is_the_jacobian_times_the_step_variance():
+    """Against finite differences of the forward kinematics (position in ref, rotation in ee)."""
+    robot = load_robot("linkage")
+    rng = np.random.default_rng(0)
+    q = robot.random_configuration(rng, 0.1)
+    R = robot.fk(q).rotation
+    steps = load_config().encoder_steps
+    var = encoder_variance(steps, robot.joint_names)
+    C = joint_covariance(robot, q[None], R[None], var)[0]
+    J = np.empty((6, robot.nq))
+    T0 = robot.fk(q)
+    for j in range(robot.nq):
+        dq = np.zeros(robot.nq)
+        dq[j] = 1e-7
+        T = robot.fk(q + dq)
+        J[:3, j] = R @ (T0.rotation.T @ (T.translation - T0.translation)) / 1e-7
+        J[3:, j] = pin.log3(T0.rotation.T @ T.rotation) / 1e-7
+    assert np.allclose(C, J @ np.diag(var) @ J.T, rtol=1e-4, atol=1e-14)
+    # j5's 797.6 counts per revolution: the largest step
+    assert np.argmax(var) == robot.joint_names.index("j5")
+
+
+def _linkage_poses(m: int, seed: int, noise: bool = True) -> tuple[CalibrationModel, np.ndarray, PoseSet]:
+    robot = load_robot("linkage")
+    model = CalibrationModel(robot, make_preset("paper", robot))
+    rng = np.random.default_rng(seed)
+    truth = perturb_parameters(model.parameters, rng, 1e-3, 1e-3)
+    q = sample_configurations(model, m, rng)
+    poses = simulate_pose_set(model, truth, q)
+    if noise:
+        cov = NOISE.covariance(poses.rotation, poses.position)
+        L = np.linalg.cholesky(cov)
+        e = (L @ rng.normal(size=(m, 6, 1)))[..., 0]
+        R = poses.rotation @ np.array([pin.exp3(w) for w in e[:, 3:]])
+        quat = np.array([[*pin.Quaternion(r).coeffs()] for r in R])  # x y z w
+        poses = PoseSet(poses.joint_names, poses.labels, q, poses.position + e[:, :3], quat)
+        poses = poses.with_covariance(cov, "test")
+    return model, truth, poses
+
+
+def test_covariance_columns_round_trip(tmp_path):
+    _, _, poses = _linkage_poses(5, 1)
+    write_pose_set(tmp_path / "p.csv", poses)
+    header = (tmp_path / "p.csv").read_text().splitlines()[0].split(",")
+    assert header[-21:] == list(covariance_columns(6))
+    back = read_pose_set(tmp_path / "p.csv", poses.joint_names)
+    assert back.covariance is not None and np.array_equal(back.covariance, poses.covariance)
+    assert "covariance columns of p.csv" in back.noise
+
+
+@pytest.mark.parametrize(
+    "change,message",
+    [
+        (lambda h, r: (h[:-1], [x[:-1] for x in r]), "all or none.*missing cov_rz_rz"),
+        (lambda h, r: (h, [x[:-21] + ["-1e-6"] * 21 for x in r]), "row 2: the covariance columns are not"),
+        (
+            lambda h, r: (
+                h,
+                [x[:-21] + ["4" if c.split("_")[1] == c.split("_")[2] else "0" for c in h[-21:]] for x in r],
+            ),
+            "standard deviation of 2 m or rad",
+        ),
+    ],
+)
+def test_bad_covariance_columns_are_refused_naming_the_problem(tmp_path, change, message):
+    _, _, poses = _linkage_poses(3, 1)
+    write_pose_set(tmp_path / "p.csv", poses)
+    lines = [x.split(",") for x in (tmp_path / "p.csv").read_text().splitlines()]
+    header, rows = change(lines[0], lines[1:])
+    (tmp_path / "q.csv").write_text("\n".join(",".join(x) for x in [header, *rows]) + "\n")
+    with pytest.raises(DataError, match=message):
+        read_pose_set(tmp_path / "q.csv", poses.joint_names)
+
+
+def test_whitened_rows_are_the_generalised_least_squares_rows():
+    """``|rows|^2 = sum e_i^T C_i^-1 e_i`` (an independent solve), and the Jacobian is that of the rows."""
+    model, truth, poses = _linkage_poses(12, 2)
+    block = PoseBlock(model, poses)
+    theta = model.parameters.nominal
+    cols = np.arange(len(theta))
+    rows = block.evaluate(theta, cols)
+    e = block.errors(theta)
+    expected = sum(float(ei @ np.linalg.solve(Ci, ei)) for ei, Ci in zip(e, poses.covariance, strict=True))
+    assert rows.residual @ rows.residual == pytest.approx(expected, rel=1e-9)
+    k = model.parameters.index("a2")
+    h = 1e-7
+    t = theta.copy()
+    t[k] += h
+    fd = (block.evaluate(t, cols, jacobian=False).residual - rows.residual) / h
+    assert np.allclose(rows.jacobian[:, k], fd, rtol=1e-4, atol=1e-3 * np.abs(fd).max())
+
+
+def test_gls_is_closer_to_the_truth_than_the_uniform_weighting():
+    """Over 6 simulated linkages with tool noise: GLS's parameters are nearer the truth than uniform weighting's."""
+    wins = 0
+    for seed in range(6):
+        model, truth, poses = _linkage_poses(60, 10 + seed)
+        errs = []
+        for data in (poses, poses.with_covariance(None)):
+            r = calibrate(model, data)
+            keep = [model.parameters.index(n) for n in r.identifiability.identifiable]
+            errs.append(np.linalg.norm(r.values[keep] - truth[keep]))
+        wins += errs[0] < errs[1]
+    assert wins >= 5
+
+
+def test_the_noise_check_says_when_the_residuals_contradict_the_noise_model():
+    model, _, poses = _linkage_poses(60, 4)
+    right = calibrate(model, poses)
+    assert right.noise is not None and right.noise.whitened
+    assert right.noise.verdict == "consistent" and 0.7 < right.noise.ratio < 1.3
+    wrong = calibrate(model, poses.with_covariance(poses.covariance * 0.01, "too small"))
+    assert wrong.noise.verdict == "optimistic"
+    assert any("10.0" in w[:40] or "times the noise model" in w for w in wrong.warnings)
+    big = calibrate(model, poses.with_covariance(poses.covariance * 100, "too large"))
+    assert big.noise.verdict == "pessimistic"
+    # the estimate does not depend on the covariances' scale
+    assert np.allclose(big.values, right.values, atol=1e-9) or np.allclose(big.values, right.values, rtol=1e-6)
+
+
+def test_chi2_upper_tail_against_scipy():
+    from scipy.stats import chi2
+
+    for dof, x in ((5, 3.2), (60, 80.0), (342, 300.0), (342, 420.0), (5000, 5200.0)):
+        assert chi2_upper(dof, x) == pytest.approx(chi2.sf(x, dof), abs=2e-3)
+
+
+def test_noise_model_in_the_result_json(tmp_path):
+    _, _, poses = _linkage_poses(30, 5)
+    run = run_calibration(poses, robot="linkage", preset="paper", base="auto")
+    back = load_result(write_result(run, tmp_path / "r.json"))
+    assert isinstance(back.noise, NoiseCheck)
+    assert back.noise.model == run.result.noise.model and back.noise.dof == run.result.noise.dof
+    assert back.noise.chi2 == run.result.noise.chi2 and back.noise.verdict == run.result.noise.verdict
+
+
+def test_the_linkage_defaults_to_its_tools_noise_and_uniform_turns_it_off():
+    _, _, poses = _linkage_poses(30, 6)
+    plain = poses.with_covariance(None)
+    auto = run_calibration(plain, robot="linkage", preset="paper", base="auto")
+    assert "tracker marker noise 0.35 mm" in auto.result.noise.model[0]
+    assert "encoders' steps" in auto.result.noise.model[0]
+    uniform = run_calibration(plain, robot="linkage", preset="paper", base="auto", noise="uniform")
+    assert not uniform.result.noise.whitened
+    ur5 = load_robot("ur5")
+    m = CalibrationModel(ur5, make_preset("offsets", ur5))
+    q = sample_configurations(m, 20, np.random.default_rng(0))
+    other = run_calibration(simulate_pose_set(m, m.parameters.nominal, q), robot=ur5, preset="offsets")
+    assert not other.result.noise.whitened  # elsewhere no tools are known: every pose alike
