@@ -224,3 +224,66 @@ def test_the_linkage_defaults_to_its_tools_noise_and_uniform_turns_it_off():
     q = sample_configurations(m, 20, np.random.default_rng(0))
     other = run_calibration(simulate_pose_set(m, m.parameters.nominal, q), robot=ur5, preset="offsets")
     assert not other.result.noise.whitened  # elsewhere no tools are known: every pose alike
+
+
+def test_the_design_prefers_configurations_measured_with_less_noise(tmp_path):
+    """With the linkage's noise model, D-optimal sets carry more information under that model than without it."""
+    from dataclasses import replace
+
+    from pincal.design import design_problem, plan
+    from pincal.design.plan import pose_covariance
+    from pincal.measurement.config import config_to_toml
+
+    config = load_config()
+    plain = tmp_path / "plain.toml"
+    plain.write_text(config_to_toml(replace(config, marker_rms=None)))
+    problems = {
+        name: design_problem(
+            robot="linkage", candidates=300, samples=100, config_file=path, rng=np.random.default_rng(1)
+        )
+        for name, path in (("weighted", None), ("plain", plain))
+    }
+    weighted, unweighted = problems["weighted"], problems["plain"]
+    assert np.array_equal(weighted.space.candidates.q, unweighted.space.candidates.q)
+    cov = pose_covariance(weighted.model, config, weighted.model.robot)
+    noise = cov(weighted.space.candidates.q)
+    chosen = {n: plan(p.space, 15, "D").selection.indices for n, p in problems.items()}
+    info = {n: np.linalg.slogdet(weighted.space.information(idx))[1] for n, idx in chosen.items()}
+    assert info["weighted"] > info["plain"] + 0.5  # det more than 1.6x larger under the true noise
+    pos = np.trace(noise[:, :3, :3], axis1=1, axis2=2)
+    assert pos[chosen["weighted"]].mean() < pos[chosen["plain"]].mean()
+
+
+def test_mocap_marker_std_becomes_each_postures_covariance(tmp_path):
+    """marker_std_mm [mm] -> std^2 I [m^2] for one point; for the full pose, a Kabsch fit's covariance."""
+    from pincal.measurement.mocap import body_template, read_mocap_csv, to_pose_set
+
+    rng = np.random.default_rng(0)
+    body = np.array([[0, 0, 0], [0.1, 0, 0], [0.02, 0.08, 0], [0.05, 0.03, 0.06]])
+    rows = ["x1,y1,z1,x2,y2,z2,x3,y3,z3,x4,y4,z4,j1,j2,marker_std_mm"]
+    for i in range(6):
+        R = pin.exp3(rng.normal(size=3))
+        pts = body @ R.T + rng.normal(size=3)
+        rows.append(",".join(repr(float(v)) for v in [*pts.ravel(), 0.1 * i, -0.2 * i, 0.1 + 0.05 * i]))
+    path = tmp_path / "m.csv"
+    path.write_text("\n".join(rows) + "\n")
+    m = read_mocap_csv(path)
+    point = to_pose_set(m, (1,))
+    assert np.allclose(point.covariance[3], (0.25e-3) ** 2 * np.eye(3))
+    full = to_pose_set(m, (1, 2, 3, 4))
+    # posture 0 by Monte Carlo: the template's points with noise, fitted back (numpy SVD)
+    template = body_template(m.points)
+    T = full.rotation[0], full.position[0]
+    draws = []
+    for _ in range(4000):
+        seen = template @ T[0].T + T[1] + rng.normal(scale=0.1e-3, size=template.shape)
+        R, t = _kabsch(template, seen)
+        draws.append(np.hstack([t - T[1], log3((T[0].T @ R)[None])[0]]))
+    sample = np.cov(np.array(draws).T)
+    model = full.covariance[0]
+    std = np.sqrt(np.diag(model))
+    assert np.abs((sample - model) / np.outer(std, std)).max() < 0.1
+    bad = path.read_text().replace(",0.1\n", ",-1\n", 1)
+    (tmp_path / "bad.csv").write_text(bad)
+    with pytest.raises(DataError, match="row 2, column marker_std_mm"):
+        read_mocap_csv(tmp_path / "bad.csv")

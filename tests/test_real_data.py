@@ -84,7 +84,11 @@ def test_missing_meshes_warn_once(caplog):
 @needs_data
 @pytest.mark.parametrize("preset,train_mm,valid_mm", [("registration", 3.37, 4.87), ("offsets", 2.88, 4.23)])
 def test_figaroh_published_numbers(tmp_path, preset, train_mm, valid_mm):
-    """Pincal reproduces FIGAROH's published RMS of point 1 to 0.01 mm (same least-squares problem)."""
+    """Pincal reproduces FIGAROH's published RMS of point 1 to 0.01 mm (same least-squares problem).
+
+    FIGAROH weights every posture alike: ``--noise uniform``. By default the export's
+    ``marker_std_mm`` weights each posture (its covariance columns), a different estimate.
+    """
     for name, src in (("train", TRAIN), ("valid", VALID)):
         assert main(["import-mocap", str(src), "-o", str(tmp_path / f"{name}.csv"), "-q"]) == 0
     assert (
@@ -100,6 +104,8 @@ def test_figaroh_published_numbers(tmp_path, preset, train_mm, valid_mm):
                 "arm_7_link",
                 "--preset",
                 preset,
+                "--noise",
+                "uniform",
                 "--json",
                 str(tmp_path / "r.json"),
                 "-q",
@@ -107,7 +113,9 @@ def test_figaroh_published_numbers(tmp_path, preset, train_mm, valid_mm):
         )
         == 0
     )
-    rms = json.loads((tmp_path / "r.json").read_text())["rms"]
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert doc["noise"]["verdict"] == "unstated" and "cov_px_px" in (tmp_path / "train.csv").read_text()
+    rms = doc["rms"]
     assert abs(rms["identification"]["after"]["translation_m"] * 1e3 - train_mm) < 0.01
     assert abs(rms["verification"]["after"]["translation_m"] * 1e3 - valid_mm) < 0.01
 

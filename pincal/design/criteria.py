@@ -14,6 +14,7 @@ so ``tr M^-1`` drops by ``tr(C_i^-1 Y_i Y_i^T)`` and ``tr(B M^-1)`` by ``tr(C_i^
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -102,6 +103,15 @@ class DesignSpace:
         return W.T @ W / self.workspace.shape[0]
 
 
+def _whitened(J: np.ndarray, C: np.ndarray, length: float, noise: float) -> np.ndarray:
+    """Rows ``(n, r, p)`` whitened by ``chol(D C D)^-1`` per configuration, times ``noise``."""
+    r = J.shape[1]
+    d = np.ones(r)
+    d[3:] = length
+    W = np.linalg.inv(np.linalg.cholesky(C[:, :r, :r] * d[None, :, None] * d[None, None, :]))
+    return noise * (W @ J)
+
+
 def design_space(
     model: CalibrationModel,
     kind: MeasurementKind,
@@ -109,8 +119,14 @@ def design_space(
     workspace: np.ndarray,
     keep: ConfigurationSet | None = None,
     noise: float = DEFAULT_NOISE,
+    covariance: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> DesignSpace:
     """The candidates' Jacobians on the parameters that all candidates (and kept ones) identify.
+
+    With ``covariance`` (``q -> (n, r, r)``, each configuration's noise in the rows' frames:
+    :func:`pincal.design.plan.pose_covariance`), each configuration's rows are whitened by it and
+    multiplied by ``noise``: still metres at the nominal noise, but a noisier configuration
+    brings less information, as it does to the calibration (generalised least squares).
 
     Raises:
         UsageError: Configurations of other joints than the model's.
@@ -123,6 +139,8 @@ def design_space(
     free = np.flatnonzero(ps.free_mask)
     q_all = candidates.q if keep is None else np.vstack([candidates.q, keep.q])
     J_all = kind_jacobian(model, kind, q_all, free)
+    if covariance is not None:
+        J_all = _whitened(J_all, covariance(q_all), model.length, noise)
     ident = analyse(J_all.reshape(-1, free.size), ps, model.length, q_all.shape[0])
     names = ident.identifiable
     pick = np.array([list(ps.free_names).index(n) for n in names], dtype=int)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from pincal.design.path import order_path, path_length
 from pincal.design.search import Selection, random_sets, select
 from pincal.exceptions import UsageError
 from pincal.kinds.base import MeasurementKind
+from pincal.measurement.config import MeasurementConfig
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.configurations import CollisionChecker, ConfigurationSet
 from pincal.model.robot import Robot
@@ -216,6 +218,28 @@ def design_model(robot: Robot, preset: str | None, kind: MeasurementKind) -> Cal
     return CalibrationModel(robot, make_preset(name, robot, position_only(kind), base))
 
 
+def pose_covariance(
+    model: CalibrationModel, config: MeasurementConfig, robot: Robot
+) -> Callable[[np.ndarray], np.ndarray] | None:
+    """``q -> (n, 6, 6)``: the predicted poses' covariance under ``config``'s noise model, or None without one.
+
+    The tools' noise at the nominal model's pose and the encoders' steps through its Jacobian
+    (:mod:`pincal.measurement.noise`): the design then prefers configurations measured with less noise.
+    """
+    from pincal.measurement.noise import encoder_variance, joint_covariance
+
+    tools = config.noise
+    if tools is None:
+        return None
+    var = encoder_variance(config.encoder_steps, robot.joint_names)
+
+    def covariance(q: np.ndarray) -> np.ndarray:
+        R, p = model.predict(model.parameters.nominal, q)
+        return tools.covariance(R, p) + joint_covariance(robot, q, R, var)
+
+    return covariance
+
+
 def design_problem(
     *,
     robot: str | Path | Robot = "linkage",
@@ -274,10 +298,11 @@ def design_problem(
         checker = None
     if config_file is None and loaded.name == "linkage":
         config_file = default_config_path()
-    visible = None
+    visible = covariance = None
     if config_file is not None:
         config = load_config(config_file)
         visible = tracker_visibility(model, config) if config.tracker is not None else None
+        covariance = pose_covariance(model, config, loaded) if kind.name == "pose" else None
     validity = Validity(loaded, checker, visible)
     keep = read_configurations(keep_file, names) if keep_file is not None else None
     if candidates_file is not None:
@@ -291,6 +316,6 @@ def design_problem(
         work = read_configurations(workspace_file, names).q
     else:
         work = draw_candidates(Validity(loaded, checker), samples, rng).q
-    space = design_space(model, kind, pool, work, keep, noise)
+    space = design_space(model, kind, pool, work, keep, noise, covariance)
     start = keep.q[-1] if keep is not None else loaded.neutral()
     return DesignProblem(space, model, validity, start, loaded.name, model.parameters.name)

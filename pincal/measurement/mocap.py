@@ -2,8 +2,13 @@
 
 Input columns: ``x1,y1,z1 ... xK,yK,zK`` -- K points of one rigid body [m] in a mocap frame
 fixed to the robot's base -- then joint columns named as in the URDF (``torso_lift_joint`` [m],
-``arm_1_joint`` ... [rad]); other columns (timing, ``marker_std_mm``, ``shipped_row``) are
+``arm_1_joint`` ... [rad]); ``marker_std_mm``, where the file has it, is each posture's marker
+noise (standard deviation of one coordinate [mm]); other columns (timing, ``shipped_row``) are
 ignored.
+
+With ``marker_std_mm`` the pose set carries each posture's covariance (``docs/formats.md``):
+``std^2 I`` for one point; for the full pose, the Kabsch fit of the body's points at that noise
+(:func:`pincal.measurement.noise.tool_covariance`), position in the mocap frame, rotation in the body's.
 
 * One point (``points=(1,)``): a position-only pose set, the point's position.
 * All points: the full pose of the body. The body's point coordinates are the generalised
@@ -30,6 +35,7 @@ from pincal.exceptions import DataError
 from pincal.geometry.rigid import kabsch, matrix_to_quat
 from pincal.io.text import freeze_field, parse_number, read_csv_rows
 from pincal.kinds.pose_set import PoseSet
+from pincal.measurement.noise import tool_covariance
 
 IGNORED = {"t_start_robot", "t_end_robot", "marker_std_mm", "shipped_row", "pose", "time_s"}
 RIGID_TOL = 0.005  # [m]
@@ -45,6 +51,7 @@ class MocapPostures:
         q: Joint values, shape ``(n, n_joints)``.
         source: File read.
         lines: The file's line number of each posture (for messages).
+        std: Each posture's marker noise per coordinate [m] (``marker_std_mm``), or None.
     """
 
     points: np.ndarray
@@ -52,6 +59,7 @@ class MocapPostures:
     q: np.ndarray
     source: str | None = None
     lines: tuple[int, ...] = ()
+    std: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         freeze_field(self, "points", float)
@@ -90,7 +98,22 @@ def read_mocap_csv(path: str | Path) -> MocapPostures:
             text = row[idx[c]] if idx[c] < len(row) else ""
             values[r, j] = parse_number(text, line, c, src)
     pts = values[:, : len(point_cols)].reshape(-1, len(ks), 3)
-    return MocapPostures(pts, tuple(joints), values[:, len(point_cols) :], src, tuple(line for line, _ in rows[1:]))
+    lines = tuple(line for line, _ in rows[1:])
+    return MocapPostures(pts, tuple(joints), values[:, len(point_cols) :], src, lines, _std(rows, idx, src))
+
+
+def _std(rows: list, idx: dict[str, int], src: str) -> np.ndarray | None:
+    """``marker_std_mm`` of each row in metres, or None without the column (row named if not > 0)."""
+    if "marker_std_mm" not in idx:
+        return None
+    i = idx["marker_std_mm"]
+    out = np.empty(len(rows) - 1)
+    for r, (line, row) in enumerate(rows[1:]):
+        v = parse_number(row[i] if i < len(row) else "", line, "marker_std_mm", src)
+        if not 0 < v < 50:
+            raise DataError(f"row {line}, column marker_std_mm: {v:g} is not a marker noise in (0, 50) mm", src)
+        out[r] = v * 1e-3
+    return out
 
 
 def check_rigid(m: MocapPostures, tol: float = RIGID_TOL) -> None:
@@ -150,8 +173,12 @@ def to_pose_set(m: MocapPostures, points: tuple[int, ...] = (1,), prefix: str = 
     if any(p < 1 or p > K for p in points):
         raise DataError(f"points {points} not in 1..{K}", m.source)
     labels = tuple(f"{prefix}{i + 1:03d}" for i in range(len(m.q)))
+    noise = f"marker_std_mm of {Path(m.source).name if m.source else 'the export'}"
     if len(points) == 1:
-        return PoseSet(m.joints, labels, m.q, m.points[:, points[0] - 1], None, m.source)
+        poses = PoseSet(m.joints, labels, m.q, m.points[:, points[0] - 1], None, m.source)
+        if m.std is None:
+            return poses
+        return poses.with_covariance(m.std[:, None, None] ** 2 * np.eye(3), noise)
     if len(points) < 3:
         raise DataError("a full pose needs at least 3 points (or use one point)", m.source)
     sel = m.points[:, [p - 1 for p in points]]
@@ -163,4 +190,14 @@ def to_pose_set(m: MocapPostures, points: tuple[int, ...] = (1,), prefix: str = 
         T_mocap_body, _ = kabsch(template, X)
         P.append(T_mocap_body.translation)
         Q.append(matrix_to_quat(T_mocap_body.rotation[None])[0])
-    return PoseSet(m.joints, labels, m.q, np.array(P), np.array(Q), m.source)
+    poses = PoseSet(m.joints, labels, m.q, np.array(P), np.array(Q), m.source)
+    if m.std is None:
+        return poses
+    # the body's Kabsch fit at each posture's noise: position of point 1 (the origin) in the mocap
+    # frame, rotation in the body frame (a tool's covariance, constant in the body frame)
+    unit = tool_covariance(template, 1.0)
+    A = np.zeros((len(P), 6, 6))
+    A[:, :3, :3] = poses.rotation
+    A[:, 3:, 3:] = np.eye(3)
+    cov = m.std[:, None, None] ** 2 * (A @ unit @ np.transpose(A, (0, 2, 1)))
+    return poses.with_covariance(cov, noise)
