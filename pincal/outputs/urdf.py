@@ -280,14 +280,17 @@ def check_exported(exported: CalibratedUrdf, result: CalibrationResult, n: int =
     """Raise unless Pinocchio on ``exported.text`` predicts what the calibrated model predicts.
 
     The neutral configuration and ``n - 1`` seeded ones in the joint limits; ``T_ref_meas`` to
-    :data:`EXACT` in metres and radians.
+    :data:`EXACT` in metres and radians. Joint compliances are not geometry: the comparison is
+    with the calibrated geometry alone (gains at zero), which is what a URDF can carry.
     """
     robot = result.model.robot
     model = pin.buildModelFromXML(exported.text, mimic=bool(robot.couplings))
     data = model.createData()
     rng = np.random.default_rng(0)
     qs = np.vstack([robot.neutral(), robot.random_configuration(rng, 0.05, size=n - 1)])
-    R_pred, p_pred = result.model.predict(result.values, qs)
+    geometry = np.array(result.values, dtype=float)
+    geometry[[i for i, p in enumerate(result.parameters) if p.kind.value == "compliance"]] = 0.0
+    R_pred, p_pred = result.model.predict(geometry, qs)
     f_meas, f_ref = model.getFrameId(exported.measured_frame), model.getFrameId(exported.reference_frame)
     worst = 0.0
     for k, q in enumerate(qs):

@@ -1,0 +1,115 @@
+"""Joint compliance: deflection = gain x gravity torque, identified with the geometry."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from pincal import calibrate
+from pincal.calibration.pipeline import run_calibration
+from pincal.calibration.result_file import load_result, write_result
+from pincal.compensation.compensate import compensate
+from pincal.estimation.options import AnalysisOptions, WorkspaceOptions
+from pincal.exceptions import UsageError
+from pincal.kinds.pose_set import simulate_pose_set
+from pincal.model.calibration_model import CalibrationModel
+from pincal.model.presets import make_preset
+from pincal.model.robot import load_robot
+from pincal.outputs.urdf import calibrated_urdf_text
+from pincal.simulation.synthetic import sample_configurations
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "tiago"
+
+
+@pytest.fixture(scope="module")
+def ur5():
+    robot = load_robot("ur5")
+    model = CalibrationModel(robot, make_preset("compliance", robot))
+    ps = model.parameters
+    truth = ps.nominal.copy()
+    gains = {"shoulder_lift_joint.compliance": 2e-4, "elbow_joint.compliance": -1.5e-4}
+    for name, v in gains.items():
+        truth[ps.index(name)] = v
+    rng = np.random.default_rng(0)
+    for i, p in enumerate(ps):
+        if p.free and p.kind.value != "compliance":
+            truth[i] += rng.normal(scale=5e-4)
+    return model, truth, gains
+
+
+def test_the_deflection_is_the_gain_times_pinocchios_gravity_torque(ur5):
+    """An independent computation: rotate each joint by gain x computeGeneralizedGravity, forward kinematics."""
+    model, _, gains = ur5
+    robot = model.robot
+    ps = model.parameters
+    theta = ps.nominal.copy()
+    for name, v in gains.items():
+        theta[ps.index(name)] = v
+    q = sample_configurations(model, 5, np.random.default_rng(1))
+    R, p = model.predict(theta, q)
+    data = robot.twin.createData()
+    for k, qi in enumerate(q):
+        tau = pin.computeGeneralizedGravity(robot.twin, data, robot.expand(qi))
+        dq = np.zeros(robot.nq)
+        for name, v in gains.items():
+            j = robot.joint_names.index(name.split(".")[0])
+            dq[j] = v * tau[robot.twin.joints[robot.twin_joint_id(robot.joint_names[j])].idx_v]
+        T = robot.fk(qi + dq)
+        assert np.allclose(p[k], T.translation, atol=1e-12)
+        assert np.allclose(R[k], T.rotation, atol=1e-12)
+    # and the torques are not negligible: a 0.2 mrad/Nm shoulder moves the tool by millimetres
+    R0, p0 = model.predict(ps.nominal, q)
+    assert np.abs(p - p0).max() > 1e-3
+
+
+def test_simulated_gains_are_recovered_with_the_geometry(ur5):
+    model, truth, gains = ur5
+    q = sample_configurations(model, 80, np.random.default_rng(2))
+    poses = simulate_pose_set(model, truth, q, np.random.default_rng(3), 2e-5, 2e-4)
+    result = calibrate(model, poses, analysis=AnalysisOptions(tolerance=None))
+    for name, v in gains.items():
+        est, std = result.value(name), result.std[name]
+        assert abs(est - v) < 4 * std and std < 0.1 * abs(v), (name, est, v, std)
+    # a gain that is zero in the truth is found near zero
+    assert abs(result.value("wrist_1_joint.compliance")) < 4 * result.std["wrist_1_joint.compliance"]
+
+
+def test_compliance_is_in_the_json_not_in_the_urdf_and_compensate_refuses_it(ur5, tmp_path, caplog):
+    model, truth, _ = ur5
+    q = sample_configurations(model, 60, np.random.default_rng(4))
+    poses = simulate_pose_set(model, truth, q, np.random.default_rng(5), 2e-5, 2e-4)
+    run = run_calibration(poses, robot=model.robot, preset="compliance")
+    path = write_result(run, tmp_path / "r.json")
+    doc = json.loads(path.read_text())
+    assert doc["parameters"]["shoulder_lift_joint.compliance"]["kind"] == "compliance"
+    back = load_result(path)
+    assert np.array_equal(back.values, run.result.values)
+    with caplog.at_level(logging.WARNING, logger="pincal"):
+        text = calibrated_urdf_text(run.result)
+    assert "compliance" in caplog.text and "shoulder_lift_joint" in caplog.text
+    assert "<robot" in text
+    with pytest.raises(UsageError, match="compliance"):
+        compensate(run.result, q[:2])
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason="TIAGo data not found")
+def test_tiago_compliance_verifies_better_than_placements_on_the_other_day():
+    """Training day only, verified on the validation day: the compliance gains help (issue 24)."""
+    robot = load_robot(DATA / "tiago_48_schunk.urdf", "arm_7_link")
+    from pincal.measurement.mocap import read_mocap_csv, to_pose_set
+
+    train = to_pose_set(read_mocap_csv(DATA / "qualisys_2021-11-30_static_postures.csv")).with_covariance(None)
+    valid = to_pose_set(read_mocap_csv(DATA / "qualisys_2021-11-26_static_postures.csv"))
+    mm = {}
+    for preset in ("placements", "compliance"):
+        run = run_calibration(train, valid, robot=robot, preset=preset, workspace=WorkspaceOptions())
+        mm[preset] = run.result.verification[1].rms_translation * 1e3
+        if preset == "compliance":
+            arm3 = run.result.value("arm_3_joint.compliance")
+    assert mm["compliance"] < 2.8 and mm["compliance"] < mm["placements"] - 0.25, mm
+    assert -1.5e-3 < arm3 < -0.5e-3  # the shoulder pitch sags about 1 mrad/Nm, as in the issue's study
