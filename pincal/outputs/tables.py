@@ -231,6 +231,12 @@ def identifiability_summary(result: CalibrationResult) -> str:
         f"Solver {sol.method}: {'converged' if sol.converged else 'NOT converged'} ({sol.status}) "
         f"in {sol.iterations} iterations, {sol.seconds * 1e3:.1f} ms"
     )
+    noise = result.noise
+    if noise is not None and noise.whitened and noise.dof > 0:
+        lines.append(
+            f"Noise model: chi-square per degree of freedom {noise.ratio:.3g} over {noise.dof} ({noise.verdict}); "
+            + "; ".join(noise.model)
+        )
     return "\n".join(lines)
 
 
