@@ -49,6 +49,7 @@ def test_benchmark_scripts_run(script, args, expect):
         ("bench_stopping.py", ["--poses", "60", "--seeds", "0", "--threads", "1"], "| 0 | "),
         ("workspace_coverage.py", ["--seeds", "1"], "median ratio prior / plain"),
         ("noise_study.py", ["--truths", "2"], "gls better than uniform on 2 of 2 truths"),
+        ("bench_threads.py", ["--sizes", "60", "--repeats", "1"], "| 60 | "),
         ("robustness_study.py", ["--cases", "outliers-ur5"], "| outliers-ur5 | after | 4.607 | 0.182 | 3 outliers named"),
         (
             "bench_auto.py",

@@ -51,6 +51,7 @@ from pincal.estimation.problem import BlockStats, Problem, ResidualBlock, Rows
 from pincal.estimation.solvers import SolverResult, solve
 from pincal.estimation.uncertainty import Uncertainty, estimate
 from pincal.exceptions import DataError, IdentifiabilityError, UsageError
+from pincal.geometry.linalg import on_one_blas_thread
 from pincal.kinds.base import MeasurementBlock
 from pincal.kinds.errors import ErrorStats
 from pincal.kinds.pose_block import Evaluation, PoseBlock, check_poses, evaluate_poses
@@ -473,6 +474,7 @@ def _measurements(model: CalibrationModel, poses: object) -> tuple[MeasurementBl
     return (poses,)  # type: ignore[return-value]
 
 
+@on_one_blas_thread
 def calibrate(
     model: CalibrationModel,
     poses: PoseSet | PoseBlock | Sequence[ResidualBlock | PoseSet],

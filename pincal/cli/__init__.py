@@ -188,5 +188,9 @@ def _run(argv: list[str]) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    with _logging_to_stderr(args):
+    from pincal.geometry.linalg import one_blas_thread
+
+    # pincal's matrices are tall and narrow or small: a threaded BLAS only adds its overhead
+    # (default threads 1.3-1.5x slower than one at 60 to 60,000 poses, docs/benchmarks.md)
+    with _logging_to_stderr(args), one_blas_thread():
         return COMMANDS[args.command](args)

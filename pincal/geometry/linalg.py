@@ -18,9 +18,10 @@ shapes is many times slower than its serial one (a 36,000 x 20 QR: 189 ms with t
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+import functools
+from collections.abc import Callable, Iterator
 from functools import lru_cache
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -44,6 +45,20 @@ def one_blas_thread() -> Iterator[None]:
     """Run the block on one BLAS thread (the previous limits are restored after)."""
     with _controller().limit(limits=1, user_api="blas"):
         yield
+
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def on_one_blas_thread(function: F) -> F:
+    """``function`` run under :func:`one_blas_thread` (a calibration's matrices are all tall and narrow or small)."""
+
+    @functools.wraps(function)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        with one_blas_thread():
+            return function(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
 
 
 def triangular_factor(
