@@ -50,7 +50,11 @@ def test_benchmark_scripts_run(script, args, expect):
         ("workspace_coverage.py", ["--seeds", "1"], "median ratio prior / plain"),
         ("noise_study.py", ["--truths", "2"], "gls better than uniform on 2 of 2 truths"),
         ("bench_threads.py", ["--sizes", "60", "--repeats", "1"], "| 60 | "),
-        ("robustness_study.py", ["--cases", "outliers-ur5"], "| outliers-ur5 | after | 4.607 | 0.182 | 3 outliers named"),
+        (
+            "robustness_study.py",
+            ["--cases", "outliers-ur5"],
+            "| outliers-ur5 | after | 4.607 | 0.182 | 3 outliers named",
+        ),
         (
             "bench_auto.py",
             ["--seeds", "1", "--robots", "ur5", "--kinds", "placements"],
