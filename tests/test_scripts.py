@@ -50,6 +50,7 @@ def test_benchmark_scripts_run(script, args, expect):
         ("workspace_coverage.py", ["--seeds", "1"], "median ratio prior / plain"),
         ("noise_study.py", ["--truths", "2"], "gls better than uniform on 2 of 2 truths"),
         ("bench_threads.py", ["--sizes", "60", "--repeats", "1"], "| 60 | "),
+        ("bench_bare_pass.py", ["--poses", "300", "--repeats", "1"], "| 300 | "),
         (
             "robustness_study.py",
             ["--cases", "outliers-ur5"],

@@ -1,0 +1,82 @@
+"""A whole ``pincal calibrate`` of a large pose set against one bare pass of Pinocchio, in one run.
+
+The bare pass is what no calibration can avoid: for each configuration, a plain Python loop of
+``pin.forwardKinematics`` and ``pin.computeFrameKinematicRegressor`` of the measured frame on
+the robot's model (nothing stored). The command reads the CSV, checks it, calibrates
+(``--preset placements``) and writes ``--json``. They alternate (command, pass, command, ...)
+after one warm-up each; the table gives the medians and the median of the per-pair ratios.
+
+    python scripts/bench_bare_pass.py [--poses 60000] [--repeats 3] [--pincal PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from pincal.model.robot import load_robot
+
+
+def bare_pass(q: np.ndarray) -> float:
+    """Seconds of one loop of forward kinematics and the frame's kinematic regressor over ``q``."""
+    robot = load_robot("ur5")
+    model, data = robot.twin, robot.twin.createData()
+    fid = robot.frame_id(robot.frame)
+    Q = robot.expand_many(q)
+    t0 = time.perf_counter()
+    for qi in Q:
+        pin.forwardKinematics(model, data, qi)
+        pin.computeFrameKinematicRegressor(model, data, fid, pin.LOCAL)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--poses", type=int, default=60_000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--pincal", default=shutil.which("pincal") or "pincal")
+    args = ap.parse_args()
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+        f"Pinocchio {pin.__version__}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "sim"
+        subprocess.run(
+            [args.pincal, "-q", "simulate", "--robot", "ur5", "--kind", "pose", "--poses", str(args.poses), "--seed",
+             "1", "--out", str(out)],
+            check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        csv = out / "identification.csv"
+        q = np.loadtxt(csv, delimiter=",", skiprows=1, usecols=range(1, 7))
+        cmd = [args.pincal, "-q", "calibrate", str(csv), "--robot", "ur5", "--preset", "placements", "--json",
+               str(Path(tmp) / "r.json")]  # fmt: skip
+
+        def command() -> float:
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            return time.perf_counter() - t0
+
+        command(), bare_pass(q)
+        c, b = [], []
+        for _ in range(args.repeats):
+            c.append(command())
+            b.append(bare_pass(q))
+    ratio = statistics.median(x / y for x, y in zip(c, b, strict=True))
+    print("| poses | command [s] | bare pass [s] | command / pass |")
+    print("|---:|---:|---:|---:|")
+    print(f"| {args.poses} | {statistics.median(c):.2f} | {statistics.median(b):.3f} | {ratio:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
