@@ -76,7 +76,7 @@ def test_missing_meshes_warn_once(caplog):
     """The TIAGo URDF (no meshes here) loads its kinematics with a single warning."""
     with caplog.at_level(logging.WARNING, logger="pincal"):
         robot = load_urdf(URDF, frame="arm_7_link")
-    mesh_warnings = [r for r in caplog.records if "mesh file(s) not found" in r.getMessage()]
+    mesh_warnings = [r for r in caplog.records if "mesh file(s) not read" in r.getMessage()]
     assert len(mesh_warnings) == 1
     assert "torso_lift_joint" in robot.joint_names
 

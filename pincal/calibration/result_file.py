@@ -28,6 +28,7 @@ from pincal.exceptions import DataError, FrameNotFound, PincalError
 from pincal.io.text import json_text, read_text
 from pincal.io.transaction import write_file
 from pincal.model.calibration_model import DEFAULT_LENGTH, CalibrationModel
+from pincal.model.description import is_xacro, text_sha256
 from pincal.model.parameters import BASE_NAMES, ParameterSet
 from pincal.model.presets import make_preset
 from pincal.model.robot import KNOWN_ROBOTS, Robot, load_robot
@@ -79,9 +80,78 @@ def _document(path: Path) -> dict:
     return data
 
 
-def _robot(data: dict, path: Path) -> Robot:
+def description_dict(robot: Robot, source: str) -> dict | None:
+    """The ``robot_description`` field: the URDF a result was calibrated with, so that it opens without xacro.
+
+    ``urdf`` is the XML the models were built from (a xacro file's expansion), ``sha256`` its
+    hash (UTF-8), ``source`` the robot as given (name or resolved path), ``source_sha256`` the
+    hash of that file's bytes (``None`` for a name or a file gone) and ``xacro`` whether it was
+    expanded from a xacro file. None for a robot built without a description (no text to store).
+    """
+    if not robot.urdf:
+        return None
+    file = robot.urdf_path if source in KNOWN_ROBOTS else Path(source)
+    return {
+        "format": "urdf",
+        "sha256": robot.urdf_sha256,
+        "source": source,
+        "source_sha256": sha256(file) if file.is_file() else None,
+        "xacro": is_xacro(source),
+        "urdf": robot.urdf,
+    }
+
+
+def _stored_description(data: dict, path: Path) -> dict | None:
+    """The result's ``robot_description``, checked (None for a result written before it existed)."""
+    desc = data.get("robot_description")
+    if desc is None:
+        return None
+    if not isinstance(desc, dict) or not isinstance(desc.get("urdf"), str) or not isinstance(desc.get("sha256"), str):
+        raise DataError("'robot_description' must be an object with the 'urdf' text and its 'sha256'", str(path))
+    if text_sha256(desc["urdf"]) != desc["sha256"]:
+        raise DataError(
+            "'robot_description': the stored URDF does not match its sha256 (the file was edited); "
+            "give the robot with --robot ROBOT.urdf",
+            str(path),
+        )
+    return desc
+
+
+def _beside_source(source: str, desc: dict) -> bool:
+    """Whether meshes may be read beside a result's recorded robot file: it is there, byte for byte."""
+    if source in KNOWN_ROBOTS:
+        return True
+    file = Path(source)
+    return bool(desc.get("source_sha256")) and file.is_file() and sha256(file) == desc["source_sha256"]
+
+
+def _robot(data: dict, path: Path, spec: str | Path | None = None, mesh_folders: tuple[Path, ...] = ()) -> Robot:
+    source = str(data.get("robot_source") or data["robot"])
+    desc = _stored_description(data, path)
+    frame = data.get("frame")
     try:
-        robot = load_robot(data.get("robot_source") or data["robot"], data.get("frame"))
+        if spec is not None:  # named by the user: read (and, for a xacro file, expanded) here
+            robot = load_robot(spec, frame, mesh_folders=mesh_folders)
+            if desc is not None and robot.urdf_sha256 != desc["sha256"]:
+                raise DataError(
+                    f"robot {spec} is not the robot description the result was calibrated with (its URDF has "
+                    f"sha256 {robot.urdf_sha256[:12]}..., the result's {desc['sha256'][:12]}...); leave --robot out "
+                    "to use the stored one",
+                    str(path),
+                )
+        elif desc is not None:  # the stored URDF: no file read, no xacro run
+            robot = load_robot(
+                source, frame, urdf=desc["urdf"], mesh_folders=mesh_folders, beside=_beside_source(source, desc)
+            )
+        elif is_xacro(source):
+            raise DataError(
+                f"the result names the xacro file {source} and stores no expanded URDF (written by an older "
+                "pincal); pincal does not run a result's xacro (xacro executes code): give the robot with "
+                "--robot ROBOT.urdf (expanded: xacro FILE > ROBOT.urdf), or --robot FILE if you trust it",
+                str(path),
+            )
+        else:  # a result written before robot_description: its plain URDF, or a name
+            robot = load_robot(source, frame, mesh_folders=mesh_folders)
     except FrameNotFound as exc:  # (the robot is fine: the result's 'frame' field is not one of its frames)
         raise DataError(f"'frame': {exc}", str(path)) from None
     locked = data.get("locked_joints") or {}
@@ -120,20 +190,34 @@ def _parameter_set(data: dict, robot: Robot, path: Path) -> ParameterSet:
     return ps.with_nominal({n: params[n]["nominal"] for n in ps.names}, recenter_bounds=True)
 
 
-def load_result(path: str | Path) -> CalibrationResult:
+def load_result(
+    path: str | Path, robot: str | Path | None = None, mesh_folders: tuple[Path, ...] = ()
+) -> CalibrationResult:
     """The calibration result of a result JSON written by ``pincal calibrate --json``: its model rebuilt.
 
     The same type as :func:`pincal.calibrate` returns (:func:`pincal.calibration.results.result_from_dict`):
     parameters, errors before and after, identifiability, uncertainty, solver, notes.
 
+    The robot is the URDF the result stores (``robot_description``): no file is read for it and no
+    xacro is run, whatever the JSON says. A result written before pincal stored it names its robot
+    file: a plain URDF is read from there; a xacro file is refused (it is a program) unless the
+    caller names the robot (``robot``, ``--robot``).
+
+    Args:
+        path: The result JSON.
+        robot: The robot description to use instead (a name or a file the user named; a xacro
+            file is expanded). With a stored description, it must expand to the same URDF.
+        mesh_folders: More folders the robot's meshes may be read from (the viewer's ``--mesh-path``).
+
     Raises:
-        DataError: Missing file, not a pincal result, parameters that do not match the preset.
-        RobotFileError: The robot source (recorded as a resolved path) cannot be read.
+        DataError: Missing file, not a pincal result, parameters that do not match the preset, a
+            stored URDF that does not match its sha256, a xacro source without a stored URDF.
+        RobotFileError: The robot named (or, for an old result, recorded) cannot be read.
     """
     path = Path(path)
     data = _document(path)
     try:
-        return _load(data, path)
+        return _load(data, path, robot, tuple(mesh_folders))
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise DataError(f"not a pincal result: a field of the wrong type or shape ({exc!r})", str(path)) from None
 
@@ -148,7 +232,7 @@ def _number(value: object, what: str) -> float:
     return float(value)
 
 
-def _load(data: dict, path: Path) -> CalibrationResult:
+def _load(data: dict, path: Path, robot_spec: str | Path | None, mesh_folders: tuple[Path, ...]) -> CalibrationResult:
     for name, p in data["parameters"].items():
         if not isinstance(p, dict):
             raise DataError(f"parameter {name}: expected an object with 'nominal' and 'value', got {p!r}", str(path))
@@ -157,7 +241,7 @@ def _load(data: dict, path: Path) -> CalibrationResult:
                 _number(p.get(key), f"parameter {name}: {key!r}")
             except DataError as exc:
                 raise DataError(str(exc), str(path)) from None
-    robot = _robot(data, path)
+    robot = _robot(data, path, robot_spec, mesh_folders)
     ps = _parameter_set(data, robot, path)
     params = data["parameters"]
     missing = [n for n in ps.names if not isinstance(params.get(n), dict) or "value" not in params[n]]
@@ -197,6 +281,9 @@ def _provenance(calibration: Calibration, inputs: list[dict] | None, created: st
         "setup": asdict(setup),
         "per_pose": calibration.result.per_pose(labels),
     }
+    description = description_dict(calibration.model.robot, setup.robot)
+    if description is not None:
+        out["robot_description"] = description
     if calibration.choice is not None:
         out["preset_choice"] = calibration.choice.to_dict()
     return out
@@ -237,6 +324,9 @@ def result_to_dict(
         out["preset_spec"] = result.parameters.to_dict()
         out["locked_joints"] = dict.fromkeys(result.model.robot.locked, 0.0)
         out["robot_source"] = out["robot"]
+        description = description_dict(loaded, out["robot"])
+        if description is not None:
+            out["robot_description"] = description
     return out
 
 

@@ -75,10 +75,33 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
 
 
-def add_robot(p: argparse.ArgumentParser) -> None:
+#: What ``--help`` says about xacro wherever a robot file is named.
+XACRO_NOTE = (
+    "a .xacro file is a program (xacro runs its Python expressions): pincal expands only a file named here, "
+    "never one a result JSON names; $(env VAR) is refused and $(optenv VAR D) gives D"
+)
+
+
+def add_robot(p: argparse.ArgumentParser, default: str | None = "linkage") -> None:
     """``--robot`` and ``--frame``."""
-    p.add_argument("--robot", default="linkage", help="linkage (default), ur5, panda or the path of a .urdf file")
+    p.add_argument(
+        "--robot",
+        default=default,
+        help=f"linkage (default), ur5, panda, or the path of a .urdf or .urdf.xacro file; {XACRO_NOTE}",
+    )
     p.add_argument("--frame", default=None, help="measured frame (default: the robot's end frame)")
+
+
+def add_result_robot(p: argparse.ArgumentParser) -> None:
+    """``--robot`` of the commands that open a result JSON (view, compensate)."""
+    p.add_argument(
+        "--robot",
+        default=None,
+        metavar="ROBOT",
+        help="the robot description to use instead of the URDF the result stores (it must expand to the same "
+        "URDF), or for a result written before pincal stored it whose robot is a xacro file; "
+        f"{XACRO_NOTE}",
+    )
 
 
 def _number(text: str, integer: bool) -> float:

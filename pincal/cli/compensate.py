@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from pincal.cli.common import add_common, at_least, formatter, heartbeat, positive
+from pincal.cli.common import add_common, add_result_robot, at_least, formatter, heartbeat, positive
 
 #: The library's defaults (``pincal.compensation.compensate``), written here so that ``pincal --help`` does
 #: not import the kinematics; ``tests/test_compensate.py`` checks they agree.
@@ -93,6 +93,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"solver iterations per target ({MAX_ITERATIONS})",
     )
     p.add_argument("--check", action="store_true", help="exit with status 3 if any target is not reached")
+    add_result_robot(p)
     add_common(p)
 
 
@@ -105,9 +106,9 @@ def run(args: argparse.Namespace) -> int:
 
     fmt = output_format(args.output, args.format)
 
-    inputs = (args.result, args.joints, args.poses)
+    inputs = (args.result, args.joints, args.poses, args.robot if args.robot and Path(args.robot).is_file() else None)
     Outputs(inputs).file(args.output)  # refused before any work
-    loaded = load_result(args.result)
+    loaded = load_result(args.result, args.robot)
     outputs = Outputs((*inputs, loaded.model.robot.urdf_path))
     outputs.file(args.output)
     with heartbeat("compensating"):

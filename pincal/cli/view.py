@@ -6,12 +6,18 @@ import argparse
 import logging
 from pathlib import Path
 
-from pincal.cli.common import add_common, formatter
+from pincal.cli.common import add_common, add_result_robot, formatter
 
 log = logging.getLogger("pincal")
 
-EPILOG = """examples:
+EPILOG = """The robot is the URDF the result stores: no xacro is run and no robot file is read for it.
+Meshes are read from beside the robot description the result was calibrated with (when that file is
+still there, unchanged), its ROS package, or the folders named with --mesh-path; a mesh reference
+pointing anywhere else (file:///..., ../../..) is left out of the page.
+
+examples:
   pincal view result.json --poses verify.csv --html view.html
+  pincal view result.json --mesh-path ~/ws/src --html view.html   # meshes of package://PKG/...
   pincal view result.json            # serves on 127.0.0.1 and prints the URL"""
 
 
@@ -26,6 +32,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("result", type=Path, help="result JSON of pincal calibrate")
     p.add_argument("--poses", type=Path, nargs="+", action="extend", help="pose sets to show (measured frames, errors)")
     p.add_argument("--html", type=Path, help="write an offline page instead of serving")
+    p.add_argument(
+        "--mesh-path",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="a folder the robot's meshes may be read from (relative references and package://PKG as DIR/PKG); "
+        "repeatable",
+    )
+    add_result_robot(p)
     add_common(p)
 
 
@@ -37,10 +53,12 @@ def run(args: argparse.Namespace) -> int:
     from pincal.outputs.viewer import ViewerScene
     from pincal.outputs.viewer_page import serve, viewer_html
 
-    outputs = Outputs((args.result, *(args.poses or ())))
+    named = Path(args.robot) if args.robot and Path(args.robot).is_file() else None
+    outputs = Outputs((args.result, *(args.poses or ()), named))
     outputs.file(args.html)
-    loaded = load_result(args.result)
-    outputs = Outputs((args.result, *(args.poses or ()), loaded.model.robot.urdf_path))
+    _check_folders(args.mesh_path)
+    loaded = load_result(args.result, args.robot, tuple(args.mesh_path))
+    outputs = Outputs((args.result, *(args.poses or ()), named, loaded.model.robot.urdf_path))
     outputs.file(args.html)
     sets = {p.stem: read_pose_set(p) for p in args.poses or ()}
     scene = ViewerScene.from_model(loaded.model, loaded.nominal, loaded.values, sets)
@@ -50,3 +68,11 @@ def run(args: argparse.Namespace) -> int:
         log.info("wrote %s (offline page, %d poses)", args.html, scene.n_poses)
         return 0
     return serve(scene)
+
+
+def _check_folders(folders: list[Path]) -> None:
+    from pincal.exceptions import UsageError
+
+    for f in folders:
+        if not f.is_dir():
+            raise UsageError(f"--mesh-path {f}: {'not a folder' if f.exists() else 'no such folder'}")

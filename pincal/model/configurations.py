@@ -20,6 +20,7 @@ from __future__ import annotations
 import csv
 import io
 import logging
+import xml.etree.ElementTree as ET
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -158,6 +159,27 @@ def write_configurations(path: str | Path, configurations: ConfigurationSet, inp
     write_file(path, configurations_csv(configurations), inputs)
 
 
+def collision_urdf(robot: Robot) -> str:
+    """The robot's URDF with each collision mesh reference replaced by the file it may be read from.
+
+    Meshes are found by the robot's :class:`pincal.model.description.MeshSearch` (beside the
+    description, its packages, the folders named), never through a search of every folder above.
+
+    Raises:
+        ValueError: A collision mesh that is not read (not found, or outside those folders).
+    """
+    root = ET.fromstring(robot.urdf or robot.urdf_path.read_text(encoding="utf-8", errors="replace"))
+    search = robot.mesh_search
+    for collision in root.iter("collision"):
+        for mesh in collision.iter("mesh"):
+            name = mesh.get("filename", "")
+            found, why = search.resolve(name)
+            if found is None:
+                raise ValueError(f"collision mesh {name}: {why}")
+            mesh.set("filename", str(found))
+    return ET.tostring(root, encoding="unicode")
+
+
 class CollisionChecker:
     """Self-collision and floor checks of a robot's configurations (Pinocchio's collision model).
 
@@ -186,9 +208,9 @@ class CollisionChecker:
         )
 
     def _geometry(self) -> pin.GeometryModel:
-        dirs = [str(p) for p in self.robot.urdf_path.parents]
         try:
-            geometry = pin.buildGeomFromUrdf(self.model, str(self.robot.urdf_path), pin.COLLISION, package_dirs=dirs)
+            text = collision_urdf(self.robot)
+            geometry = pin.buildGeomFromUrdfString(self.model, text, pin.COLLISION)
         except ValueError as exc:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             log.warning(

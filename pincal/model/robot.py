@@ -31,6 +31,7 @@ from pincal.exceptions import (
     RobotFileError,
     UnknownRobotError,
 )
+from pincal.model.description import MeshSearch, description_text, text_sha256
 
 log = logging.getLogger(__name__)
 
@@ -83,45 +84,14 @@ class MimicCoupling:
     offset: float
 
 
-def is_xacro(path: str | Path) -> bool:
-    """Whether ``path`` names a xacro file (``.xacro``, e.g. ``robot.urdf.xacro``)."""
-    return str(path).endswith(".xacro")
-
-
 def urdf_text(path: str | Path) -> str:
-    """The URDF XML of ``path``: the file as it is, or a ``.xacro`` file expanded by ``xacro``.
-
-    Raises:
-        RobotFileError: Missing file, or a xacro file that ``xacro`` cannot expand (e.g. a
-            ``$(find pkg)`` outside a ROS workspace: expand it there, ``xacro FILE > robot.urdf``).
-    """
-    path = Path(path)
-    if not path.exists():
-        raise RobotFileError(str(path), "file not found")
-    if not path.is_file():
-        raise RobotFileError(str(path), "is not a file")
-    if not is_xacro(path):
-        return path.read_bytes().decode("utf-8-sig", errors="replace")
-    try:
-        import xacro
-    except ImportError:  # pragma: no cover - a dependency of pincal
-        raise RobotFileError(str(path), "reading .xacro files needs the 'xacro' package (pip install xacro)") from None
-    try:
-        return str(xacro.process_file(str(path)).toxml())
-    except Exception as exc:  # xacro raises assorted errors (XacroException, substitution errors, XML)
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise RobotFileError(
-            str(path), f"xacro could not expand it ({first}); expand it with ROS's xacro into a .urdf"
-        ) from None
+    """The URDF XML of ``path`` (:func:`pincal.model.description.description_text`: xacro expanded)."""
+    return description_text(path)
 
 
-def _read_urdf_xml(path: Path, text: str | None = None) -> ET.Element:
-    if not path.exists():
-        raise RobotFileError(str(path), "file not found")
-    if not path.is_file():
-        raise RobotFileError(str(path), "is not a file")
+def _read_urdf_xml(path: Path, text: str) -> ET.Element:
     try:
-        root = ET.parse(path).getroot() if text is None else ET.fromstring(text)
+        root = ET.fromstring(text)
     except ET.ParseError as exc:
         raise RobotFileError(str(path), f"malformed XML ({exc})") from None
     if root.tag != "robot":
@@ -149,39 +119,20 @@ def _mimic_couplings(root: ET.Element, path: Path) -> list[MimicCoupling]:
     return couplings
 
 
-def resolve_mesh(filename: str, urdf: Path) -> Path | None:
-    """File of a URDF mesh reference, or None when it cannot be found.
-
-    Relative paths start at the URDF's folder; ``file://`` is absolute; ``package://PKG/...``
-    is searched as a folder ``PKG`` (or ``share/PKG``) above the URDF.
-    """
-    if filename.startswith("file://"):
-        return Path(filename[7:])
-    if filename.startswith("package://"):
-        package, _, rest = filename[10:].partition("/")
-        for parent in [urdf.parent, *urdf.parents]:
-            for cand in (parent / package, parent / "share" / package):
-                if (cand / rest).is_file():
-                    return cand / rest
-        return None
-    return (urdf.parent / filename).resolve()
-
-
-def _missing_meshes(root: ET.Element, path: Path) -> list[str]:
-    missing = []
+def _unreadable_meshes(root: ET.Element, search: MeshSearch) -> list[tuple[str, str]]:
+    """The mesh references of a URDF that are not read, with why (not found, outside its folders)."""
+    out = {}
     for mesh in root.iter("mesh"):
         name = mesh.get("filename", "")
-        found = resolve_mesh(name, path)
-        if found is None or not found.is_file():
-            missing.append(name)
-    return sorted(set(missing))
+        found, why = search.resolve(name)
+        if found is None:
+            out[name] = why
+    return sorted(out.items())
 
 
-def _build(path: Path, mimic: bool, text: str | None = None) -> pin.Model:
+def _build(path: Path, mimic: bool, text: str) -> pin.Model:
     try:
-        if text is not None and is_xacro(path):
-            return pin.buildModelFromXML(text, mimic=mimic)
-        return pin.buildModelFromUrdf(str(path), mimic=mimic)
+        return pin.buildModelFromXML(text, mimic=mimic)
     except (ValueError, RuntimeError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise RobotFileError(str(path), f"not a valid URDF robot ({first})") from exc
@@ -208,7 +159,12 @@ class Robot:
         twin: The same tree with every joint independent.
         couplings: Mimic couplings ``twin joint = multiplier * independent joint + offset``.
         frame: Default measured frame (``ee`` for the linkage).
-        urdf_path: The URDF the models were built from.
+        urdf_path: The robot description the models were built from (a result's robot: the path it
+            records, which need not exist here).
+        locked: Joints held at their neutral value.
+        urdf: The URDF XML the models were built from (a xacro file's expansion): what a result
+            JSON stores, and what the viewer and the URDF export read.
+        meshes: Where its meshes may be read from (default: beside :attr:`urdf_path`).
     """
 
     name: str
@@ -218,6 +174,8 @@ class Robot:
     frame: str
     urdf_path: Path
     locked: tuple[str, ...] = field(default=())
+    urdf: str = field(default="", repr=False)
+    meshes: MeshSearch | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if not self.twin.existFrame(self.frame):
@@ -228,6 +186,16 @@ class Robot:
         locked = f", {len(self.locked)} held" if self.locked else ""
         urdf = str(self.urdf_path)
         return f"Robot({self.name!r}, frame={self.frame!r}, {self.nq} joints [{joints}]{locked}, urdf={urdf!r})"
+
+    @property
+    def mesh_search(self) -> MeshSearch:
+        """Where the robot's meshes may be read from (:class:`pincal.model.description.MeshSearch`)."""
+        return self.meshes if self.meshes is not None else MeshSearch(self.urdf_path.parent)
+
+    @property
+    def urdf_sha256(self) -> str:
+        """SHA-256 of :attr:`urdf` (UTF-8), as a result JSON records it."""
+        return text_sha256(self.urdf)
 
     # -- names -------------------------------------------------------------------------------
 
@@ -418,6 +386,8 @@ class Robot:
             frame=self.frame,
             urdf_path=self.urdf_path,
             locked=self.locked + locked,
+            urdf=self.urdf,
+            meshes=self.meshes,
         )
 
 
@@ -426,29 +396,41 @@ def load_urdf(
     frame: str | None = None,
     name: str | None = None,
     lock: tuple[str, ...] = (),
+    *,
+    text: str | None = None,
+    meshes: MeshSearch | None = None,
 ) -> Robot:
     """Load any URDF (or ``.urdf.xacro``, expanded with the ``xacro`` package) as a :class:`Robot`.
 
+    A ``.xacro`` file is a program (:mod:`pincal.model.description`): it is expanded here only
+    when ``text`` is not given, so give only files the user named.
+
     Args:
-        path: URDF or xacro file.
+        path: URDF or xacro file (with ``text``: the file ``text`` came from, for messages and
+            the robot's name; it need not exist).
         frame: Measured frame; default: the last frame of the tree.
         name: Short name; default: the file stem.
         lock: Joints locked at their neutral value (e.g. gripper fingers).
+        text: The URDF XML itself (a result JSON's stored description): ``path`` is not read.
+        meshes: Where meshes may be read from (default: beside ``path``).
 
     Raises:
-        RobotFileError: Missing or malformed file.
+        RobotFileError: Missing or malformed file, ``$(env VAR)`` in a xacro file.
         FrameNotFound: ``frame`` is not a frame of the model.
     """
     path = Path(path)
-    text = urdf_text(path) if is_xacro(path) else None
+    if text is None:
+        text = description_text(path)
+        path = path.resolve()
+    meshes = meshes if meshes is not None else MeshSearch(path.parent)
     root = _read_urdf_xml(path, text)
-    missing = _missing_meshes(root, path)
-    if missing:
+    unreadable = _unreadable_meshes(root, meshes) if meshes.base is not None else []
+    if unreadable:
         log.warning(
-            "%s: %d mesh file(s) not found (e.g. %s); the kinematics load, the visuals will be missing",
+            "%s: %d mesh file(s) not read (e.g. %s: %s); the kinematics load, the visuals will be missing",
             path,
-            len(missing),
-            missing[0],
+            len(unreadable),
+            *unreadable[0],
         )
     couplings = _mimic_couplings(root, path)
     twin = _build(path, mimic=False, text=text)
@@ -474,8 +456,10 @@ def load_urdf(
         twin=twin,
         couplings=tuple(couplings),
         frame=frame,
-        urdf_path=path.resolve(),
+        urdf_path=path,
         locked=tuple(lock),
+        urdf=text,
+        meshes=meshes,
     )
 
 
@@ -507,28 +491,44 @@ def robot_file(spec: str | Path) -> Path | None:
     return Path(text) if Path(text).exists() else None
 
 
-def load_robot(spec: str | Path = "linkage", frame: str | None = None) -> Robot:
+def load_robot(
+    spec: str | Path = "linkage",
+    frame: str | None = None,
+    *,
+    urdf: str | None = None,
+    mesh_folders: tuple[Path, ...] = (),
+    beside: bool | None = None,
+) -> Robot:
     """Load a robot by name (``linkage``, ``ur5``, ``panda``) or URDF path.
 
     Args:
-        spec: Robot name or path of a ``.urdf`` or ``.urdf.xacro`` file.
+        spec: Robot name or path of a ``.urdf`` or ``.urdf.xacro`` file (a xacro file is a
+            program: it is expanded, so give only files the user named).
         frame: Measured frame; default the robot's usual end frame.
+        urdf: The robot's URDF XML (a result JSON's stored description): nothing is read or
+            expanded, ``spec`` names the robot (its defaults, its folder of meshes).
+        mesh_folders: More folders meshes may be read from (``--mesh-path``).
+        beside: Whether meshes may be read beside ``spec`` (default: yes, except for a path
+            with ``urdf`` given: a result's recorded path is not trusted on its own).
 
     Raises:
         UnknownRobotError: ``spec`` is neither a known name nor a URDF path.
     """
     text = str(spec)
-    if text == "linkage":
-        robot = load_linkage()
-        return robot if frame is None else load_urdf(robot.urdf_path, frame=frame, name="linkage")
-    if text in EXAMPLE_ROBOTS:
-        info = EXAMPLE_ROBOTS[text]
-        return load_urdf(
-            example_robot_urdf(text),
-            frame=frame or str(info["frame"]),
-            name=text,
-            lock=tuple(info["lock"]),
-        )
-    if text.endswith((".urdf", ".xacro")) or Path(text).exists():
-        return load_urdf(text, frame=frame)
-    raise UnknownRobotError(text, KNOWN_ROBOTS)
+    known = text in KNOWN_ROBOTS
+    if not known and not (text.endswith((".urdf", ".xacro")) or Path(text).exists() or urdf is not None):
+        raise UnknownRobotError(text, KNOWN_ROBOTS)
+    path = (linkage_urdf_path() if text == "linkage" else example_robot_urdf(text)) if known else Path(text)
+    info = EXAMPLE_ROBOTS.get(text, {})
+    default_frame = "ee" if text == "linkage" else str(info["frame"]) if info else None
+    if beside is None:
+        beside = urdf is None or known
+    folder = path.resolve().parent if beside else None
+    return load_urdf(
+        path,
+        frame=frame or default_frame,
+        name=text if known else None,
+        lock=tuple(info.get("lock", ())),
+        text=urdf,
+        meshes=MeshSearch(folder, tuple(mesh_folders)),
+    )

@@ -38,8 +38,8 @@ from lxml import etree
 from pincal.calibration.results import CalibrationResult
 from pincal.exceptions import RobotFileError
 from pincal.io.transaction import write_file
+from pincal.model.description import description_text, is_xacro
 from pincal.model.parameters import Kind, Target, TargetKind
-from pincal.model.robot import is_xacro, urdf_text
 
 log = logging.getLogger(__name__)
 
@@ -113,14 +113,11 @@ def numbers_text(v: np.ndarray) -> str:
 class _Urdf:
     """The source XML, its joints and links by name, and the edits."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, text: str):
         self.path = path
-        parser = etree.XMLParser(remove_blank_text=False)
+        parser = etree.XMLParser(remove_blank_text=False, encoding="utf-8")
         try:
-            if is_xacro(path):
-                self.root = etree.fromstring(urdf_text(path).encode("utf-8"), parser)
-            else:
-                self.root = etree.parse(str(path), parser).getroot()
+            self.root = etree.fromstring(text.encode("utf-8"), parser)
         except etree.XMLSyntaxError as exc:
             raise RobotFileError(str(path), f"malformed XML ({exc})") from None
         self.joints = {j.get("name", ""): j for j in self.root.findall("joint")}  # not <transmission><joint>
@@ -244,7 +241,11 @@ def calibrated_urdf(result: CalibrationResult) -> CalibratedUrdf:
         RobotFileError: The source cannot be read, or a calibrated placement has no place in it.
     """
     robot = result.model.robot
-    urdf = _Urdf(robot.urdf_path)
+    # the text the robot was built from (a xacro file's expansion, a result's stored URDF): no file
+    # is read again and no xacro is run
+    if not robot.urdf and is_xacro(robot.urdf_path):
+        raise RobotFileError(str(robot.urdf_path), "the robot holds no expanded URDF: load it with load_robot")
+    urdf = _Urdf(robot.urdf_path, robot.urdf or description_text(robot.urdf_path))
     twin = robot.twin
     measured = urdf.link_of(robot.frame)
     reference = urdf.base

@@ -38,7 +38,7 @@ import pinocchio as pin
 
 from pincal.exceptions import RobotFileError, UsageError
 from pincal.io.transaction import write_file
-from pincal.model.robot import is_xacro, resolve_mesh, urdf_text
+from pincal.model.robot import Robot
 from pincal.outputs.viewer import LEVELS, ViewerScene, exaggerated_model, frame_poses
 
 log = logging.getLogger(__name__)
@@ -70,14 +70,20 @@ class Visual:
     rgba: tuple[float, ...] | None
 
 
-def link_visuals(urdf_path: Path) -> list[Visual]:
-    """Visuals of every link of a URDF (meshes resolved; unresolvable ones skipped, one warning)."""
+def link_visuals(robot: Robot) -> list[Visual]:
+    """Visuals of every link of a robot's URDF (:attr:`Robot.urdf`: no file read again, no xacro run).
+
+    Meshes are resolved by the robot's :class:`pincal.model.description.MeshSearch`: a reference it
+    does not allow (``file:///etc/...``, ``../../..``, a link out of the robot's folders) or cannot
+    find is skipped, with one warning.
+    """
     import yourdfpy
 
-    source = io.StringIO(urdf_text(urdf_path)) if is_xacro(urdf_path) else str(urdf_path)  # .urdf.xacro robots
+    urdf_path = robot.urdf_path
+    text = robot.urdf if robot.urdf else urdf_path.read_text(encoding="utf-8", errors="replace")
     try:
         urdf = yourdfpy.URDF.load(
-            source,
+            io.BytesIO(text.encode("utf-8")),
             build_scene_graph=False,
             load_meshes=False,
             build_collision_scene_graph=False,
@@ -85,7 +91,9 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
         )
     except Exception as exc:
         raise RobotFileError(str(urdf_path), f"yourdfpy could not read it ({exc})") from exc
-    out, missing = [], []
+    out: list[Visual] = []
+    missing: list[tuple[str, str]] = []
+    search = robot.mesh_search
     materials = {m.name: m for m in urdf.robot.materials}
     for link in urdf.robot.links:
         for v in link.visuals:
@@ -98,10 +106,10 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
             if mat is not None and mat.color is not None:
                 rgba = tuple(float(c) for c in mat.color.rgba)
             if g.mesh is not None:
-                path = resolve_mesh(g.mesh.filename, urdf_path)
+                path, why = search.resolve(g.mesh.filename)
                 kind = "" if path is None else path.suffix.lower().lstrip(".")
-                if path is None or not path.is_file() or kind not in ("stl", "dae", "obj"):
-                    missing.append(g.mesh.filename)
+                if path is None or kind not in ("stl", "dae", "obj"):
+                    missing.append((g.mesh.filename, why or f"a .{kind} file is not displayable"))
                     continue
                 scale = np.broadcast_to(g.mesh.scale if g.mesh.scale is not None else 1.0, 3)
                 out.append(Visual(link.name, kind, path, tuple(float(s) for s in scale), origin, rgba))
@@ -114,11 +122,10 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
                 out.append(Visual(link.name, "sphere", None, (float(g.sphere.radius),), origin, rgba))
     if missing:
         log.warning(
-            "%s: %d visual mesh(es) not found or not displayable (e.g. %s); they are left out of the view "
-            "(the page draws the joints instead)",
+            "%s: %d visual mesh(es) left out of the view (e.g. %s: %s); the page draws the joints instead",
             urdf_path,
             len(missing),
-            missing[0],
+            *missing[0],
         )
     return out
 
@@ -307,7 +314,7 @@ def page_data(scene: ViewerScene) -> dict:
     tool = robot.frame_id(robot.frame)
     models = [(scene.calibrated, pin.SE3.Identity())] + [exaggerated_model(scene, k) for k in LEVELS]
     motions = _motions(scene)
-    visuals = link_visuals(robot.urdf_path)
+    visuals = link_visuals(robot)
     frames = sorted({twin.getFrameId(v.link, pin.BODY) for v in visuals if twin.existFrame(v.link, pin.BODY)} | {tool})
     frame_index = {f: i for i, f in enumerate(frames)}
     meshes: dict[str, int] = {}

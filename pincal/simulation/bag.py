@@ -404,7 +404,7 @@ def write_calibration_data_bag(
     names = [*robot.joint_names, *EXTRA_JOINTS]
     with _BagWriter(Path(path), ros, storage) as w:
         ts = w.ts
-        urdf = message(ts, "std_msgs/msg/String", data=robot.urdf_path.read_text())
+        urdf = message(ts, "std_msgs/msg/String", data=robot.urdf or robot.urdf_path.read_text())
         w.write("/robot_description", "std_msgs/msg/String", urdf, EPOCH)
         for i in range(n):
             stamp = EPOCH + 10.0 * (i + 1)
