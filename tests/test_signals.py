@@ -123,3 +123,58 @@ def test_ctrl_c_right_after_a_scratch_file_is_created_leaves_nothing(tmp_path):
     assert proc.returncode == 130, proc.stderr
     assert proc.stderr.strip().splitlines()[-1] == "pincal: interrupted" and "Traceback" not in proc.stderr
     assert os.listdir(tmp_path) == []
+
+
+#: Runs pincal with an import hook that signals the process itself when ``MODULE`` is first imported.
+SIGNAL_ON_IMPORT = """
+import os, signal, sys
+
+class _SignalOnImport:
+    def find_spec(self, name, path=None, target=None):
+        if name == {module!r}:
+            sys.meta_path.remove(self)
+            os.kill(os.getpid(), signal.{sig})
+        return None
+
+sys.meta_path.insert(0, _SignalOnImport())
+from pincal._command import run
+raise SystemExit(run())
+"""
+
+
+@pytest.mark.parametrize(
+    "module,sig,status,word",
+    [
+        ("trimesh.path", "SIGINT", 130, "interrupted"),  # inside trimesh's own except BaseException
+        ("trimesh.path", "SIGTERM", 143, "terminated"),
+        ("networkx", "SIGINT", 130, "interrupted"),  # an optional dependency trimesh guards the same way
+    ],
+)
+def test_a_signal_inside_trimesh_imports_is_not_lost(demo, tmp_path, module, sig, status, word):
+    """Ctrl-C or SIGTERM while trimesh imports (which catches BaseException) stops ``view --html``: no page."""
+    code = SIGNAL_ON_IMPORT.format(module=module, sig=sig)
+    args = ["view", str(demo / "result.json"), "--html", "v.html"]
+    proc = subprocess.run(
+        [sys.executable, "-c", code, *args], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == status, proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == f"pincal: {word}" and "Traceback" not in proc.stderr
+    assert not (tmp_path / "v.html").exists()
+
+
+def test_kept_signals_delivers_a_swallowed_signal_after_the_block():
+    """A Ctrl-C caught by ``except BaseException`` inside kept_signals() is raised again when the block ends."""
+    from pincal.io.interrupts import kept_signals
+
+    before = signal.getsignal(signal.SIGINT)
+    went_on = []
+    with pytest.raises(KeyboardInterrupt):
+        with kept_signals():
+            try:
+                signal.raise_signal(signal.SIGINT)
+            except BaseException:  # what trimesh does around its optional imports
+                pass
+            went_on.append(True)
+    assert went_on == [True] and signal.getsignal(signal.SIGINT) is before
+    with kept_signals():  # no signal: nothing raised
+        pass

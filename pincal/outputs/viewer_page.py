@@ -37,6 +37,7 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.exceptions import RobotFileError, UsageError
+from pincal.io.interrupts import import_trimesh, kept_signals
 from pincal.io.transaction import write_file
 from pincal.model.robot import Robot
 from pincal.outputs.viewer import LEVELS, ViewerScene, exaggerated_model, frame_poses
@@ -77,7 +78,9 @@ def link_visuals(robot: Robot) -> list[Visual]:
     does not allow (``file:///etc/...``, ``../../..``, a link out of the robot's folders) or cannot
     find is skipped, with one warning.
     """
-    import yourdfpy
+    with kept_signals():  # yourdfpy imports trimesh
+        import_trimesh()
+        import yourdfpy
 
     urdf_path = robot.urdf_path
     text = robot.urdf if robot.urdf else urdf_path.read_text(encoding="utf-8", errors="replace")
@@ -142,10 +145,10 @@ def _b64(a: np.ndarray) -> str:
 @lru_cache(maxsize=64)
 def _encoded_mesh(path: Path) -> dict | None:
     """A mesh file as ``{positions, index, index_type, groups: [[start, count, colour]]}``."""
-    import trimesh
-
+    trimesh = import_trimesh()
     try:
-        loaded: Any = trimesh.load(str(path), force="scene", process=False)
+        with kept_signals():  # trimesh's loaders import lazily inside except BaseException
+            loaded: Any = trimesh.load(str(path), force="scene", process=False)
     except Exception as exc:
         log.warning("%s: could not read the mesh (%s); it is left out of the view", path, exc)
         return None
@@ -501,22 +504,75 @@ calibrated robot than they are">Exaggeration of every deviation</h2>
     )
 
 
+#: Host names the viewer answers to (DNS rebinding: a page of another site whose name resolves to
+#: 127.0.0.1 sends its own name in ``Host``, and is refused).
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost")
+#: Paths that serve the page.
+PAGE_PATHS = ("/", "/index.html", "/viewer.html")
+
+
+def allowed_host(header: str | None, port: int) -> bool:
+    """Whether a request's ``Host`` header names the viewer: ``127.0.0.1`` or ``localhost``, with its port or none."""
+    if not header:
+        return False
+    host, sep, given = header.strip().lower().rpartition(":") if ":" in header else (header.strip().lower(), "", "")
+    return host in LOOPBACK_HOSTS and (not sep or given == str(port))
+
+
+class _Server(ThreadingHTTPServer):
+    """The loopback server: a client that goes away mid-answer is not an error worth a traceback."""
+
+    daemon_threads = True
+
+    def handle_error(self, request: Any, client_address: Any) -> None:  # noqa: ARG002 - socketserver's signature
+        """Stay silent for a client that disconnected; one line for anything else."""
+        exc = sys.exc_info()[1]
+        if isinstance(exc, (ConnectionError, TimeoutError)):
+            return
+        print(
+            f"pincal: viewer: a request from {client_address[0]} failed ({type(exc).__name__}: {exc})", file=sys.stderr
+        )
+
+
 def serve_page(page: bytes, port: int = 0, announce=None) -> int:
-    """Serve ``page`` at ``http://127.0.0.1:PORT/`` until SIGINT or SIGTERM; returns 0."""
+    """Serve ``page`` at ``http://127.0.0.1:PORT/`` until SIGINT or SIGTERM; returns 0.
+
+    Only ``GET`` and ``HEAD`` of :data:`PAGE_PATHS` with a ``Host`` of :data:`LOOPBACK_HOSTS`
+    (DNS rebinding) get the page; other hosts get 403, other paths 404, other methods 501.
+    """
 
     class Handler(BaseHTTPRequestHandler):
         timeout = 30
 
-        def do_GET(self) -> None:
-            if self.path.split("?")[0] not in ("/", "/index.html", "/viewer.html"):
-                self.send_error(404)
+        def _answer(self, body: bool) -> None:
+            if not allowed_host(self.headers.get("Host"), bound_port):
+                self._refuse(403, b"pincal viewer: this page is served to http://127.0.0.1 and http://localhost only\n")
+                return
+            if self.path.split("?")[0] not in PAGE_PATHS:
+                self._refuse(404, b"pincal viewer: not found; the page is at /\n")
                 return
             self.send_response(200)
             self.send_header("Content-Type", "text/html; charset=utf-8")
             self.send_header("Content-Length", str(len(page)))
             self.send_header("Cache-Control", "no-store")
+            self.send_header("X-Content-Type-Options", "nosniff")
             self.end_headers()
-            self.wfile.write(page)
+            if body:
+                self.wfile.write(page)
+
+        def _refuse(self, status: int, text: bytes) -> None:
+            self.send_response(status)
+            self.send_header("Content-Type", "text/plain; charset=utf-8")
+            self.send_header("Content-Length", str(len(text)))
+            self.end_headers()
+            if self.command != "HEAD":
+                self.wfile.write(text)
+
+        def do_GET(self) -> None:
+            self._answer(body=True)
+
+        def do_HEAD(self) -> None:
+            self._answer(body=False)
 
         def log_message(self, *args) -> None:  # quiet: the command prints one line
             pass
@@ -524,11 +580,11 @@ def serve_page(page: bytes, port: int = 0, announce=None) -> int:
     def stop(*_: object) -> None:
         raise KeyboardInterrupt
 
-    server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
-    server.daemon_threads = True
+    server = _Server(("127.0.0.1", port), Handler)
+    bound_port = server.server_port
     previous = signal.signal(signal.SIGTERM, stop)
     try:
-        line = f"viewer at http://127.0.0.1:{server.server_address[1]}/ (loopback only); Ctrl-C to stop"
+        line = f"viewer at http://127.0.0.1:{bound_port}/ (loopback only); Ctrl-C to stop"
         if announce is None:
             print(line, flush=True)
         else:
