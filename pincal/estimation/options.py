@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pincal.estimation.identifiability import DEFAULT_RTOL
-from pincal.estimation.priors import DEFAULT_PRIOR_NOISE
+from pincal.estimation.priors import DEFAULT_PRIOR_NOISE, DEFAULT_TOLERANCE
 from pincal.estimation.solvers import LOSSES
 from pincal.estimation.solvers import METHODS as _SOLVER_METHODS
 from pincal.exceptions import DataError, UsageError
@@ -38,22 +38,24 @@ class SolverOptions:
 
     Attributes:
         method: ``auto`` (LM for the plain loss, trf for a robust one), ``lm`` or ``trf``.
-        loss: ``linear`` or a robust loss (``huber``, ``soft_l1``, ``cauchy``; needs ``trf``).
+        loss: ``auto`` (least squares, solved again with the Cauchy loss when the fit finds
+            outliers: :mod:`pincal.calibration.outliers`), ``linear`` (plain least squares) or
+            a robust loss (``huber``, ``soft_l1``, ``cauchy``; needs ``trf``).
         f_scale: Residual scale of the robust loss [m], > 0.
         max_iterations: Iteration (LM) or evaluation (trf) cap, >= 1.
     """
 
     method: str = "auto"
-    loss: str = "linear"
+    loss: str = "auto"
     f_scale: float = 1e-3
     max_iterations: int = 200
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise UsageError(f"unknown method {self.method!r}: expected one of {', '.join(METHODS)}")
-        if self.loss not in LOSSES:
-            raise UsageError(f"unknown loss {self.loss!r}: expected one of {', '.join(LOSSES)}")
-        if self.method == "lm" and self.loss != "linear":
+        if self.loss not in ("auto", *LOSSES):
+            raise UsageError(f"unknown loss {self.loss!r}: expected auto or one of {', '.join(LOSSES)}")
+        if self.method == "lm" and self.loss not in ("auto", "linear"):
             raise UsageError(f"loss {self.loss!r} needs method 'trf'; 'lm' minimises plain squares")
         _positive(self.f_scale, "the robust loss scale f_scale [m]")
         _positive(self.max_iterations, "max_iterations", integer=True)
@@ -66,13 +68,21 @@ class AnalysisOptions:
     Attributes:
         strict: Refuse a rank-deficient free set instead of fixing a minimal subset.
         rtol: Relative singular-value threshold of the numerical rank, in (0, 1).
+        tolerance: The nominal-tolerance prior ``(length [m], angle [rad])`` applied when the
+            data cannot determine the result (:mod:`pincal.calibration.excitation`); None: never.
     """
 
     strict: bool = False
     rtol: float = DEFAULT_RTOL
+    tolerance: tuple[float, float] | None = DEFAULT_TOLERANCE
 
     def __post_init__(self) -> None:
         _positive(self.rtol, "the rank threshold rtol")
+        if self.tolerance is not None:
+            if len(self.tolerance) != 2:
+                raise UsageError(f"the nominal tolerance is (length [m], angle [rad]), got {self.tolerance!r}")
+            _positive(self.tolerance[0], "the length tolerance")
+            _positive(self.tolerance[1], "the angle tolerance")
         if not self.rtol < 1:
             raise UsageError(f"the rank threshold rtol must be < 1, got {self.rtol!r}")
 
