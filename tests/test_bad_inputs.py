@@ -30,6 +30,7 @@ def folder(demo, tmp_path):
     for name in ("encoders.csv", "tracker.csv"):
         shutil.copy(demo / "raw" / "identification" / name, tmp_path / name)
     shutil.copy(demo / "raw" / "config.toml", tmp_path / "config.toml")
+    shutil.copy(demo / "poses/identification.csv", tmp_path / "copy.csv")
     (tmp_path / "preset.toml").write_text('preset = "paper"\n')
     (tmp_path / "mocap.csv").write_text("x1,y1,z1,j1\n0.1,0.2,0.3,0.0\n0.2,0.2,0.3,0.1\n")
     (tmp_path / "report.md").write_text("my notes\n")
@@ -56,6 +57,13 @@ BROKEN = {
     "bad_config.toml": b"[encoders.j1]\nlines = 500\nsign = 2\n[tools.t]\nmarkers = { A = [0, 0, 0] }\n",
     "nan_mocap.csv": b"x1,y1,z1,j1\n0.1,nan,0.3,0.0\n",
     "file": b"a file where a folder is expected\n",
+    # every measurement kind is checked as pose sets are (issue 25, item 4)
+    "sphere_deg.csv": b"config,j1,j2,j4,j5,sphere\nc1,0,90,0,0,s1\nc2,10,80,0,0,s1\nc3,20,70,5,0,s1\nc4,30,60,0,9,s1\n",
+    "points_twice.csv": b"config,j1,j2,j4,j5,marker,x,y,z\nc1,0,0,0,0,m1,1,0,0\nc1,0,0,0,0,m1,1.1,0,0\n",
+    "points_copied.csv": b"config,j1,j2,j4,j5,marker,x,y,z\nc1,0,0,0,0,m1,1,0,0\nc2,0,0,0,0,m1,1,0,0\n",
+    "points_mm.csv": b"config,j1,j2,j4,j5,marker,x,y,z\nc1,0,0,0,0,m1,1000,0,0\nc2,0,0.1,0,0,m1,1100,0,0\n",
+    "sphere_neg.csv": b"config,j1,j2,j4,j5,sphere\nc1,0,0.1,0,0,s1\n",
+    "sphere_neg.toml": b"[radius]\ns1 = -0.2\n",
 }
 
 PREPARE = ["prepare", "--encoders", "encoders.csv", "--tracker", "tracker.csv", "--config", "config.toml"]
@@ -101,6 +109,19 @@ CASES = [
     (1, ["calibrate", "identification.csv", "--preset", "inverted.toml"], "are inverted"),
     (1, ["calibrate", "identification.csv", "--preset", "free_string.toml"], "'free' must be a list"),
     (1, ["calibrate", "identification.csv", "--robot", "nope.urdf"], "nope.urdf: file not found"),
+    # measurement kinds: the pose set's checks, and no file twice (issue 25, item 4)
+    (
+        1,
+        ["calibrate", "sphere_deg.csv"],
+        r"sphere_deg.csv: .*\(row 2\), joint j2: 90 .*looks like degrees",
+    ),
+    (1, ["calibrate", "points_twice.csv"], "row 3 repeats row 2 with other values \\(configuration c1, marker m1\\)"),
+    (1, ["calibrate", "points_copied.csv"], "row 3 repeats row 2 under another configuration label"),
+    (1, ["calibrate", "points_mm.csv"], "points_mm.csv: the positions look like millimetres"),
+    (1, ["calibrate", "sphere_neg.csv"], r"sphere_neg.toml: radius of sphere s1 must be > 0 \[m\], got -0.2"),
+    (2, ["calibrate", "identification.csv", "plots/../identification.csv"], "are one file, given twice"),
+    (2, ["calibrate", "identification.csv", "--verify", "identification.csv"], "as the identification file and the"),
+    (2, ["calibrate", "identification.csv", "--verify", "copy.csv"], "copy.csv \\(verification file\\) has the same"),
     # simulate and demo
     (2, ["simulate", "--out", "sim", "--seed", "-1"], "below the minimum 0"),
     (2, ["simulate", "--out", "sim", "--poses", "2"], "below the minimum 4"),

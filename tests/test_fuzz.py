@@ -18,10 +18,12 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from kinds_support import observations
 
 from pincal.calibration.result_file import load_result
 from pincal.calibration.workspace_prior import read_configurations as read_workspace
 from pincal.exceptions import DataError, PincalError
+from pincal.kinds import registry
 from pincal.kinds.pose_set import read_pose_set
 from pincal.measurement.config import load_config
 from pincal.measurement.encoders import read_encoder_csv
@@ -29,12 +31,15 @@ from pincal.measurement.mocap import read_mocap_csv
 from pincal.measurement.tracker import read_tracker_csv
 from pincal.model.configurations import read_configurations
 from pincal.model.presets import load_toml
-from pincal.model.robot import load_linkage
+from pincal.model.robot import load_linkage, load_robot
 
 HOSTILE = ["", " ", "nan", "inf", "-inf", "1e309", "-", "0x10", "１", "\x00", "é", "1,2", '"', "x" * 20000, "1e300"]
 
 LINKAGE = load_linkage()
 JOINTS = LINKAGE.joint_names
+UR5 = load_robot("ur5")
+#: The table kinds fuzzed through the registry (pincal.kinds.validation's checks included).
+KIND_FILES = ("points", "plane", "sphere", "pixels", "distance")
 
 
 def _readers(demo: Path) -> dict[str, tuple[Path, Callable[[Path], object]]]:
@@ -68,7 +73,20 @@ def samples(demo, tmp_path_factory):
         f"0.{i},0.2,0.3,0.{i},0.3,0.3,0.{i},0.2,0.4,0,0.{i},0,0\n" for i in range(1, 9)
     )
     out["mocap file"] = (mocap.encode(), read_mocap_csv, ".csv")
+    for kind in KIND_FILES:  # every measurement kind's table, its TOML written beside the mutated CSV
+        obs = observations(UR5, kind, n=12, seed=2)[2]
+        files = registry.kind(kind).files(obs)
+        lines = files[".csv"].splitlines(keepends=True)
+        out[f"{kind} file"] = (("".join(lines[:1] + lines[1:40])).encode(), _kind_reader(files[".toml"]), ".csv")
     return out
+
+
+def _kind_reader(toml: str) -> Callable[[Path], object]:
+    def read(path: Path) -> object:
+        path.with_suffix(".toml").write_text(toml)
+        return registry.read_measurement(path)
+
+    return read
 
 
 def _mutate_bytes(data: bytes, draw) -> bytes:
@@ -140,6 +158,7 @@ READERS = [
     "configurations CSV",
     "preset TOML",
     "mocap file",
+    *(f"{kind} file" for kind in KIND_FILES),
 ]
 
 

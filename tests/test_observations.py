@@ -125,7 +125,7 @@ def _write(tmp_path, name, text, toml=None):
             "mm.csv",
             "config,j1,marker,x,y,z\nc1,0.1,m1,1000,200,300\nc2,0.2,m1,1100,250,320\n",
             None,
-            r"mm.csv: the x, y, z values look like millimetres \(median 310.0 m",
+            r"mm.csv: the positions look like millimetres: the median is 1117.8 m",
         ),
         ("big.csv", "config,j1,plane\nc1,1e9,p1\n", None, r"big.csv: row 2, column j1: 1e\+09 is beyond"),
         (

@@ -39,7 +39,8 @@ BAD_PARAMETERS = [
     (dict(kind="spline"), "parameter a: kind 'spline' not in dh, hayati"),
     (
         dict(target="link:j2"),
-        "parameter a: target 'link:j2' must be 'base', 'joint:<name>', 'frame:<name>', 'nuisance:<name>' or 'compliance:<joint>'",
+        "parameter a: target 'link:j2' must be 'base', 'joint:<name>', 'frame:<name>', 'nuisance:<name>' or "
+        "'compliance:<joint>'",
     ),
     (dict(nominal="0.6"), "parameter a: the nominal value must be a number, got '0.6'"),
     (dict(nominal=True), "parameter a: the nominal value must be a number, got True"),

@@ -36,7 +36,7 @@ import numpy as np
 from pincal.calibration.identify import calibrate, errors
 from pincal.calibration.setup import MeasurementSetup, verification_blocks
 from pincal.estimation.options import SolverOptions, WorkspaceOptions
-from pincal.exceptions import PincalError
+from pincal.exceptions import DataError, PincalError
 from pincal.kinds.pose_set import PoseSet
 
 log = logging.getLogger(__name__)
@@ -255,6 +255,7 @@ def choose_preset(
     """
     data = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
     scored: list[tuple[Candidate, np.ndarray | None]] = []
+    errors: list[PincalError] = []
     for preset, prior in CANDIDATES:
         regularize = "workspace" if prior else "none"
         options = (workspace or WorkspaceOptions()) if prior else None
@@ -264,11 +265,14 @@ def choose_preset(
             s, t, r = held_out_scores(functools.partial(build, preset), data, options, solver, folds)
         except PincalError as exc:
             scored.append((Candidate(preset, regularize, 0, math.nan, math.nan, None, error=str(exc)), None))
+            errors.append(exc)
             continue
         cand = Candidate(preset, regularize, free, float(np.sqrt(s.mean())), _rms(t), None if r is None else _rms(r))
         scored.append((cand, s))
     valid: list[tuple[Candidate, np.ndarray]] = [(c, sc) for c, sc in scored if sc is not None]
     if not valid:
+        if all(isinstance(e, DataError) for e in errors) and len({str(e) for e in errors}) == 1:
+            raise errors[0]  # the data, not a candidate, are at fault: said as is
         raise PincalError(f"--preset auto: no candidate model could be fitted ({scored[0][0].error})")
     best = min(valid, key=lambda cs: float(cs[1].mean()))[1]
     out, chosen = [], None

@@ -107,6 +107,25 @@ def polish_nuisance(model: CalibrationModel, blocks: Sequence[MeasurementBlock],
     return {ps.names[i]: float(v) for i, v in zip(cols, sol.x, strict=True)}
 
 
+def _check_own_objects(new: Sequence[Parameter], owner: dict[str, Any], measurement: Any) -> None:
+    """Refuse two measurements that define the same object (a sphere, a plane, a camera of the same id).
+
+    Each measurement's objects are its own nuisance parameters; two files of one kind naming the
+    same object (the same file given twice, or two sessions with the same ids) would define
+    them twice.
+    """
+    for p in new:
+        first = owner.setdefault(p.name, measurement)
+        if first is not measurement:
+            obj = p.name.rsplit(".", 1)[0]
+            here = measurement.source or f"the {measurement.kind} measurements"
+            there = first.source or f"the {first.kind} measurements"
+            raise DataError(
+                f"{here} and {there} both define {obj} (parameter {p.name}): an object is one file's; "
+                "put their rows into one file or give the objects different ids"
+            )
+
+
 @dataclass(frozen=True, eq=False)
 class MeasurementSetup:
     """A calibration model with the kinds' nuisance parameters, and its blocks.
@@ -162,9 +181,11 @@ def measurement_setup(
     extra: list[Parameter] = []
     nominal: dict[str, float] = {}
     order = sorted(range(len(measurements)), key=lambda i: not isinstance(measurements[i], PoseSet))
+    owner: dict[str, Any] = {}
     for i in order:  # pose sets register the base first
         theta = model.parameters.values(nominal)
         new, values = kinds[i].start(model, measurements[i], theta, register_frames)
+        _check_own_objects(new, owner, measurements[i])
         extra += new
         nominal.update(values)
         if values:

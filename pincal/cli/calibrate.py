@@ -228,21 +228,17 @@ def _inputs(args: argparse.Namespace, robot_path: Path) -> list[dict]:
 def run(args: argparse.Namespace) -> int:
     """Run the command: read, one library call (:func:`pincal.run_calibration`), print, one output transaction."""
     from pincal.calibration.pipeline import robot_for_joints, run_calibration
-    from pincal.kinds.registry import read_measurement
+    from pincal.kinds.registry import read_measurements
     from pincal.model.calibration_model import DEFAULT_LENGTH
     from pincal.model.robot import load_robot
 
     files = _files(args)
     if not files:
         raise UsageError("give the measurement files (a pose set, or any kind's CSV; docs/formats.md)")
-    twice = sorted({str(f) for f in files if files.count(f) > 1 or f in args.verify})
-    if twice:
-        raise UsageError(f"{twice[0]} is given twice (identification and verification files must differ)")
     base = parse_base(args.base)
     outputs = plan_outputs(args, extra_inputs=_settings_files([*files, *args.verify]))
     robot = load_robot(args.robot, args.frame)
-    measurements = [read_measurement(f) for f in files]
-    verify = [read_measurement(v, minimum=False) for v in args.verify]
+    measurements, verify = read_measurements(files, args.verify)
     robot = robot_for_joints(robot, measurements[0].joint_names, measurements[0].source)
     solver, analysis, workspace = _options(args, robot.joint_names)
     inputs = _inputs(args, robot.urdf_path) if _writes_files(args) else []

@@ -28,9 +28,8 @@ import numpy as np
 from pincal.exceptions import DataError
 from pincal.io.text import freeze_field, parse_number, read_csv_rows, read_text
 
-# beyond these a number is no measurement, and a typical distance beyond the last is millimetres:
 # the pose set's rules, for every table
-from pincal.kinds.pose_set import MAX_JOINT, MAX_POSITION_M, MM_SUSPECT_M
+from pincal.kinds.validation import check_numbers, check_table_repeats
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -311,46 +310,16 @@ def _configurations(
 
 
 def _check_shared(obs: Observations, kind: TableKind) -> None:
-    """What every table is checked for: duplicated rows, absurd numbers, millimetres (the pose set's rules)."""
-    src = obs.source
-    seen: dict[tuple, int] = {}
-    for i in range(len(obs)):
-        key = (obs.labels[obs.config[i]], *(col[i] for col in obs.ids), *obs.values[i].tolist())
-        if key in seen:
-            raise DataError(
-                f"row {obs.lines[i]} repeats row {obs.lines[seen[key]]} (the same configuration, ids and values): "
-                "an observation counts once",
-                src,
-            )
-        seen[key] = i
-    bad = np.argwhere(np.abs(obs.q) > MAX_JOINT)
-    if bad.size:
-        c, j = bad[0]
-        first = int(np.flatnonzero(obs.config == c)[0])
-        raise DataError(
-            f"row {obs.lines[first]}, column {obs.joint_names[j]}: {obs.q[c, j]:g} is beyond {MAX_JOINT:g} rad or m, "
-            "not a joint reading; joints are in radians and metres",
-            src,
-        )
+    """What every table is checked for, as pose sets are (:mod:`pincal.kinds.validation`).
+
+    Repeated rows (one observation per configuration and object), absurd numbers, millimetres.
+    """
+    check_table_repeats(obs.labels, obs.q, obs.config, obs.id_columns, obs.ids, obs.values, obs.lines, obs.source)
+    first = [obs.lines[int(np.flatnonzero(obs.config == c)[0])] for c in range(len(obs.labels))]
     metres = [k for k, c in enumerate(obs.value_columns) if kind.value_units.get(c) == "m"]
-    if not metres:
-        return
-    v = obs.values[:, metres]
-    bad = np.argwhere(np.abs(v) > MAX_POSITION_M)
-    if bad.size:
-        i, k = bad[0]
-        raise DataError(
-            f"row {obs.lines[i]}, column {obs.value_columns[metres[k]]}: {v[i, k]:g} is beyond {MAX_POSITION_M:g} m, "
-            "not a measurement; positions are in metres",
-            src,
-        )
-    typical = float(np.median(np.abs(v))) if v.size else 0.0
-    if typical > MM_SUSPECT_M:
-        raise DataError(
-            f"the {', '.join(obs.value_columns[k] for k in metres)} values look like millimetres (median "
-            f"{typical:.1f} m, more than {MM_SUSPECT_M:g} m); positions are in metres",
-            src,
-        )
+    positions = obs.values[:, metres] if metres else None
+    names = [obs.value_columns[k] for k in metres]
+    check_numbers(obs.q, obs.joint_names, first, positions, names, obs.lines, obs.source)
 
 
 def read_table(

@@ -25,9 +25,8 @@ from pincal.exceptions import DataError, UsageError
 from pincal.geometry.rigid import matrix_to_quat, quat_to_matrix
 from pincal.io.text import parse_number, read_csv_rows, read_numeric_table
 from pincal.io.transaction import write_file
+from pincal.kinds.validation import check_numbers, repeats
 from pincal.model.calibration_model import CalibrationModel
-
-log = logging.getLogger(__name__)
 
 log = logging.getLogger("pincal")
 
@@ -320,31 +319,9 @@ def read_pose_set(path: str | Path, joint_names: Sequence[str] | None = None) ->
     return poses
 
 
-#: Positions and joint values beyond these are not measurements but broken data [m, rad].
-MAX_POSITION_M = 1e6
-MAX_JOINT = 1e6
-#: A median distance from the measurement frame beyond this means millimetres, not metres [m].
-MM_SUSPECT_M = 50.0
-
-
 def _check_plausible(q: np.ndarray, p: np.ndarray, joints: list[str], lines: np.ndarray, src: str) -> None:
-    """Refuse absurd numbers and data that look like the wrong units (naming row and column)."""
-    for values, names, limit, unit in ((p, ["x", "y", "z"], MAX_POSITION_M, "m"), (q, joints, MAX_JOINT, "rad or m")):
-        bad = np.argwhere(np.abs(values) > limit)
-        if bad.size:
-            r, c = bad[0]
-            raise DataError(
-                f"row {lines[r]}, column {names[c]}: {values[r, c]:g} is beyond {limit:g} {unit}, not a "
-                "measurement; pose sets are in metres and radians",
-                src,
-            )
-    distance = float(np.median(np.linalg.norm(p, axis=1)))
-    if distance > MM_SUSPECT_M:
-        raise DataError(
-            f"the positions look like millimetres: the median pose is {distance:.1f} m from the measurement "
-            f"frame (more than {MM_SUSPECT_M:g} m); pose sets are in metres and radians",
-            src,
-        )
+    """Refuse absurd numbers and data that look like the wrong units (:func:`pincal.kinds.validation.check_numbers`)."""
+    check_numbers(q, joints, lines, p, ("x", "y", "z"), lines, src)
 
 
 def pose_set_csv(poses: PoseSet) -> str:
@@ -373,11 +350,9 @@ def find_duplicates(poses: PoseSet) -> list[tuple[str, str]]:
 
 def _find_duplicates(poses: PoseSet) -> tuple[tuple[str, str], ...]:
     data = [poses.q, poses.position] + ([poses.quaternion] if poses.quaternion is not None else [])
-    X = np.ascontiguousarray(np.hstack(data))
-    rows = X.view(np.dtype((np.void, X.dtype.itemsize * X.shape[1]))).ravel()
-    _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
-    dup = np.flatnonzero(first[inverse] != np.arange(len(rows)))
-    return tuple((poses.labels[first[inverse[i]]], poses.labels[i]) for i in dup)
+    first = repeats(*data)
+    dup = np.flatnonzero(first != np.arange(len(first)))
+    return tuple((poses.labels[first[i]], poses.labels[i]) for i in dup)
 
 
 def simulate_pose_set(

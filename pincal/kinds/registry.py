@@ -20,6 +20,7 @@ import pincal.kinds as package
 from pincal.exceptions import DataError, UsageError
 from pincal.io.text import read_header
 from pincal.kinds.base import MeasurementKind
+from pincal.kinds.validation import distinct_files
 
 #: Kinds listed first (the pose set's two, then the others in the order people know them).
 ORDER = ("pose", "points", "plane", "sphere", "pixels")
@@ -92,6 +93,39 @@ def read_measurement(path: str | Path, joint_names: Sequence[str] | None = None,
             shown = shown[:200] + " ..."
         raise DataError(f"header {shown} is no measurement kind's ({shapes})", str(path))
     return found.read(path, joint_names, minimum)
+
+
+def read_measurements(
+    files: Sequence[str | Path], verify: Sequence[str | Path] = (), joint_names: Sequence[str] | None = None
+) -> tuple[list[Any], list[Any]]:
+    """The identification and verification files of a calibration, each checked as every reader checks.
+
+    Each file is read by :func:`read_measurement` (its kind's reader, with the checks of
+    :mod:`pincal.kinds.validation`); first, no file may be given twice (the same path, a link to
+    it, a byte-identical copy), among the identification files or between them and the
+    verification files.
+
+    Args:
+        files: The identification files.
+        verify: The verification files (no minimum of observations per object).
+        joint_names: The joints wanted, in this order (default: each file's).
+
+    Raises:
+        UsageError: A file given twice (both named, with their roles).
+        DataError: What a reader refuses (file, row and column named).
+    """
+
+    def role(what: str, k: int, n: int) -> str:
+        return f"{what} file" if n == 1 else f"{what} file {k + 1}"
+
+    distinct_files(
+        [(role("identification", k, len(files)), f) for k, f in enumerate(files)]
+        + [(role("verification", k, len(verify)), f) for k, f in enumerate(verify)]
+    )
+    return (
+        [read_measurement(f, joint_names) for f in files],
+        [read_measurement(v, joint_names, minimum=False) for v in verify],
+    )
 
 
 def shape(k: MeasurementKind) -> str:

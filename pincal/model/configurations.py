@@ -326,7 +326,7 @@ def check_limits(
     joint, value = robot.joint_names[k], q[i, k]
     hint = ""
     if robot.model.joints[robot.model.getJointId(joint)].shortname().startswith("JointModelR") and abs(value) > 6.3:
-        hint = "; it looks like degrees: pose sets are in metres and radians"
+        hint = "; it looks like degrees: joint readings are in radians (metres for prismatic joints)"
     message = (
         f"{where(i)}, joint {joint}: {value:.6g} is outside the joint limits [{lo[k]:.6g}, {hi[k]:.6g}]"
         f"{hint} ({rows.size} configuration(s) outside the limits)"
