@@ -157,6 +157,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f" {exc.filename}" if exc.filename else ""
         print(f"pincal: error:{where} {exc.strerror or exc}", file=sys.stderr)
         return 1
+    except MemoryError:
+        if debug:
+            traceback.print_exc()
+        # the estimates (pincal.io.budget) refuse what the free memory cannot hold; what they miss
+        # (memory taken by another program meanwhile) still ends here, not as an internal error
+        print(
+            "pincal: error: out of memory: this machine could not hold what was asked; ask for less (the size "
+            "options: --candidates, --samples, --poses, --verify, or smaller files); no output was written",
+            file=sys.stderr,
+        )
+        return 1
     except Exception as exc:
         if debug:
             traceback.print_exc()

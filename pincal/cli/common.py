@@ -114,16 +114,31 @@ def _number(text: str, integer: bool) -> float:
     return value
 
 
-def at_least(minimum: int):
-    """An argparse type: a whole number >= ``minimum``."""
+def _whole(text: str) -> int:
+    """A whole number, also written like ``1e5`` or ``100_000``."""
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    value = _number(text, False)
+    if value != int(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number")
+    return int(value)
+
+
+def at_least(minimum: int, maximum: int | None = None, cost: str = ""):
+    """An argparse type: a whole number >= ``minimum`` (and <= ``maximum``, ``cost`` saying what it takes there)."""
 
     def check(text: str) -> int:
-        value = int(_number(text, True))
+        value = _whole(text)
         if value < minimum:
             raise argparse.ArgumentTypeError(f"{value} is below the minimum {minimum}")
+        if maximum is not None and value > maximum:
+            at = f" ({cost} at the maximum)" if cost else ""
+            raise argparse.ArgumentTypeError(f"{value:,} is above the maximum {maximum:,}{at}")
         return value
 
-    check.__name__ = f"whole number >= {minimum}"
+    check.__name__ = f"whole number >= {minimum}" + (f" and <= {maximum}" if maximum is not None else "")
     return check
 
 

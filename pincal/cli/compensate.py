@@ -14,6 +14,8 @@ from pincal.cli.common import add_common, add_result_robot, at_least, formatter,
 POSITION_TOLERANCE = 1e-4
 ROTATION_TOLERANCE = 1e-3
 MAX_ITERATIONS = 500
+#: Bound of --max-iterations (each target may take that many solver iterations).
+MOST_ITERATIONS = 100_000
 
 log = logging.getLogger("pincal")
 
@@ -87,10 +89,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--max-iterations",
-        type=at_least(1),
+        type=at_least(1, MOST_ITERATIONS),
         metavar="N",
         default=MAX_ITERATIONS,
-        help=f"solver iterations per target ({MAX_ITERATIONS})",
+        help=f"solver iterations per target ({MAX_ITERATIONS}, at most {MOST_ITERATIONS:,})",
     )
     p.add_argument("--check", action="store_true", help="exit with status 3 if any target is not reached")
     add_result_robot(p)

@@ -12,6 +12,14 @@ from pincal.io.text import json_text
 
 log = logging.getLogger("pincal")
 
+#: Bounds of the size options (docs/benchmarks.md, section 8; the time and memory of a design are estimated and
+#: said before the work by pincal.design.plan.design_cost, and refused beyond the free memory).
+MAX_CANDIDATES = 1_000_000
+MAX_SAMPLES = 1_000_000
+MAX_SELECT = 10_000
+MAX_RANDOM = 10_000
+_AT_MAX = "on the linkage about 40 min and 3.5 GB"
+
 EPILOG = """examples:
   pincal design --select 20 -o plan.csv
   pincal design --robot ur5 --preset placements --kind point --candidates 2000 --select 30 -o ur5.csv
@@ -45,17 +53,38 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "whose rows need their objects (planes, cameras) cannot be designed before measuring",
     )
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--candidates", type=at_least(1), default=None, help="candidates drawn (default 1000)")
+    g.add_argument(
+        "--candidates",
+        type=at_least(1, MAX_CANDIDATES, _AT_MAX),
+        default=None,
+        help=f"candidates drawn (default 1000, at most {MAX_CANDIDATES:,}: {_AT_MAX}; a design longer than 10 s "
+        "says its time and memory first)",
+    )
     g.add_argument("--from", dest="from_file", type=Path, help="configurations CSV of the candidates")
-    p.add_argument("--select", type=at_least(1), required=True, help="how many configurations to choose")
+    p.add_argument(
+        "--select",
+        type=at_least(1, MAX_SELECT),
+        required=True,
+        help=f"how many configurations to choose (at most {MAX_SELECT:,} and the valid candidates)",
+    )
     p.add_argument("--criterion", default="D", choices=("D", "A", "E", "I", "G"), help="optimality criterion")
     p.add_argument("--workspace", type=Path, help="configurations CSV of where the robot will work (I, G and the RMS)")
     p.add_argument("--keep", type=Path, help="configurations (or pose set) already measured: choose additional ones")
     p.add_argument("--config", type=Path, help="measurement configuration TOML with a [tracker] section")
     p.add_argument("--floor", default="0", help="floor height in the robot's root frame [m], or 'none'")
     p.add_argument("--noise", type=positive, default=None, help="noise of one residual row [m] (default 0.0002)")
-    p.add_argument("--samples", type=at_least(1), default=1000, help="workspace samples drawn without --workspace")
-    p.add_argument("--random", type=at_least(1), default=20, help="random sets compared (default 20)")
+    p.add_argument(
+        "--samples",
+        type=at_least(1, MAX_SAMPLES),
+        default=1000,
+        help=f"workspace samples drawn without --workspace (default 1000, at most {MAX_SAMPLES:,})",
+    )
+    p.add_argument(
+        "--random",
+        type=at_least(1, MAX_RANDOM),
+        default=20,
+        help=f"random sets compared (default 20, at most {MAX_RANDOM:,})",
+    )
     p.add_argument("--seed", type=at_least(0), default=0, help="seed of the draws")
     p.add_argument("--json", type=Path, help="write the summary as JSON here")
     p.add_argument("-o", "--output", type=Path, required=True, help="configurations CSV to write ('-': stdout)")
@@ -123,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
         samples=args.samples,
         noise=args.noise or DEFAULT_NOISE,
         rng=np.random.default_rng(args.seed),
+        select=args.select,
     )
     if args.select > len(problem.space.candidates):
         raise UsageError(

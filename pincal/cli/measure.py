@@ -14,13 +14,29 @@ log = logging.getLogger("pincal")
 
 #: Fewest identification poses of a simulated experiment: 20 paper parameters need 4 poses of 6 rows.
 MIN_POSES = 4
+#: Most poses of a simulated experiment (--poses, --verify): the linkage's raw-log testbed takes
+#: about 57 ms, 0.23 MB of memory and 66 kB of logs a pose (pincal.simulation.testbed.raw_log_cost,
+#: said before the work when longer than 10 s; refused beyond the free memory or disk).
+MAX_POSES = 100_000
+_AT_MAX = "the linkage's testbed: about 95 min, 23 GB of memory and 6.6 GB of logs"
 
 
 def add_experiment(p: argparse.ArgumentParser, seed: int) -> None:
     """``--seed``, ``--poses`` and ``--verify`` of a simulated experiment."""
     p.add_argument("--seed", type=at_least(0), default=seed, help=f"random seed of the testbed (>= 0, default {seed})")
-    p.add_argument("--poses", type=at_least(MIN_POSES), default=60, help=f"identification poses (>= {MIN_POSES})")
-    p.add_argument("--verify", type=at_least(1), default=49, help="verification poses (>= 1)")
+    p.add_argument(
+        "--poses",
+        type=at_least(MIN_POSES, MAX_POSES, _AT_MAX),
+        default=60,
+        help=f"identification poses ({MIN_POSES} to {MAX_POSES:,}; the linkage's testbed takes about 57 ms, 0.23 MB "
+        "of memory and 66 kB of logs a pose, said before the work when longer than 10 s)",
+    )
+    p.add_argument(
+        "--verify",
+        type=at_least(1, MAX_POSES, _AT_MAX),
+        default=49,
+        help=f"verification poses (1 to {MAX_POSES:,})",
+    )
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:

@@ -8,12 +8,19 @@ from pathlib import Path
 
 import numpy as np
 
-from pincal.design.candidates import Validity, draw_candidates, exclude_kept, tracker_visibility, valid_candidates
+from pincal.design.candidates import (
+    Validity,
+    draw_candidates,
+    exclude_kept,
+    tracker_visibility,
+    valid_candidates,
+)
 from pincal.design.criteria import CRITERIA, DEFAULT_NOISE, DesignSpace, Quality, design_space, quality
 from pincal.design.kinds import measurement_kind, position_only
 from pincal.design.path import order_path, path_length
 from pincal.design.search import Selection, random_sets, select
 from pincal.exceptions import UsageError
+from pincal.io.budget import Estimate, announce
 from pincal.kinds.base import MeasurementKind
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.configurations import CollisionChecker, ConfigurationSet
@@ -203,6 +210,61 @@ class DesignProblem:
     preset: str
 
 
+#: Measured cost of a design [s per candidate x residual row x parameter^2]: the linkage's paper
+#: preset (6 rows, 18 parameters) takes 3.3 ms a candidate for 10 chosen, the UR5's placements
+#: 14 ms (2-core machine; docs/benchmarks.md, section 8). Each chosen configuration adds 1/120 of it
+#: (the greedy start and the exchanges).
+SECONDS_PER_UNIT = 1.1e-6
+#: Peak memory [bytes per candidate x row x parameter]: the Jacobians and three copies in the relaxation.
+BYTES_PER_UNIT = 32
+
+
+def design_cost(candidates: int, samples: int, rows: int, parameters: int, select: int = 10) -> Estimate:
+    """What a design will take: its time and memory from its sizes (:data:`SECONDS_PER_UNIT`, :data:`BYTES_PER_UNIT`).
+
+    Args:
+        candidates: Candidate configurations.
+        samples: Workspace samples.
+        rows: Residual rows per configuration (6 for a pose, 3 for a point).
+        parameters: Free parameters.
+        select: Configurations chosen.
+    """
+    unit = rows * parameters**2
+    seconds = SECONDS_PER_UNIT * unit * (candidates * (1.0 + select / 120.0) + samples)
+    return Estimate(seconds, float(BYTES_PER_UNIT * rows * parameters * (candidates + samples)))
+
+
+def _announce_cost(model: CalibrationModel, kind: MeasurementKind, candidates: int, samples: int, select: int) -> None:
+    """Say (or refuse) what the design will take, before drawing anything."""
+    try:
+        rows = kind.design_block(model, model.robot.neutral()[None]).rows
+    except UsageError:
+        rows = 6  # (the kind is refused later, with its reason)
+    cost = design_cost(candidates, samples, rows, len(model.parameters.free_names), select)
+    announce(f"design: {candidates:,} candidates, {samples:,} workspace samples", cost, "--candidates, --samples")
+
+
+def _pool(
+    model: CalibrationModel,
+    kind: MeasurementKind,
+    validity: Validity,
+    candidates: int | None,
+    candidates_file: str | Path | None,
+    samples: int,
+    select: int,
+    rng: np.random.Generator,
+) -> ConfigurationSet:
+    """The candidates, read (repeats and invalid ones dropped) or drawn, their cost said first."""
+    from pincal.model.configurations import read_configurations
+
+    if candidates_file is not None:
+        given = read_configurations(candidates_file, model.robot.joint_names)
+        _announce_cost(model, kind, len(given), samples, select)
+        return valid_candidates(given, validity)
+    _announce_cost(model, kind, int(candidates or 0), samples, select)
+    return draw_candidates(validity, int(candidates or 0), rng)
+
+
 def design_model(robot: Robot, preset: str | None, kind: MeasurementKind) -> CalibrationModel:
     """The calibration model to design on: the preset for the kind, at nominal (the paper's base for the linkage)."""
     from pincal.calibration.pipeline import default_preset
@@ -232,6 +294,7 @@ def design_problem(
     samples: int = 1000,
     noise: float = DEFAULT_NOISE,
     rng: np.random.Generator | None = None,
+    select: int = 10,
 ) -> DesignProblem:
     """Robot, held joints, model, candidates (drawn or read, then checked), kept set and workspace.
 
@@ -253,9 +316,11 @@ def design_problem(
         samples: Workspace samples drawn without ``workspace_file``.
         noise: Noise of one residual row [m].
         rng: Random generator of the draws (default seed 0).
+        select: Configurations to be chosen (for the estimate of the time).
 
     Raises:
-        UsageError, DataError: Bad inputs (each says what would be valid).
+        UsageError, DataError: Bad inputs (each says what would be valid); sizes whose memory
+            this machine does not have free (:func:`pincal.io.budget.announce`).
     """
     from pincal.calibration.pipeline import robot_for_joints
     from pincal.measurement.config import default_config_path, load_config
@@ -280,10 +345,8 @@ def design_problem(
         visible = tracker_visibility(model, config) if config.tracker is not None else None
     validity = Validity(loaded, checker, visible)
     keep = read_configurations(keep_file, names) if keep_file is not None else None
-    if candidates_file is not None:
-        pool = valid_candidates(read_configurations(candidates_file, names), validity)
-    else:
-        pool = draw_candidates(validity, int(candidates or 0), rng)
+    samples_drawn = 0 if workspace_file is not None else samples
+    pool = _pool(model, kind, validity, candidates, candidates_file, samples_drawn, select, rng)
     pool = exclude_kept(pool, keep)
     if not len(pool):
         raise UsageError("no valid candidate configurations left (see the notes above)")

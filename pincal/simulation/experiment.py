@@ -26,6 +26,7 @@ import pinocchio as pin
 
 from pincal.estimation.identifiability import REFERENCE_TORQUE
 from pincal.exceptions import UsageError
+from pincal.io.budget import Estimate, announce
 from pincal.io.text import json_text
 from pincal.kinds import registry
 from pincal.kinds.base import Simulation
@@ -151,6 +152,18 @@ def truth_setup(
     return Simulation(model, theta, rng, CollisionChecker(robot), opts.noise(), {"eye": opts.eye})
 
 
+#: Measured cost of a simulated experiment per configuration (a UR5's poses, 2-core machine:
+#: 10,000 took 34 s; docs/benchmarks.md, section 8), and a generous memory per configuration.
+SECONDS_PER_CONFIGURATION = 0.0035
+BYTES_PER_CONFIGURATION = 20e3
+
+
+def experiment_cost(opts: SimulationOptions) -> Estimate:
+    """What :func:`simulate_experiment` will take (identification, verification and held-out poses)."""
+    n = opts.poses + 2 * opts.verify
+    return Estimate(SECONDS_PER_CONFIGURATION * n, BYTES_PER_CONFIGURATION * n)
+
+
 def simulate_experiment(
     robot: Robot, opts: SimulationOptions, rng: np.random.Generator, preset: str = "placements"
 ) -> Experiment:
@@ -161,7 +174,12 @@ def simulate_experiment(
         opts: What to simulate.
         rng: Random generator.
         preset: The preset whose parameters carry the true errors (with a full tool frame).
+
+    Raises:
+        UsageError: Sizes whose memory this machine lacks (:func:`experiment_cost`, said before
+            the work when it is long).
     """
+    announce(f"simulating {opts.poses:,} + {opts.verify:,} configurations", experiment_cost(opts), "--poses, --verify")
     sim = truth_setup(robot, opts, rng, preset)
     kind = registry.kind(opts.kind)
     ident = kind.simulate(sim, opts.poses, "c")

@@ -28,6 +28,7 @@ import pinocchio as pin
 
 from pincal.exceptions import ParameterError
 from pincal.geometry.rigid import matrix_to_quat
+from pincal.io.budget import Estimate, announce
 from pincal.io.text import json_text
 from pincal.io.transaction import write_file
 from pincal.measurement.config import MeasurementConfig, config_to_toml, load_config
@@ -200,6 +201,19 @@ def _zero_errors(ps: ParameterSet, truth: np.ndarray, joints: tuple[str, ...]) -
     return out
 
 
+#: Measured cost of the raw-log testbed per static pose (2-core machine, default settings;
+#: docs/benchmarks.md, section 8): 1,000 poses took 57 s, 0.23 GB of memory and 66 MB of logs.
+SECONDS_PER_POSE = 0.057
+BYTES_PER_POSE = 230e3
+DISK_PER_POSE = 66e3
+
+
+def raw_log_cost(n_poses: int, n_verify: int) -> Estimate:
+    """What :func:`simulate` will take for ``n_poses + n_verify`` poses (and the 7 base poses)."""
+    n = n_poses + n_verify + len(TABLE2)
+    return Estimate(SECONDS_PER_POSE * n, BYTES_PER_POSE * n, DISK_PER_POSE * n)
+
+
 def simulate(
     out: Path,
     seed: int = 0,
@@ -208,8 +222,15 @@ def simulate(
     settings: TestbedSettings | None = None,
     truth_values: dict | None = None,
 ) -> dict:
-    """Write the raw logs of the whole experiment under ``out``; returns the truth record."""
+    """Write the raw logs of the whole experiment under ``out``; returns the truth record.
+
+    Raises:
+        UsageError: Sizes whose memory or disk this machine lacks (:func:`raw_log_cost`, said
+            before the work when it is long).
+    """
     s = settings or TestbedSettings()
+    what = f"simulating {n_poses:,} + {n_verify:,} + {len(TABLE2)} poses"
+    announce(what, raw_log_cost(n_poses, n_verify), "--poses, --verify", out)
     rng = np.random.default_rng(seed)
     robot = load_linkage()
     model = CalibrationModel(robot, paper_preset(robot))
