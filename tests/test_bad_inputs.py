@@ -31,12 +31,28 @@ def folder(demo, tmp_path):
         shutil.copy(demo / "raw" / "identification" / name, tmp_path / name)
     shutil.copy(demo / "raw" / "config.toml", tmp_path / "config.toml")
     shutil.copy(demo / "poses/identification.csv", tmp_path / "copy.csv")
+    _frames(tmp_path / "tracker.csv", tmp_path / "frames_zero.csv", lambda k: 0)
+    _frames(tmp_path / "tracker.csv", tmp_path / "frames_wrap.csv", lambda k: k % 1000)
     (tmp_path / "preset.toml").write_text('preset = "paper"\n')
     (tmp_path / "mocap.csv").write_text("x1,y1,z1,j1\n0.1,0.2,0.3,0.0\n0.2,0.2,0.3,0.1\n")
     (tmp_path / "report.md").write_text("my notes\n")
     (tmp_path / "plots").mkdir()
     (tmp_path / "dangling.json").symlink_to("nowhere/r.json")
     return tmp_path
+
+
+def _frames(source: Path, target: Path, number) -> None:
+    """A copy of a tracker file with the Frame# of row k set to ``number(k)``."""
+    import csv
+
+    rows = list(csv.reader(source.open()))
+    cols = [i for i, c in enumerate(rows[0]) if c == "Frame#"]
+    for k, row in enumerate(rows[1:]):
+        for i in cols:
+            if i < len(row):
+                row[i] = str(number(k))
+    with target.open("w", newline="") as fh:
+        csv.writer(fh, lineterminator="\n").writerows(rows)
 
 
 def _pose_row(label: str, q: str = "0,0,0,0", p: str = "1.1,0.1,0.2") -> str:
@@ -64,6 +80,12 @@ BROKEN = {
     "points_mm.csv": b"config,j1,j2,j4,j5,marker,x,y,z\nc1,0,0,0,0,m1,1000,0,0\nc2,0,0.1,0,0,m1,1100,0,0\n",
     "sphere_neg.csv": b"config,j1,j2,j4,j5,sphere\nc1,0,0.1,0,0,s1\n",
     "sphere_neg.toml": b"[radius]\ns1 = -0.2\n",
+    # the remaining old cases (issue 25, item 7)
+    "line.csv": "".join(
+        [HEADER] + [_pose_row(f"p{i}", q=f"0,0.0{i},0,0", p=f"0.{i},0.2,0.3") for i in range(8)]
+    ).encode(),
+    "dup_mocap.csv": b"x1,y1,z1,x1,j1\n0.1,0.2,0.3,0.4,0.0\n0.2,0.2,0.3,0.5,0.1\n",
+    "targets_mm.csv": b"config,x,y,z\nt1,1100,100,200\nt2,1000,120,210\nt3,900,110,205\n",
 }
 
 PREPARE = ["prepare", "--encoders", "encoders.csv", "--tracker", "tracker.csv", "--config", "config.toml"]
@@ -122,10 +144,52 @@ CASES = [
     (2, ["calibrate", "identification.csv", "plots/../identification.csv"], "are one file, given twice"),
     (2, ["calibrate", "identification.csv", "--verify", "identification.csv"], "as the identification file and the"),
     (2, ["calibrate", "identification.csv", "--verify", "copy.csv"], "copy.csv \\(verification file\\) has the same"),
+    # the remaining old cases (issue 25, item 7)
+    (
+        1,
+        [
+            "prepare",
+            "--encoders",
+            "encoders.csv",
+            "--tracker",
+            "frames_zero.csv",
+            "--config",
+            "config.toml",
+            "-o",
+            "p.csv",
+        ],
+        "frames_zero.csv: every frame number of tool platform is 0",
+    ),
+    (
+        1,
+        [
+            "prepare",
+            "--encoders",
+            "encoders.csv",
+            "--tracker",
+            "frames_wrap.csv",
+            "--config",
+            "config.toml",
+            "-o",
+            "p.csv",
+        ],
+        "row 1002, column Frame#: .*frame number 0 follows 999 .* wrapped",
+    ),
+    (1, [*PREPARE, "-o", "p.csv", "--lag", "1000"], "--lag 1000 s puts the tracker log .* outside the encoder log"),
+    (
+        1,
+        ["calibrate", "identification.csv", "--frame", "link1", "--preset", "offsets"],
+        "identification.csv: cannot register .* frame 'link1' .* --frame",
+    ),
+    (1, ["calibrate", "line.csv", "--preset", "offsets"], "line.csv: .* measured positions of its 8 poses lie on one"),
+    (1, ["import-mocap", "dup_mocap.csv", "-o", "p.csv"], "dup_mocap.csv: column x1 appears 2 times"),
+    (1, ["compensate", "result.json", "--poses", "targets_mm.csv", "-o", "c.csv"], "positions look like millimetres"),
     # simulate and demo
     (2, ["simulate", "--out", "sim", "--seed", "-1"], "below the minimum 0"),
     (2, ["simulate", "--out", "sim", "--poses", "2"], "below the minimum 4"),
     (2, ["simulate", "--out", "sim", "--verify", "0"], "below the minimum 1"),
+    (2, ["simulate", "--out", "sim", "--verify", "1"], "--verify 1: the raw-log testbed needs at least 4 poses"),
+    (2, ["demo", "--out", "d", "--verify", "3"], "argument --verify: 3 is below the minimum 4"),
     (2, ["simulate", "--out", "file"], "cannot write file: it is a file"),
     (2, ["demo", "--out", "file"], "cannot write file: it is a file"),
     (2, ["demo", "--out", "a/b"], "does not exist"),

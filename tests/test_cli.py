@@ -118,3 +118,16 @@ def test_json_to_standard_output_is_the_only_stdout(pose_file, capsys):
     out, err = capsys.readouterr()
     doc = json.loads(out)
     assert doc["preset"] == "paper" and "Table 3" in err and "Table 3" not in out
+
+
+@pytest.mark.parametrize("where", ["before", "after"])
+def test_quiet_before_or_after_the_command(pose_file, capsys, where):
+    """-q silences the progress lines whether given before the command (pincal -q calibrate) or after it."""
+    args = ["calibrate", str(pose_file), "--preset", "offsets"]
+    assert main(args) == 0
+    loud = capsys.readouterr().err
+    assert "calibrating linkage" in loud
+    assert main(["-q", *args] if where == "before" else [*args, "-q"]) == 0
+    quiet = capsys.readouterr().err
+    assert "calibrating linkage" not in quiet and "registered onto the data" not in quiet
+    assert [line for line in quiet.splitlines() if not line.startswith("warning:")] == []

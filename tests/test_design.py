@@ -187,6 +187,23 @@ def test_invalid_candidates_are_never_chosen(tmp_path, linkage, ur5, capsys):
     assert not hit[chosen5].any()
 
 
+def test_repeated_candidates_are_one_configuration(tmp_path, linkage, capsys):
+    """Candidates repeating earlier joint values are dropped (named): a plan never lists one configuration twice."""
+    model = dz.design_model(linkage, "paper", dz.measurement_kind("pose"))
+    visible = dz.tracker_visibility(model, load_config())
+    q = linkage.random_configuration(np.random.default_rng(6), size=400)
+    q = q[visible(q)][:30]
+    repeated = np.vstack([np.repeat(q[:1], 40, axis=0), q])  # the first configuration 41 times
+    path = tmp_path / "cands.csv"
+    path.write_text(configurations_csv(ConfigurationSet.of(linkage.joint_names, repeated)))
+    out = tmp_path / "plan.csv"
+    assert main(["design", "--from", str(path), "--select", "12", "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "40 of 70 candidates dropped: the same joint values as an earlier one (c002 = c001, c003 = c001" in err
+    plan = read_configurations(out)
+    assert len(plan) == 12 and len(np.unique(plan.q, axis=0)) == 12
+
+
 def test_cli_keep_summary_and_errors(tmp_path, linkage, capsys):
     """--keep adds new configurations only; the summary compares with random sets; bad sizes exit 2."""
     rng = np.random.default_rng(6)

@@ -22,6 +22,7 @@ from kinds_support import observations
 
 from pincal.calibration.result_file import load_result
 from pincal.calibration.workspace_prior import read_configurations as read_workspace
+from pincal.compensation.targets import read_targets
 from pincal.exceptions import DataError, PincalError
 from pincal.kinds import registry
 from pincal.kinds.pose_set import read_pose_set
@@ -52,6 +53,7 @@ def _readers(demo: Path) -> dict[str, tuple[Path, Callable[[Path], object]]]:
         "result JSON": (demo / "result.json", load_result),
         "workspace CSV": (demo / "poses" / "verification.csv", lambda p: read_workspace(p, JOINTS)),
         "configurations CSV": (demo / "poses" / "base.csv", lambda p: read_configurations(p, JOINTS)),
+        "targets CSV": (demo / "poses" / "verification.csv", read_targets),
     }
 
 
@@ -156,6 +158,7 @@ READERS = [
     "result JSON",
     "workspace CSV",
     "configurations CSV",
+    "targets CSV",
     "preset TOML",
     "mocap file",
     *(f"{kind} file" for kind in KIND_FILES),

@@ -191,3 +191,16 @@ def test_prepare_bad_input_leaves_no_output(sim, tmp_path, linkage, capsys):
     )
     assert "empty.csv: empty file" in capsys.readouterr().err
     assert not target.exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_smallest_raw_logs_simulate_accepts_can_be_prepared(tmp_path, seed, capsys):
+    """The minimum, simulate --poses 4 --verify 4: pincal prepare reads every run it wrote (1 pose could not)."""
+    out = tmp_path / "sim"
+    assert main(["-q", "simulate", "--out", str(out), "--seed", str(seed), "--poses", "4", "--verify", "4"]) == 0
+    for run in ("identification", "verification", "base"):
+        folder = out / run
+        args = ["--encoders", str(folder / "encoders.csv"), "--tracker", str(folder / "tracker.csv")]
+        args += ["--config", str(folder / "config.toml"), "-o", str(tmp_path / f"{run}.csv")]
+        assert main(["-q", "prepare", *args]) == 0, capsys.readouterr().err

@@ -118,3 +118,31 @@ def test_tracker_bad_input(tmp_path):
     p.write_text("\n".join(lines) + "\n")
     with pytest.raises(DataError, match="row 3, column Tx: value nan is not finite"):
         read_tracker_csv(p)
+
+
+@pytest.mark.parametrize(
+    "frames,match",
+    [
+        (lambda n: np.zeros(n, int), r"every frame number of tool platform is 0: the logger does not number"),
+        (
+            lambda n: np.arange(n) % 10,
+            r"row 12, column Frame#: tool platform's frame number 0 follows 9 \(row 11\): "
+            r"the frame counter wrapped",
+        ),
+        (
+            lambda n: np.r_[np.arange(5), 4, np.arange(6, n)],
+            r"row 7, column Frame#: tool platform's frame number 4 "
+            r"repeats row 6's",
+        ),
+    ],
+)
+def test_frame_numbers_must_increase(tmp_path, frames, match):
+    """Frame numbers pair the tools' blocks: all 0 (was a ZeroDivisionError), wrapping or repeated are refused."""
+    p = tmp_path / "t.csv"
+    tracks = _tracks()
+    write_tracker_csv(p, [replace(t, frame=frames(len(t.time))) for t in tracks])
+    with pytest.raises(DataError, match=match) as err:
+        read_tracker_csv(p)
+    assert "t.csv" in str(err.value) and "must increase" in str(err.value)
+    write_tracker_csv(p, tracks)
+    assert len(read_tracker_csv(p).track("platform").frame) == 30  # increasing: read

@@ -60,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EXIT_STATUSES,
     )
     parser.add_argument("--version", action=VersionAction)
-    add_common(parser)
+    add_common(parser, top=True)
     sub = parser.add_subparsers(dest="command", parser_class=Parser, metavar="COMMAND")
     demo.add_parser(sub)
     calibrate.add_parser(sub)

@@ -67,12 +67,17 @@ def formatter(prog: str) -> argparse.HelpFormatter:
     return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
 
 
-def add_common(p: argparse.ArgumentParser) -> None:
-    """``-q``, ``-v`` and ``--debug``."""
+def add_common(p: argparse.ArgumentParser, top: bool = False) -> None:
+    """``-q``, ``-v`` and ``--debug``, on the ``pincal`` parser (``top``) and on each command's.
+
+    A command's flags default to nothing (``argparse.SUPPRESS``): argparse lets a subparser's
+    defaults overwrite what the main parser read, so ``pincal -q calibrate`` was not quiet.
+    """
+    default = False if top else argparse.SUPPRESS
     g = p.add_mutually_exclusive_group()
-    g.add_argument("-q", "--quiet", action="store_true", help="print only errors and results")
-    g.add_argument("-v", "--verbose", action="store_true", help="print progress details")
-    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    g.add_argument("-q", "--quiet", action="store_true", default=default, help="print only errors and results")
+    g.add_argument("-v", "--verbose", action="store_true", default=default, help="print progress details")
+    p.add_argument("--debug", action="store_true", default=default, help="show tracebacks on errors")
 
 
 #: What ``--help`` says about xacro wherever a robot file is named.

@@ -18,7 +18,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         epilog="example:\n  pincal demo --out pincal-demo",
     )
     p.add_argument("--out", type=Path, default=Path("pincal-demo"), help="output folder")
-    add_experiment(p, seed=2008)
+    add_experiment(p, seed=2008, raw_logs=True)
     add_common(p)
 
 

@@ -12,7 +12,9 @@ from pincal.exceptions import UsageError
 
 log = logging.getLogger("pincal")
 
-#: Fewest identification poses of a simulated experiment: 20 paper parameters need 4 poses of 6 rows.
+#: Fewest identification poses of a simulated experiment: 20 paper parameters need 4 poses of 6 rows;
+#: and fewest poses of each raw-log run (identification, verification): prepare aligns the clocks on
+#: the motion between them (1 pose never moves; 3 fitted two lags for 1 of 6 seeds, 4 none of 6).
 MIN_POSES = 4
 #: Most poses of a simulated experiment (--poses, --verify): the linkage's raw-log testbed takes
 #: about 57 ms, 0.23 MB of memory and 66 kB of logs a pose (pincal.simulation.testbed.raw_log_cost,
@@ -21,8 +23,8 @@ MAX_POSES = 100_000
 _AT_MAX = "the linkage's testbed: about 95 min, 23 GB of memory and 6.6 GB of logs"
 
 
-def add_experiment(p: argparse.ArgumentParser, seed: int) -> None:
-    """``--seed``, ``--poses`` and ``--verify`` of a simulated experiment."""
+def add_experiment(p: argparse.ArgumentParser, seed: int, raw_logs: bool = False) -> None:
+    """``--seed``, ``--poses`` and ``--verify`` of a simulated experiment (``raw_logs``: always the testbed's)."""
     p.add_argument("--seed", type=at_least(0), default=seed, help=f"random seed of the testbed (>= 0, default {seed})")
     p.add_argument(
         "--poses",
@@ -33,9 +35,10 @@ def add_experiment(p: argparse.ArgumentParser, seed: int) -> None:
     )
     p.add_argument(
         "--verify",
-        type=at_least(1, MAX_POSES, _AT_MAX),
+        type=at_least(MIN_POSES if raw_logs else 1, MAX_POSES, _AT_MAX),
         default=49,
-        help=f"verification poses (1 to {MAX_POSES:,})",
+        help=f"verification poses ({MIN_POSES if raw_logs else 1} to {MAX_POSES:,}; {MIN_POSES} at least for raw logs, "
+        "whose clocks pincal prepare aligns on the motion between the static poses)",
     )
 
 
@@ -113,6 +116,22 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     add_common(p)
 
 
+def check_raw_log_sizes(args: argparse.Namespace) -> None:
+    """Refuse raw logs that their own ``pincal prepare`` could not use (too few poses to align the clocks).
+
+    Raises:
+        UsageError: ``--poses`` or ``--verify`` below :data:`MIN_POSES` (one pose never moves
+            the joints; with 3, the motion of a few seeds fits two lags: ambiguous).
+    """
+    for flag, n in (("--poses", args.poses), ("--verify", args.verify)):
+        if n < MIN_POSES:
+            raise UsageError(
+                f"{flag} {n}: the raw-log testbed needs at least {MIN_POSES} poses in each run: pincal prepare aligns "
+                f"the encoder and tracker clocks on the motion between static poses, and with fewer its own logs "
+                f"could not be prepared (--robot ROBOT --kind KIND simulates measurements, no raw logs, from 1)"
+            )
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     """``pincal simulate``: the linkage's raw-log testbed, or any robot and kind (``--robot``/``--kind``)."""
     from pincal.io.transaction import Outputs
@@ -120,6 +139,7 @@ def run_simulate(args: argparse.Namespace) -> int:
 
     if args.robot is not None or args.kind is not None:
         return _simulate_kind(args)
+    check_raw_log_sizes(args)
 
     outputs = Outputs()
     outputs.folder(args.out)

@@ -23,6 +23,7 @@ from pincal.exceptions import DataError
 from pincal.geometry.rigid import quat_to_matrix
 from pincal.io.text import freeze_field, read_csv_rows
 from pincal.kinds.pose_set import POSE_COLUMNS, QUAT_NORM_TOL, PoseSet
+from pincal.kinds.validation import check_numbers
 from pincal.model.configurations import read_configurations
 
 #: Label columns a targets reader accepts: its own, and a pose set's.
@@ -124,7 +125,8 @@ def read_targets(path: str | Path) -> TargetSet:
     Raises:
         DataError: Missing or empty file, no label column, missing pose columns (an incomplete
             quaternion included), duplicated columns or labels, non-numeric or non-finite values
-            (row and column named), quaternions far from unit norm.
+            (row and column named), quaternions far from unit norm, absurd numbers and positions
+            that look like millimetres (:func:`pincal.kinds.validation.check_numbers`).
     """
     src = str(path)
     rows = read_csv_rows(path, "targets file", "a header 'config,x,y,z[,qx,qy,qz,qw]'")
@@ -137,6 +139,10 @@ def read_targets(path: str | Path) -> TargetSet:
         raise DataError("no targets after the header", src)
     table = read_configurations(path, [*pose_columns, *joints])
     values, k = table.q, len(pose_columns)
+    # targets in millimetres would be "unreachable" or "at a joint limit": said as what they are,
+    # as a pose set's (pincal.kinds.validation)
+    lines = [line for line, _ in rows[1:]]
+    check_numbers(values[:, k:], joints, lines, values[:, :3], POSE_COLUMNS[:3], lines, src)
     if k == 7:
         norms = np.linalg.norm(values[:, 3:7], axis=1)
         far = np.flatnonzero(np.abs(norms - 1.0) > QUAT_NORM_TOL)

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pincal.exceptions import DataError, UsageError
+from pincal.kinds.validation import repeats
 from pincal.measurement.config import MeasurementConfig
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.configurations import CollisionChecker, ConfigurationSet, draw_configurations, within_limits
@@ -106,6 +107,27 @@ def exclude_kept(candidates: ConfigurationSet, keep: ConfigurationSet | None, at
     if out.size < len(candidates):
         log.info("%d candidates are already kept: not candidates", len(candidates) - out.size)
     return candidates.subset(out)
+
+
+def distinct_candidates(candidates: ConfigurationSet) -> ConfigurationSet:
+    """The candidates without repeats (the same joint values under another label), dropped with one note.
+
+    A repeated candidate is one configuration: a plan choosing it twice would list the same
+    configuration under two labels (:func:`pincal.kinds.validation.repeats`, as for pose sets).
+    """
+    first = repeats(candidates.q)
+    dup = np.flatnonzero(first != np.arange(len(first)))
+    if not dup.size:
+        return candidates
+    shown = ", ".join(f"{candidates.labels[i]} = {candidates.labels[first[i]]}" for i in dup[:3])
+    log.warning(
+        "%d of %d candidates dropped: the same joint values as an earlier one (%s%s)",
+        dup.size,
+        len(candidates),
+        shown,
+        ", ..." if dup.size > 3 else "",
+    )
+    return candidates.subset(np.flatnonzero(first == np.arange(len(first))))
 
 
 def valid_candidates(candidates: ConfigurationSet, validity: Validity) -> ConfigurationSet:

@@ -10,6 +10,7 @@ import numpy as np
 
 from pincal.design.candidates import (
     Validity,
+    distinct_candidates,
     draw_candidates,
     exclude_kept,
     tracker_visibility,
@@ -260,7 +261,7 @@ def _pool(
     if candidates_file is not None:
         given = read_configurations(candidates_file, model.robot.joint_names)
         _announce_cost(model, kind, len(given), samples, select)
-        return valid_candidates(given, validity)
+        return valid_candidates(distinct_candidates(given), validity)
     _announce_cost(model, kind, int(candidates or 0), samples, select)
     return draw_candidates(validity, int(candidates or 0), rng)
 

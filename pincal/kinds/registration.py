@@ -13,6 +13,7 @@ import pinocchio as pin
 from pincal.estimation.identifiability import scale_columns
 from pincal.estimation.problem import Problem
 from pincal.estimation.solvers import solve
+from pincal.exceptions import DataError
 from pincal.geometry.rigid import kabsch, kabsch_rotation
 from pincal.kinds.pose_block import PoseBlock
 from pincal.kinds.pose_set import PoseSet
@@ -39,8 +40,8 @@ def register_frames(
     for p in tool:
         theta[ps.index(p.name)] = p.urdf_value
     R_base_ee, p_base_ee = model.workspace(poses.q, kinematics=kinematics).forward(theta)
-    t = _tool_point(poses.position, p_base_ee, R_base_ee, iterations) if tool else np.zeros(3)
-    T_base_ref, _ = kabsch(poses.position, p_base_ee + np.einsum("nij,j->ni", R_base_ee, t))
+    t = _tool_point(poses.position, p_base_ee, R_base_ee, iterations, model, poses) if tool else np.zeros(3)
+    T_base_ref, _ = _kabsch(model, poses, p_base_ee + np.einsum("nij,j->ni", R_base_ee, t))
     values = base_values(T_base_ref)
     by_motion = {p.motion: p for p in tool}
     for k, mot in enumerate((Motion.TX, Motion.TY, Motion.TZ)):
@@ -55,13 +56,49 @@ def register_frames(
     return {k: v for k, v in values.items() if k in ps.names}
 
 
-def _tool_point(P: np.ndarray, p_base_ee: np.ndarray, R_base_ee: np.ndarray, iterations: int) -> np.ndarray:
+def _spread(points: np.ndarray) -> float:
+    """How far points leave their best line [m]: the second singular value of the centred points, per point."""
+    centred = points - points.mean(axis=0)
+    s = np.linalg.svd(centred, compute_uv=False)
+    return float(s[1] / np.sqrt(len(points))) if len(s) > 1 else 0.0
+
+
+def _kabsch(model: CalibrationModel, poses: PoseSet, predicted: np.ndarray):
+    """:func:`kabsch` of the measured onto the predicted points, a degenerate set said with its file and frame."""
+    try:
+        return kabsch(poses.position, predicted)
+    except DataError as exc:
+        frame = model.robot.frame
+        where = f"{len(poses)} poses"
+        if _spread(np.asarray(poses.position)) <= _spread(predicted):
+            what = (
+                f"the measured positions of its {where} lie on one line ({_spread(poses.position) * 1e3:.3g} mm off "
+                "it): the base frame's rotation about it is undetermined; measure poses spread in more than one "
+                "direction"
+            )
+        else:
+            what = (
+                f"the measured frame {frame!r} of robot {model.robot.name} is predicted on one line at its {where} "
+                f"({_spread(predicted) * 1e3:.3g} mm off it): the joints they move do not move it (is --frame "
+                f"{frame} the frame the tracker measures? give it with --frame)"
+            )
+        raise DataError(f"cannot register the tracker's frame ({exc}): {what}", poses.source) from None
+
+
+def _tool_point(
+    P: np.ndarray,
+    p_base_ee: np.ndarray,
+    R_base_ee: np.ndarray,
+    iterations: int,
+    model: CalibrationModel,
+    poses: PoseSet,
+) -> np.ndarray:
     """The alternation of :func:`register_frames` from ``t = 0``: the tool point ``t``."""
     m = len(P)
     A = np.zeros((3 * m, 6))  # [R_base_ee, -I] (t, p_base_ref) = R_base_ref p_meas - p_base_ee
     A[:, :3] = R_base_ee.reshape(3 * m, 3)
     A[:, 3:] = -np.tile(np.eye(3), (m, 1))
-    kabsch(P, p_base_ee)  # the checks (>= 3 points, not collinear), once
+    _kabsch(model, poses, p_base_ee)  # the checks (>= 3 points, not collinear), once
     A_pinv = np.linalg.pinv(A)  # the same least-squares solution at every iteration
     centred = P - P.mean(axis=0)
     t = np.zeros(3)

@@ -526,6 +526,7 @@ def estimate_lag(
     src_enc, src_trk = sources
     what = f"could not synchronise {src_enc} with {src_trk}"
     if lag is not None:
+        _check_given_lag(t_enc, rel, lag, sources)
         search = _search(t_enc, q, counts, rel, settings, what, need_motion=False)
         check = search.check(lag)
         notes = [f"given lag {lag:+.3f} s: {b}" for b in check.bad]
@@ -549,6 +550,28 @@ def estimate_lag(
     others = [c for c in checks if c is not best]
     second = max(others, key=lambda c: c.correlation) if others else None
     return search.estimate(best.lag, False, best, second, notes)
+
+
+def _check_given_lag(t_enc: np.ndarray, rel: RelativePoses, lag: float, sources: tuple[str, str]) -> None:
+    """Refuse a known lag (``--lag``) that leaves the logs overlapping over less than half the shorter one.
+
+    Said as what it is (the lag moves one log away from the other) rather than as its
+    consequence (no static window with tracker frames).
+    """
+    src_enc, src_trk = sources
+    te0, te1 = float(t_enc[0]), float(t_enc[-1])
+    tt0, tt1 = float(rel.time[0]) - lag, float(rel.time[-1]) - lag  # on the DAQ clock
+    overlap = max(0.0, min(te1, tt1) - max(te0, tt0))
+    shorter = min(te1 - te0, tt1 - tt0)
+    if overlap >= MIN_OVERLAP_FRACTION * shorter:
+        return
+    start = float(rel.time[0]) - te0
+    raise DataError(
+        f"--lag {lag:g} s puts the tracker log ({src_trk}: {tt0:.1f} to {tt1:.1f} s on the DAQ clock) "
+        f"{'outside' if overlap == 0 else 'mostly outside'} the encoder log ({src_enc}: {te0:.1f} to {te1:.1f} s): "
+        f"they overlap {overlap:.1f} s, less than half the shorter log; the lag is t_tracker - t_daq (the logs "
+        f"start {start:+.1f} s apart): leave --lag out to estimate it"
+    )
 
 
 def _admissible(

@@ -72,6 +72,14 @@ def read_mocap_csv(path: str | Path) -> MocapPostures:
     if len(rows) < 2:
         raise DataError("expected a header and at least one posture", src)
     header = [c.strip() for c in rows[0][1]]
+    twice = sorted({c for c in header if header.count(c) > 1})
+    if twice:  # (the last one would be read silently)
+        cols = [i + 1 for i, c in enumerate(header) if c == twice[0]]
+        raise DataError(
+            f"column {twice[0]} appears {len(cols)} times in the header (columns {', '.join(map(str, cols))}); "
+            "each point coordinate and joint needs one column",
+            src,
+        )
     idx = {c: i for i, c in enumerate(header)}
     ks = sorted({int(m.group(1)) for c in header if (m := re.fullmatch(r"[xyz](\d+)", c))})
     if not ks:

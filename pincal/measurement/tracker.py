@@ -165,6 +165,32 @@ def _block(row: list[str], pos: int, r: int, src: str) -> tuple[str, dict, int]:
     return name, values, pos + len(BLOCK) + 4 * nmark
 
 
+def _check_frame_numbers(name: str, frames: np.ndarray, rows: list[int], src: str) -> None:
+    """A tool's frame numbers increase row by row: they pair its blocks with the other tools' (:func:`relative_poses`).
+
+    Raises:
+        DataError: A frame number repeated (every one 0: a logger that does not number its
+            frames) or smaller than the one before (a counter that wrapped), row and column named.
+    """
+    step = np.diff(frames)
+    if not np.any(step <= 0):
+        return
+    i = int(np.flatnonzero(step <= 0)[0])
+    here, before = int(frames[i + 1]), int(frames[i])
+    where = f"row {rows[i + 1]}, column Frame#: tool {name}'s frame number {here}"
+    if step[i] == 0 and np.all(frames == frames[0]):
+        cause = f"every frame number of tool {name} is {here}: the logger does not number its frames"
+    elif step[i] == 0:
+        cause = f"{where} repeats row {rows[i]}'s"
+    else:
+        cause = f"{where} follows {before} (row {rows[i]}): the frame counter wrapped or was reset"
+    raise DataError(
+        f"{cause}; pincal pairs the tools' blocks by their frame numbers, which must increase (renumber the "
+        "frames, e.g. by row, keeping the tools of one row on one number)",
+        src,
+    )
+
+
 def _track(name: str, a: dict[str, list], src: str) -> ToolTrack:
     """The track of one tool from its accumulated block values."""
     time = np.array(a["time"])
@@ -176,6 +202,7 @@ def _track(name: str, a: dict[str, list], src: str) -> ToolTrack:
             f"row {a['row'][i + 1]}: {kind} timestamp for tool {name} ({time[i + 1]:.9f} s after {time[i]:.9f} s)",
             src,
         )
+    _check_frame_numbers(name, np.array(a["frame"]), a["row"], src)
     qwxyz = np.array(a["q"], dtype=float)
     valid = np.array([s == "Enabled" for s in a["status"]])
     with np.errstate(over="ignore"):  # absurd values: an inf norm, rejected below
