@@ -270,3 +270,16 @@ def test_a_new_kind_plugs_in_without_touching_the_design(monkeypatch, ur5):
     assert space.rows == 6 and space.kind == "two"
     sel = dz.select(space, 6, "D")
     assert np.all(np.diff(sel.history) >= 0) and len(sel.indices) == 6
+
+
+def test_exclude_kept_in_chunks_drops_exactly_the_kept():
+    """exclude_kept compares candidates with kept ones chunk by chunk (bounded memory), dropping exactly the kept."""
+    from pincal.design.candidates import exclude_kept
+
+    rng = np.random.default_rng(8)
+    q = rng.normal(size=(3000, 4))
+    kept = rng.choice(3000, size=1000, replace=False)  # 1,000 kept: chunks of 500 candidates
+    names = ("a", "b", "c", "d")
+    left = exclude_kept(ConfigurationSet.of(names, q), ConfigurationSet.of(names, q[kept] + 1e-12))
+    assert len(left) == 2000
+    assert_close(left.q, np.delete(q, np.sort(kept), axis=0), atol=0.0)

@@ -102,7 +102,14 @@ def exclude_kept(candidates: ConfigurationSet, keep: ConfigurationSet | None, at
     """The candidates without the ones equal to a kept configuration (within ``atol`` [rad or m])."""
     if keep is None or not len(candidates):
         return candidates
-    d = np.abs(candidates.q[:, None, :] - keep.q[None, :, :]).max(axis=2).min(axis=1)
+    # by chunks of candidates: all at once, 1,000,000 candidates and 1,000 kept ones would need 56 GB
+    chunk = max(1, 2_000_000 // max(1, keep.q.size))
+    d = np.concatenate(
+        [
+            np.abs(candidates.q[i : i + chunk, None, :] - keep.q[None, :, :]).max(axis=2).min(axis=1)
+            for i in range(0, len(candidates), chunk)
+        ]
+    )
     out = np.flatnonzero(d > atol)
     if out.size < len(candidates):
         log.info("%d candidates are already kept: not candidates", len(candidates) - out.size)
