@@ -30,12 +30,29 @@ def folder(demo, tmp_path):
     for name in ("encoders.csv", "tracker.csv"):
         shutil.copy(demo / "raw" / "identification" / name, tmp_path / name)
     shutil.copy(demo / "raw" / "config.toml", tmp_path / "config.toml")
+    shutil.copy(demo / "poses/identification.csv", tmp_path / "copy.csv")
+    _frames(tmp_path / "tracker.csv", tmp_path / "frames_zero.csv", lambda k: 0)
+    _frames(tmp_path / "tracker.csv", tmp_path / "frames_wrap.csv", lambda k: k % 1000)
     (tmp_path / "preset.toml").write_text('preset = "paper"\n')
     (tmp_path / "mocap.csv").write_text("x1,y1,z1,j1\n0.1,0.2,0.3,0.0\n0.2,0.2,0.3,0.1\n")
     (tmp_path / "report.md").write_text("my notes\n")
     (tmp_path / "plots").mkdir()
     (tmp_path / "dangling.json").symlink_to("nowhere/r.json")
     return tmp_path
+
+
+def _frames(source: Path, target: Path, number) -> None:
+    """A copy of a tracker file with the Frame# of row k set to ``number(k)``."""
+    import csv
+
+    rows = list(csv.reader(source.open()))
+    cols = [i for i, c in enumerate(rows[0]) if c == "Frame#"]
+    for k, row in enumerate(rows[1:]):
+        for i in cols:
+            if i < len(row):
+                row[i] = str(number(k))
+    with target.open("w", newline="") as fh:
+        csv.writer(fh, lineterminator="\n").writerows(rows)
 
 
 def _pose_row(label: str, q: str = "0,0,0,0", p: str = "1.1,0.1,0.2") -> str:
@@ -56,6 +73,19 @@ BROKEN = {
     "bad_config.toml": b"[encoders.j1]\nlines = 500\nsign = 2\n[tools.t]\nmarkers = { A = [0, 0, 0] }\n",
     "nan_mocap.csv": b"x1,y1,z1,j1\n0.1,nan,0.3,0.0\n",
     "file": b"a file where a folder is expected\n",
+    # every measurement kind is checked as pose sets are (issue 25, item 4)
+    "sphere_deg.csv": b"config,j1,j2,j4,j5,sphere\nc1,0,90,0,0,s1\nc2,10,80,0,0,s1\nc3,20,70,5,0,s1\nc4,30,60,0,9,s1\n",
+    "points_twice.csv": b"config,j1,j2,j4,j5,marker,x,y,z\nc1,0,0,0,0,m1,1,0,0\nc1,0,0,0,0,m1,1.1,0,0\n",
+    "points_copied.csv": b"config,j1,j2,j4,j5,marker,x,y,z\nc1,0,0,0,0,m1,1,0,0\nc2,0,0,0,0,m1,1,0,0\n",
+    "points_mm.csv": b"config,j1,j2,j4,j5,marker,x,y,z\nc1,0,0,0,0,m1,1000,0,0\nc2,0,0.1,0,0,m1,1100,0,0\n",
+    "sphere_neg.csv": b"config,j1,j2,j4,j5,sphere\nc1,0,0.1,0,0,s1\n",
+    "sphere_neg.toml": b"[radius]\ns1 = -0.2\n",
+    # the remaining old cases (issue 25, item 7)
+    "line.csv": "".join(
+        [HEADER] + [_pose_row(f"p{i}", q=f"0,0.0{i},0,0", p=f"0.{i},0.2,0.3") for i in range(8)]
+    ).encode(),
+    "dup_mocap.csv": b"x1,y1,z1,x1,j1\n0.1,0.2,0.3,0.4,0.0\n0.2,0.2,0.3,0.5,0.1\n",
+    "targets_mm.csv": b"config,x,y,z\nt1,1100,100,200\nt2,1000,120,210\nt3,900,110,205\n",
 }
 
 PREPARE = ["prepare", "--encoders", "encoders.csv", "--tracker", "tracker.csv", "--config", "config.toml"]
@@ -101,10 +131,65 @@ CASES = [
     (1, ["calibrate", "identification.csv", "--preset", "inverted.toml"], "are inverted"),
     (1, ["calibrate", "identification.csv", "--preset", "free_string.toml"], "'free' must be a list"),
     (1, ["calibrate", "identification.csv", "--robot", "nope.urdf"], "nope.urdf: file not found"),
+    # measurement kinds: the pose set's checks, and no file twice (issue 25, item 4)
+    (
+        1,
+        ["calibrate", "sphere_deg.csv"],
+        r"sphere_deg.csv: .*\(row 2\), joint j2: 90 .*looks like degrees",
+    ),
+    (1, ["calibrate", "points_twice.csv"], "row 3 repeats row 2 with other values \\(configuration c1, marker m1\\)"),
+    (1, ["calibrate", "points_copied.csv"], "row 3 repeats row 2 under another configuration label"),
+    (1, ["calibrate", "points_mm.csv"], "points_mm.csv: the positions look like millimetres"),
+    (1, ["calibrate", "sphere_neg.csv"], r"sphere_neg.toml: radius of sphere s1 must be > 0 \[m\], got -0.2"),
+    (2, ["calibrate", "identification.csv", "plots/../identification.csv"], "are one file, given twice"),
+    (2, ["calibrate", "identification.csv", "--verify", "identification.csv"], "as the identification file and the"),
+    (2, ["calibrate", "identification.csv", "--verify", "copy.csv"], "copy.csv \\(verification file\\) has the same"),
+    # the remaining old cases (issue 25, item 7)
+    (
+        1,
+        [
+            "prepare",
+            "--encoders",
+            "encoders.csv",
+            "--tracker",
+            "frames_zero.csv",
+            "--config",
+            "config.toml",
+            "-o",
+            "p.csv",
+        ],
+        "frames_zero.csv: every frame number of tool platform is 0",
+    ),
+    (
+        1,
+        [
+            "prepare",
+            "--encoders",
+            "encoders.csv",
+            "--tracker",
+            "frames_wrap.csv",
+            "--config",
+            "config.toml",
+            "-o",
+            "p.csv",
+        ],
+        "row 1002, column Frame#: .*frame number 0 follows 999 .* wrapped",
+    ),
+    (1, [*PREPARE, "-o", "p.csv", "--lag", "1000"], "--lag 1000 s puts the tracker log .* outside the encoder log"),
+    (
+        1,
+        ["calibrate", "identification.csv", "--frame", "link1", "--preset", "offsets"],
+        "identification.csv: cannot register .* frame 'link1' .* --frame",
+    ),
+    (1, ["calibrate", "line.csv", "--preset", "offsets"], "line.csv: .* measured positions of its 8 poses lie on one"),
+    (1, ["import-mocap", "dup_mocap.csv", "-o", "p.csv"], "dup_mocap.csv: column x1 appears 2 times"),
+    (1, ["compensate", "result.json", "--poses", "targets_mm.csv", "-o", "c.csv"], "positions look like millimetres"),
     # simulate and demo
     (2, ["simulate", "--out", "sim", "--seed", "-1"], "below the minimum 0"),
     (2, ["simulate", "--out", "sim", "--poses", "2"], "below the minimum 4"),
     (2, ["simulate", "--out", "sim", "--verify", "0"], "below the minimum 1"),
+    (2, ["simulate", "--out", "sim", "--verify", "1"], "--verify 1: the raw-log testbed needs at least 4 poses"),
+    (2, ["demo", "--out", "d", "--verify", "3"], "argument --verify: 3 is below the minimum 4"),
     (2, ["simulate", "--out", "file"], "cannot write file: it is a file"),
     (2, ["demo", "--out", "file"], "cannot write file: it is a file"),
     (2, ["demo", "--out", "a/b"], "does not exist"),

@@ -67,18 +67,46 @@ def formatter(prog: str) -> argparse.HelpFormatter:
     return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
 
 
-def add_common(p: argparse.ArgumentParser) -> None:
-    """``-q``, ``-v`` and ``--debug``."""
+def add_common(p: argparse.ArgumentParser, top: bool = False) -> None:
+    """``-q``, ``-v`` and ``--debug``, on the ``pincal`` parser (``top``) and on each command's.
+
+    A command's flags default to nothing (``argparse.SUPPRESS``): argparse lets a subparser's
+    defaults overwrite what the main parser read, so ``pincal -q calibrate`` was not quiet.
+    """
+    default = False if top else argparse.SUPPRESS
     g = p.add_mutually_exclusive_group()
-    g.add_argument("-q", "--quiet", action="store_true", help="print only errors and results")
-    g.add_argument("-v", "--verbose", action="store_true", help="print progress details")
-    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    g.add_argument("-q", "--quiet", action="store_true", default=default, help="print only errors and results")
+    g.add_argument("-v", "--verbose", action="store_true", default=default, help="print progress details")
+    p.add_argument("--debug", action="store_true", default=default, help="show tracebacks on errors")
 
 
-def add_robot(p: argparse.ArgumentParser) -> None:
+#: What ``--help`` says about xacro wherever a robot file is named.
+XACRO_NOTE = (
+    "a .xacro file is a program (xacro runs its Python expressions): pincal expands only a file named here, "
+    "never one a result JSON names; $(env VAR) is refused and $(optenv VAR D) gives D"
+)
+
+
+def add_robot(p: argparse.ArgumentParser, default: str | None = "linkage") -> None:
     """``--robot`` and ``--frame``."""
-    p.add_argument("--robot", default="linkage", help="linkage (default), ur5, panda or the path of a .urdf file")
+    p.add_argument(
+        "--robot",
+        default=default,
+        help=f"linkage (default), ur5, panda, or the path of a .urdf or .urdf.xacro file; {XACRO_NOTE}",
+    )
     p.add_argument("--frame", default=None, help="measured frame (default: the robot's end frame)")
+
+
+def add_result_robot(p: argparse.ArgumentParser) -> None:
+    """``--robot`` of the commands that open a result JSON (view, compensate)."""
+    p.add_argument(
+        "--robot",
+        default=None,
+        metavar="ROBOT",
+        help="the robot description to use instead of the URDF the result stores (it must expand to the same "
+        "URDF), or for a result written before pincal stored it whose robot is a xacro file; "
+        f"{XACRO_NOTE}",
+    )
 
 
 def _number(text: str, integer: bool) -> float:
@@ -91,16 +119,31 @@ def _number(text: str, integer: bool) -> float:
     return value
 
 
-def at_least(minimum: int):
-    """An argparse type: a whole number >= ``minimum``."""
+def _whole(text: str) -> int:
+    """A whole number, also written like ``1e5`` or ``100_000``."""
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    value = _number(text, False)
+    if value != int(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number")
+    return int(value)
+
+
+def at_least(minimum: int, maximum: int | None = None, cost: str = ""):
+    """An argparse type: a whole number >= ``minimum`` (and <= ``maximum``, ``cost`` saying what it takes there)."""
 
     def check(text: str) -> int:
-        value = int(_number(text, True))
+        value = _whole(text)
         if value < minimum:
             raise argparse.ArgumentTypeError(f"{value} is below the minimum {minimum}")
+        if maximum is not None and value > maximum:
+            at = f" ({cost} at the maximum)" if cost else ""
+            raise argparse.ArgumentTypeError(f"{value:,} is above the maximum {maximum:,}{at}")
         return value
 
-    check.__name__ = f"whole number >= {minimum}"
+    check.__name__ = f"whole number >= {minimum}" + (f" and <= {maximum}" if maximum is not None else "")
     return check
 
 

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pincal.exceptions import DataError, UsageError
+from pincal.kinds.validation import repeats
 from pincal.measurement.config import MeasurementConfig
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.configurations import CollisionChecker, ConfigurationSet, draw_configurations, within_limits
@@ -101,11 +102,39 @@ def exclude_kept(candidates: ConfigurationSet, keep: ConfigurationSet | None, at
     """The candidates without the ones equal to a kept configuration (within ``atol`` [rad or m])."""
     if keep is None or not len(candidates):
         return candidates
-    d = np.abs(candidates.q[:, None, :] - keep.q[None, :, :]).max(axis=2).min(axis=1)
+    # by chunks of candidates: all at once, 1,000,000 candidates and 1,000 kept ones would need 56 GB
+    chunk = max(1, 2_000_000 // max(1, keep.q.size))
+    d = np.concatenate(
+        [
+            np.abs(candidates.q[i : i + chunk, None, :] - keep.q[None, :, :]).max(axis=2).min(axis=1)
+            for i in range(0, len(candidates), chunk)
+        ]
+    )
     out = np.flatnonzero(d > atol)
     if out.size < len(candidates):
         log.info("%d candidates are already kept: not candidates", len(candidates) - out.size)
     return candidates.subset(out)
+
+
+def distinct_candidates(candidates: ConfigurationSet) -> ConfigurationSet:
+    """The candidates without repeats (the same joint values under another label), dropped with one note.
+
+    A repeated candidate is one configuration: a plan choosing it twice would list the same
+    configuration under two labels (:func:`pincal.kinds.validation.repeats`, as for pose sets).
+    """
+    first = repeats(candidates.q)
+    dup = np.flatnonzero(first != np.arange(len(first)))
+    if not dup.size:
+        return candidates
+    shown = ", ".join(f"{candidates.labels[i]} = {candidates.labels[first[i]]}" for i in dup[:3])
+    log.warning(
+        "%d of %d candidates dropped: the same joint values as an earlier one (%s%s)",
+        dup.size,
+        len(candidates),
+        shown,
+        ", ..." if dup.size > 3 else "",
+    )
+    return candidates.subset(np.flatnonzero(first == np.arange(len(first))))
 
 
 def valid_candidates(candidates: ConfigurationSet, validity: Validity) -> ConfigurationSet:
