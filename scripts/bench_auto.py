@@ -59,7 +59,9 @@ def _problems(robots: list[str], seeds: int, kinds: list[str]):
                 continue
             for points in ((1,), (1, 2, 3, 4)):
                 days = [
-                    to_pose_set(read_mocap_csv(TIAGO / f"qualisys_2021-11-{d}_static_postures.csv"), points)
+                    to_pose_set(
+                        read_mocap_csv(TIAGO / f"qualisys_2021-11-{d}_static_postures.csv"), points
+                    ).with_covariance(None)
                     for d in ("30", "26")
                 ]
                 robot = load_robot(TIAGO / "tiago_48_schunk.urdf", "arm_7_link")

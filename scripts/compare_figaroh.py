@@ -182,7 +182,8 @@ def tiago_problem(data: Path) -> tuple[Robot, PoseSet, PoseSet, Path, Path, Path
     robot = robot_for_joints(robot, tuple(TIAGO_JOINTS))
     train_csv = data / "qualisys_2021-11-30_static_postures.csv"
     valid_csv = data / "qualisys_2021-11-26_static_postures.csv"
-    train = to_pose_set(read_mocap_csv(train_csv)).reordered(robot.joint_names)
+    # every posture alike: FIGAROH's weighting (pincal's default reads the export's marker_std_mm)
+    train = to_pose_set(read_mocap_csv(train_csv)).reordered(robot.joint_names).with_covariance(None)
     valid = to_pose_set(read_mocap_csv(valid_csv)).reordered(robot.joint_names)
     return robot, train, valid, data / "tiago_48_schunk.urdf", train_csv, valid_csv
 

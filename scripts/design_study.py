@@ -230,6 +230,7 @@ def _tiago_days(data: Path, robot):  # type: ignore[no-untyped-def]
     from pincal.measurement.mocap import read_mocap_csv, to_pose_set
 
     train = to_pose_set(read_mocap_csv(data / "qualisys_2021-11-30_static_postures.csv")).reordered(robot.joint_names)
+    train = train.with_covariance(None)  # every posture alike, as the study's earlier figures
     valid = to_pose_set(read_mocap_csv(data / "qualisys_2021-11-26_static_postures.csv")).reordered(robot.joint_names)
     return train, valid
 

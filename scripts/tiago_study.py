@@ -176,7 +176,8 @@ def main() -> int:
     print(f"| data | model | variant | free/rank | train [mm] | {args.folds}-fold CV on train [mm] | validation [mm] |")
     print("|---|---|---|---:|---:|---:|---:|")
     for label, points in sets.items():
-        train = to_pose_set(tr_m, points).reordered(robot.joint_names)
+        # every posture alike, as FIGAROH weights them (the export's marker_std_mm: section 8.3)
+        train = to_pose_set(tr_m, points).reordered(robot.joint_names).with_covariance(None)
         valid = to_pose_set(va_m, points).reordered(robot.joint_names)
         for preset, kw in variants:
             model, res = fit(robot, preset, train, **kw)
@@ -194,7 +195,8 @@ def main() -> int:
     print("| data | prior | hyper-parameters | log evidence | vs workspace | validation [mm] |")
     print("|---|---|---|---:|---:|---:|")
     for label, points in sets.items():
-        train = to_pose_set(tr_m, points).reordered(robot.joint_names)
+        # every posture alike, as FIGAROH weights them (the export's marker_std_mm: section 8.3)
+        train = to_pose_set(tr_m, points).reordered(robot.joint_names).with_covariance(None)
         valid = to_pose_set(va_m, points).reordered(robot.joint_names)
         rows = evidence_rows(robot, train, valid)
         for prior, hyper, lev, val in rows:
