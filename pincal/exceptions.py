@@ -6,7 +6,14 @@ and say what would have been valid, so that the command line can print them as o
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Iterable, Sequence
+
+
+def did_you_mean(name: str, names: Iterable[str]) -> str:
+    """``; did you mean X?`` (or ``X or Y``) for the names closest to ``name`` (difflib), else ''."""
+    close = difflib.get_close_matches(str(name), list(names), n=3, cutoff=0.6)
+    return f"; did you mean {' or '.join(close)}?" if close else ""
 
 
 def _names(names: Iterable[str], most: int = 40) -> str:
@@ -59,7 +66,10 @@ class FrameNotFound(PincalError):
     def __init__(self, name: str, frames: Sequence[str]):
         self.name = name
         self.frames = tuple(frames)
-        super().__init__(f"frame {name!r} does not exist; the model's frames are: {_names(frames)}")
+        super().__init__(
+            f"frame {name!r} does not exist{did_you_mean(name, self.frames)} (choose one with --frame); the "
+            f"model's {len(self.frames)} frames are: {_names(self.frames)}"
+        )
 
 
 class JointNotFound(PincalError):
@@ -73,7 +83,9 @@ class JointNotFound(PincalError):
     def __init__(self, name: str, joints: Sequence[str]):
         self.name = name
         self.joints = tuple(joints)
-        super().__init__(f"joint {name!r} does not exist; the model's joints are: {_names(joints)}")
+        super().__init__(
+            f"joint {name!r} does not exist{did_you_mean(name, self.joints)}; the model's joints are: {_names(joints)}"
+        )
 
 
 class ConfigurationError(PincalError):

@@ -151,9 +151,12 @@ def test_rank_deficiency_warns_with_names(paper_model, caplog):
     """The default fixes a minimal set and warns, naming each parameter and its group."""
     rng = np.random.default_rng(3)
     poses = simulate_pose_set(paper_model, paper_model.parameters.nominal, sample_configurations(paper_model, 30, rng))
-    with caplog.at_level(logging.WARNING, logger="pincal"):
+    with caplog.at_level(logging.DEBUG, logger="pincal"):
         res = calibrate(paper_model, poses)
-    assert re.search(r"fixed d3p .*dependent group: d3p, Z\)", caplog.text)
+    warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warned) == 1 and re.match(r"2 parameters \(\S+, \S+\) fixed at their nominal values", warned[0])
+    assert "d3p" in warned[0] and "2 trade off with the base or tool frame" in warned[0]
+    assert re.search(r"fixed d3p .*dependent group: d3p, Z\)", caplog.text)  # the single note, at DEBUG
     assert sum("fixed d3p" in w for w in res.warnings) == 1
     d = result_to_dict(res)
     assert d["parameters"]["d3p"]["identifiable"] is False

@@ -113,8 +113,12 @@ def test_cli_errors(tmp_path, pose_file, capsys):
 
 
 def test_json_to_standard_output_is_the_only_stdout(pose_file, capsys):
-    """--json - writes the strict result JSON to stdout; the tables go to stderr instead."""
-    assert main(["calibrate", str(pose_file), "--json", "-", "-q"]) == 0
+    """--json - writes the strict result JSON to stdout; the tables (or -q's summary) go to stderr instead."""
+    assert main(["calibrate", str(pose_file), "--json", "-"]) == 0
     out, err = capsys.readouterr()
     doc = json.loads(out)
     assert doc["preset"] == "paper" and "Table 3" in err and "Table 3" not in out
+    assert main(["calibrate", str(pose_file), "--json", "-", "-q"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["preset"] == "paper"
+    assert err.startswith("identification (12 poses) ") and "Table 3" not in err

@@ -690,7 +690,7 @@ def test_cli_json_through_a_link_to_standard_output(pose_file, tmp_path, capfd):
     assert main(["calibrate", str(pose_file), "-q", "--json", str(link)]) == 0
     out, err = capfd.readouterr()
     assert json.loads(out)["robot"] == "linkage"  # only the JSON: the tables went to stderr
-    assert "RMS" in err or "rms" in err.lower()
+    assert " -> " in err and " mm" in err  # -q's summary
     assert link.is_symlink() and os.readlink(link) == "/proc/self/fd/1"
 
 

@@ -76,8 +76,10 @@ def test_missing_meshes_warn_once(caplog):
     """The TIAGo URDF (no meshes here) loads its kinematics with a single warning."""
     with caplog.at_level(logging.WARNING, logger="pincal"):
         robot = load_urdf(URDF, frame="arm_7_link")
-    mesh_warnings = [r for r in caplog.records if "mesh file(s) not found" in r.getMessage()]
+    mesh_warnings = [r for r in caplog.records if "mesh files not found" in r.getMessage()]
     assert len(mesh_warnings) == 1
+    text = mesh_warnings[0].getMessage()
+    assert "33 of 33" in text and "--package-path DIR or ROS_PACKAGE_PATH" in text and "tiago_description" in text
     assert "torso_lift_joint" in robot.joint_names
 
 
@@ -160,3 +162,33 @@ def test_workspace_prior_beats_figaroh_placements(tmp_path):
         valid_mm[reg] = doc["rms"]["verification"]["after"]["translation_m"] * 1e3
         assert doc["regularization"]["kind"] == reg
     assert valid_mm["none"] > 3.22 > valid_mm["workspace"]
+
+
+@needs_data
+@pytest.mark.slow
+def test_healthy_tiago_run_prints_six_lines_and_quiet_only_the_summary(tmp_path, capsys):
+    """A default TIAGo calibration prints at most 6 stderr lines (each problem once); -q only the summary.
+
+    The summary's headline numbers are the result JSON's verification RMS.
+    """
+    for name, src in (("train", TRAIN), ("valid", VALID)):
+        assert main(["import-mocap", str(src), "-o", str(tmp_path / f"{name}.csv"), "--points", "1,2,3,4", "-q"]) == 0
+    capsys.readouterr()
+    args = ["calibrate", str(tmp_path / "train.csv"), "--verify", str(tmp_path / "valid.csv"), "--robot", str(URDF)]
+    assert main(args) == 0
+    out, err = capsys.readouterr()
+    lines = err.splitlines()
+    assert len(lines) <= 6, err
+    assert sum("mesh files not found" in line for line in lines) == 1
+    assert sum("parameters fixed at their nominal values" in line for line in lines) == 1
+    assert "measured frame arm_7_link" in err  # the default frame: the link the data's joints move
+    assert "not identifiable, held at their nominal values (24;" in out
+    assert main([*args, "-q", "--json", str(tmp_path / "r.json")]) == 0
+    out, err = capsys.readouterr()
+    assert err == ""
+    doc = json.loads((tmp_path / "r.json").read_text())
+    v = doc["rms"]["verification"]
+    b, a = v["before"]["translation_m"] * 1e3, v["after"]["translation_m"] * 1e3
+    head = out.splitlines()[0]
+    assert head.startswith(f"verification (62 poses) {b:.3f} -> {a:.3f} mm, {100 * (1 - a / b):.0f} % better")
+    assert all(line.startswith("  next: ") for line in out.splitlines()[1:]) and len(out.splitlines()) <= 4

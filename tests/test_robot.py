@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import subprocess
 import sys
@@ -237,6 +238,70 @@ def test_error_unknown_frame(linkage):
     with pytest.raises(FrameNotFound, match="frame 'tool0' does not exist") as exc:
         linkage.fk([0, 0, 0, 0], "tool0")
     assert "ee" in exc.value.frames and "ee" in str(exc.value)
+
+
+def test_unknown_frame_and_joint_suggest_the_closest(ur5):
+    """A typo of a frame or joint says "did you mean" with the closest names (difflib)."""
+    with pytest.raises(FrameNotFound, match=r"frame 'wrist_3_lnk' does not exist; did you mean wrist_3_link "):
+        ur5.frame_id("wrist_3_lnk")
+    with pytest.raises(JointNotFound, match=r"did you mean elbow_joint"):
+        ur5.with_locked(("elbow_jiont",))
+    with pytest.raises(FrameNotFound) as exc:
+        ur5.frame_id("zzzz")
+    assert "did you mean" not in str(exc.value) and "--frame" in str(exc.value)
+
+
+CHAIN = """<robot name="chain">
+  <link name="base"/><link name="a"/><link name="b"/><link name="c"/><link name="tip"/>
+  <link name="laser"><visual><geometry><mesh filename="package://mypkg/meshes/laser.stl"/></geometry></visual></link>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="a"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="a"/><child link="b"/><origin xyz="0 0 0.3"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="j3" type="revolute"><parent link="b"/><child link="c"/><origin xyz="0.3 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="t" type="fixed"><parent link="c"/><child link="tip"/><origin xyz="0.1 0 0"/></joint>
+  <joint name="l" type="fixed"><parent link="base"/><child link="laser"/><origin xyz="0.2 0 0.1"/></joint>
+</robot>
+"""
+
+
+def test_default_frame_is_the_link_the_data_move(tmp_path, caplog):
+    """Without --frame a URDF's measured frame is the link of the last joint the data move, not its last frame."""
+    from pincal.calibration.pipeline import frame_for_data
+    from pincal.model.robot import default_frame
+
+    path = tmp_path / "chain.urdf"
+    path.write_text(CHAIN)
+    robot = load_urdf(path)
+    assert robot.frame == "laser"  # the tree's last frame: fixed to the base, no joint moves it
+    assert default_frame(robot) == ("c", "j3")
+    assert default_frame(robot, ["j1", "j2"]) == ("b", "j2")
+    with caplog.at_level(logging.INFO, logger="pincal"):
+        moved = frame_for_data(robot, ["j2", "j1"])
+    assert moved.frame == "b" and "measured frame b: the link of j2" in caplog.text
+
+
+def test_package_meshes_found_on_the_package_path(tmp_path, caplog):
+    """package:// meshes are found in --package-path folders and ROS_PACKAGE_PATH; the warning names the search."""
+    from pincal.model.robot import mesh_search_path, resolve_mesh
+
+    path = tmp_path / "chain.urdf"
+    path.write_text(CHAIN)
+    with caplog.at_level(logging.WARNING, logger="pincal"):
+        load_urdf(path, package_path=[tmp_path / "nowhere"])
+    assert "1 of 1 mesh files not found (packages mypkg)" in caplog.text and str(tmp_path / "nowhere") in caplog.text
+    mesh = tmp_path / "ws" / "mypkg" / "meshes" / "laser.stl"
+    mesh.parent.mkdir(parents=True)
+    mesh.write_bytes(b"solid x\nendsolid x\n")
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="pincal"):
+        robot = load_urdf(path, package_path=[tmp_path / "ws"])
+    assert caplog.text == "" and robot.package_path[0] == tmp_path / "ws"
+    search = mesh_search_path(environ={"ROS_PACKAGE_PATH": f"{tmp_path / 'ws'}:/opt/none"})
+    assert resolve_mesh("package://mypkg/meshes/laser.stl", path, search) == mesh
+    assert resolve_mesh("package://mypkg/meshes/laser.stl", path, ()) is None
+    assert resolve_mesh("package://mypkg/meshes/laser.stl", path, [tmp_path / "ws" / "mypkg"]) == mesh
 
 
 def test_error_unknown_joint(linkage):

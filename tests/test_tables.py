@@ -56,7 +56,7 @@ def _cell(line: str, k: int) -> float:
 def test_change_is_updated_minus_nominal_in_mm_and_mrad(ur5_run):
     """Every row: change = updated - nominal, in mm for lengths and mrad for angles (from the values)."""
     res = ur5_run.result
-    rows = {line.split()[0]: line for line in table4(res).splitlines()[2:]}
+    rows = {line.split()[0]: line for line in table4(res, show_fixed=True).splitlines()[2:]}
     for i, p in enumerate(res.parameters):
         if not p.free:
             continue
@@ -68,12 +68,25 @@ def test_change_is_updated_minus_nominal_in_mm_and_mrad(ur5_run):
         assert change == pytest.approx((res.values[i] - res.nominal[i]) * 1e3, abs=5e-4)
 
 
+def test_not_identifiable_parameters_are_one_line_per_owner(ur5_run):
+    """Without --show-fixed the not-identifiable parameters are no zero rows but one line per joint or frame."""
+    res = ur5_run.result
+    text = table4(res)
+    hidden = [n for n in res.identifiability.fixed if n not in res.released]
+    assert hidden and f"not identifiable, held at their nominal values ({len(hidden)};" in text
+    rows = [line.split()[0] for line in text.splitlines()[2:] if line and not line.startswith(" ")]
+    assert not set(hidden) & set(rows)
+    listed = [line for line in text.splitlines() if line.startswith("  ")]
+    owners = {res.parameters[n].owner or res.parameters[n].kind.value for n in hidden}
+    assert len(listed) == len(owners)
+
+
 def test_every_missing_std_says_why(ur5_run, linkage_run):
     """A parameter without std has a flag or a note saying why (not identifiable, at a bound, released)."""
     for res in (ur5_run.result, linkage_run.result):
-        for line in table4(res, paper=res.parameters.name == "paper").splitlines()[2:]:
+        for line in table4(res, paper=res.parameters.name == "paper", show_fixed=True).splitlines()[2:]:
             if line.split()[5] == "-":
-                assert re.search(r"not-identifiable|AT-BOUND|dependent|no std: ", line), line
+                assert re.search(r"not-identifiable|AT-BOUND|dependent|fixed|no std: ", line), line
     notes = {ur5_run.result.std_note(n) for n in ur5_run.result.parameters.free_names}
     assert "not identifiable: dependent group" in notes and "" in notes
 

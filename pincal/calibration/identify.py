@@ -24,8 +24,9 @@ Measurements are one pose set (as in the paper) or a list of measurement blocks,
 by its noise; the identifiability analysis runs on the stacked Jacobian, nuisance parameters
 (planes, markers, cameras) included, so it says what the devices together cannot see.
 
-Notes (fixed or released parameters, bound hits, no convergence) are logged once on the
-``pincal`` logger at WARNING and kept in :attr:`CalibrationResult.warnings`.
+Notes (fixed or released parameters, bound hits, no convergence) are kept in
+:attr:`CalibrationResult.warnings` and logged on the ``pincal`` logger: each kind of problem once
+at WARNING (the fixed parameters counted in one line), the single notes at DEBUG.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from pincal.calibration.notes import bound_note, fixed_note
 from pincal.calibration.results import CalibrationResult
 from pincal.estimation.identifiability import Identifiability, analyse, describe_group, scale_columns
 from pincal.estimation.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
@@ -59,11 +61,15 @@ log = logging.getLogger(__name__)
 
 
 class _Notes(list):
-    """Notes of one calibration: each is logged once (WARNING) and kept for the result."""
+    """Notes of one calibration: each is kept for the result and logged once.
 
-    def add(self, message: str) -> None:
+    At WARNING, or at DEBUG for the single notes that one grouped line summarises
+    (:mod:`pincal.calibration.notes`).
+    """
+
+    def add(self, message: str, level: int = logging.WARNING) -> None:
         self.append(message)
-        log.warning("%s", message)
+        log.log(level, "%s", message)
 
 
 @dataclass(frozen=True)
@@ -149,8 +155,10 @@ def analyse_problem(
         for g in ident.groups:
             notes.add(
                 f"fixed {g[0]} at its nominal value: not identifiable (dependent group: {', '.join(g)}): "
-                f"{describe_group(g, ps)}"
+                f"{describe_group(g, ps)}",
+                logging.DEBUG,
             )
+        log.warning("%s", fixed_note(ident.groups, ps))
     # the errors are reported later; the Jacobian (the largest array there is) is not kept
     return (None if ev0 is None else dataclasses.replace(ev0, jacobian=None)), ident
 
@@ -288,7 +296,9 @@ def uncertainty_of(
     hit = _bound_hits(problem, fit)
     at_bound = tuple(ps.names[i] for i in keep[hit])
     for name in at_bound:
-        notes.add(f"{name} ended at a bound: the estimate is bound-limited")
+        notes.add(f"{name} ended at a bound: the estimate is bound-limited", logging.DEBUG)
+    if at_bound:
+        log.warning("%s", bound_note(at_bound))
     rows = fit.rows if fit.rows is not None else problem.evaluate(fit.theta, keep, jacobian=True)
     assert rows.jacobian is not None
     dependent = set().union(*(set(g) for g in ident.groups if g[0] in released)) if released else set()

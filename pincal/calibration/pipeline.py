@@ -41,7 +41,7 @@ from pincal.calibration.setup import (
     verification_blocks,
 )
 from pincal.estimation.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
-from pincal.exceptions import DataError, UsageError
+from pincal.exceptions import DataError, UsageError, did_you_mean
 from pincal.kinds.errors import ErrorStats
 from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import DEFAULT_LENGTH, CalibrationModel
@@ -49,10 +49,11 @@ from pincal.model.configurations import check_limits
 from pincal.model.paper_data import PAPER_BASE
 from pincal.model.parameters import BASE_NAMES, Kind, ParameterSet
 from pincal.model.presets import PRESETS, make_preset
-from pincal.model.robot import KNOWN_ROBOTS, Robot, load_robot
+from pincal.model.robot import KNOWN_ROBOTS, Robot, default_frame, load_robot
 
 if TYPE_CHECKING:
     from pincal.calibration.selection import PresetChoice
+    from pincal.calibration.verdict import Verdict
 
 log = logging.getLogger(__name__)
 
@@ -133,6 +134,18 @@ class Calibration:
         head = f"<pre>{html.escape(self.choice.summary())}</pre>" if self.choice is not None else ""
         return head + self.result._repr_html_()
 
+    def labels(self) -> dict[str, tuple[str, ...]]:
+        """Pose labels of the first identification and verification pose sets (set name -> labels)."""
+        out = {}
+        for name, m in (("identification", self.poses), ("verification", self.verify)):
+            if m is not None:
+                out[name] = tuple(m.labels)
+        return out
+
+    def verdict(self) -> Verdict:
+        """Did it work, where, what next: :meth:`CalibrationResult.verdict` with the poses' labels."""
+        return self.result.verdict(self.labels())
+
     @property
     def poses(self) -> PoseSet | None:
         """The first identification pose set, or None."""
@@ -150,6 +163,19 @@ def robot_source(spec: str | Path) -> str:
     return text if text in KNOWN_ROBOTS else str(Path(text).resolve())
 
 
+def frame_for_data(robot: Robot, joint_names: Sequence[str]) -> Robot:
+    """``robot`` measured at the link of the last joint ``joint_names`` move (logged: which, and why).
+
+    A URDF's last frame is often one the measured joints do not move (TIAGo's ``rgbd_laser_link``,
+    on the base): the default measured frame of a robot loaded from a file is the child link of the
+    last of the data's joints along the chain (:func:`pincal.model.robot.default_frame`).
+    """
+    frame, joint = default_frame(robot, joint_names)
+    if frame != robot.frame or joint:
+        log.info("measured frame %s: the link of %s, the last joint the data move (--frame to choose)", frame, joint)
+    return robot.with_frame(frame)
+
+
 def robot_for_joints(robot: Robot, joint_names: tuple[str, ...], source: str | None = None) -> Robot:
     """The robot with the joints that ``joint_names`` lacks held at their neutral value.
 
@@ -159,8 +185,9 @@ def robot_for_joints(robot: Robot, joint_names: tuple[str, ...], source: str | N
     unknown = [j for j in joint_names if j not in robot.joint_names]
     if unknown:
         raise DataError(
-            f"joint columns {', '.join(unknown)} are not independent joints of robot {robot.name}; "
-            f"the file has {', '.join(joint_names)}, the robot has {', '.join(robot.joint_names)}",
+            f"joint columns {', '.join(unknown)} are not independent joints of robot {robot.name}"
+            f"{did_you_mean(unknown[0], robot.joint_names)} "
+            f"(the file has {', '.join(joint_names)}, the robot has {', '.join(robot.joint_names)})",
             source,
         )
     rest = tuple(j for j in robot.joint_names if j not in joint_names)
@@ -232,7 +259,7 @@ def build_setup(
         ps = ps.with_nominal(fixed, recenter_bounds=True)
     setup = measurement_setup(robot, ps, measurements, length, register_frames=mode == "auto")
     if mode == "auto" and setup.nominal:
-        log.info(
+        log.debug(
             "nominal base and tool registered onto the data (%s)",
             ", ".join(f"{n}={setup.nominal[n]:.4g}" for n in BASE_NAMES if n in setup.nominal),
         )
@@ -355,6 +382,8 @@ def run_calibration(
     if not measurements:
         raise UsageError("no measurements: give a pose set or a measurement file of any kind")
     loaded, source = _robot(robot, frame)
+    if frame is None and not isinstance(robot, Robot) and str(robot) not in KNOWN_ROBOTS:
+        loaded = frame_for_data(loaded, measurements[0].joint_names)
     loaded, measurements, checks = _aligned(loaded, measurements, _as_list(verify), allow_outside_limits)
     chosen = preset if preset is not None else default_preset(loaded)
     choice = None
@@ -369,11 +398,7 @@ def run_calibration(
         workspace = (workspace or WorkspaceOptions()) if choice.regularize == "workspace" else None
     setup, mode = build_setup(loaded, chosen, measurements, base, length)
     model = setup.model
-    ps = model.parameters
-    what = ", ".join(
-        f"{len(m)} {m.kind} observations" if not isinstance(m, PoseSet) else f"{len(m)} poses" for m in measurements
-    )
-    log.info("calibrating %s (%s preset, %d free parameters) on %s", loaded.name, ps.name, len(ps.free_names), what)
+    _log_start(loaded, setup, measurements, choice, workspace is not None, mode)
     result = _calibrate(setup, checks, solver, analysis, priors, workspace)
     record = Setup(
         robot=source,
@@ -387,6 +412,26 @@ def run_calibration(
         kinds=setup.kinds,
     )
     return Calibration(record, model, result, tuple(measurements), tuple(checks), choice)
+
+
+def _log_start(
+    robot: Robot,
+    setup: MeasurementSetup,
+    measurements: Sequence[Any],
+    choice: PresetChoice | None,
+    prior: bool,
+    mode: str,
+) -> None:
+    """One line: what is calibrated, with which model (and how it was chosen), on what data."""
+    ps = setup.model.parameters
+    what = ", ".join(
+        f"{len(m)} {m.kind} observations" if not isinstance(m, PoseSet) else f"{len(m)} poses" for m in measurements
+    )
+    how = f"{ps.name} preset"
+    if choice is not None:
+        how = f"{choice.chosen}{' + workspace prior' if prior else ''}, chosen by cross-validation"
+    first = "; base and tool registered onto the data first" if mode == "auto" and setup.nominal else ""
+    log.info("calibrating %s (%s, %d free parameters) on %s%s", robot.name, how, len(ps.free_names), what, first)
 
 
 def _calibrate(

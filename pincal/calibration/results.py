@@ -25,6 +25,7 @@ from pincal.model.calibration_model import CalibrationModel
 from pincal.model.parameters import ParameterSet, base_values
 
 if TYPE_CHECKING:
+    from pincal.calibration.verdict import Verdict
     from pincal.calibration.workspace_prior import (
         WorkspacePrior,  # (a field's type: the module loads when a prior is asked)
     )
@@ -131,6 +132,19 @@ class CalibrationResult:
                     f"(RMS {', '.join(worse)}): do not use it; try another preset (--preset auto) or more poses"
                 )
         return tuple(out)
+
+    def verdict(self, labels: dict[str, tuple[str, ...]] | None = None) -> Verdict:
+        """Did it work, where, what next (:mod:`pincal.calibration.verdict`); ``labels``: set -> pose labels."""
+        from pincal.calibration.verdict import verdict_of
+
+        return verdict_of(self.identification, self.verification, self.concerns(), labels)
+
+    def notes(self) -> list[str]:
+        """The calibration's notes, each distinct problem once (:func:`pincal.calibration.notes.grouped_notes`)."""
+        from pincal.calibration.notes import grouped_notes
+
+        ident = self.identifiability
+        return grouped_notes(self.warnings, ident.groups, self.parameters, self.released, self.at_bound)
 
     def summary(self) -> str:
         """A few lines for people: robot, model, RMS before -> after (mm, mrad), solver, concerns."""

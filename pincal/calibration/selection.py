@@ -279,7 +279,7 @@ def choose_preset(
                 chosen = c
         out.append(c)
     assert chosen is not None  # the best itself has zero excess
-    log.info("preset chosen by the data: %s", chosen.label)
+    log.debug("preset chosen by the data: %s", chosen.label)  # (the calibration's own line names it)
     n = sum(m.configurations for m in data)
     return PresetChoice(
         tuple(out), chosen.preset, chosen.regularize, min(folds, min(m.configurations for m in data)), n

@@ -80,16 +80,39 @@ class _Formatter(logging.Formatter):
         return f"{record.levelname.lower()}: {text}" if record.levelno >= logging.WARNING else text
 
 
+class _OncePerCommand(logging.Filter):
+    """Each distinct message once per command, and only at the command's level or above.
+
+    ``--quiet`` shows errors only; a record logged with ``extra={"always": True}`` (the verdict
+    that the calibration did not help) is shown at any level.
+    """
+
+    def __init__(self, level: int):
+        super().__init__()
+        self.level = level
+        self.seen: set[tuple[int, str]] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno < self.level and not getattr(record, "always", False):
+            return False
+        key = (record.levelno, record.getMessage())
+        if key in self.seen:
+            return False
+        self.seen.add(key)
+        return True
+
+
 @contextlib.contextmanager
 def _logging_to_stderr(args: argparse.Namespace) -> Iterator[None]:
     """Print the ``pincal`` logger's records on stderr for one command, then restore it."""
-    level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
+    level = logging.ERROR if args.quiet else logging.DEBUG if args.verbose else logging.INFO
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(_Formatter("%(message)s"))
+    handler.addFilter(_OncePerCommand(level))
     logger = logging.getLogger("pincal")
     saved = (logger.level, logger.propagate)
     logger.addHandler(handler)
-    logger.setLevel(level)
+    logger.setLevel(logging.DEBUG)
     logger.propagate = False
     try:
         yield

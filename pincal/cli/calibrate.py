@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
-from pincal.cli.common import add_common, add_robot, formatter, heartbeat, positive
+from pincal.cli.common import add_common, add_robot, formatter, heartbeat, load_cli_robot, positive
 from pincal.exceptions import UsageError
 
 if TYPE_CHECKING:
@@ -226,7 +226,6 @@ def run(args: argparse.Namespace) -> int:
     from pincal.calibration.pipeline import robot_for_joints, run_calibration
     from pincal.kinds.registry import read_measurement
     from pincal.model.calibration_model import DEFAULT_LENGTH
-    from pincal.model.robot import load_robot
 
     files = _files(args)
     if not files:
@@ -236,9 +235,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{twice[0]} is given twice (identification and verification files must differ)")
     base = parse_base(args.base)
     outputs = plan_outputs(args, extra_inputs=_settings_files([*files, *args.verify]))
-    robot = load_robot(args.robot, args.frame)
     measurements = [read_measurement(f) for f in files]
     verify = [read_measurement(v, minimum=False) for v in args.verify]
+    robot = load_cli_robot(args, measurements[0].joint_names)
     robot = robot_for_joints(robot, measurements[0].joint_names, measurements[0].source)
     solver, analysis, workspace = _options(args, robot.joint_names)
     inputs = _inputs(args, robot.urdf_path) if _writes_files(args) else []
@@ -259,11 +258,15 @@ def run(args: argparse.Namespace) -> int:
     result = run.result
     log.info("      calibrated in %.1f s (solver %.1f s)", time.perf_counter() - t0, result.solver.seconds)
     paper = robot.name == "linkage" and result.parameters.name == "paper"
-    _print_tables(run, paper, args, sys.stderr if outputs.stdout_taken else sys.stdout)
+    console = sys.stderr if outputs.stdout_taken else sys.stdout
+    if not args.quiet:
+        _print_tables(run, paper, args, console)
     _write_outputs(args, run, paper, outputs, inputs)
     concerns = result.concerns()
-    for text in concerns:
-        log.warning("CALIBRATION DID NOT HELP: %s", text)
+    for text in concerns:  # (shown with --quiet too: the verdict is part of the summary)
+        log.warning("CALIBRATION DID NOT HELP: %s", text, extra={"always": True})
+    if args.quiet:
+        print(run.verdict().summary(), file=console)
     return 3 if concerns and args.check else 0
 
 
@@ -273,7 +276,7 @@ def _print_tables(run: Calibration, paper: bool, args: argparse.Namespace, conso
     result = run.result
     if run.choice is not None:
         print(run.choice.summary() + "\n", file=console)
-    print(all_tables(result, paper=paper, show_fixed=args.show_fixed), file=console)
+    print(all_tables(result, paper=paper, show_fixed=args.show_fixed, detail=args.verbose), file=console)
     if result.blocks:
         print(block_table(result), file=console)
     if result.workspace_prior is not None:

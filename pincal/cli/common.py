@@ -8,9 +8,14 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pincal.exceptions import UsageError
+
+if TYPE_CHECKING:
+    from pincal.model.robot import Robot
 
 log = logging.getLogger("pincal")
 
@@ -68,17 +73,69 @@ def formatter(prog: str) -> argparse.HelpFormatter:
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
-    """``-q``, ``-v`` and ``--debug``."""
+    """``-q``, ``-v``, ``--progress`` and ``--debug``."""
     g = p.add_mutually_exclusive_group()
-    g.add_argument("-q", "--quiet", action="store_true", help="print only errors and results")
-    g.add_argument("-v", "--verbose", action="store_true", help="print progress details")
+    g.add_argument(
+        "-q", "--quiet", action="store_true", help="print only errors and the final summary (default: progress too)"
+    )
+    g.add_argument("-v", "--verbose", action="store_true", help="print every note and progress detail")
+    p.add_argument(
+        "--progress",
+        action="store_true",
+        help="progress bars on stderr even when it is not a terminal (default: only on a terminal)",
+    )
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
 
 
-def add_robot(p: argparse.ArgumentParser) -> None:
-    """``--robot`` and ``--frame``."""
-    p.add_argument("--robot", default="linkage", help="linkage (default), ur5, panda or the path of a .urdf file")
-    p.add_argument("--frame", default=None, help="measured frame (default: the robot's end frame)")
+def add_robot(p: argparse.ArgumentParser, default: str | None = "linkage") -> None:
+    """``--robot``, ``--frame`` and ``--package-path``."""
+    p.add_argument(
+        "--robot",
+        default=default,
+        help=f"linkage{' (default)' if default == 'linkage' else ''}, ur5, panda, or the path of a .urdf or "
+        ".urdf.xacro file",
+    )
+    add_frame(p)
+
+
+def add_frame(p: argparse.ArgumentParser) -> None:
+    """``--frame`` and ``--package-path`` (for commands whose robot comes from elsewhere too)."""
+    p.add_argument(
+        "--frame",
+        default=None,
+        help="measured frame (default: linkage ee, ur5 tool0, panda panda_hand; for a URDF file, the link "
+        "of the last joint the data move, which the command names)",
+    )
+    add_package_path(p)
+
+
+def add_package_path(p: argparse.ArgumentParser) -> None:
+    """``--package-path DIR``: where ``package://`` meshes are looked for."""
+    p.add_argument(
+        "--package-path",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="folder holding the ROS packages of package:// meshes (repeatable; searched before "
+        "ROS_PACKAGE_PATH, AMENT_PREFIX_PATH and the URDF's own folders)",
+    )
+
+
+def load_cli_robot(args: argparse.Namespace, joints: Sequence[str] | None = None, spec: str | None = None) -> Robot:
+    """The robot of ``--robot`` (or ``spec``), ``--frame`` and ``--package-path``.
+
+    Without ``--frame``, a robot loaded from a file is measured at the link of the last of
+    ``joints`` (default: all its joints) along the chain, and the command says which.
+    """
+    from pincal.calibration.pipeline import frame_for_data
+    from pincal.model.robot import KNOWN_ROBOTS, load_robot
+
+    spec = spec or args.robot or "linkage"
+    robot = load_robot(spec, args.frame, getattr(args, "package_path", None) or None)
+    if args.frame is None and str(spec) not in KNOWN_ROBOTS:
+        robot = frame_for_data(robot, robot.joint_names if joints is None else joints)
+    return robot
 
 
 def _number(text: str, integer: bool) -> float:

@@ -13,6 +13,7 @@ import pinocchio as pin
 from pincal.estimation.identifiability import scale_columns
 from pincal.estimation.problem import Problem
 from pincal.estimation.solvers import solve
+from pincal.exceptions import DataError
 from pincal.geometry.rigid import kabsch, kabsch_rotation
 from pincal.kinds.pose_block import PoseBlock
 from pincal.kinds.pose_set import PoseSet
@@ -39,6 +40,7 @@ def register_frames(
     for p in tool:
         theta[ps.index(p.name)] = p.urdf_value
     R_base_ee, p_base_ee = model.workspace(poses.q, kinematics=kinematics).forward(theta)
+    _check_frame_moves(model, p_base_ee, poses)
     t = _tool_point(poses.position, p_base_ee, R_base_ee, iterations) if tool else np.zeros(3)
     T_base_ref, _ = kabsch(poses.position, p_base_ee + np.einsum("nij,j->ni", R_base_ee, t))
     values = base_values(T_base_ref)
@@ -53,6 +55,33 @@ def register_frames(
         for mot, v in zip((Motion.RX, Motion.RY, Motion.RZ), pin.rpy.matrixToRpy(R_tool), strict=True):
             values[by_motion[mot].name] = by_motion[mot].urdf_value + float(v)
     return {k: v for k, v in values.items() if k in ps.names}
+
+
+def _check_frame_moves(model: CalibrationModel, p_base_ee: np.ndarray, poses: PoseSet) -> None:
+    """A measured frame that the configurations move along a line at most cannot be registered: say which frame.
+
+    Raises:
+        DataError: The predicted positions of the measured frame are (nearly) collinear, naming
+            the frame, how far it moves and the frame the data's joints move (``--frame``).
+    """
+    if len(p_base_ee) < 3:
+        return
+    centred = p_base_ee - p_base_ee.mean(axis=0)
+    s = np.linalg.svd(centred, compute_uv=False)
+    if s[1] > 1e-9 * max(s[0], 1e-3):  # (a plane or more: the registration is determined)
+        return
+    from pincal.model.robot import default_frame
+
+    robot = model.robot
+    better, joint = default_frame(robot)
+    spread = float(np.ptp(p_base_ee, axis=0).max()) * 1e3
+    hint = f" (e.g. --frame {better}, the link of {joint})" if better != robot.frame else ""
+    raise DataError(
+        f"measured frame {robot.frame!r} of robot {robot.name} moves along a line at most over these "
+        f"configurations (its predicted positions span {spread:.1f} mm): the registration points are collinear; "
+        f"measure a frame the data's joints move with --frame{hint}",
+        poses.source,
+    )
 
 
 def _tool_point(P: np.ndarray, p_base_ee: np.ndarray, R_base_ee: np.ndarray, iterations: int) -> np.ndarray:

@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -149,32 +151,95 @@ def _mimic_couplings(root: ET.Element, path: Path) -> list[MimicCoupling]:
     return couplings
 
 
-def resolve_mesh(filename: str, urdf: Path) -> Path | None:
+def mesh_search_path(extra: Sequence[str | Path] = (), environ: Mapping[str, str] | None = None) -> tuple[Path, ...]:
+    """Folders searched for ``package://PKG/...`` meshes besides the URDF's own folders.
+
+    ``extra`` first (``--package-path``), then ROS's ``ROS_PACKAGE_PATH`` and, for ROS 2,
+    ``AMENT_PREFIX_PATH`` (each prefix's ``share``), as ``roslaunch`` and RViz resolve them.
+
+    Args:
+        extra: Folders given by the user (a folder holding packages, or a package folder).
+        environ: The environment to read (default: the process's, ``os.environ``).
+    """
+    env = os.environ if environ is None else environ
+    out = [Path(p) for p in extra]
+    out += [Path(p) for p in env.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]
+    out += [Path(p) / "share" for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    return tuple(dict.fromkeys(out))
+
+
+def resolve_mesh(filename: str, urdf: Path, package_path: Sequence[Path] = ()) -> Path | None:
     """File of a URDF mesh reference, or None when it cannot be found.
 
-    Relative paths start at the URDF's folder; ``file://`` is absolute; ``package://PKG/...``
-    is searched as a folder ``PKG`` (or ``share/PKG``) above the URDF.
+    Relative paths start at the URDF's folder; ``file://`` is absolute; ``package://PKG/...`` is
+    searched in ``package_path`` (folders holding packages: ``DIR/PKG``, or a package folder named
+    ``PKG`` itself; see :func:`mesh_search_path`), then as a folder ``PKG`` (or ``share/PKG``)
+    above the URDF, or a folder above it named ``PKG`` (a URDF inside its own package).
     """
     if filename.startswith("file://"):
         return Path(filename[7:])
     if filename.startswith("package://"):
         package, _, rest = filename[10:].partition("/")
+        candidates = []
+        for folder in package_path:
+            candidates += [folder / package, folder] if folder.name == package else [folder / package]
         for parent in [urdf.parent, *urdf.parents]:
-            for cand in (parent / package, parent / "share" / package):
-                if (cand / rest).is_file():
-                    return cand / rest
+            candidates += [parent / package, parent / "share" / package]
+            if parent.name == package:
+                candidates.append(parent)
+        for cand in candidates:
+            if (cand / rest).is_file():
+                return cand / rest
         return None
     return (urdf.parent / filename).resolve()
 
 
-def _missing_meshes(root: ET.Element, path: Path) -> list[str]:
-    missing = []
+def _missing_meshes(root: ET.Element, path: Path, package_path: Sequence[Path] = ()) -> tuple[list[str], int]:
+    """The mesh references of ``root`` that cannot be found, and how many references there are."""
+    missing, total = [], set()
     for mesh in root.iter("mesh"):
         name = mesh.get("filename", "")
-        found = resolve_mesh(name, path)
+        total.add(name)
+        found = resolve_mesh(name, path, package_path)
         if found is None or not found.is_file():
             missing.append(name)
-    return sorted(set(missing))
+    return sorted(set(missing)), len(total)
+
+
+def missing_meshes_message(path: Path, missing: Sequence[str], total: int, package_path: Sequence[Path]) -> str:
+    """The one line that says which meshes are missing, where they were looked for and how to add a folder."""
+    searched = ", ".join(str(p) for p in package_path) if package_path else "no package folder given"
+    packages = sorted({m[10:].partition("/")[0] for m in missing if m.startswith("package://")})
+    named = f" (packages {', '.join(packages[:4])}{', ...' if len(packages) > 4 else ''})" if packages else ""
+    return (
+        f"{path}: {len(missing)} of {total} mesh files not found{named}; searched the URDF's folders and "
+        f"{searched}; add the folder holding the packages with --package-path DIR or ROS_PACKAGE_PATH. "
+        "The kinematics load; the viewer draws the joint skeleton instead"
+    )
+
+
+def default_frame(robot: Robot, joints: Sequence[str] | None = None) -> tuple[str, str]:
+    """The frame measured by default: the link of the last of ``joints`` along the chain.
+
+    The joint of ``joints`` (default: every independent joint) with the most of ``joints`` between
+    it and the root is the last one the data move; its child link is the frame (the first body
+    frame it carries). Ties (two branches equally deep) go to the first in the model's order.
+
+    Returns:
+        The frame and the joint that moves it.
+    """
+    twin = robot.twin
+    names = robot.joint_names if joints is None else tuple(joints)
+    ids = [twin.getJointId(n) for n in names if twin.existJointName(n)]
+    if not ids:
+        return robot.frame, ""
+    chosen = set(ids)
+    depth = {j: sum(1 for s in twin.supports[j] if s in chosen) for j in ids}
+    last = max(ids, key=lambda j: (depth[j], -ids.index(j)))
+    for f in twin.frames:
+        if f.parentJoint == last and f.type == pin.FrameType.BODY:
+            return f.name, twin.names[last]
+    return robot.frame, twin.names[last]
 
 
 def _build(path: Path, mimic: bool, text: str | None = None) -> pin.Model:
@@ -209,6 +274,8 @@ class Robot:
         couplings: Mimic couplings ``twin joint = multiplier * independent joint + offset``.
         frame: Default measured frame (``ee`` for the linkage).
         urdf_path: The URDF the models were built from.
+        locked: Joints held at their neutral value.
+        package_path: Folders searched for ``package://`` meshes (:func:`mesh_search_path`).
     """
 
     name: str
@@ -218,6 +285,7 @@ class Robot:
     frame: str
     urdf_path: Path
     locked: tuple[str, ...] = field(default=())
+    package_path: tuple[Path, ...] = field(default=())
 
     def __post_init__(self) -> None:
         if not self.twin.existFrame(self.frame):
@@ -228,6 +296,14 @@ class Robot:
         locked = f", {len(self.locked)} held" if self.locked else ""
         urdf = str(self.urdf_path)
         return f"Robot({self.name!r}, frame={self.frame!r}, {self.nq} joints [{joints}]{locked}, urdf={urdf!r})"
+
+    def with_frame(self, frame: str) -> Robot:
+        """The same robot measured at ``frame``.
+
+        Raises:
+            FrameNotFound: ``frame`` is not a frame of the model (the closest names suggested).
+        """
+        return self if frame == self.frame else replace(self, frame=frame)
 
     # -- names -------------------------------------------------------------------------------
 
@@ -418,6 +494,7 @@ class Robot:
             frame=self.frame,
             urdf_path=self.urdf_path,
             locked=self.locked + locked,
+            package_path=self.package_path,
         )
 
 
@@ -426,6 +503,7 @@ def load_urdf(
     frame: str | None = None,
     name: str | None = None,
     lock: tuple[str, ...] = (),
+    package_path: Sequence[str | Path] | None = None,
 ) -> Robot:
     """Load any URDF (or ``.urdf.xacro``, expanded with the ``xacro`` package) as a :class:`Robot`.
 
@@ -434,6 +512,8 @@ def load_urdf(
         frame: Measured frame; default: the last frame of the tree.
         name: Short name; default: the file stem.
         lock: Joints locked at their neutral value (e.g. gripper fingers).
+        package_path: Folders searched for ``package://`` meshes; default
+            :func:`mesh_search_path` (``ROS_PACKAGE_PATH``, ``AMENT_PREFIX_PATH``).
 
     Raises:
         RobotFileError: Missing or malformed file.
@@ -442,14 +522,10 @@ def load_urdf(
     path = Path(path)
     text = urdf_text(path) if is_xacro(path) else None
     root = _read_urdf_xml(path, text)
-    missing = _missing_meshes(root, path)
+    search = mesh_search_path(package_path or ())
+    missing, total = _missing_meshes(root, path, search)
     if missing:
-        log.warning(
-            "%s: %d mesh file(s) not found (e.g. %s); the kinematics load, the visuals will be missing",
-            path,
-            len(missing),
-            missing[0],
-        )
+        log.warning("%s", missing_meshes_message(path, missing, total, search))
     couplings = _mimic_couplings(root, path)
     twin = _build(path, mimic=False, text=text)
     if twin.nq == 0:
@@ -476,6 +552,7 @@ def load_urdf(
         frame=frame,
         urdf_path=path.resolve(),
         locked=tuple(lock),
+        package_path=search,
     )
 
 
@@ -507,20 +584,24 @@ def robot_file(spec: str | Path) -> Path | None:
     return Path(text) if Path(text).exists() else None
 
 
-def load_robot(spec: str | Path = "linkage", frame: str | None = None) -> Robot:
+def load_robot(
+    spec: str | Path = "linkage", frame: str | None = None, package_path: Sequence[str | Path] | None = None
+) -> Robot:
     """Load a robot by name (``linkage``, ``ur5``, ``panda``) or URDF path.
 
     Args:
         spec: Robot name or path of a ``.urdf`` or ``.urdf.xacro`` file.
         frame: Measured frame; default the robot's usual end frame.
+        package_path: Folders searched for ``package://`` meshes (:func:`load_urdf`).
 
     Raises:
         UnknownRobotError: ``spec`` is neither a known name nor a URDF path.
     """
     text = str(spec)
     if text == "linkage":
-        robot = load_linkage()
-        return robot if frame is None else load_urdf(robot.urdf_path, frame=frame, name="linkage")
+        if frame is None and not package_path:
+            return load_linkage()
+        return load_urdf(linkage_urdf_path(), frame=frame or "ee", name="linkage", package_path=package_path)
     if text in EXAMPLE_ROBOTS:
         info = EXAMPLE_ROBOTS[text]
         return load_urdf(
@@ -528,7 +609,8 @@ def load_robot(spec: str | Path = "linkage", frame: str | None = None) -> Robot:
             frame=frame or str(info["frame"]),
             name=text,
             lock=tuple(info["lock"]),
+            package_path=package_path,
         )
     if text.endswith((".urdf", ".xacro")) or Path(text).exists():
-        return load_urdf(text, frame=frame)
+        return load_urdf(text, frame=frame, package_path=package_path)
     raise UnknownRobotError(text, KNOWN_ROBOTS)

@@ -14,6 +14,7 @@ Every parameter without a standard deviation says why (``fixed``, ``not identifi
 
 from __future__ import annotations
 
+from pincal.calibration.notes import by_owner
 from pincal.calibration.results import CalibrationResult
 from pincal.kinds.errors import ErrorStats
 from pincal.model.paper_data import PAPER_RMS, PAPER_UPDATED
@@ -180,8 +181,9 @@ def table4(result: CalibrationResult, paper: bool = False, show_fixed: bool = Fa
     if paper:
         head += f"{'paper upd.':>11s}"
     lines.append(head)
+    hidden = [] if show_fixed else unidentified(result)
     for i, p in enumerate(ps):
-        if not p.free and not show_fixed:
+        if (not p.free and not show_fixed) or p.name in hidden:
             continue
         k, unit = scale(p.unit)
         nom, val = result.nominal[i] * k, result.values[i] * k
@@ -197,18 +199,40 @@ def table4(result: CalibrationResult, paper: bool = False, show_fixed: bool = Fa
         if note and not flags(result, p.name):
             row += f"  (no std: {note})"
         lines.append(row)
+    if hidden:
+        lines.append(
+            f"not identifiable, held at their nominal values ({len(hidden)}; --show-fixed lists them as rows):"
+        )
+        lines += [f"  {line}" for line in by_owner(hidden, ps)]
     return "\n".join(lines)
 
 
-def identifiability_summary(result: CalibrationResult) -> str:
-    """Rank, condition number, observability, dependent groups, bound hits, correlations."""
+def unidentified(result: CalibrationResult) -> list[str]:
+    """Free parameters fixed as not identifiable (not released again), in the set's order."""
+    fixed = set(result.identifiability.fixed) - set(result.released)
+    return [p.name for p in result.parameters if p.free and p.name in fixed]
+
+
+def identifiability_summary(result: CalibrationResult, detail: bool = False) -> str:
+    """Rank, condition number, observability, dependent groups, bound hits, correlations.
+
+    ``detail``: every dependent group on its own line (else one line counts them).
+    """
     ident = result.identifiability
     lines = ["Identifiability (scaled identification Jacobian; rad columns / L)"]
     lines.append(
         f"  free {len(ident.names)}, rank {ident.rank}, condition number "
         f"{ident.condition_number:.4g}, O1 {ident.O1:.4g}, O3 {ident.O3:.4g}, O4 {ident.O4:.4g}"
     )
+    fixed = [g for g in ident.groups if g[0] not in result.released]
+    if fixed and not detail:
+        lines.append(
+            f"  fixed {len(fixed)} not identifiable parameters, each with its dependent group "
+            "(--verbose lists them; the result JSON's identifiability.dependent_groups)"
+        )
     for g in ident.groups:
+        if g[0] not in result.released and not detail:
+            continue
         if g[0] in result.released:
             lines.append(
                 f"  released {g[0]} (a partner hit a bound): dependent group {{{', '.join(g)}}}, "
@@ -230,10 +254,10 @@ def identifiability_summary(result: CalibrationResult) -> str:
     return "\n".join(lines)
 
 
-def all_tables(result: CalibrationResult, paper: bool = False, show_fixed: bool = False) -> str:
+def all_tables(result: CalibrationResult, paper: bool = False, show_fixed: bool = False, detail: bool = False) -> str:
     """The RMS tables, the parameter table, the errors per axis and the identifiability summary."""
     parts = [table3(result, paper), table4(result, paper, show_fixed), table5(result, paper), error_table(result)]
-    parts.append(identifiability_summary(result))
+    parts.append(identifiability_summary(result, detail))
     concerns = result.concerns()
     if concerns:
         parts.append("\n".join(f"WARNING: {c}" for c in concerns))
