@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -122,3 +123,27 @@ def test_json_to_standard_output_is_the_only_stdout(pose_file, capsys):
     out, err = capsys.readouterr()
     assert json.loads(out)["preset"] == "paper"
     assert err.startswith("identification (12 poses) ") and "Table 3" not in err
+
+
+def test_every_help_states_its_defaults_and_an_example():
+    """Every command's --help has an example, and every option with a default says it (issue 26)."""
+    from pincal.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(sub.choices) >= {"demo", "simulate", "calibrate", "design", "import-mocap", "view"}
+    for name, p in sub.choices.items():
+        text = p.format_help()
+        assert "example" in text, name
+        for action in p._actions:
+            if not action.option_strings or action.default in (None, False, [], argparse.SUPPRESS):
+                continue
+            assert "default" in (p._get_formatter()._get_help_string(action) or ""), (name, action.option_strings)
+        if any("--robot" in a.option_strings for a in p._actions):
+            assert "xacro" in text, name
+
+    def flat(name: str) -> str:
+        return " ".join(sub.choices[name].format_help().split())
+
+    assert "(default: auto)" in flat("calibrate") and "(default: linear)" in flat("calibrate")
+    assert "(default: D)" in flat("design") and "(default: 1)" in flat("import-mocap")

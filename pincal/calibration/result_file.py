@@ -16,7 +16,7 @@ import datetime
 import hashlib
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
 
@@ -79,9 +79,9 @@ def _document(path: Path) -> dict:
     return data
 
 
-def _robot(data: dict, path: Path) -> Robot:
+def _robot(data: dict, path: Path, package_path: Sequence[str | Path] | None = None) -> Robot:
     try:
-        robot = load_robot(data.get("robot_source") or data["robot"], data.get("frame"))
+        robot = load_robot(data.get("robot_source") or data["robot"], data.get("frame"), package_path)
     except FrameNotFound as exc:  # (the robot is fine: the result's 'frame' field is not one of its frames)
         raise DataError(f"'frame': {exc}", str(path)) from None
     locked = data.get("locked_joints") or {}
@@ -120,7 +120,7 @@ def _parameter_set(data: dict, robot: Robot, path: Path) -> ParameterSet:
     return ps.with_nominal({n: params[n]["nominal"] for n in ps.names}, recenter_bounds=True)
 
 
-def load_result(path: str | Path) -> CalibrationResult:
+def load_result(path: str | Path, package_path: Sequence[str | Path] | None = None) -> CalibrationResult:
     """The calibration result of a result JSON written by ``pincal calibrate --json``: its model rebuilt.
 
     The same type as :func:`pincal.calibrate` returns (:func:`pincal.calibration.results.result_from_dict`):
@@ -129,11 +129,13 @@ def load_result(path: str | Path) -> CalibrationResult:
     Raises:
         DataError: Missing file, not a pincal result, parameters that do not match the preset.
         RobotFileError: The robot source (recorded as a resolved path) cannot be read.
+
+    ``package_path``: folders searched for the robot's ``package://`` meshes (:func:`pincal.load_urdf`).
     """
     path = Path(path)
     data = _document(path)
     try:
-        return _load(data, path)
+        return _load(data, path, package_path)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise DataError(f"not a pincal result: a field of the wrong type or shape ({exc!r})", str(path)) from None
 
@@ -148,7 +150,7 @@ def _number(value: object, what: str) -> float:
     return float(value)
 
 
-def _load(data: dict, path: Path) -> CalibrationResult:
+def _load(data: dict, path: Path, package_path: Sequence[str | Path] | None = None) -> CalibrationResult:
     for name, p in data["parameters"].items():
         if not isinstance(p, dict):
             raise DataError(f"parameter {name}: expected an object with 'nominal' and 'value', got {p!r}", str(path))
@@ -157,7 +159,7 @@ def _load(data: dict, path: Path) -> CalibrationResult:
                 _number(p.get(key), f"parameter {name}: {key!r}")
             except DataError as exc:
                 raise DataError(str(exc), str(path)) from None
-    robot = _robot(data, path)
+    robot = _robot(data, path, package_path)
     ps = _parameter_set(data, robot, path)
     params = data["parameters"]
     missing = [n for n in ps.names if not isinstance(params.get(n), dict) or "value" not in params[n]]

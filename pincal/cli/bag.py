@@ -66,7 +66,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--robot",
         default=None,
-        help="linkage, ur5, panda or a .urdf: keep its joints (others are named and dropped; default: keep all)",
+        help="linkage, ur5, panda or a .urdf or .urdf.xacro file: keep its joints (others are named and dropped; "
+        "default: keep all)",
     )
     p.add_argument(
         "--lag", type=finite, default=None, help="known clock offset t_pose - t_joints [s] (default: estimated)"

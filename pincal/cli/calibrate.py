@@ -88,16 +88,25 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
         help="nominal base frame: 'paper' (eq. 13; linkage default), 'auto' (registered "
         "from the data; default elsewhere) or X,Y,Z,Rx,Ry,Rz in m and rad",
     )
-    p.add_argument("--method", default="auto", choices=("auto", "lm", "trf"), help="solver")
     p.add_argument(
-        "--loss", default="linear", choices=("linear", "huber", "soft_l1", "cauchy"), help="robust loss (trf)"
+        "--method",
+        default="auto",
+        choices=("auto", "lm", "trf"),
+        help="solver: lm (Levenberg-Marquardt), trf (scipy's trust region, any loss); auto: lm for the "
+        "linear loss, trf for a robust one",
+    )
+    p.add_argument(
+        "--loss",
+        default="linear",
+        choices=("linear", "huber", "soft_l1", "cauchy"),
+        help="robust loss against outlier poses (huber, soft_l1, cauchy: solved by trf); linear: plain least squares",
     )
     p.add_argument("--f-scale", type=positive, default=1e-3, help="robust loss scale [m], > 0")
     p.add_argument(
         "--length",
         type=positive,
         default=None,
-        help="characteristic length weighting rotation errors [m/rad], > 0 (default 0.1)",
+        help="characteristic length weighting rotation errors [m/rad], > 0 (default: 0.1)",
     )
     p.add_argument(
         "--strict", action="store_true", help="refuse rank-deficient parameter sets instead of fixing a minimal subset"
@@ -129,7 +138,11 @@ def _add_output_arguments(p: argparse.ArgumentParser) -> None:
 
     for e in EXPORTERS:
         p.add_argument(f"--{e.name}", type=Path, metavar=e.metavar, help=f"write {e.help}")
-    p.add_argument("--show-fixed", action="store_true", help="list fixed parameters in the parameter table")
+    p.add_argument(
+        "--show-fixed",
+        action="store_true",
+        help="list fixed and not-identifiable parameters as rows of the parameter table (default: one line each joint)",
+    )
     p.add_argument(
         "--check",
         action="store_true",

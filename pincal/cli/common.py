@@ -67,9 +67,25 @@ class VersionAction(argparse.Action):
         parser.exit()
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Descriptions and examples as written; every option's default stated.
+
+    An option whose help does not say its default gets ``(default: VALUE)``, as argparse's
+    ``ArgumentDefaultsHelpFormatter`` does, but only for a default that means something (not
+    None, False or an empty list: those options are off unless given).
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if "default" in text or default in (None, False, [], argparse.SUPPRESS) or not action.option_strings:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 def formatter(prog: str) -> argparse.HelpFormatter:
-    """Help layout: descriptions and examples as written."""
-    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
+    """Help layout: descriptions and examples as written, defaults stated (:class:`HelpFormatter`)."""
+    return HelpFormatter(prog, max_help_position=32)
 
 
 def add_common(p: argparse.ArgumentParser) -> None:

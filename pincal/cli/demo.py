@@ -17,7 +17,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         formatter_class=formatter,
         epilog="example:\n  pincal demo --out pincal-demo",
     )
-    p.add_argument("--out", type=Path, default=Path("pincal-demo"), help="output folder")
+    p.add_argument("--out", type=Path, default=Path("pincal-demo"), help="output folder (default: pincal-demo)")
     add_experiment(p, seed=2008)
     add_common(p)
 

@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from pincal.cli.common import add_common, add_robot, at_least, formatter, positive
+from pincal.cli.common import add_common, add_robot, at_least, formatter, load_cli_robot, positive
 from pincal.io.text import json_text
 
 log = logging.getLogger("pincal")
@@ -45,10 +45,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "whose rows need their objects (planes, cameras) cannot be designed before measuring",
     )
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--candidates", type=at_least(1), default=None, help="candidates drawn (default 1000)")
+    g.add_argument(
+        "--candidates", type=at_least(1), default=None, help="candidates drawn inside the joint limits (default 1000)"
+    )
     g.add_argument("--from", dest="from_file", type=Path, help="configurations CSV of the candidates")
     p.add_argument("--select", type=at_least(1), required=True, help="how many configurations to choose")
-    p.add_argument("--criterion", default="D", choices=("D", "A", "E", "I", "G"), help="optimality criterion")
+    p.add_argument(
+        "--criterion",
+        default="D",
+        choices=("D", "A", "E", "I", "G"),
+        help="optimality criterion: D the information's determinant (every direction), A the mean parameter "
+        "variance, E the worst-determined direction, I the mean and G the worst prediction variance over "
+        "--workspace (default: D)",
+    )
     p.add_argument("--workspace", type=Path, help="configurations CSV of where the robot will work (I, G and the RMS)")
     p.add_argument("--keep", type=Path, help="configurations (or pose set) already measured: choose additional ones")
     p.add_argument("--config", type=Path, help="measurement configuration TOML with a [tracker] section")
@@ -108,12 +117,13 @@ def run(args: argparse.Namespace) -> int:
     kind = measurement_kind(args.kind)
     if args.candidates is None and args.from_file is None:
         args.candidates = 1000
+    joints = _joints(args)
     problem = design_problem(
-        robot=args.robot,
-        frame=args.frame,
+        robot=load_cli_robot(args, joints),
+        frame=None,
         preset=args.preset,
         kind=kind,
-        joints=_joints(args),
+        joints=joints,
         candidates=args.candidates,
         candidates_file=args.from_file,
         keep_file=args.keep,

@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from pincal.cli.common import add_common, at_least, finite, formatter, positive
+from pincal.cli.common import add_common, add_frame, at_least, finite, formatter, load_cli_robot, positive
 from pincal.exceptions import UsageError
 
 log = logging.getLogger("pincal")
@@ -19,8 +19,10 @@ MIN_POSES = 4
 def add_experiment(p: argparse.ArgumentParser, seed: int) -> None:
     """``--seed``, ``--poses`` and ``--verify`` of a simulated experiment."""
     p.add_argument("--seed", type=at_least(0), default=seed, help=f"random seed of the testbed (>= 0, default {seed})")
-    p.add_argument("--poses", type=at_least(MIN_POSES), default=60, help=f"identification poses (>= {MIN_POSES})")
-    p.add_argument("--verify", type=at_least(1), default=49, help="verification poses (>= 1)")
+    p.add_argument(
+        "--poses", type=at_least(MIN_POSES), default=60, help=f"identification poses (>= {MIN_POSES}, default 60)"
+    )
+    p.add_argument("--verify", type=at_least(1), default=49, help="verification poses (>= 1, default 49)")
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -37,9 +39,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--robot",
         default=None,
-        help="any robot: ur5, panda, linkage or a .urdf (default: the paper's raw-log testbed of the linkage)",
+        help="any robot: ur5, panda, linkage or a .urdf or .urdf.xacro file (default: the paper's raw-log "
+        "testbed of the linkage)",
     )
-    p.add_argument("--frame", default=None, help="measured frame (default: the robot's end frame)")
+    add_frame(p)
     p.add_argument(
         "--preset", default="placements", help="preset whose parameters carry the true errors (default placements)"
     )
@@ -53,7 +56,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--eye", default="to-hand", choices=("to-hand", "in-hand"), help="pixels: camera fixed or on the flange"
     )
-    p.add_argument("--sigma", type=positive, default=None, help="noise [m, or px for pixels] (default: the kind's)")
+    p.add_argument(
+        "--sigma", type=positive, default=None, help="noise [m, or px for pixels] (default: the kind's, e.g. 0.1 mm)"
+    )
     add_common(p)
 
     p = sub.add_parser(
@@ -65,7 +70,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--encoders", type=Path, required=True, help="encoder log CSV (time_s,<joints>)")
     p.add_argument("--tracker", type=Path, required=True, help="tracker CSV (NDI layout)")
-    p.add_argument("--config", type=Path, default=None, help="encoders/tools TOML (default robot/linkage.toml)")
+    p.add_argument(
+        "--config", type=Path, default=None, help="encoders/tools TOML (default: the linkage's, robot/linkage.toml)"
+    )
     p.add_argument("--lag", type=finite, default=None, help="known lag t_tracker - t_daq [s] (default: estimated)")
     p.add_argument("-o", "--output", type=Path, required=True, help="pose-set CSV to write")
     p.add_argument(
@@ -84,7 +91,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("csv", type=Path, help="mocap CSV (x1,y1,z1,...,<joints>,...)")
     p.add_argument("-o", "--output", type=Path, required=True, help="pose-set CSV to write")
-    p.add_argument("--points", default="1", help="'1' (position-only) or '1,2,3,4' (full pose)")
+    p.add_argument(
+        "--points",
+        default="1",
+        help="'1': point 1 only, a position-only set; '1,2,3,4': the four points' rigid body, a full pose (default: 1)",
+    )
     add_common(p)
 
     p = sub.add_parser(
@@ -120,12 +131,12 @@ def _simulate_kind(args: argparse.Namespace) -> int:
     import numpy as np
 
     from pincal.io.transaction import Outputs
-    from pincal.model.robot import load_robot, robot_file
+    from pincal.model.robot import robot_file
     from pincal.simulation.experiment import SimulationOptions, experiment_files, simulate_experiment
 
     outputs = Outputs((robot_file(args.robot or "linkage"),))
     outputs.folder(args.out)
-    robot = load_robot(args.robot or "linkage", args.frame)
+    robot = load_cli_robot(args)
     opts = SimulationOptions(args.kind or "pose", args.poses, args.verify, args.sigma, args.eye)
     exp = simulate_experiment(robot, opts, np.random.default_rng(args.seed), args.preset)
     files = experiment_files(exp)

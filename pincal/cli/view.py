@@ -6,7 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from pincal.cli.common import add_common, formatter
+from pincal.cli.common import add_common, add_package_path, formatter
 
 log = logging.getLogger("pincal")
 
@@ -25,7 +25,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("result", type=Path, help="result JSON of pincal calibrate")
     p.add_argument("--poses", type=Path, nargs="+", action="extend", help="pose sets to show (measured frames, errors)")
-    p.add_argument("--html", type=Path, help="write an offline page instead of serving")
+    p.add_argument("--html", type=Path, help="write an offline page instead of serving (default: serve on 127.0.0.1)")
+    add_package_path(p)
     add_common(p)
 
 
@@ -39,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
 
     outputs = Outputs((args.result, *(args.poses or ())))
     outputs.file(args.html)
-    loaded = load_result(args.result)
+    loaded = load_result(args.result, package_path=args.package_path or None)
     outputs = Outputs((args.result, *(args.poses or ()), loaded.model.robot.urdf_path))
     outputs.file(args.html)
     sets = {p.stem: read_pose_set(p) for p in args.poses or ()}
