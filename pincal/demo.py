@@ -249,7 +249,8 @@ def run_demo(
     extra = _data_note(seed, truth, prepared, base) + "\n\n" + protocols.markdown()
     with steps("writing the report (report.html, report.md, plots/)"):
         document = json.loads((out / "result.json").read_text())
-        write_report(result, out, paper=True, extra=extra, document=document, viewer="viewer.html" if viewer else None)
+        page = "viewer.html" if viewer else None
+        write_report(result, out, paper=True, extra=extra, document=document, viewer=page, calibration=calibration)
     if viewer:
         from pincal.outputs.viewer import ViewerScene
         from pincal.outputs.viewer_page import write_viewer_page

@@ -45,7 +45,7 @@ def test_demo_outputs_consistent(demo):
     for name, p in d["parameters"].items():
         assert float(rows[name]["value"]) == pytest.approx(p["value"], abs=1e-15)
     html = (demo / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 5 and "<table>" in html
+    assert html.count("data:image/png;base64,") == 7 and "<table>" in html
     model = pin.buildModelFromUrdf(str(demo / "calibrated_linkage.urdf"), mimic=True)
     assert model.nq == 4
 
@@ -58,7 +58,7 @@ def test_demo_explains_its_numbers(demo):
     ver = d["rms"]["verification"]["after"]["translation_m"] * 1e3
     assert f"-> {ver:.3f}" in md  # the paper's protocol column is the result JSON's calibration
     assert "Table 2 poses under the nominal model" in md and "end on a bound" in md
-    assert "[Open the 3-D before/after view](viewer.html)" in md
+    assert "[Open the 3-D view of the errors](viewer.html)" in md
     assert '<a href="viewer.html">' in (demo / "report.html").read_text()
 
 

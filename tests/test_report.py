@@ -117,9 +117,82 @@ def test_report_and_viewer_pages_in_chromium(demo, ur5_report):
 
 
 def test_report_plots_exist_and_are_named(demo):
-    """The demo's report embeds its five plots, each also a file under plots/."""
+    """The demo's report embeds its seven plots (the map and the joints' among them), each also a file under plots/."""
     html = (demo / "report.html").read_text()
-    for key in ("errors", "histograms", "parameters", "correlation", "spectrum"):
+    for key in ("map", "joints", "errors", "histograms", "parameters", "correlation", "spectrum"):
         assert (demo / "plots" / f"{key}.png").stat().st_size > 5_000
-    assert html.count("data:image/png;base64,") == 5
-    assert Path(demo / "report.md").read_text().count("](plots/") == 5
+    assert html.count("data:image/png;base64,") == 7
+    assert Path(demo / "report.md").read_text().count("](plots/") == 7
+
+
+def _section(md: str, title: str) -> list[str]:
+    lines = md.splitlines()
+    start = lines.index(title)
+    end = next((k for k in range(start + 1, len(lines)) if lines[k].startswith("## ")), len(lines))
+    return lines[start + 1 : end]
+
+
+def test_report_answers_did_it_work_where_and_what_next(ur5_report):
+    """The verdict's numbers are the result's, the worst poses are sorted, the registration is its own step.
+
+    Also: the not-identifiable parameters are one line per joint instead of zero rows, the glossary
+    explains the jargon, the viewer command is given, ISO 9283 says what it needs.
+    """
+    md = (ur5_report / "report" / "report.md").read_text()
+    d = json.loads((ur5_report / "r.json").read_text())
+    v = d["rms"]["verification"]
+    b, a = v["before"]["translation_m"] * 1e3, v["after"]["translation_m"] * 1e3
+    verdict = _section(md, "## Verdict")
+    assert verdict[1].startswith(f"**verification (20 poses) {b:.3f} -> {a:.3f} mm, {100 * (1 - a / b):.0f} % better")
+    assert any(line.startswith("- next: ") for line in verdict)
+    assert "`pincal view RESULT.json --poses " in md
+    steps = _section(md, "## What was done")
+    assert any("**Base and tool registered onto the identification data**" in line for line in steps)
+    registered = next(line for line in steps if "Registered:" in line)
+    assert f"X {d['parameters']['X']['nominal'] * 1e3:.3f} mm" in registered
+    rows = [line for line in _section(md, "## Worst poses") if line.startswith("| ") and line[2:5] in ("ide", "ver")]
+    after = [float(r.split("|")[3]) for r in rows]
+    assert len(rows) == 10 and after == sorted(after, reverse=True)
+    worst = max(  # the per-pose residuals of the JSON
+        np.linalg.norm(d["per_pose"][k]["after"]["position_m"], axis=1).max()
+        for k in ("identification", "verification")
+    )
+    assert after[0] == pytest.approx(worst * 1e3, abs=5e-4)
+    params = _section(md, "## Parameters")
+    hidden = [n for n, p in d["parameters"].items() if p["free"] and not p["identifiable"]]
+    assert hidden and not any(f"| {n} |" in line for line in params for n in hidden)
+    assert any(line.startswith("Not identifiable from these data") and f"({len(hidden)};" in line for line in params)
+    glossary = "\n".join(_section(md, "## Glossary"))
+    for term in ("O1, O3, O4", "released", "dependent group", "excitation ratio", "not identifiable"):
+        assert f"**{term}**" in glossary
+    assert "No pose is repeated in these data" in "\n".join(
+        _section(md, "## Pose accuracy and repeatability (ISO 9283)")
+    )
+
+
+def test_iso_9283_accuracy_and_repeatability_of_repeated_poses():
+    """AP is the distance from the prediction to the measurements' barycentre, RP = mean + 3 std (ISO 9283 7.2)."""
+    from pincal.calibration.iso9283 import pose_accuracy, repeated_groups
+    from pincal.kinds.errors import ErrorStats
+
+    rng = np.random.default_rng(5)
+    q = np.repeat(rng.uniform(-1, 1, (3, 4)), [5, 1, 30], axis=0) + rng.normal(0, 1e-5, (36, 4))
+    groups = repeated_groups(q)
+    assert sorted(len(g) for g in groups) == [5, 30]
+    measured = rng.normal(0, 1e-4, (36, 3)) + 0.5
+    bias = np.array([1e-3, 0, 0])
+    e_before = measured - (0.5 - bias)  # the nominal model predicts 1 mm off the barycentre
+    e_after = measured - 0.5
+    pair = (
+        ErrorStats(np.linalg.norm(e_before, axis=1), None, e_before),
+        ErrorStats(np.linalg.norm(e_after, axis=1), None, e_after),
+    )
+    ap = pose_accuracy(q, measured, pair)
+    assert [len(r.rows) for r in ap] == [30, 5]
+    rows = np.array(ap[0].rows)
+    bary = measured[rows].mean(axis=0)
+    assert ap[0].ap_before == pytest.approx(np.linalg.norm(bary - (0.5 - bias)), rel=1e-12)
+    assert ap[0].ap_after == pytest.approx(np.linalg.norm(bary - 0.5), rel=1e-12)
+    dist = np.linalg.norm(measured[rows] - bary, axis=1)
+    assert ap[0].rp == pytest.approx(dist.mean() + 3 * dist.std(ddof=1), rel=1e-12)
+    assert ap[0].ap_rotation_after is None

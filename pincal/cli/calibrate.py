@@ -270,7 +270,8 @@ def run(args: argparse.Namespace) -> int:
         )
     result = run.result
     log.info("      calibrated in %.1f s (solver %.1f s)", time.perf_counter() - t0, result.solver.seconds)
-    paper = robot.name == "linkage" and result.parameters.name == "paper"
+    # the paper's table numbering and values for the paper's protocol only (its preset and base frame)
+    paper = robot.name == "linkage" and result.parameters.name == "paper" and run.setup.base == "paper"
     console = sys.stderr if outputs.stdout_taken else sys.stdout
     if not args.quiet:
         _print_tables(run, paper, args, console)

@@ -98,7 +98,9 @@ def _report(ctx: Context, target: Path) -> Mapping[str, bytes]:  # noqa: ARG001 
     from pincal.outputs.report import render_report
 
     run = ctx.run
-    return render_report(run.result, paper=ctx.paper, document=json.loads(ctx.document()), choice=run.choice)
+    return render_report(
+        run.result, paper=ctx.paper, document=json.loads(ctx.document()), choice=run.choice, calibration=run
+    )
 
 
 def _viewer(ctx: Context, target: Path) -> Mapping[str, bytes]:  # noqa: ARG001 -- the exporters' signature

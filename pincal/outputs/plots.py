@@ -63,7 +63,7 @@ def _rows(result: CalibrationResult) -> list[tuple[str, str, float]]:
 
 
 def plot_errors(result: CalibrationResult) -> bytes:
-    """Translation and rotation error per pose, nominal and calibrated, for each pose set."""
+    """Translation and rotation error per pose, nominal and calibrated, poses sorted by the calibrated error."""
     sets, rows = _sets(result), _rows(result)
     fig = _figure((5.5 * len(sets), 2.9 * len(rows)))
     axes = fig.subplots(len(rows), len(sets), squeeze=False)
@@ -71,10 +71,11 @@ def plot_errors(result: CalibrationResult) -> bytes:
         x = np.arange(1, before.poses + 1)
         for r, (attr, label, k) in enumerate(rows):
             ax = axes[r, c]
-            ax.plot(x, getattr(before, attr) * k, "o-", ms=3, label="nominal", color=NOMINAL)
-            ax.plot(x, getattr(after, attr) * k, "o-", ms=3, label="calibrated", color=CALIBRATED)
+            order = np.argsort(-getattr(after, attr), kind="stable")
+            ax.plot(x, getattr(before, attr)[order] * k, "o", ms=3, label="nominal", color=NOMINAL, alpha=0.6)
+            ax.plot(x, getattr(after, attr)[order] * k, "o-", ms=3, label="calibrated", color=CALIBRATED)
             ax.set_title(f"{name} ({before.poses} poses)", fontsize=10)
-            ax.set_xlabel("pose (file order)")
+            ax.set_xlabel("pose rank (worst calibrated error first)")
             ax.set_ylabel(label)
             ax.set_ylim(bottom=0)
             _integer_ticks(ax)

@@ -16,10 +16,21 @@ import base64
 import html
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from pincal.calibration.notes import by_owner
 from pincal.calibration.results import CalibrationResult
 from pincal.calibration.selection import PresetChoice
+from pincal.estimation.identifiability import describe_group
 from pincal.model.paper_data import PAPER_RMS, PAPER_UPDATED
+from pincal.outputs.diagnosis import (
+    glossary_section,
+    iso_section,
+    spatial_sets,
+    steps_section,
+    verdict_section,
+    worst_section,
+)
 from pincal.outputs.plots import (
     plot_correlation,
     plot_errors,
@@ -28,7 +39,11 @@ from pincal.outputs.plots import (
     plot_parameters,
     plot_spectrum,
 )
-from pincal.outputs.tables import error_rows, flags, improvement, rms_rows, scale
+from pincal.outputs.plots_spatial import plot_error_map, plot_errors_by_joint
+from pincal.outputs.tables import error_rows, flags, improvement, rms_rows, scale, unidentified
+
+if TYPE_CHECKING:
+    from pincal.calibration.pipeline import Calibration
 
 
 def _rms_table(pair, paper_key: str | None, heads: tuple[str, str]) -> list[str]:
@@ -40,7 +55,7 @@ def _rms_table(pair, paper_key: str | None, heads: tuple[str, str]) -> list[str]
     return lines + ["", improvement(pair) + "."]
 
 
-def _header(result: CalibrationResult, extra: str, viewer: str | None) -> list[str]:
+def _header(result: CalibrationResult, extra: str) -> list[str]:
     robot = result.model.robot
     n_id = result.identification[1].poses
     lines = [f"# Calibration report: {robot.name}, preset {result.parameters.name}", ""]
@@ -55,8 +70,6 @@ def _header(result: CalibrationResult, extra: str, viewer: str | None) -> list[s
         f"({result.solver.status}) in {result.solver.iterations} iterations, "
         f"{result.solver.seconds * 1e3:.1f} ms. Rotation errors weigh {result.model.length} m/rad."
     )
-    if viewer:
-        lines += ["", f"[Open the 3-D before/after view]({viewer}) (the page beside this report, offline)."]
     return lines + (["", extra] if extra else [])
 
 
@@ -104,8 +117,9 @@ def _parameter_section(result: CalibrationResult, paper: bool) -> list[str]:
     ]
     head = "| parameter | unit | nominal | updated | change | std | flags |" + (" paper updated |" if paper else "")
     lines += [head, "|---|---|---:|---:|---:|---:|---|" + ("---:|" if paper else "")]
+    hidden = unidentified(result)
     for i, p in enumerate(result.parameters):
-        if not p.free:
+        if not p.free or p.name in hidden:
             continue
         k, unit = scale(p.unit)
         std = result.std.get(p.name)
@@ -117,6 +131,14 @@ def _parameter_section(result: CalibrationResult, paper: bool) -> list[str]:
         if paper:
             row += f" {PAPER_UPDATED[p.name] * k:.3f} |" if p.name in PAPER_UPDATED else " |"
         lines.append(row)
+    if hidden:
+        lines += [
+            "",
+            f"Not identifiable from these data, held at their nominal values ({len(hidden)}; each dependent group "
+            "in the Identifiability section):",
+            "",
+        ]
+        lines += [f"- {line}" for line in by_owner(hidden, result.parameters)]
     return lines
 
 
@@ -130,15 +152,18 @@ def _identifiability_section(result: CalibrationResult) -> list[str]:
         f"{ident.condition_number:.4g} (identifiable subset, scaled columns)",
         f"- observability indices: O1 {ident.O1:.4g}, O3 {ident.O3:.4g}, O4 {ident.O4:.4g}",
     ]
+    fixed = [g for g in ident.groups if g[0] not in result.released]
+    if fixed:
+        lines += ["", "| held at nominal | dependent group (what it trades off with) |", "|---|---|"]
+        lines += [f"| `{g[0]}` | {describe_group(g, result.parameters)} |" for g in fixed]
+        lines.append("")
     for g in ident.groups:
-        members = ", ".join(f"`{n}`" for n in g)
         if g[0] in result.released:
+            members = ", ".join(f"`{n}`" for n in g)
             lines.append(
                 f"- released `{g[0]}` (fixing it made a partner hit a bound); dependent group: {members}, "
                 "solved by minimum-norm steps within the bounds"
             )
-        else:
-            lines.append(f"- fixed `{g[0]}` (not identifiable); dependent group: {members}")
     if result.at_bound:
         lines.append(f"- ended at a bound (bound-limited estimates): {', '.join(f'`{n}`' for n in result.at_bound)}")
     for a, b, c in result.uncertainty.high_pairs:
@@ -181,7 +206,9 @@ def _provenance_section(document: dict) -> list[str]:
 
 
 PLOT_TITLES = {
-    "errors": "Error per pose",
+    "map": "Where the errors are",
+    "joints": "Errors against each joint",
+    "errors": "Error per pose, worst first",
     "histograms": "Error histograms",
     "parameters": "Parameter changes (updated - nominal, +-2 sigma)",
     "correlation": "Correlations",
@@ -199,23 +226,46 @@ def report_markdown(
     document: dict | None = None,
     choice: PresetChoice | None = None,
     viewer: str | None = None,
+    calibration: Calibration | None = None,
 ) -> str:
     """The report as Markdown; ``images`` maps plot keys to file names (see :func:`render_report`)."""
-    lines = _header(result, extra, viewer) + _rms_sections(result, paper) + _errors_section(result)
+    sets = spatial_sets(calibration) if calibration is not None else []
+    labels = calibration.labels() if calibration is not None else None
+    lines = _header(result, extra)
+    lines += verdict_section(result.verdict(labels), viewer, _view_command(document))
+    label = (
+        None if choice is None else choice.chosen + (" + workspace prior" if choice.regularize == "workspace" else "")
+    )
+    lines += steps_section(result, calibration, None if label is None else f"{label} (chosen by cross-validation)")
+    if sets:
+        lines += worst_section(sets, images)
+    lines += _rms_sections(result, paper) + _errors_section(result)
+    if sets:
+        lines += iso_section(sets)
     lines += _parameter_section(result, paper) + _identifiability_section(result)
     if choice is not None:
         lines += _choice_section(choice)
     if result.workspace_prior is not None:
         lines += ["", "## Regularisation", "", f"- {result.workspace_prior.summary()}."]
-    if result.warnings:
-        lines += ["", "## Notes of the calibration", ""] + [f"- {w}" for w in result.warnings]
+    notes = result.notes()
+    if notes:
+        lines += ["", "## Notes of the calibration", ""] + [f"- {w}" for w in notes]
+    lines += glossary_section()
     if document is not None:
         lines += _provenance_section(document)
     lines += ["", "## Plots", ""]
     for key, title in PLOT_TITLES.items():
-        if key in images:
+        if key in images and key not in ("map", "joints"):
             lines += [f"### {title}", "", f"![{title}]({images[key]})", ""]
     return "\n".join(lines) + "\n"
+
+
+def _view_command(document: dict | None) -> str | None:
+    """``pincal view result.json --poses ...`` from the result's inputs (None without them)."""
+    if not document:
+        return None
+    poses = [i["path"] for i in document.get("inputs") or [] if i.get("role", "").startswith(("poses", "verify"))]
+    return "pincal view RESULT.json" + (" --poses " + " ".join(poses) if poses else "")
 
 
 def _inline(text: str) -> str:
@@ -290,6 +340,7 @@ def render_report(
     document: dict | None = None,
     choice: PresetChoice | None = None,
     viewer: str | None = None,
+    calibration: Calibration | None = None,
 ) -> dict[str, bytes]:
     """The report's files: ``report.md``, ``report.html`` (self-contained) and the plot PNGs.
 
@@ -301,11 +352,18 @@ def render_report(
         document: The result JSON (its provenance section: inputs, version, date).
         choice: The comparison of ``--preset auto``.
         viewer: Relative link to a viewer page beside the report.
+        calibration: The pipeline run (its pose sets: the worst poses, the errors against the
+            joints, the map, ISO 9283; its setup: the registered base and tool).
 
     Returns:
         Relative path -> content, to be written into the report folder.
     """
-    images = {
+    sets = spatial_sets(calibration) if calibration is not None else []
+    images = {}
+    if sets:
+        images["map"] = plot_error_map(sets)
+        images["joints"] = plot_errors_by_joint(sets)
+    images |= {
         "errors": plot_errors(result),
         "histograms": plot_histograms(result),
         "parameters": plot_parameters(result),
@@ -316,7 +374,9 @@ def render_report(
         images["excitation"] = plot_excitation(result)
     names = {k: f"{plots}/{k}.png" for k in images}
     files = {names[k]: data for k, data in images.items()}
-    md = report_markdown(result, names, paper, extra, document=document, choice=choice, viewer=viewer)
+    md = report_markdown(
+        result, names, paper, extra, document=document, choice=choice, viewer=viewer, calibration=calibration
+    )
     files["report.md"] = md.encode("utf-8")
     files["report.html"] = _md_to_html(md, images, names).encode("utf-8")
     return files
