@@ -17,7 +17,10 @@ from pincal.calibration.result_file import write_result as write_result
 from pincal.calibration.results import CalibrationResult as CalibrationResult
 from pincal.calibration.selection import PresetChoice as PresetChoice
 from pincal.calibration.selection import choose_preset as choose_preset
+from pincal.calibration.verdict import Verdict as Verdict
 from pincal.compensation.compensate import compensate as compensate
+from pincal.design.plan import Design as Design
+from pincal.design.plan import design_experiment as design_experiment
 from pincal.estimation.identifiability import Identifiability as Identifiability
 from pincal.estimation.identifiability import analyse as analyse
 from pincal.estimation.options import AnalysisOptions as AnalysisOptions
@@ -47,6 +50,7 @@ from pincal.kinds.pose_set import simulate_pose_set as simulate_pose_set
 from pincal.kinds.pose_set import write_pose_set as write_pose_set
 from pincal.kinds.registration import register as register
 from pincal.kinds.registration import register_frames as register_frames
+from pincal.measurement.mocap import import_mocap as import_mocap
 from pincal.measurement.sync import Prepared as Prepared
 from pincal.measurement.sync import prepare as prepare
 from pincal.model.calibration_model import DEFAULT_LENGTH as DEFAULT_LENGTH
@@ -76,6 +80,11 @@ from pincal.outputs.report import write_report as write_report
 from pincal.outputs.urdf import CalibratedUrdf as CalibratedUrdf
 from pincal.outputs.urdf import calibrated_urdf as calibrated_urdf
 from pincal.outputs.urdf import export_urdf as export_urdf
+from pincal.outputs.viewer import ViewerScene as ViewerScene
+from pincal.outputs.viewer_page import Viewer as Viewer
+from pincal.outputs.viewer_page import serve as serve
+from pincal.outputs.viewer_page import view as view
+from pincal.outputs.viewer_page import write_viewer_page as write_viewer_page
 from pincal.simulation.synthetic import perturb_parameters as perturb_parameters
 from pincal.simulation.synthetic import sample_configurations as sample_configurations
 from pincal.simulation.testbed import simulate as simulate

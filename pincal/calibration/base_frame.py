@@ -18,6 +18,7 @@ import pinocchio as pin
 
 from pincal.calibration.identify import calibrate
 from pincal.geometry.rigid import se3_mean
+from pincal.io.display import html_repr, short_repr
 from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.paper_data import EQ13
@@ -35,6 +36,9 @@ class BaseFrameEstimate:
         rms_rotation_rad: RMS rotation residual of the fit [rad].
         poses: Number of poses used.
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     mean: pin.SE3
     fit: pin.SE3

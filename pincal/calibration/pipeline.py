@@ -131,8 +131,9 @@ class Calibration:
         """The model choice (``preset="auto"``) and the result (Jupyter)."""
         import html
 
+        verdict = self.verdict()._repr_html_()
         head = f"<pre>{html.escape(self.choice.summary())}</pre>" if self.choice is not None else ""
-        return head + self.result._repr_html_()
+        return verdict + head + self.result._repr_html_()
 
     def labels(self) -> dict[str, tuple[str, ...]]:
         """Pose labels of the first identification and verification pose sets (set name -> labels)."""

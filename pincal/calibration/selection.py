@@ -35,6 +35,7 @@ from pincal.calibration.identify import calibrate, errors
 from pincal.calibration.setup import MeasurementSetup, verification_blocks
 from pincal.estimation.options import SolverOptions, WorkspaceOptions
 from pincal.exceptions import PincalError
+from pincal.io.display import html_repr, short_repr
 from pincal.kinds.pose_set import PoseSet
 
 log = logging.getLogger(__name__)
@@ -88,6 +89,9 @@ class PresetChoice:
         folds: Folds of the cross-validation.
         poses: Identification poses scored.
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     candidates: tuple[Candidate, ...]
     chosen: str

@@ -43,6 +43,7 @@ from pincal.estimation.options import DEFAULT_SAMPLES, DEFAULT_SEED
 from pincal.estimation.problem import Problem
 from pincal.estimation.solvers import bounded_minimum
 from pincal.exceptions import DataError
+from pincal.io.display import html_repr, short_repr
 from pincal.io.text import parse_number, read_csv_rows
 from pincal.kinds import registry
 from pincal.kinds.base import MeasurementBlock
@@ -78,6 +79,9 @@ class WorkspacePrior:
         shrink: Shrink factor of each direction, in the order of ``excitation``
             (1: kept as estimated, 0: back to nominal).
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     names: tuple[str, ...]
     kappa: float

@@ -27,6 +27,11 @@ def add_experiment(p: argparse.ArgumentParser, seed: int) -> None:
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Register the commands."""
+    _add_simulate(sub)
+    _add_prepare_and_imports(sub)
+
+
+def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "simulate",
         help="write the raw logs of a simulated experiment (virtual testbed)",
@@ -61,6 +66,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     add_common(p)
 
+
+def _add_prepare_and_imports(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "prepare",
         help="raw encoder and tracker logs -> pose set",

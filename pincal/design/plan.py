@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -14,6 +15,7 @@ from pincal.design.kinds import measurement_kind, position_only
 from pincal.design.path import order_path, path_length
 from pincal.design.search import Selection, random_sets, select
 from pincal.exceptions import UsageError
+from pincal.io.display import html_repr, short_repr
 from pincal.kinds.base import MeasurementKind
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.configurations import CollisionChecker, ConfigurationSet
@@ -37,6 +39,9 @@ class Design:
         robot: Robot name; ``preset``: the preset's name.
         preset: The preset's name.
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     configurations: ConfigurationSet
     selection: Selection
@@ -294,3 +299,30 @@ def design_problem(
     space = design_space(model, kind, pool, work, keep, noise)
     start = keep.q[-1] if keep is not None else loaded.neutral()
     return DesignProblem(space, model, validity, start, loaded.name, model.parameters.name)
+
+
+def design_experiment(
+    select: int,
+    *,
+    robot: str | Path | Robot = "linkage",
+    criterion: str = "D",
+    draws: int = 20,
+    seed: int = 0,
+    **problem: Any,
+) -> Design:
+    """Choose ``select`` configurations to measure, in one call (``pincal design``).
+
+    Args:
+        select: How many configurations to choose.
+        robot: ``linkage``, ``ur5``, ``panda``, a URDF path or a loaded robot.
+        criterion: ``D``, ``A``, ``E``, ``I`` or ``G`` (:mod:`pincal.design`).
+        draws: Random sets the choice is compared with.
+        seed: Seed of the candidates and of the random sets.
+        **problem: Further options of :func:`design_problem` (``preset``, ``kind``, ``candidates``,
+            ``candidates_file``, ``keep_file``, ``workspace_file``, ``floor``, ...).
+
+    Returns:
+        The design: its ``configurations`` (in the order to measure them), ``summary()``.
+    """
+    p = design_problem(robot=robot, rng=np.random.default_rng(seed), **problem)
+    return plan(p.space, select, criterion, np.random.default_rng(seed + 1), draws, p.start, (p.robot, p.preset))

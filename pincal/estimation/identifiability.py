@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pincal.geometry.linalg import triangular_factor
+from pincal.io.display import html_repr, short_repr
 from pincal.model.parameters import ParameterSet
 
 #: Relative singular-value threshold of the numerical rank.
@@ -48,6 +49,9 @@ class Identifiability:
         O1, O3, O4: Observability indices on the identifiable subset.
         rtol: Rank threshold used.
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     names: tuple[str, ...]
     singular_values: np.ndarray

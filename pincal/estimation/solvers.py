@@ -49,6 +49,7 @@ import numpy as np
 
 from pincal.exceptions import UsageError
 from pincal.geometry.linalg import gram
+from pincal.io.display import html_repr, short_repr
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +76,9 @@ class SolverResult:
         seconds: Wall time [s].
         method: ``lm`` or ``trf``.
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     x: np.ndarray
     cost: float

@@ -18,6 +18,7 @@ from functools import cache
 import numpy as np
 
 from pincal.geometry.linalg import triangular_factor
+from pincal.io.display import html_repr, short_repr
 
 CORRELATION_LIMIT = 0.9
 
@@ -35,6 +36,9 @@ class Uncertainty:
         dof: Degrees of freedom ``m - p``.
         high_pairs: ``(a, b, corr)`` with ``|corr| > 0.9``.
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     names: tuple[str, ...]
     std: np.ndarray

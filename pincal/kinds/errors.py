@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pincal.io.display import html_repr, short_repr
+
 
 @dataclass(frozen=True)
 class Evaluation:
@@ -46,6 +48,9 @@ class ErrorStats:
             the predicted frame), or None.
         what: What each error is, for people (``poses``, ``points``, ``observations``).
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     translation: np.ndarray
     rotation: np.ndarray | None

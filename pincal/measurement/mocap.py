@@ -28,6 +28,7 @@ import numpy as np
 
 from pincal.exceptions import DataError
 from pincal.geometry.rigid import kabsch, matrix_to_quat
+from pincal.io.display import html_repr, short_repr
 from pincal.io.text import freeze_field, parse_number, read_csv_rows
 from pincal.kinds.pose_set import PoseSet
 
@@ -46,6 +47,9 @@ class MocapPostures:
         source: File read.
         lines: The file's line number of each posture (for messages).
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     points: np.ndarray
     joints: tuple[str, ...]
@@ -164,3 +168,19 @@ def to_pose_set(m: MocapPostures, points: tuple[int, ...] = (1,), prefix: str = 
         P.append(T_mocap_body.translation)
         Q.append(matrix_to_quat(T_mocap_body.rotation[None])[0])
     return PoseSet(m.joints, labels, m.q, np.array(P), np.array(Q), m.source)
+
+
+def import_mocap(path: str | Path, points: tuple[int, ...] = (1,)) -> PoseSet:
+    """A pose set from a motion-capture postures CSV (FIGAROH's TIAGo layout): ``pincal import-mocap``.
+
+    Args:
+        path: The CSV (``x1,y1,z1,...,<joints>,...``).
+        points: ``(1,)``: point 1 only, a position-only set; ``(1, 2, 3, 4)``: the rigid body of the
+            four points, a full pose whose origin is point 1.
+
+    Raises:
+        DataError: An unreadable file, points that stop being a rigid body (rows named).
+    """
+    postures = read_mocap_csv(path)
+    check_rigid(postures)
+    return to_pose_set(postures, tuple(points))

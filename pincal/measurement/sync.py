@@ -26,6 +26,7 @@ import pinocchio as pin
 
 from pincal.exceptions import DataError
 from pincal.geometry.rigid import log3, matrix_to_quat, se3_mean
+from pincal.io.display import html_repr, short_repr
 from pincal.kinds.pose_set import PoseSet
 from pincal.measurement.clock import LagEstimate, estimate_lag, static_windows
 from pincal.measurement.config import MeasurementConfig, PrepareSettings
@@ -70,6 +71,9 @@ class Prepared:
         counts: Tracker frame statistics (frames, both tools, missing, renormalised).
         sync: How the lag was found and the agreement figures (:class:`LagEstimate`).
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     poses: PoseSet
     lag: float

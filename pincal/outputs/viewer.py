@@ -215,6 +215,10 @@ class ViewerScene:
                 row[dst.idx_q : dst.idx_q + dst.nq] = x[src.idx_q : src.idx_q + src.nq]
         return out
 
+    def __repr__(self) -> str:
+        sets = ", ".join(f"{s.name} ({len(s.q)})" for s in self.sets)
+        return f"ViewerScene({self.robot.name!r}, sets: {sets}{f', {len(self.glyphs)} glyphs' if self.glyphs else ''})"
+
     def twin_configurations(self, name: str) -> np.ndarray:
         """Configurations of the twin for set ``name``, shape ``(m, twin.nq)`` (dependent joints filled)."""
         return self._twin_q[name]  # type: ignore[attr-defined]

@@ -554,3 +554,79 @@ def serve(scene: ViewerScene, port: int = 0, announce=print) -> int:
     stop`` once the server listens. Returns 0 (stopping is the normal end).
     """
     return serve_page(viewer_html(scene).encode("utf-8"), port, announce)
+
+
+def view(
+    result: Any,
+    poses: Any = None,
+    html_path: str | Path | None = None,
+    *,
+    package_path: Any = None,
+    **options: Any,
+) -> Viewer:
+    """The before/after viewer of a calibration, in one call (``pincal view``); in a notebook it shows itself.
+
+    Args:
+        result: A :class:`~pincal.calibration.pipeline.Calibration` (its pose sets shown by
+            default), a :class:`~pincal.calibration.results.CalibrationResult` or the path of a
+            result JSON.
+        poses: Pose sets to show: a mapping name -> pose set, or a list of pose sets or CSV paths
+            (named by their file stem or ``set k``); default: the calibration's own.
+        html_path: Write the self-contained page here too (all or nothing).
+        package_path: Folders of ``package://`` meshes (a result JSON's robot is loaded with them).
+        **options: :class:`ViewerScene` options (``title``, ``notes``, ``view``, ``glyphs``).
+
+    Returns:
+        The viewer: its scene, ``html()``, ``serve()``; in a notebook, the page itself.
+    """
+    from pincal.calibration.result_file import load_result
+    from pincal.kinds.pose_set import PoseSet, read_pose_set
+
+    sets: dict[str, Any] = {}
+    if isinstance(result, (str, Path)):
+        result = load_result(result, package_path=package_path)
+    elif hasattr(result, "result") and hasattr(result, "measurements"):  # a pipeline run: its pose sets
+        for role, data in (("identification", result.measurements), ("verification", result.verification)):
+            found = [m for m in data if isinstance(m, PoseSet)]
+            for i, m in enumerate(found):
+                sets[role if len(found) == 1 else f"{role} {i + 1}"] = m
+        result = result.result
+    if poses is not None:
+        items = poses.items() if isinstance(poses, dict) else enumerate(poses if isinstance(poses, list) else [poses])
+        sets = {}
+        for key, p in items:
+            if isinstance(p, (str, Path)):
+                sets[Path(p).stem if isinstance(key, int) else str(key)] = read_pose_set(p)
+            else:
+                sets[f"set {key + 1}" if isinstance(key, int) else str(key)] = p
+    scene = ViewerScene.from_model(result.model, result.nominal, result.values, sets, **options)
+    if html_path is not None:
+        write_viewer_page(html_path, scene)
+    return Viewer(scene)
+
+
+@dataclass(frozen=True, eq=False)
+class Viewer:
+    """A viewer page of a scene (what :func:`view` returns).
+
+    Attributes:
+        scene: What the page shows.
+    """
+
+    scene: ViewerScene
+
+    def __repr__(self) -> str:
+        return f"Viewer({self.scene!r})"
+
+    def html(self) -> str:
+        """The self-contained page."""
+        return viewer_html(self.scene)
+
+    def serve(self, port: int = 0) -> int:
+        """Serve the page on loopback until Ctrl-C (:func:`serve`)."""
+        return serve(self.scene, port)
+
+    def _repr_html_(self) -> str:
+        """The page in a frame (Jupyter)."""
+        page = html.escape(self.html(), quote=True)
+        return f'<iframe srcdoc="{page}" style="width:100%;height:600px;border:0"></iframe>'

@@ -25,6 +25,7 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.exceptions import UsageError
+from pincal.io.display import html_repr, short_repr
 from pincal.io.text import json_text
 from pincal.kinds import registry
 from pincal.kinds.base import Simulation
@@ -87,6 +88,9 @@ class Experiment:
         verification_poses: Held-out configurations measured as poses by the tracker.
         truth: What was true (parameters by name, objects, noise), JSON-ready.
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     robot: Robot
     kind: str
