@@ -48,6 +48,7 @@ from pincal.estimation.problem import BlockStats, Problem, ResidualBlock, Rows
 from pincal.estimation.solvers import SolverResult, solve
 from pincal.estimation.uncertainty import Uncertainty, estimate
 from pincal.exceptions import DataError, IdentifiabilityError, UsageError
+from pincal.io.progress import step
 from pincal.kinds.base import MeasurementBlock
 from pincal.kinds.errors import ErrorStats
 from pincal.kinds.pose_block import Evaluation, PoseBlock, check_poses, evaluate_poses
@@ -134,6 +135,7 @@ def analyse_problem(
     Raises:
         IdentifiabilityError: ``options.strict`` and the free set is rank deficient.
     """
+    step("identifiability")
     ps = problem.parameters
     free = np.flatnonzero(ps.free_mask)
     ev0 = None
@@ -165,6 +167,7 @@ def analyse_problem(
 
 def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, options: SolverOptions) -> Fit:
     """Least squares over ``columns`` from ``start``, the other parameters held (step 2)."""
+    step("solving")
     ps = problem.parameters
     scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in columns), problem.length)
     fun = problem.function(columns, start)
@@ -245,6 +248,7 @@ def workspace_resolve(
     solver: SolverOptions,
 ) -> tuple[Problem, Fit, WorkspacePrior]:
     """Add the workspace prior at the unregularised fit and solve again (step 4)."""
+    step("workspace prior")
     from pincal.calibration.workspace_prior import check_configurations, workspace_prior  # only where a prior is asked
 
     ps, keep = problem.parameters, fit.columns
@@ -292,6 +296,7 @@ def uncertainty_of(
 
     Members of a released dependent group have no individual std.
     """
+    step("uncertainty")
     ps, keep = problem.parameters, fit.columns
     hit = _bound_hits(problem, fit)
     at_bound = tuple(ps.names[i] for i in keep[hit])

@@ -42,6 +42,7 @@ from pincal.calibration.setup import (
 )
 from pincal.estimation.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
 from pincal.exceptions import DataError, UsageError, did_you_mean
+from pincal.io.progress import stage
 from pincal.kinds.errors import ErrorStats
 from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import DEFAULT_LENGTH, CalibrationModel
@@ -397,10 +398,12 @@ def run_calibration(
         log.debug("%s", choice.summary())
         chosen = choice.chosen
         workspace = (workspace or WorkspaceOptions()) if choice.regularize == "workspace" else None
-    setup, mode = build_setup(loaded, chosen, measurements, base, length)
+    with stage("calibrate: registering the base and tool"):
+        setup, mode = build_setup(loaded, chosen, measurements, base, length)
     model = setup.model
     _log_start(loaded, setup, measurements, choice, workspace is not None, mode)
-    result = _calibrate(setup, checks, solver, analysis, priors, workspace)
+    with stage("calibrate"):
+        result = _calibrate(setup, checks, solver, analysis, priors, workspace)
     record = Setup(
         robot=source,
         frame=loaded.frame,

@@ -36,6 +36,7 @@ from pincal.calibration.setup import MeasurementSetup, verification_blocks
 from pincal.estimation.options import SolverOptions, WorkspaceOptions
 from pincal.exceptions import PincalError
 from pincal.io.display import html_repr, short_repr
+from pincal.io.progress import progress
 from pincal.kinds.pose_set import PoseSet
 
 log = logging.getLogger(__name__)
@@ -190,6 +191,7 @@ def held_out_scores(
     workspace: WorkspaceOptions | None,
     solver: SolverOptions | None,
     folds: int = FOLDS,
+    bar: Any = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Per observation, held out: weighted squared error [m^2], translation [m] and rotation [rad] errors.
 
@@ -216,6 +218,8 @@ def held_out_scores(
                 setup.blocks[0] if len(setup.blocks) == 1 and isinstance(train[0], PoseSet) else list(setup.blocks)
             )
             fit = calibrate(setup.model, data, solver=solver, workspace=workspace)
+            if bar is not None:
+                bar.update(1)
             for i, (m, f) in enumerate(zip(measurements, splits, strict=True)):
                 held, rows = m.of_configurations(f[k]), _observations_of(m, f[k])
                 if isinstance(held, PoseSet):
@@ -238,6 +242,31 @@ def _rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a**2)))
 
 
+def _score_candidates(
+    build: Callable[[str, list[Any]], MeasurementSetup],
+    data: list[Any],
+    workspace: WorkspaceOptions | None,
+    solver: SolverOptions | None,
+    folds: int,
+    bar: Any,
+) -> list[tuple[Candidate, np.ndarray | None]]:
+    """Each candidate's cross-validated scores (None where it could not be fitted); ``bar`` counts the fits."""
+    scored: list[tuple[Candidate, np.ndarray | None]] = []
+    for preset, prior in CANDIDATES:
+        regularize = "workspace" if prior else "none"
+        options = (workspace or WorkspaceOptions()) if prior else None
+        try:
+            with _quiet_calibrations():
+                free = len(build(preset, data).model.parameters.free_names)
+            s, t, r = held_out_scores(functools.partial(build, preset), data, options, solver, folds, bar)
+        except PincalError as exc:
+            scored.append((Candidate(preset, regularize, 0, math.nan, math.nan, None, error=str(exc)), None))
+            continue
+        cand = Candidate(preset, regularize, free, float(np.sqrt(s.mean())), _rms(t), None if r is None else _rms(r))
+        scored.append((cand, s))
+    return scored
+
+
 def choose_preset(
     build: Callable[[str, list[Any]], MeasurementSetup],
     measurements: Any,
@@ -256,19 +285,8 @@ def choose_preset(
         folds: Folds.
     """
     data = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
-    scored: list[tuple[Candidate, np.ndarray | None]] = []
-    for preset, prior in CANDIDATES:
-        regularize = "workspace" if prior else "none"
-        options = (workspace or WorkspaceOptions()) if prior else None
-        try:
-            with _quiet_calibrations():
-                free = len(build(preset, data).model.parameters.free_names)
-            s, t, r = held_out_scores(functools.partial(build, preset), data, options, solver, folds)
-        except PincalError as exc:
-            scored.append((Candidate(preset, regularize, 0, math.nan, math.nan, None, error=str(exc)), None))
-            continue
-        cand = Candidate(preset, regularize, free, float(np.sqrt(s.mean())), _rms(t), None if r is None else _rms(r))
-        scored.append((cand, s))
+    with progress("--preset auto: cross-validation", len(CANDIDATES) * folds, "fit") as bar:
+        scored = _score_candidates(build, data, workspace, solver, folds, bar)
     valid: list[tuple[Candidate, np.ndarray]] = [(c, sc) for c, sc in scored if sc is not None]
     if not valid:
         raise PincalError(f"--preset auto: no candidate model could be fitted ({scored[0][0].error})")

@@ -102,11 +102,28 @@ class _OncePerCommand(logging.Filter):
         return True
 
 
+class _Handler(logging.StreamHandler):
+    """Lines on stderr; above the progress bars while any shows (tqdm.write), so that none is cut."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        from pincal.io.progress import enabled
+
+        if not enabled():
+            super().emit(record)
+            return
+        try:
+            from tqdm import tqdm
+
+            tqdm.write(self.format(record), file=self.stream)
+        except Exception:  # (as logging's own handlers do)
+            self.handleError(record)
+
+
 @contextlib.contextmanager
 def _logging_to_stderr(args: argparse.Namespace) -> Iterator[None]:
     """Print the ``pincal`` logger's records on stderr for one command, then restore it."""
     level = logging.ERROR if args.quiet else logging.DEBUG if args.verbose else logging.INFO
-    handler = logging.StreamHandler(sys.stderr)
+    handler = _Handler(sys.stderr)
     handler.setFormatter(_Formatter("%(message)s"))
     handler.addFilter(_OncePerCommand(level))
     logger = logging.getLogger("pincal")
@@ -211,5 +228,8 @@ def _run(argv: list[str]) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    with _logging_to_stderr(args):
+    from pincal.io.progress import showing
+
+    bars = not args.quiet and (args.progress or sys.stderr.isatty())
+    with _logging_to_stderr(args), showing(bars):
         return COMMANDS[args.command](args)

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
-from pincal.cli.common import add_common, add_robot, formatter, heartbeat, load_cli_robot, positive
+from pincal.cli.common import add_common, add_robot, formatter, load_cli_robot, positive
 from pincal.exceptions import UsageError
 
 if TYPE_CHECKING:
@@ -255,19 +255,18 @@ def run(args: argparse.Namespace) -> int:
     solver, analysis, workspace = _options(args, robot.joint_names)
     inputs = _inputs(args, robot.urdf_path) if _writes_files(args) else []
     t0 = time.perf_counter()
-    with heartbeat("calibrating"):
-        run = run_calibration(
-            measurements,
-            verify,
-            robot=robot,
-            preset=args.preset,
-            base=base,
-            length=args.length or DEFAULT_LENGTH,
-            solver=solver,
-            analysis=analysis,
-            workspace=workspace,
-            allow_outside_limits=args.allow_outside_limits,
-        )
+    run = run_calibration(
+        measurements,
+        verify,
+        robot=robot,
+        preset=args.preset,
+        base=base,
+        length=args.length or DEFAULT_LENGTH,
+        solver=solver,
+        analysis=analysis,
+        workspace=workspace,
+        allow_outside_limits=args.allow_outside_limits,
+    )
     result = run.result
     log.info("      calibrated in %.1f s (solver %.1f s)", time.perf_counter() - t0, result.solver.seconds)
     # the paper's table numbering and values for the paper's protocol only (its preset and base frame)
@@ -310,6 +309,7 @@ def _write_outputs(
     """Render every output asked first, then write them all in one transaction."""
     if not _writes_files(args):
         return  # tables only: no document, and none of the output modules imported
+    from pincal.io.progress import stage
     from pincal.outputs.exporters import EXPORTERS, Context
 
     ctx = Context(run, inputs, paper)
@@ -317,7 +317,9 @@ def _write_outputs(
     for e in EXPORTERS:
         target = getattr(args, e.name)
         if target is not None:
-            for rel, data in e.render(ctx, target).items():
+            with stage(f"writing --{e.name} {target}"):
+                rendered = e.render(ctx, target)
+            for rel, data in rendered.items():
                 files[target / rel if rel else target] = data
     with outputs.transaction():
         for path, data in files.items():

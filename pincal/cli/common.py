@@ -6,8 +6,6 @@ import argparse
 import contextlib
 import logging
 import math
-import threading
-import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -21,22 +19,12 @@ log = logging.getLogger("pincal")
 
 
 @contextlib.contextmanager
-def heartbeat(what: str, every: float = 5.0) -> Iterator[None]:
-    """Log ``still <what> (N s)`` every ``every`` seconds while the block runs: no step is silent for long."""
-    done = threading.Event()
-    t0 = time.perf_counter()
+def heartbeat(what: str) -> Iterator[None]:
+    """A progress bar ``<what>: elapsed`` while the block runs (shown after 2 s, when progress is on)."""
+    from pincal.io.progress import stage
 
-    def beat() -> None:
-        while not done.wait(every):
-            log.info("      still %s (%.0f s)", what, time.perf_counter() - t0)
-
-    thread = threading.Thread(target=beat, name="pincal-heartbeat", daemon=True)
-    thread.start()
-    try:
+    with stage(what):
         yield
-    finally:
-        done.set()
-        thread.join()
 
 
 class Parser(argparse.ArgumentParser):

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pincal.exceptions import DataError, UsageError
+from pincal.io.progress import track
 from pincal.measurement.config import MeasurementConfig
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.configurations import CollisionChecker, ConfigurationSet, draw_configurations, within_limits
@@ -67,7 +68,7 @@ class Validity:
         out: list[str | None] = [None] * q.shape[0]
         inside = within_limits(self.robot, q, 1e-12)
         seen = self.visible(q) if self.visible is not None else np.ones(q.shape[0], dtype=bool)
-        for i in range(q.shape[0]):
+        for i in track(range(q.shape[0]), "design: checking candidates", unit="candidate"):
             if not inside[i]:
                 out[i] = "outside the joint limits"
             elif self.checker is not None and (hit := self.checker.collision(q[i])) is not None:

@@ -8,6 +8,7 @@ import numpy as np
 
 from pincal.design.criteria import CRITERIA, DesignSpace, gains, inverse, objective, search_ridge
 from pincal.exceptions import UsageError
+from pincal.io.progress import track
 
 #: Candidates evaluated exactly per E or G step (the best by a cheap criterion).
 SCREEN = 48
@@ -30,7 +31,7 @@ def _best(name: str, M: np.ndarray, pool: np.ndarray, space: DesignSpace) -> tup
 def _greedy(name: str, space: DesignSpace, k: int, ridge: np.ndarray, allowed: np.ndarray) -> list[int]:
     chosen: list[int] = []
     M = space.base + ridge
-    for _ in range(k):
+    for _ in track(range(k), f"design: greedy choice ({name})", unit="configuration"):
         pool = np.flatnonzero(allowed)
         full = np.linalg.matrix_rank(M - ridge) >= space.p if chosen or space.kept else False
         i, _ = _best(name if full else "D", M, pool, space)
@@ -48,9 +49,9 @@ def _exchange(
     M = space.information(chosen) + ridge
     value = objective(name, M, space)
     history = [value]
-    for _ in range(max_passes):
+    for npass in range(max_passes):
         swapped = False
-        for slot in range(len(chosen)):
+        for slot in track(range(len(chosen)), f"design: exchange pass {npass + 1} ({name})", unit="slot"):
             j = chosen[slot]
             without = M - space.jacobians[j].T @ space.jacobians[j]
             pool = np.flatnonzero(allowed)
@@ -80,7 +81,8 @@ def relaxation(space: DesignSpace, iterations: int = 300, tol: float = 1e-3) -> 
     w = np.full(J.shape[0], 1.0 / J.shape[0])
     bound = float("inf")
     flat = J.reshape(-1, p)
-    for _ in range(iterations):
+    # the bar's total is the cap: the algorithm usually converges earlier and the bar just ends
+    for _ in track(range(iterations), "design: relaxation (D-optimal weights)", unit="iteration"):
         Jw = (J * np.sqrt(w)[:, None, None]).reshape(-1, p)
         inv = inverse(Jw.T @ Jw)
         if inv is None:

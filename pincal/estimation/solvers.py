@@ -50,6 +50,7 @@ import numpy as np
 from pincal.exceptions import UsageError
 from pincal.geometry.linalg import gram
 from pincal.io.display import html_repr, short_repr
+from pincal.io.progress import detail
 
 log = logging.getLogger(__name__)
 
@@ -187,6 +188,7 @@ def levenberg_marquardt(
             trial, evals = _Linear.at(fun, z_new, scale), evals + 1
             rho = (here.F - trial.F) / predicted
         log.debug(_TRACE, it, here.F, trial.F, predicted, rho, mu)
+        detail("iteration %d, cost %.4g", it, here.F)
         if rho > 0:
             small = here.F - trial.F <= ftol * here.F
             here = trial

@@ -28,6 +28,7 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.exceptions import DataError, UsageError
+from pincal.io.progress import progress
 from pincal.io.text import freeze_field, parse_number, read_csv_rows
 from pincal.io.transaction import write_file
 from pincal.model.robot import Robot
@@ -341,14 +342,16 @@ def draw_configurations(
     limit = max_draws if max_draws is not None else 200 * n + 1000
     out: list[np.ndarray] = []
     draws = 0
-    while len(out) < n and draws < limit:
-        batch = robot.random_configuration(rng, margin, size=max(8, 2 * (n - len(out))))
-        for q in batch:
-            draws += 1
-            if checker is None or checker.collision(q) is None:
-                out.append(q)
-                if len(out) == n:
-                    break
+    with progress("drawing configurations free of collisions", n, "config") as bar:
+        while len(out) < n and draws < limit:
+            batch = robot.random_configuration(rng, margin, size=max(8, 2 * (n - len(out))))
+            for q in batch:
+                draws += 1
+                if checker is None or checker.collision(q) is None:
+                    out.append(q)
+                    bar.update(1)
+                    if len(out) == n:
+                        break
     if len(out) < n:
         raise UsageError(
             f"only {len(out)} of {n} configurations free of collisions in {draws} draws inside the joint limits"

@@ -15,6 +15,7 @@ from __future__ import annotations
 import base64
 import html
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -22,6 +23,7 @@ from pincal.calibration.notes import by_owner
 from pincal.calibration.results import CalibrationResult
 from pincal.calibration.selection import PresetChoice
 from pincal.estimation.identifiability import describe_group
+from pincal.io.progress import track
 from pincal.model.paper_data import PAPER_RMS, PAPER_UPDATED
 from pincal.outputs.diagnosis import (
     glossary_section,
@@ -359,19 +361,20 @@ def render_report(
         Relative path -> content, to be written into the report folder.
     """
     sets = spatial_sets(calibration) if calibration is not None else []
-    images = {}
+    plots_of: dict[str, Callable[[], bytes]] = {}
     if sets:
-        images["map"] = plot_error_map(sets)
-        images["joints"] = plot_errors_by_joint(sets)
-    images |= {
-        "errors": plot_errors(result),
-        "histograms": plot_histograms(result),
-        "parameters": plot_parameters(result),
-        "correlation": plot_correlation(result),
-        "spectrum": plot_spectrum(result),
+        plots_of["map"] = lambda: plot_error_map(sets)
+        plots_of["joints"] = lambda: plot_errors_by_joint(sets)
+    plots_of |= {
+        "errors": lambda: plot_errors(result),
+        "histograms": lambda: plot_histograms(result),
+        "parameters": lambda: plot_parameters(result),
+        "correlation": lambda: plot_correlation(result),
+        "spectrum": lambda: plot_spectrum(result),
     }
     if result.workspace_prior is not None:
-        images["excitation"] = plot_excitation(result)
+        plots_of["excitation"] = lambda: plot_excitation(result)
+    images = {key: draw() for key, draw in track(list(plots_of.items()), "report: plots", unit="plot")}
     names = {k: f"{plots}/{k}.png" for k in images}
     files = {names[k]: data for k, data in images.items()}
     md = report_markdown(

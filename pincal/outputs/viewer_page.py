@@ -37,6 +37,7 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.exceptions import RobotFileError, UsageError
+from pincal.io.progress import track
 from pincal.io.transaction import write_file
 from pincal.model.robot import is_xacro, resolve_mesh, urdf_text
 from pincal.outputs.viewer import LEVELS, ViewerScene, exaggerated_model, frame_poses
@@ -70,8 +71,12 @@ class Visual:
     rgba: tuple[float, ...] | None
 
 
-def link_visuals(urdf_path: Path) -> list[Visual]:
-    """Visuals of every link of a URDF (meshes resolved; unresolvable ones skipped, one warning)."""
+def link_visuals(urdf_path: Path, package_path: tuple[Path, ...] = ()) -> list[Visual]:
+    """Visuals of every link of a URDF (meshes resolved on ``package_path``; missing ones skipped).
+
+    A missing file was already named by the robot's loading (one warning, with where it looked):
+    here it is noted at DEBUG; a file of a kind the page cannot draw is a warning.
+    """
     import yourdfpy
 
     source = io.StringIO(urdf_text(urdf_path)) if is_xacro(urdf_path) else str(urdf_path)  # .urdf.xacro robots
@@ -85,7 +90,9 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
         )
     except Exception as exc:
         raise RobotFileError(str(urdf_path), f"yourdfpy could not read it ({exc})") from exc
-    out, missing = [], []
+    out: list[Visual] = []
+    missing: list[str] = []
+    odd: list[str] = []
     materials = {m.name: m for m in urdf.robot.materials}
     for link in urdf.robot.links:
         for v in link.visuals:
@@ -98,10 +105,13 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
             if mat is not None and mat.color is not None:
                 rgba = tuple(float(c) for c in mat.color.rgba)
             if g.mesh is not None:
-                path = resolve_mesh(g.mesh.filename, urdf_path)
+                path = resolve_mesh(g.mesh.filename, urdf_path, package_path)
                 kind = "" if path is None else path.suffix.lower().lstrip(".")
-                if path is None or not path.is_file() or kind not in ("stl", "dae", "obj"):
+                if path is None or not path.is_file():
                     missing.append(g.mesh.filename)
+                    continue
+                if kind not in ("stl", "dae", "obj"):
+                    odd.append(g.mesh.filename)
                     continue
                 scale = np.broadcast_to(g.mesh.scale if g.mesh.scale is not None else 1.0, 3)
                 out.append(Visual(link.name, kind, path, tuple(float(s) for s in scale), origin, rgba))
@@ -113,12 +123,14 @@ def link_visuals(urdf_path: Path) -> list[Visual]:
             elif g.sphere is not None:
                 out.append(Visual(link.name, "sphere", None, (float(g.sphere.radius),), origin, rgba))
     if missing:
+        log.debug("%s: %d visual meshes not found; the page draws the joint skeleton", urdf_path, len(missing))
+    if odd:
         log.warning(
-            "%s: %d visual mesh(es) not found or not displayable (e.g. %s); they are left out of the view "
-            "(the page draws the joints instead)",
+            "%s: %d visual meshes of a kind the viewer cannot draw (e.g. %s; it draws .stl, .dae and .obj); "
+            "they are left out of the view",
             urdf_path,
-            len(missing),
-            missing[0],
+            len(odd),
+            odd[0],
         )
     return out
 
@@ -307,7 +319,7 @@ def page_data(scene: ViewerScene) -> dict:
     tool = robot.frame_id(robot.frame)
     models = [(scene.calibrated, pin.SE3.Identity())] + [exaggerated_model(scene, k) for k in LEVELS]
     motions = _motions(scene)
-    visuals = link_visuals(robot.urdf_path)
+    visuals = link_visuals(robot.urdf_path, robot.package_path)
     frames = sorted({twin.getFrameId(v.link, pin.BODY) for v in visuals if twin.existFrame(v.link, pin.BODY)} | {tool})
     frame_index = {f: i for i, f in enumerate(frames)}
     meshes: dict[str, int] = {}
@@ -331,14 +343,14 @@ def page_data(scene: ViewerScene) -> dict:
             entry.update(primitive=v.kind, size=list(v.size))
         vis.append(entry)
     sets, points, before = [], [], []
-    for s in scene.sets:
+    for s in track(scene.sets, "viewer: pose sets", unit="set"):
         d, p, b = _set_data(scene, s, motions, tool, models[1])
         sets.append(d)
         points.append(p)
         before += b
     for m, base in models[:2]:  # the robot itself, calibrated and nominal, at every pose
         for s in scene.sets:
-            for x in scene.twin_configurations(s.name):
+            for x in track(scene.twin_configurations(s.name), f"viewer: framing {s.name}", unit="pose"):
                 points.append(frame_poses(m, base, x, range(twin.nframes))[:, :3, 3])
     points.append(np.array([g.T_base_glyph[:3, 3] for g in scene.glyphs]).reshape(-1, 3))
     all_points = np.concatenate(points)

@@ -26,6 +26,7 @@ import pinocchio as pin
 
 from pincal.exceptions import UsageError
 from pincal.io.display import html_repr, short_repr
+from pincal.io.progress import stage
 from pincal.io.text import json_text
 from pincal.kinds import registry
 from pincal.kinds.base import Simulation
@@ -164,8 +165,10 @@ def simulate_experiment(
     """
     sim = truth_setup(robot, opts, rng, preset)
     kind = registry.kind(opts.kind)
-    ident = kind.simulate(sim, opts.poses, "c")
-    verify = kind.simulate(sim, opts.verify, "v")
+    with stage(f"simulate: {opts.poses} identification {opts.kind} measurements"):
+        ident = kind.simulate(sim, opts.poses, "c")
+    with stage(f"simulate: {opts.verify} verification {opts.kind} measurements"):
+        verify = kind.simulate(sim, opts.verify, "v")
     ps: ParameterSet = sim.model.parameters
     q_held = sim.draw(opts.verify)
     theta_trk = sim.theta.copy()

@@ -28,6 +28,7 @@ import pinocchio as pin
 
 from pincal.exceptions import ParameterError
 from pincal.geometry.rigid import matrix_to_quat
+from pincal.io.progress import track
 from pincal.io.text import json_text
 from pincal.io.transaction import write_file
 from pincal.measurement.config import MeasurementConfig, config_to_toml, load_config
@@ -165,7 +166,7 @@ def simulate_run(
     data = model_true.createData()
     fid = model_true.getFrameId(robot.frame)
     T_trk_ee, T_trk_ref = [], []
-    for q in robot.expand_many(q_trk):
+    for q in track(robot.expand_many(q_trk), f"simulate {folder.name}: tracker frames", unit="frame"):
         pin.framesForwardKinematics(model_true, data, q)
         T_trk_ee.append(tripod * T_base_ref.inverse() * data.oMf[fid])
         T_trk_ref.append(tripod)
