@@ -145,5 +145,5 @@ def test_every_help_states_its_defaults_and_an_example():
     def flat(name: str) -> str:
         return " ".join(sub.choices[name].format_help().split())
 
-    assert "(default: auto)" in flat("calibrate") and "(default: linear)" in flat("calibrate")
+    assert "(default: auto)" in flat("calibrate") and "auto (default): least squares" in flat("calibrate")
     assert "(default: D)" in flat("design") and "(default: 1)" in flat("import-mocap")

@@ -196,3 +196,45 @@ def test_iso_9283_accuracy_and_repeatability_of_repeated_poses():
     dist = np.linalg.norm(measured[rows] - bary, axis=1)
     assert ap[0].rp == pytest.approx(dist.mean() + 3 * dist.std(ddof=1), rel=1e-12)
     assert ap[0].ap_rotation_after is None
+
+
+def test_verdict_and_worst_poses_name_the_outliers(ur5):
+    """Three poses moved by 5 cm: the headline counts them, the next step names them once.
+
+    The worst-poses table marks them ``outlier``; the verdict section shows the data's excitation ratio.
+    """
+    from test_outliers import _sets
+
+    from pincal.calibration.pipeline import run_calibration
+    from pincal.model.presets import placements_preset
+    from pincal.outputs.report import report_markdown
+
+    _, dirty, verify, moved = _sets(ur5, placements_preset(ur5), (1e-4, 1e-3), 11)
+    run = run_calibration(dirty, verify, robot=ur5, preset="placements")
+    verdict = run.verdict()
+    assert "3 outliers down-weighted (cauchy loss)" in verdict.headline
+    assert not verdict.headline.startswith("CALIBRATION")
+    (step,) = [s for s in verdict.next_steps if "outlier" in s]
+    assert all(f"'{m}'" in step for m in moved)
+    assert not any("flagged poses" in s for s in verdict.next_steps)  # the flagged ones are the outliers
+    md = report_markdown(run.result, {}, False, calibration=run)
+    worst = md.split("## Worst poses")[1].split("\n## ")[0]
+    marked = [line for line in worst.splitlines() if "outlier (" in line]
+    assert sorted(line.split(" | ")[1] for line in marked) == sorted(moved)
+    verdict_md = md.split("## Verdict")[1].split("\n## ")[0]
+    assert "- data: excitation ratio" in verdict_md and "- data: 3 of 60 observations look like outliers" in verdict_md
+
+
+def test_undetermined_data_head_the_verdict(ur5):
+    """Poses bunched around one configuration: the verdict starts CALIBRATION UNDETERMINED, says spread them."""
+    from pincal.calibration.pipeline import run_calibration
+
+    model = CalibrationModel(ur5, make_preset("placements", ur5))
+    rng = np.random.default_rng(5)
+    truth = perturb_parameters(model.parameters, rng, 1e-3, 2e-3)
+    q0 = sample_configurations(model, 1, rng)
+    q = q0 + rng.uniform(-0.005, 0.005, size=(60, q0.shape[1]))
+    poses = simulate_pose_set(model, truth, q, rng, 1e-4, 1e-3)
+    verdict = run_calibration(poses, robot=ur5, preset="placements").verdict()
+    assert verdict.headline.startswith("CALIBRATION UNDETERMINED: ")
+    assert "spread over the workspace" in verdict.next_steps[0]

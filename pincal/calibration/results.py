@@ -25,6 +25,8 @@ from pincal.model.calibration_model import CalibrationModel
 from pincal.model.parameters import ParameterSet, base_values
 
 if TYPE_CHECKING:
+    from pincal.calibration.excitation import Excitation
+    from pincal.calibration.outliers import Outliers
     from pincal.calibration.verdict import Verdict
     from pincal.calibration.workspace_prior import (
         WorkspacePrior,  # (a field's type: the module loads when a prior is asked)
@@ -52,6 +54,10 @@ class CalibrationResult:
         workspace_prior: The workspace prior applied, or None.
         blocks: With a list of measurement blocks (several kinds), each block's RMS in its own
             unit (m or px) before and after; empty for a single pose set.
+        excitation: What the identification data excite (:mod:`pincal.calibration.excitation`),
+            or None (a result read from a JSON without it).
+        outliers: The observations the noise cannot explain and what was done about them
+            (:mod:`pincal.calibration.outliers`), or None.
     """
 
     model: CalibrationModel
@@ -68,6 +74,8 @@ class CalibrationResult:
     released: tuple[str, ...] = field(default=())
     workspace_prior: WorkspacePrior | None = None
     blocks: tuple[BlockStats, ...] = ()
+    excitation: Excitation | None = None
+    outliers: Outliers | None = None
 
     def __post_init__(self) -> None:
         freeze_field(self, "nominal", float)
@@ -113,6 +121,13 @@ class CalibrationResult:
         """
         out = []
         sol = self.solver
+        if self.excitation is not None and self.excitation.undetermined:
+            ex = self.excitation
+            out.append(
+                f"the identification data cannot determine the result: the weakest direction (mostly "
+                f"{', '.join(ex.weakest)}) is excited {ex.ratio:.3g} times less than by an average configuration; "
+                "measure configurations spread over the workspace"
+            )
         if not sol.converged:
             out.append(
                 f"the solver did not converge ({sol.status} after {sol.iterations} iterations): "
@@ -137,7 +152,9 @@ class CalibrationResult:
         """Did it work, where, what next (:mod:`pincal.calibration.verdict`); ``labels``: set -> pose labels."""
         from pincal.calibration.verdict import verdict_of
 
-        return verdict_of(self.identification, self.verification, self.concerns(), labels)
+        return verdict_of(
+            self.identification, self.verification, self.concerns(), labels, self.outliers, self.excitation
+        )
 
     def notes(self) -> list[str]:
         """The calibration's notes, each distinct problem once (:func:`pincal.calibration.notes.grouped_notes`)."""
@@ -176,7 +193,7 @@ class CalibrationResult:
         for i, p in enumerate(self.parameters):
             if not p.free:
                 continue
-            k, unit = (1e3, "mm") if p.unit == "m" else (1e3, "mrad")
+            k, unit = 1e3, {"m": "mm", "rad": "mrad", "rad/Nm": "mrad/Nm", "m/N": "mm/N"}.get(p.unit, p.unit)
             std = self.std.get(p.name)
             cells = (
                 p.name,
@@ -235,6 +252,8 @@ class CalibrationResult:
             "warnings": list(self.warnings),
             "concerns": list(self.concerns()),
             "blocks": [asdict(b) for b in self.blocks],
+            "excitation": None if self.excitation is None else self.excitation.to_dict(),
+            "outliers": None if self.outliers is None else self.outliers.to_dict(),
         }
 
     def std_note(self, name: str) -> str:
@@ -370,6 +389,8 @@ def result_from_dict(doc: dict, model: CalibrationModel) -> CalibrationResult:
         released=tuple(doc["identifiability"].get("released", ())),
         workspace_prior=_prior(doc.get("regularization") or {}),
         blocks=tuple(BlockStats(**b) for b in doc.get("blocks", ())),
+        excitation=_excitation(doc.get("excitation")),
+        outliers=_outliers(doc.get("outliers")),
     )
 
 
@@ -453,3 +474,19 @@ def _prior(d: dict) -> WorkspacePrior | None:
 
 def _finite(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _excitation(data: object) -> Excitation | None:
+    if not isinstance(data, dict):
+        return None
+    from pincal.calibration.excitation import Excitation
+
+    return Excitation.from_dict(data)
+
+
+def _outliers(data: object) -> Outliers | None:
+    if not isinstance(data, dict):
+        return None
+    from pincal.calibration.outliers import Outliers
+
+    return Outliers.from_dict(data)

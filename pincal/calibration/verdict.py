@@ -12,10 +12,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pincal.kinds.errors import ErrorStats
+
+if TYPE_CHECKING:
+    from pincal.calibration.excitation import Excitation
+    from pincal.calibration.outliers import Outliers
 
 #: A pose whose calibrated error exceeds this many times its set's RMS is flagged.
 FLAG_FACTOR = 2.5
@@ -57,6 +62,9 @@ class Verdict:
         flagged: The poses whose calibrated error stands out (both sets).
         concerns: Why it may not have helped (:meth:`CalibrationResult.concerns`).
         next_steps: What to do next, for people.
+        outliers: Labels of the observations the outlier check found (worst first).
+        robust: The loss they were down-weighted with (``cauchy``), or None (kept in the fit).
+        undetermined: Whether the identification data cannot determine the result (excitation).
     """
 
     set: str
@@ -69,6 +77,9 @@ class Verdict:
     flagged: tuple[Flagged, ...]
     concerns: tuple[str, ...]
     next_steps: tuple[str, ...]
+    outliers: tuple[str, ...] = ()
+    robust: str | None = None
+    undetermined: bool = False
 
     @property
     def gain(self) -> float:
@@ -91,8 +102,14 @@ class Verdict:
             )
         n = len(self.flagged)
         text += f"; {n} pose{'' if n == 1 else 's'} flagged" if n else "; no pose flagged"
+        if self.outliers:
+            k = len(self.outliers)
+            done = f"down-weighted ({self.robust} loss)" if self.robust else "kept in the fit"
+            text += f", {k} outlier{'' if k == 1 else 's'} {done}"
         if self.set == "identification":
             text += " (fitted poses only: give --verify poses for an honest figure)"
+        if self.undetermined:
+            return "CALIBRATION UNDETERMINED: " + text
         return ("CALIBRATION DID NOT HELP: " if not self.helped else "") + text
 
     def summary(self) -> str:
@@ -134,6 +151,8 @@ def verdict_of(
     verification: tuple[ErrorStats, ErrorStats] | None,
     concerns: Sequence[str] = (),
     labels: Mapping[str, Sequence[str]] | None = None,
+    outliers: Outliers | None = None,
+    excitation: Excitation | None = None,
 ) -> Verdict:
     """The verdict of a calibration's errors (see the module docstring).
 
@@ -142,6 +161,8 @@ def verdict_of(
         verification: The same on the verification poses, or None.
         concerns: Why it may not have helped.
         labels: Set name -> pose labels (for the flagged poses).
+        outliers: What the outlier check found, or None.
+        excitation: What the identification data excite, or None.
     """
     labels = labels or {}
     name, (before, after) = (
@@ -150,13 +171,26 @@ def verdict_of(
     flagged = flagged_poses("identification", identification[1], labels.get("identification", ()))
     if verification is not None:
         flagged += flagged_poses("verification", verification[1], labels.get("verification", ()))
+    found = outliers.found if outliers is not None else ()
+    undetermined = excitation is not None and excitation.undetermined
+    outlying = {(o.block, o.index) for o in found}
     steps = []
+    if undetermined:
+        steps.append(
+            "measure configurations spread over the workspace (pincal design chooses them) and calibrate again"
+        )
     if concerns:
         steps.append("do not use this model: try another preset (--preset auto), more poses or other data")
     if verification is None:
         steps.append("measure a few poses the calibration does not see and score them with --verify")
-    if flagged:
-        shown = ", ".join(f"{f.set} {f.label}" for f in flagged[:4]) + (" ..." if len(flagged) > 4 else "")
+    if found:
+        shown = ", ".join(o.label for o in found[:4]) + (" ..." if len(found) > 4 else "")
+        done = f"the {outliers.robust} loss down-weighted them" if outliers and outliers.robust else "kept in the fit"
+        steps.append(f"check the outliers ({shown}; {done}): re-measure them, or drop them if they were mis-measured")
+    # identification poses that are outliers are named once, with the outliers
+    others = [f for f in flagged if not (f.set == "identification" and ("poses", f.index) in outlying)]
+    if others:
+        shown = ", ".join(f"{f.set} {f.label}" for f in others[:4]) + (" ..." if len(others) > 4 else "")
         steps.append(f"check the flagged poses ({shown}): re-measure them, or drop them if they were mis-measured")
     if not concerns:
         steps.append("use it: --urdf OUT.urdf or --delta OUT.yaml; see where the errors were: pincal view RESULT.json")
@@ -171,6 +205,9 @@ def verdict_of(
         flagged=tuple(flagged),
         concerns=tuple(concerns),
         next_steps=tuple(steps),
+        outliers=tuple(o.label for o in found),
+        robust=outliers.robust if outliers is not None and found else None,
+        undetermined=undetermined,
     )
 
 

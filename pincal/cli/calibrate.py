@@ -97,9 +97,10 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--loss",
-        default="linear",
-        choices=("linear", "huber", "soft_l1", "cauchy"),
-        help="robust loss against outlier poses (huber, soft_l1, cauchy: solved by trf); linear: plain least squares",
+        default="auto",
+        choices=("auto", "linear", "huber", "soft_l1", "cauchy"),
+        help="auto (default): least squares, solved again with the Cauchy loss when outliers are found; "
+        "linear: plain least squares; huber, soft_l1, cauchy: that robust loss (trf) at --f-scale",
     )
     p.add_argument("--f-scale", type=positive, default=1e-3, help="robust loss scale [m], > 0")
     p.add_argument(
@@ -276,8 +277,10 @@ def run(args: argparse.Namespace) -> int:
         _print_tables(run, paper, args, console)
     _write_outputs(args, run, paper, outputs, inputs)
     concerns = result.concerns()
-    for text in concerns:  # (shown with --quiet too: the verdict is part of the summary)
-        log.warning("CALIBRATION DID NOT HELP: %s", text, extra={"always": True})
+    undetermined = result.excitation is not None and result.excitation.undetermined
+    for k, text in enumerate(concerns):  # (the undetermined data come first; shown with --quiet too)
+        headline = "CALIBRATION UNDETERMINED" if undetermined and k == 0 else "CALIBRATION DID NOT HELP"
+        log.warning("%s: %s", headline, text, extra={"always": True})
     if args.quiet:
         print(run.verdict().summary(), file=console)
     return 3 if concerns and args.check else 0

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from pincal.calibration.excitation import UNDETERMINED_RATIO
 from pincal.calibration.iso9283 import pose_accuracy
 from pincal.calibration.results import CalibrationResult
 from pincal.calibration.verdict import FLAG_FACTOR, Verdict
@@ -23,6 +24,7 @@ from pincal.kinds.errors import ErrorStats
 from pincal.model.parameters import BASE_NAMES, Kind
 
 if TYPE_CHECKING:
+    from pincal.calibration.outliers import Outliers
     from pincal.calibration.pipeline import Calibration
 
 #: Rows of the worst-poses table.
@@ -80,15 +82,39 @@ def spatial_sets(calibration: Calibration) -> list[SpatialSet]:
     return out
 
 
-def verdict_section(verdict: Verdict, viewer: str | None, view_command: str | None) -> list[str]:
-    """The headline, the next steps and where to look in 3-D."""
+def verdict_section(
+    verdict: Verdict, viewer: str | None, view_command: str | None, result: CalibrationResult | None = None
+) -> list[str]:
+    """The headline, what the data could answer (excitation, outliers), the next steps and where to look in 3-D."""
     lines = ["", "## Verdict", "", f"**{verdict.headline}**", ""]
+    lines += [f"- concern: {c}" for c in verdict.concerns]
+    lines += [f"- data: {d}" for d in data_notes(result)] if result is not None else []
     lines += [f"- next: {s}" for s in verdict.next_steps]
     if viewer:
         lines += ["", f"[Open the 3-D view of the errors]({viewer}) (the page beside this report, offline)."]
     elif view_command:
         lines += ["", f"3-D view of the errors, pose by pose: `{view_command}`."]
     return lines
+
+
+def data_notes(result: CalibrationResult) -> list[str]:
+    """What the identification data could answer: their excitation and the outliers found (one line each)."""
+    out = []
+    ex = result.excitation
+    if ex is not None:
+        out += [f"joint {j} never moves in the identification data (span {s:.2g})" for j, s in ex.still]
+        if np.isfinite(ex.ratio):
+            what = "the data cannot determine the result" if ex.undetermined else "well enough excited"
+            out.append(
+                f"excitation ratio {ex.ratio:.3g} ({what}; well-spread data: 2-30, undetermined above "
+                f"{UNDETERMINED_RATIO:,.0f}): the weakest direction is mostly {', '.join(ex.weakest[:4])}"
+                + ("; a nominal-tolerance prior held it" if ex.tolerance is not None else "")
+            )
+    o = result.outliers
+    if o is not None:
+        note = o.note()
+        out.append(note if note is not None else f"no outlier among the {o.observations} observations")
+    return out
 
 
 def steps_section(result: CalibrationResult, calibration: Calibration | None, choice_label: str | None) -> list[str]:
@@ -152,8 +178,14 @@ def outside_range(sets: list[SpatialSet], s: SpatialSet, i: int) -> list[str]:
     return out
 
 
-def worst_section(sets: list[SpatialSet], images: dict[str, str]) -> list[str]:
-    """The poses with the largest calibrated error, both sets together, and where they are."""
+def worst_section(sets: list[SpatialSet], images: dict[str, str], outliers: Outliers | None = None) -> list[str]:
+    """The poses with the largest calibrated error, both sets together, and where they are.
+
+    An identification pose the outlier check found is marked ``outlier`` with its size in robust
+    standard deviations (``sigma``).
+    """
+    # the identification pose set's block is named "poses" (pincal.kinds.pose_block)
+    outlying = {o.index: o.ratio for o in (outliers.found if outliers is not None else ()) if o.block == "poses"}
     rows = []
     for s in sets:
         before, after = s.errors
@@ -167,6 +199,7 @@ def worst_section(sets: list[SpatialSet], images: dict[str, str]) -> list[str]:
         "",
         f"The {min(WORST, len(rows))} poses with the largest position error after calibration; *flagged*: more "
         f"than {FLAG_FACTOR:g} times its set's RMS (rare for measurement noise alone: re-measure or drop them); "
+        "*outlier*: an identification pose the noise cannot explain, down-weighted by --loss auto; "
         "*outside*: joints beyond the range the identification poses cover (the model extrapolates there: measure "
         "identification poses there too).",
         "",
@@ -180,6 +213,8 @@ def worst_section(sets: list[SpatialSet], images: dict[str, str]) -> list[str]:
         flag = []
         if after.rms_translation > 0 and t > FLAG_FACTOR * after.rms_translation:
             flag.append("position")
+        if s.name == "identification" and i in outlying:
+            flag.append(f"outlier ({outlying[i]:.0f} sigma)")
         cells = [s.name, s.labels[i], f"{t * 1e3:.3f}", f"{before.translation[i] * 1e3:.3f}"]
         if rot:
             if after.rotation is not None and before.rotation is not None:
@@ -266,6 +301,11 @@ GLOSSARY = (
         "shrinks such directions",
     ),
     ("flagged pose", f"a pose whose calibrated error is more than {FLAG_FACTOR:g} times its set's RMS"),
+    (
+        "outlier",
+        "an observation whose residual the noise cannot explain (more than ten robust standard deviations and "
+        "beyond the chi-square quantile of its rows): a mis-measurement; --loss auto down-weights it (Cauchy loss)",
+    ),
     ("AP, RP", "ISO 9283 pose accuracy (model vs barycentre of repeated measurements) and repeatability"),
 )
 

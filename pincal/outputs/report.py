@@ -234,13 +234,13 @@ def report_markdown(
     sets = spatial_sets(calibration) if calibration is not None else []
     labels = calibration.labels() if calibration is not None else None
     lines = _header(result, extra)
-    lines += verdict_section(result.verdict(labels), viewer, _view_command(document))
+    lines += verdict_section(result.verdict(labels), viewer, _view_command(document), result)
     label = (
         None if choice is None else choice.chosen + (" + workspace prior" if choice.regularize == "workspace" else "")
     )
     lines += steps_section(result, calibration, None if label is None else f"{label} (chosen by cross-validation)")
     if sets:
-        lines += worst_section(sets, images)
+        lines += worst_section(sets, images, result.outliers)
     lines += _rms_sections(result, paper) + _errors_section(result)
     if sets:
         lines += iso_section(sets)
