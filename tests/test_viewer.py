@@ -446,7 +446,7 @@ def test_page_loads_offline_silently_with_title_and_legend(name, pages, chromium
     text = chromium.eval("document.getElementById('pc-panel').innerText")
     for words in ("RMS error before → after", "calibrated robot (after)", "nominal ghost (before)"):
         assert words in text, words
-    for words in ("error after", "error before", "|error| [mm]", "×1000"):
+    for words in ("error after", "error before", "|error| after [mm]", "|error| before [mm]", "×1000"):
         assert words in text, words
     assert ("measured point" if name == "tiago" else "measured frame") in text
 
@@ -458,22 +458,27 @@ def _levels(chromium, k: int) -> None:
 
 @browser_test
 def test_exaggeration_changes_the_image_and_is_exact(pages, chromium, linkage_cal):
-    """Switching x1 -> x100 changes the image; what the page draws at k is exact.
+    """Switching x1 -> x10 changes the image; what the page draws at any k up to its limit is exact.
 
     The ghost's frames are the exaggerated model's (Python FK) and the measured frame is drawn at
-    p_pred + k (p_meas - p_pred), R_pred exp(k log(R_pred^T R_meas)), to 1e-9 m.
+    p_pred + k (p_meas - p_pred), R_pred exp(k log(R_pred^T R_meas)), to 1e-9 m, at the levels'
+    buttons and at a k between them (the continuous slider).
     """
     scene = _scene(linkage_cal)
+    k_max = page_data(scene)["k_max"]
     chromium.open(_page(pages, "linkage"))
     _levels(chromium, 1)
     one = chromium.screenshot()
-    _levels(chromium, 100)
-    hundred = chromium.screenshot()
-    assert _changed(one, hundred) > 2000, "the image did not change with the exaggeration"
+    _levels(chromium, 10)
+    ten = chromium.screenshot()
+    assert _changed(one, ten) > 2000, "the image did not change with the exaggeration"
     x = scene.twin_configurations("identification")[0]
     tool = scene.robot.frame_id(scene.robot.frame)
-    for k in (1, 100, 1000):
-        _levels(chromium, k)
+    for k in (1, 10, 3.7, k_max):
+        if k in LEVELS:
+            _levels(chromium, k)
+        else:
+            chromium.eval(f"pincal.setLevel({k!r})")
         m, base = exaggerated_model(scene, k)
         for name in ("link2", "link4", "ee"):
             f = scene.calibrated.getFrameId(name, pin.BODY)
@@ -528,7 +533,7 @@ def _changed(a: np.ndarray, b: np.ndarray) -> int:
 def test_layer_toggles_hide_their_layer(pages, chromium):
     """Unticking a layer (ghost, errors, a set) changes the image; ticking it again restores it."""
     chromium.open(_page(pages, "linkage"))
-    _levels(chromium, 100)
+    _levels(chromium, 10)
     full = chromium.screenshot()
     for selector in ('[data-layer="ghost"]', '[data-layer="after"]', '[data-set="verification"]'):
         chromium.click(selector)
@@ -623,3 +628,133 @@ def test_view_serves_on_loopback(demo):
             proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+# -- many poses: filters, order, scales, emphasis, continuous exaggeration, units ------------------------
+
+
+def test_skeleton_whenever_meshes_are_missing(ur5, ur5_cal, tmp_path):
+    """A URDF whose package:// meshes are not found gets the joint skeleton; --package-path finds them again."""
+    from pincal.model.robot import load_robot
+
+    result, ident, _ = ur5_cal
+    copy = tmp_path / "ur5.urdf"
+    copy.write_text(ur5.urdf_path.read_text())  # outside its package: package://example-robot-data/... is lost
+    share = ur5.urdf_path.parents[3]  # the folder holding the package example-robot-data
+    for package_path, skeleton in (((), True), ((share,), False)):
+        robot = load_robot(copy, frame=ur5.frame, package_path=package_path)
+        model = CalibrationModel(robot, make_preset("placements", robot))
+        scene = ViewerScene.from_model(model, result.nominal, result.values, {"identification": ident})
+        data = page_data(scene)
+        assert data["skeleton"] is skeleton and (data["missing_meshes"] > 0) is skeleton
+        assert (len(data["meshes"]) > 0) is not skeleton
+
+
+def test_ghost_limit_keeps_it_on_screen(ur5_cal):
+    """The exaggeration's limit keeps every ghost joint near the camera's centre; the next step does not."""
+    from pincal.outputs.viewer_page import _K_GRID, ON_SCREEN
+
+    scene = _scene(ur5_cal)
+    data = page_data(scene)
+    k = data["k_max"]
+    assert 1 <= k <= LEVELS[-1] and data["default_level"] <= k
+    camera = data["camera"]
+    x = np.concatenate([scene.twin_configurations(s.name) for s in scene.sets])
+    twin = scene.calibrated
+
+    sampled = x[np.linspace(0, len(x) - 1, min(24, len(x))).astype(int)]  # (the page samples 24)
+
+    def joints(m, base):
+        g = m.createData()
+        out = []
+        for q in sampled:
+            pin.forwardKinematics(m, g, q)
+            out += [(base * g.oMi[j]).translation for j in range(1, twin.njoints)]
+        return np.array(out)
+
+    floor = min(0.0, joints(twin, pin.SE3.Identity())[:, 2].min()) - 0.05 * camera["radius"]
+
+    def on_screen(k):  # near the camera's centre and not through the floor (a UR5 stands on it)
+        g = joints(*exaggerated_model(scene, k))
+        return (
+            np.linalg.norm(g - camera["centre"], axis=1).max() <= ON_SCREEN * camera["radius"]
+            and g[:, 2].min() >= floor
+        )
+
+    assert on_screen(k)
+    assert k < LEVELS[-1], "a ghost 2 mm off at x1000 leaves the screen: the limit must bind here"
+    nxt = float(_K_GRID[np.searchsorted(_K_GRID, k * (1 + 1e-9))])
+    assert not on_screen(nxt)  # the limit is where the ghost leaves
+
+
+def _colour(mm: float, top: float) -> np.ndarray:
+    """The page's colour of an error (viewer.js colourOf), as RGB 0-255."""
+    from pincal.outputs.viewer_page import COLOUR_SCALE
+
+    stops = np.array([[int(c[i : i + 2], 16) for i in (1, 3, 5)] for c in COLOUR_SCALE], dtype=float)
+    x = max(0.0, min(1.0, mm / top)) * (len(stops) - 1)
+    i = min(int(x), len(stops) - 2)
+    return stops[i] + (stops[i + 1] - stops[i]) * (x - i)
+
+
+@browser_test
+def test_controls_for_many_poses(pages, chromium, ur5_cal):
+    """The controls a calibration engineer needs for many poses, in Chromium.
+
+    meshcat's own "Open Controls" is hidden; "worst 10" shows the ten largest errors after; the
+    order "by error after" steps worst first; after- and before-tubes have their own colour scales;
+    the camera turns to the current pose; the exaggeration is continuous and stops at the page's
+    limit; every readout has its unit.
+    """
+    data = page_data(_scene(ur5_cal))
+    ident = data["sets"][0]
+    after = np.array(ident["errors"]["after_mm"])
+    worst = np.argsort(-after, kind="stable")
+    chromium.open(_page(pages, "ur5"))
+    assert chromium.eval("[...document.querySelectorAll('.dg')].every((e) => e.offsetParent === null)")
+    assert chromium.eval("getComputedStyle(pincal.viewer.gui.domElement).display") == "none"
+
+    def choose(select, value):
+        chromium.eval(
+            f"(() => {{ const s = document.getElementById({json.dumps(select)}); s.value = {json.dumps(value)};"
+            " s.dispatchEvent(new Event('change')); })()"
+        )
+
+    choose("pc-order", "after")
+    assert chromium.eval("pincal.state().pose") == worst[0]
+    chromium.click("#pc-next")
+    assert chromium.eval("pincal.state().pose") == worst[1]
+    choose("pc-show", "10")
+    shown = chromium.eval("pincal.shownPoses()")
+    assert sorted(shown[0]) == sorted(worst[:10].tolist())  # the worst 10 of each set
+    worst_v = np.argsort(-np.array(data["sets"][1]["errors"]["after_mm"]), kind="stable")
+    assert sorted(shown[1]) == sorted(worst_v[:10].tolist())
+    choose("pc-show", "current")
+    assert chromium.eval("pincal.shownPoses()") == [[int(worst[1])], []]
+    choose("pc-show", "all")
+    assert len(chromium.eval("pincal.shownPoses()")[0]) == len(after)
+    # one colour scale each: the worst after-error is at the top of its scale, not a pale blue
+    for key in ("after", "before"):
+        errors = np.array(ident["errors"][f"{key}_mm"])
+        for i in (int(np.argmax(errors)), int(np.argmin(errors))):
+            hexa = chromium.eval(f"pincal.colour(0, {i}, {json.dumps(key)})")
+            rgb = np.array([int(hexa[k : k + 2], 16) for k in (1, 3, 5)], dtype=float)
+            assert np.abs(rgb - _colour(errors[i], data["scales_mm"][key])).max() <= 1.5, (key, i)
+    # the camera follows the current pose's measured frame (three.js: (x, z, -y) of the scene)
+    p = np.array(chromium.eval("pincal.measurement(0, pincal.state().pose)")).reshape(4, 4)[:3, 3]
+    assert_close(chromium.eval("pincal.cameraTarget()"), [p[0], p[2], -p[1]], atol=1e-9, what="camera target")
+    # continuous exaggeration, clamped to the on-screen limit
+    chromium.eval(
+        "(() => { const k = document.getElementById('pc-k'); k.value = '0.6'; k.dispatchEvent(new Event('input')); })()"
+    )
+    assert chromium.eval("pincal.state().level") == pytest.approx(10**0.6, rel=1e-9)  # (log scale)
+    assert "×4.0" in chromium.eval("document.getElementById('pc-k-value').innerText")
+    chromium.eval("pincal.setLevel(1e6)")
+    assert chromium.eval("pincal.state().level") == pytest.approx(data["k_max"])
+    disabled = chromium.eval("[...document.querySelectorAll('#pc-levels button')].filter((b) => b.disabled).length")
+    assert disabled == sum(k > data["k_max"] * (1 + 1e-9) for k in data["levels"])
+    readout = chromium.eval("document.getElementById('pc-readout').innerText")
+    assert "|Δp| [mm]" in readout and "Δx [mm]" in readout and "|Δθ| [mrad]" in readout
+    assert f"{ident['joint_names'][0]} " in readout and " °" in readout
+    assert f"2 of {len(after)} by the error after (1: the worst)" in readout
+    assert chromium.messages() == []

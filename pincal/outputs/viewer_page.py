@@ -5,10 +5,11 @@ the scene as one JSON document and ``viewer_assets/viewer.js``, which builds the
 objects and runs the controls. What goes into the JSON:
 
 * per twin joint its parent, the kind of its motion (a rotation or translation along a fixed
-  axis, else a full transform per pose) and its placement for k = 0 (calibrated) and each
-  exaggeration level; per shown frame the same; per level the ghost's base pose. The page
-  composes ``T_0_j = T_0_parent * M_j(k) * X_j(q)`` itself, so that the page grows with
-  ``joints x levels``, not ``poses x links x levels``;
+  axis, else a full transform per pose), its calibrated placement and the twist
+  ``log6(M_cal^-1 M_nom)`` of its deviation; per shown frame the same; the ghost base's twist.
+  The page composes ``M_j(k) = M_cal exp6(k twist)`` for any exaggeration k (a continuous
+  slider, up to :func:`on_screen_limit`) and ``T_0_j = T_0_parent * M_j(k) * X_j(q)`` itself,
+  so that the page grows with ``joints``, not ``poses x links x levels``;
 * per set and pose the joint motions, the measured frame in scene coordinates and the errors
   (DESIGN's metrics: ``|p_meas - p_pred|`` [mm], ``|log3(R_pred^T R_meas)|`` [mrad]);
 * every mesh file once, as base64 little-endian float32 vertices and uint16/uint32 triangle
@@ -71,8 +72,8 @@ class Visual:
     rgba: tuple[float, ...] | None
 
 
-def link_visuals(urdf_path: Path, package_path: tuple[Path, ...] = ()) -> list[Visual]:
-    """Visuals of every link of a URDF (meshes resolved on ``package_path``; missing ones skipped).
+def link_visuals(urdf_path: Path, package_path: tuple[Path, ...] = ()) -> tuple[list[Visual], int]:
+    """Visuals of every link of a URDF (meshes resolved on ``package_path``) and how many meshes are missing.
 
     A missing file was already named by the robot's loading (one warning, with where it looked):
     here it is noted at DEBUG; a file of a kind the page cannot draw is a warning.
@@ -132,7 +133,7 @@ def link_visuals(urdf_path: Path, package_path: tuple[Path, ...] = ()) -> list[V
             len(odd),
             odd[0],
         )
-    return out
+    return out, len(missing) + len(odd)
 
 
 def _hex(rgb) -> str:
@@ -241,12 +242,14 @@ def _set_data(scene: ViewerScene, s, motions, tool: int, ghost1) -> tuple[dict, 
     names = robot.joint_names if s.joint_names is None else s.joint_names
     prismatic = [robot.model.joints[robot.model.getJointId(n)].shortname().startswith("JointModelP") for n in names]
     q_shown = s.q * np.where(prismatic, 1e3, 180.0 / math.pi)  # mm and degrees
+    units = ["mm" if p else "°" for p in prismatic]
     d: dict = {
         "name": s.name,
         "labels": list(s.labels),
         "motions": [_motion_values(scene, motions, x) for x in q_twin],
         "q": np.round(q_shown, 4).tolist(),
         "joint_names": list(names),
+        "q_units": units,
         "measured": None,
     }
     points = [pred[:, :3, 3], pred_nom[:, :3, 3]]
@@ -313,13 +316,60 @@ def _nice(x: float) -> float:
     return next(m * e for m in (1, 2, 2.5, 5, 10) if m * e >= x * (1 - 1e-12))
 
 
+def _twist(M_cal: pin.SE3, M_nom: pin.SE3) -> list[float]:
+    """``log6(M_cal^-1 M_nom)`` as ``[v, w]`` (Pinocchio's order): the deviation the page scales by k."""
+    return [float(x) for x in pin.log6(M_cal.actInv(M_nom)).vector]
+
+
+#: How far from the camera's centre a ghost joint may go [camera radii] (:func:`on_screen_limit`).
+ON_SCREEN = 1.25
+
+#: Exaggerations tried for the on-screen limit (log-spaced, the page's slider range).
+_K_GRID = np.geomspace(1.0, float(LEVELS[-1]), 61)
+
+
+def on_screen_limit(scene: ViewerScene, camera: dict, samples: int = 24) -> float:
+    """The largest exaggeration k that keeps the ghost on screen, at least 1.
+
+    On screen: at every sampled pose each joint of the ghost stays within :data:`ON_SCREEN` radii of
+    the centre the camera frames at load (``camera``: centre and radius, in page coordinates; the
+    camera shows 1.05 radii in the narrower direction, more in the wider), and (a robot standing on
+    the floor, no ``view``) none goes more than 0.05 radii below the lowest of the calibrated
+    robot and the floor.
+    """
+    twin, radius = scene.calibrated, camera["radius"]
+    centre = np.asarray(camera["centre"])
+    view = np.eye(4) if scene.view is None else np.asarray(scene.view)
+    q = np.concatenate([scene.twin_configurations(s.name) for s in scene.sets])
+    q = q[np.linspace(0, len(q) - 1, min(samples, len(q))).astype(int)]
+    data = twin.createData()
+
+    def joints(model: pin.Model, base: pin.SE3, x: np.ndarray) -> np.ndarray:
+        d = data if model is twin else model.createData()
+        pin.forwardKinematics(model, d, x)
+        return np.array([(base * d.oMi[j]).translation for j in range(1, model.njoints)])
+
+    cal = [joints(twin, pin.SE3.Identity(), x) for x in q]
+    floor = min(0.0, min(float(c[:, 2].min()) for c in cal)) - 0.05 * radius
+    best = 1.0
+    for k in _K_GRID:
+        model, base = exaggerated_model(scene, float(k))
+        for x in q:
+            g = joints(model, base, x)
+            out = np.max(np.linalg.norm(g @ view[:3, :3].T + view[:3, 3] - centre, axis=1)) > ON_SCREEN * radius
+            if out or (scene.view is None and g[:, 2].min() < floor):
+                return best
+        best = float(k)
+    return best
+
+
 def page_data(scene: ViewerScene) -> dict:
     """The JSON document the page's script reads (see the module docstring)."""
     robot, twin = scene.robot, scene.calibrated
     tool = robot.frame_id(robot.frame)
-    models = [(scene.calibrated, pin.SE3.Identity())] + [exaggerated_model(scene, k) for k in LEVELS]
+    models = [(scene.calibrated, pin.SE3.Identity()), exaggerated_model(scene, 1.0)]
     motions = _motions(scene)
-    visuals = link_visuals(robot.urdf_path, robot.package_path)
+    visuals, missing = link_visuals(robot.urdf_path, robot.package_path)
     frames = sorted({twin.getFrameId(v.link, pin.BODY) for v in visuals if twin.existFrame(v.link, pin.BODY)} | {tool})
     frame_index = {f: i for i, f in enumerate(frames)}
     meshes: dict[str, int] = {}
@@ -363,32 +413,45 @@ def page_data(scene: ViewerScene) -> dict:
                 p_cal = frame_poses(twin, pin.SE3.Identity(), x, [tool])[0, :3, 3]
                 before.append(float(np.linalg.norm(p_nom - p_cal)))
     rms = float(np.sqrt(np.mean(np.square(before)))) if before else 0.0
-    default = next((k for k in reversed(LEVELS) if k * rms <= 0.25 * camera["radius"]), LEVELS[0])
-    errors = [e for d in sets if d.get("errors") for k in ("before_mm", "after_mm") for e in d["errors"][k]]
+    k_max = on_screen_limit(scene, camera)
+    default = next((k for k in reversed(LEVELS) if k * rms <= 0.25 * camera["radius"] and k <= k_max), LEVELS[0])
+    scales = {}
+    for key in ("before", "after"):
+        errors = [e for d in sets if d.get("errors") for e in d["errors"][f"{key}_mm"]]
+        scales[key] = _nice(max(errors)) if errors else 1.0
+    nom = scene.nominal
     return {
         "title": scene.title,
         "levels": list(LEVELS),
         "default_level": default,
+        "k_max": k_max,
+        # more than 100 poses in a set: its worst 50 at first (all of them would be a hairball)
+        "default_show": "all" if max(len(s.q) for s in scene.sets) <= 100 else "50",
         "view": None if scene.view is None else _m12(scene.view),
         "camera": camera,
         "joints": motions,
-        "placements": [[_m12(m.jointPlacements[j]) for j in range(1, twin.njoints)] for m, _ in models],
-        "bases": [_m12(base) for _, base in models],
+        # the ghost at any k: M_cal * exp6(k * twist), twist = log6(M_cal^-1 M_nom) (viewer.exaggerate)
+        "placements": [_m12(twin.jointPlacements[j]) for j in range(1, twin.njoints)],
+        "twists": [_twist(twin.jointPlacements[j], nom.jointPlacements[j]) for j in range(1, twin.njoints)],
+        "base_twist": _twist(pin.SE3.Identity(), scene.T_ghost),
         "frames": [
             {
                 "name": twin.frames[f].name,
                 "parent": int(twin.frames[f].parentJoint),
-                "placements": [_m12(m.frames[f].placement) for m, _ in models],
+                "placement": _m12(twin.frames[f].placement),
+                "twist": _twist(twin.frames[f].placement, nom.frames[f].placement),
             }
             for f in frames
         ],
         "tool": frame_index[tool],
         "meshes": mesh_data,
         "visuals": vis,
-        "skeleton": len({v["frame"] for v in vis}) < max(1, (twin.njoints - 1)) / 2,
+        # the joint chain is drawn whenever a mesh is missing (a cloud of primitives says nothing)
+        "skeleton": missing > 0 or len({v["frame"] for v in vis}) < max(1, (twin.njoints - 1)) / 2,
+        "missing_meshes": missing,
         "sets": sets,
         "glyphs": [{"kind": g.kind, "T": _m12(g.T_base_glyph), "size": g.size, "label": g.label} for g in scene.glyphs],
-        "scale_mm": _nice(max(errors)) if errors else 1.0,
+        "scales_mm": scales,
         "colours": COLOURS,
         "colour_scale": list(COLOUR_SCALE),
     }
@@ -433,14 +496,16 @@ def _legend(data: dict) -> str:
         f'<li><label><input type="checkbox" data-layer="{e(k)}" checked>{sw} {e(t)}</label></li>' for k, sw, t in rows
     )
     scale = ""
-    if kinds:
+    if kinds:  # one scale each: the after-errors are often ten times smaller than the before-errors
         stops = ", ".join(data["colour_scale"])
-        top = data["scale_mm"]
-        scale = (
-            '<div class="scale"><div class="scale-title">|error| [mm] (true size; colour of the tubes)</div>'
-            f'<div class="bar" style="background:linear-gradient(to right, {stops})"></div>'
-            f'<div class="ticks"><span>0</span><span>{top / 2:g}</span><span>{top:g}</span></div></div>'
-        )
+        for key in ("after", "before"):
+            top = data["scales_mm"][key]
+            scale += (
+                f'<div class="scale" id="pc-scale-{key}"><div class="scale-title">|error| {key} [mm] '
+                f'(colour of the {key}-tubes)</div><div class="bar" style="background:linear-gradient(to right, '
+                f'{stops})"></div><div class="ticks"><span>0</span><span>{top / 2:g}</span><span>{top:g}</span>'
+                "</div></div>"
+            )
     return f'<ul id="pc-legend" class="legend">{items}</ul>{scale}'
 
 
@@ -466,10 +531,13 @@ def viewer_html(scene: ViewerScene) -> str:
     data = page_data(scene)
     e = html.escape
     notes = "".join(f"<p class='note'>{e(n)}</p>" for n in scene.notes)
-    levels = "".join(
-        f'<button type="button" data-level="{k}"{" class=active" if k == data["default_level"] else ""}>×{k}</button>'
-        for k in data["levels"]
-    )
+
+    def level(k: int) -> str:
+        active = " class=active" if k == data["default_level"] else ""
+        off = " disabled title='the ghost would leave the screen'" if k > data["k_max"] * (1 + 1e-9) else ""
+        return f'<button type="button" data-level="{k}"{active}{off}>×{k}</button>'
+
+    levels = "".join(level(k) for k in data["levels"])
     sets = "".join(
         f'<label><input type="checkbox" data-set="{e(s["name"])}" checked> {e(s["name"])}</label>' for s in data["sets"]
     )
@@ -478,16 +546,27 @@ def viewer_html(scene: ViewerScene) -> str:
   <header><h1 id="pc-title">{e(scene.title or scene.robot.name)}</h1>{notes}{_summary(data)}</header>
   <section><h2 title="The ghost's placements and the measured frames are drawn k times farther from the
 calibrated robot than they are">Exaggeration of every deviation</h2>
-  <div id="pc-levels" class="buttons">{levels}</div></section>
+  <div id="pc-levels" class="buttons">{levels}</div>
+  <div class="row"><input type="range" id="pc-k" min="0" max="{math.log10(data["k_max"]):.4f}" step="0.01"
+  value="{math.log10(data["default_level"]):.4f}" aria-label="exaggeration">
+  <span id="pc-k-value" class="value"></span></div>
+  <p class="hint" id="pc-k-hint">up to ×{data["k_max"]:.3g}: beyond it the ghost would leave the screen</p></section>
   <section><h2>Legend and layers</h2>{_legend(data)}
-  <div class="row sets">{sets}<label><input type="checkbox" id="pc-all" checked> all poses</label>
-  <label><input type="checkbox" data-layer="grid" checked> grid</label></div></section>
-  <section><h2>Pose</h2>
+  <div class="row sets">{sets}<label><input type="checkbox" data-layer="grid" checked> grid</label></div></section>
+  <section><h2>Poses</h2>
+  <div class="row"><label for="pc-show">show</label><select id="pc-show" aria-label="poses shown">
+  <option value="all">all poses</option><option value="10">the worst 10 of each set</option>
+  <option value="50">the worst 50 of each set</option><option value="current">the current pose only</option>
+  </select></div>
+  <div class="row"><label for="pc-order">order</label><select id="pc-order" aria-label="order of the poses">
+  <option value="file">as in the file</option><option value="after">by error after, worst first</option>
+  <option value="before">by error before, worst first</option></select></div>
   <div class="row"><select id="pc-set" aria-label="pose set"></select>
   <button type="button" id="pc-prev" aria-label="previous pose">◀</button>
   <button type="button" id="pc-play">Play</button>
   <button type="button" id="pc-next" aria-label="next pose">▶</button></div>
   <input type="range" id="pc-pose" min="0" max="0" value="0" aria-label="pose">
+  <label><input type="checkbox" id="pc-follow" checked> camera follows the current pose</label>
   <div id="pc-readout" class="readout"></div></section>
   <p class="hint"><button type="button" id="pc-frame">reset view</button> Drag to orbit, right-drag to pan,
   wheel to zoom; ← → step through the poses, space plays.</p>

@@ -9,6 +9,8 @@
   // a light background (the CSS gradient of the pane, behind a transparent canvas): meshcat's
   // own one is a 1x2 RGB texture that some WebGL implementations read misaligned
   viewer.set_property(["Background"], "visible", false);
+  // the page's panel has every control: meshcat's own "Open Controls" (dat.GUI) would duplicate it
+  if (viewer.gui && viewer.gui.domElement) viewer.gui.domElement.style.display = "none";
   const grid = viewer.scene_tree.find(["Grid", "<object>"]).object;
   grid.material.transparent = true;
   grid.material.opacity = 0.3;
@@ -20,23 +22,48 @@
       a[o], a[o + 1], a[o + 2], a[o + 3], a[o + 4], a[o + 5], a[o + 6], a[o + 7],
       a[o + 8], a[o + 9], a[o + 10], a[o + 11], 0, 0, 0, 1);
   }
-  const PLACE = D.placements.map((level) => level.map((p) => m12(p)));
-  const BASES = D.bases.map((b) => m12(b));
-  const FRAME_PLACE = D.frames.map((f) => f.placements.map((p) => m12(p)));
+  // exp6 of k * [v, w] (Pinocchio's order) as a Matrix4: R = exp3(k w), t = V(k w) k v
+  function exp6(xi, k) {
+    const v = new THREE.Vector3(xi[0], xi[1], xi[2]).multiplyScalar(k);
+    const w = new THREE.Vector3(xi[3], xi[4], xi[5]).multiplyScalar(k);
+    const t2 = w.lengthSq(), t = Math.sqrt(t2);
+    const a = t < 1e-4 ? 0.5 - t2 / 24 + (t2 * t2) / 720 : (1 - Math.cos(t)) / t2;
+    const b = t < 1e-4 ? 1 / 6 - t2 / 120 + (t2 * t2) / 5040 : (t - Math.sin(t)) / (t2 * t);
+    const wv = new THREE.Vector3().crossVectors(w, v), wwv = new THREE.Vector3().crossVectors(w, wv);
+    const p = v.clone().add(wv.multiplyScalar(a)).add(wwv.multiplyScalar(b));
+    const M = t < 1e-15 ? new THREE.Matrix4() : new THREE.Matrix4().makeRotationAxis(w.clone().divideScalar(t), t);
+    return M.setPosition(p);
+  }
+  const PLACE0 = D.placements.map((p) => m12(p));
+  const FRAME0 = D.frames.map((f) => m12(f.placement));
   const AXES = D.joints.map((j) => new THREE.Vector3().fromArray(j.axis));
+  // the placements at exaggeration k: M_cal * exp6(k log6(M_cal^-1 M_nom)) (viewer.exaggerate), k = 0: calibrated
+  const placementCache = new Map();
+  function placementsAt(k) {
+    if (!placementCache.has(k)) {
+      if (placementCache.size > 64) placementCache.clear();
+      placementCache.set(k, k === 0 ? { base: new THREE.Matrix4(), joints: PLACE0, frames: FRAME0 } : {
+        base: exp6(D.base_twist, k),
+        joints: PLACE0.map((M, i) => M.clone().multiply(exp6(D.twists[i], k))),
+        frames: FRAME0.map((M, i) => M.clone().multiply(exp6(D.frames[i].twist, k))),
+      });
+    }
+    return placementCache.get(k);
+  }
 
-  // T_0_j = T_0_parent * M_j(level) * X_j(q), level 0 = calibrated, l = D.levels[l - 1]
-  function kinematics(level, values) {
-    const joints = [BASES[level].clone()];
+  // T_0_j = T_0_parent * M_j(k) * X_j(q); k = 0: the calibrated robot, k > 0: the ghost at exaggeration k
+  function kinematics(k, values) {
+    const P = placementsAt(k);
+    const joints = [P.base.clone()];
     const X = new THREE.Matrix4();
     D.joints.forEach((j, i) => {
       if (j.kind === "R") X.makeRotationAxis(AXES[i], values[j.offset]);
       else if (j.kind === "P") X.makeTranslation(AXES[i].x * values[j.offset], AXES[i].y * values[j.offset],
         AXES[i].z * values[j.offset]);
       else X.copy(m12(values, j.offset));
-      joints.push(joints[j.parent].clone().multiply(PLACE[level][i]).multiply(X));
+      joints.push(joints[j.parent].clone().multiply(P.joints[i]).multiply(X));
     });
-    const frames = D.frames.map((f, i) => joints[f.parent].clone().multiply(FRAME_PLACE[i][level]));
+    const frames = D.frames.map((f, i) => joints[f.parent].clone().multiply(P.frames[i]));
     return { joints: joints, frames: frames };
   }
 
@@ -165,8 +192,8 @@
 
   // -- measurements and errors -----------------------------------------------------------------
   const STOPS = D.colour_scale.map((c) => new THREE.Color(c));
-  function colourOf(mm) {
-    const x = Math.max(0, Math.min(1, mm / D.scale_mm)) * (STOPS.length - 1);
+  function colourOf(mm, key) { // on the scale of the after- or the before-errors
+    const x = Math.max(0, Math.min(1, mm / D.scales_mm[key])) * (STOPS.length - 1);
     const i = Math.min(Math.floor(x), STOPS.length - 2);
     return "#" + STOPS[i].clone().lerp(STOPS[i + 1], x - i).getHexString();
   }
@@ -187,12 +214,18 @@
   const beforeLayer = group(root, "errors before");
   const SETS = D.sets.map((s) => {
     const n = s.labels.length;
-    const cal = [], nom = [];
-    for (let i = 0; i < n; i++) {
-      cal.push(kinematics(0, s.motions[i]).frames[D.tool]);
-      nom.push(D.levels.map((_, l) => kinematics(l + 1, s.motions[i]).frames[D.tool]));
-    }
-    const set = { data: s, cal: cal, nom: nom, visible: true, items: [] };
+    const cal = [];
+    for (let i = 0; i < n; i++) cal.push(kinematics(0, s.motions[i]).frames[D.tool]);
+    // poses by error, worst first (file order when the set has no measurements)
+    const byError = (key) => {
+      const idx = Array.from({ length: n }, (_, i) => i);
+      if (s.errors) idx.sort((a, b) => s.errors[key][b] - s.errors[key][a] || a - b);
+      return idx;
+    };
+    const order = { file: Array.from({ length: n }, (_, i) => i), after: byError("after_mm"), before: byError("before_mm") };
+    const rank = new Array(n);
+    order.after.forEach((i, r) => { rank[i] = r; });
+    const set = { data: s, cal: cal, nom: null, nomK: null, visible: true, items: [], order: order, rank: rank };
     if (!s.measured) return set;
     const m = group(measuredLayer, s.name), a = group(afterLayer, s.name), b = group(beforeLayer, s.name);
     for (let i = 0; i < n; i++) {
@@ -202,8 +235,8 @@
       glyph.matrixAutoUpdate = false;
       set.items.push({
         glyph: glyph,
-        after: tube(a, colourOf(s.errors.after_mm[i]), 1),
-        before: tube(b, colourOf(s.errors.before_mm[i]), 0.55),
+        after: tube(a, colourOf(s.errors.after_mm[i], "after"), 1),
+        before: tube(b, colourOf(s.errors.before_mm[i], "before"), 0.55),
       });
     }
     return set;
@@ -227,17 +260,40 @@
     return M;
   }
 
-  // -- state -------------------------------------------------------------------------------------
-  const state = { level: D.default_level, set: 0, pose: 0, all: true, playing: false, layers: {} };
-  const levelIndex = () => D.levels.indexOf(state.level) + 1;
-  const r0 = 0.005 * R;
+  // the nominal predictions of a set's measured frame at exaggeration k (the before-tubes' start)
+  function nominalAt(s, k) {
+    if (s.nomK !== k) {
+      s.nom = s.data.motions.map((m) => kinematics(k, m).frames[D.tool]);
+      s.nomK = k;
+    }
+    return s.nom;
+  }
 
+  // -- state -------------------------------------------------------------------------------------
+  const state = { level: D.default_level, set: 0, pose: 0, show: D.default_show, order: "file", follow: true,
+    playing: false, layers: {} };
+  const r0 = 0.005 * R;
+  // a halo around the current pose's measurement: the eye finds it among many
+  const halo = new THREE.Mesh(unitSphere, material("#ffb000", 0.35, "basic"));
+  halo.scale.setScalar(0.03 * R);
+  halo.renderOrder = 3;
+  root.add(halo);
+
+  function isShown(s, si, i) {
+    if (!s.visible) return false;
+    if (state.show === "all") return true;
+    if (si === state.set && i === state.pose) return true;
+    return state.show !== "current" && s.rank[i] < +state.show;
+  }
   function updateMeasurements() {
-    const k = state.level, l = levelIndex() - 1;
+    const k = state.level;
+    halo.visible = false;
     SETS.forEach((s, si) => {
+      const nom = s.items.length ? nominalAt(s, k) : null;
+      const many = state.show === "all" && s.items.length > 100;
       s.items.forEach((it, i) => {
         const selected = si === state.set && i === state.pose;
-        const shown = s.visible && (state.all || selected);
+        const shown = isShown(s, si, i);
         const M = exaggeratedMeasurement(s, i, k);
         it.glyph.matrix.copy(M);
         if (!s.data.measured.R) it.glyph.matrix.scale(new THREE.Vector3().setScalar((selected ? 2 : 1) * 0.008 * R));
@@ -245,15 +301,18 @@
         it.glyph.matrixWorldNeedsUpdate = true;
         const end = new THREE.Vector3().setFromMatrixPosition(M);
         placeTube(it.after, new THREE.Vector3().setFromMatrixPosition(s.cal[i]), end, (selected ? 2.2 : 1) * r0);
-        placeTube(it.before, new THREE.Vector3().setFromMatrixPosition(s.nom[i][l]), end, (selected ? 1.4 : 0.6) * r0);
+        placeTube(it.before, new THREE.Vector3().setFromMatrixPosition(nom[i]), end, (selected ? 1.4 : 0.6) * r0);
         it.after.visible = it.after.visible && shown;
         it.before.visible = it.before.visible && shown;
-        it.after.material = material(colourOf(s.data.errors.after_mm[i]), selected || !state.all ? 1 : 0.75);
-        it.before.material = material(colourOf(s.data.errors.before_mm[i]), selected ? 0.8 : 0.4);
+        // the current pose opaque, the others fainter the more of them there are
+        const faint = many ? 0.3 : state.show === "all" ? 0.6 : 0.85;
+        it.after.material = material(colourOf(s.data.errors.after_mm[i], "after"), selected ? 1 : faint);
+        it.before.material = material(colourOf(s.data.errors.before_mm[i], "before"), selected ? 0.8 : faint * 0.5);
         if (s.data.measured.R) {
-          it.glyph.children.forEach((c, a) => { c.material = material(TRIAD[a], selected ? 1 : 0.45); });
+          it.glyph.children.forEach((c, a) => { c.material = material(TRIAD[a], selected ? 1 : faint * 0.7); });
         }
         it.glyph.visible = shown;
+        if (selected && shown) { halo.position.copy(end); halo.visible = true; }
       });
     });
   }
@@ -262,7 +321,7 @@
   function drawRobots(values) {
     shown = values;
     pose(calibrated, kinematics(0, values));
-    pose(ghost, kinematics(levelIndex(), values));
+    pose(ghost, kinematics(state.level, values));
     viewer.set_dirty();
   }
   // while playing, glide from the drawn motions to the pose's in 0.5 s (axis values linearly;
@@ -284,22 +343,27 @@
     requestAnimationFrame(step);
   }
   const fmt = (x, d) => (x === null || x === undefined ? "–" : x.toFixed(d));
+  const kText = (k) => (k < 10 ? k.toFixed(1) : k < 100 ? k.toFixed(0) : String(Math.round(k / 5) * 5));
   function updateReadout() {
-    const s = D.sets[state.set], i = state.pose, e = s.errors;
+    const s = D.sets[state.set], i = state.pose, e = s.errors, S = SETS[state.set];
+    const at = S.order[state.order].indexOf(i);
     let h = `<div class="pose-title">${escapeHtml(s.name)} pose ${escapeHtml(s.labels[i])} (${i + 1} of ${s.labels.length})</div>`;
+    if (e) h += `<div class="hint">${S.rank[i] + 1} of ${s.labels.length} by the error after (1: the worst)</div>`;
+    if (state.order !== "file") h += `<div class="hint">${at + 1} of ${s.labels.length} in this order</div>`;
     if (e) {
       h += "<table><tr><th></th><th>before</th><th>after</th></tr>";
-      h += `<tr><td>|Δp| mm</td><td>${fmt(e.before_mm[i], 3)}</td><td>${fmt(e.after_mm[i], 3)}</td></tr>`;
-      if (e.after_mrad) h += `<tr><td>|Δθ| mrad</td><td>${fmt(e.before_mrad[i], 2)}</td><td>${fmt(e.after_mrad[i], 2)}</td></tr>`;
+      h += `<tr><td>|Δp| [mm]</td><td>${fmt(e.before_mm[i], 3)}</td><td>${fmt(e.after_mm[i], 3)}</td></tr>`;
+      if (e.after_mrad) h += `<tr><td>|Δθ| [mrad]</td><td>${fmt(e.before_mrad[i], 2)}</td><td>${fmt(e.after_mrad[i], 2)}</td></tr>`;
       ["x", "y", "z"].forEach((c, k) => {
-        h += `<tr><td>Δ${c} mm</td><td>${fmt(e.before_xyz_mm[i][k], 3)}</td><td>${fmt(e.after_xyz_mm[i][k], 3)}</td></tr>`;
+        h += `<tr><td>Δ${c} [mm]</td><td>${fmt(e.before_xyz_mm[i][k], 3)}</td><td>${fmt(e.after_xyz_mm[i][k], 3)}</td></tr>`;
       });
       h += "</table><div class='hint'>Δ = measured − predicted, in the measurement frame.</div>";
     } else {
       h += "<div class='hint'>no measurement for this configuration</div>";
     }
-    h += "<div class='joints'>" + s.joint_names.map((n, k) => `${escapeHtml(n)} ${fmt(s.q[i][k], 2)}`).join(" · ") + "</div>";
+    h += "<div class='joints'>" + s.joint_names.map((n, k) => `${escapeHtml(n)} ${fmt(s.q[i][k], 2)} ${s.q_units[k]}`).join(" · ") + "</div>";
     document.getElementById("pc-readout").innerHTML = h;
+    document.getElementById("pc-k-value").textContent = `×${kText(state.level)}`;
   }
   function escapeHtml(t) {
     return String(t).replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" }[c]));
@@ -309,7 +373,8 @@
     updateMeasurements();
     updateReadout();
     applyLayers();
-    document.getElementById("pc-pose").value = state.pose;
+    document.getElementById("pc-pose").value = SETS[state.set].order[state.order].indexOf(state.pose);
+    document.getElementById("pc-k").value = Math.log10(state.level);
     document.querySelectorAll("#pc-levels button").forEach((b) => b.classList.toggle("active", +b.dataset.level === state.level));
     viewer.set_dirty();
   }
@@ -340,7 +405,16 @@
       refresh();
     });
   });
-  document.getElementById("pc-all").addEventListener("change", (ev) => { state.all = ev.target.checked; refresh(); });
+  document.getElementById("pc-show").value = state.show;
+  document.getElementById("pc-show").addEventListener("change", (ev) => { state.show = ev.target.value; refresh(); });
+  document.getElementById("pc-order").addEventListener("change", (ev) => {
+    state.order = ev.target.value;
+    selectPosition(0); // the first in the new order: the worst pose when sorted by error
+  });
+  document.getElementById("pc-follow").addEventListener("change", (ev) => {
+    state.follow = ev.target.checked;
+    if (state.follow) followPose(); else frameCamera();
+  });
 
   // other measurement kinds
   const glyphGroups = new Map();
@@ -381,31 +455,44 @@
     slider.max = String(D.sets[i].labels.length - 1);
     setSelect.value = String(i);
   }
+  // a pose by its index in the set, or by its position in the chosen order (slider, ◀ ▶, play)
   function selectPose(i, animate) {
     const n = D.sets[state.set].labels.length;
     state.pose = ((i % n) + n) % n;
     refresh(animate);
+    if (state.follow) followPose();
   }
+  function selectPosition(p, animate) {
+    const order = SETS[state.set].order[state.order];
+    selectPose(order[((p % order.length) + order.length) % order.length], animate);
+  }
+  const position = () => SETS[state.set].order[state.order].indexOf(state.pose);
   setSelect.addEventListener("change", () => { selectSet(+setSelect.value); refresh(); });
-  slider.addEventListener("input", () => selectPose(+slider.value));
-  document.getElementById("pc-prev").addEventListener("click", () => selectPose(state.pose - 1));
-  document.getElementById("pc-next").addEventListener("click", () => selectPose(state.pose + 1));
+  slider.addEventListener("input", () => selectPosition(+slider.value));
+  document.getElementById("pc-prev").addEventListener("click", () => selectPosition(position() - 1));
+  document.getElementById("pc-next").addEventListener("click", () => selectPosition(position() + 1));
   const playButton = document.getElementById("pc-play");
   let timer = null;
   function play(on) {
     state.playing = on;
     playButton.textContent = on ? "Pause" : "Play";
     if (timer) clearInterval(timer);
-    timer = on ? setInterval(() => selectPose(state.pose + 1, true), 1200) : null;
+    timer = on ? setInterval(() => selectPosition(position() + 1, true), 1200) : null;
   }
   playButton.addEventListener("click", () => play(!state.playing));
   document.querySelectorAll("#pc-levels button").forEach((b) => {
-    b.addEventListener("click", () => { state.level = +b.dataset.level; refresh(); });
+    b.addEventListener("click", () => { if (!b.disabled) setLevel(+b.dataset.level); });
   });
+  // continuous exaggeration, log scale from x1 to the largest that keeps the ghost on screen
+  function setLevel(k) {
+    state.level = Math.max(1, Math.min(D.k_max, k));
+    refresh();
+  }
+  document.getElementById("pc-k").addEventListener("input", (ev) => setLevel(Math.pow(10, +ev.target.value)));
   document.addEventListener("keydown", (ev) => {
     if (ev.target.tagName === "SELECT" || ev.target.tagName === "INPUT") return;
-    if (ev.key === "ArrowRight") selectPose(state.pose + 1);
-    else if (ev.key === "ArrowLeft") selectPose(state.pose - 1);
+    if (ev.key === "ArrowRight") selectPosition(position() + 1);
+    else if (ev.key === "ArrowLeft") selectPosition(position() - 1);
     else if (ev.key === " ") { play(!state.playing); ev.preventDefault(); }
   });
 
@@ -423,6 +510,20 @@
     cam.near = dist / 100;
     cam.far = dist * 100;
     cam.updateProjectionMatrix();
+    viewer.controls.target.copy(target);
+    viewer.controls.update();
+    viewer.set_dirty();
+  }
+  // the camera keeps its direction and distance and turns to the current pose's measured frame
+  // (the calibrated prediction where the set has no measurement)
+  function followPose() {
+    const S = SETS[state.set], i = state.pose;
+    const p = S.items.length ? new THREE.Vector3().setFromMatrixPosition(exaggeratedMeasurement(S, i, state.level))
+      : new THREE.Vector3().setFromMatrixPosition(S.cal[i]);
+    p.applyMatrix4(root.matrix);
+    const target = new THREE.Vector3(p.x, p.z, -p.y); // (three.js world: meshcat scene rotated -90 deg about x)
+    const cam = viewer.camera;
+    cam.position.add(new THREE.Vector3().subVectors(target, viewer.controls.target));
     viewer.controls.target.copy(target);
     viewer.controls.update();
     viewer.set_dirty();
@@ -447,6 +548,11 @@
       return i < 0 ? null : r.frames[i].matrix.clone().transpose().toArray();
     },
     measurement: (set, i) => exaggeratedMeasurement(SETS[set], i, state.level).clone().transpose().toArray(),
+    // what is drawn: per set, the indices of the poses whose measurement shows
+    shownPoses: () => SETS.map((s) => s.items.map((it, i) => (it.glyph.visible ? i : -1)).filter((i) => i >= 0)),
+    colour: (set, i, key) => "#" + SETS[set].items[i][key].material.color.getHexString(),
+    cameraTarget: () => viewer.controls.target.toArray(),
+    setLevel: setLevel,
     selectPose: selectPose,
     viewer: viewer,
   };
