@@ -108,3 +108,17 @@ def test_pose_set_writer_and_reader_share_the_label_contract(tmp_path, pose_file
     write_pose_set(tmp_path / "p.csv", poses)
     cs = read_configurations(tmp_path / "p.csv", linkage.joint_names)
     assert cs.labels == poses.labels and np.array_equal(cs.q, poses.q)
+
+
+def test_collision_meshes_found_on_the_package_path(ur5, tmp_path, caplog):
+    """A URDF copied out of its package reads its collision meshes from --package-path (as its visuals)."""
+    from pincal.model.robot import load_robot
+
+    copy = tmp_path / "my_robot.urdf"
+    copy.write_text(ur5.urdf_path.read_text())
+    lost = CollisionChecker(load_robot(copy, frame=ur5.frame), floor=None)
+    assert not lost.available and "collision geometry cannot be read" in caplog.text
+    package = ur5.urdf_path.parents[3]  # the package folder example-robot-data itself
+    for folder in (package, package.parent):  # a package folder, or the folder holding it
+        found = CollisionChecker(load_robot(copy, frame=ur5.frame, package_path=(folder,)), floor=None)
+        assert found.available and found.geometry.ngeoms == CollisionChecker(ur5, floor=None).geometry.ngeoms

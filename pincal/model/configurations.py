@@ -187,7 +187,10 @@ class CollisionChecker:
         )
 
     def _geometry(self) -> pin.GeometryModel:
-        dirs = [str(p) for p in self.robot.urdf_path.parents]
+        # the robot's package path first (a folder holding packages, or a package folder: its parent
+        # holds it), as the visual meshes are found (pincal.model.robot.resolve_mesh)
+        found = [q for p in self.robot.package_path for q in (p, p.parent)] + list(self.robot.urdf_path.parents)
+        dirs = [str(p) for p in dict.fromkeys(found)]
         try:
             geometry = pin.buildGeomFromUrdf(self.model, str(self.robot.urdf_path), pin.COLLISION, package_dirs=dirs)
         except ValueError as exc:

@@ -363,15 +363,8 @@ def on_screen_limit(scene: ViewerScene, camera: dict, samples: int = 24) -> floa
     return best
 
 
-def page_data(scene: ViewerScene) -> dict:
-    """The JSON document the page's script reads (see the module docstring)."""
-    robot, twin = scene.robot, scene.calibrated
-    tool = robot.frame_id(robot.frame)
-    models = [(scene.calibrated, pin.SE3.Identity()), exaggerated_model(scene, 1.0)]
-    motions = _motions(scene)
-    visuals, missing = link_visuals(robot.urdf_path, robot.package_path)
-    frames = sorted({twin.getFrameId(v.link, pin.BODY) for v in visuals if twin.existFrame(v.link, pin.BODY)} | {tool})
-    frame_index = {f: i for i, f in enumerate(frames)}
+def _visual_data(twin: pin.Model, visuals: list[Visual], frame_index: dict[int, int]) -> tuple[list[dict], list[dict]]:
+    """Every mesh file once (encoded) and every visual referring to its mesh or primitive and its frame."""
     meshes: dict[str, int] = {}
     mesh_data: list[dict] = []
     vis: list[dict] = []
@@ -392,6 +385,39 @@ def page_data(scene: ViewerScene) -> dict:
         else:
             entry.update(primitive=v.kind, size=list(v.size))
         vis.append(entry)
+    return mesh_data, vis
+
+
+def _kinematics_data(scene: ViewerScene, frames: list[int]) -> dict:
+    """The calibrated placements and the twists of their deviations (the ghost at any k, in the page)."""
+    twin, nom = scene.calibrated, scene.nominal
+    return {
+        # the ghost at any k: M_cal * exp6(k * twist), twist = log6(M_cal^-1 M_nom) (viewer.exaggerate)
+        "placements": [_m12(twin.jointPlacements[j]) for j in range(1, twin.njoints)],
+        "twists": [_twist(twin.jointPlacements[j], nom.jointPlacements[j]) for j in range(1, twin.njoints)],
+        "base_twist": _twist(pin.SE3.Identity(), scene.T_ghost),
+        "frames": [
+            {
+                "name": twin.frames[f].name,
+                "parent": int(twin.frames[f].parentJoint),
+                "placement": _m12(twin.frames[f].placement),
+                "twist": _twist(twin.frames[f].placement, nom.frames[f].placement),
+            }
+            for f in frames
+        ],
+    }
+
+
+def page_data(scene: ViewerScene) -> dict:
+    """The JSON document the page's script reads (see the module docstring)."""
+    robot, twin = scene.robot, scene.calibrated
+    tool = robot.frame_id(robot.frame)
+    models = [(scene.calibrated, pin.SE3.Identity()), exaggerated_model(scene, 1.0)]
+    motions = _motions(scene)
+    visuals, missing = link_visuals(robot.urdf_path, robot.package_path)
+    frames = sorted({twin.getFrameId(v.link, pin.BODY) for v in visuals if twin.existFrame(v.link, pin.BODY)} | {tool})
+    frame_index = {f: i for i, f in enumerate(frames)}
+    mesh_data, vis = _visual_data(twin, visuals, frame_index)
     sets, points, before = [], [], []
     for s in track(scene.sets, "viewer: pose sets", unit="set"):
         d, p, b = _set_data(scene, s, motions, tool, models[1])
@@ -419,7 +445,6 @@ def page_data(scene: ViewerScene) -> dict:
     for key in ("before", "after"):
         errors = [e for d in sets if d.get("errors") for e in d["errors"][f"{key}_mm"]]
         scales[key] = _nice(max(errors)) if errors else 1.0
-    nom = scene.nominal
     return {
         "title": scene.title,
         "levels": list(LEVELS),
@@ -430,19 +455,7 @@ def page_data(scene: ViewerScene) -> dict:
         "view": None if scene.view is None else _m12(scene.view),
         "camera": camera,
         "joints": motions,
-        # the ghost at any k: M_cal * exp6(k * twist), twist = log6(M_cal^-1 M_nom) (viewer.exaggerate)
-        "placements": [_m12(twin.jointPlacements[j]) for j in range(1, twin.njoints)],
-        "twists": [_twist(twin.jointPlacements[j], nom.jointPlacements[j]) for j in range(1, twin.njoints)],
-        "base_twist": _twist(pin.SE3.Identity(), scene.T_ghost),
-        "frames": [
-            {
-                "name": twin.frames[f].name,
-                "parent": int(twin.frames[f].parentJoint),
-                "placement": _m12(twin.frames[f].placement),
-                "twist": _twist(twin.frames[f].placement, nom.frames[f].placement),
-            }
-            for f in frames
-        ],
+        **_kinematics_data(scene, frames),
         "tool": frame_index[tool],
         "meshes": mesh_data,
         "visuals": vis,
