@@ -41,3 +41,24 @@ def test_readme_documents_exit_statuses_and_units():
     for status in ("| 0 |", "| 1 |", "| 2 |", "| 3 |", "| 130 |"):
         assert status in section, status
     assert "--check" in section and "scalar-last" in section and "m, rad" in section
+
+
+def _user_docs() -> dict[str, str]:
+    return {p.name: p.read_text() for p in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]}
+
+
+def test_docs_stand_on_the_package_alone():
+    """README and docs point at nothing a user of the package lacks, and use no internal wording.
+
+    No ``../shared`` or ``shared/data`` path (the TIAGo data are named by where they are published),
+    no design document of the project's own, no "issue N"; every local link and image exists.
+    """
+    for name, text in _user_docs().items():
+        for bad in (r"\.\./shared", r"shared/data", r"\bDESIGN\b", r"[Ii]ssue \d+", r"this session"):
+            assert not re.search(bad, text), f"{name}: {bad}"
+        folder = ROOT if name == "README.md" else ROOT / "docs"
+        for target in re.findall(r"\]\(([^)#\s]+)\)", text):
+            if not target.startswith(("http://", "https://")):
+                assert (folder / target).exists(), f"{name}: link {target} does not exist"
+    readme = _user_docs()["README.md"]
+    assert "figaroh-examples" in readme and "DATA=" in readme  # where the TIAGo data come from, a path of yours
