@@ -62,3 +62,11 @@ def test_docs_stand_on_the_package_alone():
                 assert (folder / target).exists(), f"{name}: link {target} does not exist"
     readme = _user_docs()["README.md"]
     assert "figaroh-examples" in readme and "DATA=" in readme  # where the TIAGo data come from, a path of yours
+
+
+def test_screenshots_are_in_docs_and_linked():
+    """The report and viewer screenshots (demo, TIAGo's skeleton, a 1,000-pose UR5) are PNGs linked from docs."""
+    shots = _user_docs()["screenshots.md"]
+    for png in ("report-demo.png", "viewer-demo.png", "viewer-tiago.png", "viewer-ur5-1000.png", "report-ur5.png"):
+        assert f"]({png})" in shots and (ROOT / "docs" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
+    assert "docs/screenshots.md" in _user_docs()["README.md"]
