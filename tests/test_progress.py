@@ -85,3 +85,14 @@ def test_terminal_shows_bars_without_asking(tmp_path, ur5, capsys, no_delay, mon
     err = capsys.readouterr().err.replace("\r", "\n")
     assert "drawing configurations free of collisions" in err and "150/150" in err
     assert "design: relaxation (D-optimal weights)" in err and "iteration/s" in err
+
+
+def test_bars_show_on_a_terminal_of_size_zero(capsys, no_delay, monkeypatch):
+    """A pseudo-terminal that reports 0 x 0 (script, some CI runners) still gets its bars."""
+    import os
+
+    monkeypatch.setattr(os, "get_terminal_size", lambda fd=None: os.terminal_size((0, 0)))
+    with progress.showing(True):
+        for _ in progress.track(range(5), "drawing", unit="config"):
+            pass
+    assert "5/5" in capsys.readouterr().err

@@ -14,6 +14,7 @@ that stderr keeps only the messages that matter.
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 import threading
 import time
@@ -91,7 +92,14 @@ def progress(desc: str, total: int | None = None, unit: str = "it", **options: A
         return
     from tqdm import tqdm
 
-    settings = {"delay": DELAY, "leave": False, "dynamic_ncols": True, "mininterval": REFRESH} | options
+    # the terminal's width, redrawn as it changes; a fixed 100 x 40 where there is none (a file, or
+    # a pseudo-terminal of size 0, on which tqdm would hide every bar)
+    try:
+        columns = os.get_terminal_size(sys.stderr.fileno()).columns
+    except (OSError, ValueError, AttributeError):
+        columns = 0
+    settings = {"delay": DELAY, "leave": False, "mininterval": REFRESH, "dynamic_ncols": columns > 0}
+    settings = settings | ({} if columns > 0 else {"ncols": 100, "nrows": 40}) | options
     bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, **settings)
     try:
         yield bar
