@@ -87,12 +87,23 @@ def test_terminal_shows_bars_without_asking(tmp_path, ur5, capsys, no_delay, mon
     assert "design: relaxation (D-optimal weights)" in err and "iteration/s" in err
 
 
-def test_bars_show_on_a_terminal_of_size_zero(capsys, no_delay, monkeypatch):
+def test_bars_show_on_a_terminal_of_size_zero(no_delay, monkeypatch):
     """A pseudo-terminal that reports 0 x 0 (script, some CI runners) still gets its bars."""
     import os
+    import pty
+    import select
+    import sys
 
-    monkeypatch.setattr(os, "get_terminal_size", lambda fd=None: os.terminal_size((0, 0)))
-    with progress.showing(True):
-        for _ in progress.track(range(5), "drawing", unit="config"):
-            pass
-    assert "5/5" in capsys.readouterr().err
+    master, slave = pty.openpty()  # a new pseudo-terminal has no size (0 x 0) until one is set
+    assert os.get_terminal_size(slave).columns == 0
+    with os.fdopen(slave, "w") as tty:
+        monkeypatch.setattr(sys, "stderr", tty)
+        with progress.showing(True):
+            for _ in progress.track(range(5), "drawing", unit="config"):
+                pass
+        tty.flush()
+        monkeypatch.undo()
+        ready, _, _ = select.select([master], [], [], 2.0)  # (nothing written: nothing to read)
+        out = os.read(master, 65536).decode() if ready else ""
+    os.close(master)
+    assert "drawing" in out and "5/5" in out
