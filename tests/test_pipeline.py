@@ -156,3 +156,21 @@ def test_python_objects_are_short_and_complete(ur5):
     assert pincal.__all__ == sorted(pincal.__all__)
     for name in ("export_urdf", "write_report", "render_report", "prepare", "simulate", "write_result", "__version__"):
         assert name in pincal.__all__ and getattr(pincal, name) is not None
+
+
+def test_joints_the_data_lack_are_named_in_the_start_line(ur5, tmp_path, capsys):
+    """A pose set without wrist_3_joint: the 'calibrating' line names the held joint; no line of its own."""
+    from pincal.kinds.pose_set import PoseSet
+
+    model = CalibrationModel(ur5, make_preset("offsets", ur5))
+    rng = np.random.default_rng(3)
+    q = sample_configurations(model, 30, rng)
+    q[:, 5] = 0.0  # wrist_3 at its neutral value, as the robot holds it
+    poses = simulate_pose_set(model, model.parameters.nominal, q, rng, 1e-4, 1e-3)
+    five = PoseSet(ur5.joint_names[:5], poses.labels, poses.q[:, :5], poses.position, poses.quaternion)
+    write_pose_set(tmp_path / "five.csv", five)
+    assert main(["calibrate", str(tmp_path / "five.csv"), "--robot", "ur5", "--preset", "offsets"]) == 0
+    lines = capsys.readouterr().err.splitlines()
+    (start,) = [line for line in lines if line.startswith("calibrating ")]
+    assert start.endswith("; 1 joint held at their neutral value (wrist_3_joint)"), start
+    assert not any(line.startswith("holding") for line in lines)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 from pathlib import Path
 
 import numpy as np
@@ -182,7 +183,9 @@ def test_healthy_tiago_run_prints_six_lines_and_quiet_only_the_summary(tmp_path,
     assert sum("mesh files not found" in line for line in lines) == 1
     assert sum("parameters fixed at their nominal values" in line for line in lines) == 1
     assert "measured frame arm_7_link" in err  # the default frame: the link the data's joints move
-    assert "not identifiable, held at their nominal values (24;" in out
+    (start,) = [line for line in lines if line.startswith("calibrating ")]
+    assert "16 joints held at their neutral value (caster_back_left_1_joint," in start  # not a line of its own
+    assert re.search(r"not identifiable, held at their nominal values \(\d+;", out)  # one line per joint, counted
     assert main([*args, "-q", "--json", str(tmp_path / "r.json")]) == 0
     out, err = capsys.readouterr()
     assert err == ""

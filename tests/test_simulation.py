@@ -81,7 +81,7 @@ def test_simulate_then_calibrate_on_the_command_line(tmp_path, capsys):
     assert read_measurement(out / "identification.csv").kind == "plane"
     result = tmp_path / "r.json"
     args = ["calibrate", str(out / "identification.csv"), "--verify", str(out / "verification.csv"), "--robot", "ur5"]
-    assert main([*args, "--json", str(result), "-q"]) == 0
+    assert main([*args, "--json", str(result)]) == 0  # (-q prints the verdict only, no tables)
     text = capsys.readouterr().out
     assert "Measurement blocks" in text and "verification plane" in text
     data = json.loads(result.read_text())

@@ -178,8 +178,12 @@ def frame_for_data(robot: Robot, joint_names: Sequence[str]) -> Robot:
     return robot.with_frame(frame)
 
 
-def robot_for_joints(robot: Robot, joint_names: tuple[str, ...], source: str | None = None) -> Robot:
-    """The robot with the joints that ``joint_names`` lacks held at their neutral value.
+def robot_for_joints(
+    robot: Robot, joint_names: tuple[str, ...], source: str | None = None, level: int = logging.INFO
+) -> Robot:
+    """The robot with the joints that ``joint_names`` lacks held at their neutral value (logged at ``level``).
+
+    A calibration logs them at DEBUG: its start line names them (``_log_start``).
 
     Raises:
         DataError: A name that is not an independent joint of the robot (both lists named).
@@ -195,7 +199,8 @@ def robot_for_joints(robot: Robot, joint_names: tuple[str, ...], source: str | N
     rest = tuple(j for j in robot.joint_names if j not in joint_names)
     if not rest:
         return robot
-    log.info(
+    log.log(
+        level,
         "holding %d joints the pose set lacks at their neutral value (%s%s)",
         len(rest),
         ", ".join(rest[:5]),
@@ -313,7 +318,7 @@ def _aligned(
                 f"{', '.join(first.joint_names)}",
                 m.source,
             )
-    robot = robot_for_joints(robot, first.joint_names, first.source)
+    robot = robot_for_joints(robot, first.joint_names, first.source, logging.DEBUG)
     out: list[list[Any]] = [[], []]
     for k, sets in enumerate((measurements, verify)):
         for m in sets:
@@ -435,6 +440,10 @@ def _log_start(
     if choice is not None:
         how = f"{choice.chosen}{' + workspace prior' if prior else ''}, chosen by cross-validation"
     first = "; base and tool registered onto the data first" if mode == "auto" and setup.nominal else ""
+    held = robot.locked
+    if held:  # one line for what is calibrated and what is not moved (the joints the data lack)
+        names = ", ".join(held[:3]) + (", ..." if len(held) > 3 else "")
+        first += f"; {len(held)} joint{'s' if len(held) != 1 else ''} held at their neutral value ({names})"
     log.info("calibrating %s (%s, %d free parameters) on %s%s", robot.name, how, len(ps.free_names), what, first)
 
 

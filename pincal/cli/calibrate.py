@@ -252,7 +252,7 @@ def run(args: argparse.Namespace) -> int:
     measurements = [read_measurement(f) for f in files]
     verify = [read_measurement(v, minimum=False) for v in args.verify]
     robot = load_cli_robot(args, measurements[0].joint_names)
-    robot = robot_for_joints(robot, measurements[0].joint_names, measurements[0].source)
+    robot = robot_for_joints(robot, measurements[0].joint_names, measurements[0].source, logging.DEBUG)
     solver, analysis, workspace = _options(args, robot.joint_names)
     inputs = _inputs(args, robot.urdf_path) if _writes_files(args) else []
     t0 = time.perf_counter()
