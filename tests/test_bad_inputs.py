@@ -179,7 +179,7 @@ CASES = [
     (
         1,
         ["calibrate", "identification.csv", "--frame", "link1", "--preset", "offsets"],
-        "identification.csv: cannot register .* frame 'link1' .* --frame",
+        "identification.csv: measured frame 'link1' .* collinear; .* --frame",
     ),
     (1, ["calibrate", "line.csv", "--preset", "offsets"], "line.csv: .* measured positions of its 8 poses lie on one"),
     (1, ["import-mocap", "dup_mocap.csv", "-o", "p.csv"], "dup_mocap.csv: column x1 appears 2 times"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -113,11 +114,39 @@ def test_cli_errors(tmp_path, pose_file, capsys):
 
 
 def test_json_to_standard_output_is_the_only_stdout(pose_file, capsys):
-    """--json - writes the strict result JSON to stdout; the tables go to stderr instead."""
-    assert main(["calibrate", str(pose_file), "--json", "-", "-q"]) == 0
+    """--json - writes the strict result JSON to stdout; the tables (or -q's summary) go to stderr instead."""
+    assert main(["calibrate", str(pose_file), "--json", "-"]) == 0
     out, err = capsys.readouterr()
     doc = json.loads(out)
     assert doc["preset"] == "paper" and "Table 3" in err and "Table 3" not in out
+    assert main(["calibrate", str(pose_file), "--json", "-", "-q"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["preset"] == "paper"
+    assert err.startswith("identification (12 poses) ") and "Table 3" not in err
+
+
+def test_every_help_states_its_defaults_and_an_example():
+    """Every command's --help has an example, and every option with a default says it (issue 26)."""
+    from pincal.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(sub.choices) >= {"demo", "simulate", "calibrate", "design", "import-mocap", "view"}
+    for name, p in sub.choices.items():
+        text = p.format_help()
+        assert "example" in text, name
+        for action in p._actions:
+            if not action.option_strings or action.default in (None, False, [], argparse.SUPPRESS):
+                continue
+            assert "default" in (p._get_formatter()._get_help_string(action) or ""), (name, action.option_strings)
+        if any("--robot" in a.option_strings for a in p._actions):
+            assert "xacro" in text, name
+
+    def flat(name: str) -> str:
+        return " ".join(sub.choices[name].format_help().split())
+
+    assert "(default: auto)" in flat("calibrate") and "auto (default): least squares" in flat("calibrate")
+    assert "(default: D)" in flat("design") and "(default: 1)" in flat("import-mocap")
 
 
 @pytest.mark.parametrize("where", ["before", "after"])

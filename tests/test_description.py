@@ -232,7 +232,8 @@ def test_meshes_are_read_only_from_known_folders(tree):
     assert search.resolve("../meshes/up.stl")[0] == tree / "ws/robot/meshes/up.stl"
     named = MeshSearch(None, (tree / "named",))
     assert named.resolve("package://pkg_x/m.stl")[0] == tree / "named/pkg_x/m.stl"
-    assert named.resolve("in.stl") == (None, named.resolve("in.stl")[1]) and "--mesh-path" in named.resolve("in.stl")[1]
+    why = named.resolve("in.stl")[1]
+    assert named.resolve("in.stl") == (None, why) and "--package-path" in why
     assert MeshSearch(base, (tree / "elsewhere",)).resolve(f"file://{tree}/elsewhere/secret.stl")[0] is not None
 
 

@@ -26,8 +26,9 @@ Measurements are one pose set (as in the paper) or a list of measurement blocks,
 by its noise; the identifiability analysis runs on the stacked Jacobian, nuisance parameters
 (planes, markers, cameras) included, so it says what the devices together cannot see.
 
-Notes (fixed or released parameters, bound hits, no convergence) are logged once on the
-``pincal`` logger at WARNING and kept in :attr:`CalibrationResult.warnings`.
+Notes (fixed or released parameters, bound hits, no convergence) are kept in
+:attr:`CalibrationResult.warnings` and logged on the ``pincal`` logger: each kind of problem once
+at WARNING (the fixed parameters counted in one line), the single notes at DEBUG.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ import numpy as np
 
 from pincal.calibration.excitation import Excitation, check_excitation
 from pincal.calibration.noise_check import NoiseCheck
+from pincal.calibration.notes import bound_note, fixed_note
 from pincal.calibration.outliers import ROBUST_LOSS, Outliers, find_outliers, outlier_rows
 from pincal.calibration.results import CalibrationResult
 from pincal.estimation.identifiability import Identifiability, analyse, describe_group, scale_columns
@@ -52,6 +54,7 @@ from pincal.estimation.solvers import SolverResult, solve
 from pincal.estimation.uncertainty import Uncertainty, estimate
 from pincal.exceptions import DataError, IdentifiabilityError, UsageError
 from pincal.geometry.linalg import on_one_blas_thread
+from pincal.io.progress import step
 from pincal.kinds.base import MeasurementBlock
 from pincal.kinds.errors import ErrorStats
 from pincal.kinds.pose_block import Evaluation, PoseBlock, check_poses, evaluate_poses
@@ -65,11 +68,15 @@ log = logging.getLogger(__name__)
 
 
 class _Notes(list):
-    """Notes of one calibration: each is logged once (WARNING) and kept for the result."""
+    """Notes of one calibration: each is kept for the result and logged once.
 
-    def add(self, message: str) -> None:
+    At WARNING, or at DEBUG for the single notes that one grouped line summarises
+    (:mod:`pincal.calibration.notes`).
+    """
+
+    def add(self, message: str, level: int = logging.WARNING) -> None:
         self.append(message)
-        log.warning("%s", message)
+        log.log(level, "%s", message)
 
 
 @dataclass(frozen=True)
@@ -134,6 +141,7 @@ def analyse_problem(
     Raises:
         IdentifiabilityError: ``options.strict`` and the free set is rank deficient.
     """
+    step("identifiability")
     ps = problem.parameters
     free = np.flatnonzero(ps.free_mask)
     ev0 = None
@@ -155,8 +163,10 @@ def analyse_problem(
         for g in ident.groups:
             notes.add(
                 f"fixed {g[0]} at its nominal value: not identifiable (dependent group: {', '.join(g)}): "
-                f"{describe_group(g, ps)}"
+                f"{describe_group(g, ps)}",
+                logging.DEBUG,
             )
+        log.warning("%s", fixed_note(ident.groups, ps))
     # the errors are reported later; the Jacobian (the largest array there is) is not kept
     return (None if ev0 is None else dataclasses.replace(ev0, jacobian=None)), ident
 
@@ -189,6 +199,7 @@ def check_data(
 
 def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, options: SolverOptions) -> Fit:
     """Least squares over ``columns`` from ``start``, the other parameters held (step 2)."""
+    step("solving")
     ps = problem.parameters
     scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in columns), problem.length)
     fun = problem.function(columns, start)
@@ -303,6 +314,7 @@ def workspace_resolve(
     solver: SolverOptions,
 ) -> tuple[Problem, Fit, WorkspacePrior]:
     """Add the workspace prior at the unregularised fit and solve again (step 4)."""
+    step("workspace prior")
     from pincal.calibration.workspace_prior import check_configurations, workspace_prior  # only where a prior is asked
 
     ps, keep = problem.parameters, fit.columns
@@ -356,11 +368,14 @@ def uncertainty_of(
     Members of a released dependent group have no individual std. ``exclude``: a mask over the
     first rows (the measurements'; the outliers') left out of the covariance.
     """
+    step("uncertainty")
     ps, keep = problem.parameters, fit.columns
     hit = _bound_hits(problem, fit)
     at_bound = tuple(ps.names[i] for i in keep[hit])
     for name in at_bound:
-        notes.add(f"{name} ended at a bound: the estimate is bound-limited")
+        notes.add(f"{name} ended at a bound: the estimate is bound-limited", logging.DEBUG)
+    if at_bound:
+        log.warning("%s", bound_note(at_bound))
     rows = fit.rows if fit.rows is not None else problem.evaluate(fit.theta, keep, jacobian=True)
     assert rows.jacobian is not None
     dependent = set().union(*(set(g) for g in ident.groups if g[0] in released)) if released else set()

@@ -41,7 +41,8 @@ from pincal.calibration.setup import (
     verification_blocks,
 )
 from pincal.estimation.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
-from pincal.exceptions import DataError, UsageError
+from pincal.exceptions import DataError, UsageError, did_you_mean
+from pincal.io.progress import stage
 from pincal.kinds.errors import ErrorStats
 from pincal.kinds.pose_set import PoseSet
 from pincal.measurement.config import MeasurementConfig
@@ -51,10 +52,11 @@ from pincal.model.configurations import check_limits
 from pincal.model.paper_data import PAPER_BASE
 from pincal.model.parameters import BASE_NAMES, Kind, ParameterSet
 from pincal.model.presets import PRESETS, make_preset
-from pincal.model.robot import KNOWN_ROBOTS, Robot, load_robot
+from pincal.model.robot import KNOWN_ROBOTS, Robot, default_frame, load_robot
 
 if TYPE_CHECKING:
     from pincal.calibration.selection import PresetChoice
+    from pincal.calibration.verdict import Verdict
 
 log = logging.getLogger(__name__)
 
@@ -132,8 +134,21 @@ class Calibration:
         """The model choice (``preset="auto"``) and the result (Jupyter)."""
         import html
 
+        verdict = self.verdict()._repr_html_()
         head = f"<pre>{html.escape(self.choice.summary())}</pre>" if self.choice is not None else ""
-        return head + self.result._repr_html_()
+        return verdict + head + self.result._repr_html_()
+
+    def labels(self) -> dict[str, tuple[str, ...]]:
+        """Pose labels of the first identification and verification pose sets (set name -> labels)."""
+        out = {}
+        for name, m in (("identification", self.poses), ("verification", self.verify)):
+            if m is not None:
+                out[name] = tuple(m.labels)
+        return out
+
+    def verdict(self) -> Verdict:
+        """Did it work, where, what next: :meth:`CalibrationResult.verdict` with the poses' labels."""
+        return self.result.verdict(self.labels())
 
     @property
     def poses(self) -> PoseSet | None:
@@ -152,8 +167,25 @@ def robot_source(spec: str | Path) -> str:
     return text if text in KNOWN_ROBOTS else str(Path(text).resolve())
 
 
-def robot_for_joints(robot: Robot, joint_names: tuple[str, ...], source: str | None = None) -> Robot:
-    """The robot with the joints that ``joint_names`` lacks held at their neutral value.
+def frame_for_data(robot: Robot, joint_names: Sequence[str]) -> Robot:
+    """``robot`` measured at the link of the last joint ``joint_names`` move (logged: which, and why).
+
+    A URDF's last frame is often one the measured joints do not move (TIAGo's ``rgbd_laser_link``,
+    on the base): the default measured frame of a robot loaded from a file is the child link of the
+    last of the data's joints along the chain (:func:`pincal.model.robot.default_frame`).
+    """
+    frame, joint = default_frame(robot, joint_names)
+    if frame != robot.frame or joint:
+        log.info("measured frame %s: the link of %s, the last joint the data move (--frame to choose)", frame, joint)
+    return robot.with_frame(frame)
+
+
+def robot_for_joints(
+    robot: Robot, joint_names: tuple[str, ...], source: str | None = None, level: int = logging.INFO
+) -> Robot:
+    """The robot with the joints that ``joint_names`` lacks held at their neutral value (logged at ``level``).
+
+    A calibration logs them at DEBUG: its start line names them (``_log_start``).
 
     Raises:
         DataError: A name that is not an independent joint of the robot (both lists named).
@@ -161,14 +193,16 @@ def robot_for_joints(robot: Robot, joint_names: tuple[str, ...], source: str | N
     unknown = [j for j in joint_names if j not in robot.joint_names]
     if unknown:
         raise DataError(
-            f"joint columns {', '.join(unknown)} are not independent joints of robot {robot.name}; "
-            f"the file has {', '.join(joint_names)}, the robot has {', '.join(robot.joint_names)}",
+            f"joint columns {', '.join(unknown)} are not independent joints of robot {robot.name}"
+            f"{did_you_mean(unknown[0], robot.joint_names)} "
+            f"(the file has {', '.join(joint_names)}, the robot has {', '.join(robot.joint_names)})",
             source,
         )
     rest = tuple(j for j in robot.joint_names if j not in joint_names)
     if not rest:
         return robot
-    log.info(
+    log.log(
+        level,
         "holding %d joints the pose set lacks at their neutral value (%s%s)",
         len(rest),
         ", ".join(rest[:5]),
@@ -277,7 +311,7 @@ def build_setup(
         ps = ps.with_nominal(fixed, recenter_bounds=True)
     setup = measurement_setup(robot, ps, measurements, length, register_frames=mode == "auto")
     if mode == "auto" and setup.nominal:
-        log.info(
+        log.debug(
             "nominal base and tool registered onto the data (%s)",
             ", ".join(f"{n}={setup.nominal[n]:.4g}" for n in BASE_NAMES if n in setup.nominal),
         )
@@ -329,7 +363,7 @@ def _aligned(
                 f"{', '.join(first.joint_names)}",
                 m.source,
             )
-    robot = robot_for_joints(robot, first.joint_names, first.source)
+    robot = robot_for_joints(robot, first.joint_names, first.source, logging.DEBUG)
     out: list[list[Any]] = [[], []]
     for k, sets in enumerate((measurements, verify)):
         for m in sets:
@@ -399,12 +433,7 @@ def run_calibration(
         DataError: Joint columns that are not the robot's, or that differ between the sets;
             joint readings outside the joint limits (unless ``allow_outside_limits``).
     """
-    measurements = _as_list(poses)
-    if not measurements:
-        raise UsageError("no measurements: give a pose set or a measurement file of any kind")
-    loaded, source = _robot(robot, frame)
-    loaded, measurements, checks = _aligned(loaded, measurements, _as_list(verify), allow_outside_limits)
-    measurements = apply_noise(measurements, noise, loaded)
+    loaded, source, measurements, checks = _inputs(poses, verify, robot, frame, allow_outside_limits, noise)
     chosen = preset if preset is not None else default_preset(loaded)
     choice = None
     if isinstance(chosen, str) and chosen == "auto":
@@ -416,10 +445,12 @@ def run_calibration(
         log.debug("%s", choice.summary())
         chosen = choice.chosen
         workspace = (workspace or WorkspaceOptions()) if choice.regularize == "workspace" else None
-    setup, mode = build_setup(loaded, chosen, measurements, base, length)
+    with stage("calibrate: registering the base and tool"):
+        setup, mode = build_setup(loaded, chosen, measurements, base, length)
     model = setup.model
-    _log_start(loaded, model.parameters, measurements)
-    result = _calibrate(setup, checks, solver, analysis, priors, workspace)
+    _log_start(loaded, setup, measurements, choice, workspace is not None, mode)
+    with stage("calibrate"):
+        result = _calibrate(setup, checks, solver, analysis, priors, workspace)
     record = Setup(
         robot=source,
         frame=loaded.frame,
@@ -434,11 +465,42 @@ def run_calibration(
     return Calibration(record, model, result, tuple(measurements), tuple(checks), choice)
 
 
-def _log_start(robot: Robot, ps: ParameterSet, measurements: Sequence[Any]) -> None:
+def _inputs(
+    poses: Any, verify: Any, robot: str | Path | Robot, frame: str | None, outside: bool, noise: str | MeasurementConfig
+) -> tuple[Robot, str, list[Any], list[Any]]:
+    """The robot (at the data's frame by default), its source, the measurements aligned on it with their noise."""
+    measurements = _as_list(poses)
+    if not measurements:
+        raise UsageError("no measurements: give a pose set or a measurement file of any kind")
+    loaded, source = _robot(robot, frame)
+    if frame is None and not isinstance(robot, Robot) and str(robot) not in KNOWN_ROBOTS:
+        loaded = frame_for_data(loaded, measurements[0].joint_names)
+    loaded, measurements, checks = _aligned(loaded, measurements, _as_list(verify), outside)
+    return loaded, source, apply_noise(measurements, noise, loaded), list(checks)
+
+
+def _log_start(
+    robot: Robot,
+    setup: MeasurementSetup,
+    measurements: Sequence[Any],
+    choice: PresetChoice | None,
+    prior: bool,
+    mode: str,
+) -> None:
+    """One line: what is calibrated, with which model (and how it was chosen), on what data."""
+    ps = setup.model.parameters
     what = ", ".join(
         f"{len(m)} {m.kind} observations" if not isinstance(m, PoseSet) else f"{len(m)} poses" for m in measurements
     )
-    log.info("calibrating %s (%s preset, %d free parameters) on %s", robot.name, ps.name, len(ps.free_names), what)
+    how = f"{ps.name} preset"
+    if choice is not None:
+        how = f"{choice.chosen}{' + workspace prior' if prior else ''}, chosen by cross-validation"
+    first = "; base and tool registered onto the data first" if mode == "auto" and setup.nominal else ""
+    held = robot.locked
+    if held:  # one line for what is calibrated and what is not moved (the joints the data lack)
+        names = ", ".join(held[:3]) + (", ..." if len(held) > 3 else "")
+        first += f"; {len(held)} joint{'s' if len(held) != 1 else ''} held at their neutral value ({names})"
+    log.info("calibrating %s (%s, %d free parameters) on %s%s", robot.name, how, len(ps.free_names), what, first)
 
 
 def _calibrate(

@@ -16,7 +16,7 @@ import datetime
 import hashlib
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
 
@@ -191,7 +191,10 @@ def _parameter_set(data: dict, robot: Robot, path: Path) -> ParameterSet:
 
 
 def load_result(
-    path: str | Path, robot: str | Path | None = None, mesh_folders: tuple[Path, ...] = ()
+    path: str | Path,
+    robot: str | Path | None = None,
+    mesh_folders: tuple[Path, ...] = (),
+    package_path: Sequence[str | Path] | None = None,
 ) -> CalibrationResult:
     """The calibration result of a result JSON written by ``pincal calibrate --json``: its model rebuilt.
 
@@ -207,7 +210,9 @@ def load_result(
         path: The result JSON.
         robot: The robot description to use instead (a name or a file the user named; a xacro
             file is expanded). With a stored description, it must expand to the same URDF.
-        mesh_folders: More folders the robot's meshes may be read from (the viewer's ``--mesh-path``).
+        mesh_folders: More folders the robot's meshes may be read from (the viewer's ``--package-path``).
+        package_path: The same (the name :func:`pincal.load_urdf` uses): folders searched for the
+            robot's ``package://`` meshes.
 
     Raises:
         DataError: Missing file, not a pincal result, parameters that do not match the preset, a
@@ -217,7 +222,7 @@ def load_result(
     path = Path(path)
     data = _document(path)
     try:
-        return _load(data, path, robot, tuple(mesh_folders))
+        return _load(data, path, robot, tuple(mesh_folders) + tuple(Path(p) for p in package_path or ()))
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise DataError(f"not a pincal result: a field of the wrong type or shape ({exc!r})", str(path)) from None
 

@@ -37,6 +37,8 @@ from pincal.calibration.identify import calibrate, errors
 from pincal.calibration.setup import MeasurementSetup, verification_blocks
 from pincal.estimation.options import SolverOptions, WorkspaceOptions
 from pincal.exceptions import DataError, PincalError
+from pincal.io.display import html_repr, short_repr
+from pincal.io.progress import progress
 from pincal.kinds.pose_set import PoseSet
 
 log = logging.getLogger(__name__)
@@ -90,6 +92,9 @@ class PresetChoice:
         folds: Folds of the cross-validation.
         poses: Identification poses scored.
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     candidates: tuple[Candidate, ...]
     chosen: str
@@ -188,6 +193,7 @@ def held_out_scores(
     workspace: WorkspaceOptions | None,
     solver: SolverOptions | None,
     folds: int = FOLDS,
+    bar: Any = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Per observation, held out: weighted squared error [m^2], translation [m] and rotation [rad] errors.
 
@@ -214,6 +220,8 @@ def held_out_scores(
                 setup.blocks[0] if len(setup.blocks) == 1 and isinstance(train[0], PoseSet) else list(setup.blocks)
             )
             fit = calibrate(setup.model, data, solver=solver, workspace=workspace)
+            if bar is not None:
+                bar.update(1)
             for i, (m, f) in enumerate(zip(measurements, splits, strict=True)):
                 held, rows = m.of_configurations(f[k]), _observations_of(m, f[k])
                 if isinstance(held, PoseSet):
@@ -236,6 +244,33 @@ def _rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a**2)))
 
 
+def _score_candidates(
+    build: Callable[[str, list[Any]], MeasurementSetup],
+    data: list[Any],
+    workspace: WorkspaceOptions | None,
+    solver: SolverOptions | None,
+    folds: int,
+    bar: Any,
+) -> tuple[list[tuple[Candidate, np.ndarray | None]], list[PincalError]]:
+    """Each candidate's cross-validated scores (None where it could not be fitted: its error); ``bar`` counts fits."""
+    scored: list[tuple[Candidate, np.ndarray | None]] = []
+    errors: list[PincalError] = []
+    for preset, prior in CANDIDATES:
+        regularize = "workspace" if prior else "none"
+        options = (workspace or WorkspaceOptions()) if prior else None
+        try:
+            with _quiet_calibrations():
+                free = len(build(preset, data).model.parameters.free_names)
+            s, t, r = held_out_scores(functools.partial(build, preset), data, options, solver, folds, bar)
+        except PincalError as exc:
+            scored.append((Candidate(preset, regularize, 0, math.nan, math.nan, None, error=str(exc)), None))
+            errors.append(exc)
+            continue
+        cand = Candidate(preset, regularize, free, float(np.sqrt(s.mean())), _rms(t), None if r is None else _rms(r))
+        scored.append((cand, s))
+    return scored, errors
+
+
 def choose_preset(
     build: Callable[[str, list[Any]], MeasurementSetup],
     measurements: Any,
@@ -254,21 +289,8 @@ def choose_preset(
         folds: Folds.
     """
     data = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
-    scored: list[tuple[Candidate, np.ndarray | None]] = []
-    errors: list[PincalError] = []
-    for preset, prior in CANDIDATES:
-        regularize = "workspace" if prior else "none"
-        options = (workspace or WorkspaceOptions()) if prior else None
-        try:
-            with _quiet_calibrations():
-                free = len(build(preset, data).model.parameters.free_names)
-            s, t, r = held_out_scores(functools.partial(build, preset), data, options, solver, folds)
-        except PincalError as exc:
-            scored.append((Candidate(preset, regularize, 0, math.nan, math.nan, None, error=str(exc)), None))
-            errors.append(exc)
-            continue
-        cand = Candidate(preset, regularize, free, float(np.sqrt(s.mean())), _rms(t), None if r is None else _rms(r))
-        scored.append((cand, s))
+    with progress("--preset auto: cross-validation", len(CANDIDATES) * folds, "fit") as bar:
+        scored, errors = _score_candidates(build, data, workspace, solver, folds, bar)
     valid: list[tuple[Candidate, np.ndarray]] = [(c, sc) for c, sc in scored if sc is not None]
     if not valid:
         if all(isinstance(e, DataError) for e in errors) and len({str(e) for e in errors}) == 1:
@@ -285,7 +307,7 @@ def choose_preset(
                 chosen = c
         out.append(c)
     assert chosen is not None  # the best itself has zero excess
-    log.info("preset chosen by the data: %s", chosen.label)
+    log.debug("preset chosen by the data: %s", chosen.label)  # (the calibration's own line names it)
     n = sum(m.configurations for m in data)
     return PresetChoice(
         tuple(out), chosen.preset, chosen.regularize, min(folds, min(m.configurations for m in data)), n

@@ -80,16 +80,56 @@ class _Formatter(logging.Formatter):
         return f"{record.levelname.lower()}: {text}" if record.levelno >= logging.WARNING else text
 
 
+class _OncePerCommand(logging.Filter):
+    """Each distinct message once per command, and only at the command's level or above.
+
+    ``--quiet`` shows errors only; a record logged with ``extra={"always": True}`` (the verdict
+    that the calibration did not help) is shown at any level.
+    """
+
+    def __init__(self, level: int):
+        super().__init__()
+        self.level = level
+        self.seen: set[tuple[int, str]] = set()
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno < self.level and not getattr(record, "always", False):
+            return False
+        key = (record.levelno, record.getMessage())
+        if key in self.seen:
+            return False
+        self.seen.add(key)
+        return True
+
+
+class _Handler(logging.StreamHandler):
+    """Lines on stderr; above the progress bars while any shows (tqdm.write), so that none is cut."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        from pincal.io.progress import enabled
+
+        if not enabled():
+            super().emit(record)
+            return
+        try:
+            from tqdm import tqdm
+
+            tqdm.write(self.format(record), file=self.stream)
+        except Exception:  # (as logging's own handlers do)
+            self.handleError(record)
+
+
 @contextlib.contextmanager
 def _logging_to_stderr(args: argparse.Namespace) -> Iterator[None]:
     """Print the ``pincal`` logger's records on stderr for one command, then restore it."""
-    level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
-    handler = logging.StreamHandler(sys.stderr)
+    level = logging.ERROR if args.quiet else logging.DEBUG if args.verbose else logging.INFO
+    handler = _Handler(sys.stderr)
     handler.setFormatter(_Formatter("%(message)s"))
+    handler.addFilter(_OncePerCommand(level))
     logger = logging.getLogger("pincal")
     saved = (logger.level, logger.propagate)
     logger.addHandler(handler)
-    logger.setLevel(level)
+    logger.setLevel(logging.DEBUG)
     logger.propagate = False
     try:
         yield
@@ -200,8 +240,10 @@ def _run(argv: list[str]) -> int:
         parser.print_help()
         return 2
     from pincal.geometry.linalg import one_blas_thread
+    from pincal.io.progress import showing
 
     # pincal's matrices are tall and narrow or small: a threaded BLAS only adds its overhead
     # (default threads 1.3-1.5x slower than one at 60 to 60,000 poses, docs/benchmarks.md)
-    with _logging_to_stderr(args), one_blas_thread():
+    bars = not args.quiet and (args.progress or sys.stderr.isatty())
+    with _logging_to_stderr(args), one_blas_thread(), showing(bars):
         return COMMANDS[args.command](args)

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
-from pincal.cli.common import add_common, add_robot, formatter, heartbeat, positive
+from pincal.cli.common import add_common, add_robot, formatter, load_cli_robot, positive
 from pincal.exceptions import UsageError
 
 if TYPE_CHECKING:
@@ -89,7 +89,13 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
         help="nominal base frame: 'paper' (eq. 13; linkage default), 'auto' (registered "
         "from the data; default elsewhere) or X,Y,Z,Rx,Ry,Rz in m and rad",
     )
-    p.add_argument("--method", default="auto", choices=("auto", "lm", "trf"), help="solver")
+    p.add_argument(
+        "--method",
+        default="auto",
+        choices=("auto", "lm", "trf"),
+        help="solver: lm (Levenberg-Marquardt), trf (scipy's trust region, any loss); auto: lm for the "
+        "linear loss, trf for a robust one",
+    )
     p.add_argument(
         "--loss",
         default="auto",
@@ -112,7 +118,7 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
         "--length",
         type=positive,
         default=None,
-        help="characteristic length weighting rotation errors [m/rad], > 0 (default 0.1)",
+        help="characteristic length weighting rotation errors [m/rad], > 0 (default: 0.1)",
     )
     p.add_argument(
         "--strict", action="store_true", help="refuse rank-deficient parameter sets instead of fixing a minimal subset"
@@ -144,7 +150,11 @@ def _add_output_arguments(p: argparse.ArgumentParser) -> None:
 
     for e in EXPORTERS:
         p.add_argument(f"--{e.name}", type=Path, metavar=e.metavar, help=f"write {e.help}")
-    p.add_argument("--show-fixed", action="store_true", help="list fixed parameters in the parameter table")
+    p.add_argument(
+        "--show-fixed",
+        action="store_true",
+        help="list fixed and not-identifiable parameters as rows of the parameter table (default: one line each joint)",
+    )
     p.add_argument(
         "--check",
         action="store_true",
@@ -258,43 +268,46 @@ def run(args: argparse.Namespace) -> int:
     from pincal.calibration.pipeline import robot_for_joints, run_calibration
     from pincal.kinds.registry import read_measurements
     from pincal.model.calibration_model import DEFAULT_LENGTH
-    from pincal.model.robot import load_robot
 
     files = _files(args)
     if not files:
         raise UsageError("give the measurement files (a pose set, or any kind's CSV; docs/formats.md)")
     base = parse_base(args.base)
     outputs = plan_outputs(args, extra_inputs=_settings_files([*files, *args.verify]))
-    robot = load_robot(args.robot, args.frame)
     measurements, verify = read_measurements(files, args.verify)
-    robot = robot_for_joints(robot, measurements[0].joint_names, measurements[0].source)
+    robot = load_cli_robot(args, measurements[0].joint_names)
+    robot = robot_for_joints(robot, measurements[0].joint_names, measurements[0].source, logging.DEBUG)
     solver, analysis, workspace = _options(args, robot.joint_names)
     inputs = _inputs(args, robot.urdf_path) if _writes_files(args) else []
     t0 = time.perf_counter()
-    with heartbeat("calibrating"):
-        run = run_calibration(
-            measurements,
-            verify,
-            robot=robot,
-            preset=args.preset,
-            base=base,
-            length=args.length or DEFAULT_LENGTH,
-            solver=solver,
-            analysis=analysis,
-            workspace=workspace,
-            allow_outside_limits=args.allow_outside_limits,
-            noise=_noise(args.noise),
-        )
+    run = run_calibration(
+        measurements,
+        verify,
+        robot=robot,
+        preset=args.preset,
+        base=base,
+        length=args.length or DEFAULT_LENGTH,
+        solver=solver,
+        analysis=analysis,
+        workspace=workspace,
+        allow_outside_limits=args.allow_outside_limits,
+        noise=_noise(args.noise),
+    )
     result = run.result
     log.info("      calibrated in %.1f s (solver %.1f s)", time.perf_counter() - t0, result.solver.seconds)
-    paper = robot.name == "linkage" and result.parameters.name == "paper"
-    _print_tables(run, paper, args, sys.stderr if outputs.stdout_taken else sys.stdout)
+    # the paper's table numbering and values for the paper's protocol only (its preset and base frame)
+    paper = robot.name == "linkage" and result.parameters.name == "paper" and run.setup.base == "paper"
+    console = sys.stderr if outputs.stdout_taken else sys.stdout
+    if not args.quiet:
+        _print_tables(run, paper, args, console)
     _write_outputs(args, run, paper, outputs, inputs)
     concerns = result.concerns()
     undetermined = result.excitation is not None and result.excitation.undetermined
-    for k, text in enumerate(concerns):  # (the undetermined data come first)
+    for k, text in enumerate(concerns):  # (the undetermined data come first; shown with --quiet too)
         headline = "CALIBRATION UNDETERMINED" if undetermined and k == 0 else "CALIBRATION DID NOT HELP"
-        log.warning("%s: %s", headline, text)
+        log.warning("%s: %s", headline, text, extra={"always": True})
+    if args.quiet:
+        print(run.verdict().summary(), file=console)
     return 3 if concerns and args.check else 0
 
 
@@ -304,7 +317,7 @@ def _print_tables(run: Calibration, paper: bool, args: argparse.Namespace, conso
     result = run.result
     if run.choice is not None:
         print(run.choice.summary() + "\n", file=console)
-    print(all_tables(result, paper=paper, show_fixed=args.show_fixed), file=console)
+    print(all_tables(result, paper=paper, show_fixed=args.show_fixed, detail=args.verbose), file=console)
     if result.blocks:
         print(block_table(result), file=console)
     if result.workspace_prior is not None:
@@ -324,6 +337,7 @@ def _write_outputs(
     """Render every output asked first, then write them all in one transaction."""
     if not _writes_files(args):
         return  # tables only: no document, and none of the output modules imported
+    from pincal.io.progress import stage
     from pincal.outputs.exporters import EXPORTERS, Context
 
     ctx = Context(run, inputs, paper)
@@ -331,7 +345,9 @@ def _write_outputs(
     for e in EXPORTERS:
         target = getattr(args, e.name)
         if target is not None:
-            for rel, data in e.render(ctx, target).items():
+            with stage(f"writing --{e.name} {target}"):
+                rendered = e.render(ctx, target)
+            for rel, data in rendered.items():
                 files[target / rel if rel else target] = data
     with outputs.transaction():
         for path, data in files.items():

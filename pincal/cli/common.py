@@ -6,32 +6,25 @@ import argparse
 import contextlib
 import logging
 import math
-import threading
-import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pincal.exceptions import UsageError
+
+if TYPE_CHECKING:
+    from pincal.model.robot import Robot
 
 log = logging.getLogger("pincal")
 
 
 @contextlib.contextmanager
-def heartbeat(what: str, every: float = 5.0) -> Iterator[None]:
-    """Log ``still <what> (N s)`` every ``every`` seconds while the block runs: no step is silent for long."""
-    done = threading.Event()
-    t0 = time.perf_counter()
+def heartbeat(what: str) -> Iterator[None]:
+    """A progress bar ``<what>: elapsed`` while the block runs (shown after 2 s, when progress is on)."""
+    from pincal.io.progress import stage
 
-    def beat() -> None:
-        while not done.wait(every):
-            log.info("      still %s (%.0f s)", what, time.perf_counter() - t0)
-
-    thread = threading.Thread(target=beat, name="pincal-heartbeat", daemon=True)
-    thread.start()
-    try:
+    with stage(what):
         yield
-    finally:
-        done.set()
-        thread.join()
 
 
 class Parser(argparse.ArgumentParser):
@@ -62,21 +55,49 @@ class VersionAction(argparse.Action):
         parser.exit()
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Descriptions and examples as written; every option's default stated.
+
+    An option whose help does not say its default gets ``(default: VALUE)``, as argparse's
+    ``ArgumentDefaultsHelpFormatter`` does, but only for a default that means something (not
+    None, False or an empty list: those options are off unless given).
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if "default" in text or default in (None, False, [], argparse.SUPPRESS) or not action.option_strings:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 def formatter(prog: str) -> argparse.HelpFormatter:
-    """Help layout: descriptions and examples as written."""
-    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
+    """Help layout: descriptions and examples as written, defaults stated (:class:`HelpFormatter`)."""
+    return HelpFormatter(prog, max_help_position=32)
 
 
 def add_common(p: argparse.ArgumentParser, top: bool = False) -> None:
-    """``-q``, ``-v`` and ``--debug``, on the ``pincal`` parser (``top``) and on each command's.
+    """``-q``, ``-v``, ``--progress`` and ``--debug``, on the ``pincal`` parser (``top``) and on each command's.
 
     A command's flags default to nothing (``argparse.SUPPRESS``): argparse lets a subparser's
     defaults overwrite what the main parser read, so ``pincal -q calibrate`` was not quiet.
     """
     default = False if top else argparse.SUPPRESS
     g = p.add_mutually_exclusive_group()
-    g.add_argument("-q", "--quiet", action="store_true", default=default, help="print only errors and results")
-    g.add_argument("-v", "--verbose", action="store_true", default=default, help="print progress details")
+    g.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        default=default,
+        help="print only errors and the final summary (default: progress too)",
+    )
+    g.add_argument("-v", "--verbose", action="store_true", default=default, help="print every note and progress detail")
+    p.add_argument(
+        "--progress",
+        action="store_true",
+        default=default,
+        help="progress bars on stderr even when it is not a terminal (default: only on a terminal)",
+    )
     p.add_argument("--debug", action="store_true", default=default, help="show tracebacks on errors")
 
 
@@ -88,13 +109,54 @@ XACRO_NOTE = (
 
 
 def add_robot(p: argparse.ArgumentParser, default: str | None = "linkage") -> None:
-    """``--robot`` and ``--frame``."""
+    """``--robot``, ``--frame`` and ``--package-path``."""
     p.add_argument(
         "--robot",
         default=default,
-        help=f"linkage (default), ur5, panda, or the path of a .urdf or .urdf.xacro file; {XACRO_NOTE}",
+        help=f"linkage{' (default)' if default == 'linkage' else ''}, ur5, panda, or the path of a .urdf or "
+        f".urdf.xacro file; {XACRO_NOTE}",
     )
-    p.add_argument("--frame", default=None, help="measured frame (default: the robot's end frame)")
+    add_frame(p)
+
+
+def add_frame(p: argparse.ArgumentParser) -> None:
+    """``--frame`` and ``--package-path`` (for commands whose robot comes from elsewhere too)."""
+    p.add_argument(
+        "--frame",
+        default=None,
+        help="measured frame (default: linkage ee, ur5 tool0, panda panda_hand; for a URDF file, the link "
+        "of the last joint the data move, which the command names)",
+    )
+    add_package_path(p)
+
+
+def add_package_path(p: argparse.ArgumentParser) -> None:
+    """``--package-path DIR``: where ``package://`` meshes are looked for."""
+    p.add_argument(
+        "--package-path",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="folder holding the ROS packages of package:// meshes (repeatable; searched before "
+        "ROS_PACKAGE_PATH, AMENT_PREFIX_PATH and the URDF's own folders)",
+    )
+
+
+def load_cli_robot(args: argparse.Namespace, joints: Sequence[str] | None = None, spec: str | None = None) -> Robot:
+    """The robot of ``--robot`` (or ``spec``), ``--frame`` and ``--package-path``.
+
+    Without ``--frame``, a robot loaded from a file is measured at the link of the last of
+    ``joints`` (default: all its joints) along the chain, and the command says which.
+    """
+    from pincal.calibration.pipeline import frame_for_data
+    from pincal.model.robot import KNOWN_ROBOTS, load_robot
+
+    spec = spec or args.robot or "linkage"
+    robot = load_robot(spec, args.frame, getattr(args, "package_path", None) or None)
+    if args.frame is None and str(spec) not in KNOWN_ROBOTS:
+        robot = frame_for_data(robot, robot.joint_names if joints is None else joints)
+    return robot
 
 
 def add_result_robot(p: argparse.ArgumentParser) -> None:

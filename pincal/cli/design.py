@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from pincal.cli.common import add_common, add_robot, at_least, formatter, positive
+from pincal.cli.common import add_common, add_robot, at_least, formatter, load_cli_robot, positive
 from pincal.io.text import json_text
 
 log = logging.getLogger("pincal")
@@ -57,8 +57,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--candidates",
         type=at_least(1, MAX_CANDIDATES, _AT_MAX),
         default=None,
-        help=f"candidates drawn (default 1000, at most {MAX_CANDIDATES:,}: {_AT_MAX}; a design longer than 10 s "
-        "says its time and memory first)",
+        help=f"candidates drawn inside the joint limits (default 1000, at most {MAX_CANDIDATES:,}: {_AT_MAX}; a design "
+        "longer than 10 s says its time and memory first)",
     )
     g.add_argument("--from", dest="from_file", type=Path, help="configurations CSV of the candidates")
     p.add_argument(
@@ -67,7 +67,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         required=True,
         help=f"how many configurations to choose (at most {MAX_SELECT:,} and the valid candidates)",
     )
-    p.add_argument("--criterion", default="D", choices=("D", "A", "E", "I", "G"), help="optimality criterion")
+    p.add_argument(
+        "--criterion",
+        default="D",
+        choices=("D", "A", "E", "I", "G"),
+        help="optimality criterion: D the information's determinant (every direction), A the mean parameter "
+        "variance, E the worst-determined direction, I the mean and G the worst prediction variance over "
+        "--workspace (default: D)",
+    )
     p.add_argument("--workspace", type=Path, help="configurations CSV of where the robot will work (I, G and the RMS)")
     p.add_argument("--keep", type=Path, help="configurations (or pose set) already measured: choose additional ones")
     p.add_argument("--config", type=Path, help="measurement configuration TOML with a [tracker] section")
@@ -137,12 +144,13 @@ def run(args: argparse.Namespace) -> int:
     kind = measurement_kind(args.kind)
     if args.candidates is None and args.from_file is None:
         args.candidates = 1000
+    joints = _joints(args)
     problem = design_problem(
-        robot=args.robot,
-        frame=args.frame,
+        robot=load_cli_robot(args, joints),
+        frame=None,
         preset=args.preset,
         kind=kind,
-        joints=_joints(args),
+        joints=joints,
         candidates=args.candidates,
         candidates_file=args.from_file,
         keep_file=args.keep,

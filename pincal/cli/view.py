@@ -6,18 +6,18 @@ import argparse
 import logging
 from pathlib import Path
 
-from pincal.cli.common import add_common, add_result_robot, formatter
+from pincal.cli.common import add_common, add_package_path, add_result_robot, formatter
 
 log = logging.getLogger("pincal")
 
 EPILOG = """The robot is the URDF the result stores: no xacro is run and no robot file is read for it.
 Meshes are read from beside the robot description the result was calibrated with (when that file is
-still there, unchanged), its ROS package, or the folders named with --mesh-path; a mesh reference
-pointing anywhere else (file:///..., ../../..) is left out of the page.
+still there, unchanged), its ROS package, or the folders named with --package-path (or
+ROS_PACKAGE_PATH); a mesh reference pointing anywhere else (file:///..., ../../..) is left out of the page.
 
 examples:
   pincal view result.json --poses verify.csv --html view.html
-  pincal view result.json --mesh-path ~/ws/src --html view.html   # meshes of package://PKG/...
+  pincal view result.json --package-path ~/ws/src --html view.html   # meshes of package://PKG/...
   pincal view result.json            # serves on 127.0.0.1 and prints the URL"""
 
 
@@ -31,15 +31,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("result", type=Path, help="result JSON of pincal calibrate")
     p.add_argument("--poses", type=Path, nargs="+", action="extend", help="pose sets to show (measured frames, errors)")
-    p.add_argument("--html", type=Path, help="write an offline page instead of serving")
-    p.add_argument(
-        "--mesh-path",
-        type=Path,
-        action="append",
-        default=[],
-        metavar="DIR",
-        help="a folder the robot's meshes may be read from (relative references and package://PKG as DIR/PKG); "
-        "repeatable",
+    p.add_argument("--html", type=Path, help="write an offline page instead of serving (default: serve on 127.0.0.1)")
+    add_package_path(p)
+    p.add_argument(  # the name of an earlier version: the same folders
+        "--mesh-path", dest="package_path", type=Path, action="append", metavar="DIR", help=argparse.SUPPRESS
     )
     add_result_robot(p)
     add_common(p)
@@ -56,8 +51,8 @@ def run(args: argparse.Namespace) -> int:
     named = Path(args.robot) if args.robot and Path(args.robot).is_file() else None
     outputs = Outputs((args.result, *(args.poses or ()), named))
     outputs.file(args.html)
-    _check_folders(args.mesh_path)
-    loaded = load_result(args.result, args.robot, tuple(args.mesh_path))
+    _check_folders(args.package_path)
+    loaded = load_result(args.result, args.robot, tuple(args.package_path))
     outputs = Outputs((args.result, *(args.poses or ()), named, loaded.model.robot.urdf_path))
     outputs.file(args.html)
     sets = {p.stem: read_pose_set(p) for p in args.poses or ()}
@@ -75,4 +70,4 @@ def _check_folders(folders: list[Path]) -> None:
 
     for f in folders:
         if not f.is_dir():
-            raise UsageError(f"--mesh-path {f}: {'not a folder' if f.exists() else 'no such folder'}")
+            raise UsageError(f"--package-path {f}: {'not a folder' if f.exists() else 'no such folder'}")

@@ -6,6 +6,7 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -23,6 +24,7 @@ from pincal.design.path import order_path, path_length
 from pincal.design.search import Selection, random_sets, select
 from pincal.exceptions import UsageError
 from pincal.io.budget import Estimate, announce
+from pincal.io.display import html_repr, short_repr
 from pincal.kinds.base import MeasurementKind
 from pincal.measurement.config import MeasurementConfig
 from pincal.model.calibration_model import CalibrationModel
@@ -47,6 +49,9 @@ class Design:
         robot: Robot name; ``preset``: the preset's name.
         preset: The preset's name.
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     configurations: ConfigurationSet
     selection: Selection
@@ -383,3 +388,30 @@ def design_problem(
     space = design_space(model, kind, pool, work, keep, noise, covariance)
     start = keep.q[-1] if keep is not None else loaded.neutral()
     return DesignProblem(space, model, validity, start, loaded.name, model.parameters.name)
+
+
+def design_experiment(
+    select: int,
+    *,
+    robot: str | Path | Robot = "linkage",
+    criterion: str = "D",
+    draws: int = 20,
+    seed: int = 0,
+    **problem: Any,
+) -> Design:
+    """Choose ``select`` configurations to measure, in one call (``pincal design``).
+
+    Args:
+        select: How many configurations to choose.
+        robot: ``linkage``, ``ur5``, ``panda``, a URDF path or a loaded robot.
+        criterion: ``D``, ``A``, ``E``, ``I`` or ``G`` (:mod:`pincal.design`).
+        draws: Random sets the choice is compared with.
+        seed: Seed of the candidates and of the random sets.
+        **problem: Further options of :func:`design_problem` (``preset``, ``kind``, ``candidates``,
+            ``candidates_file``, ``keep_file``, ``workspace_file``, ``floor``, ...).
+
+    Returns:
+        The design: its ``configurations`` (in the order to measure them), ``summary()``.
+    """
+    p = design_problem(robot=robot, rng=np.random.default_rng(seed), **problem)
+    return plan(p.space, select, criterion, np.random.default_rng(seed + 1), draws, p.start, (p.robot, p.preset))

@@ -49,6 +49,8 @@ import numpy as np
 
 from pincal.exceptions import UsageError
 from pincal.geometry.linalg import gram
+from pincal.io.display import html_repr, short_repr
+from pincal.io.progress import detail
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +77,9 @@ class SolverResult:
         seconds: Wall time [s].
         method: ``lm`` or ``trf``.
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     x: np.ndarray
     cost: float
@@ -183,6 +188,7 @@ def levenberg_marquardt(
             trial, evals = _Linear.at(fun, z_new, scale), evals + 1
             rho = (here.F - trial.F) / predicted
         log.debug(_TRACE, it, here.F, trial.F, predicted, rho, mu)
+        detail("iteration %d, cost %.4g", it, here.F)
         if rho > 0:
             small = here.F - trial.F <= ftol * here.F
             here = trial

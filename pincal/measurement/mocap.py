@@ -33,6 +33,7 @@ import numpy as np
 
 from pincal.exceptions import DataError
 from pincal.geometry.rigid import kabsch, matrix_to_quat
+from pincal.io.display import html_repr, short_repr
 from pincal.io.text import freeze_field, parse_number, read_csv_rows
 from pincal.kinds.pose_set import PoseSet
 from pincal.measurement.noise import tool_covariance
@@ -53,6 +54,9 @@ class MocapPostures:
         lines: The file's line number of each posture (for messages).
         std: Each posture's marker noise per coordinate [m] (``marker_std_mm``), or None.
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     points: np.ndarray
     joints: tuple[str, ...]
@@ -209,3 +213,19 @@ def to_pose_set(m: MocapPostures, points: tuple[int, ...] = (1,), prefix: str = 
     A[:, 3:, 3:] = np.eye(3)
     cov = m.std[:, None, None] ** 2 * (A @ unit @ np.transpose(A, (0, 2, 1)))
     return poses.with_covariance(cov, noise)
+
+
+def import_mocap(path: str | Path, points: tuple[int, ...] = (1,)) -> PoseSet:
+    """A pose set from a motion-capture postures CSV (FIGAROH's TIAGo layout): ``pincal import-mocap``.
+
+    Args:
+        path: The CSV (``x1,y1,z1,...,<joints>,...``).
+        points: ``(1,)``: point 1 only, a position-only set; ``(1, 2, 3, 4)``: the rigid body of the
+            four points, a full pose whose origin is point 1.
+
+    Raises:
+        DataError: An unreadable file, points that stop being a rigid body (rows named).
+    """
+    postures = read_mocap_csv(path)
+    check_rigid(postures)
+    return to_pose_set(postures, tuple(points))

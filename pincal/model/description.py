@@ -13,7 +13,7 @@ What pincal promises about robot descriptions (README, "Robot descriptions"):
 * **Meshes from known folders only** (:class:`MeshSearch`): a mesh reference is read when the
   file, links resolved, lies inside the description's folder, the ROS package holding it (the
   nearest folder above with a ``package.xml``), a ``package://`` package found above it (a folder
-  of that name with a ``package.xml``) or a folder the user names (``--mesh-path``). Anything
+  of that name with a ``package.xml``) or a folder the user names (``--package-path``). Anything
   else (``file:///etc/...``, ``../../..``, a link out of those folders) is not read, and not
   embedded in a viewer page.
 """
@@ -232,7 +232,7 @@ class MeshSearch:
         if self.base is None:
             return (
                 "not found: the robot's own folder is not known here (its file is gone or changed); "
-                "name it with --mesh-path"
+                "name it with --package-path"
             )
         return "not found"
 
@@ -266,8 +266,8 @@ class MeshSearch:
 
     def _outside(self, path: Path) -> str:
         if self.base is None:
-            return f"{path} is not in a folder named with --mesh-path (the robot's own folder is not known): not read"
+            return f"{path} is not in a folder named with --package-path (the robot's folder is not known): not read"
         return (
             f"{path} is outside the robot description's folder, its ROS package and the folders named with "
-            "--mesh-path: not read"
+            "--package-path: not read"
         )

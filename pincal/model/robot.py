@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -130,6 +132,72 @@ def _unreadable_meshes(root: ET.Element, search: MeshSearch) -> list[tuple[str, 
     return sorted(out.items())
 
 
+def mesh_search_path(extra: Sequence[str | Path] = (), environ: Mapping[str, str] | None = None) -> tuple[Path, ...]:
+    """Folders searched for ``package://PKG/...`` meshes besides the URDF's own folders.
+
+    ``extra`` first (``--package-path``), then ROS's ``ROS_PACKAGE_PATH`` and, for ROS 2,
+    ``AMENT_PREFIX_PATH`` (each prefix's ``share``), as ``roslaunch`` and RViz resolve them.
+    These are folders the user names (in the command or the environment): meshes are read
+    from them (:class:`pincal.model.description.MeshSearch`).
+
+    Args:
+        extra: Folders given by the user (a folder holding packages, or a package folder).
+        environ: The environment to read (default: the process's, ``os.environ``).
+    """
+    env = os.environ if environ is None else environ
+    out = [Path(p) for p in extra]
+    out += [Path(p) for p in env.get("ROS_PACKAGE_PATH", "").split(os.pathsep) if p]
+    out += [Path(p) / "share" for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    return tuple(dict.fromkeys(out))
+
+
+def resolve_mesh(filename: str, urdf: Path, package_path: Sequence[Path] = ()) -> Path | None:
+    """File of a URDF mesh reference that may be read, or None (not found, or outside the allowed folders).
+
+    :meth:`pincal.model.description.MeshSearch.resolve` with the URDF's folder and ``package_path``.
+    """
+    return MeshSearch(Path(urdf).parent, tuple(Path(p) for p in package_path)).resolve(filename)[0]
+
+
+def missing_meshes_message(
+    path: Path, unreadable: Sequence[tuple[str, str]], total: int, package_path: Sequence[Path]
+) -> str:
+    """The one line that says which meshes are not read, why, where they were looked for and how to add a folder."""
+    searched = ", ".join(str(p) for p in package_path) if package_path else "no package folder given"
+    missing = [m for m, _ in unreadable]
+    packages = sorted({m[10:].partition("/")[0] for m in missing if m.startswith("package://")})
+    named = f" (packages {', '.join(packages[:4])}{', ...' if len(packages) > 4 else ''})" if packages else ""
+    return (
+        f"{path}: {len(missing)} of {total} mesh files not read{named}, e.g. {unreadable[0][0]}: {unreadable[0][1]}; "
+        f"searched the URDF's folders and {searched}; add the folder holding the packages with --package-path DIR "
+        "or ROS_PACKAGE_PATH. The kinematics load; the viewer draws the joint skeleton instead"
+    )
+
+
+def default_frame(robot: Robot, joints: Sequence[str] | None = None) -> tuple[str, str]:
+    """The frame measured by default: the link of the last of ``joints`` along the chain.
+
+    The joint of ``joints`` (default: every independent joint) with the most of ``joints`` between
+    it and the root is the last one the data move; its child link is the frame (the first body
+    frame it carries). Ties (two branches equally deep) go to the first in the model's order.
+
+    Returns:
+        The frame and the joint that moves it.
+    """
+    twin = robot.twin
+    names = robot.joint_names if joints is None else tuple(joints)
+    ids = [twin.getJointId(n) for n in names if twin.existJointName(n)]
+    if not ids:
+        return robot.frame, ""
+    chosen = set(ids)
+    depth = {j: sum(1 for s in twin.supports[j] if s in chosen) for j in ids}
+    last = max(ids, key=lambda j: (depth[j], -ids.index(j)))
+    for f in twin.frames:
+        if f.parentJoint == last and f.type == pin.FrameType.BODY:
+            return f.name, twin.names[last]
+    return robot.frame, twin.names[last]
+
+
 def _build(path: Path, mimic: bool, text: str) -> pin.Model:
     try:
         return pin.buildModelFromXML(text, mimic=mimic)
@@ -193,9 +261,22 @@ class Robot:
         return self.meshes if self.meshes is not None else MeshSearch(self.urdf_path.parent)
 
     @property
+    def package_path(self) -> tuple[Path, ...]:
+        """The folders named for its meshes (``--package-path``, ``ROS_PACKAGE_PATH``; :func:`mesh_search_path`)."""
+        return self.mesh_search.folders
+
+    @property
     def urdf_sha256(self) -> str:
         """SHA-256 of :attr:`urdf` (UTF-8), as a result JSON records it."""
         return text_sha256(self.urdf)
+
+    def with_frame(self, frame: str) -> Robot:
+        """The same robot measured at ``frame``.
+
+        Raises:
+            FrameNotFound: ``frame`` is not a frame of the model (the closest names suggested).
+        """
+        return self if frame == self.frame else replace(self, frame=frame)
 
     # -- names -------------------------------------------------------------------------------
 
@@ -399,6 +480,7 @@ def load_urdf(
     *,
     text: str | None = None,
     meshes: MeshSearch | None = None,
+    package_path: Sequence[str | Path] | None = None,
 ) -> Robot:
     """Load any URDF (or ``.urdf.xacro``, expanded with the ``xacro`` package) as a :class:`Robot`.
 
@@ -413,6 +495,8 @@ def load_urdf(
         lock: Joints locked at their neutral value (e.g. gripper fingers).
         text: The URDF XML itself (a result JSON's stored description): ``path`` is not read.
         meshes: Where meshes may be read from (default: beside ``path``).
+        package_path: Folders searched for ``package://`` meshes; default
+            :func:`mesh_search_path` (``ROS_PACKAGE_PATH``, ``AMENT_PREFIX_PATH``).
 
     Raises:
         RobotFileError: Missing or malformed file, ``$(env VAR)`` in a xacro file.
@@ -424,14 +508,12 @@ def load_urdf(
         path = path.resolve()
     meshes = meshes if meshes is not None else MeshSearch(path.parent)
     root = _read_urdf_xml(path, text)
-    unreadable = _unreadable_meshes(root, meshes) if meshes.base is not None else []
+    # the folders the user names (in the command or the environment) are mesh folders too
+    meshes = MeshSearch(meshes.base, tuple(dict.fromkeys(meshes.folders + mesh_search_path(package_path or ()))))
+    unreadable = _unreadable_meshes(root, meshes) if meshes.base is not None or meshes.folders else []
     if unreadable:
-        log.warning(
-            "%s: %d mesh file(s) not read (e.g. %s: %s); the kinematics load, the visuals will be missing",
-            path,
-            len(unreadable),
-            *unreadable[0],
-        )
+        total = len({m.get("filename", "") for m in root.iter("mesh")})
+        log.warning("%s", missing_meshes_message(path, unreadable, total, meshes.folders))
     couplings = _mimic_couplings(root, path)
     twin = _build(path, mimic=False, text=text)
     if twin.nq == 0:
@@ -494,6 +576,7 @@ def robot_file(spec: str | Path) -> Path | None:
 def load_robot(
     spec: str | Path = "linkage",
     frame: str | None = None,
+    package_path: Sequence[str | Path] | None = None,
     *,
     urdf: str | None = None,
     mesh_folders: tuple[Path, ...] = (),
@@ -507,9 +590,10 @@ def load_robot(
         frame: Measured frame; default the robot's usual end frame.
         urdf: The robot's URDF XML (a result JSON's stored description): nothing is read or
             expanded, ``spec`` names the robot (its defaults, its folder of meshes).
-        mesh_folders: More folders meshes may be read from (``--mesh-path``).
+        mesh_folders: More folders meshes may be read from (``--package-path``).
         beside: Whether meshes may be read beside ``spec`` (default: yes, except for a path
             with ``urdf`` given: a result's recorded path is not trusted on its own).
+        package_path: Folders searched for ``package://`` meshes (:func:`load_urdf`).
 
     Raises:
         UnknownRobotError: ``spec`` is neither a known name nor a URDF path.
@@ -531,4 +615,5 @@ def load_robot(
         lock=tuple(info.get("lock", ())),
         text=urdf,
         meshes=MeshSearch(folder, tuple(mesh_folders)),
+        package_path=package_path,
     )

@@ -27,6 +27,8 @@ import pinocchio as pin
 from pincal.estimation.identifiability import REFERENCE_TORQUE
 from pincal.exceptions import UsageError
 from pincal.io.budget import Estimate, announce
+from pincal.io.display import html_repr, short_repr
+from pincal.io.progress import stage
 from pincal.io.text import json_text
 from pincal.kinds import registry
 from pincal.kinds.base import Simulation
@@ -89,6 +91,9 @@ class Experiment:
         verification_poses: Held-out configurations measured as poses by the tracker.
         truth: What was true (parameters by name, objects, noise), JSON-ready.
     """
+
+    __repr__ = short_repr
+    _repr_html_ = html_repr
 
     robot: Robot
     kind: str
@@ -182,8 +187,10 @@ def simulate_experiment(
     announce(f"simulating {opts.poses:,} + {opts.verify:,} configurations", experiment_cost(opts), "--poses, --verify")
     sim = truth_setup(robot, opts, rng, preset)
     kind = registry.kind(opts.kind)
-    ident = kind.simulate(sim, opts.poses, "c")
-    verify = kind.simulate(sim, opts.verify, "v")
+    with stage(f"simulate: {opts.poses} identification {opts.kind} measurements"):
+        ident = kind.simulate(sim, opts.poses, "c")
+    with stage(f"simulate: {opts.verify} verification {opts.kind} measurements"):
+        verify = kind.simulate(sim, opts.verify, "v")
     ps: ParameterSet = sim.model.parameters
     q_held = sim.draw(opts.verify)
     theta_trk = sim.theta.copy()
