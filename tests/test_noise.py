@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -268,9 +270,10 @@ def test_mocap_marker_std_becomes_each_postures_covariance(tmp_path):
     path = tmp_path / "m.csv"
     path.write_text("\n".join(rows) + "\n")
     m = read_mocap_csv(path)
-    point = to_pose_set(m, (1,))
+    assert to_pose_set(m, (1,)).covariance is None  # opt-in: import-mocap --marker-noise
+    point = to_pose_set(m, (1,), noise=True)
     assert np.allclose(point.covariance[3], (0.25e-3) ** 2 * np.eye(3))
-    full = to_pose_set(m, (1, 2, 3, 4))
+    full = to_pose_set(m, (1, 2, 3, 4), noise=True)
     # posture 0 by Monte Carlo: the template's points with noise, fitted back (numpy SVD)
     template = body_template(m.points)
     T = full.rotation[0], full.position[0]
@@ -287,3 +290,37 @@ def test_mocap_marker_std_becomes_each_postures_covariance(tmp_path):
     (tmp_path / "bad.csv").write_text(bad)
     with pytest.raises(DataError, match="row 2, column marker_std_mm"):
         read_mocap_csv(tmp_path / "bad.csv")
+
+
+def test_a_tiny_noise_scale_changes_nothing_but_the_verdict():
+    """GLS is scale invariant: covariances x 1e-7 (LM's gradient test once stopped at the start there)."""
+    model, _, poses = _linkage_poses(40, 7)
+    ref = calibrate(model, poses)
+    tiny = calibrate(model, poses.with_covariance(poses.covariance * 1e-7, "tiny"))
+    assert tiny.solver.iterations > 1
+    assert np.allclose(tiny.values, ref.values, rtol=1e-6, atol=1e-9)
+    assert tiny.noise.verdict == "optimistic"
+
+
+def test_an_explicit_robust_loss_on_whitened_rows_fits_like_least_squares():
+    """From the least-squares fit, f_scale in metres converted to the rows' unit: no crawl to the cap."""
+    from pincal.estimation.options import SolverOptions
+
+    model, _, poses = _linkage_poses(40, 8)
+    ls = calibrate(model, poses, solver=SolverOptions(loss="linear"))
+    for loss in ("huber", "cauchy"):
+        r = calibrate(model, poses, solver=SolverOptions(loss=loss))
+        assert r.solver.converged, loss
+        assert r.identification[1].rms_translation < 1.05 * ls.identification[1].rms_translation
+
+
+def test_the_noise_config_is_an_input_of_calibrate(tmp_path):
+    from pincal.cli import main
+
+    _, _, poses = _linkage_poses(12, 9)
+    write_pose_set(tmp_path / "p.csv", poses.with_covariance(None))
+    config = tmp_path / "noise.toml"
+    config.write_text((Path(load_config().source)).read_text())
+    before = config.read_bytes()
+    assert main(["-q", "calibrate", str(tmp_path / "p.csv"), "--noise", str(config), "--json", str(config)]) == 2
+    assert config.read_bytes() == before

@@ -117,7 +117,7 @@ def test_figaroh_published_numbers(tmp_path, preset, train_mm, valid_mm):
         == 0
     )
     doc = json.loads((tmp_path / "r.json").read_text())
-    assert doc["noise"]["verdict"] == "unstated" and "cov_px_px" in (tmp_path / "train.csv").read_text()
+    assert doc["noise"]["verdict"] == "unstated" and "cov_px_px" not in (tmp_path / "train.csv").read_text()
     rms = doc["rms"]
     assert abs(rms["identification"]["after"]["translation_m"] * 1e3 - train_mm) < 0.01
     assert abs(rms["verification"]["after"]["translation_m"] * 1e3 - valid_mm) < 0.01
@@ -188,7 +188,7 @@ def test_healthy_tiago_run_prints_six_lines_and_quiet_only_the_summary(tmp_path,
     out, err = capsys.readouterr()
     lines = err.splitlines()
     assert len(lines) <= 6, err
-    assert sum("mesh files not found" in line for line in lines) == 1
+    assert sum("mesh files not read" in line for line in lines) == 1
     assert sum("parameters fixed at their nominal values" in line for line in lines) == 1
     assert "measured frame arm_7_link" in err  # the default frame: the link the data's joints move
     (start,) = [line for line in lines if line.startswith("calibrating ")]

@@ -230,6 +230,38 @@ def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, opti
     return Fit(theta, columns, sol, at_solution)
 
 
+def first_fit(
+    problem: Problem,
+    columns: np.ndarray,
+    start: np.ndarray,
+    options: SolverOptions,
+    measurements: Sequence[MeasurementBlock] = (),
+) -> tuple[Fit, SolverOptions]:
+    """The solve of step 2, and the options the later steps use.
+
+    An explicit robust loss starts from the least-squares fit: from the nominal values every
+    residual may be many times the robust scale (whitened rows: hundreds of noise sigmas), so the
+    loss sees them all as outliers and crawls (trf hit its iteration cap at 13-18 mm where least
+    squares reaches 0.62 mm); from the least-squares fit it down-weights only what stays large, as
+    ``--loss auto`` does. Its ``f_scale`` [m] is converted to the rows' unit when they are whitened
+    (divided by the first metric block's noise).
+    """
+    if options.loss in ("auto", "linear"):
+        return solve_problem(problem, columns, start, options), options
+    sigma = next((b.sigma for b in measurements if b.sigma is not None and b.unit == "m"), None)
+    if measurements and all(b.sigma is not None for b in measurements) and sigma:
+        options = replace(options, f_scale=options.f_scale / sigma)
+    plain = solve_problem(problem, columns, start, replace(options, loss="linear"))
+    again = solve_problem(problem, columns, plain.theta, options)
+    total = replace(
+        again.solver,
+        seconds=plain.solver.seconds + again.solver.seconds,
+        iterations=plain.solver.iterations + again.solver.iterations,
+        evaluations=plain.solver.evaluations + again.solver.evaluations,
+    )
+    return Fit(again.theta, columns, total, again.rows), options
+
+
 def robust_refit(
     problem: Problem, measurements: Sequence[MeasurementBlock], fit: Fit, options: SolverOptions, notes: _Notes
 ) -> tuple[Fit, SolverOptions, Outliers]:
@@ -539,7 +571,7 @@ def calibrate(
     ev0, ident = analyse_problem(problem, primary, theta0, analysis, notes)
     keep = np.array([ps.index(n) for n in ident.identifiable], dtype=int)
     problem, excitation = check_data(problem, measurements, keep, analysis, noise, notes, workspace is not None)
-    fit = solve_problem(problem, keep, theta0, solver)
+    fit, solver = first_fit(problem, keep, theta0, solver, measurements)
     fit, released = release_stuck_groups(problem, ident, fit, theta0, solver, notes)
     fit, solver, outliers = robust_refit(problem, measurements, fit, solver, notes)
     prior = None

@@ -273,7 +273,8 @@ def run(args: argparse.Namespace) -> int:
     if not files:
         raise UsageError("give the measurement files (a pose set, or any kind's CSV; docs/formats.md)")
     base = parse_base(args.base)
-    outputs = plan_outputs(args, extra_inputs=_settings_files([*files, *args.verify]))
+    noise_config = [Path(args.noise)] if args.noise not in ("auto", "uniform") else []
+    outputs = plan_outputs(args, extra_inputs=_settings_files([*files, *args.verify]) + noise_config)
     measurements, verify = read_measurements(files, args.verify)
     robot = load_cli_robot(args, measurements[0].joint_names)
     robot = robot_for_joints(robot, measurements[0].joint_names, measurements[0].source, logging.DEBUG)

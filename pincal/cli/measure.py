@@ -120,6 +120,13 @@ def _add_prepare_and_imports(sub: argparse._SubParsersAction) -> None:
         default="1",
         help="'1': point 1 only, a position-only set; '1,2,3,4': the four points' rigid body, a full pose (default: 1)",
     )
+    p.add_argument(
+        "--marker-noise",
+        action="store_true",
+        help="write each posture's covariance from the export's marker_std_mm (covariance columns; default: no: "
+        "on FIGAROH's TIAGo days the model, not the markers, limits the fit, and weighting by marker noise "
+        "verified better on one order of the days and worse on the other)",
+    )
     add_common(p)
 
     p = sub.add_parser(
@@ -243,7 +250,7 @@ def run_import_mocap(args: argparse.Namespace) -> int:
         raise UsageError(f"--points {args.points!r}: expected point numbers like 1 or 1,2,3,4") from None
     postures = read_mocap_csv(args.csv)
     check_rigid(postures)
-    poses = to_pose_set(postures, points)
+    poses = to_pose_set(postures, points, noise=args.marker_noise)
     with outputs.transaction():
         outputs.write_text(args.output, pose_set_csv(poses))
     kind = "position-only" if poses.position_only else "full-pose"

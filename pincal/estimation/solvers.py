@@ -24,7 +24,8 @@ bounds, ``x_scale = s`` and an optional robust loss (``huber``, ``soft_l1``, ``c
 Stopping (LM), each a documented tolerance, so that no evaluation is spent in rounding noise
 and the iteration count does not depend on the order of floating-point sums (BLAS threads):
 
-* ``gradient``: the projected gradient is below ``gtol * max(1, F)``;
+* ``gradient``: the projected gradient (the gradient without the components a bound blocks) is
+  below ``gtol * max(1, F)``;
 * ``step``: the step is below ``xtol * (|z| + xtol)``;
 * ``cost``: an accepted step lowered ``F`` by less than ``ftol * F``, or the next
   Gauss-Newton-like step (no rejection streak) *predicts* a decrease below
@@ -172,7 +173,11 @@ def levenberg_marquardt(
     evals, status, converged = 1, "max_iterations", False
     it = 0
     for it in range(1, max_iterations + 1):
-        pg = here.z - np.clip(here.z - here.g, lo, hi)  # projected gradient (= g without active bounds)
+        # the projected gradient: g, without the components a bound blocks (at a bound, descending
+        # out of the box); not z - clip(z - g), which a far-away optimum (a huge g, rows whitened
+        # by a tiny noise) shrinks to the distance to the bounds and so "converges" at the start
+        g = here.g
+        pg = np.where(((here.z <= lo) & (g > 0)) | ((here.z >= hi) & (g < 0)), 0.0, g)
         if np.max(np.abs(pg), initial=0.0) <= gtol * max(1.0, here.F) and np.isfinite(here.F):  # (inf: not done)
             status, converged = "gradient", True
             break

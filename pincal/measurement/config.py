@@ -286,11 +286,15 @@ def _noise(table: object, src: str) -> tuple[float | None, str]:
     """``[noise]``: ``marker_rms`` [m] and its ``source``."""
     if table is None:
         return None, ""
-    if not isinstance(table, dict) or "marker_rms" not in table or set(table) - {"marker_rms", "source"}:
+    if not isinstance(table, dict) or "marker_rms" not in table:
         raise DataError("[noise]: needs marker_rms (the tracker's 3-D RMS per marker [m]) and optionally source", src)
+    unknown = sorted(set(table) - {"marker_rms", "source"})
+    if unknown:
+        raise DataError(f"[noise]: unknown keys {', '.join(unknown)}; allowed marker_rms [m] and source", src)
     v = table["marker_rms"]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 0 < v < 0.05):
-        raise DataError(f"[noise] marker_rms must be a number of metres in (0, 0.05), got {v!r} (mm?)", src)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and 1e-7 <= v < 0.05):
+        hint = " (millimetres? give metres)" if isinstance(v, (int, float)) and 0.05 <= v < 50 else ""
+        raise DataError(f"[noise] marker_rms must be a number of metres in [1e-7, 0.05), got {v!r}{hint}", src)
     source = table.get("source", "")
     if not isinstance(source, str):
         raise DataError("[noise] source must be text", src)

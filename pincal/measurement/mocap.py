@@ -6,7 +6,8 @@ fixed to the robot's base -- then joint columns named as in the URDF (``torso_li
 noise (standard deviation of one coordinate [mm]); other columns (timing, ``shipped_row``) are
 ignored.
 
-With ``marker_std_mm`` the pose set carries each posture's covariance (``docs/formats.md``):
+With ``marker_std_mm`` and ``noise`` (``import-mocap --marker-noise``) the pose set carries each
+posture's covariance (``docs/formats.md``):
 ``std^2 I`` for one point; for the full pose, the Kabsch fit of the body's points at that noise
 (:func:`pincal.measurement.noise.tool_covariance`), position in the mocap frame, rotation in the body's.
 
@@ -122,8 +123,10 @@ def _std(rows: list, idx: dict[str, int], src: str) -> np.ndarray | None:
     out = np.empty(len(rows) - 1)
     for r, (line, row) in enumerate(rows[1:]):
         v = parse_number(row[i] if i < len(row) else "", line, "marker_std_mm", src)
-        if not 0 < v < 50:
-            raise DataError(f"row {line}, column marker_std_mm: {v:g} is not a marker noise in (0, 50) mm", src)
+        if not 1e-4 <= v < 50:
+            raise DataError(
+                f"row {line}, column marker_std_mm: {v:g} is not a marker noise in [0.0001, 50) mm (metres?)", src
+            )
         out[r] = v * 1e-3
     return out
 
@@ -175,8 +178,10 @@ def _canonical(template: np.ndarray) -> np.ndarray:
     return d @ R_body_template.T
 
 
-def to_pose_set(m: MocapPostures, points: tuple[int, ...] = (1,), prefix: str = "m") -> PoseSet:
+def to_pose_set(m: MocapPostures, points: tuple[int, ...] = (1,), prefix: str = "m", noise: bool = False) -> PoseSet:
     """Pose set (position-only for one point, full pose for all points); see the module doc.
+
+    With ``noise`` and the export's ``marker_std_mm``, each posture's covariance (module doc).
 
     Raises:
         DataError: Unknown point numbers, or 2 points (a pose needs 1 or at least 3).
@@ -185,12 +190,12 @@ def to_pose_set(m: MocapPostures, points: tuple[int, ...] = (1,), prefix: str = 
     if any(p < 1 or p > K for p in points):
         raise DataError(f"points {points} not in 1..{K}", m.source)
     labels = tuple(f"{prefix}{i + 1:03d}" for i in range(len(m.q)))
-    noise = f"marker_std_mm of {Path(m.source).name if m.source else 'the export'}"
+    what = f"marker_std_mm of {Path(m.source).name if m.source else 'the export'}"
     if len(points) == 1:
         poses = PoseSet(m.joints, labels, m.q, m.points[:, points[0] - 1], None, m.source)
-        if m.std is None:
+        if m.std is None or not noise:
             return poses
-        return poses.with_covariance(m.std[:, None, None] ** 2 * np.eye(3), noise)
+        return poses.with_covariance(m.std[:, None, None] ** 2 * np.eye(3), what)
     if len(points) < 3:
         raise DataError("a full pose needs at least 3 points (or use one point)", m.source)
     sel = m.points[:, [p - 1 for p in points]]
@@ -203,7 +208,7 @@ def to_pose_set(m: MocapPostures, points: tuple[int, ...] = (1,), prefix: str = 
         P.append(T_mocap_body.translation)
         Q.append(matrix_to_quat(T_mocap_body.rotation[None])[0])
     poses = PoseSet(m.joints, labels, m.q, np.array(P), np.array(Q), m.source)
-    if m.std is None:
+    if m.std is None or not noise:
         return poses
     # the body's Kabsch fit at each posture's noise: position of point 1 (the origin) in the mocap
     # frame, rotation in the body frame (a tool's covariance, constant in the body frame)
@@ -212,7 +217,7 @@ def to_pose_set(m: MocapPostures, points: tuple[int, ...] = (1,), prefix: str = 
     A[:, :3, :3] = poses.rotation
     A[:, 3:, 3:] = np.eye(3)
     cov = m.std[:, None, None] ** 2 * (A @ unit @ np.transpose(A, (0, 2, 1)))
-    return poses.with_covariance(cov, noise)
+    return poses.with_covariance(cov, what)
 
 
 def import_mocap(path: str | Path, points: tuple[int, ...] = (1,)) -> PoseSet:

@@ -235,17 +235,17 @@ def with_noise(poses: PoseSet, kept: list[Window], config: MeasurementConfig, ro
 
     With the tracker's marker noise in the configuration (``[noise]``): that noise through
     both tools and the pose's lever arm, over the window's frames (:mod:`pincal.measurement.noise`);
-    a model, so it does not scatter with the few frames of a window; with ``robot``, plus the
-    encoders' quantisation through its Jacobian (not averaged: a window reads one count).
-    Without it: each window's own scatter over its frames (needs at least 7 frames for a 6x6
-    covariance of full rank).
+    a model, so it does not scatter with the few frames of a window. Without it: each window's
+    own scatter over its frames (needs at least 7 frames for a 6x6 covariance of full rank).
+    Either way, with ``robot``, plus the encoders' quantisation through its Jacobian (not averaged:
+    a window reads one count; on the linkage it outweighs the averaged tracker noise).
     """
     frames = np.array([w.frames for w in kept], dtype=float)
+    scatter = [w.scatter for w in kept]
     model = config.noise
     if model is not None:
         cov = model.covariance(poses.rotation, poses.position, frames)
         what = f"{model.describe()}, mean of each window's frames"
-        scatter = [w.scatter for w in kept]
         if all(c is not None for c in scatter):
             ratio = [np.trace(a[:3, :3]) / np.trace(b[:3, :3]) for a, b in zip(scatter, cov, strict=True)]  # type: ignore[index]
             log.info(
@@ -254,21 +254,17 @@ def with_noise(poses: PoseSet, kept: list[Window], config: MeasurementConfig, ro
                 float(np.median(ratio)),
                 len(ratio),
             )
-        if robot is not None:
-            var = encoder_variance(config.encoder_steps, poses.joint_names)
-            cov = cov + joint_covariance(
-                robot,
-                poses.reordered(robot.joint_names).q,
-                poses.rotation,
-                var[[poses.joint_names.index(j) for j in robot.joint_names]],
-            )
-            what += ", and the encoders' steps"
-        return poses.with_covariance(cov, what)
-    scatter = [w.scatter for w in kept]
-    if any(c is None for c in scatter) or frames.min() < 7:
-        return poses
-    cov = np.array(scatter)
-    eig = np.linalg.eigvalsh(cov)
-    if not np.all(eig[:, 0] > 1e-12 * eig[:, -1]):
-        return poses  # a window whose frames do not vary in every direction (a perfect or quantised log)
-    return poses.with_covariance(cov, "each static window's scatter over its frames")
+    else:
+        if any(c is None for c in scatter) or frames.min() < 7:
+            return poses
+        cov = np.array(scatter)
+        eig = np.linalg.eigvalsh(cov)
+        if not np.all(eig[:, 0] > 1e-12 * eig[:, -1]):
+            return poses  # a window whose frames do not vary in every direction (a perfect or quantised log)
+        what = "each static window's scatter over its frames"
+    if robot is not None:
+        var = encoder_variance(config.encoder_steps, poses.joint_names)
+        order = [poses.joint_names.index(j) for j in robot.joint_names]
+        cov = cov + joint_covariance(robot, poses.reordered(robot.joint_names).q, poses.rotation, var[order])
+        what += ", and the encoders' steps"
+    return poses.with_covariance(cov, what)
