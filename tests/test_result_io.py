@@ -190,3 +190,74 @@ def test_a_loaded_result_is_the_calibration_result_it_was(ur5, tmp_path):
     assert loaded.summary() == res.summary() and loaded.concerns() == res.concerns()
     again = json.loads(result_json(loaded))
     assert again["parameters"] == json.loads(path.read_text())["parameters"]
+
+
+def test_residuals_side_file_round_trip_equals_inline(ur5, tmp_path, monkeypatch):
+    """Above the inline limit the residuals go into NAME.residuals.npz; loading it equals the inline file to the bit."""
+    from pincal.calibration import result_file
+
+    poses, verify = _poses(ur5, 30, 8), _poses(ur5, 12, 9)
+    run = run_calibration(poses, verify, robot=ur5, preset="offsets")
+    inline = write_result(run, tmp_path / "inline.json")
+    assert not result_file.residuals_path(inline).exists()
+    monkeypatch.setattr(result_file, "INLINE_POSES", 40)  # 42 entries: one too many
+    side = write_result(run, tmp_path / "side.json")
+    npz = tmp_path / "side.residuals.npz"
+    assert result_file.residuals_path(side) == npz and npz.is_file()
+    d = _strict_load(side.read_text())
+    sha = hashlib.sha256(npz.read_bytes()).hexdigest()
+    assert d["per_pose"]["identification"] == {"file": npz.name, "sha256": sha, "poses": 30, "what": "poses"}
+    assert d["per_pose"]["verification"]["poses"] == 12
+    with np.load(npz, allow_pickle=False) as arrays:
+        assert arrays["identification.labels"].tolist() == list(poses.labels)
+        inline_doc = _strict_load(inline.read_text())
+        for name in ("identification", "verification"):
+            for when in ("before", "after"):
+                for axis in ("position_m", "rotation_rad"):
+                    got = arrays[f"{name}.{when}.{axis}"]
+                    assert np.array_equal(got, np.array(inline_doc["per_pose"][name][when][axis]))
+    a, b = load_result(inline), load_result(side)
+    for (na, (ba, aa)), (nb, (bb, ab)) in zip(a.error_sets(), b.error_sets(), strict=True):
+        assert na == nb
+        for x, y in ((ba, bb), (aa, ab)):
+            assert np.array_equal(x.position_error, y.position_error)
+            assert np.array_equal(x.rotation_error, y.rotation_error)
+            assert x.to_dict() == y.to_dict()
+    assert np.array_equal(a.values, b.values)
+
+
+def test_residuals_side_file_missing_or_foreign_is_named(ur5, tmp_path, monkeypatch):
+    """A result whose side file is gone, or is another run's (sha256), is refused naming the side file."""
+    from pincal.calibration import result_file
+
+    monkeypatch.setattr(result_file, "INLINE_POSES", 10)
+    run = run_calibration(_poses(ur5, 20, 10), robot=ur5, preset="offsets")
+    other = run_calibration(_poses(ur5, 20, 11), robot=ur5, preset="offsets")
+    write_result(run, tmp_path / "r.json")
+    write_result(other, tmp_path / "o.json")
+    (tmp_path / "o.residuals.npz").replace(tmp_path / "r.residuals.npz")
+    with pytest.raises(DataError, match=r"r\.residuals\.npz is not the side file this result was written with"):
+        load_result(tmp_path / "r.json")
+    (tmp_path / "r.residuals.npz").unlink()
+    with pytest.raises(DataError, match=r"residuals are in r\.residuals\.npz, which is not beside the result"):
+        load_result(tmp_path / "r.json")
+
+
+def test_cli_writes_the_side_file_with_the_json_and_stdout_stays_inline(ur5, tmp_path, monkeypatch, capsys):
+    """The CLI's --json r.json writes r.residuals.npz in the same transaction; --json - keeps them inline."""
+    from pincal.calibration import result_file
+
+    monkeypatch.setattr(result_file, "INLINE_POSES", 10)
+    write_pose_set(tmp_path / "p.csv", _poses(ur5, 20, 12))
+    args = [str(tmp_path / "p.csv"), "--robot", "ur5", "--preset", "offsets"]
+    _calibrate_here([*args, "--json", str(tmp_path / "r.json")])
+    d = json.loads((tmp_path / "r.json").read_text())
+    assert d["per_pose"]["identification"]["file"] == "r.residuals.npz"
+    assert (tmp_path / "r.residuals.npz").is_file()
+    assert not list(tmp_path.glob(".*pincal*"))  # no scratch or lock file left
+    assert load_result(tmp_path / "r.json").identification[1].poses == 20
+    capsys.readouterr()
+    _calibrate_here([*args, "--json", "-"])
+    out = capsys.readouterr().out
+    d = json.loads(out[out.index("{\n") :])
+    assert len(d["per_pose"]["identification"]["after"]["position_m"]) == 20

@@ -8,14 +8,24 @@ measured frame, the locked joints, position-only or not, the parameter set as da
 pipeline's :class:`pincal.calibration.pipeline.Setup`, the per-pose residuals per axis and, for
 ``--preset auto``, the comparison of the candidate models. :func:`load_result` rebuilds the
 exact calibration model from the file alone, from any working directory.
+
+Large sets keep their per-pose residuals out of the JSON: above :data:`INLINE_POSES` entries
+(identification and verification together) :func:`result_files` writes them into a binary side
+file beside the JSON (``r.json`` -> ``r.residuals.npz``, numpy's ``.npz``: arrays named
+``<set>.labels`` and ``<set>.<before|after>.<position_m|rotation_rad|translation_m>``), and each
+``per_pose`` entry of the JSON names that file and its sha256 instead of holding the numbers
+(``docs/formats.md``). A million poses: 340 MB of JSON text against 125 MB of binary, written in
+a fraction of the time. Small sets stay inline, so every existing reader of the JSON keeps working.
 """
 
 from __future__ import annotations
 
 import datetime
 import hashlib
+import io
 import json
 import math
+import zipfile
 from collections.abc import Mapping
 from dataclasses import asdict
 from pathlib import Path
@@ -26,11 +36,28 @@ from pincal.calibration.pipeline import Calibration
 from pincal.calibration.results import CalibrationResult, result_from_dict
 from pincal.exceptions import DataError, FrameNotFound, PincalError
 from pincal.io.text import json_text, read_text
-from pincal.io.transaction import write_file
+from pincal.io.transaction import Outputs, regular_output
 from pincal.model.calibration_model import DEFAULT_LENGTH, CalibrationModel
 from pincal.model.parameters import BASE_NAMES, ParameterSet
 from pincal.model.presets import make_preset
 from pincal.model.robot import KNOWN_ROBOTS, Robot, load_robot
+
+#: Most per-pose entries (every set together) written inline in the result JSON; more go into
+#: the side file :func:`residuals_path` (a JSON of 20,000 poses is ~7 MB, of 1M poses 340 MB).
+INLINE_POSES = 20_000
+
+#: The side file's name: the JSON's name without ``.json``, then this.
+RESIDUALS_SUFFIX = ".residuals.npz"
+
+#: The axes of a per-pose entry, in the side file's array names.
+_PER_POSE_ARRAYS = ("position_m", "rotation_rad", "translation_m")
+
+
+def residuals_path(path: str | Path) -> Path:
+    """The side file of the result JSON ``path``: ``r.json`` -> ``r.residuals.npz`` (same folder)."""
+    path = Path(path)
+    stem = path.name[: -len(".json")] if path.name.lower().endswith(".json") and len(path.name) > 5 else path.name
+    return path.with_name(stem + RESIDUALS_SUFFIX)
 
 
 def pincal_version() -> str:
@@ -132,10 +159,57 @@ def load_result(path: str | Path) -> CalibrationResult:
     """
     path = Path(path)
     data = _document(path)
+    _read_residuals(data, path)
     try:
         return _load(data, path)
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise DataError(f"not a pincal result: a field of the wrong type or shape ({exc!r})", str(path)) from None
+
+
+def _read_residuals(data: dict, path: Path) -> None:
+    """Replace each ``per_pose`` entry that names the side file by the arrays it holds (in place).
+
+    Raises:
+        DataError: The side file is missing, is not the one the JSON was written with (sha256),
+            or lacks an array (each names the file).
+    """
+    per_pose = data.get("per_pose")
+    if not isinstance(per_pose, dict):
+        return
+    external = {k: v for k, v in per_pose.items() if isinstance(v, dict) and "file" in v}
+    if not external:
+        return
+    names = {str(v["file"]) for v in external.values()}
+    if len(names) != 1 or Path(next(iter(names))).name != next(iter(names)):
+        raise DataError(f"per_pose: expected one side file beside the result, got {sorted(names)}", str(path))
+    side = path.parent / next(iter(names))
+    if not side.is_file():
+        raise DataError(f"the per-pose residuals are in {side.name}, which is not beside the result", str(path))
+    blob = side.read_bytes()
+    digest = hashlib.sha256(blob).hexdigest()
+    for name, entry in external.items():
+        if entry.get("sha256") not in (None, digest):
+            raise DataError(
+                f"per_pose.{name}: {side.name} is not the side file this result was written with (sha256 differs)",
+                str(path),
+            )
+    try:
+        with np.load(io.BytesIO(blob), allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise DataError(f"not a residuals file ({exc})", str(side)) from None
+    for name, entry in external.items():
+        rebuilt: dict = {"labels": None}
+        if f"{name}.labels" in arrays:
+            rebuilt["labels"] = arrays[f"{name}.labels"].tolist()
+        for when in ("before", "after"):
+            block: dict = {"what": entry.get("what", "poses")}
+            for axis in _PER_POSE_ARRAYS:
+                block[axis] = arrays.get(f"{name}.{when}.{axis}")
+            if block["position_m"] is None and block["translation_m"] is None:
+                raise DataError(f"no {name}.{when} residuals in the file", str(side))
+            rebuilt[when] = block
+        per_pose[name] = rebuilt
 
 
 def _no_constant(name: str) -> float:
@@ -178,13 +252,19 @@ def result_json(result: CalibrationResult, **kw: object) -> str:
     return json_text(result_to_dict(result, **kw))  # type: ignore[arg-type]
 
 
-def _provenance(calibration: Calibration, inputs: list[dict] | None, created: str | None) -> dict:
-    setup = calibration.setup
+def _labels(calibration: Calibration) -> dict[str, tuple[str, ...]]:
     labels = {}
     if calibration.poses is not None:  # None for measurement kinds other than poses and points
         labels["identification"] = calibration.poses.labels
     if calibration.verify is not None:
         labels["verification"] = calibration.verify.labels
+    return labels
+
+
+def _provenance(
+    calibration: Calibration, inputs: list[dict] | None, created: str | None, per_pose: dict | None
+) -> dict:
+    setup = calibration.setup
     out = {
         "pincal_version": pincal_version(),
         "created": created or datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
@@ -195,7 +275,7 @@ def _provenance(calibration: Calibration, inputs: list[dict] | None, created: st
         "position_only": setup.position_only,
         "preset_spec": calibration.model.parameters.to_dict(),
         "setup": asdict(setup),
-        "per_pose": calibration.result.per_pose(labels),
+        "per_pose": calibration.result.per_pose(_labels(calibration)) if per_pose is None else per_pose,
     }
     if calibration.choice is not None:
         out["preset_choice"] = calibration.choice.to_dict()
@@ -211,6 +291,7 @@ def result_to_dict(
     calibration: Calibration | None = None,
     inputs: list[dict] | None = None,
     created: str | None = None,
+    per_pose: dict | None = None,
 ) -> dict:
     """The result JSON of DESIGN, with the provenance fields when ``calibration`` is given.
 
@@ -222,6 +303,8 @@ def result_to_dict(
         calibration: The pipeline run (:func:`pincal.run_calibration`): setup, pose labels.
         inputs: The files read (:func:`file_inputs`).
         created: ISO 8601 UTC time stamp (default: now).
+        per_pose: The ``per_pose`` field instead of the inline residuals (:func:`result_files`
+            names the side file there).
     """
     out = result.to_dict()
     loaded = result.model.robot
@@ -230,19 +313,78 @@ def result_to_dict(
     out["preset_source"] = preset_spec or (calibration.setup.preset if calibration else None) or result.parameters.name
     out["position_only"] = calibration.setup.position_only if calibration else position_only
     if calibration is not None:
-        out.update(_provenance(calibration, inputs, created))
+        out.update(_provenance(calibration, inputs, created, per_pose))
     else:
         out.setdefault("pincal_version", pincal_version())
-        out["per_pose"] = result.per_pose()
+        out["per_pose"] = result.per_pose() if per_pose is None else per_pose
         out["preset_spec"] = result.parameters.to_dict()
         out["locked_joints"] = dict.fromkeys(result.model.robot.locked, 0.0)
         out["robot_source"] = out["robot"]
     return out
 
 
-def write_result(calibration: Calibration, path: str | Path, inputs: list[dict] | None = None) -> Path:
-    """Write the result JSON of a pipeline run atomically (never over one of ``inputs``)."""
+def residuals_npz(result: CalibrationResult, labels: Mapping[str, tuple[str, ...]] | None = None) -> bytes:
+    """The side file's bytes: every set's per-pose residuals as float64 arrays (and its labels)."""
+    arrays: dict[str, np.ndarray] = {}
+    for name, (before, after) in result.error_sets():
+        if (labels or {}).get(name):
+            arrays[f"{name}.labels"] = np.array(labels[name], dtype=str)  # type: ignore[index]
+        for when, stats in (("before", before), ("after", after)):
+            for axis, a in zip(_PER_POSE_ARRAYS, stats.per_pose_arrays(), strict=True):
+                if a is not None:
+                    arrays[f"{name}.{when}.{axis}"] = np.ascontiguousarray(a, dtype=float)
+    fh = io.BytesIO()
+    np.savez(fh, allow_pickle=False, **arrays)
+    return fh.getvalue()
+
+
+def result_files(
+    calibration: Calibration,
+    path: str | Path,
+    inputs: list[dict] | None = None,
+    created: str | None = None,
+    inline_poses: int | None = None,
+) -> dict[Path, bytes]:
+    """The result JSON of a pipeline run at ``path`` and, for large sets, its residuals side file.
+
+    With more than ``inline_poses`` (default :data:`INLINE_POSES`) per-pose entries (identification
+    and verification together) and ``path`` a regular file (not ``-``, a device or a FIFO), the residuals go into
+    :func:`residuals_path` (``.npz``) and each ``per_pose`` entry of the JSON is
+    ``{"file": NAME, "sha256": HEX, "poses": N, "what": ...}``; otherwise they are inline and the JSON is the only file.
+
+    Returns:
+        ``{path: bytes}``, the JSON first: to be written together (one transaction).
+    """
     path = Path(path)
-    text = result_json(calibration.result, calibration=calibration, inputs=inputs)
-    write_file(path, text, inputs=[i["path"] for i in inputs or ()])
+    result = calibration.result
+    sets = result.error_sets()
+    entries = sum(after.poses for _, (_, after) in sets)
+    if entries <= (INLINE_POSES if inline_poses is None else inline_poses) or not regular_output(path):
+        text = result_json(result, calibration=calibration, inputs=inputs, created=created)
+        return {path: text.encode("utf-8")}
+    side = residuals_path(path)
+    blob = residuals_npz(result, _labels(calibration))
+    digest = hashlib.sha256(blob).hexdigest()
+    per_pose = {
+        name: {"file": side.name, "sha256": digest, "poses": after.poses, "what": after.what}
+        for name, (_, after) in sets
+    }
+    text = result_json(result, calibration=calibration, inputs=inputs, created=created, per_pose=per_pose)
+    return {path: text.encode("utf-8"), side: blob}
+
+
+def write_result(calibration: Calibration, path: str | Path, inputs: list[dict] | None = None) -> Path:
+    """Write the result JSON of a pipeline run (and, for large sets, its side file) all or none.
+
+    Never over one of ``inputs``; :func:`result_files` says when the residuals go into a side file.
+    """
+    path = Path(path)
+    files = result_files(calibration, path, inputs)
+    outputs = Outputs([i["path"] for i in inputs or ()])
+    planned = {p: outputs.file(p) for p in files}
+    with outputs.transaction():
+        for p, data in files.items():
+            target = planned[p]
+            assert target is not None
+            outputs.write_bytes(target, data)
     return path

@@ -276,7 +276,8 @@ class CalibrationResult:
             }
         return out
 
-    def _sets(self) -> list[tuple[str, tuple[ErrorStats, ErrorStats]]]:
+    def error_sets(self) -> list[tuple[str, tuple[ErrorStats, ErrorStats]]]:
+        """``[(name, (before, after))]``: the identification set, then the verification set if any."""
         sets = [("identification", self.identification)]
         if self.verification is not None:
             sets.append(("verification", self.verification))
@@ -289,16 +290,16 @@ class CalibrationResult:
                 "after": {"translation_m": a.rms_translation, "rotation_rad": a.rms_rotation},
                 "poses": a.poses,
             }
-            for name, (b, a) in self._sets()
+            for name, (b, a) in self.error_sets()
         }
 
     def _statistics_dict(self) -> dict:
-        return {name: {"before": b.to_dict(), "after": a.to_dict()} for name, (b, a) in self._sets()}
+        return {name: {"before": b.to_dict(), "after": a.to_dict()} for name, (b, a) in self.error_sets()}
 
     def per_pose(self, labels: dict[str, tuple[str, ...]] | None = None) -> dict:
         """Per-pose residuals per axis of each set, before and after (``labels``: set name -> pose labels)."""
         out = {}
-        for name, (b, a) in self._sets():
+        for name, (b, a) in self.error_sets():
             out[name] = {
                 "labels": list((labels or {}).get(name, ())) or None,
                 "before": b.per_pose(),

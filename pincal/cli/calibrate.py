@@ -196,6 +196,8 @@ def plan_outputs(args: argparse.Namespace, extra_inputs: tuple | list = ()) -> O
             outputs.folder(target, report_files())
         else:
             outputs.file(target)
+            for sibling in e.siblings(target):  # written only when needed, checked now
+                outputs.file(sibling)
     return outputs
 
 
@@ -307,7 +309,7 @@ def _write_outputs(
         target = getattr(args, e.name)
         if target is not None:
             for rel, data in e.render(ctx, target).items():
-                files[target / rel if rel else target] = data
+                files[(target / rel if e.folder else target.with_name(rel)) if rel else target] = data
     with outputs.transaction():
         for path, data in files.items():
             outputs.write_bytes(path, data)

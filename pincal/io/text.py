@@ -118,28 +118,46 @@ def read_numeric_table(path: str | Path, what: str, text_columns: int = 1) -> Nu
     if '"' in text:
         return None
     all_lines = text.split("\n")
-    numbered = [(i, line) for i, line in enumerate(all_lines, 1) if line and not line.isspace()]
-    if len(numbered) < 2 or max(len(line) for _, line in numbered) > MAX_FIELD:
+    del text  # (the lines hold the text now: a million poses are 260 MB)
+    kept = [i for i, line in enumerate(all_lines) if line and not line.isspace()]
+    if len(kept) < 2:
         return None
-    header = [c.strip() for c in numbered[0][1].split(",")]
+    if kept[-1] - kept[0] + 1 == len(kept):  # no blank line inside: slices, not a copy per line
+        body = all_lines[kept[1] : kept[-1] + 1]
+    else:
+        body = [all_lines[i] for i in kept[1:]]
+    first = all_lines[kept[0]]
+    del all_lines
+    if max(len(first), max(map(len, body))) > MAX_FIELD:
+        return None
+    header = [c.strip() for c in first.split(",")]
     width = len(header)
     if width <= text_columns:
         return None
-    fields, rest = [], []
-    for _, line in numbered[1:]:
-        parts = line.split(",", text_columns)
-        if len(parts) <= text_columns:
+    if text_columns == 1:  # the pose set's case: one C-level partition per row
+        parts = [line.partition(",") for line in body]
+        if any(not sep for _, sep, _ in parts):
             return None
-        fields.append(parts[:text_columns])
-        rest.append(parts[text_columns])
+        fields = [[label.strip()] for label, _, _ in parts]
+        rest = [tail for _, _, tail in parts]
+        del parts
+    else:
+        fields, rest = [], []
+        for line in body:
+            cut = line.split(",", text_columns)
+            if len(cut) <= text_columns:
+                return None
+            fields.append([x.strip() for x in cut[:text_columns]])
+            rest.append(cut[text_columns])
+    del body
     try:  # every row the same number of fields, every field a number: numpy's parser says
         values = np.loadtxt(rest, delimiter=",", dtype=float, comments=None, ndmin=2, quotechar=None)
     except ValueError:  # a ragged row, a blank or non-numeric field: the precise reader says which
         return None
     if values.shape != (len(rest), width - text_columns) or not np.isfinite(values).all():
         return None
-    lines = np.array([i for i, _ in numbered[1:]])
-    return NumericTable(header, lines, [[x.strip() for x in f] for f in fields], values)
+    lines = np.array(kept[1:]) + 1
+    return NumericTable(header, lines, fields, values)
 
 
 #: Bytes read to find a CSV's header without reading the file (a header is far shorter).

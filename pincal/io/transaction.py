@@ -267,6 +267,21 @@ def _descriptor(path: Path) -> int | None:
     return None
 
 
+def regular_output(path: str | Path) -> bool:
+    """Whether an output path names a regular file, existing or not (not ``-``, a descriptor, a device or FIFO).
+
+    Only such an output can have files written beside it (the residuals side file of a result JSON).
+    """
+    if str(path) == STDOUT or _descriptor(Path(path)) is not None:
+        return False
+    try:
+        return stat.S_ISREG(os.stat(path).st_mode)
+    except (FileNotFoundError, NotADirectoryError):
+        return True
+    except OSError:
+        return False
+
+
 # -- locks -----------------------------------------------------------------------------------
 
 

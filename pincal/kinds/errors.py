@@ -122,9 +122,14 @@ class ErrorStats:
             "what": self.what,
         }
 
+    def per_pose_arrays(self) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+        """The arrays of :meth:`per_pose`: ``position_m``, ``rotation_rad``, ``translation_m`` (None where absent)."""
+        pos = self.position_error
+        return pos, self.rotation_error, self.translation if pos is None else None
+
     @classmethod
     def from_per_pose(cls, data: dict) -> ErrorStats:
-        """The statistics :meth:`per_pose` describes (the result JSON's ``per_pose`` entries)."""
+        """The statistics :meth:`per_pose` describes (the result JSON's ``per_pose`` entries: lists or arrays)."""
         pos, rot = data.get("position_m"), data.get("rotation_rad")
         what = str(data.get("what", "poses"))
         if pos is None:

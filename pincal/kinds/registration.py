@@ -7,6 +7,8 @@ least squares over the base and tool parameters.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pinocchio as pin
 
@@ -55,20 +57,58 @@ def register_frames(
     return {k: v for k, v in values.items() if k in ps.names}
 
 
+#: Above this many poses :func:`_tool_point` solves its 6-column least squares by the normal
+#: equations when they are well conditioned (the pseudo-inverse of the 3m x 6 matrix took 6.5 s of
+#: a 1M-pose run); smaller sets keep the pseudo-inverse, to the bit.
+NORMAL_EQUATIONS_POSES = 20_000
+
+#: Largest condition number of the normal matrix solved directly (its error ~ eps cond: 2e-8).
+_NORMAL_COND = 1e8
+
+
 def _tool_point(P: np.ndarray, p_base_ee: np.ndarray, R_base_ee: np.ndarray, iterations: int) -> np.ndarray:
     """The alternation of :func:`register_frames` from ``t = 0``: the tool point ``t``."""
     m = len(P)
-    A = np.zeros((3 * m, 6))  # [R_base_ee, -I] (t, p_base_ref) = R_base_ref p_meas - p_base_ee
-    A[:, :3] = R_base_ee.reshape(3 * m, 3)
-    A[:, 3:] = -np.tile(np.eye(3), (m, 1))
     kabsch(P, p_base_ee)  # the checks (>= 3 points, not collinear), once
-    A_pinv = np.linalg.pinv(A)  # the same least-squares solution at every iteration
+    # [R_base_ee, -I] (t, p_base_ref) = R_base_ref p_meas - p_base_ee: the same least-squares
+    # matrix at every iteration, so its solver is set up once
+    solve_ls = _normal_solver(R_base_ee) if m > NORMAL_EQUATIONS_POSES else None
+    if solve_ls is None:
+        A = np.zeros((3 * m, 6))
+        A[:, :3] = R_base_ee.reshape(3 * m, 3)
+        A[:, 3:] = -np.tile(np.eye(3), (m, 1))
+        A_pinv = np.linalg.pinv(A)
+
+        def solve_ls(b: np.ndarray) -> np.ndarray:
+            return A_pinv @ b.ravel()
+
     centred = P - P.mean(axis=0)
     t = np.zeros(3)
     for _ in range(iterations):
         R = kabsch_rotation(P, p_base_ee + R_base_ee @ t, centred)
-        t = (A_pinv @ (P @ R.T - p_base_ee).ravel())[:3]
+        t = solve_ls(P @ R.T - p_base_ee)[:3]
     return t
+
+
+def _normal_solver(R_base_ee: np.ndarray) -> Callable[[np.ndarray], np.ndarray] | None:
+    """``b -> argmin |A x - b|`` for ``A = [R_i, -I]`` stacked, by its 6 x 6 normal matrix (None: ill-conditioned).
+
+    ``A^T A = [[m I, -sum R_i^T], [-sum R_i, m I]]`` and ``A^T b = (sum R_i^T b_i, -sum b_i)``:
+    O(m) without forming ``A``.
+    """
+    m = len(R_base_ee)
+    S = R_base_ee.sum(axis=0)
+    G = np.block([[m * np.eye(3), -S.T], [-S, m * np.eye(3)]])
+    w = np.linalg.eigvalsh(G)
+    if not w[0] > 0 or w[-1] / w[0] > _NORMAL_COND:
+        return None
+    L = np.linalg.cholesky(G)
+
+    def solve_ls(b: np.ndarray) -> np.ndarray:
+        rhs = np.concatenate([np.einsum("nji,nj->i", R_base_ee, b), -b.sum(axis=0)])
+        return np.linalg.solve(L.T, np.linalg.solve(L, rhs))
+
+    return solve_ls
 
 
 def register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:

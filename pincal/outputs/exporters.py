@@ -9,7 +9,6 @@ entry of :data:`EXPORTERS` (and its function), nothing else.
 
 from __future__ import annotations
 
-import json
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -36,15 +35,33 @@ class Context:
     inputs: list[dict]
     paper: bool = False
 
+    def created(self) -> str:
+        """The time stamp of every document of this context (ISO 8601 UTC, fixed at the first call)."""
+        cached = self.__dict__.get("_created")
+        if cached is None:
+            import datetime
+
+            cached = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+            object.__setattr__(self, "_created", cached)
+        return cached
+
     def document(self) -> str:
-        """The result JSON (made once per context)."""
+        """The result JSON with the residuals inline (made once per context)."""
         cached = self.__dict__.get("_document")
         if cached is None:
             from pincal.calibration.result_file import result_json
 
-            cached = result_json(self.run.result, calibration=self.run, inputs=self.inputs)
+            cached = result_json(self.run.result, calibration=self.run, inputs=self.inputs, created=self.created())
             object.__setattr__(self, "_document", cached)
         return cached
+
+    def provenance(self) -> dict:
+        """The result JSON's fields without the per-pose residuals (what the report shows of it)."""
+        from pincal.calibration.result_file import result_to_dict
+
+        return result_to_dict(
+            self.run.result, calibration=self.run, inputs=self.inputs, created=self.created(), per_pose={}
+        )
 
 
 @dataclass(frozen=True)
@@ -57,7 +74,10 @@ class Exporter:
         help: What it writes, for ``--help``.
         folder: Whether the target is a folder (of :attr:`files`) rather than a file.
         files: The files written into a folder target (checked before any work).
-        render: ``(context, target) -> {relative path: bytes}`` ('' for a file target itself).
+        render: ``(context, target) -> {relative path: bytes}`` ('' for a file target itself;
+            for a file target, another name is a file beside it, one of :attr:`siblings`).
+        siblings: ``target -> paths`` beside a file target that ``render`` may write (planned
+            and checked with the target, before any work).
     """
 
     name: str
@@ -66,10 +86,22 @@ class Exporter:
     render: Callable[[Context, Path], Mapping[str, bytes]]
     folder: bool = False
     files: tuple[str, ...] = ()
+    siblings: Callable[[Path], tuple[Path, ...]] = lambda target: ()  # noqa: ARG005 -- none by default
 
 
-def _json(ctx: Context, target: Path) -> Mapping[str, bytes]:  # noqa: ARG001 -- the exporters' signature
-    return {"": ctx.document().encode("utf-8")}
+def _json(ctx: Context, target: Path) -> Mapping[str, bytes]:
+    from pincal.calibration.result_file import result_files
+
+    files = result_files(ctx.run, target, ctx.inputs, created=ctx.created())
+    return {("" if path == target else path.name): data for path, data in files.items()}
+
+
+def _json_siblings(target: Path) -> tuple[Path, ...]:
+    """The residuals side file of a large calibration (none for standard output)."""
+    from pincal.calibration.result_file import residuals_path
+    from pincal.io.transaction import regular_output
+
+    return (residuals_path(target),) if regular_output(target) else ()
 
 
 def _csv(ctx: Context, target: Path) -> Mapping[str, bytes]:  # noqa: ARG001 -- the exporters' signature
@@ -98,7 +130,7 @@ def _report(ctx: Context, target: Path) -> Mapping[str, bytes]:  # noqa: ARG001 
     from pincal.outputs.report import render_report
 
     run = ctx.run
-    return render_report(run.result, paper=ctx.paper, document=json.loads(ctx.document()), choice=run.choice)
+    return render_report(run.result, paper=ctx.paper, document=ctx.provenance(), choice=run.choice)
 
 
 def _viewer(ctx: Context, target: Path) -> Mapping[str, bytes]:  # noqa: ARG001 -- the exporters' signature
@@ -124,7 +156,14 @@ def _report_files() -> tuple[str, ...]:
 
 #: Every output format of ``pincal calibrate``, in the order of ``--help``.
 EXPORTERS: tuple[Exporter, ...] = (
-    Exporter("json", "OUT.json", "the result JSON ('-': standard output)", _json),
+    Exporter(
+        "json",
+        "OUT.json",
+        "the result JSON ('-': standard output; above 20,000 poses the per-pose residuals go into "
+        "OUT.residuals.npz beside it)",
+        _json,
+        siblings=_json_siblings,
+    ),
     Exporter(
         "urdf",
         "OUT.urdf",
