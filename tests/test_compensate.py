@@ -426,3 +426,66 @@ def test_command_line_defaults_are_the_librarys():
         lib.ROTATION_TOLERANCE,
         lib.MAX_ITERATIONS,
     )
+
+
+def _loop_and_batch(scenario, q, position_only):
+    """The one-target solver per configuration, and the batch, on the nominal poses of ``q``."""
+    from pincal.compensation.batch import solve_batch
+
+    nominal = InverseKinematics(scenario.model, scenario.result.nominal)
+    calibrated = InverseKinematics(scenario.model, scenario.result.values)
+    R_t, p_t = nominal.poses(q)
+    aim = None if position_only else R_t
+    loop = [calibrated.solve(q[i], p_t[i], None if aim is None else aim[i]) for i in range(len(q))]
+    return loop, solve_batch(calibrated, q, p_t, aim)
+
+
+@pytest.mark.parametrize("position_only", [False, True])
+@pytest.mark.parametrize("name", ROBOTS)
+def test_batched_compensation_equals_the_loop(scenarios, name, position_only):
+    """solve_batch gives each target what InverseKinematics.solve gives it: q to 1e-9, the same steps and flags.
+
+    Configurations over the whole joint range, limits included (the active-set steps), on every
+    robot. A redundant target (more joints than rows: the panda, or any robot for a position)
+    has a self-motion that only rounding divided by the damping moves: there q agrees to 1e-8.
+    A target the solver approaches only asymptotically (near a singularity) is compared on its
+    remaining error and flags alone.
+    """
+    s = scenarios[name]
+    robot = s.model.robot
+    rng = np.random.default_rng(7)
+    q = np.vstack([s.held_out, robot.random_configuration(rng, 0.0, size=60)])
+    loop, batch = _loop_and_batch(s, q, position_only)
+    regular = np.array([sol.converged and not sol.singular and sol.iterations < 15 for sol in loop])
+    assert regular.sum() >= 40
+    q_loop = np.array([sol.q for sol in loop])
+    redundant = robot.nq > (3 if position_only else 6)
+    assert np.abs(q_loop - batch.q)[regular].max() <= (1e-8 if redundant else 1e-9)
+    assert np.array_equal(np.array([sol.iterations for sol in loop])[regular], batch.iterations[regular])
+    assert [sol.converged for sol in loop] == batch.converged.tolist()
+    assert [sol.at_limit for sol in loop] == list(batch.at_limit)
+    assert np.abs(np.array([sol.position_error for sol in loop]) - batch.position_error).max() <= 1e-9
+    if not position_only:
+        assert batch.rotation_error is not None
+        assert np.abs(np.array([sol.rotation_error for sol in loop]) - batch.rotation_error).max() <= 1e-9
+
+
+def test_batched_log3_and_jlog3_are_exact():
+    """The batch's log3 is Pinocchio's, its Jlog3 the inverse of Jexp3, to 1e-12 from 1e-9 rad to pi.
+
+    (Pinocchio's own Jlog3 loses ~1e-9 between 1e-4 and 1e-3 rad to cancellation; the batch uses
+    the Taylor series there.)
+    """
+    import pinocchio as pin
+
+    from pincal.compensation.batch import log3_jlog3
+
+    rng = np.random.default_rng(3)
+    axes = rng.normal(size=(400, 3))
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    angles = np.concatenate([np.geomspace(1e-9, 1.0, 200), np.linspace(1.0, np.pi - 1e-7, 200)])
+    R = np.array([pin.exp3(a * w) for a, w in zip(angles, axes, strict=True)])
+    w, J = log3_jlog3(R)
+    for k in range(len(R)):
+        assert_close(w[k], pin.log3(R[k]), atol=1e-12)
+        assert_close(J[k], np.linalg.inv(pin.Jexp3(pin.log3(R[k]))), atol=1e-12 * max(1.0, np.abs(J[k]).max()))

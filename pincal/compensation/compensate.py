@@ -41,6 +41,7 @@ from typing import Protocol
 
 import numpy as np
 
+from pincal.compensation.batch import BatchSolution, limits_batch, solve_batch
 from pincal.compensation.inverse_kinematics import MAX_ITERATIONS, IKSolution, InverseKinematics
 from pincal.compensation.targets import TargetSet, read_targets
 from pincal.exceptions import DataError, UsageError
@@ -264,12 +265,15 @@ def _nominal_solutions(
 ) -> np.ndarray:
     """The nominal model's configuration for each target: what the uncompensated controller commands.
 
-    Each solve starts from the target's given configuration, else from the previous target's
-    solution (a program moves on), the first from the middle of the joint limits; without a
-    given start, a solve that misses the tolerances is restarted from up to ``RESTARTS`` seeded
+    Each solve starts from the target's given configuration (then they are solved together,
+    :func:`pincal.compensation.batch.solve_batch`), else from the previous target's solution (a
+    program moves on: one after the other), the first from the middle of the joint limits; without
+    a given start, a solve that misses the tolerances is restarted from up to ``RESTARTS`` seeded
     configurations inside the limits: the first within the tolerances, else the closest, is kept.
     """
     seeds = _seeds(targets, ik.robot)
+    if seeds is not None:  # independent solves from the given starts (no restarts): all at once
+        return solve_batch(ik, seeds, targets.position, rotation).q
     rng = np.random.default_rng(0)
     lo = np.where(np.isfinite(ik.lower), ik.lower, -math.pi)
     hi = np.where(np.isfinite(ik.upper), ik.upper, math.pi)
@@ -290,17 +294,17 @@ def _nominal_solutions(
     return out
 
 
-def _status(sol: IKSolution, outside: tuple[str, ...], tol: tuple[float, float], deficit: str = "") -> tuple[str, str]:
-    """Status and note of one corrected command (see :data:`STATUSES`); ``deficit`` explains a closest pose."""
+def _status(sols: BatchSolution, k: int, outside: tuple[str, ...], within: bool, deficit: str = "") -> tuple[str, str]:
+    """Status and note of corrected command ``k`` (see :data:`STATUSES`); ``deficit`` explains a closest pose."""
     if outside:
         return "outside_limits", "; ".join(outside)
-    if sol.within(*tol):
+    if within:
         return "ok", ""
-    if sol.at_limit:
-        return "at_limit", "; ".join(sol.at_limit)
-    if not sol.converged:
+    if sols.at_limit[k]:
+        return "at_limit", "; ".join(sols.at_limit[k])
+    if not sols.converged[k]:
         return "not_reached", "the solver did not converge"
-    if sol.singular:
+    if sols.singular[k]:
         return (
             "not_reached",
             "near-singular configuration: not reachable near this command (workspace edge or a singularity)",
@@ -372,26 +376,27 @@ def compensate(
         cs = _configurations(configurations, robot)
         labels, start = cs.labels, np.array(cs.q)
         R_t, p_t = nominal.poses(start)
-        outside = [nominal.limits(q, outside=True) for q in start]
+        outside = list(limits_batch(nominal, start, outside=True))
     else:
         targets = _targets(poses)
         labels, p_t, R_t = targets.labels, np.array(targets.position), targets.rotation
         start = _nominal_solutions(nominal, targets, None if position_only else R_t, tol)
         outside = [() for _ in labels]
     aim = None if position_only else R_t
-    sols = [calibrated.solve(start[i], p_t[i], None if aim is None else aim[i]) for i in range(len(labels))]
+    sols = solve_batch(calibrated, start, p_t, aim)  # every target at once: the loop's answers
     deficit = "" if aim is None or robot.nq >= 6 else f"closest pose: {robot.nq} joints cannot set a 6-D pose"
-    status, notes = zip(*(_status(s, o, tol, deficit) for s, o in zip(sols, outside, strict=True)), strict=True)
-    filtered = None if configurations is not None else nominal.poses(np.array([s.q for s in sols]))
+    within = sols.within(*tol)
+    status, notes = zip(*(_status(sols, k, o, bool(within[k]), deficit) for k, o in enumerate(outside)), strict=True)
+    filtered = None if configurations is not None else nominal.poses(sols.q)
     comp = Compensation(
         mode="joints" if configurations is not None else "poses",
         joint_names=robot.joint_names,
         labels=tuple(labels),
-        q=np.array([s.q for s in sols]).reshape(len(labels), robot.nq),
+        q=sols.q.reshape(len(labels), robot.nq),
         start=start,
-        position_error=np.array([s.position_error for s in sols]),
-        rotation_error=None if aim is None else np.array([s.rotation_error for s in sols]),
-        iterations=np.array([s.iterations for s in sols], dtype=int),
+        position_error=sols.position_error,
+        rotation_error=sols.rotation_error,
+        iterations=sols.iterations,
         status=tuple(status),
         notes=tuple(notes),
         target_position=p_t,
@@ -422,13 +427,20 @@ def compensation_csv(comp: Compensation) -> str:
             header += FILTERED_COLUMNS[3:]
             quat = matrix_to_quat(comp.filtered_rotation)
     w.writerow(header)
+    # the numbers as the csv module writes them (repr), a row joined at once; a label that needs
+    # quoting goes through the csv writer
+    rot = [""] * len(comp) if comp.rotation_error is None else list(map(repr, comp.rotation_error.tolist()))
+    extra = [""] * len(comp)
+    if comp.filtered_position is not None:
+        cols = [comp.filtered_position] + ([quat] if quat is not None else [])
+        extra = ["," + ",".join(map(repr, row)) for row in np.hstack(cols).tolist()]
+    q_rows = comp.q.tolist()
+    pos = list(map(repr, comp.position_error.tolist()))
+    its = list(map(str, comp.iterations.tolist()))
     for i, label in enumerate(comp.labels):
-        rot = "" if comp.rotation_error is None else repr(float(comp.rotation_error[i]))
-        row = [label, *(repr(float(v)) for v in comp.q[i]), repr(float(comp.position_error[i])), rot]
-        row += [str(int(comp.iterations[i])), comp.status[i]]
-        if comp.filtered_position is not None:
-            row += [repr(float(v)) for v in comp.filtered_position[i]]
-        if quat is not None:
-            row += [repr(float(v)) for v in quat[i]]
-        w.writerow(row)
+        if any(c in label for c in ',"\r\n') or not label:
+            row = [label, *map(repr, q_rows[i]), pos[i], rot[i], its[i], comp.status[i]]
+            w.writerow(row + (extra[i][1:].split(",") if extra[i] else []))
+            continue
+        fh.write(f"{label},{','.join(map(repr, q_rows[i]))},{pos[i]},{rot[i]},{its[i]},{comp.status[i]}{extra[i]}\n")
     return fh.getvalue()
