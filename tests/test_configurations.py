@@ -108,3 +108,32 @@ def test_pose_set_writer_and_reader_share_the_label_contract(tmp_path, pose_file
     write_pose_set(tmp_path / "p.csv", poses)
     cs = read_configurations(tmp_path / "p.csv", linkage.joint_names)
     assert cs.labels == poses.labels and np.array_equal(cs.q, poses.q)
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_batch_collision_checks_equal_one_at_a_time(name, request):
+    """CollisionChecker.valid (floor by hull vertices, far pairs culled, coal for the rest) = collision() is None.
+
+    Over the whole joint range: a third to most of the draws collide, with the floor or themselves.
+    """
+    robot = request.getfixturevalue(name)
+    checker = CollisionChecker(robot)
+    q = robot.random_configuration(np.random.default_rng(11), 0.0, size=400)
+    one_by_one = np.array([checker.collision(x) is None for x in q])
+    assert 0.1 < one_by_one.mean() < 0.95
+    assert np.array_equal(checker.valid(q), one_by_one)
+    assert checker._screen.usable
+
+
+def test_drawn_configurations_are_those_of_the_one_by_one_checks(ur5):
+    """draw_configurations with the batch checks returns what checking each draw in turn returns, to the bit."""
+    checker = CollisionChecker(ur5)
+    drawn = draw_configurations(ur5, 50, np.random.default_rng(4), 0.05, checker)
+    rng, expected = np.random.default_rng(4), []
+    while len(expected) < 50:
+        for x in ur5.random_configuration(rng, 0.05, size=max(8, 2 * (50 - len(expected)))):
+            if checker.collision(x) is None:
+                expected.append(x)
+                if len(expected) == 50:
+                    break
+    assert np.array_equal(drawn, np.array(expected))

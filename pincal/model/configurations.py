@@ -28,7 +28,7 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.exceptions import DataError, UsageError
-from pincal.io.text import freeze_field, parse_number, read_csv_rows
+from pincal.io.text import NumericTable, freeze_field, parse_number, read_csv_rows, read_numeric_table
 from pincal.io.transaction import write_file
 from pincal.model.robot import Robot
 
@@ -114,6 +114,9 @@ def read_configurations(path: str | Path, joint_names: Sequence[str] | None = No
             duplicated labels.
     """
     src = str(path)
+    fast = read_numeric_table(path, "configurations file")
+    if fast is not None and fast.header[0] in LABEL_COLUMNS:  # one vectorised pass
+        return _configurations_of_table(fast, joint_names, src)
     rows = read_csv_rows(path, "configurations file", "a header 'config,<joint names>'")
     header = [c.strip() for c in rows[0][1]]
     if not header or header[0] not in LABEL_COLUMNS:
@@ -140,6 +143,27 @@ def read_configurations(path: str | Path, joint_names: Sequence[str] | None = No
         if label in seen:
             raise DataError(f"duplicated configuration label {label!r}", src)
         seen.add(label)
+    return ConfigurationSet(tuple(columns), tuple(labels), q, src)
+
+
+def _configurations_of_table(table: NumericTable, joint_names: Sequence[str] | None, src: str) -> ConfigurationSet:
+    """:func:`read_configurations` of a file the vectorised reader took (every field after the label a number)."""
+    header = table.header
+    measured = {"x", "y", "z", "qx", "qy", "qz", "qw", *COMPENSATION_COLUMNS}
+    columns = [c for c in header[1:] if c not in measured] if joint_names is None else list(joint_names)
+    missing = [j for j in columns if j not in header]
+    if missing:
+        raise DataError(f"missing joint columns {', '.join(missing)}; the file has {', '.join(header)}", src)
+    if not columns:
+        raise DataError("no joint columns", src)
+    q = table.values[:, [header.index(j) - 1 for j in columns]]
+    labels = [t[0] or str(r + 1) for r, t in enumerate(table.text)]
+    if len(set(labels)) != len(labels):
+        seen: set[str] = set()
+        for label in labels:  # the first one repeated, as the cell-by-cell reader names it
+            if label in seen:
+                raise DataError(f"duplicated configuration label {label!r}", src)
+            seen.add(label)
     return ConfigurationSet(tuple(columns), tuple(labels), q, src)
 
 
@@ -248,8 +272,25 @@ class CollisionChecker:
         return None
 
     def valid(self, q: np.ndarray) -> np.ndarray:
-        """Which configurations of ``q`` (shape ``(n, nq)``) are free of collisions."""
-        return np.array([self.collision(x) is None for x in np.atleast_2d(q)], dtype=bool)
+        """Which configurations of ``q`` (shape ``(n, nq)``) are free of collisions.
+
+        The answers of :meth:`collision` (``is None``), for a batch at once:
+        :class:`pincal.model.collision_screen.CollisionScreen` settles the floor and the pairs far
+        apart in closed form and asks coal about the rest only.
+        """
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        if not self.available:
+            return np.ones(len(q), dtype=bool)
+        screen = self.__dict__.get("_screen")
+        if screen is None:
+            from pincal.model.collision_screen import CollisionScreen
+
+            floor = self.geometry.ngeoms - 1 if self.floor is not None else -1
+            screen = CollisionScreen(self.model, self.geometry, floor, self.robot.expand_many)
+            self._screen = screen
+        if not screen.usable:
+            return np.array([self.collision(x) is None for x in q], dtype=bool)
+        return screen.valid(q)
 
 
 def within_limits(robot: Robot, q: np.ndarray, tolerance: float = 0.0) -> np.ndarray:
@@ -343,9 +384,11 @@ def draw_configurations(
     draws = 0
     while len(out) < n and draws < limit:
         batch = robot.random_configuration(rng, margin, size=max(8, 2 * (n - len(out))))
-        for q in batch:
+        # the whole batch checked at once (the same draws and answers as one by one)
+        free = np.ones(len(batch), dtype=bool) if checker is None else checker.valid(batch)
+        for q, ok in zip(batch, free, strict=True):
             draws += 1
-            if checker is None or checker.collision(q) is None:
+            if ok:
                 out.append(q)
                 if len(out) == n:
                     break
