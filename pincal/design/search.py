@@ -8,6 +8,7 @@ import numpy as np
 
 from pincal.design.criteria import CRITERIA, DesignSpace, gains, inverse, objective, search_ridge
 from pincal.exceptions import UsageError
+from pincal.geometry.linalg import one_blas_thread
 
 #: Candidates evaluated exactly per E or G step (the best by a cheap criterion).
 SCREEN = 48
@@ -142,6 +143,13 @@ def select(space: DesignSpace, k: int, criterion: str = "D", max_passes: int = 2
     if criterion not in CRITERIA:
         raise UsageError(f"unknown criterion {criterion!r}: expected one of {', '.join(CRITERIA)}")
     check_size(space, k)
+    # tall, narrow products (6 rows per candidate, p columns): OpenBLAS's threads make them many
+    # times slower (20,000 candidates: 1.4 s against 0.11 s per relaxation step, busy machine)
+    with one_blas_thread():
+        return _select(space, k, criterion, max_passes, relax)
+
+
+def _select(space: DesignSpace, k: int, criterion: str, max_passes: int, relax: bool) -> Selection:
     ridge = search_ridge(space) * np.eye(space.p)
     n = len(space.candidates)
     starts = [("greedy", _greedy(criterion, space, k, ridge, np.ones(n, dtype=bool)))]
