@@ -156,3 +156,22 @@ def test_python_objects_are_short_and_complete(ur5):
     assert pincal.__all__ == sorted(pincal.__all__)
     for name in ("export_urdf", "write_report", "render_report", "prepare", "simulate", "write_result", "__version__"):
         assert name in pincal.__all__ and getattr(pincal, name) is not None
+
+
+def test_large_sets_are_compared_on_a_seeded_subsample(ur5, monkeypatch):
+    """Above CV_CONFIGURATIONS the comparison scores a seeded, file-ordered subsample; smaller sets are untouched."""
+    from pincal.calibration import selection
+
+    poses = _ur5_poses(ur5, "placements", 90, 2)
+    assert selection.subsample([poses]) == [poses]  # (60 poses: every configuration, as before)
+    monkeypatch.setattr(selection, "CV_CONFIGURATIONS", 30)
+    (sub,) = selection.subsample([poses])
+    assert len(sub) == 30 and set(sub.labels) <= set(poses.labels)
+    assert list(sub.labels) == sorted(sub.labels, key=poses.labels.index)
+    assert selection.subsample([poses])[0].labels == sub.labels  # seeded
+    two = selection.subsample([poses, poses.subset(np.arange(30))])
+    assert [len(m) for m in two] == [22, 8]  # in proportion to 90 and 30
+    run = run_calibration(poses, robot=ur5)
+    assert run.choice is not None and run.choice.poses == 30 and run.choice.subsample_of == 90
+    assert "30 of the 90 identification configurations" in run.choice.summary()
+    assert run.choice.to_dict()["subsample_of"] == 90

@@ -19,6 +19,12 @@ Rule (K-fold cross-validation on the identification configurations, K = 5, folds
 
 The verification poses are never looked at. The comparison is reported (console, result JSON
 ``preset_choice``, report).
+
+Large sets are compared on a seeded subsample of :data:`CV_CONFIGURATIONS` configurations (the
+same number from each measurement, in proportion): the cross-validation costs some twenty fits,
+and on a million poses the candidates' held-out errors are as well determined by a few hundred
+configurations as by all of them, while the comparison would otherwise cost twenty times the
+calibration it chooses. Sets up to that size are compared on every configuration, as before.
 """
 
 from __future__ import annotations
@@ -45,6 +51,8 @@ log = logging.getLogger(__name__)
 CANDIDATES = (("registration", False), ("offsets", False), ("placements", True), ("compliance", True))
 #: Folds of the cross-validation.
 FOLDS = 5
+#: Most configurations compared (larger sets: a seeded subsample of this many, module docstring).
+CV_CONFIGURATIONS = 600
 
 
 @dataclass(frozen=True)
@@ -88,7 +96,8 @@ class PresetChoice:
         chosen: The chosen preset.
         regularize: Its regularisation (``none`` or ``workspace``).
         folds: Folds of the cross-validation.
-        poses: Identification poses scored.
+        poses: Identification configurations scored.
+        subsample_of: The identification configurations when ``poses`` are a subsample of them, else None.
     """
 
     candidates: tuple[Candidate, ...]
@@ -96,6 +105,7 @@ class PresetChoice:
     regularize: str
     folds: int
     poses: int
+    subsample_of: int | None = None
 
     def rows(self) -> list[list[str]]:
         """Cells of the comparison: model, free, held-out translation [mm], rotation [mrad], weighted [mm], chosen."""
@@ -111,8 +121,9 @@ class PresetChoice:
 
     def summary(self) -> str:
         """The comparison as a small table (mm, mrad)."""
+        which = f"{self.poses} of the {self.subsample_of}" if self.subsample_of else f"the {self.poses}"
         lines = [
-            f"--preset auto: {self.folds}-fold cross-validation on the {self.poses} identification configurations "
+            f"--preset auto: {self.folds}-fold cross-validation on {which} identification configurations "
             "(held-out RMS; the simplest model within one standard error of the best is chosen)"
         ]
         lines.append(f"  {'model':34s}{'free':>6s}{'CV [mm]':>10s}{'CV [mrad]':>11s}{'weighted [mm]':>15s}")
@@ -128,6 +139,7 @@ class PresetChoice:
             "standard error (paired) of the best",
             "folds": self.folds,
             "poses": self.poses,
+            "subsample_of": self.subsample_of,
             "chosen": self.chosen,
             "regularize": self.regularize,
             "candidates": [
@@ -232,6 +244,29 @@ def held_out_scores(
     return np.concatenate(score), np.concatenate(trans), rotation
 
 
+def subsample(measurements: list[Any], most: int | None = None, seed: int = 0) -> list[Any]:
+    """The measurements, or a seeded subsample of their configurations when they have more than ``most``.
+
+    Each measurement keeps ``round(most * its share)`` configurations (at least one), drawn
+    without replacement and kept in file order. ``most`` defaults to :data:`CV_CONFIGURATIONS`.
+    """
+    most = CV_CONFIGURATIONS if most is None else most
+    total = sum(m.configurations for m in measurements)
+    if total <= most:
+        return measurements
+    rng = np.random.default_rng(seed)
+    out = []
+    for m in measurements:
+        k = max(1, round(most * m.configurations / total))
+        out.append(m.of_configurations(np.sort(rng.choice(m.configurations, size=k, replace=False))))
+    log.info(
+        "--preset auto: comparing the candidates on %d of the %d configurations",
+        sum(m.configurations for m in out),
+        total,
+    )
+    return out
+
+
 def _rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a**2)))
 
@@ -253,7 +288,8 @@ def choose_preset(
         solver: Solver options.
         folds: Folds.
     """
-    data = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
+    full = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
+    data = subsample(full)
     scored: list[tuple[Candidate, np.ndarray | None]] = []
     for preset, prior in CANDIDATES:
         regularize = "workspace" if prior else "none"
@@ -282,7 +318,12 @@ def choose_preset(
         out.append(c)
     assert chosen is not None  # the best itself has zero excess
     log.info("preset chosen by the data: %s", chosen.label)
-    n = sum(m.configurations for m in data)
+    n, total = sum(m.configurations for m in data), sum(m.configurations for m in full)
     return PresetChoice(
-        tuple(out), chosen.preset, chosen.regularize, min(folds, min(m.configurations for m in data)), n
+        tuple(out),
+        chosen.preset,
+        chosen.regularize,
+        min(folds, min(m.configurations for m in data)),
+        n,
+        total if total > n else None,
     )
