@@ -8,9 +8,15 @@ read the data files this script writes first (pose sets of 60, 6,000 and 60,000 
 plane-contact set, TIAGo's motion-capture days when ``../shared/data/tiago`` is there) and write
 their outputs into a scratch folder, one per installation.
 
+With ``--large`` the commands of issue 28 are added (a 600-pose set, 100,000 configurations to
+compensate with a 60-pose UR5 result, ``simulate --poses 20000`` and ``design --candidates
+20000``; ``--preset auto`` beside the explicit ``placements --regularize workspace`` it chooses, at
+600, 6,000 and 60,000 poses); ``--simulate-with a`` makes the inputs with installation A instead
+of B (when B's ``simulate`` is the slow one and both write the same files).
+
 Usage::
 
-    python scripts/bench_commands.py A/bin/pincal B/bin/pincal [--repeats 5] [--only 60k]
+    python scripts/bench_commands.py A/bin/pincal B/bin/pincal [--repeats 5] [--only 60k] [--large]
 
 Installations are compared as installed (``pip install .``: byte-compiled modules); an
 editable install compiles changed sources on its first run (the warm-up pair absorbs it).
@@ -29,6 +35,27 @@ import time
 from pathlib import Path
 
 TIAGO = Path(__file__).resolve().parents[2] / "shared" / "data" / "tiago"
+
+
+def _large_data(folder: Path, pincal: str, files: dict[str, Path]) -> None:
+    """Issue 28's inputs: a 60-pose result and 100,000 configurations to compensate with it."""
+    result = folder / "ur5_60_result.json"
+    if not result.exists():
+        cmd = [pincal, "-q", "calibrate", files["ur5_60"], "--robot", "ur5", "--preset", "placements"]
+        subprocess.run([*cmd, "--json", result], check=True, stdout=subprocess.DEVNULL)
+    files["result"] = result
+    joints = folder / "q100k.csv"
+    if not joints.exists():
+        # the UR5's joint limits, 10 % in from each end, uniform (seeded)
+        import random
+
+        rng = random.Random(5)
+        names = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint")
+        lines = ["config," + ",".join((*names, "wrist_3_joint"))]
+        lim = 2 * 3.141592653589793 * 0.8
+        lines += [f"c{i + 1:06d}," + ",".join(repr(rng.uniform(-lim, lim)) for _ in range(6)) for i in range(100_000)]
+        joints.write_text("\n".join(lines) + "\n")
+    files["q100k"] = joints
 
 
 def _data(folder: Path, pincal: str, sizes: tuple[int, ...]) -> dict[str, Path]:
@@ -88,7 +115,21 @@ def _data(folder: Path, pincal: str, sizes: tuple[int, ...]) -> dict[str, Path]:
     return files
 
 
-def _commands(files: dict[str, Path], out: str) -> dict[str, list[str]]:
+def _large_commands(files: dict[str, Path], out: str) -> dict[str, list]:
+    ur5 = ["--robot", "ur5"]
+    prior = ["--preset", "placements", "--regularize", "workspace"]
+    cmds: dict[str, list] = {
+        "compensate 100k": ["compensate", files.get("result"), "--joints", files.get("q100k"), "-o", f"{out}/c.csv"],
+        "simulate 20000": ["simulate", *ur5, "--poses", "20000", "--seed", "2", "--out", f"{out}/sim20k"],
+        "design 20000": ["design", *ur5, "--candidates", "20000", "--select", "30", "-o", f"{out}/design20k.csv"],
+    }
+    for n, key in (("600", "ur5_600"), ("6k", "ur5_6000"), ("60k", "ur5_60000")):
+        cmds[f"{n} poses auto"] = ["calibrate", files.get(key), *ur5]
+        cmds[f"{n} poses placements + prior"] = ["calibrate", files.get(key), *ur5, *prior]
+    return cmds
+
+
+def _commands(files: dict[str, Path], out: str, large: bool = False) -> dict[str, list[str]]:
     ur5 = ["--robot", "ur5"]
     cmds: dict[str, list] = {
         "demo": ["demo", "--out", f"{out}/demo"],
@@ -139,6 +180,8 @@ def _commands(files: dict[str, Path], out: str) -> dict[str, list[str]]:
     if "tiago" in files:
         urdf = TIAGO / "tiago_48_schunk.urdf"
         cmds["tiago auto"] = ["calibrate", files["tiago"], "--robot", urdf, "--frame", "arm_7_link"]
+    if large:
+        cmds.update(_large_commands(files, out))
     cmds = {k: v for k, v in cmds.items() if None not in v}  # inputs of sizes not made (--quick)
     return {k: [str(x) for x in v] for k, v in cmds.items()}
 
@@ -160,10 +203,19 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--only", nargs="*", help="run only the commands whose name contains one of these")
     parser.add_argument("--quick", action="store_true", help="60-pose inputs only (a smoke run)")
+    parser.add_argument("--large", action="store_true", help="add issue 28's commands (module docstring)")
+    parser.add_argument("--simulate-with", choices=("a", "b"), default="b", help="installation making the inputs")
+    parser.add_argument(
+        "--seed", type=int, default=1, help="(the inputs' seeds are fixed; kept for the script contract)"
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="pincal-bench-") as tmp:
         root = Path(tmp)
-        files = _data(root / "data", args.b, (60,) if args.quick else (60, 6000, 60000))
+        maker = getattr(args, args.simulate_with)
+        sizes = (60,) if args.quick else (60, 600, 6000, 60000) if args.large else (60, 6000, 60000)
+        files = _data(root / "data", maker, sizes)
+        if args.large:
+            _large_data(root / "data", maker, files)
         print(
             f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
             f"{platform.platform()}; {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"
@@ -176,7 +228,8 @@ def main() -> int:
         )
         print("| command | A wall [s] | B wall [s] | A/B wall | A/B cpu | A peak [MiB] | B peak [MiB] |")
         print("|---|---:|---:|---:|---:|---:|---:|")
-        cmds_a, cmds_b = _commands(files, str(root / "out_a")), _commands(files, str(root / "out_b"))
+        cmds_a = _commands(files, str(root / "out_a"), args.large)
+        cmds_b = _commands(files, str(root / "out_b"), args.large)
         for name in cmds_a:
             if args.only and not any(o in name for o in args.only):
                 continue
