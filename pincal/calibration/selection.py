@@ -43,6 +43,7 @@ from pincal.calibration.identify import calibrate, errors
 from pincal.calibration.setup import MeasurementSetup, verification_blocks
 from pincal.estimation.options import SolverOptions, WorkspaceOptions
 from pincal.exceptions import PincalError
+from pincal.geometry.linalg import one_blas_thread
 from pincal.kinds.pose_set import PoseSet
 
 log = logging.getLogger(__name__)
@@ -290,6 +291,20 @@ def choose_preset(
     """
     full = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
     data = subsample(full)
+    # twenty small fits: OpenBLAS's second thread only slows their products down on 2 shared
+    # cores (600 UR5 poses: 1.9 s against 3.4-4.8 s, the same choice and values to the bit)
+    with one_blas_thread():
+        return _choose(build, full, data, workspace, solver, folds)
+
+
+def _choose(
+    build: Callable[[str, list[Any]], MeasurementSetup],
+    full: list[Any],
+    data: list[Any],
+    workspace: WorkspaceOptions | None,
+    solver: SolverOptions | None,
+    folds: int,
+) -> PresetChoice:
     scored: list[tuple[Candidate, np.ndarray | None]] = []
     for preset, prior in CANDIDATES:
         regularize = "workspace" if prior else "none"
