@@ -174,3 +174,22 @@ def test_joints_the_data_lack_are_named_in_the_start_line(ur5, tmp_path, capsys)
     (start,) = [line for line in lines if line.startswith("calibrating ")]
     assert start.endswith("; 1 joint held at their neutral value (wrist_3_joint)"), start
     assert not any(line.startswith("holding") for line in lines)
+
+
+def test_large_sets_are_compared_on_a_seeded_subsample(ur5, monkeypatch):
+    """Above CV_CONFIGURATIONS the comparison scores a seeded, file-ordered subsample; smaller sets are untouched."""
+    from pincal.calibration import selection
+
+    poses = _ur5_poses(ur5, "placements", 90, 2)
+    assert selection.subsample([poses]) == [poses]  # (60 poses: every configuration, as before)
+    monkeypatch.setattr(selection, "CV_CONFIGURATIONS", 30)
+    (sub,) = selection.subsample([poses])
+    assert len(sub) == 30 and set(sub.labels) <= set(poses.labels)
+    assert list(sub.labels) == sorted(sub.labels, key=poses.labels.index)
+    assert selection.subsample([poses])[0].labels == sub.labels  # seeded
+    two = selection.subsample([poses, poses.subset(np.arange(30))])
+    assert [len(m) for m in two] == [22, 8]  # in proportion to 90 and 30
+    run = run_calibration(poses, robot=ur5)
+    assert run.choice is not None and run.choice.poses == 30 and run.choice.subsample_of == 90
+    assert "30 of the 90 identification configurations" in run.choice.summary()
+    assert run.choice.to_dict()["subsample_of"] == 90

@@ -103,7 +103,11 @@ def test_bars_show_on_a_terminal_of_size_zero(no_delay, monkeypatch):
                 pass
         tty.flush()
         monkeypatch.undo()
-        ready, _, _ = select.select([master], [], [], 2.0)  # (nothing written: nothing to read)
-        out = os.read(master, 65536).decode() if ready else ""
+        out = ""  # read what arrives (in pieces on a busy machine) until the last count or 5 s
+        while "5/5" not in out:
+            ready, _, _ = select.select([master], [], [], 5.0)  # (nothing written: nothing to read)
+            if not ready:
+                break
+            out += os.read(master, 65536).decode(errors="replace")
     os.close(master)
     assert "drawing" in out and "5/5" in out

@@ -234,6 +234,8 @@ def plan_outputs(args: argparse.Namespace, extra_inputs: tuple | list = ()) -> O
             outputs.folder(target, report_files())
         else:
             outputs.file(target)
+            for sibling in e.siblings(target):  # written only when needed, checked now
+                outputs.file(sibling)
     return outputs
 
 
@@ -349,7 +351,7 @@ def _write_outputs(
             with stage(f"writing --{e.name} {target}"):
                 rendered = e.render(ctx, target)
             for rel, data in rendered.items():
-                files[target / rel if rel else target] = data
+                files[(target / rel if e.folder else target.with_name(rel)) if rel else target] = data
     with outputs.transaction():
         for path, data in files.items():
             outputs.write_bytes(path, data)
