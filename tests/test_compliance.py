@@ -113,3 +113,33 @@ def test_tiago_compliance_verifies_better_than_placements_on_the_other_day():
             arm3 = run.result.value("arm_3_joint.compliance")
     assert mm["compliance"] < 2.8 and mm["compliance"] < mm["placements"] - 0.25, mm
     assert -1.5e-3 < arm3 < -0.5e-3  # the shoulder pitch sags about 1 mrad/Nm, as in the issue's study
+
+
+def test_a_payload_adds_its_weight_to_the_gravity_torques_and_round_trips(ur5, tmp_path):
+    """tau(payload) - tau(robot) = J_c^T (m g) at the payload's centre (an independent computation)."""
+    model, truth, _ = ur5
+    robot = model.robot
+    mass, centre = 2.0, np.array([0.0, 0.0, 0.1])
+    loaded = robot.with_payload(mass, centre)
+    assert loaded.payload == (2.0, (0.0, 0.0, 0.1))
+    q = robot.expand(sample_configurations(model, 1, np.random.default_rng(6))[0])
+    d0, d1 = robot.twin.createData(), loaded.twin.createData()
+    tau0 = pin.computeGeneralizedGravity(robot.twin, d0, q)
+    tau1 = pin.computeGeneralizedGravity(loaded.twin, d1, q)
+    pin.framesForwardKinematics(robot.twin, d0, q)
+    fid = robot.frame_id(robot.frame)
+    p_world = d0.oMf[fid].act(centre)
+    J = pin.computeFrameJacobian(robot.twin, d0, q, fid, pin.LOCAL_WORLD_ALIGNED)
+    lever = p_world - d0.oMf[fid].translation
+    Jp = J[:3] - pin.skew(lever) @ J[3:]  # the velocity of the point at the centre
+    expected = -Jp.T @ (mass * robot.twin.gravity.linear)
+    assert np.allclose(tau1 - tau0, expected, atol=1e-9)
+    # calibrated with it, a result JSON rebuilds it
+    q_data = sample_configurations(model, 40, np.random.default_rng(7))
+    poses = simulate_pose_set(model, truth, q_data, np.random.default_rng(8), 2e-5, 2e-4)
+    run = run_calibration(poses, robot=robot, preset="compliance", payload=(mass, centre))
+    back = load_result(write_result(run, tmp_path / "r.json"))
+    assert back.model.robot.payload == loaded.payload
+    assert np.allclose(back.model.predict(back.values, q_data)[1], run.model.predict(run.result.values, q_data)[1])
+    with pytest.raises(UsageError, match="payload mass"):
+        robot.with_payload(-1.0)

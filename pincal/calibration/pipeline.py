@@ -80,6 +80,8 @@ class Setup:
             registered or given) [m, rad].
         kinds: The identification measurements' kinds (their nuisance parameters are in the
             result's parameter set, not rebuilt here).
+        payload: The point mass added for the gravity torques, ``(mass [kg], centre [m] in the
+            measured frame)``, or None (:meth:`pincal.model.robot.Robot.with_payload`).
     """
 
     robot: str
@@ -91,11 +93,13 @@ class Setup:
     base: str = "auto"
     nominal: dict[str, float] = field(default_factory=dict)
     kinds: tuple[str, ...] = ("pose",)
+    payload: tuple[float, tuple[float, float, float]] | None = None
 
     def robot_model(self) -> Robot:
-        """The robot, with the locked joints held."""
+        """The robot, with the locked joints held (and its payload)."""
         robot = load_robot(self.robot, self.frame)
-        return robot.with_locked(self.locked) if self.locked else robot
+        robot = robot.with_locked(self.locked) if self.locked else robot
+        return robot.with_payload(*self.payload) if self.payload else robot
 
     def model(self) -> CalibrationModel:
         """The calibration model this setup describes (the robot's parameters; kinds' nuisance aside)."""
@@ -403,6 +407,7 @@ def run_calibration(
     workspace: WorkspaceOptions | None = None,
     allow_outside_limits: bool = False,
     noise: str | MeasurementConfig = "auto",
+    payload: tuple[float, Sequence[float]] | None = None,
 ) -> Calibration:
     """Calibrate ``robot`` from measurements of any kinds (see the module docstring for the steps).
 
@@ -427,6 +432,8 @@ def run_calibration(
         allow_outside_limits: Accept joint readings outside the joint limits (logged).
         noise: The pose sets' noise model: ``auto``, ``uniform`` or a
             :class:`~pincal.measurement.config.MeasurementConfig` (:func:`apply_noise`).
+        payload: ``(mass [kg], centre [m] in the measured frame)`` added to the gravity torques
+            the joint compliances multiply (:meth:`~pincal.model.robot.Robot.with_payload`).
 
     Raises:
         UsageError: No measurements.
@@ -434,6 +441,7 @@ def run_calibration(
             joint readings outside the joint limits (unless ``allow_outside_limits``).
     """
     loaded, source, measurements, checks = _inputs(poses, verify, robot, frame, allow_outside_limits, noise)
+    loaded = loaded.with_payload(*payload) if payload else loaded
     chosen = preset if preset is not None else default_preset(loaded)
     choice = None
     if isinstance(chosen, str) and chosen == "auto":
@@ -461,6 +469,7 @@ def run_calibration(
         base=mode,
         nominal=setup.nominal,
         kinds=setup.kinds,
+        payload=loaded.payload,
     )
     return Calibration(record, model, result, tuple(measurements), tuple(checks), choice)
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from pincal.calibration.pipeline import Calibration
 from pincal.calibration.results import CalibrationResult, result_from_dict
-from pincal.exceptions import DataError, FrameNotFound, PincalError
+from pincal.exceptions import DataError, FrameNotFound, PincalError, UsageError
 from pincal.io.text import json_text, read_text
 from pincal.io.transaction import Outputs, regular_output
 from pincal.model.calibration_model import DEFAULT_LENGTH, CalibrationModel
@@ -194,7 +194,14 @@ def _robot(data: dict, path: Path, spec: str | Path | None = None, mesh_folders:
         raise DataError(f"locked joint {unknown[0]} is not a joint of robot {robot.name}", str(path))
     # mimic joints follow the joints they mimic: hold the independent ones, the rest follows
     extra = tuple(j for j in locked if j not in robot.locked and j in robot.joint_names)
-    return robot.with_locked(extra) if extra else robot
+    robot = robot.with_locked(extra) if extra else robot
+    payload = (data.get("setup") or {}).get("payload")
+    if payload:
+        try:
+            robot = robot.with_payload(float(payload[0]), [float(x) for x in payload[1]])
+        except (TypeError, ValueError, IndexError, UsageError) as exc:
+            raise DataError(f"'setup.payload' must be [mass, [x, y, z]] ({exc})", str(path)) from None
+    return robot
 
 
 def _parameter_set(data: dict, robot: Robot, path: Path) -> ParameterSet:

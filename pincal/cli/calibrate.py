@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 import time
 from pathlib import Path
@@ -105,6 +106,14 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--f-scale", type=positive, default=1e-3, help="robust loss scale [m], > 0")
     p.add_argument(
+        "--payload",
+        type=_payload,
+        default=None,
+        metavar="MASS[,X,Y,Z]",
+        help="a point mass the URDF does not describe [kg], at x, y, z [m] in the measured frame (default: none; "
+        "centre 0,0,0): its weight joins the gravity torques that --preset compliance multiplies",
+    )
+    p.add_argument(
         "--noise",
         default="auto",
         metavar="auto|uniform|CONFIG.toml",
@@ -180,6 +189,18 @@ def parse_base(text: str | None) -> str | dict[str, float] | None:
     if len(values) != 6 or not all(v == v and abs(v) != float("inf") for v in values):
         raise UsageError(f"--base {text!r}: expected paper, auto or six finite numbers X,Y,Z,Rx,Ry,Rz")
     return dict(zip(BASE_NAMES, values, strict=True))
+
+
+def _payload(text: str) -> tuple[float, tuple[float, float, float]]:
+    """``--payload MASS[,X,Y,Z]``: kilograms, then metres in the measured frame."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected MASS or MASS,X,Y,Z (kg, m)") from None
+    if len(values) not in (1, 4) or not all(math.isfinite(v) for v in values) or not 0 <= values[0] < 1000:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected MASS in [0, 1000) kg, optionally ,X,Y,Z in m")
+    centre = (values[1], values[2], values[3]) if len(values) == 4 else (0.0, 0.0, 0.0)
+    return values[0], centre
 
 
 def _noise(value: str) -> str | MeasurementConfig:
@@ -295,6 +316,7 @@ def run(args: argparse.Namespace) -> int:
         workspace=workspace,
         allow_outside_limits=args.allow_outside_limits,
         noise=_noise(args.noise),
+        payload=args.payload,
     )
     result = run.result
     log.info("      calibrated in %.1f s (solver %.1f s)", time.perf_counter() - t0, result.solver.seconds)

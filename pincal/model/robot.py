@@ -32,6 +32,7 @@ from pincal.exceptions import (
     JointNotFound,
     RobotFileError,
     UnknownRobotError,
+    UsageError,
 )
 from pincal.model.description import MeshSearch, description_text, text_sha256
 
@@ -233,6 +234,8 @@ class Robot:
         urdf: The URDF XML the models were built from (a xacro file's expansion): what a result
             JSON stores, and what the viewer and the URDF export read.
         meshes: Where its meshes may be read from (default: beside :attr:`urdf_path`).
+        payload: A point mass the URDF does not describe, ``(mass [kg], centre [m] in the
+            measured frame)`` (:meth:`with_payload`), or None.
     """
 
     name: str
@@ -244,6 +247,7 @@ class Robot:
     locked: tuple[str, ...] = field(default=())
     urdf: str = field(default="", repr=False)
     meshes: MeshSearch | None = field(default=None, repr=False)
+    payload: tuple[float, tuple[float, float, float]] | None = None
 
     def __post_init__(self) -> None:
         if not self.twin.existFrame(self.frame):
@@ -469,7 +473,36 @@ class Robot:
             locked=self.locked + locked,
             urdf=self.urdf,
             meshes=self.meshes,
+            payload=self.payload,
         )
+
+    def with_payload(self, mass: float, centre: Sequence[float] = (0.0, 0.0, 0.0)) -> Robot:
+        """A copy carrying a point mass ``mass`` [kg] at ``centre`` [m] in the measured frame.
+
+        A tool, a marker plate or a load the URDF does not describe: its weight joins the gravity
+        torques the joint compliances multiply (``computeGeneralizedGravity``); the geometry is
+        unchanged. ``mass = 0`` gives the robot itself.
+
+        Raises:
+            UsageError: A mass not in [0, 1000) kg or a centre not three finite numbers within 10 m.
+        """
+        c = np.asarray(centre, dtype=float).reshape(-1)
+        if isinstance(mass, bool) or not (isinstance(mass, (int, float)) and math.isfinite(mass) and 0 <= mass < 1000):
+            raise UsageError(f"payload mass must be a number of kilograms in [0, 1000), got {mass!r}")
+        if c.shape != (3,) or not np.all(np.isfinite(c)) or np.abs(c).max() >= 10:
+            raise UsageError(f"payload centre must be x, y, z [m] in the measured frame (within 10 m), got {list(c)}")
+        if mass == 0:
+            return replace(self, payload=None) if self.payload is not None else self
+        models = []
+        for m in (self.twin, self.model):
+            m = m.copy()
+            if m.existFrame(self.frame):
+                f = m.frames[m.getFrameId(self.frame)]
+                inertia = pin.Inertia(float(mass), f.placement.act(c), np.zeros((3, 3)))
+                m.appendBodyToJoint(f.parentJoint, inertia, pin.SE3.Identity())
+            models.append(m)
+        twin, model = models
+        return replace(self, twin=twin, model=model, payload=(float(mass), (float(c[0]), float(c[1]), float(c[2]))))
 
 
 def load_urdf(
