@@ -53,10 +53,11 @@ class DesignSpace:
         kept_rows: Their number of rows.
         workspace: Scaled rows of the kind at the workspace configurations, ``(n_w, r, p)``.
         position: Scaled rows of the measured frame's position there, ``(n_w, 3, p)``.
-        noise: Noise of one row [m].
+        noise: Noise of one row [m] (with ``whitened``, only a unit: the rows carry their own noise).
         kind: The measurement kind's name.
         free: Number of free parameters of the preset (``pincal.calibrate`` needs as many rows).
         unseen: Free parameters not identifiable from the candidates (left out of the design).
+        whitened: Whether each configuration's rows were whitened by its predicted covariance.
     """
 
     names: tuple[str, ...]
@@ -73,6 +74,7 @@ class DesignSpace:
     kind: str
     free: int = 0
     unseen: tuple[str, ...] = ()
+    whitened: bool = False
     _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -169,6 +171,7 @@ def design_space(
         kind=kind.name,
         free=int(free.size),
         unseen=tuple(ident.fixed),
+        whitened=covariance is not None,
     )
 
 

@@ -80,7 +80,13 @@ class Design:
         lines = [
             f"design: {len(self.configurations)} of {len(s.candidates)} candidates{kept}, criterion "
             f"{sel.criterion} ({self.robot}, {self.preset} preset, {s.kind} rows, {s.p} identifiable "
-            f"parameters, noise {s.noise * 1e3:.2f} mm per row)",
+            f"parameters, "
+            + (
+                "noise of each configuration from the measurement config's model"
+                if s.whitened
+                else f"noise {s.noise * 1e3:.2f} mm per row"
+            )
+            + ")",
             f"search: {sel.start} start + {len(sel.history) - 1} exchanges{bound}",
             f"path: {self.path:.2f} (sum of the largest joint move per step), {self.path_unordered:.2f} unordered",
             "",
@@ -130,7 +136,8 @@ class Design:
             "selected": list(self.configurations.labels),
             "candidates": len(self.space.candidates),
             "kept": self.space.kept,
-            "noise_m": self.space.noise,
+            "noise_m": None if self.space.whitened else self.space.noise,
+            "noise_model": "measurement config (per configuration)" if self.space.whitened else "per row",
             "parameters": list(self.space.names),
             "start": self.selection.start,
             "exchanges": len(self.selection.history) - 1,
