@@ -48,11 +48,8 @@ def outliers(robot_name: str, preset: str, rng: np.random.Generator):  # type: i
     return robot, preset, dirty, simulate_pose_set(model, truth, qv, rng, *sig)
 
 
-def clustered(rng: np.random.Generator):  # type: ignore[no-untyped-def]
-    """60 UR5 poses within 0.005 rad of one configuration."""
-    robot, model, truth = _truth("ur5", "placements", rng)
-    centre = sample_configurations(model, 1, rng)[0]
-    q = centre + rng.uniform(-0.005, 0.005, size=(60, robot.nq))
+def _measured(robot, model, truth, q, rng):  # type: ignore[no-untyped-def]
+    """The case: ``q`` measured for identification, 49 random configurations for verification (0.1 mm, 1 mrad)."""
     qv = sample_configurations(model, 49, rng)
     return (
         robot,
@@ -60,6 +57,14 @@ def clustered(rng: np.random.Generator):  # type: ignore[no-untyped-def]
         simulate_pose_set(model, truth, q, rng, 1e-4, 1e-3),
         simulate_pose_set(model, truth, qv, rng, 1e-4, 1e-3),
     )
+
+
+def clustered(rng: np.random.Generator):  # type: ignore[no-untyped-def]
+    """60 UR5 poses within 0.005 rad of one configuration."""
+    robot, model, truth = _truth("ur5", "placements", rng)
+    centre = sample_configurations(model, 1, rng)[0]
+    q = centre + rng.uniform(-0.005, 0.005, size=(60, robot.nq))
+    return _measured(robot, model, truth, q, rng)
 
 
 def frozen(rng: np.random.Generator):  # type: ignore[no-untyped-def]
@@ -67,13 +72,7 @@ def frozen(rng: np.random.Generator):  # type: ignore[no-untyped-def]
     robot, model, truth = _truth("ur5", "placements", rng)
     q = sample_configurations(model, 60, rng)
     q[:, robot.joint_names.index("wrist_1_joint")] = 0.3
-    qv = sample_configurations(model, 49, rng)
-    return (
-        robot,
-        "placements",
-        simulate_pose_set(model, truth, q, rng, 1e-4, 1e-3),
-        simulate_pose_set(model, truth, qv, rng, 1e-4, 1e-3),
-    )
+    return _measured(robot, model, truth, q, rng)
 
 
 def planes(rng: np.random.Generator):  # type: ignore[no-untyped-def]

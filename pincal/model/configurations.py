@@ -123,17 +123,7 @@ def read_configurations(path: str | Path, joint_names: Sequence[str] | None = No
     header = [c.strip() for c in rows[0][1]]
     if not header or header[0] not in LABEL_COLUMNS:
         raise DataError(f"first column must be 'config' (or a pose set's 'pose'), got {header[0]!r}", src)
-    measured = {"x", "y", "z", "qx", "qy", "qz", "qw", *COMPENSATION_COLUMNS}
-    columns = (
-        [c for c in header[1:] if c not in measured and not c.startswith("cov_")]
-        if joint_names is None
-        else list(joint_names)
-    )
-    missing = [j for j in columns if j not in header]
-    if missing:
-        raise DataError(f"missing joint columns {', '.join(missing)}; the file has {', '.join(header)}", src)
-    if not columns:
-        raise DataError("no joint columns", src)
+    columns = _joint_columns(header, joint_names, src)
     if len(rows) < 2:
         raise DataError("no configurations after the header", src)
     index = [header.index(j) for j in columns]
@@ -152,12 +142,15 @@ def read_configurations(path: str | Path, joint_names: Sequence[str] | None = No
     return ConfigurationSet(tuple(columns), tuple(labels), q, src)
 
 
-def _configurations_of_table(table: NumericTable, joint_names: Sequence[str] | None, src: str) -> ConfigurationSet:
-    """:func:`read_configurations` of a file the vectorised reader took (every field after the label a number)."""
-    header = table.header
+def _joint_columns(header: list[str], joint_names: Sequence[str] | None, src: str) -> list[str]:
+    """The joint columns of a header: ``joint_names``, or all but the label and the measured columns.
+
+    The measured columns are a pose set's position, quaternion and covariance (``cov_*``) and a
+    compensation's outputs.
+    """
     measured = {"x", "y", "z", "qx", "qy", "qz", "qw", *COMPENSATION_COLUMNS}
     columns = (
-        [c for c in header[1:] if c not in measured and not c.startswith("cov_")]  # (a pose set's covariances)
+        [c for c in header[1:] if c not in measured and not c.startswith("cov_")]
         if joint_names is None
         else list(joint_names)
     )
@@ -166,6 +159,13 @@ def _configurations_of_table(table: NumericTable, joint_names: Sequence[str] | N
         raise DataError(f"missing joint columns {', '.join(missing)}; the file has {', '.join(header)}", src)
     if not columns:
         raise DataError("no joint columns", src)
+    return columns
+
+
+def _configurations_of_table(table: NumericTable, joint_names: Sequence[str] | None, src: str) -> ConfigurationSet:
+    """:func:`read_configurations` of a file the vectorised reader took (every field after the label a number)."""
+    header = table.header
+    columns = _joint_columns(header, joint_names, src)
     q = table.values[:, [header.index(j) - 1 for j in columns]]
     labels = [t[0] or str(r + 1) for r, t in enumerate(table.text)]
     if len(set(labels)) != len(labels):
