@@ -143,3 +143,38 @@ def test_a_payload_adds_its_weight_to_the_gravity_torques_and_round_trips(ur5, t
     assert np.allclose(back.model.predict(back.values, q_data)[1], run.model.predict(run.result.values, q_data)[1])
     with pytest.raises(UsageError, match="payload mass"):
         robot.with_payload(-1.0)
+
+
+def test_a_prior_on_a_gain_gravity_never_loads_leaves_the_workspace_prior_as_without_it(ur5):
+    """UR5's shoulder pan is vertical: no gravity torque, so its compliance moves nothing anywhere.
+
+    A Gaussian prior makes it identifiable; the workspace prior then meets a direction the
+    workspace does not move (lambda = 0). It must be flat there (no shrink, no say in kappa),
+    so the fit is the one without that parameter, with the gain at its prior mean: it used to
+    drive kappa to 1e-300, overflow, and end at the nominal model.
+    """
+    import warnings
+    from dataclasses import replace
+
+    from pincal.model.parameters import ParameterSet, Prior
+
+    model, truth, _ = ur5
+    q = sample_configurations(model, 60, np.random.default_rng(4))
+    poses = simulate_pose_set(model, truth, q, np.random.default_rng(5), 2e-5, 2e-4)
+    ps = model.parameters
+    pan = "shoulder_pan_joint.compliance"
+    with_prior = ParameterSet(
+        tuple(replace(p, prior=Prior(0.0, 1e-3)) if p.name == pan else p for p in ps), ps.couplings, ps.name
+    )
+    without = ParameterSet(tuple(p for p in ps if p.name != pan), ps.couplings, ps.name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        a = calibrate(CalibrationModel(model.robot, with_prior), poses, workspace=WorkspaceOptions())
+    b = calibrate(CalibrationModel(model.robot, without), poses, workspace=WorkspaceOptions())
+    assert pan in a.workspace_prior.names and pan not in b.workspace_prior.names
+    assert a.value(pan) == pytest.approx(0.0, abs=1e-12)
+    assert a.workspace_prior.kappa == pytest.approx(b.workspace_prior.kappa, rel=1e-6)
+    for name in b.workspace_prior.names:  # the same solution, to the solver's tolerance
+        assert abs(a.value(name) - b.value(name)) < 1e-2 * b.std[name], name
+    # and the calibration helped: the gains of the truth are found
+    assert a.value("shoulder_lift_joint.compliance") == pytest.approx(2e-4, rel=0.2)

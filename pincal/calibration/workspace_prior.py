@@ -194,8 +194,29 @@ def log_evidence(dz: np.ndarray, sigma2: float, A: np.ndarray, P: np.ndarray) ->
     return float(-0.5 * (dz.size * np.log(2.0 * np.pi) + logdet + dz @ np.linalg.solve(S, dz)))
 
 
+#: Directions whose workspace effect is below this fraction of the largest one's are not moved by
+#: the workspace at all (a compliance on a joint gravity never loads, with a Gaussian prior that
+#: made it identifiable): their prior is flat, and they neither shrink nor enter ``kappa``.
+UNMOVED = 1e-12
+
+
+def _moved(lam: np.ndarray) -> np.ndarray:
+    """The directions the workspace moves (:data:`UNMOVED`)."""
+    top = float(lam.max()) if lam.size else 0.0
+    return lam > top * UNMOVED if top > 0 else np.zeros(lam.shape, dtype=bool)
+
+
 def type2_kappa(c: np.ndarray, lam: np.ndarray, sigma2: float) -> float:
-    """``kappa`` maximising the marginal likelihood of ``c_j ~ N(0, sigma2 + kappa / lam_j)``."""
+    """``kappa`` maximising the marginal likelihood of ``c_j ~ N(0, sigma2 + kappa / lam_j)``.
+
+    Directions the workspace does not move (:func:`_moved`) have ``lam_j = 0``: an infinite
+    prior variance whatever ``kappa``, so they leave it out.
+    """
+    moved = _moved(lam)
+    if not moved.any():
+        return 1.0  # (no direction to shrink: any kappa gives the same, flat, prior)
+    if not moved.all():
+        c, lam = c[moved], lam[moved]
     lam = np.maximum(lam, 1e-300)
 
     def nll(log_kappa: float) -> float:
@@ -250,10 +271,12 @@ def workspace_prior(
     dz = (theta[cols[s_]] - nominal[cols[s_]]) / scale[s_]
     c = V.T @ A @ dz
     kappa = type2_kappa(c, lam, sigma2)
-    shrink = 1.0 / (1.0 + np.maximum(lam, 0.0) * sigma2 / kappa)
-    var = sigma2 + kappa / np.maximum(lam, 1e-300)
-    # log N(dz) = log N(c; 0, diag(var)) + log |det(V^T A)|, and det(V)^2 det(A) = 1
-    evidence = float(-0.5 * np.sum(np.log(2.0 * np.pi * var) + c**2 / var) + 0.5 * np.linalg.slogdet(A)[1])
+    moved = _moved(lam)
+    shrink = np.where(moved, 1.0 / (1.0 + np.where(moved, lam, 0.0) * sigma2 / kappa), 1.0)
+    var = sigma2 + kappa / np.maximum(lam[moved], 1e-300)
+    # log N(dz) = log N(c; 0, diag(var)) + log |det(V^T A)|, and det(V)^2 det(A) = 1; a flat
+    # direction (not moved by the workspace) has no proper density and is left out
+    evidence = float(-0.5 * np.sum(np.log(2.0 * np.pi * var) + c[moved] ** 2 / var) + 0.5 * np.linalg.slogdet(A)[1])
     linear = np.array(theta[cols], dtype=float)
     linear[s_] = nominal[cols[s_]] + scale[s_] * (V @ (shrink * c))
     b, Ub = np.linalg.eigh(B)
