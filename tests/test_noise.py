@@ -324,3 +324,47 @@ def test_the_noise_config_is_an_input_of_calibrate(tmp_path):
     before = config.read_bytes()
     assert main(["-q", "calibrate", str(tmp_path / "p.csv"), "--noise", str(config), "--json", str(config)]) == 2
     assert config.read_bytes() == before
+
+
+def test_preset_auto_scores_held_out_poses_by_their_own_noise():
+    """With covariances, each held-out pose scores ``e^T C^-1 e`` (an independent solve), not metres.
+
+    The fits are generalised least squares, invariant to one scale of every covariance; the
+    scores then scale by its inverse, which a score in metres would not.
+    """
+    from pincal.calibration.pipeline import build_setup
+    from pincal.calibration.selection import fold_indices, held_out_scores, scored_whitened
+
+    model, _, poses = _linkage_poses(30, 7)
+    robot = model.robot
+
+    def build(data):
+        return build_setup(robot, "paper", data, "paper")[0]
+
+    assert scored_whitened([poses]) and not scored_whitened([poses.with_covariance(None)])
+    score, trans, _ = held_out_scores(build, [poses], None, None, folds=3)
+    # fold 0 by hand: fit on the other folds, whiten the held-out errors by their covariances
+    held = fold_indices(len(poses), 3)[0]
+    setup = build([poses.subset(np.setdiff1d(np.arange(len(poses)), held))])
+    fit = calibrate(setup.model, setup.blocks[0])
+    e = PoseBlock(setup.model, poses.subset(held)).errors(fit.values)
+    C = poses.covariance[held]
+    expected = [float(ei @ np.linalg.solve(Ci, ei)) for ei, Ci in zip(e, C, strict=True)]
+    assert np.allclose(score[held], expected, rtol=1e-6)
+    assert np.allclose(trans[held], np.linalg.norm(e[:, :3], axis=1), rtol=1e-6)
+    scaled, trans4, _ = held_out_scores(build, [poses.with_covariance(poses.covariance * 4, "x4")], None, None, folds=3)
+    assert np.allclose(scaled, score / 4, rtol=1e-6) and np.allclose(trans4, trans, rtol=1e-6)
+    metres, _, _ = held_out_scores(build, [poses.with_covariance(None)], None, None, folds=3)
+    assert not np.allclose(metres / metres.mean(), score / score.mean(), rtol=0.05)
+
+
+def test_the_auto_comparison_says_it_was_whitened(tmp_path):
+    model, _, poses = _linkage_poses(30, 8)
+    run = run_calibration(poses, robot="linkage", preset="auto")
+    assert run.choice is not None and run.choice.whitened
+    assert "scored whitened" in run.choice.summary() and "whitened [-]" in run.choice.summary()
+    d = run.choice.to_dict()
+    assert d["score"] == "whitened" and d["candidates"][0]["cv_rms_weighted_m"] is None
+    assert all(c["cv_rms_whitened"] > 0 for c in d["candidates"] if not c["error"])
+    plain = run_calibration(poses.with_covariance(None), robot="linkage", preset="auto", noise="uniform")
+    assert plain.choice is not None and not plain.choice.whitened and plain.choice.to_dict()["score"] == "metres"

@@ -11,7 +11,11 @@ Rule (K-fold cross-validation on the identification configurations, K = 5, folds
 
 1. each candidate is calibrated on K-1 folds and scores the held-out fold; a pose's score is
    its weighted squared residual ``e = |p_meas - p_pred|^2 + L^2 |log3(R_pred^T R_meas)|^2``
-   [m^2] (the fit's own weighting, ``docs/notation.md``);
+   [m^2] (the fit's own weighting, ``docs/notation.md``). When a pose set carries its noise
+   (covariance columns, or a noise model), every observation is scored as the fit weighs it:
+   its whitened squared residual ``e = r^T C^-1 r`` (each pose by its own covariance, another
+   kind's observation by its noise; dimensionless), so that a noisy pose does not outvote a
+   precise one in the comparison either;
 2. the candidate with the lowest mean score is the best; the *simplest* candidate whose mean
    excess over the best, pose by pose (paired), is within one standard error of that excess is
    chosen (the one-standard-error rule: a richer model must beat a simpler one by more than the
@@ -46,6 +50,7 @@ from pincal.exceptions import DataError, PincalError
 from pincal.geometry.linalg import one_blas_thread
 from pincal.io.display import html_repr, short_repr
 from pincal.io.progress import progress
+from pincal.kinds.pose_block import PoseBlock
 from pincal.kinds.pose_set import PoseSet
 
 log = logging.getLogger(__name__)
@@ -66,11 +71,12 @@ class Candidate:
         preset: Preset name.
         regularize: ``none`` or ``workspace``.
         free: Free parameters.
-        cv_rms: RMS of the weighted held-out residual, ``sqrt(mean e)`` [m] (NaN if not scored).
+        cv_rms: RMS of the weighted held-out residual, ``sqrt(mean e)`` [m; dimensionless when the
+            comparison is whitened] (NaN if not scored).
         cv_translation: RMS held-out translation error [m].
         cv_rotation: RMS held-out rotation error [rad], None for points.
-        excess: Mean excess of ``e`` over the best candidate's [m^2].
-        excess_se: Standard error of that excess [m^2].
+        excess: Mean excess of ``e`` over the best candidate's [m^2, or dimensionless].
+        excess_se: Standard error of that excess [m^2, or dimensionless].
         error: Why the candidate could not be scored ('' when it was).
     """
 
@@ -101,6 +107,8 @@ class PresetChoice:
         folds: Folds of the cross-validation.
         poses: Identification configurations scored.
         subsample_of: The identification configurations when ``poses`` are a subsample of them, else None.
+        whitened: Whether the held-out residuals were scored whitened by their noise (module
+            docstring, rule 1) instead of in metres.
     """
 
     __repr__ = short_repr
@@ -112,6 +120,7 @@ class PresetChoice:
     folds: int
     poses: int
     subsample_of: int | None = None
+    whitened: bool = False
 
     def rows(self) -> list[list[str]]:
         """Cells of the comparison: model, free, held-out translation [mm], rotation [mrad], weighted [mm], chosen."""
@@ -122,7 +131,8 @@ class PresetChoice:
                 out.append([c.label, str(c.free), f"not scored: {c.error}", "", "", ""])
                 continue
             rot = "-" if c.cv_rotation is None else f"{c.cv_rotation * 1e3:.3f}"
-            out.append([c.label, str(c.free), f"{c.cv_translation * 1e3:.3f}", rot, f"{c.cv_rms * 1e3:.3f}", chosen])
+            weighted = f"{c.cv_rms:.3f}" if self.whitened else f"{c.cv_rms * 1e3:.3f}"
+            out.append([c.label, str(c.free), f"{c.cv_translation * 1e3:.3f}", rot, weighted, chosen])
         return out
 
     def summary(self) -> str:
@@ -132,7 +142,10 @@ class PresetChoice:
             f"--preset auto: {self.folds}-fold cross-validation on {which} identification configurations "
             "(held-out RMS; the simplest model within one standard error of the best is chosen)"
         ]
-        lines.append(f"  {'model':34s}{'free':>6s}{'CV [mm]':>10s}{'CV [mrad]':>11s}{'weighted [mm]':>15s}")
+        if self.whitened:
+            lines[0] += "; scored whitened by each observation's noise"
+        weighted = "whitened [-]" if self.whitened else "weighted [mm]"
+        lines.append(f"  {'model':34s}{'free':>6s}{'CV [mm]':>10s}{'CV [mrad]':>11s}{weighted:>15s}")
         for label, free, trans, rot, weighted, chosen in self.rows():
             mark = "  <- chosen" if chosen else ""
             lines.append(f"  {label:34s}{free:>6s}{trans:>10s}{rot:>11s}{weighted:>15s}{mark}")
@@ -146,6 +159,7 @@ class PresetChoice:
             "folds": self.folds,
             "poses": self.poses,
             "subsample_of": self.subsample_of,
+            "score": "whitened" if self.whitened else "metres",
             "chosen": self.chosen,
             "regularize": self.regularize,
             "candidates": [
@@ -153,11 +167,12 @@ class PresetChoice:
                     "preset": c.preset,
                     "regularize": c.regularize,
                     "free": c.free,
-                    "cv_rms_weighted_m": c.cv_rms,
+                    "cv_rms_weighted_m": None if self.whitened else c.cv_rms,
+                    "cv_rms_whitened": c.cv_rms if self.whitened else None,
                     "cv_translation_m": c.cv_translation,
                     "cv_rotation_rad": c.cv_rotation,
-                    "excess_m2": c.excess,
-                    "excess_se_m2": c.excess_se,
+                    "excess_m2" if not self.whitened else "excess": c.excess,
+                    "excess_se_m2" if not self.whitened else "excess_se": c.excess_se,
                     "error": c.error or None,
                 }
                 for c in self.candidates
@@ -214,9 +229,11 @@ def held_out_scores(
     measurement is held out together. ``build`` makes the setup from the training folds alone:
     the nominal base, tool and nuisance objects are fitted on them, so that a prior centred on
     the nominal values never sees a held-out observation. A pose is scored by its translation
-    and ``L`` times its rotation error, another kind's observation by its error in metres; the
+    and ``L`` times its rotation error, another kind's observation by its error in metres (or,
+    when :func:`scored_whitened`, every observation by its whitened squared residual); the
     arrays are the measurements' observations one after the other, in file order.
     """
+    whitened = scored_whitened(measurements)
     splits = [fold_indices(m.configurations, folds) for m in measurements]
     n_folds = min(len(f) for f in splits)
     score = [np.zeros(len(m)) for m in measurements]
@@ -237,20 +254,46 @@ def held_out_scores(
                 bar.update(1)
             for i, (m, f) in enumerate(zip(measurements, splits, strict=True)):
                 held, rows = m.of_configurations(f[k]), _observations_of(m, f[k])
+                if whitened:
+                    score[i][rows] = _whitened_scores(setup, i, held, fit.values)
                 if isinstance(held, PoseSet):
                     e = errors(setup.model, fit.values, held)
                     trans[i][rows] = e.translation
-                    score[i][rows] = e.translation**2
                     r = rot[i]
                     if r is not None and e.rotation is not None:
                         r[rows] = e.rotation
-                        score[i][rows] += (setup.model.length * e.rotation) ** 2
+                    if not whitened:
+                        score[i][rows] = e.translation**2
+                        if r is not None and e.rotation is not None:
+                            score[i][rows] += (setup.model.length * e.rotation) ** 2
                 else:
                     (block,) = verification_blocks(setup.model, [held])
                     metric = block.error_stats(fit.values).translation
-                    trans[i][rows], score[i][rows] = metric, metric**2
+                    trans[i][rows] = metric
+                    if not whitened:
+                        score[i][rows] = metric**2
     rotation = None if any(r is None for r in rot) else np.concatenate([r for r in rot if r is not None])
     return np.concatenate(score), np.concatenate(trans), rotation
+
+
+def scored_whitened(measurements: Sequence[Any]) -> bool:
+    """Whether the comparison scores whitened residuals: a pose set carries its noise (covariances)."""
+    return any(isinstance(m, PoseSet) and m.covariance is not None for m in measurements)
+
+
+def _whitened_scores(setup: MeasurementSetup, i: int, held: Any, theta: np.ndarray) -> np.ndarray:
+    """Each held-out observation's squared rows as the fit weighs measurement ``i``'s (dimensionless).
+
+    A pose is whitened by its own covariance (or divided by the noise its set has in the fit), an
+    observation of another kind by its kind's noise: the objective the candidates were fitted by.
+    """
+    model = setup.model
+    if isinstance(held, PoseSet):
+        block: Any = PoseBlock(model, held.reordered(model.robot.joint_names), sigma=setup.blocks[i].sigma)
+    else:
+        (block,) = verification_blocks(model, [held])
+    rows = block.evaluate(theta, np.zeros(0, dtype=int), jacobian=False).residual
+    return np.sum(np.asarray(rows, dtype=float).reshape(len(held), -1) ** 2, axis=1)
 
 
 def subsample(measurements: list[Any], most: int | None = None, seed: int = 0) -> list[Any]:
@@ -367,4 +410,5 @@ def _choose(
         min(folds, min(m.configurations for m in data)),
         n,
         total if total > n else None,
+        scored_whitened(data),
     )

@@ -182,7 +182,9 @@ def _choice_section(choice: PresetChoice) -> list[str]:
         "are not used): held-out RMS errors; the simplest model within one standard error (paired) of the best "
         f"is chosen: **{choice.chosen}**" + (" with the workspace prior." if choice.regularize == "workspace" else "."),
         "",
-        "| model | free | held-out translation (mm) | held-out rotation (mrad) | weighted (mm) | chosen |",
+        "| model | free | held-out translation (mm) | held-out rotation (mrad) | "
+        + ("whitened (-)" if choice.whitened else "weighted (mm)")
+        + " | chosen |",
         "|---|---:|---:|---:|---:|---|",
     ]
     return lines + ["| " + " | ".join(cells) + " |" for cells in choice.rows()]
