@@ -368,3 +368,24 @@ def test_the_auto_comparison_says_it_was_whitened(tmp_path):
     assert all(c["cv_rms_whitened"] > 0 for c in d["candidates"] if not c["error"])
     plain = run_calibration(poses.with_covariance(None), robot="linkage", preset="auto", noise="uniform")
     assert plain.choice is not None and not plain.choice.whitened and plain.choice.to_dict()["score"] == "metres"
+
+
+def test_a_pose_set_without_covariance_beside_one_with_says_what_weighs_it(tmp_path, caplog):
+    """Its poses get the pose kind's default noise: said once, naming both files, and in the noise model."""
+    import logging
+
+    robot = load_robot("ur5")
+    ur5 = CalibrationModel(robot, make_preset("offsets", robot))
+    q = sample_configurations(ur5, 40, np.random.default_rng(3))
+    sim = simulate_pose_set(ur5, ur5.parameters.nominal, q, np.random.default_rng(4), 5e-5, 5e-4)
+    C = np.tile(np.diag([2.5e-9] * 3 + [2.5e-7] * 3), (20, 1, 1))
+    write_pose_set(tmp_path / "c.csv", sim.subset(np.arange(20)).with_covariance(C, "test"))
+    write_pose_set(tmp_path / "n.csv", sim.subset(np.arange(20, 40)))
+    with caplog.at_level(logging.WARNING):
+        run = run_calibration(
+            [read_pose_set(tmp_path / "c.csv"), read_pose_set(tmp_path / "n.csv")], robot="ur5", preset="offsets"
+        )
+    said = [r.getMessage() for r in caplog.records if "no covariance columns while" in r.getMessage()]
+    assert len(said) == 1 and "n.csv" in said[0] and "c.csv" in said[0]
+    assert any("the pose kind's default" in m for m in run.result.noise.model)
+    assert not any("the pose kind's default" in m for m in run.result.noise.model if m.startswith("poses1"))

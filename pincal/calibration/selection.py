@@ -190,7 +190,12 @@ def _quiet_calibrations() -> Iterator[None]:
     """The candidates' and folds' notes (registration, fixed parameters, bound hits) are not the user's."""
     loggers = [
         logging.getLogger(name)
-        for name in ("pincal.calibration.identify", "pincal.calibration.pipeline", "pincal.kinds.registration")
+        for name in (
+            "pincal.calibration.identify",
+            "pincal.calibration.pipeline",
+            "pincal.calibration.setup",
+            "pincal.kinds.registration",
+        )
     ]
     quiet = _Quiet()
     for logger in loggers:

@@ -84,14 +84,34 @@ def measurement_blocks(
 ) -> list[MeasurementBlock]:
     """One block per measurement (module docstring, step 4); ``prefix`` names them (``verification ``)."""
     alone = len(measurements) == 1
+    stated = [m for m in measurements if isinstance(m, PoseSet) and m.covariance is not None]
     blocks = []
     for i, (m, k) in enumerate(zip(measurements, kinds_of(measurements), strict=True)):
         base = "poses" if isinstance(m, PoseSet) else k.name
         name = prefix + (base if alone else f"{base}{i + 1}")
         # a pose set alone keeps its rows in metres; among others it is whitened like them
         sigma = POSE_SIGMA if isinstance(m, PoseSet) and not alone else None
-        blocks.append(k.block(model, m, name, sigma))
+        block = k.block(model, m, name, sigma)
+        if stated and isinstance(m, PoseSet) and m.covariance is None:
+            block.sigma_source = "the pose kind's default: no covariance columns"
+        blocks.append(block)
     return blocks
+
+
+def _say_default_pose_noise(measurements: Sequence[Any]) -> None:
+    """Warn about pose sets without covariances calibrated beside pose sets with them (their noise is assumed)."""
+    stated = [m for m in measurements if isinstance(m, PoseSet) and m.covariance is not None]
+    for i, m in enumerate(measurements):
+        if stated and isinstance(m, PoseSet) and m.covariance is None:
+            log.warning(
+                "%s has no covariance columns while %s has: its poses are weighted by the pose kind's default "
+                "noise, %.3g mm (rotations times --length), and the noise check rests on that; give it covariance "
+                "columns (pincal prepare, pincal import-mocap --marker-noise) or use --noise uniform to weigh "
+                "every pose alike",
+                m.source or f"pose set {i + 1}",
+                stated[0].source or "another pose set",
+                POSE_SIGMA * 1e3,
+            )
 
 
 def polish_nuisance(model: CalibrationModel, blocks: Sequence[MeasurementBlock], theta: np.ndarray) -> dict[str, float]:
@@ -193,6 +213,7 @@ def measurement_setup(
     full = with_parameters(ps.with_nominal(nominal, recenter_bounds=True) if nominal else ps, extra)
     model = model.with_parameters(full)  # (nuisance parameters added: a new structure, compiled)
     blocks = measurement_blocks(model, measurements)
+    _say_default_pose_noise(measurements)
     if polish is None:
         polish = not single_pose_set(measurements)
     if polish:

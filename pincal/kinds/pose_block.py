@@ -75,6 +75,8 @@ class PoseBlock:
         #: The noise the rows are divided by [m] (None: rows in metres, a pose set alone); with
         #: covariances, the RMS position noise per axis they imply (the rows are whitened by them).
         self.sigma = None if sigma is None else float(sigma)
+        #: Where ``sigma`` comes from, for reports ('' when the caller states it).
+        self.sigma_source = ""
         self._kinematics: Kinematics | None = None
 
     @property
@@ -129,7 +131,9 @@ class PoseBlock:
         """The block's noise model, for reports: covariances (and where they come from), ``sigma`` or metres."""
         if self.whitening is not None:
             return f"per-pose covariance ({self.poses.noise or 'given'})"
-        return "metres (rotation times L)" if self.sigma is None else f"isotropic {self.sigma:.3g} m"
+        if self.sigma is None:
+            return "metres (rotation times L)"
+        return f"isotropic {self.sigma:.3g} m" + (f" ({self.sigma_source})" if self.sigma_source else "")
 
     def _rows(self, ev: Evaluation) -> Rows:
         if self.whitening is not None:
