@@ -213,6 +213,27 @@ def test_noise_model_in_the_result_json(tmp_path):
     assert back.noise.chi2 == run.result.noise.chi2 and back.noise.verdict == run.result.noise.verdict
 
 
+def test_a_whitened_fit_stores_its_sigma_without_a_unit(tmp_path):
+    """Whitened rows: the residual scale is about 1 (sqrt of chi-square per dof), not metres."""
+    import json
+
+    from pincal.estimation.options import WorkspaceOptions
+
+    _, _, poses = _linkage_poses(30, 5)
+    run = run_calibration(poses, robot="linkage", preset="paper", base="auto", workspace=WorkspaceOptions())
+    doc = json.loads(write_result(run, tmp_path / "r.json").read_text())
+    for part in (doc["uncertainty"], doc["regularization"]):
+        assert part["sigma_m"] is None and 0.5 < part["sigma_whitened"] < 2.0
+    noise = run.result.noise
+    assert doc["regularization"]["sigma_whitened"] ** 2 == pytest.approx(noise.chi2 / noise.dof, rel=0.05)
+    back = load_result(tmp_path / "r.json")
+    assert back.workspace_prior.sigma == run.result.workspace_prior.sigma
+    assert back.uncertainty.sigma == run.result.uncertainty.sigma
+    plain = run_calibration(poses, robot="linkage", preset="paper", base="auto", noise="uniform")
+    doc = json.loads(write_result(plain, tmp_path / "u.json").read_text())
+    assert 1e-6 < doc["uncertainty"]["sigma_m"] < 1e-2 and "sigma_whitened" not in doc["uncertainty"]
+
+
 def test_the_linkage_defaults_to_its_tools_noise_and_uniform_turns_it_off():
     _, _, poses = _linkage_poses(30, 6)
     plain = poses.with_covariance(None)

@@ -328,10 +328,20 @@ class CalibrationResult:
             }
         return out
 
+    def _rows_whitened(self) -> bool:
+        """Whether the measurement rows were divided by their noise (then ``sigma`` has no unit)."""
+        return self.noise is not None and self.noise.whitened
+
+    def _sigma(self, sigma: float) -> dict:
+        """``sigma_m`` for rows in metres, ``sigma_whitened`` (about 1 when the noise model holds) otherwise."""
+        if self._rows_whitened():
+            return {"sigma_m": None, "sigma_whitened": _finite(sigma)}
+        return {"sigma_m": _finite(sigma)}
+
     def _uncertainty_dict(self) -> dict:
         unc = self.uncertainty
         return {
-            "sigma_m": _finite(unc.sigma),
+            **self._sigma(unc.sigma),
             "dof": unc.dof,
             "names": list(unc.names),
             "correlation": [[_finite(float(c)) for c in row] for row in unc.correlation],
@@ -346,7 +356,7 @@ class CalibrationResult:
         return {
             "kind": "workspace",
             "kappa_m2": w.kappa,
-            "sigma_m": w.sigma,
+            **self._sigma(w.sigma),
             "prior_rms_m": w.prior_rms,
             "effective_parameters": w.effective_parameters,
             "log_evidence": w.log_evidence,
@@ -360,6 +370,13 @@ class CalibrationResult:
             "scale": w.scale.tolist(),
             "linear_estimate": w.linear_estimate.tolist(),
         }
+
+
+def _stored_sigma(d: dict) -> float:
+    """``sigma_m``, or ``sigma_whitened`` for whitened rows (NaN when neither is stored)."""
+    value = d.get("sigma_m")
+    value = d.get("sigma_whitened") if value is None else value
+    return float("nan") if value is None else float(value)
 
 
 def result_from_dict(doc: dict, model: CalibrationModel) -> CalibrationResult:
@@ -436,7 +453,7 @@ def _uncertainty(d: dict, std: dict[str, float]) -> Uncertainty:
         std=s,
         covariance=cov if cov is not None and cov.shape == (n, n) else corr * np.outer(s, s),
         correlation=corr,
-        sigma=float("nan") if d.get("sigma_m") is None else float(d["sigma_m"]),
+        sigma=_stored_sigma(d),
         dof=int(d.get("dof", 0)),
         high_pairs=tuple((a, b, float(c)) for a, b, c in d.get("high_correlations", ())),
     )
@@ -464,7 +481,7 @@ def _prior(d: dict) -> WorkspacePrior | None:
     return WorkspacePrior(
         names=tuple(d["parameters"]),
         kappa=float(d["kappa_m2"]),
-        sigma=float(d["sigma_m"]),
+        sigma=_stored_sigma(d),
         prior_rms=float(d["prior_rms_m"]),
         effective_parameters=float(d["effective_parameters"]),
         excitation=_array(d.get("excitation_ratio", ())),
