@@ -115,6 +115,26 @@ def test_tiago_compliance_verifies_better_than_placements_on_the_other_day():
     assert -1.5e-3 < arm3 < -0.5e-3  # the shoulder pitch sags about 1 mrad/Nm, as in the issue's study
 
 
+@pytest.mark.skipif(not DATA.is_dir(), reason="TIAGo data not found")
+def test_tiago_preset_auto_chooses_compliance_from_the_training_day_alone():
+    """The cross-validation on the training day prefers compliance beyond one standard error.
+
+    Its verification on the other day is then below every geometric model's (3.076 mm with
+    placements and the workspace prior, FIGAROH 3.219 mm).
+    """
+    robot = load_robot(DATA / "tiago_48_schunk.urdf", "arm_7_link")
+    from pincal.measurement.mocap import read_mocap_csv, to_pose_set
+
+    train = to_pose_set(read_mocap_csv(DATA / "qualisys_2021-11-30_static_postures.csv")).with_covariance(None)
+    valid = to_pose_set(read_mocap_csv(DATA / "qualisys_2021-11-26_static_postures.csv"))
+    run = run_calibration(train, valid, robot=robot, preset="auto")
+    assert run.choice is not None and (run.choice.chosen, run.choice.regularize) == ("compliance", "workspace")
+    placements = next(c for c in run.choice.candidates if c.preset == "placements")
+    assert placements.excess > placements.excess_se > 0
+    assert run.result.verification[1].rms_translation * 1e3 < 2.8
+    assert not any(n.endswith(".compliance") for n in run.result.workspace_prior.names)
+
+
 def test_a_payload_adds_its_weight_to_the_gravity_torques_and_round_trips(ur5, tmp_path):
     """tau(payload) - tau(robot) = J_c^T (m g) at the payload's centre (an independent computation)."""
     model, truth, _ = ur5
@@ -148,14 +168,15 @@ def test_a_payload_adds_its_weight_to_the_gravity_torques_and_round_trips(ur5, t
 def test_a_prior_on_a_gain_gravity_never_loads_leaves_the_workspace_prior_as_without_it(ur5):
     """UR5's shoulder pan is vertical: no gravity torque, so its compliance moves nothing anywhere.
 
-    A Gaussian prior makes it identifiable; the workspace prior then meets a direction the
-    workspace does not move (lambda = 0). It must be flat there (no shrink, no say in kappa),
-    so the fit is the one without that parameter, with the gain at its prior mean: it used to
-    drive kappa to 1e-300, overflow, and end at the nominal model.
+    A Gaussian prior makes it identifiable. The compliances have a flat workspace prior (their
+    scale is not the geometry's), so the fit is the one without that parameter, with the gain at
+    its prior mean. And a direction the workspace does not move (lambda = 0) has no say in
+    kappa: it used to drive kappa to 1e-300, overflow, and end at the nominal model.
     """
     import warnings
     from dataclasses import replace
 
+    from pincal.calibration.workspace_prior import type2_kappa
     from pincal.model.parameters import ParameterSet, Prior
 
     model, truth, _ = ur5
@@ -171,10 +192,17 @@ def test_a_prior_on_a_gain_gravity_never_loads_leaves_the_workspace_prior_as_wit
         warnings.simplefilter("error", RuntimeWarning)
         a = calibrate(CalibrationModel(model.robot, with_prior), poses, workspace=WorkspaceOptions())
     b = calibrate(CalibrationModel(model.robot, without), poses, workspace=WorkspaceOptions())
-    assert pan in a.workspace_prior.names and pan not in b.workspace_prior.names
+    assert not any(n.endswith(".compliance") for n in a.workspace_prior.names)
+    assert a.workspace_prior.names == b.workspace_prior.names
     assert a.value(pan) == pytest.approx(0.0, abs=1e-12)
     assert a.workspace_prior.kappa == pytest.approx(b.workspace_prior.kappa, rel=1e-6)
     for name in b.workspace_prior.names:  # the same solution, to the solver's tolerance
         assert abs(a.value(name) - b.value(name)) < 1e-2 * b.std[name], name
-    # and the calibration helped: the gains of the truth are found
     assert a.value("shoulder_lift_joint.compliance") == pytest.approx(2e-4, rel=0.2)
+    # the unmoved directions of the eigenproblem: kappa as without them
+    rng = np.random.default_rng(6)
+    c, lam = rng.normal(size=8), np.exp(rng.normal(size=8))
+    moved = type2_kappa(c, lam, 0.3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        assert type2_kappa(np.r_[c, 5.0, -2.0], np.r_[lam, 0.0, -1e-18], 0.3) == pytest.approx(moved, rel=1e-9)

@@ -4,8 +4,8 @@ Candidates, simplest first (:data:`CANDIDATES`): ``registration`` (base and tool
 ``offsets`` (plus a zero offset per joint), ``placements`` with the workspace prior (a 6-D
 correction of every joint placement, shrunk by the empirical-Bayes prior of
 :mod:`pincal.calibration.workspace_prior`) and ``compliance`` with it (the placements and each
-joint's deflection under gravity; a robot whose URDF has no inertias gains nothing from it, and
-the rule below then keeps the simpler placements).
+joint's deflection under gravity, the compliances under a flat prior; a robot whose URDF has no
+inertias gains nothing from it, and the rule below then keeps the simpler placements).
 
 Rule (K-fold cross-validation on the identification configurations, K = 5, folds seeded):
 

@@ -332,8 +332,11 @@ def _information(
 ) -> tuple[np.ndarray, float, np.ndarray]:
     """Information ``A`` of the prior's columns, the residual variance, and which columns those are.
 
-    The measured objects' parameters (planes, cameras, markers) always get a flat prior and are
-    profiled out (Schur complement); with ``flat_nuisance``, the base and tool parameters too.
+    The measured objects' parameters (planes, cameras, markers) and the joint compliances always
+    get a flat prior and are profiled out (Schur complement); with ``flat_nuisance``, the base and
+    tool parameters too. A compliance's scale is the joint's stiffness, not the geometry's: one
+    ``kappa`` for both would tie them (on FIGAROH's TIAGo data the training-only cross-validation
+    gives 2.870 mm with compliances flat against 3.058 mm with them in the prior).
     Not the default: on FIGAROH's TIAGo data the training-only cross-validation prefers the
     prior on every identifiable parameter (docs/benchmarks.md).
     """
@@ -349,10 +352,10 @@ def _information(
         A = A + Ps.T @ Ps
     kinds = [ps[ps.names[i]].kind for i in cols]
     # the measured objects (planes, cameras, markers) do not move the robot: their workspace effect
-    # is zero, so their prior is flat (profiled out), as the base and tool's with flat_nuisance
-    s_ = np.array(
-        [k != Kind.NUISANCE and not (flat_nuisance and k in (Kind.BASE, Kind.TOOL)) for k in kinds], dtype=bool
-    )
+    # is zero, so their prior is flat (profiled out), as the compliances' (a stiffness, not a
+    # geometric correction) and the base and tool's with flat_nuisance
+    flat = (Kind.NUISANCE, Kind.COMPLIANCE) + ((Kind.BASE, Kind.TOOL) if flat_nuisance else ())
+    s_ = np.array([k not in flat for k in kinds], dtype=bool)
     f_ = ~s_
     A_ss = A[np.ix_(s_, s_)]
     if f_.any():
