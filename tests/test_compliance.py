@@ -206,3 +206,18 @@ def test_a_prior_on_a_gain_gravity_never_loads_leaves_the_workspace_prior_as_wit
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         assert type2_kappa(np.r_[c, 5.0, -2.0], np.r_[lam, 0.0, -1e-18], 0.3) == pytest.approx(moved, rel=1e-9)
+
+
+def test_the_report_of_a_compliance_calibration_draws_the_gains(ur5, tmp_path):
+    """The parameter plot has a panel per unit (it had lengths and angles only: KeyError 'rad/Nm')."""
+    from pincal.cli import main
+    from pincal.kinds.pose_set import write_pose_set
+
+    model, truth, _ = ur5
+    q = sample_configurations(model, 40, np.random.default_rng(7))
+    write_pose_set(tmp_path / "id.csv", simulate_pose_set(model, truth, q, np.random.default_rng(8), 2e-5, 2e-4))
+    args = ["calibrate", str(tmp_path / "id.csv"), "--robot", "ur5", "--preset", "compliance", "-q"]
+    assert main([*args, "--report", str(tmp_path / "rep")]) == 0
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "| shoulder_lift_joint.compliance | mrad/Nm |" in md
+    assert (tmp_path / "rep" / "plots" / "parameters.png").stat().st_size > 10_000

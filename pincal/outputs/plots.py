@@ -15,6 +15,7 @@ import numpy as np
 
 from pincal.calibration.results import CalibrationResult
 from pincal.kinds.errors import ErrorStats
+from pincal.outputs.tables import scale
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -106,13 +107,17 @@ def plot_histograms(result: CalibrationResult) -> bytes:
     return _png(fig)
 
 
+#: The parameter panels: SI unit -> title (shown in :func:`pincal.outputs.tables.scale`'s units).
+PANELS = {"m": "lengths", "rad": "angles", "rad/Nm": "joint compliances", "m/N": "prismatic joint compliances"}
+
+
 def plot_parameters(result: CalibrationResult) -> bytes:
     """Change (updated - nominal) of each free parameter with +-2 sigma bars, mm and mrad panels."""
     ps = result.parameters
-    groups: dict[str, list[int]] = {"m": [], "rad": []}
+    groups: dict[str, list[int]] = {unit: [] for unit in PANELS}
     for i, p in enumerate(ps):
         if p.free:
-            groups[p.unit].append(i)
+            groups.setdefault(p.unit, []).append(i)
     panels = [(u, idx) for u, idx in groups.items() if idx]
     tall = max((len(i) for _, i in panels), default=1)
     fig = _figure((5.5 * max(len(panels), 1), 0.28 * tall + 1.8))
@@ -120,8 +125,9 @@ def plot_parameters(result: CalibrationResult) -> bytes:
     for c, (unit, idx) in enumerate(panels):
         ax = axes[0, c]
         names = [ps.parameters[i].name for i in idx]
-        change = (result.values[idx] - result.nominal[idx]) * 1e3
-        std = np.array([result.std.get(n, np.nan) for n in names]) * 1e3
+        k, shown = scale(unit)
+        change = (result.values[idx] - result.nominal[idx]) * k
+        std = np.array([result.std.get(n, np.nan) for n in names]) * k
         y = np.arange(len(idx))
         colors = [
             "tab:orange" if n in result.at_bound else "tab:gray" if n not in result.std else "tab:blue" for n in names
@@ -132,8 +138,8 @@ def plot_parameters(result: CalibrationResult) -> bytes:
         ax.set_yticks(y, names, fontsize=8 if len(idx) < 40 else 6)
         ax.invert_yaxis()
         ax.axvline(0, color="black", lw=0.8)
-        ax.set_xlabel(f"change = updated - nominal [{'mm' if unit == 'm' else 'mrad'}]")
-        ax.set_title("lengths" if unit == "m" else "angles", fontsize=10)
+        ax.set_xlabel(f"change = updated - nominal [{shown}]")
+        ax.set_title(PANELS.get(unit, unit), fontsize=10)
         ax.grid(alpha=0.3, axis="x")
     fig.suptitle("bars: +-2 sigma; orange: at a bound; grey: no std (fixed, dependent or released)", fontsize=9)
     return _png(fig)
