@@ -36,7 +36,7 @@ from pincal.kinds.base import MeasurementBlock, MeasurementKind
 from pincal.kinds.errors import ErrorStats
 from pincal.kinds.nuisance import with_parameters
 from pincal.kinds.pose import PoseKind
-from pincal.kinds.pose_block import evaluate_poses
+from pincal.kinds.pose_block import PoseBlock, evaluate_poses
 from pincal.kinds.pose_set import PoseSet
 from pincal.kinds.registration import register
 from pincal.model.calibration_model import DEFAULT_LENGTH, CalibrationModel
@@ -92,7 +92,7 @@ def measurement_blocks(
         # a pose set alone keeps its rows in metres; among others it is whitened like them
         sigma = POSE_SIGMA if isinstance(m, PoseSet) and not alone else None
         block = k.block(model, m, name, sigma)
-        if stated and isinstance(m, PoseSet) and m.covariance is None:
+        if stated and isinstance(block, PoseBlock) and m.covariance is None:
             block.sigma_source = "the pose kind's default: no covariance columns"
         blocks.append(block)
     return blocks
