@@ -80,3 +80,17 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("browser") is not None:
             item.add_marker(pytest.mark.slow)
+
+
+@pytest.fixture()
+def python_sigint():
+    """Python's own Ctrl-C handler for the test, restored after.
+
+    A shell that starts the run in the background (``command &`` without job control) leaves
+    SIGINT ignored, and a test of what Ctrl-C does would then see nothing.
+    """
+    import signal
+
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)

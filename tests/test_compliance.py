@@ -32,7 +32,7 @@ def ur5():
     model = CalibrationModel(robot, make_preset("compliance", robot))
     ps = model.parameters
     truth = ps.nominal.copy()
-    gains = {"shoulder_lift_joint.compliance": 2e-4, "elbow_joint.compliance": -1.5e-4}
+    gains = {"shoulder_lift_joint.compliance": 2e-4, "elbow_joint.compliance": 1.5e-4}
     for name, v in gains.items():
         truth[ps.index(name)] = v
     rng = np.random.default_rng(0)
@@ -43,7 +43,11 @@ def ur5():
 
 
 def test_the_deflection_is_the_gain_times_pinocchios_gravity_torque(ur5):
-    """An independent computation: rotate each joint by gain x computeGeneralizedGravity, forward kinematics."""
+    """An independent computation: turn each joint by -gain x computeGeneralizedGravity, forward kinematics.
+
+    The sign is the physical one: the joint gives way to gravity, so the arm's potential energy
+    falls (``dV/dq = tau``: ``V(q - c tau) < V(q)`` for a compliance ``c > 0``).
+    """
     model, _, gains = ur5
     robot = model.robot
     ps = model.parameters
@@ -58,10 +62,12 @@ def test_the_deflection_is_the_gain_times_pinocchios_gravity_torque(ur5):
         dq = np.zeros(robot.nq)
         for name, v in gains.items():
             j = robot.joint_names.index(name.split(".")[0])
-            dq[j] = v * tau[robot.twin.joints[robot.twin_joint_id(robot.joint_names[j])].idx_v]
+            dq[j] = -v * tau[robot.twin.joints[robot.twin_joint_id(robot.joint_names[j])].idx_v]
         T = robot.fk(qi + dq)
         assert np.allclose(p[k], T.translation, atol=1e-12)
         assert np.allclose(R[k], T.rotation, atol=1e-12)
+        energy = [pin.computePotentialEnergy(robot.twin, data, robot.expand(x)) for x in (qi, qi + dq)]
+        assert energy[1] < energy[0]
     # and the torques are not negligible: a 0.2 mrad/Nm shoulder moves the tool by millimetres
     R0, p0 = model.predict(ps.nominal, q)
     assert np.abs(p - p0).max() > 1e-3
@@ -112,7 +118,7 @@ def test_tiago_compliance_verifies_better_than_placements_on_the_other_day():
         if preset == "compliance":
             arm3 = run.result.value("arm_3_joint.compliance")
     assert mm["compliance"] < 2.8 and mm["compliance"] < mm["placements"] - 0.25, mm
-    assert -1.5e-3 < arm3 < -0.5e-3  # the shoulder pitch sags about 1 mrad/Nm, as in the issue's study
+    assert 0.5e-3 < arm3 < 1.5e-3  # the shoulder pitch sags about 1 mrad/Nm (the issue's study: -1e-3, other sign)
 
 
 @pytest.mark.skipif(not DATA.is_dir(), reason="TIAGo data not found")
@@ -177,17 +183,27 @@ def test_a_prior_on_a_gain_gravity_never_loads_leaves_the_workspace_prior_as_wit
     from dataclasses import replace
 
     from pincal.calibration.workspace_prior import type2_kappa
-    from pincal.model.parameters import ParameterSet, Prior
+    from pincal.model.parameters import ParameterSet, Prior, Target
+    from pincal.model.presets import _axis_motion
 
     model, truth, _ = ur5
     q = sample_configurations(model, 60, np.random.default_rng(4))
     poses = simulate_pose_set(model, truth, q, np.random.default_rng(5), 2e-5, 2e-4)
     ps = model.parameters
     pan = "shoulder_pan_joint.compliance"
-    with_prior = ParameterSet(
-        tuple(replace(p, prior=Prior(0.0, 1e-3)) if p.name == pan else p for p in ps), ps.couplings, ps.name
+    assert pan not in ps.names  # (the preset leaves out the joints gravity never loads)
+    lift = ps["shoulder_lift_joint.compliance"]
+    added = replace(
+        lift,
+        name=pan,
+        target=Target.compliance("shoulder_pan_joint"),
+        motion=_axis_motion(model.robot, "shoulder_pan_joint"),
+        owner="shoulder_pan_joint",
+        prior=Prior(0.0, 1e-3),
     )
-    without = ParameterSet(tuple(p for p in ps if p.name != pan), ps.couplings, ps.name)
+    k = ps.index(lift.name)
+    with_prior = ParameterSet((*ps.parameters[:k], added, *ps.parameters[k:]), ps.couplings, ps.name)
+    without = ps
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         a = calibrate(CalibrationModel(model.robot, with_prior), poses, workspace=WorkspaceOptions())
@@ -221,3 +237,25 @@ def test_the_report_of_a_compliance_calibration_draws_the_gains(ur5, tmp_path):
     md = (tmp_path / "rep" / "report.md").read_text()
     assert "| shoulder_lift_joint.compliance | mrad/Nm |" in md
     assert (tmp_path / "rep" / "plots" / "parameters.png").stat().st_size > 10_000
+
+
+def test_joints_gravity_never_loads_have_no_compliance_and_zero_is_rigid_not_a_concern(ur5):
+    """UR5's shoulder pan (vertical) carries no gravity torque; compliances are 1 / stiffness >= 0.
+
+    A compliance at 0 is a rigid joint: named in its own note and flagged ``rigid``, not among
+    the bound-limited estimates; one at its upper bound is.
+    """
+    from pincal.calibration.notes import grouped_notes, rigid_compliances
+
+    model, _, _ = ur5
+    ps = model.parameters
+    names = [p.name for p in ps if p.kind.value == "compliance"]
+    assert "shoulder_pan_joint.compliance" not in names and "shoulder_lift_joint.compliance" in names
+    assert all(ps[n].lower == 0.0 and ps[n].upper > 0 for n in names)
+    values = ps.nominal.copy()
+    values[ps.index("elbow_joint.compliance")] = ps["elbow_joint.compliance"].upper
+    hits = ["shoulder_lift_joint.compliance", "elbow_joint.compliance"]
+    assert rigid_compliances(ps, values, hits) == ("shoulder_lift_joint.compliance",)
+    notes = grouped_notes([], [], ps, (), hits, rigid_compliances(ps, values, hits))
+    assert any(n.startswith("1 parameter ended at a bound (elbow_joint.compliance)") for n in notes)
+    assert any(n.startswith("1 joint compliance is 0 (shoulder_lift_joint)") for n in notes)

@@ -547,7 +547,7 @@ def test_ctrl_c_right_after_a_scratch_file_is_created(tmp_path, monkeypatch):
     assert _generation(root, old) == "old"
 
 
-def test_a_signal_during_the_commit_is_held_until_it_is_done(tmp_path, monkeypatch):
+def test_a_signal_during_the_commit_is_held_until_it_is_done(tmp_path, monkeypatch, python_sigint):
     """Ctrl-C after the first rename: every output lands, then the interrupt is delivered."""
     from pincal.io.transaction import landed
 

@@ -162,7 +162,7 @@ def test_a_signal_inside_trimesh_imports_is_not_lost(demo, tmp_path, module, sig
     assert not (tmp_path / "v.html").exists()
 
 
-def test_kept_signals_delivers_a_swallowed_signal_after_the_block():
+def test_kept_signals_delivers_a_swallowed_signal_after_the_block(python_sigint):
     """A Ctrl-C caught by ``except BaseException`` inside kept_signals() is raised again when the block ends."""
     from pincal.io.interrupts import kept_signals
 

@@ -43,7 +43,7 @@ import numpy as np
 
 from pincal.calibration.excitation import Excitation, check_excitation
 from pincal.calibration.noise_check import NoiseCheck
-from pincal.calibration.notes import bound_note, fixed_note
+from pincal.calibration.notes import bound_note, fixed_note, rigid_compliances, rigid_note
 from pincal.calibration.outliers import ROBUST_LOSS, Outliers, find_outliers, outlier_rows
 from pincal.calibration.results import CalibrationResult
 from pincal.estimation.identifiability import Identifiability, analyse, describe_group, scale_columns
@@ -406,8 +406,11 @@ def uncertainty_of(
     at_bound = tuple(ps.names[i] for i in keep[hit])
     for name in at_bound:
         notes.add(f"{name} ended at a bound: the estimate is bound-limited", logging.DEBUG)
-    if at_bound:
-        log.warning("%s", bound_note(at_bound))
+    rigid = rigid_compliances(ps, fit.theta, at_bound)
+    if len(rigid) < len(at_bound):
+        log.warning("%s", bound_note([n for n in at_bound if n not in rigid]))
+    if rigid:
+        log.debug("%s", rigid_note(rigid))  # (the parameter table and the notes say it)
     rows = fit.rows if fit.rows is not None else problem.evaluate(fit.theta, keep, jacobian=True)
     assert rows.jacobian is not None
     dependent = set().union(*(set(g) for g in ident.groups if g[0] in released)) if released else set()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from typing import Any
 
 from pincal.model.parameters import Kind, ParameterSet
 
@@ -89,6 +90,26 @@ def fixed_note(groups: Sequence[Sequence[str]], parameters: ParameterSet) -> str
     )
 
 
+def rigid_compliances(parameters: ParameterSet, values: Any, names: Sequence[str]) -> tuple[str, ...]:
+    """The ``names`` (bound hits) that are joint compliances at 0: rigid joints, not a model's trouble."""
+    out = []
+    for name in names:
+        p = parameters[name]
+        if p.kind.value == "compliance" and p.lower == 0.0 and float(values[parameters.index(name)]) <= 0.0:
+            out.append(name)
+    return tuple(out)
+
+
+def rigid_note(names: Sequence[str]) -> str:
+    """One line for the joint compliances that came out 0."""
+    joints = ", ".join(n.rsplit(".", 1)[0] for n in names)
+    n = len(names)
+    return (
+        f"{n} joint {'compliance is' if n == 1 else 'compliances are'} 0 ({joints}): rigid as far as these data "
+        "tell (a compliance is 1 / a stiffness, never below 0)"
+    )
+
+
 def bound_note(names: Sequence[str]) -> str:
     """One line for the parameters that ended at a bound."""
     shown = ", ".join(names[:6]) + (f" and {len(names) - 6} more" if len(names) > 6 else "")
@@ -110,6 +131,7 @@ def grouped_notes(
     parameters: ParameterSet,
     released: Sequence[str] = (),
     at_bound: Sequence[str] = (),
+    rigid: Sequence[str] = (),
 ) -> list[str]:
     """The notes of a calibration, each distinct problem once.
 
@@ -119,6 +141,7 @@ def grouped_notes(
         parameters: The parameter set.
         released: Fixed members released again.
         at_bound: Parameters that ended at a bound.
+        rigid: Those of them that are joint compliances at 0 (:func:`rigid_compliances`).
 
     Returns:
         One line for the fixed parameters, one for the released ones, one for the bound hits,
@@ -134,8 +157,11 @@ def grouped_notes(
             f"{n} fixed {'parameter' if n == 1 else 'parameters'} released again ({', '.join(released)}): with "
             "it fixed a partner hit a bound; its dependent group is solved by minimum-norm steps (no individual std)"
         )
-    if at_bound:
-        out.append(bound_note(at_bound))
+    hits = [n for n in at_bound if n not in rigid]
+    if hits:
+        out.append(bound_note(hits))
+    if rigid:
+        out.append(rigid_note(rigid))
     for w in dict.fromkeys(warnings):
         if not is_detail(w):
             out.append(w)

@@ -165,7 +165,14 @@ class CalibrationResult:
         from pincal.calibration.notes import grouped_notes
 
         ident = self.identifiability
-        return grouped_notes(self.warnings, ident.groups, self.parameters, self.released, self.at_bound)
+        return grouped_notes(self.warnings, ident.groups, self.parameters, self.released, self.at_bound, self.rigid)
+
+    @property
+    def rigid(self) -> tuple[str, ...]:
+        """The joint compliances at a bound that are 0 (rigid joints; :attr:`at_bound` holds them too)."""
+        from pincal.calibration.notes import rigid_compliances
+
+        return rigid_compliances(self.parameters, self.values, self.at_bound)
 
     def summary(self) -> str:
         """A few lines for people: robot, model, RMS before -> after (mm, mrad), solver, concerns."""

@@ -145,12 +145,14 @@ class FramePrediction:
 
 @dataclass(frozen=True)
 class _Compliance:
-    """The compliances of a parameter set: a joint's deflection ``c_j tau_j(q)`` about its axis.
+    """The compliances of a parameter set: a joint's deflection ``-c_j tau_j(q)`` about its axis.
 
     ``tau_j(q)`` is the gravity torque (force) on twin joint ``j`` at the configuration, from the
-    URDF's inertias at the nominal geometry (:meth:`Kinematics.torques`); the deflection adds to the
-    joint's coordinate, so its twist is the joint's axis twist in the frame kinematic regressor's
-    block of the joint, times ``tau_j(q)``.
+    URDF's inertias at the nominal geometry (:meth:`Kinematics.torques`): what the joint's drive
+    holds. A drive of stiffness ``k_j`` holding it gives way by ``tau_j / k_j`` in the sense of
+    gravity, so the joint's coordinate is the reading minus ``c_j tau_j`` with ``c_j = 1 / k_j >= 0``
+    (the sag under gravity). Its twist is the joint's axis twist in the frame kinematic
+    regressor's block of the joint, times ``-tau_j(q)``.
     """
 
     index: np.ndarray  # parameter indices
@@ -161,7 +163,7 @@ class _Compliance:
     def shift(self, theta: np.ndarray, torques: np.ndarray, nq: int) -> np.ndarray:
         """The twin configurations' deflections at ``theta``, shape ``(m, nq)``."""
         dq = np.zeros((torques.shape[0], nq))
-        dq[:, self.q_index] = torques[:, self.v_index] * np.asarray(theta)[self.index][None, :]
+        dq[:, self.q_index] = -torques[:, self.v_index] * np.asarray(theta)[self.index][None, :]
         return dq
 
 
@@ -829,8 +831,8 @@ class _Out:
             J2[:, where] += MK @ B
 
     def compliance(self, K: np.ndarray, axes: np.ndarray, torques: np.ndarray, where: slice | list[int]) -> None:
-        """``M (K S_j) tau_j``: each joint's axis twist at the frame, times its gravity torque here."""
-        G = (K.reshape(self.m * 6, -1) @ axes).reshape(self.m, 6, -1) * torques[:, None, :]
+        """``-M (K S_j) tau_j``: each joint's axis twist at the frame, times minus its gravity torque here."""
+        G = (K.reshape(self.m * 6, -1) @ axes).reshape(self.m, 6, -1) * -torques[:, None, :]
         if self.kv:
             self.put(where, self.v, G[:, :3] if self.identity else self.Mv @ G[:, :3])
         if self.kw:

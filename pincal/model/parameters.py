@@ -92,8 +92,9 @@ class TargetKind(_Text):
     # Something measured, not the robot (a plane, a marker, a camera): the kinematics ignore it,
     # the measurement block that owns it reads its chain (pincal.kinds.base).
     NUISANCE = "nuisance"
-    # A joint's compliance: its deflection about (along) its axis is the parameter times the
-    # gravity torque (force) on it at each configuration (pincal.model.calibration_model).
+    # A joint's compliance, 1 / its stiffness (>= 0): the joint sags about (along) its axis by the
+    # parameter times the gravity torque (force) its drive holds at each configuration
+    # (pincal.model.calibration_model).
     COMPLIANCE = "compliance"
 
 
@@ -173,7 +174,7 @@ class Kind(_Text):
     BASE = "base"
     TOOL = "tool"
     NUISANCE = "nuisance"  # a measured object's parameter (plane, marker, camera, ...)
-    COMPLIANCE = "compliance"  # a joint's deflection per unit of gravity torque [rad/Nm] (or force [m/N])
+    COMPLIANCE = "compliance"  # a joint's sag per unit of gravity torque, 1 / stiffness [rad/Nm] (or [m/N]), >= 0
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,8 @@ from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from pincal.exceptions import ParameterError, UsageError
 from pincal.io.text import read_text
 from pincal.model.paper_data import PAPER_BASE
@@ -31,7 +33,9 @@ else:  # pragma: no cover
 
 PRESETS = ("paper", "offsets", "placements", "registration", "compliance")
 
-#: Bounds of a joint compliance [rad/Nm or m/N]: a deflection of 0.1 rad under 10 N m.
+#: Upper bound of a joint compliance [rad/Nm or m/N]: a sag of 0.1 rad under 10 N m. The lower
+#: bound is 0 (a rigid joint): a compliance is 1 / a stiffness, and a joint does not rise against
+#: gravity.
 COMPLIANCE_BOUND = 1e-2
 
 # A 6-D placement is the chain Trans(x, y, z) * Rz Ry Rx (slot order) = xyz + roll-pitch-yaw.
@@ -129,14 +133,16 @@ def placements_preset(robot: Robot, position_only: bool = False) -> ParameterSet
 def compliance_parameters(robot: Robot) -> list[Parameter]:
     """A compliance (``<joint>.compliance``) for every independent joint on the chain with an axis.
 
-    Its deflection about (along) the joint axis is the parameter times the gravity torque
-    (force) on the joint at each configuration (:mod:`pincal.model.calibration_model`).
+    The joint sags about (along) its axis by the parameter times the gravity torque (force)
+    its drive holds at each configuration (:mod:`pincal.model.calibration_model`): the
+    parameter is 1 / the joint's stiffness, in ``[0, COMPLIANCE_BOUND]``.
     """
     on_chain = set(chain_joints(robot))
+    loaded = _loaded_joints(robot)
     out = []
     for j in robot.joint_names:
-        if j not in on_chain:
-            continue
+        if j not in on_chain or j not in loaded:
+            continue  # (a joint whose gravity load never changes: its sag is a constant, the joint's zero)
         try:
             motion = _axis_motion(robot, j)
         except ParameterError:
@@ -149,11 +155,37 @@ def compliance_parameters(robot: Robot) -> list[Parameter]:
                 0,
                 motion,
                 0.0,
-                lower=-COMPLIANCE_BOUND,
+                lower=0.0,
                 upper=COMPLIANCE_BOUND,
                 owner=j,
             )
         )
+    return out
+
+
+#: Configurations over which a joint's gravity load is checked to change (seeded draws in the limits).
+LOAD_SAMPLES = 64
+
+
+def _loaded_joints(robot: Robot) -> set[str]:
+    """The joints whose gravity torque (force) changes with the configuration.
+
+    A vertical revolute joint carries none, a vertical prismatic one the same weight everywhere:
+    their sag is a constant, which the joint's zero (or the base frame) already is, so a
+    compliance there could only trade off with them.
+    """
+    import pinocchio as pin
+
+    q = robot.random_configuration(np.random.default_rng(0), 0.05, size=LOAD_SAMPLES)
+    data = robot.twin.createData()
+    tau = np.array([pin.computeGeneralizedGravity(robot.twin, data, robot.expand(x)) for x in q])
+    spread = tau.std(axis=0)
+    top = float(spread.max()) if spread.size else 0.0
+    out = set()
+    for j in robot.joint_names:
+        joint = robot.twin.joints[robot.twin_joint_id(j)]
+        if joint.nv == 1 and spread[joint.idx_v] > max(top * 1e-9, 1e-12):
+            out.add(j)
     return out
 
 

@@ -171,7 +171,7 @@ def flags(result: CalibrationResult, name: str) -> str:
     elif name not in result.identifiability.identifiable:
         out.append("not-identifiable")
     if name in result.at_bound:
-        out.append("AT-BOUND")
+        out.append("rigid" if name in result.rigid else "AT-BOUND")
     return ",".join(out)
 
 
@@ -244,8 +244,11 @@ def identifiability_summary(result: CalibrationResult, detail: bool = False) -> 
             )
         else:
             lines.append(f"  fixed {g[0]}: not identifiable, dependent group {{{', '.join(g)}}}")
-    if result.at_bound:
-        lines.append(f"  at a bound (bound-limited estimates): {', '.join(result.at_bound)}")
+    hits = [n for n in result.at_bound if n not in result.rigid]
+    if hits:
+        lines.append(f"  at a bound (bound-limited estimates): {', '.join(hits)}")
+    if result.rigid:
+        lines.append(f"  rigid (compliance 0, a bound): {', '.join(result.rigid)}")
     for a, b, c in result.uncertainty.high_pairs[:12]:
         lines.append(f"  high correlation {a} ~ {b}: {c:+.3f}")
     if len(result.uncertainty.high_pairs) > 12:
