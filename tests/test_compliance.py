@@ -259,3 +259,39 @@ def test_joints_gravity_never_loads_have_no_compliance_and_zero_is_rigid_not_a_c
     notes = grouped_notes([], [], ps, (), hits, rigid_compliances(ps, values, hits))
     assert any(n.startswith("1 parameter ended at a bound (elbow_joint.compliance)") for n in notes)
     assert any(n.startswith("1 joint compliance is 0 (shoulder_lift_joint)") for n in notes)
+
+
+def test_auto_leaves_compliance_out_when_the_outputs_hold_geometry_only(ur5, tmp_path, capsys):
+    """With --urdf or --delta auto compares the models a URDF can hold; without, compliance too.
+
+    A compliance result's next step does not point at a URDF as if it were the model, and its
+    URDF export says what it leaves out.
+    """
+    import json
+
+    from pincal.cli import main
+    from pincal.kinds.pose_set import write_pose_set
+
+    model, truth, _ = ur5
+    q = sample_configurations(model, 60, np.random.default_rng(9))
+    write_pose_set(tmp_path / "id.csv", simulate_pose_set(model, truth, q, np.random.default_rng(10), 2e-5, 2e-4))
+    base = ["calibrate", str(tmp_path / "id.csv"), "--robot", "ur5", "-q"]
+    assert main([*base, "--json", str(tmp_path / "a.json")]) == 0
+    doc = json.loads((tmp_path / "a.json").read_text())
+    assert doc["preset_choice"]["chosen"] == "compliance" and doc["preset_choice"]["left_out"] == []
+    assert main([*base, "--json", str(tmp_path / "b.json"), "--urdf", str(tmp_path / "b.urdf")]) == 0
+    choice = json.loads((tmp_path / "b.json").read_text())["preset_choice"]
+    assert choice["left_out"] == ["compliance"] and choice["chosen"] != "compliance"
+    assert [c["preset"] for c in choice["candidates"]] == ["registration", "offsets", "placements"]
+    run = run_calibration(read_pose_set_of(tmp_path / "id.csv"), robot="ur5", preset="compliance")
+    assert "the result JSON holds 2 joint compliances" in run.verdict().summary()
+    capsys.readouterr()
+    assert main([*base[:-1], "--preset", "compliance", "--delta", str(tmp_path / "d.yaml")]) == 0
+    err = capsys.readouterr().err
+    assert f"the delta {tmp_path / 'd.yaml'} carries the calibrated geometry only" in err
+
+
+def read_pose_set_of(path):
+    from pincal.kinds.pose_set import read_pose_set
+
+    return read_pose_set(path)

@@ -408,6 +408,7 @@ def run_calibration(
     allow_outside_limits: bool = False,
     noise: str | MeasurementConfig = "auto",
     payload: tuple[float, Sequence[float]] | None = None,
+    geometry_only: bool = False,
 ) -> Calibration:
     """Calibrate ``robot`` from measurements of any kinds (see the module docstring for the steps).
 
@@ -434,6 +435,8 @@ def run_calibration(
             :class:`~pincal.measurement.config.MeasurementConfig` (:func:`apply_noise`).
         payload: ``(mass [kg], centre [m] in the measured frame)`` added to the gravity torques
             the joint compliances multiply (:meth:`~pincal.model.robot.Robot.with_payload`).
+        geometry_only: With ``preset="auto"``, leave ``compliance`` out of the candidates: the
+            outputs asked for (a URDF, a delta) hold geometry only.
 
     Raises:
         UsageError: No measurements.
@@ -448,7 +451,11 @@ def run_calibration(
         from pincal.calibration.selection import choose_preset  # (--preset auto only)
 
         choice = choose_preset(
-            lambda name, data: build_setup(loaded, name, data, base, length)[0], measurements, workspace, solver
+            lambda name, data: build_setup(loaded, name, data, base, length)[0],
+            measurements,
+            workspace,
+            solver,
+            geometry_only=geometry_only,
         )
         log.debug("%s", choice.summary())
         chosen = choice.chosen

@@ -157,7 +157,21 @@ class CalibrationResult:
         from pincal.calibration.verdict import verdict_of
 
         return verdict_of(
-            self.identification, self.verification, self.concerns(), labels, self.outliers, self.excitation
+            self.identification,
+            self.verification,
+            self.concerns(),
+            labels,
+            self.outliers,
+            self.excitation,
+            self.compliant_joints(),
+        )
+
+    def compliant_joints(self) -> tuple[str, ...]:
+        """The joints whose identified compliance is not 0 (what a URDF cannot hold)."""
+        return tuple(
+            p.owner or p.name
+            for i, p in enumerate(self.parameters)
+            if p.kind.value == "compliance" and self.values[i] != 0.0
         )
 
     def notes(self) -> list[str]:

@@ -109,6 +109,7 @@ class PresetChoice:
         subsample_of: The identification configurations when ``poses`` are a subsample of them, else None.
         whitened: Whether the held-out residuals were scored whitened by their noise (module
             docstring, rule 1) instead of in metres.
+        left_out: Candidates not compared (``compliance`` when the outputs hold geometry only).
     """
 
     __repr__ = short_repr
@@ -121,6 +122,7 @@ class PresetChoice:
     poses: int
     subsample_of: int | None = None
     whitened: bool = False
+    left_out: tuple[str, ...] = ()
 
     def rows(self) -> list[list[str]]:
         """Cells of the comparison: model, free, held-out translation [mm], rotation [mrad], weighted [mm], chosen."""
@@ -149,6 +151,8 @@ class PresetChoice:
         for label, free, trans, rot, weighted, chosen in self.rows():
             mark = "  <- chosen" if chosen else ""
             lines.append(f"  {label:34s}{free:>6s}{trans:>10s}{rot:>11s}{weighted:>15s}{mark}")
+        if self.left_out:
+            lines.append(f"  ({', '.join(self.left_out)} left out: --urdf and --delta hold geometry only)")
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
@@ -160,6 +164,7 @@ class PresetChoice:
             "poses": self.poses,
             "subsample_of": self.subsample_of,
             "score": "whitened" if self.whitened else "metres",
+            "left_out": list(self.left_out),
             "chosen": self.chosen,
             "regularize": self.regularize,
             "candidates": [
@@ -335,11 +340,12 @@ def _score_candidates(
     solver: SolverOptions | None,
     folds: int,
     bar: Any,
+    candidates: Sequence[tuple[str, bool]] = CANDIDATES,
 ) -> tuple[list[tuple[Candidate, np.ndarray | None]], list[PincalError]]:
     """Each candidate's cross-validated scores (None where it could not be fitted: its error); ``bar`` counts fits."""
     scored: list[tuple[Candidate, np.ndarray | None]] = []
     errors: list[PincalError] = []
-    for preset, prior in CANDIDATES:
+    for preset, prior in candidates:
         regularize = "workspace" if prior else "none"
         options = (workspace or WorkspaceOptions()) if prior else None
         try:
@@ -361,6 +367,7 @@ def choose_preset(
     workspace: WorkspaceOptions | None = None,
     solver: SolverOptions | None = None,
     folds: int = FOLDS,
+    geometry_only: bool = False,
 ) -> PresetChoice:
     """Compare :data:`CANDIDATES` by cross-validation on the identification data and choose one (module docstring).
 
@@ -371,13 +378,14 @@ def choose_preset(
         workspace: Options of the placements candidate's workspace prior (default options).
         solver: Solver options.
         folds: Folds.
+        geometry_only: Leave ``compliance`` out (the outputs asked for, a URDF, hold geometry only).
     """
     full = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
     data = subsample(full)
     # twenty small fits: OpenBLAS's second thread only slows their products down on 2 shared
     # cores (600 UR5 poses: 1.9 s against 3.4-4.8 s, the same choice and values to the bit)
     with one_blas_thread():
-        return _choose(build, full, data, workspace, solver, folds)
+        return _choose(build, full, data, workspace, solver, folds, geometry_only)
 
 
 def _choose(
@@ -387,9 +395,11 @@ def _choose(
     workspace: WorkspaceOptions | None,
     solver: SolverOptions | None,
     folds: int,
+    geometry_only: bool = False,
 ) -> PresetChoice:
-    with progress("--preset auto: cross-validation", len(CANDIDATES) * folds, "fit") as bar:
-        scored, errors = _score_candidates(build, data, workspace, solver, folds, bar)
+    candidates = [c for c in CANDIDATES if not (geometry_only and c[0] == "compliance")]
+    with progress("--preset auto: cross-validation", len(candidates) * folds, "fit") as bar:
+        scored, errors = _score_candidates(build, data, workspace, solver, folds, bar, candidates)
     valid: list[tuple[Candidate, np.ndarray]] = [(c, sc) for c, sc in scored if sc is not None]
     if not valid:
         if all(isinstance(e, DataError) for e in errors) and len({str(e) for e in errors}) == 1:
@@ -416,4 +426,5 @@ def _choose(
         n,
         total if total > n else None,
         scored_whitened(data),
+        tuple(c[0] for c in CANDIDATES if c not in candidates),
     )

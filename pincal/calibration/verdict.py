@@ -153,6 +153,7 @@ def verdict_of(
     labels: Mapping[str, Sequence[str]] | None = None,
     outliers: Outliers | None = None,
     excitation: Excitation | None = None,
+    compliances: Sequence[str] = (),
 ) -> Verdict:
     """The verdict of a calibration's errors (see the module docstring).
 
@@ -163,6 +164,7 @@ def verdict_of(
         labels: Set name -> pose labels (for the flagged poses).
         outliers: What the outlier check found, or None.
         excitation: What the identification data excite, or None.
+        compliances: The joints with a non-zero compliance (a URDF cannot hold them).
     """
     labels = labels or {}
     name, (before, after) = (
@@ -192,7 +194,15 @@ def verdict_of(
     if others:
         shown = ", ".join(f"{f.set} {f.label}" for f in others[:4]) + (" ..." if len(others) > 4 else "")
         steps.append(f"check the flagged poses ({shown}): re-measure them, or drop them if they were mis-measured")
-    if not concerns:
+    if not concerns and compliances:
+        steps.append(
+            f"use it: the result JSON holds {len(compliances)} joint compliances ({', '.join(compliances[:4])}"
+            + (" ..." if len(compliances) > 4 else "")
+            + "), which a URDF cannot: a controller subtracts compliance x gravity torque from each joint; for a "
+            "URDF alone calibrate with --urdf OUT.urdf (--preset auto then leaves compliance out) or --preset "
+            "placements --regularize workspace; see where the errors were: pincal view RESULT.json"
+        )
+    elif not concerns:
         steps.append("use it: --urdf OUT.urdf or --delta OUT.yaml; see where the errors were: pincal view RESULT.json")
     return Verdict(
         set=name,

@@ -317,6 +317,7 @@ def run(args: argparse.Namespace) -> int:
         allow_outside_limits=args.allow_outside_limits,
         noise=_noise(args.noise),
         payload=args.payload,
+        geometry_only=bool(args.urdf or args.delta),
     )
     result = run.result
     log.info("      calibrated in %.1f s (solver %.1f s)", time.perf_counter() - t0, result.solver.seconds)

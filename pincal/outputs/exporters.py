@@ -111,18 +111,20 @@ def _csv(ctx: Context, target: Path) -> Mapping[str, bytes]:  # noqa: ARG001 -- 
 
 
 def _urdf(ctx: Context, target: Path) -> Mapping[str, bytes]:
-    from pincal.outputs.urdf import calibrated_urdf, note_meshes
+    from pincal.outputs.urdf import calibrated_urdf, note_compliances, note_meshes
 
     exported = calibrated_urdf(ctx.run.result)
     note_meshes(exported, target)
+    note_compliances(ctx.run.result, f"the URDF {target}")
     return {"": exported.text.encode("utf-8")}
 
 
-def _delta(ctx: Context, target: Path) -> Mapping[str, bytes]:  # noqa: ARG001 -- the exporters' signature
+def _delta(ctx: Context, target: Path) -> Mapping[str, bytes]:
     from pincal.calibration.result_file import pincal_version
     from pincal.outputs.delta import delta_yaml
-    from pincal.outputs.urdf import calibrated_urdf
+    from pincal.outputs.urdf import calibrated_urdf, note_compliances
 
+    note_compliances(ctx.run.result, f"the delta {target}")
     return {"": delta_yaml(calibrated_urdf(ctx.run.result), ctx.run.setup.robot, pincal_version()).encode("utf-8")}
 
 

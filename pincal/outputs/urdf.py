@@ -312,6 +312,16 @@ def calibrated_urdf_text(result: CalibrationResult, output: Path | None = None) 
     exported = calibrated_urdf(result)
     if output is not None:
         note_meshes(exported, Path(output))
+    note_compliances(result)
+    return exported.text
+
+
+def note_compliances(result: CalibrationResult, what: str = "the URDF") -> None:
+    """Warn that ``what`` holds the geometry only when ``result`` identified joint compliances.
+
+    The geometry was fitted together with the compliances: without them it is not the calibrated
+    model, and can predict worse than the nominal one (TIAGo: docs/benchmarks.md).
+    """
     compliances = [
         f"{p.owner} {result.values[i] * 1e3:.3g} {'mm/N' if p.motion.is_translation else 'mrad/Nm'}"
         for i, p in enumerate(result.parameters)
@@ -319,12 +329,15 @@ def calibrated_urdf_text(result: CalibrationResult, output: Path | None = None) 
     ]
     if compliances:
         log.warning(
-            "the URDF carries the calibrated geometry only: %d joint compliance(s) (%s) are in the result JSON; "
-            "a controller that wants them adds compliance * gravity torque to each joint",
+            "%s carries the calibrated geometry only: %d joint compliance(s) (%s) are in the result JSON, and the "
+            "geometry was fitted with them; without them it is not the calibrated model (it can be worse than "
+            "the nominal one). A controller subtracts compliance x gravity torque from each joint; for a URDF "
+            "alone calibrate with --preset placements --regularize workspace (--preset auto leaves compliance "
+            "out when --urdf or --delta is asked)",
+            what,
             len(compliances),
             ", ".join(compliances),
         )
-    return exported.text
 
 
 def note_meshes(exported: CalibratedUrdf, output: Path) -> None:
