@@ -410,3 +410,48 @@ def test_a_pose_set_without_covariance_beside_one_with_says_what_weighs_it(tmp_p
     assert len(said) == 1 and "n.csv" in said[0] and "c.csv" in said[0]
     assert any("the pose kind's default" in m for m in run.result.noise.model)
     assert not any("the pose kind's default" in m for m in run.result.noise.model if m.startswith("poses1"))
+
+
+def _ur5_poses(n: int, seed: int):
+    robot = load_robot("ur5")
+    model = CalibrationModel(robot, make_preset("placements", robot))
+    rng = np.random.default_rng(seed)
+    truth = perturb_parameters(model.parameters, rng, 1e-3, 2e-3)
+    q = sample_configurations(model, n, rng)
+    poses = simulate_pose_set(model, truth, q, rng, 1e-4, 1e-3)
+    C = np.tile(np.diag([1e-8] * 3 + [1e-6] * 3), (n, 1, 1))
+    return poses.with_covariance(C, "test")
+
+
+def test_auto_on_too_few_poses_for_its_folds_takes_the_simplest_model_that_fits(caplog):
+    """3 poses: every training fold has 2, which cannot register a frame; the whole set can."""
+    import logging
+
+    poses = _ur5_poses(3, 11)
+    with caplog.at_level(logging.WARNING):
+        run = run_calibration(poses, robot="ur5", preset="auto")
+    assert run.choice is not None and not run.choice.cross_validated
+    assert run.choice.chosen == "registration" and run.result.parameters.name == "registration"
+    assert "3 configurations are too few to compare the models by cross-validation" in caplog.text
+    assert all(c.error.startswith("a training fold could not be fitted") and c.free > 0 for c in run.choice.candidates)
+    assert " not scored: " in run.choice.summary()
+
+
+def test_auto_says_when_one_observation_outweighs_the_others(caplog):
+    """A pose stated 1000 times more precise than the rest decides the whitened comparison alone: said."""
+    import logging
+
+    poses = _ur5_poses(40, 12)
+    C = poses.covariance.copy()
+    C[6] *= 1e-6
+    with caplog.at_level(logging.WARNING):
+        run_calibration(poses.with_covariance(C, "one precise"), robot="ur5", preset="auto")
+    said = [r.getMessage() for r in caplog.records if "of a comparison of the candidates" in r.getMessage()]
+    assert len(said) == 1 and f"pose {poses.labels[6]} " in said[0]
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        run = run_calibration(poses, robot="ur5", preset="auto")
+    assert "of a comparison of the candidates" not in caplog.text
+    # whitened per row: about 1 for the model that holds (the noise is what the covariances say)
+    chosen = next(c for c in run.choice.candidates if c.preset == run.choice.chosen)
+    assert 0.8 < chosen.cv_rms < 1.6

@@ -510,7 +510,9 @@ def _log_start(
     )
     how = f"{ps.name} preset"
     if choice is not None:
-        how = f"{choice.chosen}{' + workspace prior' if prior else ''}, chosen by cross-validation"
+        how = f"{choice.chosen}{' + workspace prior' if prior else ''}, " + (
+            "chosen by cross-validation" if choice.cross_validated else "too few configurations to cross-validate"
+        )
     first = "; base and tool registered onto the data first" if mode == "auto" and setup.nominal else ""
     held = robot.locked
     if held:  # one line for what is calibrated and what is not moved (the joints the data lack)

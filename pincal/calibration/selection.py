@@ -61,6 +61,10 @@ CANDIDATES = (("registration", False), ("offsets", False), ("placements", True),
 FOLDS = 5
 #: Most configurations compared (larger sets: a seeded subsample of this many, module docstring).
 CV_CONFIGURATIONS = 600
+#: A candidate's error when it fits the whole set but not one of its training folds.
+FOLD_FAILED = "a training fold could not be fitted"
+#: Above this share of a paired comparison in one observation, the choice is said to rest on it.
+DOMINANT = 0.5
 
 
 @dataclass(frozen=True)
@@ -124,13 +128,18 @@ class PresetChoice:
     whitened: bool = False
     left_out: tuple[str, ...] = ()
 
+    @property
+    def cross_validated(self) -> bool:
+        """Whether a candidate was scored (else the simplest that fits was taken: too few configurations)."""
+        return any(not c.error for c in self.candidates)
+
     def rows(self) -> list[list[str]]:
         """Cells of the comparison: model, free, held-out translation [mm], rotation [mrad], weighted [mm], chosen."""
         out = []
         for c in self.candidates:
             chosen = "yes" if (c.preset, c.regularize) == (self.chosen, self.regularize) else ""
             if c.error:
-                out.append([c.label, str(c.free), f"not scored: {c.error}", "", "", ""])
+                out.append([c.label, str(c.free), f" not scored: {c.error}", "", "", ""])
                 continue
             rot = "-" if c.cv_rotation is None else f"{c.cv_rotation * 1e3:.3f}"
             weighted = f"{c.cv_rms:.3f}" if self.whitened else f"{c.cv_rms * 1e3:.3f}"
@@ -306,6 +315,39 @@ def _whitened_scores(setup: MeasurementSetup, i: int, held: Any, theta: np.ndarr
     return np.sum(np.asarray(rows, dtype=float).reshape(len(held), -1) ** 2, axis=1)
 
 
+def _unscored(
+    scored: Sequence[tuple[Candidate, np.ndarray | None]],
+    errors: Sequence[PincalError],
+    data: list[Any],
+    candidates: Sequence[tuple[str, bool]],
+) -> PresetChoice:
+    """No candidate could be cross-validated: the simplest that fits the whole set, said; or the error."""
+    fits = [c for c, _ in scored if c.error.startswith(FOLD_FAILED)]
+    if not fits:
+        if all(isinstance(e, DataError) for e in errors) and len({str(e) for e in errors}) == 1:
+            raise errors[0]  # the data, not a candidate, are at fault: said as is
+        raise PincalError(f"--preset auto: no candidate model could be fitted ({scored[0][0].error})")
+    n = sum(m.configurations for m in data)
+    chosen = fits[0]
+    log.warning(
+        "--preset auto: %d configurations are too few to compare the models by cross-validation (no candidate "
+        "could be fitted on a training fold): %s, the simplest model that fits them all, is used; measure more "
+        "configurations, or choose with --preset",
+        n,
+        chosen.label,
+    )
+    return PresetChoice(
+        tuple(c for c, _ in scored),
+        chosen.preset,
+        chosen.regularize,
+        min(FOLDS, min(m.configurations for m in data)),
+        n,
+        None,
+        scored_whitened(data),
+        tuple(c[0] for c in CANDIDATES if c not in candidates),
+    )
+
+
 def subsample(measurements: list[Any], most: int | None = None, seed: int = 0) -> list[Any]:
     """The measurements, or a seeded subsample of their configurations when they have more than ``most``.
 
@@ -342,23 +384,56 @@ def _score_candidates(
     bar: Any,
     candidates: Sequence[tuple[str, bool]] = CANDIDATES,
 ) -> tuple[list[tuple[Candidate, np.ndarray | None]], list[PincalError]]:
-    """Each candidate's cross-validated scores (None where it could not be fitted: its error); ``bar`` counts fits."""
+    """Each candidate's cross-validated scores (None where it could not be fitted: its error); ``bar`` counts fits.
+
+    A candidate that fits the whole set but not a training fold keeps its number of free
+    parameters, and its error says it was a fold's (:func:`_choose` falls back on it).
+    """
     scored: list[tuple[Candidate, np.ndarray | None]] = []
     errors: list[PincalError] = []
+    whitened = scored_whitened(data)
     for preset, prior in candidates:
         regularize = "workspace" if prior else "none"
         options = (workspace or WorkspaceOptions()) if prior else None
+        free, rows = 0, 0
         try:
             with _quiet_calibrations():
-                free = len(build(preset, data).model.parameters.free_names)
+                setup = build(preset, data)
+            free, rows = len(setup.model.parameters.free_names), sum(b.rows for b in setup.blocks)
             s, t, r = held_out_scores(functools.partial(build, preset), data, options, solver, folds, bar)
         except PincalError as exc:
-            scored.append((Candidate(preset, regularize, 0, math.nan, math.nan, None, error=str(exc)), None))
+            why = f"{FOLD_FAILED}: {exc}" if free else str(exc)
+            scored.append((Candidate(preset, regularize, free, math.nan, math.nan, None, error=why), None))
             errors.append(exc)
             continue
-        cand = Candidate(preset, regularize, free, float(np.sqrt(s.mean())), _rms(t), None if r is None else _rms(r))
+        # whitened: per row, about 1 when the model and the noise model hold (a pose has 6 rows)
+        cv = float(np.sqrt(s.sum() / rows)) if whitened and rows else float(np.sqrt(s.mean()))
+        cand = Candidate(preset, regularize, free, cv, _rms(t), None if r is None else _rms(r))
         scored.append((cand, s))
     return scored, errors
+
+
+def _dominated(scored: Sequence[tuple[Candidate, np.ndarray | None]], best: np.ndarray) -> tuple[float, int]:
+    """The largest share one observation has of a candidate's paired difference to the best, and which."""
+    share, where = 0.0, -1
+    for _, sc in scored:
+        if sc is None:
+            continue
+        d = np.abs(sc - best)
+        total = float(d.sum())
+        if total > 0 and float(d.max()) / total > share:
+            share, where = float(d.max()) / total, int(np.argmax(d))
+    return share, where
+
+
+def _observation_name(data: Sequence[Any], index: int) -> str:
+    """``pose w007 of ident.csv``: the ``index``-th observation of the measurements, one after the other."""
+    for m in data:
+        if index < len(m):
+            label = m.labels[index] if isinstance(m, PoseSet) else f"observation {index + 1}"
+            return f"{'pose ' if isinstance(m, PoseSet) else ''}{label} of {m.source or 'the measurements'}"
+        index -= len(m)
+    return "an observation"
 
 
 def choose_preset(
@@ -402,10 +477,17 @@ def _choose(
         scored, errors = _score_candidates(build, data, workspace, solver, folds, bar, candidates)
     valid: list[tuple[Candidate, np.ndarray]] = [(c, sc) for c, sc in scored if sc is not None]
     if not valid:
-        if all(isinstance(e, DataError) for e in errors) and len({str(e) for e in errors}) == 1:
-            raise errors[0]  # the data, not a candidate, are at fault: said as is
-        raise PincalError(f"--preset auto: no candidate model could be fitted ({scored[0][0].error})")
+        return _unscored(scored, errors, data, candidates)
     best = min(valid, key=lambda cs: float(cs[1].mean()))[1]
+    share, where = _dominated(scored, best)
+    if scored_whitened(data) and share > DOMINANT:
+        log.warning(
+            "--preset auto: %s weighs %.0f %% of a comparison of the candidates (whitened by its stated noise, "
+            "it outweighs the other observations together); the choice rests on it: check its covariance, or "
+            "choose with --preset",
+            _observation_name(data, where),
+            100 * share,
+        )
     out, chosen = [], None
     for c, sc in scored:
         if sc is not None:
