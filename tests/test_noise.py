@@ -139,6 +139,14 @@ def test_covariance_columns_round_trip(tmp_path):
             ),
             "standard deviation of 2 m or rad",
         ),
+        (
+            lambda h, r: (
+                h,
+                [x[:-21] + ["1e-24" if c.split("_")[1] == c.split("_")[2] else "0" for c in h[-21:]] for x in r],
+            ),
+            "states a noise of 1e-12 .* below 1e-09",
+        ),
+        (lambda h, r: (h, [r[0], r[1][:-21] + [""] * 21, r[2]]), "row 3, column cov_px_px: empty; .* every row fills"),
     ],
 )
 def test_bad_covariance_columns_are_refused_naming_the_problem(tmp_path, change, message):

@@ -44,6 +44,10 @@ PROGRESS_POSES = 20_000
 COV_AXES = ("px", "py", "pz", "rx", "ry", "rz")
 
 
+#: Smallest variance a pose's covariance may state in any direction [m^2, rad^2]: (1 nm)^2, (1 nrad)^2.
+MIN_VARIANCE = 1e-18
+
+
 def covariance_columns(k: int) -> tuple[str, ...]:
     """The covariance column names of a ``k``-row residual (6: poses, 3: points), upper triangle, row by row."""
     return tuple(f"cov_{COV_AXES[i]}_{COV_AXES[j]}" for i in range(k) for j in range(i, k))
@@ -229,6 +233,15 @@ def _covariance(value: object, poses: PoseSet) -> np.ndarray:
             "and every direction has some noise",
             poses.source,
         )
+    tiny = np.flatnonzero(eig[:, 0] < MIN_VARIANCE)
+    if tiny.size:
+        i = int(tiny[0])
+        raise DataError(
+            f"the covariance of {poses.where(i)} states a noise of {np.sqrt(max(eig[i, 0], 0.0)):.3g} (m or rad) in "
+            f"some direction, below {np.sqrt(MIN_VARIANCE):.0e}: no tracker measures that well; a covariance is in "
+            "m^2, m rad and rad^2 (mm^2 would be a million times too large, not too small)",
+            poses.source,
+        )
     C.setflags(write=False)
     return C
 
@@ -324,6 +337,12 @@ def _read_precisely(
             if len(row) != len(header):
                 raise DataError(f"row {line} has {len(row)} fields, the header has {len(header)}", src)
             for k, name in enumerate(names):
+                if name.startswith("cov_") and not row[col[name]].strip():
+                    raise DataError(
+                        f"row {line}, column {name}: empty; the covariance columns are all or none, and when a file "
+                        "has them every row fills them (drop the columns to weigh every pose alike)",
+                        src,
+                    )
                 values[r, k] = parse_number(row[col[name]], line, name, src)
     labels = [row[0].strip() or str(r + 1) for r, (_, row) in enumerate(body)]
     return header, lines, labels, values, file_joints, pose_cols, cov_cols, level
