@@ -463,3 +463,19 @@ def test_auto_says_when_one_observation_outweighs_the_others(caplog):
     # whitened per row: about 1 for the model that holds (the noise is what the covariances say)
     chosen = next(c for c in run.choice.candidates if c.preset == run.choice.chosen)
     assert 0.8 < chosen.cv_rms < 1.6
+
+
+def test_excitation_ratios_measure_coverage_whatever_the_covariances():
+    """The same configurations cover the workspace as much whatever noise each pose states (anisotropic here)."""
+    from pincal.calibration.workspace_prior import excitation_ratios
+
+    poses = _ur5_poses(30, 13)
+    rng = np.random.default_rng(14)
+    A = rng.normal(size=(30, 6, 6)) * np.array([1e-4] * 3 + [1e-3] * 3)[None, :, None]
+    robot = load_robot("ur5")
+    model = CalibrationModel(robot, make_preset("placements", robot))
+    theta = model.parameters.nominal
+    cols = np.array([model.parameters.index(n) for n in model.parameters.free_names[:20]])
+    plain = excitation_ratios(model, theta, cols, [PoseBlock(model, poses.with_covariance(None))], samples=200)[0]
+    anis = PoseBlock(model, poses.with_covariance(A @ np.transpose(A, (0, 2, 1)) + 1e-12 * np.eye(6), "random"))
+    assert np.allclose(excitation_ratios(model, theta, cols, [anis], samples=200)[0], plain, rtol=1e-7)

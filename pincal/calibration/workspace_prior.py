@@ -47,7 +47,7 @@ from pincal.io.display import html_repr, short_repr
 from pincal.io.text import parse_number, read_csv_rows
 from pincal.kinds import registry
 from pincal.kinds.base import MeasurementBlock
-from pincal.kinds.pose_block import evaluate_poses
+from pincal.kinds.pose_block import PoseBlock, evaluate_poses
 from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.parameters import Kind
@@ -65,7 +65,8 @@ class WorkspacePrior:
         prior_rms: ``sqrt(kappa p)``: expected RMS effect of the corrections on the measured
             frame over the workspace [m].
         effective_parameters: Sum of the shrink factors (``p`` = no shrinkage).
-        excitation: Excitation ratio of each direction, descending [-].
+        excitation: Excitation ratio of each direction, descending [-] (for pose sets whitened by
+            per-pose covariances, of the rows in metres: :func:`coverage_blocks`).
         rows: Prior residual rows ``R`` (``R @ dz``) over all identifiable columns, shape
             ``(len(names), n_cols)`` [m].
         scale: Column scale of ``dz`` (``dz = (theta - nominal) / scale``), all columns.
@@ -76,8 +77,9 @@ class WorkspacePrior:
         log_evidence: Linearised log marginal likelihood of the prior (:func:`log_evidence`)
             at the chosen ``kappa``: compare it with other priors on the same columns.
         source: ``joint limits`` (uniform samples) or ``given configurations``.
-        shrink: Shrink factor of each direction, in the order of ``excitation``
-            (1: kept as estimated, 0: back to nominal).
+        shrink: Shrink factor of each direction, in the order of ``excitation`` (1: kept as
+            estimated, 0: back to nominal); with per-pose covariances, of the directions of the
+            whitened problem, in their own descending order.
     """
 
     __repr__ = short_repr
@@ -109,8 +111,16 @@ class WorkspacePrior:
             f"workspace prior (empirical Bayes over {self.samples} configurations, {self.where}): "
             f"corrections expected to move the measured frame by {self.prior_rms * 1e3:.2f} mm RMS; "
             f"{self.effective_parameters:.1f} effective of {len(self.names)} parameters; the identification "
-            f"poses excite the weakest direction {self.excitation[0]:.0f}x less than an average configuration"
+            + _weakest(self.excitation)
         )
+
+
+def _weakest(excitation: np.ndarray) -> str:
+    """What the data excite least, against an average workspace configuration, in words."""
+    top = float(excitation[0]) if excitation.size else 0.0
+    if top < 1.5:
+        return f"poses excite every direction at least about as much as an average configuration (ratio {top:.2g})"
+    return f"poses excite the weakest direction {top:.3g}x less than an average configuration"
 
 
 def read_configurations(path: str | Path, joint_names: Sequence[str]) -> np.ndarray:
@@ -290,7 +300,7 @@ def workspace_prior(
         sigma=float(np.sqrt(sigma2)),
         prior_rms=float(np.sqrt(kappa * len(names))),
         effective_parameters=float(shrink.sum()),
-        excitation=_frozen(np.maximum(lam[order], 0.0) * _per_configuration(blocks)),
+        excitation=_frozen(_excitation(model, theta, cols, blocks, lam[order], samples, seed, configurations)),
         rows=_frozen(rows),
         scale=_frozen(scale),
         samples=len(work),
@@ -300,6 +310,26 @@ def workspace_prior(
         source="joint limits" if configurations is None else "given configurations",
         shrink=_frozen(shrink[order]),
     )
+
+
+def _excitation(
+    model: CalibrationModel,
+    theta: np.ndarray,
+    cols: np.ndarray,
+    blocks: Sequence[MeasurementBlock],
+    lam: np.ndarray,
+    samples: int,
+    seed: int,
+    configurations: np.ndarray | None,
+) -> np.ndarray:
+    """The excitation ratios, descending: from ``lam`` (rows in one metric) or, for whitened poses, anew.
+
+    Whitened by per-pose covariances the data's information has no metric to compare with the
+    workspace's (:func:`coverage_blocks`): the ratios are then those of :func:`excitation_ratios`.
+    """
+    if any(isinstance(b, PoseBlock) and b.whitening is not None for b in blocks):
+        return excitation_ratios(model, theta, cols, blocks, samples, seed, configurations)[0]
+    return np.maximum(lam, 0.0) * _per_configuration(blocks)
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -373,6 +403,23 @@ def _generalised_eigen(B: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.nda
     return lam, Wh @ Q
 
 
+def coverage_blocks(model: CalibrationModel, blocks: Sequence[MeasurementBlock]) -> list[MeasurementBlock]:
+    """The blocks with each pose set's rows divided by one noise instead of whitened by its covariances.
+
+    What the data *cover* is geometry: an excitation ratio compares the data's rows with the
+    workspace's in one metric (metres, rotations times ``L``). Whitened by per-pose covariances
+    the rows have no such metric; divided by the set's RMS position noise
+    (:attr:`~pincal.kinds.pose_block.PoseBlock.sigma`) they have, and :func:`_per_configuration`
+    converts them back exactly.
+    """
+    out: list[MeasurementBlock] = []
+    for b in blocks:
+        if isinstance(b, PoseBlock) and b.whitening is not None:
+            b = PoseBlock(model, b.poses.with_covariance(None), b.name, sigma=b.sigma)
+        out.append(b)
+    return out
+
+
 def excitation_ratios(
     model: CalibrationModel,
     theta: np.ndarray,
@@ -380,6 +427,7 @@ def excitation_ratios(
     blocks: Sequence[MeasurementBlock],
     samples: int = DEFAULT_SAMPLES,
     seed: int = DEFAULT_SEED,
+    configurations: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
     """How many times less the data excite each direction than an average workspace configuration.
 
@@ -392,11 +440,12 @@ def excitation_ratios(
 
     ps = model.parameters
     scale = scale_columns(ps, tuple(ps.names[i] for i in cols), model.length)
+    blocks = coverage_blocks(model, blocks)
     A, _, s_ = _information(model, theta, cols, scale, blocks, None, False)
     if not s_.any():
         return np.zeros(0), np.zeros((0, 0)), ()
     position_only = max(registry.kind(b.kind).tool for b in blocks) == 3
-    work = workspace_poses(model, position_only, samples, seed)
+    work = workspace_poses(model, position_only, samples, seed, configurations)
     Jw = evaluate_poses(model, theta, work, kinematic=True, columns=cols[s_]).jacobian
     assert Jw is not None
     Jw = Jw * scale[s_][None, :]
