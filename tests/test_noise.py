@@ -479,3 +479,20 @@ def test_excitation_ratios_measure_coverage_whatever_the_covariances():
     plain = excitation_ratios(model, theta, cols, [PoseBlock(model, poses.with_covariance(None))], samples=200)[0]
     anis = PoseBlock(model, poses.with_covariance(A @ np.transpose(A, (0, 2, 1)) + 1e-12 * np.eye(6), "random"))
     assert np.allclose(excitation_ratios(model, theta, cols, [anis], samples=200)[0], plain, rtol=1e-7)
+
+
+def test_several_pose_sets_are_scored_together(tmp_path):
+    """Two identification files: the identification errors cover both (each file's alone: the blocks table)."""
+    poses = _ur5_poses(40, 15)
+    write_pose_set(tmp_path / "a.csv", poses.subset(np.arange(25)))
+    write_pose_set(tmp_path / "b.csv", poses.subset(np.arange(25, 40)))
+    run = run_calibration(
+        [read_pose_set(tmp_path / "a.csv"), read_pose_set(tmp_path / "b.csv")], robot="ur5", preset="placements"
+    )
+    before, after = run.result.identification
+    assert before.poses == after.poses == 40
+    blocks = run.result.blocks
+    rms = np.sqrt((blocks[0].after ** 2 * 25 + blocks[1].after ** 2 * 15) / 40)
+    assert after.rms_translation == pytest.approx(rms, rel=1e-9)
+    labels = run.labels()["identification"]
+    assert len(labels) == 40 and labels[0] == f"a.csv:{poses.labels[0]}" and labels[25] == f"b.csv:{poses.labels[25]}"

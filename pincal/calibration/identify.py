@@ -478,10 +478,18 @@ def statistics(
 ) -> tuple[tuple[ErrorStats, ErrorStats], tuple[ErrorStats, ErrorStats] | None]:
     """Errors before and after on the identification and the verification poses (step 6).
 
-    Without a pose block, the identification errors are those of the other kinds'
-    observations in metres (each block's :meth:`~pincal.kinds.base.MeasurementBlock.error_stats`).
+    Several pose sets of the first one's kind are scored together, one after the other. Without a
+    pose block, the identification errors are those of the other kinds' observations in metres
+    (each block's :meth:`~pincal.kinds.base.MeasurementBlock.error_stats`).
     """
-    if measurement is not None and ev0 is not None:
+    kind = None if measurement is None else measurement.poses.position_only
+    alike = [b for b in blocks if isinstance(b, PoseBlock) and b.poses.position_only == kind]
+    if measurement is not None and ev0 is not None and len(alike) > 1:
+        # several pose sets of one kind: their poses together (each set's own errors: the blocks table)
+        model = measurement.model
+        before, after = (ErrorStats.joined([b.error_stats(t) for b in alike]) for t in (theta0, theta))
+        ident = (before, after)
+    elif measurement is not None and ev0 is not None:
         model = measurement.model
         ident = (ErrorStats.of(ev0), measurement.error_stats(theta))
     else:

@@ -143,11 +143,20 @@ class Calibration:
         return verdict + head + self.result._repr_html_()
 
     def labels(self) -> dict[str, tuple[str, ...]]:
-        """Pose labels of the first identification and verification pose sets (set name -> labels)."""
+        """Pose labels of the identification and the first verification pose sets (set name -> labels).
+
+        Several identification pose sets of one kind are scored together
+        (:func:`pincal.calibration.identify.statistics`): their labels follow one another, each
+        prefixed with its file's name.
+        """
         out = {}
-        for name, m in (("identification", self.poses), ("verification", self.verify)):
-            if m is not None:
-                out[name] = tuple(m.labels)
+        sets = pose_sets_scored(self.measurements)
+        if len(sets) > 1:
+            out["identification"] = tuple(f"{_name(m)}:{label}" for m in sets for label in m.labels)
+        elif sets:
+            out["identification"] = tuple(sets[0].labels)
+        if self.verify is not None:
+            out["verification"] = tuple(self.verify.labels)
         return out
 
     def verdict(self) -> Verdict:
@@ -495,6 +504,16 @@ def _inputs(
     return loaded, source, apply_noise(measurements, noise, loaded), list(checks)
 
 
+def _name(m: Any) -> str:
+    return Path(m.source).name if m.source else m.kind
+
+
+def pose_sets_scored(measurements: Sequence[Any]) -> list[PoseSet]:
+    """The identification pose sets the identification errors cover: all of the first one's kind."""
+    sets = [m for m in measurements if isinstance(m, PoseSet)]
+    return [m for m in sets if m.position_only == sets[0].position_only] if sets else []
+
+
 def _log_start(
     robot: Robot,
     setup: MeasurementSetup,
@@ -508,6 +527,11 @@ def _log_start(
     what = ", ".join(
         f"{len(m)} {m.kind} observations" if not isinstance(m, PoseSet) else f"{len(m)} poses" for m in measurements
     )
+    if len(measurements) > 1:  # which file is which
+        what = ", ".join(
+            f"{len(m)} {'poses' if isinstance(m, PoseSet) else m.kind + ' observations'} ({_name(m)})"
+            for m in measurements
+        )
     how = f"{ps.name} preset"
     if choice is not None:
         how = f"{choice.chosen}{' + workspace prior' if prior else ''}, " + (

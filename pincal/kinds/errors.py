@@ -7,6 +7,7 @@ in metres (:meth:`pincal.kinds.base.KindBlock.metric_errors`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -142,6 +143,18 @@ class ErrorStats:
         p = np.asarray(pos, dtype=float).reshape(-1, 3)
         r = None if rot is None else np.asarray(rot, dtype=float).reshape(-1, 3)
         return cls(_row_norms(p), None if r is None else _row_norms(r), p, r, what)
+
+    @classmethod
+    def joined(cls, parts: Sequence[ErrorStats]) -> ErrorStats:
+        """The errors of ``parts`` (of one kind: poses, or points) one after the other."""
+
+        def cat(name: str) -> np.ndarray | None:
+            arrays = [getattr(p, name) for p in parts]
+            return None if any(a is None for a in arrays) else np.concatenate(arrays)
+
+        t = cat("translation")
+        assert t is not None
+        return cls(t, cat("rotation"), cat("position_error"), cat("rotation_error"), parts[0].what)
 
     @classmethod
     def of(cls, ev: Evaluation) -> ErrorStats:
