@@ -113,6 +113,8 @@ PANELS = {"m": "lengths", "rad": "angles", "rad/Nm": "joint compliances", "m/N":
 
 def plot_parameters(result: CalibrationResult) -> bytes:
     """Change (updated - nominal) of each free parameter with +-2 sigma bars, mm and mrad panels."""
+    from matplotlib.ticker import MaxNLocator
+
     ps = result.parameters
     groups: dict[str, list[int]] = {unit: [] for unit in PANELS}
     for i, p in enumerate(ps):
@@ -140,6 +142,7 @@ def plot_parameters(result: CalibrationResult) -> bytes:
         ax.axvline(0, color="black", lw=0.8)
         ax.set_xlabel(f"change = updated - nominal [{shown}]")
         ax.set_title(PANELS.get(unit, unit), fontsize=10)
+        ax.xaxis.set_major_locator(MaxNLocator(nbins=5))  # (narrow panels: labels that do not overlap)
         ax.grid(alpha=0.3, axis="x")
     fig.suptitle("bars: +-2 sigma; orange: at a bound; grey: no std (fixed, dependent or released)", fontsize=9)
     return _png(fig)
