@@ -457,16 +457,7 @@ def run_calibration(
     chosen = preset if preset is not None else default_preset(loaded)
     choice = None
     if isinstance(chosen, str) and chosen == "auto":
-        from pincal.calibration.selection import choose_preset  # (--preset auto only)
-
-        choice = choose_preset(
-            lambda name, data: build_setup(loaded, name, data, base, length)[0],
-            measurements,
-            workspace,
-            solver,
-            geometry_only=geometry_only,
-        )
-        log.debug("%s", choice.summary())
+        choice = _auto(loaded, measurements, base, length, workspace, solver, geometry_only)
         chosen = choice.chosen
         workspace = (workspace or WorkspaceOptions()) if choice.regularize == "workspace" else None
     with stage("calibrate: registering the base and tool"):
@@ -502,6 +493,29 @@ def _inputs(
         loaded = frame_for_data(loaded, measurements[0].joint_names)
     loaded, measurements, checks = _aligned(loaded, measurements, _as_list(verify), outside)
     return loaded, source, apply_noise(measurements, noise, loaded), list(checks)
+
+
+def _auto(
+    robot: Robot,
+    measurements: Sequence[Any],
+    base: str | Mapping[str, float] | None,
+    length: float,
+    workspace: WorkspaceOptions | None,
+    solver: SolverOptions | None,
+    geometry_only: bool,
+) -> PresetChoice:
+    """``--preset auto``'s comparison (:func:`pincal.calibration.selection.choose_preset`)."""
+    from pincal.calibration.selection import choose_preset  # (--preset auto only)
+
+    choice = choose_preset(
+        lambda name, data: build_setup(robot, name, data, base, length)[0],
+        measurements,
+        workspace,
+        solver,
+        geometry_only=geometry_only,
+    )
+    log.debug("%s", choice.summary())
+    return choice
 
 
 def _name(m: Any) -> str:
