@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -85,7 +86,7 @@ def test_simulated_gains_are_recovered_with_the_geometry(ur5):
     assert abs(result.value("wrist_1_joint.compliance")) < 4 * result.std["wrist_1_joint.compliance"]
 
 
-def test_compliance_is_in_the_json_not_in_the_urdf_and_compensate_refuses_it(ur5, tmp_path, caplog):
+def test_compliance_is_in_the_json_not_in_the_urdf(ur5, tmp_path, caplog):
     model, truth, _ = ur5
     q = sample_configurations(model, 60, np.random.default_rng(4))
     poses = simulate_pose_set(model, truth, q, np.random.default_rng(5), 2e-5, 2e-4)
@@ -99,8 +100,38 @@ def test_compliance_is_in_the_json_not_in_the_urdf_and_compensate_refuses_it(ur5
         text = calibrated_urdf_text(run.result)
     assert "compliance" in caplog.text and "shoulder_lift_joint" in caplog.text
     assert "<robot" in text
-    with pytest.raises(UsageError, match="compliance"):
-        compensate(run.result, q[:2])
+
+
+def test_compensation_makes_up_for_the_sag_under_gravity(ur5, tmp_path):
+    """The commands reach, under the whole calibrated model (geometry and sag), the poses meant.
+
+    The sag is checked independently: each joint at the command minus compliance x Pinocchio's
+    gravity torque there, forward kinematics of the calibrated geometry. Without the sag's
+    correction the same commands miss by the sag itself.
+    """
+    from pincal.compensation.compliance import geometry_only
+
+    model, truth, _ = ur5
+    poses = simulate_pose_set(model, truth, sample_configurations(model, 60, np.random.default_rng(4)))
+    result = calibrate(model, poses, analysis=AnalysisOptions(tolerance=None))
+    q = sample_configurations(model, 20, np.random.default_rng(6), margin=0.1)
+    comp = compensate(result, q)
+    assert all(s == "ok" for s in comp.status), comp.status
+    R_t, p_t = model.predict(model.parameters.nominal, q)  # what the nominal commands meant
+    R, p = model.predict(result.values, comp.q)
+    assert np.abs(p - p_t).max() < 1e-7 and np.allclose(comp.position_error, np.linalg.norm(p - p_t, axis=1), atol=1e-9)
+    robot = model.robot
+    data = robot.twin.createData()
+    s = comp.q.copy()
+    for k, qk in enumerate(comp.q):
+        tau = pin.computeGeneralizedGravity(robot.twin, data, robot.expand(qk))
+        for name in ("shoulder_lift_joint", "elbow_joint", "wrist_1_joint"):
+            j = robot.joint_names.index(name)
+            s[k, j] -= result.value(f"{name}.compliance") * tau[robot.twin.joints[robot.twin_joint_id(name)].idx_v]
+    assert np.allclose(model.predict(geometry_only(model, result.values), s)[1], p, atol=1e-9)
+    plain = compensate(replace(result, values=geometry_only(model, result.values)), q)
+    _, p_plain = model.predict(result.values, plain.q)
+    assert np.linalg.norm(p_plain - p_t, axis=1).max() > 1e-4  # the sag: millimetres
 
 
 @pytest.mark.skipif(not DATA.is_dir(), reason="TIAGo data not found")

@@ -198,8 +198,8 @@ def verdict_of(
         steps.append(
             f"use it: the result JSON holds {len(compliances)} joint compliances ({', '.join(compliances[:4])}"
             + (" ..." if len(compliances) > 4 else "")
-            + "), which a URDF cannot: a controller subtracts compliance x gravity torque from each joint; for a "
-            "URDF alone calibrate with --urdf OUT.urdf (--preset auto then leaves compliance out) or --preset "
+            + "), which a URDF cannot: pincal compensate RESULT.json corrects the commands for them; for a URDF "
+            "alone calibrate with --urdf OUT.urdf (--preset auto then leaves compliance out) or --preset "
             "placements --regularize workspace; see where the errors were: pincal view RESULT.json"
         )
     elif not concerns:

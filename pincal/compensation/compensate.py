@@ -21,6 +21,10 @@ identification's residual, rotation weighted by the calibration's characteristic
 ``T_base_ref`` is compensated too: the tool goes where the nominal model put it relative to
 ``ref`` (the workcell), not relative to the robot's base.
 
+A calibration with joint compliances (``--preset compliance``) is compensated too: the
+geometry's inverse kinematics gives where the joints must be, and
+:mod:`pincal.compensation.compliance` the commands whose sag under gravity lands there.
+
 Status of each target (``STATUSES``): ``ok`` when the remaining error is within the
 tolerances (default 0.1 mm and 1 mrad: with ``L = 0.1 m`` the same weight in the residual) and
 the command is inside the joint limits; otherwise the target is reported, never returned as if
@@ -42,6 +46,7 @@ from typing import Protocol
 import numpy as np
 
 from pincal.compensation.batch import BatchSolution, limits_batch, solve_batch
+from pincal.compensation.compliance import commands, compliances_of, geometry_only
 from pincal.compensation.inverse_kinematics import MAX_ITERATIONS, IKSolution, InverseKinematics
 from pincal.compensation.targets import TargetSet, read_targets
 from pincal.exceptions import DataError, UsageError
@@ -199,14 +204,6 @@ def _calibration(result: Calibrated | str | Path) -> Calibrated:
                 f"compensate needs a calibration result (pincal.calibrate, load_result or a result JSON path); "
                 f"got {type(result).__name__} without .{name}"
             )
-    compliant = [
-        p.name for i, p in enumerate(result.model.parameters) if p.kind.value == "compliance" and result.values[i]
-    ]
-    if compliant:
-        raise UsageError(
-            f"compensate does not model joint compliance yet, and this calibration identified {len(compliant)} "
-            f"({', '.join(compliant[:3])}); calibrate with a preset without compliance (placements) to compensate"
-        )
     return result
 
 
@@ -369,7 +366,9 @@ def compensate(
     calib = _calibration(result)
     model = calib.model
     nominal = InverseKinematics(model, calib.nominal, max_iterations)
-    calibrated = InverseKinematics(model, calib.values, max_iterations)
+    # the joints' sag under gravity (compliances) is made up for after the geometry's solve
+    sagging = compliances_of(model, calib.values)
+    calibrated = InverseKinematics(model, geometry_only(model, calib.values), max_iterations)
     robot = model.robot
     R_t: np.ndarray | None
     if configurations is not None:
@@ -387,12 +386,16 @@ def compensate(
     deficit = "" if aim is None or robot.nq >= 6 else f"closest pose: {robot.nq} joints cannot set a 6-D pose"
     within = sols.within(*tol)
     status, notes = zip(*(_status(sols, k, o, bool(within[k]), deficit) for k, o in enumerate(outside)), strict=True)
-    filtered = None if configurations is not None else nominal.poses(sols.q)
+    q = sols.q.reshape(len(labels), robot.nq)
+    if len(sagging):
+        q = commands(model, sagging, q)
+        status, notes = _sag_limits(calibrated, q, status, notes)
+    filtered = None if configurations is not None else nominal.poses(q)
     comp = Compensation(
         mode="joints" if configurations is not None else "poses",
         joint_names=robot.joint_names,
         labels=tuple(labels),
-        q=sols.q.reshape(len(labels), robot.nq),
+        q=q,
         start=start,
         position_error=sols.position_error,
         rotation_error=sols.rotation_error,
@@ -408,6 +411,19 @@ def compensate(
     )
     _log_failures(comp)
     return comp
+
+
+def _sag_limits(
+    ik: InverseKinematics, q: np.ndarray, status: tuple[str, ...], notes: tuple[str, ...]
+) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Targets whose sag-corrected command leaves the joint limits are ``at_limit``, said in their note."""
+    beyond = limits_batch(ik, q, outside=True)
+    out_s, out_n = list(status), list(notes)
+    for k, joints in enumerate(beyond):
+        if joints and out_s[k] == "ok":
+            out_s[k] = "at_limit"
+            out_n[k] = f"the command that makes up for the sag under gravity is outside the limits: {', '.join(joints)}"
+    return tuple(out_s), tuple(out_n)
 
 
 def compensation_csv(comp: Compensation) -> str:

@@ -331,9 +331,9 @@ def note_compliances(result: CalibrationResult, what: str = "the URDF") -> None:
         log.warning(
             "%s carries the calibrated geometry only: %d joint compliance(s) (%s) are in the result JSON, and the "
             "geometry was fitted with them; without them it is not the calibrated model (it can be worse than "
-            "the nominal one). A controller subtracts compliance x gravity torque from each joint; for a URDF "
-            "alone calibrate with --preset placements --regularize workspace (--preset auto leaves compliance "
-            "out when --urdf or --delta is asked)",
+            "the nominal one). pincal compensate RESULT.json corrects commands for them; for a URDF alone "
+            "calibrate with --preset placements --regularize workspace (--preset auto leaves compliance out "
+            "when --urdf or --delta is asked)",
             what,
             len(compliances),
             ", ".join(compliances),
