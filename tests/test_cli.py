@@ -160,3 +160,25 @@ def test_quiet_before_or_after_the_command(pose_file, capsys, where):
     quiet = capsys.readouterr().err
     assert "calibrating linkage" not in quiet and "registered onto the data" not in quiet
     assert [line for line in quiet.splitlines() if not line.startswith("warning:")] == []
+
+
+def test_a_reader_that_leaves_ends_the_tables_only(pose_file, tmp_path):
+    """``pincal calibrate ... --json r.json | head``: no 'Broken pipe', status 0, the JSON written whole.
+
+    An output asked *on* standard output (``--json -``) whose reader leaves is an error.
+    """
+    import subprocess
+    import sys
+
+    def run(*extra):
+        cmd = [sys.executable, "-m", "pincal.cli", "calibrate", str(pose_file), *extra]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        proc.stdout.close()  # the reader leaves before the first line
+        err = proc.stderr.read().decode()
+        return proc.wait(timeout=120), err
+
+    code, err = run("--json", str(tmp_path / "r.json"))
+    assert code == 0 and "Broken pipe" not in err, err
+    assert json.loads((tmp_path / "r.json").read_text())["preset"]
+    code, err = run("--json", "-", "-q")
+    assert code == 1 and "cannot write standard output: Broken pipe" in err, err

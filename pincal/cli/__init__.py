@@ -17,6 +17,7 @@ import sys
 import threading
 import traceback
 from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 
 from pincal.cli import bag, calibrate, compensate, demo, design, measure, view
 from pincal.cli.common import Parser, VersionAction, add_common, formatter
@@ -169,7 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     debug = "--debug" in argv
     before = landed()
     try:
-        with _signals():
+        with _signals(), _stdout_may_close():
             return _run(argv)
     except KeyboardInterrupt as exc:
         what = "terminated" if isinstance(exc, Terminated) else "interrupted"
@@ -216,6 +217,54 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 1
+
+
+class _ReaderMayLeave:
+    """Standard output for people's text: a reader that leaves (``pincal ... | head``) ends the text only.
+
+    The first write the closed pipe refuses points the descriptor at /dev/null and the command
+    goes on: the outputs it writes to files still land (``--json r.json | head`` keeps r.json).
+    An output written *to* standard output (``--json -``) goes through ``buffer`` and still fails
+    as an error: its reader wanted all of it.
+    """
+
+    def __init__(self, stream: Any):
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return int(self._stream.write(text))
+        except BrokenPipeError:
+            self._leave()
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._leave()
+
+    def _leave(self) -> None:
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self._stream.fileno())
+            os.close(devnull)
+        except (OSError, ValueError):
+            pass
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+@contextlib.contextmanager
+def _stdout_may_close() -> Iterator[None]:
+    """:class:`_ReaderMayLeave` around ``sys.stdout`` for one command."""
+    saved = sys.stdout
+    sys.stdout = _ReaderMayLeave(saved)
+    try:
+        yield
+    finally:
+        sys.stdout = saved
 
 
 def _quiet_stdout() -> None:
