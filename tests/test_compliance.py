@@ -326,3 +326,45 @@ def read_pose_set_of(path):
     from pincal.kinds.pose_set import read_pose_set
 
     return read_pose_set(path)
+
+
+def test_a_compliance_result_says_what_its_values_mean_and_older_ones_are_refused(ur5, tmp_path):
+    """The JSON defines the compliance model; one without it (the other sign) or out of bounds is refused."""
+    from pincal.exceptions import DataError
+    from pincal.model.presets import COMPLIANCE_MODEL
+
+    model, truth, _ = ur5
+    poses = simulate_pose_set(model, truth, sample_configurations(model, 40, np.random.default_rng(16)))
+    run = run_calibration(poses, robot=model.robot, preset="compliance")
+    path = write_result(run, tmp_path / "r.json")
+    doc = json.loads(path.read_text())
+    assert doc["compliance_model"] == COMPLIANCE_MODEL
+    rigid = [n for n, p in doc["parameters"].items() if p["rigid"]]
+    assert all(
+        doc["parameters"][n]["value"] == 0.0 and doc["parameters"][n]["std_note"].startswith("rigid") for n in rigid
+    )
+    load_result(path)
+    old = dict(doc)
+    del old["compliance_model"]
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    with pytest.raises(DataError, match="other sign"):
+        load_result(tmp_path / "old.json")
+    doc["parameters"]["elbow_joint.compliance"]["value"] = -1e-4
+    (tmp_path / "bad.json").write_text(json.dumps(doc))
+    with pytest.raises(DataError, match="elbow_joint.compliance = -0.0001 is outside its bounds"):
+        load_result(tmp_path / "bad.json")
+
+
+def test_compensation_settles_at_the_compliance_bound(ur5):
+    """Every compliance at its upper bound (1e-2 rad/Nm): the fixed point is slow, not beyond reach."""
+    from pincal.compensation.compliance import commands, compliances_of, sag
+
+    model, _, _ = ur5
+    values = model.parameters.nominal.copy()
+    for p in model.parameters:
+        if p.kind.value == "compliance":
+            values[model.parameters.index(p.name)] = p.upper
+    s = sample_configurations(model, 6, np.random.default_rng(17), margin=0.1)
+    comp = compliances_of(model, values)
+    q, settled = commands(model, comp, s)
+    assert settled.all() and np.abs(q - sag(model, comp, q) - s).max() < 1e-10

@@ -404,9 +404,12 @@ def uncertainty_of(
     ps, keep = problem.parameters, fit.columns
     hit = _bound_hits(problem, fit)
     at_bound = tuple(ps.names[i] for i in keep[hit])
-    for name in at_bound:
-        notes.add(f"{name} ended at a bound: the estimate is bound-limited", logging.DEBUG)
     rigid = rigid_compliances(ps, fit.theta, at_bound)
+    for name in at_bound:
+        if name in rigid:
+            notes.add(f"{name} is 0: the joint is rigid as far as these data tell", logging.DEBUG)
+        else:
+            notes.add(f"{name} ended at a bound: the estimate is bound-limited", logging.DEBUG)
     if len(rigid) < len(at_bound):
         log.warning("%s", bound_note([n for n in at_bound if n not in rigid]))
     if rigid:

@@ -23,6 +23,7 @@ DETAILS = "details: --verbose, the report's Identifiability section"
 _DETAIL_NOTES = (
     re.compile(r"^fixed \S+ at its nominal value: not identifiable"),
     re.compile(r"^\S+ ended at a bound: "),
+    re.compile(r"^\S+ is 0: the joint is rigid"),
     re.compile(r"^released \S"),
 )
 

@@ -340,7 +340,31 @@ def _load(data: dict, path: Path, robot_spec: str | Path | None, mesh_folders: t
         raise DataError(f"the result does not describe a model of {robot.name} ({exc})", str(path)) from None
     if not np.all(np.isfinite(values)):
         raise DataError("identified values must be finite numbers", str(path))
+    _check_compliances(data, ps, values, path)
     return result_from_dict(data, model)
+
+
+def _check_compliances(data: dict, ps: ParameterSet, values: np.ndarray, path: Path) -> None:
+    """Refuse compliances a result does not define as pincal does now (sign, bounds)."""
+    from pincal.model.presets import COMPLIANCE_MODEL
+
+    names = [p.name for p in ps if p.kind.value == "compliance"]
+    if not names:
+        return
+    if data.get("compliance_model") != COMPLIANCE_MODEL:
+        raise DataError(
+            f"its joint compliances ({', '.join(names[:3])}) were written before a compliance was 1 / stiffness "
+            "(the joint sagging by compliance x gravity torque): read now they would mean the other sign; "
+            "calibrate again to use them",
+            str(path),
+        )
+    for i, p in enumerate(ps):
+        if p.kind.value == "compliance" and not (p.lower <= values[i] <= p.upper):
+            raise DataError(
+                f"{p.name} = {values[i]:.6g} is outside its bounds [{p.lower:.6g}, {p.upper:.6g}]: not a result "
+                "pincal wrote",
+                str(path),
+            )
 
 
 def result_json(result: CalibrationResult, **kw: object) -> str:

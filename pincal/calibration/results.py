@@ -280,7 +280,16 @@ class CalibrationResult:
             "excitation": None if self.excitation is None else self.excitation.to_dict(),
             "outliers": None if self.outliers is None else self.outliers.to_dict(),
             "noise": None if self.noise is None else self.noise.to_dict(),
+            **self._compliance_dict(),
         }
+
+    def _compliance_dict(self) -> dict:
+        """The compliance model's definition, with a compliance result (what its values mean)."""
+        from pincal.model.presets import COMPLIANCE_MODEL
+
+        return (
+            {"compliance_model": COMPLIANCE_MODEL} if any(p.kind.value == "compliance" for p in self.parameters) else {}
+        )
 
     def std_note(self, name: str) -> str:
         """Why parameter ``name`` has no standard deviation ('' when it has one)."""
@@ -293,6 +302,8 @@ class CalibrationResult:
             return "released: dependent group, no individual std"
         if name not in self.identifiability.identifiable:
             return "not identifiable: dependent group"
+        if name in self.rigid:
+            return "rigid: compliance 0, its lower bound"
         if name in self.at_bound:
             return "at a bound"
         groups = [g for g in self.identifiability.groups if g[0] in self.released and name in g]
@@ -310,6 +321,7 @@ class CalibrationResult:
                 "free": p.free,
                 "identifiable": p.name in ident.identifiable,
                 "at_bound": p.name in self.at_bound,
+                "rigid": p.name in self.rigid,
                 "kind": p.kind.value,
                 "owner": p.owner,
                 "lower": _finite(p.lower),

@@ -209,6 +209,7 @@ def _quiet_calibrations() -> Iterator[None]:
             "pincal.calibration.pipeline",
             "pincal.calibration.setup",
             "pincal.kinds.registration",
+            "pincal.model.presets",
         )
     ]
     quiet = _Quiet()

@@ -82,7 +82,8 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
         "--preset",
         default=None,
         help="paper (linkage default), auto (default elsewhere: chosen by cross-validation on the "
-        "identification poses), offsets, placements, registration or a .toml file",
+        "identification poses), offsets, placements, registration, compliance (placements plus each joint's sag "
+        "under gravity, 1 / stiffness) or a .toml file",
     )
     p.add_argument(
         "--base",

@@ -388,8 +388,8 @@ def compensate(
     status, notes = zip(*(_status(sols, k, o, bool(within[k]), deficit) for k, o in enumerate(outside)), strict=True)
     q = sols.q.reshape(len(labels), robot.nq)
     if len(sagging):
-        q = commands(model, sagging, q)
-        status, notes = _sag_limits(calibrated, q, status, notes)
+        q, settled = commands(model, sagging, q)
+        status, notes = _sag_limits(calibrated, q, settled, status, notes)
     filtered = None if configurations is not None else nominal.poses(q)
     comp = Compensation(
         mode="joints" if configurations is not None else "poses",
@@ -414,13 +414,16 @@ def compensate(
 
 
 def _sag_limits(
-    ik: InverseKinematics, q: np.ndarray, status: tuple[str, ...], notes: tuple[str, ...]
+    ik: InverseKinematics, q: np.ndarray, settled: np.ndarray, status: tuple[str, ...], notes: tuple[str, ...]
 ) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """Targets whose sag-corrected command leaves the joint limits are ``at_limit``, said in their note."""
+    """Targets whose sag-corrected command leaves the joint limits are ``at_limit``; unsettled ones ``not_reached``."""
     beyond = limits_batch(ik, q, outside=True)
     out_s, out_n = list(status), list(notes)
     for k, joints in enumerate(beyond):
-        if joints and out_s[k] == "ok":
+        if not settled[k]:
+            out_s[k] = "not_reached"
+            out_n[k] = "the command that makes up for the sag under gravity did not settle (compliances too large?)"
+        elif joints and out_s[k] == "ok":
             out_s[k] = "at_limit"
             out_n[k] = f"the command that makes up for the sag under gravity is outside the limits: {', '.join(joints)}"
     return tuple(out_s), tuple(out_n)

@@ -9,7 +9,9 @@ command ``q`` whose sag lands on them: the fixed point of
     q = s + C tau(q),
 
 which converges at once in practice: ``C dtau/dq`` is of the order of 1e-3 (a stiffness of
-1e3-1e4 N m/rad against gravity torques that change by tens of N m per radian).
+1e3-1e4 N m/rad against gravity torques that change by tens of N m per radian). Even at the
+bound (1e-2 rad/Nm on a UR5 the step shrinks by about 0.6) it settles within :data:`MAX_STEPS`;
+a configuration where it does not is reported, not returned as a command.
 """
 
 from __future__ import annotations
@@ -19,11 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from pincal.exceptions import PincalError
 from pincal.model.calibration_model import CalibrationModel
 
-#: Largest change of the command in the last fixed-point step [rad or m], and the steps allowed.
-TOLERANCE, MAX_STEPS = 1e-13, 50
+#: Largest change of a command in the last fixed-point step [rad or m], and the steps allowed.
+TOLERANCE, MAX_STEPS = 1e-11, 500
 
 
 @dataclass(frozen=True)
@@ -79,21 +80,21 @@ def sag(model: CalibrationModel, comp: Compliances, q: np.ndarray) -> np.ndarray
     return out
 
 
-def commands(model: CalibrationModel, comp: Compliances, positions: np.ndarray) -> np.ndarray:
+def commands(model: CalibrationModel, comp: Compliances, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The commands ``q`` whose sag lands on ``positions`` (module docstring), shape ``(n, nq)``.
 
-    Raises:
-        PincalError: The fixed point did not settle (a compliance far beyond a physical one).
+    Returns:
+        The commands and, per configuration, whether the fixed point settled (:data:`TOLERANCE`
+        within :data:`MAX_STEPS`); only the unsettled ones keep iterating.
     """
     s = np.atleast_2d(np.asarray(positions, dtype=float))
     q = s.copy()
+    busy = np.ones(len(q), dtype=bool)
     for _ in range(MAX_STEPS):
-        new = s + sag(model, comp, q)
-        step = float(np.abs(new - q).max()) if q.size else 0.0
-        q = new
-        if step <= TOLERANCE:
-            return q
-    raise PincalError(
-        f"the commands that make up for the joints' sag did not settle in {MAX_STEPS} steps (last change "
-        f"{step:.3g}); the compliances ({', '.join(comp.names)}) are beyond what a fixed point can undo"
-    )
+        if not busy.any():
+            break
+        new = s[busy] + sag(model, comp, q[busy])
+        settled = np.abs(new - q[busy]).max(axis=1) <= TOLERANCE
+        q[busy] = new
+        busy[np.flatnonzero(busy)[settled]] = False
+    return q, ~busy

@@ -12,6 +12,7 @@ The tool frame has 6 parameters for full pose data and 3 (a point) for position-
 
 from __future__ import annotations
 
+import logging
 import math
 import sys
 from collections.abc import Mapping
@@ -30,6 +31,8 @@ if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
+
+log = logging.getLogger(__name__)
 
 PRESETS = ("paper", "offsets", "placements", "registration", "compliance")
 
@@ -139,10 +142,13 @@ def compliance_parameters(robot: Robot) -> list[Parameter]:
     """
     on_chain = set(chain_joints(robot))
     loaded = _loaded_joints(robot)
+    followed = _mimicked(robot)
     out = []
     for j in robot.joint_names:
-        if j not in on_chain or j not in loaded:
-            continue  # (a joint whose gravity load never changes: its sag is a constant, the joint's zero)
+        if j not in on_chain or j not in loaded or j in followed:
+            # (a joint whose gravity load never changes: its sag is a constant, the joint's zero; a
+            # joint others mimic: its drive holds their torques too, which this model does not carry)
+            continue
         try:
             motion = _axis_motion(robot, j)
         except ParameterError:
@@ -162,6 +168,10 @@ def compliance_parameters(robot: Robot) -> list[Parameter]:
         )
     return out
 
+
+#: What a compliance value means, stored in a result JSON with compliances: results written before
+#: (another sign, either sign allowed) are refused rather than read the other way.
+COMPLIANCE_MODEL = "sag: the joint sits at q - compliance * gravity torque(q); compliance = 1 / stiffness >= 0"
 
 #: Configurations over which a joint's gravity load is checked to change (seeded draws in the limits).
 LOAD_SAMPLES = 64
@@ -189,11 +199,25 @@ def _loaded_joints(robot: Robot) -> set[str]:
     return out
 
 
+def _mimicked(robot: Robot) -> set[str]:
+    """The independent joints other joints mimic (their column of the expansion moves more than one coordinate)."""
+    E = np.asarray(robot.expansion_matrix)
+    return {j for k, j in enumerate(robot.joint_names) if np.count_nonzero(E[:, k]) > 1}
+
+
 def compliance_preset(robot: Robot, position_only: bool = False) -> ParameterSet:
     """The placements preset plus every chain joint's compliance under gravity."""
     params = list(placements_preset(robot, position_only).parameters)
     chain = len(params) - len(_base_parameters({}, math.inf, math.inf)) - len(_tool_parameters(robot, position_only))
-    params[chain:chain] = compliance_parameters(robot)
+    compliances = compliance_parameters(robot)
+    if not compliances:
+        log.warning(
+            "--preset compliance: no joint of %s has a gravity load that changes with the configuration (links "
+            "without mass in the URDF, vertical axes, or joints other joints mimic): no compliance to identify, "
+            "this is the placements preset",
+            robot.name,
+        )
+    params[chain:chain] = compliances
     return ParameterSet(tuple(params), name="compliance")
 
 

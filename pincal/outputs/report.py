@@ -166,8 +166,11 @@ def _identifiability_section(result: CalibrationResult) -> list[str]:
                 f"- released `{g[0]}` (fixing it made a partner hit a bound); dependent group: {members}, "
                 "solved by minimum-norm steps within the bounds"
             )
-    if result.at_bound:
-        lines.append(f"- ended at a bound (bound-limited estimates): {', '.join(f'`{n}`' for n in result.at_bound)}")
+    hits = [n for n in result.at_bound if n not in result.rigid]
+    if hits:
+        lines.append(f"- ended at a bound (bound-limited estimates): {', '.join(f'`{n}`' for n in hits)}")
+    if result.rigid:
+        lines.append(f"- rigid (a joint compliance of 0): {', '.join(f'`{n}`' for n in result.rigid)}")
     for a, b, c in result.uncertainty.high_pairs:
         lines.append(f"- high correlation `{a}` ~ `{b}`: {c:+.3f}")
     return lines
