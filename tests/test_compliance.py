@@ -368,3 +368,18 @@ def test_compensation_settles_at_the_compliance_bound(ur5):
     comp = compliances_of(model, values)
     q, settled = commands(model, comp, s)
     assert settled.all() and np.abs(q - sag(model, comp, q) - s).max() < 1e-10
+
+
+def test_the_viewer_scores_a_compliance_result_with_its_sag(ur5):
+    """The page's errors after are the calibrated model's, sag included (it showed the geometry's)."""
+    from pincal.calibration.identify import errors
+    from pincal.outputs.viewer import ViewerScene
+    from pincal.outputs.viewer_page import page_data
+
+    model, truth, _ = ur5
+    poses = simulate_pose_set(model, truth, sample_configurations(model, 40, np.random.default_rng(18)))
+    result = calibrate(model, poses, analysis=AnalysisOptions(tolerance=None))
+    scene = ViewerScene.from_model(model, result.nominal, result.values, {"id": poses})
+    after = np.array(page_data(scene)["sets"][0]["errors"]["after_mm"]) * 1e-3
+    assert np.allclose(after, errors(model, result.values, poses).translation, atol=1e-9)
+    assert any("sag under gravity" in n for n in scene.notes)

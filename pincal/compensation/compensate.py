@@ -366,9 +366,7 @@ def compensate(
     calib = _calibration(result)
     model = calib.model
     nominal = InverseKinematics(model, calib.nominal, max_iterations)
-    # the joints' sag under gravity (compliances) is made up for after the geometry's solve
-    sagging = compliances_of(model, calib.values)
-    calibrated = InverseKinematics(model, geometry_only(model, calib.values), max_iterations)
+    calibrated = InverseKinematics(model, geometry_only(model, calib.values), max_iterations)  # (sag: after)
     robot = model.robot
     R_t: np.ndarray | None
     if configurations is not None:
@@ -386,10 +384,7 @@ def compensate(
     deficit = "" if aim is None or robot.nq >= 6 else f"closest pose: {robot.nq} joints cannot set a 6-D pose"
     within = sols.within(*tol)
     status, notes = zip(*(_status(sols, k, o, bool(within[k]), deficit) for k, o in enumerate(outside)), strict=True)
-    q = sols.q.reshape(len(labels), robot.nq)
-    if len(sagging):
-        q, settled = commands(model, sagging, q)
-        status, notes = _sag_limits(calibrated, q, settled, status, notes)
+    q, status, notes = _with_sag(calib, calibrated, sols.q.reshape(len(labels), robot.nq), status, notes)
     filtered = None if configurations is not None else nominal.poses(q)
     comp = Compensation(
         mode="joints" if configurations is not None else "poses",
@@ -411,6 +406,17 @@ def compensate(
     )
     _log_failures(comp)
     return comp
+
+
+def _with_sag(
+    calib: Calibrated, ik: InverseKinematics, q: np.ndarray, status: tuple[str, ...], notes: tuple[str, ...]
+) -> tuple[np.ndarray, tuple[str, ...], tuple[str, ...]]:
+    """The commands whose sag under gravity lands on the geometry's solutions ``q`` (none: ``q``), and their status."""
+    sagging = compliances_of(calib.model, calib.values)
+    if not len(sagging):
+        return q, status, notes
+    q, settled = commands(calib.model, sagging, q)
+    return (q, *_sag_limits(ik, q, settled, status, notes))
 
 
 def _sag_limits(

@@ -25,11 +25,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pinocchio as pin
 
+from pincal.compensation.compliance import Compliances, compliances_of
 from pincal.exceptions import ConfigurationError, UsageError
 from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import CalibrationModel
@@ -116,6 +117,9 @@ class ViewerScene:
         notes: Further lines under the title.
         view: Placement of the base frame in the page [m], 4x4 (e.g. :func:`linkage_view`).
         glyphs: Measurements other than poses.
+        sag: Per set, the calibrated joints' sag under gravity in the twin's coordinates
+            (``-compliance * gravity torque``; :meth:`calibrated_configurations`), for a
+            calibration with joint compliances; empty without.
     """
 
     robot: Robot
@@ -128,6 +132,7 @@ class ViewerScene:
     notes: tuple[str, ...] = ()
     view: np.ndarray | None = None
     glyphs: tuple[Glyph, ...] = field(default=())
+    sag: Mapping[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         twin = self.robot.twin
@@ -176,7 +181,7 @@ class ViewerScene:
             sets = {"configurations": q}
         options.setdefault("title", f"{robot.name} · preset {model.parameters.name}")
         options.setdefault("view", linkage_view() if robot.name == "linkage" else None)
-        return cls(
+        scene = cls(
             robot=robot,
             nominal=model.apply(np.asarray(nominal, dtype=float)),
             calibrated=model.apply(np.asarray(values, dtype=float)),
@@ -185,6 +190,20 @@ class ViewerScene:
             sets=tuple(ViewerSet.of(n, p) for n, p in sets.items()),
             **options,
         )
+        comp = compliances_of(model, np.asarray(values, dtype=float))
+        if not len(comp):
+            return scene
+        sag = {s.name: _twin_sag(robot, comp, scene.twin_configurations(s.name)) for s in scene.sets}
+        note = (
+            f"errors after include the joints' sag under gravity ({len(comp)} compliances); the robot is drawn with "
+            "the calibrated geometry at the commanded joints"
+        )
+        return replace(scene, sag=sag, notes=(*scene.notes, note))
+
+    def calibrated_configurations(self, name: str) -> np.ndarray:
+        """Where the calibrated model's joints sit for set ``name`` (the twin's, with :attr:`sag`)."""
+        q = self.twin_configurations(name)
+        return q + self.sag[name] if name in self.sag else q
 
     def _expand(self, s: ViewerSet) -> np.ndarray:
         robot = self.robot
@@ -233,6 +252,17 @@ class ViewerScene:
         """Pose of the nominal ghost's base in scene coordinates: ``T_base_ref,cal T_base_ref,nom^-1``."""
         nominal = self.T_base_ref if self.T_base_ref_nominal is None else self.T_base_ref_nominal
         return self.T_base_ref * nominal.inverse()
+
+
+def _twin_sag(robot: Robot, comp: Compliances, q_twin: np.ndarray) -> np.ndarray:
+    """``-c tau`` of each compliant joint at each twin configuration, in the twin's coordinates."""
+    data = robot.twin.createData()
+    idx_q = np.array([robot.twin.joints[robot.twin_joint_id(robot.joint_names[j])].idx_q for j in comp.joints])
+    out = np.zeros_like(q_twin)
+    for k, x in enumerate(q_twin):
+        tau = np.asarray(pin.computeGeneralizedGravity(robot.twin, data, x))
+        out[k, idx_q] = -comp.gains * tau[comp.velocity]
+    return out
 
 
 def exaggerate(M_cal: pin.SE3, M_nom: pin.SE3, k: float) -> pin.SE3:

@@ -263,7 +263,8 @@ def _set_data(scene: ViewerScene, s, motions, tool: int, ghost1) -> tuple[dict, 
     robot = scene.robot
     B = scene.T_base_ref
     q_twin = scene.twin_configurations(s.name)
-    pred = np.array([frame_poses(scene.calibrated, pin.SE3.Identity(), x, [tool])[0] for x in q_twin])
+    q_cal = scene.calibrated_configurations(s.name)  # (with the joints' sag, for a compliance result)
+    pred = np.array([frame_poses(scene.calibrated, pin.SE3.Identity(), x, [tool])[0] for x in q_cal])
     pred_nom = np.array([frame_poses(ghost1[0], ghost1[1], x, [tool])[0] for x in q_twin])
     names = robot.joint_names if s.joint_names is None else s.joint_names
     prismatic = [robot.model.joints[robot.model.getJointId(n)].shortname().startswith("JointModelP") for n in names]
