@@ -489,3 +489,47 @@ def test_batched_log3_and_jlog3_are_exact():
     for k in range(len(R)):
         assert_close(w[k], pin.log3(R[k]), atol=1e-12)
         assert_close(J[k], np.linalg.inv(pin.Jexp3(pin.log3(R[k]))), atol=1e-12 * max(1.0, np.abs(J[k]).max()))
+
+
+@pytest.mark.parametrize("n", [4, 6, 7])
+def test_batched_bounded_steps_are_the_solvers_to_the_bit(n):
+    """bounded_steps gives every target the solver's ``_bounded_step``, bit for bit, active sets and crossings included.
+
+    Targets on and near the box, steps that cross one bound then another (several passes), mixed
+    in one batch so that the passes group targets with different free sets.
+    """
+    from pincal.compensation.batch import bounded_steps
+    from pincal.estimation.solvers import _bounded_step
+
+    rng = np.random.default_rng(11 + n)
+    k = 400
+    M = rng.normal(size=(k, n + 2, n))
+    A = np.transpose(M, (0, 2, 1)) @ M
+    g = rng.normal(scale=3.0, size=(k, n))
+    mu = 10.0 ** rng.uniform(-6, 1, size=k)
+    lo, hi = -np.ones(n), np.ones(n)
+    z = rng.uniform(-1.0, 1.0, size=(k, n))
+    z[rng.random((k, n)) < 0.2] = 1.0
+    z[rng.random((k, n)) < 0.2] = -1.0
+    active = ((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0))
+    v = bounded_steps(A, g, mu, z, lo, hi, active)
+    ref = np.array([_bounded_step(A[i], g[i], float(mu[i]), z[i], lo, hi, active[i]) for i in range(k)])
+    crossing = (z + np.linalg.solve(A + mu[:, None, None] * np.eye(n), -g[:, :, None])[:, :, 0] > hi).any(axis=1)
+    assert crossing.sum() > 50 and active.any(axis=1).sum() > 50  # the test exercises the passes
+    assert np.array_equal(v, ref)
+
+
+def test_frame_jacobian_updates_the_frame_placement(scenarios):
+    """The batch reads ``data.oMf`` after ``computeFrameJacobian`` alone: the placement updateFramePlacement gives."""
+    import pinocchio as pin
+
+    for s in scenarios.values():
+        ik = InverseKinematics(s.model, s.result.values)
+        model, fid = ik._model, ik._fid
+        d1, d2 = model.createData(), model.createData()
+        E, c = ik._E, ik._c
+        for q in s.model.robot.random_configuration(np.random.default_rng(2), 0.0, size=20):
+            x = E @ q + c
+            pin.computeFrameJacobian(model, d1, x, fid, pin.LOCAL_WORLD_ALIGNED)
+            pin.forwardKinematics(model, d2, x)
+            assert np.array_equal(d1.oMf[fid].homogeneous, pin.updateFramePlacement(model, d2, fid).homogeneous)

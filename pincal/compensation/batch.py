@@ -6,9 +6,11 @@ of Python per target, 42 s for 100,000. :func:`solve_batch` runs the same algori
 target at once: each target keeps its own state (start clipped into the limits, damping ``mu``
 and its growth ``nu``, the active set on the limits, the four stopping tests, the iteration cap),
 and one step of every target still running is one numpy operation over the batch (the damped
-``n x n`` systems by one batched LAPACK solve). Only the kinematics stay per configuration:
-Pinocchio's ``computeFrameJacobian`` (world-aligned, turned into the local frame for the batch) and
-``updateFramePlacement`` in a plain loop (the frame pose to the bit of the one-target solver's). The residual and
+``n x n`` systems by one batched LAPACK solve, and the active-set passes of the targets a bound
+stops by one batched solve per set of free joints: :func:`bounded_steps`). Only the kinematics stay per configuration:
+Pinocchio's ``computeFrameJacobian`` (world-aligned, turned into the local frame for the batch),
+which also updates the frame's placement ``oMf``, in a plain loop (the frame pose to the bit of the
+one-target solver's). The residual and
 its Jacobian are those of :meth:`InverseKinematics.residual` (``docs/compensation.md``)::
 
     r = [p_t - p; L log3(R^T R_t)],   D = [-R J_v; -L Jlog3(R_e) R_e^T J_w]
@@ -29,7 +31,6 @@ import pinocchio as pin
 
 from pincal.compensation.inverse_kinematics import MIN_DAMPING, SINGULAR, InverseKinematics
 from pincal.estimation.solvers import FTOL_ROUNDING
-from pincal.estimation.solvers import _bounded_step as bounded_step  # the solver's own active-set step
 
 #: ``levenberg_marquardt``'s initial damping relative to ``max diag(D^T D)`` and its default tolerances.
 _TAU, _GTOL, _XTOL, _FTOL = 1e-9, 1e-12, 1e-12, 1e-10
@@ -121,25 +122,28 @@ class _Kinematics:
         self._model, self._data, self._fid = ik._model, ik._model.createData(), ik._fid
         self._T_ref_base = ik._T_ref_base
         self._R_ref_base = np.array(ik._T_ref_base.rotation)
+        E, c = ik._E, ik._c
+        self._plain = E.shape[0] == E.shape[1] and np.array_equal(E, np.eye(len(E))) and not np.any(c)
 
     def __call__(self, idx: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(r, D)`` of the targets ``idx`` at configurations ``q`` (one row each)."""
         ik, model, data, fid = self.ik, self._model, self._data, self._fid
         E, c = ik._E, ik._c
-        q_twin = q @ E.T + c
+        plain = self._plain  # no mimic joint: q_twin = q and J = J_twin (a product by I adds only zeros)
+        q_twin = q if plain else q @ E.T + c
         m = len(idx)
         H = np.empty((m, 4, 4))
         Jt = np.empty((m, 6, model.nv))
-        frame_jacobian, placement, aligned = pin.computeFrameJacobian, pin.updateFramePlacement, pin.LOCAL_WORLD_ALIGNED
+        frame_jacobian, aligned, oMf = pin.computeFrameJacobian, pin.LOCAL_WORLD_ALIGNED, data.oMf
         T_ref_base = self._T_ref_base
         for k, x in enumerate(q_twin):  # Pinocchio's passes are per configuration (and its SE3 product)
-            Jt[k] = frame_jacobian(model, data, x, fid, aligned)
-            H[k] = (T_ref_base * placement(model, data, fid)).homogeneous
+            Jt[k] = frame_jacobian(model, data, x, fid, aligned)  # which also updates the frame's oMf
+            H[k] = (T_ref_base * oMf[fid]).homogeneous
         R, p = H[:, :3, :3], H[:, :3, 3]
         # LOCAL = R_base_ee^T LOCAL_WORLD_ALIGNED, with R_base_ee = R_ref_base^-1 R_ref_ee
         Rt = np.transpose(R, (0, 2, 1)) @ self._R_ref_base
         Jt = np.concatenate([Rt @ Jt[:, :3], Rt @ Jt[:, 3:]], axis=1)
-        J = Jt @ E
+        J = Jt if plain else Jt @ E
         r_p = self.position[idx] - p
         Dv = -R @ J[:, :3]
         if self.rotation is None:
@@ -277,10 +281,55 @@ def _trial_steps(
         return z + v
     active = ((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0))
     t = z + v
-    hard = active.any(axis=1) | ((t < lo) | (t > hi)).any(axis=1)
-    for k in np.flatnonzero(hard):  # a bound in the way: the solver's own active-set iteration
-        v[k] = bounded_step(A[k], g[k], float(mu[k]), z[k], lo, hi, active[k])
+    hard = np.flatnonzero(active.any(axis=1) | ((t < lo) | (t > hi)).any(axis=1))
+    if hard.size:  # a bound in the way: the solver's own active-set iteration, for all of them at once
+        v[hard] = bounded_steps(A[hard], g[hard], mu[hard], z[hard], lo, hi, active[hard])
     return np.clip(z + v, lo, hi)
+
+
+def bounded_steps(
+    A: np.ndarray, g: np.ndarray, mu: np.ndarray, z: np.ndarray, lo: np.ndarray, hi: np.ndarray, active: np.ndarray
+) -> np.ndarray:
+    """The solver's ``_bounded_step`` of each target (rows of ``g``, ``z``, ``active``; ``A`` ``(k, n, n)``).
+
+    The same active-set passes, in lockstep: in each pass the targets still crossing a bound are
+    grouped by their set of free variables, and each group's reduced systems ``A_ff + mu I`` go to
+    one batched LAPACK solve (the same ``gesv`` per system as the one-target routine, and the same
+    products for the held moves: the steps are the routine's to the bit, ``tests/test_compensate.py``).
+    """
+    k, n = z.shape
+    v = np.zeros((k, n))
+    held = active.copy()
+    live = np.arange(k)
+    weights = 1 << np.arange(n)
+    for sweep in range(n + 1):
+        live = live[~held[live].all(axis=1)]
+        if not live.size:
+            break
+        keys = (~held[live]).astype(np.int64) @ weights
+        for key in np.unique(keys):
+            idx = live[keys == key]
+            free = (key & weights) != 0
+            fi, hd = np.flatnonzero(free), np.flatnonzero(~free)
+            Ai = A[idx]
+            B, x = Ai[:, fi[:, None], hd], v[idx][:, hd]
+            if sweep:  # held moves: the routine's matrix-vector product, target by target, on fresh copies
+                # (BLAS rounds a product of views at other alignments differently in the last bit)
+                moves = np.stack([B[j].copy() @ x[j].copy() for j in range(idx.size)])
+            else:  # only the active variables are held, at zero moves
+                moves = np.zeros((idx.size, fi.size))
+            rhs = -g[idx][:, fi] - moves
+            Af = Ai[:, fi[:, None], fi] + mu[idx, None, None] * np.eye(fi.size)
+            v[idx[:, None], fi] = np.linalg.solve(Af, rhs[:, :, None])[:, :, 0]
+        t = z[live] + v[live]
+        cross = ~held[live] & ((t < lo) | (t > hi))
+        moving = cross.any(axis=1)
+        rows, cols = np.nonzero(cross)
+        tr = t[rows, cols]
+        v[live[rows], cols] = np.where(tr < lo[cols], lo[cols], hi[cols]) - z[live[rows], cols]
+        held[live[rows], cols] = True
+        live = live[moving]
+    return v
 
 
 def limits_batch(ik: InverseKinematics, q: np.ndarray, outside: bool = False) -> tuple[tuple[str, ...], ...]:
