@@ -151,3 +151,31 @@ def test_drawn_configurations_are_those_of_the_one_by_one_checks(ur5):
                 if len(expected) == 50:
                     break
     assert np.array_equal(drawn, np.array(expected))
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_floor_bounds_give_the_verdicts_of_every_support_point(name, ur5, panda):
+    """The screen's box and extreme-point bounds settle a floor pair only where the lowest support point agrees.
+
+    The verdict of every support point (1 below, -1 above, 0 within the margin) on configurations
+    spread over the joint limits and on ones whose lowest point sits on the floor (z shifted).
+    """
+    from pincal.model.collision_screen import AMBIGUOUS
+
+    robot = ur5 if name == "ur5" else panda
+    checker = CollisionChecker(robot, floor=0.0)
+    checker.valid(robot.neutral()[None])
+    screen = checker._screen
+    q = robot.expand_many(robot.random_configuration(np.random.default_rng(4), 0.0, size=3000))
+    H = screen._poses(q)
+    settled = 0
+    for body, points in screen.support.items():
+        down, z = H[:, body, 2, :3], H[:, body, 2, 3]
+        low = (points @ down.T).min(axis=0) + z
+        for shift in (0.0, -low):  # as drawn, and each configuration's lowest point put on the floor
+            gap = low + shift - screen.floor_height
+            full = np.where(gap > AMBIGUOUS, -1, np.where(gap < -AMBIGUOUS, 1, 0))
+            verdict = screen._floor_verdict(body, down, z + shift)
+            assert np.array_equal(verdict, full)
+            settled += int((verdict != 0).sum())
+    assert settled > 3000

@@ -9,7 +9,8 @@ of it in the mesh-against-floor pairs (coal tests every triangle against the hal
 
 1. *Floor, exactly.* A mesh touches the floor half-space ``z <= floor`` when its lowest triangle
    vertex does: the heights of its triangles' vertices for every configuration, one matrix
-   product per geometry. Boxes and
+   product per geometry, for the configurations that the box of those vertices (its lowest
+   corner above the floor) and a few extreme vertices (one below it) do not settle. Boxes and
    spheres have closed forms. A lowest point within :data:`AMBIGUOUS` of the floor is left to coal.
 2. *Pairs far apart.* Two geometries whose bounding spheres (coal's local AABB: centre and
    radius, placed by Pinocchio) are more than :data:`AMBIGUOUS` apart cannot collide.
@@ -48,6 +49,14 @@ def _support_points(geometry: object) -> np.ndarray | None:
     return None
 
 
+def _height_bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The box of ``points`` (centre, half extents, in their frame) and their extreme points along 26 directions."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    grid = np.array([[a, b, c] for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)])
+    extreme = np.unique(np.argmin(points @ grid.T, axis=0))
+    return 0.5 * (lo + hi), 0.5 * (hi - lo), points[extreme]
+
+
 class CollisionScreen:
     """The batch form of a :class:`pincal.model.configurations.CollisionChecker` (see the module docstring).
 
@@ -76,6 +85,7 @@ class CollisionScreen:
         self.usable = bool(active.all() and not disabled.any() and not margins.any())
         self.centres, self.radii = np.zeros((len(objects), 3)), np.full(len(objects), np.inf)
         self.support: dict[int, np.ndarray] = {}
+        self.bounds: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.floor_height = 0.0
         for k, o in enumerate(objects):
             if k == floor:
@@ -89,6 +99,7 @@ class CollisionScreen:
             points = _support_points(o.geometry)
             if points is not None:
                 self.support[k] = points
+                self.bounds[k] = _height_bounds(points)
         parents = [o.parentJoint for o in objects]
         self._joints = sorted(set(parents))
         self._parent_slot = np.array([self._joints.index(j) for j in parents], dtype=int)
@@ -110,6 +121,28 @@ class CollisionScreen:
                 H[i, k] = oMi[j].homogeneous
         return H[:, self._parent_slot] @ self._local
 
+    def _floor_verdict(self, body: int, down: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Step 1 for one geometry: 1 below the floor, -1 above it, 0 within :data:`AMBIGUOUS` (coal decides).
+
+        ``down`` (rows: the world z axis in the geometry's frame) and ``z`` (its origin's height)
+        give each support point's height ``P @ down + z``. Two cheap bounds settle most
+        configurations first: the lowest corner of the points' box is no higher than the lowest
+        point (above the floor: -1), and a few extreme points are no lower (one below it: 1);
+        the lowest point of every support point decides the rest, as before.
+        """
+        centre, half, extreme = self.bounds[body]
+        floor = self.floor_height
+        verdict = np.zeros(len(z), dtype=np.int8)
+        lower = down @ centre - np.abs(down) @ half + z - floor  # the box's lowest corner
+        upper = (extreme @ down.T).min(axis=0) + z - floor  # the lowest of a few support points
+        verdict[lower > 2 * AMBIGUOUS] = -1
+        verdict[upper < -2 * AMBIGUOUS] = 1
+        rest = np.flatnonzero((lower <= 2 * AMBIGUOUS) & (upper >= -2 * AMBIGUOUS))
+        if rest.size:
+            gap = (self.support[body] @ down[rest].T).min(axis=0) + z[rest] - floor
+            verdict[rest] = np.where(gap > AMBIGUOUS, -1, np.where(gap < -AMBIGUOUS, 1, 0))
+        return verdict
+
     def valid(self, q: np.ndarray) -> np.ndarray:
         """Which configurations of ``q`` (shape ``(n, nq)``) collide with nothing."""
         q = np.atleast_2d(np.asarray(q, dtype=float))
@@ -124,9 +157,7 @@ class CollisionScreen:
             if self.floor in (a, b):
                 body = b if a == self.floor else a
                 if body in self.support:
-                    low = (self.support[body] @ H[:, body, 2, :3].T).min(axis=0) + H[:, body, 2, 3]
-                    gap = low - self.floor_height
-                    verdict[:, j] = np.where(gap > AMBIGUOUS, -1, np.where(gap < -AMBIGUOUS, 1, 0))
+                    verdict[:, j] = self._floor_verdict(body, H[:, body, 2, :3], H[:, body, 2, 3])
                 continue
             ca = np.einsum("nij,j->ni", H[:, a, :3, :3], self.centres[a]) + H[:, a, :3, 3]
             cb = np.einsum("nij,j->ni", H[:, b, :3, :3], self.centres[b]) + H[:, b, :3, 3]
