@@ -283,3 +283,48 @@ def test_exclude_kept_in_chunks_drops_exactly_the_kept():
     left = exclude_kept(ConfigurationSet.of(names, q), ConfigurationSet.of(names, q[kept] + 1e-12))
     assert len(left) == 2000
     assert_close(left.q, np.delete(q, np.sort(kept), axis=0), atol=0.0)
+
+
+def _d_states(space, rng, count):
+    """Search states: a set of 12 to 20 candidates (with the ridge), one of its slots and the pool left."""
+    ridge = dz.search_ridge(space) * np.eye(space.p)
+    n = len(space.candidates)
+    for _ in range(count):
+        chosen = rng.choice(n, size=int(rng.integers(12, 21)), replace=False)
+        allowed = np.ones(n, dtype=bool)
+        allowed[chosen] = False
+        yield space.information(chosen) + ridge, int(chosen[int(rng.integers(len(chosen)))]), np.flatnonzero(allowed)
+
+
+@pytest.mark.parametrize("which", ["linkage paper", "ur5 placements"])
+def test_exchange_bounds_pick_the_candidate_of_the_exact_gains(linkage_space, ur5_space, which):
+    """The exchange's downdate bounds and the lazy greedy choose what the exact D gains of the whole pool choose."""
+    from pincal.design.search import _best, _Downdates, _lazy_d
+
+    space = linkage_space if which == "linkage paper" else ur5_space
+    down = _Downdates(space)
+    rng = np.random.default_rng(9)
+    for M, j, pool in _d_states(space, rng, 25):
+        W = M - space.jacobians[j].T @ space.jacobians[j]
+        assert down.best(M, W, j, pool) == _best("D", W, pool, space)[0]
+        # lazy greedy: the gains at a smaller M bound those at M
+        smaller = W
+        previous = dz.gains("D", smaller, space.jacobians, space) - np.linalg.slogdet(smaller)[1]
+        assert _lazy_d(M, pool, space, previous.copy()) == _best("D", M, pool, space)[0]
+
+
+def test_relaxation_on_packed_information_is_the_direct_one(ur5_space):
+    """The relaxation's packed M(w) and d_i equal the products with the candidates' Jacobians."""
+    from pincal.design.search import _pack, _unpack, packed_information
+
+    s = ur5_space
+    A = packed_information(s)
+    w = np.random.default_rng(1).random(len(s.candidates))
+    J = s.jacobians
+    Jw = (J * np.sqrt(w)[:, None, None]).reshape(-1, s.p)
+    M = Jw.T @ Jw
+    assert_close(_unpack(w @ A, s.p), M, rtol=1e-12, atol=1e-12 * np.abs(M).max())
+    Minv = np.linalg.inv(M)
+    flat = J.reshape(-1, s.p)
+    d = ((flat @ Minv) * flat).sum(axis=1).reshape(len(w), -1).sum(axis=1)
+    assert_close(A @ _pack(Minv), d, rtol=1e-9)

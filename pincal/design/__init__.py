@@ -33,10 +33,14 @@ Search (:func:`select`):
    turn, the candidate that most improves the criterion when it replaces it; a swap is kept
    only if it improves the criterion, so the criterion never decreases; passes repeat until
    one changes nothing. ``E`` and ``G`` are evaluated exactly only on the :data:`SCREEN`
-   candidates with the best D (resp. I) gain.
+   candidates with the best D (resp. I) gain. For ``D`` the greedy steps and the exchange's
+   take the exact gains only of the candidates that a bound cannot rule out (the last step's
+   gains in the greedy, a Woodbury downdate in the exchange: ``pincal.design.search``): the
+   same choices as the exact gains of every candidate.
 3. for ``D`` without kept configurations, the convex relaxation (approximate design weights
    ``w``, ``sum w = 1``) by the multiplicative algorithm (Titterington 1976; Silvey,
-   Titterington and Torsney 1978): ``w_i <- w_i d_i / p``, ``d_i = tr(J_i M(w)^-1 J_i^T)``.
+   Titterington and Torsney 1978): ``w_i <- w_i d_i / p``, ``d_i = tr(J_i M(w)^-1 J_i^T)``
+   (``M(w)`` and every ``d_i`` from the candidates' packed ``J_i^T J_i``: one pass each).
    By the Kiefer-Wolfowitz equivalence theorem ``max_i d_i >= p``, with equality at the optimum,
    and ``log det M* <= log det M(w) + p log(max_i d_i / p)`` (Atwood 1969). ``K`` configurations
    have ``log det M(S) <= p log K + log det M*``: a lower bound on the D-efficiency of the

@@ -15,6 +15,105 @@ from pincal.io.progress import track
 SCREEN = 48
 
 
+def packed_information(space: DesignSpace) -> np.ndarray:
+    """Each candidate's information ``J_i^T J_i``, its upper triangle packed: shape ``(n, p (p + 1) / 2)``.
+
+    Off-diagonal entries count twice, so that ``A @ pack(X)`` is ``<J_i^T J_i, X>`` (Frobenius)
+    for a symmetric ``X`` (:func:`_pack`); computed once per design space (cached).
+    """
+    A = space._cache.get("packed")
+    if A is None:
+        J, p = space.jacobians, space.p
+        iu = np.triu_indices(p)
+        twice = np.where(iu[0] == iu[1], 1.0, 2.0)
+        A = np.empty((J.shape[0], iu[0].size))
+        for s in range(0, J.shape[0], 2048):
+            Js = J[s : s + 2048]
+            A[s : s + 2048] = np.einsum("nrp,nrq->npq", Js, Js)[:, iu[0], iu[1]] * twice
+        space._cache["packed"] = A
+    return A
+
+
+def _pack(X: np.ndarray) -> np.ndarray:
+    """The upper triangle of a symmetric ``X``, in :func:`packed_information`'s order."""
+    return X[np.triu_indices(X.shape[0])]
+
+
+def _unpack(x: np.ndarray, p: int) -> np.ndarray:
+    """The symmetric ``p x p`` matrix whose upper triangle, off-diagonals doubled, is ``x``."""
+    iu = np.triu_indices(p)
+    X = np.zeros((p, p))
+    X[iu] = x
+    return 0.5 * (X + X.T)
+
+
+#: Condition number of ``S = I - J_j M^-1 J_j^T`` above which an exchange step takes every exact gain.
+WELL_CONDITIONED = 1e6
+#: Candidates whose exact D gain is computed first in an exchange step (the best by the bound).
+FIRST = 64
+
+
+def _largest(x: np.ndarray, k: int) -> np.ndarray:
+    """Indices of (up to) the ``k`` largest entries of ``x``, in no particular order."""
+    return np.arange(x.size) if x.size <= k else np.argpartition(-x, k)[:k]
+
+
+class _Downdates:
+    """The exchange's D steps: the best candidate to add to ``W = M - J_j^T J_j`` without every exact gain.
+
+    For the current set's ``M`` (changed only by an accepted swap) every candidate's
+    ``log det C_i``, ``C_i = I + J_i M^-1 J_i^T``, is computed once. Taking slot ``j`` out gives
+    (Woodbury, ``X_i = J_i M^-1 J_j^T``, ``S = I - J_j M^-1 J_j^T``)
+    ``J_i W^-1 J_i^T = (C_i - I) + X_i S^-1 X_i^T``, so (``log(1 + x) <= x``, ``C_i^-1 <= I``)::
+
+        log det(I + J_i W^-1 J_i^T) <= log det C_i + tr(C_i^-1 X_i S^-1 X_i^T) <= log det C_i + tr(X_i S^-1 X_i^T)
+
+    one product ``J M^-1 J_j^T`` per step instead of one ``J W^-1`` per candidate. The exact gains
+    (:func:`gains`) of the :data:`FIRST` candidates with the largest bounds give a value that the
+    best reaches; every candidate whose bound reaches it gets its exact gain, and the first best
+    in pool order is the one the exact gains of the whole pool choose.
+    """
+
+    def __init__(self, space: DesignSpace):
+        self.space = space
+        self.M: np.ndarray | None = None
+
+    def _refresh(self, M: np.ndarray) -> None:
+        inv = inverse(M)
+        assert inv is not None
+        J = self.space.jacobians
+        n, r, p = J.shape
+        Y = (J.reshape(-1, p) @ inv[0]).reshape(n, r, p)
+        C = Y @ J.transpose(0, 2, 1) + np.eye(r)
+        self.M, self.Minv = M.copy(), inv[0]
+        self.logdet = np.linalg.slogdet(C)[1]
+
+    def best(self, M: np.ndarray, W: np.ndarray, j: int, pool: np.ndarray) -> int:
+        """The candidate of ``pool`` (ascending) that :func:`_best` picks for ``W``, slot ``j`` taken out of ``M``."""
+        if self.M is None or not np.array_equal(M, self.M):
+            self._refresh(M)
+        space = self.space
+        J, p, r = space.jacobians, space.p, space.rows
+        V = self.Minv @ J[j].T
+        S = np.eye(r) - J[j] @ V
+        if np.linalg.cond(S) > WELL_CONDITIONED:  # slot j alone informs a direction: W near singular
+            return _best("D", W, pool, space)[0]
+        X = (J.reshape(-1, p) @ V).reshape(-1, r, r)
+        XS = (X.reshape(-1, r) @ np.linalg.inv(S)).reshape(X.shape)  # X_i S^-1 (S symmetric)
+        extra = (X * XS).sum(axis=(1, 2))
+        logdet_w = inverse(W)
+        if logdet_w is None:
+            return _best("D", W, pool, space)[0]
+        upper = (logdet_w[1] + self.logdet + (1.0 + 1e-6) * np.maximum(extra, 0.0))[pool]  # rounding slack
+        first = np.sort(pool[_largest(upper, FIRST)])
+        reach = float(gains("D", W, J[first], space).max())
+        keep = pool[upper >= reach - 1e-8 * (1.0 + abs(reach))]
+        if not keep.size:  # rounding beat the bound: every exact gain then
+            return _best("D", W, pool, space)[0]
+        vals = gains("D", W, J[keep], space)
+        return int(keep[int(np.argmax(vals))])
+
+
 def _best(name: str, M: np.ndarray, pool: np.ndarray, space: DesignSpace) -> tuple[int, float]:
     """Best candidate of ``pool`` to add to ``M`` and the criterion it gives."""
     J = space.jacobians[pool]
@@ -29,13 +128,46 @@ def _best(name: str, M: np.ndarray, pool: np.ndarray, space: DesignSpace) -> tup
     return int(pool[b]), float(vals[b])
 
 
+def _lazy_d(M: np.ndarray, pool: np.ndarray, space: DesignSpace, previous: np.ndarray) -> int:
+    """:func:`_best` for D when ``M`` only grew since the gains ``previous`` (``log det C_i``, all candidates).
+
+    A larger ``M`` lowers every ``log det(I + J_i M^-1 J_i^T)``: the previous values bound the new
+    ones (lazy greedy). The exact gains of the :data:`FIRST` largest bounds give a value the best
+    reaches; the candidates whose bound reaches it get their exact gains (as over the whole pool).
+    The new exact values replace the bounds in ``previous``.
+    """
+    logdet = inverse(M)
+    assert logdet is not None
+    J = space.jacobians
+    upper = previous[pool]
+    first = np.sort(pool[_largest(upper, FIRST)])
+    exact = gains("D", M, J[first], space) - logdet[1]
+    previous[first] = exact
+    reach = float(exact.max())
+    keep = pool[upper >= reach - 1e-8 * (1.0 + abs(reach))]
+    if not keep.size:  # rounding beat the bound: every exact gain then
+        keep = pool
+    vals = gains("D", M, J[keep], space)
+    previous[keep] = vals - logdet[1]
+    return int(keep[int(np.argmax(vals))])
+
+
 def _greedy(name: str, space: DesignSpace, k: int, ridge: np.ndarray, allowed: np.ndarray) -> list[int]:
     chosen: list[int] = []
     M = space.base + ridge
+    previous: np.ndarray | None = None  # D gains at the last M (bounds at the next: lazy greedy)
     for _ in track(range(k), f"design: greedy choice ({name})", unit="configuration"):
         pool = np.flatnonzero(allowed)
         full = np.linalg.matrix_rank(M - ridge) >= space.p if chosen or space.kept else False
-        i, _ = _best(name if full else "D", M, pool, space)
+        if name == "D" and previous is not None:
+            i = _lazy_d(M, pool, space, previous)
+        elif name == "D":
+            inv = inverse(M)
+            assert inv is not None
+            previous = gains("D", M, space.jacobians, space) - inv[1]
+            i = int(pool[int(np.argmax(previous[pool]))])
+        else:
+            i, _ = _best(name if full else "D", M, pool, space)
         chosen.append(i)
         allowed[i] = False
         M = M + space.jacobians[i].T @ space.jacobians[i]
@@ -50,6 +182,7 @@ def _exchange(
     M = space.information(chosen) + ridge
     value = objective(name, M, space)
     history = [value]
+    downdates = _Downdates(space) if name == "D" else None
     for npass in range(max_passes):
         swapped = False
         for slot in track(range(len(chosen)), f"design: exchange pass {npass + 1} ({name})", unit="slot"):
@@ -58,7 +191,10 @@ def _exchange(
             pool = np.flatnonzero(allowed)
             if not pool.size:
                 return chosen, history
-            i, _ = _best(name, without, pool, space)
+            if downdates is not None:
+                i = downdates.best(M, without, j, pool)
+            else:
+                i, _ = _best(name, without, pool, space)
             M_new = space.information([*chosen[:slot], i, *chosen[slot + 1 :]]) + ridge
             new = objective(name, M_new, space)
             if new > value + 1e-10 * (1.0 + abs(value)):
@@ -78,18 +214,17 @@ def relaxation(space: DesignSpace, iterations: int = 300, tol: float = 1e-3) -> 
     ``max d_i / p < 1 + tol``. Returns ``(w, log det M(w) + p log(max d / p))``: no design with
     total weight 1 has a larger ``log det``.
     """
-    J, p = space.jacobians, space.p
-    w = np.full(J.shape[0], 1.0 / J.shape[0])
+    p = space.p
+    A = packed_information(space)  # M(w) = sum_i w_i J_i^T J_i and d_i = <J_i^T J_i, M^-1>: one pass each
+    w = np.full(A.shape[0], 1.0 / A.shape[0])
     bound = float("inf")
-    flat = J.reshape(-1, p)
     # the bar's total is the cap: the algorithm usually converges earlier and the bar just ends
     for _ in track(range(iterations), "design: relaxation (D-optimal weights)", unit="iteration"):
-        Jw = (J * np.sqrt(w)[:, None, None]).reshape(-1, p)
-        inv = inverse(Jw.T @ Jw)
+        inv = inverse(_unpack(w @ A, p))
         if inv is None:
             raise UsageError("the candidates do not identify the parameters")
         Minv, logdet = inv
-        d = ((flat @ Minv) * flat).sum(axis=1).reshape(J.shape[0], -1).sum(axis=1)
+        d = A @ _pack(Minv)
         bound = min(bound, logdet + p * float(np.log(d.max() / p)))
         if d.max() / p < 1.0 + tol:
             break
