@@ -531,6 +531,7 @@ def calibrate(
     analysis: AnalysisOptions | None = None,
     priors: PriorOptions | None = None,
     workspace: WorkspaceOptions | None = None,
+    excitation_notes: bool = True,
 ) -> CalibrationResult:
     """Identify the free parameters of ``model`` from ``poses`` (or several measurement blocks).
 
@@ -550,6 +551,9 @@ def calibrate(
         workspace: When given, after the least-squares fit, shrink the directions the poses
             barely excite by the empirical-Bayes workspace prior (:mod:`pincal.calibration.workspace_prior`)
             and solve again; the reported standard deviations are then posterior ones.
+        excitation_notes: False: with a workspace prior, skip the excitation check, whose
+            answer then changes nothing but the notes and the result's ``excitation`` (None):
+            the same fit (``--preset auto``'s fold fits, which nobody reads the notes of).
 
     Raises:
         DataError: Pose sets of another robot, duplicated poses, too few residuals.
@@ -570,7 +574,9 @@ def calibrate(
     theta0 = ps.nominal
     ev0, ident = analyse_problem(problem, primary, theta0, analysis, notes)
     keep = np.array([ps.index(n) for n in ident.identifiable], dtype=int)
-    problem, excitation = check_data(problem, measurements, keep, analysis, noise, notes, workspace is not None)
+    excitation = None
+    if excitation_notes or workspace is None:  # with the prior the check adds no block (check_data)
+        problem, excitation = check_data(problem, measurements, keep, analysis, noise, notes, workspace is not None)
     fit, solver = first_fit(problem, keep, theta0, solver, measurements)
     fit, released = release_stuck_groups(problem, ident, fit, theta0, solver, notes)
     fit, solver, outliers = robust_refit(problem, measurements, fit, solver, notes)

@@ -41,6 +41,7 @@ import numpy as np
 
 from pincal.calibration.identify import calibrate, errors
 from pincal.calibration.setup import MeasurementSetup, verification_blocks
+from pincal.calibration.workspace_prior import shared_workspace
 from pincal.estimation.options import SolverOptions, WorkspaceOptions
 from pincal.exceptions import DataError, PincalError
 from pincal.geometry.linalg import one_blas_thread
@@ -232,7 +233,7 @@ def held_out_scores(
             data: Any = (
                 setup.blocks[0] if len(setup.blocks) == 1 and isinstance(train[0], PoseSet) else list(setup.blocks)
             )
-            fit = calibrate(setup.model, data, solver=solver, workspace=workspace)
+            fit = calibrate(setup.model, data, solver=solver, workspace=workspace, excitation_notes=False)
             if bar is not None:
                 bar.update(1)
             for i, (m, f) in enumerate(zip(measurements, splits, strict=True)):
@@ -328,7 +329,7 @@ def choose_preset(
     data = subsample(full)
     # twenty small fits: OpenBLAS's second thread only slows their products down on 2 shared
     # cores (600 UR5 poses: 1.9 s against 3.4-4.8 s, the same choice and values to the bit)
-    with one_blas_thread():
+    with one_blas_thread(), shared_workspace():
         return _choose(build, full, data, workspace, solver, folds)
 
 
