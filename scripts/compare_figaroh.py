@@ -21,9 +21,15 @@ FIGAROH is a benchmark-only dependency (``pip install figaroh``); without it onl
 is printed. FIGAROH loads URDF meshes; the URDFs are copied without their
 visual and collision elements into a temporary folder for it (kinematics are unchanged).
 
+With ``--processes`` the TIAGo problems run as whole processes instead, each started afresh and
+timed from outside (wall clock and CPU time around the child, ``os.wait4``), pincal's
+``pincal -q calibrate train.csv --robot tiago_48_schunk.urdf --frame arm_7_link --preset ...``
+against a Python process that imports FIGAROH, parses its YAML and runs initialize + solve;
+interleaved pair by pair after one warm-up pair, medians and the median of the per-pair ratios.
+
 Usage::
 
-    python scripts/compare_figaroh.py [--repeats 5] [--seed 0] [--data ../shared/data/tiago]
+    python scripts/compare_figaroh.py [--repeats 5] [--seed 0] [--data ../shared/data/tiago] [--processes]
 """
 
 from __future__ import annotations
@@ -208,13 +214,71 @@ def ur5_problem(seed: int, folder: Path) -> tuple[Robot, PoseSet, PoseSet, Path,
     return robot, train, valid, example_robot_urdf("ur5"), train_csv, valid_csv
 
 
+def _figaroh_child(urdf: str, config: str, model_class: str) -> None:
+    """One FIGAROH fit in this process (``--figaroh-child``): what a user's script of FIGAROH runs."""
+    seconds, (train, valid) = figaroh_fit(Path(urdf), Path(config), model_class)()
+    print(f"{train:.9g} {valid:.9g}")
+
+
+def _process(argv: list[str]) -> tuple[float, float, str]:
+    """(wall s, cpu s, stdout) of one child process."""
+    import subprocess
+
+    t0 = time.monotonic()
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    out = proc.stdout.read() if proc.stdout is not None else ""
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.monotonic() - t0
+    if os.waitstatus_to_exitcode(status):
+        raise RuntimeError(f"{argv[:3]} exited {os.waitstatus_to_exitcode(status)}")
+    return wall, usage.ru_utime + usage.ru_stime, out
+
+
+def processes(data: Path, repeats: int) -> None:
+    """Whole processes on TIAGo (module docstring): pincal's command line against a FIGAROH script."""
+    import shutil
+
+    from pincal.kinds.pose_set import write_pose_set
+
+    robot, train, valid, urdf, train_csv, valid_csv = tiago_problem(data)
+    pincal = shutil.which("pincal") or "pincal"
+    print(
+        "\n| TIAGo, whole processes | pincal wall [s] | FIGAROH wall [s] | speed-up (wall) "
+        "| pincal cpu [s] | FIGAROH cpu [s] | speed-up (cpu) |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        poses = folder / "train.csv"
+        write_pose_set(poses, train)
+        fig_urdf = _strip_meshes(urdf, folder)
+        config = _figaroh_config(folder, list(robot.joint_names), "wrist_ft_tool_link", train_csv, valid_csv)
+        for cls in CLASSES:
+            preset, _, extra = cls.partition(" + ")
+            ours = [pincal, "-q", "calibrate", str(poses), "--robot", str(urdf), "--frame", "arm_7_link"]
+            ours += ["--preset", preset] + (["--regularize", "workspace"] if extra else [])
+            theirs = [sys.executable, __file__, "--figaroh-child", str(fig_urdf), str(config), cls]
+            pairs = [(_process(ours), _process(theirs)) for _ in range(repeats + 1)][1:]
+            med = statistics.median
+            print(
+                f"| {cls} | {med(a[0] for a, _ in pairs):.3f} | {med(b[0] for _, b in pairs):.3f} "
+                f"| {med(b[0] / a[0] for a, b in pairs):.1f}x | {med(a[1] for a, _ in pairs):.3f} "
+                f"| {med(b[1] for _, b in pairs):.3f} | {med(b[1] / a[1] for a, b in pairs):.1f}x |"
+            )
+            sys.stdout.flush()
+
+
 def main() -> int:
     """Run both toolboxes on every problem and print a Markdown table."""
+    if len(sys.argv) == 5 and sys.argv[1] == "--figaroh-child":
+        _figaroh_child(*sys.argv[2:])
+        return 0
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=5, help="timing repeats (median)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulated ur5")
     parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "tiago")
     parser.add_argument("--no-figaroh", action="store_true", help="run pincal only")
+    parser.add_argument("--processes", action="store_true", help="TIAGo as whole processes (module docstring)")
     args = parser.parse_args()
     try:
         import figaroh  # noqa: F401
@@ -223,7 +287,16 @@ def main() -> int:
     except ImportError:
         have_figaroh = False
         print("figaroh is not installed (pip install figaroh): pincal only")
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}")
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
+        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; load average {os.getloadavg()[0]:.2f}"
+    )
+    if args.processes:
+        if not have_figaroh or not args.data.is_dir():
+            print("--processes needs FIGAROH and the TIAGo data")
+            return 1
+        processes(args.data, args.repeats)
+        return 0
     print(
         "\n| problem | model | pincal train [mm] | pincal valid [mm] | pincal time [s] "
         "| FIGAROH train [mm] | FIGAROH valid [mm] | FIGAROH time [s] | speed-up |"

@@ -235,3 +235,38 @@ def test_workspace_file_on_the_command_line(ur5, tmp_path, capsys):
     assert main([*args, "--regularize", "workspace", "--workspace", str(bad)]) == 1
     err = capsys.readouterr().err
     assert "missing joint columns " + ur5.joint_names[0] in err and "the file has a, b" in err
+
+
+def test_fold_fits_without_the_excitation_check_are_the_same_fits(ur5):
+    """With the workspace prior, calibrate(excitation_notes=False) gives the fit of the full check, bit for bit."""
+    model, train, _ = _ur5_problem(ur5, 0)
+    full = calibrate(model, train, workspace=WorkspaceOptions(samples=300))
+    fold = calibrate(model, train, workspace=WorkspaceOptions(samples=300), excitation_notes=False)
+    assert full.excitation is not None and full.excitation.undetermined  # the narrow set: the check had a say
+    assert fold.excitation is None
+    assert np.array_equal(full.values, fold.values)
+    assert full.solver.iterations == fold.solver.iterations
+
+
+def test_preset_choice_is_the_same_with_every_excitation_check(ur5, monkeypatch):
+    """choose_preset, whose folds with the prior skip the excitation check, gives the comparison of full fits."""
+    from pincal.calibration import selection
+    from pincal.calibration.pipeline import build_setup
+
+    model, train, _ = _ur5_problem(ur5, 2, narrow=False)
+
+    def build(name, data):
+        return build_setup(ur5, name, data)[0]
+
+    skipped = selection.choose_preset(build, train)
+    calls = []
+    real = selection.calibrate
+
+    def checked(*args, **kwargs):  # the folds as before: every excitation check run
+        calls.append(kwargs.pop("excitation_notes"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(selection, "calibrate", checked)
+    alone = selection.choose_preset(build, train)
+    assert calls and not any(calls)
+    assert skipped.to_dict() == alone.to_dict()

@@ -41,7 +41,6 @@ import numpy as np
 
 from pincal.calibration.identify import calibrate, errors
 from pincal.calibration.setup import MeasurementSetup, verification_blocks
-from pincal.calibration.workspace_prior import shared_workspace
 from pincal.estimation.options import SolverOptions, WorkspaceOptions
 from pincal.exceptions import DataError, PincalError
 from pincal.geometry.linalg import one_blas_thread
@@ -329,7 +328,7 @@ def choose_preset(
     data = subsample(full)
     # twenty small fits: OpenBLAS's second thread only slows their products down on 2 shared
     # cores (600 UR5 poses: 1.9 s against 3.4-4.8 s, the same choice and values to the bit)
-    with one_blas_thread(), shared_workspace():
+    with one_blas_thread():
         return _choose(build, full, data, workspace, solver, folds)
 
 

@@ -33,9 +33,7 @@ identification pose does. Ratios far above 1 flag directions the data extrapolat
 
 from __future__ import annotations
 
-import contextlib
-import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -49,7 +47,7 @@ from pincal.io.display import html_repr, short_repr
 from pincal.io.text import parse_number, read_csv_rows
 from pincal.kinds import registry
 from pincal.kinds.base import MeasurementBlock
-from pincal.kinds.pose_block import PoseBlock, evaluate_poses
+from pincal.kinds.pose_block import evaluate_poses
 from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.parameters import Kind
@@ -181,61 +179,6 @@ def workspace_poses(
     return PoseSet(joints, tuple(f"w{i}" for i in range(n)), q, np.zeros((n, 3)), quat)
 
 
-_SHARED = threading.local()
-
-
-@contextlib.contextmanager
-def shared_workspace() -> Iterator[None]:
-    """Within the block, calibrations of one robot share their drawn workspace and Pinocchio's passes over it.
-
-    ``--preset auto`` calibrates some twenty times on the same robot (:mod:`pincal.calibration.selection`):
-    each excitation check evaluates the same 1,000 workspace configurations at the nominal joint
-    placements (the folds differ only in the base and tool registered on their training poses,
-    which need no new pass, :class:`pincal.model.calibration_model.Kinematics`), and each
-    workspace prior draws the same configurations again. In the block they are drawn once and
-    each purpose keeps its passes: the same numbers, without the repeated loops. One thread's.
-    """
-    outer = getattr(_SHARED, "store", None)
-    _SHARED.store = {} if outer is None else outer
-    try:
-        yield
-    finally:
-        _SHARED.store = outer
-
-
-def _workspace_jacobian(
-    model: CalibrationModel,
-    theta: np.ndarray,
-    columns: np.ndarray,
-    position_only: bool,
-    samples: int,
-    seed: int,
-    configurations: np.ndarray | None,
-    purpose: str,
-) -> tuple[int, np.ndarray]:
-    """``(n, J_w)``: the workspace configurations' kinematic Jacobian over ``columns`` at ``theta`` (unscaled).
-
-    Inside :func:`shared_workspace`, drawn configurations and their passes are kept per purpose.
-    """
-    store = getattr(_SHARED, "store", None)
-    if store is None or configurations is not None:
-        work = workspace_poses(model, position_only, samples, seed, configurations)
-        J = evaluate_poses(model, theta, work, kinematic=True, columns=columns).jacobian
-        assert J is not None
-        return len(work), J
-    key = (purpose, position_only, int(samples), int(seed))
-    kept = store.get(key)
-    if kept is None or kept[0] is not model.robot:
-        work = workspace_poses(model, position_only, samples, seed)
-        kept = store[key] = (model.robot, work, model.kinematics(work.q))
-    _, work, kinematics = kept
-    block = PoseBlock(model, work)
-    block._kinematics = kinematics  # the kept passes (their robot is the model's)
-    J = block.evaluation(theta, columns, True, True).jacobian
-    assert J is not None
-    return len(work), J
-
-
 def log_evidence(dz: np.ndarray, sigma2: float, A: np.ndarray, P: np.ndarray) -> float:
     """Linearised log marginal likelihood of a Gaussian prior ``N(0, P)`` on the scaled corrections.
 
@@ -298,9 +241,11 @@ def workspace_prior(
     A, sigma2, s_ = _information(model, theta, cols, scale, blocks, info_rows, flat_nuisance)
     poses = [b.data for b in blocks if isinstance(b.data, PoseSet)]
     position_only = poses[0].position_only if poses else max(registry.kind(b.kind).tool for b in blocks) == 3
-    n_work, Jw = _workspace_jacobian(model, theta, cols[s_], position_only, samples, seed, configurations, "prior")
+    work = workspace_poses(model, position_only, samples, seed, configurations)
+    Jw = evaluate_poses(model, theta, work, kinematic=True, columns=cols[s_]).jacobian
+    assert Jw is not None
     Jw = Jw * scale[s_][None, :]
-    B = Jw.T @ Jw / n_work
+    B = Jw.T @ Jw / len(work)
     lam, V = _generalised_eigen(B, A)
     dz = (theta[cols[s_]] - nominal[cols[s_]]) / scale[s_]
     c = V.T @ A @ dz
@@ -325,7 +270,7 @@ def workspace_prior(
         excitation=_frozen(np.maximum(lam[order], 0.0) * _per_configuration(blocks)),
         rows=_frozen(rows),
         scale=_frozen(scale),
-        samples=n_work,
+        samples=len(work),
         seed=seed,
         linear_estimate=_frozen(linear),
         log_evidence=evidence,
@@ -425,9 +370,11 @@ def excitation_ratios(
     if not s_.any():
         return np.zeros(0), np.zeros((0, 0)), ()
     position_only = max(registry.kind(b.kind).tool for b in blocks) == 3
-    n_work, Jw = _workspace_jacobian(model, theta, cols[s_], position_only, samples, seed, None, "excitation")
+    work = workspace_poses(model, position_only, samples, seed)
+    Jw = evaluate_poses(model, theta, work, kinematic=True, columns=cols[s_]).jacobian
+    assert Jw is not None
     Jw = Jw * scale[s_][None, :]
-    lam, V = _generalised_eigen(Jw.T @ Jw / n_work, A)
+    lam, V = _generalised_eigen(Jw.T @ Jw / len(work), A)
     order = np.argsort(-lam)
     ratios = np.maximum(lam[order], 0.0) * _per_configuration(blocks)
     return ratios, V[:, order], tuple(ps.names[i] for i in cols[s_])
