@@ -8,11 +8,12 @@ read the data files this script writes first (pose sets of 60, 6,000 and 60,000 
 plane-contact set, TIAGo's motion-capture days when ``../shared/data/tiago`` is there) and write
 their outputs into a scratch folder, one per installation.
 
-With ``--large`` the commands of issue 28 are added (a 600-pose set, 100,000 configurations to
-compensate with a 60-pose UR5 result, ``simulate --poses 20000`` and ``design --candidates
-20000``; ``--preset auto`` beside the explicit ``placements --regularize workspace`` it chooses, at
-600, 6,000 and 60,000 poses); ``--simulate-with a`` makes the inputs with installation A instead
-of B (when B's ``simulate`` is the slow one and both write the same files).
+With ``--large`` the large commands are added (a 600-pose set, 100,000 configurations to
+compensate with a 60-pose UR5 result, as drawn and inside each joint's limits, ``simulate --poses
+20000`` and ``design --candidates 20000``; ``--preset auto`` beside the explicit ``placements
+--regularize workspace`` it chooses, at 600, 6,000 and 60,000 poses); ``--simulate-with a`` makes
+the inputs with installation A instead of B (when B's ``simulate`` is the slow one and both write
+the same files).
 
 Usage::
 
@@ -56,6 +57,22 @@ def _large_data(folder: Path, pincal: str, files: dict[str, Path]) -> None:
         lines += [f"c{i + 1:06d}," + ",".join(repr(rng.uniform(-lim, lim)) for _ in range(6)) for i in range(100_000)]
         joints.write_text("\n".join(lines) + "\n")
     files["q100k"] = joints
+    inside = folder / "q100k_in_limits.csv"
+    if not inside.exists():
+        # the same, 10 % in from each end of each joint's own limits (the elbow's are +-pi: 38 % of
+        # the configurations above have it outside them, and those targets take most of the steps)
+        import random
+
+        rng = random.Random(5)
+        names = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint")
+        limits = (6.28318530718, 6.28318530718, 3.14159265359, 6.28318530718, 6.28318530718, 6.28318530718)
+        lines = ["config," + ",".join((*names, "wrist_3_joint"))]
+        lines += [
+            f"c{i + 1:06d}," + ",".join(repr(rng.uniform(-0.8 * lim, 0.8 * lim)) for lim in limits)
+            for i in range(100_000)
+        ]
+        inside.write_text("\n".join(lines) + "\n")
+    files["q100k_in"] = inside
 
 
 def _data(folder: Path, pincal: str, sizes: tuple[int, ...]) -> dict[str, Path]:
@@ -120,6 +137,14 @@ def _large_commands(files: dict[str, Path], out: str) -> dict[str, list]:
     prior = ["--preset", "placements", "--regularize", "workspace"]
     cmds: dict[str, list] = {
         "compensate 100k": ["compensate", files.get("result"), "--joints", files.get("q100k"), "-o", f"{out}/c.csv"],
+        "compensate 100k in limits": [
+            "compensate",
+            files.get("result"),
+            "--joints",
+            files.get("q100k_in"),
+            "-o",
+            f"{out}/c_in.csv",
+        ],
         "simulate 20000": ["simulate", *ur5, "--poses", "20000", "--seed", "2", "--out", f"{out}/sim20k"],
         "design 20000": ["design", *ur5, "--candidates", "20000", "--select", "30", "-o", f"{out}/design20k.csv"],
     }

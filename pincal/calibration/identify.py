@@ -179,13 +179,17 @@ def check_data(
     noise: float,
     notes: _Notes,
     workspace_prior: bool = False,
-) -> tuple[Problem, Excitation]:
+    skip: bool = False,
+) -> tuple[Problem, Excitation | None]:
     """What the data excite, said before the solve (step 1b, :mod:`pincal.calibration.excitation`).
 
     Joints that never move are named; when the data cannot determine the result, a note says
     so and (unless ``options.tolerance`` is None, or the workspace prior is asked for, which
-    shrinks those directions itself) the nominal-tolerance prior joins the problem.
+    shrinks those directions itself) the nominal-tolerance prior joins the problem. ``skip``
+    (only with the workspace prior, where the check changes no block): no check, None.
     """
+    if skip and workspace_prior:
+        return problem, None
     model = measurements[0].model  # type: ignore[attr-defined]
     ps = problem.parameters
     excitation = check_excitation(model, measurements, ps.nominal, columns, options.tolerance, workspace_prior)
@@ -551,18 +555,14 @@ def calibrate(
         workspace: When given, after the least-squares fit, shrink the directions the poses
             barely excite by the empirical-Bayes workspace prior (:mod:`pincal.calibration.workspace_prior`)
             and solve again; the reported standard deviations are then posterior ones.
-        excitation_notes: False: with a workspace prior, skip the excitation check, whose
-            answer then changes nothing but the notes and the result's ``excitation`` (None):
-            the same fit (``--preset auto``'s fold fits, which nobody reads the notes of).
+        excitation_notes: False: with a workspace prior, no excitation check (it only adds notes there).
 
     Raises:
         DataError: Pose sets of another robot, duplicated poses, too few residuals.
         IdentifiabilityError: ``analysis.strict`` and the free set is rank deficient.
         UsageError: No measurements; a workspace prior without a single pose set.
     """
-    solver = solver or SolverOptions()
-    analysis = analysis or AnalysisOptions()
-    ps = model.parameters
+    solver, analysis, ps = solver or SolverOptions(), analysis or AnalysisOptions(), model.parameters
     measurements = _measurements(model, poses)
     _check_inputs(measurements, verify, int(ps.free_mask.sum()), model)
     primary = next((b for b in measurements if isinstance(b, PoseBlock)), None)  # (the yardstick: poses)
@@ -570,13 +570,11 @@ def calibrate(
     noise = (priors or PriorOptions()).noise if not whitened else 1.0
     gaussian = GaussianPriorBlock(ps, noise)
     problem = Problem(ps, [*measurements, gaussian] if len(gaussian) else measurements, model.length)
-    notes = _Notes()
-    theta0 = ps.nominal
+    notes, theta0 = _Notes(), ps.nominal
     ev0, ident = analyse_problem(problem, primary, theta0, analysis, notes)
     keep = np.array([ps.index(n) for n in ident.identifiable], dtype=int)
-    excitation = None
-    if excitation_notes or workspace is None:  # with the prior the check adds no block (check_data)
-        problem, excitation = check_data(problem, measurements, keep, analysis, noise, notes, workspace is not None)
+    prior_asked, skip = workspace is not None, not excitation_notes
+    problem, excitation = check_data(problem, measurements, keep, analysis, noise, notes, prior_asked, skip)
     fit, solver = first_fit(problem, keep, theta0, solver, measurements)
     fit, released = release_stuck_groups(problem, ident, fit, theta0, solver, notes)
     fit, solver, outliers = robust_refit(problem, measurements, fit, solver, notes)
