@@ -161,11 +161,13 @@ def _greedy(name: str, space: DesignSpace, k: int, ridge: np.ndarray, allowed: n
         full = np.linalg.matrix_rank(M - ridge) >= space.p if chosen or space.kept else False
         if name == "D" and previous is not None:
             i = _lazy_d(M, pool, space, previous)
-        elif name == "D":
+        elif name == "D":  # the first step: every exact gain, as _best takes them
             inv = inverse(M)
             assert inv is not None
-            previous = gains("D", M, space.jacobians, space) - inv[1]
-            i = int(pool[int(np.argmax(previous[pool]))])
+            vals = gains("D", M, space.jacobians[pool], space)
+            previous = np.full(len(space.candidates), np.inf)  # (no bound for a candidate not in the pool)
+            previous[pool] = vals - inv[1]
+            i = int(pool[int(np.argmax(vals))])
         else:
             i, _ = _best(name if full else "D", M, pool, space)
         chosen.append(i)
