@@ -269,7 +269,7 @@ def held_out_scores(
             data: Any = (
                 setup.blocks[0] if len(setup.blocks) == 1 and isinstance(train[0], PoseSet) else list(setup.blocks)
             )
-            fit = calibrate(setup.model, data, solver=solver, workspace=workspace)
+            fit = calibrate(setup.model, data, solver=solver, workspace=workspace, excitation_notes=False)
             if bar is not None:
                 bar.update(1)
             for i, (m, f) in enumerate(zip(measurements, splits, strict=True)):
