@@ -46,14 +46,14 @@ from pincal.calibration.noise_check import NoiseCheck
 from pincal.calibration.notes import bound_note, fixed_note
 from pincal.calibration.outliers import ROBUST_LOSS, Outliers, find_outliers, outlier_rows
 from pincal.calibration.results import CalibrationResult
-from pincal.estimation.identifiability import Identifiability, analyse, describe_group, scale_columns
+from pincal.estimation.identifiability import Identifiability, analyse, analysis_scale, describe_group, scale_columns
 from pincal.estimation.options import AnalysisOptions, PriorOptions, SolverOptions, WorkspaceOptions
 from pincal.estimation.priors import GaussianPriorBlock, TolerancePriorBlock, WorkspacePriorBlock
 from pincal.estimation.problem import BlockStats, Problem, ResidualBlock, Rows
 from pincal.estimation.solvers import SolverResult, solve
 from pincal.estimation.uncertainty import Uncertainty, estimate
 from pincal.exceptions import DataError, IdentifiabilityError, UsageError
-from pincal.geometry.linalg import on_one_blas_thread
+from pincal.geometry.linalg import NeedsRows, Normal, on_one_blas_thread
 from pincal.io.progress import step
 from pincal.kinds.base import MeasurementBlock
 from pincal.kinds.errors import ErrorStats
@@ -144,13 +144,8 @@ def analyse_problem(
     step("identifiability")
     ps = problem.parameters
     free = np.flatnonzero(ps.free_mask)
-    ev0 = None
-    if measurement is not None:
-        ev0 = measurement.evaluation(theta0, free, jacobian=True, kinematic=True)
-    known = None if ev0 is None or measurement is None else (measurement, Rows(ev0.residual, ev0.jacobian))
-    J0 = problem.evaluate(theta0, free, jacobian=True, kinematic=True, known=known).jacobian
-    assert J0 is not None
     names = tuple(ps.names[i] for i in free)
+    ev0, J0 = _nominal_rows(problem, measurement, theta0, free, names)
     n_obs = sum(len(b) for b in problem.blocks if b.measurement)  # type: ignore[arg-type,misc]
     ident = analyse(J0, ps, problem.length, n_obs, options.rtol, names)
     if ident.deficient:
@@ -169,6 +164,33 @@ def analyse_problem(
         log.warning("%s", fixed_note(ident.groups, ps))
     # the errors are reported later; the Jacobian (the largest array there is) is not kept
     return (None if ev0 is None else dataclasses.replace(ev0, jacobian=None)), ident
+
+
+def _nominal_rows(
+    problem: Problem, measurement: PoseBlock | None, theta0: np.ndarray, free: np.ndarray, names: tuple[str, ...]
+) -> tuple[Evaluation | None, np.ndarray | Normal]:
+    """The pose block's evaluation and the stacked kinematic Jacobian at ``theta0`` (the analysis's).
+
+    A streamed problem reduces the Jacobian part by part (its triangular factor with the
+    analysis's scale), and the solve's own Jacobian at ``theta0`` in the same pass (kept for its start).
+    """
+    if problem.streamed:
+        scale = analysis_scale(problem.parameters, names, problem.length)
+        ev0 = None
+        if measurement is not None and measurement.streamed:
+            ev0 = measurement.normal(theta0, free, True, scale, both=True)[0]
+        rows = problem.normal(theta0, free, kinematic=True, factor_scale=scale, both=True)
+        assert rows.jacobian is not None
+        if measurement is not None and ev0 is None:
+            ev0 = measurement.evaluation(theta0, free, jacobian=False)
+        return ev0, rows.jacobian
+    ev = None
+    if measurement is not None:
+        ev = measurement.evaluation(theta0, free, jacobian=True, kinematic=True)
+    known = None if ev is None or measurement is None else (measurement, Rows(ev.residual, ev.jacobian))
+    J0 = problem.evaluate(theta0, free, jacobian=True, kinematic=True, known=known).jacobian
+    assert J0 is not None
+    return ev, J0
 
 
 def check_data(
@@ -202,10 +224,11 @@ def solve_problem(problem: Problem, columns: np.ndarray, start: np.ndarray, opti
     step("solving")
     ps = problem.parameters
     scale = 1.0 / scale_columns(ps, tuple(ps.names[i] for i in columns), problem.length)
-    fun = problem.function(columns, start)
+    lm = options.method == "lm" or (options.method == "auto" and options.loss in ("auto", "linear"))
+    fun = problem.function(columns, start, streamed=problem.streamed and lm)
     last: list[tuple[np.ndarray, Rows]] = []  # the last evaluation with a Jacobian
 
-    def remembered(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    def remembered(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | Normal | None]:
         if jac:
             last.clear()  # one Jacobian alive at a time (the reuse needs only the newest)
         r, J = fun(x, jac)
@@ -353,7 +376,7 @@ def workspace_resolve(
     model = measurements[0].model  # type: ignore[attr-defined]
     priors = [b for b in problem.blocks if isinstance(b, GaussianPriorBlock) and len(b)]
     rows = [b.evaluate(fit.theta, keep).jacobian for b in priors]
-    info = np.vstack([J for J in rows if J is not None]) if priors else None
+    info = np.vstack([J for J in rows if isinstance(J, np.ndarray)]) if priors else None
     configurations = None
     if options.configurations is not None:
         configurations = check_configurations(options.configurations, model.robot.joint_names)
@@ -408,16 +431,29 @@ def uncertainty_of(
         notes.add(f"{name} ended at a bound: the estimate is bound-limited", logging.DEBUG)
     if at_bound:
         log.warning("%s", bound_note(at_bound))
-    rows = fit.rows if fit.rows is not None else problem.evaluate(fit.theta, keep, jacobian=True)
-    assert rows.jacobian is not None
     dependent = set().union(*(set(g) for g in ident.groups if g[0] in released)) if released else set()
     inner = ~hit & np.array([ps.names[i] not in dependent for i in keep], dtype=bool)
+    names = tuple(ps.names[i] for i in keep[inner])
+    excluding = exclude is not None and bool(exclude.any())
+    if problem.streamed and not excluding:
+        rows = fit.rows if fit.rows is not None and isinstance(fit.rows.jacobian, Normal) else None
+        rows = rows if rows is not None else problem.normal(fit.theta, keep)
+        try:
+            return at_bound, estimate(rows.jacobian, rows.residual, names, columns=np.flatnonzero(inner))  # type: ignore[arg-type]
+        except NeedsRows:  # ill-conditioned: the factor by QR, the rows reduced again
+            sub = keep[inner]
+            again = problem.normal(fit.theta, sub, factor_scale=np.ones(sub.size))
+            return at_bound, estimate(again.jacobian, again.residual, names)  # type: ignore[arg-type]
+    rows = fit.rows if fit.rows is not None and isinstance(fit.rows.jacobian, np.ndarray) else None
+    if rows is None:
+        rows = problem.evaluate(fit.theta, keep, jacobian=True)
     J, r = rows.jacobian, rows.residual
-    if exclude is not None and exclude.any():
+    assert isinstance(J, np.ndarray)
+    if exclude is not None and excluding:
         keep_rows = np.ones(r.size, dtype=bool)
         keep_rows[: exclude.size] = ~exclude
         J, r = J[keep_rows], r[keep_rows]
-    unc = estimate(J, r, tuple(ps.names[i] for i in keep[inner]), columns=np.flatnonzero(inner))
+    unc = estimate(J, r, names, columns=np.flatnonzero(inner))
     return at_bound, unc
 
 

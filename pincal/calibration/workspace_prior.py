@@ -43,6 +43,7 @@ from pincal.estimation.options import DEFAULT_SAMPLES, DEFAULT_SEED
 from pincal.estimation.problem import Problem
 from pincal.estimation.solvers import bounded_minimum
 from pincal.exceptions import DataError
+from pincal.geometry.linalg import gram
 from pincal.io.display import html_repr, short_repr
 from pincal.io.text import parse_number, read_csv_rows
 from pincal.kinds import registry
@@ -315,12 +316,17 @@ def _information(
     prior on every identifiable parameter (docs/benchmarks.md).
     """
     ps = model.parameters
-    rows = Problem(ps, blocks, model.length).evaluate(theta, cols, jacobian=True, kinematic=True)
-    assert rows.jacobian is not None
-    Jt = rows.jacobian * scale[None, :]
+    problem = Problem(ps, blocks, model.length)
+    if problem.streamed:  # J^T J part by part (the analysis's pass at the same point serves it)
+        rows = problem.normal(theta, cols, kinematic=True)
+        A = gram(rows.jacobian, rows.residual, scale)[0]  # type: ignore[arg-type]
+    else:
+        rows = problem.evaluate(theta, cols, jacobian=True, kinematic=True)
+        assert isinstance(rows.jacobian, np.ndarray)
+        Jt = rows.jacobian * scale[None, :]
+        A = Jt.T @ Jt
     dof = rows.residual.size - cols.size
     sigma2 = float(rows.residual @ rows.residual) / max(dof, 1)
-    A = Jt.T @ Jt
     if info_rows is not None and info_rows.size:
         Ps = info_rows * scale[None, :]
         A = A + Ps.T @ Ps

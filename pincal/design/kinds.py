@@ -34,7 +34,7 @@ def kind_jacobian(model: CalibrationModel, kind: MeasurementKind, q: np.ndarray,
     q = np.atleast_2d(np.asarray(q, dtype=float))
     rows = kind.design_block(model, q).evaluate(model.parameters.nominal, columns, jacobian=True, kinematic=True)
     J = rows.jacobian
-    assert J is not None
+    assert isinstance(J, np.ndarray)
     if J.shape[0] % q.shape[0]:
         raise DataError(
             f"kind {kind.name}: {J.shape[0]} rows for {q.shape[0]} configurations is not a whole number each"

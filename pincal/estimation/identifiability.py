@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pincal.geometry.linalg import triangular_factor
+from pincal.geometry.linalg import Normal, triangular_factor
 from pincal.io.display import html_repr, short_repr
 from pincal.model.parameters import ParameterSet
 
@@ -157,8 +157,14 @@ def pivoted_columns(A: np.ndarray, rank: int, tie: float = 1e-2) -> np.ndarray:
     return np.array(order + left, dtype=int)
 
 
+def analysis_scale(parameters: ParameterSet, names: tuple[str, ...], length: float) -> np.ndarray:
+    """The column scale of :func:`analyse`: 1 for metres, ``1/L`` for radians (compliances as radians)."""
+    at = [parameters.index(name) for name in names]
+    return np.where(parameters.metres[at], 1.0, 1.0 / length)
+
+
 def analyse(
-    J: np.ndarray,
+    J: np.ndarray | Normal,
     parameters: ParameterSet,
     length: float,
     n_poses: int,
@@ -168,7 +174,9 @@ def analyse(
     """Identifiability of the free parameters from the Jacobian of their columns.
 
     Args:
-        J: Jacobian of the residuals with respect to the free parameters, shape ``(rows, n)``.
+        J: Jacobian of the residuals with respect to the free parameters, shape ``(rows, n)``, or
+            its streamed reductions (:class:`~pincal.geometry.linalg.Normal`, with the factor of
+            :func:`analysis_scale`).
         parameters: The parameter set (for units and bounds).
         length: Characteristic length ``L`` [m/rad].
         n_poses: Number of poses (for O1).
@@ -178,7 +186,7 @@ def analyse(
     names = tuple(names if names is not None else parameters.free_names)
     n = len(names)
     at = [parameters.index(name) for name in names]
-    scale = np.where(parameters.metres[at], 1.0, 1.0 / length)  # (scale_columns)
+    scale = analysis_scale(parameters, names, length)
     if J.shape[0] > n:
         # Column norms, orthogonality and singular values are those of the triangular factor
         # of Js = J diag(scale) = Q Rf (Q orthonormal): work on the n x n factor, not on 6 m

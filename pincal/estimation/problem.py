@@ -8,7 +8,12 @@ from typing import Protocol
 
 import numpy as np
 
+from pincal.geometry.linalg import Normal
 from pincal.model.parameters import ParameterSet
+
+#: Measurement rows above which a problem is streamed (:meth:`Problem.normal`): 20,000 full poses.
+#: Below, the Jacobian is held whole (the paths of every small calibration, to the bit).
+STREAM_ROWS = 120_000
 
 
 @dataclass(frozen=True)
@@ -42,11 +47,12 @@ class Rows:
 
     Attributes:
         residual: Rows, shape ``(k,)`` [m, or noise-weighted units].
-        jacobian: ``d residual / d theta[columns]``, shape ``(k, n_columns)``, or None.
+        jacobian: ``d residual / d theta[columns]``, shape ``(k, n_columns)``, or None; for a
+            streamed problem its reductions (:class:`pincal.geometry.linalg.Normal`).
     """
 
     residual: np.ndarray
-    jacobian: np.ndarray | None
+    jacobian: np.ndarray | Normal | None
 
 
 class ResidualBlock(Protocol):
@@ -78,7 +84,7 @@ class ResidualBlock(Protocol):
         ...
 
 
-Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
+Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | Normal | None]]
 
 
 class Problem:
@@ -122,13 +128,59 @@ class Problem:
         ]
         return _stacked(parts, jacobian)
 
-    def function(self, columns: np.ndarray, theta: np.ndarray) -> Fun:
+    @property
+    def streamed(self) -> bool:
+        """Whether the measurement rows exceed :data:`STREAM_ROWS` (their Jacobian is then reduced part by part)."""
+        return sum(int(getattr(b, "rows", 0)) for b in self.blocks if b.measurement) > STREAM_ROWS
+
+    def normal(
+        self,
+        theta: np.ndarray,
+        columns: np.ndarray,
+        kinematic: bool = False,
+        factor_scale: np.ndarray | None = None,
+        both: bool = False,
+    ) -> Rows:
+        """Stacked rows of every block with their Jacobian over ``columns`` reduced (a :class:`Normal`).
+
+        A streamed block (a large pose block's :meth:`~pincal.kinds.pose_block.PoseBlock.normal`)
+        reduces its rows part by part; the others' rows are evaluated and added. ``factor_scale``:
+        the triangular factor of the Jacobian with that column scale is built as well; ``both``:
+        see the pose block's.
+        """
+        total = Normal(len(columns), factor_scale)
+        residuals = []
+        for b in self.blocks:
+            streamed = getattr(b, "normal", None)
+            if streamed is not None and getattr(b, "streamed", False):
+                rows = streamed(theta, columns, kinematic, factor_scale, both)[1]
+                assert isinstance(rows.jacobian, Normal)
+                total.merge(rows.jacobian)
+            else:
+                rows = b.evaluate(theta, columns, True, kinematic)
+                assert isinstance(rows.jacobian, np.ndarray)
+                total.add(rows.jacobian, rows.residual)
+            residuals.append(rows.residual)
+        return Rows(np.concatenate(residuals) if len(residuals) > 1 else residuals[0], total)
+
+    def function(self, columns: np.ndarray, theta: np.ndarray, streamed: bool | None = None) -> Fun:
         """``x -> (r, J)`` for a solver: ``theta`` with ``theta[columns] = x``.
 
         A block with a ``rows_function(columns, jacobian)`` method (a pose block) is prepared
         once for the solve's evaluations; the others are asked through :meth:`ResidualBlock.evaluate`.
+        ``streamed`` (default: :attr:`streamed`): ``J`` is the rows' :class:`Normal`
+        (:meth:`normal`), for Levenberg-Marquardt, which needs only ``J^T J`` and ``J^T r``.
         """
         base = np.array(theta, dtype=float)
+        if self.streamed if streamed is None else streamed:
+
+            def reduced(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | Normal | None]:
+                th = base.copy()
+                th[columns] = x
+                rows = self.normal(th, columns) if jac else self.evaluate(th, columns, jacobian=False)
+                return rows.residual, rows.jacobian
+
+            return reduced
         prepared: dict[bool, list[Callable[[np.ndarray], Rows]]] = {}
 
         def rows_of(block: ResidualBlock, jac: bool) -> Callable[[np.ndarray], Rows]:
@@ -137,7 +189,7 @@ class Problem:
                 return rows_function(columns, jac)
             return lambda th: block.evaluate(th, columns, jac)
 
-        def fun(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        def fun(x: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | Normal | None]:
             th = base.copy()
             th[columns] = x
             runs = prepared.get(jac)

@@ -49,13 +49,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from pincal.exceptions import UsageError
-from pincal.geometry.linalg import gram
+from pincal.geometry.linalg import Normal, gram
 from pincal.io.display import html_repr, short_repr
 from pincal.io.progress import detail
 
 log = logging.getLogger(__name__)
 
-Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | None]]
+#: ``x -> (r, J)``; ``J`` may be the rows' streamed reductions (:class:`~pincal.geometry.linalg.Normal`)
+#: for Levenberg-Marquardt, which needs only ``J^T J`` and ``J^T r``; the trust region needs ``J``.
+Fun = Callable[[np.ndarray, bool], tuple[np.ndarray, np.ndarray | Normal | None]]
 
 LOSSES = ("linear", "huber", "soft_l1", "cauchy")
 METHODS = ("lm", "trf")

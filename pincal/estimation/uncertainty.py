@@ -17,7 +17,7 @@ from functools import cache
 
 import numpy as np
 
-from pincal.geometry.linalg import triangular_factor
+from pincal.geometry.linalg import Normal, triangular_factor
 from pincal.io.display import html_repr, short_repr
 
 CORRELATION_LIMIT = 0.9
@@ -49,8 +49,15 @@ class Uncertainty:
     high_pairs: tuple[tuple[str, str, float], ...]
 
 
-def estimate(J: np.ndarray, r: np.ndarray, names: tuple[str, ...], columns: np.ndarray | None = None) -> Uncertainty:
-    """Covariance of the parameters whose Jacobian columns are ``J`` (or ``J[:, columns]``)."""
+def estimate(
+    J: np.ndarray | Normal, r: np.ndarray, names: tuple[str, ...], columns: np.ndarray | None = None
+) -> Uncertainty:
+    """Covariance of the parameters whose Jacobian columns are ``J`` (or ``J[:, columns]``).
+
+    ``J`` may be the streamed reductions of the rows (:class:`~pincal.geometry.linalg.Normal`):
+    :class:`~pincal.geometry.linalg.NeedsRows` when they are too ill-conditioned for their
+    Cholesky factor and carry no QR factor.
+    """
     m = J.shape[0]
     p = J.shape[1] if columns is None else int(np.count_nonzero(columns) if columns.dtype == bool else columns.size)
     dof = m - p
@@ -60,7 +67,11 @@ def estimate(J: np.ndarray, r: np.ndarray, names: tuple[str, ...], columns: np.n
         return Uncertainty(names, np.zeros(0), empty, empty, float(np.sqrt(sigma2)), dof, ())
     # s and V of J are those of its triangular factor (J = Q R): no m x p U is formed.
     # (built chunk by chunk, without a copy of the selected columns)
-    R = triangular_factor(J, columns=columns) if m > p else (J if columns is None else J[:, columns])
+    if m > p:
+        R = triangular_factor(J, columns=columns)
+    else:
+        assert isinstance(J, np.ndarray)
+        R = J if columns is None else J[:, columns]
     _, s, Vt = np.linalg.svd(R, full_matrices=False)
     inv = np.where(s > s[0] * 1e-14, 1.0 / np.where(s > 0, s, 1.0) ** 2, 0.0)
     cov = sigma2 * (Vt.T * inv) @ Vt

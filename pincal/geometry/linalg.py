@@ -62,7 +62,10 @@ def on_one_blas_thread(function: F) -> F:
 
 
 def triangular_factor(
-    A: np.ndarray, scale: np.ndarray | None = None, columns: np.ndarray | None = None, rows: int = CHUNK_ROWS
+    A: np.ndarray | Normal,
+    scale: np.ndarray | None = None,
+    columns: np.ndarray | None = None,
+    rows: int = CHUNK_ROWS,
 ) -> np.ndarray:
     """The ``n x n`` (or ``m x n`` when ``m < n``) triangular factor ``R`` of ``B = Q R``.
 
@@ -71,15 +74,33 @@ def triangular_factor(
     ``R <- qr([R; B_chunk])``, which gives the factor of the whole ``B`` up to the signs of its
     rows (column norms, inner products, singular values and ``R^T R = B^T B`` are those of
     ``B``; they agree with a one-piece QR to rounding).
+
+    ``A`` may be the streamed reductions of the rows (:class:`Normal`): the Cholesky factor of
+    its ``B^T B``, else the factor its chunks were reduced to (made with this ``scale``, no
+    ``columns``); without one, :class:`NeedsRows`.
     """
+    if isinstance(A, Normal):
+        return A.factor(scale, columns)
     m = A.shape[0]
     n = A.shape[1] if columns is None else int(np.count_nonzero(columns) if columns.dtype == bool else len(columns))
     if m >= n > 0:
         R = _normal_factor(A, scale, columns)
         if R is not None:
             return R
-    R = None
-    for start in range(0, max(m, 1), rows):
+    R = update_factor(None, A, scale, columns, rows)
+    assert R is not None
+    return R
+
+
+def update_factor(
+    R: np.ndarray | None,
+    A: np.ndarray,
+    scale: np.ndarray | None = None,
+    columns: np.ndarray | None = None,
+    rows: int = CHUNK_ROWS,
+) -> np.ndarray | None:
+    """``R`` updated with the rows of ``B = A[:, columns] * scale``, ``rows`` at a time: ``R <- qr([R; B_chunk])``."""
+    for start in range(0, max(A.shape[0], 1), rows):
         chunk = A[start : start + rows]
         if columns is not None:
             chunk = chunk[:, columns]
@@ -87,7 +108,6 @@ def triangular_factor(
             chunk = chunk * scale[None, :]
         with one_blas_thread():
             R = np.asarray(np.linalg.qr(chunk if R is None else np.vstack([R, chunk]), mode="r"))
-    assert R is not None
     return R
 
 
@@ -95,6 +115,11 @@ def _normal_factor(A: np.ndarray, scale: np.ndarray | None, columns: np.ndarray 
     """The Cholesky factor of ``B^T B`` when ``cond(B) <= NORMAL_CONDITION``, else None."""
     with one_blas_thread():
         G = A.T @ A if columns is None else _columns_gram(A, columns)
+    return _cholesky_factor(G, scale)
+
+
+def _cholesky_factor(G: np.ndarray, scale: np.ndarray | None) -> np.ndarray | None:
+    """The Cholesky factor ``R`` of ``diag(scale) G diag(scale)`` when its ``cond <= NORMAL_CONDITION^2``, else None."""
     if scale is not None:
         G = G * np.outer(scale, scale)
     if not np.all(np.isfinite(G)):
@@ -115,10 +140,92 @@ def _columns_gram(A: np.ndarray, columns: np.ndarray) -> np.ndarray:
     return (A.T @ A)[np.ix_(idx, idx)]
 
 
-def gram(A: np.ndarray, r: np.ndarray, scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``(B^T B, B^T r)`` of ``B = A * scale`` without forming ``B`` (one product each)."""
-    AtA = A.T @ A
-    Atr = A.T @ r
+def gram(A: np.ndarray | Normal, r: np.ndarray, scale: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(B^T B, B^T r)`` of ``B = A * scale`` without forming ``B`` (one product each; a :class:`Normal`'s sums)."""
+    if isinstance(A, Normal):
+        AtA, Atr = A.gram, A.atr
+    else:
+        AtA = A.T @ A
+        Atr = A.T @ r
     if scale is None:
         return AtA, Atr
     return AtA * np.outer(scale, scale), Atr * scale
+
+
+class NeedsRows(ValueError):
+    """A triangular factor that streamed sums cannot give (ill-conditioned): the rows must be reduced again by QR."""
+
+
+class Normal:
+    """The reductions of tall rows ``J`` (and their residual ``r``), streamed chunk by chunk.
+
+    What a problem too large for its Jacobian is reduced to: ``J^T J``, ``J^T r`` and, when
+    ``factor_scale`` is given, the triangular factor of ``J diag(factor_scale)`` by the chunked
+    QR of :func:`triangular_factor` (:func:`update_factor`: the same factor as the whole
+    Jacobian's, bit for bit when the chunks are multiples of :data:`CHUNK_ROWS` rows). The
+    Jacobian itself is never held: each chunk is added (:meth:`add`) and dropped.
+
+    Args:
+        n: Columns.
+        factor_scale: Column scale of the triangular factor to build, or None (no factor).
+
+    Attributes:
+        shape: ``(rows added, n)``, as the Jacobian's.
+        gram: ``J^T J``.
+        atr: ``J^T r``.
+        R: The factor (None without ``factor_scale``).
+    """
+
+    def __init__(self, n: int, factor_scale: np.ndarray | None = None):
+        self.shape = (0, int(n))
+        self.gram = np.zeros((n, n))
+        self.atr = np.zeros(n)
+        self.factor_scale = None if factor_scale is None else np.asarray(factor_scale, dtype=float)
+        self.R: np.ndarray | None = None
+
+    def __repr__(self) -> str:
+        return f"Normal({self.shape[0]} rows x {self.shape[1]} columns, factor={self.factor_scale is not None})"
+
+    def add(self, J: np.ndarray, r: np.ndarray) -> None:
+        """Add rows ``J`` and their residual ``r``."""
+        with one_blas_thread():
+            self.gram += J.T @ J
+            self.atr += J.T @ r
+        if self.factor_scale is not None:
+            self.R = update_factor(self.R, J, self.factor_scale)
+        self.shape = (self.shape[0] + J.shape[0], self.shape[1])
+
+    def merge(self, other: Normal) -> None:
+        """Add the rows another :class:`Normal` (same columns and factor scale) was made of."""
+        self.gram += other.gram
+        self.atr += other.atr
+        if self.factor_scale is not None and other.R is not None:
+            self.R = other.R if self.R is None else update_factor(self.R, other.R)
+        self.shape = (self.shape[0] + other.shape[0], self.shape[1])
+
+    def columns(self, index: np.ndarray) -> Normal:
+        """The sums of the columns ``index`` alone (no factor: a column subset's is not a block of this one)."""
+        out = Normal(len(index))
+        out.gram = self.gram[np.ix_(index, index)]
+        out.atr = self.atr[index]
+        out.shape = (self.shape[0], len(index))
+        return out
+
+    def factor(self, scale: np.ndarray | None = None, columns: np.ndarray | None = None) -> np.ndarray:
+        """:func:`triangular_factor` of the rows: Cholesky of the sums when well conditioned, else the QR made.
+
+        Raises:
+            NeedsRows: Ill-conditioned, and no factor of this scale and all columns was made.
+        """
+        idx = None if columns is None else (np.flatnonzero(columns) if columns.dtype == bool else np.asarray(columns))
+        G = self.gram if idx is None else self.gram[np.ix_(idx, idx)]
+        if self.shape[0] >= G.shape[0] > 0:
+            R = _cholesky_factor(G, scale)
+            if R is not None:
+                return R
+        same = self.factor_scale is not None and np.array_equal(
+            self.factor_scale, np.ones(self.shape[1]) if scale is None else scale
+        )
+        if self.R is None or idx is not None or not same:
+            raise NeedsRows("an ill-conditioned factor of streamed rows: reduce them again with a factor")
+        return self.R

@@ -26,12 +26,19 @@ from collections.abc import Callable
 
 import numpy as np
 
+from pincal.estimation import problem as _problem
 from pincal.estimation.problem import Rows
 from pincal.exceptions import DataError
+from pincal.geometry.linalg import Normal
 from pincal.geometry.rigid import jlog3, log3
 from pincal.kinds.errors import ErrorStats, Evaluation
 from pincal.kinds.pose_set import PoseSet, find_duplicates
-from pincal.model.calibration_model import CalibrationModel, FramePrediction, Kinematics
+from pincal.model.calibration_model import CalibrationModel, FramePrediction, Kinematics, Workspace
+
+#: Poses per part of a streamed block (:meth:`PoseBlock.normal`): 196,608 rows of full poses, 48
+#: chunks of the QR's ``CHUNK_ROWS`` (so the streamed factor is the whole Jacobian's, bit for bit);
+#: a part's regressors are 57 MB for a 6-joint arm, its Jacobian 75 MB at 48 columns.
+PART_POSES = 32_768
 
 
 def check_poses(model: CalibrationModel, poses: PoseSet) -> None:
@@ -59,6 +66,7 @@ class PoseBlock:
 
     measurement = True
     unit = "m"
+    _WHOLE: list[PoseBlock] = []  # (the parts of a part: it is never cut again)
 
     def __init__(self, model: CalibrationModel, poses: PoseSet, name: str = "poses", sigma: float | None = None):
         check_poses(model, poses)
@@ -76,6 +84,9 @@ class PoseBlock:
         #: covariances, the RMS position noise per axis they imply (the rows are whitened by them).
         self.sigma = None if sigma is None else float(sigma)
         self._kinematics: Kinematics | None = None
+        self._parts: list[PoseBlock] | None = None
+        self._workspaces: dict[tuple[bytes, bool], Workspace] = {}
+        self._memo: dict[tuple[bytes, bool], tuple[np.ndarray, np.ndarray | None, Evaluation, Rows]] = {}
 
     @property
     def data(self) -> PoseSet:
@@ -167,7 +178,123 @@ class PoseBlock:
         identifiability analysis should see. ``columns`` restricts the Jacobian to those
         parameter indices (default: all).
         """
+        if not jacobian and self.streamed:  # part by part: their kept passes serve it
+            return _joined([part.evaluation(theta, columns, False) for part in self.parts()])
         return self._evaluator(columns, jacobian, kinematic)(np.asarray(theta, dtype=float))
+
+    @property
+    def streamed(self) -> bool:
+        """Whether the rows are too many for one Jacobian (:data:`pincal.estimation.problem.STREAM_ROWS`)."""
+        return self._parts is not self._WHOLE and self.rows > _problem.STREAM_ROWS
+
+    def parts(self) -> list[PoseBlock]:
+        """The block cut into consecutive parts of :data:`PART_POSES` poses (made once), each with its own passes."""
+        if self._parts is None:
+            self._parts = [self._part(a, min(a + PART_POSES, len(self))) for a in range(0, len(self), PART_POSES)]
+        return self._parts
+
+    def _part(self, a: int, b: int) -> PoseBlock:
+        poses = self.poses
+        cut = PoseSet(
+            poses.joint_names,
+            poses.labels[a:b],
+            poses.q[a:b],
+            poses.position[a:b],
+            None if poses.quaternion is None else poses.quaternion[a:b],
+            poses.source,
+            poses.lines[a:b],
+            None,
+            poses.noise,
+        )
+        if poses.quaternion is not None:
+            cut.__dict__["rotation"] = poses.rotation[a:b]  # (the whole set's, converted once)
+        part = PoseBlock(self.model, cut, self.name, self.sigma)
+        part._parts = PoseBlock._WHOLE  # (a part is evaluated whole)
+        if self.whitening is not None:
+            part.whitening = self.whitening[a:b]
+        return part
+
+    def normal(
+        self,
+        theta: np.ndarray,
+        columns: np.ndarray,
+        kinematic: bool = False,
+        factor_scale: np.ndarray | None = None,
+        both: bool = False,
+    ) -> tuple[Evaluation, Rows]:
+        """The evaluation (without Jacobian) and the rows at ``theta``, their Jacobian reduced part by part.
+
+        The rows' ``jacobian`` is a :class:`pincal.geometry.linalg.Normal` (``J^T J``, ``J^T r`` and,
+        with ``factor_scale``, the triangular factor of ``J diag(factor_scale)``): no Jacobian of all
+        the poses is held. ``both``: the Jacobian of the other ``kinematic`` flag is reduced in the
+        same pass too (one Pinocchio pass for the analysis and the solve's start) and kept with
+        this one; a later call at the same point and flag, over these columns or some of them,
+        is answered from what was kept.
+        """
+        theta = np.asarray(theta, dtype=float)
+        cols = np.asarray(columns, dtype=int)
+        kept = self._kept(theta, cols, kinematic, factor_scale)
+        if kept is not None:
+            return kept
+        flags = (kinematic, not kinematic) if both else (kinematic,)
+        normals = {f: Normal(cols.size, factor_scale if f == kinematic else None) for f in flags}
+        residuals: list[np.ndarray] = []
+        evaluations: list[Evaluation] = []
+        for part in self.parts():
+            pred = part._workspace(cols, True)(theta)
+            for f in flags:
+                ev = _pose_rows(part.model, part.poses, pred, cols.size, True, f)
+                rows = part._rows(ev)
+                assert isinstance(rows.jacobian, np.ndarray)
+                normals[f].add(rows.jacobian, rows.residual)
+                if f == kinematic:
+                    residuals.append(rows.residual)
+                    evaluations.append(ev)
+            part.kinematics().drop_regressor()  # (the next part's pass writes its own)
+        ev = _joined(evaluations)
+        r = np.concatenate(residuals)
+        r.setflags(write=False)
+        if len(self._memo) > 2:
+            self._memo.clear()
+        for f in flags:
+            self._memo[(theta.tobytes(), f)] = (cols, factor_scale if f == kinematic else None, ev, Rows(r, normals[f]))
+        return ev, Rows(r, normals[kinematic])
+
+    def _kept(
+        self, theta: np.ndarray, cols: np.ndarray, kinematic: bool, factor_scale: np.ndarray | None
+    ) -> tuple[Evaluation, Rows] | None:
+        """What :meth:`normal` kept at ``theta`` for these columns (or more), or None."""
+        entry = self._memo.get((theta.tobytes(), kinematic))
+        if entry is None:
+            return None
+        kept_cols, kept_scale, ev, rows = entry
+        normal = rows.jacobian
+        assert isinstance(normal, Normal)
+        if np.array_equal(kept_cols, cols):
+            if factor_scale is None or (kept_scale is not None and np.array_equal(kept_scale, factor_scale)):
+                return ev, rows
+            return None
+        where = {int(c): k for k, c in enumerate(kept_cols)}
+        if factor_scale is not None or not all(int(c) in where for c in cols):
+            return None
+        return ev, Rows(rows.residual, normal.columns(np.array([where[int(c)] for c in cols], dtype=int)))
+
+    def _workspace(self, cols: np.ndarray, twists: bool) -> Workspace:
+        """The workspace of these columns (made once: a streamed solve evaluates each part again and again)."""
+        key = (cols.tobytes(), twists)
+        ws = self._workspaces.get(key)
+        if ws is None:
+            if len(self._workspaces) > 4:
+                self._workspaces.clear()
+            ws = self._workspaces[key] = self.model.workspace(self.poses.q, cols, twists, self.kinematics())
+        return ws
+
+    def forward(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(R_base_ee, p_base_ee)`` of every pose at ``theta`` (part by part when streamed)."""
+        if not self.streamed:
+            return self.model.workspace(self.poses.q, kinematics=self.kinematics()).forward(theta)
+        out = [part.forward(theta) for part in self.parts()]
+        return np.concatenate([R for R, _ in out]), np.concatenate([p for _, p in out])
 
     def kinematics(self) -> Kinematics:
         """Pinocchio's passes over the poses, shared by this block's workspaces (:class:`Kinematics`)."""
@@ -187,6 +314,19 @@ class PoseBlock:
             return _pose_rows(model, poses, workspace(theta), cols.size, jacobian, kinematic)
 
         return run
+
+
+def _joined(parts: list[Evaluation]) -> Evaluation:
+    """Evaluations of consecutive poses as one (no Jacobian)."""
+    if len(parts) == 1:
+        return Evaluation(parts[0].residual, None, parts[0].position_error, parts[0].rotation_error)
+    r = np.concatenate([e.residual for e in parts])
+    e_p = np.concatenate([e.position_error for e in parts])
+    e_r = None if parts[0].rotation_error is None else np.concatenate([e.rotation_error for e in parts])
+    for a in (r, e_p, e_r):
+        if a is not None:
+            a.setflags(write=False)
+    return Evaluation(r, None, e_p, e_r)
 
 
 def _whitening(poses: PoseSet, length: float) -> np.ndarray | None:

@@ -24,7 +24,11 @@ from pincal.model.parameters import Kind, Motion, base_values
 
 
 def register_frames(
-    model: CalibrationModel, poses: PoseSet, iterations: int = 8, kinematics: Kinematics | None = None
+    model: CalibrationModel,
+    poses: PoseSet,
+    iterations: int = 8,
+    kinematics: Kinematics | None = None,
+    block: PoseBlock | None = None,
 ) -> dict[str, float]:
     """Closed-form base frame and tool (point or frame) for the kinematics of the nominal values.
 
@@ -34,14 +38,18 @@ def register_frames(
     R_base_ee t``. For full poses the tool rotation is the SO(3) (chordal) mean of
     ``R_base_ee^T R_base_ref R_meas``. Returns values
     of the base (``X .. Rz``) and tool (``tool.*``) parameters present in the set.
-    ``kinematics``: Pinocchio's passes over ``poses.q`` to share (:class:`Kinematics`).
+    ``kinematics``: Pinocchio's passes over ``poses.q`` to share (:class:`Kinematics`); ``block``: the
+    pose block of ``poses`` whose passes to share (its parts' when it is streamed).
     """
     ps = model.parameters
     tool = [p for p in ps if p.kind == Kind.TOOL]
     theta = ps.nominal.copy()
     for p in tool:
         theta[ps.index(p.name)] = p.urdf_value
-    R_base_ee, p_base_ee = model.workspace(poses.q, kinematics=kinematics).forward(theta)
+    if block is not None:
+        R_base_ee, p_base_ee = block.forward(theta)
+    else:
+        R_base_ee, p_base_ee = model.workspace(poses.q, kinematics=kinematics).forward(theta)
     _check_frame_moves(model, p_base_ee, poses)
     t = _tool_point(poses.position, p_base_ee, R_base_ee, iterations, model, poses) if tool else np.zeros(3)
     T_base_ref, _ = _kabsch(model, poses, p_base_ee + np.einsum("nij,j->ni", R_base_ee, t))
@@ -190,7 +198,7 @@ def register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:
     """
     ps = model.parameters
     block = PoseBlock(model, poses)  # its kinematics serve the closed form and the polish (one Pinocchio pass)
-    start = {k: v for k, v in register_frames(model, poses, kinematics=block.kinematics()).items() if k not in ps.given}
+    start = {k: v for k, v in register_frames(model, poses, block=block).items() if k not in ps.given}
     cols = np.array([ps.index(n) for n in ps.names if ps[n].kind in (Kind.BASE, Kind.TOOL)], dtype=int)
     theta = ps.values(start)
     problem = Problem(ps, [block], model.length)

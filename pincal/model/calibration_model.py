@@ -513,6 +513,11 @@ class Kinematics:
             self._torques = tau
         return self._torques
 
+    def drop_regressor(self) -> None:
+        """Free the regressors' buffer (a streamed block's parts keep only their frames' passes)."""
+        self._K = None
+        self._K_key = None
+
     def frames(self, twin: pin.Model, fid: int, key: bytes, shift: np.ndarray | None = None) -> np.ndarray:
         """``T_base_f`` at every configuration (new array), with the twin's placements (``key``: its joints').
 
