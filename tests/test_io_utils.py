@@ -114,3 +114,24 @@ def test_json_text_puts_a_matrix_a_row_a_line_and_numpy_values_as_numbers():
         '  "v": [1.0, null]',
         "}",
     ]
+
+
+def test_a_numeric_table_read_in_pieces_is_the_one_read_whole(tmp_path, monkeypatch):
+    """Pieces of a few characters (cut at newlines, blank lines between them): the same header, lines, labels, numbers."""
+    import pincal.io.text as text_module
+    from pincal.io.text import read_numeric_table
+
+    rows = ["", "pose,a,b", "p1,0.1,2", "", "  ", "p2,1e-3,-4.5", "p3,7,8", "", "p4,0.30000000000000004,1"]
+    path = tmp_path / "t.csv"
+    path.write_text("\n".join(rows) + "\n")
+    whole = read_numeric_table(path, "table")
+    assert whole is not None and whole.lines.tolist() == [3, 6, 7, 9]
+    for chars in (1, 5, 13, 40):
+        monkeypatch.setattr(text_module, "PIECE_CHARS", chars)
+        cut = read_numeric_table(path, "table")
+        assert cut is not None and cut.header == whole.header == ["pose", "a", "b"]
+        assert cut.lines.tolist() == whole.lines.tolist() and cut.text == whole.text
+        assert np.array_equal(cut.values, whole.values)
+    path.write_text("pose,a,b\np1,1,2\np2,x,3\n")  # a bad field in a later piece: the precise reader's turn
+    monkeypatch.setattr(text_module, "PIECE_CHARS", 3)
+    assert read_numeric_table(path, "table") is None

@@ -10,6 +10,7 @@ import csv
 import io
 import json
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -117,22 +118,52 @@ def read_numeric_table(path: str | Path, what: str, text_columns: int = 1) -> Nu
     text = read_text(path, what)
     if '"' in text:
         return None
-    all_lines = text.split("\n")
-    del text  # (the lines hold the text now: a million poses are 260 MB)
-    kept = [i for i, line in enumerate(all_lines) if line and not line.isspace()]
-    if len(kept) < 2:
+    header: list[str] | None = None
+    lines: list[int] = []
+    fields: list[list[str]] = []
+    values: list[np.ndarray] = []
+    at = 0  # the file's line index of the piece's first line
+    for piece in _pieces(text):
+        kept = [i for i, line in enumerate(piece) if line and not line.isspace()]
+        if header is None and kept:
+            header = [c.strip() for c in piece[kept[0]].split(",")]
+            if len(piece[kept[0]]) > MAX_FIELD or len(header) <= text_columns:
+                return None
+            kept = kept[1:]
+        if kept:
+            body = [piece[i] for i in kept] if kept[-1] - kept[0] + 1 != len(kept) else piece[kept[0] : kept[-1] + 1]
+            table = _numbers(body, len(header or ()), text_columns)
+            if table is None:
+                return None
+            fields += table[0]
+            values.append(table[1])
+            lines += [at + i + 1 for i in kept]
+        at += len(piece)
+    if header is None or not values:
         return None
-    if kept[-1] - kept[0] + 1 == len(kept):  # no blank line inside: slices, not a copy per line
-        body = all_lines[kept[1] : kept[-1] + 1]
-    else:
-        body = [all_lines[i] for i in kept[1:]]
-    first = all_lines[kept[0]]
-    del all_lines
-    if max(len(first), max(map(len, body))) > MAX_FIELD:
-        return None
-    header = [c.strip() for c in first.split(",")]
-    width = len(header)
-    if width <= text_columns:
+    return NumericTable(header, np.array(lines), fields, np.concatenate(values) if len(values) > 1 else values[0])
+
+
+#: Characters per piece of a CSV parsed at a time: the lines of a million poses (260 MB) are never
+#: all Python strings at once (the read's peak memory was twice the file).
+PIECE_CHARS = 1 << 24
+
+
+def _pieces(text: str) -> Iterator[list[str]]:
+    r"""``text.split("\n")`` in consecutive pieces of about :data:`PIECE_CHARS` characters (cut at newlines)."""
+    start = 0
+    while True:
+        cut = text.find("\n", start + PIECE_CHARS)
+        if cut < 0:
+            yield text[start:].split("\n")
+            return
+        yield text[start:cut].split("\n")
+        start = cut + 1
+
+
+def _numbers(body: list[str], width: int, text_columns: int) -> tuple[list[list[str]], np.ndarray] | None:
+    """The text fields and the numbers of data rows (:func:`read_numeric_table`'s pass), or None."""
+    if max(map(len, body)) > MAX_FIELD:
         return None
     if text_columns == 1:  # the pose set's case: one C-level partition per row
         parts = [line.partition(",") for line in body]
@@ -149,15 +180,13 @@ def read_numeric_table(path: str | Path, what: str, text_columns: int = 1) -> Nu
                 return None
             fields.append([x.strip() for x in cut[:text_columns]])
             rest.append(cut[text_columns])
-    del body
     try:  # every row the same number of fields, every field a number: numpy's parser says
         values = np.loadtxt(rest, delimiter=",", dtype=float, comments=None, ndmin=2, quotechar=None)
     except ValueError:  # a ragged row, a blank or non-numeric field: the precise reader says which
         return None
     if values.shape != (len(rest), width - text_columns) or not np.isfinite(values).all():
         return None
-    lines = np.array(kept[1:]) + 1
-    return NumericTable(header, lines, fields, values)
+    return fields, values
 
 
 #: Bytes read to find a CSV's header without reading the file (a header is far shorter).

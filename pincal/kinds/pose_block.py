@@ -210,6 +210,7 @@ class PoseBlock:
             cut.__dict__["rotation"] = poses.rotation[a:b]  # (the whole set's, converted once)
         part = PoseBlock(self.model, cut, self.name, self.sigma)
         part._parts = PoseBlock._WHOLE  # (a part is evaluated whole)
+        part._kinematics = Kinematics(self.model.robot, cut.q, keep=1)  # (the last pass: mostly the solution's)
         if self.whitening is not None:
             part.whitening = self.whitening[a:b]
         return part
@@ -227,15 +228,16 @@ class PoseBlock:
         The rows' ``jacobian`` is a :class:`pincal.geometry.linalg.Normal` (``J^T J``, ``J^T r`` and,
         with ``factor_scale``, the triangular factor of ``J diag(factor_scale)``): no Jacobian of all
         the poses is held. ``both``: the Jacobian of the other ``kinematic`` flag is reduced in the
-        same pass too (one Pinocchio pass for the analysis and the solve's start) and kept with
-        this one; a later call at the same point and flag, over these columns or some of them,
-        is answered from what was kept.
+        same pass too (one Pinocchio pass for the analysis and the solve's start), and both are
+        kept: a later call at the same point and flag, over these columns or some of them, is
+        answered from them (until a call at another point).
         """
         theta = np.asarray(theta, dtype=float)
         cols = np.asarray(columns, dtype=int)
         kept = self._kept(theta, cols, kinematic, factor_scale)
         if kept is not None:
             return kept
+        self._memo.clear()  # (what was kept was for another point)
         flags = (kinematic, not kinematic) if both else (kinematic,)
         normals = {f: Normal(cols.size, factor_scale if f == kinematic else None) for f in flags}
         residuals: list[np.ndarray] = []
@@ -249,14 +251,12 @@ class PoseBlock:
                 normals[f].add(rows.jacobian, rows.residual)
                 if f == kinematic:
                     residuals.append(rows.residual)
-                    evaluations.append(ev)
+                    evaluations.append(Evaluation(ev.residual, None, ev.position_error, ev.rotation_error))
             part.kinematics().drop_regressor()  # (the next part's pass writes its own)
         ev = _joined(evaluations)
         r = np.concatenate(residuals)
         r.setflags(write=False)
-        if len(self._memo) > 2:
-            self._memo.clear()
-        for f in flags:
+        for f in flags if both else ():
             self._memo[(theta.tobytes(), f)] = (cols, factor_scale if f == kinematic else None, ev, Rows(r, normals[f]))
         return ev, Rows(r, normals[kinematic])
 
