@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import functools
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from functools import lru_cache
 from typing import Any, TypeVar
 
@@ -31,6 +32,18 @@ CHUNK_ROWS = 4096
 
 #: Largest condition number of ``B`` whose triangular factor comes from the normal equations.
 NORMAL_CONDITION = 1e4
+
+
+@lru_cache(maxsize=1)
+def _factor_thread() -> ThreadPoolExecutor:
+    """The thread a :class:`Normal`'s QR updates run on (one: they are applied in order)."""
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="pincal-qr")
+
+
+def _blas_threads() -> int:
+    """The BLAS's thread limit now (the largest of its libraries')."""
+    blas = [int(info.get("num_threads", 1)) for info in _controller().info() if info.get("user_api") == "blas"]
+    return max(blas, default=1)
 
 
 @lru_cache(maxsize=1)
@@ -98,15 +111,20 @@ def update_factor(
     scale: np.ndarray | None = None,
     columns: np.ndarray | None = None,
     rows: int = CHUNK_ROWS,
+    one_thread: bool = True,
 ) -> np.ndarray | None:
-    """``R`` updated with the rows of ``B = A[:, columns] * scale``, ``rows`` at a time: ``R <- qr([R; B_chunk])``."""
+    """``R`` updated with the rows of ``B = A[:, columns] * scale``, ``rows`` at a time: ``R <- qr([R; B_chunk])``.
+
+    ``one_thread``: the QRs under :func:`one_blas_thread` (off for a caller already on one BLAS
+    thread, from another thread: the limit is the process's).
+    """
     for start in range(0, max(A.shape[0], 1), rows):
         chunk = A[start : start + rows]
         if columns is not None:
             chunk = chunk[:, columns]
         if scale is not None:
             chunk = chunk * scale[None, :]
-        with one_blas_thread():
+        with one_blas_thread() if one_thread else contextlib.nullcontext():
             R = np.asarray(np.linalg.qr(chunk if R is None else np.vstack([R, chunk]), mode="r"))
     return R
 
@@ -181,7 +199,19 @@ class Normal:
         self.gram = np.zeros((n, n))
         self.atr = np.zeros(n)
         self.factor_scale = None if factor_scale is None else np.asarray(factor_scale, dtype=float)
-        self.R: np.ndarray | None = None
+        self._R: np.ndarray | None = None
+        self._pending: Future[np.ndarray | None] | None = None
+
+    @property
+    def R(self) -> np.ndarray | None:
+        """The factor (None without ``factor_scale``), once the updates under way are done."""
+        if self._pending is not None:
+            self._R, self._pending = self._pending.result(), None
+        return self._R
+
+    @R.setter
+    def R(self, value: np.ndarray | None) -> None:
+        self._R, self._pending = value, None
 
     def __repr__(self) -> str:
         return f"Normal({self.shape[0]} rows x {self.shape[1]} columns, factor={self.factor_scale is not None})"
@@ -192,7 +222,13 @@ class Normal:
             self.gram += J.T @ J
             self.atr += J.T @ r
         if self.factor_scale is not None:
-            self.R = update_factor(self.R, J, self.factor_scale)
+            # the QRs on a thread of their own (LAPACK lets go of the GIL), in order (the same bits),
+            # while the caller makes the next rows; on one BLAS thread if the caller is
+            R = self.R
+            if _blas_threads() == 1:
+                self._pending = _factor_thread().submit(update_factor, R, J, self.factor_scale, None, CHUNK_ROWS, False)
+            else:
+                self.R = update_factor(R, J, self.factor_scale)
         self.shape = (self.shape[0] + J.shape[0], self.shape[1])
 
     def merge(self, other: Normal) -> None:
