@@ -5,8 +5,10 @@ The bare pass is what no calibration can avoid: for each configuration, a plain 
 the robot's model (nothing stored). The command reads the CSV, checks it, calibrates
 (``--preset placements``) and writes ``--json``. They alternate (command, pass, command, ...)
 after one warm-up each; the table gives the medians and the median of the per-pair ratios.
+``--baseline PATH`` times a second installation's ``pincal`` in the same rotation (command,
+pass, baseline command, ...), on the same file: its row is measured in the same conditions.
 
-    python scripts/bench_bare_pass.py [--poses 60000] [--repeats 3] [--pincal PATH]
+    python scripts/bench_bare_pass.py [--poses 60000] [--repeats 3] [--pincal PATH] [--baseline PATH]
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ def main() -> None:
     ap.add_argument("--poses", type=int, default=60_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--pincal", default=shutil.which("pincal") or "pincal")
+    ap.add_argument("--baseline", default=None, help="another installation's pincal, timed in the same rotation")
     args = ap.parse_args()
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
@@ -59,23 +62,32 @@ def main() -> None:
         )  # fmt: skip
         csv = out / "identification.csv"
         q = np.loadtxt(csv, delimiter=",", skiprows=1, usecols=range(1, 7))
-        cmd = [args.pincal, "-q", "calibrate", str(csv), "--robot", "ur5", "--preset", "placements", "--json",
-               str(Path(tmp) / "r.json")]  # fmt: skip
+        tail = ["-q", "calibrate", str(csv), "--robot", "ur5", "--preset", "placements", "--json",
+                str(Path(tmp) / "r.json")]  # fmt: skip
 
-        def command() -> float:
+        def command(pincal: str) -> float:
             t0 = time.perf_counter()
-            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            subprocess.run([pincal, *tail], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             return time.perf_counter() - t0
 
-        command(), bare_pass(q)
-        c, b = [], []
+        sides = [args.pincal] + ([args.baseline] if args.baseline else [])
+        for pincal in sides:
+            command(pincal)
+        bare_pass(q)
+        times: dict[str, list[float]] = {p: [] for p in sides}
+        b = []
         for _ in range(args.repeats):
-            c.append(command())
+            times[args.pincal].append(command(args.pincal))
             b.append(bare_pass(q))
-    ratio = statistics.median(x / y for x, y in zip(c, b, strict=True))
-    print("| poses | command [s] | bare pass [s] | command / pass |")
-    print("|---:|---:|---:|---:|")
-    print(f"| {args.poses} | {statistics.median(c):.2f} | {statistics.median(b):.3f} | {ratio:.1f} |")
+            if args.baseline:
+                times[args.baseline].append(command(args.baseline))
+    print(f"load average after: {os.getloadavg()[0]:.2f}")
+    print("| command | poses | command [s] | bare pass [s] | command / pass |")
+    print("|---|---:|---:|---:|---:|")
+    for pincal in sides:
+        c = times[pincal]
+        ratio = statistics.median(x / y for x, y in zip(c, b, strict=True))
+        print(f"| {pincal} | {args.poses} | {statistics.median(c):.2f} | {statistics.median(b):.3f} | {ratio:.1f} |")
 
 
 if __name__ == "__main__":

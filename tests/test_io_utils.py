@@ -117,7 +117,7 @@ def test_json_text_puts_a_matrix_a_row_a_line_and_numpy_values_as_numbers():
 
 
 def test_a_numeric_table_read_in_pieces_is_the_one_read_whole(tmp_path, monkeypatch):
-    """Pieces of a few characters (cut at newlines, blank lines between them): the same header, lines, labels, numbers."""
+    """Pieces of a few characters (cut at newlines, blank lines between): the same header, lines, labels, numbers."""
     import pincal.io.text as text_module
     from pincal.io.text import read_numeric_table
 

@@ -137,3 +137,17 @@ def test_paper_bench_problem_has_the_documented_noise(monkeypatch):
     assert np.allclose(np.sqrt(np.mean(ev.rotation_error**2, axis=0)), 3.5e-3, rtol=0.1)
     assert len(problem.model.parameters.free_names) == 20
     assert " cores, Python " in machine()
+
+
+@pytest.mark.slow
+def test_make_large_set_simulates_above_the_commands_cap(tmp_path):
+    """scripts/make_large_set.py writes a pose set as ``pincal simulate --robot ur5 --kind pose`` would."""
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "make_large_set.py"), str(tmp_path / "set"), "--poses", "40"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    lines = (tmp_path / "set" / "identification.csv").read_text().splitlines()
+    assert lines[0].startswith("pose,shoulder_pan_joint") and len(lines) == 41
