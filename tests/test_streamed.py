@@ -163,3 +163,14 @@ def test_a_streamed_calibration_is_the_whole_ones(monkeypatch, position_only):
     assert np.isclose(a.identification[0].rms_translation, b.identification[0].rms_translation, rtol=1e-12)
     assert np.isclose(a.excitation.ratio, b.excitation.ratio, rtol=1e-8)
     assert a.noise.dof == b.noise.dof and np.isclose(a.noise.chi2, b.noise.chi2, rtol=1e-9)
+
+
+def test_a_block_with_rows_of_its_own_is_never_streamed(small_streams):
+    """A subclass's own rows (a finite-difference Jacobian, say) are asked of it whole."""
+    model, poses = _ur5_problem(200)
+
+    class Own(PoseBlock):
+        def evaluate(self, theta, columns, jacobian=True, kinematic=False):
+            return super().evaluate(theta, columns, jacobian, kinematic)
+
+    assert PoseBlock(model, poses).streamed and not Own(model, poses).streamed

@@ -184,8 +184,13 @@ class PoseBlock:
 
     @property
     def streamed(self) -> bool:
-        """Whether the rows are too many for one Jacobian (:data:`pincal.estimation.problem.STREAM_ROWS`)."""
-        return self._parts is not self._WHOLE and self.rows > _problem.STREAM_ROWS
+        """Whether the rows are too many for one Jacobian (:data:`pincal.estimation.problem.STREAM_ROWS`).
+
+        A subclass with rows of its own (:meth:`evaluate` or :meth:`evaluation` overridden) is never
+        streamed: its rows are asked of it whole.
+        """
+        own = type(self).evaluate is not PoseBlock.evaluate or type(self).evaluation is not PoseBlock.evaluation
+        return not own and self._parts is not self._WHOLE and self.rows > _problem.STREAM_ROWS
 
     def parts(self) -> list[PoseBlock]:
         """The block cut into consecutive parts of :data:`PART_POSES` poses (made once), each with its own passes."""
