@@ -91,8 +91,9 @@ def test_a_streamed_block_reduces_the_rows_of_the_whole_one(small_streams):
     names = tuple(ps.names[i] for i in free)
     scale = analysis_scale(ps, names, model.length)
     ev, rows = block.normal(theta, free, True, scale, both=True)
-    assert np.array_equal(rows.residual, whole.residual)
-    assert np.array_equal(ev.residual, whole.residual)
+    # (a part's frames are read off its regressors: the same poses to ~1e-16, not the same bits)
+    assert np.abs(rows.residual - whole.residual).max() <= 1e-13
+    assert np.array_equal(ev.residual, rows.residual)
     J = whole.jacobian
     normal = rows.jacobian
     assert isinstance(normal, Normal) and normal.shape == J.shape
@@ -174,3 +175,25 @@ def test_a_block_with_rows_of_its_own_is_never_streamed(small_streams):
             return super().evaluate(theta, columns, jacobian, kinematic)
 
     assert PoseBlock(model, poses).streamed and not Own(model, poses).streamed
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda", "linkage"])
+def test_frames_read_off_the_regressors_are_those_of_the_kinematics(name):
+    """A streamed part's regressor pass takes the frames from the first support joint's block: the same poses."""
+    from pincal.model.calibration_model import Kinematics
+
+    robot = load_robot(name)
+    model = CalibrationModel(robot, make_preset("paper" if name == "linkage" else "placements", robot))
+    q = sample_configurations(model, 300, np.random.default_rng(1))
+    theta = model.parameters.nominal + 1e-3
+    free = np.flatnonzero(model.parameters.free_mask)
+    preds = []
+    for derive in (False, True):
+        kinematics = Kinematics(robot, q)
+        kinematics.frames_from_regressor = derive
+        pred = model.workspace(q, free, True, kinematics)(theta)
+        preds.append((pred.rotation.copy(), pred.position.copy(), pred.twists.copy()))
+        model.workspace(q, kinematics=kinematics).forward(theta)  # from the frames kept by that pass
+        assert kinematics.passes == 1
+    for a, b in zip(*preds, strict=True):
+        assert np.abs(a - b).max() <= 1e-14 * max(1.0, np.abs(b).max())

@@ -216,6 +216,7 @@ class PoseBlock:
         part = PoseBlock(self.model, cut, self.name, self.sigma)
         part._parts = PoseBlock._WHOLE  # (a part is evaluated whole)
         part._kinematics = Kinematics(self.model.robot, cut.q, keep=1)  # (the last pass: mostly the solution's)
+        part._kinematics.frames_from_regressor = True
         if self.whitening is not None:
             part.whitening = self.whitening[a:b]
         return part

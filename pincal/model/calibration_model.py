@@ -484,6 +484,28 @@ def _times_constant(M: np.ndarray, X: np.ndarray, m: int) -> np.ndarray:
     return M @ X
 
 
+def _parents_from_regressor(K: np.ndarray, P: pin.SE3, root: int, F: pin.SE3) -> np.ndarray:
+    """``T_base_j`` of the frame's parent joint from its LOCAL regressors ``K`` ``(m, 6, 6 nj)``.
+
+    The block of the first joint of the frame's support (its parent is the universe; placement
+    ``P``) is ``Ad(X)``, ``X = T_base_f^-1 P``: ``X``'s rotation is the block's lower right,
+    ``[p]x R`` its upper right; then ``T_base_f = P X^-1`` and ``T_base_j = T_base_f F^-1``.
+    """
+    blk = K[:, :, 6 * (root - 1) : 6 * root]
+    R = blk[:, 3:, 3:]
+    Rt = np.transpose(R, (0, 2, 1))
+    px = blk[:, :3, 3:] @ Rt
+    p = np.stack([px[:, 2, 1], px[:, 0, 2], px[:, 1, 0]], axis=1)
+    G = P.rotation @ Rt  # R_base_f
+    t = P.translation - np.einsum("nij,nj->ni", G, p)  # P.R (-R^T p) + P.p
+    Finv = F.inverse()
+    T = np.zeros((K.shape[0], 4, 4))
+    T[:, :3, :3] = G @ Finv.rotation
+    T[:, :3, 3] = np.einsum("nij,j->ni", G, Finv.translation) + t
+    T[:, 3, 3] = 1.0
+    return T
+
+
 def _times(T: np.ndarray, F: np.ndarray) -> np.ndarray:
     """``T_i F`` of stacked ``(m, 4, 4)`` poses and one ``F``: one GEMM (new array)."""
     return (T.reshape(-1, 4) @ F).reshape(T.shape)
@@ -517,6 +539,10 @@ class Kinematics:
         self.generation = 0  # counts the regressor buffer's overwrites (a prediction's twists check it)
         self._torques: np.ndarray | None = None
         self.passes = 0  # Pinocchio loops run (for tests and benchmarks)
+        #: Read the frame's parent placements off the regressors in a regressor pass instead of
+        #: copying them at each configuration (a third of the loop's time; the same poses to
+        #: ~1e-16, not the same bits: a streamed block's parts, :mod:`pincal.kinds.pose_block`).
+        self.frames_from_regressor = False
 
     def __len__(self) -> int:
         return self.Q.shape[0]
@@ -575,10 +601,17 @@ class Kinematics:
             fk, reg, local, oMi = pin.forwardKinematics, pin.computeFrameKinematicRegressor, pin.LOCAL, data.oMi
             self._K_key = None  # until the loop has finished (an exception leaves no stale key)
             self.generation += 1
-            for i in range(m):  # the hot loop: local names, one copy of each result per configuration
-                fk(twin, data, Q[i])
-                K[i] = reg(twin, data, fid, local)
-                T_j[i] = oMi[parent].homogeneous
+            root = int(twin.supports[parent][1]) if self.frames_from_regressor and parent > 0 else 0
+            if root:  # the loop without the frames' copies: they are read off the regressors after it
+                for i in range(m):
+                    fk(twin, data, Q[i])
+                    K[i] = reg(twin, data, fid, local)
+                T_j = _parents_from_regressor(K, twin.jointPlacements[root], root, frame.placement)
+            else:
+                for i in range(m):  # the hot loop: local names, one copy of each result per configuration
+                    fk(twin, data, Q[i])
+                    K[i] = reg(twin, data, fid, local)
+                    T_j[i] = oMi[parent].homogeneous
             self.passes += 1
             self._remember(key, T_j)
             self._K_key = full
