@@ -491,17 +491,18 @@ def _parents_from_regressor(K: np.ndarray, P: pin.SE3, root: int, F: pin.SE3) ->
     ``P``) is ``Ad(X)``, ``X = T_base_f^-1 P``: ``X``'s rotation is the block's lower right,
     ``[p]x R`` its upper right; then ``T_base_f = P X^-1`` and ``T_base_j = T_base_f F^-1``.
     """
+    m = K.shape[0]
     blk = K[:, :, 6 * (root - 1) : 6 * root]
-    R = blk[:, 3:, 3:]
+    R, pxR = blk[:, 3:, 3:], blk[:, :3, 3:]
     Rt = np.transpose(R, (0, 2, 1))
-    px = blk[:, :3, 3:] @ Rt
+    px = np.matmul(pxR, Rt)  # [p]x (batched 3 x 3 products: GEMMs of 3 columns are slow)
     p = np.stack([px[:, 2, 1], px[:, 0, 2], px[:, 1, 0]], axis=1)
-    G = P.rotation @ Rt  # R_base_f
-    t = P.translation - np.einsum("nij,nj->ni", G, p)  # P.R (-R^T p) + P.p
+    G = np.matmul(P.rotation, Rt)  # R_base_f = P.R R^T
     Finv = F.inverse()
-    T = np.zeros((K.shape[0], 4, 4))
-    T[:, :3, :3] = G @ Finv.rotation
-    T[:, :3, 3] = np.einsum("nij,j->ni", G, Finv.translation) + t
+    T = np.zeros((m, 4, 4))
+    T[:, :3, :3] = np.matmul(G, Finv.rotation)
+    t = np.matmul(G, (Finv.translation[:, None] - p[:, :, None]))[:, :, 0]  # R_f (F^-1 t - R^T p)
+    T[:, :3, 3] = t + P.translation
     T[:, 3, 3] = 1.0
     return T
 
