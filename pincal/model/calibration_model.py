@@ -86,9 +86,6 @@ class _TwistPlan:
     columns: dict[TargetKind, tuple[int, slice | list[int]]]
     maps: dict[TargetKind, np.ndarray]
     compliance: np.ndarray | None = None  # which compliances (of the model's) the columns move
-    # the joint columns by twin joint, ``(j, columns among the joint group's)``, when each moves one
-    # joint's placement and a joint's columns are consecutive: ``B_J`` is then block diagonal
-    joint_blocks: tuple[tuple[int, slice], ...] | None = None
 
 
 class FramePrediction:
@@ -398,30 +395,8 @@ class CalibrationModel:
                 chosen = np.array([at[k] for k in order], dtype=int)
                 maps[TargetKind.COMPLIANCE] = comp.axes[:, chosen]
                 columns[TargetKind.COMPLIANCE] = (len(at), _index(moved[order].tolist()))
-                return _TwistPlan(columns, maps, chosen, self._joint_blocks(maps))
-        return _TwistPlan(columns, maps, None, self._joint_blocks(maps))
-
-    def _joint_blocks(self, maps: dict[TargetKind, np.ndarray]) -> tuple[tuple[int, slice], ...] | None:
-        """:attr:`_TwistPlan.joint_blocks` of the joint group's slot map (None: not block diagonal)."""
-        S_k = maps.get(TargetKind.JOINT)
-        if S_k is None or not self._joint_slot.size:
-            return None
-        moves = S_k[self._joint_slot] != 0  # (joint slots, columns)
-        owner = []
-        for c in range(S_k.shape[1]):
-            joints = np.unique(self._joint_slot_joint[moves[:, c]])
-            if joints.size != 1:
-                return None
-            owner.append(int(joints[0]))
-        blocks: list[tuple[int, slice]] = []
-        for c, j in enumerate(owner):
-            if blocks and blocks[-1][0] == j and blocks[-1][1].stop == c:
-                blocks[-1] = (j, slice(blocks[-1][1].start, c + 1))
-            elif any(b[0] == j for b in blocks):
-                return None  # (a joint's columns apart)
-            else:
-                blocks.append((j, slice(c, c + 1)))
-        return tuple(blocks)
+                return _TwistPlan(columns, maps, chosen)
+        return _TwistPlan(columns, maps)
 
     def _chains(self, theta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """``(R, p, Gamma)`` of every target's chain at ``theta`` (:func:`pincal.model.chain.chain_transform`)."""
@@ -836,7 +811,7 @@ class Workspace:
         assert plan is not None
         out = _Out(J, kv, identity, self._apart, (_I3, _I3) if identity else (Mv, Mw))
         if TargetKind.JOINT in blocks and K is not None:
-            out.joints(K, blocks[TargetKind.JOINT], self._grouped[TargetKind.JOINT], plan.joint_blocks)
+            out.joints(K, blocks[TargetKind.JOINT], self._grouped[TargetKind.JOINT])
         if TargetKind.FRAME in blocks:  # M B_F
             B, where = blocks[TargetKind.FRAME], self._grouped[TargetKind.FRAME]
             if out.kv:
@@ -865,14 +840,8 @@ class _Out:
         else:
             self.J[:, rows, where] += term
 
-    def joints(
-        self, K: np.ndarray, B: np.ndarray, where: slice | list[int], by_joint: tuple[tuple[int, slice], ...] | None
-    ) -> None:
-        """``M K B_J``: the GEMM first when it has fewer columns than ``K`` (joint offsets), else ``(M K) B_J``.
-
-        ``by_joint``: ``B_J`` is block diagonal (each column moves one joint's placement, full
-        placements): one product per joint's 6 x 6 block, not the whole ``6 nj`` rows of zeros.
-        """
+    def joints(self, K: np.ndarray, B: np.ndarray, where: slice | list[int]) -> None:
+        """``M K B_J``: the GEMM first when it has fewer columns than ``K`` (joint offsets), else ``(M K) B_J``."""
         m, k = self.m, self.k
         if B.shape[1] < K.shape[2]:
             G = (K.reshape(m * 6, -1) @ B).reshape(m, 6, -1)
@@ -891,11 +860,7 @@ class _Out:
                 np.matmul(self.Mw, K[:, 3:], out=MK3[:, self.w])
             MK = MK3.reshape(m * k, -1)
         J2 = self.J.reshape(m * k, -1)
-        if by_joint is not None and self.apart and isinstance(where, slice):
-            for j, cs in by_joint:  # (the zero rows of the other joints add exact zeros)
-                at = slice(where.start + cs.start, where.start + cs.stop)
-                np.matmul(MK[:, 6 * j : 6 * j + 6], B[6 * j : 6 * j + 6, cs], out=J2[:, at])
-        elif self.apart and isinstance(where, slice):
+        if self.apart and isinstance(where, slice):
             np.matmul(MK, B, out=J2[:, where])
         elif self.apart:
             J2[:, where] = MK @ B
