@@ -197,3 +197,26 @@ def test_frames_read_off_the_regressors_are_those_of_the_kinematics(name):
         assert kinematics.passes == 1
     for a, b in zip(*preds, strict=True):
         assert np.abs(a - b).max() <= 1e-14 * max(1.0, np.abs(b).max())
+
+
+def test_the_levenberg_marquardt_step_from_the_reductions_is_the_whole_jacobians(small_streams):
+    """The solver's linearisation (cost, J^T J, J^T r) and its damped step, streamed and whole."""
+    from pincal.estimation.solvers import _Linear, _trial_step
+
+    model, poses = _ur5_problem(150, seed=4)
+    ps = model.parameters
+    cols = np.array([ps.index(n) for n in ps.names if n.startswith(("elbow", "wrist_1", "tool", "X", "Rz"))])
+    problem = Problem(ps, [PoseBlock(model, poses)], model.length)
+    scale = np.where(ps.metres[cols], 1.0, model.length)
+    z = ps.nominal[cols] / scale
+    assert isinstance(problem.function(cols, ps.nominal, streamed=True)(ps.nominal[cols], True)[1], Normal)
+    whole = _Linear.at(problem.function(cols, ps.nominal, streamed=False), z, scale)
+    streamed = _Linear.at(problem.function(cols, ps.nominal, streamed=True), z, scale)
+    assert np.isclose(streamed.F, whole.F, rtol=1e-13)
+    assert np.abs(streamed.A - whole.A).max() <= 1e-12 * np.abs(whole.A).max()
+    assert np.abs(streamed.g - whole.g).max() <= 1e-12 * np.abs(whole.g).max()
+    inf = np.full(cols.size, np.inf)
+    mu = 1e-9 * float(np.max(np.diag(whole.A)))
+    step_w, pred_w = _trial_step(whole, mu, -inf, inf, False)
+    step_s, pred_s = _trial_step(streamed, mu, -inf, inf, False)
+    assert np.allclose(step_s, step_w, rtol=1e-9, atol=1e-12) and np.isclose(pred_s, pred_w, rtol=1e-8)
