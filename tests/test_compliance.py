@@ -383,3 +383,34 @@ def test_the_viewer_scores_a_compliance_result_with_its_sag(ur5):
     after = np.array(page_data(scene)["sets"][0]["errors"]["after_mm"]) * 1e-3
     assert np.allclose(after, errors(model, result.values, poses).translation, atol=1e-9)
     assert any("sag under gravity" in n for n in scene.notes)
+
+
+def test_the_joint_limits_bound_the_commands_not_where_the_joints_sag_to():
+    """UR5 elbows commanded at their limits: solves stopped there are solved again with the sag's room.
+
+    Every command is inside the limits, one at a limit is on it, and the errors reported are the
+    whole calibrated model's at the commands (an independent prediction).
+    """
+    from types import SimpleNamespace
+
+    robot = load_robot("ur5")
+    model = CalibrationModel(robot, make_preset("compliance", robot))
+    ps = model.parameters
+    values = ps.nominal.copy()
+    for name in ("shoulder_lift_joint.compliance", "elbow_joint.compliance"):
+        values[ps.index(name)] = 2e-3
+    rng = np.random.default_rng(1)
+    q = np.array([robot.random_configuration(rng, 0.2) for _ in range(20)])
+    j = robot.joint_names.index("elbow_joint")
+    lo, hi = robot.model.lowerPositionLimit[j], robot.model.upperPositionLimit[j]
+    q[:, j] = np.where(np.arange(20) % 2, hi, lo)
+    comp = compensate(SimpleNamespace(model=model, nominal=ps.nominal, values=values), q)
+    assert (comp.q >= robot.model.lowerPositionLimit - 1e-12).all() and (
+        comp.q <= robot.model.upperPositionLimit + 1e-12
+    ).all()
+    R_t, p_t = model.predict(ps.nominal, q)
+    R, p = model.predict(values, comp.q)
+    assert np.allclose(comp.position_error, np.linalg.norm(p - p_t, axis=1), atol=1e-9)
+    limited = [k for k, s in enumerate(comp.status) if s == "at_limit"]
+    assert limited and all(min(abs(comp.q[k, j] - lo), abs(comp.q[k, j] - hi)) < 1e-9 for k in limited)
+    assert sum(s == "ok" for s in comp.status) >= 12

@@ -35,18 +35,19 @@ target is ``not_reached`` (``position_only`` asks for the position alone).
 
 from __future__ import annotations
 
+import copy
 import csv
 import io
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 
 from pincal.compensation.batch import BatchSolution, limits_batch, solve_batch
-from pincal.compensation.compliance import commands, compliances_of, geometry_only
+from pincal.compensation.compliance import commands, compliances_of, geometry_only, sag
 from pincal.compensation.inverse_kinematics import MAX_ITERATIONS, IKSolution, InverseKinematics
 from pincal.compensation.targets import TargetSet, read_targets
 from pincal.exceptions import DataError, UsageError
@@ -71,6 +72,8 @@ POSITION_TOLERANCE = 1e-4
 ROTATION_TOLERANCE = 1e-3
 #: Extra starts of the nominal inverse kinematics of a Cartesian target without a given start.
 RESTARTS = 8
+#: Solves of a target stopped at a limit, within the limits moved by its sag (compliances), at most.
+SAG_PASSES = 8
 #: Failed targets named one by one in the log (the rest are counted).
 LOGGED_FAILURES = 10
 #: Extra columns of the output after the joints (DESIGN, "Compensation"), then the filtered target.
@@ -381,10 +384,11 @@ def compensate(
         outside = [() for _ in labels]
     aim = None if position_only else R_t
     sols = solve_batch(calibrated, start, p_t, aim)  # every target at once: the loop's answers
+    sols, q, settled = _with_sag(calib, calibrated, sols, p_t, aim)
     deficit = "" if aim is None or robot.nq >= 6 else f"closest pose: {robot.nq} joints cannot set a 6-D pose"
     within = sols.within(*tol)
     status, notes = zip(*(_status(sols, k, o, bool(within[k]), deficit) for k, o in enumerate(outside)), strict=True)
-    q, status, notes = _with_sag(calib, calibrated, sols.q.reshape(len(labels), robot.nq), status, notes)
+    status, notes = _sag_limits(calibrated, q, settled, status, notes)
     filtered = None if configurations is not None else nominal.poses(q)
     comp = Compensation(
         mode="joints" if configurations is not None else "poses",
@@ -409,14 +413,49 @@ def compensate(
 
 
 def _with_sag(
-    calib: Calibrated, ik: InverseKinematics, q: np.ndarray, status: tuple[str, ...], notes: tuple[str, ...]
-) -> tuple[np.ndarray, tuple[str, ...], tuple[str, ...]]:
-    """The commands whose sag under gravity lands on the geometry's solutions ``q`` (none: ``q``), and their status."""
+    calib: Calibrated, ik: InverseKinematics, sols: BatchSolution, p_t: np.ndarray, R_t: np.ndarray | None
+) -> tuple[BatchSolution, np.ndarray, np.ndarray]:
+    """The commands whose sag under gravity lands on the geometry's solutions; each settled or not.
+
+    The joint limits bound the commands, not where the joints sit: a solve stopped at a limit is
+    solved again within the limits moved by its sag, until that sag settles (it changes with the
+    command; :data:`SAG_PASSES` at most). Without compliances: the solutions themselves.
+    """
+    q = sols.q.reshape(len(sols.q), -1)
     sagging = compliances_of(calib.model, calib.values)
     if not len(sagging):
-        return q, status, notes
+        return sols, q, np.ones(len(q), dtype=bool)
     q, settled = commands(calib.model, sagging, q)
-    return (q, *_sag_limits(ik, q, settled, status, notes))
+    stopped = [k for k, joints in enumerate(sols.at_limit) if joints]
+    if not stopped:
+        return sols, q, settled
+    fields = {
+        name: np.array(getattr(sols, name), copy=True)
+        for name in ("q", "position_error", "rotation_error", "iterations", "converged", "singular")
+        if getattr(sols, name) is not None
+    }
+    at_limit = list(sols.at_limit)
+    moved = copy.copy(ik)
+    for k in stopped:
+        shift = np.zeros(q.shape[1])
+        for _ in range(SAG_PASSES):
+            previous, shift = shift, sag(calib.model, sagging, q[k : k + 1])[0]
+            moved.lower, moved.upper = ik.lower - shift, ik.upper - shift
+            sol = moved.solve(fields["q"][k], p_t[k], None if R_t is None else R_t[k])
+            fields["q"][k] = sol.q
+            q[k : k + 1], settled[k : k + 1] = commands(calib.model, sagging, sol.q[None, :])
+            if np.abs(shift - previous).max() <= 1e-12:
+                break
+        # the last pass's sag is a hair from the one before: the command on its limit, its error there
+        q[k] = np.clip(q[k], ik.lower, ik.upper)
+        fields["q"][k] = q[k] - sag(calib.model, sagging, q[k : k + 1])[0]
+        r, _ = ik.residual(fields["q"][k], p_t[k], None if R_t is None else R_t[k], jacobian=False)
+        fields["position_error"][k], fields["iterations"][k] = float(np.linalg.norm(r[:3])), sol.iterations
+        fields["converged"][k], fields["singular"][k] = sol.converged, sol.singular
+        if R_t is not None:
+            fields["rotation_error"][k] = float(np.linalg.norm(r[3:])) / ik.length
+        at_limit[k] = ik.limits(q[k])
+    return replace(sols, at_limit=tuple(at_limit), **fields), q, settled
 
 
 def _sag_limits(
