@@ -56,6 +56,8 @@ def test_benchmark_scripts_run(script, args, expect):
             ["--cases", "outliers-ur5"],
             "| outliers-ur5 | after | 4.607 | 0.182 | 3 outliers named",
         ),
+        # (a plain fit whose scale shrank to a point is scored on the poses' centroid, not a crash)
+        ("robustness_study.py", ["--cases", "planes"], "| planes | after | 11.256 | 0.410 | UNDETERMINED"),
         (
             "bench_auto.py",
             ["--seeds", "1", "--robots", "ur5", "--kinds", "placements"],

@@ -36,6 +36,10 @@ STILL_RANGE = 1e-3
 #: day with placements: 602, and plain least squares helps; 30 UR5 poses in a small region:
 #: 9,469 and more, and plain least squares extrapolates worse than the nominal model).
 UNDETERMINED_RATIO = 2e3
+#: Workspace configurations the check compares the data with (seeded draws in the joint limits):
+#: 250 configurations give 1,500 or more rows for at most tens of parameters, which sets the
+#: ratios to a few per cent, against a threshold that orders of magnitude separate.
+CHECK_SAMPLES = 250
 
 
 @dataclass(frozen=True)
@@ -134,7 +138,9 @@ def check_excitation(
     no tolerance prior is proposed).
     """
     still = still_joints(model, blocks)
-    ratios, V, names = excitation_ratios(model, theta, cols, blocks) if cols.size else (np.zeros(0), None, ())
+    ratios, V, names = (
+        excitation_ratios(model, theta, cols, blocks, samples=CHECK_SAMPLES) if cols.size else (np.zeros(0), None, ())
+    )
     if not ratios.size:
         return Excitation(still, float("nan"), (), False)
     v = np.abs(V[:, 0]) if V is not None else np.zeros(0)

@@ -251,5 +251,11 @@ def registered_errors(model: CalibrationModel, theta: np.ndarray, poses: PoseSet
     """
     robot = replace(model.robot, twin=model.apply(theta))
     reg = CalibrationModel(robot, registration_preset(robot, poses.position_only), model.length)
-    values = register(reg, poses.reordered(robot.joint_names))
+    try:
+        values = register(reg, poses.reordered(robot.joint_names))
+    except DataError:
+        # the model puts the frame at (nearly) one point for every configuration (a scale the data
+        # could not see, shrunk to nothing): the best registration of a point is the poses' centroid
+        e = poses.position - poses.position.mean(axis=0)
+        return ErrorStats(np.linalg.norm(e, axis=1), None, e, None, what="positions of the poses")
     return ErrorStats.of(evaluate_poses(reg, reg.parameters.values(values), poses.reordered(robot.joint_names), False))
