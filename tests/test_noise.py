@@ -417,6 +417,7 @@ def test_a_pose_set_without_covariance_beside_one_with_says_what_weighs_it(tmp_p
     said = [r.getMessage() for r in caplog.records if "no covariance columns while" in r.getMessage()]
     assert len(said) == 1 and "n.csv" in said[0] and "c.csv" in said[0]
     assert any("the pose kind's default" in m for m in run.result.noise.model)
+    assert sum("no covariance columns while" in w for w in run.result.warnings) == 1  # (and so in the JSON)
     assert not any("the pose kind's default" in m for m in run.result.noise.model if m.startswith("poses1"))
 
 

@@ -575,6 +575,8 @@ def _calibrate(
     direct = poses[0] if poses and has_base else None
     options = {"solver": solver, "analysis": analysis, "priors": priors, "workspace": workspace}
     result = calibrate(model, list(setup.blocks), direct, **options)  # type: ignore[arg-type]
+    if setup.notes:  # (what the setup assumed: in the result's notes too)
+        result = replace(result, warnings=(*result.warnings, *setup.notes))
     if not (others or (poses and not has_base)):
         return result
     checking = verification_blocks(model, others)

@@ -98,20 +98,21 @@ def measurement_blocks(
     return blocks
 
 
-def _say_default_pose_noise(measurements: Sequence[Any]) -> None:
+def _say_default_pose_noise(measurements: Sequence[Any]) -> tuple[str, ...]:
     """Warn about pose sets without covariances calibrated beside pose sets with them (their noise is assumed)."""
     stated = [m for m in measurements if isinstance(m, PoseSet) and m.covariance is not None]
+    said = []
     for i, m in enumerate(measurements):
         if stated and isinstance(m, PoseSet) and m.covariance is None:
-            log.warning(
-                "%s has no covariance columns while %s has: its poses are weighted by the pose kind's default "
-                "noise, %.3g mm (rotations times --length), and the noise check rests on that; give it covariance "
-                "columns (pincal prepare, pincal import-mocap --marker-noise) or use --noise uniform to weigh "
-                "every pose alike",
-                m.source or f"pose set {i + 1}",
-                stated[0].source or "another pose set",
-                POSE_SIGMA * 1e3,
+            said.append(
+                f"{m.source or f'pose set {i + 1}'} has no covariance columns while "
+                f"{stated[0].source or 'another pose set'} has: its poses are weighted by the pose kind's default "
+                f"noise, {POSE_SIGMA * 1e3:.3g} mm (rotations times --length), and the noise check rests on that; "
+                "give it covariance columns (pincal prepare, pincal import-mocap --marker-noise) or use --noise "
+                "uniform to weigh every pose alike"
             )
+            log.warning("%s", said[-1])
+    return tuple(said)
 
 
 def polish_nuisance(model: CalibrationModel, blocks: Sequence[MeasurementBlock], theta: np.ndarray) -> dict[str, float]:
@@ -156,12 +157,14 @@ class MeasurementSetup:
         blocks: One measurement block per input, in order.
         kinds: The kind of each input.
         nominal: The robot's nominal values the start replaced (base and tool registered) [m, rad].
+        notes: What the setup assumed and said (the result's warnings carry them).
     """
 
     model: CalibrationModel
     blocks: tuple[MeasurementBlock, ...]
     kinds: tuple[str, ...]
     nominal: dict[str, float]
+    notes: tuple[str, ...] = ()
 
     @property
     def blocks_data(self) -> tuple[Any, ...]:
@@ -213,7 +216,7 @@ def measurement_setup(
     full = with_parameters(ps.with_nominal(nominal, recenter_bounds=True) if nominal else ps, extra)
     model = model.with_parameters(full)  # (nuisance parameters added: a new structure, compiled)
     blocks = measurement_blocks(model, measurements)
-    _say_default_pose_noise(measurements)
+    said = _say_default_pose_noise(measurements)
     if polish is None:
         polish = not single_pose_set(measurements)
     if polish:
@@ -224,7 +227,7 @@ def measurement_setup(
     names = ", ".join(k.name for k in kinds)
     log.debug("%d measurement blocks (%s), %d nuisance parameters", len(blocks), names, n_nuisance)
     robot_values = {n: v for n, v in nominal.items() if n in ps.names}
-    return MeasurementSetup(model, tuple(blocks), tuple(k.name for k in kinds), robot_values)
+    return MeasurementSetup(model, tuple(blocks), tuple(k.name for k in kinds), robot_values, said)
 
 
 def verification_blocks(model: CalibrationModel, measurements: Sequence[Any]) -> list[MeasurementBlock]:
