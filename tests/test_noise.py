@@ -355,11 +355,14 @@ def test_the_noise_config_is_an_input_of_calibrate(tmp_path):
     assert config.read_bytes() == before
 
 
-def test_preset_auto_scores_held_out_poses_by_their_own_noise():
-    """With covariances, each held-out pose scores ``e^T C^-1 e`` (an independent solve), not metres.
+def test_preset_auto_scores_held_out_poses_by_their_predictive_density():
+    """With covariances a held-out pose scores ``e^T P^-1 e + log det`` with P its predictive covariance.
 
-    The fits are generalised least squares, invariant to one scale of every covariance; the
-    scores then scale by its inverse, which a score in metres would not.
+    ``P = s^2 C + J Sigma J^T`` in the rows' metric (``C`` its stated covariance, ``Sigma`` the
+    fold fit's parameter covariance, ``s`` its residual scale): checked against an independent
+    computation on the unwhitened rows. The fits are generalised least squares, invariant to one
+    scale of every covariance; so is the standardized part, and the log det moves by a constant,
+    which no comparison sees. Metres are what a set without covariances is scored in.
     """
     from pincal.calibration.pipeline import build_setup
     from pincal.calibration.selection import fold_indices, held_out_scores, scored_whitened
@@ -371,20 +374,27 @@ def test_preset_auto_scores_held_out_poses_by_their_own_noise():
         return build_setup(robot, "paper", data, "paper")[0]
 
     assert scored_whitened([poses]) and not scored_whitened([poses.with_covariance(None)])
-    score, trans, _ = held_out_scores(build, [poses], None, None, folds=3)
-    # fold 0 by hand: fit on the other folds, whiten the held-out errors by their covariances
+    out = held_out_scores(build, [poses], None, None, folds=3)
+    # fold 0 by hand: fit on the other folds, the held-out rows in metres (rotations times L)
     held = fold_indices(len(poses), 3)[0]
     setup = build([poses.subset(np.setdiff1d(np.arange(len(poses)), held))])
     fit = calibrate(setup.model, setup.blocks[0])
-    e = PoseBlock(setup.model, poses.subset(held)).errors(fit.values)
-    C = poses.covariance[held]
-    expected = [float(ei @ np.linalg.solve(Ci, ei)) for ei, Ci in zip(e, C, strict=True)]
-    assert np.allclose(score[held], expected, rtol=1e-6)
-    assert np.allclose(trans[held], np.linalg.norm(e[:, :3], axis=1), rtol=1e-6)
-    scaled, trans4, _ = held_out_scores(build, [poses.with_covariance(poses.covariance * 4, "x4")], None, None, folds=3)
-    assert np.allclose(scaled, score / 4, rtol=1e-6) and np.allclose(trans4, trans, rtol=1e-6)
-    metres, _, _ = held_out_scores(build, [poses.with_covariance(None)], None, None, folds=3)
-    assert not np.allclose(metres / metres.mean(), score / score.mean(), rtol=0.05)
+    ps = setup.model.parameters
+    cols = np.array([ps.index(n) for n in fit.uncertainty.names])
+    raw = PoseBlock(setup.model, poses.subset(held).with_covariance(None)).evaluate(fit.values, cols)
+    D = np.diag([1.0] * 3 + [setup.model.length] * 3)
+    e, J = raw.residual.reshape(len(held), 6), raw.jacobian.reshape(len(held), 6, cols.size)
+    s2 = fit.uncertainty.sigma**2
+    for k, pose in enumerate(held):
+        P = s2 * D @ poses.covariance[pose] @ D + J[k] @ fit.uncertainty.covariance @ J[k].T
+        assert out.standardized[pose] == pytest.approx(float(e[k] @ np.linalg.solve(P, e[k])), rel=1e-6)
+    assert np.allclose(out.translation[held], np.linalg.norm(e[:, :3], axis=1), rtol=1e-6)
+    x4 = held_out_scores(build, [poses.with_covariance(poses.covariance * 4, "x4")], None, None, folds=3)
+    assert np.allclose(x4.standardized, out.standardized, rtol=1e-6)
+    assert np.allclose(x4.score - out.score, -6 * np.log(4.0), atol=1e-6)
+    metres = held_out_scores(build, [poses.with_covariance(None)], None, None, folds=3)
+    assert metres.standardized is None
+    assert np.allclose(metres.score, metres.translation**2 + (model.length * metres.rotation) ** 2, rtol=1e-9)
 
 
 def test_the_auto_comparison_says_it_was_whitened(tmp_path):
@@ -447,23 +457,37 @@ def test_auto_on_too_few_poses_for_its_folds_takes_the_simplest_model_that_fits(
 
 
 def test_auto_says_when_one_observation_outweighs_the_others(caplog):
-    """A pose stated 1000 times more precise than the rest decides the whitened comparison alone: said."""
+    """A pose stated 1000 times more precise than the rest does not decide the comparison alone.
+
+    Held out, its error is the fold fit's parameter uncertainty, which its predictive covariance
+    carries (the noise alone made it 100 % of a comparison). A pose 1 cm off, among poses of
+    0.1 mm, does outweigh the others: said, naming it.
+    """
     import logging
 
     poses = _ur5_poses(40, 12)
     C = poses.covariance.copy()
     C[6] *= 1e-6
     with caplog.at_level(logging.WARNING):
-        run_calibration(poses.with_covariance(C, "one precise"), robot="ur5", preset="auto")
-    said = [r.getMessage() for r in caplog.records if "of a comparison of the candidates" in r.getMessage()]
-    assert len(said) == 1 and f"pose {poses.labels[6]} " in said[0]
-    caplog.clear()
-    with caplog.at_level(logging.WARNING):
+        precise = run_calibration(poses.with_covariance(C, "one precise"), robot="ur5", preset="auto")
         run = run_calibration(poses, robot="ur5", preset="auto")
     assert "of a comparison of the candidates" not in caplog.text
+    assert precise.choice.chosen == run.choice.chosen
     # whitened per row: about 1 for the model that holds (the noise is what the covariances say)
     chosen = next(c for c in run.choice.candidates if c.preset == run.choice.chosen)
     assert 0.8 < chosen.cv_rms < 1.6
+    moved = PoseSet(
+        poses.joint_names,
+        poses.labels,
+        poses.q,
+        poses.position + np.eye(len(poses))[9][:, None] * 0.01,
+        poses.quaternion,
+    ).with_covariance(poses.covariance, "one moved")
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        run_calibration(moved, robot="ur5", preset="auto")
+    said = [r.getMessage() for r in caplog.records if "of a comparison of the candidates" in r.getMessage()]
+    assert len(said) == 1 and f"pose {poses.labels[9]} " in said[0]
 
 
 def test_excitation_ratios_measure_coverage_whatever_the_covariances():

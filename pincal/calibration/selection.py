@@ -12,10 +12,13 @@ Rule (K-fold cross-validation on the identification configurations, K = 5, folds
 1. each candidate is calibrated on K-1 folds and scores the held-out fold; a pose's score is
    its weighted squared residual ``e = |p_meas - p_pred|^2 + L^2 |log3(R_pred^T R_meas)|^2``
    [m^2] (the fit's own weighting, ``docs/notation.md``). When a pose set carries its noise
-   (covariance columns, or a noise model), every observation is scored as the fit weighs it:
-   its whitened squared residual ``e = r^T C^-1 r`` (each pose by its own covariance, another
-   kind's observation by its noise; dimensionless), so that a noisy pose does not outvote a
-   precise one in the comparison either;
+   (covariance columns, or a noise model), every observation is scored by its log predictive
+   density under the fold's fit: its rows ``r`` whitened as the fit weighs them (each pose by
+   its own covariance, another kind's observation by its noise), and
+   ``e = r^T S^-1 r + log det S`` with ``S = s^2 I + J Sigma J^T`` the predictive covariance
+   (the fit's residual scale ``s`` and its parameters' covariance ``Sigma``, ``J`` the rows'
+   Jacobian). The noise alone would let one very precise pose decide the comparison: held out,
+   its error is the fit's parameter uncertainty, which ``S`` carries;
 2. the candidate with the lowest mean score is the best; the *simplest* candidate whose mean
    excess over the best, pose by pose (paired), is within one standard error of that excess is
    chosen (the one-standard-error rule: a richer model must beat a simpler one by more than the
@@ -39,7 +42,7 @@ import logging
 import math
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -235,6 +238,26 @@ def _observations_of(m: Any, configurations: np.ndarray) -> np.ndarray:
     return np.flatnonzero(np.isin(m.config, configurations))
 
 
+class HeldOut(NamedTuple):
+    """Per observation, held out (:func:`held_out_scores`).
+
+    Attributes:
+        score: What the comparison reads: the weighted squared error [m^2], or with whitened
+            rows the negative log predictive density (module docstring, rule 1; up to a constant).
+        translation: Translation errors [m].
+        rotation: Rotation errors [rad], or None.
+        standardized: With whitened rows, ``r^T S^-1 r``; else None.
+        whitened: With whitened rows, ``r^T r``: its mean per row is about 1 when the model and
+            the noise model hold (what the comparison shows people); else None.
+    """
+
+    score: np.ndarray
+    translation: np.ndarray
+    rotation: np.ndarray | None
+    standardized: np.ndarray | None = None
+    whitened: np.ndarray | None = None
+
+
 def held_out_scores(
     build: Callable[[list[Any]], MeasurementSetup],
     measurements: Sequence[Any],
@@ -242,8 +265,8 @@ def held_out_scores(
     solver: SolverOptions | None,
     folds: int = FOLDS,
     bar: Any = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Per observation, held out: weighted squared error [m^2], translation [m] and rotation [rad] errors.
+) -> HeldOut:
+    """Per observation, held out: its score, translation [m] and rotation [rad] errors (:class:`HeldOut`).
 
     Each measurement's configurations are cut into the same number of folds; fold ``k`` of every
     measurement is held out together. ``build`` makes the setup from the training folds alone:
@@ -257,6 +280,8 @@ def held_out_scores(
     splits = [fold_indices(m.configurations, folds) for m in measurements]
     n_folds = min(len(f) for f in splits)
     score = [np.zeros(len(m)) for m in measurements]
+    standard = [np.zeros(len(m)) for m in measurements]
+    plain = [np.zeros(len(m)) for m in measurements]
     trans = [np.zeros(len(m)) for m in measurements]
     rot = [np.zeros(len(m)) if isinstance(m, PoseSet) and not m.position_only else None for m in measurements]
     with _quiet_calibrations():
@@ -275,7 +300,7 @@ def held_out_scores(
             for i, (m, f) in enumerate(zip(measurements, splits, strict=True)):
                 held, rows = m.of_configurations(f[k]), _observations_of(m, f[k])
                 if whitened:
-                    score[i][rows] = _whitened_scores(setup, i, held, fit.values)
+                    score[i][rows], standard[i][rows], plain[i][rows] = _predictive_scores(setup, i, held, fit)
                 if isinstance(held, PoseSet):
                     e = errors(setup.model, fit.values, held)
                     trans[i][rows] = e.translation
@@ -293,7 +318,11 @@ def held_out_scores(
                     if not whitened:
                         score[i][rows] = metric**2
     rotation = None if any(r is None for r in rot) else np.concatenate([r for r in rot if r is not None])
-    return np.concatenate(score), np.concatenate(trans), rotation
+    if not whitened:
+        return HeldOut(np.concatenate(score), np.concatenate(trans), rotation)
+    return HeldOut(
+        np.concatenate(score), np.concatenate(trans), rotation, np.concatenate(standard), np.concatenate(plain)
+    )
 
 
 def scored_whitened(measurements: Sequence[Any]) -> bool:
@@ -301,19 +330,36 @@ def scored_whitened(measurements: Sequence[Any]) -> bool:
     return any(isinstance(m, PoseSet) and m.covariance is not None for m in measurements)
 
 
-def _whitened_scores(setup: MeasurementSetup, i: int, held: Any, theta: np.ndarray) -> np.ndarray:
-    """Each held-out observation's squared rows as the fit weighs measurement ``i``'s (dimensionless).
+def _predictive_scores(
+    setup: MeasurementSetup, i: int, held: Any, fit: Any
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each held-out observation's ``r^T S^-1 r + log det S``, ``r^T S^-1 r`` and ``r^T r`` (module docstring, rule 1).
 
-    A pose is whitened by its own covariance (or divided by the noise its set has in the fit), an
-    observation of another kind by its kind's noise: the objective the candidates were fitted by.
+    ``r`` are its rows as the fit weighs measurement ``i``'s: a pose whitened by its own
+    covariance (or divided by the noise its set has in the fit), an observation of another kind by
+    its kind's noise. ``S = s^2 I + J Sigma J^T`` over the parameters the fit gives a covariance.
     """
     model = setup.model
     if isinstance(held, PoseSet):
         block: Any = PoseBlock(model, held.reordered(model.robot.joint_names), sigma=setup.blocks[i].sigma)
     else:
         (block,) = verification_blocks(model, [held])
-    rows = block.evaluate(theta, np.zeros(0, dtype=int), jacobian=False).residual
-    return np.sum(np.asarray(rows, dtype=float).reshape(len(held), -1) ** 2, axis=1)
+    unc = fit.uncertainty
+    cols = np.array([model.parameters.index(n) for n in unc.names], dtype=int)
+    rows = block.evaluate(fit.values, cols, jacobian=cols.size > 0)
+    n = len(held)
+    r = np.asarray(rows.residual, dtype=float).reshape(n, -1)
+    k = r.shape[1]
+    s2 = float(unc.sigma) ** 2 if np.isfinite(unc.sigma) and unc.sigma > 0 else 1.0
+    S = np.broadcast_to(s2 * np.eye(k), (n, k, k)).copy()
+    if cols.size:
+        J = np.asarray(rows.jacobian, dtype=float).reshape(n, k, cols.size)
+        S += J @ np.asarray(unc.covariance, dtype=float)[None] @ np.transpose(J, (0, 2, 1))
+    L = np.linalg.cholesky(S)
+    z = np.linalg.solve(L, r[..., None])[..., 0]
+    standardized = np.einsum("ij,ij->i", z, z)
+    logdet = 2.0 * np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
+    return standardized + logdet, standardized, np.einsum("ij,ij->i", r, r)
 
 
 def _unscored(
@@ -401,16 +447,20 @@ def _score_candidates(
             with _quiet_calibrations():
                 setup = build(preset, data)
             free, rows = len(setup.model.parameters.free_names), sum(b.rows for b in setup.blocks)
-            s, t, r = held_out_scores(functools.partial(build, preset), data, options, solver, folds, bar)
+            held = held_out_scores(functools.partial(build, preset), data, options, solver, folds, bar)
         except PincalError as exc:
             why = f"{FOLD_FAILED}: {exc}" if free else str(exc)
             scored.append((Candidate(preset, regularize, free, math.nan, math.nan, None, error=why), None))
             errors.append(exc)
             continue
-        # whitened: per row, about 1 when the model and the noise model hold (a pose has 6 rows)
-        cv = float(np.sqrt(s.sum() / rows)) if whitened and rows else float(np.sqrt(s.mean()))
+        # whitened: the standardized rows, per row: about 1 when the model and the noise model hold
+        if whitened and held.whitened is not None and rows:
+            cv = float(np.sqrt(held.whitened.sum() / rows))
+        else:
+            cv = float(np.sqrt(held.score.mean()))
+        t, r = held.translation, held.rotation
         cand = Candidate(preset, regularize, free, cv, _rms(t), None if r is None else _rms(r))
-        scored.append((cand, s))
+        scored.append((cand, held.score))
     return scored, errors
 
 
