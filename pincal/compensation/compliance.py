@@ -22,6 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from pincal.model.calibration_model import CalibrationModel
+from pincal.model.robot import Robot
 
 #: Largest change of a command in the last fixed-point step [rad or m], and the steps allowed.
 TOLERANCE, MAX_STEPS = 1e-11, 500
@@ -69,14 +70,20 @@ def geometry_only(model: CalibrationModel, values: np.ndarray) -> np.ndarray:
     return out
 
 
+def loads(robot: Robot, comp: Compliances, q_twin: np.ndarray) -> np.ndarray:
+    """``c_j tau_j`` of each compliant joint at each twin configuration, shape ``(n, len(comp))`` [rad or m]."""
+    data = robot.twin.createData()
+    out = np.empty((len(q_twin), len(comp)))
+    for k, x in enumerate(q_twin):
+        out[k] = comp.gains * np.asarray(pin.computeGeneralizedGravity(robot.twin, data, x))[comp.velocity]
+    return out
+
+
 def sag(model: CalibrationModel, comp: Compliances, q: np.ndarray) -> np.ndarray:
     """``C tau(q)`` of each configuration of ``q`` ``(n, nq)``, in the robot's columns [rad or m]."""
     robot = model.robot
-    data = robot.twin.createData()
     out = np.zeros_like(q)
-    for k, qk in enumerate(q):
-        tau = pin.computeGeneralizedGravity(robot.twin, data, robot.expand(qk))
-        out[k, comp.joints] = comp.gains * np.asarray(tau)[comp.velocity]
+    out[:, comp.joints] = loads(robot, comp, np.array([robot.expand(x) for x in q]).reshape(len(q), -1))
     return out
 
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pinocchio as pin
 
-from pincal.compensation.compliance import Compliances, compliances_of
+from pincal.compensation.compliance import Compliances, compliances_of, loads
 from pincal.exceptions import ConfigurationError, UsageError
 from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import CalibrationModel
@@ -256,12 +256,9 @@ class ViewerScene:
 
 def _twin_sag(robot: Robot, comp: Compliances, q_twin: np.ndarray) -> np.ndarray:
     """``-c tau`` of each compliant joint at each twin configuration, in the twin's coordinates."""
-    data = robot.twin.createData()
     idx_q = np.array([robot.twin.joints[robot.twin_joint_id(robot.joint_names[j])].idx_q for j in comp.joints])
     out = np.zeros_like(q_twin)
-    for k, x in enumerate(q_twin):
-        tau = np.asarray(pin.computeGeneralizedGravity(robot.twin, data, x))
-        out[k, idx_q] = -comp.gains * tau[comp.velocity]
+    out[:, idx_q] = -loads(robot, comp, q_twin)
     return out
 
 
