@@ -182,3 +182,12 @@ def test_a_reader_that_leaves_ends_the_tables_only(pose_file, tmp_path):
     assert json.loads((tmp_path / "r.json").read_text())["preset"]
     code, err = run("--json", "-", "-q")
     assert code == 1 and "cannot write standard output: Broken pipe" in err, err
+
+
+def test_the_verdict_ends_the_tables(pose_file, capsys):
+    """Without -q the tables end with the verdict and its next steps, as -q prints them alone."""
+    assert main(["calibrate", str(pose_file)]) == 0
+    out = capsys.readouterr().out
+    assert main(["calibrate", str(pose_file), "-q"]) == 0
+    quiet = capsys.readouterr().out
+    assert quiet.strip() and out.rstrip().endswith(quiet.rstrip())

@@ -414,3 +414,17 @@ def test_the_joint_limits_bound_the_commands_not_where_the_joints_sag_to():
     limited = [k for k, s in enumerate(comp.status) if s == "at_limit"]
     assert limited and all(min(abs(comp.q[k, j] - lo), abs(comp.q[k, j] - hi)) < 1e-9 for k in limited)
     assert sum(s == "ok" for s in comp.status) >= 12
+
+
+def test_a_calibration_of_points_is_compensated_on_positions(ur5):
+    """Points calibrate no rotation: compensation matches the positions (it followed unmeasured rotations)."""
+    model, truth, _ = ur5
+    pos = CalibrationModel(model.robot, make_preset("placements", model.robot, position_only=True))
+    q = sample_configurations(pos, 40, np.random.default_rng(19))
+    points = simulate_pose_set(pos, pos.parameters.nominal, q, np.random.default_rng(20), 2e-5, 0.0, True)
+    result = calibrate(pos, points, analysis=AnalysisOptions(tolerance=None))
+    assert result.identification[1].rotation is None
+    comp = compensate(result, q[:5])
+    assert comp.rotation_error is None
+    explicit = compensate(result, q[:5], position_only=True)
+    assert np.array_equal(comp.q, explicit.q)

@@ -137,6 +137,24 @@ def test_covariance_columns_round_trip(tmp_path):
                 h,
                 [x[:-21] + ["4" if c.split("_")[1] == c.split("_")[2] else "0" for c in h[-21:]] for x in r],
             ),
+            r"a position noise of 2e\+03 mm .* not mm\^2",
+        ),
+        (  # the usual mistake: a 0.1 mm noise written in mm^2
+            lambda h, r: (
+                h,
+                [x[:-21] + ["0.01" if c.split("_")[1] == c.split("_")[2] else "0" for c in h[-21:]] for x in r],
+            ),
+            "a position noise of 100 mm",
+        ),
+        (  # positions fine, rotations of 2 rad
+            lambda h, r: (
+                h,
+                [
+                    x[:-21]
+                    + [("4" if c[4] == "r" else "1e-8") if c.split("_")[1] == c.split("_")[2] else "0" for c in h[-21:]]
+                    for x in r
+                ],
+            ),
             "standard deviation of 2 m or rad",
         ),
         (

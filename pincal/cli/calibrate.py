@@ -335,6 +335,8 @@ def run(args: argparse.Namespace) -> int:
         log.warning("%s: %s", headline, text, extra={"always": True})
     if args.quiet:
         print(run.verdict().summary(), file=console)
+    else:  # (after the tables: the answer, its flagged poses and what next)
+        print("\n" + run.verdict().summary(), file=console)
     return 3 if concerns and args.check else 0
 
 

@@ -367,7 +367,7 @@ def compensate(
         raise UsageError("give either configurations (joints) or poses (Cartesian targets), not both or neither")
     tol = (_check_tolerance(position_tolerance, "position"), _check_tolerance(rotation_tolerance, "rotation"))
     calib = _calibration(result)
-    model = calib.model
+    model, position_only = calib.model, position_only or _points_only(calib)
     nominal = InverseKinematics(model, calib.nominal, max_iterations)
     calibrated = InverseKinematics(model, geometry_only(model, calib.values), max_iterations)  # (sag: after)
     robot = model.robot
@@ -410,6 +410,15 @@ def compensate(
     )
     _log_failures(comp)
     return comp
+
+
+def _points_only(calib: Calibrated) -> bool:
+    """Whether the calibration saw positions only (points): its rotations are not calibrated, so not matched."""
+    ident = getattr(calib, "identification", None)
+    points = ident is not None and ident[1].rotation is None
+    if points:
+        log.info("the calibration measured positions only: the targets' positions are matched, not their rotations")
+    return points
 
 
 def _with_sag(

@@ -44,6 +44,9 @@ PROGRESS_POSES = 20_000
 COV_AXES = ("px", "py", "pz", "rx", "ry", "rz")
 
 
+#: Largest position noise a pose's covariance may state [m] (standard deviation in the worst
+#: direction): above, it is a variance in mm^2 (a 0.1 mm noise written 0.01), not a tracker's.
+MAX_POSITION_STD = 0.05
 #: Smallest variance a pose's covariance may state in any direction [m^2, rad^2]: (1 nm)^2, (1 nrad)^2.
 MIN_VARIANCE = 1e-18
 
@@ -445,6 +448,16 @@ def _covariance_of(values: np.ndarray, k: int, lines: np.ndarray, src: str) -> n
             f"row {lines[i]}: the covariance columns are not a positive-definite matrix (eigenvalues "
             f"{eig[i, 0]:.3g} .. {eig[i, -1]:.3g}){hint}; give variances in m^2, m rad and rad^2, "
             f"{len(bad)} row(s) affected",
+            src,
+        )
+    position = np.linalg.eigvalsh(C[:, :3, :3])[:, -1]
+    loose = np.flatnonzero(np.sqrt(position) > MAX_POSITION_STD)
+    if loose.size:
+        j = int(loose[0])
+        raise DataError(
+            f"row {lines[j]}: a position noise of {np.sqrt(position[j]) * 1e3:.3g} mm (standard deviation) is not a "
+            f"pose tracker's (above {MAX_POSITION_STD * 1e3:.0f} mm): variances are in m^2, not mm^2 (0.1 mm is "
+            "1e-8 m^2)",
             src,
         )
     big = np.flatnonzero(np.sqrt(eig[:, -1]) > 1.0)
