@@ -153,9 +153,10 @@ def _urdfdom_check() -> str | None:
     found = shutil.which("check_urdf")
     if found:
         return found
-    cmeel = Path(sys.prefix) / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}"
-    path = cmeel / "site-packages" / "cmeel.prefix" / "bin" / "check_urdf"
-    return str(path) if path.is_file() else None
+    # the venv's own wrapper (cmeel's, which sets the library path) when the venv is not on PATH;
+    # the bare binary under cmeel.prefix does not find its libraries
+    wrapper = Path(sys.executable).parent / "check_urdf"
+    return str(wrapper) if wrapper.is_file() else None
 
 
 def test_calibrated_urdf_from_a_bag_loads_everywhere(ur5, tmp_path, capsys):

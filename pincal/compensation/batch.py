@@ -8,9 +8,10 @@ and its growth ``nu``, the active set on the limits, the four stopping tests, th
 and one step of every target still running is one numpy operation over the batch (the damped
 ``n x n`` systems by one batched LAPACK solve, and the active-set passes of the targets a bound
 stops by one batched solve per set of free joints: :func:`bounded_steps`). Only the kinematics stay per configuration:
-Pinocchio's ``computeFrameJacobian`` (world-aligned, turned into the local frame for the batch),
-which also updates the frame's placement ``oMf``, in a plain loop (the frame pose to the bit of the
-one-target solver's). The residual and
+Pinocchio's ``computeFrameJacobian`` (aligned with the base: the rows are then one product by a
+constant per target, :meth:`_Kinematics.__call__`), which also updates the frame's placement
+``oMf``, in a plain loop; the frame pose goes to ``ref`` as the one-target solver's does
+(:meth:`InverseKinematics.from_base`, to the bit). The residual and
 its Jacobian are those of :meth:`InverseKinematics.residual` (``docs/compensation.md``)::
 
     r = [p_t - p; L log3(R^T R_t)],   D = [-R J_v; -L Jlog3(R_e) R_e^T J_w]
@@ -120,40 +121,47 @@ class _Kinematics:
     def __post_init__(self) -> None:
         ik = self.ik
         self._model, self._data, self._fid = ik._model, ik._model.createData(), ik._fid
-        self._T_ref_base = ik._T_ref_base
-        self._R_ref_base = np.array(ik._T_ref_base.rotation)
         E, c = ik._E, ik._c
         self._plain = E.shape[0] == E.shape[1] and np.array_equal(E, np.eye(len(E))) and not np.any(c)
+        self._R_ref_base = ik._R_ref_base
+        # R_t^T R_ref_base per target: the rotation rows' constant factor (see __call__)
+        self._C = None if self.rotation is None else np.transpose(self.rotation, (0, 2, 1)) @ ik._R_ref_base
 
     def __call__(self, idx: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(r, D)`` of the targets ``idx`` at configurations ``q`` (one row each)."""
+        """``(r, D)`` of the targets ``idx`` at configurations ``q`` (one row each).
+
+        With Pinocchio's Jacobian aligned with the base, ``J_a = R_base_ee J`` (``J`` the body
+        Jacobian of the module docstring), the rows need no rotation per configuration:
+        ``R J_v = R_ref_base J_a,v`` and ``R_e^T J_w = (R_t^T R_ref_base) J_a,w``.
+        """
         ik, model, data, fid = self.ik, self._model, self._data, self._fid
         E, c = ik._E, ik._c
         plain = self._plain  # no mimic joint: q_twin = q and J = J_twin (a product by I adds only zeros)
         q_twin = q if plain else q @ E.T + c
         m = len(idx)
         H = np.empty((m, 4, 4))
-        Jt = np.empty((m, 6, model.nv))
-        frame_jacobian, aligned, oMf = pin.computeFrameJacobian, pin.LOCAL_WORLD_ALIGNED, data.oMf
-        T_ref_base = self._T_ref_base
-        for k, x in enumerate(q_twin):  # Pinocchio's passes are per configuration (and its SE3 product)
-            Jt[k] = frame_jacobian(model, data, x, fid, aligned)  # which also updates the frame's oMf
-            H[k] = (T_ref_base * oMf[fid]).homogeneous
-        R, p = H[:, :3, :3], H[:, :3, 3]
-        # LOCAL = R_base_ee^T LOCAL_WORLD_ALIGNED, with R_base_ee = R_ref_base^-1 R_ref_ee
-        Rt = np.transpose(R, (0, 2, 1)) @ self._R_ref_base
-        Jt = np.concatenate([Rt @ Jt[:, :3], Rt @ Jt[:, 3:]], axis=1)
-        J = Jt if plain else Jt @ E
+        Ja = np.empty((m, 6, model.nv))
+        frame_jacobian, aligned = pin.computeFrameJacobian, pin.LOCAL_WORLD_ALIGNED
+        T_base_ee = data.oMf[fid]  # a reference into ``data``: the frame's placement after each pass
+        for k, x in enumerate(q_twin):  # Pinocchio's passes are per configuration
+            Ja[k] = frame_jacobian(model, data, x, fid, aligned)  # which also updates the frame's oMf
+            H[k] = T_base_ee.homogeneous
+        R, p = ik.from_base(H)  # T_ref_ee = T_ref_base T_base_ee, as one target's
+        J = Ja if plain else Ja @ E
         r_p = self.position[idx] - p
-        Dv = -R @ J[:, :3]
-        if self.rotation is None:
-            return r_p, Dv
+        if self.rotation is None:  # (through the body Jacobian: a redundant robot's self-motion, which
+            # only rounding moves, stays within 1e-8 rad of the one-target solver's)
+            return r_p, -R @ (np.transpose(H[:, :3, :3], (0, 2, 1)) @ J[:, :3])
+        assert self._C is not None
+        D = np.empty((m, 6, J.shape[2]))
+        np.matmul(-self._R_ref_base, J[:, :3], out=D[:, :3])
         R_e = np.transpose(R, (0, 2, 1)) @ self.rotation[idx]
         w, Jl = log3_jlog3(R_e)
         L = ik.length
-        r = np.concatenate([r_p, L * w], axis=1)
-        Dw = -L * (Jl @ np.transpose(R_e, (0, 2, 1)) @ J[:, 3:])
-        return r, np.concatenate([Dv, Dw], axis=1)
+        r = np.empty((m, 6))
+        r[:, :3], r[:, 3:] = r_p, L * w
+        np.matmul(-L * Jl, self._C[idx] @ J[:, 3:], out=D[:, 3:])
+        return r, D
 
 
 @dataclass
@@ -252,7 +260,7 @@ def solve_batch(
         running = state.iterate(running)
     # the final statistics at the solution: its residual and Jacobian are the last evaluated
     r, z = state.r, state.z
-    sv = np.linalg.svd(state.D, compute_uv=False)
+    singular = _singular(state.D, state.A)
     rot = None if rotation is None else np.sqrt(np.einsum("ij,ij->i", r[:, 3:], r[:, 3:])) / ik.length
     return BatchSolution(
         q=z,
@@ -261,8 +269,22 @@ def solve_batch(
         iterations=state.evals - 1,
         converged=state.converged,
         at_limit=limits_batch(ik, z),
-        singular=sv[:, -1] <= SINGULAR * sv[:, 0],
+        singular=singular,
     )
+
+
+def _singular(D: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """Whether each ``D`` (``(n, k, nq)``) has ``sigma_min <= SINGULAR sigma_max`` over its ``min(k, nq)`` values.
+
+    From the eigenvalues of ``A = D^T D`` (or ``D D^T`` when ``D`` is wide), the squared singular
+    values: 0.6 of an SVD's time over 100,000 targets. Their rounding (``eps lambda_max``) is ten
+    orders below the test's ``SINGULAR^2 lambda_max``.
+    """
+    if not D.shape[1] or not D.shape[2]:
+        return np.zeros(len(D), dtype=bool)
+    G = A if D.shape[1] >= D.shape[2] else D @ np.transpose(D, (0, 2, 1))
+    lam = np.linalg.eigvalsh(G)
+    return np.maximum(lam[:, 0], 0.0) <= SINGULAR**2 * lam[:, -1]
 
 
 def _trial_steps(

@@ -40,6 +40,7 @@ import csv
 import io
 import logging
 import math
+import re
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
@@ -76,6 +77,8 @@ RESTARTS = 8
 SAG_PASSES = 8
 #: Failed targets named one by one in the log (the rest are counted).
 LOGGED_FAILURES = 10
+#: A label with one of these is quoted in the output CSV (as the csv module quotes it).
+_QUOTED = re.compile('[,"\r\n]')
 #: Extra columns of the output after the joints (DESIGN, "Compensation"), then the filtered target.
 ERROR_COLUMNS, FILTERED_COLUMNS = COMPENSATION_COLUMNS[:4], COMPENSATION_COLUMNS[4:]
 
@@ -500,20 +503,30 @@ def compensation_csv(comp: Compensation) -> str:
             header += FILTERED_COLUMNS[3:]
             quat = matrix_to_quat(comp.filtered_rotation)
     w.writerow(header)
-    # the numbers as the csv module writes them (repr), a row joined at once; a label that needs
-    # quoting goes through the csv writer
-    rot = [""] * len(comp) if comp.rotation_error is None else list(map(repr, comp.rotation_error.tolist()))
-    extra = [""] * len(comp)
+    # the numbers as the csv module writes them (repr), a row joined at once; labels that need
+    # quoting (rare) send their rows through the csv writer
+    n = len(comp)
+    rot = [""] * n if comp.rotation_error is None else list(map(repr, comp.rotation_error.tolist()))
+    extra = [""] * n
     if comp.filtered_position is not None:
         cols = [comp.filtered_position] + ([quat] if quat is not None else [])
         extra = ["," + ",".join(map(repr, row)) for row in np.hstack(cols).tolist()]
-    q_rows = comp.q.tolist()
+    nq = comp.q.shape[1]
+    numbers = list(map(repr, comp.q.ravel().tolist()))
+    q_text = [",".join(numbers[i : i + nq]) for i in range(0, n * nq, nq)]
     pos = list(map(repr, comp.position_error.tolist()))
     its = list(map(str, comp.iterations.tolist()))
-    for i, label in enumerate(comp.labels):
-        if any(c in label for c in ',"\r\n') or not label:
-            row = [label, *map(repr, q_rows[i]), pos[i], rot[i], its[i], comp.status[i]]
+    labels = comp.labels
+    if all(labels) and not _QUOTED.search("\x00".join(labels)):
+        fh.write("".join(
+            f"{label},{qs},{p},{r},{k},{st}{ex}\n"
+            for label, qs, p, r, k, st, ex in zip(labels, q_text, pos, rot, its, comp.status, extra, strict=True)
+        ))  # fmt: skip
+        return fh.getvalue()
+    for i, label in enumerate(labels):
+        if not label or _QUOTED.search(label):
+            row = [label, *q_text[i].split(","), pos[i], rot[i], its[i], comp.status[i]]
             w.writerow(row + (extra[i][1:].split(",") if extra[i] else []))
             continue
-        fh.write(f"{label},{','.join(map(repr, q_rows[i]))},{pos[i]},{rot[i]},{its[i]},{comp.status[i]}{extra[i]}\n")
+        fh.write(f"{label},{q_text[i]},{pos[i]},{rot[i]},{its[i]},{comp.status[i]}{extra[i]}\n")
     return fh.getvalue()

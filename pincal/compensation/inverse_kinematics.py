@@ -109,6 +109,8 @@ class InverseKinematics:
         self._fid = robot.frame_id(robot.frame)
         self._E, self._c = robot.expansion
         self._T_ref_base = model.base_pose(np.asarray(theta, dtype=float)).inverse()
+        self._R_ref_base = np.array(self._T_ref_base.rotation)
+        self._p_ref_base = np.array(self._T_ref_base.translation)
         lo = np.array(robot.model.lowerPositionLimit, dtype=float)
         hi = np.array(robot.model.upperPositionLimit, dtype=float)
         self.lower = np.where(np.abs(lo) < UNLIMITED, lo, -np.inf)
@@ -125,18 +127,44 @@ class InverseKinematics:
             pin.computeJointJacobians(model, data, q_twin)
         else:
             pin.forwardKinematics(model, data, q_twin)
-        T = self._T_ref_base * pin.updateFramePlacement(model, data, self._fid)
+        H = pin.updateFramePlacement(model, data, self._fid).homogeneous
+        R, p = self.from_base(H[None])
         J = pin.getFrameJacobian(model, data, self._fid, pin.LOCAL) @ self._E if jacobian else None
-        return T, J
+        return pin.SE3(R[0], p[0]), J
+
+    def from_base(self, T_base_ee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(R_ref_ee, p_ref_ee)`` of frames in the base, ``T_base_ee`` shape ``(n, 4, 4)``.
+
+        ``T_ref_ee = T_ref_base T_base_ee`` written out term by term, without BLAS or Eigen: one
+        target (:meth:`frame`) and a batch (:mod:`pincal.compensation.batch`) get the same bits,
+        so a calibration equal to the nominal model leaves a nominal pose's command unchanged.
+        """
+        A, t = self._R_ref_base, self._p_ref_base
+        m = len(T_base_ee)
+        rows = np.ascontiguousarray(np.transpose(T_base_ee[:, :3, :], (1, 0, 2)))  # row k of every frame: (3, m, 4)
+        T, term = np.empty((3, m, 4)), np.empty((m, 4))
+        for i in range(3):  # row i of [R p] = sum_k A[i, k] (row k of T_base_ee), k in order
+            np.multiply(rows[0], A[i, 0], out=T[i])
+            for k in (1, 2):
+                np.multiply(rows[k], A[i, k], out=term)
+                T[i] += term
+        T = np.transpose(T, (1, 0, 2))
+        return np.ascontiguousarray(T[:, :, :3]), T[:, :, 3] + t
 
     def poses(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(R_ref_ee, p_ref_ee)`` at configurations ``q`` of shape ``(n, nq)``: ``(n, 3, 3)``, ``(n, 3)``."""
         q = np.atleast_2d(np.asarray(q, dtype=float))
-        R, p = np.empty((len(q), 3, 3)), np.empty((len(q), 3))
-        for i, qi in enumerate(q):
-            T, _ = self.frame(qi)
-            R[i], p[i] = T.rotation, T.translation
-        return R, p
+        model, data, fid = self._model, self._data, self._fid
+        H = np.empty((len(q), 4, 4))
+        fk, place = pin.forwardKinematics, pin.updateFramePlacement
+        # E q + c of each row (E's rows hold one coefficient each: the bits of frame()'s product)
+        Q = q @ self._E.T + self._c
+        T_base_ee = data.oMf[fid]  # a reference into ``data``: the frame's placement after each pass
+        for i, qi in enumerate(Q):
+            fk(model, data, qi)
+            place(model, data, fid)
+            H[i] = T_base_ee.homogeneous
+        return self.from_base(H)
 
     def residual(
         self, q: np.ndarray, position: np.ndarray, rotation: np.ndarray | None = None, jacobian: bool = True
