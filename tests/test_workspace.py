@@ -6,6 +6,8 @@ that cover a small part of the workspace, the evidence, bad input.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import json
 
 import numpy as np
@@ -270,3 +272,43 @@ def test_preset_choice_is_the_same_with_every_excitation_check(ur5, monkeypatch)
     alone = selection.choose_preset(build, train)
     assert calls and not any(calls)
     assert skipped.to_dict() == alone.to_dict()
+
+
+def test_shared_registrations_are_the_registrations_and_hit_across_candidates(ur5, monkeypatch):
+    """Within shared_registrations, a registration is computed once per kinematics and poses, bit for bit the same.
+
+    The candidate presets (offsets, placements) register the same base and tool onto the same
+    training poses: one computation; a changed tool nominal, a changed pose or another
+    covariance is a new registration. choose_preset gives the comparison it gives without sharing.
+    """
+    from pincal.calibration import selection
+    from pincal.calibration.pipeline import build_setup
+    from pincal.kinds import registration
+
+    model, train, _ = _ur5_problem(ur5, 2, narrow=False)
+    offsets = CalibrationModel(ur5, make_preset("offsets", ur5, True).with_nominal({"tool.z": 0.08}))
+    placements = CalibrationModel(ur5, make_preset("placements", ur5, True).with_nominal({"tool.z": 0.08}))
+    fresh = registration.register(offsets, train)
+    computed = []
+    real = registration._register
+    monkeypatch.setattr(registration, "_register", lambda m, p: computed.append(1) or real(m, p))
+    with registration.shared_registrations():
+        a = registration.register(offsets, train)
+        b = registration.register(placements, train)
+        assert len(computed) == 1 and a == b == fresh  # bit for bit: the floats compare equal
+        moved = CalibrationModel(ur5, make_preset("offsets", ur5, True).with_nominal({"tool.z": 0.09}))
+        registration.register(moved, train)
+        shifted = dataclasses.replace(train, position=train.position + 1e-9)
+        registration.register(offsets, shifted)
+        registration.register(offsets, train.with_covariance(np.broadcast_to(1e-8 * np.eye(3), (len(train), 3, 3))))
+        assert len(computed) == 4
+    registration.register(offsets, train)  # not shared outside
+    assert len(computed) == 5
+
+    def build(name, data):
+        return build_setup(ur5, name, data)[0]
+
+    shared = selection.choose_preset(build, train)
+    monkeypatch.setattr(selection, "shared_registrations", contextlib.nullcontext)
+    alone = selection.choose_preset(build, train)
+    assert shared.to_dict() == alone.to_dict()

@@ -55,6 +55,7 @@ from pincal.io.display import html_repr, short_repr
 from pincal.io.progress import progress
 from pincal.kinds.pose_block import PoseBlock
 from pincal.kinds.pose_set import PoseSet
+from pincal.kinds.registration import shared_registrations
 
 log = logging.getLogger(__name__)
 
@@ -509,8 +510,9 @@ def choose_preset(
     full = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements]
     data = subsample(full)
     # twenty small fits: OpenBLAS's second thread only slows their products down on 2 shared
-    # cores (600 UR5 poses: 1.9 s against 3.4-4.8 s, the same choice and values to the bit)
-    with one_blas_thread():
+    # cores (600 UR5 poses: 1.9 s against 3.4-4.8 s, the same choice and values to the bit);
+    # the candidates register the same base and tool onto each training fold: computed once
+    with one_blas_thread(), shared_registrations():
         return _choose(build, full, data, workspace, solver, folds, geometry_only)
 
 

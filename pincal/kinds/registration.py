@@ -2,12 +2,17 @@
 
 :func:`register` -- the base frame ``T_base_ref`` and the tool (point or frame) that best fit a
 pose set under the nominal kinematics: a closed-form start (:func:`register_frames`) polished by
-least squares over the base and tool parameters.
+least squares over the base and tool parameters. Within :func:`shared_registrations`
+(``--preset auto``'s comparison, whose candidates register the same nominal kinematics onto the
+same training poses), each distinct registration is computed once.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import contextvars
+import hashlib
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import pinocchio as pin
@@ -20,7 +25,7 @@ from pincal.geometry.rigid import kabsch, kabsch_rotation
 from pincal.kinds.pose_block import PoseBlock
 from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import CalibrationModel, Kinematics
-from pincal.model.parameters import Kind, Motion, base_values
+from pincal.model.parameters import Kind, Motion, TargetKind, base_values
 
 
 def register_frames(
@@ -196,6 +201,53 @@ def register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:
     start of its parameter instead of the closed form: the polish moves it only as far as the
     data ask.
     """
+    memo = _SHARED.get()
+    key = _registration_key(model, poses) if memo is not None else b""
+    if memo is not None and key in memo:
+        return dict(memo[key])
+    values = _register(model, poses)
+    if memo is not None:
+        memo[key] = dict(values)
+    return values
+
+
+#: The registrations already computed, by :func:`_registration_key` (None: not shared).
+_SHARED: contextvars.ContextVar[dict[bytes, dict[str, float]] | None] = contextvars.ContextVar(
+    "pincal_shared_registrations", default=None
+)
+
+
+@contextlib.contextmanager
+def shared_registrations() -> Iterator[None]:
+    """Within: :func:`register` computes each registration once (the same model kinematics and poses).
+
+    What a registration reads is its key: the robot, the joint placements the parameters'
+    nominal values give, every parameter that is not a joint's (base, tool, compliance,
+    nuisance: definition, nominal value, bounds, given or not), the length and the poses (joint
+    readings, measurements, covariances). Candidate models that differ only in which joint
+    parameters are free get the same base and tool, bit for bit, as computing them again.
+    """
+    token = _SHARED.set({})
+    try:
+        yield
+    finally:
+        _SHARED.reset(token)
+
+
+def _registration_key(model: CalibrationModel, poses: PoseSet) -> bytes:
+    ps = model.parameters
+    h = hashlib.blake2b(digest_size=32)
+    h.update(repr((id(model.robot), model.robot.frame, float(model.length), poses.joint_names)).encode())
+    h.update(model._write(model.robot.twin.copy(), ps.nominal))  # the joint placements' bytes
+    others = [p for p in ps if p.target.kind != TargetKind.JOINT]
+    h.update(repr([(p.name, p.kind, p.target, p.slot, p.motion, p.nominal, p.lower, p.upper, p.reference,
+                    p.urdf_value, p.name in ps.given) for p in others]).encode())  # fmt: skip
+    for a in (poses.q, poses.position, poses.quaternion, poses.covariance):
+        h.update(b"-" if a is None else repr(a.shape).encode() + np.ascontiguousarray(a, dtype=float).tobytes())
+    return h.digest()
+
+
+def _register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:
     ps = model.parameters
     block = PoseBlock(model, poses)  # its kinematics serve the closed form and the polish (one Pinocchio pass)
     start = {k: v for k, v in register_frames(model, poses, block=block).items() if k not in ps.given}
