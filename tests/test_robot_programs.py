@@ -184,3 +184,24 @@ def test_calibrated_urdf_from_a_bag_loads_everywhere(ur5, tmp_path, capsys):
         pytest.skip("urdfdom's check_urdf not found")
     out = subprocess.run([check, str(urdf)], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and "Successfully Parsed XML" in out.stdout, out.stdout + out.stderr
+
+
+def test_urscript_of_another_arm_is_refused_before_the_solve(panda, tmp_path, capsys, monkeypatch):
+    """``compensate -o X.script`` of a 7-joint result: status 2 naming the joints, no solve run, nothing written."""
+    import pincal.compensation.compensate as comp_mod
+
+    model = pincal.CalibrationModel(panda, pincal.offsets_preset(panda))
+    rng = np.random.default_rng(5)
+    truth = pincal.perturb_parameters(model.parameters, rng, 1e-3, 2e-3)
+    poses = pincal.simulate_pose_set(model, truth, pincal.sample_configurations(model, 20, rng), rng, 5e-5, 5e-4)
+    pincal.write_result(pincal.run_calibration(poses, robot=panda, preset="offsets"), tmp_path / "panda.json")
+    commands = ConfigurationSet.of(panda.joint_names, pincal.sample_configurations(model, 4, rng, margin=0.2))
+    pincal.model.configurations.write_configurations(tmp_path / "q.csv", commands)
+    solved = []
+    monkeypatch.setattr(comp_mod, "compensate", lambda *a, **k: solved.append(1))
+    out = tmp_path / "panda.script"
+    argv = ["compensate", str(tmp_path / "panda.json"), "--joints", str(tmp_path / "q.csv"), "-o", str(out)]
+    assert main([*argv, "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "URScript's movej takes the 6 joints" in err and "panda_joint7" in err and ".yaml" in err
+    assert not solved and not out.exists()

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from pincal.cli.common import add_common, add_result_robot, at_least, formatter, heartbeat, positive
+from pincal.exceptions import UsageError
 
 #: The library's defaults (``pincal.compensation.compensate``), written here so that ``pincal --help`` does
 #: not import the kinematics; ``tests/test_compensate.py`` checks they agree.
@@ -111,6 +112,12 @@ def run(args: argparse.Namespace) -> int:
     inputs = (args.result, args.joints, args.poses, args.robot if args.robot and Path(args.robot).is_file() else None)
     Outputs(inputs).file(args.output)  # refused before any work
     loaded = load_result(args.result, args.robot)
+    joints = loaded.model.robot.joint_names
+    if fmt == "urscript" and len(joints) != 6:  # said before the solve, not after it
+        raise UsageError(
+            f"-o {args.output}: URScript's movej takes the 6 joints of a UR arm; {loaded.model.robot.name} has "
+            f"{len(joints)} ({', '.join(joints)}): write CSV (.csv) or a joint trajectory (.yaml) instead"
+        )
     outputs = Outputs((*inputs, loaded.model.robot.urdf_path))
     outputs.file(args.output)
     with heartbeat("compensating"):
