@@ -412,14 +412,20 @@ def test_kill_9_at_every_step_of_a_commit(tmp_path, monkeypatch, links):
 
 @pytest.mark.slow
 def test_kill_9_at_random_moments(tmp_path):
-    """A process committing generation after generation, killed at random: always one whole generation."""
+    """A process committing generation after generation, killed at random: always one whole generation.
+
+    At least 40 kills, and more (up to 400) until they have landed in more than 10 generations: on
+    a loaded machine a child may not commit at all within the first kills' delays.
+    """
     import random
 
     root = tmp_path / "out"
     old = _old_state(root)
     rng = random.Random(25)
-    seen = set()
-    for i in range(40):
+    seen: set[str] = set()
+    for i in range(400):
+        if i >= 40 and len(seen) > 10:
+            break
 
         def commit_forever(i=i):
             for g in range(10**6):
