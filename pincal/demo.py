@@ -259,12 +259,15 @@ def run_demo(
             sets = {run: prepared[run].poses for run in ("identification", "verification")}
             scene = ViewerScene.from_model(result.model, result.nominal, result.values, sets)
             write_viewer_page(out / "viewer.html", scene)
-    print(
-        f"\nopen {shown / 'report.html'} first; also in {shown}/: report.md, result.json, parameters.csv, "
-        f"calibrated_linkage.urdf (+ meshes/, calibrated_linkage_delta.yaml){', viewer.html' if viewer else ''}, "
-        f"poses/, raw/ ({time.perf_counter() - t0:.1f} s)"
-    )
+    print(contents_line(out, shown, time.perf_counter() - t0))
     return 0
+
+
+def contents_line(out: Path, shown: Path, seconds: float) -> str:
+    """The demo's last line: the report first, then every other entry of the folder ``out`` (shown as ``shown``)."""
+    names = sorted(p.name + ("/" if p.is_dir() else "") for p in Path(out).iterdir() if not p.name.startswith("."))
+    rest = ", ".join(n for n in names if n != "report.html")
+    return f"\nopen {Path(shown) / 'report.html'} first; also in {shown}/: {rest} ({seconds:.1f} s)"
 
 
 def _data_note(seed: int, truth: dict, prepared: dict[str, Prepared], base: BaseFrameEstimate) -> str:

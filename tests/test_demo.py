@@ -77,3 +77,15 @@ def test_demo_result_is_self_describing(demo):
     # the exported URDF's relative mesh references resolve beside it
     for mesh in __import__("re").findall(r'filename="([^"]+)"', (demo / "calibrated_linkage.urdf").read_text()):
         assert (demo / mesh).is_file(), mesh
+
+
+def test_demo_last_line_names_every_output(demo):
+    """The last line names the report first and every other output of the folder, plots/ included."""
+    from pincal.demo import contents_line
+
+    line = contents_line(demo, Path("where"), 1.0)
+    assert line.startswith("\nopen where/report.html first; also in where/: ")
+    named = line.split(": ", 1)[1].rsplit(" (", 1)[0].split(", ")
+    promised = ["calibrated_linkage.urdf", "calibrated_linkage_delta.yaml", "meshes/", "parameters.csv", "plots/"]
+    promised += ["poses/", "raw/", "report.md", "result.json", "viewer.html"]
+    assert named == promised
