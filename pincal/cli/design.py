@@ -34,6 +34,10 @@ every marker inside the tracker's measurement volume. The output is a configurat
 uniform random sets of the same size."""
 
 
+#: Parameters a design names where it says which it leaves out (--verbose: all of them).
+UNSEEN_SHOWN = 4
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the command."""
     p = sub.add_parser(
@@ -168,12 +172,18 @@ def run(args: argparse.Namespace) -> int:
         )
     space = problem.space
     if space.unseen:
+        shown = ", ".join(space.unseen[:UNSEEN_SHOWN])
+        more = len(space.unseen) - UNSEEN_SHOWN
         log.info(
-            "design on the %d identifiable of %d free parameters (%s not identifiable from these candidates)",
+            "design on the %d identifiable of %d free parameters (%d not identifiable from these candidates: %s%s)",
             len(space.names),
             space.free,
-            ", ".join(space.unseen),
+            len(space.unseen),
+            shown,
+            f" and {more} more; --verbose lists them" if more > 0 else "",
         )
+        if more > 0:
+            log.debug("not identifiable from these candidates: %s", ", ".join(space.unseen))
     log.info("choosing %d of %d candidates (criterion %s)", args.select, len(space.candidates), args.criterion)
     design = plan(
         problem.space,
