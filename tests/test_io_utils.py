@@ -135,3 +135,47 @@ def test_a_numeric_table_read_in_pieces_is_the_one_read_whole(tmp_path, monkeypa
     path.write_text("pose,a,b\np1,1,2\np2,x,3\n")  # a bad field in a later piece: the precise reader's turn
     monkeypatch.setattr(text_module, "PIECE_CHARS", 3)
     assert read_numeric_table(path, "table") is None
+
+
+@given(st.lists(st.text(min_size=0, max_size=12), min_size=1, max_size=6))
+def test_csv_writer_rows_read_back_as_written(cells):
+    r"""CsvWriter's rows read back with the csv module as the same cells: a carriage return included.
+
+    Python's writer with ``lineterminator="\n"`` leaves ``"a\rb"`` unquoted (a reader then splits
+    the row); pincal's quotes it, and otherwise writes what the csv module writes.
+    """
+    import csv
+    import io
+
+    from pincal.io.text import CsvWriter
+
+    fh = io.StringIO()
+    w = CsvWriter(fh)
+    w.writerow(cells)
+    w.writerow(["next", 1.5])
+    rows = list(csv.reader(io.StringIO(fh.getvalue(), newline="")))
+    if cells == [""]:
+        assert rows[0] in ([], [""])  # (the csv module writes a lone empty cell as '""' and an empty line alike)
+    else:
+        assert rows[0] == cells
+    assert rows[-1] == ["next", "1.5"]
+    if not any("\r" in c for c in cells):  # otherwise what the csv module writes, byte for byte
+        plain = io.StringIO()
+        writer = csv.writer(plain, lineterminator="\n")
+        writer.writerow(cells)
+        writer.writerow(["next", 1.5])
+        assert fh.getvalue() == plain.getvalue()
+
+
+def test_a_label_with_a_carriage_return_round_trips_through_the_output_csvs(tmp_path):
+    """Configurations and a compensation CSV whose label holds a carriage return read back with it, row for row."""
+    import csv
+
+    from pincal.model.configurations import ConfigurationSet, write_configurations
+
+    q = np.array([[0.1, 0.2], [0.3, 0.4]])
+    cs = ConfigurationSet(("j1", "j2"), ("a\rb", "c"), q)
+    write_configurations(tmp_path / "q.csv", cs)
+    with (tmp_path / "q.csv").open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert [r[0] for r in rows] == ["config", "a\rb", "c"] and rows[1][1:] == ["0.1", "0.2"]

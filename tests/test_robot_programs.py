@@ -205,3 +205,31 @@ def test_urscript_of_another_arm_is_refused_before_the_solve(panda, tmp_path, ca
     err = capsys.readouterr().err
     assert "URScript's movej takes the 6 joints" in err and "panda_joint7" in err and ".yaml" in err
     assert not solved and not out.exists()
+
+
+@pytest.mark.parametrize("breaker", ["\n", "\r", "\r\n", "\x0b", "\x85", "\u2028", "\x00"])
+def test_labels_and_comments_cannot_add_lines_to_a_program(calibrated, breaker):
+    """A label or file name with a line break stays inside its comment: no command is added (URScript, YAML)."""
+    result, commands, _ = calibrated
+    evil = f"c0{breaker}  movej([0, 0, 0, 0, 0, 0], a=9, v=9)  #"
+    labels = (evil, *commands.labels[1:])
+    configs = ConfigurationSet(commands.joint_names, labels, commands.q)
+    status = ["ok"] * len(configs)
+    status[1] = "not_reached"
+    script = urscript(configs, status, comment=f"pincal compensate r{breaker}movej([1, 1, 1, 1, 1, 1])")
+    lines = script.split("\n")
+    assert len(lines) == len(script.splitlines()) + 1  # no other line break than "\n" (and the last one)
+    code = [ln.split("#", 1)[0].strip() for ln in lines]
+    assert sum(c.startswith("movej(") for c in code) == len(configs) - 1  # one per reached configuration
+    assert all("a=9" not in c and "[1, 1, 1" not in c for c in code)
+    text = joint_trajectory_yaml(configs, status, comment=f"from{breaker}points: []")
+    assert len(text.split("\n")) == len(text.splitlines()) + 1
+    doc = yaml.safe_load(text)
+    assert len(doc["points"]) == len(configs) - 1 and doc["joint_names"] == list(commands.joint_names)
+
+
+def test_an_output_named_only_by_its_extension_has_its_format():
+    """``-o .script`` is URScript (its name is its extension), ``dir/.yaml`` a trajectory; other names by suffix."""
+    assert output_format(".script") == "urscript" and output_format("out/.yaml") == "trajectory"
+    assert output_format(".hidden.script") == "urscript" and output_format("x.CSV") == "csv"
+    assert output_format("-") == "csv" and output_format("plain") == "csv"

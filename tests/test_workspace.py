@@ -312,3 +312,31 @@ def test_shared_registrations_are_the_registrations_and_hit_across_candidates(ur
     monkeypatch.setattr(selection, "shared_registrations", contextlib.nullcontext)
     alone = selection.choose_preset(build, train)
     assert shared.to_dict() == alone.to_dict()
+
+
+def test_shared_registrations_of_robots_made_and_dropped_are_their_own(ur5):
+    """Robots made one after another (each freed, whose id Python may give the next) get their own registration.
+
+    The registration preset has no joint parameter: only the twin's joint placements tell the
+    robots apart, and each must be registered as without sharing.
+    """
+    import gc
+
+    from pincal.kinds import registration
+    from pincal.model.presets import registration_preset
+
+    model, train, _ = _ur5_problem(ur5, 2, narrow=False)
+    ps, rng = model.parameters, np.random.default_rng(3)
+    thetas = [perturb_parameters(ps, rng, 2e-3, 4e-3) for _ in range(8)]
+
+    def one(theta):
+        robot = dataclasses.replace(ur5, twin=model.apply(theta))
+        return registration.register(CalibrationModel(robot, registration_preset(robot, True)), train)
+
+    alone = [one(t) for t in thetas]
+    with registration.shared_registrations():
+        shared = []
+        for t in thetas:
+            gc.collect()
+            shared.append(one(t))
+    assert shared == alone and len({tuple(v.values()) for v in alone}) == len(thetas)

@@ -36,7 +36,6 @@ target is ``not_reached`` (``position_only`` asks for the position alone).
 from __future__ import annotations
 
 import copy
-import csv
 import io
 import logging
 import math
@@ -53,6 +52,7 @@ from pincal.compensation.inverse_kinematics import MAX_ITERATIONS, IKSolution, I
 from pincal.compensation.targets import TargetSet, read_targets
 from pincal.exceptions import DataError, UsageError
 from pincal.geometry.rigid import matrix_to_quat
+from pincal.io.text import CsvWriter
 from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.configurations import COMPENSATION_COLUMNS, ConfigurationSet, read_configurations
@@ -494,7 +494,7 @@ def compensation_csv(comp: Compensation) -> str:
     ``rotation_error_rad`` is empty for position-only targets. Full precision.
     """
     fh = io.StringIO()
-    w = csv.writer(fh, lineterminator="\n")
+    w = CsvWriter(fh)
     header = ["config", *comp.joint_names, *ERROR_COLUMNS]
     quat = None
     if comp.filtered_position is not None:

@@ -68,7 +68,22 @@ def output_format(path: str | Path, fmt: str | None = None) -> str:
         if fmt not in FORMATS:
             raise UsageError(f"unknown format {fmt!r}; expected one of {', '.join(FORMATS)}")
         return fmt
-    return EXTENSIONS.get(Path(str(path)).suffix.lower(), "csv")
+    name = Path(str(path)).name
+    suffix = Path(name).suffix or (name if name.startswith(".") else "")  # (".script": the name is the extension)
+    return EXTENSIONS.get(suffix.lower(), "csv")
+
+
+#: Characters that end a line (or are invisible controls) in URScript's and YAML's comments.
+_UNSAFE = re.compile("[\x00-\x08\x0a-\x1f\x7f\x85\u2028\u2029]")
+
+
+def _text(text: str) -> str:
+    r"""``text`` for a comment: line breaks and control characters as escapes (``\n``), so it stays one line.
+
+    A configuration's label or a file name comes from the user's files: written bare, a label
+    ``"c1\n  movej(...)"`` would put a command into the program.
+    """
+    return _UNSAFE.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), str(text))
 
 
 def _status(configs: ConfigurationSet, status: Sequence[str] | None) -> tuple[str, ...]:
@@ -131,9 +146,9 @@ def urscript(
     status = _status(configs, status)
     order = ur_order(configs.joint_names)
     names = [configs.joint_names[i] for i in order] if order else list(configs.joint_names)
-    skipped = [f"{lab} ({s})" for lab, s in zip(configs.labels, status, strict=True) if s != "ok"]
-    lines = [f"# {comment}"] if comment else []
-    lines.append(f"# {len(configs)} configurations, joints {', '.join(names)} [rad]")
+    skipped = [f"{_text(lab)} ({s})" for lab, s in zip(configs.labels, status, strict=True) if s != "ok"]
+    lines = [f"# {_text(comment)}"] if comment else []
+    lines.append(f"# {len(configs)} configurations, joints {_text(', '.join(names))} [rad]")
     if order is None:
         lines.append(
             "# not a UR arm's joint names: in the model's order; movej expects base, shoulder, elbow, wrist 1-3"
@@ -148,7 +163,7 @@ def urscript(
     for label, s, q in zip(configs.labels, status, configs.q, strict=True):
         values = [q[i] for i in order] if order else list(q)
         move = f"movej([{', '.join(_number(v) for v in values)}], a=pincal_a, v=pincal_v)"
-        lines.append(f"  {move}  # {label}" if s == "ok" else f"  # {label} {s}: {move}")
+        lines.append(f"  {move}  # {_text(label)}" if s == "ok" else f"  # {_text(label)} {s}: {move}")
     lines += ["end", f"{name}()"]
     return "\n".join(lines) + "\n"
 
@@ -200,10 +215,10 @@ def joint_trajectory_yaml(
     q = np.asarray(configs.q)[keep]
     steps = np.abs(np.diff(q, axis=0)).max(axis=1) / speed if len(q) > 1 else np.zeros(0)
     times = start + np.concatenate([[0.0], np.cumsum(np.maximum(min_segment, steps))])
-    skipped = [f"{configs.labels[i]} ({s})" for i, s in enumerate(status) if s != "ok"]
+    skipped = [f"{_text(configs.labels[i])} ({s})" for i, s in enumerate(status) if s != "ok"]
     lines = ["# trajectory_msgs/msg/JointTrajectory (ROS 2 fields; rad or m, s)"]
-    lines += [f"# {comment}"] if comment else []
-    lines.append("# points: " + ", ".join(configs.labels[i] for i in keep))
+    lines += [f"# {_text(comment)}"] if comment else []
+    lines.append("# points: " + ", ".join(_text(configs.labels[i]) for i in keep))
     if skipped:
         lines.append(f"# not reached, left out: {', '.join(skipped)}")
     lines += ["header:", "  stamp:", "    sec: 0", "    nanosec: 0", "  frame_id: ''", "joint_names:"]

@@ -11,7 +11,6 @@ is the label, its joint readings are such starting configurations).
 
 from __future__ import annotations
 
-import csv
 import io
 from collections import Counter
 from dataclasses import dataclass
@@ -21,7 +20,7 @@ import numpy as np
 
 from pincal.exceptions import DataError
 from pincal.geometry.rigid import quat_to_matrix
-from pincal.io.text import freeze_field, read_csv_rows
+from pincal.io.text import CsvWriter, freeze_field, read_csv_rows
 from pincal.kinds.pose_set import POSE_COLUMNS, QUAT_NORM_TOL, PoseSet
 from pincal.kinds.validation import check_numbers
 from pincal.model.configurations import read_configurations
@@ -165,7 +164,7 @@ def targets_csv(targets: TargetSet) -> str:
     """The CSV text of a target set (full precision; starting configurations after the pose)."""
     columns = POSE_COLUMNS[:3] if targets.quaternion is None else POSE_COLUMNS
     fh = io.StringIO()
-    w = csv.writer(fh, lineterminator="\n")
+    w = CsvWriter(fh)
     w.writerow(["config", *columns, *targets.joint_names])
     for i, label in enumerate(targets.labels):
         values = list(targets.position[i])

@@ -13,6 +13,7 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -56,6 +57,35 @@ def read_text(path: str | Path, what: str) -> str:
 
 #: Longest CSV field accepted [characters]: longer is not a number or a name but a broken file.
 MAX_FIELD = 10_000
+
+
+class CsvWriter:
+    r"""``csv.writer(fh, lineterminator="\n")`` that also quotes a field holding a carriage return.
+
+    Python's writer quotes what holds the delimiter, the quote or the line terminator: with
+    ``"\n"`` as the terminator it writes ``"a\rb"`` bare, which any reader splits into two rows.
+    pincal's CSV files end their lines with ``"\n"`` (DESIGN); a label may hold a ``"\r"``
+    (the API accepts any text): that row's fields are quoted by hand, as the csv module quotes.
+    """
+
+    def __init__(self, fh: IO[str]):
+        self._fh = fh
+        self._writer = csv.writer(fh, lineterminator="\n")
+
+    def writerow(self, row: list | tuple) -> None:
+        """One row (strings and numbers; None as empty, as the csv module writes them)."""
+        if any(isinstance(c, str) and "\r" in c for c in row):
+            self._fh.write(",".join(csv_cell(c) for c in row) + "\n")
+        else:
+            self._writer.writerow(row)
+
+
+def csv_cell(value: object) -> str:
+    r"""``value`` as one field of a pincal CSV row: quoted (quotes doubled) when it holds ``,"\r\n``."""
+    text = "" if value is None else str(value)
+    if any(c in text for c in ',"\r\n'):
+        return '"' + text.replace('"', '""') + '"'
+    return text
 
 
 def read_csv_rows(path: str | Path, what: str, expected: str) -> list[tuple[int, list[str]]]:

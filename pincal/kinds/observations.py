@@ -14,7 +14,6 @@ look like degrees and positions that look like millimetres.
 
 from __future__ import annotations
 
-import csv
 import io
 import math
 import sys
@@ -26,7 +25,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from pincal.exceptions import DataError
-from pincal.io.text import freeze_field, parse_number, read_csv_rows, read_text
+from pincal.io.text import CsvWriter, freeze_field, parse_number, read_csv_rows, read_text
 
 # the pose set's rules, for every table
 from pincal.kinds.validation import check_numbers, check_table_repeats
@@ -395,7 +394,7 @@ def read_table(
 def observations_csv(obs: Observations) -> str:
     """The CSV text of observations (full precision)."""
     fh = io.StringIO()
-    w = csv.writer(fh, lineterminator="\n")
+    w = CsvWriter(fh)
     w.writerow(["config", *obs.joint_names, *obs.id_columns, *obs.value_columns])
     for i, c in enumerate(obs.config):
         ids = [col[i] for col in obs.ids]

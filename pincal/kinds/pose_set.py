@@ -13,7 +13,6 @@ over ``px py pz`` (position error in ``ref`` [m]) and ``rx ry rz`` (rotation err
 
 from __future__ import annotations
 
-import csv
 import io
 import logging
 import time
@@ -28,7 +27,7 @@ import pinocchio as pin
 
 from pincal.exceptions import DataError, UsageError
 from pincal.geometry.rigid import matrix_to_quat, quat_to_matrix
-from pincal.io.text import parse_number, read_csv_rows, read_numeric_table
+from pincal.io.text import CsvWriter, parse_number, read_csv_rows, read_numeric_table
 from pincal.io.transaction import write_file
 from pincal.kinds.validation import check_numbers, repeats
 from pincal.model.calibration_model import CalibrationModel
@@ -478,7 +477,7 @@ def pose_set_csv(poses: PoseSet) -> str:
     cov_cols = covariance_columns(k) if poses.covariance is not None else ()
     iu = np.triu_indices(k)
     fh = io.StringIO()
-    w = csv.writer(fh, lineterminator="\n")
+    w = CsvWriter(fh)
     w.writerow(["pose", *poses.joint_names, *cols, *cov_cols])
     for i, label in enumerate(poses.labels):
         vals = list(poses.q[i]) + list(poses.position[i])

@@ -203,16 +203,16 @@ def register(model: CalibrationModel, poses: PoseSet) -> dict[str, float]:
     """
     memo = _SHARED.get()
     key = _registration_key(model, poses) if memo is not None else b""
-    if memo is not None and key in memo:
-        return dict(memo[key])
+    if memo is not None and key in memo and memo[key][0] is model.robot:
+        return dict(memo[key][1])
     values = _register(model, poses)
-    if memo is not None:
-        memo[key] = dict(values)
+    if memo is not None:  # (the robot held: its id, in the key, is not reused while the memo lives)
+        memo[key] = (model.robot, dict(values))
     return values
 
 
-#: The registrations already computed, by :func:`_registration_key` (None: not shared).
-_SHARED: contextvars.ContextVar[dict[bytes, dict[str, float]] | None] = contextvars.ContextVar(
+#: The registrations already computed, by :func:`_registration_key`, with their robot (None: not shared).
+_SHARED: contextvars.ContextVar[dict[bytes, tuple[object, dict[str, float]]] | None] = contextvars.ContextVar(
     "pincal_shared_registrations", default=None
 )
 
@@ -221,11 +221,12 @@ _SHARED: contextvars.ContextVar[dict[bytes, dict[str, float]] | None] = contextv
 def shared_registrations() -> Iterator[None]:
     """Within: :func:`register` computes each registration once (the same model kinematics and poses).
 
-    What a registration reads is its key: the robot, the joint placements the parameters'
-    nominal values give, every parameter that is not a joint's (base, tool, compliance,
-    nuisance: definition, nominal value, bounds, given or not), the length and the poses (joint
-    readings, measurements, covariances). Candidate models that differ only in which joint
-    parameters are free get the same base and tool, bit for bit, as computing them again.
+    What a registration reads is its key: the robot (the same object, held while the memo
+    lives), every joint placement of its twin with the parameters' nominal values written, every
+    parameter that is not a joint's (base, tool, compliance, nuisance: definition, nominal value,
+    bounds, given or not), the length and the poses (joint readings, measurements, covariances).
+    Candidate models that differ only in which joint parameters are free get the same base and
+    tool, bit for bit, as computing them again.
     """
     token = _SHARED.set({})
     try:
@@ -238,7 +239,10 @@ def _registration_key(model: CalibrationModel, poses: PoseSet) -> bytes:
     ps = model.parameters
     h = hashlib.blake2b(digest_size=32)
     h.update(repr((id(model.robot), model.robot.frame, float(model.length), poses.joint_names)).encode())
-    h.update(model._write(model.robot.twin.copy(), ps.nominal))  # the joint placements' bytes
+    twin = model.robot.twin.copy()
+    model._write(twin, ps.nominal)
+    for M in twin.jointPlacements:  # every joint's, in the twin's order (those without parameters too)
+        h.update(M.homogeneous.tobytes())
     others = [p for p in ps if p.target.kind != TargetKind.JOINT]
     h.update(repr([(p.name, p.kind, p.target, p.slot, p.motion, p.nominal, p.lower, p.upper, p.reference,
                     p.urdf_value, p.name in ps.given) for p in others]).encode())  # fmt: skip

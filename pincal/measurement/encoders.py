@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import io
 import math
 from collections.abc import Sequence
@@ -12,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from pincal.exceptions import DataError
-from pincal.io.text import freeze_field, parse_number, read_csv_rows
+from pincal.io.text import CsvWriter, freeze_field, parse_number, read_csv_rows
 from pincal.io.transaction import write_file
 from pincal.measurement.config import EncoderConfig
 
@@ -111,7 +110,7 @@ def read_encoder_csv(path: str | Path, joints: Sequence[str] | None = None) -> E
 def write_encoder_csv(path: str | Path, log: EncoderLog) -> None:
     """Write an encoder log atomically."""
     fh = io.StringIO()
-    w = csv.writer(fh, lineterminator="\n")
+    w = CsvWriter(fh)
     w.writerow(["time_s", *log.joints])
     for t, c in zip(log.time, log.counts, strict=True):
         w.writerow([f"{t:.4f}", *(str(int(v)) for v in c)])

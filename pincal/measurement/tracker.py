@@ -11,7 +11,6 @@ off (counted) and rejected when far off (counted as missing).
 
 from __future__ import annotations
 
-import csv
 import io
 import math
 from dataclasses import dataclass, field
@@ -21,7 +20,7 @@ import numpy as np
 
 from pincal.exceptions import DataError
 from pincal.geometry.rigid import matrix_to_quat, quat_to_matrix
-from pincal.io.text import freeze_field, parse_number, read_csv_rows
+from pincal.io.text import CsvWriter, freeze_field, parse_number, read_csv_rows
 from pincal.io.transaction import write_file
 
 BLOCK = (
@@ -263,7 +262,7 @@ def write_tracker_csv(path: str | Path, tracks: list[ToolTrack]) -> None:
     """
     n = len(tracks[0].time)
     with io.StringIO() as fh:
-        w = csv.writer(fh, lineterminator="\n")
+        w = CsvWriter(fh)
         header = ["#Tools"]
         for t in tracks:
             header += list(BLOCK)

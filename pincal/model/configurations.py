@@ -17,7 +17,6 @@ it and are not checked against it.
 
 from __future__ import annotations
 
-import csv
 import io
 import logging
 import xml.etree.ElementTree as ET
@@ -30,7 +29,7 @@ import pinocchio as pin
 
 from pincal.exceptions import DataError, UsageError
 from pincal.io.progress import progress
-from pincal.io.text import NumericTable, freeze_field, parse_number, read_csv_rows, read_numeric_table
+from pincal.io.text import CsvWriter, NumericTable, freeze_field, parse_number, read_csv_rows, read_numeric_table
 from pincal.io.transaction import write_file
 from pincal.model.robot import Robot
 
@@ -180,7 +179,7 @@ def _configurations_of_table(table: NumericTable, joint_names: Sequence[str] | N
 def configurations_csv(configurations: ConfigurationSet) -> str:
     """The CSV text of a configuration set (full precision)."""
     fh = io.StringIO()
-    w = csv.writer(fh, lineterminator="\n")
+    w = CsvWriter(fh)
     w.writerow(["config", *configurations.joint_names])
     for label, q in zip(configurations.labels, configurations.q, strict=True):
         w.writerow([label, *(repr(float(v)) for v in q)])
