@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import logging
 import os
 import platform
 import re
@@ -280,6 +281,8 @@ def main() -> int:
     parser.add_argument("--no-figaroh", action="store_true", help="run pincal only")
     parser.add_argument("--processes", action="store_true", help="TIAGo as whole processes (module docstring)")
     args = parser.parse_args()
+    # each fit's notes (e.g. the parameters fixed as not identifiable) once per fit would flood the table
+    logging.getLogger("pincal").setLevel(logging.ERROR)
     try:
         import figaroh  # noqa: F401
 
