@@ -29,10 +29,10 @@ import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pincal.calibration.pipeline import Calibration
 from pincal.calibration.results import CalibrationResult, result_from_dict
 from pincal.exceptions import DataError, FrameNotFound, PincalError, UsageError
 from pincal.io.text import json_text, read_text
@@ -42,6 +42,9 @@ from pincal.model.description import is_xacro, text_sha256
 from pincal.model.parameters import BASE_NAMES, ParameterSet
 from pincal.model.presets import make_preset
 from pincal.model.robot import KNOWN_ROBOTS, Robot, load_robot
+
+if TYPE_CHECKING:  # (the pipeline's import is not needed to read a result: compensate, view)
+    from pincal.calibration.pipeline import Calibration
 
 #: Most per-pose entries (every set together) written inline in the result JSON; more go into
 #: the side file :func:`residuals_path` (a JSON of 20,000 poses is ~7 MB, of 1M poses 340 MB).
