@@ -533,3 +533,19 @@ def test_frame_jacobian_updates_the_frame_placement(scenarios):
             pin.computeFrameJacobian(model, d1, x, fid, pin.LOCAL_WORLD_ALIGNED)
             pin.forwardKinematics(model, d2, x)
             assert np.array_equal(d1.oMf[fid].homogeneous, pin.updateFramePlacement(model, d2, fid).homogeneous)
+
+
+def test_compensation_csv_labels_read_back_as_given(scenarios):
+    """Labels with commas, quotes, line breaks, a carriage return or nothing read back with the csv module as given."""
+    import csv
+    import io
+
+    s = scenarios["ur5"]
+    labels = ('a,b', 'say "hi"', "two\nlines", "cr\rhere", "", "plain", "crlf\r\nend", " spaced ")
+    q = s.model.robot.random_configuration(np.random.default_rng(4), 0.2, size=len(labels))
+    cs = pincal.model.configurations.ConfigurationSet(s.model.robot.joint_names, labels, q)
+    comp = compensate(s.result, configurations=cs)
+    rows = list(csv.reader(io.StringIO(compensation_csv(comp), newline="")))
+    assert [r[0] for r in rows[1:]] == list(labels)
+    assert all(len(r) == len(rows[0]) for r in rows)
+    assert [float(r[1]) for r in rows[1:]] == [float(v) for v in comp.q[:, 0]]  # the numbers round-trip

@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the command."""
     from pincal.calibration.result_file import load_result
     from pincal.compensation.compensate import compensate
-    from pincal.compensation.robot_programs import output_format, program_text
+    from pincal.compensation.robot_programs import output_format, program_text, urscript_refusal
     from pincal.io.transaction import Outputs
 
     fmt = output_format(args.output, args.format)
@@ -112,12 +112,9 @@ def run(args: argparse.Namespace) -> int:
     inputs = (args.result, args.joints, args.poses, args.robot if args.robot and Path(args.robot).is_file() else None)
     Outputs(inputs).file(args.output)  # refused before any work
     loaded = load_result(args.result, args.robot)
-    joints = loaded.model.robot.joint_names
-    if fmt == "urscript" and len(joints) != 6:  # said before the solve, not after it
-        raise UsageError(
-            f"-o {args.output}: URScript's movej takes the 6 joints of a UR arm; {loaded.model.robot.name} has "
-            f"{len(joints)} ({', '.join(joints)}): write CSV (.csv) or a joint trajectory (.yaml) instead"
-        )
+    refused = urscript_refusal(loaded.model.robot.joint_names) if fmt == "urscript" else None
+    if refused:  # said before the solve, not after it
+        raise UsageError(f"-o {args.output}: {refused}")
     outputs = Outputs((*inputs, loaded.model.robot.urdf_path))
     outputs.file(args.output)
     with heartbeat("compensating"):

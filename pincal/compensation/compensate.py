@@ -39,7 +39,6 @@ import copy
 import io
 import logging
 import math
-import re
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
@@ -52,7 +51,7 @@ from pincal.compensation.inverse_kinematics import MAX_ITERATIONS, IKSolution, I
 from pincal.compensation.targets import TargetSet, read_targets
 from pincal.exceptions import DataError, UsageError
 from pincal.geometry.rigid import matrix_to_quat
-from pincal.io.text import CsvWriter
+from pincal.io.text import CsvWriter, csv_cell
 from pincal.kinds.pose_set import PoseSet
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.configurations import COMPENSATION_COLUMNS, ConfigurationSet, read_configurations
@@ -77,8 +76,6 @@ RESTARTS = 8
 SAG_PASSES = 8
 #: Failed targets named one by one in the log (the rest are counted).
 LOGGED_FAILURES = 10
-#: A label with one of these is quoted in the output CSV (as the csv module quotes it).
-_QUOTED = re.compile('[,"\r\n]')
 #: Extra columns of the output after the joints (DESIGN, "Compensation"), then the filtered target.
 ERROR_COLUMNS, FILTERED_COLUMNS = COMPENSATION_COLUMNS[:4], COMPENSATION_COLUMNS[4:]
 
@@ -503,8 +500,7 @@ def compensation_csv(comp: Compensation) -> str:
             header += FILTERED_COLUMNS[3:]
             quat = matrix_to_quat(comp.filtered_rotation)
     w.writerow(header)
-    # the numbers as the csv module writes them (repr), a row joined at once; labels that need
-    # quoting (rare) send their rows through the csv writer
+    # the numbers as the csv module writes them (repr), a row joined at once
     n = len(comp)
     rot = [""] * n if comp.rotation_error is None else list(map(repr, comp.rotation_error.tolist()))
     extra = [""] * n
@@ -516,17 +512,9 @@ def compensation_csv(comp: Compensation) -> str:
     q_text = [",".join(numbers[i : i + nq]) for i in range(0, n * nq, nq)]
     pos = list(map(repr, comp.position_error.tolist()))
     its = list(map(str, comp.iterations.tolist()))
-    labels = comp.labels
-    if all(labels) and not _QUOTED.search("\x00".join(labels)):
-        fh.write("".join(
-            f"{label},{qs},{p},{r},{k},{st}{ex}\n"
-            for label, qs, p, r, k, st, ex in zip(labels, q_text, pos, rot, its, comp.status, extra, strict=True)
-        ))  # fmt: skip
-        return fh.getvalue()
-    for i, label in enumerate(labels):
-        if not label or _QUOTED.search(label):
-            row = [label, *q_text[i].split(","), pos[i], rot[i], its[i], comp.status[i]]
-            w.writerow(row + (extra[i][1:].split(",") if extra[i] else []))
-            continue
-        fh.write(f"{label},{q_text[i]},{pos[i]},{rot[i]},{its[i]},{comp.status[i]}{extra[i]}\n")
+    labels = map(csv_cell, comp.labels)
+    fh.write("".join(
+        f"{label},{qs},{p},{r},{k},{st}{ex}\n"
+        for label, qs, p, r, k, st, ex in zip(labels, q_text, pos, rot, its, comp.status, extra, strict=True)
+    ))  # fmt: skip
     return fh.getvalue()

@@ -19,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 
 from pincal.model.calibration_model import CalibrationModel
 from pincal.model.robot import Robot
@@ -72,11 +71,7 @@ def geometry_only(model: CalibrationModel, values: np.ndarray) -> np.ndarray:
 
 def loads(robot: Robot, comp: Compliances, q_twin: np.ndarray) -> np.ndarray:
     """``c_j tau_j`` of each compliant joint at each twin configuration, shape ``(n, len(comp))`` [rad or m]."""
-    data = robot.twin.createData()
-    out = np.empty((len(q_twin), len(comp)))
-    for k, x in enumerate(q_twin):
-        out[k] = comp.gains * np.asarray(pin.computeGeneralizedGravity(robot.twin, data, x))[comp.velocity]
-    return out
+    return comp.gains * robot.gravity_torques(q_twin)[:, comp.velocity]
 
 
 def sag(model: CalibrationModel, comp: Compliances, q: np.ndarray) -> np.ndarray:

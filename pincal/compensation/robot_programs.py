@@ -86,6 +86,16 @@ def _text(text: str) -> str:
     return _UNSAFE.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), str(text))
 
 
+def urscript_refusal(joint_names: Sequence[str]) -> str | None:
+    """Why a URScript program cannot move these joints (not 6), or None."""
+    if len(joint_names) == 6:
+        return None
+    return (
+        f"URScript's movej takes the 6 joints of a UR arm; these configurations have {len(joint_names)} "
+        f"({', '.join(joint_names)}): write CSV (.csv) or a joint trajectory (.yaml) instead"
+    )
+
+
 def _status(configs: ConfigurationSet, status: Sequence[str] | None) -> tuple[str, ...]:
     if status is None:
         return ("ok",) * len(configs)
@@ -133,11 +143,9 @@ def urscript(
         DataError: Not six joints, or a status per configuration missing.
         UsageError: A bad name, acceleration or speed.
     """
-    if len(configs.joint_names) != 6:
-        raise DataError(
-            f"URScript's movej takes the 6 joints of a UR arm; these configurations have {len(configs.joint_names)} "
-            f"({', '.join(configs.joint_names)}): write CSV or a joint trajectory (.yaml) instead"
-        )
+    refused = urscript_refusal(configs.joint_names)
+    if refused:
+        raise DataError(refused)
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name):
         raise UsageError(f"URScript program name {name!r}: letters, digits and underscores only")
     for what, v in (("acceleration", acceleration), ("speed", speed)):

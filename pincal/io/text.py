@@ -10,6 +10,7 @@ import csv
 import io
 import json
 import math
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,10 +81,14 @@ class CsvWriter:
             self._writer.writerow(row)
 
 
+#: What makes a field quoted in pincal's CSV files: the csv module's characters, ``"\r"`` included.
+_QUOTED = re.compile('[,"\r\n]')
+
+
 def csv_cell(value: object) -> str:
     r"""``value`` as one field of a pincal CSV row: quoted (quotes doubled) when it holds ``,"\r\n``."""
     text = "" if value is None else str(value)
-    if any(c in text for c in ',"\r\n'):
+    if _QUOTED.search(text):
         return '"' + text.replace('"', '""') + '"'
     return text
 

@@ -244,8 +244,7 @@ def _registration_key(model: CalibrationModel, poses: PoseSet) -> bytes:
     for M in twin.jointPlacements:  # every joint's, in the twin's order (those without parameters too)
         h.update(M.homogeneous.tobytes())
     others = [p for p in ps if p.target.kind != TargetKind.JOINT]
-    h.update(repr([(p.name, p.kind, p.target, p.slot, p.motion, p.nominal, p.lower, p.upper, p.reference,
-                    p.urdf_value, p.name in ps.given) for p in others]).encode())  # fmt: skip
+    h.update(repr([(p, p.name in ps.given) for p in others]).encode())  # (a Parameter's repr: every field)
     for a in (poses.q, poses.position, poses.quaternion, poses.covariance):
         h.update(b"-" if a is None else repr(a.shape).encode() + np.ascontiguousarray(a, dtype=float).tobytes())
     return h.digest()

@@ -532,12 +532,7 @@ class Kinematics:
         (computed once): what a joint's compliance multiplies.
         """
         if self._torques is None:
-            twin = self.robot.twin
-            data = twin.createData()
-            gravity = pin.computeGeneralizedGravity
-            tau = np.empty((len(self), twin.nv))
-            for i, q in enumerate(self.Q):
-                tau[i] = gravity(twin, data, q)
+            tau = self.robot.gravity_torques(self.Q)
             tau.setflags(write=False)
             self._torques = tau
         return self._torques

@@ -184,11 +184,8 @@ def _loaded_joints(robot: Robot) -> set[str]:
     their sag is a constant, which the joint's zero (or the base frame) already is, so a
     compliance there could only trade off with them.
     """
-    import pinocchio as pin
-
     q = robot.random_configuration(np.random.default_rng(0), 0.05, size=LOAD_SAMPLES)
-    data = robot.twin.createData()
-    tau = np.array([pin.computeGeneralizedGravity(robot.twin, data, robot.expand(x)) for x in q])
+    tau = robot.gravity_torques(robot.expand_many(q))
     spread = tau.std(axis=0)
     top = float(spread.max()) if spread.size else 0.0
     out = set()

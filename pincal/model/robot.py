@@ -476,6 +476,19 @@ class Robot:
             payload=self.payload,
         )
 
+    def gravity_torques(self, q_twin: np.ndarray) -> np.ndarray:
+        """Gravity torques (forces) on the twin's joints at twin configurations ``(n, twin.nq)``: ``(n, nv)`` [N m, N].
+
+        Pinocchio's ``computeGeneralizedGravity`` with the URDF's inertias (and the payload), what a
+        joint's compliance multiplies.
+        """
+        q_twin = np.atleast_2d(np.asarray(q_twin, dtype=float))
+        data, gravity = self.twin.createData(), pin.computeGeneralizedGravity
+        tau = np.empty((len(q_twin), self.twin.nv))
+        for i, x in enumerate(q_twin):
+            tau[i] = gravity(self.twin, data, x)
+        return tau
+
     def with_payload(self, mass: float, centre: Sequence[float] = (0.0, 0.0, 0.0)) -> Robot:
         """A copy carrying a point mass ``mass`` [kg] at ``centre`` [m] in the measured frame.
 
