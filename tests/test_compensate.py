@@ -541,7 +541,7 @@ def test_compensation_csv_labels_read_back_as_given(scenarios):
     import io
 
     s = scenarios["ur5"]
-    labels = ('a,b', 'say "hi"', "two\nlines", "cr\rhere", "", "plain", "crlf\r\nend", " spaced ")
+    labels = ("a,b", 'say "hi"', "two\nlines", "cr\rhere", "", "plain", "crlf\r\nend", " spaced ")
     q = s.model.robot.random_configuration(np.random.default_rng(4), 0.2, size=len(labels))
     cs = pincal.model.configurations.ConfigurationSet(s.model.robot.joint_names, labels, q)
     comp = compensate(s.result, configurations=cs)
