@@ -549,3 +549,19 @@ def test_compensation_csv_labels_read_back_as_given(scenarios):
     assert [r[0] for r in rows[1:]] == list(labels)
     assert all(len(r) == len(rows[0]) for r in rows)
     assert [float(r[1]) for r in rows[1:]] == [float(v) for v in comp.q[:, 0]]  # the numbers round-trip
+
+
+def test_commands_in_degrees_are_said(scenarios, caplog):
+    """Revolute commands beyond 2 pi (a file in degrees) get a warning naming the first one; radians get none."""
+    s = scenarios["ur5"]
+    q = np.radians([[90.0, -90.0, 120.0, -90.0, 90.0, 0.0], [10.0, -20.0, 30.0, -40.0, 50.0, 0.0]])
+    with caplog.at_level(logging.WARNING, logger="pincal"):
+        compensate(s.result, configurations=q)
+    assert not [r for r in caplog.records if "look like degrees" in r.getMessage()]
+    with caplog.at_level(logging.WARNING, logger="pincal"):
+        comp = compensate(s.result, configurations=np.degrees(q))
+    said = [r.getMessage() for r in caplog.records if "look like degrees" in r.getMessage()]
+    assert len(said) == 1 and "configuration 1, joint shoulder_pan_joint: 90 rad; 10 commands" in said[0]
+    assert comp.summary().startswith("compensated 2 configurations: ")
+    one = compensate(s.result, configurations=q[:1])
+    assert one.summary().startswith("compensated 1 configuration: ")

@@ -334,10 +334,12 @@ def test_cli_names_a_few_parameters_it_leaves_out(tmp_path, capsys):
     """18 non-identifiable UR5 placement parameters: the line names 4 and counts the rest; --verbose lists all."""
     out = tmp_path / "plan.csv"
     argv = ["design", "--robot", "ur5", "--preset", "placements", "--candidates", "120", "--select", "30"]
-    assert main([*argv, "-o", str(out), "-v"]) == 0
-    said = [line for line in capsys.readouterr().err.splitlines() if "not identifiable from these candidates" in line]
-    short = next(s for s in said if "design on the" in s)
+    said = {}
+    for flag in ("", "-v"):
+        assert main([*argv, "-o", str(out), *([flag] if flag else [])]) == 0
+        err = capsys.readouterr().err
+        said[flag] = next(line for line in err.splitlines() if "not identifiable from these candidates" in line)
+    short, listed = said[""], said["-v"]
     assert "(18 not identifiable from these candidates: " in short and "and 14 more; --verbose lists them" in short
     assert len(short) < 250
-    listed = next(s for s in said if "design on the" not in s)
-    assert len(listed.split("candidates: ", 1)[1].split(", ")) == 18
+    assert "--verbose" not in listed and len(listed.split("candidates: ", 1)[1].rstrip(")").split(", ")) == 18

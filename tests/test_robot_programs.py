@@ -233,3 +233,13 @@ def test_an_output_named_only_by_its_extension_has_its_format():
     assert output_format(".script") == "urscript" and output_format("out/.yaml") == "trajectory"
     assert output_format(".hidden.script") == "urscript" and output_format("x.CSV") == "csv"
     assert output_format("-") == "csv" and output_format("plain") == "csv"
+
+
+def test_a_program_with_nothing_reached_is_refused(calibrated):
+    """No configuration reached: URScript refuses an empty program, as the trajectory refuses an empty one."""
+    _, commands, _ = calibrated
+    status = ["outside_limits"] * len(commands)
+    with pytest.raises(DataError, match="nothing to put in a program"):
+        urscript(commands, status)
+    with pytest.raises(DataError, match="nothing to put in a trajectory"):
+        joint_trajectory_yaml(commands, status)

@@ -79,21 +79,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=positive,
         metavar="M",
         default=POSITION_TOLERANCE,
-        help=f"reached within this position error [m] ({POSITION_TOLERANCE:g})",
+        help="reached within this position error [m]",
     )
     p.add_argument(
         "--rotation-tolerance",
         type=positive,
         metavar="RAD",
         default=ROTATION_TOLERANCE,
-        help=f"... and this rotation error [rad] ({ROTATION_TOLERANCE:g})",
+        help="... and this rotation error [rad]",
     )
     p.add_argument(
         "--max-iterations",
         type=at_least(1, MOST_ITERATIONS),
         metavar="N",
         default=MAX_ITERATIONS,
-        help=f"solver iterations per target ({MAX_ITERATIONS}, at most {MOST_ITERATIONS:,})",
+        help=f"solver iterations per target (at most {MOST_ITERATIONS:,})",
     )
     p.add_argument("--check", action="store_true", help="exit with status 3 if any target is not reached")
     add_result_robot(p)

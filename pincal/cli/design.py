@@ -172,18 +172,16 @@ def run(args: argparse.Namespace) -> int:
         )
     space = problem.space
     if space.unseen:
-        shown = ", ".join(space.unseen[:UNSEEN_SHOWN])
-        more = len(space.unseen) - UNSEEN_SHOWN
+        verbose = bool(getattr(args, "verbose", False))  # (--verbose: the whole list in the line)
+        more = 0 if verbose else len(space.unseen) - UNSEEN_SHOWN
         log.info(
             "design on the %d identifiable of %d free parameters (%d not identifiable from these candidates: %s%s)",
             len(space.names),
             space.free,
             len(space.unseen),
-            shown,
+            ", ".join(space.unseen if verbose else space.unseen[:UNSEEN_SHOWN]),
             f" and {more} more; --verbose lists them" if more > 0 else "",
         )
-        if more > 0:
-            log.debug("not identifiable from these candidates: %s", ", ".join(space.unseen))
     log.info("choosing %d of %d candidates (criterion %s)", args.select, len(space.candidates), args.criterion)
     design = plan(
         problem.space,

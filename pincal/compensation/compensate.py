@@ -76,6 +76,8 @@ RESTARTS = 8
 SAG_PASSES = 8
 #: Failed targets named one by one in the log (the rest are counted).
 LOGGED_FAILURES = 10
+#: A revolute command beyond this [rad] (2 pi and a margin) looks like degrees.
+DEGREES_HINT = 6.3
 #: Extra columns of the output after the joints (DESIGN, "Compensation"), then the filtered target.
 ERROR_COLUMNS, FILTERED_COLUMNS = COMPENSATION_COLUMNS[:4], COMPENSATION_COLUMNS[4:]
 
@@ -173,7 +175,8 @@ class Compensation:
         """Counts per status and the remaining errors, in a few lines (mm, mrad)."""
         counts = {s: self.status.count(s) for s in STATUSES if s in self.status}
         lines = [
-            f"compensated {len(self)} {'configurations' if self.mode == 'joints' else 'Cartesian targets'}: "
+            f"compensated {len(self)} {'configuration' if self.mode == 'joints' else 'Cartesian target'}"
+            + ("s: " if len(self) != 1 else ": ")
             + ", ".join(f"{k} {s}" for s, k in counts.items())
             + f" (tolerances {self.position_tolerance * 1e3:g} mm, {self.rotation_tolerance * 1e3:g} mrad)"
         ]
@@ -377,6 +380,7 @@ def compensate(
         labels, start = cs.labels, np.array(cs.q)
         R_t, p_t = nominal.poses(start)
         outside = list(limits_batch(nominal, start, outside=True))
+        _say_degrees(robot, start, cs.source)
     else:
         targets = _targets(poses)
         labels, p_t, R_t = targets.labels, np.array(targets.position), targets.rotation
@@ -410,6 +414,27 @@ def compensate(
     )
     _log_failures(comp)
     return comp
+
+
+def _say_degrees(robot: Robot, q: np.ndarray, source: str | None) -> None:
+    """A warning when a revolute joint's command is beyond 2 pi: the file is most likely in degrees."""
+    shortname = [robot.model.joints[robot.model.getJointId(j)].shortname() for j in robot.joint_names]
+    revolute = [k for k, name in enumerate(shortname) if name.startswith("JointModelR")]
+    if not revolute or not len(q):
+        return
+    big = np.abs(q[:, revolute]) > DEGREES_HINT
+    if big.any():
+        row, col = np.argwhere(big)[0]
+        joint = robot.joint_names[revolute[col]]
+        log.warning(
+            "%sconfiguration %d, joint %s: %.6g rad; %d commands are beyond 2 pi: they look like degrees "
+            "(the joint columns are in radians, metres for prismatic joints)",
+            f"{source}: " if source else "",
+            row + 1,
+            joint,
+            q[row, revolute[col]],
+            int(big.sum()),
+        )
 
 
 def _points_only(calib: Calibrated) -> bool:

@@ -152,6 +152,8 @@ def urscript(
         if not (math.isfinite(v) and v > 0):
             raise UsageError(f"URScript {what} must be a number > 0, got {v!r}")
     status = _status(configs, status)
+    if "ok" not in status:
+        raise DataError(f"no configuration was reached ({len(configs)} given): nothing to put in a program")
     order = ur_order(configs.joint_names)
     names = [configs.joint_names[i] for i in order] if order else list(configs.joint_names)
     skipped = [f"{_text(lab)} ({s})" for lab, s in zip(configs.labels, status, strict=True) if s != "ok"]
