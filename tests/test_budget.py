@@ -50,21 +50,43 @@ def test_a_size_beyond_its_maximum_is_a_usage_error(tmp_path, monkeypatch, capsy
 
 
 def test_the_maximum_is_in_the_help(capsys):
-    """--help states each size option's maximum (the documented bound)."""
+    """--help states each size option's maximum and what the linkage's design takes there (design_cost's figures)."""
+    from pincal.io.budget import human_bytes, human_seconds
+    from pincal.model.presets import make_preset
+    from pincal.model.robot import load_linkage
+
     with pytest.raises(SystemExit):
         main(["design", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    for bound in ("at most 1,000,000: on the linkage about 40 min and 3.5 GB", "at most 10,000"):
+    free = len(make_preset("paper", load_linkage()).free_names)
+    cost = design_cost(1_000_000, 1000, 6, free, 10)
+    said = f"at most 1,000,000: on the linkage about {human_seconds(cost.seconds)} and {human_bytes(cost.memory)}"
+    for bound in (said, "at most 10,000"):
         assert bound in text
 
 
-def test_design_cost_follows_the_measured_rates():
-    """design_cost: the linkage's 10,000 candidates take ~30 s (3.3 ms each), memory linear in candidates."""
-    cost = design_cost(10_000, 1000, 6, 18, 10)
-    assert 20 < cost.seconds < 60
+def test_design_cost_bounds_the_measured_designs():
+    """design_cost is 1-2.5 times the designs measured on the 2-core machine (docs/benchmarks.md, section 11).
+
+    (candidates, samples, rows, free parameters, chosen) and the seconds measured, whole commands:
+    the linkage's paper preset and the UR5's placements.
+    """
+    measured = [
+        ((2000, 1000, 6, 20, 10), 1.01),
+        ((8000, 1000, 6, 20, 10), 1.69),
+        ((100_000, 1000, 6, 20, 10), 28.2),
+        ((2000, 1000, 6, 20, 100), 2.23),
+        ((2000, 1000, 6, 48, 10), 1.36),
+        ((20_000, 1000, 6, 48, 30), 10.34),
+    ]
+    for sizes, seconds in measured:
+        assert seconds * 0.99 <= design_cost(*sizes).seconds <= 2.5 * seconds, sizes
     assert design_cost(20_000, 0, 6, 18).memory == pytest.approx(2 * design_cost(10_000, 0, 6, 18).memory)
-    assert design_cost(1_000_000, 1000, 6, 18).memory == pytest.approx(3.5e9, rel=0.05)  # the --help figure
     assert raw_log_cost(1000, 0).seconds == pytest.approx(57, rel=0.02)
+    from pincal.simulation.experiment import SimulationOptions, experiment_cost
+
+    for n, verify, seconds in ((100_000, 49, 8.84), (20_000, 49, 2.30), (2000, 10, 0.74)):  # ur5, panda, ur5
+        assert seconds * 0.99 <= experiment_cost(SimulationOptions("pose", n, verify)).seconds + 0.5 <= 2.5 * seconds
 
 
 def test_human_figures():

@@ -18,7 +18,7 @@ MAX_CANDIDATES = 1_000_000
 MAX_SAMPLES = 1_000_000
 MAX_SELECT = 10_000
 MAX_RANDOM = 10_000
-_AT_MAX = "on the linkage about 40 min and 3.5 GB"
+_AT_MAX = "on the linkage about 6 min and 3.8 GB"  # (design_cost at the maximum: tests/test_budget.py)
 
 EPILOG = """examples:
   pincal design --select 20 -o plan.csv

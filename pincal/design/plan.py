@@ -225,11 +225,14 @@ class DesignProblem:
     preset: str
 
 
-#: Measured cost of a design [s per candidate x residual row x parameter^2]: the linkage's paper
-#: preset (6 rows, 18 parameters) takes 3.3 ms a candidate for 10 chosen, the UR5's placements
-#: 14 ms (2-core machine; docs/benchmarks.md, section 11). Each chosen configuration adds 1/120 of it
-#: (the greedy start and the exchanges).
-SECONDS_PER_UNIT = 1.1e-6
+#: Measured cost of a design [s per candidate x residual row x parameter]: on the 2-core machine
+#: (docs/benchmarks.md, section 11) the linkage's paper preset (6 rows, 20 free parameters, 10
+#: chosen) took 1.0 s for 2,000 candidates, 1.7 s for 8,000 and 28.2 s for 100,000; the UR5's
+#: placements (48 free) 1.4 s for 2,000 and 10.3 s for 20,000 with 30 chosen; the linkage with 100
+#: chosen 2.2 s for 2,000. The estimate is 1.0-2.4 times those. Each chosen configuration adds
+#: 1/:data:`SELECT_SHARE` of it (the greedy start and the exchanges).
+SECONDS_PER_UNIT = 2.5e-6
+SELECT_SHARE = 45.0
 #: Peak memory [bytes per candidate x row x parameter]: the Jacobians and three copies in the relaxation.
 BYTES_PER_UNIT = 32
 
@@ -244,9 +247,9 @@ def design_cost(candidates: int, samples: int, rows: int, parameters: int, selec
         parameters: Free parameters.
         select: Configurations chosen.
     """
-    unit = rows * parameters**2
-    seconds = SECONDS_PER_UNIT * unit * (candidates * (1.0 + select / 120.0) + samples)
-    return Estimate(seconds, float(BYTES_PER_UNIT * rows * parameters * (candidates + samples)))
+    unit = rows * parameters
+    seconds = SECONDS_PER_UNIT * unit * (candidates * (1.0 + select / SELECT_SHARE) + samples)
+    return Estimate(seconds, float(BYTES_PER_UNIT * unit * (candidates + samples)))
 
 
 def _announce_cost(model: CalibrationModel, kind: MeasurementKind, candidates: int, samples: int, select: int) -> None:

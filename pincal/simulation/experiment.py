@@ -157,9 +157,10 @@ def truth_setup(
     return Simulation(model, theta, rng, CollisionChecker(robot), opts.noise(), {"eye": opts.eye})
 
 
-#: Measured cost of a simulated experiment per configuration (a UR5's poses, 2-core machine:
-#: 10,000 took 34 s; docs/benchmarks.md, section 11), and a generous memory per configuration.
-SECONDS_PER_CONFIGURATION = 0.0035
+#: Cost of a simulated experiment per configuration, twice what was measured on the 2-core machine
+#: (docs/benchmarks.md, section 11: 100,000 UR5 poses 8.8 s, 20,000 panda poses 2.3 s, whole
+#: commands), and a generous memory per configuration.
+SECONDS_PER_CONFIGURATION = 2e-4
 BYTES_PER_CONFIGURATION = 20e3
 
 
