@@ -234,6 +234,13 @@ def _configurations(configurations: ConfigurationSet | np.ndarray | str | Path, 
     return ConfigurationSet(robot.joint_names, configurations.labels, configurations.q[:, idx], configurations.source)
 
 
+def _commands(configurations: ConfigurationSet | np.ndarray | str | Path, robot: Robot) -> ConfigurationSet:
+    """:func:`_configurations`, and a warning when they look like degrees (:func:`_say_degrees`)."""
+    cs = _configurations(configurations, robot)
+    _say_degrees(robot, np.asarray(cs.q), cs.source)
+    return cs
+
+
 def _targets(poses: object) -> TargetSet:
     if isinstance(poses, (str, Path)):
         return read_targets(poses)
@@ -376,11 +383,10 @@ def compensate(
     robot = model.robot
     R_t: np.ndarray | None
     if configurations is not None:
-        cs = _configurations(configurations, robot)
+        cs = _commands(configurations, robot)
         labels, start = cs.labels, np.array(cs.q)
         R_t, p_t = nominal.poses(start)
         outside = list(limits_batch(nominal, start, outside=True))
-        _say_degrees(robot, start, cs.source)
     else:
         targets = _targets(poses)
         labels, p_t, R_t = targets.labels, np.array(targets.position), targets.rotation
